@@ -1,0 +1,21 @@
+"""The kinematic model: pure numpy, no I/O, batched over leading axes (paper §2, DESIGN.md §1-2)."""
+from .kinematics import (
+    axis_points,
+    b_diagonal,
+    constraint_matrices,
+    contact_points,
+    e,
+    e_perp,
+    joint_points,
+    solve_B,
+    thetas,
+    wheel_points,
+)
+from .modes import ModeTable, enumerate_modes, mode_table, modes_from_sets, n_rows, practical, row_mask, singularity
+from .stability import cog, hull_margin, is_stable, stability_margin
+
+__all__ = [
+    "axis_points", "b_diagonal", "constraint_matrices", "contact_points", "e", "e_perp", "joint_points",
+    "solve_B", "thetas", "wheel_points", "ModeTable", "enumerate_modes", "mode_table", "modes_from_sets",
+    "n_rows", "practical", "row_mask", "singularity", "cog", "hull_margin", "is_stable", "stability_margin",
+]

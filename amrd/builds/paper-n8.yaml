@@ -1,0 +1,68 @@
+# The paper's robot (section 5): n = 8, one active wheel per axis, alternating sides
+# from axis 1 = left (+). Axes are numbered 1..n from the head.
+name: paper-n8
+description: Articulated mobile robot of the paper, n=8, n_w=8 (one active wheel per axis)
+geometry:
+  n: 8
+  l: 0.088          # link half-length [m]; a link is 2 l long with its wheel axis in the middle
+  r_w: 0.038        # wheel radius [m]
+  tread: 0.104      # distance between the two wheels of an axis [m]
+  active_wheels:    # j_k (1-based) and lateral offset l_wk [m] (+ = left of the link)
+    - {axis: 1, l_w:  0.052}
+    - {axis: 2, l_w: -0.052}
+    - {axis: 3, l_w:  0.052}
+    - {axis: 4, l_w: -0.052}
+    - {axis: 5, l_w:  0.052}
+    - {axis: 6, l_w: -0.052}
+    - {axis: 7, l_w:  0.052}
+    - {axis: 8, l_w: -0.052}
+mass:
+  head_kg: 0.40
+  segment_kg: 0.35
+  cog_offset_m: 0.0
+limits:
+  joint_rate: 1.5     # rad/s
+  wheel_rate: 30.0    # rad/s
+  joint_angle: 1.57   # rad
+control:
+  rate_hz: 100
+  dT: 1.0             # switching period [s]
+  K: [1.0, 1.0, 1.0]
+  controller: smooth
+  kappa: {shape: auto, c: 1.0}   # auto: cos(2 pi t/dT) - 1 for smooth, -1 for previous
+modes:
+  table: reduced      # 'full' = every admissible mode (247 for this build)
+  reduced: null       # null = all grounded + each adjacent pair of axes lifted (8 modes)
+selection:
+  prediction_dt: 0.1
+  phi: none
+  gamma: V
+  practicality:
+    max_lifted: 4
+    liftable: null
+    max_changed: null
+stability:
+  enabled: true
+  margin_m: 0.005
+safety:
+  pose_timeout_s: 0.2
+  max_pose_jump_m: 0.05
+  singularity_min: 0.001
+can:
+  interface: socketcan
+  channel: can0
+  bitrate: 1000000
+  node_ids: null      # null = 1..n, node i drives segment i
+  command_timeout_ticks: 10
+zenoh:
+  robot: amr1
+  mode: peer
+  connect: []
+  listen: ["tcp/127.0.0.1:7447"]
+  multicast_scouting: false
+  telemetry_hz: 20
+realtime:
+  sched_fifo_priority: 0
+  lock_memory: false
+  freeze_gc: true
+  selection_worker: process

@@ -1,0 +1,343 @@
+"""Robot build files: YAML -> validated, typed `Build`.
+
+One YAML file per robot build. Axes are numbered 1..n from the head in the file (as in the
+paper); in code every index is 0-based. Unknown keys are errors. Every error names the key
+path, the value and what was expected (`ConfigError`).
+
+Shipped builds live in `amrd/builds/*.yaml` and are selectable by name (`load_build("paper-n8")`).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .schema import ConfigError, F, L, M, load_yaml_text, validate
+
+__all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
+
+
+def _pos(kind="float", default=..., **kw):
+    if default is ...:
+        return F(kind, min=0.0, **kw)
+    return F(kind, default, min=0.0, **kw)
+
+
+SCHEMA = M(
+    {
+        "name": F("str", doc="build name"),
+        "description": F("str", ""),
+        "geometry": M(
+            {
+                "n": F("int", min=2, max=32, doc="number of yaw joints / wheel axes"),
+                "l": F("float", min=1e-3, max=2.0, doc="link half-length [m]"),
+                "r_w": F("float", min=1e-3, max=1.0, doc="wheel radius [m]"),
+                "tread": F("float", min=1e-3, max=2.0, doc="distance between the two wheels of an axis [m]"),
+                "active_wheels": L(
+                    M(
+                        {
+                            "axis": F("int", min=1, max=32, doc="wheel axis j_k (1-based)"),
+                            "l_w": F("float", min=-2.0, max=2.0, doc="lateral offset l_wk [m], + to the left"),
+                        }
+                    ),
+                    doc="one entry per active wheel",
+                ),
+            }
+        ),
+        "mass": M(
+            {
+                "head_kg": F("float", 0.0, min=0.0, max=100.0),
+                "segment_kg": F("any", doc="mass of each segment [kg]: a number or a list of n numbers"),
+                "cog_offset_m": F("float", 0.0, min=-1.0, max=1.0,
+                                  doc="CoG of each segment along its link, from the axis, + toward the head"),
+            }
+        ),
+        "limits": M(
+            {
+                "joint_rate": F("float", min=1e-3, max=50.0, doc="max |phi_dot| [rad/s]"),
+                "wheel_rate": F("float", min=1e-3, max=500.0, doc="max |rho_dot| [rad/s]"),
+                "joint_angle": F("float", 1.57, min=0.1, max=3.14, doc="max |phi| [rad]"),
+            }
+        ),
+        "control": M(
+            {
+                "rate_hz": F("float", 100.0, min=1.0, max=2000.0),
+                "dT": F("float", 1.0, min=0.05, max=60.0, doc="mode switching period Delta T [s]"),
+                "K": L(F("float", min=0.0, max=100.0), [1.0, 1.0, 1.0], length=3),
+                "controller": F("str", "smooth", choices=("smooth", "previous")),
+                "kappa": M(
+                    {
+                        "shape": F("str", "auto", choices=("auto", "cosine", "constant"),
+                                   doc="auto = cosine for smooth, constant for previous"),
+                        "c": F("float", 1.0, min=0.0, max=1e3, doc="amplitude of kappa"),
+                    },
+                    {},
+                ),
+            },
+            {},
+        ),
+        "modes": M(
+            {
+                "table": F("str", "reduced", choices=("reduced", "full")),
+                "reduced": L(L(F("int", min=1, max=32)), None, nullable=True,
+                             doc="list of lifted-axis sets (1-based); default: all grounded + each adjacent pair"),
+            },
+            {},
+        ),
+        "selection": M(
+            {
+                "prediction_dt": F("float", 0.1, min=1e-3, max=10.0, doc="prediction step [s]"),
+                "phi": F("str", "none", choices=("none", "V"), doc="terminal cost varphi"),
+                "gamma": F("str", "V", choices=("none", "V"), doc="running cost Gamma"),
+                "cost": F("str", "obstacle_avoidance", choices=("obstacle_avoidance",)),
+                "rank_tol": F("float", 1e-6, min=0.0, max=1.0, doc="min s for a mode to count as full rank"),
+                "practicality": M(
+                    {
+                        "max_lifted": F("int", None, min=0, max=32, nullable=True),
+                        "liftable": L(F("int", min=1, max=32), None, nullable=True),
+                        "max_changed": F("int", None, min=0, max=32, nullable=True,
+                                         doc="max axes that change state between consecutive modes"),
+                    },
+                    {},
+                ),
+            },
+            {},
+        ),
+        "stability": M(
+            {
+                "enabled": F("bool", True),
+                "margin_m": F("float", 0.005, min=0.0, max=1.0),
+            },
+            {},
+        ),
+        "safety": M(
+            {
+                "pose_timeout_s": F("float", 0.2, min=0.001, max=10.0),
+                "max_pose_jump_m": F("float", 0.05, min=1e-4, max=10.0),
+                "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3),
+                "singularity_min": F("float", 1e-3, min=0.0, max=1.0),
+                "feedback_timeout_s": F("float", 0.1, min=0.001, max=10.0),
+                "heartbeat_timeout_s": F("float", 0.5, min=0.01, max=60.0),
+            },
+            {},
+        ),
+        "can": M(
+            {
+                "interface": F("str", "socketcan"),
+                "channel": F("str", "can0"),
+                "bitrate": F("int", 1_000_000, min=10_000, max=1_000_000),
+                "node_ids": L(F("int", min=1, max=31), None, nullable=True, doc="node id per segment; default 1..n"),
+                "command_timeout_ticks": F("int", 10, min=1, max=255),
+                "trace": F("str", None, nullable=True, doc="CAN trace file (.blf/.asc/.log) or null"),
+            },
+            {},
+        ),
+        "zenoh": M(
+            {
+                "robot": F("str", "amr1", doc="robot name R in the key space amr/R/..."),
+                "mode": F("str", "peer", choices=("peer", "client")),
+                "connect": L(F("str"), []),
+                "listen": L(F("str"), []),
+                "multicast_scouting": F("bool", False),
+                "config_file": F("str", None, nullable=True, doc="zenoh JSON5 config, applied first"),
+                "telemetry_hz": F("float", 20.0, min=0.1, max=1000.0),
+            },
+            {},
+        ),
+        "realtime": M(
+            {
+                "sched_fifo_priority": F("int", 0, min=0, max=99, doc="0 = do not request SCHED_FIFO"),
+                "lock_memory": F("bool", False),
+                "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True),
+                "freeze_gc": F("bool", True),
+                "selection_worker": F("str", "process", choices=("process", "thread", "inline")),
+            },
+            {},
+        ),
+    }
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Build:
+    """A validated robot build. Arrays are float64 / bool numpy, indices 0-based.
+
+    Shapes: n axes, n_w active wheels.
+      wheel_axis (n_w,) int    j_k
+      l_w        (n_w,)        l_wk
+      seg_mass   (n,)
+    """
+
+    name: str
+    n: int
+    l: float
+    r_w: float
+    tread: float
+    wheel_axis: np.ndarray
+    l_w: np.ndarray
+    head_mass: float
+    seg_mass: np.ndarray
+    cog_offset: float
+    joint_rate_max: float
+    wheel_rate_max: float
+    joint_angle_max: float
+    rate_hz: float
+    dT: float
+    K: np.ndarray
+    controller: str
+    kappa_shape: str
+    kappa_c: float
+    mode_table: str
+    reduced_modes: tuple[tuple[int, ...], ...]  # 0-based lifted-axis sets
+    raw: dict = field(repr=False)
+
+    @property
+    def n_w(self) -> int:
+        return int(self.wheel_axis.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of constraint rows / inputs, n + n_w."""
+        return self.n + self.n_w
+
+    def section(self, name: str) -> dict:
+        """A validated section of the file (defaults filled), e.g. build.section('can')."""
+        return self.raw[name]
+
+    def with_changes(self, **sections) -> "Build":
+        """A copy with sections of the raw document replaced or updated (re-validated)."""
+        doc = _deep_copy(self.raw)
+        for k, v in sections.items():
+            if isinstance(v, dict) and isinstance(doc.get(k), dict):
+                doc[k] = {**doc[k], **v}
+            else:
+                doc[k] = v
+        return parse_build(doc, source=f"{self.name} (modified)")
+
+
+def _deep_copy(d):
+    import copy
+
+    return copy.deepcopy(d)
+
+
+def _default_reduced(n: int) -> tuple[tuple[int, ...], ...]:
+    """DESIGN.md §2: all grounded, and each pair of adjacent axes lifted (0-based)."""
+    return ((),) + tuple((i, i + 1) for i in range(n - 1))
+
+
+def parse_build(doc: Any, source: str = "<build>") -> Build:
+    """Validate a parsed YAML document and build a `Build`; raises ConfigError listing every problem."""
+    v, problems = validate(doc, SCHEMA)
+    if problems:
+        raise ConfigError(problems, source)
+    g = v["geometry"]
+    n = g["n"]
+    # cross-field checks, each naming its key path
+    axes = [w["axis"] for w in g["active_wheels"]]
+    for k, a in enumerate(axes):
+        if a > n:
+            problems.append((f"geometry.active_wheels[{k}].axis", f"got {a}, expected an axis 1..{n} (geometry.n = {n})"))
+    for a in set(axes):
+        if axes.count(a) > 2:
+            problems.append(("geometry.active_wheels", f"axis {a} has {axes.count(a)} active wheels, expected at most 2"))
+    if axes != sorted(axes):
+        problems.append(("geometry.active_wheels", f"axes {axes} must be listed in non-decreasing order (k-th wheel row order)"))
+    sm = v["mass"]["segment_kg"]
+    if isinstance(sm, bool) or not isinstance(sm, (int, float, list)):
+        problems.append(("mass.segment_kg", f"got {type(sm).__name__} {sm!r}, expected a number or a list of {n} numbers"))
+        seg = np.ones(n)
+    else:
+        seg = np.asarray(sm if isinstance(sm, list) else [sm] * n, dtype=object)
+        if seg.shape != (n,):
+            problems.append(("mass.segment_kg", f"got {len(sm)} values, expected {n} (geometry.n)"))
+            seg = np.ones(n)
+        elif not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < 1000 for x in seg):
+            problems.append(("mass.segment_kg", f"got {sm!r}, expected positive numbers < 1000 kg"))
+            seg = np.ones(n)
+        seg = seg.astype(float)
+    red = v["modes"]["reduced"]
+    if red is None:
+        reduced = _default_reduced(n)
+    else:
+        reduced_l = []
+        for i, s in enumerate(red):
+            bad = [a for a in s if a > n]
+            if bad:
+                problems.append((f"modes.reduced[{i}]", f"got axes {s}, expected axes 1..{n}"))
+            if len(set(s)) != len(s):
+                problems.append((f"modes.reduced[{i}]", f"got {s}: an axis is listed twice"))
+            reduced_l.append(tuple(sorted(a - 1 for a in s)))
+        if () not in reduced_l:
+            problems.append(("modes.reduced", f"got {red}, expected the all-grounded mode [] among the modes (the fallback)"))
+        reduced = tuple(reduced_l)
+    node_ids = v["can"]["node_ids"]
+    if node_ids is not None:
+        if len(node_ids) != n:
+            problems.append(("can.node_ids", f"got {len(node_ids)} ids, expected {n} (one per segment)"))
+        if len(set(node_ids)) != len(node_ids):
+            problems.append(("can.node_ids", f"got {node_ids}: ids must be unique"))
+    pr = v["selection"]["practicality"]
+    if pr["liftable"] is not None and any(a > n for a in pr["liftable"]):
+        problems.append(("selection.practicality.liftable", f"got {pr['liftable']}, expected axes 1..{n}"))
+    if problems:
+        raise ConfigError(problems, source)
+    c = v["control"]
+    return Build(
+        name=v["name"],
+        n=n,
+        l=g["l"],
+        r_w=g["r_w"],
+        tread=g["tread"],
+        wheel_axis=np.asarray([a - 1 for a in axes], dtype=int),
+        l_w=np.asarray([w["l_w"] for w in g["active_wheels"]], dtype=float),
+        head_mass=v["mass"]["head_kg"],
+        seg_mass=seg,
+        cog_offset=v["mass"]["cog_offset_m"],
+        joint_rate_max=v["limits"]["joint_rate"],
+        wheel_rate_max=v["limits"]["wheel_rate"],
+        joint_angle_max=v["limits"]["joint_angle"],
+        rate_hz=c["rate_hz"],
+        dT=c["dT"],
+        K=np.asarray(c["K"], dtype=float),
+        controller=c["controller"],
+        kappa_shape=c["kappa"]["shape"],
+        kappa_c=c["kappa"]["c"],
+        mode_table=v["modes"]["table"],
+        reduced_modes=reduced,
+        raw=v,
+    )
+
+
+def shipped_builds() -> list[str]:
+    """Names of the builds shipped as package data."""
+    d = resources.files("amrd") / "builds"
+    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".yaml"))
+
+
+def load_build(name_or_path: str | Path) -> Build:
+    """Load a build by shipped name (e.g. 'paper-n8') or by file path."""
+    s = str(name_or_path)
+    p = Path(s)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ConfigError([("", f"cannot read build file: {e.strerror}")], s) from None
+        source = s
+    else:
+        f = resources.files("amrd") / "builds" / f"{s}.yaml"
+        if not f.is_file():
+            raise ConfigError([("", f"no shipped build named {s!r}; shipped: {', '.join(shipped_builds())}")], s)
+        text = f.read_text()
+        source = f"build {s}"
+    return parse_build(load_yaml_text(text, source), source)
+
+
+def as_dict(build: Build) -> dict:
+    """The validated document (defaults filled), for `status`/`config` replies."""
+    return dataclasses.replace(build).raw
