@@ -1,0 +1,136 @@
+#!/usr/bin/env bash
+# Run the vcan pytest suite inside a virtme-ng guest booted from Debian's stock
+# kernel (linux-image-amd64), which has SocketCAN + vcan, on a host kernel that
+# has neither.
+#
+#   scripts/vcan/run-in-guest.sh [PYTEST_ARGS...]
+#
+# Inside the guest: lo up, `modprobe vcan`, vcan0 created and up, then
+#   <repo>/.venv/bin/python -m pytest -m vcan [PYTEST_ARGS...]
+# from the repository root.  The guest sees the host's filesystem read-only
+# (9p); only a fresh mktemp directory is shared read-write, and pytest's exit
+# status is written there and read back, so it does not depend on vng
+# forwarding it.  Exit status: pytest's, or
+#   124  the guest did not finish within AMRD_VCAN_TIMEOUT seconds
+#   125  the guest never reported a status (boot/vng failure; see log above)
+#   126  a prerequisite is missing on the host (kernel image, vng, venv)
+#   127  vcan could not be set up inside the guest (modprobe/ip failed)
+#
+# Environment (all optional):
+#   AMRD_VCAN_KERNEL   path of the kernel image (default: newest /boot/vmlinuz-*-amd64
+#                      that has a matching /lib/modules directory)
+#   AMRD_VCAN_TIMEOUT  overall bound in seconds for boot + tests (default 900)
+#   AMRD_VCAN_MEMORY   guest memory (default 1G)
+#   AMRD_VCAN_CPUS     guest vCPUs (default: host CPU count, max 4)
+#   AMRD_VENV          virtualenv used on the host (vng) and in the guest (pytest)
+#                      (default <repo>/.venv)
+#   VNG                vng executable (default <venv>/bin/vng, else vng on PATH)
+#
+# KVM is never used (--disable-kvm): it hangs on this kind of build machine.
+# Software emulation makes boot take ~20-30 s and Python ~100x slower.
+set -euo pipefail
+
+script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
+repo=$(cd -- "$script_dir/../.." && pwd -P)
+venv=${AMRD_VENV:-$repo/.venv}
+timeout_s=${AMRD_VCAN_TIMEOUT:-900}
+memory=${AMRD_VCAN_MEMORY:-1G}
+cpus=${AMRD_VCAN_CPUS:-$(n=$(nproc 2>/dev/null || echo 2); echo $((n > 4 ? 4 : n)))}
+
+log() { printf '[vcan-guest] %s\n' "$*" >&2; }
+die() { log "ERROR: $2"; exit "$1"; }
+
+# --- kernel ------------------------------------------------------------------
+kernel=${AMRD_VCAN_KERNEL:-}
+if [[ -z $kernel ]]; then
+    while IFS= read -r k; do
+        ver=${k#/boot/vmlinuz-}
+        if [[ -d /lib/modules/$ver/kernel ]]; then kernel=$k; fi
+    done < <(ls -1 /boot/vmlinuz-*-amd64 2>/dev/null | sort -V)
+fi
+[[ -n $kernel && -r $kernel ]] ||
+    die 126 "no readable /boot/vmlinuz-*-amd64 with modules (install linux-image-amd64: scripts/vcan/setup-host.sh)"
+kver=${kernel##*/vmlinuz-}
+[[ -f /lib/modules/$kver/modules.dep ]] ||
+    log "warning: /lib/modules/$kver/modules.dep missing; modprobe in the guest may fail"
+
+# --- tools -------------------------------------------------------------------
+[[ -x $venv/bin/python ]] || die 126 "no virtualenv at $venv (python3 -m venv .venv && .venv/bin/pip install -e '.[test]')"
+vng=${VNG:-}
+if [[ -z $vng ]]; then
+    if [[ -x $venv/bin/vng ]]; then vng=$venv/bin/vng
+    else vng=$(command -v vng || true); fi
+fi
+[[ -n $vng && -x $vng ]] || die 126 "vng not found (scripts/vcan/setup-host.sh installs virtme-ng into $venv)"
+command -v qemu-system-x86_64 >/dev/null || die 126 "qemu-system-x86_64 not found (apt-get install qemu-system-x86)"
+# vng runs its helpers (virtme-run, ...) through PATH; they live next to it.
+export PATH="$(dirname -- "$vng"):$PATH"
+
+# --- shared work dir -----------------------------------------------------------
+work=$(mktemp -d "${TMPDIR:-/tmp}/amrd-vcan.XXXXXXXX")
+chmod 755 "$work"
+cleanup() { rm -rf -- "$work"; }
+trap cleanup EXIT
+mkdir -p "$work/home"
+
+# The guest script.  Arguments are embedded with printf %q (bash on both sides:
+# the guest runs this machine's own /bin/bash).
+{
+    printf '#!/bin/bash\n'
+    printf 'work=%q\nrepo=%q\nvenv=%q\n' "$work" "$repo" "$venv"
+    printf 'pytest_args=('
+    for a in "$@"; do printf ' %q' "$a"; done
+    printf ' )\n'
+    cat <<'GUEST'
+set -u
+up() { cut -d' ' -f1 /proc/uptime; }
+echo "[guest] kernel $(uname -r), userspace up at $(up) s (guest clock)"
+report() { echo "$1" > "$work/rc"; sync; exit "$1"; }
+ip link set lo up 2>/dev/null || true
+if ! { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; }; then
+    echo "[guest] ERROR: could not create vcan0" >&2
+    report 127
+fi
+ip -details link show vcan0 | sed 's/^/[guest] /'
+cd "$repo" || report 127
+export PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 HOME=/root
+export TMPDIR=/tmp
+t0=$(up)
+"$venv/bin/python" -m pytest -p no:cacheprovider -m vcan "${pytest_args[@]}"
+rc=$?
+echo "[guest] pytest exit $rc after $(awk -v a="$t0" -v b="$(up)" 'BEGIN { printf "%.1f", b - a }') s (guest uptime $(up) s)"
+report "$rc"
+GUEST
+} >"$work/guest.sh"
+chmod 755 "$work/guest.sh"
+
+log "kernel $kernel, vng $vng ($("$vng" --version 2>/dev/null | head -n1)), timeout ${timeout_s}s"
+start=$(date +%s.%N)
+set +e
+# HOME is pointed at the work dir so vng neither reads a user's
+# ~/.config/virtme-ng nor needs a writable home.  No network (-net none is
+# vng's default without --network): the guest's loopback is its own.
+HOME="$work/home" timeout --kill-after=30 "$timeout_s" \
+    "$vng" --disable-kvm \
+    --run "$kernel" \
+    --user root \
+    --name amrd-vcan \
+    --memory "$memory" --cpus "$cpus" \
+    --cwd "$repo" \
+    --rwdir "$work" \
+    --exec "$work/guest.sh" \
+    </dev/null
+vng_rc=$?
+set -e
+elapsed=$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')
+
+if [[ -s $work/rc ]]; then
+    rc=$(tr -dc '0-9' <"$work/rc")
+    rc=${rc:-125}
+    log "guest pytest exit status $rc (vng exit $vng_rc), wall time ${elapsed}s"
+    exit "$rc"
+fi
+if [[ $vng_rc -eq 124 || $vng_rc -eq 137 ]]; then
+    die 124 "guest did not finish within ${timeout_s}s (wall ${elapsed}s)"
+fi
+die 125 "guest reported no status (vng exit $vng_rc, wall ${elapsed}s): boot or vng failure"
