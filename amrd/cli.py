@@ -1,0 +1,140 @@
+"""`amrd` command line: run (the daemon), sim (the paper's simulation), check-config, bench."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .config import ConfigError, load_build, shipped_builds
+
+
+def _progress_printer(label: str):
+    if not sys.stderr.isatty():
+        return None
+
+    def show(i, total):
+        pct = 100.0 * i / total
+        end = "\n" if i == total else ""
+        sys.stderr.write(f"\r{label}: {i}/{total} steps ({pct:5.1f} %)" + end)
+        sys.stderr.flush()
+
+    return show
+
+
+def cmd_check_config(args) -> int:
+    ok = True
+    for f in args.files:
+        try:
+            b = load_build(f)
+        except ConfigError as e:
+            print(str(e), file=sys.stderr)
+            ok = False
+            continue
+        from .model.modes import mode_table
+
+        try:
+            t = mode_table(b)
+        except ValueError as e:
+            print(f"{f}: {e}", file=sys.stderr)
+            ok = False
+            continue
+        print(f"{f}: ok — build {b.name!r}, n={b.n}, n_w={b.n_w}, {len(t)} {t.kind} modes, {b.rate_hz:g} Hz, dT={b.dT:g} s")
+    return 0 if ok else 1
+
+
+def cmd_sim(args) -> int:
+    from .sim import simulate
+
+    build = load_build(args.build)
+    runs = {}
+    controllers = [args.controller]
+    if args.plot and args.compare:
+        controllers = ["smooth", "previous"]
+    for c in controllers:
+        runs[c] = simulate(build, controller=c, modes=args.modes, duration=args.duration,
+                           progress=_progress_printer(f"sim {c}"))
+    main = runs[args.controller]
+    if args.plot:
+        from . import plots
+
+        paths = plots.paper_figures(build, main.series, args.plot, prefix=f"{args.controller}_{main.summary['modes']}",
+                                    title=f"{build.name}, {args.controller} controller, {main.summary['modes']} modes")
+        if len(runs) > 1:
+            for c, r in runs.items():
+                if c != args.controller:
+                    paths += plots.paper_figures(build, r.series, args.plot, prefix=f"{c}_{r.summary['modes']}",
+                                                 title=f"{build.name}, {c} controller, {r.summary['modes']} modes")
+            from pathlib import Path
+
+            paths.append(plots.overlay_phi_dot({c: r.series for c, r in runs.items()}, build.n,
+                                               Path(args.plot) / "phi_dot_compare.png"))
+        for p in paths:
+            print(f"wrote {p}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(main.summary))
+    else:
+        s = main.summary
+        print(f"{s['build']}: {s['controller']} controller, {s['n_modes']} {s['modes']} modes, {s['duration_s']:g} s")
+        for k in ("head_error_max_m", "head_error_final_m", "d_min_m", "max_jump_phi_dot", "max_jump_rho_dot",
+                  "min_singularity", "selections", "selection_ms_median", "stability_violations", "mode_switches"):
+            print(f"  {k:22s} {s[k]:.6g}" if isinstance(s[k], float) else f"  {k:22s} {s[k]}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    try:
+        from .bench import main as bench_main
+    except ImportError as e:  # pragma: no cover - until the bench lands
+        print(f"amrd bench: not available yet ({e})", file=sys.stderr)
+        return 2
+    return bench_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="amrd", description="Smooth switching-constraint controller of an articulated mobile robot")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("check-config", help="validate robot build files")
+    c.add_argument("files", nargs="+", help=f"build files or shipped names ({', '.join(shipped_builds())})")
+    c.set_defaults(func=cmd_check_config)
+
+    s = sub.add_parser("sim", help="the paper's section 4 simulation on the kinematic model")
+    s.add_argument("--build", default="paper-n8", help="shipped build name or YAML file (default paper-n8)")
+    s.add_argument("--controller", choices=("smooth", "previous"), default="smooth")
+    s.add_argument("--modes", choices=("reduced", "full"), default=None, help="mode table (default: the build's)")
+    s.add_argument("--duration", type=float, default=25.0, help="simulated seconds (default 25)")
+    s.add_argument("--plot", metavar="DIR", help="write paper-style figures (PNG) into DIR")
+    s.add_argument("--no-compare", dest="compare", action="store_false",
+                   help="with --plot, do not also run the other controller for the comparison figure")
+    s.add_argument("--json", action="store_true", help="print one JSON object of metrics on stdout")
+    s.set_defaults(func=cmd_sim)
+
+    b = sub.add_parser("bench", help="performance benchmarks (figures and ratios)")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
+    b.add_argument("--skip-loop", action="store_true", help="skip the daemon loop timing part")
+    b.set_defaults(func=cmd_bench)
+
+    try:
+        from .runtime.cli_run import add_run_parser
+    except ImportError:
+        r = sub.add_parser("run", help="the fixed-rate daemon (not available in this build)")
+        r.set_defaults(func=lambda a: (print("amrd run: not available yet", file=sys.stderr), 2)[1])
+    else:
+        add_run_parser(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as e:
+        print(str(e), file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
