@@ -1,0 +1,31 @@
+# Entry points used by the README and by .ci/run.
+#   make venv       create .venv (if absent) and install the project with its test extras
+#   make test       host suite, then the SocketCAN (vcan) suite
+#   make test-host  .venv/bin/python -m pytest -q   (vcan tests are deselected by pyproject's addopts)
+#   make test-vcan  pytest -m vcan: here if this host has vcan0, else inside a virtme-ng guest
+#                   booted from Debian's stock kernel (scripts/vcan/run-in-guest.sh)
+#   make vcan-setup Debian packages + virtme-ng for test-vcan (scripts/vcan/setup-host.sh)
+# PYTEST_ARGS=... is passed to pytest by test-host and test-vcan.
+
+VENV        ?= .venv
+PYTHON      ?= $(VENV)/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: venv test test-host test-vcan vcan-setup
+
+venv:
+	test -x $(PYTHON) || python3 -m venv $(VENV)
+	$(PYTHON) -m pip install -q -e '.[test]'
+
+test:
+	$(MAKE) --no-print-directory test-host
+	$(MAKE) --no-print-directory test-vcan
+
+test-host:
+	$(PYTHON) -m pytest -q $(PYTEST_ARGS)
+
+test-vcan:
+	AMRD_VENV="$(abspath $(VENV))" scripts/vcan/test-vcan.sh -q -rs $(PYTEST_ARGS)
+
+vcan-setup:
+	AMRD_VENV="$(abspath $(VENV))" scripts/vcan/setup-host.sh

@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# Idempotent host setup for the vcan suite (and the timing tools CI uses).
+#
+#   scripts/vcan/setup-host.sh
+#
+# 1. Debian packages (--no-install-recommends), installed only if missing:
+#      qemu-system-x86    software-emulated VM (KVM is not used: it hangs here)
+#      linux-image-amd64  Debian's stock kernel + modules: has SocketCAN and vcan
+#      busybox-static     virtme-ng needs it to build the guest's initramfs
+#                         (the stock kernel has 9p/virtio as modules)
+#      kmod iproute2      modprobe / ip inside the guest (the guest runs the host's binaries)
+#      can-utils          candump/cansend for debugging
+#      rt-tests systemd   cyclictest, systemd-analyze
+#      make               the README's entry point (make test)
+#    plus python3-venv if `python3 -m venv` is unavailable.
+# 2. The project virtualenv (<repo>/.venv, created if absent) gets virtme-ng
+#    (vng).  It lives there rather than system-wide because the guest boots
+#    virtme-ng's own init from its install directory, which the guest sees over
+#    the shared filesystem; run-in-guest.sh puts <venv>/bin on PATH for vng's
+#    helper commands.
+#
+# Environment: AMRD_VENV (default <repo>/.venv), AMRD_VIRTME_NG (pip
+# requirement, default the version this was verified with), AMRD_SKIP_APT=1 to
+# skip step 1.  apt waits up to 15 min for a concurrent apt/dpkg holding the lock.
+set -euo pipefail
+
+script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
+repo=$(cd -- "$script_dir/../.." && pwd -P)
+venv=${AMRD_VENV:-$repo/.venv}
+virtme_req=${AMRD_VIRTME_NG:-virtme-ng==1.42}
+
+log() { printf '[setup-host] %s\n' "$*" >&2; }
+
+packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 can-utils rt-tests systemd make)
+
+installed() { [[ $(dpkg-query -W -f='${db:Status-Status}' "$1" 2>/dev/null) == installed ]]; }
+
+if [[ ${AMRD_SKIP_APT:-0} != 1 ]]; then
+    missing=()
+    for p in "${packages[@]}"; do installed "$p" || missing+=("$p"); done
+    if ! python3 -c 'import venv, ensurepip' >/dev/null 2>&1; then
+        installed python3-venv || missing+=(python3-venv)
+    fi
+    if ((${#missing[@]})); then
+        sudo=()
+        if [[ $(id -u) -ne 0 ]]; then
+            command -v sudo >/dev/null || { log "ERROR: need root (or sudo) to install: ${missing[*]}"; exit 1; }
+            sudo=(sudo -n)
+        fi
+        log "installing: ${missing[*]}"
+        apt_opts=(-o DPkg::Lock::Timeout=900 -o Acquire::Retries=3)
+        "${sudo[@]}" env DEBIAN_FRONTEND=noninteractive apt-get "${apt_opts[@]}" update -q
+        "${sudo[@]}" env DEBIAN_FRONTEND=noninteractive apt-get "${apt_opts[@]}" install -y -q \
+            --no-install-recommends "${missing[@]}" </dev/null
+    else
+        log "Debian packages already installed"
+    fi
+    ls /boot/vmlinuz-*-amd64 >/dev/null 2>&1 || { log "ERROR: no /boot/vmlinuz-*-amd64 after install"; exit 1; }
+fi
+
+if [[ ! -x $venv/bin/python ]]; then
+    log "creating virtualenv $venv"
+    python3 -m venv "$venv"
+fi
+want=${virtme_req#*==}
+have=$("$venv/bin/vng" --version 2>/dev/null | awk '{print $NF}' || true)
+if [[ $virtme_req == *==* && $have == "$want" ]]; then
+    log "virtme-ng $have already in $venv"
+else
+    log "installing $virtme_req into $venv"
+    "$venv/bin/python" -m pip install -q "$virtme_req"
+fi
+"$venv/bin/vng" --version >&2
