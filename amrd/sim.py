@@ -21,6 +21,14 @@ def paper_obstacle(t: float):
     return np.array([[-0.3, 0.01 * t - 0.1]]), np.array([[0.0, 0.01]])
 
 
+def initial_shape(build: Build) -> np.ndarray:
+    """Straight for a robot with active wheels; for a passive-wheel snake (n_w = 0) a straight body is
+    singular (it cannot push itself along its own line), so it starts in a gentle zig-zag."""
+    if build.n_w:
+        return np.zeros(build.n)
+    return 0.3 * (-1.0) ** np.arange(build.n)
+
+
 @dataclass
 class SimRun:
     """Time series of one run (T steps) and its summary. Shapes: t (T,), w/w_d (T,3), phi (T,n), u (T,m),
@@ -32,7 +40,9 @@ class SimRun:
 
 
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
-             dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None) -> SimRun:
+             dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
+             phi0=None) -> SimRun:
+    """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`)."""
     controller = controller or build.controller
     table = mode_table(build, modes)
     trajectory = trajectory or paper_trajectory()
@@ -42,7 +52,7 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     n, m = build.n, build.m
     w, _ = trajectory(0.0)
     w = w.copy()
-    phi = np.zeros(n)
+    phi = initial_shape(build) if phi0 is None else np.asarray(phi0, dtype=float).copy()
     rho = np.zeros(build.n_w)
     lifted = np.zeros(n, dtype=bool)
     mode = 0

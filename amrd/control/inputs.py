@@ -84,4 +84,7 @@ def head_velocity(A, B, rows, u) -> np.ndarray:
     Am = A * rows[..., :, None]
     G = np.einsum("...ri,...rj->...ij", Am, Am)
     rhs = np.einsum("...ri,...r->...i", Am, np.einsum("...ij,...j->...i", B, u) * rows)
-    return np.linalg.solve(G, rhs[..., None])[..., 0]
+    # Tikhonov floor: at a singular pose (e.g. a straight passive-wheel snake) the unconstrained
+    # direction gets the minimum-norm answer instead of an exception.
+    eps = 1e-12 * (np.trace(G, axis1=-2, axis2=-1) + 1e-12)
+    return np.linalg.solve(G + eps[..., None, None] * np.eye(3), rhs[..., None])[..., 0]

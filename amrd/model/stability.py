@@ -64,11 +64,13 @@ def stability_margin(build: Build, w: np.ndarray, phi: np.ndarray, lifted: np.nd
 
     w (...,3), phi (...,n), lifted (..., n) bool -> (...,) [m].
     """
-    pts = contact_points(build, w, phi)  # (..., n, 2, 2)
-    shape = pts.shape[:-3]
-    pts = pts.reshape(shape + (2 * build.n, 2))
-    grounded = ~np.asarray(lifted, dtype=bool)
-    valid = np.repeat(np.broadcast_to(grounded, shape + (build.n,)), 2, axis=-1)
+    lifted = np.asarray(lifted, dtype=bool)
+    w, phi = np.asarray(w, dtype=float), np.asarray(phi, dtype=float)
+    shape = np.broadcast_shapes(w.shape[:-1], phi.shape[:-1], lifted.shape[:-1])
+    w = np.broadcast_to(w, shape + (3,))
+    phi = np.broadcast_to(phi, shape + (build.n,))
+    pts = contact_points(build, w, phi).reshape(shape + (2 * build.n, 2))  # (..., 2n, 2)
+    valid = np.repeat(np.broadcast_to(~lifted, shape + (build.n,)), 2, axis=-1)
     return hull_margin(pts, valid, cog(build, w, phi))
 
 

@@ -1,0 +1,133 @@
+"""The zenoh side of amrctl: one client session, command queries with a timeout, subscriptions.
+
+Exit codes shared by every verb: 0 ok, 1 the daemon replied err (or a local error such as an
+unreadable file), 2 usage error, 3 daemon not reachable.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from amrd.io import payloads
+from amrd.io.zenoh_config import make_config
+
+EXIT_OK, EXIT_ERR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class CtlError(Exception):
+    """A failure with an exit code and a one-line message for stderr."""
+
+    def __init__(self, msg: str, code: int = EXIT_ERR):
+        super().__init__(msg)
+        self.code = code
+
+
+@dataclass
+class Target:
+    """Where the daemon is and how to reach it (from the global flags)."""
+
+    robot: str = "amr1"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    mode: str | None = None
+    config_file: str | None = None
+    multicast_scouting: bool = True
+    timeout: float = 2.0
+    user: str | None = None
+    password: str | None = None
+
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """The connect endpoints in effect (the default one unless -e or -c gives some)."""
+        if self.connect:
+            return self.connect
+        if self.config_file:
+            return tuple(_file_value(self.config_file, "connect/endpoints") or ())
+        return (DEFAULT_ENDPOINT,)
+
+    def where(self) -> str:
+        eps = self.endpoints
+        return ", ".join(eps) if eps else "(no connect endpoint: scouting only)"
+
+    def zenoh_config(self):
+        mode = self.mode
+        if mode is None:
+            mode = (_file_value(self.config_file, "mode") if self.config_file else None) or "client"
+        connect = self.connect or (() if self.config_file else (DEFAULT_ENDPOINT,))
+        return make_config(mode=mode, connect=connect, listen=self.listen,
+                           multicast_scouting=self.multicast_scouting, config_file=self.config_file,
+                           user=self.user, password=self.password)
+
+
+def _file_value(path: str, key: str):
+    import zenoh
+
+    try:
+        return json.loads(zenoh.Config.from_file(path).get_json(key))
+    except Exception as e:  # zenoh raises its own ZError for unreadable or invalid files
+        raise CtlError(f"cannot read zenoh config {path}: {e}", EXIT_USAGE) from None
+
+
+class Link:
+    """A zenoh session to the robot's key space; use as a context manager."""
+
+    def __init__(self, target: Target):
+        self.target = target
+        self.keys = payloads.keys(target.robot)
+        self.session = None
+        self._subs = []
+
+    def __enter__(self) -> "Link":
+        import zenoh
+
+        conf = self.target.zenoh_config()
+        try:
+            self.session = zenoh.open(conf)
+        except Exception as e:
+            raise CtlError(f"cannot open a zenoh session to {self.target.where()}: {_first_line(e)}: "
+                           f"is amrd running and reachable at {self.target.where()}?", EXIT_UNREACHABLE) from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def command(self, verb: str, body: dict | None = None) -> dict:
+        """Query amr/R/cmd/<verb>; -> the reply's result, or CtlError (1 on err, 3 on no reply)."""
+        key = f"{self.keys['cmd']}/{verb}"
+        data = payloads.dumps(body) if body else None
+        t = self.target
+        for reply in self.session.get(key, payload=data, timeout=t.timeout):
+            if reply.ok is None:
+                err = reply.err.payload.to_bytes().decode("utf-8", "replace")
+                raise CtlError(f"{verb}: error: {err or 'zenoh error reply'}", EXIT_ERR)
+            try:
+                doc = payloads.loads(reply.ok.payload.to_bytes(), f"reply from {key}")
+            except payloads.PayloadError as e:
+                raise CtlError(f"{verb}: unreadable reply: {e}", EXIT_ERR) from None
+            if doc.get("ok") is True:
+                return doc.get("result", {})
+            raise CtlError(f"{verb}: error: {doc.get('error', 'no reason given')}", EXIT_ERR)
+        raise CtlError(f"no reply from {key} within {t.timeout:g} s: is amrd running and reachable at "
+                       f"{t.where()}?", EXIT_UNREACHABLE)
+
+    def subscribe(self, name: str, callback) -> None:
+        """callback(key: str, raw: bytes) for every sample on the robot's key `name` (state, event, ...)."""
+
+        def on_sample(sample):
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._subs.append(self.session.declare_subscriber(self.keys[name], on_sample))
+
+
+def _first_line(e: Exception) -> str:
+    s = str(e).strip().splitlines()
+    return (s[0] if s else type(e).__name__).split("  at ")[0].strip()

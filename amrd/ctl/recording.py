@@ -1,0 +1,193 @@
+"""`amrctl record` (telemetry and events to JSON lines) and `amrctl plot` (paper-style figures from them).
+
+A recording is UTF-8 JSON lines, one object per line:
+  {"key": "amr/R/config", "rx": UNIX_TIME, "payload": {build document}}     first, if the daemon replied
+  {"key": "amr/R/state",  "rx": UNIX_TIME, "payload": {telemetry}}
+  {"key": "amr/R/event",  "rx": UNIX_TIME, "payload": {event}}
+  {"key": "amr/R/obstacles", ...}                                            the obstacle input stream
+A payload that is not a JSON object is kept as {"key", "rx", "raw": TEXT, "error": WHY}.
+Each line is flushed as it is written, so a killed recorder loses nothing but a partial last line,
+which `plot` skips.
+"""
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from amrd.io import payloads
+
+from .link import EXIT_ERR, CtlError, Link
+from .telemetry import normalize
+
+
+class Recorder:
+    def __init__(self, f):
+        self.f = f
+        self.lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+
+    def write(self, key: str, doc: dict | None = None, raw: bytes | None = None) -> None:
+        line = {"key": key, "rx": time.time()}
+        if raw is not None:
+            try:
+                line["payload"] = payloads.loads(raw, key)
+            except payloads.PayloadError as e:
+                line["raw"] = raw.decode("utf-8", "replace")
+                line["error"] = str(e)
+        else:
+            line["payload"] = doc
+        text = json.dumps(line, separators=(",", ":"), default=str)
+        with self.lock:
+            self.f.write(text + "\n")
+            self.f.flush()
+            name = key.rsplit("/", 1)[-1]
+            self.counts[name] = self.counts.get(name, 0) + 1
+
+    def on_sample(self, key: str, raw: bytes) -> None:
+        self.write(key, raw=raw)
+
+
+def run_record(link: Link, path: str, duration: float | None, err) -> int:
+    try:
+        f = open(path, "w", encoding="utf-8")
+    except OSError as e:
+        raise CtlError(f"record: cannot write {path}: {e.strerror}", EXIT_ERR) from None
+    with f:
+        rec = Recorder(f)
+        try:
+            config = link.command("config")
+        except CtlError as e:
+            print(f"record: no daemon config ({e}); recording without it (plot will need --build)", file=err)
+        else:
+            rec.write(link.keys["config"], doc=config)
+        for name in ("state", "event", "obstacles", "config"):
+            link.subscribe(name, rec.on_sample)
+        t_end = None if duration is None else time.monotonic() + duration
+        try:
+            while t_end is None or time.monotonic() < t_end:
+                time.sleep(0.1 if t_end is None else max(0.0, min(0.1, t_end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        link.__exit__()  # stop the callbacks before the file closes
+    summary = ", ".join(f"{v} {k}" for k, v in sorted(rec.counts.items())) or "nothing"
+    print(f"recorded {summary} to {path}", file=err)
+    return 0
+
+
+def read_recording(path: str) -> list[dict]:
+    """The parseable lines of a recording (a torn last line is skipped)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as e:
+        raise CtlError(f"plot: cannot read {path}: {e.strerror}", EXIT_ERR) from None
+    out = []
+    for line in text.splitlines():
+        if not line.strip():
+            continue
+        try:
+            doc = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(doc, dict) and isinstance(doc.get("key"), str):
+            out.append(doc)
+    return out
+
+
+def _kind(rec: dict) -> str:
+    return rec["key"].rsplit("/", 1)[-1]
+
+
+def build_doc(records: list[dict]) -> dict | None:
+    """The daemon's build document from the first config record."""
+    for r in records:
+        p = r.get("payload")
+        if _kind(r) == "config" and isinstance(p, dict):
+            if isinstance(p.get("build"), dict):
+                return p["build"]
+            return p
+    return None
+
+
+def to_series(records: list[dict], n: int, n_w: int) -> dict:
+    """Telemetry records -> the series dict of amrd.plots (missing values as NaN / grounded / mode 0)."""
+    states, obstacles = [], []
+    last_obs = None
+    for r in sorted(records, key=lambda r: r.get("rx", 0.0)):
+        p = r.get("payload")
+        if not isinstance(p, dict):
+            continue
+        if _kind(r) == "obstacles":
+            o = p.get("obstacles")
+            last_obs = [x["p"] for x in o if isinstance(x, dict) and _ok(x.get("p"), 2)] if isinstance(o, list) else None
+        elif _kind(r) == "state":
+            s = normalize(p)
+            if s["t"] is None:
+                s["t"] = r.get("rx")
+            if not isinstance(s["t"], (int, float)):
+                continue
+            states.append(s)
+            obstacles.append(s["obstacles"] if s["obstacles"] is not None else last_obs)
+    if not states:
+        raise CtlError("plot: the recording has no telemetry (amr/R/state) samples", EXIT_ERR)
+    order = np.argsort([s["t"] for s in states], kind="stable")
+    states = [states[i] for i in order]
+    obstacles = [obstacles[i] for i in order]
+    nan = float("nan")
+
+    def col(name, width, fill=nan):
+        return np.array([s[name] if _ok(s[name], width) else [fill] * width for s in states], dtype=float)
+
+    def scal(name):
+        return np.array([nan if s[name] is None else s[name] for s in states], dtype=float)
+
+    t = np.array([s["t"] for s in states], dtype=float)
+    u = np.hstack((col("phi_dot", n), col("rho_dot", n_w))) if n_w else col("phi_dot", n)
+    series = {
+        "t": t - t[0],
+        "w": col("w", 3),
+        "w_d": col("w_d", 3),
+        "phi": col("phi", n, 0.0),
+        "u": u,
+        "lifted": np.array([s["lifted"] if _ok(s["lifted"], n) else [False] * n for s in states], dtype=bool),
+        "mode": np.array([s["mode"] if s["mode"] is not None else 0 for s in states], dtype=int),
+        "s": scal("s"),
+        "V": scal("V"),
+        "d_min": scal("d_min"),
+    }
+    if any(o for o in obstacles):
+        series["obstacles"] = [np.asarray(o if o else np.zeros((0, 2)), dtype=float).reshape(-1, 2) for o in obstacles]
+    return series
+
+
+def _ok(v, width) -> bool:
+    return isinstance(v, list) and len(v) == width and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+
+
+def run_plot(path: str, outdir: str, build_arg: str | None, out) -> int:
+    from amrd import plots
+    from amrd.config import ConfigError, load_build, parse_build
+
+    records = read_recording(path)
+    try:
+        if build_arg:
+            build = load_build(build_arg)
+        else:
+            doc = build_doc(records)
+            if doc is None:
+                raise CtlError(f"plot: {path} has no config record; give the build with --build NAME|FILE", EXIT_ERR)
+            build = parse_build(doc, source=f"{path} (config record)")
+    except ConfigError as e:
+        raise CtlError(f"plot: {e}", EXIT_ERR) from None
+    series = to_series(records, build.n, build.n_w)
+    if not np.isfinite(series["w"]).all(axis=1).any():
+        raise CtlError("plot: no telemetry sample carries a head pose w", EXIT_ERR)
+    paths = plots.paper_figures(build, series, outdir, title=f"{build.name}: recording {Path(path).name}")
+    for p in paths:
+        print(f"wrote {p}", file=out)
+    return 0

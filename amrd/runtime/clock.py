@@ -1,0 +1,79 @@
+"""Clocks for the control loop (time is injected, DESIGN.md §4).
+
+`MonotonicClock` is the production clock (time.monotonic, sleeps until an absolute deadline).
+`SteppedClock` is virtual time for lock-step HIL and tests: its time changes only when the caller
+advances it (`advance`, `set`) or when the loop "sleeps" until a deadline, which jumps time there.
+Both expose: now() -> float seconds, sleep_until(t) -> None, and `virtual` (bool).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+
+class MonotonicClock:
+    """time.monotonic(); sleep_until sleeps on the remaining time, in slices so a shutdown request
+    (`wake()`) interrupts it within one slice."""
+
+    virtual = False
+
+    def __init__(self, max_slice_s: float = 0.05):
+        self._wake = threading.Event()
+        self._slice = max_slice_s
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, t: float) -> None:
+        while True:
+            dt = t - time.monotonic()
+            if dt <= 0 or self._wake.is_set():
+                return
+            if dt > self._slice:
+                self._wake.wait(self._slice)
+            else:
+                time.sleep(dt)
+
+    def wake(self) -> None:
+        """Make a pending sleep_until return early (thread/signal safe)."""
+        self._wake.set()
+
+
+class SteppedClock:
+    """Virtual time that only the caller advances.
+
+    now() returns the current virtual time; advance(dt)/set(t) move it (never backwards);
+    sleep_until(t) jumps to t if t is in the future (so `Daemon.run` on a SteppedClock runs as
+    fast as the CPU allows, deterministically). Thread-safe.
+    """
+
+    virtual = True
+
+    def __init__(self, t0: float = 0.0):
+        self._t = float(t0)
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        return self._t
+
+    def advance(self, dt: float) -> float:
+        if not dt >= 0:
+            raise ValueError(f"SteppedClock.advance: dt must be >= 0, got {dt!r}")
+        with self._lock:
+            self._t += float(dt)
+            return self._t
+
+    def set(self, t: float) -> float:
+        with self._lock:
+            if t < self._t:
+                raise ValueError(f"SteppedClock.set: time cannot go backwards ({t} < {self._t})")
+            self._t = float(t)
+            return self._t
+
+    def sleep_until(self, t: float) -> None:
+        with self._lock:
+            if t > self._t:
+                self._t = float(t)
+
+    def wake(self) -> None:
+        pass

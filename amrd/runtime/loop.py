@@ -1,0 +1,127 @@
+"""Fixed-rate loop on absolute deadlines.
+
+Deadline k is t0 + k·period (never "now + period", so there is no drift). After each tick:
+  * if the tick ended after the next deadline, that is an overrun (counted);
+  * every deadline that has already passed is skipped (counted in `skipped`), the loop resumes at
+    the first deadline still in the future — periods are never bunched to catch up;
+  * the wake-up lateness (wake time − deadline) and the tick duration go into fixed-size rings,
+    from which p50/p99/max are computed on demand.
+The loop is bounded by `max_ticks` and/or `until` (clock time) and by a stop predicate.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+
+class Ring:
+    """Fixed-size ring of floats with percentile statistics (no allocation per sample)."""
+
+    def __init__(self, size: int = 4096):
+        self._a = np.zeros(int(size))
+        self._n = 0
+        self._i = 0
+        self.max_all = 0.0  # max over the whole run, not only the ring
+
+    def add(self, x: float) -> None:
+        self._a[self._i] = x
+        self._i = (self._i + 1) % self._a.shape[0]
+        if self._n < self._a.shape[0]:
+            self._n += 1
+        if x > self.max_all:
+            self.max_all = x
+
+    def __len__(self) -> int:
+        return self._n
+
+    def values(self) -> np.ndarray:
+        return self._a[: self._n].copy()
+
+    def stats(self, scale: float = 1.0) -> dict:
+        if self._n == 0:
+            return {"p50": 0.0, "p99": 0.0, "max": 0.0, "n": 0}
+        p50, p99 = np.percentile(self._a[: self._n], (50, 99))
+        return {"p50": float(p50) * scale, "p99": float(p99) * scale, "max": float(self.max_all) * scale, "n": self._n}
+
+    def clear(self) -> None:
+        self._n = self._i = 0
+        self.max_all = 0.0
+
+
+class FixedRateLoop:
+    """Runs `tick()` at `period` seconds on `clock` (an object with now() and sleep_until(t)).
+
+    Counters: ticks, overruns (tick ended after the next deadline), skipped (deadlines dropped).
+    Rings: lateness (s), tick duration (s).
+    """
+
+    def __init__(self, clock, period: float, tick: Callable[[], None], ring_size: int = 4096):
+        if not (period > 0 and math.isfinite(period)):
+            raise ValueError(f"period must be a positive number, got {period!r}")
+        self.clock = clock
+        self.period = float(period)
+        self.tick = tick
+        self.ticks = 0
+        self.overruns = 0
+        self.skipped = 0
+        self.lateness = Ring(ring_size)
+        self.tick_time = Ring(ring_size)
+        self._stop = False
+        self.last_tick_end = None  # clock time of the end of the last tick
+
+    def request_stop(self) -> None:
+        self._stop = True
+        wake = getattr(self.clock, "wake", None)
+        if wake:
+            wake()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop
+
+    def run(self, max_ticks: int | None = None, until: float | None = None,
+            should_stop: Callable[[], bool] | None = None) -> str:
+        """Returns the reason it ended: 'max_ticks', 'until' or 'stopped'."""
+        clock = self.clock
+        t0 = clock.now()
+        k = 0
+        done = 0
+        while True:
+            if self._stop or (should_stop is not None and should_stop()):
+                return "stopped"
+            if max_ticks is not None and done >= max_ticks:
+                return "max_ticks"
+            deadline = t0 + k * self.period
+            if until is not None and deadline > until:
+                return "until"
+            clock.sleep_until(deadline)
+            if self._stop:
+                return "stopped"
+            start = clock.now()
+            self.lateness.add(max(0.0, start - deadline))
+            self.tick()
+            end = clock.now()
+            self.last_tick_end = end
+            self.tick_time.add(end - start)
+            self.ticks += 1
+            done += 1
+            nxt = t0 + (k + 1) * self.period
+            if end > nxt:
+                self.overruns += 1
+                # resume at the first deadline still in the future; the ones in between are skipped
+                k_new = int(math.floor((end - t0) / self.period)) + 1
+                self.skipped += k_new - (k + 1)
+                k = k_new
+            else:
+                k += 1
+
+    def stats(self) -> dict:
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "skipped": self.skipped,
+            "lateness_us": self.lateness.stats(1e6),
+            "tick_us": self.tick_time.stats(1e6),
+        }

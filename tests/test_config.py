@@ -1,0 +1,118 @@
+"""Robot build files: every kind of mistake gives an error naming key path, value and expectation."""
+import copy
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from amrd.config import ConfigError, load_build, parse_build, shipped_builds
+from amrd.cli import main as amrd_main
+
+
+@pytest.fixture
+def doc(paper):
+    return copy.deepcopy(paper.raw)
+
+
+def errors(doc):
+    with pytest.raises(ConfigError) as ei:
+        parse_build(doc, "test.yaml")
+    return str(ei.value)
+
+
+def test_shipped_builds_load():
+    assert {"paper-n8", "snake-n8", "dual-n8"} <= set(shipped_builds())
+    p = load_build("paper-n8")
+    assert (p.n, p.n_w, p.l, p.r_w) == (8, 8, 0.088, 0.038)
+    assert list(p.l_w) == [0.052, -0.052] * 4
+    assert load_build("snake-n8").n_w == 0
+    assert load_build("dual-n8").n_w == 16
+
+
+def test_missing_key(doc):
+    del doc["geometry"]["l"]
+    msg = errors(doc)
+    assert "geometry.l" in msg and "missing" in msg
+
+
+def test_wrong_type(doc):
+    doc["geometry"]["n"] = "eight"
+    msg = errors(doc)
+    assert "geometry.n" in msg and "'eight'" in msg and "integer" in msg
+
+
+def test_out_of_range(doc):
+    doc["geometry"]["r_w"] = -0.01
+    msg = errors(doc)
+    assert "geometry.r_w" in msg and "-0.01" in msg and ">=" in msg
+
+
+def test_unknown_key(doc):
+    doc["control"]["gain"] = 3
+    msg = errors(doc)
+    assert "control.gain" in msg and "unknown key" in msg
+
+
+def test_inconsistent_layout_axis_beyond_n(doc):
+    doc["geometry"]["active_wheels"][3]["axis"] = 9
+    msg = errors(doc)
+    assert "geometry.active_wheels[3].axis" in msg and "9" in msg and "1..8" in msg
+
+
+def test_inconsistent_layout_three_wheels_on_an_axis(doc):
+    doc["geometry"]["active_wheels"][1]["axis"] = 1
+    doc["geometry"]["active_wheels"].insert(0, {"axis": 1, "l_w": 0.05})
+    assert "at most 2" in errors(doc)
+
+
+def test_inconsistent_segment_masses(doc):
+    doc["mass"]["segment_kg"] = [0.3] * 5
+    msg = errors(doc)
+    assert "mass.segment_kg" in msg and "expected 8" in msg
+
+
+def test_reduced_table_needs_all_grounded(doc):
+    doc["modes"]["reduced"] = [[1, 2], [3, 4]]
+    assert "all-grounded" in errors(doc)
+
+
+def test_several_problems_reported_together(doc):
+    doc["geometry"]["n"] = 0
+    doc["limits"]["joint_rate"] = "fast"
+    msg = errors(doc)
+    assert "geometry.n" in msg and "limits.joint_rate" in msg
+
+
+def test_yaml_syntax_error_names_line(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("name: x\ngeometry:\n  n: 8\n  l: [0.1\n  r_w: 0.03\n")
+    with pytest.raises(ConfigError) as ei:
+        load_build(f)
+    assert "line" in str(ei.value) and "bad.yaml" in str(ei.value)
+
+
+def test_nan_rejected(doc):
+    doc["control"]["dT"] = float("nan")
+    assert "control.dT" in errors(doc)
+
+
+def test_check_config_cli(tmp_path, capsys, doc):
+    good = tmp_path / "good.yaml"
+    good.write_text(yaml.safe_dump(doc))
+    assert amrd_main(["check-config", str(good)]) == 0
+    doc["geometry"]["tread"] = "wide"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    assert amrd_main(["check-config", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "geometry.tread" in err and "'wide'" in err
+
+
+def test_check_config_console_script_exit_code(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nfoo: 1\n")
+    r = subprocess.run([sys.executable, "-m", "amrd.cli", "check-config", str(bad)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 1
+    assert "foo" in r.stderr and "geometry" in r.stderr

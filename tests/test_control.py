@@ -1,0 +1,201 @@
+"""Controllers (17)-(22), eta, kappa, closed-loop convergence, and mode selection (27)-(28)."""
+import copy
+
+import numpy as np
+import pytest
+
+from amrd import control, model
+from amrd.config import load_build, parse_build
+from amrd.control.trajectory import Arc, Hold, Line
+
+
+def _state(b, rng):
+    return rng.normal(size=3) * [0.3, 0.3, 1.0], rng.uniform(-0.6, 0.6, size=b.n)
+
+
+def test_eta_matches_finite_differences(any_build, rng):
+    b = any_build
+    for _ in range(5):
+        w, phi = _state(b, rng)
+        obs = rng.normal(size=(2, 2)) * 0.5
+        V, d_min, eta = control.obstacle_terms(b, w, phi, obs)
+        h = 1e-6
+        fd = np.zeros(b.n)
+        for j in range(b.n):
+            dp = np.zeros(b.n)
+            dp[j] = h
+            fd[j] = (control.cost_V(b, w, phi + dp, obs) - control.cost_V(b, w, phi - dp, obs)) / (2 * h)
+        np.testing.assert_allclose(eta[: b.n], fd, rtol=1e-5, atol=1e-6)
+        assert np.all(eta[b.n:] == 0)
+        P = model.axis_points(b, w, phi)
+        d = np.linalg.norm(P[None] - obs[:, None], axis=-1)
+        assert V == pytest.approx((1 / d).sum())
+        assert d_min == pytest.approx(d.min())
+
+
+def test_projection_is_null_space_of_B_sigma(any_build, rng):
+    """B_sigma u_bar_sigma = 0 for every mode, batched over the full table."""
+    b = any_build
+    t = model.mode_table(b, "full")
+    w, phi = _state(b, rng)
+    A, B = model.constraint_matrices(b, w, phi)
+    eta = rng.normal(size=b.m)
+    P = control.null_projection(B[None], t.rows, eta[None])  # (N, m)
+    resid = np.einsum("ij,nj->ni", B, P) * t.rows
+    assert np.abs(resid).max() < 1e-9
+    # a projection: idempotent and equal to the pinv formula for one mode
+    i = len(t) // 2
+    Bs = B[t.rows[i]]
+    np.testing.assert_allclose(P[i], (np.eye(b.m) - np.linalg.pinv(Bs) @ Bs) @ eta, atol=1e-9)
+    P2 = control.null_projection(B, t.rows[i], P[i])
+    np.testing.assert_allclose(P2, P[i], atol=1e-9)
+    # all grounded: no redundancy
+    assert np.abs(P[0]).max() < 1e-9
+
+
+def test_previous_main_is_pinv(paper, rng):
+    w, phi = _state(paper, rng)
+    A, B = model.constraint_matrices(paper, w, phi)
+    rows = model.row_mask(paper, np.isin(np.arange(8), [2, 3]))
+    v = rng.normal(size=3)
+    u = control.previous_main(B, A, rows, v)
+    np.testing.assert_allclose(u, np.linalg.pinv(B[rows]) @ A[rows] @ v, atol=1e-9)
+
+
+def test_smooth_main_satisfies_every_mode(paper, rng):
+    """u_tilde = B^-1 A v satisfies A_sigma v = B_sigma u_tilde in every mode (eq 23)."""
+    w, phi = _state(paper, rng)
+    A, B = model.constraint_matrices(paper, w, phi)
+    v = rng.normal(size=3)
+    u = control.smooth_main(paper, A, B, v)
+    np.testing.assert_allclose(B @ u, A @ v, atol=1e-10)
+
+
+def test_kappa_schedule(paper):
+    t_k = 3.0
+    assert control.kappa(paper, t_k, t_k, "smooth") == pytest.approx(0.0)
+    assert control.kappa(paper, t_k + paper.dT, t_k, "smooth") == pytest.approx(0.0, abs=1e-12)
+    assert control.kappa(paper, t_k + paper.dT / 2, t_k, "smooth") == pytest.approx(-2.0)
+    assert control.kappa(paper, t_k + 0.3, t_k, "previous") == pytest.approx(-1.0)
+
+
+def test_smooth_input_continuous_across_switch(paper, rng):
+    """At t_k the smooth input does not depend on the mode (kappa(t_k) = 0): no jump at switching."""
+    w, phi = _state(paper, rng)
+    t = model.mode_table(paper, "full")
+    obs = np.array([[0.1, 0.2]])
+    wd, wdd = Line((0, 0, np.pi), 0, 0.01)(0.0)
+    r = control.control_step(paper, "smooth", 5.0, 5.0, w[None], phi[None], t.rows, wd, wdd, obs)
+    assert np.ptp(r.u, axis=0).max() < 1e-9
+    rp = control.control_step(paper, "previous", 5.0, 5.0, w[None], phi[None], t.rows, wd, wdd, obs)
+    assert np.ptp(rp.u, axis=0).max() > 1e-3
+
+
+def _closed_loop(b, controller, lifted, w0, steps=1500, dt=0.01):
+    traj = Line((0.0, 0.0, np.pi), 0.0, 0.02)
+    rows = model.row_mask(b, lifted)
+    w, phi = np.array(w0, float), np.zeros(b.n)
+    obs = np.array([[-0.3, 0.4]])
+    for i in range(steps):
+        t = i * dt
+        wd, wdd = traj(t)
+        r = control.control_step(b, controller, t, np.floor(t), w, phi, rows, wd, wdd, obs)
+        w = w + dt * r.w_dot
+        phi = phi + dt * r.u[: b.n]
+    wd, _ = traj(steps * dt)
+    return w - wd
+
+
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+def test_closed_loop_converges_from_offset(paper, controller):
+    lifted = np.isin(np.arange(8), [3, 4])
+    err0 = np.array([0.05, -0.04, 0.2])
+    err = _closed_loop(paper, controller, lifted, np.array([0.0, 0.0, np.pi]) + err0)
+    # K = I: the error decays like exp(-t); 15 s -> factor 3e-7
+    assert np.abs(err).max() < 1e-4
+    assert np.abs(err).max() < 1e-2 * np.abs(err0).max()
+
+
+def test_trajectories_derivatives():
+    for tr in (Line((0.1, 0.2, 0.5), 1.0, 0.05), Arc((0.1, 0.2, 0.5), 1.0, 0.05, 0.4), Arc((0, 0, 2.0), 0.0, 0.1, -0.3),
+               Hold((1.0, 2.0, 3.0))):
+        for t in (1.0, 2.5, 7.0):
+            h = 1e-6
+            fd = (tr(t + h)[0] - tr(t - h)[0]) / (2 * h)
+            np.testing.assert_allclose(tr(t)[1], fd, atol=1e-6)
+    # head-first: the paper's w_d moves toward +x with theta_h = pi
+    wd, wdd = control.paper_trajectory()(10.0)
+    np.testing.assert_allclose(wd, [0.1, 0.0, np.pi], atol=1e-12)
+    a = Arc((0, 0, np.pi), 0, 0.1, 0.5)  # travelling +x, turning left -> y grows
+    assert a(2.0)[0][1] > 0
+
+
+def _prediction(b, t_k=0.0, obs=((-0.3, -0.1),), vel=((0.0, 0.01),)):
+    return control.Prediction(t_k, np.array([0.0, 0.0, np.pi]), np.zeros(b.n), control.paper_trajectory(),
+                              np.array(obs, float), np.array(vel, float))
+
+
+def test_selection_batched_equals_one_by_one(paper):
+    t = model.mode_table(paper, "reduced")
+    pred = _prediction(paper)
+    J, stable, rank, lim = control.predict_costs(paper, t, np.arange(len(t)), pred, "smooth")
+    for i in range(len(t)):
+        Ji, *_ = control.predict_costs(paper, t, np.array([i]), pred, "smooth")
+        assert Ji[0] == pytest.approx(J[i], rel=1e-10)
+    sel = control.select_mode(paper, t, pred)
+    assert not sel.fallback and sel.index == int(np.argmin(np.where(stable & rank & lim, J, np.inf)))
+
+
+def test_selection_lifts_near_the_obstacle(paper):
+    """With the obstacle close to axis 2, the chosen mode frees the axes nearest to it."""
+    t = model.mode_table(paper, "reduced")
+    ax = model.axis_points(paper, np.array([0, 0, np.pi]), np.zeros(8))
+    pred = _prediction(paper, obs=((ax[3, 0], -0.06),), vel=((0.0, 0.02),))
+    sel = control.select_mode(paper, t, pred)
+    lifted = np.flatnonzero(sel.lifted)
+    assert lifted.size == 2 and abs(lifted.mean() - 3) <= 1.5
+
+
+def test_selection_fallback_when_nothing_admissible(paper):
+    doc = copy.deepcopy(paper.raw)
+    doc["selection"]["practicality"]["max_lifted"] = 0
+    doc["stability"]["margin_m"] = 0.9  # nothing can be that stable
+    b = parse_build(doc)
+    sel = control.select_mode(b, model.mode_table(b, "reduced"), _prediction(b))
+    assert sel.fallback and sel.index == 0 and not sel.lifted.any()
+    assert "no admissible candidate" in sel.reason and "stability" in sel.reason
+
+
+def test_practicality_rules(paper):
+    doc = copy.deepcopy(paper.raw)
+    doc["selection"]["practicality"] = {"max_lifted": 3, "liftable": [2, 3, 4, 5, 6, 7], "max_changed": 2}
+    b = parse_build(doc)
+    t = model.mode_table(b, "full")
+    cur = np.zeros(8, bool)
+    ok = model.practical(b, t.lifted, cur)
+    assert ok[0]
+    assert (t.lifted[ok].sum(1) <= 2).all()  # max_changed 2 from all grounded
+    assert not t.lifted[ok][:, [0, 7]].any()
+    sel = control.select_mode(b, t, _prediction(b), current=cur)
+    assert sel.lifted.sum() <= 2 and not sel.lifted[[0, 7]].any()
+    assert sel.rejected["practicality"] == int((~ok).sum())
+
+
+def test_full_table_selection_respects_stability(paper):
+    t = model.mode_table(paper, "full")
+    pred = _prediction(paper)
+    sel = control.select_mode(paper, t, pred)
+    assert np.isfinite(sel.J[sel.index])
+    assert model.stability_margin(paper, pred.w, pred.phi, sel.lifted) > 0
+    assert sel.lifted.sum() <= paper.section("selection")["practicality"]["max_lifted"]
+
+
+def test_obstacle_velocity_estimator():
+    from amrd.control.obstacles import VelocityEstimator
+
+    est = VelocityEstimator(tau=0.05)
+    v = None
+    for k in range(200):
+        t = 0.01 * k
+        v = est.update(t, np.array([[1.0 + 0.2 * t, -0.5 * t]]))
+    np.testing.assert_allclose(v, [[0.2, -0.5]], atol=1e-6)
