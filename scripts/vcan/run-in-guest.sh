@@ -110,6 +110,9 @@ set +e
 # HOME is pointed at the work dir so vng neither reads a user's
 # ~/.config/virtme-ng nor needs a writable home.  No network (-net none is
 # vng's default without --network): the guest's loopback is its own.
+# Output goes through a pipe: qemu reopens /proc/self/fd/1 and /proc/self/fd/2
+# with O_TRUNC, which would truncate (and overwrite) a CI log file that stdout
+# or stderr is redirected to.  Guest stdout and stderr are merged.
 HOME="$work/home" timeout --kill-after=30 "$timeout_s" \
     "$vng" --disable-kvm \
     --run "$kernel" \
@@ -119,8 +122,8 @@ HOME="$work/home" timeout --kill-after=30 "$timeout_s" \
     --cwd "$repo" \
     --rwdir "$work" \
     --exec "$work/guest.sh" \
-    </dev/null
-vng_rc=$?
+    </dev/null 2>&1 | cat
+vng_rc=${PIPESTATUS[0]}
 set -e
 elapsed=$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')
 
