@@ -85,7 +85,7 @@ class Link:
         try:
             self.session = zenoh.open(conf)
         except Exception as e:
-            raise CtlError(f"cannot open a zenoh session to {self.target.where()}: {_first_line(e)}: "
+            raise CtlError(f"cannot reach amrd at {self.target.where()}: {_first_line(e)}: "
                            f"is amrd running and reachable at {self.target.where()}?", EXIT_UNREACHABLE) from None
         return self
 

@@ -1,0 +1,191 @@
+"""`amrctl`: command-line client of amrd over zenoh (status, monitor, commands, record, plot).
+
+Connection flags follow zenoh's own tools (z_get, z_sub). Exit codes: 0 ok, 1 the daemon replied
+err (or a local failure), 2 usage error, 3 daemon not reachable. See docs/amrctl.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
+
+__all__ = ["main", "build_parser"]
+
+SIMPLE_VERBS = {
+    "start": "enable the servos and follow the current trajectory",
+    "stop": "controlled stop: rates to zero, all wheels grounded",
+    "estop": "emergency stop (latched until reset)",
+    "reset": "clear latched faults and return to IDLE",
+}
+
+
+def _finite(s: str) -> float:
+    try:
+        x = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {s!r}")
+    return x
+
+
+def _positive(s: str) -> float:
+    x = _finite(s)
+    if x <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}")
+    return x
+
+
+def _robot(s: str) -> str:
+    if not s or any(c in s for c in "/*$#?") or s.strip() != s:
+        raise argparse.ArgumentTypeError(f"robot name {s!r} must be one key chunk (no '/', '*', '$', '#', '?')")
+    return s
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="amrctl", description="Command-line client of the amrd controller daemon (zenoh)")
+    g = p.add_argument_group("zenoh connection (as in zenoh's z_get / z_sub)")
+    g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})")
+    g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on, repeatable")
+    g.add_argument("-m", "--mode", choices=("client", "peer"), default=None,
+                   help="session mode (default client, or the mode of --config)")
+    g.add_argument("-c", "--config", metavar="FILE", help="zenoh JSON5 configuration file, applied first")
+    g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting (and gossip)")
+    g.add_argument("--user", help="zenoh usrpwd authentication user")
+    g.add_argument("--password", help="zenoh usrpwd authentication password")
+    p.add_argument("-r", "--robot", type=_robot, default="amr1", help="robot name R in amr/R/... (default amr1)")
+    p.add_argument("--timeout", type=_positive, default=2.0, metavar="S", help="reply timeout in seconds (default 2)")
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    s = sub.add_parser("status", help="query the daemon's status")
+    s.add_argument("--json", action="store_true", help="print the raw result as JSON")
+    for verb, h in SIMPLE_VERBS.items():
+        sub.add_parser(verb, help=h)
+    t = sub.add_parser("trajectory", help="set the head's desired trajectory, from the current pose")
+    tk = t.add_subparsers(dest="kind", required=True, metavar="KIND")
+    tl = tk.add_parser("line", help="straight line ahead of the head")
+    tl.add_argument("--speed", type=_finite, required=True, metavar="V", help="speed [m/s]")
+    ta = tk.add_parser("arc", help="circular arc (radius > 0 turns left, < 0 right)")
+    ta.add_argument("--speed", type=_finite, required=True, metavar="V", help="speed [m/s]")
+    ta.add_argument("--radius", type=_finite, required=True, metavar="R", help="signed radius [m]")
+    tk.add_parser("hold", help="hold the current pose")
+    tk.add_parser("paper", help="the paper's section 4 trajectory")
+    c = sub.add_parser("config", help="print the daemon's build document (YAML)")
+    c.add_argument("--json", action="store_true", help="print JSON instead of YAML")
+    m = sub.add_parser("monitor", help="live view of telemetry and events")
+    m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    r = sub.add_parser("record", help="record telemetry and events to JSON lines")
+    r.add_argument("file", metavar="FILE")
+    r.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    pl = sub.add_parser("plot", help="paper-style figures (PNG) from a recording")
+    pl.add_argument("file", metavar="FILE")
+    pl.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    pl.add_argument("--build", metavar="NAME|FILE", help="build geometry (default: the recording's config record)")
+    cl = sub.add_parser("call", help="send any command verb with a raw JSON body (for debugging)")
+    cl.add_argument("cmd", metavar="CMD", help="verb under amr/R/cmd/")
+    cl.add_argument("body", nargs="?", default="", metavar="JSON", help="request body (default empty)")
+    return p
+
+
+def _target(a) -> Target:
+    return Target(robot=a.robot, connect=tuple(a.connect), listen=tuple(a.listen), mode=a.mode, config_file=a.config,
+                  multicast_scouting=not a.no_multicast_scouting, timeout=a.timeout, user=a.user, password=a.password)
+
+
+def _yaml(doc) -> str:
+    import yaml
+
+    return yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, default_flow_style=None, width=100).rstrip()
+
+
+def _print_result(result, out) -> None:
+    if result in (None, {}, []):
+        print("ok", file=out)
+    elif isinstance(result, (dict, list)):
+        print(_yaml(result), file=out)
+    else:
+        print(result, file=out)
+
+
+def _request(a) -> tuple[str, dict | None]:
+    """The command verb and body of a command invocation."""
+    if a.verb == "trajectory":
+        body = {"kind": a.kind}
+        if a.kind in ("line", "arc"):
+            body["speed"] = a.speed
+        if a.kind == "arc":
+            body["radius"] = a.radius
+        return "trajectory", body
+    if a.verb == "call":
+        if not a.body.strip():
+            return a.cmd, None
+        try:
+            body = json.loads(a.body)
+        except json.JSONDecodeError as e:
+            raise CtlError(f"call: body is not JSON: {e}", EXIT_USAGE) from None
+        if not isinstance(body, dict):
+            raise CtlError("call: body must be a JSON object", EXIT_USAGE)
+        return a.cmd, body
+    return a.verb, None
+
+
+def _run(a, out, err, console) -> int:
+    if a.verb == "plot":
+        from .recording import run_plot
+
+        return run_plot(a.file, a.out, a.build, out)
+    if a.verb == "call" and (not a.cmd or any(c in a.cmd for c in "/*$#?")):
+        raise CtlError(f"call: {a.cmd!r} is not a single verb", EXIT_USAGE)
+    with Link(_target(a)) as link:
+        if a.verb == "monitor":
+            from rich.console import Console
+
+            from .monitor import run_monitor
+
+            return run_monitor(link, a.duration, console or Console(file=out))
+        if a.verb == "record":
+            from .recording import run_record
+
+            return run_record(link, a.file, a.duration, err)
+        if a.verb == "status":
+            result = link.command("status")
+            if a.json:
+                print(json.dumps(result, indent=2), file=out)
+            else:
+                print(f"amr/{a.robot} at {link.target.where()}", file=out)
+                _print_result(result, out)
+            return EXIT_OK
+        if a.verb == "config":
+            result = link.command("config")
+            print(json.dumps(result, indent=2) if a.json else _yaml(result), file=out)
+            return EXIT_OK
+        verb, body = _request(a)
+        _print_result(link.command(verb, body), out)
+        return EXIT_OK
+
+
+def main(argv=None, out=None, err=None, console=None) -> int:
+    """The `amrctl` console script; returns the exit code (out/err/console are for tests)."""
+    out, err = out or sys.stdout, err or sys.stderr
+    try:
+        a = build_parser().parse_args(argv)
+    except SystemExit as e:
+        return int(e.code or 0)
+    try:
+        return _run(a, out, err, console)
+    except CtlError as e:
+        print(f"amrctl: {e}", file=err)
+        return e.code
+    except KeyboardInterrupt:
+        return 130
+    except Exception as e:  # zenoh errors surface as ZError; keep the message, drop the traceback
+        print(f"amrctl {a.verb}: {type(e).__name__}: {e}", file=err)
+        return EXIT_ERR
+
+
+if __name__ == "__main__":
+    sys.exit(main())
