@@ -12,6 +12,7 @@ for every message.
 from __future__ import annotations
 
 import math
+import operator
 import re
 from dataclasses import dataclass
 from functools import lru_cache
@@ -155,47 +156,69 @@ def signal_scale(kind: str, signal: str) -> float:
 
 
 # --------------------------------------------------------------------------- fast path
+#
+# For every DBC message, straight-line Python source is generated once at import (constants
+# inlined) and compiled: ``enc(**physical_by_signal_name) -> bytes`` and
+# ``dec(data) -> [physical values in start-bit order]``. Scaled -> raw is cantools'
+# ``LinearConversion.numeric_scaled_to_raw`` (divmod, then round) and the range tolerance is
+# cantools' ``|scale| * 1e-6``, so the bytes are the same as cantools + amr.dbc.
 
-def _err_range(lay: _Layout, s: _Sig, value, where: str) -> ProtocolError:
-    return ProtocolError(
-        f"{where} {lay.name} (0x{lay.frame_id:03X}): signal {s.name} = {value!r} outside "
-        f"[{s.minimum:g}, {s.maximum:g}]", kind="range", arbitration_id=lay.frame_id,
-        message=lay.name, signal=s.name, value=value)
+def _range_error(lay: _Layout, name: str, value, where: str) -> ProtocolError:
+    s = lay.sigs[lay.index[name]]
+    if isinstance(value, float) and not math.isfinite(value):
+        text = f"{where} {lay.name} (0x{lay.frame_id:03X}): signal {s.name} = {value!r} is not finite"
+    else:
+        text = (f"{where} {lay.name} (0x{lay.frame_id:03X}): signal {s.name} = {value!r} outside "
+                f"[{s.minimum:g}, {s.maximum:g}]")
+    return ProtocolError(text, kind="range", arbitration_id=lay.frame_id, message=lay.name,
+                         signal=s.name, value=value)
 
 
-def _pack(lay: _Layout, values) -> bytes:
-    """Physical values (in lay.sigs order) -> payload, exactly as cantools encodes them."""
-    acc = 0
-    for s, v in zip(lay.sigs, values):
+def _gen_codec(lay: _Layout):
+    enc = [f"def enc({', '.join(s.name for s in lay.sigs)}):"]
+    terms = []
+    dec = ["def dec(data, check):", "    a = _from_bytes(data, 'little')"]
+    outs = []
+    for i, s in enumerate(lay.sigs):
+        lo, hi = repr(s.minimum - s.tol), repr(s.maximum + s.tol)
+        n = s.name
+        enc.append(f"    if not ({lo} <= {n} <= {hi}): raise _range_error(LAY, {n!r}, {n}, 'encode')")
         if s.identity:
-            raw = v
+            enc.append(f"    r{i} = _index({n})")
         else:
-            if v != v or v in (math.inf, -math.inf):
-                raise ProtocolError(f"encode {lay.name}: signal {s.name} = {v!r} is not finite",
-                                    kind="range", arbitration_id=lay.frame_id, message=lay.name,
-                                    signal=s.name, value=v)
-            x = v - s.offset
-            q, r = divmod(x, s.scale)
-            raw = round(q if r == 0 else x / s.scale)
-        if v < s.minimum - s.tol or v > s.maximum + s.tol:
-            raise _err_range(lay, s, v, "encode")
-        acc |= (raw & s.mask) << s.shift
-    return acc.to_bytes(lay.length, "little")
+            enc.append(f"    x = {n} - {s.offset!r}")
+            enc.append(f"    q, r = divmod(x, {s.scale!r})")
+            enc.append(f"    r{i} = round(q) if r == 0 else round(x / {s.scale!r})")
+        terms.append(f"((r{i} & {s.mask}) << {s.shift})" if s.shift else f"(r{i} & {s.mask})")
+        raw = f"((a >> {s.shift}) & {s.mask})" if s.shift else f"(a & {s.mask})"
+        if s.signed:
+            sb = 1 << (s.length - 1)
+            raw = f"(({raw} ^ {sb}) - {sb})"
+        dec.append(f"    v{i} = {raw}" + ("" if s.identity else f" * {s.scale!r} + {s.offset!r}"))
+        dec.append(f"    if check and not ({lo} <= v{i} <= {hi}): "
+                   f"raise _range_error(LAY, {n!r}, v{i}, 'decode')")
+        outs.append(f"v{i}")
+    enc.append(f"    return ({' | '.join(terms)}).to_bytes({lay.length}, 'little')")
+    dec.append(f"    return [{', '.join(outs)}]")
+    env = {"LAY": lay, "_range_error": _range_error, "_index": operator.index,
+           "_from_bytes": int.from_bytes}
+    exec("\n".join(enc) + "\n\n" + "\n".join(dec) + "\n", env)  # noqa: S102 - DBC-derived
+    return env["enc"], env["dec"]
 
 
-def _unpack(lay: _Layout, data: bytes, check: bool = True) -> list:
-    """Payload -> physical values (in lay.sigs order), exactly as cantools decodes them."""
-    acc = int.from_bytes(data, "little")
-    out = []
-    for s in lay.sigs:
-        raw = (acc >> s.shift) & s.mask
-        if s.signed and raw >> (s.length - 1):
-            raw -= 1 << s.length
-        v = raw if s.identity else raw * s.scale + s.offset
-        if check and (v < s.minimum - s.tol or v > s.maximum + s.tol):
-            raise _err_range(lay, s, v, "decode")
-        out.append(v)
-    return out
+_ENC: dict[int, object] = {}
+_DEC: dict[int, object] = {}
+for _lay in _BY_ID.values():
+    _ENC[_lay.frame_id], _DEC[_lay.frame_id] = _gen_codec(_lay)
+del _lay
+
+
+def _pack(lay: _Layout, named: dict) -> bytes:
+    try:
+        return _ENC[lay.frame_id](**named)
+    except TypeError as e:
+        raise ProtocolError(f"encode {lay.name} (0x{lay.frame_id:03X}): wrong value type: {e}",
+                            kind="type", arbitration_id=lay.frame_id, message=lay.name) from None
 
 
 def _layout_for(kind: str, node, msg) -> _Layout:
@@ -210,41 +233,19 @@ def _layout_for(kind: str, node, msg) -> _Layout:
     return lay
 
 
-def _num(msg, field: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        try:
-            v = float(v)  # numpy scalars and the like
-        except (TypeError, ValueError):
-            raise ProtocolError(f"encode {type(msg).__name__}: {field} must be a number, "
-                                f"got {v!r}", kind="type", signal=field, value=v) from None
-    if not math.isfinite(v):
-        raise ProtocolError(f"encode {type(msg).__name__}: {field} = {v!r} is not finite",
-                            kind="range", signal=field, value=v)
-    return v
-
-
-def _int(msg, field: str, v) -> int:
-    if isinstance(v, bool):
-        return int(v)
-    if isinstance(v, int):
-        return int(v)
-    if hasattr(v, "__index__"):
-        return v.__index__()
-    raise ProtocolError(f"encode {type(msg).__name__}: {field} must be an int, got {v!r}",
-                        kind="type", signal=field, value=v)
-
-
 def _pair(msg, field: str, v) -> tuple:
     try:
         a, b = v
     except (TypeError, ValueError):
         raise ProtocolError(f"encode {type(msg).__name__}: {field} must be a pair, got {v!r}",
                             kind="type", signal=field, value=v) from None
-    return _num(msg, field, a), _num(msg, field, b)
+    return a, b
 
 
 _TWO_PI = 2.0 * math.pi
 _WA_SCALE = _BY_KIND[("WheelFeedback", 1)].sigs[0].scale
+_FAULT_BITS = tuple((name, int(f).bit_length() - 1) for f, name in FAULT_SIGNALS.items())
+_ALL_FAULTS = int(ALL_FAULTS)
 
 
 def wrap_wheel_angle(a: float) -> float:
@@ -253,65 +254,69 @@ def wrap_wheel_angle(a: float) -> float:
     return (round(math.fmod(a, _TWO_PI) / _WA_SCALE) % 65536) * _WA_SCALE
 
 
-def _signal_values(msg: Message) -> tuple[_Layout, list]:
-    """Message -> (layout, physical values in layout signal order), validated types."""
+def _wrap(msg, a) -> float:
+    try:
+        return wrap_wheel_angle(a)
+    except (TypeError, ValueError, OverflowError):
+        raise ProtocolError(f"encode {type(msg).__name__}: wheel_angle {a!r} is not a finite "
+                            f"number", kind="range", signal="wheel_angle", value=a) from None
+
+
+def _signal_values(msg: Message) -> tuple[_Layout, dict]:
+    """Message -> (layout, {signal name: physical value})."""
     t = type(msg)
     if t is Command:
         lay = _layout_for("Command", msg.node, msg)
         w0, w1 = _pair(msg, "wheel_rate", msg.wheel_rate)
-        named = {"YawRate": _num(msg, "yaw_rate", msg.yaw_rate), "WheelRate0": w0,
-                 "WheelRate1": w1, "Enable": _int(msg, "enable", msg.enable),
-                 "Lift": _int(msg, "lift", msg.lift), "Counter": _int(msg, "counter", msg.counter)}
+        named = {"YawRate": msg.yaw_rate, "WheelRate0": w0, "WheelRate1": w1,
+                 "Enable": msg.enable, "Lift": msg.lift, "Counter": msg.counter}
     elif t is Sync:
         lay = _BY_KIND[("Sync", 0)]
-        named = {"Tick": _int(msg, "tick", msg.tick)}
+        named = {"Tick": msg.tick}
     elif t is Feedback:
         lay = _layout_for("Feedback", msg.node, msg)
-        faults = _int(msg, "faults", msg.faults)
-        if faults & ~int(ALL_FAULTS) or faults < 0:
+        try:
+            faults = operator.index(msg.faults)
+        except TypeError:
+            raise ProtocolError(f"encode Feedback: faults must be an int, got {msg.faults!r}",
+                                kind="type", signal="faults", value=msg.faults) from None
+        if faults & ~_ALL_FAULTS or faults < 0:
             raise ProtocolError(f"encode Feedback: faults 0x{faults:X} has undefined bits "
-                                f"(defined: 0x{int(ALL_FAULTS):X})", kind="range",
+                                f"(defined: 0x{_ALL_FAULTS:X})", kind="range",
                                 arbitration_id=lay.frame_id, message=lay.name, signal="faults",
                                 value=faults)
-        named = {"Yaw": _num(msg, "yaw", msg.yaw), "YawRate": _num(msg, "yaw_rate", msg.yaw_rate),
-                 "Pitch": _int(msg, "pitch", msg.pitch), "Counter": _int(msg, "counter", msg.counter)}
-        for f, name in FAULT_SIGNALS.items():
-            named[name] = 1 if faults & f else 0
+        named = {"Yaw": msg.yaw, "YawRate": msg.yaw_rate, "Pitch": msg.pitch,
+                 "Counter": msg.counter}
+        for name, bit in _FAULT_BITS:
+            named[name] = (faults >> bit) & 1
     elif t is WheelFeedback:
         lay = _layout_for("WheelFeedback", msg.node, msg)
         a0, a1 = _pair(msg, "wheel_angle", msg.wheel_angle)
         r0, r1 = _pair(msg, "wheel_rate", msg.wheel_rate)
-        named = {"WheelAngle0": wrap_wheel_angle(a0), "WheelAngle1": wrap_wheel_angle(a1),
+        named = {"WheelAngle0": _wrap(msg, a0), "WheelAngle1": _wrap(msg, a1),
                  "WheelRate0": r0, "WheelRate1": r1}
     elif t is Heartbeat:
         lay = _layout_for("Heartbeat", msg.node, msg)
-        named = {"State": _int(msg, "state", msg.state),
-                 "ErrorCode": _int(msg, "error_code", msg.error_code),
-                 "ProtocolVersion": _int(msg, "protocol_version", msg.protocol_version),
-                 "NWheels": _int(msg, "n_wheels", msg.n_wheels),
-                 "TimeoutTicks": _int(msg, "timeout_ticks", msg.timeout_ticks),
-                 "GapCount": _int(msg, "gap_count", msg.gap_count),
-                 "RejectCount": _int(msg, "reject_count", msg.reject_count),
-                 "BadFrameCount": _int(msg, "bad_frame_count", msg.bad_frame_count)}
+        named = {"State": msg.state, "ErrorCode": msg.error_code,
+                 "ProtocolVersion": msg.protocol_version, "NWheels": msg.n_wheels,
+                 "TimeoutTicks": msg.timeout_ticks, "GapCount": msg.gap_count,
+                 "RejectCount": msg.reject_count, "BadFrameCount": msg.bad_frame_count}
     elif t is EStop:
         lay = _BY_KIND[("EStop", 0)]
-        named = {"Active": _int(msg, "active", msg.active)}
+        named = {"Active": msg.active}
     elif t is Reset:
         lay = _layout_for("Reset", msg.node, msg)
-        named = {"Action": _int(msg, "action", msg.action)}
+        named = {"Action": msg.action}
     else:
         raise ProtocolError(f"encode: not a protocol message: {msg!r}", kind="type", value=msg)
-    values = [None] * len(lay.sigs)
-    for name, v in named.items():
-        values[lay.index[name]] = v
-    return lay, values
+    return lay, named
 
 
 def encode(msg: Message) -> tuple[int, bytes]:
     """Message -> (arbitration_id, data). Raises ProtocolError on NaN, out-of-range values,
     wrong types or an unknown node. (Standard 11-bit ids.)"""
-    lay, values = _signal_values(msg)
-    return lay.frame_id, _pack(lay, values)
+    lay, named = _signal_values(msg)
+    return lay.frame_id, _pack(lay, named)
 
 
 def _check_frame(arbitration_id, data) -> tuple[_Layout, bytes]:
@@ -342,12 +347,11 @@ def _build(lay: _Layout, v: list) -> Message:
     if k == "Sync":
         return Sync(v[0])
     if k == "Feedback":
-        faults = Fault.NONE
-        for f, name in FAULT_SIGNALS.items():
-            if v[ix[name]]:
-                faults |= f
+        faults = 0
+        for name, bit in _FAULT_BITS:
+            faults |= v[ix[name]] << bit
         return Feedback(lay.node, v[ix["Yaw"]], v[ix["YawRate"]], PitchState(v[ix["Pitch"]]),
-                        faults, v[ix["Counter"]])
+                        Fault(faults), v[ix["Counter"]])
     if k == "WheelFeedback":
         return WheelFeedback(lay.node, (v[ix["WheelAngle0"]], v[ix["WheelAngle1"]]),
                              (v[ix["WheelRate0"]], v[ix["WheelRate1"]]))
@@ -366,7 +370,7 @@ def decode(arbitration_id: int, data: bytes) -> Message:
     """(arbitration_id, data) -> message. Raises only ProtocolError: unknown id, wrong length,
     out-of-range field, wrong argument types. Reserved bits are ignored."""
     lay, data = _check_frame(arbitration_id, data)
-    return _build(lay, _unpack(lay, data))
+    return _build(lay, _DEC[lay.frame_id](data, True))
 
 
 def decode_raw(arbitration_id: int, data: bytes, check_range: bool = False) -> tuple[str, dict]:
@@ -375,18 +379,18 @@ def decode_raw(arbitration_id: int, data: bytes, check_range: bool = False) -> t
     uses this to tell *which* field of a command is out of range). Id/length errors raise
     ProtocolError."""
     lay, data = _check_frame(arbitration_id, data)
-    return lay.name, dict(zip(lay.index, _unpack(lay, data, check_range)))
+    return lay.name, dict(zip(lay.index, _DEC[lay.frame_id](data, check_range)))
 
 
 # --------------------------------------------------------------------------- cantools path
 
 def encode_dbc(msg: Message) -> tuple[int, bytes]:
     """Reference encoder: the same message through cantools + amr.dbc (slow; for tests)."""
-    lay, values = _signal_values(msg)
+    lay, named = _signal_values(msg)
     m = database().get_message_by_frame_id(lay.frame_id)
     try:
-        data = m.encode(dict(zip(lay.index, values)), scaling=True, strict=True)
-    except (cantools.database.EncodeError, ValueError, OverflowError) as e:
+        data = m.encode(named, scaling=True, strict=True)
+    except (cantools.database.EncodeError, ValueError, OverflowError, TypeError) as e:
         raise ProtocolError(f"encode {lay.name}: {e}", kind="range", arbitration_id=lay.frame_id,
                             message=lay.name) from None
     return lay.frame_id, bytes(data)
@@ -399,8 +403,8 @@ def decode_dbc(arbitration_id: int, data: bytes) -> Message:
     signals = m.decode(data, decode_choices=False, scaling=True)
     values = [signals[s.name] for s in lay.sigs]
     for s, v in zip(lay.sigs, values):
-        if v < s.minimum - s.tol or v > s.maximum + s.tol:
-            raise _err_range(lay, s, v, "decode")
+        if not s.minimum - s.tol <= v <= s.maximum + s.tol:
+            raise _range_error(lay, s.name, v, "decode")
     return _build(lay, values)
 
 
