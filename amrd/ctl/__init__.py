@@ -140,6 +140,7 @@ def _run(a, out, err, console) -> int:
         return run_plot(a.file, a.out, a.build, out)
     if a.verb == "call" and (not a.cmd or any(c in a.cmd for c in "/*$#?")):
         raise CtlError(f"call: {a.cmd!r} is not a single verb", EXIT_USAGE)
+    verb, body = _request(a)  # usage errors before any connection
     with Link(_target(a)) as link:
         if a.verb == "monitor":
             from rich.console import Console
@@ -163,7 +164,6 @@ def _run(a, out, err, console) -> int:
             result = link.command("config")
             print(json.dumps(result, indent=2) if a.json else _yaml(result), file=out)
             return EXIT_OK
-        verb, body = _request(a)
         _print_result(link.command(verb, body), out)
         return EXIT_OK
 
