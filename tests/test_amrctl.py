@@ -269,3 +269,17 @@ def test_normalize_variants():
     assert d["faults"] == ["stale_pose"] and d["t"] == 3.5
     d = normalize({"w": [1, 2], "mode": True, "s": "x", "faults": "estop"})
     assert d["w"] is None and d["mode"] is None and d["s"] is None and d["faults"] == ["estop"]
+
+
+def test_series_from_records():
+    from amrd.ctl.recording import to_series
+
+    recs = [{"key": "amr/amr1/state", "rx": 10.0 + i, "payload": telemetry(i)} for i in (2, 0, 1)]
+    recs.append({"key": "amr/amr1/state", "rx": 20.0, "payload": {"v": 1, "t": 0.1, "state": "IDLE"}})
+    recs.append({"key": "amr/amr1/event", "rx": 20.5, "payload": {"v": 1, "t": 0.2, "kind": "x", "msg": ""}})
+    s = to_series(recs, BUILD.n, BUILD.n_w)
+    assert s["t"].tolist() == pytest.approx([0.0, 0.02, 0.04, 0.1 - 0.0])
+    assert s["w"].shape == (4, 3) and s["u"].shape == (4, BUILD.m) and s["phi"].shape == (4, BUILD.n)
+    assert s["lifted"].dtype == bool and s["lifted"][0].tolist() == [k in (2, 3) for k in range(BUILD.n)]
+    assert not s["lifted"][3].any() and math.isnan(s["w"][3, 0]) and s["mode"].tolist() == [3, 3, 3, 0]
+    assert s["u"][0, BUILD.n] == 0.5 and len(s["obstacles"]) == 4

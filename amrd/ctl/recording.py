@@ -153,7 +153,8 @@ def to_series(records: list[dict], n: int, n_w: int) -> dict:
         "w_d": col("w_d", 3),
         "phi": col("phi", n, 0.0),
         "u": u,
-        "lifted": np.array([s["lifted"] if _ok(s["lifted"], n) else [False] * n for s in states], dtype=bool),
+        "lifted": np.array([s["lifted"] if s["lifted"] is not None and len(s["lifted"]) == n else [False] * n
+                            for s in states], dtype=bool),
         "mode": np.array([s["mode"] if s["mode"] is not None else 0 for s in states], dtype=int),
         "s": scal("s"),
         "V": scal("V"),
