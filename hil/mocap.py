@@ -1,0 +1,130 @@
+"""Motion-capture emulator: the head pose and the obstacles, published over zenoh.
+
+Samples are taken from the plant's ground truth at `rate_hz` on the caller's clock (virtual time in
+lock-step, monotonic in real time), corrupted with seeded Gaussian noise, dropped with a seeded probability
+(and during scheduled dropout windows), held back by `latency_s`, and published on `amr/R/pose` and
+`amr/R/obstacles` with the payloads of `amrd.io.payloads` ("stamp" = time.time() at publication).
+
+The emulator does not own a thread: the runner calls `update(now)` (lock-step: once per control tick; real
+time: from its mocap thread). `update` returns the highest pose sequence number published so far, which the
+lock-step runner waits for on the daemon side (`daemon.pose_seq`).
+"""
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from amrd.io import payloads
+
+from .plant import Plant
+
+
+@dataclass
+class MocapParams:
+    rate_hz: float = 100.0
+    latency_s: float = 0.0
+    noise_xy_m: float = 0.0
+    noise_theta_rad: float = 0.0
+    dropout: float = 0.0  # probability that a sample is lost
+    obstacle_noise_m: float = 0.0
+    publish_obstacles: bool = True
+
+
+class Mocap:
+    def __init__(self, plant: Plant, params: MocapParams, robot: str, session=None, seed: int = 0):
+        self.plant = plant
+        self.p = params
+        self.rng = np.random.default_rng(seed)
+        self.keys = payloads.keys(robot)
+        self.session = session
+        self._pub_pose = session.declare_publisher(self.keys["pose"]) if session is not None else None
+        self._pub_obs = session.declare_publisher(self.keys["obstacles"]) if session is not None else None
+        self._next = None
+        self._queue: collections.deque = collections.deque()  # (release_time, kind, payload-args)
+        self.seq = 0  # last pose seq published
+        self.obs_seq = 0
+        self.sampled = 0
+        self.dropped = 0
+        self.published = 0
+        self.windows: list[tuple[float, float]] = []  # scheduled dropouts [t0, t1)
+        self.extra_delay: list[tuple[float, float, float]] = []  # (t0, t1, delay_s) scheduled delays
+        self.obstacle_offsets: dict[int, np.ndarray] = {}  # measured-position offsets (an obstacle "jump" in the data only)
+        self.last_w = None
+        self.last_stamp = None
+
+    def schedule_dropout(self, t0: float, t1: float) -> None:
+        self.windows.append((float(t0), float(t1)))
+
+    def schedule_delay(self, t0: float, t1: float, delay_s: float) -> None:
+        self.extra_delay.append((float(t0), float(t1), float(delay_s)))
+
+    def _dropped_now(self, now: float) -> bool:
+        return any(a <= now < b for a, b in self.windows)
+
+    def _delay(self, now: float) -> float:
+        d = self.p.latency_s
+        for a, b, x in self.extra_delay:
+            if a <= now < b:
+                d += x
+        return d
+
+    def sample(self, now: float) -> None:
+        """Take one sample of the plant now (noise, dropout) and queue it for publication."""
+        self.sampled += 1
+        # draw the random numbers unconditionally so that dropouts do not shift the noise sequence
+        nz = self.rng.normal(size=3)
+        drop = self.rng.random() < self.p.dropout
+        w = self.plant.w()
+        w = w + nz * np.array([self.p.noise_xy_m, self.p.noise_xy_m, self.p.noise_theta_rad])
+        w[2] = (w[2] + math.pi) % (2.0 * math.pi) - math.pi
+        obs = self.plant.obstacle_positions().copy()
+        if obs.shape[0] and self.p.obstacle_noise_m:
+            obs = obs + self.rng.normal(scale=self.p.obstacle_noise_m, size=obs.shape)
+        for i, off in self.obstacle_offsets.items():
+            if i < obs.shape[0]:
+                obs[i] = obs[i] + off
+        if drop or self._dropped_now(now):
+            self.dropped += 1
+            return
+        self._queue.append((now + self._delay(now), w, obs))
+
+    def update(self, now: float) -> int:
+        """Sample if due, publish what is due at `now`. Returns the last pose seq published."""
+        if self._next is None:
+            self._next = now
+        period = 1.0 / self.p.rate_hz
+        k = 0
+        while self._next <= now + 1e-9 and k < 1000:
+            self.sample(now)
+            self._next += period
+            k += 1
+        while self._queue and self._queue[0][0] <= now + 1e-9:
+            _, w, obs = self._queue.popleft()
+            self.publish(w, obs)
+        return self.seq
+
+    def publish(self, w, obs) -> None:
+        stamp = time.time()
+        if self.p.publish_obstacles and obs.shape[0] and self._pub_obs is not None:
+            self.obs_seq += 1
+            ids = [s.id for s in self.plant.obstacle_specs]
+            self._pub_obs.put(payloads.obstacles_payload(obs, self.obs_seq, stamp, ids=ids))
+        self.seq += 1
+        if self._pub_pose is not None:
+            self._pub_pose.put(payloads.pose_payload(w, self.seq, stamp))
+        self.published += 1
+        self.last_w = w
+        self.last_stamp = stamp
+
+    def close(self) -> None:
+        for p in (self._pub_pose, self._pub_obs):
+            if p is not None:
+                try:
+                    p.undeclare()
+                except Exception:
+                    pass
+        self._pub_pose = self._pub_obs = None

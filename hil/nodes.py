@@ -1,0 +1,238 @@
+"""Virtual segment nodes: `firmware_protocol.NodeStateMachine` on a python-can bus, driving the plant.
+
+Node i (0-based segment i, CAN id `can.node_ids[i]` or i+1) drives the yaw joint phi_i, the pitch of axis i
+and the active wheels on axis i (slots 0/1 in their order of appearance in the build file).
+
+All nodes share one bus object (each frame is received once and offered to every node, as on a real bus
+where every controller sees every frame). On each SYNC every node applies its pending command; the HIL then
+sets the plant's motors from the nodes' actuators and each node sends its Feedback / WheelFeedback built from
+the plant's encoders at that instant. Heartbeats go out every HEARTBEAT_PERIOD_S of the given clock, and on
+every state change. Time is whatever `now` the caller passes (virtual time in lock-step, monotonic in real
+time), so command timeout (in SYNC ticks) and SYNC timeout (in seconds) both work on either clock.
+
+Fault hooks (used by `hil.faults`): `rx_loss` / `tx_loss` drop frames with a seeded probability,
+`silent` nodes neither receive nor transmit (a dead node), `inject_error_frames(k)` puts CAN error frames on
+the bus.
+"""
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+import can
+import firmware_protocol as fp
+
+from amrd.config import Build
+
+from .plant import GROUNDED, LIFTED, LIFTING, LOWERING, Plant
+
+_PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFTED: fp.PitchState.LIFTED,
+          LOWERING: fp.PitchState.GROUNDING}
+
+
+def node_ids(build: Build) -> list[int]:
+    ids = build.section("can")["node_ids"]
+    return list(ids) if ids else list(range(1, build.n + 1))
+
+
+def wheel_slots(build: Build) -> list[list[int]]:
+    """For each axis, the active-wheel indices k in slot order (0, 1)."""
+    slots: list[list[int]] = [[] for _ in range(build.n)]
+    for k in range(build.n_w):
+        slots[int(build.wheel_axis[k])].append(k)
+    return slots
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class BusCounters:
+    rx: int = 0  # frames received from the bus
+    tx: int = 0  # frames sent
+    rx_dropped: int = 0  # host -> node frames dropped by fault injection
+    tx_dropped: int = 0  # node -> host frames dropped by fault injection
+    error_frames_sent: int = 0
+    error_frames_seen: int = 0
+    undecodable: int = 0
+    syncs: int = 0
+    send_errors: int = 0
+    estop_frames: int = 0
+
+
+class VirtualNodes:
+    """The robot's servo nodes on one python-can bus, attached to a `Plant`.
+
+    `pump(now)` processes every frame waiting on the bus (non-blocking) and returns the number of SYNCs
+    handled; `wait_sync(now_fn, timeout)` blocks for the next SYNC (real time / cross-process).
+    `on_sync(callback)`: called after the actuators were applied, before feedback is sent — the real-time
+    runner steps the plant there.
+    """
+
+    def __init__(self, build: Build, plant: Plant, bus: can.BusABC, timeout_ticks: int | None = None,
+                 seed: int = 0, sync_timeout: float | None = None):
+        self.build = build
+        self.plant = plant
+        self.bus = bus
+        self.ids = node_ids(build)
+        self.slots = wheel_slots(build)
+        tt = int(timeout_ticks if timeout_ticks is not None else build.section("can")["command_timeout_ticks"])
+        self.nodes = [fp.NodeStateMachine(nid, len(self.slots[i]), timeout_ticks=tt, sync_timeout=sync_timeout)
+                      for i, nid in enumerate(self.ids)]
+        self.rng = random.Random(seed)
+        self.rx_loss = 0.0
+        self.tx_loss = 0.0
+        self.silent: set[int] = set()  # 0-based segment indices
+        self.counters = BusCounters()
+        self._next_hb = None
+        self._hb_period = fp.HEARTBEAT_PERIOD_S
+        self._sync_cb = None
+        self.last_sync_now = None
+        self.applied = []  # per SYNC: (now, yaw rates (n,), wheel rates (n_w,), lift (n,)) — the wire truth
+        self.record_applied = True
+        self.max_record = 200_000
+
+    # ------------------------------------------------------------------ configuration
+    def on_sync(self, cb) -> None:
+        self._sync_cb = cb
+
+    def states(self) -> list[fp.NodeState]:
+        return [n.state for n in self.nodes]
+
+    def faults(self) -> list[fp.Fault]:
+        return [n.faults for n in self.nodes]
+
+    # ------------------------------------------------------------------ bus I/O
+    def _send(self, frames, seg: int | None) -> None:
+        if seg is not None and seg in self.silent:
+            return
+        for arb, data in frames:
+            if self.tx_loss and self.rng.random() < self.tx_loss:
+                self.counters.tx_dropped += 1
+                continue
+            try:
+                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                self.counters.tx += 1
+            except can.CanError:
+                self.counters.send_errors += 1
+
+    def inject_error_frames(self, k: int = 1) -> None:
+        """Put k CAN error frames on the bus (what a controller reports on a bus error)."""
+        for _ in range(int(k)):
+            try:
+                self.bus.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, data=bytes(8),
+                                          is_extended_id=True))
+                self.counters.error_frames_sent += 1
+            except can.CanError:
+                self.counters.send_errors += 1
+
+    def heartbeats(self, now: float) -> None:
+        """Send the periodic heartbeats that are due at `now` (first call: at once, as at power-on)."""
+        if self._next_hb is None:
+            self._next_hb = now
+        if now + 1e-9 < self._next_hb:
+            return
+        for i, node in enumerate(self.nodes):
+            self._send([node.heartbeat_frame()], i)
+        while self._next_hb <= now + 1e-9:
+            self._next_hb += self._hb_period
+
+    def poll(self, now: float) -> None:
+        for i, node in enumerate(self.nodes):
+            if i not in self.silent:
+                self._send(node.poll(now), i)
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        """One received frame; returns True if it was a SYNC."""
+        c = self.counters
+        c.rx += 1
+        if msg.is_error_frame:
+            c.error_frames_seen += 1
+            return False
+        if msg.is_extended_id or msg.is_remote_frame:
+            c.undecodable += 1
+            return False
+        arb, data = msg.arbitration_id, bytes(msg.data)
+        if arb != fp.SYNC_ID and arb != fp.ESTOP_ID and self.rx_loss and self.rng.random() < self.rx_loss:
+            c.rx_dropped += 1
+            return False
+        if arb == fp.ESTOP_ID:
+            c.estop_frames += 1
+        for i, node in enumerate(self.nodes):
+            if i in self.silent:
+                continue
+            self._send(node.handle(arb, data, now), i)
+        if arb == fp.SYNC_ID:
+            c.syncs += 1
+            self._after_sync(now)
+            return True
+        if arb == fp.ESTOP_ID:
+            self.apply()  # e-stop acts at once, not at the next SYNC
+        return False
+
+    def pump(self, now: float, max_frames: int = 10_000) -> int:
+        """Handle every frame already waiting on the bus. Returns the number of SYNCs seen."""
+        syncs = 0
+        for _ in range(max_frames):
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            syncs += self.handle(msg, now)
+        self.poll(now)
+        self.heartbeats(now)
+        return syncs
+
+    def wait_sync(self, now_fn, timeout: float) -> bool:
+        """Block until a SYNC has been handled (True) or `timeout` seconds of wall time passed (False)."""
+        import time
+
+        end = time.monotonic() + timeout
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            msg = self.bus.recv(timeout=min(left, 0.05))
+            now = now_fn()
+            if msg is not None and self.handle(msg, now):
+                self.heartbeats(now)
+                return True
+            self.poll(now)
+            self.heartbeats(now)
+
+    # ------------------------------------------------------------------ plant coupling
+    def apply(self) -> None:
+        """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop)."""
+        p = self.plant
+        for i, node in enumerate(self.nodes):
+            a = node.actuators if i not in self.silent else fp.Actuators()
+            p.set_yaw_rate(i, a.yaw_rate)
+            p.set_lift(i, a.lift)
+            for slot, k in enumerate(self.slots[i]):
+                p.set_wheel_rate(k, a.wheel_rate[slot])
+
+    def _after_sync(self, now: float) -> None:
+        self.apply()
+        if self.record_applied and len(self.applied) < self.max_record:
+            p = self.plant
+            self.applied.append((now, p.yaw_cmd.copy(), p.wheel_cmd.copy(), p.lift_req.copy()))
+        self.last_sync_now = now
+        if self._sync_cb is not None:
+            self._sync_cb(now)
+        self.feedback()
+
+    def feedback(self) -> None:
+        p = self.plant
+        for i, node in enumerate(self.nodes):
+            if i in self.silent:
+                continue
+            yaw, yaw_rate = p.encoders(i)
+            ks = self.slots[i]
+            wa = [0.0, 0.0]
+            wr = [0.0, 0.0]
+            for slot, k in enumerate(ks):
+                wa[slot] = float(p.wheel_angle[k])
+                wr[slot] = float(p.wheel_cmd[k])
+            frames = node.feedback_frames(_wrap(yaw), yaw_rate, tuple(wa), tuple(wr), _PITCH[p.pitch_state(i)])
+            self._send(frames, i)

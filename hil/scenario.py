@@ -1,0 +1,199 @@
+"""HIL scenarios: YAML files (`hil/scenarios/*.yaml`, selectable by name) validated with `amrd.schema`.
+
+A scenario names a robot build, the initial state, the head trajectory sent to the daemon (its `trajectory`
+command payload, verbatim), the obstacles (kinematic bodies of the plant, with a radius), the mocap
+emulator's rate / latency / noise / dropouts, the plant's physical parameters, timed faults, and optional
+pass criteria (`expect`). Unknown keys are errors; every error names its key path.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from amrd.config import Build, load_build
+from amrd.schema import ConfigError, F, L, M, load_yaml_text, validate
+
+from .mocap import MocapParams
+from .plant import ObstacleSpec, PlantParams
+
+FAULT_TYPES = ("pose_dropout", "pose_delay", "can_loss", "silent_node", "bus_errors", "estop", "obstacle_jump")
+
+_FAULT = M({
+    "type": F("str", choices=FAULT_TYPES, doc="fault kind"),
+    "at_s": F("float", min=0.0, max=1e6, doc="start time [s] from the start of motion"),
+    "duration_s": F("float", 0.0, min=0.0, max=1e6, doc="how long (dropouts, delays, loss)"),
+    "delay_s": F("float", 0.0, min=0.0, max=10.0, doc="pose_delay: extra latency [s]"),
+    "p": F("float", 1.0, min=0.0, max=1.0, doc="can_loss: probability that a frame is lost"),
+    "direction": F("str", "both", choices=("rx", "tx", "both"), doc="can_loss: host->node (rx), node->host (tx)"),
+    "node": F("int", 1, min=1, max=32, doc="silent_node: segment (1-based)"),
+    "count": F("int", 10, min=1, max=100000, doc="bus_errors: number of error frames"),
+    "source": F("str", "command", choices=("command", "bus"),
+                doc="estop: the daemon's estop command, or an EStop frame from a bus e-stop button"),
+    "obstacle": F("str", None, nullable=True, doc="obstacle_jump: obstacle id (default: the first)"),
+    "dp": L(F("float", min=-100.0, max=100.0), [0.0, 0.3], length=2, doc="obstacle_jump: displacement [m]"),
+    "measured_only": F("bool", False, doc="obstacle_jump: only the mocap data jumps (a mis-identification)"),
+})
+
+SCHEMA = M({
+    "name": F("str"),
+    "description": F("str", ""),
+    "build": F("str", "paper-n8", doc="shipped build name or build file path"),
+    "build_overrides": F("any", None, nullable=True, doc="sections merged into the build (re-validated)"),
+    "duration_s": F("float", 25.0, min=0.01, max=1e6),
+    "controller": F("str", None, nullable=True, choices=("smooth", "previous")),
+    "seed": F("int", 0, min=0, max=2**31 - 1),
+    "initial": M({
+        "w": L(F("float", min=-1e4, max=1e4), [0.0, 0.0, math.pi], length=3),
+        "phi": L(F("float", min=-3.2, max=3.2), None, nullable=True, doc="n joint angles; null = straight"),
+    }, {}),
+    "trajectory": F("any", {"type": "paper"}, doc="payload of the daemon's trajectory command"),
+    "reference": M({
+        "type": F("str", "paper", choices=("paper", "line", "hold"), doc="w_d for the HIL's own head-error metric"),
+        "speed": F("float", 0.01, min=-10.0, max=10.0),
+    }, {}),
+    "obstacles": L(M({
+        "id": F("str"),
+        "p0": L(F("float", min=-1e4, max=1e4), length=2, doc="position at t0 [m]"),
+        "vel": L(F("float", min=-10.0, max=10.0), [0.0, 0.0], length=2),
+        "t0": F("float", 0.0, min=-1e6, max=1e6),
+        "radius": F("float", 0.03, min=0.0, max=10.0),
+    }), []),
+    "mocap": M({
+        "rate_hz": F("float", 100.0, min=0.1, max=2000.0),
+        "latency_s": F("float", 0.0, min=0.0, max=10.0),
+        "noise_xy_m": F("float", 0.0, min=0.0, max=1.0),
+        "noise_theta_rad": F("float", 0.0, min=0.0, max=1.0),
+        "dropout": F("float", 0.0, min=0.0, max=1.0),
+        "obstacle_noise_m": F("float", 0.0, min=0.0, max=1.0),
+    }, {}),
+    "plant": M({
+        "mu": F("float", 0.8, min=0.0, max=5.0),
+        "substep_hz": F("float", 1000.0, min=50.0, max=20000.0),
+        "iterations": F("int", 20, min=1, max=200),
+        "yaw_torque_nm": F("float", 3.0, min=0.0, max=1000.0),
+        "pitch_transition_s": F("float", 0.15, min=0.0, max=10.0),
+        "link_radius_m": F("float", 0.0, min=0.0, max=1.0),
+        "physical_obstacles": F("bool", True),
+    }, {}),
+    "faults": L(_FAULT, []),
+    "soak": M({"repeat_s": F("float", None, nullable=True, min=1.0, max=1e6,
+                             doc="obstacle pass period in a soak (default: duration_s)")}, {}),
+    "expect": M({
+        "collisions": F("int", None, nullable=True, min=0),
+        "head_error_max_m": F("float", None, nullable=True, min=0.0),
+        "stability_violations": F("int", None, nullable=True, min=0),
+    }, {}),
+})
+
+
+@dataclass
+class Fault:
+    type: str
+    at_s: float
+    duration_s: float = 0.0
+    delay_s: float = 0.0
+    p: float = 1.0
+    direction: str = "both"
+    node: int = 1
+    count: int = 10
+    source: str = "command"
+    obstacle: str | None = None
+    dp: tuple = (0.0, 0.3)
+    measured_only: bool = False
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    build: Build
+    duration_s: float
+    controller: str
+    seed: int
+    w0: tuple
+    phi0: tuple | None
+    trajectory: dict
+    reference: dict
+    obstacles: list[ObstacleSpec]
+    mocap: MocapParams
+    plant: PlantParams
+    faults: list[Fault] = field(default_factory=list)
+    soak_repeat_s: float | None = None
+    expect: dict = field(default_factory=dict)
+    source: str = ""
+    raw: dict = field(default_factory=dict, repr=False)
+
+
+def shipped_scenarios() -> list[str]:
+    d = resources.files("hil") / "scenarios"
+    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".yaml"))
+
+
+def parse_scenario(doc, source: str = "<scenario>", build: Build | str | None = None) -> Scenario:
+    """Validate a parsed document; `build` (a Build or a name/path) overrides the scenario's build."""
+    v, problems = validate(doc, SCHEMA)
+    if problems:
+        raise ConfigError(problems, source)
+    try:
+        b = build if isinstance(build, Build) else load_build(build or v["build"])
+    except ConfigError as e:
+        raise ConfigError([("build", p if not m else f"{p}: {m}" if p else m) for p, m in e.problems], source) from None
+    if v["build_overrides"] is not None:
+        if not isinstance(v["build_overrides"], dict):
+            raise ConfigError([("build_overrides", f"got {v['build_overrides']!r}, expected a mapping of build sections")],
+                              source)
+        try:
+            b = b.with_changes(**v["build_overrides"])
+        except ConfigError as e:
+            raise ConfigError([(f"build_overrides.{p}" if p else "build_overrides", m) for p, m in e.problems],
+                              source) from None
+    phi = v["initial"]["phi"]
+    if phi is not None and len(phi) != b.n:
+        problems.append(("initial.phi", f"got {len(phi)} angles, expected {b.n} (the build's geometry.n)"))
+    ids = [o["id"] for o in v["obstacles"]]
+    if len(set(ids)) != len(ids):
+        problems.append(("obstacles", f"ids {ids} must be unique"))
+    if not isinstance(v["trajectory"], dict) or not isinstance(v["trajectory"].get("type"), str):
+        problems.append(("trajectory", f"got {v['trajectory']!r}, expected a mapping with a 'type' string"))
+    for i, f in enumerate(v["faults"]):
+        if f["type"] == "silent_node" and f["node"] > b.n:
+            problems.append((f"faults[{i}].node", f"got {f['node']}, expected a segment 1..{b.n}"))
+        if f["type"] == "obstacle_jump":
+            if not ids:
+                problems.append((f"faults[{i}]", "obstacle_jump needs an obstacle in 'obstacles'"))
+            elif f["obstacle"] is not None and f["obstacle"] not in ids:
+                problems.append((f"faults[{i}].obstacle", f"got {f['obstacle']!r}, expected one of {ids}"))
+        if f["type"] in ("pose_dropout", "pose_delay", "can_loss") and f["duration_s"] <= 0:
+            problems.append((f"faults[{i}].duration_s", f"a {f['type']} needs duration_s > 0"))
+    if problems:
+        raise ConfigError(problems, source)
+    return Scenario(
+        name=v["name"], description=v["description"], build=b, duration_s=v["duration_s"],
+        controller=v["controller"] or b.controller, seed=v["seed"], w0=tuple(v["initial"]["w"]),
+        phi0=tuple(phi) if phi is not None else None, trajectory=dict(v["trajectory"]), reference=v["reference"],
+        obstacles=[ObstacleSpec(o["id"], tuple(o["p0"]), tuple(o["vel"]), o["radius"], o["t0"]) for o in v["obstacles"]],
+        mocap=MocapParams(**v["mocap"]), plant=PlantParams(**v["plant"]),
+        faults=[Fault(**{**f, "dp": tuple(f["dp"])}) for f in v["faults"]],
+        soak_repeat_s=v["soak"]["repeat_s"], expect=v["expect"], source=source, raw=v,
+    )
+
+
+def load_scenario(name_or_path: str | Path = "paper", build: Build | str | None = None) -> Scenario:
+    """By shipped name ('paper', 'snake', 'two-obstacles') or by file path."""
+    s = str(name_or_path)
+    p = Path(s)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ConfigError([("", f"cannot read scenario file: {e.strerror}")], s) from None
+        source = s
+    else:
+        f = resources.files("hil") / "scenarios" / f"{s}.yaml"
+        if not f.is_file():
+            raise ConfigError([("", f"no shipped scenario named {s!r}; shipped: {', '.join(shipped_scenarios())}")], s)
+        text = f.read_text()
+        source = f"scenario {s}"
+    return parse_scenario(load_yaml_text(text, source), source, build=build)
