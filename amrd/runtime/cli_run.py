@@ -1,0 +1,99 @@
+"""`amrd run`: the daemon as a service.
+
+    amrd run --config FILE|NAME [--can-interface X --can-channel Y] [--zenoh-connect EP ...]
+             [--zenoh-listen EP ...] [--max-seconds S] [--can-trace FILE]
+
+SIGTERM / SIGINT -> clean shutdown (stop command to the nodes, telemetry flushed, zenoh closed),
+exit 0. A configuration error exits 2 with the key named; any other start-up failure exits 1.
+sd_notify is used when $NOTIFY_SOCKET is set (Type=notify units).
+"""
+from __future__ import annotations
+
+import signal
+import sys
+
+
+def add_run_parser(subparsers):
+    p = subparsers.add_parser("run", help="run the controller daemon (fixed-rate loop: zenoh in, CAN out)",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", "-c", required=True, metavar="FILE|NAME", help="robot build file or shipped build name")
+    p.add_argument("--can-interface", metavar="X", help="python-can interface (overrides can.interface)")
+    p.add_argument("--can-channel", metavar="Y", help="python-can channel (overrides can.channel)")
+    p.add_argument("--can-trace", metavar="FILE", help="log every CAN frame (.blf/.asc/.log) (overrides can.trace)")
+    p.add_argument("--zenoh-connect", "-e", action="append", metavar="EP", help="zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-listen", "-l", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--max-seconds", type=float, metavar="S", help="stop after S seconds (tests, benchmarks)")
+    p.set_defaults(func=run_command)
+    return p
+
+
+def run_command(args) -> int:
+    from ..config import ConfigError, load_build
+    from ..io.sdnotify import SdNotifier
+    from .daemon import Daemon
+
+    try:
+        build = load_build(args.config)
+        changes = {}
+        can_sec = {}
+        if args.can_interface:
+            can_sec["interface"] = args.can_interface
+        if args.can_channel:
+            can_sec["channel"] = args.can_channel
+        if args.can_trace:
+            can_sec["trace"] = args.can_trace
+        if can_sec:
+            changes["can"] = can_sec
+        z = {}
+        if args.zenoh_connect:
+            z["connect"] = list(args.zenoh_connect)
+        if args.zenoh_listen:
+            z["listen"] = list(args.zenoh_listen)
+        if z:
+            changes["zenoh"] = z
+        if changes:
+            build = build.with_changes(**changes)
+    except ConfigError as e:
+        print(f"amrd run: {e}", file=sys.stderr)
+        return 2
+    notify = SdNotifier.from_env()
+    try:
+        d = Daemon(build, notify=notify)
+        d.open()
+    except Exception as e:
+        print(f"amrd run: cannot start: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+
+    def on_signal(signum, frame):
+        d.request_shutdown()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        until = d.clock.now() + args.max_seconds if args.max_seconds else None
+        print(f"amrd: {build.name} at {build.rate_hz:g} Hz, robot {build.section('zenoh')['robot']}, "
+              f"CAN {build.section('can')['interface']}:{build.section('can')['channel']}, "
+              f"selection {d.selector_worker}", file=sys.stderr, flush=True)
+        d.run(until=until)
+    finally:
+        d.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+        st = d.stats
+        print(f"amrd: stopped in {d.state} after {st['ticks']} ticks, {st['overruns']} overruns, lateness p99 "
+              f"{st['lateness_us']['p99']:.0f} us", file=sys.stderr, flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (`python -m amrd.runtime.cli_run run --config ...`)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="amrd")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    add_run_parser(sub)
+    a = ap.parse_args(argv)
+    return a.func(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
