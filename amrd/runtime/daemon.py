@@ -666,10 +666,19 @@ class Daemon:
         obs = self.obstacles + self.obstacle_vel * (h + (self.clock.now() - self._obs_seen if len(self.obstacles) else 0.0))
         pred = Prediction(t_next, w_pred, phi_pred, self.trajectory, obs, self.obstacle_vel.copy())
         self._submitted = k_next
-        self.selector.submit(k_next, pred, self.lifted.copy())
+        try:
+            self.selector.submit(k_next, pred, self.lifted.copy())
+        except Exception as e:
+            self.counters["selection_errors"] += 1
+            self._event("selection_error", f"submit: {type(e).__name__}: {e}")
 
     def _switch(self, k: int) -> None:
-        res = self.selector.take(k, wait=self.sel_wait_timeout if self.sel_wait else 0.0)
+        try:
+            res = self.selector.take(k, wait=self.sel_wait_timeout if self.sel_wait else 0.0)
+        except Exception as e:  # the selector must never take the loop down
+            self.counters["selection_errors"] += 1
+            self._event("selection_error", f"{type(e).__name__}: {e}")
+            res = None
         if res is None:
             self.sel_late += 1
             self.sel_fallback = True

@@ -6,8 +6,8 @@ daemon submits at t_k − lead (realtime.selection_lead_s) the state predicted t
 w and φ extrapolated with the current w_dot and φ̇, the obstacles extrapolated with their measured
 velocity) and the selector computes it:
 
-  process  a worker process (multiprocessing 'forkserver', preloaded with amrd.control), fed through
-           a pipe; the control thread only pickles a small Prediction and polls the pipe (default);
+  process  a worker process (a fresh interpreter, spawn semantics, connected by a socketpair with
+           multiprocessing's pickling Connection); the control thread only pickles a small Prediction and polls the pipe (default);
   thread   a worker thread (shares the GIL: disturbs the loop, kept for comparison);
   inline   computed synchronously inside submit() (deterministic; for lock-step HIL and tests).
 
@@ -18,10 +18,13 @@ process dies, the selector degrades to inline and reports it once.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 import queue
+import socket
+import subprocess
+import sys
 import threading
 import time
+from multiprocessing.connection import Connection
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,8 +54,9 @@ def _compute(build, table, controller, pred, current, seq) -> SelResult:
                          0.0, {})
 
 
-def _worker_main(conn, build, kind, controller):
+def _worker_main(conn):
     """Entry point of the worker process."""
+    build, kind, controller = conn.recv()
     table = mode_table(build, kind)
     conn.send(("ready", len(table)))
     while True:
@@ -86,22 +90,26 @@ class Selector:
     # ---- lifecycle
     def start(self, timeout: float = 60.0) -> None:
         if self.worker == "process":
+            # A fresh interpreter (`python -m amrd.runtime.selector --fd N`) connected by a socketpair
+            # wrapped in multiprocessing's Connection (pickled messages): spawn semantics without
+            # re-importing the caller's __main__, so any program (pytest, a script, the CLI) can use it.
+            a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
             try:
-                ctx = mp.get_context("forkserver")
-                ctx.set_forkserver_preload(["numpy", "amrd.control.selection", "amrd.runtime.selector"])
-            except ValueError:
-                ctx = mp.get_context("spawn")
-            parent, child = ctx.Pipe(duplex=True)
-            self._proc = ctx.Process(target=_worker_main, args=(child, self.build, self.table.kind, self.controller),
-                                     name="amrd-selector", daemon=True)
-            self._proc.start()
-            child.close()
-            self._conn = parent
-            if not parent.poll(timeout):
-                self._degrade("worker process did not start within %.0f s" % timeout)
+                self._proc = subprocess.Popen([sys.executable, "-m", "amrd.runtime.selector", "--fd", str(b.fileno())],
+                                              pass_fds=(b.fileno(),), stdin=subprocess.DEVNULL, close_fds=True)
+            except OSError as e:
+                a.close()
+                b.close()
+                self._degrade(f"worker process not started: {e}")
                 return
+            b.close()
+            self._conn = Connection(a.detach())
             try:
-                parent.recv()
+                self._conn.send((self.build, self.table.kind, self.controller))
+                if not self._conn.poll(timeout):
+                    self._degrade("worker process did not start within %.0f s" % timeout)
+                    return
+                self._conn.recv()
             except (EOFError, OSError) as e:
                 self._degrade(f"worker process failed at start: {e}")
         elif self.worker == "thread":
@@ -131,9 +139,13 @@ class Selector:
                 pass
             self._conn = None
         if self._proc is not None:
-            if self._proc.is_alive():
+            if self._proc.poll() is None:
                 self._proc.terminate()
-            self._proc.join(timeout=2.0)
+            try:
+                self._proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(timeout=2.0)
             self._proc = None
 
     def close(self) -> None:
@@ -143,7 +155,10 @@ class Selector:
             except (OSError, BrokenPipeError):
                 pass
             if self._proc is not None:
-                self._proc.join(timeout=2.0)
+                try:
+                    self._proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    pass
         self._kill_proc()
         if self._thread is not None:
             self._q.put(None)
@@ -174,9 +189,9 @@ class Selector:
                     self._results[r.seq] = r
                     timeout = 0.0
                     deadline = 0.0
-            except (EOFError, OSError) as e:
-                self._degrade(f"worker process lost: {e}")
-            if self._proc is not None and not self._proc.is_alive():
+            except Exception as e:  # EOF, OSError, unpickling: the worker is unusable
+                self._degrade(f"worker process lost: {type(e).__name__}: {e}")
+            if self._proc is not None and self._proc.poll() is not None:
                 self._degrade("worker process died")
         elif self.worker == "thread":
             try:
@@ -202,3 +217,14 @@ class Selector:
         for k in [k for k in self._results if k < seq]:
             del self._results[k]
         return r
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="amrd mode-selection worker (started by the daemon)")
+    ap.add_argument("--fd", type=int, required=True)
+    _a = ap.parse_args()
+    from amrd.runtime import selector as _mod  # the real module, so results unpickle as amrd.runtime.selector.*
+
+    _mod._worker_main(Connection(_a.fd))
