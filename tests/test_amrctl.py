@@ -25,6 +25,7 @@ BUILD = load_build("paper-n8")
 
 
 def telemetry(i: int, dt: float = 0.02) -> dict:
+    """A telemetry document shaped like the daemon's (amrd.runtime.daemon `_telemetry`)."""
     t = i * dt
     n, n_w = BUILD.n, BUILD.n_w
     lifted = [k in (2, 3) for k in range(n)]
@@ -32,10 +33,13 @@ def telemetry(i: int, dt: float = 0.02) -> dict:
         "v": 1, "seq": i, "t": t, "state": "RUNNING",
         "w": [0.01 * t, 0.001 * math.sin(t), math.pi], "w_d": [0.01 * t, 0.0, math.pi],
         "phi": [0.1 * math.sin(t + k) for k in range(n)],
+        "phi_dot": [0.01 * k for k in range(n - 1)] + [None],  # the daemon sends NaN as null
+        "rho_dot": [0.5] * n_w,
         "u": [0.01 * k for k in range(n)] + [0.5] * n_w,
-        "mode": 3, "lifted": lifted, "s": 0.02, "V": 1.5, "d_min": 0.12, "faults": [],
-        "tick": {"rate_hz": 100.0, "late_ms_p99": 0.4, "overruns": 0},
-        "obstacles": [{"id": "o0", "p": [-0.3, 0.01 * t - 0.1]}],
+        "mode": 3, "mode_label": "lift 3,4", "lifted": lifted, "s": 0.02, "V": 1.5, "d_min": 0.12, "faults": [],
+        "stop_reason": "", "pose_age_s": 0.004,
+        "timing": {"ticks": i, "overruns": 0, "skipped": 0, "lateness_us": {"p50": 100.0, "p99": 400.0, "max": 900.0}},
+        "obstacles": [[-0.3, 0.01 * t - 0.1]],
     }
 
 
@@ -50,6 +54,8 @@ class FakeDaemon:
         self.replies: dict[str, bytes] = {}
         self.config = as_dict(BUILD)
         self.queryable = self.session.declare_queryable(f"amr/{robot}/cmd/*", self._on_query)
+        self.stopping = threading.Event()
+        self.threads: list[threading.Thread] = []
 
     def _on_query(self, q) -> None:
         verb = str(q.key_expr).rsplit("/", 1)[-1]
@@ -74,17 +80,23 @@ class FakeDaemon:
         def run():
             n = int(duration * hz)
             for i in range(n):  # bounded in count and time
+                if self.stopping.is_set():
+                    return
                 self.session.put(f"amr/{self.robot}/state", payloads.dumps(telemetry(i)))
                 if i % 10 == 0:
                     self.session.put(f"amr/{self.robot}/event",
                                      payloads.event_payload(i / hz, "mode_switch", f"mode 0 -> 3 at sample {i}"))
-                time.sleep(1.0 / hz)
+                self.stopping.wait(1.0 / hz)
 
         th = threading.Thread(target=run, daemon=True)
         th.start()
+        self.threads.append(th)
         return th
 
     def close(self) -> None:
+        self.stopping.set()
+        for th in self.threads:
+            th.join(timeout=2)
         self.queryable.undeclare()
         self.session.close()
 
@@ -114,11 +126,11 @@ def run(argv, console=None):
     (["stop"], "stop", {}),
     (["estop"], "estop", {}),
     (["reset"], "reset", {}),
-    (["trajectory", "line", "--speed", "0.02"], "trajectory", {"kind": "line", "speed": 0.02}),
+    (["trajectory", "line", "--speed", "0.02"], "trajectory", {"type": "line", "speed": 0.02}),
     (["trajectory", "arc", "--speed", "0.02", "--radius", "-0.5"], "trajectory",
-     {"kind": "arc", "speed": 0.02, "radius": -0.5}),
-    (["trajectory", "hold"], "trajectory", {"kind": "hold"}),
-    (["trajectory", "paper"], "trajectory", {"kind": "paper"}),
+     {"type": "arc", "speed": 0.02, "radius": -0.5}),
+    (["trajectory", "hold"], "trajectory", {"type": "hold"}),
+    (["trajectory", "paper"], "trajectory", {"type": "paper"}),
     (["status"], "status", {}),
     (["config"], "config", {}),
     (["call", "start", '{"x": 1}'], "start", {"x": 1}),
@@ -155,7 +167,7 @@ def test_unreadable_reply_exit_1(fake):
 
 def test_status_summary_and_json(fake):
     rc, out, _ = run(fake.args + ["status"])
-    assert rc == 0 and "state: IDLE" in out and "uptime_s: 1.5" in out
+    assert rc == 0 and "state     IDLE" in out and "uptime_s  1.5" in out and "faults    none" in out
     rc, out, _ = run(fake.args + ["status", "--json"])
     assert rc == 0 and json.loads(out)["state"] == "IDLE"
 
@@ -248,7 +260,8 @@ def test_monitor_renders_bounded(fake):
     assert "RUNNING" in text
     assert "lifted axes: 3, 4" in text
     assert "mode_switch" in text and "mode 0 -> 3" in text
-    assert "late_ms_p99 0.4" in text
+    assert "lateness_us p50/p99/max 100/400/900" in text
+    assert "(lift 3,4)" in text and "pose age 0.004 s" in text
     assert "\x1b[" in text  # updated in place with cursor control
 
 
@@ -269,6 +282,8 @@ def test_normalize_variants():
     assert d["faults"] == ["stale_pose"] and d["t"] == 3.5
     d = normalize({"w": [1, 2], "mode": True, "s": "x", "faults": "estop"})
     assert d["w"] is None and d["mode"] is None and d["s"] is None and d["faults"] == ["estop"]
+    d = normalize({"phi": [None, 0.5], "w": [1, None, 2], "d_min": None})
+    assert math.isnan(d["phi"][0]) and math.isnan(d["w"][1]) and d["d_min"] is None
 
 
 def test_series_from_records():
@@ -283,3 +298,32 @@ def test_series_from_records():
     assert s["lifted"].dtype == bool and s["lifted"][0].tolist() == [k in (2, 3) for k in range(BUILD.n)]
     assert not s["lifted"][3].any() and math.isnan(s["w"][3, 0]) and s["mode"].tolist() == [3, 3, 3, 0]
     assert s["u"][0, BUILD.n] == 0.5 and len(s["obstacles"]) == 4
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_killed_recorder_keeps_lines(fake, tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+
+    path = tmp_path / "rec.jsonl"
+    th = fake.publish(duration=4.0)
+    p = subprocess.Popen([sys.executable, "-c", "import sys; from amrd.ctl import main; sys.exit(main())",
+                          *fake.args, "record", str(path), "--duration", "20"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (not path.exists() or path.read_text().count("\n") < 5):
+            time.sleep(0.05)
+        p.send_signal(getattr(signal, sig))
+        _, err = p.communicate(timeout=5)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=5)
+    assert p.returncode == (0 if sig == "SIGTERM" else -signal.SIGKILL), err
+    lines = path.read_text().splitlines()
+    assert len(lines) >= 5
+    assert all(isinstance(json.loads(x), dict) for x in lines[:-1])
+    if sig == "SIGTERM":
+        assert b"recorded" in err

@@ -7,8 +7,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import contextlib
 import math
+import signal
 import sys
+import threading
 
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
 
@@ -111,10 +114,55 @@ def _print_result(result, out) -> None:
         print(result, file=out)
 
 
+def _status_summary(r: dict) -> list[str]:
+    """A readable summary of the daemon's status reply (everything is in `status --json`)."""
+    if not isinstance(r, dict):
+        return [str(r)]
+    from .monitor import _tick
+
+    r = dict(r)
+    head = str(r.pop("state", "?"))
+    build, rate = r.pop("build", None), r.pop("rate_hz", None)
+    if build is not None:
+        head += f"   (build {build}" + (f", {rate:g} Hz" if isinstance(rate, (int, float)) else "") + ")"
+    rows = [("state", head)]
+    faults = r.pop("faults", [])
+    rows.append(("faults", ", ".join(map(str, faults)) if faults else "none"))
+    for k in ("stop_reason", "fault_reason"):
+        if r.get(k):
+            rows.append((k.replace("_", " "), str(r[k])))
+        r.pop(k, None)
+    if "mode" in r:
+        mode, label, lifted = r.pop("mode"), r.pop("mode_label", None), r.pop("lifted", None)
+        axes = [str(i + 1) for i, x in enumerate(lifted or []) if x]
+        rows.append(("mode", f"{mode}" + (f" ({label})" if label else "") + f", lifted axes: {', '.join(axes) or 'none'}"))
+    if "pose_seq" in r or "pose_age_s" in r:
+        seq, age = r.pop("pose_seq", None), r.pop("pose_age_s", None)
+        rows.append(("pose", "none received" if seq is None else
+                     f"seq {seq}, age {age:.3f} s" if isinstance(age, (int, float)) else f"seq {seq}"))
+    for k in ("trajectory", "selection"):
+        if isinstance(r.get(k), dict):
+            rows.append((k, ", ".join(f"{kk} {vv}" for kk, vv in r.pop(k).items())))
+    if isinstance(r.get("timing"), dict):
+        rows.append(("timing", _tick(r.pop("timing"))))
+    counters = r.pop("counters", None)
+    if isinstance(counters, dict):
+        nz = [f"{k} {v}" for k, v in counters.items() if v]
+        rows.append(("counters", ", ".join(nz) + " (others 0)" if nz else "all 0"))
+    rt = r.pop("realtime", None)
+    if isinstance(rt, list):
+        missed = [f"{x.get('knob')}: {x.get('detail')}" for x in rt
+                  if isinstance(x, dict) and x.get("requested") and not x.get("applied")]
+        rows.append(("realtime", "; ".join(missed) + " (not applied)" if missed else "as requested"))
+    rows += [(k, json.dumps(v) if isinstance(v, (dict, list)) else str(v)) for k, v in r.items()]
+    w = max(len(k) for k, _ in rows)
+    return [f"  {k:<{w}}  {v}" for k, v in rows]
+
+
 def _request(a) -> tuple[str, dict | None]:
     """The command verb and body of a command invocation."""
     if a.verb == "trajectory":
-        body = {"kind": a.kind}
+        body = {"type": a.kind}
         if a.kind in ("line", "arc"):
             body["speed"] = a.speed
         if a.kind == "arc":
@@ -133,6 +181,23 @@ def _request(a) -> tuple[str, dict | None]:
     return a.verb, None
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM ends monitor/record like Ctrl-C (clean close), when we own the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def _run(a, out, err, console) -> int:
     if a.verb == "plot":
         from .recording import run_plot
@@ -147,18 +212,20 @@ def _run(a, out, err, console) -> int:
 
             from .monitor import run_monitor
 
-            return run_monitor(link, a.duration, console or Console(file=out))
+            with _sigterm_as_interrupt():
+                return run_monitor(link, a.duration, console or Console(file=out))
         if a.verb == "record":
             from .recording import run_record
 
-            return run_record(link, a.file, a.duration, err)
+            with _sigterm_as_interrupt():
+                return run_record(link, a.file, a.duration, err)
         if a.verb == "status":
             result = link.command("status")
             if a.json:
                 print(json.dumps(result, indent=2), file=out)
             else:
                 print(f"amr/{a.robot} at {link.target.where()}", file=out)
-                _print_result(result, out)
+                print("\n".join(_status_summary(result)), file=out)
             return EXIT_OK
         if a.verb == "config":
             result = link.command("config")

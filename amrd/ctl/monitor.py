@@ -1,6 +1,7 @@
 """`amrctl monitor`: the latest telemetry sample, updated in place (rich.live), and a tail of events."""
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -60,18 +61,21 @@ class View:
             body.add_column(style="bold cyan", no_wrap=True)
             body.add_column()
             age = time.monotonic() - rx
-            state_style = "bold green" if st["state"] in ("RUNNING", "ACTIVE") else "bold yellow"
-            if st["faults"]:
-                state_style = "bold red"
+            state_style = {"RUNNING": "bold green", "ESTOP": "bold red", "FAULT": "bold red"}.get(st["state"],
+                                                                                                "bold yellow")
             body.add_row("state", Text(f"{st['state'] or '?'}", style=state_style)
                          + Text(f"   t = {_f(st['t'], '.2f')} s   sample age {age:.2f} s   #{n}"
-                                + (f"   unreadable {bad}" if bad else "")))
-            body.add_row("mode σ", _mode_text(st["mode"], st["lifted"]))
+                                + (f"   pose age {st['pose_age_s']:.3f} s" if st["pose_age_s"] is not None else "")
+                                + (f"   unreadable {bad}" if bad else ""))
+                         + Text(f"   ({st['stop_reason']})" if st["stop_reason"] else "", style="yellow"))
+            body.add_row("mode σ", _mode_text(st["mode"], st["lifted"], st["mode_label"]))
             body.add_row("w", _vec(st["w"]))
             body.add_row("w_d", _vec(st["w_d"]) + Text(f"   |e| = {_f(head_error(st['w'], st['w_d']), '.4f')} m"))
             body.add_row("φ", _vec(st["phi"]))
             body.add_row("φ̇", _vec(st["phi_dot"]))
             body.add_row("ρ̇", _vec(st["rho_dot"]))
+            if st["u_phi_dot"] is not None:
+                body.add_row("u: φ̇ | ρ̇", _vec(st["u_phi_dot"]) + Text("  |  ") + _vec(st["u_rho_dot"]))
             body.add_row("s / V / d_min", Text(f"{_f(st['s'], '.4g')}  /  {_f(st['V'], '.4g')}  /  "
                                                 f"{_f(st['d_min'], '.4f')} m"))
             body.add_row("faults", Text(", ".join(st["faults"]) or "none", style="red" if st["faults"] else "green"))
@@ -89,19 +93,19 @@ class View:
 
 
 def _f(x, fmt: str) -> str:
-    return "—" if x is None else format(x, fmt)
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
 
 
 def _vec(v):
     from rich.text import Text
 
-    return Text("—" if v is None else " ".join(f"{x:+.3f}" for x in v))
+    return Text("—" if v is None else " ".join(_f(x, "+.3f") for x in v))
 
 
-def _mode_text(mode, lifted):
+def _mode_text(mode, lifted, label=None):
     from rich.text import Text
 
-    t = Text(f"{'—' if mode is None else mode}   ")
+    t = Text(f"{'—' if mode is None else mode}" + (f" ({label})" if label else "") + "   ")
     if lifted is None:
         return t + Text("lifted: —")
     axes = [i + 1 for i, x in enumerate(lifted) if x]
@@ -110,15 +114,20 @@ def _mode_text(mode, lifted):
 
 
 def _tick(tick: dict) -> str:
-    if not tick:
-        return "—"
+    """Timing statistics as is: scalars as `name value`, one level of nesting as `name a/b/c v1/v2/v3`."""
     parts = []
     for k, v in tick.items():
-        if isinstance(v, float):
-            parts.append(f"{k} {v:.4g}")
-        elif isinstance(v, (int, str, bool)):
-            parts.append(f"{k} {v}")
+        if isinstance(v, dict):
+            items = [(kk, vv) for kk, vv in v.items() if isinstance(vv, (int, float)) and not isinstance(vv, bool)]
+            if items:
+                parts.append(f"{k} {'/'.join(kk for kk, _ in items)} {'/'.join(_g(vv) for _, vv in items)}")
+        elif isinstance(v, (int, float, str, bool)):
+            parts.append(f"{k} {_g(v)}")
     return "   ".join(parts) or "—"
+
+
+def _g(v) -> str:
+    return format(v, ".4g") if isinstance(v, float) else str(v)
 
 
 def run_monitor(link: Link, duration: float | None, console, refresh_hz: float = 10.0) -> int:

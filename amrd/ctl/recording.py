@@ -140,18 +140,22 @@ def to_series(records: list[dict], n: int, n_w: int) -> dict:
     nan = float("nan")
 
     def col(name, width, fill=nan):
-        return np.array([s[name] if _ok(s[name], width) else [fill] * width for s in states], dtype=float)
+        return np.array([s[name] if s[name] is not None and len(s[name]) == width else [fill] * width
+                         for s in states], dtype=float)
+
+    def rates(name, width):  # the commanded input u when the telemetry has it, else the measured rates
+        return np.where(np.isnan(col("u_" + name, width)), col(name, width), col("u_" + name, width))
 
     def scal(name):
         return np.array([nan if s[name] is None else s[name] for s in states], dtype=float)
 
     t = np.array([s["t"] for s in states], dtype=float)
-    u = np.hstack((col("phi_dot", n), col("rho_dot", n_w))) if n_w else col("phi_dot", n)
+    u = np.hstack((rates("phi_dot", n), rates("rho_dot", n_w))) if n_w else rates("phi_dot", n)
     series = {
         "t": t - t[0],
         "w": col("w", 3),
         "w_d": col("w_d", 3),
-        "phi": col("phi", n, 0.0),
+        "phi": np.nan_to_num(col("phi", n, 0.0)),
         "u": u,
         "lifted": np.array([s["lifted"] if s["lifted"] is not None and len(s["lifted"]) == n else [False] * n
                             for s in states], dtype=bool),

@@ -5,11 +5,14 @@ fields and a few spellings of them, and never raises on a missing or odd field (
 
   t | stamp            time [s]                  state            daemon state (IDLE, RUNNING, ...)
   w, w_d               head pose / desired [3]   phi              joint angles [n]
-  u                    [phi_dot..., rho_dot...]  phi_dot, rho_dot the same, split
+  u                    commanded [phi_dot..., rho_dot...]  (u_phi_dot, u_rho_dot here)
+  phi_dot, rho_dot     measured rates (CAN feedback); without them, the commanded ones
   mode | sigma         mode index (int)          lifted           [n] bools, or 1-based lifted axes
   sigma (object)       {"mode"|"index", "lifted"}
   s, V, d_min          indicators                faults           list of names, or {name: bool}
   tick | timing        loop timing statistics    obstacles        [[x, y]] or [{"p": [x, y]}]
+  mode_label, stop_reason, pose_age_s               shown as is
+Numbers sent as null (the daemon's NaN/inf) read as NaN inside vectors and None as scalars.
 """
 from __future__ import annotations
 
@@ -23,9 +26,10 @@ def _num(x):
 
 
 def _vec(x, n=None):
+    """A list of numbers (null entries, as the daemon sends NaN, become NaN), or None."""
     if not isinstance(x, list) or (n is not None and len(x) != n):
         return None
-    out = [_num(v) for v in x]
+    out = [math.nan if v is None else _num(v) for v in x]
     return None if any(v is None for v in out) else out
 
 
@@ -63,8 +67,9 @@ def _obstacles(x):
 
 
 def normalize(doc: dict) -> dict:
-    """A telemetry document -> {t, state, mode, lifted, w, w_d, phi, phi_dot, rho_dot, s, V, d_min,
-    faults, tick, obstacles}; absent or unreadable fields are None (faults: [], tick: {})."""
+    """A telemetry document -> {t, state, mode, mode_label, lifted, w, w_d, phi, phi_dot, rho_dot,
+    u_phi_dot, u_rho_dot, s, V, d_min, faults, stop_reason, pose_age_s, tick, obstacles};
+    absent or unreadable fields are None (faults: [], tick: {})."""
     phi = _vec(doc.get("phi"))
     n = len(phi) if phi is not None else None
     sigma = doc.get("sigma")
@@ -78,16 +83,17 @@ def normalize(doc: dict) -> dict:
     mode = int(mode) if isinstance(mode, int) and not isinstance(mode, bool) else None
     if n is None and isinstance(lifted, list) and all(isinstance(v, bool) for v in lifted):
         n = len(lifted)
-    phi_dot, rho_dot = _vec(doc.get("phi_dot")), _vec(doc.get("rho_dot"))
+    phi_dot, rho_dot = _vec(doc.get("phi_dot"), n), _vec(doc.get("rho_dot"))
     u = _vec(doc.get("u"))
+    u_phi_dot = u_rho_dot = None
     if u is not None and n is not None and len(u) >= n:
-        phi_dot = phi_dot if phi_dot is not None else u[:n]
-        rho_dot = rho_dot if rho_dot is not None else u[n:]
+        u_phi_dot, u_rho_dot = u[:n], u[n:]
     t = _num(doc.get("t"))
     if t is None:
         t = _num(doc.get("stamp"))
     tick = doc.get("tick", doc.get("timing"))
     state = doc.get("state")
+    label, why = doc.get("mode_label"), doc.get("stop_reason")
     return {
         "t": t,
         "state": str(state) if state is not None else None,
@@ -96,8 +102,13 @@ def normalize(doc: dict) -> dict:
         "w": _vec(doc.get("w"), 3),
         "w_d": _vec(doc.get("w_d"), 3),
         "phi": phi,
-        "phi_dot": phi_dot,
-        "rho_dot": rho_dot,
+        "phi_dot": phi_dot if phi_dot is not None else u_phi_dot,
+        "rho_dot": rho_dot if rho_dot is not None else u_rho_dot,
+        "u_phi_dot": u_phi_dot,
+        "u_rho_dot": u_rho_dot,
+        "mode_label": str(label) if isinstance(label, (str, int)) else None,
+        "stop_reason": str(why) if isinstance(why, str) and why else None,
+        "pose_age_s": _num(doc.get("pose_age_s")),
         "s": _num(doc.get("s")),
         "V": _num(doc.get("V")),
         "d_min": _num(doc.get("d_min")),
@@ -111,4 +122,5 @@ def head_error(w, w_d) -> float | None:
     """Position error |w[:2] - w_d[:2]| [m]."""
     if w is None or w_d is None:
         return None
-    return math.hypot(w[0] - w_d[0], w[1] - w_d[1])
+    e = math.hypot(w[0] - w_d[0], w[1] - w_d[1])
+    return e if math.isfinite(e) else None
