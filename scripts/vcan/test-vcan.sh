@@ -20,8 +20,10 @@ cd "$repo"
 
 log() { printf '[test-vcan] %s\n' "$*" >&2; }
 
+collected=$(mktemp)
+trap 'rm -f -- "$collected"' EXIT
 set +e
-"$py" -m pytest -m vcan --collect-only -q "$@" >/dev/null 2>&1
+"$py" -m pytest -p no:cacheprovider -m vcan --collect-only "$@" --verbosity=-1 >"$collected" 2>&1
 collect_rc=$?
 set -e
 case $collect_rc in
@@ -32,14 +34,29 @@ case $collect_rc in
         ;;
     *)
         log "collecting the vcan tests failed (pytest exit $collect_rc):"
-        "$py" -m pytest -m vcan --collect-only -q "$@" || true
+        cat "$collected" >&2
         exit "$collect_rc"
         ;;
 esac
 
+# Collecting every test module is slow in the emulated guest (Python ~100x
+# slower, and each module imports numpy & co.), so unless the caller named
+# paths itself, only the files that hold vcan tests are handed to the guest.
+# AMRD_VCAN_ALL_FILES=1 turns this off.
+files=()
+named_path=0
+for a in "$@"; do
+    [[ $a != -* && -e ${a%%::*} ]] && named_path=1
+done
+if [[ ${AMRD_VCAN_ALL_FILES:-0} != 1 && $named_path == 0 ]]; then
+    mapfile -t files < <(grep -F '::' "$collected" | sed 's/::.*//' | sort -u)
+    log "vcan tests in: ${files[*]:-(none found in the listing; collecting everything)}"
+fi
+set -- "$@" "${files[@]}"
+
 if ip link show vcan0 >/dev/null 2>&1; then
     log "vcan0 exists on this host: running the vcan suite here"
-    exec "$py" -m pytest -m vcan "$@"
+    "$py" -m pytest -m vcan "$@"; exit
 fi
 log "no vcan0 on this kernel: running the vcan suite in a virtme-ng guest"
-exec "$script_dir/run-in-guest.sh" "$@"
+"$script_dir/run-in-guest.sh" "$@"
