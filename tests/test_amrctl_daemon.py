@@ -82,3 +82,68 @@ def test_amrctl_against_real_daemon(real_daemon, tmp_path):
     assert rc == 0, err
     lines = [json.loads(x) for x in path.read_text().splitlines()]
     assert lines and lines[0]["key"] == "amr/amr1/config"
+
+
+def test_amrctl_drives_real_daemon_and_plots(tmp_path):
+    """The daemon on a virtual CAN bus with the stand-in plant's reference nodes, a pose publisher on
+    zenoh; amrctl sets a line, starts, records, stops, and plots the recording."""
+    standin = pytest.importorskip("standin")
+    import zenoh
+
+    from amrd.io import payloads
+
+    build = standin.test_build("paper-n8", worker="thread")
+    ch = build.section("can")["channel"]
+    port = free_port()
+    plant_bus = can.Bus(interface="virtual", channel=ch)
+    daemon_bus = can.Bus(interface="virtual", channel=ch)
+    plant = standin.StandInPlant(build, plant_bus)
+    plant.start_thread()
+    d = daemon_mod.Daemon(build, can_bus=daemon_bus, zenoh_config=loopback(port, listen=True))
+    d.open()
+    th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + RUN_S}, daemon=True)
+    th.start()
+    poser = zenoh.open(loopback(port, listen=False))
+    stop = threading.Event()
+
+    def publish_pose():
+        for seq in range(int(RUN_S * 100)):  # bounded in count and time
+            if stop.wait(0.01):
+                return
+            poser.put("amr/amr1/pose", payloads.pose_payload(plant.w, seq, time.time()))
+
+    pt = threading.Thread(target=publish_pose, daemon=True)
+    pt.start()
+    args = ["-e", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--timeout", "2"]
+    path = tmp_path / "run.jsonl"
+    try:
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:  # wait for pose and CAN feedback to reach the daemon
+            rc, out, _ = run(args + ["status", "--json"])
+            if rc == 0 and not json.loads(out)["faults"] and json.loads(out)["pose_seq"] is not None:
+                break
+            time.sleep(0.1)
+        rc, out, err = run(args + ["trajectory", "line", "--speed", "0.02"])
+        assert rc == 0, err
+        rc, out, err = run(args + ["start"])
+        assert rc == 0, err
+        rc, _, err = run(args + ["record", str(path), "--duration", "1.5"])
+        assert rc == 0, err
+        rc, out, err = run(args + ["stop"])
+        assert rc == 0, err
+    finally:
+        stop.set()
+        pt.join(timeout=2)
+        poser.close()
+        d.request_shutdown()
+        th.join(timeout=RUN_S + 2)
+        d.close()
+        plant.stop_thread()
+        plant_bus.shutdown()
+        daemon_bus.shutdown()
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    states = [x["payload"] for x in lines if x["key"] == "amr/amr1/state"]
+    assert any(s["state"] == "RUNNING" for s in states)
+    rc, out, err = run(["plot", str(path), "--out", str(tmp_path / "fig")])
+    assert rc == 0, err
+    assert (tmp_path / "fig" / "motion.png").stat().st_size > 1000
