@@ -136,3 +136,89 @@ class StandInPlant:
 
 def pose_doc(w, seq, stamp=None):
     return {"seq": int(seq), "stamp": float(time.time() if stamp is None else stamp), "w": [float(x) for x in w]}
+
+
+_channel_no = [0]
+
+
+def virtual_channel(prefix="amrd-test") -> str:
+    """A fresh python-can virtual channel name (buses on different channels never see each other)."""
+    import os
+
+    _channel_no[0] += 1
+    return f"{prefix}-{os.getpid()}-{_channel_no[0]}"
+
+
+def test_build(name="paper-n8", worker="inline", **sections):
+    """A shipped build on a fresh virtual CAN channel, with optional section overrides."""
+    from amrd.config import load_build
+
+    b = load_build(name)
+    can_sec = {"interface": "virtual", "channel": virtual_channel()}
+    can_sec.update(sections.pop("can", {}))
+    rt = {"selection_worker": worker, "freeze_gc": False}
+    rt.update(sections.pop("realtime", {}))
+    return b.with_changes(can=can_sec, realtime=rt, **sections)
+
+
+class LockStep:
+    """Daemon + stand-in plant + in-process pose input (NullNet) on a SteppedClock: deterministic.
+
+    step(): publish the plant's pose (unless `pose_paused`), one daemon tick, the plant answers,
+    the clock advances one period.
+    """
+
+    def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None):
+        from amrd.runtime.clock import SteppedClock
+        from amrd.runtime.daemon import Daemon
+        from amrd.runtime.ports import NullNet
+
+        self.build = build
+        ch = build.section("can")["channel"]
+        self.dbus = can.Bus(interface="virtual", channel=ch)
+        self.pbus = can.Bus(interface="virtual", channel=ch)
+        self.plant = StandInPlant(build, self.pbus, w0=w0)
+        self.clock = SteppedClock(100.0)
+        self.net = net or NullNet()
+        self.d = Daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net)
+        self.seq = 0
+        self.pose_paused = False
+        self.pose_override = None
+        self.d.open()
+        self.plant.heartbeats()
+
+    def publish_pose(self, w=None):
+        self.seq += 1
+        self.net.put_pose(pose_doc(self.plant.w if w is None else w, self.seq))
+
+    def step(self, n=1):
+        for _ in range(n):
+            if not self.pose_paused:
+                self.publish_pose(self.pose_override)
+            self.d.tick()
+            self.plant.pump()
+            self.clock.advance(self.d.period)
+
+    def cmd(self, verb, body=b"{}"):
+        """A command through handle_command, applied by the next step()."""
+        import json
+
+        r = json.loads(self.d.handle_command(verb, body if isinstance(body, bytes) else json.dumps(body).encode()))
+        return r
+
+    def apply(self, verb, body=b"{}"):
+        """Command + one step; returns the event of its outcome."""
+        r = self.cmd(verb, body)
+        if not r["ok"]:
+            return r
+        self.step()
+        ev = [e for e in self.d.events if e["kind"] == "command" and e["detail"].get("verb") == verb]
+        return {"ok": ev[-1]["detail"]["ok"], "msg": ev[-1]["msg"]}
+
+    def kinds(self, kind):
+        return [e for e in self.d.events if e["kind"] == kind]
+
+    def close(self):
+        self.d.close()
+        self.pbus.shutdown()
+        self.dbus.shutdown()
