@@ -179,6 +179,18 @@ def test_config_prints_yaml(fake):
     assert load_build("paper-n8").raw["name"] == yaml.safe_load(out)["name"]
 
 
+def test_peer_mode_listens_nowhere_unless_told(fake):
+    from amrd.ctl.link import Target
+
+    assert json.loads(Target(mode="peer", multicast_scouting=False).zenoh_config().get_json("listen/endpoints")) == []
+    conf = Target(mode="peer", listen=("tcp/127.0.0.1:0",), multicast_scouting=False).zenoh_config()
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
+    rc, out, err = run(["-m", "peer"] + fake.args + ["start"])
+    assert rc == 0, err
+    assert fake.requests == [("start", {})]
+
+
 def test_unreachable_client_exit_3_fast():
     port = free_port()
     t0 = time.monotonic()
@@ -327,3 +339,14 @@ def test_killed_recorder_keeps_lines(fake, tmp_path, sig):
     assert all(isinstance(json.loads(x), dict) for x in lines[:-1])
     if sig == "SIGTERM":
         assert b"recorded" in err
+
+
+def test_config_file_gives_endpoints(fake, tmp_path):
+    f = tmp_path / "client.json5"
+    f.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:%d"] },\n'
+                 '  scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }\n' % fake.port)
+    rc, out, err = run(["-c", str(f), "--no-multicast-scouting", "status"])
+    assert rc == 0, err
+    assert f"tcp/127.0.0.1:{fake.port}" in out
+    rc, _, err = run(["-c", str(tmp_path / "missing.json5"), "--no-multicast-scouting", "status"])
+    assert rc == 2 and "cannot read zenoh config" in err

@@ -103,7 +103,7 @@ def test_amrctl_drives_real_daemon_and_plots(tmp_path):
     d.open()
     th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + RUN_S}, daemon=True)
     th.start()
-    poser = zenoh.open(loopback(port, listen=False))
+    poser = zenoh.open(loopback(port, listen=False, mode="client"))  # a client listens nowhere
     stop = threading.Event()
 
     def publish_pose():
