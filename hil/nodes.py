@@ -67,12 +67,12 @@ class VirtualNodes:
 
     `pump(now)` processes every frame waiting on the bus (non-blocking) and returns the number of SYNCs
     handled; `wait_sync(now_fn, timeout)` blocks for the next SYNC (real time / cross-process).
-    `on_sync(callback)`: called after the actuators were applied, before feedback is sent — the real-time
-    runner steps the plant there.
+    `on_sync(callback)`: called at each SYNC before the new commands are applied and the feedback is sent —
+    the runner advances the plant to the SYNC's time there (under the previous commands).
     """
 
     def __init__(self, build: Build, plant: Plant, bus: can.BusABC, timeout_ticks: int | None = None,
-                 seed: int = 0, sync_timeout: float | None = None):
+                 seed: int = 0, sync_timeout: float | None = fp.DEFAULT_SYNC_TIMEOUT_S):
         self.build = build
         self.plant = plant
         self.bus = bus
@@ -118,12 +118,13 @@ class VirtualNodes:
             except can.CanError:
                 self.counters.send_errors += 1
 
-    def inject_error_frames(self, k: int = 1) -> None:
-        """Put k CAN error frames on the bus (what a controller reports on a bus error)."""
+    def inject_error_frames(self, k: int = 1, error_class: int = 0x088) -> None:
+        """Put k CAN error frames on the bus (what a controller reports on a bus error). `error_class`: the
+        SocketCAN error class bits (linux/can/error.h; default protocol violation | bus error)."""
         for _ in range(int(k)):
             try:
-                self.bus.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, data=bytes(8),
-                                          is_extended_id=True))
+                self.bus.send(can.Message(is_error_frame=True, arbitration_id=int(error_class), data=bytes(8),
+                                          is_extended_id=False))
                 self.counters.error_frames_sent += 1
             except can.CanError:
                 self.counters.send_errors += 1
@@ -213,13 +214,13 @@ class VirtualNodes:
                 p.set_wheel_rate(k, a.wheel_rate[slot])
 
     def _after_sync(self, now: float) -> None:
+        if self._sync_cb is not None:
+            self._sync_cb(now)  # the runner advances the plant to `now` under the previous command
         self.apply()
         if self.record_applied and len(self.applied) < self.max_record:
             p = self.plant
             self.applied.append((now, p.yaw_cmd.copy(), p.wheel_cmd.copy(), p.lift_req.copy()))
         self.last_sync_now = now
-        if self._sync_cb is not None:
-            self._sync_cb(now)
         self.feedback()
 
     def feedback(self) -> None:

@@ -397,7 +397,6 @@ class Plant:
                 self._obst_pass_start[idx] = self.t
                 shift = self.w()[:2] - self.w0[:2]
                 p = self._obst_origin[idx] + shift - np.asarray(o.vel) * o.t0
-                self._obst_origin_current = p
                 ob = self.obstacles[idx]
                 ob.position = (float(p[0]), float(p[1]))
                 self.space.reindex_shapes_for_body(ob)

@@ -29,6 +29,7 @@ _FAULT = M({
     "direction": F("str", "both", choices=("rx", "tx", "both"), doc="can_loss: host->node (rx), node->host (tx)"),
     "node": F("int", 1, min=1, max=32, doc="silent_node: segment (1-based)"),
     "count": F("int", 10, min=1, max=100000, doc="bus_errors: number of error frames"),
+    "bus_off": F("bool", False, doc="bus_errors: the error frames report bus-off"),
     "source": F("str", "command", choices=("command", "bus"),
                 doc="estop: the daemon's estop command, or an EStop frame from a bus e-stop button"),
     "obstacle": F("str", None, nullable=True, doc="obstacle_jump: obstacle id (default: the first)"),
@@ -98,6 +99,7 @@ class Fault:
     direction: str = "both"
     node: int = 1
     count: int = 10
+    bus_off: bool = False
     source: str = "command"
     obstacle: str | None = None
     dp: tuple = (0.0, 0.3)

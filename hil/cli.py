@@ -1,0 +1,156 @@
+"""`amr-hil`: run the unchanged daemon against the HIL plant.
+
+  amr-hil run   [--scenario NAME|FILE] [--build NAME|FILE] [--bus virtual|socketcan:CHANNEL]
+                [--clock lockstep|realtime] [--duration S] [--report DIR] [--json] [--seed N]
+                [--controller smooth|previous]
+  amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--json]
+  amr-hil list                      shipped scenarios and builds
+  amr-hil check FILE|NAME           validate a scenario file
+  amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout
+                                    (cross-process lock-step, used by the vcan tests)
+
+Exit status: 0 ok; 1 the run's `expect` criteria failed; 2 usage / configuration error; 3 run error.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="amr-hil", description="HIL: the amrd daemon against a pymunk plant, "
+                                "virtual segment nodes on CAN and a mocap emulator on zenoh (loopback only).")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    def common(q):
+        q.add_argument("--scenario", default="paper", help="shipped scenario name or YAML file (default: paper)")
+        q.add_argument("--build", default=None, help="override the scenario's robot build (name or file)")
+        q.add_argument("--bus", default="virtual", help="virtual (python-can, in process) or socketcan:CHANNEL")
+        q.add_argument("--seed", type=int, default=None, help="seed of the mocap noise / frame loss (default: scenario's)")
+        q.add_argument("--controller", choices=("smooth", "previous"), default=None)
+        q.add_argument("--json", action="store_true", help="print the metrics as one JSON object on stdout")
+
+    r = sub.add_parser("run", help="one run of a scenario")
+    common(r)
+    r.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
+    r.add_argument("--report", default=None, metavar="DIR", help="write figures and metrics JSON into DIR")
+    s = sub.add_parser("soak", help="real-time run looping the scenario (obstacle passes repeatedly)")
+    common(s)
+    s.add_argument("--minutes", type=float, default=10.0)
+    s.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime")
+    sub.add_parser("list", help="shipped scenarios and builds")
+    c = sub.add_parser("check", help="validate a scenario")
+    c.add_argument("scenario")
+    st = sub.add_parser("stepper", help=argparse.SUPPRESS)
+    st.add_argument("--build", required=True)
+    st.add_argument("--bus", required=True)
+    st.add_argument("--zenoh-port", type=int, required=True)
+    st.add_argument("--controller", default=None)
+    return p
+
+
+def _summary_line(m: dict) -> str:
+    keys = ("collisions", "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations",
+            "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns")
+    parts = []
+    for k in keys:
+        v = m.get(k)
+        parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
+    lat = m.get("lateness_us", {})
+    parts.append(f"lateness_us p50/p99/max={lat.get('p50', 0):.0f}/{lat.get('p99', 0):.0f}/{lat.get('max', 0):.0f}")
+    if "cyclictest_us" in m:
+        c = m["cyclictest_us"]
+        parts.append(f"cyclictest_us p50/p99/max={c['p50']:.0f}/{c['p99']:.0f}/{c['max']:.0f}")
+    parts.append(f"final_state={m.get('final_state')}")
+    return " ".join(parts)
+
+
+def _expect_failures(sc, m: dict) -> list[str]:
+    out = []
+    e = sc.expect or {}
+    if e.get("collisions") is not None and m.get("collisions", 0) > e["collisions"]:
+        out.append(f"collisions {m['collisions']} > {e['collisions']}")
+    if e.get("head_error_max_m") is not None and m.get("head_error_max_m", 0.0) > e["head_error_max_m"]:
+        out.append(f"head_error_max_m {m['head_error_max_m']:.4f} > {e['head_error_max_m']}")
+    if e.get("stability_violations") is not None and m.get("stability_violations", 0) > e["stability_violations"]:
+        out.append(f"stability_violations {m['stability_violations']} > {e['stability_violations']}")
+    return out
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from amrd.schema import ConfigError
+
+    if args.cmd == "stepper":
+        from .stepper import main as stepper_main
+
+        return stepper_main(args)
+    if args.cmd == "list":
+        from amrd.config import shipped_builds
+
+        from .scenario import load_scenario, shipped_scenarios
+
+        for name in shipped_scenarios():
+            sc = load_scenario(name)
+            print(f"scenario {name:<16} build {sc.build.name:<10} {sc.duration_s:g} s  {sc.description}")
+        print("builds: " + ", ".join(shipped_builds()))
+        return 0
+    from .report import _json_safe
+    from .runner import HilError, HilRun, RunOptions
+    from .scenario import load_scenario
+
+    try:
+        sc = load_scenario(args.scenario if args.cmd != "check" else args.scenario,
+                           build=getattr(args, "build", None))
+    except ConfigError as e:
+        print(f"amr-hil: {e}", file=sys.stderr)
+        return 2
+    if args.cmd == "check":
+        print(f"{sc.source}: ok ({sc.name}, build {sc.build.name}, {len(sc.obstacles)} obstacle(s), {len(sc.faults)} fault(s))")
+        return 0
+    if args.cmd == "run":
+        opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
+                          controller=args.controller, report_dir=args.report)
+    else:
+        opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
+                          controller=args.controller, soak=True, keep_series=False, cyclictest=False)
+    try:
+        run = HilRun(sc, opts)
+        m = run.run()
+    except (HilError, ConfigError) as e:
+        print(f"amr-hil: {e}", file=sys.stderr)
+        return 2 if isinstance(e, ConfigError) else 3
+    except KeyboardInterrupt:
+        print("amr-hil: interrupted", file=sys.stderr)
+        return 130
+    if args.cmd == "soak":
+        m = _soak_summary(m)
+    if args.json:
+        print(json.dumps(_json_safe(m)))
+    else:
+        print(_summary_line(m))
+        if "report" in m:
+            print(f"report: {m['report']['dir']} ({len(m['report']['files'])} files)")
+        if args.cmd == "soak":
+            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames") if k in m})))
+    fails = _expect_failures(sc, m) if args.cmd == "run" and not sc.faults else []
+    for f in fails:
+        print(f"amr-hil: expectation failed: {f}", file=sys.stderr)
+    return 1 if fails else 0
+
+
+def _soak_summary(m: dict) -> dict:
+    c = m.get("can_counters", {})
+    m["faults"] = {"final_state": m.get("final_state"), "daemon_faults": m.get("daemon_faults"),
+                   "fault_reason": m.get("fault_reason"), "stop_reason": m.get("stop_reason"),
+                   "node_timeouts": m.get("frames", {}).get("node_timeouts", 0)}
+    m["lost_frames"] = {"command_gaps": m.get("frames", {}).get("command_gaps", 0),
+                        "rx_overflow": c.get("rx_overflow", 0), "tx_errors": c.get("tx_errors", 0),
+                        "decode_errors": c.get("decode_errors", 0)}
+    return m
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""`--report DIR`: the paper-style figures of a HIL run (amrd.plots, Agg backend), a tick-lateness histogram
+and the metrics JSON."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _json_safe(o):
+    if isinstance(o, dict):
+        return {str(k): _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        x = float(o)
+        return x if math.isfinite(x) else None
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return _json_safe(o.tolist())
+    return o
+
+
+def plot_series(run) -> dict:
+    """The daemon's view (telemetry) for amrd.plots, with the plant's true pose and joints."""
+    r = run.series
+    T = len(r.get("t", ()))
+    if not T:
+        return {}
+    obs = r["obstacles"]
+    k = max((o.shape[0] for o in obs), default=0)
+    ob = np.full((T, k, 2), np.nan)
+    for i, o in enumerate(obs):
+        ob[i, : o.shape[0]] = o
+    w_d = np.asarray(r["w_d"], dtype=float)
+    return {
+        "t": np.asarray(r["t"]), "w": np.asarray(r["w_true"]), "w_d": w_d, "phi": np.asarray(r["phi_true"]),
+        "u": np.asarray(r["u"]), "lifted": np.asarray(r["lifted_true"]), "mode": np.asarray(r["mode"]),
+        "s": np.asarray(r["s"]), "V": np.asarray(r["V"]), "d_min": np.asarray(r["d_min"]), "obstacles": ob,
+    }
+
+
+def lateness_histogram(run, path: Path) -> Path | None:
+    from amrd.plots import _plt
+
+    d = run.daemon
+    lat = None
+    try:
+        lat = d.loop.lateness.values() * 1e6
+    except Exception:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    if lat.size and lat.max() > 0:
+        bins = np.logspace(0, math.log10(max(lat.max(), 10.0)) + 0.05, 60)
+        ax.hist(np.maximum(lat, 1.0), bins=bins, color="tab:blue", alpha=0.8, label="daemon wake-up lateness")
+        ax.set_xscale("log")
+        ct = run.metrics.get("cyclictest_us")
+        if ct:
+            for q, ls in (("p50", ":"), ("p99", "--"), ("max", "-")):
+                ax.axvline(max(ct[q], 1.0), color="tab:red", ls=ls, label=f"cyclictest {q} {ct[q]:.0f} us")
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "lock-step run: no wall-clock lateness", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("lateness [us]")
+    ax.set_ylabel("ticks")
+    ax.set_title(f"tick lateness — {run.sc.name}, {run.o.clock}, {run.build.rate_hz:g} Hz")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(run, outdir) -> dict:
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    s = plot_series(run)
+    if s:
+        from amrd.plots import paper_figures
+
+        title = f"HIL {run.sc.name} — {run.build.controller} — {run.o.clock}"
+        files += [str(p) for p in paper_figures(run.build, s, out, prefix=f"{run.sc.name}_{run.build.controller}",
+                                                title=title)]
+    p = lateness_histogram(run, out / f"{run.sc.name}_{run.build.controller}_lateness.png")
+    if p:
+        files.append(str(p))
+    mpath = out / f"{run.sc.name}_{run.build.controller}_metrics.json"
+    mpath.write_text(json.dumps(_json_safe({k: v for k, v in run.metrics.items() if k != "report"}), indent=2))
+    files.append(str(mpath))
+    return {"dir": str(out), "files": [Path(f).name for f in files]}

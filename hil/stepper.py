@@ -1,0 +1,176 @@
+"""Cross-process lock-step: the unchanged daemon in its own process, stepped by the HIL over a pipe.
+
+Why: on SocketCAN (vcan0) the daemon and the HIL run in separate processes, as on the robot, but a lock-step
+run still needs the daemon's clock to move only when the HIL says so. The daemon process runs
+`amr-hil stepper --build FILE --bus socketcan:vcan0 --zenoh-port P`: a `Daemon` on a `SteppedClock`, its CAN
+bus on the channel, its zenoh session listening on tcp/127.0.0.1:P. It reads one JSON request per line on
+stdin and answers one JSON line on stdout:
+
+  {"op": "tick", "t": T, "pose_seq": k, "obs_seq": j}
+        wait (bounded) until the daemon's zenoh link holds pose sample k (and obstacle sample j, if given),
+        set the clock to T, run one daemon.tick(); reply {"ok", "state", "ticks", "faults", "u", "lifted",
+        "mode", "acked"}.
+  {"op": "cmd", "verb": V, "payload": {...}}   daemon.handle_command -> {"ok", "reply"}
+  {"op": "status"}                              daemon.status()
+  {"op": "quit"}                                daemon.close(), exit 0
+
+Only the clock crosses the pipe; CAN frames go over the real socket and poses over zenoh, so the data paths
+are the production ones. The client (`StepperClient`) starts the process, bounds every wait, and stops the
+process by its pid.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import yaml
+
+
+def main(args) -> int:
+    import numpy as np
+
+    from amrd.config import load_build
+    from amrd.io.zenoh_config import loopback
+    from amrd.runtime.clock import SteppedClock
+    from amrd.runtime.daemon import Daemon
+
+    from .runner import open_buses, parse_bus
+
+    build = load_build(args.build)
+    iface, chan = parse_bus(args.bus)
+    import can
+
+    bus = can.Bus(interface=iface, channel=chan) if iface == "socketcan" else None
+    if bus is None:
+        print(json.dumps({"ok": False, "error": "stepper needs --bus socketcan:CHANNEL"}), flush=True)
+        return 2
+    clock = SteppedClock(0.0)
+    d = Daemon(build, clock=clock, can_bus=bus, zenoh_config=loopback(args.zenoh_port, listen=True))
+    d.open()
+    out = sys.stdout
+    out.write(json.dumps({"ok": True, "ready": True, "pid": os.getpid()}) + "\n")
+    out.flush()
+
+    def _f(x):
+        return [float(v) for v in np.asarray(x, dtype=float).ravel()]
+
+    try:
+        for line in sys.stdin:
+            try:
+                req = json.loads(line)
+            except ValueError:
+                out.write(json.dumps({"ok": False, "error": "bad json"}) + "\n")
+                out.flush()
+                continue
+            op = req.get("op")
+            if op == "tick":
+                acked = True
+                want_p, want_o = req.get("pose_seq"), req.get("obs_seq")
+                if want_p or want_o:
+                    end = time.monotonic() + float(req.get("ack_timeout", 5.0))
+                    while True:
+                        p, o = d.net.latest_pose(), d.net.latest_obstacles()
+                        ok_p = not want_p or (p is not None and p.doc.get("seq", -1) >= want_p)
+                        ok_o = not want_o or (o is not None and o.doc.get("seq", -1) >= want_o)
+                        if ok_p and ok_o:
+                            break
+                        if time.monotonic() > end:
+                            acked = False
+                            break
+                        time.sleep(0.0005)
+                clock.set(max(clock.now(), float(req["t"])))
+                d.tick()
+                rep = {"ok": True, "state": d.state, "ticks": d.ticks, "faults": list(d.faults), "u": _f(d.u),
+                       "lifted": [bool(x) for x in d.lifted], "mode": int(d.mode), "acked": acked,
+                       "has_pose": d.w is not None,
+                       "feedback": bool(d.reading is not None and np.isfinite(d.reading.phi).all())}
+            elif op == "cmd":
+                payload = json.dumps(req.get("payload") or {}).encode()
+                rep = {"ok": True, "reply": json.loads(d.handle_command(req["verb"], payload))}
+            elif op == "status":
+                rep = {"ok": True, "status": d.status()}
+            elif op == "quit":
+                break
+            else:
+                rep = {"ok": False, "error": f"unknown op {op!r}"}
+            out.write(json.dumps(rep, default=str) + "\n")
+            out.flush()
+    finally:
+        d.close()
+        bus.shutdown()
+    return 0
+
+
+class StepperClient:
+    """Starts the daemon process and steps it. Every call is bounded by `timeout` seconds."""
+
+    def __init__(self, build, bus: str, zenoh_port: int, timeout: float = 60.0):
+        fd, self.build_file = tempfile.mkstemp(prefix="amr-hil-build-", suffix=".yaml")
+        with os.fdopen(fd, "w") as f:
+            yaml.safe_dump(build.raw, f)
+        self.timeout = timeout
+        cmd = [sys.executable, "-m", "hil.cli", "stepper", "--build", self.build_file, "--bus", bus,
+               "--zenoh-port", str(zenoh_port)]
+        self._err = tempfile.TemporaryFile(mode="w+")  # a file, so a chatty child can never block on stderr
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err,
+                                     text=True, bufsize=1)
+        first = self._read()
+        if not first.get("ready"):
+            raise RuntimeError(f"stepper did not start: {first}")
+
+    def _read(self) -> dict:
+        import selectors
+
+        sel = selectors.DefaultSelector()
+        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        if not sel.select(self.timeout):
+            raise TimeoutError(f"daemon process did not answer within {self.timeout} s")
+        line = self.proc.stdout.readline()
+        if not line:
+            self._err.seek(0)
+            err = self._err.read()
+            raise RuntimeError(f"daemon process ended (rc={self.proc.poll()}): {err[-2000:]}")
+        return json.loads(line)
+
+    def request(self, **req) -> dict:
+        self.proc.stdin.write(json.dumps(req) + "\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def tick(self, t: float, pose_seq: int = 0, obs_seq: int = 0) -> dict:
+        return self.request(op="tick", t=t, pose_seq=pose_seq, obs_seq=obs_seq)
+
+    def command(self, verb: str, payload: dict | None = None) -> dict:
+        return self.request(op="cmd", verb=verb, payload=payload or {})["reply"]
+
+    def close(self) -> None:
+        try:
+            if self.proc.poll() is None:
+                try:
+                    self.proc.stdin.write(json.dumps({"op": "quit"}) + "\n")
+                    self.proc.stdin.flush()
+                except (BrokenPipeError, OSError):
+                    pass
+                try:
+                    self.proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    self.proc.terminate()  # by pid: Popen.terminate signals this child only
+                    try:
+                        self.proc.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        self.proc.kill()
+                        self.proc.wait(timeout=5)
+        finally:
+            for s in (self.proc.stdin, self.proc.stdout, self._err):
+                try:
+                    s.close()
+                except Exception:
+                    pass
+            try:
+                os.unlink(self.build_file)
+            except OSError:
+                pass
