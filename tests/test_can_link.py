@@ -1,0 +1,179 @@
+"""CanLink: frames per tick, wheel mapping, decoding, and every CAN failure as a counted fault/event."""
+import errno
+
+import can
+import numpy as np
+import pytest
+
+import firmware_protocol as fp
+from amrd.io.can_link import CanLink, open_bus
+from amrd.runtime.ports import ActuatorCommand
+from standin import test_build as make_build
+
+
+def cmd(b, yaw=0.0, wheel=0.0, lift=False, enable=True):
+    return ActuatorCommand(np.full(b.n, yaw), np.full(b.n_w, wheel), np.full(b.n, lift), enable)
+
+
+@pytest.fixture
+def link_pair():
+    b = make_build("dual-n8")
+    ch = b.section("can")["channel"]
+    mine = can.Bus(interface="virtual", channel=ch)
+    peer = can.Bus(interface="virtual", channel=ch)
+    link = CanLink(b, bus=mine)
+    link.open(0.0)
+    yield b, link, peer
+    link.close()
+    mine.shutdown()
+    peer.shutdown()
+
+
+def drain(bus):
+    out = []
+    while (m := bus.recv(timeout=0.0)) is not None:
+        out.append(m)
+    return out
+
+
+def test_one_command_per_node_then_sync(link_pair):
+    b, link, peer = link_pair
+    c = cmd(b, yaw=0.1)
+    c.wheel_rate[:] = np.arange(b.n_w, dtype=float)
+    link.write(c, tick=7, now=0.0)
+    frames = [fp.from_can_message(m) for m in drain(peer)]
+    assert [type(f).__name__ for f in frames] == ["Command"] * b.n + ["Sync"]
+    assert [f.node for f in frames[:-1]] == list(range(1, b.n + 1))
+    assert frames[-1].tick == 7
+    # wheel k on axis j_k is slot 0/1 of node j_k+1 in order of appearance
+    used = {}
+    for k, j in enumerate(b.wheel_axis):
+        slot = used.get(j, 0)
+        used[j] = slot + 1
+        assert frames[j].wheel_rate[slot] == pytest.approx(float(k), abs=0.002)
+    # counters roll per node
+    link.write(c, tick=8, now=0.0)
+    f2 = [fp.from_can_message(m) for m in drain(peer)]
+    assert all((b2.counter - a.counter) % 256 == 1 for a, b2 in zip(frames[:-1], f2[:-1]))
+
+
+def test_out_of_range_and_nan_commands_are_clamped_not_raised(link_pair):
+    b, link, peer = link_pair
+    c = cmd(b, yaw=100.0, wheel=float("nan"))
+    link.write(c, 0, 0.0)
+    frames = [fp.from_can_message(m) for m in drain(peer)]
+    lo, hi = fp.signal_range("Command", "YawRate")
+    assert all(f.yaw_rate == pytest.approx(hi) for f in frames[:-1])
+    assert all(f.wheel_rate == (0.0, 0.0) for f in frames[:-1])
+
+
+def test_feedback_decoded_into_state(link_pair):
+    b, link, peer = link_pair
+    nodes = [fp.NodeStateMachine(i + 1, 2 if i in (0, 7) else 1 if False else sum(1 for j in b.wheel_axis if j == i))
+             for i in range(b.n)]
+    for nd in nodes:
+        nd.handle(*fp.encode(fp.Sync(0)))
+    for i, nd in enumerate(nodes):
+        for arb, data in nd.feedback_frames(0.01 * (i + 1), -0.02, (1.0, 2.0), (0.5, -0.5), fp.PitchState.LIFTED):
+            peer.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+        arb, data = nd.heartbeat_frame()
+        peer.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    r = link.read(0.01)
+    assert np.allclose(r.phi, 0.01 * np.arange(1, b.n + 1), atol=1e-4)
+    assert np.allclose(r.phi_dot, -0.02, atol=2e-4)
+    assert np.isfinite(r.rho).all() and np.allclose(r.rho_dot, [0.5 if s == 0 else -0.5 for _, s in link.wheel_slots], atol=0.002)
+    assert r.pitch == ["lifted"] * b.n
+    assert r.node_state == ["PRE_OPERATIONAL"] * b.n
+    assert r.faults == []
+
+
+def test_missing_heartbeat_and_feedback_become_faults(link_pair):
+    b, link, peer = link_pair
+    r = link.read(0.05)
+    assert r.faults == []
+    r = link.read(1.0)
+    assert "node1_heartbeat" in r.faults and "node1_feedback" in r.faults
+
+
+def test_error_frames_bus_off_unknown_and_short_frames_counted(link_pair):
+    b, link, peer = link_pair
+    peer.send(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes(8)))  # controller problem
+    peer.send(can.Message(arbitration_id=0x7FF, data=b"\x01\x02", is_extended_id=False))  # unknown id
+    fb = fp.frame_id("Feedback", 1)
+    peer.send(can.Message(arbitration_id=fb, data=b"\x01", is_extended_id=False))  # short
+    peer.send(can.Message(arbitration_id=0x12345, data=b"", is_extended_id=True))  # extended id
+    r = link.read(0.01)
+    c = r.counters
+    assert c["error_frames"] == 1 and c["unknown_frames"] == 1 and c["short_frames"] == 1
+    assert c["decode_errors"] == 3
+    assert not [f for f in r.faults if "bus_off" in f]
+    kinds = [e[0] for e in r.events]
+    assert "can_error_frame" in kinds and "can_bad_frame" in kinds
+    peer.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+    r = link.read(0.02)
+    assert "can_bus_off" in r.faults and r.counters["bus_off"] == 1
+    link.reset(0.03)
+    assert "can_bus_off" not in link.read(0.03).faults
+
+
+class FailingBus(can.BusABC):
+    """A bus whose send fails like a full SocketCAN queue (ENOBUFS)."""
+
+    def __init__(self, exc):
+        self.exc = exc
+        self.sent = 0
+        super().__init__(channel="fail")
+
+    def send(self, msg, timeout=None):
+        self.sent += 1
+        raise self.exc
+
+    def _recv_internal(self, timeout):
+        return None, False
+
+
+@pytest.mark.parametrize("exc", [OSError(errno.ENOBUFS, "No buffer space available"), can.CanOperationError("tx")])
+def test_enobufs_send_failures_counted_then_fault(exc):
+    b = make_build(safety={"can_tx_error_limit": 15})
+    bus = FailingBus(exc)
+    link = CanLink(b, bus=bus)
+    link.open(0.0)
+    link.write(cmd(b), 0, 0.0)  # 9 frames, all fail: counted, nothing raised
+    r = link.read(0.0)
+    assert r.counters["tx_errors"] == b.n + 1
+    assert "can_tx" not in r.faults
+    assert "can_tx_error" in [e[0] for e in r.events]
+    link.write(cmd(b), 1, 0.01)
+    assert "can_tx" in link.read(0.01).faults
+    link.close()
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log", ".blf"])
+def test_trace_logging(tmp_path, suffix):
+    b = make_build()
+    ch = b.section("can")["channel"]
+    mine = can.Bus(interface="virtual", channel=ch)
+    peer = can.Bus(interface="virtual", channel=ch)
+    path = tmp_path / f"trace{suffix}"
+    link = CanLink(b, bus=mine, trace=str(path))
+    link.open(0.0)
+    link.write(cmd(b), 0, 0.0)
+    arb, data = fp.encode(fp.Heartbeat(1, fp.NodeState.OPERATIONAL, 0, fp.PROTOCOL_VERSION))
+    peer.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    link.read(0.0)
+    link.close()
+    msgs = list(can.LogReader(str(path)))
+    assert len(msgs) == b.n + 2
+    ids = {m.arbitration_id for m in msgs}
+    assert fp.SYNC_ID in ids and arb in ids
+    mine.shutdown()
+    peer.shutdown()
+
+
+def test_bus_from_configuration_only():
+    b = make_build()
+    bus = open_bus(b.section("can"))
+    assert bus.channel_info and "virtual" in type(bus).__module__
+    bus.shutdown()
+    with pytest.raises(ValueError):
+        open_bus({**b.section("can"), "interface": "udp_multicast"})
