@@ -5,6 +5,8 @@ v (..., 3), eta (..., m) -> u (..., m) = [phi_dot, rho_dot].
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..config import Build
@@ -19,7 +21,7 @@ def wrap(a):
 def main_task_v(K: np.ndarray, w, w_d, wd_dot) -> np.ndarray:
     """v = w_d_dot - K (w - w_d), the angle error wrapped (eqs 18, 22). (..., 3)"""
     err = np.asarray(w, dtype=float) - w_d
-    err = np.concatenate((err[..., :2], wrap(err[..., 2:3])), axis=-1)
+    err[..., 2] = wrap(err[..., 2])
     return wd_dot - K * err
 
 
@@ -30,18 +32,28 @@ def kappa(build: Build, t, t_k, controller: str | None = None):
     shape = build.kappa_shape
     if shape == "auto":
         shape = "cosine" if controller == "smooth" else "constant"
+    scalar = isinstance(t, (float, int)) and isinstance(t_k, (float, int))
     if shape == "constant":
-        return -build.kappa_c + 0.0 * np.asarray(t, dtype=float)
+        return np.float64(-build.kappa_c) if scalar else -build.kappa_c + 0.0 * np.asarray(t, dtype=float)
+    if scalar:
+        return np.float64(build.kappa_c * (math.cos(2.0 * math.pi * (t - t_k) / build.dT) - 1.0))
     return build.kappa_c * (np.cos(2.0 * np.pi * (np.asarray(t, dtype=float) - t_k) / build.dT) - 1.0)
 
 
 def _masked(B, rows):
     """B_m = T_sigma B with the lifted rows zeroed, and G = B_m B_m^T + diag(lifted) (invertible)."""
     Bm = B * rows[..., :, None]
-    G = np.einsum("...ij,...kj->...ik", Bm, Bm)
-    idx = np.arange(B.shape[-1])
-    G[..., idx, idx] += ~rows
+    G = Bm @ Bm.swapaxes(-1, -2)
+    m = B.shape[-1]
+    G.reshape(G.shape[:-2] + (m * m,))[..., :: m + 1] += ~rows
     return Bm, G
+
+
+_I3 = np.eye(3)
+
+
+def _matvec(M, x):
+    return (M @ x[..., None])[..., 0]
 
 
 def null_projection(B, rows, eta) -> np.ndarray:
@@ -50,41 +62,58 @@ def null_projection(B, rows, eta) -> np.ndarray:
     Masked rows give zero right-hand sides, so the padded diagonal does not change the result.
     """
     Bm, G = _masked(B, rows)
-    y = np.linalg.solve(G, np.einsum("...ij,...j->...i", Bm, eta)[..., None])[..., 0]
-    return eta - np.einsum("...ji,...j->...i", Bm, y)
+    y = np.linalg.solve(G, Bm @ eta[..., None])
+    return eta - (Bm.swapaxes(-1, -2) @ y)[..., 0]
 
 
 def previous_main(B, A, rows, v) -> np.ndarray:
     """u_hat_sigma = B_sigma^+ A_sigma v  (eq 18). (..., m)"""
     Bm, G = _masked(B, rows)
-    Av = np.einsum("...ij,...j->...i", A, v) * rows
-    y = np.linalg.solve(G, Av[..., None])[..., 0]
-    return np.einsum("...ji,...j->...i", Bm, y)
+    Av = _matvec(A, v) * rows
+    y = np.linalg.solve(G, Av[..., None])
+    return (Bm.swapaxes(-1, -2) @ y)[..., 0]
 
 
 def smooth_main(build: Build, A, B, v) -> np.ndarray:
     """u_tilde = B^{-1} A v  (eq 22), by forward substitution on the triangular B. (..., m)"""
-    return solve_B(build, B, np.einsum("...ij,...j->...i", A, v))
+    return solve_B(build, B, _matvec(A, v))
 
 
 def control_law(build: Build, A, B, rows, v, eta, kappa_t, controller: str) -> np.ndarray:
-    """u = u_main + kappa (I - B_sigma^+ B_sigma) eta: eq (21) for 'smooth', eq (17) for 'previous'."""
+    """u = u_main + kappa (I - B_sigma^+ B_sigma) eta: eq (21) for 'smooth', eq (17) for 'previous'.
+
+    The previous method's pseudo-inverse and the projection share one factorisation of
+    B_sigma B_sigma^T (two right-hand sides); when kappa is zero everywhere (every switching time of
+    the smooth method) the projection is not computed.
+    """
+    k = np.asarray(kappa_t, dtype=float)
     if controller == "smooth":
         u_main = smooth_main(build, A, B, v)
-    elif controller == "previous":
-        u_main = previous_main(B, A, rows, v)
-    else:
-        raise ValueError(f"unknown controller {controller!r}, expected 'smooth' or 'previous'")
-    k = np.asarray(kappa_t, dtype=float)[..., None]
-    return u_main + k * null_projection(B, rows, eta)
+        if not k.any():
+            return u_main + 0.0 * rows  # kappa(t_k) = 0: u = u_tilde in every mode (broadcast to the mode batch)
+        return u_main + k[..., None] * null_projection(B, rows, eta)
+    if controller == "previous":
+        Bm, G = _masked(B, rows)
+        Av = _matvec(A, v) * rows
+        rhs = np.stack(np.broadcast_arrays(Av, _matvec(Bm, eta)), axis=-1)  # (..., m, 2)
+        y = np.linalg.solve(G, rhs)
+        z = Bm.swapaxes(-1, -2) @ y  # [B_sigma^+ A_sigma v, B_sigma^+ B_sigma eta]
+        return z[..., 0] + k[..., None] * (eta - z[..., 1])
+    raise ValueError(f"unknown controller {controller!r}, expected 'smooth' or 'previous'")
+
+
+def head_velocity_g(Am, G, B, u) -> np.ndarray:
+    """`head_velocity` from A_sigma (lifted rows zeroed) and its Gram matrix (modes.gram). (..., 3)"""
+    rhs = Am.swapaxes(-1, -2) @ (B @ u[..., None])  # A_sigma^T B_sigma u (Am's lifted rows are 0)
+    # Tikhonov floor: at a singular pose (e.g. a straight passive-wheel snake) the unconstrained
+    # direction gets the minimum-norm answer instead of an exception.
+    eps = 1e-12 * (np.trace(G, axis1=-2, axis2=-1) + 1e-12)
+    return np.linalg.solve(G + eps[..., None, None] * _I3, rhs)[..., 0]
 
 
 def head_velocity(A, B, rows, u) -> np.ndarray:
     """w_dot that the grounded constraints impose, A_sigma w_dot = B_sigma u solved in least squares (eq 16). (..., 3)"""
-    Am = A * rows[..., :, None]
-    G = np.einsum("...ri,...rj->...ij", Am, Am)
-    rhs = np.einsum("...ri,...r->...i", Am, np.einsum("...ij,...j->...i", B, u) * rows)
-    # Tikhonov floor: at a singular pose (e.g. a straight passive-wheel snake) the unconstrained
-    # direction gets the minimum-norm answer instead of an exception.
-    eps = 1e-12 * (np.trace(G, axis1=-2, axis2=-1) + 1e-12)
-    return np.linalg.solve(G + eps[..., None, None] * np.eye(3), rhs[..., None])[..., 0]
+    from ..model.modes import gram
+
+    Am, G = gram(A, rows)
+    return head_velocity_g(Am, G, B, u)

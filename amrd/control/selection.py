@@ -10,8 +10,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import Build
+from ..model.kinematics import Frame, frame
 from ..model.modes import ModeTable, practical
-from ..model.stability import stability_margin
+from ..model.stability import stability_margin_f
+from .cost import obstacle_terms_f
 from .step import control_step
 
 
@@ -48,42 +50,68 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
 
     Returns J (C,), stable (C,) bool, full_rank (C,) bool, in_limits (C,) bool.
     Explicit Euler at the prediction step, with kappa(t) and the obstacle's constant-velocity motion.
+    Stability is checked at every predicted pose after t_k (inside the same `control_step` call that
+    computes the next step, from the same kinematics), full rank at every step, joint limits after
+    every step. The first step is computed once for all candidates (they share the pose at t_k).
+    A candidate is dropped from the batch as soon as it fails a check: its J is then inf and
+    only the reasons found up to that step are flagged.
     """
     sel = build.section("selection")
     dt = dt or sel["prediction_dt"]
     steps = max(1, int(round(build.dT / dt)))
     h = build.dT / steps
+    n = build.n
     C = cand.shape[0]
+    J_out = np.full(C, np.inf)
+    stable_out = np.ones(C, dtype=bool)
+    rank_out = np.ones(C, dtype=bool)
+    limits_out = np.ones(C, dtype=bool)
+    alive = np.arange(C)
     rows = table.rows[cand]
-    lifted = table.lifted[cand]
-    w = np.broadcast_to(pred.w, (C, 3)).copy()
-    phi = np.broadcast_to(pred.phi, (C, build.n)).copy()
+    w = np.asarray(pred.w, dtype=float)  # (3,) at t_k, shared by every candidate
+    phi = np.asarray(pred.phi, dtype=float)
     J = np.zeros(C)
-    stable = np.ones(C, dtype=bool)
-    full_rank = np.ones(C, dtype=bool)
-    in_limits = np.ones(C, dtype=bool)
     check_stab = build.section("stability")["enabled"]
     margin = build.section("stability")["margin_m"]
     use_gamma = sel["gamma"] == "V"
+    rank_tol = sel["rank_tol"]
+    qmax = build.joint_angle_max
     for i in range(steps):
         t = pred.t_k + i * h
         w_d, wd_dot = pred.trajectory(t)
         obs = pred.obstacles + pred.obstacle_vel * (t - pred.t_k)
-        r = control_step(build, controller, t, pred.t_k, w, phi, rows, w_d, wd_dot, obs)
+        with_margin = check_stab and i > 0
+        r = control_step(build, controller, t, pred.t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin)
         if use_gamma:
-            J += r.V * h  # integral of Gamma = V, rectangle rule
-        full_rank &= r.s > sel["rank_tol"]
+            J = J + r.V * h  # integral of Gamma = V, rectangle rule
+        ok_rank = r.s > rank_tol
         w = w + h * r.w_dot
-        phi = phi + h * r.u[:, : build.n]
-        in_limits &= np.abs(phi).max(axis=1) <= build.joint_angle_max
-        if check_stab:
-            stable &= stability_margin(build, w, phi, lifted) > margin
-    if sel["phi"] == "V":
-        t_end = pred.t_k + build.dT
+        phi = phi + h * r.u[..., :n]
+        ok_lim = np.abs(phi).max(axis=-1) <= qmax
+        ok = ok_rank & ok_lim
+        if with_margin:
+            ok_stab = r.margin > margin  # the pose after step i-1
+            ok &= ok_stab
+            stable_out[alive[~ok_stab]] = False
+        rank_out[alive[~ok_rank]] = False
+        limits_out[alive[~ok_lim]] = False
+        if not ok.all():
+            alive, rows, w, phi, J = alive[ok], rows[ok], w[ok], phi[ok], J[ok]
+            if alive.size == 0:
+                return J_out, stable_out, rank_out, limits_out
+    t_end = pred.t_k + build.dT
+    f = None
+    if check_stab:
+        f = frame(build, w, phi)
+        ok_stab = stability_margin_f(build, w, f, rows[:, :n]) > margin
+        stable_out[alive[~ok_stab]] = False
+        alive, rows, w, phi, J = alive[ok_stab], rows[ok_stab], w[ok_stab], phi[ok_stab], J[ok_stab]
+        f = Frame(*(a[ok_stab] for a in f))
+    if sel["phi"] == "V" and alive.size:
         obs = pred.obstacles + pred.obstacle_vel * build.dT
-        w_d, wd_dot = pred.trajectory(t_end)
-        J += control_step(build, controller, t_end, pred.t_k, w, phi, rows, w_d, wd_dot, obs).V
-    return J, stable, full_rank, in_limits
+        J = J + obstacle_terms_f(build, f if f is not None else frame(build, w, phi), obs)[0]
+    J_out[alive] = J
+    return J_out, stable_out, rank_out, limits_out
 
 
 def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.ndarray | None = None,

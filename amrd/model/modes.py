@@ -87,17 +87,25 @@ def mode_table(build: Build, kind: str | None = None) -> ModeTable:
     return ModeTable(lifted=lifted, rows=row_mask(build, lifted), kind=kind)
 
 
+def gram(A: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A_sigma with the lifted rows zeroed, and its 3x3 Gram matrix A_sigma^T A_sigma. (..., m, 3), (..., 3, 3)"""
+    Am = A * rows[..., :, None]
+    return Am, Am.swapaxes(-1, -2) @ Am
+
+
+def singularity_from_gram(G: np.ndarray) -> np.ndarray:
+    """s = sqrt(lambda_min / lambda_max) of the Gram matrix A_sigma^T A_sigma. (...,)"""
+    lam = np.linalg.eigvalsh(G)
+    return np.sqrt(np.maximum(lam[..., 0], 0.0) / np.maximum(lam[..., -1], 1e-300))
+
+
 def singularity(A: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """s = sigma_min / sigma_max of A_sigma (paper §4.2); 0 when rank deficient.
 
     A (..., m, 3), rows (..., m) bool -> (...,). Masked rows are zeroed, which leaves the
     singular values of A_sigma unchanged; uses the 3x3 Gram matrix's eigenvalues.
     """
-    Am = A * rows[..., :, None]
-    G = np.einsum("...ri,...rj->...ij", Am, Am)
-    lam = np.linalg.eigvalsh(G)
-    lam = np.clip(lam, 0.0, None)
-    return np.sqrt(lam[..., 0] / np.maximum(lam[..., -1], 1e-300))
+    return singularity_from_gram(gram(A, rows)[1])
 
 
 def practical(build: Build, lifted: np.ndarray, current: np.ndarray | None) -> np.ndarray:
@@ -119,4 +127,4 @@ def practical(build: Build, lifted: np.ndarray, current: np.ndarray | None) -> n
     return ok
 
 
-__all__ = ["row_mask", "n_rows", "enumerate_modes", "modes_from_sets", "ModeTable", "mode_table", "singularity", "practical"]
+__all__ = ["row_mask", "n_rows", "enumerate_modes", "modes_from_sets", "ModeTable", "mode_table", "singularity", "gram", "singularity_from_gram", "practical"]
