@@ -98,6 +98,26 @@ class VirtualNodes:
     def on_sync(self, cb) -> None:
         self._sync_cb = cb
 
+    def step_plant_on_sync(self, max_dt: float | None = None, lock=None) -> None:
+        """Advance the plant to each SYNC's time (under the previous commands) before applying the new ones.
+        `max_dt` bounds one advance (real time: a stalled process does not make the plant jump)."""
+        last = [None]
+
+        def cb(now):
+            if last[0] is not None:
+                dt = now - last[0]
+                if max_dt is not None:
+                    dt = min(dt, max_dt)
+                if dt > 0:
+                    if lock is not None:
+                        with lock:
+                            self.plant.step(dt)
+                    else:
+                        self.plant.step(dt)
+            last[0] = now
+
+        self._sync_cb = cb
+
     def states(self) -> list[fp.NodeState]:
         return [n.state for n in self.nodes]
 

@@ -321,7 +321,8 @@ class Plant:
     def _update_pitch(self, dt: float) -> None:
         T = max(self.p.pitch_transition_s, 1e-9)
         step = dt / T
-        if not (self.lift_req == (self.grip <= 0.0)).all():  # some axis is (or should be) in transition
+        settled = np.where(self.lift_req, self.grip <= 0.0, self.grip >= 1.0)
+        if not settled.all():  # some axis is in transition
             self.grip = np.where(self.lift_req, np.maximum(self.grip - step, 0.0), np.minimum(self.grip + step, 1.0))
             self._axis_load = self._loads_for(self.grip > 0.0)
 

@@ -249,7 +249,7 @@ class HilRun:
         self.metrics: dict = {}
         self._rec = {k: [] for k in ("t", "state", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min",
                                       "obstacles", "w_true", "phi_true", "margin", "clearance", "dmin_true",
-                                      "lifted_true", "wire_u")}
+                                      "lifted_true", "wire_u", "phi_dot_true", "v_head")}
         self._lock = threading.Lock()
         self.events: list = []
         self.rss: list[tuple[float, int]] = []
@@ -294,8 +294,7 @@ class HilRun:
         if self.o.clock == "realtime":
             keys = payloads.keys(b.section("zenoh")["robot"])
             self._sub = self.session.declare_subscriber(keys["state"], self._on_state)
-        self.nodes.on_sync(self._on_sync)
-        self._plant_t_sync = None
+        self.nodes.step_plant_on_sync(max_dt=None if self.o.clock == "lockstep" else 5.0 * self.dt, lock=self._lock)
 
     def _teardown(self):
         for f in (lambda: self.daemon.close(), lambda: self.mocap.close(),
@@ -326,17 +325,7 @@ class HilRun:
         except Exception:
             return {"ok": False, "error": repr(rep)}
 
-    # ------------------------------------------------------------------ plant coupling
-    def _on_sync(self, now: float):
-        with self._lock:
-            if self._plant_t_sync is not None:
-                dt = now - self._plant_t_sync
-                if self.o.clock == "realtime":
-                    dt = min(max(dt, 0.0), 5.0 * self.dt)  # the plant never jumps more than 5 periods
-                if dt > 0:
-                    self.plant.step(dt)
-            self._plant_t_sync = now
-
+    # ------------------------------------------------------------------ lock-step handshake
     def _wait_ack(self, pose_seq: int, obs_seq: int) -> None:
         """Lock-step determinism: block (bounded) until the daemon's zenoh link holds exactly these samples."""
         net = self.daemon.net
@@ -409,6 +398,9 @@ class HilRun:
         r["dmin_true"].append(float(d))
         r["lifted_true"].append(tr.lifted.copy())
         r["wire_u"].append(np.concatenate((self.plant.yaw_cmd, self.plant.wheel_cmd)))
+        r["phi_dot_true"].append(self.plant.phi_dot())
+        v = self.plant.head.velocity
+        r["v_head"].append(math.hypot(v.x, v.y))
 
     def _record_summary_only(self, doc):
         """Soak: keep running extrema instead of series (bounded memory)."""
