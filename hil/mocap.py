@@ -80,7 +80,7 @@ class Mocap:
         drop = self.rng.random() < self.p.dropout
         w = self.plant.w()
         w = w + nz * np.array([self.p.noise_xy_m, self.p.noise_xy_m, self.p.noise_theta_rad])
-        w[2] = (w[2] + math.pi) % (2.0 * math.pi) - math.pi
+        w[2] = math.atan2(math.sin(w[2]), math.cos(w[2]))  # (-pi, pi], as a tracker reports it
         obs = self.plant.obstacle_positions().copy()
         if obs.shape[0] and self.p.obstacle_noise_m:
             obs = obs + self.rng.normal(scale=self.p.obstacle_noise_m, size=obs.shape)

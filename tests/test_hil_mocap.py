@@ -1,0 +1,100 @@
+"""The mocap emulator: rate, latency, seeded noise and dropouts, and publication over zenoh on loopback."""
+import json
+import time
+
+import numpy as np
+import pytest
+
+from amrd.config import load_build
+from amrd.io import payloads
+from amrd.io.zenoh_config import free_port, loopback
+from hil.mocap import Mocap, MocapParams
+from hil.plant import ObstacleSpec, Plant
+
+pytestmark = pytest.mark.hil
+
+
+class Pub:
+    def __init__(self):
+        self.out = []
+
+    def put(self, data):
+        self.out.append(json.loads(data))
+
+
+def _mocap(params, seed=0):
+    plant = Plant(load_build("paper-n8"), obstacles=[ObstacleSpec("o1", (-0.3, -0.1), (0.0, 0.01), 0.03)])
+    m = Mocap(plant, params, "amr1", session=None, seed=seed)
+    m._pub_pose, m._pub_obs = Pub(), Pub()
+    return m
+
+
+def test_rate_latency_and_payloads():
+    m = _mocap(MocapParams(rate_hz=50, latency_s=0.05))
+    for i in range(100):  # 1 s at 100 Hz calls
+        m.update(i * 0.01)
+    poses = m._pub_pose.out
+    assert m.sampled == 50 and len(poses) == 48  # 50 Hz; samples after 0.94 s still in flight at 0.99 s
+    assert [p["seq"] for p in poses] == list(range(1, 49))
+    assert payloads.parse_pose(json.dumps(poses[0]))["w"] == pytest.approx([0.0, 0.0, np.pi])
+    obs = payloads.parse_obstacles(json.dumps(m._pub_obs.out[0]))
+    assert obs["obstacles"][0]["id"] == "o1" and obs["obstacles"][0]["p"] == pytest.approx([-0.3, -0.1])
+
+
+def test_noise_and_dropouts_are_seeded():
+    p = MocapParams(rate_hz=100, noise_xy_m=0.001, noise_theta_rad=0.01, dropout=0.2)
+
+    def go(seed):
+        m = _mocap(p, seed)
+        for i in range(200):
+            m.update(i * 0.01)
+        return [tuple(x["w"]) for x in m._pub_pose.out], m.dropped
+
+    a, b, c = go(1), go(1), go(2)
+    assert a == b and a != c
+    assert 20 < a[1] < 60
+    xs = np.array([w[0] for w in a[0]])
+    assert 0.0003 < xs.std() < 0.003
+
+
+def test_scheduled_dropout_and_delay():
+    m = _mocap(MocapParams(rate_hz=100))
+    m.schedule_dropout(0.5, 0.8)
+    m.schedule_delay(1.0, 1.2, 0.1)
+    times = []
+    for i in range(150):
+        before = m.seq
+        m.update(i * 0.01)
+        if m.seq != before:
+            times.append(i * 0.01)
+    gaps = np.diff(times)
+    assert gaps.max() == pytest.approx(0.31, abs=0.011)  # dropout 0.5-0.8 s
+    assert m.dropped == 30
+
+
+def test_publishes_over_zenoh_loopback():
+    import zenoh
+
+    port = free_port()
+    listener = zenoh.open(loopback(port, listen=True))
+    got = []
+    keys = payloads.keys("amr1")
+    sub = listener.declare_subscriber(keys["pose"], lambda s: got.append(payloads.parse_pose(s.payload.to_bytes())))
+    talker = zenoh.open(loopback(port, listen=False))
+    try:
+        plant = Plant(load_build("paper-n8"))
+        m = Mocap(plant, MocapParams(rate_hz=100), "amr1", session=talker)
+        end = time.monotonic() + 10.0
+        i = 0
+        while not got and time.monotonic() < end:
+            m.update(i * 0.01)
+            i += 1
+            time.sleep(0.01)
+        assert got, "no pose received over zenoh on tcp/127.0.0.1"
+        assert got[-1]["w"] == pytest.approx([0.0, 0.0, np.pi])
+        assert abs(got[-1]["stamp"] - time.time()) < 5.0
+        m.close()
+    finally:
+        sub.undeclare()
+        talker.close()
+        listener.close()
