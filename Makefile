@@ -1,6 +1,7 @@
 # Entry points used by the README and by .ci/run.
+#   make demo       the main job: HIL run of the paper's scenario on embedded defaults -> out/demo/
 #   make venv       create .venv (if absent) and install the project with its test extras
-#   make test       host suite, then the SocketCAN (vcan) suite
+#   make test       (fresh machine: venv + host packages first) host suite, then the SocketCAN (vcan) suite
 #   make test-host  .venv/bin/python -m pytest -q   (vcan tests are deselected by pyproject's addopts)
 #   make test-vcan  pytest -m vcan: here if this host has vcan0, else inside a virtme-ng guest
 #                   booted from Debian's stock kernel (scripts/vcan/run-in-guest.sh)
@@ -11,13 +12,19 @@ VENV        ?= .venv
 PYTHON      ?= $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: venv test test-host test-vcan vcan-setup
+.PHONY: demo venv test test-host test-vcan vcan-setup
 
 venv:
 	test -x $(PYTHON) || python3 -m venv $(VENV)
 	$(PYTHON) -m pip install -q -e '.[test]'
 
-test:
+DEMO_DIR ?= out/demo
+
+demo: venv
+	mkdir -p $(DEMO_DIR)
+	$(VENV)/bin/amr-hil run --report $(DEMO_DIR)
+
+test: venv vcan-setup
 	$(MAKE) --no-print-directory test-host
 	$(MAKE) --no-print-directory test-vcan
 
