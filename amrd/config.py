@@ -95,6 +95,13 @@ SCHEMA = M(
                 "gamma": F("str", "V", choices=("none", "V"), doc="running cost Gamma"),
                 "cost": F("str", "obstacle_avoidance", choices=("obstacle_avoidance",)),
                 "rank_tol": F("float", 1e-6, min=0.0, max=1.0, doc="min s for a mode to count as full rank"),
+                "strategy": F("str", "exhaustive", choices=("exhaustive", "beam"),
+                              doc="exhaustive: predict every candidate of the table; beam: grow/shrink the lifted "
+                                  "set one axis at a time from all-grounded and the current mode, keeping the "
+                                  "beam_width best (full tables only; for n >= 10)"),
+                "beam_width": F("int", 8, min=1, max=4096, doc="modes kept per round of the beam search"),
+                "beam_rounds": F("int", None, min=1, max=64, nullable=True,
+                                 doc="max rounds of the beam search (null = n)"),
                 "practicality": M(
                     {
                         "max_lifted": F("int", None, min=0, max=32, nullable=True),

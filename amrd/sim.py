@@ -41,8 +41,11 @@ class SimRun:
 
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
              dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
-             phi0=None) -> SimRun:
-    """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`)."""
+             phi0=None, record: list | None = None) -> SimRun:
+    """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`).
+
+    record: if a list, every selection's input is appended to it as (Prediction, current lifted (n,) bool)
+    — the recorded states of `amrd bench` (deterministic)."""
     controller = controller or build.controller
     table = mode_table(build, modes)
     trajectory = trajectory or paper_trajectory()
@@ -65,8 +68,10 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         obs, obs_vel = obstacle(t)
         if i % per_switch == 0:
             t_k = t
-            sel = select_mode(build, table, Prediction(t_k, w, phi, trajectory, obs, obs_vel), current=lifted,
-                              controller=controller)
+            pred = Prediction(t_k, w.copy(), phi.copy(), trajectory, obs, obs_vel)
+            if record is not None:
+                record.append((pred, lifted.copy()))
+            sel = select_mode(build, table, pred, current=lifted, controller=controller)
             sel_ms.append(sel.elapsed_ms)
             selections += 1
             fallbacks += sel.fallback

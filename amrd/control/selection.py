@@ -115,21 +115,33 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
 
 
 def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.ndarray | None = None,
-                controller: str | None = None, dt: float | None = None) -> Selection:
-    """Eq (27): the admissible candidate of `table` with the lowest J. Mode 0 (all grounded) is the fallback."""
+                controller: str | None = None, dt: float | None = None, strategy: str | None = None) -> Selection:
+    """Eq (27): the admissible candidate of `table` with the lowest J. Mode 0 (all grounded) is the fallback.
+
+    strategy (default: the build's selection.strategy): 'exhaustive' predicts every practical
+    candidate; 'beam' (full tables only, else exhaustive) does not enumerate the table, see
+    `_beam_candidates`. J (N,) is inf for rejected and for never-evaluated candidates.
+    """
     t0 = time.perf_counter()
     controller = controller or build.controller
+    sel = build.section("selection")
+    strategy = strategy or sel["strategy"]
     N = len(table)
     J = np.full(N, np.inf)
     ok = practical(build, table.lifted, current)
     rejected = {"practicality": int((~ok).sum())}
-    cand = np.flatnonzero(ok)
-    if cand.size:
-        Jc, stable, full_rank, in_limits = predict_costs(build, table, cand, pred, controller, dt)
-        good = stable & full_rank & in_limits & np.isfinite(Jc)
-        rejected.update(stability=int((~stable).sum()), singular=int((~full_rank).sum()),
-                        joint_limit=int((~in_limits).sum()))
-        J[cand[good]] = Jc[good]
+    if strategy == "beam" and table.kind == "full":
+        n_eval, counts = _beam_search(build, table, pred, current, controller, dt, ok, J)
+        rejected.update(counts)
+    else:
+        cand = np.flatnonzero(ok)
+        n_eval = int(cand.size)
+        if cand.size:
+            Jc, stable, full_rank, in_limits = predict_costs(build, table, cand, pred, controller, dt)
+            good = stable & full_rank & in_limits & np.isfinite(Jc)
+            rejected.update(stability=int((~stable).sum()), singular=int((~full_rank).sum()),
+                            joint_limit=int((~in_limits).sum()))
+            J[cand[good]] = Jc[good]
     if np.isfinite(J).any():
         idx = int(np.argmin(J))
         fallback, reason = False, "ok"
@@ -138,4 +150,62 @@ def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.nd
         fallback = True
         reason = "no admissible candidate: " + ", ".join(f"{k}={v}" for k, v in rejected.items() if v) + "; all grounded"
     return Selection(index=idx, lifted=table.lifted[idx].copy(), J=J, fallback=fallback, reason=reason,
-                     rejected=rejected, elapsed_ms=(time.perf_counter() - t0) * 1e3, n_candidates=int(cand.size))
+                     rejected=rejected, elapsed_ms=(time.perf_counter() - t0) * 1e3, n_candidates=n_eval)
+
+
+def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, controller: str, dt, ok: np.ndarray,
+                 J: np.ndarray) -> tuple[int, dict]:
+    """Beam search over lifted sets, for tables too large to enumerate (n >= 10: 1,000+ modes).
+
+    Seeds: all grounded, every adjacent pair lifted, and the current mode. Each round evaluates (one
+    batched `predict_costs`) the not yet evaluated practical neighbours of the beam — one axis lifted
+    or grounded, or two adjacent axes flipped (a lifted axis shifted along the body, an adjacent pair
+    lifted or grounded) — and keeps the `beam_width` lowest admissible J of everything
+    evaluated so far. It stops when a round does not change the beam, or after `beam_rounds`
+    (default n) rounds. Lifting more axes can only lower V's reachable set but loses support points
+    and rank, so the optimum is usually reached by growing good sets: a local search with memory.
+    Fills J (N,) in place (inf = rejected or not evaluated); returns (evaluated count, reject counts).
+    """
+    sel = build.section("selection")
+    width = sel["beam_width"]
+    rounds = sel["beam_rounds"] or build.n
+    n = build.n
+    evaluated = np.zeros(len(table), dtype=bool)
+    counts = {"stability": 0, "singular": 0, "joint_limit": 0}
+    one = np.int64(1)
+    # moves: flip one axis (lift or ground it), or flip two adjacent axes (shift a lifted axis along
+    # the body, or lift / ground an adjacent pair — the reduced table's unit)
+    flips = np.concatenate((one << np.arange(n, dtype=np.int64), np.int64(3) << np.arange(n - 1, dtype=np.int64)))
+
+    def evaluate(idx: np.ndarray) -> None:
+        idx = np.unique(idx[(idx >= 0)])
+        idx = idx[ok[idx] & ~evaluated[idx]]
+        if not idx.size:
+            return
+        evaluated[idx] = True
+        Jc, stable, full_rank, in_limits = predict_costs(build, table, idx, pred, controller, dt)
+        good = stable & full_rank & in_limits & np.isfinite(Jc)
+        counts["stability"] += int((~stable).sum())
+        counts["singular"] += int((~full_rank).sum())
+        counts["joint_limit"] += int((~in_limits).sum())
+        J[idx[good]] = Jc[good]
+
+    seeds = [0] + table.lookup(np.int64(3) << np.arange(n - 1, dtype=np.int64)).tolist()  # adjacent pairs
+    if current is not None:
+        seeds.append(table.index_of(current))
+    seeds = np.asarray(seeds)
+    evaluate(seeds)
+    beam = np.asarray(sorted(set(seeds[seeds >= 0].tolist())))
+    for _ in range(rounds):
+        fin = np.flatnonzero(np.isfinite(J))
+        if fin.size:
+            beam_new = fin[np.argsort(J[fin], kind="stable")[:width]]
+            if _ > 0 and np.array_equal(np.sort(beam_new), np.sort(beam)):
+                break
+            beam = beam_new
+        nb = (table.codes[beam][:, None] ^ flips[None, :]).ravel()
+        before = int(evaluated.sum())
+        evaluate(table.lookup(nb))
+        if int(evaluated.sum()) == before and fin.size:
+            break
+    return int(evaluated.sum()), counts

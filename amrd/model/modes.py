@@ -6,6 +6,8 @@ its active wheels (eq 15); T_sigma is kept as a boolean row mask (m,) = (n+n_w,)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+
 import numpy as np
 
 from ..config import Build
@@ -61,6 +63,23 @@ class ModeTable:
         """Index of a lifted set in the table, or -1."""
         hit = np.flatnonzero((self.lifted == np.asarray(lifted, dtype=bool)).all(axis=1))
         return int(hit[0]) if hit.size else -1
+
+    @cached_property
+    def codes(self) -> np.ndarray:
+        """Bit code of every mode (bit i set = axis i lifted), (N,) int64."""
+        return self.lifted.astype(np.int64) @ (np.int64(1) << np.arange(self.lifted.shape[1], dtype=np.int64))
+
+    @cached_property
+    def _code_order(self) -> np.ndarray:
+        return np.argsort(self.codes, kind="stable")
+
+    def lookup(self, codes: np.ndarray) -> np.ndarray:
+        """Table indices of bit codes (see `codes`), -1 where the code is not in the table. Vectorised."""
+        codes = np.asarray(codes, dtype=np.int64)
+        order = self._code_order
+        sc = self.codes[order]
+        pos = np.minimum(np.searchsorted(sc, codes), len(sc) - 1)
+        return np.where(sc[pos] == codes, order[pos], -1)
 
     def label(self, i: int) -> str:
         """Human-readable name: lifted axes 1-based, e.g. 'lift{3,4}' or 'grounded'."""

@@ -46,52 +46,61 @@ def hull_margin(points: np.ndarray, valid: np.ndarray, p: np.ndarray) -> np.ndar
     distance to a hull edge's line); <= 0 on the boundary or when the valid points are collinear;
     -inf with fewer than two distinct valid points.
 
-    O(K^2) per hull, no loop: for every point a, the other valid points are seen from a at angles
-    measured from the direction to their centroid c (c is inside the hull). a is a hull vertex iff
-    those angles span less than pi; then the most clockwise point is a's successor on the
-    counter-clockwise hull, and the hull edges are exactly the pairs (vertex, successor).
-    (The straightforward formulation — the support function along the normal of every one of the
-    K(K-1)/2 pairs, O(K^3) — is the reference in tests/test_perf_core.py.)
+    O(K^2) per hull, no loop. Coordinates are taken from the centroid c of the valid points (inside
+    the hull); invalid points are moved onto c, where they are harmless. Seen from a point a, the
+    other points lie at angles measured from the direction a -> c; a is a hull vertex iff they span
+    less than pi (the sine of the span from the most clockwise to the most counter-clockwise point
+    is positive), and then its most clockwise point is its successor on the counter-clockwise hull:
+    the hull edges are exactly the pairs (vertex, successor). With q_a = a - c the angles are
+    atan2(q_a x-perp q_b, |q_a|^2 - q_a . q_b): two K x K Gram products. (The straightforward
+    formulation — the support function along the normal of each of the K(K-1)/2 pairs, O(K^3) —
+    is the reference in tests/test_perf_core.py; they agree to 1e-15 inside.) Two valid points
+    that coincide exactly are not supported (contacts of distinct wheels).
     """
     points = np.asarray(points, dtype=float)
     valid = np.asarray(valid, dtype=bool)
     p = np.asarray(p, dtype=float)
     K = points.shape[-2]
     bshape = points.shape[:-2]
-    px, py = points[..., 0], points[..., 1]
     vf = valid * 1.0
-    inv_cnt = 1.0 / np.maximum(vf.sum(-1), 1.0)
-    cx = (px * vf).sum(-1) * inv_cnt  # centroid of the valid points (inside the hull)
-    cy = (py * vf).sum(-1) * inv_cnt
-    Dx = px[..., None, :] - px[..., :, None]  # D[a, b] = q_b - q_a
-    Dy = py[..., None, :] - py[..., :, None]
-    rx = (cx[..., None] - px)[..., :, None]  # from a toward the centroid
-    ry = (cy[..., None] - py)[..., :, None]
-    ang = np.arctan2(rx * Dy - ry * Dx, rx * Dx + ry * Dy)  # (..., K, K), CCW-positive from r
-    ok_b = (np.abs(Dx) + np.abs(Dy) > 1e-12) & valid[..., None, :]
-    lo = np.where(ok_b, ang, np.inf)
-    flat = lo.argmin(-1) + _flat_rows(bshape, K)  # (..., K): flat index of (a, successor of a)
-    amin = lo.reshape(-1)[flat]
-    amax = np.where(ok_b, ang, -np.inf).max(-1)
-    vertex = (amax - amin < np.pi - _VERTEX_TOL) & valid  # False when a sees no other point (amin = inf)
-    ex = Dx.reshape(-1)[flat]  # edge a -> successor
-    ey = Dy.reshape(-1)[flat]
-    dist = (ex * (p[..., None, 1] - py) - ey * (p[..., None, 0] - px)) / np.maximum(np.hypot(ex, ey), 1e-300)
+    c = (points * vf[..., None]).sum(-2) / np.maximum(vf.sum(-1), 1.0)[..., None]  # centroid of the valid points
+    q = (points - c[..., None, :]) * vf[..., None]  # (..., K, 2) from c; invalid points at c (q = 0)
+    qp = q[..., ::-1] * _NPERP  # (y, -x): qp_a . q_b = -(q_a x q_b)
+    qT = q.swapaxes(-1, -2)
+    G = q @ qT  # q_a . q_b
+    X = np.diagonal(G, axis1=-2, axis2=-1)[..., :, None] - G  # (c - a) . (b - a)
+    Y = qp @ qT  # (c - a) x (b - a) = -(q_a x q_b)
+    ang = np.arctan2(Y, X)  # (..., K, K), CCW-positive from a -> c
+    ang.reshape(bshape + (K * K,))[..., :: K + 1] = 0.0  # a itself: neutral (angle 0 is never extreme at a vertex)
+    pt, row0 = _flat_points(bshape, K)  # flat index of each point a, and of point 0 of a's hull
+    qx, qy = q[..., 0].reshape(-1), q[..., 1].reshape(-1)
+    b_lo = ang.argmin(-1) + row0  # most clockwise point seen from a: a's successor if a is a vertex
+    b_hi = ang.argmax(-1) + row0  # most counter-clockwise
+    ax, ay = qx[pt], qy[pt]
+    ex, ey = qx[b_lo] - ax, qy[b_lo] - ay  # edge a -> successor
+    fx, fy = qx[b_hi] - ax, qy[b_hi] - ay
+    ee = np.hypot(ex, ey)
+    span_sin = (ex * fy - ey * fx) / np.maximum(ee * np.hypot(fx, fy), 1e-300)
+    vertex = (span_sin > _VERTEX_TOL) & valid
+    pc = p - c
+    dist = (ex * (pc[..., None, 1] - ay) - ey * (pc[..., None, 0] - ax)) / np.maximum(ee, 1e-300)
     m = np.where(vertex, dist, np.inf).min(-1)  # + when p is left of every CCW edge (inside)
     return np.where(m < np.inf, m, -np.inf)
 
 
+_NPERP = np.array([1.0, -1.0])
 _FLAT: dict = {}
 
 
-def _flat_rows(bshape: tuple, K: int) -> np.ndarray:
-    """Flat offsets of the rows of a (*bshape, K, K) array, shaped (*bshape, K) (cached)."""
+def _flat_points(bshape: tuple, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """For (*bshape, K) points: the flat index of every point and of the first point of its set (cached)."""
     key = (bshape, K)
     r = _FLAT.get(key)
     if r is None:
         if len(_FLAT) > 64:
             _FLAT.clear()
-        r = _FLAT[key] = (np.arange(int(np.prod(bshape, dtype=int)) * K) * K).reshape(bshape + (K,))
+        pt = np.arange(int(np.prod(bshape, dtype=int)) * K).reshape(bshape + (K,))
+        r = _FLAT[key] = (pt, pt - pt % K)
     return r
 
 
