@@ -98,8 +98,15 @@ def main(argv=None) -> int:
         print("builds: " + ", ".join(shipped_builds()))
         return 0
     from .report import _json_safe
-    from .runner import HilError, HilRun, RunOptions
+    from .runner import HilError, HilRun, RunOptions, parse_bus
     from .scenario import load_scenario
+
+    if hasattr(args, "bus"):
+        try:
+            parse_bus(args.bus)
+        except HilError as e:
+            print(f"amr-hil: {e}", file=sys.stderr)
+            return 2
 
     try:
         sc = load_scenario(args.scenario if args.cmd != "check" else args.scenario,

@@ -1,0 +1,41 @@
+"""`amr-hil` command line."""
+import json
+
+import pytest
+
+from hil.cli import main
+
+pytestmark = pytest.mark.hil
+
+REQUIRED = ("collisions", "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations",
+            "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns", "lateness_us",
+            "pose_to_can_us")
+
+
+def test_run_json_prints_one_object_with_the_metrics(capsys, tmp_path):
+    rc = main(["run", "--duration", "1.5", "--json", "--seed", "3", "--controller", "previous",
+               "--report", str(tmp_path / "rep")])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    lines = [x for x in out.out.splitlines() if x.strip()]
+    assert len(lines) == 1
+    m = json.loads(lines[0])
+    for k in REQUIRED:
+        assert k in m, k
+    assert set(m["lateness_us"]) >= {"p50", "p99", "max"} and set(m["pose_to_can_us"]) >= {"p50", "p99"}
+    assert m["controller"] == "previous" and m["seed"] == 3 and m["clock"] == "lockstep"
+    files = {p.name for p in (tmp_path / "rep").iterdir()}
+    assert {"paper_previous_motion.png", "paper_previous_w.png", "paper_previous_indicators.png",
+            "paper_previous_phi_dot.png", "paper_previous_rho_dot.png", "paper_previous_lateness.png",
+            "paper_previous_metrics.json"} <= files
+    assert "\r" not in out.err  # no progress line when stderr is not a terminal
+
+
+def test_usage_errors(capsys, tmp_path):
+    assert main(["check", "paper"]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nmocap: {rate_hz: -1}\n")
+    assert main(["run", "--scenario", str(bad)]) == 2
+    assert "mocap.rate_hz" in capsys.readouterr().err
+    assert main(["run", "--bus", "udp_multicast", "--duration", "0.1"]) == 2
+    assert main(["list"]) == 0
