@@ -548,6 +548,8 @@ class Daemon:
         if s is not None and s.arrival != self._pose_arrival:
             self._pose_arrival = s.arrival
             w = s.doc["w"]
+            if self.state != RUNNING:
+                self.pose_guard.rebase()  # jumps matter only while moving: a carried robot may restart
             v = self.pose_guard.check(w)
             if v.ok:
                 self.pose_guard.accept(w, now)
