@@ -7,9 +7,9 @@ Each fault kind, what is injected, and the daemon's expected response (asserted 
                                                        shorter: keeps RUNNING.
   pose_delay     extra latency delay_s for duration_s keeps RUNNING (delay < pose_timeout_s); head error bounded.
   can_loss       frames lost with probability p        p < 1: keeps RUNNING, the nodes count command gaps,
-                 (rx = host->node, tx = node->host)     no latched fault.  p = 1 on rx (the nodes hear nothing):
-                                                       the nodes' SYNC timeout stops them (FAULT); the daemon
-                                                       sees their feedback stop and goes FAULT.
+                 (rx = host->node Command/Reset,        no latched fault.  p = 1 on rx (no command arrives):
+                 tx = everything node->host; SYNC and   after can.command_timeout_ticks SYNCs every node stops
+                 EStop are never dropped)               (FAULT, COMMAND_TIMEOUT); the daemon goes FAULT.
   silent_node    one node dies (no rx, no tx, motors   FAULT naming that node (nodeK_feedback / _heartbeat)
                  off)                                   within feedback_timeout_s + a few ticks; all stopped.
   bus_errors     `count` CAN error frames on the bus   counted (can error_frames), events, keeps RUNNING.
@@ -31,7 +31,7 @@ from .scenario import Fault
 EXPECTED = {
     "pose_dropout": "STOPPED (guard pose_stale) if duration_s > safety.pose_timeout_s, else RUNNING",
     "pose_delay": "RUNNING, head error bounded",
-    "can_loss": "RUNNING with command gaps counted (p < 1); FAULT via the nodes' SYNC timeout (p = 1, rx)",
+    "can_loss": "RUNNING with command gaps counted (p < 1); FAULT via the nodes' command timeout (p = 1, rx)",
     "silent_node": "FAULT naming the node (feedback/heartbeat timeout)",
     "bus_errors": "RUNNING with error frames counted; FAULT can_bus_off for a bus-off",
     "estop": "ESTOP within one tick, nodes in ESTOP (command); FAULT with nodes in ESTOP (bus)",

@@ -2,7 +2,8 @@
 
 Why: on SocketCAN (vcan0) the daemon and the HIL run in separate processes, as on the robot, but a lock-step
 run still needs the daemon's clock to move only when the HIL says so. The daemon process runs
-`amr-hil stepper --build FILE --bus socketcan:vcan0 --zenoh-port P`: a `Daemon` on a `SteppedClock`, its CAN
+`amr-hil stepper --build-doc JSON --bus socketcan:vcan0 --zenoh-port P` (the prepared build document on
+the command line, so the process needs no writable file system — the vcan guest's is read-only): a `Daemon` on a `SteppedClock`, its CAN
 bus on the channel, its zenoh session listening on tcp/127.0.0.1:P. It reads one JSON request per line on
 stdin and answers one JSON line on stdout:
 
@@ -24,10 +25,8 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
+import threading
 import time
-
-import yaml
 
 
 def main(args) -> int:
@@ -38,9 +37,14 @@ def main(args) -> int:
     from amrd.runtime.clock import SteppedClock
     from amrd.runtime.daemon import Daemon
 
-    from .runner import open_buses, parse_bus
+    from .runner import parse_bus
 
-    build = load_build(args.build)
+    if args.build_doc:
+        from amrd.config import parse_build
+
+        build = parse_build(json.loads(args.build_doc), "stepper --build-doc")
+    else:
+        build = load_build(args.build)
     iface, chan = parse_bus(args.bus)
     import can
 
@@ -109,18 +113,23 @@ class StepperClient:
     """Starts the daemon process and steps it. Every call is bounded by `timeout` seconds."""
 
     def __init__(self, build, bus: str, zenoh_port: int, timeout: float = 60.0):
-        fd, self.build_file = tempfile.mkstemp(prefix="amr-hil-build-", suffix=".yaml")
-        with os.fdopen(fd, "w") as f:
-            yaml.safe_dump(build.raw, f)
         self.timeout = timeout
-        cmd = [sys.executable, "-m", "hil.cli", "stepper", "--build", self.build_file, "--bus", bus,
+        cmd = [sys.executable, "-m", "hil.cli", "stepper", "--build-doc", json.dumps(build.raw), "--bus", bus,
                "--zenoh-port", str(zenoh_port)]
-        self._err = tempfile.TemporaryFile(mode="w+")  # a file, so a chatty child can never block on stderr
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err,
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, bufsize=1)
+        self._err_tail: list[str] = []
+        # drain stderr in a thread (bounded tail kept), so a chatty child never blocks and no file is needed
+        self._err_thread = threading.Thread(target=self._drain_err, name="stepper-stderr", daemon=True)
+        self._err_thread.start()
         first = self._read()
         if not first.get("ready"):
             raise RuntimeError(f"stepper did not start: {first}")
+
+    def _drain_err(self) -> None:
+        for line in self.proc.stderr:
+            self._err_tail.append(line)
+            del self._err_tail[:-200]
 
     def _read(self) -> dict:
         import selectors
@@ -131,8 +140,8 @@ class StepperClient:
             raise TimeoutError(f"daemon process did not answer within {self.timeout} s")
         line = self.proc.stdout.readline()
         if not line:
-            self._err.seek(0)
-            err = self._err.read()
+            self._err_thread.join(timeout=2.0)
+            err = "".join(self._err_tail)
             raise RuntimeError(f"daemon process ended (rc={self.proc.poll()}): {err[-2000:]}")
         return json.loads(line)
 
@@ -165,12 +174,8 @@ class StepperClient:
                         self.proc.kill()
                         self.proc.wait(timeout=5)
         finally:
-            for s in (self.proc.stdin, self.proc.stdout, self._err):
+            for s in (self.proc.stdin, self.proc.stdout):
                 try:
                     s.close()
                 except Exception:
                     pass
-            try:
-                os.unlink(self.build_file)
-            except OSError:
-                pass

@@ -81,7 +81,7 @@ def test_total_rx_loss_trips_the_node_timeouts_and_the_daemon_faults():
     run, m, s, states, t = run_with(Fault("can_loss", AT, duration_s=0.5, p=1.0, direction="rx"))
     st, when = first_not_running(states, t)
     assert st == "FAULT" and m["final_state"] == "FAULT"
-    assert m["frames"]["node_timeouts"] == run.build.n  # every node's SYNC timeout
+    assert m["frames"]["node_timeouts"] == run.build.n  # every node's command timeout
     assert all(ns == "FAULT" for ns in m["node_states"])
     assert "command_timeout" in m["fault_reason"]
     assert when <= AT + 0.2

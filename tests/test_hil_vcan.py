@@ -1,0 +1,147 @@
+"""The HIL on a real SocketCAN bus: the daemon and the HIL in SEPARATE processes on vcan0, in lock-step.
+
+Lock-step across processes (hil/stepper.py): the daemon process runs the unchanged `Daemon` on a
+`SteppedClock`; this test process owns the plant, the virtual nodes (on their own vcan0 socket) and the mocap
+(zenoh, tcp/127.0.0.1). Each control period the test publishes the mocap sample, then asks the daemon process
+over a pipe to tick at time t once it holds that sample; the daemon's commands + SYNC cross vcan0; the nodes
+wait (bounded) for that SYNC, advance the plant, reply with feedback over vcan0. Only the clock and the
+handshake cross the pipe — CAN frames go through the kernel, poses through zenoh.
+
+Small on purpose: inside the software-emulated guest Python is 10-100x slower. It checks behaviour: frames flow
+both ways, the plant moves as the daemon commands, and a node timeout trips (the nodes stop hearing the bus:
+after can.command_timeout_ticks SYNCs they stop, the daemon sees it and faults).
+"""
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.vcan, pytest.mark.hil]
+
+CHANNEL = os.environ.get("AMRD_VCAN_CHANNEL", "vcan0")
+WAIT_S = 60.0  # any single wait (slow emulated guest)
+
+
+def _skip_reason():
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python has no socket.AF_CAN"
+    if not os.path.exists(f"/sys/class/net/{CHANNEL}"):
+        return (f"no {CHANNEL} interface on this kernel: run `pytest -m vcan` through scripts/vcan/run-in-guest.sh "
+                f"(boots a CAN-capable kernel) or create it: modprobe vcan; ip link add {CHANNEL} type vcan; "
+                f"ip link set up {CHANNEL}")
+    try:
+        with open(f"/sys/class/net/{CHANNEL}/flags") as f:
+            if not int(f.read().strip(), 16) & 0x1:
+                return f"{CHANNEL} exists but is down (ip link set up {CHANNEL})"
+    except OSError as e:
+        return f"cannot read the state of {CHANNEL}: {e}"
+    return None
+
+
+@pytest.fixture
+def rig():
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    import can
+    import zenoh
+
+    from amrd.io.zenoh_config import free_port, loopback
+    from hil.mocap import Mocap
+    from hil.nodes import VirtualNodes
+    from hil.plant import Plant
+    from hil.runner import RunOptions, prepared_build
+    from hil.scenario import load_scenario
+    from hil.stepper import StepperClient
+
+    sc = load_scenario("paper")
+    sc.plant.substep_hz = 250.0  # fewer substeps: the guest is slow; the physics stays well-conditioned
+    build = prepared_build(sc, RunOptions(bus=f"socketcan:{CHANNEL}", clock="lockstep"))
+    port = free_port()
+    daemon = StepperClient(build, f"socketcan:{CHANNEL}", port, timeout=WAIT_S)
+    bus = session = None
+    try:
+        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+        end = time.monotonic() + WAIT_S
+        while True:
+            try:
+                session = zenoh.open(loopback(port, listen=False))
+                break
+            except Exception:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.2)
+        plant = Plant(build, sc.plant, w0=sc.w0, obstacles=sc.obstacles)
+        nodes = VirtualNodes(build, plant, bus)
+        nodes.step_plant_on_sync()
+        mocap = Mocap(plant, sc.mocap, build.section("zenoh")["robot"], session)
+        yield build, daemon, plant, nodes, mocap
+    finally:
+        daemon.close()
+        if session is not None:
+            session.close()
+        if bus is not None:
+            bus.shutdown()
+
+
+def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
+    build, daemon, plant, nodes, mocap = rig
+    dt = 1.0 / build.rate_hz
+    n = build.n
+    k = [0]
+
+    def tick(ack=True):
+        t = k[0] * dt
+        mocap.update(t)
+        rep = daemon.tick(t, pose_seq=mocap.seq if ack else 0, obs_seq=mocap.obs_seq if ack else 0)
+        assert rep["ok"], rep
+        got_sync = nodes.wait_sync(lambda: t, timeout=WAIT_S)
+        nodes.pump(t)
+        k[0] += 1
+        return rep, got_sync
+
+    # connect: the daemon's zenoh subscriber has to see the mocap (route set-up takes wall time)
+    end = time.monotonic() + WAIT_S
+    rep, _ = tick(ack=False)
+    while not rep["has_pose"]:
+        assert time.monotonic() < end, "the daemon process never received a pose over zenoh"
+        mocap.publish(plant.w(), plant.obstacle_positions())
+        time.sleep(0.1)
+        rep = daemon.tick(k[0] * dt)
+    # IDLE until every node has reported (heartbeats + feedback over vcan0)
+    for _ in range(60):
+        rep, got_sync = tick()
+        if rep["feedback"] and not rep["faults"] and k[0] > 10:
+            break
+    assert got_sync, "no SYNC from the daemon process reached the nodes over vcan0"
+    assert rep["feedback"] and not rep["faults"], rep
+    assert nodes.counters.rx > 0 and nodes.counters.tx > 0
+    status = daemon.request(op="status")["status"]
+    assert status["counters"]["can_rx_frames"] > 0 and status["counters"]["can_tx_frames"] > 0  # both ways
+
+    assert daemon.command("trajectory", {"type": "paper"})["ok"]
+    assert daemon.command("start")["ok"]
+    rep, _ = tick()
+    assert rep["state"] == "RUNNING", rep
+    x0 = plant.w()[0]
+    for _ in range(40):
+        rep, _ = tick()
+        assert rep["state"] == "RUNNING", rep
+        # the plant's motors are exactly what the daemon commanded this tick (within one LSB of the DBC)
+        np.testing.assert_allclose(plant.yaw_cmd, rep["u"][:n], atol=2e-4)
+        np.testing.assert_allclose(plant.wheel_cmd, rep["u"][n:], atol=2e-3)
+    moved = plant.w()[0] - x0
+    assert moved == pytest.approx(0.01 * 40 * dt, rel=0.3)  # the paper's 0.01 m/s, head-first (+x)
+
+    # a node timeout: the commands stop reaching the nodes (SYNCs still do): they time out; the daemon faults
+    nodes.rx_loss = 1.0
+    for _ in range(30):
+        rep, _ = tick()
+        if rep["state"] == "FAULT":
+            break
+    assert rep["state"] == "FAULT", rep
+    assert any("command_timeout" in f or "_fault" in f for f in rep["faults"]), rep["faults"]
+    assert all(s.name == "FAULT" for s in nodes.states())
+    assert not plant.wheel_cmd.any() and not plant.yaw_cmd.any()
