@@ -310,6 +310,16 @@ class HilRun:
             ob.velocity = (0.0, 0.0) if frozen else v
 
     def _on_state(self, sample):
+        if self.o.soak or not self.o.keep_series:  # bounded memory: only the latest telemetry document
+            try:
+                doc = payloads.loads(sample.payload.to_bytes(), "state")
+            except Exception:
+                return
+            if self._state_docs:
+                self._state_docs[0] = doc
+            else:
+                self._state_docs.append(doc)
+            return
         if len(self._state_docs) < self.o.max_record:
             try:
                 self._state_docs.append(payloads.loads(sample.payload.to_bytes(), "state"))
