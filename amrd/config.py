@@ -95,6 +95,8 @@ SCHEMA = M(
                 "gamma": F("str", "V", choices=("none", "V"), doc="running cost Gamma"),
                 "cost": F("str", "obstacle_avoidance", choices=("obstacle_avoidance",)),
                 "rank_tol": F("float", 1e-6, min=0.0, max=1.0, doc="min s for a mode to count as full rank"),
+                "integrator": F("str", "euler", choices=("euler", "heun"),
+                                doc="prediction integrator: euler (rectangle-rule J) or heun (2nd order, trapezoid J)"),
                 "strategy": F("str", "exhaustive", choices=("exhaustive", "beam"),
                               doc="exhaustive: predict every candidate of the table; beam: grow/shrink the lifted "
                                   "set one axis at a time from all-grounded and the current mode, keeping the "

@@ -45,11 +45,13 @@ class Selection:
 
 
 def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Prediction, controller: str,
-                  dt: float | None = None):
+                  dt: float | None = None, integrator: str | None = None):
     """Integrate the closed loop for the candidate modes `cand` (indices, (C,)).
 
     Returns J (C,), stable (C,) bool, full_rank (C,) bool, in_limits (C,) bool.
-    Explicit Euler at the prediction step, with kappa(t) and the obstacle's constant-velocity motion.
+    Explicit Euler (selection.integrator 'euler': J by the rectangle rule) or Heun ('heun': second
+    order, J by the trapezoid rule; two control_step calls per step) at the prediction step, with
+    kappa(t) and the obstacle's constant-velocity motion.
     Stability is checked at every predicted pose after t_k (inside the same `control_step` call that
     computes the next step, from the same kinematics), full rank at every step, joint limits after
     every step. The first step is computed once for all candidates (they share the pose at t_k).
@@ -76,17 +78,35 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     use_gamma = sel["gamma"] == "V"
     rank_tol = sel["rank_tol"]
     qmax = build.joint_angle_max
+    heun = (integrator or sel["integrator"]) == "heun"
+    traj = pred.trajectory
+    r2 = None
     for i in range(steps):
         t = pred.t_k + i * h
-        w_d, wd_dot = pred.trajectory(t)
-        obs = pred.obstacles + pred.obstacle_vel * (t - pred.t_k)
         with_margin = check_stab and i > 0
-        r = control_step(build, controller, t, pred.t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin)
-        if use_gamma:
-            J = J + r.V * h  # integral of Gamma = V, rectangle rule
+        if r2 is not None and not with_margin:
+            r = r2  # Heun without a stability check: f(x_i) was computed as the previous corrector
+        else:
+            w_d, wd_dot = traj(t)
+            obs = pred.obstacles + pred.obstacle_vel * (t - pred.t_k)
+            r = control_step(build, controller, t, pred.t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin)
         ok_rank = r.s > rank_tol
-        w = w + h * r.w_dot
-        phi = phi + h * r.u[..., :n]
+        if heun:
+            t1 = t + h
+            w_d, wd_dot = traj(t1)
+            obs = pred.obstacles + pred.obstacle_vel * (t1 - pred.t_k)
+            wp, php = w + h * r.w_dot, phi + h * r.u[..., :n]
+            rp = control_step(build, controller, t1, pred.t_k, wp, php, rows, w_d, wd_dot, obs)
+            if use_gamma:
+                J = J + (0.5 * h) * (r.V + rp.V)  # trapezoid (V at the predictor pose)
+            w = w + (0.5 * h) * (r.w_dot + rp.w_dot)
+            phi = phi + (0.5 * h) * (r.u[..., :n] + rp.u[..., :n])
+            ok_rank = ok_rank & (rp.s > rank_tol)
+        else:
+            if use_gamma:
+                J = J + r.V * h  # integral of Gamma = V, rectangle rule
+            w = w + h * r.w_dot
+            phi = phi + h * r.u[..., :n]
         ok_lim = np.abs(phi).max(axis=-1) <= qmax
         ok = ok_rank & ok_lim
         if with_margin:

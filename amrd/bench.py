@@ -1,0 +1,390 @@
+"""`amrd bench [--json] [--quick] [--skip-loop]`: performance figures and ratios (issue 6, docs/performance.md).
+
+One-core figures: the bench re-executes itself with OMP/OPENBLAS/MKL threads = 1 and pins itself to
+one CPU for the compute parts. Every figure is a median over repeated runs; the machine is a noisy
+VM, so judge the ratios measured in one run. Every loop is bounded.
+"""
+from __future__ import annotations
+
+import copy
+import gc
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+TARGETS = {
+    "select_full_ms": 50.0,
+    "select_agreement": 0.95,
+    "tick_p99_us_n8": 150.0,
+    "tick_ratio_n16_n8": 2.5,
+    "beam_ms": 100.0,
+    "beam_gap": 0.02,
+    "loop_vs_cyclictest_p99": 1.5,
+    "loop_selection_p99_change": 0.10,
+}
+
+
+def _reexec_single_thread(args) -> int | None:
+    if all(os.environ.get(v) == "1" for v in _THREAD_VARS):
+        return None
+    env = dict(os.environ, **{v: "1" for v in _THREAD_VARS})
+    argv = [sys.executable, "-m", "amrd.cli", "bench"]
+    argv += ["--json"] if args.json else []
+    argv += ["--quick"] if args.quick else []
+    argv += ["--skip-loop"] if args.skip_loop else []
+    return subprocess.call(argv, env=env)
+
+
+def scaled_build(n: int):
+    """paper-n8's document with n axes, one active wheel per axis on alternating sides (l_w = +-0.052)."""
+    from .config import load_build, parse_build
+
+    d = copy.deepcopy(load_build("paper-n8").raw)
+    d["name"] = f"paper-n{n}"
+    d["geometry"]["n"] = n
+    d["geometry"]["active_wheels"] = [{"axis": i + 1, "l_w": 0.052 * (-1) ** i} for i in range(n)]
+    d["can"]["node_ids"] = None
+    d["modes"]["reduced"] = None
+    return parse_build(d)
+
+
+def _pct(x, q):
+    import numpy as np
+
+    return float(np.percentile(np.asarray(x, dtype=float), q))
+
+
+def _med(x):
+    import numpy as np
+
+    return float(np.median(np.asarray(x, dtype=float)))
+
+
+def recorded_states(build, controllers=("smooth", "previous"), duration=25.0, modes="full"):
+    """The fixed set of recorded selection inputs: the paper scenario (amrd.sim, deterministic), one state
+    per switching time, for each controller. -> list of (controller, Prediction, current lifted)."""
+    from .sim import simulate
+
+    out = []
+    for c in controllers:
+        rec = []
+        simulate(build, controller=c, modes=modes, duration=duration, record=rec)
+        out += [(c, p, cur) for p, cur in rec]
+    return out
+
+
+# ----------------------------------------------------------------------------------------- tick
+
+def bench_tick(quick: bool) -> dict:
+    """One control update: A, B, the smooth input with its projection (kappa != 0), w_dot, and the guards
+    (singularity and stability margin of the current mode), via control_step(..., margin=True)."""
+    import numpy as np
+
+    from .config import load_build
+    from .control.step import control_step
+    from .control.trajectory import paper_trajectory
+    from .model.modes import mode_table
+
+    reps, per = (3, 300) if quick else (7, 2000)
+    res = {}
+    builds = {4: scaled_build(4), 8: load_build("paper-n8"), 12: scaled_build(12), 16: scaled_build(16)}
+    samples = {n: [] for n in builds}
+    setups = {}
+    for n, b in builds.items():
+        t = mode_table(b, "reduced")
+        rows = t.rows[min(3, len(t) - 1)]  # two adjacent axes lifted
+        phi = 0.25 * np.sin(np.arange(n) * 0.9)
+        w = np.array([0.05, 0.0, np.pi])
+        wd, wdd = paper_trajectory()(5.3)
+        setups[n] = (b, w, phi, rows, wd, wdd, np.array([[-0.3, -0.047]]))
+    for _ in range(reps):  # interleave the builds so that the ratios see the same machine state
+        for n, (b, w, phi, rows, wd, wdd, obs) in setups.items():
+            ts = np.empty(per)
+            pc = time.perf_counter_ns
+            for i in range(per):
+                t0 = pc()
+                control_step(b, "smooth", 5.3, 5.0, w, phi, rows, wd, wdd, obs, margin=True)
+                ts[i] = pc() - t0
+            samples[n].append((np.percentile(ts, 50) / 1e3, np.percentile(ts, 99) / 1e3))
+    for n in builds:
+        res[f"n{n}"] = {"p50": _med([s[0] for s in samples[n]]), "p99": _med([s[1] for s in samples[n]])}
+    res["ratio_n16_n8"] = {"p50": res["n16"]["p50"] / res["n8"]["p50"], "p99": res["n16"]["p99"] / res["n8"]["p99"]}
+    return res
+
+
+# ----------------------------------------------------------------------------------------- selection
+
+def bench_select(quick: bool) -> dict:
+    import numpy as np
+
+    from .config import load_build
+    from .control.selection import select_mode
+    from .model.modes import mode_table
+
+    b = load_build("paper-n8")
+    states = recorded_states(b, duration=8.0 if quick else 25.0)
+    reps = 1 if quick else 3
+    out = {}
+    for kind in ("reduced", "full"):
+        t = mode_table(b, kind)
+        ms = []
+        for _ in range(reps):
+            for c, p, cur in states:
+                ms.append(select_mode(b, t, p, current=cur, controller=c, strategy="exhaustive").elapsed_ms)
+        out[kind] = {"median": _med(ms), "p90": _pct(ms, 90), "n_modes": len(t)}
+    out["ratio_full_reduced"] = out["full"]["median"] / out["reduced"]["median"]
+    out["prediction_dt_s"] = b.section("selection")["prediction_dt"]
+    # agreement with a fine-step reference (dt = 10 ms, same constraints)
+    t = mode_table(b, "full")
+    agree, regret, ref_ms = [], [], []
+    ag_states = states[:: max(1, len(states) // 12)] if quick else states
+    for c, p, cur in ag_states:
+        fast = select_mode(b, t, p, current=cur, controller=c)
+        ref = select_mode(b, t, p, current=cur, controller=c, dt=0.01)
+        ref_ms.append(ref.elapsed_ms)
+        agree.append(fast.index == ref.index)
+        if np.isfinite(ref.J[fast.index]):  # the fast choice judged by the fine prediction
+            regret.append((ref.J[fast.index] - ref.J[ref.index]) / abs(ref.J[ref.index]))
+        else:
+            regret.append(np.inf)
+    out["agreement"] = {"fraction": float(np.mean(agree)), "states": len(ag_states), "reference_dt_s": 0.01,
+                        "reference_ms_median": _med(ref_ms),
+                        "regret_max": float(np.max(regret)) if regret else 0.0,
+                        "regret_median": _med(regret) if regret else 0.0}
+    return out
+
+
+def bench_beam(quick: bool) -> dict:
+    """Beam vs exhaustive on recorded states (paper scenario, smooth, reduced table in the run) at n = 10, 12;
+    beam timing also at n = 16."""
+    import numpy as np
+
+    from .control.selection import select_mode
+    from .model.modes import mode_table
+
+    out = {}
+    for n in (10, 12, 16):
+        b = scaled_build(n)
+        dur = 6.0 if quick else 25.0
+        states = recorded_states(b, controllers=("smooth",), duration=dur, modes="reduced")
+        t = mode_table(b, "full")
+        gaps, ms, ms_ex, nev = [], [], [], []
+        for c, p, cur in states:
+            sb = select_mode(b, t, p, current=cur, controller=c, strategy="beam")
+            ms.append(sb.elapsed_ms)
+            nev.append(sb.n_candidates)
+            if n <= 12:
+                se = select_mode(b, t, p, current=cur, controller=c, strategy="exhaustive")
+                ms_ex.append(se.elapsed_ms)
+                gaps.append((sb.J[sb.index] - se.J[se.index]) / abs(se.J[se.index]) if not se.fallback else 0.0)
+        r = {"n_modes": len(t), "states": len(states), "beam_ms_median": _med(ms), "beam_ms_max": float(max(ms)),
+             "evaluated_median": _med(nev)}
+        if gaps:
+            r.update(gap_max=float(max(gaps)), gap_median=_med(gaps), exhaustive_ms_median=_med(ms_ex),
+                     optimum_found=float(np.mean(np.asarray(gaps) <= 1e-12)))
+        out[f"n{n}"] = r
+    return out
+
+
+# ----------------------------------------------------------------------------------------- loop
+
+def _cyclictest(seconds: float, period_us: int, max_us: int = 20000):
+    """Start cyclictest bounded by -D; returns the Popen (stop it by its pid)."""
+    exe = "cyclictest"
+    return subprocess.Popen([exe, "-q", f"-D{int(max(1, seconds))}", f"-i{period_us}", f"-h{max_us}", "-m", "-t1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _parse_histogram(text: str) -> dict:
+    """cyclictest -h output: lines 'usec count' then '# Max Latencies' etc. -> p50/p99/max [us]."""
+    import numpy as np
+
+    counts = []
+    for line in text.splitlines():
+        if line.startswith("#"):
+            m = re.match(r"# Max Latencies:\s+(\d+)", line)
+            if m:
+                mx = int(m.group(1))
+            continue
+        parts = line.split()
+        if len(parts) >= 2 and parts[0].isdigit():
+            counts.append((int(parts[0]), int(parts[1])))
+    if not counts:
+        return {}
+    us = np.array([c[0] for c in counts], float)
+    cnt = np.array([c[1] for c in counts], float)
+    cdf = np.cumsum(cnt) / max(cnt.sum(), 1)
+    q = lambda f: float(us[np.searchsorted(cdf, f)])
+    res = {"p50": q(0.5), "p99": q(0.99), "samples": int(cnt.sum())}
+    res["max"] = float(mx) if "mx" in locals() else float(us[cnt > 0].max())
+    return res
+
+
+def bench_loop(quick: bool) -> dict:
+    try:
+        from .runtime.daemon import Daemon  # noqa: F401
+    except Exception as e:  # pragma: no cover
+        return {"skipped": f"daemon not available ({type(e).__name__}: {e})"}
+    try:
+        return _bench_loop(quick)
+    except Exception as e:
+        return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
+
+
+def _bench_loop(quick: bool) -> dict:
+    """The daemon's fixed-rate loop (virtual CAN bus, no network: NullNet) at 100 and 500 Hz, IDLE
+    (selection inactive) vs ticking with the selection worker busy on the full table (active),
+    beside cyclictest at the same period."""
+    from .config import load_build
+    from .runtime.daemon import Daemon
+    from .runtime.ports import NullNet  # type: ignore[attr-defined]
+    import can  # python-can
+
+    seconds = 3.0 if quick else 10.0
+    out = {}
+    for hz in (100, 500):
+        for active in (False, True):
+            b = load_build("paper-n8").with_changes(control={**load_build("paper-n8").raw["control"], "rate_hz": float(hz)},
+                                                   modes={"table": "full", "reduced": None},
+                                                   can={**load_build("paper-n8").raw["can"], "interface": "virtual",
+                                                        "channel": f"bench{os.getpid()}"})
+            bus = can.Bus(interface="virtual", channel=f"bench{os.getpid()}")
+            ct = _cyclictest(seconds + 1, int(1e6 / hz))
+            d = Daemon(b, can_bus=bus, net_port=NullNet())
+            burner = None
+            try:
+                d.open()
+                if active:
+                    burner = _selection_load(b, seconds)
+                d.run(until=time.monotonic() + seconds)
+                st = d.stats
+            finally:
+                d.close()
+                bus.shutdown()
+                if burner is not None:
+                    burner.join(timeout=seconds + 30)
+            try:
+                so, _ = ct.communicate(timeout=seconds + 10)
+            except subprocess.TimeoutExpired:
+                os.kill(ct.pid, signal.SIGINT)
+                so, _ = ct.communicate(timeout=5)
+            lat = st.get("lateness_us", {})
+            cyc = _parse_histogram(so)
+            key = f"{hz}hz_{'active' if active else 'inactive'}"
+            out[key] = {"lateness_us": {k: lat.get(k) for k in ("p50", "p99", "max")}, "cyclictest_us": cyc,
+                        "tick_us": {k: st.get("tick_us", {}).get(k) for k in ("p50", "p99")},
+                        "ratio_p99_vs_cyclictest": (lat.get("p99") / cyc["p99"]) if cyc.get("p99") and lat.get("p99") else None}
+        a, i = out[f"{hz}hz_active"]["lateness_us"]["p99"], out[f"{hz}hz_inactive"]["lateness_us"]["p99"]
+        out[f"{hz}hz_selection_p99_change"] = (a - i) / i if a is not None and i else None
+    return out
+
+
+def _selection_load(build, seconds):
+    """Full-table selections back to back in a worker process (what the daemon's selector does every dT)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    p = ctx.Process(target=_burn, args=(seconds,), daemon=True)
+    p.start()
+    return p
+
+
+def _burn(seconds):  # pragma: no cover - worker process
+    from .config import load_build
+    from .control.selection import select_mode
+    from .model.modes import mode_table
+
+    b = load_build("paper-n8")
+    t = mode_table(b, "full")
+    states = recorded_states(b, controllers=("smooth",), duration=3.0)
+    end = time.monotonic() + seconds
+    i = 0
+    while time.monotonic() < end:
+        c, p, cur = states[i % len(states)]
+        select_mode(b, t, p, current=cur, controller=c)
+        time.sleep(0.05)
+        i += 1
+
+
+# ----------------------------------------------------------------------------------------- report
+
+def _pf(ok) -> str:
+    return "PASS" if ok else "FAIL"
+
+
+def main(args) -> int:
+    rc = _reexec_single_thread(args)
+    if rc is not None:
+        return rc
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if cpus:
+        os.sched_setaffinity(0, {cpus[-1]})
+    t0 = time.monotonic()
+    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick)}
+    gc.collect()
+    doc["tick_us"] = bench_tick(args.quick)
+    doc["select_ms"] = bench_select(args.quick)
+    doc["beam"] = bench_beam(args.quick)
+    if cpus:
+        os.sched_setaffinity(0, set(cpus))
+    if args.skip_loop:
+        doc["loop"] = {"skipped": "--skip-loop"}
+    else:
+        doc["loop"] = bench_loop(args.quick)
+    doc["pose_to_can_us"] = {"skipped": "needs the zenoh pose path (not measured by this bench yet)"}
+    s, tk, bm = doc["select_ms"], doc["tick_us"], doc["beam"]
+    checks = {
+        "select_ms.full median <= 50": s["full"]["median"] <= TARGETS["select_full_ms"],
+        "select_agreement >= 0.95": s["agreement"]["fraction"] >= TARGETS["select_agreement"],
+        "tick_us.n8.p99 <= 150": tk["n8"]["p99"] <= TARGETS["tick_p99_us_n8"],
+        "tick_us n16/n8 p99 <= 2.5": tk["ratio_n16_n8"]["p99"] <= TARGETS["tick_ratio_n16_n8"],
+        "beam median <= 100 ms (n10, n12, n16)": all(bm[k]["beam_ms_median"] <= TARGETS["beam_ms"] for k in bm),
+        "beam J gap <= 2 % (n10, n12)": all(bm[k].get("gap_max", 0.0) <= TARGETS["beam_gap"] for k in bm),
+    }
+    lp = doc["loop"]
+    if "skipped" not in lp:
+        for hz in (100, 500):
+            r = lp[f"{hz}hz_active"]["ratio_p99_vs_cyclictest"]
+            checks[f"loop {hz} Hz p99 <= 1.5x cyclictest"] = r is not None and r <= TARGETS["loop_vs_cyclictest_p99"]
+            ch = lp[f"{hz}hz_selection_p99_change"]
+            checks[f"loop {hz} Hz selection moves p99 < 10 %"] = ch is not None and ch < TARGETS["loop_selection_p99_change"]
+    doc["checks"] = {k: _pf(v) for k, v in checks.items()}
+    doc["elapsed_s"] = time.monotonic() - t0
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"amrd bench ({'quick, ' if args.quick else ''}1 thread, pinned to cpu {doc['cpu']}; medians over repeated runs)")
+    for n in (4, 8, 12, 16):
+        print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
+    print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
+    print(f"  tick_us n8 p99 target <= 150")
+    print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
+    print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
+          f"{s['prediction_dt_s']} s; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
+    a = s["agreement"]
+    print(f"  select_agreement      {a['fraction']:.3f} on {a['states']} recorded states vs dt = 10 ms reference "
+          f"(target >= 0.95); J regret max {a['regret_max']:.2e}, reference {a['reference_ms_median']:.0f} ms")
+    for k, r in bm.items():
+        g = f"gap max {100 * r['gap_max']:.3f} %, optimum found {r['optimum_found']:.2f}, exhaustive {r['exhaustive_ms_median']:.0f} ms" if "gap_max" in r else "exhaustive not run"
+        print(f"  beam {k:4s} {r['n_modes']:6d} modes  median {r['beam_ms_median']:6.1f} ms (max {r['beam_ms_max']:.0f}), "
+              f"{r['evaluated_median']:.0f} evaluated; {g}")
+    if "skipped" in lp:
+        print(f"  loop: skipped ({lp['skipped']})")
+    else:
+        for k, r in lp.items():
+            if isinstance(r, dict):
+                print(f"  loop {k:16s} lateness p50/p99/max {r['lateness_us']} us; cyclictest {r['cyclictest_us']}; "
+                      f"p99 ratio {r['ratio_p99_vs_cyclictest']}")
+            else:
+                print(f"  loop {k}: {r}")
+    print(f"  pose_to_can_us: skipped ({doc['pose_to_can_us']['skipped']})")
+    for k, v in doc["checks"].items():
+        print(f"  [{v}] {k}")
+    print(f"  ({doc['elapsed_s']:.0f} s)")
+    return 0
