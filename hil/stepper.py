@@ -112,7 +112,7 @@ def main(args) -> int:
 class StepperClient:
     """Starts the daemon process and steps it. Every call is bounded by `timeout` seconds."""
 
-    def __init__(self, build, bus: str, zenoh_port: int, timeout: float = 60.0):
+    def __init__(self, build, bus: str, zenoh_port: int, timeout: float = 60.0, startup_timeout: float = 600.0):
         self.timeout = timeout
         cmd = [sys.executable, "-m", "hil.cli", "stepper", "--build-doc", json.dumps(build.raw), "--bus", bus,
                "--zenoh-port", str(zenoh_port)]
@@ -122,7 +122,9 @@ class StepperClient:
         # drain stderr in a thread (bounded tail kept), so a chatty child never blocks and no file is needed
         self._err_thread = threading.Thread(target=self._drain_err, name="stepper-stderr", daemon=True)
         self._err_thread.start()
-        first = self._read()
+        t0 = time.monotonic()
+        first = self._read(startup_timeout)  # imports + Daemon.open: minutes in a software-emulated guest
+        self.startup_s = time.monotonic() - t0
         if not first.get("ready"):
             raise RuntimeError(f"stepper did not start: {first}")
 
@@ -131,13 +133,14 @@ class StepperClient:
             self._err_tail.append(line)
             del self._err_tail[:-200]
 
-    def _read(self) -> dict:
+    def _read(self, timeout: float | None = None) -> dict:
         import selectors
 
+        timeout = self.timeout if timeout is None else timeout
         sel = selectors.DefaultSelector()
         sel.register(self.proc.stdout, selectors.EVENT_READ)
-        if not sel.select(self.timeout):
-            raise TimeoutError(f"daemon process did not answer within {self.timeout} s")
+        if not sel.select(timeout):
+            raise TimeoutError(f"daemon process did not answer within {timeout} s: {''.join(self._err_tail)[-1500:]}")
         line = self.proc.stdout.readline()
         if not line:
             self._err_thread.join(timeout=2.0)

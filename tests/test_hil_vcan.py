@@ -21,7 +21,7 @@ import pytest
 pytestmark = [pytest.mark.vcan, pytest.mark.hil]
 
 CHANNEL = os.environ.get("AMRD_VCAN_CHANNEL", "vcan0")
-WAIT_S = 60.0  # any single wait (slow emulated guest)
+WAIT_S = 120.0  # any single wait (slow emulated guest); the daemon process start-up: 600 s
 
 
 def _skip_reason():
@@ -60,7 +60,9 @@ def rig():
     sc.plant.substep_hz = 250.0  # fewer substeps: the guest is slow; the physics stays well-conditioned
     build = prepared_build(sc, RunOptions(bus=f"socketcan:{CHANNEL}", clock="lockstep"))
     port = free_port()
+    t0 = time.monotonic()
     daemon = StepperClient(build, f"socketcan:{CHANNEL}", port, timeout=WAIT_S)
+    print(f"daemon process ready after {time.monotonic() - t0:.1f} s")
     bus = session = None
     try:
         bus = can.Bus(interface="socketcan", channel=CHANNEL)
@@ -102,6 +104,7 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
         k[0] += 1
         return rep, got_sync
 
+    t_run = time.monotonic()
     # connect: the daemon's zenoh subscriber has to see the mocap (route set-up takes wall time)
     end = time.monotonic() + WAIT_S
     rep, _ = tick(ack=False)
@@ -145,3 +148,4 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
     assert any("command_timeout" in f or "_fault" in f for f in rep["faults"]), rep["faults"]
     assert all(s.name == "FAULT" for s in nodes.states())
     assert not plant.wheel_cmd.any() and not plant.yaw_cmd.any()
+    print(f"{k[0]} lock-step ticks across processes in {time.monotonic() - t_run:.1f} s")
