@@ -140,23 +140,57 @@ def bench_select(quick: bool) -> dict:
         out[kind] = {"median": _med(ms), "p90": _pct(ms, 90), "n_modes": len(t)}
     out["ratio_full_reduced"] = out["full"]["median"] / out["reduced"]["median"]
     out["prediction_dt_s"] = b.section("selection")["prediction_dt"]
-    # agreement with a fine-step reference (dt = 10 ms, same constraints)
+    out["integrator"] = b.section("selection")["integrator"]
+    # the agreement set: >= 50 smooth states (the paper scenario run with the full and with the reduced
+    # table: 25 switching times each), and the previous controller's 25 (full table), reported apart
+    ag = states + recorded_states(b, controllers=("smooth",), duration=8.0 if quick else 25.0, modes="reduced")
+    out["agreement"] = agreement(b, ag if not quick else ag[:: max(1, len(ag) // 12)])
+    return out
+
+
+REFERENCE = {"dt": 0.01, "integrator": "heun", "exact_w": False}  # the fine-step reference prediction
+NEAR_TIE = 1e-3  # documented near-tie: the fast choice within 0.1 % of the reference optimum (J judged by the reference)
+
+
+def agreement(b, states) -> dict:
+    """select_agreement: on each recorded state, the fast selection (the build's defaults) vs a fine-step
+    reference: dt = 10 ms, Heun, w integrated from the constraints' w_dot (not the closed form), the same
+    constraints — stability checked at the same instants (the fast path's check instants, selection.check_dt
+    or every fast step). Strict (same mode) is the judged figure; also reported: near-ties, the agreement
+    against a reference that checks stability at every 10 ms step, and the regret (the fast choice's J
+    on the reference prediction). Per controller; 'smooth' (the shipped default) is judged."""
+    import numpy as np
+
+    from .control.selection import select_mode
+    from .model.modes import mode_table
+
     t = mode_table(b, "full")
-    agree, regret, ref_ms = [], [], []
-    ag_states = states[:: max(1, len(states) // 12)] if quick else states
-    for c, p, cur in ag_states:
+    sel = b.section("selection")
+    steps = max(1, int(round(b.dT / sel["prediction_dt"])))
+    check = sel["check_dt"] or b.dT / steps
+    per = {}
+    ref_ms = []
+    for c, p, cur in states:
         fast = select_mode(b, t, p, current=cur, controller=c)
-        ref = select_mode(b, t, p, current=cur, controller=c, dt=0.01)
+        ref = select_mode(b, t, p, current=cur, controller=c, check_dt=check, **REFERENCE)
+        dense = (select_mode(b, t, p, current=cur, controller=c, check_dt=REFERENCE["dt"], **REFERENCE)
+                 if c == "smooth" else None)
         ref_ms.append(ref.elapsed_ms)
-        agree.append(fast.index == ref.index)
-        if np.isfinite(ref.J[fast.index]):  # the fast choice judged by the fine prediction
-            regret.append((ref.J[fast.index] - ref.J[ref.index]) / abs(ref.J[ref.index]))
-        else:
-            regret.append(np.inf)
-    out["agreement"] = {"fraction": float(np.mean(agree)), "states": len(ag_states), "reference_dt_s": 0.01,
-                        "reference_ms_median": _med(ref_ms),
-                        "regret_max": float(np.max(regret)) if regret else 0.0,
-                        "regret_median": _med(regret) if regret else 0.0}
+        Jr = ref.J[ref.index]
+        rg = (ref.J[fast.index] - Jr) / abs(Jr) if np.isfinite(Jr) and Jr else 0.0
+        per.setdefault(c, []).append((fast.index == ref.index, rg, dense is None or fast.index == dense.index))
+    out = {"reference": dict(REFERENCE, check_dt=check), "reference_ms_median": _med(ref_ms)}
+    for c, v in per.items():
+        same = np.array([x[0] for x in v])
+        rg = np.array([x[1] for x in v], dtype=float)
+        out[c] = {"fraction": float(same.mean()), "states": len(v),
+                  "near_tie_fraction": float(np.mean(same | (rg <= NEAR_TIE))),
+                  "dense_check_fraction": float(np.mean([x[2] for x in v])) if c == "smooth" else None,
+                  "regret_max": float(rg.max()), "regret_median": _med(rg)}
+    judged = "smooth" if "smooth" in out else next(iter(per))
+    out["fraction"] = out[judged]["fraction"]
+    out["states"] = sum(out[c]["states"] for c in per)
+    out["judged"] = judged
     return out
 
 
@@ -366,10 +400,16 @@ def main(args) -> int:
     print(f"  tick_us n8 p99 target <= 150")
     print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
     print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
-          f"{s['prediction_dt_s']} s; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
+          f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
     a = s["agreement"]
-    print(f"  select_agreement      {a['fraction']:.3f} on {a['states']} recorded states vs dt = 10 ms reference "
-          f"(target >= 0.95); J regret max {a['regret_max']:.2e}, reference {a['reference_ms_median']:.0f} ms")
+    for c in ("smooth", "previous"):
+        if c in a:
+            r = a[c]
+            print(f"  select_agreement {c:8s} {r['fraction']:.3f} on {r['states']} states vs the dt = 10 ms reference"
+                  f"{' (judged, target >= 0.95)' if c == a['judged'] else ' (reported)'}; near-tie <= 0.1 %: "
+                  f"{r['near_tie_fraction']:.3f}; vs stability checked every 10 ms: {r['dense_check_fraction']}; "
+                  f"regret max {r['regret_max']:.2e}")
+    print(f"                        reference {a['reference']} {a['reference_ms_median']:.0f} ms median")
     for k, r in bm.items():
         g = f"gap max {100 * r['gap_max']:.3f} %, optimum found {r['optimum_found']:.2f}, exhaustive {r['exhaustive_ms_median']:.0f} ms" if "gap_max" in r else "exhaustive not run"
         print(f"  beam {k:4s} {r['n_modes']:6d} modes  median {r['beam_ms_median']:6.1f} ms (max {r['beam_ms_max']:.0f}), "

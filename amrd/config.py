@@ -90,13 +90,18 @@ SCHEMA = M(
         ),
         "selection": M(
             {
-                "prediction_dt": F("float", 0.1, min=1e-3, max=10.0, doc="prediction step [s]"),
+                "prediction_dt": F("float", 0.125, min=1e-3, max=10.0, doc="prediction step [s]"),
                 "phi": F("str", "none", choices=("none", "V"), doc="terminal cost varphi"),
                 "gamma": F("str", "V", choices=("none", "V"), doc="running cost Gamma"),
                 "cost": F("str", "obstacle_avoidance", choices=("obstacle_avoidance",)),
                 "rank_tol": F("float", 1e-6, min=0.0, max=1.0, doc="min s for a mode to count as full rank"),
-                "integrator": F("str", "euler", choices=("euler", "heun"),
-                                doc="prediction integrator: euler (rectangle-rule J) or heun (2nd order, trapezoid J)"),
+                "integrator": F("str", "heun", choices=("euler", "heun"),
+                                doc="prediction integrator of phi (w is exact): euler (1st order) or heun (2nd order, "
+                                    "two evaluations per step); J by the trapezoid rule on the step poses"),
+                "check_dt": F("float", None, min=1e-3, max=10.0, nullable=True,
+                              doc="interval of the static-stability checks along the prediction [s] (at "
+                                  "t_k + j check_dt and at t_k + dT; the constraint, independent of the "
+                                  "prediction step; null = every prediction step)"),
                 "strategy": F("str", "exhaustive", choices=("exhaustive", "beam"),
                               doc="exhaustive: predict every candidate of the table; beam: grow/shrink the lifted "
                                   "set one axis at a time from all-grounded and the current mode, keeping the "

@@ -47,12 +47,25 @@ def test_modes_actually_switch(paper_runs):
 @pytest.mark.slow
 def test_full_table_smooth_vs_previous():
     b = load_build("paper-n8")
-    sm = simulate(b, "smooth", "full", duration=12.0).summary
-    pr = simulate(b, "previous", "full", duration=12.0).summary
+    sm_run = simulate(b, "smooth", "full", duration=12.0)
+    pr_run = simulate(b, "previous", "full", duration=12.0)
+    sm = sm_run.summary
     assert sm["n_modes"] == 247
     assert sm["d_min_m"] > 0.07 and sm["head_error_max_m"] < 1e-3
-    assert pr["max_jump_phi_dot"] >= 8 * sm["max_jump_phi_dot"]
-    assert pr["max_jump_rho_dot"] >= 8 * sm["max_jump_rho_dot"]
+
+    # The paper's point (Fig. 5): the previous method's input jumps at the switching times, the smooth
+    # one's does not. Compared where it happens — at t_k — rather than as the overall max of |du| per
+    # step, which for the smooth method is a fast but continuous change between switching times.
+    def switch_jumps(run):
+        t, u = run.series["t"], run.series["u"]
+        k = np.flatnonzero(np.isclose(np.mod(t, b.dT), 0.0, atol=1e-9) & (t > 0))
+        d = np.abs(u[k] - u[k - 1])
+        return d[:, : b.n].max(), d[:, b.n:].max()
+
+    (sp, sr), (pp, pr) = switch_jumps(sm_run), switch_jumps(pr_run)
+    assert pp >= 100 * sp and pr >= 100 * sr
+    assert pp > 0.5 and pr > 0.5  # the previous method's jump is a real discontinuity
+    assert pr_run.summary["max_jump_phi_dot"] >= pp
 
 
 @pytest.mark.parametrize("name", ["snake-n8", "dual-n8"])

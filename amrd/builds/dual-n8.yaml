@@ -41,7 +41,8 @@ modes:
   table: reduced      # 'full' = every admissible mode (247 for this build)
   reduced: null       # null = all grounded + each adjacent pair of axes lifted (8 modes)
 selection:
-  prediction_dt: 0.1
+  prediction_dt: 0.125
+  integrator: heun    # phi by Heun; w in closed form; J by the trapezoid rule
   phi: none
   gamma: V
   practicality:

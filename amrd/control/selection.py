@@ -14,6 +14,7 @@ from ..model.kinematics import Frame, frame
 from ..model.modes import ModeTable, practical
 from ..model.stability import stability_margin_f
 from .cost import obstacle_terms_f
+from .inputs import wrap
 from .step import control_step
 
 
@@ -45,23 +46,37 @@ class Selection:
 
 
 def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Prediction, controller: str,
-                  dt: float | None = None, integrator: str | None = None):
+                  dt: float | None = None, integrator: str | None = None, check_dt: float | None = None,
+                  exact_w: bool = True):
     """Integrate the closed loop for the candidate modes `cand` (indices, (C,)).
 
     Returns J (C,), stable (C,) bool, full_rank (C,) bool, in_limits (C,) bool.
-    Explicit Euler (selection.integrator 'euler': J by the rectangle rule) or Heun ('heun': second
-    order, J by the trapezoid rule; two control_step calls per step) at the prediction step, with
-    kappa(t) and the obstacle's constant-velocity motion.
-    Stability is checked at every predicted pose after t_k (inside the same `control_step` call that
-    computes the next step, from the same kinematics), full rank at every step, joint limits after
-    every step. The first step is computed once for all candidates (they share the pose at t_k).
-    A candidate is dropped from the batch as soon as it fails a check: its J is then inf and
-    only the reasons found up to that step are flagged.
+
+    The head pose needs no integration: in every full-rank mode the grounded constraints give
+    w_dot = v = wd_dot - K (w - w_d) exactly (eq 23; A_sigma w_dot = B_sigma u with B_sigma u = A_sigma v for
+    both controllers, the sub-task term lying in the null space of B_sigma), so w - w_d decays as
+    exp(-K (t - t_k)) and is the same for every candidate. Only phi is integrated: explicit Euler
+    (selection.integrator 'euler') or Heun ('heun', second order, two control_step calls per step) at
+    the prediction step, with kappa(t) and the obstacle's constant-velocity motion. J = integral of
+    V by the trapezoid rule on the step poses, the end pose included. exact_w=False integrates w with
+    the same scheme as phi instead (from the w_dot the constraints give; the fine reference of
+    `amrd bench` uses it, an independent check of the closed form).
+
+    Constraints, the same whatever the step: full rank at every evaluation; joint limits after every
+    step; static stability at the check instants t_k + j check_dt (selection.check_dt) and at
+    t_k + dT, inside the `control_step` call that computes the next step (same kinematics). The first
+    evaluation is shared by all candidates (same pose at t_k). A candidate is dropped from the batch
+    as soon as it fails a check: its J is then inf and only the reasons found up to then are flagged.
     """
     sel = build.section("selection")
     dt = dt or sel["prediction_dt"]
     steps = max(1, int(round(build.dT / dt)))
     h = build.dT / steps
+    check_dt = check_dt or sel["check_dt"] or h
+    # step i ends at (i+1) h; it is a check instant when it reaches the next multiple of check_dt
+    slot = np.floor((np.arange(steps + 1) * h) / check_dt + 1e-9)
+    check_at = np.diff(slot) > 0  # (steps,) the pose after step i is checked
+    check_at[-1] = True
     n = build.n
     C = cand.shape[0]
     J_out = np.full(C, np.inf)
@@ -70,7 +85,8 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     limits_out = np.ones(C, dtype=bool)
     alive = np.arange(C)
     rows = table.rows[cand]
-    w = np.asarray(pred.w, dtype=float)  # (3,) at t_k, shared by every candidate
+    t_k = pred.t_k
+    w0 = np.asarray(pred.w, dtype=float)  # (3,) at t_k, shared by every candidate
     phi = np.asarray(pred.phi, dtype=float)
     J = np.zeros(C)
     check_stab = build.section("stability")["enabled"]
@@ -80,62 +96,83 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     qmax = build.joint_angle_max
     heun = (integrator or sel["integrator"]) == "heun"
     traj = pred.trajectory
-    r2 = None
+    K = np.asarray(build.K, dtype=float)
+    wd0, _ = traj(t_k)
+    e0 = w0 - wd0
+    e0[2] = wrap(e0[2])
+
+    def pose_w(t):  # exact head pose of every full-rank mode at t, and the reference at t
+        w_d, wd_dot = traj(t)
+        return w_d + np.exp(-K * (t - t_k)) * e0, w_d, wd_dot
+
+    w = w0
+    w_d, wd_dot = traj(t_k)
+    check_next = False
     for i in range(steps):
-        t = pred.t_k + i * h
-        with_margin = check_stab and i > 0
-        if r2 is not None and not with_margin:
-            r = r2  # Heun without a stability check: f(x_i) was computed as the previous corrector
-        else:
-            w_d, wd_dot = traj(t)
-            obs = pred.obstacles + pred.obstacle_vel * (t - pred.t_k)
-            r = control_step(build, controller, t, pred.t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin)
-        ok_rank = r.s > rank_tol
-        if heun:
-            t1 = t + h
-            w_d, wd_dot = traj(t1)
-            obs = pred.obstacles + pred.obstacle_vel * (t1 - pred.t_k)
-            wp, php = w + h * r.w_dot, phi + h * r.u[..., :n]
-            rp = control_step(build, controller, t1, pred.t_k, wp, php, rows, w_d, wd_dot, obs)
-            if use_gamma:
-                J = J + (0.5 * h) * (r.V + rp.V)  # trapezoid (V at the predictor pose)
-            w = w + (0.5 * h) * (r.w_dot + rp.w_dot)
-            phi = phi + (0.5 * h) * (r.u[..., :n] + rp.u[..., :n])
-            ok_rank = ok_rank & (rp.s > rank_tol)
-        else:
-            if use_gamma:
-                J = J + r.V * h  # integral of Gamma = V, rectangle rule
-            w = w + h * r.w_dot
-            phi = phi + h * r.u[..., :n]
-        ok_lim = np.abs(phi).max(axis=-1) <= qmax
-        ok = ok_rank & ok_lim
+        t = t_k + i * h
+        t1 = t + h
+        with_margin = check_stab and check_next
+        obs = pred.obstacles + pred.obstacle_vel * (t - t_k)
+        r = control_step(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin, head=not exact_w)
+        ok = r.s > rank_tol
+        rank_out[alive[~ok]] = False
+        if use_gamma:
+            J = J + ((0.5 if i == 0 else 1.0) * h) * r.V  # trapezoid: V_0/2 + V_1 + ... + V_{N-1} + V_N/2
         if with_margin:
             ok_stab = r.margin > margin  # the pose after step i-1
-            ok &= ok_stab
             stable_out[alive[~ok_stab]] = False
-        rank_out[alive[~ok_rank]] = False
+            ok = ok & ok_stab
+        if exact_w:
+            w1, w_d1, wd_dot1 = pose_w(t1)
+        else:
+            w_d1, wd_dot1 = traj(t1)
+        if heun:
+            obs1 = pred.obstacles + pred.obstacle_vel * (t1 - t_k)
+            wp = w1 if exact_w else w + h * r.w_dot
+            rp = control_step(build, controller, t1, t_k, wp, phi + h * r.u[..., :n], rows, w_d1, wd_dot1, obs1,
+                              head=not exact_w)
+            ok_p = rp.s > rank_tol
+            rank_out[alive[~ok_p]] = False
+            ok = ok & ok_p
+            phi = phi + (0.5 * h) * (r.u[..., :n] + rp.u[..., :n])
+            w = w1 if exact_w else w + (0.5 * h) * (r.w_dot + rp.w_dot)
+        else:
+            phi = phi + h * r.u[..., :n]
+            w = w1 if exact_w else w + h * r.w_dot
+        w_d, wd_dot = w_d1, wd_dot1
+        ok_lim = np.abs(phi).max(axis=-1) <= qmax
         limits_out[alive[~ok_lim]] = False
+        ok = ok & ok_lim
+        check_next = bool(check_at[i])
         if not ok.all():
-            alive, rows, w, phi, J = alive[ok], rows[ok], w[ok], phi[ok], J[ok]
+            alive, rows, phi, J = alive[ok], rows[ok], phi[ok], J[ok]
+            if w.ndim > 1:
+                w = w[ok]
             if alive.size == 0:
                 return J_out, stable_out, rank_out, limits_out
-    t_end = pred.t_k + build.dT
-    f = None
+    # the end pose t_k + dT: stability, V (trapezoid end point), terminal cost
+    f = frame(build, w, phi)
     if check_stab:
-        f = frame(build, w, phi)
         ok_stab = stability_margin_f(build, w, f, rows[:, :n]) > margin
         stable_out[alive[~ok_stab]] = False
-        alive, rows, w, phi, J = alive[ok_stab], rows[ok_stab], w[ok_stab], phi[ok_stab], J[ok_stab]
+        alive, rows, phi, J = alive[ok_stab], rows[ok_stab], phi[ok_stab], J[ok_stab]
+        if w.ndim > 1:
+            w = w[ok_stab]
         f = Frame(*(a[ok_stab] for a in f))
-    if sel["phi"] == "V" and alive.size:
+    if alive.size and (use_gamma or sel["phi"] == "V"):
         obs = pred.obstacles + pred.obstacle_vel * build.dT
-        J = J + obstacle_terms_f(build, f if f is not None else frame(build, w, phi), obs)[0]
+        V_end = obstacle_terms_f(build, f, obs)[0]
+        if use_gamma:
+            J = J + (0.5 * h) * V_end
+        if sel["phi"] == "V":
+            J = J + V_end
     J_out[alive] = J
     return J_out, stable_out, rank_out, limits_out
 
 
 def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.ndarray | None = None,
-                controller: str | None = None, dt: float | None = None, strategy: str | None = None) -> Selection:
+                controller: str | None = None, dt: float | None = None, strategy: str | None = None,
+                integrator: str | None = None, check_dt: float | None = None, exact_w: bool = True) -> Selection:
     """Eq (27): the admissible candidate of `table` with the lowest J. Mode 0 (all grounded) is the fallback.
 
     strategy (default: the build's selection.strategy): 'exhaustive' predicts every practical
@@ -151,13 +188,15 @@ def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.nd
     ok = practical(build, table.lifted, current)
     rejected = {"practicality": int((~ok).sum())}
     if strategy == "beam" and table.kind == "full":
-        n_eval, counts = _beam_search(build, table, pred, current, controller, dt, ok, J)
+        n_eval, counts = _beam_search(build, table, pred, current, controller, ok, J,
+                                      dict(dt=dt, integrator=integrator, check_dt=check_dt, exact_w=exact_w))
         rejected.update(counts)
     else:
         cand = np.flatnonzero(ok)
         n_eval = int(cand.size)
         if cand.size:
-            Jc, stable, full_rank, in_limits = predict_costs(build, table, cand, pred, controller, dt)
+            Jc, stable, full_rank, in_limits = predict_costs(build, table, cand, pred, controller, dt, integrator,
+                                                             check_dt, exact_w)
             good = stable & full_rank & in_limits & np.isfinite(Jc)
             rejected.update(stability=int((~stable).sum()), singular=int((~full_rank).sum()),
                             joint_limit=int((~in_limits).sum()))
@@ -173,8 +212,8 @@ def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.nd
                      rejected=rejected, elapsed_ms=(time.perf_counter() - t0) * 1e3, n_candidates=n_eval)
 
 
-def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, controller: str, dt, ok: np.ndarray,
-                 J: np.ndarray) -> tuple[int, dict]:
+def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, controller: str, ok: np.ndarray,
+                 J: np.ndarray, opts: dict) -> tuple[int, dict]:
     """Beam search over lifted sets, for tables too large to enumerate (n >= 10: 1,000+ modes).
 
     Seeds: all grounded, every adjacent pair lifted, and the current mode. Each round evaluates (one
@@ -203,7 +242,7 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
         if not idx.size:
             return
         evaluated[idx] = True
-        Jc, stable, full_rank, in_limits = predict_costs(build, table, idx, pred, controller, dt)
+        Jc, stable, full_rank, in_limits = predict_costs(build, table, idx, pred, controller, **opts)
         good = stable & full_rank & in_limits & np.isfinite(Jc)
         counts["stability"] += int((~stable).sum())
         counts["singular"] += int((~full_rank).sum())

@@ -25,7 +25,7 @@ class StepResult:
     """
 
     u: np.ndarray
-    w_dot: np.ndarray
+    w_dot: np.ndarray | None
     s: np.ndarray
     V: np.ndarray
     d_min: np.ndarray
@@ -34,13 +34,14 @@ class StepResult:
 
 
 def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
-                 margin: bool = False) -> StepResult:
+                 margin: bool = False, head: bool = True) -> StepResult:
     """Eq (21) (smooth) or (17) (previous) at time t in the mode whose row mask is `rows`.
 
     w (...,3), phi (...,n), rows (...,m) bool, w_d / wd_dot (...,3), obstacles (...,k,2).
     One pose batch may be evaluated in several modes by broadcasting (w (3,), rows (N, m)).
     margin=True also returns the stability margin (model.stability_margin) of the pose with the
     mode's grounded axes (the guard of the tick and of the prediction), from the same kinematics.
+    head=False skips w_dot (None): the prediction knows w in closed form (selection.predict_costs).
     """
     w = np.asarray(w, dtype=float)
     rows = np.asarray(rows, dtype=bool)
@@ -53,7 +54,7 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     Am, G = gram(A, rows)
     return StepResult(
         u=u,
-        w_dot=head_velocity_g(Am, G, B, u),
+        w_dot=head_velocity_g(Am, G, B, u) if head else None,
         s=singularity_from_gram(G),
         V=V,
         d_min=d_min,
