@@ -1,0 +1,23 @@
+"""The soak loop in miniature (lock-step, seconds instead of minutes): the obstacle pass repeats, memory is
+sampled, the series are not kept."""
+import pytest
+
+from hil.cli import _soak_summary
+from hil.runner import HilRun, RunOptions
+from hil.scenario import load_scenario
+
+pytestmark = pytest.mark.hil
+
+
+def test_soak_repeats_the_obstacle_pass_with_bounded_recording():
+    sc = load_scenario("paper")
+    sc.soak_repeat_s = 1.5
+    run = HilRun(sc, RunOptions(duration=4.0, soak=True, keep_series=False, cyclictest=False, progress=False,
+                                rss_every_s=0.5))
+    m = _soak_summary(run.run())
+    assert max(run.plant._obst_pass_start) >= 3.0  # restarted at least twice
+    assert run.series["t"].size == 0  # nothing kept per tick
+    assert m["rss_kb"]["samples"] >= 2 and m["rss_kb"]["start"] > 0
+    assert m["collisions"] == 0 and m["final_state"] == "RUNNING"
+    assert set(m["lost_frames"]) >= {"command_gaps", "rx_overflow", "tx_errors"}
+    assert m["faults"]["node_timeouts"] == 0
