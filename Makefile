@@ -22,7 +22,7 @@ DEMO_DIR ?= out/demo
 
 demo: venv
 	mkdir -p $(DEMO_DIR)
-	$(VENV)/bin/amr-hil run --report $(DEMO_DIR)
+	$(VENV)/bin/amr-hil run --compare --report $(DEMO_DIR)
 
 test: venv vcan-setup
 	$(MAKE) --no-print-directory test-host

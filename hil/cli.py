@@ -36,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
     r.add_argument("--report", default=None, metavar="DIR", help="write figures and metrics JSON into DIR")
+    r.add_argument("--compare", action="store_true",
+                   help="also run the other controller on the same scenario and seed; print both and, with "
+                        "--report, overlay their joint rates (the paper's smooth-vs-previous comparison)")
     s = sub.add_parser("soak", help="real-time run looping the scenario (obstacle passes repeatedly)")
     common(s)
     s.add_argument("--minutes", type=float, default=10.0)
@@ -53,14 +56,19 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _summary_line(m: dict) -> str:
-    keys = ("collisions", "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations",
+    keys = ("controller", "collisions", "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations",
             "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns")
     parts = []
     for k in keys:
         v = m.get(k)
+        if v is None:
+            continue
         parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     lat = m.get("lateness_us", {})
-    parts.append(f"lateness_us p50/p99/max={lat.get('p50', 0):.0f}/{lat.get('p99', 0):.0f}/{lat.get('max', 0):.0f}")
+    if m.get("clock") == "lockstep":
+        parts.append("lateness_us=n/a (lock-step: the simulator owns time)")
+    else:
+        parts.append(f"lateness_us p50/p99/max={lat.get('p50', 0):.0f}/{lat.get('p99', 0):.0f}/{lat.get('max', 0):.0f}")
     if "cyclictest_us" in m:
         c = m["cyclictest_us"]
         parts.append(f"cyclictest_us p50/p99/max={c['p50']:.0f}/{c['p99']:.0f}/{c['max']:.0f}")
@@ -135,18 +143,59 @@ def main(argv=None) -> int:
         return 130
     if args.cmd == "soak":
         m = _soak_summary(m)
+    if args.cmd == "run" and args.compare:
+        try:
+            m = _compare(sc, args, run, m)
+        except (HilError, ConfigError) as e:
+            print(f"amr-hil: {e}", file=sys.stderr)
+            return 3
+    results = [m] if "jump_ratio" not in m else [m["smooth"], m["previous"]]
     if args.json:
         print(json.dumps(_json_safe(m)))
     else:
-        print(_summary_line(m))
-        if "report" in m:
-            print(f"report: {m['report']['dir']} ({len(m['report']['files'])} files)")
+        for r in results:
+            print(_summary_line(r))
+            if "report" in r:
+                print(f"report: {r['report']['dir']} ({len(r['report']['files'])} files)")
+        if "jump_ratio" in m:
+            print("previous / smooth largest joint-rate jump: "
+                  + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
         if args.cmd == "soak":
             print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames") if k in m})))
-    fails = _expect_failures(sc, m) if args.cmd == "run" and not sc.faults else []
+    fails = [f for r in results for f in _expect_failures(sc, r)] if args.cmd == "run" and not sc.faults else []
     for f in fails:
         print(f"amr-hil: expectation failed: {f}", file=sys.stderr)
     return 1 if fails else 0
+
+
+def _compare(sc, args, run, m: dict) -> dict:
+    """Run the other controller with the same scenario, seed and options.
+
+    Returns {"smooth": metrics, "previous": metrics, "jump_ratio": {...}}; with --report, both reports and
+    an overlay of their joint rates are written.
+    """
+    from .runner import HilRun, RunOptions
+
+    first = run.build.controller
+    other = "previous" if first == "smooth" else "smooth"
+    opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=other,
+                      report_dir=args.report)
+    run2 = HilRun(sc, opts)
+    m2 = run2.run()
+    runs = {first: (run, m), other: (run2, m2)}
+    sm, pr = runs["smooth"][1], runs["previous"][1]
+    ratio = {k: (pr[k] / sm[k] if sm.get(k) else None) for k in ("max_jump_phi_dot", "max_jump_rho_dot")}
+    if args.report:
+        from pathlib import Path
+
+        from amrd.plots import overlay_phi_dot
+
+        from .report import plot_series
+
+        path = overlay_phi_dot({c: plot_series(r) for c, (r, _) in runs.items()}, run.build.n,
+                               Path(args.report) / f"{sc.name}_phi_dot_compare.png")
+        m2.setdefault("report", {"dir": args.report, "files": []})["files"].append(path.name)
+    return {"smooth": sm, "previous": pr, "jump_ratio": ratio}
 
 
 def _soak_summary(m: dict) -> dict:

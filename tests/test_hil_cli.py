@@ -39,3 +39,17 @@ def test_usage_errors(capsys, tmp_path):
     assert "mocap.rate_hz" in capsys.readouterr().err
     assert main(["run", "--bus", "udp_multicast", "--duration", "0.1"]) == 2
     assert main(["list"]) == 0
+
+
+def test_compare_runs_both_controllers_and_overlays(capsys, tmp_path):
+    rc = main(["run", "--duration", "3", "--json", "--seed", "1", "--compare", "--report", str(tmp_path)])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    doc = json.loads(out.out)
+    assert doc["smooth"]["controller"] == "smooth" and doc["previous"]["controller"] == "previous"
+    assert doc["smooth"]["seed"] == doc["previous"]["seed"] == 1
+    r = doc["jump_ratio"]["max_jump_phi_dot"]
+    assert r == doc["previous"]["max_jump_phi_dot"] / doc["smooth"]["max_jump_phi_dot"]
+    assert r > 1.0  # the previous method's input jumps at the switching times
+    assert (tmp_path / "paper_phi_dot_compare.png").stat().st_size > 10_000
+    assert (tmp_path / "paper_smooth_motion.png").exists() and (tmp_path / "paper_previous_motion.png").exists()
