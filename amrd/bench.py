@@ -228,10 +228,11 @@ def bench_beam(quick: bool) -> dict:
 
 # ----------------------------------------------------------------------------------------- loop
 
-def _cyclictest(seconds: float, period_us: int, max_us: int = 20000):
-    """Start cyclictest bounded by -D; returns the Popen (stop it by its pid)."""
+def _cyclictest(seconds: float, period_us: int, max_us: int = 20000, prio: int = 0):
+    """Start cyclictest bounded by -D (SCHED_FIFO `prio` when > 0); returns the Popen (stop it by its pid)."""
     exe = "cyclictest"
-    return subprocess.Popen([exe, "-q", f"-D{int(max(1, seconds))}", f"-i{period_us}", f"-h{max_us}", "-m", "-t1"],
+    return subprocess.Popen([exe, "-q", f"-D{int(max(1, seconds))}", f"-i{period_us}", f"-h{max_us}", "-m", "-t1"]
+                            + ([f"-p{prio}"] if prio else []),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -271,79 +272,112 @@ def bench_loop(quick: bool) -> dict:
         return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
 
 
-def _bench_loop(quick: bool) -> dict:
-    """The daemon's fixed-rate loop (virtual CAN bus, no network: NullNet) at 100 and 500 Hz, IDLE
-    (selection inactive) vs ticking with the selection worker busy on the full table (active),
-    beside cyclictest at the same period."""
-    from .config import load_build
-    from .runtime.daemon import Daemon
-    from .runtime.ports import NullNet  # type: ignore[attr-defined]
-    import can  # python-can
+LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
 
-    seconds = 3.0 if quick else 10.0
-    out = {}
-    for hz in (100, 500):
-        for active in (False, True):
-            b = load_build("paper-n8").with_changes(control={**load_build("paper-n8").raw["control"], "rate_hz": float(hz)},
-                                                   modes={"table": "full", "reduced": None},
-                                                   can={**load_build("paper-n8").raw["can"], "interface": "virtual",
-                                                        "channel": f"bench{os.getpid()}"})
-            bus = can.Bus(interface="virtual", channel=f"bench{os.getpid()}")
-            ct = _cyclictest(seconds + 1, int(1e6 / hz))
-            d = Daemon(b, can_bus=bus, net_port=NullNet())
-            burner = None
-            try:
-                d.open()
-                if active:
-                    burner = _selection_load(b, seconds)
-                d.run(until=time.monotonic() + seconds)
-                st = d.stats
-            finally:
-                d.close()
-                bus.shutdown()
-                if burner is not None:
-                    burner.join(timeout=seconds + 30)
-            try:
-                so, _ = ct.communicate(timeout=seconds + 10)
-            except subprocess.TimeoutExpired:
-                os.kill(ct.pid, signal.SIGINT)
-                so, _ = ct.communicate(timeout=5)
-            lat = st.get("lateness_us", {})
-            cyc = _parse_histogram(so)
-            key = f"{hz}hz_{'active' if active else 'inactive'}"
-            out[key] = {"lateness_us": {k: lat.get(k) for k in ("p50", "p99", "max")}, "cyclictest_us": cyc,
-                        "tick_us": {k: st.get("tick_us", {}).get(k) for k in ("p50", "p99")},
-                        "ratio_p99_vs_cyclictest": (lat.get("p99") / cyc["p99"]) if cyc.get("p99") and lat.get("p99") else None}
-        a, i = out[f"{hz}hz_active"]["lateness_us"]["p99"], out[f"{hz}hz_inactive"]["lateness_us"]["p99"]
-        out[f"{hz}hz_selection_p99_change"] = (a - i) / i if a is not None and i else None
+
+def _rig_build(hz: float, channel: str, port: int):
+    """paper-n8 on the full table at `hz`, virtual CAN, zenoh loopback; control thread SCHED_FIFO on the
+    first CPU, the selection worker on the other one at nice +10; timeouts widened for this VM's steal."""
+    from .config import load_build
+
+    b = load_build("paper-n8")
+    cpus = sorted(os.sched_getaffinity(0))
+    ctl, other = cpus[0], cpus[-1]
+    return b.with_changes(
+        control={"rate_hz": float(hz)}, modes={"table": "full"},
+        can={"interface": "virtual", "channel": channel},
+        zenoh={"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "multicast_scouting": False},
+        safety={"pose_timeout_s": 0.5, "feedback_timeout_s": 0.4, "heartbeat_timeout_s": 1.5},
+        realtime={"sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [ctl], "selection_cpu": [other],
+                  "selection_nice": 10, "freeze_gc": True, "selection_worker": "process"}), ctl, other
+
+
+def run_daemon(hz: float, active: bool, seconds: float) -> dict:
+    """The daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own process
+    (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
+    selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
+    (same SCHED_FIFO priority and period) during the measured `seconds`."""
+    import threading
+
+    from .benchsupport import PlantProcess
+    from .io.zenoh_config import free_port, loopback
+    from .runtime.daemon import Daemon
+    import can
+
+    port = free_port()
+    ch = f"bench-{os.getpid()}-{hz}-{int(active)}"
+    b, ctl, other = _rig_build(hz, ch, port)
+    bus = can.Bus(interface="virtual", channel=ch)
+    d = Daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
+    plant = None
+    th = None
+    ct = None
+    try:
+        d.open()
+        if not active:
+            d.selector.submit = lambda *a, **k: None  # selection disabled; the worker process stays
+        plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=seconds + 30.0, cpu=other)
+        th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + seconds + 20.0}, name="amrd-loop",
+                              daemon=True)
+        th.start()
+        t_end = time.monotonic() + 15.0
+        while d.pose_seq is None or d.reading is None or d.reading.faults:
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"no pose/feedback from the plant (faults {d.reading.faults if d.reading else None})")
+            time.sleep(0.05)
+        d.handle_command("trajectory", b'{"type":"paper"}', timeout=2.0)
+        rep = json.loads(d.handle_command("start", b"{}", timeout=2.0))
+        if d.state != "RUNNING":
+            raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
+        time.sleep(1.2)  # past the first switching time
+        d.loop.lateness.clear()
+        d.tick_ring.clear()
+        d.pose_to_can.clear()
+        ov0, sk0, sel0, late0, tk0 = d.loop.overruns, d.loop.skipped, d.sel_count, d.sel_late, d.loop.ticks
+        ct = _cyclictest(seconds, int(1e6 / hz), prio=LOOP_PRIORITY)
+        time.sleep(seconds)
+        st = d.stats
+        state = d.state
+        out = {"state": state, "ticks": d.loop.ticks - tk0, "overruns": d.loop.overruns - ov0,
+               "skipped": d.loop.skipped - sk0, "selections": d.sel_count - sel0, "selection_late": d.sel_late - late0,
+               "selection_last_ms": d.sel_last_ms,
+               "lateness_us": {k: st["lateness_us"][k] for k in ("p50", "p99", "max")},
+               "tick_us": {k: st["tick_us"][k] for k in ("p50", "p99", "max")},
+               "pose_to_can_us": {k: st["pose_to_can_us"][k] for k in ("p50", "p99", "max", "n")},
+               "realtime": {r["knob"]: r["detail"] if r["applied"] else f"NOT applied: {r['detail']}"
+                            for r in d.realtime_report if r["requested"]},
+               "control_cpu": ctl, "selection_cpu": other}
+        if state != "RUNNING":
+            out["stop_reason"] = d.stop_reason or d.fault_reason
+    finally:
+        d.request_shutdown()
+        if th is not None:
+            th.join(timeout=10.0)
+        d.close()
+        if plant is not None:
+            plant.close()
+        bus.shutdown()
+    try:
+        so, _ = ct.communicate(timeout=seconds + 10) if ct is not None else ("", "")
+    except subprocess.TimeoutExpired:
+        os.kill(ct.pid, signal.SIGINT)
+        so, _ = ct.communicate(timeout=5)
+    out["cyclictest_us"] = _parse_histogram(so)
+    lat, cyc = out["lateness_us"], out["cyclictest_us"]
+    out["ratio_p99_vs_cyclictest"] = lat["p99"] / cyc["p99"] if cyc.get("p99") else None
     return out
 
 
-def _selection_load(build, seconds):
-    """Full-table selections back to back in a worker process (what the daemon's selector does every dT)."""
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    p = ctx.Process(target=_burn, args=(seconds,), daemon=True)
-    p.start()
-    return p
-
-
-def _burn(seconds):  # pragma: no cover - worker process
-    from .config import load_build
-    from .control.selection import select_mode
-    from .model.modes import mode_table
-
-    b = load_build("paper-n8")
-    t = mode_table(b, "full")
-    states = recorded_states(b, controllers=("smooth",), duration=3.0)
-    end = time.monotonic() + seconds
-    i = 0
-    while time.monotonic() < end:
-        c, p, cur = states[i % len(states)]
-        select_mode(b, t, p, current=cur, controller=c)
-        time.sleep(0.05)
-        i += 1
+def _bench_loop(quick: bool) -> dict:
+    """Loop lateness of the running daemon at 100 and 500 Hz, selection active vs disabled, beside cyclictest."""
+    seconds = 4.0 if quick else 10.0
+    out = {}
+    for hz in (100, 500):
+        for active in (False, True):
+            out[f"{hz}hz_{'active' if active else 'inactive'}"] = run_daemon(hz, active, seconds)
+        a, i = out[f"{hz}hz_active"]["lateness_us"]["p99"], out[f"{hz}hz_inactive"]["lateness_us"]["p99"]
+        out[f"{hz}hz_selection_p99_change"] = (a - i) / i if a is not None and i else None
+    return out
 
 
 # ----------------------------------------------------------------------------------------- report
@@ -371,7 +405,11 @@ def main(args) -> int:
         doc["loop"] = {"skipped": "--skip-loop"}
     else:
         doc["loop"] = bench_loop(args.quick)
-    doc["pose_to_can_us"] = {"skipped": "needs the zenoh pose path (not measured by this bench yet)"}
+    lp0 = doc["loop"]
+    if "skipped" in lp0:
+        doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}
+    else:  # the daemon's own figure: pose payload stamp (plant process, zenoh loopback) -> the CAN write using it
+        doc["pose_to_can_us"] = {k: lp0[k]["pose_to_can_us"] for k in lp0 if isinstance(lp0[k], dict)}
     s, tk, bm = doc["select_ms"], doc["tick_us"], doc["beam"]
     checks = {
         "select_ms.full median <= 50": s["full"]["median"] <= TARGETS["select_full_ms"],
@@ -419,11 +457,23 @@ def main(args) -> int:
     else:
         for k, r in lp.items():
             if isinstance(r, dict):
-                print(f"  loop {k:16s} lateness p50/p99/max {r['lateness_us']} us; cyclictest {r['cyclictest_us']}; "
-                      f"p99 ratio {r['ratio_p99_vs_cyclictest']}")
+                la, cy = r["lateness_us"], r["cyclictest_us"]
+                rt = r["ratio_p99_vs_cyclictest"]
+                print(f"  loop {k:16s} {r['state']}: lateness p50/p99/max {la['p50']:.0f}/{la['p99']:.0f}/{la['max']:.0f} us; "
+                      f"cyclictest {cy.get('p50')}/{cy.get('p99')}/{cy.get('max')} us; p99 ratio "
+                      f"{rt if rt is None else round(rt, 2)} (target <= 1.5); daemon tick p50/p99 "
+                      f"{r['tick_us']['p50']:.0f}/{r['tick_us']['p99']:.0f} us; overruns {r['overruns']}/{r['ticks']}; "
+                      f"selections {r['selections']} (late {r['selection_late']})")
             else:
-                print(f"  loop {k}: {r}")
-    print(f"  pose_to_can_us: skipped ({doc['pose_to_can_us']['skipped']})")
+                print(f"  loop {k}: {r if r is None else f'{100 * r:+.1f} %'} (target < +10 %)")
+        print(f"  loop realtime knobs: {lp['500hz_active']['realtime']}")
+    pc = doc["pose_to_can_us"]
+    if "skipped" in pc:
+        print(f"  pose_to_can_us: skipped ({pc['skipped']})")
+    else:
+        for k, r in pc.items():
+            print(f"  pose_to_can_us {k:16s} p50 {r['p50']:8.0f}   p99 {r['p99']:8.0f}   (n {r['n']}; zenoh loopback pose at "
+                  f"100 Hz -> virtual CAN; includes the wait for the next tick)")
     for k, v in doc["checks"].items():
         print(f"  [{v}] {k}")
     print(f"  ({doc['elapsed_s']:.0f} s)")

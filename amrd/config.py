@@ -106,8 +106,8 @@ SCHEMA = M(
                               doc="exhaustive: predict every candidate of the table; beam: grow/shrink the lifted "
                                   "set one axis at a time from all-grounded and the current mode, keeping the "
                                   "beam_width best (full tables only; for n >= 10)"),
-                "beam_width": F("int", 8, min=1, max=4096, doc="modes kept per round of the beam search"),
-                "beam_rounds": F("int", None, min=1, max=64, nullable=True,
+                "beam_width": F("int", 6, min=1, max=4096, doc="modes kept per round of the beam search"),
+                "beam_rounds": F("int", 4, min=1, max=64, nullable=True,
                                  doc="max rounds of the beam search (null = n)"),
                 "practicality": M(
                     {
@@ -171,6 +171,10 @@ SCHEMA = M(
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True),
                 "freeze_gc": F("bool", True),
                 "selection_worker": F("str", "process", choices=("process", "thread", "inline")),
+                "selection_cpu": L(F("int", min=0, max=1023), None, nullable=True,
+                                   doc="CPUs of the selection worker process (keep it off the control thread's)"),
+                "selection_nice": F("int", 10, min=-20, max=19,
+                                    doc="nice of the selection worker process (SCHED_OTHER); applied when permitted"),
                 "selection_lead_s": F("float", 0.2, min=0.0, max=60.0,
                                       doc="submit the selection for t_k at t_k - lead (must be < control.dT)"),
                 "selection_wait": F("bool", False,

@@ -6,6 +6,9 @@ not — never fatal:
   cpu_affinity         os.sched_setaffinity of the calling thread to those CPUs
   freeze_gc            gc.collect() then gc.freeze() after start-up (start-up objects never scanned again)
 
+  selection_cpu        the selection worker process's CPUs  } `worker(pid, section)`, applied by the
+  selection_nice       its nice, SCHED_OTHER                } selector when it starts the worker
+
 `apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"}.
 """
 from __future__ import annotations
@@ -98,4 +101,51 @@ def apply(section: dict, gc_too: bool = True) -> list[dict]:
            _affinity(section.get("cpu_affinity"))]
     if gc_too:
         out.append(freeze_gc(bool(section.get("freeze_gc"))))
+    return out
+
+
+def worker(pid: int, section: dict) -> list[dict]:
+    """The selection worker process `pid`: SCHED_OTHER (it must never inherit the control thread's
+    SCHED_FIFO), nice `selection_nice`, CPUs `selection_cpu`. Reports like `apply` (never raises)."""
+    out = []
+    r = {"knob": "selection_sched_other", "requested": True, "applied": False, "detail": ""}
+    try:
+        if hasattr(os, "sched_setscheduler"):
+            os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+            r.update(applied=True, detail="SCHED_OTHER")
+        else:
+            r["detail"] = "os.sched_setscheduler unavailable"
+    except OSError as e:
+        r["detail"] = f"sched_setscheduler failed: {e.strerror or e}"
+    out.append(r)
+    nice = section.get("selection_nice")
+    r = {"knob": "selection_nice", "requested": nice, "applied": False, "detail": ""}
+    if nice is None:
+        r["detail"] = "not requested"
+    else:
+        try:
+            os.setpriority(os.PRIO_PROCESS, pid, int(nice))
+            r.update(applied=True, detail=f"nice {os.getpriority(os.PRIO_PROCESS, pid)}")
+        except PermissionError:
+            r["detail"] = "not permitted (a negative nice needs CAP_SYS_NICE)"
+        except OSError as e:
+            r["detail"] = f"setpriority failed: {e.strerror or e}"
+    out.append(r)
+    cpus = section.get("selection_cpu")
+    r = {"knob": "selection_cpu", "requested": cpus, "applied": False, "detail": ""}
+    if not cpus:
+        r["detail"] = "not requested"
+    elif not hasattr(os, "sched_setaffinity"):
+        r["detail"] = "os.sched_setaffinity unavailable on this platform"
+    else:
+        try:
+            want = set(cpus) & os.sched_getaffinity(0)
+            if not want:
+                r["detail"] = f"none of CPUs {sorted(cpus)} is available"
+            else:
+                os.sched_setaffinity(pid, want)
+                r.update(applied=True, detail=f"CPUs {sorted(want)}")
+        except OSError as e:
+            r["detail"] = f"sched_setaffinity failed: {e.strerror or e}"
+    out.append(r)
     return out

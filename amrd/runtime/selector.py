@@ -86,6 +86,7 @@ class Selector:
         self._q: queue.SimpleQueue | None = None
         self._out: queue.SimpleQueue | None = None
         self.degraded_reason: str | None = None
+        self.worker_report: list = []  # realtime.worker() reports for the worker process
 
     # ---- lifecycle
     def start(self, timeout: float = 60.0) -> None:
@@ -103,6 +104,9 @@ class Selector:
                 self._degrade(f"worker process not started: {e}")
                 return
             b.close()
+            from . import realtime
+
+            self.worker_report = realtime.worker(self._proc.pid, self.build.section("realtime"))
             self._conn = Connection(a.detach())
             try:
                 self._conn.send((self.build, self.table.kind, self.controller))
