@@ -184,7 +184,7 @@ class _SocketBus:
 def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: float) -> None:  # pragma: no cover
     """Entry point of the plant process: frames in, frames out, pose over zenoh (loopback)."""
     from .config import parse_build
-    from .io import payloads as pl
+    from . import payloads as pl
     from .io.zenoh_config import loopback
 
     build = parse_build(doc)

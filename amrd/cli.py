@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
 
     try:
-        from .runtime.cli_run import add_run_parser
+        from .cli_run import add_run_parser
     except ImportError:
         r = sub.add_parser("run", help="the fixed-rate daemon (not available in this build)")
         r.set_defaults(func=lambda a: (print("amrd run: not available yet", file=sys.stderr), 2)[1])

@@ -28,9 +28,9 @@ def add_run_parser(subparsers):
 
 
 def run_command(args) -> int:
-    from ..config import ConfigError, load_build
-    from ..io.sdnotify import SdNotifier
-    from .daemon import Daemon
+    from .config import ConfigError, load_build
+    from .io.sdnotify import SdNotifier
+    from .runtime.daemon import Daemon
 
     try:
         build = load_build(args.config)
@@ -85,7 +85,7 @@ def run_command(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (`python -m amrd.runtime.cli_run run --config ...`)."""
+    """Stand-alone entry (`python -m amrd.cli_run run --config ...`)."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="amrd")

@@ -3,7 +3,7 @@
 Samples are taken from the plant's ground truth at `rate_hz` on the caller's clock (virtual time in
 lock-step, monotonic in real time), corrupted with seeded Gaussian noise, dropped with a seeded probability
 (and during scheduled dropout windows), held back by `latency_s`, and published on `amr/R/pose` and
-`amr/R/obstacles` with the payloads of `amrd.io.payloads` ("stamp" = time.time() at publication).
+`amr/R/obstacles` with the payloads of `amrd.payloads` ("stamp" = time.time() at publication).
 
 The emulator does not own a thread: the runner calls `update(now)` (lock-step: once per control tick; real
 time: from its mocap thread). `update` returns the highest pose sequence number published so far, which the
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amrd.io import payloads
+from amrd import payloads
 
 from .plant import Plant
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from amrd.config import Build
 from amrd.control.trajectory import Hold, Line, paper_trajectory
-from amrd.io import payloads
+from amrd import payloads
 from amrd.io.zenoh_config import free_port, loopback
 from amrd.model.kinematics import axis_points
 

@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import can  # noqa: E402
 
-from amrd.io import payloads as pl  # noqa: E402
+from amrd import payloads as pl  # noqa: E402
 from amrd.runtime.daemon import Daemon  # noqa: E402
 from amrd.runtime.ports import NullNet  # noqa: E402
 from standin import StandInPlant, pose_doc, test_build  # noqa: E402

@@ -18,7 +18,7 @@ zenoh = pytest.importorskip("zenoh")
 from amrd.config import as_dict, load_build  # noqa: E402
 from amrd.ctl import main  # noqa: E402
 from amrd.ctl.telemetry import normalize  # noqa: E402
-from amrd.io import payloads  # noqa: E402
+from amrd import payloads  # noqa: E402
 from amrd.io.zenoh_config import free_port, loopback  # noqa: E402
 
 BUILD = load_build("paper-n8")

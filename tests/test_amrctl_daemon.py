@@ -90,7 +90,7 @@ def test_amrctl_drives_real_daemon_and_plots(tmp_path):
     standin = pytest.importorskip("standin")
     import zenoh
 
-    from amrd.io import payloads
+    from amrd import payloads
 
     build = standin.test_build("paper-n8", worker="thread")
     ch = build.section("can")["channel"]

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import firmware_protocol as fp
-from amrd.io import payloads as pl
+from amrd import payloads as pl
 from amrd.io.zenoh_config import free_port, loopback
 from amrd.runtime.clock import SteppedClock
 from amrd.runtime.daemon import Daemon

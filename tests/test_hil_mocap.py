@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from amrd.config import load_build
-from amrd.io import payloads
+from amrd import payloads
 from amrd.io.zenoh_config import free_port, loopback
 from hil.mocap import Mocap, MocapParams
 from hil.plant import ObstacleSpec, Plant

@@ -9,7 +9,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from amrd.io import payloads as pl
+from amrd import payloads as pl
 from amrd.io.zenoh_config import free_port, loopback
 from amrd.io.zenoh_link import ZenohLink
 

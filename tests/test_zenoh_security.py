@@ -10,7 +10,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from amrd.io import payloads as pl
+from amrd import payloads as pl
 from amrd.io.zenoh_config import free_port, make_config
 from amrd.runtime.daemon import Daemon
 from standin import StandInPlant, test_build as make_build

@@ -6,7 +6,7 @@ import threading
 import time
 from collections import deque
 
-from amrd.io import payloads
+from amrd import payloads
 
 from .link import Link
 from .telemetry import head_error, normalize

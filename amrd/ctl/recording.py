@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amrd.io import payloads
+from amrd import payloads
 
 from .link import EXIT_ERR, CtlError, Link
 from .telemetry import normalize

@@ -27,7 +27,7 @@ from concurrent.futures import Future, TimeoutError as FutureTimeout
 import zenoh
 
 from ..runtime.ports import Sample
-from . import payloads as pl
+from .. import payloads as pl
 
 
 class ZenohLink:

@@ -45,13 +45,13 @@ from ..control.obstacles import VelocityEstimator
 from ..control.selection import Prediction
 from ..control.step import control_step
 from ..control.trajectory import Arc, Hold, Line, paper_trajectory
-from ..io import payloads as pl  # pure-Python JSON helpers (no zenoh import)
+from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..model.modes import mode_table
 from . import realtime
 from .clock import MonotonicClock
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
-from .safety import PoseGuard, rate_limit_scale, unstable
+from .safety import PoseGuard, rate_limit_scale
 from .selector import Selector
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = "IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT"
@@ -101,6 +101,8 @@ class Daemon:
         saf = build.section("safety")
         self.pose_guard = PoseGuard(saf["max_pose_jump_m"], saf["max_pose_jump_rad"], saf["pose_timeout_s"])
         self.singularity_min = saf["singularity_min"]
+        st = build.section("stability")
+        self._stability_on, self._stability_margin_m = bool(st["enabled"]), st["margin_m"]
         self.vel_est = VelocityEstimator()
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
         tz = build.section("zenoh")["telemetry_hz"]
@@ -618,17 +620,23 @@ class Daemon:
             self.k = k
             self._switch(k)
         t_k = self.k * dT
-        # ---- static stability of the measured state in the current mode
-        bad, margin = unstable(self.build, w, phi, self.lifted)
-        if bad:
-            self.counters["guard_stability"] += 1
-            self._event("guard", f"stability: CoG margin {margin:.4f} m in {self.table.label(self.mode)}: all axes grounded",
-                        {"guard": "stability", "margin": _f(margin), "mode": int(self.mode)})
-            self._ground_all()
-        # ---- controller
+        # ---- controller, with the static stability of the measured state in the current mode from the
+        # same kinematics (control_step(..., margin=True) is the margin safety.unstable computes: the pose
+        # with the mode's grounded axes); computed only when something is lifted
         self.w_d, wd_dot = self.trajectory(tc)
+        check = self._stability_on and bool(self.lifted.any())
         res = control_step(self.build, self.controller, tc, t_k, w, phi, self.table.rows[self.mode], self.w_d, wd_dot,
-                           self.obstacles)
+                           self.obstacles, margin=check)
+        margin = math.inf
+        if check:
+            margin = float(res.margin)
+            if not margin > self._stability_margin_m:
+                self.counters["guard_stability"] += 1
+                self._event("guard", f"stability: CoG margin {margin:.4f} m in {self.table.label(self.mode)}: all axes grounded",
+                            {"guard": "stability", "margin": _f(margin), "mode": int(self.mode)})
+                self._ground_all()
+                res = control_step(self.build, self.controller, tc, t_k, w, phi, self.table.rows[0], self.w_d, wd_dot,
+                                   self.obstacles)
         if float(res.s) < self.singularity_min:
             if self.mode != 0:
                 self.counters["guard_singularity"] += 1
