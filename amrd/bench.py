@@ -23,6 +23,7 @@ TARGETS = {
     "select_agreement": 0.95,
     "tick_p99_us_n8": 150.0,
     "tick_ratio_n16_n8": 2.5,
+    "daemon_tick_p50_us": 500.0,
     "beam_ms": 100.0,
     "beam_gap": 0.02,
     "loop_vs_cyclictest_p99": 1.5,
@@ -116,6 +117,85 @@ def bench_tick(quick: bool) -> dict:
         res[f"n{n}"] = {"p50": _med([s[0] for s in samples[n]]), "p99": _med([s[1] for s in samples[n]])}
     res["ratio_n16_n8"] = {"p50": res["n16"]["p50"] / res["n8"]["p50"], "p99": res["n16"]["p99"] / res["n8"]["p99"]}
     return res
+
+
+def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = None):
+    """The daemon's whole tick (CAN read + decode, guards, control_step, CAN write, telemetry) in lock-step
+    against the protocol's reference nodes (`benchsupport.StandInPlant`) on a python-can virtual bus:
+    paper-n8, full table, paper trajectory with the paper's obstacle, RUNNING, inline selector (the ticks that ran a selection
+    inline are left out; the daemon runs it in a worker). In-process pose (NullNet), SteppedClock.
+    Returns the per-tick wall times [s] (np.ndarray) and the daemon."""
+    import numpy as np
+    import can
+
+    from .benchsupport import StandInPlant
+    from .config import load_build
+    from .runtime.clock import SteppedClock
+    from .runtime.daemon import Daemon
+    from .runtime.ports import NullNet
+
+    ch = channel or f"bench-tick-{os.getpid()}"
+    b = load_build("paper-n8").with_changes(
+        control={"rate_hz": float(hz)}, modes={"table": "full"}, can={"interface": "virtual", "channel": ch},
+        realtime={"selection_worker": "inline", "freeze_gc": False})
+    dbus = can.Bus(interface="virtual", channel=ch)
+    pbus = can.Bus(interface="virtual", channel=ch)
+    plant = StandInPlant(b, pbus)
+    clock = SteppedClock(100.0)
+    net = NullNet()
+    d = Daemon(b, clock=clock, can_bus=dbus, net_port=net)
+    times = []
+    try:
+        d.open()
+        plant.heartbeats()
+        seq = [0]
+
+        def step():
+            seq[0] += 1
+            net.put_pose({"seq": seq[0], "stamp": time.time(), "w": [float(x) for x in plant.w]})
+            if seq[0] % 5 == 0:  # the paper's obstacle at 100 Hz (as the loop bench's plant publishes it)
+                net.put_obstacles({"seq": seq[0], "stamp": time.time(),
+                                   "obstacles": [{"p": [-0.3, 0.01 * (plant.t % 20.0) - 0.1]}]})
+            sub = d._submitted
+            t0 = time.perf_counter()
+            d.tick()
+            dt = time.perf_counter() - t0
+            plant.pump()
+            clock.advance(d.period)
+            return dt, sub != d._submitted
+
+        for _ in range(20):
+            step()
+        d.handle_command("trajectory", b'{"type":"paper"}')
+        d.handle_command("start", b"{}")
+        step()
+        if d.state != "RUNNING":
+            raise RuntimeError(f"rig daemon not RUNNING: {d.state} {d.stop_reason or d.fault_reason}")
+        gc.collect()
+        for _ in range(int(ticks)):
+            dt, selected = step()
+            if d.state != "RUNNING":
+                break
+            if not selected:
+                times.append(dt)
+    finally:
+        d.close()
+        pbus.shutdown()
+        dbus.shutdown()
+    return np.asarray(times), d
+
+
+def bench_daemon_tick(quick: bool) -> dict:
+    """`daemon_tick_us` {p50, p99}: the daemon's whole tick with I/O on the virtual bus (see daemon_tick_rig)."""
+    reps, ticks = (2, 800) if quick else (5, 2500)
+    p50, p99, n, modes = [], [], 0, set()
+    for r in range(reps):
+        ts, d = daemon_tick_rig(500.0, ticks, channel=f"bench-tick-{os.getpid()}-{r}")
+        p50.append(_pct(ts, 50) * 1e6)
+        p99.append(_pct(ts, 99) * 1e6)
+        n += len(ts)
+        modes.add(d.counters["mode_switches"])
+    return {"p50": _med(p50), "p99": _med(p99), "ticks": n, "rate_hz": 500.0, "mode_switches": max(modes)}
 
 
 # ----------------------------------------------------------------------------------------- selection
@@ -397,6 +477,7 @@ def main(args) -> int:
     doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick)}
     gc.collect()
     doc["tick_us"] = bench_tick(args.quick)
+    doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
     doc["select_ms"] = bench_select(args.quick)
     doc["beam"] = bench_beam(args.quick)
     if cpus:
@@ -416,6 +497,7 @@ def main(args) -> int:
         "select_agreement >= 0.95": s["agreement"]["fraction"] >= TARGETS["select_agreement"],
         "tick_us.n8.p99 <= 150": tk["n8"]["p99"] <= TARGETS["tick_p99_us_n8"],
         "tick_us n16/n8 p99 <= 2.5": tk["ratio_n16_n8"]["p99"] <= TARGETS["tick_ratio_n16_n8"],
+        "daemon_tick_us.p50 < 500": doc["daemon_tick_us"]["p50"] < TARGETS["daemon_tick_p50_us"],
         "beam median <= 100 ms (n10, n12, n16)": all(bm[k]["beam_ms_median"] <= TARGETS["beam_ms"] for k in bm),
         "beam J gap <= 2 % (n10, n12)": all(bm[k].get("gap_max", 0.0) <= TARGETS["beam_gap"] for k in bm),
     }
@@ -436,6 +518,9 @@ def main(args) -> int:
         print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
     print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
     print(f"  tick_us n8 p99 target <= 150")
+    dt = doc["daemon_tick_us"]
+    print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
+          f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
     print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
     print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
           f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")

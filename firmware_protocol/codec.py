@@ -382,6 +382,27 @@ def decode_raw(arbitration_id: int, data: bytes, check_range: bool = False) -> t
     return lay.name, dict(zip(lay.index, _DEC[lay.frame_id](data, check_range)))
 
 
+def fast_encoder(kind: str, node: int | None = None):
+    """(frame id, enc) of the compiled fast path for message ``kind`` of ``node``: ``enc(**signals)``
+    takes the physical value of every DBC signal by name (e.g. Command: YawRate, WheelRate0, WheelRate1,
+    Enable, Lift, Counter) and returns the payload bytes, identical to :func:`encode` (same range
+    checks, ProtocolError on out-of-range / non-finite values). For a sender's per-tick hot loop: no
+    dataclass, no validation of the message object. Raises ProtocolError for an unknown kind / node."""
+    fid = frame_id(kind, node)
+    return fid, _ENC[fid]
+
+
+def fast_decoder(arbitration_id: int):
+    """(kind, node, length, signal index {name: position}, dec) for a protocol id, or None:
+    ``dec(data, True)`` -> the physical values in the order of the index, with the same range checks
+    as :func:`decode` (ProtocolError); the caller checks the frame's length first. For a receiver's hot
+    loop: no dataclass per frame."""
+    lay = _BY_ID.get(arbitration_id)
+    if lay is None:
+        return None
+    return lay.kind, lay.node, lay.length, dict(lay.index), _DEC[arbitration_id]
+
+
 # --------------------------------------------------------------------------- cantools path
 
 def encode_dbc(msg: Message) -> tuple[int, bytes]:

@@ -177,3 +177,49 @@ def test_bus_from_configuration_only():
     bus.shutdown()
     with pytest.raises(ValueError):
         open_bus({**b.section("can"), "interface": "udp_multicast"})
+
+
+def test_fast_paths_match_the_general_codec_path():
+    """The hot path (compiled encoder per node, compiled decoder per node id, no dataclasses) gives the
+    same frames and the same node state as fp.encode / fp.from_can_message (the general path)."""
+    rng = np.random.default_rng(3)
+    b = make_build("dual-n8")
+    ch = b.section("can")["channel"]
+    buses = [can.Bus(interface="virtual", channel=ch) for _ in range(3)]
+    fast, slow = CanLink(b, bus=buses[0]), CanLink(b, bus=buses[1])
+    slow._rx, slow._tx_cmd = {}, [None] * b.n  # every frame through the general path
+    peer = buses[2]
+    try:
+        for lk in (fast, slow):
+            lk.open(0.0)
+        for t in range(20):
+            c = ActuatorCommand(rng.uniform(-9, 9, b.n), rng.uniform(-40, 40, b.n_w), rng.random(b.n) < 0.5, t % 3 > 0)
+            c.yaw_rate[t % b.n] = np.nan
+            fast.write(c, t, 0.0)
+            slow.write(c, t, 0.0)
+            got = drain(peer)
+            half = len(got) // 2
+            mine = [(m.arbitration_id, bytes(m.data), m.dlc) for m in got]
+            assert sorted(mine[:half]) == sorted(mine[half:])  # both links sent the same frames
+            frames = []
+            for i, nid in enumerate(fast.node_ids):
+                frames.append(fp.Feedback(nid, float(rng.uniform(-1.5, 1.5)), float(rng.uniform(-3, 3)),
+                                          fp.PitchState(int(rng.integers(0, 4))),
+                                          fp.Fault(fp.Fault.RANGE if t == 5 and i == 2 else 0), t & 0xFF))
+                frames.append(fp.WheelFeedback(nid, tuple(rng.uniform(0, 6, 2)), tuple(rng.uniform(-30, 30, 2))))
+                if t % 4 == 0:
+                    frames.append(fp.Heartbeat(nid, fp.NodeState.FAULT if (t == 8 and i == 1) else fp.NodeState.OPERATIONAL,
+                                               0, fp.PROTOCOL_VERSION, 2, 10, 0, 0, 0))
+            for f in frames:
+                peer.send(fp.to_can_message(f))
+            peer.send(can.Message(arbitration_id=fp.FEEDBACK_BASE | 1, data=b"\x00" * 3, is_extended_id=False))  # short
+            ra, rb = fast.read(0.01 * t), slow.read(0.01 * t)
+            for k in ("phi", "phi_dot", "rho", "rho_dot", "feedback_age"):
+                np.testing.assert_array_equal(getattr(ra, k), getattr(rb, k))
+            assert (ra.pitch, ra.node_state, ra.faults, ra.counters) == (rb.pitch, rb.node_state, rb.faults, rb.counters)
+            assert [e[:2] for e in ra.events] == [e[:2] for e in rb.events]
+    finally:
+        for lk in (fast, slow):
+            lk.close()
+        for bus in buses:
+            bus.shutdown()

@@ -41,6 +41,7 @@ CAN_ERR_RESTARTED = 0x100
 _PITCH = {fp.PitchState.GROUNDED: "grounded", fp.PitchState.LIFTING: "lifting",
           fp.PitchState.LIFTED: "lifted", fp.PitchState.GROUNDING: "grounding"}
 
+_PITCH_NAME = {int(k): v for k, v in _PITCH.items()}
 _YAW_LIM = fp.signal_range("Command", "YawRate")
 _WHEEL_LIM = fp.signal_range("Command", "WheelRate0")
 
@@ -109,6 +110,44 @@ class CanLink:
             "foreign_frames": 0, "rx_overflow": 0,
         }
         self.max_rx_per_read = 64 + 8 * n
+        self._build_fast_tables()
+
+    def _build_fast_tables(self) -> None:
+        """Per-build constants of the hot path (docs/performance.md): the compiled encoder of every
+        node's Command and of Sync, and for every Feedback / WheelFeedback / Heartbeat id of this
+        build's nodes (node index, payload length, signal positions, compiled decoder). Frames with
+        any other id take the general path (from_can_message), so foreign, unknown and malformed
+        frames are counted and reported exactly as before."""
+        self._tx_cmd = []
+        for nid in self.node_ids:
+            try:
+                self._tx_cmd.append(fp.fast_encoder("Command", nid))
+            except fp.ProtocolError:
+                self._tx_cmd.append(None)  # a node id the protocol has no Command for: general path
+        self._tx_sync = fp.fast_encoder("Sync")
+        wheels_of = [[] for _ in range(self.n)]
+        for k, (j, slot) in enumerate(self.wheel_slots):
+            wheels_of[j].append((k, slot))
+        self._rx = {}
+        for i, nid in enumerate(self.node_ids):
+            for base, kind in ((fp.FEEDBACK_BASE, "Feedback"), (fp.WHEEL_FEEDBACK_BASE, "WheelFeedback"),
+                               (fp.HEARTBEAT_BASE, "Heartbeat")):
+                try:
+                    fid = fp.frame_id(kind, nid)
+                except fp.ProtocolError:
+                    continue
+                k2, node, length, ix, dec = fp.fast_decoder(fid)
+                if kind == "Feedback":
+                    bits = tuple((ix[name], bit) for name, bit in fp.codec._FAULT_BITS)
+                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits)
+                elif kind == "WheelFeedback":
+                    extra = (ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"],
+                             tuple(wheels_of[i]))
+                else:
+                    extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
+                self._rx[fid] = (kind, i, length, dec, extra)
+        self._state_names: dict = {}
+        self._node_bad = [False] * self.n  # node state FAULT/ESTOP, protocol version or latched faults
 
     # ------------------------------------------------------------ lifecycle
     def open(self, now: float) -> None:
@@ -146,7 +185,8 @@ class CanLink:
             self._events.append((kind, msg, detail or {}))
 
     def _send(self, arb: int, data: bytes, now: float) -> bool:
-        m = can.Message(arbitration_id=arb, data=data, is_extended_id=False)
+        m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data))
+        m.data = data  # the immutable payload as is (no bytearray copy; a receiver's deepcopy shares it)
         try:
             self._bus.send(m, timeout=0.0)
         except (can.CanError, OSError, ValueError) as e:
@@ -178,18 +218,35 @@ class CanLink:
     def write(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
         if self._bus is None:
             return
-        wheels = [[0.0, 0.0] for _ in range(self.n)]
-        for k, (j, slot) in enumerate(self.wheel_slots):
-            r = float(cmd.wheel_rate[k])
-            wheels[j][slot] = min(max(r, _WHEEL_LIM[0]), _WHEEL_LIM[1]) if math.isfinite(r) else 0.0
-        for i in range(self.n):
-            y = float(cmd.yaw_rate[i])
-            y = min(max(y, _YAW_LIM[0]), _YAW_LIM[1]) if math.isfinite(y) else 0.0
-            self._counter[i] = (self._counter[i] + 1) & 0xFF
-            msg = fp.Command(self.node_ids[i], y, (wheels[i][0], wheels[i][1]), bool(cmd.lift[i]),
-                             bool(cmd.enable), self._counter[i])
-            self._send_msg(msg, now)
-        self._send_msg(fp.Sync(tick & 0xFFFF), now)
+        n = self.n
+        wheels = [[0.0, 0.0] for _ in range(n)]
+        wlo, whi = _WHEEL_LIM
+        for k, r in enumerate(np.asarray(cmd.wheel_rate, dtype=float).tolist()):
+            j, slot = self.wheel_slots[k]
+            wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
+        ylo, yhi = _YAW_LIM
+        yaw = np.asarray(cmd.yaw_rate, dtype=float).tolist()
+        lift = np.asarray(cmd.lift, dtype=bool).tolist()
+        enable = bool(cmd.enable)
+        counter = self._counter
+        for i in range(n):
+            y = yaw[i]
+            y = (ylo if y < ylo else yhi if y > yhi else y) if math.isfinite(y) else 0.0
+            c = counter[i] = (counter[i] + 1) & 0xFF
+            fast = self._tx_cmd[i]
+            if fast is None:
+                self._send_msg(fp.Command(self.node_ids[i], y, (wheels[i][0], wheels[i][1]), lift[i], enable, c), now)
+                continue
+            try:
+                data = fast[1](YawRate=y, WheelRate0=wheels[i][0], WheelRate1=wheels[i][1], Enable=enable,
+                               Lift=lift[i], Counter=c)
+            except fp.ProtocolError as e:
+                self.counters["encode_errors"] += 1
+                self._event(now, "can_encode_error", f"cannot encode Command: {e}")
+                continue
+            self._send(fast[0], data, now)
+        fid, enc = self._tx_sync
+        self._send(fid, enc(Tick=tick & 0xFFFF), now)
 
     def estop(self, now: float = 0.0) -> None:
         if self._bus is not None:
@@ -208,16 +265,21 @@ class CanLink:
     def read(self, now: float) -> BusReading:
         bus = self._bus
         if bus is not None:
+            recv = bus.recv
+            rx = self._rx
             for _ in range(self.max_rx_per_read):
                 try:
-                    m = bus.recv(timeout=0.0)
+                    m = recv(timeout=0.0)
                 except (can.CanError, OSError, ValueError) as e:
                     self.counters["decode_errors"] += 1
                     self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {e}")
                     break
                 if m is None:
                     break
-                self._on_frame(m, now)
+                fast = rx.get(m.arbitration_id)
+                if (fast is None or self._logger is not None or m.is_error_frame or m.is_remote_frame or m.is_fd
+                        or m.is_extended_id or not self._on_node_frame(m, fast, now)):
+                    self._on_frame(m, now)
             else:
                 self.counters["rx_overflow"] += 1
         faults = self._faults(now)
@@ -227,6 +289,55 @@ class CanLink:
             pitch=list(self.pitch), feedback_age=now - self.last_fb, node_state=list(self.node_state),
             faults=faults, events=events, counters=dict(self.counters),
         )
+
+    def _on_node_frame(self, m, fast, now) -> bool:
+        """The hot path for this build's Feedback / WheelFeedback / Heartbeat frames (standard data
+        frames): the compiled decoder, no dataclass; the node's state updated in place. Returns False
+        (nothing done) when the frame must take the general path (a length mismatch or a range error
+        is counted and reported there, exactly as before)."""
+        kind, i, length, dec, extra = fast
+        data = m.data
+        if m.dlc != length or len(data) != length:
+            return False
+        try:
+            v = dec(bytes(data), True)
+        except fp.ProtocolError:
+            return False
+        self.counters["rx_frames"] += 1
+        if kind == "Feedback":
+            iy, iyr, ip, bits = extra
+            self.phi[i] = v[iy]
+            self.phi_dot[i] = v[iyr]
+            self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
+            faults = 0
+            for ix, bit in bits:
+                faults |= v[ix] << bit
+            if faults != self.node_faults[i]:
+                self.node_faults[i] = fp.Fault(faults)
+                self._update_bad(i)
+            self.last_fb[i] = now
+        elif kind == "WheelFeedback":
+            ia0, ia1, ir0, ir1, wheels = extra
+            for k, slot in wheels:
+                self.rho[k] = v[ia1] if slot else v[ia0]
+                self.rho_dot[k] = v[ir1] if slot else v[ir0]
+        else:
+            ist, ierr, iver = extra
+            code = v[ist]
+            st = self._state_names.get(code)
+            if st is None:
+                st = self._state_names[code] = fp.NodeState(code).name
+            if st != self.node_state[i]:
+                self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
+                            {"node": self.node_ids[i], "state": st, "error_code": int(v[ierr])}, force=True)
+                self.node_state[i] = st
+            self.node_error[i] = int(v[ierr])
+            ver = int(v[iver])
+            if ver != self.node_version[i]:
+                self.node_version[i] = ver
+            self._update_bad(i)
+            self.last_hb[i] = now
+        return True
 
     def _on_frame(self, m, now):
         self.counters["rx_frames"] += 1
@@ -266,6 +377,7 @@ class CanLink:
             self.phi_dot[i] = msg.yaw_rate
             self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
             self.node_faults[i] = fp.Fault(msg.faults)
+            self._update_bad(i)
             self.last_fb[i] = now
         elif isinstance(msg, fp.WheelFeedback) and i is not None:
             for k, (j, slot) in enumerate(self.wheel_slots):
@@ -280,13 +392,23 @@ class CanLink:
             self.node_state[i] = st
             self.node_error[i] = int(msg.error_code)
             self.node_version[i] = int(msg.protocol_version)
+            self._update_bad(i)
             self.last_hb[i] = now
         else:
             # host messages from another sender, or a node id not in this build
             self.counters["foreign_frames"] += 1
             self._event(now, "can_foreign_frame", f"unexpected frame {type(msg).__name__} on the bus")
 
+    def _update_bad(self, i) -> None:
+        v = self.node_version[i]
+        self._node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != fp.PROTOCOL_VERSION)
+                                 or self.node_faults[i] & fp.LATCHED_FAULTS)
+
     def _faults(self, now) -> list[str]:
+        if (self._bus is not None and not self._bus_off and self._tx_consecutive < self.tx_limit
+                and not any(self._node_bad) and now - min(self.last_hb.tolist()) <= self.hb_timeout
+                and now - min(self.last_fb.tolist()) <= self.fb_timeout):
+            return []  # the common case: nothing to name (the loop below would find nothing)
         out = []
         if self._bus is None:
             out.append("can_closed")
