@@ -106,6 +106,24 @@ def test_projection_and_previous_share_factorisation(paper, rng):
     assert np.abs(u - u0).max() < 1e-12 * max(1.0, np.abs(u0).max())
 
 
+@pytest.mark.parametrize("name", ["paper-n8", "snake-n8", "dual-n8"])
+def test_smooth_law_one_solve_equals_substitution_and_projection(name, rng):
+    """control_law('smooth') solves B^{-1} A v and the projection's system in one stacked call: equal to
+    smooth_main (forward substitution) + kappa null_projection, for one mode, a mode batch and a pose batch."""
+    b = load_build(name)
+    t = model.mode_table(b, "full")
+    for _ in range(5):
+        w, phi = rng.normal(size=3), rng.uniform(-0.6, 0.6, b.n)
+        A, B = model.constraint_matrices(b, w, phi)
+        v, eta = rng.normal(size=3), rng.normal(size=b.m)
+        for rows, AA, BB in ((t.rows[3], A, B), (t.rows, A, B),
+                             (t.rows[:5], *model.constraint_matrices(b, w + rng.normal(0, .1, (5, 3)), phi + rng.normal(0, .1, (5, b.n))))):
+            u = control.control_law(b, AA, BB, rows, v, eta, -0.7, "smooth")
+            u0 = control.smooth_main(b, AA, BB, v) - 0.7 * control.null_projection(BB, rows, eta)
+            assert u.shape == u0.shape
+            assert np.abs(u - u0).max() < 1e-12 * max(1.0, np.abs(u0).max())
+
+
 @pytest.mark.slow
 def test_bench_smoke():
     r = subprocess.run([sys.executable, "-m", "amrd.cli", "bench", "--quick", "--json", "--skip-loop"],

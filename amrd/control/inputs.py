@@ -82,16 +82,30 @@ def smooth_main(build: Build, A, B, v) -> np.ndarray:
 def control_law(build: Build, A, B, rows, v, eta, kappa_t, controller: str) -> np.ndarray:
     """u = u_main + kappa (I - B_sigma^+ B_sigma) eta: eq (21) for 'smooth', eq (17) for 'previous'.
 
-    The previous method's pseudo-inverse and the projection share one factorisation of
-    B_sigma B_sigma^T (two right-hand sides); when kappa is zero everywhere (every switching time of
-    the smooth method) the projection is not computed.
+    One LAPACK call per update. Smooth: B^{-1} A v (eq 22) and the projection's
+    (B_sigma B_sigma^T)^{-1} B_sigma eta are two m x m systems solved by one batched np.linalg.solve
+    (stacked on a new axis); when kappa is zero everywhere (every switching time of the smooth method)
+    the projection is not computed and B^{-1} A v is forward substitution (`smooth_main`). Previous:
+    the pseudo-inverse and the projection share one factorisation of B_sigma B_sigma^T (two
+    right-hand sides). Same results as `smooth_main` + `null_projection` / `previous_main` to ~1e-15
+    (tests/test_perf_core.py).
     """
     k = np.asarray(kappa_t, dtype=float)
     if controller == "smooth":
-        u_main = smooth_main(build, A, B, v)
         if not k.any():
-            return u_main + 0.0 * rows  # kappa(t_k) = 0: u = u_tilde in every mode (broadcast to the mode batch)
-        return u_main + k[..., None] * null_projection(B, rows, eta)
+            return smooth_main(build, A, B, v) + 0.0 * rows  # kappa(t_k) = 0: u = u_tilde in every mode (broadcast to the mode batch)
+        Bm, G = _masked(B, rows)
+        m = B.shape[-1]
+        shape = np.broadcast_shapes(B.shape, G.shape)[:-2]
+        M = np.empty(shape + (2, m, m))
+        M[..., 0, :, :] = B
+        M[..., 1, :, :] = G
+        R = np.empty(np.broadcast_shapes(shape, A.shape[:-2], v.shape[:-1], eta.shape[:-1]) + (2, m, 1))
+        R[..., 0, :, :] = A @ v[..., :, None]
+        R[..., 1, :, :] = Bm @ eta[..., :, None]
+        y = np.linalg.solve(M, R)
+        z = (Bm.swapaxes(-1, -2) @ y[..., 1, :, :])[..., 0]  # B_sigma^+ B_sigma eta
+        return y[..., 0, :, 0] + k[..., None] * (eta - z)
     if controller == "previous":
         Bm, G = _masked(B, rows)
         Av = _matvec(A, v) * rows

@@ -235,6 +235,21 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
     # moves: flip one axis (lift or ground it), or flip two adjacent axes (shift a lifted axis along
     # the body, or lift / ground an adjacent pair — the reduced table's unit)
     flips = np.concatenate((one << np.arange(n, dtype=np.int64), np.int64(3) << np.arange(n - 1, dtype=np.int64)))
+    # screening: the rounds rank with a coarse prediction (Euler at beam_screen_dt, the same check
+    # instants), unless the caller asked for a specific prediction (the bench's fine reference)
+    screen_dt = sel["beam_screen_dt"]
+    screen = screen_dt is not None and opts.get("dt") is None and opts.get("integrator") is None
+    S = np.full(len(table), np.inf) if screen else J  # the ranking of the rounds
+    sopts = dict(opts, dt=screen_dt, integrator="euler",
+                 check_dt=opts.get("check_dt") or sel["check_dt"] or build.dT / max(1, int(round(build.dT / sel["prediction_dt"])))) \
+        if screen else opts
+
+    def predict(idx, o, out):
+        Jc, stable, full_rank, in_limits = predict_costs(build, table, idx, pred, controller, **o)
+        good = stable & full_rank & in_limits & np.isfinite(Jc)
+        out[idx] = np.inf
+        out[idx[good]] = Jc[good]
+        return stable, full_rank, in_limits
 
     def evaluate(idx: np.ndarray) -> None:
         idx = np.unique(idx[(idx >= 0)])
@@ -242,12 +257,11 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
         if not idx.size:
             return
         evaluated[idx] = True
-        Jc, stable, full_rank, in_limits = predict_costs(build, table, idx, pred, controller, **opts)
-        good = stable & full_rank & in_limits & np.isfinite(Jc)
-        counts["stability"] += int((~stable).sum())
-        counts["singular"] += int((~full_rank).sum())
-        counts["joint_limit"] += int((~in_limits).sum())
-        J[idx[good]] = Jc[good]
+        stable, full_rank, in_limits = predict(idx, sopts, S)
+        if not screen:
+            counts["stability"] += int((~stable).sum())
+            counts["singular"] += int((~full_rank).sum())
+            counts["joint_limit"] += int((~in_limits).sum())
 
     seeds = [0] + table.lookup(np.int64(3) << np.arange(n - 1, dtype=np.int64)).tolist()  # adjacent pairs
     if current is not None:
@@ -256,9 +270,9 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
     evaluate(seeds)
     beam = np.asarray(sorted(set(seeds[seeds >= 0].tolist())))
     for _ in range(rounds):
-        fin = np.flatnonzero(np.isfinite(J))
+        fin = np.flatnonzero(np.isfinite(S))
         if fin.size:
-            beam_new = fin[np.argsort(J[fin], kind="stable")[:width]]
+            beam_new = fin[np.argsort(S[fin], kind="stable")[:width]]
             if _ > 0 and np.array_equal(np.sort(beam_new), np.sort(beam)):
                 break
             beam = beam_new
@@ -267,4 +281,13 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
         evaluate(table.lookup(nb))
         if int(evaluated.sum()) == before and fin.size:
             break
+    if screen:  # final ranking: the best screened candidates (and all grounded) with the default prediction
+        fin = np.flatnonzero(np.isfinite(S))
+        final = np.unique(np.concatenate((fin[np.argsort(S[fin], kind="stable")[: sel["beam_final"]]], [0])))
+        final = final[ok[final]]
+        if final.size:
+            stable, full_rank, in_limits = predict(final, opts, J)
+            counts["stability"] += int((~stable).sum())
+            counts["singular"] += int((~full_rank).sum())
+            counts["joint_limit"] += int((~in_limits).sum())
     return int(evaluated.sum()), counts

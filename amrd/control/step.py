@@ -58,6 +58,6 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
         s=singularity_from_gram(G),
         V=V,
         d_min=d_min,
-        kappa=np.broadcast_to(k, V.shape),
+        kappa=np.full(V.shape, k),
         margin=stability_margin_f(build, w, f, rows[..., : build.n]) if margin else None,
     )
