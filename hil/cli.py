@@ -161,7 +161,8 @@ def main(argv=None) -> int:
             print("previous / smooth largest joint-rate jump: "
                   + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
         if args.cmd == "soak":
-            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames") if k in m})))
+            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames", "recoveries",
+                                                           "collisions_not_running") if k in m})))
     fails = [f for r in results for f in _expect_failures(sc, r)] if args.cmd == "run" and not sc.faults else []
     for f in fails:
         print(f"amr-hil: expectation failed: {f}", file=sys.stderr)

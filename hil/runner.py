@@ -421,6 +421,8 @@ class HilRun:
         c = tr.clearance < 0
         if c and not s["in_coll"]:
             s["collisions"] += 1
+            if not (doc and doc.get("state") == "RUNNING"):
+                s["collisions_not_running"] = s.get("collisions_not_running", 0) + 1
         s["in_coll"] = c
         if doc and doc.get("state") == "RUNNING":
             s["margin_min"] = min(s["margin_min"], tr.margin)
@@ -596,6 +598,40 @@ class HilRun:
         t = time.monotonic() - wall0
         if not self.rss or t - self.rss[-1][0] >= self.o.rss_every_s:
             self.rss.append((t, _rss_kb()))
+        self._soak_recover(t)
+
+    def _soak_recover(self, t: float) -> None:
+        """Soak: a guard or fault that takes the daemon out of RUNNING is recorded (time, state, reason),
+        then the operator's recovery is replayed — reset, trajectory, start — so that one trip does not end
+        the soak. Every trip is reported in `recoveries`; the daemon itself is unchanged."""
+        d = self.daemon
+        rec = self.__dict__.setdefault("recoveries", [])
+        if self.o.clock == "lockstep":
+            # commands queue and apply at the next tick(): issue them once, judge on the next sample
+            if rec and rec[-1].get("recovered") is None:
+                rec[-1]["recovered"] = d.state == "RUNNING"
+            if d.state == "RUNNING" or len(rec) >= 1000:
+                return
+            rec.append({"t_s": round(self.clock.now() - (self.t_start or 0.0), 3), "state": d.state,
+                        "reason": d.fault_reason or d.stop_reason, "faults": list(d.faults), "recovered": None})
+            for verb, body in (("reset", b""), ("trajectory", self.sc.trajectory), ("start", b"")):
+                self._command(verb, body)
+            return
+        if d.state == "RUNNING" or len(rec) >= 1000:
+            return
+        entry = {"t_s": round(t, 3), "state": d.state, "reason": d.fault_reason or d.stop_reason,
+                 "faults": list(d.faults)}
+        time.sleep(0.2)
+        replies = [self._command("reset"), self._command("trajectory", self.sc.trajectory), self._command("start")]
+        deadline = time.monotonic() + 2.0
+        while d.state != "RUNNING" and time.monotonic() < deadline:
+            time.sleep(0.05)
+            if d.state == "IDLE":
+                replies.append(self._command("start"))
+        entry["recovered"] = d.state == "RUNNING"
+        if not entry["recovered"]:
+            entry["replies"] = replies
+        rec.append(entry)
 
     # ------------------------------------------------------------------ run
     def run(self) -> dict:
@@ -658,7 +694,9 @@ class HilRun:
             m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
         elif getattr(self, "_soak", None):
             s = self._soak
-            m.update(collisions=s["collisions"], clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
+            m.update(collisions=s["collisions"], collisions_not_running=s.get("collisions_not_running", 0),
+                     recoveries=list(getattr(self, "recoveries", [])),
+                     clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
                      stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
         m["contacts_physical"] = int(self.plant.contacts)
         m["mode_switches"] = int(st.get("counters", {}).get("mode_switches", m.get("mode_switches_seen", 0)))

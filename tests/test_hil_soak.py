@@ -21,3 +21,19 @@ def test_soak_repeats_the_obstacle_pass_with_bounded_recording():
     assert m["collisions"] == 0 and m["final_state"] == "RUNNING"
     assert set(m["lost_frames"]) >= {"command_gaps", "rx_overflow", "tx_errors"}
     assert m["faults"]["node_timeouts"] == 0
+
+
+def test_soak_records_a_trip_and_recovers_from_it():
+    from hil.scenario import Fault
+
+    sc = load_scenario("paper")
+    sc.soak_repeat_s = 2.0
+    sc.faults = [Fault("pose_dropout", 1.0, duration_s=0.5)]
+    run = HilRun(sc, RunOptions(duration=4.0, soak=True, keep_series=False, cyclictest=False, progress=False))
+    m = _soak_summary(run.run())
+    rec = m["recoveries"]
+    assert len(rec) >= 1
+    assert rec[0]["state"] == "STOPPED" and "pose stale" in rec[0]["reason"]
+    assert 1.0 <= rec[0]["t_s"] <= 1.5
+    assert any(r["recovered"] for r in rec)
+    assert m["final_state"] == "RUNNING"
