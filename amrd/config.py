@@ -8,7 +8,7 @@ Shipped builds live in `amrd/builds/*.yaml` and are selectable by name (`load_bu
 """
 from __future__ import annotations
 
-import dataclasses
+import copy
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .schema import ConfigError, F, L, M, load_yaml_text, validate
+from .schema import ConfigError, F, L, M, load_named_document, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
 
@@ -243,19 +243,13 @@ class Build:
 
     def with_changes(self, **sections) -> "Build":
         """A copy with sections of the raw document replaced or updated (re-validated)."""
-        doc = _deep_copy(self.raw)
+        doc = copy.deepcopy(self.raw)
         for k, v in sections.items():
             if isinstance(v, dict) and isinstance(doc.get(k), dict):
                 doc[k] = {**doc[k], **v}
             else:
                 doc[k] = v
         return parse_build(doc, source=f"{self.name} (modified)")
-
-
-def _deep_copy(d):
-    import copy
-
-    return copy.deepcopy(d)
 
 
 def _default_reduced(n: int) -> tuple[tuple[int, ...], ...]:
@@ -354,23 +348,10 @@ def shipped_builds() -> list[str]:
 
 def load_build(name_or_path: str | Path) -> Build:
     """Load a build by shipped name (e.g. 'paper-n8') or by file path."""
-    s = str(name_or_path)
-    p = Path(s)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        try:
-            text = p.read_text()
-        except OSError as e:
-            raise ConfigError([("", f"cannot read build file: {e.strerror}")], s) from None
-        source = s
-    else:
-        f = resources.files("amrd") / "builds" / f"{s}.yaml"
-        if not f.is_file():
-            raise ConfigError([("", f"no shipped build named {s!r}; shipped: {', '.join(shipped_builds())}")], s)
-        text = f.read_text()
-        source = f"build {s}"
-    return parse_build(load_yaml_text(text, source), source)
+    doc, source = load_named_document(name_or_path, "amrd", "builds", "build", shipped_builds())
+    return parse_build(doc, source)
 
 
 def as_dict(build: Build) -> dict:
     """The validated document (defaults filled), for `status`/`config` replies."""
-    return dataclasses.replace(build).raw
+    return copy.deepcopy(build.raw)

@@ -162,6 +162,32 @@ def _join(path: str, key) -> str:
     return f"{path}.{key}" if path else str(key)
 
 
+def load_named_document(name_or_path, package: str, folder: str, what: str, shipped: list[str]) -> Any:
+    """Parse a YAML document given by file path, or by the name of one shipped in `package/folder/NAME.yaml`.
+
+    Errors (unreadable file, unknown name, YAML syntax) are ConfigErrors naming the file or name.
+    Returns (document, source) where source names it in later errors.
+    """
+    from importlib import resources
+    from pathlib import Path
+
+    s = str(name_or_path)
+    p = Path(s)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ConfigError([("", f"cannot read {what} file: {e.strerror}")], s) from None
+        source = s
+    else:
+        f = resources.files(package) / folder / f"{s}.yaml"
+        if not f.is_file():
+            raise ConfigError([("", f"no shipped {what} named {s!r}; shipped: {', '.join(shipped)}")], s)
+        text = f.read_text()
+        source = f"{what} {s}"
+    return load_yaml_text(text, source), source
+
+
 def load_yaml_text(text: str, source: str) -> Any:
     """Parse YAML; a syntax error becomes a ConfigError naming line and column."""
     import yaml

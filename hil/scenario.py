@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 
 from amrd.config import Build, load_build
-from amrd.schema import ConfigError, F, L, M, load_yaml_text, validate
+from amrd.schema import ConfigError, F, L, M, load_named_document, validate
 
 from .mocap import MocapParams
 from .plant import ObstacleSpec, PlantParams
@@ -184,18 +184,5 @@ def parse_scenario(doc, source: str = "<scenario>", build: Build | str | None = 
 
 def load_scenario(name_or_path: str | Path = "paper", build: Build | str | None = None) -> Scenario:
     """By shipped name ('paper', 'snake', 'two-obstacles') or by file path."""
-    s = str(name_or_path)
-    p = Path(s)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        try:
-            text = p.read_text()
-        except OSError as e:
-            raise ConfigError([("", f"cannot read scenario file: {e.strerror}")], s) from None
-        source = s
-    else:
-        f = resources.files("hil") / "scenarios" / f"{s}.yaml"
-        if not f.is_file():
-            raise ConfigError([("", f"no shipped scenario named {s!r}; shipped: {', '.join(shipped_scenarios())}")], s)
-        text = f.read_text()
-        source = f"scenario {s}"
-    return parse_scenario(load_yaml_text(text, source), source, build=build)
+    doc, source = load_named_document(name_or_path, "hil", "scenarios", "scenario", shipped_scenarios())
+    return parse_scenario(doc, source, build=build)
