@@ -296,3 +296,19 @@ def test_telemetry_fields(ls):
     assert np.allclose(ls.d.reading.phi, ls.plant.phi, atol=2e-3)  # CAN resolution, one tick behind
     st = ls.d.stats
     assert st["ticks"] > 30 and "pose_to_can_us" in st
+
+
+def test_paper_trajectory_starts_at_the_current_pose():
+    """`trajectory {"type": "paper"}` is section 4's head-first line at 0.01 m/s from where the robot is:
+    a start away from the origin must not command a jump back to it."""
+    h = LockStep(make_build(), w0=(1.5, -0.7, 2.0))
+    try:
+        started(h, {"type": "paper"})
+        h.step(100)
+        tr = h.d.trajectory.describe()
+        assert tr["type"] == "line" and tr["speed"] == pytest.approx(0.01)
+        assert tr["w0"] == pytest.approx([1.5, -0.7, 2.0], abs=1e-6)
+        assert h.d.state == "RUNNING"
+        assert np.hypot(h.plant.w[0] - 1.5, h.plant.w[1] + 0.7) < 0.02  # moved ~1 cm along its line, no lunge
+    finally:
+        h.close()

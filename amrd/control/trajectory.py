@@ -70,6 +70,9 @@ class Arc:
         return {"type": "arc", "w0": list(self.w0), "t0": self.t0, "speed": self.speed, "radius": self.radius}
 
 
+PAPER_SPEED = 0.01  # [m/s], section 4
+
+
 def paper_trajectory() -> Line:
     """Section 4: w_d = [0.01 t, 0, pi]."""
-    return Line((0.0, 0.0, math.pi), 0.0, 0.01)
+    return Line((0.0, 0.0, math.pi), 0.0, PAPER_SPEED)

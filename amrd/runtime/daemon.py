@@ -44,7 +44,7 @@ from ..control.inputs import wrap
 from ..control.obstacles import VelocityEstimator
 from ..control.selection import Prediction
 from ..control.step import control_step
-from ..control.trajectory import Arc, Hold, Line, paper_trajectory
+from ..control.trajectory import PAPER_SPEED, Arc, Hold, Line
 from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..model.modes import mode_table
 from . import realtime
@@ -442,7 +442,9 @@ class Daemon:
         if spec["type"] == "arc":
             return Arc(w0, t, spec["speed"], spec["radius"])
         if spec["type"] == "paper":
-            return paper_trajectory()
+            # section 4's w_d = [0.01 t, 0, pi] is a head-first line at 0.01 m/s from the robot's start pose:
+            # anchored here at the current pose, so a restart elsewhere never commands a jump back to the origin
+            return Line(w0, t, PAPER_SPEED)
         return Hold(w0)
 
     # ================================================================ status / telemetry
