@@ -134,3 +134,99 @@ def test_bench_smoke():
         assert k in doc
     assert {"n4", "n8", "n12", "n16", "ratio_n16_n8"} <= set(doc["tick_us"])
     assert {"reduced", "full", "agreement"} <= set(doc["select_ms"])
+
+
+def _ref_points(b, w, phi):
+    """Axis points, contacts (axis i at rows 2i (+), 2i+1 (-)) and CoG from the definitions (DESIGN.md §1-2)."""
+    l, th = b.l, thetas(w, phi)
+    E = np.stack((np.cos(th), np.sin(th)), axis=-1)
+    Ep = np.stack((-np.sin(th), np.cos(th)), axis=-1)
+    eh = np.stack((np.cos(w[..., 2]), np.sin(w[..., 2])), axis=-1)
+    j = w[..., None, :2] + l * eh[..., None, :]
+    axes = np.empty(th.shape + (2,))
+    for i in range(b.n):
+        axes[..., i, :] = j[..., 0, :] + l * E[..., i, :]
+        j = axes[..., i: i + 1, :] + l * E[..., i: i + 1, :]
+    cont = np.stack((axes + 0.5 * b.tread * Ep, axes - 0.5 * b.tread * Ep), axis=-2).reshape(th.shape[:-1] + (2 * b.n, 2))
+    seg = (b.seg_mass[:, None] * (axes - b.cog_offset * E)).sum(-2)
+    cog = (b.head_mass * (w[..., :2] + 0.5 * l * eh) + seg) / (b.head_mass + b.seg_mass.sum())
+    return axes, cont, cog
+
+
+def _ref_obstacle_terms(b, w, phi, obs):
+    """V, d_min, eta by the chain rule written out: dp_i/dtheta_s = 2l e_perp(theta_s) (s < i), l e_perp (s = i)."""
+    axes = _ref_points(b, w, phi)[0]
+    th = thetas(w, phi)
+    diff = axes[..., None, :, :] - obs[:, None, :]
+    d = np.maximum(np.hypot(diff[..., 0], diff[..., 1]), control.cost.D_FLOOR)
+    g = -(diff / d[..., None] ** 3).sum(-3)  # dV/dp_i
+    ep = np.stack((-np.sin(th), np.cos(th)), axis=-1)
+    dth = np.zeros(th.shape)
+    for s in range(b.n):
+        for i in range(s, b.n):
+            dth[..., s] += (1.0 if i == s else 2.0) * b.l * (ep[..., s, :] * g[..., i, :]).sum(-1)
+    eta = np.zeros(th.shape[:-1] + (b.m,))
+    for jj in range(b.n):
+        eta[..., jj] = dth[..., jj:].sum(-1)
+    return (1.0 / d).sum((-1, -2)), d.min((-1, -2)), eta
+
+
+@pytest.mark.parametrize("name", ["paper-n8", "snake-n8", "dual-n8"])
+def test_frame_points_equal_definitions(name, rng):
+    """frame(): the one matrix product gives the axis points, contacts and CoG of the definitions (1e-12)."""
+    b = load_build(name)
+    w = rng.normal(size=(100, 3)) * [0.5, 0.5, 2.0]
+    phi = rng.uniform(-1.2, 1.2, size=(100, b.n))
+    axes, cont, cog = _ref_points(b, w, phi)
+    f = model.kinematics.frame(b, w, phi)
+    assert np.abs(f.axes - axes).max() < 1e-12
+    assert np.abs(model.kinematics.contact_points_f(b, f) - cont).max() < 1e-12
+    assert np.abs(model.stability.cog_f(b, w, f) - cog).max() < 1e-12
+    P = np.cumsum(f.E[..., 1:, :], axis=-2) - f.E[..., 1:, :]
+    assert np.abs(f.P - P).max() < 1e-12
+    for i in (0, 7):  # one pose against the batch
+        fi = model.kinematics.frame(b, w[i], phi[i])
+        assert np.abs(fi.L - f.L[i]).max() < 1e-12
+
+
+@pytest.mark.parametrize("name", ["paper-n8", "dual-n8"])
+def test_obstacle_terms_equal_chain_rule(name, rng):
+    b = load_build(name)
+    w = rng.normal(size=(50, 3)) * [0.3, 0.3, 2.0]
+    phi = rng.uniform(-1.0, 1.0, size=(50, b.n))
+    for k in (0, 1, 3):
+        obs = rng.normal(size=(k, 2)) * 0.5
+        V, dm, eta = control.obstacle_terms(b, w, phi, obs)
+        if k == 0:
+            assert (V == 0).all() and np.isinf(dm).all() and (eta == 0).all()
+            continue
+        V0, dm0, eta0 = _ref_obstacle_terms(b, w, phi, obs)
+        assert np.abs(V - V0).max() < 1e-12 * max(1.0, np.abs(V0).max())
+        assert np.abs(dm - dm0).max() < 1e-15
+        assert np.abs(eta - eta0).max() < 1e-12 * max(1.0, np.abs(eta0).max())
+
+
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+def test_control_step_w_dot_equals_head_velocity(controller, paper, rng):
+    """control_step's w_dot ((G3 + eps I) w_dot = G3 v, in the law's stacked solve for smooth) equals
+    head_velocity(A, B, rows, u) on non-degenerate modes, single pose and (N, ...) batches alike."""
+    t = model.mode_table(paper, "full")
+    wd, wdd = control.paper_trajectory()(1.3)
+    obs = np.array([[0.1, 0.2]])
+    for tt in (1.3, 1.0):  # kappa != 0 and kappa = 0 (smooth)
+        w, phi = rng.normal(size=(len(t), 3)) * [0.2, 0.2, 1.0], rng.uniform(-0.5, 0.5, (len(t), 8))
+        r = control.control_step(paper, controller, tt, 1.0, w, phi, t.rows, wd, wdd, obs, margin=True)
+        A, B = model.constraint_matrices(paper, w, phi)
+        w0 = control.head_velocity(A, B, t.rows, r.u)
+        ok = r.s > 1e-2
+        assert ok.sum() > 100
+        scale = np.abs(w0[ok]).max(-1, keepdims=True) + 1.0
+        assert (np.abs(r.w_dot[ok] - w0[ok]) / scale).max() < 1e-12
+        for i in np.flatnonzero(ok)[:5]:  # batch size 1 gives the batch's answer
+            ri = control.control_step(paper, controller, tt, 1.0, w[i], phi[i], t.rows[i], wd, wdd, obs, margin=True)
+            for a in ("u", "w_dot", "s", "V", "d_min", "margin"):
+                x, y = getattr(ri, a), getattr(r, a)[i]
+                # the pose's products round differently as a vector and as a batch (ulps); the previous
+                # law's Gram solve amplifies that by its condition number
+                tol = 1e-10 if (a == "u" and controller == "previous") else 1e-12
+                assert np.abs(x - y).max() <= tol * max(1.0, np.abs(y).max()), a

@@ -4,30 +4,47 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Build
-from ..model.kinematics import Frame, frame
+from ..model.kinematics import Frame, consts, frame
 
 D_FLOOR = 1e-3  # [m] distances are floored here so that V and eta stay finite at contact
-_PERP = np.array([-1.0, 1.0])
+
+
+def _mg_tiled(k, n_obs: int) -> np.ndarray:
+    """consts.Mg stacked for n_obs obstacles (cached in the build's constants)."""
+    M = k.cache.get(("Mg", n_obs))
+    if M is None:
+        if len(k.cache) > 64:
+            k.cache.clear()
+        M = k.cache[("Mg", n_obs)] = np.tile(k.Mg, (n_obs, 1))
+    return M
 
 
 def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray):
-    """V, d_min, eta from a Frame (see `obstacle_terms`)."""
-    p = f.axes  # (..., n, 2)
-    obstacles = np.asarray(obstacles, dtype=float)
-    diff = p[..., None, :, :] - obstacles[..., :, None, :]  # (..., k, n, 2)
-    d = np.maximum(np.hypot(diff[..., 0], diff[..., 1]), D_FLOOR)  # (..., k, n)
-    inv = 1.0 / d
-    V = inv.sum(axis=(-1, -2))
-    d_min = d.min(axis=(-1, -2)) if obstacles.shape[-2] else np.full(V.shape, np.inf)
-    g = -(diff * (inv * inv * inv)[..., None]).sum(axis=-3)  # dV/dp_i, (..., n, 2)
-    ep = f.E[..., 1:, ::-1] * _PERP  # e_perp(theta_i), (..., n, 2)
-    # dV/dtheta_s = l e_perp_s . (2 sum_{i>s} g_i + g_s) = l e_perp_s . (2 sum_{i>=s} g_i - g_s)
-    G_from = np.cumsum(g[..., ::-1, :], axis=-2)[..., ::-1, :]
-    dV_dth = (ep * (2.0 * G_from - g)).sum(-1)
+    """V, d_min, eta from a Frame (see `obstacle_terms`).
+
+    In complex form: g_i = dV/dx_i + i dV/dy_i = -sum_k (p_i - o_k) / d_ik^3; dV/dtheta_s =
+    l Im(conj(zeta_s) h_s) with h_s = 2 sum_{i>=s} g_i - g_s; both sums (over the obstacles and over
+    i >= s) are one matrix product with a constant matrix, and eta_j = l sum_{s>=j} dV/dtheta_s another.
+    """
+    k = consts(build)
     n = build.n
-    eta = np.zeros(dV_dth.shape[:-1] + (build.m,))
-    np.cumsum(dV_dth[..., ::-1], axis=-1, out=eta[..., n - 1::-1] if n else eta[..., :0])  # sum_{s>=j}
-    eta[..., :n] *= build.l
+    obstacles = np.asarray(obstacles, dtype=float)
+    n_obs = obstacles.shape[-2]
+    Lc = f.Lc
+    if n_obs == 0:
+        shape = np.broadcast_shapes(Lc.shape[:-1], obstacles.shape[:-2])
+        return np.zeros(shape), np.full(shape, np.inf), np.zeros(shape + (build.m,))
+    o = obstacles.view(np.complex128)[..., 0] if obstacles.flags.c_contiguous else obstacles[..., 0] + 1j * obstacles[..., 1]
+    diff = Lc[..., None, :n] - o[..., :, None]  # (..., k, n) p_i - o_k
+    d = np.abs(diff)
+    np.maximum(d, D_FLOOR, out=d)
+    inv = 1.0 / d
+    flat = d.shape[:-2] + (n_obs * n,)
+    V = np.add.reduce(inv.reshape(flat), axis=-1)
+    d_min = np.minimum.reduce(d.reshape(flat), axis=-1)
+    X = diff * inv**3
+    h = X.reshape(flat) @ _mg_tiled(k, n_obs)  # h_s = 2 sum_{i>=s} g_i - g_s, summed over the obstacles
+    eta = (Lc[..., k.o_cE: k.o_cE + n] * h).imag @ k.Meta
     return V, d_min, eta
 
 

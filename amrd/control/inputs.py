@@ -90,30 +90,87 @@ def control_law(build: Build, A, B, rows, v, eta, kappa_t, controller: str) -> n
     right-hand sides). Same results as `smooth_main` + `null_projection` / `previous_main` to ~1e-15
     (tests/test_perf_core.py).
     """
+    return control_law_w(build, A, B, rows, v, eta, kappa_t, controller)[0]
+
+
+def control_law_w(build: Build, A, B, rows, v, eta, kappa_t, controller: str, G3=None):
+    """`control_law`, and with G3 = A_sigma^T A_sigma (modes.gram) also w_dot (else None).
+
+    The grounded constraints give A_sigma w_dot = B_sigma u = A_sigma v for both laws (B_sigma has full
+    row rank, so B_sigma B_sigma^+ B_sigma = B_sigma kills the sub-task term): `head_velocity_g`'s
+    Tikhonov system becomes (G3 + eps I) w_dot = G3 v, independent of u. For one update of the smooth
+    law with kappa != 0 it is the third system of the same stacked solve (padded to m x m with the
+    identity); batches solve it as (N, 3, 3) systems.
+    """
     k = np.asarray(kappa_t, dtype=float)
     if controller == "smooth":
-        if not k.any():
-            return smooth_main(build, A, B, v) + 0.0 * rows  # kappa(t_k) = 0: u = u_tilde in every mode (broadcast to the mode batch)
-        Bm, G = _masked(B, rows)
+        if not (k != 0.0 if k.ndim == 0 else k.any()):
+            u = smooth_main(build, A, B, v) + 0.0 * rows  # kappa(t_k) = 0: u = u_tilde in every mode (broadcast to the mode batch)
+            return u, (None if G3 is None else _tikhonov_w(G3, v))
+        Bm = B * rows[..., :, None]
         m = B.shape[-1]
-        shape = np.broadcast_shapes(B.shape, G.shape)[:-2]
-        M = np.empty(shape + (2, m, m))
+        shape = Bm.shape[:-2]
+        if A.shape[:-2] != shape or v.shape[:-1] != shape or eta.shape[:-1] != shape:
+            shape = np.broadcast_shapes(shape, A.shape[:-2], v.shape[:-1], eta.shape[:-1])
+        # one update (the tick): the head system rides in the same LAPACK call (padded to m x m); a batch
+        # solves it as its own 3 x 3 systems (padding N systems to m x m costs more than the call)
+        stack_head = G3 is not None and shape == () and G3.shape == (3, 3)
+        ns = 3 if stack_head else 2
+        M = np.empty(shape + (ns, m, m))
         M[..., 0, :, :] = B
-        M[..., 1, :, :] = G
-        R = np.empty(np.broadcast_shapes(shape, A.shape[:-2], v.shape[:-1], eta.shape[:-1]) + (2, m, 1))
-        R[..., 0, :, :] = A @ v[..., :, None]
-        R[..., 1, :, :] = Bm @ eta[..., :, None]
+        np.matmul(Bm, Bm.swapaxes(-1, -2), out=M[..., 1, :, :])
+        M.reshape(shape + (ns, m * m))[..., 1, :: m + 1] += ~rows  # G = B_m B_m^T + diag(lifted), invertible
+        R = np.zeros(shape + (ns, m, 1))
+        vc = v[..., :, None]
+        np.matmul(A, vc, out=R[..., 0, :, :])
+        np.matmul(Bm, eta[..., :, None], out=R[..., 1, :, :])
+        if stack_head:
+            Id, C = _tikhonov_consts(m)
+            M[..., 2, :, :] = Id  # identity, 1e-24 on the first three diagonal entries
+            M[..., 2, :3, :3] += (G3.reshape(G3.shape[:-2] + (9,)) @ C).reshape(G3.shape)  # + G3 + 1e-12 trace(G3) I
+            np.matmul(G3, vc, out=R[..., 2, :3, :])
         y = np.linalg.solve(M, R)
         z = (Bm.swapaxes(-1, -2) @ y[..., 1, :, :])[..., 0]  # B_sigma^+ B_sigma eta
-        return y[..., 0, :, 0] + k[..., None] * (eta - z)
+        u = y[..., 0, :, 0] + k[..., None] * (eta - z)
+        if G3 is None:
+            return u, None
+        return u, (y[..., 2, :3, 0] if stack_head else _tikhonov_w(G3, v))
     if controller == "previous":
         Bm, G = _masked(B, rows)
         Av = _matvec(A, v) * rows
         rhs = np.stack(np.broadcast_arrays(Av, _matvec(Bm, eta)), axis=-1)  # (..., m, 2)
         y = np.linalg.solve(G, rhs)
         z = Bm.swapaxes(-1, -2) @ y  # [B_sigma^+ A_sigma v, B_sigma^+ B_sigma eta]
-        return z[..., 0] + k[..., None] * (eta - z[..., 1])
+        u = z[..., 0] + k[..., None] * (eta - z[..., 1])
+        return u, (None if G3 is None else _tikhonov_w(G3, v))
     raise ValueError(f"unknown controller {controller!r}, expected 'smooth' or 'previous'")
+
+
+_TIK: dict = {}
+
+
+def _tikhonov_consts(m: int):
+    """The padded head-velocity system of `control_law_w`: (m, m) identity with 1e-24 on the first three
+    diagonal entries, and the (9, 9) map G3 -> G3 + 1e-12 trace(G3) I on flattened 3 x 3 matrices, so that
+    Id + pad(G3 @ C) = pad(G3 + eps I) + the identity on the padding, eps = `_tikhonov_eps`."""
+    r = _TIK.get(m)
+    if r is None:
+        Id = np.eye(m)
+        Id[[0, 1, 2], [0, 1, 2]] = 1e-24
+        C = np.eye(9)
+        C[np.ix_([0, 4, 8], [0, 4, 8])] += 1e-12
+        r = _TIK[m] = (Id, C)
+    return r
+
+
+def _tikhonov_eps(G):
+    """The Tikhonov floor of `head_velocity_g`: 1e-12 (trace G + 1e-12). (...,)"""
+    return 1e-12 * (np.add.reduce(G.reshape(G.shape[:-2] + (9,))[..., ::4], axis=-1) + 1e-12)
+
+
+def _tikhonov_w(G3, v):
+    """(G3 + eps I) w_dot = G3 v: `head_velocity_g` for a u of either law (see `control_law_w`). (..., 3)"""
+    return np.linalg.solve(G3 + _tikhonov_eps(G3)[..., None, None] * _I3, G3 @ v[..., :, None])[..., 0]
 
 
 def head_velocity_g(Am, G, B, u) -> np.ndarray:

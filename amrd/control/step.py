@@ -12,7 +12,7 @@ from ..model.kinematics import constraint_matrices_f, frame
 from ..model.modes import gram, singularity_from_gram
 from ..model.stability import stability_margin_f
 from .cost import obstacle_terms_f
-from .inputs import control_law, head_velocity_g, kappa, main_task_v
+from .inputs import control_law_w, kappa, main_task_v
 
 
 @dataclass
@@ -50,11 +50,11 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     v = main_task_v(build.K, w, w_d, wd_dot)
     V, d_min, eta = obstacle_terms_f(build, f, obstacles)
     k = kappa(build, t, t_k, controller)
-    u = control_law(build, A, B, rows, v, eta, k, controller)
-    Am, G = gram(A, rows)
+    G = gram(A, rows)[1]
+    u, w_dot = control_law_w(build, A, B, rows, v, eta, k, controller, G if head else None)
     return StepResult(
         u=u,
-        w_dot=head_velocity_g(Am, G, B, u) if head else None,
+        w_dot=w_dot,
         s=singularity_from_gram(G),
         V=V,
         d_min=d_min,

@@ -38,20 +38,42 @@ def thetas(w: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 
 class _Consts(NamedTuple):
-    """Per-build constants of the row structure of (11)-(12), computed once per Build."""
+    """Per-build constants, computed once per Build (docs/performance.md, fourth pass).
+
+    Everything that is linear in the unit vectors zeta_s = e^{i theta_s} (s = 0 the head, 1..n the
+    links) is one real matrix product of the interleaved (cos, sin) vector with `Mz`; its output,
+    viewed as complex, holds these blocks (offsets o_*):
+      pts  (3n+1): axis points, both contacts of every axis (2i: +, 2i+1: -) and the CoG, from p_h
+      P    (n):    sum_{s<i} zeta_s (exclusive prefix over the links)
+      T    (m):    -(zeta_h / 2 + P_{ridx r})
+      U    (m):    c_r conj(zeta_{ridx r}), c_r = 2l (axis rows) or -2l i (wheel rows), so that
+                   B[r, j] = b_off + Re(U_r (P_ridx - P_j)) and A[r, 2] = a2_off + Re(U_r T_r)
+      A01  (m):    (A[r, 0], A[r, 1]) as one complex: -i zeta_r (axis rows), zeta_j (wheel rows)
+      cE   (n):    conj(zeta_i) of the links (obstacle gradient)
+      Pr   (m):    P_{ridx r}
+      pc   (2n):   CoG - contact k (the stability margin's p - a)
+    """
 
     ridx: np.ndarray  # (m,) axis index of row r: r for axis rows, j_k for wheel rows
-    w_same: np.ndarray  # (m, 2) u_r = w_same * e(theta_ridx) + w_swap * e(theta_ridx)[::-1]
-    w_swap: np.ndarray
-    a01: np.ndarray  # (m, 2) A[r, :2] = u_r[::-1] * a01
-    a2_off: np.ndarray  # (m,) A[r, 2] = a2_off + a2_gain * (u_r.e_h + 2 u_r.P_r)
-    a2_gain: np.ndarray
+    Lth: np.ndarray  # (n, n+1): theta = phi @ Lth + theta_h
+    Mz: np.ndarray  # (2n+4, 2J): rows (cos, sin) interleaved of zeta_0..n, then x_h, y_h
+    o_pts: int
+    o_P: int
+    o_T: int
+    o_U: int
+    o_A: int
+    o_cE: int
+    o_Pr: int
+    o_pc: int
+    a2_off: np.ndarray  # (m,)
     lower: np.ndarray  # (m, n) float, 1 where column j <= ridx(r)
-    b_off: np.ndarray  # (m, 1) B[r, j] = lower * (b_off + b_gain * (Q_r - u_r.P_j))
-    b_gain: np.ndarray  # (m, 1)
+    strict: np.ndarray  # (m, n) float, 1 where column j < ridx(r)
+    b_off_lower: np.ndarray  # (m, n) b_off * lower
     b_right: np.ndarray  # (m, n_w): the constant rho columns, -r_w on the wheel diagonal
-    diag_cols: np.ndarray  # (m,) = ridx, column of the diagonal element in the phi block (axis rows)
-    arange_m: np.ndarray
+    Mg: np.ndarray  # (n, n) complex: -(2 [i >= s] - [i = s]): eta's dV/dtheta from the axis gradients
+    Meta: np.ndarray  # (n, m): eta_j = l sum_{s >= j} dV/dtheta_s, zero rho columns
+    Rv: np.ndarray  # (n, 2n+1): grounded axes -> valid contacts (2n) and their count
+    cache: dict  # derived constants by key (e.g. the obstacle matrix tiled for k obstacles)
 
 
 _CONSTS: "weakref.WeakKeyDictionary[Build, _Consts]" = weakref.WeakKeyDictionary()
@@ -64,55 +86,142 @@ def consts(build: Build) -> _Consts:
     return c
 
 
+def _real_lin(Gz: np.ndarray, Gc: np.ndarray) -> np.ndarray:
+    """Real (2S, 2J) matrix of z -> sum_s Gz[s, j] zeta_s + Gc[s, j] conj(zeta_s) on interleaved (cos, sin)."""
+    S, J = Gz.shape
+    M = np.zeros((2 * S, 2 * J))
+    M[0::2, 0::2] = Gz.real + Gc.real
+    M[1::2, 0::2] = -Gz.imag + Gc.imag
+    M[0::2, 1::2] = Gz.imag + Gc.imag
+    M[1::2, 1::2] = Gz.real - Gc.real
+    return M
+
+
 def _make_consts(build: Build) -> _Consts:
     n, n_w, l = build.n, build.n_w, build.l
     m = n + n_w
     ridx = np.concatenate((np.arange(n), build.wheel_axis)).astype(np.intp)
     wheel = np.arange(m) >= n
-    w_same = np.where(wheel[:, None], 0.0, 1.0) * np.ones((m, 2))
-    w_swap = np.where(wheel[:, None], np.array([1.0, -1.0]), 0.0)
-    beta = np.where(wheel, 1.0, -1.0)  # -1 axis rows (cos sums), +1 wheel rows (sin sums)
-    a01 = -beta[:, None] * np.array([1.0, -1.0])
+    S = n + 1  # zeta_0 = head, zeta_{1+i} = link i
+    Lth = np.zeros((n, S))
+    for i in range(n):
+        Lth[: i + 1, i + 1] = 1.0
+    blocks_z, blocks_c = [], []
+
+    def block(J):
+        gz, gc = np.zeros((S, J), complex), np.zeros((S, J), complex)
+        blocks_z.append(gz)
+        blocks_c.append(gc)
+        return gz, gc
+
+    # points (from p_h): axis_i = l zeta_h + l (2 sum_{s<i} zeta_s + zeta_i); contacts axis_i +- tread/2 i zeta_i
+    ax = np.zeros((S, n), complex)
+    ax[0, :] = l
+    for i in range(n):
+        ax[1: i + 1, i] = 2.0 * l
+        ax[1 + i, i] = l
+    gz, _ = block(3 * n + 1)
+    gz[:, :n] = ax
+    for i in range(n):
+        off = np.zeros(S, complex)
+        off[1 + i] = 0.5j * build.tread
+        gz[:, n + 2 * i] = ax[:, i] + off
+        gz[:, n + 2 * i + 1] = ax[:, i] - off
+    ms = build.seg_mass
+    total = build.head_mass + ms.sum()
+    cg = ax @ ms
+    cg[0] += 0.5 * l * build.head_mass
+    cg[1:] -= build.cog_offset * ms
+    gz[:, 3 * n] = cg / total
+    gz, _ = block(n)  # P
+    for i in range(n):
+        gz[1: i + 1, i] = 1.0
+    gz, _ = block(m)  # T = -(zeta_h / 2 + P_ridx)
+    for r in range(m):
+        gz[0, r] = -0.5
+        gz[1: ridx[r] + 1, r] = -1.0
+    _, gc = block(m)  # U = c_r conj(zeta_ridx)
+    for r in range(m):
+        gc[1 + ridx[r], r] = -2j * l if wheel[r] else 2.0 * l
+    gz, _ = block(m)  # A01
+    for r in range(m):
+        gz[1 + ridx[r], r] = 1.0 if wheel[r] else -1j
+    _, gc = block(n)  # cE
+    for i in range(n):
+        gc[1 + i, i] = 1.0
+    gz, _ = block(m)  # Pr = P_ridx
+    for r in range(m):
+        gz[1: ridx[r] + 1, r] = 1.0
+    gz, _ = block(2 * n)  # CoG - contacts (p_h cancels)
+    gz[:] = blocks_z[0][:, 3 * n: 3 * n + 1] - blocks_z[0][:, n: 3 * n]
+    Mz = _real_lin(np.concatenate(blocks_z, axis=1), np.concatenate(blocks_c, axis=1))
+    Mz = np.concatenate((Mz, np.zeros((2, Mz.shape[1]))))  # + p_h (rows x_h, y_h) on the points block
+    Mz[2 * S, 0: 2 * (3 * n + 1): 2] = 1.0
+    Mz[2 * S + 1, 1: 2 * (3 * n + 1): 2] = 1.0
+    sizes = [3 * n + 1, n, m, m, m, n, m, 2 * n]
+    offs = np.concatenate(([0], np.cumsum(sizes)))
     a2_off = np.concatenate((np.full(n, -l), -build.l_w))
-    a2_gain = l * beta
     lower = (np.arange(n)[None, :] <= ridx[:, None]).astype(float)
     b_off = np.concatenate((np.full(n, l), build.l_w))[:, None]
-    b_gain = (-2.0 * l * beta)[:, None]  # +2l axis rows, -2l wheel rows
     b_right = np.zeros((m, n_w))
     b_right[n + np.arange(n_w), np.arange(n_w)] = -build.r_w
-    return _Consts(ridx, w_same, w_swap, a01, a2_off, a2_gain, lower, b_off, b_gain, b_right,
-                   ridx.copy(), np.arange(m))
+    ii = np.arange(n)
+    Mg = -(2.0 * (ii[:, None] >= ii[None, :]) - np.eye(n)).astype(complex)
+    Meta = np.zeros((n, m))
+    Meta[:, :n] = l * (ii[:, None] >= ii[None, :])
+    Rv = np.zeros((n, 2 * n + 1))
+    Rv[ii, 2 * ii] = Rv[ii, 2 * ii + 1] = 1.0
+    Rv[:, 2 * n] = 2.0
+    return _Consts(ridx, Lth, Mz, *map(int, offs[:8]), a2_off, lower, (np.arange(n)[None, :] < ridx[:, None]) * 1.0, b_off * lower, b_right, Mg, Meta, Rv,
+                   {})
 
 
 class Frame(NamedTuple):
-    """What one pose batch shares: E (..., n+1, 2) = e(theta_h), e(theta_1..n); P (..., n, 2) =
-    sum_{s<i} e(theta_s) (exclusive prefix over the links); axes (..., n, 2) the wheel-axis points."""
+    """What one pose batch shares (every field has the full pose-batch shape): Z (..., n+1) complex
+    e^{i theta} (head, links 1..n); L (..., 2J) real, the products with `consts(build).Mz`, and Lc the
+    same viewed as complex, points already shifted by p_h. `E`, `P`, `axes` are the float views of before."""
 
-    E: np.ndarray
-    P: np.ndarray
-    axes: np.ndarray
+    Z: np.ndarray
+    L: np.ndarray
+    Lc: np.ndarray  # L viewed as complex (..., J)
+
+    @property
+    def E(self) -> np.ndarray:
+        """(..., n+1, 2) e(theta_h), e(theta_1..n)."""
+        return self.Z.view(np.float64).reshape(self.Z.shape + (2,))
+
+    def _block(self, o: int, k: int) -> np.ndarray:
+        return self.L[..., 2 * o: 2 * (o + k)].reshape(self.L.shape[:-1] + (k, 2))
+
+    @property
+    def P(self) -> np.ndarray:
+        """(..., n, 2) sum_{s<i} e(theta_s)."""
+        n = self.Z.shape[-1] - 1
+        return self._block(3 * n + 1, n)
+
+    @property
+    def axes(self) -> np.ndarray:
+        """(..., n, 2) the wheel-axis points."""
+        return self._block(0, self.Z.shape[-1] - 1)
 
 
 def frame(build: Build, w: np.ndarray, phi: np.ndarray) -> Frame:
-    """The shared trigonometry of a pose batch (see `Frame`). w (...,3), phi (...,n)."""
+    """The shared trigonometry of a pose batch (see `Frame`). w (...,3), phi (...,n).
+
+    One cumulative product (theta = theta_h + phi @ Lth), one complex exp, one real matrix product
+    for every quantity linear in e(theta) and p_h (points, prefix sums, the rows of A and B).
+    """
+    k = consts(build)
     w = np.asarray(w, dtype=float)
     phi = np.asarray(phi, dtype=float)
-    batch = w.shape[:-1] if w.shape[:-1] == phi.shape[:-1] else np.broadcast_shapes(w.shape[:-1], phi.shape[:-1])
-    n, l = build.n, build.l
-    th = np.empty(batch + (n + 1,))
-    th[..., 0] = w[..., 2]
-    th[..., 1:] = np.cumsum(phi, axis=-1)
-    th[..., 1:] += th[..., :1]
-    E = np.empty(batch + (n + 1, 2))
-    np.cos(th, out=E[..., 0])
-    np.sin(th, out=E[..., 1])
-    El = E[..., 1:, :]
-    C = np.cumsum(El, axis=-2)
-    P = C - El
-    # axis_i = p_h + l e_h + 2l sum_{s<i} e_s + l e_i = base + l (2 C_i - e_i)
-    base = w[..., None, :2] + l * E[..., :1, :]
-    axes = base + l * (C + P)
-    return Frame(E, P, axes)
+    th = phi @ k.Lth + w[..., 2:3]
+    n = build.n
+    x = np.empty(th.shape[:-1] + (2 * n + 4,))  # [e^{i theta_0..n} interleaved, x_h, y_h]
+    Z = x[..., : 2 * n + 2].view(np.complex128)
+    np.exp(th * 1j, out=Z)
+    x[..., 2 * n + 2:] = w[..., :2]
+    L = x @ k.Mz
+    return Frame(Z, L, L.view(np.complex128))
 
 
 def axis_points(build: Build, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -142,12 +251,7 @@ def wheel_points(build: Build, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 def contact_points_f(build: Build, f: Frame) -> np.ndarray:
     """Both wheel contacts of every axis from a Frame: (..., 2n, 2), axis i at rows 2i (+) and 2i+1 (-)."""
-    El = f.E[..., 1:, :]
-    off = (0.5 * build.tread) * El[..., ::-1] * np.array([-1.0, 1.0])  # tread/2 e_perp(theta_i)
-    out = np.empty(f.axes.shape[:-2] + (build.n, 2, 2))
-    np.add(f.axes, off, out=out[..., 0, :])
-    np.subtract(f.axes, off, out=out[..., 1, :])
-    return out.reshape(f.axes.shape[:-2] + (2 * build.n, 2))
+    return f._block(build.n, 2 * build.n)
 
 
 def contact_points(build: Build, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -165,26 +269,25 @@ def _suffix_sums(M: np.ndarray) -> np.ndarray:
 
 
 def constraint_matrices_f(build: Build, f: Frame) -> tuple[np.ndarray, np.ndarray]:
-    """A, B of eq (11) from a Frame (see `constraint_matrices`)."""
+    """A, B of eq (11) from a Frame (see `constraint_matrices` and `_Consts` for the blocks).
+
+    B[r, j] = lower * b_off + strict * Re(U_r (P_ridx - P_j)), strict = (j < ridx): the difference is zero
+    at j = ridx, and the strict mask keeps B's diagonal exactly b_off (l) whatever its rounding.
+    """
     k = consts(build)
-    El = f.E[..., 1:, :]
-    Eg = El[..., k.ridx, :]  # (..., m, 2) e(theta_{ridx r})
-    U = Eg * k.w_same + Eg[..., ::-1] * k.w_swap  # axis rows e(theta_i); wheel rows (sin, -cos)(theta_j)
-    UP = U @ f.P.swapaxes(-1, -2)  # (..., m, n): u_r . P_j
-    Q = UP[..., k.arange_m, k.ridx]  # u_r . P_{ridx r}: cos/sin sums from s = 0 (exactly the diagonal)
-    batch = UP.shape[:-2]
-    m = k.ridx.shape[0]
-    n = build.n
+    n, m = build.n, k.ridx.shape[0]
+    Lc = f.Lc
+    P = Lc[..., k.o_P: k.o_P + n]
+    U = Lc[..., k.o_U: k.o_U + m]
+    batch = Lc.shape[:-1]
     A = np.empty(batch + (m, 3))
-    np.multiply(U[..., ::-1], k.a01, out=A[..., :2])
-    H = U @ f.E[..., 0, :, None]  # (..., m, 1) u_r . e_h
-    A[..., 2] = k.a2_off + k.a2_gain * (H[..., 0] + 2.0 * Q)
+    A[..., :2] = f._block(k.o_A, m)
+    np.add((U * Lc[..., k.o_T: k.o_T + m]).real, k.a2_off, out=A[..., 2])
+    W = U[..., :, None] * (Lc[..., k.o_Pr: k.o_Pr + m, None] - P[..., None, :])  # (..., m, n)
     B = np.empty(batch + (m, m))
     Bl = B[..., :n]
-    np.subtract(Q[..., None], UP, out=Bl)  # sum_{s=j}^{ridx-1}: exactly 0 at j = ridx (diagonal l stays exact)
-    Bl *= k.b_gain
-    Bl += k.b_off
-    Bl *= k.lower
+    np.multiply(W.real, k.strict, out=Bl)  # the diagonal (j = ridx) is b_off exactly
+    Bl += k.b_off_lower
     B[..., n:] = k.b_right
     return A, B
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Build
-from .kinematics import Frame, contact_points_f, frame
+from .kinematics import Frame, consts, frame
 
 # A point whose neighbours span an angle closer to pi than this is treated as lying on an edge
 # (not a vertex). Missing a vertex whose interior angle is within _VERTEX_TOL of pi changes the
@@ -18,13 +18,7 @@ _VERTEX_TOL = 1e-9
 
 def cog_f(build: Build, w: np.ndarray, f: Frame) -> np.ndarray:
     """Centre of gravity from a Frame (see `cog`). (..., 2)"""
-    m = build.seg_mass
-    total = build.head_mass + m.sum()
-    seg = m @ f.axes  # sum_i m_i axis_i
-    if build.cog_offset:
-        seg = seg - build.cog_offset * (m @ f.E[..., 1:, :])
-    head = w[..., :2] + (0.5 * build.l) * f.E[..., 0, :]
-    return (build.head_mass * head + seg) * (1.0 / total)
+    return f._block(3 * build.n, 1)[..., 0, :]
 
 
 def cog(build: Build, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -46,76 +40,85 @@ def hull_margin(points: np.ndarray, valid: np.ndarray, p: np.ndarray) -> np.ndar
     distance to a hull edge's line); <= 0 on the boundary or when the valid points are collinear;
     -inf with fewer than two distinct valid points.
 
-    O(K^2) per hull, no loop. Coordinates are taken from the centroid c of the valid points (inside
-    the hull); invalid points are moved onto c, where they are harmless. Seen from a point a, the
-    other points lie at angles measured from the direction a -> c; a is a hull vertex iff they span
-    less than pi (the sine of the span from the most clockwise to the most counter-clockwise point
-    is positive), and then its most clockwise point is its successor on the counter-clockwise hull:
-    the hull edges are exactly the pairs (vertex, successor). With q_a = a - c the angles are
-    atan2(q_a x-perp q_b, |q_a|^2 - q_a . q_b): two K x K Gram products. (The straightforward
-    formulation — the support function along the normal of each of the K(K-1)/2 pairs, O(K^3) —
-    is the reference in tests/test_perf_core.py; they agree to 1e-15 inside.) Two valid points
-    that coincide exactly are not supported (contacts of distinct wheels).
+    O(K^2) per hull, no loop (`_hull_margin_c`, on complex points). Coordinates are taken from the
+    centroid c of the valid points (inside the hull); invalid points are moved onto c, where they are
+    harmless. Seen from a point a, the other points lie at angles measured from the direction a -> c;
+    a is a hull vertex iff they span less than pi, and then its most clockwise point is its successor
+    on the counter-clockwise hull: the hull edges are exactly the pairs (vertex, successor). With
+    q_a = a - c the angles come from W = conj(q_a) q_b (one K x K complex product): atan2 of
+    (c - a) x (b - a) = -Im W over (c - a) . (b - a) = |q_a|^2 - Re W. (The straightforward
+    formulation — the support function along the normal of each of the K(K-1)/2 pairs, O(K^3) — is
+    the reference in tests/test_perf_core.py; they agree to 1e-15 inside.)
+    Two valid points that coincide exactly are not supported (contacts of distinct wheels).
     """
-    points = np.asarray(points, dtype=float)
-    valid = np.asarray(valid, dtype=bool)
+    points = np.ascontiguousarray(points, dtype=float)
+    vf = np.asarray(valid, dtype=bool) * 1.0
     p = np.asarray(p, dtype=float)
-    K = points.shape[-2]
-    bshape = points.shape[:-2]
-    vf = valid * 1.0
-    c = (points * vf[..., None]).sum(-2) / np.maximum(vf.sum(-1), 1.0)[..., None]  # centroid of the valid points
-    q = (points - c[..., None, :]) * vf[..., None]  # (..., K, 2) from c; invalid points at c (q = 0)
-    qp = q[..., ::-1] * _NPERP  # (y, -x): qp_a . q_b = -(q_a x q_b)
-    qT = q.swapaxes(-1, -2)
-    G = q @ qT  # q_a . q_b
-    X = np.diagonal(G, axis1=-2, axis2=-1)[..., :, None] - G  # (c - a) . (b - a)
-    Y = qp @ qT  # (c - a) x (b - a) = -(q_a x q_b)
-    ang = np.arctan2(Y, X)  # (..., K, K), CCW-positive from a -> c
-    ang.reshape(bshape + (K * K,))[..., :: K + 1] = 0.0  # a itself: neutral (angle 0 is never extreme at a vertex)
-    pt, row0 = _flat_points(bshape, K)  # flat index of each point a, and of point 0 of a's hull
-    qx, qy = q[..., 0].reshape(-1), q[..., 1].reshape(-1)
-    b_lo = ang.argmin(-1) + row0  # most clockwise point seen from a: a's successor if a is a vertex
-    b_hi = ang.argmax(-1) + row0  # most counter-clockwise
-    ax, ay = qx[pt], qy[pt]
-    ex, ey = qx[b_lo] - ax, qy[b_lo] - ay  # edge a -> successor
-    fx, fy = qx[b_hi] - ax, qy[b_hi] - ay
-    ee = np.hypot(ex, ey)
-    span_sin = (ex * fy - ey * fx) / np.maximum(ee * np.hypot(fx, fy), 1e-300)
-    vertex = (span_sin > _VERTEX_TOL) & valid
-    pc = p - c
-    dist = (ex * (pc[..., None, 1] - ay) - ey * (pc[..., None, 0] - ax)) / np.maximum(ee, 1e-300)
-    m = np.where(vertex, dist, np.inf).min(-1)  # + when p is left of every CCW edge (inside)
+    pts = points.view(np.complex128)[..., 0]
+    return _hull_margin_c(pts, vf, vf.sum(-1), (p[..., 0] + 1j * p[..., 1])[..., None] - pts)
+
+
+def _hull_margin_c(pts: np.ndarray, vf: np.ndarray, cnt: np.ndarray, pmc: np.ndarray) -> np.ndarray:
+    """`hull_margin` on complex points pts (..., K), validity vf (..., K) 1.0/0.0 and its count (...,),
+    pmc = p - pts (..., K) complex; pts and pmc may be one pose for a batch of vf (several modes).
+
+    A point is a vertex iff sin(span) > tol, span = the max - min of the angles at which it sees the
+    others (from the point to its most counter-clockwise and most clockwise points). An invalid point
+    a has q_a = +-0, so it sees every point at an angle in {0, +-pi} and its span is 0, pi or 2 pi:
+    never a vertex, without a mask.
+    """
+    K = pts.shape[-1]
+    c = (vf[..., None, :] @ pts[..., :, None])[..., 0] / np.maximum(cnt, 1.0)[..., None]  # (..., 1) centroid of the valid points
+    q = (pts - c) * vf  # (..., K) from c; invalid points at c (q = +-0)
+    cq = np.conj(q)
+    W = cq[..., :, None] * q[..., None, :]  # conj(q_a) q_b
+    bshape = W.shape[:-2]
+    X = W.reshape(bshape + (K * K,))[..., :: K + 1].real[..., :, None] - W.real  # |q_a|^2 - q_a . q_b = (c - a) . (b - a)
+    # Im W = q_a x q_b = -(c - a) x (b - a): ang is minus the CCW angle from a -> c (atan2 is odd in y),
+    # so a's successor (the most clockwise point) is its argmax.
+    ang = np.arctan2(W.imag, X)
+    af = ang.reshape(bshape + (K * K,))
+    af[..., :: K + 1] = 0.0  # a itself: neutral (angle 0 is never extreme at a vertex)
+    row0, rowK, shift = _flat_points(bshape, K)
+    lo = ang.argmax(-1)
+    hi = ang.argmin(-1)
+    hi += rowK  # flat index of (a, hi(a)) in ang
+    lo += rowK  # flat index of (a, lo(a)) in ang
+    af = af.reshape(-1)
+    span = af[lo] - af[hi]  # max - min of the CCW angles seen from a
+    lo -= shift  # flat index in q of lo(a), a's successor if a is a vertex
+    ce = cq.reshape(-1)[lo] - cq  # conj of the edge a -> successor (most clockwise point seen from a)
+    dist = (ce * pmc).imag / np.maximum(np.abs(ce), 1e-300)  # e x (p - a) / |e|
+    vertex = np.sin(span) > _VERTEX_TOL
+    m = np.minimum.reduce(np.where(vertex, dist, np.inf), axis=-1)  # + when p is left of every CCW edge (inside)
     return np.where(m < np.inf, m, -np.inf)
 
 
-_NPERP = np.array([1.0, -1.0])
 _FLAT: dict = {}
 
 
-def _flat_points(bshape: tuple, K: int) -> tuple[np.ndarray, np.ndarray]:
-    """For (*bshape, K) points: the flat index of every point and of the first point of its set (cached)."""
+def _flat_points(bshape: tuple, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For (*bshape, K) points (cached): the flat index of the first point of each point's set, the flat
+    index of each point's row in the (*bshape, K, K) angle array, and their difference."""
     key = (bshape, K)
     r = _FLAT.get(key)
     if r is None:
         if len(_FLAT) > 64:
             _FLAT.clear()
         pt = np.arange(int(np.prod(bshape, dtype=int)) * K).reshape(bshape + (K,))
-        r = _FLAT[key] = (pt, pt - pt % K)
+        row0 = pt - pt % K
+        r = _FLAT[key] = (row0, pt * K, pt * K - row0)
     return r
 
 
 def stability_margin_f(build: Build, w: np.ndarray, f: Frame, grounded: np.ndarray) -> np.ndarray:
-    """Stability margin from a Frame; grounded (..., n) bool (the axis rows of T_sigma)."""
-    pts = contact_points_f(build, f)  # (..., 2n, 2)
-    valid = np.repeat(grounded, 2, axis=-1)
-    p = cog_f(build, w, f)
-    shape = pts.shape[:-2] if pts.shape[:-2] == valid.shape[:-1] else np.broadcast_shapes(pts.shape[:-2], valid.shape[:-1])
-    if pts.shape[:-2] != shape:  # one pose, several modes
-        pts = np.broadcast_to(pts, shape + pts.shape[-2:])
-        p = np.broadcast_to(p, shape + (2,))
-    if valid.shape[:-1] != shape:
-        valid = np.broadcast_to(valid, shape + valid.shape[-1:])
-    return hull_margin(pts, valid, p)
+    """Stability margin from a Frame; grounded (..., n) bool (the axis rows of T_sigma).
+    One pose may be checked in several modes by broadcasting (f of one pose, grounded (N, n))."""
+    k = consts(build)
+    n = build.n
+    Lc = f.Lc
+    vx = np.asarray(grounded) @ k.Rv  # (..., 2n + 1): valid contacts and their count
+    return _hull_margin_c(Lc[..., n: 3 * n], vx[..., : 2 * n], vx[..., 2 * n], Lc[..., k.o_pc: k.o_pc + 2 * n])
 
 
 def stability_margin(build: Build, w: np.ndarray, phi: np.ndarray, lifted: np.ndarray) -> np.ndarray:
