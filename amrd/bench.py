@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import gc
 import json
+import math
 import os
 import re
 import signal
@@ -308,12 +309,32 @@ def bench_beam(quick: bool) -> dict:
 
 # ----------------------------------------------------------------------------------------- loop
 
-def _cyclictest(seconds: float, period_us: int, max_us: int = 20000, prio: int = 0):
-    """Start cyclictest bounded by -D (SCHED_FIFO `prio` when > 0); returns the Popen (stop it by its pid)."""
-    exe = "cyclictest"
-    return subprocess.Popen([exe, "-q", f"-D{int(max(1, seconds))}", f"-i{period_us}", f"-h{max_us}", "-m", "-t1"]
-                            + ([f"-p{prio}"] if prio else []),
+LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
+LOOP_PAIRS, LOOP_PAIRS_QUICK = 4, 2  # inactive/active pairs per rate (ABBA order)
+LOOP_SECONDS, LOOP_SECONDS_QUICK = 5, 3  # measured seconds per run (integers: cyclictest -D)
+LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclictest's and the loop's)
+
+
+def _cyclictest(seconds: float, period_us: int, prio: int = 0, cpu: int | None = None):
+    """Start cyclictest bounded by -D (SCHED_FIFO `prio` when > 0, pinned to `cpu` when given), one
+    line per wake-up (-v); returns the Popen (stop it by its pid)."""
+    return subprocess.Popen(["cyclictest", "-q", "-v", f"-D{int(max(1, seconds))}", f"-i{period_us}", "-m", "-t1"]
+                            + ([f"-p{prio}"] if prio else []) + ([f"-a{cpu}"] if cpu is not None else []),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _parse_verbose(text: str, period_us: int, skip_s: float = 0.0):
+    """cyclictest -v lines 'thread: cycle: latency_us' -> latencies [us] (np.ndarray) of the cycles after
+    the first `skip_s` seconds (cycle index * period)."""
+    import numpy as np
+
+    skip = int(round(skip_s * 1e6 / period_us))
+    lat = []
+    for line in text.splitlines():
+        parts = line.replace(":", " ").split()
+        if len(parts) == 3 and all(p.isdigit() for p in parts) and int(parts[1]) >= skip:
+            lat.append(int(parts[2]))
+    return np.asarray(lat, dtype=float)
 
 
 def _parse_histogram(text: str) -> dict:
@@ -341,6 +362,12 @@ def _parse_histogram(text: str) -> dict:
     return res
 
 
+def _lat_stats(us) -> dict:
+    if len(us) == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    return {"p50": _pct(us, 50), "p99": _pct(us, 99), "max": float(max(us)), "n": int(len(us))}
+
+
 def bench_loop(quick: bool) -> dict:
     try:
         from .runtime.daemon import Daemon  # noqa: F401
@@ -350,9 +377,6 @@ def bench_loop(quick: bool) -> dict:
         return _bench_loop(quick)
     except Exception as e:
         return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
-
-
-LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
 
 
 def _rig_build(hz: float, channel: str, port: int):
@@ -372,11 +396,30 @@ def _rig_build(hz: float, channel: str, port: int):
                   "selection_nice": 10, "freeze_gc": True, "selection_worker": "process"}), ctl, other
 
 
-def run_daemon(hz: float, active: bool, seconds: float) -> dict:
-    """The daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own process
-    (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
+def _placement(d, control_tid: int | None, ctl: int, other: int) -> dict:
+    """What the kernel reports for the control thread and every thread of the selection worker process,
+    and whether that is what the build asks for (control: SCHED_FIFO LOOP_PRIORITY on `ctl` only; worker:
+    SCHED_OTHER, nice 10, on `other` only)."""
+    from .benchsupport import task_placement
+
+    proc = getattr(d.selector, "_proc", None)
+    ctl_t = task_placement(os.getpid(), control_tid) if control_tid else []
+    wk = task_placement(proc.pid) if proc is not None else []
+    ok_c = bool(ctl_t) and all(t["policy"] == "SCHED_FIFO" and t["rt_priority"] == LOOP_PRIORITY
+                               and t["cpus_allowed"] == str(ctl) for t in ctl_t)
+    ok_w = bool(wk) and all(t["policy"] == "SCHED_OTHER" and t["nice"] == 10 and t["cpus_allowed"] == str(other)
+                            for t in wk)
+    return {"control_thread": ctl_t, "worker": wk, "worker_threads": len(wk), "ok": ok_c and ok_w,
+            "control_ok": ok_c, "worker_ok": ok_w}
+
+
+def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None) -> dict:
+    """One run: the daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own
+    process (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
     selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
-    (same SCHED_FIFO priority and period) during the measured `seconds`."""
+    (same SCHED_FIFO priority and period, on the selection CPU unless `cyclictest_cpu`) for
+    `skip_s + seconds`. The loop's lateness and cyclictest's latencies are both taken over the same
+    window: the `seconds` after the first `skip_s` of cyclictest's run."""
     import threading
 
     from .benchsupport import PlantProcess
@@ -384,11 +427,18 @@ def run_daemon(hz: float, active: bool, seconds: float) -> dict:
     from .runtime.daemon import Daemon
     import can
 
+    period_us = int(round(1e6 / hz))
+    total = int(seconds + math.ceil(skip_s))
     port = free_port()
-    ch = f"bench-{os.getpid()}-{hz}-{int(active)}"
+    ch = f"bench-{os.getpid()}-{hz}-{int(active)}-{time.monotonic_ns()}"
     b, ctl, other = _rig_build(hz, ch, port)
+    ct_cpu = other if cyclictest_cpu is None else cyclictest_cpu
     bus = can.Bus(interface="virtual", channel=ch)
     d = Daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
+    if d.loop.lateness._a.shape[0] < (total + 2) * hz:
+        from .runtime.loop import Ring
+
+        d.loop.lateness = Ring(int((total + 2) * hz))
     plant = None
     th = None
     ct = None
@@ -396,8 +446,8 @@ def run_daemon(hz: float, active: bool, seconds: float) -> dict:
         d.open()
         if not active:
             d.selector.submit = lambda *a, **k: None  # selection disabled; the worker process stays
-        plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=seconds + 30.0, cpu=other)
-        th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + seconds + 20.0}, name="amrd-loop",
+        plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
+        th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
                               daemon=True)
         th.start()
         t_end = time.monotonic() + 15.0
@@ -409,24 +459,30 @@ def run_daemon(hz: float, active: bool, seconds: float) -> dict:
         rep = json.loads(d.handle_command("start", b"{}", timeout=2.0))
         if d.state != "RUNNING":
             raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
-        time.sleep(1.2)  # past the first switching time
+        time.sleep(0.2)
+        ct = _cyclictest(total, period_us, prio=LOOP_PRIORITY, cpu=ct_cpu)
         d.loop.lateness.clear()
         d.tick_ring.clear()
         d.pose_to_can.clear()
         ov0, sk0, sel0, late0, tk0 = d.loop.overruns, d.loop.skipped, d.sel_count, d.sel_late, d.loop.ticks
-        ct = _cyclictest(seconds, int(1e6 / hz), prio=LOOP_PRIORITY)
-        time.sleep(seconds)
+        time.sleep(skip_s)
+        n_skip = len(d.loop.lateness)  # the loop's ticks in the left-out start-up part
+        time.sleep(2.0)
+        placement = _placement(d, th.native_id, ctl, other)  # while RUNNING, inside the window
+        time.sleep(max(0.0, total - skip_s - 2.0))
+        lat_all = d.loop.lateness.values() * 1e6
         st = d.stats
         state = d.state
-        out = {"state": state, "ticks": d.loop.ticks - tk0, "overruns": d.loop.overruns - ov0,
-               "skipped": d.loop.skipped - sk0, "selections": d.sel_count - sel0, "selection_late": d.sel_late - late0,
-               "selection_last_ms": d.sel_last_ms,
-               "lateness_us": {k: st["lateness_us"][k] for k in ("p50", "p99", "max")},
+        out = {"active": active, "state": state, "ticks": d.loop.ticks - tk0, "overruns": d.loop.overruns - ov0,
+               "skipped": d.loop.skipped - sk0, "selections": d.sel_count - sel0,
+               "selection_late": d.sel_late - late0, "selection_last_ms": d.sel_last_ms,
+               "lateness_us": _lat_stats(lat_all[n_skip:]),
+               "lateness_us_with_startup": _lat_stats(lat_all),
                "tick_us": {k: st["tick_us"][k] for k in ("p50", "p99", "max")},
                "pose_to_can_us": {k: st["pose_to_can_us"][k] for k in ("p50", "p99", "max", "n")},
                "realtime": {r["knob"]: r["detail"] if r["applied"] else f"NOT applied: {r['detail']}"
                             for r in d.realtime_report if r["requested"]},
-               "control_cpu": ctl, "selection_cpu": other}
+               "placement": placement, "control_cpu": ctl, "selection_cpu": other, "cyclictest_cpu": ct_cpu}
         if state != "RUNNING":
             out["stop_reason"] = d.stop_reason or d.fault_reason
     finally:
@@ -437,26 +493,80 @@ def run_daemon(hz: float, active: bool, seconds: float) -> dict:
         if plant is not None:
             plant.close()
         bus.shutdown()
-    try:
-        so, _ = ct.communicate(timeout=seconds + 10) if ct is not None else ("", "")
-    except subprocess.TimeoutExpired:
-        os.kill(ct.pid, signal.SIGINT)
-        so, _ = ct.communicate(timeout=5)
-    out["cyclictest_us"] = _parse_histogram(so)
-    lat, cyc = out["lateness_us"], out["cyclictest_us"]
-    out["ratio_p99_vs_cyclictest"] = lat["p99"] / cyc["p99"] if cyc.get("p99") else None
+    so = ""
+    if ct is not None:
+        try:
+            so, _ = ct.communicate(timeout=total + 10)
+        except subprocess.TimeoutExpired:
+            os.kill(ct.pid, signal.SIGINT)
+            so, _ = ct.communicate(timeout=5)
+    cyc = _parse_verbose(so, period_us, skip_s)
+    out["cyclictest_us"] = _lat_stats(cyc)
+    out["cyclictest_us_with_startup"] = _lat_stats(_parse_verbose(so, period_us, 0.0))
+    lat, cy = out["lateness_us"], out["cyclictest_us"]
+    out["ratio_p99_vs_cyclictest"] = lat["p99"] / cy["p99"] if lat["p99"] is not None and cy["p99"] else None
+    return out
+
+
+def _spread(x) -> dict:
+    x = [v for v in x if v is not None]
+    if not x:
+        return {"median": None, "min": None, "max": None, "values": []}
+    return {"median": _med(x), "min": float(min(x)), "max": float(max(x)), "values": [float(v) for v in x]}
+
+
+def summarize_loop(runs: list[dict]) -> dict:
+    """Per rate, from the alternating runs: per condition the per-run loop p99, cyclictest p99 and their
+    ratio (median, min, max over runs); the judged figures:
+      vs_cyclictest     median over the active runs of loop_p99 / cyclictest_p99 (same run, same window)
+      selection_change  median active ratio / median inactive ratio - 1 (the OS's own wake-up latency,
+                        measured at the same time, divided out)
+    and, reported: raw_p99_change (median active loop p99 / median inactive loop p99 - 1), the paired
+    changes (each inactive/active pair's ratio change) and how many pairs the active run was worse in."""
+    out = {}
+    for cond in ("inactive", "active"):
+        rs = [r for r in runs if bool(r["active"]) == (cond == "active")]
+        out[cond] = {"runs": len(rs),
+                     "loop_p99_us": _spread([r["lateness_us"]["p99"] for r in rs]),
+                     "cyclictest_p99_us": _spread([r["cyclictest_us"]["p99"] for r in rs]),
+                     "ratio": _spread([r["ratio_p99_vs_cyclictest"] for r in rs]),
+                     "loop_max_us": _spread([r["lateness_us"]["max"] for r in rs]),
+                     "states": sorted({r["state"] for r in rs}),
+                     "overruns": sum(r["overruns"] for r in rs), "ticks": sum(r["ticks"] for r in rs),
+                     "selections": sum(r["selections"] for r in rs),
+                     "selection_late": sum(r["selection_late"] for r in rs)}
+    ra, ri = out["active"]["ratio"]["median"], out["inactive"]["ratio"]["median"]
+    la, li = out["active"]["loop_p99_us"]["median"], out["inactive"]["loop_p99_us"]["median"]
+    out["vs_cyclictest"] = ra
+    out["selection_change"] = ra / ri - 1.0 if ra is not None and ri else None
+    out["raw_p99_change"] = la / li - 1.0 if la is not None and li else None
+    pairs = [(runs[i], runs[i + 1]) for i in range(0, len(runs) - 1, 2)]
+    pc = []
+    for p in pairs:
+        a = next(r for r in p if r["active"])
+        i = next(r for r in p if not r["active"])
+        if a["ratio_p99_vs_cyclictest"] is not None and i["ratio_p99_vs_cyclictest"]:
+            pc.append(a["ratio_p99_vs_cyclictest"] / i["ratio_p99_vs_cyclictest"] - 1.0)
+    out["paired_change"] = _spread(pc)
+    out["pairs_active_worse"] = f"{sum(c > 0 for c in pc)}/{len(pc)}"
+    out["placement_ok"] = all(r["placement"]["ok"] for r in runs)
     return out
 
 
 def _bench_loop(quick: bool) -> dict:
-    """Loop lateness of the running daemon at 100 and 500 Hz, selection active vs disabled, beside cyclictest."""
-    seconds = 4.0 if quick else 10.0
-    out = {}
+    """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: `pairs` inactive/active
+    pairs of short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that
+    a drift of the host's load falls on both conditions alike; every run measures the loop and cyclictest
+    over the same window, after its start-up second."""
+    pairs, seconds = (LOOP_PAIRS_QUICK, LOOP_SECONDS_QUICK) if quick else (LOOP_PAIRS, LOOP_SECONDS)
+    out = {"method": {"pairs": pairs, "seconds_per_run": seconds, "skip_s": LOOP_SKIP_S, "order": "ABBA",
+                      "priority": LOOP_PRIORITY}}
     for hz in (100, 500):
-        for active in (False, True):
-            out[f"{hz}hz_{'active' if active else 'inactive'}"] = run_daemon(hz, active, seconds)
-        a, i = out[f"{hz}hz_active"]["lateness_us"]["p99"], out[f"{hz}hz_inactive"]["lateness_us"]["p99"]
-        out[f"{hz}hz_selection_p99_change"] = (a - i) / i if a is not None and i else None
+        runs = []
+        for k in range(pairs):
+            for active in ((False, True) if k % 2 == 0 else (True, False)):
+                runs.append(run_daemon(hz, active, seconds))
+        out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs)}
     return out
 
 
@@ -490,7 +600,8 @@ def main(args) -> int:
     if "skipped" in lp0:
         doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}
     else:  # the daemon's own figure: pose payload stamp (plant process, zenoh loopback) -> the CAN write using it
-        doc["pose_to_can_us"] = {k: lp0[k]["pose_to_can_us"] for k in lp0 if isinstance(lp0[k], dict)}
+        doc["pose_to_can_us"] = {f"{k}_{'active' if r['active'] else 'inactive'}": r["pose_to_can_us"]
+                                 for k in ("100hz", "500hz") for r in lp0[k]["runs"][:2]}
     s, tk, bm = doc["select_ms"], doc["tick_us"], doc["beam"]
     checks = {
         "select_ms.full median <= 50": s["full"]["median"] <= TARGETS["select_full_ms"],
@@ -504,10 +615,14 @@ def main(args) -> int:
     lp = doc["loop"]
     if "skipped" not in lp:
         for hz in (100, 500):
-            r = lp[f"{hz}hz_active"]["ratio_p99_vs_cyclictest"]
-            checks[f"loop {hz} Hz p99 <= 1.5x cyclictest"] = r is not None and r <= TARGETS["loop_vs_cyclictest_p99"]
-            ch = lp[f"{hz}hz_selection_p99_change"]
-            checks[f"loop {hz} Hz selection moves p99 < 10 %"] = ch is not None and ch < TARGETS["loop_selection_p99_change"]
+            s_ = lp[f"{hz}hz"]
+            r, ch = s_["vs_cyclictest"], s_["selection_change"]
+            checks[f"loop {hz} Hz active p99 <= 1.5x cyclictest (median per-run ratio)"] = (
+                r is not None and r <= TARGETS["loop_vs_cyclictest_p99"])
+            checks[f"loop {hz} Hz selection moves p99/cyclictest < +10 % (median ratio, active vs inactive)"] = (
+                ch is not None and ch < TARGETS["loop_selection_p99_change"])
+            checks[f"loop {hz} Hz placement (control SCHED_FIFO {LOOP_PRIORITY} cpu 0, worker SCHED_OTHER nice 10 cpu 1)"] = (
+                s_["placement_ok"])
     doc["checks"] = {k: _pf(v) for k, v in checks.items()}
     doc["elapsed_s"] = time.monotonic() - t0
     if args.json:
@@ -540,18 +655,38 @@ def main(args) -> int:
     if "skipped" in lp:
         print(f"  loop: skipped ({lp['skipped']})")
     else:
-        for k, r in lp.items():
-            if isinstance(r, dict):
-                la, cy = r["lateness_us"], r["cyclictest_us"]
-                rt = r["ratio_p99_vs_cyclictest"]
-                print(f"  loop {k:16s} {r['state']}: lateness p50/p99/max {la['p50']:.0f}/{la['p99']:.0f}/{la['max']:.0f} us; "
-                      f"cyclictest {cy.get('p50')}/{cy.get('p99')}/{cy.get('max')} us; p99 ratio "
-                      f"{rt if rt is None else round(rt, 2)} (target <= 1.5); daemon tick p50/p99 "
-                      f"{r['tick_us']['p50']:.0f}/{r['tick_us']['p99']:.0f} us; overruns {r['overruns']}/{r['ticks']}; "
-                      f"selections {r['selections']} (late {r['selection_late']})")
-            else:
-                print(f"  loop {k}: {r if r is None else f'{100 * r:+.1f} %'} (target < +10 %)")
-        print(f"  loop realtime knobs: {lp['500hz_active']['realtime']}")
+        m = lp["method"]
+        print(f"  loop: {m['pairs']} inactive/active pairs per rate, ABBA order, {m['seconds_per_run']} s per run after a "
+              f"left-out start-up second; per run the loop's p99 lateness and cyclictest's p99 (SCHED_FIFO "
+              f"{m['priority']}, same period) over the same window")
+        f0 = lambda v, d=0: "-" if v is None else f"{v:.{d}f}"
+        for hz in (100, 500):
+            s_ = lp[f"{hz}hz"]
+            for cond in ("inactive", "active"):
+                c = s_[cond]
+                lo, cy, ra = c["loop_p99_us"], c["cyclictest_p99_us"], c["ratio"]
+                print(f"  loop {hz}hz_{cond:8s} {'/'.join(c['states'])}: loop p99 median {f0(lo['median'])} us "
+                      f"[{f0(lo['min'])}..{f0(lo['max'])}], cyclictest p99 median {f0(cy['median'])} us "
+                      f"[{f0(cy['min'])}..{f0(cy['max'])}], ratio median {f0(ra['median'], 2)} "
+                      f"[{f0(ra['min'], 2)}..{f0(ra['max'], 2)}] over {c['runs']} runs; overruns {c['overruns']}/{c['ticks']}, "
+                      f"selections {c['selections']} (late {c['selection_late']})")
+            r, ch, raw, pc = s_["vs_cyclictest"], s_["selection_change"], s_["raw_p99_change"], s_["paired_change"]
+            pct = lambda v: "-" if v is None else f"{100 * v:+.0f} %"
+            print(f"  loop {hz}hz active p99 / cyclictest p99 (median per-run ratio) {f0(r, 2)} (target <= 1.5) "
+                  f"[{_pf(r is not None and r <= TARGETS['loop_vs_cyclictest_p99'])}]")
+            print(f"  loop {hz}hz selection moves p99/cyclictest by {pct(ch)} (median ratio active vs inactive; target "
+                  f"< +10 %) [{_pf(ch is not None and ch < TARGETS['loop_selection_p99_change'])}]; raw median loop p99 "
+                  f"{pct(raw)} (reported); paired changes median {pct(pc['median'])} [{pct(pc['min'])}..{pct(pc['max'])}], "
+                  f"active worse in {s_['pairs_active_worse']} pairs")
+        pl = lp["500hz"]["runs"][-1]["placement"]
+        ct_ = pl["control_thread"][0] if pl["control_thread"] else {}
+        wk = pl["worker"]
+        print(f"  loop placement (/proc, while RUNNING): control thread {ct_.get('policy')} {ct_.get('rt_priority')} "
+              f"cpus {ct_.get('cpus_allowed')}; worker {len(wk)} thread(s) "
+              f"{sorted({(t['policy'], t['nice'], t['cpus_allowed']) for t in wk})}; "
+              f"all runs as built: {lp['100hz']['placement_ok'] and lp['500hz']['placement_ok']}; "
+              f"cyclictest on cpu {lp['500hz']['runs'][-1]['cyclictest_cpu']}")
+        print(f"  loop realtime knobs: {lp['500hz']['runs'][-1]['realtime']}")
     pc = doc["pose_to_can_us"]
     if "skipped" in pc:
         print(f"  pose_to_can_us: skipped ({pc['skipped']})")

@@ -313,3 +313,34 @@ class PlantProcess:
             self.proc.kill()
             self.proc.wait(timeout=5.0)
         self.bus.shutdown()
+
+
+# ------------------------------------------------------------------ where the tasks actually run
+_POLICY = {0: "SCHED_OTHER", 1: "SCHED_FIFO", 2: "SCHED_RR", 3: "SCHED_BATCH", 5: "SCHED_IDLE", 6: "SCHED_DEADLINE"}
+
+
+def task_placement(pid: int, tid: int | None = None) -> list[dict]:
+    """What the kernel says about the threads of process `pid` (only thread `tid` when given), read from
+    /proc/<pid>/task/<tid>/{stat,status}: name, CPUs allowed, scheduling policy, RT priority, nice and
+    the CPU it last ran on. Empty list when the process is gone or /proc is not there."""
+    base = f"/proc/{int(pid)}/task"
+    try:
+        tids = [int(tid)] if tid is not None else sorted(int(t) for t in os.listdir(base))
+    except OSError:
+        return []
+    out = []
+    for t in tids[:256]:
+        try:
+            with open(f"{base}/{t}/stat") as f:
+                stat = f.read()
+            with open(f"{base}/{t}/status") as f:
+                status = f.read()
+        except OSError:
+            continue
+        rest = stat[stat.rindex(")") + 2:].split()  # rest[0] is field 3 (state) of proc(5)'s stat
+        allowed = next((ln.split(":", 1)[1].strip() for ln in status.splitlines()
+                        if ln.startswith("Cpus_allowed_list:")), "?")
+        out.append({"tid": t, "comm": stat[stat.index("(") + 1: stat.rindex(")")], "cpus_allowed": allowed,
+                    "policy": _POLICY.get(int(rest[38]), rest[38]), "rt_priority": int(rest[37]),
+                    "nice": int(rest[16]), "last_cpu": int(rest[36])})
+    return out

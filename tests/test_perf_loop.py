@@ -1,0 +1,54 @@
+"""The loop bench's statistics (no daemon): cyclictest -v parsing with the start-up second left out, the
+per-run ratios and the medians over alternating runs, /proc placement of a thread."""
+import os
+
+import pytest
+
+from amrd import bench
+from amrd.benchsupport import task_placement
+
+
+def test_parse_verbose_skips_the_startup_cycles():
+    text = "Thread 0 Interval: 2500\n" + "".join(f"       0:{i:8d}:{1000 if i < 500 else 20:8d}\n" for i in range(1000))
+    text += "T: 0 ( 7327) P:50 I:2000 C:   1000 Min:     17 Act:   33 Avg:   32 Max:     1000\n"
+    lat = bench._parse_verbose(text, 2000, skip_s=1.0)
+    assert len(lat) == 500 and lat.max() == 20
+    assert len(bench._parse_verbose(text, 2000)) == 1000
+
+
+def _run(active, loop_p99, cyc_p99):
+    return {"active": active, "state": "RUNNING", "overruns": 0, "ticks": 500, "selections": 5 * active,
+            "selection_late": 0, "lateness_us": {"p99": loop_p99, "max": loop_p99}, "cyclictest_us": {"p99": cyc_p99},
+            "ratio_p99_vs_cyclictest": loop_p99 / cyc_p99, "placement": {"ok": True}}
+
+
+def test_summary_normalises_by_cyclictest_of_the_same_run():
+    # the host's load doubles the OS latency in pairs 2 and 3; the loop follows it, selection has no effect
+    runs = [_run(False, 100, 100), _run(True, 100, 100), _run(True, 400, 200), _run(False, 400, 200),
+            _run(False, 800, 400), _run(True, 800, 400), _run(True, 110, 100), _run(False, 100, 100)]
+    s = bench.summarize_loop(runs)
+    assert s["vs_cyclictest"] == pytest.approx((1.1 + 2.0) / 2)  # active ratios 1.0, 2.0, 2.0, 1.1
+    assert s["selection_change"] == pytest.approx(1.55 / 1.5 - 1)  # inactive ratios 1, 2, 2, 1
+    assert s["raw_p99_change"] == pytest.approx(((110 + 400) / 2) / ((100 + 400) / 2) - 1)  # raw medians
+    assert s["active"]["ratio"]["min"] == pytest.approx(1.0) and s["active"]["ratio"]["max"] == pytest.approx(2.0)
+    assert s["inactive"]["runs"] == s["active"]["runs"] == 4
+    assert s["paired_change"]["values"] == pytest.approx([0.0, 0.0, 0.0, 0.1])
+    assert s["pairs_active_worse"] == "1/4"
+    assert s["placement_ok"]
+
+
+def test_summary_selection_change_is_the_change_of_the_median_ratio():
+    runs = [_run(False, 100, 100), _run(True, 150, 100), _run(True, 300, 200), _run(False, 200, 200)]
+    s = bench.summarize_loop(runs)
+    assert s["vs_cyclictest"] == pytest.approx(1.5)
+    assert s["selection_change"] == pytest.approx(0.5)
+    assert s["raw_p99_change"] == pytest.approx(225 / 150 - 1)
+    assert s["pairs_active_worse"] == "2/2"
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs /proc")
+def test_task_placement_of_this_thread():
+    t = task_placement(os.getpid(), os.getpid())
+    assert len(t) == 1 and t[0]["policy"] in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_FIFO", "SCHED_RR", "SCHED_IDLE")
+    assert t[0]["cpus_allowed"]
+    assert task_placement(2 ** 22 + 12345) == []
