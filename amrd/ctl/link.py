@@ -55,14 +55,10 @@ class Target:
         if mode is None:
             mode = (_file_value(self.config_file, "mode") if self.config_file else None) or "client"
         connect = self.connect or (() if self.config_file else (DEFAULT_ENDPOINT,))
-        conf = make_config(mode=mode, connect=connect, listen=self.listen,
+        # make_config listens only where told (-l, or a list in --config), never on zenoh's tcp/[::]:0 default
+        return make_config(mode=mode, connect=connect, listen=self.listen,
                            multicast_scouting=self.multicast_scouting, config_file=self.config_file,
                            user=self.user, password=self.password)
-        if not self.listen and isinstance(json.loads(conf.get_json("listen/endpoints")), dict):
-            # zenoh's per-mode default would make a peer listen on tcp/[::]:0; a client tool listens
-            # only where told (-l, or a list in --config)
-            conf.insert_json5("listen/endpoints", "[]")
-        return conf
 
 
 def _file_value(path: str, key: str):

@@ -28,6 +28,10 @@ def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: b
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    elif isinstance(json.loads(conf.get_json("listen/endpoints")), dict):
+        # zenoh's per-mode default makes a peer listen on tcp/[::]:0 (every interface): a session
+        # listens only where it is told (explicit endpoints here, or a list in config_file)
+        conf.insert_json5("listen/endpoints", "[]")
     if user is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
