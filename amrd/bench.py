@@ -89,7 +89,7 @@ def bench_tick(quick: bool) -> dict:
     import numpy as np
 
     from .config import load_build
-    from .control.step import control_step
+    from .control.step import KERNEL, control_step, control_step_numpy
     from .control.trajectory import paper_trajectory
     from .model.modes import mode_table
 
@@ -97,6 +97,7 @@ def bench_tick(quick: bool) -> dict:
     res = {}
     builds = {4: scaled_build(4), 8: load_build("paper-n8"), 12: scaled_build(12), 16: scaled_build(16)}
     samples = {n: [] for n in builds}
+    samples["n8_numpy"] = []
     setups = {}
     for n, b in builds.items():
         t = mode_table(b, "reduced")
@@ -114,10 +115,47 @@ def bench_tick(quick: bool) -> dict:
                 control_step(b, "smooth", 5.3, 5.0, w, phi, rows, wd, wdd, obs, margin=True)
                 ts[i] = pc() - t0
             samples[n].append((np.percentile(ts, 50) / 1e3, np.percentile(ts, 99) / 1e3))
+        # the same update on the numpy path (what the kernel replaces), interleaved in the same repetitions
+        b, w, phi, rows, wd, wdd, obs = setups[8]
+        ts = np.empty(per)
+        for i in range(per):
+            t0 = pc()
+            control_step_numpy(b, "smooth", 5.3, 5.0, w, phi, rows, wd, wdd, obs, margin=True)
+            ts[i] = pc() - t0
+        samples["n8_numpy"].append((np.percentile(ts, 50) / 1e3, np.percentile(ts, 99) / 1e3))
     for n in builds:
         res[f"n{n}"] = {"p50": _med([s[0] for s in samples[n]]), "p99": _med([s[1] for s in samples[n]])}
+    res["n8_numpy"] = {"p50": _med([s[0] for s in samples["n8_numpy"]]), "p99": _med([s[1] for s in samples["n8_numpy"]])}
+    res["kernel"] = KERNEL
     res["ratio_n16_n8"] = {"p50": res["n16"]["p50"] / res["n8"]["p50"], "p99": res["n16"]["p99"] / res["n8"]["p99"]}
+    res["ratio_numpy_kernel_n8"] = {q: res["n8_numpy"][q] / res["n8"][q] for q in ("p50", "p99")}
     return res
+
+
+_KERNEL_COST = r"""
+import json, os, time
+t0 = time.perf_counter()
+from amrd.control import step
+t1 = time.perf_counter()
+rss = [l for l in open("/proc/self/status") if l.startswith("VmRSS:")][0].split()[1]
+print(json.dumps({"kernel": step.KERNEL, "import_s": t1 - t0, "rss_mb": int(rss) / 1024}))
+"""
+
+
+def bench_kernel_cost() -> dict:
+    """What the compiled kernel costs a process: import time of amrd.control.step (numba's cache warm:
+    loading, not compiling) and the resident memory after it, in a fresh interpreter, numba vs numpy."""
+    out = {}
+    for name in ("numba", "numpy"):
+        vals = []
+        for _ in range(3):
+            env = dict(os.environ, AMRD_KERNEL=name)
+            r = subprocess.run([sys.executable, "-c", _KERNEL_COST], env=env, capture_output=True, text=True, timeout=300)
+            if r.returncode != 0:
+                return {"error": f"AMRD_KERNEL={name}: {r.stderr.strip().splitlines()[-1:]}"}
+            vals.append(json.loads(r.stdout))
+        out[name] = {"import_s": _med([v["import_s"] for v in vals]), "rss_mb": _med([v["rss_mb"] for v in vals])}
+    return out
 
 
 def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = None):
@@ -587,6 +625,7 @@ def main(args) -> int:
     doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick)}
     gc.collect()
     doc["tick_us"] = bench_tick(args.quick)
+    doc["kernel_cost"] = bench_kernel_cost()
     doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
     doc["select_ms"] = bench_select(args.quick)
     doc["beam"] = bench_beam(args.quick)
@@ -632,7 +671,16 @@ def main(args) -> int:
     for n in (4, 8, 12, 16):
         print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
     print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
-    print(f"  tick_us n8 p99 target <= 150")
+    print(f"  tick_us n8 p99 target <= 150; control step: {tk['kernel']}")
+    rn = tk["ratio_numpy_kernel_n8"]
+    print(f"  tick_us n8 numpy path p50 {tk['n8_numpy']['p50']:8.1f}   p99 {tk['n8_numpy']['p99']:8.1f}   "
+          f"(numpy / {tk['kernel']}: p50 {rn['p50']:.1f}x, p99 {rn['p99']:.1f}x)")
+    kc = doc["kernel_cost"]
+    if "error" in kc:
+        print(f"  kernel cost: {kc['error']}")
+    else:
+        print(f"  kernel cost (fresh process, import amrd.control.step, cache warm): numba {kc['numba']['import_s']:.2f} s, "
+              f"RSS {kc['numba']['rss_mb']:.0f} MB; numpy {kc['numpy']['import_s']:.2f} s, RSS {kc['numpy']['rss_mb']:.0f} MB")
     dt = doc["daemon_tick_us"]
     print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
           f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")

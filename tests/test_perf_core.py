@@ -92,7 +92,8 @@ def test_control_step_margin_is_stability_margin(paper, rng):
     w, phi = rng.normal(size=(len(t), 3)), rng.uniform(-0.5, 0.5, (len(t), 8))
     wd, wdd = control.paper_trajectory()(1.3)
     r = control.control_step(paper, "smooth", 1.3, 1.0, w, phi, t.rows, wd, wdd, np.array([[0.1, 0.2]]), margin=True)
-    np.testing.assert_array_equal(r.margin, model.stability_margin(paper, w, phi, t.lifted))
+    # the compiled kernel rounds differently from the numpy definition (ulps); -inf (no polygon) exactly
+    np.testing.assert_allclose(r.margin, model.stability_margin(paper, w, phi, t.lifted), rtol=0, atol=1e-12)
 
 
 def test_projection_and_previous_share_factorisation(paper, rng):

@@ -10,10 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import Build
-from ..model.kinematics import Frame, frame
 from ..model.modes import ModeTable, practical
-from ..model.stability import stability_margin_f
-from .cost import obstacle_terms_f
 from .inputs import wrap
 from .step import control_step
 
@@ -150,18 +147,15 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
                 w = w[ok]
             if alive.size == 0:
                 return J_out, stable_out, rank_out, limits_out
-    # the end pose t_k + dT: stability, V (trapezoid end point), terminal cost
-    f = frame(build, w, phi)
+    # the end pose t_k + dT: stability, V (trapezoid end point), terminal cost — from the same control_step
+    obs = pred.obstacles + pred.obstacle_vel * build.dT
+    r = control_step(build, controller, t_k + build.dT, t_k, w, phi, rows, w_d, wd_dot, obs, margin=check_stab, head=False)
+    V_end = r.V
     if check_stab:
-        ok_stab = stability_margin_f(build, w, f, rows[:, :n]) > margin
+        ok_stab = r.margin > margin
         stable_out[alive[~ok_stab]] = False
-        alive, rows, phi, J = alive[ok_stab], rows[ok_stab], phi[ok_stab], J[ok_stab]
-        if w.ndim > 1:
-            w = w[ok_stab]
-        f = Frame(*(a[ok_stab] for a in f))
-    if alive.size and (use_gamma or sel["phi"] == "V"):
-        obs = pred.obstacles + pred.obstacle_vel * build.dT
-        V_end = obstacle_terms_f(build, f, obs)[0]
+        alive, J, V_end = alive[ok_stab], J[ok_stab], V_end[ok_stab]
+    if alive.size:
         if use_gamma:
             J = J + (0.5 * h) * V_end
         if sel["phi"] == "V":

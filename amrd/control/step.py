@@ -1,8 +1,16 @@
 """One control update (the tick) and its closed-loop derivative, shared by the daemon, the simulator
 and the mode selector's prediction — one batched implementation (DESIGN.md §4).
+
+`control_step` runs the compiled kernel (control.kernel, numba) by default; AMRD_KERNEL=numpy selects
+the same equations written with numpy (`control_step_numpy`, the reference of tests/test_kernel.py),
+which is also the path when numba cannot be imported (a warning says so). AMRD_KERNEL=numba makes a
+missing numba an error. `KERNEL` names the path in use.
 """
 from __future__ import annotations
 
+import os
+import warnings
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +41,31 @@ class StepResult:
     margin: np.ndarray | None = None
 
 
+_CTRL = {"smooth": 0, "previous": 1}
+
+
+def _load_kernel():
+    choice = os.environ.get("AMRD_KERNEL", "auto")
+    if choice not in ("auto", "numba", "numpy"):
+        raise ValueError(f"AMRD_KERNEL={choice!r}: expected 'auto', 'numba' or 'numpy'")
+    if choice == "numpy":
+        return None
+    try:
+        from . import kernel
+    except ImportError as e:
+        if choice == "numba":
+            raise ImportError(f"AMRD_KERNEL=numba but the compiled kernel cannot be loaded: {e}") from e
+        warnings.warn(f"control_step takes the numpy path (numba unavailable: {e}); same results, slower tick",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    return kernel
+
+
+_kernel = _load_kernel()
+KERNEL = "numpy" if _kernel is None else "numba"
+_KC: "weakref.WeakKeyDictionary[Build, object]" = weakref.WeakKeyDictionary()
+
+
 def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
                  margin: bool = False, head: bool = True) -> StepResult:
     """Eq (21) (smooth) or (17) (previous) at time t in the mode whose row mask is `rows`.
@@ -43,6 +76,25 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     mode's grounded axes (the guard of the tick and of the prediction), from the same kinematics.
     head=False skips w_dot (None): the prediction knows w in closed form (selection.predict_costs).
     """
+    if _kernel is None:
+        return control_step_numpy(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, margin=margin, head=head)
+    c = _CTRL.get(controller)
+    if c is None:
+        raise ValueError(f"unknown controller {controller!r}, expected 'smooth' or 'previous'")
+    kc = _KC.get(build)
+    if kc is None:
+        kc = _KC[build] = _kernel.KernelConsts(build)
+    k = kappa(build, t, t_k, controller)
+    u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c, (2 if head else 0) | (1 if margin else 0),
+                                             kc.prm, kc.wax, kc.lw, kc.ms)
+    return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.full(V.shape, k),
+                      margin=mg if margin else None)
+
+
+def control_step_numpy(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
+                       margin: bool = False, head: bool = True) -> StepResult:
+    """`control_step` written with numpy (amrd.model, control.inputs, control.cost): the reference of the
+    compiled kernel and the path without numba. Same arguments and results (to ~1e-12)."""
     w = np.asarray(w, dtype=float)
     rows = np.asarray(rows, dtype=bool)
     f = frame(build, w, phi)

@@ -5,7 +5,8 @@
 #
 #   scripts/vcan/run-in-guest.sh [PYTEST_ARGS...]
 #
-# Inside the guest: lo up, `modprobe vcan`, vcan0 created and up, then
+# Inside the guest: lo up, `modprobe vcan`, vcan0 created and up, numba's cache of the control
+# kernel (compiled on the host for a generic CPU) in the shared dir, then
 #   <repo>/.venv/bin/python -m pytest -m vcan [PYTEST_ARGS...]
 # from the repository root.  The guest sees the host's filesystem read-only
 # (9p); only a fresh mktemp directory is shared read-write, and pytest's exit
@@ -71,7 +72,15 @@ work=$(mktemp -d "${TMPDIR:-/tmp}/amrd-vcan.XXXXXXXX")
 chmod 755 "$work"
 cleanup() { rm -rf -- "$work"; }
 trap cleanup EXIT
-mkdir -p "$work/home"
+mkdir -p "$work/home" "$work/numba"
+
+# The compiled control step (amrd/control/kernel.py, numba): compiling it under software emulation
+# would take minutes per process, and numba's cache is keyed by the CPU model, which differs in the
+# guest.  So compile it here once for a generic x86-64 CPU into the shared directory; the guest, with
+# the same NUMBA_CPU_NAME, only loads it.
+log "compiling the control kernel for the guest (generic x86-64, numba cache in the shared dir)"
+NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "import amrd.control.kernel" ||
+    die 126 "could not compile amrd.control.kernel on the host"
 
 # The guest script.  Arguments are embedded with printf %q (bash on both sides:
 # the guest runs this machine's own /bin/bash).
@@ -95,6 +104,7 @@ ip -details link show vcan0 | sed 's/^/[guest] /'
 cd "$repo" || report 127
 export PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 HOME=/root
 export TMPDIR=/tmp
+export NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic
 t0=$(up)
 "$venv/bin/python" -m pytest -p no:cacheprovider -m vcan "${pytest_args[@]}"
 rc=$?

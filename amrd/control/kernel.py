@@ -1,0 +1,391 @@
+"""The control step compiled: one pose in one mode, as a numba gufunc broadcast over any leading axes.
+
+`step` computes what `control_step` returns — eq (11) A, B (eq 10 corrected, DESIGN.md §1), the main
+task v (eqs 18, 22), the obstacle cost V (29) and its gradient eta (20), the input u of eq (21) (smooth)
+or (17) (previous), w_dot (eq 16 with the Tikhonov floor), the singularity measure s and the static
+stability margin (DESIGN.md §2) — for one (pose, mode) pair; numpy's gufunc machinery broadcasts it
+over the leading axes exactly as the numpy functions do (w (3,) with rows (N, m): one pose in N modes).
+It is the one implementation behind `control_step` for the tick, the simulator and the selector's
+prediction (docs/performance.md, fifth pass). The numpy functions of amrd.model and amrd.control
+(`frame`, `constraint_matrices_f`, `obstacle_terms_f`, `control_law_w`, `stability_margin_f`) are the
+same equations written for numpy: the reference this kernel is tested against (tests/test_kernel.py),
+and the path `control_step` takes with AMRD_KERNEL=numpy (control.step chooses; this module needs numba).
+
+Why compiled: at batch size 1 the numpy step is ~105 calls of ~1 us each (p50 ~110 us, p99 ~250 us on
+the bench VM); this is one call (`amrd bench` reports both, the figures that justify numba).
+
+Conventions as in amrd.model.kinematics: 0-based, zeta_0 = e^{i theta_h}, zeta_{1+i} = e^{i theta_i}.
+Every solve is written for the structure it has: B is lower triangular with the exact diagonal l on
+the axis rows and -r_w on the wheel rows (eq 12), G = B_sigma B_sigma^T + diag(lifted) and
+G3 + eps I are symmetric positive definite (Cholesky), G3 is 3 x 3 symmetric (closed-form eigenvalues).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .cost import D_FLOOR
+
+
+def _probe():  # pragma: no cover - never called, only decorated
+    return 0
+
+
+def _cache_ok() -> bool:
+    """numba writes its cache next to this file, or under NUMBA_CACHE_DIR (the service sets one); where
+    neither is writable cache=True is refused at decoration: then compile in memory at every start."""
+    try:
+        numba.njit(cache=True)(_probe)
+        return True
+    except RuntimeError:
+        return False
+
+
+CACHE = _cache_ok()
+jit = numba.njit(cache=CACHE, error_model="numpy")
+
+
+@jit
+def frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy):
+    """zeta (n+1), the prefix sums P_i = sum_{j<i} zeta_{1+j}, the axis points, the contacts
+    (2i: +, 2i+1: -) and the CoG (returned)."""
+    n = phi.shape[0]
+    l, tread, m_h, c_off = prm[0], prm[1], prm[3], prm[4]
+    th = w[2]
+    zr[0] = math.cos(th)
+    zi[0] = math.sin(th)
+    for i in range(n):
+        th += phi[i]
+        zr[i + 1] = math.cos(th)
+        zi[i + 1] = math.sin(th)
+    sx = 0.0
+    sy = 0.0
+    hx = w[0] + l * zr[0]
+    hy = w[1] + l * zi[0]
+    gx = m_h * (w[0] + 0.5 * l * zr[0])  # CoG numerator: head mass at p_h + l/2 e(theta_h)
+    gy = m_h * (w[1] + 0.5 * l * zi[0])
+    mt = m_h
+    h2 = 0.5 * tread
+    for i in range(n):
+        px[i] = sx
+        py[i] = sy
+        ax[i] = hx + 2.0 * l * sx + l * zr[i + 1]  # axis_i = p_h + l zeta_h + 2l P_i + l zeta_i
+        ay[i] = hy + 2.0 * l * sy + l * zi[i + 1]
+        cx[2 * i] = ax[i] - h2 * zi[i + 1]  # axis_i +- tread/2 e_perp(theta_i)
+        cy[2 * i] = ay[i] + h2 * zr[i + 1]
+        cx[2 * i + 1] = ax[i] + h2 * zi[i + 1]
+        cy[2 * i + 1] = ay[i] - h2 * zr[i + 1]
+        gx += ms[i] * (ax[i] - c_off * zr[i + 1])  # segment i's mass at axis_i - cog_offset e(theta_i)
+        gy += ms[i] * (ay[i] - c_off * zi[i + 1])
+        mt += ms[i]
+        sx += zr[i + 1]
+        sy += zi[i + 1]
+    return gx / mt, gy / mt
+
+@jit
+def constraints(n, wax, lw, prm, zr, zi, px, py, A, B):
+    """A (m, 3), B (m, m) of eq (11) (DESIGN.md §1): row r < n no side slip of axis r, row n+k rolling
+    of wheel k on axis wax[k]. With U_r = c_r conj(zeta_ridx) (c = 2l, or -2l i on wheel rows):
+    A[r, 2] = a2_r + Re(U_r T_r), T_r = -(zeta_h / 2 + P_ridx); B[r, j] = b_r + Re(U_r (P_ridx - P_j))
+    for j < ridx, b_r on the diagonal j = ridx, 0 above; B[n+k, n+k] = -r_w."""
+    l, r_w = prm[0], prm[2]
+    m = A.shape[0]
+    for r in range(m):
+        wheel = r >= n
+        q = wax[r - n] if wheel else r
+        c = zr[q + 1]
+        s = zi[q + 1]
+        tx = -(0.5 * zr[0] + px[q])
+        ty = -(0.5 * zi[0] + py[q])
+        if wheel:
+            A[r, 0] = c
+            A[r, 1] = s
+            A[r, 2] = -lw[r - n] + 2.0 * l * (c * ty - s * tx)  # 2l Im(conj(zeta) T)
+            b = lw[r - n]
+        else:
+            A[r, 0] = s  # -i zeta
+            A[r, 1] = -c
+            A[r, 2] = -l + 2.0 * l * (c * tx + s * ty)  # 2l Re(conj(zeta) T)
+            b = l
+        for j in range(m):
+            B[r, j] = 0.0
+        for j in range(q):
+            dx = px[q] - px[j]
+            dy = py[q] - py[j]
+            B[r, j] = b + 2.0 * l * ((c * dy - s * dx) if wheel else (c * dx + s * dy))
+        B[r, q] = b
+        if wheel:
+            B[r, r] = -r_w
+
+@jit
+def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta):
+    """V = sum 1/d_ik (eq 29) over the axis points and the obstacles, d_min, and eta_j = dV/dphi_j
+    (eq 20): eta_j = l sum_{s>=j} Im(conj(zeta_s) h_s), h_s = 2 sum_{i>=s} g_i - g_s,
+    g_i = -sum_k (p_i - o_k) / d_ik^3 (distances floored at D_FLOOR). -> V, d_min; fills eta (m)."""
+    V = 0.0
+    d_min = np.inf
+    for j in range(m):
+        eta[j] = 0.0
+    if obs.shape[0] == 0:
+        return V, d_min
+    suf_x = 0.0  # sum_{i > s} g_i, from the tail
+    suf_y = 0.0
+    acc = 0.0  # sum_{s >= j} dV/dtheta_s, from the tail
+    for s in range(n - 1, -1, -1):
+        gx = 0.0
+        gy = 0.0
+        for k in range(obs.shape[0]):
+            dx = ax[s] - obs[k, 0]
+            dy = ay[s] - obs[k, 1]
+            d = math.hypot(dx, dy)
+            if d < D_FLOOR:
+                d = D_FLOOR
+            V += 1.0 / d
+            if d < d_min:
+                d_min = d
+            d3 = d * d * d
+            gx -= dx / d3
+            gy -= dy / d3
+        hx = 2.0 * suf_x + gx  # 2 sum_{i>=s} g_i - g_s
+        hy = 2.0 * suf_y + gy
+        suf_x += gx
+        suf_y += gy
+        acc += zr[s + 1] * hy - zi[s + 1] * hx
+        eta[s] = l * acc
+    if V != V:  # a NaN pose: NaN, never a distance
+        d_min = np.nan
+    return V, d_min
+
+@jit
+def solve_B(n, l, r_w, B, y, x):
+    """x = B^{-1} y by forward substitution on the triangular B (eq 12)."""
+    m = B.shape[0]
+    for i in range(n):
+        acc = y[i]
+        for j in range(i):
+            acc -= B[i, j] * x[j]
+        x[i] = acc / l
+    for r in range(n, m):
+        acc = y[r]
+        for j in range(n):
+            acc -= B[r, j] * x[j]
+        x[r] = acc / -r_w
+
+@jit
+def cholesky_solve(G, L, b, x):
+    """G x = b for a symmetric positive definite G (m, m), L (m, m) scratch."""
+    m = G.shape[0]
+    for i in range(m):
+        for j in range(i + 1):
+            acc = G[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = math.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    for i in range(m):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * x[k]
+        x[i] = acc / L[i, i]
+    for i in range(m - 1, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, m):
+            acc -= L[k, i] * x[k]
+        x[i] = acc / L[i, i]
+
+@jit
+def projected(Bm, G, L, rhs, y, out):
+    """out = B_sigma^T (B_sigma B_sigma^T)^{-1} rhs (G = B_m B_m^T + diag(lifted) already formed)."""
+    m = Bm.shape[0]
+    cholesky_solve(G, L, rhs, y)
+    for j in range(m):
+        acc = 0.0
+        for r in range(m):
+            acc += Bm[r, j] * y[r]
+        out[j] = acc
+
+@jit
+def eig3_minmax(G):
+    """Smallest and largest eigenvalue of a symmetric 3 x 3 matrix, in closed form (trigonometric:
+    lambda = q + 2 p cos(phi + 2 pi k / 3) of the deviator B = (G - q I) / p); absolute error ~1e-16 of
+    the largest, as LAPACK's."""
+    q = (G[0, 0] + G[1, 1] + G[2, 2]) / 3.0
+    a00 = G[0, 0] - q
+    a11 = G[1, 1] - q
+    a22 = G[2, 2] - q
+    off = G[0, 1] * G[0, 1] + G[0, 2] * G[0, 2] + G[1, 2] * G[1, 2]
+    p2 = (a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * off) / 6.0
+    if not p2 > 0.0:  # a multiple of the identity (or NaN)
+        return q, q
+    p = math.sqrt(p2)
+    det = (a00 * (a11 * a22 - G[1, 2] * G[1, 2]) - G[0, 1] * (G[0, 1] * a22 - G[1, 2] * G[0, 2])
+           + G[0, 2] * (G[0, 1] * G[1, 2] - a11 * G[0, 2]))
+    r = min(max(det / (2.0 * p2 * p), -1.0), 1.0)  # det(B) / 2 in [-1, 1]
+    phi = math.acos(r) / 3.0
+    hi = q + 2.0 * p * math.cos(phi)
+    lo = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return lo, hi
+
+
+@jit
+def hull_margin(cx, cy, valid, p_x, p_y, hx, hy, order):
+    """Signed distance of p inside the convex hull of the valid contacts (model.stability.hull_margin):
+    the minimum over the counter-clockwise hull edges of e x (p - a) / |e|; -inf when the valid points
+    span no polygon (fewer than three hull vertices: collinear, one axis, none); NaN for a NaN pose.
+    Monotone chain."""
+    if not (math.isfinite(p_x) and math.isfinite(p_y)):
+        return np.nan  # a NaN pose is never stable (every comparison with NaN is False)
+    K = 0
+    for i in range(cx.shape[0]):
+        if valid[i]:
+            j = K  # insertion sort by (x, y)
+            while j > 0 and (cx[order[j - 1]] > cx[i] or (cx[order[j - 1]] == cx[i] and cy[order[j - 1]] > cy[i])):
+                order[j] = order[j - 1]
+                j -= 1
+            order[j] = i
+            K += 1
+    if K < 3:
+        return -np.inf
+    h = 0
+    for pas in range(2):  # lower hull, then upper hull
+        start = h
+        for t in range(K):
+            i = order[t] if pas == 0 else order[K - 1 - t]
+            while h >= start + 2 and (hx[h - 1] - hx[h - 2]) * (cy[i] - hy[h - 2]) - (hy[h - 1] - hy[h - 2]) * (cx[i] - hx[h - 2]) <= 0.0:
+                h -= 1
+            hx[h] = cx[i]
+            hy[h] = cy[i]
+            h += 1
+        h -= 1  # the last point of each chain starts the other one
+    if h < 3:
+        return -np.inf
+    best = np.inf
+    for v in range(h):
+        ex = hx[(v + 1) % h] - hx[v]
+        ey = hy[(v + 1) % h] - hy[v]
+        d = (ex * (p_y - hy[v]) - ey * (p_x - hx[v])) / max(math.hypot(ex, ey), 1e-300)
+        best = min(best, d)
+    return best
+
+@numba.guvectorize(
+    ["void(float64[:], float64[:], boolean[:], float64[:], float64[:], float64[:, :], float64, int64, int64,"
+     " float64[:], int64[:], float64[:], float64[:],"
+     " float64[:], float64[:], float64[:], float64[:], float64[:], float64[:])"],
+    "(d),(n),(m),(d),(d),(k,c),(),(),(),(p),(nw),(nw),(n)->(m),(d),(),(),(),()",
+    nopython=True, cache=CACHE)
+def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, s_out, V_out, dmin_out, margin_out):
+    """One control update (control_step): ctrl 0 smooth (eq 21), 1 previous (eq 17); flags bit 0: the
+    stability margin, bit 1: w_dot. prm = [l, tread, r_w, head_mass, cog_offset, K_x, K_y, K_theta]."""
+    n = phi.shape[0]
+    m = rows.shape[0]
+    l, r_w = prm[0], prm[2]
+    zr = np.empty(n + 1)
+    zi = np.empty(n + 1)
+    px = np.empty(n)
+    py = np.empty(n)
+    ax = np.empty(n)
+    ay = np.empty(n)
+    cx = np.empty(2 * n)
+    cy = np.empty(2 * n)
+    gx, gy = frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy)
+    A = np.empty((m, 3))
+    B = np.empty((m, m))
+    constraints(n, wax, lw, prm, zr, zi, px, py, A, B)
+    v = np.empty(3)  # v = wd_dot - K (w - w_d), the angle error wrapped (eqs 18, 22)
+    for i in range(3):
+        err = w[i] - w_d[i]
+        if i == 2:
+            err = math.pi - ((math.pi - err) % (2.0 * math.pi))
+        v[i] = wd_dot[i] - prm[5 + i] * err
+    eta = np.empty(m)
+    V, d_min = obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta)
+    V_out[0] = V
+    dmin_out[0] = d_min
+    G3 = np.zeros((3, 3))  # A_sigma^T A_sigma
+    for r in range(m):
+        if rows[r]:
+            for i in range(3):
+                for j in range(3):
+                    G3[i, j] += A[r, i] * A[r, j]
+    lo, hi = eig3_minmax(G3)
+    s_out[0] = math.sqrt(max(lo, 0.0) / max(hi, 1e-300))  # s = sigma_min / sigma_max of A_sigma
+    Av = np.empty(m)
+    for r in range(m):
+        Av[r] = A[r, 0] * v[0] + A[r, 1] * v[1] + A[r, 2] * v[2]
+    if ctrl == 0 and kap == 0.0:  # smooth at t_k: u = u_tilde = B^{-1} A v in every mode (eq 22)
+        solve_B(n, l, r_w, B, Av, u)
+    else:
+        Bm = np.empty((m, m))
+        for r in range(m):
+            for j in range(m):
+                Bm[r, j] = B[r, j] if rows[r] else 0.0
+        G = np.empty((m, m))  # B_m B_m^T + diag(lifted)
+        for r in range(m):
+            for c in range(r + 1):
+                acc = 0.0
+                for j in range(m):
+                    acc += Bm[r, j] * Bm[c, j]
+                G[r, c] = acc
+                G[c, r] = acc
+            if not rows[r]:
+                G[r, r] += 1.0
+        L = np.empty((m, m))
+        y = np.empty(m)
+        rhs = np.empty(m)
+        z = np.empty(m)  # B_sigma^+ B_sigma eta (eq 19)
+        for r in range(m):
+            acc = 0.0
+            for j in range(m):
+                acc += Bm[r, j] * eta[j]
+            rhs[r] = acc
+        projected(Bm, G, L, rhs, y, z)
+        if ctrl == 0:
+            solve_B(n, l, r_w, B, Av, u)  # u_tilde (eq 22)
+        else:
+            for r in range(m):
+                rhs[r] = Av[r] if rows[r] else 0.0
+            projected(Bm, G, L, rhs, y, u)  # u_hat = B_sigma^+ A_sigma v (eq 18)
+        for j in range(m):
+            u[j] += kap * (eta[j] - z[j])
+    if flags & 2:  # (G3 + eps I) w_dot = G3 v (control_law_w: A_sigma w_dot = A_sigma v in least squares)
+        eps = 1e-12 * (G3[0, 0] + G3[1, 1] + G3[2, 2] + 1e-12)
+        Ge = np.empty((3, 3))
+        b3 = np.empty(3)
+        for i in range(3):
+            for j in range(3):
+                Ge[i, j] = G3[i, j]
+            Ge[i, i] += eps
+            b3[i] = G3[i, 0] * v[0] + G3[i, 1] * v[1] + G3[i, 2] * v[2]
+        L3 = np.empty((3, 3))
+        cholesky_solve(Ge, L3, b3, w_dot)
+    else:
+        for i in range(3):
+            w_dot[i] = np.nan
+    if flags & 1:
+        valid = np.empty(2 * n, dtype=np.bool_)
+        for i in range(n):
+            valid[2 * i] = rows[i]
+            valid[2 * i + 1] = rows[i]
+        hx = np.empty(4 * n + 2)
+        hy = np.empty(4 * n + 2)
+        order = np.empty(2 * n, dtype=np.int64)
+        margin_out[0] = hull_margin(cx, cy, valid, gx, gy, hx, hy, order)
+    else:
+        margin_out[0] = np.nan
+
+
+class KernelConsts:
+    """The build's constants as the kernel takes them (cached per Build in control.step)."""
+
+    __slots__ = ("prm", "wax", "lw", "ms")
+
+    def __init__(self, build):
+        K = np.asarray(build.K, dtype=float).reshape(3)
+        self.prm = np.array([build.l, build.tread, build.r_w, build.head_mass, build.cog_offset, *K], dtype=float)
+        self.wax = np.asarray(build.wheel_axis, dtype=np.int64).reshape(-1)
+        self.lw = np.asarray(build.l_w, dtype=float).reshape(-1)
+        self.ms = np.asarray(build.seg_mass, dtype=float).reshape(-1)

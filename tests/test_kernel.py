@@ -1,0 +1,123 @@
+"""The compiled control step (amrd.control.kernel) against the numpy definitions (control_step_numpy)."""
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from amrd import control, model
+from amrd.config import load_build
+from amrd.control import step as S
+
+pytestmark = pytest.mark.skipif(S.KERNEL != "numba", reason="AMRD_KERNEL=numpy: the compiled kernel is not loaded")
+
+FIELDS = ("u", "w_dot", "s", "V", "d_min", "margin")
+
+
+def _close(a, b, tol):
+    """Equal to tol relative to max(1, |b|), inf and nan where b has them."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    fin = np.isfinite(b)
+    np.testing.assert_array_equal(a[~fin], b[~fin])
+    assert (np.abs(a[fin] - b[fin]) <= tol * np.maximum(1.0, np.abs(b[fin]))).all(), np.abs(a[fin] - b[fin]).max()
+
+
+def _poses(b, rng, N):
+    w = rng.normal(size=(N, 3)) * [0.5, 0.5, 2.0]
+    phi = rng.uniform(-0.6, 0.6, (N, b.n))
+    return w, phi
+
+
+@pytest.mark.parametrize("name", ["paper-n8", "snake-n8", "dual-n8"])
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+@pytest.mark.parametrize("t", [5.0, 5.3])  # kappa = 0 (smooth: u = B^-1 A v) and kappa != 0
+@pytest.mark.parametrize("n_obs", [0, 1, 3])
+def test_kernel_equals_numpy_every_mode(name, controller, t, n_obs, rng):
+    b = load_build(name)
+    tab = model.mode_table(b, "full")
+    w, phi = _poses(b, rng, len(tab))
+    wd, wdd = control.paper_trajectory()(t)
+    obs = rng.uniform(-1.0, 1.0, (n_obs, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no floating-point warnings from the kernel
+        r = control.control_step(b, controller, t, 5.0, w, phi, tab.rows, wd, wdd, obs, margin=True)
+    ref = S.control_step_numpy(b, controller, t, 5.0, w, phi, tab.rows, wd, wdd, obs, margin=True)
+    ok = ref.s > 1e-3  # u and w_dot are ill-conditioned at singular poses: compare where the tick would use them
+    assert ok.sum() > 0.8 * len(tab)
+    _close(r.u[ok], ref.u[ok], 1e-9)
+    _close(r.w_dot[ok], ref.w_dot[ok], 1e-9)
+    _close(r.s, ref.s, 1e-9)
+    for f in ("V", "d_min", "margin", "kappa"):
+        _close(getattr(r, f), getattr(ref, f), 1e-12)
+    assert (r.d_min == np.inf).all() == (n_obs == 0)
+
+
+def test_kernel_broadcasts_like_numpy(paper, rng):
+    """One pose in every mode (w (3,), rows (N, m)), a pose batch in one mode, one pose in one mode,
+    and (2, N) leading axes: the values of the numpy path, every output with the full broadcast batch shape
+    (numpy leaves the pose-only V and d_min at the pose batch's shape)."""
+    tab = model.mode_table(paper, "full")
+    w, phi = _poses(paper, rng, 6)
+    wd, wdd = control.paper_trajectory()(2.2)
+    obs = np.array([[0.3, -0.2]])
+    cases = [
+        (w[0], phi[0], tab.rows),
+        (w, phi, tab.rows[7]),
+        (w[0], phi[0], tab.rows[7]),
+        (w[:2, None], phi[:2, None], tab.rows[None, :20]),
+    ]
+    for ww, pp, rr in cases:
+        r = control.control_step(paper, "smooth", 2.2, 2.0, ww, pp, rr, wd, wdd, obs, margin=True)
+        ref = S.control_step_numpy(paper, "smooth", 2.2, 2.0, ww, pp, rr, wd, wdd, obs, margin=True)
+        batch = np.broadcast_shapes(ww.shape[:-1], pp.shape[:-1], rr.shape[:-1])
+        for f in FIELDS:
+            assert getattr(r, f).shape == batch + getattr(ref, f).shape[len(np.shape(getattr(ref, f))) - (1 if f in ("u", "w_dot") else 0):], f
+            _close(getattr(r, f), np.broadcast_to(getattr(ref, f), getattr(r, f).shape), 1e-9)
+
+
+def test_kernel_flags_and_errors(paper, rng):
+    tab = model.mode_table(paper, "reduced")
+    w, phi = _poses(paper, rng, 1)
+    wd, wdd = control.paper_trajectory()(1.2)
+    r = control.control_step(paper, "smooth", 1.2, 1.0, w[0], phi[0], tab.rows[1], wd, wdd, np.zeros((0, 2)), head=False)
+    assert r.w_dot is None and r.margin is None
+    assert r.V == 0.0 and r.d_min == np.inf and np.all(np.isfinite(r.u))
+    with pytest.raises(ValueError, match="unknown controller 'bogus'"):
+        control.control_step(paper, "bogus", 1.2, 1.0, w[0], phi[0], tab.rows[1], wd, wdd, np.zeros((0, 2)))
+
+
+def test_kernel_nan_pose_gives_nan_not_an_exception(paper):
+    """A NaN pose (the daemon's guard rejects it first) propagates as NaN; nothing raises or crashes."""
+    tab = model.mode_table(paper, "reduced")
+    wd, wdd = control.paper_trajectory()(1.2)
+    w = np.array([np.nan, 0.0, 0.0])
+    with np.errstate(invalid="ignore"):
+        r = control.control_step(paper, "smooth", 1.2, 1.0, w, np.zeros(8), tab.rows[0], wd, wdd, np.array([[0.2, 0.1]]), margin=True)
+    assert np.isnan(r.u).all() and np.isnan(r.V) and np.isnan(r.d_min)
+    assert not (r.margin > 0.0)  # never "stable"
+
+
+def test_hull_margin_degenerate_supports(paper):
+    """One grounded axis (two contacts) spans no polygon: -inf, as model.stability_margin."""
+    wd, wdd = control.paper_trajectory()(1.2)
+    w, phi = np.array([0.0, 0.0, 0.3]), np.zeros(8)
+    one = np.zeros(paper.m, dtype=bool)
+    one[[2, paper.n + 2]] = True
+    r = control.control_step(paper, "smooth", 1.0, 1.0, w, phi, one, wd, wdd, np.zeros((0, 2)), margin=True)
+    ref = model.stability_margin(paper, w, phi, ~one[: paper.n])
+    assert r.margin == ref == -np.inf
+
+
+@pytest.mark.slow
+def test_kernel_choice_by_environment(tmp_path):
+    """AMRD_KERNEL=numpy takes the numpy path; an unknown value is an error that names it."""
+    code = "from amrd.control import step; print(step.KERNEL)"
+    env = dict(os.environ, AMRD_KERNEL="numpy")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "numpy", out.stderr
+    env["AMRD_KERNEL"] = "fast"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and "AMRD_KERNEL='fast'" in out.stderr
