@@ -16,8 +16,11 @@ the bench VM); this is one call (`amrd bench` reports both, the figures that jus
 
 Conventions as in amrd.model.kinematics: 0-based, zeta_0 = e^{i theta_h}, zeta_{1+i} = e^{i theta_i}.
 Every solve is written for the structure it has: B is lower triangular with the exact diagonal l on
-the axis rows and -r_w on the wheel rows (eq 12), G = B_sigma B_sigma^T + diag(lifted) and
-G3 + eps I are symmetric positive definite (Cholesky), G3 is 3 x 3 symmetric (closed-form eigenvalues).
+the axis rows and -r_w on the wheel rows (eq 12), so x = B^{-1} y is forward substitution and the null
+space of B_sigma is spanned by B^{-1} e_r of the p lifted rows r: the projection (I - B_sigma^+ B_sigma)
+of eq (19) and the pseudo-inverse of eq (18) need a p x p system (N^T N, Cholesky), not the m x m
+B_sigma B_sigma^T of the numpy path — O(p m^2) work instead of O(m^3). G3 + eps I is symmetric positive
+definite (Cholesky), G3 is 3 x 3 symmetric (closed-form eigenvalues).
 """
 from __future__ import annotations
 
@@ -198,15 +201,22 @@ def cholesky_solve(G, L, b, x):
         x[i] = acc / L[i, i]
 
 @jit
-def projected(Bm, G, L, rhs, y, out):
-    """out = B_sigma^T (B_sigma B_sigma^T)^{-1} rhs (G = B_m B_m^T + diag(lifted) already formed)."""
-    m = Bm.shape[0]
-    cholesky_solve(G, L, rhs, y)
+def null_part(N, M, L, b, y, x, c, out):
+    """out += c N (N^T N)^{-1} N^T x: c times the part of x in the null space spanned by the rows of N
+    (p, m); M = N N^T (p, p) already formed, L, b, y (p) scratch. Reads x before writing out."""
+    p, m = N.shape
+    for i in range(p):
+        acc = 0.0
+        for j in range(m):
+            acc += N[i, j] * x[j]
+        b[i] = acc
+    cholesky_solve(M, L, b, y)
     for j in range(m):
         acc = 0.0
-        for r in range(m):
-            acc += Bm[r, j] * y[r]
-        out[j] = acc
+        for i in range(p):
+            acc += N[i, j] * y[i]
+        out[j] += c * acc
+
 
 @jit
 def eig3_minmax(G):
@@ -316,41 +326,43 @@ def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, 
     Av = np.empty(m)
     for r in range(m):
         Av[r] = A[r, 0] * v[0] + A[r, 1] * v[1] + A[r, 2] * v[2]
-    if ctrl == 0 and kap == 0.0:  # smooth at t_k: u = u_tilde = B^{-1} A v in every mode (eq 22)
-        solve_B(n, l, r_w, B, Av, u)
+    if ctrl == 0:
+        solve_B(n, l, r_w, B, Av, u)  # u_tilde = B^{-1} A v (eq 22), the same in every mode
     else:
-        Bm = np.empty((m, m))
+        y = np.empty(m)  # a particular solution of B_sigma x = A_sigma v: B^{-1} of (A v) with the lifted rows 0
         for r in range(m):
-            for j in range(m):
-                Bm[r, j] = B[r, j] if rows[r] else 0.0
-        G = np.empty((m, m))  # B_m B_m^T + diag(lifted)
+            y[r] = Av[r] if rows[r] else 0.0
+        solve_B(n, l, r_w, B, y, u)
+    p = 0
+    for r in range(m):
+        p += 0 if rows[r] else 1
+    if p > 0 and (ctrl == 1 or kap != 0.0):
+        # null space of B_sigma: N = B^{-1} E_lifted (B is invertible), so
+        # (I - B_sigma^+ B_sigma) x = N (N^T N)^{-1} N^T x: p x p systems instead of m x m (eq 19)
+        N = np.empty((p, m))  # rows: the basis vectors
+        e = np.zeros(m)
+        k = 0
         for r in range(m):
-            for c in range(r + 1):
-                acc = 0.0
-                for j in range(m):
-                    acc += Bm[r, j] * Bm[c, j]
-                G[r, c] = acc
-                G[c, r] = acc
             if not rows[r]:
-                G[r, r] += 1.0
-        L = np.empty((m, m))
-        y = np.empty(m)
-        rhs = np.empty(m)
-        z = np.empty(m)  # B_sigma^+ B_sigma eta (eq 19)
-        for r in range(m):
-            acc = 0.0
-            for j in range(m):
-                acc += Bm[r, j] * eta[j]
-            rhs[r] = acc
-        projected(Bm, G, L, rhs, y, z)
-        if ctrl == 0:
-            solve_B(n, l, r_w, B, Av, u)  # u_tilde (eq 22)
-        else:
-            for r in range(m):
-                rhs[r] = Av[r] if rows[r] else 0.0
-            projected(Bm, G, L, rhs, y, u)  # u_hat = B_sigma^+ A_sigma v (eq 18)
-        for j in range(m):
-            u[j] += kap * (eta[j] - z[j])
+                e[r] = 1.0
+                solve_B(n, l, r_w, B, e, N[k])
+                e[r] = 0.0
+                k += 1
+        M = np.empty((p, p))
+        for i in range(p):
+            for j in range(i + 1):
+                acc = 0.0
+                for c in range(m):
+                    acc += N[i, c] * N[j, c]
+                M[i, j] = acc
+                M[j, i] = acc
+        L = np.empty((p, p))
+        b = np.empty(p)
+        y = np.empty(p)
+        if ctrl == 1:  # u_hat = B_sigma^+ A_sigma v (eq 18): the minimum-norm solution, u - its null-space part
+            null_part(N, M, L, b, y, u, -1.0, u)
+        if kap != 0.0:  # + kappa (I - B_sigma^+ B_sigma) eta (eqs 17, 21)
+            null_part(N, M, L, b, y, eta, kap, u)
     if flags & 2:  # (G3 + eps I) w_dot = G3 v (control_law_w: A_sigma w_dot = A_sigma v in least squares)
         eps = 1e-12 * (G3[0, 0] + G3[1, 1] + G3[2, 2] + 1e-12)
         Ge = np.empty((3, 3))
