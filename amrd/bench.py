@@ -717,7 +717,7 @@ def main(args) -> int:
                       f"[{f0(lo['min'])}..{f0(lo['max'])}], cyclictest p99 median {f0(cy['median'])} us "
                       f"[{f0(cy['min'])}..{f0(cy['max'])}], ratio median {f0(ra['median'], 2)} "
                       f"[{f0(ra['min'], 2)}..{f0(ra['max'], 2)}] over {c['runs']} runs; overruns {c['overruns']}/{c['ticks']}, "
-                      f"selections {c['selections']} (late {c['selection_late']})")
+                      f"selections {c['selections']}, t_k without a result {c['selection_late']}")
             r, ch, raw, pc = s_["vs_cyclictest"], s_["selection_change"], s_["raw_p99_change"], s_["paired_change"]
             pct = lambda v: "-" if v is None else f"{100 * v:+.0f} %"
             print(f"  loop {hz}hz active p99 / cyclictest p99 (median per-run ratio) {f0(r, 2)} (target <= 1.5) "
