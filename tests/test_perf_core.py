@@ -133,7 +133,10 @@ def test_bench_smoke():
     doc = json.loads(r.stdout)
     for k in ("tick_us", "select_ms", "beam", "loop", "pose_to_can_us", "checks"):
         assert k in doc
-    assert {"n4", "n8", "n12", "n16", "ratio_n16_n8"} <= set(doc["tick_us"])
+    assert {"n4", "n8", "n12", "n16", "ratio_n16_n8", "n8_numpy", "ratio_numpy_kernel_n8"} <= set(doc["tick_us"])
+    assert doc["tick_us"]["kernel"] == "numba"
+    kc = doc["kernel_cost"]
+    assert kc["numba"]["import_s"] > 0 and kc["numpy"]["rss_mb"] > 0
     assert {"reduced", "full", "agreement"} <= set(doc["select_ms"])
 
 
