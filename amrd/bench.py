@@ -40,6 +40,8 @@ def _reexec_single_thread(args) -> int | None:
     argv += ["--json"] if args.json else []
     argv += ["--quick"] if args.quick else []
     argv += ["--skip-loop"] if args.skip_loop else []
+    argv += ["--only-loop"] if getattr(args, "only_loop", False) else []
+    argv += ["--loop-pairs", str(args.loop_pairs)] if getattr(args, "loop_pairs", None) else []
     return subprocess.call(argv, env=env)
 
 
@@ -348,8 +350,9 @@ def bench_beam(quick: bool) -> dict:
 # ----------------------------------------------------------------------------------------- loop
 
 LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
-LOOP_PAIRS, LOOP_PAIRS_QUICK = 4, 2  # inactive/active pairs per rate (ABBA order)
+LOOP_PAIRS, LOOP_PAIRS_QUICK = 6, 2  # inactive/active pairs per rate (ABBA order)
 LOOP_SECONDS, LOOP_SECONDS_QUICK = 5, 3  # measured seconds per run (integers: cyclictest -D)
+LOAD_SECONDS, LOAD_SECONDS_QUICK, LOAD_BLOCK_S = 14, 5, 0.3  # the within-run selection-load run per rate
 LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclictest's and the loop's)
 
 
@@ -361,18 +364,40 @@ def _cyclictest(seconds: float, period_us: int, prio: int = 0, cpu: int | None =
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _parse_verbose(text: str, period_us: int, skip_s: float = 0.0):
+def _parse_verbose(text: str, period_us: int, skip_s: float = 0.0, with_index: bool = False):
     """cyclictest -v lines 'thread: cycle: latency_us' -> latencies [us] (np.ndarray) of the cycles after
-    the first `skip_s` seconds (cycle index * period)."""
+    the first `skip_s` seconds (cycle index * period); with_index: (cycle indices, latencies)."""
     import numpy as np
 
     skip = int(round(skip_s * 1e6 / period_us))
-    lat = []
+    lat, idx = [], []
     for line in text.splitlines():
         parts = line.replace(":", " ").split()
         if len(parts) == 3 and all(p.isdigit() for p in parts) and int(parts[1]) >= skip:
             lat.append(int(parts[2]))
+            idx.append(int(parts[1]))
+    if with_index:
+        return np.asarray(idx, dtype=float), np.asarray(lat, dtype=float)
     return np.asarray(lat, dtype=float)
+
+
+def _on_off(lat_us, t, blocks) -> dict:
+    """Lateness of the wake-ups in the loaded blocks ("on") and in the idle ones ("off") of one run;
+    p99_change = p99 on / p99 off - 1."""
+    import numpy as np
+
+    on = np.zeros(len(t), dtype=bool)
+    off = np.zeros(len(t), dtype=bool)
+    for a, e, busy in blocks:
+        m = (t >= a) & (t < e)
+        if busy:
+            on |= m
+        else:
+            off |= m
+    res = {"on": _lat_stats(lat_us[on]), "off": _lat_stats(lat_us[off])}
+    p_on, p_off = res["on"]["p99"], res["off"]["p99"]
+    res["p99_change"] = p_on / p_off - 1.0 if p_on is not None and p_off else None
+    return res
 
 
 def _parse_histogram(text: str) -> dict:
@@ -406,13 +431,13 @@ def _lat_stats(us) -> dict:
     return {"p50": _pct(us, 50), "p99": _pct(us, 99), "max": float(max(us)), "n": int(len(us))}
 
 
-def bench_loop(quick: bool) -> dict:
+def bench_loop(quick: bool, pairs: int | None = None) -> dict:
     try:
         from .runtime.daemon import Daemon  # noqa: F401
     except Exception as e:  # pragma: no cover
         return {"skipped": f"daemon not available ({type(e).__name__}: {e})"}
     try:
-        return _bench_loop(quick)
+        return _bench_loop(quick, pairs)
     except Exception as e:
         return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
 
@@ -451,13 +476,19 @@ def _placement(d, control_tid: int | None, ctl: int, other: int) -> dict:
             "control_ok": ok_c, "worker_ok": ok_w}
 
 
-def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None) -> dict:
+def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None,
+               load_block_s: float | None = None) -> dict:
     """One run: the daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own
     process (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
     selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
     (same SCHED_FIFO priority and period, on the selection CPU unless `cyclictest_cpu`) for
     `skip_s + seconds`. The loop's lateness and cyclictest's latencies are both taken over the same
-    window: the `seconds` after the first `skip_s` of cyclictest's run."""
+    window: the `seconds` after the first `skip_s` of cyclictest's run.
+
+    load_block_s: the daemon's selection disabled, and a `benchsupport.SelectionLoad` at the worker's
+    placement runs back-to-back full-table selections in random blocks of that length, idle in the
+    others, over the window: out["load"] compares the loop's (and cyclictest's) lateness in the loaded
+    blocks with the idle ones of the same run."""
     import threading
 
     from .benchsupport import PlantProcess
@@ -473,17 +504,34 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     ct_cpu = other if cyclictest_cpu is None else cyclictest_cpu
     bus = can.Bus(interface="virtual", channel=ch)
     d = Daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
-    if d.loop.lateness._a.shape[0] < (total + 2) * hz:
-        from .runtime.loop import Ring
-
-        d.loop.lateness = Ring(int((total + 2) * hz))
+    # bench instrumentation: the wake time of every tick beside its lateness, and when each selection was
+    # submitted and how long the worker took, to compare the ticks while the worker computes with the rest
+    d.loop.lateness = _TimedRing(max(d.loop.lateness._a.shape[0], int((total + 2) * hz)))
+    submitted, took, taken = {}, {}, {}
     plant = None
     th = None
     ct = None
+    load = None
+    t_ct0 = None
     try:
         d.open()
         if not active:
             d.selector.submit = lambda *a, **k: None  # selection disabled; the worker process stays
+        else:
+            _submit, _take = d.selector.submit, d.selector.take
+
+            def submit(seq, *a, **k):
+                submitted[seq] = time.monotonic()
+                return _submit(seq, *a, **k)
+
+            def take(seq, *a, **k):
+                taken[seq] = time.monotonic()
+                r = _take(seq, *a, **k)
+                if r is not None:
+                    took[seq] = r.elapsed_ms / 1e3
+                return r
+
+            d.selector.submit, d.selector.take = submit, take
         plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
         th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
                               daemon=True)
@@ -498,6 +546,13 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         if d.state != "RUNNING":
             raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
         time.sleep(0.2)
+        if load_block_s:
+            from .benchsupport import SelectionLoad
+
+            t_load = time.monotonic() + skip_s + 0.3  # the load's process starts (imports) meanwhile
+            load = SelectionLoad(other, int(b.section("realtime")["selection_nice"] or 0), t_load,
+                                 seconds - 0.8, load_block_s, seed=int(hz))
+        t_ct0 = time.monotonic()
         ct = _cyclictest(total, period_us, prio=LOOP_PRIORITY, cpu=ct_cpu)
         d.loop.lateness.clear()
         d.tick_ring.clear()
@@ -509,6 +564,8 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         placement = _placement(d, th.native_id, ctl, other)  # while RUNNING, inside the window
         time.sleep(max(0.0, total - skip_s - 2.0))
         lat_all = d.loop.lateness.values() * 1e6
+        t_all = d.loop.lateness.times()  # the loop thread goes on adding: cut both to the same ticks
+        lat_all, t_all = lat_all[: min(len(lat_all), len(t_all))], t_all[: min(len(lat_all), len(t_all))]
         st = d.stats
         state = d.state
         out = {"active": active, "state": state, "ticks": d.loop.ticks - tk0, "overruns": d.loop.overruns - ov0,
@@ -520,10 +577,16 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
                "pose_to_can_us": {k: st["pose_to_can_us"][k] for k in ("p50", "p99", "max", "n")},
                "realtime": {r["knob"]: r["detail"] if r["applied"] else f"NOT applied: {r['detail']}"
                             for r in d.realtime_report if r["requested"]},
-               "placement": placement, "control_cpu": ctl, "selection_cpu": other, "cyclictest_cpu": ct_cpu}
+               "placement": placement, "control_cpu": ctl, "selection_cpu": other, "cyclictest_cpu": ct_cpu,
+               "in_selection": _in_selection(lat_all[n_skip:], t_all[n_skip:], 1.0 / hz, submitted, took, taken)}
+        if load is not None:
+            out["load"] = {"blocks_s": load_block_s, **load.result()}
+            out["load"]["loop"] = _on_off(lat_all[n_skip:], t_all[n_skip:], out["load"]["blocks"])
         if state != "RUNNING":
             out["stop_reason"] = d.stop_reason or d.fault_reason
     finally:
+        if load is not None:
+            load.close()
         d.request_shutdown()
         if th is not None:
             th.join(timeout=10.0)
@@ -540,10 +603,84 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
             so, _ = ct.communicate(timeout=5)
     cyc = _parse_verbose(so, period_us, skip_s)
     out["cyclictest_us"] = _lat_stats(cyc)
+    if "load" in out:  # cyclictest's cycle i woke at about t_ct0 + (i + 1) period
+        idx, lat_c = _parse_verbose(so, period_us, skip_s, with_index=True)
+        out["load"]["cyclictest"] = _on_off(lat_c, t_ct0 + (idx + 1) * period_us * 1e-6, out["load"]["blocks"])
+        del out["load"]["blocks"]
     out["cyclictest_us_with_startup"] = _lat_stats(_parse_verbose(so, period_us, 0.0))
     lat, cy = out["lateness_us"], out["cyclictest_us"]
     out["ratio_p99_vs_cyclictest"] = lat["p99"] / cy["p99"] if lat["p99"] is not None and cy["p99"] else None
     return out
+
+
+class _TimedRing:
+    """The loop's lateness ring (runtime.loop.Ring interface) that also keeps each sample's wake time."""
+
+    def __init__(self, size: int):
+        import numpy as np
+
+        from .runtime.loop import Ring
+
+        self._ring = Ring(size)
+        self._a = self._ring._a
+        self._t = np.zeros(size)
+
+    def add(self, x: float) -> None:
+        self._t[self._ring._i] = time.monotonic()
+        self._ring.add(x)
+
+    def __len__(self) -> int:
+        return len(self._ring)
+
+    def values(self):
+        return self._ring.values()
+
+    def times(self):
+        return self._t[: len(self._ring)].copy()
+
+    def stats(self, scale: float = 1.0) -> dict:
+        return self._ring.stats(scale)
+
+    def clear(self) -> None:
+        self._ring.clear()
+
+    @property
+    def max_all(self) -> float:
+        return self._ring.max_all
+
+
+SELECTION_MARGIN_S = 0.002  # the worker's unpickling and pickling around its elapsed_ms
+
+
+def _in_selection(lat_us, t, period: float, submitted: dict, took: dict, taken: dict) -> dict | None:
+    """Within one active run, what the selection does to the loop: the ticks that woke while the worker
+    computed (from the tick before the submission to submission + elapsed_ms + SELECTION_MARGIN_S) or
+    around the hand-over at t_k (the tick that takes the result and the two after it) against the
+    others, in the same run and so under the same machine state.
+      change  p99 of all the run's ticks / p99 of the ticks outside those windows - 1: how much the
+              selection moved the run's p99 (only these ticks carry its work: the worker's computation
+              and the daemon's submit and take)
+      exceed  ticks in the windows later than the other ticks' p99: about 1 % of them if the
+              selection does not disturb the loop"""
+    import numpy as np
+
+    win = [(t0 - period, t0 + took[k] + SELECTION_MARGIN_S) for k, t0 in submitted.items() if k in took]
+    win += [(t1 - period, t1 + 2.0 * period) for t1 in taken.values()]
+    if not win or len(lat_us) == 0:
+        return None
+    inside = np.zeros(len(t), dtype=bool)
+    for a, b in win:
+        inside |= (t >= a) & (t <= b)
+    li, lo = lat_us[inside], lat_us[~inside]
+    if li.size == 0 or lo.size < 100:
+        return None
+    p99_out = float(np.percentile(lo, 99))
+    p99_all = float(np.percentile(lat_us, 99))
+    return {"n_in": int(li.size), "n_out": int(lo.size), "p50_in_us": float(np.median(li)),
+            "p50_out_us": float(np.median(lo)), "max_in_us": float(li.max()), "p99_out_us": p99_out,
+            "p99_all_us": p99_all, "change": p99_all / p99_out - 1.0 if p99_out > 0 else None,
+            "exceed": int((li > p99_out).sum()), "selections": len(took),
+            "worker_ms_median": float(np.median([took[k] for k in took])) * 1e3 if took else None}
 
 
 def _spread(x) -> dict:
@@ -588,15 +725,26 @@ def summarize_loop(runs: list[dict]) -> dict:
     out["paired_change"] = _spread(pc)
     out["pairs_active_worse"] = f"{sum(c > 0 for c in pc)}/{len(pc)}"
     out["placement_ok"] = all(r["placement"]["ok"] for r in runs)
+    ins = [r["in_selection"] for r in runs if r["active"] and r.get("in_selection")]
+    if ins:
+        n_in = sum(x["n_in"] for x in ins)
+        out["in_run"] = {"runs": len(ins), "ticks_in_selection": n_in, "exceed": sum(x["exceed"] for x in ins),
+                         "change": _spread([x["change"] for x in ins if x["change"] is not None]),
+                         "exceed_fraction": sum(x["exceed"] for x in ins) / n_in if n_in else None,
+                         "p50_in_over_out": _spread([x["p50_in_us"] / x["p50_out_us"] for x in ins if x["p50_out_us"] > 0]),
+                         "worker_ms_median": _med([x["worker_ms_median"] for x in ins])}
+    else:
+        out["in_run"] = None
     return out
 
 
-def _bench_loop(quick: bool) -> dict:
+def _bench_loop(quick: bool, pairs_override: int | None = None) -> dict:
     """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: `pairs` inactive/active
     pairs of short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that
     a drift of the host's load falls on both conditions alike; every run measures the loop and cyclictest
     over the same window, after its start-up second."""
     pairs, seconds = (LOOP_PAIRS_QUICK, LOOP_SECONDS_QUICK) if quick else (LOOP_PAIRS, LOOP_SECONDS)
+    pairs = pairs_override or pairs
     out = {"method": {"pairs": pairs, "seconds_per_run": seconds, "skip_s": LOOP_SKIP_S, "order": "ABBA",
                       "priority": LOOP_PRIORITY}}
     for hz in (100, 500):
@@ -605,6 +753,11 @@ def _bench_loop(quick: bool) -> dict:
             for active in ((False, True) if k % 2 == 0 else (True, False)):
                 runs.append(run_daemon(hz, active, seconds))
         out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs)}
+        # the worker's load alone, within one run: back-to-back selections in random blocks vs idle blocks
+        lr = run_daemon(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
+        out[f"{hz}hz"]["load"] = lr.get("load")
+        out[f"{hz}hz"]["load_run"] = {k: v for k, v in lr.items() if k != "load"}
+    out["method"]["load"] = {"seconds": LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, "block_s": LOAD_BLOCK_S}
     return out
 
 
@@ -622,35 +775,42 @@ def main(args) -> int:
     if cpus:
         os.sched_setaffinity(0, {cpus[-1]})
     t0 = time.monotonic()
+    only_loop = bool(getattr(args, "only_loop", False))
+    if only_loop and args.skip_loop:
+        print("amrd bench: --only-loop and --skip-loop exclude each other", file=sys.stderr)
+        return 2
     doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick)}
     gc.collect()
-    doc["tick_us"] = bench_tick(args.quick)
-    doc["kernel_cost"] = bench_kernel_cost()
-    doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
-    doc["select_ms"] = bench_select(args.quick)
-    doc["beam"] = bench_beam(args.quick)
+    if not only_loop:
+        doc["tick_us"] = bench_tick(args.quick)
+        doc["kernel_cost"] = bench_kernel_cost()
+        doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
+        doc["select_ms"] = bench_select(args.quick)
+        doc["beam"] = bench_beam(args.quick)
     if cpus:
         os.sched_setaffinity(0, set(cpus))
     if args.skip_loop:
         doc["loop"] = {"skipped": "--skip-loop"}
     else:
-        doc["loop"] = bench_loop(args.quick)
+        doc["loop"] = bench_loop(args.quick, getattr(args, "loop_pairs", None))
     lp0 = doc["loop"]
     if "skipped" in lp0:
         doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}
     else:  # the daemon's own figure: pose payload stamp (plant process, zenoh loopback) -> the CAN write using it
         doc["pose_to_can_us"] = {f"{k}_{'active' if r['active'] else 'inactive'}": r["pose_to_can_us"]
                                  for k in ("100hz", "500hz") for r in lp0[k]["runs"][:2]}
-    s, tk, bm = doc["select_ms"], doc["tick_us"], doc["beam"]
-    checks = {
-        "select_ms.full median <= 50": s["full"]["median"] <= TARGETS["select_full_ms"],
-        "select_agreement >= 0.95": s["agreement"]["fraction"] >= TARGETS["select_agreement"],
-        "tick_us.n8.p99 <= 150": tk["n8"]["p99"] <= TARGETS["tick_p99_us_n8"],
-        "tick_us n16/n8 p99 <= 2.5": tk["ratio_n16_n8"]["p99"] <= TARGETS["tick_ratio_n16_n8"],
-        "daemon_tick_us.p50 < 500": doc["daemon_tick_us"]["p50"] < TARGETS["daemon_tick_p50_us"],
-        "beam median <= 100 ms (n10, n12, n16)": all(bm[k]["beam_ms_median"] <= TARGETS["beam_ms"] for k in bm),
-        "beam J gap <= 2 % (n10, n12)": all(bm[k].get("gap_max", 0.0) <= TARGETS["beam_gap"] for k in bm),
-    }
+    checks = {}
+    if not only_loop:
+        s, tk, bm = doc["select_ms"], doc["tick_us"], doc["beam"]
+        checks = {
+            "select_ms.full median <= 50": s["full"]["median"] <= TARGETS["select_full_ms"],
+            "select_agreement >= 0.95": s["agreement"]["fraction"] >= TARGETS["select_agreement"],
+            "tick_us.n8.p99 <= 150": tk["n8"]["p99"] <= TARGETS["tick_p99_us_n8"],
+            "tick_us n16/n8 p99 <= 2.5": tk["ratio_n16_n8"]["p99"] <= TARGETS["tick_ratio_n16_n8"],
+            "daemon_tick_us.p50 < 500": doc["daemon_tick_us"]["p50"] < TARGETS["daemon_tick_p50_us"],
+            "beam median <= 100 ms (n10, n12, n16)": all(bm[k]["beam_ms_median"] <= TARGETS["beam_ms"] for k in bm),
+            "beam J gap <= 2 % (n10, n12)": all(bm[k].get("gap_max", 0.0) <= TARGETS["beam_gap"] for k in bm),
+        }
     lp = doc["loop"]
     if "skipped" not in lp:
         for hz in (100, 500):
@@ -658,7 +818,7 @@ def main(args) -> int:
             r, ch = s_["vs_cyclictest"], s_["selection_change"]
             checks[f"loop {hz} Hz active p99 <= 1.5x cyclictest (median per-run ratio)"] = (
                 r is not None and r <= TARGETS["loop_vs_cyclictest_p99"])
-            checks[f"loop {hz} Hz selection moves p99/cyclictest < +10 % (median ratio, active vs inactive)"] = (
+            checks[f"loop {hz} Hz selection moves p99/cyclictest < +10 % (median ratio, active vs inactive runs)"] = (
                 ch is not None and ch < TARGETS["loop_selection_p99_change"])
             checks[f"loop {hz} Hz placement (control SCHED_FIFO {LOOP_PRIORITY} cpu 0, worker SCHED_OTHER nice 10 cpu 1)"] = (
                 s_["placement_ok"])
@@ -668,38 +828,39 @@ def main(args) -> int:
         print(json.dumps(doc))
         return 0
     print(f"amrd bench ({'quick, ' if args.quick else ''}1 thread, pinned to cpu {doc['cpu']}; medians over repeated runs)")
-    for n in (4, 8, 12, 16):
-        print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
-    print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
-    print(f"  tick_us n8 p99 target <= 150; control step: {tk['kernel']}")
-    rn = tk["ratio_numpy_kernel_n8"]
-    print(f"  tick_us n8 numpy path p50 {tk['n8_numpy']['p50']:8.1f}   p99 {tk['n8_numpy']['p99']:8.1f}   "
-          f"(numpy / {tk['kernel']}: p50 {rn['p50']:.1f}x, p99 {rn['p99']:.1f}x)")
-    kc = doc["kernel_cost"]
-    if "error" in kc:
-        print(f"  kernel cost: {kc['error']}")
-    else:
-        print(f"  kernel cost (fresh process, import amrd.control.step, cache warm): numba {kc['numba']['import_s']:.2f} s, "
-              f"RSS {kc['numba']['rss_mb']:.0f} MB; numpy {kc['numpy']['import_s']:.2f} s, RSS {kc['numpy']['rss_mb']:.0f} MB")
-    dt = doc["daemon_tick_us"]
-    print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
-          f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
-    print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
-    print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
-          f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
-    a = s["agreement"]
-    for c in ("smooth", "previous"):
-        if c in a:
-            r = a[c]
-            print(f"  select_agreement {c:8s} {r['fraction']:.3f} on {r['states']} states vs the dt = 10 ms reference"
-                  f"{' (judged, target >= 0.95)' if c == a['judged'] else ' (reported)'}; near-tie <= 0.1 %: "
-                  f"{r['near_tie_fraction']:.3f}; vs stability checked every 10 ms: {r['dense_check_fraction']}; "
-                  f"regret max {r['regret_max']:.2e}")
-    print(f"                        reference {a['reference']} {a['reference_ms_median']:.0f} ms median")
-    for k, r in bm.items():
-        g = f"gap max {100 * r['gap_max']:.3f} %, optimum found {r['optimum_found']:.2f}, exhaustive {r['exhaustive_ms_median']:.0f} ms" if "gap_max" in r else "exhaustive not run"
-        print(f"  beam {k:4s} {r['n_modes']:6d} modes  median {r['beam_ms_median']:6.1f} ms (max {r['beam_ms_max']:.0f}), "
-              f"{r['evaluated_median']:.0f} evaluated; {g}")
+    if not only_loop:
+        for n in (4, 8, 12, 16):
+            print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
+        print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
+        print(f"  tick_us n8 p99 target <= 150; control step: {tk['kernel']}")
+        rn = tk["ratio_numpy_kernel_n8"]
+        print(f"  tick_us n8 numpy path p50 {tk['n8_numpy']['p50']:8.1f}   p99 {tk['n8_numpy']['p99']:8.1f}   "
+              f"(numpy / {tk['kernel']}: p50 {rn['p50']:.1f}x, p99 {rn['p99']:.1f}x)")
+        kc = doc["kernel_cost"]
+        if "error" in kc:
+            print(f"  kernel cost: {kc['error']}")
+        else:
+            print(f"  kernel cost (fresh process, import amrd.control.step, cache warm): numba {kc['numba']['import_s']:.2f} s, "
+                  f"RSS {kc['numba']['rss_mb']:.0f} MB; numpy {kc['numpy']['import_s']:.2f} s, RSS {kc['numpy']['rss_mb']:.0f} MB")
+        dt = doc["daemon_tick_us"]
+        print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
+              f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
+        print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
+        print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
+              f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
+        a = s["agreement"]
+        for c in ("smooth", "previous"):
+            if c in a:
+                r = a[c]
+                print(f"  select_agreement {c:8s} {r['fraction']:.3f} on {r['states']} states vs the dt = 10 ms reference"
+                      f"{' (judged, target >= 0.95)' if c == a['judged'] else ' (reported)'}; near-tie <= 0.1 %: "
+                      f"{r['near_tie_fraction']:.3f}; vs stability checked every 10 ms: {r['dense_check_fraction']}; "
+                      f"regret max {r['regret_max']:.2e}")
+        print(f"                        reference {a['reference']} {a['reference_ms_median']:.0f} ms median")
+        for k, r in bm.items():
+            g = f"gap max {100 * r['gap_max']:.3f} %, optimum found {r['optimum_found']:.2f}, exhaustive {r['exhaustive_ms_median']:.0f} ms" if "gap_max" in r else "exhaustive not run"
+            print(f"  beam {k:4s} {r['n_modes']:6d} modes  median {r['beam_ms_median']:6.1f} ms (max {r['beam_ms_max']:.0f}), "
+                  f"{r['evaluated_median']:.0f} evaluated; {g}")
     if "skipped" in lp:
         print(f"  loop: skipped ({lp['skipped']})")
     else:
@@ -722,7 +883,23 @@ def main(args) -> int:
             pct = lambda v: "-" if v is None else f"{100 * v:+.0f} %"
             print(f"  loop {hz}hz active p99 / cyclictest p99 (median per-run ratio) {f0(r, 2)} (target <= 1.5) "
                   f"[{_pf(r is not None and r <= TARGETS['loop_vs_cyclictest_p99'])}]")
-            print(f"  loop {hz}hz selection moves p99/cyclictest by {pct(ch)} (median ratio active vs inactive; target "
+            ir = s_.get("in_run")
+            if ir:
+                icg = ir["change"]
+                print(f"  loop {hz}hz in-run: {ir['ticks_in_selection']} ticks woke while the worker computed or around "
+                      f"the hand-over (median {ir['worker_ms_median']:.1f} ms per selection, {ir['runs']} active runs); "
+                      f"{ir['exceed']} of them ({100 * ir['exceed_fraction']:.1f} %) later than the other ticks' p99 "
+                      f"(about 1 % if selection does not disturb the loop); p50 in/out median "
+                      f"{ir['p50_in_over_out']['median']:.2f}; without those ticks the run's p99 changes by "
+                      f"{pct(icg['median'])} [{pct(icg['min'])}..{pct(icg['max'])}] (reported)")
+            ld = s_.get("load")
+            if ld:
+                lo_, cy_ = ld["loop"], ld["cyclictest"]
+                print(f"  loop {hz}hz load run: {ld['selections']} back-to-back selections in random {ld['blocks_s']} s blocks "
+                      f"(worker placement) vs idle blocks, one run: loop p99 loaded {f0(lo_['on']['p99'])} / idle "
+                      f"{f0(lo_['off']['p99'])} us ({pct(lo_['p99_change'])}); cyclictest p99 loaded {f0(cy_['on']['p99'])} / "
+                      f"idle {f0(cy_['off']['p99'])} us ({pct(cy_['p99_change'])}) (reported)")
+            print(f"  loop {hz}hz selection moves p99/cyclictest by {pct(ch)} (median ratio active vs inactive runs; target "
                   f"< +10 %) [{_pf(ch is not None and ch < TARGETS['loop_selection_p99_change'])}]; raw median loop p99 "
                   f"{pct(raw)} (reported); paired changes median {pct(pc['median'])} [{pct(pc['min'])}..{pct(pc['max'])}], "
                   f"active worse in {s_['pairs_active_worse']} pairs")

@@ -344,3 +344,73 @@ def task_placement(pid: int, tid: int | None = None) -> list[dict]:
                     "policy": _POLICY.get(int(rest[38]), rest[38]), "rt_priority": int(rest[37]),
                     "nice": int(rest[16]), "last_cpu": int(rest[36])})
     return out
+
+
+_LOAD = r"""
+import json, os, sys, time
+cpu, nice, t_start, seconds, block_s, seed = (int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
+                                              float(sys.argv[5]), int(sys.argv[6]))
+os.sched_setaffinity(0, {cpu})
+os.nice(nice)
+import numpy as np
+from amrd.config import load_build
+from amrd.control.selection import Prediction, select_mode
+from amrd.control.trajectory import paper_trajectory
+from amrd.model.modes import mode_table
+b = load_build("paper-n8")
+tab = mode_table(b, "full")
+pred = Prediction(t_k=5.0, w=np.array([0.5, 0.0, 0.0]), phi=0.2 * np.sin(np.arange(b.n)), trajectory=paper_trajectory(),
+                  obstacles=np.array([[0.9, 0.25]]), obstacle_vel=np.array([[0.0, -0.1]]))
+select_mode(b, tab, pred)
+rng = np.random.default_rng(seed)
+order = []
+while len(order) * block_s < seconds:
+    order += [True, False] if rng.random() < 0.5 else [False, True]
+blocks, n = [], 0
+while time.monotonic() < t_start:
+    time.sleep(0.0005)
+end = t_start
+for on in order:
+    a, e = end, end + block_s
+    if a >= t_start + seconds:
+        break
+    if on:
+        while time.monotonic() < e:
+            select_mode(b, tab, pred)
+            n += 1
+    else:
+        time.sleep(max(0.0, e - time.monotonic()))
+    end = time.monotonic()
+    blocks.append((a, end, on))
+print(json.dumps({"blocks": blocks, "selections": n}))
+"""
+
+
+class SelectionLoad:
+    """The selection worker's load without the daemon: a process on `cpu` at `nice` (the worker's
+    placement) that runs full-table selections back to back in blocks of `block_s` seconds and sleeps in
+    others, in a seeded random order balanced per pair, from `t_start` (time.monotonic, shared by the
+    processes) for `seconds`. `result()` -> {"blocks": [(start, end, on)], "selections": n}."""
+
+    def __init__(self, cpu: int, nice: int, t_start: float, seconds: float, block_s: float = 0.3, seed: int = 0):
+        self.proc = subprocess.Popen([sys.executable, "-c", _LOAD, str(cpu), str(nice), repr(t_start), repr(seconds),
+                                      repr(block_s), str(seed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.timeout = max(0.0, t_start - time.monotonic()) + seconds + 60.0
+
+    def result(self) -> dict:
+        import json
+
+        try:
+            out, err = self.proc.communicate(timeout=self.timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate(timeout=5)
+            raise RuntimeError("selection load did not finish in time")
+        if self.proc.returncode != 0:
+            raise RuntimeError(f"selection load failed: {err.strip().splitlines()[-1:]}")
+        return json.loads(out)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5)

@@ -113,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
     b.add_argument("--skip-loop", action="store_true", help="skip the daemon loop timing part")
+    b.add_argument("--only-loop", action="store_true", help="only the daemon loop timing part")
+    b.add_argument("--loop-pairs", type=int, default=None, metavar="N",
+                   help="inactive/active run pairs per rate in the loop part (default 6; 2 with --quick)")
     b.set_defaults(func=cmd_bench)
 
     try:
