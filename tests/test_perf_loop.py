@@ -52,3 +52,42 @@ def test_task_placement_of_this_thread():
     assert len(t) == 1 and t[0]["policy"] in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_FIFO", "SCHED_RR", "SCHED_IDLE")
     assert t[0]["cpus_allowed"]
     assert task_placement(2 ** 22 + 12345) == []
+
+
+def test_in_selection_finds_the_ticks_the_selection_delays():
+    """Synthetic run at 500 Hz: 3 selections of 10 ms; the ticks in their windows late by 5 ms (disturbed)
+    or like the others (not disturbed)."""
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    period = 0.002
+    t = 100.0 + np.arange(5000) * period
+    lat = rng.uniform(20.0, 60.0, t.size)
+    submitted = {1: 101.0, 2: 103.0, 3: 105.0}
+    took = {k: 0.010 for k in submitted}
+    taken = {1: 101.5, 2: 103.5, 3: 105.5}
+    quiet = bench._in_selection(lat, t, period, submitted, took, taken)
+    assert quiet["n_in"] > 3 * 6 and quiet["n_out"] + quiet["n_in"] == t.size
+    assert quiet["exceed"] <= 2 and abs(quiet["change"]) < 0.05
+    inside = np.zeros(t.size, dtype=bool)
+    for k, t0 in submitted.items():
+        inside |= (t >= t0 - period) & (t <= t0 + took[k] + bench.SELECTION_MARGIN_S)
+    late = lat + 5000.0 * inside
+    hit = bench._in_selection(late, t, period, submitted, took, taken)
+    assert hit["exceed"] == int(inside.sum()) > 0
+    assert hit["p50_in_us"] > 5000.0 > hit["p50_out_us"]
+    assert bench._in_selection(lat, t, period, {}, {}, {}) is None
+
+
+def test_on_off_compares_loaded_and_idle_blocks():
+    import numpy as np
+
+    t = np.arange(0.0, 4.0, 0.002)
+    lat = np.full(t.size, 50.0)
+    blocks = [(0.0, 1.0, True), (1.0, 2.0, False), (2.0, 3.0, False), (3.0, 4.0, True)]
+    on = (t < 1.0) | (t >= 3.0)
+    lat[on] = 100.0
+    r = bench._on_off(lat, t, blocks)
+    assert r["on"]["n"] == int(on.sum()) and r["off"]["n"] == int((~on).sum())
+    assert r["on"]["p99"] == 100.0 and r["off"]["p99"] == 50.0
+    assert r["p99_change"] == 1.0
