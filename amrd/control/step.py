@@ -94,7 +94,8 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
 def control_step_numpy(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
                        margin: bool = False, head: bool = True) -> StepResult:
     """`control_step` written with numpy (amrd.model, control.inputs, control.cost): the reference of the
-    compiled kernel and the path without numba. Same arguments and results (to ~1e-12)."""
+    compiled kernel and the path without numba. Same arguments and results (u and w_dot to ~1e-9 relative
+    off singular poses, the rest to ~1e-12: tests/test_kernel.py)."""
     w = np.asarray(w, dtype=float)
     rows = np.asarray(rows, dtype=bool)
     f = frame(build, w, phi)
