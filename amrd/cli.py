@@ -92,6 +92,9 @@ def cmd_bench(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amrd", description="Smooth switching-constraint controller of an articulated mobile robot")
+    from .version import version_string
+
+    p.add_argument("--version", action="version", version=version_string("amrd"))
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("check-config", help="validate robot build files")

@@ -23,6 +23,8 @@ def add_run_parser(subparsers):
     p.add_argument("--zenoh-connect", "-e", action="append", metavar="EP", help="zenoh endpoint to connect to (repeatable)")
     p.add_argument("--zenoh-listen", "-l", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")
     p.add_argument("--max-seconds", type=float, metavar="S", help="stop after S seconds (tests, benchmarks)")
+    p.add_argument("--log-level", choices=("debug", "info", "notice", "warning", "error"), default="info",
+                   help="journal/stderr log level (default info; mode switches are debug)")
     p.set_defaults(func=run_command)
     return p
 
@@ -30,7 +32,11 @@ def add_run_parser(subparsers):
 def run_command(args) -> int:
     from .config import ConfigError, load_build
     from .io.sdnotify import SdNotifier
+    from .version import package_version
+    from .runtime import journal
     from .runtime.daemon import Daemon
+
+    log = journal.configure(args.log_level)
 
     try:
         build = load_build(args.config)
@@ -70,17 +76,17 @@ def run_command(args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         until = d.clock.now() + args.max_seconds if args.max_seconds else None
-        print(f"amrd: {build.name} at {build.rate_hz:g} Hz, robot {build.section('zenoh')['robot']}, "
-              f"CAN {build.section('can')['interface']}:{build.section('can')['channel']}, "
-              f"selection {d.selector_worker}", file=sys.stderr, flush=True)
+        log.log(journal.NOTICE, "amrd %s: %s at %g Hz, robot %s, CAN %s:%s, selection %s", package_version(),
+                build.name, build.rate_hz, build.section('zenoh')['robot'], build.section('can')['interface'],
+                build.section('can')['channel'], d.selector_worker)
         d.run(until=until)
     finally:
         d.close()
         for s, h in old.items():
             signal.signal(s, h)
         st = d.stats
-        print(f"amrd: stopped in {d.state} after {st['ticks']} ticks, {st['overruns']} overruns, lateness p99 "
-              f"{st['lateness_us']['p99']:.0f} us", file=sys.stderr, flush=True)
+        log.log(journal.NOTICE, "amrd: stopped in %s after %d ticks, %d overruns, lateness p99 %.0f µs",
+                d.state, st['ticks'], st['overruns'], st['lateness_us']['p99'])
     return 0
 
 

@@ -21,6 +21,9 @@ import sys
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amr-hil", description="HIL: the amrd daemon against a pymunk plant, "
                                 "virtual segment nodes on CAN and a mocap emulator on zenoh (loopback only).")
+    from amrd.version import version_string
+
+    p.add_argument("--version", action="version", version=version_string("amr-hil"))
     sub = p.add_subparsers(dest="cmd", required=True)
 
     def common(q):

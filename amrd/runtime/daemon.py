@@ -47,7 +47,7 @@ from ..control.step import control_step
 from ..control.trajectory import PAPER_SPEED, Arc, Hold, Line
 from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..model.modes import mode_table
-from . import realtime
+from . import journal, realtime
 from .clock import MonotonicClock
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
@@ -258,6 +258,7 @@ class Daemon:
         doc = {"v": pl.PAYLOAD_VERSION, "t": _f(now - (self.t_open or now)), "kind": kind, "msg": msg,
                "state": self.state, "detail": detail or {}}
         self.events.append(doc)
+        journal.log_event(kind, msg, self.state, detail)
         try:
             self.net.publish_event(doc)
         except Exception:
