@@ -121,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inactive/active run pairs per rate in the loop part (default 6; 2 with --quick)")
     b.set_defaults(func=cmd_bench)
 
+    from .install import add_install_parser
+
+    add_install_parser(sub)
+
     try:
         from .cli_run import add_run_parser
     except ImportError:
