@@ -163,7 +163,14 @@ def to_series(records: list[dict], n: int, n_w: int) -> dict:
         "s": scal("s"),
         "V": scal("V"),
         "d_min": scal("d_min"),
+        "state": np.array([str(s.get("state") or "") for s in states]),
     }
+    labels = {}
+    for s_ in states:
+        if isinstance(s_.get("mode"), int) and isinstance(s_.get("mode_label"), str):
+            labels[s_["mode"]] = s_["mode_label"]
+    if labels:
+        series["mode_labels"] = [labels.get(i, str(i)) for i in range(max(labels) + 1)]
     if any(o for o in obstacles):
         series["obstacles"] = [np.asarray(o if o else np.zeros((0, 2)), dtype=float).reshape(-1, 2) for o in obstacles]
     return series
