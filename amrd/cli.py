@@ -6,6 +6,7 @@ import json
 import sys
 
 from .config import ConfigError, load_build, shipped_builds
+from .extras import MissingExtra
 
 
 def _progress_printer(label: str):
@@ -142,6 +143,9 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(str(e), file=sys.stderr)
         return 1
+    except MissingExtra as e:
+        print(f"amrd {args.command}: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 

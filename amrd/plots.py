@@ -20,7 +20,9 @@ from .model.kinematics import axis_points, joint_points
 
 
 def _plt():
-    import matplotlib
+    from .extras import require
+
+    matplotlib = require("matplotlib", "plots", "plotting")
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

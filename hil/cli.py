@@ -92,6 +92,16 @@ def _expect_failures(sc, m: dict) -> list[str]:
 
 
 def main(argv=None) -> int:
+    from amrd.extras import MissingExtra
+
+    try:
+        return _main(argv)
+    except MissingExtra as e:
+        print(f"amr-hil: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from amrd.schema import ConfigError
 

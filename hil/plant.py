@@ -35,7 +35,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pymunk
+
+from amrd.extras import require
+
+pymunk = require("pymunk", "hil", "the HIL plant")
 
 from amrd.config import Build
 from amrd.model.kinematics import axis_points, joint_points

@@ -211,6 +211,9 @@ def _run(a, out, err, console) -> int:
     verb, body = _request(a)  # usage errors before any connection
     with Link(_target(a)) as link:
         if a.verb == "monitor":
+            from amrd.extras import require
+
+            require("rich", "tui", "amrctl monitor")
             from rich.console import Console
 
             from .monitor import run_monitor
@@ -252,6 +255,9 @@ def main(argv=None, out=None, err=None, console=None) -> int:
         return e.code
     except KeyboardInterrupt:
         return 130
+    except ImportError as e:  # amrd.extras.MissingExtra: the message names the extra
+        print(f"amrctl {a.verb}: {e}", file=err)
+        return EXIT_ERR
     except Exception as e:  # zenoh errors surface as ZError; keep the message, drop the traceback
         print(f"amrctl {a.verb}: {type(e).__name__}: {e}", file=err)
         return EXIT_ERR
