@@ -253,7 +253,7 @@ class Build:
 
 
 def _default_reduced(n: int) -> tuple[tuple[int, ...], ...]:
-    """DESIGN.md §2: all grounded, and each pair of adjacent axes lifted (0-based)."""
+    """docs/design.md §Modes: all grounded, and each pair of adjacent axes lifted (0-based)."""
     return ((),) + tuple((i, i + 1) for i in range(n - 1))
 
 

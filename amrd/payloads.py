@@ -1,4 +1,4 @@
-"""Versioned JSON payloads of the zenoh interface (key space in DESIGN.md §5, documented in docs/zenoh-api.md).
+"""Versioned JSON payloads of the zenoh interface (key space in docs/design.md §Conventions, documented in docs/zenoh-api.md).
 
 Parsers never raise anything but `PayloadError`, whose message names the field and what was wrong.
 Encoders produce compact UTF-8 JSON. Every payload carries "v": PAYLOAD_VERSION.

@@ -1,6 +1,6 @@
 """The HIL plant: a top-down 2-D pymunk model of the articulated mobile robot.
 
-Bodies (DESIGN.md §1 geometry, 0-based indices):
+Bodies (docs/design.md §Model geometry, 0-based indices):
   head   from p_h to joint_1 (length l), body frame origin at p_h, local +x along e(theta_h);
   link i from joint_i to joint_{i+1} (length 2 l), body frame origin at axis_i, local +x along e(theta_i).
 The body angle of every pymunk body is its attitude theta (so theta_h = head.angle, phi_i = link_i.angle -

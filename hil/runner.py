@@ -14,7 +14,7 @@ Real time (`clock="realtime"`): `daemon.run()` on the monotonic clock in its own
 fixed-rate loop); the nodes thread blocks on the bus and advances the plant at every SYNC by the elapsed
 monotonic time; a mocap thread publishes at its rate. The daemon's telemetry is received over zenoh.
 `cyclictest` (if on PATH) runs alongside for the same duration so that the daemon's wake-up lateness can be
-judged against the OS's own (DESIGN.md §5).
+judged against the OS's own (docs/design.md §Time).
 
 Nothing here is an `if hil:` in the daemon: the HIL only passes an open python-can bus, a zenoh config
 (tcp/127.0.0.1 on a free port, no scouting) and a clock, and changes build sections (telemetry rate, selection

@@ -75,7 +75,7 @@ class Rig:
 
 
 def test_head_follows_commanded_line_over_zenoh():
-    # timeouts widened: this VM's host steals the CPU for up to ~160 ms at a time (DESIGN.md §5)
+    # timeouts widened: this VM's host steals the CPU for up to ~160 ms at a time (docs/design.md §Time)
     rig = Rig(make_build(worker="process", safety={"pose_timeout_s": 0.5, "feedback_timeout_s": 0.4,
                                                    "heartbeat_timeout_s": 1.5}))
     try:

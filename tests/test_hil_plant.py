@@ -73,7 +73,7 @@ def test_pitch_transition_fades_grip(paper):
 
 
 def test_driven_wheels_roll_the_robot_head_first(paper):
-    """rho_dot > 0 drives head-first (DESIGN.md §1): with a straight body along -x, the head moves +x at r_w rho_dot."""
+    """rho_dot > 0 drives head-first (docs/design.md §Model): with a straight body along -x, the head moves +x at r_w rho_dot."""
     p = Plant(paper)
     for k in range(paper.n_w):
         p.set_wheel_rate(k, 1.0)

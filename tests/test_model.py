@@ -1,4 +1,4 @@
-"""The model: the physical finite-difference check of DESIGN.md §1, B's structure, modes, stability, singularity."""
+"""The model: the physical finite-difference check of docs/design.md §Model, B's structure, modes, stability, singularity."""
 import numpy as np
 import pytest
 
@@ -35,7 +35,7 @@ def test_physical_finite_difference(any_build, rng):
 
 
 def test_paper_eq10_as_printed_fails_the_physical_check(paper, rng):
-    """DESIGN.md: the paper's eq (10) has a spurious `1 +`; the physical check must catch it."""
+    """docs/design.md §Model: the paper's eq (10) has a spurious `1 +`; the physical check must catch it."""
     w, phi = _random_state(paper, rng)
     A, _ = model.constraint_matrices(paper, w, phi)
     A_paper = A.copy()

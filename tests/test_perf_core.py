@@ -12,7 +12,7 @@ from amrd.model.kinematics import _suffix_sums, thetas
 
 
 def _ref_constraint_matrices(b, w, phi):
-    """The direct formulas of DESIGN.md §1 (cos/sin of every difference, suffix sums)."""
+    """The direct formulas of docs/design.md §Model (cos/sin of every difference, suffix sums)."""
     n, n_w, l = b.n, b.n_w, b.l
     th = thetas(w, phi)
     th_h = w[..., 2]
@@ -141,7 +141,7 @@ def test_bench_smoke():
 
 
 def _ref_points(b, w, phi):
-    """Axis points, contacts (axis i at rows 2i (+), 2i+1 (-)) and CoG from the definitions (DESIGN.md §1-2)."""
+    """Axis points, contacts (axis i at rows 2i (+), 2i+1 (-)) and CoG from the definitions (docs/design.md §Model, §Modes)."""
     l, th = b.l, thetas(w, phi)
     E = np.stack((np.cos(th), np.sin(th)), axis=-1)
     Ep = np.stack((-np.sin(th), np.cos(th)), axis=-1)

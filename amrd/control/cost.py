@@ -54,7 +54,7 @@ def obstacle_terms(build: Build, w: np.ndarray, phi: np.ndarray, obstacles: np.n
     w (...,3), phi (...,n), obstacles (..., k, 2) (k may be 0)
       -> V (...,), d_min (...,) [m, inf when k = 0], eta (..., n+n_w).
     eta_j = dV/dphi_j = sum_{s>=j} dV/dtheta_s, with dp_i/dtheta_s = 2l e_perp(theta_s) for s<i and
-    l e_perp(theta_i) for s=i (DESIGN.md §3); dV/drho = 0.
+    l e_perp(theta_i) for s=i (docs/design.md §Inputs); dV/drho = 0.
     """
     return obstacle_terms_f(build, frame(build, w, phi), obstacles)
 

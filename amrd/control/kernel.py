@@ -1,9 +1,9 @@
 """The control step compiled: one pose in one mode, as a numba gufunc broadcast over any leading axes.
 
-`step` computes what `control_step` returns — eq (11) A, B (eq 10 corrected, DESIGN.md §1), the main
+`step` computes what `control_step` returns — eq (11) A, B (eq 10 corrected, docs/design.md §Model), the main
 task v (eqs 18, 22), the obstacle cost V (29) and its gradient eta (20), the input u of eq (21) (smooth)
 or (17) (previous), w_dot (eq 16 with the Tikhonov floor), the singularity measure s and the static
-stability margin (DESIGN.md §2) — for one (pose, mode) pair; numpy's gufunc machinery broadcasts it
+stability margin (docs/design.md §Modes) — for one (pose, mode) pair; numpy's gufunc machinery broadcasts it
 over the leading axes exactly as the numpy functions do (w (3,) with rows (N, m): one pose in N modes).
 It is the one implementation behind `control_step` for the tick, the simulator and the selector's
 prediction (docs/performance.md, fifth pass). The numpy functions of amrd.model and amrd.control
@@ -89,7 +89,7 @@ def frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy):
 
 @jit
 def constraints(n, wax, lw, prm, zr, zi, px, py, A, B):
-    """A (m, 3), B (m, m) of eq (11) (DESIGN.md §1): row r < n no side slip of axis r, row n+k rolling
+    """A (m, 3), B (m, m) of eq (11) (docs/design.md §Model): row r < n no side slip of axis r, row n+k rolling
     of wheel k on axis wax[k]. With U_r = c_r conj(zeta_ridx) (c = 2l, or -2l i on wheel rows):
     A[r, 2] = a2_r + Re(U_r T_r), T_r = -(zeta_h / 2 + P_ridx); B[r, j] = b_r + Re(U_r (P_ridx - P_j))
     for j < ridx, b_r on the diagonal j = ridx, 0 above; B[n+k, n+k] = -r_w."""

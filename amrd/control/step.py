@@ -1,5 +1,5 @@
 """One control update (the tick) and its closed-loop derivative, shared by the daemon, the simulator
-and the mode selector's prediction — one batched implementation (DESIGN.md §4).
+and the mode selector's prediction — one batched implementation (docs/design.md §Architecture).
 
 `control_step` runs the compiled kernel (control.kernel, numba) by default; AMRD_KERNEL=numpy selects
 the same equations written with numpy (`control_step_numpy`, the reference of tests/test_kernel.py),

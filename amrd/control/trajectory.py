@@ -1,6 +1,6 @@
 """Desired head trajectories w_d(t) and their derivatives.
 
-The body trails the head in +e(theta_h) (DESIGN.md §1), so moving head-first means travelling
+The body trails the head in +e(theta_h) (docs/design.md §Model), so moving head-first means travelling
 along e(theta_h + pi). Each trajectory maps absolute time t [s] to (w_d (3,), w_d_dot (3,)).
 """
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Building zenoh configurations: the robot's from its build file, and loopback ones for tests and the HIL.
 
 Rules for every test, benchmark and the HIL demo: multicast and gossip scouting disabled, explicit
-tcp/127.0.0.1 endpoints (DESIGN.md §5).
+tcp/127.0.0.1 endpoints (docs/design.md §Conventions).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Zenoh link: implements the runtime's `NetPort` (key space in DESIGN.md §5, payloads in
+"""Zenoh link: implements the runtime's `NetPort` (key space in docs/design.md §Conventions, payloads in
 docs/zenoh-api.md).
 
 Inputs: subscribers on amr/R/pose and amr/R/obstacles parse each sample in zenoh's callback

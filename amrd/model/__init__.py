@@ -1,4 +1,4 @@
-"""The kinematic model: pure numpy, no I/O, batched over leading axes (paper §2, DESIGN.md §1-2)."""
+"""The kinematic model: pure numpy, no I/O, batched over leading axes (paper §2, docs/design.md §Model, §Modes)."""
 from .kinematics import (
     axis_points,
     b_diagonal,

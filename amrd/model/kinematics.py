@@ -1,4 +1,4 @@
-"""Forward kinematics and the velocity constraints A(theta) w_dot = B(theta) u  (paper §2, DESIGN.md §1).
+"""Forward kinematics and the velocity constraints A(theta) w_dot = B(theta) u  (paper §2, docs/design.md §Model).
 
 Conventions: indices 0-based; e(a) = (cos a, sin a), e_perp(a) = (-sin a, cos a).
 w = [x_h, y_h, theta_h]; theta_i = theta_h + sum_{j<=i} phi_j;  u = [phi_dot (n), rho_dot (n_w)].
@@ -297,7 +297,7 @@ def constraint_matrices(build: Build, w: np.ndarray, phi: np.ndarray) -> tuple[n
 
     w (..., 3), phi (..., n)  ->  A (..., n+n_w, 3), B (..., n+n_w, n+n_w).
     Rows 0..n-1: no side slip of axis i (eqs 1, 5-7); rows n+k: rolling of active wheel k (eq 2, 8-10).
-    Eq (10) is corrected per DESIGN.md §1 (no `1 +` inside the brace).
+    Eq (10) is corrected per docs/design.md §Model (no `1 +` inside the brace).
     """
     return constraint_matrices_f(build, frame(build, w, phi))
 

@@ -1,4 +1,4 @@
-"""Static stability: the centre of gravity inside the support polygon of the grounded contacts (DESIGN.md §2).
+"""Static stability: the centre of gravity inside the support polygon of the grounded contacts (docs/design.md §Modes).
 
 margin > 0: the CoG is inside the convex hull of the grounded wheel contacts, by that distance [m].
 margin <= 0: outside (or on the boundary, or fewer than two non-collinear contacts).

@@ -1,4 +1,4 @@
-"""Clocks for the control loop (time is injected, DESIGN.md §4).
+"""Clocks for the control loop (time is injected, docs/design.md §Time).
 
 `MonotonicClock` is the production clock (time.monotonic, sleeps until an absolute deadline).
 `SteppedClock` is virtual time for lock-step HIL and tests: its time changes only when the caller

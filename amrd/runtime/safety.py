@@ -5,7 +5,7 @@ decides what each trip does:
                     jump from the last accepted sample (max_pose_jump_m / max_pose_jump_rad)
                     -> controlled stop, latched until reset/start.
   stability guard   measured state not statically stable in the current mode -> ground every axis
-                    at once (DESIGN.md §2), event; the next selection may lift again.
+                    at once (docs/design.md §Guards), event; the next selection may lift again.
   singularity guard s < safety.singularity_min in the current mode -> ground every axis at once; if
                     the all-grounded mode is singular too -> controlled stop.
   rate limits       |phi_dot| <= limits.joint_rate, |rho_dot| <= limits.wheel_rate: the WHOLE input
