@@ -27,6 +27,10 @@ def _pos(kind="float", default=..., **kw):
     return F(kind, default, min=0.0, **kw)
 
 
+def _positive(v: float) -> str | None:
+    return None if v > 0.0 else f"got {v!r}, expected a time > 0 s"
+
+
 SCHEMA = M(
     {
         "name": F("str", doc="build name"),
@@ -61,6 +65,8 @@ SCHEMA = M(
                 "joint_rate": F("float", min=1e-3, max=50.0, doc="max |phi_dot| [rad/s]"),
                 "wheel_rate": F("float", min=1e-3, max=500.0, doc="max |rho_dot| [rad/s]"),
                 "joint_angle": F("float", 1.57, min=0.1, max=3.14, doc="max |phi| [rad]"),
+                "pitch_transition_s": F("float", 0.15, min=0.0, max=10.0, check=_positive,
+                                        doc="time the pitch servo takes to lift or lower a wheel axis [s]"),
             }
         ),
         "control": M(
@@ -218,6 +224,7 @@ class Build:
     joint_rate_max: float
     wheel_rate_max: float
     joint_angle_max: float
+    pitch_transition_s: float  # lift / lower time of an axis (limits.pitch_transition_s)
     rate_hz: float
     dT: float
     K: np.ndarray
@@ -328,6 +335,7 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
         joint_rate_max=v["limits"]["joint_rate"],
         wheel_rate_max=v["limits"]["wheel_rate"],
         joint_angle_max=v["limits"]["joint_angle"],
+        pitch_transition_s=v["limits"]["pitch_transition_s"],
         rate_hz=c["rate_hz"],
         dT=c["dT"],
         K=np.asarray(c["K"], dtype=float),

@@ -37,8 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
     r.add_argument("--report", default=None, metavar="DIR", help="write figures and metrics JSON into DIR")
     r.add_argument("--compare", action="store_true",
-                   help="also run the other controller on the same scenario and seed; print both and, with "
-                        "--report, overlay their joint rates (the paper's smooth-vs-previous comparison)")
+                   help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
+                        "same scenario and seed; print all three and, with --report, overlay the two controllers' "
+                        "joint rates (the paper's smooth-vs-previous comparison)")
     s = sub.add_parser("soak", help="real-time run looping the scenario (obstacle passes repeatedly)")
     common(s)
     s.add_argument("--minutes", type=float, default=10.0)
@@ -56,8 +57,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _summary_line(m: dict) -> str:
-    keys = ("controller", "collisions", "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations",
-            "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns")
+    keys = ("baseline", "controller", "collisions", "d_min_m", "d_min_after_m", "head_error_rms_m", "head_error_max_m",
+            "stability_violations", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns")
     parts = []
     for k in keys:
         v = m.get(k)
@@ -150,10 +151,11 @@ def main(argv=None) -> int:
             print(f"amr-hil: {e}", file=sys.stderr)
             return 3
     results = [m] if "jump_ratio" not in m else [m["smooth"], m["previous"]]
+    baselines = [m["grounded"]] if "grounded" in m else []
     if args.json:
         print(json.dumps(_json_safe(m)))
     else:
-        for r in results:
+        for r in results + baselines:
             print(_summary_line(r))
             if "report" in r:
                 print(f"report: {r['report']['dir']} ({len(r['report']['files'])} files)")
@@ -170,12 +172,13 @@ def main(argv=None) -> int:
 
 
 def _compare(sc, args, run, m: dict) -> dict:
-    """Run the other controller with the same scenario, seed and options.
+    """Run the other controller and the grounded baseline with the same scenario, seed and options.
 
-    Returns {"smooth": metrics, "previous": metrics, "jump_ratio": {...}}; with --report, both reports and
-    an overlay of their joint rates are written.
+    Returns {"smooth": metrics, "previous": metrics, "grounded": metrics, "jump_ratio": {...}}; with
+    --report, both controllers' reports and an overlay of their joint rates are written. The scenario's
+    `expect` criteria apply to the two controllers, not to the baseline (it is expected to collide).
     """
-    from .runner import HilRun, RunOptions
+    from .runner import GROUNDED_BASELINE, HilRun, RunOptions
 
     first = run.build.controller
     other = "previous" if first == "smooth" else "smooth"
@@ -186,6 +189,12 @@ def _compare(sc, args, run, m: dict) -> dict:
     runs = {first: (run, m), other: (run2, m2)}
     sm, pr = runs["smooth"][1], runs["previous"][1]
     ratio = {k: (pr[k] / sm[k] if sm.get(k) else None) for k in ("max_jump_phi_dot", "max_jump_rho_dot")}
+    # every axis grounded: A_sigma has all its rows, B_sigma = B is square and invertible, so the null-space
+    # term of (17) and (21) vanishes and both controllers give u = B^-1 A v; the first run's controller is used
+    gopts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=first,
+                       build_changes=GROUNDED_BASELINE)
+    gr = HilRun(sc, gopts).run()
+    gr["baseline"] = "grounded"
     if args.report:
         from pathlib import Path
 
@@ -196,7 +205,7 @@ def _compare(sc, args, run, m: dict) -> dict:
         path = overlay_phi_dot({c: plot_series(r) for c, (r, _) in runs.items()}, run.build.n,
                                Path(args.report) / f"{sc.name}_phi_dot_compare.png")
         m2.setdefault("report", {"dir": args.report, "files": []})["files"].append(path.name)
-    return {"smooth": sm, "previous": pr, "jump_ratio": ratio}
+    return {"smooth": sm, "previous": pr, "grounded": gr, "jump_ratio": ratio}
 
 
 def _soak_summary(m: dict) -> dict:

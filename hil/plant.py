@@ -17,8 +17,9 @@ replaces it). Per grounded contact:
                  impulse by its norm, so lateral grip and traction share one friction circle.
   lifted wheel   max_force = 0 (exerts nothing).
 N is the static load on the axis (lever rule along the chain over the axes that are not fully lifted), split
-between the axis' two contacts. Pitch: per axis a lift request and a transition time during which the grip
-factor fades linearly 1 -> 0 (lifting) or 0 -> 1 (lowering).
+between the axis' two contacts. Pitch: per axis a lift request and a transition time (the build's
+limits.pitch_transition_s unless PlantParams overrides it) during which the grip factor fades linearly
+1 -> 0 (lifting) or 0 -> 1 (lowering).
 
 Wheel motors are ideal rate servos: the encoder rate is the commanded rate (within the build's wheel_rate
 limit), the encoder angle its integral; the difference with the ground speed is recorded as slip.
@@ -60,7 +61,7 @@ class PlantParams:
     substep_hz: float = 1000.0
     iterations: int = 20
     yaw_torque_nm: float = 3.0
-    pitch_transition_s: float = 0.15
+    pitch_transition_s: float | None = None  # None: the build's limits.pitch_transition_s
     min_body_mass_kg: float = 0.02  # a massless head (head_kg = 0) still needs a dynamic body
     link_radius_m: float = 0.0  # collision shape radius of the links (0 = the centre line)
     physical_obstacles: bool = True
@@ -107,6 +108,8 @@ class Plant:
                  obstacles: list[ObstacleSpec] | tuple = ()):
         self.build = b = build
         self.p = params or PlantParams()
+        self.pitch_transition_s = float(b.pitch_transition_s if self.p.pitch_transition_s is None
+                                        else self.p.pitch_transition_s)
         n, l = b.n, b.l
         self.n = n
         self.t = 0.0
@@ -223,8 +226,9 @@ class Plant:
         if self.p.physical_obstacles and self.obstacle_specs:
             sp.on_collision(2, None, begin=self._on_contact)
 
-        # slip accumulators (grounded wheels, grip >= 0.5)
+        # slip accumulators (grounded wheels, grip >= 0.5): the whole run, and since the last `take_slip_sample`
         self.slip = {"lateral_m": 0.0, "rolling_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0}
+        self._sample = self._empty_sample()
         self._dt = 1.0 / float(self.p.substep_hz)
         self._reanchor()
 
@@ -319,10 +323,11 @@ class Plant:
         return load
 
     def _update_pitch(self, dt: float) -> None:
-        T = max(self.p.pitch_transition_s, 1e-9)
+        T = max(self.pitch_transition_s, 1e-9)
         step = dt / T
         settled = np.where(self.lift_req, self.grip <= 0.0, self.grip >= 1.0)
         if not settled.all():  # some axis is in transition
+            self._sample["transition"] = True
             self.grip = np.where(self.lift_req, np.maximum(self.grip - step, 0.0), np.minimum(self.grip + step, 1.0))
             self._axis_load = self._loads_for(self.grip > 0.0)
 
@@ -375,7 +380,7 @@ class Plant:
     def _accumulate_slip(self, dt: float) -> None:
         """Sample the grounded wheels' ground velocities (once per `step`) and integrate the slip."""
         r_w = self.build.r_w
-        sl = self.slip
+        sl, sa = self.slip, self._sample
         for wh in self.wheels:
             if self.grip[wh.axis] < 0.5:
                 continue
@@ -388,6 +393,9 @@ class Plant:
             sl["lateral_m"] += abs(v_lat) * dt
             sl["travel_m"] += math.hypot(v.x, v.y) * dt
             sl["lat_speed_max"] = max(sl["lat_speed_max"], abs(v_lat))
+            sa["lateral_m"] += abs(v_lat) * dt
+            sa["travel_m"] += math.hypot(v.x, v.y) * dt
+            sa["lat_speed_max"] = max(sa["lat_speed_max"], abs(v_lat))
             if wh.active is not None:
                 sl["rolling_m"] += abs(v_roll + r_w * float(self.wheel_cmd[wh.active])) * dt
 
@@ -444,6 +452,16 @@ class Plant:
         lifted = self.grip < 0.5
         margin = float(stability_margin(self.build, w, phi, lifted))
         return Truth(self.t, w, phi, lifted, margin, self.clearance(), self.obstacle_positions())
+
+    @staticmethod
+    def _empty_sample() -> dict:
+        return {"lateral_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0, "transition": False}
+
+    def take_slip_sample(self) -> dict:
+        """The slip of the grounded wheels since the previous call (lateral_m, travel_m, lat_speed_max) and
+        whether any axis was lifting or lowering in that time (`transition`); starts the next sample."""
+        s, self._sample = self._sample, self._empty_sample()
+        return s
 
     def slip_summary(self) -> dict:
         sl = self.slip

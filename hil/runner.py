@@ -48,13 +48,18 @@ from .mocap import Mocap
 from .nodes import VirtualNodes
 from .plant import Plant
 from .scenario import Scenario, load_scenario
+from .slip import split_slip, transition_mask
 
 # metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
 DETERMINISTIC_KEYS = (
-    "collisions", "contacts_physical", "d_min_m", "clearance_min_m", "head_error_rms_m", "head_error_max_m",
+    "collisions", "contacts_physical", "d_min_m", "d_min_after_m", "clearance_min_m", "head_error_rms_m",
+    "head_error_max_m",
     "stability_violations", "stability_margin_min_m", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches",
-    "ticks", "running_ticks", "final_state", "slip", "frames",
+    "ticks", "running_ticks", "final_state", "slip", "slip_transition", "slip_steady", "frames",
 )
+
+# build changes of the grounded baseline: a mode table of the all-grounded mode alone (no axis ever lifts)
+GROUNDED_BASELINE = {"modes": {"table": "reduced", "reduced": [[]]}}
 
 
 @dataclass
@@ -249,7 +254,8 @@ class HilRun:
         self.metrics: dict = {}
         self._rec = {k: [] for k in ("t", "state", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min",
                                       "obstacles", "w_true", "phi_true", "margin", "clearance", "dmin_true",
-                                      "lifted_true", "wire_u", "phi_dot_true", "v_head")}
+                                      "lifted_true", "wire_u", "phi_dot_true", "v_head", "slip_lat", "slip_travel",
+                                      "slip_vmax", "in_transition")}
         self._lock = threading.Lock()
         self.events: list = []
         self.rss: list[tuple[float, int]] = []
@@ -411,6 +417,11 @@ class HilRun:
         r["phi_dot_true"].append(self.plant.phi_dot())
         v = self.plant.head.velocity
         r["v_head"].append(math.hypot(v.x, v.y))
+        sl = self.plant.take_slip_sample()
+        r["slip_lat"].append(sl["lateral_m"])
+        r["slip_travel"].append(sl["travel_m"])
+        r["slip_vmax"].append(sl["lat_speed_max"])
+        r["in_transition"].append(sl["transition"])
 
     def _record_summary_only(self, doc):
         """Soak: keep running extrema instead of series (bounded memory)."""
@@ -677,6 +688,9 @@ class HilRun:
             m["collision_ticks"] = int(coll.sum())
             m["clearance_min_m"] = float(clear.min())
             m["d_min_m"] = float(r["dmin_true"].min())
+            # from the first switching time t_1 = dT on: the distance the mode selection is responsible for
+            after = t >= b.dT - 1e-9
+            m["d_min_after_m"] = float(r["dmin_true"][after].min()) if after.any() else math.inf
             m["head_error_rms_m"] = float(np.sqrt(np.mean(e_run ** 2)))
             m["head_error_max_m"] = float(e_run.max())
             marg = r["margin"][running] if running.any() else r["margin"]
@@ -692,6 +706,9 @@ class HilRun:
             m["mode_switches_seen"] = int(np.count_nonzero(np.diff(modes) != 0)) if T > 1 else 0
             m["running_ticks"] = int(running.sum())
             m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
+            win = transition_mask(t, r["lifted"], r["in_transition"], self.plant.pitch_transition_s)
+            sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, self.dt)
+            m["slip_transition"], m["slip_steady"] = sp["transition"], sp["steady"]
         elif getattr(self, "_soak", None):
             s = self._soak
             m.update(collisions=s["collisions"], collisions_not_running=s.get("collisions_not_running", 0),

@@ -24,6 +24,7 @@ limits:
   joint_rate: 1.5     # rad/s
   wheel_rate: 30.0    # rad/s
   joint_angle: 1.57   # rad
+  pitch_transition_s: 0.15  # s, time the pitch servo takes to lift or lower an axis
 control:
   rate_hz: 100
   dT: 1.0             # switching period [s]

@@ -21,7 +21,6 @@ mocap:
 plant:
   mu: 0.8
   substep_hz: 1000
-  pitch_transition_s: 0.15
 faults: []
 expect:
   collisions: 0
