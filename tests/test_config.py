@@ -116,3 +116,21 @@ def test_check_config_console_script_exit_code(tmp_path):
                        timeout=60)
     assert r.returncode == 1
     assert "foo" in r.stderr and "geometry" in r.stderr
+
+
+def test_pitch_transition_time_in_the_shipped_builds_and_its_default(doc):
+    for name in shipped_builds():
+        assert load_build(name).pitch_transition_s == 0.15
+    del doc["limits"]["pitch_transition_s"]
+    assert parse_build(doc).pitch_transition_s == 0.15
+    doc["limits"]["pitch_transition_s"] = 0.4
+    assert parse_build(doc).pitch_transition_s == 0.4
+
+
+@pytest.mark.parametrize("bad, expect", [(0.0, "> 0"), (-0.1, ">= 0.0"), (float("inf"), "finite"),
+                                         (float("nan"), "finite"), ("fast", "a number")])
+def test_pitch_transition_time_must_be_a_positive_finite_time(doc, bad, expect):
+    doc["limits"]["pitch_transition_s"] = bad
+    msg = errors(doc)
+    assert "limits.pitch_transition_s" in msg and expect in msg
+    assert "Traceback" not in msg and len(msg.splitlines()) == 1

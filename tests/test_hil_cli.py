@@ -53,3 +53,9 @@ def test_compare_runs_both_controllers_and_overlays(capsys, tmp_path):
     assert r > 1.0  # the previous method's input jumps at the switching times
     assert (tmp_path / "paper_phi_dot_compare.png").stat().st_size > 10_000
     assert (tmp_path / "paper_smooth_motion.png").exists() and (tmp_path / "paper_previous_motion.png").exists()
+    g = doc["grounded"]  # the baseline: same scenario and seed, nothing ever lifted
+    assert g["baseline"] == "grounded" and g["seed"] == 1 and g["duration_s"] == 3
+    assert g["mode_switches"] == 0 and g["lifted_axes_max"] == 0
+    assert doc["smooth"]["lifted_axes_max"] >= 2
+    for m in (doc["smooth"], doc["previous"], g):
+        assert "d_min_after_m" in m and "slip_transition" in m and "slip_steady" in m

@@ -1,9 +1,10 @@
 """The paper's section 4 scenario through the unchanged daemon, in lock-step on python-can's virtual bus:
 both controllers, no collision, the smooth controller's input jumps much smaller; reproducibility; the other
 shipped scenarios."""
+import numpy as np
 import pytest
 
-from hil.runner import DETERMINISTIC_KEYS, HilRun, RunOptions
+from hil.runner import DETERMINISTIC_KEYS, GROUNDED_BASELINE, HilRun, RunOptions
 from hil.scenario import load_scenario
 
 pytestmark = pytest.mark.hil
@@ -62,3 +63,54 @@ def test_other_shipped_scenarios(name):
     assert m["collisions"] == 0
     assert m["head_error_max_m"] < 0.03
     assert m["stability_violations"] == 0
+
+
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+def test_slip_split_into_lift_transitions_and_the_rest(controller):
+    run, m = paper_run(controller)
+    tr, st, whole = m["slip_transition"], m["slip_steady"], m["slip"]
+    assert tr["time_s"] + st["time_s"] == pytest.approx(run.duration)
+    assert 0.5 < tr["time_s"] < 0.5 * run.duration  # windows of 0.15 s around the mode switches
+    # the two parts make up the whole run (the plant is at rest before the start)
+    assert tr["lateral_m"] + st["lateral_m"] == pytest.approx(whole["lateral_slip_ratio"] * whole["wheel_travel_m"],
+                                                              abs=1e-6)
+    assert max(tr["lateral_slip_speed_max"], st["lateral_slip_speed_max"]) == pytest.approx(
+        whole["lateral_slip_speed_max"])
+    # the grounded wheels slip during the lift transitions, not in between
+    assert tr["lateral_slip_ratio"] > 2 * st["lateral_slip_ratio"]
+    assert tr["lateral_slip_speed_max"] > 2 * st["lateral_slip_speed_max"]
+
+
+def test_d_min_after_the_first_switching_time_leaves_out_the_start():
+    run, m = paper_run("smooth")
+    t, d = run.series["t"], run.series["dmin_true"]
+    after = t >= run.build.dT - 1e-9
+    assert (~after).any() and m["d_min_after_m"] == d[after].min() >= m["d_min_m"] == d.min()
+
+
+def test_grounded_baseline_collides_where_the_modes_avoid():
+    """Every axis grounded (a mode table of the all-grounded mode alone): nothing lifts, the obstacle hits the
+    body; the avoidance of the mode selection is the difference in d_min_after_m."""
+    run = HilRun("paper", RunOptions(progress=False, build_changes=GROUNDED_BASELINE))
+    g = run.run()
+    assert len(run.daemon.table) == 1
+    assert g["final_state"] == "RUNNING" and g["mode_switches"] == 0 and g["lifted_axes_max"] == 0
+    assert g["collisions"] >= 1 and g["contacts_physical"] >= 1
+    for c in ("smooth", "previous"):
+        _, m = paper_run(c)
+        assert m["collisions"] == 0 and m["d_min_after_m"] > 2 * g["d_min_after_m"]
+
+
+def test_all_grounded_both_controllers_give_the_same_input(paper, rng):
+    """The grounded baseline is one run: with every row in A_sigma, B_sigma = B is square and invertible, the
+    null-space term of (17) and (21) vanishes and both give u = B^-1 A v."""
+    from amrd.control.step import control_step
+    from amrd.model.modes import mode_table
+
+    rows = mode_table(paper).rows[0]
+    w, phi = np.array([0.02, -0.01, 3.0]), 0.3 * rng.standard_normal(paper.n)
+    args = (0.3, 0.0, w, phi, rows, np.array([0.0, 0.0, np.pi]), np.array([0.01, 0.0, 0.0]),
+            np.array([[-0.3, -0.05]]))
+    us, up = control_step(paper, "smooth", *args).u, control_step(paper, "previous", *args).u
+    np.testing.assert_allclose(us, up, rtol=1e-9, atol=1e-12)
+    assert np.abs(us).max() > 1e-3

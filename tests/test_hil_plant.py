@@ -72,6 +72,36 @@ def test_pitch_transition_fades_grip(paper):
     assert p.pitch_state(3) == GROUNDED
 
 
+def test_plant_takes_the_pitch_transition_time_from_the_build(paper):
+    b = paper.with_changes(limits={"pitch_transition_s": 0.05})
+    p = Plant(b)
+    assert p.pitch_transition_s == 0.05
+    p.set_lift(2, True)
+    p.step(0.06)
+    assert p.pitch_state(2) == LIFTED
+    assert Plant(paper).pitch_transition_s == paper.pitch_transition_s == 0.15
+    assert Plant(b, PlantParams(pitch_transition_s=0.3)).pitch_transition_s == 0.3  # an explicit override wins
+
+
+def test_slip_samples_add_up_to_the_run_and_flag_transitions(paper):
+    p = Plant(paper, phi0=0.2 * np.sin(np.arange(paper.n)))
+    for k in range(paper.n_w):
+        p.set_wheel_rate(k, 1.0)
+    p.set_yaw_rate(3, 0.4)  # a turning joint against the wheels: the body scrubs sideways
+    samples = []
+    for i in range(40):
+        if i == 10:
+            p.set_lift(5, True)
+        p.step(0.01)
+        samples.append(p.take_slip_sample())
+    flags = [s["transition"] for s in samples]
+    assert not any(flags[:10]) and all(flags[10:25]) and not any(flags[26:])  # 0.15 s = 15 steps of 10 ms
+    assert sum(s["lateral_m"] for s in samples) == pytest.approx(p.slip["lateral_m"])
+    assert sum(s["travel_m"] for s in samples) == pytest.approx(p.slip["travel_m"])
+    assert max(s["lat_speed_max"] for s in samples) == p.slip["lat_speed_max"] > 0.0
+    assert p.take_slip_sample() == {"lateral_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0, "transition": False}
+
+
 def test_driven_wheels_roll_the_robot_head_first(paper):
     """rho_dot > 0 drives head-first (DESIGN.md §1): with a straight body along -x, the head moves +x at r_w rho_dot."""
     p = Plant(paper)
