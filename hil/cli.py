@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     common(r)
     r.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
-    r.add_argument("--report", default=None, metavar="DIR", help="write figures and metrics JSON into DIR")
+    r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller on the same scenario and seed; print both and, with "
                         "--report, overlay their joint rates (the paper's smooth-vs-previous comparison)")

@@ -1,12 +1,15 @@
-"""`--report DIR`: the paper-style figures of a HIL run (amrd.plots, Agg backend), a tick-lateness histogram
-and the metrics JSON."""
+"""`--report DIR`: the paper-style figures of a HIL run (amrd.plots, Agg backend), a tick-lateness histogram,
+the metrics JSON and the MCAP recording (hil.foxglove_mcap)."""
 from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
+
+from . import foxglove_mcap
 
 
 def _json_safe(o):
@@ -90,6 +93,11 @@ def write_report(run, outdir) -> dict:
     p = lateness_histogram(run, out / f"{run.sc.name}_{run.build.controller}_lateness.png")
     if p:
         files.append(str(p))
+    mcap, why_not = foxglove_mcap.close(run)
+    if mcap:
+        files.append(str(mcap))
+    elif why_not:
+        print(f"amr-hil: no MCAP recording: {why_not}", file=sys.stderr)
     mpath = out / f"{run.sc.name}_{run.build.controller}_metrics.json"
     mpath.write_text(json.dumps(_json_safe({k: v for k, v in run.metrics.items() if k != "report"}), indent=2))
     files.append(str(mpath))

@@ -43,6 +43,7 @@ from amrd import payloads
 from amrd.io.zenoh_config import free_port, loopback
 from amrd.model.kinematics import axis_points
 
+from . import foxglove_mcap
 from .faults import FaultInjector
 from .mocap import Mocap
 from .nodes import VirtualNodes
@@ -370,6 +371,7 @@ class HilRun:
 
     # ------------------------------------------------------------------ recording
     def _record(self, now: float, doc: dict | None):
+        foxglove_mcap.tap(self, doc)  # --report: the MCAP recording of the telemetry and events
         if len(self._rec["t"]) >= self.o.max_record or not self.o.keep_series:
             self._record_summary_only(doc)
             return

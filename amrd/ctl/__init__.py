@@ -1,4 +1,4 @@
-"""`amrctl`: command-line client of amrd over zenoh (status, monitor, commands, record, plot).
+"""`amrctl`: command-line client of amrd over zenoh (status, monitor, commands, record, plot, foxglove).
 
 Connection flags follow zenoh's own tools (z_get, z_sub). Exit codes: 0 ok, 1 the daemon replied
 err (or a local failure), 2 usage error, 3 daemon not reachable. See docs/amrctl.md.
@@ -42,6 +42,16 @@ def _positive(s: str) -> float:
     return x
 
 
+def _port(s: str) -> int:
+    try:
+        x = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {s!r}") from None
+    if not 0 <= x <= 65535:
+        raise argparse.ArgumentTypeError(f"port {x} is not in 0..65535")
+    return x
+
+
 def _robot(s: str) -> str:
     if not s or any(c in s for c in "/*$#?") or s.strip() != s:
         raise argparse.ArgumentTypeError(f"robot name {s!r} must be one key chunk (no '/', '*', '$', '#', '?')")
@@ -81,9 +91,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print JSON instead of YAML")
     m = sub.add_parser("monitor", help="live view of telemetry and events")
     m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
-    r = sub.add_parser("record", help="record telemetry and events to JSON lines")
+    r = sub.add_parser("record", help="record telemetry and events to JSON lines (or MCAP)")
     r.add_argument("file", metavar="FILE")
     r.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    r.add_argument("--format", choices=("jsonl", "mcap"), default="jsonl",
+                   help="jsonl (default): the documents as received; mcap: the Foxglove channels of `foxglove`")
+    r.add_argument("--build", metavar="NAME|FILE", help="mcap: build geometry (default: the daemon's config)")
+    fx = sub.add_parser("foxglove", help="serve telemetry and events live on a Foxglove WebSocket")
+    fx.add_argument("--port", type=_port, default=8765, metavar="P", help="WebSocket port (default 8765; 0: any free)")
+    fx.add_argument("--host", default="127.0.0.1", metavar="ADDR", help="address to listen on (default 127.0.0.1)")
+    fx.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    fx.add_argument("--build", metavar="NAME|FILE", help="build geometry (default: the daemon's config)")
     pl = sub.add_parser("plot", help="paper-style figures (PNG) from a recording")
     pl.add_argument("file", metavar="FILE")
     pl.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -206,6 +224,10 @@ def _run(a, out, err, console) -> int:
     if a.verb == "call" and (not a.cmd or any(c in a.cmd for c in "/*$#?")):
         raise CtlError(f"call: {a.cmd!r} is not a single verb", EXIT_USAGE)
     verb, body = _request(a)  # usage errors before any connection
+    if a.verb == "foxglove" or (a.verb == "record" and a.format == "mcap"):
+        from .foxglove_io import require_foxglove
+
+        require_foxglove(f"amrctl {a.verb}" + (" --format mcap" if a.verb == "record" else ""))
     with Link(_target(a)) as link:
         if a.verb == "monitor":
             from rich.console import Console
@@ -214,11 +236,21 @@ def _run(a, out, err, console) -> int:
 
             with _sigterm_as_interrupt():
                 return run_monitor(link, a.duration, console or Console(file=out))
+        if a.verb == "record" and a.format == "mcap":
+            from .foxglove_io import run_record_mcap
+
+            with _sigterm_as_interrupt():
+                return run_record_mcap(link, a.file, a.duration, a.build, err)
         if a.verb == "record":
             from .recording import run_record
 
             with _sigterm_as_interrupt():
                 return run_record(link, a.file, a.duration, err)
+        if a.verb == "foxglove":
+            from .foxglove_io import run_foxglove
+
+            with _sigterm_as_interrupt():
+                return run_foxglove(link, a.host, a.port, a.duration, a.build, out, err)
         if a.verb == "status":
             result = link.command("status")
             if a.json:
