@@ -161,7 +161,7 @@ def run_foxglove(link: Link, host: str, port: int, duration: float | None, build
         raise CtlError(f"foxglove: cannot listen on {host}:{port}: {e}; choose another --port or --host",
                        EXIT_ERR) from None
     try:
-        print(f"serving amr/{link.target.robot} (amrd at {link.target.where()}) on ws://{host}:{server.port()} "
+        print(f"serving amr/{link.target.robot} (amrd at {link.target.where()}) on ws://{host}:{server.port} "
               f"(Foxglove: open connection, Foxglove WebSocket; layout docs/foxglove-layout.json)", file=out)
         if hasattr(out, "flush"):
             out.flush()

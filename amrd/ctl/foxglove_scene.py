@@ -26,8 +26,8 @@ Scene entities (frame "world", z up, the floor at z = 0), all replaced by every 
 Time: every message is stamped (header timestamp and log time) with the telemetry's own time `t`
 (seconds since the daemon opened; events carry the same clock), not the receiver's wall clock, so a
 live view and a recording of the same run line up. When the daemon restarts its clock starts again
-at 0: `Timebase` then adds an offset so that time keeps increasing within one view or file (and places
-an event whose t is far behind the telemetry at the latest telemetry time).
+at 0: `Timebase` then adds an offset so that time keeps increasing within one view or file; an event
+is never placed before the latest telemetry.
 
 Everything here is a function of (view state, document) returning (messages, next view state).
 """
@@ -58,6 +58,7 @@ ARROW_HORIZON_S = 5.0  # an obstacle's velocity arrow shows this much motion
 TRAIL_STEP_M = 0.002  # a path point is added once the head (or w_d) moved this far
 TRAIL_MAX = 2000  # path points kept per path (oldest dropped)
 RESTART_JUMP_S = 1.0  # time going back by more than this is a daemon restart
+RESTART_GAP_S = 1.0  # a restarted daemon's time is drawn this long after the old one's last sample
 
 _GROUNDED = (0.20, 0.70, 0.30, 1.0)
 _LIFTED = (1.00, 0.50, 0.00, 1.0)
@@ -116,31 +117,36 @@ TELEMETRY_SCHEMA = {"title": "amrd.Telemetry", "description": "amr/R/state as re
 
 @dataclass(frozen=True)
 class Timebase:
-    """Telemetry time -> the view's time: `offset` grows by the time elapsed before a daemon restart.
+    """Telemetry time -> the view's time: `offset` grows at every daemon restart, so time keeps increasing.
 
-    Only telemetry moves it (its t is the daemon's loop clock; a restart shows as t going back by more
-    than RESTART_JUMP_S). An event keeps its own t unless that is more than RESTART_JUMP_S behind the
-    latest telemetry (an event from a daemon that just restarted, or whose event clock disagrees): then
-    it is placed at the latest telemetry time, where it arrived.
+    Only telemetry moves it. A restart shows as its `seq` going back, or (without seq) its t going back by
+    more than RESTART_JUMP_S; the new daemon's time is then placed RESTART_GAP_S after the last sample of
+    the old one. An event keeps its own t but is never placed before the latest telemetry (the daemon
+    publishes both from its loop, in order): an event from a daemon that just restarted, or whose event
+    clock disagrees with its telemetry, is placed where it arrived.
     """
 
     offset: float = 0.0
     last: float | None = None
+    last_seq: int | None = None
 
-    def telemetry(self, t: float | None) -> tuple["Timebase", float]:
+    def telemetry(self, t: float | None, seq: int | None = None) -> tuple["Timebase", float]:
         """-> (next timebase, the document's time in seconds on the view's clock)."""
         if t is None or not math.isfinite(t):
             return self, self.now()
-        if self.last is not None and t < self.last - RESTART_JUMP_S:
-            nxt = Timebase(offset=self.offset + self.last - t, last=t)
+        if self.last is None:
+            nxt = Timebase(self.offset, t, seq)
+        elif (seq is not None and self.last_seq is not None and seq < self.last_seq) \
+                or t < self.last - RESTART_JUMP_S:
+            nxt = Timebase(self.offset + self.last - t + RESTART_GAP_S, t, seq)
         else:
-            nxt = Timebase(offset=self.offset, last=t if self.last is None else max(t, self.last))
+            nxt = Timebase(self.offset, max(t, self.last), seq if seq is not None else self.last_seq)
         return nxt, t + nxt.offset
 
     def event(self, t: float | None) -> float:
-        if t is None or not math.isfinite(t) or (self.last is not None and t < self.last - RESTART_JUMP_S):
+        if t is None or not math.isfinite(t):
             return self.now()
-        return t + self.offset
+        return max(t + self.offset, self.now())
 
     def now(self) -> float:
         return (self.last if self.last is not None else 0.0) + self.offset
@@ -415,7 +421,8 @@ def telemetry_messages(view: View, doc: dict, build) -> tuple[list[Out], View]:
     """One telemetry document -> (messages on /amr/scene, /amr/transforms, /amr/signals, /amr/telemetry,
     next view). `build` (amrd.config.Build or None) gives the geometry; without it there is no body."""
     s = normalize(doc)
-    tb, t = view.timebase.telemetry(s["t"])
+    seq = doc.get("seq")
+    tb, t = view.timebase.telemetry(s["t"], seq if isinstance(seq, int) and not isinstance(seq, bool) else None)
     w, w_d = s["w"], s["w_d"]
     view = replace(view, timebase=tb,
                    head_path=_trail(view.head_path, w[:2] if _finite(w) else None),
