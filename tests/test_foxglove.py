@@ -411,3 +411,18 @@ def test_layout_names_only_published_topics_and_fields():
         assert topic in fs.TOPICS, topic
         if topic == fs.TOPIC_SIGNALS and fields:
             assert fields.split(".")[1] in fs.SIGNALS_SCHEMA["properties"], fields
+
+
+def test_hil_without_the_sdk_reports_why_and_goes_on(monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    import hil.foxglove_mcap as hm
+
+    monkeypatch.setitem(sys.modules, "foxglove", None)
+    run = SimpleNamespace(o=SimpleNamespace(report_dir=str(tmp_path), soak=False), sc=SimpleNamespace(name="paper"),
+                          build=BUILD, daemon=SimpleNamespace(events=[], last_telemetry=None))
+    hm.tap(run, telemetry(0))
+    hm.tap(run, telemetry(1))
+    path, why = hm.close(run)
+    assert path is None and "amrd[foxglove]" in why
+    assert not list(tmp_path.iterdir())
