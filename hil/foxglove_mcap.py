@@ -21,7 +21,8 @@ class _Tap:
         out.mkdir(parents=True, exist_ok=True)
         self.path = out / f"{run.sc.name}_{run.build.controller}.mcap"
         robot = run.build.section("zenoh")["robot"]
-        self.file = McapFile(str(self.path), run.build, robot, source="amr-hil run", build_doc=as_dict(run.build))
+        self.file = McapFile(str(self.path), run.build, robot, source="amr-hil run", build_doc=as_dict(run.build),
+                             what="--report")
         self.last_seq = None
         self.last_event = None
 

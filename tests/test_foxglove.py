@@ -309,6 +309,12 @@ def test_record_mcap_from_the_daemon_keeps_time_increasing_over_a_restart(fake, 
     assert all(b > a for a, b in zip(sig, sig[1:]))  # ... and its time still increases
 
 
+def test_record_mcap_unwritable_path_is_one_line(fake, tmp_path):
+    path = tmp_path / "no-such-dir" / "run.mcap"
+    rc, _, err = run(fake.args + ["record", str(path), "--format", "mcap", "--duration", "0.2"])
+    assert rc == 1 and str(path) in err and len(err.strip().splitlines()) == 1
+
+
 def test_record_default_format_is_still_json_lines(fake, tmp_path):
     path = tmp_path / "run.jsonl"
     fake.publish(duration=1.5)

@@ -178,14 +178,15 @@ def run_foxglove(link: Link, host: str, port: int, duration: float | None, build
 class McapFile:
     """An MCAP file written through the Foxglove SDK with the channels of `FoxgloveSink`."""
 
-    def __init__(self, path: str, build=None, robot: str = "amr1", source: str = "amrd", build_doc=None):
+    def __init__(self, path: str, build=None, robot: str = "amr1", source: str = "amrd", build_doc=None,
+                 what: str = "record"):
         foxglove = require_foxglove(source)
         self.path = str(path)
         self.context = foxglove.Context()
         try:
             self.writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self.context)
         except Exception as e:  # the SDK reports I/O errors with its own types
-            raise CtlError(f"{source}: cannot write {self.path}: {e}", EXIT_ERR) from None
+            raise CtlError(f"{what}: cannot write {self.path}: {e}", EXIT_ERR) from None
         self.sink = FoxgloveSink(self.context, build, robot)
         self.writer.write_metadata("amrd", {
             "robot": robot, "source": source, "build": getattr(build, "name", "") or "",
