@@ -38,7 +38,7 @@ def _parser() -> argparse.ArgumentParser:
     common(r)
     r.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
-    r.add_argument("--report", default=None, metavar="DIR", help="write figures and metrics JSON into DIR")
+    r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
                         "same scenario and seed; print all three and, with --report, overlay the two controllers' "

@@ -255,7 +255,7 @@ class Daemon:
     # ================================================================ events
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:
         now = self.clock.now()
-        doc = {"v": pl.PAYLOAD_VERSION, "t": _f(now - (self.t_open or now)), "kind": kind, "msg": msg,
+        doc = {"v": pl.PAYLOAD_VERSION, "t": _f(now - (self.t_open if self.t_open is not None else now)), "kind": kind, "msg": msg,
                "state": self.state, "detail": detail or {}}
         self.events.append(doc)
         journal.log_event(kind, msg, self.state, detail)
