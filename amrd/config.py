@@ -139,6 +139,8 @@ SCHEMA = M(
         "safety": M(
             {
                 "pose_timeout_s": F("float", 0.2, min=0.001, max=10.0),
+                "pose_clock_skew_s": F("float", 0.05, min=0.0, max=10.0,
+                                       doc="allowed offset between the mocap host's and the robot's UNIX clocks"),
                 "max_pose_jump_m": F("float", 0.05, min=1e-4, max=10.0),
                 "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3),
                 "singularity_min": F("float", 1e-3, min=0.0, max=1.0),

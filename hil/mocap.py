@@ -3,7 +3,9 @@
 Samples are taken from the plant's ground truth at `rate_hz` on the caller's clock (virtual time in
 lock-step, monotonic in real time), corrupted with seeded Gaussian noise, dropped with a seeded probability
 (and during scheduled dropout windows), held back by `latency_s`, and published on `amr/R/pose` and
-`amr/R/obstacles` with the payloads of `amrd.payloads` ("stamp" = time.time() at publication).
+`amr/R/obstacles` with the payloads of `amrd.payloads`. The time contract of docs/zenoh-api.md: "stamp" is the
+capture time in UNIX seconds on `wall` (the host's time.time() in real time; in lock-step a `TiedWallClock` on
+the virtual clock, the one the daemon judges with), "seq" strictly increasing.
 
 The emulator does not own a thread: the runner calls `update(now)` (lock-step: once per control tick; real
 time: from its mocap thread). `update` returns the highest pose sequence number published so far, which the
@@ -13,12 +15,12 @@ from __future__ import annotations
 
 import collections
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from amrd import payloads
+from amrd.runtime.clock import SystemWallClock
 
 from .plant import Plant
 
@@ -35,8 +37,9 @@ class MocapParams:
 
 
 class Mocap:
-    def __init__(self, plant: Plant, params: MocapParams, robot: str, session=None, seed: int = 0):
+    def __init__(self, plant: Plant, params: MocapParams, robot: str, session=None, seed: int = 0, wall=None):
         self.plant = plant
+        self.wall = wall or SystemWallClock()
         self.p = params
         self.rng = np.random.default_rng(seed)
         self.keys = payloads.keys(robot)
@@ -44,7 +47,7 @@ class Mocap:
         self._pub_pose = session.declare_publisher(self.keys["pose"]) if session is not None else None
         self._pub_obs = session.declare_publisher(self.keys["obstacles"]) if session is not None else None
         self._next = None
-        self._queue: collections.deque = collections.deque()  # (release_time, kind, payload-args)
+        self._queue: collections.deque = collections.deque()  # (release_time, w, obstacles, capture stamp)
         self.seq = 0  # last pose seq published
         self.obs_seq = 0
         self.sampled = 0
@@ -90,7 +93,7 @@ class Mocap:
         if drop or self._dropped_now(now):
             self.dropped += 1
             return
-        self._queue.append((now + self._delay(now), w, obs))
+        self._queue.append((now + self._delay(now), w, obs, self.wall.now()))
 
     def update(self, now: float) -> int:
         """Sample if due, publish what is due at `now`. Returns the last pose seq published."""
@@ -103,12 +106,13 @@ class Mocap:
             self._next += period
             k += 1
         while self._queue and self._queue[0][0] <= now + 1e-9:
-            _, w, obs = self._queue.popleft()
-            self.publish(w, obs)
+            _, w, obs, stamp = self._queue.popleft()
+            self.publish(w, obs, stamp)
         return self.seq
 
-    def publish(self, w, obs) -> None:
-        stamp = time.time()
+    def publish(self, w, obs, stamp: float | None = None) -> None:
+        """Publish one sample captured at UNIX time `stamp` (default: now on the wall clock)."""
+        stamp = self.wall.now() if stamp is None else stamp
         if self.p.publish_obstacles and obs.shape[0] and self._pub_obs is not None:
             self.obs_seq += 1
             ids = [s.id for s in self.plant.obstacle_specs]

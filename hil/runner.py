@@ -260,7 +260,7 @@ class HilRun:
 
     # ------------------------------------------------------------------ setup / teardown
     def _setup(self):
-        from amrd.runtime.clock import MonotonicClock, SteppedClock
+        from amrd.runtime.clock import MonotonicClock, SteppedClock, SystemWallClock, TiedWallClock
         from amrd.runtime.daemon import Daemon
         import zenoh
 
@@ -277,7 +277,10 @@ class HilRun:
         self.nodes.record_applied = not self.o.soak
         self.port = free_port()
         self.clock = SteppedClock(0.0) if self.o.clock == "lockstep" else MonotonicClock()
-        self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon, zenoh_config=loopback(self.port, listen=True))
+        # pose stamps: virtual UNIX time in lock-step (ages are virtual, deterministic), the host's otherwise
+        self.wall = TiedWallClock(self.clock) if self.o.clock == "lockstep" else SystemWallClock()
+        self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon, zenoh_config=loopback(self.port, listen=True),
+                             wall_clock=self.wall)
         self.daemon.open()
         self.session = None
         for _ in range(50):  # the daemon listens now; connect (bounded retries)
@@ -288,7 +291,8 @@ class HilRun:
                 time.sleep(0.05)
         if self.session is None:
             raise HilError(f"cannot connect a zenoh session to the daemon on tcp/127.0.0.1:{self.port}")
-        self.mocap = Mocap(self.plant, sc.mocap, b.section("zenoh")["robot"], self.session, seed=self.seed + 1)
+        self.mocap = Mocap(self.plant, sc.mocap, b.section("zenoh")["robot"], self.session, seed=self.seed + 1,
+                           wall=self.wall)
         self.faults = FaultInjector(sc.faults, self.plant, self.nodes, self.mocap, self._command)
         self._state_docs: list = []
         if self.o.clock == "realtime":
@@ -358,7 +362,7 @@ class HilRun:
         obs = self.plant.obstacle_positions()
         end = time.monotonic() + 10.0
         while time.monotonic() < end:
-            stamp = time.time()
+            stamp = self.wall.now()
             self.mocap._pub_pose.put(payloads.pose_payload(w, 0, stamp))
             if obs.shape[0]:
                 self.mocap._pub_obs.put(payloads.obstacles_payload(obs, 0, stamp, ids=[s.id for s in self.sc.obstacles]))

@@ -34,7 +34,7 @@ def main(args) -> int:
 
     from amrd.config import load_build
     from amrd.io.zenoh_config import loopback
-    from amrd.runtime.clock import SteppedClock
+    from amrd.runtime.clock import SteppedClock, TiedWallClock
     from amrd.runtime.daemon import Daemon
 
     from .runner import parse_bus
@@ -53,7 +53,8 @@ def main(args) -> int:
         print(json.dumps({"ok": False, "error": "stepper needs --bus socketcan:CHANNEL"}), flush=True)
         return 2
     clock = SteppedClock(0.0)
-    d = Daemon(build, clock=clock, can_bus=bus, zenoh_config=loopback(args.zenoh_port, listen=True))
+    d = Daemon(build, clock=clock, can_bus=bus, zenoh_config=loopback(args.zenoh_port, listen=True),
+               wall_clock=TiedWallClock(clock))  # the HIL's mocap stamps on the same virtual UNIX time
     d.open()
     out = sys.stdout
     out.write(json.dumps({"ok": True, "ready": True, "pid": os.getpid()}) + "\n")

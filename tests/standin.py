@@ -47,11 +47,13 @@ class LockStep:
     """Daemon + stand-in plant + in-process pose input (NullNet) on a SteppedClock: deterministic.
 
     step(): publish the plant's pose (unless `pose_paused`), one daemon tick, the plant answers,
-    the clock advances one period.
+    the clock advances one period. Poses follow the time contract (docs/zenoh-api.md): seq strictly
+    increasing, stamped with the capture time on `wall`, UNIX time tied to the stepped clock (the
+    daemon's wall clock too).
     """
 
     def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None):
-        from amrd.runtime.clock import SteppedClock
+        from amrd.runtime.clock import SteppedClock, TiedWallClock
         from amrd.runtime.daemon import Daemon
         from amrd.runtime.ports import NullNet
 
@@ -61,17 +63,20 @@ class LockStep:
         self.pbus = can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(build, self.pbus, w0=w0)
         self.clock = SteppedClock(100.0)
+        self.wall = TiedWallClock(self.clock)
         self.net = net or NullNet()
-        self.d = Daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net)
+        self.d = Daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net, wall_clock=self.wall)
         self.seq = 0
         self.pose_paused = False
         self.pose_override = None
         self.d.open()
         self.plant.heartbeats()
 
-    def publish_pose(self, w=None):
-        self.seq += 1
-        self.net.put_pose(pose_doc(self.plant.w if w is None else w, self.seq))
+    def publish_pose(self, w=None, seq=None, stamp=None):
+        """The plant's pose (or `w`); next seq and the capture time now unless given."""
+        self.seq = self.seq + 1 if seq is None else seq
+        self.net.put_pose(pose_doc(self.plant.w if w is None else w, self.seq,
+                                   self.wall.now() if stamp is None else stamp))
 
     def step(self, n=1):
         for _ in range(n):

@@ -78,7 +78,12 @@ def rig():
         plant = Plant(build, sc.plant, w0=sc.w0, obstacles=sc.obstacles)
         nodes = VirtualNodes(build, plant, bus)
         nodes.step_plant_on_sync()
-        mocap = Mocap(plant, sc.mocap, build.section("zenoh")["robot"], session)
+        # the stepper's daemon judges pose stamps on virtual UNIX time (TiedWallClock): stamp on the same
+        from amrd.runtime.clock import SteppedClock, TiedWallClock
+
+        vclock = SteppedClock(0.0)
+        mocap = Mocap(plant, sc.mocap, build.section("zenoh")["robot"], session, wall=TiedWallClock(vclock))
+        mocap.vclock = vclock
         yield build, daemon, plant, nodes, mocap
     finally:
         daemon.close()
@@ -96,6 +101,7 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
 
     def tick(ack=True):
         t = k[0] * dt
+        mocap.vclock.set(max(mocap.vclock.now(), t))
         mocap.update(t)
         rep = daemon.tick(t, pose_seq=mocap.seq if ack else 0, obs_seq=mocap.obs_seq if ack else 0)
         assert rep["ok"], rep

@@ -77,3 +77,35 @@ class SteppedClock:
 
     def wake(self) -> None:
         pass
+
+
+# ---------------------------------------------------------------- wall clocks (the pose stamps' clock)
+# The pose stream is stamped in UNIX time by the mocap host (docs/zenoh-api.md, "Time contract"); the
+# daemon judges a stamp's age against its own UNIX time. Monotonic and wall time are kept apart: the
+# loop never sleeps on wall time, and a wall-clock step (chrony slewing, an operator's `date`) only
+# changes the ages of the stamps, never the loop's deadlines.
+
+VIRTUAL_EPOCH = 1_700_000_000.0  # UNIX time of virtual t = 0 (lock-step runs in one or two processes agree)
+
+
+class SystemWallClock:
+    """time.time(): the host's UNIX time (synchronised with the mocap host by chrony or PTP)."""
+
+    virtual = False
+
+    def now(self) -> float:
+        return time.time()
+
+
+class TiedWallClock:
+    """UNIX time that follows a (virtual) clock: `epoch + clock.now()`. Lock-step runs: the mocap
+    stamps with it and the daemon judges with it, so a stamp's age is virtual time (deterministic,
+    independent of how fast the host computes)."""
+
+    def __init__(self, clock, epoch: float = VIRTUAL_EPOCH):
+        self.clock = clock
+        self.epoch = float(epoch)
+        self.virtual = bool(getattr(clock, "virtual", False))
+
+    def now(self) -> float:
+        return self.epoch + self.clock.now()

@@ -9,7 +9,9 @@
 Arguments: `build` a validated Build; `clock` MonotonicClock (default) or SteppedClock;
 `can_bus` an open python-can BusABC (else opened from build `can`); `zenoh_config` a zenoh.Config
 (else from build `zenoh`); `notify` an sd_notify-like object (amrd.io.sdnotify.SdNotifier; None =
-no notifications). Additions (keyword-only): `bus_port=` / `net_port=` inject any object with the
+no notifications). Additions (keyword-only): `wall_clock=` the UNIX-time source the pose stamps are
+judged against (default `SystemWallClock`; lock-step runs pass `TiedWallClock(clock)`, tests a
+`SteppedClock` at a UNIX time); `bus_port=` / `net_port=` inject any object with the
 `amrd.runtime.ports` BusPort / NetPort interface instead (mocks, or `NullNet` for in-process use
 without zenoh); `can_trace=` overrides `can.trace`. The default links are built in
 `amrd.io.links` (the runtime itself never imports zenoh or python-can).
@@ -48,10 +50,10 @@ from ..control.trajectory import PAPER_SPEED, Arc, Hold, Line
 from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..model.modes import mode_table
 from . import realtime
-from .clock import MonotonicClock
+from .clock import MonotonicClock, SystemWallClock
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
-from .safety import PoseGuard, rate_limit_scale
+from .safety import PoseGuard, RateLimit, rate_limit_scale
 from .selector import Selector
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = "IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT"
@@ -74,9 +76,10 @@ def _fl(a):
 
 class Daemon:
     def __init__(self, build: Build, clock=None, can_bus=None, zenoh_config=None, notify=None, *,
-                 bus_port=None, net_port=None, can_trace: str | None = None):
+                 bus_port=None, net_port=None, can_trace: str | None = None, wall_clock=None):
         self.build = build
         self.clock = clock or MonotonicClock()
+        self.wall = wall_clock or SystemWallClock()
         self.notify = notify or NullNotifier()
         self.n, self.n_w, self.m = build.n, build.n_w, build.m
         self.period = 1.0 / build.rate_hz
@@ -99,7 +102,9 @@ class Daemon:
         self.bus = bus_port
         self.net = net_port
         saf = build.section("safety")
-        self.pose_guard = PoseGuard(saf["max_pose_jump_m"], saf["max_pose_jump_rad"], saf["pose_timeout_s"])
+        self.pose_guard = PoseGuard(saf["max_pose_jump_m"], saf["max_pose_jump_rad"], saf["pose_timeout_s"],
+                                    saf["pose_clock_skew_s"])
+        self._input_reports = RateLimit(1.0)  # not-fresh pose reports: at most one event per kind per second
         self.singularity_min = saf["singularity_min"]
         st = build.section("stability")
         self._stability_on, self._stability_margin_m = bool(st["enabled"]), st["margin_m"]
@@ -428,8 +433,7 @@ class Daemon:
         self.k = 0
         self._submitted = 0
         self._ground_all()  # the first interval [t_0, t_1) runs all grounded
-        self.pose_guard.rebase()
-        self.pose_guard.accept(self.w, now)
+        self.pose_guard.anchor(self.w)  # jump reference; freshness stays that of the last capture
         self.stop_reason = ""
         self.trajectory = self._make_trajectory(0.0)
         self._set_state(RUNNING, "start command")
@@ -552,15 +556,23 @@ class Daemon:
         if s is not None and s.arrival != self._pose_arrival:
             self._pose_arrival = s.arrival
             w = s.doc["w"]
-            if self.state != RUNNING:
+            seq, stamp = s.doc.get("seq", 0), s.doc.get("stamp", 0.0)
+            running = self.state == RUNNING
+            if not running:
                 self.pose_guard.rebase()  # jumps matter only while moving: a carried robot may restart
-            v = self.pose_guard.check(w)
-            if v.ok:
-                self.pose_guard.accept(w, now)
+            f = self.pose_guard.check_fresh(seq, stamp, self.wall.now(), now, running)
+            v = self.pose_guard.check(w) if f.ok else f
+            if not f.ok:
+                self._pose_not_fresh(f, now)
+            elif v.ok:
+                if f.seq_reset:
+                    self.counters["pose_seq_reset"] += 1
+                    self._event("pose_seq_reset", f"pose seq restarted at {seq} (was {self.pose_guard.last_seq}): "
+                                                  f"accepted as a mocap restart", {"seq": seq, "last": self.pose_guard.last_seq})
+                self.pose_guard.accept(w, now, seq, f.age_s)
                 self.w = np.asarray(w, dtype=float)
-                self.pose_seq = s.doc.get("seq", 0)
-                st = s.doc.get("stamp", 0.0)
-                self._pose_fresh_stamp = st if st else None
+                self.pose_seq = seq
+                self._pose_fresh_stamp = stamp
             else:
                 self.counters["pose_rejected"] += 1
                 if self.state == RUNNING:
@@ -582,6 +594,15 @@ class Daemon:
             self._event("bad_input", f"malformed pose/obstacle samples: pose {bad[0]}, obstacles {bad[1]}",
                         {"pose_bad": bad[0], "obstacles_bad": bad[1], "last_error": c.get("last_error", "")})
             self._last_net_bad = bad
+
+    def _pose_not_fresh(self, f, now) -> None:
+        """A pose that is not new or not recent: ignored (the last accepted capture keeps ageing),
+        counted per kind, reported as a `pose_not_fresh` event at most once per second per kind."""
+        self.counters[f"pose_{f.kind}"] += 1
+        due, held = self._input_reports.due(f.kind, now)
+        if due:
+            self._event("pose_not_fresh", f.reason + (f" ({held} more since the last report)" if held else ""),
+                        {"kind": f.kind, "count": self.counters[f"pose_{f.kind}"], "age_s": _f(f.age_s)})
 
     def _safe_cmd(self, enable: bool) -> ActuatorCommand:
         return ActuatorCommand(np.zeros(self.n), np.zeros(self.n_w), np.zeros(self.n, dtype=bool), enable)
@@ -718,5 +739,5 @@ class Daemon:
             self.counters["write_errors"] += 1
             self._event("can_tx_error", f"bus write failed: {type(e).__name__}: {e}")
         if self._pose_fresh_stamp is not None:
-            self.pose_to_can.add(max(0.0, time.time() - self._pose_fresh_stamp))
+            self.pose_to_can.add(max(0.0, self.wall.now() - self._pose_fresh_stamp))
             self._pose_fresh_stamp = None

@@ -1,8 +1,12 @@
 """Safety guards of the daemon (issue 4, "Safety"). Pure functions / small state holders; the daemon
 decides what each trip does:
 
-  pose guard        stale (no new sample within safety.pose_timeout_s), non-finite, or an implausible
-                    jump from the last accepted sample (max_pose_jump_m / max_pose_jump_rad)
+  pose guard        freshness from the data (`check_fresh`): a sample whose seq does not advance is
+                    not new; a stamp older than pose_timeout_s + pose_clock_skew_s, or more than
+                    pose_clock_skew_s in the future, is stale; both are ignored (counted, reported)
+                    and the age of the last accepted capture keeps growing. Stale (the last accepted
+                    capture older than safety.pose_timeout_s), non-finite, or an implausible jump from
+                    the last accepted sample (max_pose_jump_m / max_pose_jump_rad)
                     -> controlled stop, latched until reset/start.
   stability guard   measured state not statically stable in the current mode -> ground every axis
                     at once (DESIGN.md §2), event; the next selection may lift again.
@@ -29,17 +33,47 @@ from ..model.stability import stability_margin
 class PoseVerdict:
     ok: bool
     reason: str = ""
+    kind: str = ""  # why not fresh: "no_stamp" | "stale_stamp" | "future_stamp" | "seq_repeat"
+    age_s: float = 0.0  # wall - stamp at the check (the capture's age; negative within the skew allowance)
+    seq_reset: bool = False  # accepted although seq went backwards (a mocap restart)
 
 
 class PoseGuard:
-    """Checks each new pose sample against the last accepted one."""
+    """Checks each new pose sample: freshness from its own seq and stamp (`check_fresh`), then
+    plausibility against the last accepted one (`check`). Pure: every time is passed in (`now` on
+    the daemon's monotonic clock, `wall` UNIX time, the stamps' clock)."""
 
-    def __init__(self, max_jump_m: float, max_jump_rad: float, timeout_s: float):
+    def __init__(self, max_jump_m: float, max_jump_rad: float, timeout_s: float, clock_skew_s: float = 0.05):
         self.max_jump_m = max_jump_m
         self.max_jump_rad = max_jump_rad
         self.timeout_s = timeout_s
+        self.clock_skew_s = clock_skew_s
         self.last_w: np.ndarray | None = None
-        self.last_t: float | None = None  # clock time the last accepted sample was first seen
+        self.last_seq: int | None = None
+        self.last_t: float | None = None  # clock time of the last accepted sample's capture
+
+    def check_fresh(self, seq: int, stamp: float, wall: float, now: float, running: bool) -> PoseVerdict:
+        """Is this sample new and recent? An equal seq is never new. A seq that goes backwards is a
+        mocap restart, accepted only while not RUNNING: while RUNNING the restarted stream is not new,
+        so the robot stops on the pose timeout (pose_stale) and the restart is taken from then on."""
+        if not stamp > 0.0:
+            return PoseVerdict(False, "pose without stamp: the mocap must stamp each pose with its capture "
+                                      "time (UNIX seconds)", "no_stamp")
+        age = wall - stamp
+        if age < -self.clock_skew_s:
+            return PoseVerdict(False, f"pose stamp {-age:.3f} s in the future (> safety.pose_clock_skew_s "
+                                      f"{self.clock_skew_s} s): check the mocap host's clock synchronisation",
+                               "future_stamp", age)
+        if age > self.timeout_s + self.clock_skew_s:
+            return PoseVerdict(False, f"pose stamp {age:.3f} s old (> safety.pose_timeout_s {self.timeout_s} s "
+                                      f"+ pose_clock_skew_s {self.clock_skew_s} s)", "stale_stamp", age)
+        reset = False
+        if self.last_seq is not None and seq <= self.last_seq:
+            if seq == self.last_seq or running:
+                return PoseVerdict(False, f"pose seq {seq} does not advance (last accepted {self.last_seq}): "
+                                          f"not a new sample", "seq_repeat", age)
+            reset = True
+        return PoseVerdict(True, age_s=age, seq_reset=reset)
 
     def check(self, w) -> PoseVerdict:
         w = np.asarray(w, dtype=float)
@@ -54,9 +88,16 @@ class PoseGuard:
                 return PoseVerdict(False, f"pose jump {a:.3f} rad > {self.max_jump_rad} rad")
         return PoseVerdict(True)
 
-    def accept(self, w, now: float) -> None:
+    def accept(self, w, now: float, seq: int | None = None, age_s: float = 0.0) -> None:
+        """Take the sample: its capture happened age_s (>= 0) before clock time `now`."""
         self.last_w = np.asarray(w, dtype=float).copy()
-        self.last_t = now
+        self.last_t = now - max(0.0, age_s)
+        if seq is not None:
+            self.last_seq = seq
+
+    def anchor(self, w) -> None:
+        """The reference of the jump check, without touching freshness (at start)."""
+        self.last_w = np.asarray(w, dtype=float).copy()
 
     def rebase(self) -> None:
         """Forget the last sample (after reset/start, a new first sample is accepted as is)."""
@@ -67,6 +108,24 @@ class PoseGuard:
 
     def stale(self, now: float) -> bool:
         return self.age(now) > self.timeout_s
+
+
+class RateLimit:
+    """At most one report per `interval_s` per key; counts what it held back. Pure (time passed in)."""
+
+    def __init__(self, interval_s: float = 1.0):
+        self.interval_s = interval_s
+        self._next: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def due(self, key: str, now: float) -> tuple[bool, int]:
+        """(report now?, how many were held back since the last report)."""
+        if now >= self._next.get(key, -math.inf):
+            self._next[key] = now + self.interval_s
+            held = self._held.pop(key, 0)
+            return True, held
+        self._held[key] = self._held.get(key, 0) + 1
+        return False, 0
 
 
 def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float) -> float:
