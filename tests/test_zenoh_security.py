@@ -1,6 +1,7 @@
 """Loopback: with the robot's zenoh configuration (systemd/zenoh-robot.json5: usrpwd + access
 control), a session without credentials cannot connect, an authenticated observer cannot command,
-and an operator can start the robot."""
+and an operator can start the robot on the poses of the mocap user. The whole role x key x action
+matrix: tests/test_zenoh_acl_matrix.py."""
 import json
 import time
 from pathlib import Path
@@ -32,7 +33,7 @@ def query(s, verb, body=b"", timeout=1.5):
 
 def test_only_operators_can_start(tmp_path):
     users = tmp_path / "zenoh-users.txt"
-    users.write_text("operator:op-secret\nmonitor:mon-secret\n")
+    users.write_text("operator:op-secret\nmonitor:mon-secret\nmocap:mocap-secret\n")
     port = free_port()
     conf = make_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"], config_file=str(ROBOT_CONF),
                        extra={"transport/auth/usrpwd/dictionary_file": str(users),
@@ -53,10 +54,11 @@ def test_only_operators_can_start(tmp_path):
     try:
         op = client(port, "operator", "op-secret")
         mon = client(port, "monitor", "mon-secret")
+        mocap = client(port, "mocap", "mocap-secret")
         anon = client(port)
-        sessions += [op, mon, anon]
+        sessions += [op, mon, mocap, anon]
         time.sleep(0.5)
-        op.put("amr/amr1/pose", pl.pose_payload(plant.w, 1, time.time()))
+        mocap.put("amr/amr1/pose", pl.pose_payload(plant.w, 1, time.time()))
         time.sleep(0.3)
         # no credentials: no transport to the robot at all
         assert query(anon, "start") == []
@@ -71,7 +73,7 @@ def test_only_operators_can_start(tmp_path):
         assert d.state == "IDLE"
         # the operator may
         for i in range(5):
-            op.put("amr/amr1/pose", pl.pose_payload(plant.w, 2 + i, time.time()))
+            mocap.put("amr/amr1/pose", pl.pose_payload(plant.w, 2 + i, time.time()))
             time.sleep(0.02)
         r = query(op, "start")
         assert r and r[0]["ok"], r
