@@ -30,7 +30,9 @@ def add_run_parser(subparsers):
 def run_command(args) -> int:
     from .config import ConfigError, load_build
     from .io.sdnotify import SdNotifier
+    from .io.zenoh_config import ZenohConfigError, ZenohOpenError
     from .runtime.daemon import Daemon
+    from .runtime.ports import StartRefused
 
     try:
         build = load_build(args.config)
@@ -60,6 +62,14 @@ def run_command(args) -> int:
     try:
         d = Daemon(build, notify=notify)
         d.open()
+    except (StartRefused, ZenohConfigError) as e:  # the user must change something first
+        _close_quietly(locals().get("d"))
+        print(f"amrd run: {e}", file=sys.stderr)
+        return 2
+    except ZenohOpenError as e:
+        _close_quietly(locals().get("d"))
+        print(f"amrd run: cannot start: {e}", file=sys.stderr)
+        return 1
     except Exception as e:
         print(f"amrd run: cannot start: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
@@ -82,6 +92,14 @@ def run_command(args) -> int:
         print(f"amrd: stopped in {d.state} after {st['ticks']} ticks, {st['overruns']} overruns, lateness p99 "
               f"{st['lateness_us']['p99']:.0f} us", file=sys.stderr, flush=True)
     return 0
+
+
+def _close_quietly(d) -> None:
+    if d is not None:
+        try:
+            d.close()
+        except Exception:
+            pass
 
 
 def main(argv=None) -> int:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .endpoints import endpoint_problem
 from .schema import ConfigError, F, L, M, load_named_document, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
@@ -166,8 +167,8 @@ SCHEMA = M(
             {
                 "robot": F("str", "amr1", doc="robot name R in the key space amr/R/..."),
                 "mode": F("str", "peer", choices=("peer", "client")),
-                "connect": L(F("str"), []),
-                "listen": L(F("str"), []),
+                "connect": L(F("str", check=endpoint_problem), []),
+                "listen": L(F("str", check=endpoint_problem), []),
                 "multicast_scouting": F("bool", False),
                 "config_file": F("str", None, nullable=True, doc="zenoh JSON5 config, applied first"),
                 "telemetry_hz": F("float", 20.0, min=0.1, max=1000.0),

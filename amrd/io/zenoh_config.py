@@ -2,10 +2,98 @@
 
 Rules for every test, benchmark and the HIL demo: multicast and gossip scouting disabled, explicit
 tcp/127.0.0.1 endpoints (DESIGN.md §5).
+
+Errors reach the user as one line naming what to change, never zenoh's Rust message with its build
+paths: endpoints are checked here before zenoh parses them, the config file is checked for
+existence and its parse error reduced to line/column and reason (`ZenohConfigError`), and
+`open_session` turns zenoh's open failures (port in use, no such address, nothing listening) into
+`ZenohOpenError`.
 """
 from __future__ import annotations
 
 import json
+import os
+import re
+
+from ..endpoints import EndpointError, check_endpoints
+
+
+class ZenohConfigError(ValueError):
+    """The zenoh configuration cannot be built: a malformed endpoint or config file (one line)."""
+
+
+class ZenohOpenError(RuntimeError):
+    """zenoh.open failed; the message says which endpoint and what to change (one line)."""
+
+
+_RUST_AT = re.compile(r"\s*\bat /\S+?\.rs:\d+\.?")
+
+
+def zenoh_error_text(e) -> str:
+    """zenoh's error message without Rust source paths, Json5Err wrappers or parser art: one line."""
+    s = str(e)
+    m = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', s, re.S)
+    if m:
+        s = m.group(1)
+    s = _RUST_AT.sub("", s)
+    m = re.search(r"-->\s*(\d+):(\d+).*?=\s*(.+)$", s, re.S)  # the JSON5 parser's caret picture
+    if m:
+        s = f"line {m.group(1)} column {m.group(2)}: {m.group(3).strip()}"
+    s = " ".join(s.split()).strip(" .[]")
+    return s or type(e).__name__
+
+
+def _load_file(path: str):
+    import zenoh
+
+    if not os.path.exists(path):
+        raise ZenohConfigError(f"zenoh config file {path}: no such file (give an existing JSON5 file)")
+    if not os.path.isfile(path):
+        raise ZenohConfigError(f"zenoh config file {path}: not a file")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as e:
+        raise ZenohConfigError(f"zenoh config file {path}: cannot read it ({e.strerror})") from None
+    try:
+        return zenoh.Config.from_file(path)
+    except Exception as e:
+        raise ZenohConfigError(f"zenoh config file {path}: not a valid zenoh JSON5 configuration: "
+                               f"{zenoh_error_text(e)}") from None
+
+
+def _insert(conf, key: str, value) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except Exception as e:
+        raise ZenohConfigError(f"zenoh config {key}: {zenoh_error_text(e)}") from None
+
+
+def open_session(conf, connect=(), listen=()):
+    """zenoh.open(conf), its failure as one ZenohOpenError line naming the endpoint to fix."""
+    import zenoh
+
+    try:
+        return zenoh.open(conf)
+    except Exception as e:
+        raise ZenohOpenError(describe_open_error(e, connect, listen)) from None
+
+
+def describe_open_error(e, connect=(), listen=()) -> str:
+    s = str(e)
+    m = re.search(r"bound to (\S+?):? \[", s)
+    ep = m.group(1) if m else (", ".join(listen) or "the listen endpoint")
+    if "Address already in use" in s:
+        return f"cannot listen on {ep}: the port is in use (another amrd, zenohd or program): choose another port or stop it"
+    if "Cannot assign requested address" in s:
+        return f"cannot listen on {ep}: not an address of this machine: listen on one of its own addresses"
+    if "Permission denied" in s and m:
+        return f"cannot listen on {ep}: permission denied (ports below 1024 need privileges): choose a port >= 1024"
+    if "lookup address" in s:
+        return f"cannot resolve a host name in {', '.join(tuple(listen) + tuple(connect))}: use an IP address or a known name"
+    if "Unable to connect" in s:
+        return f"cannot connect to {', '.join(connect) or 'the connect endpoint'}: nothing is listening there"
+    return f"zenoh: {zenoh_error_text(e)}"
 
 
 
@@ -16,11 +104,17 @@ def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: b
 
     user/password: zenoh's usrpwd authentication for this session (transport/auth/usrpwd).
     extra: {json5 path: python value} inserted last (e.g. {"access_control": {...}}).
+    Raises ZenohConfigError (one line) on a malformed endpoint or config file.
     """
     import zenoh
 
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
+    try:
+        connect = check_endpoints(connect, "zenoh connect")
+        listen = check_endpoints(listen, "zenoh listen")
+    except EndpointError as e:
+        raise ZenohConfigError(str(e)) from None
+    conf = _load_file(config_file) if config_file else zenoh.Config()
+    _insert(conf, "mode", mode)
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
     if not multicast_scouting:
         conf.insert_json5("scouting/gossip/enabled", "false")
@@ -36,7 +130,7 @@ def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: b
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
     for k, v in (extra or {}).items():
-        conf.insert_json5(k, json.dumps(v))
+        _insert(conf, k, v)
     return conf
 
 

@@ -9,7 +9,9 @@ the GIL; the control thread never takes a lock to read it). Malformed samples ar
 Outputs: telemetry (amr/R/state), events (amr/R/event) and the build (amr/R/config) are handed to
 a publisher thread through a queue; the control thread only enqueues (serialisation and the zenoh
 put happen off the control thread; congestion control DROP for telemetry, BLOCK for events).
-Liveliness token amr/R/alive while open.
+Liveliness token amr/R/alive while open. One daemon per robot name: before declaring anything,
+`open` asks (liveliness get, bounded by `alive_check_s`) whether another session already holds
+amr/R/alive, and refuses to start (`StartRefused`) if so.
 
 Commands: one queryable on amr/R/cmd/**. The callback only extracts verb and body and calls the
 daemon's entry point, which validates and enqueues; an immediate answer (an error, `status`,
@@ -19,6 +21,7 @@ loop did not get to it in time. Every query gets exactly one reply.
 """
 from __future__ import annotations
 
+import json
 import queue
 import threading
 import time
@@ -26,16 +29,18 @@ from concurrent.futures import Future, TimeoutError as FutureTimeout
 
 import zenoh
 
-from ..runtime.ports import Sample
+from ..runtime.ports import Sample, StartRefused
 from .. import payloads as pl
+from .zenoh_config import open_session
 
 
 class ZenohLink:
-    def __init__(self, config: "zenoh.Config", robot: str, reply_timeout_s: float = 1.0):
+    def __init__(self, config: "zenoh.Config", robot: str, reply_timeout_s: float = 1.0, alive_check_s: float = 1.0):
         self.config = config
         self.robot = robot
         self.keys = pl.keys(robot)
         self.reply_timeout_s = reply_timeout_s
+        self.alive_check_s = alive_check_s
         self.session = None
         self._pose: Sample | None = None
         self._obs: Sample | None = None
@@ -56,8 +61,14 @@ class ZenohLink:
     # ------------------------------------------------------------ lifecycle
     def open(self, on_command) -> None:
         self._on_command = on_command
-        self.session = zenoh.open(self.config)
+        self.session = open_session(self.config, _endpoints(self.config, "connect"), _endpoints(self.config, "listen"))
         s = self.session
+        holder = self._alive_holder()
+        if holder:
+            self.session.close()
+            self.session = None
+            raise StartRefused(f"another amrd already runs robot {self.robot!r} ({holder} is held on this zenoh "
+                               f"network): stop it, or give this daemon another zenoh.robot name")
         self._pub_state = s.declare_publisher(self.keys["state"], congestion_control=zenoh.CongestionControl.DROP)
         self._pub_event = s.declare_publisher(self.keys["event"], congestion_control=zenoh.CongestionControl.BLOCK)
         self._pub_config = s.declare_publisher(self.keys["config"], congestion_control=zenoh.CongestionControl.BLOCK)
@@ -70,6 +81,16 @@ class ZenohLink:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
+
+    def _alive_holder(self) -> str:
+        """The key of a liveliness token on amr/R/alive held by another session, or ""."""
+        try:
+            for r in self.session.liveliness().get(self.keys["alive"], timeout=self.alive_check_s):
+                if r.ok is not None:
+                    return str(r.ok.key_expr)
+        except Exception as e:  # the check itself failing must not hide a start-up problem
+            self._c["last_error"] = f"liveliness check: {e}"
+        return ""
 
     def close(self) -> None:
         """Flush what is queued, then close the session."""
@@ -207,3 +228,14 @@ class ZenohLink:
 
     def counters(self) -> dict:
         return dict(self._c)
+
+
+def _endpoints(conf, which: str) -> list[str]:
+    """The config's connect/listen endpoints as a list (zenoh allows a per-mode map too)."""
+    try:
+        v = json.loads(conf.get_json(f"{which}/endpoints"))
+    except Exception:
+        return []
+    if isinstance(v, dict):
+        v = [e for eps in v.values() for e in (eps or [])]
+    return [str(e) for e in v or []]

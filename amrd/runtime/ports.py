@@ -11,6 +11,11 @@ from typing import Callable, Protocol
 import numpy as np
 
 
+class StartRefused(RuntimeError):
+    """The daemon must not start, for a reason the user resolves (e.g. another daemon already holds
+    this robot's name): `amrd run` prints the one-line message and exits 2."""
+
+
 @dataclass
 class ActuatorCommand:
     """What the daemon wants from the nodes this tick (axis order, wheel order of the build)."""
