@@ -233,3 +233,252 @@ def test_mocap_restart_seq_reset_refused_while_running_until_the_timeout(ls):
         ls.step()
     assert ls.d.state == "STOPPED" and "stale" in ls.d.stop_reason
     assert ls.d.counters["pose_seq_reset"] == 1 and ls.d.pose_seq < last
+
+
+# ====================================================================== item 8: one-line errors (CLI subprocesses)
+PY = sys.executable
+CLI_TIMEOUT_S = 60
+
+
+def cli(args, env_extra=None, timeout=CLI_TIMEOUT_S, cwd=None):
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop(PASSWORD_ENV, None)
+    env.update(env_extra or {})
+    return subprocess.run([PY, *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=cwd or ROOT)
+
+
+AMRCTL = ["-c", "import sys; from amrd.ctl import main; sys.exit(main())"]
+AMRD = ["-m", "amrd.cli"]
+PASSWORD_ENV = "AMRCTL_PASSWORD"
+
+
+def one_line_error(p, code, *needles):
+    """Exit code `code`, exactly one stderr line naming what to fix, no traceback or library internals."""
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert p.returncode == code, (p.returncode, p.stderr)
+    assert len(lines) == 1, p.stderr
+    for bad in ("Traceback", "ZError", ".rs", "Json5Err", "os error"):
+        assert bad not in p.stderr, p.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def busy_port():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    yield s.getsockname()[1]
+    s.close()
+
+
+def ctl(*args, **kw):
+    return cli(AMRCTL + ["--no-multicast-scouting", "--timeout", "0.5", *args], **kw)
+
+
+def test_amrctl_connect_endpoint_without_protocol():
+    one_line_error(ctl("-e", "127.0.0.1:7447", "status"), 2, "tcp/HOST:PORT".replace("tcp/", "PROTO/"), "127.0.0.1:7447")
+
+
+def test_amrctl_listen_endpoint_malformed():
+    one_line_error(ctl("-e", "tcp/127.0.0.1:7447", "-l", "tcp/127.0.0.1:notaport", "status"), 2, "-l/--listen", "port")
+
+
+def test_amrctl_missing_zenoh_config_file(tmp_path):
+    one_line_error(ctl("-c", str(tmp_path / "missing.json5"), "status"), 2, "missing.json5", "no such file")
+
+
+def test_amrctl_invalid_zenoh_config_file(tmp_path):
+    f = tmp_path / "bad.json5"
+    f.write_text("{ mode: 'peer', bogus: 1 ")
+    one_line_error(ctl("-c", str(f), "status"), 2, "bad.json5", "line 1")
+
+
+def test_amrctl_unreachable_daemon_one_line():
+    one_line_error(ctl("-e", f"tcp/127.0.0.1:{free_port()}", "status"), 3, "nothing is listening")
+
+
+def test_amrctl_listen_port_in_use(busy_port):
+    one_line_error(ctl("-m", "peer", "-l", f"tcp/127.0.0.1:{busy_port}", "-e", f"tcp/127.0.0.1:{free_port()}", "status"),
+                   2, f"tcp/127.0.0.1:{busy_port}", "in use")
+
+
+def test_amrctl_user_without_password_refused():
+    one_line_error(ctl("-e", f"tcp/127.0.0.1:{free_port()}", "--user", "operator", "status"), 2,
+                   "--password-file", PASSWORD_ENV)
+
+
+def test_amrctl_password_without_user_refused():
+    one_line_error(ctl("-e", f"tcp/127.0.0.1:{free_port()}", "--password", "x", "status"), 2, "--user")
+
+
+def test_amrctl_password_file_missing(tmp_path):
+    one_line_error(ctl("--user", "operator", "--password-file", str(tmp_path / "nope"), "status"), 2, "nope")
+
+
+def test_amrctl_plot_binary_file(tmp_path):
+    f = tmp_path / "rec.jsonl"
+    f.write_bytes(bytes(range(256)) * 4)
+    one_line_error(cli(AMRCTL + ["plot", str(f), "--out", str(tmp_path / "figs")]), 1, "not a recording")
+
+
+def test_amrctl_plot_out_is_an_existing_file(tmp_path):
+    f = tmp_path / "rec.jsonl"
+    f.write_text('{"key":"amr/amr1/state","rx":1,"payload":{}}\n')
+    out = tmp_path / "figs"
+    out.write_text("")
+    one_line_error(cli(AMRCTL + ["plot", str(f), "--out", str(out)]), 1, "--out", "not a folder")
+
+
+def test_amrctl_plot_empty_recording(tmp_path):
+    f = tmp_path / "rec.jsonl"
+    f.write_text("")
+    one_line_error(cli(AMRCTL + ["plot", str(f), "--out", str(tmp_path / "figs")]), 1, "no recording lines")
+
+
+# ---- amrd run
+def build_file(tmp_path, name="b.yaml", **zenoh):
+    """paper-n8 with inline selection (fast start) and the given zenoh keys."""
+    import yaml
+
+    from amrd.config import load_build
+
+    doc = load_build("paper-n8").raw
+    doc = json.loads(json.dumps(doc))
+    doc["realtime"]["selection_worker"] = "inline"
+    doc["realtime"]["freeze_gc"] = False
+    doc["zenoh"].update(zenoh)
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(doc))
+    return str(p)
+
+
+def amrd_run(cfg, *args, timeout=CLI_TIMEOUT_S):
+    return cli(AMRD + ["run", "--config", cfg, "--can-interface", "virtual", "--can-channel",
+                       f"hz-{os.getpid()}-{time.monotonic_ns()}", *args], timeout=timeout)
+
+
+def test_amrd_run_listen_endpoint_without_protocol(tmp_path):
+    one_line_error(amrd_run(build_file(tmp_path), "-l", "127.0.0.1:7447", "--max-seconds", "1"), 2,
+                   "zenoh.listen", "PROTO/HOST:PORT")
+
+
+def test_amrd_run_missing_zenoh_config_file(tmp_path):
+    cfg = build_file(tmp_path, config_file=str(tmp_path / "missing.json5"),
+                     listen=[f"tcp/127.0.0.1:{free_port()}"])
+    one_line_error(amrd_run(cfg, "--max-seconds", "1"), 2, "missing.json5")
+
+
+def test_amrd_run_listen_port_in_use(tmp_path, busy_port):
+    one_line_error(amrd_run(build_file(tmp_path), "-l", f"tcp/127.0.0.1:{busy_port}", "--max-seconds", "1"), 1,
+                   f"tcp/127.0.0.1:{busy_port}", "in use")
+
+
+# ====================================================================== item 4: two daemons, one robot
+def test_second_daemon_same_robot_refused_exit_2(tmp_path):
+    """A daemon holds amr/amr1/alive; a second `amrd run` with the same robot name that reaches it over
+    zenoh refuses to start (exit 2, one line) and the first keeps running."""
+    port_a, port_b = free_port(), free_port()
+    cfg = build_file(tmp_path, listen=[f"tcp/127.0.0.1:{port_a}"])
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    err_a = open(tmp_path / "a.err", "w+")
+    a = subprocess.Popen([PY, *AMRD, "run", "--config", cfg, "--can-interface", "virtual", "--can-channel",
+                          f"hz-a-{os.getpid()}", "--max-seconds", "40"], stderr=err_a, env=env, cwd=ROOT)
+    try:
+        end = time.monotonic() + 30
+        while "Hz, robot amr1" not in (tmp_path / "a.err").read_text():
+            assert a.poll() is None and time.monotonic() < end, (tmp_path / "a.err").read_text()
+            time.sleep(0.1)
+        p = amrd_run(cfg, "-l", f"tcp/127.0.0.1:{port_b}", "-e", f"tcp/127.0.0.1:{port_a}", "--max-seconds", "5")
+        one_line_error(p, 2, "another amrd", "amr1", "zenoh.robot")
+        assert a.poll() is None  # the first daemon is untouched
+        # a different robot name on the same network starts
+        cfg2 = build_file(tmp_path, "b2.yaml", robot="amr2", listen=[f"tcp/127.0.0.1:{port_b}"],
+                          connect=[f"tcp/127.0.0.1:{port_a}"])
+        p2 = amrd_run(cfg2, "--max-seconds", "1")
+        assert p2.returncode == 0, p2.stderr
+    finally:
+        a.terminate()
+        try:
+            a.wait(15)
+        except subprocess.TimeoutExpired:
+            a.kill()
+            a.wait(5)
+        err_a.close()
+    assert a.returncode == 0, (tmp_path / "a.err").read_text()
+
+
+def test_second_daemon_in_process_refused_before_declaring_anything():
+    """ZenohLink.open refuses (StartRefused) before it declares its queryable: a `start` query reaches one daemon."""
+    import can
+
+    from amrd.io.zenoh_config import make_config
+    from amrd.runtime.daemon import Daemon
+    from amrd.runtime.ports import StartRefused
+
+    zenoh = pytest.importorskip("zenoh")
+    port = free_port()
+    b = make_build()
+    ch = b.section("can")["channel"]
+    bus_a, bus_b = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    first = Daemon(b, can_bus=bus_a, zenoh_config=make_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"]))
+    first.open()
+    s = None
+    try:
+        second = Daemon(b, can_bus=bus_b, zenoh_config=make_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
+        with pytest.raises(StartRefused, match="another amrd already runs robot 'amr1'"):
+            second.open()
+        second.close()
+        s = zenoh.open(make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+        replies = [r for r in s.get("amr/amr1/cmd/status", timeout=1.0) if r.ok is not None]
+        assert len(replies) == 1
+        assert len(list(s.liveliness().get("amr/amr1/alive", timeout=1.0))) == 1
+    finally:
+        if s is not None:
+            s.close()
+        first.close()
+        bus_a.shutdown()
+        bus_b.shutdown()
+
+
+def test_amrctl_password_from_file_or_environment_reaches_the_daemon(tmp_path):
+    """With the shipped usrpwd + ACL config: --password-file and $AMRCTL_PASSWORD authenticate the
+    operator (status answered); a wrong password gets no session (exit 3, one line)."""
+    import can
+
+    from amrd.io.zenoh_config import make_config
+    from amrd.runtime.daemon import Daemon
+
+    users = tmp_path / "users.txt"
+    users.write_text("amrd:d-secret\noperator:op-secret\n")
+    port = free_port()
+    conf = make_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"], config_file=str(ROOT / "systemd" / "zenoh-robot.json5"),
+                       extra={"transport/auth/usrpwd/dictionary_file": str(users),
+                              "transport/auth/usrpwd/password": "d-secret"})
+    b = make_build()
+    bus = can.Bus(interface="virtual", channel=b.section("can")["channel"])
+    d = Daemon(b, can_bus=bus, zenoh_config=conf)
+    d.open()
+    try:
+        pw = tmp_path / "pw"
+        pw.write_text("op-secret\n")
+        ep = ["-e", f"tcp/127.0.0.1:{port}", "--timeout", "2"]
+        p = cli(AMRCTL + ["--no-multicast-scouting", *ep, "--user", "operator", "--password-file", str(pw), "status", "--json"])
+        assert p.returncode == 0, p.stderr
+        assert json.loads(p.stdout)["state"] == "IDLE"
+        p = cli(AMRCTL + ["--no-multicast-scouting", *ep, "--user", "operator", "status", "--json"],
+                env_extra={PASSWORD_ENV: "op-secret"})
+        assert p.returncode == 0, p.stderr
+        p = cli(AMRCTL + ["--no-multicast-scouting", *ep, "--user", "operator", "status"],
+                env_extra={PASSWORD_ENV: "wrong"})
+        one_line_error(p, 3)
+    finally:
+        d.close()
+        bus.shutdown()

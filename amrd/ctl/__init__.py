@@ -9,9 +9,12 @@ import argparse
 import json
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
+
+from amrd.endpoints import endpoint_problem
 
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
 
@@ -58,8 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="session mode (default client, or the mode of --config)")
     g.add_argument("-c", "--config", metavar="FILE", help="zenoh JSON5 configuration file, applied first")
     g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting (and gossip)")
-    g.add_argument("--user", help="zenoh usrpwd authentication user")
-    g.add_argument("--password", help="zenoh usrpwd authentication password")
+    g.add_argument("--user", help="zenoh usrpwd authentication user (needs a password: --password-file, "
+                                  f"${PASSWORD_ENV} or --password)")
+    g.add_argument("--password-file", metavar="FILE", help="read the usrpwd password from the first line of FILE")
+    g.add_argument("--password", help=f"usrpwd password on the command line (visible to other users: prefer "
+                                      f"--password-file or ${PASSWORD_ENV})")
     p.add_argument("-r", "--robot", type=_robot, default="amr1", help="robot name R in amr/R/... (default amr1)")
     p.add_argument("--timeout", type=_positive, default=2.0, metavar="S", help="reply timeout in seconds (default 2)")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -94,9 +100,45 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+PASSWORD_ENV = "AMRCTL_PASSWORD"
+
+
+def _password(a) -> str | None:
+    """The usrpwd password: --password-file, then --password, then $AMRCTL_PASSWORD; required with --user."""
+    sources = [x for x in ("password_file", "password") if getattr(a, x)]
+    if len(sources) > 1:
+        raise CtlError("give the password once: --password-file or --password", EXIT_USAGE)
+    pw = None
+    if a.password_file:
+        try:
+            with open(a.password_file, encoding="utf-8") as f:
+                pw = f.readline().rstrip("\r\n")
+        except (OSError, UnicodeDecodeError) as e:
+            why = e.strerror if isinstance(e, OSError) else "not UTF-8 text"
+            raise CtlError(f"--password-file {a.password_file}: cannot read it ({why})", EXIT_USAGE) from None
+        if not pw:
+            raise CtlError(f"--password-file {a.password_file}: the first line is empty", EXIT_USAGE)
+    elif a.password is not None:
+        pw = a.password
+    elif a.user is not None:
+        pw = os.environ.get(PASSWORD_ENV) or None
+    if a.user is None and pw is not None:
+        raise CtlError("a password without --user: give --user NAME too", EXIT_USAGE)
+    if a.user is not None and not pw:
+        raise CtlError(f"--user {a.user} needs a password: --password-file FILE, ${PASSWORD_ENV} or --password",
+                       EXIT_USAGE)
+    return pw
+
+
 def _target(a) -> Target:
+    for flag, eps in (("-e/--connect", a.connect), ("-l/--listen", a.listen)):
+        for ep in eps:
+            p = endpoint_problem(ep)
+            if p:
+                raise CtlError(f"{flag}: {p}", EXIT_USAGE)
     return Target(robot=a.robot, connect=tuple(a.connect), listen=tuple(a.listen), mode=a.mode, config_file=a.config,
-                  multicast_scouting=not a.no_multicast_scouting, timeout=a.timeout, user=a.user, password=a.password)
+                  multicast_scouting=not a.no_multicast_scouting, timeout=a.timeout, user=a.user,
+                  password=_password(a))
 
 
 def _yaml(doc) -> str:
@@ -206,7 +248,8 @@ def _run(a, out, err, console) -> int:
     if a.verb == "call" and (not a.cmd or any(c in a.cmd for c in "/*$#?")):
         raise CtlError(f"call: {a.cmd!r} is not a single verb", EXIT_USAGE)
     verb, body = _request(a)  # usage errors before any connection
-    with Link(_target(a)) as link:
+    target = _target(a)
+    with Link(target) as link:
         if a.verb == "monitor":
             from rich.console import Console
 
@@ -249,8 +292,10 @@ def main(argv=None, out=None, err=None, console=None) -> int:
         return e.code
     except KeyboardInterrupt:
         return 130
-    except Exception as e:  # zenoh errors surface as ZError; keep the message, drop the traceback
-        print(f"amrctl {a.verb}: {type(e).__name__}: {e}", file=err)
+    except Exception as e:  # zenoh errors surface as ZError: its message without Rust paths, no traceback
+        from amrd.io.zenoh_config import zenoh_error_text
+
+        print(f"amrctl {a.verb}: {zenoh_error_text(e)}", file=err)
         return EXIT_ERR
 
 

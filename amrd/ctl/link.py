@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass
 
 from amrd import payloads
-from amrd.io.zenoh_config import make_config
+from amrd.io.zenoh_config import ZenohConfigError, make_config, zenoh_error_text
 
 EXIT_OK, EXIT_ERR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -56,18 +56,25 @@ class Target:
             mode = (_file_value(self.config_file, "mode") if self.config_file else None) or "client"
         connect = self.connect or (() if self.config_file else (DEFAULT_ENDPOINT,))
         # make_config listens only where told (-l, or a list in --config), never on zenoh's tcp/[::]:0 default
-        return make_config(mode=mode, connect=connect, listen=self.listen,
-                           multicast_scouting=self.multicast_scouting, config_file=self.config_file,
-                           user=self.user, password=self.password)
+        try:
+            return make_config(mode=mode, connect=connect, listen=self.listen,
+                               multicast_scouting=self.multicast_scouting, config_file=self.config_file,
+                               user=self.user, password=self.password)
+        except ZenohConfigError as e:
+            raise CtlError(str(e), EXIT_USAGE) from None
 
 
 def _file_value(path: str, key: str):
-    import zenoh
+    from amrd.io.zenoh_config import _load_file
 
     try:
-        return json.loads(zenoh.Config.from_file(path).get_json(key))
-    except Exception as e:  # zenoh raises its own ZError for unreadable or invalid files
-        raise CtlError(f"cannot read zenoh config {path}: {e}", EXIT_USAGE) from None
+        conf = _load_file(path)
+    except ZenohConfigError as e:
+        raise CtlError(str(e), EXIT_USAGE) from None
+    try:
+        return json.loads(conf.get_json(key))
+    except Exception as e:
+        raise CtlError(f"zenoh config file {path}: {key}: {zenoh_error_text(e)}", EXIT_USAGE) from None
 
 
 class Link:
@@ -82,12 +89,17 @@ class Link:
     def __enter__(self) -> "Link":
         import zenoh
 
+        from amrd.io.zenoh_config import describe_open_error
+
         conf = self.target.zenoh_config()
         try:
             self.session = zenoh.open(conf)
         except Exception as e:
-            raise CtlError(f"cannot reach amrd at {self.target.where()}: {_first_line(e)}: "
-                           f"is amrd running and reachable at {self.target.where()}?", EXIT_UNREACHABLE) from None
+            why = describe_open_error(e, self.target.endpoints, self.target.listen)
+            if why.startswith("cannot listen"):  # our own -l endpoint: a usage problem, not the daemon's
+                raise CtlError(why, EXIT_USAGE) from None
+            raise CtlError(f"cannot reach amrd at {self.target.where()}: {why}: is amrd running and reachable "
+                           f"there?", EXIT_UNREACHABLE) from None
         return self
 
     def __exit__(self, *exc) -> None:
@@ -129,6 +141,3 @@ class Link:
         self._subs.append(self.session.declare_subscriber(self.keys[name], on_sample))
 
 
-def _first_line(e: Exception) -> str:
-    s = str(e).strip().splitlines()
-    return (s[0] if s else type(e).__name__).split("  at ")[0].strip()

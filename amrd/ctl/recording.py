@@ -85,6 +85,9 @@ def read_recording(path: str) -> list[dict]:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise CtlError(f"plot: cannot read {path}: {e.strerror}", EXIT_ERR) from None
+    except UnicodeDecodeError as e:
+        raise CtlError(f"plot: {path} is not a recording (not UTF-8 text at byte {e.start}): give a JSON-lines "
+                       f"file written by amrctl record", EXIT_ERR) from None
     out = []
     for line in text.splitlines():
         if not line.strip():
@@ -178,7 +181,14 @@ def run_plot(path: str, outdir: str, build_arg: str | None, out) -> int:
     from amrd import plots
     from amrd.config import ConfigError, load_build, parse_build
 
+    out_path = Path(outdir)
+    if out_path.exists() and not out_path.is_dir():
+        raise CtlError(f"plot: --out {outdir} exists and is not a folder: give a folder (it is created if missing)",
+                       EXIT_ERR)
     records = read_recording(path)
+    if not records:
+        raise CtlError(f"plot: {path} holds no recording lines: give a JSON-lines file written by amrctl record",
+                       EXIT_ERR)
     try:
         if build_arg:
             build = load_build(build_arg)
@@ -192,7 +202,10 @@ def run_plot(path: str, outdir: str, build_arg: str | None, out) -> int:
     series = to_series(records, build.n, build.n_w)
     if not np.isfinite(series["w"]).all(axis=1).any():
         raise CtlError("plot: no telemetry sample carries a head pose w", EXIT_ERR)
-    paths = plots.paper_figures(build, series, outdir, title=f"{build.name}: recording {Path(path).name}")
+    try:
+        paths = plots.paper_figures(build, series, outdir, title=f"{build.name}: recording {Path(path).name}")
+    except OSError as e:
+        raise CtlError(f"plot: cannot write into --out {outdir}: {e.strerror}", EXIT_ERR) from None
     for p in paths:
         print(f"wrote {p}", file=out)
     return 0
