@@ -4,7 +4,10 @@
              [--zenoh-listen EP ...] [--max-seconds S] [--can-trace FILE]
 
 SIGTERM / SIGINT -> clean shutdown (stop command to the nodes, telemetry flushed, zenoh closed),
-exit 0. A configuration error exits 2 with the key named; any other start-up failure exits 1.
+exit 0. A configuration error (including a malformed zenoh endpoint or a missing or invalid zenoh
+config file) exits 2 with the key named, and so does another daemon already holding this robot's
+name on the zenoh network (amr/R/alive); any other start-up failure (e.g. the listen port in use)
+exits 1. Each is one line on stderr.
 sd_notify is used when $NOTIFY_SOCKET is set (Type=notify units).
 """
 from __future__ import annotations
