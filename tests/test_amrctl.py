@@ -349,4 +349,4 @@ def test_config_file_gives_endpoints(fake, tmp_path):
     assert rc == 0, err
     assert f"tcp/127.0.0.1:{fake.port}" in out
     rc, _, err = run(["-c", str(tmp_path / "missing.json5"), "--no-multicast-scouting", "status"])
-    assert rc == 2 and "cannot read zenoh config" in err
+    assert rc == 2 and "zenoh config file" in err and "missing.json5" in err and "no such file" in err

@@ -340,7 +340,7 @@ def test_amrctl_plot_out_is_an_existing_file(tmp_path):
 def test_amrctl_plot_empty_recording(tmp_path):
     f = tmp_path / "rec.jsonl"
     f.write_text("")
-    one_line_error(cli(AMRCTL + ["plot", str(f), "--out", str(tmp_path / "figs")]), 1, "no recording lines")
+    one_line_error(cli(AMRCTL + ["plot", str(f), "--out", str(tmp_path / "figs")]), 1, "--build")
 
 
 # ---- amrd run

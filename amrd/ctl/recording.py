@@ -186,9 +186,6 @@ def run_plot(path: str, outdir: str, build_arg: str | None, out) -> int:
         raise CtlError(f"plot: --out {outdir} exists and is not a folder: give a folder (it is created if missing)",
                        EXIT_ERR)
     records = read_recording(path)
-    if not records:
-        raise CtlError(f"plot: {path} holds no recording lines: give a JSON-lines file written by amrctl record",
-                       EXIT_ERR)
     try:
         if build_arg:
             build = load_build(build_arg)
