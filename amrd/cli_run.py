@@ -4,7 +4,10 @@
              [--zenoh-listen EP ...] [--max-seconds S] [--can-trace FILE]
 
 SIGTERM / SIGINT -> clean shutdown (stop command to the nodes, telemetry flushed, zenoh closed),
-exit 0. A configuration error exits 2 with the key named; any other start-up failure exits 1.
+exit 0. A configuration error (including a malformed zenoh endpoint or a missing or invalid zenoh
+config file) exits 2 with the key named, and so does another daemon already holding this robot's
+name on the zenoh network (amr/R/alive); any other start-up failure (e.g. the listen port in use)
+exits 1. Each is one line on stderr.
 sd_notify is used when $NOTIFY_SOCKET is set (Type=notify units).
 """
 from __future__ import annotations
@@ -34,7 +37,9 @@ def run_command(args) -> int:
     from .io.sdnotify import SdNotifier
     from .version import package_version
     from .runtime import journal
+    from .io.zenoh_config import ZenohConfigError, ZenohOpenError
     from .runtime.daemon import Daemon
+    from .runtime.ports import StartRefused
 
     log = journal.configure(args.log_level)
 
@@ -66,6 +71,14 @@ def run_command(args) -> int:
     try:
         d = Daemon(build, notify=notify)
         d.open()
+    except (StartRefused, ZenohConfigError) as e:  # the user must change something first
+        _close_quietly(locals().get("d"))
+        print(f"amrd run: {e}", file=sys.stderr)
+        return 2
+    except ZenohOpenError as e:
+        _close_quietly(locals().get("d"))
+        print(f"amrd run: cannot start: {e}", file=sys.stderr)
+        return 1
     except Exception as e:
         print(f"amrd run: cannot start: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
@@ -88,6 +101,14 @@ def run_command(args) -> int:
         log.log(journal.NOTICE, "amrd: stopped in %s after %d ticks, %d overruns, lateness p99 %.0f µs",
                 d.state, st['ticks'], st['overruns'], st['lateness_us']['p99'])
     return 0
+
+
+def _close_quietly(d) -> None:
+    if d is not None:
+        try:
+            d.close()
+        except Exception:
+            pass
 
 
 def main(argv=None) -> int:

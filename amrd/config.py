@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .endpoints import endpoint_problem
 from .schema import ConfigError, F, L, M, load_named_document, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
@@ -145,6 +146,8 @@ SCHEMA = M(
         "safety": M(
             {
                 "pose_timeout_s": F("float", 0.2, min=0.001, max=10.0),
+                "pose_clock_skew_s": F("float", 0.05, min=0.0, max=10.0,
+                                       doc="allowed offset between the mocap host's and the robot's UNIX clocks"),
                 "max_pose_jump_m": F("float", 0.05, min=1e-4, max=10.0),
                 "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3),
                 "singularity_min": F("float", 1e-3, min=0.0, max=1.0),
@@ -170,8 +173,8 @@ SCHEMA = M(
             {
                 "robot": F("str", "amr1", doc="robot name R in the key space amr/R/..."),
                 "mode": F("str", "peer", choices=("peer", "client")),
-                "connect": L(F("str"), []),
-                "listen": L(F("str"), []),
+                "connect": L(F("str", check=endpoint_problem), []),
+                "listen": L(F("str", check=endpoint_problem), []),
                 "multicast_scouting": F("bool", False),
                 "config_file": F("str", None, nullable=True, doc="zenoh JSON5 config, applied first"),
                 "telemetry_hz": F("float", 20.0, min=0.1, max=1000.0),
