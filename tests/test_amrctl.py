@@ -238,7 +238,7 @@ def test_record_then_plot(fake, tmp_path):
     rc, out, err = run(["plot", str(path), "--out", str(out_dir)])
     assert rc == 0, err
     names = sorted(p.name for p in out_dir.iterdir())
-    assert names == ["indicators.png", "motion.png", "phi_dot.png", "rho_dot.png", "w.png"]
+    assert names == ["indicators.png", "motion.png", "phi.png", "phi_dot.png", "rho_dot.png", "w.png"]
     assert all((out_dir / n).stat().st_size > 1000 for n in names)
 
 
