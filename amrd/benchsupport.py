@@ -40,15 +40,10 @@ class StandInPlant:
         self.bus = bus
         self.dt = dt or 1.0 / build.rate_hz
         self.n, self.n_w = build.n, build.n_w
-        ids = build.section("can")["node_ids"] or list(range(1, build.n + 1))
-        self.node_ids = ids
-        used = [0] * build.n
-        self.slots = []
-        for j in build.wheel_axis:
-            self.slots.append((int(j), used[j]))
-            used[j] += 1
-        self.nodes = [fp.NodeStateMachine(ids[i], used[i], timeout_ticks=timeout_ticks, sync_timeout=None)
-                      for i in range(build.n)]
+        self.node_ids = list(build.node_ids)
+        self.slots = build.wheel_slots  # wheel k -> (axis, slot)
+        self.nodes = [fp.NodeStateMachine(nid, len(ks), timeout_ticks=timeout_ticks, sync_timeout=None)
+                      for nid, ks in zip(self.node_ids, build.wheels_on_axis)]
         self.w = np.array(w0, dtype=float)
         self.phi = np.zeros(build.n)
         self.phi_dot = np.zeros(build.n)
@@ -123,9 +118,8 @@ class StandInPlant:
             if i in self.silent:
                 continue
             wa, wr = [0.0, 0.0], [0.0, 0.0]
-            for k, (j, slot) in enumerate(self.slots):
-                if j == i:
-                    wa[slot], wr[slot] = float(self.rho[k]), float(self.rho_dot[k])
+            for slot, k in enumerate(b.wheels_on_axis[i]):
+                wa[slot], wr[slot] = float(self.rho[k]), float(self.rho_dot[k])
             pitch = fp.PitchState.LIFTED if act[i].lift else fp.PitchState.GROUNDED
             out += node.feedback_frames(float(self.phi[i]), float(yaw[i]), tuple(wa), tuple(wr), pitch)
         self._send(out)

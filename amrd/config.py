@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -19,12 +20,6 @@ import numpy as np
 from .schema import ConfigError, F, L, M, load_named_document, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
-
-
-def _pos(kind="float", default=..., **kw):
-    if default is ...:
-        return F(kind, min=0.0, **kw)
-    return F(kind, default, min=0.0, **kw)
 
 
 SCHEMA = M(
@@ -236,6 +231,26 @@ class Build:
     def m(self) -> int:
         """Number of constraint rows / inputs, n + n_w."""
         return self.n + self.n_w
+
+    @cached_property
+    def node_ids(self) -> tuple[int, ...]:
+        """CAN node id of each segment i (axis i's node): `can.node_ids`, default 1..n."""
+        ids = self.raw["can"]["node_ids"]
+        return tuple(ids) if ids else tuple(range(1, self.n + 1))
+
+    @cached_property
+    def wheels_on_axis(self) -> tuple[tuple[int, ...], ...]:
+        """For each axis i, the active wheels k on it in slot order: slot 0 is the first of them in the file."""
+        ks: list[list[int]] = [[] for _ in range(self.n)]
+        for k, j in enumerate(self.wheel_axis):
+            ks[int(j)].append(k)
+        return tuple(tuple(x) for x in ks)
+
+    @cached_property
+    def wheel_slots(self) -> tuple[tuple[int, int], ...]:
+        """For each active wheel k, (axis j_k, slot of k on that axis' node)."""
+        on = self.wheels_on_axis
+        return tuple((int(j), on[int(j)].index(k)) for k, j in enumerate(self.wheel_axis))
 
     def section(self, name: str) -> dict:
         """A validated section of the file (defaults filled), e.g. build.section('can')."""

@@ -1,7 +1,7 @@
 """Virtual segment nodes: `firmware_protocol.NodeStateMachine` on a python-can bus, driving the plant.
 
-Node i (0-based segment i, CAN id `can.node_ids[i]` or i+1) drives the yaw joint phi_i, the pitch of axis i
-and the active wheels on axis i (slots 0/1 in their order of appearance in the build file).
+Node i (0-based segment i, CAN id `build.node_ids[i]`) drives the yaw joint phi_i, the pitch of axis i and the
+active wheels on axis i (`build.wheels_on_axis[i]`: slots 0/1 in their order of appearance in the build file).
 
 All nodes share one bus object (each frame is received once and offered to every node, as on a real bus
 where every controller sees every frame). On each SYNC every node applies its pending command; the HIL then
@@ -29,19 +29,6 @@ from .plant import GROUNDED, LIFTED, LIFTING, LOWERING, Plant
 
 _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFTED: fp.PitchState.LIFTED,
           LOWERING: fp.PitchState.GROUNDING}
-
-
-def node_ids(build: Build) -> list[int]:
-    ids = build.section("can")["node_ids"]
-    return list(ids) if ids else list(range(1, build.n + 1))
-
-
-def wheel_slots(build: Build) -> list[list[int]]:
-    """For each axis, the active-wheel indices k in slot order (0, 1)."""
-    slots: list[list[int]] = [[] for _ in range(build.n)]
-    for k in range(build.n_w):
-        slots[int(build.wheel_axis[k])].append(k)
-    return slots
 
 
 def _wrap(a: float) -> float:
@@ -76,8 +63,8 @@ class VirtualNodes:
         self.build = build
         self.plant = plant
         self.bus = bus
-        self.ids = node_ids(build)
-        self.slots = wheel_slots(build)
+        self.ids = list(build.node_ids)
+        self.slots = build.wheels_on_axis
         tt = int(timeout_ticks if timeout_ticks is not None else build.section("can")["command_timeout_ticks"])
         self.nodes = [fp.NodeStateMachine(nid, len(self.slots[i]), timeout_ticks=tt, sync_timeout=sync_timeout)
                       for i, nid in enumerate(self.ids)]

@@ -116,3 +116,17 @@ def test_check_config_console_script_exit_code(tmp_path):
                        timeout=60)
     assert r.returncode == 1
     assert "foo" in r.stderr and "geometry" in r.stderr
+
+
+def test_node_ids_and_wheel_slots_are_properties_of_the_build(doc):
+    doc["geometry"]["n"] = 3
+    doc["geometry"]["active_wheels"] = [{"axis": 1, "l_w": 0.05}, {"axis": 1, "l_w": -0.05}, {"axis": 3, "l_w": 0.05}]
+    doc["mass"]["segment_kg"] = 0.2
+    doc["modes"]["reduced"] = None
+    doc["can"]["node_ids"] = None
+    b = parse_build(doc)
+    assert b.node_ids == (1, 2, 3)  # default 1..n
+    assert b.wheels_on_axis == ((0, 1), (), (2,))
+    assert b.wheel_slots == ((0, 0), (0, 1), (2, 0))  # wheel k -> (axis, slot)
+    doc["can"]["node_ids"] = [7, 5, 9]
+    assert parse_build(doc).node_ids == (7, 5, 9)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from amrd.config import load_build
-from hil.nodes import VirtualNodes, node_ids, wheel_slots
+from hil.nodes import VirtualNodes
 from hil.plant import Plant
 
 pytestmark = pytest.mark.hil
@@ -18,8 +18,8 @@ class Host:
 
     def __init__(self, build, bus):
         self.b, self.bus = build, bus
-        self.ids = node_ids(build)
-        self.slots = wheel_slots(build)
+        self.ids = build.node_ids
+        self.slots = build.wheels_on_axis
         self.counter = [0] * build.n
         self.tick = 0
 
@@ -79,7 +79,7 @@ def test_boot_heartbeat_enable_and_commands_reach_the_plant(rig):
     b, plant, nodes, host, step = rig
     nodes.pump(0.0)
     hb = [m for m in host.drain() if isinstance(m, fp.Heartbeat)]
-    assert sorted(m.node for m in hb) == node_ids(b)  # power-on heartbeats
+    assert sorted(m.node for m in hb) == list(b.node_ids)  # power-on heartbeats
     step(1, enable=False)  # first SYNC: BOOT -> PRE_OPERATIONAL
     assert all(s is fp.NodeState.PRE_OPERATIONAL for s in nodes.states())
     host.drain()
@@ -105,7 +105,7 @@ def test_feedback_reports_the_plant_encoders(rig):
     step(1, yaw=yaw)
     fb = {m.node: m for m in host.drain() if isinstance(m, fp.Feedback)}
     phi = plant.phi()
-    for i, nid in enumerate(node_ids(b)):
+    for i, nid in enumerate(b.node_ids):
         assert fb[nid].yaw == pytest.approx(phi[i], abs=2e-4)
         assert fb[nid].pitch is fp.PitchState.GROUNDED
     assert phi[7] > 0.1
@@ -166,7 +166,7 @@ def test_frame_loss_and_silent_node_and_error_frames(rig):
     nodes.silent.add(2)
     step(2)
     got = {m.node for m in host.drain() if isinstance(m, (fp.Feedback, fp.Heartbeat))}
-    assert node_ids(b)[2] not in got and node_ids(b)[1] in got
+    assert b.node_ids[2] not in got and b.node_ids[1] in got
     nodes.inject_error_frames(3)
     errs = []
     while (m := host.bus.recv(timeout=0.0)) is not None:
@@ -176,5 +176,6 @@ def test_frame_loss_and_silent_node_and_error_frames(rig):
 
 def test_wheel_slots_follow_the_build_order():
     b = load_build("dual-n8")
-    assert wheel_slots(b)[0] == [0, 1] and wheel_slots(b)[7] == [14, 15]
-    assert wheel_slots(load_build("snake-n8")) == [[] for _ in range(8)]
+    assert b.wheels_on_axis[0] == (0, 1) and b.wheels_on_axis[7] == (14, 15)
+    assert b.wheel_slots[:3] == ((0, 0), (0, 1), (1, 0))
+    assert load_build("snake-n8").wheels_on_axis == ((),) * 8
