@@ -6,7 +6,7 @@ import pytest
 
 from amrd import control, model
 from amrd.config import load_build, parse_build
-from amrd.control.trajectory import Arc, Hold, Line
+from amrd.control.trajectory import Arc, Hold, Line, from_spec
 
 
 def _state(b, rng):
@@ -129,6 +129,18 @@ def test_trajectories_derivatives():
     a = Arc((0, 0, np.pi), 0, 0.1, 0.5)  # travelling +x, turning left -> y grows
     assert a(2.0)[0][1] > 0
 
+
+
+def test_trajectory_from_spec_starts_each_type_at_the_given_pose():
+    w0 = (0.3, -0.2, 2.0)
+    assert from_spec({"type": "line", "speed": 0.05}, w0, 1.5) == Line(w0, 1.5, 0.05)
+    assert from_spec({"type": "arc", "speed": 0.05, "radius": -0.4}, w0, 1.5) == Arc(w0, 1.5, 0.05, -0.4)
+    assert from_spec({"type": "hold"}, w0) == Hold(w0)
+    paper = from_spec({"type": "paper"}, (0.0, 0.0, np.pi))  # at the origin: section 4's w_d itself
+    np.testing.assert_allclose(paper(10.0)[0], control.paper_trajectory()(10.0)[0], atol=1e-12)
+    np.testing.assert_allclose(from_spec({"type": "paper"}, w0, 1.0)(1.0)[0], w0)  # anchored: no jump at t0
+    with pytest.raises(ValueError, match="expected one of"):
+        from_spec({"type": "spiral"}, w0)
 
 def _prediction(b, t_k=0.0, obs=((-0.3, -0.1),), vel=((0.0, 0.01),)):
     return control.Prediction(t_k, np.array([0.0, 0.0, np.pi]), np.zeros(b.n), control.paper_trajectory(),

@@ -8,7 +8,15 @@ import pytest
 
 from amrd import control, model
 from amrd.config import load_build
-from amrd.model.kinematics import _suffix_sums, thetas
+from amrd.model.kinematics import thetas
+
+
+def _suffix_sums(M: np.ndarray) -> np.ndarray:
+    """R[..., i, j] = sum_{s=j}^{i-1} M[..., i, s]  (strictly-lower part, summed from column j on): the
+    straightforward form of the sums in eqs (7), (10), (12)."""
+    n = M.shape[-1]
+    low = np.tril(M, k=-1)
+    return np.flip(np.cumsum(np.flip(low, axis=-1), axis=-1), axis=-1) * (np.arange(n)[None, :] <= np.arange(n)[:, None])
 
 
 def _ref_constraint_matrices(b, w, phi):

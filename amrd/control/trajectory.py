@@ -76,3 +76,28 @@ PAPER_SPEED = 0.01  # [m/s], section 4
 def paper_trajectory() -> Line:
     """Section 4: w_d = [0.01 t, 0, pi]."""
     return Line((0.0, 0.0, math.pi), 0.0, PAPER_SPEED)
+
+
+TRAJECTORY_TYPES = ("line", "arc", "paper", "hold")
+
+
+def from_spec(spec: dict, w0, t0: float = 0.0):
+    """The trajectory that a spec names (a validated `trajectory` command, a HIL scenario's reference),
+    starting from the pose w0 at time t0:
+      line   Line(w0, t0, spec["speed"])
+      arc    Arc(w0, t0, spec["speed"], spec["radius"])
+      paper  section 4's w_d = [0.01 t, 0, pi], a head-first line at PAPER_SPEED: anchored at w0, so that
+             a start anywhere else never commands a jump back to the origin
+      hold   Hold(w0)
+    Raises ValueError for any other type."""
+    w0 = tuple(float(x) for x in w0)
+    typ = spec.get("type")
+    if typ == "line":
+        return Line(w0, t0, float(spec["speed"]))
+    if typ == "arc":
+        return Arc(w0, t0, float(spec["speed"]), float(spec["radius"]))
+    if typ == "paper":
+        return Line(w0, t0, PAPER_SPEED)
+    if typ == "hold":
+        return Hold(w0)
+    raise ValueError(f"trajectory type: got {typ!r}, expected one of {', '.join(TRAJECTORY_TYPES)}")

@@ -260,14 +260,6 @@ def contact_points(build: Build, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return contact_points_f(build, f).reshape(f.axes.shape[:-2] + (build.n, 2, 2))
 
 
-def _suffix_sums(M: np.ndarray) -> np.ndarray:
-    """R[..., i, j] = sum_{s=j}^{i-1} M[..., i, s]  (strictly-lower part, summed from column j on).
-    The straightforward form of the sums in eqs (7), (10), (12); kept as the reference for tests."""
-    n = M.shape[-1]
-    low = np.tril(M, k=-1)
-    return np.flip(np.cumsum(np.flip(low, axis=-1), axis=-1), axis=-1) * (np.arange(n)[None, :] <= np.arange(n)[:, None])
-
-
 def constraint_matrices_f(build: Build, f: Frame) -> tuple[np.ndarray, np.ndarray]:
     """A, B of eq (11) from a Frame (see `constraint_matrices` and `_Consts` for the blocks).
 
