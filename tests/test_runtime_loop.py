@@ -94,6 +94,17 @@ def test_stepped_clock_only_caller_advances():
         c.advance(-1)
 
 
+def test_observers_get_every_tick_and_a_raising_one_is_counted():
+    clock, loop, starts = make(work=lambda i: 0.004 if i == 2 else 0.001)
+    seen = []
+    loop.observers += [lambda start, late, dur: seen.append((start, late, dur)), lambda *a: 1 / 0]
+    assert loop.run(max_ticks=4) == "max_ticks"
+    assert [s for s, _, _ in seen] == starts  # the wake time of each tick
+    assert [d for _, _, d in seen] == pytest.approx([0.001, 0.004, 0.001, 0.001])
+    assert all(late == 0.0 for _, late, _ in seen)  # the stepped clock wakes on time
+    assert loop.ticks == 4 and loop.observer_errors == 4
+
+
 def test_period_validation():
     with pytest.raises(ValueError):
         FixedRateLoop(SteppedClock(), 0.0, lambda: None)

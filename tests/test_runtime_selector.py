@@ -59,13 +59,7 @@ def run_scenario(worker, ticks=450, wait=True):
         h.apply("start")
         modes = []
         submits = []
-        orig = h.d.selector.submit
-
-        def spy(seq, p, cur):
-            submits.append((seq, h.clock.now() - h.d.t_start, p.t_k))
-            return orig(seq, p, cur)
-
-        h.d.selector.submit = spy
+        h.d.selector.on_submit.append(lambda seq, p: submits.append((seq, h.clock.now() - h.d.t_start, p.t_k)))
         for i in range(ticks):
             h.net.put_obstacles({"seq": i, "stamp": 0.0,
                                  "obstacles": [{"id": "o", "p": [-0.3, 0.01 * (h.clock.now() - h.d.t_start) - 0.1], "vel": None}]})
@@ -98,6 +92,33 @@ def test_late_result_keeps_mode_and_is_counted():
         h.step(int(1.5 / h.d.period))
         assert h.d.sel_late >= 1 and h.d.mode == 0
         assert h.kinds("selection_late")
+        assert h.d.state == "RUNNING"
+    finally:
+        h.close()
+
+
+def test_observers_see_submit_and_take_and_never_cost_a_selection():
+    b = make_build()
+    s = Selector(b, mode_table(b), b.controller, "inline")
+    seen = []
+    s.on_submit += [lambda seq, p: seen.append(("submit", seq, p.t_k)), lambda seq, p: 1 / 0]
+    s.on_take.append(lambda seq, r: seen.append(("take", seq, r is not None)))
+    s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
+    assert s.take(1) is not None  # the raising observer did not lose the result
+    assert seen == [("submit", 1, 1.0), ("take", 1, True)] and s.observer_errors == 1
+    assert s.worker_pid is None  # no worker process
+
+
+def test_paused_selector_drops_submissions_so_t_k_keeps_the_mode():
+    b = make_build()
+    h = LockStep(b)
+    try:
+        h.step(3)
+        h.cmd("trajectory", {"type": "paper"})
+        h.apply("start")
+        h.d.selector.paused = True
+        h.step(int(2.5 / h.d.period))
+        assert h.d.sel_late >= 2 and h.d.sel_count == 0 and h.d.mode == 0
         assert h.d.state == "RUNNING"
     finally:
         h.close()

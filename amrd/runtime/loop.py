@@ -5,7 +5,10 @@ Deadline k is t0 + k·period (never "now + period", so there is no drift). After
   * every deadline that has already passed is skipped (counted in `skipped`), the loop resumes at
     the first deadline still in the future — periods are never bunched to catch up;
   * the wake-up lateness (wake time − deadline) and the tick duration go into fixed-size rings,
-    from which p50/p99/max are computed on demand.
+    from which p50/p99/max are computed on demand;
+  * each of `observers` is called with (wake time, lateness, tick duration) [s, the loop's clock]:
+    measurements that need every tick (the bench's wake times) without replacing the rings. An
+    observer that raises is counted in `observer_errors` and the loop goes on.
 The loop is bounded by `max_ticks` and/or `until` (clock time) and by a stop predicate.
 """
 from __future__ import annotations
@@ -54,7 +57,8 @@ class FixedRateLoop:
     """Runs `tick()` at `period` seconds on `clock` (an object with now() and sleep_until(t)).
 
     Counters: ticks, overruns (tick ended after the next deadline), skipped (deadlines dropped).
-    Rings: lateness (s), tick duration (s).
+    Rings: lateness (s), tick duration (s). Observers: callables (start, lateness, duration) -> None,
+    called on the loop's thread after every tick (keep them cheap).
     """
 
     def __init__(self, clock, period: float, tick: Callable[[], None], ring_size: int = 4096):
@@ -68,6 +72,8 @@ class FixedRateLoop:
         self.skipped = 0
         self.lateness = Ring(ring_size)
         self.tick_time = Ring(ring_size)
+        self.observers: list[Callable[[float, float, float], None]] = []
+        self.observer_errors = 0
         self._stop = False
         self.last_tick_end = None  # clock time of the end of the last tick
 
@@ -100,11 +106,17 @@ class FixedRateLoop:
             if self._stop:
                 return "stopped"
             start = clock.now()
-            self.lateness.add(max(0.0, start - deadline))
+            late = max(0.0, start - deadline)
+            self.lateness.add(late)
             self.tick()
             end = clock.now()
             self.last_tick_end = end
             self.tick_time.add(end - start)
+            for ob in self.observers:
+                try:
+                    ob(start, late, end - start)
+                except Exception:  # a measurement must never take the loop down
+                    self.observer_errors += 1
             self.ticks += 1
             done += 1
             nxt = t0 + (k + 1) * self.period

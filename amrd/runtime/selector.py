@@ -11,8 +11,13 @@ velocity) and the selector computes it:
   thread   a worker thread (shares the GIL: disturbs the loop, kept for comparison);
   inline   computed synchronously inside submit() (deterministic; for lock-step HIL and tests).
 
-`wait(seq, timeout)` blocks for a given result (realtime.selection_wait: true makes the daemon wait
-at t_k, which makes a lock-step run with a worker process deterministic too). A result that is not
+Observers (measurements, e.g. the bench's): each of `on_submit` is called with (seq, prediction) when a
+submission arrives, each of `on_take` with (seq, result or None) when the daemon takes one; one that raises is
+counted in `observer_errors`. `paused` drops submissions (every t_k then keeps the current mode, as a
+late result does): the loop measured without selection work, the worker process kept.
+
+`take(seq, wait)` blocks up to `wait` seconds for a given result (realtime.selection_wait: true makes the
+daemon wait at t_k, which makes a lock-step run with a worker process deterministic too). A result that is not
 there at t_k is a "late" fallback: the current mode is kept for one more period. If the worker
 process dies, the selector degrades to inline and reports it once.
 """
@@ -87,6 +92,22 @@ class Selector:
         self._out: queue.SimpleQueue | None = None
         self.degraded_reason: str | None = None
         self.worker_report: list = []  # realtime.worker() reports for the worker process
+        self.on_submit: list = []  # callables (seq, Prediction) -> None
+        self.on_take: list = []  # callables (seq, SelResult | None) -> None
+        self.observer_errors = 0
+        self.paused = False
+
+    @property
+    def worker_pid(self) -> int | None:
+        """pid of the worker process (None unless the worker is a running process)."""
+        return self._proc.pid if self._proc is not None else None
+
+    def _notify(self, observers, *args) -> None:
+        for ob in observers:
+            try:
+                ob(*args)
+            except Exception:  # a measurement must never cost a selection
+                self.observer_errors += 1
 
     # ---- lifecycle
     def start(self, timeout: float = 60.0) -> None:
@@ -172,6 +193,9 @@ class Selector:
     # ---- use
     def submit(self, seq: int, pred, current) -> None:
         """Non-blocking (except 'inline', which computes here)."""
+        self._notify(self.on_submit, seq, pred)
+        if self.paused:
+            return
         current = np.asarray(current, dtype=bool)
         if self.worker == "process":
             try:
@@ -220,6 +244,7 @@ class Selector:
         r = self._results.pop(seq, None)
         for k in [k for k in self._results if k < seq]:
             del self._results[k]
+        self._notify(self.on_take, seq, r)
         return r
 
 

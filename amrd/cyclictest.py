@@ -1,0 +1,135 @@
+"""cyclictest (Debian package rt-tests): the OS's own wake-up latency, measured beside the control loop's.
+
+Always a bounded subprocess (-D seconds, stopped by its pid), and its two output formats parsed here:
+
+  histogram  `-h MAX --histfile=F`: 'usec count' lines and '# Histogram Overflows' / '# Max Latencies'
+             -> p50/p99/max (`Cyclictest`, one summary per HIL real-time run)
+  verbose    `-v`: one 'thread: cycle: latency_us' line per wake-up -> the latencies themselves
+             (`start_verbose`, `parse_verbose`: the loop bench cuts them to the loop's own window)
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import tempfile
+
+import numpy as np
+
+NOT_FOUND = "cyclictest not on PATH (Debian package rt-tests)"
+
+
+def parse_histogram(text: str, max_us: int) -> dict:
+    """The histogram file -> {p50, p99, max, samples, overflows} [us]. A percentile that falls among the
+    overflows (latency >= max_us) reads as max_us. Raises ValueError when there is no sample."""
+    buckets, counts, overflow, mx = [], [], 0, None
+    for line in text.splitlines():
+        if line.startswith("#"):
+            if "Histogram Overflows" in line:
+                overflow = int(line.split(":")[1].split()[0])
+            elif "Max Latencies" in line:
+                mx = int(line.split(":")[1].split()[0])
+            continue
+        parts = line.split()
+        if len(parts) >= 2 and parts[0].isdigit():
+            c = int(parts[1])
+            if c:
+                buckets.append(int(parts[0]))
+                counts.append(c)
+    total = sum(counts) + overflow
+    if total == 0:
+        raise ValueError("cyclictest produced no samples")
+    cum = np.cumsum(counts)
+
+    def pct(q):
+        i = int(np.searchsorted(cum, q / 100.0 * total))
+        return float(buckets[i]) if i < len(buckets) else float(max_us)
+
+    return {"p50": pct(50), "p99": pct(99), "max": float(mx if mx is not None else (buckets[-1] if buckets else 0)),
+            "samples": int(total), "overflows": int(overflow)}
+
+
+def parse_verbose(text: str, period_us: int, skip_s: float = 0.0, with_index: bool = False):
+    """`-v` lines 'thread: cycle: latency_us' -> latencies [us] (np.ndarray) of the cycles after the first
+    `skip_s` seconds (cycle index * period); with_index: (cycle indices, latencies)."""
+    skip = int(round(skip_s * 1e6 / period_us))
+    lat, idx = [], []
+    for line in text.splitlines():
+        parts = line.replace(":", " ").split()
+        if len(parts) == 3 and all(p.isdigit() for p in parts) and int(parts[1]) >= skip:
+            lat.append(int(parts[2]))
+            idx.append(int(parts[1]))
+    if with_index:
+        return np.asarray(idx, dtype=float), np.asarray(lat, dtype=float)
+    return np.asarray(lat, dtype=float)
+
+
+def start_verbose(seconds: float, period_us: int, prio: int = 0, cpu: int | None = None) -> subprocess.Popen:
+    """cyclictest -v bounded by -D (SCHED_FIFO `prio` when > 0, pinned to `cpu` when given), one line per
+    wake-up on its stdout; collect it with `communicate`."""
+    return subprocess.Popen(["cyclictest", "-q", "-v", f"-D{int(max(1, seconds))}", f"-i{period_us}", "-m", "-t1"]
+                            + ([f"-p{prio}"] if prio else []) + ([f"-a{cpu}"] if cpu is not None else []),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def communicate(proc: subprocess.Popen, timeout: float) -> str:
+    """Its stdout once it has ended; past `timeout`, SIGINT (it then prints what it has) to this pid only."""
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    return out or ""
+
+
+class Cyclictest:
+    """A histogram run for `duration_s` at `interval_us` (the control period). `start()`, then `stop()` ->
+    the parse_histogram figures with interval_us, or None with the reason in `error`."""
+
+    def __init__(self, duration_s: float, interval_us: int, max_us: int = 200_000):
+        self.exe = shutil.which("cyclictest")
+        self.proc = None
+        self.hist = None
+        self.duration = max(1, int(math.ceil(duration_s)))
+        self.interval = int(interval_us)
+        self.max_us = int(max_us)
+        self.error = None if self.exe else NOT_FOUND
+
+    def start(self) -> None:
+        if not self.exe:
+            return
+        fd, self.hist = tempfile.mkstemp(prefix="amr-cyclictest-", suffix=".txt")
+        os.close(fd)
+        cmd = [self.exe, "-q", f"-D{self.duration}", f"-i{self.interval}", f"-h{self.max_us}", "-m",
+               f"--histfile={self.hist}"]
+        try:
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        except OSError as e:
+            self.error = f"cyclictest did not start: {e}"
+            self.proc = None
+
+    def stop(self, timeout: float = 10.0) -> dict | None:
+        if self.proc is None:
+            return None
+        communicate(self.proc, self.duration + timeout)
+        try:
+            with open(self.hist) as f:
+                res = parse_histogram(f.read(), self.max_us)
+        except OSError as e:
+            self.error = f"cyclictest histogram not readable: {e}"
+            return None
+        except ValueError as e:
+            self.error = str(e)
+            return None
+        finally:
+            try:
+                os.unlink(self.hist)
+            except OSError:
+                pass
+        return {**res, "interval_us": self.interval}
