@@ -1,0 +1,84 @@
+"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N]`: performance figures and
+ratios (docs/performance.md).
+
+One-core figures: the bench re-executes itself with OMP/OPENBLAS/MKL threads = 1 and pins itself to
+one CPU for the compute parts. Every figure is a median over repeated runs; the machine is a noisy
+VM, so judge the ratios measured in one run. Every loop is bounded.
+
+  tick.py        the control update and the daemon's whole tick
+  selection.py   mode selection: time, agreement with a fine-step reference, beam search
+  loop.py        the daemon's loop running, beside cyclictest (through the loop's and selector's observers)
+  loop_stats.py  the loop runs' statistics (pure)
+  report.py      the checks against TARGETS and the text report
+"""
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+import time
+
+from .common import TARGETS, recorded_states, scaled_build  # noqa: F401  (the bench's public helpers)
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _reexec_single_thread(args) -> int | None:
+    if all(os.environ.get(v) == "1" for v in _THREAD_VARS):
+        return None
+    env = dict(os.environ, **{v: "1" for v in _THREAD_VARS})
+    argv = [sys.executable, "-m", "amrd.cli", "bench"]
+    argv += ["--json"] if args.json else []
+    argv += ["--quick"] if args.quick else []
+    argv += ["--skip-loop"] if args.skip_loop else []
+    argv += ["--only-loop"] if getattr(args, "only_loop", False) else []
+    argv += ["--loop-pairs", str(args.loop_pairs)] if getattr(args, "loop_pairs", None) else []
+    return subprocess.call(argv, env=env)
+
+
+def main(args) -> int:
+    rc = _reexec_single_thread(args)
+    if rc is not None:
+        return rc
+    only_loop = bool(getattr(args, "only_loop", False))
+    if only_loop and args.skip_loop:
+        print("amrd bench: --only-loop and --skip-loop exclude each other", file=sys.stderr)
+        return 2
+    from .loop import bench_loop
+    from .report import checks, print_report
+    from .selection import bench_beam, bench_select
+    from .tick import bench_daemon_tick, bench_kernel_cost, bench_tick
+
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if cpus:
+        os.sched_setaffinity(0, {cpus[-1]})
+    t0 = time.monotonic()
+    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick)}
+    gc.collect()
+    if not only_loop:
+        doc["tick_us"] = bench_tick(args.quick)
+        doc["kernel_cost"] = bench_kernel_cost()
+        doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
+        doc["select_ms"] = bench_select(args.quick)
+        doc["beam"] = bench_beam(args.quick)
+    if cpus:
+        os.sched_setaffinity(0, set(cpus))
+    if args.skip_loop:
+        doc["loop"] = {"skipped": "--skip-loop"}
+    else:
+        doc["loop"] = bench_loop(args.quick, getattr(args, "loop_pairs", None))
+    lp0 = doc["loop"]
+    if "skipped" in lp0:
+        doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}
+    else:  # the daemon's own figure: pose payload stamp (plant process, zenoh loopback) -> the CAN write using it
+        doc["pose_to_can_us"] = {f"{k}_{'active' if r['active'] else 'inactive'}": r["pose_to_can_us"]
+                                 for k in ("100hz", "500hz") for r in lp0[k]["runs"][:2]}
+    doc["checks"] = checks(doc)
+    doc["elapsed_s"] = time.monotonic() - t0
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print_report(doc)
+    return 0

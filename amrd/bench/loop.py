@@ -1,0 +1,257 @@
+"""The loop with the daemon running (`loop`): its wake-up lateness at 100 and 500 Hz beside cyclictest's, with
+its selection worker active and inactive (paused), in alternating short runs (ABBA) and a within-run
+selection-load run. The daemon is measured through its observer hooks (`FixedRateLoop.observers`,
+`Selector.on_submit` / `on_take`), never patched."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+
+from .. import cyclictest
+from .common import lat_stats
+from .loop_stats import in_selection, on_off, summarize_loop
+
+
+LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
+
+LOOP_PAIRS, LOOP_PAIRS_QUICK = 6, 2  # inactive/active pairs per rate (ABBA order)
+
+LOOP_SECONDS, LOOP_SECONDS_QUICK = 5, 3  # measured seconds per run (integers: cyclictest -D)
+
+LOAD_SECONDS, LOAD_SECONDS_QUICK, LOAD_BLOCK_S = 14, 5, 0.3  # the within-run selection-load run per rate
+
+LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclictest's and the loop's)
+
+
+def bench_loop(quick: bool, pairs: int | None = None) -> dict:
+    try:
+        from ..runtime.daemon import Daemon  # noqa: F401
+    except Exception as e:  # pragma: no cover
+        return {"skipped": f"daemon not available ({type(e).__name__}: {e})"}
+    try:
+        return _bench_loop(quick, pairs)
+    except Exception as e:
+        return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
+
+
+def _rig_build(hz: float, channel: str, port: int):
+    """paper-n8 on the full table at `hz`, virtual CAN, zenoh loopback; control thread SCHED_FIFO on the
+    first CPU, the selection worker on the other one at nice +10; timeouts widened for this VM's steal."""
+    from ..config import load_build
+
+    b = load_build("paper-n8")
+    cpus = sorted(os.sched_getaffinity(0))
+    ctl, other = cpus[0], cpus[-1]
+    return b.with_changes(
+        control={"rate_hz": float(hz)}, modes={"table": "full"},
+        can={"interface": "virtual", "channel": channel},
+        zenoh={"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "multicast_scouting": False},
+        safety={"pose_timeout_s": 0.5, "feedback_timeout_s": 0.4, "heartbeat_timeout_s": 1.5},
+        realtime={"sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [ctl], "selection_cpu": [other],
+                  "selection_nice": 10, "freeze_gc": True, "selection_worker": "process"}), ctl, other
+
+
+def _placement(d, control_tid: int | None, ctl: int, other: int) -> dict:
+    """What the kernel reports for the control thread and every thread of the selection worker process,
+    and whether that is what the build asks for (control: SCHED_FIFO LOOP_PRIORITY on `ctl` only; worker:
+    SCHED_OTHER, nice 10, on `other` only)."""
+    from ..benchsupport import task_placement
+
+    pid = d.selector.worker_pid
+    ctl_t = task_placement(os.getpid(), control_tid) if control_tid else []
+    wk = task_placement(pid) if pid is not None else []
+    ok_c = bool(ctl_t) and all(t["policy"] == "SCHED_FIFO" and t["rt_priority"] == LOOP_PRIORITY
+                               and t["cpus_allowed"] == str(ctl) for t in ctl_t)
+    ok_w = bool(wk) and all(t["policy"] == "SCHED_OTHER" and t["nice"] == 10 and t["cpus_allowed"] == str(other)
+                            for t in wk)
+    return {"control_thread": ctl_t, "worker": wk, "worker_threads": len(wk), "ok": ok_c and ok_w,
+            "control_ok": ok_c, "worker_ok": ok_w}
+
+
+class TickLog:
+    """Loop observer: the wake time and lateness [s] of each tick, in preallocated arrays (`size` ticks;
+    later ones are counted in `dropped`). Written by the loop's thread; `values()` reads one consistent
+    prefix."""
+
+    def __init__(self, size: int):
+        import numpy as np
+
+        self.t = np.zeros(int(size))
+        self.lateness = np.zeros(int(size))
+        self.n = 0
+        self.dropped = 0
+
+    def __call__(self, start: float, lateness: float, duration: float) -> None:
+        i = self.n
+        if i < self.t.shape[0]:
+            self.t[i] = start
+            self.lateness[i] = lateness
+            self.n = i + 1  # published after the values
+        else:
+            self.dropped += 1
+
+    def values(self):
+        """(wake times, lateness) of the ticks logged so far."""
+        n = self.n
+        return self.t[:n].copy(), self.lateness[:n].copy()
+
+
+class SelectionLog:
+    """Selector observers: when each selection was submitted and taken (time.monotonic, the loop's clock in
+    real time) and how long the worker computed it [s]."""
+
+    def __init__(self):
+        self.submitted_at: dict[int, float] = {}
+        self.taken_at: dict[int, float] = {}
+        self.took: dict[int, float] = {}
+
+    def submitted(self, seq: int, pred) -> None:
+        self.submitted_at[seq] = time.monotonic()
+
+    def taken(self, seq: int, result) -> None:
+        self.taken_at[seq] = time.monotonic()
+        if result is not None:
+            self.took[seq] = result.elapsed_ms / 1e3
+
+
+def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None,
+               load_block_s: float | None = None) -> dict:
+    """One run: the daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own
+    process (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
+    selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
+    (same SCHED_FIFO priority and period, on the selection CPU unless `cyclictest_cpu`) for
+    `skip_s + seconds`. The loop's lateness and cyclictest's latencies are both taken over the same
+    window: the `seconds` after the first `skip_s` of cyclictest's run.
+
+    load_block_s: the daemon's selection disabled, and a `benchsupport.SelectionLoad` at the worker's
+    placement runs back-to-back full-table selections in random blocks of that length, idle in the
+    others, over the window: out["load"] compares the loop's (and cyclictest's) lateness in the loaded
+    blocks with the idle ones of the same run."""
+    import threading
+
+    from ..benchsupport import PlantProcess
+    from ..io.zenoh_config import free_port, loopback
+    from ..runtime.daemon import Daemon
+    import can
+
+    period_us = int(round(1e6 / hz))
+    total = int(seconds + math.ceil(skip_s))
+    port = free_port()
+    ch = f"bench-{os.getpid()}-{hz}-{int(active)}-{time.monotonic_ns()}"
+    b, ctl, other = _rig_build(hz, ch, port)
+    ct_cpu = other if cyclictest_cpu is None else cyclictest_cpu
+    bus = can.Bus(interface="virtual", channel=ch)
+    d = Daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
+    ticks = TickLog(int((total + 2) * hz))  # attached at the start of the window
+    sel = SelectionLog()
+    plant = None
+    th = None
+    ct = None
+    load = None
+    t_ct0 = None
+    try:
+        d.open()
+        if active:
+            d.selector.on_submit.append(sel.submitted)
+            d.selector.on_take.append(sel.taken)
+        else:
+            d.selector.paused = True  # selection disabled; the worker process stays
+        plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
+        th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
+                              daemon=True)
+        th.start()
+        t_end = time.monotonic() + 15.0
+        while d.pose_seq is None or d.reading is None or d.reading.faults:
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"no pose/feedback from the plant (faults {d.reading.faults if d.reading else None})")
+            time.sleep(0.05)
+        d.handle_command("trajectory", b'{"type":"paper"}', timeout=2.0)
+        rep = json.loads(d.handle_command("start", b"{}", timeout=2.0))
+        if d.state != "RUNNING":
+            raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
+        time.sleep(0.2)
+        if load_block_s:
+            from ..benchsupport import SelectionLoad
+
+            t_load = time.monotonic() + skip_s + 0.3  # the load's process starts (imports) meanwhile
+            load = SelectionLoad(other, int(b.section("realtime")["selection_nice"] or 0), t_load,
+                                 seconds - 0.8, load_block_s, seed=int(hz))
+        t_ct0 = time.monotonic()
+        ct = cyclictest.start_verbose(total, period_us, prio=LOOP_PRIORITY, cpu=ct_cpu)
+        d.loop.observers.append(ticks)
+        d.tick_ring.clear()
+        d.pose_to_can.clear()
+        ov0, sk0, sel0, late0, tk0 = d.loop.overruns, d.loop.skipped, d.sel_count, d.sel_late, d.loop.ticks
+        time.sleep(skip_s)
+        n_skip = ticks.n  # the loop's ticks in the left-out start-up part
+        time.sleep(2.0)
+        placement = _placement(d, th.native_id, ctl, other)  # while RUNNING, inside the window
+        time.sleep(max(0.0, total - skip_s - 2.0))
+        t_all, lat_all = ticks.values()
+        lat_all = lat_all * 1e6
+        st = d.stats
+        state = d.state
+        out = {"active": active, "state": state, "ticks": d.loop.ticks - tk0, "overruns": d.loop.overruns - ov0,
+               "skipped": d.loop.skipped - sk0, "selections": d.sel_count - sel0,
+               "selection_late": d.sel_late - late0, "selection_last_ms": d.sel_last_ms,
+               "lateness_us": lat_stats(lat_all[n_skip:]),
+               "lateness_us_with_startup": lat_stats(lat_all),
+               "tick_us": {k: st["tick_us"][k] for k in ("p50", "p99", "max")},
+               "pose_to_can_us": {k: st["pose_to_can_us"][k] for k in ("p50", "p99", "max", "n")},
+               "realtime": {r["knob"]: r["detail"] if r["applied"] else f"NOT applied: {r['detail']}"
+                            for r in d.realtime_report if r["requested"]},
+               "placement": placement, "control_cpu": ctl, "selection_cpu": other, "cyclictest_cpu": ct_cpu,
+               "in_selection": in_selection(lat_all[n_skip:], t_all[n_skip:], 1.0 / hz, sel.submitted_at, sel.took,
+                                            sel.taken_at)}
+        if load is not None:
+            out["load"] = {"blocks_s": load_block_s, **load.result()}
+            out["load"]["loop"] = on_off(lat_all[n_skip:], t_all[n_skip:], out["load"]["blocks"])
+        if state != "RUNNING":
+            out["stop_reason"] = d.stop_reason or d.fault_reason
+    finally:
+        if load is not None:
+            load.close()
+        d.request_shutdown()
+        if th is not None:
+            th.join(timeout=10.0)
+        d.close()
+        if plant is not None:
+            plant.close()
+        bus.shutdown()
+    so = cyclictest.communicate(ct, total + 10) if ct is not None else ""
+    cyc = cyclictest.parse_verbose(so, period_us, skip_s)
+    out["cyclictest_us"] = lat_stats(cyc)
+    if "load" in out:  # cyclictest's cycle i woke at about t_ct0 + (i + 1) period
+        idx, lat_c = cyclictest.parse_verbose(so, period_us, skip_s, with_index=True)
+        out["load"]["cyclictest"] = on_off(lat_c, t_ct0 + (idx + 1) * period_us * 1e-6, out["load"]["blocks"])
+        del out["load"]["blocks"]
+    out["cyclictest_us_with_startup"] = lat_stats(cyclictest.parse_verbose(so, period_us, 0.0))
+    lat, cy = out["lateness_us"], out["cyclictest_us"]
+    out["ratio_p99_vs_cyclictest"] = lat["p99"] / cy["p99"] if lat["p99"] is not None and cy["p99"] else None
+    return out
+
+
+def _bench_loop(quick: bool, pairs_override: int | None = None) -> dict:
+    """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: `pairs` inactive/active
+    pairs of short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that
+    a drift of the host's load falls on both conditions alike; every run measures the loop and cyclictest
+    over the same window, after its start-up second."""
+    pairs, seconds = (LOOP_PAIRS_QUICK, LOOP_SECONDS_QUICK) if quick else (LOOP_PAIRS, LOOP_SECONDS)
+    pairs = pairs_override or pairs
+    out = {"method": {"pairs": pairs, "seconds_per_run": seconds, "skip_s": LOOP_SKIP_S, "order": "ABBA",
+                      "priority": LOOP_PRIORITY}}
+    for hz in (100, 500):
+        runs = []
+        for k in range(pairs):
+            for active in ((False, True) if k % 2 == 0 else (True, False)):
+                runs.append(run_daemon(hz, active, seconds))
+        out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs)}
+        # the worker's load alone, within one run: back-to-back selections in random blocks vs idle blocks
+        lr = run_daemon(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
+        out[f"{hz}hz"]["load"] = lr.get("load")
+        out[f"{hz}hz"]["load_run"] = {k: v for k, v in lr.items() if k != "load"}
+    out["method"]["load"] = {"seconds": LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, "block_s": LOAD_BLOCK_S}
+    return out
+

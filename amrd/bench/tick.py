@@ -1,0 +1,169 @@
+"""The control update alone and the daemon's whole tick: `tick_us` (n = 4, 8, 12, 16 and the numpy path),
+`kernel_cost` (what the compiled kernel costs a process), `daemon_tick_us` (the tick with its CAN I/O)."""
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+import time
+
+from .common import med, pct, scaled_build
+
+
+def bench_tick(quick: bool) -> dict:
+    """One control update: A, B, the smooth input with its projection (kappa != 0), w_dot, and the guards
+    (singularity and stability margin of the current mode), via control_step(..., margin=True)."""
+    import numpy as np
+
+    from ..config import load_build
+    from ..control.step import KERNEL, control_step, control_step_numpy
+    from ..control.trajectory import paper_trajectory
+    from ..model.modes import mode_table
+
+    reps, per = (3, 300) if quick else (7, 2000)
+    res = {}
+    builds = {4: scaled_build(4), 8: load_build("paper-n8"), 12: scaled_build(12), 16: scaled_build(16)}
+    samples = {n: [] for n in builds}
+    samples["n8_numpy"] = []
+    setups = {}
+    for n, b in builds.items():
+        t = mode_table(b, "reduced")
+        rows = t.rows[min(3, len(t) - 1)]  # two adjacent axes lifted
+        phi = 0.25 * np.sin(np.arange(n) * 0.9)
+        w = np.array([0.05, 0.0, np.pi])
+        wd, wdd = paper_trajectory()(5.3)
+        setups[n] = (b, w, phi, rows, wd, wdd, np.array([[-0.3, -0.047]]))
+    for _ in range(reps):  # interleave the builds so that the ratios see the same machine state
+        for n, (b, w, phi, rows, wd, wdd, obs) in setups.items():
+            ts = np.empty(per)
+            pc = time.perf_counter_ns
+            for i in range(per):
+                t0 = pc()
+                control_step(b, "smooth", 5.3, 5.0, w, phi, rows, wd, wdd, obs, margin=True)
+                ts[i] = pc() - t0
+            samples[n].append((np.percentile(ts, 50) / 1e3, np.percentile(ts, 99) / 1e3))
+        # the same update on the numpy path (what the kernel replaces), interleaved in the same repetitions
+        b, w, phi, rows, wd, wdd, obs = setups[8]
+        ts = np.empty(per)
+        for i in range(per):
+            t0 = pc()
+            control_step_numpy(b, "smooth", 5.3, 5.0, w, phi, rows, wd, wdd, obs, margin=True)
+            ts[i] = pc() - t0
+        samples["n8_numpy"].append((np.percentile(ts, 50) / 1e3, np.percentile(ts, 99) / 1e3))
+    for n in builds:
+        res[f"n{n}"] = {"p50": med([s[0] for s in samples[n]]), "p99": med([s[1] for s in samples[n]])}
+    res["n8_numpy"] = {"p50": med([s[0] for s in samples["n8_numpy"]]), "p99": med([s[1] for s in samples["n8_numpy"]])}
+    res["kernel"] = KERNEL
+    res["ratio_n16_n8"] = {"p50": res["n16"]["p50"] / res["n8"]["p50"], "p99": res["n16"]["p99"] / res["n8"]["p99"]}
+    res["ratio_numpy_kernel_n8"] = {q: res["n8_numpy"][q] / res["n8"][q] for q in ("p50", "p99")}
+    return res
+
+
+_KERNEL_COST = r"""
+import json, os, time
+t0 = time.perf_counter()
+from amrd.control import step
+t1 = time.perf_counter()
+rss = [l for l in open("/proc/self/status") if l.startswith("VmRSS:")][0].split()[1]
+print(json.dumps({"kernel": step.KERNEL, "import_s": t1 - t0, "rss_mb": int(rss) / 1024}))
+"""
+
+
+def bench_kernel_cost() -> dict:
+    """What the compiled kernel costs a process: import time of amrd.control.step (numba's cache warm:
+    loading, not compiling) and the resident memory after it, in a fresh interpreter, numba vs numpy."""
+    out = {}
+    for name in ("numba", "numpy"):
+        vals = []
+        for _ in range(3):
+            env = dict(os.environ, AMRD_KERNEL=name)
+            r = subprocess.run([sys.executable, "-c", _KERNEL_COST], env=env, capture_output=True, text=True, timeout=300)
+            if r.returncode != 0:
+                return {"error": f"AMRD_KERNEL={name}: {r.stderr.strip().splitlines()[-1:]}"}
+            vals.append(json.loads(r.stdout))
+        out[name] = {"import_s": med([v["import_s"] for v in vals]), "rss_mb": med([v["rss_mb"] for v in vals])}
+    return out
+
+
+def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = None):
+    """The daemon's whole tick (CAN read + decode, guards, control_step, CAN write, telemetry) in lock-step
+    against the protocol's reference nodes (`benchsupport.StandInPlant`) on a python-can virtual bus:
+    paper-n8, full table, paper trajectory with the paper's obstacle, RUNNING, inline selector (the ticks that ran a selection
+    inline are left out; the daemon runs it in a worker). In-process pose (NullNet), SteppedClock.
+    Returns the per-tick wall times [s] (np.ndarray) and the daemon."""
+    import numpy as np
+    import can
+
+    from ..benchsupport import StandInPlant
+    from ..config import load_build
+    from ..runtime.clock import SteppedClock
+    from ..runtime.daemon import Daemon
+    from ..runtime.ports import NullNet
+
+    ch = channel or f"bench-tick-{os.getpid()}"
+    b = load_build("paper-n8").with_changes(
+        control={"rate_hz": float(hz)}, modes={"table": "full"}, can={"interface": "virtual", "channel": ch},
+        realtime={"selection_worker": "inline", "freeze_gc": False})
+    dbus = can.Bus(interface="virtual", channel=ch)
+    pbus = can.Bus(interface="virtual", channel=ch)
+    plant = StandInPlant(b, pbus)
+    clock = SteppedClock(100.0)
+    net = NullNet()
+    d = Daemon(b, clock=clock, can_bus=dbus, net_port=net)
+    submitted = [0]  # selections submitted so far (the ticks that ran one inline are left out)
+    d.selector.on_submit.append(lambda seq, pred: submitted.__setitem__(0, submitted[0] + 1))
+    times = []
+    try:
+        d.open()
+        plant.heartbeats()
+        seq = [0]
+
+        def step():
+            seq[0] += 1
+            net.put_pose({"seq": seq[0], "stamp": time.time(), "w": [float(x) for x in plant.w]})
+            if seq[0] % 5 == 0:  # the paper's obstacle at 100 Hz (as the loop bench's plant publishes it)
+                net.put_obstacles({"seq": seq[0], "stamp": time.time(),
+                                   "obstacles": [{"p": [-0.3, 0.01 * (plant.t % 20.0) - 0.1]}]})
+            sub = submitted[0]
+            t0 = time.perf_counter()
+            d.tick()
+            dt = time.perf_counter() - t0
+            plant.pump()
+            clock.advance(d.period)
+            return dt, sub != submitted[0]
+
+        for _ in range(20):
+            step()
+        d.handle_command("trajectory", b'{"type":"paper"}')
+        d.handle_command("start", b"{}")
+        step()
+        if d.state != "RUNNING":
+            raise RuntimeError(f"rig daemon not RUNNING: {d.state} {d.stop_reason or d.fault_reason}")
+        gc.collect()
+        for _ in range(int(ticks)):
+            dt, selected = step()
+            if d.state != "RUNNING":
+                break
+            if not selected:
+                times.append(dt)
+    finally:
+        d.close()
+        pbus.shutdown()
+        dbus.shutdown()
+    return np.asarray(times), d
+
+
+def bench_daemon_tick(quick: bool) -> dict:
+    """`daemon_tick_us` {p50, p99}: the daemon's whole tick with I/O on the virtual bus (see daemon_tick_rig)."""
+    reps, ticks = (2, 800) if quick else (5, 2500)
+    p50, p99, n, modes = [], [], 0, set()
+    for r in range(reps):
+        ts, d = daemon_tick_rig(500.0, ticks, channel=f"bench-tick-{os.getpid()}-{r}")
+        p50.append(pct(ts, 50) * 1e6)
+        p99.append(pct(ts, 99) * 1e6)
+        n += len(ts)
+        modes.add(d.counters["mode_switches"])
+    return {"p50": med(p50), "p99": med(p99), "ticks": n, "rate_hz": 500.0, "mode_switches": max(modes)}
+
