@@ -7,7 +7,7 @@ lock-step, monotonic in real time), corrupted with seeded Gaussian noise, droppe
 
 The emulator does not own a thread: the runner calls `update(now)` (lock-step: once per control tick; real
 time: from its mocap thread). `update` returns the highest pose sequence number published so far, which the
-lock-step runner waits for on the daemon side (`daemon.pose_seq`).
+lock-step runner waits for on the daemon side (`hil.handshake`).
 """
 from __future__ import annotations
 
@@ -119,6 +119,17 @@ class Mocap:
         self.published += 1
         self.last_w = w
         self.last_stamp = stamp
+
+    def publish_initial(self) -> None:
+        """The plant's exact pose and obstacles as sample 0, not counted: the lock-step runner repeats it
+        until the daemon's subscriber has it (zenoh sets its routes up in wall time)."""
+        stamp = time.time()
+        obs = self.plant.obstacle_positions()
+        if self._pub_pose is not None:
+            self._pub_pose.put(payloads.pose_payload(self.plant.w(), 0, stamp))
+        if obs.shape[0] and self._pub_obs is not None:
+            ids = [s.id for s in self.plant.obstacle_specs]
+            self._pub_obs.put(payloads.obstacles_payload(obs, 0, stamp, ids=ids))
 
     def close(self) -> None:
         for p in (self._pub_pose, self._pub_obs):

@@ -8,7 +8,8 @@ bus on the channel, its zenoh session listening on tcp/127.0.0.1:P. It reads one
 stdin and answers one JSON line on stdout:
 
   {"op": "tick", "t": T, "pose_seq": k, "obs_seq": j}
-        wait (bounded) until the daemon's zenoh link holds pose sample k (and obstacle sample j, if given),
+        wait (bounded) until the daemon's zenoh link holds pose sample k or newer (and obstacle sample j,
+        if given; `hil.handshake`),
         set the clock to T, run one daemon.tick(); reply {"ok", "state", "ticks", "faults", "u", "lifted",
         "mode", "acked"}.
   {"op": "cmd", "verb": V, "payload": {...}}   daemon.handle_command -> {"ok", "reply"}
@@ -37,7 +38,8 @@ def main(args) -> int:
     from amrd.runtime.clock import SteppedClock
     from amrd.runtime.daemon import Daemon
 
-    from .runner import parse_bus
+    from .handshake import wait_until_held
+    from .options import parse_bus
 
     if args.build_doc:
         from amrd.config import parse_build
@@ -72,20 +74,8 @@ def main(args) -> int:
                 continue
             op = req.get("op")
             if op == "tick":
-                acked = True
-                want_p, want_o = req.get("pose_seq"), req.get("obs_seq")
-                if want_p or want_o:
-                    end = time.monotonic() + float(req.get("ack_timeout", 5.0))
-                    while True:
-                        p, o = d.net.latest_pose(), d.net.latest_obstacles()
-                        ok_p = not want_p or (p is not None and p.doc.get("seq", -1) >= want_p)
-                        ok_o = not want_o or (o is not None and o.doc.get("seq", -1) >= want_o)
-                        if ok_p and ok_o:
-                            break
-                        if time.monotonic() > end:
-                            acked = False
-                            break
-                        time.sleep(0.0005)
+                acked = wait_until_held(d.net, int(req.get("pose_seq") or 0), int(req.get("obs_seq") or 0),
+                                        float(req.get("ack_timeout", 5.0)))
                 clock.set(max(clock.now(), float(req["t"])))
                 d.tick()
                 rep = {"ok": True, "state": d.state, "ticks": d.ticks, "faults": list(d.faults), "u": _f(d.u),

@@ -98,3 +98,12 @@ def test_publishes_over_zenoh_loopback():
         sub.undeclare()
         talker.close()
         listener.close()
+
+
+def test_initial_sample_is_exact_and_not_counted():
+    m = _mocap(MocapParams(rate_hz=100, noise_xy_m=0.01, dropout=1.0))
+    m.publish_initial()
+    (pose,), (obs,) = m._pub_pose.out, m._pub_obs.out
+    assert pose["seq"] == 0 and payloads.parse_pose(json.dumps(pose))["w"] == pytest.approx([0.0, 0.0, np.pi])
+    assert obs["seq"] == 0 and payloads.parse_obstacles(json.dumps(obs))["obstacles"][0]["id"] == "o1"
+    assert (m.seq, m.obs_seq, m.sampled, m.published) == (0, 0, 0, 0)  # the run's samples start at 1

@@ -1,0 +1,112 @@
+"""The metrics of a HIL run (`amr-hil run --json`): from the recorded series (the plant's truth beside the
+daemon's telemetry), the daemon's own stats, the nodes, the plant and the mocap."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from amrd.control.trajectory import from_spec
+
+# metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
+DETERMINISTIC_KEYS = (
+    "collisions", "contacts_physical", "d_min_m", "clearance_min_m", "head_error_rms_m", "head_error_max_m",
+    "stability_violations", "stability_margin_min_m", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches",
+    "ticks", "running_ticks", "final_state", "slip", "frames",
+)
+
+
+def run_metrics(run, wall: float) -> dict:
+    """`run`: a finished `hil.runner.HilRun` (its rig, recorder, drive and soak); `wall`: its wall seconds."""
+    rig, drive, soak = run.rig, run.drive, run.soak
+    d = rig.daemon
+    st = d.stats
+    b = run.build
+    n = b.n
+    r = run.series
+    running = np.array([s == "RUNNING" for s in r["state"]], dtype=bool)
+    m: dict = {"scenario": run.sc.name, "build": b.name, "controller": b.controller, "clock": run.o.clock,
+               "bus": run.o.bus, "seed": run.seed, "duration_s": run.duration}
+    T = len(r["t"])
+    summary = run.recorder.summary
+    if T:
+        t = r["t"]
+        ref = from_spec(run.sc.reference, drive.w_start)  # the HIL's own w_d, from the plant's start pose
+        wd = np.array([ref(float(x))[0] for x in t])
+        err = np.hypot(*(r["w_true"][:, :2] - wd[:, :2]).T)
+        e_run = err[running] if running.any() else err
+        clear = r["clearance"]
+        coll = clear < 0
+        m["collisions"] = int(np.count_nonzero(coll[1:] & ~coll[:-1]) + (1 if coll[0] else 0))
+        m["collision_ticks"] = int(coll.sum())
+        m["clearance_min_m"] = float(clear.min())
+        m["d_min_m"] = float(r["dmin_true"].min())
+        m["head_error_rms_m"] = float(np.sqrt(np.mean(e_run ** 2)))
+        m["head_error_max_m"] = float(e_run.max())
+        marg = r["margin"][running] if running.any() else r["margin"]
+        m["stability_violations"] = int(np.count_nonzero(marg <= 0.0))
+        m["stability_margin_min_m"] = float(marg.min()) if marg.size else math.inf
+        u = r["u"]
+        both = running[1:] & running[:-1]
+        du = np.abs(np.diff(u, axis=0))[both] if T > 1 else np.zeros((0, u.shape[1]))
+        m["max_jump_phi_dot"] = float(du[:, :n].max()) if du.size else 0.0
+        m["max_jump_rho_dot"] = float(du[:, n:].max()) if du.size and b.n_w else 0.0
+        m["max_abs_phi_dot"] = float(np.abs(u[running, :n]).max()) if running.any() else 0.0
+        modes = np.asarray(r["mode"])
+        m["mode_switches_seen"] = int(np.count_nonzero(np.diff(modes) != 0)) if T > 1 else 0
+        m["running_ticks"] = int(running.sum())
+        m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
+    elif summary:
+        s = summary
+        m.update(collisions=s["collisions"], collisions_not_running=s.get("collisions_not_running", 0),
+                 recoveries=list(soak.recoveries) if soak is not None else [],
+                 clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
+                 stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
+    m["contacts_physical"] = int(rig.plant.contacts)
+    m["mode_switches"] = int(st.get("counters", {}).get("mode_switches", m.get("mode_switches_seen", 0)))
+    m["ticks"] = int(st["ticks"])
+    m["overruns"] = int(st["overruns"])
+    m["skipped"] = int(st.get("skipped", 0))
+    m["lateness_us"] = {k: float(st["lateness_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
+    m["tick_us"] = {k: float(st["tick_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
+    m["pose_to_can_us"] = {k: float(st["pose_to_can_us"].get(k, 0.0)) for k in ("p50", "p99")}
+    if run.o.clock == "realtime":
+        ct, res = drive.cyclictest, drive.cyclictest_result
+        if res:
+            m["cyclictest_us"] = {k: res[k] for k in ("p50", "p99", "max")}
+            m["cyclictest"] = res
+        elif ct is not None and ct.error:
+            m["cyclictest_error"] = ct.error
+    m["final_state"] = d.state
+    m["daemon_faults"] = list(d.faults)
+    m["stop_reason"] = d.stop_reason
+    m["fault_reason"] = d.fault_reason
+    m["daemon_counters"] = {k: v for k, v in sorted(st.get("counters", {}).items())}
+    m["can_counters"] = dict(d.reading.counters) if d.reading is not None else {}
+    c = rig.nodes.counters
+    m["frames"] = {"nodes_rx": c.rx, "nodes_tx": c.tx, "rx_dropped": c.rx_dropped, "tx_dropped": c.tx_dropped,
+                   "syncs": c.syncs, "error_frames_sent": c.error_frames_sent,
+                   "command_gaps": int(sum(nd.stats.gaps for nd in rig.nodes.nodes)),
+                   "node_timeouts": int(sum(nd.stats.timeouts for nd in rig.nodes.nodes))}
+    m["node_states"] = [s.name for s in rig.nodes.states()]
+    m["slip"] = {k: float(v) for k, v in rig.plant.slip_summary().items()}
+    m["faults_injected"] = [list(x) for x in rig.faults.log]
+    m["events"] = event_counts(d)
+    m["mocap"] = {"sampled": rig.mocap.sampled, "published": rig.mocap.published, "dropped": rig.mocap.dropped}
+    m["ack_timeouts"] = drive.ack_timeouts
+    m["wall_s"] = wall
+    m["realtime_factor"] = (run.duration / wall) if wall > 0 else 0.0
+    m["replies"] = dict(drive.replies)
+    if soak is not None and soak.rss:
+        rss = soak.rss
+        m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss)}
+    return m
+
+
+def event_counts(d) -> dict:
+    """How many events of each kind the daemon has published."""
+    out: dict = {}
+    for e in list(getattr(d, "events", [])):
+        k = e.get("kind", "?")
+        out[k] = out.get(k, 0) + 1
+    return out

@@ -1,0 +1,55 @@
+"""What a HIL run is asked to do (`RunOptions`) and the build it runs the daemon with (`prepared_build`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from amrd.config import Build
+
+from .scenario import Scenario
+
+
+@dataclass
+class RunOptions:
+    bus: str = "virtual"  # "virtual" | "socketcan:CHANNEL"
+    clock: str = "lockstep"  # "lockstep" | "realtime"
+    duration: float | None = None
+    seed: int | None = None
+    controller: str | None = None
+    report_dir: str | None = None
+    progress: bool | None = None  # None: only when stderr is a terminal
+    soak: bool = False  # loop the obstacle pass (repeat every scenario duration)
+    preroll_s: float = 0.3
+    ack_timeout_s: float = 2.0
+    cyclictest: bool = True
+    keep_series: bool = True
+    max_record: int = 200_000
+    rss_every_s: float = 5.0
+    build_changes: dict = field(default_factory=dict)
+
+
+class HilError(RuntimeError):
+    pass
+
+
+def parse_bus(spec: str) -> tuple[str, str | None]:
+    """--bus: 'virtual' -> ("virtual", None); 'socketcan:CHANNEL' -> ("socketcan", CHANNEL)."""
+    if spec == "virtual":
+        return "virtual", None
+    if spec.startswith("socketcan:") and len(spec) > len("socketcan:"):
+        return "socketcan", spec.split(":", 1)[1]
+    raise HilError(f"--bus: got {spec!r}, expected 'virtual' or 'socketcan:CHANNEL' (e.g. socketcan:vcan0)")
+
+
+def prepared_build(sc: Scenario, opts: RunOptions) -> Build:
+    """The scenario's build with the HIL's configuration: controller, telemetry every tick, inline selection
+    in lock-step (determinism), CAN interface/channel from --bus, then opts.build_changes."""
+    b = sc.build
+    changes: dict = {"control": {"controller": opts.controller or sc.controller},
+                     "zenoh": {"telemetry_hz": b.rate_hz}}
+    if opts.clock == "lockstep":
+        changes["realtime"] = {"selection_worker": "inline"}
+    iface, chan = parse_bus(opts.bus)
+    changes["can"] = {"interface": iface, "channel": chan or b.section("can")["channel"]}
+    for k, v in opts.build_changes.items():
+        changes[k] = {**changes.get(k, {}), **v} if isinstance(v, dict) else v
+    return b.with_changes(**changes)

@@ -1,0 +1,119 @@
+"""The HIL's wiring: the pymunk plant, the virtual nodes on one CAN bus object, the unchanged daemon on the
+other (same channel), a zenoh session connected to the daemon (tcp/127.0.0.1, no scouting), the mocap
+emulator publishing on it, and the fault injector. Nothing here is an `if hil:` in the daemon: it is given
+an open python-can bus, a zenoh config and a clock, and the build sections the HIL changes."""
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import numpy as np
+
+from amrd import payloads
+from amrd.io.zenoh_config import free_port, loopback
+
+from .faults import FaultInjector
+from .mocap import Mocap
+from .nodes import VirtualNodes
+from .options import HilError, RunOptions, parse_bus
+from .plant import Plant
+from .scenario import Scenario
+
+
+def open_buses(spec: str):
+    """(daemon bus, nodes bus): two python-can bus objects on the same channel."""
+    import can
+
+    iface, chan = parse_bus(spec)
+    if iface == "virtual":
+        ch = f"amr-hil-{uuid.uuid4().hex[:12]}"
+        return can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    a = can.Bus(interface="socketcan", channel=chan)
+    try:
+        b = can.Bus(interface="socketcan", channel=chan)
+    except Exception:
+        a.shutdown()
+        raise
+    return a, b
+
+
+class Rig:
+    """Everything a run drives, opened in the constructor (closed again if a part fails), `close()`d once.
+
+    The plant's obstacles start frozen (`freeze_obstacles(False)` when the motion starts). `lock` guards
+    the plant against the real-time threads (the nodes' SYNC step, the mocap's sample, the recording)."""
+
+    def __init__(self, sc: Scenario, build, opts: RunOptions, seed: int):
+        self.sc, self.build, self.opts = sc, build, opts
+        self.lock = threading.Lock()
+        self.daemon = self.session = self.mocap = self.bus_daemon = self.bus_nodes = None
+        try:
+            self._open(seed)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, seed: int) -> None:
+        from amrd.runtime.clock import MonotonicClock, SteppedClock
+        from amrd.runtime.daemon import Daemon
+        import zenoh
+
+        sc, b, o = self.sc, self.build, self.opts
+        lockstep = o.clock == "lockstep"
+        for s in sc.obstacles:
+            s.repeat_s = (sc.soak_repeat_s or sc.duration_s) if o.soak else None
+        self.plant = Plant(b, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
+        self._obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
+        self.freeze_obstacles(True)
+        self.bus_daemon, self.bus_nodes = open_buses(o.bus)
+        sync_timeout = 0.1 if lockstep else 0.5  # real time: survive the VM's CPU steals
+        self.nodes = VirtualNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout)
+        self.nodes.max_record = 0 if o.soak else o.max_record
+        self.nodes.record_applied = not o.soak
+        self.port = free_port()
+        self.clock = SteppedClock(0.0) if lockstep else MonotonicClock()
+        self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon,
+                             zenoh_config=loopback(self.port, listen=True))
+        self.daemon.open()
+        for _ in range(50):  # the daemon listens now; connect (bounded retries)
+            try:
+                self.session = zenoh.open(loopback(self.port, listen=False))
+                break
+            except Exception:
+                time.sleep(0.05)
+        if self.session is None:
+            raise HilError(f"cannot connect a zenoh session to the daemon on tcp/127.0.0.1:{self.port}")
+        self.mocap = Mocap(self.plant, sc.mocap, b.section("zenoh")["robot"], self.session, seed=seed + 1)
+        self.faults = FaultInjector(sc.faults, self.plant, self.nodes, self.mocap, self.command)
+        self.nodes.step_plant_on_sync(max_dt=None if lockstep else 5.0 * (1.0 / b.rate_hz), lock=self.lock)
+
+    def command(self, verb: str, payload: bytes | dict = b"") -> dict:
+        """A daemon command, as amrctl sends it; the reply document (or ok false with what came back)."""
+        if isinstance(payload, dict):
+            payload = payloads.dumps(payload)
+        rep = self.daemon.handle_command(verb, payload)
+        try:
+            return payloads.loads(rep, "reply")
+        except Exception:
+            return {"ok": False, "error": repr(rep)}
+
+    def freeze_obstacles(self, frozen: bool) -> None:
+        for ob, v in zip(self.plant.obstacles, self._obst_vel):
+            ob.velocity = (0.0, 0.0) if frozen else v
+
+    def daemon_ready(self) -> bool:
+        """The daemon has a pose and every node's feedback, and no fault."""
+        d = self.daemon
+        r = d.reading
+        return d.w is not None and r is not None and bool(np.isfinite(r.phi).all()) and not d.faults
+
+    def close(self) -> None:
+        for part, stop in ((self.daemon, "close"), (self.mocap, "close"), (self.session, "close"),
+                           (self.bus_nodes, "shutdown"), (self.bus_daemon, "shutdown")):
+            if part is None:
+                continue
+            try:
+                getattr(part, stop)()
+            except Exception:
+                pass

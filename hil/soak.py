@@ -1,0 +1,72 @@
+"""The soak's own bookkeeping: the process's resident memory every `rss_every_s`, and the operator's
+recovery replayed after a trip, so that one guard or fault does not end the soak.
+
+A trip (the daemon out of RUNNING) is recorded (time, state, reason, faults), then reset, trajectory and
+start are sent. Lock-step: commands apply at the next tick, so they are sent once and judged at the next
+sample; real time: bounded waits until RUNNING. At most MAX_RECOVERIES are recorded; the daemon itself
+is unchanged."""
+from __future__ import annotations
+
+import time
+
+MAX_RECOVERIES = 1000
+
+
+def rss_kb() -> int:
+    """VmRSS of this process [kB] (0 where /proc is not readable)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class Soak:
+    def __init__(self, rig, trajectory: dict, lockstep: bool, rss_every_s: float):
+        self.rig, self.trajectory, self.lockstep, self.rss_every_s = rig, trajectory, lockstep, rss_every_s
+        self.rss: list[tuple[float, int]] = []  # (wall s since the start, kB)
+        self.recoveries: list[dict] = []
+
+    def sample(self, t_wall: float, tau: float) -> None:
+        """After a tick (lock-step) or a poll (real time): t_wall wall seconds and tau motion seconds in."""
+        if not self.rss or t_wall - self.rss[-1][0] >= self.rss_every_s:
+            self.rss.append((t_wall, rss_kb()))
+        if self.lockstep:
+            self._recover_lockstep(tau)
+        else:
+            self._recover_realtime(t_wall)
+
+    def _trip(self, t: float) -> dict:
+        d = self.rig.daemon
+        return {"t_s": round(t, 3), "state": d.state, "reason": d.fault_reason or d.stop_reason,
+                "faults": list(d.faults)}
+
+    def _recover_lockstep(self, tau: float) -> None:
+        d, rec = self.rig.daemon, self.recoveries
+        if rec and rec[-1].get("recovered") is None:
+            rec[-1]["recovered"] = d.state == "RUNNING"
+        if d.state == "RUNNING" or len(rec) >= MAX_RECOVERIES:
+            return
+        rec.append({**self._trip(tau), "recovered": None})
+        for verb, body in (("reset", b""), ("trajectory", self.trajectory), ("start", b"")):
+            self.rig.command(verb, body)
+
+    def _recover_realtime(self, t_wall: float) -> None:
+        d, cmd = self.rig.daemon, self.rig.command
+        if d.state == "RUNNING" or len(self.recoveries) >= MAX_RECOVERIES:
+            return
+        entry = self._trip(t_wall)
+        time.sleep(0.2)
+        replies = [cmd("reset"), cmd("trajectory", self.trajectory), cmd("start")]
+        deadline = time.monotonic() + 2.0
+        while d.state != "RUNNING" and time.monotonic() < deadline:
+            time.sleep(0.05)
+            if d.state == "IDLE":
+                replies.append(cmd("start"))
+        entry["recovered"] = d.state == "RUNNING"
+        if not entry["recovered"]:
+            entry["replies"] = replies
+        self.recoveries.append(entry)
