@@ -22,24 +22,22 @@ def _progress_printer(label: str):
 
 
 def cmd_check_config(args) -> int:
+    """Each file: one line "ok" on stdout, or its problems on stderr. Exit 0 if all are runnable, 2 if not
+    (the exit status of `amrd run` on a config error)."""
+    from .buildcheck import load_runnable
+    from .model.modes import mode_table
+
     ok = True
     for f in args.files:
         try:
-            b = load_build(f)
+            b = load_runnable(f)
         except ConfigError as e:
             print(str(e), file=sys.stderr)
             ok = False
             continue
-        from .model.modes import mode_table
-
-        try:
-            t = mode_table(b)
-        except ValueError as e:
-            print(f"{f}: {e}", file=sys.stderr)
-            ok = False
-            continue
+        t = mode_table(b)
         print(f"{f}: ok — build {b.name!r}, n={b.n}, n_w={b.n_w}, {len(t)} {t.kind} modes, {b.rate_hz:g} Hz, dT={b.dT:g} s")
-    return 0 if ok else 1
+    return 0 if ok else 2
 
 
 def cmd_sim(args) -> int:
@@ -134,7 +132,7 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except ConfigError as e:
         print(str(e), file=sys.stderr)
-        return 1
+        return 2
     except KeyboardInterrupt:
         return 130
 

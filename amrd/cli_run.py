@@ -28,6 +28,7 @@ def add_run_parser(subparsers):
 
 
 def run_command(args) -> int:
+    from .buildcheck import check_runnable
     from .config import ConfigError, load_build
     from .io.sdnotify import SdNotifier
     from .runtime.daemon import Daemon
@@ -53,6 +54,7 @@ def run_command(args) -> int:
             changes["zenoh"] = z
         if changes:
             build = build.with_changes(**changes)
+        check_runnable(build, str(args.config))
     except ConfigError as e:
         print(f"amrd run: {e}", file=sys.stderr)
         return 2

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .schema import ConfigError, F, L, M, load_named_document, validate
+from .payloads import robot_name_problem
+from .schema import ConfigError, F, L, M, load_named_document, short, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
 
@@ -154,7 +155,8 @@ SCHEMA = M(
                 "interface": F("str", "socketcan"),
                 "channel": F("str", "can0"),
                 "bitrate": F("int", 1_000_000, min=10_000, max=1_000_000),
-                "node_ids": L(F("int", min=1, max=31), None, nullable=True, doc="node id per segment; default 1..n"),
+                "node_ids": L(F("int", min=1), None, nullable=True,
+                              doc="node id per segment; default 1..n (the protocol's range: amrd.buildcheck)"),
                 "command_timeout_ticks": F("int", 10, min=1, max=255),
                 "trace": F("str", None, nullable=True, doc="CAN trace file (.blf/.asc/.log) or null"),
             },
@@ -162,7 +164,7 @@ SCHEMA = M(
         ),
         "zenoh": M(
             {
-                "robot": F("str", "amr1", doc="robot name R in the key space amr/R/..."),
+                "robot": F("str", "amr1", check=robot_name_problem, doc="robot name R in the key space amr/R/..."),
                 "mode": F("str", "peer", choices=("peer", "client")),
                 "connect": L(F("str"), []),
                 "listen": L(F("str"), []),
@@ -273,10 +275,10 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
         if axes.count(a) > 2:
             problems.append(("geometry.active_wheels", f"axis {a} has {axes.count(a)} active wheels, expected at most 2"))
     if axes != sorted(axes):
-        problems.append(("geometry.active_wheels", f"axes {axes} must be listed in non-decreasing order (k-th wheel row order)"))
+        problems.append(("geometry.active_wheels", f"axes {short(axes)} must be listed in non-decreasing order (k-th wheel row order)"))
     sm = v["mass"]["segment_kg"]
     if isinstance(sm, bool) or not isinstance(sm, (int, float, list)):
-        problems.append(("mass.segment_kg", f"got {type(sm).__name__} {sm!r}, expected a number or a list of {n} numbers"))
+        problems.append(("mass.segment_kg", f"got {type(sm).__name__} {short(sm)}, expected a number or a list of {n} numbers"))
         seg = np.ones(n)
     else:
         seg = np.asarray(sm if isinstance(sm, list) else [sm] * n, dtype=object)
@@ -284,7 +286,7 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
             problems.append(("mass.segment_kg", f"got {len(sm)} values, expected {n} (geometry.n)"))
             seg = np.ones(n)
         elif not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < 1000 for x in seg):
-            problems.append(("mass.segment_kg", f"got {sm!r}, expected positive numbers < 1000 kg"))
+            problems.append(("mass.segment_kg", f"got {short(sm)}, expected positive numbers < 1000 kg"))
             seg = np.ones(n)
         seg = seg.astype(float)
     red = v["modes"]["reduced"]
@@ -295,22 +297,26 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
         for i, s in enumerate(red):
             bad = [a for a in s if a > n]
             if bad:
-                problems.append((f"modes.reduced[{i}]", f"got axes {s}, expected axes 1..{n}"))
+                problems.append((f"modes.reduced[{i}]", f"got axes {short(s)}, expected axes 1..{n}"))
             if len(set(s)) != len(s):
-                problems.append((f"modes.reduced[{i}]", f"got {s}: an axis is listed twice"))
+                problems.append((f"modes.reduced[{i}]", f"got {short(s)}: an axis is listed twice"))
             reduced_l.append(tuple(sorted(a - 1 for a in s)))
         if () not in reduced_l:
-            problems.append(("modes.reduced", f"got {red}, expected the all-grounded mode [] among the modes (the fallback)"))
+            problems.append(("modes.reduced", f"got {short(red)}, expected the all-grounded mode [] among the modes (the fallback)"))
         reduced = tuple(reduced_l)
     node_ids = v["can"]["node_ids"]
     if node_ids is not None:
         if len(node_ids) != n:
             problems.append(("can.node_ids", f"got {len(node_ids)} ids, expected {n} (one per segment)"))
         if len(set(node_ids)) != len(node_ids):
-            problems.append(("can.node_ids", f"got {node_ids}: ids must be unique"))
+            problems.append(("can.node_ids", f"got {short(node_ids)}: ids must be unique"))
+    lead = v["realtime"]["selection_lead_s"]
+    if not lead < v["control"]["dT"]:
+        problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected < control.dT = {v['control']['dT']:g} "
+                                                      f"(the selection for t_k is submitted at t_k - lead, after t_(k-1))"))
     pr = v["selection"]["practicality"]
     if pr["liftable"] is not None and any(a > n for a in pr["liftable"]):
-        problems.append(("selection.practicality.liftable", f"got {pr['liftable']}, expected axes 1..{n}"))
+        problems.append(("selection.practicality.liftable", f"got {short(pr['liftable'])}, expected axes 1..{n}"))
     if problems:
         raise ConfigError(problems, source)
     c = v["control"]

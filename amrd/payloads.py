@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from dataclasses import dataclass
 from typing import Any
 
 PAYLOAD_VERSION = 1
@@ -24,8 +26,44 @@ MAX_OBSTACLES = 32
 MAX_COORD_M = 1e4
 
 
+MAX_MESSAGE_VALUE = 60  # characters of an offending value quoted in an error message
+COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "config")
+TRAJECTORY_TYPES = ("line", "arc", "hold", "paper")
+MAX_RADIUS_M = 1e4
+# a robot name is one chunk of a zenoh key expression: no '/', no wildcard or special character
+# ('*', '$', '?', '#'), no space; kept to a portable set so it is also a file and unit name
+ROBOT_NAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+
+
 class PayloadError(ValueError):
-    """A malformed payload; the message says which field and why."""
+    """A malformed payload; the message (one line) says which field and why."""
+
+
+def short(x: Any, limit: int = MAX_MESSAGE_VALUE) -> str:
+    """repr(x) cut to `limit` characters, for quoting a value in a one-line error message."""
+    try:
+        r = repr(x)
+    except (ValueError, RecursionError):  # a huge int or a deeply nested value
+        r = f"<{type(x).__name__}>"
+    return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
+def is_integer(x: Any) -> bool:
+    """An integer and not a bool (True == 1 in Python) nor a float (1.0 included)."""
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def is_number(x: Any) -> bool:
+    """An int or float and not a bool."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def robot_name_problem(name: Any) -> str | None:
+    """None if `name` is a usable robot name R (in amr/R/...), else what is wrong and what to use."""
+    if not isinstance(name, str) or not ROBOT_NAME_RE.fullmatch(name):
+        return (f"got {short(name)}, expected 1..64 characters of A-Z a-z 0-9 _ . - (no '/', '*', '$', '?', '#' "
+                f"or space: the name is one chunk of the key expression amr/R/...)")
+    return None
 
 
 def keys(robot: str) -> dict[str, str]:
@@ -56,13 +94,32 @@ def loads(data: bytes | str | None, what: str) -> dict:
     if not data.strip():
         return {}
     try:
-        doc = json.loads(data, parse_constant=lambda c: float("nan"))
+        doc = json.loads(data, parse_constant=lambda c: float("nan"), object_pairs_hook=_unique_object)
     except json.JSONDecodeError as e:
         raise PayloadError(f"{what}: malformed JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
     except RecursionError:
         raise PayloadError(f"{what}: JSON nested too deeply") from None
+    except _DuplicateKey as e:
+        raise PayloadError(f"{what}: field {short(e.args[0])} appears twice; send each field once") from None
+    except ValueError:  # an integer literal beyond Python's digit limit
+        raise PayloadError(f"{what}: a number literal is too long") from None
     if not isinstance(doc, dict):
         raise PayloadError(f"{what}: expected a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_object(pairs: list) -> dict:
+    doc = dict(pairs)
+    if len(doc) != len(pairs):
+        seen = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise _DuplicateKey(k)
+            seen.add(k)
     return doc
 
 
@@ -81,9 +138,11 @@ def _default(o):
 
 
 def check_version(doc: dict, what: str) -> None:
+    """doc["v"] is the integer PAYLOAD_VERSION (not true, not 1.0)."""
     v = doc.get("v")
-    if v != PAYLOAD_VERSION:
-        raise PayloadError(f"{what}.v: got {v!r}, expected {PAYLOAD_VERSION}")
+    if not (is_integer(v) and v == PAYLOAD_VERSION):
+        got = "missing" if "v" not in doc else f"got {type(v).__name__} {short(v)}"
+        raise PayloadError(f"{what}.v: {got}, expected the integer {PAYLOAD_VERSION}")
 
 
 def number(doc: dict, key: str, what: str, lo: float = -math.inf, hi: float = math.inf, required: bool = True,
@@ -93,14 +152,21 @@ def number(doc: dict, key: str, what: str, lo: float = -math.inf, hi: float = ma
         if required:
             raise PayloadError(f"{what}.{key}: missing")
         return default
-    x = doc[key]
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise PayloadError(f"{what}.{key}: got {type(x).__name__} {x!r}, expected a number")
-    x = float(x)
+    return _finite(doc[key], f"{what}.{key}", lo, hi)
+
+
+def _finite(x: Any, where: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    """The one check of a number field: not a bool, finite, in [lo, hi]."""
+    if not is_number(x):
+        raise PayloadError(f"{where}: got {type(x).__name__} {short(x)}, expected a number")
+    try:
+        x = float(x)
+    except OverflowError:  # an int beyond the float range
+        raise PayloadError(f"{where}: got an integer of {x.bit_length()} bits, expected a finite number") from None
     if not math.isfinite(x):
-        raise PayloadError(f"{what}.{key}: got {x!r}, expected a finite number")
+        raise PayloadError(f"{where}: got {x!r}, expected a finite number")
     if not lo <= x <= hi:
-        raise PayloadError(f"{what}.{key}: got {x!r}, expected a value in [{lo}, {hi}]")
+        raise PayloadError(f"{where}: got {x!r}, expected a value in [{lo}, {hi}]")
     return x
 
 
@@ -111,18 +177,8 @@ def vector(doc: dict, key: str, what: str, n: int, bound: float = MAX_COORD_M, r
         return None
     x = doc[key]
     if not isinstance(x, list) or len(x) != n:
-        raise PayloadError(f"{what}.{key}: got {x!r}, expected a list of {n} numbers")
-    out = []
-    for i, xi in enumerate(x):
-        if isinstance(xi, bool) or not isinstance(xi, (int, float)):
-            raise PayloadError(f"{what}.{key}[{i}]: got {type(xi).__name__} {xi!r}, expected a number")
-        xi = float(xi)
-        if not math.isfinite(xi):
-            raise PayloadError(f"{what}.{key}[{i}]: got {xi!r}, expected a finite number")
-        if abs(xi) > bound:
-            raise PayloadError(f"{what}.{key}[{i}]: got {xi!r}, expected |value| <= {bound}")
-        out.append(xi)
-    return out
+        raise PayloadError(f"{what}.{key}: got {short(x)}, expected a list of {n} numbers")
+    return [_finite(xi, f"{what}.{key}[{i}]", -bound, bound) for i, xi in enumerate(x)]
 
 
 def integer(doc: dict, key: str, what: str, lo: int, hi: int, required: bool = True, default: int | None = None):
@@ -131,17 +187,18 @@ def integer(doc: dict, key: str, what: str, lo: int, hi: int, required: bool = T
             raise PayloadError(f"{what}.{key}: missing")
         return default
     x = doc[key]
-    if isinstance(x, bool) or not isinstance(x, int):
-        raise PayloadError(f"{what}.{key}: got {type(x).__name__} {x!r}, expected an integer")
+    if not is_integer(x):
+        raise PayloadError(f"{what}.{key}: got {type(x).__name__} {short(x)}, expected an integer")
     if not lo <= x <= hi:
-        raise PayloadError(f"{what}.{key}: got {x}, expected an integer in [{lo}, {hi}]")
+        raise PayloadError(f"{what}.{key}: got {short(x)}, expected an integer in [{lo}, {hi}]")
     return x
 
 
 def only_keys(doc: dict, allowed: set[str], what: str) -> None:
     extra = sorted(set(doc) - allowed)
     if extra:
-        raise PayloadError(f"{what}: unknown field(s) {', '.join(extra)}; expected {', '.join(sorted(allowed))}")
+        shown = ", ".join(short(k, 30) for k in extra[:3]) + (f" and {len(extra) - 3} more" if len(extra) > 3 else "")
+        raise PayloadError(f"{what}: unknown field(s) {shown}; expected only {', '.join(sorted(allowed))}")
 
 
 def parse_pose(data) -> dict:
@@ -163,24 +220,79 @@ def parse_obstacles(data) -> dict:
     only_keys(d, {"v", "seq", "stamp", "obstacles"}, "obstacles")
     obs = d.get("obstacles")
     if not isinstance(obs, list):
-        raise PayloadError(f"obstacles.obstacles: got {obs!r}, expected a list")
+        raise PayloadError(f"obstacles.obstacles: got {short(obs)}, expected a list")
     if len(obs) > MAX_OBSTACLES:
         raise PayloadError(f"obstacles.obstacles: {len(obs)} entries, at most {MAX_OBSTACLES}")
     out = []
     for i, o in enumerate(obs):
         w = f"obstacles.obstacles[{i}]"
         if not isinstance(o, dict):
-            raise PayloadError(f"{w}: got {o!r}, expected an object")
+            raise PayloadError(f"{w}: got {short(o)}, expected an object")
         only_keys(o, {"id", "p", "vel"}, w)
         oid = o.get("id", str(i))
         if not isinstance(oid, str) or len(oid) > 64:
-            raise PayloadError(f"{w}.id: got {oid!r}, expected a string of at most 64 characters")
+            raise PayloadError(f"{w}.id: got {short(oid)}, expected a string of at most 64 characters")
         out.append({"id": oid, "p": vector(o, "p", w, 2), "vel": vector(o, "vel", w, 2, bound=100.0, required=False)})
     return {
         "seq": integer(d, "seq", "obstacles", 0, 2**63 - 1, required=False, default=0),
         "stamp": number(d, "stamp", "obstacles", 0.0, 1e12, required=False, default=0.0),
         "obstacles": out,
     }
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """The build's bounds on command arguments: |speed| <= speed_max [m/s] (wheel_rate_max r_w),
+    radius_min <= |radius| <= MAX_RADIUS_M [m] (radius_min = 2 l: the head turns about a point off the body)."""
+
+    speed_max: float
+    radius_min: float
+
+
+def parse_command(verb: Any, payload, limits: CommandLimits) -> dict:
+    """A cmd/<verb> request (raw body) -> its arguments; raises PayloadError with a one-line message."""
+    check_verb(verb)
+    return validate_command(verb, loads(payload, f"cmd/{verb}"), limits)
+
+
+def check_verb(verb: Any) -> None:
+    if not isinstance(verb, str) or verb not in COMMAND_VERBS:
+        raise PayloadError(f"unknown verb {short(verb, 30)}; expected one of {', '.join(COMMAND_VERBS)}")
+
+
+def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
+    """The arguments of command `verb` with request body `doc` (a parsed JSON object; "v" optional but,
+    if present, the integer PAYLOAD_VERSION). Only `trajectory` takes arguments:
+      {"type": "hold" | "paper"}
+      {"type": "line", "speed": m/s}
+      {"type": "arc", "speed": m/s, "radius": m (+ = to the left)}
+    Raises PayloadError naming the verb, the field and what to send instead."""
+    check_verb(verb)
+    what = f"cmd/{verb}"
+    if not isinstance(doc, dict):
+        raise PayloadError(f"{what}: got {type(doc).__name__}, expected a JSON object")
+    if "v" in doc:
+        check_version(doc, what)
+    if verb != "trajectory":
+        only_keys(doc, {"v"}, what)
+        return {}
+    typ = doc.get("type")
+    if not isinstance(typ, str) or typ not in TRAJECTORY_TYPES:
+        got = "missing" if "type" not in doc else f"got {short(typ)}"
+        raise PayloadError(f"{what}.type: {got}, expected one of {', '.join(TRAJECTORY_TYPES)}")
+    if typ in ("hold", "paper"):
+        only_keys(doc, {"v", "type"}, what)
+        return {"type": typ}
+    if typ == "line":
+        only_keys(doc, {"v", "type", "speed"}, what)
+        return {"type": "line", "speed": number(doc, "speed", what, -limits.speed_max, limits.speed_max)}
+    only_keys(doc, {"v", "type", "speed", "radius"}, what)
+    speed = number(doc, "speed", what, -limits.speed_max, limits.speed_max)
+    radius = number(doc, "radius", what, -MAX_RADIUS_M, MAX_RADIUS_M)
+    if abs(radius) < limits.radius_min:
+        raise PayloadError(f"{what}.radius: got {radius!r}, expected |radius| >= {limits.radius_min:g} m (2 l) "
+                           f"and <= {MAX_RADIUS_M:g} m")
+    return {"type": "arc", "speed": speed, "radius": radius}
 
 
 def pose_payload(w, seq: int, stamp: float) -> bytes:

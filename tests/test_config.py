@@ -104,7 +104,7 @@ def test_check_config_cli(tmp_path, capsys, doc):
     doc["geometry"]["tread"] = "wide"
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(doc))
-    assert amrd_main(["check-config", str(bad)]) == 1
+    assert amrd_main(["check-config", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "geometry.tread" in err and "'wide'" in err
 
@@ -114,5 +114,5 @@ def test_check_config_console_script_exit_code(tmp_path):
     bad.write_text("name: x\nfoo: 1\n")
     r = subprocess.run([sys.executable, "-m", "amrd.cli", "check-config", str(bad)], capture_output=True, text=True,
                        timeout=60)
-    assert r.returncode == 1
+    assert r.returncode == 2
     assert "foo" in r.stderr and "geometry" in r.stderr

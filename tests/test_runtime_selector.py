@@ -104,9 +104,7 @@ def test_late_result_keeps_mode_and_is_counted():
 
 
 def test_selection_lead_must_be_below_dT():
-    from amrd.runtime.daemon import Daemon
-    from amrd.runtime.ports import NullNet
+    from amrd.config import ConfigError
 
-    b = make_build(realtime={"selection_lead_s": 1.0})
-    with pytest.raises(ValueError, match="selection_lead_s"):
-        Daemon(b, bus_port=object(), net_port=NullNet())
+    with pytest.raises(ConfigError, match="realtime.selection_lead_s"):
+        make_build(realtime={"selection_lead_s": 1.0})

@@ -55,11 +55,7 @@ from .safety import PoseGuard, rate_limit_scale
 from .selector import Selector
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = "IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT"
-VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "config")
-
-
-class CommandError(Exception):
-    pass
+VERBS = pl.COMMAND_VERBS
 
 
 def _f(x):
@@ -83,9 +79,8 @@ class Daemon:
         rt = build.section("realtime")
         self.table = mode_table(build)
         self.controller = build.controller
-        self.lead = float(rt["selection_lead_s"])
-        if not self.lead < build.dT:
-            raise ValueError(f"realtime.selection_lead_s = {self.lead} must be < control.dT = {build.dT}")
+        self.lead = float(rt["selection_lead_s"])  # < control.dT, checked by the build validation
+        self.cmd_limits = pl.CommandLimits(speed_max=build.wheel_rate_max * build.r_w, radius_min=2.0 * build.l)
         self.sel_wait = bool(rt["selection_wait"])
         self.sel_wait_timeout = float(rt["selection_wait_timeout_s"])
         self.selector = Selector(build, self.table, self.controller, rt["selection_worker"])
@@ -290,13 +285,8 @@ class Daemon:
     def _command_entry(self, verb: str, payload: bytes):
         """Validate; answer at once (bytes) or enqueue and return (future, accepted reply)."""
         try:
-            if verb not in VERBS:
-                raise CommandError(f"unknown verb {verb!r}; expected one of {', '.join(VERBS)}")
-            doc = pl.loads(payload, f"cmd/{verb}")
-            if "v" in doc:
-                pl.check_version(doc, f"cmd/{verb}")
-            args = self._validate(verb, doc)
-        except (CommandError, pl.PayloadError) as e:
+            args = pl.parse_command(verb, payload, self.cmd_limits)
+        except pl.PayloadError as e:
             self.counters["commands_rejected"] += 1
             return pl.reply_err(str(e))
         except Exception as e:  # never escape
@@ -314,29 +304,6 @@ class Daemon:
             self._cmdq.append(item)
         self.counters["commands_queued"] += 1
         return fut, pl.reply_ok({"accepted": True, "verb": verb, "applied": "at the next tick"})
-
-    def _validate(self, verb: str, doc: dict) -> dict:
-        what = f"cmd/{verb}"
-        if verb != "trajectory":
-            pl.only_keys(doc, {"v"}, what)
-            return {}
-        pl.only_keys(doc, {"v", "type", "speed", "radius"}, what)
-        typ = doc.get("type")
-        if typ not in ("line", "arc", "hold", "paper"):
-            raise CommandError(f"{what}.type: got {typ!r}, expected one of line, arc, hold, paper")
-        vmax = self.build.wheel_rate_max * self.build.r_w
-        if typ in ("hold", "paper"):
-            pl.only_keys(doc, {"v", "type"}, what)
-            return {"type": typ}
-        speed = pl.number(doc, "speed", what, -vmax, vmax)
-        if typ == "line":
-            pl.only_keys(doc, {"v", "type", "speed"}, what)
-            return {"type": "line", "speed": speed}
-        r_min = 2.0 * self.build.l
-        radius = pl.number(doc, "radius", what, -1e4, 1e4)
-        if abs(radius) < r_min:
-            raise CommandError(f"{what}.radius: got {radius!r}, expected |radius| >= {r_min:g} m (2 l) and <= 1e4 m")
-        return {"type": "arc", "speed": speed, "radius": radius}
 
     def handle_command(self, verb: str, payload: bytes | str | None = b"", timeout: float | None = None) -> bytes:
         """What the queryable calls; usable directly. When the loop runs in another thread, waits up to
