@@ -1,6 +1,8 @@
 """Versioned JSON payloads of the zenoh interface (key space in DESIGN.md §5, documented in docs/zenoh-api.md).
 
-Parsers never raise anything but `PayloadError`, whose message names the field and what was wrong.
+Parsers (`parse_pose`, `parse_obstacles`, `parse_command`) never raise anything but `PayloadError`,
+whose one-line message names the field and what was wrong. Types are strict: a bool is never a number,
+an integer field refuses floats (`"v": true` and `"v": 1.0` are not version 1).
 Encoders produce compact UTF-8 JSON. Every payload carries "v": PAYLOAD_VERSION.
 
 Keys (robot name R):
@@ -24,8 +26,6 @@ PAYLOAD_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 MAX_OBSTACLES = 32
 MAX_COORD_M = 1e4
-
-
 MAX_MESSAGE_VALUE = 60  # characters of an offending value quoted in an error message
 COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "config")
 TRAJECTORY_TYPES = ("line", "arc", "hold", "paper")

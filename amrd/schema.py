@@ -5,6 +5,7 @@ Every error names the key path, the value found and what was expected. Used by
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -241,6 +242,7 @@ def decode_utf8(data: bytes, source: str) -> str:
                                 f"save the file as UTF-8 text")], source) from None
 
 
+@functools.lru_cache(maxsize=1)
 def _safe_loader():
     """yaml.SafeLoader refusing duplicate keys (naming the key and its line) and aliases.
 
