@@ -125,9 +125,7 @@ def test_paused_selector_drops_submissions_so_t_k_keeps_the_mode():
 
 
 def test_selection_lead_must_be_below_dT():
-    from amrd.runtime.daemon import Daemon
-    from amrd.runtime.ports import NullNet
+    from amrd.config import ConfigError
 
-    b = make_build(realtime={"selection_lead_s": 1.0})
-    with pytest.raises(ValueError, match="selection_lead_s"):
-        Daemon(b, bus_port=object(), net_port=NullNet())
+    with pytest.raises(ConfigError, match="realtime.selection_lead_s"):
+        make_build(realtime={"selection_lead_s": 1.0})
