@@ -75,8 +75,9 @@ def cmd_sim(args) -> int:
     else:
         s = main.summary
         print(f"{s['build']}: {s['controller']} controller, {s['n_modes']} {s['modes']} modes, {s['duration_s']:g} s")
-        for k in ("head_error_max_m", "head_error_final_m", "d_min_m", "max_jump_phi_dot", "max_jump_rho_dot",
-                  "min_singularity", "selections", "selection_ms_median", "stability_violations", "mode_switches"):
+        for k in ("head_error_max_m", "head_error_final_m", "d_min_m", "d_min_after_m", "max_jump_phi_dot",
+                  "max_jump_rho_dot", "max_abs_phi_dot", "rate_limited_steps", "min_singularity", "selections",
+                  "selection_ms_median", "stability_violations", "mode_switches", "stop_reason"):
             print(f"  {k:22s} {s[k]:.6g}" if isinstance(s[k], float) else f"  {k:22s} {s[k]}")
     return 0
 
@@ -101,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="the paper's section 4 simulation on the kinematic model")
     s.add_argument("--build", default="paper-n8", help="shipped build name or YAML file (default paper-n8)")
     s.add_argument("--controller", choices=("smooth", "previous"), default="smooth")
-    s.add_argument("--modes", choices=("reduced", "full"), default=None, help="mode table (default: the build's)")
+    s.add_argument("--modes", choices=("reduced", "full", "grounded"), default=None,
+                   help="mode table (default: the build's; grounded = one mode, every axis grounded)")
     s.add_argument("--duration", type=float, default=25.0, help="simulated seconds (default 25)")
     s.add_argument("--plot", metavar="DIR", help="write paper-style figures (PNG) into DIR")
     s.add_argument("--no-compare", dest="compare", action="store_false",

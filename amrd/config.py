@@ -82,7 +82,7 @@ SCHEMA = M(
         ),
         "modes": M(
             {
-                "table": F("str", "reduced", choices=("reduced", "full")),
+                "table": F("str", "reduced", choices=("reduced", "full", "grounded")),
                 "reduced": L(L(F("int", min=1, max=32)), None, nullable=True,
                              doc="list of lifted-axis sets (1-based); default: all grounded + each adjacent pair"),
             },
@@ -132,7 +132,13 @@ SCHEMA = M(
         "stability": M(
             {
                 "enabled": F("bool", True),
-                "margin_m": F("float", 0.005, min=0.0, max=1.0),
+                "margin_m": F("float", 0.005, min=0.0, max=1.0,
+                              doc="the tick's stability guard grounds every axis when the CoG margin of the measured "
+                                  "state in the current mode is not above this [m]"),
+                "selection_cushion_m": F("float", 0.003, min=0.0, max=1.0,
+                                         doc="the selection requires margin_m plus this at its check instants [m]: "
+                                             "room for the prediction's error and the dips between check instants, "
+                                             "so that a selected mode does not trip the guard"),
             },
             {},
         ),

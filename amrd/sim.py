@@ -1,5 +1,10 @@
 """The paper's simulation (section 4) on the kinematic model: w_d = [0.01t, 0, pi], obstacle (-0.3, 0.01t - 0.1),
 K = I, dT = 1 s. Pure computation; `amrd sim` prints and plots what it returns.
+
+The controller is the robot's: every step goes through `amrd.control.supervisor.supervise` (switching at t_k
+with the selection started at t_k - lead from the predicted state, the guards, the rate limits), and the
+selection runs inline on the request, as the daemon's inline worker does. Only the plant differs: the
+kinematic model integrated by explicit Euler with the command's u and w_dot.
 """
 from __future__ import annotations
 
@@ -9,10 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import Build
-from .control.selection import Prediction, select_mode
-from .control.step import control_step
+from .control import supervisor as sv
+from .control.selection import select_mode
 from .control.trajectory import paper_trajectory
-from .model.modes import mode_table
 from .model.stability import stability_margin
 
 
@@ -32,7 +36,8 @@ def initial_shape(build: Build) -> np.ndarray:
 @dataclass
 class SimRun:
     """Time series of one run (T steps) and its summary. Shapes: t (T,), w/w_d (T,3), phi (T,n), u (T,m),
-    lifted (T,n) bool, mode (T,) int, s/V/d_min/kappa/margin (T,), obstacles (T,k,2)."""
+    lifted (T,n) bool, mode (T,) int, s/V/d_min/kappa/margin/u_scale (T,), obstacles (T,k,2). The series end
+    at a stop request of the supervisor (summary `stop_reason`)."""
 
     series: dict
     summary: dict
@@ -41,64 +46,74 @@ class SimRun:
 
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
              dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
-             phi0=None, record: list | None = None) -> SimRun:
-    """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`).
+             phi0=None, record: list | None = None, w0=None) -> SimRun:
+    """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`),
+    w0 (3,) the initial head pose (default w_d(0)); obstacle: t -> (positions (k,2), velocities (k,2)),
+    called once per step.
 
     record: if a list, every selection's input is appended to it as (Prediction, current lifted (n,) bool)
-    — the recorded states of `amrd bench` (deterministic)."""
-    controller = controller or build.controller
-    table = mode_table(build, modes)
+    — the recorded states of `amrd bench` (deterministic).
+
+    Summary figures: d_min_m is the minimum of d_min over the whole run; d_min_after_m over t >= t_1 = dT,
+    the first switching time at which a mode other than all grounded can be in force (the first interval
+    runs all grounded), so it measures the avoidance and not the starting distance. max_abs_phi_dot <=
+    limits.joint_rate by the supervisor's rate limits; rate_limited_steps counts the scaled steps;
+    stability_violations the stability guard's trips (measured state unstable in the selected mode)."""
+    ctx = sv.Context.from_build(build, controller=controller, modes=modes)
+    controller, table = ctx.controller, ctx.table
     trajectory = trajectory or paper_trajectory()
     dt = dt or 1.0 / build.rate_hz
     steps = int(round(duration / dt))
-    per_switch = max(1, int(round(build.dT / dt)))
-    n, m = build.n, build.m
-    w, _ = trajectory(0.0)
-    w = w.copy()
+    n = build.n
+    w = (trajectory(0.0)[0] if w0 is None else np.asarray(w0, dtype=float)).copy()
     phi = initial_shape(build) if phi0 is None else np.asarray(phi0, dtype=float).copy()
-    rho = np.zeros(build.n_w)
-    lifted = np.zeros(n, dtype=bool)
-    mode = 0
-    t_k = 0.0
-    rec = {k: [] for k in ("t", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "kappa", "margin", "obstacles")}
-    sel_ms, selections, fallbacks, violations = [], 0, 0, 0
+    st = sv.initial_state(ctx)
+    stab_on = build.section("stability")["enabled"]
+    pending: dict = {}  # k -> the selection result for t_k
+    rec = {k: [] for k in ("t", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "kappa", "margin",
+                           "u_scale", "obstacles")}
+    sel_ms, selections, fallbacks, violations, limited = [], 0, 0, 0, 0
+    stop_reason, stop_t = None, None
     last_progress = time.monotonic()
     for i in range(steps):
         t = i * dt
         obs, obs_vel = obstacle(t)
-        if i % per_switch == 0:
-            t_k = t
-            pred = Prediction(t_k, w.copy(), phi.copy(), trajectory, obs, obs_vel)
+        k_due = sv.switch_due(ctx, st, t)
+        sel = pending.pop(k_due, None) if k_due is not None else None
+        cmd, st, events = sv.supervise(ctx, st, sv.TickInputs(t=t, w=w, phi=phi, obstacles=obs, obstacle_vel=obs_vel,
+                                                              trajectory=trajectory, selection=sel))
+        violations += sum(1 for e in events if e.kind == "guard" and e.detail.get("guard") == "stability")
+        if cmd.stopped:
+            stop_reason, stop_t = f"{cmd.guard}: {cmd.stop}", t
+            break
+        if cmd.request is not None:
+            req = cmd.request
             if record is not None:
-                record.append((pred, lifted.copy()))
-            sel = select_mode(build, table, pred, current=lifted, controller=controller)
-            sel_ms.append(sel.elapsed_ms)
+                record.append((req.prediction, req.current.copy()))
+            r = select_mode(build, table, req.prediction, current=req.current, controller=controller)
+            pending[req.k] = r
+            sel_ms.append(r.elapsed_ms)
             selections += 1
-            fallbacks += sel.fallback
-            mode, lifted = sel.index, sel.lifted
-        margin = float(stability_margin(build, w, phi, lifted)) if build.section("stability")["enabled"] else np.inf
-        if margin <= build.section("stability")["margin_m"] and lifted.any():
-            violations += 1  # measured state not statically stable in this mode: ground every axis at once
-            mode, lifted = 0, np.zeros(n, dtype=bool)
-            margin = float(stability_margin(build, w, phi, lifted))
-        w_d, wd_dot = trajectory(t)
-        rows = table.rows[mode]
-        r = control_step(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obs)
-        for k, v in (("t", t), ("w", w.copy()), ("w_d", w_d), ("phi", phi.copy()), ("u", r.u), ("lifted", lifted.copy()),
-                     ("mode", mode), ("s", float(r.s)), ("V", float(r.V)), ("d_min", float(r.d_min)),
-                     ("kappa", float(r.kappa)), ("margin", margin), ("obstacles", obs)):
+            fallbacks += r.fallback
+        limited += cmd.u_scale < 1.0
+        # the margin of the mode in force, for the record (the guard computes it only when something is lifted)
+        margin = cmd.margin if np.isfinite(cmd.margin) or not stab_on else float(stability_margin(build, w, phi, cmd.lifted))
+        for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
+                     ("lifted", cmd.lifted.copy()), ("mode", st.mode), ("s", cmd.s), ("V", cmd.V), ("d_min", cmd.d_min),
+                     ("kappa", cmd.kappa), ("margin", margin), ("u_scale", cmd.u_scale), ("obstacles", obs)):
             rec[k].append(v)
-        w = w + dt * r.w_dot
-        phi = phi + dt * r.u[:n]
-        rho = rho + dt * r.u[n:]
+        w = w + dt * cmd.w_dot
+        phi = phi + dt * cmd.u[:n]
         if progress is not None and (time.monotonic() - last_progress > 0.2 or i == steps - 1):
             progress(i + 1, steps)
             last_progress = time.monotonic()
     series = {k: np.asarray(v) for k, v in rec.items()}
     series["mode_labels"] = [table.label(i) for i in range(len(table))]
-    u = series["u"]
+    T = len(rec["t"])
+    u = series["u"].reshape(T, build.m)
     jumps = np.abs(np.diff(u, axis=0))
-    err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T)
+    err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(1)
+    after = series["d_min"][series["t"] >= build.dT - 1e-9] if T else np.zeros(0)
     summary = {
         "build": build.name,
         "controller": controller,
@@ -106,18 +121,22 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         "n_modes": len(table),
         "duration_s": steps * dt,
         "dt_s": dt,
-        "max_jump_phi_dot": float(jumps[:, :n].max()) if steps > 1 else 0.0,
-        "max_jump_rho_dot": float(jumps[:, n:].max()) if steps > 1 and build.n_w else 0.0,
-        "d_min_m": float(series["d_min"].min()),
+        "max_jump_phi_dot": float(jumps[:, :n].max()) if T > 1 else 0.0,
+        "max_jump_rho_dot": float(jumps[:, n:].max()) if T > 1 and build.n_w else 0.0,
+        "d_min_m": float(series["d_min"].min()) if T else float("nan"),
+        "d_min_after_m": float(after.min()) if after.size else None,
         "head_error_max_m": float(err.max()),
         "head_error_final_m": float(err[-1]),
-        "min_singularity": float(series["s"].min()),
+        "min_singularity": float(series["s"].min()) if T else float("nan"),
         "selections": selections,
         "selection_fallbacks": fallbacks,
         "selection_ms_median": float(np.median(sel_ms)) if sel_ms else 0.0,
         "stability_violations": violations,
-        "mode_switches": int((np.diff(series["mode"]) != 0).sum()),
-        "max_abs_phi_dot": float(np.abs(u[:, :n]).max()),
-        "max_abs_rho_dot": float(np.abs(u[:, n:]).max()) if build.n_w else 0.0,
+        "mode_switches": int((np.diff(series["mode"]) != 0).sum()) if T > 1 else 0,
+        "max_abs_phi_dot": float(np.abs(u[:, :n]).max()) if T else 0.0,
+        "max_abs_rho_dot": float(np.abs(u[:, n:]).max()) if T and build.n_w else 0.0,
+        "rate_limited_steps": int(limited),
+        "stop_reason": stop_reason,
+        "stopped_at_s": stop_t,
     }
     return SimRun(series=series, summary=summary, labels=series["mode_labels"])

@@ -266,12 +266,12 @@ def test_reset_refused_while_running(ls):
 def test_internal_error_faults_and_stops_motors(ls, monkeypatch):
     started(ls)
     ls.step(2)
-    import amrd.runtime.daemon as dm
+    import amrd.control.supervisor as sup
 
     def boom(*a, **k):
         raise RuntimeError("injected")
 
-    monkeypatch.setattr(dm, "control_step", boom)
+    monkeypatch.setattr(sup, "control_step", boom)  # the control law inside the daemon's supervisor
     ls.step(2)
     assert ls.d.state == "FAULT" and "injected" in ls.d.fault_reason
     assert all(not n.actuators.enabled for n in ls.plant.nodes)

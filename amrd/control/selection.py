@@ -60,10 +60,12 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     `amrd bench` uses it, an independent check of the closed form).
 
     Constraints, the same whatever the step: full rank at every evaluation; joint limits after every
-    step; static stability at the check instants t_k + j check_dt (selection.check_dt) and at
-    t_k + dT, inside the `control_step` call that computes the next step (same kinematics). The first
-    evaluation is shared by all candidates (same pose at t_k). A candidate is dropped from the batch
-    as soon as it fails a check: its J is then inf and only the reasons found up to then are flagged.
+    step; static stability (margin > stability.margin_m + stability.selection_cushion_m) at the start pose t_k (the mode is in force from t_k on: a candidate already
+    unstable there would only trip the tick's stability guard), at the check instants
+    t_k + j check_dt (selection.check_dt) and at t_k + dT, inside the `control_step` call that computes
+    the next step (same kinematics). The first evaluation is shared by all candidates (same pose at
+    t_k). A candidate is dropped from the batch as soon as it fails a check: its J is then inf and only
+    the reasons found up to then are flagged.
     """
     sel = build.section("selection")
     dt = dt or sel["prediction_dt"]
@@ -87,7 +89,9 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     phi = np.asarray(pred.phi, dtype=float)
     J = np.zeros(C)
     check_stab = build.section("stability")["enabled"]
-    margin = build.section("stability")["margin_m"]
+    # the margin required at the check instants: the guard's margin_m plus a cushion for the prediction's
+    # error and for the dips between check instants (the tick's guard trips at margin_m itself)
+    margin = build.section("stability")["margin_m"] + build.section("stability")["selection_cushion_m"]
     use_gamma = sel["gamma"] == "V"
     rank_tol = sel["rank_tol"]
     qmax = build.joint_angle_max
@@ -104,7 +108,7 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
 
     w = w0
     w_d, wd_dot = traj(t_k)
-    check_next = False
+    check_next = True  # the start pose t_k is checked too
     for i in range(steps):
         t = t_k + i * h
         t1 = t + h

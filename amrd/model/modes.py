@@ -88,9 +88,13 @@ class ModeTable:
 
 
 def mode_table(build: Build, kind: str | None = None) -> ModeTable:
-    """The build's reduced table or the full enumeration (kind 'reduced' | 'full'; default from the build)."""
+    """The build's reduced table, the full enumeration, or the one all-grounded mode (kind 'reduced' |
+    'full' | 'grounded'; default from the build). 'grounded' runs the same controller without ever lifting:
+    the reference the avoidance of the other tables is measured against."""
     kind = kind or build.mode_table
-    if kind == "full":
+    if kind == "grounded":
+        lifted = np.zeros((1, build.n), dtype=bool)
+    elif kind == "full":
         lifted = enumerate_modes(build)
     elif kind == "reduced":
         lifted = modes_from_sets(build, build.reduced_modes)
@@ -102,7 +106,7 @@ def mode_table(build: Build, kind: str | None = None) -> ModeTable:
         order = np.concatenate((g[:1], np.setdiff1d(np.arange(len(lifted)), g[:1])))
         lifted = lifted[order]
     else:
-        raise ValueError(f"unknown mode table {kind!r}, expected 'reduced' or 'full'")
+        raise ValueError(f"unknown mode table {kind!r}, expected 'reduced', 'full' or 'grounded'")
     return ModeTable(lifted=lifted, rows=row_mask(build, lifted), kind=kind)
 
 

@@ -20,8 +20,10 @@ document built), `d.selector_worker` (the worker actually in use), `d.realtime_r
 Cycle of one tick at clock time `now` (never blocks on the network or on another thread):
   read    CAN feedback (phi, phi_dot, rho, pitch, node states, faults), latest pose sample (checked
           by the pose guard), latest obstacle sample (velocity by VelocityEstimator), queued commands
-  update  state machine, guards, mode switching at t_k = k dT (result of the selection submitted
-          at t_k - lead), controller (control_step), rate limits
+  update  state machine, pose guard; while RUNNING the supervisor (amrd.control.supervisor.supervise:
+          mode switching at t_k = k dT with the selection submitted at t_k - lead, control law, the
+          stability / singularity / joint-limit / non-finite guards, rate limits); its events become
+          this daemon's events, counters and state transitions (a stop request -> STOPPED)
   write   one Command per node + Sync; telemetry at zenoh.telemetry_hz; watchdog while healthy
 
 States: IDLE (boot; servos disabled) --start--> RUNNING --stop / guard--> STOPPED (enabled, zero
@@ -35,6 +37,7 @@ import collections
 import math
 import threading
 import time
+from dataclasses import replace
 from concurrent.futures import Future
 
 import numpy as np
@@ -42,8 +45,7 @@ import numpy as np
 from ..config import Build
 from ..control.inputs import wrap
 from ..control.obstacles import VelocityEstimator
-from ..control.selection import Prediction
-from ..control.step import control_step
+from ..control import supervisor as sv
 from ..control.trajectory import PAPER_SPEED, Arc, Hold, Line
 from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..model.modes import mode_table
@@ -51,7 +53,7 @@ from . import realtime
 from .clock import MonotonicClock
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
-from .safety import PoseGuard, rate_limit_scale
+from .safety import PoseGuard
 from .selector import Selector
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = "IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT"
@@ -81,11 +83,10 @@ class Daemon:
         self.n, self.n_w, self.m = build.n, build.n_w, build.m
         self.period = 1.0 / build.rate_hz
         rt = build.section("realtime")
-        self.table = mode_table(build)
-        self.controller = build.controller
-        self.lead = float(rt["selection_lead_s"])
-        if not self.lead < build.dT:
-            raise ValueError(f"realtime.selection_lead_s = {self.lead} must be < control.dT = {build.dT}")
+        self.sup_ctx = sv.Context.from_build(build, table=mode_table(build))  # the guarded controller's constants
+        self.table = self.sup_ctx.table
+        self.controller = self.sup_ctx.controller
+        self.lead = self.sup_ctx.lead
         self.sel_wait = bool(rt["selection_wait"])
         self.sel_wait_timeout = float(rt["selection_wait_timeout_s"])
         self.selector = Selector(build, self.table, self.controller, rt["selection_worker"])
@@ -100,9 +101,6 @@ class Daemon:
         self.net = net_port
         saf = build.section("safety")
         self.pose_guard = PoseGuard(saf["max_pose_jump_m"], saf["max_pose_jump_rad"], saf["pose_timeout_s"])
-        self.singularity_min = saf["singularity_min"]
-        st = build.section("stability")
-        self._stability_on, self._stability_margin_m = bool(st["enabled"]), st["margin_m"]
         self.vel_est = VelocityEstimator()
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
         tz = build.section("zenoh")["telemetry_hz"]
@@ -112,14 +110,11 @@ class Daemon:
         self.stop_reason = ""
         self.fault_reason = ""
         self.faults: list[str] = []
-        self.mode = 0
-        self.lifted = np.zeros(self.n, dtype=bool)
+        self.sup = sv.initial_state(self.sup_ctx)  # mode, lifted, k, u, u_scale, w_dot: see the properties
         self.traj_spec = {"type": "hold"}
         self.trajectory = None
         self.t_start = None
         self.t_open = None
-        self.k = 0
-        self._submitted = -1
         self.w = None
         self.w_stamp = 0.0
         self.pose_seq = None
@@ -130,9 +125,6 @@ class Daemon:
         self.obstacle_vel = np.zeros((0, 2))
         self._obs_seen = 0.0
         self.reading = None
-        self.u = np.zeros(self.m)
-        self.u_scale = 1.0
-        self.w_dot = np.zeros(3)
         self.w_d = np.zeros(3)
         self.s = self.V = self.kappa = 0.0
         self.d_min = math.inf
@@ -162,6 +154,43 @@ class Daemon:
     @property
     def selector_worker(self) -> str:
         return self.selector.worker
+
+    # ---- the supervisor's state (amrd.control.supervisor.State), read by status and telemetry
+    @property
+    def mode(self) -> int:
+        return self.sup.mode
+
+    @mode.setter
+    def mode(self, i: int) -> None:
+        self.sup = replace(self.sup, mode=int(i))
+
+    @property
+    def lifted(self) -> np.ndarray:
+        return self.sup.lifted
+
+    @lifted.setter
+    def lifted(self, v) -> None:
+        self.sup = replace(self.sup, lifted=np.asarray(v, dtype=bool))
+
+    @property
+    def k(self) -> int:
+        return self.sup.k
+
+    @property
+    def _submitted(self) -> int:
+        return self.sup.submitted
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.sup.u
+
+    @property
+    def u_scale(self) -> float:
+        return self.sup.u_scale
+
+    @property
+    def w_dot(self) -> np.ndarray:
+        return self.sup.w_dot
 
     def open(self) -> None:
         if self._opened:
@@ -283,8 +312,7 @@ class Daemon:
         self._set_state(FAULT, reason)
 
     def _ground_all(self) -> None:
-        self.mode = 0
-        self.lifted = np.zeros(self.n, dtype=bool)
+        self.sup = sv.grounded(self.sup_ctx, self.sup)
 
     # ================================================================ commands
     def _command_entry(self, verb: str, payload: bytes):
@@ -425,9 +453,7 @@ class Daemon:
 
     def _start(self, now) -> None:
         self.t_start = now
-        self.k = 0
-        self._submitted = 0
-        self._ground_all()  # the first interval [t_0, t_1) runs all grounded
+        self.sup = sv.initial_state(self.sup_ctx)  # k = 0: the first interval [t_0, t_1) runs all grounded
         self.pose_guard.rebase()
         self.pose_guard.accept(self.w, now)
         self.stop_reason = ""
@@ -597,119 +623,67 @@ class Daemon:
         if self.state == ESTOP:
             self.bus.estop(now)  # keep asserting the e-stop on the bus
         if self.state != RUNNING:
-            self.u = np.zeros(self.m)
-            self.u_scale = 1.0
+            self.sup = sv.at_rest(self.sup_ctx, self.sup)
             return self._safe_cmd(enable=self.state == STOPPED)
-        # ---- RUNNING
+        # ---- RUNNING: the pose guard (input checking), then the supervisor
         if self.pose_guard.stale(now):
             self._controlled_stop(f"pose stale: no new pose for {self.pose_guard.age(now):.3f} s "
                                   f"(> {self.pose_guard.timeout_s} s)", "pose_stale")
             return self._safe_cmd(enable=True)
-        phi = r.phi
-        if not np.isfinite(phi).all():
-            self._controlled_stop("joint feedback missing or non-finite", "feedback")
-            return self._safe_cmd(enable=True)
-        if np.abs(phi).max() > self.build.joint_angle_max:
-            self._controlled_stop(f"joint angle {np.abs(phi).max():.3f} rad beyond the limit "
-                                  f"{self.build.joint_angle_max} rad", "joint_limit")
-            return self._safe_cmd(enable=True)
-        w = self.w
         tc = now - self.t_start
-        dT = self.build.dT
-        # ---- switching time: apply the selection submitted for t_k
-        k = int(math.floor(tc / dT + 1e-9))
-        if k > self.k:
-            self.k = k
-            self._switch(k)
-        t_k = self.k * dT
-        # ---- controller, with the static stability of the measured state in the current mode from the
-        # same kinematics (control_step(..., margin=True) is the margin safety.unstable computes: the pose
-        # with the mode's grounded axes); computed only when something is lifted
-        self.w_d, wd_dot = self.trajectory(tc)
-        check = self._stability_on and bool(self.lifted.any())
-        res = control_step(self.build, self.controller, tc, t_k, w, phi, self.table.rows[self.mode], self.w_d, wd_dot,
-                           self.obstacles, margin=check)
-        margin = math.inf
-        if check:
-            margin = float(res.margin)
-            if not margin > self._stability_margin_m:
-                self.counters["guard_stability"] += 1
-                self._event("guard", f"stability: CoG margin {margin:.4f} m in {self.table.label(self.mode)}: all axes grounded",
-                            {"guard": "stability", "margin": _f(margin), "mode": int(self.mode)})
-                self._ground_all()
-                res = control_step(self.build, self.controller, tc, t_k, w, phi, self.table.rows[0], self.w_d, wd_dot,
-                                   self.obstacles)
-        if float(res.s) < self.singularity_min:
-            if self.mode != 0:
-                self.counters["guard_singularity"] += 1
-                self._event("guard", f"singularity: s = {float(res.s):.2e} in {self.table.label(self.mode)}: all axes grounded",
-                            {"guard": "singularity", "s": _f(res.s)})
-                self._ground_all()
-                res = control_step(self.build, self.controller, tc, t_k, w, phi, self.table.rows[0], self.w_d, wd_dot,
-                                   self.obstacles)
-            if float(res.s) < self.singularity_min:
-                self._controlled_stop(f"singular configuration: s = {float(res.s):.2e} < {self.singularity_min}", "singularity")
-                return self._safe_cmd(enable=True)
-        u = np.asarray(res.u, dtype=float)
-        if not np.isfinite(u).all():
-            self._controlled_stop("non-finite control input", "nonfinite")
+        k = sv.switch_due(self.sup_ctx, self.sup, tc)
+        sel = self._switch(k) if k is not None else None
+        age = now - self._obs_seen if len(self.obstacles) else 0.0
+        inputs = sv.TickInputs(t=tc, w=self.w, phi=r.phi, obstacles=self.obstacles, obstacle_vel=self.obstacle_vel,
+                               trajectory=self.trajectory, obstacle_age=age, selection=sel)
+        cmd, self.sup, events = sv.supervise(self.sup_ctx, self.sup, inputs)
+        if cmd.switched and sel is not None:
+            self.sel_count += 1
+            self.sel_last_ms = sel.elapsed_ms
+            self.sel_fallback = sel.fallback
+        for ev in events:
+            self._supervisor_event(ev)
+        if cmd.stopped:
             return self._safe_cmd(enable=True)
-        scale = rate_limit_scale(u, self.n, self.build.joint_rate_max, self.build.wheel_rate_max)
-        if scale < 1.0:
+        if cmd.u_scale < 1.0:
             self.counters["rate_limited_ticks"] += 1
-            if self.u_scale >= 1.0:
-                self._event("rate_limit", f"rate limits: whole input scaled by {scale:.3f}", {"u_scale": scale})
-        self.u_scale = scale
-        self.u = u * scale
-        self.w_dot = np.asarray(res.w_dot) * scale
-        self.s, self.V, self.d_min, self.kappa = float(res.s), float(res.V), float(res.d_min), float(res.kappa)
-        self.margin = margin
-        # ---- submit the selection for the next switching time
-        nxt = self.k + 1
-        if self._submitted < nxt and tc >= nxt * dT - self.lead:
-            self._submit(nxt, tc, phi)
-        return ActuatorCommand(self.u[: self.n].copy(), self.u[self.n:].copy(), self.lifted.copy(), True)
+        self.w_d = cmd.w_d
+        self.s, self.V, self.d_min, self.kappa, self.margin = cmd.s, cmd.V, cmd.d_min, cmd.kappa, cmd.margin
+        if cmd.request is not None:
+            self._submit(cmd.request)
+        return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.lifted.copy(), True)
 
-    def _submit(self, k_next: int, tc: float, phi) -> None:
-        t_next = k_next * self.build.dT
-        h = max(0.0, t_next - tc)
-        w_pred = self.w + h * self.w_dot
-        phi_pred = phi + h * self.u[: self.n]
-        obs = self.obstacles + self.obstacle_vel * (h + (self.clock.now() - self._obs_seen if len(self.obstacles) else 0.0))
-        pred = Prediction(t_next, w_pred, phi_pred, self.trajectory, obs, self.obstacle_vel.copy())
-        self._submitted = k_next
+    def _supervisor_event(self, ev: sv.Event) -> None:
+        """A supervisor event -> counters, the event stream, and (a stop request) the controlled stop."""
+        d = dict(ev.detail)
+        if ev.kind == "stop":
+            self._controlled_stop(d["reason"], d["guard"])
+            return
+        if ev.kind == "guard":
+            self.counters[f"guard_{d['guard']}"] += 1
+        elif ev.kind == "mode_switch":
+            self.counters["mode_switches"] += 1
+        elif ev.kind == "selection_late":
+            self.sel_late += 1
+            self.sel_fallback = True
+            d["worker"] = self.selector.worker
+        self._event(ev.kind, ev.msg, d)
+
+    def _submit(self, req: sv.SelectionRequest) -> None:
         try:
-            self.selector.submit(k_next, pred, self.lifted.copy())
+            self.selector.submit(req.k, req.prediction, req.current.copy())
         except Exception as e:
             self.counters["selection_errors"] += 1
             self._event("selection_error", f"submit: {type(e).__name__}: {e}")
 
-    def _switch(self, k: int) -> None:
+    def _switch(self, k: int):
+        """The selection result for t_k (None if it is not there in time or the selector failed)."""
         try:
-            res = self.selector.take(k, wait=self.sel_wait_timeout if self.sel_wait else 0.0)
+            return self.selector.take(k, wait=self.sel_wait_timeout if self.sel_wait else 0.0)
         except Exception as e:  # the selector must never take the loop down
             self.counters["selection_errors"] += 1
             self._event("selection_error", f"{type(e).__name__}: {e}")
-            res = None
-        if res is None:
-            self.sel_late += 1
-            self.sel_fallback = True
-            self._event("selection_late", f"no selection result at t_{k}: keeping {self.table.label(self.mode)}",
-                        {"k": k, "worker": self.selector.worker})
-            return
-        self.sel_count += 1
-        self.sel_last_ms = res.elapsed_ms
-        self.sel_fallback = res.fallback
-        if res.fallback:
-            self._event("selection_fallback", res.reason, {"k": k})
-        if res.index != self.mode:
-            old = self.mode
-            self.mode = res.index
-            self.lifted = self.table.lifted[res.index].copy()
-            self.counters["mode_switches"] += 1
-            self._event("mode_switch", f"t_{k}: {self.table.label(old)} -> {self.table.label(res.index)}",
-                        {"k": k, "from": old, "to": res.index, "label": self.table.label(res.index),
-                         "lifted": [bool(x) for x in self.lifted], "ms": _f(res.elapsed_ms)})
+            return None
 
     def _write(self, cmd: ActuatorCommand, now) -> None:
         try:

@@ -1,18 +1,11 @@
-"""Safety guards of the daemon (issue 4, "Safety"). Pure functions / small state holders; the daemon
-decides what each trip does:
+"""The pose guard of the daemon (issue 4, "Safety"): input checking upstream of the supervisor.
 
   pose guard        stale (no new sample within safety.pose_timeout_s), non-finite, or an implausible
                     jump from the last accepted sample (max_pose_jump_m / max_pose_jump_rad)
                     -> controlled stop, latched until reset/start.
-  stability guard   measured state not statically stable in the current mode -> ground every axis
-                    at once (DESIGN.md §2), event; the next selection may lift again.
-  singularity guard s < safety.singularity_min in the current mode -> ground every axis at once; if
-                    the all-grounded mode is singular too -> controlled stop.
-  rate limits       |phi_dot| <= limits.joint_rate, |rho_dot| <= limits.wheel_rate: the WHOLE input
-                    vector u is scaled by one factor, so A_sigma w_dot = B_sigma u still holds with
-                    w_dot scaled by the same factor (the constraints are linear and homogeneous).
-  joint limit       |phi| > limits.joint_angle -> controlled stop.
-  non-finite u      -> controlled stop.
+
+The guards on the controller's own state and output (stability, singularity, joint limit, non-finite
+values, rate limits) are in amrd.control.supervisor, shared with `amrd sim` and `hil/direct`.
 """
 from __future__ import annotations
 
@@ -22,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..control.inputs import wrap
-from ..model.stability import stability_margin
 
 
 @dataclass
@@ -67,31 +59,3 @@ class PoseGuard:
 
     def stale(self, now: float) -> bool:
         return self.age(now) > self.timeout_s
-
-
-def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float) -> float:
-    """The one factor in (0, 1] that brings |phi_dot| and |rho_dot| within their limits."""
-    s = 1.0
-    jp = float(np.max(np.abs(u[:n]))) if n else 0.0
-    if jp > joint_rate:
-        s = min(s, joint_rate / jp)
-    if u.shape[0] > n:
-        wp = float(np.max(np.abs(u[n:])))
-        if wp > wheel_rate:
-            s = min(s, wheel_rate / wp)
-    return s
-
-
-def stable_margin(build, w, phi, lifted) -> float:
-    return float(stability_margin(build, np.asarray(w), np.asarray(phi), np.asarray(lifted, dtype=bool)))
-
-
-def unstable(build, w, phi, lifted) -> tuple[bool, float]:
-    """(True, margin) if the stability guard must ground everything: enabled, something lifted, and
-    the CoG not inside the grounded support polygon by the build's margin."""
-    st = build.section("stability")
-    lifted = np.asarray(lifted, dtype=bool)
-    if not st["enabled"] or not lifted.any():
-        return False, math.inf
-    m = stable_margin(build, w, phi, lifted)
-    return (not m > st["margin_m"]), m

@@ -1,0 +1,350 @@
+"""The supervisor: the one guarded controller around the control law, shared by the daemon, `amrd sim`
+and `hil/direct` (DESIGN.md §2, §4).
+
+    ctx = Context.from_build(build)                    # constants: build, mode table, controller, limits
+    state = initial_state(ctx)                         # all grounded, k = 0
+    k = switch_due(ctx, state, t)                      # t_k crossed this tick: the shell fetches its selection
+    cmd, state, events = supervise(ctx, state, TickInputs(t, w, phi, obstacles, ..., selection=result_or_None))
+    cmd.request                                        # a selection to start now (k, Prediction, current lifted)
+
+Pure: `supervise` is a function of (context, state, inputs) returning (command, next state, events); no
+clock, no I/O, no callbacks, nothing mutated. The shells move data: the daemon reads CAN / zenoh, calls it,
+turns the events into its counters, event stream and state machine (a stop request -> STOPPED), writes CAN;
+the simulator integrates the kinematic model with `cmd.u` and `cmd.w_dot`; `hil/direct` drives the plant.
+
+One tick at control time t (seconds since start), in this order:
+  1. feedback     phi (n,) not finite                       -> stop (guard 'feedback')
+     pose         w (3,) not finite                         -> stop (guard 'nonfinite')
+  2. joint limit  max |phi_i| > limits.joint_angle          -> stop (guard 'joint_limit')
+  3. switching    k = floor(t / dT): when k passes state.k, the selection result for t_k (eq 27) becomes the
+                  mode; None (not there in time) keeps the current mode one more period (event
+                  'selection_late'); a fallback result (nothing admissible: all grounded) is reported
+                  ('selection_fallback'). The first interval [t_0, t_1) runs all grounded: its selection
+                  would have to start before the start.
+  4. control law  eq (21) (smooth) or (17) (previous) in the mode's rows (`control_step`)
+  5. stability    something lifted and the CoG margin of the measured (w, phi) with the mode's grounded
+                  axes <= stability.margin_m -> every axis grounded at once, law recomputed (event 'guard')
+  6. singularity  s = sigma_min / sigma_max of A_sigma < safety.singularity_min -> all grounded, law
+                  recomputed (event 'guard'); still singular all grounded -> stop (guard 'singularity')
+  7. non-finite u -> stop (guard 'nonfinite')
+  8. rate limits  the WHOLE u scaled by one factor in (0, 1] so that |phi_dot| <= limits.joint_rate and
+                  |rho_dot| <= limits.wheel_rate: A_sigma w_dot = B_sigma u (eq 16) is linear and
+                  homogeneous, so the scaled u keeps the constraints with w_dot scaled alike (event
+                  'rate_limit' when a limited stretch begins)
+  9. selection    at t >= t_{k+1} - realtime.selection_lead_s, once per k: the state predicted to t_{k+1}
+                  (`predict_state`) goes out as `cmd.request`.
+A stop returns zero rates, every axis grounded, and the next state grounded; the daemon latches STOPPED.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..config import Build
+from ..model.modes import ModeTable, mode_table
+from .selection import Prediction
+from .step import control_step
+
+_EPS_T = 1e-9  # [s] tolerance of the switching and submit instants against the tick's time (float rounding)
+
+
+def _ro(a, dtype=float) -> np.ndarray:
+    a = np.array(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+def _num(x):
+    """JSON-safe float for event details (inf / nan -> None)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True, eq=False)
+class Context:
+    """The constants of a run: the build, its mode table and controller, and the limits the guards use."""
+
+    build: Build
+    table: ModeTable
+    controller: str
+    dT: float  # [s] switching period (t_k = k dT)
+    lead: float  # [s] the selection for t_k starts at t_k - lead (realtime.selection_lead_s)
+    joint_rate_max: float  # [rad/s] limits.joint_rate
+    wheel_rate_max: float  # [rad/s] limits.wheel_rate
+    joint_angle_max: float  # [rad] limits.joint_angle
+    singularity_min: float  # safety.singularity_min
+    stability_on: bool  # stability.enabled
+    stability_margin_m: float  # [m] stability.margin_m
+
+    @classmethod
+    def from_build(cls, build: Build, table: ModeTable | None = None, controller: str | None = None,
+                   modes: str | None = None) -> "Context":
+        """The build's values; `table` (or the table kind `modes`) and `controller` override the build's."""
+        lead = float(build.section("realtime")["selection_lead_s"])
+        if not lead < build.dT:
+            raise ValueError(f"realtime.selection_lead_s = {lead} must be < control.dT = {build.dT}")
+        st = build.section("stability")
+        return cls(build=build, table=table if table is not None else mode_table(build, modes),
+                   controller=controller or build.controller, dT=float(build.dT), lead=lead,
+                   joint_rate_max=float(build.joint_rate_max), wheel_rate_max=float(build.wheel_rate_max),
+                   joint_angle_max=float(build.joint_angle_max),
+                   singularity_min=float(build.section("safety")["singularity_min"]),
+                   stability_on=bool(st["enabled"]), stability_margin_m=float(st["margin_m"]))
+
+
+@dataclass(frozen=True, eq=False)
+class State:
+    """What the supervisor carries from one tick to the next.
+
+    mode: index into the table; lifted (n,) bool: the lifted axes (the table's row of `mode`, unless a
+    caller set them apart); k: the current switching interval [t_k, t_{k+1}); submitted: the highest k whose
+    selection was requested (0: the first interval needs none); u_scale: the last rate-limit factor;
+    u (m,) = [phi_dot, rho_dot] and w_dot (3,): the last command and the head velocity it gives (scaled).
+    Arrays are read-only copies.
+    """
+
+    mode: int
+    lifted: np.ndarray
+    k: int = 0
+    submitted: int = 0
+    u_scale: float = 1.0
+    u: np.ndarray = None
+    w_dot: np.ndarray = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "lifted", _ro(self.lifted, bool))
+        object.__setattr__(self, "u", _ro(self.u if self.u is not None else ()))
+        object.__setattr__(self, "w_dot", _ro(self.w_dot if self.w_dot is not None else np.zeros(3)))
+
+
+def initial_state(ctx: Context) -> State:
+    """At the start: all grounded (mode 0), k = 0, no selection pending, zero input."""
+    return State(mode=0, lifted=np.zeros(ctx.build.n, dtype=bool), u=np.zeros(ctx.build.m))
+
+
+def grounded(ctx: Context, state: State) -> State:
+    """The same state with every axis grounded (mode 0)."""
+    return replace(state, mode=0, lifted=np.zeros(ctx.build.n, dtype=bool))
+
+
+def at_rest(ctx: Context, state: State) -> State:
+    """Grounded with zero input and no rate limiting: the state while the robot is not under control."""
+    return replace(grounded(ctx, state), u=np.zeros(ctx.build.m), u_scale=1.0, w_dot=np.zeros(3))
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """One tick's inputs. t [s] since start; w (3,) measured head pose; phi (n,) measured joint angles;
+    obstacles / obstacle_vel (k, 2) positions and velocities; obstacle_age [s] since the obstacle sample
+    (the prediction extrapolates over it); trajectory: t -> (w_d (3,), wd_dot (3,)); selection: the
+    result for t_k when `switch_due` returned k (any object with index, fallback, reason, elapsed_ms),
+    None when it did not arrive in time; ignored on other ticks."""
+
+    t: float
+    w: np.ndarray
+    phi: np.ndarray
+    obstacles: np.ndarray
+    obstacle_vel: np.ndarray
+    trajectory: object
+    obstacle_age: float = 0.0
+    selection: object = None
+
+
+@dataclass(frozen=True)
+class SelectionRequest:
+    """Start the selection for t_k now: the Prediction of the state at t_k and the lifted axes (n,) bool
+    the practicality rules compare against."""
+
+    k: int
+    prediction: Prediction
+    current: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Command:
+    """The tick's output. u (m,) = [phi_dot, rho_dot] after the rate-limit scaling (zero on a stop);
+    lifted (n,) bool; enable: servos enabled; stop: '' or why the robot must stop (guard names the guard);
+    the StepResult figures of the law actually applied: s, V, d_min [m], kappa, margin [m] (inf when not
+    computed: nothing lifted or stability off), w_dot (3,) (scaled like u), w_d (3,); u_scale in (0, 1];
+    k and t_k of the current interval; switched: t_k was crossed this tick; request: the selection to start."""
+
+    u: np.ndarray
+    lifted: np.ndarray
+    enable: bool = True
+    stop: str = ""
+    guard: str = ""
+    s: float = math.nan
+    V: float = math.nan
+    d_min: float = math.nan
+    kappa: float = math.nan
+    margin: float = math.inf
+    w_dot: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    w_d: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    u_scale: float = 1.0
+    k: int = 0
+    t_k: float = 0.0
+    switched: bool = False
+    request: SelectionRequest | None = None
+
+    @property
+    def stopped(self) -> bool:
+        return bool(self.stop)
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the shell reports. kind: 'guard' (a grounding trip: detail guard = 'stability' |
+    'singularity'), 'stop' (detail guard, reason), 'mode_switch', 'rate_limit', 'selection_late',
+    'selection_fallback'. msg: one line; detail: JSON-safe dict."""
+
+    kind: str
+    msg: str
+    detail: dict = field(default_factory=dict)
+
+
+def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float) -> float:
+    """The one factor in (0, 1] that brings |phi_dot| = |u[:n]| <= joint_rate and |rho_dot| = |u[n:]| <=
+    wheel_rate. u (m,)."""
+    s = 1.0
+    jp = float(np.max(np.abs(u[:n]))) if n else 0.0
+    wp = float(np.max(np.abs(u[n:]))) if u.shape[0] > n else 0.0
+    if jp > joint_rate:
+        s = min(s, joint_rate / jp)
+    if wp > wheel_rate:
+        s = min(s, wheel_rate / wp)
+    # the limits are hard bounds: round the factor down until the scaled peaks do not exceed them
+    for _ in range(4):
+        if s < 1.0 and (jp * s > joint_rate or wp * s > wheel_rate):
+            s = float(np.nextafter(s, 0.0))
+    return s
+
+
+def switch_due(ctx: Context, state: State, t: float) -> int | None:
+    """k when the tick at t is the first one at or after t_k = k dT with k > state.k (the shell then fetches
+    the selection result for k and passes it in TickInputs.selection), else None."""
+    k = int(math.floor(t / ctx.dT + _EPS_T))
+    return k if k > state.k else None
+
+
+def predict_state(ctx: Context, k_next: int, t: float, w, phi, w_dot, u, trajectory, obstacles, obstacle_vel,
+                  obstacle_age: float = 0.0) -> Prediction:
+    """The state at t_{k_next} = k_next dT predicted from the tick at t: w + h w_dot, phi + h phi_dot with
+    h = t_{k_next} - t and the current (scaled) w_dot (3,) and u (m,); the obstacles (k, 2) moved at their
+    velocity over h plus the age of their sample."""
+    t_next = k_next * ctx.dT
+    h = max(0.0, t_next - t)
+    n = ctx.build.n
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 2)
+    obstacle_vel = np.asarray(obstacle_vel, dtype=float).reshape(-1, 2)
+    return Prediction(t_next, np.asarray(w, dtype=float) + h * np.asarray(w_dot, dtype=float),
+                      np.asarray(phi, dtype=float) + h * np.asarray(u, dtype=float)[:n], trajectory,
+                      obstacles + obstacle_vel * (h + obstacle_age), obstacle_vel.copy())
+
+
+def _stop(ctx: Context, state: State, reason: str, guard: str, events: list, k: int | None = None,
+          switched: bool = False):
+    events.append(Event("stop", f"{guard}: {reason}", {"guard": guard, "reason": reason}))
+    nxt = at_rest(ctx, state)
+    cmd = Command(u=np.zeros(ctx.build.m), lifted=np.zeros(ctx.build.n, dtype=bool), enable=True, stop=reason,
+                  guard=guard, k=state.k if k is None else k, t_k=(state.k if k is None else k) * ctx.dT,
+                  switched=switched)
+    return cmd, nxt, tuple(events)
+
+
+def _apply_selection(ctx: Context, state: State, k: int, sel, events: list) -> State:
+    """Step 3: the mode for [t_k, t_{k+1}) from the selection result (None: late, keep the current mode)."""
+    tab = ctx.table
+    if sel is None:
+        events.append(Event("selection_late", f"no selection result at t_{k}: keeping {tab.label(state.mode)}",
+                            {"k": k}))
+        return replace(state, k=k)
+    if sel.fallback:
+        events.append(Event("selection_fallback", str(sel.reason), {"k": k}))
+    idx = int(sel.index)
+    if idx == state.mode:
+        return replace(state, k=k)
+    lifted = tab.lifted[idx]
+    events.append(Event("mode_switch", f"t_{k}: {tab.label(state.mode)} -> {tab.label(idx)}",
+                        {"k": k, "from": int(state.mode), "to": idx, "label": tab.label(idx),
+                         "lifted": [bool(x) for x in lifted], "ms": _num(sel.elapsed_ms)}))
+    return replace(state, k=k, mode=idx, lifted=lifted)
+
+
+def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, State, tuple]:
+    """One guarded control tick (steps 1-9 of the module docstring) -> (Command, next State, events tuple)."""
+    b, tab = ctx.build, ctx.table
+    n = b.n
+    events: list = []
+    phi = np.asarray(inputs.phi, dtype=float)
+    w = np.asarray(inputs.w, dtype=float)
+    # 1-2: the measured state
+    if phi.shape != (n,) or not np.isfinite(phi).all():
+        return _stop(ctx, state, "joint feedback missing or non-finite", "feedback", events)
+    if w.shape != (3,) or not np.isfinite(w).all():
+        return _stop(ctx, state, "head pose missing or non-finite", "nonfinite", events)
+    qmax = float(np.abs(phi).max()) if n else 0.0
+    if qmax > ctx.joint_angle_max:
+        return _stop(ctx, state, f"joint angle {qmax:.3f} rad beyond the limit {ctx.joint_angle_max} rad",
+                     "joint_limit", events)
+    # 3: switching time t_k
+    t = float(inputs.t)
+    k_due = switch_due(ctx, state, t)
+    st = state if k_due is None else _apply_selection(ctx, state, k_due, inputs.selection, events)
+    t_k = st.k * ctx.dT
+    # 4-5: the law in the current mode, with the static stability of the measured state in that mode from
+    # the same kinematics (control_step(..., margin=True)); computed only when something is lifted
+    w_d, wd_dot = inputs.trajectory(t)
+    obs = np.asarray(inputs.obstacles, dtype=float).reshape(-1, 2)
+
+    def law(mode: int, margin: bool = False):
+        return control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[mode], w_d, wd_dot, obs, margin=margin)
+
+    check = ctx.stability_on and bool(st.lifted.any())
+    res = law(st.mode, margin=check)
+    margin = math.inf
+    if check:
+        margin = float(res.margin)
+        if not margin > ctx.stability_margin_m:
+            events.append(Event("guard", f"stability: CoG margin {margin:.4f} m in {tab.label(st.mode)}: all axes grounded",
+                                {"guard": "stability", "margin": _num(margin), "mode": int(st.mode)}))
+            st = grounded(ctx, st)
+            res = law(0)
+    # 6: singularity
+    if float(res.s) < ctx.singularity_min:
+        if st.mode != 0:
+            events.append(Event("guard", f"singularity: s = {float(res.s):.2e} in {tab.label(st.mode)}: all axes grounded",
+                                {"guard": "singularity", "s": _num(res.s)}))
+            st = grounded(ctx, st)
+            res = law(0)
+        if float(res.s) < ctx.singularity_min:
+            return _stop(ctx, st, f"singular configuration: s = {float(res.s):.2e} < {ctx.singularity_min}",
+                         "singularity", events, k=st.k, switched=k_due is not None)
+    # 7: non-finite input
+    u = np.asarray(res.u, dtype=float)
+    if not np.isfinite(u).all():
+        return _stop(ctx, st, "non-finite control input", "nonfinite", events, k=st.k, switched=k_due is not None)
+    # 8: rate limits, one factor for the whole u
+    scale = rate_limit_scale(u, n, ctx.joint_rate_max, ctx.wheel_rate_max)
+    if scale < 1.0 and state.u_scale >= 1.0:
+        events.append(Event("rate_limit", f"rate limits: whole input scaled by {scale:.3f}", {"u_scale": scale}))
+    u = u * scale
+    w_dot = np.asarray(res.w_dot, dtype=float) * scale
+    st = replace(st, u=u, w_dot=w_dot, u_scale=scale)
+    # 9: the selection for the next switching time
+    request = None
+    nxt = st.k + 1
+    if st.submitted < nxt and t >= nxt * ctx.dT - ctx.lead - _EPS_T:
+        pred = predict_state(ctx, nxt, t, w, phi, w_dot, u, inputs.trajectory, obs, inputs.obstacle_vel,
+                             inputs.obstacle_age)
+        request = SelectionRequest(nxt, pred, st.lifted.copy())
+        st = replace(st, submitted=nxt)
+    cmd = Command(u=st.u, lifted=st.lifted, enable=True, s=float(res.s), V=float(res.V), d_min=float(res.d_min),
+                  kappa=float(res.kappa), margin=margin, w_dot=st.w_dot, w_d=np.asarray(w_d, dtype=float),
+                  u_scale=scale, k=st.k, t_k=t_k, switched=k_due is not None, request=request)
+    return cmd, st, tuple(events)
+
+
+__all__ = ["Context", "State", "TickInputs", "SelectionRequest", "Command", "Event", "initial_state", "grounded",
+           "at_rest", "rate_limit_scale", "switch_due", "predict_state", "supervise"]
