@@ -54,6 +54,10 @@ def cmd_sim(args) -> int:
         runs[c] = simulate(build, controller=c, modes=args.modes, duration=args.duration,
                            progress=_progress_printer(f"sim {c}"))
     main = runs[args.controller]
+    for r in runs.values():
+        if r.summary["stop_reason"]:
+            print(f"sim {r.summary['controller']}: the supervisor stopped the robot at t = {r.summary['stopped_at_s']:g} s "
+                  f"({r.summary['stop_reason']})", file=sys.stderr)
     if args.plot:
         from . import plots
 

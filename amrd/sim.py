@@ -112,8 +112,11 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     T = len(rec["t"])
     u = series["u"].reshape(T, build.m)
     jumps = np.abs(np.diff(u, axis=0))
-    err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(1)
+    err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(0)
     after = series["d_min"][series["t"] >= build.dT - 1e-9] if T else np.zeros(0)
+
+    def fig(a, f):  # a figure of the recorded steps; None when there are none (a stop at the first step)
+        return float(f(a)) if a.size else None
     summary = {
         "build": build.name,
         "controller": controller,
@@ -123,11 +126,11 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         "dt_s": dt,
         "max_jump_phi_dot": float(jumps[:, :n].max()) if T > 1 else 0.0,
         "max_jump_rho_dot": float(jumps[:, n:].max()) if T > 1 and build.n_w else 0.0,
-        "d_min_m": float(series["d_min"].min()) if T else float("nan"),
-        "d_min_after_m": float(after.min()) if after.size else None,
-        "head_error_max_m": float(err.max()),
-        "head_error_final_m": float(err[-1]),
-        "min_singularity": float(series["s"].min()) if T else float("nan"),
+        "d_min_m": fig(series["d_min"], np.min),
+        "d_min_after_m": fig(after, np.min),
+        "head_error_max_m": fig(err, np.max),
+        "head_error_final_m": fig(err, lambda e: e[-1]),
+        "min_singularity": fig(series["s"], np.min),
         "selections": selections,
         "selection_fallbacks": fallbacks,
         "selection_ms_median": float(np.median(sel_ms)) if sel_ms else 0.0,

@@ -1,4 +1,5 @@
-"""The paper's section 4 simulation: tracking, avoidance and smoothness, asserted with margin."""
+"""The paper's section 4 simulation: tracking, avoidance and smoothness, asserted with margin; the robot's
+guards and rate limits (the supervisor) hold in it."""
 import json
 import subprocess
 import sys
@@ -7,11 +8,23 @@ import numpy as np
 import pytest
 
 from amrd.config import load_build
+from amrd.control.trajectory import Arc
 from amrd.sim import simulate
 
 REQUIRED = {"controller", "modes", "n_modes", "duration_s", "dt_s", "max_jump_phi_dot", "max_jump_rho_dot", "d_min_m",
             "head_error_max_m", "head_error_final_m", "min_singularity", "selections", "selection_ms_median",
-            "stability_violations"}
+            "stability_violations", "d_min_after_m", "rate_limited_steps", "max_abs_phi_dot", "max_abs_rho_dot"}
+
+
+def tracking_error(run, hold_s=1.0):
+    """(max head error over the run, max head error away from the rate limits: not at a scaled step or within
+    hold_s after one). Scaling the whole input scales w_dot too, so the head falls behind w_d while the rate
+    limits act and catches up at the rate K afterwards."""
+    ser = run.series
+    err = np.hypot(*(ser["w"][:, :2] - ser["w_d"][:, :2]).T)
+    lim = (ser["u_scale"] < 1.0).astype(float)
+    near = np.convolve(lim, np.ones(int(round(hold_s / run.summary["dt_s"])) + 1))[: len(lim)] > 0
+    return float(err.max()), float(err[~near].max())
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +39,7 @@ def test_tracks_and_avoids(paper_runs, controller):
     assert s["head_error_max_m"] < 1e-3 and s["head_error_final_m"] < 1e-4
     assert s["d_min_m"] > 0.07, "well above 5 cm"
     assert s["min_singularity"] > 0.01
-    assert s["selections"] == 25 and s["stability_violations"] == 0
+    assert s["selections"] == 25 and s["stability_violations"] == 0 and s["stop_reason"] is None
     # the obstacle's closest axis distance grows once the body bends: it is not a straight pass-through
     ser = paper_runs[controller].series
     assert np.abs(ser["phi"]).max() > 0.1
@@ -51,7 +64,9 @@ def test_full_table_smooth_vs_previous():
     pr_run = simulate(b, "previous", "full", duration=12.0)
     sm = sm_run.summary
     assert sm["n_modes"] == 247
-    assert sm["d_min_m"] > 0.07 and sm["head_error_max_m"] < 1e-3
+    assert sm["d_min_m"] > 0.07
+    e_all, e_free = tracking_error(sm_run)
+    assert e_all < 3e-3 and e_free < 1e-3
 
     # The paper's point (Fig. 5): the previous method's input jumps at the switching times, the smooth
     # one's does not. Compared where it happens — at t_k — rather than as the overall max of |du| per
@@ -70,8 +85,76 @@ def test_full_table_smooth_vs_previous():
 
 @pytest.mark.parametrize("name", ["snake-n8", "dual-n8"])
 def test_other_builds(name):
-    s = simulate(load_build(name), "smooth", "reduced", duration=15.0).summary
-    assert s["head_error_max_m"] < 1e-3 and s["d_min_m"] > 0.05 and s["selection_fallbacks"] == 0
+    run = simulate(load_build(name), "smooth", "reduced", duration=15.0)
+    s = run.summary
+    e_all, e_free = tracking_error(run)
+    assert e_all < 5e-3 and e_free < 1e-3 and s["d_min_m"] > 0.05 and s["selection_fallbacks"] == 0
+
+
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+def test_rate_limits_honoured_like_the_robot(paper_runs, controller):
+    b = load_build("paper-n8")
+    run = paper_runs[controller]
+    s, ser = run.summary, run.series
+    assert s["max_abs_phi_dot"] <= b.joint_rate_max and s["max_abs_rho_dot"] <= b.wheel_rate_max
+    assert s["rate_limited_steps"] == int((ser["u_scale"] < 1.0).sum()) > 0  # the limits actually act here
+    assert s["max_abs_phi_dot"] == b.joint_rate_max  # and are reached, not undershot
+
+
+def test_first_interval_all_grounded_and_d_min_after(paper_runs):
+    b = load_build("paper-n8")
+    run = paper_runs["smooth"]
+    ser, s = run.series, run.summary
+    first = ser["t"] < b.dT
+    assert not ser["lifted"][first].any() and (ser["mode"][first] == 0).all()
+    assert s["d_min_after_m"] == pytest.approx(ser["d_min"][ser["t"] >= b.dT].min(), abs=0)
+    assert s["d_min_m"] == pytest.approx(min(ser["d_min"][first].min(), s["d_min_after_m"]), abs=0)
+
+
+def test_grounded_table_is_the_avoidance_reference(paper_runs):
+    b = load_build("paper-n8")
+    g = simulate(b, "smooth", "grounded", duration=25.0)
+    sg = g.summary
+    assert sg["modes"] == "grounded" and sg["n_modes"] == 1 and sg["mode_switches"] == 0
+    assert not g.series["lifted"].any()
+    assert sg["head_error_max_m"] < 1e-3 and sg["stability_violations"] == 0
+    # lifting is what keeps the body away from the obstacle: both controllers beat the grounded robot
+    for c in ("smooth", "previous"):
+        assert paper_runs[c].summary["d_min_after_m"] > sg["d_min_after_m"] + 0.03
+
+
+def test_sim_ends_at_a_stop_request():
+    """A tight arc bends the body beyond a 0.1 rad joint limit during the all-grounded first interval: the
+    supervisor's joint-limit stop ends the run there, as the daemon would stop the robot."""
+    b = load_build("paper-n8").with_changes(limits={"joint_angle": 0.1})
+    run = simulate(b, "smooth", "reduced", duration=5.0, trajectory=Arc((0.0, 0.0, np.pi), 0.0, 0.05, 0.3))
+    s = run.summary
+    assert s["stop_reason"].startswith("joint_limit: joint angle") and 0.0 < s["stopped_at_s"] < b.dT
+    assert len(run.series["t"]) == int(round(s["stopped_at_s"] / s["dt_s"]))
+    assert np.abs(run.series["phi"]).max() <= 0.1  # every recorded step within the limit
+
+
+def test_sim_stop_at_the_first_step_json_safe():
+    phi0 = np.zeros(8)
+    phi0[3] = 1.6  # beyond limits.joint_angle = 1.57 from the start
+    s = simulate(load_build("paper-n8"), "smooth", "reduced", duration=2.0, phi0=phi0).summary
+    assert s["stopped_at_s"] == 0.0 and "1.600 rad" in s["stop_reason"]
+    assert s["d_min_m"] is None and s["head_error_max_m"] is None
+    json.dumps(s, allow_nan=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-n8", "snake-n8", "dual-n8"])
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+def test_full_table_selection_never_trips_the_stability_guard(name, controller):
+    """The selector checks stability at t_k too and with a cushion over the guard's margin: on the full table of
+    every shipped build, for both controllers, the guard does not have to ground the body."""
+    run = simulate(load_build(name), controller, "full", duration=25.0)
+    s = run.summary
+    assert s["stability_violations"] == 0 and s["stop_reason"] is None and s["selection_fallbacks"] == 0
+    lifted = run.series["lifted"].any(axis=1)
+    assert lifted.mean() > 0.3
+    assert run.series["margin"][lifted].min() > load_build(name).section("stability")["margin_m"]
 
 
 def test_cli_json_and_plots(tmp_path):
@@ -81,8 +164,17 @@ def test_cli_json_and_plots(tmp_path):
     doc = json.loads(r.stdout)
     assert REQUIRED <= set(doc)
     assert doc["controller"] == "smooth" and doc["modes"] == "reduced" and doc["n_modes"] == 8
+    assert doc["max_abs_phi_dot"] <= load_build("paper-n8").joint_rate_max
     names = {p.name for p in tmp_path.iterdir()}
     for f in ("smooth_reduced_motion.png", "smooth_reduced_w.png", "smooth_reduced_indicators.png",
               "smooth_reduced_phi_dot.png", "smooth_reduced_rho_dot.png", "phi_dot_compare.png"):
         assert f in names
         assert (tmp_path / f).stat().st_size > 10_000
+
+
+def test_cli_grounded_table():
+    r = subprocess.run([sys.executable, "-m", "amrd.cli", "sim", "--duration", "2", "--modes", "grounded", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert REQUIRED <= set(doc) and doc["modes"] == "grounded" and doc["n_modes"] == 1 and doc["mode_switches"] == 0
