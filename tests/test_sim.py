@@ -123,6 +123,16 @@ def test_grounded_table_is_the_avoidance_reference(paper_runs):
         assert paper_runs[c].summary["d_min_after_m"] > sg["d_min_after_m"] + 0.03
 
 
+def test_grounded_table_from_the_build_file():
+    from amrd.model.modes import mode_table
+
+    b = load_build("paper-n8").with_changes(modes={"table": "grounded"})
+    t = mode_table(b)
+    assert t.kind == "grounded" and len(t) == 1 and not t.lifted.any() and t.rows.all()
+    s = simulate(b, duration=2.0).summary
+    assert s["modes"] == "grounded" and s["n_modes"] == 1
+
+
 def test_sim_ends_at_a_stop_request():
     """A tight arc bends the body beyond a 0.1 rad joint limit during the all-grounded first interval: the
     supervisor's joint-limit stop ends the run there, as the daemon would stop the robot."""

@@ -51,6 +51,9 @@ _EPS_T = 1e-9  # [s] tolerance of the switching and submit instants against the 
 
 
 def _ro(a, dtype=float) -> np.ndarray:
+    """A read-only array: shared as is when it is read-only already, else a read-only copy."""
+    if isinstance(a, np.ndarray) and not a.flags.writeable and a.dtype == dtype:
+        return a
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a
@@ -207,17 +210,16 @@ class Event:
 def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float) -> float:
     """The one factor in (0, 1] that brings |phi_dot| = |u[:n]| <= joint_rate and |rho_dot| = |u[n:]| <=
     wheel_rate. u (m,)."""
-    s = 1.0
-    jp = float(np.max(np.abs(u[:n]))) if n else 0.0
-    wp = float(np.max(np.abs(u[n:]))) if u.shape[0] > n else 0.0
-    if jp > joint_rate:
-        s = min(s, joint_rate / jp)
-    if wp > wheel_rate:
-        s = min(s, wheel_rate / wp)
+    a = np.abs(u)
+    jp = float(a[:n].max()) if n else 0.0
+    wp = float(a[n:].max()) if a.shape[0] > n else 0.0
+    if jp <= joint_rate and wp <= wheel_rate:
+        return 1.0
+    s = min(1.0, joint_rate / jp if jp > joint_rate else 1.0, wheel_rate / wp if wp > wheel_rate else 1.0)
     # the limits are hard bounds: round the factor down until the scaled peaks do not exceed them
     for _ in range(4):
-        if s < 1.0 and (jp * s > joint_rate or wp * s > wheel_rate):
-            s = float(np.nextafter(s, 0.0))
+        if jp * s > joint_rate or wp * s > wheel_rate:
+            s = math.nextafter(s, 0.0)
     return s
 
 
@@ -284,7 +286,7 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
         return _stop(ctx, state, "joint feedback missing or non-finite", "feedback", events)
     if w.shape != (3,) or not np.isfinite(w).all():
         return _stop(ctx, state, "head pose missing or non-finite", "nonfinite", events)
-    qmax = float(np.abs(phi).max()) if n else 0.0
+    qmax = float(np.abs(phi).max())
     if qmax > ctx.joint_angle_max:
         return _stop(ctx, state, f"joint angle {qmax:.3f} rad beyond the limit {ctx.joint_angle_max} rad",
                      "joint_limit", events)
@@ -331,6 +333,8 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
         events.append(Event("rate_limit", f"rate limits: whole input scaled by {scale:.3f}", {"u_scale": scale}))
     u = u * scale
     w_dot = np.asarray(res.w_dot, dtype=float) * scale
+    u.setflags(write=False)  # fresh arrays: the state and the command share them read-only
+    w_dot.setflags(write=False)
     st = replace(st, u=u, w_dot=w_dot, u_scale=scale)
     # 9: the selection for the next switching time
     request = None
