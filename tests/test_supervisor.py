@@ -289,7 +289,7 @@ class ReplayBus:
 def test_lockstep_simulator_and_daemon_give_identical_commands(controller):
     """The same poses, feedback phi, obstacles and (inline) selections through `amrd sim` and through the daemon
     on a SteppedClock: the commands agree bitwise at every tick, mode switches and rate limiting included."""
-    from amrd.runtime.clock import SteppedClock
+    from amrd.runtime.clock import SteppedClock, TiedWallClock
     from amrd.runtime.daemon import Daemon
 
     b = paper(limits={"joint_rate": 0.4}, control={"controller": controller},
@@ -308,14 +308,15 @@ def test_lockstep_simulator_and_daemon_give_identical_commands(controller):
     assert run.summary["mode_switches"] >= 2 and run.summary["rate_limited_steps"] >= 10  # the case is not trivial
 
     bus, net, clock = ReplayBus(b), NullNet(), SteppedClock(0.0)
-    d = Daemon(b, clock=clock, bus_port=bus, net_port=net)
+    wall = TiedWallClock(clock)  # the pose stream's time contract: capture time in UNIX seconds
+    d = Daemon(b, clock=clock, bus_port=bus, net_port=net, wall_clock=wall)
     try:
         d.open()
         for i in range(T):
             clock.set(i * dt)
             bus.phi = ser["phi"][i].copy()
-            net.put_pose({"seq": i + 1, "stamp": 0.0, "w": [float(x) for x in ser["w"][i]]})
-            net.put_obstacles({"seq": i + 1, "stamp": 0.0,
+            net.put_pose({"seq": i + 1, "stamp": wall.now(), "w": [float(x) for x in ser["w"][i]]})
+            net.put_obstacles({"seq": i + 1, "stamp": wall.now(),
                                "obstacles": [{"p": [float(x) for x in p]} for p in ser["obstacles"][i]]})
             if i == 0:
                 assert d.handle_command("trajectory", b'{"type": "paper"}')
