@@ -27,6 +27,18 @@ def _pos(kind="float", default=..., **kw):
     return F(kind, default, min=0.0, **kw)
 
 
+#: CAN trace formats (python-can message writers amrd.io.can_link opens through can.Logger)
+TRACE_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
+
+
+def _check_trace_suffix(path: str) -> str | None:
+    suffix = Path(path).suffix.lower()
+    if suffix in TRACE_SUFFIXES:
+        return None
+    return (f"got {path!r}: unknown trace format {suffix or '(no extension)'!r}; "
+            f"expected a file name ending in one of {', '.join(TRACE_SUFFIXES)}")
+
+
 SCHEMA = M(
     {
         "name": F("str", doc="build name"),
@@ -146,6 +158,14 @@ SCHEMA = M(
                 "heartbeat_timeout_s": F("float", 0.5, min=0.01, max=60.0),
                 "can_tx_error_limit": F("int", 10, min=1, max=100000,
                                         doc="consecutive failed CAN sends (ENOBUFS, bus errors) before a fault"),
+                "can_tx_failure_rate": F("float", 0.2, min=0.001, max=1.0,
+                                         doc="fault can_tx_rate when more than this fraction of the CAN sends of "
+                                             "the last can_tx_failure_window_s failed"),
+                "can_tx_failure_window_s": F("float", 1.0, min=0.01, max=60.0),
+                "feedback_missed_syncs": F("int", None, min=1, max=100000, nullable=True,
+                                           doc="a node is missing (nodeK_feedback) when it has not answered this "
+                                               "many consecutive Syncs the daemon sent; null = feedback_timeout_s "
+                                               "x control.rate_hz (10 at 0.1 s and 100 Hz)"),
             },
             {},
         ),
@@ -156,7 +176,19 @@ SCHEMA = M(
                 "bitrate": F("int", 1_000_000, min=10_000, max=1_000_000),
                 "node_ids": L(F("int", min=1, max=31), None, nullable=True, doc="node id per segment; default 1..n"),
                 "command_timeout_ticks": F("int", 10, min=1, max=255),
-                "trace": F("str", None, nullable=True, doc="CAN trace file (.blf/.asc/.log) or null"),
+                "trace": F("str", None, nullable=True, check=_check_trace_suffix,
+                           doc="CAN trace file (" + "/".join(TRACE_SUFFIXES) + ") or null"),
+                "rx_budget": F("float", 0.25, min=0.01, max=0.9,
+                               doc="wall time spent draining the CAN receive queue per tick, as a fraction of "
+                                   "the control period"),
+                "rx_overload_ticks": F("int", 10, min=1, max=100000,
+                                       doc="fault can_rx_overload after this many consecutive ticks whose drain "
+                                           "ended with frames left or read a frame older than "
+                                           "safety.feedback_timeout_s"),
+                "foreign_master_hold_s": F("float", 1.0, min=0.0, max=600.0,
+                                           doc="can_foreign_master / can_foreign_estop stay active this long after "
+                                               "the last host frame (Sync, Command, EStop, Reset) this daemon did "
+                                               "not send"),
             },
             {},
         ),

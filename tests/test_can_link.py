@@ -88,9 +88,12 @@ def test_feedback_decoded_into_state(link_pair):
 
 
 def test_missing_heartbeat_and_feedback_become_faults(link_pair):
+    """Heartbeats by time; feedback by the Syncs sent and not answered (one Sync per tick, as the daemon)."""
     b, link, peer = link_pair
     r = link.read(0.05)
     assert r.faults == []
+    for t in range(link.fb_syncs + 1):
+        link.write(cmd(b), t, 0.05 + 0.01 * t)
     r = link.read(1.0)
     assert "node1_heartbeat" in r.faults and "node1_feedback" in r.faults
 

@@ -4,20 +4,49 @@ The bus is chosen only by configuration (build section `can`: `interface`, `chan
 socketcan/can0 on the robot, virtual/<any> in tests) or passed in already open.
 
 Per tick `write()` sends one Command per node (axis order), then one Sync. `read()` drains the
-receive queue without blocking and decodes Feedback / WheelFeedback / Heartbeat. Nothing here
-raises into the loop: error frames, bus-off, failed sends (ENOBUFS -> OSError / can.CanError),
-unknown or short frames, node faults and missing heartbeats/feedback become counters, events
-and fault names (`BusReading.faults`).
+receive queue without blocking, bounded by wall time (`can.rx_budget` x the control period), and
+decodes Feedback / WheelFeedback / Heartbeat. Nothing here raises into the loop: error frames,
+bus-off, failed sends (any exception from the bus), unknown or short frames, node faults and
+missing heartbeats/feedback become counters, events and fault names (`BusReading.faults`):
+
+  can_closed          no bus
+  can_bus_off         the controller reported bus-off (until reset())
+  can_tx              >= safety.can_tx_error_limit consecutive sends failed
+  can_tx_rate         > safety.can_tx_failure_rate of the sends of the last can_tx_failure_window_s failed
+  can_rx_overload     can.rx_overload_ticks consecutive ticks whose drain ended with the budget spent
+                      or read a frame older than safety.feedback_timeout_s (the link cannot keep up)
+  can_foreign_master  a Sync / Command / Reset / EStop release this link did not send, in the last
+                      can.foreign_master_hold_s: another master on the bus
+  can_foreign_estop   an EStop assertion this link did not send (an e-stop button or another master)
+  nodeK_feedback      node K has not answered the last k Syncs this link sent (k =
+                      safety.feedback_missed_syncs, default feedback_timeout_s x rate_hz)
+  nodeK_heartbeat     no Heartbeat from node K for safety.heartbeat_timeout_s
+  nodeK_fault / _estop / _protocol_version / _faults:...   what node K reports
+
+Time of a received frame: its own timestamp (`msg.timestamp`; python-can's virtual and socketcan
+buses stamp frames on the host's wall clock, time.time()). A backend whose stamps are on another
+clock is mapped through the smallest offset seen; a frame without a stamp counts at its read
+time. Feedback freshness is counted in Syncs, not seconds: a Feedback answers every Sync sent
+(on the same wall clock) before it was stamped, so a Feedback that waited in a flooded queue
+answers only the Syncs before it, and a stalled host that sent no Syncs makes no node missing.
+
+Own frames: python-can buses normally do not return a socket's own frames; when a bus may
+(`receive_own_messages`, CAN_RAW_RECV_OWN_MSGS, or unknown), the last frames sent are kept and
+a received host frame equal to one of them is taken as its echo (each sent frame matches once).
 
 Wheel mapping: wheel k of the build (0-based, on axis j_k) is wheel slot 0 or 1 of the node of
 axis j_k, in order of appearance in geometry.active_wheels.
 
 Optional trace: `can.trace` = a file name; python-can's `can.Logger` picks the format from the
-suffix (.blf, .asc, .log = candump, .csv, ...); every sent and received frame is logged.
+suffix (amrd.config.TRACE_SUFFIXES: .asc, .blf, .csv, .log = candump, .trc); every sent and
+received frame is logged. A trace that cannot be created refuses open() (CanSetupError).
 """
 from __future__ import annotations
 
+import collections
+import errno
 import math
+import socket
 import time
 
 import numpy as np
@@ -25,7 +54,9 @@ import numpy as np
 import can
 import firmware_protocol as fp
 
+from ..config import TRACE_SUFFIXES
 from ..runtime.ports import ActuatorCommand, BusReading
+from ..schema import ConfigError
 
 # SocketCAN error-class bits (linux/can/error.h), in the arbitration id of an error frame
 CAN_ERR_TX_TIMEOUT = 0x001
@@ -45,17 +76,81 @@ _PITCH_NAME = {int(k): v for k, v in _PITCH.items()}
 _YAW_LIM = fp.signal_range("Command", "YawRate")
 _WHEEL_LIM = fp.signal_range("Command", "WheelRate0")
 
+#: frames only a master (this daemon) sends
+_HOST_KINDS = ("Sync", "Command", "EStop", "Reset")
+#: a backend timestamp within this of time.time() is on the host's wall clock
+_SAME_CLOCK_S = 60.0
+#: hard bound on the frames of one read (the wall-time budget is the real bound)
+_MAX_RX_PER_READ = 100_000
+_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS = 101, 4  # linux/can/raw.h
+
+
+class CanSetupError(ConfigError):
+    """The CAN bus or the CAN trace cannot be used as configured; str() is one line naming the
+    interface / file and what to change (amrd run exits 2 on it, like a configuration error)."""
+
+    def __init__(self, what: str, msg: str):
+        super().__init__([("", msg)], what)
+
 
 def open_bus(section: dict, interface: str | None = None, channel: str | None = None) -> can.BusABC:
-    """A python-can bus from the build's `can` section (overrides from the command line)."""
+    """A python-can bus from the build's `can` section (overrides from the command line).
+    Raises CanSetupError (one line, the fix named) when the interface cannot be opened."""
     iface = interface or section["interface"]
     chan = channel or section["channel"]
     if iface == "udp_multicast":
-        raise ValueError("can.interface: udp_multicast is not allowed (it leaves the machine); use virtual or socketcan")
+        raise CanSetupError("can.interface", "udp_multicast is not allowed (it leaves the machine); use virtual or socketcan")
     kw = {}
     if iface not in ("socketcan", "virtual"):
         kw["bitrate"] = section["bitrate"]  # socketcan: the bitrate is set by networkd / ip link
-    return can.Bus(interface=iface, channel=chan, **kw)
+    try:
+        return can.Bus(interface=iface, channel=chan, **kw)
+    except OSError as e:
+        raise CanSetupError(f"CAN {iface}:{chan}", _os_error_fix(e, iface, chan)) from None
+    except (can.CanInterfaceNotImplementedError, ImportError) as e:
+        raise CanSetupError(f"CAN {iface}:{chan}", f"python-can interface {iface!r} is not available here ({_one_line(e)}): "
+                            f"set can.interface / --can-interface to socketcan or virtual") from None
+    except (can.CanError, ValueError, TypeError) as e:
+        raise CanSetupError(f"CAN {iface}:{chan}", f"cannot open the bus ({type(e).__name__}: {_one_line(e)}): check "
+                            f"can.interface / can.channel (--can-interface, --can-channel)") from None
+
+
+def _one_line(e: BaseException, limit: int = 200) -> str:
+    s = " ".join(str(e).split())
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def _os_error_fix(e: OSError, iface: str, chan: str) -> str:
+    """One line for an OSError from opening a bus: what is missing and the command that fixes it."""
+    code = e.errno
+    why = e.strerror or _one_line(e)
+    if code in (errno.EAFNOSUPPORT, errno.EPROTONOSUPPORT) and iface == "socketcan":
+        return (f"this kernel has no SocketCAN ({why}): load the CAN modules (`sudo modprobe can-raw`; "
+                f"`sudo modprobe vcan` for a virtual vcan bus) or run with --can-interface virtual")
+    if code == errno.ENODEV:
+        return (f"no CAN network interface {chan!r} ({why}): check --can-channel / can.channel "
+                f"(`ip -details link show type can`), create a virtual one (`sudo modprobe vcan && "
+                f"sudo ip link add dev {chan} type vcan && sudo ip link set {chan} up`) or run with "
+                f"--can-interface virtual")
+    if code == errno.ENETDOWN:
+        return f"CAN interface {chan!r} is down ({why}): `sudo ip link set {chan} up` (type can bitrate N for a real bus)"
+    if code in (errno.EPERM, errno.EACCES):
+        return f"not permitted to open {chan!r} ({why}): run as a user allowed to use {iface}"
+    return f"cannot open the bus ({why}): check can.interface / can.channel or run with --can-interface virtual"
+
+
+def _bus_may_echo(bus) -> bool:
+    """Whether `bus` may return this socket's own sent frames (unknown: True)."""
+    own = getattr(bus, "receive_own_messages", None)
+    if isinstance(own, bool):
+        return own
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        try:
+            return bool(sock.getsockopt(_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS))
+        except OSError:
+            return True
+    return True
 
 
 class CanLink:
@@ -86,6 +181,13 @@ class CanLink:
         self.hb_timeout = saf["heartbeat_timeout_s"]
         self.fb_timeout = saf["feedback_timeout_s"]
         self.tx_limit = saf["can_tx_error_limit"]
+        self.tx_rate_limit = saf["can_tx_failure_rate"]
+        self.tx_window = saf["can_tx_failure_window_s"]
+        k = saf["feedback_missed_syncs"]
+        self.fb_syncs = int(k) if k is not None else max(1, int(round(self.fb_timeout * build.rate_hz)))
+        self.rx_budget_s = sec["rx_budget"] / build.rate_hz
+        self.rx_overload_ticks = sec["rx_overload_ticks"]
+        self.foreign_hold = sec["foreign_master_hold_s"]
         n, nw = build.n, build.n_w
         self.phi = np.full(n, np.nan)
         self.phi_dot = np.full(n, np.nan)
@@ -102,14 +204,32 @@ class CanLink:
         self._counter = [0] * n
         self._bus_off = False
         self._tx_consecutive = 0
+        # send failures over the window: per-call buckets [now, sends, failures] and their sums
+        self._tx_hist: collections.deque = collections.deque()
+        self._tx_win = [0, 0]
+        # Syncs sent: count and the wall time (time.time()) of the last ring_n; per node the index of
+        # the last Sync its Feedback answered (-1: none)
+        self._syncs = 0
+        self._sync_ring = [0.0] * (self.fb_syncs + 2)
+        self._fb_sync = [-1] * n
+        self._wall = 0.0  # time.time() at the start of the current read
+        self._ts_offset = None  # backend timestamp -> wall clock (None: not seen yet)
+        self._rx_behind = 0  # consecutive ticks whose drain could not keep up
+        self._foreign_master_t = -math.inf  # daemon clock of the last foreign master / e-stop frame
+        self._foreign_estop_t = -math.inf
+        self._echo = False  # the bus may return our own frames: keep `_sent` to recognise them
+        self._sent: collections.deque = collections.deque(maxlen=3 * (n + 2))
         self._events: list = []
         self._last_event: dict = {}
         self.counters = {
             "tx_frames": 0, "rx_frames": 0, "tx_errors": 0, "error_frames": 0, "bus_off": 0,
             "decode_errors": 0, "unknown_frames": 0, "short_frames": 0, "encode_errors": 0,
-            "foreign_frames": 0, "rx_overflow": 0,
+            "foreign_frames": 0, "rx_overflow": 0, "foreign_master_frames": 0, "own_echo_frames": 0,
+            "rx_stale_frames": 0,
         }
-        self.max_rx_per_read = 64 + 8 * n
+        self.max_rx_per_read = _MAX_RX_PER_READ
+        self.min_rx_per_read = 64 + 8 * n  # always drained before the budget may stop a read (a preempted
+        # read still takes a whole tick's traffic of this build; the budget only cuts a flood)
         self._build_fast_tables()
 
     def _build_fast_tables(self) -> None:
@@ -151,25 +271,32 @@ class CanLink:
 
     # ------------------------------------------------------------ lifecycle
     def open(self, now: float) -> None:
-        if self._bus is None:
-            self._bus = open_bus(self.build.section("can"), self._iface, self._chan)
+        """Open the bus (unless given) and the trace. Raises CanSetupError (one line naming the
+        interface or the file and the fix) when either cannot be used: a trace that was asked for
+        and cannot be written refuses the start rather than running without it."""
         if self._trace_path:
+            self._logger = _open_trace(self._trace_path)
+        if self._bus is None:
             try:
-                self._logger = can.Logger(self._trace_path)
-            except Exception as e:  # an unusable trace path is reported, not fatal
-                self._event(now, "can_trace", f"CAN trace {self._trace_path!r} not opened: {e}", force=True)
-                self._logger = None
+                self._bus = open_bus(self.build.section("can"), self._iface, self._chan)
+            except BaseException:
+                self._close_trace()
+                raise
+        self._echo = _bus_may_echo(self._bus)
         self._t_open = now
         self.last_fb[:] = now
         self.last_hb[:] = now
 
-    def close(self) -> None:
+    def _close_trace(self) -> None:
         if self._logger is not None:
             try:
                 self._logger.stop()
             except Exception:
                 pass
             self._logger = None
+
+    def close(self) -> None:
+        self._close_trace()
         if self._own_bus and self._bus is not None:
             try:
                 self._bus.shutdown()
@@ -184,19 +311,57 @@ class CanLink:
             self._last_event[kind] = now
             self._events.append((kind, msg, detail or {}))
 
+    def _due(self, now, kind, every=1.0) -> bool:
+        """Whether an event of `kind` may be reported now (at most one per `every` s): lets a hot
+        path skip formatting a message that would be dropped."""
+        last = self._last_event.get(kind)
+        return last is None or now - last >= every
+
+    def _tx_count(self, now: float, failed: bool) -> None:
+        h = self._tx_hist
+        if h and h[-1][0] == now:
+            b = h[-1]
+        else:
+            b = [now, 0, 0]
+            h.append(b)
+            lo = now - self.tx_window
+            while h[0][0] <= lo:
+                _, ns, nf = h.popleft()
+                self._tx_win[0] -= ns
+                self._tx_win[1] -= nf
+        b[1] += 1
+        self._tx_win[0] += 1
+        if failed:
+            b[2] += 1
+            self._tx_win[1] += 1
+
+    def _tx_rate_bad(self, now: float) -> bool:
+        """More than can_tx_failure_rate of the sends of the last window failed, judged once the
+        link has been open a whole window (so a short burst at start is not a rate)."""
+        sends, fails = self._tx_win
+        return (fails > 0 and self._t_open is not None and now - self._t_open >= self.tx_window
+                and fails > self.tx_rate_limit * sends)
+
     def _send(self, arb: int, data: bytes, now: float) -> bool:
         m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data))
         m.data = data  # the immutable payload as is (no bytearray copy; a receiver's deepcopy shares it)
         try:
             self._bus.send(m, timeout=0.0)
-        except (can.CanError, OSError, ValueError) as e:
+        except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
             self.counters["tx_errors"] += 1
             self._tx_consecutive += 1
-            self._event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {e}",
-                        {"tx_errors": self.counters["tx_errors"]})
+            self._tx_count(now, True)
+            if self._due(now, "can_tx_error"):
+                sends, fails = self._tx_win
+                self._event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {_one_line(e)} "
+                            f"({fails} of {sends} sends failed in the last {self.tx_window:g} s)",
+                            {"tx_errors": self.counters["tx_errors"], "window_sends": sends, "window_failures": fails})
             return False
         self._tx_consecutive = 0
+        self._tx_count(now, False)
         self.counters["tx_frames"] += 1
+        if self._echo:
+            self._sent.append((arb, bytes(data)))
         if self._logger is not None:
             m.timestamp = time.time()
             try:
@@ -246,7 +411,10 @@ class CanLink:
                 continue
             self._send(fast[0], data, now)
         fid, enc = self._tx_sync
-        self._send(fid, enc(Tick=tick & 0xFFFF), now)
+        wall = time.time()  # before the send: every answer to this Sync is stamped later
+        if self._send(fid, enc(Tick=tick & 0xFFFF), now):
+            self._sync_ring[self._syncs % len(self._sync_ring)] = wall
+            self._syncs += 1
 
     def estop(self, now: float = 0.0) -> None:
         if self._bus is not None:
@@ -265,23 +433,7 @@ class CanLink:
     def read(self, now: float) -> BusReading:
         bus = self._bus
         if bus is not None:
-            recv = bus.recv
-            rx = self._rx
-            for _ in range(self.max_rx_per_read):
-                try:
-                    m = recv(timeout=0.0)
-                except (can.CanError, OSError, ValueError) as e:
-                    self.counters["decode_errors"] += 1
-                    self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {e}")
-                    break
-                if m is None:
-                    break
-                fast = rx.get(m.arbitration_id)
-                if (fast is None or self._logger is not None or m.is_error_frame or m.is_remote_frame or m.is_fd
-                        or m.is_extended_id or not self._on_node_frame(m, fast, now)):
-                    self._on_frame(m, now)
-            else:
-                self.counters["rx_overflow"] += 1
+            self._drain(bus, now)
         faults = self._faults(now)
         events, self._events = self._events, []
         return BusReading(
@@ -290,7 +442,82 @@ class CanLink:
             faults=faults, events=events, counters=dict(self.counters),
         )
 
-    def _on_node_frame(self, m, fast, now) -> bool:
+    def _drain(self, bus, now: float) -> None:
+        """Every frame waiting, until the queue is empty or (after min_rx_per_read frames) the
+        wall-time budget is spent. A tick
+        is behind when the budget ran out first or the newest frame read was already older than
+        the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload."""
+        recv = bus.recv
+        rx = self._rx
+        clock = time.perf_counter
+        deadline = clock() + self.rx_budget_s
+        self._wall = wall = time.time()
+        behind = False
+        t_last = None
+        floor = self.min_rx_per_read
+        for count in range(self.max_rx_per_read):
+            try:
+                m = recv(timeout=0.0)
+            except Exception as e:  # whatever a backend raises: counted, the rest waits for the next tick
+                self.counters["decode_errors"] += 1
+                self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {_one_line(e)}")
+                break
+            if m is None:
+                break
+            t_last = tf = self._frame_wall(m, wall)
+            fast = rx.get(m.arbitration_id)
+            if (fast is None or self._logger is not None or m.is_error_frame or m.is_remote_frame or m.is_fd
+                    or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
+                self._on_frame(m, now, tf)
+            if count >= floor and clock() > deadline:
+                behind = True
+                break
+        else:
+            behind = True
+        if t_last is not None and wall - t_last > self.fb_timeout:
+            self.counters["rx_stale_frames"] += 1
+            behind = True
+        if behind:
+            self.counters["rx_overflow"] += 1
+            self._rx_behind += 1
+            if self._rx_behind == self.rx_overload_ticks:
+                self._event(now, "can_rx_overload",
+                            f"CAN receive cannot keep up: {self._rx_behind} ticks in a row with frames left after "
+                            f"the {self.rx_budget_s * 1e3:.2f} ms budget or older than {self.fb_timeout:g} s",
+                            {"ticks": self._rx_behind, "rx_frames": self.counters["rx_frames"]}, force=True)
+        else:
+            self._rx_behind = 0
+
+    def _frame_wall(self, m, wall: float) -> float:
+        """The frame's time on the host's wall clock: its own stamp (a backend on another clock
+        through the smallest offset seen), never later than the read; the read time without one."""
+        ts = m.timestamp
+        if not ts:
+            return wall
+        off = self._ts_offset
+        if off is None:
+            off = self._ts_offset = 0.0 if abs(wall - ts) < _SAME_CLOCK_S else wall - ts
+        elif off and wall - ts < off:
+            off = self._ts_offset = wall - ts
+        tf = ts + off
+        return tf if tf < wall else wall
+
+    def _answered(self, i: int, tf: float) -> None:
+        """Node i's Feedback stamped at wall time tf answers the newest Sync sent before tf."""
+        s = self._syncs
+        a = self._fb_sync[i]
+        if a >= s - 1:
+            return
+        ring = self._sync_ring
+        r = len(ring)
+        lo = max(a + 1, s - r)
+        j = s - 1
+        while j >= lo and ring[j % r] > tf:
+            j -= 1
+        if j >= lo:
+            self._fb_sync[i] = j
+
+    def _on_node_frame(self, m, fast, now, tf) -> bool:
         """The hot path for this build's Feedback / WheelFeedback / Heartbeat frames (standard data
         frames): the compiled decoder, no dataclass; the node's state updated in place. Returns False
         (nothing done) when the frame must take the general path (a length mismatch or a range error
@@ -316,6 +543,8 @@ class CanLink:
                 self.node_faults[i] = fp.Fault(faults)
                 self._update_bad(i)
             self.last_fb[i] = now
+            if self._fb_sync[i] < self._syncs - 1:
+                self._answered(i, tf)
         elif kind == "WheelFeedback":
             ia0, ia1, ir0, ir1, wheels = extra
             for k, slot in wheels:
@@ -339,7 +568,7 @@ class CanLink:
             self.last_hb[i] = now
         return True
 
-    def _on_frame(self, m, now):
+    def _on_frame(self, m, now, tf=None):
         self.counters["rx_frames"] += 1
         if self._logger is not None:
             try:
@@ -360,6 +589,20 @@ class CanLink:
                 self._event(now, "can_error_frame", f"CAN error frame class 0x{cls:03X}",
                             {"error_frames": self.counters["error_frames"]})
             return
+        arb = m.arbitration_id
+        kind = None if m.is_remote_frame or m.is_fd or m.is_extended_id else fp.frame_kind(arb)
+        if kind is None and not (m.is_remote_frame or m.is_fd or m.is_extended_id):
+            # an id outside the protocol (the bulk of a flood): counted without building an exception
+            self.counters["decode_errors"] += 1
+            self.counters["unknown_frames"] += 1
+            if self._due(now, "can_bad_frame"):
+                self._event(now, "can_bad_frame", f"undecodable CAN frame: decode: unknown arbitration id 0x{arb:X}",
+                            {"kind": "unknown_id"})
+            return
+        if kind is not None and kind[0] in _HOST_KINDS:
+            if not self._host_frame(m, kind[0], now):
+                self.counters["foreign_frames"] += 1
+            return
         try:
             msg = fp.from_can_message(m)
         except fp.ProtocolError as e:
@@ -379,6 +622,7 @@ class CanLink:
             self.node_faults[i] = fp.Fault(msg.faults)
             self._update_bad(i)
             self.last_fb[i] = now
+            self._answered(i, self._wall if tf is None else tf)
         elif isinstance(msg, fp.WheelFeedback) and i is not None:
             for k, (j, slot) in enumerate(self.wheel_slots):
                 if j == i:
@@ -399,15 +643,49 @@ class CanLink:
             self.counters["foreign_frames"] += 1
             self._event(now, "can_foreign_frame", f"unexpected frame {type(msg).__name__} on the bus")
 
+    def _host_frame(self, m, kind: str, now: float) -> bool:
+        """A frame with a host id (Sync / Command / EStop / Reset). Returns True when it is the echo
+        of a frame this link sent (nothing more to do); otherwise it is another master's (an EStop
+        assertion: another e-stop source), noted for the fault and passed on to be decoded."""
+        data = bytes(m.data)
+        if self._echo:
+            key = (m.arbitration_id, data)
+            try:
+                self._sent.remove(key)
+            except ValueError:
+                pass
+            else:
+                self.counters["own_echo_frames"] += 1
+                return True
+        self.counters["foreign_master_frames"] += 1
+        if kind == "EStop" and data[:1] != b"\x00":
+            first = now - self._foreign_estop_t > self.foreign_hold
+            self._foreign_estop_t = now
+            name, what = "can_foreign_estop", "an EStop assertion"
+        else:
+            first = now - self._foreign_master_t > self.foreign_hold
+            self._foreign_master_t = now
+            name, what = "can_foreign_master", f"a {kind} frame (0x{m.arbitration_id:03X})"
+        if first or self._due(now, name):
+            self._event(now, name, f"another master on the CAN bus: {what} this daemon did not send",
+                        {"kind": kind, "arbitration_id": int(m.arbitration_id),
+                         "foreign_master_frames": self.counters["foreign_master_frames"]}, force=first)
+        return False
+
     def _update_bad(self, i) -> None:
         v = self.node_version[i]
         self._node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != fp.PROTOCOL_VERSION)
                                  or self.node_faults[i] & fp.LATCHED_FAULTS)
 
     def _faults(self, now) -> list[str]:
-        if (self._bus is not None and not self._bus_off and self._tx_consecutive < self.tx_limit
+        newest = self._syncs - 1  # index of the last Sync sent
+        k = self.fb_syncs
+        tx_rate_bad = self._tx_rate_bad(now)
+        if (self._bus is not None and not self._bus_off and self._tx_consecutive < self.tx_limit and not tx_rate_bad
+                and self._rx_behind < self.rx_overload_ticks and now - self._foreign_master_t > self.foreign_hold
+                and now - self._foreign_estop_t > self.foreign_hold
                 and not any(self._node_bad) and now - min(self.last_hb.tolist()) <= self.hb_timeout
-                and now - min(self.last_fb.tolist()) <= self.fb_timeout):
+                and newest - min(self._fb_sync) <= k):
             return []  # the common case: nothing to name (the loop below would find nothing)
         out = []
         if self._bus is None:
@@ -416,10 +694,18 @@ class CanLink:
             out.append("can_bus_off")
         if self._tx_consecutive >= self.tx_limit:
             out.append("can_tx")
+        if tx_rate_bad:
+            out.append("can_tx_rate")
+        if self._rx_behind >= self.rx_overload_ticks:
+            out.append("can_rx_overload")
+        if now - self._foreign_master_t <= self.foreign_hold:
+            out.append("can_foreign_master")
+        if now - self._foreign_estop_t <= self.foreign_hold:
+            out.append("can_foreign_estop")
         for i, nid in enumerate(self.node_ids):
             if now - self.last_hb[i] > self.hb_timeout:
                 out.append(f"node{nid}_heartbeat")
-            if now - self.last_fb[i] > self.fb_timeout:
+            if newest - self._fb_sync[i] > k:
                 out.append(f"node{nid}_feedback")
             st = self.node_state[i]
             if st in ("FAULT", "ESTOP"):
@@ -435,3 +721,23 @@ class CanLink:
 
 def _fault_names(f) -> str:
     return "|".join(m.name.lower() for m in fp.Fault if m.value and (f & m) == m)
+
+
+def _open_trace(path: str):
+    """can.Logger for `path`, or CanSetupError naming the file, the reason and the formats."""
+    from pathlib import Path
+
+    formats = ", ".join(TRACE_SUFFIXES)
+    suffix = Path(path).suffix.lower()
+    if suffix not in TRACE_SUFFIXES:
+        raise CanSetupError(f"CAN trace {path!r}", f"unknown trace format {suffix or '(no extension)'!r}: set "
+                            f"--can-trace / can.trace to a file name ending in one of {formats}")
+    try:
+        return can.Logger(path)
+    except OSError as e:
+        why = e.strerror or _one_line(e)
+        raise CanSetupError(f"CAN trace {path!r}", f"cannot create the file ({why}): set --can-trace / can.trace to "
+                            f"a writable path ending in one of {formats}") from None
+    except Exception as e:
+        raise CanSetupError(f"CAN trace {path!r}", f"cannot open the trace ({type(e).__name__}: {_one_line(e)}): set "
+                            f"--can-trace / can.trace to a writable path ending in one of {formats}") from None
