@@ -60,6 +60,9 @@ def run_command(args) -> int:
     try:
         d = Daemon(build, notify=notify)
         d.open()
+    except ConfigError as e:  # also a CAN bus or trace that cannot be used (amrd.io.can_link.CanSetupError)
+        print(f"amrd run: {e}", file=sys.stderr)
+        return 2
     except Exception as e:
         print(f"amrd run: cannot start: {type(e).__name__}: {e}", file=sys.stderr)
         return 1

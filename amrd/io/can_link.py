@@ -76,8 +76,8 @@ _PITCH_NAME = {int(k): v for k, v in _PITCH.items()}
 _YAW_LIM = fp.signal_range("Command", "YawRate")
 _WHEEL_LIM = fp.signal_range("Command", "WheelRate0")
 
-#: frames only a master (this daemon) sends
-_HOST_KINDS = ("Sync", "Command", "EStop", "Reset")
+#: messages only a master (this daemon) sends
+_HOST_TYPES = (fp.Sync, fp.Command, fp.EStop, fp.Reset)
 #: a backend timestamp within this of time.time() is on the host's wall clock
 _SAME_CLOCK_S = 60.0
 #: hard bound on the frames of one read (the wall-time budget is the real bound)
@@ -590,18 +590,13 @@ class CanLink:
                             {"error_frames": self.counters["error_frames"]})
             return
         arb = m.arbitration_id
-        kind = None if m.is_remote_frame or m.is_fd or m.is_extended_id else fp.frame_kind(arb)
-        if kind is None and not (m.is_remote_frame or m.is_fd or m.is_extended_id):
+        if not (m.is_remote_frame or m.is_fd or m.is_extended_id) and fp.frame_kind(arb) is None:
             # an id outside the protocol (the bulk of a flood): counted without building an exception
             self.counters["decode_errors"] += 1
             self.counters["unknown_frames"] += 1
             if self._due(now, "can_bad_frame"):
                 self._event(now, "can_bad_frame", f"undecodable CAN frame: decode: unknown arbitration id 0x{arb:X}",
                             {"kind": "unknown_id"})
-            return
-        if kind is not None and kind[0] in _HOST_KINDS:
-            if not self._host_frame(m, kind[0], now):
-                self.counters["foreign_frames"] += 1
             return
         try:
             msg = fp.from_can_message(m)
@@ -613,6 +608,12 @@ class CanLink:
             elif kind == "length":
                 self.counters["short_frames"] += 1
             self._event(now, "can_bad_frame", f"undecodable CAN frame: {e}", {"kind": kind})
+            if arb == fp.ESTOP_ID and kind == "length":
+                self._host_frame(m, fp.EStop(True), now)  # the nodes take any frame on this id as an e-stop
+            return
+        if isinstance(msg, _HOST_TYPES):
+            if not self._host_frame(m, msg, now):
+                self.counters["foreign_frames"] += 1
             return
         i = self._node_index.get(getattr(msg, "node", None))
         if isinstance(msg, fp.Feedback) and i is not None:
@@ -639,17 +640,17 @@ class CanLink:
             self._update_bad(i)
             self.last_hb[i] = now
         else:
-            # host messages from another sender, or a node id not in this build
+            # a node id not in this build
             self.counters["foreign_frames"] += 1
             self._event(now, "can_foreign_frame", f"unexpected frame {type(msg).__name__} on the bus")
 
-    def _host_frame(self, m, kind: str, now: float) -> bool:
-        """A frame with a host id (Sync / Command / EStop / Reset). Returns True when it is the echo
-        of a frame this link sent (nothing more to do); otherwise it is another master's (an EStop
-        assertion: another e-stop source), noted for the fault and passed on to be decoded."""
-        data = bytes(m.data)
+    def _host_frame(self, m, msg, now: float) -> bool:
+        """A valid host message (Sync / Command / EStop / Reset: a node would act on it). Returns
+        True when it is the echo of a frame this link sent; otherwise it is another master's (an
+        EStop assertion: another e-stop source), noted for the fault, and False."""
+        kind = type(msg).__name__
         if self._echo:
-            key = (m.arbitration_id, data)
+            key = (m.arbitration_id, bytes(m.data))
             try:
                 self._sent.remove(key)
             except ValueError:
@@ -658,7 +659,7 @@ class CanLink:
                 self.counters["own_echo_frames"] += 1
                 return True
         self.counters["foreign_master_frames"] += 1
-        if kind == "EStop" and data[:1] != b"\x00":
+        if kind == "EStop" and msg.active:
             first = now - self._foreign_estop_t > self.foreign_hold
             self._foreign_estop_t = now
             name, what = "can_foreign_estop", "an EStop assertion"
