@@ -319,8 +319,16 @@ def test_stalled_host_that_sent_no_sync_makes_no_node_missing(ls):
     """Issue 16: a stepped clock that jumps 150 ms with no frames in between is not a node fault."""
     running(ls)
     ls.step(10)
-    ls.clock.advance(0.15)
-    ls.step()
+    ls.publish_pose()
+    ls.d.tick()  # a Sync sent, then the whole host stalls: the nodes do not run either
+    ls.clock.advance(ls.d.period + 0.15)
+    ls.publish_pose()
+    ls.d.tick()  # wakes: no frame since the tick before the stall
+    assert ls.d.reading.feedback_age.min() > 0.15  # by wall-clock age every node would be stale
+    assert not [f for f in ls.d.faults if f.startswith("node")], ls.d.faults
+    ls.plant.pump()
+    ls.clock.advance(ls.d.period)
+    ls.step(5)
     assert not [f for f in ls.d.faults if f.startswith("node")]
 
 
