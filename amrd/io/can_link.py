@@ -204,9 +204,9 @@ class CanLink:
         self._counter = [0] * n
         self._bus_off = False
         self._tx_consecutive = 0
-        # send failures over the window: per-call buckets [now, sends, failures] and their sums
+        # send failures over the window: (now, sends, failures) cumulative, one snapshot per write(); the
+        # first one is the last at or before the window's start
         self._tx_hist: collections.deque = collections.deque()
-        self._tx_win = [0, 0]
         # Syncs sent: count and the wall time (time.time()) of the last ring_n; per node the index of
         # the last Sync its Feedback answered (-1: none)
         self._syncs = 0
@@ -284,6 +284,7 @@ class CanLink:
                 raise
         self._echo = _bus_may_echo(self._bus)
         self._t_open = now
+        self._tx_mark(now)
         self.last_fb[:] = now
         self.last_hb[:] = now
 
@@ -317,30 +318,34 @@ class CanLink:
         last = self._last_event.get(kind)
         return last is None or now - last >= every
 
-    def _tx_count(self, now: float, failed: bool) -> None:
+    def _tx_mark(self, now: float) -> None:
+        c = self.counters
         h = self._tx_hist
+        snap = (now, c["tx_frames"] + c["tx_errors"], c["tx_errors"])
         if h and h[-1][0] == now:
-            b = h[-1]
+            h[-1] = snap
         else:
-            b = [now, 0, 0]
-            h.append(b)
-            lo = now - self.tx_window
-            while h[0][0] <= lo:
-                _, ns, nf = h.popleft()
-                self._tx_win[0] -= ns
-                self._tx_win[1] -= nf
-        b[1] += 1
-        self._tx_win[0] += 1
-        if failed:
-            b[2] += 1
-            self._tx_win[1] += 1
+            h.append(snap)
+        lo = now - self.tx_window
+        while len(h) > 1 and h[1][0] <= lo:
+            h.popleft()
+
+    def _tx_window(self) -> tuple[int, int]:
+        """(sends, failures) since the first snapshot of the window."""
+        c = self.counters
+        sends, fails = c["tx_frames"] + c["tx_errors"], c["tx_errors"]
+        if self._tx_hist:
+            _, s0, f0 = self._tx_hist[0]
+            sends, fails = sends - s0, fails - f0
+        return sends, fails
 
     def _tx_rate_bad(self, now: float) -> bool:
         """More than can_tx_failure_rate of the sends of the last window failed, judged once the
         link has been open a whole window (so a short burst at start is not a rate)."""
-        sends, fails = self._tx_win
-        return (fails > 0 and self._t_open is not None and now - self._t_open >= self.tx_window
-                and fails > self.tx_rate_limit * sends)
+        if self._t_open is None or now - self._t_open < self.tx_window:
+            return False
+        sends, fails = self._tx_window()
+        return fails > 0 and fails > self.tx_rate_limit * sends
 
     def _send(self, arb: int, data: bytes, now: float) -> bool:
         m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data))
@@ -350,15 +355,13 @@ class CanLink:
         except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
             self.counters["tx_errors"] += 1
             self._tx_consecutive += 1
-            self._tx_count(now, True)
             if self._due(now, "can_tx_error"):
-                sends, fails = self._tx_win
+                sends, fails = self._tx_window()
                 self._event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {_one_line(e)} "
                             f"({fails} of {sends} sends failed in the last {self.tx_window:g} s)",
                             {"tx_errors": self.counters["tx_errors"], "window_sends": sends, "window_failures": fails})
             return False
         self._tx_consecutive = 0
-        self._tx_count(now, False)
         self.counters["tx_frames"] += 1
         if self._echo:
             self._sent.append((arb, bytes(data)))
@@ -415,6 +418,7 @@ class CanLink:
         if self._send(fid, enc(Tick=tick & 0xFFFF), now):
             self._sync_ring[self._syncs % len(self._sync_ring)] = wall
             self._syncs += 1
+        self._tx_mark(now)
 
     def estop(self, now: float = 0.0) -> None:
         if self._bus is not None:
@@ -464,7 +468,8 @@ class CanLink:
                 break
             if m is None:
                 break
-            t_last = tf = self._frame_wall(m, wall)
+            ts = m.timestamp
+            t_last = tf = ts if (ts and ts < wall and self._ts_offset == 0.0) else self._frame_wall(m, wall)
             fast = rx.get(m.arbitration_id)
             if (fast is None or self._logger is not None or m.is_error_frame or m.is_remote_frame or m.is_fd
                     or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
@@ -543,8 +548,13 @@ class CanLink:
                 self.node_faults[i] = fp.Fault(faults)
                 self._update_bad(i)
             self.last_fb[i] = now
-            if self._fb_sync[i] < self._syncs - 1:
-                self._answered(i, tf)
+            newest = self._syncs - 1
+            if self._fb_sync[i] < newest:
+                ring = self._sync_ring
+                if ring[newest % len(ring)] <= tf:  # the usual case: it answers the last Sync
+                    self._fb_sync[i] = newest
+                else:
+                    self._answered(i, tf)
         elif kind == "WheelFeedback":
             ia0, ia1, ir0, ir1, wheels = extra
             for k, slot in wheels:
@@ -681,7 +691,7 @@ class CanLink:
     def _faults(self, now) -> list[str]:
         newest = self._syncs - 1  # index of the last Sync sent
         k = self.fb_syncs
-        tx_rate_bad = self._tx_rate_bad(now)
+        tx_rate_bad = self.counters["tx_errors"] > 0 and self._tx_rate_bad(now)
         if (self._bus is not None and not self._bus_off and self._tx_consecutive < self.tx_limit and not tx_rate_bad
                 and self._rx_behind < self.rx_overload_ticks and now - self._foreign_master_t > self.foreign_hold
                 and now - self._foreign_estop_t > self.foreign_hold
