@@ -266,6 +266,18 @@ class CanLink:
                 else:
                     extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
                 self._rx[fid] = (kind, i, length, dec, extra)
+        # node frames of node ids not in this build (another robot's nodes, a flood): id -> (kind, length),
+        # counted as foreign without decoding
+        self._other_nodes = {}
+        for nid in range(1, fp.MAX_NODES + 1):
+            if nid in self._node_index:
+                continue
+            for kind in ("Feedback", "WheelFeedback", "Heartbeat"):
+                try:
+                    fid = fp.frame_id(kind, nid)
+                except fp.ProtocolError:
+                    continue
+                self._other_nodes[fid] = (kind, fp.fast_decoder(fid)[2])
         self._state_names: dict = {}
         self._node_bad = [False] * self.n  # node state FAULT/ESTOP, protocol version or latched faults
 
@@ -607,6 +619,13 @@ class CanLink:
             if self._due(now, "can_bad_frame"):
                 self._event(now, "can_bad_frame", f"undecodable CAN frame: decode: unknown arbitration id 0x{arb:X}",
                             {"kind": "unknown_id"})
+            return
+        other = self._other_nodes.get(arb)
+        if other is not None and m.dlc == other[1] and len(m.data) == other[1] and not (
+                m.is_remote_frame or m.is_fd or m.is_extended_id):
+            self.counters["foreign_frames"] += 1
+            if self._due(now, "can_foreign_frame"):
+                self._event(now, "can_foreign_frame", f"unexpected frame {other[0]} on the bus")
             return
         try:
             msg = fp.from_can_message(m)
