@@ -458,13 +458,54 @@ def probe_socketcan():
         rc == 2 and len(err.splitlines()) == 1 and "can7" in err and "vcan" in err)
 
 
+def hot_path_us(bname="paper-n8", ticks=2000, reps=5) -> float:
+    """Median wall time of one CanLink read (the nodes' Feedback + WheelFeedback) + write (n Commands +
+    Sync) on the virtual bus, best of `reps` runs of `ticks` ticks."""
+    from amrd.io.can_link import CanLink
+    from amrd.runtime.ports import ActuatorCommand
+
+    b = build_for(bname)
+    ch = b.section("can")["channel"]
+    mine, peer = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    link = CanLink(b, bus=mine)
+    link.open(0.0)
+    c = ActuatorCommand(np.full(b.n, 0.1), np.full(b.n_w, 1.0), np.zeros(b.n, dtype=bool), True)
+    frames = []
+    for nid in link.node_ids:
+        frames.append(frame(fp.Feedback(nid, 0.1, 0.0, fp.PitchState.GROUNDED, fp.Fault.NONE, 0)))
+        frames.append(frame(fp.WheelFeedback(nid, (0.1, 0.2), (0.0, 0.0))))
+    best = []
+    try:
+        for _ in range(reps):
+            dt = []
+            for t in range(ticks):
+                for m in frames:
+                    peer.send(m)
+                t0 = time.perf_counter()
+                link.read(0.01 * t)
+                link.write(c, t, 0.01 * t)
+                dt.append(time.perf_counter() - t0)
+                while peer.recv(timeout=0.0) is not None:
+                    pass
+            best.append(float(np.median(dt)) * 1e6)
+    finally:
+        link.close()
+        mine.shutdown()
+        peer.shutdown()
+    return min(best)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--build", default="paper-n8")
     ap.add_argument("--realtime-seconds", type=float, default=4.0, help="0 = skip the real-time probe")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    ap.add_argument("--hot-path", action="store_true", help="only measure the link's read + write per tick")
     a = ap.parse_args(argv)
     b = a.build
+    if a.hot_path:
+        print(f"CanLink read + write per tick: {hot_path_us(b):.1f} us (median of 2000 ticks, best of 5)")
+        return 0
     t0 = time.perf_counter()
     probe_foreign("foreign Sync", b, [fp.Sync(40000)], "can_foreign_master")
     probe_foreign("foreign Command", b, [fp.Command(3, 0.5, (1.0, 0.0), False, True, 7)], "can_foreign_master")

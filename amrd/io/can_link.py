@@ -207,8 +207,8 @@ class CanLink:
         # send failures over the window: (now, sends, failures) cumulative, one snapshot per write(); the
         # first one is the last at or before the window's start
         self._tx_hist: collections.deque = collections.deque()
-        # Syncs sent: count and the wall time (time.time()) of the last ring_n; per node the index of
-        # the last Sync its Feedback answered (-1: none)
+        # Syncs sent: their count and the send wall time (time.time()) of the last fb_syncs + 2 (a ring);
+        # per node the index of the last Sync its Feedback answered (-1: none)
         self._syncs = 0
         self._sync_ring = [0.0] * (self.fb_syncs + 2)
         self._fb_sync = [-1] * n
