@@ -73,7 +73,9 @@ def run_command(args) -> int:
     try:
         d = Daemon(build, notify=notify)
         d.open()
-    except (StartRefused, ZenohConfigError) as e:  # the user must change something first
+    # the user must change something first: a twin daemon, the zenoh config, a CAN bus or trace that cannot be
+    # used (amrd.io.can_link.CanSetupError is a ConfigError)
+    except (StartRefused, ZenohConfigError, ConfigError) as e:
         _close_quietly(locals().get("d"))
         print(f"amrd run: {e}", file=sys.stderr)
         return 2
