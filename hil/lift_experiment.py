@@ -28,7 +28,7 @@ from amrd.control.step import control_step
 from amrd.control.trajectory import paper_trajectory
 from amrd.model.kinematics import axis_points
 from amrd.model.modes import mode_table
-from amrd.runtime.safety import rate_limit_scale
+from amrd.control.supervisor import rate_limit_scale
 
 from amrd.schema import ConfigError
 

@@ -52,14 +52,14 @@ class LockStep:
     daemon's wall clock too).
     """
 
-    def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None):
+    def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None, dbus=None):
         from amrd.runtime.clock import SteppedClock, TiedWallClock
         from amrd.runtime.daemon import Daemon
         from amrd.runtime.ports import NullNet
 
         self.build = build
         ch = build.section("can")["channel"]
-        self.dbus = can.Bus(interface="virtual", channel=ch)
+        self.dbus = dbus if dbus is not None else can.Bus(interface="virtual", channel=ch)
         self.pbus = can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(build, self.pbus, w0=w0)
         self.clock = SteppedClock(100.0)

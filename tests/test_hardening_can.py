@@ -375,17 +375,7 @@ class FlakyBus(can.BusABC):
 
 class FlakyRig(LockStep):
     def __init__(self, build):
-        self.build = build
-        ch = build.section("can")["channel"]
-        self.dbus = FlakyBus(ch)
-        self.pbus = can.Bus(interface="virtual", channel=ch)
-        self.plant = StandInPlant(build, self.pbus)
-        self.clock = SteppedClock(100.0)
-        self.net = NullNet()
-        self.d = Daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net)
-        self.seq, self.pose_paused, self.pose_override = 0, False, None
-        self.d.open()
-        self.plant.heartbeats()
+        super().__init__(build, dbus=FlakyBus(build.section("can")["channel"]))
 
 
 def test_every_second_send_failing_faults_can_tx_rate_with_rate_limited_events():

@@ -128,10 +128,8 @@ def _os_error_fix(e: OSError, iface: str, chan: str) -> str:
         return (f"this kernel has no SocketCAN ({why}): load the CAN modules (`sudo modprobe can-raw`; "
                 f"`sudo modprobe vcan` for a virtual vcan bus) or run with --can-interface virtual")
     if code == errno.ENODEV:
-        return (f"no CAN network interface {chan!r} ({why}): check --can-channel / can.channel "
-                f"(`ip -details link show type can`), create a virtual one (`sudo modprobe vcan && "
-                f"sudo ip link add dev {chan} type vcan && sudo ip link set {chan} up`) or run with "
-                f"--can-interface virtual")
+        return (f"no CAN network interface {chan!r} ({why}): check --can-channel (`ip link show type can`), "
+                f"add a vcan (`ip link add dev {chan} type vcan`) or use --can-interface virtual")
     if code == errno.ENETDOWN:
         return f"CAN interface {chan!r} is down ({why}): `sudo ip link set {chan} up` (type can bitrate N for a real bus)"
     if code in (errno.EPERM, errno.EACCES):
