@@ -28,10 +28,10 @@ Cycle of one tick at clock time `now` (never blocks on the network or on another
           this daemon's events, counters and state transitions (a stop request -> STOPPED)
   write   one Command per node + Sync; telemetry at zenoh.telemetry_hz; watchdog while healthy
 
-States: IDLE (boot; servos disabled) --start--> RUNNING --stop / guard--> STOPPED (enabled, zero
-rates, grounded; latched until start or reset) ; any --estop--> ESTOP ; RUNNING/STOPPED --CAN
-fault--> FAULT ; ESTOP/FAULT/STOPPED --reset--> IDLE. Commands other than estop/status/config are
-refused in ESTOP/FAULT except reset.
+The rooms: the state machine and what each command does (amrd.runtime.machine, pure), the pose and
+obstacle intake (amrd.runtime.intake), the guarded controller (amrd.control.supervisor, pure), the
+published documents (amrd.runtime.telemetry). This class wires them: the tick moves data between them
+and the ports and executes their decisions.
 """
 from __future__ import annotations
 
@@ -39,37 +39,25 @@ import collections
 import math
 import threading
 import time
-from dataclasses import replace
 from concurrent.futures import Future
+from dataclasses import replace
 
 import numpy as np
 
+from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..config import Build
-from ..control.inputs import wrap
-from ..control.obstacles import VelocityEstimator
 from ..control import supervisor as sv
 from ..control.trajectory import from_spec
-from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..model.modes import mode_table
-from . import journal, realtime
+from . import journal, machine as mc, realtime, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
+from .intake import Intake
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
-from .safety import PoseGuard, RateLimit
 from .selector import Selector
 
-IDLE, RUNNING, STOPPED, ESTOP, FAULT = "IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT"
+IDLE, RUNNING, STOPPED, ESTOP, FAULT = mc.IDLE, mc.RUNNING, mc.STOPPED, mc.ESTOP, mc.FAULT
 VERBS = pl.COMMAND_VERBS
-
-
-def _f(x):
-    """JSON-safe float (inf/nan -> None)."""
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _fl(a):
-    return [_f(x) for x in np.asarray(a, dtype=float).ravel()]
 
 
 class Daemon:
@@ -99,33 +87,18 @@ class Daemon:
                 net_port = links.zenoh_link(build, zenoh_config)
         self.bus = bus_port
         self.net = net_port
-        saf = build.section("safety")
-        self.pose_guard = PoseGuard(saf["max_pose_jump_m"], saf["max_pose_jump_rad"], saf["pose_timeout_s"],
-                                    saf["pose_clock_skew_s"])
-        self._input_reports = RateLimit(1.0)  # not-fresh pose reports: at most one event per kind per second
-        self.vel_est = VelocityEstimator()
+        self.counters = collections.Counter()
+        self.intake = Intake(build, self.wall, self.counters)
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
         tz = build.section("zenoh")["telemetry_hz"]
         self.telemetry_every = max(1, int(round(build.rate_hz / tz)))
         # state
-        self.state = IDLE
-        self.stop_reason = ""
-        self.fault_reason = ""
-        self.faults: list[str] = []
+        self.ms = mc.MachineState()  # state, stop/fault reasons, the trajectory spec
         self.sup = sv.initial_state(self.sup_ctx)  # mode, lifted, k, u, u_scale, w_dot: see the properties
-        self.traj_spec = {"type": "hold"}
+        self.faults: list[str] = []
         self.trajectory = None
         self.t_start = None
         self.t_open = None
-        self.w = None
-        self.w_stamp = 0.0
-        self.pose_seq = None
-        self._pose_arrival = 0
-        self._pose_fresh_stamp = None  # stamp of a pose not yet used by a CAN write
-        self._obs_arrival = 0
-        self.obstacles = np.zeros((0, 2))
-        self.obstacle_vel = np.zeros((0, 2))
-        self._obs_seen = 0.0
         self.reading = None
         self.w_d = np.zeros(3)
         self.s = self.V = self.kappa = 0.0
@@ -143,21 +116,54 @@ class Daemon:
         self.sel_fallback = False
         self.sel_late = 0
         self.sel_count = 0
-        self.counters = collections.Counter()
         self.events: collections.deque = collections.deque(maxlen=500)
         self.last_telemetry: dict | None = None
         self._telemetry_seq = 0
         self._wd_next = 0.0
-        self._last_net_bad = (0, 0)
         self.realtime_report: list = []
         self._healthy = True
 
-    # ================================================================ lifecycle
+    # ================================================================ views of the rooms' state
     @property
     def selector_worker(self) -> str:
         return self.selector.worker
 
-    # ---- the supervisor's state (amrd.control.supervisor.State), read by status and telemetry
+    @property
+    def state(self) -> str:
+        return self.ms.state
+
+    @property
+    def stop_reason(self) -> str:
+        return self.ms.stop_reason
+
+    @property
+    def fault_reason(self) -> str:
+        return self.ms.fault_reason
+
+    @property
+    def traj_spec(self) -> dict:
+        return self.ms.traj_spec
+
+    @property
+    def pose_guard(self):
+        return self.intake.guard
+
+    @property
+    def w(self):
+        return self.intake.w
+
+    @property
+    def pose_seq(self):
+        return self.intake.pose_seq
+
+    @property
+    def obstacles(self):
+        return self.intake.obstacles
+
+    @property
+    def obstacle_vel(self):
+        return self.intake.obstacle_vel
+
     @property
     def mode(self) -> int:
         return self.sup.mode
@@ -194,6 +200,7 @@ class Daemon:
     def w_dot(self) -> np.ndarray:
         return self.sup.w_dot
 
+    # ================================================================ lifecycle
     def open(self) -> None:
         if self._opened:
             return
@@ -247,8 +254,7 @@ class Daemon:
                     pass
             self._event("state", f"daemon closed from {self.state}", {"state": self.state})
             self._publish_telemetry(now, force=True)
-        # commands still queued get an answer
-        while self._cmdq:
+        while self._cmdq:  # commands still queued get an answer
             _, _, fut = self._cmdq.popleft()
             if fut is not None and not fut.done():
                 fut.set_result(pl.reply_err("daemon shutting down"))
@@ -267,7 +273,7 @@ class Daemon:
     def __exit__(self, *exc):
         self.close()
 
-    # ================================================================ stats
+    # ================================================================ documents
     @property
     def stats(self) -> dict:
         ls = self.loop.stats()
@@ -283,11 +289,27 @@ class Daemon:
             "counters": dict(self.counters),
         }
 
-    # ================================================================ events
+    def status(self) -> dict:
+        return tm.status_doc(self, self.clock.now())
+
+    def _config_doc(self) -> dict:
+        return tm.config_doc(self.build)
+
+    def _publish_telemetry(self, now, force=False) -> None:
+        if force or self.ticks % self.telemetry_every == 0:
+            self._telemetry_seq += 1
+            doc = tm.telemetry_doc(self, now, self._telemetry_seq)
+            self.last_telemetry = doc
+            try:
+                self.net.publish_state(doc)
+            except Exception:
+                self.counters["telemetry_errors"] += 1
+
+    # ================================================================ events and the machine's decisions
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:
         now = self.clock.now()
-        doc = {"v": pl.PAYLOAD_VERSION, "t": _f(now - (self.t_open if self.t_open is not None else now)), "kind": kind, "msg": msg,
-               "state": self.state, "detail": detail or {}}
+        doc = {"v": pl.PAYLOAD_VERSION, "t": tm.f(now - (self.t_open if self.t_open is not None else now)),
+               "kind": kind, "msg": msg, "state": self.state, "detail": detail or {}}
         self.events.append(doc)
         journal.log_event(kind, msg, self.state, detail)
         try:
@@ -295,27 +317,36 @@ class Daemon:
         except Exception:
             self.counters["event_publish_errors"] += 1
 
-    def _set_state(self, new: str, why: str) -> None:
-        if new != self.state:
-            old = self.state
-            self.state = new
-            self._event("state", f"{old} -> {new}: {why}", {"from": old, "to": new, "reason": why})
-            self.notify.status(f"{new}: {why}")
+    def _execute(self, dec: mc.Decision, now: float) -> None:
+        """Carry out a machine decision: its actions in order, then its transitions as events."""
+        self.ms = dec.state
+        for a in dec.actions:
+            if a == "bus_estop":
+                self.bus.estop(now)
+            elif a == "bus_reset":
+                self.bus.reset(now)
+            elif a == "pose_rebase":
+                self.pose_guard.rebase()
+            elif a == "ground":
+                self.sup = sv.grounded(self.sup_ctx, self.sup)
+            elif a == "start":
+                self.t_start = now
+                self.sup = sv.initial_state(self.sup_ctx)  # k = 0: the first interval [t_0, t_1) runs all grounded
+                self.pose_guard.anchor(self.w)  # jump reference; freshness stays that of the last capture
+                self.trajectory = from_spec(self.traj_spec, self.w, 0.0)
+            elif a == "retrajectory":
+                self.trajectory = from_spec(self.traj_spec, self.w, now - self.t_start)
+        for tr in dec.transitions:
+            self._event("state", f"{tr.old} -> {tr.new}: {tr.why}", {"from": tr.old, "to": tr.new, "reason": tr.why})
+            self.notify.status(f"{tr.new}: {tr.why}")
 
     def _controlled_stop(self, reason: str, guard: str) -> None:
         self.counters[f"guard_{guard}"] += 1
-        self.stop_reason = reason
-        self._ground_all()
         self._event("guard", f"{guard}: {reason}", {"guard": guard})
-        self._set_state(STOPPED, reason)
+        self._execute(mc.stop(self.ms, reason), self.clock.now())
 
     def _fault(self, reason: str) -> None:
-        self.fault_reason = reason
-        self._ground_all()
-        self._set_state(FAULT, reason)
-
-    def _ground_all(self) -> None:
-        self.sup = sv.grounded(self.sup_ctx, self.sup)
+        self._execute(mc.fault(self.ms, reason), self.clock.now())
 
     # ================================================================ commands
     def _command_entry(self, verb: str, payload: bytes):
@@ -358,11 +389,21 @@ class Daemon:
                 return accepted
         return accepted
 
-    def _apply_commands(self) -> None:
+    def _facts(self, now: float) -> mc.Facts:
+        r = self.reading
+        return mc.Facts(has_pose=self.w is not None, pose_stale=self.pose_guard.stale(now),
+                        pose_age_s=self.pose_guard.age(now),
+                        feedback_ok=r is not None and bool(np.isfinite(r.phi).all()), faults=tuple(self.faults))
+
+    def _apply_commands(self, now: float) -> None:
         while self._cmdq:
             verb, args, fut = self._cmdq.popleft()
             try:
-                ok, out = self._apply(verb, args)
+                dec = mc.apply_command(self.ms, verb, args, self._facts(now))
+                self._execute(dec, now)
+                ok, out = dec.ok, dec.out
+                if ok and verb in ("start", "trajectory") and self.state == RUNNING and self.trajectory is not None:
+                    out = {**out, "trajectory": self.trajectory.describe()}
             except Exception as e:
                 ok, out = False, f"internal error: {type(e).__name__}: {e}"
             reply = pl.reply_ok(out) if ok else pl.reply_err(out)
@@ -370,130 +411,6 @@ class Daemon:
             self._event("command", f"{verb}: {'ok' if ok else out}", {"verb": verb, "ok": ok, **args})
             if fut is not None and not fut.done():
                 fut.set_result(reply)
-
-    def _apply(self, verb: str, args: dict):
-        now = self.clock.now()
-        st = self.state
-        if verb == "estop":
-            self.bus.estop(now)
-            self._ground_all()
-            self._set_state(ESTOP, "e-stop command")
-            return True, {"state": self.state}
-        if verb == "reset":
-            if st == RUNNING:
-                return False, "reset refused while RUNNING: stop first"
-            self.bus.reset(now)
-            self.pose_guard.rebase()
-            self.stop_reason = self.fault_reason = ""
-            self._ground_all()
-            self._set_state(IDLE, "reset")
-            return True, {"state": self.state}
-        if verb == "stop":
-            if st == RUNNING:
-                self.stop_reason = "stop command"
-                self._ground_all()
-                self._set_state(STOPPED, "stop command")
-            return True, {"state": self.state}
-        if verb == "start":
-            if st in (ESTOP, FAULT):
-                return False, f"start refused in {st}: reset first ({self.fault_reason or 'e-stop'})"
-            if st == RUNNING:
-                return True, {"state": st, "note": "already running"}
-            why = self._start_blockers(now)
-            if why:
-                return False, "start refused: " + why
-            self._start(now)
-            return True, {"state": self.state, "trajectory": self.trajectory.describe()}
-        if verb == "trajectory":
-            if self.w is None:
-                return False, "no pose received yet: the trajectory starts from the current pose"
-            self.traj_spec = dict(args)
-            if st == RUNNING:
-                self.trajectory = self._make_trajectory(now - self.t_start)
-                return True, {"state": st, "trajectory": self.trajectory.describe()}
-            return True, {"state": st, "trajectory": dict(args), "note": "used at the next start"}
-        return False, f"unknown verb {verb!r}"
-
-    def _start_blockers(self, now) -> str:
-        if self.w is None:
-            return "no pose received"
-        if self.pose_guard.stale(now):
-            return f"pose stale ({self.pose_guard.age(now):.3f} s old)"
-        r = self.reading
-        if r is None or not np.isfinite(r.phi).all():
-            return "no CAN feedback from every node"
-        if self.faults:
-            return "faults: " + ", ".join(self.faults)
-        return ""
-
-    def _start(self, now) -> None:
-        self.t_start = now
-        self.sup = sv.initial_state(self.sup_ctx)  # k = 0: the first interval [t_0, t_1) runs all grounded
-        self.pose_guard.anchor(self.w)  # jump reference; freshness stays that of the last capture
-        self.stop_reason = ""
-        self.trajectory = self._make_trajectory(0.0)
-        self._set_state(RUNNING, "start command")
-
-    def _make_trajectory(self, t: float):
-        return from_spec(self.traj_spec, self.w, t)
-
-    # ================================================================ status / telemetry
-    def status(self) -> dict:
-        now = self.clock.now()
-        st = self.stats
-        return {
-            "state": self.state, "faults": list(self.faults), "stop_reason": self.stop_reason,
-            "fault_reason": self.fault_reason, "mode": int(self.mode), "mode_label": self.table.label(self.mode),
-            "lifted": [bool(x) for x in self.lifted], "pose_age_s": _f(self.pose_guard.age(now)),
-            "pose_seq": self.pose_seq, "trajectory": self.trajectory.describe() if self.trajectory else self.traj_spec,
-            "counters": {**dict(self.counters), **{f"can_{k}": v for k, v in (self.reading.counters if self.reading else {}).items()},
-                         **{f"net_{k}": v for k, v in self.net.counters().items() if k != "last_error"}},
-            "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
-                       "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"]},
-            "selection": st["selection"], "realtime": self.realtime_report, "build": self.build.name,
-            "rate_hz": self.build.rate_hz,
-        }
-
-    def _config_doc(self) -> dict:
-        return {"v": pl.PAYLOAD_VERSION, "build": self.build.raw}
-
-    def _telemetry(self, now) -> dict:
-        r = self.reading
-        nan_n, nan_w = np.full(self.n, np.nan), np.full(self.n_w, np.nan)
-        ls = self.loop.stats()
-        t = now - self.t_open
-        self._telemetry_seq += 1
-        return {
-            "v": pl.PAYLOAD_VERSION, "seq": self._telemetry_seq, "t": _f(t),
-            "t_ctrl": _f(now - self.t_start) if self.t_start is not None and self.state == RUNNING else None,
-            "state": self.state,
-            "w": _fl(self.w) if self.w is not None else None, "w_d": _fl(self.w_d),
-            "phi": _fl(r.phi if r else nan_n), "phi_dot": _fl(r.phi_dot if r else nan_n),
-            "rho_dot": _fl(r.rho_dot if r else nan_w),
-            "u": _fl(self.u), "u_scale": _f(self.u_scale),
-            "mode": int(self.mode), "mode_label": self.table.label(self.mode),
-            "lifted": [bool(x) for x in self.lifted], "pitch": list(r.pitch) if r else ["unknown"] * self.n,
-            "s": _f(self.s), "V": _f(self.V), "d_min": _f(self.d_min), "kappa": _f(self.kappa),
-            "margin": _f(self.margin),
-            "obstacles": [[_f(x), _f(y)] for x, y in self.obstacles],
-            "obstacle_vel": [[_f(x), _f(y)] for x, y in self.obstacle_vel],
-            "faults": list(self.faults), "stop_reason": self.stop_reason,
-            "pose_age_s": _f(self.pose_guard.age(now)), "pose_seq": self.pose_seq,
-            "timing": {"ticks": self.ticks, "overruns": ls["overruns"], "skipped": ls["skipped"],
-                       "lateness_us": {k: ls["lateness_us"][k] for k in ("p50", "p99", "max")},
-                       "tick_us": {k: v for k, v in self.tick_ring.stats(1e6).items() if k in ("p50", "p99", "max")}},
-            "selection": {"last_ms": _f(self.sel_last_ms), "fallback": bool(self.sel_fallback), "late": self.sel_late,
-                          "worker": self.selector.worker},
-        }
-
-    def _publish_telemetry(self, now, force=False) -> None:
-        if force or self.ticks % self.telemetry_every == 0:
-            doc = self._telemetry(now)
-            self.last_telemetry = doc
-            try:
-                self.net.publish_state(doc)
-            except Exception:
-                self.counters["telemetry_errors"] += 1
 
     # ================================================================ the tick
     def tick(self) -> None:
@@ -505,7 +422,7 @@ class Daemon:
         cmd = None
         try:
             self._read(now)
-            self._apply_commands()
+            self._apply_commands(now)
             cmd = self._update(now)
             self._healthy = True
         except Exception as e:  # a bug must not leave the motors running
@@ -537,58 +454,11 @@ class Daemon:
         self.reading = r
         for kind, msg, detail in r.events:
             self._event(kind, msg, detail)
-        # pose
-        s = self.net.latest_pose()
-        if s is not None and s.arrival != self._pose_arrival:
-            self._pose_arrival = s.arrival
-            w = s.doc["w"]
-            seq, stamp = s.doc.get("seq", 0), s.doc.get("stamp", 0.0)
-            running = self.state == RUNNING
-            if not running:
-                self.pose_guard.rebase()  # jumps matter only while moving: a carried robot may restart
-            f = self.pose_guard.check_fresh(seq, stamp, self.wall.now(), now, running)
-            v = self.pose_guard.check(w) if f.ok else f
-            if not f.ok:
-                self._pose_not_fresh(f, now)
-            elif v.ok:
-                if f.seq_reset:
-                    self.counters["pose_seq_reset"] += 1
-                    self._event("pose_seq_reset", f"pose seq restarted at {seq} (was {self.pose_guard.last_seq}): "
-                                                  f"accepted as a mocap restart", {"seq": seq, "last": self.pose_guard.last_seq})
-                self.pose_guard.accept(w, now, seq, f.age_s)
-                self.w = np.asarray(w, dtype=float)
-                self.pose_seq = seq
-                self._pose_fresh_stamp = stamp
-            else:
-                self.counters["pose_rejected"] += 1
-                if self.state == RUNNING:
-                    self._controlled_stop(v.reason, "pose")
-                else:
-                    self._event("pose_rejected", v.reason)
-        # obstacles
-        o = self.net.latest_obstacles()
-        if o is not None and o.arrival != self._obs_arrival:
-            self._obs_arrival = o.arrival
-            pos = np.array([ob["p"] for ob in o.doc["obstacles"]], dtype=float).reshape(-1, 2)
-            self.obstacle_vel = self.vel_est.update(now, pos)
-            self.obstacles = pos
-            self._obs_seen = now
-        # malformed input counters from the network side become events
-        c = self.net.counters()
-        bad = (c.get("pose_bad", 0), c.get("obstacles_bad", 0))
-        if bad != self._last_net_bad:
-            self._event("bad_input", f"malformed pose/obstacle samples: pose {bad[0]}, obstacles {bad[1]}",
-                        {"pose_bad": bad[0], "obstacles_bad": bad[1], "last_error": c.get("last_error", "")})
-            self._last_net_bad = bad
-
-    def _pose_not_fresh(self, f, now) -> None:
-        """A pose that is not new or not recent: ignored (the last accepted capture keeps ageing),
-        counted per kind, reported as a `pose_not_fresh` event at most once per second per kind."""
-        self.counters[f"pose_{f.kind}"] += 1
-        due, held = self._input_reports.due(f.kind, now)
-        if due:
-            self._event("pose_not_fresh", f.reason + (f" ({held} more since the last report)" if held else ""),
-                        {"kind": f.kind, "count": self.counters[f"pose_{f.kind}"], "age_s": _f(f.age_s)})
+        res = self.intake.read(self.net, now, self.state == RUNNING)
+        for kind, msg, detail in res.events:
+            self._event(kind, msg, detail)
+        if res.stop is not None:
+            self._controlled_stop(*res.stop)
 
     def _safe_cmd(self, enable: bool) -> ActuatorCommand:
         return ActuatorCommand(np.zeros(self.n), np.zeros(self.n_w), np.zeros(self.n, dtype=bool), enable)
@@ -614,9 +484,8 @@ class Daemon:
         tc = now - self.t_start
         k = sv.switch_due(self.sup_ctx, self.sup, tc)
         sel = self._switch(k) if k is not None else None
-        age = now - self._obs_seen if len(self.obstacles) else 0.0
         inputs = sv.TickInputs(t=tc, w=self.w, phi=r.phi, obstacles=self.obstacles, obstacle_vel=self.obstacle_vel,
-                               trajectory=self.trajectory, obstacle_age=age, selection=sel)
+                               trajectory=self.trajectory, obstacle_age=self.intake.obstacle_age(now), selection=sel)
         cmd, self.sup, events = sv.supervise(self.sup_ctx, self.sup, inputs)
         if cmd.switched and sel is not None:
             self.sel_count += 1
@@ -672,6 +541,6 @@ class Daemon:
         except Exception as e:
             self.counters["write_errors"] += 1
             self._event("can_tx_error", f"bus write failed: {type(e).__name__}: {e}")
-        if self._pose_fresh_stamp is not None:
-            self.pose_to_can.add(max(0.0, self.wall.now() - self._pose_fresh_stamp))
-            self._pose_fresh_stamp = None
+        lat = self.intake.take_latency()
+        if lat is not None:
+            self.pose_to_can.add(lat)

@@ -1,0 +1,141 @@
+"""The daemon's state machine and what each command does: pure decisions, the daemon executes them.
+
+    ms = MachineState()                                   # IDLE, servos disabled
+    d = apply_command(ms, "start", {}, facts)             # -> Decision(state, ok, out, actions, transitions)
+    d = fault(ms, "CAN fault: node3_feedback")            # RUNNING/STOPPED -> FAULT
+    d = stop(ms, "pose stale: ...")                       # RUNNING -> STOPPED (a guard or the stop command)
+
+States (docs/design.md §Guards):
+
+    IDLE --start--> RUNNING --stop / guard--> STOPPED (enabled, zero rates, grounded; latched until start
+    or reset);  any --estop--> ESTOP;  RUNNING/STOPPED --CAN fault--> FAULT;
+    ESTOP/FAULT/STOPPED --reset--> IDLE.
+
+`start` needs a fresh pose, feedback from every node and no active fault (`Facts`); in ESTOP/FAULT only
+`reset` (and the read-only `status`/`config`, answered before the queue) is accepted. A `trajectory`
+is kept for the next start in any state, and re-anchored at the current pose while RUNNING.
+
+Actions are data the daemon carries out in order: 'bus_estop', 'bus_reset', 'pose_rebase', 'start'
+(new trajectory from the stored spec at the current pose, supervisor reset), 'retrajectory' (the
+stored spec from the current pose, now), 'ground' (every axis grounded).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+IDLE, RUNNING, STOPPED, ESTOP, FAULT = "IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT"
+STATES = (IDLE, RUNNING, STOPPED, ESTOP, FAULT)
+
+
+@dataclass(frozen=True)
+class MachineState:
+    state: str = IDLE
+    stop_reason: str = ""
+    fault_reason: str = ""
+    traj_spec: dict = field(default_factory=lambda: {"type": "hold"})
+
+
+@dataclass(frozen=True)
+class Facts:
+    """What `start` depends on, read by the daemon at the tick the command is applied."""
+
+    has_pose: bool = False
+    pose_stale: bool = True
+    pose_age_s: float = float("inf")
+    feedback_ok: bool = False
+    faults: tuple = ()
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A state change: the daemon publishes it as a 'state' event and an sd_notify STATUS line."""
+
+    old: str
+    new: str
+    why: str
+
+
+@dataclass(frozen=True)
+class Decision:
+    state: MachineState
+    ok: bool = True
+    out: object = None  # the reply's result (dict) or, when not ok, the one-line reason (str)
+    actions: tuple = ()
+    transitions: tuple = ()
+
+
+def _to(ms: MachineState, new: str, why: str, **changes) -> tuple[MachineState, tuple]:
+    nxt = replace(ms, state=new, **changes)
+    return nxt, ((Transition(ms.state, new, why),) if new != ms.state else ())
+
+
+def start_blockers(facts: Facts) -> str:
+    """Why the robot may not start now ('' if it may)."""
+    if not facts.has_pose:
+        return "no pose received"
+    if facts.pose_stale:
+        return f"pose stale ({facts.pose_age_s:.3f} s old)"
+    if not facts.feedback_ok:
+        return "no CAN feedback from every node"
+    if facts.faults:
+        return "faults: " + ", ".join(facts.faults)
+    return ""
+
+
+def apply_command(ms: MachineState, verb: str, args: dict, facts: Facts) -> Decision:
+    """The effect of a validated command (amrd.payloads.parse_command) applied at a tick."""
+    st = ms.state
+    if verb == "estop":
+        nxt, tr = _to(ms, ESTOP, "e-stop command")
+        return Decision(nxt, True, {"state": ESTOP}, ("bus_estop", "ground"), tr)
+    if verb == "reset":
+        if st == RUNNING:
+            return Decision(ms, False, "reset refused while RUNNING: stop first")
+        nxt, tr = _to(ms, IDLE, "reset", stop_reason="", fault_reason="")
+        return Decision(nxt, True, {"state": IDLE}, ("bus_reset", "pose_rebase", "ground"), tr)
+    if verb == "stop":
+        if st != RUNNING:
+            return Decision(ms, True, {"state": st})
+        nxt, tr = _to(ms, STOPPED, "stop command", stop_reason="stop command")
+        return Decision(nxt, True, {"state": STOPPED}, ("ground",), tr)
+    if verb == "start":
+        if st in (ESTOP, FAULT):
+            return Decision(ms, False, f"start refused in {st}: reset first ({ms.fault_reason or 'e-stop'})")
+        if st == RUNNING:
+            return Decision(ms, True, {"state": st, "note": "already running"})
+        why = start_blockers(facts)
+        if why:
+            return Decision(ms, False, "start refused: " + why)
+        nxt, tr = _to(ms, RUNNING, "start command", stop_reason="")
+        return Decision(nxt, True, {"state": RUNNING}, ("start",), tr)
+    if verb == "trajectory":
+        nxt = replace(ms, traj_spec=dict(args))
+        if st == RUNNING:
+            return Decision(nxt, True, {"state": st}, ("retrajectory",))
+        return Decision(nxt, True, {"state": st, "trajectory": dict(args), "note": "used at the next start"})
+    return Decision(ms, False, f"unknown verb {verb!r}")
+
+
+def stop(ms: MachineState, reason: str) -> Decision:
+    """A controlled stop (a guard): RUNNING -> STOPPED with the reason latched; other states unchanged."""
+    if ms.state != RUNNING:
+        return Decision(ms)
+    nxt, tr = _to(ms, STOPPED, reason, stop_reason=reason)
+    return Decision(nxt, True, None, ("ground",), tr)
+
+
+def fault(ms: MachineState, reason: str) -> Decision:
+    """A fault while the servos are enabled or idle: -> FAULT (latched until reset). ESTOP stays ESTOP."""
+    if ms.state in (ESTOP, FAULT):
+        return Decision(ms)
+    nxt, tr = _to(ms, FAULT, reason, fault_reason=reason)
+    return Decision(nxt, True, None, ("ground",), tr)
+
+
+def servos_enabled(state: str) -> bool:
+    """The enable bit of the commands the nodes get when not RUNNING: held (zero rates) only in STOPPED."""
+    return state in (RUNNING, STOPPED)
+
+
+__all__ = ["IDLE", "RUNNING", "STOPPED", "ESTOP", "FAULT", "STATES", "MachineState", "Facts", "Transition",
+           "Decision", "start_blockers", "apply_command", "stop", "fault", "servos_enabled"]

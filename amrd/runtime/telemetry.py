@@ -1,0 +1,75 @@
+"""The documents the daemon publishes about itself: telemetry (`amr/R/state`, zenoh.telemetry_hz),
+status (the `status` command's reply) and config (`amr/R/config`). Fields: docs/zenoh-api.md.
+
+Pure functions of a read-only view of the daemon (`d`: any object with the attributes used below), so
+the tick only decides when to publish.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import payloads as pl
+from .machine import RUNNING
+
+
+def f(x):
+    """JSON-safe float (inf/nan -> None)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def fl(a):
+    return [f(x) for x in np.asarray(a, dtype=float).ravel()]
+
+
+def config_doc(build) -> dict:
+    return {"v": pl.PAYLOAD_VERSION, "build": build.raw}
+
+
+def status_doc(d, now: float) -> dict:
+    st = d.stats
+    r = d.reading
+    return {
+        "state": d.state, "faults": list(d.faults), "stop_reason": d.stop_reason,
+        "fault_reason": d.fault_reason, "mode": int(d.mode), "mode_label": d.table.label(d.mode),
+        "lifted": [bool(x) for x in d.lifted], "pose_age_s": f(d.pose_guard.age(now)),
+        "pose_seq": d.pose_seq, "trajectory": d.trajectory.describe() if d.trajectory else d.traj_spec,
+        "counters": {**dict(d.counters), **{f"can_{k}": v for k, v in (r.counters if r else {}).items()},
+                     **{f"net_{k}": v for k, v in d.net.counters().items() if k != "last_error"}},
+        "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
+                   "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"]},
+        "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
+        "rate_hz": d.build.rate_hz,
+    }
+
+
+def telemetry_doc(d, now: float, seq: int) -> dict:
+    r = d.reading
+    n, n_w = d.n, d.n_w
+    nan_n, nan_w = np.full(n, np.nan), np.full(n_w, np.nan)
+    ls = d.loop.stats()
+    t = now - d.t_open
+    return {
+        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t),
+        "t_ctrl": f(now - d.t_start) if d.t_start is not None and d.state == RUNNING else None,
+        "state": d.state,
+        "w": fl(d.w) if d.w is not None else None, "w_d": fl(d.w_d),
+        "phi": fl(r.phi if r else nan_n), "phi_dot": fl(r.phi_dot if r else nan_n),
+        "rho_dot": fl(r.rho_dot if r else nan_w),
+        "u": fl(d.u), "u_scale": f(d.u_scale),
+        "mode": int(d.mode), "mode_label": d.table.label(d.mode),
+        "lifted": [bool(x) for x in d.lifted], "pitch": list(r.pitch) if r else ["unknown"] * n,
+        "s": f(d.s), "V": f(d.V), "d_min": f(d.d_min), "kappa": f(d.kappa),
+        "margin": f(d.margin),
+        "obstacles": [[f(x), f(y)] for x, y in d.obstacles],
+        "obstacle_vel": [[f(x), f(y)] for x, y in d.obstacle_vel],
+        "faults": list(d.faults), "stop_reason": d.stop_reason,
+        "pose_age_s": f(d.pose_guard.age(now)), "pose_seq": d.pose_seq,
+        "timing": {"ticks": d.ticks, "overruns": ls["overruns"], "skipped": ls["skipped"],
+                   "lateness_us": {k: ls["lateness_us"][k] for k in ("p50", "p99", "max")},
+                   "tick_us": {k: v for k, v in d.tick_ring.stats(1e6).items() if k in ("p50", "p99", "max")}},
+        "selection": {"last_ms": f(d.sel_last_ms), "fallback": bool(d.sel_fallback), "late": d.sel_late,
+                      "worker": d.selector.worker},
+    }
