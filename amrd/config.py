@@ -84,6 +84,11 @@ SCHEMA = M(
                 "dT": F("float", 1.0, min=0.05, max=60.0, doc="mode switching period Delta T [s]"),
                 "K": L(F("float", min=0.0, max=100.0), [1.0, 1.0, 1.0], length=3),
                 "controller": F("str", "smooth", choices=("smooth", "previous")),
+                "lift_sequence": F("str", "centred", choices=("centred", "at_switch"),
+                                   doc="when the pitch servos move around t_k: centred = each changing axis is "
+                                       "commanded limits.pitch_transition_s / 2 before t_k so its support changes "
+                                       "when the constraint rows do; at_switch = at t_k (docs/hil.md, Lift "
+                                       "transitions)"),
                 "kappa": M(
                     {
                         "shape": F("str", "auto", choices=("auto", "cosine", "constant"),

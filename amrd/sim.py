@@ -8,6 +8,7 @@ kinematic model integrated by explicit Euler with the command's u and w_dot.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -58,7 +59,13 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     the first switching time at which a mode other than all grounded can be in force (the first interval
     runs all grounded), so it measures the avoidance and not the starting distance. max_abs_phi_dot <=
     limits.joint_rate by the supervisor's rate limits; rate_limited_steps counts the scaled steps;
-    stability_violations the stability guard's trips (measured state unstable in the selected mode)."""
+    stability_violations the stability guard's trips (measured state unstable in the selected mode).
+
+    The pitch servos are modelled as the plant does: each axis' grip moves linearly between 1 (grounded)
+    and 0 (lifted) in limits.pitch_transition_s toward what `cmd.pitch` asks, and the axis supports the
+    body while its grip is >= 1/2. support_mismatch_s is the time the physical support differs from the
+    rows the law uses (the transition's cost; ~0 with control.lift_sequence 'centred'), and
+    stability_margin_min_physical_m the least CoG margin with the physical support."""
     ctx = sv.Context.from_build(build, controller=controller, modes=modes)
     controller, table = ctx.controller, ctx.table
     trajectory = trajectory or paper_trajectory()
@@ -69,8 +76,11 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     phi = initial_shape(build) if phi0 is None else np.asarray(phi0, dtype=float).copy()
     st = sv.initial_state(ctx)
     stab_on = build.section("stability")["enabled"]
+    grip = np.ones(n)  # pitch servo model: 1 grounded, 0 lifted
+    ramp = dt / max(build.pitch_transition_s, 1e-9)
+    mismatch_steps, margin_phys_min = 0, math.inf
     pending: dict = {}  # k -> the selection result for t_k
-    rec = {k: [] for k in ("t", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "kappa", "margin",
+    rec = {k: [] for k in ("t", "w", "w_d", "phi", "u", "lifted", "pitch", "mode", "s", "V", "d_min", "kappa", "margin",
                            "u_scale", "obstacles")}
     sel_ms, selections, fallbacks, violations, limited = [], 0, 0, 0, 0
     stop_reason, stop_t = None, None
@@ -80,8 +90,10 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         obs, obs_vel = obstacle(t)
         k_due = sv.switch_due(ctx, st, t)
         sel = pending.pop(k_due, None) if k_due is not None else None
+        k_pitch = sv.pitch_window(ctx, st, t)
         cmd, st, events = sv.supervise(ctx, st, sv.TickInputs(t=t, w=w, phi=phi, obstacles=obs, obstacle_vel=obs_vel,
-                                                              trajectory=trajectory, selection=sel))
+                                                              trajectory=trajectory, selection=sel,
+                                                              next_selection=pending.get(k_pitch)))
         violations += sum(1 for e in events if e.kind == "guard" and e.detail.get("guard") == "stability")
         if cmd.stopped:
             stop_reason, stop_t = f"{cmd.guard}: {cmd.stop}", t
@@ -96,10 +108,15 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
             selections += 1
             fallbacks += r.fallback
         limited += cmd.u_scale < 1.0
+        grip += np.clip((~cmd.pitch).astype(float) - grip, -ramp, ramp)
+        support = grip >= 0.5
+        mismatch_steps += bool((support != ~cmd.lifted).any())
+        if stab_on and not support.all():
+            margin_phys_min = min(margin_phys_min, float(stability_margin(build, w, phi, ~support)))
         # the margin of the mode in force, for the record (the guard computes it only when something is lifted)
         margin = cmd.margin if np.isfinite(cmd.margin) or not stab_on else float(stability_margin(build, w, phi, cmd.lifted))
         for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
-                     ("lifted", cmd.lifted.copy()), ("mode", st.mode), ("s", cmd.s), ("V", cmd.V), ("d_min", cmd.d_min),
+                     ("lifted", cmd.lifted.copy()), ("pitch", cmd.pitch.copy()), ("mode", st.mode), ("s", cmd.s), ("V", cmd.V), ("d_min", cmd.d_min),
                      ("kappa", cmd.kappa), ("margin", margin), ("u_scale", cmd.u_scale), ("obstacles", obs)):
             rec[k].append(v)
         w = w + dt * cmd.w_dot
@@ -139,6 +156,8 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         "max_abs_phi_dot": float(np.abs(u[:, :n]).max()) if T else 0.0,
         "max_abs_rho_dot": float(np.abs(u[:, n:]).max()) if T and build.n_w else 0.0,
         "rate_limited_steps": int(limited),
+        "support_mismatch_s": mismatch_steps * dt,
+        "stability_margin_min_physical_m": margin_phys_min if math.isfinite(margin_phys_min) else None,
         "stop_reason": stop_reason,
         "stopped_at_s": stop_t,
     }

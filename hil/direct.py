@@ -41,8 +41,10 @@ def drive(build: Build, plant: Plant, trajectory, duration: float, controller: s
         obs, ov = plant.obstacle_positions(), plant.obstacle_velocities()
         k = sv.switch_due(ctx, st, t)
         sel = pending.pop(k, None) if k is not None else None
+        k_pitch = sv.pitch_window(ctx, st, t)
         cmd, st, _ = sv.supervise(ctx, st, sv.TickInputs(t=t, w=w, phi=phi, obstacles=obs, obstacle_vel=ov,
-                                                         trajectory=trajectory, selection=sel))
+                                                         trajectory=trajectory, selection=sel,
+                                                         next_selection=pending.get(k_pitch)))
         if cmd.request is not None:
             req = cmd.request
             pending[req.k] = select_mode(build, ctx.table, req.prediction, current=req.current,
@@ -50,7 +52,7 @@ def drive(build: Build, plant: Plant, trajectory, duration: float, controller: s
         u = cmd.u
         for j in range(n):
             plant.set_yaw_rate(j, u[j])
-            plant.set_lift(j, bool(cmd.lifted[j]))
+            plant.set_lift(j, bool(cmd.pitch[j]))
         for j in range(build.n_w):
             plant.set_wheel_rate(j, u[n + j])
         plant.step(dt)

@@ -76,9 +76,23 @@ def test_slip_split_into_lift_transitions_and_the_rest(controller):
                                                               abs=1e-6)
     assert max(tr["lateral_slip_speed_max"], st["lateral_slip_speed_max"]) == pytest.approx(
         whole["lateral_slip_speed_max"])
-    # the grounded wheels slip during the lift transitions, not in between
-    assert tr["lateral_slip_ratio"] > 2 * st["lateral_slip_ratio"]
+    # the grounded wheels slip more during the lift transitions than in between (the centred lift sequence
+    # reduces it, see the next test)
+    assert tr["lateral_slip_ratio"] > 1.2 * st["lateral_slip_ratio"]
     assert tr["lateral_slip_speed_max"] > 2 * st["lateral_slip_speed_max"]
+
+
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+def test_centred_lift_sequence_reduces_the_slip_of_the_transitions(controller):
+    """control.lift_sequence centred (the default: changing axes commanded T_p/2 before t_k) against at_switch
+    (pitch and rows together): less lateral slip in the transition windows, the same avoidance."""
+    _, m = paper_run(controller)
+    at = HilRun("paper", RunOptions(controller=controller, progress=False,
+                                    build_changes={"control": {"lift_sequence": "at_switch"}})).run()
+    assert m["slip_transition"]["lateral_slip_ratio"] < 0.8 * at["slip_transition"]["lateral_slip_ratio"]
+    assert m["slip"]["lateral_slip_ratio"] < at["slip"]["lateral_slip_ratio"]
+    assert m["collisions"] == at["collisions"] == 0
+    assert abs(m["d_min_after_m"] - at["d_min_after_m"]) < 0.005
 
 
 def test_d_min_after_the_first_switching_time_leaves_out_the_start():

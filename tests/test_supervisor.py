@@ -329,8 +329,71 @@ def test_lockstep_simulator_and_daemon_give_identical_commands(controller):
         lift_d = np.array([c.lift for c in cmds])
         diff = np.abs(u_d - ser["u"]).max(axis=1)
         assert diff.max() == 0.0, (np.flatnonzero(diff > 1e-12)[:5], diff.max())
-        np.testing.assert_array_equal(lift_d, ser["lifted"])
+        np.testing.assert_array_equal(lift_d, ser["pitch"])  # the lift requests, sequenced around t_k
+        assert (ser["pitch"] != ser["lifted"]).any()  # ... which is not the mode alone
         assert d.counters["mode_switches"] == run.summary["mode_switches"]
         assert d.counters["rate_limited_ticks"] == run.summary["rate_limited_steps"]
     finally:
         d.close()
+
+
+# ------------------------------------------------------------------ the lift sequence (step 10)
+
+def _at_mode(ctx, k, mode):
+    return replace(sv.initial_state(ctx), k=k, submitted=k + 1, mode=mode, lifted=ctx.table.lifted[mode])
+
+
+def test_centred_lift_sequence_moves_changing_axes_half_a_transition_early():
+    ctx = sv.Context.from_build(paper())
+    assert ctx.lift_sequence == "centred" and ctx.lift_lead == pytest.approx(ctx.pitch_transition_s / 2)
+    ctx = replace(ctx, stability_on=False)  # the straight body at W0 cannot hold lift{1,2,3}: see the next test
+    tab = ctx.table
+    a, b = 1, 2  # two reduced-table modes lifting different adjacent pairs
+    assert (tab.lifted[a] != tab.lifted[b]).any()
+    st = _at_mode(ctx, 1, a)
+    t_next = 2.0
+    before = t_next - ctx.lift_lead - 0.02
+    inside = t_next - ctx.lift_lead + 0.01
+    assert sv.pitch_window(ctx, st, before) is None and sv.pitch_window(ctx, st, inside) == 2
+    cmd, _, _ = sv.supervise(ctx, st, replace(inputs(ctx, before), next_selection=result(b)))
+    np.testing.assert_array_equal(cmd.pitch, tab.lifted[a])  # outside the window: the mode in force
+    cmd, _, ev = sv.supervise(ctx, st, replace(inputs(ctx, inside), next_selection=result(b)))
+    np.testing.assert_array_equal(cmd.pitch, tab.lifted[b])  # inside: the next mode's pitch, early
+    np.testing.assert_array_equal(cmd.lifted, tab.lifted[a])  # the rows stay the current mode's until t_k
+    cmd, _, _ = sv.supervise(ctx, st, inputs(ctx, inside))  # result not there yet: nothing moves early
+    np.testing.assert_array_equal(cmd.pitch, tab.lifted[a])
+
+
+def test_at_switch_sequence_moves_nothing_early():
+    ctx = sv.Context.from_build(paper(control={"lift_sequence": "at_switch"}))
+    st = _at_mode(ctx, 1, 1)
+    assert sv.pitch_window(ctx, st, 1.99) is None
+    cmd, _, _ = sv.supervise(ctx, st, replace(inputs(ctx, 1.99), next_selection=result(2)))
+    np.testing.assert_array_equal(cmd.pitch, ctx.table.lifted[1])
+
+
+def test_early_lift_skipped_when_both_modes_lifted_would_be_unstable():
+    from amrd.model.stability import stability_margin
+
+    ctx = sv.Context.from_build(paper())
+    tab = ctx.table
+    m = float(stability_margin(ctx.build, W0, np.zeros(ctx.build.n), tab.lifted[3]))  # grounded now, lift{3,4} next
+    t = 2.0 - ctx.lift_lead + 0.01
+    strict = replace(ctx, stability_margin_m=m + 0.001)  # both-lifted support below the demanded margin
+    st = _at_mode(strict, 1, 0)
+    cmd, _, ev = sv.supervise(strict, st, replace(inputs(strict, t), next_selection=result(3)))
+    assert not (cmd.pitch & ~st.lifted).any()  # no axis lifted early
+    assert "lift_sequence" in kinds(ev)
+    loose = replace(ctx, stability_margin_m=m - 0.001)
+    cmd, _, ev = sv.supervise(loose, st, replace(inputs(loose, t), next_selection=result(3)))
+    np.testing.assert_array_equal(cmd.pitch, tab.lifted[3])
+    assert "lift_sequence" not in kinds(ev)
+
+
+def test_sim_models_the_pitch_transition_and_centred_halves_the_support_mismatch():
+    on = simulate(paper(), duration=6.0).summary
+    off = simulate(paper(control={"lift_sequence": "at_switch"}), duration=6.0).summary
+    assert on["mode_switches"] >= 3 and off["mode_switches"] >= 3
+    assert 0.0 < on["support_mismatch_s"] < 0.6 * off["support_mismatch_s"], (on["support_mismatch_s"],
+                                                                               off["support_mismatch_s"])
+    assert on["stability_margin_min_physical_m"] > 0.0

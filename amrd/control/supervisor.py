@@ -1,5 +1,5 @@
 """The supervisor: the one guarded controller around the control law, shared by the daemon, `amrd sim`
-and `hil/direct` (DESIGN.md §2, §4).
+and `hil/direct` (docs/design.md §Guards, §Architecture).
 
     ctx = Context.from_build(build)                    # constants: build, mode table, controller, limits
     state = initial_state(ctx)                         # all grounded, k = 0
@@ -33,6 +33,14 @@ One tick at control time t (seconds since start), in this order:
                   'rate_limit' when a limited stretch begins)
   9. selection    at t >= t_{k+1} - realtime.selection_lead_s, once per k: the state predicted to t_{k+1}
                   (`predict_state`) goes out as `cmd.request`.
+ 10. pitch        `cmd.pitch`, the lift requests to the servos, from the lift sequence (control.lift_sequence,
+                  amrd.control.lift_sequence): with 'centred', in the window [t_{k+1} - T_p/2, t_{k+1})
+                  (`pitch_window`) and once the shell has the selection result for t_{k+1}
+                  (TickInputs.next_selection), each axis that changes is commanded T_p/2 early, so that its
+                  support changes when the rows do (T_p = limits.pitch_transition_s). An early lift is
+                  skipped (event 'lift_sequence') when the measured state would not be stable with both
+                  modes' lifted axes up, and nothing moves early on a tick a guard grounded the robot.
+                  `cmd.lifted` stays the mode whose rows the law uses.
 A stop returns zero rates, every axis grounded, and the next state grounded; the daemon latches STOPPED.
 """
 from __future__ import annotations
@@ -44,6 +52,8 @@ import numpy as np
 
 from ..config import Build
 from ..model.modes import ModeTable, mode_table
+from ..model.stability import stability_margin
+from .lift_sequence import lead_time, pitch_commands
 from .selection import Prediction
 from .step import control_step
 
@@ -80,6 +90,9 @@ class Context:
     singularity_min: float  # safety.singularity_min
     stability_on: bool  # stability.enabled
     stability_margin_m: float  # [m] stability.margin_m
+    lift_sequence: str = "at_switch"  # control.lift_sequence
+    pitch_transition_s: float = 0.15  # [s] T_p, limits.pitch_transition_s
+    lift_lead: float = 0.0  # [s] how long before t_k the changing axes are commanded (lift_sequence.lead_time)
 
     @classmethod
     def from_build(cls, build: Build, table: ModeTable | None = None, controller: str | None = None,
@@ -89,12 +102,14 @@ class Context:
         if not lead < build.dT:
             raise ValueError(f"realtime.selection_lead_s = {lead} must be < control.dT = {build.dT}")
         st = build.section("stability")
+        seq, T_p = str(build.section("control")["lift_sequence"]), float(build.pitch_transition_s)
         return cls(build=build, table=table if table is not None else mode_table(build, modes),
                    controller=controller or build.controller, dT=float(build.dT), lead=lead,
                    joint_rate_max=float(build.joint_rate_max), wheel_rate_max=float(build.wheel_rate_max),
                    joint_angle_max=float(build.joint_angle_max),
                    singularity_min=float(build.section("safety")["singularity_min"]),
-                   stability_on=bool(st["enabled"]), stability_margin_m=float(st["margin_m"]))
+                   stability_on=bool(st["enabled"]), stability_margin_m=float(st["margin_m"]),
+                   lift_sequence=seq, pitch_transition_s=T_p, lift_lead=lead_time(seq, T_p))
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,6 +168,7 @@ class TickInputs:
     trajectory: object
     obstacle_age: float = 0.0
     selection: object = None
+    next_selection: object = None  # the result for t_{k+1} once the shell has it (see `pitch_window`), else None
 
 
 @dataclass(frozen=True)
@@ -171,10 +187,12 @@ class Command:
     lifted (n,) bool; enable: servos enabled; stop: '' or why the robot must stop (guard names the guard);
     the StepResult figures of the law actually applied: s, V, d_min [m], kappa, margin [m] (inf when not
     computed: nothing lifted or stability off), w_dot (3,) (scaled like u), w_d (3,); u_scale in (0, 1];
-    k and t_k of the current interval; switched: t_k was crossed this tick; request: the selection to start."""
+    k and t_k of the current interval; switched: t_k was crossed this tick; request: the selection to start;
+    pitch (n,) bool: the lift requests to send (the lift sequence: `lifted`, or the next mode's early)."""
 
     u: np.ndarray
     lifted: np.ndarray
+    pitch: np.ndarray = None
     enable: bool = True
     stop: str = ""
     guard: str = ""
@@ -190,6 +208,10 @@ class Command:
     t_k: float = 0.0
     switched: bool = False
     request: SelectionRequest | None = None
+
+    def __post_init__(self):
+        if self.pitch is None:
+            object.__setattr__(self, "pitch", self.lifted)
 
     @property
     def stopped(self) -> bool:
@@ -228,6 +250,35 @@ def switch_due(ctx: Context, state: State, t: float) -> int | None:
     the selection result for k and passes it in TickInputs.selection), else None."""
     k = int(math.floor(t / ctx.dT + _EPS_T))
     return k if k > state.k else None
+
+
+def pitch_window(ctx: Context, state: State, t: float) -> int | None:
+    """k+1 when the tick at t lies in [t_{k+1} - lift_lead, t_{k+1}), where the lift sequence needs the
+    selection result for t_{k+1} (the shell then passes it, if it has it, as TickInputs.next_selection)."""
+    if ctx.lift_lead <= 0.0:
+        return None
+    nxt = state.k + 1
+    t_next = nxt * ctx.dT
+    return nxt if t_next - ctx.lift_lead - _EPS_T <= t < t_next else None
+
+
+def _pitch(ctx: Context, st: State, t: float, w, phi, nxt_sel, guarded: bool, events: list) -> np.ndarray:
+    """Step 10: the lift requests of this tick."""
+    if nxt_sel is None or guarded or pitch_window(ctx, st, t) is None:
+        return st.lifted
+    nxt_lifted = ctx.table.lifted[int(nxt_sel.index)]
+    pitch = pitch_commands(st.lifted, nxt_lifted, t, (st.k + 1) * ctx.dT, ctx.pitch_transition_s, ctx.lift_sequence)
+    early = pitch & ~st.lifted
+    if early.any() and ctx.stability_on:
+        m = float(stability_margin(ctx.build, w, phi, st.lifted | pitch))
+        if not m > ctx.stability_margin_m:
+            if not any(e.kind == "lift_sequence" for e in events):
+                events.append(Event("lift_sequence", f"early lift of axes {[int(i) + 1 for i in np.flatnonzero(early)]} "
+                                                     f"skipped: CoG margin {m:.4f} m with both modes lifted",
+                                    {"margin": _num(m), "k": st.k + 1}))
+            pitch = st.lifted & pitch
+    pitch.setflags(write=False)
+    return pitch
 
 
 def predict_state(ctx: Context, k_next: int, t: float, w, phi, w_dot, u, trajectory, obstacles, obstacle_vel,
@@ -344,11 +395,13 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
                              inputs.obstacle_age)
         request = SelectionRequest(nxt, pred, st.lifted.copy())
         st = replace(st, submitted=nxt)
-    cmd = Command(u=st.u, lifted=st.lifted, enable=True, s=float(res.s), V=float(res.V), d_min=float(res.d_min),
+    guarded = any(e.kind == "guard" for e in events)
+    pitch = _pitch(ctx, st, t, w, phi, inputs.next_selection, guarded, events)
+    cmd = Command(u=st.u, lifted=st.lifted, pitch=pitch, enable=True, s=float(res.s), V=float(res.V), d_min=float(res.d_min),
                   kappa=float(res.kappa), margin=margin, w_dot=st.w_dot, w_d=np.asarray(w_d, dtype=float),
                   u_scale=scale, k=st.k, t_k=t_k, switched=k_due is not None, request=request)
     return cmd, st, tuple(events)
 
 
 __all__ = ["Context", "State", "TickInputs", "SelectionRequest", "Command", "Event", "initial_state", "grounded",
-           "at_rest", "rate_limit_scale", "switch_due", "predict_state", "supervise"]
+           "at_rest", "rate_limit_scale", "switch_due", "pitch_window", "predict_state", "supervise"]

@@ -484,8 +484,11 @@ class Daemon:
         tc = now - self.t_start
         k = sv.switch_due(self.sup_ctx, self.sup, tc)
         sel = self._switch(k) if k is not None else None
+        k_pitch = sv.pitch_window(self.sup_ctx, self.sup, tc)
+        nxt = self._peek(k_pitch) if k_pitch is not None else None
         inputs = sv.TickInputs(t=tc, w=self.w, phi=r.phi, obstacles=self.obstacles, obstacle_vel=self.obstacle_vel,
-                               trajectory=self.trajectory, obstacle_age=self.intake.obstacle_age(now), selection=sel)
+                               trajectory=self.trajectory, obstacle_age=self.intake.obstacle_age(now), selection=sel,
+                               next_selection=nxt)
         cmd, self.sup, events = sv.supervise(self.sup_ctx, self.sup, inputs)
         if cmd.switched and sel is not None:
             self.sel_count += 1
@@ -501,7 +504,7 @@ class Daemon:
         self.s, self.V, self.d_min, self.kappa, self.margin = cmd.s, cmd.V, cmd.d_min, cmd.kappa, cmd.margin
         if cmd.request is not None:
             self._submit(cmd.request)
-        return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.lifted.copy(), True)
+        return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.pitch.copy(), True)
 
     def _supervisor_event(self, ev: sv.Event) -> None:
         """A supervisor event -> counters, the event stream, and (a stop request) the controlled stop."""
@@ -525,6 +528,15 @@ class Daemon:
         except Exception as e:
             self.counters["selection_errors"] += 1
             self._event("selection_error", f"submit: {type(e).__name__}: {e}")
+
+    def _peek(self, k: int):
+        """The selection result for t_k if it is already there (the lift sequence's early pitch commands)."""
+        try:
+            return self.selector.peek(k)
+        except Exception as e:
+            self.counters["selection_errors"] += 1
+            self._event("selection_error", f"peek: {type(e).__name__}: {e}")
+            return None
 
     def _switch(self, k: int):
         """The selection result for t_k (None if it is not there in time or the selector failed)."""

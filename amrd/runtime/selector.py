@@ -231,6 +231,12 @@ class Selector:
             except queue.Empty:
                 pass
 
+    def peek(self, seq: int) -> SelResult | None:
+        """The result for `seq` if it has arrived (never waits); it stays there for `take`."""
+        if seq not in self._results:
+            self._drain(0.0)
+        return self._results.get(seq)
+
     def take(self, seq: int, wait: float = 0.0) -> SelResult | None:
         """The result for `seq` if it is there (waiting up to `wait` seconds); older results are dropped."""
         deadline = time.monotonic() + wait
