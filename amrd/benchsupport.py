@@ -192,7 +192,7 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
         import zenoh
 
         sess = zenoh.open(loopback(zenoh_port, listen=False, mode="client"))
-        robot = build.section("zenoh")["robot"]
+        robot = build.zenoh.robot
         pub = sess.declare_publisher(f"amr/{robot}/pose")
         opub = sess.declare_publisher(f"amr/{robot}/obstacles")
     every = max(1, int(round(build.rate_hz / pose_hz)))

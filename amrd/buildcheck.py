@@ -36,7 +36,7 @@ def runnable_problems(build: Build) -> list[tuple[str, str]]:
     except ValueError as e:
         problems.append(("", str(e)))
     hi = max_node_id()
-    ids = build.section("can")["node_ids"]
+    ids = build.can.node_ids
     if ids is None:
         if build.n > hi:
             problems.append(("can.node_ids", f"default ids 1..{build.n} (geometry.n) exceed the protocol's 1..{hi}: "
@@ -45,7 +45,7 @@ def runnable_problems(build: Build) -> list[tuple[str, str]]:
         bad = [i for i in ids if not 1 <= i <= hi]
         if bad:
             problems.append(("can.node_ids", f"got {short(bad)}, expected ids in the protocol's range 1..{hi}"))
-    cf = build.section("zenoh")["config_file"]
+    cf = build.zenoh.config_file
     if cf is not None and not Path(cf).is_file():
         what = "is a directory" if Path(cf).is_dir() else "does not exist"
         problems.append(("zenoh.config_file", f"{short(cf, 100)} {what}: give an existing zenoh JSON5 file or null"))

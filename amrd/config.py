@@ -19,6 +19,7 @@ import numpy as np
 
 from .endpoints import endpoint_problem
 from .payloads import robot_name_problem
+from .sections import section_type, view
 from .schema import ConfigError, F, L, M, load_named_document, short, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
@@ -244,6 +245,19 @@ SCHEMA = M(
 )
 
 
+def _section(name: str):
+    """A cached property of Build: the typed view of section `name` (amrd.sections), built on first use."""
+    cls = section_type(name, SCHEMA.fields[name])
+
+    def get(self):
+        return view(cls, SCHEMA.fields[name], self.raw[name])
+
+    get.__doc__ = f"The `{name}` section, typed ({cls.__name__})."
+    prop = cached_property(get)
+    prop.__set_name__(None, name)
+    return prop
+
+
 @dataclass(frozen=True, eq=False)
 class Build:
     """A validated robot build. Arrays are float64 / bool numpy, indices 0-based.
@@ -307,6 +321,19 @@ class Build:
         on = self.wheels_on_axis
         return tuple((int(j), on[int(j)].index(k)) for k, j in enumerate(self.wheel_axis))
 
+    def __getstate__(self):
+        """Pickled without the cached views (rebuilt on first use): the selection worker gets a Build."""
+        return {k: v for k, v in self.__dict__.items() if k not in _CACHED}
+
+    # typed, read-only views of the sections (amrd.sections): build.safety.pose_timeout_s, ...
+    control = _section("control")
+    selection = _section("selection")
+    stability = _section("stability")
+    safety = _section("safety")
+    can = _section("can")
+    zenoh = _section("zenoh")
+    realtime = _section("realtime")
+
     def section(self, name: str) -> dict:
         """A validated section of the file (defaults filled), e.g. build.section('can')."""
         return self.raw[name]
@@ -321,6 +348,9 @@ class Build:
                 doc[k] = v
         return parse_build(doc, source=f"{self.name} (modified)")
 
+
+
+_CACHED = tuple(k for k, v in vars(Build).items() if isinstance(v, cached_property))
 
 def _default_reduced(n: int) -> tuple[tuple[int, ...], ...]:
     """docs/design.md §Modes: all grounded, and each pair of adjacent axes lifted (0-based)."""

@@ -75,7 +75,7 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     w = (trajectory(0.0)[0] if w0 is None else np.asarray(w0, dtype=float)).copy()
     phi = initial_shape(build) if phi0 is None else np.asarray(phi0, dtype=float).copy()
     st = sv.initial_state(ctx)
-    stab_on = build.section("stability")["enabled"]
+    stab_on = build.stability.enabled
     grip = np.ones(n)  # pitch servo model: 1 grounded, 0 lifted
     ramp = dt / max(build.pitch_transition_s, 1e-9)
     mismatch_steps, margin_phys_min = 0, math.inf

@@ -20,7 +20,7 @@ class _Tap:
         out = Path(run.o.report_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.path = out / f"{run.sc.name}_{run.build.controller}.mcap"
-        robot = run.build.section("zenoh")["robot"]
+        robot = run.build.zenoh.robot
         self.file = McapFile(str(self.path), run.build, robot, source="amr-hil run", build_doc=as_dict(run.build),
                              what="--report")
         self.last_seq = None

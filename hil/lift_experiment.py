@@ -47,7 +47,7 @@ def drive_sequenced(build, plant: Plant, trajectory, duration: float, controller
     table = mode_table(build)
     dt = 1.0 / build.rate_hz
     dT = build.dT
-    lead = float(build.section("realtime")["selection_lead_s"] if lead_s is None else lead_s)
+    lead = float(build.realtime.selection_lead_s if lead_s is None else lead_s)
     T_p = plant.pitch_transition_s if pitch_lead_s is None else float(pitch_lead_s)
     n = build.n
     per = max(1, int(round(dT / dt)))

@@ -65,7 +65,7 @@ class VirtualNodes:
         self.bus = bus
         self.ids = list(build.node_ids)
         self.slots = build.wheels_on_axis
-        tt = int(timeout_ticks if timeout_ticks is not None else build.section("can")["command_timeout_ticks"])
+        tt = int(timeout_ticks if timeout_ticks is not None else build.can.command_timeout_ticks)
         self.nodes = [fp.NodeStateMachine(nid, len(self.slots[i]), timeout_ticks=tt, sync_timeout=sync_timeout)
                       for i, nid in enumerate(self.ids)]
         self.rng = random.Random(seed)

@@ -49,7 +49,7 @@ def prepared_build(sc: Scenario, opts: RunOptions) -> Build:
     if opts.clock == "lockstep":
         changes["realtime"] = {"selection_worker": "inline"}
     iface, chan = parse_bus(opts.bus)
-    changes["can"] = {"interface": iface, "channel": chan or b.section("can")["channel"]}
+    changes["can"] = {"interface": iface, "channel": chan or b.can.channel}
     for k, v in opts.build_changes.items():
         changes[k] = {**changes.get(k, {}), **v} if isinstance(v, dict) else v
     return b.with_changes(**changes)

@@ -86,7 +86,7 @@ class Rig:
                 time.sleep(0.05)
         if self.session is None:
             raise HilError(f"cannot connect a zenoh session to the daemon on tcp/127.0.0.1:{self.port}")
-        self.mocap = Mocap(self.plant, sc.mocap, b.section("zenoh")["robot"], self.session, seed=seed + 1,
+        self.mocap = Mocap(self.plant, sc.mocap, b.zenoh.robot, self.session, seed=seed + 1,
                            wall=self.wall)
         self.faults = FaultInjector(sc.faults, self.plant, self.nodes, self.mocap, self.command)
         self.nodes.step_plant_on_sync(max_dt=None if lockstep else 5.0 * (1.0 / b.rate_hz), lock=self.lock)

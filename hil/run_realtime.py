@@ -34,7 +34,7 @@ class Realtime(Drive):
         rig = self.rig
         stop = threading.Event()
         errors: list = []
-        sub = rig.session.declare_subscriber(payloads.keys(rig.build.section("zenoh")["robot"])["state"],
+        sub = rig.session.declare_subscriber(payloads.keys(rig.build.zenoh.robot)["state"],
                                              self._on_state)
 
         def guarded(fn):

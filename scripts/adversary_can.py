@@ -51,7 +51,7 @@ class Rig:
     """Daemon + stand-in plant + NullNet pose input on a SteppedClock; `adv` is the adversary's bus."""
 
     def __init__(self, build, dbus=None, clock=None):
-        ch = build.section("can")["channel"]
+        ch = build.can.channel
         self.build = build
         self.dbus = dbus or can.Bus(interface="virtual", channel=ch)
         self.pbus = can.Bus(interface="virtual", channel=ch)
@@ -155,7 +155,7 @@ def probe_foreign(name, bname, frames, expect):
 def probe_two_daemons(bname):
     b = build_for(bname)
     r = Rig(b)
-    ob = can.Bus(interface="virtual", channel=b.section("can")["channel"])
+    ob = can.Bus(interface="virtual", channel=b.can.channel)
     onet = NullNet()
     other = Daemon(b, clock=r.clock, can_bus=ob, net_port=onet)
     try:
@@ -175,7 +175,7 @@ def probe_two_daemons(bname):
 
 def probe_own_echo(bname, ticks=500):
     b = build_for(bname)
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     r = Rig(b, dbus=can.Bus(interface="virtual", channel=ch, receive_own_messages=True))
     try:
         r.start()
@@ -394,7 +394,7 @@ class FlakyBus(can.BusABC):
 
 def probe_send_failures(bname, every, expect, limit_s=3.0):
     b = build_for(bname)
-    bus = FlakyBus(b.section("can")["channel"])
+    bus = FlakyBus(b.can.channel)
     r = Rig(b, dbus=bus)
     try:
         r.step(int(1.0 / r.d.period) + 1)
@@ -465,7 +465,7 @@ def hot_path_us(bname="paper-n8", ticks=2000, reps=5) -> float:
     from amrd.runtime.ports import ActuatorCommand
 
     b = build_for(bname)
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     mine, peer = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     link = CanLink(b, bus=mine)
     link.open(0.0)

@@ -57,7 +57,7 @@ class Rig:
         self.build = b.with_changes(can={"interface": "virtual", "channel": f"adv-{os.getpid()}"},
                                     realtime={"selection_worker": "inline", "freeze_gc": False},
                                     safety={"feedback_timeout_s": 1.0, "heartbeat_timeout_s": 2.0})
-        ch = self.build.section("can")["channel"]
+        ch = self.build.can.channel
         self.dbus, self.pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(self.build, self.pbus)
         self.d = Daemon(self.build, can_bus=self.dbus, zenoh_config=conf)
@@ -127,8 +127,8 @@ class Rig:
 
 
 def motion_probes(r: Rig):
-    timeout = r.build.section("safety")["pose_timeout_s"]
-    skew = r.build.section("safety")["pose_clock_skew_s"]
+    timeout = r.build.safety.pose_timeout_s
+    skew = r.build.safety.pose_clock_skew_s
     c = r.d.counters
     n = 200
     cases = [
@@ -189,7 +189,7 @@ def motion_probes(r: Rig):
 
     tries = 3
     for _ in range(tries):
-        ch = r.build.section("can")["channel"]
+        ch = r.build.can.channel
         bus = can.Bus(interface="virtual", channel=ch)
         twin = Daemon(r.build, can_bus=bus, zenoh_config=make_config(
             mode="peer", connect=[f"tcp/127.0.0.1:{r.port}"], user="amrd", password=USERS["amrd"]))

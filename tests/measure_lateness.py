@@ -26,7 +26,7 @@ def measure(rate, seconds, selection):
     worker = "inline" if selection == "none" else selection
     b = test_build(worker=worker, control={"rate_hz": rate},
                    safety={"pose_timeout_s": 1.0, "feedback_timeout_s": 1.0, "heartbeat_timeout_s": 2.0})
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     dbus, pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     plant = StandInPlant(b, pbus)
     net = NullNet(keep=10)

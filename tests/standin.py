@@ -58,7 +58,7 @@ class LockStep:
         from amrd.runtime.ports import NullNet
 
         self.build = build
-        ch = build.section("can")["channel"]
+        ch = build.can.channel
         self.dbus = dbus if dbus is not None else can.Bus(interface="virtual", channel=ch)
         self.pbus = can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(build, self.pbus, w0=w0)

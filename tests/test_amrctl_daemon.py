@@ -93,7 +93,7 @@ def test_amrctl_drives_real_daemon_and_plots(tmp_path):
     from amrd import payloads
 
     build = standin.test_build("paper-n8", worker="thread")
-    ch = build.section("can")["channel"]
+    ch = build.can.channel
     port = free_port()
     plant_bus = can.Bus(interface="virtual", channel=ch)
     daemon_bus = can.Bus(interface="virtual", channel=ch)

@@ -18,7 +18,7 @@ def cmd(b, yaw=0.0, wheel=0.0, lift=False, enable=True):
 @pytest.fixture
 def link_pair():
     b = make_build("dual-n8")
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     mine = can.Bus(interface="virtual", channel=ch)
     peer = can.Bus(interface="virtual", channel=ch)
     link = CanLink(b, bus=mine)
@@ -154,7 +154,7 @@ def test_enobufs_send_failures_counted_then_fault(exc):
 @pytest.mark.parametrize("suffix", [".asc", ".log", ".blf"])
 def test_trace_logging(tmp_path, suffix):
     b = make_build()
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     mine = can.Bus(interface="virtual", channel=ch)
     peer = can.Bus(interface="virtual", channel=ch)
     path = tmp_path / f"trace{suffix}"
@@ -187,7 +187,7 @@ def test_fast_paths_match_the_general_codec_path():
     same frames and the same node state as fp.encode / fp.from_can_message (the general path)."""
     rng = np.random.default_rng(3)
     b = make_build("dual-n8")
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     buses = [can.Bus(interface="virtual", channel=ch) for _ in range(3)]
     fast, slow = CanLink(b, bus=buses[0]), CanLink(b, bus=buses[1])
     slow._rx, slow._tx_cmd = {}, [None] * b.n  # every frame through the general path

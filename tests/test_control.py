@@ -199,7 +199,7 @@ def test_full_table_selection_respects_stability(paper):
     sel = control.select_mode(paper, t, pred)
     assert np.isfinite(sel.J[sel.index])
     assert model.stability_margin(paper, pred.w, pred.phi, sel.lifted) > 0
-    assert sel.lifted.sum() <= paper.section("selection")["practicality"]["max_lifted"]
+    assert sel.lifted.sum() <= paper.selection.practicality.max_lifted
 
 
 def test_obstacle_velocity_estimator():

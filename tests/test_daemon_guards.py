@@ -75,7 +75,7 @@ def test_stale_pose_controlled_stop_latched_until_start(ls):
     started(ls, {"type": "line", "speed": 0.02})
     ls.step(10)
     ls.pose_paused = True
-    timeout = ls.build.section("safety")["pose_timeout_s"]
+    timeout = ls.build.safety.pose_timeout_s
     ls.step(int(timeout / ls.d.period) + 3)
     assert ls.d.state == "STOPPED" and "stale" in ls.d.stop_reason
     assert ls.kinds("guard")[-1]["detail"]["guard"] == "pose_stale"
@@ -135,7 +135,7 @@ def test_estop_within_one_tick_latched_until_reset(ls):
 def test_silent_node_faults_latched_until_reset(ls):
     started(ls)
     ls.plant.silent.add(3)
-    ls.step(int(ls.build.section("safety")["feedback_timeout_s"] / ls.d.period) + 3)
+    ls.step(int(ls.build.safety.feedback_timeout_s / ls.d.period) + 3)
     assert ls.d.state == "FAULT"
     assert any(f.startswith("node4_") for f in ls.d.faults)
     assert not ls.apply("start")["ok"]

@@ -45,7 +45,7 @@ def test_network_file_and_example_config():
     from amrd.config import load_build
 
     b = load_build(SYSTEMD / "amrd.yaml")
-    assert b.section("can")["interface"] == "socketcan" and b.section("can")["channel"] == "can0"
+    assert b.can.interface == "socketcan" and b.can.channel == "can0"
 
 
 def _recv_all(sock, until, want=None):

@@ -28,7 +28,7 @@ class Rig:
     def __init__(self, build, worker="process"):
         self.port = free_port()
         self.build = build
-        ch = build.section("can")["channel"]
+        ch = build.can.channel
         self.dbus = can.Bus(interface="virtual", channel=ch)
         self.pbus = can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(build, self.pbus)
@@ -37,7 +37,7 @@ class Rig:
         self.plant.heartbeats()
         self.plant.start_thread()
         self.s = zenoh.open(loopback(self.port, listen=False))
-        self.robot = build.section("zenoh")["robot"]
+        self.robot = build.zenoh.robot
         self.states = []
         self.sub = self.s.declare_subscriber(f"amr/{self.robot}/state",
                                              lambda smp: self.states.append(json.loads(smp.payload.to_bytes())))
@@ -190,7 +190,7 @@ frame = st.one_of(
 
 def test_fuzz_can_frames_against_running_loop():
     b = make_build(worker="inline")
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     dbus = can.Bus(interface="virtual", channel=ch)
     inj = can.Bus(interface="virtual", channel=ch)
     sniff = can.Bus(interface="virtual", channel=ch)

@@ -46,8 +46,8 @@ def ticks_until(h, pred, limit, each=None):
 @pytest.fixture
 def ls():
     h = LockStep(make_build())
-    h.adv = can.Bus(interface="virtual", channel=h.build.section("can")["channel"])
-    h.sniff = can.Bus(interface="virtual", channel=h.build.section("can")["channel"])
+    h.adv = can.Bus(interface="virtual", channel=h.build.can.channel)
+    h.sniff = can.Bus(interface="virtual", channel=h.build.can.channel)
     yield h
     h.close()
     h.adv.shutdown()
@@ -118,7 +118,7 @@ def test_foreign_master_fault_holds_then_clears_so_reset_and_start_work(ls):
     ls.adv.send(msg(fp.Sync(123)))
     ls.step()
     assert ls.d.state == "FAULT"
-    hold = ls.build.section("can")["foreign_master_hold_s"]
+    hold = ls.build.can.foreign_master_hold_s
     ls.step(int(hold / ls.d.period) + 2)
     assert "can_foreign_master" not in ls.d.faults
     assert ls.apply("reset")["ok"] and ls.apply("start")["ok"] and ls.d.state == "RUNNING"
@@ -127,7 +127,7 @@ def test_foreign_master_fault_holds_then_clears_so_reset_and_start_work(ls):
 def test_two_daemons_on_one_bus_both_fault_can_foreign_master():
     b = make_build()
     h = LockStep(b)
-    other_bus = can.Bus(interface="virtual", channel=b.section("can")["channel"])
+    other_bus = can.Bus(interface="virtual", channel=b.can.channel)
     other_net = NullNet()
     other = Daemon(b, clock=h.clock, can_bus=other_bus, net_port=other_net)
     try:
@@ -149,7 +149,7 @@ def test_own_echo_is_not_a_foreign_master():
     b = make_build()
     h = LockStep(b)
     h.dbus.shutdown()
-    h.dbus = can.Bus(interface="virtual", channel=b.section("can")["channel"], receive_own_messages=True)
+    h.dbus = can.Bus(interface="virtual", channel=b.can.channel, receive_own_messages=True)
     h.d.bus._bus = h.dbus
     h.d.bus._echo = True
     try:
@@ -226,7 +226,7 @@ def test_spoofed_out_of_limit_feedback_under_flood_is_acted_on_within_a_few_tick
 def test_flood_beyond_the_drain_budget_faults_can_rx_overload():
     b = make_build(can={"rx_budget": 0.01, "rx_overload_ticks": 5})  # 0.1 ms a tick
     h = LockStep(b)
-    adv = can.Bus(interface="virtual", channel=b.section("can")["channel"])
+    adv = can.Bus(interface="virtual", channel=b.can.channel)
     try:
         running(h)
         n = ticks_until(h, lambda: h.d.state == "FAULT", 20, each=lambda i: flood(adv, 5000))
@@ -339,7 +339,7 @@ def test_silent_node_faults_after_k_unanswered_syncs(k):
     try:
         running(h)
         kk = h.d.bus.fb_syncs
-        assert kk == (k or round(b.section("safety")["feedback_timeout_s"] * b.rate_hz))
+        assert kk == (k or round(b.safety.feedback_timeout_s * b.rate_hz))
         h.plant.silent.add(3)
         n = ticks_until(h, lambda: h.d.state == "FAULT", kk + 10)
         # the tick before the silence was answered; the fault is the first read with k + 1 Syncs unanswered
@@ -375,7 +375,7 @@ class FlakyBus(can.BusABC):
 
 class FlakyRig(LockStep):
     def __init__(self, build):
-        super().__init__(build, dbus=FlakyBus(build.section("can")["channel"]))
+        super().__init__(build, dbus=FlakyBus(build.can.channel))
 
 
 def test_every_second_send_failing_faults_can_tx_rate_with_rate_limited_events():

@@ -287,7 +287,7 @@ def test_build_robot_name_special_chars_refused(name):
 def test_build_robot_name_plain_accepted(name):
     d = doc()
     d["zenoh"]["robot"] = name
-    assert parse_build(d).section("zenoh")["robot"] == name
+    assert parse_build(d).zenoh.robot == name
 
 
 def test_build_zenoh_config_file_missing(tmp_path):
@@ -372,7 +372,7 @@ def test_runnable_build_loads(tmp_path):
     d["zenoh"]["robot"] = "lab-3.left"
     d["can"]["node_ids"] = list(range(fp.MAX_NODES, fp.MAX_NODES - d["geometry"]["n"], -1))
     b = load_runnable(write(tmp_path, "good.yaml", d))
-    assert b.section("can")["node_ids"][0] == fp.MAX_NODES
+    assert b.can.node_ids[0] == fp.MAX_NODES
 
 
 @pytest.mark.slow

@@ -118,7 +118,7 @@ def test_same_seq_with_30s_old_stamp_does_not_keep_running(ls):
     running(ls)
     ls.pose_paused = True
     seq = ls.seq
-    timeout = ls.build.section("safety")["pose_timeout_s"]
+    timeout = ls.build.safety.pose_timeout_s
     for _ in range(steps_for(ls, timeout)):
         ls.publish_pose(seq=seq, stamp=ls.wall.now() - 30.0)
         ls.step()
@@ -132,7 +132,7 @@ def test_same_seq_with_fresh_stamp_is_not_new(ls):
     running(ls)
     ls.pose_paused = True
     seq = ls.seq
-    timeout = ls.build.section("safety")["pose_timeout_s"]
+    timeout = ls.build.safety.pose_timeout_s
     for _ in range(steps_for(ls, timeout)):
         ls.publish_pose(seq=seq)  # stamped now, but the same sample
         ls.step()
@@ -144,7 +144,7 @@ def test_same_seq_with_fresh_stamp_is_not_new(ls):
 def test_advancing_seq_with_30s_old_stamps_stops_the_robot(ls):
     running(ls)
     ls.pose_paused = True
-    timeout = ls.build.section("safety")["pose_timeout_s"]
+    timeout = ls.build.safety.pose_timeout_s
     for _ in range(steps_for(ls, timeout)):
         ls.publish_pose(stamp=ls.wall.now() - 30.0)
         ls.step()
@@ -153,7 +153,7 @@ def test_advancing_seq_with_30s_old_stamps_stops_the_robot(ls):
 
 
 def test_stamp_in_the_future_beyond_skew_is_rejected(ls):
-    skew = ls.build.section("safety")["pose_clock_skew_s"]
+    skew = ls.build.safety.pose_clock_skew_s
     ls.pose_paused = True
     for _ in range(5):
         ls.publish_pose(stamp=ls.wall.now() + skew + 0.5)
@@ -165,7 +165,7 @@ def test_stamp_in_the_future_beyond_skew_is_rejected(ls):
 
 
 def test_stamp_within_skew_is_accepted(ls):
-    skew = ls.build.section("safety")["pose_clock_skew_s"]
+    skew = ls.build.safety.pose_clock_skew_s
     ls.pose_paused = True
     ls.publish_pose(stamp=ls.wall.now() + 0.5 * skew)
     ls.step()
@@ -227,7 +227,7 @@ def test_mocap_restart_seq_reset_refused_while_running_until_the_timeout(ls):
     assert ls.d.state == "RUNNING"
     # the restarted stream goes on from 2, 3, ...: still behind the last accepted seq, so the robot
     # stops once the last accepted capture is older than pose_timeout_s; then the restart is taken
-    timeout = ls.build.section("safety")["pose_timeout_s"]
+    timeout = ls.build.safety.pose_timeout_s
     for i in range(steps_for(ls, timeout) + 2):
         ls.publish_pose(seq=2 + i)
         ls.step()
@@ -426,7 +426,7 @@ def test_second_daemon_in_process_refused_before_declaring_anything():
     zenoh = pytest.importorskip("zenoh")
     port = free_port()
     b = make_build()
-    ch = b.section("can")["channel"]
+    ch = b.can.channel
     bus_a, bus_b = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     first = Daemon(b, can_bus=bus_a, zenoh_config=make_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"]))
     first.open()
@@ -463,7 +463,7 @@ def test_amrctl_password_from_file_or_environment_reaches_the_daemon(tmp_path):
                        extra={"transport/auth/usrpwd/dictionary_file": str(users),
                               "transport/auth/usrpwd/password": "d-secret"})
     b = make_build()
-    bus = can.Bus(interface="virtual", channel=b.section("can")["channel"])
+    bus = can.Bus(interface="virtual", channel=b.can.channel)
     d = Daemon(b, can_bus=bus, zenoh_config=conf)
     d.open()
     try:

@@ -45,7 +45,7 @@ def assert_plant_stopped(s, t, after):
 def test_pose_dropout_longer_than_the_timeout_is_a_controlled_stop():
     run, m, s, states, t = run_with(Fault("pose_dropout", AT, duration_s=0.5))
     st, when = first_not_running(states, t)
-    timeout = run.build.section("safety")["pose_timeout_s"]
+    timeout = run.build.safety.pose_timeout_s
     assert st == "STOPPED" and m["final_state"] == "STOPPED"
     assert AT + timeout - DT <= when <= AT + timeout + 3 * DT
     assert "pose stale" in m["stop_reason"]
@@ -91,7 +91,7 @@ def test_total_rx_loss_trips_the_node_timeouts_and_the_daemon_faults():
 def test_silent_node_is_a_fault_naming_it():
     run, m, s, states, t = run_with(Fault("silent_node", AT, node=3))
     st, when = first_not_running(states, t)
-    fb = run.build.section("safety")["feedback_timeout_s"]
+    fb = run.build.safety.feedback_timeout_s
     assert st == "FAULT"
     assert "node3_feedback" in m["fault_reason"]
     assert when <= AT + fb + 3 * DT

@@ -11,20 +11,20 @@ def test_prepared_build_lockstep_selects_inline_and_realtime_keeps_the_worker():
     sc = load_scenario("paper")
     lock = prepared_build(sc, RunOptions(clock="lockstep", controller="previous"))
     real = prepared_build(sc, RunOptions(clock="realtime", bus="socketcan:vcan0"))
-    assert lock.section("realtime")["selection_worker"] == "inline"  # lock-step determinism
-    assert real.section("realtime")["selection_worker"] == sc.build.section("realtime")["selection_worker"]
+    assert lock.realtime.selection_worker == "inline"  # lock-step determinism
+    assert real.realtime.selection_worker == sc.build.realtime.selection_worker
     for b in (lock, real):  # telemetry every tick on both clocks
-        assert b.section("zenoh")["telemetry_hz"] == b.rate_hz
+        assert b.zenoh.telemetry_hz == b.rate_hz
     assert lock.controller == "previous" and real.controller == sc.controller
-    assert (lock.section("can")["interface"], real.section("can")["interface"]) == ("virtual", "socketcan")
-    assert real.section("can")["channel"] == "vcan0"
+    assert (lock.can.interface, real.can.interface) == ("virtual", "socketcan")
+    assert real.can.channel == "vcan0"
 
 
 def test_build_changes_merge_into_the_prepared_sections():
     sc = load_scenario("paper")
     b = prepared_build(sc, RunOptions(build_changes={"zenoh": {"robot": "amr7"}, "safety": {"pose_timeout_s": 0.4}}))
-    assert b.section("zenoh")["robot"] == "amr7" and b.section("zenoh")["telemetry_hz"] == b.rate_hz
-    assert b.section("safety")["pose_timeout_s"] == 0.4
+    assert b.zenoh.robot == "amr7" and b.zenoh.telemetry_hz == b.rate_hz
+    assert b.safety.pose_timeout_s == 0.4
 
 
 def test_bus_spec():

@@ -82,7 +82,7 @@ def rig():
         from amrd.runtime.clock import SteppedClock, TiedWallClock
 
         vclock = SteppedClock(0.0)
-        mocap = Mocap(plant, sc.mocap, build.section("zenoh")["robot"], session, wall=TiedWallClock(vclock))
+        mocap = Mocap(plant, sc.mocap, build.zenoh.robot, session, wall=TiedWallClock(vclock))
         mocap.vclock = vclock
         yield build, daemon, plant, nodes, mocap
     finally:

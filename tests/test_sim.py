@@ -164,7 +164,7 @@ def test_full_table_selection_never_trips_the_stability_guard(name, controller):
     assert s["stability_violations"] == 0 and s["stop_reason"] is None and s["selection_fallbacks"] == 0
     lifted = run.series["lifted"].any(axis=1)
     assert lifted.mean() > 0.3
-    assert run.series["margin"][lifted].min() > load_build(name).section("stability")["margin_m"]
+    assert run.series["margin"][lifted].min() > load_build(name).stability.margin_m
 
 
 def test_cli_json_and_plots(tmp_path):

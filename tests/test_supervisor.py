@@ -105,7 +105,7 @@ def test_stability_guard_grounds_every_axis_and_recomputes_the_law():
     st = replace(sv.initial_state(ctx), mode=1, lifted=ctx.table.lifted[1])
     cmd, nst, ev = sv.supervise(ctx, st, inputs(ctx, 0.3))
     assert kinds(ev) == ["guard"] and ev[0].detail["guard"] == "stability"
-    assert ev[0].detail["margin"] <= b.section("stability")["margin_m"]
+    assert ev[0].detail["margin"] <= b.stability.margin_m
     assert cmd.margin == ev[0].detail["margin"] and not cmd.stopped
     assert nst.mode == 0 and not nst.lifted.any() and not cmd.lifted.any()
     ref, _, _ = sv.supervise(ctx, sv.grounded(ctx, st), inputs(ctx, 0.3))
@@ -244,7 +244,7 @@ def test_selection_rejects_modes_unstable_at_t_k():
     wd, wdd = pred.trajectory(pred.t_k)
     m0 = control_step(b, "previous", pred.t_k, pred.t_k, pred.w, pred.phi, tab.rows, wd, wdd, pred.obstacles,
                       margin=True).margin
-    need = b.section("stability")["margin_m"] + b.section("stability")["selection_cushion_m"]
+    need = b.stability.margin_m + b.stability.selection_cushion_m
     cand = np.arange(len(tab))
     _, stable, _, _ = predict_costs(b, tab, cand, pred, "previous")
     low = m0 <= need

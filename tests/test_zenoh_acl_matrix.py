@@ -111,7 +111,7 @@ def matrix(tmp_path_factory):
                        extra={"transport/auth/usrpwd/dictionary_file": str(users),
                               "transport/auth/usrpwd/password": USERS["amrd"]})
     build = make_build()
-    bus = can.Bus(interface="virtual", channel=build.section("can")["channel"])
+    bus = can.Bus(interface="virtual", channel=build.can.channel)
     d = Daemon(build, can_bus=bus, zenoh_config=conf)
     d.open()
     loop = threading.Thread(target=d.run, kwargs={"until": d.clock.now() + 120}, daemon=True)

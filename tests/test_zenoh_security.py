@@ -39,7 +39,7 @@ def test_only_operators_can_start(tmp_path):
                        extra={"transport/auth/usrpwd/dictionary_file": str(users),
                               "transport/auth/usrpwd/user": "amrd", "transport/auth/usrpwd/password": "x"})
     build = make_build(safety={"pose_timeout_s": 5.0, "feedback_timeout_s": 5.0, "heartbeat_timeout_s": 10.0})
-    ch = build.section("can")["channel"]
+    ch = build.can.channel
     dbus, pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     plant = StandInPlant(build, pbus)
     d = Daemon(build, can_bus=dbus, zenoh_config=conf)

@@ -176,7 +176,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
             from ..benchsupport import SelectionLoad
 
             t_load = time.monotonic() + skip_s + 0.3  # the load's process starts (imports) meanwhile
-            load = SelectionLoad(other, int(b.section("realtime")["selection_nice"] or 0), t_load,
+            load = SelectionLoad(other, int(b.realtime.selection_nice or 0), t_load,
                                  seconds - 0.8, load_block_s, seed=int(hz))
         t_ct0 = time.monotonic()
         ct = cyclictest.start_verbose(total, period_us, prio=LOOP_PRIORITY, cpu=ct_cpu)

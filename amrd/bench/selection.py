@@ -23,8 +23,8 @@ def bench_select(quick: bool) -> dict:
                 ms.append(select_mode(b, t, p, current=cur, controller=c, strategy="exhaustive").elapsed_ms)
         out[kind] = {"median": med(ms), "p90": pct(ms, 90), "n_modes": len(t)}
     out["ratio_full_reduced"] = out["full"]["median"] / out["reduced"]["median"]
-    out["prediction_dt_s"] = b.section("selection")["prediction_dt"]
-    out["integrator"] = b.section("selection")["integrator"]
+    out["prediction_dt_s"] = b.selection.prediction_dt
+    out["integrator"] = b.selection.integrator
     # the agreement set: >= 50 smooth states (the paper scenario run with the full and with the reduced
     # table: 25 switching times each), and the previous controller's 25 (full table), reported apart
     ag = states + recorded_states(b, controllers=("smooth",), duration=8.0 if quick else 25.0, modes="reduced")
@@ -51,9 +51,9 @@ def agreement(b, states) -> dict:
     from ..model.modes import mode_table
 
     t = mode_table(b, "full")
-    sel = b.section("selection")
-    steps = max(1, int(round(b.dT / sel["prediction_dt"])))
-    check = sel["check_dt"] or b.dT / steps
+    sel = b.selection
+    steps = max(1, int(round(b.dT / sel.prediction_dt)))
+    check = sel.check_dt or b.dT / steps
     per = {}
     ref_ms = []
     for c, p, cur in states:

@@ -67,11 +67,11 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     t_k). A candidate is dropped from the batch as soon as it fails a check: its J is then inf and only
     the reasons found up to then are flagged.
     """
-    sel = build.section("selection")
-    dt = dt or sel["prediction_dt"]
+    sel = build.selection
+    dt = dt or sel.prediction_dt
     steps = max(1, int(round(build.dT / dt)))
     h = build.dT / steps
-    check_dt = check_dt or sel["check_dt"] or h
+    check_dt = check_dt or sel.check_dt or h
     # step i ends at (i+1) h; it is a check instant when it reaches the next multiple of check_dt
     slot = np.floor((np.arange(steps + 1) * h) / check_dt + 1e-9)
     check_at = np.diff(slot) > 0  # (steps,) the pose after step i is checked
@@ -88,14 +88,14 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     w0 = np.asarray(pred.w, dtype=float)  # (3,) at t_k, shared by every candidate
     phi = np.asarray(pred.phi, dtype=float)
     J = np.zeros(C)
-    check_stab = build.section("stability")["enabled"]
+    check_stab = build.stability.enabled
     # the margin required at the check instants: the guard's margin_m plus a cushion for the prediction's
     # error and for the dips between check instants (the tick's guard trips at margin_m itself)
-    margin = build.section("stability")["margin_m"] + build.section("stability")["selection_cushion_m"]
-    use_gamma = sel["gamma"] == "V"
-    rank_tol = sel["rank_tol"]
+    margin = build.stability.margin_m + build.stability.selection_cushion_m
+    use_gamma = sel.gamma == "V"
+    rank_tol = sel.rank_tol
     qmax = build.joint_angle_max
-    heun = (integrator or sel["integrator"]) == "heun"
+    heun = (integrator or sel.integrator) == "heun"
     traj = pred.trajectory
     K = np.asarray(build.K, dtype=float)
     wd0, _ = traj(t_k)
@@ -162,7 +162,7 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     if alive.size:
         if use_gamma:
             J = J + (0.5 * h) * V_end
-        if sel["phi"] == "V":
+        if sel.phi == "V":
             J = J + V_end
     J_out[alive] = J
     return J_out, stable_out, rank_out, limits_out
@@ -179,8 +179,8 @@ def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.nd
     """
     t0 = time.perf_counter()
     controller = controller or build.controller
-    sel = build.section("selection")
-    strategy = strategy or sel["strategy"]
+    sel = build.selection
+    strategy = strategy or sel.strategy
     N = len(table)
     J = np.full(N, np.inf)
     ok = practical(build, table.lifted, current)
@@ -223,9 +223,9 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
     and rank, so the optimum is usually reached by growing good sets: a local search with memory.
     Fills J (N,) in place (inf = rejected or not evaluated); returns (evaluated count, reject counts).
     """
-    sel = build.section("selection")
-    width = sel["beam_width"]
-    rounds = sel["beam_rounds"] or build.n
+    sel = build.selection
+    width = sel.beam_width
+    rounds = sel.beam_rounds or build.n
     n = build.n
     evaluated = np.zeros(len(table), dtype=bool)
     counts = {"stability": 0, "singular": 0, "joint_limit": 0}
@@ -235,11 +235,11 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
     flips = np.concatenate((one << np.arange(n, dtype=np.int64), np.int64(3) << np.arange(n - 1, dtype=np.int64)))
     # screening: the rounds rank with a coarse prediction (Euler at beam_screen_dt, the same check
     # instants), unless the caller asked for a specific prediction (the bench's fine reference)
-    screen_dt = sel["beam_screen_dt"]
+    screen_dt = sel.beam_screen_dt
     screen = screen_dt is not None and opts.get("dt") is None and opts.get("integrator") is None
     S = np.full(len(table), np.inf) if screen else J  # the ranking of the rounds
     sopts = dict(opts, dt=screen_dt, integrator="euler",
-                 check_dt=opts.get("check_dt") or sel["check_dt"] or build.dT / max(1, int(round(build.dT / sel["prediction_dt"])))) \
+                 check_dt=opts.get("check_dt") or sel.check_dt or build.dT / max(1, int(round(build.dT / sel.prediction_dt)))) \
         if screen else opts
 
     def predict(idx, o, out):
@@ -281,7 +281,7 @@ def _beam_search(build: Build, table: ModeTable, pred: Prediction, current, cont
             break
     if screen:  # final ranking: the best screened candidates (and all grounded) with the default prediction
         fin = np.flatnonzero(np.isfinite(S))
-        final = np.unique(np.concatenate((fin[np.argsort(S[fin], kind="stable")[: sel["beam_final"]]], [0])))
+        final = np.unique(np.concatenate((fin[np.argsort(S[fin], kind="stable")[: sel.beam_final]], [0])))
         final = final[ok[final]]
         if final.size:
             stable, full_rank, in_limits = predict(final, opts, J)

@@ -98,17 +98,17 @@ class Context:
     def from_build(cls, build: Build, table: ModeTable | None = None, controller: str | None = None,
                    modes: str | None = None) -> "Context":
         """The build's values; `table` (or the table kind `modes`) and `controller` override the build's."""
-        lead = float(build.section("realtime")["selection_lead_s"])
+        lead = float(build.realtime.selection_lead_s)
         if not lead < build.dT:
             raise ValueError(f"realtime.selection_lead_s = {lead} must be < control.dT = {build.dT}")
-        st = build.section("stability")
-        seq, T_p = str(build.section("control")["lift_sequence"]), float(build.pitch_transition_s)
+        st = build.stability
+        seq, T_p = str(build.control.lift_sequence), float(build.pitch_transition_s)
         return cls(build=build, table=table if table is not None else mode_table(build, modes),
                    controller=controller or build.controller, dT=float(build.dT), lead=lead,
                    joint_rate_max=float(build.joint_rate_max), wheel_rate_max=float(build.wheel_rate_max),
                    joint_angle_max=float(build.joint_angle_max),
-                   singularity_min=float(build.section("safety")["singularity_min"]),
-                   stability_on=bool(st["enabled"]), stability_margin_m=float(st["margin_m"]),
+                   singularity_min=float(build.safety.singularity_min),
+                   stability_on=bool(st.enabled), stability_margin_m=float(st.margin_m),
                    lift_sequence=seq, pitch_transition_s=T_p, lift_lead=lead_time(seq, T_p))
 
 

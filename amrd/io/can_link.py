@@ -157,11 +157,11 @@ class CanLink:
 
     def __init__(self, build, bus: can.BusABC | None = None, trace: str | None = None,
                  interface: str | None = None, channel: str | None = None):
-        sec = build.section("can")
-        saf = build.section("safety")
+        sec = build.can
+        saf = build.safety
         self.build = build
         self.n = build.n
-        self.node_ids = list(sec["node_ids"] or range(1, build.n + 1))
+        self.node_ids = list(sec.node_ids or range(1, build.n + 1))
         self._node_index = {nid: i for i, nid in enumerate(self.node_ids)}
         # wheel k -> (axis, slot)
         slots = []
@@ -174,18 +174,18 @@ class CanLink:
         self._bus = bus
         self._own_bus = bus is None
         self._iface, self._chan = interface, channel
-        self._trace_path = trace if trace is not None else sec["trace"]
+        self._trace_path = trace if trace is not None else sec.trace
         self._logger = None
-        self.hb_timeout = saf["heartbeat_timeout_s"]
-        self.fb_timeout = saf["feedback_timeout_s"]
-        self.tx_limit = saf["can_tx_error_limit"]
-        self.tx_rate_limit = saf["can_tx_failure_rate"]
-        self.tx_window = saf["can_tx_failure_window_s"]
-        k = saf["feedback_missed_syncs"]
+        self.hb_timeout = saf.heartbeat_timeout_s
+        self.fb_timeout = saf.feedback_timeout_s
+        self.tx_limit = saf.can_tx_error_limit
+        self.tx_rate_limit = saf.can_tx_failure_rate
+        self.tx_window = saf.can_tx_failure_window_s
+        k = saf.feedback_missed_syncs
         self.fb_syncs = int(k) if k is not None else max(1, int(round(self.fb_timeout * build.rate_hz)))
-        self.rx_budget_s = sec["rx_budget"] / build.rate_hz
-        self.rx_overload_ticks = sec["rx_overload_ticks"]
-        self.foreign_hold = sec["foreign_master_hold_s"]
+        self.rx_budget_s = sec.rx_budget / build.rate_hz
+        self.rx_overload_ticks = sec.rx_overload_ticks
+        self.foreign_hold = sec.foreign_master_hold_s
         n, nw = build.n, build.n_w
         self.phi = np.full(n, np.nan)
         self.phi_dot = np.full(n, np.nan)

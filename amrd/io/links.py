@@ -12,6 +12,5 @@ def zenoh_link(build, zenoh_config=None, **overrides):
     from .zenoh_config import from_build_section
     from .zenoh_link import ZenohLink
 
-    z = build.section("zenoh")
-    conf = zenoh_config if zenoh_config is not None else from_build_section(z, **overrides)
-    return ZenohLink(conf, z["robot"])
+    conf = zenoh_config if zenoh_config is not None else from_build_section(build.section("zenoh"), **overrides)
+    return ZenohLink(conf, build.zenoh.robot)

@@ -137,16 +137,16 @@ def practical(build: Build, lifted: np.ndarray, current: np.ndarray | None) -> n
     max_lifted: at most that many axes lifted; liftable: only these axes (1-based) may lift;
     max_changed: at most that many axes change state from the current mode.
     """
-    pr = build.section("selection")["practicality"]
+    pr = build.selection.practicality
     ok = np.ones(lifted.shape[0], dtype=bool)
-    if pr["max_lifted"] is not None:
-        ok &= lifted.sum(axis=1) <= pr["max_lifted"]
-    if pr["liftable"] is not None:
+    if pr.max_lifted is not None:
+        ok &= lifted.sum(axis=1) <= pr.max_lifted
+    if pr.liftable is not None:
         allowed = np.zeros(build.n, dtype=bool)
-        allowed[[a - 1 for a in pr["liftable"]]] = True
+        allowed[[a - 1 for a in pr.liftable]] = True
         ok &= ~(lifted & ~allowed).any(axis=1)
-    if pr["max_changed"] is not None and current is not None:
-        ok &= (lifted != np.asarray(current, dtype=bool)).sum(axis=1) <= pr["max_changed"]
+    if pr.max_changed is not None and current is not None:
+        ok &= (lifted != np.asarray(current, dtype=bool)).sum(axis=1) <= pr.max_changed
     return ok
 
 

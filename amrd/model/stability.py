@@ -133,4 +133,4 @@ def stability_margin(build: Build, w: np.ndarray, phi: np.ndarray, lifted: np.nd
 
 def is_stable(build: Build, w, phi, lifted) -> np.ndarray:
     """Statically stable with the build's margin (stability.margin_m). (...,) bool"""
-    return stability_margin(build, w, phi, lifted) > build.section("stability")["margin_m"]
+    return stability_margin(build, w, phi, lifted) > build.stability.margin_m

@@ -69,15 +69,15 @@ class Daemon:
         self.notify = notify or NullNotifier()
         self.n, self.n_w, self.m = build.n, build.n_w, build.m
         self.period = 1.0 / build.rate_hz
-        rt = build.section("realtime")
+        rt = build.realtime
         self.sup_ctx = sv.Context.from_build(build, table=mode_table(build))  # the guarded controller's constants
         self.table = self.sup_ctx.table
         self.controller = self.sup_ctx.controller
         self.lead = self.sup_ctx.lead
         self.cmd_limits = pl.CommandLimits(speed_max=build.wheel_rate_max * build.r_w, radius_min=2.0 * build.l)
-        self.sel_wait = bool(rt["selection_wait"])
-        self.sel_wait_timeout = float(rt["selection_wait_timeout_s"])
-        self.selector = Selector(build, self.table, self.controller, rt["selection_worker"])
+        self.sel_wait = bool(rt.selection_wait)
+        self.sel_wait_timeout = float(rt.selection_wait_timeout_s)
+        self.selector = Selector(build, self.table, self.controller, rt.selection_worker)
         if bus_port is None or net_port is None:
             from ..io import links  # composition root for the default I/O (lazy: runtime stays I/O-free)
 
@@ -90,7 +90,7 @@ class Daemon:
         self.counters = collections.Counter()
         self.intake = Intake(build, self.wall, self.counters)
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
-        tz = build.section("zenoh")["telemetry_hz"]
+        tz = build.zenoh.telemetry_hz
         self.telemetry_every = max(1, int(round(build.rate_hz / tz)))
         # state
         self.ms = mc.MachineState()  # state, stop/fault reasons, the trajectory spec

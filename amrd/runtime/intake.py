@@ -39,9 +39,9 @@ class IntakeResult:
 class Intake:
     def __init__(self, build, wall_clock, counters: collections.Counter | None = None):
         """counters: where the pose counters go (the daemon's own, so status shows them)."""
-        saf = build.section("safety")
-        self.guard = PoseGuard(saf["max_pose_jump_m"], saf["max_pose_jump_rad"], saf["pose_timeout_s"],
-                               saf["pose_clock_skew_s"])
+        saf = build.safety
+        self.guard = PoseGuard(saf.max_pose_jump_m, saf.max_pose_jump_rad, saf.pose_timeout_s,
+                               saf.pose_clock_skew_s)
         self.wall = wall_clock
         self.vel_est = VelocityEstimator()
         self.reports = RateLimit(1.0)  # not-fresh pose reports: at most one event per kind per second
