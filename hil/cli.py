@@ -3,6 +3,8 @@
   amr-hil run   [--scenario NAME|FILE] [--build NAME|FILE] [--bus virtual|socketcan:CHANNEL]
                 [--clock lockstep|realtime] [--duration S] [--report DIR] [--json] [--seed N]
                 [--controller smooth|previous]
+  amr-hil run --serve [--listen tcp/127.0.0.1:PORT] [--duration S] [--scenario ...]
+                                    the simulated robot waits for an operator (amrctl), real time
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--json]
   amr-hil list                      shipped scenarios and builds
   amr-hil check FILE|NAME           validate a scenario file
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 
@@ -36,8 +39,15 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="one run of a scenario")
     common(r)
-    r.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
+    r.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
+                   help="lockstep (default) or realtime (--serve: realtime)")
+    r.add_argument("--duration", type=float, default=None,
+                   help="seconds of motion (default: the scenario's; --serve: seconds served, default until Ctrl-C)")
+    r.add_argument("--serve", action="store_true",
+                   help="a live robot for amrctl: real time, the daemon listens on --listen and waits in IDLE for "
+                        "an operator's trajectory/start/stop/estop/reset (docs/hil.md, 'The HIL as a live robot')")
+    r.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help="--serve: the daemon's zenoh endpoint, loopback only (default tcp/127.0.0.1:7447)")
     r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
@@ -141,6 +151,13 @@ def _main(argv=None) -> int:
         print(f"{sc.source}: ok ({sc.name}, build {sc.build.name}, {len(sc.obstacles)} obstacle(s), {len(sc.faults)} fault(s))")
         return 0
     if args.cmd == "run":
+        problem = _serve_problem(args)
+        if problem:
+            print(f"amr-hil: {problem}", file=sys.stderr)
+            return 2
+        if args.serve:
+            return _serve(sc, args)
+        args.clock = args.clock or "lockstep"
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
                           controller=args.controller, report_dir=args.report)
     else:
@@ -182,6 +199,68 @@ def _main(argv=None) -> int:
     for f in fails:
         print(f"amr-hil: expectation failed: {f}", file=sys.stderr)
     return 1 if fails else 0
+
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def _serve_problem(args) -> str | None:
+    """What is wrong with the --serve / --listen flags (None: nothing); parsed before anything opens."""
+    from .runner import HilError
+    from .serve import parse_listen
+
+    if not args.serve:
+        return "--listen needs --serve (a scripted run listens on a free port)" if args.listen else None
+    for flag in ("report", "compare"):
+        if getattr(args, flag):
+            return f"--{flag} is not available with --serve: drop it (record the session with amrctl record)"
+    if args.clock == "lockstep":
+        return "--serve runs in real time: drop --clock lockstep"
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        return f"--duration: got {args.duration:g}, expected a positive number of seconds"
+    try:
+        parse_listen(args.listen or DEFAULT_LISTEN)
+    except HilError as e:
+        return str(e)
+    return None
+
+
+def _serve(sc, args) -> int:
+    """`amr-hil run --serve`: announce the endpoint, serve until --duration, Ctrl-C or SIGTERM, then print
+    the session's summary line (or --json)."""
+    import signal
+
+    from amrd.schema import ConfigError
+
+    from .report import _json_safe
+    from .runner import HilError, HilRun, RunOptions
+
+    opts = RunOptions(bus=args.bus, clock="realtime", duration=args.duration, seed=args.seed,
+                      controller=args.controller, serve=True, listen=args.listen or DEFAULT_LISTEN,
+                      keep_series=False, cyclictest=False)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        run = HilRun(sc, opts)
+        run.announce = lambda lines: print("\n".join(lines), flush=True)
+        m = run.run()
+    except (HilError, ConfigError) as e:
+        print(f"amr-hil: {e}", file=sys.stderr)
+        return 2 if isinstance(e, ConfigError) else 3
+    except KeyboardInterrupt:  # before the robot was up
+        print("amr-hil: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    if args.json:
+        print(json.dumps(_json_safe(m)), flush=True)
+    else:
+        print(f"amr-hil: session ended after {m['duration_s']:.1f} s", flush=True)
+        print(_summary_line(m), flush=True)
+    return 0
 
 
 def _compare(sc, args, run, m: dict) -> dict:

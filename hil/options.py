@@ -25,6 +25,8 @@ class RunOptions:
     max_record: int = 200_000
     rss_every_s: float = 5.0
     build_changes: dict = field(default_factory=dict)
+    serve: bool = False  # --serve: wait for an operator (hil/serve.py); real time only
+    listen: str | None = None  # the daemon's zenoh endpoint (tcp/127.0.0.1:PORT); None: a free port
 
 
 class HilError(RuntimeError):

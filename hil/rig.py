@@ -11,7 +11,7 @@ import uuid
 import numpy as np
 
 from amrd import payloads
-from amrd.io.zenoh_config import free_port, loopback
+from amrd.io.zenoh_config import ZenohOpenError, free_port, make_config
 
 from .faults import FaultInjector
 from .mocap import Mocap
@@ -71,21 +71,30 @@ class Rig:
         self.nodes = VirtualNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout)
         self.nodes.max_record = 0 if o.soak else o.max_record
         self.nodes.record_applied = not o.soak
-        self.port = free_port()
+        if o.listen:
+            from .serve import parse_listen
+
+            host, self.port = parse_listen(o.listen)
+        else:
+            host, self.port = "127.0.0.1", free_port()
+        self.endpoint = f"tcp/{host}:{self.port}"
         self.clock = SteppedClock(0.0) if lockstep else MonotonicClock()
         # pose stamps: virtual UNIX time in lock-step (ages are virtual, deterministic), the host's otherwise
         self.wall = TiedWallClock(self.clock) if lockstep else SystemWallClock()
         self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon,
-                             zenoh_config=loopback(self.port, listen=True), wall_clock=self.wall)
-        self.daemon.open()
+                             zenoh_config=make_config(mode="peer", listen=[self.endpoint]), wall_clock=self.wall)
+        try:
+            self.daemon.open()
+        except ZenohOpenError as e:
+            raise HilError(f"{e}" + (" (--listen)" if o.listen else "")) from None
         for _ in range(50):  # the daemon listens now; connect (bounded retries)
             try:
-                self.session = zenoh.open(loopback(self.port, listen=False))
+                self.session = zenoh.open(make_config(mode="peer", connect=[self.endpoint]))
                 break
             except Exception:
                 time.sleep(0.05)
         if self.session is None:
-            raise HilError(f"cannot connect a zenoh session to the daemon on tcp/127.0.0.1:{self.port}")
+            raise HilError(f"cannot connect a zenoh session to the daemon on {self.endpoint}")
         self.mocap = Mocap(self.plant, sc.mocap, b.section("zenoh")["robot"], self.session, seed=seed + 1,
                            wall=self.wall)
         self.faults = FaultInjector(sc.faults, self.plant, self.nodes, self.mocap, self.command)

@@ -61,6 +61,7 @@ class Realtime(Drive):
             end = wall0 + self.duration
             while time.monotonic() < end and not errors:
                 time.sleep(0.1)
+                self._poll()
                 self.progress(self.tau)
                 if self.soak is not None:
                     self.soak.sample(time.monotonic() - wall0, self.tau)
@@ -78,6 +79,9 @@ class Realtime(Drive):
                 pass
         if errors:
             raise errors[0]
+
+    def _poll(self) -> None:
+        """Called every 0.1 s of the run by the main thread (the operator's session watches the state)."""
 
     def _start(self) -> None:
         """Wait (bounded) for the daemon to be ready, preroll, trajectory + start; the motion begins."""

@@ -12,6 +12,7 @@ The parts, one concern each:
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -22,6 +23,7 @@ from .rig import Rig, open_buses
 from .run_lockstep import Lockstep
 from .run_realtime import Realtime
 from .scenario import Scenario, load_scenario
+from .serve import Serve
 from .soak import Soak
 
 # build changes of the grounded baseline: a mode table of the all-grounded mode alone (no axis ever lifts)
@@ -42,14 +44,20 @@ class HilRun:
         self.o = opts or RunOptions()
         if self.o.clock not in ("lockstep", "realtime"):
             raise HilError(f"--clock: got {self.o.clock!r}, expected lockstep or realtime")
+        if self.o.serve and self.o.clock != "realtime":
+            raise HilError("--serve runs in real time: drop --clock lockstep")
         self.build = prepared_build(self.sc, self.o)
         self.seed = self.sc.seed if self.o.seed is None else int(self.o.seed)
-        self.duration = float(self.o.duration if self.o.duration is not None else self.sc.duration_s)
+        if self.o.serve:  # an operator's session: as long as asked, else until interrupted
+            self.duration = float(self.o.duration) if self.o.duration is not None else math.inf
+        else:
+            self.duration = float(self.o.duration if self.o.duration is not None else self.sc.duration_s)
         self.dt = 1.0 / self.build.rate_hz
         self.series: dict = {}
         self.metrics: dict = {}
         self.progress = self.o.progress if self.o.progress is not None else sys.stderr.isatty()
         self.rig = self.recorder = self.drive = self.soak = None
+        self.announce = lambda lines: None  # --serve: shows the operator where the robot is
         self._last_progress = 0.0
 
     @property
@@ -71,10 +79,13 @@ class HilRun:
                                      on_sample=lambda doc: foxglove_mcap.tap(self, doc))
             lockstep = o.clock == "lockstep"
             self.soak = Soak(self.rig, self.sc.trajectory, lockstep, o.rss_every_s) if o.soak else None
-            drive = Lockstep if lockstep else Realtime
+            kw = {"announce": self.announce} if o.serve else {}
+            drive = Serve if o.serve else Lockstep if lockstep else Realtime
             self.drive = drive(self.rig, self.recorder, o, self.sc.trajectory, self.duration, soak=self.soak,
-                               progress=self._progress)
+                               progress=self._progress, **kw)
             self.drive.run()
+            if o.serve:
+                self.duration = self.drive.t_served
             self.series = self.recorder.arrays()
             self.metrics = self._metrics(time.monotonic() - wall0)
         finally:

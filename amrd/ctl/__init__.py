@@ -16,6 +16,7 @@ import threading
 
 from amrd.endpoints import endpoint_problem
 
+from .faults import group_faults
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
 
 __all__ = ["main", "build_parser"]
@@ -190,7 +191,7 @@ def _status_summary(r: dict) -> list[str]:
         head += f"   (build {build}" + (f", {rate:g} Hz" if isinstance(rate, (int, float)) else "") + ")"
     rows = [("state", head)]
     faults = r.pop("faults", [])
-    rows.append(("faults", ", ".join(map(str, faults)) if faults else "none"))
+    rows.append(("faults", "; ".join(group_faults(faults)) if faults else "none"))
     for k in ("stop_reason", "fault_reason"):
         if r.get(k):
             rows.append((k.replace("_", " "), str(r[k])))
@@ -205,7 +206,7 @@ def _status_summary(r: dict) -> list[str]:
                      f"seq {seq}, age {age:.3f} s" if isinstance(age, (int, float)) else f"seq {seq}"))
     for k in ("trajectory", "selection"):
         if isinstance(r.get(k), dict):
-            rows.append((k, ", ".join(f"{kk} {vv}" for kk, vv in r.pop(k).items())))
+            rows.append((k, ", ".join(f"{kk} {_figure(vv)}" for kk, vv in r.pop(k).items())))
     if isinstance(r.get("timing"), dict):
         rows.append(("timing", _tick(r.pop("timing"))))
     counters = r.pop("counters", None)
@@ -217,9 +218,23 @@ def _status_summary(r: dict) -> list[str]:
         missed = [f"{x.get('knob')}: {x.get('detail')}" for x in rt
                   if isinstance(x, dict) and x.get("requested") and not x.get("applied")]
         rows.append(("realtime", "; ".join(missed) + " (not applied)" if missed else "as requested"))
-    rows += [(k, json.dumps(v) if isinstance(v, (dict, list)) else str(v)) for k, v in r.items()]
+    rows += [(k, _figure(v)) for k, v in r.items()]
     w = max(len(k) for k, _ in rows)
     return [f"  {k:<{w}}  {v}" for k, v in rows]
+
+
+def _figure(v) -> str:
+    """A value of the status summary: floats to 4 significant digits without exponents from 100 on (as the
+    timing row), lists and documents inline."""
+    from .monitor import _g
+
+    if isinstance(v, float):
+        return _g(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_figure(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_figure(x)}" for k, x in v.items()) + "}"
+    return str(v)
 
 
 def _request(a) -> tuple[str, dict | None]:

@@ -6,6 +6,7 @@ unreadable file), 2 usage error, 3 daemon not reachable.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 
 from amrd import payloads
@@ -64,6 +65,14 @@ class Target:
             raise CtlError(str(e), EXIT_USAGE) from None
 
 
+def _no_reply_when(elapsed: float, timeout: float) -> str:
+    """How the query ended without a reply: at the timeout, or earlier when zenoh knew at once that nothing
+    serves the key (e.g. a peer session that reached no daemon) — then the wait was not the timeout."""
+    if elapsed >= 0.9 * timeout:
+        return f"within {timeout:g} s"
+    return f"(the query ended after {elapsed:.2f} s of the {timeout:g} s timeout: nothing on the network serves it)"
+
+
 def _file_value(path: str, key: str):
     from amrd.io.zenoh_config import _load_file
 
@@ -118,6 +127,7 @@ class Link:
         key = f"{self.keys['cmd']}/{verb}"
         data = payloads.dumps(body) if body else None
         t = self.target
+        t0 = time.monotonic()
         for reply in self.session.get(key, payload=data, timeout=t.timeout):
             if reply.ok is None:
                 err = reply.err.payload.to_bytes().decode("utf-8", "replace")
@@ -129,8 +139,8 @@ class Link:
             if doc.get("ok") is True:
                 return doc.get("result", {})
             raise CtlError(f"{verb}: error: {doc.get('error', 'no reason given')}", EXIT_ERR)
-        raise CtlError(f"no reply from {key} within {t.timeout:g} s: is amrd running and reachable at "
-                       f"{t.where()}?", EXIT_UNREACHABLE)
+        raise CtlError(f"no reply from {key} {_no_reply_when(time.monotonic() - t0, t.timeout)}: is amrd "
+                       f"running and reachable at {t.where()}?", EXIT_UNREACHABLE)
 
     def subscribe(self, name: str, callback) -> None:
         """callback(key: str, raw: bytes) for every sample on the robot's key `name` (state, event, ...)."""

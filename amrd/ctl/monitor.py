@@ -8,6 +8,7 @@ from collections import deque
 
 from amrd import payloads
 
+from .faults import group_faults
 from .link import Link
 from .telemetry import head_error, normalize
 
@@ -78,7 +79,8 @@ class View:
                 body.add_row("u: φ̇ | ρ̇", _vec(st["u_phi_dot"]) + Text("  |  ") + _vec(st["u_rho_dot"]))
             body.add_row("s / V / d_min", Text(f"{_f(st['s'], '.4g')}  /  {_f(st['V'], '.4g')}  /  "
                                                 f"{_f(st['d_min'], '.4f')} m"))
-            body.add_row("faults", Text(", ".join(st["faults"]) or "none", style="red" if st["faults"] else "green"))
+            body.add_row("faults", Text("; ".join(group_faults(st["faults"])) or "none",
+                                        style="red" if st["faults"] else "green"))
             body.add_row("tick", Text(_tick(st["tick"])))
         ev = Table.grid(padding=(0, 2))
         ev.add_column(style="dim", no_wrap=True)
@@ -127,7 +129,10 @@ def _tick(tick: dict) -> str:
 
 
 def _g(v) -> str:
-    return format(v, ".4g") if isinstance(v, float) else str(v)
+    """A figure as people read it: whole numbers from 100 on (µs: 21420, not 2.142e+04), else 4 digits."""
+    if isinstance(v, float):
+        return f"{v:.0f}" if abs(v) >= 100 else format(v, ".4g")
+    return str(v)
 
 
 def run_monitor(link: Link, duration: float | None, console, refresh_hz: float = 10.0) -> int:
