@@ -176,6 +176,7 @@ class CanLink:
         self._iface, self._chan = interface, channel
         self._trace_path = trace if trace is not None else sec["trace"]
         self._logger = None
+        self._trace_channel = str(sec["channel"])
         self.hb_timeout = saf["heartbeat_timeout_s"]
         self.fb_timeout = saf["feedback_timeout_s"]
         self.tx_limit = saf["can_tx_error_limit"]
@@ -215,6 +216,7 @@ class CanLink:
         self._rx_behind = 0  # consecutive ticks whose drain could not keep up
         self._foreign_master_t = -math.inf  # daemon clock of the last foreign master / e-stop frame
         self._foreign_estop_t = -math.inf
+        self._estop_sent_t = -math.inf  # daemon clock of the last EStop assertion sent
         self._echo = False  # the bus may return our own frames: keep `_sent` to recognise them
         self._sent: collections.deque = collections.deque(maxlen=3 * (n + 2))
         self._events: list = []
@@ -293,6 +295,7 @@ class CanLink:
                 self._close_trace()
                 raise
         self._echo = _bus_may_echo(self._bus)
+        self._trace_channel = _channel_name(self._bus, self._chan or self.build.section("can")["channel"])
         self._t_open = now
         self._tx_mark(now)
         self.last_fb[:] = now
@@ -377,6 +380,8 @@ class CanLink:
             self._sent.append((arb, bytes(data)))
         if self._logger is not None:
             m.timestamp = time.time()
+            m.is_rx = False  # a transmitted frame: ` T` / `Tx` in the trace, not ` R`
+            m.channel = self._trace_channel
             try:
                 self._logger.on_message_received(m)
             except Exception:
@@ -431,14 +436,20 @@ class CanLink:
         self._tx_mark(now)
 
     def estop(self, now: float = 0.0) -> None:
-        if self._bus is not None:
-            self._send_msg(fp.EStop(True), now)
+        """Assert the e-stop: at once, then repeated every fp.ESTOP_REPEAT_S (the DBC's cycle time, 100 ms)
+        however often it is called (the daemon calls it every tick in ESTOP). Half a period of tolerance so
+        that a 100 Hz loop repeats every 10th tick, not every 11th."""
+        if self._bus is not None and now - self._estop_sent_t >= fp.ESTOP_REPEAT_S - 0.5 / self.build.rate_hz:
+            if self._send_msg(fp.EStop(True), now):
+                self._estop_sent_t = now
 
     def release_estop(self, now: float = 0.0) -> None:
+        self._estop_sent_t = -math.inf  # the next assertion goes out at once
         if self._bus is not None:
             self._send_msg(fp.EStop(False), now)
 
     def reset(self, now: float = 0.0) -> None:
+        self._estop_sent_t = -math.inf
         if self._bus is not None:
             self._send_msg(fp.EStop(False), now)
             self._send_msg(fp.Reset(0, fp.ResetAction.CLEAR_FAULTS), now)
@@ -591,6 +602,8 @@ class CanLink:
     def _on_frame(self, m, now, tf=None):
         self.counters["rx_frames"] += 1
         if self._logger is not None:
+            if m.channel is None:  # backends that do not name it (virtual): the trace names the bus anyway
+                m.channel = self._trace_channel
             try:
                 self._logger.on_message_received(m)
             except Exception:
@@ -749,6 +762,16 @@ class CanLink:
 
 def _fault_names(f) -> str:
     return "|".join(m.name.lower() for m in fp.Fault if m.value and (f & m) == m)
+
+
+def _channel_name(bus, configured) -> str:
+    """The channel a trace names for this bus: the backend's own name (socketcan `channel`, virtual
+    `channel_id`), else the configured one (python-can's writers would write `vcan0` for every bus)."""
+    for attr in ("channel_id", "channel"):
+        v = getattr(bus, attr, None)
+        if isinstance(v, (str, int)) and not isinstance(v, bool) and str(v):
+            return str(v)
+    return str(configured)
 
 
 def _open_trace(path: str):

@@ -472,7 +472,7 @@ class Daemon:
         if self.faults and self.state in (RUNNING, STOPPED):
             self._fault("CAN fault: " + ", ".join(self.faults))
         if self.state == ESTOP:
-            self.bus.estop(now)  # keep asserting the e-stop on the bus
+            self.bus.estop(now)  # keep asserting the e-stop (the port repeats it every 100 ms, the contract)
         if self.state != RUNNING:
             self.sup = sv.at_rest(self.sup_ctx, self.sup)
             return self._safe_cmd(enable=self.state == STOPPED)
