@@ -1,7 +1,9 @@
 """`amrd run`: the daemon as a service.
 
     amrd run --config FILE|NAME [--can-interface X --can-channel Y] [--zenoh-connect EP ...]
-             [--zenoh-listen EP ...] [--max-seconds S] [--can-trace FILE]
+             [--zenoh-listen EP ...] [--zenoh-config FILE] [--max-seconds S] [--can-trace FILE]
+
+There is no short `-c` (in zenoh's tools and amrctl it is the zenoh config file, here --zenoh-config).
 
 SIGTERM / SIGINT -> clean shutdown (stop command to the nodes, telemetry flushed, zenoh closed),
 exit 0. A configuration error (including a malformed zenoh endpoint or a missing or invalid zenoh
@@ -12,14 +14,25 @@ sd_notify is used when $NOTIFY_SOCKET is set (Type=notify units).
 """
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
+
+
+class _ShortC(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error("-c is not a flag of amrd run: the robot build is --config FILE|NAME, a zenoh config "
+                     "file is --zenoh-config FILE")
 
 
 def add_run_parser(subparsers):
     p = subparsers.add_parser("run", help="run the controller daemon (fixed-rate loop: zenoh in, CAN out)",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", "-c", required=True, metavar="FILE|NAME", help="robot build file or shipped build name")
+    p.add_argument("--config", required=True, metavar="FILE|NAME", help="robot build file or shipped build name")
+    p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (overrides zenoh.config_file)")
+    # `-c` is the zenoh config in zenoh's tools and amrctl but would be the build here: no short flag, and
+    # a line that says which long one is meant
+    p.add_argument("-c", nargs="?", action=_ShortC, help=argparse.SUPPRESS)
     p.add_argument("--can-interface", metavar="X", help="python-can interface (overrides can.interface)")
     p.add_argument("--can-channel", metavar="Y", help="python-can channel (overrides can.channel)")
     p.add_argument("--can-trace", metavar="FILE", help="log every CAN frame (.blf/.asc/.log) (overrides can.trace)")
@@ -61,6 +74,8 @@ def run_command(args) -> int:
             z["connect"] = list(args.zenoh_connect)
         if args.zenoh_listen:
             z["listen"] = list(args.zenoh_listen)
+        if args.zenoh_config:
+            z["config_file"] = args.zenoh_config
         if z:
             changes["zenoh"] = z
         if changes:
@@ -117,8 +132,6 @@ def _close_quietly(d) -> None:
 
 def main(argv=None) -> int:
     """Stand-alone entry (`python -m amrd.cli_run run --config ...`)."""
-    import argparse
-
     ap = argparse.ArgumentParser(prog="amrd")
     sub = ap.add_subparsers(dest="cmd", required=True)
     add_run_parser(sub)

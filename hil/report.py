@@ -1,5 +1,5 @@
-"""`--report DIR`: the paper-style figures of a HIL run (amrd.plots, Agg backend), a tick-lateness histogram,
-the metrics JSON and the MCAP recording (hil.foxglove_mcap)."""
+"""`--report DIR`: the paper-style figures of a HIL run (amrd.plots, Agg backend), a tick-lateness histogram
+(real-time runs only), the metrics JSON and the MCAP recording (hil.foxglove_mcap)."""
 from __future__ import annotations
 
 import json
@@ -49,6 +49,10 @@ def plot_series(run) -> dict:
 
 
 def lateness_histogram(run, path: Path) -> Path | None:
+    """The daemon's wake-up lateness beside cyclictest's percentiles; None for a lock-step run (the
+    simulator owns time there: there is no wall-clock lateness to show) or a run without ticks."""
+    if run.o.clock == "lockstep":
+        return None
     from amrd.plots import _plt
 
     d = run.daemon
@@ -57,20 +61,22 @@ def lateness_histogram(run, path: Path) -> Path | None:
         lat = d.loop.lateness.values() * 1e6
     except Exception:
         return None
+    if not lat.size:
+        return None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    if lat.size and lat.max() > 0:
+    if lat.max() > 0:
         bins = np.logspace(0, math.log10(max(lat.max(), 10.0)) + 0.05, 60)
         ax.hist(np.maximum(lat, 1.0), bins=bins, color="tab:blue", alpha=0.8, label="daemon wake-up lateness")
         ax.set_xscale("log")
         ct = run.metrics.get("cyclictest_us")
         if ct:
             for q, ls in (("p50", ":"), ("p99", "--"), ("max", "-")):
-                ax.axvline(max(ct[q], 1.0), color="tab:red", ls=ls, label=f"cyclictest {q} {ct[q]:.0f} us")
+                ax.axvline(max(ct[q], 1.0), color="tab:red", ls=ls, label=f"cyclictest {q} {ct[q]:.0f} µs")
         ax.legend(fontsize=7)
     else:
-        ax.text(0.5, 0.5, "lock-step run: no wall-clock lateness", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("lateness [us]")
+        ax.text(0.5, 0.5, "every tick on time (lateness 0 µs)", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("lateness [µs]")
     ax.set_ylabel("ticks")
     ax.set_title(f"tick lateness — {run.sc.name}, {run.o.clock}, {run.build.rate_hz:g} Hz")
     fig.tight_layout()

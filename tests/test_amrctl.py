@@ -206,8 +206,8 @@ def test_unreachable_peer_exit_3_within_timeout():
     rc, _, err = run(["-m", "peer", "-e", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--timeout", "0.5", "status"])
     assert rc == 3
     assert time.monotonic() - t0 < 1.5
-    assert (f"no reply from amr/amr1/cmd/status within 0.5 s: is amrd running and reachable at "
-            f"tcp/127.0.0.1:{port}?") in err
+    assert "no reply from amr/amr1/cmd/status" in err
+    assert f"is amrd running and reachable at tcp/127.0.0.1:{port}?" in err
 
 
 @pytest.mark.parametrize("argv", [

@@ -26,8 +26,8 @@ def test_run_json_prints_one_object_with_the_metrics(capsys, tmp_path):
     assert m["controller"] == "previous" and m["seed"] == 3 and m["clock"] == "lockstep"
     files = {p.name for p in (tmp_path / "rep").iterdir()}
     assert {"paper_previous_motion.png", "paper_previous_w.png", "paper_previous_indicators.png",
-            "paper_previous_phi_dot.png", "paper_previous_rho_dot.png", "paper_previous_lateness.png",
-            "paper_previous_metrics.json"} <= files
+            "paper_previous_phi_dot.png", "paper_previous_rho_dot.png", "paper_previous_metrics.json"} <= files
+    assert "paper_previous_lateness.png" not in files  # lock-step: no wall-clock lateness, no empty figure
     assert "\r" not in out.err  # no progress line when stderr is not a terminal
 
 
