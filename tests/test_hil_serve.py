@@ -172,3 +172,18 @@ def test_serve_usage_errors_are_one_line(capsys, argv, says):
     assert hil_main(["run", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0]
+
+
+def test_serve_port_in_use_is_one_line_exit_3():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run(HIL + ["run", "--serve", "--listen", f"tcp/127.0.0.1:{port}", "--duration", "5"],
+                           capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and f"tcp/127.0.0.1:{port}" in err[0] and "in use" in err[0] and "--listen" in err[0]
+    assert "is up on" not in r.stdout
