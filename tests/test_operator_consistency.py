@@ -58,7 +58,7 @@ def test_peer_query_that_ends_early_does_not_claim_the_timeout():
     assert r.returncode == 3, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     if took < 4.0:  # zenoh knew at once that nothing serves the key
-        assert "within 5 s" not in r.stderr and "the query ended after" in r.stderr
+        assert "within 5 s" not in r.stderr and "the query ended after" in r.stderr and "before the 5 s timeout" in r.stderr
     assert "is amrd running" in r.stderr
 
 

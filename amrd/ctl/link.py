@@ -70,7 +70,7 @@ def _no_reply_when(elapsed: float, timeout: float) -> str:
     serves the key (e.g. a peer session that reached no daemon) — then the wait was not the timeout."""
     if elapsed >= 0.9 * timeout:
         return f"within {timeout:g} s"
-    return f"(the query ended after {elapsed:.2f} s of the {timeout:g} s timeout: nothing on the network serves it)"
+    return f"(the query ended after {elapsed:.2f} s, before the {timeout:g} s timeout, with no answer)"
 
 
 def _file_value(path: str, key: str):
