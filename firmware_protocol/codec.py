@@ -70,21 +70,26 @@ class _Layout:
     index: dict  # signal name -> position in sigs
 
 
-def _compile() -> tuple[dict[int, _Layout], dict[tuple[str, int], _Layout]]:
-    db = database()
+def _compile(db: cantools.database.can.Database | None = None, dbc_name: str = DBC_NAME,
+             name_re: re.Pattern = _NAME_RE, fd: bool = False
+             ) -> tuple[dict[int, _Layout], dict[tuple[str, int], _Layout]]:
+    """Flat layouts of every message of ``db`` (default: amr.dbc), by id and by (kind, node).
+    Every message must be named ``name_re``, use standard ids, be an FD frame exactly when ``fd``
+    (one protocol version per DBC) and have only little-endian integer signals."""
+    db = db if db is not None else database()
     by_id: dict[int, _Layout] = {}
     by_kind: dict[tuple[str, int], _Layout] = {}
     for m in db.messages:
-        match = _NAME_RE.match(m.name)
-        if not match or m.is_extended_frame or m.is_fd or m.is_multiplexed():
-            raise RuntimeError(f"{DBC_NAME}: unexpected message {m.name!r} (0x{m.frame_id:03X})")
+        match = name_re.match(m.name)
+        if not match or m.is_extended_frame or m.is_fd != fd or m.is_multiplexed():
+            raise RuntimeError(f"{dbc_name}: unexpected message {m.name!r} (0x{m.frame_id:03X})")
         kind, suffix = match.group(1), match.group(2)
         node = 0 if suffix == "All" else (int(suffix) if suffix else None)
         sigs = []
         for s in sorted(m.signals, key=lambda s: s.start):
             if s.byte_order != "little_endian" or s.conversion.is_float or s.minimum is None \
                     or s.maximum is None:
-                raise RuntimeError(f"{DBC_NAME}: {m.name}.{s.name}: unsupported signal layout")
+                raise RuntimeError(f"{dbc_name}: {m.name}.{s.name}: unsupported signal layout")
             identity = type(s.conversion).__name__ == "IdentityConversion"
             sigs.append(_Sig(s.name, s.start, s.length, s.is_signed, s.scale, s.offset,
                              s.minimum, s.maximum, identity, (1 << s.length) - 1,

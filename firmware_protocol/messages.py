@@ -207,3 +207,53 @@ class Reset:
 
 
 Message = Command | Sync | Feedback | WheelFeedback | Heartbeat | EStop | Reset
+
+
+# --------------------------------------------------------------------------- protocol 2 (CAN FD)
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One node's set-points in a protocol-2 SyncCommand / CommandHigh slot (as Command, without
+    node and counter: the slot says the node, the frame's Tick / Counter the sequence)."""
+
+    yaw_rate: float = 0.0                        # rad/s, [-6, 6], LSB 0.0002
+    wheel_rate: tuple[float, float] = (0.0, 0.0)  # rad/s, [-60, 60], LSB 0.002
+    lift: bool = False
+    enable: bool = False
+
+
+@dataclass(frozen=True)
+class SyncCommand:
+    """Protocol 2: the control-tick SYNC with the set-points of nodes 1..8 (``setpoints[k - 1]``;
+    :func:`firmware_protocol.codec_fd.encode` pads a shorter tuple with disabled zero slots)."""
+
+    tick: int                            # 0..65535, rolling
+    setpoints: tuple[Setpoint, ...] = ()
+
+
+@dataclass(frozen=True)
+class CommandHigh:
+    """Protocol 2: the set-points of nodes 9..16 (``setpoints[k - 9]``), sent before the
+    SyncCommand whose Tick mod 256 is ``counter``."""
+
+    counter: int                         # 0..255
+    setpoints: tuple[Setpoint, ...] = ()
+
+
+@dataclass(frozen=True)
+class FeedbackFD:
+    """Protocol 2: node -> host joint, wheel and fault state, once per SYNC (what protocol 1's
+    Feedback + WheelFeedback carry, in one 16-byte frame). ``counter`` = Tick mod 256 of the
+    SYNC whose set-points are in effect."""
+
+    node: int
+    yaw: float
+    yaw_rate: float
+    pitch: PitchState
+    faults: Fault
+    counter: int
+    wheel_angle: tuple[float, float] = (0.0, 0.0)
+    wheel_rate: tuple[float, float] = (0.0, 0.0)
+
+
+MessageFD = SyncCommand | CommandHigh | FeedbackFD | Heartbeat | EStop | Reset

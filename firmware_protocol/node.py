@@ -31,10 +31,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from . import codec
+from . import codec, codec_fd
 from .messages import (
-    LATCHED_FAULTS, WARNING_FAULTS, Command, ErrorCode, Fault, Feedback, Heartbeat, NodeState,
-    PitchState, ProtocolError, ResetAction, WheelFeedback,
+    LATCHED_FAULTS, WARNING_FAULTS, Command, ErrorCode, Fault, Feedback, FeedbackFD, Heartbeat,
+    NodeState, PitchState, ProtocolError, ResetAction, WheelFeedback,
 )
 
 Frame = tuple[int, bytes]
@@ -88,14 +88,25 @@ class NodeStateMachine:
     OPERATIONAL, after which :meth:`poll` stops the node (only when ``now`` timestamps are
     given; None disables). ``pitch_timeout_ticks``: SYNC-feedback cycles the pitch joint may
     take to reach the requested position before PITCH_STALL (None disables).
+
+    ``protocol``: 1 (classic CAN, :mod:`.codec`) or 2 (CAN FD, :mod:`.codec_fd`). In protocol 2
+    the node's set-points come in its slot of the broadcast SyncCommand (nodes 1..8: validated
+    like a Command with counter = Tick mod 256, then applied by the same frame as its SYNC) or of
+    CommandHigh (nodes 9..16: validated and kept like a Command, applied at the next
+    SyncCommand); it answers with one Feedback frame carrying the wheel state too. States,
+    validation, timeouts and faults are the same in both.
     """
 
     def __init__(self, node_id: int, n_wheels: int, timeout_ticks: int = DEFAULT_TIMEOUT_TICKS,
                  sync_timeout: float | None = DEFAULT_SYNC_TIMEOUT_S,
-                 require_enable_edge: bool = True, pitch_timeout_ticks: int | None = None):
+                 require_enable_edge: bool = True, pitch_timeout_ticks: int | None = None,
+                 protocol: int = 1):
+        if protocol not in (1, 2):
+            raise ValueError(f"protocol must be 1 (classic CAN) or 2 (CAN FD), got {protocol!r}")
+        p = codec if protocol == 1 else codec_fd
         if isinstance(node_id, bool) or not isinstance(node_id, int) \
-                or not 1 <= node_id <= codec.MAX_NODES:
-            raise ValueError(f"node_id must be 1..{codec.MAX_NODES}, got {node_id!r}")
+                or not 1 <= node_id <= p.MAX_NODES:
+            raise ValueError(f"node_id must be 1..{p.MAX_NODES}, got {node_id!r}")
         if n_wheels not in (0, 1, 2):
             raise ValueError(f"n_wheels must be 0, 1 or 2, got {n_wheels!r}")
         if isinstance(timeout_ticks, bool) or not isinstance(timeout_ticks, int) \
@@ -111,15 +122,25 @@ class NodeStateMachine:
         self.sync_timeout = sync_timeout
         self.require_enable_edge = require_enable_edge
         self.pitch_timeout_ticks = pitch_timeout_ticks
-        self._command_id = codec.frame_id("Command", node_id)
-        self._reset_id = codec.frame_id("Reset", node_id)
-        self._reset_all_id = codec.frame_id("Reset", 0)
-        self._yaw_range = codec.signal_range("Feedback", "Yaw")
-        self._yaw_rate_range = codec.signal_range("Feedback", "YawRate")
-        self._wheel_rate_range = codec.signal_range("WheelFeedback", "WheelRate0")
-        self._cmd_yaw = codec.signal_range("Command", "YawRate")
-        self._cmd_wheel = codec.signal_range("Command", "WheelRate0")
-        self._cmd_tol = codec.signal_scale("Command", "WheelRate0") * 1e-6
+        self.protocol = protocol
+        self._p = p
+        self._fd = protocol == 2
+        cmd_kind = "SyncCommand" if self._fd else "Command"
+        if self._fd:
+            self._command_id = None
+            self._slot_id, self._slot_len, self._slot_dec = codec_fd.slot_decoder(node_id)
+            self._tick_len, self._tick_dec = codec_fd.tick_decoder()
+        else:
+            self._command_id = codec.frame_id("Command", node_id)
+            self._slot_id = None
+        self._reset_id = p.frame_id("Reset", node_id)
+        self._reset_all_id = p.frame_id("Reset", 0)
+        self._yaw_range = p.signal_range("Feedback", "Yaw")
+        self._yaw_rate_range = p.signal_range("Feedback", "YawRate")
+        self._wheel_rate_range = p.signal_range("Feedback" if self._fd else "WheelFeedback", "WheelRate0")
+        self._cmd_yaw = p.signal_range(cmd_kind, "YawRate")
+        self._cmd_wheel = p.signal_range(cmd_kind, "WheelRate0")
+        self._cmd_tol = p.signal_scale(cmd_kind, "WheelRate0") * 1e-6
         self.stats = NodeStats()
         self._estop_asserted = False
         self._boot()
@@ -216,26 +237,31 @@ class NodeStateMachine:
         if isinstance(arb, bool) or not isinstance(arb, int):
             self.stats.ignored += 1
             return
-        if arb == codec.ESTOP_ID:
+        p = self._p
+        if arb == p.ESTOP_ID:
             try:
-                _, sig = codec.decode_raw(arb, data, check_range=True)
+                _, sig = p.decode_raw(arb, data, check_range=True)
                 active = bool(sig["Active"])
             except ProtocolError:
                 self._bad_frame(ErrorCode.BAD_LENGTH)
                 active = True  # fail-safe: a garbled e-stop is an e-stop
             self._on_estop(active)
-        elif arb == codec.SYNC_ID:
+        elif arb == p.SYNC_ID and self._fd:
+            self._on_sync_command(data, now)
+        elif arb == p.SYNC_ID:
             try:
-                _, sig = codec.decode_raw(arb, data, check_range=True)
+                _, sig = p.decode_raw(arb, data, check_range=True)
             except ProtocolError as e:
                 self._bad_frame(ErrorCode.BAD_LENGTH if e.kind == "length" else ErrorCode.BAD_VALUE)
                 return
             self._on_sync(sig["Tick"], now)
         elif arb == self._command_id:
             self._on_command(arb, data)
+        elif arb == self._slot_id:  # protocol 2, nodes 9..16: CommandHigh
+            self._on_slot(data)
         elif arb == self._reset_id or arb == self._reset_all_id:
             try:
-                _, sig = codec.decode_raw(arb, data, check_range=True)
+                _, sig = p.decode_raw(arb, data, check_range=True)
             except ProtocolError as e:
                 self._bad_frame(ErrorCode.BAD_LENGTH if e.kind == "length" else ErrorCode.BAD_VALUE)
                 return
@@ -273,10 +299,43 @@ class NodeStateMachine:
         except ProtocolError as e:
             self._bad_frame(ErrorCode.BAD_LENGTH if e.kind == "length" else ErrorCode.BAD_VALUE)
             return
+        self._accept(sig["Counter"], sig["YawRate"], sig["WheelRate0"], sig["WheelRate1"],
+                     sig["Enable"], sig["Lift"])
+
+    def _slot(self, data) -> list | None:
+        """Protocol 2: [sequence, YawRate, WheelRate0, WheelRate1, Enable, Lift] of this node's
+        slot (not range-checked), or None for a frame of the wrong length (counted)."""
+        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) != self._slot_len:
+            self._bad_frame(ErrorCode.BAD_LENGTH)
+            return None
+        return self._slot_dec(bytes(data), False)
+
+    def _on_slot(self, data) -> None:
+        v = self._slot(data)
+        if v is not None:
+            self._accept(*v)
+
+    def _on_sync_command(self, data, now) -> None:
+        """Protocol 2 SyncCommand: this node's slot (nodes 1..8) is its command for this tick,
+        counter = Tick mod 256; then the frame is the SYNC."""
+        if self._slot_id == codec_fd.SYNC_ID:
+            v = self._slot(data)
+            if v is None:
+                return
+            self._accept(v[0] & 0xFF, *v[1:])
+            tick = v[0]
+        else:
+            if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) != self._tick_len:
+                self._bad_frame(ErrorCode.BAD_LENGTH)
+                return
+            tick = self._tick_dec(bytes(data), False)[0]
+        self._on_sync(tick, now)
+
+    def _accept(self, counter: int, yaw: float, w0: float, w1: float, enable, lift) -> None:
+        """Validate one set-point (a Command, or a protocol-2 slot) and keep it for the next SYNC."""
         if self._state is NodeState.BOOT:
             self.stats.ignored += 1
             return
-        counter = sig["Counter"]
         if self._last_counter is not None:
             d = (counter - self._last_counter) & 0xFF
             if d == 0:
@@ -287,7 +346,6 @@ class NodeStateMachine:
                 self._gap_count = (self._gap_count + d - 1) & 0xFF
                 self._warn(Fault.COUNTER_GAP, ErrorCode.COUNTER_GAP)
         self._last_counter = counter
-        yaw, w0, w1 = sig["YawRate"], sig["WheelRate0"], sig["WheelRate1"]
         lo, hi = self._cmd_yaw
         if not lo - self._cmd_tol <= yaw <= hi + self._cmd_tol:
             self._reject(ErrorCode.YAW_RATE_RANGE)
@@ -302,8 +360,7 @@ class NodeStateMachine:
             return
         self.stats.accepted += 1
         if self._state in (NodeState.PRE_OPERATIONAL, NodeState.OPERATIONAL):
-            self._pending = Command(self.node_id, yaw, (w0, w1), bool(sig["Lift"]),
-                                    bool(sig["Enable"]), counter)
+            self._pending = Command(self.node_id, yaw, (w0, w1), bool(lift), bool(enable), counter)
 
     def _on_sync(self, tick: int, now: float | None) -> None:
         if self._last_tick is not None and tick != (self._last_tick + 1) & 0xFFFF:
@@ -412,21 +469,25 @@ class NodeStateMachine:
             self._pitch_mismatch = 0 if p is target else self._pitch_mismatch + 1
             if self._pitch_mismatch > self.pitch_timeout_ticks:
                 self._latch(Fault.PITCH_STALL, ErrorCode.PITCH_STALL)
-        out = [codec.encode(Feedback(self.node_id, y, yr, p, self._faults, self._applied_counter))]
-        if self.n_wheels:
-            out.append(codec.encode(WheelFeedback(self.node_id, (wa[0], wa[1]), (wr[0], wr[1]))))
+        if self._fd:
+            out = [codec_fd.encode(FeedbackFD(self.node_id, y, yr, p, self._faults, self._applied_counter,
+                                              (wa[0], wa[1]), (wr[0], wr[1])))]
+        else:
+            out = [codec.encode(Feedback(self.node_id, y, yr, p, self._faults, self._applied_counter))]
+            if self.n_wheels:
+                out.append(codec.encode(WheelFeedback(self.node_id, (wa[0], wa[1]), (wr[0], wr[1]))))
         if self._state is not before:
             out.append(self.heartbeat_frame())
         return out
 
     def heartbeat(self) -> Heartbeat:
-        return Heartbeat(self.node_id, self._state, self._error_code, codec.PROTOCOL_VERSION,
+        return Heartbeat(self.node_id, self._state, self._error_code, self._p.PROTOCOL_VERSION,
                          self.n_wheels, self.timeout_ticks, self._gap_count, self._reject_count,
                          self._bad_frame_count)
 
     def heartbeat_frame(self) -> Frame:
         """The Heartbeat frame (send every HEARTBEAT_PERIOD_S, and at power-on in BOOT)."""
-        return codec.encode(self.heartbeat())
+        return self._p.encode(self.heartbeat())
 
     def __repr__(self) -> str:
         return (f"NodeStateMachine(node_id={self.node_id}, state={self._state.name}, "

@@ -1,0 +1,441 @@
+"""Codec of protocol version 2 (CAN FD): message dataclasses <-> (arbitration id, payload bytes).
+
+``amr_fd.dbc`` is the source of truth of this version, compiled at import with the machinery of
+protocol 1 (:mod:`.codec`): one flat table per message, straight-line encoders / decoders that
+the tests prove byte-identical to cantools + ``amr_fd.dbc``. This module has the functions and
+constants of :mod:`.codec` under the same names (a protocol is a module;
+:func:`firmware_protocol.protocol` picks one by version), plus the slot helpers of the two
+broadcast set-point frames:
+
+* ``SyncCommand`` (0x010, 64 bytes): Tick, then one 7-byte slot per node 1..8 (YawRate,
+  WheelRate0, WheelRate1, Enable, Lift). A node applies its slot when it receives the frame:
+  the frame is the SYNC.
+* ``CommandHigh`` (0x011, 64 bytes): Counter (Tick mod 256 of the SyncCommand that follows),
+  then the slots of nodes 9..16; sent before the SyncCommand, only when a node id is > 8.
+* ``Feedback_k`` (0x180 + k, 16 bytes): protocol 1's Feedback_k then WheelFeedback_k payloads.
+
+EStop, Reset and Heartbeat keep their protocol-1 ids and layouts (Heartbeat.ProtocolVersion = 2);
+node ids take 5 bits (1..16).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import re
+from functools import lru_cache
+from importlib import resources
+
+import can
+import cantools
+
+from . import codec as _c
+from .messages import (
+    ALL_FAULTS, CommandHigh, EStop, Fault, FeedbackFD, Heartbeat, MessageFD, NodeState,
+    PitchState, ProtocolError, Reset, ResetAction, Setpoint, SyncCommand,
+)
+
+DBC_NAME = "amr_fd.dbc"
+FD = True
+
+_NAME_RE = re.compile(r"^(EStop|SyncCommand|CommandHigh|Feedback|Reset|Heartbeat)(?:_(All|\d+))?$")
+_SLOT_RE = re.compile(r"^(YawRate|WheelRate0|WheelRate1|Enable|Lift)_(\d+)$")
+SLOT_FIELDS = ("YawRate", "WheelRate0", "WheelRate1", "Enable", "Lift")
+
+Frame = tuple[int, bytes]
+
+
+def dbc_path():
+    """Path (a Traversable) of the packaged ``amr_fd.dbc``."""
+    return resources.files(__package__).joinpath(DBC_NAME)
+
+
+@lru_cache(maxsize=1)
+def database() -> cantools.database.can.Database:
+    """The cantools database of ``amr_fd.dbc`` (loaded once, strict)."""
+    return cantools.database.load_string(dbc_path().read_text(encoding="ascii"),
+                                         database_format="dbc", strict=True)
+
+
+_BY_ID, _BY_KIND = _c._compile(database(), DBC_NAME, _NAME_RE, fd=True)
+
+
+def _dbc_attr(name: str):
+    return database().dbc.attributes[name].value
+
+
+PROTOCOL_VERSION: int = int(_dbc_attr("ProtocolVersion"))
+MAX_NODES: int = int(_dbc_attr("AmrMaxNodes"))
+DEFAULT_CONTROL_RATE_HZ: int = int(_dbc_attr("AmrControlRateHz"))
+DEFAULT_BITRATE: int = int(_dbc_attr("Baudrate"))
+#: data-phase bit rate (bit-rate switching), DBC attribute BaudrateCANFD
+DATA_BITRATE: int = int(_dbc_attr("BaudrateCANFD"))
+NODE_ID_MASK: int = 0x1F
+ESTOP_ID: int = _BY_KIND[("EStop", 0)].frame_id
+SYNC_ID: int = _BY_KIND[("SyncCommand", 0)].frame_id
+COMMAND_HIGH_ID: int = _BY_KIND[("CommandHigh", 0)].frame_id
+FEEDBACK_BASE: int = _BY_KIND[("Feedback", 1)].frame_id & ~NODE_ID_MASK
+RESET_BASE: int = _BY_KIND[("Reset", 0)].frame_id & ~NODE_ID_MASK
+HEARTBEAT_BASE: int = _BY_KIND[("Heartbeat", 1)].frame_id & ~NODE_ID_MASK
+HEARTBEAT_PERIOD_S: float = database().get_message_by_name("Heartbeat_1").cycle_time / 1000.0
+ESTOP_REPEAT_S: float = database().get_message_by_name("EStop").cycle_time / 1000.0
+
+
+def _slots() -> dict[int, tuple[int, dict[str, str]]]:
+    """node -> (id of the frame holding its slot, {slot field: DBC signal name})."""
+    out: dict[int, tuple[int, dict[str, str]]] = {}
+    for kind in ("SyncCommand", "CommandHigh"):
+        lay = _BY_KIND[(kind, 0)]
+        for s in lay.sigs:
+            m = _SLOT_RE.match(s.name)
+            if m:
+                node = int(m.group(2))
+                out.setdefault(node, (lay.frame_id, {}))[1][m.group(1)] = s.name
+    return out
+
+
+_SLOTS = _slots()
+#: node ids whose slot is in SyncCommand / in CommandHigh, in slot order
+SYNC_NODES: tuple[int, ...] = tuple(sorted(k for k, (f, _) in _SLOTS.items() if f == SYNC_ID))
+HIGH_NODES: tuple[int, ...] = tuple(sorted(k for k, (f, _) in _SLOTS.items() if f == COMMAND_HIGH_ID))
+
+
+def message_name(arbitration_id: int) -> str | None:
+    lay = _BY_ID.get(arbitration_id)
+    return lay.name if lay else None
+
+
+def frame_kind(arbitration_id: int) -> tuple[str, int | None] | None:
+    """(kind, node) of an id, e.g. ("Feedback", 3), ("SyncCommand", None), ("Reset", 0); or None."""
+    lay = _BY_ID.get(arbitration_id)
+    return (lay.kind, lay.node) if lay else None
+
+
+def frame_id(kind: str, node: int | None = None) -> int:
+    """CAN id of message ``kind`` (EStop, SyncCommand, CommandHigh, Feedback, Reset, Heartbeat)
+    for ``node``. Raises ProtocolError for an unknown kind / node."""
+    lay = _BY_KIND.get((kind, node or 0))
+    if lay is None:
+        raise ProtocolError(f"no message {kind!r} for node {node!r} in protocol 2", kind="unknown_id")
+    return lay.frame_id
+
+
+def _sig(kind: str, signal: str) -> _c._Sig:
+    lay = _BY_KIND.get((kind, 1)) or _BY_KIND[(kind, 0)]
+    if signal not in lay.index and kind in ("SyncCommand", "CommandHigh"):
+        first = SYNC_NODES[0] if kind == "SyncCommand" else HIGH_NODES[0]
+        signal = f"{signal}_{first}"  # every slot has the same range: the first slot's
+    return lay.sigs[lay.index[signal]]
+
+
+def signal_range(kind: str, signal: str) -> tuple[float, float]:
+    """(minimum, maximum) of a signal from the DBC; for a slot field, e.g.
+    signal_range("SyncCommand", "YawRate"), the range of every node's slot."""
+    s = _sig(kind, signal)
+    return s.minimum, s.maximum
+
+
+def signal_scale(kind: str, signal: str) -> float:
+    return _sig(kind, signal).scale
+
+
+_ENC: dict[int, object] = {}
+_DEC: dict[int, object] = {}
+for _lay in _BY_ID.values():
+    _ENC[_lay.frame_id], _DEC[_lay.frame_id] = _c._gen_codec(_lay)
+del _lay
+
+_WA_SCALE = _BY_KIND[("Feedback", 1)].sigs[_BY_KIND[("Feedback", 1)].index["WheelAngle0"]].scale
+_TWO_PI = 2.0 * math.pi
+_FAULT_BITS = _c._FAULT_BITS
+_ALL_FAULTS = int(ALL_FAULTS)
+
+
+def wrap_wheel_angle(a: float) -> float:
+    """Wrap a finite angle to [0, 2*pi), quantised to the Feedback WheelAngle LSB (as protocol 1)."""
+    return (round(math.fmod(a, _TWO_PI) / _WA_SCALE) % 65536) * _WA_SCALE
+
+
+def _wrap(msg, a) -> float:
+    try:
+        return wrap_wheel_angle(a)
+    except (TypeError, ValueError, OverflowError):
+        raise ProtocolError(f"encode {type(msg).__name__}: wheel_angle {a!r} is not a finite number",
+                            kind="range", signal="wheel_angle", value=a) from None
+
+
+def _slot_values(msg, nodes: tuple[int, ...], named: dict) -> None:
+    sps = msg.setpoints
+    if not isinstance(sps, (tuple, list)) or len(sps) > len(nodes):
+        raise ProtocolError(f"encode {type(msg).__name__}: setpoints must be a tuple of at most "
+                            f"{len(nodes)} Setpoint, got {sps!r}", kind="type", signal="setpoints",
+                            value=sps)
+    for i, k in enumerate(nodes):
+        sp = sps[i] if i < len(sps) else _IDLE
+        if not isinstance(sp, Setpoint):
+            raise ProtocolError(f"encode {type(msg).__name__}: setpoints[{i}] must be a Setpoint, "
+                                f"got {sp!r}", kind="type", signal="setpoints", value=sp)
+        w0, w1 = _c._pair(msg, "wheel_rate", sp.wheel_rate)
+        names = _SLOTS[k][1]
+        named[names["YawRate"]] = sp.yaw_rate
+        named[names["WheelRate0"]] = w0
+        named[names["WheelRate1"]] = w1
+        named[names["Enable"]] = sp.enable
+        named[names["Lift"]] = sp.lift
+
+
+_IDLE = Setpoint()
+
+
+def _layout_for(kind: str, node, msg) -> _c._Layout:
+    if isinstance(node, bool) or not hasattr(node, "__index__"):
+        raise ProtocolError(f"encode {type(msg).__name__}: node must be an int, got {node!r}",
+                            kind="type", value=node)
+    lay = _BY_KIND.get((kind, node.__index__()))
+    if lay is None:
+        lo = 0 if kind == "Reset" else 1
+        raise ProtocolError(f"encode {type(msg).__name__}: node {node} outside {lo}..{MAX_NODES}",
+                            kind="range", signal="node", value=node)
+    return lay
+
+
+def _signal_values(msg: MessageFD) -> tuple[_c._Layout, dict]:
+    t = type(msg)
+    if t is SyncCommand:
+        lay = _BY_KIND[("SyncCommand", 0)]
+        named = {"Tick": msg.tick}
+        _slot_values(msg, SYNC_NODES, named)
+    elif t is CommandHigh:
+        lay = _BY_KIND[("CommandHigh", 0)]
+        named = {"Counter": msg.counter}
+        _slot_values(msg, HIGH_NODES, named)
+    elif t is FeedbackFD:
+        lay = _layout_for("Feedback", msg.node, msg)
+        try:
+            faults = operator.index(msg.faults)
+        except TypeError:
+            raise ProtocolError(f"encode FeedbackFD: faults must be an int, got {msg.faults!r}",
+                                kind="type", signal="faults", value=msg.faults) from None
+        if faults & ~_ALL_FAULTS or faults < 0:
+            raise ProtocolError(f"encode FeedbackFD: faults 0x{faults:X} has undefined bits "
+                                f"(defined: 0x{_ALL_FAULTS:X})", kind="range",
+                                arbitration_id=lay.frame_id, message=lay.name, signal="faults",
+                                value=faults)
+        a0, a1 = _c._pair(msg, "wheel_angle", msg.wheel_angle)
+        r0, r1 = _c._pair(msg, "wheel_rate", msg.wheel_rate)
+        named = {"Yaw": msg.yaw, "YawRate": msg.yaw_rate, "Pitch": msg.pitch, "Counter": msg.counter,
+                 "WheelAngle0": _wrap(msg, a0), "WheelAngle1": _wrap(msg, a1),
+                 "WheelRate0": r0, "WheelRate1": r1}
+        for name, bit in _FAULT_BITS:
+            named[name] = (faults >> bit) & 1
+    elif t is Heartbeat:
+        lay = _layout_for("Heartbeat", msg.node, msg)
+        named = {"State": msg.state, "ErrorCode": msg.error_code,
+                 "ProtocolVersion": msg.protocol_version, "NWheels": msg.n_wheels,
+                 "TimeoutTicks": msg.timeout_ticks, "GapCount": msg.gap_count,
+                 "RejectCount": msg.reject_count, "BadFrameCount": msg.bad_frame_count}
+    elif t is EStop:
+        lay = _BY_KIND[("EStop", 0)]
+        named = {"Active": msg.active}
+    elif t is Reset:
+        lay = _layout_for("Reset", msg.node, msg)
+        named = {"Action": msg.action}
+    else:
+        raise ProtocolError(f"encode: not a protocol-2 message: {msg!r}", kind="type", value=msg)
+    return lay, named
+
+
+def _pack(lay: _c._Layout, named: dict) -> bytes:
+    try:
+        return _ENC[lay.frame_id](**named)
+    except TypeError as e:
+        raise ProtocolError(f"encode {lay.name} (0x{lay.frame_id:03X}): wrong value type: {e}",
+                            kind="type", arbitration_id=lay.frame_id, message=lay.name) from None
+
+
+def encode(msg: MessageFD) -> Frame:
+    """Message -> (arbitration_id, data). Raises ProtocolError on NaN, out-of-range values,
+    wrong types or an unknown node."""
+    lay, named = _signal_values(msg)
+    return lay.frame_id, _pack(lay, named)
+
+
+def encode_tick(tick: int, setpoints: dict[int, Setpoint]) -> list[Frame]:
+    """The frames of one control tick, in sending order: CommandHigh (only if a node of
+    ``setpoints`` is one of HIGH_NODES), then the SyncCommand. Nodes absent from ``setpoints``
+    get a disabled zero slot."""
+    out = []
+    if any(k in setpoints for k in HIGH_NODES):
+        out.append(encode(CommandHigh(tick & 0xFF, tuple(setpoints.get(k, _IDLE) for k in HIGH_NODES))))
+    out.append(encode(SyncCommand(tick, tuple(setpoints.get(k, _IDLE) for k in SYNC_NODES))))
+    return out
+
+
+def _check_frame(arbitration_id, data) -> tuple[_c._Layout, bytes]:
+    if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
+        raise ProtocolError(f"decode: arbitration id must be an int, got {arbitration_id!r}",
+                            kind="type", value=arbitration_id)
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ProtocolError(f"decode 0x{arbitration_id:X}: data must be bytes, got "
+                            f"{type(data).__name__}", kind="type", arbitration_id=arbitration_id)
+    lay = _BY_ID.get(arbitration_id)
+    if lay is None:
+        raise ProtocolError(f"decode: unknown arbitration id 0x{arbitration_id:X} (protocol 2)",
+                            kind="unknown_id", arbitration_id=arbitration_id)
+    data = bytes(data)
+    if len(data) != lay.length:
+        raise ProtocolError(f"decode {lay.name} (0x{arbitration_id:03X}): length {len(data)}, "
+                            f"expected {lay.length}", kind="length", arbitration_id=arbitration_id,
+                            message=lay.name, value=len(data))
+    return lay, data
+
+
+def _setpoints(lay: _c._Layout, v: list, nodes: tuple[int, ...]) -> tuple[Setpoint, ...]:
+    ix = lay.index
+    out = []
+    for k in nodes:
+        n = _SLOTS[k][1]
+        out.append(Setpoint(v[ix[n["YawRate"]]], (v[ix[n["WheelRate0"]]], v[ix[n["WheelRate1"]]]),
+                            bool(v[ix[n["Lift"]]]), bool(v[ix[n["Enable"]]])))
+    return tuple(out)
+
+
+def _build(lay: _c._Layout, v: list) -> MessageFD:
+    k = lay.kind
+    ix = lay.index
+    if k == "SyncCommand":
+        return SyncCommand(v[ix["Tick"]], _setpoints(lay, v, SYNC_NODES))
+    if k == "CommandHigh":
+        return CommandHigh(v[ix["Counter"]], _setpoints(lay, v, HIGH_NODES))
+    if k == "Feedback":
+        faults = 0
+        for name, bit in _FAULT_BITS:
+            faults |= v[ix[name]] << bit
+        return FeedbackFD(lay.node, v[ix["Yaw"]], v[ix["YawRate"]], PitchState(v[ix["Pitch"]]),
+                          Fault(faults), v[ix["Counter"]], (v[ix["WheelAngle0"]], v[ix["WheelAngle1"]]),
+                          (v[ix["WheelRate0"]], v[ix["WheelRate1"]]))
+    if k == "Heartbeat":
+        return Heartbeat(lay.node, NodeState(v[ix["State"]]), v[ix["ErrorCode"]],
+                         v[ix["ProtocolVersion"]], v[ix["NWheels"]], v[ix["TimeoutTicks"]],
+                         v[ix["GapCount"]], v[ix["RejectCount"]], v[ix["BadFrameCount"]])
+    if k == "EStop":
+        return EStop(bool(v[0]))
+    if k == "Reset":
+        return Reset(lay.node, ResetAction(v[0]))
+    raise AssertionError(k)  # pragma: no cover
+
+
+def decode(arbitration_id: int, data: bytes) -> MessageFD:
+    """(arbitration_id, data) -> message. Raises only ProtocolError. Reserved bits are ignored."""
+    lay, data = _check_frame(arbitration_id, data)
+    return _build(lay, _DEC[lay.frame_id](data, True))
+
+
+def decode_raw(arbitration_id: int, data: bytes, check_range: bool = False) -> tuple[str, dict]:
+    """(message name, {signal: physical value}), as :func:`firmware_protocol.codec.decode_raw`."""
+    lay, data = _check_frame(arbitration_id, data)
+    return lay.name, dict(zip(lay.index, _DEC[lay.frame_id](data, check_range)))
+
+
+def fast_encoder(kind: str, node: int | None = None):
+    """(frame id, enc) of the compiled encoder of ``kind`` / ``node``: ``enc(**signals)`` takes
+    every DBC signal by name (SyncCommand: Tick, YawRate_1, ..., Lift_8) and returns the payload."""
+    fid = frame_id(kind, node)
+    return fid, _ENC[fid]
+
+
+def fast_decoder(arbitration_id: int):
+    """(kind, node, length, signal index, dec) for a protocol-2 id, or None (as codec.fast_decoder)."""
+    lay = _BY_ID.get(arbitration_id)
+    if lay is None:
+        return None
+    return lay.kind, lay.node, lay.length, dict(lay.index), _DEC[arbitration_id]
+
+
+def slot_signals(node: int) -> tuple[int, dict[str, str]]:
+    """(id of the frame carrying ``node``'s set-points, {slot field: signal name}); ProtocolError
+    for a node without a slot."""
+    got = _SLOTS.get(node)
+    if got is None:
+        raise ProtocolError(f"protocol 2 has no set-point slot for node {node!r} (1..{MAX_NODES})",
+                            kind="range", signal="node", value=node)
+    return got[0], dict(got[1])
+
+
+def slot_decoder(node: int):
+    """(frame id, length, dec) decoding only ``node``'s slot of its set-point frame:
+    ``dec(data, check)`` -> [sequence, YawRate, WheelRate0, WheelRate1, Enable, Lift] where the
+    sequence is the SyncCommand's Tick or the CommandHigh's Counter. For a node's receive path:
+    the other nodes' slots are neither decoded nor range-checked."""
+    fid, names = slot_signals(node)
+    lay = _BY_ID[fid]
+    seq = "Tick" if fid == SYNC_ID else "Counter"
+    want = [seq] + [names[f] for f in SLOT_FIELDS]
+    sigs = tuple(lay.sigs[lay.index[n]] for n in want)
+    sub = _c._Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs,
+                     {s.name: i for i, s in enumerate(sigs)})
+    return fid, lay.length, _c._gen_codec(sub)[1]
+
+
+def tick_decoder():
+    """(length, dec) decoding only the Tick of a SyncCommand: ``dec(data, check)`` -> [Tick]
+    (the receive path of a node whose slot is in CommandHigh)."""
+    lay = _BY_ID[SYNC_ID]
+    sigs = (lay.sigs[lay.index["Tick"]],)
+    sub = _c._Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs, {"Tick": 0})
+    return lay.length, _c._gen_codec(sub)[1]
+
+
+# --------------------------------------------------------------------------- cantools path
+
+def encode_dbc(msg: MessageFD) -> Frame:
+    """Reference encoder: cantools + amr_fd.dbc (slow; for tests)."""
+    lay, named = _signal_values(msg)
+    m = database().get_message_by_frame_id(lay.frame_id)
+    try:
+        data = m.encode(named, scaling=True, strict=True)
+    except (cantools.database.EncodeError, ValueError, OverflowError, TypeError) as e:
+        raise ProtocolError(f"encode {lay.name}: {e}", kind="range", arbitration_id=lay.frame_id,
+                            message=lay.name) from None
+    return lay.frame_id, bytes(data)
+
+
+def decode_dbc(arbitration_id: int, data: bytes) -> MessageFD:
+    """Reference decoder: cantools + amr_fd.dbc, then the same range check and dataclass."""
+    lay, data = _check_frame(arbitration_id, data)
+    m = database().get_message_by_frame_id(arbitration_id)
+    signals = m.decode(data, decode_choices=False, scaling=True)
+    values = [signals[s.name] for s in lay.sigs]
+    for s, v in zip(lay.sigs, values):
+        if not s.minimum - s.tol <= v <= s.maximum + s.tol:
+            raise _c._range_error(lay, s.name, v, "decode")
+    return _build(lay, values)
+
+
+# --------------------------------------------------------------------------- python-can
+
+def to_can_message(msg: MessageFD, timestamp: float = 0.0) -> can.Message:
+    """Message -> can.Message: a CAN FD frame with bit-rate switching, standard 11-bit id."""
+    arb, data = encode(msg)
+    return can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=True,
+                       bitrate_switch=True, timestamp=timestamp)
+
+
+def from_can_message(m: can.Message) -> MessageFD:
+    """can.Message -> message. Raises only ProtocolError (extended-id, remote and error frames
+    are not part of the protocol; a classic frame is decoded when its length fits, so a classic
+    e-stop button still stops the robot)."""
+    try:
+        ext, rtr, err = m.is_extended_id, m.is_remote_frame, m.is_error_frame
+        arb, data, dlc = m.arbitration_id, m.data, m.dlc
+    except AttributeError:
+        raise ProtocolError(f"from_can_message: not a can.Message: {m!r}", kind="type") from None
+    if err or rtr or ext:
+        what = "error" if err else "remote" if rtr else "extended-id"
+        raise ProtocolError(f"from_can_message: {what} frame 0x{arb:X} is not part of the "
+                            f"protocol", kind="frame", arbitration_id=arb)
+    data = bytes(data or b"")
+    if dlc != len(data):
+        raise ProtocolError(f"from_can_message 0x{arb:X}: dlc {dlc} != {len(data)} data bytes",
+                            kind="length", arbitration_id=arb)
+    return decode(arb, data)
