@@ -15,7 +15,7 @@
 #define AMR_DEFAULT_CONTROL_RATE_HZ (100u)
 #define AMR_MAX_NODES (15u)
 #define AMR_NODE_ID_MASK (0x0fu)
-/** Bus id of a per-node message: AMR_FRAME_ID(AMR_COMMAND_FRAME_ID, 3) == 0x103. */
+/** Bus id of a per-node message: AMR_FRAME_ID(AMR_FEEDBACK_FRAME_ID, 3) == 0x183. */
 #define AMR_FRAME_ID(base, node_id) ((uint32_t)(base) | ((uint32_t)(node_id) & AMR_NODE_ID_MASK))
 #define AMR_NODE_OF(frame_id) ((uint8_t)((frame_id) & AMR_NODE_ID_MASK))
 #define AMR_BASE_OF(frame_id) ((uint32_t)(frame_id) & ~(uint32_t)AMR_NODE_ID_MASK)

@@ -1,32 +1,56 @@
-"""Bus-load figures computed from ``amr.dbc`` (so they cannot go stale).
+"""Bus-load figures computed from the DBC files (so they cannot go stale).
 
-Frame length on the wire, classic CAN with 11-bit ids, payload of ``s`` bytes, *worst-case*
-bit stuffing, 3-bit interframe space included (Davis, Burns, Bril, Lukkien, "Controller Area
-Network (CAN) schedulability analysis: refuted, revisited and revised", Real-Time Systems 35,
-2007, eq. (1))::
+Classic CAN (protocol 1, ``amr.dbc``), 11-bit ids, payload of ``s`` bytes, *worst-case* bit
+stuffing, 3-bit interframe space included (Davis, Burns, Bril, Lukkien, "Controller Area Network
+(CAN) schedulability analysis: refuted, revisited and revised", Real-Time Systems 35, 2007,
+eq. (1))::
 
     bits(s) = 8*s + 47 + floor((34 + 8*s - 1) / 4)        # 135 bits for 8 bytes
 
+CAN FD (protocol 2, ``amr_fd.dbc``), 11-bit ids, bit-rate switching (ISO 11898-1:2015 frame
+format). Arbitration phase at the nominal rate: SOF, id, RRS, IDE, FDF, res, BRS (17 bits, up to
+4 dynamic stuff bits) and CRC delimiter, ACK, ACK delimiter, EOF, IFS (13 bits)::
+
+    nominal_bits = 17 + 4 + 13 = 34
+
+Data phase at the data rate: ESI + DLC (5 bits) and the payload, with the rest of the worst-case
+dynamic stuffing of the region SOF..payload, then the stuff count (4 bits), the CRC (17 bits up
+to 16 bytes, 21 above) and its fixed stuff bits (one before the stuff count, one every 4 bits)::
+
+    data_bits(s) = 5 + 8*s + (floor((21 + 8*s) / 4) - 4) + 4 + crc + 1 + (4 + crc) // 4
+                 # 193 bits for 16 bytes, 678 for 64
+
 Traffic model, from the DBC attribute ``AmrSchedule`` of each message:
 
-* ``ControlTick``: once per control tick (Sync once; Command_k, Feedback_k, WheelFeedback_k for
-  every node k = 1..n; WheelFeedback counted for every node: worst case, all nodes wheeled);
+* ``ControlTick``: once per control tick: protocol 1 Sync once and Command_k, Feedback_k,
+  WheelFeedback_k for every node k = 1..n (WheelFeedback counted for every node: worst case, all
+  nodes wheeled); protocol 2 SyncCommand once, CommandHigh when n > 8 (it carries nodes 9..16),
+  Feedback_k for every node;
 * ``Fixed``: every ``GenMsgCycleTime`` ms whatever the control rate (Heartbeat_k), and EStop
   counted at its repeat period as if asserted (worst case);
 * ``Event``: Reset, operator-initiated, not counted.
 
-``python -m firmware_protocol.busload [n_nodes] [rate_hz]`` prints the figures.
+Per-node messages are counted from node 1's definition (every copy is identical), so a node count
+above the protocol's ids (protocol 1: 15) is a model of a bigger bus, not a runnable build.
+
+``python -m firmware_protocol.busload [n_nodes] [rate_hz] [--fd] [--json] [--table]``.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import re
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
-from . import codec
+from . import codec, codec_fd
 
 _NODE_RE = re.compile(r"_(\d+)$")
+#: node counts the model accepts (a CAN FD set-point frame pair carries at most 16 nodes)
+MAX_MODEL_NODES = 16
+TABLE_NODES = (8, 16)
+TABLE_RATES_HZ = (100, 250, 500, 1000)
 
 
 def frame_bits_worst_case(payload_bytes: int, extended: bool = False) -> int:
@@ -42,22 +66,61 @@ def frame_bits_nominal(payload_bytes: int, extended: bool = False) -> int:
     return 8 * payload_bytes + (67 if extended else 47)
 
 
+FD_PAYLOADS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def _fd_check(payload_bytes: int) -> int:
+    if payload_bytes not in FD_PAYLOADS:
+        raise ValueError(f"CAN FD payload is one of {FD_PAYLOADS} bytes, got {payload_bytes}")
+    return 17 if payload_bytes <= 16 else 21
+
+
+def fd_frame_bits_worst_case(payload_bytes: int) -> tuple[int, int]:
+    """(arbitration-phase bits, data-phase bits) of a CAN FD frame with bit-rate switching,
+    11-bit id, worst-case stuffing, 3-bit interframe space included."""
+    crc = _fd_check(payload_bytes)
+    d = 8 * payload_bytes
+    return 34, 5 + d + ((21 + d) // 4 - 4) + 4 + crc + 1 + (4 + crc) // 4
+
+
+def fd_frame_bits_nominal(payload_bytes: int) -> tuple[int, int]:
+    """(arbitration-phase bits, data-phase bits) without dynamic stuff bits (the CRC's fixed
+    stuff bits are always there)."""
+    crc = _fd_check(payload_bytes)
+    return 30, 5 + 8 * payload_bytes + 4 + crc + 1 + (4 + crc) // 4
+
+
 @dataclass(frozen=True)
 class BusLoad:
     n_nodes: int
     rate_hz: float
     bitrate: int
     frames_per_tick: int          # ControlTick frames per control tick
-    bits_per_tick: int            # their worst-case bits
+    bits_per_tick: int            # their worst-case bits (FD: arbitration phase + data phase)
     nominal_bits_per_tick: int    # unstuffed
     fixed_frames_per_s: float     # heartbeats, e-stop repeats
     fixed_bits_per_s: float       # worst-case
-    load: float                   # worst-case fraction of the bit rate at rate_hz
+    load: float                   # worst-case fraction of the bus time at rate_hz
     tick_burst_s: float           # worst-case bus time of one tick's frames
+    fd: bool = False
+    data_bitrate: int | None = None   # FD data phase
+    fixed_time_per_s: float = 0.0     # worst-case bus time per second of the fixed-rate traffic
+    load_unstuffed: float = 0.0       # the same without dynamic stuff bits
+
+    @property
+    def protocol(self) -> int:
+        return 2 if self.fd else 1
 
     def max_rate_hz(self, limit: float = 0.5) -> float:
         """Highest control rate with worst-case load <= limit."""
-        return (limit * self.bitrate - self.fixed_bits_per_s) / self.bits_per_tick
+        return (limit - self.fixed_time_per_s) / self.tick_burst_s
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["protocol"] = self.protocol
+        d["max_rate_hz_at_50pct"] = self.max_rate_hz(0.5)
+        d["exceeds_node_ids"] = self.n_nodes > (codec_fd if self.fd else codec).MAX_NODES
+        return d
 
 
 def _node_of(name: str) -> int | None:
@@ -65,49 +128,134 @@ def _node_of(name: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def bus_load(n_nodes: int = 8, rate_hz: float | None = None, bitrate: int | None = None
-             ) -> BusLoad:
-    """Bus load for ``n_nodes`` nodes (ids 1..n) at control rate ``rate_hz``."""
-    if not 1 <= n_nodes <= codec.MAX_NODES:
-        raise ValueError(f"n_nodes must be 1..{codec.MAX_NODES}")
-    rate_hz = float(rate_hz or codec.DEFAULT_CONTROL_RATE_HZ)
-    bitrate = int(bitrate or codec.DEFAULT_BITRATE)
-    db = codec.database()
+def _slot_nodes(m) -> set[int]:
+    """Nodes whose set-point slots a broadcast message carries (empty: not a slot frame)."""
+    return {int(mm.group(2)) for s in m.signals if (mm := codec_fd._SLOT_RE.match(s.name))}
+
+
+def bus_load(n_nodes: int = 8, rate_hz: float | None = None, bitrate: int | None = None,
+             fd: bool = False, data_bitrate: int | None = None) -> BusLoad:
+    """Bus load for ``n_nodes`` nodes (ids 1..n) at control rate ``rate_hz``; ``fd``: protocol 2
+    (CAN FD) with data phase at ``data_bitrate`` (default: the DBC's BaudrateCANFD)."""
+    if isinstance(n_nodes, bool) or not isinstance(n_nodes, int) or not 1 <= n_nodes <= MAX_MODEL_NODES:
+        raise ValueError(f"n_nodes must be 1..{MAX_MODEL_NODES}, got {n_nodes!r}")
+    p = codec_fd if fd else codec
+    rate_hz = float(rate_hz or p.DEFAULT_CONTROL_RATE_HZ)
+    bitrate = int(bitrate or p.DEFAULT_BITRATE)
+    dbr = int(data_bitrate or codec_fd.DATA_BITRATE) if fd else None
+    if not rate_hz > 0 or bitrate <= 0 or (dbr is not None and dbr <= 0):
+        raise ValueError("rate_hz and the bit rates must be > 0")
+    db = p.database()
     frames = bits = nominal = 0
-    fixed_frames = fixed_bits = 0.0
+    t_tick = t_tick_nom = 0.0
+    fixed_frames = fixed_bits = fixed_time = fixed_time_nom = 0.0
+
+    def cost(length: int, extended: bool, stuffed: bool) -> tuple[int, float]:
+        if fd:
+            a, d = (fd_frame_bits_worst_case if stuffed else fd_frame_bits_nominal)(length)
+            return a + d, a / bitrate + d / dbr
+        b = (frame_bits_worst_case if stuffed else frame_bits_nominal)(length, extended)
+        return b, b / bitrate
+
     for m in db.messages:
         node = _node_of(m.name)
-        if node is not None and not 1 <= node <= n_nodes:
-            continue
+        if node is not None and node != 1:
+            continue  # per-node copies: node 1's definition, counted n times
+        copies = n_nodes if node == 1 else 1
+        slots = _slot_nodes(m)
+        if slots and not any(k <= n_nodes for k in slots):
+            continue  # a set-point frame for nodes this bus does not have
         sched = m.dbc.attributes["AmrSchedule"].value if "AmrSchedule" in m.dbc.attributes else 2
         sched = db.dbc.attribute_definitions["AmrSchedule"].choices[sched]
-        wc = frame_bits_worst_case(m.length, m.is_extended_frame)
+        wc_bits, wc_t = cost(m.length, m.is_extended_frame, True)
+        nom_bits, nom_t = cost(m.length, m.is_extended_frame, False)
         if sched == "ControlTick":
-            frames += 1
-            bits += wc
-            nominal += frame_bits_nominal(m.length, m.is_extended_frame)
+            frames += copies
+            bits += copies * wc_bits
+            nominal += copies * nom_bits
+            t_tick += copies * wc_t
+            t_tick_nom += copies * nom_t
         elif sched == "Fixed" or (m.name == "EStop" and m.cycle_time):
-            per_s = 1000.0 / m.cycle_time
+            per_s = copies * 1000.0 / m.cycle_time
             fixed_frames += per_s
-            fixed_bits += per_s * wc
-    load = (bits * rate_hz + fixed_bits) / bitrate
+            fixed_bits += per_s * wc_bits
+            fixed_time += per_s * wc_t
+            fixed_time_nom += per_s * nom_t
+    load = t_tick * rate_hz + fixed_time
     return BusLoad(n_nodes, rate_hz, bitrate, frames, bits, nominal, fixed_frames, fixed_bits,
-                   load, bits / bitrate)
+                   load, t_tick, fd, dbr, fixed_time, t_tick_nom * rate_hz + fixed_time_nom)
 
 
-def report(n_nodes: int = 8, rate_hz: float | None = None) -> str:
-    b = bus_load(n_nodes, rate_hz)
-    return "\n".join([
-        f"n = {b.n_nodes} nodes, control rate {b.rate_hz:g} Hz, {b.bitrate / 1e6:g} Mbit/s, "
-        f"worst-case bit stuffing, 3-bit IFS included",
+def report(n_nodes: int = 8, rate_hz: float | None = None, fd: bool = False,
+           data_bitrate: int | None = None) -> str:
+    b = bus_load(n_nodes, rate_hz, fd=fd, data_bitrate=data_bitrate)
+    if fd:
+        rates = (f"CAN FD, {b.bitrate / 1e6:g} Mbit/s arbitration, {b.data_bitrate / 1e6:g} Mbit/s "
+                 f"data (protocol 2)")
+    else:
+        rates = f"classic CAN, {b.bitrate / 1e6:g} Mbit/s (protocol 1)"
+    lines = [
+        f"n = {b.n_nodes} nodes, control rate {b.rate_hz:g} Hz, {rates}, worst-case bit stuffing, "
+        f"3-bit IFS included",
         f"per control tick: {b.frames_per_tick} frames, {b.bits_per_tick} bits "
         f"({b.nominal_bits_per_tick} unstuffed), bus time {b.tick_burst_s * 1e3:.3f} ms",
         f"fixed-rate traffic: {b.fixed_frames_per_s:g} frames/s, {b.fixed_bits_per_s:g} bit/s",
         f"bus load at {b.rate_hz:g} Hz: {100 * b.load:.1f} %",
         f"highest control rate with load <= 50 %: {b.max_rate_hz(0.5):.1f} Hz",
-    ])
+    ]
+    if b.as_dict()["exceeds_node_ids"]:
+        lines.append(f"(a model: protocol {b.protocol} addresses at most "
+                     f"{(codec_fd if fd else codec).MAX_NODES} nodes)")
+    return "\n".join(lines)
+
+
+def table(data_bitrate: int | None = None) -> str:
+    """Markdown table: worst-case load for TABLE_NODES x TABLE_RATES_HZ, classic and FD."""
+    head = "| protocol | n | " + " | ".join(f"{r} Hz" for r in TABLE_RATES_HZ) + " | max rate at 50 % |"
+    out = [head, "|" + "---|" * (len(TABLE_RATES_HZ) + 3)]
+    for fd in (False, True):
+        for n in TABLE_NODES:
+            loads = [bus_load(n, r, fd=fd, data_bitrate=data_bitrate) for r in TABLE_RATES_HZ]
+            b = loads[0]
+            name = (f"2, CAN FD {b.bitrate / 1e6:g}/{b.data_bitrate / 1e6:g} Mbit/s" if fd
+                    else f"1, classic {b.bitrate / 1e6:g} Mbit/s")
+            mark = "\\*" if b.as_dict()["exceeds_node_ids"] else ""
+            cells = " | ".join(f"{100 * x.load:.1f} %" for x in loads)
+            out.append(f"| {name} | {n}{mark} | {cells} | {b.max_rate_hz(0.5):.0f} Hz |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m firmware_protocol.busload",
+                                 description="Worst-case CAN bus load of the AMR protocol, from the DBC.")
+    ap.add_argument("n_nodes", nargs="?", type=int, default=8, help="nodes on the bus (1..16), default 8")
+    ap.add_argument("rate_hz", nargs="?", type=float, default=None,
+                    help="control rate [Hz], default the DBC's AmrControlRateHz")
+    ap.add_argument("--fd", action="store_true", help="protocol 2 (CAN FD, amr_fd.dbc)")
+    ap.add_argument("--data-bitrate", type=int, default=None,
+                    help="CAN FD data-phase bit rate [bit/s], default the DBC's BaudrateCANFD")
+    ap.add_argument("--json", action="store_true",
+                    help='one JSON object: {"load": fraction, "max_rate_hz_at_50pct": Hz, ...}')
+    ap.add_argument("--table", action="store_true", help="the markdown table of n = 8, 16 at 100..1000 Hz")
+    args = ap.parse_args(argv)
+    if args.data_bitrate is not None and not args.fd and not args.table:
+        ap.error("--data-bitrate needs --fd")
+    if args.table:
+        try:
+            print(table(args.data_bitrate))
+        except ValueError as e:
+            ap.error(str(e))
+        return 0
+    try:
+        if args.json:
+            b = bus_load(args.n_nodes, args.rate_hz, fd=args.fd, data_bitrate=args.data_bitrate)
+            print(json.dumps(b.as_dict(), sort_keys=True))
+        else:
+            print(report(args.n_nodes, args.rate_hz, fd=args.fd, data_bitrate=args.data_bitrate))
+    except ValueError as e:
+        ap.error(str(e))
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
-    args = sys.argv[1:]
-    print(report(int(args[0]) if args else 8, float(args[1]) if len(args) > 1 else None))
+    sys.exit(main())
