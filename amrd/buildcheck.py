@@ -19,11 +19,12 @@ from .config import Build, ConfigError, load_build
 from .schema import short
 
 
-def max_node_id() -> int:
-    """The protocol's highest node id (firmware_protocol reads it from the DBC)."""
-    from firmware_protocol.codec import MAX_NODES  # lazy: loads the DBC (cantools, python-can)
+def max_node_id(fd: bool = False) -> int:
+    """The protocol's highest node id (firmware_protocol reads it from the DBC): protocol 1
+    (classic CAN) or, with `fd`, protocol 2 (CAN FD)."""
+    import firmware_protocol  # lazy: loads the DBCs (cantools, python-can)
 
-    return int(MAX_NODES)
+    return int(firmware_protocol.protocol(2 if fd else 1).MAX_NODES)
 
 
 def runnable_problems(build: Build) -> list[tuple[str, str]]:
@@ -35,7 +36,7 @@ def runnable_problems(build: Build) -> list[tuple[str, str]]:
         mode_table(build)
     except ValueError as e:
         problems.append(("", str(e)))
-    hi = max_node_id()
+    hi = max_node_id(bool(build.section("can")["fd"]))
     ids = build.section("can")["node_ids"]
     if ids is None:
         if build.n > hi:

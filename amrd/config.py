@@ -185,6 +185,12 @@ SCHEMA = M(
                 "interface": F("str", "socketcan"),
                 "channel": F("str", "can0"),
                 "bitrate": F("int", 1_000_000, min=10_000, max=1_000_000),
+                "fd": F("bool", False, doc="CAN FD, protocol version 2 (firmware_protocol/amr_fd.dbc): one broadcast "
+                                           "SyncCommand per tick, one Feedback per node; false = classic CAN, "
+                                           "protocol 1"),
+                "data_bitrate": F("int", 5_000_000, min=1_000_000, max=10_000_000,
+                                  doc="CAN FD data-phase bit rate (bit-rate switching; can.bitrate is the "
+                                      "arbitration rate); used only with can.fd"),
                 "node_ids": L(F("int", min=1), None, nullable=True,
                               doc="node id per segment; default 1..n (the protocol's range: amrd.buildcheck)"),
                 "command_timeout_ticks": F("int", 10, min=1, max=255),

@@ -32,6 +32,8 @@ def _parser() -> argparse.ArgumentParser:
         q.add_argument("--bus", default="virtual", help="virtual (python-can, in process) or socketcan:CHANNEL")
         q.add_argument("--seed", type=int, default=None, help="seed of the mocap noise / frame loss (default: scenario's)")
         q.add_argument("--controller", choices=("smooth", "previous"), default=None)
+        q.add_argument("--can-fd", action="store_true",
+                       help="CAN FD, protocol 2 (the build's can.fd: true): daemon and virtual nodes")
         q.add_argument("--json", action="store_true", help="print the metrics as one JSON object on stdout")
 
     r = sub.add_parser("run", help="one run of a scenario")
@@ -146,6 +148,8 @@ def _main(argv=None) -> int:
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
                           controller=args.controller, soak=True, keep_series=False, cyclictest=False)
+    if args.can_fd:
+        opts.build_changes = {"can": {"fd": True}}
     try:
         run = HilRun(sc, opts)
         m = run.run()
@@ -195,8 +199,9 @@ def _compare(sc, args, run, m: dict) -> dict:
 
     first = run.build.controller
     other = "previous" if first == "smooth" else "smooth"
+    fd = {"can": {"fd": True}} if args.can_fd else {}
     opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=other,
-                      report_dir=args.report)
+                      report_dir=args.report, build_changes=dict(fd))
     run2 = HilRun(sc, opts)
     m2 = run2.run()
     runs = {first: (run, m), other: (run2, m2)}
@@ -205,7 +210,7 @@ def _compare(sc, args, run, m: dict) -> dict:
     # every axis grounded: A_sigma has all its rows, B_sigma = B is square and invertible, so the null-space
     # term of (17) and (21) vanishes and both controllers give u = B^-1 A v; the first run's controller is used
     gopts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=first,
-                       build_changes=GROUNDED_BASELINE)
+                       build_changes={**GROUNDED_BASELINE, **fd})
     gr = HilRun(sc, gopts).run()
     gr["baseline"] = "grounded"
     if args.report:

@@ -29,7 +29,8 @@ def run_metrics(run, wall: float) -> dict:
     r = run.series
     running = np.array([s == "RUNNING" for s in r["state"]], dtype=bool)
     m: dict = {"scenario": run.sc.name, "build": b.name, "controller": b.controller, "clock": run.o.clock,
-               "bus": run.o.bus, "seed": run.seed, "duration_s": run.duration}
+               "bus": run.o.bus, "can_protocol": 2 if b.section("can")["fd"] else 1, "seed": run.seed,
+               "duration_s": run.duration}
     T = len(r["t"])
     summary = run.recorder.summary
     if T:

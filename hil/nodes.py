@@ -10,6 +10,9 @@ the plant's encoders at that instant. Heartbeats go out every HEARTBEAT_PERIOD_S
 every state change. Time is whatever `now` the caller passes (virtual time in lock-step, monotonic in real
 time), so command timeout (in SYNC ticks) and SYNC timeout (in seconds) both work on either clock.
 
+Protocol: the build's `can.fd` selects protocol 2 (CAN FD: set-points in the broadcast SyncCommand, one
+Feedback frame per node, FD frames with bit-rate switching) instead of protocol 1 (classic CAN).
+
 Fault hooks (used by `hil.faults`): `rx_loss` / `tx_loss` drop frames with a seeded probability,
 `silent` nodes neither receive nor transmit (a dead node), `inject_error_frames(k)` puts CAN error frames on
 the bus.
@@ -66,8 +69,14 @@ class VirtualNodes:
         self.ids = list(build.node_ids)
         self.slots = build.wheels_on_axis
         tt = int(timeout_ticks if timeout_ticks is not None else build.section("can")["command_timeout_ticks"])
-        self.nodes = [fp.NodeStateMachine(nid, len(self.slots[i]), timeout_ticks=tt, sync_timeout=sync_timeout)
+        self.fd = bool(build.section("can")["fd"])
+        self.proto = fp.protocol(2 if self.fd else 1)
+        self.nodes = [fp.NodeStateMachine(nid, len(self.slots[i]), timeout_ticks=tt, sync_timeout=sync_timeout,
+                                          protocol=self.proto.PROTOCOL_VERSION)
                       for i, nid in enumerate(self.ids)]
+        # frames rx_loss never drops: the e-stop, and the Sync of protocol 1 (in protocol 2 the Sync frame is
+        # also the command frame of nodes 1..8, so losing commands loses it too)
+        self._lossless = (self.proto.ESTOP_ID,) if self.fd else (self.proto.ESTOP_ID, self.proto.SYNC_ID)
         self.rng = random.Random(seed)
         self.rx_loss = 0.0
         self.tx_loss = 0.0
@@ -120,7 +129,8 @@ class VirtualNodes:
                 self.counters.tx_dropped += 1
                 continue
             try:
-                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
+                                          bitrate_switch=self.fd))
                 self.counters.tx += 1
             except can.CanError:
                 self.counters.send_errors += 1
@@ -163,20 +173,20 @@ class VirtualNodes:
             c.undecodable += 1
             return False
         arb, data = msg.arbitration_id, bytes(msg.data)
-        if arb != fp.SYNC_ID and arb != fp.ESTOP_ID and self.rx_loss and self.rng.random() < self.rx_loss:
+        if arb not in self._lossless and self.rx_loss and self.rng.random() < self.rx_loss:
             c.rx_dropped += 1
             return False
-        if arb == fp.ESTOP_ID:
+        if arb == self.proto.ESTOP_ID:
             c.estop_frames += 1
         for i, node in enumerate(self.nodes):
             if i in self.silent:
                 continue
             self._send(node.handle(arb, data, now), i)
-        if arb == fp.SYNC_ID:
+        if arb == self.proto.SYNC_ID:
             c.syncs += 1
             self._after_sync(now)
             return True
-        if arb == fp.ESTOP_ID:
+        if arb == self.proto.ESTOP_ID:
             self.apply()  # e-stop acts at once, not at the next SYNC
         return False
 

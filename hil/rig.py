@@ -21,17 +21,20 @@ from .plant import Plant
 from .scenario import Scenario
 
 
-def open_buses(spec: str):
-    """(daemon bus, nodes bus): two python-can bus objects on the same channel."""
+def open_buses(spec: str, fd: bool = False):
+    """(daemon bus, nodes bus): two python-can bus objects on the same channel; `fd`: CAN FD frames
+    (python-can's virtual bus carries them as they are; socketcan opens the socket with CAN_RAW_FD_FRAMES)."""
     import can
 
     iface, chan = parse_bus(spec)
     if iface == "virtual":
         ch = f"amr-hil-{uuid.uuid4().hex[:12]}"
-        return can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    a = can.Bus(interface="socketcan", channel=chan)
+        kw = {"protocol": can.CanProtocol.CAN_FD} if fd else {}
+        return can.Bus(interface="virtual", channel=ch, **kw), can.Bus(interface="virtual", channel=ch, **kw)
+    kw = {"fd": True} if fd else {}
+    a = can.Bus(interface="socketcan", channel=chan, **kw)
     try:
-        b = can.Bus(interface="socketcan", channel=chan)
+        b = can.Bus(interface="socketcan", channel=chan, **kw)
     except Exception:
         a.shutdown()
         raise
@@ -66,7 +69,7 @@ class Rig:
         self.plant = Plant(b, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
         self._obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
         self.freeze_obstacles(True)
-        self.bus_daemon, self.bus_nodes = open_buses(o.bus)
+        self.bus_daemon, self.bus_nodes = open_buses(o.bus, fd=bool(b.section("can")["fd"]))
         sync_timeout = 0.1 if lockstep else 0.5  # real time: survive the VM's CPU steals
         self.nodes = VirtualNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout)
         self.nodes.max_record = 0 if o.soak else o.max_record

@@ -50,7 +50,8 @@ def main(args) -> int:
     iface, chan = parse_bus(args.bus)
     import can
 
-    bus = can.Bus(interface=iface, channel=chan) if iface == "socketcan" else None
+    kw = {"fd": True} if build.section("can")["fd"] else {}
+    bus = can.Bus(interface=iface, channel=chan, **kw) if iface == "socketcan" else None
     if bus is None:
         print(json.dumps({"ok": False, "error": "stepper needs --bus socketcan:CHANNEL"}), flush=True)
         return 2

@@ -3,7 +3,10 @@
 The bus is chosen only by configuration (build section `can`: `interface`, `channel`; e.g.
 socketcan/can0 on the robot, virtual/<any> in tests) or passed in already open.
 
-Per tick `write()` sends one Command per node (axis order), then one Sync. `read()` drains the
+Per tick `write()` sends one Command per node (axis order), then one Sync; with `can.fd` (protocol 2,
+CAN FD with bit-rate switching) it sends CommandHigh (only when a node id is above 8), then one
+SyncCommand carrying the Sync and every node's set-points, and the nodes answer with one Feedback frame
+each (joint and wheels). `read()` drains the
 receive queue without blocking, bounded by wall time (`can.rx_budget` x the control period), and
 decodes Feedback / WheelFeedback / Heartbeat. Nothing here raises into the loop: error frames,
 bus-off, failed sends (any exception from the bus), unknown or short frames, node faults and
@@ -77,7 +80,7 @@ _YAW_LIM = fp.signal_range("Command", "YawRate")
 _WHEEL_LIM = fp.signal_range("Command", "WheelRate0")
 
 #: messages only a master (this daemon) sends
-_HOST_TYPES = (fp.Sync, fp.Command, fp.EStop, fp.Reset)
+_HOST_TYPES = (fp.Sync, fp.Command, fp.EStop, fp.Reset, fp.SyncCommand, fp.CommandHigh)
 #: a backend timestamp within this of time.time() is on the host's wall clock
 _SAME_CLOCK_S = 60.0
 #: hard bound on the frames of one read (the wall-time budget is the real bound)
@@ -103,6 +106,12 @@ def open_bus(section: dict, interface: str | None = None, channel: str | None = 
     kw = {}
     if iface not in ("socketcan", "virtual"):
         kw["bitrate"] = section["bitrate"]  # socketcan: the bitrate is set by networkd / ip link
+    if section.get("fd"):
+        kw["fd"] = True  # socketcan: CAN_RAW_FD_FRAMES; the data bit rate is the interface's (ip link ... dbitrate)
+        if iface == "virtual":
+            kw["protocol"] = can.CanProtocol.CAN_FD
+        elif iface != "socketcan":
+            kw["data_bitrate"] = section["data_bitrate"]
     try:
         return can.Bus(interface=iface, channel=chan, **kw)
     except OSError as e:
@@ -160,6 +169,8 @@ class CanLink:
         sec = build.section("can")
         saf = build.section("safety")
         self.build = build
+        self.fd = bool(sec["fd"])
+        self.proto = fp.protocol(2 if self.fd else 1)
         self.n = build.n
         self.node_ids = list(sec["node_ids"] or range(1, build.n + 1))
         self._node_index = {nid: i for i, nid in enumerate(self.node_ids)}
@@ -231,6 +242,63 @@ class CanLink:
         self._build_fast_tables()
 
     def _build_fast_tables(self) -> None:
+        if self.fd:
+            self._build_fd_tables()
+        else:
+            self._build_classic_tables()
+        self._state_names: dict = {}
+        self._node_bad = [False] * self.n  # node state FAULT/ESTOP, protocol version or latched faults
+
+    def _build_fd_tables(self) -> None:
+        """Protocol 2: the SyncCommand (and CommandHigh) encoders with every node's slot signal names,
+        the compiled Feedback / Heartbeat decoders of this build's nodes, the other node ids' frames."""
+        p = self.proto
+        self._tx_cmd = None
+        self._tx_sync = p.fast_encoder("SyncCommand")
+        self._tx_high = p.fast_encoder("CommandHigh") if any(k in p.HIGH_NODES for k in self.node_ids) else None
+        # per node: (index of its frame: 0 SyncCommand / 1 CommandHigh, its slot's signal names)
+        self._slot = []
+        for nid in self.node_ids:
+            try:
+                fid, names = p.slot_signals(nid)
+            except fp.ProtocolError:
+                self._slot.append(None)  # a node id the protocol cannot command: stays idle
+                continue
+            self._slot.append((0 if fid == p.SYNC_ID else 1, names))
+        idle = {}
+        for k in p.SYNC_NODES + p.HIGH_NODES:
+            for field, name in p.slot_signals(k)[1].items():
+                idle[name] = False if field in ("Enable", "Lift") else 0.0
+        self._idle_sync = {k: v for k, v in idle.items() if int(k.rsplit("_", 1)[1]) in p.SYNC_NODES}
+        self._idle_high = {k: v for k, v in idle.items() if int(k.rsplit("_", 1)[1]) in p.HIGH_NODES}
+        wheels_of = [[] for _ in range(self.n)]
+        for k, (j, slot) in enumerate(self.wheel_slots):
+            wheels_of[j].append((k, slot))
+        self._rx = {}
+        for i, nid in enumerate(self.node_ids):
+            for kind in ("Feedback", "Heartbeat"):
+                try:
+                    fid = p.frame_id(kind, nid)
+                except fp.ProtocolError:
+                    continue
+                _, _, length, ix, dec = p.fast_decoder(fid)
+                if kind == "Feedback":
+                    bits = tuple((ix[name], bit) for name, bit in fp.codec._FAULT_BITS)
+                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, ix["WheelAngle0"], ix["WheelAngle1"],
+                             ix["WheelRate0"], ix["WheelRate1"], tuple(wheels_of[i]))
+                    kind = "FeedbackFD"
+                else:
+                    extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
+                self._rx[fid] = (kind, i, length, dec, extra)
+        self._other_nodes = {}
+        for nid in range(1, p.MAX_NODES + 1):
+            if nid in self._node_index:
+                continue
+            for kind in ("Feedback", "Heartbeat"):
+                fid = p.frame_id(kind, nid)
+                self._other_nodes[fid] = (kind, p.fast_decoder(fid)[2])
+
+    def _build_classic_tables(self) -> None:
         """Per-build constants of the hot path (docs/performance.md): the compiled encoder of every
         node's Command and of Sync, and for every Feedback / WheelFeedback / Heartbeat id of this
         build's nodes (node index, payload length, signal positions, compiled decoder). Frames with
@@ -276,8 +344,6 @@ class CanLink:
                 except fp.ProtocolError:
                     continue
                 self._other_nodes[fid] = (kind, fp.fast_decoder(fid)[2])
-        self._state_names: dict = {}
-        self._node_bad = [False] * self.n  # node state FAULT/ESTOP, protocol version or latched faults
 
     # ------------------------------------------------------------ lifecycle
     def open(self, now: float) -> None:
@@ -358,7 +424,8 @@ class CanLink:
         return fails > 0 and fails > self.tx_rate_limit * sends
 
     def _send(self, arb: int, data: bytes, now: float) -> bool:
-        m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data))
+        m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=self.fd,
+                        bitrate_switch=self.fd)
         m.data = data  # the immutable payload as is (no bytearray copy; a receiver's deepcopy shares it)
         try:
             self._bus.send(m, timeout=0.0)
@@ -385,7 +452,7 @@ class CanLink:
 
     def _send_msg(self, msg, now) -> bool:
         try:
-            arb, data = fp.encode(msg)
+            arb, data = self.proto.encode(msg)
         except fp.ProtocolError as e:
             self.counters["encode_errors"] += 1
             self._event(now, "can_encode_error", f"cannot encode {type(msg).__name__}: {e}")
@@ -395,6 +462,9 @@ class CanLink:
     # ------------------------------------------------------------ BusPort
     def write(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
         if self._bus is None:
+            return
+        if self.fd:
+            self._write_fd(cmd, tick, now)
             return
         n = self.n
         wheels = [[0.0, 0.0] for _ in range(n)]
@@ -428,6 +498,55 @@ class CanLink:
         if self._send(fid, enc(Tick=tick & 0xFFFF), now):
             self._sync_ring[self._syncs % len(self._sync_ring)] = wall
             self._syncs += 1
+        self._tx_mark(now)
+
+    def _write_fd(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
+        """Protocol 2: CommandHigh (nodes 9..16, if the build has any), then the SyncCommand (the Sync
+        with nodes 1..8): the set-points clamped to the DBC ranges as in protocol 1."""
+        n = self.n
+        wheels = [[0.0, 0.0] for _ in range(n)]
+        wlo, whi = _WHEEL_LIM
+        for k, r in enumerate(np.asarray(cmd.wheel_rate, dtype=float).tolist()):
+            j, slot = self.wheel_slots[k]
+            wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
+        ylo, yhi = _YAW_LIM
+        yaw = np.asarray(cmd.yaw_rate, dtype=float).tolist()
+        lift = np.asarray(cmd.lift, dtype=bool).tolist()
+        enable = bool(cmd.enable)
+        frames = (dict(self._idle_sync), dict(self._idle_high))
+        for i in range(n):
+            s = self._slot[i]
+            if s is None:
+                continue
+            y = yaw[i]
+            y = (ylo if y < ylo else yhi if y > yhi else y) if math.isfinite(y) else 0.0
+            named = frames[s[0]]
+            names = s[1]
+            named[names["YawRate"]] = y
+            named[names["WheelRate0"]] = wheels[i][0]
+            named[names["WheelRate1"]] = wheels[i][1]
+            named[names["Enable"]] = enable
+            named[names["Lift"]] = lift[i]
+        t16 = tick & 0xFFFF
+        if self._tx_high is not None:
+            fid, enc = self._tx_high
+            try:
+                self._send(fid, enc(Counter=t16 & 0xFF, **frames[1]), now)
+            except fp.ProtocolError as e:
+                self.counters["encode_errors"] += 1
+                self._event(now, "can_encode_error", f"cannot encode CommandHigh: {e}")
+        fid, enc = self._tx_sync
+        try:
+            data = enc(Tick=t16, **frames[0])
+        except fp.ProtocolError as e:
+            self.counters["encode_errors"] += 1
+            self._event(now, "can_encode_error", f"cannot encode SyncCommand: {e}")
+            data = None
+        if data is not None:
+            wall = time.time()  # before the send: every answer to this Sync is stamped later
+            if self._send(fid, data, now):
+                self._sync_ring[self._syncs % len(self._sync_ring)] = wall
+                self._syncs += 1
         self._tx_mark(now)
 
     def estop(self, now: float = 0.0) -> None:
@@ -469,6 +588,7 @@ class CanLink:
         behind = False
         t_last = None
         floor = self.min_rx_per_read
+        fd = self.fd
         for count in range(self.max_rx_per_read):
             try:
                 m = recv(timeout=0.0)
@@ -481,8 +601,8 @@ class CanLink:
             ts = m.timestamp
             t_last = tf = ts if (ts and ts < wall and self._ts_offset == 0.0) else self._frame_wall(m, wall)
             fast = rx.get(m.arbitration_id)
-            if (fast is None or self._logger is not None or m.is_error_frame or m.is_remote_frame or m.is_fd
-                    or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
+            if (fast is None or self._logger is not None or m.is_error_frame or m.is_remote_frame
+                    or (m.is_fd and not fd) or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
                 self._on_frame(m, now, tf)
             if count >= floor and clock() > deadline:
                 behind = True
@@ -570,6 +690,8 @@ class CanLink:
             for k, slot in wheels:
                 self.rho[k] = v[ia1] if slot else v[ia0]
                 self.rho_dot[k] = v[ir1] if slot else v[ir0]
+        elif kind == "FeedbackFD":
+            self._on_feedback_fd(i, v, extra, now, tf)
         else:
             ist, ierr, iver = extra
             code = v[ist]
@@ -587,6 +709,24 @@ class CanLink:
             self._update_bad(i)
             self.last_hb[i] = now
         return True
+
+    def _on_feedback_fd(self, i: int, v: list, extra: tuple, now: float, tf: float) -> None:
+        """Protocol 2 Feedback (decoded values `v`): joint, faults and wheels of node i."""
+        iy, iyr, ip, bits, ia0, ia1, ir0, ir1, wheels = extra
+        self.phi[i] = v[iy]
+        self.phi_dot[i] = v[iyr]
+        self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
+        faults = 0
+        for ix, bit in bits:
+            faults |= v[ix] << bit
+        if faults != self.node_faults[i]:
+            self.node_faults[i] = fp.Fault(faults)
+            self._update_bad(i)
+        for k, slot in wheels:
+            self.rho[k] = v[ia1] if slot else v[ia0]
+            self.rho_dot[k] = v[ir1] if slot else v[ir0]
+        self.last_fb[i] = now
+        self._answered(i, tf)
 
     def _on_frame(self, m, now, tf=None):
         self.counters["rx_frames"] += 1
@@ -610,7 +750,9 @@ class CanLink:
                             {"error_frames": self.counters["error_frames"]})
             return
         arb = m.arbitration_id
-        if not (m.is_remote_frame or m.is_fd or m.is_extended_id) and fp.frame_kind(arb) is None:
+        p = self.proto
+        fd_bad = m.is_fd and not self.fd  # an FD frame on a classic link is not the protocol's
+        if not (m.is_remote_frame or fd_bad or m.is_extended_id) and p.frame_kind(arb) is None:
             # an id outside the protocol (the bulk of a flood): counted without building an exception
             self.counters["decode_errors"] += 1
             self.counters["unknown_frames"] += 1
@@ -620,13 +762,13 @@ class CanLink:
             return
         other = self._other_nodes.get(arb)
         if other is not None and m.dlc == other[1] and len(m.data) == other[1] and not (
-                m.is_remote_frame or m.is_fd or m.is_extended_id):
+                m.is_remote_frame or fd_bad or m.is_extended_id):
             self.counters["foreign_frames"] += 1
             if self._due(now, "can_foreign_frame"):
                 self._event(now, "can_foreign_frame", f"unexpected frame {other[0]} on the bus")
             return
         try:
-            msg = fp.from_can_message(m)
+            msg = p.from_can_message(m)
         except fp.ProtocolError as e:
             self.counters["decode_errors"] += 1
             kind = getattr(e, "kind", "")
@@ -635,7 +777,7 @@ class CanLink:
             elif kind == "length":
                 self.counters["short_frames"] += 1
             self._event(now, "can_bad_frame", f"undecodable CAN frame: {e}", {"kind": kind})
-            if arb == fp.ESTOP_ID and kind == "length":
+            if arb == p.ESTOP_ID and kind == "length":
                 self._host_frame(m, fp.EStop(True), now)  # the nodes take any frame on this id as an e-stop
             return
         if isinstance(msg, _HOST_TYPES):
@@ -644,6 +786,18 @@ class CanLink:
             return
         i = self._node_index.get(getattr(msg, "node", None))
         if isinstance(msg, fp.Feedback) and i is not None:
+            self.phi[i] = msg.yaw
+            self.phi_dot[i] = msg.yaw_rate
+            self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
+            self.node_faults[i] = fp.Fault(msg.faults)
+            self._update_bad(i)
+            self.last_fb[i] = now
+            self._answered(i, self._wall if tf is None else tf)
+        elif isinstance(msg, fp.FeedbackFD) and i is not None:
+            for k, (j, slot) in enumerate(self.wheel_slots):
+                if j == i:
+                    self.rho[k] = msg.wheel_angle[slot]
+                    self.rho_dot[k] = msg.wheel_rate[slot]
             self.phi[i] = msg.yaw
             self.phi_dot[i] = msg.yaw_rate
             self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
@@ -702,7 +856,7 @@ class CanLink:
 
     def _update_bad(self, i) -> None:
         v = self.node_version[i]
-        self._node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != fp.PROTOCOL_VERSION)
+        self._node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != self.proto.PROTOCOL_VERSION)
                                  or self.node_faults[i] & fp.LATCHED_FAULTS)
 
     def _faults(self, now) -> list[str]:
@@ -739,7 +893,7 @@ class CanLink:
             if st in ("FAULT", "ESTOP"):
                 out.append(f"node{nid}_{st.lower()}")
             v = self.node_version[i]
-            if v is not None and v != fp.PROTOCOL_VERSION:
+            if v is not None and v != self.proto.PROTOCOL_VERSION:
                 out.append(f"node{nid}_protocol_version")
             lf = self.node_faults[i] & fp.LATCHED_FAULTS
             if lf:
