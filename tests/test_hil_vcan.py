@@ -10,6 +10,10 @@ handshake cross the pipe — CAN frames go through the kernel, poses through zen
 Small on purpose: inside the software-emulated guest Python is 10-100x slower. It checks behaviour: frames flow
 both ways, the plant moves as the daemon commands, and a node timeout trips (the nodes stop hearing the bus:
 after can.command_timeout_ticks SYNCs they stop, the daemon sees it and faults).
+
+Run twice: classic CAN (protocol 1) and CAN FD (protocol 2, `can.fd: true`: FD frames with bit-rate switching on
+vcan0, which needs MTU 72 — the guest's vcan0 has it). In protocol 2 the Sync frame is also the nodes' command
+frame, so "the commands stop reaching the nodes" stops their Syncs too: they stop on their Sync timeout.
 """
 import os
 import socket
@@ -40,11 +44,21 @@ def _skip_reason():
     return None
 
 
-@pytest.fixture
-def rig():
-    reason = _skip_reason()
+def _fd_skip_reason():
+    try:
+        with open(f"/sys/class/net/{CHANNEL}/mtu") as f:
+            mtu = int(f.read().strip())
+    except (OSError, ValueError) as e:
+        return f"cannot read the MTU of {CHANNEL}: {e}"
+    return None if mtu >= 72 else f"{CHANNEL} has MTU {mtu}: CAN FD needs 72 (ip link set {CHANNEL} mtu 72)"
+
+
+@pytest.fixture(params=[False, True], ids=["classic", "fd"])
+def rig(request):
+    reason = _skip_reason() or (_fd_skip_reason() if request.param else None)
     if reason:
         pytest.skip(reason)
+    fd = request.param
     import can
     import zenoh
 
@@ -58,14 +72,15 @@ def rig():
 
     sc = load_scenario("paper")
     sc.plant.substep_hz = 250.0  # fewer substeps: the guest is slow; the physics stays well-conditioned
-    build = prepared_build(sc, RunOptions(bus=f"socketcan:{CHANNEL}", clock="lockstep"))
+    build = prepared_build(sc, RunOptions(bus=f"socketcan:{CHANNEL}", clock="lockstep",
+                                          build_changes={"can": {"fd": True}} if fd else {}))
     port = free_port()
     t0 = time.monotonic()
     daemon = StepperClient(build, f"socketcan:{CHANNEL}", port, timeout=WAIT_S)
     print(f"daemon process ready after {time.monotonic() - t0:.1f} s")
     bus = session = None
     try:
-        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+        bus = can.Bus(interface="socketcan", channel=CHANNEL, **({"fd": True} if fd else {}))
         end = time.monotonic() + WAIT_S
         while True:
             try:
@@ -99,13 +114,15 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
     n = build.n
     k = [0]
 
-    def tick(ack=True):
+    fd = nodes.fd
+
+    def tick(ack=True, sync_wait=WAIT_S):
         t = k[0] * dt
         mocap.vclock.set(max(mocap.vclock.now(), t))
         mocap.update(t)
         rep = daemon.tick(t, pose_seq=mocap.seq if ack else 0, obs_seq=mocap.obs_seq if ack else 0)
         assert rep["ok"], rep
-        got_sync = nodes.wait_sync(lambda: t, timeout=WAIT_S)
+        got_sync = nodes.wait_sync(lambda: t, timeout=sync_wait)
         nodes.pump(t)
         k[0] += 1
         return rep, got_sync
@@ -129,6 +146,7 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
     assert nodes.counters.rx > 0 and nodes.counters.tx > 0
     status = daemon.request(op="status")["status"]
     assert status["counters"]["can_rx_frames"] > 0 and status["counters"]["can_tx_frames"] > 0  # both ways
+    assert all(nd.protocol == (2 if fd else 1) for nd in nodes.nodes)
 
     assert daemon.command("trajectory", {"type": "paper"})["ok"]
     assert daemon.command("start")["ok"]
@@ -147,7 +165,7 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
     # a node timeout: the commands stop reaching the nodes (SYNCs still do): they time out; the daemon faults
     nodes.rx_loss = 1.0
     for _ in range(30):
-        rep, _ = tick()
+        rep, _ = tick(sync_wait=2.0 if fd else WAIT_S)  # FD: the Sync is dropped with the commands
         if rep["state"] == "FAULT":
             break
     assert rep["state"] == "FAULT", rep

@@ -134,3 +134,29 @@ def test_receive_filter_drops_other_ids(vcan_channel):
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_fd_frames_with_bit_rate_switching_roundtrip(vcan_channel):
+    """Protocol 2 (CAN FD) frames cross vcan0: a 64-byte SyncCommand and a 16-byte Feedback, BRS kept."""
+    with open(f"/sys/class/net/{vcan_channel}/mtu") as f:
+        mtu = int(f.read().strip())
+    if mtu < 72:
+        pytest.skip(f"{vcan_channel} has MTU {mtu}: CAN FD needs 72 (ip link set {vcan_channel} mtu 72)")
+    import firmware_protocol as fp
+    from firmware_protocol import codec_fd
+
+    tx, rx = _open(vcan_channel, fd=True), _open(vcan_channel, fd=True)
+    try:
+        sent = [codec_fd.to_can_message(fp.SyncCommand(9, (fp.Setpoint(0.5, (1.0, -1.0), True, True),) * 8)),
+                codec_fd.to_can_message(fp.FeedbackFD(16, 0.1, 0.2, fp.PitchState.LIFTED, fp.Fault.NONE, 9))]
+        for msg in sent:
+            tx.send(msg, timeout=RECV_TIMEOUT_S)
+        deadline = time.monotonic() + RECV_TIMEOUT_S
+        for want in sent:
+            got = _recv_until(rx, deadline)
+            assert got is not None, f"FD frame {want.arbitration_id:#x} not received within {RECV_TIMEOUT_S}s"
+            assert got.is_fd and got.bitrate_switch and bytes(got.data) == bytes(want.data)
+            assert codec_fd.from_can_message(got) == codec_fd.from_can_message(want)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
