@@ -54,6 +54,8 @@ can:
   interface: socketcan
   channel: can0
   bitrate: 1000000
+  fd: false           # true: CAN FD, protocol 2 (firmware_protocol/amr_fd.dbc), data phase at data_bitrate
+  data_bitrate: 5000000
   node_ids: null      # null = 1..n, node i drives segment i
   command_timeout_ticks: 10
 zenoh:
