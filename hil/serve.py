@@ -61,7 +61,7 @@ class Serve(Realtime):
             raise HilError(f"daemon not ready after {READY_TIMEOUT_S:g} s: state {d.state}, faults {d.faults}, "
                            f"pose {'yes' if d.w is not None else 'no'}")
         self._t0 = time.monotonic()
-        self.announce(banner(rig.endpoint, rig.build.section("zenoh")["robot"], rig.build.name, rig.sc.name,
+        self.announce(banner(rig.endpoint, rig.build.zenoh.robot, rig.build.name, rig.sc.name,
                              None if self.duration == float("inf") else self.duration))
 
     def _poll(self) -> None:
