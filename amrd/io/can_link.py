@@ -169,7 +169,7 @@ class CanLink:
         sec = build.can
         saf = build.safety
         self.build = build
-        self.fd = bool(sec["fd"])
+        self.fd = bool(sec.fd)
         self.proto = fp.protocol(2 if self.fd else 1)
         self.n = build.n
         self.node_ids = list(sec.node_ids or range(1, build.n + 1))
