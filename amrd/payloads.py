@@ -28,7 +28,7 @@ MAX_OBSTACLES = 32
 MAX_COORD_M = 1e4
 MAX_MESSAGE_VALUE = 60  # characters of an offending value quoted in an error message
 COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "config")
-TRAJECTORY_TYPES = ("line", "arc", "hold", "paper")
+TRAJECTORY_TYPES = ("line", "arc", "hold", "paper", "path", "waypoints")
 MAX_RADIUS_M = 1e4
 # a robot name is one chunk of a zenoh key expression: no '/', no wildcard or special character
 # ('*', '$', '?', '#'), no space; kept to a portable set so it is also a file and unit name
@@ -266,6 +266,10 @@ def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
       {"type": "hold" | "paper"}
       {"type": "line", "speed": m/s}
       {"type": "arc", "speed": m/s, "radius": m (+ = to the left)}
+      {"type": "path", "points": [[t, x, y, theta], ...], "frame": "world" | "start"}
+      {"type": "waypoints", "points": [[x, y], ...] | [[x, y, theta], ...], "speed": m/s, "frame": ...}
+    (a path: times strictly increasing, no jump between samples, speed within speed_max; see
+    amrd.control.trajectory.path_from_spec and docs/zenoh-api.md)
     Raises PayloadError naming the verb, the field and what to send instead."""
     check_verb(verb)
     what = f"cmd/{verb}"
@@ -283,6 +287,8 @@ def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
     if typ in ("hold", "paper"):
         only_keys(doc, {"v", "type"}, what)
         return {"type": typ}
+    if typ in ("path", "waypoints"):
+        return _path_command(doc, typ, what, limits)
     if typ == "line":
         only_keys(doc, {"v", "type", "speed"}, what)
         return {"type": "line", "speed": number(doc, "speed", what, -limits.speed_max, limits.speed_max)}
@@ -293,6 +299,29 @@ def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
         raise PayloadError(f"{what}.radius: got {radius!r}, expected |radius| >= {limits.radius_min:g} m (2 l) "
                            f"and <= {MAX_RADIUS_M:g} m")
     return {"type": "arc", "speed": speed, "radius": radius}
+
+
+def _path_command(doc: dict, typ: str, what: str, limits: CommandLimits) -> dict:
+    """A path or waypoints trajectory, validated on its own (the frame moves it rigidly, which keeps its
+    times, steps and speeds): the normalized document for `from_spec`."""
+    from .control.trajectory import path_samples, validate_path_samples
+
+    keys = {"v", "type", "points", "frame"} | ({"speed"} if typ == "waypoints" else set())
+    only_keys(doc, keys, what)
+    out: dict[str, Any] = {"type": typ}
+    if typ == "waypoints":
+        out["speed"] = number(doc, "speed", what, 1e-6, limits.speed_max)
+    frame = doc.get("frame", "world")
+    if frame not in ("world", "start"):
+        raise PayloadError(f"{what}.frame: got {short(frame)}, expected 'world' or 'start'")
+    out["frame"] = frame
+    try:
+        t, w, steps = path_samples({**out, "points": doc.get("points")}, what)
+        validate_path_samples(t, w, limits.speed_max, f"{what}.points", check_steps=steps)
+    except ValueError as e:
+        raise PayloadError(str(e)) from None
+    out["points"] = [[float(x) for x in row] for row in doc["points"]]
+    return out
 
 
 def pose_payload(w, seq: int, stamp: float) -> bytes:
