@@ -7,7 +7,7 @@ Encoders produce compact UTF-8 JSON. Every payload carries "v": PAYLOAD_VERSION.
 
 Keys (robot name R):
   amr/R/pose        in   {"v":1, "seq":int, "stamp":float, "w":[x, y, theta]}
-  amr/R/obstacles   in   {"v":1, "seq":int, "stamp":float, "obstacles":[{"id":str, "p":[x, y], "vel":[vx, vy]?}]}
+  amr/R/obstacles   in   {"v":1, "seq":int, "stamp":float, "obstacles":[{"id":str, "p":[x, y], "vel":[vx, vy]?, "radius":m?}]}
   amr/R/state       out  telemetry (see `state_payload`)
   amr/R/event       out  {"v":1, "t":float, "kind":str, "msg":str, "detail":{...}}
   amr/R/cmd/<verb>  queryable; request body JSON (may be empty); reply {"v":1, "ok":bool, "result"|"error"}
@@ -30,6 +30,7 @@ MAX_MESSAGE_VALUE = 60  # characters of an offending value quoted in an error me
 COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "config")
 TRAJECTORY_TYPES = ("line", "arc", "hold", "paper", "path", "waypoints")
 MAX_RADIUS_M = 1e4
+MAX_OBSTACLE_RADIUS_M = 10.0
 # a robot name is one chunk of a zenoh key expression: no '/', no wildcard or special character
 # ('*', '$', '?', '#'), no space; kept to a portable set so it is also a file and unit name
 ROBOT_NAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
@@ -214,7 +215,8 @@ def parse_pose(data) -> dict:
 
 
 def parse_obstacles(data) -> dict:
-    """-> {"seq", "stamp", "obstacles": [{"id", "p": [x, y], "vel": [vx, vy] | None}]}"""
+    """-> {"seq", "stamp", "obstacles": [{"id", "p": [x, y], "vel": [vx, vy] | None, "radius": m}]}
+    (radius optional, default 0: a point; the cost measures d_i to the obstacle's edge)"""
     d = loads(data, "obstacles")
     check_version(d, "obstacles")
     only_keys(d, {"v", "seq", "stamp", "obstacles"}, "obstacles")
@@ -228,11 +230,12 @@ def parse_obstacles(data) -> dict:
         w = f"obstacles.obstacles[{i}]"
         if not isinstance(o, dict):
             raise PayloadError(f"{w}: got {short(o)}, expected an object")
-        only_keys(o, {"id", "p", "vel"}, w)
+        only_keys(o, {"id", "p", "vel", "radius"}, w)
         oid = o.get("id", str(i))
         if not isinstance(oid, str) or len(oid) > 64:
             raise PayloadError(f"{w}.id: got {short(oid)}, expected a string of at most 64 characters")
-        out.append({"id": oid, "p": vector(o, "p", w, 2), "vel": vector(o, "vel", w, 2, bound=100.0, required=False)})
+        out.append({"id": oid, "p": vector(o, "p", w, 2), "vel": vector(o, "vel", w, 2, bound=100.0, required=False),
+                    "radius": number(o, "radius", w, 0.0, MAX_OBSTACLE_RADIUS_M, required=False, default=0.0)})
     return {
         "seq": integer(d, "seq", "obstacles", 0, 2**63 - 1, required=False, default=0),
         "stamp": number(d, "stamp", "obstacles", 0.0, 1e12, required=False, default=0.0),
@@ -328,12 +331,14 @@ def pose_payload(w, seq: int, stamp: float) -> bytes:
     return dumps({"v": PAYLOAD_VERSION, "seq": int(seq), "stamp": float(stamp), "w": [float(x) for x in w]})
 
 
-def obstacles_payload(positions, seq: int, stamp: float, ids=None, velocities=None) -> bytes:
+def obstacles_payload(positions, seq: int, stamp: float, ids=None, velocities=None, radii=None) -> bytes:
     obs = []
     for i, p in enumerate(positions):
         o: dict[str, Any] = {"id": ids[i] if ids else f"o{i}", "p": [float(p[0]), float(p[1])]}
         if velocities is not None:
             o["vel"] = [float(velocities[i][0]), float(velocities[i][1])]
+        if radii is not None:
+            o["radius"] = float(radii[i])
         obs.append(o)
     return dumps({"v": PAYLOAD_VERSION, "seq": int(seq), "stamp": float(stamp), "obstacles": obs})
 

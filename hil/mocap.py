@@ -116,7 +116,8 @@ class Mocap:
         if self.p.publish_obstacles and obs.shape[0] and self._pub_obs is not None:
             self.obs_seq += 1
             ids = [s.id for s in self.plant.obstacle_specs]
-            self._pub_obs.put(payloads.obstacles_payload(obs, self.obs_seq, stamp, ids=ids))
+            self._pub_obs.put(payloads.obstacles_payload(obs, self.obs_seq, stamp, ids=ids,
+                                                         radii=self.plant.obstacle_radii()))
         self.seq += 1
         if self._pub_pose is not None:
             self._pub_pose.put(payloads.pose_payload(w, self.seq, stamp))
@@ -133,7 +134,7 @@ class Mocap:
             self._pub_pose.put(payloads.pose_payload(self.plant.w(), 0, stamp))
         if obs.shape[0] and self._pub_obs is not None:
             ids = [s.id for s in self.plant.obstacle_specs]
-            self._pub_obs.put(payloads.obstacles_payload(obs, 0, stamp, ids=ids))
+            self._pub_obs.put(payloads.obstacles_payload(obs, 0, stamp, ids=ids, radii=self.plant.obstacle_radii()))
 
     def close(self) -> None:
         for p in (self._pub_pose, self._pub_obs):

@@ -78,6 +78,7 @@ class ObstacleSpec:
     radius: float = 0.03
     t0: float = 0.0  # time at which the obstacle is at p0
     repeat_s: float | None = None  # restart the pass every repeat_s seconds (soak), following the robot
+    track: object = None  # an amrd.obstacle_paths.Track with points: the body follows track.at(motion time)
 
 
 @dataclass
@@ -212,10 +213,15 @@ class Plant:
         self._obst_origin: list[np.ndarray] = []
         self._obst_pass_start: list[float] = []
         self.contacts = 0  # physical contact begin events
+        self.track_origin: float | None = None  # plant time of the motion's start; None: tracks held at t = 0
         for o in self.obstacle_specs:
             ob = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            ob.position = (o.p0[0] + o.vel[0] * (0.0 - o.t0), o.p0[1] + o.vel[1] * (0.0 - o.t0))
-            ob.velocity = tuple(o.vel)
+            if o.track is not None:
+                p = o.track.at(0.0)[0]
+                ob.position = (float(p[0]), float(p[1]))
+            else:
+                ob.position = (o.p0[0] + o.vel[0] * (0.0 - o.t0), o.p0[1] + o.vel[1] * (0.0 - o.t0))
+                ob.velocity = tuple(o.vel)
             sp.add(ob)
             if self.p.physical_obstacles:
                 c = pymunk.Circle(ob, o.radius)
@@ -224,8 +230,9 @@ class Plant:
                 c.friction = 0.3
                 sp.add(c)
             self.obstacles.append(ob)
-            self._obst_origin.append(np.array(o.p0, dtype=float))
+            self._obst_origin.append(np.array(ob.position, dtype=float) if o.track is not None else np.array(o.p0, dtype=float))
             self._obst_pass_start.append(0.0)
+        self._obst_origin_track = [o.copy() for o in self._obst_origin]
         if self.p.physical_obstacles and self.obstacle_specs:
             sp.on_collision(2, None, begin=self._on_contact)
 
@@ -402,8 +409,17 @@ class Plant:
             if wh.active is not None:
                 sl["rolling_m"] += abs(v_roll + r_w * float(self.wheel_cmd[wh.active])) * dt
 
-    def _update_obstacles(self) -> None:
+    def _update_obstacles(self, h: float) -> None:
         for idx, o in enumerate(self.obstacle_specs):
+            if o.track is not None:
+                # a kinematic body moved at the velocity that puts it on the track at the end of the substep
+                ob = self.obstacles[idx]
+                if self.track_origin is None:
+                    ob.velocity = (0.0, 0.0)
+                    continue
+                p = o.track.at(self.t + h - self.track_origin)[0] + self._track_offset(idx)
+                ob.velocity = ((p[0] - ob.position.x) / h, (p[1] - ob.position.y) / h)
+                continue
             if o.repeat_s and self.t - self._obst_pass_start[idx] >= o.repeat_s:
                 # restart the pass relative to where the robot is now (soak: the obstacle passes repeatedly)
                 self._obst_pass_start[idx] = self.t
@@ -413,6 +429,10 @@ class Plant:
                 ob.position = (float(p[0]), float(p[1]))
                 self.space.reindex_shapes_for_body(ob)
 
+    def _track_offset(self, idx: int) -> np.ndarray:
+        """A tracked obstacle's displacement by jump faults (its origin moved from the track's start)."""
+        return self._obst_origin[idx] - self._obst_origin_track[idx]
+
     def step(self, dt: float) -> None:
         """Advance dt seconds in substeps of 1/substep_hz (at least one)."""
         k = max(1, int(round(dt * self.p.substep_hz)))
@@ -420,7 +440,7 @@ class Plant:
         self._motors()
         for _ in range(k):
             self._update_pitch(h)
-            self._update_obstacles()
+            self._update_obstacles(h)
             self._reanchor()
             self.space.step(h)
             self.wheel_angle += h * self.wheel_cmd

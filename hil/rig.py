@@ -102,8 +102,10 @@ class Rig:
             return {"ok": False, "error": repr(rep)}
 
     def freeze_obstacles(self, frozen: bool) -> None:
+        """Constant-velocity obstacles stop or move; tracked ones follow their track from now on (motion time)."""
         for ob, v in zip(self.plant.obstacles, self._obst_vel):
             ob.velocity = (0.0, 0.0) if frozen else v
+        self.plant.track_origin = None if frozen else self.plant.t
 
     def daemon_ready(self) -> bool:
         """The daemon has a pose and every node's feedback, and no fault."""

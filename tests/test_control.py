@@ -211,3 +211,28 @@ def test_obstacle_velocity_estimator():
         t = 0.01 * k
         v = est.update(t, np.array([[1.0 + 0.2 * t, -0.5 * t]]))
     np.testing.assert_allclose(v, [[0.2, -0.5]], atol=1e-6)
+
+
+def test_cost_radius_is_distance_to_the_edge_and_eta_its_gradient():
+    """d_i = |p_i - o| - r (eq 29 with the obstacle's edge), and eta = dV/dphi still by finite differences."""
+    from amrd.control.cost import obstacle_terms
+    from amrd.model.kinematics import axis_points
+
+    b = load_build("paper-n8")
+    rng = np.random.default_rng(3)
+    w = np.array([0.1, -0.05, 3.0])
+    phi = rng.uniform(-0.4, 0.4, b.n)
+    obs = np.array([[-0.4, 0.3, 0.05], [-0.9, -0.25, 0.02]])
+    V, d_min, eta = obstacle_terms(b, w, phi, obs)
+    P = axis_points(b, w, phi)
+    d = np.hypot(*(P[None, :, :] - obs[:, None, :2]).transpose(2, 0, 1)) - obs[:, 2:3]
+    assert V == pytest.approx((1.0 / d).sum(), rel=1e-12)
+    assert d_min == pytest.approx(d.min(), rel=1e-12)
+    h = 1e-6
+    for j in range(b.n):
+        e = np.zeros(b.n)
+        e[j] = h
+        fd = (obstacle_terms(b, w, phi + e, obs)[0] - obstacle_terms(b, w, phi - e, obs)[0]) / (2 * h)
+        assert eta[j] == pytest.approx(fd, rel=1e-5, abs=1e-6)
+    V0 = obstacle_terms(b, w, phi, obs[:, :2])[0]
+    assert V > V0

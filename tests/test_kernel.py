@@ -121,3 +121,32 @@ def test_kernel_choice_by_environment(tmp_path):
     env["AMRD_KERNEL"] = "fast"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode != 0 and "AMRD_KERNEL='fast'" in out.stderr
+
+
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+@pytest.mark.parametrize("n_obs", [1, 3])
+def test_kernel_equals_numpy_with_obstacle_radii(controller, n_obs, rng):
+    """Obstacles with a radius (d_i to the edge): the kernel and the numpy path agree, and the radius
+    changes V, d_min and u (it is not ignored)."""
+    b = load_build("paper-n8")
+    tab = model.mode_table(b, "full")
+    w, phi = _poses(b, rng, len(tab))
+    wd, wdd = control.paper_trajectory()(5.3)
+    obs = rng.uniform(-1.0, 1.0, (n_obs, 2))
+    radii = rng.uniform(0.01, 0.08, n_obs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = control.control_step(b, controller, 5.3, 5.0, w, phi, tab.rows, wd, wdd, obs, margin=True, radii=radii)
+    ref = S.control_step_numpy(b, controller, 5.3, 5.0, w, phi, tab.rows, wd, wdd, obs, margin=True, radii=radii)
+    # off singular poses, and off contact (an edge within D_FLOOR: the gradient is ~1/D_FLOOR^2, rounding grows)
+    ok = (ref.s > 1e-3) & (ref.d_min > 2e-3)
+    assert ok.sum() > 0.5 * len(tab)
+    _close(r.u[ok], ref.u[ok], 1e-9)
+    _close(r.w_dot[ok], ref.w_dot[ok], 1e-9)
+    for f in ("V", "d_min", "margin"):
+        _close(getattr(r, f), getattr(ref, f), 1e-12)
+    point = control.control_step(b, controller, 5.3, 5.0, w, phi, tab.rows, wd, wdd, obs)
+    far = point.d_min > radii.max() + 2e-3
+    np.testing.assert_array_less(r.d_min[far], point.d_min[far])
+    assert (r.V[far] > point.V[far]).all()
+    assert np.abs(r.u - point.u)[ok].max() > 1e-6

@@ -1,4 +1,7 @@
-"""Sub-task cost V(q) = sum_i 1/d_i (eq 29) over the wheel axes and every obstacle, and eta = dV/d[phi, rho] (eq 20)."""
+"""Sub-task cost V(q) = sum_i 1/d_i (eq 29) over the wheel axes and every obstacle, and eta = dV/d[phi, rho] (eq 20).
+
+d_i is the distance of axis point i to the obstacle's edge (its centre distance less its radius).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -22,9 +25,12 @@ def _mg_tiled(k, n_obs: int) -> np.ndarray:
 def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray):
     """V, d_min, eta from a Frame (see `obstacle_terms`).
 
-    In complex form: g_i = dV/dx_i + i dV/dy_i = -sum_k (p_i - o_k) / d_ik^3; dV/dtheta_s =
-    l Im(conj(zeta_s) h_s) with h_s = 2 sum_{i>=s} g_i - g_s; both sums (over the obstacles and over
-    i >= s) are one matrix product with a constant matrix, and eta_j = l sum_{s>=j} dV/dtheta_s another.
+    obstacles (..., k, 2) centres, or (..., k, 3) centres and radii r_k: d_ik = |p_i - o_k| - r_k, the
+    distance of axis point i to obstacle k's edge (the paper's point obstacle is r_k = 0), floored at
+    D_FLOOR. In complex form: g_i = dV/dx_i + i dV/dy_i = -sum_k (p_i - o_k) / (|p_i - o_k| d_ik^2);
+    dV/dtheta_s = l Im(conj(zeta_s) h_s) with h_s = 2 sum_{i>=s} g_i - g_s; both sums (over the obstacles
+    and over i >= s) are one matrix product with a constant matrix, and eta_j = l sum_{s>=j} dV/dtheta_s
+    another.
     """
     k = consts(build)
     n = build.n
@@ -34,15 +40,23 @@ def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray):
     if n_obs == 0:
         shape = np.broadcast_shapes(Lc.shape[:-1], obstacles.shape[:-2])
         return np.zeros(shape), np.full(shape, np.inf), np.zeros(shape + (build.m,))
+    radius = obstacles[..., 2] if obstacles.shape[-1] > 2 else None
+    if radius is not None:
+        obstacles = obstacles[..., :2]
     o = obstacles.view(np.complex128)[..., 0] if obstacles.flags.c_contiguous else obstacles[..., 0] + 1j * obstacles[..., 1]
     diff = Lc[..., None, :n] - o[..., :, None]  # (..., k, n) p_i - o_k
-    d = np.abs(diff)
-    np.maximum(d, D_FLOOR, out=d)
+    dc = np.abs(diff)
+    np.maximum(dc, D_FLOOR, out=dc)
+    if radius is None:
+        d = dc
+        X = diff / d**3
+    else:
+        d = np.maximum(dc - radius[..., :, None], D_FLOOR)
+        X = diff / (dc * d * d)
     inv = 1.0 / d
     flat = d.shape[:-2] + (n_obs * n,)
     V = np.add.reduce(inv.reshape(flat), axis=-1)
     d_min = np.minimum.reduce(d.reshape(flat), axis=-1)
-    X = diff * inv**3
     h = X.reshape(flat) @ _mg_tiled(k, n_obs)  # h_s = 2 sum_{i>=s} g_i - g_s, summed over the obstacles
     eta = (Lc[..., k.o_cE: k.o_cE + n] * h).imag @ k.Meta
     return V, d_min, eta
@@ -51,7 +65,7 @@ def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray):
 def obstacle_terms(build: Build, w: np.ndarray, phi: np.ndarray, obstacles: np.ndarray):
     """V, d_min and eta in one pass.
 
-    w (...,3), phi (...,n), obstacles (..., k, 2) (k may be 0)
+    w (...,3), phi (...,n), obstacles (..., k, 2) or with radii (..., k, 3) (k may be 0)
       -> V (...,), d_min (...,) [m, inf when k = 0], eta (..., n+n_w).
     eta_j = dV/dphi_j = sum_{s>=j} dV/dtheta_s, with dp_i/dtheta_s = 2l e_perp(theta_s) for s<i and
     l e_perp(theta_i) for s=i (docs/design.md §Inputs); dV/drho = 0.

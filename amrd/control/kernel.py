@@ -126,13 +126,15 @@ def constraints(n, wax, lw, prm, zr, zi, px, py, A, B):
 def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta):
     """V = sum 1/d_ik (eq 29) over the axis points and the obstacles, d_min, and eta_j = dV/dphi_j
     (eq 20): eta_j = l sum_{s>=j} Im(conj(zeta_s) h_s), h_s = 2 sum_{i>=s} g_i - g_s,
-    g_i = -sum_k (p_i - o_k) / d_ik^3 (distances floored at D_FLOOR). -> V, d_min; fills eta (m)."""
+    g_i = -sum_k (p_i - o_k) / (|p_i - o_k| d_ik^2) with d_ik = |p_i - o_k| - r_k (obs[k, 2] when obs has
+    three columns, else 0), both floored at D_FLOOR. -> V, d_min; fills eta (m)."""
     V = 0.0
     d_min = np.inf
     for j in range(m):
         eta[j] = 0.0
     if obs.shape[0] == 0:
         return V, d_min
+    has_r = obs.shape[1] > 2
     suf_x = 0.0  # sum_{i > s} g_i, from the tail
     suf_y = 0.0
     acc = 0.0  # sum_{s >= j} dV/dtheta_s, from the tail
@@ -142,13 +144,16 @@ def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta):
         for k in range(obs.shape[0]):
             dx = ax[s] - obs[k, 0]
             dy = ay[s] - obs[k, 1]
-            d = math.hypot(dx, dy)
+            dc = math.hypot(dx, dy)
+            if dc < D_FLOOR:
+                dc = D_FLOOR
+            d = dc - obs[k, 2] if has_r else dc
             if d < D_FLOOR:
                 d = D_FLOOR
             V += 1.0 / d
             if d < d_min:
                 d_min = d
-            d3 = d * d * d
+            d3 = dc * d * d
             gx -= dx / d3
             gy -= dy / d3
         hx = 2.0 * suf_x + gx  # 2 sum_{i>=s} g_i - g_s

@@ -17,7 +17,8 @@ from .step import control_step
 
 @dataclass
 class Prediction:
-    """Everything the selector needs at t_k. obstacles / obstacle_vel (k, 2); trajectory: t -> (w_d, wd_dot)."""
+    """Everything the selector needs at t_k. obstacles / obstacle_vel (k, 2); trajectory: t -> (w_d, wd_dot);
+    obstacle_radius (k,) [m] or None (point obstacles)."""
 
     t_k: float
     w: np.ndarray
@@ -25,6 +26,7 @@ class Prediction:
     trajectory: object
     obstacles: np.ndarray
     obstacle_vel: np.ndarray
+    obstacle_radius: np.ndarray | None = None
 
 
 @dataclass
@@ -114,7 +116,8 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
         t1 = t + h
         with_margin = check_stab and check_next
         obs = pred.obstacles + pred.obstacle_vel * (t - t_k)
-        r = control_step(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin, head=not exact_w)
+        r = control_step(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin, head=not exact_w,
+                         radii=pred.obstacle_radius)
         ok = r.s > rank_tol
         rank_out[alive[~ok]] = False
         if use_gamma:
@@ -131,7 +134,7 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
             obs1 = pred.obstacles + pred.obstacle_vel * (t1 - t_k)
             wp = w1 if exact_w else w + h * r.w_dot
             rp = control_step(build, controller, t1, t_k, wp, phi + h * r.u[..., :n], rows, w_d1, wd_dot1, obs1,
-                              head=not exact_w)
+                              head=not exact_w, radii=pred.obstacle_radius)
             ok_p = rp.s > rank_tol
             rank_out[alive[~ok_p]] = False
             ok = ok & ok_p
@@ -153,7 +156,8 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
                 return J_out, stable_out, rank_out, limits_out
     # the end pose t_k + dT: stability, V (trapezoid end point), terminal cost — from the same control_step
     obs = pred.obstacles + pred.obstacle_vel * build.dT
-    r = control_step(build, controller, t_k + build.dT, t_k, w, phi, rows, w_d, wd_dot, obs, margin=check_stab, head=False)
+    r = control_step(build, controller, t_k + build.dT, t_k, w, phi, rows, w_d, wd_dot, obs, margin=check_stab, head=False,
+                     radii=pred.obstacle_radius)
     V_end = r.V
     if check_stab:
         ok_stab = r.margin > margin

@@ -66,16 +66,30 @@ KERNEL = "numpy" if _kernel is None else "numba"
 _KC: "weakref.WeakKeyDictionary[Build, object]" = weakref.WeakKeyDictionary()
 
 
+def with_radii(obstacles, radii) -> np.ndarray:
+    """Obstacle centres (..., k, 2) with their radii (k,) as a third column (..., k, 3), the form the cost
+    takes (control.cost: d = centre distance - radius); the centres alone when radii is None or all 0."""
+    obstacles = np.asarray(obstacles, dtype=float)
+    if radii is None:
+        return obstacles
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    if r.shape[0] != obstacles.shape[-2] or not r.any():
+        return obstacles
+    return np.concatenate([obstacles, np.broadcast_to(r[:, None], obstacles.shape[:-1] + (1,))], axis=-1)
+
+
 def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
-                 margin: bool = False, head: bool = True) -> StepResult:
+                 margin: bool = False, head: bool = True, radii=None) -> StepResult:
     """Eq (21) (smooth) or (17) (previous) at time t in the mode whose row mask is `rows`.
 
-    w (...,3), phi (...,n), rows (...,m) bool, w_d / wd_dot (...,3), obstacles (...,k,2).
+    w (...,3), phi (...,n), rows (...,m) bool, w_d / wd_dot (...,3), obstacles (...,k,2); radii (k,) the
+    obstacles' radii [m] (None: points), d_i measured to their edge.
     One pose batch may be evaluated in several modes by broadcasting (w (3,), rows (N, m)).
     margin=True also returns the stability margin (model.stability_margin) of the pose with the
     mode's grounded axes (the guard of the tick and of the prediction), from the same kinematics.
     head=False skips w_dot (None): the prediction knows w in closed form (selection.predict_costs).
     """
+    obstacles = with_radii(obstacles, radii)
     if _kernel is None:
         return control_step_numpy(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, margin=margin, head=head)
     c = _CTRL.get(controller)
@@ -92,12 +106,13 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
 
 
 def control_step_numpy(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
-                       margin: bool = False, head: bool = True) -> StepResult:
+                       margin: bool = False, head: bool = True, radii=None) -> StepResult:
     """`control_step` written with numpy (amrd.model, control.inputs, control.cost): the reference of the
     compiled kernel and the path without numba. Same arguments and results (u and w_dot to ~1e-9 relative
     off singular poses, the rest to ~1e-12: tests/test_kernel.py)."""
     w = np.asarray(w, dtype=float)
     rows = np.asarray(rows, dtype=bool)
+    obstacles = with_radii(obstacles, radii)
     f = frame(build, w, phi)
     A, B = constraint_matrices_f(build, f)
     v = main_task_v(build.K, w, w_d, wd_dot)

@@ -143,7 +143,8 @@ class TickInputs:
     obstacles / obstacle_vel (k, 2) positions and velocities; obstacle_age [s] since the obstacle sample
     (the prediction extrapolates over it); trajectory: t -> (w_d (3,), wd_dot (3,)); selection: the
     result for t_k when `switch_due` returned k (any object with index, fallback, reason, elapsed_ms),
-    None when it did not arrive in time; ignored on other ticks."""
+    None when it did not arrive in time; ignored on other ticks. obstacle_radius (k,): the obstacles'
+    radii, d_i measured to their edge (control.cost)."""
 
     t: float
     w: np.ndarray
@@ -153,6 +154,7 @@ class TickInputs:
     trajectory: object
     obstacle_age: float = 0.0
     selection: object = None
+    obstacle_radius: np.ndarray | None = None  # (k,) [m]; None: point obstacles (d_i to the centre)
 
 
 @dataclass(frozen=True)
@@ -231,7 +233,7 @@ def switch_due(ctx: Context, state: State, t: float) -> int | None:
 
 
 def predict_state(ctx: Context, k_next: int, t: float, w, phi, w_dot, u, trajectory, obstacles, obstacle_vel,
-                  obstacle_age: float = 0.0) -> Prediction:
+                  obstacle_age: float = 0.0, obstacle_radius=None) -> Prediction:
     """The state at t_{k_next} = k_next dT predicted from the tick at t: w + h w_dot, phi + h phi_dot with
     h = t_{k_next} - t and the current (scaled) w_dot (3,) and u (m,); the obstacles (k, 2) moved at their
     velocity over h plus the age of their sample."""
@@ -242,7 +244,8 @@ def predict_state(ctx: Context, k_next: int, t: float, w, phi, w_dot, u, traject
     obstacle_vel = np.asarray(obstacle_vel, dtype=float).reshape(-1, 2)
     return Prediction(t_next, np.asarray(w, dtype=float) + h * np.asarray(w_dot, dtype=float),
                       np.asarray(phi, dtype=float) + h * np.asarray(u, dtype=float)[:n], trajectory,
-                      obstacles + obstacle_vel * (h + obstacle_age), obstacle_vel.copy())
+                      obstacles + obstacle_vel * (h + obstacle_age), obstacle_vel.copy(),
+                      None if obstacle_radius is None else np.asarray(obstacle_radius, dtype=float).reshape(-1))
 
 
 def _stop(ctx: Context, state: State, reason: str, guard: str, events: list, k: int | None = None,
@@ -301,7 +304,8 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     obs = np.asarray(inputs.obstacles, dtype=float).reshape(-1, 2)
 
     def law(mode: int, margin: bool = False):
-        return control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[mode], w_d, wd_dot, obs, margin=margin)
+        return control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[mode], w_d, wd_dot, obs, margin=margin,
+                            radii=inputs.obstacle_radius)
 
     check = ctx.stability_on and bool(st.lifted.any())
     res = law(st.mode, margin=check)
@@ -341,7 +345,7 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     nxt = st.k + 1
     if st.submitted < nxt and t >= nxt * ctx.dT - ctx.lead - _EPS_T:
         pred = predict_state(ctx, nxt, t, w, phi, w_dot, u, inputs.trajectory, obs, inputs.obstacle_vel,
-                             inputs.obstacle_age)
+                             inputs.obstacle_age, inputs.obstacle_radius)
         request = SelectionRequest(nxt, pred, st.lifted.copy())
         st = replace(st, submitted=nxt)
     cmd = Command(u=st.u, lifted=st.lifted, enable=True, s=float(res.s), V=float(res.V), d_min=float(res.d_min),
