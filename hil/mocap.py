@@ -1,8 +1,10 @@
 """Motion-capture emulator: the head pose and the obstacles, published over zenoh.
 
 Samples are taken from the plant's ground truth at `rate_hz` on the caller's clock (virtual time in
-lock-step, monotonic in real time), corrupted with seeded Gaussian noise, dropped with a seeded probability
-(and during scheduled dropout windows), held back by `latency_s`, and published on `amr/R/pose` and
+lock-step, monotonic in real time), corrupted with seeded Gaussian noise, dropped in seeded dropouts (one
+starts at a sample with probability `dropout` and lasts a geometric number of samples of mean
+`dropout_frames`: occluded markers) and during scheduled dropout windows, held back by `latency_s` plus a
+half-normal jitter of std `latency_jitter_s` (in order, as a tracker delivers), and published on `amr/R/pose` and
 `amr/R/obstacles` with the payloads of `amrd.payloads`. The time contract of docs/zenoh-api.md: "stamp" is the
 capture time in UNIX seconds on `wall` (the host's time.time() in real time; in lock-step a `TiedWallClock` on
 the virtual clock, the one the daemon judges with), "seq" strictly increasing.
@@ -31,7 +33,9 @@ class MocapParams:
     latency_s: float = 0.0
     noise_xy_m: float = 0.0
     noise_theta_rad: float = 0.0
-    dropout: float = 0.0  # probability that a sample is lost
+    dropout: float = 0.0  # probability that a dropout starts at a sample
+    dropout_frames: float = 1.0  # mean length of a dropout [samples] (geometric: markers occluded for a while)
+    latency_jitter_s: float = 0.0  # std of the extra latency of a sample (half-normal; delivery stays in order)
     obstacle_noise_m: float = 0.0
     publish_obstacles: bool = True
 
@@ -58,6 +62,8 @@ class Mocap:
         self.obstacle_offsets: dict[int, np.ndarray] = {}  # measured-position offsets (an obstacle "jump" in the data only)
         self.last_w = None
         self.last_stamp = None
+        self._burst_left = 0  # samples still lost in the current dropout
+        self._last_release = -math.inf
 
     def schedule_dropout(self, t0: float, t1: float) -> None:
         self.windows.append((float(t0), float(t1)))
@@ -80,7 +86,14 @@ class Mocap:
         self.sampled += 1
         # draw the random numbers unconditionally so that dropouts do not shift the noise sequence
         nz = self.rng.normal(size=3)
-        drop = self.rng.random() < self.p.dropout
+        start = self.rng.random() < self.p.dropout
+        burst = int(self.rng.geometric(1.0 / max(self.p.dropout_frames, 1.0)))
+        jitter = abs(float(self.rng.normal())) * self.p.latency_jitter_s
+        drop = self._burst_left > 0 or start
+        if self._burst_left > 0:
+            self._burst_left -= 1
+        elif start:
+            self._burst_left = burst - 1
         w = self.plant.w()
         w = w + nz * np.array([self.p.noise_xy_m, self.p.noise_xy_m, self.p.noise_theta_rad])
         w[2] = math.atan2(math.sin(w[2]), math.cos(w[2]))  # (-pi, pi], as a tracker reports it
@@ -93,7 +106,9 @@ class Mocap:
         if drop or self._dropped_now(now):
             self.dropped += 1
             return
-        self._queue.append((now + self._delay(now), w, obs, self.wall.now()))
+        release = max(now + self._delay(now) + jitter, self._last_release)  # a tracker delivers in order
+        self._last_release = release
+        self._queue.append((release, w, obs, self.wall.now()))
 
     def update(self, now: float) -> int:
         """Sample if due, publish what is due at `now`. Returns the last pose seq published."""

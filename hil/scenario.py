@@ -13,6 +13,7 @@ from importlib import resources
 from pathlib import Path
 
 from amrd.config import Build, load_build
+from amrd.obstacle_paths import OBSTACLE, make_track, obstacle_problems
 from amrd.schema import ConfigError, F, L, M, load_named_document, validate
 
 from .mocap import MocapParams
@@ -49,24 +50,19 @@ SCHEMA = M({
         "w": L(F("float", min=-1e4, max=1e4), [0.0, 0.0, math.pi], length=3),
         "phi": L(F("float", min=-3.2, max=3.2), None, nullable=True, doc="n joint angles; null = straight"),
     }, {}),
-    "trajectory": F("any", {"type": "paper"}, doc="payload of the daemon's trajectory command"),
-    "reference": M({
-        "type": F("str", "paper", choices=("paper", "line", "hold"), doc="w_d for the HIL's own head-error metric"),
-        "speed": F("float", 0.01, min=-10.0, max=10.0),
-    }, {}),
-    "obstacles": L(M({
-        "id": F("str"),
-        "p0": L(F("float", min=-1e4, max=1e4), length=2, doc="position at t0 [m]"),
-        "vel": L(F("float", min=-10.0, max=10.0), [0.0, 0.0], length=2),
-        "t0": F("float", 0.0, min=-1e6, max=1e6),
-        "radius": F("float", 0.03, min=0.0, max=10.0),
-    }), []),
+    "trajectory": F("any", {"type": "paper"}, doc="payload of the daemon's trajectory command; a path or "
+                    "waypoints trajectory may name a CSV `file` (relative to the scenario) instead of `points`"),
+    "reference": F("any", None, nullable=True, doc="w_d for the HIL's own head-error metric: a trajectory "
+                   "document like `trajectory` (null: the trajectory itself)"),
+    "obstacles": L(OBSTACLE, []),
     "mocap": M({
         "rate_hz": F("float", 100.0, min=0.1, max=2000.0),
         "latency_s": F("float", 0.0, min=0.0, max=10.0),
+        "latency_jitter_s": F("float", 0.0, min=0.0, max=1.0, doc="std of a half-normal extra latency [s]"),
         "noise_xy_m": F("float", 0.0, min=0.0, max=1.0),
         "noise_theta_rad": F("float", 0.0, min=0.0, max=1.0),
-        "dropout": F("float", 0.0, min=0.0, max=1.0),
+        "dropout": F("float", 0.0, min=0.0, max=1.0, doc="probability that a dropout starts at a sample"),
+        "dropout_frames": F("float", 1.0, min=1.0, max=1e4, doc="mean length of a dropout [samples]"),
         "obstacle_noise_m": F("float", 0.0, min=0.0, max=1.0),
     }, {}),
     "plant": M({
@@ -158,8 +154,16 @@ def parse_scenario(doc, source: str = "<scenario>", build: Build | str | None = 
     ids = [o["id"] for o in v["obstacles"]]
     if len(set(ids)) != len(ids):
         problems.append(("obstacles", f"ids {ids} must be unique"))
-    if not isinstance(v["trajectory"], dict) or not isinstance(v["trajectory"].get("type"), str):
-        problems.append(("trajectory", f"got {v['trajectory']!r}, expected a mapping with a 'type' string"))
+    for i, o in enumerate(v["obstacles"]):
+        problems += obstacle_problems(o, f"obstacles[{i}]")
+    trajectory = reference = None
+    if problems:
+        raise ConfigError(problems, source)
+    try:
+        trajectory = trajectory_document(v["trajectory"], b, source, "trajectory")
+        reference = trajectory if v["reference"] is None else trajectory_document(v["reference"], b, source, "reference")
+    except ConfigError as e:
+        problems += e.problems
     for i, f in enumerate(v["faults"]):
         if f["type"] == "silent_node" and f["node"] > b.n:
             problems.append((f"faults[{i}].node", f"got {f['node']}, expected a segment 1..{b.n}"))
@@ -175,12 +179,52 @@ def parse_scenario(doc, source: str = "<scenario>", build: Build | str | None = 
     return Scenario(
         name=v["name"], description=v["description"], build=b, duration_s=v["duration_s"],
         controller=v["controller"] or b.controller, seed=v["seed"], w0=tuple(v["initial"]["w"]),
-        phi0=tuple(phi) if phi is not None else None, trajectory=dict(v["trajectory"]), reference=v["reference"],
-        obstacles=[ObstacleSpec(o["id"], tuple(o["p0"]), tuple(o["vel"]), o["radius"], o["t0"]) for o in v["obstacles"]],
+        phi0=tuple(phi) if phi is not None else None, trajectory=trajectory, reference=reference,
+        obstacles=[_obstacle_spec(o, v["seed"], v["duration_s"]) for o in v["obstacles"]],
         mocap=MocapParams(**v["mocap"]), plant=PlantParams(**v["plant"]),
         faults=[Fault(**{**f, "dp": tuple(f["dp"])}) for f in v["faults"]],
         soak_repeat_s=v["soak"]["repeat_s"], expect=v["expect"], source=source, raw=v,
     )
+
+
+def _obstacle_spec(o: dict, seed: int, duration_s: float) -> ObstacleSpec:
+    """The plant's obstacle: constant velocity, or following its Track (path, operator; seeded by the run)."""
+    if o["p0"] is not None:
+        return ObstacleSpec(o["id"], tuple(o["p0"]), tuple(o["vel"]), o["radius"], o["t0"])
+    tr = make_track(o, seed, horizon_s=duration_s + 60.0)
+    return ObstacleSpec(o["id"], tuple(float(x) for x in tr.at(0.0)[0]), (0.0, 0.0), o["radius"], 0.0, track=tr)
+
+
+def trajectory_document(doc, build: Build, source: str, key: str) -> dict:
+    """A scenario's `trajectory` / `reference`: the daemon's command document, validated as the daemon
+    validates it (limits from the build); {"type": "path"|"waypoints", "file": CSV, ...} reads the points
+    from the CSV file (amrd.trajectory_file), relative to the scenario file."""
+    from amrd.payloads import CommandLimits, PayloadError, validate_command
+    from amrd.trajectory_file import load_trajectory_csv
+
+    if not isinstance(doc, dict) or not isinstance(doc.get("type"), str):
+        raise ConfigError([(key, f"got {doc!r:.60}, expected a mapping with a 'type' string")], source)
+    speed_max = build.wheel_rate_max * build.r_w
+    if "file" in doc:
+        extra = set(doc) - {"type", "file", "speed", "frame"}
+        if extra:
+            raise ConfigError([(key, f"unknown key(s) {sorted(extra)} beside 'file'; expected type, file, speed, frame")],
+                              source)
+        f = Path(str(doc["file"]))
+        if not f.is_absolute() and Path(source).exists():
+            f = Path(source).parent / f
+        try:
+            out = load_trajectory_csv(f, speed=doc.get("speed"), frame=doc.get("frame", "world"), speed_max=speed_max)
+        except ConfigError as e:
+            raise ConfigError([(f"{key}.file", f"{e.source}: {m}" if not p else f"{e.source}: {p}: {m}")
+                               for p, m in e.problems], source) from None
+        if out["type"] != doc["type"]:
+            raise ConfigError([(f"{key}.type", f"{doc['type']!r}, but {f} holds {out['type']}")], source)
+        return out
+    try:
+        return validate_command("trajectory", doc, CommandLimits(speed_max=speed_max, radius_min=2.0 * build.l))
+    except PayloadError as e:
+        raise ConfigError([(key, str(e).replace("cmd/trajectory", key))], source) from None
 
 
 def load_scenario(name_or_path: str | Path = "paper", build: Build | str | None = None) -> Scenario:
