@@ -43,15 +43,16 @@ def cmd_check_config(args) -> int:
 
 def cmd_sim(args) -> int:
     from .sim import simulate
+    from .sim_inputs import sim_inputs
 
-    build = load_build(args.build)
+    build, kw = sim_inputs(args, load_build(args.build))
     runs = {}
     controllers = [args.controller]
     if args.plot and args.compare:
         controllers = ["smooth", "previous"]
     for c in controllers:
         runs[c] = simulate(build, controller=c, modes=args.modes, duration=args.duration,
-                           progress=_progress_printer(f"sim {c}"))
+                           progress=_progress_printer(f"sim {c}"), **kw)
     main = runs[args.controller]
     for r in runs.values():
         if r.summary["stop_reason"]:
@@ -80,7 +81,8 @@ def cmd_sim(args) -> int:
         print(f"{s['build']}: {s['controller']} controller, {s['n_modes']} {s['modes']} modes, {s['duration_s']:g} s")
         for k in ("head_error_max_m", "head_error_final_m", "d_min_m", "d_min_after_m", "max_jump_phi_dot",
                   "max_jump_rho_dot", "max_abs_phi_dot", "rate_limited_steps", "min_singularity", "selections",
-                  "selection_ms_median", "stability_violations", "mode_switches", "stop_reason"):
+                  "selection_ms_median", "stability_violations", "mode_switches", "collisions", "clearance_min_m",
+                  "stop_reason"):
             print(f"  {k:22s} {s[k]:.6g}" if isinstance(s[k], float) else f"  {k:22s} {s[k]}")
     return 0
 
@@ -115,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-compare", dest="compare", action="store_false",
                    help="with --plot, do not also run the other controller for the comparison figure")
     s.add_argument("--json", action="store_true", help="print one JSON object of metrics on stdout")
+    from .sim_inputs import add_sim_arguments
+
+    add_sim_arguments(s)
     s.set_defaults(func=cmd_sim)
 
     b = sub.add_parser("bench", help="performance benchmarks (figures and ratios)")

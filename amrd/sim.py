@@ -17,7 +17,23 @@ from .config import Build
 from .control import supervisor as sv
 from .control.selection import select_mode
 from .control.trajectory import paper_trajectory
+from .model.kinematics import joint_points
 from .model.stability import stability_margin
+
+
+def body_clearance(build: Build, w, phi, obstacles, radii) -> float:
+    """min over the obstacles (k, 2) of the distance of the centre to the body's centre line (head and
+    links, `joint_points`) less the radius (k,) [m]; < 0 is a collision (the HIL plant's `clearance`)."""
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 2)
+    if not obstacles.shape[0]:
+        return np.inf
+    jp = joint_points(build, np.asarray(w, dtype=float), np.asarray(phi, dtype=float))
+    a = np.vstack((np.asarray(w, dtype=float)[None, :2], jp[:-1]))
+    ab = jp - a
+    p = obstacles[:, None, :]  # (k, 1, 2) against the (n+1) segments
+    tt = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    d = np.hypot(*(a + tt[..., None] * ab - p).transpose(2, 0, 1)).min(axis=1)
+    return float((d - np.asarray(radii, dtype=float).reshape(-1)).min())
 
 
 def paper_obstacle(t: float):
@@ -46,10 +62,11 @@ class SimRun:
 
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
              dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
-             phi0=None, record: list | None = None, w0=None) -> SimRun:
+             phi0=None, record: list | None = None, w0=None, obstacle_radius=None) -> SimRun:
     """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`),
     w0 (3,) the initial head pose (default w_d(0)); obstacle: t -> (positions (k,2), velocities (k,2)),
-    called once per step.
+    called once per step; obstacle_radius (k,) [m] (None: points), in the cost (d_i to the edge) and in
+    the collision count.
 
     record: if a list, every selection's input is appended to it as (Prediction, current lifted (n,) bool)
     — the recorded states of `amrd bench` (deterministic).
@@ -58,7 +75,9 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     the first switching time at which a mode other than all grounded can be in force (the first interval
     runs all grounded), so it measures the avoidance and not the starting distance. max_abs_phi_dot <=
     limits.joint_rate by the supervisor's rate limits; rate_limited_steps counts the scaled steps;
-    stability_violations the stability guard's trips (measured state unstable in the selected mode)."""
+    stability_violations the stability guard's trips (measured state unstable in the selected mode);
+    collisions the episodes of an obstacle within its radius of the body's centre line (`body_clearance`
+    < 0, as the HIL counts them), clearance_min_m the least clearance."""
     ctx = sv.Context.from_build(build, controller=controller, modes=modes)
     controller, table = ctx.controller, ctx.table
     trajectory = trajectory or paper_trajectory()
@@ -71,7 +90,8 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     stab_on = build.section("stability")["enabled"]
     pending: dict = {}  # k -> the selection result for t_k
     rec = {k: [] for k in ("t", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "kappa", "margin",
-                           "u_scale", "obstacles")}
+                           "u_scale", "obstacles", "clearance")}
+    radii = None if obstacle_radius is None else np.asarray(obstacle_radius, dtype=float).reshape(-1)
     sel_ms, selections, fallbacks, violations, limited = [], 0, 0, 0, 0
     stop_reason, stop_t = None, None
     last_progress = time.monotonic()
@@ -81,7 +101,8 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         k_due = sv.switch_due(ctx, st, t)
         sel = pending.pop(k_due, None) if k_due is not None else None
         cmd, st, events = sv.supervise(ctx, st, sv.TickInputs(t=t, w=w, phi=phi, obstacles=obs, obstacle_vel=obs_vel,
-                                                              trajectory=trajectory, selection=sel))
+                                                              trajectory=trajectory, selection=sel,
+                                                              obstacle_radius=radii))
         violations += sum(1 for e in events if e.kind == "guard" and e.detail.get("guard") == "stability")
         if cmd.stopped:
             stop_reason, stop_t = f"{cmd.guard}: {cmd.stop}", t
@@ -100,7 +121,8 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         margin = cmd.margin if np.isfinite(cmd.margin) or not stab_on else float(stability_margin(build, w, phi, cmd.lifted))
         for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
                      ("lifted", cmd.lifted.copy()), ("mode", st.mode), ("s", cmd.s), ("V", cmd.V), ("d_min", cmd.d_min),
-                     ("kappa", cmd.kappa), ("margin", margin), ("u_scale", cmd.u_scale), ("obstacles", obs)):
+                     ("kappa", cmd.kappa), ("margin", margin), ("u_scale", cmd.u_scale), ("obstacles", obs),
+                     ("clearance", body_clearance(build, w, phi, obs, np.zeros(len(obs)) if radii is None else radii))):
             rec[k].append(v)
         w = w + dt * cmd.w_dot
         phi = phi + dt * cmd.u[:n]
@@ -114,6 +136,9 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     jumps = np.abs(np.diff(u, axis=0))
     err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(0)
     after = series["d_min"][series["t"] >= build.dT - 1e-9] if T else np.zeros(0)
+
+    coll = series["clearance"] < 0 if T else np.zeros(0, dtype=bool)
+    collisions = int(np.count_nonzero(coll[1:] & ~coll[:-1]) + (1 if T and coll[0] else 0))
 
     def fig(a, f):  # a figure of the recorded steps; None when there are none (a stop at the first step)
         return float(f(a)) if a.size else None
@@ -131,6 +156,8 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         "head_error_max_m": fig(err, np.max),
         "head_error_final_m": fig(err, lambda e: e[-1]),
         "min_singularity": fig(series["s"], np.min),
+        "collisions": collisions,
+        "clearance_min_m": fig(series["clearance"], np.min) if T and np.isfinite(series["clearance"]).any() else None,
         "selections": selections,
         "selection_fallbacks": fallbacks,
         "selection_ms_median": float(np.median(sel_ms)) if sel_ms else 0.0,
