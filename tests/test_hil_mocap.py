@@ -107,3 +107,40 @@ def test_initial_sample_is_exact_and_not_counted():
     assert pose["seq"] == 0 and payloads.parse_pose(json.dumps(pose))["w"] == pytest.approx([0.0, 0.0, np.pi])
     assert obs["seq"] == 0 and payloads.parse_obstacles(json.dumps(obs))["obstacles"][0]["id"] == "o1"
     assert (m.seq, m.obs_seq, m.sampled, m.published) == (0, 0, 0, 0)  # the run's samples start at 1
+
+
+def test_dropouts_come_in_bursts_of_the_mean_length():
+    """dropout = probability that a dropout starts, dropout_frames its mean length (occluded markers):
+    the lost samples come in runs whose mean length is near dropout_frames; seeded."""
+    runs = {}
+    for frames in (1.0, 4.0):
+        m = _mocap(MocapParams(rate_hz=100, dropout=0.02, dropout_frames=frames), seed=5)
+        lost = []
+        for i in range(20000):
+            before = m.dropped
+            m.sample(i * 0.01)
+            lost.append(m.dropped > before)
+        lost = np.array(lost)
+        starts = np.count_nonzero(lost[1:] & ~lost[:-1]) + lost[0]
+        runs[frames] = lost.sum() / starts
+    assert runs[1.0] == pytest.approx(1.0, abs=0.1)
+    assert runs[4.0] == pytest.approx(4.0, rel=0.2)
+
+
+def test_latency_jitter_keeps_the_order_and_delays():
+    m = _mocap(MocapParams(rate_hz=100, latency_s=0.01, latency_jitter_s=0.005), seed=2)
+    for i in range(300):
+        m.update(i * 0.01)
+    seqs = [p["seq"] for p in m._pub_pose.out]
+    stamps = [p["stamp"] for p in m._pub_pose.out]
+    assert seqs == sorted(seqs) and stamps == sorted(stamps)
+    rel = [r for r, *_ in m._queue]
+    assert rel == sorted(rel)
+    assert len(seqs) < 300 - 1  # some samples are still held back by latency + jitter
+
+
+def test_obstacle_radius_is_published():
+    m = _mocap(MocapParams(rate_hz=100))
+    m.update(0.0)
+    obs = payloads.parse_obstacles(json.dumps(m._pub_obs.out[0]))
+    assert obs["obstacles"][0]["radius"] == pytest.approx(0.03)

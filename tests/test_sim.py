@@ -188,3 +188,66 @@ def test_cli_grounded_table():
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert REQUIRED <= set(doc) and doc["modes"] == "grounded" and doc["n_modes"] == 1 and doc["mode_switches"] == 0
+
+
+def _sim_cli(*argv):
+    return subprocess.run([sys.executable, "-m", "amrd.cli", "sim", "--json", *argv], capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_sim_flags_reach_the_build_and_the_start(tmp_path):
+    """--dT, --kappa-c, --K and --head-error: the paper's figures without editing code."""
+    from argparse import Namespace
+
+    from amrd.sim_inputs import sim_inputs
+
+    b = load_build("paper-n8")
+    args = Namespace(dT=2.0, kappa_c=0.5, K=[2.0, 2.0, 1.0], head_error=[0.01, -0.02, 0.1], trajectory=None,
+                     path_speed=None, path_frame="world", obstacles=None, seed=0, duration=10.0)
+    b2, kw = sim_inputs(args, b)
+    assert b2.dT == 2.0 and b2.kappa_c == 0.5 and list(b2.K) == [2.0, 2.0, 1.0]
+    np.testing.assert_allclose(kw["w0"], [0.01, -0.02, np.pi + 0.1])
+    r = simulate(b2, duration=10.0, **kw)
+    assert r.summary["selections"] == 5  # dT = 2 s over 10 s
+    err = np.hypot(*(r.series["w"][:, :2] - r.series["w_d"][:, :2]).T)
+    assert err[0] == pytest.approx(np.hypot(0.01, 0.02)) and err[-1] < 1e-4  # converges at K
+
+
+def test_sim_trajectory_and_obstacles_from_files(tmp_path):
+    (tmp_path / "s.csv").write_text("x,y\n0,0\n0.05,0.02\n0.10,0.0\n0.15,-0.02\n0.2,0\n")
+    (tmp_path / "o.yaml").write_text(
+        "obstacles:\n"
+        "  - {id: a, radius: 0.05, p0: [-0.3, -0.2], vel: [0.0, 0.01]}\n"
+        "  - {id: b, radius: 0.03, path: [[0, -0.9, 0.3], [10, -0.9, 0.12], [20, -0.8, 0.25]]}\n")
+    p = _sim_cli("--duration", "12", "--trajectory", str(tmp_path / "s.csv"), "--path-speed", "0.015",
+                 "--obstacles", str(tmp_path / "o.yaml"))
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["collisions"] == 0 and s["clearance_min_m"] > 0.0 and s["head_error_max_m"] < 0.01
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--trajectory", "MISSING.csv"], "cannot read trajectory file"),
+    (["--obstacles", "MISSING.yaml"], "cannot read obstacles file"),
+    (["--dT", "0.1"], "selection_lead_s"),
+    (["--K", "1,2"], "expected 3 comma-separated"),
+])
+def test_sim_bad_inputs_one_line(argv, needle):
+    p = _sim_cli("--duration", "1", *argv)
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+
+
+def test_sim_obstacle_radius_in_cost_and_collisions():
+    """The same obstacle with a radius: d_min is measured to its edge (smaller by about the radius), and a
+    radius that reaches the body is a collision."""
+    from amrd.sim import body_clearance, paper_obstacle
+
+    b = load_build("paper-n8")
+    pt = simulate(b, duration=6.0)
+    rad = simulate(b, duration=6.0, obstacle_radius=[0.03])
+    assert rad.summary["d_min_m"] < pt.summary["d_min_m"] - 0.02
+    assert rad.summary["clearance_min_m"] < pt.summary["clearance_min_m"]
+    w, phi = np.array([0.0, 0.0, np.pi]), np.zeros(b.n)
+    c = body_clearance(b, w, phi, [[-0.5, 0.04]], [0.03])
+    assert c == pytest.approx(0.01)
+    assert body_clearance(b, w, phi, [[-0.5, 0.04]], [0.05]) < 0
