@@ -157,8 +157,6 @@ def parse_scenario(doc, source: str = "<scenario>", build: Build | str | None = 
     for i, o in enumerate(v["obstacles"]):
         problems += obstacle_problems(o, f"obstacles[{i}]")
     trajectory = reference = None
-    if problems:
-        raise ConfigError(problems, source)
     try:
         trajectory = trajectory_document(v["trajectory"], b, source, "trajectory")
         reference = trajectory if v["reference"] is None else trajectory_document(v["reference"], b, source, "reference")
