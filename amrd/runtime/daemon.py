@@ -488,7 +488,7 @@ class Daemon:
         nxt = self._peek(k_pitch) if k_pitch is not None else None
         inputs = sv.TickInputs(t=tc, w=self.w, phi=r.phi, obstacles=self.obstacles, obstacle_vel=self.obstacle_vel,
                                trajectory=self.trajectory, obstacle_age=self.intake.obstacle_age(now), selection=sel,
-                               next_selection=nxt)
+                               next_selection=nxt, obstacle_radius=self.intake.obstacle_radius)
         cmd, self.sup, events = sv.supervise(self.sup_ctx, self.sup, inputs)
         if cmd.switched and sel is not None:
             self.sel_count += 1

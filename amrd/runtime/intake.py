@@ -51,6 +51,7 @@ class Intake:
         self.fresh_stamp: float | None = None  # stamp of an accepted pose not yet used by a CAN write
         self.obstacles = np.zeros((0, 2))
         self.obstacle_vel = np.zeros((0, 2))
+        self.obstacle_radius = np.zeros(0)  # (k,) [m], 0 for a point obstacle
         self.obs_seen = 0.0
         self._pose_arrival = 0
         self._obs_arrival = 0
@@ -69,6 +70,7 @@ class Intake:
         if o is not None and o.arrival != self._obs_arrival:
             self._obs_arrival = o.arrival
             pos = np.array([ob["p"] for ob in o.doc["obstacles"]], dtype=float).reshape(-1, 2)
+            self.obstacle_radius = np.array([ob.get("radius") or 0.0 for ob in o.doc["obstacles"]], dtype=float)
             self.obstacle_vel = self.vel_est.update(now, pos)
             self.obstacles = pos
             self.obs_seen = now
