@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .calibration import _sign_problem, length_problems
 from .endpoints import endpoint_problem
 from .payloads import robot_name_problem
 from .schema import ConfigError, F, L, M, load_named_document, short, validate
@@ -204,6 +205,29 @@ SCHEMA = M(
             },
             {},
         ),
+        "calibration": M(
+            {
+                "verified": F("bool", False, doc="false: the daemon refuses start unless start {\"force\": true}"),
+                "source": F("str", "", doc="what measured it (amrctl commission) and when"),
+                "node_ids": L(F("int", min=1), None, nullable=True,
+                              doc="measured node id per segment (replaces can.node_ids in the CAN link)"),
+                "yaw_sign": L(F("int", check=_sign_problem), None, nullable=True,
+                              doc="per segment: encoder sign, phi = yaw_sign (raw - yaw_offset_rad)"),
+                "yaw_offset_rad": L(F("float", min=-3.1416, max=3.1416), None, nullable=True,
+                                    doc="per segment: raw encoder reading at phi = 0 [rad]"),
+                "yaw_motor_sign": L(F("int", check=_sign_problem), None, nullable=True,
+                                    doc="per segment: raw yaw-rate command = yaw_motor_sign x phi_dot command"),
+                "wheel_sign": L(F("int", check=_sign_problem), None, nullable=True,
+                                doc="per active wheel: raw wheel rate / angle = wheel_sign x rho"),
+                "pitch_lift_s": L(F("float", min=0.0, max=60.0), None, nullable=True,
+                                  doc="per segment: measured LIFTING -> LIFTED time [s] (informative)"),
+                "pitch_ground_s": L(F("float", min=0.0, max=60.0), None, nullable=True,
+                                    doc="per segment: measured GROUNDING -> GROUNDED time [s] (informative)"),
+                "unverified": L(F("str"), [], doc="what commissioning could not establish"),
+            },
+            None,
+            nullable=True,
+        ),
         "zenoh": M(
             {
                 "robot": F("str", "amr1", check=robot_name_problem, doc="robot name R in the key space amr/R/..."),
@@ -373,6 +397,7 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
             problems.append(("can.node_ids", f"got {len(node_ids)} ids, expected {n} (one per segment)"))
         if len(set(node_ids)) != len(node_ids):
             problems.append(("can.node_ids", f"got {short(node_ids)}: ids must be unique"))
+    problems += length_problems(v["calibration"], n, len(axes))
     lead = v["realtime"]["selection_lead_s"]
     if not lead < v["control"]["dT"]:
         problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected < control.dT = {v['control']['dT']:g} "

@@ -262,7 +262,8 @@ def check_verb(verb: Any) -> None:
 
 def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
     """The arguments of command `verb` with request body `doc` (a parsed JSON object; "v" optional but,
-    if present, the integer PAYLOAD_VERSION). Only `trajectory` takes arguments:
+    if present, the integer PAYLOAD_VERSION). `start` takes {"force": true} (start although the build's
+    calibration is marked unverified); `trajectory` takes:
       {"type": "hold" | "paper"}
       {"type": "line", "speed": m/s}
       {"type": "arc", "speed": m/s, "radius": m (+ = to the left)}
@@ -273,6 +274,13 @@ def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
         raise PayloadError(f"{what}: got {type(doc).__name__}, expected a JSON object")
     if "v" in doc:
         check_version(doc, what)
+    if verb == "start":
+        only_keys(doc, {"v", "force"}, what)
+        if "force" not in doc:
+            return {}
+        if not isinstance(doc["force"], bool):
+            raise PayloadError(f"{what}.force: got {short(doc['force'])}, expected true or false")
+        return {"force": doc["force"]}
     if verb != "trajectory":
         only_keys(doc, {"v"}, what)
         return {}

@@ -12,7 +12,8 @@ time), so command timeout (in SYNC ticks) and SYNC timeout (in seconds) both wor
 
 Fault hooks (used by `hil.faults`): `rx_loss` / `tx_loss` drop frames with a seeded probability,
 `silent` nodes neither receive nor transmit (a dead node), `inject_error_frames(k)` puts CAN error frames on
-the bus.
+the bus. Miswiring (`hil.miswire`, the bring-up faults of docs/commissioning.md): node ids on the wrong
+segments, a reversed or offset yaw encoder, a mirrored wheel unit, a missing node, another protocol version.
 """
 from __future__ import annotations
 
@@ -59,11 +60,13 @@ class VirtualNodes:
     """
 
     def __init__(self, build: Build, plant: Plant, bus: can.BusABC, timeout_ticks: int | None = None,
-                 seed: int = 0, sync_timeout: float | None = fp.DEFAULT_SYNC_TIMEOUT_S):
+                 seed: int = 0, sync_timeout: float | None = fp.DEFAULT_SYNC_TIMEOUT_S, miswire=None):
+        """miswire: a `hil.miswire.Miswire` (the robot wired differently from its build file) or None."""
         self.build = build
         self.plant = plant
         self.bus = bus
-        self.ids = list(build.node_ids)
+        self.mis = miswire
+        self.ids = list(miswire.node_ids(build) if miswire is not None else build.node_ids)
         self.slots = build.wheels_on_axis
         tt = int(timeout_ticks if timeout_ticks is not None else build.section("can")["command_timeout_ticks"])
         self.nodes = [fp.NodeStateMachine(nid, len(self.slots[i]), timeout_ticks=tt, sync_timeout=sync_timeout)
@@ -71,7 +74,14 @@ class VirtualNodes:
         self.rng = random.Random(seed)
         self.rx_loss = 0.0
         self.tx_loss = 0.0
-        self.silent: set[int] = set()  # 0-based segment indices
+        self.silent: set[int] = set(miswire.missing) if miswire is not None else set()  # 0-based segments
+        # per segment: yaw encoder sign / zero offset, wheel unit mirrored (the node's +1 turns the wheel back)
+        n = build.n
+        self.enc_sign = [miswire.encoder_sign(i) if miswire is not None else 1.0 for i in range(n)]
+        self.enc_offset = [miswire.offset.get(i, 0.0) if miswire is not None else 0.0 for i in range(n)]
+        self.wheel_dir = [-1.0 if miswire is not None and i in miswire.reversed_wheel else 1.0 for i in range(n)]
+        for i, ver in (miswire.version.items() if miswire is not None else ()):
+            self._report_version(self.nodes[i], ver)
         self.counters = BusCounters()
         self._next_hb = None
         self._hb_period = fp.HEARTBEAT_PERIOD_S
@@ -82,6 +92,14 @@ class VirtualNodes:
         self.max_record = 200_000
 
     # ------------------------------------------------------------------ configuration
+    @staticmethod
+    def _report_version(node: fp.NodeStateMachine, version: int) -> None:
+        """Make `node`'s heartbeats report another protocol version (a node on a different firmware)."""
+        from dataclasses import replace
+
+        own = node.heartbeat
+        node.heartbeat = lambda: replace(own(), protocol_version=int(version))
+
     def on_sync(self, cb) -> None:
         self._sync_cb = cb
 
@@ -218,7 +236,7 @@ class VirtualNodes:
             p.set_yaw_rate(i, a.yaw_rate)
             p.set_lift(i, a.lift)
             for slot, k in enumerate(self.slots[i]):
-                p.set_wheel_rate(k, a.wheel_rate[slot])
+                p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
 
     def _after_sync(self, now: float) -> None:
         if self._sync_cb is not None:
@@ -236,11 +254,14 @@ class VirtualNodes:
             if i in self.silent:
                 continue
             yaw, yaw_rate = p.encoders(i)
+            sg = self.enc_sign[i]
+            yaw, yaw_rate = sg * yaw + self.enc_offset[i], sg * yaw_rate
             ks = self.slots[i]
             wa = [0.0, 0.0]
             wr = [0.0, 0.0]
+            d = self.wheel_dir[i]  # the node's encoder turns with its motor: its own frame
             for slot, k in enumerate(ks):
-                wa[slot] = float(p.wheel_angle[k])
-                wr[slot] = float(p.wheel_cmd[k])
+                wa[slot] = float(d * p.wheel_angle[k])
+                wr[slot] = float(d * p.wheel_cmd[k])
             frames = node.feedback_frames(_wrap(yaw), yaw_rate, tuple(wa), tuple(wr), _PITCH[p.pitch_state(i)])
             self._send(frames, i)

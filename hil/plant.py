@@ -65,6 +65,7 @@ class PlantParams:
     iterations: int = 20
     yaw_torque_nm: float = 3.0
     pitch_transition_s: float | None = None  # None: the build's limits.pitch_transition_s
+    pitch_transition_axis: dict = field(default_factory=dict)  # 0-based axis -> its own transition time [s]
     min_body_mass_kg: float = 0.02  # a massless head (head_kg = 0) still needs a dynamic body
     link_radius_m: float = 0.0  # collision shape radius of the links (0 = the centre line)
     physical_obstacles: bool = True
@@ -113,6 +114,10 @@ class Plant:
         self.p = params or PlantParams()
         self.pitch_transition_s = float(b.pitch_transition_s if self.p.pitch_transition_s is None
                                         else self.p.pitch_transition_s)
+        self.pitch_T = np.full(b.n, self.pitch_transition_s)  # per axis (a slow servo: pitch_transition_axis)
+        for i, T in self.p.pitch_transition_axis.items():
+            self.pitch_T[int(i)] = float(T)
+        self.pitch_T = np.maximum(self.pitch_T, 1e-9)
         n, l = b.n, b.l
         self.n = n
         self.t = 0.0
@@ -326,8 +331,7 @@ class Plant:
         return load
 
     def _update_pitch(self, dt: float) -> None:
-        T = max(self.pitch_transition_s, 1e-9)
-        step = dt / T
+        step = dt / self.pitch_T
         settled = np.where(self.lift_req, self.grip <= 0.0, self.grip >= 1.0)
         if not settled.all():  # some axis is in transition
             self._sample["transition"] = True

@@ -54,6 +54,7 @@ import numpy as np
 import can
 import firmware_protocol as fp
 
+from .. import calibration
 from ..config import TRACE_SUFFIXES
 from ..runtime.ports import ActuatorCommand, BusReading
 from ..schema import ConfigError
@@ -161,7 +162,10 @@ class CanLink:
         saf = build.section("safety")
         self.build = build
         self.n = build.n
-        self.node_ids = list(sec["node_ids"] or range(1, build.n + 1))
+        # calibration (amrd.calibration): the measured node per segment, raw <-> calibrated in read()/write()
+        self.cal = calibration.from_build(build)
+        self._cal_active = not self.cal.identity
+        self.node_ids = list(self.cal.node_ids)
         self._node_index = {nid: i for i, nid in enumerate(self.node_ids)}
         # wheel k -> (axis, slot)
         slots = []
@@ -399,11 +403,15 @@ class CanLink:
         n = self.n
         wheels = [[0.0, 0.0] for _ in range(n)]
         wlo, whi = _WHEEL_LIM
-        for k, r in enumerate(np.asarray(cmd.wheel_rate, dtype=float).tolist()):
+        wheel_rate, yaw_rate = cmd.wheel_rate, cmd.yaw_rate
+        if self._cal_active:
+            wheel_rate = self.cal.wheel_cmd(np.asarray(wheel_rate, dtype=float))
+            yaw_rate = self.cal.yaw_rate_cmd(np.asarray(yaw_rate, dtype=float))
+        for k, r in enumerate(np.asarray(wheel_rate, dtype=float).tolist()):
             j, slot = self.wheel_slots[k]
             wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
         ylo, yhi = _YAW_LIM
-        yaw = np.asarray(cmd.yaw_rate, dtype=float).tolist()
+        yaw = np.asarray(yaw_rate, dtype=float).tolist()
         lift = np.asarray(cmd.lift, dtype=bool).tolist()
         enable = bool(cmd.enable)
         counter = self._counter
@@ -450,8 +458,13 @@ class CanLink:
             self._drain(bus, now)
         faults = self._faults(now)
         events, self._events = self._events, []
+        if self._cal_active:
+            c = self.cal
+            phi, phi_dot, rho, rho_dot = c.phi(self.phi), c.phi_dot(self.phi_dot), c.wheel(self.rho), c.wheel(self.rho_dot)
+        else:
+            phi, phi_dot, rho, rho_dot = self.phi.copy(), self.phi_dot.copy(), self.rho.copy(), self.rho_dot.copy()
         return BusReading(
-            phi=self.phi.copy(), phi_dot=self.phi_dot.copy(), rho=self.rho.copy(), rho_dot=self.rho_dot.copy(),
+            phi=phi, phi_dot=phi_dot, rho=rho, rho_dot=rho_dot,
             pitch=list(self.pitch), feedback_age=now - self.last_fb, node_state=list(self.node_state),
             faults=faults, events=events, counters=dict(self.counters),
         )

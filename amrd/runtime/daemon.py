@@ -393,7 +393,8 @@ class Daemon:
         r = self.reading
         return mc.Facts(has_pose=self.w is not None, pose_stale=self.pose_guard.stale(now),
                         pose_age_s=self.pose_guard.age(now),
-                        feedback_ok=r is not None and bool(np.isfinite(r.phi).all()), faults=tuple(self.faults))
+                        feedback_ok=r is not None and bool(np.isfinite(r.phi).all()), faults=tuple(self.faults),
+                        calibration_unverified=_calibration_unverified(self.build))
 
     def _apply_commands(self, now: float) -> None:
         while self._cmdq:
@@ -544,3 +545,9 @@ class Daemon:
         lat = self.intake.take_latency()
         if lat is not None:
             self.pose_to_can.add(lat)
+
+
+def _calibration_unverified(build) -> bool:
+    """The build has a calibration section marked verified: false (docs/commissioning.md)."""
+    sec = build.raw.get("calibration")
+    return sec is not None and not sec["verified"]

@@ -44,6 +44,7 @@ class Facts:
     pose_age_s: float = float("inf")
     feedback_ok: bool = False
     faults: tuple = ()
+    calibration_unverified: bool = False  # the build's calibration section says verified: false
 
 
 @dataclass(frozen=True)
@@ -69,8 +70,12 @@ def _to(ms: MachineState, new: str, why: str, **changes) -> tuple[MachineState, 
     return nxt, ((Transition(ms.state, new, why),) if new != ms.state else ())
 
 
-def start_blockers(facts: Facts) -> str:
-    """Why the robot may not start now ('' if it may)."""
+def start_blockers(facts: Facts, force: bool = False) -> str:
+    """Why the robot may not start now ('' if it may). `force` (start {"force": true}) overrides only an
+    unverified calibration (docs/commissioning.md), never a missing pose, feedback or a fault."""
+    if facts.calibration_unverified and not force:
+        return ("the build's calibration is unverified (calibration.verified: false): check it, set verified: true, "
+                "or send start {\"force\": true}")
     if not facts.has_pose:
         return "no pose received"
     if facts.pose_stale:
@@ -103,7 +108,7 @@ def apply_command(ms: MachineState, verb: str, args: dict, facts: Facts) -> Deci
             return Decision(ms, False, f"start refused in {st}: reset first ({ms.fault_reason or 'e-stop'})")
         if st == RUNNING:
             return Decision(ms, True, {"state": st, "note": "already running"})
-        why = start_blockers(facts)
+        why = start_blockers(facts, bool(args.get("force", False)))
         if why:
             return Decision(ms, False, "start refused: " + why)
         nxt, tr = _to(ms, RUNNING, "start command", stop_reason="")

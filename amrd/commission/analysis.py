@@ -1,0 +1,198 @@
+"""Measurements + build -> findings, the per-segment table and the `calibration:` section (pure).
+
+Which node drives which joint: Feedback cannot tell (a node reads the encoder of the joint it moves), the head
+pose can. With the other joints held and the wheels grounded, turning joint p by dphi turns the head by
+-c_p dphi, c_p in [0, 1] falling with p (the part ahead of the joint grows, the part behind shrinks: the head
+follows less), and it turns about a point a distance d_p behind the head tip (d_0 = l: the head alone). Nodes
+are ordered by c (ties within C_TIE by d); nodes whose joint does not reach the head (c < C_MIN) cannot be
+placed and keep the build's order, reported as unverified when they are not where the build puts them.
+
+The head's sense of rotation also gives the true joint direction (yaw_motor_sign); the Feedback's sense the
+product of motor and encoder signs (so yaw_sign = sign(Feedback) x yaw_motor_sign). Without a pose a
+negative Feedback is ambiguous (a reversed encoder or a reversed motor need opposite calibrations) and is
+reported, not guessed. A wheel's true direction is the head's travel along its heading.
+"""
+from __future__ import annotations
+
+import math
+
+import firmware_protocol as fp
+
+C_MIN = 0.05  # head rotation / joint excursion below which a joint does not reach the head
+C_TIE = 0.05  # head responses closer than this are ordered by their pivot distance
+INFO_KINDS = ("not_tested",)  # findings that are not faults of the robot
+OFFSET_REPORT_RAD = 0.005  # a zero offset above this is a finding (it is calibrated in any case)
+
+
+def _sign(x: float) -> int:
+    return 1 if x >= 0 else -1
+
+
+def node_order(build, segments: dict) -> tuple[list[int] | None, list[int]]:
+    """(measured node id per leading segment, nodes that could not be placed) from the head responses.
+    None when there is no pose."""
+    scored = []
+    unplaced = []
+    for nid, sm in segments.items():
+        if sm.head_dtheta is None or not math.isfinite(sm.yaw_cmd) or sm.yaw_cmd == 0:
+            return None, list(segments)
+        c = abs(sm.head_dtheta) / abs(sm.yaw_cmd)
+        if c < C_MIN:
+            unplaced.append(nid)
+            continue
+        d = abs(sm.head_dlat / sm.head_dtheta)
+        scored.append((c, d, nid))
+    scored.sort(key=lambda s: -s[0])
+    # within a tie in c, the nearer pivot is the joint nearer the head (bubble over adjacent ties)
+    for _ in range(len(scored)):
+        for j in range(len(scored) - 1):
+            a, b = scored[j], scored[j + 1]
+            if a[0] - b[0] < C_TIE and b[1] < a[1]:
+                scored[j], scored[j + 1] = b, a
+    return [s[2] for s in scored], unplaced
+
+
+def analyse(build, result) -> dict:
+    """-> {"findings": [...], "table": [...], "calibration": {...}, "clean": bool}."""
+    b = build
+    n = b.n
+    exp_ids = list(b.node_ids)
+    findings: list[dict] = []
+    unverified: list[str] = []
+
+    def find(kind, text, segment=None, node=None, value=None, resolved=True):
+        findings.append({"kind": kind, "segment": segment, "node": node, "value": value, "text": text})
+        if not resolved:
+            unverified.append(text)
+
+    if result.aborted:
+        find("aborted", f"commissioning stopped: {result.aborted}", resolved=False)
+    disc = result.discovered
+    for i, nid in enumerate(exp_ids):
+        if nid not in disc:
+            find("missing_node", f"segment {i + 1}: node {nid} does not answer (no heartbeat: dead, unpowered or on "
+                                 f"another bit rate)", i + 1, nid, resolved=False)
+    for nid in sorted(set(disc) - set(exp_ids)):
+        find("extra_node", f"node {nid} answers but the build has no segment for it (can.node_ids)", None, nid)
+    for nid, d in disc.items():
+        if d["version"] is not None and d["version"] != fp.PROTOCOL_VERSION:
+            find("protocol_version", f"node {nid}: protocol version {d['version']}, this amrd speaks "
+                                     f"{fp.PROTOCOL_VERSION} (update its firmware)", None, nid, d["version"], False)
+
+    segs = result.segments
+    # node mapping
+    mapping = list(exp_ids)
+    order, unplaced = node_order(b, segs) if segs else (None, [])
+    if order is None:
+        if segs:
+            find("mapping_unchecked", "node mapping not checked: no pose stream (Feedback cannot tell which joint "
+                                      "a node moves)", resolved=False)
+    else:
+        for pos, nid in enumerate(order):
+            mapping[pos] = nid
+        rest = [nid for nid in exp_ids if nid not in order]
+        tail = list(range(len(order), n))
+        if sorted(rest) == sorted(exp_ids[p] for p in tail):
+            for p in tail:
+                mapping[p] = exp_ids[p]
+        else:
+            for p, nid in zip(tail, rest):
+                mapping[p] = nid
+            find("mapping_unresolved", f"segments {tail[0] + 1}..{n}: nodes {rest} do not reach the head pose; their "
+                                       f"order is not measured", resolved=False)
+        for i, (e, f) in enumerate(zip(exp_ids, mapping)):
+            if e != f:
+                find("swapped_ids", f"segment {i + 1}: driven by node {f}, the build says node {e}", i + 1, f, f)
+    seg_of = {nid: i for i, nid in enumerate(mapping)}
+
+    for nid, d in disc.items():
+        i = seg_of.get(nid)
+        if i is not None and d["n_wheels"] is not None and d["n_wheels"] != len(b.wheels_on_axis[i]):
+            find("wheel_count", f"segment {i + 1}: node {nid} has {d['n_wheels']} wheels, the build "
+                                f"{len(b.wheels_on_axis[i])}", i + 1, nid, d["n_wheels"], False)
+
+    yaw_sign, yaw_motor, yaw_off = [1] * n, [1] * n, [0.0] * n
+    wheel_sign = [1] * b.n_w
+    lift_s, ground_s = [None] * n, [None] * n
+    table = []
+    tol = max(0.02, 1.5 / b.rate_hz)
+    T = b.pitch_transition_s
+    for i in range(n):
+        nid = mapping[i]
+        sm = segs.get(nid)
+        row = {"segment": i + 1, "node_expected": exp_ids[i], "node_found": nid if sm is not None else None,
+               "wheels_expected": len(b.wheels_on_axis[i]), "wheels_found": (disc.get(nid) or {}).get("n_wheels"),
+               "version": (disc.get(nid) or {}).get("version")}
+        if sm is None:
+            table.append(row)
+            continue
+        yaw_off[i] = round(sm.rest_yaw, 4)
+        if abs(sm.rest_yaw) > OFFSET_REPORT_RAD:
+            find("yaw_offset", f"segment {i + 1}: yaw zero offset {sm.rest_yaw:+.4f} rad", i + 1, nid, sm.rest_yaw)
+        k_fb = sm.yaw_fb / sm.yaw_cmd
+        c = None if sm.head_dtheta is None else abs(sm.head_dtheta) / abs(sm.yaw_cmd)
+        if not 0.5 < abs(k_fb) < 1.5:
+            find("yaw_gain", f"segment {i + 1}: node {nid}'s encoder moved {sm.yaw_fb:+.4f} rad for a commanded "
+                             f"{sm.yaw_cmd:.4f} rad (blocked joint or wrong encoder scale)", i + 1, nid, k_fb, False)
+        mot = _sign(-sm.head_dtheta) if c is not None and c >= C_MIN else None
+        if mot is None and k_fb < 0:
+            find("yaw_sign_ambiguous", f"segment {i + 1}: node {nid}'s encoder reads against its command: a reversed "
+                                       f"encoder or a reversed motor (needs the pose stream, or check by hand)",
+                 i + 1, nid, k_fb, False)
+        mot = mot or 1
+        enc = _sign(k_fb) * mot
+        yaw_motor[i], yaw_sign[i] = mot, enc
+        if enc < 0:
+            find("yaw_encoder_sign", f"segment {i + 1}: node {nid}'s yaw encoder is reversed", i + 1, nid, -1)
+        if mot < 0:
+            find("yaw_motor_sign", f"segment {i + 1}: node {nid}'s yaw servo turns the joint backwards", i + 1, nid, -1)
+        if sm.others_moved > 0.25 * abs(sm.yaw_cmd):
+            find("other_joint_moved", f"segment {i + 1}: another joint moved {sm.others_moved:.3f} rad while only node "
+                                      f"{nid} was enabled", i + 1, nid, sm.others_moved, False)
+        wl = []
+        for wm in sm.wheels:
+            ks = b.wheels_on_axis[i]
+            if wm.slot >= len(ks):
+                continue
+            k = ks[wm.slot]
+            enc_ok = math.isfinite(wm.fb_rad) and wm.fb_rad * wm.cmd_rad > 0
+            if not enc_ok:
+                find("wheel_encoder", f"segment {i + 1}: node {nid} wheel {wm.slot}: encoder moved {wm.fb_rad:+.3f} rad "
+                                      f"for {wm.cmd_rad:+.3f} rad commanded", i + 1, nid, wm.fb_rad, False)
+            s = 1
+            if wm.head_ds is not None:
+                expect = b.r_w * wm.cmd_rad
+                ratio = wm.head_ds / expect
+                s = _sign(ratio)
+                if abs(ratio) < 0.3:
+                    find("wheel_no_motion", f"segment {i + 1}: wheel {k + 1} did not move the robot ({wm.head_ds:+.4f} m "
+                                            f"for {expect:+.4f} m)", i + 1, nid, ratio, False)
+                elif s < 0:
+                    find("wheel_direction", f"segment {i + 1}: wheel {k + 1} (node {nid} slot {wm.slot}) turns "
+                                            f"backwards ({wm.head_ds:+.4f} m for {expect:+.4f} m)", i + 1, nid, ratio)
+            wheel_sign[k] = s
+            wl.append({"wheel": k + 1, "encoder_rad": round(wm.fb_rad, 4), "travel_m": None if wm.head_ds is None
+                       else round(wm.head_ds, 4), "sign": s})
+        lift_s[i], ground_s[i] = sm.lift_s, sm.ground_s
+        for what, v in (("lift", sm.lift_s), ("ground", sm.ground_s)):
+            if v is None and not sm.notes:
+                find("pitch_timeout", f"segment {i + 1}: pitch did not {what} within the time limit", i + 1, nid,
+                     None, False)
+            elif v is not None and abs(v - T) > tol:
+                find("pitch_time", f"segment {i + 1}: pitch {what} takes {v:.3f} s, the build says "
+                                   f"limits.pitch_transition_s = {T:g} s", i + 1, nid, v)
+        for note in sm.notes:
+            find("not_tested", f"segment {i + 1}: {note}", i + 1, nid)
+        row.update({"yaw_offset_rad": round(sm.rest_yaw, 4), "yaw_feedback_gain": round(k_fb, 3),
+                    "head_response": None if c is None else round(c, 3), "yaw_sign": enc, "yaw_motor_sign": mot,
+                    "wheels": wl, "lift_s": sm.lift_s, "ground_s": sm.ground_s, "pitch_expected_s": T})
+        table.append(row)
+
+    cal = {"verified": not unverified, "source": f"amrctl commission of build {b.name}",
+           "node_ids": mapping, "yaw_sign": yaw_sign, "yaw_offset_rad": yaw_off, "yaw_motor_sign": yaw_motor,
+           "wheel_sign": wheel_sign,
+           "pitch_lift_s": [round(x, 3) if x is not None else T for x in lift_s],
+           "pitch_ground_s": [round(x, 3) if x is not None else T for x in ground_s],
+           "unverified": unverified}
+    faults = [f for f in findings if f["kind"] not in INFO_KINDS]
+    return {"findings": findings, "table": table, "calibration": cal, "clean": not faults}

@@ -1,0 +1,117 @@
+"""The commissioning CAN master: it alone drives the bus while amrctl commission runs (the daemon is stopped).
+
+`tick(cmds)` sends one Command to every known node (the ones in `cmds` with their set-points, every other
+one disabled: enable=0, zero rates, grounded), one Sync, lets one control period pass (`wait(dt)`: a sleep on
+a real bus, the HIL's lock-step step in tests) and drains what the nodes answered. Raw values only: nothing
+here knows a calibration. Another master on the bus (a Sync, Command or Reset this master did not send) and
+an e-stop from anywhere are recorded (`foreign`, `estop_seen`) for the procedure to stop on.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import can
+import firmware_protocol as fp
+
+_HOST = (fp.Sync, fp.Command, fp.Reset)
+
+
+@dataclass
+class NodeView:
+    """The latest raw state one node id reported."""
+
+    node: int
+    heartbeats: int = 0
+    state: str = "unknown"
+    version: int | None = None
+    n_wheels: int | None = None
+    yaw: float = math.nan
+    yaw_rate: float = math.nan
+    pitch: str = "unknown"
+    faults: int = 0
+    wheel_angle: tuple = (math.nan, math.nan)
+    wheel_rate: tuple = (math.nan, math.nan)
+    fb_tick: int = -1  # the master's tick of the last Feedback
+
+
+@dataclass
+class Master:
+    bus: can.BusABC
+    rate_hz: float
+    wait: object  # wait(dt): let dt seconds pass (real sleep, or the HIL's lock-step)
+    nodes: dict = field(default_factory=dict)  # node id -> NodeView (every id heard)
+    foreign: list = field(default_factory=list)  # descriptions of foreign master frames
+    estop_seen: bool = False
+    bad_frames: int = 0
+    tick_no: int = 0
+    t: float = 0.0  # seconds of commissioning so far (tick count / rate on the master's own timeline)
+    _counter: dict = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def _send(self, msg) -> None:
+        arb, data = fp.encode(msg)
+        self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), timeout=0.1)
+
+    def listen(self, seconds: float) -> None:
+        """Let `seconds` pass without sending anything, collecting what arrives (Discover)."""
+        k = max(1, int(math.ceil(seconds * self.rate_hz)))
+        for _ in range(k):
+            self.wait(self.dt)
+            self.t += self.dt
+            self.drain()
+
+    def tick(self, cmds: dict | None = None) -> None:
+        """One control period: Commands to every known node (cmds: node -> (yaw_rate, (w0, w1), lift, enable);
+        any other node disabled), Sync, wait, drain."""
+        cmds = cmds or {}
+        for nid in sorted(self.nodes):
+            yaw, wheels, lift, enable = cmds.get(nid, (0.0, (0.0, 0.0), False, False))
+            c = self._counter[nid] = (self._counter.get(nid, 0) + 1) & 0xFF
+            self._send(fp.Command(nid, float(yaw), (float(wheels[0]), float(wheels[1])), bool(lift), bool(enable), c))
+        self._send(fp.Sync(self.tick_no & 0xFFFF))
+        self.tick_no += 1
+        self.wait(self.dt)
+        self.t += self.dt
+        self.drain()
+
+    def estop(self) -> None:
+        self._send(fp.EStop(True))
+
+    def drain(self, max_frames: int = 10_000) -> None:
+        for _ in range(max_frames):
+            m = self.bus.recv(timeout=0.0)
+            if m is None:
+                return
+            if m.is_error_frame or m.is_remote_frame:
+                continue
+            try:
+                msg = fp.from_can_message(m)
+            except fp.ProtocolError:
+                self.bad_frames += 1
+                continue
+            if isinstance(msg, fp.EStop):
+                if msg.active:
+                    self.estop_seen = True
+                continue
+            if isinstance(msg, _HOST):
+                self.foreign.append(f"{type(msg).__name__} 0x{m.arbitration_id:03X}")
+                continue
+            v = self.nodes.get(msg.node)
+            if v is None:
+                v = self.nodes[msg.node] = NodeView(msg.node)
+            if isinstance(msg, fp.Heartbeat):
+                v.heartbeats += 1
+                v.state = fp.NodeState(msg.state).name
+                v.version = int(msg.protocol_version)
+                v.n_wheels = int(msg.n_wheels)
+            elif isinstance(msg, fp.Feedback):
+                v.yaw, v.yaw_rate = msg.yaw, msg.yaw_rate
+                v.pitch = fp.PitchState(msg.pitch).name
+                v.faults = int(msg.faults)
+                v.fb_tick = self.tick_no
+            elif isinstance(msg, fp.WheelFeedback):
+                v.wheel_angle, v.wheel_rate = tuple(msg.wheel_angle), tuple(msg.wheel_rate)

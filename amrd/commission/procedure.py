@@ -1,0 +1,231 @@
+"""Discover and Identify (docs/commissioning.md): the bounded test motions, run through a `Master`.
+
+Preconditions the operator provides: the daemon stopped (this is the only master on the bus: checked, a
+foreign Sync / Command stops the procedure), the robot laid out straight on the floor (every joint at its
+mechanical zero: the raw reading at rest is the yaw zero offset), wheels grounded, room for a few cm.
+
+Per segment i, with every other node disabled (enable=0: zero rates, grounded):
+  yaw     +r for A/r s then -r for A/r s (a triangle of height A), r = yaw_rate_fraction x limits.joint_rate,
+          A = yaw_amplitude_fraction x limits.joint_angle; read back: the node's raw Feedback yaw, the other
+          nodes' (they must not move) and the head pose (which joint moved, and its true direction)
+  wheel   per wheel slot: +w for T then -w for T (back to the start), w = wheel_rate_fraction x
+          limits.wheel_rate; read back: WheelFeedback and the head pose (the robot's true direction)
+  pitch   lift, then ground, each bounded by pitch_timeout_s: ticks from the command to LIFTED / GROUNDED;
+          skipped when lifting that axis alone is not statically stable (amrd.model.stability)
+Every motion is bounded in amplitude, rate and time; the procedure stops at the first fault, e-stop, foreign
+master, missing Feedback or a joint that moves more than twice the amplitude, and always ends with every node
+disabled and grounded.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+import firmware_protocol as fp
+
+from ..model.stability import stability_margin
+from .master import Master
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    yaw_amplitude_fraction: float = 0.05
+    yaw_rate_fraction: float = 0.2
+    wheel_rate_fraction: float = 0.1
+    wheel_time_s: float = 0.3
+    settle_s: float = 0.1
+    rest_s: float = 0.2
+    feedback_missing_ticks: int = 10
+    pitch_timeout_factor: float = 5.0  # x limits.pitch_transition_s (at least 1 s)
+
+
+class Abort(Exception):
+    """The procedure stopped: str() names why."""
+
+
+@dataclass
+class WheelMeasure:
+    slot: int
+    cmd_rad: float  # commanded wheel rotation of the forward phase [rad]
+    fb_rad: float  # raw WheelFeedback rotation over it
+    head_ds: float | None  # head displacement along its heading over it [m] (pose stream)
+
+
+@dataclass
+class SegmentMeasure:
+    node: int
+    rest_yaw: float
+    yaw_cmd: float = math.nan  # commanded excursion [rad]
+    yaw_fb: float = math.nan  # raw Feedback change at the peak [rad]
+    others_moved: float = 0.0  # largest raw change of the other nodes [rad]
+    head_dtheta: float | None = None  # head rotation at the peak [rad]
+    head_dlat: float | None = None  # head displacement across its heading at the peak [m]
+    wheels: list = field(default_factory=list)
+    lift_s: float | None = None
+    ground_s: float | None = None
+    notes: list = field(default_factory=list)
+
+
+@dataclass
+class Result:
+    discovered: dict  # node id -> {"state", "version", "n_wheels", "heartbeats"}
+    segments: dict  # node id -> SegmentMeasure
+    pose: bool  # a pose stream was used
+    aborted: str = ""
+    duration_s: float = 0.0  # commissioning time on the master's timeline
+    wall_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"discovered": {str(k): v for k, v in self.discovered.items()},
+                "segments": {str(k): asdict(v) for k, v in self.segments.items()},
+                "pose": self.pose, "aborted": self.aborted, "duration_s": self.duration_s, "wall_s": self.wall_s}
+
+
+def _unwrap_delta(a: float, b: float) -> float:
+    return (b - a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Procedure:
+    def __init__(self, build, master: Master, pose=None, limits: MotionLimits | None = None):
+        """pose: None, or a callable -> (x, y, theta) of the head, or None when no fresh pose is available."""
+        self.b, self.m, self.pose_fn, self.lim = build, master, pose, limits or MotionLimits()
+        b, lim = build, self.lim
+        self.A = lim.yaw_amplitude_fraction * b.joint_angle_max
+        self.r = lim.yaw_rate_fraction * b.joint_rate_max
+        self.w = lim.wheel_rate_fraction * b.wheel_rate_max
+        self.pitch_timeout = max(1.0, lim.pitch_timeout_factor * b.pitch_transition_s)
+        self.margin = b.section("stability")["margin_m"]
+        self._test: int | None = None  # node under test
+        self._rest: dict = {}
+
+    # ------------------------------------------------------------------ safety
+    def _check(self, bound_yaw: bool = False) -> None:
+        m = self.m
+        if m.estop_seen:
+            raise Abort("e-stop seen on the bus")
+        if m.foreign:
+            raise Abort(f"another master on the bus ({m.foreign[0]}): stop the daemon (systemctl stop amrd) first")
+        for nid, v in m.nodes.items():
+            if v.state in ("FAULT", "ESTOP") or v.faults & int(fp.LATCHED_FAULTS):
+                raise Abort(f"node {nid} reports {v.state} (faults 0x{v.faults:03X})")
+        t = self._test
+        if t is not None:
+            v = m.nodes[t]
+            if m.tick_no - v.fb_tick > self.lim.feedback_missing_ticks:
+                raise Abort(f"node {t} stopped answering (no Feedback for {m.tick_no - v.fb_tick} Syncs)")
+            if bound_yaw and abs(_unwrap_delta(self._rest[t], v.yaw)) > 2.0 * self.A + 0.02:
+                raise Abort(f"node {t}'s joint moved {abs(_unwrap_delta(self._rest[t], v.yaw)):.3f} rad, more than "
+                            f"twice the test amplitude {self.A:.3f} rad")
+
+    def _ticks(self, seconds: float, cmd: dict | None = None, bound_yaw: bool = False) -> None:
+        for _ in range(max(1, int(round(seconds * self.m.rate_hz)))):
+            self.m.tick(cmd)
+            self._check(bound_yaw)
+
+    def _pose(self):
+        if self.pose_fn is None:
+            return None
+        p = self.pose_fn()
+        return None if p is None else np.asarray(p, dtype=float)
+
+    def _safe_end(self) -> None:
+        """Every node disabled and grounded: disabled Commands until all report GROUNDED (bounded)."""
+        m = self.m
+        for _ in range(int(math.ceil(self.pitch_timeout * m.rate_hz)) + 1):
+            try:
+                m.tick()
+            except Exception:
+                return
+            if all(v.pitch in ("GROUNDED", "unknown") for v in m.nodes.values()):
+                return
+
+    # ------------------------------------------------------------------ steps
+    def run(self) -> Result:
+        wall0 = time.monotonic()
+        m = self.m
+        res = Result({}, {}, self.pose_fn is not None)
+        try:
+            m.listen(1.5 * fp.HEARTBEAT_PERIOD_S)  # every node has sent at least one heartbeat
+            self._check()
+            res.discovered = {nid: {"state": v.state, "version": v.version, "n_wheels": v.n_wheels,
+                                    "heartbeats": v.heartbeats} for nid, v in sorted(m.nodes.items())}
+            if self.pose_fn is not None and self._pose() is None:
+                raise Abort("the pose stream is not fresh: fix the mocap or commission without --pose")
+            self._ticks(self.lim.rest_s)  # every node disabled; the robot at rest, laid out straight
+            self._rest = {nid: v.yaw for nid, v in m.nodes.items()}
+            for nid in self.b.node_ids:
+                if nid in m.nodes and math.isfinite(self._rest.get(nid, math.nan)):
+                    res.segments[nid] = self._segment(nid)
+        except Abort as e:
+            res.aborted = str(e)
+        finally:
+            self._test = None
+            self._safe_end()
+        res.duration_s = m.t
+        res.wall_s = time.monotonic() - wall0
+        return res
+
+    def _segment(self, nid: int) -> SegmentMeasure:
+        m, lim = self.m, self.lim
+        sm = SegmentMeasure(nid, self._rest[nid])
+        self._test = nid
+        # yaw: a triangle of height A at rate r
+        t_half = self.A / self.r
+        p0 = self._pose()
+        self._ticks(t_half, {nid: (self.r, (0.0, 0.0), False, True)}, bound_yaw=True)
+        p1 = self._pose()
+        peak = m.nodes[nid].yaw
+        others = max((abs(_unwrap_delta(self._rest[k], v.yaw)) for k, v in m.nodes.items()
+                      if k != nid and math.isfinite(v.yaw) and k in self._rest), default=0.0)
+        self._ticks(t_half, {nid: (-self.r, (0.0, 0.0), False, True)}, bound_yaw=True)
+        self._ticks(lim.settle_s, {nid: (0.0, (0.0, 0.0), False, True)}, bound_yaw=True)
+        n_ticks = max(1, int(round(t_half * m.rate_hz)))
+        sm.yaw_cmd = self.r * n_ticks / m.rate_hz
+        sm.yaw_fb = _unwrap_delta(self._rest[nid], peak)
+        sm.others_moved = others
+        if p0 is not None and p1 is not None:
+            sm.head_dtheta = _unwrap_delta(p0[2], p1[2])
+            d = p1[:2] - p0[:2]
+            sm.head_dlat = float(-d[0] * math.sin(p0[2]) + d[1] * math.cos(p0[2]))
+        # wheels: forward then back
+        nw = m.nodes[nid].n_wheels or 0
+        for slot in range(min(nw, 2)):
+            wr = [0.0, 0.0]
+            wr[slot] = self.w
+            a0, q0 = m.nodes[nid].wheel_angle[slot], self._pose()
+            self._ticks(lim.wheel_time_s, {nid: (0.0, tuple(wr), False, True)})
+            a1, q1 = m.nodes[nid].wheel_angle[slot], self._pose()
+            wr[slot] = -self.w
+            self._ticks(lim.wheel_time_s, {nid: (0.0, tuple(wr), False, True)})
+            self._ticks(lim.settle_s, {nid: (0.0, (0.0, 0.0), False, True)})
+            ds = None
+            if q0 is not None and q1 is not None:
+                ds = float((q1[0] - q0[0]) * math.cos(q0[2]) + (q1[1] - q0[1]) * math.sin(q0[2]))
+            k = max(1, int(round(lim.wheel_time_s * m.rate_hz)))
+            sm.wheels.append(WheelMeasure(slot, self.w * k / m.rate_hz, _unwrap_delta(a0, a1) if math.isfinite(a0 + a1)
+                                          else math.nan, ds))
+        # pitch: lift then ground, if lifting this axis alone keeps the robot statically stable
+        i = self.b.node_ids.index(nid)
+        lifted = np.zeros(self.b.n, dtype=bool)
+        lifted[i] = True
+        w = self._pose()
+        if float(stability_margin(self.b, w if w is not None else np.zeros(3), np.zeros(self.b.n), lifted)) <= self.margin:
+            sm.notes.append("pitch not tested: lifting this axis alone is not statically stable")
+        else:
+            sm.lift_s = self._pitch(nid, True, "LIFTED")
+            sm.ground_s = self._pitch(nid, False, "GROUNDED")
+        self._ticks(lim.settle_s)
+        self._test = None
+        return sm
+
+    def _pitch(self, nid: int, lift: bool, target: str) -> float | None:
+        m = self.m
+        for k in range(1, int(math.ceil(self.pitch_timeout * m.rate_hz)) + 1):
+            m.tick({nid: (0.0, (0.0, 0.0), lift, True)})
+            self._check()
+            if m.nodes[nid].pitch == target:
+                return (k - 1) / m.rate_hz  # the command acts at the first Sync; Feedback of Sync k shows it
+        return None
