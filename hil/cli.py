@@ -4,6 +4,8 @@
                 [--clock lockstep|realtime] [--duration S] [--report DIR] [--json] [--seed N]
                 [--controller smooth|previous]
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--json]
+  amr-hil commission [--build NAME|FILE] [--miswire SPEC] [--no-pose] [--json]
+                                    amrctl's commissioning against a (mis)wired simulated robot
   amr-hil list                      shipped scenarios and builds
   amr-hil check FILE|NAME           validate a scenario file
   amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout
@@ -50,6 +52,13 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="shipped scenarios and builds")
     c = sub.add_parser("check", help="validate a scenario")
     c.add_argument("scenario")
+    cm = sub.add_parser("commission", help="amrctl's commissioning procedure against a (mis)wired simulated robot")
+    cm.add_argument("--build", default="paper-n8", help="robot build (name or file; default paper-n8)")
+    cm.add_argument("--miswire", default="", metavar="SPEC",
+                    help="bring-up faults, e.g. swap:2/3,invert:4,offset:5/0.05,wheel:6,slow_pitch:7/0.3,missing:8,"
+                         "version:8/2 (segments 1..n; hil/miswire.py)")
+    cm.add_argument("--no-pose", action="store_true", help="commission without the pose stream")
+    cm.add_argument("--json", action="store_true", help="print the report as one JSON object")
     st = sub.add_parser("stepper", help=argparse.SUPPRESS)
     st.add_argument("--build", default=None)
     st.add_argument("--build-doc", default=None)
@@ -110,6 +119,8 @@ def _main(argv=None) -> int:
         from .stepper import main as stepper_main
 
         return stepper_main(args)
+    if args.cmd == "commission":
+        return _commission(args)
     if args.cmd == "list":
         from amrd.config import shipped_builds
 
@@ -230,6 +241,31 @@ def _soak_summary(m: dict) -> dict:
                         "rx_overflow": c.get("rx_overflow", 0), "tx_errors": c.get("tx_errors", 0),
                         "decode_errors": c.get("decode_errors", 0)}
     return m
+
+
+
+
+def _commission(args) -> int:
+    """Exit 0: clean; 1: findings; 2: a bad --build / --miswire."""
+    from amrd.commission import report
+    from amrd.config import load_build
+    from amrd.schema import ConfigError
+
+    from .commission import commission
+    from .miswire import MiswireError, parse
+
+    try:
+        b = load_build(args.build)
+        mis = parse(args.miswire, b.n)
+    except (ConfigError, MiswireError) as e:
+        print(f"amr-hil commission: {e}", file=sys.stderr)
+        return 2
+    out = commission(b, mis, pose=not args.no_pose)
+    if args.json:
+        print(json.dumps(out, default=float))
+    else:
+        print(report.text(out))
+    return 0 if out["clean"] else 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,6 +15,8 @@ replaces it). Per grounded contact:
   driven wheel   a PivotJoint to a per-wheel kinematic "ground" body that moves at -r_w rho_dot e(theta_j),
                  re-anchored every substep, max_bias = 0, max_force = grip * mu * N. Chipmunk clamps a pivot's
                  impulse by its norm, so lateral grip and traction share one friction circle.
+  free wheel     a driven wheel whose servo is off (its node disabled by command, PRE_OPERATIONAL): its pivot
+                 exerts nothing and a groove joint like a passive wheel's carries the grip (rolls freely)
   lifted wheel   max_force = 0 (exerts nothing).
 N is the static load on the axis (lever rule along the chain over the axes that are not fully lifted), split
 between the axis' two contacts. Pitch: per axis a lift request and a transition time (the build's
@@ -89,6 +91,7 @@ class _Wheel:
     joint: pymunk.Constraint = None
     ground: pymunk.Body | None = None  # kinematic ground body of a driven wheel
     force: float = -1.0  # max_force last set
+    free: pymunk.Constraint | None = None  # driven wheel: the groove used while its servo is off
 
 
 @dataclass
@@ -196,6 +199,10 @@ class Plant:
                 wh.ground.position = pw
                 sp.add(wh.ground)
                 j = pymunk.PivotJoint(wh.ground, body, (0.0, 0.0), wh.local)
+                g = pymunk.GrooveJoint(sp.static_body, body, (pw.x - 1.0, pw.y), (pw.x + 1.0, pw.y), wh.local)
+                g.max_bias, g.error_bias, g.collide_bodies, g.max_force = 0.0, 1.0, False, 0.0
+                wh.free = g
+                sp.add(g)
             j.max_bias = 0.0
             j.error_bias = 1.0  # no positional correction at all (the joint is re-anchored every substep)
             j.collide_bodies = False
@@ -207,6 +214,7 @@ class Plant:
         self.wheel_cmd = np.zeros(b.n_w)
         self.wheel_angle = np.zeros(b.n_w)
         self.lift_req = np.zeros(n, dtype=bool)
+        self.wheel_free = np.zeros(b.n_w, dtype=bool)  # a wheel whose servo is off rolls freely
         self.grip = np.ones(n)
         self._loads = {}
         self._axis_load = self._loads_for(np.ones(n, dtype=bool))
@@ -247,6 +255,10 @@ class Plant:
     def set_wheel_rate(self, k: int, rate: float) -> None:
         lim = self.build.wheel_rate_max
         self.wheel_cmd[k] = min(max(float(rate), -lim), lim)
+
+    def set_wheel_free(self, k: int, free: bool) -> None:
+        """Wheel k's servo off (its node disabled by command): it rolls like a passive wheel."""
+        self.wheel_free[k] = bool(free)
 
     def set_lift(self, i: int, lifted: bool) -> None:
         self.lift_req[i] = bool(lifted)
@@ -359,6 +371,13 @@ class Plant:
             ly = wh.local[1]
             x, y = x0 - s * ly, y0 + c * ly
             f = grip[wh.axis] * mu * 0.5 * load[wh.axis]
+            if wh.free is not None:  # a driven wheel: its free-rolling groove carries the grip when its servo is off
+                free = bool(self.wheel_free[wh.active])
+                fg, f = (f, 0.0) if free else (0.0, f)
+                if fg != wh.free.max_force:
+                    wh.free.max_force = fg
+                if free:
+                    wh.free.groove_a, wh.free.groove_b = (x - c, y - s), (x + c, y + s)
             if f != wh.force:
                 wh.force = f
                 wh.joint.max_force = f

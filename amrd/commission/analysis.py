@@ -10,7 +10,8 @@ placed and keep the build's order, reported as unverified when they are not wher
 The head's sense of rotation also gives the true joint direction (yaw_motor_sign); the Feedback's sense the
 product of motor and encoder signs (so yaw_sign = sign(Feedback) x yaw_motor_sign). Without a pose a
 negative Feedback is ambiguous (a reversed encoder or a reversed motor need opposite calibrations) and is
-reported, not guessed. A wheel's true direction is the head's travel along its heading.
+reported, not guessed. A wheel's true direction is the head's travel along its heading, with every other
+node disabled (their wheels roll freely).
 """
 from __future__ import annotations
 
@@ -161,7 +162,7 @@ def analyse(build, result) -> dict:
                                       f"for {wm.cmd_rad:+.3f} rad commanded", i + 1, nid, wm.fb_rad, False)
             s = 1
             if wm.head_ds is not None:
-                expect = b.r_w * wm.cmd_rad
+                expect = -b.r_w * wm.cmd_rad  # the model's +rho moves the head along -e(theta_h) (hil.plant)
                 ratio = wm.head_ds / expect
                 s = _sign(ratio)
                 if abs(ratio) < 0.3:
@@ -184,7 +185,7 @@ def analyse(build, result) -> dict:
         for note in sm.notes:
             find("not_tested", f"segment {i + 1}: {note}", i + 1, nid)
         row.update({"yaw_offset_rad": round(sm.rest_yaw, 4), "yaw_feedback_gain": round(k_fb, 3),
-                    "head_response": None if c is None else round(c, 3), "yaw_sign": enc, "yaw_motor_sign": mot,
+                    "head_response": None if c is None else round(float(c), 3), "yaw_sign": enc, "yaw_motor_sign": mot,
                     "wheels": wl, "lift_s": sm.lift_s, "ground_s": sm.ground_s, "pitch_expected_s": T})
         table.append(row)
 

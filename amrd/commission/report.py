@@ -1,0 +1,50 @@
+"""The commissioning report as text, and the calibrated build written as a NEW file (never the operator's)."""
+from __future__ import annotations
+
+import difflib
+from pathlib import Path
+
+import yaml
+
+
+def text(out: dict) -> str:
+    lines = []
+    res = out.get("result", {})
+    lines.append(f"commissioning: {'CLEAN' if out['clean'] else 'FINDINGS'}  ({res.get('duration_s', 0):.2f} s of "
+                 f"test motion{', aborted: ' + res['aborted'] if res.get('aborted') else ''})")
+    lines.append("seg  node exp/found  wheels exp/found  ver  yaw off [rad]  fb gain  head  sign enc/mot  "
+                 "wheel signs  lift/ground [s] (build)")
+    for r in out["table"]:
+        if "yaw_offset_rad" not in r:
+            lines.append(f"{r['segment']:>3}  {r['node_expected']:>4}/{'-':<5}  not measured")
+            continue
+        ws = ",".join(f"{w['wheel']}:{w['sign']:+d}" for w in r["wheels"]) or "-"
+        head = "-" if r["head_response"] is None else f"{r['head_response']:.2f}"
+        lift = "-" if r["lift_s"] is None else f"{r['lift_s']:.2f}"
+        gnd = "-" if r["ground_s"] is None else f"{r['ground_s']:.2f}"
+        lines.append(f"{r['segment']:>3}  {r['node_expected']:>4}/{r['node_found']:<5}  {r['wheels_expected']:>6}/"
+                     f"{r['wheels_found']!s:<9}  {r['version']!s:>3}  {r['yaw_offset_rad']:+13.4f}  "
+                     f"{r['yaw_feedback_gain']:7.3f}  {head:>4}  {r['yaw_sign']:+d}/{r['yaw_motor_sign']:+d}         "
+                     f"{ws:<11}  {lift}/{gnd} ({r['pitch_expected_s']:g})")
+    lines.append("findings:" if out["findings"] else "findings: none")
+    for f in out["findings"]:
+        lines.append(f"  - [{f['kind']}] {f['text']}")
+    return "\n".join(lines)
+
+
+def calibrated_document(build_path: str | Path, calibration: dict) -> tuple[str, str]:
+    """(new file text, unified diff against the operator's file): the file with its calibration section replaced."""
+    src = Path(build_path)
+    old = src.read_text()
+    doc = yaml.safe_load(old)
+    doc["calibration"] = calibration
+    new = ("# the build file " + src.name + " with the calibration measured by amrctl commission\n"
+           + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+    diff = "".join(difflib.unified_diff(old.splitlines(True), new.splitlines(True), str(src), "calibrated"))
+    return new, diff
+
+
+def write_new(path: str | Path, body: str) -> None:
+    """Write `body` to a file that must not exist yet (FileExistsError otherwise)."""
+    with open(path, "x") as f:
+        f.write(body)
