@@ -235,7 +235,7 @@ class VirtualNodes:
             a = node.actuators if i not in self.silent else fp.Actuators()
             p.set_yaw_rate(i, a.yaw_rate)
             p.set_lift(i, a.lift)
-            free = i in self.silent or node.state == fp.NodeState.PRE_OPERATIONAL  # dead or disabled: no torque
+            free = i not in self.silent and node.state == fp.NodeState.PRE_OPERATIONAL  # disabled by command
             for slot, k in enumerate(self.slots[i]):
                 p.set_wheel_free(k, free)
                 p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
