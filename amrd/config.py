@@ -208,8 +208,11 @@ SCHEMA = M(
             {
                 "robot": F("str", "amr1", check=robot_name_problem, doc="robot name R in the key space amr/R/..."),
                 "mode": F("str", "peer", choices=("peer", "client")),
-                "connect": L(F("str", check=endpoint_problem), []),
+                "connect": L(F("str", check=endpoint_problem), [],
+                             doc="routers (client: the first that answers, the next on loss) or peers to connect to"),
                 "listen": L(F("str", check=endpoint_problem), []),
+                "reconnect_max_s": F("float", 1.0, min=0.01, max=600.0,
+                                     doc="longest wait between two attempts to reopen a connect endpoint"),
                 "multicast_scouting": F("bool", False),
                 "config_file": F("str", None, nullable=True, doc="zenoh JSON5 config, applied first"),
                 "telemetry_hz": F("float", 20.0, min=0.1, max=1000.0),
@@ -377,6 +380,13 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
     if not lead < v["control"]["dT"]:
         problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected < control.dT = {v['control']['dT']:g} "
                                                       f"(the selection for t_k is submitted at t_k - lead, after t_(k-1))"))
+    z = v["zenoh"]
+    if z["mode"] == "client" and z["listen"]:
+        problems.append(("zenoh.listen", f"got {short(z['listen'])}: a zenoh client does not listen; use mode peer "
+                                         f"to take local connections (a mocap), or drop listen"))
+    if z["mode"] == "client" and not z["connect"] and not z["multicast_scouting"] and not z["config_file"]:
+        problems.append(("zenoh.connect", "got []: a zenoh client needs a router to connect to, e.g. "
+                                          "[\"tcp/192.168.1.10:7447\"]"))
     pr = v["selection"]["practicality"]
     if pr["liftable"] is not None and any(a > n for a in pr["liftable"]):
         problems.append(("selection.practicality.liftable", f"got {short(pr['liftable'])}, expected axes 1..{n}"))

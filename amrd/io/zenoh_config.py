@@ -99,9 +99,11 @@ def describe_open_error(e, connect=(), listen=()) -> str:
 
 def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: bool = False,
                 config_file: str | None = None, user: str | None = None, password: str | None = None,
-                extra: dict | None = None):
+                extra: dict | None = None, reconnect_max_s: float | None = None):
     """A zenoh.Config. `config_file` (JSON5) is loaded first; explicit arguments override it.
 
+    reconnect_max_s: the longest wait between two attempts to (re)open a `connect` endpoint
+    (connect/retry: first retry after min(0.1 s, this), doubling up to this); None keeps zenoh's.
     user/password: zenoh's usrpwd authentication for this session (transport/auth/usrpwd).
     extra: {json5 path: python value} inserted last (e.g. {"access_control": {...}}).
     Raises ZenohConfigError (one line) on a malformed endpoint or config file.
@@ -126,6 +128,10 @@ def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: b
         # zenoh's per-mode default makes a peer listen on tcp/[::]:0 (every interface): a session
         # listens only where it is told (explicit endpoints here, or a list in config_file)
         conf.insert_json5("listen/endpoints", "[]")
+    if reconnect_max_s is not None:
+        hi = max(1, int(round(float(reconnect_max_s) * 1000)))
+        _insert(conf, "connect/retry", {"period_init_ms": min(100, hi), "period_max_ms": hi,
+                                        "period_increase_factor": 2.0})
     if user is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or ""))
@@ -136,9 +142,10 @@ def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: b
 
 def from_build_section(z: dict, **overrides):
     """The daemon's config from the build file's `zenoh` section (keys: mode, connect, listen,
-    multicast_scouting, config_file), with keyword overrides."""
+    multicast_scouting, config_file, reconnect_max_s), with keyword overrides."""
     args = dict(mode=z["mode"], connect=z["connect"], listen=z["listen"],
-                multicast_scouting=z["multicast_scouting"], config_file=z["config_file"])
+                multicast_scouting=z["multicast_scouting"], config_file=z["config_file"],
+                reconnect_max_s=z.get("reconnect_max_s"))
     args.update(overrides)
     return make_config(**args)
 

@@ -13,6 +13,13 @@ Liveliness token amr/R/alive while open. One daemon per robot name: before decla
 `open` asks (liveliness get, bounded by `alive_check_s`) whether another session already holds
 amr/R/alive, and refuses to start (`StartRefused`) if so.
 
+Routers: the session's router transports are watched (zenoh's transport events, `router_watch`):
+losing the last router and getting one back are events on amr/R/event and in the journal
+(`router_lost`, `router_connected`; reported by the link itself, which owns the event publisher, with
+the state and daemon time of the last telemetry document) and counters (`routers`, `router_lost`,
+`router_reconnects`). zenoh reconnects by itself; nothing here touches the control loop, which keeps
+running on its local links (docs/fleet.md).
+
 Commands: one queryable on amr/R/cmd/**. The callback only extracts verb and body and calls the
 daemon's entry point, which validates and enqueues; an immediate answer (an error, `status`,
 `config`) is replied at once, otherwise the query is handed to a reply thread that waits (bounded)
@@ -21,6 +28,7 @@ loop did not get to it in time. Every query gets exactly one reply.
 """
 from __future__ import annotations
 
+import collections
 import json
 import queue
 import threading
@@ -29,8 +37,10 @@ from concurrent.futures import Future, TimeoutError as FutureTimeout
 
 import zenoh
 
+from ..runtime import journal
 from ..runtime.ports import Sample, StartRefused
 from .. import payloads as pl
+from .router_watch import RouterWatch
 from .zenoh_config import open_session
 
 
@@ -47,7 +57,8 @@ class ZenohLink:
         self._n_pose = 0
         self._n_obs = 0
         self._c = {"pose_ok": 0, "pose_bad": 0, "obstacles_ok": 0, "obstacles_bad": 0, "queries": 0,
-                   "replies": 0, "published": 0, "publish_dropped": 0, "publish_errors": 0, "last_error": ""}
+                   "replies": 0, "published": 0, "publish_dropped": 0, "publish_errors": 0, "routers": 0,
+                   "router_lost": 0, "router_reconnects": 0, "last_error": ""}
         self._out: queue.SimpleQueue = queue.SimpleQueue()
         self._replies: queue.SimpleQueue = queue.SimpleQueue()
         self._threads: list[threading.Thread] = []
@@ -57,6 +68,10 @@ class ZenohLink:
         self._closed = False
         self.max_queue = 1000
         self._queued = 0
+        self.routers = RouterWatch()
+        self.link_events: collections.deque = collections.deque(maxlen=100)  # the link's own event documents
+        self._router_lock = threading.Lock()
+        self._last_state = ("", None)  # (state, t) of the last telemetry document enqueued
 
     # ------------------------------------------------------------ lifecycle
     def open(self, on_command) -> None:
@@ -77,6 +92,7 @@ class ZenohLink:
         self._entities.append(s.declare_subscriber(self.keys["obstacles"], self._on_obstacles))
         self._entities.append(s.declare_queryable(self.keys["cmd"] + "/**", self._on_query))
         self._token = s.liveliness().declare_token(self.keys["alive"])
+        self._watch_routers(s)
         for name, target in (("amrd-zenoh-pub", self._publisher_main), ("amrd-zenoh-reply", self._reply_main)):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -91,6 +107,44 @@ class ZenohLink:
         except Exception as e:  # the check itself failing must not hide a start-up problem
             self._c["last_error"] = f"liveliness check: {e}"
         return ""
+
+    def _watch_routers(self, s) -> None:
+        """Router transports: the ones open now, then zenoh's open/close events (its callback thread)."""
+        try:
+            for zid in s.info.routers_zid():
+                self._on_router(True, str(zid))
+            self._entities.append(s.info.declare_transport_events_listener(self._on_transport))
+        except Exception as e:  # an older zenoh without transport events: no router reports, the rest works
+            self._c["last_error"] = f"router watch: {type(e).__name__}: {e}"
+
+    def _on_transport(self, event) -> None:
+        try:
+            tr = event.transport
+            if str(tr.whatami).lower() != "router":
+                return
+            self._on_router(event.kind == zenoh.SampleKind.PUT, str(tr.zid))
+        except Exception as e:  # never let anything escape into zenoh
+            self._c["last_error"] = f"transport event: {type(e).__name__}: {e}"
+
+    def _on_router(self, up: bool, zid: str) -> None:
+        if self._closed:  # closing the session closes its transports: not a loss
+            return
+        with self._router_lock:
+            events = self.routers.update(up, zid, time.monotonic())
+            self._c["routers"] = len(self.routers.routers)
+            self._c["router_lost"] = self.routers.losses
+            self._c["router_reconnects"] = self.routers.reconnects
+        for kind, msg, detail in events:
+            self._link_event(kind, msg, detail)
+
+    def _link_event(self, kind: str, msg: str, detail: dict) -> None:
+        """An event of the link itself, in the daemon's event document (docs/zenoh-api.md): state and t are
+        those of the last telemetry document (at most one telemetry period old)."""
+        state, t = self._last_state
+        doc = {"v": pl.PAYLOAD_VERSION, "t": t, "kind": kind, "msg": msg, "state": state, "detail": detail}
+        self.link_events.append(doc)
+        journal.log_event(kind, msg, state, detail)
+        self._enqueue("event", doc)
 
     def close(self) -> None:
         """Flush what is queued, then close the session."""
@@ -197,6 +251,7 @@ class ZenohLink:
         self._out.put((kind, doc))
 
     def publish_state(self, doc: dict) -> None:
+        self._last_state = (doc.get("state", ""), doc.get("t"))
         self._enqueue("state", doc)
 
     def publish_event(self, doc: dict) -> None:
