@@ -4,6 +4,8 @@
                 [--clock lockstep|realtime] [--duration S] [--report DIR] [--json] [--seed N]
                 [--controller smooth|previous]
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--json]
+  amr-hil fleet [--robots N] [--scenario ...] [--duration S] [--router ENDPOINT] [--router-outage T:D] [--json]
+                                    N robots behind one zenoh router on loopback (docs/fleet.md)
   amr-hil list                      shipped scenarios and builds
   amr-hil check FILE|NAME           validate a scenario file
   amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout
@@ -47,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--minutes", type=float, default=10.0)
     s.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime")
+    from .fleet_cli import add_parser as add_fleet
+
+    add_fleet(sub)
     sub.add_parser("list", help="shipped scenarios and builds")
     c = sub.add_parser("check", help="validate a scenario")
     c.add_argument("scenario")
@@ -110,6 +115,10 @@ def _main(argv=None) -> int:
         from .stepper import main as stepper_main
 
         return stepper_main(args)
+    if args.cmd == "fleet":
+        from .fleet_cli import run as run_fleet
+
+        return run_fleet(args)
     if args.cmd == "list":
         from amrd.config import shipped_builds
 

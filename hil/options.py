@@ -25,6 +25,12 @@ class RunOptions:
     max_record: int = 200_000
     rss_every_s: float = 5.0
     build_changes: dict = field(default_factory=dict)
+    # the daemon's zenoh session also connects to these routers (hil.fleet); its local link (the mocap's
+    # session) stays the direct tcp/127.0.0.1 connection. Credentials for a router with access control.
+    zenoh_connect: tuple = ()
+    zenoh_user: str | None = None
+    zenoh_password: str | None = None
+    zenoh_reconnect_s: float = 0.5
 
 
 class HilError(RuntimeError):

@@ -11,7 +11,7 @@ import uuid
 import numpy as np
 
 from amrd import payloads
-from amrd.io.zenoh_config import free_port, loopback
+from amrd.io.zenoh_config import free_port, loopback, make_config
 
 from .faults import FaultInjector
 from .mocap import Mocap
@@ -76,7 +76,7 @@ class Rig:
         # pose stamps: virtual UNIX time in lock-step (ages are virtual, deterministic), the host's otherwise
         self.wall = TiedWallClock(self.clock) if lockstep else SystemWallClock()
         self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon,
-                             zenoh_config=loopback(self.port, listen=True), wall_clock=self.wall)
+                             zenoh_config=self._daemon_zenoh(), wall_clock=self.wall)
         self.daemon.open()
         for _ in range(50):  # the daemon listens now; connect (bounded retries)
             try:
@@ -90,6 +90,14 @@ class Rig:
                            wall=self.wall)
         self.faults = FaultInjector(sc.faults, self.plant, self.nodes, self.mocap, self.command)
         self.nodes.step_plant_on_sync(max_dt=None if lockstep else 5.0 * (1.0 / b.rate_hz), lock=self.lock)
+
+    def _daemon_zenoh(self):
+        """The daemon listens on its local port (the mocap's link); with routers (a fleet) it also connects there."""
+        o = self.opts
+        if not o.zenoh_connect:
+            return loopback(self.port, listen=True)
+        return make_config(mode="peer", listen=[f"tcp/127.0.0.1:{self.port}"], connect=list(o.zenoh_connect),
+                           user=o.zenoh_user, password=o.zenoh_password, reconnect_max_s=o.zenoh_reconnect_s)
 
     def command(self, verb: str, payload: bytes | dict = b"") -> dict:
         """A daemon command, as amrctl sends it; the reply document (or ok false with what came back)."""

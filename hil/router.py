@@ -5,14 +5,14 @@ its usrpwd dictionary and access_control apply on the router; mode, listen, conn
 set here). Where a standalone `zenohd` runs, point the robots and amrctl at it instead (docs/fleet.md).
 
     r = RouterProcess(port).start()   # returns when the router listens (bounded wait)
-    r.pid, r.endpoint, r.stats()      # stats: samples of amr/*/{state,event,config} seen, rate
+    r.pid, r.endpoint, r.stats()      # stats: telemetry samples (amr/*/state) it routed
     r.kill()                          # SIGKILL by pid (the router-loss test), r.start() again
     r.stop()                          # stdin closed: the child exits (it also exits if we die)
 
 The child (`python -m hil.router --listen EP [--connect EP] [--acl FILE]`) prints one line
 `ready ZID` once it listens, answers a `stats` line on stdin with one JSON line, and exits at the end
 of stdin. The message rate is counted by a subscriber of the router's own session on the robots'
-outputs (the keys every control room subscribes anyway, so routing does not change).
+telemetry (the key every control room subscribes anyway, so routing does not change).
 """
 from __future__ import annotations
 
@@ -29,7 +29,9 @@ import time
 from amrd.endpoints import endpoint_problem
 
 READY_TIMEOUT_S = 15.0
-COUNTED_KEYS = ("amr/*/state", "amr/*/event", "amr/*/config")
+# the robots' telemetry (not amr/*/event: a subscriber of the router's own would make a daemon's event publisher
+# look matched before the control room's subscriber is back after an outage, see amrd.io.zenoh_link)
+COUNTED_KEYS = ("amr/*/state",)
 
 
 class RouterError(RuntimeError):

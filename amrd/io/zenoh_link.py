@@ -72,6 +72,7 @@ class ZenohLink:
         self.link_events: collections.deque = collections.deque(maxlen=100)  # the link's own event documents
         self._router_lock = threading.Lock()
         self._last_state = ("", None)  # (state, t) of the last telemetry document enqueued
+        self.match_wait_s = 3.0
 
     # ------------------------------------------------------------ lifecycle
     def open(self, on_command) -> None:
@@ -142,8 +143,25 @@ class ZenohLink:
         those of the last telemetry document (at most one telemetry period old)."""
         state, t = self._last_state
         doc = {"v": pl.PAYLOAD_VERSION, "t": t, "kind": kind, "msg": msg, "state": state, "detail": detail}
-        self.link_events.append(doc)
+        self.link_events.append({**doc, "mono": time.monotonic()})  # local copy: when (this host's monotonic)
         journal.log_event(kind, msg, state, detail)
+        if kind == "router_connected":  # the room's subscriber comes back over the new transport shortly
+            threading.Thread(target=self._publish_when_matched, args=(doc,), name="amrd-zenoh-event",
+                             daemon=True).start()
+        else:
+            self._enqueue("event", doc)
+
+    def _publish_when_matched(self, doc: dict) -> None:
+        """Enqueue `doc` once amr/R/event has a subscriber again (bounded by `match_wait_s`), so that the control
+        room, reconnecting on its own, receives the news of the outage (zenoh does not store past samples)."""
+        end = time.monotonic() + self.match_wait_s
+        while time.monotonic() < end and not self._closed:
+            try:
+                if self._pub_event.matching_status.matching:
+                    break
+            except Exception:
+                break
+            time.sleep(0.05)
         self._enqueue("event", doc)
 
     def close(self) -> None:

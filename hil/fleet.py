@@ -1,0 +1,379 @@
+"""`amr-hil fleet`: N simulated robots behind one zenoh router, on loopback (docs/fleet.md).
+
+Each robot is one real-time HIL run (`hil.runner.HilRun`: its own daemon, plant, virtual nodes on a CAN
+channel of its own, mocap) under its own name amr1..amrN. Its daemon is a zenoh peer that listens on a
+loopback port of its own (the local mocap link: the mocap's session connects there directly) and connects
+to the router. A control-room session, a zenoh client of the router only, watches every robot as amrctl
+does (telemetry, events, liveliness) and measures command round trips through the router.
+
+Figures (`Fleet.run()` -> dict, `--json`): per robot the run's own (collisions, head error, lateness,
+final state), the telemetry the room received against the sequence numbers the daemon sent, round trips of
+`status` (answered in zenoh's callback) and of `start` while RUNNING (applied by the loop at its next tick,
+"already running": no effect on the motion), the daemon loop thread's CPU; for the fleet the router's
+telemetry rate (samples of amr/*/state it routed), its CPU and the HIL process's CPU per robot.
+
+`outage=(t, d)`: the router (ours, a subprocess) is killed by its pid t s after every robot is RUNNING and
+started again d s later on the same port; the figures then say what each robot did meanwhile (state, ticks,
+its router_lost / router_connected events, when the room heard from it again).
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from amrd import payloads
+
+from .options import HilError, RunOptions
+from .router import RouterProcess
+
+START_TIMEOUT_S = 30.0
+JOIN_MARGIN_S = 30.0
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class FleetOptions:
+    robots: int = 3
+    scenario: str = "paper"
+    duration: float = 6.0
+    seed: int | None = None
+    controller: str | None = None
+    router: str | None = None  # an existing router (zenohd) to use; None: start our own
+    acl_file: str | None = None  # our router's access control (JSON5, e.g. systemd/zenoh-robot.json5)
+    daemon_auth: tuple[str, str] | None = None  # (user, password) of the daemons on a router with access control
+    room_auth: tuple[str, str] | None = None  # (user, password) of the control room
+    outage: tuple[float, float] | None = None  # (kill at t s after all RUNNING, restart d s later)
+    probe_hz: float = 4.0  # command round trips per robot per second
+    name_prefix: str = "amr"
+    build_changes: dict = field(default_factory=dict)
+
+
+def _proc_cpu_s(path: str) -> float:
+    """utime + stime of /proc/.../stat in seconds (0 if it is gone)."""
+    try:
+        with open(path) as f:
+            parts = f.read().rsplit(")", 1)[1].split()
+        return (int(parts[11]) + int(parts[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def _pct(xs, q) -> float | None:
+    return float(np.percentile(xs, q)) if len(xs) else None
+
+
+class FleetOptionError(ValueError):
+    """Fleet options that cannot run (one line naming the option)."""
+
+
+class Room:
+    """The control room: a zenoh client of the router; telemetry seqs, events and liveliness per robot."""
+
+    def __init__(self, endpoint: str, auth=None):
+        import zenoh
+
+        from amrd.io.zenoh_config import make_config
+
+        user, pw = auth if auth else (None, None)
+        self.session = zenoh.open(make_config(mode="client", connect=[endpoint], user=user, password=pw,
+                                              reconnect_max_s=0.5))
+        self.lock = threading.Lock()
+        self.seqs: dict[str, list[int]] = {}
+        self.last_rx: dict[str, float] = {}
+        self.events: dict[str, list[dict]] = {}
+        self.alive: dict[str, bool] = {}
+        self._ents = [self.session.declare_subscriber("amr/*/state", self._on_state),
+                      self.session.declare_subscriber("amr/*/event", self._on_event),
+                      self.session.liveliness().declare_subscriber("amr/*/alive", self._on_alive, history=True)]
+
+    @staticmethod
+    def _robot(key) -> str:
+        parts = str(key).split("/")
+        return parts[1] if len(parts) > 1 else "?"
+
+    def _on_state(self, sample) -> None:
+        r = self._robot(sample.key_expr)
+        try:
+            seq = int(payloads.loads(sample.payload.to_bytes(), "state").get("seq", 0))
+        except Exception:
+            return
+        with self.lock:
+            self.seqs.setdefault(r, []).append(seq)
+            self.last_rx[r] = time.monotonic()
+
+    def _on_event(self, sample) -> None:
+        r = self._robot(sample.key_expr)
+        try:
+            doc = payloads.loads(sample.payload.to_bytes(), "event")
+        except Exception:
+            return
+        with self.lock:
+            self.events.setdefault(r, []).append({**doc, "rx": time.monotonic()})
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        with self.lock:
+            self.alive[self._robot(sample.key_expr)] = sample.kind == zenoh.SampleKind.PUT
+
+    def query(self, robot: str, verb: str, timeout: float = 1.0) -> tuple[float | None, dict | None]:
+        """(round trip s, reply document) of amr/R/cmd/verb through the router; (None, None) without a reply."""
+        t0 = time.perf_counter()
+        try:
+            for rep in self.session.get(f"amr/{robot}/cmd/{verb}", timeout=timeout):
+                if rep.ok is not None:
+                    return time.perf_counter() - t0, payloads.loads(rep.ok.payload.to_bytes(), "reply")
+        except Exception:
+            pass
+        return None, None
+
+    def list_alive(self, timeout: float = 1.0) -> list[str]:
+        out = []
+        for rep in self.session.liveliness().get("amr/*/alive", timeout=timeout):
+            if rep.ok is not None:
+                out.append(self._robot(rep.ok.key_expr))
+        return sorted(out)
+
+    def close(self) -> None:
+        for e in self._ents:
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self.session.close()
+
+
+class Fleet:
+    def __init__(self, opts: FleetOptions):
+        if not 1 <= opts.robots <= 64:
+            raise FleetOptionError(f"--robots: got {opts.robots}, expected 1..64")
+        if opts.duration <= 0:
+            raise FleetOptionError(f"--duration: got {opts.duration:g}, expected seconds > 0")
+        if opts.outage is not None:
+            t, d = opts.outage
+            if opts.router is not None:
+                raise FleetOptionError("--router-outage needs the HIL's own router (it kills it): drop --router")
+            if not (0 < t and 0 < d and t + d < opts.duration):
+                raise FleetOptionError(f"--router-outage {t:g}:{d:g}: expected T > 0, D > 0 and T + D < --duration "
+                               f"{opts.duration:g} (the robots must still run when the router is back)")
+        self.o = opts
+        self.names = [f"{opts.name_prefix}{i + 1}" for i in range(opts.robots)]
+        self.router: RouterProcess | None = None
+        self.room: Room | None = None
+        self.runs: list = []
+        self.results: list = [None] * opts.robots
+        self.errors: list = [None] * opts.robots
+        self.rtt: dict[str, dict[str, list[float]]] = {n: {"status": [], "start": []} for n in self.names}
+        self.no_reply: dict[str, int] = {n: 0 for n in self.names}
+        self.outage_log: dict = {}
+        self.started_at: float | None = None  # every robot RUNNING
+        self.router_endpoint = opts.router
+        self._loop_tids: dict = {}
+
+    # ------------------------------------------------------------ the run
+    def run(self) -> dict:
+        from .runner import HilRun
+
+        o = self.o
+        try:
+            if self.router_endpoint is None:
+                self.router = RouterProcess(acl_file=o.acl_file).start()
+                self.router_endpoint = self.router.endpoint
+            self.room = Room(self.router_endpoint, o.room_auth)
+            user, pw = o.daemon_auth if o.daemon_auth else (None, None)
+            for i, name in enumerate(self.names):
+                changes = {k: dict(v) if isinstance(v, dict) else v for k, v in o.build_changes.items()}
+                changes["zenoh"] = {**changes.get("zenoh", {}), "robot": name}
+                ro = RunOptions(clock="realtime", duration=o.duration, seed=None if o.seed is None else o.seed + i,
+                                controller=o.controller, progress=False, cyclictest=False, build_changes=changes,
+                                zenoh_connect=(self.router_endpoint,), zenoh_user=user, zenoh_password=pw)
+                self.runs.append(HilRun(o.scenario, ro))
+            threads = [threading.Thread(target=self._run_one, args=(i,), name=f"fleet-{n}", daemon=True)
+                       for i, n in enumerate(self.names)]
+            for t in threads:
+                t.start()
+            self._wait_all_running()
+            window = self._measure()
+            deadline = time.monotonic() + o.duration + JOIN_MARGIN_S
+            for t in threads:
+                t.join(timeout=max(0.1, deadline - time.monotonic()))
+            return self._report(window)
+        finally:
+            if self.room is not None:
+                self.room.close()
+            if self.router is not None:
+                self.router.stop()
+
+    def _run_one(self, i: int) -> None:
+        try:
+            self.results[i] = self.runs[i].run()
+        except BaseException as e:  # reported per robot
+            self.errors[i] = f"{type(e).__name__}: {e}"
+
+    def _daemons(self):
+        return [r.rig.daemon if r.rig is not None else None for r in self.runs]
+
+    def _wait_all_running(self) -> None:
+        end = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < end:
+            ds = self._daemons()
+            if all(d is not None and d.state == "RUNNING" for d in ds):
+                self.started_at = time.monotonic()
+                return
+            if any(e is not None for e in self.errors):
+                break
+            time.sleep(0.05)
+        states = [(n, d.state if d is not None else "not open") for n, d in zip(self.names, self._daemons())]
+        raise HilError(f"the fleet did not start within {START_TIMEOUT_S:g} s: {states}; errors "
+                       f"{[e for e in self.errors if e]}")
+
+    def _thread_cpu(self) -> dict[str, float | None]:
+        """CPU seconds of each daemon's loop thread (its native id under /proc/self/task), None if it ended."""
+        if not self._loop_tids:
+            by_ident = {t.ident: t.native_id for t in threading.enumerate()}
+            self._loop_tids = {n: by_ident.get(getattr(d, "_run_thread", None)) for n, d in zip(self.names, self._daemons())}
+        out = {}
+        for n, d in zip(self.names, self._daemons()):
+            nid = self._loop_tids.get(n)
+            alive = d is not None and d._run_thread is not None
+            out[n] = _proc_cpu_s(f"/proc/self/task/{nid}/stat") if nid and alive else None
+        return out
+
+    def _snapshot(self) -> dict:
+        rs = None
+        if self.router is not None and self.router.running:
+            try:
+                rs = self.router.stats()
+            except Exception:
+                rs = None
+        return {"t": time.monotonic(), "proc_cpu": _proc_cpu_s("/proc/self/stat"), "threads": self._thread_cpu(),
+                "router_cpu": _proc_cpu_s(f"/proc/{self.router.pid}/stat") if self.router and self.router.pid else 0.0,
+                "router": rs, "seq": {n: (d.last_telemetry or {}).get("seq", 0) if d else 0
+                                      for n, d in zip(self.names, self._daemons())}}
+
+    def _measure(self) -> dict:
+        """Probe round trips until the motion ends (the first robot's duration), with the outage if asked."""
+        o = self.o
+        a = self._snapshot()
+        # the window ends before the first robot's motion does (the robots started one after the other)
+        end = min(d.t_start for d in self._daemons()) + o.duration - 0.5
+        period = 1.0 / o.probe_hz
+        kill_at = restart_at = None
+        if o.outage is not None:
+            kill_at = self.started_at + o.outage[0]
+            restart_at = kill_at + o.outage[1]
+        k = 0
+        nxt = time.monotonic()
+        while time.monotonic() < end and k < 100000:
+            k += 1
+            now = time.monotonic()
+            if kill_at is not None and now >= kill_at and "killed_at" not in self.outage_log:
+                self._kill_router()
+            if restart_at is not None and now >= restart_at and "restarted_at" not in self.outage_log:
+                self._restart_router()
+            if now >= nxt:
+                nxt += period
+                down = "killed_at" in self.outage_log and "restarted_at" not in self.outage_log
+                for n in self.names:
+                    if down:
+                        continue
+                    for verb in ("status", "start"):
+                        dt, rep = self.room.query(n, verb, timeout=0.5)
+                        if dt is None:
+                            self.no_reply[n] += 1
+                        else:
+                            self.rtt[n][verb].append(dt)
+            time.sleep(0.01)
+        time.sleep(0.2)  # what the daemons sent up to the snapshot below has reached the room
+        b = self._snapshot()
+        b["seq"] = {n: max(0, s - 20) for n, s in b["seq"].items()}  # counted up to 0.2 s before the end
+        return {"a": a, "b": b}
+
+    def _kill_router(self) -> None:
+        log = self.outage_log
+        log["killed_at"] = time.monotonic()
+        log["router_pid_killed"] = self.router.pid
+        log["before"] = {n: {"state": d.state, "ticks": d.ticks} for n, d in zip(self.names, self._daemons())}
+        self.router.kill()
+
+    def _restart_router(self) -> None:
+        log = self.outage_log
+        log["during"] = {n: {"state": d.state, "ticks": d.ticks,
+                             "router_lost": d.net.counters().get("router_lost", 0)}
+                         for n, d in zip(self.names, self._daemons())}
+        log["restart_spawned_at"] = time.monotonic()
+        self.router.start()
+        log["restarted_at"] = time.monotonic()
+        log["router_pid"] = self.router.pid
+
+    def _reconnected_s(self, d) -> float | None:
+        """Seconds from the router's restart (its process spawned) to this daemon's router_connected (None: no
+        outage, or no reconnection yet)."""
+        at = self.outage_log.get("restart_spawned_at")
+        if at is None or d is None:
+            return None
+        back = [e["mono"] for e in list(getattr(d.net, "link_events", [])) if e.get("kind") == "router_connected"]
+        return (back[-1] - at) if back else None
+
+    # ------------------------------------------------------------ figures
+    def _report(self, w: dict) -> dict:
+        a, b = w["a"], w["b"]
+        el = max(1e-9, b["t"] - a["t"])
+        n = len(self.names)
+        robots = []
+        for i, name in enumerate(self.names):
+            m = self.results[i] or {}
+            d = self.runs[i].rig.daemon if self.runs[i].rig is not None else None
+            lo, hi = a["seq"][name], b["seq"][name]
+            sent = hi - lo
+            with self.room.lock:
+                got = len({s for s in self.room.seqs.get(name, []) if lo < s <= hi})
+            st, sa = self.rtt[name]["status"], self.rtt[name]["start"]
+            c = d.net.counters() if d is not None else {}
+            evs = self.room.events.get(name, [])
+            row = {
+                "robot": name, "error": self.errors[i],
+                "final_state": m.get("final_state"), "collisions": m.get("collisions"),
+                "head_error_rms_m": m.get("head_error_rms_m"), "head_error_max_m": m.get("head_error_max_m"),
+                "lateness_us": m.get("lateness_us"), "overruns": m.get("overruns"), "ticks": m.get("ticks"),
+                "stop_reason": m.get("stop_reason"), "fault_reason": m.get("fault_reason"),
+                "telemetry_sent": sent, "telemetry_received": got,
+                "telemetry_loss": (1.0 - got / sent) if sent > 0 else None,
+                "rtt_status_ms": {"p50": _ms(_pct(st, 50)), "p99": _ms(_pct(st, 99)), "n": len(st)},
+                "rtt_start_ms": {"p50": _ms(_pct(sa, 50)), "p99": _ms(_pct(sa, 99)), "n": len(sa)},
+                "no_reply": self.no_reply[name],
+                "loop_cpu_pct": (100.0 * (b["threads"][name] - a["threads"][name]) / el
+                                 if a["threads"][name] is not None and b["threads"][name] is not None else None),
+                "reconnected_s": self._reconnected_s(d),
+                "router_lost": c.get("router_lost", 0), "router_reconnects": c.get("router_reconnects", 0),
+                "room_events": sorted({e.get("kind", "?") for e in evs}),
+                "room_last_rx_s": (self.room.last_rx[name] - self.started_at) if name in self.room.last_rx else None,
+            }
+            robots.append(row)
+        out = {"robots_n": n, "scenario": self.o.scenario, "duration_s": self.o.duration,
+               "router": self.router_endpoint, "router_own": self.router is not None, "window_s": el,
+               "hil_cpu_pct_per_robot": 100.0 * (b["proc_cpu"] - a["proc_cpu"]) / el / n,
+               "router_cpu_pct": 100.0 * (b["router_cpu"] - a["router_cpu"]) / el if self.o.outage is None else None,
+               "robots": robots}
+        ra, rb = a.get("router"), b.get("router")
+        if ra and rb and rb.get("zid") == ra.get("zid"):
+            out["router_telemetry_per_s"] = (rb["samples"] - ra["samples"]) / max(1e-9, rb["elapsed_s"] - ra["elapsed_s"])
+        else:
+            out["router_telemetry_per_s"] = None  # not our router, or restarted during the window
+        if self.outage_log:
+            lg = dict(self.outage_log)
+            t0 = self.started_at
+            out["outage"] = {"killed_at_s": lg["killed_at"] - t0,
+                             "restart_spawned_at_s": lg.get("restart_spawned_at", t0) - t0,
+                             "router_ready_at_s": lg.get("restarted_at", t0) - t0,
+                             "router_pid_killed": lg.get("router_pid_killed"), "before": lg.get("before"),
+                             "during": lg.get("during")}
+        return out
+
+
+def _ms(x):
+    return None if x is None else 1e3 * x
