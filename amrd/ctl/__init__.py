@@ -1,4 +1,5 @@
-"""`amrctl`: command-line client of amrd over zenoh (status, monitor, commands, record, plot, foxglove).
+"""`amrctl`: command-line client of amrd over zenoh (status, monitor, commands, record, plot, foxglove; list and
+monitor --all over every robot behind a router).
 
 Connection flags follow zenoh's own tools (z_get, z_sub). Exit codes: 0 ok, 1 the daemon replied
 err (or a local failure), 2 usage error, 3 daemon not reachable. See docs/amrctl.md.
@@ -98,8 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
     tk.add_parser("paper", help="the paper's section 4 trajectory")
     c = sub.add_parser("config", help="print the daemon's build document (YAML)")
     c.add_argument("--json", action="store_true", help="print JSON instead of YAML")
+    ls = sub.add_parser("list", help="every robot alive on the zenoh network (behind a router) and its state")
+    ls.add_argument("--json", action="store_true", help="print {robot: {alive, status}} as JSON")
     m = sub.add_parser("monitor", help="live view of telemetry and events")
     m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    m.add_argument("--all", action="store_true", help="every robot (amr/*), one line each, instead of --robot's")
     r = sub.add_parser("record", help="record telemetry and events to JSON lines (or MCAP)")
     r.add_argument("file", metavar="FILE")
     r.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
@@ -275,6 +279,20 @@ def _run(a, out, err, console) -> int:
         require_foxglove(f"amrctl {a.verb}" + (" --format mcap" if a.verb == "record" else ""))
     target = _target(a)
     with Link(target) as link:
+        if a.verb == "list":
+            from .fleet import run_list
+
+            return run_list(link, a.json, out)
+        if a.verb == "monitor" and a.all:
+            from amrd.extras import require
+
+            require("rich", "tui", "amrctl monitor")
+            from rich.console import Console
+
+            from .fleet import run_monitor_all
+
+            with _sigterm_as_interrupt():
+                return run_monitor_all(link, a.duration, console or Console(file=out))
         if a.verb == "monitor":
             from amrd.extras import require
 
