@@ -48,6 +48,7 @@ class FleetOptions:
     room_auth: tuple[str, str] | None = None  # (user, password) of the control room
     outage: tuple[float, float] | None = None  # (kill at t s after all RUNNING, restart d s later)
     probe_hz: float = 4.0  # command round trips per robot per second
+    daemon_mode: str = "peer"  # peer: local mocap link; client: the mocap's poses come through the router too
     name_prefix: str = "amr"
     build_changes: dict = field(default_factory=dict)
 
@@ -153,6 +154,8 @@ class Fleet:
             raise FleetOptionError(f"--robots: got {opts.robots}, expected 1..64")
         if opts.duration <= 0:
             raise FleetOptionError(f"--duration: got {opts.duration:g}, expected seconds > 0")
+        if opts.daemon_mode not in ("peer", "client"):
+            raise FleetOptionError(f"daemon mode: got {opts.daemon_mode!r}, expected peer or client")
         if opts.outage is not None:
             t, d = opts.outage
             if opts.router is not None:
@@ -190,7 +193,8 @@ class Fleet:
                 changes["zenoh"] = {**changes.get("zenoh", {}), "robot": name}
                 ro = RunOptions(clock="realtime", duration=o.duration, seed=None if o.seed is None else o.seed + i,
                                 controller=o.controller, progress=False, cyclictest=False, build_changes=changes,
-                                zenoh_connect=(self.router_endpoint,), zenoh_user=user, zenoh_password=pw)
+                                zenoh_connect=(self.router_endpoint,), zenoh_user=user, zenoh_password=pw,
+                                zenoh_mode=o.daemon_mode)
                 self.runs.append(HilRun(o.scenario, ro))
             threads = [threading.Thread(target=self._run_one, args=(i,), name=f"fleet-{n}", daemon=True)
                        for i, n in enumerate(self.names)]
@@ -281,12 +285,18 @@ class Fleet:
                 for n in self.names:
                     if down:
                         continue
-                    for verb in ("status", "start"):
-                        dt, rep = self.room.query(n, verb, timeout=0.5)
-                        if dt is None:
-                            self.no_reply[n] += 1
-                        else:
-                            self.rtt[n][verb].append(dt)
+                    dt, rep = self.room.query(n, "status", timeout=0.5)
+                    if dt is None:
+                        self.no_reply[n] += 1
+                        continue
+                    self.rtt[n]["status"].append(dt)
+                    if (rep.get("result") or {}).get("state") != "RUNNING":
+                        continue  # `start` only as a no-op ("already running"): never restart a stopped robot
+                    dt, rep = self.room.query(n, "start", timeout=0.5)
+                    if dt is None:
+                        self.no_reply[n] += 1
+                    else:
+                        self.rtt[n]["start"].append(dt)
             time.sleep(0.01)
         time.sleep(0.2)  # what the daemons sent up to the snapshot below has reached the room
         b = self._snapshot()

@@ -31,6 +31,9 @@ class RunOptions:
     zenoh_user: str | None = None
     zenoh_password: str | None = None
     zenoh_reconnect_s: float = 0.5
+    # "peer": the daemon listens for the mocap's direct link; "client": the daemon is a client of the routers
+    # only and the mocap reaches it through them (a router loss is then a pose loss)
+    zenoh_mode: str = "peer"
 
 
 class HilError(RuntimeError):

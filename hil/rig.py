@@ -80,7 +80,7 @@ class Rig:
         self.daemon.open()
         for _ in range(50):  # the daemon listens now; connect (bounded retries)
             try:
-                self.session = zenoh.open(loopback(self.port, listen=False))
+                self.session = zenoh.open(self._mocap_zenoh())
                 break
             except Exception:
                 time.sleep(0.05)
@@ -96,8 +96,17 @@ class Rig:
         o = self.opts
         if not o.zenoh_connect:
             return loopback(self.port, listen=True)
-        return make_config(mode="peer", listen=[f"tcp/127.0.0.1:{self.port}"], connect=list(o.zenoh_connect),
+        listen = [] if o.zenoh_mode == "client" else [f"tcp/127.0.0.1:{self.port}"]
+        return make_config(mode=o.zenoh_mode, listen=listen, connect=list(o.zenoh_connect),
                            user=o.zenoh_user, password=o.zenoh_password, reconnect_max_s=o.zenoh_reconnect_s)
+
+    def _mocap_zenoh(self):
+        """The HIL's session (mocap, telemetry): the daemon's own port, or the routers for a client daemon."""
+        o = self.opts
+        if o.zenoh_connect and o.zenoh_mode == "client":
+            return make_config(mode="client", connect=list(o.zenoh_connect), user=o.zenoh_user,
+                               password=o.zenoh_password, reconnect_max_s=o.zenoh_reconnect_s)
+        return loopback(self.port, listen=False)
 
     def command(self, verb: str, payload: bytes | dict = b"") -> dict:
         """A daemon command, as amrctl sends it; the reply document (or ok false with what came back)."""

@@ -1,8 +1,7 @@
 """amrctl over every robot of a zenoh network (behind a router): `list` and `monitor --all`.
 
 `list`: the robots alive (liveliness get amr/*/alive, each daemon holds amr/R/alive while it runs) and
-each one's state from one wildcard query amr/*/cmd/status (every daemon's queryable answers it), one line
-per robot. `monitor --all`: one live line per robot from amr/*/state and amr/*/event, robots leaving
+each one's state from its amr/R/cmd/status (the queries sent together), one line per robot. `monitor --all`: one live line per robot from amr/*/state and amr/*/event, robots leaving
 (liveliness token gone) marked so.
 """
 from __future__ import annotations
@@ -23,8 +22,8 @@ def _robot_of(key) -> str:
 
 
 def fleet_status(link: Link) -> dict[str, dict]:
-    """{robot: {"alive": bool, "status": the status result or None, "error": str}} of every robot that is alive or
-    answers amr/*/cmd/status within the link's timeout."""
+    """{robot: {"alive": True, "status": the status result or None, "error": str}} of every robot alive (its
+    liveliness token seen within the link's timeout)."""
     s, timeout = link.session, link.target.timeout
     out: dict[str, dict] = {}
     for rep in s.liveliness().get("amr/*/alive", timeout=timeout):
@@ -32,22 +31,24 @@ def fleet_status(link: Link) -> dict[str, dict]:
             r = _robot_of(rep.ok.key_expr)
             if r:
                 out.setdefault(r, {"alive": True, "status": None, "error": ""})
-    for rep in s.get("amr/*/cmd/status", timeout=timeout):
-        if rep.ok is None:
-            continue
-        r = _robot_of(rep.ok.key_expr)
-        if not r:
-            continue
-        row = out.setdefault(r, {"alive": False, "status": None, "error": ""})
-        try:
-            doc = payloads.loads(rep.ok.payload.to_bytes(), f"status reply of {r}")
-        except payloads.PayloadError as e:
-            row["error"] = str(e)
-            continue
-        if doc.get("ok") is True and isinstance(doc.get("result"), dict):
-            row["status"] = doc["result"]
-        else:
-            row["error"] = str(doc.get("error", "no result"))
+    # one status query per robot, all sent before any reply is read (a wildcard query would reach a daemon as
+    # a verb it does not address; each daemon answers its own amr/R/cmd/status)
+    pending = [(r, s.get(f"amr/{r}/cmd/status", timeout=timeout)) for r in out]
+    for r, replies in pending:
+        row = out[r]
+        for rep in replies:
+            if rep.ok is None:
+                row["error"] = rep.err.payload.to_bytes().decode("utf-8", "replace") or "zenoh error reply"
+                continue
+            try:
+                doc = payloads.loads(rep.ok.payload.to_bytes(), f"status reply of {r}")
+            except payloads.PayloadError as e:
+                row["error"] = str(e)
+                continue
+            if doc.get("ok") is True and isinstance(doc.get("result"), dict):
+                row["status"] = doc["result"]
+            else:
+                row["error"] = str(doc.get("error", "no result"))
     return dict(sorted(out.items()))
 
 
@@ -55,7 +56,7 @@ def status_line(robot: str, row: dict) -> str:
     st = row.get("status")
     if st is None:
         why = row.get("error") or "no status reply"
-        return f"{robot:<12} {'alive' if row.get('alive') else '?':<8} ({why})"
+        return f"{robot:<12} {'alive':<8} ({why})"
     mode = f"mode {st.get('mode')}" + (f" ({st['mode_label']})" if st.get("mode_label") else "")
     age = st.get("pose_age_s")
     pose = "no pose" if st.get("pose_seq") is None else (f"pose age {age:.3f} s" if isinstance(age, (int, float))
@@ -66,7 +67,7 @@ def status_line(robot: str, row: dict) -> str:
     routers = c.get("net_routers")
     net = "" if routers is None else f"  routers {routers} (lost {c.get('net_router_lost', 0)})"
     return (f"{robot:<12} {str(st.get('state', '?')):<8} {mode}  {pose}  faults {faults}  build {st.get('build', '?')}"
-            + net + (f"  ({reason})" if reason else "") + ("" if row.get("alive") else "  [no liveliness token]"))
+            + net + (f"  ({reason})" if reason else ""))
 
 
 def run_list(link: Link, as_json: bool, out) -> int:

@@ -1,0 +1,202 @@
+"""Robots behind a zenoh router (issue 14): the router watch, failover of a client daemon, the HIL fleet of 3
+robots, the router killed mid-run (the robots keep control and reconnect), a client daemon whose poses come
+through the router (pose_stale), amrctl list / monitor --all / --robot.
+
+Loopback only: every session has multicast and gossip scouting disabled and explicit tcp/127.0.0.1 endpoints;
+the routers are zenoh-python sessions in router mode in subprocesses this test starts (hil.router) and
+stops or kills by their pid. Every run and wait is bounded.
+"""
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+can = pytest.importorskip("can")
+
+from amrd.config import ConfigError, load_build  # noqa: E402
+from amrd.ctl import main as amrctl  # noqa: E402
+from amrd.io.router_watch import RouterWatch  # noqa: E402
+from amrd.io.zenoh_config import free_port, make_config  # noqa: E402
+from amrd.io.zenoh_link import ZenohLink  # noqa: E402
+from hil.fleet import Fleet, FleetOptionError, FleetOptions  # noqa: E402
+from hil.router import RouterProcess  # noqa: E402
+
+
+def _wait(cond, timeout: float, step: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(step)
+    return cond()
+
+
+# ---------------------------------------------------------------- the watch (pure)
+def test_router_watch_first_connection_is_silent_then_loss_and_reconnect():
+    w = RouterWatch()
+    assert w.update(True, "A", 0.0) == []
+    ev = w.update(False, "A", 1.0)
+    assert [k for k, _, _ in ev] == ["router_lost"] and w.losses == 1 and not w.connected
+    ev = w.update(True, "B", 3.5)
+    assert [k for k, _, _ in ev] == ["router_connected"]
+    assert ev[0][2]["outage_s"] == pytest.approx(2.5) and w.reconnects == 1
+    assert w.update(True, "B", 4.0) == []  # the same transport reported twice: nothing changed
+
+
+def test_router_watch_one_of_two_routers_lost_is_not_a_loss():
+    w = RouterWatch()
+    w.update(True, "A", 0.0)
+    assert [k for k, _, _ in w.update(True, "B", 0.1)] == ["router_changed"]
+    assert [k for k, _, _ in w.update(False, "A", 0.2)] == ["router_changed"]
+    assert w.losses == 0 and w.connected
+
+
+# ---------------------------------------------------------------- a client daemon's link: failover
+def test_client_link_fails_over_to_the_second_router_and_stays_alive_there():
+    with RouterProcess() as ra, RouterProcess() as rb:
+        conf = make_config(mode="client", connect=[ra.endpoint, rb.endpoint], reconnect_max_s=0.2)
+        link = ZenohLink(conf, "fo1")
+        link.open(lambda verb, body: b'{"ok": true, "result": {}}')
+        room = zenoh.open(make_config(mode="client", connect=[rb.endpoint]))
+        try:
+            assert link.counters()["routers"] == 1
+            first = link.routers.routers.copy()
+            (ra if ra.zid in first else rb).kill()
+            assert _wait(lambda: link.counters()["router_reconnects"] >= 1, 10.0), link.counters()
+            c = link.counters()
+            assert c["router_lost"] == 1 and c["routers"] == 1 and link.routers.routers != first
+            kinds = [e["kind"] for e in link.link_events]
+            assert kinds == ["router_lost", "router_connected"]
+            alive = _wait(lambda: any(r.ok is not None for r in room.liveliness().get("amr/fo1/alive", timeout=0.5)), 5.0)
+            assert alive  # the token was declared again on the new router
+        finally:
+            link.close()
+            room.close()
+
+
+def test_build_client_mode_with_listen_is_one_line_error():
+    b = load_build("paper-n8")
+    with pytest.raises(ConfigError, match="zenoh.listen.*a zenoh client does not listen"):
+        b.with_changes(zenoh={"mode": "client", "connect": ["tcp/127.0.0.1:7447"], "listen": ["tcp/127.0.0.1:7448"]})
+    with pytest.raises(ConfigError, match="zenoh.connect.*a zenoh client needs a router"):
+        b.with_changes(zenoh={"mode": "client", "connect": [], "listen": []})
+
+
+# ---------------------------------------------------------------- the HIL fleet
+def test_fleet_of_three_robots_through_one_router():
+    m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3)).run()
+    names = [r["robot"] for r in m["robots"]]
+    assert names == ["amr1", "amr2", "amr3"]
+    assert m["router_own"] and m["router_telemetry_per_s"] > 50.0  # 3 robots x 100 Hz telemetry, minus losses
+    for r in m["robots"]:
+        assert r["error"] is None, r
+        assert r["final_state"] == "RUNNING", r
+        assert r["collisions"] == 0
+        assert r["telemetry_sent"] > 100 and r["telemetry_loss"] < 0.2, r
+        assert r["rtt_status_ms"]["n"] > 0 and r["rtt_start_ms"]["n"] > 0  # commands through the router
+        assert r["router_lost"] == 0
+    # every robot's telemetry went to the room under its own name
+    assert len({(r["robot"], r["telemetry_received"]) for r in m["robots"]}) == 3
+
+
+def test_router_killed_mid_run_robots_keep_control_and_reconnect():
+    m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, 1.5))).run()
+    out = m["outage"]
+    assert out["router_pid_killed"] is not None
+    rate = 100.0  # paper-n8 control rate [Hz]
+    for r in m["robots"]:
+        name = r["robot"]
+        assert r["error"] is None, r
+        before, during = out["before"][name], out["during"][name]
+        assert before["state"] == during["state"] == "RUNNING"  # kept control while the router was gone
+        assert during["ticks"] - before["ticks"] > 0.5 * rate * 1.0  # the loop kept its rate (loaded VM: half)
+        assert during["router_lost"] == 1  # the loss was reported
+        assert r["final_state"] == "RUNNING"
+        assert r["router_reconnects"] >= 1 and r["reconnected_s"] is not None and r["reconnected_s"] < 5.0
+        assert "router_connected" in r["room_events"]  # the room heard of it after the outage
+        assert r["room_last_rx_s"] > out["router_ready_at_s"]  # telemetry reached the room again
+
+
+def test_client_daemon_with_poses_through_the_router_stops_on_pose_stale_when_it_is_lost():
+    m = Fleet(FleetOptions(robots=1, duration=6.0, seed=7, outage=(1.5, 1.5), daemon_mode="client")).run()
+    r = m["robots"][0]
+    assert r["error"] is None, r
+    assert m["outage"]["before"]["amr1"]["state"] == "RUNNING"
+    assert r["final_state"] == "STOPPED" and "pose stale" in r["stop_reason"], r
+    assert r["router_lost"] == 1 and r["router_reconnects"] >= 1
+
+
+def test_fleet_options_errors_name_the_option():
+    with pytest.raises(FleetOptionError, match="--robots"):
+        Fleet(FleetOptions(robots=0))
+    with pytest.raises(FleetOptionError, match="--router-outage 5:5"):
+        Fleet(FleetOptions(duration=6.0, outage=(5.0, 5.0)))
+    with pytest.raises(FleetOptionError, match="drop --router"):
+        Fleet(FleetOptions(router="tcp/127.0.0.1:7447", outage=(1.0, 1.0)))
+
+
+# ---------------------------------------------------------------- amrctl over a fleet
+@pytest.fixture
+def two_daemons_behind_a_router():
+    from amrd.runtime.daemon import Daemon
+
+    run_s = 10.0
+    router = RouterProcess().start()
+    parts = []
+    try:
+        for name in ("amrA", "amrB"):
+            build = load_build("paper-n8").with_changes(zenoh={"robot": name})
+            bus = can.Bus(interface="virtual", channel=f"fleet-ctl-{name}-{free_port()}")
+            conf = make_config(mode="peer", listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[router.endpoint])
+            d = Daemon(build, can_bus=bus, zenoh_config=conf)
+            d.open()
+            th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + run_s}, daemon=True)
+            th.start()
+            parts.append((d, th, bus))
+        yield router, ["-e", router.endpoint, "--no-multicast-scouting", "--timeout", "1.5"]
+    finally:
+        for d, th, bus in parts:
+            d.request_shutdown()
+            th.join(timeout=run_s + 2)
+            d.close()
+            bus.shutdown()
+        router.stop()
+
+
+def _ctl(argv, console=None):
+    out, err = io.StringIO(), io.StringIO()
+    rc = amrctl(argv, out=out, err=err, console=console)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def test_amrctl_list_monitor_all_and_robot_through_the_router(two_daemons_behind_a_router):
+    from rich.console import Console
+
+    router, args = two_daemons_behind_a_router
+    rc, out, err = _ctl(args + ["list", "--json"])
+    assert rc == 0, err
+    rows = json.loads(out)
+    assert sorted(rows) == ["amrA", "amrB"]
+    assert all(r["alive"] and r["status"]["state"] == "IDLE" for r in rows.values())
+    assert all(r["status"]["counters"]["net_routers"] == 1 for r in rows.values())
+    rc, out, _ = _ctl(args + ["list"])
+    assert rc == 0 and len(out.strip().splitlines()) == 2 and "amrB" in out and "IDLE" in out
+    rc, out, err = _ctl(args + ["--robot", "amrB", "status", "--json"])
+    assert rc == 0 and json.loads(out)["state"] == "IDLE", err
+    buf = io.StringIO()
+    rc, _, err = _ctl(args + ["monitor", "--all", "--duration", "1.0"],
+                      console=Console(file=buf, width=200, force_terminal=False))
+    assert rc == 0, err
+    text = buf.getvalue()
+    assert "amrA" in text and "amrB" in text and "IDLE" in text
+
+
+def test_amrctl_list_without_robots_says_so(tmp_path):
+    with RouterProcess() as router:
+        rc, out, _ = _ctl(["-e", router.endpoint, "--no-multicast-scouting", "--timeout", "0.5", "list"])
+    assert rc == 3 and "no robot alive" in out
