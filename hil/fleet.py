@@ -48,6 +48,7 @@ class FleetOptions:
     room_auth: tuple[str, str] | None = None  # (user, password) of the control room
     outage: tuple[float, float] | None = None  # (kill at t s after all RUNNING, restart d s later)
     probe_hz: float = 4.0  # command round trips per robot per second
+    telemetry_hz: float = 20.0  # the daemons' telemetry rate (the shipped builds'; a single HIL run: every tick)
     daemon_mode: str = "peer"  # peer: local mocap link; client: the mocap's poses come through the router too
     name_prefix: str = "amr"
     build_changes: dict = field(default_factory=dict)
@@ -176,6 +177,7 @@ class Fleet:
         self.started_at: float | None = None  # every robot RUNNING
         self.router_endpoint = opts.router
         self._loop_tids: dict = {}
+        self.not_started: list[str] = []  # robots that were not RUNNING when the measurement began
 
     # ------------------------------------------------------------ the run
     def run(self) -> dict:
@@ -190,7 +192,7 @@ class Fleet:
             user, pw = o.daemon_auth if o.daemon_auth else (None, None)
             for i, name in enumerate(self.names):
                 changes = {k: dict(v) if isinstance(v, dict) else v for k, v in o.build_changes.items()}
-                changes["zenoh"] = {**changes.get("zenoh", {}), "robot": name}
+                changes["zenoh"] = {"telemetry_hz": o.telemetry_hz, **changes.get("zenoh", {}), "robot": name}
                 ro = RunOptions(clock="realtime", duration=o.duration, seed=None if o.seed is None else o.seed + i,
                                 controller=o.controller, progress=False, cyclictest=False, build_changes=changes,
                                 zenoh_connect=(self.router_endpoint,), zenoh_user=user, zenoh_password=pw,
@@ -200,11 +202,13 @@ class Fleet:
                        for i, n in enumerate(self.names)]
             for t in threads:
                 t.start()
-            self._wait_all_running()
-            window = self._measure()
-            deadline = time.monotonic() + o.duration + JOIN_MARGIN_S
-            for t in threads:
-                t.join(timeout=max(0.1, deadline - time.monotonic()))
+            try:
+                self._wait_all_running()
+                window = self._measure()
+            finally:  # the runs end on their own (bounded by their duration); never leave them behind
+                deadline = time.monotonic() + o.duration + START_TIMEOUT_S + JOIN_MARGIN_S
+                for t in threads:
+                    t.join(timeout=max(0.1, deadline - time.monotonic()))
             return self._report(window)
         finally:
             if self.room is not None:
@@ -232,6 +236,10 @@ class Fleet:
                 break
             time.sleep(0.05)
         states = [(n, d.state if d is not None else "not open") for n, d in zip(self.names, self._daemons())]
+        self.not_started = [n for n, st in states if st != "RUNNING"]
+        if len(self.not_started) < len(self.names):  # measure the robots that run; the report names the others
+            self.started_at = time.monotonic()
+            return
         raise HilError(f"the fleet did not start within {START_TIMEOUT_S:g} s: {states}; errors "
                        f"{[e for e in self.errors if e]}")
 
@@ -264,7 +272,8 @@ class Fleet:
         o = self.o
         a = self._snapshot()
         # the window ends before the first robot's motion does (the robots started one after the other)
-        end = min(d.t_start for d in self._daemons()) + o.duration - 0.5
+        starts = [d.t_start for d in self._daemons() if d is not None and d.t_start is not None]
+        end = min(starts) + o.duration - 0.5
         period = 1.0 / o.probe_hz
         kill_at = restart_at = None
         if o.outage is not None:
@@ -366,6 +375,7 @@ class Fleet:
             robots.append(row)
         out = {"robots_n": n, "scenario": self.o.scenario, "duration_s": self.o.duration,
                "router": self.router_endpoint, "router_own": self.router is not None, "window_s": el,
+               "not_started": list(self.not_started),
                "hil_cpu_pct_per_robot": 100.0 * (b["proc_cpu"] - a["proc_cpu"]) / el / n,
                "router_cpu_pct": 100.0 * (b["router_cpu"] - a["router_cpu"]) / el if self.o.outage is None else None,
                "robots": robots}

@@ -82,7 +82,7 @@ def run(args) -> int:
     else:
         for line in summary_lines(m):
             print(line)
-    return 0 if all(r["error"] is None for r in m["robots"]) else 3
+    return 0 if not m["not_started"] and all(r["error"] is None for r in m["robots"]) else 3
 
 
 def summary_lines(m: dict) -> list[str]:
@@ -90,7 +90,8 @@ def summary_lines(m: dict) -> list[str]:
         return "—" if x is None else format(x, f)
 
     out = [f"fleet of {m['robots_n']} via {m['router']}: router telemetry {g(m.get('router_telemetry_per_s'), '.0f')}/s, "
-           f"router CPU {g(m.get('router_cpu_pct'), '.1f')} %, HIL CPU per robot {g(m['hil_cpu_pct_per_robot'], '.1f')} %"]
+           f"router CPU {g(m.get('router_cpu_pct'), '.1f')} %, HIL CPU per robot {g(m['hil_cpu_pct_per_robot'], '.1f')} %"
+           + (f"; not RUNNING at the start: {', '.join(m['not_started'])}" if m["not_started"] else "")]
     for r in m["robots"]:
         lat = r.get("lateness_us") or {}
         out.append(f"  {r['robot']}: {r['final_state']} collisions={r['collisions']} "
