@@ -92,12 +92,12 @@ def test_fleet_of_three_robots_through_one_router():
     m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3)).run()
     names = [r["robot"] for r in m["robots"]]
     assert names == ["amr1", "amr2", "amr3"]
-    assert m["router_own"] and m["router_telemetry_per_s"] > 50.0  # 3 robots x 100 Hz telemetry, minus losses
+    assert m["router_own"] and m["router_telemetry_per_s"] > 30.0  # 3 robots x 20 Hz telemetry, minus losses
     for r in m["robots"]:
         assert r["error"] is None, r
         assert r["final_state"] == "RUNNING", r
         assert r["collisions"] == 0
-        assert r["telemetry_sent"] > 100 and r["telemetry_loss"] < 0.2, r
+        assert r["telemetry_sent"] > 40 and r["telemetry_loss"] < 0.2, r  # 20 Hz over a window of ~4 s
         assert r["rtt_status_ms"]["n"] > 0 and r["rtt_start_ms"]["n"] > 0  # commands through the router
         assert r["router_lost"] == 0
     # every robot's telemetry went to the room under its own name
