@@ -27,6 +27,15 @@ class RunOptions:
     build_changes: dict = field(default_factory=dict)
     serve: bool = False  # --serve: wait for an operator (hil/serve.py); real time only
     listen: str | None = None  # the daemon's zenoh endpoint (tcp/127.0.0.1:PORT); None: a free port
+    # the daemon's zenoh session also connects to these routers (hil.fleet); its local link (the mocap's
+    # session) stays the direct tcp/127.0.0.1 connection. Credentials for a router with access control.
+    zenoh_connect: tuple = ()
+    zenoh_user: str | None = None
+    zenoh_password: str | None = None
+    zenoh_reconnect_s: float = 0.5
+    # "peer": the daemon listens for the mocap's direct link; "client": the daemon is a client of the routers
+    # only and the mocap reaches it through them (a router loss is then a pose loss)
+    zenoh_mode: str = "peer"
 
 
 class HilError(RuntimeError):

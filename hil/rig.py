@@ -85,14 +85,14 @@ class Rig:
         # pose stamps: virtual UNIX time in lock-step (ages are virtual, deterministic), the host's otherwise
         self.wall = TiedWallClock(self.clock) if lockstep else SystemWallClock()
         self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon,
-                             zenoh_config=make_config(mode="peer", listen=[self.endpoint]), wall_clock=self.wall)
+                             zenoh_config=self._daemon_zenoh(), wall_clock=self.wall)
         try:
             self.daemon.open()
         except ZenohOpenError as e:
             raise HilError(f"{e}" + (" (--listen)" if o.listen else "")) from None
         for _ in range(50):  # the daemon listens now; connect (bounded retries)
             try:
-                self.session = zenoh.open(make_config(mode="peer", connect=[self.endpoint]))
+                self.session = zenoh.open(self._mocap_zenoh())
                 break
             except Exception:
                 time.sleep(0.05)
@@ -102,6 +102,23 @@ class Rig:
                            wall=self.wall)
         self.faults = FaultInjector(sc.faults, self.plant, self.nodes, self.mocap, self.command)
         self.nodes.step_plant_on_sync(max_dt=None if lockstep else 5.0 * (1.0 / b.rate_hz), lock=self.lock)
+
+    def _daemon_zenoh(self):
+        """The daemon listens on its local port (the mocap's link); with routers (a fleet) it also connects there."""
+        o = self.opts
+        if not o.zenoh_connect:
+            return make_config(mode="peer", listen=[self.endpoint])
+        listen = [] if o.zenoh_mode == "client" else [self.endpoint]
+        return make_config(mode=o.zenoh_mode, listen=listen, connect=list(o.zenoh_connect),
+                           user=o.zenoh_user, password=o.zenoh_password, reconnect_max_s=o.zenoh_reconnect_s)
+
+    def _mocap_zenoh(self):
+        """The HIL's session (mocap, telemetry): the daemon's own port, or the routers for a client daemon."""
+        o = self.opts
+        if o.zenoh_connect and o.zenoh_mode == "client":
+            return make_config(mode="client", connect=list(o.zenoh_connect), user=o.zenoh_user,
+                               password=o.zenoh_password, reconnect_max_s=o.zenoh_reconnect_s)
+        return make_config(mode="peer", connect=[self.endpoint])
 
     def command(self, verb: str, payload: bytes | dict = b"") -> dict:
         """A daemon command, as amrctl sends it; the reply document (or ok false with what came back)."""
