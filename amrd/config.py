@@ -232,6 +232,13 @@ SCHEMA = M(
                 "selection_wait": F("bool", False,
                                     doc="at t_k wait for the selection result (deterministic lock-step runs)"),
                 "selection_wait_timeout_s": F("float", 5.0, min=0.0, max=600.0),
+                "phase_lock": F("bool", False, doc="shift the tick's phase so it falls shortly after the expected "
+                                                   "pose arrival (amrd.runtime.phaselock; real time only)"),
+                "phase_lock_margin_s": F("float", 0.0005, min=0.0, max=0.1,
+                                         doc="the tick this long after the pose's expected receipt"),
+                "phase_lock_gain": F("float", 0.2, min=0.001, max=1.0, doc="fraction of a pose's phase error applied"),
+                "phase_lock_max_step_s": F("float", 0.0002, min=1e-6, max=0.01,
+                                           doc="largest phase step per tick (ticks stay period +- this apart)"),
             },
             {},
         ),

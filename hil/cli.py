@@ -1,9 +1,9 @@
 """`amr-hil`: run the unchanged daemon against the HIL plant.
 
   amr-hil run   [--scenario NAME|FILE] [--build NAME|FILE] [--bus virtual|socketcan:CHANNEL]
-                [--clock lockstep|realtime] [--duration S] [--report DIR] [--json] [--seed N]
-                [--controller smooth|previous]
-  amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--json]
+                [--clock lockstep|realtime] [--nodes thread|process] [--duration S] [--report DIR] [--json]
+                [--seed N] [--controller smooth|previous]
+  amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--nodes thread|process] [--json]
   amr-hil list                      shipped scenarios and builds
   amr-hil check FILE|NAME           validate a scenario file
   amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout
@@ -38,6 +38,7 @@ def _parser() -> argparse.ArgumentParser:
     common(r)
     r.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     r.add_argument("--duration", type=float, default=None, help="seconds of motion (default: the scenario's)")
+    nodes_arg(r)
     r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
@@ -47,6 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--minutes", type=float, default=10.0)
     s.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime")
+    nodes_arg(s)
     sub.add_parser("list", help="shipped scenarios and builds")
     c = sub.add_parser("check", help="validate a scenario")
     c.add_argument("scenario")
@@ -57,6 +59,12 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--zenoh-port", type=int, required=True)
     st.add_argument("--controller", default=None)
     return p
+
+
+def nodes_arg(q) -> None:
+    q.add_argument("--nodes", choices=("thread", "process"), default="thread",
+                   help="real time: the virtual nodes and the plant in a thread of this process (thread) or in "
+                        "a process of their own, with the mocap in a third (process)")
 
 
 def _summary_line(m: dict) -> str:
@@ -142,10 +150,10 @@ def _main(argv=None) -> int:
         return 0
     if args.cmd == "run":
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
-                          controller=args.controller, report_dir=args.report)
+                          controller=args.controller, report_dir=args.report, nodes=args.nodes)
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
-                          controller=args.controller, soak=True, keep_series=False, cyclictest=False)
+                          controller=args.controller, soak=True, keep_series=False, cyclictest=False, nodes=args.nodes)
     try:
         run = HilRun(sc, opts)
         m = run.run()
@@ -176,8 +184,8 @@ def _main(argv=None) -> int:
             print("previous / smooth largest joint-rate jump: "
                   + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
         if args.cmd == "soak":
-            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames", "recoveries",
-                                                           "collisions_not_running") if k in m})))
+            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
+                                                           "recoveries", "collisions_not_running") if k in m})))
     fails = [f for r in results for f in _expect_failures(sc, r)] if args.cmd == "run" and not sc.faults else []
     for f in fails:
         print(f"amr-hil: expectation failed: {f}", file=sys.stderr)

@@ -80,6 +80,11 @@ def run_metrics(run, wall: float) -> dict:
     m["tick_us"] = {k: float(st["tick_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
     m["pose_to_can_us"] = {k: float(st["pose_to_can_us"].get(k, 0.0)) for k in ("p50", "p99")}
     if run.o.clock == "realtime":
+        m["nodes"] = run.o.nodes
+        m.update(getattr(drive, "servo_timing", None) or {})
+        pl = d.loop.stats().get("phase_lock")
+        if pl is not None:
+            m["phase_lock"] = pl
         ct, res = drive.cyclictest, drive.cyclictest_result
         if res:
             m["cyclictest_us"] = {k: res[k] for k in ("p50", "p99", "max")}

@@ -12,6 +12,7 @@ from .scenario import Scenario
 class RunOptions:
     bus: str = "virtual"  # "virtual" | "socketcan:CHANNEL"
     clock: str = "lockstep"  # "lockstep" | "realtime"
+    nodes: str = "thread"  # real time: "thread" (nodes + plant in this process) | "process" (their own)
     duration: float | None = None
     seed: int | None = None
     controller: str | None = None

@@ -15,7 +15,7 @@ from amrd.io.zenoh_config import free_port, loopback
 
 from .faults import FaultInjector
 from .mocap import Mocap
-from .nodes import VirtualNodes
+from .servo_timing import TimedNodes
 from .options import HilError, RunOptions, parse_bus
 from .plant import Plant
 from .scenario import Scenario
@@ -68,15 +68,24 @@ class Rig:
         self.freeze_obstacles(True)
         self.bus_daemon, self.bus_nodes = open_buses(o.bus)
         sync_timeout = 0.1 if lockstep else 0.5  # real time: survive the VM's CPU steals
-        self.nodes = VirtualNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout)
+        self.nodes = TimedNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout)
         self.nodes.max_record = 0 if o.soak else o.max_record
         self.nodes.record_applied = not o.soak
         self.port = free_port()
         self.clock = SteppedClock(0.0) if lockstep else MonotonicClock()
         # pose stamps: virtual UNIX time in lock-step (ages are virtual, deterministic), the host's otherwise
         self.wall = TiedWallClock(self.clock) if lockstep else SystemWallClock()
-        self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon,
+        daemon_bus = self.bus_daemon
+        if not lockstep:  # the feedback age as the daemon's CAN link takes it (hil.xbus.AgeTap)
+            from .run_xproc import feedback_ids
+            from .xbus import AgeTap
+
+            daemon_bus = self.feedback_tap = AgeTap(self.bus_daemon, feedback_ids(b))
+        self.daemon = Daemon(b, clock=self.clock, can_bus=daemon_bus,
                              zenoh_config=loopback(self.port, listen=True), wall_clock=self.wall)
+        from amrd.runtime import phaselock
+
+        self.phase_lock = phaselock.attach(self.daemon, b)
         self.daemon.open()
         for _ in range(50):  # the daemon listens now; connect (bounded retries)
             try:

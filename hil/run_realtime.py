@@ -23,6 +23,7 @@ class Realtime(Drive):
         self.cyclictest: Cyclictest | None = None
         self.cyclictest_result: dict | None = None
         self._doc: dict | None = None  # the latest telemetry document
+        self.servo_timing: dict = {}  # sync_interval_us, command_age_us, feedback_age_us (hil.servo_timing)
 
     def _on_state(self, sample) -> None:
         try:
@@ -66,6 +67,8 @@ class Realtime(Drive):
                     self.soak.sample(time.monotonic() - wall0, self.tau)
             self.progress(self.tau, final=True)
             self.cyclictest_result = ct.stop() if ct else None
+            self.servo_timing = {**rig.nodes.timing(), "feedback_age_us": rig.feedback_tap.ages.stats(1e6),
+                                 "nodes": "thread"}
         finally:
             rig.daemon.request_shutdown()
             dthread.join(timeout=JOIN_TIMEOUT_S)
@@ -95,6 +98,9 @@ class Realtime(Drive):
             self._begin_motion()
             self._doc = None
         rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
+        rig.daemon.pose_to_can.clear()
+        rig.nodes.clear_timing()
+        rig.feedback_tap.ages.clear()
 
     def _nodes_main(self, stop: threading.Event) -> None:
         rig = self.rig

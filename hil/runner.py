@@ -6,6 +6,7 @@ The parts, one concern each:
   rig.py           the wiring: plant, virtual nodes, daemon, zenoh session, mocap, faults
   run_lockstep.py  lock-step on a SteppedClock (deterministic, faster than real time)
   run_realtime.py  the daemon's own loop on the monotonic clock, beside cyclictest
+  run_xproc.py     the same with the nodes + plant and the mocap in processes of their own (--nodes process)
   recording.py     the per-tick series (telemetry beside the plant's truth) or running extrema
   soak.py          memory samples and the replayed recovery after a trip
   metrics.py       the metrics document (DETERMINISTIC_KEYS: identical between two lock-step runs)
@@ -21,6 +22,7 @@ from .recording import Recorder
 from .rig import Rig, open_buses
 from .run_lockstep import Lockstep
 from .run_realtime import Realtime
+from .run_xproc import CrossProcess, RemoteRecorder, XprocRig
 from .scenario import Scenario, load_scenario
 from .soak import Soak
 
@@ -42,6 +44,11 @@ class HilRun:
         self.o = opts or RunOptions()
         if self.o.clock not in ("lockstep", "realtime"):
             raise HilError(f"--clock: got {self.o.clock!r}, expected lockstep or realtime")
+        if self.o.nodes not in ("thread", "process"):
+            raise HilError(f"--nodes: got {self.o.nodes!r}, expected thread or process")
+        if self.o.nodes == "process" and self.o.clock != "realtime":
+            raise HilError("--nodes process runs in real time: add --clock realtime (lock-step across processes "
+                           "is `amr-hil stepper`, used by the vcan tests)")
         self.build = prepared_build(self.sc, self.o)
         self.seed = self.sc.seed if self.o.seed is None else int(self.o.seed)
         self.duration = float(self.o.duration if self.o.duration is not None else self.sc.duration_s)
@@ -63,15 +70,19 @@ class HilRun:
     def run(self) -> dict:
         wall0 = time.monotonic()
         o = self.o
-        self.rig = Rig(self.sc, self.build, o, self.seed)
+        xproc = o.nodes == "process"
+        self.rig = (XprocRig if xproc else Rig)(self.sc, self.build, o, self.seed)
         try:
             from . import foxglove_mcap
 
-            self.recorder = Recorder(self.build, self.rig.plant, keep_series=o.keep_series, max_record=o.max_record,
-                                     on_sample=lambda doc: foxglove_mcap.tap(self, doc))
+            if xproc:  # recorded in the nodes' process
+                self.recorder = RemoteRecorder()
+            else:
+                self.recorder = Recorder(self.build, self.rig.plant, keep_series=o.keep_series, max_record=o.max_record,
+                                         on_sample=lambda doc: foxglove_mcap.tap(self, doc))
             lockstep = o.clock == "lockstep"
             self.soak = Soak(self.rig, self.sc.trajectory, lockstep, o.rss_every_s) if o.soak else None
-            drive = Lockstep if lockstep else Realtime
+            drive = CrossProcess if xproc else Lockstep if lockstep else Realtime
             self.drive = drive(self.rig, self.recorder, o, self.sc.trajectory, self.duration, soak=self.soak,
                                progress=self._progress)
             self.drive.run()

@@ -132,7 +132,7 @@ class ZenohLink:
             return
         self._n_pose += 1
         self._c["pose_ok"] += 1
-        self._pose = Sample(self._n_pose, doc)
+        self._pose = Sample(self._n_pose, doc, time.monotonic())
 
     def _on_obstacles(self, sample) -> None:
         try:

@@ -1,6 +1,8 @@
 """Fixed-rate loop on absolute deadlines.
 
-Deadline k is t0 + k·period (never "now + period", so there is no drift). After each tick:
+Deadline k is t0 + k·period + phi (never "now + period", so there is no drift); phi is 0 unless a
+`phase_lock` (amrd.runtime.phaselock) moves it after each tick by a bounded step, which shifts the
+phase of the grid without giving up absolute deadlines. After each tick:
   * if the tick ended after the next deadline, that is an overrun (counted);
   * every deadline that has already passed is skipped (counted in `skipped`), the loop resumes at
     the first deadline still in the future — periods are never bunched to catch up;
@@ -74,6 +76,8 @@ class FixedRateLoop:
         self.tick_time = Ring(ring_size)
         self.observers: list[Callable[[float, float, float], None]] = []
         self.observer_errors = 0
+        self.phase_lock = None  # amrd.runtime.phaselock.PhaseLock or None
+        self.phase = 0.0  # phi [s]: the grid's shift
         self._stop = False
         self.last_tick_end = None  # clock time of the end of the last tick
 
@@ -99,7 +103,7 @@ class FixedRateLoop:
                 return "stopped"
             if max_ticks is not None and done >= max_ticks:
                 return "max_ticks"
-            deadline = t0 + k * self.period
+            deadline = t0 + k * self.period + self.phase
             if until is not None and deadline > until:
                 return "until"
             clock.sleep_until(deadline)
@@ -119,11 +123,16 @@ class FixedRateLoop:
                     self.observer_errors += 1
             self.ticks += 1
             done += 1
-            nxt = t0 + (k + 1) * self.period
+            if self.phase_lock is not None:
+                try:
+                    self.phase = self.phase_lock.update(t0, self.period, self.phase)
+                except Exception:  # like an observer: the lock must never take the loop down
+                    self.observer_errors += 1
+            nxt = t0 + (k + 1) * self.period + self.phase
             if end > nxt:
                 self.overruns += 1
                 # resume at the first deadline still in the future; the ones in between are skipped
-                k_new = int(math.floor((end - t0) / self.period)) + 1
+                k_new = int(math.floor((end - t0 - self.phase) / self.period)) + 1
                 self.skipped += k_new - (k + 1)
                 k = k_new
             else:
@@ -136,4 +145,5 @@ class FixedRateLoop:
             "skipped": self.skipped,
             "lateness_us": self.lateness.stats(1e6),
             "tick_us": self.tick_time.stats(1e6),
+            **({"phase_lock": {**self.phase_lock.stats(), "phase_us": self.phase * 1e6}} if self.phase_lock else {}),
         }

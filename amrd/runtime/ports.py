@@ -54,10 +54,12 @@ class BusPort(Protocol):
 
 @dataclass
 class Sample:
-    """A parsed input sample and its arrival number (increments on every accepted sample)."""
+    """A parsed input sample, its arrival number (increments on every accepted sample) and its receipt
+    time on time.monotonic() (0.0: not known; the phase lock of amrd.runtime.phaselock reads it)."""
 
     arrival: int
     doc: dict
+    received: float = 0.0
 
 
 class NetPort(Protocol):
