@@ -148,6 +148,9 @@ def _main(argv=None) -> int:
     if args.cmd == "check":
         print(f"{sc.source}: ok ({sc.name}, build {sc.build.name}, {len(sc.obstacles)} obstacle(s), {len(sc.faults)} fault(s))")
         return 0
+    if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime":
+        print("amr-hil: --nodes process runs in real time: add --clock realtime", file=sys.stderr)
+        return 2
     if args.cmd == "run":
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
                           controller=args.controller, report_dir=args.report, nodes=args.nodes)
