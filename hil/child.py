@@ -39,6 +39,7 @@ class Child:
             self.close()
             raise
         self.startup_s = time.monotonic() - t0
+        self.sched = first.get("sched", "")
         if not first.get("ready"):
             self.close()
             raise ChildError(f"{self.name} process did not start: {first.get('error', first)}")
@@ -110,6 +111,19 @@ def reply(doc: dict) -> None:
     """Child side: one reply line on stdout."""
     sys.stdout.write(json.dumps(doc, default=float) + "\n")
     sys.stdout.flush()
+
+
+def apply_priority(prio: int) -> str:
+    """Child side: SCHED_FIFO at `prio` for this process (0: leave the default). What was done, one line."""
+    import os
+
+    if not prio:
+        return "SCHED_OTHER (default)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(prio)))
+        return f"SCHED_FIFO {int(prio)}"
+    except (OSError, AttributeError) as e:
+        return f"SCHED_FIFO {int(prio)} NOT applied: {e}"
 
 
 def rss_kb(pid: int | str = "self") -> int:

@@ -65,6 +65,9 @@ def nodes_arg(q) -> None:
     q.add_argument("--nodes", choices=("thread", "process"), default="thread",
                    help="real time: the virtual nodes and the plant in a thread of this process (thread) or in "
                         "a process of their own, with the mocap in a third (process)")
+    q.add_argument("--child-priority", type=int, default=0, metavar="N",
+                   help="--nodes process: SCHED_FIFO priority 1-99 of the nodes' and the mocap's processes, as "
+                        "firmware on processors of its own (0: default scheduling; reported when not permitted)")
 
 
 def _summary_line(m: dict) -> str:
@@ -151,12 +154,18 @@ def _main(argv=None) -> int:
     if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime":
         print("amr-hil: --nodes process runs in real time: add --clock realtime", file=sys.stderr)
         return 2
+    if not 0 <= getattr(args, "child_priority", 0) <= 99:
+        print(f"amr-hil: --child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99",
+              file=sys.stderr)
+        return 2
     if args.cmd == "run":
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
-                          controller=args.controller, report_dir=args.report, nodes=args.nodes)
+                          controller=args.controller, report_dir=args.report, nodes=args.nodes,
+                          child_priority=args.child_priority)
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
-                          controller=args.controller, soak=True, keep_series=False, cyclictest=False, nodes=args.nodes)
+                          controller=args.controller, soak=True, keep_series=False, cyclictest=False, nodes=args.nodes,
+                          child_priority=args.child_priority)
     try:
         run = HilRun(sc, opts)
         m = run.run()

@@ -42,7 +42,7 @@ def main() -> int:
     from amrd.io.zenoh_config import loopback
     from amrd.runtime.clock import SystemWallClock
 
-    from .child import Requests, reply
+    from .child import Requests, apply_priority, reply
     from .mocap import Mocap
     from .scenario import parse_scenario
     from .truth_shm import Truth
@@ -58,7 +58,8 @@ def main() -> int:
     mocap = Mocap(view, sc.mocap, build.section("zenoh")["robot"], session, seed=int(setup["seed"]) + 1,
                   wall=SystemWallClock())
     requests = Requests()
-    reply({"ok": True, "ready": True, "pid": os.getpid()})
+    sched = apply_priority(int(setup.get("priority", 0)))
+    reply({"ok": True, "ready": True, "pid": os.getpid(), "sched": sched})
     period = 1.0 / sc.mocap.rate_hz
     end = time.monotonic() + float(setup["seconds"])
     nxt = time.monotonic()

@@ -46,7 +46,7 @@ def main() -> int:
     from amrd.config import parse_build
     from amrd.io.zenoh_config import loopback
 
-    from .child import Requests, reply, rss_kb
+    from .child import Requests, apply_priority, reply, rss_kb
     from .plant import Plant
     from .recording import Recorder
     from .scenario import parse_scenario
@@ -84,7 +84,8 @@ def main() -> int:
     session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
     sub = session.declare_subscriber(payloads.keys(build.section("zenoh")["robot"])["state"], on_state)
     requests = Requests()
-    reply({"ok": True, "ready": True, "pid": __import__("os").getpid()})
+    sched = apply_priority(int(setup.get("priority", 0)))
+    reply({"ok": True, "ready": True, "pid": __import__("os").getpid(), "sched": sched})
     rss0 = rss_kb()
     t_start = None
     tau = 0.0

@@ -13,6 +13,7 @@ class RunOptions:
     bus: str = "virtual"  # "virtual" | "socketcan:CHANNEL"
     clock: str = "lockstep"  # "lockstep" | "realtime"
     nodes: str = "thread"  # real time: "thread" (nodes + plant in this process) | "process" (their own)
+    child_priority: int = 0  # --nodes process: SCHED_FIFO priority of the nodes' and mocap's processes (0: default)
     duration: float | None = None
     seed: int | None = None
     controller: str | None = None

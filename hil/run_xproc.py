@@ -28,8 +28,9 @@ from .drive import Drive
 from .options import HilError, parse_bus
 from .rig import Rig
 
-READY_TIMEOUT_S = 15.0
+READY_TIMEOUT_S = 60.0  # the first pose and feedback (minutes of imports in an emulated guest are before this)
 JOIN_TIMEOUT_S = 5.0
+STARTUP_TIMEOUT_S = 600.0  # a child's imports + zenoh session: minutes in a software-emulated guest
 SLACK_S = 120.0  # a child ends on its own this long after the run should have
 
 
@@ -85,13 +86,13 @@ class XprocRig(Rig):
         truth_fd = truth_shm.create(max_obs)
         seconds = (self.opts.duration or sc.duration_s) + SLACK_S
         common = {"build": b.raw, "scenario": sc.raw, "source": sc.source, "seed": seed, "zenoh_port": self.port,
-                  "truth_fd": truth_fd, "max_obstacles": max_obs, "seconds": seconds}
+                  "truth_fd": truth_fd, "max_obstacles": max_obs, "seconds": seconds, "priority": o.child_priority}
         try:
             fds = [truth_fd] + ([child_end.fileno()] if child_end is not None else [])
             self.nodes_proc = Child("hil.node_process", {**common, **bus_setup, "soak": o.soak,
                                                          "keep_series": o.keep_series, "max_record": o.max_record},
-                                    pass_fds=fds)
-            self.mocap_proc = Child("hil.mocap_process", common, pass_fds=[truth_fd])
+                                    pass_fds=fds, startup_timeout=STARTUP_TIMEOUT_S)
+            self.mocap_proc = Child("hil.mocap_process", common, pass_fds=[truth_fd], startup_timeout=STARTUP_TIMEOUT_S)
         except ChildError as e:
             raise HilError(str(e)) from None
         finally:
@@ -197,6 +198,7 @@ class CrossProcess(Drive):
         self.servo_timing = {**res["timing"], "feedback_age_us": fb, "nodes": "process",
                              "child_rss_kb": {k: _growth(v) for k, v in self.child_rss.items() if v}}
         self.servo_timing["child_rss_kb"]["nodes_self"] = res["rss_kb"]
+        self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched}
 
     def _start(self) -> None:
         """Wait (bounded) for the daemon to be ready, preroll, trajectory + start, then the nodes' "begin"."""

@@ -30,9 +30,20 @@ _ERR, _EXT, _RTR, _FD, _BRS = 1, 2, 4, 8, 16
 MAX_RECORD = _HDR.size + 64
 
 
+BUFFER_BYTES = 1 << 20  # asked for each end (the kernel caps it at net.core.wmem_max / rmem_max)
+
+
 def socket_pair() -> tuple[socket.socket, socket.socket]:
-    """Two connected ends; give one to each process (the child's by `pass_fds`)."""
-    return socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    """Two connected ends; give one to each process (the child's by `pass_fds`). The buffers hold a stall
+    of the reader of a few hundred ms without losing frames (the kernel's default holds ~200 records)."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    for s in (a, b):
+        for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+            try:
+                s.setsockopt(socket.SOL_SOCKET, opt, BUFFER_BYTES)
+            except OSError:
+                pass
+    return a, b
 
 
 def pack(m: can.Message, stamp: float) -> bytes:

@@ -155,3 +155,39 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
     assert all(s.name == "FAULT" for s in nodes.states())
     assert not plant.wheel_cmd.any() and not plant.yaw_cmd.any()
     print(f"{k[0]} lock-step ticks across processes in {time.monotonic() - t_run:.1f} s")
+
+
+RT_SECONDS = float(os.environ.get("AMRD_VCAN_RT_SECONDS", "20"))
+RT_RATIO = 5.0  # each timing figure's excess over its ideal, at most this many times cyclictest's p99
+
+
+def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest():
+    """Real time, not lock-step: the daemon's own loop here, the nodes + plant in a process of their own on
+    their own vcan0 socket, the mocap in a third process. The servos' figures are judged as ratios against
+    cyclictest's p99 in the same run (the guest's own scheduling latency), not in absolute microseconds:
+      Sync interval p99 - period, command age p99, feedback age p99 - period  <=  RT_RATIO x cyclictest p99
+    (+ one period of slack for the command and feedback ages, which include a hop through the kernel)."""
+    import shutil
+
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    if not shutil.which("cyclictest"):
+        pytest.skip("cyclictest is not on PATH in this guest (rt-tests): the figures cannot be judged")
+    from hil.runner import HilRun, RunOptions
+
+    run = HilRun("paper", RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", nodes="process",
+                                     duration=RT_SECONDS, progress=False))
+    m = run.run()
+    period_us = 1e6 / run.build.rate_hz
+    ct = m["cyclictest_us"]["p99"]
+    si, ca, fb = m["sync_interval_us"], m["command_age_us"], m["feedback_age_us"]
+    ratios = {"sync_interval": (si["p99"] - period_us) / ct, "command_age": (ca["p99"] - period_us) / ct,
+              "feedback_age": (fb["p99"] - period_us) / ct, "lateness": m["lateness_us"]["p99"] / ct}
+    print(f"vcan real time: cyclictest p99 {ct:.0f} us; sync interval {si}; command age {ca}; feedback age {fb}; "
+          f"ratios vs cyclictest p99 {ratios}; final state {m['final_state']}")
+    assert si["n"] > 0.5 * RT_SECONDS * run.build.rate_hz and abs(si["p50"] - period_us) < 0.2 * period_us
+    assert ratios["sync_interval"] <= RT_RATIO, ratios
+    assert ratios["command_age"] <= RT_RATIO, ratios
+    assert ratios["feedback_age"] <= RT_RATIO, ratios
+    assert m["frames"]["node_timeouts"] == 0
