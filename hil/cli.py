@@ -216,7 +216,7 @@ def _compare(sc, args, run, m: dict) -> dict:
     first = run.build.controller
     other = "previous" if first == "smooth" else "smooth"
     opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=other,
-                      report_dir=args.report)
+                      report_dir=args.report, nodes=args.nodes, child_priority=args.child_priority)
     run2 = HilRun(sc, opts)
     m2 = run2.run()
     runs = {first: (run, m), other: (run2, m2)}
@@ -225,7 +225,7 @@ def _compare(sc, args, run, m: dict) -> dict:
     # every axis grounded: A_sigma has all its rows, B_sigma = B is square and invertible, so the null-space
     # term of (17) and (21) vanishes and both controllers give u = B^-1 A v; the first run's controller is used
     gopts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=first,
-                       build_changes=GROUNDED_BASELINE)
+                       build_changes=GROUNDED_BASELINE, nodes=args.nodes, child_priority=args.child_priority)
     gr = HilRun(sc, gopts).run()
     gr["baseline"] = "grounded"
     if args.report:
