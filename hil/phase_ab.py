@@ -1,7 +1,7 @@
 """Pose->CAN with and without the phase lock, in one real-time HIL run (issue 13, "Pose to CAN").
 
     PYTHONPATH=. python -m hil.phase_ab [--nodes process|thread] [--blocks 8] [--block-s 5] [--settle-s 1]
-                                        [--seed 0] [--json]
+                                        [--seed 0] [--build NAME|FILE] [--child-priority N] [--json]
 
 Why one run: the load of a shared VM drifts from minute to minute; alternating the two conditions within one
 run (ABBA order: on-off, off-on, ...) makes the drift fall on both alike.
@@ -28,7 +28,9 @@ import time
 
 import numpy as np
 
-from .runner import HilRun, RunOptions
+from amrd.schema import ConfigError
+
+from .runner import HilError, HilRun, RunOptions
 
 START_TIMEOUT_S = 60.0
 
@@ -46,7 +48,7 @@ def _summary(pose_s: list, late_s: list) -> dict:
 
 
 def run_ab(nodes: str = "process", blocks: int = 8, block_s: float = 5.0, settle_s: float = 1.0, seed: int = 0,
-           scenario: str = "paper") -> dict:
+           scenario: str = "paper", build: str | None = None, child_priority: int = 0) -> dict:
     """`blocks` on and `blocks` off blocks of block_s seconds each, in ABBA order, in one run."""
     if blocks < 1 or block_s <= settle_s or settle_s < 0:
         raise ValueError("--blocks >= 1 and --block-s > --settle-s >= 0")
@@ -54,8 +56,11 @@ def run_ab(nodes: str = "process", blocks: int = 8, block_s: float = 5.0, settle
     for k in range(blocks):
         order += ["on", "off"] if k % 2 == 0 else ["off", "on"]
     duration = len(order) * block_s + 2.0
-    run = HilRun(scenario, RunOptions(clock="realtime", nodes=nodes, duration=duration, progress=False,
-                                      cyclictest=False, build_changes={"realtime": {"phase_lock": True}}))
+    from .scenario import load_scenario
+
+    run = HilRun(load_scenario(scenario, build=build),
+                 RunOptions(clock="realtime", nodes=nodes, duration=duration, progress=False, cyclictest=False,
+                            child_priority=child_priority, build_changes={"realtime": {"phase_lock": True}}))
     out: dict = {}
     err: list = []
 
@@ -119,11 +124,13 @@ def main(argv=None) -> int:
     p.add_argument("--block-s", type=float, default=5.0)
     p.add_argument("--settle-s", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--build", default=None, help="the robot build (name or file; default: the scenario's)")
+    p.add_argument("--child-priority", type=int, default=0, help="--nodes process: SCHED_FIFO of the children")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
     try:
-        r = run_ab(a.nodes, a.blocks, a.block_s, a.settle_s, a.seed)
-    except (ValueError, RuntimeError) as e:
+        r = run_ab(a.nodes, a.blocks, a.block_s, a.settle_s, a.seed, build=a.build, child_priority=a.child_priority)
+    except (ValueError, RuntimeError, ConfigError, HilError) as e:
         print(f"phase_ab: {e}", file=sys.stderr)
         return 2
     if a.json:
