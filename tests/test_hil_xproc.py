@@ -181,3 +181,21 @@ def test_realtime_run_with_the_nodes_in_their_own_process_reports_servo_timing()
         assert m["stop_reason"] or m["fault_reason"]
     for ch in (run.rig.nodes_proc, run.rig.mocap_proc):  # the children are gone
         assert ch.proc.poll() is not None and not _alive(ch.pid)
+
+
+def test_phase_ab_measures_both_conditions_in_one_run():
+    from hil.phase_ab import run_ab
+
+    r = run_ab(nodes="process", blocks=1, block_s=1.5, settle_s=0.5)
+    assert [b["condition"] for b in r["per_block"]] == ["on", "off"]
+    for c in ("on", "off"):
+        assert r[c]["pose_to_can_us"]["n"] > 20 and r[c]["lateness_us"]["n"] > 20
+        assert r[c]["pose_to_can_us"]["p50"] > 0.0
+    assert r["phase_lock"]["updates"] > 0  # the lock followed the poses in the "on" block
+    assert r["keep_on_by_default"] == (r["halves_p50"] and r["lateness_p99_not_raised"])
+
+
+def test_phase_ab_rejects_blocks_shorter_than_their_settling():
+    from hil.phase_ab import main
+
+    assert main(["--blocks", "1", "--block-s", "1", "--settle-s", "2"]) == 2
