@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import pickle
 import socket
 import sys
@@ -85,7 +86,7 @@ def main() -> int:
     sub = session.declare_subscriber(payloads.keys(build.section("zenoh")["robot"])["state"], on_state)
     requests = Requests()
     sched = apply_priority(int(setup.get("priority", 0)))
-    reply({"ok": True, "ready": True, "pid": __import__("os").getpid(), "sched": sched})
+    reply({"ok": True, "ready": True, "pid": os.getpid(), "sched": sched})
     rss0 = rss_kb()
     t_start = None
     tau = 0.0
