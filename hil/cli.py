@@ -1,11 +1,11 @@
 """`amr-hil`: run the unchanged daemon against the HIL plant.
 
   amr-hil run   [--scenario NAME|FILE] [--build NAME|FILE] [--bus virtual|socketcan:CHANNEL]
-                [--clock lockstep|realtime] [--duration S] [--report DIR] [--json] [--seed N]
+                [--clock lockstep|realtime] [--nodes thread|process] [--duration S] [--report DIR] [--json] [--seed N]
                 [--controller smooth|previous]
   amr-hil run --serve [--listen tcp/127.0.0.1:PORT] [--duration S] [--scenario ...]
                                     the simulated robot waits for an operator (amrctl), real time
-  amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--json]
+  amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--nodes thread|process] [--json]
   amr-hil commission [--build NAME|FILE] [--miswire SPEC] [--no-pose] [--json]
                                     amrctl's commissioning against a (mis)wired simulated robot
   amr-hil fleet [--robots N] [--scenario ...] [--duration S] [--router ENDPOINT] [--router-outage T:D] [--json]
@@ -54,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
                         "an operator's trajectory/start/stop/estop/reset (docs/hil.md, 'The HIL as a live robot')")
     r.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="--serve: the daemon's zenoh endpoint, loopback only (default tcp/127.0.0.1:7447)")
+    nodes_arg(r)
     r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
@@ -63,6 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--minutes", type=float, default=10.0)
     s.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime")
+    nodes_arg(s)
     from .fleet_cli import add_parser as add_fleet
 
     add_fleet(sub)
@@ -83,6 +85,15 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--zenoh-port", type=int, required=True)
     st.add_argument("--controller", default=None)
     return p
+
+
+def nodes_arg(q) -> None:
+    q.add_argument("--nodes", choices=("thread", "process"), default="thread",
+                   help="real time: the virtual nodes and the plant in a thread of this process (thread) or in "
+                        "a process of their own, with the mocap in a third (process)")
+    q.add_argument("--child-priority", type=int, default=0, metavar="N",
+                   help="--nodes process: SCHED_FIFO priority 1-99 of the nodes' and the mocap's processes, as "
+                        "firmware on processors of its own (0: default scheduling; reported when not permitted)")
 
 
 def _summary_line(m: dict) -> str:
@@ -172,6 +183,13 @@ def _main(argv=None) -> int:
     if args.cmd == "check":
         print(f"{sc.source}: ok ({sc.name}, build {sc.build.name}, {len(sc.obstacles)} obstacle(s), {len(sc.faults)} fault(s))")
         return 0
+    if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime":
+        print("amr-hil: --nodes process runs in real time: add --clock realtime", file=sys.stderr)
+        return 2
+    if not 0 <= getattr(args, "child_priority", 0) <= 99:
+        print(f"amr-hil: --child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99",
+              file=sys.stderr)
+        return 2
     if args.cmd == "run":
         problem = _serve_problem(args)
         if problem:
@@ -181,10 +199,12 @@ def _main(argv=None) -> int:
             return _serve(sc, args)
         args.clock = args.clock or "lockstep"
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
-                          controller=args.controller, report_dir=args.report)
+                          controller=args.controller, report_dir=args.report, nodes=args.nodes,
+                          child_priority=args.child_priority)
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
-                          controller=args.controller, soak=True, keep_series=False, cyclictest=False)
+                          controller=args.controller, soak=True, keep_series=False, cyclictest=False, nodes=args.nodes,
+                          child_priority=args.child_priority)
     if args.can_fd:
         opts.build_changes = {"can": {"fd": True}}
     try:
@@ -217,8 +237,8 @@ def _main(argv=None) -> int:
             print("previous / smooth largest joint-rate jump: "
                   + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
         if args.cmd == "soak":
-            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames", "recoveries",
-                                                           "collisions_not_running") if k in m})))
+            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
+                                                           "recoveries", "collisions_not_running") if k in m})))
     fails = [f for r in results for f in _expect_failures(sc, r)] if args.cmd == "run" and not sc.faults else []
     for f in fails:
         print(f"amr-hil: expectation failed: {f}", file=sys.stderr)
@@ -300,7 +320,8 @@ def _compare(sc, args, run, m: dict) -> dict:
     other = "previous" if first == "smooth" else "smooth"
     fd = {"can": {"fd": True}} if args.can_fd else {}
     opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=other,
-                      report_dir=args.report, build_changes=dict(fd))
+                      report_dir=args.report, build_changes=dict(fd), nodes=args.nodes,
+                      child_priority=args.child_priority)
     run2 = HilRun(sc, opts)
     m2 = run2.run()
     runs = {first: (run, m), other: (run2, m2)}
@@ -309,7 +330,7 @@ def _compare(sc, args, run, m: dict) -> dict:
     # every axis grounded: A_sigma has all its rows, B_sigma = B is square and invertible, so the null-space
     # term of (17) and (21) vanishes and both controllers give u = B^-1 A v; the first run's controller is used
     gopts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=first,
-                       build_changes={**GROUNDED_BASELINE, **fd})
+                       build_changes={**GROUNDED_BASELINE, **fd}, nodes=args.nodes, child_priority=args.child_priority)
     gr = HilRun(sc, gopts).run()
     gr["baseline"] = "grounded"
     if args.report:

@@ -49,7 +49,7 @@ from ..config import Build
 from ..control import supervisor as sv
 from ..control.trajectory import from_spec
 from ..model.modes import mode_table
-from . import journal, machine as mc, realtime, telemetry as tm
+from . import journal, machine as mc, phaselock, realtime, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
 from .intake import Intake
 from .loop import FixedRateLoop, Ring
@@ -90,6 +90,7 @@ class Daemon:
         self.counters = collections.Counter()
         self.intake = Intake(build, self.wall, self.counters)
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
+        phaselock.attach(self, build)  # realtime.phase_lock: the tick follows the pose stream (off by default)
         tz = build.zenoh.telemetry_hz
         self.telemetry_every = max(1, int(round(build.rate_hz / tz)))
         # state
