@@ -33,6 +33,9 @@ class TruthView:
     def w(self) -> np.ndarray:
         return self._w.copy()
 
+    def obstacle_radii(self) -> np.ndarray:
+        return np.array([o.radius for o in self.obstacle_specs], dtype=float)
+
     def obstacle_positions(self) -> np.ndarray:
         return self._obs
 

@@ -99,6 +99,9 @@ class _Plant:
     def set_wheel_rate(self, k, v):
         self.wheel_cmd[k] = v
 
+    def set_wheel_free(self, k, free):
+        pass
+
     def encoders(self, i):
         return 0.0, 0.0
 
