@@ -176,9 +176,14 @@ class VirtualNodes:
             self._next_hb += self._hb_period
 
     def poll(self, now: float) -> None:
+        """The nodes' own timers (heartbeats, the SYNC timeout). A node that faults on its own timer stops its
+        motors at once, as the firmware does, not at the next SYNC (which may never come)."""
+        before = [node.state for node in self.nodes]
         for i, node in enumerate(self.nodes):
             if i not in self.silent:
                 self._send(node.poll(now), i)
+        if any(node.state != s for node, s in zip(self.nodes, before)):
+            self.apply()
 
     def handle(self, msg: can.Message, now: float) -> bool:
         """One received frame; returns True if it was a SYNC."""
