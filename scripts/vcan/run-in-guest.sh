@@ -23,6 +23,8 @@
 #   AMRD_VCAN_TIMEOUT  overall bound in seconds for boot + tests (default 900)
 #   AMRD_VCAN_MEMORY   guest memory (default 1G)
 #   AMRD_VCAN_CPUS     guest vCPUs (default: host CPU count, max 4)
+#   AMRD_VCAN_RT       1: also the real-time test with the nodes in their own process (needs KVM to be
+#                      meaningful; default 0)
 #   AMRD_VENV          virtualenv used on the host (vng) and in the guest (pytest)
 #                      (default <repo>/.venv)
 #   VNG                vng executable (default <venv>/bin/vng, else vng on PATH)
@@ -87,6 +89,8 @@ NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "impo
 {
     printf '#!/bin/bash\n'
     printf 'work=%q\nrepo=%q\nvenv=%q\n' "$work" "$repo" "$venv"
+    # opt-in knobs of the suite, passed through to the guest
+    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q\n' "${AMRD_VCAN_RT:-0}" "${AMRD_VCAN_RT_SECONDS:-20}"
     printf 'pytest_args=('
     for a in "$@"; do printf ' %q' "$a"; done
     printf ' )\n'
