@@ -166,6 +166,11 @@ SCHEMA = M(
                 "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3),
                 "singularity_min": F("float", 1e-3, min=0.0, max=1.0),
                 "feedback_timeout_s": F("float", 0.1, min=0.001, max=10.0),
+                "loop_stall_s": F("float", 0.1, min=0.001, max=10.0, nullable=True,
+                                  doc="controlled stop (reason 'loop stalled N ms') when a tick while RUNNING comes "
+                                      "more than this after one period past the previous tick: the robot ran that "
+                                      "long uncontrolled [s]; the default is feedback_timeout_s's, the silence a "
+                                      "node is allowed; null = off"),
                 "heartbeat_timeout_s": F("float", 0.5, min=0.01, max=60.0),
                 "can_tx_error_limit": F("int", 10, min=1, max=100000,
                                         doc="consecutive failed CAN sends (ENOBUFS, bus errors) before a fault"),

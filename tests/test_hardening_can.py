@@ -316,7 +316,8 @@ def test_backend_clock_offset_is_mapped_to_the_host_clock():
 
 
 def test_stalled_host_that_sent_no_sync_makes_no_node_missing(ls):
-    """Issue 16: a stepped clock that jumps 150 ms with no frames in between is not a node fault."""
+    """Issue 16: a stepped clock that jumps 150 ms with no frames in between is the daemon's loop_stall
+    (a controlled stop, 'loop stalled 150 ms'), not a node fault."""
     running(ls)
     ls.step(10)
     ls.publish_pose()
@@ -326,10 +327,44 @@ def test_stalled_host_that_sent_no_sync_makes_no_node_missing(ls):
     ls.d.tick()  # wakes: no frame since the tick before the stall
     assert ls.d.reading.feedback_age.min() > 0.15  # by wall-clock age every node would be stale
     assert not [f for f in ls.d.faults if f.startswith("node")], ls.d.faults
+    assert ls.d.state == "STOPPED" and ls.d.stop_reason.startswith("loop stalled 150 ms"), ls.d.stop_reason
+    assert ls.d.counters["guard_loop_stall"] == 1 and ls.d.counters["loop_stalls"] == 1
+    guard = [e for e in ls.d.events if e["kind"] == "guard" and e["detail"].get("guard") == "loop_stall"]
+    assert len(guard) == 1 and guard[0]["detail"]["stall_ms"] == pytest.approx(150.0, abs=0.5)
     ls.plant.pump()
     ls.clock.advance(ls.d.period)
     ls.step(5)
     assert not [f for f in ls.d.faults if f.startswith("node")]
+    assert ls.d.state == "STOPPED" and not ls.d.fault_reason  # latched as a stop, never a CAN FAULT
+
+
+def test_stall_within_loop_stall_s_rides_through(ls):
+    """A wake-up 60 ms late (under safety.loop_stall_s, 100 ms by default) is no trip and no node fault."""
+    running(ls)
+    ls.step(10)
+    ls.publish_pose()
+    ls.d.tick()
+    ls.clock.advance(ls.d.period + 0.06)
+    ls.step(10)
+    assert ls.d.state == "RUNNING", ls.d.stop_reason or ls.d.fault_reason
+    assert ls.d.counters["loop_stalls"] == 0 and ls.d.stats["loop_stall_max_ms"] == pytest.approx(60.0, abs=0.5)
+
+
+def test_silent_node_with_syncs_flowing_faults_within_k_syncs_even_after_a_stall(ls):
+    """After a stall (stopped, not faulted) a node that stops answering while Syncs keep flowing is still
+    nodeK_feedback within k + 2 ticks: the stall did not blunt the node check."""
+    running(ls)
+    ls.step(5)
+    ls.publish_pose()
+    ls.d.tick()
+    ls.clock.advance(ls.d.period + 0.15)
+    ls.step(3)
+    assert ls.d.state == "STOPPED" and ls.d.stop_reason.startswith("loop stalled")
+    ls.plant.silent.add(2)
+    k = ls.d.bus.fb_syncs
+    n = ticks_until(ls, lambda: ls.d.state == "FAULT", k + 10)
+    assert n is not None and n <= k + 2, n
+    assert ls.d.fault_reason == "CAN fault: node3_feedback"
 
 
 @pytest.mark.parametrize("k", [None, 3])

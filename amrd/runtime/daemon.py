@@ -20,6 +20,8 @@ Also available: `d.events` (the last 500 events as dicts), `d.last_telemetry` (t
 document built), `d.selector_worker` (the worker actually in use), `d.realtime_report`.
 
 Cycle of one tick at clock time `now` (never blocks on the network or on another thread):
+  guard   the loop-stall guard (amrd.runtime.stall): a tick more than safety.loop_stall_s later than one
+          period after the previous one while RUNNING -> controlled stop 'loop stalled N ms'
   read    CAN feedback (phi, phi_dot, rho, pitch, node states, faults), latest pose sample (checked
           by the pose guard), latest obstacle sample (velocity by VelocityEstimator), queued commands
   update  state machine, pose guard; while RUNNING the supervisor (amrd.control.supervisor.supervise:
@@ -49,7 +51,7 @@ from ..config import Build
 from ..control import supervisor as sv
 from ..control.trajectory import from_spec
 from ..model.modes import mode_table
-from . import journal, machine as mc, realtime, telemetry as tm
+from . import journal, machine as mc, realtime, stall, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
 from .intake import Intake
 from .loop import FixedRateLoop, Ring
@@ -89,6 +91,9 @@ class Daemon:
         self.net = net_port
         self.counters = collections.Counter()
         self.intake = Intake(build, self.wall, self.counters)
+        self.loop_stall_limit = build.section("safety")["loop_stall_s"]
+        self._prev_tick_now = None  # clock time of the previous tick (the loop-stall guard's reference)
+        self.loop_stall_max = 0.0  # the longest stall seen [s], any state
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
         tz = build.section("zenoh")["telemetry_hz"]
         self.telemetry_every = max(1, int(round(build.rate_hz / tz)))
@@ -282,6 +287,7 @@ class Daemon:
             "overruns": ls["overruns"],
             "skipped": ls["skipped"],
             "lateness_us": ls["lateness_us"],
+            "loop_stall_max_ms": self.loop_stall_max * 1e3,
             "tick_us": self.tick_ring.stats(1e6),
             "pose_to_can_us": self.pose_to_can.stats(1e6),
             "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
@@ -340,9 +346,9 @@ class Daemon:
             self._event("state", f"{tr.old} -> {tr.new}: {tr.why}", {"from": tr.old, "to": tr.new, "reason": tr.why})
             self.notify.status(f"{tr.new}: {tr.why}")
 
-    def _controlled_stop(self, reason: str, guard: str) -> None:
+    def _controlled_stop(self, reason: str, guard: str, detail: dict | None = None) -> None:
         self.counters[f"guard_{guard}"] += 1
-        self._event("guard", f"{guard}: {reason}", {"guard": guard})
+        self._event("guard", f"{guard}: {reason}", {"guard": guard, **(detail or {})})
         self._execute(mc.stop(self.ms, reason), self.clock.now())
 
     def _fault(self, reason: str) -> None:
@@ -421,6 +427,7 @@ class Daemon:
         now = self.clock.now()
         cmd = None
         try:
+            self._stall_guard(now)
             self._read(now)
             self._apply_commands(now)
             cmd = self._update(now)
@@ -439,6 +446,21 @@ class Daemon:
         self._publish_telemetry(now)
         self.tick_ring.add(time.perf_counter() - t_wall0)
         self._watchdog()
+
+    def _stall_guard(self, now: float) -> None:
+        """Before anything is read: the robot ran on the previous command for the whole stall, so the
+        stop comes first and whatever the stall made stale afterwards is not taken for the cause."""
+        s = stall.stall_s(self._prev_tick_now, now, self.period)
+        self._prev_tick_now = now
+        if s <= 0.0:
+            return
+        self.loop_stall_max = max(self.loop_stall_max, s)
+        lim = self.loop_stall_limit
+        if lim is not None and s > lim:
+            self.counters["loop_stalls"] += 1  # in any state: the host's record
+        reason = stall.verdict(self.state, s, lim)
+        if reason is not None:
+            self._controlled_stop(reason, stall.GUARD, {"stall_ms": round(s * 1e3, 1)})
 
     def _watchdog(self) -> None:
         iv = self.notify.watchdog_interval
