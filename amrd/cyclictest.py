@@ -5,7 +5,10 @@ Always a bounded subprocess (-D seconds, stopped by its pid), and its two output
   histogram  `-h MAX --histfile=F`: 'usec count' lines and '# Histogram Overflows' / '# Max Latencies'
              -> p50/p99/max (`Cyclictest`, one summary per HIL real-time run)
   verbose    `-v`: one 'thread: cycle: latency_us' line per wake-up -> the latencies themselves
-             (`start_verbose`, `parse_verbose`: the loop bench cuts them to the loop's own window)
+             (`start_verbose`, `parse_verbose`: the loop bench cuts them to the loop's own window;
+             `Cyclictest(verbose=True)`: the HIL's wake-up times, to find the host's stalls). The lines
+             go to a temporary file, never a pipe: a pipe nobody reads fills after ~64 kB (about 5 s at
+             500 Hz) and then blocks cyclictest itself, which would measure its own blocking.
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import time
 
 import numpy as np
 
@@ -68,41 +72,77 @@ def parse_verbose(text: str, period_us: int, skip_s: float = 0.0, with_index: bo
 
 def start_verbose(seconds: float, period_us: int, prio: int = 0, cpu: int | None = None) -> subprocess.Popen:
     """cyclictest -v bounded by -D (SCHED_FIFO `prio` when > 0, pinned to `cpu` when given), one line per
-    wake-up on its stdout; collect it with `communicate`."""
-    return subprocess.Popen(["cyclictest", "-q", "-v", f"-D{int(max(1, seconds))}", f"-i{period_us}", "-m", "-t1"]
-                            + ([f"-p{prio}"] if prio else []) + ([f"-a{cpu}"] if cpu is not None else []),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wake-up into a temporary file (`proc.out_file`); collect it with `communicate`."""
+    out = tempfile.TemporaryFile(mode="w+", prefix="amr-cyclictest-v-")
+    try:
+        proc = subprocess.Popen(["cyclictest", "-q", "-v", f"-D{int(max(1, seconds))}", f"-i{period_us}", "-m", "-t1"]
+                                + ([f"-p{prio}"] if prio else []) + ([f"-a{cpu}"] if cpu is not None else []),
+                                stdout=out, stderr=subprocess.DEVNULL, text=True)
+    except BaseException:
+        out.close()
+        raise
+    proc.out_file = out
+    return proc
 
 
 def communicate(proc: subprocess.Popen, timeout: float) -> str:
-    """Its stdout once it has ended; past `timeout`, SIGINT (it then prints what it has) to this pid only."""
+    """Its output once it has ended; past `timeout`, SIGINT (it then prints what it has) to this pid only."""
     try:
-        out, _ = proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.send_signal(signal.SIGINT)
         try:
-            out, _ = proc.communicate(timeout=5.0)
+            proc.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
             proc.kill()
-            out, _ = proc.communicate()
-    return out or ""
+            proc.wait()
+    f = getattr(proc, "out_file", None)
+    if f is None:
+        out, _ = proc.communicate()
+        return out or ""
+    try:
+        f.seek(0)
+        return f.read()
+    finally:
+        f.close()
+
+
+def wake_times(idx, t0: float, period_us: int):
+    """Cycle indices of a verbose run started at `t0` -> their wake-up deadlines on t0's clock: cycle i is
+    due at t0 + (i + 1) period (cyclictest's absolute timer; its own start-up, a few ms, is not known)."""
+    return t0 + (np.asarray(idx, dtype=float) + 1.0) * period_us * 1e-6
 
 
 class Cyclictest:
     """A histogram run for `duration_s` at `interval_us` (the control period). `start()`, then `stop()` ->
-    the parse_histogram figures with interval_us, or None with the reason in `error`."""
+    the parse_histogram figures with interval_us, or None with the reason in `error`.
 
-    def __init__(self, duration_s: float, interval_us: int, max_us: int = 200_000):
+    verbose=True: one line per wake-up instead (`start_verbose`); `stop()` gives the same figures from the
+    latencies themselves (overflows 0) and keeps `wakes` = (wake deadlines on time.monotonic, latencies
+    [s]), from which the HIL finds the host's stalls."""
+
+    def __init__(self, duration_s: float, interval_us: int, max_us: int = 200_000, verbose: bool = False):
         self.exe = shutil.which("cyclictest")
         self.proc = None
         self.hist = None
         self.duration = max(1, int(math.ceil(duration_s)))
         self.interval = int(interval_us)
         self.max_us = int(max_us)
+        self.verbose = bool(verbose)
+        self.wakes = None
+        self.t0 = None
         self.error = None if self.exe else NOT_FOUND
 
     def start(self) -> None:
         if not self.exe:
+            return
+        if self.verbose:
+            self.t0 = time.monotonic()
+            try:
+                self.proc = start_verbose(self.duration, self.interval)
+            except OSError as e:
+                self.error = f"cyclictest did not start: {e}"
+                self.proc = None
             return
         fd, self.hist = tempfile.mkstemp(prefix="amr-cyclictest-", suffix=".txt")
         os.close(fd)
@@ -117,6 +157,15 @@ class Cyclictest:
     def stop(self, timeout: float = 10.0) -> dict | None:
         if self.proc is None:
             return None
+        if self.verbose:
+            idx, lat = parse_verbose(communicate(self.proc, self.duration + timeout), self.interval, with_index=True)
+            if lat.size == 0:
+                self.error = "cyclictest produced no samples"
+                return None
+            self.wakes = (wake_times(idx, self.t0, self.interval), lat * 1e-6)
+            p50, p99 = np.percentile(lat, (50, 99))
+            return {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "samples": int(lat.size),
+                    "overflows": 0, "interval_us": self.interval}
         communicate(self.proc, self.duration + timeout)
         try:
             with open(self.hist) as f:

@@ -9,7 +9,8 @@
   amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout
                                     (cross-process lock-step, used by the vcan tests)
 
-Exit status: 0 ok; 1 the run's `expect` criteria failed; 2 usage / configuration error; 3 run error.
+Exit status: 0 ok; 1 the run's `expect` criteria failed, or the soak's verdict (trips not caused by the
+host) failed; 2 usage / configuration error; 3 run error.
 """
 from __future__ import annotations
 
@@ -145,7 +146,7 @@ def _main(argv=None) -> int:
                           controller=args.controller, report_dir=args.report)
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
-                          controller=args.controller, soak=True, keep_series=False, cyclictest=False)
+                          controller=args.controller, soak=True, keep_series=False)
     try:
         run = HilRun(sc, opts)
         m = run.run()
@@ -177,10 +178,13 @@ def _main(argv=None) -> int:
                   + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
         if args.cmd == "soak":
             print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "overruns", "faults", "lost_frames", "recoveries",
-                                                           "collisions_not_running") if k in m})))
+                                                           "collisions_not_running", "trips_by_cause", "stall_witnesses",
+                                                           "verdict") if k in m})))
     fails = [f for r in results for f in _expect_failures(sc, r)] if args.cmd == "run" and not sc.faults else []
+    if args.cmd == "soak" and not sc.faults and not m["verdict"]["pass"]:
+        fails = [m["verdict"]["why"]]
     for f in fails:
-        print(f"amr-hil: expectation failed: {f}", file=sys.stderr)
+        print(f"amr-hil: {'soak failed' if args.cmd == 'soak' else 'expectation failed'}: {f}", file=sys.stderr)
     return 1 if fails else 0
 
 
@@ -229,7 +233,20 @@ def _soak_summary(m: dict) -> dict:
     m["lost_frames"] = {"command_gaps": m.get("frames", {}).get("command_gaps", 0),
                         "rx_overflow": c.get("rx_overflow", 0), "tx_errors": c.get("tx_errors", 0),
                         "decode_errors": c.get("decode_errors", 0)}
+    m["verdict"] = soak_verdict(m)
     return m
+
+
+def soak_verdict(m: dict) -> dict:
+    """The soak passes when no trip out of RUNNING was the daemon's own (host_stall trips are reported,
+    not judged: the host stopped the whole machine) and the daemon ended RUNNING or recovering."""
+    from .attribution import HOST_STALL
+
+    trips = m.get("trips", [])
+    own = [t for t in trips if t["cause"] != HOST_STALL]
+    why = "; ".join(f"{t['cause']} at {t['t_s']:.1f} s ({t['reason']})" for t in own[:5])
+    return {"pass": not own, "judged_trips": len(own), "host_trips": len(trips) - len(own),
+            "why": f"{len(own)} trip(s) not caused by the host: {why}" if own else "no trip of the daemon's own"}
 
 
 if __name__ == "__main__":  # pragma: no cover

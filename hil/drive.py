@@ -4,9 +4,11 @@
   tau      motion time of the latest sample (clock - t_start)
   w_start  the plant's head pose at the start (the HIL's own reference w_d starts there)
   replies  the daemon's replies to the trajectory and start commands
+  trips    every transition out of RUNNING (`hil.attribution.TripLog`; polled by the drivers)
 """
 from __future__ import annotations
 
+from .attribution import TripLog
 from .options import HilError
 
 
@@ -21,6 +23,10 @@ class Drive:
         self.w_start = None
         self.replies: dict = {"trajectory": None, "start": None}
         self.ack_timeouts = 0  # lock-step handshakes that ran into their timeout
+        self.trips = TripLog(rig.daemon)
+        self.canary = None  # real time: the in-process stall witness (hil.attribution.Canary)
+        self.cyclictest = None
+        self.cyclictest_result: dict | None = None
 
     def _check_started(self) -> None:
         d = self.rig.daemon

@@ -8,6 +8,7 @@ import numpy as np
 
 from amrd.control.trajectory import from_spec
 
+from .attribution import by_cause, run_trips
 from .slip import split_slip, transition_mask
 
 # metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
@@ -86,6 +87,10 @@ def run_metrics(run, wall: float) -> dict:
             m["cyclictest"] = res
         elif ct is not None and ct.error:
             m["cyclictest_error"] = ct.error
+    # every trip out of RUNNING with its cause: host_stall when a witness saw the host stall in its window
+    m["trips"], m["stall_witnesses"] = run_trips(drive, b)
+    m["trips_by_cause"] = by_cause(m["trips"])
+    m["loop_stall_max_ms"] = float(st.get("loop_stall_max_ms", 0.0))
     m["final_state"] = d.state
     m["daemon_faults"] = list(d.faults)
     m["stop_reason"] = d.stop_reason

@@ -27,9 +27,11 @@ class Lockstep(Drive):
         for _ in range(int(round(self.duration / self.dt))):
             self.tick()
             self.progress(self.tau)
+            self.trips.poll()
             if self.soak is not None:
                 self.soak.sample(time.monotonic() - wall0, self.rig.clock.now() - self.t_start)
         self.progress(self.tau, final=True)
+        self.trips.poll()
 
     def tick(self) -> None:
         rig = self.rig

@@ -1,8 +1,10 @@
 """Real time: `daemon.run()` on the monotonic clock in its own thread (the daemon's own fixed-rate loop);
 the nodes thread blocks on the bus and advances the plant at every SYNC by the elapsed monotonic time (and
 records); a mocap thread publishes at its rate. The daemon's telemetry is received over zenoh.
-`cyclictest` (if on PATH) runs alongside for the same duration, so that the daemon's wake-up lateness can
-be judged against the OS's own."""
+`cyclictest` (if on PATH; verbose, one line per wake-up) runs alongside for the same duration, so that the
+daemon's wake-up lateness can be judged against the OS's own, and a canary thread samples its own
+wake-up lateness: both are the witnesses of the host's stalls that `hil.attribution` holds every trip
+out of RUNNING against."""
 from __future__ import annotations
 
 import threading
@@ -11,6 +13,7 @@ import time
 from amrd import payloads
 from amrd.cyclictest import Cyclictest
 
+from .attribution import Canary, witness_threshold
 from .drive import Drive
 
 READY_TIMEOUT_S = 10.0
@@ -20,8 +23,6 @@ JOIN_TIMEOUT_S = 5.0
 class Realtime(Drive):
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
-        self.cyclictest: Cyclictest | None = None
-        self.cyclictest_result: dict | None = None
         self._doc: dict | None = None  # the latest telemetry document
 
     def _on_state(self, sample) -> None:
@@ -52,8 +53,10 @@ class Realtime(Drive):
             t.start()
         dthread.start()
         try:
+            self.canary = Canary(self.dt, witness_threshold(rig.build))
+            self.canary.start()
             self._start()
-            ct = Cyclictest(self.duration, int(round(self.dt * 1e6))) if self.opts.cyclictest else None
+            ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None
             if ct:
                 ct.start()
             self.cyclictest = ct
@@ -62,11 +65,15 @@ class Realtime(Drive):
             while time.monotonic() < end and not errors:
                 time.sleep(0.1)
                 self.progress(self.tau)
+                self.trips.poll()
                 if self.soak is not None:
                     self.soak.sample(time.monotonic() - wall0, self.tau)
             self.progress(self.tau, final=True)
+            self.trips.poll()
             self.cyclictest_result = ct.stop() if ct else None
         finally:
+            if self.canary is not None:
+                self.canary.stop()
             rig.daemon.request_shutdown()
             dthread.join(timeout=JOIN_TIMEOUT_S)
             stop.set()

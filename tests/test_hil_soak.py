@@ -21,6 +21,7 @@ def test_soak_repeats_the_obstacle_pass_with_bounded_recording():
     assert m["collisions"] == 0 and m["final_state"] == "RUNNING"
     assert set(m["lost_frames"]) >= {"command_gaps", "rx_overflow", "tx_errors"}
     assert m["faults"]["node_timeouts"] == 0
+    assert m["trips"] == [] and m["verdict"]["pass"]
 
 
 def test_soak_records_a_trip_and_recovers_from_it():
@@ -37,3 +38,7 @@ def test_soak_records_a_trip_and_recovers_from_it():
     assert 1.0 <= rec[0]["t_s"] <= 1.5
     assert any(r["recovered"] for r in rec)
     assert m["final_state"] == "RUNNING"
+    # lock-step: virtual time has no host stall, so the trip is the daemon's own and the verdict judges it
+    assert m["trips"][0]["cause"] == "pose_stale" and m["trips"][0]["state"] == "STOPPED"
+    assert m["trips_by_cause"].get("pose_stale", 0) >= 1 and "host_stall" not in m["trips_by_cause"]
+    assert not m["verdict"]["pass"] and m["verdict"]["judged_trips"] == len(m["trips"])

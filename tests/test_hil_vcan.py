@@ -155,3 +155,19 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
     assert all(s.name == "FAULT" for s in nodes.states())
     assert not plant.wheel_cmd.any() and not plant.yaw_cmd.any()
     print(f"{k[0]} lock-step ticks across processes in {time.monotonic() - t_run:.1f} s")
+
+
+def test_realtime_run_on_vcan_attributes_every_trip():
+    """The daemon's own fixed-rate loop on vcan0 in real time beside cyclictest and the canary: a trip out of
+    RUNNING is allowed only when a witness saw the host stall in its window (issue 16)."""
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    from hil.runner import HilRun, RunOptions
+
+    from test_hil_realtime import assert_trips_are_the_hosts
+
+    m = HilRun("paper", RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", duration=4.0, progress=False,
+                                   keep_series=False)).run()
+    assert m["ticks"] > 0 and m["frames"]["nodes_rx"] > 0
+    assert_trips_are_the_hosts(m)
