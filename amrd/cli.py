@@ -123,7 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--skip-loop", action="store_true", help="skip the daemon loop timing part")
     b.add_argument("--only-loop", action="store_true", help="only the daemon loop timing part")
     b.add_argument("--loop-pairs", type=int, default=None, metavar="N",
-                   help="inactive/active run pairs per rate in the loop part (default 6; 2 with --quick)")
+                   help="most inactive/active run pairs per rate in the loop part: pairs are added until the "
+                        "90 %% bootstrap interval of each loop check is on one side of its threshold (from 4 "
+                        "pairs on) or N are run, then the check is UNDECIDED (default 16; 2 with --quick)")
     b.set_defaults(func=cmd_bench)
 
     from .install import add_install_parser

@@ -12,11 +12,14 @@ import time
 from .. import cyclictest
 from .common import lat_stats
 from .loop_stats import in_selection, on_off, summarize_loop
+from .sequential import MAX_PAIRS, MIN_PAIRS, Sequential, run_sequential
 
 
 LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
 
-LOOP_PAIRS, LOOP_PAIRS_QUICK = 6, 2  # inactive/active pairs per rate (ABBA order)
+# inactive/active pairs per rate (ABBA order): the sequential rule (bench/sequential.py) looks from MIN_PAIRS on
+# and stops at MAX_PAIRS (--loop-pairs N: the maximum); quick: two pairs, a smoke run (mostly UNDECIDED)
+LOOP_PAIRS_QUICK = 2
 
 LOOP_SECONDS, LOOP_SECONDS_QUICK = 5, 3  # measured seconds per run (integers: cyclictest -D)
 
@@ -233,23 +236,24 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     return out
 
 
-def _bench_loop(quick: bool, pairs_override: int | None = None) -> dict:
-    """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: `pairs` inactive/active
-    pairs of short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that
-    a drift of the host's load falls on both conditions alike; every run measures the loop and cyclictest
-    over the same window, after its start-up second."""
-    pairs, seconds = (LOOP_PAIRS_QUICK, LOOP_SECONDS_QUICK) if quick else (LOOP_PAIRS, LOOP_SECONDS)
-    pairs = pairs_override or pairs
-    out = {"method": {"pairs": pairs, "seconds_per_run": seconds, "skip_s": LOOP_SKIP_S, "order": "ABBA",
-                      "priority": LOOP_PRIORITY}}
+def _bench_loop(quick: bool, pairs_override: int | None = None, run=None) -> dict:
+    """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: inactive/active pairs of
+    short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that a drift
+    of the host's load falls on both conditions alike, added until the sequential rule decides both loop
+    checks or the maximum is reached; every run measures the loop and cyclictest over the same window,
+    after its start-up second. `run(hz, active, seconds[, load_block_s=])`: run_daemon unless given."""
+    run = run or run_daemon
+    seconds = LOOP_SECONDS_QUICK if quick else LOOP_SECONDS
+    hi = pairs_override or (LOOP_PAIRS_QUICK if quick else MAX_PAIRS)
+    lo = min(hi, LOOP_PAIRS_QUICK if quick else MIN_PAIRS)
+    out = {"method": {"pairs": f"{lo}..{hi}", "min_pairs": lo, "max_pairs": hi, "seconds_per_run": seconds,
+                      "skip_s": LOOP_SKIP_S, "order": "ABBA", "priority": LOOP_PRIORITY}}
     for hz in (100, 500):
-        runs = []
-        for k in range(pairs):
-            for active in ((False, True) if k % 2 == 0 else (True, False)):
-                runs.append(run_daemon(hz, active, seconds))
-        out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs)}
+        seq = Sequential(min_pairs=lo, max_pairs=hi)
+        runs = run_sequential(lambda active: run(hz, active, seconds), seq)
+        out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs), "sequential": seq.result(), "pairs_run": len(runs) // 2}
         # the worker's load alone, within one run: back-to-back selections in random blocks vs idle blocks
-        lr = run_daemon(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
+        lr = run(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
         out[f"{hz}hz"]["load"] = lr.get("load")
         out[f"{hz}hz"]["load_run"] = {k: v for k, v in lr.items() if k != "load"}
     out["method"]["load"] = {"seconds": LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, "block_s": LOAD_BLOCK_S}

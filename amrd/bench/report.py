@@ -10,8 +10,16 @@ def _pf(ok) -> str:
     return "PASS" if ok else "FAIL"
 
 
+def _seq_line(name: str, c: dict, pct: bool) -> str:
+    """One sequential check: the verdict, the estimate, its interval and the pairs it was decided on."""
+    fmt = (lambda v: "-" if v is None else f"{100 * v:+.0f} %") if pct else (lambda v: "-" if v is None else f"{v:.2f}")
+    return (f"{name} {fmt(c['estimate'])}, {100 * c['level']:.0f} % CI [{fmt(c['lo'])}, {fmt(c['hi'])}] on "
+            f"{c['pairs']} pairs (threshold {fmt(c['threshold'])}) [{c['verdict']}]")
+
+
 def checks(doc: dict) -> dict:
-    """{check: "PASS" | "FAIL"} for the parts that ran."""
+    """{check: "PASS" | "FAIL" | "UNDECIDED"} for the parts that ran; the loop checks are the sequential
+    rule's verdicts (bench/sequential.py)."""
     checks = {}
     if "tick_us" in doc:
         s, tk, bm = doc["select_ms"], doc["tick_us"], doc["beam"]
@@ -24,18 +32,19 @@ def checks(doc: dict) -> dict:
             "beam median <= 100 ms (n10, n12, n16)": all(bm[k]["beam_ms_median"] <= TARGETS["beam_ms"] for k in bm),
             "beam J gap <= 2 % (n10, n12)": all(bm[k].get("gap_max", 0.0) <= TARGETS["beam_gap"] for k in bm),
         }
+    out = {k: _pf(v) for k, v in checks.items()}
     lp = doc["loop"]
     if "skipped" not in lp:
         for hz in (100, 500):
             s_ = lp[f"{hz}hz"]
-            r, ch = s_["vs_cyclictest"], s_["selection_change"]
-            checks[f"loop {hz} Hz active p99 <= 1.5x cyclictest (median per-run ratio)"] = (
-                r is not None and r <= TARGETS["loop_vs_cyclictest_p99"])
-            checks[f"loop {hz} Hz selection moves p99/cyclictest < +10 % (median ratio, active vs inactive runs)"] = (
-                ch is not None and ch < TARGETS["loop_selection_p99_change"])
-            checks[f"loop {hz} Hz placement (control SCHED_FIFO {LOOP_PRIORITY} cpu 0, worker SCHED_OTHER nice 10 cpu 1)"] = (
-                s_["placement_ok"])
-    return {k: _pf(v) for k, v in checks.items()}
+            sq = s_["sequential"]["checks"]
+            out[f"loop {hz} Hz active p99 <= 1.5x cyclictest (median per-run ratio, 90 % bootstrap CI)"] = (
+                sq["vs_cyclictest"]["verdict"])
+            out[f"loop {hz} Hz selection moves p99/cyclictest < +10 % (median ratio active vs inactive, 90 % "
+                f"bootstrap CI)"] = sq["selection_change"]["verdict"]
+            out[f"loop {hz} Hz placement (control SCHED_FIFO {LOOP_PRIORITY} cpu 0, worker SCHED_OTHER nice 10 cpu 1)"] = (
+                _pf(s_["placement_ok"]))
+    return out
 
 
 def print_report(doc: dict) -> None:
@@ -79,7 +88,8 @@ def print_report(doc: dict) -> None:
         print(f"  loop: skipped ({lp['skipped']})")
     else:
         m = lp["method"]
-        print(f"  loop: {m['pairs']} inactive/active pairs per rate, ABBA order, {m['seconds_per_run']} s per run after a "
+        print(f"  loop: {m['pairs']} inactive/active pairs per rate (added until both checks' bootstrap intervals are "
+              f"on one side of their thresholds), ABBA order, {m['seconds_per_run']} s per run after a "
               f"left-out start-up second; per run the loop's p99 lateness and cyclictest's p99 (SCHED_FIFO "
               f"{m['priority']}, same period) over the same window")
         f0 = lambda v, d=0: "-" if v is None else f"{v:.{d}f}"
@@ -95,8 +105,9 @@ def print_report(doc: dict) -> None:
                       f"selections {c['selections']}, t_k without a result {c['selection_late']}")
             r, ch, raw, pc = s_["vs_cyclictest"], s_["selection_change"], s_["raw_p99_change"], s_["paired_change"]
             pct = lambda v: "-" if v is None else f"{100 * v:+.0f} %"
-            print(f"  loop {hz}hz active p99 / cyclictest p99 (median per-run ratio) {f0(r, 2)} (target <= 1.5) "
-                  f"[{_pf(r is not None and r <= TARGETS['loop_vs_cyclictest_p99'])}]")
+            sq = s_["sequential"]["checks"]
+            print(f"  loop {hz}hz {s_['pairs_run']} pairs run; "
+                  + _seq_line("active p99 / cyclictest p99 (median per-run ratio)", sq["vs_cyclictest"], False))
             ir = s_.get("in_run")
             if ir:
                 icg = ir["change"]
@@ -113,8 +124,9 @@ def print_report(doc: dict) -> None:
                       f"(worker placement) vs idle blocks, one run: loop p99 loaded {f0(lo_['on']['p99'])} / idle "
                       f"{f0(lo_['off']['p99'])} us ({pct(lo_['p99_change'])}); cyclictest p99 loaded {f0(cy_['on']['p99'])} / "
                       f"idle {f0(cy_['off']['p99'])} us ({pct(cy_['p99_change'])}) (reported)")
-            print(f"  loop {hz}hz selection moves p99/cyclictest by {pct(ch)} (median ratio active vs inactive runs; target "
-                  f"< +10 %) [{_pf(ch is not None and ch < TARGETS['loop_selection_p99_change'])}]; raw median loop p99 "
+            print(f"  loop {hz}hz " + _seq_line("selection moves p99/cyclictest (median ratio active vs inactive runs)",
+                                                 sq["selection_change"], True)
+                  + f"; over all {s_['pairs_run']} pairs {pct(ch)}; raw median loop p99 "
                   f"{pct(raw)} (reported); paired changes median {pct(pc['median'])} [{pct(pc['min'])}..{pct(pc['max'])}], "
                   f"active worse in {s_['pairs_active_worse']} pairs")
         pl = lp["500hz"]["runs"][-1]["placement"]

@@ -1,0 +1,125 @@
+"""The loop bench's sequential verdict (amrd.bench.sequential, pure): pairs are added until the bootstrap
+interval is on one side of the threshold, else UNDECIDED at the maximum (issue 16)."""
+import numpy as np
+import pytest
+
+from amrd.bench import sequential as sq
+
+
+def test_bootstrap_interval_brackets_the_median_and_is_reproducible():
+    rng = np.random.default_rng(3)
+    pairs = list(zip(rng.uniform(0.5, 0.9, 12), rng.uniform(0.5, 0.9, 12)))
+    ci = sq.bootstrap_ci(pairs, sq.stat_vs_cyclictest)
+    assert ci["lo"] <= ci["estimate"] <= ci["hi"] and ci["pairs"] == 12 and ci["level"] == 0.9
+    assert ci["estimate"] == pytest.approx(float(np.median([a for a, _ in pairs])))
+    assert sq.bootstrap_ci(pairs, sq.stat_vs_cyclictest) == ci  # its own seed: same runs, same interval
+    assert 0.5 <= ci["lo"] and ci["hi"] <= 0.9
+
+
+def test_verdict_needs_the_whole_interval_on_one_side():
+    assert sq.verdict({"lo": 0.6, "hi": 1.4}, 1.5, strict=False) == "PASS"
+    assert sq.verdict({"lo": 0.6, "hi": 1.5}, 1.5, strict=False) == "PASS"  # <= 1.5
+    assert sq.verdict({"lo": 0.6, "hi": 1.5}, 1.5, strict=True) is None  # < needs below
+    assert sq.verdict({"lo": 1.6, "hi": 2.0}, 1.5, strict=False) == "FAIL"
+    assert sq.verdict({"lo": 1.2, "hi": 1.8}, 1.5, strict=False) is None
+    assert sq.verdict({"lo": None, "hi": None}, 1.5, strict=False) is None
+
+
+def fake_runner(active_ratio, inactive_ratio, noise=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    log = []
+
+    def run(active):
+        r = (active_ratio if active else inactive_ratio) * (1.0 + noise * rng.standard_normal())
+        log.append(active)
+        return {"active": active, "ratio_p99_vs_cyclictest": r}
+    return run, log
+
+
+def test_clear_pass_stops_at_min_pairs_in_abba_order():
+    run, log = fake_runner(0.7, 0.72, noise=0.05)
+    seq = sq.Sequential(min_pairs=4, max_pairs=16)
+    runs = sq.run_sequential(run, seq)
+    assert len(runs) == 8  # decided at the first look allowed
+    assert log == [False, True, True, False, False, True, True, False]  # ABBA
+    res = seq.result()["checks"]
+    assert res["vs_cyclictest"]["verdict"] == "PASS" and res["vs_cyclictest"]["pairs"] == 4
+    assert res["vs_cyclictest"]["hi"] <= 1.5
+    assert res["selection_change"]["verdict"] == "PASS" and res["selection_change"]["hi"] < 0.10
+
+
+def test_clear_fail_is_fail_not_undecided():
+    run, _ = fake_runner(2.4, 1.0, noise=0.05)
+    seq = sq.Sequential(min_pairs=4, max_pairs=16)
+    sq.run_sequential(run, seq)
+    res = seq.result()["checks"]
+    assert res["vs_cyclictest"]["verdict"] == "FAIL" and res["vs_cyclictest"]["lo"] > 1.5
+    assert res["selection_change"]["verdict"] == "FAIL" and res["selection_change"]["lo"] >= 0.10
+
+
+def test_figure_spread_across_the_threshold_is_undecided_after_max_pairs():
+    log = []
+
+    def run(active):  # every condition's ratios alternate 1.1, 1.9: the median sits on 1.5 at every look
+        log.append(active)
+        return {"active": active, "ratio_p99_vs_cyclictest": (1.1, 1.9)[((len(log) - 1) // 2) % 2]}
+    seq = sq.Sequential(min_pairs=4, max_pairs=10)
+    runs = sq.run_sequential(run, seq)
+    res = seq.result()["checks"]
+    assert len(runs) == 20 and len(log) == 20  # every pair up to the maximum was run
+    assert res["vs_cyclictest"]["verdict"] == sq.UNDECIDED
+    assert res["vs_cyclictest"]["lo"] < 1.5 < res["vs_cyclictest"]["hi"] and res["vs_cyclictest"]["pairs"] == 10
+    # both conditions alike in every pair: no selection effect, decided at the first look
+    assert res["selection_change"]["verdict"] == "PASS" and res["selection_change"]["pairs"] == 4
+
+
+def test_a_decided_check_keeps_its_verdict_while_pairs_run_for_the_other():
+    # the ratio is clearly good; the selection effect straddles +10 % -> more pairs, the first verdict stays
+    rng = np.random.default_rng(2)
+
+    def run(active):
+        return {"active": active, "ratio_p99_vs_cyclictest": (0.8 if active else 0.73) * (1 + 0.3 * rng.standard_normal())}
+    seq = sq.Sequential(min_pairs=4, max_pairs=12)
+    sq.run_sequential(run, seq)
+    res = seq.result()["checks"]
+    assert res["vs_cyclictest"]["verdict"] == "PASS" and res["vs_cyclictest"]["pairs"] == 4
+    assert res["selection_change"]["pairs"] >= 4
+
+
+def test_pairs_skip_runs_without_a_ratio():
+    runs = [{"active": False, "ratio_p99_vs_cyclictest": 1.0}, {"active": True, "ratio_p99_vs_cyclictest": None},
+            {"active": True, "ratio_p99_vs_cyclictest": 0.8}, {"active": False, "ratio_p99_vs_cyclictest": 0.9},
+            {"active": False, "ratio_p99_vs_cyclictest": 0.9}]  # the last one has no partner yet
+    assert sq.pairs_of(runs) == [(0.8, 0.9)]
+
+
+def _bench_run(hz, active, seconds, load_block_s=None):
+    """One run's figures as run_daemon reports them, without a daemon."""
+    cy = 100.0
+    loop = 70.0 if active else 68.0
+    return {"active": active, "state": "RUNNING", "ticks": int(seconds * hz), "overruns": 0, "skipped": 0,
+            "selections": 5 if active else 0, "selection_late": 0, "selection_last_ms": 9.0,
+            "lateness_us": {"p50": 20.0, "p99": loop, "max": loop, "n": 100},
+            "cyclictest_us": {"p50": 10.0, "p99": cy, "max": cy, "n": 100}, "ratio_p99_vs_cyclictest": loop / cy,
+            "tick_us": {"p50": 1.0, "p99": 2.0, "max": 3.0}, "pose_to_can_us": {"p50": 1, "p99": 2, "max": 3, "n": 4},
+            "realtime": {}, "placement": {"ok": True, "control_thread": [], "worker": []}, "cyclictest_cpu": 1,
+            "in_selection": None}
+
+
+def test_bench_loop_reports_sequential_verdicts_intervals_and_pairs(capsys):
+    from amrd.bench.loop import _bench_loop
+    from amrd.bench.report import checks, print_report
+
+    lp = _bench_loop(False, None, run=_bench_run)
+    assert lp["method"]["min_pairs"] == 4 and lp["method"]["max_pairs"] == 16
+    for hz in ("100hz", "500hz"):
+        assert lp[hz]["pairs_run"] == 4 and len(lp[hz]["runs"]) == 8
+        assert lp[hz]["sequential"]["checks"]["vs_cyclictest"]["verdict"] == "PASS"
+    doc = {"quick": False, "cpu": 1, "loop": lp, "pose_to_can_us": {"skipped": "test"}, "elapsed_s": 0.0}
+    doc["checks"] = checks(doc)
+    verdicts = [v for k, v in doc["checks"].items() if "bootstrap CI" in k]
+    assert verdicts == ["PASS"] * 4
+    print_report(doc)
+    out = capsys.readouterr().out
+    assert "90 % CI [0.70, 0.70] on 4 pairs (threshold 1.50) [PASS]" in out
+    assert "4 pairs run" in out
