@@ -25,6 +25,7 @@ from dataclasses import dataclass
 HOST_STALL = "host_stall"
 SLACK_S = 0.05  # after the trip: the witnesses' wake-up times are known to a few ms (cyclictest's start-up)
 MAX_STALLS = 100_000  # bound on what a witness keeps
+LISTED = 50  # stalls listed per witness in the metrics
 
 
 @dataclass(frozen=True)
@@ -184,11 +185,16 @@ def run_trips(drive, build) -> tuple[list[dict], dict]:
     thr = witness_threshold(build)
     stalls: list[Stall] = []
     seen: dict = {}
+    t_open = drive.rig.daemon.t_open or 0.0
+
+    def listed(ss):  # (since the daemon opened [s], how long [ms]) of the first LISTED
+        return [[round(s.t0 - t_open, 3), round(s.ms, 1)] for s in ss[:LISTED]]
+
     can = getattr(drive, "canary", None)
     if can is not None:
         stalls += can.stalls
         seen["canary"] = {"stalls": len(can.stalls), "max_ms": round(can.max_lateness_s * 1e3, 1),
-                          "wakes": can.wakes}
+                          "wakes": can.wakes, "at": listed(can.stalls)}
     ct = getattr(drive, "cyclictest", None)
     ct_ran = ct is not None and ct.wakes is not None
     if ct_ran:
@@ -196,7 +202,7 @@ def run_trips(drive, build) -> tuple[list[dict], dict]:
         cs = stalls_from_wakes(t, late, thr, "cyclictest")
         stalls += cs
         seen["cyclictest"] = {"stalls": len(cs), "max_ms": round(float(late.max()) * 1e3, 1) if len(late) else 0.0,
-                              "wakes": int(len(late))}
+                              "wakes": int(len(late)), "at": listed(cs)}
     seen["threshold_ms"] = round(thr * 1e3, 1)
     drive.trips.poll()
     trips = attribute(drive.trips.trips, stalls, lookback_s(build), cyclictest_ran=ct_ran)

@@ -94,6 +94,7 @@ class Daemon:
         self.loop_stall_limit = build.section("safety")["loop_stall_s"]
         self._prev_tick_now = None  # clock time of the previous tick (the loop-stall guard's reference)
         self.loop_stall_max = 0.0  # the longest stall seen [s], any state
+        self._last_tick_s = 0.0  # how long the previous tick took (wall) [s]: part of a stall or not
         self.loop = FixedRateLoop(self.clock, self.period, self.tick)
         tz = build.section("zenoh")["telemetry_hz"]
         self.telemetry_every = max(1, int(round(build.rate_hz / tz)))
@@ -444,7 +445,8 @@ class Daemon:
         self._write(cmd, now)
         self.ticks += 1
         self._publish_telemetry(now)
-        self.tick_ring.add(time.perf_counter() - t_wall0)
+        self._last_tick_s = time.perf_counter() - t_wall0
+        self.tick_ring.add(self._last_tick_s)
         self._watchdog()
 
     def _stall_guard(self, now: float) -> None:
@@ -460,7 +462,8 @@ class Daemon:
             self.counters["loop_stalls"] += 1  # in any state: the host's record
         reason = stall.verdict(self.state, s, lim)
         if reason is not None:
-            self._controlled_stop(reason, stall.GUARD, {"stall_ms": round(s * 1e3, 1)})
+            self._controlled_stop(reason, stall.GUARD, {"stall_ms": round(s * 1e3, 1),
+                                                        "previous_tick_ms": round(self._last_tick_s * 1e3, 1)})
 
     def _watchdog(self) -> None:
         iv = self.notify.watchdog_interval
