@@ -70,13 +70,16 @@ def parse_verbose(text: str, period_us: int, skip_s: float = 0.0, with_index: bo
     return np.asarray(lat, dtype=float)
 
 
-def start_verbose(seconds: float, period_us: int, prio: int = 0, cpu: int | None = None) -> subprocess.Popen:
+def start_verbose(seconds: float, period_us: int, prio: int = 0, cpu: int | None = None,
+                  all_cpus: bool = False) -> subprocess.Popen:
     """cyclictest -v bounded by -D (SCHED_FIFO `prio` when > 0, pinned to `cpu` when given), one line per
-    wake-up into a temporary file (`proc.out_file`); collect it with `communicate`."""
+    wake-up into a temporary file (`proc.out_file`); collect it with `communicate`. all_cpus: one thread
+    pinned on every CPU, all at the same period (-S -d0), instead of one thread."""
     out = tempfile.TemporaryFile(mode="w+", prefix="amr-cyclictest-v-")
+    threads = ["-S", "-d0"] if all_cpus else ["-t1"]
     try:
-        proc = subprocess.Popen(["cyclictest", "-q", "-v", f"-D{int(max(1, seconds))}", f"-i{period_us}", "-m", "-t1"]
-                                + ([f"-p{prio}"] if prio else []) + ([f"-a{cpu}"] if cpu is not None else []),
+        proc = subprocess.Popen(["cyclictest", "-q", "-v", f"-D{int(max(1, seconds))}", f"-i{period_us}", "-m"] + threads
+                                + ([f"-p{prio}"] if prio else []) + ([f"-a{cpu}"] if cpu is not None and not all_cpus else []),
                                 stdout=out, stderr=subprocess.DEVNULL, text=True)
     except BaseException:
         out.close()
@@ -117,9 +120,10 @@ class Cyclictest:
     """A histogram run for `duration_s` at `interval_us` (the control period). `start()`, then `stop()` ->
     the parse_histogram figures with interval_us, or None with the reason in `error`.
 
-    verbose=True: one line per wake-up instead (`start_verbose`); `stop()` gives the same figures from the
-    latencies themselves (overflows 0) and keeps `wakes` = (wake deadlines on time.monotonic, latencies
-    [s]), from which the HIL finds the host's stalls."""
+    verbose=True: one thread on every CPU (the host steals each vCPU on its own), one line per wake-up
+    (`start_verbose`); `stop()` gives the same figures from the latencies of all threads (overflows 0) and
+    keeps `wakes` = (wake deadlines on time.monotonic, latencies [s]), from which the HIL finds the host's
+    stalls."""
 
     def __init__(self, duration_s: float, interval_us: int, max_us: int = 200_000, verbose: bool = False):
         self.exe = shutil.which("cyclictest")
@@ -139,7 +143,7 @@ class Cyclictest:
         if self.verbose:
             self.t0 = time.monotonic()
             try:
-                self.proc = start_verbose(self.duration, self.interval)
+                self.proc = start_verbose(self.duration, self.interval, all_cpus=True)
             except OSError as e:
                 self.error = f"cyclictest did not start: {e}"
                 self.proc = None

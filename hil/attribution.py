@@ -12,9 +12,10 @@ longest silence a daemon guard waits for (pose_timeout_s, k missed Syncs, loop_s
 `slack_s` after it —, otherwise the daemon's own reason: the guard that stopped it (`loop_stall`,
 `pose_stale`, ...) or the fault's reason (`CAN fault: node3_feedback`). The witnesses: cyclictest, a
 separate process on the same host (`amrd.cyclictest`, verbose), and the canary thread. The canary shares
-the daemon's interpreter lock, so it also sees a stall of this process's own making (a tick that holds the
-lock); when cyclictest ran, a stall only the canary saw is the process's, not the host's, and is not taken
-as the cause (`witness` says which saw what).
+the daemon's interpreter lock, so it also sees a stall of this process's own making (a thread or a garbage
+collection that holds the lock); when cyclictest ran and saw nothing, a stall only the canary saw is
+`process_stall`: the process's, not the host's, and judged like the daemon's own (`witness` says which
+saw what; `daemon_cause` keeps the daemon's reason).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ import time
 from dataclasses import dataclass
 
 HOST_STALL = "host_stall"
+PROCESS_STALL = "process_stall"
 SLACK_S = 0.05  # after the trip: the witnesses' wake-up times are known to a few ms (cyclictest's start-up)
 MAX_STALLS = 100_000  # bound on what a witness keeps
 LISTED = 50  # stalls listed per witness in the metrics
@@ -150,14 +152,16 @@ class TripLog:
 def attribute(trips: list[dict], stalls: list[Stall], lookback: float, slack: float = SLACK_S,
               cyclictest_ran: bool = False) -> list[dict]:
     """Each trip with `cause`, `witness` (the witnesses that saw a stall in its window) and `stall_ms` (the
-    longest of those stalls). With cyclictest_ran, only cyclictest's stalls make a host_stall."""
+    longest of those stalls). With cyclictest_ran, only cyclictest's stalls make a host_stall; the canary's
+    alone make a process_stall."""
     out = []
     for tr in trips:
         a, b = tr["t"] - lookback, tr["t"] + slack
         seen = [s for s in stalls if s.t1 >= a and s.t0 <= b]
         host = [s for s in seen if s.witness == "cyclictest"] if cyclictest_ran else seen
         own = tr.get("guard") or tr.get("reason") or "?"
-        res = {**tr, "cause": HOST_STALL if host else own, "daemon_cause": own,
+        cause = HOST_STALL if host else PROCESS_STALL if seen else own
+        res = {**tr, "cause": cause, "daemon_cause": own,
                "witness": sorted({s.witness for s in seen}),
                "stall_ms": round(max(s.ms for s in seen), 1) if seen else 0.0}
         out.append(res)
@@ -176,7 +180,7 @@ def host_only(trips: list[dict]) -> bool:
     return all(tr["cause"] == HOST_STALL for tr in trips)
 
 
-__all__ = ["HOST_STALL", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "lookback_s",
+__all__ = ["HOST_STALL", "PROCESS_STALL", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "lookback_s",
            "attribute", "by_cause", "host_only"]
 
 

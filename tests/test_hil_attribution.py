@@ -38,7 +38,8 @@ def test_trip_without_a_stall_in_its_window_keeps_the_daemons_reason():
 def test_a_stall_only_the_canary_saw_is_the_process_own_when_cyclictest_ran():
     stalls = [Stall(9.8, 9.99, "canary")]
     ran = attribute([trip(10.0)], stalls, lookback=0.22, cyclictest_ran=True)
-    assert ran[0]["cause"] == "loop_stall" and ran[0]["witness"] == ["canary"]
+    assert ran[0]["cause"] == "process_stall" and ran[0]["witness"] == ["canary"]
+    assert ran[0]["daemon_cause"] == "loop_stall" and not host_only(ran)
     alone = attribute([trip(10.0)], stalls, lookback=0.22, cyclictest_ran=False)
     assert alone[0]["cause"] == HOST_STALL and host_only(alone)
 

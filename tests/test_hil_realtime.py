@@ -51,7 +51,7 @@ def assert_trips_are_the_hosts(m):
 def test_realtime_stall_of_the_process_is_a_loop_stall_attributed_by_its_witnesses(with_cyclictest):
     """The daemon's interpreter held for 250 ms mid-run: the loop wakes 250 ms late -> 'loop stalled' stop,
     never a node fault. Without cyclictest the canary (same process) is the witness: host_stall. With
-    cyclictest (another process, which did not stall), the stall is the process's own: loop_stall."""
+    cyclictest (another process, which did not stall), the stall is the process's own: process_stall."""
     import threading
 
     from test_hil_attribution import hog_gil
@@ -85,4 +85,4 @@ def test_realtime_stall_of_the_process_is_a_loop_stall_attributed_by_its_witness
     assert t["state"] == "STOPPED" and t["reason"].startswith("loop stalled") and "_feedback" not in m["fault_reason"]
     assert m["daemon_counters"]["guard_loop_stall"] >= 1 and m["loop_stall_max_ms"] >= 200.0
     assert "canary" in t["witness"]
-    assert t["cause"] == ("loop_stall" if with_cyclictest else "host_stall"), (t, m["stall_witnesses"])
+    assert t["cause"] == ("process_stall" if with_cyclictest else "host_stall"), (t, m["stall_witnesses"])
