@@ -78,6 +78,8 @@ def _summary_line(m: dict) -> str:
         c = m["cyclictest_us"]
         parts.append(f"cyclictest_us p50/p99/max={c['p50']:.0f}/{c['p99']:.0f}/{c['max']:.0f}")
     parts.append(f"final_state={m.get('final_state')}")
+    if m.get("trips"):
+        parts.append("trips=" + ",".join(f"{k}:{v}" for k, v in m["trips_by_cause"].items()))
     return " ".join(parts)
 
 
