@@ -9,6 +9,7 @@ VM, so judge the ratios measured in one run. Every loop is bounded.
   selection.py   mode selection: time, agreement with a fine-step reference, beam search
   loop.py        the daemon's loop running, beside cyclictest (through the loop's and selector's observers)
   loop_stats.py  the loop runs' statistics (pure)
+  sequential.py  the loop checks' verdicts: pairs added until the bootstrap interval decides (pure)
   report.py      the checks against TARGETS and the text report
 """
 from __future__ import annotations
