@@ -6,7 +6,7 @@ Always a bounded subprocess (-D seconds, stopped by its pid), and its two output
              -> p50/p99/max (`Cyclictest`, one summary per HIL real-time run)
   verbose    `-v`: one 'thread: cycle: latency_us' line per wake-up -> the latencies themselves
              (`start_verbose`, `parse_verbose`: the loop bench cuts them to the loop's own window;
-             `Cyclictest(verbose=True)`: the HIL's wake-up times, to find the host's stalls). The lines
+             `Cyclictest(verbose=True)`: the HIL's wake-up times, `wake_times`, to find the host's stalls). The lines
              go to a temporary file, never a pipe: a pipe nobody reads fills after ~64 kB (about 5 s at
              500 Hz) and then blocks cyclictest itself, which would measure its own blocking.
 """
@@ -110,10 +110,33 @@ def communicate(proc: subprocess.Popen, timeout: float) -> str:
         f.close()
 
 
-def wake_times(idx, t0: float, period_us: int):
-    """Cycle indices of a verbose run started at `t0` -> their wake-up deadlines on t0's clock: cycle i is
-    due at t0 + (i + 1) period (cyclictest's absolute timer; its own start-up, a few ms, is not known)."""
-    return t0 + (np.asarray(idx, dtype=float) + 1.0) * period_us * 1e-6
+def parse_verbose_threads(text: str) -> dict:
+    """`-v` lines -> {thread: latencies [us] in cycle order} (several threads: -t N / -S)."""
+    out: dict = {}
+    for line in text.splitlines():
+        parts = line.replace(":", " ").split()
+        if len(parts) == 3 and all(p.isdigit() for p in parts):
+            out.setdefault(int(parts[0]), []).append(int(parts[2]))
+    return {k: np.asarray(v, dtype=float) for k, v in out.items()}
+
+
+def wake_times(lat_us, t0: float, period_us: int) -> np.ndarray:
+    """One thread's latencies [us], in cycle order, of a run started at `t0` -> the wake-up times on t0's
+    clock. cyclictest's timer: the first deadline is t0 + period, each next one a period later, and after a
+    wake-up later than the next deadline it skips every deadline already past — so after a stall the cycle
+    index no longer counts periods (t0 + index x period drifts by every stall). Its own start-up, a few ms,
+    is not known."""
+    p = period_us * 1e-6
+    lat = np.asarray(lat_us, dtype=float) * 1e-6
+    out = np.empty(lat.shape[0])
+    d = t0 + p
+    for i in range(lat.shape[0]):
+        w = d + lat[i]
+        out[i] = w
+        d += p
+        if d <= w:
+            d += p * (math.floor((w - d) / p) + 1)
+    return out
 
 
 class Cyclictest:
@@ -162,11 +185,12 @@ class Cyclictest:
         if self.proc is None:
             return None
         if self.verbose:
-            idx, lat = parse_verbose(communicate(self.proc, self.duration + timeout), self.interval, with_index=True)
-            if lat.size == 0:
+            per = parse_verbose_threads(communicate(self.proc, self.duration + timeout))
+            if not per or not sum(v.size for v in per.values()):
                 self.error = "cyclictest produced no samples"
                 return None
-            self.wakes = (wake_times(idx, self.t0, self.interval), lat * 1e-6)
+            lat = np.concatenate(list(per.values()))
+            self.wakes = (np.concatenate([wake_times(v, self.t0, self.interval) for v in per.values()]), lat * 1e-6)
             p50, p99 = np.percentile(lat, (50, 99))
             return {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "samples": int(lat.size),
                     "overflows": 0, "interval_us": self.interval}

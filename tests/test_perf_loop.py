@@ -120,3 +120,17 @@ def test_tick_log_records_each_ticks_wake_time_and_stays_bounded():
     t, late = log.values()
     assert t.tolist() == pytest.approx([10.0 + 0.002 * k for k in range(5)])
     assert late.tolist() == [0.0] * 5 and log.dropped == 3 and loop.observer_errors == 0
+
+
+def test_cyclictest_wake_times_follow_the_deadlines_it_skips_after_a_stall():
+    """10 ms period: a wake-up 105 ms late makes cyclictest skip the 10 deadlines already past, so the next
+    cycle is 11 periods later, not 1 (index x period would be 100 ms off from then on)."""
+    lat = [100.0] * 5 + [105_000.0] + [100.0] * 5
+    t = cyclictest.wake_times(lat, 50.0, 10_000)
+    assert t[:5] == pytest.approx([50.0 + 0.01 * (i + 1) + 1e-4 for i in range(5)])
+    assert t[5] == pytest.approx(50.06 + 0.105)
+    assert t[6] == pytest.approx(50.06 + 0.11 + 1e-4)  # the first deadline after the wake-up at 50.165
+    assert t[10] == pytest.approx(50.06 + 0.15 + 1e-4)
+    text = "".join(f"{k}:{i:8d}:{int(v):8d}\n" for i, v in enumerate(lat) for k in (0, 1))
+    per = cyclictest.parse_verbose_threads(text)
+    assert sorted(per) == [0, 1] and per[1].tolist() == lat

@@ -226,9 +226,11 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     so = cyclictest.communicate(ct, total + 10) if ct is not None else ""
     cyc = cyclictest.parse_verbose(so, period_us, skip_s)
     out["cyclictest_us"] = lat_stats(cyc)
-    if "load" in out:  # cyclictest's cycle i woke at about t_ct0 + (i + 1) period
-        idx, lat_c = cyclictest.parse_verbose(so, period_us, skip_s, with_index=True)
-        out["load"]["cyclictest"] = on_off(lat_c, t_ct0 + (idx + 1) * period_us * 1e-6, out["load"]["blocks"])
+    if "load" in out:  # cyclictest's wake-up times, the deadlines it skipped after a stall accounted for
+        idx, lat_c = cyclictest.parse_verbose(so, period_us, 0.0, with_index=True)
+        keep = idx >= int(round(skip_s * 1e6 / period_us))
+        t_c = cyclictest.wake_times(lat_c, t_ct0, period_us)
+        out["load"]["cyclictest"] = on_off(lat_c[keep], t_c[keep], out["load"]["blocks"])
         del out["load"]["blocks"]
     out["cyclictest_us_with_startup"] = lat_stats(cyclictest.parse_verbose(so, period_us, 0.0))
     lat, cy = out["lateness_us"], out["cyclictest_us"]
