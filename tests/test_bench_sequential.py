@@ -123,3 +123,19 @@ def test_bench_loop_reports_sequential_verdicts_intervals_and_pairs(capsys):
     out = capsys.readouterr().out
     assert "90 % CI [0.70, 0.70] on 4 pairs (threshold 1.50) [PASS]" in out
     assert "4 pairs run" in out
+
+
+def test_a_run_that_does_not_start_is_run_again_and_reported():
+    from amrd.bench.loop import _bench_loop
+
+    calls = []
+
+    def flaky(hz, active, seconds, load_block_s=None):
+        calls.append((hz, active))
+        if len(calls) == 3:
+            raise RuntimeError("daemon not RUNNING after start: IDLE (start refused: faults: can_rx_overload)")
+        return _bench_run(hz, active, seconds, load_block_s)
+    lp = _bench_loop(False, None, run=flaky)
+    assert lp["failed_runs"] == [{"hz": 100, "active": True, "error": "daemon not RUNNING after start: IDLE "
+                                  "(start refused: faults: can_rx_overload)"}]
+    assert lp["100hz"]["pairs_run"] == 4 and [r["active"] for r in lp["100hz"]["runs"][:4]] == [False, True, True, False]

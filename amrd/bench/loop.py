@@ -27,6 +27,8 @@ LOAD_SECONDS, LOAD_SECONDS_QUICK, LOAD_BLOCK_S = 14, 5, 0.3  # the within-run se
 
 LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclictest's and the loop's)
 
+RUN_TRIES = 3  # a run whose daemon does not reach RUNNING (a fault at start-up on this VM) is run again
+
 
 def bench_loop(quick: bool, pairs: int | None = None) -> dict:
     try:
@@ -245,6 +247,16 @@ def _bench_loop(quick: bool, pairs_override: int | None = None, run=None) -> dic
     checks or the maximum is reached; every run measures the loop and cyclictest over the same window,
     after its start-up second. `run(hz, active, seconds[, load_block_s=])`: run_daemon unless given."""
     run = run or run_daemon
+    failed: list[dict] = []
+
+    def attempt(hz, active, secs, **kw):
+        for k in range(RUN_TRIES):
+            try:
+                return run(hz, active, secs, **kw)
+            except RuntimeError as e:  # reported; the pair goes on with a fresh run
+                failed.append({"hz": hz, "active": active, "error": str(e)})
+                if k == RUN_TRIES - 1:
+                    raise
     seconds = LOOP_SECONDS_QUICK if quick else LOOP_SECONDS
     hi = pairs_override or (LOOP_PAIRS_QUICK if quick else MAX_PAIRS)
     lo = min(hi, LOOP_PAIRS_QUICK if quick else MIN_PAIRS)
@@ -252,12 +264,13 @@ def _bench_loop(quick: bool, pairs_override: int | None = None, run=None) -> dic
                       "skip_s": LOOP_SKIP_S, "order": "ABBA", "priority": LOOP_PRIORITY}}
     for hz in (100, 500):
         seq = Sequential(min_pairs=lo, max_pairs=hi)
-        runs = run_sequential(lambda active: run(hz, active, seconds), seq)
+        runs = run_sequential(lambda active: attempt(hz, active, seconds), seq)
         out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs), "sequential": seq.result(), "pairs_run": len(runs) // 2}
         # the worker's load alone, within one run: back-to-back selections in random blocks vs idle blocks
-        lr = run(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
+        lr = attempt(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
         out[f"{hz}hz"]["load"] = lr.get("load")
         out[f"{hz}hz"]["load_run"] = {k: v for k, v in lr.items() if k != "load"}
     out["method"]["load"] = {"seconds": LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, "block_s": LOAD_BLOCK_S}
+    out["failed_runs"] = failed
     return out
 

@@ -138,6 +138,8 @@ def print_report(doc: dict) -> None:
               f"all runs as built: {lp['100hz']['placement_ok'] and lp['500hz']['placement_ok']}; "
               f"cyclictest on cpu {lp['500hz']['runs'][-1]['cyclictest_cpu']}")
         print(f"  loop realtime knobs: {lp['500hz']['runs'][-1]['realtime']}")
+        for fr in lp.get("failed_runs", []):
+            print(f"  loop run repeated: {fr['hz']} Hz {'active' if fr['active'] else 'inactive'}: {fr['error']}")
     pc = doc["pose_to_can_us"]
     if "skipped" in pc:
         print(f"  pose_to_can_us: skipped ({pc['skipped']})")
