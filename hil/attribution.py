@@ -184,8 +184,16 @@ __all__ = ["HOST_STALL", "PROCESS_STALL", "Stall", "Canary", "TripLog", "stalls_
            "attribute", "by_cause", "host_only"]
 
 
+def split_at_end(trips: list[dict], t_end: float | None) -> tuple[list[dict], list[dict]]:
+    """(the trips up to t_end, the ones after it: the run's teardown, which no witness covers)."""
+    if t_end is None:
+        return list(trips), []
+    return [t for t in trips if t["t"] <= t_end], [t for t in trips if t["t"] > t_end]
+
+
 def run_trips(drive, build) -> tuple[list[dict], dict]:
-    """A finished drive's trips, attributed, and what each witness saw: {witness: {stalls, max_ms}}."""
+    """A finished drive's trips, attributed, and what each witness saw: {witness: {stalls, max_ms}}; the
+    trips after the measured run (`drive.t_end`) are listed in the second's `after_end`, not attributed."""
     thr = witness_threshold(build)
     stalls: list[Stall] = []
     seen: dict = {}
@@ -209,7 +217,9 @@ def run_trips(drive, build) -> tuple[list[dict], dict]:
                               "wakes": int(len(late)), "at": listed(cs)}
     seen["threshold_ms"] = round(thr * 1e3, 1)
     drive.trips.poll()
-    trips = attribute(drive.trips.trips, stalls, lookback_s(build), cyclictest_ran=ct_ran)
+    during, after = split_at_end(drive.trips.trips, getattr(drive, "t_end", None))
+    trips = attribute(during, stalls, lookback_s(build), cyclictest_ran=ct_ran)
+    seen["after_end"] = [{k: v for k, v in t.items() if k != "t"} for t in after]
     for tr in trips:
         tr.pop("t", None)  # the daemon's clock: meaningless outside the run (t_s is since the daemon opened)
     return trips, seen

@@ -27,6 +27,7 @@ class Drive:
         self.canary = None  # real time: the in-process stall witness (hil.attribution.Canary)
         self.cyclictest = None
         self.cyclictest_result: dict | None = None
+        self.t_end: float | None = None  # real time: the end of the measured run (time.monotonic)
 
     def _check_started(self) -> None:
         d = self.rig.daemon

@@ -70,6 +70,7 @@ class Realtime(Drive):
                     self.soak.sample(time.monotonic() - wall0, self.tau)
             self.progress(self.tau, final=True)
             self.trips.poll()
+            self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
             self.cyclictest_result = ct.stop() if ct else None
         finally:
             if self.canary is not None:

@@ -122,3 +122,12 @@ def test_soak_verdict_judges_only_trips_not_caused_by_the_host():
                                                      "why": "no trip of the daemon's own"}
     v = soak_verdict({"trips": [host, own]})
     assert not v["pass"] and v["judged_trips"] == 1 and "pose_stale at 7.0 s" in v["why"]
+
+
+def test_trips_after_the_measured_run_are_the_teardowns_not_judged():
+    from hil.attribution import split_at_end
+
+    trips = [trip(10.0), trip(601.3, guard="pose_stale", reason="pose stale: 0.203 s")]
+    during, after = split_at_end(trips, 600.5)
+    assert [t["t"] for t in during] == [10.0] and [t["t"] for t in after] == [601.3]
+    assert split_at_end(trips, None) == (trips, [])  # lock-step: the whole run
