@@ -212,3 +212,17 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
     assert ratios["command_age"] <= RT_RATIO, ratios
     assert ratios["feedback_age"] <= RT_RATIO, ratios
     assert m["frames"]["node_timeouts"] == 0
+def test_realtime_run_on_vcan_attributes_every_trip():
+    """The daemon's own fixed-rate loop on vcan0 in real time beside cyclictest and the canary: a trip out of
+    RUNNING is allowed only when a witness saw the host stall in its window (issue 16)."""
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    from hil.runner import HilRun, RunOptions
+
+    from test_hil_realtime import assert_trips_are_the_hosts
+
+    m = HilRun("paper", RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", duration=4.0, progress=False,
+                                   keep_series=False)).run()
+    assert m["ticks"] > 0 and m["frames"]["nodes_rx"] > 0
+    assert_trips_are_the_hosts(m)

@@ -12,17 +12,22 @@ import time
 from .. import cyclictest
 from .common import lat_stats
 from .loop_stats import in_selection, on_off, summarize_loop
+from .sequential import MAX_PAIRS, MIN_PAIRS, Sequential, run_sequential
 
 
 LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
 
-LOOP_PAIRS, LOOP_PAIRS_QUICK = 6, 2  # inactive/active pairs per rate (ABBA order)
+# inactive/active pairs per rate (ABBA order): the sequential rule (bench/sequential.py) looks from MIN_PAIRS on
+# and stops at MAX_PAIRS (--loop-pairs N: the maximum); quick: two pairs, a smoke run (mostly UNDECIDED)
+LOOP_PAIRS_QUICK = 2
 
 LOOP_SECONDS, LOOP_SECONDS_QUICK = 5, 3  # measured seconds per run (integers: cyclictest -D)
 
 LOAD_SECONDS, LOAD_SECONDS_QUICK, LOAD_BLOCK_S = 14, 5, 0.3  # the within-run selection-load run per rate
 
 LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclictest's and the loop's)
+
+RUN_TRIES = 3  # a run whose daemon does not reach RUNNING (a fault at start-up on this VM) is run again
 
 
 def bench_loop(quick: bool, pairs: int | None = None) -> dict:
@@ -223,9 +228,11 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     so = cyclictest.communicate(ct, total + 10) if ct is not None else ""
     cyc = cyclictest.parse_verbose(so, period_us, skip_s)
     out["cyclictest_us"] = lat_stats(cyc)
-    if "load" in out:  # cyclictest's cycle i woke at about t_ct0 + (i + 1) period
-        idx, lat_c = cyclictest.parse_verbose(so, period_us, skip_s, with_index=True)
-        out["load"]["cyclictest"] = on_off(lat_c, t_ct0 + (idx + 1) * period_us * 1e-6, out["load"]["blocks"])
+    if "load" in out:  # cyclictest's wake-up times, the deadlines it skipped after a stall accounted for
+        idx, lat_c = cyclictest.parse_verbose(so, period_us, 0.0, with_index=True)
+        keep = idx >= int(round(skip_s * 1e6 / period_us))
+        t_c = cyclictest.wake_times(lat_c, t_ct0, period_us)
+        out["load"]["cyclictest"] = on_off(lat_c[keep], t_c[keep], out["load"]["blocks"])
         del out["load"]["blocks"]
     out["cyclictest_us_with_startup"] = lat_stats(cyclictest.parse_verbose(so, period_us, 0.0))
     lat, cy = out["lateness_us"], out["cyclictest_us"]
@@ -233,25 +240,37 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     return out
 
 
-def _bench_loop(quick: bool, pairs_override: int | None = None) -> dict:
-    """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: `pairs` inactive/active
-    pairs of short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that
-    a drift of the host's load falls on both conditions alike; every run measures the loop and cyclictest
-    over the same window, after its start-up second."""
-    pairs, seconds = (LOOP_PAIRS_QUICK, LOOP_SECONDS_QUICK) if quick else (LOOP_PAIRS, LOOP_SECONDS)
-    pairs = pairs_override or pairs
-    out = {"method": {"pairs": pairs, "seconds_per_run": seconds, "skip_s": LOOP_SKIP_S, "order": "ABBA",
-                      "priority": LOOP_PRIORITY}}
+def _bench_loop(quick: bool, pairs_override: int | None = None, run=None) -> dict:
+    """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: inactive/active pairs of
+    short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that a drift
+    of the host's load falls on both conditions alike, added until the sequential rule decides both loop
+    checks or the maximum is reached; every run measures the loop and cyclictest over the same window,
+    after its start-up second. `run(hz, active, seconds[, load_block_s=])`: run_daemon unless given."""
+    run = run or run_daemon
+    failed: list[dict] = []
+
+    def attempt(hz, active, secs, **kw):
+        for k in range(RUN_TRIES):
+            try:
+                return run(hz, active, secs, **kw)
+            except RuntimeError as e:  # reported; the pair goes on with a fresh run
+                failed.append({"hz": hz, "active": active, "error": str(e)})
+                if k == RUN_TRIES - 1:
+                    raise
+    seconds = LOOP_SECONDS_QUICK if quick else LOOP_SECONDS
+    hi = pairs_override or (LOOP_PAIRS_QUICK if quick else MAX_PAIRS)
+    lo = min(hi, LOOP_PAIRS_QUICK if quick else MIN_PAIRS)
+    out = {"method": {"pairs": f"{lo}..{hi}", "min_pairs": lo, "max_pairs": hi, "seconds_per_run": seconds,
+                      "skip_s": LOOP_SKIP_S, "order": "ABBA", "priority": LOOP_PRIORITY}}
     for hz in (100, 500):
-        runs = []
-        for k in range(pairs):
-            for active in ((False, True) if k % 2 == 0 else (True, False)):
-                runs.append(run_daemon(hz, active, seconds))
-        out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs)}
+        seq = Sequential(min_pairs=lo, max_pairs=hi)
+        runs = run_sequential(lambda active: attempt(hz, active, seconds), seq)
+        out[f"{hz}hz"] = {"runs": runs, **summarize_loop(runs), "sequential": seq.result(), "pairs_run": len(runs) // 2}
         # the worker's load alone, within one run: back-to-back selections in random blocks vs idle blocks
-        lr = run_daemon(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
+        lr = attempt(hz, False, LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, load_block_s=LOAD_BLOCK_S)
         out[f"{hz}hz"]["load"] = lr.get("load")
         out[f"{hz}hz"]["load_run"] = {k: v for k, v in lr.items() if k != "load"}
     out["method"]["load"] = {"seconds": LOAD_SECONDS_QUICK if quick else LOAD_SECONDS, "block_s": LOAD_BLOCK_S}
+    out["failed_runs"] = failed
     return out
 
