@@ -228,6 +228,7 @@ class CanLink:
         self._fb_sync = [-1] * n
         self._wall = 0.0  # time.time() at the start of the current read
         self._ts_offset = None  # backend timestamp -> wall clock (None: not seen yet)
+        self._budget_lag = None  # age of the newest frame read at the last tick whose budget ran out [s]
         self._rx_behind = 0  # consecutive ticks whose drain could not keep up
         self._foreign_master_t = -math.inf  # daemon clock of the last foreign master / e-stop frame
         self._foreign_estop_t = -math.inf
@@ -240,7 +241,7 @@ class CanLink:
             "tx_frames": 0, "rx_frames": 0, "tx_errors": 0, "error_frames": 0, "bus_off": 0,
             "decode_errors": 0, "unknown_frames": 0, "short_frames": 0, "encode_errors": 0,
             "foreign_frames": 0, "rx_overflow": 0, "foreign_master_frames": 0, "own_echo_frames": 0,
-            "rx_stale_frames": 0,
+            "rx_stale_frames": 0, "rx_behind_budget": 0,
         }
         self.max_rx_per_read = _MAX_RX_PER_READ
         self.min_rx_per_read = 64 + 8 * n  # always drained before the budget may stop a read (a preempted
@@ -629,10 +630,12 @@ class CanLink:
                     or (m.is_fd and not fd) or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
                 self._on_frame(m, now, tf)
             if count >= floor and clock() > deadline:
-                behind = True
+                behind = self._falling_behind(wall, t_last)
                 break
         else:
-            behind = True
+            behind = self._falling_behind(wall, t_last)
+        if not behind:
+            self._budget_lag = None
         if t_last is not None and wall - t_last > self.fb_timeout:
             self.counters["rx_stale_frames"] += 1
             behind = True
@@ -646,6 +649,15 @@ class CanLink:
                             {"ticks": self._rx_behind, "rx_frames": self.counters["rx_frames"]}, force=True)
         else:
             self._rx_behind = 0
+
+    def _falling_behind(self, wall: float, t_last) -> bool:
+        """The budget ran out with frames left. A backlog (after the host stalled the loop) is worked off
+        when the newest frame read gets younger from one such tick to the next: not behind. A flood the
+        drain cannot keep up with makes it older (or no younger): behind."""
+        self.counters["rx_behind_budget"] += 1
+        lag = wall - t_last if t_last is not None else 0.0
+        prev, self._budget_lag = self._budget_lag, lag
+        return prev is None or lag >= prev - 1e-4
 
     def _frame_wall(self, m, wall: float) -> float:
         """The frame's time on the host's wall clock: its own stamp (a backend on another clock
