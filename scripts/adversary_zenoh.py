@@ -7,7 +7,7 @@ listening on tcp/127.0.0.1:<free port> with the shipped systemd/zenoh-robot.json
 ACL; a temporary credentials file). Sessions connect as mocap, operator, observer (monitor), and an
 unlisted user, in client mode, scouting off. Every stream is bounded in count and time. The CLI probes
 run amrctl / amrd run as subprocesses with timeouts. Prints the probe table (markdown) of
-docs/reliability-zenoh.md.
+docs/reliability.md.
 """
 from __future__ import annotations
 
