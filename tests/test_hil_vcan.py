@@ -218,6 +218,9 @@ def test_realtime_run_on_vcan_attributes_every_trip():
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)
+    if os.environ.get("AMRD_VCAN_RT") != "1":
+        pytest.skip("opt-in (AMRD_VCAN_RT=1): the real-time HIL needs a guest with KVM; under the CI's software "
+                    "emulation the mocap cannot keep its poses fresh enough for the daemon to start")
     from hil.runner import HilRun, RunOptions
 
     from test_hil_realtime import assert_trips_are_the_hosts
