@@ -38,6 +38,9 @@ class RunOptions:
     # "peer": the daemon listens for the mocap's direct link; "client": the daemon is a client of the routers
     # only and the mocap reaches it through them (a router loss is then a pose loss)
     zenoh_mode: str = "peer"
+    # the robot wired differently from its build file (hil.miswire.Miswire: swapped ids, reversed encoder, ...);
+    # None: wired as the build says
+    miswire: object = None
 
 
 class HilError(RuntimeError):

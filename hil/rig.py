@@ -66,12 +66,17 @@ class Rig:
         lockstep = o.clock == "lockstep"
         for s in sc.obstacles:
             s.repeat_s = (sc.soak_repeat_s or sc.duration_s) if o.soak else None
-        self.plant = Plant(b, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
+        params = sc.plant
+        if o.miswire is not None and o.miswire.plant_changes():
+            import dataclasses
+
+            params = dataclasses.replace(params, **o.miswire.plant_changes())
+        self.plant = Plant(b, params, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
         self._obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
         self.freeze_obstacles(True)
         self.bus_daemon, self.bus_nodes = open_buses(o.bus, fd=bool(b.can.fd))
         sync_timeout = 0.1 if lockstep else 0.5  # real time: survive the VM's CPU steals
-        self.nodes = TimedNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout)
+        self.nodes = TimedNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout, miswire=o.miswire)
         self.nodes.max_record = 0 if o.soak else o.max_record
         self.nodes.record_applied = not o.soak
         if o.listen:
