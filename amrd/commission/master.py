@@ -4,17 +4,22 @@
 one disabled: enable=0, zero rates, grounded), one Sync, lets one control period pass (`wait(dt)`: a sleep on
 a real bus, the HIL's lock-step step in tests) and drains what the nodes answered. Raw values only: nothing
 here knows a calibration. Another master on the bus (a Sync, Command or Reset this master did not send) and
-an e-stop from anywhere are recorded (`foreign`, `estop_seen`) for the procedure to stop on.
+an e-stop from anywhere are recorded (`foreign`, `estop_seen`) for the procedure to stop on. Each Feedback is
+placed on the Sync it answers by its receive stamp (`fb_sync`), so a drain that runs late on a loaded host does
+not shift a measured time by a period; `sync_time` gives when a Sync was sent.
 """
 from __future__ import annotations
 
 import math
+import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import can
 import firmware_protocol as fp
 
 _HOST = (fp.Sync, fp.Command, fp.Reset)
+SYNC_HISTORY = 1024  # Syncs remembered for `sync_time` (10 s at 100 Hz: longer than any one measurement)
 
 
 @dataclass
@@ -33,6 +38,7 @@ class NodeView:
     wheel_angle: tuple = (math.nan, math.nan)
     wheel_rate: tuple = (math.nan, math.nan)
     fb_tick: int = -1  # the master's tick of the last Feedback
+    fb_sync: int = -1  # the Sync the last Feedback answers (by its receive stamp: robust to a late drain)
 
 
 @dataclass
@@ -46,7 +52,9 @@ class Master:
     bad_frames: int = 0
     tick_no: int = 0
     t: float = 0.0  # seconds of commissioning so far (tick count / rate on the master's own timeline)
+    clock: object = None  # clock() -> s for `sync_time` (real time: time.monotonic); None: the timeline `t`
     _counter: dict = field(default_factory=dict)
+    _syncs: deque = field(default_factory=lambda: deque(maxlen=SYNC_HISTORY))  # (wall stamp, clock time, Sync no.)
 
     @property
     def dt(self) -> float:
@@ -72,11 +80,28 @@ class Master:
             yaw, wheels, lift, enable = cmds.get(nid, (0.0, (0.0, 0.0), False, False))
             c = self._counter[nid] = (self._counter.get(nid, 0) + 1) & 0xFF
             self._send(fp.Command(nid, float(yaw), (float(wheels[0]), float(wheels[1])), bool(lift), bool(enable), c))
+        self._syncs.append((time.time(), self.clock() if self.clock is not None else self.t, self.tick_no))
         self._send(fp.Sync(self.tick_no & 0xFFFF))
         self.tick_no += 1
         self.wait(self.dt)
         self.t += self.dt
         self.drain()
+
+    def sync_time(self, number: int) -> float | None:
+        """When Sync `number` was sent (the master's clock), None when it is no longer remembered."""
+        for _, t, k in reversed(self._syncs):
+            if k == number:
+                return t
+        return None
+
+    def _answered_sync(self, stamp: float) -> int:
+        """The Sync a node frame received with wall stamp `stamp` answers: the last one sent before it (the
+        latest one when the backend does not stamp frames)."""
+        if stamp and self._syncs and stamp >= self._syncs[0][0]:
+            for w, _, k in reversed(self._syncs):
+                if w <= stamp:
+                    return k
+        return self.tick_no - 1
 
     def estop(self) -> None:
         self._send(fp.EStop(True))
@@ -113,5 +138,6 @@ class Master:
                 v.pitch = fp.PitchState(msg.pitch).name
                 v.faults = int(msg.faults)
                 v.fb_tick = self.tick_no
+                v.fb_sync = self._answered_sync(m.timestamp)
             elif isinstance(msg, fp.WheelFeedback):
                 v.wheel_angle, v.wheel_rate = tuple(msg.wheel_angle), tuple(msg.wheel_rate)

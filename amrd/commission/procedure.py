@@ -5,10 +5,10 @@ foreign Sync / Command stops the procedure), the robot laid out straight on the 
 mechanical zero: the raw reading at rest is the yaw zero offset), wheels grounded, room for a few cm.
 
 Per segment i, with every other node disabled (enable=0: zero rates, grounded):
-  yaw     +r for A/r s then -r for A/r s (a triangle of height A), r = yaw_rate_fraction x limits.joint_rate,
+  yaw     +r for A/r s, held, then -r for A/r s (a trapezoid of height A), r = yaw_rate_fraction x limits.joint_rate,
           A = yaw_amplitude_fraction x limits.joint_angle; read back: the node's raw Feedback yaw, the other
           nodes' (they must not move) and the head pose (which joint moved, and its true direction)
-  wheel   per wheel slot: +w for T then -w for T (back to the start), w = wheel_rate_fraction x
+  wheel   per wheel slot: +w for T, held, then -w for T (back to the start), w = wheel_rate_fraction x
           limits.wheel_rate; read back: WheelFeedback and the head pose (the robot's true direction)
   pitch   lift, then ground, each bounded by pitch_timeout_s: ticks from the command to LIFTED / GROUNDED;
           skipped when lifting that axis alone is not statically stable (amrd.model.stability)
@@ -129,7 +129,9 @@ class Procedure:
         if self.pose_fn is None:
             return None
         p = self.pose_fn()
-        return None if p is None else np.asarray(p, dtype=float)
+        if p is None:
+            raise Abort("the pose stream is not fresh: fix the mocap or commission without --pose")
+        return np.asarray(p, dtype=float)
 
     def _safe_end(self) -> None:
         """Every node disabled and grounded: disabled Commands until all report GROUNDED (bounded)."""
@@ -137,10 +139,22 @@ class Procedure:
         for _ in range(int(math.ceil(self.pitch_timeout * m.rate_hz)) + 1):
             try:
                 m.tick()
+            except Abort:
+                continue  # the operator's interrupt or the time bound, raised once: keep grounding
             except Exception:
                 return
             if all(v.pitch in ("GROUNDED", "unknown") for v in m.nodes.values()):
                 return
+
+    def max_duration_s(self) -> float:
+        """The longest the procedure can take on its own timeline: every step at its bound (pitch timeouts
+        included), for the real-time master's overall time limit."""
+        b, lim = self.b, self.lim
+        ticks = lambda s: max(1, int(round(s * b.rate_hz))) / b.rate_hz  # noqa: E731
+        pitch = int(math.ceil(self.pitch_timeout * b.rate_hz)) / b.rate_hz
+        seg = (2 * ticks(self.A / self.r) + 2 * ticks(lim.settle_s)
+               + 2 * (2 * ticks(lim.wheel_time_s) + 2 * ticks(lim.settle_s)) + 2 * pitch + ticks(lim.settle_s))
+        return 1.5 * fp.HEARTBEAT_PERIOD_S + ticks(lim.rest_s) + b.n * seg + pitch + 2.0 / b.rate_hz
 
     # ------------------------------------------------------------------ steps
     def run(self) -> Result:
@@ -152,8 +166,7 @@ class Procedure:
             self._check()
             res.discovered = {nid: {"state": v.state, "version": v.version, "n_wheels": v.n_wheels,
                                     "heartbeats": v.heartbeats} for nid, v in sorted(m.nodes.items())}
-            if self.pose_fn is not None and self._pose() is None:
-                raise Abort("the pose stream is not fresh: fix the mocap or commission without --pose")
+            self._pose()  # with a pose stream: fresh before anything moves
             self._ticks(self.lim.rest_s)  # every node disabled; the robot at rest, laid out straight
             self._rest = {nid: v.yaw for nid, v in m.nodes.items()}
             for nid in self.b.node_ids:
@@ -176,6 +189,8 @@ class Procedure:
         t_half = self.A / self.r
         p0 = self._pose()
         self._ticks(t_half, {nid: (self.r, (0.0, 0.0), False, True)}, bound_yaw=True)
+        # held at the peak: Feedback and the pose stream (its latency) show the joint at rest there
+        self._ticks(lim.settle_s, {nid: (0.0, (0.0, 0.0), False, True)}, bound_yaw=True)
         p1 = self._pose()
         peak = m.nodes[nid].yaw
         others = max((abs(_unwrap_delta(self._rest[k], v.yaw)) for k, v in m.nodes.items()
@@ -197,6 +212,7 @@ class Procedure:
             wr[slot] = self.w
             a0, q0 = m.nodes[nid].wheel_angle[slot], self._pose()
             self._ticks(lim.wheel_time_s, {nid: (0.0, tuple(wr), False, True)})
+            self._ticks(lim.settle_s, {nid: (0.0, (0.0, 0.0), False, True)})  # at rest: the pose has caught up
             a1, q1 = m.nodes[nid].wheel_angle[slot], self._pose()
             wr[slot] = -self.w
             self._ticks(lim.wheel_time_s, {nid: (0.0, tuple(wr), False, True)})
@@ -223,9 +239,12 @@ class Procedure:
 
     def _pitch(self, nid: int, lift: bool, target: str) -> float | None:
         m = self.m
-        for k in range(1, int(math.ceil(self.pitch_timeout * m.rate_hz)) + 1):
+        s0 = m.tick_no  # the Sync the command acts at
+        for _ in range(int(math.ceil(self.pitch_timeout * m.rate_hz))):
             m.tick({nid: (0.0, (0.0, 0.0), lift, True)})
             self._check()
-            if m.nodes[nid].pitch == target:
-                return (k - 1) / m.rate_hz  # the command acts at the first Sync; Feedback of Sync k shows it
+            v = m.nodes[nid]
+            if v.pitch == target:
+                t0, t1 = m.sync_time(s0), m.sync_time(v.fb_sync)  # the Feedback of that Sync shows it
+                return None if t0 is None or t1 is None else max(0.0, t1 - t0)
         return None

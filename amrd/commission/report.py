@@ -32,16 +32,36 @@ def text(out: dict) -> str:
     return "\n".join(lines)
 
 
+def calibrated_text(old: str, label: str, calibration: dict) -> tuple[str, str]:
+    """(new file text, unified diff against `old`): the operator's text kept line for line (comments too) with
+    its top-level `calibration:` block, if any, replaced by the measured one at the end of the file."""
+    lines = old.splitlines(True)
+    keep, inside = [], False
+    for ln in lines:
+        top = bool(ln.strip()) and not ln[0].isspace() and not ln.startswith("#")
+        if top:
+            inside = ln.startswith("calibration:")
+        if not inside:
+            keep.append(ln)
+    while keep and not keep[-1].strip():
+        keep.pop()
+    if keep and not keep[-1].endswith("\n"):
+        keep[-1] += "\n"
+    block = yaml.safe_dump({"calibration": calibration}, sort_keys=False, default_flow_style=None, width=100)
+    new = "".join(keep) + "\n# measured by amrctl commission (docs/commissioning.md)\n" + block
+    doc_old, doc_new = yaml.safe_load(old) or {}, yaml.safe_load(new)
+    doc_old["calibration"] = calibration
+    if doc_new != doc_old:  # a layout the line filter cannot keep (e.g. a flow-style document): dump it whole
+        new = "# " + label + " with the calibration measured by amrctl commission\n" + yaml.safe_dump(
+            doc_old, sort_keys=False, default_flow_style=None)
+    diff = "".join(difflib.unified_diff(lines, new.splitlines(True), label, "calibrated"))
+    return new, diff
+
+
 def calibrated_document(build_path: str | Path, calibration: dict) -> tuple[str, str]:
     """(new file text, unified diff against the operator's file): the file with its calibration section replaced."""
     src = Path(build_path)
-    old = src.read_text()
-    doc = yaml.safe_load(old)
-    doc["calibration"] = calibration
-    new = ("# the build file " + src.name + " with the calibration measured by amrctl commission\n"
-           + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
-    diff = "".join(difflib.unified_diff(old.splitlines(True), new.splitlines(True), str(src), "calibrated"))
-    return new, diff
+    return calibrated_text(src.read_text(), str(src), calibration)
 
 
 def write_new(path: str | Path, body: str) -> None:

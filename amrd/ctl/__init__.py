@@ -1,5 +1,5 @@
 """`amrctl`: command-line client of amrd over zenoh (status, monitor, commands, record, plot, foxglove; list and
-monitor --all over every robot behind a router).
+monitor --all over every robot behind a router; commission, on the CAN bus with the daemon stopped).
 
 Connection flags follow zenoh's own tools (z_get, z_sub). Exit codes: 0 ok, 1 the daemon replied
 err (or a local failure), 2 usage error, 3 daemon not reachable. See docs/amrctl.md.
@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("file", metavar="FILE")
     pl.add_argument("--out", required=True, metavar="DIR", help="output folder")
     pl.add_argument("--build", metavar="NAME|FILE", help="build geometry (default: the recording's config record)")
+    from .commission import add_parser as add_commission
+
+    add_commission(sub)
     cl = sub.add_parser("call", help="send any command verb with a raw JSON body (for debugging)")
     cl.add_argument("cmd", metavar="CMD", help="verb under amr/R/cmd/")
     cl.add_argument("body", nargs="?", default="", metavar="JSON", help="request body (default empty)")
@@ -285,6 +288,10 @@ def _run(a, out, err, console) -> int:
         from .recording import run_plot
 
         return run_plot(a.file, a.out, a.build, out)
+    if a.verb == "commission":
+        from .commission import run_commission
+
+        return run_commission(a, lambda: _target(a), out, err)
     if a.verb == "call" and (not a.cmd or any(c in a.cmd for c in "/*$#?")):
         raise CtlError(f"call: {a.cmd!r} is not a single verb", EXIT_USAGE)
     verb, body = _request(a)  # usage errors before any connection
