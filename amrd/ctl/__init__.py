@@ -88,7 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("status", help="query the daemon's status")
     s.add_argument("--json", action="store_true", help="print the raw result as JSON")
     for verb, h in SIMPLE_VERBS.items():
-        sub.add_parser(verb, help=h)
+        v = sub.add_parser(verb, help=h)
+        if verb == "start":
+            v.add_argument("--force", action="store_true",
+                           help='start {"force": true}: also on a build whose calibration is marked unverified '
+                                "(never without a pose, feedback, or with a fault)")
     t = sub.add_parser("trajectory", help="set the head's desired trajectory, from the current pose")
     tk = t.add_subparsers(dest="kind", required=True, metavar="KIND")
     tl = tk.add_parser("line", help="straight line ahead of the head")
@@ -263,6 +267,8 @@ def _request(a) -> tuple[str, dict | None]:
         if not isinstance(body, dict):
             raise CtlError("call: body must be a JSON object", EXIT_USAGE)
         return a.cmd, body
+    if a.verb == "start" and a.force:
+        return "start", {"force": True}
     return a.verb, None
 
 
