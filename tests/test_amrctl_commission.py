@@ -222,3 +222,10 @@ def test_realtime_wait_is_bounded_and_aborts_once():
     now[0] += 1.0  # a stall of many periods: no burst of zero-length waits, the schedule restarts
     w(0.01)
     assert slept[-1] == pytest.approx(0.01) and w.late_periods == 1
+
+
+def test_amrctl_start_force_sends_force_true_and_plain_start_sends_nothing():
+    from amrd.ctl import _request, build_parser
+
+    assert _request(build_parser().parse_args(["start", "--force"])) == ("start", {"force": True})
+    assert _request(build_parser().parse_args(["start"])) == ("start", None)
