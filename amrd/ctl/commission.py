@@ -112,7 +112,7 @@ def _build_text(arg: str) -> tuple[str, str]:
     return f.read_text(encoding="utf-8"), f"build {arg}"
 
 
-def _check_out(out: str | None, build_arg: str) -> None:
+def _check_out(out: str | None) -> None:
     if out is None:
         return
     p = Path(out)
@@ -158,7 +158,7 @@ def run_commission(a, target_fn, out, err) -> int:
         raise CtlError(f"--build: {str(e).splitlines()[0]}", EXIT_USAGE) from None
     except (OSError, UnicodeDecodeError) as e:
         raise CtlError(f"--build {a.build}: cannot read it ({getattr(e, 'strerror', None) or e})", EXIT_USAGE) from None
-    _check_out(a.out, a.build)
+    _check_out(a.out)
     if build.can.fd:
         raise CtlError(f"--build {a.build}: can.fd is set; commissioning speaks classic CAN (protocol 1) only: "
                        f"commission with the nodes on protocol 1, then switch to CAN FD", EXIT_USAGE)
@@ -213,8 +213,8 @@ def run_commission(a, target_fn, out, err) -> int:
                            f"name)", EXIT_ERR) from None
         except OSError as e:
             raise CtlError(f"--out {a.out}: cannot write it ({e.strerror or e})", EXIT_ERR) from None
-        print(f"calibrated build written to {a.out}: check it (amrd check-config {a.out}), install it as the daemon's build "
-              f"(amrd run --config FILE) after reading the diff", file=err)
+        print(f"calibrated build written to {a.out}: check it (amrd check-config {a.out}) and install it as the "
+              f"daemon's build (amrd run --config FILE) after reading the diff", file=err)
     else:
         print("nothing written: give --out FILE to write the calibrated build", file=err)
     if not result["calibration"]["verified"]:
