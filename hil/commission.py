@@ -52,8 +52,8 @@ def commission(build, miswire: Miswire, pose: bool = True, limits: MotionLimits 
 
 class RealtimeRobot:
     """The miswired simulated robot in real time, for `amrctl commission` on a real clock: the virtual nodes and
-    the plant in a thread on python-can's virtual bus `channel` (the plant advancing at each Sync, by at most
-    5 periods after a stall), and with `pose_endpoint` (tcp/127.0.0.1:PORT) a zenoh peer listening there that
+    the plant in a thread on python-can's virtual bus `channel` (the plant advancing one period at each Sync),
+    and with `pose_endpoint` (tcp/127.0.0.1:PORT) a zenoh peer listening there that
     publishes the head pose on amr/<robot>/pose at `pose_hz`. Every loop is bounded by `max_s`; use as a context
     manager (the threads stop and the bus and session close on exit)."""
 
@@ -78,7 +78,7 @@ class RealtimeRobot:
             self.bus = can.Bus(interface="virtual", channel=self.channel)
             self.nodes = VirtualNodes(self.build, self.plant, self.bus, miswire=self.mis, sync_timeout=0.5)
             self.nodes.record_applied = False
-            self.nodes.step_plant_on_sync(max_dt=5.0 / self.build.rate_hz, lock=self.lock)
+            self.nodes.on_sync(self._step)
             if self.pose_endpoint is not None:
                 import zenoh
 
@@ -105,6 +105,12 @@ class RealtimeRobot:
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
+
+    def _step(self, now: float) -> None:
+        """One period of physics per Sync: the master's deadlines are the robot's time (a starved nodes thread
+        on a loaded host must not make the servos look faster or slower than they are)."""
+        with self.lock:
+            self.plant.step(1.0 / self.build.rate_hz)
 
     def _nodes_main(self) -> None:
         import time
