@@ -40,6 +40,7 @@ class MotionLimits:
     rest_s: float = 0.2
     feedback_missing_ticks: int = 10
     pitch_timeout_factor: float = 5.0  # x limits.pitch_transition_s (at least 1 s)
+    pose_wait_s: float = 0.5  # longest gap in the pose stream waited out (at rest) before stopping
 
 
 class Abort(Exception):
@@ -129,8 +130,16 @@ class Procedure:
         if self.pose_fn is None:
             return None
         p = self.pose_fn()
+        # read only with the robot at rest: a gap in the stream is waited out (bounded), holding still
+        hold = {self._test: (0.0, (0.0, 0.0), False, True)} if self._test is not None else None
+        for _ in range(int(round(self.lim.pose_wait_s * self.m.rate_hz))):
+            if p is not None:
+                break
+            self._ticks(1.0 / self.m.rate_hz, hold)
+            p = self.pose_fn()
         if p is None:
-            raise Abort("the pose stream is not fresh: fix the mocap or commission without --pose")
+            raise Abort(f"the pose stream is not fresh (none for {self.lim.pose_wait_s:g} s): fix the mocap or "
+                        f"commission without --pose")
         return np.asarray(p, dtype=float)
 
     def _safe_end(self) -> None:
@@ -147,13 +156,15 @@ class Procedure:
                 return
 
     def max_duration_s(self) -> float:
-        """The longest the procedure can take on its own timeline: every step at its bound (pitch timeouts
-        included), for the real-time master's overall time limit."""
+        """The longest the procedure can take on its own timeline: every step at its bound (pitch timeouts and
+        pose gaps included), for the real-time master's overall time limit."""
         b, lim = self.b, self.lim
         ticks = lambda s: max(1, int(round(s * b.rate_hz))) / b.rate_hz  # noqa: E731
         pitch = int(math.ceil(self.pitch_timeout * b.rate_hz)) / b.rate_hz
         seg = (2 * ticks(self.A / self.r) + 2 * ticks(lim.settle_s)
                + 2 * (2 * ticks(lim.wheel_time_s) + 2 * ticks(lim.settle_s)) + 2 * pitch + ticks(lim.settle_s))
+        if self.pose_fn is not None:  # each pose read may wait out a gap: p0, p1, the pitch check, q0 / q1 per slot
+            seg += (3 + 2 * 2) * lim.pose_wait_s
         return 1.5 * fp.HEARTBEAT_PERIOD_S + ticks(lim.rest_s) + b.n * seg + pitch + 2.0 / b.rate_hz
 
     # ------------------------------------------------------------------ steps

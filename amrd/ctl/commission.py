@@ -182,7 +182,7 @@ def run_commission(a, target_fn, out, err) -> int:
         except CanSetupError as e:
             raise CtlError(str(e).splitlines()[0], EXIT_ERR) from None
         stack.callback(bus.shutdown)
-        proc_probe = Procedure(build, None)
+        proc_probe = Procedure(build, None, pose=tap.fresh if tap is not None else None)
         waiter = RealtimeWait(REALTIME_SLACK * proc_probe.max_duration_s() + 2.0)
         master = Master(bus, build.rate_hz, waiter, clock=time.monotonic)
         proc = Procedure(build, master, pose=tap.fresh if tap is not None else None)
