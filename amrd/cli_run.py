@@ -53,6 +53,7 @@ def run_command(args) -> int:
     from .runtime import journal
     from .io.zenoh_config import ZenohConfigError, ZenohOpenError
     from .runtime.daemon import Daemon
+    from .io.links import make_daemon
     from .runtime.ports import StartRefused
 
     log = journal.configure(args.log_level)
@@ -86,7 +87,7 @@ def run_command(args) -> int:
         return 2
     notify = SdNotifier.from_env()
     try:
-        d = Daemon(build, notify=notify)
+        d = make_daemon(build, notify=notify)
         d.open()
     # the user must change something first: a twin daemon, the zenoh config, a CAN bus or trace that cannot be
     # used (amrd.io.can_link.CanSetupError is a ConfigError)

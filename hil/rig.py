@@ -60,6 +60,7 @@ class Rig:
     def _open(self, seed: int) -> None:
         from amrd.runtime.clock import MonotonicClock, SteppedClock, SystemWallClock, TiedWallClock
         from amrd.runtime.daemon import Daemon
+        from amrd.io.links import make_daemon
         import zenoh
 
         sc, b, o = self.sc, self.build, self.opts
@@ -95,7 +96,7 @@ class Rig:
             from .xbus import AgeTap
 
             daemon_bus = self.feedback_tap = AgeTap(self.bus_daemon, feedback_ids(b))
-        self.daemon = Daemon(b, clock=self.clock, can_bus=daemon_bus,
+        self.daemon = make_daemon(b, clock=self.clock, can_bus=daemon_bus,
                              zenoh_config=self._daemon_zenoh(), wall_clock=self.wall)
         from amrd.runtime import phaselock
 

@@ -51,6 +51,7 @@ class XprocRig(Rig):
         from amrd.runtime.clock import MonotonicClock, SystemWallClock
         from amrd.runtime.daemon import Daemon
 
+        from amrd.io.links import make_daemon
         from . import truth_shm
         from .xbus import AgeTap, SocketBus, socket_pair
 
@@ -78,7 +79,7 @@ class XprocRig(Rig):
         self.port = free_port()
         self.clock = MonotonicClock()
         self.wall = SystemWallClock()
-        self.daemon = Daemon(b, clock=self.clock, can_bus=self.bus_daemon,
+        self.daemon = make_daemon(b, clock=self.clock, can_bus=self.bus_daemon,
                              zenoh_config=loopback(self.port, listen=True), wall_clock=self.wall)
         self.phase_lock = phaselock.attach(self.daemon, b)
         self.daemon.open()

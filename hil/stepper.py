@@ -38,6 +38,7 @@ def main(args) -> int:
     from amrd.runtime.clock import SteppedClock, TiedWallClock
     from amrd.runtime.daemon import Daemon
 
+    from amrd.io.links import make_daemon
     from .handshake import wait_until_held
     from .options import parse_bus
 
@@ -56,7 +57,7 @@ def main(args) -> int:
         print(json.dumps({"ok": False, "error": "stepper needs --bus socketcan:CHANNEL"}), flush=True)
         return 2
     clock = SteppedClock(0.0)
-    d = Daemon(build, clock=clock, can_bus=bus, zenoh_config=loopback(args.zenoh_port, listen=True),
+    d = make_daemon(build, clock=clock, can_bus=bus, zenoh_config=loopback(args.zenoh_port, listen=True),
                wall_clock=TiedWallClock(clock))  # the HIL's mocap stamps on the same virtual UNIX time
     d.open()
     out = sys.stdout

@@ -33,6 +33,7 @@ from amrd.benchsupport import StandInPlant
 from amrd.config import load_build
 from amrd.runtime.clock import MonotonicClock, SteppedClock
 from amrd.runtime.daemon import Daemon
+from amrd.io.links import make_daemon
 from amrd.runtime.ports import NullNet
 
 _chan = itertools.count(1)
@@ -60,7 +61,7 @@ class Rig:
         self.plant = StandInPlant(build, self.pbus)
         self.clock = clock or SteppedClock(100.0)
         self.net = NullNet()
-        self.d = Daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net)
+        self.d = make_daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net)
         self.seq = 0
         self.d.open()
         self.plant.heartbeats()
@@ -157,7 +158,7 @@ def probe_two_daemons(bname):
     r = Rig(b)
     ob = can.Bus(interface="virtual", channel=b.can.channel)
     onet = NullNet()
-    other = Daemon(b, clock=r.clock, can_bus=ob, net_port=onet)
+    other = make_daemon(b, clock=r.clock, can_bus=ob, net_port=onet)
     try:
         r.start()
         other.open()

@@ -33,6 +33,7 @@ from amrd.benchsupport import StandInPlant  # noqa: E402
 from amrd.config import load_build  # noqa: E402
 from amrd.io.zenoh_config import free_port, make_config  # noqa: E402
 from amrd.runtime.daemon import Daemon  # noqa: E402
+from amrd.io.links import make_daemon
 
 USERS = {"amrd": "d-pw", "operator": "op-pw", "monitor": "mon-pw", "mocap": "moc-pw", "stranger": "str-pw"}
 RATE_HZ = 100.0
@@ -60,7 +61,7 @@ class Rig:
         ch = self.build.can.channel
         self.dbus, self.pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(self.build, self.pbus)
-        self.d = Daemon(self.build, can_bus=self.dbus, zenoh_config=conf)
+        self.d = make_daemon(self.build, can_bus=self.dbus, zenoh_config=conf)
         self.d.open()
         self.plant.heartbeats()
         self.plant.start_thread()
@@ -191,7 +192,7 @@ def motion_probes(r: Rig):
     for _ in range(tries):
         ch = r.build.can.channel
         bus = can.Bus(interface="virtual", channel=ch)
-        twin = Daemon(r.build, can_bus=bus, zenoh_config=make_config(
+        twin = make_daemon(r.build, can_bus=bus, zenoh_config=make_config(
             mode="peer", connect=[f"tcp/127.0.0.1:{r.port}"], user="amrd", password=USERS["amrd"]))
         try:
             twin.open()

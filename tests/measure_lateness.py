@@ -18,6 +18,7 @@ import can  # noqa: E402
 
 from amrd import payloads as pl  # noqa: E402
 from amrd.runtime.daemon import Daemon  # noqa: E402
+from amrd.io.links import make_daemon
 from amrd.runtime.ports import NullNet  # noqa: E402
 from standin import StandInPlant, pose_doc, test_build  # noqa: E402
 
@@ -30,7 +31,7 @@ def measure(rate, seconds, selection):
     dbus, pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     plant = StandInPlant(b, pbus)
     net = NullNet(keep=10)
-    d = Daemon(b, can_bus=dbus, net_port=net)
+    d = make_daemon(b, can_bus=dbus, net_port=net)
     if selection == "none":
         d.selector.submit = lambda *a, **k: None
     d.open()

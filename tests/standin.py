@@ -55,6 +55,7 @@ class LockStep:
     def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None, dbus=None):
         from amrd.runtime.clock import SteppedClock, TiedWallClock
         from amrd.runtime.daemon import Daemon
+        from amrd.io.links import make_daemon
         from amrd.runtime.ports import NullNet
 
         self.build = build
@@ -65,7 +66,7 @@ class LockStep:
         self.clock = SteppedClock(100.0)
         self.wall = TiedWallClock(self.clock)
         self.net = net or NullNet()
-        self.d = Daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net, wall_clock=self.wall)
+        self.d = make_daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net, wall_clock=self.wall)
         self.seq = 0
         self.pose_paused = False
         self.pose_override = None

@@ -15,6 +15,7 @@ import yaml
 
 can = pytest.importorskip("can")
 daemon_mod = pytest.importorskip("amrd.runtime.daemon")
+from amrd.io.links import make_daemon  # noqa: E402
 
 from amrd.config import load_build  # noqa: E402
 from amrd.ctl import main  # noqa: E402
@@ -34,7 +35,7 @@ def real_daemon():
     port = free_port()
     build = load_build("paper-n8")
     bus = can.Bus(interface="virtual", channel=f"amrctl-test-{port}")
-    d = daemon_mod.Daemon(build, can_bus=bus, zenoh_config=loopback(port, listen=True))
+    d = make_daemon(build, can_bus=bus, zenoh_config=loopback(port, listen=True))
     d.open()
     th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + RUN_S}, daemon=True)
     th.start()
@@ -99,7 +100,7 @@ def test_amrctl_drives_real_daemon_and_plots(tmp_path):
     daemon_bus = can.Bus(interface="virtual", channel=ch)
     plant = standin.StandInPlant(build, plant_bus)
     plant.start_thread()
-    d = daemon_mod.Daemon(build, can_bus=daemon_bus, zenoh_config=loopback(port, listen=True))
+    d = make_daemon(build, can_bus=daemon_bus, zenoh_config=loopback(port, listen=True))
     d.open()
     th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + RUN_S}, daemon=True)
     th.start()

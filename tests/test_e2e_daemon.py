@@ -18,6 +18,7 @@ from amrd import payloads as pl
 from amrd.io.zenoh_config import free_port, loopback
 from amrd.runtime.clock import SteppedClock
 from amrd.runtime.daemon import Daemon
+from amrd.io.links import make_daemon
 from amrd.runtime.ports import NullNet
 from standin import StandInPlant, test_build as make_build
 
@@ -32,7 +33,7 @@ class Rig:
         self.dbus = can.Bus(interface="virtual", channel=ch)
         self.pbus = can.Bus(interface="virtual", channel=ch)
         self.plant = StandInPlant(build, self.pbus)
-        self.d = Daemon(build, can_bus=self.dbus, zenoh_config=loopback(self.port, listen=True))
+        self.d = make_daemon(build, can_bus=self.dbus, zenoh_config=loopback(self.port, listen=True))
         self.d.open()
         self.plant.heartbeats()
         self.plant.start_thread()
@@ -196,7 +197,7 @@ def test_fuzz_can_frames_against_running_loop():
     sniff = can.Bus(interface="virtual", channel=ch)
     net = NullNet()
     clock = SteppedClock(0.0)
-    d = Daemon(b, clock=clock, can_bus=dbus, net_port=net)
+    d = make_daemon(b, clock=clock, can_bus=dbus, net_port=net)
     d.open()
     try:
         injected = [0]

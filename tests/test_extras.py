@@ -34,3 +34,13 @@ def test_plot_without_matplotlib_is_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert "pip install 'amrd[plots]'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_runtime_imports_neither_io_nor_zenoh_nor_python_can():
+    """Imports one-directional: model <- control <- runtime <- io / cli; the composition root
+    (amrd.io.links.make_daemon) builds the links and hands them to the daemon."""
+    code = ("import sys; import amrd.runtime.daemon, amrd.runtime.machine, amrd.runtime.intake, amrd.control.supervisor; "
+            "print(sorted(m for m in sys.modules if m.startswith('amrd.io') or m.split('.')[0] in ('zenoh', 'can')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

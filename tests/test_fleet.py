@@ -145,6 +145,7 @@ def test_fleet_options_errors_name_the_option():
 def two_daemons_behind_a_router():
     from amrd.runtime.daemon import Daemon
 
+    from amrd.io.links import make_daemon
     run_s = 10.0
     router = RouterProcess().start()
     parts = []
@@ -153,7 +154,7 @@ def two_daemons_behind_a_router():
             build = load_build("paper-n8").with_changes(zenoh={"robot": name})
             bus = can.Bus(interface="virtual", channel=f"fleet-ctl-{name}-{free_port()}")
             conf = make_config(mode="peer", listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[router.endpoint])
-            d = Daemon(build, can_bus=bus, zenoh_config=conf)
+            d = make_daemon(build, can_bus=bus, zenoh_config=conf)
             d.open()
             th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + run_s}, daemon=True)
             th.start()

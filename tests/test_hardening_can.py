@@ -13,6 +13,7 @@ from amrd import cli_run
 from amrd.io.can_link import CanLink, CanSetupError, open_bus
 from amrd.runtime.clock import SteppedClock
 from amrd.runtime.daemon import Daemon
+from amrd.io.links import make_daemon
 from amrd.runtime.ports import ActuatorCommand, NullNet
 from standin import LockStep, StandInPlant, pose_doc, test_build as make_build
 
@@ -129,7 +130,7 @@ def test_two_daemons_on_one_bus_both_fault_can_foreign_master():
     h = LockStep(b)
     other_bus = can.Bus(interface="virtual", channel=b.can.channel)
     other_net = NullNet()
-    other = Daemon(b, clock=h.clock, can_bus=other_bus, net_port=other_net)
+    other = make_daemon(b, clock=h.clock, can_bus=other_bus, net_port=other_net)
     try:
         running(h)
         other.open()

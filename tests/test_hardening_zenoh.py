@@ -421,6 +421,7 @@ def test_second_daemon_in_process_refused_before_declaring_anything():
 
     from amrd.io.zenoh_config import make_config
     from amrd.runtime.daemon import Daemon
+    from amrd.io.links import make_daemon
     from amrd.runtime.ports import StartRefused
 
     zenoh = pytest.importorskip("zenoh")
@@ -428,11 +429,11 @@ def test_second_daemon_in_process_refused_before_declaring_anything():
     b = make_build()
     ch = b.can.channel
     bus_a, bus_b = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    first = Daemon(b, can_bus=bus_a, zenoh_config=make_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"]))
+    first = make_daemon(b, can_bus=bus_a, zenoh_config=make_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"]))
     first.open()
     s = None
     try:
-        second = Daemon(b, can_bus=bus_b, zenoh_config=make_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
+        second = make_daemon(b, can_bus=bus_b, zenoh_config=make_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]))
         with pytest.raises(StartRefused, match="another amrd already runs robot 'amr1'"):
             second.open()
         second.close()
@@ -453,6 +454,8 @@ def test_amrctl_password_from_file_or_environment_reaches_the_daemon(tmp_path):
     operator (status answered); a wrong password gets no session (exit 3, one line)."""
     import can
 
+    from amrd.io.links import make_daemon
+
     from amrd.io.zenoh_config import make_config
     from amrd.runtime.daemon import Daemon
 
@@ -464,7 +467,7 @@ def test_amrctl_password_from_file_or_environment_reaches_the_daemon(tmp_path):
                               "transport/auth/usrpwd/password": "d-secret"})
     b = make_build()
     bus = can.Bus(interface="virtual", channel=b.can.channel)
-    d = Daemon(b, can_bus=bus, zenoh_config=conf)
+    d = make_daemon(b, can_bus=bus, zenoh_config=conf)
     d.open()
     try:
         pw = tmp_path / "pw"

@@ -20,6 +20,7 @@ zenoh = pytest.importorskip("zenoh")
 from amrd import payloads as pl
 from amrd.io.zenoh_config import free_port, make_config
 from amrd.runtime.daemon import Daemon
+from amrd.io.links import make_daemon
 from standin import test_build as make_build
 
 ROBOT_CONF = Path(__file__).resolve().parents[1] / "systemd" / "zenoh-robot.json5"
@@ -112,7 +113,7 @@ def matrix(tmp_path_factory):
                               "transport/auth/usrpwd/password": USERS["amrd"]})
     build = make_build()
     bus = can.Bus(interface="virtual", channel=build.can.channel)
-    d = Daemon(build, can_bus=bus, zenoh_config=conf)
+    d = make_daemon(build, can_bus=bus, zenoh_config=conf)
     d.open()
     loop = threading.Thread(target=d.run, kwargs={"until": d.clock.now() + 120}, daemon=True)
     loop.start()

@@ -14,6 +14,7 @@ zenoh = pytest.importorskip("zenoh")
 from amrd import payloads as pl
 from amrd.io.zenoh_config import free_port, make_config
 from amrd.runtime.daemon import Daemon
+from amrd.io.links import make_daemon
 from standin import StandInPlant, test_build as make_build
 
 ROBOT_CONF = Path(__file__).resolve().parents[1] / "systemd" / "zenoh-robot.json5"
@@ -42,7 +43,7 @@ def test_only_operators_can_start(tmp_path):
     ch = build.can.channel
     dbus, pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     plant = StandInPlant(build, pbus)
-    d = Daemon(build, can_bus=dbus, zenoh_config=conf)
+    d = make_daemon(build, can_bus=dbus, zenoh_config=conf)
     d.open()
     plant.heartbeats()
     plant.start_thread()

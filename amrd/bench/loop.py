@@ -139,6 +139,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     from ..benchsupport import PlantProcess
     from ..io.zenoh_config import free_port, loopback
     from ..runtime.daemon import Daemon
+    from ..io.links import make_daemon
     import can
 
     period_us = int(round(1e6 / hz))
@@ -148,7 +149,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     b, ctl, other = _rig_build(hz, ch, port)
     ct_cpu = other if cyclictest_cpu is None else cyclictest_cpu
     bus = can.Bus(interface="virtual", channel=ch)
-    d = Daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
+    d = make_daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
     ticks = TickLog(int((total + 2) * hz))  # attached at the start of the window
     sel = SelectionLog()
     plant = None

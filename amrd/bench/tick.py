@@ -100,6 +100,7 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
     from ..config import load_build
     from ..runtime.clock import SteppedClock
     from ..runtime.daemon import Daemon
+    from ..io.links import make_daemon
     from ..runtime.ports import NullNet
 
     ch = channel or f"bench-tick-{os.getpid()}"
@@ -111,7 +112,7 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
     plant = StandInPlant(b, pbus)
     clock = SteppedClock(100.0)
     net = NullNet()
-    d = Daemon(b, clock=clock, can_bus=dbus, net_port=net)
+    d = make_daemon(b, clock=clock, can_bus=dbus, net_port=net)
     submitted = [0]  # selections submitted so far (the ticks that ran one inline are left out)
     d.selector.on_submit.append(lambda seq, pred: submitted.__setitem__(0, submitted[0] + 1))
     times = []

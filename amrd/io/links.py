@@ -14,3 +14,16 @@ def zenoh_link(build, zenoh_config=None, **overrides):
 
     conf = zenoh_config if zenoh_config is not None else from_build_section(build.section("zenoh"), **overrides)
     return ZenohLink(conf, build.zenoh.robot)
+
+
+def make_daemon(build, clock=None, can_bus=None, zenoh_config=None, notify=None, *, bus_port=None, net_port=None,
+                can_trace=None, wall_clock=None):
+    """The composition root: a Daemon with its default links built from the build file (or the given bus /
+    zenoh config / ports). The runtime itself never imports the io layer."""
+    from ..runtime.daemon import Daemon
+
+    if bus_port is None:
+        bus_port = can_link(build, can_bus, trace=can_trace)
+    if net_port is None:
+        net_port = zenoh_link(build, zenoh_config)
+    return Daemon(build, clock=clock, notify=notify, bus_port=bus_port, net_port=net_port, wall_clock=wall_clock)

@@ -1,20 +1,20 @@
 """The daemon: a fixed-rate read -> update -> write loop with a state machine and safety guards.
 
-    from amrd.runtime.daemon import Daemon
-    d = Daemon(build, clock=None, can_bus=None, zenoh_config=None, notify=None)
+    from amrd.io.links import make_daemon
+    d = make_daemon(build, clock=None, can_bus=None, zenoh_config=None, notify=None)   # the default links
+    d = Daemon(build, clock, notify, bus_port=..., net_port=...)                     # any BusPort / NetPort
     d.open(); d.tick(); d.run(max_ticks=None, until=None); d.request_shutdown(); d.close()
     d.handle_command(verb, payload_bytes) -> reply bytes
     d.state (str), d.stats (dict), d.pose_seq (int | None)
 
-Arguments: `build` a validated Build; `clock` MonotonicClock (default) or SteppedClock;
-`can_bus` an open python-can BusABC (else opened from build `can`); `zenoh_config` a zenoh.Config
-(else from build `zenoh`); `notify` an sd_notify-like object (amrd.io.sdnotify.SdNotifier; None =
-no notifications). Additions (keyword-only): `wall_clock=` the UNIX-time source the pose stamps are
-judged against (default `SystemWallClock`; lock-step runs pass `TiedWallClock(clock)`, tests a
-`SteppedClock` at a UNIX time); `bus_port=` / `net_port=` inject any object with the
-`amrd.runtime.ports` BusPort / NetPort interface instead (mocks, or `NullNet` for in-process use
-without zenoh); `can_trace=` overrides `can.trace`. The default links are built in
-`amrd.io.links` (the runtime itself never imports zenoh or python-can).
+Arguments: `build` a validated Build; `clock` MonotonicClock (default) or SteppedClock; `notify` an
+sd_notify-like object (amrd.io.sdnotify.SdNotifier; None = no notifications); `bus_port` / `net_port` the
+`amrd.runtime.ports` BusPort / NetPort (the CAN and zenoh links, mocks, or `NullNet` for in-process use
+without zenoh); `wall_clock=` the UNIX-time source the pose stamps are judged against (default
+`SystemWallClock`; lock-step runs pass `TiedWallClock(clock)`). The composition root
+`amrd.io.links.make_daemon` builds the default links from the build file (an open python-can bus
+`can_bus`, a zenoh.Config `zenoh_config`, `can_trace` overriding can.trace): the runtime itself never
+imports zenoh, python-can or the io layer.
 
 Also available: `d.events` (the last 500 events as dicts), `d.last_telemetry` (the last telemetry
 document built), `d.selector_worker` (the worker actually in use), `d.realtime_report`.
@@ -63,8 +63,7 @@ VERBS = pl.COMMAND_VERBS
 
 
 class Daemon:
-    def __init__(self, build: Build, clock=None, can_bus=None, zenoh_config=None, notify=None, *,
-                 bus_port=None, net_port=None, can_trace: str | None = None, wall_clock=None):
+    def __init__(self, build: Build, clock=None, notify=None, *, bus_port, net_port, wall_clock=None):
         self.build = build
         self.clock = clock or MonotonicClock()
         self.wall = wall_clock or SystemWallClock()
@@ -80,13 +79,6 @@ class Daemon:
         self.sel_wait = bool(rt.selection_wait)
         self.sel_wait_timeout = float(rt.selection_wait_timeout_s)
         self.selector = Selector(build, self.table, self.controller, rt.selection_worker)
-        if bus_port is None or net_port is None:
-            from ..io import links  # composition root for the default I/O (lazy: runtime stays I/O-free)
-
-            if bus_port is None:
-                bus_port = links.can_link(build, can_bus, trace=can_trace)
-            if net_port is None:
-                net_port = links.zenoh_link(build, zenoh_config)
         self.bus = bus_port
         self.net = net_port
         self.counters = collections.Counter()
