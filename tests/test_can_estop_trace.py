@@ -103,7 +103,7 @@ def test_trace_marks_transmitted_frames_and_names_the_channel(tmp_path, suffix):
 
 
 def test_trace_channel_of_a_bus_without_a_name_is_the_configured_one():
-    from amrd.io.can_link import _channel_name
+    from amrd.io.can_trace import channel_name as _channel_name
 
     class Anonymous:
         channel = None

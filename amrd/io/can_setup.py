@@ -1,0 +1,89 @@
+"""Opening the CAN bus and saying, in one line, why it cannot be opened.
+
+Owns: CanSetupError (a configuration error: `amrd run` exits 2), open_bus (the build's `can` section
+-> a python-can bus; udp_multicast refused, it leaves the machine), the translation of the OS errors
+of SocketCAN into the command that fixes them, and whether an open bus may return its own frames.
+"""
+from __future__ import annotations
+
+import errno
+import socket
+
+import can
+
+from ..schema import ConfigError
+
+_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS = 101, 4  # linux/can/raw.h
+
+
+class CanSetupError(ConfigError):
+    """The CAN bus or the CAN trace cannot be used as configured; str() is one line naming the
+    interface / file and what to change (amrd run exits 2 on it, like a configuration error)."""
+
+    def __init__(self, what: str, msg: str):
+        super().__init__([("", msg)], what)
+
+
+def open_bus(section: dict, interface: str | None = None, channel: str | None = None) -> can.BusABC:
+    """A python-can bus from the build's `can` section (overrides from the command line).
+    Raises CanSetupError (one line, the fix named) when the interface cannot be opened."""
+    iface = interface or section["interface"]
+    chan = channel or section["channel"]
+    if iface == "udp_multicast":
+        raise CanSetupError("can.interface", "udp_multicast is not allowed (it leaves the machine); use virtual or socketcan")
+    kw = {}
+    if iface not in ("socketcan", "virtual"):
+        kw["bitrate"] = section["bitrate"]  # socketcan: the bitrate is set by networkd / ip link
+    if section.get("fd"):
+        kw["fd"] = True  # socketcan: CAN_RAW_FD_FRAMES; the data bit rate is the interface's (ip link ... dbitrate)
+        if iface == "virtual":
+            kw["protocol"] = can.CanProtocol.CAN_FD
+        elif iface != "socketcan":
+            kw["data_bitrate"] = section["data_bitrate"]
+    try:
+        return can.Bus(interface=iface, channel=chan, **kw)
+    except OSError as e:
+        raise CanSetupError(f"CAN {iface}:{chan}", _os_error_fix(e, iface, chan)) from None
+    except (can.CanInterfaceNotImplementedError, ImportError) as e:
+        raise CanSetupError(f"CAN {iface}:{chan}", f"python-can interface {iface!r} is not available here ({one_line(e)}): "
+                            f"set can.interface / --can-interface to socketcan or virtual") from None
+    except (can.CanError, ValueError, TypeError) as e:
+        raise CanSetupError(f"CAN {iface}:{chan}", f"cannot open the bus ({type(e).__name__}: {one_line(e)}): check "
+                            f"can.interface / can.channel (--can-interface, --can-channel)") from None
+
+
+def one_line(e: BaseException, limit: int = 200) -> str:
+    s = " ".join(str(e).split())
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def _os_error_fix(e: OSError, iface: str, chan: str) -> str:
+    """One line for an OSError from opening a bus: what is missing and the command that fixes it."""
+    code = e.errno
+    why = e.strerror or one_line(e)
+    if code in (errno.EAFNOSUPPORT, errno.EPROTONOSUPPORT) and iface == "socketcan":
+        return (f"this kernel has no SocketCAN ({why}): load the CAN modules (`sudo modprobe can-raw`; "
+                f"`sudo modprobe vcan` for a virtual vcan bus) or run with --can-interface virtual")
+    if code == errno.ENODEV:
+        return (f"no CAN network interface {chan!r} ({why}): check --can-channel (`ip link show type can`), "
+                f"add a vcan (`ip link add dev {chan} type vcan`) or use --can-interface virtual")
+    if code == errno.ENETDOWN:
+        return f"CAN interface {chan!r} is down ({why}): `sudo ip link set {chan} up` (type can bitrate N for a real bus)"
+    if code in (errno.EPERM, errno.EACCES):
+        return f"not permitted to open {chan!r} ({why}): run as a user allowed to use {iface}"
+    return f"cannot open the bus ({why}): check can.interface / can.channel or run with --can-interface virtual"
+
+
+def bus_may_echo(bus) -> bool:
+    """Whether `bus` may return this socket's own sent frames (unknown: True)."""
+    own = getattr(bus, "receive_own_messages", None)
+    if isinstance(own, bool):
+        return own
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        try:
+            return bool(sock.getsockopt(_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS))
+        except OSError:
+            return True
+    return True
+
