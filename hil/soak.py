@@ -9,19 +9,9 @@ from __future__ import annotations
 
 import time
 
+from .child import rss_kb
+
 MAX_RECOVERIES = 1000
-
-
-def rss_kb() -> int:
-    """VmRSS of this process [kB] (0 where /proc is not readable)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
 
 
 class Soak:
