@@ -89,7 +89,9 @@ def test_build_client_mode_with_listen_is_one_line_error():
 
 # ---------------------------------------------------------------- the HIL fleet
 def test_fleet_of_three_robots_through_one_router():
-    m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3)).run()
+    # 50 Hz: three robots' plants, 24 virtual nodes and three daemons share one HIL process on two cores; the
+    # router, not the control rate, is what this test is about
+    m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3, build_changes={"control": {"rate_hz": 50.0}})).run()
     names = [r["robot"] for r in m["robots"]]
     assert names == ["amr1", "amr2", "amr3"]
     assert m["router_own"] and m["router_telemetry_per_s"] > 30.0  # 3 robots x 20 Hz telemetry, minus losses
@@ -105,7 +107,8 @@ def test_fleet_of_three_robots_through_one_router():
 
 
 def test_router_killed_mid_run_robots_keep_control_and_reconnect():
-    m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, 1.5))).run()
+    m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, 1.5),
+                           build_changes={"control": {"rate_hz": 50.0}})).run()
     out = m["outage"]
     assert out["router_pid_killed"] is not None
     rate = 100.0  # paper-n8 control rate [Hz]
