@@ -136,7 +136,7 @@ class CanReceiver:
         """The hot path for this build's Feedback / WheelFeedback / Heartbeat frames (standard data
         frames): the compiled decoder, no dataclass; the node's state updated in place. Returns False
         (nothing done) when the frame must take the general path (a length mismatch or a range error
-        is counted and reported there, exactly as before)."""
+        is counted and reported there, by the same rules as any other frame)."""
         kind, i, length, dec, extra = fast
         data = m.data
         if m.dlc != length or len(data) != length:

@@ -81,7 +81,7 @@ class FastTables:
         node's Command and of Sync, and for every Feedback / WheelFeedback / Heartbeat id of this
         build's nodes (node index, payload length, signal positions, compiled decoder). Frames with
         any other id take the general path (from_can_message), so foreign, unknown and malformed
-        frames are counted and reported exactly as before."""
+        frames are counted and reported there by their own rules."""
         self.tx_cmd = []
         for nid in node_ids:
             try:
