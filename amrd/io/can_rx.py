@@ -208,6 +208,23 @@ class CanReceiver:
         self.last_fb[i] = now
         self._answered(i, tf)
 
+    def _take_feedback(self, i: int, msg, now: float, tf) -> None:
+        """Node i's yaw, pitch and faults from a decoded Feedback (either protocol)."""
+        self.phi[i] = msg.yaw
+        self.phi_dot[i] = msg.yaw_rate
+        self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
+        self.node_faults[i] = fp.Fault(msg.faults)
+        self._update_bad(i)
+        self.last_fb[i] = now
+        self._answered(i, self._wall if tf is None else tf)
+
+    def _take_wheels(self, i: int, msg) -> None:
+        """The wheels on node i's axis from a decoded WheelFeedback / FeedbackFD."""
+        for k, (j, slot) in enumerate(self.wheel_slots):
+            if j == i:
+                self.rho[k] = msg.wheel_angle[slot]
+                self.rho_dot[k] = msg.wheel_rate[slot]
+
     def _on_frame(self, m, now, tf=None):
         self.counters["rx_frames"] += 1
         trace = self._trace
@@ -264,30 +281,12 @@ class CanReceiver:
             return
         i = self._node_index.get(getattr(msg, "node", None))
         if isinstance(msg, fp.Feedback) and i is not None:
-            self.phi[i] = msg.yaw
-            self.phi_dot[i] = msg.yaw_rate
-            self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
-            self.node_faults[i] = fp.Fault(msg.faults)
-            self._update_bad(i)
-            self.last_fb[i] = now
-            self._answered(i, self._wall if tf is None else tf)
-        elif isinstance(msg, fp.FeedbackFD) and i is not None:
-            for k, (j, slot) in enumerate(self.wheel_slots):
-                if j == i:
-                    self.rho[k] = msg.wheel_angle[slot]
-                    self.rho_dot[k] = msg.wheel_rate[slot]
-            self.phi[i] = msg.yaw
-            self.phi_dot[i] = msg.yaw_rate
-            self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
-            self.node_faults[i] = fp.Fault(msg.faults)
-            self._update_bad(i)
-            self.last_fb[i] = now
-            self._answered(i, self._wall if tf is None else tf)
+            self._take_feedback(i, msg, now, tf)
+        elif isinstance(msg, fp.FeedbackFD) and i is not None:  # protocol 2: Feedback + WheelFeedback in one
+            self._take_wheels(i, msg)
+            self._take_feedback(i, msg, now, tf)
         elif isinstance(msg, fp.WheelFeedback) and i is not None:
-            for k, (j, slot) in enumerate(self.wheel_slots):
-                if j == i:
-                    self.rho[k] = msg.wheel_angle[slot]
-                    self.rho_dot[k] = msg.wheel_rate[slot]
+            self._take_wheels(i, msg)
         elif isinstance(msg, fp.Heartbeat) and i is not None:
             st = fp.NodeState(msg.state).name
             if st != self.node_state[i]:
