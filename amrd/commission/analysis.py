@@ -53,19 +53,22 @@ def node_order(build, segments: dict) -> tuple[list[int] | None, list[int]]:
     return [s[2] for s in scored], unplaced
 
 
-def analyse(build, result) -> dict:
-    """-> {"findings": [...], "table": [...], "calibration": {...}, "clean": bool}."""
-    b = build
-    n = b.n
-    exp_ids = list(b.node_ids)
-    findings: list[dict] = []
-    unverified: list[str] = []
+class _Findings:
+    """The findings of one analysis, and the texts of those that leave the calibration unverified."""
 
-    def find(kind, text, segment=None, node=None, value=None, resolved=True):
-        findings.append({"kind": kind, "segment": segment, "node": node, "value": value, "text": text})
+    def __init__(self):
+        self.items: list[dict] = []
+        self.unverified: list[str] = []
+
+    def __call__(self, kind, text, segment=None, node=None, value=None, resolved=True) -> None:
+        self.items.append({"kind": kind, "segment": segment, "node": node, "value": value, "text": text})
         if not resolved:
-            unverified.append(text)
+            self.unverified.append(text)
 
+
+def _check_discovery(b, result, find: _Findings) -> None:
+    """Aborted run, missing / extra nodes, protocol versions."""
+    exp_ids = list(b.node_ids)
     if result.aborted:
         find("aborted", f"commissioning stopped: {result.aborted}", resolved=False)
     disc = result.discovered
@@ -80,32 +83,116 @@ def analyse(build, result) -> dict:
             find("protocol_version", f"node {nid}: protocol version {d['version']}, this amrd speaks "
                                      f"{fp.PROTOCOL_VERSION} (update its firmware)", None, nid, d["version"], False)
 
-    segs = result.segments
-    # node mapping
+
+def _node_mapping(b, segs: dict, find: _Findings) -> list[int]:
+    """The node id driving each segment: measured from the head responses where they reach the head,
+    the build's order otherwise."""
+    n = b.n
+    exp_ids = list(b.node_ids)
     mapping = list(exp_ids)
-    order, unplaced = node_order(b, segs) if segs else (None, [])
+    order, _unplaced = node_order(b, segs) if segs else (None, [])
     if order is None:
         if segs:
             find("mapping_unchecked", "node mapping not checked: no pose stream (Feedback cannot tell which joint "
                                       "a node moves)", resolved=False)
+        return mapping
+    for pos, nid in enumerate(order):
+        mapping[pos] = nid
+    rest = [nid for nid in exp_ids if nid not in order]
+    tail = list(range(len(order), n))
+    if sorted(rest) == sorted(exp_ids[p] for p in tail):
+        for p in tail:
+            mapping[p] = exp_ids[p]
     else:
-        for pos, nid in enumerate(order):
-            mapping[pos] = nid
-        rest = [nid for nid in exp_ids if nid not in order]
-        tail = list(range(len(order), n))
-        if sorted(rest) == sorted(exp_ids[p] for p in tail):
-            for p in tail:
-                mapping[p] = exp_ids[p]
-        else:
-            for p, nid in zip(tail, rest):
-                mapping[p] = nid
-            find("mapping_unresolved", f"segments {tail[0] + 1}..{n}: nodes {rest} do not reach the head pose; their "
-                                       f"order is not measured", resolved=False)
-        for i, (e, f) in enumerate(zip(exp_ids, mapping)):
-            if e != f:
-                find("swapped_ids", f"segment {i + 1}: driven by node {f}, the build says node {e}", i + 1, f, f)
-    seg_of = {nid: i for i, nid in enumerate(mapping)}
+        for p, nid in zip(tail, rest):
+            mapping[p] = nid
+        find("mapping_unresolved", f"segments {tail[0] + 1}..{n}: nodes {rest} do not reach the head pose; their "
+                                   f"order is not measured", resolved=False)
+    for i, (e, f) in enumerate(zip(exp_ids, mapping)):
+        if e != f:
+            find("swapped_ids", f"segment {i + 1}: driven by node {f}, the build says node {e}", i + 1, f, f)
+    return mapping
 
+
+def _yaw(i: int, nid: int, sm, find: _Findings) -> tuple[int, int, float, float | None]:
+    """Segment i's yaw joint -> (encoder sign, motor sign, feedback gain, head response c)."""
+    if abs(sm.rest_yaw) > OFFSET_REPORT_RAD:
+        find("yaw_offset", f"segment {i + 1}: yaw zero offset {sm.rest_yaw:+.4f} rad", i + 1, nid, sm.rest_yaw)
+    k_fb = sm.yaw_fb / sm.yaw_cmd
+    c = None if sm.head_dtheta is None else abs(sm.head_dtheta) / abs(sm.yaw_cmd)
+    if not 0.5 < abs(k_fb) < 1.5:
+        find("yaw_gain", f"segment {i + 1}: node {nid}'s encoder moved {sm.yaw_fb:+.4f} rad for a commanded "
+                         f"{sm.yaw_cmd:.4f} rad (blocked joint or wrong encoder scale)", i + 1, nid, k_fb, False)
+    mot = _sign(-sm.head_dtheta) if c is not None and c >= C_MIN else None
+    if mot is None and k_fb < 0:
+        find("yaw_sign_ambiguous", f"segment {i + 1}: node {nid}'s encoder reads against its command: a reversed "
+                                   f"encoder or a reversed motor (needs the pose stream, or check by hand)",
+             i + 1, nid, k_fb, False)
+    mot = mot or 1
+    enc = _sign(k_fb) * mot
+    if enc < 0:
+        find("yaw_encoder_sign", f"segment {i + 1}: node {nid}'s yaw encoder is reversed", i + 1, nid, -1)
+    if mot < 0:
+        find("yaw_motor_sign", f"segment {i + 1}: node {nid}'s yaw servo turns the joint backwards", i + 1, nid, -1)
+    if sm.others_moved > 0.25 * abs(sm.yaw_cmd):
+        find("other_joint_moved", f"segment {i + 1}: another joint moved {sm.others_moved:.3f} rad while only node "
+                                  f"{nid} was enabled", i + 1, nid, sm.others_moved, False)
+    return enc, mot, k_fb, c
+
+
+def _wheels(b, i: int, nid: int, sm, wheel_sign: list[int], find: _Findings) -> list[dict]:
+    """Segment i's wheels: encoder and true direction (sets wheel_sign[k]) -> the table's wheel rows."""
+    wl = []
+    ks = b.wheels_on_axis[i]
+    for wm in sm.wheels:
+        if wm.slot >= len(ks):
+            continue
+        k = ks[wm.slot]
+        enc_ok = math.isfinite(wm.fb_rad) and wm.fb_rad * wm.cmd_rad > 0
+        if not enc_ok:
+            find("wheel_encoder", f"segment {i + 1}: node {nid} wheel {wm.slot}: encoder moved {wm.fb_rad:+.3f} rad "
+                                  f"for {wm.cmd_rad:+.3f} rad commanded", i + 1, nid, wm.fb_rad, False)
+        s = 1
+        if wm.head_ds is not None:
+            expect = -b.r_w * wm.cmd_rad  # the model's +rho moves the head along -e(theta_h) (hil.plant)
+            ratio = wm.head_ds / expect
+            s = _sign(ratio)
+            if abs(ratio) < 0.3:
+                find("wheel_no_motion", f"segment {i + 1}: wheel {k + 1} did not move the robot ({wm.head_ds:+.4f} m "
+                                        f"for {expect:+.4f} m)", i + 1, nid, ratio, False)
+            elif s < 0:
+                find("wheel_direction", f"segment {i + 1}: wheel {k + 1} (node {nid} slot {wm.slot}) turns "
+                                        f"backwards ({wm.head_ds:+.4f} m for {expect:+.4f} m)", i + 1, nid, ratio)
+        wheel_sign[k] = s
+        wl.append({"wheel": k + 1, "encoder_rad": round(wm.fb_rad, 4), "travel_m": None if wm.head_ds is None
+                   else round(wm.head_ds, 4), "sign": s})
+    return wl
+
+
+def _pitch(b, i: int, nid: int, sm, find: _Findings) -> None:
+    """Segment i's pitch transitions against limits.pitch_transition_s."""
+    tol = max(0.02, 1.5 / b.rate_hz)
+    T = b.pitch_transition_s
+    for what, v in (("lift", sm.lift_s), ("ground", sm.ground_s)):
+        if v is None and not sm.notes:
+            find("pitch_timeout", f"segment {i + 1}: pitch did not {what} within the time limit", i + 1, nid,
+                 None, False)
+        elif v is not None and abs(v - T) > tol:
+            find("pitch_time", f"segment {i + 1}: pitch {what} takes {v:.3f} s, the build says "
+                               f"limits.pitch_transition_s = {T:g} s", i + 1, nid, v)
+
+
+def analyse(build, result) -> dict:
+    """-> {"findings": [...], "table": [...], "calibration": {...}, "clean": bool}."""
+    b = build
+    n = b.n
+    exp_ids = list(b.node_ids)
+    find = _Findings()
+    _check_discovery(b, result, find)
+    disc, segs = result.discovered, result.segments
+    mapping = _node_mapping(b, segs, find)
+
+    seg_of = {nid: i for i, nid in enumerate(mapping)}
     for nid, d in disc.items():
         i = seg_of.get(nid)
         if i is not None and d["n_wheels"] is not None and d["n_wheels"] != len(b.wheels_on_axis[i]):
@@ -115,9 +202,8 @@ def analyse(build, result) -> dict:
     yaw_sign, yaw_motor, yaw_off = [1] * n, [1] * n, [0.0] * n
     wheel_sign = [1] * b.n_w
     lift_s, ground_s = [None] * n, [None] * n
-    table = []
-    tol = max(0.02, 1.5 / b.rate_hz)
     T = b.pitch_transition_s
+    table = []
     for i in range(n):
         nid = mapping[i]
         sm = segs.get(nid)
@@ -128,60 +214,11 @@ def analyse(build, result) -> dict:
             table.append(row)
             continue
         yaw_off[i] = round(sm.rest_yaw, 4)
-        if abs(sm.rest_yaw) > OFFSET_REPORT_RAD:
-            find("yaw_offset", f"segment {i + 1}: yaw zero offset {sm.rest_yaw:+.4f} rad", i + 1, nid, sm.rest_yaw)
-        k_fb = sm.yaw_fb / sm.yaw_cmd
-        c = None if sm.head_dtheta is None else abs(sm.head_dtheta) / abs(sm.yaw_cmd)
-        if not 0.5 < abs(k_fb) < 1.5:
-            find("yaw_gain", f"segment {i + 1}: node {nid}'s encoder moved {sm.yaw_fb:+.4f} rad for a commanded "
-                             f"{sm.yaw_cmd:.4f} rad (blocked joint or wrong encoder scale)", i + 1, nid, k_fb, False)
-        mot = _sign(-sm.head_dtheta) if c is not None and c >= C_MIN else None
-        if mot is None and k_fb < 0:
-            find("yaw_sign_ambiguous", f"segment {i + 1}: node {nid}'s encoder reads against its command: a reversed "
-                                       f"encoder or a reversed motor (needs the pose stream, or check by hand)",
-                 i + 1, nid, k_fb, False)
-        mot = mot or 1
-        enc = _sign(k_fb) * mot
-        yaw_motor[i], yaw_sign[i] = mot, enc
-        if enc < 0:
-            find("yaw_encoder_sign", f"segment {i + 1}: node {nid}'s yaw encoder is reversed", i + 1, nid, -1)
-        if mot < 0:
-            find("yaw_motor_sign", f"segment {i + 1}: node {nid}'s yaw servo turns the joint backwards", i + 1, nid, -1)
-        if sm.others_moved > 0.25 * abs(sm.yaw_cmd):
-            find("other_joint_moved", f"segment {i + 1}: another joint moved {sm.others_moved:.3f} rad while only node "
-                                      f"{nid} was enabled", i + 1, nid, sm.others_moved, False)
-        wl = []
-        for wm in sm.wheels:
-            ks = b.wheels_on_axis[i]
-            if wm.slot >= len(ks):
-                continue
-            k = ks[wm.slot]
-            enc_ok = math.isfinite(wm.fb_rad) and wm.fb_rad * wm.cmd_rad > 0
-            if not enc_ok:
-                find("wheel_encoder", f"segment {i + 1}: node {nid} wheel {wm.slot}: encoder moved {wm.fb_rad:+.3f} rad "
-                                      f"for {wm.cmd_rad:+.3f} rad commanded", i + 1, nid, wm.fb_rad, False)
-            s = 1
-            if wm.head_ds is not None:
-                expect = -b.r_w * wm.cmd_rad  # the model's +rho moves the head along -e(theta_h) (hil.plant)
-                ratio = wm.head_ds / expect
-                s = _sign(ratio)
-                if abs(ratio) < 0.3:
-                    find("wheel_no_motion", f"segment {i + 1}: wheel {k + 1} did not move the robot ({wm.head_ds:+.4f} m "
-                                            f"for {expect:+.4f} m)", i + 1, nid, ratio, False)
-                elif s < 0:
-                    find("wheel_direction", f"segment {i + 1}: wheel {k + 1} (node {nid} slot {wm.slot}) turns "
-                                            f"backwards ({wm.head_ds:+.4f} m for {expect:+.4f} m)", i + 1, nid, ratio)
-            wheel_sign[k] = s
-            wl.append({"wheel": k + 1, "encoder_rad": round(wm.fb_rad, 4), "travel_m": None if wm.head_ds is None
-                       else round(wm.head_ds, 4), "sign": s})
+        enc, mot, k_fb, c = _yaw(i, nid, sm, find)
+        yaw_sign[i], yaw_motor[i] = enc, mot
+        wl = _wheels(b, i, nid, sm, wheel_sign, find)
         lift_s[i], ground_s[i] = sm.lift_s, sm.ground_s
-        for what, v in (("lift", sm.lift_s), ("ground", sm.ground_s)):
-            if v is None and not sm.notes:
-                find("pitch_timeout", f"segment {i + 1}: pitch did not {what} within the time limit", i + 1, nid,
-                     None, False)
-            elif v is not None and abs(v - T) > tol:
-                find("pitch_time", f"segment {i + 1}: pitch {what} takes {v:.3f} s, the build says "
-                                   f"limits.pitch_transition_s = {T:g} s", i + 1, nid, v)
+        _pitch(b, i, nid, sm, find)
         for note in sm.notes:
             find("not_tested", f"segment {i + 1}: {note}", i + 1, nid)
         row.update({"yaw_offset_rad": round(sm.rest_yaw, 4), "yaw_feedback_gain": round(k_fb, 3),
@@ -189,11 +226,11 @@ def analyse(build, result) -> dict:
                     "wheels": wl, "lift_s": sm.lift_s, "ground_s": sm.ground_s, "pitch_expected_s": T})
         table.append(row)
 
-    cal = {"verified": not unverified, "source": f"amrctl commission of build {b.name}",
+    cal = {"verified": not find.unverified, "source": f"amrctl commission of build {b.name}",
            "node_ids": mapping, "yaw_sign": yaw_sign, "yaw_offset_rad": yaw_off, "yaw_motor_sign": yaw_motor,
            "wheel_sign": wheel_sign,
            "pitch_lift_s": [round(x, 3) if x is not None else T for x in lift_s],
            "pitch_ground_s": [round(x, 3) if x is not None else T for x in ground_s],
-           "unverified": unverified}
-    faults = [f for f in findings if f["kind"] not in INFO_KINDS]
-    return {"findings": findings, "table": table, "calibration": cal, "clean": not faults}
+           "unverified": find.unverified}
+    faults = [f for f in find.items if f["kind"] not in INFO_KINDS]
+    return {"findings": find.items, "table": table, "calibration": cal, "clean": not faults}
