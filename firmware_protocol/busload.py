@@ -33,7 +33,12 @@ Traffic model, from the DBC attribute ``AmrSchedule`` of each message:
 Per-node messages are counted from node 1's definition (every copy is identical), so a node count
 above the protocol's ids (protocol 1: 15) is a model of a bigger bus, not a runnable build.
 
-``python -m firmware_protocol.busload [n_nodes] [rate_hz] [--fd] [--json] [--table]``.
+Several buses (``--buses K``): nodes 1..n split into K runs of consecutive ids (the first buses take
+the extra node of an uneven split), and on each bus exactly the frames :mod:`.routing` puts there
+(what amrd's MultiBus sends): the node frames of its nodes, every broadcast frame (Sync /
+SyncCommand, EStop), CommandHigh only where a node 9..16 is. The figure of a robot is its busiest bus.
+
+``python -m firmware_protocol.busload [n_nodes] [rate_hz] [--fd] [--buses K] [--json] [--table]``.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ import sys
 from dataclasses import asdict, dataclass
 
 from . import codec, codec_fd
+from .routing import buses_for
 
 _NODE_RE = re.compile(r"_(\d+)$")
 #: node counts the model accepts (a CAN FD set-point frame pair carries at most 16 nodes)
@@ -106,6 +112,7 @@ class BusLoad:
     data_bitrate: int | None = None   # FD data phase
     fixed_time_per_s: float = 0.0     # worst-case bus time per second of the fixed-rate traffic
     load_unstuffed: float = 0.0       # the same without dynamic stuff bits
+    nodes: tuple[int, ...] = ()       # the node ids on this bus (one bus: 1..n_nodes)
 
     @property
     def protocol(self) -> int:
@@ -133,12 +140,39 @@ def _slot_nodes(m) -> set[int]:
     return {int(mm.group(2)) for s in m.signals if (mm := codec_fd._SLOT_RE.match(s.name))}
 
 
+def split_nodes(n_nodes: int, buses: int) -> list[tuple[int, ...]]:
+    """Nodes 1..n_nodes as `buses` runs of consecutive ids, sizes differing by at most one (the first
+    buses the larger)."""
+    if isinstance(buses, bool) or not isinstance(buses, int) or not 1 <= buses <= n_nodes:
+        raise ValueError(f"buses must be 1..n_nodes ({n_nodes}), got {buses!r}")
+    q, r = divmod(n_nodes, buses)
+    out, k = [], 1
+    for i in range(buses):
+        size = q + (1 if i < r else 0)
+        out.append(tuple(range(k, k + size)))
+        k += size
+    return out
+
+
 def bus_load(n_nodes: int = 8, rate_hz: float | None = None, bitrate: int | None = None,
              fd: bool = False, data_bitrate: int | None = None) -> BusLoad:
-    """Bus load for ``n_nodes`` nodes (ids 1..n) at control rate ``rate_hz``; ``fd``: protocol 2
-    (CAN FD) with data phase at ``data_bitrate`` (default: the DBC's BaudrateCANFD)."""
+    """Bus load for ``n_nodes`` nodes (ids 1..n) on one bus at control rate ``rate_hz``; ``fd``:
+    protocol 2 (CAN FD) with data phase at ``data_bitrate`` (default: the DBC's BaudrateCANFD)."""
+    return bus_loads(n_nodes, rate_hz, bitrate, fd, data_bitrate, buses=1)[0]
+
+
+def bus_loads(n_nodes: int = 8, rate_hz: float | None = None, bitrate: int | None = None,
+              fd: bool = False, data_bitrate: int | None = None, buses: int = 1) -> list[BusLoad]:
+    """The load of each of `buses` buses carrying nodes 1..n_nodes (split_nodes), every bus at the
+    same bit rates; each counts the frames firmware_protocol.routing puts on it."""
     if isinstance(n_nodes, bool) or not isinstance(n_nodes, int) or not 1 <= n_nodes <= MAX_MODEL_NODES:
         raise ValueError(f"n_nodes must be 1..{MAX_MODEL_NODES}, got {n_nodes!r}")
+    groups = split_nodes(n_nodes, buses)
+    return [_bus_load(n_nodes, rate_hz, bitrate, fd, data_bitrate, groups, i) for i in range(len(groups))]
+
+
+def _bus_load(n_nodes, rate_hz, bitrate, fd, data_bitrate, groups, index) -> BusLoad:
+    """Bus `index` of a robot whose nodes are wired as `groups`."""
     p = codec_fd if fd else codec
     rate_hz = float(rate_hz or p.DEFAULT_CONTROL_RATE_HZ)
     bitrate = int(bitrate or p.DEFAULT_BITRATE)
@@ -160,11 +194,14 @@ def bus_load(n_nodes: int = 8, rate_hz: float | None = None, bitrate: int | None
     for m in db.messages:
         node = _node_of(m.name)
         if node is not None and node != 1:
-            continue  # per-node copies: node 1's definition, counted n times
-        copies = n_nodes if node == 1 else 1
-        slots = _slot_nodes(m)
-        if slots and not any(k <= n_nodes for k in slots):
-            continue  # a set-point frame for nodes this bus does not have
+            continue  # per-node copies: node 1's definition, counted once per node on this bus
+        kind = p.frame_kind(m.frame_id)[0]
+        if node == 1:
+            copies = sum(1 for k in range(1, n_nodes + 1) if index in buses_for(kind, k, groups))
+        else:
+            copies = 1 if index in buses_for(kind, None, groups) else 0
+        if not copies:
+            continue  # e.g. CommandHigh on a bus without nodes 9..16
         sched = m.dbc.attributes["AmrSchedule"].value if "AmrSchedule" in m.dbc.attributes else 2
         sched = db.dbc.attribute_definitions["AmrSchedule"].choices[sched]
         wc_bits, wc_t = cost(m.length, m.is_extended_frame, True)
@@ -183,60 +220,95 @@ def bus_load(n_nodes: int = 8, rate_hz: float | None = None, bitrate: int | None
             fixed_time_nom += per_s * nom_t
     load = t_tick * rate_hz + fixed_time
     return BusLoad(n_nodes, rate_hz, bitrate, frames, bits, nominal, fixed_frames, fixed_bits,
-                   load, t_tick, fd, dbr, fixed_time, t_tick_nom * rate_hz + fixed_time_nom)
+                   load, t_tick, fd, dbr, fixed_time, t_tick_nom * rate_hz + fixed_time_nom, tuple(groups[index]))
+
+
+def summary(loads: list[BusLoad]) -> dict:
+    """One JSON document for a robot: one bus as BusLoad.as_dict(); several: the busiest bus's load,
+    the highest rate every bus allows and each bus's figures under "buses"."""
+    if len(loads) == 1:
+        return loads[0].as_dict()
+    per = [b.as_dict() for b in loads]
+    busiest = max(per, key=lambda d: d["load"])
+    return {"n_nodes": loads[0].n_nodes, "rate_hz": loads[0].rate_hz, "fd": loads[0].fd,
+            "protocol": loads[0].protocol, "n_buses": len(loads), "load": busiest["load"],
+            "busiest_bus": per.index(busiest), "max_rate_hz_at_50pct": min(d["max_rate_hz_at_50pct"] for d in per),
+            "exceeds_node_ids": busiest["exceeds_node_ids"], "buses": per}
 
 
 def report(n_nodes: int = 8, rate_hz: float | None = None, fd: bool = False,
-           data_bitrate: int | None = None) -> str:
-    b = bus_load(n_nodes, rate_hz, fd=fd, data_bitrate=data_bitrate)
+           data_bitrate: int | None = None, buses: int = 1) -> str:
+    loads = bus_loads(n_nodes, rate_hz, fd=fd, data_bitrate=data_bitrate, buses=buses)
+    b = loads[0]
     if fd:
         rates = (f"CAN FD, {b.bitrate / 1e6:g} Mbit/s arbitration, {b.data_bitrate / 1e6:g} Mbit/s "
                  f"data (protocol 2)")
     else:
         rates = f"classic CAN, {b.bitrate / 1e6:g} Mbit/s (protocol 1)"
-    lines = [
-        f"n = {b.n_nodes} nodes, control rate {b.rate_hz:g} Hz, {rates}, worst-case bit stuffing, "
-        f"3-bit IFS included",
-        f"per control tick: {b.frames_per_tick} frames, {b.bits_per_tick} bits "
-        f"({b.nominal_bits_per_tick} unstuffed), bus time {b.tick_burst_s * 1e3:.3f} ms",
-        f"fixed-rate traffic: {b.fixed_frames_per_s:g} frames/s, {b.fixed_bits_per_s:g} bit/s",
-        f"bus load at {b.rate_hz:g} Hz: {100 * b.load:.1f} %",
-        f"highest control rate with load <= 50 %: {b.max_rate_hz(0.5):.1f} Hz",
-    ]
+    wired = "" if buses == 1 else f" on {buses} buses"
+    lines = [f"n = {b.n_nodes} nodes{wired}, control rate {b.rate_hz:g} Hz, {rates}, worst-case bit stuffing, "
+             f"3-bit IFS included"]
+    for i, b in enumerate(loads):
+        pre = "" if buses == 1 else f"bus {i} (nodes {b.nodes[0]}-{b.nodes[-1]}): "
+        lines += [
+            f"{pre}per control tick: {b.frames_per_tick} frames, {b.bits_per_tick} bits "
+            f"({b.nominal_bits_per_tick} unstuffed), bus time {b.tick_burst_s * 1e3:.3f} ms",
+            f"{pre}fixed-rate traffic: {b.fixed_frames_per_s:g} frames/s, {b.fixed_bits_per_s:g} bit/s",
+            f"{pre}bus load at {b.rate_hz:g} Hz: {100 * b.load:.1f} %",
+            f"{pre}highest control rate with load <= 50 %: {b.max_rate_hz(0.5):.1f} Hz",
+        ]
+    if buses > 1:
+        s = summary(loads)
+        lines.append(f"busiest bus: {100 * s['load']:.1f} %; highest control rate with every bus <= 50 %: "
+                     f"{s['max_rate_hz_at_50pct']:.1f} Hz")
     if b.as_dict()["exceeds_node_ids"]:
         lines.append(f"(a model: protocol {b.protocol} addresses at most "
                      f"{(codec_fd if fd else codec).MAX_NODES} nodes)")
     return "\n".join(lines)
 
 
+#: (protocol 2, buses) rows of the table beyond one bus
+TABLE_FD_BUSES = (2,)
+
+
 def table(data_bitrate: int | None = None) -> str:
-    """Markdown table: worst-case load for TABLE_NODES x TABLE_RATES_HZ, classic and FD."""
+    """Markdown table: worst-case load for TABLE_NODES x TABLE_RATES_HZ, classic and FD on one bus,
+    FD on TABLE_FD_BUSES buses (the busiest bus)."""
     head = "| protocol | n | " + " | ".join(f"{r} Hz" for r in TABLE_RATES_HZ) + " | max rate at 50 % |"
     out = [head, "|" + "---|" * (len(TABLE_RATES_HZ) + 3)]
-    for fd in (False, True):
+    for fd, buses in [(False, 1), (True, 1)] + [(True, k) for k in TABLE_FD_BUSES]:
         for n in TABLE_NODES:
-            loads = [bus_load(n, r, fd=fd, data_bitrate=data_bitrate) for r in TABLE_RATES_HZ]
+            loads = [summary(bus_loads(n, r, fd=fd, data_bitrate=data_bitrate, buses=buses)) for r in TABLE_RATES_HZ]
             b = loads[0]
-            name = (f"2, CAN FD {b.bitrate / 1e6:g}/{b.data_bitrate / 1e6:g} Mbit/s" if fd
-                    else f"1, classic {b.bitrate / 1e6:g} Mbit/s")
-            mark = "\\*" if b.as_dict()["exceeds_node_ids"] else ""
-            cells = " | ".join(f"{100 * x.load:.1f} %" for x in loads)
-            out.append(f"| {name} | {n}{mark} | {cells} | {b.max_rate_hz(0.5):.0f} Hz |")
+            b0 = bus_load(n, TABLE_RATES_HZ[0], fd=fd, data_bitrate=data_bitrate)
+            if fd:
+                name = f"2, CAN FD {b0.bitrate / 1e6:g}/{b0.data_bitrate / 1e6:g} Mbit/s"
+                if buses > 1:
+                    name += f", {buses} buses of {n // buses}"
+            else:
+                name = f"1, classic {b0.bitrate / 1e6:g} Mbit/s"
+            mark = "\\*" if b["exceeds_node_ids"] else ""
+            cells = " | ".join(f"{100 * x['load']:.1f} %" for x in loads)
+            out.append(f"| {name} | {n}{mark} | {cells} | {b['max_rate_hz_at_50pct']:.0f} Hz |")
     return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m firmware_protocol.busload",
                                  description="Worst-case CAN bus load of the AMR protocol, from the DBC.")
-    ap.add_argument("n_nodes", nargs="?", type=int, default=8, help="nodes on the bus (1..16), default 8")
+    ap.add_argument("n_nodes", nargs="?", type=int, default=8, help="nodes of the robot (1..16), default 8")
     ap.add_argument("rate_hz", nargs="?", type=float, default=None,
                     help="control rate [Hz], default the DBC's AmrControlRateHz")
     ap.add_argument("--fd", action="store_true", help="protocol 2 (CAN FD, amr_fd.dbc)")
+    ap.add_argument("--buses", type=int, default=1, metavar="K",
+                    help="the nodes on K buses of consecutive ids (as can.buses wires them); the load of each bus")
     ap.add_argument("--data-bitrate", type=int, default=None,
                     help="CAN FD data-phase bit rate [bit/s], default the DBC's BaudrateCANFD")
     ap.add_argument("--json", action="store_true",
-                    help='one JSON object: {"load": fraction, "max_rate_hz_at_50pct": Hz, ...}')
-    ap.add_argument("--table", action="store_true", help="the markdown table of n = 8, 16 at 100..1000 Hz")
+                    help='one JSON object: {"load": fraction, "max_rate_hz_at_50pct": Hz, ...}; with --buses K > 1 '
+                         'the busiest bus\'s load and each bus under "buses"')
+    ap.add_argument("--table", action="store_true",
+                    help="the markdown table of n = 8, 16 at 100..1000 Hz (classic, FD, FD on two buses)")
     args = ap.parse_args(argv)
     if args.data_bitrate is not None and not args.fd and not args.table:
         ap.error("--data-bitrate needs --fd")
@@ -248,10 +320,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         if args.json:
-            b = bus_load(args.n_nodes, args.rate_hz, fd=args.fd, data_bitrate=args.data_bitrate)
-            print(json.dumps(b.as_dict(), sort_keys=True))
+            loads = bus_loads(args.n_nodes, args.rate_hz, fd=args.fd, data_bitrate=args.data_bitrate, buses=args.buses)
+            print(json.dumps(summary(loads), sort_keys=True))
         else:
-            print(report(args.n_nodes, args.rate_hz, fd=args.fd, data_bitrate=args.data_bitrate))
+            print(report(args.n_nodes, args.rate_hz, fd=args.fd, data_bitrate=args.data_bitrate, buses=args.buses))
     except ValueError as e:
         ap.error(str(e))
     return 0
