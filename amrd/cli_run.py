@@ -65,6 +65,9 @@ def run_command(args) -> int:
         if args.can_interface:
             can_sec["interface"] = args.can_interface
         if args.can_channel:
+            if build.can.buses:
+                raise ConfigError([("--can-channel", f"this build has {len(build.can.buses)} CAN buses (can.buses): "
+                                                     f"set their channels there")], str(args.config))
             can_sec["channel"] = args.can_channel
         if args.can_trace:
             can_sec["trace"] = args.can_trace
@@ -111,7 +114,8 @@ def run_command(args) -> int:
         until = d.clock.now() + args.max_seconds if args.max_seconds else None
         log.log(journal.NOTICE, "amrd %s: %s at %g Hz, robot %s, CAN %s:%s, selection %s", package_version(),
                 build.name, build.rate_hz, build.section('zenoh')['robot'], build.section('can')['interface'],
-                build.section('can')['channel'], d.selector_worker)
+                ",".join(b["channel"] for b in build.can.buses) if build.can.buses else build.can.channel,
+                d.selector_worker)
         d.run(until=until)
     finally:
         d.close()

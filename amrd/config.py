@@ -205,6 +205,19 @@ SCHEMA = M(
                                       "arbitration rate); used only with can.fd"),
                 "node_ids": L(F("int", min=1), None, nullable=True,
                               doc="node id per segment; default 1..n (the protocol's range: amrd.buildcheck)"),
+                "buses": L(
+                    M(
+                        {
+                            "channel": F("str", doc="python-can channel of this bus, e.g. can1"),
+                            "nodes": L(F("int", min=1), doc="the node ids wired to this bus"),
+                        }
+                    ),
+                    None,
+                    nullable=True,
+                    doc="the robot on several buses (one python-can bus per channel, interface and bit rates "
+                        "from this section; can.channel unused): each node id on exactly one bus; null = one "
+                        "bus, can.channel",
+                ),
                 "command_timeout_ticks": F("int", 10, min=1, max=255),
                 "trace": F("str", None, nullable=True, check=_check_trace_suffix,
                            doc="CAN trace file (" + "/".join(TRACE_SUFFIXES) + ") or null"),
@@ -402,6 +415,44 @@ def _default_reduced(n: int) -> tuple[tuple[int, ...], ...]:
     return ((),) + tuple((i, i + 1) for i in range(n - 1))
 
 
+def _bus_problems(v: dict, n: int) -> list[tuple[str, str]]:
+    """can.buses: every node id of the build (calibration.node_ids, else can.node_ids, else 1..n) on
+    exactly one bus, no empty bus, one bus per channel."""
+    buses = v["can"]["buses"]
+    if buses is None:
+        return []
+    out = []
+    cal = v["calibration"] or {}
+    ids = cal.get("node_ids") or v["can"]["node_ids"] or list(range(1, n + 1))
+    src = "calibration.node_ids" if cal.get("node_ids") else "can.node_ids" if v["can"]["node_ids"] else f"default 1..{n}"
+    if not buses:
+        return [("can.buses", "got []: list at least one bus, or null for one bus on can.channel")]
+    where: dict[int, int] = {}
+    chans: dict[str, int] = {}
+    for i, bus in enumerate(buses):
+        ch, nodes = bus["channel"], bus["nodes"]
+        if ch in chans:
+            out.append((f"can.buses[{i}].channel", f"got {short(ch)}, also the channel of can.buses[{chans[ch]}]: "
+                                                   f"each bus needs its own channel"))
+        chans.setdefault(ch, i)
+        if not nodes:
+            out.append((f"can.buses[{i}].nodes", f"got []: bus {short(ch)} needs at least one node, or drop it"))
+        for k in nodes:
+            if k in where:
+                out.append((f"can.buses[{i}].nodes", f"node {k} is also on can.buses[{where[k]}]: a node is wired "
+                                                     f"to one bus"))
+                continue
+            where[k] = i
+            if k not in ids:
+                out.append((f"can.buses[{i}].nodes", f"node {k} is not a node of this build ({src}: {short(list(ids))})"))
+    none = [k for k in ids if k not in where]
+    if none:
+        what = f"nodes {short(none)} are" if len(none) > 1 else f"node {none[0]} is"
+        out.append(("can.buses", f"{what} on no bus ({src}): add {'them' if len(none) > 1 else 'it'} to one "
+                                 f"bus's nodes"))
+    return out
+
+
 def parse_build(doc: Any, source: str = "<build>") -> Build:
     """Validate a parsed YAML document and build a `Build`; raises ConfigError listing every problem."""
     v, problems = validate(doc, SCHEMA)
@@ -453,6 +504,7 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
             problems.append(("can.node_ids", f"got {len(node_ids)} ids, expected {n} (one per segment)"))
         if len(set(node_ids)) != len(node_ids):
             problems.append(("can.node_ids", f"got {short(node_ids)}: ids must be unique"))
+    problems += _bus_problems(v, n)
     problems += length_problems(v["calibration"], n, len(axes))
     lead = v["realtime"]["selection_lead_s"]
     if not lead < v["control"]["dT"]:

@@ -91,6 +91,15 @@ class VirtualNodes:
         self.wheel_dir = [-1.0 if miswire is not None and i in miswire.reversed_wheel else 1.0 for i in range(n)]
         for i, ver in (miswire.version.items() if miswire is not None else ()):
             self._report_version(self.nodes[i], ver)
+        # several buses (can.buses; `bus` an amrd.io.can_multi.MultiBus): the channel of each segment's node
+        # (its id's bus; a node id on no bus sits where its segment's build id is); a node takes the frames of its
+        # own bus only, and a tick is the SYNC of every bus
+        self._chan_of = None
+        if build.can.buses:
+            where = {k: bus["channel"] for bus in build.can.buses for k in bus["nodes"]}
+            self._chan_of = [where.get(nid, where.get(build.node_ids[i])) for i, nid in enumerate(self.ids)]
+            self._channels = frozenset(bus["channel"] for bus in build.can.buses)
+            self._synced: set = set()
         self.counters = BusCounters()
         self._next_hb = None
         self._hb_period = fp.HEARTBEAT_PERIOD_S
@@ -201,14 +210,14 @@ class VirtualNodes:
             return False
         if arb == self.proto.ESTOP_ID:
             c.estop_frames += 1
+        chan_of = self._chan_of
+        ch = msg.channel if chan_of is not None else None
         for i, node in enumerate(self.nodes):
-            if i in self.silent:
+            if i in self.silent or (chan_of is not None and chan_of[i] != ch):
                 continue
             self._send(node.handle(arb, data, now), i)
         if arb == self.proto.SYNC_ID:
-            c.syncs += 1
-            self._after_sync(now)
-            return True
+            return self._after_sync(now, ch)
         if arb == self.proto.ESTOP_ID:
             self.apply()  # e-stop acts at once, not at the next SYNC
         return False
@@ -255,20 +264,32 @@ class VirtualNodes:
                 p.set_wheel_free(k, free)
                 p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
 
-    def _after_sync(self, now: float) -> None:
+    def _after_sync(self, now: float, channel=None) -> bool:
+        """A SYNC (on `channel` of several buses: its nodes answer). True when it completes a tick: one bus, or
+        the last of the buses' SYNCs."""
         if self._sync_cb is not None:
             self._sync_cb(now)  # the runner advances the plant to `now` under the previous command
         self.apply()
+        if self._chan_of is not None:
+            self.feedback(channel)
+            self._synced.add(channel)
+            if not self._synced >= self._channels:
+                return False
+            self._synced.clear()
+        self.counters.syncs += 1
         if self.record_applied and len(self.applied) < self.max_record:
             p = self.plant
             self.applied.append((now, p.yaw_cmd.copy(), p.wheel_cmd.copy(), p.lift_req.copy()))
         self.last_sync_now = now
-        self.feedback()
+        if self._chan_of is None:
+            self.feedback()
+        return True
 
-    def feedback(self) -> None:
+    def feedback(self, channel=None) -> None:
+        """Every node's Feedback (`channel`: only the nodes on that bus)."""
         p = self.plant
         for i, node in enumerate(self.nodes):
-            if i in self.silent:
+            if i in self.silent or (channel is not None and self._chan_of[i] != channel):
                 continue
             yaw, yaw_rate = p.encoders(i)
             sg = self.enc_sign[i]

@@ -68,4 +68,12 @@ def prepared_build(sc: Scenario, opts: RunOptions) -> Build:
     changes["can"] = {"interface": iface, "channel": chan or b.can.channel}
     for k, v in opts.build_changes.items():
         changes[k] = {**changes.get(k, {}), **v} if isinstance(v, dict) else v
-    return b.with_changes(**changes)
+    out = b.with_changes(**changes)
+    buses = out.can.buses
+    if buses and iface == "socketcan":  # several buses: --bus socketcan:CH0,CH1,... names them in order
+        chans = chan.split(",")
+        if len(chans) != len(buses):
+            raise HilError(f"--bus: this build has {len(buses)} CAN buses (can.buses): name one channel each, "
+                           f"e.g. socketcan:{','.join(f'vcan{i}' for i in range(len(buses)))}")
+        out = out.with_changes(can={"buses": [{"channel": c, "nodes": list(x["nodes"])} for c, x in zip(chans, buses)]})
+    return out

@@ -21,12 +21,16 @@ from .plant import Plant
 from .scenario import Scenario
 
 
-def open_buses(spec: str, fd: bool = False):
+def open_buses(spec: str, fd: bool = False, buses=None):
     """(daemon bus, nodes bus): two python-can bus objects on the same channel; `fd`: CAN FD frames
-    (python-can's virtual bus carries them as they are; socketcan opens the socket with CAN_RAW_FD_FRAMES)."""
+    (python-can's virtual bus carries them as they are; socketcan opens the socket with CAN_RAW_FD_FRAMES).
+    `buses`: the build's can.buses (several buses): each side an amrd.io.can_multi.MultiBus over one pair per
+    bus, each bus on its own channel (virtual: a fresh one per bus; socketcan: the bus's channel)."""
     import can
 
     iface, chan = parse_bus(spec)
+    if buses:
+        return _open_multi(iface, fd, buses)
     if iface == "virtual":
         ch = f"amr-hil-{uuid.uuid4().hex[:12]}"
         kw = {"protocol": can.CanProtocol.CAN_FD} if fd else {}
@@ -39,6 +43,28 @@ def open_buses(spec: str, fd: bool = False):
         a.shutdown()
         raise
     return a, b
+
+
+def _open_multi(iface: str, fd: bool, buses):
+    """The daemon's and the nodes' MultiBus, routed alike (firmware_protocol.routing)."""
+    import firmware_protocol
+    from firmware_protocol.routing import Router
+    from amrd.io.can_multi import MultiBus
+
+    pairs = []
+    try:
+        for b in buses:
+            spec = "virtual" if iface == "virtual" else f"socketcan:{b['channel']}"
+            pairs.append((b["channel"], open_buses(spec, fd=fd)))
+    except BaseException:
+        for _, (x, y) in pairs:
+            x.shutdown()
+            y.shutdown()
+        raise
+    proto = firmware_protocol.protocol(2 if fd else 1)
+    groups = [b["nodes"] for b in buses]
+    return (MultiBus([(name, d) for name, (d, _) in pairs], Router(proto, groups), fd=fd),
+            MultiBus([(name, n) for name, (_, n) in pairs], Router(proto, groups), fd=fd))
 
 
 class Rig:
@@ -75,7 +101,7 @@ class Rig:
         self.plant = Plant(b, params, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
         self._obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
         self.freeze_obstacles(True)
-        self.bus_daemon, self.bus_nodes = open_buses(o.bus, fd=bool(b.can.fd))
+        self.bus_daemon, self.bus_nodes = open_buses(o.bus, fd=bool(b.can.fd), buses=b.can.buses)
         sync_timeout = 0.1 if lockstep else 0.5  # real time: survive the VM's CPU steals
         self.nodes = TimedNodes(b, self.plant, self.bus_nodes, seed=seed, sync_timeout=sync_timeout, miswire=o.miswire)
         self.nodes.max_record = 0 if o.soak else o.max_record

@@ -110,8 +110,9 @@ class ForeignWatch:
             self.master_t = now
             name, what = "can_foreign_master", f"a {kind} frame (0x{m.arbitration_id:03X})"
         if first or due(now, name):
-            event(now, name, f"another master on the CAN bus: {what} this daemon did not send",
-                  {"kind": kind, "arbitration_id": int(m.arbitration_id),
+            on = f" {m.channel}" if m.channel else ""  # several buses (can.buses): which one
+            event(now, name, f"another master on the CAN bus{on}: {what} this daemon did not send",
+                  {"kind": kind, "arbitration_id": int(m.arbitration_id), "channel": m.channel,
                    "foreign_master_frames": counters["foreign_master_frames"]}, force=first)
         return False
 

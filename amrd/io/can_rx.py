@@ -233,16 +233,18 @@ class CanReceiver:
         if m.is_error_frame:
             self.counters["error_frames"] += 1
             cls = int(m.arbitration_id)
+            on = f" on {m.channel}" if m.channel else ""  # several buses (can.buses): which one
             if cls & CAN_ERR_BUSOFF:
                 self.counters["bus_off"] += 1
                 if not self._bus_off:
-                    self._event(now, "can_bus_off", "CAN controller is bus-off", force=True)
+                    self._event(now, "can_bus_off", f"CAN controller is bus-off{on}", {"channel": m.channel}, force=True)
                 self._bus_off = True
             elif cls & CAN_ERR_RESTARTED:
-                self._event(now, "can_restarted", "CAN controller restarted after bus-off", force=True)
+                self._event(now, "can_restarted", f"CAN controller restarted after bus-off{on}", {"channel": m.channel},
+                            force=True)
             else:
-                self._event(now, "can_error_frame", f"CAN error frame class 0x{cls:03X}",
-                            {"error_frames": self.counters["error_frames"]})
+                self._event(now, "can_error_frame", f"CAN error frame class 0x{cls:03X}{on}",
+                            {"error_frames": self.counters["error_frames"], "channel": m.channel})
             return
         arb = m.arbitration_id
         p = self.proto

@@ -25,10 +25,38 @@ class CanSetupError(ConfigError):
 
 
 def open_bus(section: dict, interface: str | None = None, channel: str | None = None) -> can.BusABC:
-    """A python-can bus from the build's `can` section (overrides from the command line).
-    Raises CanSetupError (one line, the fix named) when the interface cannot be opened."""
+    """A python-can bus from the build's `can` section (overrides from the command line); with
+    `can.buses` an amrd.io.can_multi.MultiBus over one bus per channel. Raises CanSetupError (one
+    line, the fix named) when an interface cannot be opened."""
+    buses = section.get("buses")
+    if not buses:
+        return _open_one(section, interface, channel or section["channel"])
+    if channel:
+        raise CanSetupError("--can-channel", f"this build has {len(buses)} CAN buses (can.buses): set their "
+                                             f"channels there, not with --can-channel")
+    import firmware_protocol
+
+    from .can_multi import MultiBus
+    from firmware_protocol.routing import Router
+
+    opened = []
+    try:
+        for b in buses:
+            opened.append((b["channel"], _open_one(section, interface, b["channel"])))
+    except BaseException:
+        for _, bus in opened:
+            try:
+                bus.shutdown()
+            except Exception:
+                pass
+        raise
+    router = Router(firmware_protocol.protocol(2 if section.get("fd") else 1), [b["nodes"] for b in buses])
+    return MultiBus(opened, router, fd=bool(section.get("fd")))
+
+
+def _open_one(section: dict, interface: str | None, chan: str) -> can.BusABC:
+    """One python-can bus on `chan` with the section's interface and bit rates."""
     iface = interface or section["interface"]
-    chan = channel or section["channel"]
     if iface == "udp_multicast":
         raise CanSetupError("can.interface", "udp_multicast is not allowed (it leaves the machine); use virtual or socketcan")
     kw = {}

@@ -7,6 +7,7 @@ A failing writer never reaches the control loop.
 """
 from __future__ import annotations
 
+import copy
 import time
 
 import can
@@ -22,6 +23,7 @@ class CanTrace:
     def __init__(self, path: str | None, channel: str):
         self.path = path
         self.channel = str(channel)
+        self.channels_of = None
         self.logger = None
 
     def open(self) -> None:
@@ -30,8 +32,10 @@ class CanTrace:
             self.logger = open_trace(self.path)
 
     def attach(self, bus, configured) -> None:
-        """Name the channel of the bus now open."""
+        """Name the channel of the bus now open; a bus over several channels (amrd.io.can_multi) says
+        which ones a frame goes on (`channels_of`): a sent frame is logged once per channel."""
         self.channel = channel_name(bus, configured)
+        self.channels_of = getattr(bus, "channels_of", None)
 
     def received(self, m) -> None:
         """Log a received frame (backends that do not name the channel, virtual: the trace names the bus)."""
@@ -43,12 +47,17 @@ class CanTrace:
             pass
 
     def sent(self, m) -> None:
-        """Log a transmitted frame: ` T` / `Tx` in the trace, not ` R`, stamped now."""
+        """Log a transmitted frame: ` T` / `Tx` in the trace, not ` R`, stamped now; once per channel
+        it went on."""
         m.timestamp = time.time()
         m.is_rx = False
-        m.channel = self.channel
+        route = self.channels_of
+        chans = route(m.arbitration_id) if route is not None else (self.channel,)
         try:
-            self.logger.on_message_received(m)
+            for k, ch in enumerate(chans):
+                one = m if k == 0 else copy.copy(m)  # a writer that keeps the message keeps its own channel
+                one.channel = ch
+                self.logger.on_message_received(one)
         except Exception:
             pass
 
