@@ -57,8 +57,8 @@ class MultiBus(can.BusABC):
         channels that failed (or that no bus carries the frame's node)."""
         route = self.router.route(msg.arbitration_id)
         if not route:
-            raise can.CanOperationError(f"no bus of can.buses carries frame 0x{msg.arbitration_id:03X} (its node is "
-                                        f"on none of {', '.join(self.names)})")
+            raise can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node frame "
+                                        f"0x{msg.arbitration_id:03X} is for")
         failed = None
         for i in route:
             try:

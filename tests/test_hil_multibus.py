@@ -1,0 +1,45 @@
+"""The HIL with the robot on two CAN FD buses (`can.buses`): the virtual nodes of each bus on their own
+python-can virtual channel, the unchanged daemon on an amrd.io.can_multi.MultiBus. A lock-step run of the paper
+scenario gives the same figures as on one bus; the cross-process mode refuses a multi-bus build in one line."""
+import pytest
+
+from hil.metrics import DETERMINISTIC_KEYS
+from hil.options import HilError
+from hil.runner import HilRun, RunOptions
+
+pytestmark = pytest.mark.hil
+
+TWO_BUSES = {"fd": True, "buses": [{"channel": "can0", "nodes": [1, 2, 3, 4]}, {"channel": "can1", "nodes": [5, 6, 7, 8]}]}
+SAME = tuple(k for k in DETERMINISTIC_KEYS if k != "frames") + ("node_states", "can_protocol")
+#: the link's counters that depend on the wall time the host took (a stall of this shared VM), not the wiring
+WALL_TIME_COUNTERS = ("rx_overflow", "rx_stale_frames", "rx_behind_budget")
+
+
+def wired(counters):
+    return {k: v for k, v in counters.items() if k not in WALL_TIME_COUNTERS}
+
+
+def test_lockstep_paper_run_on_two_fd_buses_gives_the_one_bus_figures():
+    m1 = HilRun("paper", RunOptions(duration=1.0, progress=False, build_changes={"can": {"fd": True}})).run()
+    run = HilRun("paper", RunOptions(duration=1.0, progress=False, build_changes={"can": TWO_BUSES}))
+    m2 = run.run()
+    assert m2["final_state"] == "RUNNING", (m2.get("fault_reason"), m2.get("stop_reason"))
+    assert {k: m2[k] for k in SAME} == {k: m1[k] for k in SAME}
+    assert wired(m2["can_counters"]) == wired(m1["can_counters"])  # the link sees one robot: same frames, no errors
+    f1, f2 = m1["frames"], m2["frames"]
+    assert f2["syncs"] == f1["syncs"] and f2["nodes_tx"] == f1["nodes_tx"]
+    assert f2["nodes_rx"] == 2 * f1["nodes_rx"]  # each bus's nodes got that bus's SyncCommand
+    assert f2["command_gaps"] == 0 and f2["node_timeouts"] == 0
+    assert [b.names for b in (run.rig.bus_daemon, run.rig.bus_nodes)] == [("can0", "can1")] * 2
+
+
+def test_cross_process_nodes_refuse_a_multi_bus_build():
+    with pytest.raises(HilError, match=r"^--nodes process carries one CAN bus; this build has 2 \(can.buses\)"):
+        HilRun("paper", RunOptions(clock="realtime", nodes="process", build_changes={"can": TWO_BUSES}))
+
+
+def test_socketcan_bus_names_one_channel_per_bus():
+    with pytest.raises(HilError, match="name one channel each, e.g. socketcan:vcan0,vcan1"):
+        HilRun("paper", RunOptions(bus="socketcan:vcan0", build_changes={"can": TWO_BUSES}))
+    run = HilRun("paper", RunOptions(bus="socketcan:vcan0,vcan1", build_changes={"can": TWO_BUSES}))
+    assert [b["channel"] for b in run.build.can.buses] == ["vcan0", "vcan1"]
