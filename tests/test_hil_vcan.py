@@ -229,3 +229,27 @@ def test_realtime_run_on_vcan_attributes_every_trip():
                                    keep_series=False)).run()
     assert m["ticks"] > 0 and m["frames"]["nodes_rx"] > 0
     assert_trips_are_the_hosts(m)
+
+
+SECOND = os.environ.get("AMRD_VCAN_CHANNEL_2", "vcan1")
+
+
+def test_lockstep_run_on_two_fd_buses_vcan0_and_vcan1():
+    """The robot on two CAN FD buses (`can.buses`), one vcan each: the daemon's MultiBus and the nodes' (in this
+    process, lock-step) send every frame on its bus through the kernel; the run goes as on one bus. Small: the
+    guest is slow."""
+    reason = _skip_reason() or _fd_skip_reason()
+    if not reason and not os.path.exists(f"/sys/class/net/{SECOND}"):
+        reason = f"no {SECOND} interface: ip link add {SECOND} type vcan; ip link set up {SECOND}"
+    if reason:
+        pytest.skip(reason)
+    from hil.runner import HilRun, RunOptions
+
+    buses = [{"channel": CHANNEL, "nodes": [1, 2, 3, 4]}, {"channel": SECOND, "nodes": [5, 6, 7, 8]}]
+    run = HilRun("paper", RunOptions(bus=f"socketcan:{CHANNEL},{SECOND}", clock="lockstep", duration=0.5,
+                                     progress=False, build_changes={"can": {"fd": True, "buses": buses}}))
+    m = run.run()
+    assert m["final_state"] == "RUNNING", (m.get("fault_reason"), m.get("stop_reason"))
+    f = m["frames"]
+    assert f["node_timeouts"] == 0 and f["nodes_rx"] >= 2 * f["syncs"] > 0  # each bus carried its SyncCommand
+    assert m["can_counters"]["decode_errors"] == 0 and m["can_counters"]["foreign_frames"] == 0

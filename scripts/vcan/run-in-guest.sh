@@ -5,7 +5,7 @@
 #
 #   scripts/vcan/run-in-guest.sh [PYTEST_ARGS...]
 #
-# Inside the guest: lo up, `modprobe vcan`, vcan0 created and up, numba's cache of the control
+# Inside the guest: lo up, `modprobe vcan`, vcan0 and vcan1 created and up, numba's cache of the control
 # kernel (compiled on the host for a generic CPU) in the shared dir, then
 #   <repo>/.venv/bin/python -m pytest -m vcan [PYTEST_ARGS...]
 # from the repository root.  The guest sees the host's filesystem read-only
@@ -100,11 +100,14 @@ up() { cut -d' ' -f1 /proc/uptime; }
 echo "[guest] kernel $(uname -r), userspace up at $(up) s (guest clock)"
 report() { echo "$1" > "$work/rc"; sync; exit "$1"; }
 ip link set lo up 2>/dev/null || true
-if ! { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; }; then
-    echo "[guest] ERROR: could not create vcan0" >&2
+# vcan0, and vcan1 for the robot on two buses (can.buses)
+if ! { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 \
+        && ip link add dev vcan1 type vcan && ip link set up vcan1; }; then
+    echo "[guest] ERROR: could not create vcan0 / vcan1" >&2
     report 127
 fi
 ip -details link show vcan0 | sed 's/^/[guest] /'
+ip -details link show vcan1 | sed 's/^/[guest] /'
 cd "$repo" || report 127
 export PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 HOME=/root
 export TMPDIR=/tmp
