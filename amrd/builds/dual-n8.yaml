@@ -64,6 +64,9 @@ can:
   fd: false           # true: CAN FD, protocol 2 (firmware_protocol/amr_fd.dbc), data phase at data_bitrate
   data_bitrate: 5000000
   node_ids: null      # null = 1..n, node i drives segment i
+  buses: null         # null = one bus on `channel`; several buses, each node id on exactly one, e.g.
+                      # [{channel: can0, nodes: [1, 2, 3, 4]}, {channel: can1, nodes: [5, 6, 7, 8]}]
+                      # (interface and bit rates from this section; docs/design.md §Several CAN buses)
   command_timeout_ticks: 10
 zenoh:
   robot: amr1
