@@ -91,6 +91,11 @@ SCHEMA = M(
                                        "commanded limits.pitch_transition_s / 2 before t_k so its support changes "
                                        "when the constraint rows do; at_switch = at t_k (docs/hil.md, Lift "
                                        "transitions)"),
+                "obstacle_distance": F("str", "body", choices=("axis", "body"),
+                                       doc="the distance d_ik of the cost V = sum 1/d_ik (eq 29): axis = from wheel "
+                                           "axis point i (the paper's); body = from segment i's centre line (the "
+                                           "link of length 2l through axis point i), the part an obstacle can "
+                                           "touch; both less the obstacle's radius (docs/design.md §Inputs)"),
                 "kappa": M(
                     {
                         "shape": F("str", "auto", choices=("auto", "cosine", "constant"),

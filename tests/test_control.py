@@ -13,24 +13,54 @@ def _state(b, rng):
     return rng.normal(size=3) * [0.3, 0.3, 1.0], rng.uniform(-0.6, 0.6, size=b.n)
 
 
-def test_eta_matches_finite_differences(any_build, rng):
+def _segment_distances(b, w, phi, obs):
+    """(k, n) distance of each obstacle centre to each link's centre line joint_i..joint_{i+1}."""
+    jp = model.joint_points(b, w, phi)
+    a, ab = jp[:-1], jp[1:] - jp[:-1]
+    p = obs[:, None, :2]
+    t = np.clip(((p - a) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)
+    return np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
+
+
+@pytest.mark.parametrize("distance", ["axis", "body"])
+def test_eta_matches_finite_differences(any_build, distance, rng):
     b = any_build
     for _ in range(5):
         w, phi = _state(b, rng)
         obs = rng.normal(size=(2, 2)) * 0.5
-        V, d_min, eta = control.obstacle_terms(b, w, phi, obs)
+        V, d_min, eta = control.obstacle_terms(b, w, phi, obs, distance)
         h = 1e-6
         fd = np.zeros(b.n)
         for j in range(b.n):
             dp = np.zeros(b.n)
             dp[j] = h
-            fd[j] = (control.cost_V(b, w, phi + dp, obs) - control.cost_V(b, w, phi - dp, obs)) / (2 * h)
+            fd[j] = (control.cost_V(b, w, phi + dp, obs, distance) - control.cost_V(b, w, phi - dp, obs, distance)) / (2 * h)
         np.testing.assert_allclose(eta[: b.n], fd, rtol=1e-5, atol=1e-6)
         assert np.all(eta[b.n:] == 0)
-        P = model.axis_points(b, w, phi)
-        d = np.linalg.norm(P[None] - obs[:, None], axis=-1)
+        if distance == "axis":
+            d = np.linalg.norm(model.axis_points(b, w, phi)[None] - obs[:, None], axis=-1)
+        else:
+            d = _segment_distances(b, w, phi, obs)
         assert V == pytest.approx((1 / d).sum())
         assert d_min == pytest.approx(d.min())
+
+
+def test_obstacle_distance_follows_the_build(paper):
+    """control.obstacle_distance selects d_ik: the paper's build keeps eq (29) on the axis points, a
+    build set to body measures to the links; an unknown name is refused by the build file."""
+    from amrd.config import ConfigError
+
+    w, phi = np.array([0.0, 0.0, 0.0]), np.zeros(paper.n)
+    obs = np.array([[0.3, 0.1]])  # 0.1 m beside links 1-2 (the straight body lies along +x from p_h)
+    assert paper.control.obstacle_distance == "axis"
+    body = paper.with_changes(control={"obstacle_distance": "body"})
+    assert control.cost_V(paper, w, phi, obs) == control.cost_V(paper, w, phi, obs, "axis")
+    assert control.cost_V(body, w, phi, obs) == control.cost_V(paper, w, phi, obs, "body")
+    assert control.cost_V(body, w, phi, obs) > control.cost_V(paper, w, phi, obs)
+    with pytest.raises(ConfigError, match="control.obstacle_distance"):
+        paper.with_changes(control={"obstacle_distance": "hull"})
+    with pytest.raises(ValueError, match="obstacle distance 'hull'"):
+        control.cost_V(paper, w, phi, obs, "hull")
 
 
 def test_projection_is_null_space_of_B_sigma(any_build, rng):

@@ -208,7 +208,7 @@ def test_obstacle_terms_equal_chain_rule(name, rng):
     phi = rng.uniform(-1.0, 1.0, size=(50, b.n))
     for k in (0, 1, 3):
         obs = rng.normal(size=(k, 2)) * 0.5
-        V, dm, eta = control.obstacle_terms(b, w, phi, obs)
+        V, dm, eta = control.obstacle_terms(b, w, phi, obs, "axis")  # the reference is eq (29)'s
         if k == 0:
             assert (V == 0).all() and np.isinf(dm).all() and (eta == 0).all()
             continue

@@ -123,11 +123,13 @@ def constraints(n, wax, lw, prm, zr, zi, px, py, A, B):
             B[r, r] = -r_w
 
 @jit
-def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta):
-    """V = sum 1/d_ik (eq 29) over the axis points and the obstacles, d_min, and eta_j = dV/dphi_j
-    (eq 20): eta_j = l sum_{s>=j} Im(conj(zeta_s) h_s), h_s = 2 sum_{i>=s} g_i - g_s,
-    g_i = -sum_k (p_i - o_k) / (|p_i - o_k| d_ik^2) with d_ik = |p_i - o_k| - r_k (obs[k, 2] when obs has
-    three columns, else 0), both floored at D_FLOOR. -> V, d_min; fills eta (m)."""
+def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta, body):
+    """V = sum 1/d_ik (eq 29) over the segments and the obstacles, d_min, and eta_j = dV/dphi_j
+    (eq 20): eta_j = l sum_{s>=j} Im(conj(zeta_s) h_s), h_s = 2 sum_{i>=s} g_i - g_s + sum_k t_sk g_sk,
+    g_ik = -(c_ik - o_k) / (|c_ik - o_k| d_ik^2) with d_ik = |c_ik - o_k| - r_k (obs[k, 2] when obs has
+    three columns, else 0), both floored at D_FLOOR. c_ik = p_i (t = 0) or, with body, the closest point
+    p_i + t_ik l zeta_i of segment i's centre line, t_ik in [-1, 1] (control.cost.obstacle_terms_f).
+    -> V, d_min; fills eta (m)."""
     V = 0.0
     d_min = np.inf
     for j in range(m):
@@ -141,9 +143,22 @@ def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta):
     for s in range(n - 1, -1, -1):
         gx = 0.0
         gy = 0.0
+        tgx = 0.0  # sum_k t_sk g_sk
+        tgy = 0.0
+        c = zr[s + 1]
+        sn = zi[s + 1]
         for k in range(obs.shape[0]):
             dx = ax[s] - obs[k, 0]
             dy = ay[s] - obs[k, 1]
+            t = 0.0
+            if body:
+                t = -(c * dx + sn * dy) / l
+                if t > 1.0:
+                    t = 1.0
+                elif t < -1.0:
+                    t = -1.0
+                dx += t * l * c
+                dy += t * l * sn
             dc = math.hypot(dx, dy)
             if dc < D_FLOOR:
                 dc = D_FLOOR
@@ -156,11 +171,13 @@ def obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta):
             d3 = dc * d * d
             gx -= dx / d3
             gy -= dy / d3
-        hx = 2.0 * suf_x + gx  # 2 sum_{i>=s} g_i - g_s
-        hy = 2.0 * suf_y + gy
+            tgx -= t * dx / d3
+            tgy -= t * dy / d3
+        hx = 2.0 * suf_x + gx + tgx  # 2 sum_{i>=s} g_i - g_s + sum_k t_sk g_sk
+        hy = 2.0 * suf_y + gy + tgy
         suf_x += gx
         suf_y += gy
-        acc += zr[s + 1] * hy - zi[s + 1] * hx
+        acc += c * hy - sn * hx
         eta[s] = l * acc
     if V != V:  # a NaN pose: NaN, never a distance
         d_min = np.nan
@@ -294,7 +311,8 @@ def hull_margin(cx, cy, valid, p_x, p_y, hx, hy, order):
     nopython=True, cache=CACHE)
 def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, s_out, V_out, dmin_out, margin_out):
     """One control update (control_step): ctrl 0 smooth (eq 21), 1 previous (eq 17); flags bit 0: the
-    stability margin, bit 1: w_dot. prm = [l, tread, r_w, head_mass, cog_offset, K_x, K_y, K_theta]."""
+    stability margin, bit 1: w_dot, bit 2: d_ik from the segments' centre lines (control.obstacle_distance
+    body) instead of the axis points. prm = [l, tread, r_w, head_mass, cog_offset, K_x, K_y, K_theta]."""
     n = phi.shape[0]
     m = rows.shape[0]
     l, r_w = prm[0], prm[2]
@@ -317,7 +335,7 @@ def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, 
             err = math.pi - ((math.pi - err) % (2.0 * math.pi))
         v[i] = wd_dot[i] - prm[5 + i] * err
     eta = np.empty(m)
-    V, d_min = obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta)
+    V, d_min = obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta, (flags & 4) != 0)
     V_out[0] = V
     dmin_out[0] = d_min
     G3 = np.zeros((3, 3))  # A_sigma^T A_sigma
@@ -398,7 +416,7 @@ def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, 
 class KernelConsts:
     """The build's constants as the kernel takes them (cached per Build in control.step)."""
 
-    __slots__ = ("prm", "wax", "lw", "ms")
+    __slots__ = ("prm", "wax", "lw", "ms", "dist_flag")
 
     def __init__(self, build):
         K = np.asarray(build.K, dtype=float).reshape(3)
@@ -406,3 +424,4 @@ class KernelConsts:
         self.wax = np.asarray(build.wheel_axis, dtype=np.int64).reshape(-1)
         self.lw = np.asarray(build.l_w, dtype=float).reshape(-1)
         self.ms = np.asarray(build.seg_mass, dtype=float).reshape(-1)
+        self.dist_flag = 4 if build.control.obstacle_distance == "body" else 0  # step's flags bit 2

@@ -99,7 +99,8 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     if kc is None:
         kc = _KC[build] = _kernel.KernelConsts(build)
     k = kappa(build, t, t_k, controller)
-    u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c, (2 if head else 0) | (1 if margin else 0),
+    u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c,
+                                             (2 if head else 0) | (1 if margin else 0) | kc.dist_flag,
                                              kc.prm, kc.wax, kc.lw, kc.ms)
     return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.full(V.shape, k),
                       margin=mg if margin else None)
