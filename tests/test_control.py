@@ -63,6 +63,38 @@ def test_obstacle_distance_follows_the_build(paper):
         control.cost_V(paper, w, phi, obs, "hull")
 
 
+def test_body_distance_never_exceeds_axis_distance_equal_on_the_perpendicular(any_build):
+    """Seeded random poses and obstacles (with radii): d_ik(body) <= d_ik(axis) for every link and obstacle
+    (the axis point is on the link), so V(body) >= V(axis); an obstacle on the perpendicular through
+    axis point i has t* = 0 and the same distance to link i either way."""
+    from amrd.control.cost import obstacle_distances
+
+    b = any_build
+    rng = np.random.default_rng(29)
+    N = 400
+    w = rng.normal(size=(N, 3)) * [0.5, 0.5, 2.0]
+    phi = rng.uniform(-1.2, 1.2, (N, b.n))
+    obs = np.concatenate([rng.uniform(-1.5, 1.5, (N, 4, 2)), rng.uniform(0.0, 0.1, (N, 4, 1))], axis=-1)
+    d_axis = obstacle_distances(b, w, phi, obs, "axis")[0]
+    d_body, t = obstacle_distances(b, w, phi, obs, "body")
+    assert (d_body <= d_axis + 1e-15).all()
+    assert (d_body < d_axis - 1e-3).mean() > 0.5  # mostly strictly closer: the option changes something
+    assert (np.abs(t) <= 1.0).all() and (np.abs(t) == 1.0).any()
+    V_axis = control.cost_V(b, w, phi, obs, "axis")
+    V_body = control.cost_V(b, w, phi, obs, "body")
+    assert (V_body >= V_axis).all()
+    i = rng.integers(0, b.n, N)
+    rows = np.arange(N)
+    th = model.thetas(w, phi)[rows, i]
+    p = model.axis_points(b, w, phi)[rows, i]
+    side = rng.choice([-1.0, 1.0], N) * rng.uniform(0.0, 0.5, N)
+    perp = (p + side[:, None] * model.e_perp(th))[:, None, :]
+    d_axis = obstacle_distances(b, w, phi, perp, "axis")[0][rows, 0, i]
+    d_body, t = obstacle_distances(b, w, phi, perp, "body")
+    assert np.abs(t[rows, 0, i]).max() < 1e-12
+    np.testing.assert_allclose(d_body[rows, 0, i], d_axis, rtol=0, atol=1e-12)
+
+
 def test_projection_is_null_space_of_B_sigma(any_build, rng):
     """B_sigma u_bar_sigma = 0 for every mode, batched over the full table."""
     b = any_build

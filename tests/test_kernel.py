@@ -123,12 +123,14 @@ def test_kernel_choice_by_environment(tmp_path):
     assert out.returncode != 0 and "AMRD_KERNEL='fast'" in out.stderr
 
 
+@pytest.mark.parametrize("distance", ["axis", "body"])
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
 @pytest.mark.parametrize("n_obs", [1, 3])
-def test_kernel_equals_numpy_with_obstacle_radii(controller, n_obs, rng):
-    """Obstacles with a radius (d_i to the edge): the kernel and the numpy path agree, and the radius
-    changes V, d_min and u (it is not ignored)."""
-    b = load_build("paper-n8")
+def test_kernel_equals_numpy_with_obstacle_radii(controller, n_obs, distance, rng):
+    """Obstacles with a radius (d_i to the edge), from the axis points or the links
+    (control.obstacle_distance): the kernel and the numpy path agree, and the radius changes V, d_min
+    and u (it is not ignored)."""
+    b = load_build("paper-n8").with_changes(control={"obstacle_distance": distance})
     tab = model.mode_table(b, "full")
     w, phi = _poses(b, rng, len(tab))
     wd, wdd = control.paper_trajectory()(5.3)
@@ -150,3 +152,78 @@ def test_kernel_equals_numpy_with_obstacle_radii(controller, n_obs, rng):
     np.testing.assert_array_less(r.d_min[far], point.d_min[far])
     assert (r.V[far] > point.V[far]).all()
     assert np.abs(r.u - point.u)[ok].max() > 1e-6
+
+
+def _kernel_obstacle_terms(b, w, phi, obs, body):
+    """V, d_min, eta of the compiled kernel's obstacle_terms for one pose."""
+    from amrd.control import kernel
+
+    kc, n = kernel.KernelConsts(b), b.n
+    zr, zi = np.empty(n + 1), np.empty(n + 1)
+    px, py, ax, ay = (np.empty(n) for _ in range(4))
+    cx, cy = np.empty(2 * n), np.empty(2 * n)
+    kernel.frame(np.asarray(w, dtype=float), np.asarray(phi, dtype=float), kc.prm, kc.ms, zr, zi, px, py, ax, ay, cx, cy)
+    eta = np.empty(b.m)
+    V, d_min = kernel.obstacle_terms(n, b.m, b.l, np.ascontiguousarray(obs, dtype=float), zr, zi, ax, ay, eta, body)
+    return V, d_min, eta
+
+
+@pytest.mark.parametrize("distance", ["axis", "body"])
+@pytest.mark.parametrize("name", ["paper-n8", "dual-n8"])
+def test_kernel_obstacle_terms_equal_numpy_both_distances(name, distance, rng):
+    """V, d_min and eta of the kernel equal control.cost's for either distance, with and without radii
+    (1e-9 relative; off contact, where the D_FLOOR gradient ~1/D_FLOOR^2 amplifies rounding)."""
+    b = load_build(name)
+    compared = 0
+    for _ in range(40):
+        w, phi = _poses(b, rng, 1)
+        obs = np.c_[rng.uniform(-1.0, 1.0, (3, 2)), rng.uniform(0.0, 0.05, 3)]
+        for o in (obs, obs[:, :2]):
+            V, d_min, eta = control.obstacle_terms(b, w[0], phi[0], o, distance)
+            if d_min < 2e-3:
+                continue
+            Vk, dk, etak = _kernel_obstacle_terms(b, w[0], phi[0], o, distance == "body")
+            _close(Vk, V, 1e-9)
+            _close(dk, d_min, 1e-9)
+            _close(etak, eta, 1e-9)
+            compared += 1
+    assert compared > 60
+
+
+def test_body_eta_equals_finite_differences_clamped_and_interior(rng):
+    """eta of the body distance (envelope theorem, docs/design.md §Inputs) against central differences
+    of V, numpy and kernel, with the closest point clamped at either end of a link (t* = -1, +1), in its
+    middle (t* = 0) and between."""
+    from amrd.control.cost import obstacle_distances
+
+    b = load_build("paper-n8")
+    seen = set()
+    h = 1e-6
+    for trial in range(24):
+        w, phi = _poses(b, rng, 1)
+        w, phi = w[0], phi[0]
+        i = trial % b.n
+        a = (-1.7, 1.7, 0.0, 0.5)[trial % 4]  # along link i from its axis point, in units of l
+        side = rng.choice([-1.0, 1.0]) * rng.uniform(0.04, 0.1)
+        th = model.thetas(w, phi)[i]
+        p = model.axis_points(b, w, phi)[i]
+        o = np.array([p + a * b.l * model.e(th) + side * model.e_perp(th), [0.5, -0.4]])
+        d, t = obstacle_distances(b, w, phi, o, "body")
+        if d.min() < 5e-3:
+            continue  # the pose folds another link onto the obstacle: not the case under test
+        t_i = t[0, i]
+        seen.add(-1.0 if t_i == -1.0 else 1.0 if t_i == 1.0 else 0.0 if abs(t_i) < 1e-9 else 0.5)
+        V, _, eta = control.obstacle_terms(b, w, phi, o, "body")
+        etak = _kernel_obstacle_terms(b, w, phi, o, True)[2]
+        fd = np.empty(b.n)
+        fdk = np.empty(b.n)
+        for j in range(b.n):
+            dp = np.zeros(b.n)
+            dp[j] = h
+            fd[j] = (control.cost_V(b, w, phi + dp, o, "body") - control.cost_V(b, w, phi - dp, o, "body")) / (2 * h)
+            fdk[j] = (_kernel_obstacle_terms(b, w, phi + dp, o, True)[0] - _kernel_obstacle_terms(b, w, phi - dp, o, True)[0]) / (2 * h)
+        scale = np.abs(fd).max()
+        assert np.abs(eta[: b.n] - fd).max() <= 1e-5 * scale, (a, t_i)
+        assert np.abs(etak[: b.n] - fdk).max() <= 1e-5 * scale, (a, t_i)
+        assert np.all(eta[b.n:] == 0)
+    assert seen == {-1.0, 1.0, 0.0, 0.5}

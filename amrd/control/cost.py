@@ -26,6 +26,47 @@ def _mg_tiled(k, n_obs: int) -> np.ndarray:
     return M
 
 
+def _is_body(build: Build, distance: str | None) -> bool:
+    distance = distance or build.control.obstacle_distance
+    if distance not in ("axis", "body"):
+        raise ValueError(f"obstacle distance {distance!r}: expected 'axis' or 'body'")
+    return distance == "body"
+
+
+def _split(obstacles: np.ndarray):
+    """Centres as complex (..., k) and radii (..., k) or None."""
+    radius = obstacles[..., 2] if obstacles.shape[-1] > 2 else None
+    if radius is not None:
+        obstacles = obstacles[..., :2]
+    o = obstacles.view(np.complex128)[..., 0] if obstacles.flags.c_contiguous else obstacles[..., 0] + 1j * obstacles[..., 1]
+    return o, radius
+
+
+def _closest(build: Build, f: Frame, o: np.ndarray, body: bool):
+    """c_ik - o_k (..., k, n) complex and t_ik (None for the axis points): c_ik = p_i + t_ik l zeta_i, the
+    point of segment i's centre line closest to o_k, t_ik = clip(Re(conj(zeta_i) (o_k - p_i)) / l, -1, 1)."""
+    k = consts(build)
+    n = build.n
+    diff = f.Lc[..., None, :n] - o[..., :, None]  # (..., k, n) p_i - o_k
+    if not body:
+        return diff, None
+    cE = f.Lc[..., None, k.o_cE: k.o_cE + n]  # conj(zeta_i) of the links
+    t = np.clip((cE * diff).real * (-1.0 / build.l), -1.0, 1.0)
+    return diff + (t * build.l) * np.conj(cE), t
+
+
+def obstacle_distances(build: Build, w, phi, obstacles, distance: str | None = None):
+    """d_ik (..., k, n) of the cost (floored at D_FLOOR) and t_ik (..., k, n) of the closest point
+    c_ik = p_i + t_ik l e(theta_i) (zeros for 'axis'); arguments as `obstacle_terms`."""
+    obstacles = np.asarray(obstacles, dtype=float)
+    o, radius = _split(obstacles)
+    diff, t = _closest(build, frame(build, w, phi), o, _is_body(build, distance))
+    d = np.abs(diff)
+    if radius is not None:
+        d -= radius[..., :, None]
+    return np.maximum(d, D_FLOOR), np.zeros(d.shape) if t is None else t
+
+
 def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray, distance: str | None = None):
     """V, d_min, eta from a Frame (see `obstacle_terms`).
 
@@ -44,25 +85,15 @@ def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray, distance: st
     """
     k = consts(build)
     n = build.n
-    distance = distance or build.control.obstacle_distance
-    if distance not in ("axis", "body"):
-        raise ValueError(f"obstacle distance {distance!r}: expected 'axis' or 'body'")
-    body = distance == "body"
+    body = _is_body(build, distance)
     obstacles = np.asarray(obstacles, dtype=float)
     n_obs = obstacles.shape[-2]
     Lc = f.Lc
     if n_obs == 0:
         shape = np.broadcast_shapes(Lc.shape[:-1], obstacles.shape[:-2])
         return np.zeros(shape), np.full(shape, np.inf), np.zeros(shape + (build.m,))
-    radius = obstacles[..., 2] if obstacles.shape[-1] > 2 else None
-    if radius is not None:
-        obstacles = obstacles[..., :2]
-    o = obstacles.view(np.complex128)[..., 0] if obstacles.flags.c_contiguous else obstacles[..., 0] + 1j * obstacles[..., 1]
-    diff = Lc[..., None, :n] - o[..., :, None]  # (..., k, n) p_i - o_k
-    cE = Lc[..., None, k.o_cE: k.o_cE + n]  # conj(zeta_i) of the links
-    if body:
-        t = np.clip((cE * diff).real * (-1.0 / build.l), -1.0, 1.0)  # (..., k, n) t*_ik
-        diff = diff + (t * build.l) * np.conj(cE)  # c_ik - o_k
+    o, radius = _split(obstacles)
+    diff, t = _closest(build, f, o, body)  # c_ik - o_k
     dc = np.abs(diff)
     np.maximum(dc, D_FLOOR, out=dc)
     if radius is None:
@@ -76,7 +107,7 @@ def obstacle_terms_f(build: Build, f: Frame, obstacles: np.ndarray, distance: st
     V = np.add.reduce(inv.reshape(flat), axis=-1)
     d_min = np.minimum.reduce(d.reshape(flat), axis=-1)
     h = X.reshape(flat) @ _mg_tiled(k, n_obs)  # h_s = 2 sum_{i>=s} g_i - g_s, summed over the obstacles
-    if body:
+    if t is not None:
         h = h - np.add.reduce(t * X, axis=-2)  # + sum_k t_sk g_sk (g = -X)
     eta = (Lc[..., k.o_cE: k.o_cE + n] * h).imag @ k.Meta
     return V, d_min, eta
