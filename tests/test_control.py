@@ -52,7 +52,12 @@ def test_obstacle_distance_follows_the_build(paper):
 
     w, phi = np.array([0.0, 0.0, 0.0]), np.zeros(paper.n)
     obs = np.array([[0.3, 0.1]])  # 0.1 m beside links 1-2 (the straight body lies along +x from p_h)
-    assert paper.control.obstacle_distance == "axis"
+    assert paper.control.obstacle_distance == "axis"  # the paper's eq (29): its figures
+    assert load_build("snake-n8").control.obstacle_distance == "axis"  # body bent its joints to the limit
+    assert load_build("dual-n8").control.obstacle_distance == "body"
+    doc = copy.deepcopy(paper.raw)
+    del doc["control"]["obstacle_distance"]
+    assert parse_build(doc).control.obstacle_distance == "body"  # the default of a build file (docs/hil.md)
     body = paper.with_changes(control={"obstacle_distance": "body"})
     assert control.cost_V(paper, w, phi, obs) == control.cost_V(paper, w, phi, obs, "axis")
     assert control.cost_V(body, w, phi, obs) == control.cost_V(paper, w, phi, obs, "body")

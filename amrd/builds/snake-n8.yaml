@@ -22,6 +22,7 @@ control:
   K: [1.0, 1.0, 1.0]
   controller: smooth
   kappa: {shape: auto, c: 1.0}   # auto: cos(2 pi t/dT) - 1 for smooth, -1 for previous
+  obstacle_distance: axis   # d_i from the wheel-axis points; body (the links) drove joints to their limit here (docs/hil.md)
 modes:
   table: reduced      # 'full' = every admissible mode (247 for this build)
   reduced: null       # null = all grounded + each adjacent pair of axes lifted (8 modes)
