@@ -13,24 +13,91 @@ def _state(b, rng):
     return rng.normal(size=3) * [0.3, 0.3, 1.0], rng.uniform(-0.6, 0.6, size=b.n)
 
 
-def test_eta_matches_finite_differences(any_build, rng):
+def _segment_distances(b, w, phi, obs):
+    """(k, n) distance of each obstacle centre to each link's centre line joint_i..joint_{i+1}."""
+    jp = model.joint_points(b, w, phi)
+    a, ab = jp[:-1], jp[1:] - jp[:-1]
+    p = obs[:, None, :2]
+    t = np.clip(((p - a) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)
+    return np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
+
+
+@pytest.mark.parametrize("distance", ["axis", "body"])
+def test_eta_matches_finite_differences(any_build, distance, rng):
     b = any_build
     for _ in range(5):
         w, phi = _state(b, rng)
         obs = rng.normal(size=(2, 2)) * 0.5
-        V, d_min, eta = control.obstacle_terms(b, w, phi, obs)
+        V, d_min, eta = control.obstacle_terms(b, w, phi, obs, distance)
         h = 1e-6
         fd = np.zeros(b.n)
         for j in range(b.n):
             dp = np.zeros(b.n)
             dp[j] = h
-            fd[j] = (control.cost_V(b, w, phi + dp, obs) - control.cost_V(b, w, phi - dp, obs)) / (2 * h)
+            fd[j] = (control.cost_V(b, w, phi + dp, obs, distance) - control.cost_V(b, w, phi - dp, obs, distance)) / (2 * h)
         np.testing.assert_allclose(eta[: b.n], fd, rtol=1e-5, atol=1e-6)
         assert np.all(eta[b.n:] == 0)
-        P = model.axis_points(b, w, phi)
-        d = np.linalg.norm(P[None] - obs[:, None], axis=-1)
+        if distance == "axis":
+            d = np.linalg.norm(model.axis_points(b, w, phi)[None] - obs[:, None], axis=-1)
+        else:
+            d = _segment_distances(b, w, phi, obs)
         assert V == pytest.approx((1 / d).sum())
         assert d_min == pytest.approx(d.min())
+
+
+def test_obstacle_distance_follows_the_build(paper):
+    """control.obstacle_distance selects d_ik: the paper's build keeps eq (29) on the axis points, a
+    build set to body measures to the links; an unknown name is refused by the build file."""
+    from amrd.config import ConfigError
+
+    w, phi = np.array([0.0, 0.0, 0.0]), np.zeros(paper.n)
+    obs = np.array([[0.3, 0.1]])  # 0.1 m beside links 1-2 (the straight body lies along +x from p_h)
+    assert paper.control.obstacle_distance == "axis"  # the paper's eq (29): its figures
+    assert load_build("snake-n8").control.obstacle_distance == "axis"  # body bent its joints to the limit
+    assert load_build("dual-n8").control.obstacle_distance == "body"
+    doc = copy.deepcopy(paper.raw)
+    del doc["control"]["obstacle_distance"]
+    assert parse_build(doc).control.obstacle_distance == "body"  # the default of a build file (docs/hil.md)
+    body = paper.with_changes(control={"obstacle_distance": "body"})
+    assert control.cost_V(paper, w, phi, obs) == control.cost_V(paper, w, phi, obs, "axis")
+    assert control.cost_V(body, w, phi, obs) == control.cost_V(paper, w, phi, obs, "body")
+    assert control.cost_V(body, w, phi, obs) > control.cost_V(paper, w, phi, obs)
+    with pytest.raises(ConfigError, match="control.obstacle_distance"):
+        paper.with_changes(control={"obstacle_distance": "hull"})
+    with pytest.raises(ValueError, match="obstacle distance 'hull'"):
+        control.cost_V(paper, w, phi, obs, "hull")
+
+
+def test_body_distance_never_exceeds_axis_distance_equal_on_the_perpendicular(any_build):
+    """Seeded random poses and obstacles (with radii): d_ik(body) <= d_ik(axis) for every link and obstacle
+    (the axis point is on the link), so V(body) >= V(axis); an obstacle on the perpendicular through
+    axis point i has t* = 0 and the same distance to link i either way."""
+    from amrd.control.cost import obstacle_distances
+
+    b = any_build
+    rng = np.random.default_rng(29)
+    N = 400
+    w = rng.normal(size=(N, 3)) * [0.5, 0.5, 2.0]
+    phi = rng.uniform(-1.2, 1.2, (N, b.n))
+    obs = np.concatenate([rng.uniform(-1.5, 1.5, (N, 4, 2)), rng.uniform(0.0, 0.1, (N, 4, 1))], axis=-1)
+    d_axis = obstacle_distances(b, w, phi, obs, "axis")[0]
+    d_body, t = obstacle_distances(b, w, phi, obs, "body")
+    assert (d_body <= d_axis + 1e-15).all()
+    assert (d_body < d_axis - 1e-3).mean() > 0.5  # mostly strictly closer: the option changes something
+    assert (np.abs(t) <= 1.0).all() and (np.abs(t) == 1.0).any()
+    V_axis = control.cost_V(b, w, phi, obs, "axis")
+    V_body = control.cost_V(b, w, phi, obs, "body")
+    assert (V_body >= V_axis).all()
+    i = rng.integers(0, b.n, N)
+    rows = np.arange(N)
+    th = model.thetas(w, phi)[rows, i]
+    p = model.axis_points(b, w, phi)[rows, i]
+    side = rng.choice([-1.0, 1.0], N) * rng.uniform(0.0, 0.5, N)
+    perp = (p + side[:, None] * model.e_perp(th))[:, None, :]
+    d_axis = obstacle_distances(b, w, phi, perp, "axis")[0][rows, 0, i]
+    d_body, t = obstacle_distances(b, w, phi, perp, "body")
+    assert np.abs(t[rows, 0, i]).max() < 1e-12
+    np.testing.assert_allclose(d_body[rows, 0, i], d_axis, rtol=0, atol=1e-12)
 
 
 def test_projection_is_null_space_of_B_sigma(any_build, rng):
