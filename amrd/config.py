@@ -136,8 +136,8 @@ SCHEMA = M(
                 "beam_width": F("int", 6, min=1, max=4096, doc="modes kept per round of the beam search"),
                 "beam_rounds": F("int", 4, min=1, max=64, nullable=True,
                                  doc="max rounds of the beam search (null = n)"),
-                "beam_screen_dt": F("float", 0.2, min=1e-3, max=10.0, nullable=True,
-                                    doc="the beam's rounds rank candidates with a coarser prediction (this step, "
+                "beam_screen_dt": F("float", 0.125, min=1e-3, max=10.0, nullable=True,
+                                    doc="the beam's rounds rank candidates with a cheaper prediction (this step, "
                                         "explicit Euler, stability at the same check instants); the final ranking "
                                         "re-predicts the best beam_final of them with the default prediction "
                                         "(null = the default prediction throughout)"),
