@@ -61,6 +61,78 @@ class SimRun:
     labels: list
 
 
+_SERIES = ("t", "w", "w_d", "phi", "u", "lifted", "pitch", "mode", "s", "V", "d_min", "kappa", "margin",
+           "u_scale", "obstacles", "clearance")
+
+
+class _PitchServos:
+    """The pitch servos as the plant models them: each axis' grip moves linearly between 1 (grounded) and 0
+    (lifted) in limits.pitch_transition_s toward what `cmd.pitch` asks; the axis supports the body while its
+    grip is >= 1/2. Counts the steps where that support differs from the rows the law uses, and the least
+    CoG margin with the physical support."""
+
+    def __init__(self, build: Build, dt: float):
+        self.build = build
+        self.stab_on = build.stability.enabled
+        self.grip = np.ones(build.n)
+        self.ramp = dt / max(build.pitch_transition_s, 1e-9)
+        self.mismatch_steps = 0
+        self.margin_min = math.inf
+
+    def step(self, cmd, w, phi) -> None:
+        self.grip += np.clip((~cmd.pitch).astype(float) - self.grip, -self.ramp, self.ramp)
+        support = self.grip >= 0.5
+        self.mismatch_steps += bool((support != ~cmd.lifted).any())
+        if self.stab_on and not support.all():
+            self.margin_min = min(self.margin_min, float(stability_margin(self.build, w, phi, ~support)))
+
+
+def _summary(build: Build, controller: str, table, series: dict, steps: int, dt: float, count: dict,
+             servos: _PitchServos) -> dict:
+    """The summary figures of a run (see `simulate`) from its series and counters."""
+    n = build.n
+    T = len(series["t"])
+    u = series["u"].reshape(T, build.m)
+    jumps = np.abs(np.diff(u, axis=0))
+    err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(0)
+    after = series["d_min"][series["t"] >= build.dT - 1e-9] if T else np.zeros(0)
+    coll = series["clearance"] < 0 if T else np.zeros(0, dtype=bool)
+    collisions = int(np.count_nonzero(coll[1:] & ~coll[:-1]) + (1 if T and coll[0] else 0))
+    sel_ms = count["sel_ms"]
+
+    def fig(a, f):  # a figure of the recorded steps; None when there are none (a stop at the first step)
+        return float(f(a)) if a.size else None
+    return {
+        "build": build.name,
+        "controller": controller,
+        "modes": table.kind,
+        "n_modes": len(table),
+        "duration_s": steps * dt,
+        "dt_s": dt,
+        "max_jump_phi_dot": float(jumps[:, :n].max()) if T > 1 else 0.0,
+        "max_jump_rho_dot": float(jumps[:, n:].max()) if T > 1 and build.n_w else 0.0,
+        "d_min_m": fig(series["d_min"], np.min),
+        "d_min_after_m": fig(after, np.min),
+        "head_error_max_m": fig(err, np.max),
+        "head_error_final_m": fig(err, lambda e: e[-1]),
+        "min_singularity": fig(series["s"], np.min),
+        "collisions": collisions,
+        "clearance_min_m": fig(series["clearance"], np.min) if T and np.isfinite(series["clearance"]).any() else None,
+        "selections": count["selections"],
+        "selection_fallbacks": count["fallbacks"],
+        "selection_ms_median": float(np.median(sel_ms)) if sel_ms else 0.0,
+        "stability_violations": count["violations"],
+        "mode_switches": int((np.diff(series["mode"]) != 0).sum()) if T > 1 else 0,
+        "max_abs_phi_dot": float(np.abs(u[:, :n]).max()) if T else 0.0,
+        "max_abs_rho_dot": float(np.abs(u[:, n:]).max()) if T and build.n_w else 0.0,
+        "rate_limited_steps": int(count["limited"]),
+        "support_mismatch_s": servos.mismatch_steps * dt,
+        "stability_margin_min_physical_m": servos.margin_min if math.isfinite(servos.margin_min) else None,
+        "stop_reason": count["stop_reason"],
+        "stopped_at_s": count["stop_t"],
+    }
+
+
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
              dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
              phi0=None, record: list | None = None, w0=None, obstacle_radius=None) -> SimRun:
@@ -94,16 +166,12 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     w = (trajectory(0.0)[0] if w0 is None else np.asarray(w0, dtype=float)).copy()
     phi = initial_shape(build) if phi0 is None else np.asarray(phi0, dtype=float).copy()
     st = sv.initial_state(ctx)
-    stab_on = build.stability.enabled
-    grip = np.ones(n)  # pitch servo model: 1 grounded, 0 lifted
-    ramp = dt / max(build.pitch_transition_s, 1e-9)
-    mismatch_steps, margin_phys_min = 0, math.inf
+    servos = _PitchServos(build, dt)
     pending: dict = {}  # k -> the selection result for t_k
-    rec = {k: [] for k in ("t", "w", "w_d", "phi", "u", "lifted", "pitch", "mode", "s", "V", "d_min", "kappa", "margin",
-                           "u_scale", "obstacles", "clearance")}
+    rec = {k: [] for k in _SERIES}
     radii = None if obstacle_radius is None else np.asarray(obstacle_radius, dtype=float).reshape(-1)
-    sel_ms, selections, fallbacks, violations, limited = [], 0, 0, 0, 0
-    stop_reason, stop_t = None, None
+    count = {"sel_ms": [], "selections": 0, "fallbacks": 0, "violations": 0, "limited": 0,
+             "stop_reason": None, "stop_t": None}
     last_progress = time.monotonic()
     for i in range(steps):
         t = i * dt
@@ -115,9 +183,9 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
                                                               trajectory=trajectory, selection=sel,
                                                               next_selection=pending.get(k_pitch),
                                                               obstacle_radius=radii))
-        violations += sum(1 for e in events if e.kind == "guard" and e.detail.get("guard") == "stability")
+        count["violations"] += sum(1 for e in events if e.kind == "guard" and e.detail.get("guard") == "stability")
         if cmd.stopped:
-            stop_reason, stop_t = f"{cmd.guard}: {cmd.stop}", t
+            count["stop_reason"], count["stop_t"] = f"{cmd.guard}: {cmd.stop}", t
             break
         if cmd.request is not None:
             req = cmd.request
@@ -125,17 +193,13 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
                 record.append((req.prediction, req.current.copy()))
             r = select_mode(build, table, req.prediction, current=req.current, controller=controller)
             pending[req.k] = r
-            sel_ms.append(r.elapsed_ms)
-            selections += 1
-            fallbacks += r.fallback
-        limited += cmd.u_scale < 1.0
-        grip += np.clip((~cmd.pitch).astype(float) - grip, -ramp, ramp)
-        support = grip >= 0.5
-        mismatch_steps += bool((support != ~cmd.lifted).any())
-        if stab_on and not support.all():
-            margin_phys_min = min(margin_phys_min, float(stability_margin(build, w, phi, ~support)))
+            count["sel_ms"].append(r.elapsed_ms)
+            count["selections"] += 1
+            count["fallbacks"] += r.fallback
+        count["limited"] += cmd.u_scale < 1.0
+        servos.step(cmd, w, phi)
         # the margin of the mode in force, for the record (the guard computes it only when something is lifted)
-        margin = cmd.margin if np.isfinite(cmd.margin) or not stab_on else float(stability_margin(build, w, phi, cmd.lifted))
+        margin = cmd.margin if np.isfinite(cmd.margin) or not servos.stab_on else float(stability_margin(build, w, phi, cmd.lifted))
         for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
                      ("lifted", cmd.lifted.copy()), ("pitch", cmd.pitch.copy()), ("mode", st.mode), ("s", cmd.s),
                      ("V", cmd.V), ("d_min", cmd.d_min), ("kappa", cmd.kappa), ("margin", margin),
@@ -149,44 +213,5 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
             last_progress = time.monotonic()
     series = {k: np.asarray(v) for k, v in rec.items()}
     series["mode_labels"] = [table.label(i) for i in range(len(table))]
-    T = len(rec["t"])
-    u = series["u"].reshape(T, build.m)
-    jumps = np.abs(np.diff(u, axis=0))
-    err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(0)
-    after = series["d_min"][series["t"] >= build.dT - 1e-9] if T else np.zeros(0)
-
-    coll = series["clearance"] < 0 if T else np.zeros(0, dtype=bool)
-    collisions = int(np.count_nonzero(coll[1:] & ~coll[:-1]) + (1 if T and coll[0] else 0))
-
-    def fig(a, f):  # a figure of the recorded steps; None when there are none (a stop at the first step)
-        return float(f(a)) if a.size else None
-    summary = {
-        "build": build.name,
-        "controller": controller,
-        "modes": table.kind,
-        "n_modes": len(table),
-        "duration_s": steps * dt,
-        "dt_s": dt,
-        "max_jump_phi_dot": float(jumps[:, :n].max()) if T > 1 else 0.0,
-        "max_jump_rho_dot": float(jumps[:, n:].max()) if T > 1 and build.n_w else 0.0,
-        "d_min_m": fig(series["d_min"], np.min),
-        "d_min_after_m": fig(after, np.min),
-        "head_error_max_m": fig(err, np.max),
-        "head_error_final_m": fig(err, lambda e: e[-1]),
-        "min_singularity": fig(series["s"], np.min),
-        "collisions": collisions,
-        "clearance_min_m": fig(series["clearance"], np.min) if T and np.isfinite(series["clearance"]).any() else None,
-        "selections": selections,
-        "selection_fallbacks": fallbacks,
-        "selection_ms_median": float(np.median(sel_ms)) if sel_ms else 0.0,
-        "stability_violations": violations,
-        "mode_switches": int((np.diff(series["mode"]) != 0).sum()) if T > 1 else 0,
-        "max_abs_phi_dot": float(np.abs(u[:, :n]).max()) if T else 0.0,
-        "max_abs_rho_dot": float(np.abs(u[:, n:]).max()) if T and build.n_w else 0.0,
-        "rate_limited_steps": int(limited),
-        "support_mismatch_s": mismatch_steps * dt,
-        "stability_margin_min_physical_m": margin_phys_min if math.isfinite(margin_phys_min) else None,
-        "stop_reason": stop_reason,
-        "stopped_at_s": stop_t,
-    }
+    summary = _summary(build, controller, table, series, steps, dt, count, servos)
     return SimRun(series=series, summary=summary, labels=series["mode_labels"])
