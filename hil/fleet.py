@@ -1,7 +1,8 @@
 """`amr-hil fleet`: N simulated robots behind one zenoh router, on loopback (docs/fleet.md).
 
 Each robot is one real-time HIL run (`hil.runner.HilRun`: its own daemon, plant, virtual nodes on a CAN
-channel of its own, mocap) under its own name amr1..amrN. Its daemon is a zenoh peer that listens on a
+channel of its own, mocap) under its own name amr1..amrN, in a process of its own (default, as a robot has its
+own computer) or in a thread of this one (`robot_process=False`; `hil.fleet_robot`). Its daemon is a zenoh peer that listens on a
 loopback port of its own (the local mocap link: the mocap's session connects there directly) and connects
 to the router. A control-room session, a zenoh client of the router only, watches every robot as amrctl
 does (telemetry, events, liveliness) and measures command round trips through the router.
@@ -9,8 +10,9 @@ does (telemetry, events, liveliness) and measures command round trips through th
 Figures (`Fleet.run()` -> dict, `--json`): per robot the run's own (collisions, head error, lateness,
 final state), the telemetry the room received against the sequence numbers the daemon sent, round trips of
 `status` (answered in zenoh's callback) and of `start` while RUNNING (applied by the loop at its next tick,
-"already running": no effect on the motion), the daemon loop thread's CPU; for the fleet the router's
-telemetry rate (samples of amr/*/state it routed), its CPU and the HIL process's CPU per robot.
+"already running": no effect on the motion), the daemon loop thread's CPU and the robot's process's CPU; for
+the fleet the router's telemetry rate (samples of amr/*/state it routed), its CPU, the HIL's CPU per robot and
+the control room's (this process's) CPU.
 
 `outage=(t, d)`: the router (ours, a subprocess) is killed by its pid t s after every robot is RUNNING and
 started again d s later on the same port; the figures then say what each robot did meanwhile (state, ticks,
@@ -27,12 +29,13 @@ import numpy as np
 
 from amrd import payloads
 
-from .options import HilError, RunOptions
+from .fleet_robot import ProcessRobot, ThreadRobot, proc_cpu_s
+from .options import HilError
 from .router import RouterProcess
 
-START_TIMEOUT_S = 30.0
+START_TIMEOUT_S = 30.0  # every robot RUNNING, from the moment all of them are up
 JOIN_MARGIN_S = 30.0
-CLK_TCK = os.sysconf("SC_CLK_TCK")
+TELEMETRY_TAIL = 20  # telemetry seqs not counted at the window's end (sent in its last 0.2 s at 100 Hz)
 
 
 @dataclass
@@ -52,16 +55,7 @@ class FleetOptions:
     daemon_mode: str = "peer"  # peer: local mocap link; client: the mocap's poses come through the router too
     name_prefix: str = "amr"
     build_changes: dict = field(default_factory=dict)
-
-
-def _proc_cpu_s(path: str) -> float:
-    """utime + stime of /proc/.../stat in seconds (0 if it is gone)."""
-    try:
-        with open(path) as f:
-            parts = f.read().rsplit(")", 1)[1].split()
-        return (int(parts[11]) + int(parts[12])) / CLK_TCK
-    except (OSError, IndexError, ValueError):
-        return 0.0
+    robot_process: bool = True  # each robot's HIL in a process of its own; False: every robot in this process
 
 
 def _pct(xs, q) -> float | None:
@@ -168,7 +162,7 @@ class Fleet:
         self.names = [f"{opts.name_prefix}{i + 1}" for i in range(opts.robots)]
         self.router: RouterProcess | None = None
         self.room: Room | None = None
-        self.runs: list = []
+        self.robots: list = []
         self.results: list = [None] * opts.robots
         self.errors: list = [None] * opts.robots
         self.rtt: dict[str, dict[str, list[float]]] = {n: {"status": [], "start": []} for n in self.names}
@@ -176,84 +170,92 @@ class Fleet:
         self.outage_log: dict = {}
         self.started_at: float | None = None  # every robot RUNNING
         self.router_endpoint = opts.router
-        self._loop_tids: dict = {}
         self.not_started: list[str] = []  # robots that were not RUNNING when the measurement began
 
     # ------------------------------------------------------------ the run
     def run(self) -> dict:
-        from .runner import HilRun
-
         o = self.o
         try:
             if self.router_endpoint is None:
                 self.router = RouterProcess(acl_file=o.acl_file).start()
                 self.router_endpoint = self.router.endpoint
             self.room = Room(self.router_endpoint, o.room_auth)
-            user, pw = o.daemon_auth if o.daemon_auth else (None, None)
-            for i, name in enumerate(self.names):
-                changes = {k: dict(v) if isinstance(v, dict) else v for k, v in o.build_changes.items()}
-                changes["zenoh"] = {"telemetry_hz": o.telemetry_hz, **changes.get("zenoh", {}), "robot": name}
-                ro = RunOptions(clock="realtime", duration=o.duration, seed=None if o.seed is None else o.seed + i,
-                                controller=o.controller, progress=False, cyclictest=False, build_changes=changes,
-                                zenoh_connect=(self.router_endpoint,), zenoh_user=user, zenoh_password=pw,
-                                zenoh_mode=o.daemon_mode)
-                self.runs.append(HilRun(o.scenario, ro))
-            threads = [threading.Thread(target=self._run_one, args=(i,), name=f"fleet-{n}", daemon=True)
-                       for i, n in enumerate(self.names)]
-            for t in threads:
-                t.start()
+            kind = ProcessRobot if o.robot_process else ThreadRobot
+            self.robots = [kind(o.scenario, self._robot_options(i, name)) for i, name in enumerate(self.names)]
+            self._start_all()
             try:
                 self._wait_all_running()
                 window = self._measure()
             finally:  # the runs end on their own (bounded by their duration); never leave them behind
                 deadline = time.monotonic() + o.duration + START_TIMEOUT_S + JOIN_MARGIN_S
-                for t in threads:
-                    t.join(timeout=max(0.1, deadline - time.monotonic()))
+                for i, r in enumerate(self.robots):
+                    m, err = r.finish(timeout=deadline - time.monotonic())
+                    self.results[i] = m
+                    self.errors[i] = self.errors[i] or err
             return self._report(window)
         finally:
+            for r in self.robots:
+                r.close()
             if self.room is not None:
                 self.room.close()
             if self.router is not None:
                 self.router.stop()
 
-    def _run_one(self, i: int) -> None:
-        try:
-            self.results[i] = self.runs[i].run()
-        except BaseException as e:  # reported per robot
-            self.errors[i] = f"{type(e).__name__}: {e}"
+    def _robot_options(self, i: int, name: str) -> dict:
+        o = self.o
+        user, pw = o.daemon_auth if o.daemon_auth else (None, None)
+        changes = {k: dict(v) if isinstance(v, dict) else v for k, v in o.build_changes.items()}
+        changes["zenoh"] = {"telemetry_hz": o.telemetry_hz, **changes.get("zenoh", {}), "robot": name}
+        return {"name": name, "duration": o.duration, "seed": None if o.seed is None else o.seed + i,
+                "controller": o.controller, "build_changes": changes, "zenoh_connect": [self.router_endpoint],
+                "zenoh_user": user, "zenoh_password": pw, "zenoh_mode": o.daemon_mode}
 
-    def _daemons(self):
-        return [r.rig.daemon if r.rig is not None else None for r in self.runs]
+    def _start_all(self) -> None:
+        """Start every robot at once (a process's imports take seconds); a robot that fails is reported, the
+        others run."""
+        def start(i: int) -> None:
+            try:
+                self.robots[i].start()
+            except BaseException as e:
+                self.errors[i] = f"{type(e).__name__}: {e}"
+
+        threads = [threading.Thread(target=start, args=(i,), name=f"fleet-start-{n}", daemon=True)
+                   for i, n in enumerate(self.names)]
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + START_TIMEOUT_S + 120.0
+        for t in threads:
+            t.join(timeout=max(0.1, deadline - time.monotonic()))
+        failed = [i for i, r in enumerate(self.robots) if self.errors[i] is not None]
+        if len(failed) == len(self.robots):
+            raise HilError(f"no robot of the fleet started: {self.errors[failed[0]]}")
+
+    def _snaps(self) -> dict[str, dict]:
+        out = {}
+        for i, (n, r) in enumerate(zip(self.names, self.robots)):
+            s = r.snapshot()
+            if s.get("error") and self.errors[i] is None:
+                self.errors[i] = s["error"]
+            out[n] = s
+        return out
 
     def _wait_all_running(self) -> None:
         end = time.monotonic() + START_TIMEOUT_S
+        states: dict = {}
         while time.monotonic() < end:
-            ds = self._daemons()
-            if all(d is not None and d.state == "RUNNING" for d in ds):
+            states = {n: s["state"] for n, s in self._snaps().items()}
+            if all(st == "RUNNING" for st in states.values()):
                 self.started_at = time.monotonic()
                 return
             if any(e is not None for e in self.errors):
                 break
-            time.sleep(0.05)
-        states = [(n, d.state if d is not None else "not open") for n, d in zip(self.names, self._daemons())]
-        self.not_started = [n for n, st in states if st != "RUNNING"]
+            time.sleep(0.1)
+        self.not_started = [n for n, st in states.items() if st != "RUNNING"]
         if len(self.not_started) < len(self.names):  # measure the robots that run; the report names the others
             self.started_at = time.monotonic()
             return
         raise HilError(f"the fleet did not start within {START_TIMEOUT_S:g} s: {states}; errors "
                        f"{[e for e in self.errors if e]}")
-
-    def _thread_cpu(self) -> dict[str, float | None]:
-        """CPU seconds of each daemon's loop thread (its native id under /proc/self/task), None if it ended."""
-        if not self._loop_tids:
-            by_ident = {t.ident: t.native_id for t in threading.enumerate()}
-            self._loop_tids = {n: by_ident.get(getattr(d, "_run_thread", None)) for n, d in zip(self.names, self._daemons())}
-        out = {}
-        for n, d in zip(self.names, self._daemons()):
-            nid = self._loop_tids.get(n)
-            alive = d is not None and d._run_thread is not None
-            out[n] = _proc_cpu_s(f"/proc/self/task/{nid}/stat") if nid and alive else None
-        return out
 
     def _snapshot(self) -> dict:
         rs = None
@@ -262,18 +264,17 @@ class Fleet:
                 rs = self.router.stats()
             except Exception:
                 rs = None
-        return {"t": time.monotonic(), "proc_cpu": _proc_cpu_s("/proc/self/stat"), "threads": self._thread_cpu(),
-                "router_cpu": _proc_cpu_s(f"/proc/{self.router.pid}/stat") if self.router and self.router.pid else 0.0,
-                "router": rs, "seq": {n: (d.last_telemetry or {}).get("seq", 0) if d else 0
-                                      for n, d in zip(self.names, self._daemons())}}
+        return {"t": time.monotonic(), "proc_cpu": proc_cpu_s("/proc/self/stat"), "robots": self._snaps(),
+                "router_cpu": proc_cpu_s(f"/proc/{self.router.pid}/stat") if self.router and self.router.pid else 0.0,
+                "router": rs}
 
     def _measure(self) -> dict:
         """Probe round trips until the motion ends (the first robot's duration), with the outage if asked."""
         o = self.o
         a = self._snapshot()
         # the window ends before the first robot's motion does (the robots started one after the other)
-        starts = [d.t_start for d in self._daemons() if d is not None and d.t_start is not None]
-        end = min(starts) + o.duration - 0.5
+        starts = [s["t_start"] for s in a["robots"].values() if s.get("t_start") is not None]
+        end = (min(starts) if starts else time.monotonic()) + o.duration - 0.5
         period = 1.0 / o.probe_hz
         kill_at = restart_at = None
         if o.outage is not None:
@@ -309,33 +310,33 @@ class Fleet:
             time.sleep(0.01)
         time.sleep(0.2)  # what the daemons sent up to the snapshot below has reached the room
         b = self._snapshot()
-        b["seq"] = {n: max(0, s - 20) for n, s in b["seq"].items()}  # counted up to 0.2 s before the end
+        for s in b["robots"].values():  # counted up to TELEMETRY_TAIL documents before the end
+            s["seq"] = max(0, s["seq"] - TELEMETRY_TAIL)
         return {"a": a, "b": b}
 
     def _kill_router(self) -> None:
         log = self.outage_log
         log["killed_at"] = time.monotonic()
         log["router_pid_killed"] = self.router.pid
-        log["before"] = {n: {"state": d.state, "ticks": d.ticks} for n, d in zip(self.names, self._daemons())}
+        log["before"] = {n: {"state": s["state"], "ticks": s["ticks"]} for n, s in self._snaps().items()}
         self.router.kill()
 
     def _restart_router(self) -> None:
         log = self.outage_log
-        log["during"] = {n: {"state": d.state, "ticks": d.ticks,
-                             "router_lost": d.net.counters().get("router_lost", 0)}
-                         for n, d in zip(self.names, self._daemons())}
+        log["during"] = {n: {"state": s["state"], "ticks": s["ticks"],
+                             "router_lost": s["counters"].get("router_lost", 0)} for n, s in self._snaps().items()}
         log["restart_spawned_at"] = time.monotonic()
         self.router.start()
         log["restarted_at"] = time.monotonic()
         log["router_pid"] = self.router.pid
 
-    def _reconnected_s(self, d) -> float | None:
+    def _reconnected_s(self, snap: dict) -> float | None:
         """Seconds from the router's restart (its process spawned) to this daemon's router_connected (None: no
         outage, or no reconnection yet)."""
         at = self.outage_log.get("restart_spawned_at")
-        if at is None or d is None:
+        if at is None:
             return None
-        back = [e["mono"] for e in list(getattr(d.net, "link_events", [])) if e.get("kind") == "router_connected"]
+        back = [e["mono"] for e in snap.get("link_events", []) if e.get("kind") == "router_connected"]
         return (back[-1] - at) if back else None
 
     # ------------------------------------------------------------ figures
@@ -343,16 +344,20 @@ class Fleet:
         a, b = w["a"], w["b"]
         el = max(1e-9, b["t"] - a["t"])
         n = len(self.names)
+
+        def pct(x0, x1):
+            return 100.0 * (x1 - x0) / el if x0 is not None and x1 is not None else None
+
         robots = []
         for i, name in enumerate(self.names):
             m = self.results[i] or {}
-            d = self.runs[i].rig.daemon if self.runs[i].rig is not None else None
-            lo, hi = a["seq"][name], b["seq"][name]
+            sa, sb = a["robots"][name], b["robots"][name]
+            lo, hi = sa["seq"], sb["seq"]
             sent = hi - lo
             with self.room.lock:
                 got = len({s for s in self.room.seqs.get(name, []) if lo < s <= hi})
-            st, sa = self.rtt[name]["status"], self.rtt[name]["start"]
-            c = d.net.counters() if d is not None else {}
+            st, sr = self.rtt[name]["status"], self.rtt[name]["start"]
+            c = sb.get("counters") or {}
             evs = self.room.events.get(name, [])
             row = {
                 "robot": name, "error": self.errors[i],
@@ -363,21 +368,31 @@ class Fleet:
                 "telemetry_sent": sent, "telemetry_received": got,
                 "telemetry_loss": (1.0 - got / sent) if sent > 0 else None,
                 "rtt_status_ms": {"p50": _ms(_pct(st, 50)), "p99": _ms(_pct(st, 99)), "n": len(st)},
-                "rtt_start_ms": {"p50": _ms(_pct(sa, 50)), "p99": _ms(_pct(sa, 99)), "n": len(sa)},
+                "rtt_start_ms": {"p50": _ms(_pct(sr, 50)), "p99": _ms(_pct(sr, 99)), "n": len(sr)},
                 "no_reply": self.no_reply[name],
-                "loop_cpu_pct": (100.0 * (b["threads"][name] - a["threads"][name]) / el
-                                 if a["threads"][name] is not None and b["threads"][name] is not None else None),
-                "reconnected_s": self._reconnected_s(d),
+                "loop_cpu_pct": pct(sa.get("loop_cpu_s"), sb.get("loop_cpu_s")),
+                "cpu_pct": pct(sa.get("cpu_s"), sb.get("cpu_s")),  # the robot's process (None: in a thread)
+                "reconnected_s": self._reconnected_s(sb),
                 "router_lost": c.get("router_lost", 0), "router_reconnects": c.get("router_reconnects", 0),
                 "room_events": sorted({e.get("kind", "?") for e in evs}),
                 "room_last_rx_s": (self.room.last_rx[name] - self.started_at) if name in self.room.last_rx else None,
             }
             robots.append(row)
+        parent = pct(a["proc_cpu"], b["proc_cpu"])
+        if self.o.robot_process:
+            per = [r["cpu_pct"] for r in robots if r["cpu_pct"] is not None]
+            hil_per_robot = sum(per) / len(per) if per else None
+        else:
+            hil_per_robot = parent / n
         out = {"robots_n": n, "scenario": self.o.scenario, "duration_s": self.o.duration,
+               "robot_process": self.o.robot_process,
+               "rate_hz": (self.o.build_changes.get("control") or {}).get("rate_hz"),
                "router": self.router_endpoint, "router_own": self.router is not None, "window_s": el,
                "not_started": list(self.not_started),
-               "hil_cpu_pct_per_robot": 100.0 * (b["proc_cpu"] - a["proc_cpu"]) / el / n,
-               "router_cpu_pct": 100.0 * (b["router_cpu"] - a["router_cpu"]) / el if self.o.outage is None else None,
+               "hil_cpu_pct_per_robot": hil_per_robot,
+               "room_cpu_pct": parent if self.o.robot_process else None,
+               "router_cpu_pct": pct(a["router_cpu"], b["router_cpu"]) if self.o.outage is None else None,
+               "load_avg": _load_avg(),
                "robots": robots}
         ra, rb = a.get("router"), b.get("router")
         if ra and rb and rb.get("zid") == ra.get("zid"):
@@ -394,6 +409,13 @@ class Fleet:
                              "during": lg.get("during")}
         return out
 
+
+def _load_avg() -> list[float] | None:
+    """The host's 1, 5 and 15 min load averages at the end of the window (the figures depend on them)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
 
 def _ms(x):
     return None if x is None else 1e3 * x
