@@ -56,6 +56,7 @@ class FleetOptions:
     name_prefix: str = "amr"
     build_changes: dict = field(default_factory=dict)
     robot_process: bool = True  # each robot's HIL in a process of its own; False: every robot in this process
+    rate_hz: float | None = None  # the daemons' control rate (control.rate_hz); None: the scenario build's
 
 
 def _pct(xs, q) -> float | None:
@@ -158,7 +159,10 @@ class Fleet:
             if not (0 < t and 0 < d and t + d < opts.duration):
                 raise FleetOptionError(f"--router-outage {t:g}:{d:g}: expected T > 0, D > 0 and T + D < --duration "
                                f"{opts.duration:g} (the robots must still run when the router is back)")
+        if opts.rate_hz is not None and not 1.0 <= opts.rate_hz <= 1000.0:
+            raise FleetOptionError(f"--rate: got {opts.rate_hz:g}, expected a control rate of 1..1000 Hz")
         self.o = opts
+        self.build = self._checked_build()  # the scenario and the build changes, validated before any robot starts
         self.names = [f"{opts.name_prefix}{i + 1}" for i in range(opts.robots)]
         self.router: RouterProcess | None = None
         self.room: Room | None = None
@@ -171,6 +175,23 @@ class Fleet:
         self.started_at: float | None = None  # every robot RUNNING
         self.router_endpoint = opts.router
         self.not_started: list[str] = []  # robots that were not RUNNING when the measurement began
+
+    def _changes(self, name: str) -> dict:
+        o = self.o
+        changes = {k: dict(v) if isinstance(v, dict) else v for k, v in o.build_changes.items()}
+        changes["zenoh"] = {"telemetry_hz": o.telemetry_hz, **changes.get("zenoh", {}), "robot": name}
+        if o.rate_hz is not None:
+            changes["control"] = {**changes.get("control", {}), "rate_hz": float(o.rate_hz)}
+        return changes
+
+    def _checked_build(self):
+        """The first robot's prepared build (ConfigError: one line naming the scenario or the key)."""
+        from .options import RunOptions, prepared_build
+        from .scenario import load_scenario
+
+        sc = load_scenario(self.o.scenario)
+        return prepared_build(sc, RunOptions(clock="realtime", controller=self.o.controller,
+                                             build_changes=self._changes(f"{self.o.name_prefix}1")))
 
     # ------------------------------------------------------------ the run
     def run(self) -> dict:
@@ -204,15 +225,13 @@ class Fleet:
     def _robot_options(self, i: int, name: str) -> dict:
         o = self.o
         user, pw = o.daemon_auth if o.daemon_auth else (None, None)
-        changes = {k: dict(v) if isinstance(v, dict) else v for k, v in o.build_changes.items()}
-        changes["zenoh"] = {"telemetry_hz": o.telemetry_hz, **changes.get("zenoh", {}), "robot": name}
         return {"name": name, "duration": o.duration, "seed": None if o.seed is None else o.seed + i,
-                "controller": o.controller, "build_changes": changes, "zenoh_connect": [self.router_endpoint],
+                "controller": o.controller, "build_changes": self._changes(name), "zenoh_connect": [self.router_endpoint],
                 "zenoh_user": user, "zenoh_password": pw, "zenoh_mode": o.daemon_mode}
 
     def _start_all(self) -> None:
-        """Start every robot at once (a process's imports take seconds); a robot that fails is reported, the
-        others run."""
+        """Make every robot at once (a process's imports take seconds), then begin them together; a robot that
+        fails is reported, the others run."""
         def start(i: int) -> None:
             try:
                 self.robots[i].start()
@@ -229,6 +248,12 @@ class Fleet:
         failed = [i for i, r in enumerate(self.robots) if self.errors[i] is not None]
         if len(failed) == len(self.robots):
             raise HilError(f"no robot of the fleet started: {self.errors[failed[0]]}")
+        for i, r in enumerate(self.robots):  # every robot is ready: the runs begin together
+            if self.errors[i] is None:
+                try:
+                    r.begin()
+                except HilError as e:
+                    self.errors[i] = str(e)
 
     def _snaps(self) -> dict[str, dict]:
         out = {}
@@ -247,15 +272,18 @@ class Fleet:
             if all(st == "RUNNING" for st in states.values()):
                 self.started_at = time.monotonic()
                 return
-            if any(e is not None for e in self.errors):
-                break
+            if all(st == "RUNNING" or e is not None for st, e in zip(states.values(), self.errors)):
+                break  # the others failed: they will not start
             time.sleep(0.1)
         self.not_started = [n for n, st in states.items() if st != "RUNNING"]
         if len(self.not_started) < len(self.names):  # measure the robots that run; the report names the others
             self.started_at = time.monotonic()
             return
         raise HilError(f"the fleet did not start within {START_TIMEOUT_S:g} s: {states}; errors "
-                       f"{[e for e in self.errors if e]}")
+                       f"{[e for e in self.errors if e] or self._fault_reasons()}")
+
+    def _fault_reasons(self) -> list[str]:
+        return sorted({s.get("fault_reason") for s in self._snaps().values() if s.get("fault_reason")})
 
     def _snapshot(self) -> dict:
         rs = None
@@ -386,7 +414,7 @@ class Fleet:
             hil_per_robot = parent / n
         out = {"robots_n": n, "scenario": self.o.scenario, "duration_s": self.o.duration,
                "robot_process": self.o.robot_process,
-               "rate_hz": (self.o.build_changes.get("control") or {}).get("rate_hz"),
+               "rate_hz": self.build.rate_hz, "telemetry_hz": self.o.telemetry_hz,
                "router": self.router_endpoint, "router_own": self.router is not None, "window_s": el,
                "not_started": list(self.not_started),
                "hil_cpu_pct_per_robot": hil_per_robot,

@@ -21,6 +21,12 @@ def add_parser(sub) -> None:
                    help="lines 'daemon USER:PASSWORD' and 'room USER:PASSWORD' for a router with access control")
     f.add_argument("--router-outage", default=None, metavar="T:D",
                    help="kill our router T s after every robot runs, start it again D s later")
+    f.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="the daemons' control rate (default: the scenario build's, 100 Hz for paper); e.g. 50 "
+                        "to fit 8 robots' HIL on two cores (docs/fleet.md)")
+    f.add_argument("--one-process", action="store_true",
+                   help="run every robot's HIL in this process (default: each robot in a process of its own, "
+                        "as a robot has its own computer)")
     f.add_argument("--json", action="store_true", help="print the figures as one JSON object on stdout")
 
 
@@ -66,7 +72,8 @@ def run(args) -> int:
             raise ValueError("--acl: the robots and the room need credentials on that router: give --credentials FILE")
         opts = FleetOptions(robots=args.robots, scenario=args.scenario, duration=args.duration, seed=args.seed,
                             controller=args.controller, router=args.router, acl_file=args.acl,
-                            daemon_auth=creds.get("daemon"), room_auth=creds.get("room"), outage=outage)
+                            daemon_auth=creds.get("daemon"), room_auth=creds.get("room"), outage=outage,
+                            rate_hz=args.rate, robot_process=not args.one_process)
         m = Fleet(opts).run()
     except (ValueError, ConfigError) as e:
         print(f"amr-hil fleet: {e}", file=sys.stderr)
@@ -89,7 +96,8 @@ def summary_lines(m: dict) -> list[str]:
     def g(x, f=".3g"):
         return "—" if x is None else format(x, f)
 
-    out = [f"fleet of {m['robots_n']} via {m['router']}: router telemetry {g(m.get('router_telemetry_per_s'), '.0f')}/s, "
+    out = [f"fleet of {m['robots_n']} at {g(m.get('rate_hz'), 'g')} Hz "
+           f"({'a process per robot' if m.get('robot_process') else 'one process'}) via {m['router']}: router telemetry {g(m.get('router_telemetry_per_s'), '.0f')}/s, "
            f"router CPU {g(m.get('router_cpu_pct'), '.1f')} %, HIL CPU per robot {g(m['hil_cpu_pct_per_robot'], '.1f')} %"
            + (f"; not RUNNING at the start: {', '.join(m['not_started'])}" if m["not_started"] else "")]
     for r in m["robots"]:

@@ -2,14 +2,17 @@
 virtual nodes, mocap) in a process of its own (`ProcessRobot`, the default: a robot has its own computer) or in
 a thread of the fleet's process (`ThreadRobot`). Both answer the same three calls:
 
-    r.start()            the run begins (its rig opens, the daemon starts when it has poses and feedback)
+    r.start()            the robot is made (a process: its imports done); nothing runs yet
+    r.begin()            the run begins (its rig opens, the daemon starts when it has poses and feedback)
     r.snapshot() -> {}   state, ticks, t_start, seq (of the last telemetry), loop_cpu_s (the daemon's loop thread),
                          cpu_s (the robot's process; None in a thread), counters (the zenoh link's), link_events
     r.finish(timeout)    (metrics, error): waits for the run's end, bounded
 
 The child (`python -m hil.fleet_robot`, driven by `hil.child.Child`: one JSON document per line) gets the
-scenario and the run's options as its setup line (credentials over the pipe, never on the command line), starts
-the run in a thread and answers {"op": "snapshot"} and {"op": "finish"} from its main thread. Every time is
+scenario and the run's options as its setup line (credentials over the pipe, never on the command line), imports
+what the run needs, answers ready, starts the run in a thread at {"op": "begin"} and answers {"op": "snapshot"} and
+{"op": "finish"} from its main thread. The fleet begins every robot once all of them are ready: N processes
+importing at once load the host for seconds, and a robot already running then would miss its nodes' deadlines. Every time is
 `time.monotonic()`, one clock for every process of the host, so the fleet compares them directly.
 """
 from __future__ import annotations
@@ -23,6 +26,8 @@ import time
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 STARTUP_TIMEOUT_S = 120.0  # the child's imports and zenoh session on a loaded VM
 SNAPSHOT_TIMEOUT_S = 5.0
+# imported before the child answers ready, so that the run's start at begin costs no imports
+PRELOAD = ("can", "pymunk", "zenoh", "amrd.runtime.daemon", "amrd.io.links", "hil.rig", "hil.runner")
 REQUEST_POLL_S = 0.02  # the child's main thread looks for requests this often (it shares the run's GIL)
 
 # RunOptions fields the fleet sets for a robot (the rest keep their defaults: real time, nodes in a thread)
@@ -62,8 +67,10 @@ class ThreadRobot:
         self._loop_tid: int | None = None
 
     def start(self) -> "ThreadRobot":
-        self._thread.start()
         return self
+
+    def begin(self) -> None:
+        self._thread.start()
 
     def _main(self) -> None:
         try:
@@ -79,6 +86,8 @@ class ThreadRobot:
         return out
 
     def finish(self, timeout: float) -> tuple[dict | None, str | None]:
+        if self._thread.ident is None:
+            return None, "the run did not begin"
         self._thread.join(timeout=max(0.1, timeout))
         if self._thread.is_alive() and self.error is None:
             return None, f"the run did not end within {timeout:.0f} s"
@@ -91,7 +100,7 @@ class ThreadRobot:
 def daemon_snapshot(d, holder) -> dict:
     """What the fleet reads of one daemon (None: not open yet). `holder._loop_tid` caches the loop's native id."""
     if d is None:
-        return {"state": "not open", "ticks": 0, "t_start": None, "seq": 0, "loop_cpu_s": None, "counters": {},
+        return {"state": "not open", "fault_reason": "", "ticks": 0, "t_start": None, "seq": 0, "loop_cpu_s": None, "counters": {},
                 "link_events": []}
     cpu = None
     if d._run_thread is not None:
@@ -100,7 +109,8 @@ def daemon_snapshot(d, holder) -> dict:
         if holder._loop_tid is not None:
             cpu = proc_cpu_s(f"/proc/self/task/{holder._loop_tid}/stat")
     net = getattr(d, "net", None)
-    return {"state": d.state, "ticks": d.ticks, "t_start": d.t_start,
+    return {"state": d.state, "fault_reason": d.fault_reason if d.state == "FAULT" else "",
+            "ticks": d.ticks, "t_start": d.t_start,
             "seq": (d.last_telemetry or {}).get("seq", 0), "loop_cpu_s": cpu,
             "counters": net.counters() if net is not None else {},
             "link_events": [{"kind": e.get("kind"), "mono": e.get("mono")}
@@ -125,6 +135,17 @@ class ProcessRobot:
         except ChildError as e:
             raise HilError(f"robot {self.opts.get('name', '?')}: {e}") from None
         return self
+
+    def begin(self) -> None:
+        from .child import ChildError
+        from .options import HilError
+
+        if self.child is None:
+            return
+        try:
+            self.child.request(op="begin")
+        except (ChildError, ValueError) as e:
+            raise HilError(f"robot {self.opts.get('name', '?')}: {e}") from None
 
     @property
     def pid(self) -> int | None:
@@ -175,11 +196,14 @@ def _child() -> int:
 
     setup = json.loads(sys.stdin.readline())
     try:
+        import importlib
+
+        for mod in PRELOAD:
+            importlib.import_module(mod)
         robot = ThreadRobot(setup["scenario"], setup["options"])
     except Exception as e:  # a scenario or option the parent validated cannot fail here, but say it if it does
         reply({"ok": False, "ready": False, "error": f"{type(e).__name__}: {e}"})
         return 2
-    robot.start()
     reply({"ok": True, "ready": True, "pid": os.getpid()})
     reqs = Requests()
     # bounded: the run ends on its own after its duration; the parent's finish or quit ends this loop earlier
@@ -188,7 +212,11 @@ def _child() -> int:
         items = reqs.take()
         for req in items:
             op = req.get("op")
-            if op == "snapshot":
+            if op == "begin":
+                if robot._thread.ident is None:
+                    robot.begin()
+                reply({"ok": True})
+            elif op == "snapshot":
                 reply({"ok": True, "snapshot": robot.snapshot()})
             elif op == "finish":
                 metrics, error = robot.finish(timeout=end - time.monotonic())
