@@ -148,3 +148,68 @@ def test_amrctl_drives_real_daemon_and_plots(tmp_path):
     rc, out, err = run(["plot", str(path), "--out", str(tmp_path / "fig")])
     assert rc == 0, err
     assert (tmp_path / "fig" / "motion.png").stat().st_size > 1000
+
+
+# ---------------------------------------------------------------- trajectory --file (a head path from a CSV)
+GOOD_PATH = "t,x,y,theta\n0,0,0,3.14159\n1,0.01,0,3.14159\n2,0.02,0.005,3.1\n3,0.03,0.01,3.05\n"
+
+
+def test_amrctl_trajectory_file_is_sent_as_the_path_the_daemon_accepts(real_daemon, tmp_path):
+    d, args = real_daemon
+    f = tmp_path / "head.csv"
+    f.write_text(GOOD_PATH)
+    rc, out, err = run(args + ["trajectory", "--file", str(f)])
+    assert rc == 0, err
+    rc, out, err = run(args + ["status", "--json"])
+    assert rc == 0, err
+    spec = json.loads(out)["trajectory"]
+    assert spec["type"] == "path" and spec["frame"] == "world"
+    assert [p[0] for p in spec["points"]] == [0.0, 1.0, 2.0, 3.0] and spec["points"][2][2] == pytest.approx(0.005)
+    # waypoints at a speed, relative to the start pose
+    f.write_text("x,y\n0,0\n0.02,0\n0.04,0.01\n")
+    rc, _, err = run(args + ["trajectory", "--file", str(f), "--path-speed", "0.02", "--path-frame", "start"])
+    assert rc == 0, err
+    assert d.traj_spec["type"] == "waypoints" and d.traj_spec["speed"] == pytest.approx(0.02)
+    assert d.traj_spec["frame"] == "start"
+
+
+def test_amrctl_trajectory_bad_file_exit_2_one_line_naming_file_and_row_nothing_sent(real_daemon, tmp_path):
+    d, args = real_daemon
+    f = tmp_path / "head.csv"
+    f.write_text(GOOD_PATH)
+    assert run(args + ["trajectory", "--file", str(f)])[0] == 0
+    before = (dict(d.traj_spec), d.counters["commands_queued"])
+    # time going backwards on the file's line 4: refused before any connection
+    bad = tmp_path / "back.csv"
+    bad.write_text("t,x,y,theta\n0,0,0,3.14159\n1,0.01,0,3.14159\n0.5,0.02,0,3.14159\n")
+    rc, out, err = run(args + ["trajectory", "--file", str(bad)])
+    assert rc == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and str(bad) in err and "line 4" in err and "increase" in err
+    # faster than the daemon's build allows (limits.wheel_rate * r_w, read from its config): lines 2-3
+    fast = tmp_path / "fast.csv"
+    fast.write_text("t,x,y,theta\n0,0,0,3.14159\n0.01,0.02,0,3.14159\n0.02,0.04,0,3.14159\n")
+    rc, _, err = run(args + ["trajectory", "--file", str(fast)])
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert str(fast) in err and "line 2-3" in err and "limits.wheel_rate" in err
+    # waypoints without a speed, a row that is not numbers
+    wp = tmp_path / "wp.csv"
+    wp.write_text("x,y\n0,0\n0.1,0\n")
+    rc, _, err = run(args + ["trajectory", "--file", str(wp)])
+    assert rc == 2 and "speed" in err and len(err.strip().splitlines()) == 1
+    wp.write_text("x,y\n0,0\n0.1,oops\n")
+    rc, _, err = run(args + ["trajectory", "--file", str(wp), "--path-speed", "0.02"])
+    assert rc == 2 and "line 3" in err and "Traceback" not in err
+    assert (d.traj_spec, d.counters["commands_queued"]) == before  # the daemon got no trajectory from these
+
+
+def test_amrctl_trajectory_file_checked_before_connecting():
+    # nobody listens on this endpoint: a check after connecting would end in exit 3 (not reachable)
+    from amrd.io.zenoh_config import free_port
+
+    args = ["-e", f"tcp/127.0.0.1:{free_port()}", "--no-multicast-scouting", "--timeout", "0.5"]
+    rc, _, err = run(args + ["trajectory", "--file", "/nonexistent/head.csv"])
+    assert rc == 2 and "/nonexistent/head.csv" in err and "cannot read" in err
+    rc, _, err = run(args + ["trajectory", "line", "--speed", "0.01", "--path-speed", "0.02"])
+    assert rc == 2  # argparse: --path-speed belongs to --file
+    rc, _, err = run(args + ["trajectory"])
+    assert rc == 2 and "--file PATH" in err

@@ -93,8 +93,19 @@ def build_parser() -> argparse.ArgumentParser:
             v.add_argument("--force", action="store_true",
                            help='start {"force": true}: also on a build whose calibration is marked unverified '
                                 "(never without a pose, feedback, or with a fault)")
-    t = sub.add_parser("trajectory", help="set the head's desired trajectory, from the current pose")
-    tk = t.add_subparsers(dest="kind", required=True, metavar="KIND")
+    t = sub.add_parser("trajectory", help="set the head's desired trajectory, from the current pose (a KIND) or "
+                                          "from a CSV file (--file)")
+    t.add_argument("--file", metavar="PATH",
+                   help="a desired head path from a CSV file: 't,x,y,theta' samples or 'x,y' waypoints "
+                        "(amrd/trajectory_file.py), validated here before it is sent")
+    t.add_argument("--path-speed", type=_positive, default=None, metavar="V", help="--file waypoints: speed [m/s]")
+    t.add_argument("--path-frame", choices=("world", "start"), default="world",
+                   help="--file: the points in the world frame (default) or relative to the head's pose at the "
+                        "start")
+    t.add_argument("--build", metavar="NAME|FILE",
+                   help="--file: check the speed limit (limits.wheel_rate * r_w) of this build (default: the "
+                        "daemon's, from its config)")
+    tk = t.add_subparsers(dest="kind", required=False, metavar="KIND")
     tl = tk.add_parser("line", help="straight line ahead of the head")
     tl.add_argument("--speed", type=_finite, required=True, metavar="V", help="speed [m/s]")
     ta = tk.add_parser("arc", help="circular arc (radius > 0 turns left, < 0 right)")
@@ -251,6 +262,13 @@ def _figure(v) -> str:
 def _request(a) -> tuple[str, dict | None]:
     """The command verb and body of a command invocation."""
     if a.verb == "trajectory":
+        if (a.kind is None) == (a.file is None):
+            raise CtlError("trajectory: give a KIND (line, arc, hold, paper) or --file PATH, not both"
+                           if a.kind else "trajectory: give a KIND (line, arc, hold, paper) or --file PATH", EXIT_USAGE)
+        if a.file is not None:
+            return "trajectory", _file_trajectory(a, _build_speed_max(a.build) if a.build else None)
+        if a.path_speed is not None or a.build is not None:
+            raise CtlError(f"trajectory {a.kind}: --path-speed and --build go with --file", EXIT_USAGE)
         body = {"type": a.kind}
         if a.kind in ("line", "arc"):
             body["speed"] = a.speed
@@ -270,6 +288,45 @@ def _request(a) -> tuple[str, dict | None]:
     if a.verb == "start" and a.force:
         return "start", {"force": True}
     return a.verb, None
+
+
+def _file_trajectory(a, speed_max: float | None) -> dict:
+    """The trajectory document of `--file`, validated as the daemon validates it (speed within speed_max when
+    known); a bad file is a usage error, one line naming the file and its line."""
+    from amrd.schema import ConfigError
+    from amrd.trajectory_file import load_trajectory_csv
+
+    try:
+        return load_trajectory_csv(a.file, speed=a.path_speed, frame=a.path_frame, speed_max=speed_max)
+    except ConfigError as e:
+        raise CtlError(str(e).splitlines()[0], EXIT_USAGE) from None
+
+
+def _build_speed_max(spec) -> float:
+    """limits.wheel_rate * r_w of a build: a shipped name or file (str), or the daemon's config document (dict)."""
+    from amrd.config import load_build, parse_build
+    from amrd.schema import ConfigError
+
+    try:
+        b = parse_build(spec, "the daemon's config") if isinstance(spec, dict) else load_build(spec)
+    except ConfigError as e:
+        raise CtlError(f"--build: {str(e).splitlines()[0]}", EXIT_USAGE) from None
+    return b.wheel_rate_max * b.r_w
+
+
+def _send_file_trajectory(a, link, body: dict, out) -> int:
+    """Check the file's speeds against the daemon's own build (unless --build gave one), then send it."""
+    if a.build is None:
+        try:
+            speed_max = _build_speed_max(link.command("config"))
+        except CtlError as e:
+            if e.code != EXIT_USAGE:
+                raise
+            speed_max = None  # a config this amrctl cannot read: the daemon checks the speeds itself
+        if speed_max is not None:
+            body = _file_trajectory(a, speed_max)
+    _print_result(link.command("trajectory", body), out)
+    return EXIT_OK
 
 
 @contextlib.contextmanager
@@ -358,6 +415,8 @@ def _run(a, out, err, console) -> int:
             result = link.command("config")
             print(json.dumps(result, indent=2) if a.json else _yaml(result), file=out)
             return EXIT_OK
+        if a.verb == "trajectory" and a.file is not None:
+            return _send_file_trajectory(a, link, body, out)
         _print_result(link.command(verb, body), out)
         return EXIT_OK
 
