@@ -29,7 +29,7 @@ import numpy as np
 
 from amrd import payloads
 
-from .fleet_robot import ProcessRobot, ThreadRobot, proc_cpu_s
+from .fleet_robot import ProcessRobot, ThreadRobot, proc_cpu_s, tree_cpu_s
 from .options import HilError
 from .router import RouterProcess
 
@@ -225,7 +225,7 @@ class Fleet:
     def _robot_options(self, i: int, name: str) -> dict:
         o = self.o
         user, pw = o.daemon_auth if o.daemon_auth else (None, None)
-        return {"name": name, "duration": o.duration, "seed": None if o.seed is None else o.seed + i,
+        return {"name": name, "rate_hz": o.rate_hz, "duration": o.duration, "seed": None if o.seed is None else o.seed + i,
                 "controller": o.controller, "build_changes": self._changes(name), "zenoh_connect": [self.router_endpoint],
                 "zenoh_user": user, "zenoh_password": pw, "zenoh_mode": o.daemon_mode}
 
@@ -248,17 +248,25 @@ class Fleet:
         failed = [i for i, r in enumerate(self.robots) if self.errors[i] is not None]
         if len(failed) == len(self.robots):
             raise HilError(f"no robot of the fleet started: {self.errors[failed[0]]}")
-        for i, r in enumerate(self.robots):  # every robot is ready: the runs begin together
+        for i, r in enumerate(self.robots):  # every robot is made: the runs begin together
             if self.errors[i] is None:
                 try:
                     r.begin()
                 except HilError as e:
                     self.errors[i] = str(e)
+        end = time.monotonic() + START_TIMEOUT_S  # every rig open, every daemon with poses and feedback
+        while time.monotonic() < end:
+            snaps = self._snaps()
+            if all(s.get("ready") or e is not None for s, e in zip(snaps.values(), self.errors)):
+                break
+            time.sleep(0.1)
+        for r in self.robots:  # the motions start at one moment (those not ready yet start when they are)
+            r.go()
 
-    def _snaps(self) -> dict[str, dict]:
+    def _snaps(self, cpu: bool = False) -> dict[str, dict]:
         out = {}
         for i, (n, r) in enumerate(zip(self.names, self.robots)):
-            s = r.snapshot()
+            s = r.snapshot(cpu)
             if s.get("error") and self.errors[i] is None:
                 self.errors[i] = s["error"]
             out[n] = s
@@ -268,12 +276,13 @@ class Fleet:
         end = time.monotonic() + START_TIMEOUT_S
         states: dict = {}
         while time.monotonic() < end:
-            states = {n: s["state"] for n, s in self._snaps().items()}
+            snaps = self._snaps()
+            states = {n: s["state"] for n, s in snaps.items()}
             if all(st == "RUNNING" for st in states.values()):
                 self.started_at = time.monotonic()
                 return
-            if all(st == "RUNNING" or e is not None for st, e in zip(states.values(), self.errors)):
-                break  # the others failed: they will not start
+            if all(s["t_start"] is not None or e is not None for s, e in zip(snaps.values(), self.errors)):
+                break  # every robot started (some already stopped again) or failed: none is still to come
             time.sleep(0.1)
         self.not_started = [n for n, st in states.items() if st != "RUNNING"]
         if len(self.not_started) < len(self.names):  # measure the robots that run; the report names the others
@@ -292,7 +301,11 @@ class Fleet:
                 rs = self.router.stats()
             except Exception:
                 rs = None
-        return {"t": time.monotonic(), "proc_cpu": proc_cpu_s("/proc/self/stat"), "robots": self._snaps(),
+        router = {self.router.pid} if self.router is not None and self.router.pid else set()
+        robots = {r.pid for r in self.robots if getattr(r, "pid", None)}
+        # this process: the room, and in one process every robot's HIL; with the selection workers it started
+        return {"t": time.monotonic(), "proc_cpu": tree_cpu_s(os.getpid(), exclude=router | robots),
+                "robots": self._snaps(cpu=True),
                 "router_cpu": proc_cpu_s(f"/proc/{self.router.pid}/stat") if self.router and self.router.pid else 0.0,
                 "router": rs}
 

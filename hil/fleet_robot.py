@@ -3,15 +3,17 @@ virtual nodes, mocap) in a process of its own (`ProcessRobot`, the default: a ro
 a thread of the fleet's process (`ThreadRobot`). Both answer the same three calls:
 
     r.start()            the robot is made (a process: its imports done); nothing runs yet
-    r.begin()            the run begins (its rig opens, the daemon starts when it has poses and feedback)
-    r.snapshot() -> {}   state, ticks, t_start, seq (of the last telemetry), loop_cpu_s (the daemon's loop thread),
-                         cpu_s (the robot's process; None in a thread), counters (the zenoh link's), link_events
+    r.begin()            the run begins: its rig opens, the daemon gets poses and feedback, then it waits
+    r.go()               the motion starts (trajectory, start) once every robot is ready (`ready` in the snapshot)
+    r.snapshot(cpu) -> {} state, ready, ticks, t_start, seq (of the last telemetry), loop_cpu_s (the daemon's loop
+                         thread), cpu_s (with cpu: the robot's process and its selection worker; None in a thread),
+                         counters (the zenoh link's), link_events
     r.finish(timeout)    (metrics, error): waits for the run's end, bounded
 
 The child (`python -m hil.fleet_robot`, driven by `hil.child.Child`: one JSON document per line) gets the
 scenario and the run's options as its setup line (credentials over the pipe, never on the command line), imports
-what the run needs, answers ready, starts the run in a thread at {"op": "begin"} and answers {"op": "snapshot"} and
-{"op": "finish"} from its main thread. The fleet begins every robot once all of them are ready: N processes
+what the run needs, answers ready, starts the run in a thread at {"op": "begin"}, its motion at {"op": "go"}, and answers
+{"op": "snapshot"} and {"op": "finish"} from its main thread. The fleet begins every robot once all of them are ready: N processes
 importing at once load the host for seconds, and a robot already running then would miss its nodes' deadlines. Every time is
 `time.monotonic()`, one clock for every process of the host, so the fleet compares them directly.
 """
@@ -30,6 +32,7 @@ SNAPSHOT_TIMEOUT_S = 5.0
 PRELOAD = ("can", "pymunk", "zenoh", "amrd.runtime.daemon", "amrd.io.links", "hil.rig", "hil.runner")
 REQUEST_POLL_S = 0.02  # the child's main thread looks for requests this often (it shares the run's GIL)
 
+SUBSTEP_MIN_HZ = 50.0  # the scenario schema's lowest plant.substep_hz
 # RunOptions fields the fleet sets for a robot (the rest keep their defaults: real time, nodes in a thread)
 OPTION_KEYS = ("duration", "seed", "controller", "build_changes", "zenoh_connect", "zenoh_user", "zenoh_password",
                "zenoh_mode")
@@ -45,22 +48,59 @@ def proc_cpu_s(path: str) -> float:
         return 0.0
 
 
-def run_options(opts: dict):
+def tree_cpu_s(pid: int, exclude=()) -> float:
+    """CPU seconds of process `pid` and of its children (a daemon's selection worker is a process of its own),
+    leaving out the pids in `exclude` (the fleet's router)."""
+    total = proc_cpu_s(f"/proc/{pid}/stat")
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) in exclude:
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                parts = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if len(parts) > 12 and int(parts[1]) == pid:
+            total += (int(parts[11]) + int(parts[12])) / CLK_TCK
+    return total
+
+
+def scaled_scenario(scenario: str, rate_hz: float | None):
+    """The scenario, its plant substeps and mocap rate scaled with the control rate when the fleet runs the daemons
+    at `rate_hz` instead of the build's: the same physics steps and poses per control period as the scenario's
+    own run (paper: 10 substeps and 1 pose per tick), at the cost of the plant's time resolution, not of its
+    model."""
+    import dataclasses
+
+    from .scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    if rate_hz is None or rate_hz == sc.build.rate_hz:
+        return sc
+    f = float(rate_hz) / sc.build.rate_hz
+    sc.plant = dataclasses.replace(sc.plant, substep_hz=max(SUBSTEP_MIN_HZ, sc.plant.substep_hz * f))
+    sc.mocap = dataclasses.replace(sc.mocap, rate_hz=sc.mocap.rate_hz * f)
+    return sc
+
+
+def run_options(opts: dict, gate=None):
     from .options import RunOptions
 
     kw = {k: opts[k] for k in OPTION_KEYS if k in opts}
     if "zenoh_connect" in kw:
         kw["zenoh_connect"] = tuple(kw["zenoh_connect"])
-    return RunOptions(clock="realtime", progress=False, cyclictest=False, **kw)
+    return RunOptions(clock="realtime", progress=False, cyclictest=False, start_gate=gate, **kw)
 
 
 class ThreadRobot:
     """The run in a thread of this process (every robot shares its GIL and its two cores' share)."""
 
     def __init__(self, scenario: str, opts: dict):
+        from .options import StartGate
         from .runner import HilRun
 
-        self.run = HilRun(scenario, run_options(opts))
+        self.gate = StartGate()
+        self.run = HilRun(scaled_scenario(scenario, opts.get("rate_hz")), run_options(opts, self.gate))
         self.metrics: dict | None = None
         self.error: str | None = None
         self._thread = threading.Thread(target=self._main, name=f"fleet-{opts.get('name', 'robot')}", daemon=True)
@@ -72,15 +112,19 @@ class ThreadRobot:
     def begin(self) -> None:
         self._thread.start()
 
+    def go(self) -> None:
+        self.gate.go.set()
+
     def _main(self) -> None:
         try:
             self.metrics = self.run.run()
         except BaseException as e:  # reported per robot
             self.error = f"{type(e).__name__}: {e}"
 
-    def snapshot(self) -> dict:
+    def snapshot(self, cpu: bool = False) -> dict:
         d = self.run.rig.daemon if self.run.rig is not None else None
         out = daemon_snapshot(d, self)
+        out["ready"] = self.gate.ready.is_set()
         out["error"] = self.error
         out["cpu_s"] = None
         return out
@@ -147,23 +191,33 @@ class ProcessRobot:
         except (ChildError, ValueError) as e:
             raise HilError(f"robot {self.opts.get('name', '?')}: {e}") from None
 
+    def go(self) -> None:
+        from .child import ChildError
+
+        if self.child is not None:
+            try:
+                self.child.request(op="go")
+            except (ChildError, ValueError):
+                pass  # a robot that is gone is reported by its next snapshot
+
     @property
     def pid(self) -> int | None:
         return self.child.pid if self.child is not None else None
 
-    def snapshot(self) -> dict:
-        """The child's answer; its last one (state "gone") once it ended or stopped answering."""
+    def snapshot(self, cpu: bool = False) -> dict:
+        """The child's answer; its last one (state "gone") once it ended or stopped answering. `cpu`: with the
+        CPU seconds of the robot's process and its selection worker (`cpu_s`)."""
         from .child import ChildError
 
         if self.child is None:
-            return {**daemon_snapshot(None, None), "state": "not started", "cpu_s": None}
+            return {**daemon_snapshot(None, None), "state": "not started", "ready": False, "cpu_s": None}
         try:
             snap = self.child.request(op="snapshot")["snapshot"]
         except (ChildError, ValueError):
             last = dict(self._last or daemon_snapshot(None, None))
             last.update(state="gone", loop_cpu_s=None, error=f"robot process ended: {self.child.stderr_tail(300)}")
             return last
-        snap["cpu_s"] = proc_cpu_s(f"/proc/{self.child.pid}/stat")
+        snap["cpu_s"] = tree_cpu_s(self.child.pid) if cpu else None
         self._last = snap
         return snap
 
@@ -215,6 +269,9 @@ def _child() -> int:
             if op == "begin":
                 if robot._thread.ident is None:
                     robot.begin()
+                reply({"ok": True})
+            elif op == "go":
+                robot.go()
                 reply({"ok": True})
             elif op == "snapshot":
                 reply({"ok": True, "snapshot": robot.snapshot()})

@@ -41,10 +41,31 @@ class RunOptions:
     # the robot wired differently from its build file (hil.miswire.Miswire: swapped ids, reversed encoder, ...);
     # None: wired as the build says
     miswire: object = None
+    # real time: a StartGate held by whoever starts several runs together (hil.fleet); None: start when ready
+    start_gate: object = None
 
 
 class HilError(RuntimeError):
     pass
+
+
+class StartGate:
+    """Several real-time runs start their motion at one moment: each sets `ready` once its daemon has poses and
+    feedback, then waits (bounded) for `go`. The fleet opens it when every robot is ready, so that no robot
+    runs while the others still open their rigs."""
+
+    WAIT_S = 60.0
+
+    def __init__(self):
+        import threading
+
+        self.ready = threading.Event()
+        self.go = threading.Event()
+
+    def wait(self) -> None:
+        self.ready.set()
+        if not self.go.wait(self.WAIT_S):
+            raise HilError(f"the fleet did not start this robot within {self.WAIT_S:g} s of it being ready")
 
 
 def parse_bus(spec: str) -> tuple[str, str | None]:

@@ -100,6 +100,8 @@ class Realtime(Drive):
         end = time.monotonic() + READY_TIMEOUT_S
         while time.monotonic() < end and not rig.daemon_ready():
             time.sleep(0.02)
+        if self.opts.start_gate is not None:  # started together with other runs (hil.fleet)
+            self.opts.start_gate.wait()
         time.sleep(self.opts.preroll_s)
         self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
         self.replies["start"] = rig.command("start", b"")
