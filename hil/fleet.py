@@ -401,7 +401,7 @@ class Fleet:
             c = sb.get("counters") or {}
             evs = self.room.events.get(name, [])
             row = {
-                "robot": name, "error": self.errors[i],
+                "robot": name, "pid": getattr(self.robots[i], "pid", None), "error": self.errors[i],
                 "final_state": m.get("final_state"), "collisions": m.get("collisions"),
                 "head_error_rms_m": m.get("head_error_rms_m"), "head_error_max_m": m.get("head_error_max_m"),
                 "lateness_us": m.get("lateness_us"), "overruns": m.get("overruns"), "ticks": m.get("ticks"),
@@ -430,6 +430,9 @@ class Fleet:
                "rate_hz": self.build.rate_hz, "telemetry_hz": self.o.telemetry_hz,
                "router": self.router_endpoint, "router_own": self.router is not None, "window_s": el,
                "not_started": list(self.not_started),
+               # the motions' start times: together through the start gate (a robot's loop ticks meanwhile)
+               "start_spread_s": (max(starts) - min(starts)) if (starts := [s["t_start"] for s in b["robots"].values()
+                                                                         if s.get("t_start") is not None]) else None,
                "hil_cpu_pct_per_robot": hil_per_robot,
                "room_cpu_pct": parent if self.o.robot_process else None,
                "router_cpu_pct": pct(a["router_cpu"], b["router_cpu"]) if self.o.outage is None else None,

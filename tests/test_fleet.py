@@ -204,3 +204,54 @@ def test_amrctl_list_without_robots_says_so(tmp_path):
     with RouterProcess() as router:
         rc, out, _ = _ctl(["-e", router.endpoint, "--no-multicast-scouting", "--timeout", "0.5", "list"])
     assert rc == 3 and "no robot alive" in out
+
+
+# ---------------------------------------------------------------- a process per robot, the control rate
+def test_fleet_robots_in_processes_of_their_own_start_together_and_are_stopped_by_pid():
+    import os
+
+    m = Fleet(FleetOptions(robots=2, duration=4.0, seed=11, rate_hz=50.0)).run()
+    assert m["robot_process"] and m["rate_hz"] == 50.0
+    pids = [r["pid"] for r in m["robots"]]
+    assert len(set(pids)) == 2 and os.getpid() not in pids
+    for r in m["robots"]:
+        assert r["error"] is None and r["final_state"] == "RUNNING", r
+        assert r["cpu_pct"] is not None and r["cpu_pct"] > r["loop_cpu_pct"] > 0  # the process holds the loop
+        assert r["telemetry_sent"] > 20 and r["telemetry_loss"] < 0.2 and r["rtt_status_ms"]["n"] > 0
+    assert m["start_spread_s"] < 1.0  # the start gate: both motions began together
+    assert m["room_cpu_pct"] is not None and m["hil_cpu_pct_per_robot"] > 0
+    for pid in pids:  # every robot's process ended with the run
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def test_fleet_scaled_scenario_keeps_the_steps_per_control_period():
+    from hil.fleet_robot import scaled_scenario
+
+    sc = scaled_scenario("paper", 50.0)
+    assert sc.build.rate_hz == 100.0  # the build's rate is set by the fleet's build change, not here
+    assert sc.plant.substep_hz == pytest.approx(500.0) and sc.mocap.rate_hz == pytest.approx(50.0)
+    same = scaled_scenario("paper", None)
+    assert same.plant.substep_hz == 1000.0 and same.mocap.rate_hz == 100.0
+
+
+def test_fleet_rate_and_scenario_errors_are_one_line_before_any_robot_starts(capsys):
+    from hil.cli import main as hil_main
+
+    with pytest.raises(FleetOptionError, match="--rate: got 0"):
+        Fleet(FleetOptions(rate_hz=0.0))
+    assert hil_main(["fleet", "--robots", "2", "--rate", "5000"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--rate" in err and "Traceback" not in err
+    assert hil_main(["fleet", "--scenario", "no-such-scenario"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no-such-scenario" in err
+
+
+def test_fleet_one_process_runs_every_robot_in_this_process():
+    m = Fleet(FleetOptions(robots=1, duration=3.0, seed=13, rate_hz=50.0, robot_process=False)).run()
+    r = m["robots"][0]
+    assert not m["robot_process"] and r["pid"] is None and r["cpu_pct"] is None
+    assert r["error"] is None and r["final_state"] == "RUNNING", r
+    assert r["loop_cpu_pct"] > 0 and m["hil_cpu_pct_per_robot"] > r["loop_cpu_pct"]
+    assert r["telemetry_received"] > 10
