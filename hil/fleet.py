@@ -304,7 +304,8 @@ class Fleet:
         router = {self.router.pid} if self.router is not None and self.router.pid else set()
         robots = {r.pid for r in self.robots if getattr(r, "pid", None)}
         # this process: the room, and in one process every robot's HIL; with the selection workers it started
-        return {"t": time.monotonic(), "proc_cpu": tree_cpu_s(os.getpid(), exclude=router | robots),
+        return {"t": time.monotonic(), "load": (_load_avg() or [None])[0],
+                "proc_cpu": tree_cpu_s(os.getpid(), exclude=router | robots),
                 "robots": self._snaps(cpu=True),
                 "router_cpu": proc_cpu_s(f"/proc/{self.router.pid}/stat") if self.router and self.router.pid else 0.0,
                 "router": rs}
@@ -436,7 +437,7 @@ class Fleet:
                "hil_cpu_pct_per_robot": hil_per_robot,
                "room_cpu_pct": parent if self.o.robot_process else None,
                "router_cpu_pct": pct(a["router_cpu"], b["router_cpu"]) if self.o.outage is None else None,
-               "load_avg": _load_avg(),
+               "load_avg": _load_avg(), "load_1min_at_start": a["load"],
                "robots": robots}
         ra, rb = a.get("router"), b.get("router")
         if ra and rb and rb.get("zid") == ra.get("zid"):
