@@ -8,8 +8,9 @@
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--nodes thread|process] [--json]
   amr-hil commission [--build NAME|FILE] [--miswire SPEC] [--no-pose] [--json]
                                     amrctl's commissioning against a (mis)wired simulated robot
-  amr-hil fleet [--robots N] [--scenario ...] [--duration S] [--router ENDPOINT] [--router-outage T:D] [--json]
-                                    N robots behind one zenoh router on loopback (docs/fleet.md)
+  amr-hil fleet [--robots N] [--scenario ...] [--duration S] [--rate HZ] [--one-process] [--router ENDPOINT]
+                [--router-outage T:D] [--json]
+                                    N robots (a process each) behind one zenoh router on loopback (docs/fleet.md)
   amr-hil list                      shipped scenarios and builds
   amr-hil check FILE|NAME           validate a scenario file
   amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout

@@ -35,7 +35,9 @@ from .router import RouterProcess
 
 START_TIMEOUT_S = 30.0  # every robot RUNNING, from the moment all of them are up
 JOIN_MARGIN_S = 30.0
-TELEMETRY_TAIL = 20  # telemetry seqs not counted at the window's end (sent in its last 0.2 s at 100 Hz)
+SNAPSHOTS_TIMEOUT_S = 8.0  # every robot's snapshot (a robot process answers within its Child timeout, 5 s)
+WINDOW_END_MARGIN_S = 1.0  # the window ends this long before the first robot's motion (its last snapshot in time)
+TELEMETRY_TAIL = 20  # the last telemetry documents (1 s at 20 Hz) not counted at the window's end: still on their way
 
 
 @dataclass
@@ -264,9 +266,21 @@ class Fleet:
             r.go()
 
     def _snaps(self, cpu: bool = False) -> dict[str, dict]:
+        """Every robot's snapshot, asked of all at once (each robot process answers between its own ticks)."""
+        got: list = [None] * len(self.robots)
+
+        def one(i: int) -> None:
+            got[i] = self.robots[i].snapshot(cpu)
+
+        threads = [threading.Thread(target=one, args=(i,), daemon=True) for i in range(len(self.robots))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=SNAPSHOTS_TIMEOUT_S)
         out = {}
-        for i, (n, r) in enumerate(zip(self.names, self.robots)):
-            s = r.snapshot(cpu)
+        for i, (n, s) in enumerate(zip(self.names, got)):
+            s = s or {"state": "no answer", "ready": False, "ticks": 0, "t_start": None, "seq": 0, "loop_cpu_s": None,
+                      "cpu_s": None, "counters": {}, "link_events": [], "error": None}
             if s.get("error") and self.errors[i] is None:
                 self.errors[i] = s["error"]
             out[n] = s
@@ -316,7 +330,7 @@ class Fleet:
         a = self._snapshot()
         # the window ends before the first robot's motion does (the robots started one after the other)
         starts = [s["t_start"] for s in a["robots"].values() if s.get("t_start") is not None]
-        end = (min(starts) if starts else time.monotonic()) + o.duration - 0.5
+        end = (min(starts) if starts else time.monotonic()) + o.duration - WINDOW_END_MARGIN_S
         period = 1.0 / o.probe_hz
         kill_at = restart_at = None
         if o.outage is not None:
