@@ -41,7 +41,6 @@ import collections
 import math
 import threading
 import time
-from concurrent.futures import Future
 from dataclasses import replace
 
 import numpy as np
@@ -53,6 +52,7 @@ from ..control.trajectory import from_spec
 from ..model.modes import mode_table
 from . import journal, machine as mc, phaselock, realtime, stall, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
+from .inbox import CommandInbox
 from .intake import Intake
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
@@ -103,7 +103,7 @@ class Daemon:
         self.s = self.V = self.kappa = 0.0
         self.d_min = math.inf
         self.margin = math.inf
-        self._cmdq: collections.deque = collections.deque()
+        self.inbox = CommandInbox(self.cmd_limits, self.counters, self._answer_now)
         self._shutdown = threading.Event()
         self._run_thread = None
         self._opened = False
@@ -209,7 +209,7 @@ class Daemon:
         if self.selector.degraded_reason:
             self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
         self.bus.open(now)
-        self.net.open(self._command_entry)
+        self.net.open(self.inbox.submit)
         self.net.publish_config(self._config_doc())
         self._opened = True
         self._event("state", "daemon open: IDLE, servos disabled", {"state": IDLE})
@@ -253,9 +253,8 @@ class Daemon:
                     pass
             self._event("state", f"daemon closed from {self.state}", {"state": self.state})
             self._publish_telemetry(now, force=True)
-        while self._cmdq:  # commands still queued get an answer
-            _, _, fut = self._cmdq.popleft()
-            if fut is not None and not fut.done():
+        for _, _, fut in self.inbox.drain():  # commands still queued get an answer
+            if not fut.done():
                 fut.set_result(pl.reply_err("daemon shutting down"))
         try:
             self.selector.close()
@@ -349,45 +348,18 @@ class Daemon:
         self._execute(mc.fault(self.ms, reason), self.clock.now())
 
     # ================================================================ commands
-    def _command_entry(self, verb: str, payload: bytes):
-        """Validate; answer at once (bytes) or enqueue and return (future, accepted reply)."""
-        try:
-            args = pl.parse_command(verb, payload, self.cmd_limits)
-        except pl.PayloadError as e:
-            self.counters["commands_rejected"] += 1
-            return pl.reply_err(str(e))
-        except Exception as e:  # never escape
-            self.counters["commands_rejected"] += 1
-            return pl.reply_err(f"invalid request: {type(e).__name__}: {e}")
-        if verb == "status":
-            return pl.reply_ok(self.status())
-        if verb == "config":
-            return pl.reply_ok(self._config_doc()["build"])
-        fut: Future = Future()
-        item = (verb, args, fut)
-        if verb == "estop":
-            self._cmdq.appendleft(item)  # jumps the queue
-        else:
-            self._cmdq.append(item)
-        self.counters["commands_queued"] += 1
-        return fut, pl.reply_ok({"accepted": True, "verb": verb, "applied": "at the next tick"})
-
     def handle_command(self, verb: str, payload: bytes | str | None = b"", timeout: float | None = None) -> bytes:
         """What the queryable calls; usable directly. When the loop runs in another thread, waits up to
         `timeout` (default 1 s) for the outcome; otherwise (lock-step, same thread) replies 'accepted'
-        and the command is applied by the next tick()."""
+        and the command is applied by the next tick() (amrd.runtime.inbox)."""
         if isinstance(payload, str):
             payload = payload.encode()
-        res = self._command_entry(verb, payload if payload is not None else b"")
-        if isinstance(res, bytes):
-            return res
-        fut, accepted = res
-        if self._run_thread is not None and self._run_thread != threading.get_ident():
-            try:
-                return fut.result(timeout=1.0 if timeout is None else timeout)
-            except Exception:
-                return accepted
-        return accepted
+        res = self.inbox.submit(verb, payload if payload is not None else b"")
+        wait = self._run_thread is not None and self._run_thread != threading.get_ident()
+        return self.inbox.reply(res, wait, timeout)
+
+    def _answer_now(self, verb: str) -> dict:
+        return self.status() if verb == "status" else self._config_doc()["build"]
 
     def _facts(self, now: float) -> mc.Facts:
         r = self.reading
@@ -397,8 +369,7 @@ class Daemon:
                         calibration_unverified=_calibration_unverified(self.build))
 
     def _apply_commands(self, now: float) -> None:
-        while self._cmdq:
-            verb, args, fut = self._cmdq.popleft()
+        for verb, args, fut in self.inbox.drain():
             try:
                 dec = mc.apply_command(self.ms, verb, args, self._facts(now))
                 self._execute(dec, now)
