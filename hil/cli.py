@@ -145,8 +145,6 @@ def main(argv=None) -> int:
 
 def _main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from amrd.schema import ConfigError
-
     if args.cmd == "stepper":
         from .stepper import main as stepper_main
 
@@ -158,49 +156,45 @@ def _main(argv=None) -> int:
 
         return run_fleet(args)
     if args.cmd == "list":
-        from amrd.config import shipped_builds
+        return _list()
+    return _scenario_cmd(args)
 
-        from .scenario import load_scenario, shipped_scenarios
 
-        for name in shipped_scenarios():
-            sc = load_scenario(name)
-            print(f"scenario {name:<16} build {sc.build.name:<10} {sc.duration_s:g} s  {sc.description}")
-        print("builds: " + ", ".join(shipped_builds()))
-        return 0
-    from .report import _json_safe
-    from .runner import HilError, HilRun, RunOptions, parse_bus
-    from .scenario import load_scenario
+def _list() -> int:
+    from amrd.config import shipped_builds
+
+    from .scenario import load_scenario, shipped_scenarios
+
+    for name in shipped_scenarios():
+        sc = load_scenario(name)
+        print(f"scenario {name:<16} build {sc.build.name:<10} {sc.duration_s:g} s  {sc.description}")
+    print("builds: " + ", ".join(shipped_builds()))
+    return 0
+
+
+def _flag_problem(args) -> str | None:
+    """What is wrong with the run / soak flags that can be told before the scenario loads (None: nothing)."""
+    from .runner import HilError, parse_bus
 
     if hasattr(args, "bus"):
         try:
             parse_bus(args.bus)
         except HilError as e:
-            print(f"amr-hil: {e}", file=sys.stderr)
-            return 2
-
-    try:
-        sc = load_scenario(args.scenario if args.cmd != "check" else args.scenario,
-                           build=getattr(args, "build", None))
-    except ConfigError as e:
-        print(f"amr-hil: {e}", file=sys.stderr)
-        return 2
+            return str(e)
     if args.cmd == "check":
-        print(f"{sc.source}: ok ({sc.name}, build {sc.build.name}, {len(sc.obstacles)} obstacle(s), {len(sc.faults)} fault(s))")
-        return 0
+        return None
     if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime":
-        print("amr-hil: --nodes process runs in real time: add --clock realtime", file=sys.stderr)
-        return 2
+        return "--nodes process runs in real time: add --clock realtime"
     if not 0 <= getattr(args, "child_priority", 0) <= 99:
-        print(f"amr-hil: --child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99",
-              file=sys.stderr)
-        return 2
+        return f"--child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99"
+    return None
+
+
+def _run_options(args):
+    """The RunOptions of `run` / `soak` (the flags were checked by `_flag_problem`)."""
+    from .runner import RunOptions
+
     if args.cmd == "run":
-        problem = _serve_problem(args)
-        if problem:
-            print(f"amr-hil: {problem}", file=sys.stderr)
-            return 2
-        if args.serve:
-            return _serve(sc, args)
         args.clock = args.clock or "lockstep"
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
                           controller=args.controller, report_dir=args.report, nodes=args.nodes,
@@ -211,6 +205,36 @@ def _main(argv=None) -> int:
                           child_priority=args.child_priority)
     if args.can_fd:
         opts.build_changes = {"can": {"fd": True}}
+    return opts
+
+
+def _scenario_cmd(args) -> int:
+    """check / run / soak of a scenario."""
+    from amrd.schema import ConfigError
+
+    from .runner import HilError, HilRun
+    from .scenario import load_scenario
+
+    problem = _flag_problem(args)
+    if problem:
+        print(f"amr-hil: {problem}", file=sys.stderr)
+        return 2
+    try:
+        sc = load_scenario(args.scenario, build=getattr(args, "build", None))
+    except ConfigError as e:
+        print(f"amr-hil: {e}", file=sys.stderr)
+        return 2
+    if args.cmd == "check":
+        print(f"{sc.source}: ok ({sc.name}, build {sc.build.name}, {len(sc.obstacles)} obstacle(s), {len(sc.faults)} fault(s))")
+        return 0
+    if args.cmd == "run":
+        problem = _serve_problem(args)
+        if problem:
+            print(f"amr-hil: {problem}", file=sys.stderr)
+            return 2
+        if args.serve:
+            return _serve(sc, args)
+    opts = _run_options(args)
     try:
         run = HilRun(sc, opts)
         m = run.run()
@@ -228,22 +252,33 @@ def _main(argv=None) -> int:
         except (HilError, ConfigError) as e:
             print(f"amr-hil: {e}", file=sys.stderr)
             return 3
-    results = [m] if "jump_ratio" not in m else [m["smooth"], m["previous"]]
-    baselines = [m["grounded"]] if "grounded" in m else []
+    _print_result(args, m)
+    return _judge(args, sc, m)
+
+
+def _print_result(args, m: dict) -> None:
+    from .report import _json_safe
+
     if args.json:
         print(json.dumps(_json_safe(m)))
-    else:
-        for r in results + baselines:
-            print(_summary_line(r))
-            if "report" in r:
-                print(f"report: {r['report']['dir']} ({len(r['report']['files'])} files)")
-        if "jump_ratio" in m:
-            print("previous / smooth largest joint-rate jump: "
-                  + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
-        if args.cmd == "soak":
-            print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
-                                                           "recoveries", "collisions_not_running", "trips_by_cause",
-                                                           "stall_witnesses", "verdict") if k in m})))
+        return
+    results = [m] if "jump_ratio" not in m else [m["smooth"], m["previous"]]
+    for r in results + ([m["grounded"]] if "grounded" in m else []):
+        print(_summary_line(r))
+        if "report" in r:
+            print(f"report: {r['report']['dir']} ({len(r['report']['files'])} files)")
+    if "jump_ratio" in m:
+        print("previous / smooth largest joint-rate jump: "
+              + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
+    if args.cmd == "soak":
+        print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
+                                                       "recoveries", "collisions_not_running", "trips_by_cause",
+                                                       "stall_witnesses", "verdict") if k in m})))
+
+
+def _judge(args, sc, m: dict) -> int:
+    """Exit 1 when a run misses its scenario's expectations or a soak fails its verdict."""
+    results = [m] if "jump_ratio" not in m else [m["smooth"], m["previous"]]
     fails = [f for r in results for f in _expect_failures(sc, r)] if args.cmd == "run" and not sc.faults else []
     if args.cmd == "soak" and not sc.faults and not m["verdict"]["pass"]:
         fails = [m["verdict"]["why"]]
