@@ -263,6 +263,9 @@ SCHEMA = M(
         "realtime": M(
             {
                 "sched_fifo_priority": F("int", 0, min=0, max=99, doc="0 = do not request SCHED_FIFO"),
+                "zenoh_fifo_priority": F("int", 0, min=0, max=99,
+                                         doc="SCHED_FIFO for zenoh's threads (the pose's receive and callback "
+                                             "threads); 0 = off; below sched_fifo_priority"),
                 "lock_memory": F("bool", False),
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True),
                 "freeze_gc": F("bool", True),
@@ -458,6 +461,11 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
     if not lead < v["control"]["dT"]:
         problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected < control.dT = {v['control']['dT']:g} "
                                                       f"(the selection for t_k is submitted at t_k - lead, after t_(k-1))"))
+    rt = v["realtime"]
+    if rt["zenoh_fifo_priority"] and rt["sched_fifo_priority"] and rt["zenoh_fifo_priority"] >= rt["sched_fifo_priority"]:
+        problems.append(("realtime.zenoh_fifo_priority",
+                         f"got {rt['zenoh_fifo_priority']}, expected below realtime.sched_fifo_priority = "
+                         f"{rt['sched_fifo_priority']} (zenoh's threads must not preempt the control loop)"))
     z = v["zenoh"]
     if z["mode"] == "client" and z["listen"]:
         problems.append(("zenoh.listen", f"got {short(z['listen'])}: a zenoh client does not listen; use mode peer "

@@ -3,6 +3,10 @@ nodes' process writes (`hil.truth_shm`), at its own rate on its own clock, and p
 (loopback, scouting off) with the host's UNIX time as the stamp, exactly as `hil.mocap.Mocap` does in the
 other modes (noise, dropout, latency from the scenario's `mocap` section).
 
+Real time: under `--child-priority P` the process runs SCHED_FIFO P, and when the build asks
+`realtime.zenoh_fifo_priority` Z the zenoh session is opened with the process at SCHED_FIFO Z, so zenoh's
+threads that transmit the poses run at Z (as the daemon's receiving ones do, amrd.io.zenoh_link).
+
 Requests: {"op": "status"} -> {"sampled", "published", "dropped"}; {"op": "finish"} -> the same, and the
 process ends; {"op": "quit"}.
 """
@@ -40,10 +44,17 @@ class TruthView:
         return self._obs
 
 
+def zenoh_priority(build, child_priority: int) -> int:
+    """The SCHED_FIFO priority of the mocap's zenoh threads: the build's realtime.zenoh_fifo_priority when
+    the children run real time (`--child-priority` > 0), else 0 (zenoh's default threads)."""
+    return int(build.realtime.zenoh_fifo_priority) if child_priority > 0 else 0
+
+
 def main() -> int:
     from amrd.config import parse_build
     from amrd.io.zenoh_config import loopback
     from amrd.runtime.clock import SystemWallClock
+    from amrd.runtime.realtime import describe_threads, threads_started_fifo
 
     from .child import Requests, apply_priority, reply
     from .mocap import Mocap
@@ -57,11 +68,13 @@ def main() -> int:
     view = TruthView(truth, sc.w0, sc.obstacles)
     import zenoh
 
-    session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
+    prio = int(setup.get("priority", 0))
+    with threads_started_fifo(zenoh_priority(build, prio)) as zrt:  # zenoh's transmit threads inherit it
+        session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
     mocap = Mocap(view, sc.mocap, build.zenoh.robot, session, seed=int(setup["seed"]) + 1,
                   wall=SystemWallClock())
     requests = Requests()
-    sched = apply_priority(int(setup.get("priority", 0)))
+    sched = apply_priority(prio) + "; zenoh threads: " + describe_threads(zrt)
     reply({"ok": True, "ready": True, "pid": os.getpid(), "sched": sched})
     period = 1.0 / sc.mocap.rate_hz
     end = time.monotonic() + float(setup["seconds"])

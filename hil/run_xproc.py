@@ -199,7 +199,8 @@ class CrossProcess(Drive):
         self.servo_timing = {**res["timing"], "feedback_age_us": fb, "nodes": "process",
                              "child_rss_kb": {k: _growth(v) for k, v in self.child_rss.items() if v}}
         self.servo_timing["child_rss_kb"]["nodes_self"] = res["rss_kb"]
-        self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched}
+        self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched,
+                                            "daemon": daemon_sched(rig.daemon.realtime_report)}
 
     def _start(self) -> None:
         """Wait (bounded) for the daemon to be ready, preroll, trajectory + start, then the nodes' "begin"."""
@@ -225,6 +226,19 @@ class CrossProcess(Drive):
         rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
         rig.daemon.pose_to_can.clear()
         rig.bus_daemon.ages.clear()
+
+
+def daemon_sched(report: list) -> str:
+    """The daemon's requested real-time knobs, one line: 'sched_fifo_priority: SCHED_FIFO priority 80; ...'."""
+    from amrd.runtime.realtime import describe_threads
+
+    parts = []
+    for r in report:
+        if not r.get("requested"):
+            continue
+        extra = f" ({describe_threads(r)})" if "threads" in r and r["applied"] else ""
+        parts.append(f"{r['knob']}: {r['detail']}{extra}")
+    return "; ".join(parts) or "SCHED_OTHER (nothing requested)"
 
 
 def _growth(samples: list) -> dict:

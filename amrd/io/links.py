@@ -13,7 +13,7 @@ def zenoh_link(build, zenoh_config=None, **overrides):
     from .zenoh_link import ZenohLink
 
     conf = zenoh_config if zenoh_config is not None else from_build_section(build.section("zenoh"), **overrides)
-    return ZenohLink(conf, build.zenoh.robot)
+    return ZenohLink(conf, build.zenoh.robot, fifo_priority=build.realtime.zenoh_fifo_priority)
 
 
 def make_daemon(build, clock=None, can_bus=None, zenoh_config=None, notify=None, *, bus_port=None, net_port=None,

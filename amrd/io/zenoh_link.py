@@ -25,28 +25,44 @@ daemon's entry point, which validates and enqueues; an immediate answer (an erro
 `config`) is replied at once, otherwise the query is handed to a reply thread that waits (bounded)
 for the loop to apply the command at its next tick and replies the outcome, or "accepted" if the
 loop did not get to it in time. Every query gets exactly one reply.
+
+Real time (`fifo_priority`, the build's realtime.zenoh_fifo_priority; 0 = off): the session is opened
+with the calling thread at SCHED_FIFO that priority (amrd.runtime.realtime.threads_started_fifo), so
+zenoh's runtime threads inherit it (the receive threads that carry a pose, and the threads they start);
+zenoh runtime threads that already existed are set by thread id (`ZENOH_RUNTIME_THREADS`). The pose and
+obstacle subscribers are declared the same way: zenoh-python runs a Python callback on a thread of its
+own ("pyo3-closure") started by the declaring thread, so `_on_pose` runs at that priority too. The
+queryable and the link's publisher and reply threads keep the caller's own policy. `realtime_report`
+says what was applied and lists the threads started.
 """
 from __future__ import annotations
 
 import collections
 import json
 import queue
+import re
 import threading
 import time
 from concurrent.futures import Future, TimeoutError as FutureTimeout
 
 import zenoh
 
-from ..runtime import journal
+from ..runtime import journal, realtime
 from ..runtime.ports import Sample, StartRefused
 from .. import payloads as pl
 from .router_watch import RouterWatch
 from .zenoh_config import open_session
 
+# zenoh 1.x's runtime pools (zenoh-runtime: app, acc(eptor), tx, rx, net), one OS thread name per worker
+ZENOH_RUNTIME_THREADS = re.compile(r"^(app|acc|tx|rx|net)-\d+$")
+
 
 class ZenohLink:
-    def __init__(self, config: "zenoh.Config", robot: str, reply_timeout_s: float = 1.0, alive_check_s: float = 1.0):
+    def __init__(self, config: "zenoh.Config", robot: str, reply_timeout_s: float = 1.0, alive_check_s: float = 1.0,
+                 fifo_priority: int = 0):
         self.config = config
+        self.fifo_priority = int(fifo_priority)
+        self.realtime_report: list[dict] = []
         self.robot = robot
         self.keys = pl.keys(robot)
         self.reply_timeout_s = reply_timeout_s
@@ -77,7 +93,12 @@ class ZenohLink:
     # ------------------------------------------------------------ lifecycle
     def open(self, on_command) -> None:
         self._on_command = on_command
-        self.session = open_session(self.config, _endpoints(self.config, "connect"), _endpoints(self.config, "listen"))
+        with realtime.threads_started_fifo(self.fifo_priority) as rt:
+            self.session = open_session(self.config, _endpoints(self.config, "connect"),
+                                        _endpoints(self.config, "listen"))
+        if rt["applied"]:
+            rt["by_tid"] = realtime.set_fifo_by_name(ZENOH_RUNTIME_THREADS, self.fifo_priority)
+        self.realtime_report = [rt]
         s = self.session
         holder = self._alive_holder()
         if holder:
@@ -89,8 +110,10 @@ class ZenohLink:
         self._pub_event = s.declare_publisher(self.keys["event"], congestion_control=zenoh.CongestionControl.BLOCK)
         self._pub_config = s.declare_publisher(self.keys["config"], congestion_control=zenoh.CongestionControl.BLOCK)
         self._entities += [self._pub_state, self._pub_event, self._pub_config]
-        self._entities.append(s.declare_subscriber(self.keys["pose"], self._on_pose))
-        self._entities.append(s.declare_subscriber(self.keys["obstacles"], self._on_obstacles))
+        with realtime.threads_started_fifo(self.fifo_priority) as rt_in:  # the inputs' callback threads
+            self._entities.append(s.declare_subscriber(self.keys["pose"], self._on_pose))
+            self._entities.append(s.declare_subscriber(self.keys["obstacles"], self._on_obstacles))
+        rt["threads"] = rt["threads"] + rt_in["threads"]
         self._entities.append(s.declare_queryable(self.keys["cmd"] + "/**", self._on_query))
         self._token = s.liveliness().declare_token(self.keys["alive"])
         self._watch_routers(s)

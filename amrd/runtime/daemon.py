@@ -224,7 +224,8 @@ class Daemon:
         if not self._opened:
             self.open()
         self._run_thread = threading.get_ident()
-        self.realtime_report = realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
+        self.realtime_report = (realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
+                                + list(getattr(self.net, "realtime_report", [])))  # zenoh_fifo_priority
         for r in self.realtime_report:
             if r["requested"] and not r["applied"]:
                 self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)

@@ -9,14 +9,27 @@ not — never fatal:
   selection_cpu        the selection worker process's CPUs  } `worker(pid, section)`, applied by the
   selection_nice       its nice, SCHED_OTHER                } selector when it starts the worker
 
+  zenoh_fifo_priority  SCHED_FIFO at that priority for the threads a network library starts (the pose
+                       path's receive threads and the callback thread they start): `threads_started_fifo`
+                       around the session's open, applied by the zenoh link (amrd.io.zenoh_link)
+
 `apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"}.
+
+Why the open is wrapped: on Linux a new thread inherits the scheduling policy and priority of the thread
+that creates it, so the threads a library's runtime starts while the calling thread is SCHED_FIFO are
+SCHED_FIFO too, and so are the threads those start later (zenoh's callback threads are started by its
+receive threads on the first sample). Threads that already exist (a runtime another session of the same
+process started earlier) are set by thread id through `set_fifo_by_name`.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
+import re
+import threading
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -149,3 +162,112 @@ def worker(pid: int, section: dict) -> list[dict]:
             r["detail"] = f"sched_setaffinity failed: {e.strerror or e}"
     out.append(r)
     return out
+
+
+POLICY_NAMES = {0: "SCHED_OTHER", 1: "SCHED_FIFO", 2: "SCHED_RR", 3: "SCHED_BATCH", 5: "SCHED_IDLE"}
+
+
+def thread_table(tids=None) -> list[dict]:
+    """This process's threads (or those of `tids` still alive): {"tid", "comm", "python" (the Python thread's
+    name or None), "policy", "priority"}. Threads that end while being read are left out."""
+    py = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    try:
+        ids = sorted(int(t) for t in os.listdir("/proc/self/task")) if tids is None else sorted(tids)
+    except OSError:
+        return []
+    out = []
+    for tid in ids:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                comm = f.read().strip()
+            pol = os.sched_getscheduler(tid)
+            prio = os.sched_getparam(tid).sched_priority
+        except (OSError, AttributeError):
+            continue
+        out.append({"tid": tid, "comm": comm, "python": py.get(tid), "policy": POLICY_NAMES.get(pol, str(pol)),
+                    "priority": prio})
+    return out
+
+
+def _tids() -> set[int]:
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
+def _fifo_priority(prio: int) -> int:
+    return min(max(int(prio), os.sched_get_priority_min(os.SCHED_FIFO)), os.sched_get_priority_max(os.SCHED_FIFO))
+
+
+@contextlib.contextmanager
+def threads_started_fifo(prio: int, knob: str = "zenoh_fifo_priority"):
+    """Run the body with the calling thread at SCHED_FIFO `prio` (0: untouched), so the threads started in
+    it inherit that policy; the calling thread's own policy is restored afterwards. Yields the report
+    {"knob", "requested", "applied", "detail", "threads": the threads started in the body, as
+    `thread_table`}; never raises for the scheduling (the body runs either way)."""
+    r = {"knob": knob, "requested": int(prio), "applied": False, "detail": "not requested", "threads": []}
+    if prio <= 0:
+        yield r
+        return
+    if not hasattr(os, "sched_setscheduler"):
+        r["detail"] = "os.sched_setscheduler unavailable on this platform"
+        yield r
+        return
+    before = _tids()
+    old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    raised = False
+    try:
+        p = _fifo_priority(prio)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))
+        raised = True
+        r.update(applied=True, detail=f"threads started at SCHED_FIFO priority {p}")
+    except PermissionError:
+        r["detail"] = "not permitted (needs CAP_SYS_NICE or LimitRTPRIO / an RLIMIT_RTPRIO >= the priority)"
+    except OSError as e:
+        r["detail"] = f"sched_setscheduler failed: {e.strerror or e}"
+    try:
+        yield r
+    finally:
+        if raised:
+            try:
+                os.sched_setscheduler(0, old_policy, old_param)
+            except OSError as e:  # lowering one's own priority is always permitted; reported if not
+                r["detail"] += f"; restoring the calling thread's policy failed: {e.strerror or e}"
+        r["threads"] = thread_table(_tids() - before)
+
+
+def set_fifo_by_name(pattern: "re.Pattern[str] | str", prio: int) -> list[dict]:
+    """SCHED_FIFO `prio` for this process's threads whose name (comm) matches `pattern` and are not at it
+    yet; returns what was done, one {"tid", "comm", "applied", "detail"} per such thread (never raises)."""
+    pat = re.compile(pattern) if isinstance(pattern, str) else pattern
+    out = []
+    if prio <= 0 or not hasattr(os, "sched_setscheduler"):
+        return out
+    p = _fifo_priority(prio)
+    for t in thread_table():
+        if not pat.match(t["comm"]) or (t["policy"] == "SCHED_FIFO" and t["priority"] == p):
+            continue
+        d = {"tid": t["tid"], "comm": t["comm"], "applied": False, "detail": ""}
+        try:
+            os.sched_setscheduler(t["tid"], os.SCHED_FIFO, os.sched_param(p))
+            d.update(applied=True, detail=f"SCHED_FIFO priority {p} (was {t['policy']} {t['priority']})")
+        except PermissionError:
+            d["detail"] = "not permitted"
+        except OSError as e:
+            d["detail"] = f"sched_setscheduler failed: {e.strerror or e}"
+        out.append(d)
+    return out
+
+
+def describe_threads(report: dict) -> str:
+    """The threads a `threads_started_fifo` report lists, one phrase: '7 at SCHED_FIFO 75' (or why not)."""
+    if not report["requested"]:
+        return "not requested"
+    if not report["applied"]:
+        return f"NOT at SCHED_FIFO {report['requested']}: {report['detail']}"
+    by: dict[str, int] = {}
+    for t in report["threads"]:
+        k = f"{t['policy']} {t['priority']}" if t["policy"] == "SCHED_FIFO" else t["policy"]
+        by[k] = by.get(k, 0) + 1
+    return ", ".join(f"{n} at {k}" for k, n in sorted(by.items())) or "none started"
