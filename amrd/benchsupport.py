@@ -7,7 +7,8 @@ Nothing in the daemon imports this module.
   into phi per node and the head pose from the model (A w_dot = B u, through
   `amrd.control.head_velocity`). On every SYNC each node applies its command, the plant integrates one
   control period, and the nodes answer with Feedback / WheelFeedback; heartbeats every
-  HEARTBEAT_PERIOD_S of plant time.
+  HEARTBEAT_PERIOD_S of plant time. The build's `can.fd` selects the protocol (2: CAN FD, the set-points
+  and the Sync in one SyncCommand, one Feedback per node), as the daemon's CAN link does.
 * `PlantProcess`: the stand-in in a process of its own (so that its Python never holds the GIL of the
   daemon's process), bridged to a python-can virtual bus of the daemon's process by a socketpair
   (two small forwarding threads: the daemon's CAN link is the real one, on the real virtual bus). The
@@ -42,7 +43,10 @@ class StandInPlant:
         self.n, self.n_w = build.n, build.n_w
         self.node_ids = list(build.node_ids)
         self.slots = build.wheel_slots  # wheel k -> (axis, slot)
-        self.nodes = [fp.NodeStateMachine(nid, len(ks), timeout_ticks=timeout_ticks, sync_timeout=None)
+        self.fd = bool(build.can.fd)
+        self.sync_id = fp.protocol(2 if self.fd else 1).SYNC_ID  # protocol 2: the SyncCommand
+        self.nodes = [fp.NodeStateMachine(nid, len(ks), timeout_ticks=timeout_ticks, sync_timeout=None,
+                                          protocol=2 if self.fd else 1)
                       for nid, ks in zip(self.node_ids, build.wheels_on_axis)]
         self.w = np.array(w0, dtype=float)
         self.phi = np.zeros(build.n)
@@ -61,7 +65,8 @@ class StandInPlant:
     def _send(self, frames):
         for arb, data in frames:
             try:
-                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
+                                          bitrate_switch=self.fd))
             except can.CanError:
                 pass
 
@@ -85,7 +90,7 @@ class StandInPlant:
             if i not in self.silent:
                 out += fr
         self._send(out)
-        if m.arbitration_id == fp.SYNC_ID:
+        if m.arbitration_id == self.sync_id:
             self.step()
             return 1
         return 0
@@ -144,7 +149,7 @@ class StandInPlant:
 
 
 # ------------------------------------------------------------------ frames over a socket
-_REC = struct.Struct("<IB8s")  # arbitration id, dlc, data: one CAN frame
+_REC = struct.Struct("<IB64s")  # arbitration id, length, data (up to a CAN FD frame's 64 bytes): one frame
 
 
 def _pack(frames) -> bytes:
@@ -209,7 +214,7 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
             break
         buf += chunk
         for arb, data in _unpack(buf):
-            syncs = plant.on_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+            syncs = plant.on_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=plant.fd))
             if syncs:
                 bus.flush()
                 if pub is not None and plant.syncs % every == 0:
@@ -232,6 +237,7 @@ class PlantProcess:
     def __init__(self, build, channel: str, zenoh_port: int = 0, pose_hz: float = 100.0, seconds: float = 120.0,
                  cpu: int | None = None):
         self.bus = can.Bus(interface="virtual", channel=channel)
+        self.fd = bool(build.can.fd)
         a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         code = ("import sys, json; from amrd.benchsupport import _plant_main; "
                 "_plant_main(int(sys.argv[1]), json.loads(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), "
@@ -289,7 +295,8 @@ class PlantProcess:
             buf += chunk
             for arb, data in _unpack(buf):
                 self.frames_in += 1
-                bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
+                                     bitrate_switch=self.fd))
 
     def close(self):
         self._stop.set()

@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="most inactive/active run pairs per rate in the loop part: pairs are added until the "
                         "90 %% bootstrap interval of each loop check is on one side of its threshold (from 4 "
                         "pairs on) or N are run, then the check is UNDECIDED (default 16; 2 with --quick)")
+    b.add_argument("--can-fd", action="store_true",
+                   help="the loop part on CAN FD, protocol 2 (the build's can.fd: true): daemon and stand-in nodes")
     b.set_defaults(func=cmd_bench)
 
     from .install import add_install_parser

@@ -1,5 +1,6 @@
-"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N]`: performance figures and
-ratios (docs/performance.md).
+"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N] [--can-fd]`: performance
+figures and ratios (docs/performance.md). `--can-fd`: the loop part's daemon and stand-in nodes speak
+protocol 2 (CAN FD); the compute parts do not depend on the protocol.
 
 One-core figures: the bench re-executes itself with OMP/OPENBLAS/MKL threads = 1 and pins itself to
 one CPU for the compute parts. Every figure is a median over repeated runs; the machine is a noisy
@@ -36,6 +37,7 @@ def _reexec_single_thread(args) -> int | None:
     argv += ["--skip-loop"] if args.skip_loop else []
     argv += ["--only-loop"] if getattr(args, "only_loop", False) else []
     argv += ["--loop-pairs", str(args.loop_pairs)] if getattr(args, "loop_pairs", None) else []
+    argv += ["--can-fd"] if getattr(args, "can_fd", False) else []
     return subprocess.call(argv, env=env)
 
 
@@ -56,7 +58,8 @@ def main(args) -> int:
     if cpus:
         os.sched_setaffinity(0, {cpus[-1]})
     t0 = time.monotonic()
-    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick)}
+    fd = bool(getattr(args, "can_fd", False))
+    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick), "can_protocol": 2 if fd else 1}
     gc.collect()
     if not only_loop:
         doc["tick_us"] = bench_tick(args.quick)
@@ -69,7 +72,7 @@ def main(args) -> int:
     if args.skip_loop:
         doc["loop"] = {"skipped": "--skip-loop"}
     else:
-        doc["loop"] = bench_loop(args.quick, getattr(args, "loop_pairs", None))
+        doc["loop"] = bench_loop(args.quick, getattr(args, "loop_pairs", None), fd=fd)
     lp0 = doc["loop"]
     if "skipped" in lp0:
         doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}

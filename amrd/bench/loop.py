@@ -4,6 +4,7 @@ selection-load run. The daemon is measured through its observer hooks (`FixedRat
 `Selector.on_submit` / `on_take`), never patched."""
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -30,20 +31,21 @@ LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclicte
 RUN_TRIES = 3  # a run whose daemon does not reach RUNNING (a fault at start-up on this VM) is run again
 
 
-def bench_loop(quick: bool, pairs: int | None = None) -> dict:
+def bench_loop(quick: bool, pairs: int | None = None, fd: bool = False) -> dict:
     try:
         from ..runtime.daemon import Daemon  # noqa: F401
     except Exception as e:  # pragma: no cover
         return {"skipped": f"daemon not available ({type(e).__name__}: {e})"}
     try:
-        return _bench_loop(quick, pairs)
+        return _bench_loop(quick, pairs, run=functools.partial(run_daemon, fd=fd))
     except Exception as e:
         return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
 
 
-def _rig_build(hz: float, channel: str, port: int):
-    """paper-n8 on the full table at `hz`, virtual CAN, zenoh loopback; control thread SCHED_FIFO on the
-    first CPU, the selection worker on the other one at nice +10; timeouts widened for this VM's steal."""
+def _rig_build(hz: float, channel: str, port: int, fd: bool = False):
+    """paper-n8 on the full table at `hz`, virtual CAN (protocol 2, CAN FD, when `fd`), zenoh loopback;
+    control thread SCHED_FIFO on the first CPU, the selection worker on the other one at nice +10;
+    timeouts widened for this VM's steal."""
     from ..config import load_build
 
     b = load_build("paper-n8")
@@ -51,7 +53,7 @@ def _rig_build(hz: float, channel: str, port: int):
     ctl, other = cpus[0], cpus[-1]
     return b.with_changes(
         control={"rate_hz": float(hz)}, modes={"table": "full"},
-        can={"interface": "virtual", "channel": channel},
+        can={"interface": "virtual", "channel": channel, "fd": bool(fd)},
         zenoh={"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "multicast_scouting": False},
         safety={"pose_timeout_s": 0.5, "feedback_timeout_s": 0.4, "heartbeat_timeout_s": 1.5},
         realtime={"sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [ctl], "selection_cpu": [other],
@@ -122,7 +124,7 @@ class SelectionLog:
 
 
 def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None,
-               load_block_s: float | None = None) -> dict:
+               load_block_s: float | None = None, fd: bool = False) -> dict:
     """One run: the daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own
     process (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
     selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
@@ -146,7 +148,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     total = int(seconds + math.ceil(skip_s))
     port = free_port()
     ch = f"bench-{os.getpid()}-{hz}-{int(active)}-{time.monotonic_ns()}"
-    b, ctl, other = _rig_build(hz, ch, port)
+    b, ctl, other = _rig_build(hz, ch, port, fd)
     ct_cpu = other if cyclictest_cpu is None else cyclictest_cpu
     bus = can.Bus(interface="virtual", channel=ch)
     d = make_daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
