@@ -191,13 +191,13 @@ def test_daemon_reports_the_links_zenoh_fifo_and_an_event_when_not_applied():
     from amrd.io.links import make_daemon
     from amrd.runtime.clock import SteppedClock, TiedWallClock
     from amrd.runtime.ports import NullNet
-    from standin import test_build
+    from standin import test_build as standin_build
 
     class Net(NullNet):
         realtime_report = [{"knob": "zenoh_fifo_priority", "requested": 40, "applied": False,
                             "detail": "not permitted (needs CAP_SYS_NICE)", "threads": []}]
 
-    b = test_build()
+    b = standin_build()
     bus = can.Bus(interface="virtual", channel=b.can.channel)
     clock = SteppedClock(100.0)
     d = make_daemon(b, clock=clock, can_bus=bus, net_port=Net(), wall_clock=TiedWallClock(clock))
