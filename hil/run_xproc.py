@@ -23,6 +23,7 @@ import numpy as np
 
 from amrd.cyclictest import Cyclictest
 
+from .attribution import Canary, witness_threshold
 from .child import Child, ChildError, rss_kb
 from .drive import Drive
 from .options import HilError, parse_bus
@@ -163,8 +164,10 @@ class CrossProcess(Drive):
         dthread = threading.Thread(target=rig.daemon.run, name="amrd-loop", daemon=True)
         dthread.start()
         try:
+            self.canary = Canary(self.dt, witness_threshold(rig.build))  # the trips' stall witnesses, as in
+            self.canary.start()                                          # the in-process mode (hil.attribution)
             self._start()
-            ct = Cyclictest(self.duration, int(round(self.dt * 1e6))) if self.opts.cyclictest else None
+            ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None
             if ct:
                 ct.start()
             self.cyclictest = ct
@@ -176,6 +179,7 @@ class CrossProcess(Drive):
                 now = time.monotonic()
                 self.tau = now - self.t_start
                 self.progress(self.tau)
+                self.trips.poll()  # the daemon's events are a bounded deque: every transition is read in time
                 if self.soak is not None:
                     self.soak.sample(now - wall0, self.tau)
                 if now >= next_rss:
@@ -186,9 +190,13 @@ class CrossProcess(Drive):
                     raise HilError("a HIL child process ended during the run: "
                                    + (rig.nodes_proc.stderr_tail() or rig.mocap_proc.stderr_tail()))
             self.progress(self.tau, final=True)
+            self.trips.poll()
+            self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
             self.cyclictest_result = ct.stop() if ct else None
             fb = rig.bus_daemon.ages.stats(1e6)
         finally:
+            if self.canary is not None:
+                self.canary.stop()
             rig.daemon.request_shutdown()
             dthread.join(timeout=JOIN_TIMEOUT_S)
         try:
