@@ -10,6 +10,7 @@ from amrd.control.trajectory import from_spec
 
 from .attribution import by_cause, run_trips
 from .slip import split_slip, transition_mask
+from .soak import thin
 
 # metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
 DETERMINISTIC_KEYS = (
@@ -119,7 +120,8 @@ def run_metrics(run, wall: float) -> dict:
     m["replies"] = dict(drive.replies)
     if soak is not None and soak.rss:
         rss = soak.rss
-        m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss)}
+        m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss),
+                       "series": thin(rss)}
     return m
 
 

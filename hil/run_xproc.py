@@ -250,5 +250,7 @@ def daemon_sched(report: list) -> str:
 
 
 def _growth(samples: list) -> dict:
+    from .soak import thin
+
     return {"start": samples[0][1], "end": samples[-1][1], "growth": samples[-1][1] - samples[0][1],
-            "samples": len(samples)}
+            "samples": len(samples), "series": thin(samples)}

@@ -12,6 +12,18 @@ import time
 from .child import rss_kb
 
 MAX_RECOVERIES = 1000
+SERIES_POINTS = 30  # the RSS samples kept in the JSON: a step at a trip or a steady slope tell apart
+
+
+def thin(samples: list, points: int = SERIES_POINTS) -> list:
+    """[[t_s, kB], ...]: at most `points` of the (t, kB) samples, evenly spaced, the first and last kept."""
+    if not samples:
+        return []
+    k = max(1, -(-len(samples) // points))
+    picked = samples[::k]
+    if picked[-1] is not samples[-1]:
+        picked = picked + [samples[-1]]
+    return [[round(float(t), 1), int(v)] for t, v in picked]
 
 
 class Soak:

@@ -65,3 +65,4 @@ def test_from_a_saved_file_prints_the_tables_and_a_bad_file_is_one_line(tmp_path
     assert pm.main(["--from", str(tmp_path / "missing.json")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("perf_matrix: --from") and len(err.splitlines()) == 1
+
