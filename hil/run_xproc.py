@@ -23,6 +23,7 @@ import numpy as np
 
 from amrd.cyclictest import Cyclictest
 
+from .attribution import Canary, witness_threshold
 from .child import Child, ChildError, rss_kb
 from .drive import Drive
 from .options import HilError, parse_bus
@@ -163,8 +164,10 @@ class CrossProcess(Drive):
         dthread = threading.Thread(target=rig.daemon.run, name="amrd-loop", daemon=True)
         dthread.start()
         try:
+            self.canary = Canary(self.dt, witness_threshold(rig.build))  # the trips' stall witnesses, as in
+            self.canary.start()                                          # the in-process mode (hil.attribution)
             self._start()
-            ct = Cyclictest(self.duration, int(round(self.dt * 1e6))) if self.opts.cyclictest else None
+            ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None
             if ct:
                 ct.start()
             self.cyclictest = ct
@@ -176,6 +179,7 @@ class CrossProcess(Drive):
                 now = time.monotonic()
                 self.tau = now - self.t_start
                 self.progress(self.tau)
+                self.trips.poll()  # the daemon's events are a bounded deque: every transition is read in time
                 if self.soak is not None:
                     self.soak.sample(now - wall0, self.tau)
                 if now >= next_rss:
@@ -186,9 +190,13 @@ class CrossProcess(Drive):
                     raise HilError("a HIL child process ended during the run: "
                                    + (rig.nodes_proc.stderr_tail() or rig.mocap_proc.stderr_tail()))
             self.progress(self.tau, final=True)
+            self.trips.poll()
+            self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
             self.cyclictest_result = ct.stop() if ct else None
             fb = rig.bus_daemon.ages.stats(1e6)
         finally:
+            if self.canary is not None:
+                self.canary.stop()
             rig.daemon.request_shutdown()
             dthread.join(timeout=JOIN_TIMEOUT_S)
         try:
@@ -199,7 +207,8 @@ class CrossProcess(Drive):
         self.servo_timing = {**res["timing"], "feedback_age_us": fb, "nodes": "process",
                              "child_rss_kb": {k: _growth(v) for k, v in self.child_rss.items() if v}}
         self.servo_timing["child_rss_kb"]["nodes_self"] = res["rss_kb"]
-        self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched}
+        self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched,
+                                            "daemon": daemon_sched(rig.daemon.realtime_report)}
 
     def _start(self) -> None:
         """Wait (bounded) for the daemon to be ready, preroll, trajectory + start, then the nodes' "begin"."""
@@ -227,6 +236,21 @@ class CrossProcess(Drive):
         rig.bus_daemon.ages.clear()
 
 
+def daemon_sched(report: list) -> str:
+    """The daemon's requested real-time knobs, one line: 'sched_fifo_priority: SCHED_FIFO priority 80; ...'."""
+    from amrd.runtime.realtime import describe_threads
+
+    parts = []
+    for r in report:
+        if not r.get("requested"):
+            continue
+        extra = f" ({describe_threads(r)})" if "threads" in r and r["applied"] else ""
+        parts.append(f"{r['knob']}: {r['detail']}{extra}")
+    return "; ".join(parts) or "SCHED_OTHER (nothing requested)"
+
+
 def _growth(samples: list) -> dict:
+    from .soak import thin
+
     return {"start": samples[0][1], "end": samples[-1][1], "growth": samples[-1][1] - samples[0][1],
-            "samples": len(samples)}
+            "samples": len(samples), "series": thin(samples)}
