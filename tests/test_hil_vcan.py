@@ -177,9 +177,36 @@ def test_daemon_and_hil_in_separate_processes_on_vcan(rig):
 
 RT_SECONDS = float(os.environ.get("AMRD_VCAN_RT_SECONDS", "20"))
 RT_RATIO = 5.0  # each timing figure's excess over its ideal, at most this many times cyclictest's p99
+# The CI's guest is software-emulated (scripts/vcan/run-in-guest.sh exports AMRD_VCAN_EMULATED=1): Python runs
+# 10-100x slower there, so the real-time tests run the paper scenario at RT_EMULATED_HZ with the plant's substeps
+# and the mocap scaled alike (the same steps and poses per period) and the guards' timeouts widened in proportion.
+# The figures are judged as ratios against cyclictest in the same guest run either way.
+RT_EMULATED_HZ = float(os.environ.get("AMRD_VCAN_RT_HZ", "10"))
 
 
-def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest():
+def _rt_scenario(tmp_path):
+    """'paper', or under emulation its document at RT_EMULATED_HZ (a scenario file in tmp_path)."""
+    if os.environ.get("AMRD_VCAN_EMULATED") != "1":
+        return "paper"
+    import yaml
+
+    from hil.scenario import load_scenario
+
+    sc = load_scenario("paper")
+    f = RT_EMULATED_HZ / sc.build.rate_hz
+    doc = dict(sc.raw)
+    doc["plant"] = {**doc.get("plant", {}), "substep_hz": max(100.0, sc.plant.substep_hz * f)}
+    doc["mocap"] = {**doc.get("mocap", {}), "rate_hz": sc.mocap.rate_hz * f}
+    slow = 1.0 / f  # how much longer every period is
+    doc["build_overrides"] = {"control": {"rate_hz": RT_EMULATED_HZ},
+                              "safety": {"pose_timeout_s": 0.2 * slow, "heartbeat_timeout_s": 0.5 * slow,
+                                         "loop_stall_s": 0.1 * slow, "feedback_timeout_s": 0.1 * slow}}
+    path = tmp_path / "paper-emulated.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
+def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest(tmp_path):
     """Real time, not lock-step: the daemon's own loop here, the nodes + plant in a process of their own on
     their own vcan0 socket, the mocap in a third process. The servos' figures are judged as ratios against
     cyclictest's p99 in the same run (the guest's own scheduling latency), not in absolute microseconds:
@@ -197,7 +224,7 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
         pytest.skip("cyclictest is not on PATH in this guest (rt-tests): the figures cannot be judged")
     from hil.runner import HilRun, RunOptions
 
-    run = HilRun("paper", RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", nodes="process",
+    run = HilRun(_rt_scenario(tmp_path), RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", nodes="process",
                                      duration=RT_SECONDS, progress=False))
     m = run.run()
     period_us = 1e6 / run.build.rate_hz
@@ -212,7 +239,9 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
     assert ratios["command_age"] <= RT_RATIO, ratios
     assert ratios["feedback_age"] <= RT_RATIO, ratios
     assert m["frames"]["node_timeouts"] == 0
-def test_realtime_run_on_vcan_attributes_every_trip():
+
+
+def test_realtime_run_on_vcan_attributes_every_trip(tmp_path):
     """The daemon's own fixed-rate loop on vcan0 in real time beside cyclictest and the canary: a trip out of
     RUNNING is allowed only when a witness saw the host stall in its window (issue 16)."""
     reason = _skip_reason()
@@ -225,7 +254,7 @@ def test_realtime_run_on_vcan_attributes_every_trip():
 
     from test_hil_realtime import assert_trips_are_the_hosts
 
-    m = HilRun("paper", RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", duration=4.0, progress=False,
+    m = HilRun(_rt_scenario(tmp_path), RunOptions(bus=f"socketcan:{CHANNEL}", clock="realtime", duration=4.0, progress=False,
                                    keep_series=False)).run()
     assert m["ticks"] > 0 and m["frames"]["nodes_rx"] > 0
     assert_trips_are_the_hosts(m)

@@ -90,7 +90,10 @@ NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "impo
     printf '#!/bin/bash\n'
     printf 'work=%q\nrepo=%q\nvenv=%q\n' "$work" "$repo" "$venv"
     # opt-in knobs of the suite, passed through to the guest
-    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q\n' "${AMRD_VCAN_RT:-0}" "${AMRD_VCAN_RT_SECONDS:-20}"
+    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q AMRD_VCAN_RT_HZ=%q\n' "${AMRD_VCAN_RT:-0}" \
+        "${AMRD_VCAN_RT_SECONDS:-20}" "${AMRD_VCAN_RT_HZ:-10}"
+    # the guest is always software-emulated (--disable-kvm below): the real-time tests scale their rate
+    printf 'export AMRD_VCAN_EMULATED=1\n'
     printf 'pytest_args=('
     for a in "$@"; do printf ' %q' "$a"; done
     printf ' )\n'
