@@ -131,8 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="most inactive/active run pairs per rate in the loop part: pairs are added until the "
                         "90 %% bootstrap interval of each loop check is on one side of its threshold (from 4 "
                         "pairs on) or N are run, then the check is UNDECIDED (default 16; 2 with --quick)")
-    b.add_argument("--can-fd", action="store_true",
-                   help="the loop part on CAN FD, protocol 2 (the build's can.fd: true): daemon and stand-in nodes")
+    proto = b.add_mutually_exclusive_group()
+    proto.add_argument("--can-fd", action="store_true",
+                       help="the loop part on CAN FD, protocol 2 (the build's can.fd: true) at every rate: daemon "
+                            "and stand-in nodes (default: per rate, the protocol that carries it under 50 %% bus "
+                            "load: classic at 100 Hz, FD at 500 Hz)")
+    proto.add_argument("--can-classic", action="store_true",
+                       help="the loop part on classic CAN, protocol 1, at every rate (500 Hz does not fit a real "
+                            "classic bus: 167 %% load)")
     b.set_defaults(func=cmd_bench)
 
     from .install import add_install_parser

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import time
 
-PROTOCOLS = (("classic", []), ("FD", ["--can-fd"]))
+PROTOCOLS = (("classic", ["--can-classic"]), ("FD", ["--can-fd"]))
 NODES = (("in-process", ["--nodes", "thread"]), ("cross-process", ["--nodes", "process"]))
 HIL_SLACK_S = 240.0  # start-up, the preroll and the report on top of the run's duration
 BENCH_TIMEOUT_S = 3600.0

@@ -93,7 +93,7 @@ def test_pairs_skip_runs_without_a_ratio():
     assert sq.pairs_of(runs) == [(0.8, 0.9)]
 
 
-def _bench_run(hz, active, seconds, load_block_s=None):
+def _bench_run(hz, active, seconds, load_block_s=None, fd=False):
     """One run's figures as run_daemon reports them, without a daemon."""
     cy = 100.0
     loop = 70.0 if active else 68.0
@@ -130,7 +130,7 @@ def test_a_run_that_does_not_start_is_run_again_and_reported():
 
     calls = []
 
-    def flaky(hz, active, seconds, load_block_s=None):
+    def flaky(hz, active, seconds, load_block_s=None, fd=False):
         calls.append((hz, active))
         if len(calls) == 3:
             raise RuntimeError("daemon not RUNNING after start: IDLE (start refused: faults: can_rx_overload)")
@@ -139,3 +139,32 @@ def test_a_run_that_does_not_start_is_run_again_and_reported():
     assert lp["failed_runs"] == [{"hz": 100, "active": True, "error": "daemon not RUNNING after start: IDLE "
                                   "(start refused: faults: can_rx_overload)"}]
     assert lp["100hz"]["pairs_run"] == 4 and [r["active"] for r in lp["100hz"]["runs"][:4]] == [False, True, True, False]
+
+
+def test_a_run_that_leaves_running_in_its_window_is_run_again_and_reported():
+    """A 500 Hz run that faults mid-window (its active run then made no selection) is not a sample."""
+    from amrd.bench.loop import _bench_loop
+
+    calls = []
+
+    def faulting(hz, active, seconds, load_block_s=None, fd=False):
+        calls.append((hz, active, fd))
+        r = _bench_run(hz, active, seconds, load_block_s)
+        if hz == 500 and len([c for c in calls if c[0] == 500]) == 2:
+            r.update(state="FAULT", stop_reason="CAN fault: can_rx_overload", selections=0)
+        return r
+    lp = _bench_loop(False, None, run=faulting, fd=None)
+    assert lp["failed_runs"] == [{"hz": 500, "active": True,
+                                  "error": "left RUNNING in the window: FAULT (CAN fault: can_rx_overload)"}]
+    assert all(r["state"] == "RUNNING" for hz in ("100hz", "500hz") for r in lp[hz]["runs"])
+    assert lp["500hz"]["pairs_run"] == 4
+    # the protocol that carries each rate on the wire: classic at 100 Hz, FD at 500 Hz
+    assert {(hz, fd) for hz, _, fd in calls} == {(100, False), (500, True)}
+    assert lp["method"]["can_protocol"] == {"100hz": 1, "500hz": 2}
+
+
+def test_protocol_for_a_rate_is_the_one_that_fits_the_wire():
+    from amrd.bench.loop import protocol_for
+
+    assert protocol_for(100) is False and protocol_for(147) is False  # classic: 8 nodes up to 147 Hz at 50 %
+    assert protocol_for(150) is True and protocol_for(500) is True

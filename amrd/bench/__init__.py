@@ -1,6 +1,7 @@
-"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N] [--can-fd]`: performance
-figures and ratios (docs/performance.md). `--can-fd`: the loop part's daemon and stand-in nodes speak
-protocol 2 (CAN FD); the compute parts do not depend on the protocol.
+"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N] [--can-fd | --can-classic]`:
+performance figures and ratios (docs/performance.md). The loop part's daemon and stand-in nodes speak, per
+rate, the protocol that carries the rate on a real bus (classic at 100 Hz, CAN FD at 500 Hz);
+`--can-fd` / `--can-classic` force one protocol at every rate. The compute parts do not depend on it.
 
 One-core figures: the bench re-executes itself with OMP/OPENBLAS/MKL threads = 1 and pins itself to
 one CPU for the compute parts. Every figure is a median over repeated runs; the machine is a noisy
@@ -38,6 +39,7 @@ def _reexec_single_thread(args) -> int | None:
     argv += ["--only-loop"] if getattr(args, "only_loop", False) else []
     argv += ["--loop-pairs", str(args.loop_pairs)] if getattr(args, "loop_pairs", None) else []
     argv += ["--can-fd"] if getattr(args, "can_fd", False) else []
+    argv += ["--can-classic"] if getattr(args, "can_classic", False) else []
     return subprocess.call(argv, env=env)
 
 
@@ -58,8 +60,9 @@ def main(args) -> int:
     if cpus:
         os.sched_setaffinity(0, {cpus[-1]})
     t0 = time.monotonic()
-    fd = bool(getattr(args, "can_fd", False))
-    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick), "can_protocol": 2 if fd else 1}
+    fd = True if getattr(args, "can_fd", False) else False if getattr(args, "can_classic", False) else None
+    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick),
+           "can_protocol": {True: 2, False: 1, None: "per rate"}[fd]}
     gc.collect()
     if not only_loop:
         doc["tick_us"] = bench_tick(args.quick)

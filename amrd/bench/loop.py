@@ -4,7 +4,6 @@ selection-load run. The daemon is measured through its observer hooks (`FixedRat
 `Selector.on_submit` / `on_take`), never patched."""
 from __future__ import annotations
 
-import functools
 import json
 import math
 import os
@@ -31,15 +30,29 @@ LOOP_SKIP_S = 1.0  # the first second of each run's window is left out (cyclicte
 RUN_TRIES = 3  # a run whose daemon does not reach RUNNING (a fault at start-up on this VM) is run again
 
 
-def bench_loop(quick: bool, pairs: int | None = None, fd: bool = False) -> dict:
+def bench_loop(quick: bool, pairs: int | None = None, fd: bool | None = None) -> dict:
+    """fd: True / False forces CAN FD / classic at every rate; None (default) takes, per rate, the protocol
+    that carries it on the wire (`protocol_for`)."""
     try:
         from ..runtime.daemon import Daemon  # noqa: F401
     except Exception as e:  # pragma: no cover
         return {"skipped": f"daemon not available ({type(e).__name__}: {e})"}
     try:
-        return _bench_loop(quick, pairs, run=functools.partial(run_daemon, fd=fd))
+        return _bench_loop(quick, pairs, run=run_daemon, fd=fd)
     except Exception as e:
         return {"skipped": f"loop bench failed: {type(e).__name__}: {e}"}
+
+
+BUS_LOAD_MAX = 0.5  # a protocol carries a rate when its worst-case bus load stays under this
+
+
+def protocol_for(hz: float, n_nodes: int = 8) -> bool:
+    """Whether the rig runs CAN FD at `hz`: classic where it carries the rate under BUS_LOAD_MAX
+    (firmware_protocol.busload: 8 nodes up to 147 Hz), FD above. A classic rig at 500 Hz would move 167 %
+    of a real bus's capacity through the virtual one, a load no robot can have."""
+    from firmware_protocol.busload import bus_load
+
+    return bus_load(n_nodes, hz).load >= BUS_LOAD_MAX
 
 
 def _rig_build(hz: float, channel: str, port: int, fd: bool = False):
@@ -243,28 +256,39 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     return out
 
 
-def _bench_loop(quick: bool, pairs_override: int | None = None, run=None) -> dict:
+def _bench_loop(quick: bool, pairs_override: int | None = None, run=None, fd: bool | None = False) -> dict:
     """Loop lateness of the running daemon at 100 and 500 Hz beside cyclictest: inactive/active pairs of
     short runs per rate, alternating in ABBA order (inactive-active, active-inactive, ...) so that a drift
     of the host's load falls on both conditions alike, added until the sequential rule decides both loop
     checks or the maximum is reached; every run measures the loop and cyclictest over the same window,
-    after its start-up second. `run(hz, active, seconds[, load_block_s=])`: run_daemon unless given."""
+    after its start-up second. `run(hz, active, seconds[, load_block_s=][, fd=])`: run_daemon unless given.
+    A run whose daemon does not reach RUNNING, or leaves it inside the window (its ticks then measure a
+    stopped robot, and an active run no selection), is listed in failed_runs and run again (RUN_TRIES)."""
     run = run or run_daemon
     failed: list[dict] = []
+    protocol = {hz: protocol_for(hz) if fd is None else bool(fd) for hz in (100, 500)}
 
     def attempt(hz, active, secs, **kw):
         for k in range(RUN_TRIES):
             try:
-                return run(hz, active, secs, **kw)
+                r = run(hz, active, secs, fd=protocol[hz], **kw)
             except RuntimeError as e:  # reported; the pair goes on with a fresh run
                 failed.append({"hz": hz, "active": active, "error": str(e)})
                 if k == RUN_TRIES - 1:
                     raise
+                continue
+            if r.get("state", "RUNNING") == "RUNNING":
+                return r
+            failed.append({"hz": hz, "active": active, "error": f"left RUNNING in the window: {r['state']} "
+                                                               f"({r.get('stop_reason')})"})
+            if k == RUN_TRIES - 1:
+                raise RuntimeError(f"{hz} Hz: {RUN_TRIES} runs in a row left RUNNING ({r.get('stop_reason')})")
     seconds = LOOP_SECONDS_QUICK if quick else LOOP_SECONDS
     hi = pairs_override or (LOOP_PAIRS_QUICK if quick else MAX_PAIRS)
     lo = min(hi, LOOP_PAIRS_QUICK if quick else MIN_PAIRS)
     out = {"method": {"pairs": f"{lo}..{hi}", "min_pairs": lo, "max_pairs": hi, "seconds_per_run": seconds,
-                      "skip_s": LOOP_SKIP_S, "order": "ABBA", "priority": LOOP_PRIORITY}}
+                      "skip_s": LOOP_SKIP_S, "order": "ABBA", "priority": LOOP_PRIORITY,
+                      "can_protocol": {f"{hz}hz": 2 if v else 1 for hz, v in protocol.items()}}}
     for hz in (100, 500):
         seq = Sequential(min_pairs=lo, max_pairs=hi)
         runs = run_sequential(lambda active: attempt(hz, active, seconds), seq)

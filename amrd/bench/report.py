@@ -106,7 +106,9 @@ def print_report(doc: dict) -> None:
             r, ch, raw, pc = s_["vs_cyclictest"], s_["selection_change"], s_["raw_p99_change"], s_["paired_change"]
             pct = lambda v: "-" if v is None else f"{100 * v:+.0f} %"
             sq = s_["sequential"]["checks"]
-            print(f"  loop {hz}hz {s_['pairs_run']} pairs run; "
+            proto = lp.get("method", {}).get("can_protocol", {}).get(f"{hz}hz")
+            print(f"  loop {hz}hz {s_['pairs_run']} pairs run"
+                  + (f" (CAN {'FD, protocol 2' if proto == 2 else 'classic, protocol 1'})" if proto else "") + "; "
                   + _seq_line("active p99 / cyclictest p99 (median per-run ratio)", sq["vs_cyclictest"], False))
             ir = s_.get("in_run")
             if ir:
