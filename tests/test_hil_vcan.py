@@ -211,15 +211,23 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
     their own vcan0 socket, the mocap in a third process. The servos' figures are judged as ratios against
     cyclictest's p99 in the same run (the guest's own scheduling latency), not in absolute microseconds:
       Sync interval p99 - period, command age p99, feedback age p99 - period  <=  RT_RATIO x cyclictest p99
-    (+ one period of slack for the command and feedback ages, which include a hop through the kernel)."""
+    (+ one period of slack for the command and feedback ages, which include a hop through the kernel).
+
+    In the software-emulated guest (AMRD_VCAN_EMULATED=1, the CI's: no KVM) the run is the scaled one of
+    `_rt_scenario`, and the Sync interval is not judged against cyclictest: there the nodes' process needs
+    tens of ms of CPU per Sync on two emulated vCPUs shared with the daemon, the mocap and cyclictest, so
+    when it reads a Sync is set by its own CPU time, not by the OS's wake-up latency (measured in two guest
+    runs: p99 174 and 306 ms, max 206 and 500 ms, for a 100 ms period: 20x and 52x cyclictest's p99 of
+    3.7-3.9 ms). What is judged there: the robot held (RUNNING, no node timeout), the Syncs came at the
+    period (p50), the command and feedback ages and the loop's lateness as ratios against cyclictest; the
+    Sync interval is printed."""
     import shutil
 
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)
-    if os.environ.get("AMRD_VCAN_RT") != "1":
-        pytest.skip("opt-in (AMRD_VCAN_RT=1): three processes in real time need a guest with KVM; under the CI's "
-                    "software emulation Python runs 10-100x slower and the nodes' heartbeats miss their 0.5 s timeout")
+    if os.environ.get("AMRD_VCAN_RT", "1") == "0":
+        pytest.skip("AMRD_VCAN_RT=0: the real-time vcan tests are switched off")
     if not shutil.which("cyclictest"):
         pytest.skip("cyclictest is not on PATH in this guest (rt-tests): the figures cannot be judged")
     from hil.runner import HilRun, RunOptions
@@ -235,7 +243,11 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
     print(f"vcan real time: cyclictest p99 {ct:.0f} us; sync interval {si}; command age {ca}; feedback age {fb}; "
           f"ratios vs cyclictest p99 {ratios}; final state {m['final_state']}")
     assert si["n"] > 0.5 * RT_SECONDS * run.build.rate_hz and abs(si["p50"] - period_us) < 0.2 * period_us
-    assert ratios["sync_interval"] <= RT_RATIO, ratios
+    assert m["final_state"] == "RUNNING", (m.get("fault_reason"), m.get("stop_reason"))
+    if os.environ.get("AMRD_VCAN_EMULATED") == "1":
+        assert ratios["lateness"] <= RT_RATIO, ratios
+    else:
+        assert ratios["sync_interval"] <= RT_RATIO, ratios
     assert ratios["command_age"] <= RT_RATIO, ratios
     assert ratios["feedback_age"] <= RT_RATIO, ratios
     assert m["frames"]["node_timeouts"] == 0
@@ -247,9 +259,8 @@ def test_realtime_run_on_vcan_attributes_every_trip(tmp_path):
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)
-    if os.environ.get("AMRD_VCAN_RT") != "1":
-        pytest.skip("opt-in (AMRD_VCAN_RT=1): the real-time HIL needs a guest with KVM; under the CI's software "
-                    "emulation the mocap cannot keep its poses fresh enough for the daemon to start")
+    if os.environ.get("AMRD_VCAN_RT", "1") == "0":
+        pytest.skip("AMRD_VCAN_RT=0: the real-time vcan tests are switched off")
     from hil.runner import HilRun, RunOptions
 
     from test_hil_realtime import assert_trips_are_the_hosts

@@ -23,8 +23,8 @@
 #   AMRD_VCAN_TIMEOUT  overall bound in seconds for boot + tests (default 900)
 #   AMRD_VCAN_MEMORY   guest memory (default 1G)
 #   AMRD_VCAN_CPUS     guest vCPUs (default: host CPU count, max 4)
-#   AMRD_VCAN_RT       1: also the real-time test with the nodes in their own process (needs KVM to be
-#                      meaningful; default 0)
+#   AMRD_VCAN_RT       0: leave out the two real-time tests (default 1; in this emulated guest they run the
+#                      paper scenario at AMRD_VCAN_RT_HZ, default 10 Hz, everything scaled alike)
 #   AMRD_VENV          virtualenv used on the host (vng) and in the guest (pytest)
 #                      (default <repo>/.venv)
 #   VNG                vng executable (default <venv>/bin/vng, else vng on PATH)
@@ -90,7 +90,7 @@ NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "impo
     printf '#!/bin/bash\n'
     printf 'work=%q\nrepo=%q\nvenv=%q\n' "$work" "$repo" "$venv"
     # opt-in knobs of the suite, passed through to the guest
-    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q AMRD_VCAN_RT_HZ=%q\n' "${AMRD_VCAN_RT:-0}" \
+    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q AMRD_VCAN_RT_HZ=%q\n' "${AMRD_VCAN_RT:-1}" \
         "${AMRD_VCAN_RT_SECONDS:-20}" "${AMRD_VCAN_RT_HZ:-10}"
     # the guest is always software-emulated (--disable-kvm below): the real-time tests scale their rate
     printf 'export AMRD_VCAN_EMULATED=1\n'
