@@ -25,6 +25,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from .atomicfile import write_atomic
+
 SOURCE_DIRS = ("data/service",)  # inside the amrd package (a wheel); a checkout's systemd/ otherwise
 
 
@@ -137,13 +139,7 @@ def apply(items: list[Item], prefix: Path, dry_run: bool, out=sys.stdout) -> dic
 
 
 def _write(path: Path, content: bytes, mode: int, gid: int | None) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(content)
-    os.chmod(tmp, mode)
-    if gid is not None:
-        os.chown(tmp, 0, gid)
-    os.replace(tmp, path)
+    write_atomic(path, content, mode, gid)
 
 
 def ensure_user(dry_run: bool, out=sys.stdout) -> None:
