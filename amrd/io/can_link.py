@@ -45,7 +45,8 @@ suffix (amrd.config.TRACE_SUFFIXES: .asc, .blf, .csv, .log = candump, .trc); eve
 received frame is logged. A trace that cannot be created refuses open() (CanSetupError).
 
 The rooms: amrd/io/can_setup.py (opening the bus, CanSetupError), can_trace.py (the trace writer),
-can_tables.py (compiled encoders / decoders), can_rx.py (the drain, frame times, decoding, answered
+can_tables.py (compiled encoders / decoders), can_setpoints.py (the one path of values between the
+controller and the nodes: clamp, calibration, node slots out; calibration back), can_rx.py (the drain, frame times, decoding, answered
 Syncs), can_tx.py (write(), sends), can_guard.py (foreign master, own echoes, send accounting, fault
 names). This module composes them: CanLink, its lifecycle, the e-stop repeat and the fault list.
 """
@@ -62,6 +63,7 @@ from .. import calibration
 from ..runtime.ports import BusReading
 from .can_guard import ForeignWatch, TxAccount, fault_names
 from .can_rx import CanReceiver
+from .can_setpoints import SetPointPipeline
 from .can_setup import CanSetupError, bus_may_echo, open_bus
 from .can_tables import FastTables
 from .can_trace import CanTrace
@@ -87,7 +89,6 @@ class CanLink(CanReceiver, CanSender):
         self.n = build.n
         # calibration (amrd.calibration): the measured node per segment, raw <-> calibrated in read()/write()
         self.cal = calibration.from_build(build)
-        self._cal_active = not self.cal.identity
         self.node_ids = list(self.cal.node_ids)
         self._node_index = {nid: i for i, nid in enumerate(self.node_ids)}
         # wheel k -> (axis, slot)
@@ -98,6 +99,8 @@ class CanLink(CanReceiver, CanSender):
             used[j] += 1
         self.wheel_slots = slots
         self.n_wheels_of = used
+        # the one path of values between the controller and the nodes (both protocols, both directions)
+        self.setpoints = SetPointPipeline.for_protocol(self.proto, self.cal, slots, build.n)
         self._bus = bus
         self._own_bus = bus is None
         self._iface, self._chan = interface, channel
@@ -233,11 +236,7 @@ class CanLink(CanReceiver, CanSender):
             self._drain(bus, now)
         faults = self._faults(now)
         events, self._events = self._events, []
-        if self._cal_active:
-            c = self.cal
-            phi, phi_dot, rho, rho_dot = c.phi(self.phi), c.phi_dot(self.phi_dot), c.wheel(self.rho), c.wheel(self.rho_dot)
-        else:
-            phi, phi_dot, rho, rho_dot = self.phi.copy(), self.phi_dot.copy(), self.rho.copy(), self.rho_dot.copy()
+        phi, phi_dot, rho, rho_dot = self.setpoints.reading(self.phi, self.phi_dot, self.rho, self.rho_dot)
         return BusReading(
             phi=phi, phi_dot=phi_dot, rho=rho, rho_dot=rho_dot,
             pitch=list(self.pitch), feedback_age=now - self.last_fb, node_state=list(self.node_state),

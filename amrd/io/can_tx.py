@@ -1,8 +1,8 @@
 """The transmit half of CanLink: one tick's set-points as frames on the bus.
 
 Owns: write() (protocol 1: one Command per node in axis order, then one Sync; protocol 2, CAN FD:
-CommandHigh when a node id is above 8, then one SyncCommand carrying the Sync and the set-points),
-the clamp of the set-points to the DBC ranges (a non-finite one is 0), calibration of the commands,
+CommandHigh when a node id is above 8, then one SyncCommand carrying the Sync and the set-points; both
+encode the set-points of amrd.io.can_setpoints.SetPointPipeline: clamped, calibrated, in node slots),
 and _send (a failed send is counted, never raised: amrd.io.can_guard.TxAccount; the Sync's send
 time goes into the Sync ring the receive half reads).
 
@@ -11,19 +11,14 @@ _foreign, _trace, counters) is CanLink's, set up in CanLink.__init__.
 """
 from __future__ import annotations
 
-import math
 import time
-
-import numpy as np
 
 import can
 import firmware_protocol as fp
 
 from ..runtime.ports import ActuatorCommand
+from .can_setpoints import NodeSetpoints
 from .can_setup import one_line
-
-_YAW_LIM = fp.signal_range("Command", "YawRate")
-_WHEEL_LIM = fp.signal_range("Command", "WheelRate0")
 
 
 class CanSender:
@@ -66,70 +61,46 @@ class CanSender:
     def write(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
         if self._bus is None:
             return
+        sp = self.setpoints.command(cmd)  # clamp + calibration + node slots, the same for both protocols
         if self.fd:
-            self._write_fd(cmd, tick, now)
-            return
-        n = self.n
-        wheels = [[0.0, 0.0] for _ in range(n)]
-        wlo, whi = _WHEEL_LIM
-        wheel_rate, yaw_rate = cmd.wheel_rate, cmd.yaw_rate
-        if self._cal_active:
-            wheel_rate = self.cal.wheel_cmd(np.asarray(wheel_rate, dtype=float))
-            yaw_rate = self.cal.yaw_rate_cmd(np.asarray(yaw_rate, dtype=float))
-        for k, r in enumerate(np.asarray(wheel_rate, dtype=float).tolist()):
-            j, slot = self.wheel_slots[k]
-            wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
-        ylo, yhi = _YAW_LIM
-        yaw = np.asarray(yaw_rate, dtype=float).tolist()
-        lift = np.asarray(cmd.lift, dtype=bool).tolist()
-        enable = bool(cmd.enable)
+            self._write_fd(sp, tick, now)
+        else:
+            self._write_classic(sp, tick, now)
+        self._txa.mark(now)
+
+    def _write_classic(self, sp: NodeSetpoints, tick: int, now: float) -> None:
+        """Protocol 1: one Command per node in axis order, then the Sync."""
+        yaw, wheels, lift, enable = sp.yaw, sp.wheels, sp.lift, sp.enable
         counter = self._counter
-        for i in range(n):
-            y = yaw[i]
-            y = (ylo if y < ylo else yhi if y > yhi else y) if math.isfinite(y) else 0.0
+        for i in range(self.n):
+            y, (w0, w1) = yaw[i], wheels[i]
             c = counter[i] = (counter[i] + 1) & 0xFF
             fast = self._tx_cmd[i]
             if fast is None:
-                self._send_msg(fp.Command(self.node_ids[i], y, (wheels[i][0], wheels[i][1]), lift[i], enable, c), now)
+                self._send_msg(fp.Command(self.node_ids[i], y, (w0, w1), lift[i], enable, c), now)
                 continue
             try:
-                data = fast[1](YawRate=y, WheelRate0=wheels[i][0], WheelRate1=wheels[i][1], Enable=enable,
-                               Lift=lift[i], Counter=c)
+                data = fast[1](YawRate=y, WheelRate0=w0, WheelRate1=w1, Enable=enable, Lift=lift[i], Counter=c)
             except fp.ProtocolError as e:
                 self.counters["encode_errors"] += 1
                 self._event(now, "can_encode_error", f"cannot encode Command: {e}")
                 continue
             self._send(fast[0], data, now)
         fid, enc = self._tx_sync
-        wall = time.time()  # before the send: every answer to this Sync is stamped later
-        if self._send(fid, enc(Tick=tick & 0xFFFF), now):
-            self._sync_ring[self._syncs % len(self._sync_ring)] = wall
-            self._syncs += 1
-        self._txa.mark(now)
+        self._send_sync(fid, enc(Tick=tick & 0xFFFF), now)
 
-    def _write_fd(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
+    def _write_fd(self, sp: NodeSetpoints, tick: int, now: float) -> None:
         """Protocol 2: CommandHigh (nodes 9..16, if the build has any), then the SyncCommand (the Sync
-        with nodes 1..8): the set-points clamped to the DBC ranges as in protocol 1."""
-        n = self.n
-        wheels = [[0.0, 0.0] for _ in range(n)]
-        wlo, whi = _WHEEL_LIM
-        for k, r in enumerate(np.asarray(cmd.wheel_rate, dtype=float).tolist()):
-            j, slot = self.wheel_slots[k]
-            wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
-        ylo, yhi = _YAW_LIM
-        yaw = np.asarray(cmd.yaw_rate, dtype=float).tolist()
-        lift = np.asarray(cmd.lift, dtype=bool).tolist()
-        enable = bool(cmd.enable)
+        with nodes 1..8), the set-points in each node's slot."""
+        yaw, wheels, lift, enable = sp.yaw, sp.wheels, sp.lift, sp.enable
         frames = (dict(self._idle_sync), dict(self._idle_high))
-        for i in range(n):
+        for i in range(self.n):
             s = self._slot[i]
             if s is None:
                 continue
-            y = yaw[i]
-            y = (ylo if y < ylo else yhi if y > yhi else y) if math.isfinite(y) else 0.0
             named = frames[s[0]]
             names = s[1]
-            named[names["YawRate"]] = y
+            named[names["YawRate"]] = yaw[i]
             named[names["WheelRate0"]] = wheels[i][0]
             named[names["WheelRate1"]] = wheels[i][1]
             named[names["Enable"]] = enable
@@ -148,10 +119,12 @@ class CanSender:
         except fp.ProtocolError as e:
             self.counters["encode_errors"] += 1
             self._event(now, "can_encode_error", f"cannot encode SyncCommand: {e}")
-            data = None
-        if data is not None:
-            wall = time.time()  # before the send: every answer to this Sync is stamped later
-            if self._send(fid, data, now):
-                self._sync_ring[self._syncs % len(self._sync_ring)] = wall
-                self._syncs += 1
-        self._txa.mark(now)
+            return
+        self._send_sync(fid, data, now)
+
+    def _send_sync(self, fid: int, data: bytes, now: float) -> None:
+        """The tick's Sync frame; its send wall time goes into the Sync ring the receive half reads."""
+        wall = time.time()  # before the send: every answer to this Sync is stamped later
+        if self._send(fid, data, now):
+            self._sync_ring[self._syncs % len(self._sync_ring)] = wall
+            self._syncs += 1
