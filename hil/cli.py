@@ -2,7 +2,7 @@
 
   amr-hil run   [--scenario NAME|FILE] [--build NAME|FILE] [--bus virtual|socketcan:CHANNEL]
                 [--clock lockstep|realtime] [--nodes thread|process] [--duration S] [--report DIR] [--json] [--seed N]
-                [--controller smooth|previous]
+                [--controller smooth|previous] [--can-fd] [--miswire SPEC [--commissioned]]
   amr-hil run --serve [--listen tcp/127.0.0.1:PORT] [--duration S] [--scenario ...]
                                     the simulated robot waits for an operator (amrctl), real time
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--nodes thread|process] [--json]
@@ -58,6 +58,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="--serve: the daemon's zenoh endpoint, loopback only (default tcp/127.0.0.1:7447)")
     nodes_arg(r)
     r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
+    r.add_argument("--miswire", default="", metavar="SPEC",
+                   help="the robot wired differently from its build file, as for `amr-hil commission` (e.g. "
+                        "swap:2/3,invert:4,offset:5/0.05,wheel:6); the daemon runs the build as given")
+    r.add_argument("--commissioned", action="store_true",
+                   help="with --miswire: commission the miswired robot first (amrctl's procedure, lock-step) and "
+                        "run the daemon with the calibration it measured, as after `amrctl commission --write`")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
                         "same scenario and seed; print all three and, with --report, overlay the two controllers' "
@@ -183,6 +189,8 @@ def _flag_problem(args) -> str | None:
             return str(e)
     if args.cmd == "check":
         return None
+    if getattr(args, "commissioned", False) and not args.miswire:
+        return "--commissioned commissions a miswired robot: add --miswire SPEC (e.g. swap:2/3,invert:4)"
     if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime":
         return "--nodes process runs in real time: add --clock realtime"
     if not 0 <= getattr(args, "child_priority", 0) <= 99:
@@ -208,10 +216,34 @@ def _run_options(args):
     return opts
 
 
+def _miswired(sc, args, opts) -> None:
+    """--miswire / --commissioned into the run's options: the wiring of the simulated robot and, commissioned,
+    the calibration commissioning measures for it. Raises MiswireError (one line) on a bad SPEC, HilError when
+    commissioning cannot establish a verified calibration."""
+    from .commission import commission
+    from .miswire import parse
+    from .runner import HilError
+
+    mis = parse(args.miswire, sc.build.n)
+    if mis.empty:
+        return
+    opts.miswire = mis
+    if not args.commissioned:
+        return
+    # the wiring is the robot's, whatever its protocol: commissioning's master speaks classic CAN on one bus
+    b = sc.build.with_changes(can={"fd": False, "buses": None})
+    cal = commission(b, mis)["calibration"]
+    if not cal["verified"]:
+        raise HilError(f"commissioning the robot wired {mis.spec!r} left its calibration unverified: "
+                       f"{'; '.join(cal['unverified'])}")
+    opts.build_changes = {**opts.build_changes, "calibration": cal}
+
+
 def _scenario_cmd(args) -> int:
     """check / run / soak of a scenario."""
     from amrd.schema import ConfigError
 
+    from .miswire import MiswireError
     from .runner import HilError, HilRun
     from .scenario import load_scenario
 
@@ -236,11 +268,13 @@ def _scenario_cmd(args) -> int:
             return _serve(sc, args)
     opts = _run_options(args)
     try:
+        if args.cmd == "run":
+            _miswired(sc, args, opts)
         run = HilRun(sc, opts)
         m = run.run()
-    except (HilError, ConfigError) as e:
+    except (HilError, ConfigError, MiswireError) as e:
         print(f"amr-hil: {e}", file=sys.stderr)
-        return 2 if isinstance(e, ConfigError) else 3
+        return 3 if isinstance(e, HilError) else 2
     except KeyboardInterrupt:
         print("amr-hil: interrupted", file=sys.stderr)
         return 130
@@ -318,24 +352,28 @@ def _serve(sc, args) -> int:
 
     from amrd.schema import ConfigError
 
+    from .miswire import MiswireError
     from .report import _json_safe
     from .runner import HilError, HilRun, RunOptions
 
     opts = RunOptions(bus=args.bus, clock="realtime", duration=args.duration, seed=args.seed,
                       controller=args.controller, serve=True, listen=args.listen or DEFAULT_LISTEN,
                       keep_series=False, cyclictest=False)
+    if args.can_fd:
+        opts.build_changes = {"can": {"fd": True}}
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
     old = signal.signal(signal.SIGTERM, on_term)
     try:
+        _miswired(sc, args, opts)
         run = HilRun(sc, opts)
         run.announce = lambda lines: print("\n".join(lines), flush=True)
         m = run.run()
-    except (HilError, ConfigError) as e:
+    except (HilError, ConfigError, MiswireError) as e:
         print(f"amr-hil: {e}", file=sys.stderr)
-        return 2 if isinstance(e, ConfigError) else 3
+        return 3 if isinstance(e, HilError) else 2
     except KeyboardInterrupt:  # before the robot was up
         print("amr-hil: interrupted", file=sys.stderr)
         return 130

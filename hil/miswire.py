@@ -6,6 +6,8 @@ numbered 1..n as in the build file:
   swap:A/B          the nodes of segments A and B carry each other's id (ids set on the wrong segments)
   invert:A          segment A's yaw encoder is mounted the other way (reads -phi)
   offset:A/RAD      segment A's yaw encoder reads phi + RAD (zero offset)
+  motor:A           segment A's yaw servo is wired reversed (its +1 turns the joint backwards; the joint's
+                    encoder reads the joint as it turns)
   wheel:A           segment A's wheel unit is mirrored (its +1 turns the wheel backwards; its encoder agrees
                     with its motor)
   slow_pitch:A/S    segment A's pitch servo takes S seconds to lift or lower
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-KINDS = ("swap", "invert", "offset", "wheel", "slow_pitch", "missing", "version")
+KINDS = ("swap", "invert", "offset", "motor", "wheel", "slow_pitch", "missing", "version")
 
 
 class MiswireError(ValueError):
@@ -30,6 +32,7 @@ class Miswire:
     swaps: list = field(default_factory=list)  # (a, b) 0-based segments
     inverted: set = field(default_factory=set)
     offset: dict = field(default_factory=dict)  # segment -> rad
+    reversed_motor: set = field(default_factory=set)  # yaw servo wired reversed
     reversed_wheel: set = field(default_factory=set)
     slow_pitch: dict = field(default_factory=dict)  # segment -> s
     missing: set = field(default_factory=set)
@@ -51,7 +54,8 @@ class Miswire:
 
     @property
     def empty(self) -> bool:
-        return not (self.swaps or self.inverted or self.offset or self.reversed_wheel or self.slow_pitch
+        return not (self.swaps or self.inverted or self.offset or self.reversed_motor or self.reversed_wheel
+                    or self.slow_pitch
                     or self.missing or self.version)
 
 
@@ -94,6 +98,8 @@ def parse(spec: str | None, n: int) -> Miswire:
             if not abs(val) < 1.0:
                 raise MiswireError(f"--miswire item {item!r}: offset {val:g} rad, expected |RAD| < 1")
             m.offset[i] = val
+        elif kind == "motor":
+            m.reversed_motor.add(i)
         elif kind == "wheel":
             m.reversed_wheel.add(i)
         elif kind == "slow_pitch":

@@ -16,7 +16,7 @@ Feedback frame per node, FD frames with bit-rate switching) instead of protocol 
 Fault hooks (used by `hil.faults`): `rx_loss` / `tx_loss` drop frames with a seeded probability,
 `silent` nodes neither receive nor transmit (a dead node), `inject_error_frames(k)` puts CAN error frames on
 the bus. Miswiring (`hil.miswire`, the bring-up faults of docs/commissioning.md): node ids on the wrong
-segments, a reversed or offset yaw encoder, a mirrored wheel unit, a missing node, another protocol version.
+segments, a reversed or offset yaw encoder, a reversed yaw servo, a mirrored wheel unit, a missing node, another protocol version.
 """
 from __future__ import annotations
 
@@ -89,6 +89,7 @@ class VirtualNodes:
         self.enc_sign = [miswire.encoder_sign(i) if miswire is not None else 1.0 for i in range(n)]
         self.enc_offset = [miswire.offset.get(i, 0.0) if miswire is not None else 0.0 for i in range(n)]
         self.wheel_dir = [-1.0 if miswire is not None and i in miswire.reversed_wheel else 1.0 for i in range(n)]
+        self.yaw_dir = [-1.0 if miswire is not None and i in miswire.reversed_motor else 1.0 for i in range(n)]
         for i, ver in (miswire.version.items() if miswire is not None else ()):
             self._report_version(self.nodes[i], ver)
         # several buses (can.buses; `bus` an amrd.io.can_multi.MultiBus): the channel of each segment's node
@@ -257,7 +258,7 @@ class VirtualNodes:
         p = self.plant
         for i, node in enumerate(self.nodes):
             a = node.actuators if i not in self.silent else fp.Actuators()
-            p.set_yaw_rate(i, a.yaw_rate)
+            p.set_yaw_rate(i, self.yaw_dir[i] * a.yaw_rate)
             p.set_lift(i, a.lift)
             free = i not in self.silent and node.state == fp.NodeState.PRE_OPERATIONAL  # disabled by command
             for slot, k in enumerate(self.slots[i]):
