@@ -21,7 +21,7 @@ def main() -> None:
     print(f"{'message':14s} {'encode fast':>12s} {'cantools':>9s} {'decode fast':>12s} {'cantools':>9s}  (us/call)")
     for msg in SAMPLES:
         arb, data = codec.encode(msg)
-        lay, named = codec._signal_values(msg)
+        lay, named = codec.signal_values(msg)
         m = codec.database().get_message_by_frame_id(arb)
         print(f"{type(msg).__name__:14s} {_us(lambda: codec.encode(msg)):12.2f} "
               f"{_us(lambda: m.encode(named, strict=True)):9.2f} "

@@ -137,7 +137,7 @@ def _node_of(name: str) -> int | None:
 
 def _slot_nodes(m) -> set[int]:
     """Nodes whose set-point slots a broadcast message carries (empty: not a slot frame)."""
-    return {int(mm.group(2)) for s in m.signals if (mm := codec_fd._SLOT_RE.match(s.name))}
+    return {int(mm.group(2)) for s in m.signals if (mm := codec_fd.SLOT_RE.match(s.name))}
 
 
 def split_nodes(n_nodes: int, buses: int) -> list[tuple[int, ...]]:

@@ -1,12 +1,11 @@
 """Codec: message dataclasses <-> (arbitration id, payload bytes).
 
 The DBC file ``amr.dbc`` is the source of truth. At import the DBC is loaded once with
-cantools and every message is compiled into a flat table of (shift, length, signedness, scale,
-offset, minimum, maximum) per signal: the *fast path* used by :func:`encode` / :func:`decode`
-packs those into one little-endian integer with no cantools call per frame. It reproduces
-cantools' arithmetic exactly (the scaled -> raw rounding and the range tolerance); the tests
-prove it byte-identical to ``cantools`` + ``amr.dbc`` (:func:`encode_dbc` / :func:`decode_dbc`)
-for every message.
+cantools and compiled by :mod:`.layout` into one flat table per message: the *fast path* used by
+:func:`encode` / :func:`decode` packs those into one little-endian integer with no cantools call
+per frame. It reproduces cantools' arithmetic exactly (the scaled -> raw rounding and the range
+tolerance); the tests prove it byte-identical to ``cantools`` + ``amr.dbc`` (:func:`encode_dbc` /
+:func:`decode_dbc`) for every message.
 """
 
 from __future__ import annotations
@@ -14,15 +13,15 @@ from __future__ import annotations
 import math
 import operator
 import re
-from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
 import can
 import cantools
 
+from .layout import FAULT_BITS, Layout, check_frame, compile_dbc, gen_codec, layout_for, pack, pair, range_error
 from .messages import (
-    ALL_FAULTS, FAULT_SIGNALS, Command, EStop, Fault, Feedback, Heartbeat, Message, NodeState,
+    ALL_FAULTS, Command, EStop, Fault, Feedback, Heartbeat, Message, NodeState,
     PitchState, ProtocolError, Reset, ResetAction, Sync, WheelFeedback,
 )
 
@@ -44,64 +43,7 @@ def database() -> cantools.database.can.Database:
                                          database_format="dbc", strict=True)
 
 
-@dataclass(frozen=True, slots=True)
-class _Sig:
-    name: str
-    shift: int
-    length: int
-    signed: bool
-    scale: float
-    offset: float
-    minimum: float
-    maximum: float
-    identity: bool  # scale 1, offset 0, integer: cantools' IdentityConversion
-    mask: int
-    tol: float      # cantools' range tolerance: |scale| * 1e-6
-
-
-@dataclass(frozen=True, slots=True)
-class _Layout:
-    frame_id: int
-    name: str
-    kind: str
-    node: int | None
-    length: int
-    sigs: tuple[_Sig, ...]
-    index: dict  # signal name -> position in sigs
-
-
-def _compile(db: cantools.database.can.Database | None = None, dbc_name: str = DBC_NAME,
-             name_re: re.Pattern = _NAME_RE, fd: bool = False
-             ) -> tuple[dict[int, _Layout], dict[tuple[str, int], _Layout]]:
-    """Flat layouts of every message of ``db`` (default: amr.dbc), by id and by (kind, node).
-    Every message must be named ``name_re``, use standard ids, be an FD frame exactly when ``fd``
-    (one protocol version per DBC) and have only little-endian integer signals."""
-    db = db if db is not None else database()
-    by_id: dict[int, _Layout] = {}
-    by_kind: dict[tuple[str, int], _Layout] = {}
-    for m in db.messages:
-        match = name_re.match(m.name)
-        if not match or m.is_extended_frame or m.is_fd != fd or m.is_multiplexed():
-            raise RuntimeError(f"{dbc_name}: unexpected message {m.name!r} (0x{m.frame_id:03X})")
-        kind, suffix = match.group(1), match.group(2)
-        node = 0 if suffix == "All" else (int(suffix) if suffix else None)
-        sigs = []
-        for s in sorted(m.signals, key=lambda s: s.start):
-            if s.byte_order != "little_endian" or s.conversion.is_float or s.minimum is None \
-                    or s.maximum is None:
-                raise RuntimeError(f"{dbc_name}: {m.name}.{s.name}: unsupported signal layout")
-            identity = type(s.conversion).__name__ == "IdentityConversion"
-            sigs.append(_Sig(s.name, s.start, s.length, s.is_signed, s.scale, s.offset,
-                             s.minimum, s.maximum, identity, (1 << s.length) - 1,
-                             abs(s.scale) * 1e-6))
-        lay = _Layout(m.frame_id, m.name, kind, node, m.length, tuple(sigs),
-                      {s.name: i for i, s in enumerate(sigs)})
-        by_id[m.frame_id] = lay
-        by_kind[(kind, 0 if node is None else node)] = lay
-    return by_id, by_kind
-
-
-_BY_ID, _BY_KIND = _compile()
+_BY_ID, _BY_KIND = compile_dbc(database(), DBC_NAME, _NAME_RE)
 
 
 def _dbc_attr(name: str):
@@ -161,95 +103,25 @@ def signal_scale(kind: str, signal: str) -> float:
 
 
 # --------------------------------------------------------------------------- fast path
-#
-# For every DBC message, straight-line Python source is generated once at import (constants
-# inlined) and compiled: ``enc(**physical_by_signal_name) -> bytes`` and
-# ``dec(data) -> [physical values in start-bit order]``. Scaled -> raw is cantools'
-# ``LinearConversion.numeric_scaled_to_raw`` (divmod, then round) and the range tolerance is
-# cantools' ``|scale| * 1e-6``, so the bytes are the same as cantools + amr.dbc.
-
-def _range_error(lay: _Layout, name: str, value, where: str) -> ProtocolError:
-    s = lay.sigs[lay.index[name]]
-    if isinstance(value, float) and not math.isfinite(value):
-        text = f"{where} {lay.name} (0x{lay.frame_id:03X}): signal {s.name} = {value!r} is not finite"
-    else:
-        text = (f"{where} {lay.name} (0x{lay.frame_id:03X}): signal {s.name} = {value!r} outside "
-                f"[{s.minimum:g}, {s.maximum:g}]")
-    return ProtocolError(text, kind="range", arbitration_id=lay.frame_id, message=lay.name,
-                         signal=s.name, value=value)
-
-
-def _gen_codec(lay: _Layout):
-    enc = [f"def enc({', '.join(s.name for s in lay.sigs)}):"]
-    terms = []
-    dec = ["def dec(data, check):", "    a = _from_bytes(data, 'little')"]
-    outs = []
-    for i, s in enumerate(lay.sigs):
-        lo, hi = repr(s.minimum - s.tol), repr(s.maximum + s.tol)
-        n = s.name
-        enc.append(f"    if not ({lo} <= {n} <= {hi}): raise _range_error(LAY, {n!r}, {n}, 'encode')")
-        if s.identity:
-            enc.append(f"    r{i} = _index({n})")
-        else:
-            enc.append(f"    x = {n} - {s.offset!r}")
-            enc.append(f"    q, r = divmod(x, {s.scale!r})")
-            enc.append(f"    r{i} = round(q) if r == 0 else round(x / {s.scale!r})")
-        terms.append(f"((r{i} & {s.mask}) << {s.shift})" if s.shift else f"(r{i} & {s.mask})")
-        raw = f"((a >> {s.shift}) & {s.mask})" if s.shift else f"(a & {s.mask})"
-        if s.signed:
-            sb = 1 << (s.length - 1)
-            raw = f"(({raw} ^ {sb}) - {sb})"
-        dec.append(f"    v{i} = {raw}" + ("" if s.identity else f" * {s.scale!r} + {s.offset!r}"))
-        dec.append(f"    if check and not ({lo} <= v{i} <= {hi}): "
-                   f"raise _range_error(LAY, {n!r}, v{i}, 'decode')")
-        outs.append(f"v{i}")
-    enc.append(f"    return ({' | '.join(terms)}).to_bytes({lay.length}, 'little')")
-    dec.append(f"    return [{', '.join(outs)}]")
-    env = {"LAY": lay, "_range_error": _range_error, "_index": operator.index,
-           "_from_bytes": int.from_bytes}
-    exec("\n".join(enc) + "\n\n" + "\n".join(dec) + "\n", env)  # noqa: S102 - DBC-derived
-    return env["enc"], env["dec"]
-
+# (firmware_protocol.layout: straight-line encoders / decoders generated from the DBC at import)
 
 _ENC: dict[int, object] = {}
 _DEC: dict[int, object] = {}
 for _lay in _BY_ID.values():
-    _ENC[_lay.frame_id], _DEC[_lay.frame_id] = _gen_codec(_lay)
+    _ENC[_lay.frame_id], _DEC[_lay.frame_id] = gen_codec(_lay)
 del _lay
 
 
-def _pack(lay: _Layout, named: dict) -> bytes:
-    try:
-        return _ENC[lay.frame_id](**named)
-    except TypeError as e:
-        raise ProtocolError(f"encode {lay.name} (0x{lay.frame_id:03X}): wrong value type: {e}",
-                            kind="type", arbitration_id=lay.frame_id, message=lay.name) from None
+def _pack(lay: Layout, named: dict) -> bytes:
+    return pack(_ENC[lay.frame_id], lay, named)
 
 
-def _layout_for(kind: str, node, msg) -> _Layout:
-    if isinstance(node, bool) or not hasattr(node, "__index__"):
-        raise ProtocolError(f"encode {type(msg).__name__}: node must be an int, got {node!r}",
-                            kind="type", value=node)
-    lay = _BY_KIND.get((kind, node.__index__()))
-    if lay is None:
-        lo = 0 if kind == "Reset" else 1
-        raise ProtocolError(f"encode {type(msg).__name__}: node {node} outside {lo}..{MAX_NODES}",
-                            kind="range", signal="node", value=node)
-    return lay
-
-
-def _pair(msg, field: str, v) -> tuple:
-    try:
-        a, b = v
-    except (TypeError, ValueError):
-        raise ProtocolError(f"encode {type(msg).__name__}: {field} must be a pair, got {v!r}",
-                            kind="type", signal=field, value=v) from None
-    return a, b
+def _layout_for(kind: str, node, msg) -> Layout:
+    return layout_for(_BY_KIND, MAX_NODES, kind, node, msg)
 
 
 _TWO_PI = 2.0 * math.pi
 _WA_SCALE = _BY_KIND[("WheelFeedback", 1)].sigs[0].scale
-_FAULT_BITS = tuple((name, int(f).bit_length() - 1) for f, name in FAULT_SIGNALS.items())
 _ALL_FAULTS = int(ALL_FAULTS)
 
 
@@ -267,12 +139,12 @@ def _wrap(msg, a) -> float:
                             f"number", kind="range", signal="wheel_angle", value=a) from None
 
 
-def _signal_values(msg: Message) -> tuple[_Layout, dict]:
-    """Message -> (layout, {signal name: physical value})."""
+def signal_values(msg: Message) -> tuple[Layout, dict]:
+    """Message -> (layout, {signal name: physical value}): what the encoders (fast and cantools) take."""
     t = type(msg)
     if t is Command:
         lay = _layout_for("Command", msg.node, msg)
-        w0, w1 = _pair(msg, "wheel_rate", msg.wheel_rate)
+        w0, w1 = pair(msg, "wheel_rate", msg.wheel_rate)
         named = {"YawRate": msg.yaw_rate, "WheelRate0": w0, "WheelRate1": w1,
                  "Enable": msg.enable, "Lift": msg.lift, "Counter": msg.counter}
     elif t is Sync:
@@ -292,12 +164,12 @@ def _signal_values(msg: Message) -> tuple[_Layout, dict]:
                                 value=faults)
         named = {"Yaw": msg.yaw, "YawRate": msg.yaw_rate, "Pitch": msg.pitch,
                  "Counter": msg.counter}
-        for name, bit in _FAULT_BITS:
+        for name, bit in FAULT_BITS:
             named[name] = (faults >> bit) & 1
     elif t is WheelFeedback:
         lay = _layout_for("WheelFeedback", msg.node, msg)
-        a0, a1 = _pair(msg, "wheel_angle", msg.wheel_angle)
-        r0, r1 = _pair(msg, "wheel_rate", msg.wheel_rate)
+        a0, a1 = pair(msg, "wheel_angle", msg.wheel_angle)
+        r0, r1 = pair(msg, "wheel_rate", msg.wheel_rate)
         named = {"WheelAngle0": _wrap(msg, a0), "WheelAngle1": _wrap(msg, a1),
                  "WheelRate0": r0, "WheelRate1": r1}
     elif t is Heartbeat:
@@ -320,30 +192,11 @@ def _signal_values(msg: Message) -> tuple[_Layout, dict]:
 def encode(msg: Message) -> tuple[int, bytes]:
     """Message -> (arbitration_id, data). Raises ProtocolError on NaN, out-of-range values,
     wrong types or an unknown node. (Standard 11-bit ids.)"""
-    lay, named = _signal_values(msg)
+    lay, named = signal_values(msg)
     return lay.frame_id, _pack(lay, named)
 
 
-def _check_frame(arbitration_id, data) -> tuple[_Layout, bytes]:
-    if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
-        raise ProtocolError(f"decode: arbitration id must be an int, got {arbitration_id!r}",
-                            kind="type", value=arbitration_id)
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise ProtocolError(f"decode 0x{arbitration_id:X}: data must be bytes, got "
-                            f"{type(data).__name__}", kind="type", arbitration_id=arbitration_id)
-    lay = _BY_ID.get(arbitration_id)
-    if lay is None:
-        raise ProtocolError(f"decode: unknown arbitration id 0x{arbitration_id:X}",
-                            kind="unknown_id", arbitration_id=arbitration_id)
-    data = bytes(data)
-    if len(data) != lay.length:
-        raise ProtocolError(f"decode {lay.name} (0x{arbitration_id:03X}): length {len(data)}, "
-                            f"expected {lay.length}", kind="length", arbitration_id=arbitration_id,
-                            message=lay.name, value=len(data))
-    return lay, data
-
-
-def _build(lay: _Layout, v: list) -> Message:
+def _build(lay: Layout, v: list) -> Message:
     k = lay.kind
     ix = lay.index
     if k == "Command":
@@ -353,7 +206,7 @@ def _build(lay: _Layout, v: list) -> Message:
         return Sync(v[0])
     if k == "Feedback":
         faults = 0
-        for name, bit in _FAULT_BITS:
+        for name, bit in FAULT_BITS:
             faults |= v[ix[name]] << bit
         return Feedback(lay.node, v[ix["Yaw"]], v[ix["YawRate"]], PitchState(v[ix["Pitch"]]),
                         Fault(faults), v[ix["Counter"]])
@@ -374,7 +227,7 @@ def _build(lay: _Layout, v: list) -> Message:
 def decode(arbitration_id: int, data: bytes) -> Message:
     """(arbitration_id, data) -> message. Raises only ProtocolError: unknown id, wrong length,
     out-of-range field, wrong argument types. Reserved bits are ignored."""
-    lay, data = _check_frame(arbitration_id, data)
+    lay, data = check_frame(_BY_ID, arbitration_id, data)
     return _build(lay, _DEC[lay.frame_id](data, True))
 
 
@@ -383,7 +236,7 @@ def decode_raw(arbitration_id: int, data: bytes, check_range: bool = False) -> t
     ``check_range=False`` out-of-range values are returned, not raised (the node state machine
     uses this to tell *which* field of a command is out of range). Id/length errors raise
     ProtocolError."""
-    lay, data = _check_frame(arbitration_id, data)
+    lay, data = check_frame(_BY_ID, arbitration_id, data)
     return lay.name, dict(zip(lay.index, _DEC[lay.frame_id](data, check_range)))
 
 
@@ -412,7 +265,7 @@ def fast_decoder(arbitration_id: int):
 
 def encode_dbc(msg: Message) -> tuple[int, bytes]:
     """Reference encoder: the same message through cantools + amr.dbc (slow; for tests)."""
-    lay, named = _signal_values(msg)
+    lay, named = signal_values(msg)
     m = database().get_message_by_frame_id(lay.frame_id)
     try:
         data = m.encode(named, scaling=True, strict=True)
@@ -424,13 +277,13 @@ def encode_dbc(msg: Message) -> tuple[int, bytes]:
 
 def decode_dbc(arbitration_id: int, data: bytes) -> Message:
     """Reference decoder: cantools + amr.dbc, then the same range check and dataclass."""
-    lay, data = _check_frame(arbitration_id, data)
+    lay, data = check_frame(_BY_ID, arbitration_id, data)
     m = database().get_message_by_frame_id(arbitration_id)
     signals = m.decode(data, decode_choices=False, scaling=True)
     values = [signals[s.name] for s in lay.sigs]
     for s, v in zip(lay.sigs, values):
         if not s.minimum - s.tol <= v <= s.maximum + s.tol:
-            raise _range_error(lay, s.name, v, "decode")
+            raise range_error(lay, s.name, v, "decode")
     return _build(lay, values)
 
 

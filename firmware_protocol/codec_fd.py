@@ -1,7 +1,7 @@
 """Codec of protocol version 2 (CAN FD): message dataclasses <-> (arbitration id, payload bytes).
 
-``amr_fd.dbc`` is the source of truth of this version, compiled at import with the machinery of
-protocol 1 (:mod:`.codec`): one flat table per message, straight-line encoders / decoders that
+``amr_fd.dbc`` is the source of truth of this version, compiled at import by the layout engine both
+protocols share (:mod:`.layout`): one flat table per message, straight-line encoders / decoders that
 the tests prove byte-identical to cantools + ``amr_fd.dbc``. This module has the functions and
 constants of :mod:`.codec` under the same names (a protocol is a module;
 :func:`firmware_protocol.protocol` picks one by version), plus the slot helpers of the two
@@ -29,7 +29,7 @@ from importlib import resources
 import can
 import cantools
 
-from . import codec as _c
+from .layout import FAULT_BITS, Layout, Sig, check_frame, compile_dbc, gen_codec, layout_for, pack, pair, range_error
 from .messages import (
     ALL_FAULTS, CommandHigh, EStop, Fault, FeedbackFD, Heartbeat, MessageFD, NodeState,
     PitchState, ProtocolError, Reset, ResetAction, Setpoint, SyncCommand,
@@ -39,7 +39,7 @@ DBC_NAME = "amr_fd.dbc"
 FD = True
 
 _NAME_RE = re.compile(r"^(EStop|SyncCommand|CommandHigh|Feedback|Reset|Heartbeat)(?:_(All|\d+))?$")
-_SLOT_RE = re.compile(r"^(YawRate|WheelRate0|WheelRate1|Enable|Lift)_(\d+)$")
+SLOT_RE = re.compile(r"^(YawRate|WheelRate0|WheelRate1|Enable|Lift)_(\d+)$")
 SLOT_FIELDS = ("YawRate", "WheelRate0", "WheelRate1", "Enable", "Lift")
 
 Frame = tuple[int, bytes]
@@ -57,7 +57,7 @@ def database() -> cantools.database.can.Database:
                                          database_format="dbc", strict=True)
 
 
-_BY_ID, _BY_KIND = _c._compile(database(), DBC_NAME, _NAME_RE, fd=True)
+_BY_ID, _BY_KIND = compile_dbc(database(), DBC_NAME, _NAME_RE, fd=True)
 
 
 def _dbc_attr(name: str):
@@ -87,7 +87,7 @@ def _slots() -> dict[int, tuple[int, dict[str, str]]]:
     for kind in ("SyncCommand", "CommandHigh"):
         lay = _BY_KIND[(kind, 0)]
         for s in lay.sigs:
-            m = _SLOT_RE.match(s.name)
+            m = SLOT_RE.match(s.name)
             if m:
                 node = int(m.group(2))
                 out.setdefault(node, (lay.frame_id, {}))[1][m.group(1)] = s.name
@@ -120,7 +120,7 @@ def frame_id(kind: str, node: int | None = None) -> int:
     return lay.frame_id
 
 
-def _sig(kind: str, signal: str) -> _c._Sig:
+def _sig(kind: str, signal: str) -> Sig:
     lay = _BY_KIND.get((kind, 1)) or _BY_KIND[(kind, 0)]
     if signal not in lay.index and kind in ("SyncCommand", "CommandHigh"):
         first = SYNC_NODES[0] if kind == "SyncCommand" else HIGH_NODES[0]
@@ -142,12 +142,11 @@ def signal_scale(kind: str, signal: str) -> float:
 _ENC: dict[int, object] = {}
 _DEC: dict[int, object] = {}
 for _lay in _BY_ID.values():
-    _ENC[_lay.frame_id], _DEC[_lay.frame_id] = _c._gen_codec(_lay)
+    _ENC[_lay.frame_id], _DEC[_lay.frame_id] = gen_codec(_lay)
 del _lay
 
 _WA_SCALE = _BY_KIND[("Feedback", 1)].sigs[_BY_KIND[("Feedback", 1)].index["WheelAngle0"]].scale
 _TWO_PI = 2.0 * math.pi
-_FAULT_BITS = _c._FAULT_BITS
 _ALL_FAULTS = int(ALL_FAULTS)
 
 
@@ -175,7 +174,7 @@ def _slot_values(msg, nodes: tuple[int, ...], named: dict) -> None:
         if not isinstance(sp, Setpoint):
             raise ProtocolError(f"encode {type(msg).__name__}: setpoints[{i}] must be a Setpoint, "
                                 f"got {sp!r}", kind="type", signal="setpoints", value=sp)
-        w0, w1 = _c._pair(msg, "wheel_rate", sp.wheel_rate)
+        w0, w1 = pair(msg, "wheel_rate", sp.wheel_rate)
         names = _SLOTS[k][1]
         named[names["YawRate"]] = sp.yaw_rate
         named[names["WheelRate0"]] = w0
@@ -187,19 +186,12 @@ def _slot_values(msg, nodes: tuple[int, ...], named: dict) -> None:
 _IDLE = Setpoint()
 
 
-def _layout_for(kind: str, node, msg) -> _c._Layout:
-    if isinstance(node, bool) or not hasattr(node, "__index__"):
-        raise ProtocolError(f"encode {type(msg).__name__}: node must be an int, got {node!r}",
-                            kind="type", value=node)
-    lay = _BY_KIND.get((kind, node.__index__()))
-    if lay is None:
-        lo = 0 if kind == "Reset" else 1
-        raise ProtocolError(f"encode {type(msg).__name__}: node {node} outside {lo}..{MAX_NODES}",
-                            kind="range", signal="node", value=node)
-    return lay
+def _layout_for(kind: str, node, msg) -> Layout:
+    return layout_for(_BY_KIND, MAX_NODES, kind, node, msg)
 
 
-def _signal_values(msg: MessageFD) -> tuple[_c._Layout, dict]:
+def signal_values(msg: MessageFD) -> tuple[Layout, dict]:
+    """Message -> (layout, {signal name: physical value}): what the encoders (fast and cantools) take."""
     t = type(msg)
     if t is SyncCommand:
         lay = _BY_KIND[("SyncCommand", 0)]
@@ -221,12 +213,12 @@ def _signal_values(msg: MessageFD) -> tuple[_c._Layout, dict]:
                                 f"(defined: 0x{_ALL_FAULTS:X})", kind="range",
                                 arbitration_id=lay.frame_id, message=lay.name, signal="faults",
                                 value=faults)
-        a0, a1 = _c._pair(msg, "wheel_angle", msg.wheel_angle)
-        r0, r1 = _c._pair(msg, "wheel_rate", msg.wheel_rate)
+        a0, a1 = pair(msg, "wheel_angle", msg.wheel_angle)
+        r0, r1 = pair(msg, "wheel_rate", msg.wheel_rate)
         named = {"Yaw": msg.yaw, "YawRate": msg.yaw_rate, "Pitch": msg.pitch, "Counter": msg.counter,
                  "WheelAngle0": _wrap(msg, a0), "WheelAngle1": _wrap(msg, a1),
                  "WheelRate0": r0, "WheelRate1": r1}
-        for name, bit in _FAULT_BITS:
+        for name, bit in FAULT_BITS:
             named[name] = (faults >> bit) & 1
     elif t is Heartbeat:
         lay = _layout_for("Heartbeat", msg.node, msg)
@@ -245,18 +237,14 @@ def _signal_values(msg: MessageFD) -> tuple[_c._Layout, dict]:
     return lay, named
 
 
-def _pack(lay: _c._Layout, named: dict) -> bytes:
-    try:
-        return _ENC[lay.frame_id](**named)
-    except TypeError as e:
-        raise ProtocolError(f"encode {lay.name} (0x{lay.frame_id:03X}): wrong value type: {e}",
-                            kind="type", arbitration_id=lay.frame_id, message=lay.name) from None
+def _pack(lay: Layout, named: dict) -> bytes:
+    return pack(_ENC[lay.frame_id], lay, named)
 
 
 def encode(msg: MessageFD) -> Frame:
     """Message -> (arbitration_id, data). Raises ProtocolError on NaN, out-of-range values,
     wrong types or an unknown node."""
-    lay, named = _signal_values(msg)
+    lay, named = signal_values(msg)
     return lay.frame_id, _pack(lay, named)
 
 
@@ -271,26 +259,7 @@ def encode_tick(tick: int, setpoints: dict[int, Setpoint]) -> list[Frame]:
     return out
 
 
-def _check_frame(arbitration_id, data) -> tuple[_c._Layout, bytes]:
-    if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
-        raise ProtocolError(f"decode: arbitration id must be an int, got {arbitration_id!r}",
-                            kind="type", value=arbitration_id)
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise ProtocolError(f"decode 0x{arbitration_id:X}: data must be bytes, got "
-                            f"{type(data).__name__}", kind="type", arbitration_id=arbitration_id)
-    lay = _BY_ID.get(arbitration_id)
-    if lay is None:
-        raise ProtocolError(f"decode: unknown arbitration id 0x{arbitration_id:X} (protocol 2)",
-                            kind="unknown_id", arbitration_id=arbitration_id)
-    data = bytes(data)
-    if len(data) != lay.length:
-        raise ProtocolError(f"decode {lay.name} (0x{arbitration_id:03X}): length {len(data)}, "
-                            f"expected {lay.length}", kind="length", arbitration_id=arbitration_id,
-                            message=lay.name, value=len(data))
-    return lay, data
-
-
-def _setpoints(lay: _c._Layout, v: list, nodes: tuple[int, ...]) -> tuple[Setpoint, ...]:
+def _setpoints(lay: Layout, v: list, nodes: tuple[int, ...]) -> tuple[Setpoint, ...]:
     ix = lay.index
     out = []
     for k in nodes:
@@ -300,7 +269,7 @@ def _setpoints(lay: _c._Layout, v: list, nodes: tuple[int, ...]) -> tuple[Setpoi
     return tuple(out)
 
 
-def _build(lay: _c._Layout, v: list) -> MessageFD:
+def _build(lay: Layout, v: list) -> MessageFD:
     k = lay.kind
     ix = lay.index
     if k == "SyncCommand":
@@ -309,7 +278,7 @@ def _build(lay: _c._Layout, v: list) -> MessageFD:
         return CommandHigh(v[ix["Counter"]], _setpoints(lay, v, HIGH_NODES))
     if k == "Feedback":
         faults = 0
-        for name, bit in _FAULT_BITS:
+        for name, bit in FAULT_BITS:
             faults |= v[ix[name]] << bit
         return FeedbackFD(lay.node, v[ix["Yaw"]], v[ix["YawRate"]], PitchState(v[ix["Pitch"]]),
                           Fault(faults), v[ix["Counter"]], (v[ix["WheelAngle0"]], v[ix["WheelAngle1"]]),
@@ -327,13 +296,13 @@ def _build(lay: _c._Layout, v: list) -> MessageFD:
 
 def decode(arbitration_id: int, data: bytes) -> MessageFD:
     """(arbitration_id, data) -> message. Raises only ProtocolError. Reserved bits are ignored."""
-    lay, data = _check_frame(arbitration_id, data)
+    lay, data = check_frame(_BY_ID, arbitration_id, data, " (protocol 2)")
     return _build(lay, _DEC[lay.frame_id](data, True))
 
 
 def decode_raw(arbitration_id: int, data: bytes, check_range: bool = False) -> tuple[str, dict]:
     """(message name, {signal: physical value}), as :func:`firmware_protocol.codec.decode_raw`."""
-    lay, data = _check_frame(arbitration_id, data)
+    lay, data = check_frame(_BY_ID, arbitration_id, data, " (protocol 2)")
     return lay.name, dict(zip(lay.index, _DEC[lay.frame_id](data, check_range)))
 
 
@@ -372,9 +341,9 @@ def slot_decoder(node: int):
     seq = "Tick" if fid == SYNC_ID else "Counter"
     want = [seq] + [names[f] for f in SLOT_FIELDS]
     sigs = tuple(lay.sigs[lay.index[n]] for n in want)
-    sub = _c._Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs,
+    sub = Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs,
                      {s.name: i for i, s in enumerate(sigs)})
-    return fid, lay.length, _c._gen_codec(sub)[1]
+    return fid, lay.length, gen_codec(sub)[1]
 
 
 def tick_decoder():
@@ -382,15 +351,15 @@ def tick_decoder():
     (the receive path of a node whose slot is in CommandHigh)."""
     lay = _BY_ID[SYNC_ID]
     sigs = (lay.sigs[lay.index["Tick"]],)
-    sub = _c._Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs, {"Tick": 0})
-    return lay.length, _c._gen_codec(sub)[1]
+    sub = Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs, {"Tick": 0})
+    return lay.length, gen_codec(sub)[1]
 
 
 # --------------------------------------------------------------------------- cantools path
 
 def encode_dbc(msg: MessageFD) -> Frame:
     """Reference encoder: cantools + amr_fd.dbc (slow; for tests)."""
-    lay, named = _signal_values(msg)
+    lay, named = signal_values(msg)
     m = database().get_message_by_frame_id(lay.frame_id)
     try:
         data = m.encode(named, scaling=True, strict=True)
@@ -402,13 +371,13 @@ def encode_dbc(msg: MessageFD) -> Frame:
 
 def decode_dbc(arbitration_id: int, data: bytes) -> MessageFD:
     """Reference decoder: cantools + amr_fd.dbc, then the same range check and dataclass."""
-    lay, data = _check_frame(arbitration_id, data)
+    lay, data = check_frame(_BY_ID, arbitration_id, data, " (protocol 2)")
     m = database().get_message_by_frame_id(arbitration_id)
     signals = m.decode(data, decode_choices=False, scaling=True)
     values = [signals[s.name] for s in lay.sigs]
     for s, v in zip(lay.sigs, values):
         if not s.minimum - s.tol <= v <= s.maximum + s.tol:
-            raise _c._range_error(lay, s.name, v, "decode")
+            raise range_error(lay, s.name, v, "decode")
     return _build(lay, values)
 
 

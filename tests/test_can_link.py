@@ -190,7 +190,7 @@ def test_fast_paths_match_the_general_codec_path():
     ch = b.can.channel
     buses = [can.Bus(interface="virtual", channel=ch) for _ in range(3)]
     fast, slow = CanLink(b, bus=buses[0]), CanLink(b, bus=buses[1])
-    slow._rx, slow._tx_cmd = {}, [None] * b.n  # every frame through the general path
+    slow.rx._rx, slow.tx._tx_cmd = {}, [None] * b.n  # every frame through the general path
     peer = buses[2]
     try:
         for lk in (fast, slow):

@@ -64,7 +64,7 @@ def test_fd_one_sync_command_per_tick_carries_every_node(fd_pair):
         slot = used.get(j, 0)
         used[j] = slot + 1
         assert s.setpoints[j].wheel_rate[slot] == pytest.approx(float(k), abs=0.002)
-    assert link.counters["tx_frames"] == 1 and link._syncs == 1
+    assert link.counters["tx_frames"] == 1 and link.ledger.count == 1
 
 
 def test_fd_nodes_above_8_get_command_high_first():
@@ -139,7 +139,7 @@ def test_fd_fast_path_matches_the_general_path():
     ch = b.can.channel
     buses = [can.Bus(interface="virtual", channel=ch) for _ in range(3)]
     fast, slow = CanLink(b, bus=buses[0]), CanLink(b, bus=buses[1])
-    slow._rx = {}  # every received frame through the general path
+    slow.rx._rx = {}  # every received frame through the general path
     peer = buses[2]
     try:
         for lk in (fast, slow):

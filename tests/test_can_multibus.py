@@ -205,7 +205,7 @@ def test_link_sends_each_bus_its_frames(linked):
     link.write(cmd(b), 1, 0.0)
     a, c = [[type(fd.from_can_message(m)).__name__ for m in drain(p)] for p in w.peers]
     assert a == ["SyncCommand"] and c == ["CommandHigh", "SyncCommand"]
-    assert link._syncs == 1 and link.counters["tx_frames"] == 2
+    assert link.ledger.count == 1 and link.counters["tx_frames"] == 2
 
 
 def test_node_on_bus_b_that_stops_answering_is_node_feedback(linked):

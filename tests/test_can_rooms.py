@@ -108,7 +108,7 @@ def test_fast_tables_cover_this_builds_node_frames_and_only_other_ids_are_foreig
     assert not set(t.rx) & set(t.other_nodes)
     nodes_rx = {t.rx[fid][1] for fid in t.rx}
     assert nodes_rx == set(range(b.n))
-    assert t.rx == link._rx and t.other_nodes == link._other_nodes
+    assert t.rx == link.rx._rx and t.other_nodes == link.rx._other_nodes
     assert link.fd == fd
     if fd:
         assert t.tx_cmd is None and len(t.slot) == b.n and all(s is not None for s in t.slot)

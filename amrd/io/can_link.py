@@ -48,13 +48,12 @@ The rooms: amrd/io/can_setup.py (opening the bus, CanSetupError), can_trace.py (
 can_tables.py (compiled encoders / decoders), can_setpoints.py (the one path of values between the
 controller and the nodes: clamp, calibration, node slots out; calibration back), can_rx.py (the drain, frame times, decoding, answered
 Syncs), can_tx.py (write(), sends), can_guard.py (foreign master, own echoes, send accounting, fault
-names). This module composes them: CanLink, its lifecycle, the e-stop repeat and the fault list.
+names), can_shared.py (the Sync ledger and the event sink both halves use). This module composes them:
+CanLink, its lifecycle, the e-stop repeat and the fault list.
 """
 from __future__ import annotations
 
 import math
-
-import numpy as np
 
 import can
 import firmware_protocol as fp
@@ -64,20 +63,23 @@ from ..runtime.ports import BusReading
 from .can_guard import ForeignWatch, TxAccount, fault_names
 from .can_rx import CanReceiver
 from .can_setpoints import SetPointPipeline
-from .can_setup import CanSetupError, bus_may_echo, open_bus
+from .can_bus import bus_may_echo
+from .can_setup import CanSetupError, open_bus
+from .can_shared import EventSink, SyncLedger
 from .can_tables import FastTables
 from .can_trace import CanTrace
 from .can_tx import CanSender
 
 __all__ = ["CanLink", "CanSetupError", "open_bus"]
 
-#: hard bound on the frames of one read (the wall-time budget is the real bound)
-_MAX_RX_PER_READ = 100_000
 
-
-class CanLink(CanReceiver, CanSender):
+class CanLink:
     """BusPort on a python-can bus. `bus`: an open BusABC (not shut down by close()) or None to
-    open one from the build's `can` section."""
+    open one from the build's `can` section.
+
+    Composed of: `tx` (CanSender) and `rx` (CanReceiver), which share only what is passed to both:
+    `ledger` (SyncLedger: the Syncs sent and the ones each node answered), `sink` (EventSink: counters
+    and events), `foreign` (ForeignWatch: own echoes, other masters) and the trace."""
 
     def __init__(self, build, bus: can.BusABC | None = None, trace: str | None = None,
                  interface: str | None = None, channel: str | None = None):
@@ -86,22 +88,18 @@ class CanLink(CanReceiver, CanSender):
         self.build = build
         self.fd = bool(sec.fd)
         self.proto = fp.protocol(2 if self.fd else 1)
-        self.n = build.n
+        self.n = n = build.n
         # calibration (amrd.calibration): the measured node per segment, raw <-> calibrated in read()/write()
         self.cal = calibration.from_build(build)
         self.node_ids = list(self.cal.node_ids)
-        self._node_index = {nid: i for i, nid in enumerate(self.node_ids)}
         # wheel k -> (axis, slot)
         slots = []
-        used = [0] * build.n
+        used = [0] * n
         for j in build.wheel_axis:
             slots.append((int(j), used[j]))
             used[j] += 1
         self.wheel_slots = slots
         self.n_wheels_of = used
-        # the one path of values between the controller and the nodes (both protocols, both directions)
-        self.setpoints = SetPointPipeline.for_protocol(self.proto, self.cal, slots, build.n)
-        self._bus = bus
         self._own_bus = bus is None
         self._iface, self._chan = interface, channel
         self._trace = CanTrace(trace if trace is not None else sec.trace, sec.channel)
@@ -112,53 +110,23 @@ class CanLink(CanReceiver, CanSender):
         self.tx_window = saf.can_tx_failure_window_s
         k = saf.feedback_missed_syncs
         self.fb_syncs = int(k) if k is not None else max(1, int(round(self.fb_timeout * build.rate_hz)))
-        self.rx_budget_s = sec.rx_budget / build.rate_hz
         self.rx_overload_ticks = sec.rx_overload_ticks
         self.foreign_hold = sec.foreign_master_hold_s
-        n, nw = build.n, build.n_w
-        self.phi = np.full(n, np.nan)
-        self.phi_dot = np.full(n, np.nan)
-        self.rho = np.full(nw, np.nan)
-        self.rho_dot = np.full(nw, np.nan)
-        self.pitch = ["unknown"] * n
-        self.node_state = ["unknown"] * n
-        self.node_faults = [fp.Fault.NONE] * n
-        self.node_error = [0] * n
-        self.node_version = [None] * n
-        self.last_fb = np.full(n, -math.inf)
-        self.last_hb = np.full(n, -math.inf)
-        self._counter = [0] * n
-        self._bus_off = False
-        # Syncs sent: their count and the send wall time (time.time()) of the last fb_syncs + 2 (a ring);
-        # per node the index of the last Sync its Feedback answered (-1: none)
-        self._syncs = 0
-        self._sync_ring = [0.0] * (self.fb_syncs + 2)
-        self._fb_sync = [-1] * n
-        self._wall = 0.0  # time.time() at the start of the current read
-        self._ts_offset = None  # backend timestamp -> wall clock (None: not seen yet)
-        self._budget_lag = None  # age of the newest frame read at the last tick whose budget ran out [s]
-        self._rx_behind = 0  # consecutive ticks whose drain could not keep up
         self._estop_sent_t = -math.inf  # daemon clock of the last EStop assertion sent
-        self._foreign = ForeignWatch(self.foreign_hold, n)
-        self._events: list = []
-        self._last_event: dict = {}
-        self.counters = {
-            "tx_frames": 0, "rx_frames": 0, "tx_errors": 0, "error_frames": 0, "bus_off": 0,
-            "decode_errors": 0, "unknown_frames": 0, "short_frames": 0, "encode_errors": 0,
-            "foreign_frames": 0, "rx_overflow": 0, "foreign_master_frames": 0, "own_echo_frames": 0,
-            "rx_stale_frames": 0, "rx_behind_budget": 0,
-        }
+        # shared by both halves
+        self.sink = EventSink()
+        self.counters = self.sink.counters
+        self.ledger = SyncLedger(n, self.fb_syncs)
+        self.foreign = ForeignWatch(self.foreign_hold, n)
         self._txa = TxAccount(self.counters, self.tx_limit, self.tx_rate_limit, self.tx_window)
-        self.max_rx_per_read = _MAX_RX_PER_READ
-        self.min_rx_per_read = 64 + 8 * n  # always drained before the budget may stop a read (a preempted
-        # read still takes a whole tick's traffic of this build; the budget only cuts a flood)
-        t = FastTables(self.proto, self.fd, self.node_ids, self.wheel_slots, n)
-        self._tx_cmd, self._tx_sync, self._tx_high = t.tx_cmd, t.tx_sync, t.tx_high
-        self._slot, self._idle_sync, self._idle_high = t.slot, t.idle_sync, t.idle_high
-        self._rx, self._other_nodes = t.rx, t.other_nodes
-        self._state_names: dict = {}
-        self._node_bad = [False] * n  # node state FAULT/ESTOP, protocol version or latched faults
-
+        # the one path of values between the controller and the nodes (both protocols, both directions)
+        self.setpoints = SetPointPipeline.for_protocol(self.proto, self.cal, slots, n)
+        tables = FastTables(self.proto, self.fd, self.node_ids, slots, n)
+        self.tx = CanSender(self.proto, self.node_ids, tables, self.setpoints, self.ledger, self.sink, self._txa,
+                            self.foreign, self._trace)
+        self.rx = CanReceiver(self.proto, self.node_ids, slots, tables, self.ledger, self.sink, self.foreign,
+                              self._trace, sec.rx_budget / build.rate_hz, self.fb_timeout, self.rx_overload_ticks)
+        self.tx.bus = bus
 
     # ------------------------------------------------------------ lifecycle
     def open(self, now: float) -> None:
@@ -172,11 +140,10 @@ class CanLink(CanReceiver, CanSender):
             except BaseException:
                 self._trace.close()
                 raise
-        self._foreign.echo = bus_may_echo(self._bus)
+        self.foreign.echo = bus_may_echo(self._bus)
         self._trace.attach(self._bus, self._chan or self.build.can.channel)
         self._txa.opened(now)
-        self.last_fb[:] = now
-        self.last_hb[:] = now
+        self.rx.started(now)
 
     def close(self) -> None:
         self._trace.close()
@@ -187,107 +154,99 @@ class CanLink(CanReceiver, CanSender):
                 pass
         self._bus = None
 
-    # ------------------------------------------------------------ helpers
-    def _event(self, now, kind, msg, detail=None, force=False, every=1.0):
-        last = self._last_event.get(kind)
-        if force or last is None or now - last >= every:
-            self._last_event[kind] = now
-            self._events.append((kind, msg, detail or {}))
+    @property
+    def _bus(self):
+        """The open bus (None: closed); the transmit half sends on it, read() drains it."""
+        return self.tx.bus
 
-    def _due(self, now, kind, every=1.0) -> bool:
-        """Whether an event of `kind` may be reported now (at most one per `every` s): lets a hot
-        path skip formatting a message that would be dropped."""
-        last = self._last_event.get(kind)
-        return last is None or now - last >= every
+    @_bus.setter
+    def _bus(self, bus) -> None:
+        self.tx.bus = bus
 
     @property
     def _echo(self) -> bool:
         """Whether the bus may return this socket's own frames (set at open(); tests set it)."""
-        return self._foreign.echo
+        return self.foreign.echo
 
     @_echo.setter
     def _echo(self, v: bool) -> None:
-        self._foreign.echo = bool(v)
+        self.foreign.echo = bool(v)
 
     # ------------------------------------------------------------ BusPort
+    def write(self, cmd, tick: int, now: float) -> None:
+        self.tx.write(cmd, tick, now)
+
     def estop(self, now: float = 0.0) -> None:
         """Assert the e-stop: at once, then repeated every fp.ESTOP_REPEAT_S (the DBC's cycle time, 100 ms)
         however often it is called (the daemon calls it every tick in ESTOP). Half a period of tolerance so
         that a 100 Hz loop repeats every 10th tick, not every 11th."""
         if self._bus is not None and now - self._estop_sent_t >= fp.ESTOP_REPEAT_S - 0.5 / self.build.rate_hz:
-            if self._send_msg(fp.EStop(True), now):
+            if self.tx.send_msg(fp.EStop(True), now):
                 self._estop_sent_t = now
 
     def release_estop(self, now: float = 0.0) -> None:
         self._estop_sent_t = -math.inf  # the next assertion goes out at once
         if self._bus is not None:
-            self._send_msg(fp.EStop(False), now)
+            self.tx.send_msg(fp.EStop(False), now)
 
     def reset(self, now: float = 0.0) -> None:
         self._estop_sent_t = -math.inf
         if self._bus is not None:
-            self._send_msg(fp.EStop(False), now)
-            self._send_msg(fp.Reset(0, fp.ResetAction.CLEAR_FAULTS), now)
-        self._bus_off = False
+            self.tx.send_msg(fp.EStop(False), now)
+            self.tx.send_msg(fp.Reset(0, fp.ResetAction.CLEAR_FAULTS), now)
+        self.rx.bus_off = False
 
     def read(self, now: float) -> BusReading:
         bus = self._bus
+        rx = self.rx
         if bus is not None:
-            self._drain(bus, now)
+            rx.drain(bus, now)
         faults = self._faults(now)
-        events, self._events = self._events, []
-        phi, phi_dot, rho, rho_dot = self.setpoints.reading(self.phi, self.phi_dot, self.rho, self.rho_dot)
+        events = self.sink.take()
+        phi, phi_dot, rho, rho_dot = self.setpoints.reading(rx.phi, rx.phi_dot, rx.rho, rx.rho_dot)
         return BusReading(
             phi=phi, phi_dot=phi_dot, rho=rho, rho_dot=rho_dot,
-            pitch=list(self.pitch), feedback_age=now - self.last_fb, node_state=list(self.node_state),
+            pitch=list(rx.pitch), feedback_age=now - rx.last_fb, node_state=list(rx.node_state),
             faults=faults, events=events, counters=dict(self.counters),
         )
 
-
-    def _update_bad(self, i) -> None:
-        v = self.node_version[i]
-        self._node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != self.proto.PROTOCOL_VERSION)
-                                 or self.node_faults[i] & fp.LATCHED_FAULTS)
-
     def _faults(self, now) -> list[str]:
-        newest = self._syncs - 1  # index of the last Sync sent
-        k = self.fb_syncs
-        txa, foreign = self._txa, self._foreign
+        rx, led = self.rx, self.ledger
+        txa, foreign = self._txa, self.foreign
         tx_rate_bad = self.counters["tx_errors"] > 0 and txa.rate_bad(now)
-        if (self._bus is not None and not self._bus_off and txa.consecutive < self.tx_limit and not tx_rate_bad
-                and self._rx_behind < self.rx_overload_ticks and now - foreign.master_t > self.foreign_hold
+        if (self._bus is not None and not rx.bus_off and txa.consecutive < self.tx_limit and not tx_rate_bad
+                and rx.rx_behind < self.rx_overload_ticks and now - foreign.master_t > self.foreign_hold
                 and now - foreign.estop_t > self.foreign_hold
-                and not any(self._node_bad) and now - min(self.last_hb.tolist()) <= self.hb_timeout
-                and newest - min(self._fb_sync) <= k):
+                and not any(rx.node_bad) and now - min(rx.last_hb.tolist()) <= self.hb_timeout
+                and not led.any_missing()):
             return []  # the common case: nothing to name (the loop below would find nothing)
         out = []
         if self._bus is None:
             out.append("can_closed")
-        if self._bus_off:
+        if rx.bus_off:
             out.append("can_bus_off")
         if txa.stuck():
             out.append("can_tx")
         if tx_rate_bad:
             out.append("can_tx_rate")
-        if self._rx_behind >= self.rx_overload_ticks:
+        if rx.rx_behind >= self.rx_overload_ticks:
             out.append("can_rx_overload")
         if foreign.master_active(now):
             out.append("can_foreign_master")
         if foreign.estop_active(now):
             out.append("can_foreign_estop")
         for i, nid in enumerate(self.node_ids):
-            if now - self.last_hb[i] > self.hb_timeout:
+            if now - rx.last_hb[i] > self.hb_timeout:
                 out.append(f"node{nid}_heartbeat")
-            if newest - self._fb_sync[i] > k:
+            if led.missing(i):
                 out.append(f"node{nid}_feedback")
-            st = self.node_state[i]
+            st = rx.node_state[i]
             if st in ("FAULT", "ESTOP"):
                 out.append(f"node{nid}_{st.lower()}")
-            v = self.node_version[i]
+            v = rx.node_version[i]
             if v is not None and v != self.proto.PROTOCOL_VERSION:
                 out.append(f"node{nid}_protocol_version")
-            lf = self.node_faults[i] & fp.LATCHED_FAULTS
+            lf = rx.node_faults[i] & fp.LATCHED_FAULTS
             if lf:
                 out.append(f"node{nid}_faults:{fault_names(lf)}")
         return out
-

@@ -19,7 +19,7 @@ import time
 
 import can
 
-from .can_setup import bus_may_echo, one_line
+from .can_bus import bus_may_echo, one_line
 
 #: the wait between two polls of buses without a file descriptor (python-can's virtual bus)
 POLL_S = 0.001

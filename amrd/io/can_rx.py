@@ -7,16 +7,25 @@ this build's node frames (compiled decoders, state updated in place), the genera
 other frame (error frames / bus-off, unknown, short, foreign, host frames), and the answered-Sync
 bookkeeping that makes feedback freshness a count of Syncs (see amrd/io/can_link.py).
 
-CanReceiver is a mixin: the state it reads and updates (phi, rho, node_*, last_fb/last_hb, counters,
-_rx / _other_nodes tables, the Sync ring, _trace, _foreign) is CanLink's, set up in CanLink.__init__.
+CanReceiver holds what the nodes last reported (raw joint and wheel values, pitch, state, faults, version,
+the time of their last Feedback / Heartbeat) and the state of the drain. What it shares with the transmit
+half is passed in: the Sync ledger (which Syncs each Feedback answers), the event sink, the own-echo record
+(amrd.io.can_guard.ForeignWatch) and the trace.
 """
 from __future__ import annotations
 
+import math
 import time
+
+import numpy as np
 
 import firmware_protocol as fp
 
-from .can_setup import one_line
+from .can_guard import ForeignWatch
+from .can_bus import one_line
+from .can_shared import EventSink, SyncLedger
+from .can_tables import FastTables
+from .can_trace import CanTrace
 
 # SocketCAN error-class bits (linux/can/error.h), in the arbitration id of an error frame
 CAN_ERR_TX_TIMEOUT = 0x001
@@ -40,10 +49,68 @@ _HOST_TYPES = (fp.Sync, fp.Command, fp.EStop, fp.Reset, fp.SyncCommand, fp.Comma
 _SAME_CLOCK_S = 60.0
 
 
-class CanReceiver:
-    """read()'s work: _drain(bus, now) and the frame handlers it calls."""
+#: hard bound on the frames of one read (the wall-time budget is the real bound)
+MAX_RX_PER_READ = 100_000
 
-    def _drain(self, bus, now: float) -> None:
+
+class CanReceiver:
+    """read()'s work: drain(bus, now) and the frame handlers it calls. `wheel_slots`: wheel k -> (axis, slot);
+    `rx_budget_s`: the wall time a drain may take once min_rx_per_read frames are read; `fb_timeout`: a frame
+    older than this makes the tick behind; `rx_overload_ticks`: behind ticks in a row that are can_rx_overload."""
+
+    def __init__(self, proto, node_ids: list, wheel_slots: list, tables: FastTables, ledger: SyncLedger,
+                 sink: EventSink, foreign: ForeignWatch, trace: CanTrace, rx_budget_s: float, fb_timeout: float,
+                 rx_overload_ticks: int):
+        n, nw = len(node_ids), len(wheel_slots)
+        self.proto = proto
+        self.fd = bool(getattr(proto, "FD", False))
+        self.node_ids = list(node_ids)
+        self._node_index = {nid: i for i, nid in enumerate(self.node_ids)}
+        self.wheel_slots = list(wheel_slots)
+        self._rx, self._other_nodes = tables.rx, tables.other_nodes
+        self.ledger = ledger
+        self.sink = sink
+        self.counters = sink.counters
+        self._foreign = foreign
+        self._trace = trace
+        self.rx_budget_s = rx_budget_s
+        self.fb_timeout = fb_timeout
+        self.rx_overload_ticks = rx_overload_ticks
+        self.max_rx_per_read = MAX_RX_PER_READ
+        self.min_rx_per_read = 64 + 8 * n  # always drained before the budget may stop a read (a preempted
+        # read still takes a whole tick's traffic of this build; the budget only cuts a flood)
+        # what the nodes reported, raw (the link calibrates it in read())
+        self.phi = np.full(n, np.nan)
+        self.phi_dot = np.full(n, np.nan)
+        self.rho = np.full(nw, np.nan)
+        self.rho_dot = np.full(nw, np.nan)
+        self.pitch = ["unknown"] * n
+        self.node_state = ["unknown"] * n
+        self.node_faults = [fp.Fault.NONE] * n
+        self.node_error = [0] * n
+        self.node_version = [None] * n
+        self.node_bad = [False] * n  # node state FAULT/ESTOP, protocol version or latched faults
+        self.last_fb = np.full(n, -math.inf)
+        self.last_hb = np.full(n, -math.inf)
+        self.bus_off = False  # the controller reported bus-off (until the link's reset())
+        self.rx_behind = 0  # consecutive ticks whose drain could not keep up
+        self._wall = 0.0  # time.time() at the start of the current read
+        self._ts_offset = None  # backend timestamp -> wall clock (None: not seen yet)
+        self._budget_lag = None  # age of the newest frame read at the last tick whose budget ran out [s]
+        self._state_names: dict = {}
+        self._event, self._due = sink.event, sink.due
+
+    def started(self, now: float) -> None:
+        """The bus is open: every node's Feedback and Heartbeat are due from `now`."""
+        self.last_fb[:] = now
+        self.last_hb[:] = now
+
+    def _update_bad(self, i) -> None:
+        v = self.node_version[i]
+        self.node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != self.proto.PROTOCOL_VERSION)
+                                or self.node_faults[i] & fp.LATCHED_FAULTS)
+
+    def drain(self, bus, now: float) -> None:
         """Every frame waiting, until the queue is empty or (after min_rx_per_read frames) the
         wall-time budget is spent. A tick
         is behind when the budget ran out first or the newest frame read was already older than
@@ -85,14 +152,14 @@ class CanReceiver:
             behind = True
         if behind:
             self.counters["rx_overflow"] += 1
-            self._rx_behind += 1
-            if self._rx_behind == self.rx_overload_ticks:
+            self.rx_behind += 1
+            if self.rx_behind == self.rx_overload_ticks:
                 self._event(now, "can_rx_overload",
-                            f"CAN receive cannot keep up: {self._rx_behind} ticks in a row with frames left after "
+                            f"CAN receive cannot keep up: {self.rx_behind} ticks in a row with frames left after "
                             f"the {self.rx_budget_s * 1e3:.2f} ms budget or older than {self.fb_timeout:g} s",
-                            {"ticks": self._rx_behind, "rx_frames": self.counters["rx_frames"]}, force=True)
+                            {"ticks": self.rx_behind, "rx_frames": self.counters["rx_frames"]}, force=True)
         else:
-            self._rx_behind = 0
+            self.rx_behind = 0
 
     def _falling_behind(self, wall: float, t_last) -> bool:
         """The budget ran out with frames left. A backlog (after the host stalled the loop) is worked off
@@ -116,21 +183,6 @@ class CanReceiver:
             off = self._ts_offset = wall - ts
         tf = ts + off
         return tf if tf < wall else wall
-
-    def _answered(self, i: int, tf: float) -> None:
-        """Node i's Feedback stamped at wall time tf answers the newest Sync sent before tf."""
-        s = self._syncs
-        a = self._fb_sync[i]
-        if a >= s - 1:
-            return
-        ring = self._sync_ring
-        r = len(ring)
-        lo = max(a + 1, s - r)
-        j = s - 1
-        while j >= lo and ring[j % r] > tf:
-            j -= 1
-        if j >= lo:
-            self._fb_sync[i] = j
 
     def _on_node_frame(self, m, fast, now, tf) -> bool:
         """The hot path for this build's Feedback / WheelFeedback / Heartbeat frames (standard data
@@ -158,13 +210,7 @@ class CanReceiver:
                 self.node_faults[i] = fp.Fault(faults)
                 self._update_bad(i)
             self.last_fb[i] = now
-            newest = self._syncs - 1
-            if self._fb_sync[i] < newest:
-                ring = self._sync_ring
-                if ring[newest % len(ring)] <= tf:  # the usual case: it answers the last Sync
-                    self._fb_sync[i] = newest
-                else:
-                    self._answered(i, tf)
+            self.ledger.answer(i, tf)
         elif kind == "WheelFeedback":
             ia0, ia1, ir0, ir1, wheels = extra
             for k, slot in wheels:
@@ -206,7 +252,7 @@ class CanReceiver:
             self.rho[k] = v[ia1] if slot else v[ia0]
             self.rho_dot[k] = v[ir1] if slot else v[ir0]
         self.last_fb[i] = now
-        self._answered(i, tf)
+        self.ledger.answer(i, tf)
 
     def _take_feedback(self, i: int, msg, now: float, tf) -> None:
         """Node i's yaw, pitch and faults from a decoded Feedback (either protocol)."""
@@ -216,7 +262,7 @@ class CanReceiver:
         self.node_faults[i] = fp.Fault(msg.faults)
         self._update_bad(i)
         self.last_fb[i] = now
-        self._answered(i, self._wall if tf is None else tf)
+        self.ledger.answer(i, self._wall if tf is None else tf)
 
     def _take_wheels(self, i: int, msg) -> None:
         """The wheels on node i's axis from a decoded WheelFeedback / FeedbackFD."""
@@ -236,9 +282,9 @@ class CanReceiver:
             on = f" on {m.channel}" if m.channel else ""  # several buses (can.buses): which one
             if cls & CAN_ERR_BUSOFF:
                 self.counters["bus_off"] += 1
-                if not self._bus_off:
+                if not self.bus_off:
                     self._event(now, "can_bus_off", f"CAN controller is bus-off{on}", {"channel": m.channel}, force=True)
-                self._bus_off = True
+                self.bus_off = True
             elif cls & CAN_ERR_RESTARTED:
                 self._event(now, "can_restarted", f"CAN controller restarted after bus-off{on}", {"channel": m.channel},
                             force=True)

@@ -1,19 +1,21 @@
 """Opening the CAN bus and saying, in one line, why it cannot be opened.
 
 Owns: CanSetupError (a configuration error: `amrd run` exits 2), open_bus (the build's `can` section
--> a python-can bus; udp_multicast refused, it leaves the machine), the translation of the OS errors
-of SocketCAN into the command that fixes them, and whether an open bus may return its own frames.
+-> a python-can bus, an amrd.io.can_multi.MultiBus with `can.buses`; udp_multicast refused, it leaves the
+machine) and the translation of the OS errors of SocketCAN into the command that fixes them.
 """
 from __future__ import annotations
 
 import errno
-import socket
 
 import can
 
-from ..schema import ConfigError
+import firmware_protocol
+from firmware_protocol.routing import Router
 
-_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS = 101, 4  # linux/can/raw.h
+from ..schema import ConfigError
+from .can_bus import one_line
+from .can_multi import MultiBus
 
 
 class CanSetupError(ConfigError):
@@ -34,11 +36,6 @@ def open_bus(section: dict, interface: str | None = None, channel: str | None = 
     if channel:
         raise CanSetupError("--can-channel", f"this build has {len(buses)} CAN buses (can.buses): set their "
                                              f"channels there, not with --can-channel")
-    import firmware_protocol
-
-    from .can_multi import MultiBus
-    from firmware_protocol.routing import Router
-
     opened = []
     try:
         for b in buses:
@@ -80,11 +77,6 @@ def _open_one(section: dict, interface: str | None, chan: str) -> can.BusABC:
                             f"can.interface / can.channel (--can-interface, --can-channel)") from None
 
 
-def one_line(e: BaseException, limit: int = 200) -> str:
-    s = " ".join(str(e).split())
-    return s if len(s) <= limit else s[: limit - 3] + "..."
-
-
 def _os_error_fix(e: OSError, iface: str, chan: str) -> str:
     """One line for an OSError from opening a bus: what is missing and the command that fixes it."""
     code = e.errno
@@ -100,18 +92,3 @@ def _os_error_fix(e: OSError, iface: str, chan: str) -> str:
     if code in (errno.EPERM, errno.EACCES):
         return f"not permitted to open {chan!r} ({why}): run as a user allowed to use {iface}"
     return f"cannot open the bus ({why}): check can.interface / can.channel or run with --can-interface virtual"
-
-
-def bus_may_echo(bus) -> bool:
-    """Whether `bus` may return this socket's own sent frames (unknown: True)."""
-    own = getattr(bus, "receive_own_messages", None)
-    if isinstance(own, bool):
-        return own
-    sock = getattr(bus, "socket", None)
-    if isinstance(sock, socket.socket):
-        try:
-            return bool(sock.getsockopt(_SOL_CAN_RAW, _CAN_RAW_RECV_OWN_MSGS))
-        except OSError:
-            return True
-    return True
-

@@ -9,6 +9,7 @@ other node ids (counted as foreign without decoding). Built once; nothing here c
 from __future__ import annotations
 
 import firmware_protocol as fp
+from firmware_protocol.layout import FAULT_BITS
 
 
 class FastTables:
@@ -61,7 +62,7 @@ class FastTables:
                     continue
                 _, _, length, ix, dec = p.fast_decoder(fid)
                 if kind == "Feedback":
-                    bits = tuple((ix[name], bit) for name, bit in fp.codec._FAULT_BITS)
+                    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
                     extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, ix["WheelAngle0"], ix["WheelAngle1"],
                              ix["WheelRate0"], ix["WheelRate1"], tuple(wheels_of[i]))
                     kind = "FeedbackFD"
@@ -102,7 +103,7 @@ class FastTables:
                     continue
                 k2, node, length, ix, dec = fp.fast_decoder(fid)
                 if kind == "Feedback":
-                    bits = tuple((ix[name], bit) for name, bit in fp.codec._FAULT_BITS)
+                    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
                     extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits)
                 elif kind == "WheelFeedback":
                     extra = (ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"],

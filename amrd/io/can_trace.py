@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import copy
 import time
+from pathlib import Path
 
 import can
 
 from ..config import TRACE_SUFFIXES
-from .can_setup import CanSetupError, one_line
+from .can_bus import one_line
+from .can_setup import CanSetupError
 
 
 class CanTrace:
@@ -82,8 +84,6 @@ def channel_name(bus, configured) -> str:
 
 def open_trace(path: str):
     """can.Logger for `path`, or CanSetupError naming the file, the reason and the formats."""
-    from pathlib import Path
-
     formats = ", ".join(TRACE_SUFFIXES)
     suffix = Path(path).suffix.lower()
     if suffix not in TRACE_SUFFIXES:

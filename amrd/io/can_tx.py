@@ -3,11 +3,9 @@
 Owns: write() (protocol 1: one Command per node in axis order, then one Sync; protocol 2, CAN FD:
 CommandHigh when a node id is above 8, then one SyncCommand carrying the Sync and the set-points; both
 encode the set-points of amrd.io.can_setpoints.SetPointPipeline: clamped, calibrated, in node slots),
-and _send (a failed send is counted, never raised: amrd.io.can_guard.TxAccount; the Sync's send
-time goes into the Sync ring the receive half reads).
-
-CanSender is a mixin: the state it uses (_bus, the encoder tables, _counter, the Sync ring, _txa,
-_foreign, _trace, counters) is CanLink's, set up in CanLink.__init__.
+the per-node Command counters, and send() (a failed send is counted, never raised:
+amrd.io.can_guard.TxAccount). What it shares with the receive half is passed in: the Sync ledger (each
+Sync's send time), the event sink, the own-echo record (amrd.io.can_guard.ForeignWatch) and the trace.
 """
 from __future__ import annotations
 
@@ -17,56 +15,80 @@ import can
 import firmware_protocol as fp
 
 from ..runtime.ports import ActuatorCommand
-from .can_setpoints import NodeSetpoints
-from .can_setup import one_line
+from .can_guard import ForeignWatch, TxAccount
+from .can_setpoints import NodeSetpoints, SetPointPipeline
+from .can_bus import one_line
+from .can_shared import EventSink, SyncLedger
+from .can_tables import FastTables
+from .can_trace import CanTrace
 
 
 class CanSender:
-    """write()'s work and the one-frame sends estop() / reset() use."""
+    """write()'s work and the one-frame sends estop() / reset() use. `bus`: the open bus (None: closed;
+    the link sets it)."""
 
-    def _send(self, arb: int, data: bytes, now: float) -> bool:
+    def __init__(self, proto, node_ids: list, tables: FastTables, setpoints: SetPointPipeline,
+                 ledger: SyncLedger, sink: EventSink, txa: TxAccount, foreign: ForeignWatch, trace: CanTrace):
+        self.proto = proto
+        self.fd = bool(getattr(proto, "FD", False))
+        self.n = len(node_ids)
+        self.node_ids = list(node_ids)
+        self.setpoints = setpoints
+        self.ledger = ledger
+        self.sink = sink
+        self.counters = sink.counters
+        self.txa = txa
+        self.foreign = foreign
+        self.trace = trace
+        self.bus = None
+        self._counter = [0] * self.n
+        t = tables
+        self._tx_cmd, self._tx_sync, self._tx_high = t.tx_cmd, t.tx_sync, t.tx_high
+        self._slot, self._idle_sync, self._idle_high = t.slot, t.idle_sync, t.idle_high
+
+    def send(self, arb: int, data: bytes, now: float) -> bool:
         m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=self.fd,
                         bitrate_switch=self.fd)
         m.data = data  # the immutable payload as is (no bytearray copy; a receiver's deepcopy shares it)
         try:
-            self._bus.send(m, timeout=0.0)
+            self.bus.send(m, timeout=0.0)
         except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
             self.counters["tx_errors"] += 1
-            self._txa.consecutive += 1
-            if self._due(now, "can_tx_error"):
-                sends, fails = self._txa.window()
-                self._event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {one_line(e)} "
-                            f"({fails} of {sends} sends failed in the last {self.tx_window:g} s)",
-                            {"tx_errors": self.counters["tx_errors"], "window_sends": sends, "window_failures": fails})
+            self.txa.consecutive += 1
+            if self.sink.due(now, "can_tx_error"):
+                sends, fails = self.txa.window()
+                self.sink.event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {one_line(e)} "
+                                f"({fails} of {sends} sends failed in the last {self.txa.window_s:g} s)",
+                                {"tx_errors": self.counters["tx_errors"], "window_sends": sends, "window_failures": fails})
             return False
-        self._txa.consecutive = 0
+        self.txa.consecutive = 0
         self.counters["tx_frames"] += 1
-        foreign = self._foreign
+        foreign = self.foreign
         if foreign.echo:
             foreign.sent.append((arb, bytes(data)))
-        trace = self._trace
+        trace = self.trace
         if trace.logger is not None:
             trace.sent(m)
         return True
 
-    def _send_msg(self, msg, now) -> bool:
+    def send_msg(self, msg, now) -> bool:
         try:
             arb, data = self.proto.encode(msg)
         except fp.ProtocolError as e:
             self.counters["encode_errors"] += 1
-            self._event(now, "can_encode_error", f"cannot encode {type(msg).__name__}: {e}")
+            self.sink.event(now, "can_encode_error", f"cannot encode {type(msg).__name__}: {e}")
             return False
-        return self._send(arb, data, now)
+        return self.send(arb, data, now)
 
     def write(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
-        if self._bus is None:
+        if self.bus is None:
             return
         sp = self.setpoints.command(cmd)  # clamp + calibration + node slots, the same for both protocols
         if self.fd:
             self._write_fd(sp, tick, now)
         else:
             self._write_classic(sp, tick, now)
-        self._txa.mark(now)
+        self.txa.mark(now)
 
     def _write_classic(self, sp: NodeSetpoints, tick: int, now: float) -> None:
         """Protocol 1: one Command per node in axis order, then the Sync."""
@@ -77,15 +99,15 @@ class CanSender:
             c = counter[i] = (counter[i] + 1) & 0xFF
             fast = self._tx_cmd[i]
             if fast is None:
-                self._send_msg(fp.Command(self.node_ids[i], y, (w0, w1), lift[i], enable, c), now)
+                self.send_msg(fp.Command(self.node_ids[i], y, (w0, w1), lift[i], enable, c), now)
                 continue
             try:
                 data = fast[1](YawRate=y, WheelRate0=w0, WheelRate1=w1, Enable=enable, Lift=lift[i], Counter=c)
             except fp.ProtocolError as e:
                 self.counters["encode_errors"] += 1
-                self._event(now, "can_encode_error", f"cannot encode Command: {e}")
+                self.sink.event(now, "can_encode_error", f"cannot encode Command: {e}")
                 continue
-            self._send(fast[0], data, now)
+            self.send(fast[0], data, now)
         fid, enc = self._tx_sync
         self._send_sync(fid, enc(Tick=tick & 0xFFFF), now)
 
@@ -109,22 +131,21 @@ class CanSender:
         if self._tx_high is not None:
             fid, enc = self._tx_high
             try:
-                self._send(fid, enc(Counter=t16 & 0xFF, **frames[1]), now)
+                self.send(fid, enc(Counter=t16 & 0xFF, **frames[1]), now)
             except fp.ProtocolError as e:
                 self.counters["encode_errors"] += 1
-                self._event(now, "can_encode_error", f"cannot encode CommandHigh: {e}")
+                self.sink.event(now, "can_encode_error", f"cannot encode CommandHigh: {e}")
         fid, enc = self._tx_sync
         try:
             data = enc(Tick=t16, **frames[0])
         except fp.ProtocolError as e:
             self.counters["encode_errors"] += 1
-            self._event(now, "can_encode_error", f"cannot encode SyncCommand: {e}")
+            self.sink.event(now, "can_encode_error", f"cannot encode SyncCommand: {e}")
             return
         self._send_sync(fid, data, now)
 
     def _send_sync(self, fid: int, data: bytes, now: float) -> None:
         """The tick's Sync frame; its send wall time goes into the Sync ring the receive half reads."""
         wall = time.time()  # before the send: every answer to this Sync is stamped later
-        if self._send(fid, data, now):
-            self._sync_ring[self._syncs % len(self._sync_ring)] = wall
-            self._syncs += 1
+        if self.send(fid, data, now):
+            self.ledger.sent(wall)
