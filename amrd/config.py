@@ -287,6 +287,10 @@ SCHEMA = M(
                 "lock_memory": F("bool", False),
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True),
                 "freeze_gc": F("bool", True),
+                "switch_interval_s": F("float", 0.0002, min=1e-5, max=0.1, nullable=True,
+                                       doc="the interpreter's thread switch interval (sys.setswitchinterval): "
+                                           "the longest the control thread waits for the interpreter lock "
+                                           "another thread holds; null = Python's (5 ms)"),
                 "selection_worker": F("str", "process", choices=("process", "thread", "inline")),
                 "selection_cpu": L(F("int", min=0, max=1023), None, nullable=True,
                                    doc="CPUs of the selection worker process (keep it off the control thread's)"),

@@ -84,6 +84,7 @@ def run_metrics(run, wall: float) -> dict:
     m["pose_to_can_us"] = {k: float(st["pose_to_can_us"].get(k, 0.0)) for k in ("p50", "p99")}
     if run.o.clock == "realtime":
         m["nodes"] = run.o.nodes
+        m["tick_split_us"] = st["tick_split_us"]  # read / supervise / write / publish: wall and cpu [us]
         m.update(getattr(drive, "servo_timing", None) or {})
         pl = d.loop.stats().get("phase_lock")
         if pl is not None:

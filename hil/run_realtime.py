@@ -113,6 +113,8 @@ class Realtime(Drive):
             self._doc = None
         rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
         rig.daemon.pose_to_can.clear()
+        rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
+        rig.daemon.split.clear()
         rig.nodes.clear_timing()
         rig.feedback_tap.ages.clear()
 

@@ -233,6 +233,8 @@ class CrossProcess(Drive):
         self.w_start = np.asarray(rep["w_start"], dtype=float)
         rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
         rig.daemon.pose_to_can.clear()
+        rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
+        rig.daemon.split.clear()
         rig.bus_daemon.ages.clear()
 
 

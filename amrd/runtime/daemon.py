@@ -30,9 +30,16 @@ Cycle of one tick at clock time `now` (never blocks on the network or on another
           this daemon's events, counters and state transitions (a stop request -> STOPPED)
   write   one Command per node + Sync; telemetry at zenoh.telemetry_hz; watchdog while healthy
 
+The tick's time is split into read / supervise / write / publish (wall and the loop thread's CPU time,
+amrd.runtime.ticksplit: `d.split`, `stats["tick_split_us"]`, telemetry `timing.tick_split`). When `run()`
+drives the loop in real time the telemetry document is built off the loop thread from a snapshot the tick
+hands over (amrd.runtime.publisher); direct `tick()` calls build it at once.
+
 The rooms: the state machine and what each command does (amrd.runtime.machine, pure), the pose and
 obstacle intake (amrd.runtime.intake), the guarded controller (amrd.control.supervisor, pure), the
-published documents (amrd.runtime.telemetry). This class wires them: the tick moves data between them
+published documents (amrd.runtime.telemetry, amrd.runtime.publisher); the views of their state and the
+documents the daemon answers with (amrd.runtime.daemon_views), the operator's commands and the selector
+calls (amrd.runtime.daemon_calls). This class wires them: the tick moves data between them
 and the ports and executes their decisions.
 """
 from __future__ import annotations
@@ -41,7 +48,6 @@ import collections
 import math
 import threading
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -52,17 +58,21 @@ from ..control.trajectory import from_spec
 from ..model.modes import mode_table
 from . import journal, machine as mc, phaselock, realtime, stall, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
+from .daemon_calls import DaemonCalls
+from .daemon_views import DaemonViews
 from .inbox import CommandInbox
 from .intake import Intake
 from .loop import FixedRateLoop, Ring
 from .ports import ActuatorCommand, NullNotifier
+from .publisher import TelemetryPublisher
 from .selector import Selector
+from .ticksplit import TickSplit
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = mc.IDLE, mc.RUNNING, mc.STOPPED, mc.ESTOP, mc.FAULT
 VERBS = pl.COMMAND_VERBS
 
 
-class Daemon:
+class Daemon(DaemonViews, DaemonCalls):
     def __init__(self, build: Build, clock=None, notify=None, *, bus_port, net_port, wall_clock=None):
         self.build = build
         self.clock = clock or MonotonicClock()
@@ -116,88 +126,12 @@ class Daemon:
         self.sel_late = 0
         self.sel_count = 0
         self.events: collections.deque = collections.deque(maxlen=500)
-        self.last_telemetry: dict | None = None
+        self.split = TickSplit()  # read / supervise / write / publish, wall and cpu
+        self.publisher = TelemetryPublisher(self.net, self.counters, self.split)
         self._telemetry_seq = 0
         self._wd_next = 0.0
         self.realtime_report: list = []
         self._healthy = True
-
-    # ================================================================ views of the rooms' state
-    @property
-    def selector_worker(self) -> str:
-        return self.selector.worker
-
-    @property
-    def state(self) -> str:
-        return self.ms.state
-
-    @property
-    def stop_reason(self) -> str:
-        return self.ms.stop_reason
-
-    @property
-    def fault_reason(self) -> str:
-        return self.ms.fault_reason
-
-    @property
-    def traj_spec(self) -> dict:
-        return self.ms.traj_spec
-
-    @property
-    def pose_guard(self):
-        return self.intake.guard
-
-    @property
-    def w(self):
-        return self.intake.w
-
-    @property
-    def pose_seq(self):
-        return self.intake.pose_seq
-
-    @property
-    def obstacles(self):
-        return self.intake.obstacles
-
-    @property
-    def obstacle_vel(self):
-        return self.intake.obstacle_vel
-
-    @property
-    def mode(self) -> int:
-        return self.sup.mode
-
-    @mode.setter
-    def mode(self, i: int) -> None:
-        self.sup = replace(self.sup, mode=int(i))
-
-    @property
-    def lifted(self) -> np.ndarray:
-        return self.sup.lifted
-
-    @lifted.setter
-    def lifted(self, v) -> None:
-        self.sup = replace(self.sup, lifted=np.asarray(v, dtype=bool))
-
-    @property
-    def k(self) -> int:
-        return self.sup.k
-
-    @property
-    def _submitted(self) -> int:
-        return self.sup.submitted
-
-    @property
-    def u(self) -> np.ndarray:
-        return self.sup.u
-
-    @property
-    def u_scale(self) -> float:
-        return self.sup.u_scale
-
-    @property
-    def w_dot(self) -> np.ndarray:
-        return self.sup.w_dot
 
     # ================================================================ lifecycle
     def open(self) -> None:
@@ -231,10 +165,13 @@ class Daemon:
                 self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)
         self.notify.ready(f"{self.state}; {self.build.name} at {self.build.rate_hz:g} Hz")
         self._wd_next = 0.0
+        if not getattr(self.clock, "virtual", False):
+            self.publisher.start()  # the telemetry document off the loop thread (amrd.runtime.publisher)
         try:
             reason = self.loop.run(max_ticks=max_ticks, until=until, should_stop=self._shutdown.is_set)
         finally:
             self._run_thread = None
+            self.publisher.stop()
         return reason
 
     def close(self) -> None:
@@ -273,37 +210,14 @@ class Daemon:
         self.close()
 
     # ================================================================ documents
-    @property
-    def stats(self) -> dict:
-        ls = self.loop.stats()
-        return {
-            "ticks": self.ticks,
-            "overruns": ls["overruns"],
-            "skipped": ls["skipped"],
-            "lateness_us": ls["lateness_us"],
-            "loop_stall_max_ms": self.loop_stall_max * 1e3,
-            "tick_us": self.tick_ring.stats(1e6),
-            "pose_to_can_us": self.pose_to_can.stats(1e6),
-            "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
-                          "worker": self.selector.worker},
-            "counters": dict(self.counters),
-        }
-
-    def status(self) -> dict:
-        return tm.status_doc(self, self.clock.now())
-
-    def _config_doc(self) -> dict:
-        return tm.config_doc(self.build)
-
     def _publish_telemetry(self, now, force=False) -> None:
         if force or self.ticks % self.telemetry_every == 0:
             self._telemetry_seq += 1
-            doc = tm.telemetry_doc(self, now, self._telemetry_seq)
-            self.last_telemetry = doc
-            try:
-                self.net.publish_state(doc)
-            except Exception:
-                self.counters["telemetry_errors"] += 1
+            self.publisher.hand(tm.snapshot(self, now), now, self._telemetry_seq)
+
+    @property
+    def last_telemetry(self) -> dict | None:
+        return self.publisher.last
 
     # ================================================================ events and the machine's decisions
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:
@@ -348,55 +262,21 @@ class Daemon:
     def _fault(self, reason: str) -> None:
         self._execute(mc.fault(self.ms, reason), self.clock.now())
 
-    # ================================================================ commands
-    def handle_command(self, verb: str, payload: bytes | str | None = b"", timeout: float | None = None) -> bytes:
-        """What the queryable calls; usable directly. When the loop runs in another thread, waits up to
-        `timeout` (default 1 s) for the outcome; otherwise (lock-step, same thread) replies 'accepted'
-        and the command is applied by the next tick() (amrd.runtime.inbox)."""
-        if isinstance(payload, str):
-            payload = payload.encode()
-        res = self.inbox.submit(verb, payload if payload is not None else b"")
-        wait = self._run_thread is not None and self._run_thread != threading.get_ident()
-        return self.inbox.reply(res, wait, timeout)
-
-    def _answer_now(self, verb: str) -> dict:
-        return self.status() if verb == "status" else self._config_doc()["build"]
-
-    def _facts(self, now: float) -> mc.Facts:
-        r = self.reading
-        return mc.Facts(has_pose=self.w is not None, pose_stale=self.pose_guard.stale(now),
-                        pose_age_s=self.pose_guard.age(now),
-                        feedback_ok=r is not None and bool(np.isfinite(r.phi).all()), faults=tuple(self.faults),
-                        calibration_unverified=_calibration_unverified(self.build))
-
-    def _apply_commands(self, now: float) -> None:
-        for verb, args, fut in self.inbox.drain():
-            try:
-                dec = mc.apply_command(self.ms, verb, args, self._facts(now))
-                self._execute(dec, now)
-                ok, out = dec.ok, dec.out
-                if ok and verb in ("start", "trajectory") and self.state == RUNNING and self.trajectory is not None:
-                    out = {**out, "trajectory": self.trajectory.describe()}
-            except Exception as e:
-                ok, out = False, f"internal error: {type(e).__name__}: {e}"
-            reply = pl.reply_ok(out) if ok else pl.reply_err(out)
-            self.counters["commands_applied" if ok else "commands_refused"] += 1
-            self._event("command", f"{verb}: {'ok' if ok else out}", {"verb": verb, "ok": ok, **args})
-            if fut is not None and not fut.done():
-                fut.set_result(reply)
-
     # ================================================================ the tick
     def tick(self) -> None:
         """Exactly one read -> update -> write at clock.now(). Never raises on bad input."""
         if not self._opened:
             self.open()
         t_wall0 = time.perf_counter()
+        sp = self.split
+        sp.begin()
         now = self.clock.now()
         cmd = None
         try:
             self._stall_guard(now)
             self._read(now)
             self._apply_commands(now)
+            sp.mark()  # read
             cmd = self._update(now)
             self._healthy = True
         except Exception as e:  # a bug must not leave the motors running
@@ -406,14 +286,19 @@ class Daemon:
             if self.state in (RUNNING, STOPPED, IDLE):
                 self._fault(f"internal error: {type(e).__name__}: {e}")
             cmd = None
+            sp.abandon()  # a tick that raised is not in the split
+        sp.mark()  # supervise
         if cmd is None:
             cmd = self._safe_cmd(enable=False)
         self._write(cmd, now)
+        sp.mark()  # write
         self.ticks += 1
         self._publish_telemetry(now)
+        self._watchdog()
+        sp.mark()  # publish
         self._last_tick_s = time.perf_counter() - t_wall0
         self.tick_ring.add(self._last_tick_s)
-        self._watchdog()
+        sp.commit(self._last_tick_s)
 
     def _stall_guard(self, now: float) -> None:
         """Before anything is read: the robot ran on the previous command for the whole stall, so the
@@ -497,47 +382,6 @@ class Daemon:
             self._submit(cmd.request)
         return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.pitch.copy(), True)
 
-    def _supervisor_event(self, ev: sv.Event) -> None:
-        """A supervisor event -> counters, the event stream, and (a stop request) the controlled stop."""
-        d = dict(ev.detail)
-        if ev.kind == "stop":
-            self._controlled_stop(d["reason"], d["guard"])
-            return
-        if ev.kind == "guard":
-            self.counters[f"guard_{d['guard']}"] += 1
-        elif ev.kind == "mode_switch":
-            self.counters["mode_switches"] += 1
-        elif ev.kind == "selection_late":
-            self.sel_late += 1
-            self.sel_fallback = True
-            d["worker"] = self.selector.worker
-        self._event(ev.kind, ev.msg, d)
-
-    def _submit(self, req: sv.SelectionRequest) -> None:
-        try:
-            self.selector.submit(req.k, req.prediction, req.current.copy())
-        except Exception as e:
-            self.counters["selection_errors"] += 1
-            self._event("selection_error", f"submit: {type(e).__name__}: {e}")
-
-    def _peek(self, k: int):
-        """The selection result for t_k if it is already there (the lift sequence's early pitch commands)."""
-        try:
-            return self.selector.peek(k)
-        except Exception as e:
-            self.counters["selection_errors"] += 1
-            self._event("selection_error", f"peek: {type(e).__name__}: {e}")
-            return None
-
-    def _switch(self, k: int):
-        """The selection result for t_k (None if it is not there in time or the selector failed)."""
-        try:
-            return self.selector.take(k, wait=self.sel_wait_timeout if self.sel_wait else 0.0)
-        except Exception as e:  # the selector must never take the loop down
-            self.counters["selection_errors"] += 1
-            self._event("selection_error", f"{type(e).__name__}: {e}")
-            return None
-
     def _write(self, cmd: ActuatorCommand, now) -> None:
         try:
             self.bus.write(cmd, self.ticks, now)
@@ -547,9 +391,3 @@ class Daemon:
         lat = self.intake.take_latency()
         if lat is not None:
             self.pose_to_can.add(lat)
-
-
-def _calibration_unverified(build) -> bool:
-    """The build has a calibration section marked verified: false (docs/commissioning.md)."""
-    sec = build.raw.get("calibration")
-    return sec is not None and not sec["verified"]

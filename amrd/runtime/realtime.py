@@ -5,6 +5,8 @@ not — never fatal:
   lock_memory          mlockall(MCL_CURRENT | MCL_FUTURE)
   cpu_affinity         os.sched_setaffinity of the calling thread to those CPUs
   freeze_gc            gc.collect() then gc.freeze() after start-up (start-up objects never scanned again)
+  switch_interval_s    sys.setswitchinterval: a thread that wants the interpreter lock asks its holder to
+                       drop it after this long (Python's 5 ms is 2.5 periods at 500 Hz); process-wide
 
   selection_cpu        the selection worker process's CPUs  } `worker(pid, section)`, applied by the
   selection_nice       its nice, SCHED_OTHER                } selector when it starts the worker
@@ -29,6 +31,7 @@ import ctypes.util
 import gc
 import os
 import re
+import sys
 import threading
 
 MCL_CURRENT = 1
@@ -107,11 +110,22 @@ def freeze_gc(enabled: bool) -> dict:
     return r
 
 
+def switch_interval(seconds) -> dict:
+    r = {"knob": "switch_interval_s", "requested": seconds, "applied": False, "detail": ""}
+    if seconds is None:
+        r["detail"] = f"not requested (Python's {sys.getswitchinterval() * 1e3:g} ms)"
+        return r
+    sys.setswitchinterval(float(seconds))
+    r.update(applied=True, detail=f"{sys.getswitchinterval() * 1e6:g} us")
+    return r
+
+
 def apply(section: dict, gc_too: bool = True) -> list[dict]:
     """Apply the knobs to the calling thread/process; returns the reports (never raises)."""
     out = [_sched_fifo(int(section.get("sched_fifo_priority") or 0)),
            _mlockall(bool(section.get("lock_memory"))),
-           _affinity(section.get("cpu_affinity"))]
+           _affinity(section.get("cpu_affinity")),
+           switch_interval(section.get("switch_interval_s"))]
     if gc_too:
         out.append(freeze_gc(bool(section.get("freeze_gc"))))
     return out

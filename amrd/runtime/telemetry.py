@@ -2,11 +2,13 @@
 status (the `status` command's reply) and config (`amr/R/config`). Fields: docs/zenoh-api.md.
 
 Pure functions of a read-only view of the daemon (`d`: any object with the attributes used below), so
-the tick only decides when to publish.
+the tick only decides when to publish. The telemetry document is built from a `snapshot` of the tick's
+values (references, no statistics), off the loop thread (amrd.runtime.publisher).
 """
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -43,6 +45,32 @@ def status_doc(d, now: float) -> dict:
         "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
         "rate_hz": d.build.rate_hz,
     }
+
+
+class _Age:
+    """The pose age taken at the snapshot: the `pose_guard.age(now)` telemetry_doc reads."""
+
+    __slots__ = ("age_s",)
+
+    def __init__(self, age_s: float):
+        self.age_s = age_s
+
+    def age(self, now: float) -> float:
+        return self.age_s
+
+
+def snapshot(d, now: float) -> SimpleNamespace:
+    """What telemetry_doc reads of the daemon `d` at `now`, taken on the loop thread: references to values
+    the tick replaces rather than mutates (the reading, w, w_d, u, lifted, the obstacle lists), the
+    scalars, and the rings themselves (their statistics are computed by the reader)."""
+    return SimpleNamespace(
+        reading=d.reading, n=d.n, n_w=d.n_w, loop=d.loop, t_open=d.t_open, t_start=d.t_start, state=d.state,
+        w=d.w, w_d=d.w_d, u=d.u, u_scale=d.u_scale, mode=d.mode, table=d.table, lifted=d.lifted,
+        s=d.s, V=d.V, d_min=d.d_min, kappa=d.kappa, margin=d.margin, obstacles=d.obstacles,
+        obstacle_vel=d.obstacle_vel, faults=list(d.faults), stop_reason=d.stop_reason,
+        pose_guard=_Age(d.pose_guard.age(now)), pose_seq=d.pose_seq, ticks=d.ticks, tick_ring=d.tick_ring,
+        sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late,
+        selector=SimpleNamespace(worker=d.selector.worker))
 
 
 def telemetry_doc(d, now: float, seq: int) -> dict:

@@ -1,0 +1,115 @@
+"""What the daemon shows of its rooms' state (the state machine's, the intake's, the supervisor's) and the
+documents it answers with (`stats`, `status`, the build's config): read-only views, mixed into
+`amrd.runtime.daemon.Daemon`, which owns the attributes read here (ms, intake, sup, selector, loop, the rings,
+the tick split, counters).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from . import telemetry as tm
+
+
+class DaemonViews:
+    # ================================================================ views of the rooms' state
+    @property
+    def selector_worker(self) -> str:
+        return self.selector.worker
+
+    @property
+    def state(self) -> str:
+        return self.ms.state
+
+    @property
+    def stop_reason(self) -> str:
+        return self.ms.stop_reason
+
+    @property
+    def fault_reason(self) -> str:
+        return self.ms.fault_reason
+
+    @property
+    def traj_spec(self) -> dict:
+        return self.ms.traj_spec
+
+    @property
+    def pose_guard(self):
+        return self.intake.guard
+
+    @property
+    def w(self):
+        return self.intake.w
+
+    @property
+    def pose_seq(self):
+        return self.intake.pose_seq
+
+    @property
+    def obstacles(self):
+        return self.intake.obstacles
+
+    @property
+    def obstacle_vel(self):
+        return self.intake.obstacle_vel
+
+    @property
+    def mode(self) -> int:
+        return self.sup.mode
+
+    @mode.setter
+    def mode(self, i: int) -> None:
+        self.sup = replace(self.sup, mode=int(i))
+
+    @property
+    def lifted(self) -> np.ndarray:
+        return self.sup.lifted
+
+    @lifted.setter
+    def lifted(self, v) -> None:
+        self.sup = replace(self.sup, lifted=np.asarray(v, dtype=bool))
+
+    @property
+    def k(self) -> int:
+        return self.sup.k
+
+    @property
+    def _submitted(self) -> int:
+        return self.sup.submitted
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.sup.u
+
+    @property
+    def u_scale(self) -> float:
+        return self.sup.u_scale
+
+    @property
+    def w_dot(self) -> np.ndarray:
+        return self.sup.w_dot
+
+    # ================================================================ documents
+    @property
+    def stats(self) -> dict:
+        ls = self.loop.stats()
+        return {
+            "ticks": self.ticks,
+            "overruns": ls["overruns"],
+            "skipped": ls["skipped"],
+            "lateness_us": ls["lateness_us"],
+            "loop_stall_max_ms": self.loop_stall_max * 1e3,
+            "tick_us": self.tick_ring.stats(1e6),
+            "pose_to_can_us": self.pose_to_can.stats(1e6),
+            "tick_split_us": self.split.stats(),
+            "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
+                          "worker": self.selector.worker},
+            "counters": dict(self.counters),
+        }
+
+    def status(self) -> dict:
+        return tm.status_doc(self, self.clock.now())
+
+    def _config_doc(self) -> dict:
+        return tm.config_doc(self.build)

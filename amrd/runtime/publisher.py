@@ -1,0 +1,93 @@
+"""The telemetry document, built off the loop thread.
+
+The tick hands over a snapshot (`telemetry.snapshot`: references to the values of this tick, no copies of
+what the tick replaces anyway, no statistics); a thread of its own builds the document from it
+(`telemetry.telemetry_doc`, with the rings' percentiles) and gives it to the NetPort, whose publisher
+thread encodes and sends it. A snapshot the thread has not taken yet when the next one comes is replaced
+(the latest counts; `dropped` counts the replaced ones). The tick's split statistics
+(`amrd.runtime.ticksplit`) are computed here too, at most once every `split_every_s`, and carried in
+every document until the next computation (`timing.tick_split`).
+
+Without the thread (`start()` not called: lock-step and direct `tick()` calls), `hand()` builds and
+publishes at once, on the caller's thread, so a caller that ticks gets the document of that tick.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from . import telemetry as tm
+from .ticksplit import compact
+
+
+class TelemetryPublisher:
+    def __init__(self, net, counters, split, split_every_s: float = 1.0):
+        self.net = net
+        self.counters = counters
+        self.split = split
+        self.split_every_s = float(split_every_s)
+        self.last: dict | None = None  # the last document built
+        self.split_doc: dict | None = None
+        self._split_t = -float("inf")
+        self._slot = None  # (snapshot, now, seq) not taken yet
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._stop = False
+        self.built = 0
+        self.dropped = 0
+
+    @property
+    def threaded(self) -> bool:
+        return self._thread is not None
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._stop = False
+        self._thread = threading.Thread(target=self._main, name="amrd-telemetry", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        t = self._thread
+        if t is None:
+            return
+        self._stop = True
+        self._wake.set()
+        t.join(timeout)
+        self._thread = None
+        self._flush()
+
+    def hand(self, snap, now: float, seq: int) -> None:
+        """The loop thread: one attribute store and an event set when threaded."""
+        if self._thread is None:
+            self._publish(snap, now, seq)
+            return
+        if self._slot is not None:
+            self.dropped += 1
+        self._slot = (snap, now, seq)
+        self._wake.set()
+
+    def _main(self) -> None:
+        while not self._stop:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            self._flush()
+
+    def _flush(self) -> None:
+        item, self._slot = self._slot, None
+        if item is not None:
+            self._publish(*item)
+
+    def _publish(self, snap, now: float, seq: int) -> None:
+        t = time.monotonic()
+        if self.split is not None and t - self._split_t >= self.split_every_s:
+            self._split_t = t
+            self.split_doc = compact(self.split.stats())
+        doc = tm.telemetry_doc(snap, now, seq)
+        doc["timing"]["tick_split"] = self.split_doc
+        self.last = doc
+        self.built += 1
+        try:
+            self.net.publish_state(doc)
+        except Exception:
+            self.counters["telemetry_errors"] += 1

@@ -1,0 +1,110 @@
+"""Where a tick's time goes: read / supervise / write / publish, each as wall time and as the loop thread's
+CPU time (the difference is time the thread waited: for the interpreter lock, a page fault, the host).
+
+Recorded on the loop thread at the price of two clock reads per phase boundary: `begin()` at the start of
+the tick, `mark()` after each phase (PHASES, in order), `commit()` at its end, which copies the marks into
+one row of a preallocated ring (array('q'), no allocation, no numpy). The whole tick is bracketed by the
+first and last marks, so the phases add up to it exactly; the tick's own duration as the daemon measures
+it (`tick_us`) is stored beside them and must agree.
+
+`stats()` reads the ring (a copy, from any thread: a row written meanwhile is at worst one tick mixed) and
+computes p50 / p99 / max / mean per phase and for the whole tick, in microseconds, with numpy: it is meant
+for the telemetry thread, the status reply and the benchmarks, never for the tick.
+"""
+from __future__ import annotations
+
+import time
+from array import array
+
+import numpy as np
+
+PHASES = ("read", "supervise", "write", "publish")
+_NP = len(PHASES) + 1  # marks per tick: begin + one after each phase
+_STRIDE = 2 * _NP + 1  # wall marks, cpu marks, the tick's own duration [ns]
+
+
+class TickSplit:
+    def __init__(self, size: int = 4096):
+        self.size = int(size)
+        self._ring = array("q", bytes(8 * _STRIDE * self.size))
+        self._row = array("q", bytes(8 * _STRIDE))
+        self._k = 0  # marks taken this tick
+        self._i = 0  # next row
+        self.n = 0  # rows filled (<= size)
+        self.ticks = 0  # rows committed since clear()
+
+    # ---------------------------------------------------------------- the loop thread
+    def begin(self) -> None:
+        r = self._row
+        r[0] = time.perf_counter_ns()
+        r[_NP] = time.thread_time_ns()
+        self._k = 1
+
+    def mark(self) -> None:
+        """The end of the next phase (PHASES order)."""
+        k = self._k
+        if k < _NP:
+            r = self._row
+            r[k] = time.perf_counter_ns()
+            r[_NP + k] = time.thread_time_ns()
+            self._k = k + 1
+
+    def abandon(self) -> None:
+        """This tick is not recorded (it raised between two marks)."""
+        self._k = _NP + 1
+
+    def commit(self, tick_s: float) -> None:
+        """The tick ended; `tick_s` its duration as the daemon measured it. A tick without every mark, or
+        abandoned, is not recorded."""
+        if self._k != _NP:
+            return
+        r = self._row
+        r[2 * _NP] = int(tick_s * 1e9)
+        o = self._i * _STRIDE
+        self._ring[o:o + _STRIDE] = r
+        self._i = (self._i + 1) % self.size
+        if self.n < self.size:
+            self.n += 1
+        self.ticks += 1
+
+    def clear(self) -> None:
+        self.n = self._i = self.ticks = 0
+
+    # ---------------------------------------------------------------- any other thread
+    def rows(self) -> np.ndarray:
+        """(n, _STRIDE) int64 copy of the filled rows."""
+        n = self.n
+        a = np.frombuffer(self._ring, dtype=np.int64).reshape(self.size, _STRIDE)
+        return a[:n].copy()
+
+    def durations(self) -> dict:
+        """{'wall': (n, P), 'cpu': (n, P), 'tick_wall', 'tick_cpu', 'tick_us_own'} in microseconds."""
+        a = self.rows().astype(float)
+        wall = np.diff(a[:, :_NP], axis=1) * 1e-3
+        cpu = np.diff(a[:, _NP:2 * _NP], axis=1) * 1e-3
+        return {"wall": wall, "cpu": cpu, "tick_wall": wall.sum(axis=1), "tick_cpu": cpu.sum(axis=1),
+                "tick_us_own": a[:, 2 * _NP] * 1e-3}
+
+    def stats(self) -> dict:
+        """{phase: {'wall': {p50, p99, max, mean}, 'cpu': {...}}, ..., 'tick': {...}, 'n': ticks} [us]."""
+        d = self.durations()
+        out: dict = {"n": int(d["wall"].shape[0])}
+        for j, name in enumerate(PHASES):
+            out[name] = {"wall": _q(d["wall"][:, j]), "cpu": _q(d["cpu"][:, j])}
+        out["tick"] = {"wall": _q(d["tick_wall"]), "cpu": _q(d["tick_cpu"]), "own": _q(d["tick_us_own"])}
+        return out
+
+
+def _q(x: np.ndarray) -> dict:
+    if x.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}
+    p50, p99 = np.percentile(x, (50, 99))
+    return {"p50": float(p50), "p99": float(p99), "max": float(x.max()), "mean": float(x.mean())}
+
+
+def compact(st: dict) -> dict:
+    """The telemetry's `tick_split`: per phase and the whole tick, wall and cpu p50/p99/max [us], 1 decimal."""
+    out = {"n": st["n"]}
+    for name in (*PHASES, "tick"):
+        out[name] = {kind: {k: round(st[name][kind][k], 1) for k in ("p50", "p99", "max")} for kind in ("wall", "cpu")}
+    return out
