@@ -139,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     proto.add_argument("--can-classic", action="store_true",
                        help="the loop part on classic CAN, protocol 1, at every rate (500 Hz does not fit a real "
                             "classic bus: 167 %% load)")
+    b.add_argument("--skip-robot", action="store_true",
+                   help="skip the robot-tick part (the whole tick in real time vs the HIL's nodes in their own "
+                        "process at 100 Hz classic, 500 Hz FD, 1 kHz FD on two buses, n = 16 at 500 Hz FD on two)")
+    b.add_argument("--robot-seconds", type=float, default=None, metavar="S",
+                   help="seconds of motion per robot-tick row (default 10; 3 with --quick; 60 for the long rows)")
     b.set_defaults(func=cmd_bench)
 
     from .install import add_install_parser

@@ -30,16 +30,24 @@ import time
 SYNC_WAIT_S = 0.05
 
 
-def _open_bus(setup: dict):
+def _open_bus(setup: dict, build):
+    """The nodes' end: the socket pair's (one per bus) or the socketcan channel(s); several buses
+    (can.buses) as one MultiBus routed like the daemon's."""
     import can
 
     from .options import parse_bus
-    from .xbus import SocketBus
+    from .xbus import SocketBus, multi
 
+    buses = build.can.buses
     if setup["bus"] == "socket":
-        return SocketBus(socket.socket(fileno=int(setup["bus_fd"])))
-    iface, chan = parse_bus(setup["bus"])
-    return can.Bus(interface=iface, channel=chan)
+        ends = [SocketBus(socket.socket(fileno=int(fd))) for fd in setup["bus_fds"]]
+    elif buses:
+        kw = {"fd": True} if build.can.fd else {}
+        ends = [can.Bus(interface="socketcan", channel=b["channel"], **kw) for b in buses]
+    else:
+        iface, chan = parse_bus(setup["bus"])
+        return can.Bus(interface=iface, channel=chan)
+    return multi(ends, build) if buses else ends[0]
 
 
 def main() -> int:
@@ -63,7 +71,7 @@ def main() -> int:
     obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
     for ob in plant.obstacles:
         ob.velocity = (0.0, 0.0)  # frozen until the motion begins
-    bus = _open_bus(setup)
+    bus = _open_bus(setup, build)
     nodes = TimedNodes(build, plant, bus, seed=int(setup["seed"]), sync_timeout=0.5)
     nodes.max_record = 0 if setup["soak"] else int(setup["max_record"])
     nodes.record_applied = not setup["soak"]

@@ -25,6 +25,7 @@ from amrd.cyclictest import Cyclictest
 
 from .attribution import Canary, witness_threshold
 from .child import Child, ChildError, rss_kb
+from .cpu_usage import Sampler
 from .drive import Drive
 from .options import HilError, parse_bus
 from .rig import Rig
@@ -54,7 +55,7 @@ class XprocRig(Rig):
 
         from amrd.io.links import make_daemon
         from . import truth_shm
-        from .xbus import AgeTap, SocketBus, socket_pair
+        from .xbus import AgeTap, SocketBus, multi, socket_pair
 
         sc, b, o = self.sc, self.build, self.opts
         if sc.faults:
@@ -64,16 +65,22 @@ class XprocRig(Rig):
         self.plant = self.nodes = self.mocap = None
         self.faults = SimpleNamespace(log=[], update=lambda tau, now: None)
         iface, chan = parse_bus(o.bus)
-        child_end = None
-        if iface == "virtual":
-            mine, child_end = socket_pair()
-            raw = SocketBus(mine)
-            bus_setup = {"bus": "socket", "bus_fd": child_end.fileno()}
+        buses = b.can.buses or [{"channel": chan}]
+        child_ends = []
+        if iface == "virtual":  # one socket pair per bus; the nodes' process gets the other ends
+            mine = []
+            for _ in buses:
+                m, c = socket_pair()
+                mine.append(SocketBus(m))
+                child_ends.append(c)
+            bus_setup = {"bus": "socket", "bus_fds": [c.fileno() for c in child_ends]}
         else:
             import can
 
-            raw = can.Bus(interface="socketcan", channel=chan)
-            bus_setup = {"bus": o.bus, "bus_fd": None}
+            mine = [can.Bus(interface="socketcan", channel=x["channel"], **({"fd": True} if b.can.fd else {}))
+                    for x in buses] if b.can.buses else [can.Bus(interface="socketcan", channel=chan)]
+            bus_setup = {"bus": o.bus, "bus_fds": None}
+        raw = multi(mine, b) if b.can.buses else mine[0]
         self.bus_raw = raw
         self.bus_daemon = AgeTap(raw, feedback_ids(b))
         self.bus_nodes = None
@@ -90,7 +97,7 @@ class XprocRig(Rig):
         common = {"build": b.raw, "scenario": sc.raw, "source": sc.source, "seed": seed, "zenoh_port": self.port,
                   "truth_fd": truth_fd, "max_obstacles": max_obs, "seconds": seconds, "priority": o.child_priority}
         try:
-            fds = [truth_fd] + ([child_end.fileno()] if child_end is not None else [])
+            fds = [truth_fd] + [c.fileno() for c in child_ends]
             self.nodes_proc = Child("hil.node_process", {**common, **bus_setup, "soak": o.soak,
                                                          "keep_series": o.keep_series, "max_record": o.max_record},
                                     pass_fds=fds, startup_timeout=STARTUP_TIMEOUT_S)
@@ -101,8 +108,8 @@ class XprocRig(Rig):
             import os
 
             os.close(truth_fd)
-            if child_end is not None:
-                child_end.close()
+            for c in child_ends:
+                c.close()
 
     def freeze_obstacles(self, frozen: bool) -> None:
         pass  # the plant is the nodes' process's: its obstacles start moving at "begin"
@@ -171,6 +178,8 @@ class CrossProcess(Drive):
             if ct:
                 ct.start()
             self.cyclictest = ct
+            cpu = Sampler(rig.daemon.selector.worker_pid)
+            cpu.start()
             wall0 = time.monotonic()
             end = wall0 + self.duration
             next_rss = wall0
@@ -194,6 +203,7 @@ class CrossProcess(Drive):
             self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
             self.cyclictest_result = ct.stop() if ct else None
             fb = rig.bus_daemon.ages.stats(1e6)
+            cpu_use = cpu.stop()
         finally:
             if self.canary is not None:
                 self.canary.stop()
@@ -207,6 +217,7 @@ class CrossProcess(Drive):
         self.servo_timing = {**res["timing"], "feedback_age_us": fb, "nodes": "process",
                              "child_rss_kb": {k: _growth(v) for k, v in self.child_rss.items() if v}}
         self.servo_timing["child_rss_kb"]["nodes_self"] = res["rss_kb"]
+        self.servo_timing["cpu"] = cpu_use  # this process's threads (daemon / rig) and the selection worker
         self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched,
                                             "daemon": daemon_sched(rig.daemon.realtime_report)}
 

@@ -54,9 +54,6 @@ class HilRun:
             raise HilError("--nodes process runs in real time: add --clock realtime (lock-step across processes "
                            "is `amr-hil stepper`, used by the vcan tests)")
         self.build = prepared_build(self.sc, self.o)
-        if self.o.nodes == "process" and self.build.can.buses:
-            raise HilError(f"--nodes process carries one CAN bus; this build has {len(self.build.can.buses)} "
-                           f"(can.buses): run it with --nodes thread")
         self.seed = self.sc.seed if self.o.seed is None else int(self.o.seed)
         if self.o.serve:  # an operator's session: as long as asked, else until interrupted
             self.duration = float(self.o.duration) if self.o.duration is not None else math.inf

@@ -131,3 +131,17 @@ class AgeTap:
 
     def __getattr__(self, name):
         return getattr(self._bus, name)
+
+
+def multi(ends, build):
+    """One side of a robot on several buses (the build's can.buses) as an amrd.io.can_multi.MultiBus:
+    `ends` one open python-can bus per bus, in the order of can.buses, routed as firmware_protocol.routing
+    routes the build's node groups. The daemon and the nodes' process build theirs alike."""
+    import firmware_protocol
+    from firmware_protocol.routing import Router
+    from amrd.io.can_multi import MultiBus
+
+    buses = build.can.buses
+    fd = bool(build.can.fd)
+    router = Router(firmware_protocol.protocol(2 if fd else 1), [b["nodes"] for b in buses])
+    return MultiBus([(b["channel"], e) for b, e in zip(buses, ends)], router, fd=fd)

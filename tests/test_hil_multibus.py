@@ -1,6 +1,7 @@
 """The HIL with the robot on two CAN FD buses (`can.buses`): the virtual nodes of each bus on their own
 python-can virtual channel, the unchanged daemon on an amrd.io.can_multi.MultiBus. A lock-step run of the paper
-scenario gives the same figures as on one bus; the cross-process mode refuses a multi-bus build in one line."""
+scenario gives the same figures as on one bus; with the nodes in their own process (real time, bounded) each bus
+is a socket pair of its own and both ends a MultiBus."""
 import pytest
 
 from hil.metrics import DETERMINISTIC_KEYS
@@ -33,9 +34,22 @@ def test_lockstep_paper_run_on_two_fd_buses_gives_the_one_bus_figures():
     assert [b.names for b in (run.rig.bus_daemon, run.rig.bus_nodes)] == [("can0", "can1")] * 2
 
 
-def test_cross_process_nodes_refuse_a_multi_bus_build():
-    with pytest.raises(HilError, match=r"^--nodes process carries one CAN bus; this build has 2 \(can.buses\)"):
-        HilRun("paper", RunOptions(clock="realtime", nodes="process", build_changes={"can": TWO_BUSES}))
+def test_realtime_run_with_the_nodes_in_their_own_process_on_two_fd_buses():
+    run = HilRun("paper", RunOptions(clock="realtime", nodes="process", duration=3.0, progress=False,
+                                     cyclictest=False, build_changes={"can": TWO_BUSES}))
+    m = run.run()
+    assert run.rig.bus_raw.names == ("can0", "can1")  # the daemon's side: one MultiBus over two socket pairs
+    assert m["nodes"] == "process" and m["can_protocol"] == 2
+    assert m["ticks"] >= 0.5 * 3.0 * run.build.rate_hz
+    f = m["frames"]
+    # every Sync went out on both buses; each bus's nodes answered on theirs
+    assert f["syncs"] > 100 and f["nodes_rx"] >= 2 * f["syncs"] and f["nodes_tx"] > 0
+    assert m["sync_interval_us"]["n"] > 100 and m["feedback_age_us"]["n"] > 100
+    assert set(m["tick_split_us"]) >= {"read", "supervise", "write", "publish", "tick"}
+    if m["final_state"] != "RUNNING":  # a trip on this shared VM is reported with its cause, not hidden
+        assert m["stop_reason"] or m["fault_reason"]
+    for ch in (run.rig.nodes_proc, run.rig.mocap_proc):
+        assert ch.proc.poll() is not None
 
 
 def test_socketcan_bus_names_one_channel_per_bus():

@@ -1,4 +1,5 @@
-"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N] [--can-fd | --can-classic]`:
+"""`amrd bench [--json] [--quick] [--skip-loop] [--only-loop] [--loop-pairs N] [--can-fd | --can-classic]
+[--skip-robot] [--robot-seconds S]`:
 performance figures and ratios (docs/performance.md). The loop part's daemon and stand-in nodes speak, per
 rate, the protocol that carries the rate on a real bus (classic at 100 Hz, CAN FD at 500 Hz);
 `--can-fd` / `--can-classic` force one protocol at every rate. The compute parts do not depend on it.
@@ -10,6 +11,7 @@ VM, so judge the ratios measured in one run. Every loop is bounded.
   tick.py        the control update and the daemon's whole tick
   selection.py   mode selection: time, agreement with a fine-step reference, beam search
   loop.py        the daemon's loop running, beside cyclictest (through the loop's and selector's observers)
+  robot.py       the whole tick in real time against the HIL's nodes in their own process, per configuration
   loop_stats.py  the loop runs' statistics (pure)
   sequential.py  the loop checks' verdicts: pairs added until the bootstrap interval decides (pure)
   report.py      the checks against TARGETS and the text report
@@ -40,6 +42,8 @@ def _reexec_single_thread(args) -> int | None:
     argv += ["--loop-pairs", str(args.loop_pairs)] if getattr(args, "loop_pairs", None) else []
     argv += ["--can-fd"] if getattr(args, "can_fd", False) else []
     argv += ["--can-classic"] if getattr(args, "can_classic", False) else []
+    argv += ["--skip-robot"] if getattr(args, "skip_robot", False) else []
+    argv += ["--robot-seconds", str(args.robot_seconds)] if getattr(args, "robot_seconds", None) else []
     return subprocess.call(argv, env=env)
 
 
@@ -76,6 +80,12 @@ def main(args) -> int:
         doc["loop"] = {"skipped": "--skip-loop"}
     else:
         doc["loop"] = bench_loop(args.quick, getattr(args, "loop_pairs", None), fd=fd)
+    if getattr(args, "skip_robot", False):
+        doc["robot"] = {"skipped": "--skip-robot"}
+    else:
+        from .robot import ROBOT_SECONDS, bench_robot
+
+        doc["robot"] = bench_robot(getattr(args, "robot_seconds", None) or (3.0 if args.quick else ROBOT_SECONDS))
     lp0 = doc["loop"]
     if "skipped" in lp0:
         doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from .common import TARGETS
 from .loop import LOOP_PRIORITY
+from .robot import print_robot
 
 
 def _pf(ok) -> str:
@@ -33,6 +34,7 @@ def checks(doc: dict) -> dict:
             "beam J gap <= 2 % (n10, n12)": all(bm[k].get("gap_max", 0.0) <= TARGETS["beam_gap"] for k in bm),
         }
     out = {k: _pf(v) for k, v in checks.items()}
+    out.update(robot_checks(doc))
     lp = doc["loop"]
     if "skipped" not in lp:
         for hz in (100, 500):
@@ -44,6 +46,18 @@ def checks(doc: dict) -> dict:
                 f"bootstrap CI)"] = sq["selection_change"]["verdict"]
             out[f"loop {hz} Hz placement (control SCHED_FIFO {LOOP_PRIORITY} cpu 0, worker SCHED_OTHER nice 10 cpu 1)"] = (
                 _pf(s_["placement_ok"]))
+    return out
+
+
+def robot_checks(doc: dict) -> dict:
+    out = {}
+    rb = doc.get("robot", {})
+    for name, r in rb.get("rows", {}).items():
+        t = r.get("targets")
+        if t is None:
+            continue
+        out[f"robot {name} whole tick p99 <= {100 * t['tick_p99_share_max']:.0f} % of the period"] = _pf(t["tick_p99_ok"])
+        out[f"robot {name} periods missed <= 0.1 %"] = _pf(t["missed_ok"])
     return out
 
 
@@ -149,6 +163,8 @@ def print_report(doc: dict) -> None:
         for k, r in pc.items():
             print(f"  pose_to_can_us {k:16s} p50 {r['p50']:8.0f}   p99 {r['p99']:8.0f}   (n {r['n']}; zenoh loopback pose at "
                   f"100 Hz -> virtual CAN; includes the wait for the next tick)")
+    if "robot" in doc:
+        print_robot(doc["robot"])
     for k, v in doc["checks"].items():
         print(f"  [{v}] {k}")
     print(f"  ({doc['elapsed_s']:.0f} s)")
