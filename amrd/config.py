@@ -301,7 +301,7 @@ SCHEMA = M(
                 "selection_wait": F("bool", False,
                                     doc="at t_k wait for the selection result (deterministic lock-step runs)"),
                 "selection_wait_timeout_s": F("float", 5.0, min=0.0, max=600.0),
-                "phase_lock": F("bool", False, doc="shift the tick's phase so it falls shortly after the expected "
+                "phase_lock": F("bool", True, doc="shift the tick's phase so it falls shortly after the expected "
                                                    "pose arrival (amrd.runtime.phaselock; real time only)"),
                 "phase_lock_margin_s": F("float", 0.0005, min=0.0, max=0.1,
                                          doc="the tick this long after the pose's expected receipt"),

@@ -33,5 +33,9 @@ def test_amrd_run_daemon_has_the_phase_lock_when_the_build_asks():
     assert isinstance(pl, PhaseLock) and pl.margin == 0.001
 
 
-def test_amrd_run_daemon_has_no_phase_lock_by_default():
-    assert _loop_lock() is None
+def test_amrd_run_daemon_has_the_phase_lock_by_default():
+    assert isinstance(_loop_lock(), PhaseLock)
+
+
+def test_amrd_run_daemon_without_the_phase_lock_when_the_build_turns_it_off():
+    assert _loop_lock(phase_lock=False) is None

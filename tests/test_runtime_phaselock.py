@@ -86,11 +86,13 @@ def test_without_a_lock_the_deadlines_are_the_plain_grid():
     assert "phase_lock" not in loop.stats()
 
 
-def test_build_option_is_off_by_default_and_validated():
+def test_build_option_is_on_by_default_and_validated():
     b = load_build("paper-n8")
     rt = b.section("realtime")
-    assert rt["phase_lock"] is False
-    assert from_section(rt, lambda: None) is None
+    assert rt["phase_lock"] is True
+    assert isinstance(from_section(rt, lambda: None), PhaseLock)
+    off = b.with_changes(realtime={"phase_lock": False}).section("realtime")
+    assert from_section(off, lambda: None) is None
     on = b.with_changes(realtime={"phase_lock": True, "phase_lock_margin_s": 0.001}).section("realtime")
     pl = from_section(on, lambda: None)
     assert pl.margin == 0.001 and pl.max_step == rt["phase_lock_max_step_s"]
