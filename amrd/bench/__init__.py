@@ -80,8 +80,8 @@ def main(args) -> int:
         doc["loop"] = {"skipped": "--skip-loop"}
     else:
         doc["loop"] = bench_loop(args.quick, getattr(args, "loop_pairs", None), fd=fd)
-    if getattr(args, "skip_robot", False):
-        doc["robot"] = {"skipped": "--skip-robot"}
+    if args.skip_loop or getattr(args, "skip_robot", False):
+        doc["robot"] = {"skipped": "--skip-loop" if args.skip_loop else "--skip-robot"}
     else:
         from .robot import ROBOT_SECONDS, bench_robot
 
