@@ -4,9 +4,10 @@ The tick hands over a snapshot (`telemetry.snapshot`: references to the values o
 what the tick replaces anyway, no statistics); a thread of its own builds the document from it
 (`telemetry.telemetry_doc`, with the rings' percentiles) and gives it to the NetPort, whose publisher
 thread encodes and sends it. A snapshot the thread has not taken yet when the next one comes is replaced
-(the latest counts; `dropped` counts the replaced ones). The tick's split statistics
-(`amrd.runtime.ticksplit`) are computed here too, at most once every `split_every_s`, and carried in
-every document until the next computation (`timing.tick_split`).
+(the latest counts; `dropped` counts the replaced ones). The statistics — the rings' percentiles
+(`timing.lateness_us`, `timing.tick_us`) and the tick's split (`timing.tick_split`,
+amrd.runtime.ticksplit) — are computed here at most once every `split_every_s` (1 s) and carried in every
+document until the next computation; the counters (ticks, overruns, skipped) are every document's own.
 
 Without the thread (`start()` not called: lock-step and direct `tick()` calls), `hand()` builds and
 publishes at once, on the caller's thread, so a caller that ticks gets the document of that tick.
@@ -29,6 +30,7 @@ class TelemetryPublisher:
         self.last: dict | None = None  # the last document built
         self.split_doc: dict | None = None
         self._split_t = -float("inf")
+        self._rings = None  # the timing block's percentiles, refreshed with the split
         self._slot = None  # (snapshot, now, seq) not taken yet
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -80,10 +82,12 @@ class TelemetryPublisher:
 
     def _publish(self, snap, now: float, seq: int) -> None:
         t = time.monotonic()
-        if self.split is not None and t - self._split_t >= self.split_every_s:
+        if self._rings is None or t - self._split_t >= self.split_every_s:
             self._split_t = t
-            self.split_doc = compact(self.split.stats())
-        doc = tm.telemetry_doc(snap, now, seq)
+            self._rings = tm.ring_stats(snap)
+            if self.split is not None:
+                self.split_doc = compact(self.split.stats())
+        doc = tm.telemetry_doc(snap, now, seq, self._rings)
         doc["timing"]["tick_split"] = self.split_doc
         self.last = doc
         self.built += 1

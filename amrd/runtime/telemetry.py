@@ -73,11 +73,21 @@ def snapshot(d, now: float) -> SimpleNamespace:
         selector=SimpleNamespace(worker=d.selector.worker))
 
 
-def telemetry_doc(d, now: float, seq: int) -> dict:
+def ring_stats(d) -> dict:
+    """The timing block's percentiles (lateness and tick duration over the rings): the costly part of a
+    document, which the publisher computes at most once a second and carries in between."""
+    ls = d.loop.stats()
+    return {"lateness_us": {k: ls["lateness_us"][k] for k in ("p50", "p99", "max")},
+            "tick_us": {k: v for k, v in d.tick_ring.stats(1e6).items() if k in ("p50", "p99", "max")}}
+
+
+def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:
+    """`rings`: ring_stats(d) computed earlier (None: now)."""
     r = d.reading
     n, n_w = d.n, d.n_w
     nan_n, nan_w = np.full(n, np.nan), np.full(n_w, np.nan)
-    ls = d.loop.stats()
+    rings = rings if rings is not None else ring_stats(d)
+    loop = d.loop
     t = now - d.t_open
     return {
         "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t),
@@ -95,9 +105,7 @@ def telemetry_doc(d, now: float, seq: int) -> dict:
         "obstacle_vel": [[f(x), f(y)] for x, y in d.obstacle_vel],
         "faults": list(d.faults), "stop_reason": d.stop_reason,
         "pose_age_s": f(d.pose_guard.age(now)), "pose_seq": d.pose_seq,
-        "timing": {"ticks": d.ticks, "overruns": ls["overruns"], "skipped": ls["skipped"],
-                   "lateness_us": {k: ls["lateness_us"][k] for k in ("p50", "p99", "max")},
-                   "tick_us": {k: v for k, v in d.tick_ring.stats(1e6).items() if k in ("p50", "p99", "max")}},
+        "timing": {"ticks": d.ticks, "overruns": loop.overruns, "skipped": loop.skipped, **rings},
         "selection": {"last_ms": f(d.sel_last_ms), "fallback": bool(d.sel_fallback), "late": d.sel_late,
                       "worker": d.selector.worker},
     }
