@@ -287,6 +287,10 @@ SCHEMA = M(
                 "lock_memory": F("bool", False),
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True),
                 "freeze_gc": F("bool", True),
+                "switch_interval_s": F("float", 0.0002, min=1e-5, max=0.1, nullable=True,
+                                       doc="the interpreter's thread switch interval (sys.setswitchinterval): "
+                                           "the longest the control thread waits for the interpreter lock "
+                                           "another thread holds; null = Python's (5 ms)"),
                 "selection_worker": F("str", "process", choices=("process", "thread", "inline")),
                 "selection_cpu": L(F("int", min=0, max=1023), None, nullable=True,
                                    doc="CPUs of the selection worker process (keep it off the control thread's)"),
@@ -297,7 +301,7 @@ SCHEMA = M(
                 "selection_wait": F("bool", False,
                                     doc="at t_k wait for the selection result (deterministic lock-step runs)"),
                 "selection_wait_timeout_s": F("float", 5.0, min=0.0, max=600.0),
-                "phase_lock": F("bool", False, doc="shift the tick's phase so it falls shortly after the expected "
+                "phase_lock": F("bool", True, doc="shift the tick's phase so it falls shortly after the expected "
                                                    "pose arrival (amrd.runtime.phaselock; real time only)"),
                 "phase_lock_margin_s": F("float", 0.0005, min=0.0, max=0.1,
                                          doc="the tick this long after the pose's expected receipt"),
