@@ -116,13 +116,18 @@ def _summary_line(m: dict) -> str:
         c = m["cyclictest_us"]
         parts.append(f"cyclictest_us p50/p99/max={c['p50']:.0f}/{c['p99']:.0f}/{c['max']:.0f}")
     parts.append(f"final_state={m.get('final_state')}")
+    if "stability_margin_plant_min_m" in m:
+        parts.append(f"plant_margin_min={m['stability_margin_plant_min_m']:.4f}m")
+    if m.get("tip_events"):
+        parts.append("TIPPED t=" + ",".join(f"{e['t']:.2f}" for e in m["tip_events"]))
     if m.get("trips"):
         parts.append("trips=" + ",".join(f"{k}:{v}" for k, v in m["trips_by_cause"].items()))
     return " ".join(parts)
 
 
 def _expect_failures(sc, m: dict) -> list[str]:
-    out = []
+    out = [f"tipped at t={ev['t']:.2f} s on axes {ev['grounded']} (margin {ev['margin_m']:.4f} m)"
+           for ev in m.get("tip_events", [])]
     e = sc.expect or {}
     if e.get("collisions") is not None and m.get("collisions", 0) > e["collisions"]:
         out.append(f"collisions {m['collisions']} > {e['collisions']}")

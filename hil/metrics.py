@@ -18,6 +18,7 @@ DETERMINISTIC_KEYS = (
     "head_error_max_m",
     "stability_violations", "stability_margin_min_m", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches",
     "ticks", "running_ticks", "final_state", "slip", "slip_transition", "slip_steady", "frames",
+    "tip_events", "stability_margin_plant_min_m",
 )
 
 
@@ -75,6 +76,7 @@ def run_metrics(run, wall: float) -> dict:
                  clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
                  stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
     m["contacts_physical"] = int(rig.plant.contacts)
+    m.update(rig.plant.support_summary())  # tip_events, stability_margin_plant_min_m (`hil.plant`)
     m["mode_switches"] = int(st.get("counters", {}).get("mode_switches", m.get("mode_switches_seen", 0)))
     m["ticks"] = int(st["ticks"])
     m["overruns"] = int(st["overruns"])

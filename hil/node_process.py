@@ -141,7 +141,7 @@ def _result(recorder, nodes, plant, truth, rss0: int, rss1: int) -> str:
         "node_stats": [{"gaps": nd.stats.gaps, "timeouts": nd.stats.timeouts} for nd in nodes.nodes],
         "node_states": [s.name for s in nodes.states()],
         "contacts": int(plant.contacts), "slip_summary": plant.slip_summary(),
-        "pitch_transition_s": plant.pitch_transition_s,
+        "pitch_transition_s": plant.pitch_transition_s, "support_summary": plant.support_summary(),
         "timing": nodes.timing(), "rss_kb": {"start": rss0, "end": rss1},
     }
     return base64.b64encode(pickle.dumps(doc)).decode()

@@ -13,6 +13,9 @@ time), so command timeout (in SYNC ticks) and SYNC timeout (in seconds) both wor
 Protocol: the build's `can.fd` selects protocol 2 (CAN FD: set-points in the broadcast SyncCommand, one
 Feedback frame per node, FD frames with bit-rate switching) instead of protocol 1 (classic CAN).
 
+The plant's own faults (`plant_faults`, at each SYNC): a fallen robot's nodes latch OVERCURRENT, a pitch
+servo stalled against its axis' load latches PITCH_STALL.
+
 Fault hooks (used by `hil.faults`): `rx_loss` / `tx_loss` drop frames with a seeded probability,
 `silent` nodes neither receive nor transmit (a dead node), `inject_error_frames(k)` puts CAN error frames on
 the bus. Miswiring (`hil.miswire`, the bring-up faults of docs/commissioning.md): node ids on the wrong
@@ -264,11 +267,25 @@ class VirtualNodes:
                 p.set_wheel_free(k, free)
                 p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
 
+    def plant_faults(self) -> None:
+        """What the servos of the plant make their nodes report: a fallen robot's servos stall against the
+        ground (OVERCURRENT on every node); a pitch servo stalled against its axis' load (PITCH_STALL)."""
+        p = self.plant
+        stalled = p.pitch_stalled()
+        for i, node in enumerate(self.nodes):
+            if i in self.silent:
+                continue
+            if p.tipped and not node.faults & fp.Fault.OVERCURRENT:
+                self._send(node.report_fault(fp.Fault.OVERCURRENT), i)
+            if stalled[i] and not node.faults & fp.Fault.PITCH_STALL:
+                self._send(node.report_fault(fp.Fault.PITCH_STALL), i)
+
     def _after_sync(self, now: float, channel=None) -> bool:
         """A SYNC (on `channel` of several buses: its nodes answer). True when it completes a tick: one bus, or
         the last of the buses' SYNCs."""
         if self._sync_cb is not None:
             self._sync_cb(now)  # the runner advances the plant to `now` under the previous command
+        self.plant_faults()
         self.apply()
         if self._chan_of is not None:
             self.feedback(channel)
@@ -299,7 +316,7 @@ class VirtualNodes:
             wr = [0.0, 0.0]
             d = self.wheel_dir[i]  # the node's encoder turns with its motor: its own frame
             for slot, k in enumerate(ks):
-                wa[slot] = float(d * p.wheel_angle[k])
-                wr[slot] = float(d * p.wheel_cmd[k])
+                a, r = p.wheel_encoder(k)
+                wa[slot], wr[slot] = float(d * a), float(d * r)
             frames = node.feedback_frames(_wrap(yaw), yaw_rate, tuple(wa), tuple(wr), _PITCH[p.pitch_state(i)])
             self._send(frames, i)

@@ -115,7 +115,8 @@ class XprocRig(Rig):
         mc = self.mocap_proc.request(op="finish")
         c = res["counters"]
         self.plant = SimpleNamespace(contacts=res["contacts"], slip_summary=lambda: res["slip_summary"],
-                                     pitch_transition_s=res["pitch_transition_s"])
+                                     pitch_transition_s=res["pitch_transition_s"],
+                                     support_summary=lambda: res["support_summary"])
         self.nodes = SimpleNamespace(counters=SimpleNamespace(**c),
                                      nodes=[SimpleNamespace(stats=SimpleNamespace(**s)) for s in res["node_stats"]],
                                      states=lambda: [SimpleNamespace(name=n) for n in res["node_states"]])

@@ -18,6 +18,8 @@ from amrd.schema import ConfigError, F, L, M, load_named_document, validate
 
 from .mocap import MocapParams
 from .plant import ObstacleSpec, PlantParams
+from .plant_params import SCHEMA as PLANT_SCHEMA
+from .plant_params import plant_params
 
 FAULT_TYPES = ("pose_dropout", "pose_delay", "can_loss", "silent_node", "bus_errors", "estop", "obstacle_jump")
 
@@ -65,16 +67,7 @@ SCHEMA = M({
         "dropout_frames": F("float", 1.0, min=1.0, max=1e4, doc="mean length of a dropout [samples]"),
         "obstacle_noise_m": F("float", 0.0, min=0.0, max=1.0),
     }, {}),
-    "plant": M({
-        "mu": F("float", 0.8, min=0.0, max=5.0),
-        "substep_hz": F("float", 1000.0, min=50.0, max=20000.0),
-        "iterations": F("int", 20, min=1, max=200),
-        "yaw_torque_nm": F("float", 3.0, min=0.0, max=1000.0),
-        "pitch_transition_s": F("float", None, nullable=True, min=0.0, max=10.0,
-                                doc="override of the build's limits.pitch_transition_s (null = the build's)"),
-        "link_radius_m": F("float", 0.0, min=0.0, max=1.0),
-        "physical_obstacles": F("bool", True),
-    }, {}),
+    "plant": PLANT_SCHEMA,
     "faults": L(_FAULT, []),
     "soak": M({"repeat_s": F("float", None, nullable=True, min=1.0, max=1e6,
                              doc="obstacle pass period in a soak (default: duration_s)")}, {}),
@@ -179,7 +172,7 @@ def parse_scenario(doc, source: str = "<scenario>", build: Build | str | None = 
         controller=v["controller"] or b.controller, seed=v["seed"], w0=tuple(v["initial"]["w"]),
         phi0=tuple(phi) if phi is not None else None, trajectory=trajectory, reference=reference,
         obstacles=[_obstacle_spec(o, v["seed"], v["duration_s"]) for o in v["obstacles"]],
-        mocap=MocapParams(**v["mocap"]), plant=PlantParams(**v["plant"]),
+        mocap=MocapParams(**v["mocap"]), plant=plant_params(v["plant"]),
         faults=[Fault(**{**f, "dp": tuple(f["dp"])}) for f in v["faults"]],
         soak_repeat_s=v["soak"]["repeat_s"], expect=v["expect"], source=source, raw=v,
     )

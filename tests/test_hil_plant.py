@@ -31,17 +31,18 @@ def test_initial_geometry_matches_the_model(name):
     assert sum(wh.active is not None for wh in p.wheels) == b.n_w
 
 
-def test_static_loads_sum_to_the_weight_and_move_off_lifted_axes(paper):
-    p = Plant(paper)
+def test_lever_loads_of_the_ideal_preset_sum_to_the_weight_and_move_off_lifted_axes(paper):
+    """The `ideal` preset keeps the lever rule along the chain (no tipping)."""
+    p = Plant(paper, PlantParams.ideal())
     total = (paper.head_mass + paper.seg_mass.sum()) * G
-    grounded = np.ones(paper.n, dtype=bool)
-    assert p._loads_for(grounded).sum() == pytest.approx(total)
-    lifted = grounded.copy()
-    lifted[[2, 3]] = False
-    load = p._loads_for(lifted)
-    assert load.sum() == pytest.approx(total)
-    assert load[2] == load[3] == 0.0
-    assert load[1] > p._loads_for(grounded)[1] and load[4] > p._loads_for(grounded)[4]
+    grounded = p.axis_load.copy()
+    assert grounded.sum() == pytest.approx(total)
+    p.set_lift(2, True)
+    p.set_lift(3, True)
+    p.step(0.2)
+    assert p.axis_load.sum() == pytest.approx(total)
+    assert p.axis_load[2] == p.axis_load[3] == 0.0
+    assert p.axis_load[1] > grounded[1] and p.axis_load[4] > grounded[4]
 
 
 def test_yaw_servo_rate_sign_and_encoder(paper):
@@ -133,7 +134,8 @@ def test_friction_limit_lets_a_wheel_slip():
 def test_direct_drive_tracks_the_paper_line_with_small_slip(paper):
     """The kinematic controller (eq 21) drives the plant directly: the plant follows the commanded joint and
     wheel rates (head on the line within 2 mm, slip a fraction of a percent)."""
-    pl = Plant(paper, obstacles=[ObstacleSpec("o1", (-0.3, -0.1), (0.0, 0.01), 0.03)])
+    # ideal servos: the test is about the controller and the contacts, not the actuators' lag
+    pl = Plant(paper, PlantParams.ideal(), obstacles=[ObstacleSpec("o1", (-0.3, -0.1), (0.0, 0.01), 0.03)])
     r = drive(paper, pl, paper_trajectory(), duration=12.0, controller="smooth")
     err = np.hypot(*(r["w"][:, :2] - r["w_d"][:, :2]).T)
     assert err.max() < 2e-3

@@ -15,7 +15,7 @@ def test_soak_repeats_the_obstacle_pass_with_bounded_recording():
     run = HilRun(sc, RunOptions(duration=4.0, soak=True, keep_series=False, cyclictest=False, progress=False,
                                 rss_every_s=0.5))
     m = _soak_summary(run.run())
-    assert max(run.plant._obst_pass_start) >= 3.0  # restarted at least twice
+    assert max(run.plant.obst.pass_start) >= 3.0  # restarted at least twice
     assert run.series["t"].size == 0  # nothing kept per tick
     assert m["rss_kb"]["samples"] >= 2 and m["rss_kb"]["start"] > 0
     assert m["collisions"] == 0 and m["final_state"] == "RUNNING"
