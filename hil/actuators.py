@@ -2,9 +2,11 @@
 
 VelocityLoops  n rate servos (yaw joints, or wheel motors): the motor rate r follows the command c as a
                first-order loop, dr = clamp(2 pi f_b (c - r) h, +-a_max h), |r| <= rate_max; between the
-               motor and the output a play of width b: the motor-side gap g moves by r h within [-b/2, b/2],
-               and the output is driven (at r) only while the gap is closed (at +-b/2); while the motor
-               crosses the play the output is free (the gear faces are apart).
+               motor and the output a play of width b. Wheel motors: the motor-side gap g moves by r h within
+               [-b/2, b/2] and the wheel is driven only while the gap is closed (at +-b/2); while the motor
+               crosses the play the wheel rolls freely. Yaw servos (`touching`): the motor angle stays within
+               +-b/2 of the output's; the output is driven at r while the gear faces touch, else it is free
+               (it moves as the chain on its wheels moves it).
 Encoders       the output angle and rate as the node reads them: quantised to 2 pi / counts, `latency_s` old
                (to first order: angle - latency rate).
 PitchServos    per axis the grip g in [0, 1] (1 grounded): moves towards its request at 1/T, slowed along the
@@ -29,6 +31,7 @@ class VelocityLoops:
         self.gap = np.zeros(n)  # position of the motor in its play [rad], in [-b/2, b/2]
         self.ideal = math.isinf(p.bandwidth_hz) and math.isinf(p.accel_max) and p.backlash_rad == 0.0
         self.engaged = np.ones(n, dtype=bool)
+        self.motor_angle: np.ndarray | None = None  # `touching`: the motor's angle, from the output's at the start
 
     def step(self, cmd: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
         p = self.p
@@ -48,6 +51,17 @@ class VelocityLoops:
             return self.rate, self.engaged
         self.gap = np.minimum(np.maximum(self.gap + self.rate * h, -half), half)
         return self.rate, np.abs(self.gap) >= half * (1.0 - 1e-9)  # crossing the play: the output is free
+
+    def touching(self, output: np.ndarray, h: float) -> np.ndarray:
+        """A servo whose encoder reads its output (yaw): the motor angle m integrates the motor rate and stays
+        within the play of the output angle (m in [out - b/2, out + b/2]: it cannot pass its output); -> (n,)
+        bool, the gear faces touch (|out - m| = b/2) and the motor drives the output, else the output is free."""
+        half = 0.5 * self.p.backlash_rad
+        if self.motor_angle is None:
+            self.motor_angle = np.array(output, dtype=float)
+        m = np.minimum(np.maximum(self.motor_angle + self.rate * h, output - half), output + half)
+        self.motor_angle = m
+        return np.abs(output - m) >= half * (1.0 - 1e-6)
 
     def k(self, h: float) -> float:
         """The loop's gain over one step h (1: the rate reaches its command at once)."""

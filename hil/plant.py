@@ -5,7 +5,7 @@ Bodies (docs/design.md §Model geometry, 0-based indices):
   link i from joint_i to joint_{i+1} (length 2 l), body frame origin at axis_i, local +x along e(theta_i).
 The body angle of every pymunk body is its attitude theta (so theta_h = head.angle, phi_i = link_i.angle -
 link_{i-1}.angle). Yaw joints are PivotJoints at joint_i, driven by a SimpleMotor (the yaw servo's output:
-rate from its velocity loop, 0 while the motor crosses its play; max_force = its torque limit) and bounded
+rate from its velocity loop; max_force = its torque limit, 0 while the joint is inside its play) and bounded
 by a RotaryLimitJoint at the build's joint_angle.
 
 The rooms: `hil.support` (geometry from the build's parameters, the contact loads and the support margin),
@@ -93,7 +93,7 @@ class Plant:
         self.wheel_angle = np.zeros(b.n_w)  # motor-side angle, integral of the motor rate
         self.wheel_rate = np.zeros(b.n_w)  # motor rate
         self.wheel_engaged = np.ones(b.n_w, dtype=bool)
-        self._motor_set = (None, float(p.yaw_torque_nm))  # (rates, torque) last given to the pymunk motors
+        self._motor_set = (None, None)  # (rates, torques) last given to the pymunk motors
         self.lift_req = np.zeros(n, dtype=bool)
         self.wheel_free = np.zeros(b.n_w, dtype=bool)  # a wheel whose servo is off rolls freely
         self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
@@ -293,16 +293,17 @@ class Plant:
 
     def _actuate(self, h: float) -> None:
         """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
-        rate, engaged = self.yaw_loop.step(self.yaw_cmd, h)
-        torque = 0.0 if self.tipped else float(self.p.yaw_torque_nm)
-        out = np.where(engaged, rate, 0.0)  # crossing its play, the motor does not turn the joint: it holds
-        if torque != self._motor_set[1]:
-            for m in self.motors:
-                m.max_force = torque
-        if self._motor_set[0] is None or (out != self._motor_set[0]).any():
-            for i, m in enumerate(self.motors):
-                m.rate = -float(out[i])  # chipmunk: b.w - a.w = -rate
-        self._motor_set = (out, torque)
+        rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
+        torque = np.full(self.n, 0.0 if self.tipped else float(self.p.yaw_torque_nm))
+        if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
+            torque[~self.yaw_loop.touching(self.phi(), h)] = 0.0
+        last_rate, last_torque = self._motor_set
+        for i, m in enumerate(self.motors):
+            if last_rate is None or rate[i] != last_rate[i]:
+                m.rate = -float(rate[i])  # chipmunk: b.w - a.w = -rate
+            if last_torque is None or torque[i] != last_torque[i]:
+                m.max_force = float(torque[i])
+        self._motor_set = (rate.copy(), torque)
         self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h)
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 
