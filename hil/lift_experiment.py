@@ -134,15 +134,15 @@ def _trajectory(sc: Scenario):
 
 
 def experiment(scenario: str = "paper", duration: float | None = None, controllers=("smooth", "previous"),
-               policies=POLICIES) -> dict:
-    """{controller: {policy: summary}} on the scenario's plant, build and initial state."""
+               policies=POLICIES, plant_params=None) -> dict:
+    """{controller: {policy: summary}} on the scenario's plant (or `plant_params`), build and initial state."""
     sc = load_scenario(scenario)
     traj = _trajectory(sc)
     dur = float(duration if duration is not None else sc.duration_s)
     out: dict = {}
     for c in controllers:
         for p in policies:
-            plant = Plant(sc.build, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
+            plant = Plant(sc.build, plant_params or sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
             s = drive_sequenced(sc.build, plant, traj, dur, c, p)
             out.setdefault(c, {})[p] = summarize(sc.build, s, plant.pitch_transition_s)
     return out

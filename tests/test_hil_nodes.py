@@ -1,4 +1,5 @@
 """Virtual segment nodes on python-can's virtual bus, driven by a minimal host written with the protocol's codec."""
+import math
 import uuid
 
 import can
@@ -106,7 +107,9 @@ def test_feedback_reports_the_plant_encoders(rig):
     fb = {m.node: m for m in host.drain() if isinstance(m, fp.Feedback)}
     phi = plant.phi()
     for i, nid in enumerate(b.node_ids):
-        assert fb[nid].yaw == pytest.approx(phi[i], abs=2e-4)
+        # what the servo's encoder reads (quantised, a feedback latency old), within the CAN scaling
+        assert fb[nid].yaw == pytest.approx(plant.encoders(i)[0], abs=2e-4)
+        assert abs(fb[nid].yaw - phi[i]) < 2e-4 + 2 * math.pi / 4096 + 0.002 * 0.5
         assert fb[nid].pitch is fp.PitchState.GROUNDED
     assert phi[7] > 0.1
 

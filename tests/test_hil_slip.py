@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from hil.lift_experiment import experiment, main as experiment_main
+from hil.plant import PlantParams
 from hil.slip import split_slip, transition_mask
 
 pytestmark = pytest.mark.hil
@@ -43,7 +44,9 @@ def test_split_slip_ratios_maxima_and_times():
 
 
 def test_centred_lift_sequence_halves_the_previous_controllers_transition_slip():
-    r = experiment("paper", 4.0, controllers=("previous",), policies=("at_switch", "centred"))["previous"]
+    # ideal servos: the test is about the lift sequencing (the actuators' lag adds steady slip of its own)
+    r = experiment("paper", 4.0, controllers=("previous",), policies=("at_switch", "centred"),
+                   plant_params=PlantParams.ideal())["previous"]
     at, ce = r["at_switch"], r["centred"]
     assert at["mode_switches"] >= 2 and ce["mode_switches"] == at["mode_switches"]
     # at_switch: the slip is in the transitions, far above the rest of the run
