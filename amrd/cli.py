@@ -41,19 +41,37 @@ def cmd_check_config(args) -> int:
     return 0 if ok else 2
 
 
+def _print_sim(s: dict) -> None:
+    print(f"{s['build']}: {s['controller']} controller, {s['n_modes']} {s['modes']} modes, {s['duration_s']:g} s")
+    for k in ("head_error_max_m", "head_error_final_m", "clearance_min_m", "collisions", "d_min_m",
+              "avoidance_clearance_min_m", "avoidance_gain_m", "jump_at_switch_phi_dot", "jump_at_switch_rho_dot",
+              "max_jump_phi_dot", "max_jump_rho_dot", "max_abs_phi_dot", "rate_limited_steps", "min_singularity",
+              "selections", "selection_ms_median", "stability_violations", "mode_switches", "stop_reason"):
+        if k in s:
+            print(f"  {k:26s} {s[k]:.6g}" if isinstance(s[k], float) else f"  {k:26s} {s[k]}")
+
+
 def cmd_sim(args) -> int:
+    from .metrics import avoidance_gain, jump_ratio
     from .sim import simulate
     from .sim_inputs import sim_inputs
 
     build, kw = sim_inputs(args, load_build(args.build))
     runs = {}
     controllers = [args.controller]
-    if args.plot and args.compare:
+    if args.compare or (args.plot and args.compare is None):
         controllers = ["smooth", "previous"]
     for c in controllers:
         runs[c] = simulate(build, controller=c, modes=args.modes, duration=args.duration,
                            progress=_progress_printer(f"sim {c}"), **kw)
     main = runs[args.controller]
+    if args.compare:  # the grounded baseline: the avoidance gain of each controller at matched times
+        g = simulate(build, controller=args.controller, modes="grounded", duration=args.duration,
+                     progress=_progress_printer("sim grounded"), **kw)
+        for r in runs.values():
+            r.summary["avoidance_gain_m"] = avoidance_gain(r.series["t"], r.series["clearance"], g.series["t"],
+                                                           g.series["clearance"], r.summary["avoidance_from_s"])
+        runs["grounded"] = g
     for r in runs.values():
         if r.summary["stop_reason"]:
             print(f"sim {r.summary['controller']}: the supervisor stopped the robot at t = {r.summary['stopped_at_s']:g} s "
@@ -63,27 +81,30 @@ def cmd_sim(args) -> int:
 
         paths = plots.paper_figures(build, main.series, args.plot, prefix=f"{args.controller}_{main.summary['modes']}",
                                     title=f"{build.name}, {args.controller} controller, {main.summary['modes']} modes")
-        if len(runs) > 1:
-            for c, r in runs.items():
+        pair = {c: r for c, r in runs.items() if c in ("smooth", "previous")}
+        if len(pair) > 1:
+            for c, r in pair.items():
                 if c != args.controller:
                     paths += plots.paper_figures(build, r.series, args.plot, prefix=f"{c}_{r.summary['modes']}",
                                                  title=f"{build.name}, {c} controller, {r.summary['modes']} modes")
             from pathlib import Path
 
-            paths.append(plots.overlay_phi_dot({c: r.series for c, r in runs.items()}, build.n,
+            paths.append(plots.overlay_phi_dot({c: r.series for c, r in pair.items()}, build.n,
                                                Path(args.plot) / "phi_dot_compare.png"))
         for p in paths:
             print(f"wrote {p}", file=sys.stderr)
+    doc = main.summary
+    if args.compare:
+        doc = {"smooth": runs["smooth"].summary, "previous": runs["previous"].summary,
+               "grounded": runs["grounded"].summary,
+               "jump_ratio": jump_ratio(runs["smooth"].summary, runs["previous"].summary)}
     if args.json:
-        print(json.dumps(main.summary))
-    else:
-        s = main.summary
-        print(f"{s['build']}: {s['controller']} controller, {s['n_modes']} {s['modes']} modes, {s['duration_s']:g} s")
-        for k in ("head_error_max_m", "head_error_final_m", "d_min_m", "d_min_after_m", "max_jump_phi_dot",
-                  "max_jump_rho_dot", "max_abs_phi_dot", "rate_limited_steps", "min_singularity", "selections",
-                  "selection_ms_median", "stability_violations", "mode_switches", "collisions", "clearance_min_m",
-                  "stop_reason"):
-            print(f"  {k:22s} {s[k]:.6g}" if isinstance(s[k], float) else f"  {k:22s} {s[k]}")
+        print(json.dumps(doc))
+        return 0
+    for r in runs.values():
+        _print_sim(r.summary)
+    if args.compare:
+        print("previous / smooth: " + ", ".join(f"{k} {v:.1f}x" for k, v in doc["jump_ratio"].items() if v is not None))
     return 0
 
 
@@ -114,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mode table (default: the build's; grounded = one mode, every axis grounded)")
     s.add_argument("--duration", type=float, default=25.0, help="simulated seconds (default 25)")
     s.add_argument("--plot", metavar="DIR", help="write paper-style figures (PNG) into DIR")
+    s.add_argument("--compare", dest="compare", action="store_true", default=None,
+                   help="also run the other controller and the grounded baseline: JSON {smooth, previous, grounded, "
+                        "jump_ratio}, each controller with its avoidance_gain_m (docs/metrics.md)")
     s.add_argument("--no-compare", dest="compare", action="store_false",
                    help="with --plot, do not also run the other controller for the comparison figure")
     s.add_argument("--json", action="store_true", help="print one JSON object of metrics on stdout")

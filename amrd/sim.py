@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,23 +18,20 @@ from .config import Build
 from .control import supervisor as sv
 from .control.selection import select_mode
 from .control.trajectory import paper_trajectory
-from .model.kinematics import joint_points
+from .metrics import clearance, run_metrics
 from .model.stability import stability_margin
 
 
-def body_clearance(build: Build, w, phi, obstacles, radii) -> float:
-    """min over the obstacles (k, 2) of the distance of the centre to the body's centre line (head and
-    links, `joint_points`) less the radius (k,) [m]; < 0 is a collision (the HIL plant's `clearance`)."""
-    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 2)
-    if not obstacles.shape[0]:
-        return np.inf
-    jp = joint_points(build, np.asarray(w, dtype=float), np.asarray(phi, dtype=float))
-    a = np.vstack((np.asarray(w, dtype=float)[None, :2], jp[:-1]))
-    ab = jp - a
-    p = obstacles[:, None, :]  # (k, 1, 2) against the (n+1) segments
-    tt = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    d = np.hypot(*(a + tt[..., None] * ab - p).transpose(2, 0, 1)).min(axis=1)
-    return float((d - np.asarray(radii, dtype=float).reshape(-1)).min())
+# `amrd sim --paper`: the paper's section 4 as it is written, beside the robot-safe default. The paper selects
+# at every t_k from the state at t_k (t_0 included), with the full mode table and unbounded joint rates; its
+# pitch joints switch at once (its section 3.1). The selection's prediction step is one control period.
+PAPER_PRESET = {
+    "limits": {"joint_rate": 50.0, "wheel_rate": 500.0, "pitch_transition_s": 0.01},  # the schema's maxima
+    "control": {"lift_sequence": "at_switch"},
+    "modes": {"table": "full"},
+    "selection": {"prediction_dt": 0.01},
+}
+SELECT_AT = ("lead", "t_k")
 
 
 def paper_obstacle(t: float):
@@ -88,16 +85,14 @@ class _PitchServos:
 
 
 def _summary(build: Build, controller: str, table, series: dict, steps: int, dt: float, count: dict,
-             servos: _PitchServos) -> dict:
-    """The summary figures of a run (see `simulate`) from its series and counters."""
+             servos: _PitchServos, radii) -> dict:
+    """The summary figures of a run (see `simulate`; the shared ones from `amrd.metrics.run_metrics`)."""
     n = build.n
     T = len(series["t"])
     u = series["u"].reshape(T, build.m)
-    jumps = np.abs(np.diff(u, axis=0))
     err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(0)
-    after = series["d_min"][series["t"] >= build.dT - 1e-9] if T else np.zeros(0)
-    coll = series["clearance"] < 0 if T else np.zeros(0, dtype=bool)
-    collisions = int(np.count_nonzero(coll[1:] & ~coll[:-1]) + (1 if T and coll[0] else 0))
+    shared = run_metrics(build, series["t"], series["w"].reshape(T, 3), series["phi"].reshape(T, n), u,
+                         series["mode"], series["obstacles"].reshape(T, -1, 2), radii, c=series["clearance"])
     sel_ms = count["sel_ms"]
 
     def fig(a, f):  # a figure of the recorded steps; None when there are none (a stop at the first step)
@@ -109,15 +104,10 @@ def _summary(build: Build, controller: str, table, series: dict, steps: int, dt:
         "n_modes": len(table),
         "duration_s": steps * dt,
         "dt_s": dt,
-        "max_jump_phi_dot": float(jumps[:, :n].max()) if T > 1 else 0.0,
-        "max_jump_rho_dot": float(jumps[:, n:].max()) if T > 1 and build.n_w else 0.0,
-        "d_min_m": fig(series["d_min"], np.min),
-        "d_min_after_m": fig(after, np.min),
+        **shared,
         "head_error_max_m": fig(err, np.max),
         "head_error_final_m": fig(err, lambda e: e[-1]),
         "min_singularity": fig(series["s"], np.min),
-        "collisions": collisions,
-        "clearance_min_m": fig(series["clearance"], np.min) if T and np.isfinite(series["clearance"]).any() else None,
         "selections": count["selections"],
         "selection_fallbacks": count["fallbacks"],
         "selection_ms_median": float(np.median(sel_ms)) if sel_ms else 0.0,
@@ -133,24 +123,38 @@ def _summary(build: Build, controller: str, table, series: dict, steps: int, dt:
     }
 
 
+def _select(build: Build, table, prediction, current, controller: str, count: dict, record):
+    """One selection inline, counted (and recorded for `amrd bench` when `record` is a list)."""
+    if record is not None:
+        record.append((prediction, np.array(current, dtype=bool)))
+    r = select_mode(build, table, prediction, current=current, controller=controller)
+    count["sel_ms"].append(r.elapsed_ms)
+    count["selections"] += 1
+    count["fallbacks"] += r.fallback
+    return r
+
+
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
              dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
-             phi0=None, record: list | None = None, w0=None, obstacle_radius=None) -> SimRun:
+             phi0=None, record: list | None = None, w0=None, obstacle_radius=None, select_at: str = "lead") -> SimRun:
     """Run the closed loop on the kinematic model. phi0 (n,) is the initial shape (default `initial_shape`),
     w0 (3,) the initial head pose (default w_d(0)); obstacle: t -> (positions (k,2), velocities (k,2)),
     called once per step; obstacle_radius (k,) [m] (None: points), in the cost (d_i to the edge) and in
     the collision count.
 
+    select_at: 'lead' (the robot's: the selection for t_k starts at t_k - realtime.selection_lead_s from the
+    state predicted to t_k, the first interval [t_0, t_1) runs all grounded) or 't_k' (the paper's: at
+    every t_k, t_0 included, from the state measured at t_k; the selection result is in force from that
+    tick on, as if it took no time).
+
     record: if a list, every selection's input is appended to it as (Prediction, current lifted (n,) bool)
     — the recorded states of `amrd bench` (deterministic).
 
-    Summary figures: d_min_m is the minimum of d_min over the whole run; d_min_after_m over t >= t_1 = dT,
-    the first switching time at which a mode other than all grounded can be in force (the first interval
-    runs all grounded), so it measures the avoidance and not the starting distance. max_abs_phi_dot <=
+    Summary figures: the shared ones of `amrd.metrics.run_metrics` (docs/metrics.md: clearance_min_m and
+    collisions of the footprint, d_min_m of eq (29), avoidance_clearance_min_m from t_2 on, the jumps at
+    the switching ticks and the whole-run maxima), and the simulator's own: max_abs_phi_dot <=
     limits.joint_rate by the supervisor's rate limits; rate_limited_steps counts the scaled steps;
-    stability_violations the stability guard's trips (measured state unstable in the selected mode);
-    collisions the episodes of an obstacle within its radius of the body's centre line (`body_clearance`
-    < 0, as the HIL counts them), clearance_min_m the least clearance.
+    stability_violations the stability guard's trips (measured state unstable in the selected mode).
 
     The pitch servos are modelled as the plant does: each axis' grip moves linearly between 1 (grounded)
     and 0 (lifted) in limits.pitch_transition_s toward what `cmd.pitch` asks, and the axis supports the
@@ -165,7 +169,12 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
     n = build.n
     w = (trajectory(0.0)[0] if w0 is None else np.asarray(w0, dtype=float)).copy()
     phi = initial_shape(build) if phi0 is None else np.asarray(phi0, dtype=float).copy()
+    if select_at not in SELECT_AT:
+        raise ValueError(f"select_at: got {select_at!r}, expected one of {SELECT_AT}")
+    at_tk = select_at == "t_k"
     st = sv.initial_state(ctx)
+    if at_tk:
+        st = replace(st, k=-1)  # t_0 is a switching time too: its selection sets the first mode
     servos = _PitchServos(build, dt)
     pending: dict = {}  # k -> the selection result for t_k
     rec = {k: [] for k in _SERIES}
@@ -177,6 +186,10 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         t = i * dt
         obs, obs_vel = obstacle(t)
         k_due = sv.switch_due(ctx, st, t)
+        if at_tk and k_due is not None:  # the selection for t_k from the state measured at t_k
+            now = sv.predict_state(ctx, k_due, t, w, phi, np.zeros(3), np.zeros(build.m), trajectory, obs, obs_vel,
+                                   obstacle_radius=radii)
+            pending[k_due] = _select(build, table, now, st.lifted, controller, count, record)
         sel = pending.pop(k_due, None) if k_due is not None else None
         k_pitch = sv.pitch_window(ctx, st, t)
         cmd, st, events = sv.supervise(ctx, st, sv.TickInputs(t=t, w=w, phi=phi, obstacles=obs, obstacle_vel=obs_vel,
@@ -187,15 +200,9 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         if cmd.stopped:
             count["stop_reason"], count["stop_t"] = f"{cmd.guard}: {cmd.stop}", t
             break
-        if cmd.request is not None:
+        if cmd.request is not None and not at_tk:
             req = cmd.request
-            if record is not None:
-                record.append((req.prediction, req.current.copy()))
-            r = select_mode(build, table, req.prediction, current=req.current, controller=controller)
-            pending[req.k] = r
-            count["sel_ms"].append(r.elapsed_ms)
-            count["selections"] += 1
-            count["fallbacks"] += r.fallback
+            pending[req.k] = _select(build, table, req.prediction, req.current, controller, count, record)
         count["limited"] += cmd.u_scale < 1.0
         servos.step(cmd, w, phi)
         # the margin of the mode in force, for the record (the guard computes it only when something is lifted)
@@ -203,15 +210,17 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
                      ("lifted", cmd.lifted.copy()), ("pitch", cmd.pitch.copy()), ("mode", st.mode), ("s", cmd.s),
                      ("V", cmd.V), ("d_min", cmd.d_min), ("kappa", cmd.kappa), ("margin", margin),
-                     ("u_scale", cmd.u_scale), ("obstacles", obs),
-                     ("clearance", body_clearance(build, w, phi, obs, np.zeros(len(obs)) if radii is None else radii))):
+                     ("u_scale", cmd.u_scale), ("obstacles", obs)):
             rec[k].append(v)
         w = w + dt * cmd.w_dot
         phi = phi + dt * cmd.u[:n]
         if progress is not None and (time.monotonic() - last_progress > 0.2 or i == steps - 1):
             progress(i + 1, steps)
             last_progress = time.monotonic()
-    series = {k: np.asarray(v) for k, v in rec.items()}
+    series = {k: np.asarray(v) for k, v in rec.items() if k != "clearance"}
+    T = len(series["t"])
+    series["clearance"] = clearance(build, series["w"].reshape(T, 3), series["phi"].reshape(T, n),
+                                    series["obstacles"].reshape(T, -1, 2), radii)
     series["mode_labels"] = [table.label(i) for i in range(len(table))]
-    summary = _summary(build, controller, table, series, steps, dt, count, servos)
+    summary = _summary(build, controller, table, series, steps, dt, count, servos, radii)
     return SimRun(series=series, summary=summary, labels=series["mode_labels"])

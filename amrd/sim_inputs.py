@@ -45,6 +45,10 @@ def add_sim_arguments(s: argparse.ArgumentParser) -> None:
                    help="obstacles [{id, radius, p0+vel | path | operator}]: a list, or a mapping with an "
                         "`obstacles` list (a HIL scenario file works); default the paper's one point obstacle")
     s.add_argument("--seed", type=int, default=0, help="seed of the obstacle operator model (default 0)")
+    s.add_argument("--paper", action="store_true",
+                   help="the paper's section 4 as written (Figs 7/8): selection at every t_k from the state at t_k "
+                        "(t_0 included), the full mode table, no rate limits, a 10 ms prediction step "
+                        "(amrd.sim.PAPER_PRESET; docs/metrics.md)")
 
 
 _OBSTACLES_DOC = M({"obstacles": L(F("any"))})
@@ -72,6 +76,12 @@ def sim_inputs(args, build: Build) -> tuple[Build, dict]:
     """The build with the CLI's control changes and the keyword arguments of `amrd.sim.simulate`."""
     from .control.trajectory import from_spec, paper_trajectory
 
+    from .sim import PAPER_PRESET
+
+    kw: dict = {}
+    if getattr(args, "paper", False):
+        build = build.with_changes(**PAPER_PRESET)
+        kw["select_at"] = "t_k"
     control: dict = {}
     if args.dT is not None:
         control["dT"] = args.dT
@@ -81,7 +91,6 @@ def sim_inputs(args, build: Build) -> tuple[Build, dict]:
         control["kappa"] = {"shape": build.kappa_shape, "c": args.kappa_c}
     if control:
         build = build.with_changes(control=control)
-    kw: dict = {}
     start = paper_trajectory()(0.0)[0]
     if args.trajectory:
         from .trajectory_file import load_trajectory_csv
