@@ -293,7 +293,8 @@ SCHEMA = M(
                 "selection_nice": F("int", 10, min=-20, max=19,
                                     doc="nice of the selection worker process (SCHED_OTHER); applied when permitted"),
                 "selection_lead_s": F("float", 0.2, min=0.0, max=60.0,
-                                      doc="submit the selection for t_k at t_k - lead (must be < control.dT)"),
+                                      doc="submit the selection for t_k at t_k - lead, from the state predicted to t_k (at least "
+                                          "one control period, less than control.dT)"),
                 "selection_wait": F("bool", False,
                                     doc="at t_k wait for the selection result (deterministic lock-step runs)"),
                 "selection_wait_timeout_s": F("float", 5.0, min=0.0, max=600.0),
@@ -515,7 +516,13 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
     problems += _bus_problems(v, n)
     problems += length_problems(v["calibration"], n, len(axes))
     lead = v["realtime"]["selection_lead_s"]
-    if not lead < v["control"]["dT"]:
+    period = 1.0 / v["control"]["rate_hz"]
+    if lead < period - 1e-9:
+        problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected >= one control period 1/control.rate_hz "
+                                                      f"= {period:g} s (the selection for t_k is submitted on a tick "
+                                                      f"before t_k; a shorter lead never submits it and the robot "
+                                                      f"never switches)"))
+    elif not lead < v["control"]["dT"]:
         problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected < control.dT = {v['control']['dT']:g} "
                                                       f"(the selection for t_k is submitted at t_k - lead, after t_(k-1))"))
     rt = v["realtime"]

@@ -100,13 +100,14 @@ def switch_ticks(mode) -> np.ndarray:
 
 
 def jumps_at(u: np.ndarray, idx: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """(len(idx), m): per switching tick i, the largest |u_{j+1} - u_j| over the two tick-to-tick changes
-    around it (j = i - 1 and j = i: the tick before to the tick after) that join valid ticks."""
+    """(len(idx), m): per switching tick i, the largest |u_{j+1} - u_j| of the changes into ticks i - 1, i and
+    i + 1 (j = i - 2, i - 1, i: the switch's jump, allowed one tick of offset between the recorded mode and
+    the input either way) that join valid ticks."""
     T, m = u.shape
     du = np.abs(np.diff(u, axis=0))  # (T-1, m): du[j] = |u_{j+1} - u_j|
     ok = valid[1:] & valid[:-1]
     out = np.zeros((idx.shape[0], m))
-    for c, j in enumerate((idx - 1, idx)):
+    for j in (idx - 2, idx - 1, idx):
         inside = (j >= 0) & (j < T - 1)
         jj = j[inside]
         out[inside] = np.maximum(out[inside], np.where(ok[jj, None], du[jj], 0.0))

@@ -160,13 +160,19 @@ def head_tracking(series: dict, path: Path, title: str = "") -> Path:
 
 
 def indicators(series: dict, path: Path, title: str = "") -> Path:
-    """(c) s, d_min, V and the mode sigma over time."""
+    """(c) s, d_min (the controller's cost distance) with the footprint clearance beside it when the series
+    has it (amrd.metrics.clearance, < 0 a collision), V and the mode sigma over time."""
     plt = _plt()
     t = series["t"]
     fig, axs = plt.subplots(4, 1, figsize=(8, 7), sharex=True)
     axs[0].plot(t, series["s"])
     axs[0].set_ylabel("s")
-    axs[1].plot(t, series["d_min"])
+    axs[1].plot(t, series["d_min"], label="d_min (cost)")
+    if "clearance" in series:
+        c = np.asarray(series["clearance"], dtype=float)
+        axs[1].plot(t, np.where(np.isfinite(c), c, np.nan), ls="--", label="footprint clearance")
+        axs[1].axhline(0.0, color="k", lw=0.6)
+        axs[1].legend(fontsize=7)
     axs[1].set_ylabel("d_min [m]")
     axs[2].plot(t, series["V"])
     axs[2].set_ylabel("V [1/m]")

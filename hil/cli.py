@@ -99,8 +99,9 @@ def nodes_arg(q) -> None:
 
 
 def _summary_line(m: dict) -> str:
-    keys = ("baseline", "controller", "collisions", "d_min_m", "d_min_after_m", "head_error_rms_m", "head_error_max_m",
-            "stability_violations", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns")
+    keys = ("baseline", "controller", "collisions", "clearance_min_m", "avoidance_clearance_min_m", "avoidance_gain_m",
+            "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations", "jump_at_switch_phi_dot",
+            "jump_at_switch_rho_dot", "max_jump_phi_dot", "mode_switches", "ticks", "overruns")
     parts = []
     for k in keys:
         v = m.get(k)
@@ -268,8 +269,9 @@ def _print_result(args, m: dict) -> None:
         if "report" in r:
             print(f"report: {r['report']['dir']} ({len(r['report']['files'])} files)")
     if "jump_ratio" in m:
-        print("previous / smooth largest joint-rate jump: "
+        print("previous / smooth joint-rate jump: "
               + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
+        print(f"verdict: {'PASS' if m['verdict']['pass'] else 'FAIL'}: {m['verdict']['why']}")
     if args.cmd == "soak":
         print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
                                                        "recoveries", "collisions_not_running", "trips_by_cause",
@@ -356,6 +358,9 @@ def _compare(sc, args, run, m: dict) -> dict:
     --report, both controllers' reports and an overlay of their joint rates are written. The scenario's
     `expect` criteria apply to the two controllers, not to the baseline (it is expected to collide).
     """
+    from amrd.metrics import avoidance_gain, jump_ratio
+
+    from .metrics import true_clearance
     from .runner import GROUNDED_BASELINE, HilRun, RunOptions
 
     first = run.build.controller
@@ -368,13 +373,18 @@ def _compare(sc, args, run, m: dict) -> dict:
     m2 = run2.run()
     runs = {first: (run, m), other: (run2, m2)}
     sm, pr = runs["smooth"][1], runs["previous"][1]
-    ratio = {k: (pr[k] / sm[k] if sm.get(k) else None) for k in ("max_jump_phi_dot", "max_jump_rho_dot")}
+    ratio = jump_ratio(sm, pr)
     # every axis grounded: A_sigma has all its rows, B_sigma = B is square and invertible, so the null-space
     # term of (17) and (21) vanishes and both controllers give u = B^-1 A v; the first run's controller is used
     gopts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed, controller=first,
                        build_changes={**GROUNDED_BASELINE, **fd}, nodes=args.nodes, child_priority=args.child_priority)
-    gr = HilRun(sc, gopts).run()
+    grun = HilRun(sc, gopts)
+    gr = grun.run()
     gr["baseline"] = "grounded"
+    tg, cg = true_clearance(grun)
+    for r, mm in runs.values():  # the avoidance over the grounded baseline at matched ticks
+        tr, cr = true_clearance(r)
+        mm["avoidance_gain_m"] = avoidance_gain(tr, cr, tg, cg, mm.get("avoidance_from_s", 2.0 * r.build.dT))
     if args.report:
         from pathlib import Path
 
@@ -385,7 +395,32 @@ def _compare(sc, args, run, m: dict) -> dict:
         path = overlay_phi_dot({c: plot_series(r) for c, (r, _) in runs.items()}, run.build.n,
                                Path(args.report) / f"{sc.name}_phi_dot_compare.png")
         m2.setdefault("report", {"dir": args.report, "files": []})["files"].append(path.name)
-    return {"smooth": sm, "previous": pr, "grounded": gr, "jump_ratio": ratio}
+    doc = {"smooth": sm, "previous": pr, "grounded": gr, "jump_ratio": ratio}
+    doc["verdict"] = compare_verdict(doc)
+    return doc
+
+
+def compare_verdict(doc: dict) -> dict:
+    """The verdict of a --compare run: both controllers collision-free, each clearer of the obstacle than the
+    grounded baseline after t_2 (avoidance_gain_m > 0), and the smooth controller's joint-rate jump at the
+    switching ticks below the previous controller's. {pass, why}."""
+    sm, pr = doc["smooth"], doc["previous"]
+    why = []
+    for c, mm in (("smooth", sm), ("previous", pr)):
+        if mm.get("collisions"):
+            why.append(f"{c} collides ({mm['collisions']} ticks)")
+        g = mm.get("avoidance_gain_m")
+        if g is not None and not g > 0:
+            why.append(f"{c} no clearer than grounded (avoidance_gain_m {g:.3f} m)")
+    r = doc["jump_ratio"].get("jump_at_switch_phi_dot")
+    if r is not None and not r > 1:
+        why.append(f"smooth's phi_dot jump at the switches not below previous's (ratio {r:.2f})")
+    if why:
+        return {"pass": False, "why": "; ".join(why)}
+    gains = ", ".join(f"{c} {1e3 * mm['avoidance_gain_m']:+.0f} mm" for c, mm in (("smooth", sm), ("previous", pr))
+                      if mm.get("avoidance_gain_m") is not None)
+    jump = f"{r:.0f}x smaller jumps in phi_dot at the switches" if r is not None else "no switch in the smooth run"
+    return {"pass": True, "why": f"no collision, clearance over grounded after t_2: {gains}; smooth: {jump}"}
 
 
 def _soak_summary(m: dict) -> dict:

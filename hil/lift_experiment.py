@@ -22,11 +22,11 @@ import sys
 
 import numpy as np
 
+from amrd import metrics as shared
 from amrd.control.lift_sequence import POLICIES, pitch_commands
 from amrd.control.selection import Prediction, select_mode
 from amrd.control.step import control_step
 from amrd.control.trajectory import paper_trajectory
-from amrd.model.kinematics import axis_points
 from amrd.model.modes import mode_table
 from amrd.control.supervisor import rate_limit_scale
 
@@ -53,8 +53,8 @@ def drive_sequenced(build, plant: Plant, trajectory, duration: float, controller
     per = max(1, int(round(dT / dt)))
     lead_ticks = max(1, int(round(lead / dt)))
     steps = int(round(duration / dt))
-    names = ("t", "u", "cmd", "mode", "d_min_true", "clearance", "margin", "err", "slip_lat", "slip_travel",
-             "slip_vmax", "in_transition")
+    names = ("t", "u", "cmd", "mode", "w_true", "phi_true", "obstacles", "margin", "err", "slip_lat",
+             "slip_travel", "slip_vmax", "in_transition")
     rec: dict = {k: [] for k in names}
     mode, nxt = 0, None
     w_dot = np.zeros(3)
@@ -89,16 +89,16 @@ def drive_sequenced(build, plant: Plant, trajectory, duration: float, controller
         plant.step(dt)
         tr = plant.truth()
         sl = plant.take_slip_sample()
-        ax = axis_points(build, tr.w, tr.phi)
-        d = float(np.hypot(*(ax[None] - tr.obstacles[:, None]).transpose(2, 0, 1)).min()) if len(obs) else math.inf
         wd_next = trajectory(t + dt)[0]
-        for key, v in (("t", t + dt), ("u", u), ("cmd", cmd), ("mode", mode), ("d_min_true", d),
-                       ("clearance", tr.clearance), ("margin", tr.margin),
+        for key, v in (("t", t + dt), ("u", u), ("cmd", cmd), ("mode", mode), ("w_true", tr.w),
+                       ("phi_true", tr.phi), ("obstacles", tr.obstacles.copy()), ("margin", tr.margin),
                        ("err", math.hypot(tr.w[0] - wd_next[0], tr.w[1] - wd_next[1])),
                        ("slip_lat", sl["lateral_m"]), ("slip_travel", sl["travel_m"]),
                        ("slip_vmax", sl["lat_speed_max"]), ("in_transition", sl["transition"])):
             rec[key].append(v)
-    return {k: np.asarray(v) for k, v in rec.items()}
+    out = {k: np.asarray(v) for k, v in rec.items()}
+    out["radii"] = plant.obstacle_radii()
+    return out
 
 
 def summarize(build, series: dict, transition_s: float) -> dict:
@@ -107,9 +107,7 @@ def summarize(build, series: dict, transition_s: float) -> dict:
     dt = 1.0 / build.rate_hz
     win = transition_mask(r["t"], r["cmd"], r["in_transition"], transition_s)
     sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, dt)
-    coll = r["clearance"] < 0
-    du = np.abs(np.diff(r["u"], axis=0))
-    after = r["t"] >= build.dT - 1e-9
+    figs = shared.run_metrics(build, r["t"], r["w_true"], r["phi_true"], r["u"], r["mode"], r["obstacles"], r["radii"])
     a, b = sp["transition"], sp["steady"]
     travel = a["wheel_travel_m"] + b["wheel_travel_m"]
     return {
@@ -118,11 +116,10 @@ def summarize(build, series: dict, transition_s: float) -> dict:
         "stability_margin_min_m": float(r["margin"].min()),
         "stability_margin_min_transition_m": float(r["margin"][win].min()) if win.any() else math.inf,
         "stability_violations": int(np.count_nonzero(r["margin"] <= 0.0)),
-        "collisions": int(np.count_nonzero(coll[1:] & ~coll[:-1]) + int(coll[0])),
-        "d_min_m": float(r["d_min_true"].min()),
-        "d_min_after_m": float(r["d_min_true"][after].min()) if after.any() else math.inf,
+        **{k: figs[k] for k in ("collisions", "clearance_min_m", "d_min_m", "avoidance_clearance_min_m",
+                                "jump_at_switch_phi_dot", "max_jump_phi_dot")},
         "head_error_rms_m": float(np.sqrt(np.mean(r["err"] ** 2))), "head_error_max_m": float(r["err"].max()),
-        "max_jump_phi_dot": float(du[:, :build.n].max()), "mode_switches": int(np.count_nonzero(np.diff(r["mode"]))),
+        "mode_switches": int(np.count_nonzero(np.diff(r["mode"]))),
     }
 
 
@@ -150,8 +147,8 @@ def experiment(scenario: str = "paper", duration: float | None = None, controlle
 
 def _table(res: dict) -> str:
     head = ("controller", "policy", "lateral slip % whole run", "in / out of transitions",
-            "max lateral slip mm/s in / out", "margin min mm (violations)", "d_min_after mm", "head error rms / max mm",
-            "max jump phi_dot")
+            "max lateral slip mm/s in / out", "margin min mm (violations)", "avoidance clearance mm", "head error rms / max mm",
+            "jump phi_dot at switches")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for c, byp in res.items():
         for p, m in byp.items():
@@ -161,9 +158,9 @@ def _table(res: dict) -> str:
                 f"{100 * a['lateral_slip_ratio']:.2f} / {100 * b['lateral_slip_ratio']:.2f}",
                 f"{1e3 * a['lateral_slip_speed_max']:.1f} / {1e3 * b['lateral_slip_speed_max']:.1f}",
                 f"{1e3 * m['stability_margin_min_m']:.1f} ({m['stability_violations']})",
-                f"{1e3 * m['d_min_after_m']:.1f}",
+                f"{1e3 * m['avoidance_clearance_min_m']:.1f}",
                 f"{1e3 * m['head_error_rms_m']:.2f} / {1e3 * m['head_error_max_m']:.2f}",
-                f"{m['max_jump_phi_dot']:.3f}")))
+                f"{m['jump_at_switch_phi_dot']:.3f}")))
     return "\n".join(lines)
 
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from amrd import metrics as shared
 from amrd.control.trajectory import from_spec
 
 from .attribution import by_cause, run_trips
@@ -14,11 +15,39 @@ from .soak import thin
 
 # metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
 DETERMINISTIC_KEYS = (
-    "collisions", "contacts_physical", "d_min_m", "d_min_after_m", "clearance_min_m", "head_error_rms_m",
-    "head_error_max_m",
-    "stability_violations", "stability_margin_min_m", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches",
+    "collisions", "collision_episodes", "contacts_physical", "d_min_m", "avoidance_clearance_min_m",
+    "clearance_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations", "stability_margin_min_m",
+    "jump_at_switch_phi_dot", "jump_at_switch_rho_dot", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches",
     "ticks", "running_ticks", "final_state", "slip", "slip_transition", "slip_steady", "frames",
 )
+
+
+def padded_obstacles(obstacles: list) -> np.ndarray:
+    """The per-tick obstacle positions (a list of (k_t, 2)) as (T, k, 2), NaN where an obstacle is absent."""
+    k = max((o.shape[0] for o in obstacles), default=0)
+    ob = np.full((len(obstacles), k, 2), np.nan)
+    for i, o in enumerate(obstacles):
+        ob[i, : o.shape[0]] = o
+    return ob
+
+
+def true_clearance(run) -> tuple[np.ndarray, np.ndarray]:
+    """(t (T,), clearance (T,)): the footprint clearance of the plant's true state (amrd.metrics.clearance)."""
+    r = run.series
+    if not len(r.get("t", ())):
+        return np.zeros(0), np.zeros(0)
+    return np.asarray(r["t"]), shared.clearance(run.build, r["w_true"], r["phi_true"], padded_obstacles(r["obstacles"]),
+                                                run.rig.plant.obstacle_radii())
+
+
+def plant_stability(plant) -> dict:
+    """What the plant reports of its own support: `tip_events` [{t, grounded, margin_m}] (the CoG left the
+    support polygon) and `stability_margin_plant_min_m`, the least CoG margin its physics found; [] and
+    None for a plant without a support model of its own."""
+    events = getattr(plant, "tip_events", None)
+    margin = getattr(plant, "stability_margin_plant_min_m", None)
+    return {"tip_events": [dict(e) for e in events] if events else [],
+            "stability_margin_plant_min_m": None if margin is None else float(margin)}
 
 
 def run_metrics(run, wall: float) -> dict:
@@ -41,25 +70,16 @@ def run_metrics(run, wall: float) -> dict:
         wd = np.array([ref(float(x))[0] for x in t])
         err = np.hypot(*(r["w_true"][:, :2] - wd[:, :2]).T)
         e_run = err[running] if running.any() else err
-        clear = r["clearance"]
-        coll = clear < 0
-        m["collisions"] = int(np.count_nonzero(coll[1:] & ~coll[:-1]) + (1 if coll[0] else 0))
-        m["collision_ticks"] = int(coll.sum())
-        m["clearance_min_m"] = float(clear.min())
-        m["d_min_m"] = float(r["dmin_true"].min())
-        # from the first switching time t_1 = dT on: the distance the mode selection is responsible for
-        after = t >= b.dT - 1e-9
-        m["d_min_after_m"] = float(r["dmin_true"][after].min()) if after.any() else math.inf
+        # the shared figures (amrd.metrics) from the plant's true state; the jumps from the commanded u
+        figs = shared.run_metrics(b, t, r["w_true"], r["phi_true"], r["u"], r["mode"],
+                                  padded_obstacles(r["obstacles"]), rig.plant.obstacle_radii(), valid=running)
+        m.update(figs)
         m["head_error_rms_m"] = float(np.sqrt(np.mean(e_run ** 2)))
         m["head_error_max_m"] = float(e_run.max())
         marg = r["margin"][running] if running.any() else r["margin"]
         m["stability_violations"] = int(np.count_nonzero(marg <= 0.0))
         m["stability_margin_min_m"] = float(marg.min()) if marg.size else math.inf
         u = r["u"]
-        both = running[1:] & running[:-1]
-        du = np.abs(np.diff(u, axis=0))[both] if T > 1 else np.zeros((0, u.shape[1]))
-        m["max_jump_phi_dot"] = float(du[:, :n].max()) if du.size else 0.0
-        m["max_jump_rho_dot"] = float(du[:, n:].max()) if du.size and b.n_w else 0.0
         m["max_abs_phi_dot"] = float(np.abs(u[running, :n]).max()) if running.any() else 0.0
         modes = np.asarray(r["mode"])
         m["mode_switches_seen"] = int(np.count_nonzero(np.diff(modes) != 0)) if T > 1 else 0
@@ -70,10 +90,12 @@ def run_metrics(run, wall: float) -> dict:
         m["slip_transition"], m["slip_steady"] = sp["transition"], sp["steady"]
     elif summary:
         s = summary
-        m.update(collisions=s["collisions"], collisions_not_running=s.get("collisions_not_running", 0),
+        m.update(collisions=s["collision_ticks"], collision_episodes=s["collisions"],
+                 collisions_not_running=s.get("collisions_not_running", 0),
                  recoveries=list(soak.recoveries) if soak is not None else [],
                  clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
                  stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
+    m.update(plant_stability(rig.plant))
     m["contacts_physical"] = int(rig.plant.contacts)
     m["mode_switches"] = int(st.get("counters", {}).get("mode_switches", m.get("mode_switches_seen", 0)))
     m["ticks"] = int(st["ticks"])

@@ -1,16 +1,17 @@
 """What a HIL run records each control period after the start: the daemon's telemetry beside the plant's
 ground truth (`series`), or, when series are not kept (soak) or past `max_record` ticks, running extrema
-only (`summary`: bounded memory)."""
+only (`summary`: bounded memory; `collisions` counts episodes there, `collision_ticks` ticks, both of the
+footprint clearance of amrd.metrics)."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-from amrd.model.kinematics import axis_points
+from amrd.metrics import clearance
 
 SERIES = ("t", "state", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "obstacles", "w_true",
-          "phi_true", "margin", "clearance", "dmin_true", "lifted_true", "wire_u", "phi_dot_true", "v_head",
+          "phi_true", "margin", "clearance", "lifted_true", "wire_u", "phi_dot_true", "v_head",
           "slip_lat", "slip_travel", "slip_vmax", "in_transition")
 
 
@@ -65,12 +66,6 @@ class Recorder:
         r["phi_true"].append(tr.phi)
         r["margin"].append(tr.margin)
         r["clearance"].append(tr.clearance)
-        if tr.obstacles.shape[0]:
-            ax = axis_points(self.build, tr.w, tr.phi)
-            d = np.hypot(*(ax[None, :, :] - tr.obstacles[:, None, :]).transpose(2, 0, 1)).min()
-        else:
-            d = np.inf
-        r["dmin_true"].append(float(d))
         r["lifted_true"].append(tr.lifted.copy())
         r["wire_u"].append(np.concatenate((self.plant.yaw_cmd, self.plant.wheel_cmd)))
         r["phi_dot_true"].append(self.plant.phi_dot())
@@ -85,11 +80,14 @@ class Recorder:
     def _record_summary(self, doc: dict | None) -> None:
         tr = self.plant.truth()
         if self.summary is None:
-            self.summary = {"clearance_min": math.inf, "collisions": 0, "in_coll": False, "margin_min": math.inf,
-                            "violations": 0, "err_max": 0.0}
+            self.summary = {"clearance_min": math.inf, "collisions": 0, "collision_ticks": 0, "in_coll": False,
+                            "margin_min": math.inf, "violations": 0, "err_max": 0.0}
         s = self.summary
-        s["clearance_min"] = min(s["clearance_min"], tr.clearance)
-        c = tr.clearance < 0
+        # the footprint clearance of amrd.metrics (what the series' metrics count), one tick at a time
+        cl = float(clearance(self.build, tr.w, tr.phi, tr.obstacles[None], self.plant.obstacle_radii())[0])
+        s["clearance_min"] = min(s["clearance_min"], cl)
+        c = cl < 0
+        s["collision_ticks"] += c
         running = bool(doc and doc.get("state") == "RUNNING")
         if c and not s["in_coll"]:
             s["collisions"] += 1

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import foxglove_mcap
+from .metrics import padded_obstacles, true_clearance
 
 
 def _json_safe(o):
@@ -30,21 +31,19 @@ def _json_safe(o):
 
 
 def plot_series(run) -> dict:
-    """The daemon's view (telemetry) for amrd.plots, with the plant's true pose and joints."""
+    """The daemon's view (telemetry) for amrd.plots, with the plant's true pose and joints and the footprint
+    clearance of the true state."""
     r = run.series
     T = len(r.get("t", ()))
     if not T:
         return {}
-    obs = r["obstacles"]
-    k = max((o.shape[0] for o in obs), default=0)
-    ob = np.full((T, k, 2), np.nan)
-    for i, o in enumerate(obs):
-        ob[i, : o.shape[0]] = o
+    ob = padded_obstacles(r["obstacles"])
     w_d = np.asarray(r["w_d"], dtype=float)
     return {
         "t": np.asarray(r["t"]), "w": np.asarray(r["w_true"]), "w_d": w_d, "phi": np.asarray(r["phi_true"]),
         "u": np.asarray(r["u"]), "lifted": np.asarray(r["lifted_true"]), "mode": np.asarray(r["mode"]),
         "s": np.asarray(r["s"]), "V": np.asarray(r["V"]), "d_min": np.asarray(r["d_min"]), "obstacles": ob,
+        "clearance": true_clearance(run)[1],
     }
 
 

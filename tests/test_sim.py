@@ -13,7 +13,8 @@ from amrd.sim import simulate
 
 REQUIRED = {"controller", "modes", "n_modes", "duration_s", "dt_s", "max_jump_phi_dot", "max_jump_rho_dot", "d_min_m",
             "head_error_max_m", "head_error_final_m", "min_singularity", "selections", "selection_ms_median",
-            "stability_violations", "d_min_after_m", "rate_limited_steps", "max_abs_phi_dot", "max_abs_rho_dot"}
+            "stability_violations", "avoidance_clearance_min_m", "rate_limited_steps", "max_abs_phi_dot",
+            "max_abs_rho_dot", "jump_at_switch_phi_dot", "jump_at_switch_rho_dot", "clearance_min_m", "collisions"}
 
 
 def tracking_error(run, hold_s=1.0):
@@ -45,10 +46,13 @@ def test_tracks_and_avoids(paper_runs, controller):
     assert np.abs(ser["phi"]).max() > 0.1
 
 
-def test_smooth_jumps_at_least_8x_smaller(paper_runs):
+def test_smooth_jumps_at_the_switches_100x_smaller(paper_runs):
     sm, pr = paper_runs["smooth"].summary, paper_runs["previous"].summary
-    assert pr["max_jump_phi_dot"] >= 8 * sm["max_jump_phi_dot"]
-    assert pr["max_jump_rho_dot"] >= 8 * sm["max_jump_rho_dot"]
+    assert pr["jump_at_switch_phi_dot"] >= 100 * sm["jump_at_switch_phi_dot"]
+    assert pr["jump_at_switch_rho_dot"] >= 100 * sm["jump_at_switch_rho_dot"]
+    # smooth's largest change is its kappa ramp between the switches, not a jump at one
+    assert sm["max_jump_phi_dot"] > 10 * sm["jump_at_switch_phi_dot"]
+    assert pr["max_jump_phi_dot"] == pr["jump_at_switch_phi_dot"]
 
 
 def test_modes_actually_switch(paper_runs):
@@ -101,14 +105,16 @@ def test_rate_limits_honoured_like_the_robot(paper_runs, controller):
     assert s["max_abs_phi_dot"] == b.joint_rate_max  # and are reached, not undershot
 
 
-def test_first_interval_all_grounded_and_d_min_after(paper_runs):
+def test_first_interval_all_grounded_and_the_avoidance_window(paper_runs):
     b = load_build("paper-n8")
     run = paper_runs["smooth"]
     ser, s = run.series, run.summary
     first = ser["t"] < b.dT
     assert not ser["lifted"][first].any() and (ser["mode"][first] == 0).all()
-    assert s["d_min_after_m"] == pytest.approx(ser["d_min"][ser["t"] >= b.dT].min(), abs=0)
-    assert s["d_min_m"] == pytest.approx(min(ser["d_min"][first].min(), s["d_min_after_m"]), abs=0)
+    late = ser["t"] >= 2 * b.dT - 1e-9
+    assert s["avoidance_from_s"] == 2 * b.dT
+    assert s["avoidance_clearance_min_m"] == ser["clearance"][late].min()
+    assert s["clearance_min_m"] == ser["clearance"].min() < s["avoidance_clearance_min_m"]  # the start is closer
 
 
 def test_grounded_table_is_the_avoidance_reference(paper_runs):
@@ -119,8 +125,10 @@ def test_grounded_table_is_the_avoidance_reference(paper_runs):
     assert not g.series["lifted"].any()
     assert sg["head_error_max_m"] < 1e-3 and sg["stability_violations"] == 0
     # lifting is what keeps the body away from the obstacle: both controllers beat the grounded robot
+    assert sg["collisions"] > 0 and sg["clearance_min_m"] < 0  # the point obstacle runs through its body
     for c in ("smooth", "previous"):
-        assert paper_runs[c].summary["d_min_after_m"] > sg["d_min_after_m"] + 0.03
+        assert paper_runs[c].summary["collisions"] == 0
+        assert paper_runs[c].summary["avoidance_clearance_min_m"] > sg["avoidance_clearance_min_m"] + 0.05
 
 
 def test_grounded_table_from_the_build_file():
@@ -238,16 +246,62 @@ def test_sim_bad_inputs_one_line(argv, needle):
 
 
 def test_sim_obstacle_radius_in_cost_and_collisions():
-    """The same obstacle with a radius: d_min is measured to its edge (smaller by about the radius), and a
-    radius that reaches the body is a collision."""
-    from amrd.sim import body_clearance, paper_obstacle
+    """The same obstacle with a radius: d_min is measured to its edge (smaller by the radius), and a radius
+    that reaches the footprint (centre line widened by the half-tread) is a collision."""
+    from amrd.metrics import clearance
 
     b = load_build("paper-n8")
     pt = simulate(b, duration=6.0)
     rad = simulate(b, duration=6.0, obstacle_radius=[0.03])
     assert rad.summary["d_min_m"] < pt.summary["d_min_m"] - 0.02
     assert rad.summary["clearance_min_m"] < pt.summary["clearance_min_m"]
-    w, phi = np.array([0.0, 0.0, np.pi]), np.zeros(b.n)
-    c = body_clearance(b, w, phi, [[-0.5, 0.04]], [0.03])
-    assert c == pytest.approx(0.01)
-    assert body_clearance(b, w, phi, [[-0.5, 0.04]], [0.05]) < 0
+    w, phi = np.array([[0.0, 0.0, np.pi]]), np.zeros((1, b.n))
+    y = 0.5 * b.tread + 0.04  # 4 cm beside the body's edge
+    assert clearance(b, w, phi, [[[-0.5, y]]], [0.03])[0] == pytest.approx(0.01)
+    assert clearance(b, w, phi, [[[-0.5, y]]], [0.05])[0] < 0
+
+
+def test_sim_compare_gives_the_avoidance_gain_over_grounded():
+    p = _sim_cli("--duration", "6", "--compare")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert set(doc) == {"smooth", "previous", "grounded", "jump_ratio"}
+    for c in ("smooth", "previous"):
+        assert REQUIRED <= set(doc[c]) and doc[c]["avoidance_gain_m"] > 0.02
+    r = doc["jump_ratio"]
+    assert r["jump_at_switch_phi_dot"] == doc["previous"]["jump_at_switch_phi_dot"] / doc["smooth"]["jump_at_switch_phi_dot"]
+    assert r["max_jump_phi_dot"] == doc["previous"]["max_jump_phi_dot"] / doc["smooth"]["max_jump_phi_dot"]
+
+
+def test_sim_lead_of_one_period_switches_and_a_shorter_one_is_refused():
+    b = load_build("paper-n8")
+    s = simulate(b.with_changes(realtime={"selection_lead_s": 1.0 / b.rate_hz}), duration=4.0).summary
+    assert s["selections"] == 4 and s["selection_fallbacks"] == 0 and s["mode_switches"] >= 2
+    from amrd.config import ConfigError
+
+    for lead in (0.0, 0.5 / b.rate_hz):  # no tick falls in [t_k - lead, t_k): it would never switch
+        with pytest.raises(ConfigError) as e:
+            b.with_changes(realtime={"selection_lead_s": lead})
+        msg = str(e.value)
+        assert "realtime.selection_lead_s" in msg and "expected >= one control period" in msg and "\n" not in msg
+
+
+def test_sim_paper_preset_selects_at_t0_from_the_state_at_t_k_without_rate_limits():
+    from argparse import Namespace
+
+    from amrd.sim_inputs import sim_inputs
+
+    args = Namespace(dT=None, kappa_c=None, K=None, head_error=None, trajectory=None, path_speed=None,
+                     path_frame="world", obstacles=None, seed=0, duration=3.0, paper=True)
+    b, kw = sim_inputs(args, load_build("paper-n8"))
+    assert kw["select_at"] == "t_k" and b.selection.prediction_dt == 0.01 and b.mode_table == "full"
+    runs = {c: simulate(b, controller=c, duration=3.0, **kw) for c in ("smooth", "previous")}
+    for r in runs.values():
+        s = r.summary
+        assert s["n_modes"] == 247 and s["rate_limited_steps"] == 0 and s["stop_reason"] is None
+        assert s["selections"] == 3  # t_0, t_1, t_2: t_0 selects too
+    # from the state at t_0 the previous controller lifts at once (the robot-safe default runs [t_0, t_1) grounded)
+    assert runs["previous"].series["lifted"][0].any()
+    pr, sm = runs["previous"].summary, runs["smooth"].summary
+    assert pr["max_abs_phi_dot"] > load_build("paper-n8").joint_rate_max  # no rate limit caps it
+    assert pr["jump_at_switch_phi_dot"] > 100 * sm["jump_at_switch_phi_dot"]
