@@ -45,7 +45,7 @@ def _check_trace_suffix(path: str) -> str | None:
 SCHEMA = M(
     {
         "name": F("str", doc="build name"),
-        "description": F("str", ""),
+        "description": F("str", "", doc="free text: what this build is"),
         "geometry": M(
             {
                 "n": F("int", min=2, max=32, doc="number of yaw joints / wheel axes"),
@@ -65,7 +65,7 @@ SCHEMA = M(
         ),
         "mass": M(
             {
-                "head_kg": F("float", 0.0, min=0.0, max=100.0),
+                "head_kg": F("float", 0.0, min=0.0, max=100.0, doc="mass of the head [kg], at its centre"),
                 "segment_kg": F("any", doc="mass of each segment [kg]: a number or a list of n numbers"),
                 "cog_offset_m": F("float", 0.0, min=-1.0, max=1.0,
                                   doc="CoG of each segment along its link, from the axis, + toward the head"),
@@ -82,10 +82,12 @@ SCHEMA = M(
         ),
         "control": M(
             {
-                "rate_hz": F("float", 100.0, min=1.0, max=2000.0),
+                "rate_hz": F("float", 100.0, min=1.0, max=2000.0, doc="control rate [Hz]: one tick every 1 / rate_hz s"),
                 "dT": F("float", 1.0, min=0.05, max=60.0, doc="mode switching period Delta T [s]"),
-                "K": L(F("float", min=0.0, max=100.0), [1.0, 1.0, 1.0], length=3),
-                "controller": F("str", "smooth", choices=("smooth", "previous")),
+                "K": L(F("float", min=0.0, max=100.0), [1.0, 1.0, 1.0], length=3,
+                       doc="main-task gain K = diag(K_x, K_y, K_theta) of eq (18) [1/s]"),
+                "controller": F("str", "smooth", choices=("smooth", "previous"),
+                                doc="smooth = eq (21) with the kappa schedule; previous = eq (17)"),
                 "lift_sequence": F("str", "centred", choices=("centred", "at_switch"),
                                    doc="when the pitch servos move around t_k: centred = each changing axis is "
                                        "commanded limits.pitch_transition_s / 2 before t_k so its support changes "
@@ -109,7 +111,9 @@ SCHEMA = M(
         ),
         "modes": M(
             {
-                "table": F("str", "reduced", choices=("reduced", "full", "grounded")),
+                "table": F("str", "reduced", choices=("reduced", "full", "grounded"),
+                           doc="the modes the selection chooses from: reduced (modes.reduced), full (every "
+                               "admissible mode), grounded (the all-grounded mode alone)"),
                 "reduced": L(L(F("int", min=1, max=32)), None, nullable=True,
                              doc="list of lifted-axis sets (1-based); default: all grounded + each adjacent pair"),
             },
@@ -120,7 +124,8 @@ SCHEMA = M(
                 "prediction_dt": F("float", 0.125, min=1e-3, max=10.0, doc="prediction step [s]"),
                 "phi": F("str", "none", choices=("none", "V"), doc="terminal cost varphi"),
                 "gamma": F("str", "V", choices=("none", "V"), doc="running cost Gamma"),
-                "cost": F("str", "obstacle_avoidance", choices=("obstacle_avoidance",)),
+                "cost": F("str", "obstacle_avoidance", choices=("obstacle_avoidance",),
+                          doc="the sub-task cost V: sum over axes and obstacles of 1 / d_ik (eq 29)"),
                 "rank_tol": F("float", 1e-6, min=0.0, max=1.0, doc="min s for a mode to count as full rank"),
                 "integrator": F("str", "heun", choices=("euler", "heun"),
                                 doc="prediction integrator of phi (w is exact): euler (1st order) or heun (2nd order, "
@@ -146,8 +151,10 @@ SCHEMA = M(
                                     "beam search with beam_screen_dt"),
                 "practicality": M(
                     {
-                        "max_lifted": F("int", None, min=0, max=32, nullable=True),
-                        "liftable": L(F("int", min=1, max=32), None, nullable=True),
+                        "max_lifted": F("int", None, min=0, max=32, nullable=True,
+                                        doc="at most that many axes lifted at once (null = no bound)"),
+                        "liftable": L(F("int", min=1, max=32), None, nullable=True,
+                                      doc="only these axes (1-based) may lift (null = every axis)"),
                         "max_changed": F("int", None, min=0, max=32, nullable=True,
                                          doc="max axes that change state between consecutive modes"),
                     },
@@ -158,7 +165,7 @@ SCHEMA = M(
         ),
         "stability": M(
             {
-                "enabled": F("bool", True),
+                "enabled": F("bool", True, doc="static stability: the selection's constraint (28) and the tick's guard"),
                 "margin_m": F("float", 0.005, min=0.0, max=1.0,
                               doc="the tick's stability guard grounds every axis when the CoG margin of the measured "
                                   "state in the current mode is not above this [m]"),
@@ -171,25 +178,33 @@ SCHEMA = M(
         ),
         "safety": M(
             {
-                "pose_timeout_s": F("float", 0.2, min=0.001, max=10.0),
+                "pose_timeout_s": F("float", 0.2, min=0.001, max=10.0,
+                                    doc="controlled stop when no fresh pose came for this long while RUNNING [s]"),
                 "pose_clock_skew_s": F("float", 0.05, min=0.0, max=10.0,
                                        doc="allowed offset between the mocap host's and the robot's UNIX clocks"),
-                "max_pose_jump_m": F("float", 0.05, min=1e-4, max=10.0),
-                "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3),
-                "singularity_min": F("float", 1e-3, min=0.0, max=1.0),
-                "feedback_timeout_s": F("float", 0.1, min=0.001, max=10.0),
+                "max_pose_jump_m": F("float", 0.05, min=1e-4, max=10.0,
+                                     doc="controlled stop when a pose sample jumps farther from the last accepted one [m]"),
+                "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3,
+                                       doc="the same for the head's attitude [rad]"),
+                "singularity_min": F("float", 1e-3, min=0.0, max=1.0,
+                                     doc="s = sigma_min / sigma_max of A_sigma below this: every axis grounded; still "
+                                         "below it all grounded: controlled stop"),
+                "feedback_timeout_s": F("float", 0.1, min=0.001, max=10.0,
+                                        doc="a node's joint feedback older than this is missing (FAULT nodeK_feedback) [s]"),
                 "loop_stall_s": F("float", 0.1, min=0.001, max=10.0, nullable=True,
                                   doc="controlled stop (reason 'loop stalled N ms') when a tick while RUNNING comes "
                                       "more than this after one period past the previous tick: the robot ran that "
                                       "long uncontrolled [s]; the default is feedback_timeout_s's, the silence a "
                                       "node is allowed; null = off"),
-                "heartbeat_timeout_s": F("float", 0.5, min=0.01, max=60.0),
+                "heartbeat_timeout_s": F("float", 0.5, min=0.01, max=60.0,
+                                         doc="no Heartbeat from a node for this long: FAULT nodeK_heartbeat [s]"),
                 "can_tx_error_limit": F("int", 10, min=1, max=100000,
                                         doc="consecutive failed CAN sends (ENOBUFS, bus errors) before a fault"),
                 "can_tx_failure_rate": F("float", 0.2, min=0.001, max=1.0,
                                          doc="fault can_tx_rate when more than this fraction of the CAN sends of "
                                              "the last can_tx_failure_window_s failed"),
-                "can_tx_failure_window_s": F("float", 1.0, min=0.01, max=60.0),
+                "can_tx_failure_window_s": F("float", 1.0, min=0.01, max=60.0,
+                                             doc="the window of safety.can_tx_failure_rate [s]"),
                 "feedback_missed_syncs": F("int", None, min=1, max=100000, nullable=True,
                                            doc="a node is missing (nodeK_feedback) when it has not answered this "
                                                "many consecutive Syncs the daemon sent; null = feedback_timeout_s "
@@ -199,9 +214,10 @@ SCHEMA = M(
         ),
         "can": M(
             {
-                "interface": F("str", "socketcan"),
-                "channel": F("str", "can0"),
-                "bitrate": F("int", 1_000_000, min=10_000, max=1_000_000),
+                "interface": F("str", "socketcan", doc="python-can interface (socketcan on the robot)"),
+                "channel": F("str", "can0", doc="python-can channel, e.g. can0"),
+                "bitrate": F("int", 1_000_000, min=10_000, max=1_000_000,
+                             doc="nominal (arbitration) bitrate [bit/s]"),
                 "fd": F("bool", False, doc="CAN FD, protocol version 2 (firmware_protocol/amr_fd.dbc): one broadcast "
                                            "SyncCommand per tick, one Feedback per node; false = classic CAN, "
                                            "protocol 1"),
@@ -223,7 +239,8 @@ SCHEMA = M(
                         "from this section; can.channel unused): each node id on exactly one bus; null = one "
                         "bus, can.channel",
                 ),
-                "command_timeout_ticks": F("int", 10, min=1, max=255),
+                "command_timeout_ticks": F("int", 10, min=1, max=255,
+                                           doc="a node stops its motors after this many Syncs without a command"),
                 "trace": F("str", None, nullable=True, check=_check_trace_suffix,
                            doc="CAN trace file (" + "/".join(TRACE_SUFFIXES) + ") or null"),
                 "rx_budget": F("float", 0.25, min=0.01, max=0.9,
@@ -266,15 +283,16 @@ SCHEMA = M(
         "zenoh": M(
             {
                 "robot": F("str", "amr1", check=robot_name_problem, doc="robot name R in the key space amr/R/..."),
-                "mode": F("str", "peer", choices=("peer", "client")),
+                "mode": F("str", "peer", choices=("peer", "client"), doc="zenoh session mode"),
                 "connect": L(F("str", check=endpoint_problem), [],
                              doc="routers (client: the first that answers, the next on loss) or peers to connect to"),
-                "listen": L(F("str", check=endpoint_problem), []),
+                "listen": L(F("str", check=endpoint_problem), [], doc="zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447"),
                 "reconnect_max_s": F("float", 1.0, min=0.01, max=600.0,
                                      doc="longest wait between two attempts to reopen a connect endpoint"),
-                "multicast_scouting": F("bool", False),
+                "multicast_scouting": F("bool", False, doc="zenoh multicast scouting (off: explicit endpoints only)"),
                 "config_file": F("str", None, nullable=True, doc="zenoh JSON5 config, applied first"),
-                "telemetry_hz": F("float", 20.0, min=0.1, max=1000.0),
+                "telemetry_hz": F("float", 20.0, min=0.1, max=1000.0,
+                                  doc="telemetry rate [Hz], sent on whole ticks (every rate_hz / telemetry_hz)"),
             },
             {},
         ),
@@ -284,10 +302,12 @@ SCHEMA = M(
                 "zenoh_fifo_priority": F("int", 0, min=0, max=99,
                                          doc="SCHED_FIFO for zenoh's threads (the pose's receive and callback "
                                              "threads); 0 = off; below sched_fifo_priority"),
-                "lock_memory": F("bool", False),
-                "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True),
-                "freeze_gc": F("bool", True),
-                "selection_worker": F("str", "process", choices=("process", "thread", "inline")),
+                "lock_memory": F("bool", False, doc="mlockall(MCL_CURRENT | MCL_FUTURE) at start-up"),
+                "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True,
+                                  doc="CPUs of the control thread (os.sched_setaffinity; null = any)"),
+                "freeze_gc": F("bool", True, doc="gc.collect() then gc.freeze() after start-up"),
+                "selection_worker": F("str", "process", choices=("process", "thread", "inline"),
+                                      doc="where the selection runs: a process of its own, a thread, or inline in the tick"),
                 "selection_cpu": L(F("int", min=0, max=1023), None, nullable=True,
                                    doc="CPUs of the selection worker process (keep it off the control thread's)"),
                 "selection_nice": F("int", 10, min=-20, max=19,
@@ -297,7 +317,8 @@ SCHEMA = M(
                                           "one control period, less than control.dT)"),
                 "selection_wait": F("bool", False,
                                     doc="at t_k wait for the selection result (deterministic lock-step runs)"),
-                "selection_wait_timeout_s": F("float", 5.0, min=0.0, max=600.0),
+                "selection_wait_timeout_s": F("float", 5.0, min=0.0, max=600.0,
+                                              doc="with selection_wait: the longest wait for a result at t_k [s]"),
                 "phase_lock": F("bool", False, doc="shift the tick's phase so it falls shortly after the expected "
                                                    "pose arrival (amrd.runtime.phaselock; real time only)"),
                 "phase_lock_margin_s": F("float", 0.0005, min=0.0, max=0.1,

@@ -41,7 +41,7 @@ def test_miswired_robot_with_commissioned_calibration_runs_like_the_correct_robo
     assert cal["collisions"] == ok["collisions"] == 0 and cal["contacts_physical"] == 0
     assert abs(cal["head_error_max_m"] - ok["head_error_max_m"]) < 0.002
     assert abs(cal["head_error_rms_m"] - ok["head_error_rms_m"]) < 0.0005
-    assert abs(cal["d_min_after_m"] - ok["d_min_after_m"]) < 0.005
+    assert abs(cal["avoidance_clearance_min_m"] - ok["avoidance_clearance_min_m"]) < 0.005
     assert abs(cal["clearance_min_m"] - ok["clearance_min_m"]) < 0.005
 
 
@@ -49,5 +49,5 @@ def test_miswired_robot_without_calibration_stops_or_collides():
     ok, bad = paper("correct"), paper("uncalibrated")
     failed = (bad["final_state"] != "RUNNING" or bad["collisions"] > 0
               or bad["head_error_max_m"] > 10 * ok["head_error_max_m"])
-    assert failed, {k: bad[k] for k in ("final_state", "collisions", "head_error_max_m", "d_min_after_m")}
+    assert failed, {k: bad[k] for k in ("final_state", "collisions", "head_error_max_m", "avoidance_clearance_min_m")}
     assert bad["running_ticks"] < ok["running_ticks"] or bad["collisions"] > 0

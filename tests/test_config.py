@@ -148,3 +148,27 @@ def test_node_ids_and_wheel_slots_are_properties_of_the_build(doc):
     assert b.wheel_slots == ((0, 0), (0, 1), (2, 0))  # wheel k -> (axis, slot)
     doc["can"]["node_ids"] = [7, 5, 9]
     assert parse_build(doc).node_ids == (7, 5, 9)
+
+
+def test_build_reference_is_current_and_every_key_has_a_meaning():
+    from pathlib import Path
+
+    from amrd.buildref import leaves, reference_markdown
+    from amrd.config import SCHEMA
+
+    assert [k for k, f in leaves(SCHEMA) if not f.doc] == []
+    doc = Path(__file__).resolve().parents[1] / "docs" / "build-reference.md"
+    assert doc.read_text() == reference_markdown(), "regenerate: python -m amrd.buildref > docs/build-reference.md"
+
+
+@pytest.mark.parametrize("lead", [0.0, 0.004, 0.0099])
+def test_a_selection_lead_shorter_than_one_period_is_refused_in_one_line(lead):
+    """No tick falls in [t_k - lead, t_k) when lead < 1 / rate_hz: the selection would never be submitted and
+    the robot would never switch."""
+    from amrd.config import ConfigError, load_build
+
+    with pytest.raises(ConfigError) as e:
+        load_build("paper-n8").with_changes(realtime={"selection_lead_s": lead})
+    msg = str(e.value)
+    assert "realtime.selection_lead_s: got" in msg and "expected >= one control period" in msg
+    assert "\n" not in msg.strip()

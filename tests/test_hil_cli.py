@@ -7,9 +7,10 @@ from hil.cli import main
 
 pytestmark = pytest.mark.hil
 
-REQUIRED = ("collisions", "d_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations",
-            "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns", "lateness_us",
-            "pose_to_can_us")
+REQUIRED = ("collisions", "collision_episodes", "clearance_min_m", "d_min_m", "avoidance_clearance_min_m",
+            "head_error_rms_m", "head_error_max_m", "stability_violations", "jump_at_switch_phi_dot",
+            "jump_at_switch_rho_dot", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches", "ticks", "overruns",
+            "lateness_us", "pose_to_can_us", "tip_events", "stability_margin_plant_min_m")
 
 
 def test_run_json_prints_one_object_with_the_metrics(capsys, tmp_path):
@@ -48,9 +49,12 @@ def test_compare_runs_both_controllers_and_overlays(capsys, tmp_path):
     doc = json.loads(out.out)
     assert doc["smooth"]["controller"] == "smooth" and doc["previous"]["controller"] == "previous"
     assert doc["smooth"]["seed"] == doc["previous"]["seed"] == 1
-    r = doc["jump_ratio"]["max_jump_phi_dot"]
-    assert r == doc["previous"]["max_jump_phi_dot"] / doc["smooth"]["max_jump_phi_dot"]
-    assert r > 1.0  # the previous method's input jumps at the switching times
+    r = doc["jump_ratio"]["jump_at_switch_phi_dot"]
+    assert r == doc["previous"]["jump_at_switch_phi_dot"] / doc["smooth"]["jump_at_switch_phi_dot"]
+    assert r > 10.0  # the previous method's input jumps at the switching times
+    rw = doc["jump_ratio"]["max_jump_phi_dot"]
+    assert rw == doc["previous"]["max_jump_phi_dot"] / doc["smooth"]["max_jump_phi_dot"] < r  # whole run beside
+    assert doc["verdict"]["pass"], doc["verdict"]
     assert (tmp_path / "paper_phi_dot_compare.png").stat().st_size > 10_000
     assert (tmp_path / "paper_smooth_motion.png").exists() and (tmp_path / "paper_previous_motion.png").exists()
     g = doc["grounded"]  # the baseline: same scenario and seed, nothing ever lifted
@@ -58,4 +62,6 @@ def test_compare_runs_both_controllers_and_overlays(capsys, tmp_path):
     assert g["mode_switches"] == 0 and g["lifted_axes_max"] == 0
     assert doc["smooth"]["lifted_axes_max"] >= 2
     for m in (doc["smooth"], doc["previous"], g):
-        assert "d_min_after_m" in m and "slip_transition" in m and "slip_steady" in m
+        assert all(k in m for k in REQUIRED) and "slip_transition" in m and "slip_steady" in m
+    for c in ("smooth", "previous"):  # t_2 = 2 s: over [2, 3] s the grounded body already nears the obstacle
+        assert doc[c]["avoidance_gain_m"] is not None

@@ -47,8 +47,9 @@ def test_experiment_tracks_and_avoids_the_person(controller):
 def test_experiment_smooth_jumps_much_smaller_than_previous():
     _, ms = experiment_run("smooth")
     _, mp = experiment_run("previous")
-    assert mp["max_jump_phi_dot"] > 5 * ms["max_jump_phi_dot"]
-    assert mp["max_jump_rho_dot"] > 2 * ms["max_jump_rho_dot"]
+    assert mp["jump_at_switch_phi_dot"] > 10 * ms["jump_at_switch_phi_dot"]
+    assert mp["jump_at_switch_rho_dot"] > 10 * ms["jump_at_switch_rho_dot"]
+    assert mp["max_jump_phi_dot"] > 5 * ms["max_jump_phi_dot"]  # the whole-run maxima, beside them
 
 
 def test_experiment_grounded_baseline_collides():
@@ -61,5 +62,6 @@ def test_experiment_is_reproducible():
     _, a = experiment_run("smooth")
     run = HilRun("experiment", RunOptions(controller="smooth", progress=False, duration=DURATION))
     b = run.run()
-    for k in ("collisions", "d_min_m", "head_error_max_m", "max_jump_phi_dot", "mode_switches", "ticks"):
+    for k in ("collisions", "d_min_m", "clearance_min_m", "head_error_max_m", "jump_at_switch_phi_dot",
+              "max_jump_phi_dot", "mode_switches", "ticks"):
         assert a[k] == b[k], k

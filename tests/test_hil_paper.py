@@ -25,7 +25,8 @@ def test_paper_scenario_without_collision(controller):
     assert m["final_state"] == "RUNNING", (m["fault_reason"], m["stop_reason"])
     assert m["running_ticks"] == int(run.duration * run.build.rate_hz)
     assert m["collisions"] == 0 and m["contacts_physical"] == 0
-    assert m["clearance_min_m"] > 0.02
+    assert m["clearance_min_m"] > 0.004 and m["avoidance_clearance_min_m"] > 0.02  # footprint to the disc
+    assert m["tip_events"] == [] and "stability_margin_plant_min_m" in m
     assert m["stability_violations"] == 0
     assert m["head_error_max_m"] < 0.02 and m["head_error_rms_m"] < 0.005
     assert m["mode_switches"] >= 10  # the body really switched constraints around the obstacle
@@ -35,11 +36,13 @@ def test_paper_scenario_without_collision(controller):
     assert m["frames"]["command_gaps"] == 0 and m["frames"]["node_timeouts"] == 0
 
 
-def test_smooth_controller_jumps_much_smaller():
+def test_smooth_controller_jumps_much_smaller_at_the_switches():
     _, ms = paper_run("smooth")
     _, mp = paper_run("previous")
-    assert ms["max_jump_phi_dot"] < 0.3 * mp["max_jump_phi_dot"]
-    assert ms["max_jump_rho_dot"] < 0.3 * mp["max_jump_rho_dot"]
+    assert ms["switch_ticks"] >= 10 and mp["switch_ticks"] >= 10
+    assert ms["jump_at_switch_phi_dot"] < 0.03 * mp["jump_at_switch_phi_dot"]
+    assert ms["jump_at_switch_rho_dot"] < 0.03 * mp["jump_at_switch_rho_dot"]
+    assert ms["max_jump_phi_dot"] < 0.3 * mp["max_jump_phi_dot"]  # the whole-run maxima, beside them
 
 
 def test_lockstep_runs_are_reproducible():
@@ -92,27 +95,36 @@ def test_centred_lift_sequence_reduces_the_slip_of_the_transitions(controller):
     assert m["slip_transition"]["lateral_slip_ratio"] < 0.8 * at["slip_transition"]["lateral_slip_ratio"]
     assert m["slip"]["lateral_slip_ratio"] < at["slip"]["lateral_slip_ratio"]
     assert m["collisions"] == at["collisions"] == 0
-    assert abs(m["d_min_after_m"] - at["d_min_after_m"]) < 0.005
+    assert abs(m["avoidance_clearance_min_m"] - at["avoidance_clearance_min_m"]) < 0.005
 
 
-def test_d_min_after_the_first_switching_time_leaves_out_the_start():
+def test_hil_metrics_are_the_shared_ones_of_the_true_state():
+    """The HIL's d_min_m and clearance are amrd.metrics' (the sim's) applied to the plant's true state; the
+    avoidance window starts at t_2 and leaves out the approach of the grounded first interval."""
+    from amrd.metrics import axis_distance
+    from hil.metrics import padded_obstacles, true_clearance
+
     run, m = paper_run("smooth")
-    t, d = run.series["t"], run.series["dmin_true"]
-    after = t >= run.build.dT - 1e-9
-    assert (~after).any() and m["d_min_after_m"] == d[after].min() >= m["d_min_m"] == d.min()
+    r = run.series
+    t, c = true_clearance(run)
+    d = axis_distance(run.build, r["w_true"], r["phi_true"], padded_obstacles(r["obstacles"]),
+                      run.plant.obstacle_radii())
+    assert m["d_min_m"] == d.min() and m["clearance_min_m"] == c.min()
+    late = t >= 2 * run.build.dT - 1e-9
+    assert (~late).any() and m["avoidance_clearance_min_m"] == c[late].min() > m["clearance_min_m"]
 
 
 def test_grounded_baseline_collides_where_the_modes_avoid():
     """Every axis grounded (a mode table of the all-grounded mode alone): nothing lifts, the obstacle hits the
-    body; the avoidance of the mode selection is the difference in d_min_after_m."""
+    body; the avoidance of the mode selection is the difference in avoidance_clearance_min_m."""
     run = HilRun("paper", RunOptions(progress=False, build_changes=GROUNDED_BASELINE))
     g = run.run()
     assert len(run.daemon.table) == 1
     assert g["final_state"] == "RUNNING" and g["mode_switches"] == 0 and g["lifted_axes_max"] == 0
-    assert g["collisions"] >= 1 and g["contacts_physical"] >= 1
+    assert g["collisions"] >= 1 and g["contacts_physical"] >= 1 and g["avoidance_clearance_min_m"] < 0
     for c in ("smooth", "previous"):
         _, m = paper_run(c)
-        assert m["collisions"] == 0 and m["d_min_after_m"] > 2 * g["d_min_after_m"]
+        assert m["collisions"] == 0 and m["avoidance_clearance_min_m"] > g["avoidance_clearance_min_m"] + 0.05
 
 
 def test_all_grounded_both_controllers_give_the_same_input(paper, rng):
