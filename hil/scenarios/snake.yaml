@@ -12,7 +12,7 @@ initial:
 trajectory: {type: line, speed: 0.01}
 reference: {type: line, speed: 0.01}
 obstacles:
-  - {id: o1, p0: [-0.3, -0.15], vel: [0.0, 0.01], radius: 0.03}
+  - {id: o1, p0: [-0.3, -0.2], vel: [0.0, 0.01], radius: 0.03}   # clear of the curved start's wheels
 expect:
   collisions: 0
   head_error_max_m: 0.05
