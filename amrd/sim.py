@@ -4,7 +4,8 @@ K = I, dT = 1 s. Pure computation; `amrd sim` prints and plots what it returns.
 The controller is the robot's: every step goes through `amrd.control.supervisor.supervise` (switching at t_k
 with the selection started at t_k - lead from the predicted state, the guards, the rate limits), and the
 selection runs inline on the request, as the daemon's inline worker does. Only the plant differs: the
-kinematic model integrated by explicit Euler with the command's u and w_dot.
+kinematic model integrated by explicit Euler with the command's u and w_dot. `PAPER_PRESET` with
+select_at='t_k' is the paper's configuration instead of the robot's (`amrd sim --paper`).
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ def initial_shape(build: Build) -> np.ndarray:
 @dataclass
 class SimRun:
     """Time series of one run (T steps) and its summary. Shapes: t (T,), w/w_d (T,3), phi (T,n), u (T,m),
-    lifted (T,n) bool, mode (T,) int, s/V/d_min/kappa/margin/u_scale (T,), obstacles (T,k,2). The series end
+    lifted (T,n) bool, mode (T,) int, s/V/d_min/kappa/margin/u_scale (T,), obstacles (T,k,2), clearance (T,)
+    (the footprint's, `amrd.metrics.clearance`). The series end
     at a stop request of the supervisor (summary `stop_reason`)."""
 
     series: dict
@@ -61,7 +63,7 @@ class SimRun:
 
 
 _SERIES = ("t", "w", "w_d", "phi", "u", "lifted", "pitch", "mode", "s", "V", "d_min", "kappa", "margin",
-           "u_scale", "obstacles", "clearance")
+           "u_scale", "obstacles")  # recorded per step; `clearance` (T,) is computed from them at the end
 
 
 class _PitchServos:
@@ -219,7 +221,7 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
         if progress is not None and (time.monotonic() - last_progress > 0.2 or i == steps - 1):
             progress(i + 1, steps)
             last_progress = time.monotonic()
-    series = {k: np.asarray(v) for k, v in rec.items() if k != "clearance"}
+    series = {k: np.asarray(v) for k, v in rec.items()}
     T = len(series["t"])
     series["clearance"] = clearance(build, series["w"].reshape(T, 3), series["phi"].reshape(T, n),
                                     series["obstacles"].reshape(T, -1, 2), radii)

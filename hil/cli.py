@@ -60,8 +60,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
     r.add_argument("--compare", action="store_true",
                    help="also run the other controller and a grounded baseline (no axis ever lifted) on the "
-                        "same scenario and seed; print all three and, with --report, overlay the two controllers' "
-                        "joint rates (the paper's smooth-vs-previous comparison)")
+                        "same scenario and seed; print all three with the avoidance gain over the baseline, the jump "
+                        "ratio at the switching ticks and a verdict (docs/metrics.md) and, with --report, overlay the "
+                        "two controllers' joint rates (the paper's smooth-vs-previous comparison)")
     s = sub.add_parser("soak", help="real-time run looping the scenario (obstacle passes repeatedly)")
     common(s)
     s.add_argument("--minutes", type=float, default=10.0)

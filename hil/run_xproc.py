@@ -114,8 +114,9 @@ class XprocRig(Rig):
         res = decode_result(self.nodes_proc.request(op="finish", timeout=60.0)["result"])
         mc = self.mocap_proc.request(op="finish")
         c = res["counters"]
+        radii = np.array([float(o.radius) for o in self.sc.obstacles])  # the plant's obstacles are the scenario's
         self.plant = SimpleNamespace(contacts=res["contacts"], slip_summary=lambda: res["slip_summary"],
-                                     pitch_transition_s=res["pitch_transition_s"])
+                                     pitch_transition_s=res["pitch_transition_s"], obstacle_radii=lambda: radii)
         self.nodes = SimpleNamespace(counters=SimpleNamespace(**c),
                                      nodes=[SimpleNamespace(stats=SimpleNamespace(**s)) for s in res["node_stats"]],
                                      states=lambda: [SimpleNamespace(name=n) for n in res["node_states"]])
