@@ -35,7 +35,9 @@ def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _obstacles(obstacles, T: int, radii) -> tuple[np.ndarray, np.ndarray]:
-    ob = np.asarray(obstacles, dtype=float).reshape(T, -1, 2)
+    ob = np.asarray(obstacles, dtype=float)
+    if ob.ndim != 3:
+        ob = ob.reshape(T, -1, 2) if ob.size else np.zeros((T, 0 if radii is None else np.size(radii), 2))
     k = ob.shape[1]
     r = np.zeros(k) if radii is None else np.asarray(radii, dtype=float).reshape(-1)
     if r.shape != (k,):
@@ -68,7 +70,7 @@ def clearance(build: Build, w, phi, obstacles, radii=None) -> np.ndarray:
     """(T,) min over obstacles and footprint segments of |o - segment| - half width - radius [m]; inf at a
     tick without obstacles. < 0: the obstacle's disc overlaps the footprint (a collision)."""
     w = np.asarray(w, dtype=float).reshape(-1, 3)
-    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], -1)
+    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], build.n)
     T = w.shape[0]
     ob, r = _obstacles(obstacles, T, radii)
     if not ob.shape[1] or not T:
@@ -83,7 +85,7 @@ def axis_distance(build: Build, w, phi, obstacles, radii=None) -> np.ndarray:
     """(T,) min over obstacles j and wheel axes i of |p_i - o_j| - r_j [m]: the distance of eq (29) (axis
     points to the obstacle's edge) from the state given; inf at a tick without obstacles."""
     w = np.asarray(w, dtype=float).reshape(-1, 3)
-    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], -1)
+    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], build.n)
     T = w.shape[0]
     ob, r = _obstacles(obstacles, T, radii)
     if not ob.shape[1] or not T:
@@ -130,7 +132,7 @@ def run_metrics(build: Build, t, w, phi, u, mode, obstacles, radii=None, valid=N
     n = build.n
     w = np.asarray(w, dtype=float).reshape(T, 3)
     phi = np.asarray(phi, dtype=float).reshape(T, n)
-    u = np.asarray(u, dtype=float).reshape(T, -1)
+    u = np.asarray(u, dtype=float).reshape(T, build.m)
     valid = np.ones(T, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     t_from = 2.0 * build.dT if t_from is None else t_from
     c = clearance(build, w, phi, obstacles, radii) if c is None else np.asarray(c, dtype=float)

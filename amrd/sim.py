@@ -95,8 +95,8 @@ def _summary(build: Build, controller: str, table, series: dict, steps: int, dt:
     T = len(series["t"])
     u = series["u"].reshape(T, build.m)
     err = np.hypot(*(series["w"][:, :2] - series["w_d"][:, :2]).T) if T else np.zeros(0)
-    shared = run_metrics(build, series["t"], series["w"].reshape(T, 3), series["phi"].reshape(T, n), u,
-                         series["mode"], series["obstacles"].reshape(T, -1, 2), radii, c=series["clearance"])
+    shared = run_metrics(build, series["t"], series["w"], series["phi"], u, series["mode"], series["obstacles"], radii,
+                         c=series["clearance"])
     sel_ms = count["sel_ms"]
 
     def fig(a, f):  # a figure of the recorded steps; None when there are none (a stop at the first step)
@@ -223,8 +223,9 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
             last_progress = time.monotonic()
     series = {k: np.asarray(v) for k, v in rec.items()}
     T = len(series["t"])
-    series["clearance"] = clearance(build, series["w"].reshape(T, 3), series["phi"].reshape(T, n),
-                                    series["obstacles"].reshape(T, -1, 2), radii)
+    if not T:  # a stop at the first step: empty series of the right shapes
+        series.update(w=np.zeros((0, 3)), phi=np.zeros((0, n)), u=np.zeros((0, build.m)), obstacles=np.zeros((0, 0, 2)))
+    series["clearance"] = clearance(build, series["w"], series["phi"], series["obstacles"], radii)
     series["mode_labels"] = [table.label(i) for i in range(len(table))]
     summary = _summary(build, controller, table, series, steps, dt, count, servos, radii)
     return SimRun(series=series, summary=summary, labels=series["mode_labels"])

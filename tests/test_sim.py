@@ -231,7 +231,11 @@ def test_sim_trajectory_and_obstacles_from_files(tmp_path):
                  "--obstacles", str(tmp_path / "o.yaml"))
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
-    assert s["collisions"] == 0 and s["clearance_min_m"] > 0.0 and s["head_error_max_m"] < 0.01
+    assert s["head_error_max_m"] < 0.01  # the file's path is followed
+    # both files' obstacles are in the run: the 5 cm disc crossing at 1 cm/s reaches the footprint (its edge
+    # passes within the half-tread of the centre line), and the footprint counts it, tick by tick
+    assert s["clearance_min_m"] < 0 and s["collisions"] > 0 and s["collision_episodes"] >= 1
+    assert s["d_min_m"] < 0.05 and s["mode_switches"] > 0
 
 
 @pytest.mark.parametrize("argv, needle", [
