@@ -10,7 +10,7 @@ from amrd.control.trajectory import from_spec
 
 from .attribution import by_cause, run_trips
 from .slip import split_slip, transition_mask
-from .soak import thin
+from .soak import growth_after_warmup, thin
 
 # metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
 DETERMINISTIC_KEYS = (
@@ -121,7 +121,11 @@ def run_metrics(run, wall: float) -> dict:
     if soak is not None and soak.rss:
         rss = soak.rss
         m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss),
-                       "series": thin(rss)}
+                       "after_warmup": growth_after_warmup(rss), "series": thin(rss)}
+    if soak is not None and soak.telemetry is not None:
+        soak.telemetry.close()
+        m["telemetry"] = {**soak.telemetry.summary((d.last_telemetry or {}).get("seq")),
+                          "publish_errors": int(st.get("counters", {}).get("telemetry_errors", 0))}
     return m
 
 

@@ -45,7 +45,7 @@ class XprocRig(Rig):
     `mocap` and `faults` are summaries with what the metrics read of them."""
 
     def _open(self, seed: int) -> None:
-        import zenoh  # noqa: F401  (the daemon's link needs it; fail here with the extras' message)
+        import zenoh
 
         from amrd.io.zenoh_config import free_port, loopback
         from amrd.runtime import phaselock
@@ -84,6 +84,7 @@ class XprocRig(Rig):
                              zenoh_config=loopback(self.port, listen=True), wall_clock=self.wall)
         self.phase_lock = phaselock.attach(self.daemon, b)
         self.daemon.open()
+        self.session = zenoh.open(loopback(self.port, listen=False))  # the operator's view (soak: telemetry)
         max_obs = max(1, len(sc.obstacles))
         truth_fd = truth_shm.create(max_obs)
         seconds = (self.opts.duration or sc.duration_s) + SLACK_S
@@ -124,7 +125,8 @@ class XprocRig(Rig):
         return res
 
     def close(self) -> None:
-        for part, stop in ((self.daemon, "close"), (getattr(self, "mocap_proc", None), "close"),
+        for part, stop in ((self.daemon, "close"), (getattr(self, "session", None), "close"),
+                           (getattr(self, "mocap_proc", None), "close"),
                            (getattr(self, "nodes_proc", None), "close"), (getattr(self, "bus_raw", None), "shutdown")):
             if part is None:
                 continue
@@ -250,7 +252,7 @@ def daemon_sched(report: list) -> str:
 
 
 def _growth(samples: list) -> dict:
-    from .soak import thin
+    from .soak import growth_after_warmup, thin
 
     return {"start": samples[0][1], "end": samples[-1][1], "growth": samples[-1][1] - samples[0][1],
-            "samples": len(samples), "series": thin(samples)}
+            "samples": len(samples), "after_warmup": growth_after_warmup(samples), "series": thin(samples)}

@@ -7,12 +7,69 @@ sample; real time: bounded waits until RUNNING. At most MAX_RECOVERIES are recor
 is unchanged."""
 from __future__ import annotations
 
+import threading
 import time
+
+from amrd import payloads
 
 from .child import rss_kb
 
 MAX_RECOVERIES = 1000
 SERIES_POINTS = 30  # the RSS samples kept in the JSON: a step at a trip or a steady slope tell apart
+WARMUP_S = 120.0  # the growth judged after the warm-up: imports, caches and zenoh's buffers settle in it
+
+
+def growth_after_warmup(samples: list, warmup_s: float = WARMUP_S) -> dict:
+    """{from_s, kb}: growth of the (t, kB) samples from the first one at t >= warmup_s to the last
+    (the whole series when the run is shorter than the warm-up)."""
+    if not samples:
+        return {"from_s": None, "kb": 0}
+    after = [s for s in samples if s[0] >= warmup_s] or samples
+    return {"from_s": round(float(after[0][0]), 1), "kb": int(after[-1][1] - after[0][1])}
+
+
+class TelemetryWatch:
+    """The operator's view of the telemetry stream (`amr/R/state`) during a real-time soak: every
+    document's `seq` is checked against the previous one; `lost` counts the seq numbers never received
+    between the first and the last one seen, `reordered` the documents older than one already seen."""
+
+    def __init__(self, session, robot: str):
+        self._lock = threading.Lock()
+        self.received = self.lost = self.reordered = self.bad = 0
+        self.first = self.last = None
+        self._sub = session.declare_subscriber(payloads.keys(robot)["state"], self._on_state)
+
+    def _on_state(self, sample) -> None:
+        try:
+            seq = int(payloads.loads(sample.payload.to_bytes(), "state")["seq"])
+        except Exception:
+            with self._lock:
+                self.bad += 1
+            return
+        with self._lock:
+            self.received += 1
+            if self.last is None:
+                self.first = self.last = seq
+            elif seq > self.last:
+                self.lost += seq - self.last - 1
+                self.last = seq
+            else:
+                self.reordered += 1
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+    def summary(self, published: int | None = None) -> dict:
+        """The counts; `published` (the daemon's own telemetry seq at the end) for the tail never seen."""
+        with self._lock:
+            out = {"received": self.received, "lost": self.lost, "reordered": self.reordered,
+                   "unparsed": self.bad, "first_seq": self.first, "last_seq": self.last}
+        if published is not None:
+            out["published"] = int(published)
+        return out
 
 
 def thin(samples: list, points: int = SERIES_POINTS) -> list:
@@ -31,6 +88,7 @@ class Soak:
         self.rig, self.trajectory, self.lockstep, self.rss_every_s = rig, trajectory, lockstep, rss_every_s
         self.rss: list[tuple[float, int]] = []  # (wall s since the start, kB)
         self.recoveries: list[dict] = []
+        self.telemetry = None if lockstep else TelemetryWatch(rig.session, rig.build.zenoh.robot)
 
     def sample(self, t_wall: float, tau: float) -> None:
         """After a tick (lock-step) or a poll (real time): t_wall wall seconds and tau motion seconds in."""
