@@ -6,6 +6,8 @@ The runner hands every telemetry document it records to `tap` (lock-step: every 
 real time: the latest one received at each SYNC, repeats dropped by seq); the daemon's events are taken
 from `daemon.events` at the same moments, each before the telemetry of its tick. The file is streamed, so
 memory stays bounded; soak runs write none. Without the Foxglove SDK the run goes on and `close` says so.
+The file is durable as it goes (amrd.ctl.foxglove_io.McapFile: chunks closed and synced once a second);
+a write error (a full disk) ends the recording, never the run: `close` reports it in one line.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ class _Tap:
                              what="--report")
         self.last_seq = None
         self.last_event = None
+        self.ended: str | None = None  # why the recording ended early (a write error)
 
     def events(self, daemon) -> None:
         evs = list(getattr(daemon, "events", ()))
@@ -58,19 +61,31 @@ def tap(run, doc) -> None:
         except CtlError as e:
             t = str(e)  # the reason, reported by close()
         run._foxglove_tap = t
-    if isinstance(t, str):
+    if isinstance(t, str) or t.ended is not None:
         return
-    t.events(run.daemon)
-    t.telemetry(doc)
+    try:
+        t.events(run.daemon)
+        t.telemetry(doc)
+        t.file.tick()
+        why = t.file.error
+    except Exception as e:  # the recorder never takes the run down
+        why = f"{type(e).__name__}: {e}"
+    if why is not None:
+        t.ended = f"recording ended: cannot write {t.path}: {why} (the file holds what came before)"
+        t.file.close()
 
 
 def close(run) -> tuple[Path | None, str | None]:
-    """Finish the file: the events and the telemetry the daemon sent while closing. -> (path, or why none)."""
+    """Finish the file: the events and the telemetry the daemon sent while closing.
+    -> (path or None, None or why there is none / why it ended early)."""
     t = run.__dict__.get("_foxglove_tap")
     if t is None:
         return None, None
     if isinstance(t, str):
         return None, t
+    if t.ended is not None:
+        run._foxglove_tap = None
+        return t.path, t.ended
     t.events(run.daemon)
     t.telemetry(getattr(run.daemon, "last_telemetry", None))
     t.file.close()

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from amrd.atomicfile import write_atomic
+
 from . import foxglove_mcap
 
 
@@ -102,9 +104,11 @@ def write_report(run, outdir) -> dict:
     mcap, why_not = foxglove_mcap.close(run)
     if mcap:
         files.append(str(mcap))
-    elif why_not:
-        print(f"amr-hil: no MCAP recording: {why_not}", file=sys.stderr)
+    if why_not:
+        print(f"amr-hil: {'MCAP ' if mcap else 'no MCAP recording: '}{why_not}", file=sys.stderr)
+        run.metrics.setdefault("events_report", []).append({"kind": "recording_ended" if mcap else "no_recording",
+                                                             "detail": why_not})
     mpath = out / f"{run.sc.name}_{run.build.controller}_metrics.json"
-    mpath.write_text(json.dumps(_json_safe({k: v for k, v in run.metrics.items() if k != "report"}), indent=2))
+    write_atomic(mpath, json.dumps(_json_safe({k: v for k, v in run.metrics.items() if k != "report"}), indent=2))
     files.append(str(mpath))
     return {"dir": str(out), "files": [Path(f).name for f in files]}

@@ -14,6 +14,7 @@ import time
 from amrd import payloads
 
 from .link import EXIT_ERR, EXIT_USAGE, CtlError, Link
+from .recfile import SYNC_EVERY_S, RecordFile, describe_oserror
 
 EXTRA_HINT = "pip install 'amrd[foxglove]'"
 
@@ -139,12 +140,17 @@ def _initial_build(link: Link, build_arg: str | None, err, verb: str):
     return build_from_doc(doc), doc
 
 
-def _wait(duration: float | None) -> None:
-    """Until `duration` seconds have passed, or Ctrl-C / SIGTERM (KeyboardInterrupt)."""
+def _wait(duration: float | None, every=None, ended=None) -> None:
+    """Until `duration` seconds have passed, Ctrl-C / SIGTERM (KeyboardInterrupt) or `ended()`;
+    `every()` is called every 0.1 s (a recording's flush)."""
     t_end = None if duration is None else time.monotonic() + duration
     try:
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.1 if t_end is None else max(0.0, min(0.1, t_end - time.monotonic())))
+            if every is not None:
+                every()
+            if ended is not None and ended():
+                break
     except KeyboardInterrupt:
         pass
 
@@ -176,17 +182,33 @@ def run_foxglove(link: Link, host: str, port: int, duration: float | None, build
 
 
 class McapFile:
-    """An MCAP file written through the Foxglove SDK with the channels of `FoxgloveSink`."""
+    """An MCAP file written through the Foxglove SDK with the channels of `FoxgloveSink`.
+
+    Durable as it goes: the chunks are small (CHUNK_BYTES) and `tick()` closes the current one at least
+    once a second (`SYNC_EVERY_S`) and syncs the file, so a recorder killed or cut by a power loss
+    leaves every finished chunk readable by the `mcap` stream reader (amrd.ctl.recfile.read_mcap). The
+    first write error (a full disk) ends the file: `error` says why, later messages are dropped."""
+
+    CHUNK_BYTES = 64 * 1024
 
     def __init__(self, path: str, build=None, robot: str = "amr1", source: str = "amrd", build_doc=None,
                  what: str = "record"):
         foxglove = require_foxglove(source)
+        from foxglove.mcap import MCAPWriteOptions
+
         self.path = str(path)
         self.context = foxglove.Context()
         try:
-            self.writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self.context)
+            self.file = RecordFile(self.path)
+        except OSError as e:
+            raise CtlError(f"{what}: cannot write {self.path}: {describe_oserror(e)}", EXIT_ERR) from None
+        try:
+            self.writer = foxglove.open_mcap(self.file, context=self.context,
+                                             writer_options=MCAPWriteOptions(chunk_size=self.CHUNK_BYTES))
         except Exception as e:  # the SDK reports I/O errors with its own types
-            raise CtlError(f"{what}: cannot write {self.path}: {e}", EXIT_ERR) from None
+            self.file.close()
+            raise CtlError(f"{what}: cannot write {self.path}: {self.file.error or e}", EXIT_ERR) from None
+        self.t_flush = time.monotonic()
         self.sink = FoxgloveSink(self.context, build, robot)
         self.writer.write_metadata("amrd", {
             "robot": robot, "source": source, "build": getattr(build, "name", "") or "",
@@ -198,8 +220,30 @@ class McapFile:
         self.writer.attach(log_time=0, create_time=time.time_ns(), name="build.json", media_type="application/json",
                            data=json.dumps(doc, default=str).encode("utf-8"))
 
+    @property
+    def error(self) -> str | None:
+        """Why the file ended early (a write error), or None."""
+        return self.file.error
+
+    def tick(self, now: float | None = None) -> None:
+        """At least once a second: finish the current chunk and sync the file (a no-op in between)."""
+        now = time.monotonic() if now is None else now
+        if now - self.t_flush < SYNC_EVERY_S or self.file.error is not None:
+            return
+        self.t_flush = now
+        with self.sink.lock:
+            try:
+                self.writer.flush()
+            except Exception:  # the file's own error is kept in self.file.error
+                pass
+        self.file.sync(force=True)
+
     def close(self) -> None:
-        self.writer.close()
+        try:
+            self.writer.close()
+        except Exception:  # a full disk: the summary cannot be written; the chunks before it are readable
+            pass
+        self.file.close()
 
 
 def run_record_mcap(link: Link, path: str, duration: float | None, build_arg: str | None, err) -> int:
@@ -210,9 +254,13 @@ def run_record_mcap(link: Link, path: str, duration: float | None, build_arg: st
     try:
         for name in ("state", "event", "config"):
             link.subscribe(name, f.sink.on_sample)
-        _wait(duration)
+        _wait(duration, f.tick, lambda: f.error is not None)
         link.__exit__()  # stop the callbacks before the file closes
     finally:
         f.close()
+    if f.error is not None:
+        print(f"record: recording ended: cannot write {path}: {f.error}; kept {f.sink.summary()} "
+              f"(read it as a cut file, docs/amrctl.md)", file=err)
+        return EXIT_ERR
     print(f"recorded {f.sink.summary()} to {path}", file=err)
     return 0

@@ -5,9 +5,13 @@ A recording is UTF-8 JSON lines, one object per line:
   {"key": "amr/R/state",  "rx": UNIX_TIME, "payload": {telemetry}}
   {"key": "amr/R/event",  "rx": UNIX_TIME, "payload": {event}}
   {"key": "amr/R/obstacles", ...}                                            the obstacle input stream
+  {"key": "amrctl/record", "rx": ..., "payload": {"kind": "recording_ended", "reason": ...}}
+                                                                             last, when a write failed
 A payload that is not a JSON object is kept as {"key", "rx", "raw": TEXT, "error": WHY}.
-Each line is flushed as it is written, so a killed recorder loses nothing but a partial last line,
-which `plot` skips.
+Each line goes to the operating system as it is written and the file is synced once a second
+(amrd.ctl.recfile), so a killed recorder loses nothing, a power cut at most the last second and a
+partial last line, which `plot` skips. A failed write (a full disk) ends the recording: the torn line
+is cut off, a `recording_ended` record is written if it still fits, and `record` exits 1 with one line.
 """
 from __future__ import annotations
 
@@ -22,14 +26,20 @@ import numpy as np
 from amrd import payloads
 
 from .link import EXIT_ERR, CtlError, Link
+from .recfile import RecordFile, describe_oserror, read_jsonl
 from .telemetry import normalize
+
+END_KEY = "amrctl/record"  # the key of the recorder's own last record (recording_ended)
 
 
 class Recorder:
-    def __init__(self, f):
+    """JSON lines to a RecordFile; after the first failed write every later document is dropped (counted)."""
+
+    def __init__(self, f: RecordFile):
         self.f = f
         self.lock = threading.Lock()
         self.counts: dict[str, int] = {}
+        self.dropped = 0
 
     def write(self, key: str, doc: dict | None = None, raw: bytes | None = None) -> None:
         line = {"key": key, "rx": time.time()}
@@ -41,12 +51,32 @@ class Recorder:
                 line["error"] = str(e)
         else:
             line["payload"] = doc
-        text = json.dumps(line, separators=(",", ":"), default=str)
+        text = json.dumps(line, separators=(",", ":"), default=str) + "\n"
         with self.lock:
-            self.f.write(text + "\n")
-            self.f.flush()
+            if self.f.error is not None:
+                self.dropped += 1
+                return
+            start = self.f.written
+            try:
+                self.f.write(text.encode("utf-8"))
+            except OSError:
+                self._end(start)
+                return
             name = key.rsplit("/", 1)[-1]
             self.counts[name] = self.counts.get(name, 0) + 1
+
+    def _end(self, whole: int) -> None:
+        """After a failed write: cut the torn line (the file ends at `whole` bytes), then the end record if
+        it still fits (a full disk may refuse it too)."""
+        self.dropped += 1
+        self.f.truncate(whole)
+        end = {"key": END_KEY, "rx": time.time(), "payload": {"kind": "recording_ended", "reason": self.f.error}}
+        reason, self.f.error = self.f.error, None
+        try:
+            self.f.write((json.dumps(end, separators=(",", ":")) + "\n").encode("utf-8"))
+        except OSError:
+            self.f.truncate(whole)
+        self.f.error = reason
 
     def on_sample(self, key: str, raw: bytes) -> None:
         self.write(key, raw=raw)
@@ -54,10 +84,10 @@ class Recorder:
 
 def run_record(link: Link, path: str, duration: float | None, err) -> int:
     try:
-        f = open(path, "w", encoding="utf-8")
+        f = RecordFile(path)
     except OSError as e:
-        raise CtlError(f"record: cannot write {path}: {e.strerror}", EXIT_ERR) from None
-    with f:
+        raise CtlError(f"record: cannot write {path}: {describe_oserror(e)}", EXIT_ERR) from None
+    try:
         rec = Recorder(f)
         try:
             config = link.command("config")
@@ -69,12 +99,19 @@ def run_record(link: Link, path: str, duration: float | None, err) -> int:
             link.subscribe(name, rec.on_sample)
         t_end = None if duration is None else time.monotonic() + duration
         try:
-            while t_end is None or time.monotonic() < t_end:
+            while (t_end is None or time.monotonic() < t_end) and f.error is None:
                 time.sleep(0.1 if t_end is None else max(0.0, min(0.1, t_end - time.monotonic())))
+                f.sync()
         except KeyboardInterrupt:
             pass
         link.__exit__()  # stop the callbacks before the file closes
+    finally:
+        f.close()
     summary = ", ".join(f"{v} {k}" for k, v in sorted(rec.counts.items())) or "nothing"
+    if f.error is not None:
+        print(f"record: recording ended: cannot write {path}: {f.error}; kept {summary} (whole lines; "
+              f"{rec.dropped} documents not written)", file=err)
+        return EXIT_ERR
     print(f"recorded {summary} to {path}", file=err)
     return 0
 
@@ -88,17 +125,8 @@ def read_recording(path: str) -> list[dict]:
     except UnicodeDecodeError as e:
         raise CtlError(f"plot: {path} is not a recording (not UTF-8 text at byte {e.start}): give a JSON-lines "
                        f"file written by amrctl record", EXIT_ERR) from None
-    out = []
-    for line in text.splitlines():
-        if not line.strip():
-            continue
-        try:
-            doc = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(doc, dict) and isinstance(doc.get("key"), str):
-            out.append(doc)
-    return out
+    docs, _ = read_jsonl(text)
+    return [d for d in docs if isinstance(d.get("key"), str)]
 
 
 def _kind(rec: dict) -> str:
