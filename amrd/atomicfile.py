@@ -3,6 +3,7 @@
 write_atomic(path, data): the bytes go to a temporary file in the same directory, are flushed to disk
 (fsync), get their mode (and group) and are renamed over `path`; the directory is fsync'ed so that the
 rename itself survives a power loss. A reader sees the old content or the new one, never a torn file.
+A kill between the create and the rename can leave a `.NAME.*.tmp` beside it, never a torn NAME.
 """
 from __future__ import annotations
 
@@ -25,8 +26,11 @@ def fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, gid: int | None = None) -> Path:
-    """Replace `path` by `data` atomically (same directory temp file, fsync, chmod/chown, rename, dir fsync)."""
+def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, gid: int | None = None,
+                 replace: bool = True) -> Path:
+    """Replace `path` by `data` atomically (same directory temp file, fsync, chmod/chown, rename, dir fsync).
+    replace=False: create `path`, which must not exist (FileExistsError, nothing written): the complete
+    temporary file is hard-linked to the name, so the name never shows a partial file either."""
     path = Path(path)
     if isinstance(data, str):
         data = data.encode("utf-8")
@@ -40,7 +44,11 @@ def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, 
         os.chmod(tmp, mode)
         if gid is not None:
             os.chown(tmp, 0, gid)
-        os.replace(tmp, path)
+        if replace:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)
+            os.unlink(tmp)
     except BaseException:
         try:
             os.unlink(tmp)

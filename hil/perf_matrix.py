@@ -19,6 +19,8 @@ import subprocess
 import sys
 import time
 
+from amrd.atomicfile import write_atomic
+
 PROTOCOLS = (("classic", ["--can-classic"]), ("FD", ["--can-fd"]))
 NODES = (("in-process", ["--nodes", "thread"]), ("cross-process", ["--nodes", "process"]))
 HIL_SLACK_S = 240.0  # start-up, the preroll and the report on top of the run's duration
@@ -204,8 +206,7 @@ def main(argv=None) -> int:
             saved["bench"][pname] = run_json(bench_argv(proto, a.loop_pairs), BENCH_TIMEOUT_S)
     saved["load_after"] = _load()
     if a.save:
-        with open(a.save, "w") as f:
-            json.dump(saved, f)
+        write_atomic(a.save, json.dumps(saved))
     print(report(saved))
     return 0
 

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import yaml
 
+from ..atomicfile import write_atomic
+
 
 def text(out: dict) -> str:
     lines = []
@@ -65,6 +67,6 @@ def calibrated_document(build_path: str | Path, calibration: dict) -> tuple[str,
 
 
 def write_new(path: str | Path, body: str) -> None:
-    """Write `body` to a file that must not exist yet (FileExistsError otherwise)."""
-    with open(path, "x") as f:
-        f.write(body)
+    """Write `body` to a file that must not exist yet (FileExistsError otherwise), atomically: the name
+    appears with the whole calibrated build or not at all."""
+    write_atomic(path, body, replace=False)
