@@ -173,7 +173,14 @@ SCHEMA = M(
             {
                 "pose_timeout_s": F("float", 0.2, min=0.001, max=10.0),
                 "pose_clock_skew_s": F("float", 0.05, min=0.0, max=10.0,
-                                       doc="allowed offset between the mocap host's and the robot's UNIX clocks"),
+                                       doc="offset between the mocap host's and the robot's clocks taken as "
+                                           "synchronised: beyond it the estimated offset is corrected [s]"),
+                "pose_clock_window_s": F("float", 5.0, min=0.1, max=600.0,
+                                         doc="the pose source's clock offset is the minimum of arrival - stamp over "
+                                             "this window of samples [s]"),
+                "pose_clock_offset_max_s": F("float", 5.0, min=0.0, max=3600.0,
+                                             doc="a pose source whose clock is further off than this is refused "
+                                                 "(every pose stale) [s]"),
                 "max_pose_jump_m": F("float", 0.05, min=1e-4, max=10.0),
                 "max_pose_jump_rad": F("float", 0.5, min=1e-4, max=6.3),
                 "singularity_min": F("float", 1e-3, min=0.0, max=1.0),

@@ -38,6 +38,7 @@ class MocapParams:
     latency_jitter_s: float = 0.0  # std of the extra latency of a sample (half-normal; delivery stays in order)
     obstacle_noise_m: float = 0.0
     publish_obstacles: bool = True
+    clock_offset_s: float = 0.0  # the mocap host's clock ahead (> 0) or behind (< 0) the robot's: added to every stamp
 
 
 class Mocap:
@@ -108,7 +109,7 @@ class Mocap:
             return
         release = max(now + self._delay(now) + jitter, self._last_release)  # a tracker delivers in order
         self._last_release = release
-        self._queue.append((release, w, obs, self.wall.now()))
+        self._queue.append((release, w, obs, self.stamp_now()))
 
     def update(self, now: float) -> int:
         """Sample if due, publish what is due at `now`. Returns the last pose seq published."""
@@ -125,9 +126,13 @@ class Mocap:
             self.publish(w, obs, stamp)
         return self.seq
 
+    def stamp_now(self) -> float:
+        """Now on the mocap host's clock: the wall clock plus `clock_offset_s` (an unsynchronised host)."""
+        return self.wall.now() + self.p.clock_offset_s
+
     def publish(self, w, obs, stamp: float | None = None) -> None:
         """Publish one sample captured at UNIX time `stamp` (default: now on the wall clock)."""
-        stamp = self.wall.now() if stamp is None else stamp
+        stamp = self.stamp_now() if stamp is None else stamp
         if self.p.publish_obstacles and obs.shape[0] and self._pub_obs is not None:
             self.obs_seq += 1
             ids = [s.id for s in self.plant.obstacle_specs]
@@ -143,7 +148,7 @@ class Mocap:
     def publish_initial(self) -> None:
         """The plant's exact pose and obstacles as sample 0, not counted: the lock-step runner repeats it
         until the daemon's subscriber has it (zenoh sets its routes up in wall time)."""
-        stamp = self.wall.now()
+        stamp = self.stamp_now()
         obs = self.plant.obstacle_positions()
         if self._pub_pose is not None:
             self._pub_pose.put(payloads.pose_payload(self.plant.w(), 0, stamp))

@@ -64,6 +64,9 @@ SCHEMA = M({
         "dropout": F("float", 0.0, min=0.0, max=1.0, doc="probability that a dropout starts at a sample"),
         "dropout_frames": F("float", 1.0, min=1.0, max=1e4, doc="mean length of a dropout [samples]"),
         "obstacle_noise_m": F("float", 0.0, min=0.0, max=1.0),
+        "clock_offset_s": F("float", 0.0, min=-86400.0, max=86400.0,
+                            doc="the mocap host's clock ahead (> 0) or behind (< 0) the robot's: added to every "
+                                "stamp [s]"),
     }, {}),
     "plant": M({
         "mu": F("float", 0.8, min=0.0, max=5.0),

@@ -52,7 +52,9 @@ class LockStep:
     daemon's wall clock too).
     """
 
-    def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None, dbus=None):
+    def __init__(self, build, w0=(0.0, 0.0, np.pi), net=None, dbus=None, daemon_wall=None):
+        """daemon_wall(wall) -> the daemon's own wall clock (default: the mocap's `wall`); `stamp_offset`
+        [s] puts the mocap's clock ahead (> 0) or behind (< 0) of it."""
         from amrd.runtime.clock import SteppedClock, TiedWallClock
         from amrd.runtime.daemon import Daemon
         from amrd.io.links import make_daemon
@@ -66,7 +68,10 @@ class LockStep:
         self.clock = SteppedClock(100.0)
         self.wall = TiedWallClock(self.clock)
         self.net = net or NullNet()
-        self.d = make_daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net, wall_clock=self.wall)
+        self.daemon_wall = daemon_wall(self.wall) if daemon_wall is not None else self.wall
+        self.d = make_daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net,
+                             wall_clock=self.daemon_wall)
+        self.stamp_offset = 0.0
         self.seq = 0
         self.pose_paused = False
         self.pose_override = None
@@ -77,7 +82,7 @@ class LockStep:
         """The plant's pose (or `w`); next seq and the capture time now unless given."""
         self.seq = self.seq + 1 if seq is None else seq
         self.net.put_pose(pose_doc(self.plant.w if w is None else w, self.seq,
-                                   self.wall.now() if stamp is None else stamp))
+                                   self.wall.now() + self.stamp_offset if stamp is None else stamp))
 
     def step(self, n=1):
         for _ in range(n):

@@ -152,16 +152,28 @@ def test_advancing_seq_with_30s_old_stamps_stops_the_robot(ls):
     assert ls.d.counters["pose_stale_stamp"] >= steps_for(ls, timeout) - 1
 
 
-def test_stamp_in_the_future_beyond_skew_is_rejected(ls):
-    skew = ls.build.safety.pose_clock_skew_s
+def test_stamp_in_the_future_beyond_the_clock_offset_limit_is_rejected(ls):
+    lim = ls.build.safety.pose_clock_offset_max_s
     ls.pose_paused = True
     for _ in range(5):
-        ls.publish_pose(stamp=ls.wall.now() + skew + 0.5)
+        ls.publish_pose(stamp=ls.wall.now() + lim + 0.5)
         ls.step()
     assert ls.d.w is None  # never accepted
     assert ls.d.counters["pose_future_stamp"] == 5
     ev = ls.kinds("pose_not_fresh")
     assert ev and ev[0]["detail"]["kind"] == "future_stamp" and "clock" in ev[0]["msg"]
+
+
+def test_stamp_jumping_into_the_future_beyond_skew_while_running_is_rejected(ls):
+    """Against the offset learnt before the start: one sample skew + 0.5 s ahead of the stream is refused
+    (while RUNNING only accepted samples teach the offset; still, a stepped mocap clock is learnt at once)."""
+    skew = ls.build.safety.pose_clock_skew_s
+    running(ls)
+    seq = ls.d.pose_seq
+    ls.pose_paused = True
+    ls.publish_pose(stamp=ls.wall.now() + skew + 0.5)
+    ls.step()
+    assert ls.d.pose_seq == seq and ls.d.counters["pose_future_stamp"] == 1
 
 
 def test_stamp_within_skew_is_accepted(ls):
@@ -186,6 +198,7 @@ def test_1970_stamp_never_enters_the_latency_figure(ls):
 
 
 def test_pose_age_counts_from_the_stamp(ls):
+    ls.step(5)  # the source's clock learnt: synchronised
     ls.pose_paused = True
     ls.publish_pose(stamp=ls.wall.now() - 0.12)
     ls.step()

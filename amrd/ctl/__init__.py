@@ -226,6 +226,11 @@ def _status_summary(r: dict) -> list[str]:
         seq, age = r.pop("pose_seq", None), r.pop("pose_age_s", None)
         rows.append(("pose", "none received" if seq is None else
                      f"seq {seq}, age {age:.3f} s" if isinstance(age, (int, float)) else f"seq {seq}"))
+    pc = r.pop("pose_clock", None)
+    if isinstance(pc, dict) and isinstance(pc.get("offset_s"), (int, float)):
+        rows.append(("pose clock", f"source {'behind' if pc['offset_s'] >= 0 else 'ahead'} by {abs(pc['offset_s']):.3f} s "
+                                   f"(spread {_figure(pc.get('spread_s'))} s, corrected {_figure(pc.get('applied_s'))} s, "
+                                   f"{pc.get('samples')} samples in {_figure(pc.get('window_s'))} s)"))
     for k in ("trajectory", "selection"):
         if isinstance(r.get(k), dict):
             rows.append((k, ", ".join(f"{kk} {_figure(vv)}" for kk, vv in r.pop(k).items())))

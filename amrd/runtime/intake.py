@@ -5,8 +5,8 @@
     intake.w, intake.pose_seq, intake.obstacles, intake.obstacle_vel, intake.obstacle_age(now)
 
 A pose is taken only when it is new and recent by its own data (seq advances, stamp within
-safety.pose_timeout_s + pose_clock_skew_s of the wall clock: `PoseGuard.check_fresh`, docs/zenoh-api.md
-"Time contract") and plausible (no jump beyond safety.max_pose_jump_*). A sample that is not fresh is
+safety.pose_timeout_s + pose_clock_skew_s of the daemon's time on the source's clock: `PoseGuard.check_fresh`
+with the offset `PoseClock` estimates, docs/zenoh-api.md "Time contract") and plausible (no jump beyond safety.max_pose_jump_*). A sample that is not fresh is
 ignored and counted (the last accepted capture keeps ageing, so a replayed stream stops the robot on
 the pose timeout like a silent one); an implausible one while RUNNING asks for a controlled stop.
 Obstacle velocities come from successive samples (VelocityEstimator). Events are returned as data.
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.obstacles import VelocityEstimator
+from .poseclock import PoseClock
 from .safety import PoseGuard, RateLimit
 
 
@@ -43,6 +44,8 @@ class Intake:
         self.guard = PoseGuard(saf.max_pose_jump_m, saf.max_pose_jump_rad, saf.pose_timeout_s,
                                saf.pose_clock_skew_s)
         self.wall = wall_clock
+        self.clock = PoseClock(saf.pose_clock_window_s, saf.pose_clock_skew_s, saf.pose_clock_offset_max_s)
+        self._latency_now: float | None = None  # the tick's clock time, for take_latency
         self.vel_est = VelocityEstimator()
         self.reports = RateLimit(1.0)  # not-fresh pose reports: at most one event per kind per second
         self.counters = counters if counters is not None else collections.Counter()
@@ -62,6 +65,7 @@ class Intake:
 
     def read(self, net, now: float, running: bool) -> IntakeResult:
         out = IntakeResult()
+        self._latency_now = now
         s = net.latest_pose()
         if s is not None and s.arrival != self._pose_arrival:
             self._pose_arrival = s.arrival
@@ -88,7 +92,11 @@ class Intake:
         seq, stamp = doc.get("seq", 0), doc.get("stamp", 0.0)
         if not running:
             g.rebase()  # jumps matter only while moving: a carried robot may restart
-        f = g.check_fresh(seq, stamp, self.wall.now(), now, running)
+        wall = self.wall.now()
+        new = isinstance(stamp, (int, float)) and stamp > 0.0 and seq != g.last_seq
+        if new and not running:  # learnt from every new sample while still; while RUNNING only from accepted ones
+            self.clock.observe(stamp, now, wall)
+        f = self.clock.refusal() or g.check_fresh(seq, stamp, self.clock.source_now(now, wall), now, running)
         if not f.ok:
             self.counters[f"pose_{f.kind}"] += 1
             due, held = self.reports.due(f.kind, now)
@@ -108,15 +116,19 @@ class Intake:
             self.counters["pose_seq_reset"] += 1
             out.events.append(("pose_seq_reset", f"pose seq restarted at {seq} (was {g.last_seq}): accepted as a "
                                                  f"mocap restart", {"seq": seq, "last": g.last_seq}))
+        if running:
+            self.clock.observe(stamp, now, wall)
         g.accept(w, now, seq, f.age_s)
         self.w = np.asarray(w, dtype=float)
         self.pose_seq = seq
         self.fresh_stamp = stamp
 
     def take_latency(self) -> float | None:
-        """pose -> CAN latency of the pose accepted since the last write [s] (None: none), on the wall clock."""
+        """pose -> CAN latency of the pose accepted since the last write [s] (None: none), on the source's
+        clock as the daemon estimates it (the offset beyond the skew allowance removed)."""
         if self.fresh_stamp is None:
             return None
-        lat = max(0.0, self.wall.now() - self.fresh_stamp)
+        now = self._latency_now if self._latency_now is not None else 0.0
+        lat = max(0.0, self.clock.source_now(now, self.wall.now()) - self.fresh_stamp)
         self.fresh_stamp = None
         return lat
