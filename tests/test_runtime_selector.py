@@ -34,22 +34,6 @@ def test_every_worker_gives_the_same_selection():
     assert results["inline"] == results["thread"] == results["process"]
 
 
-def test_dead_worker_degrades_to_inline():
-    b = make_build()
-    s = Selector(b, mode_table(b), b.controller, "process")
-    s.start()
-    try:
-        s._proc.kill()
-        s._proc.wait(5)
-        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
-        s.take(1, wait=0.5)
-        s.submit(2, pred(b), np.zeros(b.n, dtype=bool))
-        assert s.worker == "inline" and s.degraded_reason
-        assert s.take(2) is not None
-    finally:
-        s.close()
-
-
 def run_scenario(worker, ticks=450, wait=True):
     b = make_build(worker=worker, realtime={"selection_wait": wait})
     h = LockStep(b)

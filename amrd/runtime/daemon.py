@@ -285,7 +285,8 @@ class Daemon:
             "tick_us": self.tick_ring.stats(1e6),
             "pose_to_can_us": self.pose_to_can.stats(1e6),
             "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
-                          "worker": self.selector.worker},
+                          "worker": self.selector.worker, "worker_state": self.selector.worker_state,
+                          "worker_lost": self.selector.lost, "worker_restarts": self.selector.restarts},
             "counters": dict(self.counters),
         }
 
@@ -460,6 +461,9 @@ class Daemon:
         if self.selector.degraded_reason and not self.counters["selector_degraded_reported"]:
             self.counters["selector_degraded_reported"] = 1
             self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
+        for msg, detail in self.selector.take_events():  # a worker lost mid-run: one journal line each
+            self.counters["selection_worker_lost"] = self.selector.lost
+            self._event("selection_worker", msg, detail)
         if self.faults and self.state in (RUNNING, STOPPED):
             self._fault("CAN fault: " + ", ".join(self.faults))
         if self.state == ESTOP:

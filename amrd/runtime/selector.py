@@ -18,8 +18,18 @@ late result does): the loop measured without selection work, the worker process 
 
 `take(seq, wait)` blocks up to `wait` seconds for a given result (realtime.selection_wait: true makes the
 daemon wait at t_k, which makes a lock-step run with a worker process deterministic too). A result that is not
-there at t_k is a "late" fallback: the current mode is kept for one more period. If the worker
-process dies, the selector degrades to inline and reports it once.
+there at t_k is a "late" fallback: the current mode is kept for one more period.
+
+The worker process may die mid-run: killed (EOF on the pipe, the process gone), stopped (SIGSTOP, a
+hang: a submission unanswered for STALL_PERIODS switching periods) or answering garbage (a message
+that does not unpickle, is not a SelResult, or names a mode outside the table). Then the worker is
+killed, every request still pending, and every one submitted until a new worker is ready, is answered
+at once by the grounded result (mode 0, `fallback`): the current mode runs to the next switching
+time and the robot grounds there through the ordinary smooth switch, never an abrupt stop. A new
+worker is started in a thread after a back-off (RESTART_BACKOFF_S, doubling to RESTART_BACKOFF_MAX_S,
+back to the first after RESTART_RESET_S of service). `lost` counts the losses, `restarts` the
+workers started again; `take_events()` hands the daemon one line per loss for its journal. A worker
+that cannot be started at open degrades to inline (reported once, `degraded_reason`).
 """
 from __future__ import annotations
 
@@ -36,6 +46,11 @@ import numpy as np
 
 from ..control.selection import select_mode
 from ..model.modes import mode_table
+
+STALL_PERIODS = 2.0  # a submission unanswered this many switching periods: the worker is stopped or hung
+RESTART_BACKOFF_S = 1.0
+RESTART_BACKOFF_MAX_S = 60.0
+RESTART_RESET_S = 60.0  # a worker that served this long resets the back-off
 
 
 @dataclass
@@ -75,6 +90,70 @@ def _worker_main(conn):
         conn.send(_compute(build, table, controller, pred, current, seq))
 
 
+def grounded(n: int, seq: int, reason: str) -> SelResult:
+    """The answer when no worker can give one: every axis grounded (mode 0), as a fallback."""
+    return SelResult(seq, 0, np.zeros(n, dtype=bool), True, reason, 0.0, {})
+
+
+def valid_result(r, table_size: int, n: int) -> str | None:
+    """None for a well-formed result of the worker, else what is wrong with it (one line)."""
+    if not isinstance(r, SelResult):
+        return f"not a selection result ({type(r).__name__})"
+    if not isinstance(r.seq, (int, np.integer)) or isinstance(r.seq, bool):
+        return f"seq {r.seq!r} is not an integer"
+    if not isinstance(r.index, (int, np.integer)) or isinstance(r.index, bool) or not 0 <= r.index < table_size:
+        return f"mode {r.index!r} outside the table (0..{table_size - 1})"
+    lifted = np.asarray(r.lifted)
+    if lifted.shape != (n,) or lifted.dtype != bool:
+        return f"lifted of shape {lifted.shape} / {lifted.dtype}, expected ({n},) bool"
+    return None
+
+
+def spawn_worker(build, kind: str, controller: str, timeout: float):
+    """Start `python -m amrd.runtime.selector --fd N` on a socketpair wrapped in multiprocessing's
+    Connection (pickled messages: spawn semantics without re-importing the caller's __main__), send the
+    build, wait (up to `timeout`) for its "ready". -> (Popen, Connection, realtime report); raises
+    OSError / EOFError / TimeoutError."""
+    from . import realtime
+
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "amrd.runtime.selector", "--fd", str(b.fileno())],
+                                pass_fds=(b.fileno(),), stdin=subprocess.DEVNULL, close_fds=True)
+    except OSError:
+        a.close()
+        b.close()
+        raise
+    b.close()
+    report = realtime.worker(proc.pid, build.section("realtime"))
+    conn = Connection(a.detach())
+    try:
+        conn.send((build, kind, controller))
+        if not conn.poll(timeout):
+            raise TimeoutError("worker process did not start within %.0f s" % timeout)
+        conn.recv()
+    except BaseException:
+        conn.close()
+        stop_process(proc)
+        raise
+    return proc, conn, report
+
+
+def stop_process(proc) -> None:
+    """SIGKILL (works on a stopped process too) and reap, bounded."""
+    if proc is None:
+        return
+    if proc.poll() is None:
+        try:
+            proc.kill()
+        except OSError:
+            pass
+    try:
+        proc.wait(timeout=2.0)
+    except subprocess.TimeoutExpired:
+        pass
+
+
 class Selector:
     def __init__(self, build, table, controller: str, worker: str = "process"):
         if worker not in ("process", "thread", "inline"):
@@ -96,6 +175,16 @@ class Selector:
         self.on_take: list = []  # callables (seq, SelResult | None) -> None
         self.observer_errors = 0
         self.paused = False
+        self.lost = 0  # worker processes lost mid-run
+        self.restarts = 0  # worker processes started again
+        self.worker_state = "up" if worker == "process" else worker  # process: up | down | starting
+        self._pending: dict[int, float] = {}  # seq -> monotonic time submitted, unanswered
+        self._events: list = []  # (msg, detail) for the daemon's journal
+        self._backoff = RESTART_BACKOFF_S
+        self._restart_at: float | None = None
+        self._t_up = time.monotonic()
+        self._starting: threading.Thread | None = None
+        self._started = None  # (proc, conn, report) or an error string, from the restart thread
 
     @property
     def worker_pid(self) -> int | None:
@@ -112,29 +201,12 @@ class Selector:
     # ---- lifecycle
     def start(self, timeout: float = 60.0) -> None:
         if self.worker == "process":
-            # A fresh interpreter (`python -m amrd.runtime.selector --fd N`) connected by a socketpair
-            # wrapped in multiprocessing's Connection (pickled messages): spawn semantics without
-            # re-importing the caller's __main__, so any program (pytest, a script, the CLI) can use it.
-            a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
             try:
-                self._proc = subprocess.Popen([sys.executable, "-m", "amrd.runtime.selector", "--fd", str(b.fileno())],
-                                              pass_fds=(b.fileno(),), stdin=subprocess.DEVNULL, close_fds=True)
-            except OSError as e:
-                a.close()
-                b.close()
-                self._degrade(f"worker process not started: {e}")
-                return
-            b.close()
-            from . import realtime
-
-            self.worker_report = realtime.worker(self._proc.pid, self.build.section("realtime"))
-            self._conn = Connection(a.detach())
-            try:
-                self._conn.send((self.build, self.table.kind, self.controller))
-                if not self._conn.poll(timeout):
-                    self._degrade("worker process did not start within %.0f s" % timeout)
-                    return
-                self._conn.recv()
+                self._proc, self._conn, self.worker_report = spawn_worker(self.build, self.table.kind,
+                                                                          self.controller, timeout)
+                self._t_up = time.monotonic()
+            except TimeoutError as e:
+                self._degrade(str(e))
             except (EOFError, OSError) as e:
                 self._degrade(f"worker process failed at start: {e}")
         elif self.worker == "thread":
@@ -163,17 +235,89 @@ class Selector:
             except OSError:
                 pass
             self._conn = None
+        stop_process(self._proc)
+        self._proc = None
+
+    # ---- a worker lost mid-run: grounded answers, restart with back-off
+    def _lose(self, why: str) -> None:
+        """The worker is unusable: kill it, answer what is pending grounded, schedule a restart."""
+        pid = self.worker_pid
+        self._kill_proc()
+        self.lost += 1
+        self.worker_state = "down"
+        pending = sorted(self._pending)
+        for seq in pending:
+            self._results[seq] = grounded(self.build.n, seq, f"selection worker lost ({why}): all grounded")
+        self._pending.clear()
+        now = time.monotonic()
+        if now - self._t_up >= RESTART_RESET_S:
+            self._backoff = RESTART_BACKOFF_S
+        self._restart_at = now + self._backoff
+        k = f"t_{pending[0]}" if pending else "the next switching time"
+        self._events.append((f"selection worker (pid {pid}) lost: {why}; keeping the current mode, all grounded "
+                             f"at {k}; restart {self.lost} in {self._backoff:g} s",
+                             {"why": why, "pid": pid, "lost": self.lost, "restart_in_s": self._backoff,
+                              "pending": pending}))
+        self._backoff = min(RESTART_BACKOFF_MAX_S, 2.0 * self._backoff)
+
+    def _restart_main(self) -> None:
+        try:
+            self._started = spawn_worker(self.build, self.table.kind, self.controller, 60.0)
+        except BaseException as e:  # reported by _service; the next attempt after the back-off
+            self._started = f"{type(e).__name__}: {e}"
+
+    def _service(self) -> None:
+        """Called by submit / peek / take (the control thread): start a restart when due, adopt a worker
+        that is ready, declare a silent one lost."""
+        if self.requested_worker != "process" or self.worker != "process":
+            return
+        now = time.monotonic()
+        if self._conn is None:
+            if self._starting is None and self._restart_at is not None and now >= self._restart_at:
+                self._started = None
+                self.worker_state = "starting"
+                self._starting = threading.Thread(target=self._restart_main, name="amrd-selector-restart",
+                                                  daemon=True)
+                self._starting.start()
+            elif self._starting is not None and not self._starting.is_alive():
+                self._starting, got = None, self._started
+                if isinstance(got, tuple):
+                    self._proc, self._conn, self.worker_report = got
+                    self.restarts += 1
+                    self.worker_state, self._t_up, self._restart_at = "up", now, None
+                else:
+                    self.worker_state = "down"
+                    self._restart_at = now + self._backoff
+                    self._events.append((f"selection worker restart failed: {got}; next in {self._backoff:g} s",
+                                         {"why": str(got), "restart_in_s": self._backoff}))
+                    self._backoff = min(RESTART_BACKOFF_MAX_S, 2.0 * self._backoff)
+            return
+        if self._pending and now - min(self._pending.values()) > STALL_PERIODS * self.build.dT:
+            self._lose(f"no answer for {now - min(self._pending.values()):.1f} s (stopped or hung)")
+
+    def _ended(self, e: BaseException) -> str:
+        """'the process ended (signal 9)' and the like, once the process is reaped (bounded wait)."""
+        code = None
         if self._proc is not None:
-            if self._proc.poll() is None:
-                self._proc.terminate()
             try:
-                self._proc.wait(timeout=2.0)
+                code = self._proc.wait(timeout=0.5)
             except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait(timeout=2.0)
-            self._proc = None
+                pass
+        if code is None:
+            return f"the pipe failed ({type(e).__name__}: {e})"
+        return "the process ended " + (f"(signal {-code})" if code < 0 else f"(exit {code})")
+
+    def take_events(self) -> list:
+        """[(msg, detail)] since the last call: one per worker lost or restart failed."""
+        out, self._events = self._events, []
+        return out
 
     def close(self) -> None:
+        if self._starting is not None:
+            self._starting.join(timeout=65.0)
+            got, self._starting = self._started, None
+            if isinstance(got, tuple):
+                self._proc, self._conn, _ = got
         if self.worker == "process" and self._conn is not None:
             try:
                 self._conn.send(None)
@@ -198,29 +342,40 @@ class Selector:
             return
         current = np.asarray(current, dtype=bool)
         if self.worker == "process":
-            try:
-                self._conn.send((seq, pred, current))
-                return
-            except (OSError, BrokenPipeError, EOFError, ValueError) as e:
-                self._degrade(f"worker process lost: {e}")
+            self._service()
+            if self._conn is not None:
+                try:
+                    self._conn.send((seq, pred, current))
+                    self._pending[seq] = time.monotonic()
+                    return
+                except (OSError, BrokenPipeError, EOFError, ValueError) as e:
+                    self._lose(f"the pipe failed ({type(e).__name__}: {e})")
+            self._results[seq] = grounded(self.build.n, seq, "selection worker not running: all grounded")
+            return
         if self.worker == "thread":
             self._q.put((seq, pred, current))
             return
         self._results[seq] = _compute(self.build, self.table, self.controller, pred, current, seq)
 
     def _drain(self, timeout: float = 0.0) -> None:
+        if self.worker == "process":
+            self._service()
         if self.worker == "process" and self._conn is not None:
             try:
                 deadline = time.monotonic() + timeout
                 while self._conn.poll(max(0.0, deadline - time.monotonic())):
                     r = self._conn.recv()
-                    self._results[r.seq] = r
-                    timeout = 0.0
+                    bad = valid_result(r, len(self.table), self.build.n)
+                    if bad is not None:
+                        self._lose(f"garbage from the worker: {bad}")
+                        return
+                    self._pending.pop(int(r.seq), None)
+                    self._results[int(r.seq)] = r
                     deadline = 0.0
-            except Exception as e:  # EOF, OSError, unpickling: the worker is unusable
-                self._degrade(f"worker process lost: {type(e).__name__}: {e}")
-            if self._proc is not None and self._proc.poll() is not None:
-                self._degrade("worker process died")
+            except (EOFError, OSError) as e:  # the other end closed or reset: the process is gone
+                self._lose(self._ended(e))
+            except Exception as e:  # unpickling: the worker is unusable
+                self._lose(f"garbage from the worker: {type(e).__name__}: {str(e)[:80]}")
         elif self.worker == "thread":
             try:
                 r = self._out.get(timeout=timeout) if timeout > 0 else self._out.get_nowait()
