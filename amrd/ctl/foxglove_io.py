@@ -8,6 +8,7 @@ the daemon.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 
@@ -181,6 +182,12 @@ def run_foxglove(link: Link, host: str, port: int, duration: float | None, build
     return 0
 
 
+def _quiet_sdk() -> None:
+    """After the first failed write the SDK logs every later message it cannot write (its Python logger
+    `foxglove`): the recorder reports the failure in one line, so those are silenced."""
+    logging.getLogger("foxglove").setLevel(logging.CRITICAL + 1)
+
+
 class McapFile:
     """An MCAP file written through the Foxglove SDK with the channels of `FoxgloveSink`.
 
@@ -199,7 +206,7 @@ class McapFile:
         self.path = str(path)
         self.context = foxglove.Context()
         try:
-            self.file = RecordFile(self.path)
+            self.file = RecordFile(self.path, on_error=_quiet_sdk)
         except OSError as e:
             raise CtlError(f"{what}: cannot write {self.path}: {describe_oserror(e)}", EXIT_ERR) from None
         try:

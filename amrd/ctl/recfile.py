@@ -30,8 +30,10 @@ class RecordFile:
     """A binary file written straight to the OS (os.write), synced once a second; thread-safe.
     Offers write / flush / seek / tell, enough for the MCAP writer (which may seek back to patch a length)."""
 
-    def __init__(self, path: str, sync_every_s: float = SYNC_EVERY_S, clock=time.monotonic):
+    def __init__(self, path: str, sync_every_s: float = SYNC_EVERY_S, clock=time.monotonic, on_error=None):
+        """on_error(): called once, at the first failed write or sync."""
         self.path = str(path)
+        self.on_error = on_error
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self.lock = threading.RLock()
         self.sync_every_s, self.clock = sync_every_s, clock
@@ -53,7 +55,7 @@ class RecordFile:
                 while done < len(data):
                     done += os.write(self.fd, data[done:])
             except OSError as e:
-                self.error = describe_oserror(e)
+                self._fail(e)
                 self.written += done
                 raise
             self.written += done
@@ -89,7 +91,15 @@ class RecordFile:
                 os.fsync(self.fd)
             except OSError as e:
                 if e.errno not in (errno.EINVAL, errno.EROFS):  # a file system without fsync is not an error
-                    self.error = describe_oserror(e)
+                    self._fail(e)
+
+    def _fail(self, e: OSError) -> None:
+        self.error = describe_oserror(e)
+        if self.on_error is not None:
+            try:
+                self.on_error()
+            except Exception:
+                pass
 
     def truncate(self, size: int) -> None:
         """Cut the file back to `size` bytes (a torn last line after a failed write)."""
