@@ -159,30 +159,33 @@ def probe_recorders(tmp: Path, cuts: int = 200) -> None:
 
 
 def probe_full_disk(tmp: Path) -> None:
-    mnt = tmp / "full"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True)
-    if r.returncode != 0:
-        row("amrctl record on a full disk", "64 kB tmpfs", "exit 1, one line", "not run: cannot mount a tmpfs (needs root)",
-            True)
-        return
-    try:
-        for fmt in ("jsonl", "mcap"):
+    for fmt in ("jsonl", "mcap"):
+        for full_at_start in (False, True):
+            mnt = tmp / f"full-{fmt}-{int(full_at_start)}"
+            mnt.mkdir()
+            r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True)
+            if r.returncode != 0:
+                row("amrctl record on a full disk", "64 kB tmpfs", "exit 1, one line",
+                    "not run: cannot mount a tmpfs (needs root)", True)
+                return
             pub = Publisher()
             try:
+                if full_at_start:
+                    subprocess.run(["dd", "if=/dev/zero", f"of={mnt / 'fill'}", "bs=1k", "count=100"], capture_output=True)
                 pub.publish(20.0, 200.0)
                 t0 = time.monotonic()
                 p = subprocess.run([sys.executable, "-c", CTL, *pub.args, "record", str(mnt / f"r.{fmt}"), "--format",
                                     fmt, "--duration", "15"], cwd=ROOT, capture_output=True, text=True, timeout=60)
                 lines = p.stderr.strip().splitlines()
-                row(f"amrctl record ({fmt}) on a full disk", "`mount -t tmpfs -o size=64k`, 200 Hz telemetry",
+                row(f"amrctl record ({fmt}) on a {'full' if full_at_start else 'filling'} disk",
+                    f"`mount -t tmpfs -o size=64k`{', filled by dd first' if full_at_start else ''}, 200 Hz telemetry",
                     "exit 1 within seconds, one line naming the file and 'disk full'",
-                    f"exit {p.returncode} after {time.monotonic() - t0:.1f} s: {lines[-1][:110] if lines else ''}",
+                    f"exit {p.returncode} after {time.monotonic() - t0:.1f} s, {len(lines)} line: "
+                    f"{lines[-1][:100] if lines else ''}",
                     p.returncode == 1 and len(lines) == 1 and "disk full" in lines[0])
             finally:
                 pub.close()
-    finally:
-        subprocess.run(["umount", str(mnt)], capture_output=True)
+                subprocess.run(["umount", str(mnt)], capture_output=True)
 
 
 WRITER = """

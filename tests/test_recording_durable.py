@@ -126,6 +126,21 @@ def tiny_fs(tmp_path):
 
 
 @pytest.mark.parametrize("fmt", ["jsonl", "mcap"])
+def test_record_on_a_disk_full_from_the_start_is_one_line(fake, tiny_fs, fmt):
+    (tiny_fs / "fill").write_bytes(b"\0" * 60_000)
+    try:
+        (tiny_fs / "fill2").write_bytes(b"\0" * 60_000)
+    except OSError:
+        pass  # full
+    fake.publish(duration=30.0, hz=200.0)
+    code = "import sys; from amrd.ctl import main; sys.exit(main(sys.argv[1:]))"
+    p = subprocess.run([sys.executable, "-c", code, *fake.args, "record", str(tiny_fs / f"r.{fmt}"), "--format", fmt,
+                        "--duration", "10"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 1 and len(lines) == 1 and "disk full" in lines[0], p.stderr
+
+
+@pytest.mark.parametrize("fmt", ["jsonl", "mcap"])
 def test_record_on_a_full_disk_ends_with_one_line_and_a_readable_file(fake, tiny_fs, fmt):
     """`amrctl record` as a process (its whole stderr: the Foxglove SDK's own log lines would show there)."""
     path = tiny_fs / f"run.{fmt}"

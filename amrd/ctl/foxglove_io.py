@@ -182,10 +182,14 @@ def run_foxglove(link: Link, host: str, port: int, duration: float | None, build
     return 0
 
 
-def _quiet_sdk() -> None:
-    """After the first failed write the SDK logs every later message it cannot write (its Python logger
-    `foxglove`): the recorder reports the failure in one line, so those are silenced."""
-    logging.getLogger("foxglove").setLevel(logging.CRITICAL + 1)
+def quiet_sdk_log() -> None:
+    """After a failed write the Foxglove SDK logs (Python logger `foxglove`) each message it can no longer
+    write and its failed close: the recorder reports the failure in one line, so the logger's records go
+    to a NullHandler from then on and not on to the root logger or stderr."""
+    lg = logging.getLogger("foxglove")
+    if not any(isinstance(h, logging.NullHandler) for h in lg.handlers):
+        lg.addHandler(logging.NullHandler())
+    lg.propagate = False
 
 
 class McapFile:
@@ -206,7 +210,7 @@ class McapFile:
         self.path = str(path)
         self.context = foxglove.Context()
         try:
-            self.file = RecordFile(self.path, on_error=_quiet_sdk)
+            self.file = RecordFile(self.path, on_error=quiet_sdk_log)
         except OSError as e:
             raise CtlError(f"{what}: cannot write {self.path}: {describe_oserror(e)}", EXIT_ERR) from None
         try:
@@ -217,11 +221,17 @@ class McapFile:
             raise CtlError(f"{what}: cannot write {self.path}: {self.file.error or e}", EXIT_ERR) from None
         self.t_flush = time.monotonic()
         self.sink = FoxgloveSink(self.context, build, robot)
-        self.writer.write_metadata("amrd", {
-            "robot": robot, "source": source, "build": getattr(build, "name", "") or "",
-            "time": "log time = telemetry t: seconds since the daemon opened (+ offset after a daemon restart)"})
-        if build_doc is not None:
-            self.attach_build(build_doc)
+        try:
+            self.writer.write_metadata("amrd", {
+                "robot": robot, "source": source, "build": getattr(build, "name", "") or "",
+                "time": "log time = telemetry t: seconds since the daemon opened (+ offset after a daemon restart)"})
+            if build_doc is not None:
+                self.attach_build(build_doc)
+            self.writer.flush()  # the header on disk now: a disk already full is told at once
+        except Exception as e:  # a full disk from the start
+            why = self.file.error or str(e)
+            self.close()
+            raise CtlError(f"{what}: cannot write {self.path}: {why}", EXIT_ERR) from None
 
     def attach_build(self, doc) -> None:
         self.writer.attach(log_time=0, create_time=time.time_ns(), name="build.json", media_type="application/json",
@@ -250,6 +260,7 @@ class McapFile:
             self.writer.close()
         except Exception:  # a full disk: the summary cannot be written; the chunks before it are readable
             pass
+        self.writer = None  # dropped now, not at exit (a failed writer's drop logs through `foxglove`)
         self.file.close()
 
 
