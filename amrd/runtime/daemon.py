@@ -345,6 +345,9 @@ class Daemon(DaemonViews, DaemonCalls):
         if self.selector.degraded_reason and not self.counters["selector_degraded_reported"]:
             self.counters["selector_degraded_reported"] = 1
             self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
+        for msg, detail in self.selector.take_events():  # a worker lost mid-run: one journal line each
+            self.counters["selection_worker_lost"] = self.selector.lost
+            self._event("selection_worker", msg, detail)
         if self.faults and self.state in (RUNNING, STOPPED):
             self._fault("CAN fault: " + ", ".join(self.faults))
         if self.state == ESTOP:

@@ -104,7 +104,8 @@ class DaemonViews:
             "pose_to_can_us": self.pose_to_can.stats(1e6),
             "tick_split_us": self.split.stats(),
             "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
-                          "worker": self.selector.worker},
+                          "worker": self.selector.worker, "worker_state": self.selector.worker_state,
+                          "worker_lost": self.selector.lost, "worker_restarts": self.selector.restarts},
             "counters": dict(self.counters),
         }
 

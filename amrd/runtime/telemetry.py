@@ -37,7 +37,8 @@ def status_doc(d, now: float) -> dict:
         "state": d.state, "faults": list(d.faults), "stop_reason": d.stop_reason,
         "fault_reason": d.fault_reason, "mode": int(d.mode), "mode_label": d.table.label(d.mode),
         "lifted": [bool(x) for x in d.lifted], "pose_age_s": f(d.pose_guard.age(now)),
-        "pose_seq": d.pose_seq, "trajectory": d.trajectory.describe() if d.trajectory else d.traj_spec,
+        "pose_seq": d.pose_seq, "pose_clock": d.intake.clock.report(),
+        "trajectory": d.trajectory.describe() if d.trajectory else d.traj_spec,
         "counters": {**dict(d.counters), **{f"can_{k}": v for k, v in (r.counters if r else {}).items()},
                      **{f"net_{k}": v for k, v in d.net.counters().items() if k != "last_error"}},
         "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
@@ -69,6 +70,7 @@ def snapshot(d, now: float) -> SimpleNamespace:
         s=d.s, V=d.V, d_min=d.d_min, kappa=d.kappa, margin=d.margin, obstacles=d.obstacles,
         obstacle_vel=d.obstacle_vel, faults=list(d.faults), stop_reason=d.stop_reason,
         pose_guard=_Age(d.pose_guard.age(now)), pose_seq=d.pose_seq, ticks=d.ticks, tick_ring=d.tick_ring,
+        pose_clock=d.intake.clock.report(),
         sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late,
         selector=SimpleNamespace(worker=d.selector.worker))
 
@@ -104,7 +106,7 @@ def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:
         "obstacles": [[f(x), f(y)] for x, y in d.obstacles],
         "obstacle_vel": [[f(x), f(y)] for x, y in d.obstacle_vel],
         "faults": list(d.faults), "stop_reason": d.stop_reason,
-        "pose_age_s": f(d.pose_guard.age(now)), "pose_seq": d.pose_seq,
+        "pose_age_s": f(d.pose_guard.age(now)), "pose_seq": d.pose_seq, "pose_clock": d.pose_clock,
         "timing": {"ticks": d.ticks, "overruns": loop.overruns, "skipped": loop.skipped, **rings},
         "selection": {"last_ms": f(d.sel_last_ms), "fallback": bool(d.sel_fallback), "late": d.sel_late,
                       "worker": d.selector.worker},
