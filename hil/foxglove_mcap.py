@@ -1,6 +1,7 @@
 """`amr-hil run --report DIR` also writes DIR/<scenario>_<controller>.mcap: the daemon's telemetry and events
 of the run on the channels of `amrctl foxglove` (amrd.ctl.foxglove_scene), with the same timestamps (the
-telemetry's t, here the HIL clock since the daemon opened), so the file opens in Foxglove like the live view.
+daemon's UNIX time t_wall; a lock-step run's virtual wall clock is anchored at the UNIX time the file is
+written, so its log times are UTC and advance with the run's virtual time), so the file opens in Foxglove like the live view.
 
 The runner hands every telemetry document it records to `tap` (lock-step: every tick, pre-roll included;
 real time: the latest one received at each SYNC, repeats dropped by seq); the daemon's events are taken
@@ -9,6 +10,7 @@ memory stays bounded; soak runs write none. Without the Foxglove SDK the run goe
 """
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 
@@ -21,8 +23,9 @@ class _Tap:
         out.mkdir(parents=True, exist_ok=True)
         self.path = out / f"{run.sc.name}_{run.build.controller}.mcap"
         robot = run.build.zenoh.robot
+        virtual = bool(getattr(getattr(run.daemon, "wall", None), "virtual", False))
         self.file = McapFile(str(self.path), run.build, robot, source="amr-hil run", build_doc=as_dict(run.build),
-                             what="--report")
+                             what="--report", anchor=time.time() if virtual else None)
         self.last_seq = None
         self.last_event = None
 

@@ -232,6 +232,8 @@ def test_hil_report_writes_mcap(tmp_path):
     assert meta["amrd"]["source"] == "amr-hil run" and meta["amrd"]["build"] == "paper-n8"
     lt = [x[1] for x in msgs]
     assert all(b >= a for a, b in zip(lt, lt[1:]))  # and across channels, in file order
+    now_ns = time.time_ns()  # a lock-step run's virtual wall clock is anchored at the UNIX time of the run
+    assert all(abs(x - now_ns) < 60e9 for x in lt), (lt[0], now_ns)
     logs = [x[2] for x in msgs if x[0] == fs.TOPIC_LOG]
     assert any("IDLE -> RUNNING" in x.message for x in logs) and any("daemon closed" in x.message for x in logs)
     states = [x[2]["state"] for x in msgs if x[0] == fs.TOPIC_SIGNALS]
@@ -256,7 +258,9 @@ class FakeDaemon:
     def args(self):
         return ["-e", f"tcp/127.0.0.1:{self.port}", "--no-multicast-scouting", "--timeout", "1"]
 
-    def publish(self, duration: float, hz: float = 50.0, restart_at: int | None = None):
+    def publish(self, duration: float, hz: float = 50.0, restart_at: int | None = None, wall: bool = False):
+        """`wall`: the documents carry t_wall like the daemon's, and each tick's event is stamped 0.5 ms
+        after the telemetry it is published before (the daemon's order within a tick)."""
         def run():
             j = 0
             for i in range(int(duration * hz)):
@@ -265,6 +269,14 @@ class FakeDaemon:
                 if i == restart_at:
                     j = 0  # the daemon restarted: its clock and seq start again
                     self.session.put("amr/amr1/event", payloads.event_payload(0.0, "state", "daemon open: IDLE"))
+                if wall:
+                    t_wall = time.time()
+                    ev = json.loads(payloads.event_payload(j * 0.02 + 5e-4, "guard", f"at {j}"))
+                    self.session.put("amr/amr1/event", payloads.dumps({**ev, "t_wall": t_wall + 5e-4}))
+                    self.session.put("amr/amr1/state", payloads.dumps({**telemetry(j), "t_wall": t_wall}))
+                    j += 1
+                    self.stop.wait(1.0 / hz)
+                    continue
                 self.session.put("amr/amr1/state", payloads.dumps(telemetry(j)))
                 if j % 10 == 0:
                     self.session.put("amr/amr1/event", payloads.event_payload(j * 0.02, "mode_switch", f"at {j}"))
@@ -307,6 +319,22 @@ def test_record_mcap_from_the_daemon_keeps_time_increasing_over_a_restart(fake, 
     assert any(b["t"] < a["t"] for a, b in zip(tel, tel[1:]))  # the restart is in the file ...
     sig = [x[1] for x in msgs if x[0] == fs.TOPIC_SIGNALS]
     assert all(b > a for a, b in zip(sig, sig[1:]))  # ... and its time still increases
+
+
+def test_record_mcap_log_times_are_utc_and_monotonic_across_channels(fake, tmp_path):
+    path = tmp_path / "run.mcap"
+    fake.publish(duration=2.5, hz=50.0, wall=True)
+    t0 = time.time_ns()
+    rc, _, err = run(fake.args + ["record", str(path), "--format", "mcap", "--duration", "2.0"])
+    assert rc == 0, err
+    _, msgs, meta = read_mcap(path)
+    lt = [m[1] for m in msgs]
+    assert len([m for m in msgs if m[0] == fs.TOPIC_LOG]) >= 40
+    assert all(b >= a for a, b in zip(lt, lt[1:]))  # file order = log-time order, every channel together
+    assert all(abs(x - t0) < 60e9 for x in lt)  # UTC, not seconds since the daemon opened
+    assert "UTC" in meta["amrd"]["time"]
+    sig = [m for m in msgs if m[0] == fs.TOPIC_SIGNALS]
+    assert all(s[1] == round(s[2]["t"] * 1e9) for s in sig)  # the signals' t is the log time
 
 
 def test_record_mcap_unwritable_path_is_one_line(fake, tmp_path):

@@ -32,7 +32,7 @@ def require_foxglove(what: str):
 class FoxgloveSink:
     """The channels of `foxglove_scene.TOPICS` on one Context; telemetry and event documents in, thread-safe."""
 
-    def __init__(self, context, build=None, robot: str = "amr1"):
+    def __init__(self, context, build=None, robot: str = "amr1", anchor: float | None = None):
         import foxglove
         from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 
@@ -50,7 +50,7 @@ class FoxgloveSink:
             fs.TOPIC_LOG: LogChannel(fs.TOPIC_LOG, context=context, metadata=meta),
         }
         self.build = build
-        self.view = fs.View()
+        self.view = fs.View(timebase=fs.Timebase(anchor=anchor))  # anchor: see foxglove_scene.Timebase
         self.lock = threading.Lock()
         self.counts = {"state": 0, "event": 0, "unreadable": 0, "errors": 0}
         self.last_error: str | None = None
@@ -179,7 +179,7 @@ class McapFile:
     """An MCAP file written through the Foxglove SDK with the channels of `FoxgloveSink`."""
 
     def __init__(self, path: str, build=None, robot: str = "amr1", source: str = "amrd", build_doc=None,
-                 what: str = "record"):
+                 what: str = "record", anchor: float | None = None):
         foxglove = require_foxglove(source)
         self.path = str(path)
         self.context = foxglove.Context()
@@ -187,10 +187,13 @@ class McapFile:
             self.writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self.context)
         except Exception as e:  # the SDK reports I/O errors with its own types
             raise CtlError(f"{what}: cannot write {self.path}: {e}", EXIT_ERR) from None
-        self.sink = FoxgloveSink(self.context, build, robot)
+        self.sink = FoxgloveSink(self.context, build, robot, anchor)
+        when = ("the daemon's virtual UNIX time t_wall, shifted to start at the UNIX time the file was written"
+                if anchor is not None else "the daemon's UNIX time t_wall (UTC)")
         self.writer.write_metadata("amrd", {
             "robot": robot, "source": source, "build": getattr(build, "name", "") or "",
-            "time": "log time = telemetry t: seconds since the daemon opened (+ offset after a daemon restart)"})
+            "time": f"log time = {when}; the telemetry's t (seconds since the daemon opened) is in "
+                    "/amr/telemetry"})
         if build_doc is not None:
             self.attach_build(build_doc)
 

@@ -23,11 +23,12 @@ Scene entities (frame "world", z up, the floor at z = 0), all replaced by every 
             a dot where the mode selection predicts it one switching period dT ahead
   d_min     a line from the closest wheel axis to the closest obstacle, labelled with d_min
 
-Time: every message is stamped (header timestamp and log time) with the telemetry's own time `t`
-(seconds since the daemon opened; events carry the same clock), not the receiver's wall clock, so a
-live view and a recording of the same run line up. When the daemon restarts its clock starts again
-at 0: `Timebase` then adds an offset so that time keeps increasing within one view or file; an event
-is never placed before the latest telemetry.
+Time: every message is stamped (header timestamp and log time) with the daemon's own UNIX time
+`t_wall` (UTC; events carry the same clock), not the receiver's, so a live view, a recording, the
+journal and the CAN trace of the same run line up. A lock-step run's wall clock is virtual: its file
+is anchored at the UNIX time it was written (`Timebase.anchor`). A document without t_wall is placed
+at its `t` (seconds since the daemon opened), with an offset across daemon restarts (`Timebase`).
+Log times never go back in the order written.
 
 Everything here is a function of (view state, document) returning (messages, next view state).
 """
@@ -117,39 +118,56 @@ TELEMETRY_SCHEMA = {"title": "amrd.Telemetry", "description": "amr/R/state as re
 
 @dataclass(frozen=True)
 class Timebase:
-    """Telemetry time -> the view's time: `offset` grows at every daemon restart, so time keeps increasing.
+    """A document's time -> the view's time (UNIX seconds, UTC): never going back within one view or file.
 
-    Only telemetry moves it. A restart shows as its `seq` going back, or (without seq) its t going back by
-    more than RESTART_JUMP_S; the new daemon's time is then placed RESTART_GAP_S after the last sample of
-    the old one. An event keeps its own t but is never placed before the latest telemetry (the daemon
-    publishes both from its loop, in order): an event from a daemon that just restarted, or whose event
-    clock disagrees with its telemetry, is placed where it arrived.
+    A document carrying `t_wall` (the daemon's UNIX time) is placed at t_wall + `offset`, where `offset`
+    is 0, or, with `anchor` (a lock-step run, whose wall clock is virtual), what puts the first document
+    at the UNIX time `anchor`. A document with only `t` (seconds since the daemon opened) is placed at
+    t + `offset`; `offset` then grows at every daemon restart, seen as its `seq` going back or (without
+    seq) its t going back by more than RESTART_JUMP_S, so that the new daemon's time is placed
+    RESTART_GAP_S after the last sample of the old one. Telemetry and events share `last`: nothing is
+    placed before what was placed last (an event stamped later in a tick than its telemetry moves the
+    next telemetry up by that much), so the log times of a file are monotonic in the order written.
     """
 
-    offset: float = 0.0
-    last: float | None = None
+    offset: float = 0.0  # added to a document's time [s]
+    last: float | None = None  # the latest time placed on the view [s]
     last_seq: int | None = None
+    anchor: float | None = None  # UNIX time of the first document when the stream's clock is virtual
 
-    def telemetry(self, t: float | None, seq: int | None = None) -> tuple["Timebase", float]:
-        """-> (next timebase, the document's time in seconds on the view's clock)."""
-        if t is None or not math.isfinite(t):
-            return self, self.now()
+    def _place(self, x: float, seq: int | None, restart: bool) -> "Timebase":
         if self.last is None:
-            nxt = Timebase(self.offset, t, seq)
-        elif (seq is not None and self.last_seq is not None and seq < self.last_seq) \
-                or t < self.last - RESTART_JUMP_S:
-            nxt = Timebase(self.offset + self.last - t + RESTART_GAP_S, t, seq)
-        else:
-            nxt = Timebase(self.offset, max(t, self.last), seq if seq is not None else self.last_seq)
-        return nxt, t + nxt.offset
+            off = self.anchor - x if self.anchor is not None else self.offset
+            return Timebase(off, x + off, seq, self.anchor)
+        if restart:
+            off = self.last - x + RESTART_GAP_S
+            return Timebase(off, x + off, seq, self.anchor)
+        return Timebase(self.offset, max(x + self.offset, self.last), seq if seq is not None else self.last_seq,
+                        self.anchor)
 
-    def event(self, t: float | None) -> float:
-        if t is None or not math.isfinite(t):
-            return self.now()
-        return max(t + self.offset, self.now())
+    def telemetry(self, t: float | None, seq: int | None = None,
+                  t_wall: float | None = None) -> tuple["Timebase", float]:
+        """-> (next timebase, the document's time in seconds on the view's clock)."""
+        wall = t_wall is not None and math.isfinite(t_wall)
+        x = t_wall if wall else t
+        if x is None or not math.isfinite(x):
+            return self, self.now()
+        restart = not wall and self.last is not None and (
+            (seq is not None and self.last_seq is not None and seq < self.last_seq)
+            or x + self.offset < self.last - RESTART_JUMP_S)
+        nxt = self._place(x, seq, restart)
+        return nxt, nxt.last
+
+    def event(self, t: float | None, t_wall: float | None = None) -> tuple["Timebase", float]:
+        """-> (next timebase, the event's time on the view's clock): its own time, never before `last`."""
+        x = t_wall if t_wall is not None and math.isfinite(t_wall) else t
+        if x is None or not math.isfinite(x):
+            return self, self.now()
+        nxt = self._place(x, self.last_seq, False)
+        return nxt, nxt.last
 
     def now(self) -> float:
-        return (self.last if self.last is not None else 0.0) + self.offset
+        return self.last if self.last is not None else 0.0
 
 
 @dataclass(frozen=True)
@@ -422,7 +440,8 @@ def telemetry_messages(view: View, doc: dict, build) -> tuple[list[Out], View]:
     next view). `build` (amrd.config.Build or None) gives the geometry; without it there is no body."""
     s = normalize(doc)
     seq = doc.get("seq")
-    tb, t = view.timebase.telemetry(s["t"], seq if isinstance(seq, int) and not isinstance(seq, bool) else None)
+    tb, t = view.timebase.telemetry(s["t"], seq if isinstance(seq, int) and not isinstance(seq, bool) else None,
+                                    _num(doc.get("t_wall")))
     w, w_d = s["w"], s["w_d"]
     view = replace(view, timebase=tb,
                    head_path=_trail(view.head_path, w[:2] if _finite(w) else None),
@@ -452,7 +471,8 @@ def _log_level(doc: dict):
 def event_messages(view: View, doc: dict) -> tuple[list[Out], View]:
     """One event document {"t", "kind", "msg", "state", "detail"} -> (a foxglove.Log on /amr/log, next view).
     The log's name is amrd.<kind>; a non-empty detail is appended to the message as JSON."""
-    t = view.timebase.event(_num(doc.get("t")))
+    tb, t = view.timebase.event(_num(doc.get("t")), _num(doc.get("t_wall")))
+    view = replace(view, timebase=tb)
     msg = str(doc.get("msg", ""))
     detail = doc.get("detail")
     if isinstance(detail, dict) and detail:

@@ -309,7 +309,7 @@ class Daemon:
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:
         now = self.clock.now()
         doc = {"v": pl.PAYLOAD_VERSION, "t": tm.f(now - (self.t_open if self.t_open is not None else now)),
-               "kind": kind, "msg": msg, "state": self.state, "detail": detail or {}}
+               "t_wall": tm.f(self.wall.now()), "kind": kind, "msg": msg, "state": self.state, "detail": detail or {}}
         self.events.append(doc)
         journal.log_event(kind, msg, self.state, detail)
         try:

@@ -52,7 +52,7 @@ def telemetry_doc(d, now: float, seq: int) -> dict:
     ls = d.loop.stats()
     t = now - d.t_open
     return {
-        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t),
+        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t), "t_wall": f(d.wall.now()),
         "t_ctrl": f(now - d.t_start) if d.t_start is not None and d.state == RUNNING else None,
         "state": d.state,
         "w": fl(d.w) if d.w is not None else None, "w_d": fl(d.w_d),
