@@ -248,7 +248,11 @@ def test_joint_limit_stop():
         h.plant.phi[2] = 1.6  # beyond limits.joint_angle = 1.57
         h.step(3)
         assert h.d.state == "STOPPED"
-        assert "joint angle" in h.d.stop_reason
+        assert "joint 3 (node 3) at +1.600 rad beyond the limit" in h.d.stop_reason
+        ev = next(e for e in reversed(h.d.events) if e["kind"] == "guard")
+        assert ev["msg"].startswith("joint_limit: joint 3") and ev["detail"]["guard"] == "joint_limit"
+        assert (ev["detail"]["joint"], ev["detail"]["node"], ev["detail"]["limit_rad"]) == (3, 3, 1.57)
+        assert abs(ev["detail"]["value_rad"] - 1.6) < 1e-3
         h.plant.phi[2] = 0.0
         h.step(2)
         assert h.apply("start")["ok"]

@@ -139,7 +139,7 @@ def test_sim_ends_at_a_stop_request():
     b = load_build("paper-n8").with_changes(limits={"joint_angle": 0.1})
     run = simulate(b, "smooth", "reduced", duration=5.0, trajectory=Arc((0.0, 0.0, np.pi), 0.0, 0.05, 0.3))
     s = run.summary
-    assert s["stop_reason"].startswith("joint_limit: joint angle") and 0.0 < s["stopped_at_s"] < b.dT
+    assert s["stop_reason"].startswith("joint_limit: joint ") and 0.0 < s["stopped_at_s"] < b.dT
     assert len(run.series["t"]) == int(round(s["stopped_at_s"] / s["dt_s"]))
     assert np.abs(run.series["phi"]).max() <= 0.1  # every recorded step within the limit
 

@@ -138,7 +138,9 @@ def test_joint_limit_stop_before_any_switch():
     phi[2] = 1.6  # beyond limits.joint_angle = 1.57
     cmd, nst, ev = sv.supervise(ctx, st, inputs(ctx, 1.0, phi=phi, sel=result(3)))
     assert kinds(ev) == ["stop"] and ev[0].detail["guard"] == "joint_limit"
-    assert "joint angle 1.600 rad" in cmd.stop and not cmd.u.any() and not cmd.lifted.any()
+    assert {k: ev[0].detail[k] for k in ("joint", "node", "value_rad", "limit_rad")} == {
+        "joint": 3, "node": 3, "value_rad": 1.6, "limit_rad": 1.57}  # phi_3 (1-based), driven by node 3
+    assert "joint 3 (node 3) at +1.600 rad" in cmd.stop and not cmd.u.any() and not cmd.lifted.any()
     assert nst.mode == 0 and nst.k == 0  # the switch is not applied on a stop
 
 

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import calibration
 from ..config import Build
 from ..model.modes import ModeTable, mode_table
 from ..model.stability import stability_margin
@@ -93,6 +94,7 @@ class Context:
     lift_sequence: str = "at_switch"  # control.lift_sequence
     pitch_transition_s: float = 0.15  # [s] T_p, limits.pitch_transition_s
     lift_lead: float = 0.0  # [s] how long before t_k the changing axes are commanded (lift_sequence.lead_time)
+    node_ids: tuple = ()  # CAN node id driving segment i (amrd.calibration), to name it in a guard event
 
     @classmethod
     def from_build(cls, build: Build, table: ModeTable | None = None, controller: str | None = None,
@@ -109,7 +111,8 @@ class Context:
                    joint_angle_max=float(build.joint_angle_max),
                    singularity_min=float(build.safety.singularity_min),
                    stability_on=bool(st.enabled), stability_margin_m=float(st.margin_m),
-                   lift_sequence=seq, pitch_transition_s=T_p, lift_lead=lead_time(seq, T_p))
+                   lift_sequence=seq, pitch_transition_s=T_p, lift_lead=lead_time(seq, T_p),
+                   node_ids=tuple(calibration.from_build(build).node_ids))
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,13 +303,27 @@ def predict_state(ctx: Context, k_next: int, t: float, w, phi, w_dot, u, traject
 
 
 def _stop(ctx: Context, state: State, reason: str, guard: str, events: list, k: int | None = None,
-          switched: bool = False):
-    events.append(Event("stop", f"{guard}: {reason}", {"guard": guard, "reason": reason}))
+          switched: bool = False, detail: dict | None = None):
+    events.append(Event("stop", f"{guard}: {reason}", {"guard": guard, "reason": reason, **(detail or {})}))
     nxt = at_rest(ctx, state)
     cmd = Command(u=np.zeros(ctx.build.m), lifted=np.zeros(ctx.build.n, dtype=bool), enable=True, stop=reason,
                   guard=guard, k=state.k if k is None else k, t_k=(state.k if k is None else k) * ctx.dT,
                   switched=switched)
     return cmd, nxt, tuple(events)
+
+
+def joint_limit_detail(ctx: Context, phi: np.ndarray, i: int) -> dict:
+    """What names a joint beyond limits.joint_angle: joint i + 1 (1-based, phi_i), its node, value, limit."""
+    node = ctx.node_ids[i] if i < len(ctx.node_ids) else i + 1
+    return {"joint": i + 1, "node": int(node), "value_rad": round(float(phi[i]), 4),
+            "limit_rad": float(ctx.joint_angle_max)}
+
+
+def _joint_limit_stop(ctx: Context, state: State, phi: np.ndarray, i: int, events: list):
+    d = joint_limit_detail(ctx, phi, i)
+    reason = (f"joint {d['joint']} (node {d['node']}) at {d['value_rad']:+.3f} rad beyond the limit "
+              f"±{d['limit_rad']:g} rad: bring it back with amrctl home or amrctl jog")
+    return _stop(ctx, state, reason, "joint_limit", events, detail=d)
 
 
 def _apply_selection(ctx: Context, state: State, k: int, sel, events: list) -> State:
@@ -340,10 +357,9 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
         return _stop(ctx, state, "joint feedback missing or non-finite", "feedback", events)
     if w.shape != (3,) or not np.isfinite(w).all():
         return _stop(ctx, state, "head pose missing or non-finite", "nonfinite", events)
-    qmax = float(np.abs(phi).max())
-    if qmax > ctx.joint_angle_max:
-        return _stop(ctx, state, f"joint angle {qmax:.3f} rad beyond the limit {ctx.joint_angle_max} rad",
-                     "joint_limit", events)
+    i = int(np.argmax(np.abs(phi)))
+    if abs(phi[i]) > ctx.joint_angle_max:
+        return _joint_limit_stop(ctx, state, phi, i, events)
     # 3: switching time t_k
     t = float(inputs.t)
     k_due = switch_due(ctx, state, t)

@@ -77,7 +77,7 @@ _PITCH_COLOURS = {"grounded": _GROUNDED, "lifted": _LIFTED, "lifting": _MOVING, 
 # event kind -> foxglove.Log level (a state event into ESTOP/FAULT is an error, see `_log_level`)
 _ERROR_KINDS = {"internal_error", "can_bus_off", "selection_error"}
 _WARNING_KINDS = {"guard", "selection_late", "selection_fallback", "bad_input", "pose_rejected", "realtime",
-                  "can_error_frame", "can_tx_error", "can_bad_frame", "can_foreign_frame", "can_restarted",
+                  "can_error_frame", "can_nodes", "can_tx_error", "can_bad_frame", "can_foreign_frame", "can_restarted",
                   "selection_worker"}
 _DEBUG_KINDS = {"mode_switch"}
 

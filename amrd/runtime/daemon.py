@@ -50,7 +50,7 @@ from ..config import Build
 from ..control import supervisor as sv
 from ..control.trajectory import from_spec
 from ..model.modes import mode_table
-from . import journal, machine as mc, phaselock, realtime, stall, telemetry as tm
+from . import bus_watch, journal, machine as mc, phaselock, realtime, stall, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
 from .inbox import CommandInbox
 from .intake import Intake
@@ -95,6 +95,7 @@ class Daemon:
         self.ms = mc.MachineState()  # state, stop/fault reasons, the trajectory spec
         self.sup = sv.initial_state(self.sup_ctx)  # mode, lifted, k, u, u_scale, w_dot: see the properties
         self.faults: list[str] = []
+        self.bus_watch = bus_watch.BusWatch()  # the IDLE warning about silent or faulted nodes
         self.trajectory = None
         self.t_start = None
         self.t_open = None
@@ -457,6 +458,9 @@ class Daemon:
     def _update(self, now) -> ActuatorCommand:
         r = self.reading
         self.faults = list(r.faults)
+        self.bus_watch, warn = bus_watch.idle_warning(self.bus_watch, self.state, self.faults, now)
+        if warn is not None:
+            self._event("can_nodes", *warn)
         if self.selector.degraded_reason and not self.counters["selector_degraded_reported"]:
             self.counters["selector_degraded_reported"] = 1
             self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
@@ -501,7 +505,7 @@ class Daemon:
         """A supervisor event -> counters, the event stream, and (a stop request) the controlled stop."""
         d = dict(ev.detail)
         if ev.kind == "stop":
-            self._controlled_stop(d["reason"], d["guard"])
+            self._controlled_stop(d.pop("reason"), d.pop("guard"), d)
             return
         if ev.kind == "guard":
             self.counters[f"guard_{d['guard']}"] += 1
