@@ -9,7 +9,6 @@ stream is the plant's head pose (the mocap without noise).
 from __future__ import annotations
 
 import math
-import uuid
 
 import can
 
@@ -20,13 +19,13 @@ from amrd.commission.procedure import MotionLimits, Procedure
 from .miswire import Miswire
 from .nodes import VirtualNodes
 from .plant import Plant, PlantParams
+from .rig import open_buses
 
 
 def commission(build, miswire: Miswire, pose: bool = True, limits: MotionLimits | None = None) -> dict:
     """Run the procedure; -> the analysis (findings, table, calibration) plus the raw `result`."""
     plant = Plant(build, PlantParams(**miswire.plant_changes()), w0=(0.0, 0.0, math.pi))
-    ch = f"amr-commission-{uuid.uuid4().hex[:12]}"
-    bus_m, bus_n = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    bus_m, bus_n = open_buses("virtual", fd=bool(build.can.fd), buses=build.can.buses)  # FD, several buses
     try:
         nodes = VirtualNodes(build, plant, bus_n, miswire=miswire, sync_timeout=None)
         nodes.record_applied = False
@@ -37,7 +36,7 @@ def commission(build, miswire: Miswire, pose: bool = True, limits: MotionLimits 
             clock[0] += dt
             nodes.pump(clock[0])
 
-        m = Master(bus_m, build.rate_hz, wait)
+        m = Master(bus_m, build.rate_hz, wait, fd=bool(build.can.fd))
         res = Procedure(build, m, pose=(lambda: plant.w()) if pose else None, limits=limits).run()
         out = analysis.analyse(build, res)
         out["result"] = res.to_dict()

@@ -98,3 +98,26 @@ def test_start_refused_on_unverified_calibration_unless_forced():
     assert validate_command("start", {"force": True}, None) == {"force": True}
     with pytest.raises(PayloadError, match="force"):
         validate_command("start", {"force": 1}, None)
+
+
+def test_missing_node_skips_the_wheel_tests_it_invalidates():
+    """A node that does not answer holds the robot: the wheels that then did not move it are not tested
+    (with that reason), not six wheel_no_motion findings."""
+    out = run("missing:8")
+    found = kinds(out)
+    assert ("missing_node", 8) in found and not out["calibration"]["verified"]
+    assert not any(k == "wheel_no_motion" for k, _ in found), out["findings"]
+    skipped = [f for f in out["findings"] if f["kind"] == "not_tested" and "node 8 does not answer" in f["text"]]
+    assert skipped and all("wheel" in f["text"] for f in skipped)
+    assert [f["kind"] for f in out["findings"] if f["kind"] not in ("not_tested",)] == ["missing_node"]
+
+
+@pytest.mark.parametrize("buses", [None, [{"channel": "fd0", "nodes": [1, 2, 3, 4]},
+                                          {"channel": "fd1", "nodes": [5, 6, 7, 8]}]], ids=["one-bus", "two-buses"])
+def test_fd_commissioning_finds_a_miswiring(buses):
+    b = B.with_changes(can={"fd": True, "buses": buses})
+    clean = commission(b, miswire.parse("", b.n))
+    assert clean["clean"], clean["findings"]
+    assert clean["result"]["discovered"] and sorted(map(int, clean["result"]["discovered"])) == list(range(1, 9))
+    out = commission(b, miswire.parse("swap:2/3", b.n))
+    assert ("swapped_ids", 2) in kinds(out) and out["calibration"]["node_ids"][1:3] == [3, 2]

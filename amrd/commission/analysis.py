@@ -11,7 +11,8 @@ The head's sense of rotation also gives the true joint direction (yaw_motor_sign
 product of motor and encoder signs (so yaw_sign = sign(Feedback) x yaw_motor_sign). Without a pose a
 negative Feedback is ambiguous (a reversed encoder or a reversed motor need opposite calibrations) and is
 reported, not guessed. A wheel's true direction is the head's travel along its heading, with every other
-node disabled (their wheels roll freely).
+node disabled (their wheels roll freely); with a node missing that is not known, so a wheel that did not move the robot is
+reported not tested (with that reason), not as a finding; one that did still gives its direction.
 """
 from __future__ import annotations
 
@@ -78,10 +79,11 @@ def _check_discovery(b, result, find: _Findings) -> None:
                                  f"another bit rate)", i + 1, nid, resolved=False)
     for nid in sorted(set(disc) - set(exp_ids)):
         find("extra_node", f"node {nid} answers but the build has no segment for it (can.node_ids)", None, nid)
+    speaks = fp.protocol(2 if b.can.fd else 1).PROTOCOL_VERSION  # the build's: 2 on CAN FD (can.fd)
     for nid, d in disc.items():
-        if d["version"] is not None and d["version"] != fp.PROTOCOL_VERSION:
-            find("protocol_version", f"node {nid}: protocol version {d['version']}, this amrd speaks "
-                                     f"{fp.PROTOCOL_VERSION} (update its firmware)", None, nid, d["version"], False)
+        if d["version"] is not None and d["version"] != speaks:
+            find("protocol_version", f"node {nid}: protocol version {d['version']}, this build speaks "
+                                     f"{speaks} (update its firmware or can.fd)", None, nid, d["version"], False)
 
 
 def _node_mapping(b, segs: dict, find: _Findings) -> list[int]:
@@ -140,8 +142,11 @@ def _yaw(i: int, nid: int, sm, find: _Findings) -> tuple[int, int, float, float 
     return enc, mot, k_fb, c
 
 
-def _wheels(b, i: int, nid: int, sm, wheel_sign: list[int], find: _Findings) -> list[dict]:
-    """Segment i's wheels: encoder and true direction (sets wheel_sign[k]) -> the table's wheel rows."""
+def _wheels(b, i: int, nid: int, sm, wheel_sign: list[int], find: _Findings, skip_travel: str = "") -> list[dict]:
+    """Segment i's wheels: encoder and true direction (sets wheel_sign[k]) -> the table's wheel rows.
+    `skip_travel`: why a robot that did not move cannot judge a wheel (a node that does not answer: its own
+    wheels are not known to roll freely, they may hold the robot), reported as not tested instead of
+    wheel_no_motion; a travel that did happen still gives the wheel's direction."""
     wl = []
     ks = b.wheels_on_axis[i]
     for wm in sm.wheels:
@@ -157,7 +162,10 @@ def _wheels(b, i: int, nid: int, sm, wheel_sign: list[int], find: _Findings) -> 
             expect = -b.r_w * wm.cmd_rad  # the model's +rho moves the head along -e(theta_h) (hil.plant)
             ratio = wm.head_ds / expect
             s = _sign(ratio)
-            if abs(ratio) < 0.3:
+            if abs(ratio) < 0.3 and skip_travel:
+                s = 1
+                find("not_tested", f"segment {i + 1}: wheel {k + 1} direction not tested: {skip_travel}", i + 1, nid)
+            elif abs(ratio) < 0.3:
                 find("wheel_no_motion", f"segment {i + 1}: wheel {k + 1} did not move the robot ({wm.head_ds:+.4f} m "
                                         f"for {expect:+.4f} m)", i + 1, nid, ratio, False)
             elif s < 0:
@@ -199,6 +207,10 @@ def analyse(build, result) -> dict:
             find("wheel_count", f"segment {i + 1}: node {nid} has {d['n_wheels']} wheels, the build "
                                 f"{len(b.wheels_on_axis[i])}", i + 1, nid, d["n_wheels"], False)
 
+    missing = [nid for nid in exp_ids if nid not in disc]
+    skip_travel = (f"node{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} "
+                   f"{'do' if len(missing) > 1 else 'does'} not answer and may hold the robot (its wheels are "
+                   f"not known to roll freely)") if missing else ""
     yaw_sign, yaw_motor, yaw_off = [1] * n, [1] * n, [0.0] * n
     wheel_sign = [1] * b.n_w
     lift_s, ground_s = [None] * n, [None] * n
@@ -216,7 +228,7 @@ def analyse(build, result) -> dict:
         yaw_off[i] = round(sm.rest_yaw, 4)
         enc, mot, k_fb, c = _yaw(i, nid, sm, find)
         yaw_sign[i], yaw_motor[i] = enc, mot
-        wl = _wheels(b, i, nid, sm, wheel_sign, find)
+        wl = _wheels(b, i, nid, sm, wheel_sign, find, skip_travel)
         lift_s[i], ground_s[i] = sm.lift_s, sm.ground_s
         _pitch(b, i, nid, sm, find)
         for note in sm.notes:

@@ -7,6 +7,10 @@ here knows a calibration. Another master on the bus (a Sync, Command or Reset th
 an e-stop from anywhere are recorded (`foreign`, `estop_seen`) for the procedure to stop on. Each Feedback is
 placed on the Sync it answers by its receive stamp (`fb_sync`), so a drain that runs late on a loaded host does
 not shift a measured time by a period; `sync_time` gives when a Sync was sent.
+
+`fd=True` speaks protocol 2 (CAN FD, the build's can.fd): the set-points travel in the tick's SyncCommand
+(CommandHigh first for nodes 9..16) and each node answers one FeedbackFD; the bus may be a MultiBus over
+several buses (can.buses), which routes each frame to the bus of its node.
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from dataclasses import dataclass, field
 import can
 import firmware_protocol as fp
 
-_HOST = (fp.Sync, fp.Command, fp.Reset)
+_HOST = (fp.Sync, fp.Command, fp.Reset, fp.SyncCommand, fp.CommandHigh)
 SYNC_HISTORY = 1024  # Syncs remembered for `sync_time` (10 s at 100 Hz: longer than any one measurement)
 
 
@@ -53,6 +57,7 @@ class Master:
     tick_no: int = 0
     t: float = 0.0  # seconds of commissioning so far (tick count / rate on the master's own timeline)
     clock: object = None  # clock() -> s for `sync_time` (real time: time.monotonic); None: the timeline `t`
+    fd: bool = False  # protocol 2 (CAN FD) instead of protocol 1
     _counter: dict = field(default_factory=dict)
     _syncs: deque = field(default_factory=lambda: deque(maxlen=SYNC_HISTORY))  # (wall stamp, clock time, Sync no.)
 
@@ -60,9 +65,17 @@ class Master:
     def dt(self) -> float:
         return 1.0 / self.rate_hz
 
+    @property
+    def proto(self):
+        return fp.protocol(2 if self.fd else 1)
+
     def _send(self, msg) -> None:
-        arb, data = fp.encode(msg)
-        self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), timeout=0.1)
+        self._send_frame(self.proto.encode(msg))
+
+    def _send_frame(self, frame) -> None:
+        arb, data = frame
+        self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
+                                  bitrate_switch=self.fd), timeout=0.1)
 
     def listen(self, seconds: float) -> None:
         """Let `seconds` pass without sending anything, collecting what arrives (Discover)."""
@@ -76,16 +89,32 @@ class Master:
         """One control period: Commands to every known node (cmds: node -> (yaw_rate, (w0, w1), lift, enable);
         any other node disabled), Sync, wait, drain."""
         cmds = cmds or {}
-        for nid in sorted(self.nodes):
-            yaw, wheels, lift, enable = cmds.get(nid, (0.0, (0.0, 0.0), False, False))
-            c = self._counter[nid] = (self._counter.get(nid, 0) + 1) & 0xFF
-            self._send(fp.Command(nid, float(yaw), (float(wheels[0]), float(wheels[1])), bool(lift), bool(enable), c))
-        self._syncs.append((time.time(), self.clock() if self.clock is not None else self.t, self.tick_no))
-        self._send(fp.Sync(self.tick_no & 0xFFFF))
+        if self.fd:
+            self._tick_fd(cmds)
+        else:
+            for nid in sorted(self.nodes):
+                yaw, wheels, lift, enable = cmds.get(nid, (0.0, (0.0, 0.0), False, False))
+                c = self._counter[nid] = (self._counter.get(nid, 0) + 1) & 0xFF
+                self._send(fp.Command(nid, float(yaw), (float(wheels[0]), float(wheels[1])), bool(lift), bool(enable),
+                                      c))
+            self._syncs.append((time.time(), self.clock() if self.clock is not None else self.t, self.tick_no))
+            self._send(fp.Sync(self.tick_no & 0xFFFF))
         self.tick_no += 1
         self.wait(self.dt)
         self.t += self.dt
         self.drain()
+
+    def _tick_fd(self, cmds: dict) -> None:
+        """Protocol 2: every set-point in the tick's frames (absent nodes: a disabled zero slot)."""
+        sp = {}
+        for nid in sorted(self.nodes):
+            yaw, wheels, lift, enable = cmds.get(nid, (0.0, (0.0, 0.0), False, False))
+            sp[nid] = fp.Setpoint(float(yaw), (float(wheels[0]), float(wheels[1])), bool(lift), bool(enable))
+        frames = self.proto.encode_tick(self.tick_no & 0xFFFF, sp)
+        for f in frames[:-1]:
+            self._send_frame(f)
+        self._syncs.append((time.time(), self.clock() if self.clock is not None else self.t, self.tick_no))
+        self._send_frame(frames[-1])  # the SyncCommand: the tick's Sync
 
     def sync_time(self, number: int) -> float | None:
         """When Sync `number` was sent (the master's clock), None when it is no longer remembered."""
@@ -114,7 +143,7 @@ class Master:
             if m.is_error_frame or m.is_remote_frame:
                 continue
             try:
-                msg = fp.from_can_message(m)
+                msg = self.proto.from_can_message(m)
             except fp.ProtocolError:
                 self.bad_frames += 1
                 continue
@@ -137,6 +166,13 @@ class Master:
                 v.yaw, v.yaw_rate = msg.yaw, msg.yaw_rate
                 v.pitch = fp.PitchState(msg.pitch).name
                 v.faults = int(msg.faults)
+                v.fb_tick = self.tick_no
+                v.fb_sync = self._answered_sync(m.timestamp)
+            elif isinstance(msg, fp.FeedbackFD):
+                v.yaw, v.yaw_rate = msg.yaw, msg.yaw_rate
+                v.pitch = fp.PitchState(msg.pitch).name
+                v.faults = int(msg.faults)
+                v.wheel_angle, v.wheel_rate = tuple(msg.wheel_angle), tuple(msg.wheel_rate)
                 v.fb_tick = self.tick_no
                 v.fb_sync = self._answered_sync(m.timestamp)
             elif isinstance(msg, fp.WheelFeedback):

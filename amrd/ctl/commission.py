@@ -159,9 +159,6 @@ def run_commission(a, target_fn, out, err) -> int:
     except (OSError, UnicodeDecodeError) as e:
         raise CtlError(f"--build {a.build}: cannot read it ({getattr(e, 'strerror', None) or e})", EXIT_USAGE) from None
     _check_out(a.out)
-    if build.can.fd:
-        raise CtlError(f"--build {a.build}: can.fd is set; commissioning speaks classic CAN (protocol 1) only: "
-                       f"commission with the nodes on protocol 1, then switch to CAN FD", EXIT_USAGE)
     tap = None
     with contextlib.ExitStack() as stack:
         if a.pose:
@@ -184,7 +181,7 @@ def run_commission(a, target_fn, out, err) -> int:
         stack.callback(bus.shutdown)
         proc_probe = Procedure(build, None, pose=tap.fresh if tap is not None else None)
         waiter = RealtimeWait(REALTIME_SLACK * proc_probe.max_duration_s() + 2.0)
-        master = Master(bus, build.rate_hz, waiter, clock=time.monotonic)
+        master = Master(bus, build.rate_hz, waiter, clock=time.monotonic, fd=bool(build.can.fd))
         proc = Procedure(build, master, pose=tap.fresh if tap is not None else None)
         print(f"commissioning {build.name} ({build.n} segments) on {a.can_interface or build.can.interface}:"
               f"{a.can_channel or build.can.channel}, {'with' if tap else 'without'} the pose stream; "
