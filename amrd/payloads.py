@@ -27,7 +27,8 @@ MAX_PAYLOAD_BYTES = 64 * 1024
 MAX_OBSTACLES = 32
 MAX_COORD_M = 1e4
 MAX_MESSAGE_VALUE = 60  # characters of an offending value quoted in an error message
-COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "config")
+COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "home", "jog", "status", "config")
+JOG_MAX_S = 5.0  # the longest jog [s]
 TRAJECTORY_TYPES = ("line", "arc", "hold", "paper", "path", "waypoints")
 MAX_RADIUS_M = 1e4
 MAX_OBSTACLE_RADIUS_M = 10.0
@@ -250,6 +251,28 @@ class CommandLimits:
 
     speed_max: float
     radius_min: float
+    n_joints: int = 0  # joints a jog may name (1..n_joints)
+    manual_rate_max: float = math.inf  # [rad/s] the highest home / jog joint rate (amrd.control.manual)
+
+
+def _manual_args(verb: str, doc: dict, what: str, limits: CommandLimits) -> dict:
+    """home {"rate": rad/s (optional)}; jog {"joint": 1..n, "rate": rad/s (signed, not 0), "duration": s}."""
+    r_max = limits.manual_rate_max
+    if verb == "home":
+        only_keys(doc, {"v", "rate"}, what)
+        rate = number(doc, "rate", what, 0.0, r_max, required=False)
+        if rate is not None and rate <= 0.0:
+            raise PayloadError(f"{what}.rate: got {rate!r}, expected a rate > 0 rad/s")
+        return {} if rate is None else {"rate": rate}
+    only_keys(doc, {"v", "joint", "rate", "duration"}, what)
+    joint = integer(doc, "joint", what, 1, max(1, limits.n_joints))
+    rate = number(doc, "rate", what, -r_max, r_max)
+    if rate == 0.0:
+        raise PayloadError(f"{what}.rate: got 0, expected a signed rate in rad/s (+ or -)")
+    duration = number(doc, "duration", what, 0.0, JOG_MAX_S, required=False, default=1.0)
+    if duration <= 0.0:
+        raise PayloadError(f"{what}.duration: got {duration!r}, expected a time in (0, {JOG_MAX_S:g}] s")
+    return {"joint": joint, "rate": rate, "duration": duration}
 
 
 def parse_command(verb: Any, payload, limits: CommandLimits) -> dict:
@@ -288,6 +311,8 @@ def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
         if not isinstance(doc["force"], bool):
             raise PayloadError(f"{what}.force: got {short(doc['force'])}, expected true or false")
         return {"force": doc["force"]}
+    if verb in ("home", "jog"):
+        return _manual_args(verb, doc, what, limits)
     if verb != "trajectory":
         only_keys(doc, {"v"}, what)
         return {}

@@ -249,10 +249,19 @@ class FakeDaemon:
         self.queryable = self.session.declare_queryable("amr/amr1/cmd/*", self._on_query)
         self.stop = threading.Event()
         self.thread = None
+        self.calls = []  # (verb, body) of every command other than config
 
     def _on_query(self, q):
         verb = str(q.key_expr).rsplit("/", 1)[-1]
-        q.reply(q.key_expr, payloads.reply_ok(as_dict(BUILD)) if verb == "config" else payloads.reply_err("no"))
+        if verb == "config":
+            q.reply(q.key_expr, payloads.reply_ok(as_dict(BUILD)))
+            return
+        body = q.payload.to_bytes() if q.payload is not None else b""
+        self.calls.append((verb, body))
+        if verb == "start":
+            q.reply(q.key_expr, payloads.reply_ok({"state": "RUNNING"}))
+        else:
+            q.reply(q.key_expr, payloads.reply_err(f"{verb} refused: reset first"))
 
     @property
     def args(self):
@@ -407,6 +416,108 @@ def test_live_server_serves_scene_and_signals_to_a_websocket_client(fake):
     body = next(e for e in scene.entities if e.id == "body")
     assert len(body.cubes) == BUILD.n
     assert "ws://127.0.0.1:" in res["rc"][1]
+
+
+def _service_call(ws, service_id: int, call_id: int, body: bytes) -> None:
+    enc = b"json"
+    ws.send(struct.pack("<BIII", 0x02, service_id, call_id, len(enc)) + enc + body)
+
+
+def _until(ws, pred, timeout: float = 5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = ws.recv(timeout=timeout)
+        r = pred(m)
+        if r is not None:
+            return r
+    return None
+
+
+def test_live_server_services_parameters_and_scene_rate(fake):
+    """The operator's verbs as services (through the daemon's command path), the build as read-only
+    parameters, and the scene at --scene-hz while the signals carry every document."""
+    from websockets.sync.client import connect
+
+    port = free_port()
+    fake.publish(duration=9.0, hz=50.0)
+    res = {}
+    th = threading.Thread(target=lambda: res.update(rc=run(fake.args + ["foxglove", "--port", str(port),
+                                                                        "--duration", "7", "--scene-hz", "10"])),
+                          daemon=True)
+    th.start()
+    if not _wait_listening(port, 5.0):
+        th.join(timeout=10)
+        pytest.fail(f"the Foxglove server did not listen on {port} within 5 s: {res}")
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=5) as ws:
+        info, services, channels = {}, {}, {}
+        end = time.monotonic() + 5.0
+        while (not info or not services or len(channels) < len(fs.TOPICS)) and time.monotonic() < end:
+            m = ws.recv(timeout=5)
+            if isinstance(m, str):
+                doc = json.loads(m)
+                if doc.get("op") == "serverInfo":
+                    info = doc
+                elif doc.get("op") == "advertiseServices":
+                    services.update({x["name"]: x for x in doc["services"]})
+                elif doc.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in doc["channels"]})
+        assert {"services", "parameters"} <= set(info["capabilities"]), info
+        assert {"/amr/start", "/amr/stop", "/amr/estop", "/amr/reset", "/amr/home"} <= set(services)
+        # a service call is the daemon's command: an accepted one returns its result ...
+        _service_call(ws, services["/amr/start"]["id"], 7, b"{}")
+        ok = _until(ws, lambda m: m if isinstance(m, bytes) and m[0] == 0x03 else None)
+        assert ok is not None
+        sid, cid, n = struct.unpack_from("<III", ok, 1)
+        assert (sid, cid) == (services["/amr/start"]["id"], 7)
+        assert json.loads(ok[13 + n:]) == {"ok": True, "result": {"state": "RUNNING"}}
+        # ... a refused one fails with the daemon's reason
+        _service_call(ws, services["/amr/reset"]["id"], 8, b"")
+        fail = _until(ws, lambda m: json.loads(m) if isinstance(m, str) and json.loads(m).get("op") ==
+                      "serviceCallFailure" else None)
+        assert fail["callId"] == 8 and "reset refused" in fail["message"]
+        assert [v for v, _ in fake.calls] == ["start", "reset"]
+        # the build as parameters, read-only
+        ws.send(json.dumps({"op": "getParameters", "parameterNames": [], "id": "p1"}))
+        pv = _until(ws, lambda m: json.loads(m) if isinstance(m, str) and json.loads(m).get("op") ==
+                    "parameterValues" else None)
+        params = {p["name"]: p.get("value") for p in pv["parameters"]}
+        assert params["build.control.rate_hz"] == BUILD.rate_hz and "build.limits.joint_angle" in params
+        ws.send(json.dumps({"op": "setParameters", "parameters": [{"name": "build.control.rate_hz", "value": 1.0}],
+                            "id": "p2"}))
+        pv = _until(ws, lambda m: json.loads(m) if isinstance(m, str) and json.loads(m).get("id") == "p2" else None)
+        assert pv is None or {p["name"]: p.get("value") for p in pv["parameters"]}.get(
+            "build.control.rate_hz") == BUILD.rate_hz
+        # the scene at 10 Hz, the signals at the telemetry's 50 Hz
+        want = {channels[t]["id"]: t for t in (fs.TOPIC_SCENE, fs.TOPIC_SIGNALS)}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": k} for k in want]}))
+        counts = {fs.TOPIC_SCENE: 0, fs.TOPIC_SIGNALS: 0}
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            m = ws.recv(timeout=5)
+            if isinstance(m, bytes) and m[0] == 0x01:
+                counts[want[struct.unpack_from("<I", m, 1)[0]]] += 1
+    th.join(timeout=10)
+    assert res.get("rc", (None,))[0] == 0, res
+    ratio = counts[fs.TOPIC_SCENE] / max(1, counts[fs.TOPIC_SIGNALS])
+    assert counts[fs.TOPIC_SIGNALS] > 50 and 0.1 < ratio < 0.3, counts  # 10 Hz / 50 Hz = 0.2
+
+
+def test_scene_rate_and_the_plan_ahead():
+    view, scenes = fs.View(), 0
+    for i in range(100):  # 2 s at 50 Hz
+        outs, view = fs.telemetry_messages(view, telemetry(i), BUILD, scene_hz=10.0)
+        scenes += sum(o.topic == fs.TOPIC_SCENE for o in outs)
+        assert sum(o.topic == fs.TOPIC_SIGNALS for o in outs) == 1
+    assert scenes == 20
+    plan = {"kind": "plan", "msg": "desired head path ahead", "t": 2.0,
+            "detail": {"t_ctrl": 2.0, "step_s": 0.2, "points": [[2.0 + 0.2 * k, -0.02 * k, 0.0] for k in range(50)]}}
+    outs, view = fs.event_messages(view, plan)
+    assert outs == [] and len(view.plan) == 50  # no log line: the plan is drawn
+    outs, view = fs.telemetry_messages(view, {**telemetry(150), "t_ctrl": 5.0}, BUILD)
+    ahead = entity(decode(outs[0].message), "desired").lines[0].points
+    assert len(ahead) == 35 and ahead[0].x == pytest.approx(-0.02 * 15)  # from t_ctrl = 5 s on, not behind it
+    outs, view = fs.telemetry_messages(view, {**telemetry(151), "t_ctrl": None, "state": "STOPPED"}, BUILD)
+    assert view.plan == ()  # not running: no path ahead
 
 
 def test_live_server_port_in_use_is_one_line(fake):

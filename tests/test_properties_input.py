@@ -188,6 +188,8 @@ def test_command_bool_for_a_number_always_refused(verb, field, b):
     doc = {"v": 1}
     if verb == "trajectory":
         doc.update(type="arc", speed=0.1, radius=1.0)
+    if verb == "jog":
+        doc.update(joint=1, rate=0.1)
     pl.validate_command(verb, dict(doc), LIMITS)
     if field != "v" and verb != "trajectory":
         field = "v"

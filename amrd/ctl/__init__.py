@@ -18,6 +18,7 @@ import threading
 from amrd.endpoints import endpoint_problem
 
 from .faults import group_faults
+from .manual import MANUAL_VERBS, add_parsers as add_manual, request as manual_request
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
 
 __all__ = ["main", "build_parser"]
@@ -44,6 +45,13 @@ def _positive(s: str) -> float:
     x = _finite(s)
     if x <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}")
+    return x
+
+
+def _nonnegative(s: str) -> float:
+    x = _finite(s)
+    if x < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {s!r}")
     return x
 
 
@@ -131,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     fx.add_argument("--host", default="127.0.0.1", metavar="ADDR", help="address to listen on (default 127.0.0.1)")
     fx.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
     fx.add_argument("--build", metavar="NAME|FILE", help="build geometry (default: the daemon's config)")
+    fx.add_argument("--scene-hz", type=_nonnegative, default=10.0, metavar="HZ",
+                    help="SceneUpdates per second at most (default 10; 0: one per telemetry document)")
     pl = sub.add_parser("plot", help="paper-style figures (PNG) from a recording")
     pl.add_argument("file", metavar="FILE")
     pl.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -138,6 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .commission import add_parser as add_commission
 
     add_commission(sub)
+    add_manual(sub)  # home, jog
     cl = sub.add_parser("call", help="send any command verb with a raw JSON body (for debugging)")
     cl.add_argument("cmd", metavar="CMD", help="verb under amr/R/cmd/")
     cl.add_argument("body", nargs="?", default="", metavar="JSON", help="request body (default empty)")
@@ -261,6 +272,8 @@ def _figure(v) -> str:
 
 def _request(a) -> tuple[str, dict | None]:
     """The command verb and body of a command invocation."""
+    if a.verb in MANUAL_VERBS:
+        return manual_request(a)
     if a.verb == "trajectory":
         if (a.kind is None) == (a.file is None):
             raise CtlError("trajectory: give a KIND (line, arc, hold, paper) or --file PATH, not both"
@@ -402,7 +415,7 @@ def _run(a, out, err, console) -> int:
             from .foxglove_io import run_foxglove
 
             with _sigterm_as_interrupt():
-                return run_foxglove(link, a.host, a.port, a.duration, a.build, out, err)
+                return run_foxglove(link, a.host, a.port, a.duration, a.build, out, err, a.scene_hz or None)
         if a.verb == "status":
             result = link.command("status")
             if a.json:

@@ -32,7 +32,8 @@ def require_foxglove(what: str):
 class FoxgloveSink:
     """The channels of `foxglove_scene.TOPICS` on one Context; telemetry and event documents in, thread-safe."""
 
-    def __init__(self, context, build=None, robot: str = "amr1", anchor: float | None = None):
+    def __init__(self, context, build=None, robot: str = "amr1", anchor: float | None = None,
+                 scene_hz: float | None = None):
         import foxglove
         from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 
@@ -50,6 +51,7 @@ class FoxgloveSink:
             fs.TOPIC_LOG: LogChannel(fs.TOPIC_LOG, context=context, metadata=meta),
         }
         self.build = build
+        self.scene_hz = scene_hz  # SceneUpdates per second at most (None: one per telemetry document)
         self.view = fs.View(timebase=fs.Timebase(anchor=anchor))  # anchor: see foxglove_scene.Timebase
         self.lock = threading.Lock()
         self.counts = {"state": 0, "event": 0, "unreadable": 0, "errors": 0}
@@ -61,7 +63,7 @@ class FoxgloveSink:
 
     def telemetry(self, doc: dict) -> None:
         with self.lock:
-            outs, self.view = self._fs.telemetry_messages(self.view, doc, self.build)
+            outs, self.view = self._fs.telemetry_messages(self.view, doc, self.build, self.scene_hz)
             self._log(outs)
             self.counts["state"] += 1
 
@@ -149,14 +151,32 @@ def _wait(duration: float | None) -> None:
         pass
 
 
-def run_foxglove(link: Link, host: str, port: int, duration: float | None, build_arg: str | None, out, err) -> int:
-    """`amrctl foxglove`: telemetry and events of the daemon, served live on a Foxglove WebSocket."""
+SCENE_HZ = 10.0  # the live view's default scene rate (the other topics carry every telemetry document)
+
+
+def run_foxglove(link: Link, host: str, port: int, duration: float | None, build_arg: str | None, out, err,
+                 scene_hz: float | None = SCENE_HZ) -> int:
+    """`amrctl foxglove`: telemetry and events of the daemon, served live on a Foxglove WebSocket, with the
+    operator's verbs as services and the build as read-only parameters (amrd.ctl.foxglove_ops)."""
     foxglove = require_foxglove("amrctl foxglove")
-    build, _ = _initial_build(link, build_arg, err, "foxglove")
+    from foxglove.websocket import Capability
+
+    from . import foxglove_ops as ops
+
+    build, doc = _initial_build(link, build_arg, err, "foxglove")
     ctx = foxglove.Context()
-    sink = FoxgloveSink(ctx, build, link.target.robot)
+    sink = FoxgloveSink(ctx, build, link.target.robot, scene_hz=scene_hz)
+    bdoc = doc.get("build", doc) if isinstance(doc, dict) else None
+    if bdoc is None and build is not None:
+        from amrd.config import as_dict
+
+        bdoc = as_dict(build)
+    params = ops.build_parameters(bdoc)
     try:
-        server = foxglove.start_server(name=f"amrd {link.target.robot}", host=host, port=port, context=ctx)
+        server = foxglove.start_server(name=f"amrd {link.target.robot}", host=host, port=port, context=ctx,
+                                       capabilities=[Capability.Services, Capability.Parameters],
+                                       supported_encodings=["json"], services=ops.services(link),
+                                       server_listener=ops.listener(params))
     except Exception as e:  # the SDK raises its own error types (address in use, bad host)
         raise CtlError(f"foxglove: cannot listen on {host}:{port}: {e}; choose another --port or --host",
                        EXIT_ERR) from None

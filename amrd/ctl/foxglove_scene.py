@@ -17,7 +17,8 @@ Scene entities (frame "world", z up, the floor at z = 0), all replaced by every 
             unknown grey); a lifted axis is drawn LIFT_DRAW_M above the floor; active wheels darker
   head      the head link (p_h to joint 1), an arrow in the direction of travel e(theta_h + pi)
             and a label "STATE  mode"
-  desired   w_d as a translucent arrow, the desired head path and the head's own path so far
+  desired   w_d as a translucent arrow, the desired head path ahead (the daemon's 'plan' event: the
+            trajectory sampled from now on; without one, a trail of past w_d) and the head's own path so far
   obstacles a marker per obstacle (the controller treats them as points: the radius is only
             drawn), an arrow of its estimated velocity scaled to ARROW_HORIZON_S of motion, and
             a dot where the mode selection predicts it one switching period dT ahead
@@ -79,7 +80,7 @@ _ERROR_KINDS = {"internal_error", "can_bus_off", "selection_error"}
 _WARNING_KINDS = {"guard", "selection_late", "selection_fallback", "bad_input", "pose_rejected", "realtime",
                   "can_error_frame", "can_nodes", "can_tx_error", "can_bad_frame", "can_foreign_frame", "can_restarted",
                   "selection_worker"}
-_DEBUG_KINDS = {"mode_switch"}
+_DEBUG_KINDS = {"mode_switch", "plan"}
 
 _NUM = {"type": ["number", "null"]}
 _VEC = {"type": "array", "items": _NUM}
@@ -177,6 +178,9 @@ class View:
     timebase: Timebase = field(default_factory=Timebase)
     head_path: tuple = ()
     desired_path: tuple = ()
+    plan: tuple = ()  # the desired head path ahead from the daemon's 'plan' event: ((t_ctrl, x, y), ...)
+    t_ctrl: float | None = None  # the latest telemetry's controller time (the plan is drawn from there on)
+    last_scene: float | None = None  # the view time of the latest SceneUpdate (the scene rate)
 
 
 @dataclass(frozen=True)
@@ -313,6 +317,14 @@ def _head_entity(build, w, label, t):
                                 color=fm.Color(r=1.0, g=1.0, b=1.0, a=1.0), text=label)])
 
 
+def plan_ahead(view: View) -> tuple:
+    """The points of the plan at or after the current controller time ((x, y), ...); () without a plan."""
+    if not view.plan:
+        return ()
+    tc = view.t_ctrl if view.t_ctrl is not None else -math.inf
+    return tuple((x, y) for t, x, y in view.plan if t >= tc)
+
+
 def _desired_entity(build, w_d, view: View, t):
     l = build.l if build is not None else 0.05
     arrows = []
@@ -322,7 +334,8 @@ def _desired_entity(build, w_d, view: View, t):
                                         color=_color(_DESIRED)))
     lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.004, color=_color(c),
                               points=[_p3(x, y, 0.002) for x, y in path])
-             for path, c in ((view.desired_path, _DESIRED), (view.head_path, _HEAD)) if len(path) >= 2]
+             for path, c in ((plan_ahead(view) if view.plan else view.desired_path, _DESIRED), (view.head_path, _HEAD))
+             if len(path) >= 2]
     return fm.SceneEntity(timestamp=_ts(t), frame_id=WORLD, id="desired", arrows=arrows, lines=lines)
 
 
@@ -435,25 +448,39 @@ def _json_safe(o):
     return o
 
 
-def telemetry_messages(view: View, doc: dict, build) -> tuple[list[Out], View]:
+def telemetry_messages(view: View, doc: dict, build, scene_hz: float | None = None) -> tuple[list[Out], View]:
     """One telemetry document -> (messages on /amr/scene, /amr/transforms, /amr/signals, /amr/telemetry,
-    next view). `build` (amrd.config.Build or None) gives the geometry; without it there is no body."""
+    next view). `build` (amrd.config.Build or None) gives the geometry; without it there is no body.
+    `scene_hz`: at most this many SceneUpdates a second of view time (None: one per document); the other
+    topics carry every document."""
     s = normalize(doc)
     seq = doc.get("seq")
     tb, t = view.timebase.telemetry(s["t"], seq if isinstance(seq, int) and not isinstance(seq, bool) else None,
                                     _num(doc.get("t_wall")))
     w, w_d = s["w"], s["w_d"]
-    view = replace(view, timebase=tb,
+    tc = _num(doc.get("t_ctrl"))
+    view = replace(view, timebase=tb, t_ctrl=tc, plan=view.plan if tc is not None else (),
                    head_path=_trail(view.head_path, w[:2] if _finite(w) else None),
                    desired_path=_trail(view.desired_path, w_d[:2] if _finite(w_d) else None))
     lt = ns(t)
-    out = [Out(TOPIC_SCENE, scene_update(build, doc, s, view, t), lt)]
+    out = []
+    if scene_hz is None or view.last_scene is None or t - view.last_scene >= 1.0 / scene_hz - 1e-9:
+        view = replace(view, last_scene=t)
+        out.append(Out(TOPIC_SCENE, scene_update(build, doc, s, view, t), lt))
     tf = transforms(s, t)
     if tf is not None:
         out.append(Out(TOPIC_TF, tf, lt))
     out.append(Out(TOPIC_SIGNALS, signals(doc, s, t), lt))
     out.append(Out(TOPIC_TELEMETRY, _json_safe(doc), lt))
     return out, view
+
+
+def _plan(detail) -> tuple:
+    pts = detail.get("points") if isinstance(detail, dict) else None
+    if not isinstance(pts, list):
+        return ()
+    return tuple((p[0], p[1], p[2]) for p in pts
+                 if isinstance(p, list) and len(p) == 3 and all(_num(x) is not None for x in p))
 
 
 def _log_level(doc: dict):
@@ -470,9 +497,12 @@ def _log_level(doc: dict):
 
 def event_messages(view: View, doc: dict) -> tuple[list[Out], View]:
     """One event document {"t", "kind", "msg", "state", "detail"} -> (a foxglove.Log on /amr/log, next view).
-    The log's name is amrd.<kind>; a non-empty detail is appended to the message as JSON."""
+    The log's name is amrd.<kind>; a non-empty detail is appended to the message as JSON. A 'plan' event
+    (the desired head path ahead) is no log line: it replaces the view's plan."""
     tb, t = view.timebase.event(_num(doc.get("t")), _num(doc.get("t_wall")))
     view = replace(view, timebase=tb)
+    if doc.get("kind") == "plan":
+        return [], replace(view, plan=_plan(doc.get("detail")))
     msg = str(doc.get("msg", ""))
     detail = doc.get("detail")
     if isinstance(detail, dict) and detail:

@@ -47,7 +47,7 @@ import numpy as np
 
 from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..config import Build
-from ..control import supervisor as sv
+from ..control import manual, supervisor as sv
 from ..control.trajectory import from_spec
 from ..model.modes import mode_table
 from . import bus_watch, journal, machine as mc, phaselock, realtime, stall, telemetry as tm
@@ -75,7 +75,10 @@ class Daemon:
         self.table = self.sup_ctx.table
         self.controller = self.sup_ctx.controller
         self.lead = self.sup_ctx.lead
-        self.cmd_limits = pl.CommandLimits(speed_max=build.wheel_rate_max * build.r_w, radius_min=2.0 * build.l)
+        self.manual_ctx = manual.ManualContext.from_build(build)  # home / jog (MANUAL)
+        self.t_manual = None  # clock time the home / jog began
+        self.cmd_limits = pl.CommandLimits(speed_max=build.wheel_rate_max * build.r_w, radius_min=2.0 * build.l,
+                                           n_joints=build.n, manual_rate_max=self.manual_ctx.rate_max)
         self.sel_wait = bool(rt.selection_wait)
         self.sel_wait_timeout = float(rt.selection_wait_timeout_s)
         self.selector = Selector(build, self.table, self.controller, rt.selection_worker)
@@ -120,6 +123,7 @@ class Daemon:
         self.last_telemetry: dict | None = None
         self._telemetry_seq = 0
         self._wd_next = 0.0
+        self._plan_next = math.inf  # clock time the path ahead is published next (event 'plan', while RUNNING)
         self.realtime_report: list = []
         self._healthy = True
 
@@ -306,6 +310,18 @@ class Daemon:
             except Exception:
                 self.counters["telemetry_errors"] += 1
 
+    def _publish_plan(self, now) -> None:
+        """While RUNNING, the desired head path ahead (event 'plan') at start, at a new trajectory and every
+        telemetry.PLAN_EVERY_S."""
+        if self.state != RUNNING or now < self._plan_next or self.trajectory is None:
+            return
+        self._plan_next = now + tm.PLAN_EVERY_S
+        try:
+            self._event("plan", "desired head path ahead", tm.plan_detail(self.trajectory, now - self.t_start))
+        except Exception as e:  # a drawing aid: never the loop's concern
+            self.counters["plan_errors"] += 1
+            self._event("internal_error", f"plan: {type(e).__name__}: {e}")
+
     # ================================================================ events and the machine's decisions
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:
         now = self.clock.now()
@@ -335,8 +351,12 @@ class Daemon:
                 self.sup = sv.initial_state(self.sup_ctx)  # k = 0: the first interval [t_0, t_1) runs all grounded
                 self.pose_guard.anchor(self.w)  # jump reference; freshness stays that of the last capture
                 self.trajectory = from_spec(self.traj_spec, self.w, 0.0)
+                self._plan_next = now
+            elif a == "manual":
+                self.t_manual = now
             elif a == "retrajectory":
                 self.trajectory = from_spec(self.traj_spec, self.w, now - self.t_start)
+                self._plan_next = now
         for tr in dec.transitions:
             self._event("state", f"{tr.old} -> {tr.new}: {tr.why}", {"from": tr.old, "to": tr.new, "reason": tr.why})
             self.notify.status(f"{tr.new}: {tr.why}")
@@ -368,7 +388,8 @@ class Daemon:
         return mc.Facts(has_pose=self.w is not None, pose_stale=self.pose_guard.stale(now),
                         pose_age_s=self.pose_guard.age(now),
                         feedback_ok=r is not None and bool(np.isfinite(r.phi).all()), faults=tuple(self.faults),
-                        calibration_unverified=_calibration_unverified(self.build))
+                        calibration_unverified=_calibration_unverified(self.build),
+                        phi=tuple(r.phi.tolist()) if r is not None else (), joint_angle_max=self.build.joint_angle_max)
 
     def _apply_commands(self, now: float) -> None:
         for verb, args, fut in self.inbox.drain():
@@ -404,13 +425,14 @@ class Daemon:
             self.counters["internal_errors"] += 1
             self._healthy = False
             self._event("internal_error", f"{type(e).__name__}: {e}")
-            if self.state in (RUNNING, STOPPED, IDLE):
+            if self.state in (RUNNING, STOPPED, IDLE, mc.MANUAL):
                 self._fault(f"internal error: {type(e).__name__}: {e}")
             cmd = None
         if cmd is None:
             cmd = self._safe_cmd(enable=False)
         self._write(cmd, now)
         self.ticks += 1
+        self._publish_plan(now)
         self._publish_telemetry(now)
         self._last_tick_s = time.perf_counter() - t_wall0
         self.tick_ring.add(self._last_tick_s)
@@ -464,10 +486,12 @@ class Daemon:
         if self.selector.degraded_reason and not self.counters["selector_degraded_reported"]:
             self.counters["selector_degraded_reported"] = 1
             self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
-        if self.faults and self.state in (RUNNING, STOPPED):
+        if self.faults and mc.servos_enabled(self.state):
             self._fault("CAN fault: " + ", ".join(self.faults))
         if self.state == ESTOP:
             self.bus.estop(now)  # keep asserting the e-stop (the port repeats it every 100 ms, the contract)
+        if self.state == mc.MANUAL:
+            return self._manual(now)
         if self.state != RUNNING:
             self.sup = sv.at_rest(self.sup_ctx, self.sup)
             return self._safe_cmd(enable=self.state == STOPPED)
@@ -500,6 +524,18 @@ class Daemon:
         if cmd.request is not None:
             self._submit(cmd.request)
         return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.pitch.copy(), True)
+
+    def _manual(self, now) -> ActuatorCommand:
+        """MANUAL: one tick of the home / jog (amrd.control.manual), wheels grounded at zero rate."""
+        self.sup = sv.at_rest(self.sup_ctx, self.sup)
+        st = manual.step(self.manual_ctx, self.ms.manual, self.reading.phi, now - self.t_manual)
+        if st.stop:
+            self._controlled_stop(st.stop, "manual", {"verb": self.ms.manual["verb"]})
+            return self._safe_cmd(enable=True)
+        if st.done:
+            self._execute(mc.manual_end(self.ms, st.done), now)
+            return self._safe_cmd(enable=False)
+        return ActuatorCommand(st.u_phi, np.zeros(self.n_w), np.zeros(self.n, dtype=bool), True)
 
     def _supervisor_event(self, ev: sv.Event) -> None:
         """A supervisor event -> counters, the event stream, and (a stop request) the controlled stop."""

@@ -34,7 +34,7 @@ _PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, NOTICE: 5, logging.WARNING: 4, l
 _ERROR_KINDS = {"internal_error", "fault"}
 _WARNING_KINDS = {"guard", "pose_rejected", "pose_stale", "bad_input", "selection_error", "selection_late",
                   "selection_fallback", "selection_worker", "realtime", "can_trace", "router_lost"}
-_DEBUG_KINDS = {"mode_switch", "rate_limit"}
+_DEBUG_KINDS = {"mode_switch", "rate_limit", "plan"}
 
 
 def event_level(kind: str, detail: dict | None = None) -> int:

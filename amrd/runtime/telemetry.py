@@ -73,3 +73,24 @@ def telemetry_doc(d, now: float, seq: int) -> dict:
         "selection": {"last_ms": f(d.sel_last_ms), "fallback": bool(d.sel_fallback), "late": d.sel_late,
                       "worker": d.selector.worker},
     }
+
+
+PLAN_AHEAD_S = 30.0  # the desired head path published ahead of the controller time [s]
+PLAN_STEP_S = 0.2  # its sampling step [s]
+PLAN_EVERY_S = 5.0  # how often it is published again while RUNNING [s]
+
+
+def plan_detail(trajectory, tc: float, horizon_s: float = PLAN_AHEAD_S, step_s: float = PLAN_STEP_S) -> dict:
+    """The desired head path ahead, from controller time `tc`: {"t_ctrl", "step_s", "points": [[t, x, y], ...]}
+    (w_d(t) of the trajectory sampled every step_s for horizon_s, or up to the end of a finite path)."""
+    end = tc + horizon_s
+    dur = getattr(trajectory, "duration", None)
+    if isinstance(dur, float):
+        end = min(end, float(getattr(trajectory, "t0", 0.0)) + dur)
+    k = max(1, int(math.ceil((end - tc) / step_s)))
+    pts = []
+    for i in range(k + 1):
+        t = min(tc + i * step_s, end) if end > tc else tc
+        w_d, _ = trajectory(t)
+        pts.append([round(t, 3), f(w_d[0]), f(w_d[1])])
+    return {"t_ctrl": f(tc), "step_s": step_s, "points": pts}
