@@ -132,6 +132,9 @@ def run(argv, console=None):
     (["trajectory", "hold"], "trajectory", {"type": "hold"}),
     (["trajectory", "paper"], "trajectory", {"type": "paper"}),
     (["status"], "status", {}),
+    (["home"], "home", {}),
+    (["home", "--rate", "0.1"], "home", {"rate": 0.1}),
+    (["jog", "3", "-0.05", "--duration", "2"], "jog", {"joint": 3, "rate": -0.05, "duration": 2.0}),
     (["config"], "config", {}),
     (["call", "start", '{"x": 1}'], "start", {"x": 1}),
 ])
@@ -350,3 +353,21 @@ def test_config_file_gives_endpoints(fake, tmp_path):
     assert f"tcp/127.0.0.1:{fake.port}" in out
     rc, _, err = run(["-c", str(tmp_path / "missing.json5"), "--no-multicast-scouting", "status"])
     assert rc == 2 and "zenoh config file" in err and "missing.json5" in err and "no such file" in err
+
+
+def test_nodes_table_and_exit_code(fake):
+    row = {"node": 1, "segment": 1, "bus": "can0", "state": "OPERATIONAL", "protocol_version": 1,
+           "heartbeat_age_s": 0.2, "feedback_age_s": 0.004, "error_code": 0, "faults": ""}
+    silent = {**row, "node": 2, "segment": 2, "state": "unknown", "protocol_version": None,
+              "heartbeat_age_s": None, "feedback_age_s": None}
+    fake.replies["status"] = payloads.reply_ok({"state": "IDLE", "faults": [], "nodes": [row]})
+    rc, out, _ = run(fake.args + ["nodes"])
+    assert rc == 0 and out.splitlines()[1].split() == ["1", "1", "can0", "OPERATIONAL", "1", "200", "ms", "4", "ms",
+                                                       "0", "-"]
+    fake.replies["status"] = payloads.reply_ok({"state": "IDLE", "faults": ["node2_heartbeat"], "nodes": [row, silent]})
+    rc, out, _ = run(fake.args + ["nodes"])
+    assert rc == 1 and "never" in out.splitlines()[2]
+    rc, out, _ = run(fake.args + ["nodes", "--json"])
+    assert rc == 1 and json.loads(out)[1]["node"] == 2
+    rc, out, _ = run(fake.args + ["status"])
+    assert "1 of 2 answering" in out

@@ -72,3 +72,44 @@ def test_daemon_warns_in_the_journal_while_every_node_is_silent():
     assert 2 <= len(lines) <= 5  # repeated every REPEAT_S, not every tick
     evs = [e for e in d.events if e["kind"] == "can_nodes"]
     assert evs and evs[-1]["detail"]["nodes"] == list(range(1, 9)) and "t_wall" in evs[-1]
+
+
+def test_nodes_rows_from_the_can_link_and_amrctl_table():
+    from amrd.ctl.nodes import healthy, rows_text
+    from standin import LockStep
+
+    h = LockStep(make_build())
+    try:
+        h.step(20)
+        rows = h.d.status()["nodes"]
+        assert [r["node"] for r in rows] == list(range(1, 9)) and [r["segment"] for r in rows] == list(range(1, 9))
+        r = rows[2]
+        assert r["state"] == "PRE_OPERATIONAL" and r["protocol_version"] == 1 and r["bus"] == h.build.can.channel
+        assert 0 <= r["feedback_age_s"] < 0.05 and r["heartbeat_age_s"] is not None and r["error_code"] == 0
+        assert all(healthy(x) for x in rows)
+        text = rows_text(rows)
+        assert text[0].split() == ["node", "seg", "bus", "state", "proto", "heartbeat", "feedback", "error", "faults"]
+        assert len(text) == 9 and "PRE_OPERATIONAL" in text[3]
+    finally:
+        h.close()
+
+
+def test_nodes_of_a_silent_bus_say_never():
+    from amrd.ctl.nodes import healthy, rows_text
+
+    build = make_build()
+    bus = can.Bus(interface="virtual", channel=build.can.channel)
+    clock = SteppedClock(100.0)
+    d = make_daemon(build, clock=clock, can_bus=bus, net_port=NullNet(), wall_clock=TiedWallClock(clock))
+    try:
+        d.open()
+        for _ in range(50):
+            d.tick()
+            clock.advance(0.01)
+        rows = d.status()["nodes"]
+    finally:
+        d.close()
+        bus.shutdown()
+    assert all(r["heartbeat_age_s"] is None and r["feedback_age_s"] is None and r["state"] == "unknown" for r in rows), rows[0]
+    assert not any(healthy(r) for r in rows)
+    assert rows_text(rows)[1].split()[3:7] == ["unknown", "-", "never", "never"]

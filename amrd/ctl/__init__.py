@@ -19,6 +19,7 @@ from amrd.endpoints import endpoint_problem
 
 from .faults import group_faults
 from .manual import MANUAL_VERBS, add_parsers as add_manual, request as manual_request
+from .nodes import add_parser as add_nodes, healthy as node_healthy, run_nodes
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
 
 __all__ = ["main", "build_parser"]
@@ -149,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_commission(sub)
     add_manual(sub)  # home, jog
+    add_nodes(sub)
     cl = sub.add_parser("call", help="send any command verb with a raw JSON body (for debugging)")
     cl.add_argument("cmd", metavar="CMD", help="verb under amr/R/cmd/")
     cl.add_argument("body", nargs="?", default="", metavar="JSON", help="request body (default empty)")
@@ -225,6 +227,10 @@ def _status_summary(r: dict) -> list[str]:
     rows = [("state", head)]
     faults = r.pop("faults", [])
     rows.append(("faults", "; ".join(group_faults(faults)) if faults else "none"))
+    nodes = r.pop("nodes", None)
+    if isinstance(nodes, list) and nodes:
+        ok = sum(1 for x in nodes if isinstance(x, dict) and node_healthy(x))
+        rows.append(("nodes", f"{ok} of {len(nodes)} answering (amrctl nodes)"))
     for k in ("stop_reason", "fault_reason"):
         if r.get(k):
             rows.append((k.replace("_", " "), str(r[k])))
@@ -416,6 +422,8 @@ def _run(a, out, err, console) -> int:
 
             with _sigterm_as_interrupt():
                 return run_foxglove(link, a.host, a.port, a.duration, a.build, out, err, a.scene_hz or None)
+        if a.verb == "nodes":
+            return run_nodes(link, a.json, out)
         if a.verb == "status":
             result = link.command("status")
             if a.json:

@@ -245,6 +245,24 @@ class CanLink(CanReceiver, CanSender):
         )
 
 
+    def node_table(self, now: float) -> list[dict]:
+        """What the link knows of each segment's node (read-only; the status document's `nodes`, amrctl nodes):
+        id, segment (1-based), bus channel, state, protocol version and heartbeat age (None before the first
+        heartbeat), feedback age (None before the first Feedback), error code and latched fault names."""
+        sec = self.build.can
+        where = {k: b["channel"] for b in (sec.buses or []) for k in b["nodes"]}
+        rows = []
+        for i, nid in enumerate(self.node_ids):
+            heard = self.node_version[i] is not None
+            fb = float(now - self.last_fb[i]) if math.isfinite(self.phi[i]) else math.inf  # NaN: never a Feedback
+            rows.append({"node": int(nid), "segment": i + 1, "bus": where.get(nid, self._chan or sec.channel),
+                         "state": self.node_state[i], "protocol_version": self.node_version[i],
+                         "heartbeat_age_s": round(float(now - self.last_hb[i]), 4) if heard else None,
+                         "feedback_age_s": round(fb, 4) if math.isfinite(fb) else None,
+                         "error_code": int(self.node_error[i]),
+                         "faults": fault_names(self.node_faults[i]) if self.node_faults[i] else ""})
+        return rows
+
     def _update_bad(self, i) -> None:
         v = self.node_version[i]
         self._node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != self.proto.PROTOCOL_VERSION)

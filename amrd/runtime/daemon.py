@@ -297,6 +297,14 @@ class Daemon:
     def status(self) -> dict:
         return tm.status_doc(self, self.clock.now())
 
+    def node_table(self, now: float) -> list:
+        """Per node what the bus port knows (state, protocol version, heartbeat / feedback age, errors, bus)."""
+        fn = getattr(self.bus, "node_table", None)
+        try:
+            return fn(now) if fn is not None else []
+        except Exception as e:  # a view: never the caller's failure
+            return [{"error": f"{type(e).__name__}: {e}"}]
+
     def _config_doc(self) -> dict:
         return tm.config_doc(self.build)
 

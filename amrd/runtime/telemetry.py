@@ -41,7 +41,7 @@ def status_doc(d, now: float) -> dict:
         "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
                    "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"]},
         "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
-        "rate_hz": d.build.rate_hz,
+        "rate_hz": d.build.rate_hz, "nodes": d.node_table(now),
     }
 
 
