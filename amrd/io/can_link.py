@@ -210,6 +210,26 @@ class CanLink:
             faults=faults, events=events, counters=dict(self.counters),
         )
 
+
+    def node_table(self, now: float) -> list[dict]:
+        """What the link knows of each segment's node (read-only; the status document's `nodes`, amrctl nodes):
+        id, segment (1-based), bus channel, state, protocol version and heartbeat age (None before the first
+        heartbeat), feedback age (None before the first Feedback), error code and latched fault names."""
+        sec = self.build.can
+        where = {k: b["channel"] for b in (sec.buses or []) for k in b["nodes"]}
+        rx = self.rx
+        rows = []
+        for i, nid in enumerate(self.node_ids):
+            heard = rx.node_version[i] is not None
+            fb = float(now - rx.last_fb[i]) if math.isfinite(rx.phi[i]) else math.inf  # NaN: never a Feedback
+            rows.append({"node": int(nid), "segment": i + 1, "bus": where.get(nid, self._chan or sec.channel),
+                         "state": rx.node_state[i], "protocol_version": rx.node_version[i],
+                         "heartbeat_age_s": round(float(now - rx.last_hb[i]), 4) if heard else None,
+                         "feedback_age_s": round(fb, 4) if math.isfinite(fb) else None,
+                         "error_code": int(rx.node_error[i]),
+                         "faults": fault_names(rx.node_faults[i]) if rx.node_faults[i] else ""})
+        return rows
+
     def _faults(self, now) -> list[str]:
         rx, led = self.rx, self.ledger
         txa, foreign = self._txa, self.foreign

@@ -53,10 +53,10 @@ import numpy as np
 
 from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
 from ..config import Build
-from ..control import supervisor as sv
+from ..control import manual, supervisor as sv
 from ..control.trajectory import from_spec
 from ..model.modes import mode_table
-from . import journal, machine as mc, phaselock, realtime, stall, telemetry as tm
+from . import bus_watch, journal, machine as mc, phaselock, realtime, stall, telemetry as tm
 from .clock import MonotonicClock, SystemWallClock
 from .daemon_calls import DaemonCalls
 from .daemon_views import DaemonViews
@@ -85,7 +85,10 @@ class Daemon(DaemonViews, DaemonCalls):
         self.table = self.sup_ctx.table
         self.controller = self.sup_ctx.controller
         self.lead = self.sup_ctx.lead
-        self.cmd_limits = pl.CommandLimits(speed_max=build.wheel_rate_max * build.r_w, radius_min=2.0 * build.l)
+        self.manual_ctx = manual.ManualContext.from_build(build)  # home / jog (MANUAL)
+        self.t_manual = None  # clock time the home / jog began
+        self.cmd_limits = pl.CommandLimits(speed_max=build.wheel_rate_max * build.r_w, radius_min=2.0 * build.l,
+                                           n_joints=build.n, manual_rate_max=self.manual_ctx.rate_max)
         self.sel_wait = bool(rt.selection_wait)
         self.sel_wait_timeout = float(rt.selection_wait_timeout_s)
         self.selector = Selector(build, self.table, self.controller, rt.selection_worker)
@@ -105,6 +108,7 @@ class Daemon(DaemonViews, DaemonCalls):
         self.ms = mc.MachineState()  # state, stop/fault reasons, the trajectory spec
         self.sup = sv.initial_state(self.sup_ctx)  # mode, lifted, k, u, u_scale, w_dot: see the properties
         self.faults: list[str] = []
+        self.bus_watch = bus_watch.BusWatch()  # the IDLE warning about silent or faulted nodes
         self.trajectory = None
         self.t_start = None
         self.t_open = None
@@ -130,6 +134,7 @@ class Daemon(DaemonViews, DaemonCalls):
         self.publisher = TelemetryPublisher(self.net, self.counters, self.split)
         self._telemetry_seq = 0
         self._wd_next = 0.0
+        self._plan_next = math.inf  # clock time the path ahead is published next (event 'plan', while RUNNING)
         self.realtime_report: list = []
         self._healthy = True
 
@@ -219,11 +224,23 @@ class Daemon(DaemonViews, DaemonCalls):
     def last_telemetry(self) -> dict | None:
         return self.publisher.last
 
+    def _publish_plan(self, now) -> None:
+        """While RUNNING, the desired head path ahead (event 'plan') at start, at a new trajectory and every
+        telemetry.PLAN_EVERY_S."""
+        if self.state != RUNNING or now < self._plan_next or self.trajectory is None:
+            return
+        self._plan_next = now + tm.PLAN_EVERY_S
+        try:
+            self._event("plan", "desired head path ahead", tm.plan_detail(self.trajectory, now - self.t_start))
+        except Exception as e:  # a drawing aid: never the loop's concern
+            self.counters["plan_errors"] += 1
+            self._event("internal_error", f"plan: {type(e).__name__}: {e}")
+
     # ================================================================ events and the machine's decisions
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:
         now = self.clock.now()
         doc = {"v": pl.PAYLOAD_VERSION, "t": tm.f(now - (self.t_open if self.t_open is not None else now)),
-               "kind": kind, "msg": msg, "state": self.state, "detail": detail or {}}
+               "t_wall": tm.f(self.wall.now()), "kind": kind, "msg": msg, "state": self.state, "detail": detail or {}}
         self.events.append(doc)
         journal.log_event(kind, msg, self.state, detail)
         try:
@@ -248,8 +265,12 @@ class Daemon(DaemonViews, DaemonCalls):
                 self.sup = sv.initial_state(self.sup_ctx)  # k = 0: the first interval [t_0, t_1) runs all grounded
                 self.pose_guard.anchor(self.w)  # jump reference; freshness stays that of the last capture
                 self.trajectory = from_spec(self.traj_spec, self.w, 0.0)
+                self._plan_next = now
+            elif a == "manual":
+                self.t_manual = now
             elif a == "retrajectory":
                 self.trajectory = from_spec(self.traj_spec, self.w, now - self.t_start)
+                self._plan_next = now
         for tr in dec.transitions:
             self._event("state", f"{tr.old} -> {tr.new}: {tr.why}", {"from": tr.old, "to": tr.new, "reason": tr.why})
             self.notify.status(f"{tr.new}: {tr.why}")
@@ -283,7 +304,7 @@ class Daemon(DaemonViews, DaemonCalls):
             self.counters["internal_errors"] += 1
             self._healthy = False
             self._event("internal_error", f"{type(e).__name__}: {e}")
-            if self.state in (RUNNING, STOPPED, IDLE):
+            if self.state in (RUNNING, STOPPED, IDLE, mc.MANUAL):
                 self._fault(f"internal error: {type(e).__name__}: {e}")
             cmd = None
             sp.abandon()  # a tick that raised is not in the split
@@ -293,6 +314,7 @@ class Daemon(DaemonViews, DaemonCalls):
         self._write(cmd, now)
         sp.mark()  # write
         self.ticks += 1
+        self._publish_plan(now)
         self._publish_telemetry(now)
         self._watchdog()
         sp.mark()  # publish
@@ -342,16 +364,21 @@ class Daemon(DaemonViews, DaemonCalls):
     def _update(self, now) -> ActuatorCommand:
         r = self.reading
         self.faults = list(r.faults)
+        self.bus_watch, warn = bus_watch.idle_warning(self.bus_watch, self.state, self.faults, now)
+        if warn is not None:
+            self._event("can_nodes", *warn)
         if self.selector.degraded_reason and not self.counters["selector_degraded_reported"]:
             self.counters["selector_degraded_reported"] = 1
             self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
         for msg, detail in self.selector.take_events():  # a worker lost mid-run: one journal line each
             self.counters["selection_worker_lost"] = self.selector.lost
             self._event("selection_worker", msg, detail)
-        if self.faults and self.state in (RUNNING, STOPPED):
+        if self.faults and mc.servos_enabled(self.state):
             self._fault("CAN fault: " + ", ".join(self.faults))
         if self.state == ESTOP:
             self.bus.estop(now)  # keep asserting the e-stop (the port repeats it every 100 ms, the contract)
+        if self.state == mc.MANUAL:
+            return self._manual(now)
         if self.state != RUNNING:
             self.sup = sv.at_rest(self.sup_ctx, self.sup)
             return self._safe_cmd(enable=self.state == STOPPED)
@@ -384,6 +411,18 @@ class Daemon(DaemonViews, DaemonCalls):
         if cmd.request is not None:
             self._submit(cmd.request)
         return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.pitch.copy(), True)
+
+    def _manual(self, now) -> ActuatorCommand:
+        """MANUAL: one tick of the home / jog (amrd.control.manual), wheels grounded at zero rate."""
+        self.sup = sv.at_rest(self.sup_ctx, self.sup)
+        st = manual.step(self.manual_ctx, self.ms.manual, self.reading.phi, now - self.t_manual)
+        if st.stop:
+            self._controlled_stop(st.stop, "manual", {"verb": self.ms.manual["verb"]})
+            return self._safe_cmd(enable=True)
+        if st.done:
+            self._execute(mc.manual_end(self.ms, st.done), now)
+            return self._safe_cmd(enable=False)
+        return ActuatorCommand(st.u_phi, np.zeros(self.n_w), np.zeros(self.n, dtype=bool), True)
 
     def _write(self, cmd: ActuatorCommand, now) -> None:
         try:

@@ -36,7 +36,8 @@ class DaemonCalls:
         return mc.Facts(has_pose=self.w is not None, pose_stale=self.pose_guard.stale(now),
                         pose_age_s=self.pose_guard.age(now),
                         feedback_ok=r is not None and bool(np.isfinite(r.phi).all()), faults=tuple(self.faults),
-                        calibration_unverified=_calibration_unverified(self.build))
+                        calibration_unverified=_calibration_unverified(self.build),
+                        phi=tuple(r.phi.tolist()) if r is not None else (), joint_angle_max=self.build.joint_angle_max)
 
     def _apply_commands(self, now: float) -> None:
         for verb, args, fut in self.inbox.drain():
@@ -59,7 +60,7 @@ class DaemonCalls:
         """A supervisor event -> counters, the event stream, and (a stop request) the controlled stop."""
         d = dict(ev.detail)
         if ev.kind == "stop":
-            self._controlled_stop(d["reason"], d["guard"])
+            self._controlled_stop(d.pop("reason"), d.pop("guard"), d)
             return
         if ev.kind == "guard":
             self.counters[f"guard_{d['guard']}"] += 1

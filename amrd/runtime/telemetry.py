@@ -44,7 +44,7 @@ def status_doc(d, now: float) -> dict:
         "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
                    "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"]},
         "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
-        "rate_hz": d.build.rate_hz,
+        "rate_hz": d.build.rate_hz, "nodes": d.node_table(now),
     }
 
 
@@ -92,7 +92,7 @@ def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:
     loop = d.loop
     t = now - d.t_open
     return {
-        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t),
+        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t), "t_wall": f(d.wall.now()),
         "t_ctrl": f(now - d.t_start) if d.t_start is not None and d.state == RUNNING else None,
         "state": d.state,
         "w": fl(d.w) if d.w is not None else None, "w_d": fl(d.w_d),
@@ -111,3 +111,24 @@ def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:
         "selection": {"last_ms": f(d.sel_last_ms), "fallback": bool(d.sel_fallback), "late": d.sel_late,
                       "worker": d.selector.worker},
     }
+
+
+PLAN_AHEAD_S = 30.0  # the desired head path published ahead of the controller time [s]
+PLAN_STEP_S = 0.2  # its sampling step [s]
+PLAN_EVERY_S = 5.0  # how often it is published again while RUNNING [s]
+
+
+def plan_detail(trajectory, tc: float, horizon_s: float = PLAN_AHEAD_S, step_s: float = PLAN_STEP_S) -> dict:
+    """The desired head path ahead, from controller time `tc`: {"t_ctrl", "step_s", "points": [[t, x, y], ...]}
+    (w_d(t) of the trajectory sampled every step_s for horizon_s, or up to the end of a finite path)."""
+    end = tc + horizon_s
+    dur = getattr(trajectory, "duration", None)
+    if isinstance(dur, float):
+        end = min(end, float(getattr(trajectory, "t0", 0.0)) + dur)
+    k = max(1, int(math.ceil((end - tc) / step_s)))
+    pts = []
+    for i in range(k + 1):
+        t = min(tc + i * step_s, end) if end > tc else tc
+        w_d, _ = trajectory(t)
+        pts.append([round(t, 3), f(w_d[0]), f(w_d[1])])
+    return {"t_ctrl": f(tc), "step_s": step_s, "points": pts}
