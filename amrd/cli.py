@@ -7,6 +7,7 @@ import sys
 
 from .config import ConfigError, load_build, shipped_builds
 from .extras import MissingExtra
+from .pipes import quiet_pipe
 
 
 def _progress_printer(label: str):
@@ -155,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_pipe
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:

@@ -202,6 +202,8 @@ def install_command(args) -> int:
             print("user   (not created under --prefix)")
         apply(items, prefix, args.dry_run)
         print(next_steps(prefix, args.build))
+    except BrokenPipeError:  # stdout closed by its reader: quiet_pipe ends the process
+        raise
     except (InstallError, OSError) as e:
         msg = f"{e.strerror}: {e.filename}" if isinstance(e, OSError) and e.filename else str(e)
         print(f"amrd install-service: {msg}", file=sys.stderr)

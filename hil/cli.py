@@ -26,6 +26,8 @@ import json
 import math
 import sys
 
+from amrd.pipes import quiet_pipe
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amr-hil", description="HIL: the amrd daemon against a pymunk plant, "
@@ -133,6 +135,7 @@ def _expect_failures(sc, m: dict) -> list[str]:
     return out
 
 
+@quiet_pipe
 def main(argv=None) -> int:
     from amrd.extras import MissingExtra
 

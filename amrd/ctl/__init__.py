@@ -2,7 +2,8 @@
 monitor --all over every robot behind a router; commission, on the CAN bus with the daemon stopped).
 
 Connection flags follow zenoh's own tools (z_get, z_sub). Exit codes: 0 ok, 1 the daemon replied
-err (or a local failure), 2 usage error, 3 daemon not reachable. See docs/amrctl.md.
+err (or a local failure), 2 usage error, 3 daemon not reachable; `status` 4 in FAULT, 5 in ESTOP;
+141 stdout closed by its reader. See docs/amrctl.md.
 """
 from __future__ import annotations
 
@@ -16,9 +17,13 @@ import sys
 import threading
 
 from amrd.endpoints import endpoint_problem
+from amrd.pipes import quiet_pipe
 
+from .completion import add_parser as add_completion, completion_script
+from .examples import add_examples
 from .faults import group_faults
-from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target
+from .stream import add_parsers as add_stream, run_stream_verb
+from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target, status_exit
 
 __all__ = ["main", "build_parser"]
 
@@ -120,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("monitor", help="live view of telemetry and events")
     m.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
     m.add_argument("--all", action="store_true", help="every robot (amr/*), one line each, instead of --robot's")
+    m.add_argument("--json", action="store_true", help="every sample as a JSON line {key, rx, payload} (as record)")
+    add_stream(sub)
     r = sub.add_parser("record", help="record telemetry and events to JSON lines (or MCAP)")
     r.add_argument("file", metavar="FILE")
     r.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
@@ -141,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     cl = sub.add_parser("call", help="send any command verb with a raw JSON body (for debugging)")
     cl.add_argument("cmd", metavar="CMD", help="verb under amr/R/cmd/")
     cl.add_argument("body", nargs="?", default="", metavar="JSON", help="request body (default empty)")
+    add_completion(sub)
+    add_examples(sub)
     return p
 
 
@@ -329,6 +338,13 @@ def _send_file_trajectory(a, link, body: dict, out) -> int:
     return EXIT_OK
 
 
+def _tty(f) -> bool:
+    try:
+        return f.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
 @contextlib.contextmanager
 def _sigterm_as_interrupt():
     """SIGTERM ends monitor/record like Ctrl-C (clean close), when we own the main thread."""
@@ -347,6 +363,9 @@ def _sigterm_as_interrupt():
 
 
 def _run(a, out, err, console) -> int:
+    if a.verb == "completion":
+        print(completion_script(build_parser(), a.shell), file=out)
+        return EXIT_OK
     if a.verb == "plot":
         from .recording import run_plot
 
@@ -364,6 +383,9 @@ def _run(a, out, err, console) -> int:
         require_foxglove(f"amrctl {a.verb}" + (" --format mcap" if a.verb == "record" else ""))
     target = _target(a)
     with Link(target) as link:
+        if a.verb in ("hz", "echo") or (a.verb == "monitor" and (a.json or (console is None and not _tty(out)))):
+            with _sigterm_as_interrupt():
+                return run_stream_verb(a, link, out, err)
         if a.verb == "list":
             from .fleet import run_list
 
@@ -410,7 +432,7 @@ def _run(a, out, err, console) -> int:
             else:
                 print(f"amr/{a.robot} at {link.target.where()}", file=out)
                 print("\n".join(_status_summary(result)), file=out)
-            return EXIT_OK
+            return status_exit(result)
         if a.verb == "config":
             result = link.command("config")
             print(json.dumps(result, indent=2) if a.json else _yaml(result), file=out)
@@ -421,6 +443,7 @@ def _run(a, out, err, console) -> int:
         return EXIT_OK
 
 
+@quiet_pipe
 def main(argv=None, out=None, err=None, console=None) -> int:
     """The `amrctl` console script; returns the exit code (out/err/console are for tests)."""
     out, err = out or sys.stdout, err or sys.stderr
@@ -435,6 +458,8 @@ def main(argv=None, out=None, err=None, console=None) -> int:
         return e.code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # stdout closed by its reader (`| head`): quiet_pipe ends the process
+        raise
     except ImportError as e:  # amrd.extras.MissingExtra: the message names the extra
         print(f"amrctl {a.verb}: {e}", file=err)
         return EXIT_ERR

@@ -1,7 +1,7 @@
 """The zenoh side of amrctl: one client session, command queries with a timeout, subscriptions.
 
 Exit codes shared by every verb: 0 ok, 1 the daemon replied err (or a local error such as an
-unreadable file), 2 usage error, 3 daemon not reachable.
+unreadable file), 2 usage error, 3 daemon not reachable; `status` also 4 FAULT, 5 ESTOP.
 """
 from __future__ import annotations
 
@@ -13,6 +13,15 @@ from amrd import payloads
 from amrd.io.zenoh_config import ZenohConfigError, make_config, zenoh_error_text
 
 EXIT_OK, EXIT_ERR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
+EXIT_FAULT, EXIT_ESTOP = 4, 5
+STATE_EXIT = {"IDLE": EXIT_OK, "RUNNING": EXIT_OK, "STOPPED": EXIT_OK, "FAULT": EXIT_FAULT, "ESTOP": EXIT_ESTOP}
+
+
+def status_exit(result) -> int:
+    """`amrctl status`'s exit code from the daemon's state: 0 IDLE/RUNNING/STOPPED, 4 FAULT, 5 ESTOP, 1 a state
+    this amrctl does not know (or no state in the reply)."""
+    state = result.get("state") if isinstance(result, dict) else None
+    return STATE_EXIT.get(state, EXIT_ERR)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
@@ -144,10 +153,14 @@ class Link:
 
     def subscribe(self, name: str, callback) -> None:
         """callback(key: str, raw: bytes) for every sample on the robot's key `name` (state, event, ...)."""
+        self.subscribe_key(self.keys[name], callback)
+
+    def subscribe_key(self, expr: str, callback) -> None:
+        """callback(key: str, raw: bytes) for every sample on the key expression `expr` (e.g. amr/*/state)."""
 
         def on_sample(sample):
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._subs.append(self.session.declare_subscriber(self.keys[name], on_sample))
+        self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
 

@@ -19,9 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from amrd import payloads
-
 from .link import EXIT_ERR, CtlError, Link
+from .stream import sample_line
 from .telemetry import normalize
 
 
@@ -32,15 +31,7 @@ class Recorder:
         self.counts: dict[str, int] = {}
 
     def write(self, key: str, doc: dict | None = None, raw: bytes | None = None) -> None:
-        line = {"key": key, "rx": time.time()}
-        if raw is not None:
-            try:
-                line["payload"] = payloads.loads(raw, key)
-            except payloads.PayloadError as e:
-                line["raw"] = raw.decode("utf-8", "replace")
-                line["error"] = str(e)
-        else:
-            line["payload"] = doc
+        line = sample_line(key, raw) if raw is not None else {"key": key, "rx": time.time(), "payload": doc}
         text = json.dumps(line, separators=(",", ":"), default=str)
         with self.lock:
             self.f.write(text + "\n")
