@@ -82,13 +82,19 @@ def _parser() -> argparse.ArgumentParser:
                          "version:8/2 (segments 1..n; hil/miswire.py)")
     cm.add_argument("--no-pose", action="store_true", help="commission without the pose stream")
     cm.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    st = sub.add_parser("stepper", help=argparse.SUPPRESS)
+    return p
+
+
+def _stepper_parser() -> argparse.ArgumentParser:
+    """`amr-hil stepper`: internal (hil/stepper.py starts it), so not among the commands --help lists."""
+    st = argparse.ArgumentParser(prog="amr-hil stepper", description="the daemon in its own process, stepped over "
+                                 "stdin/stdout (internal: started by the cross-process lock-step)")
     st.add_argument("--build", default=None)
     st.add_argument("--build-doc", default=None)
     st.add_argument("--bus", required=True)
     st.add_argument("--zenoh-port", type=int, required=True)
     st.add_argument("--controller", default=None)
-    return p
+    return st
 
 
 def nodes_arg(q) -> None:
@@ -147,11 +153,12 @@ def main(argv=None) -> int:
 
 
 def _main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    if args.cmd == "stepper":
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["stepper"]:
         from .stepper import main as stepper_main
 
-        return stepper_main(args)
+        return stepper_main(_stepper_parser().parse_args(argv[1:]))
+    args = _parser().parse_args(argv)
     if args.cmd == "commission":
         return _commission(args)
     if args.cmd == "fleet":

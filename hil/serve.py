@@ -29,10 +29,13 @@ def parse_listen(ep: str) -> tuple[str, int]:
     return ("127.0.0.1" if host == "localhost" else host), int(m.group(2))
 
 
-def banner(endpoint: str, robot: str, build: str, scenario: str, duration: float | None) -> list[str]:
-    """What the operator reads when the robot is up: where it is and the first commands to try."""
+def banner(endpoint: str, robot: str, build: str, scenario: str, duration: float | None,
+           user: str | None = None) -> list[str]:
+    """What the operator reads when the robot is up: where it is and the first commands to try, with every flag
+    amrctl needs to reach it (endpoint, no scouting: the robot is on loopback only, robot name, the user)."""
     until = f"for {duration:g} s" if duration is not None else "until Ctrl-C"
-    ctl = f"amrctl -e {endpoint} -r {robot}"
+    ctl = f"amrctl -e {endpoint} --no-multicast-scouting -r {robot}" + (
+        f" --user {user} --password-file FILE" if user else "")
     return [f"amr-hil: robot {robot} ({build}, scenario {scenario}) is up on {endpoint}, daemon IDLE; serving {until}",
             f"amr-hil: try: {ctl} status ; {ctl} trajectory paper ; {ctl} start"]
 
@@ -62,7 +65,7 @@ class Serve(Realtime):
                            f"pose {'yes' if d.w is not None else 'no'}")
         self._t0 = time.monotonic()
         self.announce(banner(rig.endpoint, rig.build.zenoh.robot, rig.build.name, rig.sc.name,
-                             None if self.duration == float("inf") else self.duration))
+                             None if self.duration == float("inf") else self.duration, rig.opts.zenoh_user))
 
     def _poll(self) -> None:
         """The first RUNNING the operator commands begins the motion (obstacles move, recording starts)."""

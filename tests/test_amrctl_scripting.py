@@ -214,3 +214,27 @@ def test_every_verb_has_examples():
     for verb, sp in verbs.items():
         text = sp.format_help()
         assert "examples:" in text and f"amrctl {verb}" in text.split("examples:")[1], verb
+
+
+def test_serve_banner_gives_every_connect_flag():
+    """The hint of `amr-hil run --serve` parses as amrctl invocations that reach the served robot."""
+    import shlex
+
+    from hil.serve import banner
+
+    for user in (None, "operator"):
+        hint = banner("tcp/127.0.0.1:7999", "amr7", "paper-n8", "paper", None, user)[1]
+        cmds = hint.split("try: ", 1)[1].split(" ; ")
+        assert len(cmds) == 3
+        for c in cmds:
+            a = build_parser().parse_args(shlex.split(c)[1:])
+            assert a.connect == ["tcp/127.0.0.1:7999"] and a.robot == "amr7" and a.no_multicast_scouting
+            assert a.user == user and (a.password_file is not None) == (user is not None)
+        assert [build_parser().parse_args(shlex.split(c)[1:]).verb for c in cmds] == ["status", "trajectory", "start"]
+
+
+def test_hil_help_hides_the_internal_stepper():
+    r = subprocess.run([str(BIN / "amr-hil"), "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "stepper" not in r.stdout and "SUPPRESS" not in r.stdout
+    r = subprocess.run([str(BIN / "amr-hil"), "stepper", "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "--zenoh-port" in r.stdout
