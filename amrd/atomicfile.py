@@ -25,8 +25,10 @@ def fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, gid: int | None = None) -> Path:
-    """Replace `path` by `data` atomically (same directory temp file, fsync, chmod/chown, rename, dir fsync)."""
+def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, gid: int | None = None,
+                 uid: int | None = None) -> Path:
+    """Replace `path` by `data` atomically (same directory temp file, fsync, chmod/chown, rename, dir fsync);
+    with `gid` and/or `uid` the file is chowned to them (owner root when only the group is given)."""
     path = Path(path)
     if isinstance(data, str):
         data = data.encode("utf-8")
@@ -38,8 +40,8 @@ def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, 
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, mode)
-        if gid is not None:
-            os.chown(tmp, 0, gid)
+        if gid is not None or uid is not None:
+            os.chown(tmp, 0 if uid is None else uid, -1 if gid is None else gid)
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -1,19 +1,25 @@
 """`amrd install-service`: put the daemon in service on the robot computer in one step.
 
-    amrd install-service [--dry-run] [--prefix DIR] [--build NAME]
+    amrd install-service [--dry-run] [--prefix DIR] [--build NAME|FILE] [--exec-start PATH]
 
-What it installs (paths under --prefix, default /):
-  etc/systemd/system/amrd.service      the unit, ExecStart pointing at the amrd of THIS installation
-  etc/systemd/network/80-can0.network  can0 at 1 Mbit/s with restart after bus-off (systemd-networkd)
-  etc/amrd/<build>.yaml                the example build (the unit's AMRD_BUILD names it)
-  etc/amrd/zenoh-robot.json5           the robot's zenoh configuration (authentication + access control)
-  etc/amrd/zenoh-users.txt             the zenoh user:password file, empty (0640)
-  usr/share/doc/amrd/service.md        the document the unit's Documentation= names
+What it installs (paths under --prefix, default /), fitted to the build (amrd/install_plan.py):
+  etc/systemd/system/amrd.service        the unit, ExecStart pointing at the amrd of THIS installation, bound to
+                                         (BindsTo=, After=) the device of every CAN bus of the build
+  etc/systemd/network/80-<canX>.network  one per bus of the build (can.channel, or every can.buses channel):
+                                         classic (BitRate) or CAN FD (DataBitRate, FDMode=yes), restart after bus-off
+  etc/amrd/<NAME>.yaml                   the build: a FILE as it is (its own can, zenoh, realtime sections), NAME
+                                         its stem; a shipped NAME with the service example's sections
+  etc/amrd/zenoh-robot.json5             the robot's zenoh configuration (authentication + access control), with a
+                                         random password for the daemon's user, created once (0600, owner amrd)
+  etc/amrd/zenoh-users.txt               the zenoh user:password dictionary, holding the daemon's user (0600)
+  usr/share/doc/amrd/service.md          the document the unit's Documentation= names
 and, as root without --prefix, the system user `amrd`.
 
 A file that exists with other content is never overwritten: it is kept and the shipped version is
-written beside it as `<file>.dist` (the edited one is the operator's). `--dry-run` writes nothing and
-prints the plan. The plan is a pure function (`plan`), the shell (`apply`) only writes and reports.
+written beside it as `<file>.dist` (the edited one is the operator's); the credentials, once created,
+are kept as they are. An ExecStart the unit's sandbox hides (under /tmp with PrivateTmp, /home with
+ProtectHome) is refused. `--dry-run` writes nothing and prints the plan. The plan is a pure function
+(`plan`), the shell (`apply`) only writes and reports.
 """
 from __future__ import annotations
 
@@ -26,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .atomicfile import write_atomic
+from .install_plan import (DAEMON_USER, NAME_RE, bind_unit, build_name, bus_channels, credentials, interpreter_of,
+                           is_path, network_file, sandbox_problem)
 
 SOURCE_DIRS = ("data/service",)  # inside the amrd package (a wheel); a checkout's systemd/ otherwise
 
@@ -36,12 +44,15 @@ class InstallError(Exception):
 
 @dataclass(frozen=True)
 class Item:
-    """One file to install: `dest` relative to the prefix, its content, mode and group ('amrd' or None)."""
+    """One file to install: `dest` relative to the prefix, its content, mode, group ('amrd' or None), owner
+    ('amrd' or None: root) and whether an existing file is left as it is (credentials: created once)."""
 
     dest: str
     content: bytes
     mode: int
     group: str | None = None
+    owner: str | None = None
+    create_only: bool = False
 
 
 def service_files() -> Path:
@@ -65,8 +76,11 @@ def _doc_file(src: Path) -> Path | None:
 
 
 def build_file(src: Path, build: str) -> bytes:
-    """The example build for the service: the shipped example (paper-n8 on can0) as it is, or for another
-    shipped build its geometry and control with the example's service sections (can, zenoh, realtime)."""
+    """The build for the service: a file given by path as it is (the user's sections kept); the shipped example
+    (paper-n8 on can0) as it is; for another shipped build its geometry and control with the example's service
+    sections (can, zenoh, realtime)."""
+    if is_path(build):
+        return Path(build).read_bytes()
     example = (src / "amrd.yaml").read_bytes()
     if build == "paper-n8":
         return example
@@ -84,17 +98,29 @@ def build_file(src: Path, build: str) -> bytes:
     return (head + yaml.safe_dump(doc, sort_keys=False)).encode()
 
 
-def plan(src: Path, amrd_exe: str, build: str = "paper-n8") -> list[Item]:
-    """The files to install for `build`, the unit's ExecStart pointing at `amrd_exe`."""
+def plan(src: Path, amrd_exe: str, build: str = "paper-n8", password: str | None = None) -> list[Item]:
+    """The files to install for `build` (a shipped name or a file), the unit's ExecStart pointing at `amrd_exe`;
+    `password`: the daemon's zenoh password (None: a fresh random one)."""
+    import yaml
+
+    from .config import parse_build
+
+    name = build_name(build)
+    content = build_file(src, build)
+    b = parse_build(yaml.safe_load(content), f"{name}.yaml")
+    channels = bus_channels(b.can)
     unit = (src / "amrd.service").read_text()
     unit = unit.replace("/opt/amrd/venv/bin/amrd", amrd_exe)
-    unit = unit.replace("Environment=AMRD_BUILD=paper-n8", f"Environment=AMRD_BUILD={build}")
-    items = [
-        Item("etc/systemd/system/amrd.service", unit.encode(), 0o644),
-        Item("etc/systemd/network/80-can0.network", (src / "80-can0.network").read_bytes(), 0o644),
-        Item(f"etc/amrd/{build}.yaml", build_file(src, build), 0o640, "amrd"),
-        Item("etc/amrd/zenoh-robot.json5", (src / "zenoh-robot.json5").read_bytes(), 0o640, "amrd"),
-        Item("etc/amrd/zenoh-users.txt", b"", 0o640, "amrd"),
+    unit = unit.replace("Environment=AMRD_BUILD=paper-n8", f"Environment=AMRD_BUILD={name}")
+    unit = bind_unit(unit, channels)
+    zenoh_conf, users = credentials((src / "zenoh-robot.json5").read_text(), password)
+    items = [Item("etc/systemd/system/amrd.service", unit.encode(), 0o644)]
+    items += [Item(f"etc/systemd/network/80-{ch}.network", network_file(ch, b.can, name).encode(), 0o644)
+              for ch in channels]
+    items += [
+        Item(f"etc/amrd/{name}.yaml", content, 0o640, "amrd"),
+        Item("etc/amrd/zenoh-robot.json5", zenoh_conf.encode(), 0o600, DAEMON_USER, DAEMON_USER, create_only=True),
+        Item("etc/amrd/zenoh-users.txt", users.encode(), 0o600, DAEMON_USER, DAEMON_USER, create_only=True),
     ]
     doc = _doc_file(src)
     if doc is not None:
@@ -110,36 +136,37 @@ def _outcome(path: Path, content: bytes) -> str:
 
 
 def apply(items: list[Item], prefix: Path, dry_run: bool, out=sys.stdout) -> dict:
-    """Write the items under `prefix`; returns {dest: outcome}. Ownership (root:amrd) only for prefix '/'."""
+    """Write the items under `prefix`; returns {dest: outcome}. Ownership (amrd) only for prefix '/'."""
     system = prefix == Path("/")
-    gid = None
+    ids = None
     if system and not dry_run:
         try:
-            gid = pwd.getpwnam("amrd").pw_gid
+            pw = pwd.getpwnam("amrd")
+            ids = (pw.pw_uid, pw.pw_gid)
         except KeyError:
-            gid = None
+            ids = None
     done = {}
     for it in items:
         path = prefix / it.dest
         what = _outcome(path, it.content)
-        if what == "kept":
+        uid = ids[0] if ids and it.owner else None
+        gid = ids[1] if ids and it.group else None
+        if what == "kept" and it.create_only:
+            line = f"kept   {path} (created at the first install; never replaced)"
+        elif what == "kept":
             dist = path.with_name(path.name + ".dist")
             line = f"kept   {path} (edited; the shipped version {'would go' if dry_run else 'is'} in {dist.name})"
             if not dry_run:
-                _write(dist, it.content, it.mode, gid if it.group else None)
+                write_atomic(dist, it.content, it.mode, gid, uid)
         elif what == "same":
             line = f"same   {path}"
         else:
             line = f"{'would write' if dry_run else 'wrote'}  {path}"
             if not dry_run:
-                _write(path, it.content, it.mode, gid if it.group else None)
+                write_atomic(path, it.content, it.mode, gid, uid)
         done[it.dest] = what
         print(line, file=out)
     return done
-
-
-def _write(path: Path, content: bytes, mode: int, gid: int | None) -> None:
-    write_atomic(path, content, mode, gid)
 
 
 def ensure_user(dry_run: bool, out=sys.stdout) -> None:
@@ -163,17 +190,37 @@ def ensure_user(dry_run: bool, out=sys.stdout) -> None:
     print("user   amrd created", file=out)
 
 
-def next_steps(prefix: Path, build: str) -> str:
+def next_steps(prefix: Path, name: str) -> str:
     etc = prefix / "etc/amrd"
     return "\n".join([
         "next:",
-        f"  1. edit {etc}/{build}.yaml: node ids, geometry, limits of THIS robot; check it with "
-        f"`amrd check-config {etc}/{build}.yaml`",
-        f"  2. add zenoh users (user:password lines) to {etc}/zenoh-users.txt and review the roles in "
-        f"{etc}/zenoh-robot.json5 (docs/zenoh-security.md)",
+        f"  1. edit {etc}/{name}.yaml: node ids, geometry, limits of THIS robot; check it with "
+        f"`amrd check-config {etc}/{name}.yaml`",
+        f"  2. add zenoh users (user:password lines) to {etc}/zenoh-users.txt (it holds the daemon's own user) and "
+        f"review the roles in {etc}/zenoh-robot.json5 (docs/zenoh-security.md)",
         "  3. systemctl daemon-reload && systemctl enable --now systemd-networkd amrd",
         "  4. journalctl -u amrd -f; then commission the segments before the first start",
     ])
+
+
+def _exec_start(args) -> tuple[str, dict[str, str]]:
+    """The amrd the unit runs and the paths the service must see to start it (program, interpreter, package)."""
+    if args.exec_start:
+        exe = str(Path(args.exec_start).absolute())
+        paths = {"ExecStart": exe}
+    else:
+        exe = str(Path(sys.argv[0]).resolve()) if Path(sys.argv[0]).name == "amrd" else shutil.which("amrd")
+        exe = exe or str(Path(sys.executable).parent / "amrd")
+        paths = {"ExecStart": exe, "the amrd package": str(Path(__file__).resolve().parent)}
+    interp = interpreter_of(exe)
+    if interp:
+        paths["its interpreter"] = interp
+    return exe, paths
+
+
+def _fail(msg: str) -> int:
+    print(f"amrd install-service: {msg}".splitlines()[0], file=sys.stderr)
+    return 2
 
 
 def install_command(args) -> int:
@@ -182,18 +229,23 @@ def install_command(args) -> int:
         if not prefix.is_absolute():
             prefix = prefix.resolve()
         if prefix == Path("/") and not args.dry_run and os.geteuid() != 0:
-            print("amrd install-service: needs root to install into / (or use --prefix DIR / --dry-run)", file=sys.stderr)
-            return 2
+            return _fail("needs root to install into / (or use --prefix DIR / --dry-run)")
         from .config import ConfigError, load_build
 
         try:
             load_build(args.build)
         except ConfigError as e:
-            print(f"amrd install-service: --build {args.build!r} is not a valid build: {e}".splitlines()[0], file=sys.stderr)
-            return 2
-        exe = str(Path(sys.argv[0]).resolve()) if Path(sys.argv[0]).name == "amrd" else shutil.which("amrd")
-        exe = exe or str(Path(sys.executable).parent / "amrd")
-        items = plan(service_files(), exe, args.build)
+            return _fail(f"--build {args.build!r} is not a valid build: {e}")
+        name = build_name(args.build)
+        if not NAME_RE.match(name):
+            return _fail(f"--build {args.build}: the build name {name!r} (the file's stem) must be letters, digits, "
+                         f"'.', '_' or '-': rename the file")
+        src = service_files()
+        exe, paths = _exec_start(args)
+        problem = sandbox_problem((src / "amrd.service").read_text(), paths)
+        if problem:
+            return _fail(problem)
+        items = plan(src, exe, args.build)
         print(f"amrd install-service: {'plan (nothing written)' if args.dry_run else 'installing'} under {prefix}"
               f", ExecStart={exe}")
         if prefix == Path("/"):
@@ -201,20 +253,21 @@ def install_command(args) -> int:
         else:
             print("user   (not created under --prefix)")
         apply(items, prefix, args.dry_run)
-        print(next_steps(prefix, args.build))
+        print(next_steps(prefix, name))
     except BrokenPipeError:  # stdout closed by its reader: quiet_pipe ends the process
         raise
     except (InstallError, OSError) as e:
-        msg = f"{e.strerror}: {e.filename}" if isinstance(e, OSError) and e.filename else str(e)
-        print(f"amrd install-service: {msg}", file=sys.stderr)
-        return 2
+        return _fail(f"{e.strerror}: {e.filename}" if isinstance(e, OSError) and e.filename else str(e))
     return 0
 
 
 def add_install_parser(sub) -> None:
-    p = sub.add_parser("install-service", help="install the systemd unit, can0 network file and /etc/amrd",
-                       description=__doc__.split("\n\n")[0])
+    p = sub.add_parser("install-service", help="install the systemd unit, the CAN network files of the build and "
+                                               "/etc/amrd", description=__doc__.split("\n\n")[0])
     p.add_argument("--dry-run", action="store_true", help="print what would be written; write nothing")
     p.add_argument("--prefix", metavar="DIR", help="install under DIR instead of / (no user, no ownership)")
-    p.add_argument("--build", default="paper-n8", metavar="NAME", help="the build the unit runs (default paper-n8)")
+    p.add_argument("--build", default="paper-n8", metavar="NAME|FILE",
+                   help="the build the unit runs: a shipped name, or a file (installed as /etc/amrd/STEM.yaml as it "
+                        "is) (default paper-n8)")
+    p.add_argument("--exec-start", metavar="PATH", help="the amrd program the unit runs (default: this installation's)")
     p.set_defaults(func=install_command)
