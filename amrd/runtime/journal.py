@@ -10,18 +10,34 @@ bad input and CAN trouble are warnings; state changes and accepted commands are 
 switches and rate-limit onsets are debug. Repeated lines of the same kind are rate-limited (a burst,
 then one per interval, with the count of what was dropped) so a flood cannot fill the journal.
 
-Under systemd (`$JOURNAL_STREAM` names our stderr) each line starts with the syslog priority
-(`<3>` error, `<4>` warning, `<5>` notice, `<6>` info, `<7>` debug; sd-daemon(3)) so the journal keeps
-the level and `journalctl -p warning` works; elsewhere a plain line with a UTC timestamp.
+Under systemd (`$JOURNAL_STREAM` names our stderr) each line is sent to journald over its native
+protocol (a datagram of `FIELD=value` lines to /run/systemd/journal/socket; systemd's "Native Journal
+Protocol") with structured fields beside MESSAGE and PRIORITY: AMRD_KIND (the event kind), AMRD_STATE
+(the daemon state), and each scalar of the event's detail as AMRD_<KEY> (AMRD_NODE, AMRD_GUARD,
+AMRD_JOINT, AMRD_TO, ...), so `journalctl -u amrd AMRD_KIND=guard` works. Where that socket cannot
+be reached, the line goes to stderr starting with the syslog priority (`<3>` error, `<4>` warning,
+`<5>` notice, `<6>` info, `<7>` debug; sd-daemon(3)) so the journal keeps the level; outside systemd
+a plain line with a UTC timestamp and the level.
+
+The lines suppressed by the rate limit are counted per kind and reported on a timer (every
+interval, one warning per kind `journal: N 'kind' lines suppressed in the last S s`), not only with
+the next line of the same kind.
 """
 from __future__ import annotations
 
 import logging
 import os
+import re
+import socket
+import stat
+import struct
 import sys
+import threading
 import time
 
 LOGGER = "amrd"
+JOURNAL_SOCKET = "/run/systemd/journal/socket"
+IDENTIFIER = "amrd"
 NOTICE = 25  # between INFO and WARNING: syslog's 'notice' (state changes)
 logging.addLevelName(NOTICE, "NOTICE")
 
@@ -85,6 +101,17 @@ class RateLimit(logging.Filter):
         st[2] += 1
         return False
 
+    def flush(self, now: float | None = None) -> list[tuple[str, int, float]]:
+        """(kind, lines dropped, seconds since its window opened) for every kind with dropped lines, their
+        count then reset (the timer's report; the next line of the kind is not marked again)."""
+        now = self.clock() if now is None else now
+        out = []
+        for kind, st in self._state.items():
+            if st[2]:
+                out.append((kind, st[2], now - st[0]))
+                st[2] = 0
+        return out
+
 
 def under_journal(stream=None) -> bool:
     """True when `$JOURNAL_STREAM` (device:inode) names this stream's file: systemd connected it to the journal."""
@@ -98,6 +125,118 @@ def under_journal(stream=None) -> bool:
     except (ValueError, OSError, AttributeError):
         return False
     return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+_FIELD_RE = re.compile(r"[^A-Z0-9_]")
+
+
+def field_name(key: str) -> str:
+    """A journal field name from a detail key: upper case, [A-Z0-9_], not starting with '_' or a digit."""
+    name = _FIELD_RE.sub("_", str(key).upper()).lstrip("_")
+    return ("X" + name if name[:1].isdigit() else name)[:64] or "X"
+
+
+def encode_fields(fields: dict[str, str]) -> bytes:
+    """One journal entry in the native protocol: `NAME=value\n` per field, or for a value holding a newline
+    `NAME\n` + its length (64-bit little endian) + the value + `\n`."""
+    out = []
+    for k, v in fields.items():
+        b = v.encode("utf-8", "replace") if isinstance(v, str) else bytes(v)
+        name = k.encode("ascii")
+        if b"\n" in b:
+            out.append(name + b"\n" + struct.pack("<Q", len(b)) + b + b"\n")
+        else:
+            out.append(name + b"=" + b + b"\n")
+    return b"".join(out)
+
+
+def entry_fields(record: logging.LogRecord) -> dict[str, str]:
+    """The journal fields of a log record: MESSAGE, PRIORITY, SYSLOG_IDENTIFIER and the record's own AMRD_*."""
+    fields = {"MESSAGE": record.getMessage(), "PRIORITY": str(_PRIORITY.get(record.levelno, 6)),
+              "SYSLOG_IDENTIFIER": IDENTIFIER}
+    fields.update(getattr(record, "fields", None) or {})
+    return fields
+
+
+def event_fields(kind: str, state: str, detail: dict | None) -> dict[str, str]:
+    """AMRD_KIND, AMRD_STATE and AMRD_<KEY> for each scalar of the event's detail (bools as 0/1)."""
+    fields = {"AMRD_KIND": kind}
+    if state:
+        fields["AMRD_STATE"] = state
+    for k, v in (detail or {}).items():
+        if isinstance(v, bool):
+            v = int(v)
+        if isinstance(v, (str, int, float)):
+            name = "AMRD_" + field_name(k)
+            fields.setdefault(name, str(v))
+    return fields
+
+
+class JournalSocketHandler(logging.Handler):
+    """Each record as one datagram to journald's native socket; a record the socket refuses (journald gone,
+    the entry too large for a datagram) goes to `fallback` (a handler writing `<P>message` on stderr)."""
+
+    def __init__(self, path: str = JOURNAL_SOCKET, fallback: logging.Handler | None = None):
+        super().__init__()
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.fallback = fallback
+        self.failed = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.sock.sendto(encode_fields(entry_fields(record)), self.path)
+        except OSError:
+            self.failed += 1
+            if self.fallback is not None:
+                self.fallback.handle(record)
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        finally:
+            super().close()
+
+
+def journal_socket(path: str = JOURNAL_SOCKET) -> bool:
+    """True when journald's native socket is there to send to."""
+    try:
+        return stat.S_ISSOCK(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
+class SuppressedReporter:
+    """Every `interval_s`, one warning per event kind whose lines the rate limit dropped (a daemon thread;
+    `stop()` ends it)."""
+
+    def __init__(self, log: logging.Logger, rate_limit: "RateLimit", interval_s: float):
+        self.log, self.rate_limit, self.interval_s = log, rate_limit, interval_s
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="amrd-journal-suppressed", daemon=True)
+        self.thread.start()
+
+    def report(self) -> int:
+        """Log the dropped counts now; -> the number of kinds reported."""
+        rows = self.rate_limit.flush()
+        for kind, n, window in rows:
+            shown = kind.rstrip(":")
+            self.log.warning("%s", f"journal: {n} '{shown}' lines suppressed in the last {window:.0f} s",
+                             extra={"kind": f"journal_suppressed:{kind}",
+                                    "fields": {"AMRD_KIND": "journal_suppressed", "AMRD_SUPPRESSED": str(n),
+                                               "AMRD_SUPPRESSED_KIND": shown}})
+        return len(rows)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                self.report()
+            except Exception:  # a logging failure must not end the reports (nor anything else)
+                pass
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=2.0)
 
 
 class JournalFormatter(logging.Formatter):
@@ -117,32 +256,51 @@ class PlainFormatter(logging.Formatter):
         return f"{t}.{int(record.msecs):03d}Z {record.levelname:<7s} {record.getMessage()}"
 
 
-def configure(level: str = "info", stream=None, journal: bool | None = None, rate_limit: RateLimit | None = None
-              ) -> logging.Logger:
+_REPORTER: list[SuppressedReporter] = []
+
+
+def configure(level: str = "info", stream=None, journal: bool | None = None, rate_limit: RateLimit | None = None,
+              socket_path: str | None = None) -> logging.Logger:
     """Attach one handler to the `amrd` logger (replacing one configured before). `level` one of LEVELS;
-    `journal` None = detect (`under_journal`)."""
+    `journal` None = detect (`under_journal`); under the journal the entries go to journald's native socket
+    (`socket_path`, else $AMRD_JOURNAL_SOCKET, else JOURNAL_SOCKET) when it is there, else `<P>message` lines
+    on `stream`."""
     if level not in LEVELS:
         raise ValueError(f"log level {level!r}: expected one of {', '.join(LEVELS)}")
     stream = stream or sys.stderr
+    log = unconfigure()
+    use_journal = under_journal(stream) if journal is None else journal
+    lines = logging.StreamHandler(stream)
+    lines.setFormatter(JournalFormatter() if use_journal else PlainFormatter())
+    path = socket_path or os.environ.get("AMRD_JOURNAL_SOCKET") or JOURNAL_SOCKET
+    h = JournalSocketHandler(path, fallback=lines) if use_journal and journal_socket(path) else lines
+    h._amrd = True  # type: ignore[attr-defined]
+    limit = rate_limit or RateLimit()
+    h.addFilter(limit)
+    log.addHandler(h)
+    log.setLevel(LEVELS[level])
+    log.propagate = False
+    _REPORTER.append(SuppressedReporter(log, limit, limit.interval_s))
+    return log
+
+
+def unconfigure() -> logging.Logger:
+    """Remove the handler `configure` attached and stop its report timer; -> the `amrd` logger."""
     log = logging.getLogger(LOGGER)
     for h in list(log.handlers):
         if getattr(h, "_amrd", False):
             log.removeHandler(h)
-    h = logging.StreamHandler(stream)
-    h._amrd = True  # type: ignore[attr-defined]
-    use_journal = under_journal(stream) if journal is None else journal
-    h.setFormatter(JournalFormatter() if use_journal else PlainFormatter())
-    h.addFilter(rate_limit or RateLimit())
-    log.addHandler(h)
-    log.setLevel(LEVELS[level])
-    log.propagate = False
+            h.close()
+    while _REPORTER:
+        _REPORTER.pop().stop()
     return log
 
 
 def log_event(kind: str, msg: str, state: str = "", detail: dict | None = None) -> None:
-    """One daemon event as one log line (`kind: msg`), at `event_level(kind, detail)`."""
+    """One daemon event as one log line (`kind: msg`), at `event_level(kind, detail)`, with its journal fields."""
     log = logging.getLogger(LOGGER)
     lvl = event_level(kind, detail)
     if log.isEnabledFor(lvl):
         log.log(lvl, "%s", f"{kind}: {msg}" + (f" [{state}]" if state and kind != "state" else ""),
-                extra={"kind": f"{kind}:{(detail or {}).get('guard') or (detail or {}).get('to') or ''}"})
+                extra={"kind": f"{kind}:{(detail or {}).get('guard') or (detail or {}).get('to') or ''}",
+                       "fields": event_fields(kind, state, detail)})
