@@ -1,4 +1,5 @@
-"""`amrctl record` (telemetry and events to JSON lines) and `amrctl plot` (paper-style figures from them).
+"""`amrctl record` (telemetry and events to JSON lines) and `amrctl plot` (paper-style figures from them, or
+from an MCAP recording: mcap_read.py).
 
 A recording is UTF-8 JSON lines, one object per line:
   {"key": "amr/R/config", "rx": UNIX_TIME, "payload": {build document}}     first, if the daemon replied
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .link import EXIT_ERR, CtlError, Link
+from .mcap_read import is_mcap, read_mcap
 from .stream import sample_line
 from .telemetry import normalize
 
@@ -71,14 +73,16 @@ def run_record(link: Link, path: str, duration: float | None, err) -> int:
 
 
 def read_recording(path: str) -> list[dict]:
-    """The parseable lines of a recording (a torn last line is skipped)."""
+    """The parseable lines of a recording, JSON lines (a torn last line is skipped) or MCAP (mcap_read)."""
+    if is_mcap(path):
+        return read_mcap(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise CtlError(f"plot: cannot read {path}: {e.strerror}", EXIT_ERR) from None
     except UnicodeDecodeError as e:
-        raise CtlError(f"plot: {path} is not a recording (not UTF-8 text at byte {e.start}): give a JSON-lines "
-                       f"file written by amrctl record", EXIT_ERR) from None
+        raise CtlError(f"plot: {path} is not a recording (not UTF-8 text at byte {e.start}, not MCAP): give a file "
+                       f"written by amrctl record (JSON lines or --format mcap)", EXIT_ERR) from None
     out = []
     for line in text.splitlines():
         if not line.strip():
