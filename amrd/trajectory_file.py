@@ -21,9 +21,10 @@ HEADERS = {("t", "x", "y", "theta"): "path", ("x", "y"): "waypoints", ("x", "y",
 
 
 def parse_trajectory_csv(text: str, source: str = "<csv>", speed: float | None = None, frame: str = "world",
-                         speed_max: float | None = None) -> dict:
+                         speed_max: float | None = None, speed_from: str = "--path-speed V") -> dict:
     """The trajectory document of CSV text; ConfigError (one line per problem) naming `source` and the line.
-    speed: the waypoints' speed [m/s] (required for waypoints); speed_max: the build's limit (None: none)."""
+    speed: the waypoints' speed [m/s] (required for waypoints); speed_max: the build's limit (None: none);
+    speed_from: where the caller's user gives the speed (named in the error when it is missing)."""
     rows, lines, header = [], [], None
     for lineno, rec in _records(text):
         cells = [c.strip() for c in rec]
@@ -56,7 +57,7 @@ def parse_trajectory_csv(text: str, source: str = "<csv>", speed: float | None =
     doc: dict = {"type": kind, "points": rows, "frame": frame}
     if kind == "waypoints":
         if speed is None:
-            raise ConfigError([("", "waypoints need a speed [m/s] (amrd sim --path-speed, scenario trajectory.speed)")],
+            raise ConfigError([("", f"waypoints need a speed [m/s]: give {speed_from}")],
                               source)
         doc["speed"] = float(speed)
     return check_document(doc, source, speed_max, lines)
@@ -80,7 +81,7 @@ def check_document(doc: dict, source: str, speed_max: float | None, lines: list[
 
 
 def load_trajectory_csv(path: str | Path, speed: float | None = None, frame: str = "world",
-                        speed_max: float | None = None) -> dict:
+                        speed_max: float | None = None, speed_from: str = "--path-speed V") -> dict:
     p = Path(path)
     try:
         with p.open("rb") as fh:
@@ -93,7 +94,7 @@ def load_trajectory_csv(path: str | Path, speed: float | None = None, frame: str
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ConfigError([("", "not UTF-8 text")], str(path)) from None
-    return parse_trajectory_csv(text, str(path), speed=speed, frame=frame, speed_max=speed_max)
+    return parse_trajectory_csv(text, str(path), speed=speed, frame=frame, speed_max=speed_max, speed_from=speed_from)
 
 
 def _records(text: str):

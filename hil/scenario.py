@@ -212,7 +212,8 @@ def trajectory_document(doc, build: Build, source: str, key: str) -> dict:
         if not f.is_absolute() and Path(source).exists():
             f = Path(source).parent / f
         try:
-            out = load_trajectory_csv(f, speed=doc.get("speed"), frame=doc.get("frame", "world"), speed_max=speed_max)
+            out = load_trajectory_csv(f, speed=doc.get("speed"), frame=doc.get("frame", "world"), speed_max=speed_max,
+                                      speed_from="trajectory.speed in the scenario")
         except ConfigError as e:
             raise ConfigError([(f"{key}.file", f"{e.source}: {m}" if not p else f"{e.source}: {p}: {m}")
                                for p, m in e.problems], source) from None

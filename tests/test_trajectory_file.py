@@ -2,6 +2,7 @@
 payload validation, CSV files, and the HIL scenario's `trajectory.file`."""
 import json
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from amrd import payloads as pl
 from amrd.control.trajectory import Path, from_spec, path_from_spec, validate_path_samples
 from amrd.schema import ConfigError
-from amrd.trajectory_file import parse_trajectory_csv
+from amrd.trajectory_file import load_trajectory_csv, parse_trajectory_csv
 
 LIMITS = pl.CommandLimits(speed_max=30.0 * 0.038, radius_min=0.176)
 
@@ -65,7 +66,9 @@ def test_path_command_through_parse_command_and_from_spec():
     assert spec["type"] == "path" and spec["frame"] == "start" and len(spec["points"]) == 60
     w0 = (1.0, 2.0, 0.5)
     traj = from_spec(spec, w0, t0=10.0)  # the daemon's call: from the pose at the start
-    np.testing.assert_allclose(traj(10.0)[0], w0, atol=1e-12)  # frame start: the first sample is the pose
+    # frame start: the first point at the head, the file's axes turned by the head's heading θ_h - π
+    np.testing.assert_allclose(traj(10.0)[0][:2], w0[:2], atol=1e-12)
+    assert traj(10.0)[0][2] == pytest.approx(w[0, 2] + w0[2] - math.pi)
     assert np.hypot(*traj(40.0)[1][:2]) == pytest.approx(2 * np.pi * 0.3 / 60, rel=1e-3)
     assert traj.describe()["points"] == 60
     world = from_spec({**spec, "frame": "world"}, w0, t0=0.0)
@@ -126,3 +129,29 @@ def test_scenario_trajectory_from_a_csv_file(tmp_path):
 def test_path_spec_speed_limit_in_from_spec():
     with pytest.raises(ValueError, match="beyond"):
         path_from_spec({"type": "path", "points": [[0, 0, 0, 0], [1, 0.04, 0, 0]]}, (0, 0, 0), speed_max=0.01)
+
+
+@pytest.mark.parametrize("theta_h", [math.pi, math.pi / 2, 0.3, -2.0])
+def test_frame_start_is_the_heads_frame(theta_h):
+    """docs/examples/s-curve.csv with --path-frame start: it ends 0.32 m straight ahead of the head (its +x),
+    whatever the head's attitude, and its lateral excursion stays the file's (±3 cm), not rotated aside."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    spec = load_trajectory_csv(root / "docs/examples/s-curve.csv", speed=0.02, frame="start")
+    w0 = (0.5, -0.2, theta_h)
+    p = from_spec(spec, w0)
+    ahead = np.array([math.cos(theta_h - math.pi), math.sin(theta_h - math.pi)])  # direction of travel
+    left = np.array([-ahead[1], ahead[0]])
+    end = p(p.duration)[0][:2] - np.array(w0[:2])
+    assert end @ ahead == pytest.approx(0.32, abs=1e-9) and end @ left == pytest.approx(0.0, abs=1e-9)
+    ts = np.linspace(0.0, p.duration, 200)
+    lateral = [(p(t)[0][:2] - np.array(w0[:2])) @ left for t in ts]
+    assert max(abs(x) for x in lateral) < 0.035
+    np.testing.assert_allclose(p(0.0)[0][:2], w0[:2], atol=1e-12)
+
+
+def test_missing_speed_names_the_callers_flag():
+    with pytest.raises(ConfigError) as e:
+        parse_trajectory_csv("x,y\n0,0\n0.1,0\n", "wp.csv")
+    assert "give --path-speed V" in str(e.value) and "amrd sim" not in str(e.value)
+    with pytest.raises(ConfigError, match="give trajectory.speed in the scenario"):
+        parse_trajectory_csv("x,y\n0,0\n0.1,0\n", "wp.csv", speed_from="trajectory.speed in the scenario")

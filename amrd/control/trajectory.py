@@ -298,8 +298,12 @@ def path_samples(spec: dict, what: str = "trajectory") -> tuple[np.ndarray, np.n
 
 
 def to_start_frame(w: np.ndarray, w0) -> np.ndarray:
-    """Samples (N, 3) moved rigidly so that the first one is at the pose w0 (frame "start")."""
-    d = float(w0[2]) - w[0, 2]
+    """Samples (N, 3) given in the head's frame at the start (frame "start") -> the world frame: the file's +x
+    axis along the head's direction of travel θ_h - π (the body trails in +e(θ_h)), +y to its left, the first
+    point placed at the head. A path along +x (θ = π) thus starts at w0 with the head's attitude; the path's
+    shape and its attitudes relative to that axis are kept (a rigid motion by the head's pose, not by the
+    path's own first attitude)."""
+    d = float(w0[2]) - math.pi  # rotation: file frame (+x ahead of the head) -> world
     c, s = math.cos(d), math.sin(d)
     rel = w[:, :2] - w[0, :2]
     out = np.empty_like(w)
@@ -312,7 +316,8 @@ def to_start_frame(w: np.ndarray, w0) -> np.ndarray:
 def path_from_spec(spec: dict, w0, t0: float = 0.0, speed_max: float = math.inf, what: str = "trajectory") -> Path:
     """The Path of a spec {"type": "path", "points": [[t, x, y, theta], ...]} or {"type": "waypoints",
     "points": [[x, y(, theta)], ...], "speed": v}, with "frame": "world" (default: the points are mocap
-    coordinates) or "start" (the path moved rigidly so that its first point is the pose w0 at the start).
+    coordinates) or "start" (the points in the head's frame at the start: +x ahead, +y left, the first point at
+    the head; to_start_frame).
     Times are seconds from the start of the trajectory (t0). ValueError (one line) on bad points."""
     t, w, steps = path_samples(spec, what)
     frame = spec.get("frame", "world")

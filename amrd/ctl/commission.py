@@ -179,8 +179,8 @@ def run_commission(a, target_fn, out, err) -> int:
                                f"--robot, or commission without --pose", EXIT_UNREACHABLE)
         try:
             bus = open_bus(build.section("can"), a.can_interface, a.can_channel)
-        except CanSetupError as e:
-            raise CtlError(str(e).splitlines()[0], EXIT_ERR) from None
+        except CanSetupError as e:  # the bus as configured cannot be used: a usage error, as for amrd run
+            raise CtlError(str(e).splitlines()[0], EXIT_USAGE) from None
         stack.callback(bus.shutdown)
         proc_probe = Procedure(build, None, pose=tap.fresh if tap is not None else None)
         waiter = RealtimeWait(REALTIME_SLACK * proc_probe.max_duration_s() + 2.0)
