@@ -27,8 +27,9 @@ def fsync_dir(directory: Path) -> None:
 
 
 def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, gid: int | None = None,
-                 replace: bool = True) -> Path:
-    """Replace `path` by `data` atomically (same directory temp file, fsync, chmod/chown, rename, dir fsync).
+                 uid: int | None = None, replace: bool = True) -> Path:
+    """Replace `path` by `data` atomically (same directory temp file, fsync, chmod/chown, rename, dir fsync);
+    with `gid` and/or `uid` the file is chowned to them (owner root when only the group is given).
     replace=False: create `path`, which must not exist (FileExistsError, nothing written): the complete
     temporary file is hard-linked to the name, so the name never shows a partial file either."""
     path = Path(path)
@@ -42,8 +43,8 @@ def write_atomic(path: str | os.PathLike, data: bytes | str, mode: int = 0o644, 
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, mode)
-        if gid is not None:
-            os.chown(tmp, 0, gid)
+        if gid is not None or uid is not None:
+            os.chown(tmp, 0 if uid is None else uid, -1 if gid is None else gid)
         if replace:
             os.replace(tmp, path)
         else:

@@ -1,4 +1,5 @@
-"""`amrctl record` (telemetry and events to JSON lines) and `amrctl plot` (paper-style figures from them).
+"""`amrctl record` (telemetry and events to JSON lines) and `amrctl plot` (paper-style figures from them, or
+from an MCAP recording: mcap_read.py).
 
 A recording is UTF-8 JSON lines, one object per line:
   {"key": "amr/R/config", "rx": UNIX_TIME, "payload": {build document}}     first, if the daemon replied
@@ -23,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from amrd import payloads
-
 from .link import EXIT_ERR, CtlError, Link
 from .recfile import RecordFile, describe_oserror, read_jsonl
+from .mcap_read import is_mcap, read_mcap
+from .stream import sample_line
 from .telemetry import normalize
 
 END_KEY = "amrctl/record"  # the key of the recorder's own last record (recording_ended)
@@ -42,15 +43,7 @@ class Recorder:
         self.dropped = 0
 
     def write(self, key: str, doc: dict | None = None, raw: bytes | None = None) -> None:
-        line = {"key": key, "rx": time.time()}
-        if raw is not None:
-            try:
-                line["payload"] = payloads.loads(raw, key)
-            except payloads.PayloadError as e:
-                line["raw"] = raw.decode("utf-8", "replace")
-                line["error"] = str(e)
-        else:
-            line["payload"] = doc
+        line = sample_line(key, raw) if raw is not None else {"key": key, "rx": time.time(), "payload": doc}
         text = json.dumps(line, separators=(",", ":"), default=str) + "\n"
         with self.lock:
             if self.f.error is not None:
@@ -117,14 +110,16 @@ def run_record(link: Link, path: str, duration: float | None, err) -> int:
 
 
 def read_recording(path: str) -> list[dict]:
-    """The parseable lines of a recording (a torn last line is skipped)."""
+    """The parseable lines of a recording, JSON lines (a torn last line is skipped) or MCAP (mcap_read)."""
+    if is_mcap(path):
+        return read_mcap(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise CtlError(f"plot: cannot read {path}: {e.strerror}", EXIT_ERR) from None
     except UnicodeDecodeError as e:
-        raise CtlError(f"plot: {path} is not a recording (not UTF-8 text at byte {e.start}): give a JSON-lines "
-                       f"file written by amrctl record", EXIT_ERR) from None
+        raise CtlError(f"plot: {path} is not a recording (not UTF-8 text at byte {e.start}, not MCAP): give a file "
+                       f"written by amrctl record (JSON lines or --format mcap)", EXIT_ERR) from None
     docs, _ = read_jsonl(text)
     return [d for d in docs if isinstance(d.get("key"), str)]
 
