@@ -22,7 +22,7 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 
 
-def _sign_problem(v) -> str | None:
+def sign_problem(v) -> str | None:
     return None if v in (-1, 1) else f"got {v!r}, expected 1 or -1"
 
 

@@ -19,7 +19,7 @@ from .config import Build
 from .model.kinematics import axis_points, joint_points
 
 
-def _plt():
+def pyplot():
     from .extras import require
 
     matplotlib = require("matplotlib", "plots", "plotting")
@@ -76,7 +76,7 @@ def _axis_colourbar(plt, fig, ax, k: int, what: str) -> None:
 def motion_snapshots(build: Build, series: dict, path: Path, n_snap: int = 6, title: str = "") -> Path:
     """(a) Motions: the body at evenly spaced times, lifted axes in pink, the obstacle and the head path.
     The figure takes the aspect of what it shows (no half-empty figure), the legend outside the axes."""
-    plt = _plt()
+    plt = pyplot()
     t = series["t"]
     idx = np.linspace(0, len(t) - 1, n_snap).round().astype(int)
     allx, ally = [], []
@@ -139,7 +139,7 @@ def unwrapped(w, w_d):
 
 def head_tracking(series: dict, path: Path, title: str = "") -> Path:
     """(b) w against w_d."""
-    plt = _plt()
+    plt = pyplot()
     t = series["t"]
     w, w_d = unwrapped(series["w"], series["w_d"])
     fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
@@ -161,7 +161,7 @@ def head_tracking(series: dict, path: Path, title: str = "") -> Path:
 
 def indicators(series: dict, path: Path, title: str = "") -> Path:
     """(c) s, d_min, V and the mode sigma over time."""
-    plt = _plt()
+    plt = pyplot()
     t = series["t"]
     fig, axs = plt.subplots(4, 1, figsize=(8, 7), sharex=True)
     axs[0].plot(t, series["s"])
@@ -196,7 +196,7 @@ def indicators(series: dict, path: Path, title: str = "") -> Path:
 
 def rates(series: dict, n: int, path: Path, which: str = "phi", title: str = "") -> Path:
     """(d) phi_dot or (e) rho_dot over time, one line per joint / wheel."""
-    plt = _plt()
+    plt = pyplot()
     t = series["t"]
     u = series["u"]
     cols = u[:, :n] if which == "phi" else u[:, n:]
@@ -218,7 +218,7 @@ def rates(series: dict, n: int, path: Path, which: str = "phi", title: str = "")
 
 def overlay_phi_dot(runs: dict[str, dict], n: int, path: Path, joint: int | None = None) -> Path:
     """φ̇ of several controllers on one figure (one panel per controller, shared axes)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(len(runs), 1, figsize=(8, 2.6 * len(runs)), sharex=True, sharey=True, squeeze=False)
     for a, (name, s) in zip(axs[:, 0], runs.items()):
         cols = s["u"][:, :n] if joint is None else s["u"][:, joint : joint + 1]
@@ -239,7 +239,7 @@ def overlay_phi_dot(runs: dict[str, dict], n: int, path: Path, joint: int | None
 
 def joint_angles(build: Build, series: dict, path: Path, title: str = "") -> Path:
     """φ per joint against the limit ±limits.joint_angle."""
-    plt = _plt()
+    plt = pyplot()
     t = series["t"]
     phi = np.asarray(series["phi"], dtype=float)
     lim = build.joint_angle_max

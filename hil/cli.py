@@ -26,6 +26,8 @@ import json
 import math
 import sys
 
+from amrd.jsonsafe import json_safe
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amr-hil", description="HIL: the amrd daemon against a pymunk plant, "
@@ -257,10 +259,9 @@ def _scenario_cmd(args) -> int:
 
 
 def _print_result(args, m: dict) -> None:
-    from .report import _json_safe
 
     if args.json:
-        print(json.dumps(_json_safe(m)))
+        print(json.dumps(json_safe(m)))
         return
     results = [m] if "jump_ratio" not in m else [m["smooth"], m["previous"]]
     for r in results + ([m["grounded"]] if "grounded" in m else []):
@@ -271,7 +272,7 @@ def _print_result(args, m: dict) -> None:
         print("previous / smooth largest joint-rate jump: "
               + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
     if args.cmd == "soak":
-        print(json.dumps(_json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
+        print(json.dumps(json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
                                                        "recoveries", "collisions_not_running", "trips_by_cause",
                                                        "stall_witnesses", "verdict") if k in m})))
 
@@ -318,7 +319,6 @@ def _serve(sc, args) -> int:
 
     from amrd.schema import ConfigError
 
-    from .report import _json_safe
     from .runner import HilError, HilRun, RunOptions
 
     opts = RunOptions(bus=args.bus, clock="realtime", duration=args.duration, seed=args.seed,
@@ -342,7 +342,7 @@ def _serve(sc, args) -> int:
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:
-        print(json.dumps(_json_safe(m)), flush=True)
+        print(json.dumps(json_safe(m)), flush=True)
     else:
         print(f"amr-hil: session ended after {m['duration_s']:.1f} s", flush=True)
         print(_summary_line(m), flush=True)

@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import sys
 
+from amrd.jsonsafe import json_safe
+
 
 def add_parser(sub) -> None:
     f = sub.add_parser("fleet", help="N simulated robots (amr1..amrN) through one zenoh router on loopback")
@@ -62,7 +64,6 @@ def _credentials(path: str | None) -> dict:
 def run(args) -> int:
     from .fleet import Fleet, FleetOptions
     from .options import HilError
-    from .report import _json_safe
     from amrd.schema import ConfigError
 
     try:
@@ -85,7 +86,7 @@ def run(args) -> int:
         print("amr-hil fleet: interrupted", file=sys.stderr)
         return 130
     if args.json:
-        print(json.dumps(_json_safe(m)))
+        print(json.dumps(json_safe(m)))
     else:
         for line in summary_lines(m):
             print(line)

@@ -25,6 +25,8 @@ import sys
 import threading
 import time
 
+from amrd.jsonsafe import json_safe
+
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 STARTUP_TIMEOUT_S = 120.0  # the child's imports and zenoh session on a loaded VM
 SNAPSHOT_TIMEOUT_S = 5.0
@@ -242,10 +244,9 @@ def _child() -> int:
     out = sys.stdout
     sys.stdout = sys.stderr  # a print anywhere in the run must not break the reply stream
     from .child import Requests
-    from .report import _json_safe
 
     def reply(doc: dict) -> None:
-        out.write(json.dumps(_json_safe(doc)) + "\n")
+        out.write(json.dumps(json_safe(doc)) + "\n")
         out.flush()
 
     setup = json.loads(sys.stdin.readline())

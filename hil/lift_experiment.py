@@ -33,7 +33,7 @@ from amrd.control.supervisor import rate_limit_scale
 from amrd.schema import ConfigError
 
 from .plant import Plant
-from .report import _json_safe
+from amrd.jsonsafe import json_safe
 from .scenario import Scenario, load_scenario
 from .slip import split_slip, transition_mask
 
@@ -179,7 +179,7 @@ def main(argv=None) -> int:
     except (ConfigError, ValueError) as e:
         print(f"lift_experiment: {e}", file=sys.stderr)
         return 2
-    print(json.dumps(_json_safe(res)) if a.json else _table(res))
+    print(json.dumps(json_safe(res)) if a.json else _table(res))
     return 0
 
 

@@ -9,24 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+from amrd.jsonsafe import json_safe
+
 from . import foxglove_mcap
-
-
-def _json_safe(o):
-    if isinstance(o, dict):
-        return {str(k): _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        x = float(o)
-        return x if math.isfinite(x) else None
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    if isinstance(o, np.ndarray):
-        return _json_safe(o.tolist())
-    return o
 
 
 def plot_series(run) -> dict:
@@ -53,7 +38,7 @@ def lateness_histogram(run, path: Path) -> Path | None:
     simulator owns time there: there is no wall-clock lateness to show) or a run without ticks."""
     if run.o.clock == "lockstep":
         return None
-    from amrd.plots import _plt
+    from amrd.plots import pyplot
 
     d = run.daemon
     lat = None
@@ -63,7 +48,7 @@ def lateness_histogram(run, path: Path) -> Path | None:
         return None
     if not lat.size:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     if lat.max() > 0:
         bins = np.logspace(0, math.log10(max(lat.max(), 10.0)) + 0.05, 60)
@@ -105,6 +90,6 @@ def write_report(run, outdir) -> dict:
     elif why_not:
         print(f"amr-hil: no MCAP recording: {why_not}", file=sys.stderr)
     mpath = out / f"{run.sc.name}_{run.build.controller}_metrics.json"
-    mpath.write_text(json.dumps(_json_safe({k: v for k, v in run.metrics.items() if k != "report"}), indent=2))
+    mpath.write_text(json.dumps(json_safe({k: v for k, v in run.metrics.items() if k != "report"}), indent=2))
     files.append(str(mpath))
     return {"dir": str(out), "files": [Path(f).name for f in files]}

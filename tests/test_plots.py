@@ -28,7 +28,7 @@ def test_theta_unwrapped_without_jumps_and_on_the_desired_turn():
 
 
 def test_states_shaded_once_per_period():
-    plt = plots._plt()
+    plt = plots.pyplot()
     fig, ax = plt.subplots()
     plots.shade_states(ax, _series())
     labels = [p.get_label() for p in ax.patches]

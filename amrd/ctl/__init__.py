@@ -204,7 +204,7 @@ def _status_summary(r: dict) -> list[str]:
     """A readable summary of the daemon's status reply (everything is in `status --json`)."""
     if not isinstance(r, dict):
         return [str(r)]
-    from .monitor import _tick
+    from .monitor import timing_line
 
     r = dict(r)
     head = str(r.pop("state", "?"))
@@ -230,7 +230,7 @@ def _status_summary(r: dict) -> list[str]:
         if isinstance(r.get(k), dict):
             rows.append((k, ", ".join(f"{kk} {_figure(vv)}" for kk, vv in r.pop(k).items())))
     if isinstance(r.get("timing"), dict):
-        rows.append(("timing", _tick(r.pop("timing"))))
+        rows.append(("timing", timing_line(r.pop("timing"))))
     counters = r.pop("counters", None)
     if isinstance(counters, dict):
         nz = [f"{k} {v}" for k, v in counters.items() if v]
@@ -248,10 +248,10 @@ def _status_summary(r: dict) -> list[str]:
 def _figure(v) -> str:
     """A value of the status summary: floats to 4 significant digits without exponents from 100 on (as the
     timing row), lists and documents inline."""
-    from .monitor import _g
+    from .monitor import figure
 
     if isinstance(v, float):
-        return _g(v)
+        return figure(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_figure(x) for x in v) + "]"
     if isinstance(v, dict):

@@ -41,6 +41,8 @@ import numpy as np
 
 from foxglove import messages as fm
 
+from amrd.jsonsafe import json_safe
+
 from .telemetry import head_error, normalize
 
 TOPIC_SCENE = "/amr/scene"
@@ -403,18 +405,8 @@ def signals(doc: dict, s: dict, t: float) -> dict:
         "u_phi_dot": _nums(s["u_phi_dot"]), "u_rho_dot": _nums(s["u_rho_dot"]),
         "u_scale": _num(doc.get("u_scale")), "s": _num(s["s"]), "V": _num(s["V"]), "kappa": _num(doc.get("kappa")),
         "margin": _num(doc.get("margin")), "d_min": _num(s["d_min"]), "head_error": head_error(s["w"], s["w_d"]),
-        "pose_age_s": _num(s["pose_age_s"]), "timing": _json_safe(timing),
+        "pose_age_s": _num(s["pose_age_s"]), "timing": json_safe(timing),
     }
-
-
-def _json_safe(o):
-    if isinstance(o, dict):
-        return {str(k): _json_safe(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
 
 
 def telemetry_messages(view: View, doc: dict, build) -> tuple[list[Out], View]:
@@ -433,7 +425,7 @@ def telemetry_messages(view: View, doc: dict, build) -> tuple[list[Out], View]:
     if tf is not None:
         out.append(Out(TOPIC_TF, tf, lt))
     out.append(Out(TOPIC_SIGNALS, signals(doc, s, t), lt))
-    out.append(Out(TOPIC_TELEMETRY, _json_safe(doc), lt))
+    out.append(Out(TOPIC_TELEMETRY, json_safe(doc), lt))
     return out, view
 
 
@@ -456,6 +448,6 @@ def event_messages(view: View, doc: dict) -> tuple[list[Out], View]:
     msg = str(doc.get("msg", ""))
     detail = doc.get("detail")
     if isinstance(detail, dict) and detail:
-        msg += "  " + json.dumps(_json_safe(detail), separators=(",", ":"), default=str)
+        msg += "  " + json.dumps(json_safe(detail), separators=(",", ":"), default=str)
     log = fm.Log(timestamp=_ts(t), level=_log_level(doc), message=msg, name=f"amrd.{doc.get('kind', 'event')}")
     return [Out(TOPIC_LOG, log, ns(t))], view

@@ -74,10 +74,10 @@ def _no_reply_when(elapsed: float, timeout: float) -> str:
 
 
 def _file_value(path: str, key: str):
-    from amrd.io.zenoh_config import _load_file
+    from amrd.io.zenoh_config import load_config_file
 
     try:
-        conf = _load_file(path)
+        conf = load_config_file(path)
     except ZenohConfigError as e:
         raise CtlError(str(e), EXIT_USAGE) from None
     try:

@@ -81,7 +81,7 @@ class View:
                                                 f"{_f(st['d_min'], '.4f')} m"))
             body.add_row("faults", Text("; ".join(group_faults(st["faults"])) or "none",
                                         style="red" if st["faults"] else "green"))
-            body.add_row("tick", Text(_tick(st["tick"])))
+            body.add_row("tick", Text(timing_line(st["tick"])))
         ev = Table.grid(padding=(0, 2))
         ev.add_column(style="dim", no_wrap=True)
         ev.add_column(style="magenta", no_wrap=True)
@@ -115,20 +115,20 @@ def _mode_text(mode, lifted, label=None):
     return t + Text(f"   lifted axes: {', '.join(map(str, axes)) or 'none'}")
 
 
-def _tick(tick: dict) -> str:
+def timing_line(tick: dict) -> str:
     """Timing statistics as is: scalars as `name value`, one level of nesting as `name a/b/c v1/v2/v3`."""
     parts = []
     for k, v in tick.items():
         if isinstance(v, dict):
             items = [(kk, vv) for kk, vv in v.items() if isinstance(vv, (int, float)) and not isinstance(vv, bool)]
             if items:
-                parts.append(f"{k} {'/'.join(kk for kk, _ in items)} {'/'.join(_g(vv) for _, vv in items)}")
+                parts.append(f"{k} {'/'.join(kk for kk, _ in items)} {'/'.join(figure(vv) for _, vv in items)}")
         elif isinstance(v, (int, float, str, bool)):
-            parts.append(f"{k} {_g(v)}")
+            parts.append(f"{k} {figure(v)}")
     return "   ".join(parts) or "—"
 
 
-def _g(v) -> str:
+def figure(v) -> str:
     """A figure as people read it: whole numbers from 100 on (µs: 21420, not 2.142e+04), else 4 digits."""
     if isinstance(v, float):
         return f"{v:.0f}" if abs(v) >= 100 else format(v, ".4g")

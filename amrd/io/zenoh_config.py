@@ -43,7 +43,7 @@ def zenoh_error_text(e) -> str:
     return s or type(e).__name__
 
 
-def _load_file(path: str):
+def load_config_file(path: str):
     import zenoh
 
     if not os.path.exists(path):
@@ -115,7 +115,7 @@ def make_config(mode: str = "peer", connect=(), listen=(), multicast_scouting: b
         listen = check_endpoints(listen, "zenoh listen")
     except EndpointError as e:
         raise ZenohConfigError(str(e)) from None
-    conf = _load_file(config_file) if config_file else zenoh.Config()
+    conf = load_config_file(config_file) if config_file else zenoh.Config()
     _insert(conf, "mode", mode)
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
     if not multicast_scouting:
