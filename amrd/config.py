@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import _sign_problem, length_problems
+from .calibration import sign_problem, length_problems
 from .endpoints import endpoint_problem
-from .payloads import robot_name_problem
+from .keyspace import robot_name_problem
 from .sections import section_type, view
 from .schema import ConfigError, F, L, M, load_named_document, short, validate
 
@@ -246,13 +246,13 @@ SCHEMA = M(
                 "source": F("str", "", doc="what measured it (amrctl commission) and when"),
                 "node_ids": L(F("int", min=1), None, nullable=True,
                               doc="measured node id per segment (replaces can.node_ids in the CAN link)"),
-                "yaw_sign": L(F("int", check=_sign_problem), None, nullable=True,
+                "yaw_sign": L(F("int", check=sign_problem), None, nullable=True,
                               doc="per segment: encoder sign, phi = yaw_sign (raw - yaw_offset_rad)"),
                 "yaw_offset_rad": L(F("float", min=-3.1416, max=3.1416), None, nullable=True,
                                     doc="per segment: raw encoder reading at phi = 0 [rad]"),
-                "yaw_motor_sign": L(F("int", check=_sign_problem), None, nullable=True,
+                "yaw_motor_sign": L(F("int", check=sign_problem), None, nullable=True,
                                     doc="per segment: raw yaw-rate command = yaw_motor_sign x phi_dot command"),
-                "wheel_sign": L(F("int", check=_sign_problem), None, nullable=True,
+                "wheel_sign": L(F("int", check=sign_problem), None, nullable=True,
                                 doc="per active wheel: raw wheel rate / angle = wheel_sign x rho"),
                 "pitch_lift_s": L(F("float", min=0.0, max=60.0), None, nullable=True,
                                   doc="per segment: measured LIFTING -> LIFTED time [s] (informative)"),

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from dataclasses import dataclass
 from typing import Any
+
+from .keyspace import ROBOT_NAME_RE, robot_name_problem  # noqa: F401  (part of the payloads' vocabulary)
 
 PAYLOAD_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
@@ -31,9 +32,6 @@ COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "status", "con
 TRAJECTORY_TYPES = ("line", "arc", "hold", "paper", "path", "waypoints")
 MAX_RADIUS_M = 1e4
 MAX_OBSTACLE_RADIUS_M = 10.0
-# a robot name is one chunk of a zenoh key expression: no '/', no wildcard or special character
-# ('*', '$', '?', '#'), no space; kept to a portable set so it is also a file and unit name
-ROBOT_NAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 
 class PayloadError(ValueError):
@@ -57,14 +55,6 @@ def is_integer(x: Any) -> bool:
 def is_number(x: Any) -> bool:
     """An int or float and not a bool."""
     return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def robot_name_problem(name: Any) -> str | None:
-    """None if `name` is a usable robot name R (in amr/R/...), else what is wrong and what to use."""
-    if not isinstance(name, str) or not ROBOT_NAME_RE.fullmatch(name):
-        return (f"got {short(name)}, expected 1..64 characters of A-Z a-z 0-9 _ . - (no '/', '*', '$', '?', '#' "
-                f"or space: the name is one chunk of the key expression amr/R/...)")
-    return None
 
 
 def keys(robot: str) -> dict[str, str]:
