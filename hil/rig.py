@@ -118,8 +118,7 @@ class Rig:
         self.wall = TiedWallClock(self.clock) if lockstep else SystemWallClock()
         daemon_bus = self.bus_daemon
         if not lockstep:  # the feedback age as the daemon's CAN link takes it (hil.xbus.AgeTap)
-            from .run_xproc import feedback_ids
-            from .xbus import AgeTap
+            from .xbus import AgeTap, feedback_ids
 
             daemon_bus = self.feedback_tap = AgeTap(self.bus_daemon, feedback_ids(b))
         self.daemon = make_daemon(b, clock=self.clock, can_bus=daemon_bus,

@@ -18,7 +18,6 @@ import threading
 import time
 from types import SimpleNamespace
 
-import firmware_protocol as fp
 import numpy as np
 
 from amrd.cyclictest import Cyclictest
@@ -35,11 +34,6 @@ STARTUP_TIMEOUT_S = 600.0  # a child's imports + zenoh session: minutes in a sof
 SLACK_S = 120.0  # a child ends on its own this long after the run should have
 
 
-def feedback_ids(build) -> list[int]:
-    return [base | (nid & fp.NODE_ID_MASK) for nid in build.node_ids for base in (fp.FEEDBACK_BASE,
-                                                                                 fp.WHEEL_FEEDBACK_BASE)]
-
-
 class XprocRig(Rig):
     """The daemon here; nodes + plant and mocap in child processes. After `collect()`, `plant`, `nodes`,
     `mocap` and `faults` are summaries with what the metrics read of them."""
@@ -54,7 +48,7 @@ class XprocRig(Rig):
 
         from amrd.io.links import make_daemon
         from . import truth_shm
-        from .xbus import AgeTap, SocketBus, socket_pair
+        from .xbus import AgeTap, SocketBus, feedback_ids, socket_pair
 
         sc, b, o = self.sc, self.build, self.opts
         if sc.faults:

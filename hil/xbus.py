@@ -23,6 +23,7 @@ import time
 
 import can
 
+import firmware_protocol as fp
 from amrd.runtime.loop import Ring
 
 _HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data length
@@ -112,6 +113,12 @@ class SocketBus(can.BusABC):
             self.sock.close()
         except OSError:
             pass
+
+
+def feedback_ids(build) -> list[int]:
+    """The arbitration ids of the build's nodes' joint and wheel feedback frames (what `AgeTap` watches)."""
+    return [base | (nid & fp.NODE_ID_MASK) for nid in build.node_ids
+            for base in (fp.FEEDBACK_BASE, fp.WHEEL_FEEDBACK_BASE)]
 
 
 class AgeTap:
