@@ -2,13 +2,7 @@
 
 Nothing in the daemon imports this module.
 
-* `StandInPlant`: a minimal kinematic stand-in (not the HIL): the protocol's reference nodes
-  (`firmware_protocol.NodeStateMachine`) on a python-can-like bus, integrating the commanded yaw rates
-  into phi per node and the head pose from the model (A w_dot = B u, through
-  `amrd.control.head_velocity`). On every SYNC each node applies its command, the plant integrates one
-  control period, and the nodes answer with Feedback / WheelFeedback; heartbeats every
-  HEARTBEAT_PERIOD_S of plant time. The build's `can.fd` selects the protocol (2: CAN FD, the set-points
-  and the Sync in one SyncCommand, one Feedback per node), as the daemon's CAN link does.
+* `StandInPlant` (amrd.testing.standin): the minimal kinematic stand-in robot.
 * `PlantProcess`: the stand-in in a process of its own (so that its Python never holds the GIL of the
   daemon's process), bridged to a python-can virtual bus of the daemon's process by a socketpair
   (two small forwarding threads: the daemon's CAN link is the real one, on the real virtual bus). The
@@ -26,137 +20,20 @@ import threading
 import time
 
 import can
-import numpy as np
-
-import firmware_protocol as fp
-
-from .control.inputs import head_velocity
-from .model.kinematics import constraint_matrices
-from .model.modes import row_mask
 
 
-class StandInPlant:
-    def __init__(self, build, bus, w0=(0.0, 0.0, np.pi), dt=None, timeout_ticks=10):
-        self.build = build
-        self.bus = bus
-        self.dt = dt or 1.0 / build.rate_hz
-        self.n, self.n_w = build.n, build.n_w
-        self.node_ids = list(build.node_ids)
-        self.slots = build.wheel_slots  # wheel k -> (axis, slot)
-        self.fd = bool(build.can.fd)
-        self.sync_id = fp.protocol(2 if self.fd else 1).SYNC_ID  # protocol 2: the SyncCommand
-        self.nodes = [fp.NodeStateMachine(nid, len(ks), timeout_ticks=timeout_ticks, sync_timeout=None,
-                                          protocol=2 if self.fd else 1)
-                      for nid, ks in zip(self.node_ids, build.wheels_on_axis)]
-        self.w = np.array(w0, dtype=float)
-        self.phi = np.zeros(build.n)
-        self.phi_dot = np.zeros(build.n)
-        self.rho = np.zeros(build.n_w)
-        self.rho_dot = np.zeros(build.n_w)
-        self.t = 0.0
-        self.syncs = 0
-        self._hb_next = 0.0
-        self.silent: set[int] = set()  # node indices that stop answering (fault injection)
-        self.frames_in = 0
-        self._thread = None
-        self._stop = threading.Event()
-
-    # ---- bus I/O
-    def _send(self, frames):
-        for arb, data in frames:
-            try:
-                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
-                                          bitrate_switch=self.fd))
-            except can.CanError:
-                pass
-
-    def pump(self, max_frames=10_000) -> int:
-        """Handle every frame waiting on the bus (lock-step use). Returns the number of SYNCs seen."""
-        syncs = 0
-        for _ in range(max_frames):
-            m = self.bus.recv(timeout=0.0)
-            if m is None:
-                break
-            syncs += self.on_frame(m)
-        return syncs
-
-    def on_frame(self, m) -> int:
-        self.frames_in += 1
-        if m.is_error_frame:
-            return 0
-        out = []
-        for i, node in enumerate(self.nodes):
-            fr = node.handle(m.arbitration_id, bytes(m.data))
-            if i not in self.silent:
-                out += fr
-        self._send(out)
-        if m.arbitration_id == self.sync_id:
-            self.step()
-            return 1
-        return 0
-
-    def heartbeats(self):
-        self._send([n.heartbeat_frame() for i, n in enumerate(self.nodes) if i not in self.silent])
-
-    # ---- physics
-    def step(self):
-        b = self.build
-        act = [n.actuators for n in self.nodes]
-        yaw = np.array([a.yaw_rate for a in act])
-        lifted = np.array([a.lift for a in act], dtype=bool)
-        rho_dot = np.zeros(self.n_w)
-        for k, (j, slot) in enumerate(self.slots):
-            rho_dot[k] = act[j].wheel_rate[slot]
-        u = np.concatenate((yaw, rho_dot))
-        if np.any(u != 0.0):
-            A, B = constraint_matrices(b, self.w, self.phi)
-            w_dot = head_velocity(A, B, row_mask(b, lifted), u)
-            self.w = self.w + self.dt * np.asarray(w_dot)
-        self.phi = self.phi + self.dt * yaw
-        self.phi_dot = yaw
-        self.rho = self.rho + self.dt * rho_dot
-        self.rho_dot = rho_dot
-        self.t += self.dt
-        self.syncs += 1
-        out = []
-        for i, node in enumerate(self.nodes):
-            if i in self.silent:
-                continue
-            wa, wr = [0.0, 0.0], [0.0, 0.0]
-            for slot, k in enumerate(b.wheels_on_axis[i]):
-                wa[slot], wr[slot] = float(self.rho[k]), float(self.rho_dot[k])
-            pitch = fp.PitchState.LIFTED if act[i].lift else fp.PitchState.GROUNDED
-            out += node.feedback_frames(float(self.phi[i]), float(yaw[i]), tuple(wa), tuple(wr), pitch)
-        self._send(out)
-        if self.t >= self._hb_next:
-            self._hb_next = self.t + fp.HEARTBEAT_PERIOD_S
-            self.heartbeats()
-
-    # ---- free-running in a thread of the caller's process (competes for its GIL)
-    def start_thread(self):
-        def main():
-            while not self._stop.is_set():
-                m = self.bus.recv(timeout=0.02)
-                if m is not None:
-                    self.on_frame(m)
-        self._thread = threading.Thread(target=main, name="standin-plant", daemon=True)
-        self._thread.start()
-
-    def stop_thread(self):
-        self._stop.set()
-        if self._thread:
-            self._thread.join(timeout=2.0)
+from .testing.standin import StandInPlant
 
 
 # ------------------------------------------------------------------ frames over a socket
 _REC = struct.Struct("<IB64s")  # arbitration id, length, data (up to a CAN FD frame's 64 bytes): one frame
 
 
-def _pack(frames) -> bytes:
+def pack_frames(frames) -> bytes:
     return b"".join(_REC.pack(a, len(d), bytes(d)) for a, d in frames)
 
 
-def _unpack(buf: bytearray):
+def unpack_frames(buf: bytearray):
     """Complete records of buf -> [(arb, data)], the rest is left in buf."""
     k = len(buf) // _REC.size
     out = [(a, d[:n]) for a, n, d in _REC.iter_unpack(bytes(buf[: k * _REC.size]))]
@@ -176,7 +53,7 @@ class _SocketBus:
 
     def flush(self):
         if self.out:
-            data, self.out = _pack(self.out), []
+            data, self.out = pack_frames(self.out), []
             self.sock.sendall(data)
 
 
@@ -213,7 +90,7 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
         if not chunk:
             break
         buf += chunk
-        for arb, data in _unpack(buf):
+        for arb, data in unpack_frames(buf):
             syncs = plant.on_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=plant.fd))
             if syncs:
                 bus.flush()
@@ -275,7 +152,7 @@ class PlantProcess:
                 batch.append((m.arbitration_id, m.data))
             self.frames_out += len(batch)
             try:
-                sock.sendall(_pack(batch))
+                sock.sendall(pack_frames(batch))
             except OSError:
                 return
 
@@ -293,7 +170,7 @@ class PlantProcess:
             if not chunk:
                 return
             buf += chunk
-            for arb, data in _unpack(buf):
+            for arb, data in unpack_frames(buf):
                 self.frames_in += 1
                 bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
                                      bitrate_switch=self.fd))
@@ -353,7 +230,6 @@ cpu, nice, t_start, seconds, block_s, seed = (int(sys.argv[1]), int(sys.argv[2])
                                               float(sys.argv[5]), int(sys.argv[6]))
 os.sched_setaffinity(0, {cpu})
 os.nice(nice)
-import numpy as np
 from amrd.config import load_build
 from amrd.control.selection import Prediction, select_mode
 from amrd.control.trajectory import paper_trajectory

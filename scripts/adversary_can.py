@@ -29,12 +29,13 @@ import numpy as np
 
 import firmware_protocol as fp
 from amrd import cli_run
-from amrd.benchsupport import StandInPlant
 from amrd.config import load_build
-from amrd.runtime.clock import MonotonicClock, SteppedClock
+from amrd.runtime.clock import MonotonicClock
 from amrd.runtime.daemon import Daemon
 from amrd.io.links import make_daemon
 from amrd.runtime.ports import NullNet
+from amrd.testing.buses import FlakyBus, drain
+from amrd.testing.lockstep import LockStep
 
 _chan = itertools.count(1)
 ROWS: list[dict] = []
@@ -48,36 +49,23 @@ def build_for(name: str, **sections):
     return load_build(name).with_changes(can=can_sec, realtime=rt, **sections)
 
 
-class Rig:
-    """Daemon + stand-in plant + NullNet pose input on a SteppedClock; `adv` is the adversary's bus."""
+class Rig(LockStep):
+    """The lock-step daemon + stand-in plant; `adv` is the adversary's bus, `sniff` a listener on the bus."""
 
     def __init__(self, build, dbus=None, clock=None):
+        super().__init__(build, dbus=dbus, clock=clock)
         ch = build.can.channel
-        self.build = build
-        self.dbus = dbus or can.Bus(interface="virtual", channel=ch)
-        self.pbus = can.Bus(interface="virtual", channel=ch)
         self.adv = can.Bus(interface="virtual", channel=ch)
         self.sniff = can.Bus(interface="virtual", channel=ch)
-        self.plant = StandInPlant(build, self.pbus)
-        self.clock = clock or SteppedClock(100.0)
-        self.net = NullNet()
-        self.d = make_daemon(build, clock=self.clock, can_bus=self.dbus, net_port=self.net)
-        self.seq = 0
-        self.d.open()
-        self.plant.heartbeats()
 
     def pose(self):
-        self.seq += 1
-        self.net.put_pose({"seq": self.seq, "stamp": time.time(), "w": [float(x) for x in self.plant.w]})
+        self.publish_pose()
 
     def step(self, n=1, before=None):
         for _ in range(n):
             if before is not None:
                 before()
-            self.pose()
-            self.d.tick()
-            self.plant.pump()
-            self.clock.advance(self.d.period)
+            super().step()
 
     def start(self):
         self.step(3)
@@ -95,17 +83,11 @@ class Rig:
         return None
 
     def drain_sniff(self):
-        out = []
-        for _ in range(100_000):
-            m = self.sniff.recv(timeout=0.0)
-            if m is None:
-                break
-            out.append(m)
-        return out
+        return drain(self.sniff)
 
     def close(self):
-        self.d.close()
-        for b in (self.pbus, self.adv, self.sniff, self.dbus):
+        super().close()
+        for b in (self.adv, self.sniff):
             b.shutdown()
 
 
@@ -372,26 +354,6 @@ def probe_realtime_flood(bname, seconds=4.0, rate=20_000, spoof_at=2.0):
 
 
 # ------------------------------------------------------------------ send failures
-
-class FlakyBus(can.BusABC):
-    def __init__(self, channel, every=0, exc=RuntimeError("driver hiccup")):
-        self.inner = can.Bus(interface="virtual", channel=channel)
-        self.every, self.exc, self.calls = every, exc, 0
-        super().__init__(channel=channel)
-
-    def send(self, m, timeout=None):
-        self.calls += 1
-        if self.every and self.calls % self.every == 0:
-            raise self.exc
-        self.inner.send(m, timeout)
-
-    def _recv_internal(self, timeout):
-        return self.inner._recv_internal(timeout)
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
-
 
 def probe_send_failures(bname, every, expect, limit_s=3.0):
     b = build_for(bname)

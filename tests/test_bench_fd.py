@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from amrd.benchsupport import _pack, _unpack
+from amrd.benchsupport import pack_frames, unpack_frames
 from standin import LockStep, test_build as standin_build
 
 
@@ -27,9 +27,9 @@ def test_standin_plant_on_can_fd_drives_the_daemon_running_with_one_frame_per_ti
 
 def test_socket_records_carry_a_64_byte_fd_frame_and_a_classic_one():
     frames = [(0x101, bytes(range(64))), (0x80, b"\x01\x02")]
-    buf = bytearray(_pack(frames))
+    buf = bytearray(pack_frames(frames))
     buf += b"\x00" * 3  # an incomplete record stays in the buffer
-    assert _unpack(buf) == frames
+    assert unpack_frames(buf) == frames
     assert len(buf) == 3
 
 

@@ -1,24 +1,12 @@
 """CanLink's e-stop repetition (the contract's 100 ms, not every tick) and the CAN trace's direction and
 channel (transmitted frames are `T`/`Tx`, the channel is the bus's)."""
 import can
-import numpy as np
 import pytest
 
 import firmware_protocol as fp
 from amrd.io.can_link import CanLink
-from amrd.runtime.ports import ActuatorCommand
+from amrd.testing.buses import command as cmd, drain
 from standin import test_build as make_build
-
-
-def cmd(b):
-    return ActuatorCommand(np.zeros(b.n), np.zeros(b.n_w), np.zeros(b.n, dtype=bool), True)
-
-
-def drain(bus):
-    out = []
-    while (m := bus.recv(timeout=0.0)) is not None:
-        out.append(m)
-    return out
 
 
 def estops(frames):

@@ -8,11 +8,8 @@ import pytest
 import firmware_protocol as fp
 from amrd.io.can_link import CanLink, open_bus
 from amrd.runtime.ports import ActuatorCommand
+from amrd.testing.buses import command as cmd, drain
 from standin import test_build as make_build
-
-
-def cmd(b, yaw=0.0, wheel=0.0, lift=False, enable=True):
-    return ActuatorCommand(np.full(b.n, yaw), np.full(b.n_w, wheel), np.full(b.n, lift), enable)
 
 
 @pytest.fixture
@@ -27,13 +24,6 @@ def link_pair():
     link.close()
     mine.shutdown()
     peer.shutdown()
-
-
-def drain(bus):
-    out = []
-    while (m := bus.recv(timeout=0.0)) is not None:
-        out.append(m)
-    return out
 
 
 def test_one_command_per_node_then_sync(link_pair):

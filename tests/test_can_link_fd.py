@@ -7,20 +7,9 @@ import pytest
 import firmware_protocol as fp
 from amrd.buildcheck import runnable_problems
 from amrd.io.can_link import CanLink, open_bus
-from amrd.runtime.ports import ActuatorCommand
 from firmware_protocol import codec_fd as fd
+from amrd.testing.buses import command as cmd, drain
 from standin import test_build as make_build
-
-
-def cmd(b, yaw=0.0, wheel=0.0, lift=False, enable=True):
-    return ActuatorCommand(np.full(b.n, yaw), np.full(b.n_w, wheel), np.full(b.n, lift), enable)
-
-
-def drain(bus):
-    out = []
-    while (m := bus.recv(timeout=0.0)) is not None:
-        out.append(m)
-    return out
 
 
 def pair(node_ids=None, fd_on=True):

@@ -8,28 +8,20 @@ import sys
 import time
 
 import can
-import numpy as np
 import pytest
 
 import firmware_protocol as fp
 from amrd.config import ConfigError
 from amrd.io.can_link import CanLink, CanSetupError, open_bus
 from amrd.io.can_multi import MultiBus
-from amrd.runtime.ports import ActuatorCommand
 from firmware_protocol import busload, codec_fd as fd
 from firmware_protocol.routing import Router
+from amrd.testing.buses import command, drain
 from standin import test_build as make_build
 from standin import virtual_channel
 
 IDS = [1, 2, 3, 4, 9, 10, 11, 16]  # dual-n8 with nodes on both CommandHigh sides
 BUSES = [{"channel": "can0", "nodes": [1, 2, 3, 4]}, {"channel": "can1", "nodes": [9, 10, 11, 16]}]
-
-
-def drain(bus):
-    out = []
-    while (m := bus.recv(timeout=0.0)) is not None:
-        out.append(m)
-    return out
 
 
 class Wired:
@@ -60,7 +52,7 @@ def linked():
 
 
 def cmd(b):
-    return ActuatorCommand(np.full(b.n, 0.1), np.zeros(b.n_w), np.zeros(b.n, bool), True)
+    return command(b, yaw=0.1)
 
 
 def answer(w, groups, now_wall=None, skip=()):

@@ -15,6 +15,7 @@ from amrd.runtime.clock import SteppedClock
 from amrd.runtime.daemon import Daemon
 from amrd.io.links import make_daemon
 from amrd.runtime.ports import ActuatorCommand, NullNet
+from amrd.testing.buses import FlakyBus, drain
 from standin import LockStep, StandInPlant, pose_doc, test_build as make_build
 
 FLOOD_PER_TICK = 200  # 20k frames/s at the builds' 100 Hz
@@ -53,16 +54,6 @@ def ls():
     h.close()
     h.adv.shutdown()
     h.sniff.shutdown()
-
-
-def drain(bus, limit=100_000):
-    out = []
-    for _ in range(limit):
-        m = bus.recv(timeout=0.0)
-        if m is None:
-            break
-        out.append(m)
-    return out
 
 
 # ------------------------------------------------------------------ a second master (item 4, bus half)
@@ -386,28 +377,6 @@ def test_silent_node_faults_after_k_unanswered_syncs(k):
 
 
 # ------------------------------------------------------------------ send failures (item 6)
-
-class FlakyBus(can.BusABC):
-    """A virtual bus whose send raises RuntimeError on every `every`-th call (0: never)."""
-
-    def __init__(self, channel, every=0, exc=RuntimeError("driver hiccup")):
-        self.inner = can.Bus(interface="virtual", channel=channel)
-        self.every, self.exc, self.calls = every, exc, 0
-        super().__init__(channel=channel)
-
-    def send(self, m, timeout=None):
-        self.calls += 1
-        if self.every and self.calls % self.every == 0:
-            raise self.exc
-        self.inner.send(m, timeout)
-
-    def _recv_internal(self, timeout):
-        return self.inner._recv_internal(timeout)
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
-
 
 class FlakyRig(LockStep):
     def __init__(self, build):

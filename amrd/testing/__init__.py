@@ -1,0 +1,9 @@
+"""Stand-ins shared by the tests, the bench (`amrd bench`) and the adversary scripts; nothing in the daemon
+imports this package.
+
+* `standin`: `StandInPlant`, the minimal kinematic stand-in robot (reference nodes on a python-can bus).
+* `lockstep`: `LockStep`, the real daemon + the stand-in plant + an in-process pose input on a stepped
+  clock (deterministic), and `standin_build`, a shipped build on a fresh virtual CAN channel.
+* `buses`: bus doubles and helpers: `drain`, `FlakyBus` (send fails every k-th call), `virtual_channel`,
+  and `command` (an actuator command with every axis alike).
+"""

@@ -1,0 +1,56 @@
+"""Bus doubles and helpers for tests and adversary scripts: python-can virtual buses only (in process,
+nothing on the network)."""
+from __future__ import annotations
+
+import itertools
+import os
+
+import can
+import numpy as np
+
+from amrd.runtime.ports import ActuatorCommand
+
+_channel_no = itertools.count(1)
+
+
+def virtual_channel(prefix: str = "amrd-test") -> str:
+    """A fresh python-can virtual channel name (buses on different channels never see each other)."""
+    return f"{prefix}-{os.getpid()}-{next(_channel_no)}"
+
+
+def drain(bus, limit: int = 100_000) -> list:
+    """Every frame waiting on `bus` now (at most `limit`), without blocking."""
+    out = []
+    for _ in range(limit):
+        m = bus.recv(timeout=0.0)
+        if m is None:
+            break
+        out.append(m)
+    return out
+
+
+def command(b, yaw: float = 0.0, wheel: float = 0.0, lift: bool = False, enable: bool = True) -> ActuatorCommand:
+    """An actuator command for build `b` with the same yaw rate, wheel rate and lift on every axis."""
+    return ActuatorCommand(np.full(b.n, yaw), np.full(b.n_w, wheel), np.full(b.n, lift), enable)
+
+
+class FlakyBus(can.BusABC):
+    """A virtual bus whose send raises `exc` on every `every`-th call (0: never); `calls` counts sends."""
+
+    def __init__(self, channel, every: int = 0, exc: Exception = RuntimeError("driver hiccup")):
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.every, self.exc, self.calls = every, exc, 0
+        super().__init__(channel=channel)
+
+    def send(self, m, timeout=None):
+        self.calls += 1
+        if self.every and self.calls % self.every == 0:
+            raise self.exc
+        self.inner.send(m, timeout)
+
+    def _recv_internal(self, timeout):
+        return self.inner._recv_internal(timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
