@@ -17,11 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import sign_problem, length_problems
+from .build_checks import cross_problems
+from .calibration import sign_problem
 from .endpoints import endpoint_problem
 from .keyspace import robot_name_problem
 from .sections import section_type, view
-from .schema import ConfigError, F, L, M, load_named_document, short, validate
+from .schema import ConfigError, F, L, M, load_named_document, validate
 
 __all__ = ["Build", "ConfigError", "load_build", "parse_build", "shipped_builds", "SCHEMA"]
 
@@ -418,49 +419,6 @@ class Build:
 
 _CACHED = tuple(k for k, v in vars(Build).items() if isinstance(v, cached_property))
 
-def _default_reduced(n: int) -> tuple[tuple[int, ...], ...]:
-    """docs/design.md §Modes: all grounded, and each pair of adjacent axes lifted (0-based)."""
-    return ((),) + tuple((i, i + 1) for i in range(n - 1))
-
-
-def _bus_problems(v: dict, n: int) -> list[tuple[str, str]]:
-    """can.buses: every node id of the build (calibration.node_ids, else can.node_ids, else 1..n) on
-    exactly one bus, no empty bus, one bus per channel."""
-    buses = v["can"]["buses"]
-    if buses is None:
-        return []
-    out = []
-    cal = v["calibration"] or {}
-    ids = cal.get("node_ids") or v["can"]["node_ids"] or list(range(1, n + 1))
-    src = "calibration.node_ids" if cal.get("node_ids") else "can.node_ids" if v["can"]["node_ids"] else f"default 1..{n}"
-    if not buses:
-        return [("can.buses", "got []: list at least one bus, or null for one bus on can.channel")]
-    where: dict[int, int] = {}
-    chans: dict[str, int] = {}
-    for i, bus in enumerate(buses):
-        ch, nodes = bus["channel"], bus["nodes"]
-        if ch in chans:
-            out.append((f"can.buses[{i}].channel", f"got {short(ch)}, also the channel of can.buses[{chans[ch]}]: "
-                                                   f"each bus needs its own channel"))
-        chans.setdefault(ch, i)
-        if not nodes:
-            out.append((f"can.buses[{i}].nodes", f"got []: bus {short(ch)} needs at least one node, or drop it"))
-        for k in nodes:
-            if k in where:
-                out.append((f"can.buses[{i}].nodes", f"node {k} is also on can.buses[{where[k]}]: a node is wired "
-                                                     f"to one bus"))
-                continue
-            where[k] = i
-            if k not in ids:
-                out.append((f"can.buses[{i}].nodes", f"node {k} is not a node of this build ({src}: {short(list(ids))})"))
-    none = [k for k in ids if k not in where]
-    if none:
-        what = f"nodes {short(none)} are" if len(none) > 1 else f"node {none[0]} is"
-        out.append(("can.buses", f"{what} on no bus ({src}): add {'them' if len(none) > 1 else 'it'} to one "
-                                 f"bus's nodes"))
-    return out
-
-
 def parse_build(doc: Any, source: str = "<build>") -> Build:
     """Validate a parsed YAML document and build a `Build`; raises ConfigError listing every problem."""
     v, problems = validate(doc, SCHEMA)
@@ -468,71 +426,7 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
         raise ConfigError(problems, source)
     g = v["geometry"]
     n = g["n"]
-    # cross-field checks, each naming its key path
-    axes = [w["axis"] for w in g["active_wheels"]]
-    for k, a in enumerate(axes):
-        if a > n:
-            problems.append((f"geometry.active_wheels[{k}].axis", f"got {a}, expected an axis 1..{n} (geometry.n = {n})"))
-    for a in set(axes):
-        if axes.count(a) > 2:
-            problems.append(("geometry.active_wheels", f"axis {a} has {axes.count(a)} active wheels, expected at most 2"))
-    if axes != sorted(axes):
-        problems.append(("geometry.active_wheels", f"axes {short(axes)} must be listed in non-decreasing order (k-th wheel row order)"))
-    sm = v["mass"]["segment_kg"]
-    if isinstance(sm, bool) or not isinstance(sm, (int, float, list)):
-        problems.append(("mass.segment_kg", f"got {type(sm).__name__} {short(sm)}, expected a number or a list of {n} numbers"))
-        seg = np.ones(n)
-    else:
-        seg = np.asarray(sm if isinstance(sm, list) else [sm] * n, dtype=object)
-        if seg.shape != (n,):
-            problems.append(("mass.segment_kg", f"got {len(sm)} values, expected {n} (geometry.n)"))
-            seg = np.ones(n)
-        elif not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x < 1000 for x in seg):
-            problems.append(("mass.segment_kg", f"got {short(sm)}, expected positive numbers < 1000 kg"))
-            seg = np.ones(n)
-        seg = seg.astype(float)
-    red = v["modes"]["reduced"]
-    if red is None:
-        reduced = _default_reduced(n)
-    else:
-        reduced_l = []
-        for i, s in enumerate(red):
-            bad = [a for a in s if a > n]
-            if bad:
-                problems.append((f"modes.reduced[{i}]", f"got axes {short(s)}, expected axes 1..{n}"))
-            if len(set(s)) != len(s):
-                problems.append((f"modes.reduced[{i}]", f"got {short(s)}: an axis is listed twice"))
-            reduced_l.append(tuple(sorted(a - 1 for a in s)))
-        if () not in reduced_l:
-            problems.append(("modes.reduced", f"got {short(red)}, expected the all-grounded mode [] among the modes (the fallback)"))
-        reduced = tuple(reduced_l)
-    node_ids = v["can"]["node_ids"]
-    if node_ids is not None:
-        if len(node_ids) != n:
-            problems.append(("can.node_ids", f"got {len(node_ids)} ids, expected {n} (one per segment)"))
-        if len(set(node_ids)) != len(node_ids):
-            problems.append(("can.node_ids", f"got {short(node_ids)}: ids must be unique"))
-    problems += _bus_problems(v, n)
-    problems += length_problems(v["calibration"], n, len(axes))
-    lead = v["realtime"]["selection_lead_s"]
-    if not lead < v["control"]["dT"]:
-        problems.append(("realtime.selection_lead_s", f"got {lead:g}, expected < control.dT = {v['control']['dT']:g} "
-                                                      f"(the selection for t_k is submitted at t_k - lead, after t_(k-1))"))
-    rt = v["realtime"]
-    if rt["zenoh_fifo_priority"] and rt["sched_fifo_priority"] and rt["zenoh_fifo_priority"] >= rt["sched_fifo_priority"]:
-        problems.append(("realtime.zenoh_fifo_priority",
-                         f"got {rt['zenoh_fifo_priority']}, expected below realtime.sched_fifo_priority = "
-                         f"{rt['sched_fifo_priority']} (zenoh's threads must not preempt the control loop)"))
-    z = v["zenoh"]
-    if z["mode"] == "client" and z["listen"]:
-        problems.append(("zenoh.listen", f"got {short(z['listen'])}: a zenoh client does not listen; use mode peer "
-                                         f"to take local connections (a mocap), or drop listen"))
-    if z["mode"] == "client" and not z["connect"] and not z["multicast_scouting"] and not z["config_file"]:
-        problems.append(("zenoh.connect", "got []: a zenoh client needs a router to connect to, e.g. "
-                                          "[\"tcp/192.168.1.10:7447\"]"))
-    pr = v["selection"]["practicality"]
-    if pr["liftable"] is not None and any(a > n for a in pr["liftable"]):
-        problems.append(("selection.practicality.liftable", f"got {short(pr['liftable'])}, expected axes 1..{n}"))
+    problems, seg, reduced = cross_problems(v)
     if problems:
         raise ConfigError(problems, source)
     c = v["control"]
@@ -542,7 +436,7 @@ def parse_build(doc: Any, source: str = "<build>") -> Build:
         l=g["l"],
         r_w=g["r_w"],
         tread=g["tread"],
-        wheel_axis=np.asarray([a - 1 for a in axes], dtype=int),
+        wheel_axis=np.asarray([w["axis"] - 1 for w in g["active_wheels"]], dtype=int),
         l_w=np.asarray([w["l_w"] for w in g["active_wheels"]], dtype=float),
         head_mass=v["mass"]["head_kg"],
         seg_mass=seg,
