@@ -2,17 +2,21 @@
 #   make demo       the main job: HIL run of the paper's scenario on embedded defaults -> out/demo/
 #   make venv       create .venv (if absent) and install the project with its test extras
 #   make test       (fresh machine: venv + host packages first) host suite, then the SocketCAN (vcan) suite
+#   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
+#                   developer's fast loop (after make venv; PYTEST_ARGS too)
 #   make test-host  .venv/bin/python -m pytest -q   (vcan tests are deselected by pyproject's addopts)
 #   make test-vcan  pytest -m vcan: here if this host has vcan0, else inside a virtme-ng guest
 #                   booted from Debian's stock kernel (scripts/vcan/run-in-guest.sh)
 #   make vcan-setup Debian packages + virtme-ng for test-vcan (scripts/vcan/setup-host.sh)
-# PYTEST_ARGS=... is passed to pytest by test-host and test-vcan.
+# PYTEST_ARGS=... is passed to pytest by check, test-host and test-vcan.
 
 VENV        ?= .venv
 PYTHON      ?= $(VENV)/bin/python
 PYTEST_ARGS ?=
+# the unit tests (the layout move puts them in tests/unit)
+CHECK_PATHS ?= tests/test_bench_sequential.py tests/test_can_estop_trace.py tests/test_can_link.py tests/test_can_link_fd.py tests/test_can_multibus.py tests/test_can_rooms.py tests/test_commission.py tests/test_config.py tests/test_control.py tests/test_daemon_guards.py tests/test_extras.py tests/test_hardening_can.py tests/test_hardening_input.py tests/test_journal.py tests/test_kernel.py tests/test_lift_sequence.py tests/test_loop_stall.py tests/test_machine.py tests/test_model.py tests/test_obstacle_paths.py tests/test_perf_core.py tests/test_plots.py tests/test_properties_input.py tests/test_protocol_codec.py tests/test_protocol_dbc.py tests/test_protocol_fd.py tests/test_protocol_node.py tests/test_run_phaselock.py tests/test_runtime_loop.py tests/test_runtime_phaselock.py tests/test_runtime_selector.py tests/test_selection_beam.py tests/test_sim.py tests/test_supervisor.py tests/test_trajectory_file.py tests/test_zenoh_config.py tests/test_zenoh_link.py
 
-.PHONY: demo venv test test-host test-vcan vcan-setup
+.PHONY: demo venv check test test-host test-vcan vcan-setup
 
 venv:
 	test -x $(PYTHON) || python3 -m venv $(VENV)
@@ -23,6 +27,9 @@ DEMO_DIR ?= out/demo
 demo: venv
 	mkdir -p $(DEMO_DIR)
 	$(VENV)/bin/amr-hil run --compare --report $(DEMO_DIR)
+
+check:
+	$(PYTHON) -m pytest -q -p no:cacheprovider $(CHECK_PATHS) $(PYTEST_ARGS)
 
 test: venv vcan-setup
 	$(MAKE) --no-print-directory test-host
