@@ -120,9 +120,9 @@ def cmd_bench(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amrd", description="Smooth switching-constraint controller of an articulated mobile robot")
-    from .version import version_string
+    from .version import VersionAction
 
-    p.add_argument("--version", action="version", version=version_string("amrd"))
+    p.add_argument("--version", action=VersionAction, prog="amrd")
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("check-config", help="validate robot build files")

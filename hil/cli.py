@@ -33,9 +33,9 @@ from amrd.pipes import quiet_pipe
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amr-hil", description="HIL: the amrd daemon against a pymunk plant, "
                                 "virtual segment nodes on CAN and a mocap emulator on zenoh (loopback only).")
-    from amrd.version import version_string
+    from amrd.version import VersionAction
 
-    p.add_argument("--version", action="version", version=version_string("amr-hil"))
+    p.add_argument("--version", action=VersionAction, prog="amr-hil")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     def common(q):

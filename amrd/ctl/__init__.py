@@ -79,9 +79,9 @@ def _robot(s: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amrctl", description="Command-line client of the amrd controller daemon (zenoh)")
-    from ..version import version_string
+    from ..version import VersionAction
 
-    p.add_argument("--version", action="version", version=version_string("amrctl"))
+    p.add_argument("--version", action=VersionAction, prog="amrctl")
     g = p.add_argument_group("zenoh connection (as in zenoh's z_get / z_sub)")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})")
