@@ -338,6 +338,9 @@ def _serve(sc, args) -> int:
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
+    from amrd.runtime import journal
+
+    journal.configure("info")  # the daemon's journal lines on stderr, with time and level, as amrd run writes them
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         run = HilRun(sc, opts)

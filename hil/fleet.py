@@ -208,6 +208,7 @@ class Fleet:
             self._start_all()
             try:
                 self._wait_all_running()
+                self.announce(self.banner())
                 window = self._measure()
             finally:  # the runs end on their own (bounded by their duration); never leave them behind
                 deadline = time.monotonic() + o.duration + START_TIMEOUT_S + JOIN_MARGIN_S
@@ -223,6 +224,16 @@ class Fleet:
                 self.room.close()
             if self.router is not None:
                 self.router.stop()
+
+    announce = staticmethod(lambda lines: None)  # the shell prints the banner (amr-hil fleet)
+
+    def banner(self) -> list[str]:
+        """Where the control room connects while the robots run: the router's endpoint and amrctl's flags."""
+        user = f" --user {self.o.room_auth[0]} --password-file FILE" if self.o.room_auth else ""
+        ctl = f"amrctl -e {self.router_endpoint} --no-multicast-scouting{user}"
+        return [f"amr-hil fleet: {len(self.names)} robots ({', '.join(self.names)}) behind the router "
+                f"{self.router_endpoint}",
+                f"amr-hil fleet: try: {ctl} list ; {ctl} monitor --all ; {ctl} -r {self.names[0]} status"]
 
     def _robot_options(self, i: int, name: str) -> dict:
         o = self.o

@@ -74,7 +74,10 @@ def run(args) -> int:
                             controller=args.controller, router=args.router, acl_file=args.acl,
                             daemon_auth=creds.get("daemon"), room_auth=creds.get("room"), outage=outage,
                             rate_hz=args.rate, robot_process=not args.one_process)
-        m = Fleet(opts).run()
+        fleet = Fleet(opts)
+        fleet.announce = lambda lines: print("\n".join(lines), file=sys.stderr if args.json else sys.stdout,
+                                             flush=True)
+        m = fleet.run()
     except (ValueError, ConfigError) as e:
         print(f"amr-hil fleet: {e}", file=sys.stderr)
         return 2

@@ -238,3 +238,20 @@ def test_hil_help_hides_the_internal_stepper():
     assert r.returncode == 0 and "stepper" not in r.stdout and "SUPPRESS" not in r.stdout
     r = subprocess.run([str(BIN / "amr-hil"), "stepper", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "--zenoh-port" in r.stdout
+
+
+def test_fleet_banner_gives_the_router_endpoint():
+    """`amr-hil fleet` prints the router it started and amrctl commands that reach every robot through it."""
+    import shlex
+
+    from hil.fleet import Fleet, FleetOptions
+
+    for auth in (None, ("room", "pw")):
+        f = Fleet(FleetOptions(robots=3, router="tcp/127.0.0.1:7555", room_auth=auth))
+        up, hint = f.banner()
+        assert "tcp/127.0.0.1:7555" in up and "amr1, amr2, amr3" in up
+        cmds = hint.split("try: ", 1)[1].split(" ; ")
+        parsed = [build_parser().parse_args(shlex.split(c)[1:]) for c in cmds]
+        assert [a.verb for a in parsed] == ["list", "monitor", "status"] and parsed[1].all
+        assert all(a.connect == ["tcp/127.0.0.1:7555"] and a.no_multicast_scouting for a in parsed)
+        assert all(a.user == (auth[0] if auth else None) for a in parsed)
