@@ -184,7 +184,7 @@ def test_commission_pose_without_stream_is_one_line_and_sends_nothing():
 
 @pytest.mark.parametrize("argv, code, text", [
     (["--build", "no-such-build"], 2, "no shipped build named"),
-    (["--build", "paper-n8", "--can-interface", "udp_multicast"], 1, "udp_multicast is not allowed"),
+    (["--build", "paper-n8", "--can-interface", "udp_multicast"], 2, "udp_multicast is not allowed"),  # as amrd run
     (["--build", "paper-n8", "--out", "/nonexistent-folder/x.yaml"], 2, "does not exist"),
 ])
 def test_commission_user_errors_are_one_line(argv, code, text):
