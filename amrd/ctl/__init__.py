@@ -22,8 +22,8 @@ from amrd.pipes import quiet_pipe
 from .completion import add_parser as add_completion, completion_script
 from .examples import add_examples
 from .faults import group_faults
-from .stream import add_parsers as add_stream, run_stream_verb
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target, status_exit
+from .stream import add_parsers as add_stream, run_stream_verb
 
 __all__ = ["main", "build_parser"]
 

@@ -22,7 +22,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     "foxglove": ("amrctl foxglove            # then open ws://127.0.0.1:8765 in Foxglove",),
     "plot": ("amrctl plot run.jsonl --out figures/", "amrctl plot run.mcap --out figures/"),
     "commission": ("amrctl commission --build /etc/amrd/paper-n8.yaml",
-                   "amrctl commission --build paper-n8 --can-interface socketcan --can-channel can0 --out calibrated.yaml"),
+                   "amrctl commission --build paper-n8 --can-interface socketcan --can-channel can0 "
+                   "--out calibrated.yaml"),
     "call": ("amrctl call status", "amrctl call trajectory '{\"type\": \"line\", \"speed\": 0.02}'"),
     "hz": ("amrctl hz state", "amrctl hz event --duration 10", "amrctl hz 'amr/*/state' --window 500"),
     "echo": ("amrctl echo state --count 1", "amrctl echo state --field timing.lateness_us.p99",
@@ -32,7 +33,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
 }
 
 
-def add_examples(sub: argparse._SubParsersAction) -> None:
+def add_examples(sub) -> None:
     """Give each verb's parser its examples as the epilog (kept as written: RawDescriptionHelpFormatter)."""
     for verb, p in sub.choices.items():
         lines = EXAMPLES.get(verb)

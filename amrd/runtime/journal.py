@@ -84,8 +84,13 @@ class RateLimit(logging.Filter):
         super().__init__()
         self.burst, self.interval_s, self.clock = burst, interval_s, clock
         self._state: dict[str, list] = {}  # kind -> [window start, lines in window, dropped]
+        self._lock = threading.Lock()  # the report timer's thread reads what the loggers' threads count
 
     def filter(self, record: logging.LogRecord) -> bool:
+        with self._lock:
+            return self._pass(record)
+
+    def _pass(self, record: logging.LogRecord) -> bool:
         kind = getattr(record, "kind", None) or record.getMessage()[:40]
         now = self.clock()
         st = self._state.get(kind)
@@ -106,10 +111,11 @@ class RateLimit(logging.Filter):
         count then reset (the timer's report; the next line of the kind is not marked again)."""
         now = self.clock() if now is None else now
         out = []
-        for kind, st in self._state.items():
-            if st[2]:
-                out.append((kind, st[2], now - st[0]))
-                st[2] = 0
+        with self._lock:
+            for kind, st in self._state.items():
+                if st[2]:
+                    out.append((kind, st[2], now - st[0]))
+                    st[2] = 0
         return out
 
 
