@@ -179,13 +179,15 @@ def event_fields(kind: str, state: str, detail: dict | None) -> dict[str, str]:
 
 
 class JournalSocketHandler(logging.Handler):
-    """Each record as one datagram to journald's native socket; a record the socket refuses (journald gone,
-    the entry too large for a datagram) goes to `fallback` (a handler writing `<P>message` on stderr)."""
+    """Each record as one datagram to journald's native socket; a record the socket refuses (journald gone or
+    its queue full: the socket never blocks; the entry too large for a datagram) goes to `fallback` (a handler
+    writing `<P>message` on stderr)."""
 
     def __init__(self, path: str = JOURNAL_SOCKET, fallback: logging.Handler | None = None):
         super().__init__()
         self.path = path
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)  # a busy journald never stalls the control loop: the line goes to stderr
         self.fallback = fallback
         self.failed = 0
 
