@@ -340,7 +340,7 @@ def _serve(sc, args) -> int:
 
     from amrd.runtime import journal
 
-    journal.configure("info")  # the daemon's journal lines on stderr, with time and level, as amrd run writes them
+    journal.configure("notice")  # the daemon's state changes, warnings and errors on stderr, with time and level
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         run = HilRun(sc, opts)

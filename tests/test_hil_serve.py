@@ -28,12 +28,16 @@ class Session:
         self.proc = subprocess.Popen(HIL + ["run", "--serve", "--listen", self.endpoint, "--duration", str(duration)],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
+        self.err_lines: list[str] = []  # drained as it comes: a full stderr pipe would stall the served robot
+        self._reader = threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True)
         self._reader.start()
+        self._err_reader = threading.Thread(target=self._read, args=(self.proc.stderr, self.err_lines), daemon=True)
+        self._err_reader.start()
 
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
+    @staticmethod
+    def _read(stream, into: list) -> None:
+        for line in stream:
+            into.append(line.rstrip("\n"))
 
     def wait_up(self) -> str:
         end = time.monotonic() + UP_TIMEOUT_S
@@ -70,7 +74,8 @@ class Session:
             self.proc.kill()
             self.proc.wait(timeout=10)
         self._reader.join(timeout=5)
-        return self.proc.returncode, "\n".join(self.lines), self.proc.stderr.read()
+        self._err_reader.join(timeout=5)
+        return self.proc.returncode, "\n".join(self.lines), "\n".join(self.err_lines)
 
 
 @pytest.fixture
