@@ -93,10 +93,15 @@ def test_status_no_daemon_exit_3():
     assert rc == 3 and "cannot reach amrd" in err
 
 
-def test_monitor_json_lines(fake):
-    th = fake.publish(duration=1.5)
-    rc, out, err = run(fake.args + ["monitor", "--json", "--duration", "1.0"])
+def _stop(fake, th) -> None:
+    fake.stopping.set()
     th.join(timeout=3)
+
+
+def test_monitor_json_lines(fake):
+    th = fake.publish(duration=10.0)  # longer than amrctl's start-up under load; ended when it is done
+    rc, out, err = run(fake.args + ["monitor", "--json", "--duration", "1.0"])
+    _stop(fake, th)
     assert rc == 0, err
     lines = [json.loads(x) for x in out.splitlines()]
     kinds = [x["key"] for x in lines]
@@ -109,9 +114,9 @@ def test_monitor_json_lines(fake):
 def test_monitor_piped_prints_lines(fake):
     """Not a terminal (a StringIO, no console): a line per telemetry sample period and per event, no cursor
     control, not cut at 80 columns."""
-    th = fake.publish(duration=1.5)
+    th = fake.publish(duration=10.0)
     rc, out, err = run(fake.args + ["monitor", "--duration", "1.0"])
-    th.join(timeout=3)
+    _stop(fake, th)
     assert rc == 0, err
     assert "\x1b[" not in out
     states = [x for x in out.splitlines() if " state=" in x]
@@ -135,9 +140,9 @@ def test_monitor_all_piped_not_cut(fake):
 
 
 def test_hz_reports_the_rate(fake):
-    th = fake.publish(duration=2.5, hz=50.0)
+    th = fake.publish(duration=10.0, hz=50.0)
     rc, out, err = run(fake.args + ["hz", "state", "--duration", "2.2", "--json"])
-    th.join(timeout=3)
+    _stop(fake, th)
     assert rc == 0, err
     rows = [json.loads(x) for x in out.splitlines()]
     assert len(rows) >= 2 and all(r["key"] == "amr/amr1/state" for r in rows)
