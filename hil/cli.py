@@ -382,6 +382,9 @@ def _serve(sc, args) -> int:
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
+    from amrd.runtime import journal
+
+    journal.configure("notice")  # the daemon's state changes, warnings and errors on stderr, with time and level
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         _miswired(sc, args, opts)

@@ -93,10 +93,15 @@ def test_status_no_daemon_exit_3():
     assert rc == 3 and "cannot reach amrd" in err
 
 
-def test_monitor_json_lines(fake):
-    th = fake.publish(duration=1.5)
-    rc, out, err = run(fake.args + ["monitor", "--json", "--duration", "1.0"])
+def _stop(fake, th) -> None:
+    fake.stopping.set()
     th.join(timeout=3)
+
+
+def test_monitor_json_lines(fake):
+    th = fake.publish(duration=10.0)  # longer than amrctl's start-up under load; ended when it is done
+    rc, out, err = run(fake.args + ["monitor", "--json", "--duration", "1.0"])
+    _stop(fake, th)
     assert rc == 0, err
     lines = [json.loads(x) for x in out.splitlines()]
     kinds = [x["key"] for x in lines]
@@ -109,9 +114,9 @@ def test_monitor_json_lines(fake):
 def test_monitor_piped_prints_lines(fake):
     """Not a terminal (a StringIO, no console): a line per telemetry sample period and per event, no cursor
     control, not cut at 80 columns."""
-    th = fake.publish(duration=1.5)
+    th = fake.publish(duration=10.0)
     rc, out, err = run(fake.args + ["monitor", "--duration", "1.0"])
-    th.join(timeout=3)
+    _stop(fake, th)
     assert rc == 0, err
     assert "\x1b[" not in out
     states = [x for x in out.splitlines() if " state=" in x]
@@ -135,9 +140,9 @@ def test_monitor_all_piped_not_cut(fake):
 
 
 def test_hz_reports_the_rate(fake):
-    th = fake.publish(duration=2.5, hz=50.0)
+    th = fake.publish(duration=10.0, hz=50.0)
     rc, out, err = run(fake.args + ["hz", "state", "--duration", "2.2", "--json"])
-    th.join(timeout=3)
+    _stop(fake, th)
     assert rc == 0, err
     rows = [json.loads(x) for x in out.splitlines()]
     assert len(rows) >= 2 and all(r["key"] == "amr/amr1/state" for r in rows)
@@ -238,3 +243,20 @@ def test_hil_help_hides_the_internal_stepper():
     assert r.returncode == 0 and "stepper" not in r.stdout and "SUPPRESS" not in r.stdout
     r = subprocess.run([str(BIN / "amr-hil"), "stepper", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "--zenoh-port" in r.stdout
+
+
+def test_fleet_banner_gives_the_router_endpoint():
+    """`amr-hil fleet` prints the router it started and amrctl commands that reach every robot through it."""
+    import shlex
+
+    from hil.fleet import Fleet, FleetOptions
+
+    for auth in (None, ("room", "pw")):
+        f = Fleet(FleetOptions(robots=3, router="tcp/127.0.0.1:7555", room_auth=auth))
+        up, hint = f.banner()
+        assert "tcp/127.0.0.1:7555" in up and "amr1, amr2, amr3" in up
+        cmds = hint.split("try: ", 1)[1].split(" ; ")
+        parsed = [build_parser().parse_args(shlex.split(c)[1:]) for c in cmds]
+        assert [a.verb for a in parsed] == ["list", "monitor", "status"] and parsed[1].all
+        assert all(a.connect == ["tcp/127.0.0.1:7555"] and a.no_multicast_scouting for a in parsed)
+        assert all(a.user == (auth[0] if auth else None) for a in parsed)

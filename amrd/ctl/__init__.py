@@ -24,8 +24,8 @@ from .examples import add_examples
 from .faults import group_faults
 from .manual import MANUAL_VERBS, add_parsers as add_manual, request as manual_request
 from .nodes import add_parser as add_nodes, healthy as node_healthy, run_nodes
-from .stream import add_parsers as add_stream, run_stream_verb
 from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target, status_exit
+from .stream import add_parsers as add_stream, run_stream_verb
 
 __all__ = ["main", "build_parser"]
 

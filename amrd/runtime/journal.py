@@ -84,8 +84,13 @@ class RateLimit(logging.Filter):
         super().__init__()
         self.burst, self.interval_s, self.clock = burst, interval_s, clock
         self._state: dict[str, list] = {}  # kind -> [window start, lines in window, dropped]
+        self._lock = threading.Lock()  # the report timer's thread reads what the loggers' threads count
 
     def filter(self, record: logging.LogRecord) -> bool:
+        with self._lock:
+            return self._pass(record)
+
+    def _pass(self, record: logging.LogRecord) -> bool:
         kind = getattr(record, "kind", None) or record.getMessage()[:40]
         now = self.clock()
         st = self._state.get(kind)
@@ -106,10 +111,11 @@ class RateLimit(logging.Filter):
         count then reset (the timer's report; the next line of the kind is not marked again)."""
         now = self.clock() if now is None else now
         out = []
-        for kind, st in self._state.items():
-            if st[2]:
-                out.append((kind, st[2], now - st[0]))
-                st[2] = 0
+        with self._lock:
+            for kind, st in self._state.items():
+                if st[2]:
+                    out.append((kind, st[2], now - st[0]))
+                    st[2] = 0
         return out
 
 
@@ -173,13 +179,15 @@ def event_fields(kind: str, state: str, detail: dict | None) -> dict[str, str]:
 
 
 class JournalSocketHandler(logging.Handler):
-    """Each record as one datagram to journald's native socket; a record the socket refuses (journald gone,
-    the entry too large for a datagram) goes to `fallback` (a handler writing `<P>message` on stderr)."""
+    """Each record as one datagram to journald's native socket; a record the socket refuses (journald gone or
+    its queue full: the socket never blocks; the entry too large for a datagram) goes to `fallback` (a handler
+    writing `<P>message` on stderr)."""
 
     def __init__(self, path: str = JOURNAL_SOCKET, fallback: logging.Handler | None = None):
         super().__init__()
         self.path = path
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)  # a busy journald never stalls the control loop: the line goes to stderr
         self.fallback = fallback
         self.failed = 0
 
