@@ -192,13 +192,17 @@ def test_commission_user_errors_are_one_line(argv, code, text):
     assert rc == code and err.count("\n") == 1 and text in err and "Traceback" not in err
 
 
-def test_commission_fd_build_refused_one_line(tmp_path):
+def test_commission_fd_build_speaks_protocol_2_on_the_bus(tmp_path):
+    """An FD build is commissioned (protocol 2), not refused: on a channel where nothing answers, the
+    procedure reaches the bus and reports every node missing (the FD procedure itself: tests/test_commission.py)."""
     import yaml
 
     p = tmp_path / "fd.yaml"
     p.write_text(yaml.safe_dump(B.with_changes(can={"fd": True}).raw, sort_keys=False))
-    rc, out, err = ctl("commission", "--build", str(p))
-    assert rc == 2 and err.count("\n") == 1 and "can.fd" in err
+    rc, out, err = ctl("commission", "--build", str(p), "--can-interface", "virtual",
+                       "--can-channel", f"amrctl-fd-{uuid.uuid4().hex[:10]}")
+    assert rc == 1 and "can.fd" not in err and "commissioning paper-n8" in err
+    assert out.count("[missing_node]") == B.n
 
 
 def test_realtime_wait_is_bounded_and_aborts_once():
