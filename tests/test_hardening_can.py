@@ -221,7 +221,7 @@ def test_spoofed_out_of_limit_feedback_under_flood_is_acted_on_within_a_few_tick
     assert ls.d.reading.counters["unknown_frames"] >= 28 * FLOOD_PER_TICK
     n = ticks_until(ls, lambda: ls.d.state != "RUNNING", 10, each=lambda j: each(29 + j))
     assert n is not None and n <= 2, n
-    assert ls.d.state == "STOPPED" and "joint angle" in ls.d.stop_reason
+    assert ls.d.state == "STOPPED" and "joint 3 (node 3)" in ls.d.stop_reason and "beyond the limit" in ls.d.stop_reason
 
 
 def test_flood_beyond_the_drain_budget_faults_can_rx_overload():
