@@ -28,6 +28,12 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     "hz": ("amrctl hz state", "amrctl hz event --duration 10", "amrctl hz 'amr/*/state' --window 500"),
     "echo": ("amrctl echo state --count 1", "amrctl echo state --field timing.lateness_us.p99",
              "amrctl echo event --field msg", "amrctl echo state --field w.0 --duration 5 > x.txt"),
+    "nodes": ("amrctl nodes", "amrctl nodes --json | python3 -m json.tool",
+              "amrctl nodes >/dev/null || echo 'a node is silent or faulted'"),
+    "home": ("amrctl home                 # every joint back to 0 at a reduced rate, then IDLE",
+             "amrctl home --rate 0.1"),
+    "jog": ("amrctl jog 3 -0.1            # joint 3 at -0.1 rad/s for 1 s",
+            "amrctl jog 3 0.1 --duration 2"),
     "completion": ("amrctl completion bash > ~/.local/share/bash-completion/completions/amrctl",
                    "source <(amrctl completion zsh)"),
 }

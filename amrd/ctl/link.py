@@ -14,14 +14,16 @@ from amrd.io.zenoh_config import ZenohConfigError, make_config, zenoh_error_text
 
 EXIT_OK, EXIT_ERR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 EXIT_FAULT, EXIT_ESTOP = 4, 5
-STATE_EXIT = {"IDLE": EXIT_OK, "RUNNING": EXIT_OK, "STOPPED": EXIT_OK, "FAULT": EXIT_FAULT, "ESTOP": EXIT_ESTOP}
+STATE_EXIT = {"IDLE": EXIT_OK, "RUNNING": EXIT_OK, "STOPPED": EXIT_OK, "MANUAL": EXIT_OK, "FAULT": EXIT_FAULT, "ESTOP": EXIT_ESTOP}
 
 
 def status_exit(result) -> int:
-    """`amrctl status`'s exit code from the daemon's state: 0 IDLE/RUNNING/STOPPED, 4 FAULT, 5 ESTOP, 1 a state
+    """`amrctl status`'s exit code from the daemon's state: 0 IDLE/RUNNING/STOPPED/MANUAL, 4 FAULT, 5 ESTOP, 1 a state
     this amrctl does not know (or no state in the reply)."""
     state = result.get("state") if isinstance(result, dict) else None
     return STATE_EXIT.get(state, EXIT_ERR)
+
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
