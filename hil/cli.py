@@ -361,7 +361,7 @@ def _compare(sc, args, run, m: dict) -> dict:
     """
     from amrd.metrics import avoidance_gain, jump_ratio
 
-    from .metrics import true_clearance
+    from .metrics import compare_verdict, true_clearance
     from .runner import GROUNDED_BASELINE, HilRun, RunOptions
 
     first = run.build.controller
@@ -399,29 +399,6 @@ def _compare(sc, args, run, m: dict) -> dict:
     doc = {"smooth": sm, "previous": pr, "grounded": gr, "jump_ratio": ratio}
     doc["verdict"] = compare_verdict(doc)
     return doc
-
-
-def compare_verdict(doc: dict) -> dict:
-    """The verdict of a --compare run: both controllers collision-free, each clearer of the obstacle than the
-    grounded baseline after t_2 (avoidance_gain_m > 0), and the smooth controller's joint-rate jump at the
-    switching ticks below the previous controller's. {pass, why}."""
-    sm, pr = doc["smooth"], doc["previous"]
-    why = []
-    for c, mm in (("smooth", sm), ("previous", pr)):
-        if mm.get("collisions"):
-            why.append(f"{c} collides ({mm['collisions']} ticks)")
-        g = mm.get("avoidance_gain_m")
-        if g is not None and not g > 0:
-            why.append(f"{c} no clearer than grounded (avoidance_gain_m {g:.3f} m)")
-    r = doc["jump_ratio"].get("jump_at_switch_phi_dot")
-    if r is not None and not r > 1:
-        why.append(f"smooth's phi_dot jump at the switches not below previous's (ratio {r:.2f})")
-    if why:
-        return {"pass": False, "why": "; ".join(why)}
-    gains = ", ".join(f"{c} {1e3 * mm['avoidance_gain_m']:+.0f} mm" for c, mm in (("smooth", sm), ("previous", pr))
-                      if mm.get("avoidance_gain_m") is not None)
-    jump = f"{r:.0f}x smaller jumps in phi_dot at the switches" if r is not None else "no switch in the smooth run"
-    return {"pass": True, "why": f"no collision, clearance over grounded after t_2: {gains}; smooth: {jump}"}
 
 
 def _soak_summary(m: dict) -> dict:

@@ -135,3 +135,23 @@ def test_plant_stability_read_from_the_plant_or_empty():
     assert plant_stability(Bare()) == {"tip_events": [], "stability_margin_plant_min_m": None}
     assert plant_stability(Tipping()) == {"tip_events": [{"t": 3.2, "grounded": [1, 2], "margin_m": -0.004}],
                                           "stability_margin_plant_min_m": -0.004}
+
+
+def test_compare_verdict_fails_on_a_collision_no_gain_or_no_smoother_switch():
+    from hil.metrics import compare_verdict
+
+    def doc(**over):
+        sm = {"collisions": 0, "avoidance_gain_m": 0.09}
+        pr = {"collisions": 0, "avoidance_gain_m": 0.08}
+        d = {"smooth": sm, "previous": pr, "jump_ratio": {"jump_at_switch_phi_dot": 128.0}}
+        for k, v in over.items():
+            c, key = k.split("__")
+            (d[c] if c != "ratio" else d["jump_ratio"])[key] = v
+        return d
+
+    ok = compare_verdict(doc())
+    assert ok["pass"] and "+90 mm" in ok["why"] and "128x" in ok["why"]
+    assert not compare_verdict(doc(previous__collisions=3))["pass"]
+    assert not compare_verdict(doc(smooth__avoidance_gain_m=-0.001))["pass"]
+    bad = compare_verdict(doc(ratio__jump_at_switch_phi_dot=0.9))
+    assert not bad["pass"] and "ratio 0.90" in bad["why"]
