@@ -70,7 +70,7 @@ def snapshot(d, now: float) -> SimpleNamespace:
         s=d.s, V=d.V, d_min=d.d_min, kappa=d.kappa, margin=d.margin, obstacles=d.obstacles,
         obstacle_vel=d.obstacle_vel, faults=list(d.faults), stop_reason=d.stop_reason,
         pose_guard=_Age(d.pose_guard.age(now)), pose_seq=d.pose_seq, ticks=d.ticks, tick_ring=d.tick_ring,
-        pose_clock=d.intake.clock.report(),
+        pose_clock=d.intake.clock.report(), t_wall=d.wall.now(),
         sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late,
         selector=SimpleNamespace(worker=d.selector.worker))
 
@@ -92,7 +92,7 @@ def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:
     loop = d.loop
     t = now - d.t_open
     return {
-        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t), "t_wall": f(d.wall.now()),
+        "v": pl.PAYLOAD_VERSION, "seq": seq, "t": f(t), "t_wall": f(d.t_wall),
         "t_ctrl": f(now - d.t_start) if d.t_start is not None and d.state == RUNNING else None,
         "state": d.state,
         "w": fl(d.w) if d.w is not None else None, "w_d": fl(d.w_d),
