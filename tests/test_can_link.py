@@ -95,7 +95,11 @@ def test_missing_heartbeat_and_feedback_become_faults(link_pair):
     for t in range(link.fb_syncs + 1):
         link.write(cmd(b), t, 0.05 + 0.01 * t)
     r = link.read(1.0)
-    assert "node1_heartbeat" in r.faults and "node1_feedback" in r.faults
+    # every node silent at once: one cause, one bus fault (not a feedback and a heartbeat fault per node)
+    assert r.faults == ["can_bus_silent"]
+    ev = [e for e in r.events if e[0] == "can_bus_silent"]
+    assert len(ev) == 1 and ev[0][1] == (f"no feedback from any node on {b.can.channel} for 1000 ms: "
+                                                   f"bus, cable, power or the host")
 
 
 def test_error_frames_bus_off_unknown_and_short_frames_counted(link_pair):
@@ -226,3 +230,60 @@ def test_fast_paths_match_the_general_codec_path():
             lk.close()
         for bus in buses:
             bus.shutdown()
+
+
+def _answer_all(b, link, peer, t, skip=()):
+    """One tick: the link's Sync, every node but `skip` answers with Feedback (+ WheelFeedback) and a Heartbeat."""
+    link.write(cmd(b), t, 0.01 * t)
+    drain(peer)
+    for i, nid in enumerate(link.node_ids):
+        if nid in skip:
+            continue
+        peer.send(fp.to_can_message(fp.Feedback(nid, 0.0, 0.0, fp.PitchState.GROUNDED, fp.Fault.NONE, 0)))
+        peer.send(fp.to_can_message(fp.Heartbeat(nid, fp.NodeState.PRE_OPERATIONAL, 0, 1, 2, 5)))
+    return link.read(0.01 * t)
+
+
+def test_some_nodes_silent_stay_node_faults_all_silent_is_one_bus_fault_then_clears(link_pair):
+    b, link, peer = link_pair
+    for t in range(3):
+        assert _answer_all(b, link, peer, t).faults == []
+    for t in range(3, 3 + link.fb_syncs + 2):
+        r = _answer_all(b, link, peer, t, skip={2, 5})
+    assert r.faults == ["node2_feedback", "node5_feedback"]  # two nodes: their own faults, no bus fault
+    for t in range(t + 1, t + 1 + link.fb_syncs + 2):
+        r = _answer_all(b, link, peer, t, skip=set(link.node_ids))
+    assert r.faults == ["can_bus_silent"]
+    assert [e[0] for e in r.events].count("can_bus_silent") <= 1
+    r = _answer_all(b, link, peer, t + 1)
+    assert r.faults == []
+
+
+@pytest.mark.parametrize("how", ["error_frame", "bus_state"])
+def test_error_passive_bus_is_one_bus_fault_and_error_active_clears_it(link_pair, how):
+    b, link, peer = link_pair
+    if how == "error_frame":  # SocketCAN: controller problem, data[1] = CAN_ERR_CRTL_RX_PASSIVE | _TX_PASSIVE
+        peer.send(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes([0, 0x30, 0, 0, 0, 0, 0, 0])))
+    else:  # python-can's own bus state
+        link._bus.__class__ = type("PassiveBus", (type(link._bus),), {"state": property(lambda s: can.BusState.PASSIVE)})
+    r = link.read(0.01)
+    assert r.faults == ["can_bus_passive"]
+    assert "error-passive" in [e[1] for e in r.events if e[0] == "can_bus_passive"][0]
+    for t in range(1, 2 + link.fb_syncs):  # the nodes go quiet on a passive bus: its fault, not theirs
+        link.write(cmd(b), t, 0.01 * t)
+    assert link.read(0.5).faults == ["can_bus_silent", "can_bus_passive"]
+    if how == "error_frame":
+        peer.send(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes([0, 0x40, 0, 0, 0, 0, 0, 0])))
+        assert link.read(0.51).faults == ["can_bus_silent"]  # error-active again; the nodes still silent
+    else:
+        link.reset(0.51)
+        assert "can_bus_passive" in link.read(0.51).faults  # the backend still says passive: reported again
+
+
+def test_bus_off_takes_the_silence_of_its_nodes_on_itself(link_pair):
+    b, link, peer = link_pair
+    peer.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+    for t in range(1, 3 + link.fb_syncs):
+        link.write(cmd(b), t, 0.01 * t)
+    r = link.read(1.0)
+    assert r.faults == ["can_bus_off", "can_bus_silent"]  # no per-node feedback / heartbeat faults

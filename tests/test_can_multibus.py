@@ -315,3 +315,30 @@ def test_busload_targets_met_on_two_fd_buses_not_on_one():
     bad = subprocess.run([sys.executable, "-m", "firmware_protocol.busload", "--buses", "9", "8"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "buses must be 1..n_nodes (8), got 9" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_every_node_of_bus_b_silent_is_one_fault_naming_can1_and_bus_a_stays_clean(linked):
+    b, link, w = linked
+    groups = [x["nodes"] for x in BUSES]
+    for t in range(3):
+        link.write(cmd(b), t, t * 0.01)
+        answer(w, groups)
+        assert link.read(t * 0.01).faults == []
+    ev = []
+    for t in range(3, 3 + link.fb_syncs + 2):
+        link.write(cmd(b), t, t * 0.01)
+        answer(w, groups, skip=set(BUSES[1]["nodes"]))
+        r = link.read(t * 0.01)
+        ev += [e for e in r.events if e[0] == "can_bus_silent"]
+    assert len(ev) == 1 and ev[0][1].startswith("no feedback from any node on can1 for ")  # once, at its onset
+    assert ev[0][1].endswith(" ms: bus, cable, power or the host") and ev[0][2]["channel"] == "can1"
+    assert r.faults == ["can_bus_silent:can1"]
+
+
+def test_error_passive_bus_b_is_its_own_fault_naming_can1(linked):
+    b, link, w = linked
+    w.peers[1].send(can.Message(is_error_frame=True, arbitration_id=0x004, data=bytes([0, 0x20, 0, 0, 0, 0, 0, 0]),
+                                is_extended_id=False))
+    r = link.read(0.01)
+    assert r.faults == ["can_bus_passive:can1"]
+    assert [e[2]["channel"] for e in r.events if e[0] == "can_bus_passive"] == ["can1"]

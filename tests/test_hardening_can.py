@@ -275,10 +275,10 @@ def test_feedback_that_waited_in_the_queue_is_stale_by_its_own_timestamp():
     bus.q += [feedback(nid, t_before - 0.001) for nid in link.node_ids]
     r = link.read(0.2)
     assert np.isfinite(r.phi).all()
-    assert {f"node{nid}_feedback" for nid in link.node_ids} <= set(r.faults)
+    assert "can_bus_silent" in r.faults  # every node stale at once: one bus fault
     # stamped now: answers the last Sync
     bus.q += [feedback(nid, time.time()) for nid in link.node_ids]
-    assert not [f for f in link.read(0.21).faults if f.endswith("_feedback")]
+    assert not [f for f in link.read(0.21).faults if f.endswith("_feedback") or f == "can_bus_silent"]
     link.close()
 
 
@@ -291,7 +291,7 @@ def test_feedback_without_a_timestamp_counts_at_its_read_time():
     for t in range(link.fb_syncs + 2):
         link.write(cmd, t, 0.01 * t)
     bus.q += [feedback(nid, 0.0) for nid in link.node_ids]
-    assert not [f for f in link.read(0.2).faults if f.endswith("_feedback")]
+    assert not [f for f in link.read(0.2).faults if f.endswith("_feedback") or f == "can_bus_silent"]
     link.close()
 
 
@@ -308,11 +308,11 @@ def test_backend_clock_offset_is_mapped_to_the_host_clock():
     hw0 = 1000.0 - time.time()  # the device clock = wall - hw0... in device seconds: wall + (1000 - t0)
     link.write(cmd, 0, 0.0)
     bus.q += [feedback(nid, time.time() + hw0) for nid in link.node_ids]
-    assert not [f for f in link.read(0.01).faults if f.endswith("_feedback")]
+    assert not [f for f in link.read(0.01).faults if f.endswith("_feedback") or f == "can_bus_silent"]
     for t in range(1, link.fb_syncs + 3):
         link.write(cmd, t, 0.01 * t)
     bus.q += [feedback(nid, time.time() + hw0 - 0.5) for nid in link.node_ids]
-    assert "node1_feedback" in link.read(0.2).faults
+    assert "can_bus_silent" in link.read(0.2).faults
     link.close()
 
 

@@ -1,10 +1,10 @@
-"""The link's guards against the bus itself: another master on it, and sends that fail.
+"""The link's guards against the bus itself: another master on it, sends that fail, a bus as a whole.
 
 Owns: own-echo records and foreign-master detection (a valid host frame this link did not send is
 another master's; an EStop assertion another e-stop source: faults can_foreign_master /
 can_foreign_estop for can.foreign_master_hold_s), send accounting (consecutive failures: can_tx;
-the failure rate over safety.can_tx_failure_window_s: can_tx_rate) and the names of latched node
-faults. State and verdicts only; the link sends, receives and reports.
+the failure rate over safety.can_tx_failure_window_s: can_tx_rate), the bus as a whole (every node silent:
+can_bus_silent; error-passive: can_bus_passive) and the names of latched node faults. State and verdicts only; the link sends, receives and reports.
 """
 from __future__ import annotations
 
@@ -120,3 +120,44 @@ class ForeignWatch:
 def fault_names(f) -> str:
     """Latched node fault bits as `a|b` (the suffix of nodeK_faults:...)."""
     return "|".join(m.name.lower() for m in fp.Fault if m.value and (f & m) == m)
+
+
+class BusWatch:
+    """The buses as wholes. `groups`: per bus (its channel, None for the one bus of a build without
+    can.buses; the node indices on it). A bus whose every node left its last Syncs unanswered is silent (the
+    bus, its cable, its power or the host: one cause), one fault `can_bus_silent` instead of a feedback and
+    a heartbeat fault per node; a bus-off or error-passive controller likewise takes its nodes' silence on
+    itself. On several buses the fault names the channel (`can_bus_silent:can1`)."""
+
+    def __init__(self, groups: list, channel: str = "the CAN bus"):
+        self.groups = [(ch, list(idx)) for ch, idx in groups]
+        self.channel = str(channel)  # the one bus's name in messages
+        self.multi = len(self.groups) > 1
+        self.silent: set = set()  # channels silent at the last judgement
+
+    def name(self, fault: str, ch) -> str:
+        return f"{fault}:{ch}" if self.multi else fault
+
+    def judge(self, now: float, missing: list, last_fb, off: set, passive: set, event) -> tuple[list, set]:
+        """-> (bus fault names, indices of the nodes whose own feedback / heartbeat faults their bus
+        explains). `missing[i]`: node i left too many Syncs unanswered; `last_fb[i]`: daemon time of its last
+        Feedback; `off` / `passive`: channels bus-off / error-passive; `event`: the link's event report."""
+        faults, quiet = [], set()
+        for ch, idx in self.groups:
+            silent = bool(idx) and all(missing[i] for i in idx)
+            if silent:
+                faults.append(self.name("can_bus_silent", ch))
+                if ch not in self.silent:
+                    ms = 1e3 * (now - max(float(last_fb[i]) for i in idx))
+                    where = ch if ch is not None else self.channel
+                    event(now, "can_bus_silent", f"no feedback from any node on {where} for {ms:.0f} ms: bus, cable, "
+                          f"power or the host", {"channel": ch, "silent_ms": round(ms, 1), "nodes": len(idx)},
+                          force=True)
+                    self.silent.add(ch)
+            else:
+                self.silent.discard(ch)
+            if ch in passive:
+                faults.append(self.name("can_bus_passive", ch))
+            if silent or ch in off or ch in passive:
+                quiet.update(idx)
+        return faults, quiet

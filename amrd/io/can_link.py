@@ -21,6 +21,10 @@ missing heartbeats/feedback become counters, events and fault names (`BusReading
   can_foreign_master  a Sync / Command / Reset / EStop release this link did not send, in the last
                       can.foreign_master_hold_s: another master on the bus
   can_foreign_estop   an EStop assertion this link did not send (an e-stop button or another master)
+  can_bus_silent      every node of a bus left the last k Syncs unanswered at once (one cause: the bus, its
+                      cable, its power or the host), instead of their nodeK_feedback / nodeK_heartbeat
+  can_bus_passive     the controller is error-passive (error frame CAN_ERR_CRTL_*_PASSIVE or bus.state)
+                      (on several buses both name the channel: can_bus_silent:can1; amrd.io.can_guard.BusWatch)
   nodeK_feedback      node K has not answered the last k Syncs this link sent (k =
                       safety.feedback_missed_syncs, default feedback_timeout_s x rate_hz)
   nodeK_heartbeat     no Heartbeat from node K for safety.heartbeat_timeout_s
@@ -60,7 +64,7 @@ import firmware_protocol as fp
 
 from .. import calibration
 from ..runtime.ports import BusReading
-from .can_guard import ForeignWatch, TxAccount, fault_names
+from .can_guard import BusWatch, ForeignWatch, TxAccount, fault_names
 from .can_rx import CanReceiver
 from .can_setpoints import SetPointPipeline
 from .can_bus import bus_may_echo
@@ -127,6 +131,13 @@ class CanLink:
         self.rx = CanReceiver(self.proto, self.node_ids, slots, tables, self.ledger, self.sink, self.foreign,
                               self._trace, sec.rx_budget / build.rate_hz, self.fb_timeout, self.rx_overload_ticks)
         self.tx.bus = bus
+        # the buses as wholes: per channel (None: the one bus) the indices of its nodes
+        where = {k: x["channel"] for x in (sec.buses or []) for k in x["nodes"]}
+        chans = [x["channel"] for x in sec.buses] if sec.buses else [None]
+        self.buses = BusWatch([(c, [i for i, nid in enumerate(self.node_ids) if where.get(nid) == c])
+                               for c in chans], channel or sec.channel)
+        self._bus_state: dict = {}  # channel -> the backend's last reported can.BusState
+        self.rx.by_channel = self.buses.multi
 
     # ------------------------------------------------------------ lifecycle
     def open(self, now: float) -> None:
@@ -195,12 +206,16 @@ class CanLink:
             self.tx.send_msg(fp.EStop(False), now)
             self.tx.send_msg(fp.Reset(0, fp.ResetAction.CLEAR_FAULTS), now)
         self.rx.bus_off = False
+        self.rx.off.clear()
+        self.rx.passive.clear()
+        self._bus_state.clear()
 
     def read(self, now: float) -> BusReading:
         bus = self._bus
         rx = self.rx
         if bus is not None:
             rx.drain(bus, now)
+            self._poll_state(bus, now)
         faults = self._faults(now)
         events = self.sink.take()
         phi, phi_dot, rho, rho_dot = self.setpoints.reading(rx.phi, rx.phi_dot, rx.rho, rx.rho_dot)
@@ -210,15 +225,40 @@ class CanLink:
             faults=faults, events=events, counters=dict(self.counters),
         )
 
+    def _poll_state(self, bus, now: float) -> None:
+        """The backends' own bus state (python-can `bus.state`: ACTIVE / PASSIVE / ERROR = bus-off) of every
+        bus, acted on when it changes (a backend without one always says ACTIVE)."""
+        multi = getattr(bus, "buses", None)
+        pairs = zip(bus.names, multi) if multi is not None and hasattr(bus, "names") else ((None, bus),)
+        for ch, b in pairs:
+            try:
+                st = b.state
+            except Exception:  # a backend that cannot tell
+                continue
+            if st == self._bus_state.get(ch, can.BusState.ACTIVE):
+                continue
+            self._bus_state[ch] = st
+            rx = self.rx
+            if st == can.BusState.ERROR:
+                rx.off.add(ch)
+                if not rx.bus_off:
+                    on = f" on {ch}" if ch else ""
+                    self.sink.event(now, "can_bus_off", f"CAN controller is bus-off{on}", {"channel": ch}, force=True)
+                rx.bus_off = True
+            else:
+                rx.set_passive(ch, st == can.BusState.PASSIVE, now)
+
     def _faults(self, now) -> list[str]:
         rx, led = self.rx, self.ledger
         txa, foreign = self._txa, self.foreign
         tx_rate_bad = self.counters["tx_errors"] > 0 and txa.rate_bad(now)
         if (self._bus is not None and not rx.bus_off and txa.consecutive < self.tx_limit and not tx_rate_bad
-                and rx.rx_behind < self.rx_overload_ticks and now - foreign.master_t > self.foreign_hold
+                and rx.rx_behind < self.rx_overload_ticks and not rx.passive and now - foreign.master_t > self.foreign_hold
                 and now - foreign.estop_t > self.foreign_hold
                 and not any(rx.node_bad) and now - min(rx.last_hb.tolist()) <= self.hb_timeout
                 and not led.any_missing()):
+            if self.buses.silent:
+                self.buses.silent.clear()  # every bus answers again
             return []  # the common case: nothing to name (the loop below would find nothing)
         out = []
         if self._bus is None:
@@ -235,10 +275,13 @@ class CanLink:
             out.append("can_foreign_master")
         if foreign.estop_active(now):
             out.append("can_foreign_estop")
+        missing = [led.missing(i) for i in range(self.n)]
+        bus_faults, quiet = self.buses.judge(now, missing, rx.last_fb, rx.off, rx.passive, self.sink.event)
+        out += bus_faults
         for i, nid in enumerate(self.node_ids):
-            if now - rx.last_hb[i] > self.hb_timeout:
+            if i not in quiet and now - rx.last_hb[i] > self.hb_timeout:
                 out.append(f"node{nid}_heartbeat")
-            if led.missing(i):
+            if i not in quiet and missing[i]:
                 out.append(f"node{nid}_feedback")
             st = rx.node_state[i]
             if st in ("FAULT", "ESTOP"):

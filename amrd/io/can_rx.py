@@ -37,6 +37,10 @@ CAN_ERR_ACK = 0x020
 CAN_ERR_BUSOFF = 0x040
 CAN_ERR_BUSERROR = 0x080
 CAN_ERR_RESTARTED = 0x100
+# data[1] of a controller-problem error frame (CAN_ERR_CRTL)
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
 
 _PITCH = {fp.PitchState.GROUNDED: "grounded", fp.PitchState.LIFTING: "lifting",
           fp.PitchState.LIFTED: "lifted", fp.PitchState.GROUNDING: "grounding"}
@@ -92,7 +96,12 @@ class CanReceiver:
         self.node_bad = [False] * n  # node state FAULT/ESTOP, protocol version or latched faults
         self.last_fb = np.full(n, -math.inf)
         self.last_hb = np.full(n, -math.inf)
-        self.bus_off = False  # the controller reported bus-off (until the link's reset())
+        self.bus_off = False  # a controller reported bus-off (until the link's reset())
+        # the channels (None: the one bus) whose controller is bus-off / error-passive, by error frames or the
+        # backend's bus state (until it reports error-active again, or the link's reset())
+        self.off: set = set()
+        self.passive: set = set()
+        self.by_channel = False  # several buses (the link sets it): the state is per frame channel
         self.rx_behind = 0  # consecutive ticks whose drain could not keep up
         self._wall = 0.0  # time.time() at the start of the current read
         self._ts_offset = None  # backend timestamp -> wall clock (None: not seen yet)
@@ -277,20 +286,7 @@ class CanReceiver:
         if trace.logger is not None:
             trace.received(m)
         if m.is_error_frame:
-            self.counters["error_frames"] += 1
-            cls = int(m.arbitration_id)
-            on = f" on {m.channel}" if m.channel else ""  # several buses (can.buses): which one
-            if cls & CAN_ERR_BUSOFF:
-                self.counters["bus_off"] += 1
-                if not self.bus_off:
-                    self._event(now, "can_bus_off", f"CAN controller is bus-off{on}", {"channel": m.channel}, force=True)
-                self.bus_off = True
-            elif cls & CAN_ERR_RESTARTED:
-                self._event(now, "can_restarted", f"CAN controller restarted after bus-off{on}", {"channel": m.channel},
-                            force=True)
-            else:
-                self._event(now, "can_error_frame", f"CAN error frame class 0x{cls:03X}{on}",
-                            {"error_frames": self.counters["error_frames"], "channel": m.channel})
+            self._on_error_frame(m, now)
             return
         arb = m.arbitration_id
         p = self.proto
@@ -350,6 +346,46 @@ class CanReceiver:
             self.counters["foreign_frames"] += 1
             self._event(now, "can_foreign_frame", f"unexpected frame {type(msg).__name__} on the bus")
 
+
+    def _on_error_frame(self, m, now: float) -> None:
+        """A controller's error frame (SocketCAN error class in the id, details in the data): bus-off,
+        error-passive and back to error-active change the bus's state; the rest is counted."""
+        self.counters["error_frames"] += 1
+        cls = int(m.arbitration_id)
+        ch = m.channel
+        on = f" on {ch}" if ch else ""  # several buses (can.buses): which one
+        key = ch if self.by_channel else None
+        crtl = m.data[1] if cls & CAN_ERR_CRTL and len(m.data) > 1 else 0
+        if cls & CAN_ERR_BUSOFF:
+            self.counters["bus_off"] += 1
+            if not self.bus_off:
+                self._event(now, "can_bus_off", f"CAN controller is bus-off{on}", {"channel": ch}, force=True)
+            self.bus_off = True
+            self.off.add(key)
+        elif cls & CAN_ERR_RESTARTED:
+            self.passive.discard(key)
+            self._event(now, "can_restarted", f"CAN controller restarted after bus-off{on}", {"channel": ch},
+                        force=True)
+        elif crtl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
+            self.set_passive(key, True, now, ch)
+        elif crtl & CAN_ERR_CRTL_ACTIVE:
+            self.set_passive(key, False, now, ch)
+        else:
+            self._event(now, "can_error_frame", f"CAN error frame class 0x{cls:03X}{on}",
+                        {"error_frames": self.counters["error_frames"], "channel": ch})
+
+    def set_passive(self, key, passive: bool, now: float, ch=None) -> None:
+        """The controller of bus `key` (its channel; None: the one bus) is error-passive (True) or error-active
+        again (False); `ch`: the channel the messages name."""
+        ch = key if ch is None else ch
+        on = f" on {ch}" if ch else ""
+        if passive and key not in self.passive:
+            self.passive.add(key)
+            self._event(now, "can_bus_passive", f"CAN controller is error-passive{on}: bus errors beyond the "
+                        f"error-active limit (cable, termination, bit rate or a node)", {"channel": ch}, force=True)
+        elif not passive and key in self.passive:
+            self.passive.discard(key)
+            self._event(now, "can_bus_active", f"CAN controller is error-active again{on}", {"channel": ch}, force=True)
 
     def _foreign_frame(self, m, msg, now: float) -> bool:
         """A valid host frame: True when it is this link's own echo (amrd.io.can_guard.ForeignWatch)."""
