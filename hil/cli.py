@@ -2,7 +2,7 @@
 
   amr-hil run   [--scenario NAME|FILE] [--build NAME|FILE] [--bus virtual|socketcan:CHANNEL]
                 [--clock lockstep|realtime] [--nodes thread|process] [--duration S] [--report DIR] [--json] [--seed N]
-                [--controller smooth|previous] [--can-fd] [--miswire SPEC [--commissioned]]
+                [--controller smooth|previous] [--can-fd] [--miswire SPEC [--commissioned]] [--can-trace FILE]
   amr-hil run --serve [--listen tcp/127.0.0.1:PORT] [--duration S] [--scenario ...]
                                     the simulated robot waits for an operator (amrctl), real time
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--nodes thread|process] [--json]
@@ -58,6 +58,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="--serve: the daemon's zenoh endpoint, loopback only (default tcp/127.0.0.1:7447)")
     nodes_arg(r)
     r.add_argument("--report", default=None, metavar="DIR", help="write figures, metrics JSON and an MCAP recording into DIR")
+    r.add_argument("--can-trace", default=None, metavar="FILE",
+                   help="write every frame the daemon sends and receives to FILE (format by suffix: .log candump, "
+                        "for `python -m cantools decode firmware_protocol/amr.dbc < FILE`; .asc, .blf, .csv, .trc); "
+                        "channels named as in the build (can0, can.buses' channels)")
     r.add_argument("--miswire", default="", metavar="SPEC",
                    help="the robot wired differently from its build file, as for `amr-hil commission` (e.g. "
                         "swap:2/3,invert:4,offset:5/0.05,wheel:6); the daemon runs the build as given")
@@ -206,7 +210,7 @@ def _run_options(args):
         args.clock = args.clock or "lockstep"
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
                           controller=args.controller, report_dir=args.report, nodes=args.nodes,
-                          child_priority=args.child_priority)
+                          child_priority=args.child_priority, can_trace=args.can_trace)
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
                           controller=args.controller, soak=True, keep_series=False, nodes=args.nodes,

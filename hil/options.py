@@ -41,6 +41,8 @@ class RunOptions:
     # the robot wired differently from its build file (hil.miswire.Miswire: swapped ids, reversed encoder, ...);
     # None: wired as the build says
     miswire: object = None
+    # the daemon's CAN trace (python-can's format by suffix; .log: candump, what `python -m cantools decode` reads)
+    can_trace: str | None = None
     # real time: a StartGate held by whoever starts several runs together (hil.fleet); None: start when ready
     start_gate: object = None
 

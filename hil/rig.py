@@ -122,8 +122,8 @@ class Rig:
             from .xbus import AgeTap
 
             daemon_bus = self.feedback_tap = AgeTap(self.bus_daemon, feedback_ids(b))
-        self.daemon = make_daemon(b, clock=self.clock, can_bus=daemon_bus,
-                             zenoh_config=self._daemon_zenoh(), wall_clock=self.wall)
+        self.daemon = make_daemon(b, clock=self.clock, can_bus=daemon_bus, can_trace=o.can_trace,
+                                  zenoh_config=self._daemon_zenoh(), wall_clock=self.wall)
         from amrd.runtime import phaselock
 
         self.phase_lock = phaselock.attach(self.daemon, b)

@@ -111,6 +111,6 @@ def test_trace_channel_of_a_bus_without_a_name_is_the_configured_one():
     assert _channel_name(Anonymous(), "can1") == "can1"
     bus = can.Bus(interface="virtual", channel="x7")
     try:
-        assert _channel_name(bus, "can1") == "x7"
+        assert _channel_name(bus, "can1") == "can1"  # an in-process channel: the configured name, stable
     finally:
         bus.shutdown()

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from ..config import TRACE_SUFFIXES
 from .can_bus import one_line
@@ -26,6 +27,7 @@ class CanTrace:
         self.path = path
         self.channel = str(channel)
         self.channels_of = None
+        self.rename = False
         self.logger = None
 
     def open(self) -> None:
@@ -38,10 +40,13 @@ class CanTrace:
         which ones a frame goes on (`channels_of`): a sent frame is logged once per channel."""
         self.channel = channel_name(bus, configured)
         self.channels_of = getattr(bus, "channels_of", None)
+        # python-can's virtual bus stamps received frames with its in-process channel id: the trace names them
+        # by the link's channel instead
+        self.rename = isinstance(bus, VirtualBus)
 
     def received(self, m) -> None:
         """Log a received frame (backends that do not name the channel, virtual: the trace names the bus)."""
-        if m.channel is None:
+        if m.channel is None or self.rename:
             m.channel = self.channel
         try:
             self.logger.on_message_received(m)
@@ -73,8 +78,11 @@ class CanTrace:
 
 
 def channel_name(bus, configured) -> str:
-    """The channel a trace names for this bus: the backend's own name (socketcan `channel`, virtual
-    `channel_id`), else the configured one (python-can's writers would write `vcan0` for every bus)."""
+    """The channel a trace names for this bus: the backend's own name (socketcan `channel`), else the configured
+    one (python-can's writers would write `vcan0` for every bus). A virtual bus's channel lives in one process
+    only (the HIL opens one under a fresh name per run): the configured name, stable from run to run."""
+    if isinstance(bus, VirtualBus):
+        return str(configured)
     for attr in ("channel_id", "channel"):
         v = getattr(bus, attr, None)
         if isinstance(v, (str, int)) and not isinstance(v, bool) and str(v):
