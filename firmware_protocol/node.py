@@ -32,9 +32,10 @@ import math
 from dataclasses import dataclass, field
 
 from . import codec, codec_fd
+from .node_frames import NodeFrames
 from .messages import (
     LATCHED_FAULTS, WARNING_FAULTS, Command, ErrorCode, Fault, Feedback, FeedbackFD, Heartbeat,
-    NodeState, PitchState, ProtocolError, ResetAction, WheelFeedback,
+    NodeState, PitchState, ResetAction, WheelFeedback,
 )
 
 Frame = tuple[int, bytes]
@@ -126,15 +127,7 @@ class NodeStateMachine:
         self._p = p
         self._fd = protocol == 2
         cmd_kind = "SyncCommand" if self._fd else "Command"
-        if self._fd:
-            self._command_id = None
-            self._slot_id, self._slot_len, self._slot_dec = codec_fd.slot_decoder(node_id)
-            self._tick_len, self._tick_dec = codec_fd.tick_decoder()
-        else:
-            self._command_id = codec.frame_id("Command", node_id)
-            self._slot_id = None
-        self._reset_id = p.frame_id("Reset", node_id)
-        self._reset_all_id = p.frame_id("Reset", 0)
+        self._frames = NodeFrames(node_id, protocol)
         self._yaw_range = p.signal_range("Feedback", "Yaw")
         self._yaw_rate_range = p.signal_range("Feedback", "YawRate")
         self._wheel_rate_range = p.signal_range("Feedback" if self._fd else "WheelFeedback", "WheelRate0")
@@ -234,38 +227,22 @@ class NodeStateMachine:
         return [self.heartbeat_frame()] if self._state is not before else []
 
     def _dispatch(self, arb, data, now) -> None:
-        if isinstance(arb, bool) or not isinstance(arb, int):
-            self.stats.ignored += 1
-            return
-        p = self._p
-        if arb == p.ESTOP_ID:
-            try:
-                _, sig = p.decode_raw(arb, data, check_range=True)
-                active = bool(sig["Active"])
-            except ProtocolError:
+        kind, *a = self._frames.decode(arb, data)
+        if kind == "estop":
+            if a[1]:
                 self._bad_frame(ErrorCode.BAD_LENGTH)
-                active = True  # fail-safe: a garbled e-stop is an e-stop
-            self._on_estop(active)
-        elif arb == p.SYNC_ID and self._fd:
-            self._on_sync_command(data, now)
-        elif arb == p.SYNC_ID:
-            try:
-                _, sig = p.decode_raw(arb, data, check_range=True)
-            except ProtocolError as e:
-                self._bad_frame(ErrorCode.BAD_LENGTH if e.kind == "length" else ErrorCode.BAD_VALUE)
-                return
-            self._on_sync(sig["Tick"], now)
-        elif arb == self._command_id:
-            self._on_command(arb, data)
-        elif arb == self._slot_id:  # protocol 2, nodes 9..16: CommandHigh
-            self._on_slot(data)
-        elif arb == self._reset_id or arb == self._reset_all_id:
-            try:
-                _, sig = p.decode_raw(arb, data, check_range=True)
-            except ProtocolError as e:
-                self._bad_frame(ErrorCode.BAD_LENGTH if e.kind == "length" else ErrorCode.BAD_VALUE)
-                return
-            self._on_reset(ResetAction(sig["Action"]))
+            self._on_estop(a[0])
+        elif kind == "sync":
+            self._on_sync(a[0], now)
+        elif kind == "setpoint":
+            self._accept(*a)
+        elif kind == "sync_setpoint":
+            self._accept(*a[0])
+            self._on_sync(a[1], now)
+        elif kind == "reset":
+            self._on_reset(ResetAction(a[0]))
+        elif kind == "bad":
+            self._bad_frame(a[0])
         else:
             self.stats.ignored += 1
 
@@ -292,44 +269,6 @@ class NodeStateMachine:
             self._ticks_since_command = 0
             self._rearm_required = self.require_enable_edge
             self._set_state(NodeState.PRE_OPERATIONAL)
-
-    def _on_command(self, arb: int, data) -> None:
-        try:
-            _, sig = codec.decode_raw(arb, data, check_range=False)
-        except ProtocolError as e:
-            self._bad_frame(ErrorCode.BAD_LENGTH if e.kind == "length" else ErrorCode.BAD_VALUE)
-            return
-        self._accept(sig["Counter"], sig["YawRate"], sig["WheelRate0"], sig["WheelRate1"],
-                     sig["Enable"], sig["Lift"])
-
-    def _slot(self, data) -> list | None:
-        """Protocol 2: [sequence, YawRate, WheelRate0, WheelRate1, Enable, Lift] of this node's
-        slot (not range-checked), or None for a frame of the wrong length (counted)."""
-        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) != self._slot_len:
-            self._bad_frame(ErrorCode.BAD_LENGTH)
-            return None
-        return self._slot_dec(bytes(data), False)
-
-    def _on_slot(self, data) -> None:
-        v = self._slot(data)
-        if v is not None:
-            self._accept(*v)
-
-    def _on_sync_command(self, data, now) -> None:
-        """Protocol 2 SyncCommand: this node's slot (nodes 1..8) is its command for this tick,
-        counter = Tick mod 256; then the frame is the SYNC."""
-        if self._slot_id == codec_fd.SYNC_ID:
-            v = self._slot(data)
-            if v is None:
-                return
-            self._accept(v[0] & 0xFF, *v[1:])
-            tick = v[0]
-        else:
-            if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) != self._tick_len:
-                self._bad_frame(ErrorCode.BAD_LENGTH)
-                return
-            tick = self._tick_dec(bytes(data), False)[0]
-        self._on_sync(tick, now)
 
     def _accept(self, counter: int, yaw: float, w0: float, w1: float, enable, lift) -> None:
         """Validate one set-point (a Command, or a protocol-2 slot) and keep it for the next SYNC."""
