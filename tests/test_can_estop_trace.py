@@ -95,7 +95,7 @@ def test_trace_marks_transmitted_frames_and_names_the_channel(tmp_path, suffix):
     text = path.read_text()
     assert "vcan0" not in text
     if suffix == ".log":  # candump names the interface as is
-        assert {str(m.channel) for m in msgs} == {ch}
+        assert {str(m.channel) for m in msgs} == {b.can.channel}  # an in-process virtual bus: the build's name
         assert text.count(" T\n") == b.n + 1 and text.count(" R\n") == 1
     else:  # Vector ASC numbers channels; the direction column says Tx / Rx
         assert sum(" Tx " in ln for ln in text.splitlines()) == b.n + 1
