@@ -83,7 +83,7 @@ def test_trace_marks_transmitted_frames_and_names_the_channel(tmp_path, suffix):
     text = path.read_text()
     assert "vcan0" not in text
     if suffix == ".log":  # candump names the interface as is
-        assert {str(m.channel) for m in msgs} == {ch}
+        assert {str(m.channel) for m in msgs} == {b.can.channel}  # an in-process virtual bus: the build's name
         assert text.count(" T\n") == b.n + 1 and text.count(" R\n") == 1
     else:  # Vector ASC numbers channels; the direction column says Tx / Rx
         assert sum(" Tx " in ln for ln in text.splitlines()) == b.n + 1
@@ -99,6 +99,6 @@ def test_trace_channel_of_a_bus_without_a_name_is_the_configured_one():
     assert _channel_name(Anonymous(), "can1") == "can1"
     bus = can.Bus(interface="virtual", channel="x7")
     try:
-        assert _channel_name(bus, "can1") == "x7"
+        assert _channel_name(bus, "can1") == "can1"  # an in-process channel: the configured name, stable
     finally:
         bus.shutdown()
