@@ -33,7 +33,7 @@ from .loop import LOOP_PRIORITY
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
 
-#: the issue's targets: whole tick p99 as a share of the period, periods missed as a share of the periods
+#: the targets: whole tick p99 as a share of the period, periods missed as a share of the periods
 TICK_P99_SHARE = {100: 0.05, 500: 0.25, 1000: 0.25}
 MISSED_MAX = 0.001
 
