@@ -4,9 +4,9 @@ VelocityLoops  n rate servos (yaw joints, or wheel motors): the motor rate r fol
                first-order loop, dr = clamp(2 pi f_b (c - r) h, +-a_max h), |r| <= rate_max; between the
                motor and the output a play of width b. Wheel motors: the motor-side gap g moves by r h within
                [-b/2, b/2] and the wheel is driven only while the gap is closed (at +-b/2); while the motor
-               crosses the play the wheel rolls freely. Yaw servos (`touching`): the motor angle stays within
-               +-b/2 of the output's; the output is driven at r while the gear faces touch, else it is free
-               (it moves as the chain on its wheels moves it).
+               crosses the play the wheel rolls freely. Yaw servos (`drive`): inside the play (|out - m| < b/2,
+               m the motor angle) the joint is free (it moves as the chain on its wheels moves it); at its
+               edge the motor drives it at r, and holds it there against outside torques.
 Encoders       the output angle and rate as the node reads them: quantised to 2 pi / counts, `latency_s` old
                (to first order: angle - latency rate).
 PitchServos    per axis the grip g in [0, 1] (1 grounded): moves towards its request at 1/T, slowed along the
@@ -31,7 +31,7 @@ class VelocityLoops:
         self.gap = np.zeros(n)  # position of the motor in its play [rad], in [-b/2, b/2]
         self.ideal = math.isinf(p.bandwidth_hz) and math.isinf(p.accel_max) and p.backlash_rad == 0.0
         self.engaged = np.ones(n, dtype=bool)
-        self.motor_angle: np.ndarray | None = None  # `touching`: the motor's angle, from the output's at the start
+        self.motor_angle: np.ndarray | None = None  # `drive`: the motor's angle, from the output's at the start
 
     def step(self, cmd: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
         p = self.p
@@ -52,16 +52,23 @@ class VelocityLoops:
         self.gap = np.minimum(np.maximum(self.gap + self.rate * h, -half), half)
         return self.rate, np.abs(self.gap) >= half * (1.0 - 1e-9)  # crossing the play: the output is free
 
-    def touching(self, output: np.ndarray, h: float) -> np.ndarray:
-        """A servo whose encoder reads its output (yaw): the motor angle m integrates the motor rate and stays
-        within the play of the output angle (m in [out - b/2, out + b/2]: it cannot pass its output); -> (n,)
-        bool, the gear faces touch (|out - m| = b/2) and the motor drives the output, else the output is free."""
+    def drive(self, output: np.ndarray, stalled: np.ndarray, h: float,
+              tau: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+        """A servo whose encoder reads its output (yaw), after `step`: (rate to drive the output at (n,),
+        engaged (n,) bool: the gear faces touch). The motor angle m integrates the motor rate; a motor at its
+        torque limit (`stalled` (n,) bool) cannot run ahead of its output by more than b/2 (m = out -+ b/2).
+        Inside the play (|out - m| < b/2) the output is free; an output pushed beyond it is driven back to the
+        play's edge within tau (the motor holds it, up to its torque limit)."""
         half = 0.5 * self.p.backlash_rad
         if self.motor_angle is None:
             self.motor_angle = np.array(output, dtype=float)
-        m = np.minimum(np.maximum(self.motor_angle + self.rate * h, output - half), output + half)
+        r = self.rate
+        m = self.motor_angle + r * h
+        m = np.where(stalled, np.minimum(np.maximum(m, output - half), output + half), m)
         self.motor_angle = m
-        return np.abs(output - m) >= half * (1.0 - 1e-6)
+        e = output - m
+        excess = e - np.minimum(np.maximum(e, -half), half)
+        return r - excess / tau, np.abs(e) >= half * (1.0 - 1e-6)
 
     def k(self, h: float) -> float:
         """The loop's gain over one step h (1: the rate reaches its command at once)."""

@@ -296,7 +296,9 @@ class Plant:
         rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
         torque = np.full(self.n, 0.0 if self.tipped else float(self.p.yaw_torque_nm))
         if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
-            torque[~self.yaw_loop.touching(self.phi(), h)] = 0.0
+            stalled = np.array([abs(m.impulse) >= 0.999 * m.max_force * h > 0.0 for m in self.motors])
+            rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
+            torque[~touching] = 0.0
         last_rate, last_torque = self._motor_set
         for i, m in enumerate(self.motors):
             if last_rate is None or rate[i] != last_rate[i]:
