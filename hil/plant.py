@@ -266,7 +266,7 @@ class Plant:
         else:
             self.contact_load = contact_loads(self.contact_points(), k, self.centre_of_mass(), weight)
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
-        if self.p.support == "lever" or self.tipped:
+        if self.tipped:
             return
         margin = support_margin(self.contact_points()[k > 0.0], self.centre_of_mass())
         self.margin_min = min(self.margin_min, margin)
