@@ -6,6 +6,7 @@ Each run: the paper scenario, the fault at tau = 1 s, 2.2 s of motion. Assertion
 import numpy as np
 import pytest
 
+from hil.plant import PlantParams
 from hil.runner import HilRun, RunOptions
 from hil.scenario import Fault, load_scenario
 
@@ -17,6 +18,7 @@ DT = 0.01
 
 def run_with(*faults, duration=2.2):
     sc = load_scenario("paper")
+    sc.plant = PlantParams.ideal()  # ideal servos: "the plant stops within 50 ms" is the daemon's response alone
     sc.faults = list(faults)
     run = HilRun(sc, RunOptions(duration=duration, progress=False))
     m = run.run()

@@ -4,6 +4,7 @@ shipped scenarios."""
 import numpy as np
 import pytest
 
+from hil.plant import PlantParams
 from hil.runner import DETERMINISTIC_KEYS, GROUNDED_BASELINE, HilRun, RunOptions
 from hil.scenario import load_scenario
 
@@ -12,11 +13,15 @@ pytestmark = pytest.mark.hil
 _RUNS = {}
 
 
-def paper_run(controller):
-    if controller not in _RUNS:
-        run = HilRun("paper", RunOptions(controller=controller, progress=False))
-        _RUNS[controller] = (run, run.run())
-    return _RUNS[controller]
+def paper_run(controller, preset="xm430"):
+    """The paper scenario on the default plant, or (`preset="ideal"`) on ideal servos and the lever rule."""
+    if (controller, preset) not in _RUNS:
+        sc = load_scenario("paper")
+        if preset == "ideal":
+            sc.plant = PlantParams.ideal()
+        run = HilRun(sc, RunOptions(controller=controller, progress=False))
+        _RUNS[controller, preset] = (run, run.run())
+    return _RUNS[controller, preset]
 
 
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
@@ -67,7 +72,8 @@ def test_other_shipped_scenarios(name):
 
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
 def test_slip_split_into_lift_transitions_and_the_rest(controller):
-    run, m = paper_run(controller)
+    # ideal servos: the test is about the split (the actuators' lag adds a steady slip of its own)
+    run, m = paper_run(controller, "ideal")
     tr, st, whole = m["slip_transition"], m["slip_steady"], m["slip"]
     assert tr["time_s"] + st["time_s"] == pytest.approx(run.duration)
     assert 0.5 < tr["time_s"] < 0.5 * run.duration  # windows of 0.15 s around the mode switches
