@@ -52,26 +52,46 @@ def test_offset_is_the_windows_fastest_delivery_and_spread_its_jitter():
     delays = [0.004, 0.030, 0.002, 0.050, 0.010]
     for k, dl in enumerate(delays):  # source 2 s ahead: stamp = true capture + 2
         now = 10.0 + 0.01 * k
-        pc.observe(wall0 + now - dl + 2.0, now, wall0 + 10.0)
+        assert pc.offer(wall0 + now - dl + 2.0, now, wall0 + 10.0, running=True)
     assert pc.offset == pytest.approx(-2.0 + 0.002, abs=1e-6)
     assert pc.spread == pytest.approx(0.048, abs=1e-6)
     assert pc.applied == pytest.approx(-2.0 + 0.002 + 0.025, abs=1e-6)  # the excess beyond half the skew
     for k in range(200):  # the jittery samples leave the window; the newest one stays
-        pc.observe(wall0 + 12.0 + 0.01 * k - 0.020 + 2.0, 12.0 + 0.01 * k, 0.0)  # wall ignored after the first
+        pc.offer(wall0 + 12.0 + 0.01 * k - 0.020 + 2.0, 12.0 + 0.01 * k, 0.0, running=True)  # wall read once
     assert pc.offset == pytest.approx(-2.0 + 0.020, abs=1e-6) and pc.spread == pytest.approx(0.0, abs=1e-6)
 
 
 def test_synchronised_clocks_are_not_corrected_and_a_far_clock_is_refused():
     pc = PoseClock(window_s=5.0, skew_s=0.05, max_offset_s=5.0)
-    pc.observe(1000.0 - 0.01, 0.0, 1000.0)
+    pc.offer(1000.0 - 0.01, 0.0, 1000.0, running=False)
     assert pc.applied == 0.0 and pc.refusal() is None
     far = PoseClock(window_s=5.0, skew_s=0.05, max_offset_s=5.0)
-    far.observe(1000.0 - 30.0, 0.0, 1000.0)
+    far.offer(1000.0 - 30.0, 0.0, 1000.0, running=False)
     v = far.refusal()
     assert v is not None and v.kind == "stale_stamp" and "30.000 s behind" in v.reason and "clock" in v.reason
     ahead = PoseClock(window_s=5.0, skew_s=0.05, max_offset_s=5.0)
-    ahead.observe(1000.0 + 6.0, 0.0, 1000.0)
+    ahead.offer(1000.0 + 6.0, 0.0, 1000.0, running=False)
     assert ahead.refusal().kind == "future_stamp"
+
+
+def test_inconsistent_samples_are_not_learnt_until_a_still_window_has_none_consistent():
+    """A burst of future stamps or a replay cannot drag the estimate; a stepped source clock is
+    followed once the robot stands still for a whole window without a consistent sample."""
+    pc = PoseClock(window_s=5.0, skew_s=0.05, max_offset_s=5.0, timeout_s=0.2)
+    w0 = 1000.0
+    for k in range(100):
+        assert pc.offer(w0 + 0.01 * k - 0.005, 0.01 * k, w0, running=False)
+    th = pc.offset
+    assert not pc.offer(w0 + 1.0 + 1.05, 1.0, w0, running=False)  # 1.05 s in the future: not learnt
+    assert not pc.offer(w0 + 1.01 - 1.0, 1.01, w0, running=True)  # 1 s old replay: not learnt
+    assert pc.offset == th
+    t = 1.02
+    while t < 6.2:  # the source clock stepped 1 s ahead; the robot is RUNNING: never taken
+        assert not pc.offer(w0 + t + 1.0, t, w0, running=True)
+        t += 0.01
+    assert pc.offset == th and pc.reacquired == 0
+    assert pc.offer(w0 + t + 1.0, t, w0, running=False)  # still, a whole window with nothing consistent
+    assert pc.reacquired == 1 and pc.offset == pytest.approx(-1.0, abs=1e-6)
 
 
 # ------------------------------------------------------------------------------------------ daemon

@@ -44,7 +44,8 @@ class Intake:
         self.guard = PoseGuard(saf.max_pose_jump_m, saf.max_pose_jump_rad, saf.pose_timeout_s,
                                saf.pose_clock_skew_s)
         self.wall = wall_clock
-        self.clock = PoseClock(saf.pose_clock_window_s, saf.pose_clock_skew_s, saf.pose_clock_offset_max_s)
+        self.clock = PoseClock(saf.pose_clock_window_s, saf.pose_clock_skew_s, saf.pose_clock_offset_max_s,
+                               saf.pose_timeout_s)
         self._latency_now: float | None = None  # the tick's clock time, for take_latency
         self.vel_est = VelocityEstimator()
         self.reports = RateLimit(1.0)  # not-fresh pose reports: at most one event per kind per second
@@ -93,9 +94,8 @@ class Intake:
         if not running:
             g.rebase()  # jumps matter only while moving: a carried robot may restart
         wall = self.wall.now()
-        new = isinstance(stamp, (int, float)) and stamp > 0.0 and seq != g.last_seq
-        if new and not running:  # learnt from every new sample while still; while RUNNING only from accepted ones
-            self.clock.observe(stamp, now, wall)
+        if isinstance(stamp, (int, float)) and stamp > 0.0 and seq != g.last_seq:
+            self.clock.offer(stamp, now, wall, running)  # learnt when consistent with the estimate
         f = self.clock.refusal() or g.check_fresh(seq, stamp, self.clock.source_now(now, wall), now, running)
         if not f.ok:
             self.counters[f"pose_{f.kind}"] += 1
@@ -116,8 +116,6 @@ class Intake:
             self.counters["pose_seq_reset"] += 1
             out.events.append(("pose_seq_reset", f"pose seq restarted at {seq} (was {g.last_seq}): accepted as a "
                                                  f"mocap restart", {"seq": seq, "last": g.last_seq}))
-        if running:
-            self.clock.observe(stamp, now, wall)
         g.accept(w, now, seq, f.age_s)
         self.w = np.asarray(w, dtype=float)
         self.pose_seq = seq

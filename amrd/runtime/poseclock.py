@@ -1,8 +1,8 @@
 """The pose source's clock against the daemon's: the offset estimated from the stamps, so that a mocap
 host whose clock is not synchronised neither blocks the robot nor lets an old pose in.
 
-    pc = PoseClock(window_s, skew_s, max_offset_s)
-    pc.observe(stamp, now, wall)      # a new sample: r = U(now) - stamp into the window
+    pc = PoseClock(window_s, skew_s, max_offset_s, timeout_s)
+    pc.offer(stamp, now, wall, running)   # a new sample: r = U(now) - stamp, learnt if consistent
     pc.source_now(now, wall)          # the daemon's now on the source's clock: what a stamp's age is judged by
     pc.refusal()                      # PoseVerdict when the offset is beyond safety.pose_clock_offset_max_s
 
@@ -19,8 +19,12 @@ age is then U(now) - θ_a - stamp: for a source 2 s ahead or behind, the delay b
 refused outright, as a stale (source behind) or future (ahead) stamp naming the clock: a clock that far off
 is a misconfiguration, and a 30 s old replay or a 1970 stamp is not an offset to learn.
 
-Which samples are learnt is the caller's rule (amrd.runtime.intake): every new sample while not RUNNING,
-only accepted ones while RUNNING, so a replayed stream cannot drag the estimate while the robot moves.
+Which samples are learnt (`offer`): the first one; then those consistent with the estimate, r within
+[θ̂ - timeout_s, θ̂ + timeout_s + skew_s] (a faster delivery lowers θ̂ at once, jitter rides in the
+band); a sample outside it (a replay with older stamps, a burst of future ones, a stepped source clock)
+is not learnt, so it is judged stale or future by the current estimate and cannot drag it. Only when
+nothing consistent has come for a whole window while the robot is not RUNNING is the new level taken
+(`reacquired`): a mocap whose clock was stepped is followed within window_s once the robot stands still.
 At least the newest sample stays in the window: silence keeps the last estimate. Pure: times passed in.
 """
 from __future__ import annotations
@@ -32,8 +36,11 @@ from .safety import PoseVerdict
 
 
 class PoseClock:
-    def __init__(self, window_s: float, skew_s: float, max_offset_s: float):
+    def __init__(self, window_s: float, skew_s: float, max_offset_s: float, timeout_s: float = 0.2):
         self.window_s, self.skew_s, self.max_offset_s = float(window_s), float(skew_s), float(max_offset_s)
+        self.timeout_s = float(timeout_s)
+        self.t_learnt = -math.inf  # clock time of the last sample learnt
+        self.reacquired = 0  # times a new level was taken after a window of inconsistent samples
         self.u0: float | None = None  # U(now) = u0 + now
         self._all: collections.deque = collections.deque()  # (now, r) of the window, oldest first
         self._lo: collections.deque = collections.deque()  # ascending r: the window's minimum first
@@ -46,10 +53,25 @@ class PoseClock:
             self.u0 = wall - now
         return self.u0 + now
 
-    def observe(self, stamp: float, now: float, wall: float) -> None:
+    def offer(self, stamp: float, now: float, wall: float, running: bool) -> bool:
+        """A new sample's stamp; learnt when consistent with the estimate (see above). -> learnt?"""
         r = self.daemon_time(now, wall) - stamp
         if not math.isfinite(r):
-            return
+            return False
+        th = self.offset
+        if th is not None and not th - self.timeout_s <= r <= th + self.timeout_s + self.skew_s:
+            if running or now - self.t_learnt < self.window_s:
+                return False
+            self._all.clear()
+            self._lo.clear()
+            self._hi.clear()
+            self.reacquired += 1
+        self.observe(r, now)
+        self.t_learnt = now
+        return True
+
+    def observe(self, r: float, now: float) -> None:
+        """r = U(now) - stamp into the window."""
         self.learnt += 1
         self._all.append((now, r))
         while self._lo and self._lo[-1][1] >= r:
@@ -102,4 +124,4 @@ class PoseClock:
         """For telemetry and status: {offset_s, spread_s, applied_s, samples, window_s}."""
         f = (lambda x: None if x is None or not math.isfinite(x) else round(float(x), 6))
         return {"offset_s": f(self.offset), "spread_s": f(self.spread), "applied_s": f(self.applied),
-                "samples": len(self._all), "window_s": self.window_s}
+                "samples": len(self._all), "window_s": self.window_s, "reacquired": self.reacquired}
