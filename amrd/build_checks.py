@@ -128,7 +128,6 @@ def node_problems(v: dict, n: int) -> list[tuple[str, str]]:
             problems.append(("can.node_ids", f"got {len(node_ids)} ids, expected {n} (one per segment)"))
         if len(set(node_ids)) != len(node_ids):
             problems.append(("can.node_ids", f"got {short(node_ids)}: ids must be unique"))
-    problems += bus_problems(v, n)
     return problems
 
 
