@@ -1,4 +1,4 @@
-"""Why the daemon left RUNNING in a HIL run: the host or the daemon (issue 16).
+"""Why the daemon left RUNNING in a HIL run: the host or the daemon.
 
   Canary(period_s, threshold_s)       an in-process thread sampling its own wake-up lateness; the wake-ups
                                       later than threshold_s are stalls

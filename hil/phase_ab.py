@@ -1,4 +1,4 @@
-"""Pose->CAN with and without the phase lock, in one real-time HIL run (issue 13, "Pose to CAN").
+"""Pose->CAN with and without the phase lock, in one real-time HIL run (the pose-to-CAN latency).
 
     PYTHONPATH=. python -m hil.phase_ab [--nodes process|thread] [--blocks 8] [--block-s 5] [--settle-s 1]
                                         [--seed 0] [--build NAME|FILE] [--child-priority N] [--json]

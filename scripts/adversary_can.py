@@ -1,4 +1,4 @@
-"""The CAN-side adversary of issue 11, in-process on python-can's virtual bus: a second master, a flooded
+"""The CAN-side adversary, in-process on python-can's virtual bus: a second master, a flooded
 bus, failing sends, a bad trace file and a kernel without SocketCAN, against the daemon with the stand-in
 plant's reference nodes. Prints one markdown table row per probe (what was sent, how many, expected,
 observed, time to fault) — the table of docs/reliability.md.

@@ -1,4 +1,4 @@
-"""Adversarial input probes of issue 11, items 1 (type confusion) and 7 (build files); prints a markdown table.
+"""Adversarial input probes: type-confused commands and malformed build files; prints a markdown table.
 
     python scripts/adversary_input.py [--fuzz N] [--seed S] [--no-subprocess]
 

@@ -1,4 +1,4 @@
-"""Adversarial probes of the zenoh side of amrd (issue 11, items 2, 3, 4, 8), loopback only.
+"""Adversarial probes of the zenoh side of amrd (stale poses, the ACL, a second daemon, CLI errors), loopback only.
 
     PYTHONPATH=. python scripts/adversary_zenoh.py [--json]
 

@@ -1,5 +1,5 @@
 """The loop bench's sequential verdict (amrd.bench.sequential, pure): pairs are added until the bootstrap
-interval is on one side of the threshold, else UNDECIDED at the maximum (issue 16)."""
+interval is on one side of the threshold, else UNDECIDED at the maximum."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""The robot on several CAN buses (`can.buses`, issue 13): the build file, MultiBus (amrd/io/can_multi.py)
+"""The robot on several CAN buses (`can.buses`): the build file, MultiBus (amrd/io/can_multi.py)
 routing every frame id of both protocols by firmware_protocol.routing and merging the buses' frames, the
 link's guards on each bus (a node that stops answering, a foreign master, bus-off, failed sends, the
 trace), and busload's per-bus figures counted from the same routing."""

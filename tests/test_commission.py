@@ -1,4 +1,4 @@
-"""Commissioning (issue 15): each HIL miswiring is found with its measured value; a correct robot is clean;
+"""Commissioning: each HIL miswiring is found with its measured value; a correct robot is clean;
 the written calibration is applied by the CAN link; start refuses an unverified calibration unless forced."""
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The proof that commissioning's calibration works (issue 15): a miswired robot (swapped node ids, a reversed
+"""The proof that commissioning's calibration works: a miswired robot (swapped node ids, a reversed
 yaw encoder, a yaw zero offset, a backwards wheel) runs the paper scenario through the unchanged daemon, in
 lock-step, like the correctly wired robot once the calibration that commissioning wrote for it is in its build;
 without that calibration the same run stops or collides."""

@@ -1,4 +1,4 @@
-"""Robots behind a zenoh router (issue 14): the router watch, failover of a client daemon, the HIL fleet of 3
+"""Robots behind a zenoh router: the router watch, failover of a client daemon, the HIL fleet of 3
 robots, the router killed mid-run (the robots keep control and reconnect), a client daemon whose poses come
 through the router (pose_stale), amrctl list / monitor --all / --robot.
 

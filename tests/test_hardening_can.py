@@ -1,4 +1,4 @@
-"""Issue 11, the CAN side: a second master, a flooded bus, send failures, the trace file and a kernel
+"""Hardening of the CAN side: a second master, a flooded bus, send failures, the trace file and a kernel
 without SocketCAN. Each case in lock-step on python-can's virtual bus (the daemon, the stand-in plant's
 reference nodes, a third bus as the adversary); every flood is a fixed number of frames per tick."""
 import errno
@@ -56,7 +56,7 @@ def ls():
     h.sniff.shutdown()
 
 
-# ------------------------------------------------------------------ a second master (item 4, bus half)
+# ------------------------------------------------------------------ a second master (the bus side)
 
 def test_foreign_sync_while_running_faults_can_foreign_master_and_commands_nodes_off(ls):
     running(ls)
@@ -185,7 +185,7 @@ def test_own_echo_without_an_rx_flag_is_recognised_but_an_equal_foreign_frame_is
     link.close()
 
 
-# ------------------------------------------------------------------ a flooded bus (item 5)
+# ------------------------------------------------------------------ a flooded bus
 
 def flood(bus, count, arb=0x7F0):
     for _ in range(count):
@@ -308,7 +308,7 @@ def test_backend_clock_offset_is_mapped_to_the_host_clock():
 
 
 def test_stalled_host_that_sent_no_sync_makes_no_node_missing(ls):
-    """Issue 16: a stepped clock that jumps 150 ms with no frames in between is the daemon's loop_stall
+    """A stalled host: a stepped clock that jumps 150 ms with no frames in between is the daemon's loop_stall
     (a controlled stop, 'loop stalled 150 ms'), not a node fault."""
     running(ls)
     ls.step(10)
@@ -376,7 +376,7 @@ def test_silent_node_faults_after_k_unanswered_syncs(k):
         h.close()
 
 
-# ------------------------------------------------------------------ send failures (item 6)
+# ------------------------------------------------------------------ send failures
 
 class FlakyRig(LockStep):
     def __init__(self, build):
@@ -428,7 +428,7 @@ def test_occasional_send_failure_is_ridden_through():
         h.close()
 
 
-# ------------------------------------------------------------------ the trace file (item 9)
+# ------------------------------------------------------------------ the trace file
 
 def run_cli(argv):
     return cli_run.main(["run", "--config", "paper-n8", "--can-interface", "virtual", "--can-channel",
@@ -472,7 +472,7 @@ def test_can_trace_written_when_usable(tmp_path):
     assert len(list(can.LogReader(str(path)))) > 0
 
 
-# ------------------------------------------------------------------ SocketCAN missing (item 8)
+# ------------------------------------------------------------------ SocketCAN missing
 
 @pytest.mark.parametrize("code, words", [
     (errno.EAFNOSUPPORT, ("SocketCAN", "modprobe can-raw", "--can-interface virtual")),

@@ -1,4 +1,4 @@
-"""Regression tests of issue 11, items 1 (type confusion) and 7 (build files), one per case."""
+"""Regression tests of bad input: type-confused commands and malformed build files, one per case."""
 from __future__ import annotations
 
 import copy
@@ -42,7 +42,7 @@ def write(tmp_path, name, d) -> Path:
     return p
 
 
-# ============================================================ item 1: type confusion, payloads and commands
+# ============================================================ type confusion, payloads and commands
 
 def test_start_with_bool_version_refused():
     h = LockStep(make_build())
@@ -154,7 +154,7 @@ def test_daemon_replies_with_the_validator_message():
         h.close()
 
 
-# ============================================================ item 1: type confusion, build files
+# ============================================================ type confusion, build files
 
 @pytest.mark.parametrize("path, value", [
     (("geometry", "n"), True), (("control", "dT"), True), (("control", "K", 0), False),
@@ -181,7 +181,7 @@ def test_build_float_for_an_integer_refused(path):
     assert "expected an integer" in config_error(d, runnable=False)
 
 
-# ============================================================ item 7: build files
+# ============================================================ malformed build files
 
 def test_build_latin1_named_with_offset(tmp_path):
     f = tmp_path / "latin1.yaml"

@@ -1,5 +1,5 @@
-"""Regression tests of issue 11, zenoh side: stale poses that look fresh (item 2), a second daemon
-on the same robot name (item 4), raw zenoh errors and amrctl's credentials and plot errors (item 8).
+"""Regression tests of the zenoh side: stale poses that look fresh, a second daemon on the same
+robot name, raw zenoh errors and amrctl's credentials and plot errors.
 
 Daemon cases run in lock-step (tests/standin.LockStep: virtual time, poses stamped on a wall clock
 tied to it); CLI cases run as subprocesses with timeouts and assert the exit code, one stderr line
@@ -24,7 +24,7 @@ from standin import LockStep, test_build as make_build
 ROOT = Path(__file__).resolve().parents[1]
 
 
-# ====================================================================== item 2: pose freshness (pure guard)
+# ====================================================================== pose freshness (pure guard)
 def guard(**kw):
     args = dict(max_jump_m=0.05, max_jump_rad=0.5, timeout_s=0.2, clock_skew_s=0.05)
     args.update(kw)
@@ -92,7 +92,7 @@ def test_rate_limit_reports_once_per_interval_and_counts_the_rest():
     assert r.due("a", 1.0) == (True, 9)
 
 
-# ====================================================================== item 2: pose freshness (daemon)
+# ====================================================================== pose freshness (daemon)
 @pytest.fixture
 def ls():
     h = LockStep(make_build())
@@ -248,7 +248,7 @@ def test_mocap_restart_seq_reset_refused_while_running_until_the_timeout(ls):
     assert ls.d.counters["pose_seq_reset"] == 1 and ls.d.pose_seq < last
 
 
-# ====================================================================== item 8: one-line errors (CLI subprocesses)
+# ====================================================================== one-line errors (CLI subprocesses)
 PY = sys.executable
 CLI_TIMEOUT_S = 60
 
@@ -394,7 +394,7 @@ def test_amrd_run_listen_port_in_use(tmp_path, busy_port):
                    f"tcp/127.0.0.1:{busy_port}", "in use")
 
 
-# ====================================================================== item 4: two daemons, one robot
+# ====================================================================== two daemons, one robot
 def test_second_daemon_same_robot_refused_exit_2(tmp_path):
     """A daemon holds amr/amr1/alive; a second `amrd run` with the same robot name that reaches it over
     zenoh refuses to start (exit 2, one line) and the first keeps running."""

@@ -1,5 +1,5 @@
 """Attribution of every trip out of RUNNING (hil.attribution): the host's stalls seen by cyclictest or the
-canary thread against the daemon's own reasons (issue 16)."""
+canary thread against the daemon's own reasons."""
 import sys
 import threading
 import time

@@ -34,7 +34,7 @@ def test_realtime_run_reports_timing():
 
 def assert_trips_are_the_hosts(m):
     """On this VM the host steals the CPU for up to ~160 ms, which may trip the daemon: a trip out of
-    RUNNING is allowed only when a witness saw the host stall in its window (issue 16); any other trip is
+    RUNNING is allowed only when a witness saw the host stall in its window (the trip attribution); any other trip is
     the daemon's own and fails."""
     assert m["final_state"] in ("RUNNING", "STOPPED", "FAULT")
     assert sum(m["trips_by_cause"].values()) == len(m["trips"])

@@ -255,7 +255,7 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
 
 def test_realtime_run_on_vcan_attributes_every_trip(tmp_path):
     """The daemon's own fixed-rate loop on vcan0 in real time beside cyclictest and the canary: a trip out of
-    RUNNING is allowed only when a witness saw the host stall in its window (issue 16)."""
+    RUNNING is allowed only when a witness saw the host stall in its window (the trip attribution)."""
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)

@@ -1,4 +1,4 @@
-"""The firmware in its own process (issue 13): the cross-process bus, the shared truth, the servo timing,
+"""The firmware in its own process: the cross-process bus, the shared truth, the servo timing,
 and a short real-time run with the nodes + plant and the mocap in child processes."""
 import os
 import time

@@ -1,4 +1,4 @@
-"""Docs and behaviour that agree (issue 12): `amrd run` has no `-c` and takes --zenoh-config, `status` groups
+"""Docs and behaviour that agree: `amrd run` has no `-c` and takes --zenoh-config, `status` groups
 node faults and prints figures without exponents, a query that ends early does not claim the timeout,
 the lock-step HIL report has no lateness figure and the real-time one writes µs."""
 import subprocess

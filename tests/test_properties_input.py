@@ -1,4 +1,4 @@
-"""Property tests of the input validators (issue 11, items 1 and 7).
+"""Property tests of the input validators (type-confused input and malformed build files).
 
 Over the pose/obstacle parsers, the command validator and the build loader: any input gives either a
 valid value or the module's own error (PayloadError / ConfigError) with short lines, never another

@@ -1,5 +1,5 @@
 """The shipped zenoh access control (systemd/zenoh-robot.json5: usrpwd + default-deny ACL), role x
-key x action, on loopback against a running daemon (issue 11, item 3).
+key x action, on loopback against a running daemon.
 
 Each role's session (client mode, as amrctl) tries every action once; the expected matrix is the
 one docs/zenoh-security.md documents. `stranger` is in the credentials file but in no subject list

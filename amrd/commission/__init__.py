@@ -1,4 +1,4 @@
-"""Commissioning a robot before its first run (docs/commissioning.md, issue 15).
+"""Commissioning a robot before its first run (docs/commissioning.md).
 
   master.py     the commissioning CAN master: Commands + Sync to the nodes, raw Feedback / Heartbeats back
   procedure.py  Discover and Identify: the bounded test motions, run through a Master

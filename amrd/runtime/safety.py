@@ -1,4 +1,4 @@
-"""The pose guard of the daemon (issue 4, "Safety"): input checking upstream of the supervisor.
+"""The pose guard of the daemon: input checking upstream of the supervisor.
 
   pose guard        freshness from the data (`check_fresh`): a sample whose seq does not advance is
                     not new; a stamp older than pose_timeout_s + pose_clock_skew_s, or more than
