@@ -68,10 +68,11 @@ def test_daemon_warns_in_the_journal_while_every_node_is_silent():
         bus.shutdown()
     lines = [x for x in buf.getvalue().splitlines() if "can_nodes" in x or "start would be refused" in x]
     assert lines and all(" WARNING " in x for x in lines), buf.getvalue()[-2000:]
-    assert "nodes 1-8: heartbeat, feedback" in lines[-1]
+    # every node silent at once is one bus fault (can_bus_silent), named as such, not eight node faults
+    assert "no node answers on the bus (can_bus_silent)" in lines[-1], lines[-1]
     assert 2 <= len(lines) <= 5  # repeated every REPEAT_S, not every tick
     evs = [e for e in d.events if e["kind"] == "can_nodes"]
-    assert evs and evs[-1]["detail"]["nodes"] == list(range(1, 9)) and "t_wall" in evs[-1]
+    assert evs and "can_bus_silent" in evs[-1]["detail"]["faults"] and "t_wall" in evs[-1]
 
 
 def test_nodes_rows_from_the_can_link_and_amrctl_table():

@@ -42,6 +42,6 @@ def test_miswired_robot_runs_like_the_correct_one_when_commissioned_and_stops_wi
     assert ok["final_state"] == cal["final_state"] == "RUNNING", (cal["fault_reason"], cal["stop_reason"])
     assert cal["running_ticks"] == ok["running_ticks"] and cal["collisions"] == ok["collisions"] == 0
     assert abs(cal["head_error_max_m"] - ok["head_error_max_m"]) < 0.002
-    assert abs(cal["d_min_after_m"] - ok["d_min_after_m"]) < 0.005
+    assert abs(cal["avoidance_clearance_min_m"] - ok["avoidance_clearance_min_m"]) < 0.005
     assert bad["final_state"] in ("STOPPED", "FAULT") and bad["running_ticks"] < ok["running_ticks"]
     assert bad["stop_reason"] or bad["fault_reason"]  # a guard named the stop

@@ -61,7 +61,15 @@ def describe(faults) -> str:
     for nid, what in nodes.items():
         by_what.setdefault(tuple(what), []).append(nid)
     parts = [f"node{'s' if len(ids) > 1 else ''} {_ranges(ids)}: {', '.join(what)}" for what, ids in by_what.items()]
-    return "; ".join(parts + bus)
+    return "; ".join(parts + [_bus_text(b) for b in bus])
+
+
+def _bus_text(fault: str) -> str:
+    """'can_bus_silent:can1' -> 'no node answers on can1 (can_bus_silent)'; other bus faults as named."""
+    name, _, chan = fault.partition(":")
+    if name == "can_bus_silent":
+        return f"no node answers on {chan or 'the bus'} ({fault})"
+    return fault
 
 
 def idle_warning(w: BusWatch, state: str, faults, now: float, interval_s: float = REPEAT_S
