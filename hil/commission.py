@@ -118,7 +118,7 @@ class RealtimeRobot:
         while not self.stop.is_set() and time.monotonic() < end:
             if self.nodes.wait_sync(time.monotonic, timeout=0.05):
                 self.syncs += 1
-                self.nodes.pump(time.monotonic())
+                self.nodes.pump(time.monotonic(), now_fn=time.monotonic)
 
     def _pose_main(self) -> None:
         import time

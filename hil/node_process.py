@@ -108,7 +108,7 @@ def main() -> int:
                 if t_start is not None:
                     tau = now - t_start
                     recorder.record(tau, latest[0])
-                nodes.pump(now)
+                nodes.pump(now, now_fn=time.monotonic)
             for req in requests.take():
                 op = req.get("op")
                 if op == "begin":

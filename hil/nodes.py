@@ -226,14 +226,22 @@ class VirtualNodes:
             self.apply()  # e-stop acts at once, not at the next SYNC
         return False
 
-    def pump(self, now: float, max_frames: int = 10_000) -> int:
-        """Handle every frame already waiting on the bus. Returns the number of SYNCs seen."""
+    def pump(self, now: float, max_frames: int = 10_000, now_fn=None) -> int:
+        """Handle every frame already waiting on the bus. Returns the number of SYNCs seen.
+
+        `now_fn` (real time): each frame is handled at its own `now_fn()`, not at the `now` of the call. A drain
+        that meets Syncs still arriving may last several periods; handled at a stale time they would neither
+        advance the plant nor count for the nodes' SYNC timeout, which then fires at the next fresh time."""
         syncs = 0
         for _ in range(max_frames):
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
                 break
+            if now_fn is not None:
+                now = now_fn()
             syncs += self.handle(msg, now)
+        if now_fn is not None:
+            now = now_fn()
         self.poll(now)
         self.heartbeats(now)
         return syncs

@@ -129,7 +129,7 @@ class Realtime(Drive):
                     with rig.lock:
                         self.recorder.record(self.tau, self._doc)
                 # drain what is left (commands of the next tick arrive after the next SYNC anyway)
-                rig.nodes.pump(now)
+                rig.nodes.pump(now, now_fn=rig.clock.now)
 
     def _mocap_main(self, stop: threading.Event) -> None:
         rig = self.rig

@@ -89,6 +89,11 @@ class _Plant:
     def __init__(self, n, n_w):
         self.yaw_cmd, self.wheel_cmd, self.lift_req = np.zeros(n), np.zeros(n_w), np.zeros(n, dtype=bool)
         self.wheel_angle = np.zeros(n_w)
+        self.tipped = False  # the support: a plant that never falls
+        self._n = n
+
+    def pitch_stalled(self):
+        return np.zeros(self._n, dtype=bool)  # pitch servos that never stall
 
     def set_yaw_rate(self, i, v):
         self.yaw_cmd[i] = v
@@ -104,6 +109,9 @@ class _Plant:
 
     def encoders(self, i):
         return 0.0, 0.0
+
+    def wheel_encoder(self, k):
+        return float(self.wheel_angle[k]), 0.0
 
     def pitch_state(self, i):
         return "grounded"
