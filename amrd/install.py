@@ -242,7 +242,9 @@ def install_command(args) -> int:
                          f"'.', '_' or '-': rename the file")
         src = service_files()
         exe, paths = _exec_start(args)
-        problem = sandbox_problem((src / "amrd.service").read_text(), paths)
+        # staged under --prefix, the amrd found on this host is not the robot's unless named by --exec-start
+        staged = prefix != Path("/") and not args.exec_start
+        problem = None if staged else sandbox_problem((src / "amrd.service").read_text(), paths)
         if problem:
             return _fail(problem)
         items = plan(src, exe, args.build)
