@@ -13,8 +13,8 @@
 VENV        ?= .venv
 PYTHON      ?= $(VENV)/bin/python
 PYTEST_ARGS ?=
-# the unit tests (the layout move puts them in tests/unit)
-CHECK_PATHS ?= tests/test_bench_sequential.py tests/test_can_estop_trace.py tests/test_can_link.py tests/test_can_link_fd.py tests/test_can_multibus.py tests/test_can_rooms.py tests/test_config.py tests/test_control.py tests/test_daemon_guards.py tests/test_extras.py tests/test_hardening_can.py tests/test_hardening_input.py tests/test_journal.py tests/test_kernel.py tests/test_lift_sequence.py tests/test_loop_stall.py tests/test_machine.py tests/test_model.py tests/test_obstacle_paths.py tests/test_perf_core.py tests/test_plots.py tests/test_properties_input.py tests/test_protocol_codec.py tests/test_protocol_dbc.py tests/test_protocol_fd.py tests/test_protocol_node.py tests/test_run_phaselock.py tests/test_runtime_loop.py tests/test_runtime_phaselock.py tests/test_runtime_selector.py tests/test_selection_beam.py tests/test_sim.py tests/test_supervisor.py tests/test_trajectory_file.py tests/test_zenoh_config.py tests/test_zenoh_link.py
+# the unit tests: one module at a time, in process
+CHECK_PATHS ?= tests/unit
 
 .PHONY: demo venv check test test-host test-vcan vcan-setup
 

@@ -21,7 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from .keyspace import ROBOT_NAME_RE, robot_name_problem  # noqa: F401  (part of the payloads' vocabulary)
+from amrd.build.keyspace import ROBOT_NAME_RE, robot_name_problem  # noqa: F401  (part of the payloads' vocabulary)
+from amrd.control.trajectory import path_samples, validate_path_samples
 
 PAYLOAD_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
@@ -330,7 +331,6 @@ def validate_command(verb: Any, doc: dict, limits: CommandLimits) -> dict:
 def _path_command(doc: dict, typ: str, what: str, limits: CommandLimits) -> dict:
     """A path or waypoints trajectory, validated on its own (the frame moves it rigidly, which keeps its
     times, steps and speeds): the normalized document for `from_spec`."""
-    from .control.trajectory import path_samples, validate_path_samples
 
     keys = {"v", "type", "points", "frame"} | ({"speed"} if typ == "waypoints" else set())
     only_keys(doc, keys, what)

@@ -15,7 +15,8 @@ import io
 import re
 from pathlib import Path
 
-from .schema import MAX_FILE_BYTES, ConfigError
+from amrd.build.schema import MAX_FILE_BYTES, ConfigError
+from amrd.payloads import CommandLimits, PayloadError, validate_command
 
 HEADERS = {("t", "x", "y", "theta"): "path", ("x", "y"): "waypoints", ("x", "y", "theta"): "waypoints"}
 
@@ -66,7 +67,6 @@ def parse_trajectory_csv(text: str, source: str = "<csv>", speed: float | None =
 def check_document(doc: dict, source: str, speed_max: float | None, lines: list[int] | None = None) -> dict:
     """The daemon's validation of a trajectory document, its errors as a ConfigError naming the file line
     of a point (points[i] -> line L) when `lines` are known."""
-    from .payloads import CommandLimits, PayloadError, validate_command
 
     limits = CommandLimits(speed_max=float("inf") if speed_max is None else float(speed_max), radius_min=0.0)
     try:

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 from importlib import metadata
+from amrd.payloads import PAYLOAD_VERSION
+from firmware_protocol.codec import PROTOCOL_VERSION
 
 
 def package_version() -> str:
@@ -15,9 +17,7 @@ def package_version() -> str:
 
 def version_string(prog: str) -> str:
     """e.g. 'amrd 0.1.0 (CAN protocol 1, zenoh payload 1)'."""
-    from firmware_protocol.codec import PROTOCOL_VERSION
 
-    from .payloads import PAYLOAD_VERSION
 
     return f"{prog} {package_version()} (CAN protocol {PROTOCOL_VERSION}, zenoh payload {PAYLOAD_VERSION})"
 

@@ -1,6 +1,6 @@
 """Which frame goes on which bus of a robot wired on several CAN buses.
 
-One source of truth for the wiring: amrd's MultiBus (amrd/io/can_multi.py) sends every frame on the
+One source of truth for the wiring: amrd's MultiBus (amrd/io/can/multi.py) sends every frame on the
 buses this module names, and :mod:`.busload` counts on each bus exactly those frames.
 
 A robot's buses are given as groups of node ids (``[{1..8}, {9..16}]``). The rules, by message kind:

@@ -81,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--minutes", type=float, default=10.0)
     s.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime")
     nodes_arg(s)
-    from .fleet_cli import add_parser as add_fleet
+    from hil.studies.fleet_cli import add_parser as add_fleet
 
     add_fleet(sub)
     sub.add_parser("list", help="shipped scenarios and builds")
@@ -91,14 +91,14 @@ def _parser() -> argparse.ArgumentParser:
     cm.add_argument("--build", default="paper-n8", help="robot build (name or file; default paper-n8)")
     cm.add_argument("--miswire", default="", metavar="SPEC",
                     help="bring-up faults, e.g. swap:2/3,invert:4,offset:5/0.05,wheel:6,slow_pitch:7/0.3,missing:8,"
-                         "version:8/2 (segments 1..n; hil/miswire.py)")
+                         "version:8/2 (segments 1..n; hil/world/miswire.py)")
     cm.add_argument("--no-pose", action="store_true", help="commission without the pose stream")
     cm.add_argument("--json", action="store_true", help="print the report as one JSON object")
     return p
 
 
 def _stepper_parser() -> argparse.ArgumentParser:
-    """`amr-hil stepper`: internal (hil/stepper.py starts it), so not among the commands --help lists."""
+    """`amr-hil stepper`: internal (hil/procs/stepper.py starts it), so not among the commands --help lists."""
     st = argparse.ArgumentParser(prog="amr-hil stepper", description="the daemon in its own process, stepped over "
                                  "stdin/stdout (internal: started by the cross-process lock-step)")
     st.add_argument("--build", default=None)
@@ -173,14 +173,14 @@ def main(argv=None) -> int:
 def _main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["stepper"]:
-        from .stepper import main as stepper_main
+        from hil.procs.stepper import main as stepper_main
 
         return stepper_main(_stepper_parser().parse_args(argv[1:]))
     args = _parser().parse_args(argv)
     if args.cmd == "commission":
         return _commission(args)
     if args.cmd == "fleet":
-        from .fleet_cli import run as run_fleet
+        from hil.studies.fleet_cli import run as run_fleet
 
         return run_fleet(args)
     if args.cmd == "list":
@@ -189,9 +189,9 @@ def _main(argv=None) -> int:
 
 
 def _list() -> int:
-    from amrd.config import shipped_builds
+    from amrd.build.config import shipped_builds
 
-    from .scenario import load_scenario, shipped_scenarios
+    from hil.run.scenario import load_scenario, shipped_scenarios
 
     for name in shipped_scenarios():
         sc = load_scenario(name)
@@ -202,7 +202,7 @@ def _list() -> int:
 
 def _flag_problem(args) -> str | None:
     """What is wrong with the run / soak flags that can be told before the scenario loads (None: nothing)."""
-    from .runner import HilError, parse_bus
+    from hil.run.runner import HilError, parse_bus
 
     if hasattr(args, "bus"):
         try:
@@ -222,7 +222,7 @@ def _flag_problem(args) -> str | None:
 
 def _run_options(args):
     """The RunOptions of `run` / `soak` (the flags were checked by `_flag_problem`)."""
-    from .runner import RunOptions
+    from hil.run.runner import RunOptions
 
     if args.cmd == "run":
         args.clock = args.clock or "lockstep"
@@ -242,9 +242,9 @@ def _miswired(sc, args, opts) -> None:
     """--miswire / --commissioned into the run's options: the wiring of the simulated robot and, commissioned,
     the calibration commissioning measures for it. Raises MiswireError (one line) on a bad SPEC, HilError when
     commissioning cannot establish a verified calibration."""
-    from .commission import commission
-    from .miswire import parse
-    from .runner import HilError
+    from hil.studies.commission import commission
+    from hil.world.miswire import parse
+    from hil.run.runner import HilError
 
     mis = parse(args.miswire, sc.build.n)
     if mis.empty:
@@ -263,11 +263,11 @@ def _miswired(sc, args, opts) -> None:
 
 def _scenario_cmd(args) -> int:
     """check / run / soak of a scenario."""
-    from amrd.schema import ConfigError
+    from amrd.build.schema import ConfigError
 
-    from .miswire import MiswireError
-    from .runner import HilError, HilRun
-    from .scenario import load_scenario
+    from hil.world.miswire import MiswireError
+    from hil.run.runner import HilError, HilRun
+    from hil.run.scenario import load_scenario
 
     problem = _flag_problem(args)
     if problem:
@@ -348,8 +348,8 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 def _serve_problem(args) -> str | None:
     """What is wrong with the --serve / --listen flags (None: nothing); parsed before anything opens."""
-    from .runner import HilError
-    from .serve import parse_listen
+    from hil.run.runner import HilError
+    from hil.run.serve import parse_listen
 
     if not args.serve:
         return "--listen needs --serve (a scripted run listens on a free port)" if args.listen else None
@@ -372,10 +372,10 @@ def _serve(sc, args) -> int:
     the session's summary line (or --json)."""
     import signal
 
-    from amrd.schema import ConfigError
+    from amrd.build.schema import ConfigError
 
-    from .miswire import MiswireError
-    from .runner import HilError, HilRun, RunOptions
+    from hil.world.miswire import MiswireError
+    from hil.run.runner import HilError, HilRun, RunOptions
 
     opts = RunOptions(bus=args.bus, clock="realtime", duration=args.duration, seed=args.seed,
                       controller=args.controller, serve=True, listen=args.listen or DEFAULT_LISTEN,
@@ -418,10 +418,10 @@ def _compare(sc, args, run, m: dict) -> dict:
     --report, both controllers' reports and an overlay of their joint rates are written. The scenario's
     `expect` criteria apply to the two controllers, not to the baseline (it is expected to collide).
     """
-    from amrd.metrics import avoidance_gain, jump_ratio
+    from amrd.sim.metrics import avoidance_gain, jump_ratio
 
-    from .metrics import compare_verdict, true_clearance
-    from .runner import GROUNDED_BASELINE, HilRun, RunOptions
+    from hil.results.metrics import compare_verdict, true_clearance
+    from hil.run.runner import GROUNDED_BASELINE, HilRun, RunOptions
 
     first = run.build.controller
     other = "previous" if first == "smooth" else "smooth"
@@ -448,9 +448,9 @@ def _compare(sc, args, run, m: dict) -> dict:
     if args.report:
         from pathlib import Path
 
-        from amrd.plots import overlay_phi_dot
+        from amrd.sim.plots import overlay_phi_dot
 
-        from .report import plot_series
+        from hil.results.report import plot_series
 
         path = overlay_phi_dot({c: plot_series(r) for c, (r, _) in runs.items()}, run.build.n,
                                Path(args.report) / f"{sc.name}_phi_dot_compare.png")
@@ -477,11 +477,11 @@ def _soak_summary(m: dict) -> dict:
 def _commission(args) -> int:
     """Exit 0: clean; 1: findings; 2: a bad --build / --miswire."""
     from amrd.commission import report
-    from amrd.config import load_build
-    from amrd.schema import ConfigError
+    from amrd.build.config import load_build
+    from amrd.build.schema import ConfigError
 
-    from .commission import commission
-    from .miswire import MiswireError, parse
+    from hil.studies.commission import commission
+    from hil.world.miswire import MiswireError, parse
 
     try:
         b = load_build(args.build)
@@ -500,7 +500,7 @@ def _commission(args) -> int:
 def soak_verdict(m: dict) -> dict:
     """The soak passes when no trip out of RUNNING was the daemon's own (host_stall trips are reported,
     not judged: the host stopped the whole machine) and the daemon ended RUNNING or recovering."""
-    from .attribution import HOST_STALL
+    from hil.results.attribution import HOST_STALL
 
     trips = m.get("trips", [])
     own = [t for t in trips if t["cause"] != HOST_STALL]

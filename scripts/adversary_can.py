@@ -28,8 +28,8 @@ import can
 import numpy as np
 
 import firmware_protocol as fp
-from amrd import cli_run
-from amrd.config import load_build
+from amrd.cli import run as cli_run
+from amrd.build.config import load_build
 from amrd.runtime.clock import MonotonicClock
 from amrd.runtime.daemon import Daemon
 from amrd.io.links import make_daemon
@@ -424,7 +424,7 @@ def probe_socketcan():
 def hot_path_us(bname="paper-n8", ticks=2000, reps=5) -> float:
     """Median wall time of one CanLink read (the nodes' Feedback + WheelFeedback) + write (n Commands +
     Sync) on the virtual bus, best of `reps` runs of `ticks` ticks."""
-    from amrd.io.can_link import CanLink
+    from amrd.io.can.link import CanLink
     from amrd.runtime.ports import ActuatorCommand
 
     b = build_for(bname)

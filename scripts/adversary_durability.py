@@ -32,10 +32,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from amrd import payloads  # noqa: E402
-from amrd.config import as_dict, load_build  # noqa: E402
+from amrd.build.config import as_dict, load_build  # noqa: E402
 from amrd.ctl import foxglove_scene as fs  # noqa: E402
 from amrd.ctl.recfile import read_jsonl, read_mcap  # noqa: E402
-from amrd.io.zenoh_config import free_port, loopback  # noqa: E402
+from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
 
 ROWS: list[dict] = []
 BUILD = load_build("paper-n8")
@@ -225,7 +225,7 @@ def probe_atomic(tmp: Path, kills: int = 40) -> None:
 
 
 def lockstep(offset=0.0, wall_step=None, worker="inline"):
-    from standin import LockStep, test_build
+    from amrd.testing.lockstep import LockStep, standin_build as test_build
 
     class Wall:
         def __init__(self, w):

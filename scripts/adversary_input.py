@@ -27,7 +27,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 import yaml  # noqa: E402
 
 from amrd import payloads as pl  # noqa: E402
-from amrd.config import ConfigError, load_build, parse_build, shipped_builds  # noqa: E402
+from amrd.build.config import ConfigError, load_build, parse_build, shipped_builds  # noqa: E402
 
 MAX_LINE = 300
 ROWS: list[tuple[str, int, str, str]] = []
@@ -138,7 +138,7 @@ def _pick(rng, d):
 # ------------------------------------------------------------------ commands through the daemon
 
 def probe_commands(rng: random.Random, n_fuzz: int) -> None:
-    from standin import LockStep, test_build
+    from amrd.testing.lockstep import LockStep, standin_build as test_build
 
     h = LockStep(test_build())
     try:
@@ -203,7 +203,7 @@ def reply_of(h, verb, body) -> tuple[str, int]:
 # ------------------------------------------------------------------ build files
 
 def build_files(tmp: Path) -> dict[str, tuple[Path, str]]:
-    src = (ROOT / "amrd" / "builds" / "paper-n8.yaml").read_text()
+    src = (ROOT / "amrd" / "build" / "builds" / "paper-n8.yaml").read_text()
     base = yaml.safe_load(src)
     files: dict[str, tuple[Path, str]] = {}
 
@@ -245,7 +245,7 @@ def run_cli(args, timeout: float = 60.0) -> tuple[int | str, str, float]:
     """(exit status or 'killed at timeout', stderr, seconds); subprocess.run kills the child at the timeout."""
     t0 = time.monotonic()
     try:
-        p = subprocess.run([sys.executable, "-m", "amrd.cli", *args], capture_output=True, text=True,
+        p = subprocess.run([sys.executable, "-m", "amrd.cli.main", *args], capture_output=True, text=True,
                            timeout=timeout, cwd=ROOT, errors="replace")
     except subprocess.TimeoutExpired as e:
         err = e.stderr.decode(errors="replace") if isinstance(e.stderr, bytes) else (e.stderr or "")
@@ -281,7 +281,7 @@ def probe_build_sweeps(rng: random.Random, n_fuzz: int) -> None:
     row("every numeric leaf of the shipped builds set to true / false", len(res), "all refused (ConfigError)",
         tally(res))
     res = []
-    from amrd.config import SCHEMA
+    from amrd.build.config import SCHEMA
 
     for name, path, v in leaves:
         if isinstance(v, int) and kind_of(SCHEMA, path) == "int":
@@ -290,7 +290,7 @@ def probe_build_sweeps(rng: random.Random, n_fuzz: int) -> None:
             res.append(classify_build(d))
     row("every integer field of the shipped builds written as a float (8 -> 8.0)", len(res), "all refused",
         tally(res))
-    texts = [(ROOT / "amrd" / "builds" / f"{n}.yaml").read_bytes() for n in shipped_builds()]
+    texts = [(ROOT / "amrd" / "build" / "builds" / f"{n}.yaml").read_bytes() for n in shipped_builds()]
     res = []
     for _ in range(n_fuzz):
         b = bytearray(rng.choice(texts))
@@ -349,7 +349,7 @@ def config_verdict(e: ConfigError) -> tuple[str, int]:
 
 def check_runnable(b, source) -> None:
     try:
-        from amrd.buildcheck import check_runnable as cr
+        from amrd.cli.check import check_runnable as cr
     except ImportError:  # before the runnable check existed: what check-config did
         from amrd.model.modes import mode_table
 

@@ -29,9 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from amrd import payloads as pl  # noqa: E402
-from amrd.benchsupport import StandInPlant  # noqa: E402
-from amrd.config import load_build  # noqa: E402
-from amrd.io.zenoh_config import free_port, make_config  # noqa: E402
+from amrd.bench.support import StandInPlant  # noqa: E402
+from amrd.build.config import load_build  # noqa: E402
+from amrd.io.zenoh.config import free_port, make_config  # noqa: E402
 from amrd.runtime.daemon import Daemon  # noqa: E402
 from amrd.io.links import make_daemon
 
@@ -226,7 +226,7 @@ def cli_probes(tmp: Path):
     outfile.write_text("")
     bad5 = tmp / "bad.json5"
     bad5.write_text("{ mode: 'peer', bogus: 1 ")
-    run = ["-m", "amrd.cli", "run", "--config", "paper-n8", "--can-interface", "virtual", "--can-channel", "adv-cli",
+    run = ["-m", "amrd.cli.main", "run", "--config", "paper-n8", "--can-interface", "virtual", "--can-channel", "adv-cli",
            "--max-seconds", "1"]
     cases = [
         ("amrctl -e 127.0.0.1:7447 status", amrctl + ["-e", "127.0.0.1:7447", "status"], 2),

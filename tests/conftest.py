@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from amrd.config import load_build
+from amrd.build.config import load_build
 
 BUILDS = ("paper-n8", "snake-n8", "dual-n8")
 

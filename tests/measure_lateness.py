@@ -20,7 +20,8 @@ from amrd import payloads as pl  # noqa: E402
 from amrd.runtime.daemon import Daemon  # noqa: E402
 from amrd.io.links import make_daemon
 from amrd.runtime.ports import NullNet  # noqa: E402
-from standin import StandInPlant, pose_doc, test_build  # noqa: E402
+from amrd.testing.standin import StandInPlant
+from amrd.testing.lockstep import pose_doc, standin_build as test_build  # noqa: E402
 
 
 def measure(rate, seconds, selection):

@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 
-from .common import TARGETS, recorded_states, scaled_build  # noqa: F401  (the bench's public helpers)
+from amrd.bench.common import TARGETS, recorded_states, scaled_build  # noqa: F401  (the bench's public helpers)
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -34,7 +34,7 @@ def _reexec_single_thread(args) -> int | None:
     if all(os.environ.get(v) == "1" for v in _THREAD_VARS):
         return None
     env = dict(os.environ, **{v: "1" for v in _THREAD_VARS})
-    argv = [sys.executable, "-m", "amrd.cli", "bench"]
+    argv = [sys.executable, "-m", "amrd.cli.main", "bench"]
     argv += ["--json"] if args.json else []
     argv += ["--quick"] if args.quick else []
     argv += ["--skip-loop"] if args.skip_loop else []
@@ -55,10 +55,10 @@ def main(args) -> int:
     if only_loop and args.skip_loop:
         print("amrd bench: --only-loop and --skip-loop exclude each other", file=sys.stderr)
         return 2
-    from .loop import bench_loop
-    from .report import checks, print_report
-    from .selection import bench_beam, bench_select
-    from .tick import bench_daemon_tick, bench_kernel_cost, bench_tick
+    from amrd.bench.loop import bench_loop
+    from amrd.bench.report import checks, print_report
+    from amrd.bench.selection import bench_beam, bench_select
+    from amrd.bench.tick import bench_daemon_tick, bench_kernel_cost, bench_tick
 
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     if cpus:
@@ -83,7 +83,7 @@ def main(args) -> int:
     if args.skip_loop or getattr(args, "skip_robot", False):
         doc["robot"] = {"skipped": "--skip-loop" if args.skip_loop else "--skip-robot"}
     else:
-        from .robot import ROBOT_SECONDS, bench_robot
+        from amrd.bench.robot import ROBOT_SECONDS, bench_robot
 
         doc["robot"] = bench_robot(getattr(args, "robot_seconds", None) or (3.0 if args.quick else ROBOT_SECONDS))
     lp0 = doc["loop"]

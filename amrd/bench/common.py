@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import copy
+from amrd.build.config import load_build, parse_build
+from amrd.sim.simulate import simulate
 
 TARGETS = {
     "select_full_ms": 50.0,
@@ -18,7 +20,6 @@ TARGETS = {
 
 def scaled_build(n: int):
     """paper-n8's document with n axes, one active wheel per axis on alternating sides (l_w = +-0.052)."""
-    from ..config import load_build, parse_build
 
     d = copy.deepcopy(load_build("paper-n8").raw)
     d["name"] = f"paper-n{n}"
@@ -30,9 +31,8 @@ def scaled_build(n: int):
 
 
 def recorded_states(build, controllers=("smooth", "previous"), duration=25.0, modes="full"):
-    """The fixed set of recorded selection inputs: the paper scenario (amrd.sim, deterministic), one state
+    """The fixed set of recorded selection inputs: the paper scenario (amrd.sim.simulate, deterministic), one state
     per switching time, for each controller. -> list of (controller, Prediction, current lifted)."""
-    from ..sim import simulate
 
     out = []
     for c in controllers:

@@ -9,10 +9,17 @@ import math
 import os
 import time
 
-from .. import cyclictest
-from .common import lat_stats
-from .loop_stats import in_selection, on_off, summarize_loop
-from .sequential import MAX_PAIRS, MIN_PAIRS, Sequential, run_sequential
+from amrd.bench import cyclictest
+from amrd.bench.common import lat_stats
+from amrd.bench.loop_stats import in_selection, on_off, summarize_loop
+from amrd.bench.sequential import MAX_PAIRS, MIN_PAIRS, Sequential, run_sequential
+from amrd.bench.support import PlantProcess
+from amrd.bench.support import task_placement
+from amrd.build.config import load_build
+from amrd.io.links import make_daemon
+from amrd.io.zenoh.config import free_port, loopback
+from amrd.runtime.daemon import Daemon
+from firmware_protocol.busload import bus_load
 
 
 LOOP_PRIORITY = 50  # SCHED_FIFO priority of the daemon's control thread and of cyclictest
@@ -34,7 +41,7 @@ def bench_loop(quick: bool, pairs: int | None = None, fd: bool | None = None) ->
     """fd: True / False forces CAN FD / classic at every rate; None (default) takes, per rate, the protocol
     that carries it on the wire (`protocol_for`)."""
     try:
-        from ..runtime.daemon import Daemon  # noqa: F401
+        from amrd.runtime.daemon import Daemon  # noqa: F401
     except Exception as e:  # pragma: no cover
         return {"skipped": f"daemon not available ({type(e).__name__}: {e})"}
     try:
@@ -50,7 +57,6 @@ def protocol_for(hz: float, n_nodes: int = 8) -> bool:
     """Whether the rig runs CAN FD at `hz`: classic where it carries the rate under BUS_LOAD_MAX
     (firmware_protocol.busload: 8 nodes up to 147 Hz), FD above. A classic rig at 500 Hz would move 167 %
     of a real bus's capacity through the virtual one, a load no robot can have."""
-    from firmware_protocol.busload import bus_load
 
     return bus_load(n_nodes, hz).load >= BUS_LOAD_MAX
 
@@ -59,7 +65,6 @@ def _rig_build(hz: float, channel: str, port: int, fd: bool = False):
     """paper-n8 on the full table at `hz`, virtual CAN (protocol 2, CAN FD, when `fd`), zenoh loopback;
     control thread SCHED_FIFO on the first CPU, the selection worker on the other one at nice +10;
     timeouts widened for this VM's steal."""
-    from ..config import load_build
 
     b = load_build("paper-n8")
     cpus = sorted(os.sched_getaffinity(0))
@@ -77,7 +82,6 @@ def _placement(d, control_tid: int | None, ctl: int, other: int) -> dict:
     """What the kernel reports for the control thread and every thread of the selection worker process,
     and whether that is what the build asks for (control: SCHED_FIFO LOOP_PRIORITY on `ctl` only; worker:
     SCHED_OTHER, nice 10, on `other` only)."""
-    from ..benchsupport import task_placement
 
     pid = d.selector.worker_pid
     ctl_t = task_placement(os.getpid(), control_tid) if control_tid else []
@@ -151,10 +155,6 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     blocks with the idle ones of the same run."""
     import threading
 
-    from ..benchsupport import PlantProcess
-    from ..io.zenoh_config import free_port, loopback
-    from ..runtime.daemon import Daemon
-    from ..io.links import make_daemon
     import can
 
     period_us = int(round(1e6 / hz))
@@ -194,7 +194,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
             raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
         time.sleep(0.2)
         if load_block_s:
-            from ..benchsupport import SelectionLoad
+            from amrd.bench.support import SelectionLoad
 
             t_load = time.monotonic() + skip_s + 0.3  # the load's process starts (imports) meanwhile
             load = SelectionLoad(other, int(b.realtime.selection_nice or 0), t_load,

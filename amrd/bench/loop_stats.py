@@ -3,7 +3,7 @@ others of the same run (`in_selection`), loaded blocks against idle ones (`on_of
 summary over the alternating runs (`summarize_loop`)."""
 from __future__ import annotations
 
-from .common import lat_stats, med, spread
+from amrd.bench.common import lat_stats, med, spread
 
 
 def on_off(lat_us, t, blocks) -> dict:

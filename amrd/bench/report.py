@@ -2,9 +2,9 @@
 prints them (the --json document holds the same figures)."""
 from __future__ import annotations
 
-from .common import TARGETS
-from .loop import LOOP_PRIORITY
-from .robot import print_robot
+from amrd.bench.common import TARGETS
+from amrd.bench.loop import LOOP_PRIORITY
+from amrd.bench.robot import print_robot
 
 
 def _pf(ok) -> str:

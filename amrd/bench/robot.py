@@ -28,7 +28,9 @@ import subprocess
 import sys
 import tempfile
 
-from .loop import LOOP_PRIORITY
+from amrd.bench.loop import LOOP_PRIORITY
+from amrd.bench.common import scaled_build
+from amrd.build.config import load_build
 
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
@@ -49,8 +51,6 @@ ROWS = (("n8_100hz_classic", 8, 100, False, None), ("n8_500hz_fd", 8, 500, True,
 
 def row_build(n: int, hz: float, fd: bool, buses) -> dict:
     """paper-n8 (or its n-axis scaling) at `hz` on classic / FD CAN, one or two buses, with the loop's placement."""
-    from ..config import load_build
-    from .common import scaled_build
 
     b = load_build("paper-n8") if n == 8 else scaled_build(n)
     d = copy.deepcopy(b.raw)

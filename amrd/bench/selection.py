@@ -2,14 +2,14 @@
 fast prediction against a fine-step reference) and the beam search against the exhaustive one (`beam`)."""
 from __future__ import annotations
 
-from .common import med, pct, recorded_states, scaled_build
+from amrd.bench.common import med, pct, recorded_states, scaled_build
+from amrd.build.config import load_build
+from amrd.control.selection import select_mode
+from amrd.model.modes import mode_table
 
 
 def bench_select(quick: bool) -> dict:
     """Median and p90 selection time on the reduced and the full table, and the agreement."""
-    from ..config import load_build
-    from ..control.selection import select_mode
-    from ..model.modes import mode_table
 
     b = load_build("paper-n8")
     states = recorded_states(b, duration=8.0 if quick else 25.0)
@@ -47,8 +47,6 @@ def agreement(b, states) -> dict:
     on the reference prediction). Per controller; 'smooth' (the shipped default) is judged."""
     import numpy as np
 
-    from ..control.selection import select_mode
-    from ..model.modes import mode_table
 
     t = mode_table(b, "full")
     sel = b.selection
@@ -85,8 +83,6 @@ def bench_beam(quick: bool) -> dict:
     beam timing also at n = 16."""
     import numpy as np
 
-    from ..control.selection import select_mode
-    from ..model.modes import mode_table
 
     out = {}
     for n in (10, 12, 16):

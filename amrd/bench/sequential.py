@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from .common import TARGETS
+from amrd.bench.common import TARGETS
 
 LEVEL = 0.90
 N_BOOT = 2000

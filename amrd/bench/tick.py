@@ -9,7 +9,16 @@ import subprocess
 import sys
 import time
 
-from .common import med, pct, scaled_build
+from amrd.bench.common import med, pct, scaled_build
+from amrd.bench.support import StandInPlant
+from amrd.build.config import load_build
+from amrd.control.step import KERNEL, control_step, control_step_numpy
+from amrd.control.trajectory import paper_trajectory
+from amrd.io.links import make_daemon
+from amrd.model.modes import mode_table
+from amrd.runtime.clock import SteppedClock
+from amrd.runtime.daemon import Daemon
+from amrd.runtime.ports import NullNet
 
 
 def bench_tick(quick: bool) -> dict:
@@ -17,10 +26,6 @@ def bench_tick(quick: bool) -> dict:
     (singularity and stability margin of the current mode), via control_step(..., margin=True)."""
     import numpy as np
 
-    from ..config import load_build
-    from ..control.step import KERNEL, control_step, control_step_numpy
-    from ..control.trajectory import paper_trajectory
-    from ..model.modes import mode_table
 
     reps, per = (3, 300) if quick else (7, 2000)
     res = {}
@@ -96,12 +101,6 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
     import numpy as np
     import can
 
-    from ..benchsupport import StandInPlant
-    from ..config import load_build
-    from ..runtime.clock import SteppedClock
-    from ..runtime.daemon import Daemon
-    from ..io.links import make_daemon
-    from ..runtime.ports import NullNet
 
     ch = channel or f"bench-tick-{os.getpid()}"
     b = load_build("paper-n8").with_changes(

@@ -159,7 +159,7 @@ def _wheels(b, i: int, nid: int, sm, wheel_sign: list[int], find: _Findings, ski
                                   f"for {wm.cmd_rad:+.3f} rad commanded", i + 1, nid, wm.fb_rad, False)
         s = 1
         if wm.head_ds is not None:
-            expect = -b.r_w * wm.cmd_rad  # the model's +rho moves the head along -e(theta_h) (hil.plant)
+            expect = -b.r_w * wm.cmd_rad  # the model's +rho moves the head along -e(theta_h) (hil.world.plant)
             ratio = wm.head_ds / expect
             s = _sign(ratio)
             if abs(ratio) < 0.3 and skip_travel:

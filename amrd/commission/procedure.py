@@ -26,8 +26,8 @@ import numpy as np
 
 import firmware_protocol as fp
 
-from ..model.stability import stability_margin
-from .master import Master
+from amrd.model.stability import stability_margin
+from amrd.commission.master import Master
 
 
 @dataclass(frozen=True)

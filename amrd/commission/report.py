@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from ..atomicfile import write_atomic
+from amrd.atomicfile import write_atomic
 
 
 def text(out: dict) -> str:

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import Build
-from ..model.kinematics import Frame, consts, frame
+from amrd.build.config import Build
+from amrd.model.kinematics import Frame, consts, frame
 
 D_FLOOR = 1e-3  # [m] distances are floored here so that V and eta stay finite at contact
 

@@ -9,8 +9,9 @@ import math
 
 import numpy as np
 
-from ..config import Build
-from ..model.kinematics import solve_B
+from amrd.build.config import Build
+from amrd.model.kinematics import solve_B
+from amrd.model.modes import gram
 
 
 def wrap(a):
@@ -88,7 +89,7 @@ def control_law(build: Build, A, B, rows, v, eta, kappa_t, controller: str) -> n
     the projection is not computed and B^{-1} A v is forward substitution (`smooth_main`). Previous:
     the pseudo-inverse and the projection share one factorisation of B_sigma B_sigma^T (two
     right-hand sides). Same results as `smooth_main` + `null_projection` / `previous_main` to ~1e-15
-    (tests/test_perf_core.py).
+    (tests/unit/amrd/test_perf_core.py).
     """
     return control_law_w(build, A, B, rows, v, eta, kappa_t, controller)[0]
 
@@ -184,7 +185,6 @@ def head_velocity_g(Am, G, B, u) -> np.ndarray:
 
 def head_velocity(A, B, rows, u) -> np.ndarray:
     """w_dot that the grounded constraints impose, A_sigma w_dot = B_sigma u solved in least squares (eq 16). (..., 3)"""
-    from ..model.modes import gram
 
     Am, G = gram(A, rows)
     return head_velocity_g(Am, G, B, u)

@@ -8,7 +8,7 @@ over the leading axes exactly as the numpy functions do (w (3,) with rows (N, m)
 It is the one implementation behind `control_step` for the tick, the simulator and the selector's
 prediction (docs/performance.md, fifth pass). The numpy functions of amrd.model and amrd.control
 (`frame`, `constraint_matrices_f`, `obstacle_terms_f`, `control_law_w`, `stability_margin_f`) are the
-same equations written for numpy: the reference this kernel is tested against (tests/test_kernel.py),
+same equations written for numpy: the reference this kernel is tested against (tests/unit/amrd/test_kernel.py),
 and the path `control_step` takes with AMRD_KERNEL=numpy (control.step chooses; this module needs numba).
 
 Why compiled: at batch size 1 the numpy step is ~105 calls of ~1 us each (p50 ~110 us, p99 ~250 us on
@@ -29,7 +29,7 @@ import math
 import numba
 import numpy as np
 
-from .cost import D_FLOOR
+from amrd.control.cost import D_FLOOR
 
 
 def _probe():  # pragma: no cover - never called, only decorated

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import Build
-from ..model.modes import ModeTable, practical
-from .inputs import wrap
-from .step import control_step
+from amrd.build.config import Build
+from amrd.model.modes import ModeTable, practical
+from amrd.control.inputs import wrap
+from amrd.control.step import control_step
 
 
 @dataclass

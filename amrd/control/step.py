@@ -2,7 +2,7 @@
 and the mode selector's prediction — one batched implementation (docs/design.md §Architecture).
 
 `control_step` runs the compiled kernel (control.kernel, numba) by default; AMRD_KERNEL=numpy selects
-the same equations written with numpy (`control_step_numpy`, the reference of tests/test_kernel.py),
+the same equations written with numpy (`control_step_numpy`, the reference of tests/unit/amrd/test_kernel.py),
 which is also the path when numba cannot be imported (a warning says so). AMRD_KERNEL=numba makes a
 missing numba an error. `KERNEL` names the path in use.
 """
@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import Build
-from ..model.kinematics import constraint_matrices_f, frame
-from ..model.modes import gram, singularity_from_gram
-from ..model.stability import stability_margin_f
-from .cost import obstacle_terms_f
-from .inputs import control_law_w, kappa, main_task_v
+from amrd.build.config import Build
+from amrd.model.kinematics import constraint_matrices_f, frame
+from amrd.model.modes import gram, singularity_from_gram
+from amrd.model.stability import stability_margin_f
+from amrd.control.cost import obstacle_terms_f
+from amrd.control.inputs import control_law_w, kappa, main_task_v
 
 
 @dataclass
@@ -51,7 +51,7 @@ def _load_kernel():
     if choice == "numpy":
         return None
     try:
-        from . import kernel
+        from amrd.control import kernel
     except ImportError as e:
         if choice == "numba":
             raise ImportError(f"AMRD_KERNEL=numba but the compiled kernel cannot be loaded: {e}") from e
@@ -110,7 +110,7 @@ def control_step_numpy(build: Build, controller: str, t, t_k, w, phi, rows, w_d,
                        margin: bool = False, head: bool = True, radii=None) -> StepResult:
     """`control_step` written with numpy (amrd.model, control.inputs, control.cost): the reference of the
     compiled kernel and the path without numba. Same arguments and results (u and w_dot to ~1e-9 relative
-    off singular poses, the rest to ~1e-12: tests/test_kernel.py)."""
+    off singular poses, the rest to ~1e-12: tests/unit/amrd/test_kernel.py)."""
     w = np.asarray(w, dtype=float)
     rows = np.asarray(rows, dtype=bool)
     obstacles = with_radii(obstacles, radii)

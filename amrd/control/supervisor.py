@@ -1,5 +1,5 @@
 """The supervisor: the one guarded controller around the control law, shared by the daemon, `amrd sim`
-and `hil/direct` (docs/design.md §Guards, §Architecture).
+and `hil/run/direct` (docs/design.md §Guards, §Architecture).
 
     ctx = Context.from_build(build)                    # constants: build, mode table, controller, limits
     state = initial_state(ctx)                         # all grounded, k = 0
@@ -10,7 +10,7 @@ and `hil/direct` (docs/design.md §Guards, §Architecture).
 Pure: `supervise` is a function of (context, state, inputs) returning (command, next state, events); no
 clock, no I/O, no callbacks, nothing mutated. The shells move data: the daemon reads CAN / zenoh, calls it,
 turns the events into its counters, event stream and state machine (a stop request -> STOPPED), writes CAN;
-the simulator integrates the kinematic model with `cmd.u` and `cmd.w_dot`; `hil/direct` drives the plant.
+the simulator integrates the kinematic model with `cmd.u` and `cmd.w_dot`; `hil/run/direct` drives the plant.
 
 One tick at control time t (seconds since start), in this order:
   1. feedback     phi (n,) not finite                       -> stop (guard 'feedback')
@@ -50,13 +50,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .. import calibration
-from ..config import Build
-from ..model.modes import ModeTable, mode_table
-from ..model.stability import stability_margin
-from .lift_sequence import lead_time, pitch_commands
-from .selection import Prediction
-from .step import control_step
+from amrd.build import calibration
+from amrd.build.config import Build
+from amrd.model.modes import ModeTable, mode_table
+from amrd.model.stability import stability_margin
+from amrd.control.lift_sequence import lead_time, pitch_commands
+from amrd.control.selection import Prediction
+from amrd.control.step import control_step
 
 _EPS_T = 1e-9  # [s] tolerance of the switching and submit instants against the tick's time (float rounding)
 
@@ -94,7 +94,7 @@ class Context:
     lift_sequence: str = "at_switch"  # control.lift_sequence
     pitch_transition_s: float = 0.15  # [s] T_p, limits.pitch_transition_s
     lift_lead: float = 0.0  # [s] how long before t_k the changing axes are commanded (lift_sequence.lead_time)
-    node_ids: tuple = ()  # CAN node id driving segment i (amrd.calibration), to name it in a guard event
+    node_ids: tuple = ()  # CAN node id driving segment i (amrd.build.calibration), to name it in a guard event
 
     @classmethod
     def from_build(cls, build: Build, table: ModeTable | None = None, controller: str | None = None,

@@ -16,16 +16,16 @@ import signal
 import sys
 import threading
 
-from amrd.endpoints import endpoint_problem
+from amrd.build.endpoints import endpoint_problem
 from amrd.pipes import quiet_pipe
 
-from .completion import add_parser as add_completion, completion_script
-from .examples import add_examples
-from .faults import group_faults
-from .manual import MANUAL_VERBS, add_parsers as add_manual, request as manual_request
-from .nodes import add_parser as add_nodes, healthy as node_healthy, run_nodes
-from .link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target, status_exit
-from .stream import add_parsers as add_stream, run_stream_verb
+from amrd.ctl.completion import add_parser as add_completion, completion_script
+from amrd.ctl.examples import add_examples
+from amrd.ctl.faults import group_faults
+from amrd.ctl.manual import MANUAL_VERBS, add_parsers as add_manual, request as manual_request
+from amrd.ctl.nodes import add_parser as add_nodes, healthy as node_healthy, run_nodes
+from amrd.ctl.link import DEFAULT_ENDPOINT, EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link, Target, status_exit
+from amrd.ctl.stream import add_parsers as add_stream, run_stream_verb
 
 __all__ = ["main", "build_parser"]
 
@@ -79,7 +79,7 @@ def _robot(s: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="amrctl", description="Command-line client of the amrd controller daemon (zenoh)")
-    from ..version import VersionAction
+    from amrd.version import VersionAction
 
     p.add_argument("--version", action=VersionAction, prog="amrctl")
     g = p.add_argument_group("zenoh connection (as in zenoh's z_get / z_sub)")
@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("file", metavar="FILE")
     pl.add_argument("--out", required=True, metavar="DIR", help="output folder")
     pl.add_argument("--build", metavar="NAME|FILE", help="build geometry (default: the recording's config record)")
-    from .commission import add_parser as add_commission
+    from amrd.ctl.commission import add_parser as add_commission
 
     add_commission(sub)
     add_manual(sub)  # home, jog
@@ -226,7 +226,7 @@ def _status_summary(r: dict) -> list[str]:
     """A readable summary of the daemon's status reply (everything is in `status --json`)."""
     if not isinstance(r, dict):
         return [str(r)]
-    from .monitor import timing_line
+    from amrd.ctl.monitor import timing_line
 
     r = dict(r)
     head = str(r.pop("state", "?"))
@@ -279,7 +279,7 @@ def _status_summary(r: dict) -> list[str]:
 def _figure(v) -> str:
     """A value of the status summary: floats to 4 significant digits without exponents from 100 on (as the
     timing row), lists and documents inline."""
-    from .monitor import figure
+    from amrd.ctl.monitor import figure
 
     if isinstance(v, float):
         return figure(v)
@@ -326,7 +326,7 @@ def _request(a) -> tuple[str, dict | None]:
 def _file_trajectory(a, speed_max: float | None) -> dict:
     """The trajectory document of `--file`, validated as the daemon validates it (speed within speed_max when
     known); a bad file is a usage error, one line naming the file and its line."""
-    from amrd.schema import ConfigError
+    from amrd.build.schema import ConfigError
     from amrd.trajectory_file import load_trajectory_csv
 
     try:
@@ -337,8 +337,8 @@ def _file_trajectory(a, speed_max: float | None) -> dict:
 
 def _build_speed_max(spec) -> float:
     """limits.wheel_rate * r_w of a build: a shipped name or file (str), or the daemon's config document (dict)."""
-    from amrd.config import load_build, parse_build
-    from amrd.schema import ConfigError
+    from amrd.build.config import load_build, parse_build
+    from amrd.build.schema import ConfigError
 
     try:
         b = parse_build(spec, "the daemon's config") if isinstance(spec, dict) else load_build(spec)
@@ -391,18 +391,18 @@ def _run(a, out, err, console) -> int:
         print(completion_script(build_parser(), a.shell), file=out)
         return EXIT_OK
     if a.verb == "plot":
-        from .recording import run_plot
+        from amrd.ctl.recording import run_plot
 
         return run_plot(a.file, a.out, a.build, out)
     if a.verb == "commission":
-        from .commission import run_commission
+        from amrd.ctl.commission import run_commission
 
         return run_commission(a, lambda: _target(a), out, err)
     if a.verb == "call" and (not a.cmd or any(c in a.cmd for c in "/*$#?")):
         raise CtlError(f"call: {a.cmd!r} is not a single verb", EXIT_USAGE)
     verb, body = _request(a)  # usage errors before any connection
     if a.verb == "foxglove" or (a.verb == "record" and a.format == "mcap"):
-        from .foxglove_io import require_foxglove
+        from amrd.ctl.foxglove_io import require_foxglove
 
         require_foxglove(f"amrctl {a.verb}" + (" --format mcap" if a.verb == "record" else ""))
     target = _target(a)
@@ -411,7 +411,7 @@ def _run(a, out, err, console) -> int:
             with _sigterm_as_interrupt():
                 return run_stream_verb(a, link, out, err)
         if a.verb == "list":
-            from .fleet import run_list
+            from amrd.ctl.fleet import run_list
 
             return run_list(link, a.json, out)
         if a.verb == "monitor" and a.all:
@@ -420,7 +420,7 @@ def _run(a, out, err, console) -> int:
             require("rich", "tui", "amrctl monitor")
             from rich.console import Console
 
-            from .fleet import run_monitor_all
+            from amrd.ctl.fleet import run_monitor_all
 
             with _sigterm_as_interrupt():
                 return run_monitor_all(link, a.duration, console or Console(file=out))
@@ -430,22 +430,22 @@ def _run(a, out, err, console) -> int:
             require("rich", "tui", "amrctl monitor")
             from rich.console import Console
 
-            from .monitor import run_monitor
+            from amrd.ctl.monitor import run_monitor
 
             with _sigterm_as_interrupt():
                 return run_monitor(link, a.duration, console or Console(file=out))
         if a.verb == "record" and a.format == "mcap":
-            from .foxglove_io import run_record_mcap
+            from amrd.ctl.foxglove_io import run_record_mcap
 
             with _sigterm_as_interrupt():
                 return run_record_mcap(link, a.file, a.duration, a.build, err)
         if a.verb == "record":
-            from .recording import run_record
+            from amrd.ctl.recording import run_record
 
             with _sigterm_as_interrupt():
                 return run_record(link, a.file, a.duration, err)
         if a.verb == "foxglove":
-            from .foxglove_io import run_foxglove
+            from amrd.ctl.foxglove_io import run_foxglove
 
             with _sigterm_as_interrupt():
                 return run_foxglove(link, a.host, a.port, a.duration, a.build, out, err, a.scene_hz or None)
@@ -490,7 +490,7 @@ def main(argv=None, out=None, err=None, console=None) -> int:
         print(f"amrctl {a.verb}: {e}", file=err)
         return EXIT_ERR
     except Exception as e:  # zenoh errors surface as ZError: its message without Rust paths, no traceback
-        from amrd.io.zenoh_config import zenoh_error_text
+        from amrd.io.zenoh.config import zenoh_error_text
 
         print(f"amrctl {a.verb}: {zenoh_error_text(e)}", file=err)
         return EXIT_ERR

@@ -18,7 +18,15 @@ import time
 from importlib import resources
 from pathlib import Path
 
-from .link import EXIT_ERR, EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE, CtlError
+from amrd.ctl.link import EXIT_ERR, EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE, CtlError
+from amrd import payloads
+from amrd.build.config import load_build
+from amrd.build.schema import ConfigError
+from amrd.commission import analysis, report
+from amrd.commission.master import Master
+from amrd.commission.procedure import Abort
+from amrd.commission.procedure import Procedure
+from amrd.io.can.link import CanSetupError, open_bus
 
 REALTIME_SLACK = 1.5  # the real-time run may take this many times the procedure's worst case (a loaded host)
 
@@ -51,7 +59,6 @@ class RealtimeWait:
         self.late_periods = 0
 
     def __call__(self, dt: float) -> None:
-        from amrd.commission.procedure import Abort
 
         now = self.clock()
         if self.next is None or now - self.next > 5 * dt:
@@ -78,7 +85,6 @@ class PoseTap:
         self.last_error = ""
 
     def on_sample(self, key: str, raw: bytes) -> None:
-        from amrd import payloads
 
         try:
             doc = payloads.parse_pose(raw)
@@ -108,7 +114,7 @@ def _build_text(arg: str) -> tuple[str, str]:
     p = Path(arg)
     if p.suffix in (".yaml", ".yml") or p.exists():
         return p.read_text(encoding="utf-8"), str(p)
-    f = resources.files("amrd") / "builds" / f"{arg}.yaml"
+    f = resources.files("amrd.build") / "builds" / f"{arg}.yaml"
     return f.read_text(encoding="utf-8"), f"build {arg}"
 
 
@@ -144,12 +150,6 @@ def _interrupts(waiter: RealtimeWait):
 def run_commission(a, target_fn, out, err) -> int:
     """Exit 0: commissioned, calibration verified; 1: stopped (nothing written) or the calibration is marked
     unverified (written: the daemon then refuses start unless forced); 2: usage; 3: no zenoh for --pose."""
-    from amrd.commission import analysis, report
-    from amrd.commission.master import Master
-    from amrd.commission.procedure import Procedure
-    from amrd.config import load_build
-    from amrd.io.can_link import CanSetupError, open_bus
-    from amrd.schema import ConfigError
 
     try:
         build = load_build(a.build)
@@ -162,7 +162,7 @@ def run_commission(a, target_fn, out, err) -> int:
     tap = None
     with contextlib.ExitStack() as stack:
         if a.pose:
-            from .link import Link
+            from amrd.ctl.link import Link
 
             try:
                 link = stack.enter_context(Link(target_fn()))

@@ -12,8 +12,8 @@ import time
 
 from amrd import payloads
 
-from .link import EXIT_OK, EXIT_UNREACHABLE, Link
-from .telemetry import head_error, normalize
+from amrd.ctl.link import EXIT_OK, EXIT_UNREACHABLE, Link
+from amrd.ctl.telemetry import head_error, normalize
 
 
 def _robot_of(key) -> str:

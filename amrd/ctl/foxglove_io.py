@@ -14,8 +14,10 @@ import time
 
 from amrd import payloads
 
-from .link import EXIT_ERR, EXIT_USAGE, CtlError, Link
-from .recfile import SYNC_EVERY_S, RecordFile, describe_oserror
+from amrd.ctl.link import EXIT_ERR, EXIT_USAGE, CtlError, Link
+from amrd.ctl.recfile import SYNC_EVERY_S, RecordFile, describe_oserror
+from amrd.build.config import ConfigError, parse_build
+from amrd.ctl import foxglove_ops as ops
 
 EXTRA_HINT = "pip install 'amrd[foxglove]'"
 
@@ -24,7 +26,7 @@ def require_foxglove(what: str):
     """The foxglove module, or CtlError naming the extra to install."""
     try:
         import foxglove  # noqa: F401
-        from . import foxglove_scene  # noqa: F401  (imports foxglove.messages)
+        from amrd.ctl import foxglove_scene  # noqa: F401  (imports foxglove.messages)
     except ImportError as e:
         raise CtlError(f"{what} needs the Foxglove SDK (foxglove-sdk, not installed: {e.name}): {EXTRA_HINT}",
                        EXIT_ERR) from None
@@ -39,7 +41,7 @@ class FoxgloveSink:
         import foxglove
         from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 
-        from . import foxglove_scene as fs
+        from amrd.ctl import foxglove_scene as fs
 
         self._fs = fs
         meta = {"robot": robot, "source": "amrd"}
@@ -114,7 +116,6 @@ class FoxgloveSink:
 
 def build_from_doc(doc) -> object | None:
     """A Build from the daemon's config document ({"build": ...} or the build itself), or None."""
-    from amrd.config import ConfigError, parse_build
 
     if not isinstance(doc, dict):
         return None
@@ -127,7 +128,7 @@ def build_from_doc(doc) -> object | None:
 
 def _initial_build(link: Link, build_arg: str | None, err, verb: str):
     """--build, else the daemon's cmd/config reply, else None (the view waits for amr/R/config)."""
-    from amrd.config import ConfigError, load_build
+    from amrd.build.config import ConfigError, load_build
 
     if build_arg:
         try:
@@ -168,14 +169,13 @@ def run_foxglove(link: Link, host: str, port: int, duration: float | None, build
     foxglove = require_foxglove("amrctl foxglove")
     from foxglove.websocket import Capability
 
-    from . import foxglove_ops as ops
 
     build, doc = _initial_build(link, build_arg, err, "foxglove")
     ctx = foxglove.Context()
     sink = FoxgloveSink(ctx, build, link.target.robot, scene_hz=scene_hz)
     bdoc = doc.get("build", doc) if isinstance(doc, dict) else None
     if bdoc is None and build is not None:
-        from amrd.config import as_dict
+        from amrd.build.config import as_dict
 
         bdoc = as_dict(build)
     params = ops.build_parameters(bdoc)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 
-from .link import CtlError
+from amrd.ctl.link import CtlError
 
 SERVICE_VERBS = ("start", "stop", "estop", "reset", "home")
 PREFIX = "/amr/"

@@ -45,7 +45,8 @@ from foxglove import messages as fm
 
 from amrd.jsonsafe import json_safe
 
-from .telemetry import head_error, normalize
+from amrd.ctl.telemetry import head_error, normalize
+from amrd.model.kinematics import axis_points, e_perp, joint_points, thetas
 
 TOPIC_SCENE = "/amr/scene"
 TOPIC_TF = "/amr/transforms"
@@ -267,7 +268,6 @@ def _pitch_states(doc: dict, lifted, n: int) -> list[str]:
 
 # ---------------------------------------------------------------------------------------------- the scene
 def _body_entities(build, w, phi, states, t) -> list:
-    from amrd.model.kinematics import axis_points, e_perp, joint_points, thetas
 
     w_a, phi_a = np.asarray(w, dtype=float), np.asarray(phi, dtype=float)
     ax = axis_points(build, w_a, phi_a)
@@ -442,7 +442,7 @@ def signals(doc: dict, s: dict, t: float) -> dict:
 
 def telemetry_messages(view: View, doc: dict, build, scene_hz: float | None = None) -> tuple[list[Out], View]:
     """One telemetry document -> (messages on /amr/scene, /amr/transforms, /amr/signals, /amr/telemetry,
-    next view). `build` (amrd.config.Build or None) gives the geometry; without it there is no body.
+    next view). `build` (amrd.build.config.Build or None) gives the geometry; without it there is no body.
     `scene_hz`: at most this many SceneUpdates a second of view time (None: one per document); the other
     topics carry every document."""
     s = normalize(doc)

@@ -10,7 +10,9 @@ import time
 from dataclasses import dataclass
 
 from amrd import payloads
-from amrd.io.zenoh_config import ZenohConfigError, make_config, zenoh_error_text
+from amrd.io.zenoh.config import ZenohConfigError, make_config, zenoh_error_text
+from amrd.io.zenoh.config import describe_open_error
+from amrd.io.zenoh.config import load_config_file
 
 EXIT_OK, EXIT_ERR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 EXIT_FAULT, EXIT_ESTOP = 4, 5
@@ -85,7 +87,6 @@ def _no_reply_when(elapsed: float, timeout: float) -> str:
 
 
 def _file_value(path: str, key: str):
-    from amrd.io.zenoh_config import load_config_file
 
     try:
         conf = load_config_file(path)
@@ -109,7 +110,6 @@ class Link:
     def __enter__(self) -> "Link":
         import zenoh
 
-        from amrd.io.zenoh_config import describe_open_error
 
         conf = self.target.zenoh_config()
         try:

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import json
 
-from .link import EXIT_ERR, CtlError
+from amrd.ctl.link import EXIT_ERR, CtlError
+from amrd.extras import require
 
 MAGIC = b"\x89MCAP0\r\n"
 TOPIC_TELEMETRY = "/amr/telemetry"  # foxglove_scene.TOPIC_TELEMETRY (tests hold them equal)
@@ -49,7 +50,6 @@ def _build_line(reader, robot: str) -> list:
 
 def read_mcap(path: str) -> list[dict]:
     """The recording lines of an MCAP file (see the module docstring); CtlError (exit 1) naming the file."""
-    from amrd.extras import require
 
     require("mcap", "plots", "amrctl plot of an MCAP file")
     from mcap.reader import NonSeekingReader, make_reader

@@ -8,9 +8,9 @@ from collections import deque
 
 from amrd import payloads
 
-from .faults import group_faults
-from .link import Link
-from .telemetry import head_error, normalize
+from amrd.ctl.faults import group_faults
+from amrd.ctl.link import Link
+from amrd.ctl.telemetry import head_error, normalize
 
 EVENT_TAIL = 8
 

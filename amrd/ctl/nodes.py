@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 
-from .link import EXIT_ERR, EXIT_OK
+from amrd.ctl.link import EXIT_ERR, EXIT_OK
 
 COLUMNS = (("node", "node"), ("segment", "seg"), ("bus", "bus"), ("state", "state"), ("protocol_version", "proto"),
            ("heartbeat_age_s", "heartbeat"), ("feedback_age_s", "feedback"), ("error_code", "error"),

@@ -24,11 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .link import EXIT_ERR, CtlError, Link
-from .recfile import RecordFile, describe_oserror, read_jsonl
-from .mcap_read import is_mcap, read_mcap
-from .stream import sample_line
-from .telemetry import normalize
+from amrd.ctl.link import EXIT_ERR, CtlError, Link
+from amrd.ctl.recfile import RecordFile, describe_oserror, read_jsonl
+from amrd.ctl.mcap_read import is_mcap, read_mcap
+from amrd.ctl.stream import sample_line
+from amrd.ctl.telemetry import normalize
+from amrd.build.config import ConfigError, load_build, parse_build
+from amrd.sim import plots
 
 END_KEY = "amrctl/record"  # the key of the recorder's own last record (recording_ended)
 
@@ -140,7 +142,7 @@ def build_doc(records: list[dict]) -> dict | None:
 
 
 def to_series(records: list[dict], n: int, n_w: int) -> dict:
-    """Telemetry records -> the series dict of amrd.plots (missing values as NaN / grounded / mode 0)."""
+    """Telemetry records -> the series dict of amrd.sim.plots (missing values as NaN / grounded / mode 0)."""
     states, obstacles = [], []
     last_obs = None
     for r in sorted(records, key=lambda r: r.get("rx", 0.0)):
@@ -208,8 +210,6 @@ def _ok(v, width) -> bool:
 
 
 def run_plot(path: str, outdir: str, build_arg: str | None, out) -> int:
-    from amrd import plots
-    from amrd.config import ConfigError, load_build, parse_build
 
     out_path = Path(outdir)
     if out_path.exists() and not out_path.is_dir():

@@ -14,9 +14,9 @@ import time
 
 from amrd import payloads
 
-from .faults import group_faults
-from .link import EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link
-from .telemetry import head_error, normalize
+from amrd.ctl.faults import group_faults
+from amrd.ctl.link import EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link
+from amrd.ctl.telemetry import head_error, normalize
 
 STREAMS = ("state", "event", "obstacles", "pose", "config")
 

@@ -1,16 +1,17 @@
 """Composition of the daemon's default I/O from the build file: the CAN link and the zenoh link."""
 from __future__ import annotations
+from amrd.io.can.link import CanLink
+from amrd.io.zenoh.config import from_build_section
+from amrd.io.zenoh.link import ZenohLink
+from amrd.runtime.daemon import Daemon
 
 
 def can_link(build, can_bus=None, trace=None, interface=None, channel=None):
-    from .can_link import CanLink
 
     return CanLink(build, bus=can_bus, trace=trace, interface=interface, channel=channel)
 
 
 def zenoh_link(build, zenoh_config=None, **overrides):
-    from .zenoh_config import from_build_section
-    from .zenoh_link import ZenohLink
 
     conf = zenoh_config if zenoh_config is not None else from_build_section(build.section("zenoh"), **overrides)
     return ZenohLink(conf, build.zenoh.robot, fifo_priority=build.realtime.zenoh_fifo_priority)
@@ -20,7 +21,6 @@ def make_daemon(build, clock=None, can_bus=None, zenoh_config=None, notify=None,
                 can_trace=None, wall_clock=None):
     """The composition root: a Daemon with its default links built from the build file (or the given bus /
     zenoh config / ports). The runtime itself never imports the io layer."""
-    from ..runtime.daemon import Daemon
 
     if bus_port is None:
         bus_port = can_link(build, can_bus, trace=can_trace)

@@ -1,5 +1,5 @@
 """The kinematic model: pure numpy, no I/O, batched over leading axes (paper §2, docs/design.md §Model, §Modes)."""
-from .kinematics import (
+from amrd.model.kinematics import (
     axis_points,
     b_diagonal,
     constraint_matrices,
@@ -11,8 +11,8 @@ from .kinematics import (
     thetas,
     wheel_points,
 )
-from .modes import ModeTable, enumerate_modes, mode_table, modes_from_sets, n_rows, practical, row_mask, singularity
-from .stability import cog, hull_margin, is_stable, stability_margin
+from amrd.model.modes import ModeTable, enumerate_modes, mode_table, modes_from_sets, n_rows, practical, row_mask, singularity
+from amrd.model.stability import cog, hull_margin, is_stable, stability_margin
 
 __all__ = [
     "axis_points", "b_diagonal", "constraint_matrices", "contact_points", "e", "e_perp", "joint_points",

@@ -10,7 +10,7 @@ N-candidate selector, so they are written for a small, fixed number of numpy cal
 (cos/sin of every attitude, their prefix sums, the axis points). The sums of eqs (5)-(10),
 sum_{s=j}^{i-1} cos/sin(theta_i - theta_s), are written with the angle-difference identities as
 u_i . (P_i - P_j), where P_i = sum_{s<i} e(theta_s): O(n^2) products instead of n^2 cos/sin and
-a suffix cumsum (agrees with the direct formula to ~1e-15; tests/test_perf_core.py).
+a suffix cumsum (agrees with the direct formula to ~1e-15; tests/unit/amrd/test_perf_core.py).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..config import Build
+from amrd.build.config import Build
 
 
 def e(a: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..config import Build
+from amrd.build.config import Build
 
 
 def row_mask(build: Build, lifted: np.ndarray) -> np.ndarray:

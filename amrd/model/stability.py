@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import Build
-from .kinematics import Frame, consts, frame
+from amrd.build.config import Build
+from amrd.model.kinematics import Frame, consts, frame
 
 # A point whose neighbours span an angle closer to pi than this is treated as lying on an edge
 # (not a vertex). Missing a vertex whose interior angle is within _VERTEX_TOL of pi changes the
@@ -48,7 +48,7 @@ def hull_margin(points: np.ndarray, valid: np.ndarray, p: np.ndarray) -> np.ndar
     q_a = a - c the angles come from W = conj(q_a) q_b (one K x K complex product): atan2 of
     (c - a) x (b - a) = -Im W over (c - a) . (b - a) = |q_a|^2 - Re W. (The straightforward
     formulation — the support function along the normal of each of the K(K-1)/2 pairs, O(K^3) — is
-    the reference in tests/test_perf_core.py; they agree to 1e-15 inside.)
+    the reference in tests/unit/amrd/test_perf_core.py; they agree to 1e-15 inside.)
     Two valid points that coincide exactly are not supported (contacts of distinct wheels).
     """
     points = np.ascontiguousarray(points, dtype=float)

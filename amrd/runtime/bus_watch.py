@@ -15,7 +15,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from .machine import IDLE
+from amrd.runtime.machine import IDLE
 
 REPEAT_S = 10.0  # the same fault set is repeated this often [s]
 MIN_GAP_S = 1.0  # a changed fault set is told at most this often [s]

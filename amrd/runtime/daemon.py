@@ -51,22 +51,22 @@ import time
 
 import numpy as np
 
-from .. import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
-from ..config import Build
-from ..control import manual, supervisor as sv
-from ..control.trajectory import from_spec
-from ..model.modes import mode_table
-from . import bus_watch, journal, machine as mc, phaselock, realtime, stall, telemetry as tm
-from .clock import MonotonicClock, SystemWallClock
-from .daemon_calls import DaemonCalls
-from .daemon_views import DaemonViews
-from .inbox import CommandInbox
-from .intake import Intake
-from .loop import FixedRateLoop, Ring
-from .ports import ActuatorCommand, NullNotifier
-from .publisher import TelemetryPublisher
-from .selector import Selector
-from .ticksplit import TickSplit
+from amrd import payloads as pl  # the versioned wire documents (pure JSON, no I/O)
+from amrd.build.config import Build
+from amrd.control import manual, supervisor as sv
+from amrd.control.trajectory import from_spec
+from amrd.model.modes import mode_table
+from amrd.runtime import bus_watch, journal, machine as mc, phaselock, realtime, stall, telemetry as tm
+from amrd.runtime.clock import MonotonicClock, SystemWallClock
+from amrd.runtime.daemon_calls import DaemonCalls
+from amrd.runtime.daemon_views import DaemonViews
+from amrd.runtime.inbox import CommandInbox
+from amrd.runtime.intake import Intake
+from amrd.runtime.loop import FixedRateLoop, Ring
+from amrd.runtime.ports import ActuatorCommand, NullNotifier
+from amrd.runtime.publisher import TelemetryPublisher
+from amrd.runtime.selector import Selector
+from amrd.runtime.ticksplit import TickSplit
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = mc.IDLE, mc.RUNNING, mc.STOPPED, mc.ESTOP, mc.FAULT
 VERBS = pl.COMMAND_VERBS

@@ -10,10 +10,10 @@ import threading
 
 import numpy as np
 
-from .. import payloads as pl
-from ..control import supervisor as sv
-from . import machine as mc
-from .machine import RUNNING
+from amrd import payloads as pl
+from amrd.control import supervisor as sv
+from amrd.runtime import machine as mc
+from amrd.runtime.machine import RUNNING
 
 
 class DaemonCalls:

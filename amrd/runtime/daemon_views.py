@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import telemetry as tm
+from amrd.runtime import telemetry as tm
 
 
 class DaemonViews:

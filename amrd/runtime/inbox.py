@@ -17,7 +17,7 @@ import collections
 from concurrent.futures import Future
 from typing import Callable, Iterator, NamedTuple
 
-from .. import payloads as pl
+from amrd import payloads as pl
 
 ANSWERED_NOW = ("status", "config")  # read-only verbs answered in the caller's thread
 

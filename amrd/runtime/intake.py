@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.obstacles import VelocityEstimator
-from .poseclock import PoseClock
-from .safety import PoseGuard, RateLimit
+from amrd.control.obstacles import VelocityEstimator
+from amrd.runtime.poseclock import PoseClock
+from amrd.runtime.safety import PoseGuard, RateLimit
 
 
 def _f(x):

@@ -15,7 +15,7 @@ within period +- max_step: never two ticks bunched, never a skipped deadline bec
 gain averages the arrival jitter (each pose moves phi by a fraction of its own error).
 
 `pin(phase)` steers to a fixed phase instead (same bounded steps): the A/B measurement's "without" blocks
-(`python -m hil.phase_ab`) use it to place the tick at a chosen phase of the pose stream.
+(`python -m hil.studies.phase_ab`) use it to place the tick at a chosen phase of the pose stream.
 """
 from __future__ import annotations
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import collections
 import math
 
-from .safety import PoseVerdict
+from amrd.runtime.safety import PoseVerdict
 
 
 class PoseClock:

@@ -17,8 +17,8 @@ from __future__ import annotations
 import threading
 import time
 
-from . import telemetry as tm
-from .ticksplit import compact
+from amrd.runtime import telemetry as tm
+from amrd.runtime.ticksplit import compact
 
 
 class TelemetryPublisher:

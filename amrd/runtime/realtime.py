@@ -13,7 +13,7 @@ not — never fatal:
 
   zenoh_fifo_priority  SCHED_FIFO at that priority for the threads a network library starts (the pose
                        path's receive threads and the callback thread they start): `threads_started_fifo`
-                       around the session's open, applied by the zenoh link (amrd.io.zenoh_link)
+                       around the session's open, applied by the zenoh link (amrd.io.zenoh.link)
 
 `apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"}.
 

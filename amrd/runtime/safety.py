@@ -9,7 +9,7 @@
                     -> controlled stop, latched until reset/start.
 
 The guards on the controller's own state and output (stability, singularity, joint limit, non-finite
-values, rate limits) are in amrd.control.supervisor, shared with `amrd sim` and `hil/direct`.
+values, rate limits) are in amrd.control.supervisor, shared with `amrd sim` and `hil/run/direct`.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.inputs import wrap
+from amrd.control.inputs import wrap
 
 
 @dataclass

@@ -44,8 +44,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.selection import select_mode
-from ..model.modes import mode_table
+from amrd.control.selection import select_mode
+from amrd.model.modes import mode_table
+from amrd.runtime import realtime
 
 STALL_PERIODS = 2.0  # a submission unanswered this many switching periods: the worker is stopped or hung
 RESTART_BACKOFF_S = 1.0
@@ -114,7 +115,6 @@ def spawn_worker(build, kind: str, controller: str, timeout: float):
     Connection (pickled messages: spawn semantics without re-importing the caller's __main__), send the
     build, wait (up to `timeout`) for its "ready". -> (Popen, Connection, realtime report); raises
     OSError / EOFError / TimeoutError."""
-    from . import realtime
 
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
     try:

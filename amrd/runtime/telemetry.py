@@ -12,8 +12,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .. import payloads as pl
-from .machine import RUNNING
+from amrd import payloads as pl
+from amrd.runtime.machine import RUNNING
 
 
 def f(x):

@@ -9,13 +9,13 @@ import time
 import can
 import numpy as np
 
-from amrd.config import load_build
+from amrd.build.config import load_build
 from amrd.io.links import make_daemon
 from amrd.runtime.clock import SteppedClock, TiedWallClock
 from amrd.runtime.ports import NullNet
 
-from .buses import virtual_channel
-from .standin import StandInPlant
+from amrd.testing.buses import virtual_channel
+from amrd.testing.standin import StandInPlant
 
 
 def pose_doc(w, seq, stamp=None) -> dict:

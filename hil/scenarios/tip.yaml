@@ -2,7 +2,7 @@
 # all-grounded mode and one that lifts axes 1-6 (the robot would stand on axes 7 and 8 alone, its centre of
 # mass far in front of them), an obstacle close to the front of the body so that the selection lifts.
 # With the guard off (here) the plant tips; with the guard on (`build_overrides.stability.enabled: true`,
-# as in tests/test_plant_tip.py) the unstable mode is refused and the robot stays up.
+# as in tests/unit/hil/test_plant_tip.py) the unstable mode is refused and the robot stays up.
 name: tip
 description: An unstable mode with the stability guard off - the plant tips
 build: paper-n8

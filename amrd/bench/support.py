@@ -1,0 +1,293 @@
+"""What `amrd bench` (and the daemon's tests) need to run the real daemon against a stand-in robot.
+
+Nothing in the daemon imports this module.
+
+* `StandInPlant` (amrd.testing.standin): the minimal kinematic stand-in robot.
+* `PlantProcess`: the stand-in in a process of its own (so that its Python never holds the GIL of the
+  daemon's process), bridged to a python-can virtual bus of the daemon's process by a socketpair
+  (two small forwarding threads: the daemon's CAN link is the real one, on the real virtual bus). The
+  plant publishes its pose (and the paper's obstacle) over zenoh, loopback only, as mocap would.
+"""
+from __future__ import annotations
+
+import os
+import select
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import can
+
+
+from amrd.testing.standin import StandInPlant
+from amrd import payloads as pl
+from amrd.build.config import parse_build
+from amrd.io.zenoh.config import loopback
+
+
+# ------------------------------------------------------------------ frames over a socket
+_REC = struct.Struct("<IB64s")  # arbitration id, length, data (up to a CAN FD frame's 64 bytes): one frame
+
+
+def pack_frames(frames) -> bytes:
+    return b"".join(_REC.pack(a, len(d), bytes(d)) for a, d in frames)
+
+
+def unpack_frames(buf: bytearray):
+    """Complete records of buf -> [(arb, data)], the rest is left in buf."""
+    k = len(buf) // _REC.size
+    out = [(a, d[:n]) for a, n, d in _REC.iter_unpack(bytes(buf[: k * _REC.size]))]
+    del buf[: k * _REC.size]
+    return out
+
+
+class _SocketBus:
+    """The plant side: send() buffers, flush() writes the batch; recv() is not used (frames are pushed)."""
+
+    def __init__(self, sock):
+        self.sock = sock
+        self.out: list = []
+
+    def send(self, m, timeout=None):
+        self.out.append((m.arbitration_id, bytes(m.data)))
+
+    def flush(self):
+        if self.out:
+            data, self.out = pack_frames(self.out), []
+            self.sock.sendall(data)
+
+
+def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: float) -> None:  # pragma: no cover
+    """Entry point of the plant process: frames in, frames out, pose over zenoh (loopback)."""
+
+    build = parse_build(doc)
+    sock = socket.socket(fileno=fd)
+    bus = _SocketBus(sock)
+    plant = StandInPlant(build, bus)
+    plant.heartbeats()
+    bus.flush()
+    sess = pub = None
+    if zenoh_port:
+        import zenoh
+
+        sess = zenoh.open(loopback(zenoh_port, listen=False, mode="client"))
+        robot = build.zenoh.robot
+        pub = sess.declare_publisher(f"amr/{robot}/pose")
+        opub = sess.declare_publisher(f"amr/{robot}/obstacles")
+    every = max(1, int(round(build.rate_hz / pose_hz)))
+    buf = bytearray()
+    seq = 0
+    t0 = time.monotonic()
+    end = t0 + seconds
+    while time.monotonic() < end:
+        r, _, _ = select.select([sock], [], [], 0.05)
+        if not r:
+            continue
+        chunk = sock.recv(65536)
+        if not chunk:
+            break
+        buf += chunk
+        for arb, data in unpack_frames(buf):
+            syncs = plant.on_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=plant.fd))
+            if syncs:
+                bus.flush()
+                if pub is not None and plant.syncs % every == 0:
+                    seq += 1
+                    pub.put(pl.pose_payload(plant.w, seq, time.time()))
+                    if seq % 5 == 1:
+                        t = time.monotonic() - t0
+                        opub.put(pl.obstacles_payload([[-0.3, 0.01 * (t % 20.0) - 0.1]], seq, time.time()))
+        bus.flush()
+    if sess is not None:
+        sess.close()
+
+
+class PlantProcess:
+    """The stand-in plant in its own process, bridged to a python-can virtual `channel` of this process.
+
+    Two forwarding threads here (they block in I/O, so they hold the GIL only to copy frames). Bounded
+    by `seconds`; close() stops everything (the process by its pid)."""
+
+    def __init__(self, build, channel: str, zenoh_port: int = 0, pose_hz: float = 100.0, seconds: float = 120.0,
+                 cpu: int | None = None):
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.fd = bool(build.can.fd)
+        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        code = ("import sys, json; from amrd.bench.support import _plant_main; "
+                "_plant_main(int(sys.argv[1]), json.loads(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), "
+                "float(sys.argv[5]))")
+        import json
+
+        self.proc = subprocess.Popen([sys.executable, "-c", code, str(b.fileno()), json.dumps(build.raw),
+                                      str(zenoh_port), str(pose_hz), str(seconds)],
+                                     pass_fds=(b.fileno(),), stdin=subprocess.DEVNULL, close_fds=True)
+        b.close()
+        if cpu is not None and hasattr(os, "sched_setaffinity"):
+            try:
+                os.sched_setaffinity(self.proc.pid, {cpu})
+            except OSError:
+                pass
+        self.sock = a
+        self._stop = threading.Event()
+        self.frames_out = self.frames_in = 0
+        self._t = [threading.Thread(target=self._to_plant, name="bench-to-plant", daemon=True),
+                   threading.Thread(target=self._from_plant, name="bench-from-plant", daemon=True)]
+        for t in self._t:
+            t.start()
+
+    def _to_plant(self):
+        bus, sock = self.bus, self.sock
+        while not self._stop.is_set():
+            m = bus.recv(timeout=0.05)
+            if m is None:
+                continue
+            batch = [(m.arbitration_id, m.data)]
+            for _ in range(256):
+                m = bus.recv(timeout=0.0)
+                if m is None:
+                    break
+                batch.append((m.arbitration_id, m.data))
+            self.frames_out += len(batch)
+            try:
+                sock.sendall(pack_frames(batch))
+            except OSError:
+                return
+
+    def _from_plant(self):
+        buf = bytearray()
+        sock, bus = self.sock, self.bus
+        while not self._stop.is_set():
+            r, _, _ = select.select([sock], [], [], 0.05)
+            if not r:
+                continue
+            try:
+                chunk = sock.recv(65536)
+            except OSError:
+                return
+            if not chunk:
+                return
+            buf += chunk
+            for arb, data in unpack_frames(buf):
+                self.frames_in += 1
+                bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
+                                     bitrate_switch=self.fd))
+
+    def close(self):
+        self._stop.set()
+        for t in self._t:
+            t.join(timeout=2.0)
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            self.proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+        self.bus.shutdown()
+
+
+# ------------------------------------------------------------------ where the tasks actually run
+_POLICY = {0: "SCHED_OTHER", 1: "SCHED_FIFO", 2: "SCHED_RR", 3: "SCHED_BATCH", 5: "SCHED_IDLE", 6: "SCHED_DEADLINE"}
+
+
+def task_placement(pid: int, tid: int | None = None) -> list[dict]:
+    """What the kernel says about the threads of process `pid` (only thread `tid` when given), read from
+    /proc/<pid>/task/<tid>/{stat,status}: name, CPUs allowed, scheduling policy, RT priority, nice and
+    the CPU it last ran on. Empty list when the process is gone or /proc is not there."""
+    base = f"/proc/{int(pid)}/task"
+    try:
+        tids = [int(tid)] if tid is not None else sorted(int(t) for t in os.listdir(base))
+    except OSError:
+        return []
+    out = []
+    for t in tids[:256]:
+        try:
+            with open(f"{base}/{t}/stat") as f:
+                stat = f.read()
+            with open(f"{base}/{t}/status") as f:
+                status = f.read()
+        except OSError:
+            continue
+        rest = stat[stat.rindex(")") + 2:].split()  # rest[0] is field 3 (state) of proc(5)'s stat
+        allowed = next((ln.split(":", 1)[1].strip() for ln in status.splitlines()
+                        if ln.startswith("Cpus_allowed_list:")), "?")
+        out.append({"tid": t, "comm": stat[stat.index("(") + 1: stat.rindex(")")], "cpus_allowed": allowed,
+                    "policy": _POLICY.get(int(rest[38]), rest[38]), "rt_priority": int(rest[37]),
+                    "nice": int(rest[16]), "last_cpu": int(rest[36])})
+    return out
+
+
+_LOAD = r"""
+import json, os, sys, time
+cpu, nice, t_start, seconds, block_s, seed = (int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
+                                              float(sys.argv[5]), int(sys.argv[6]))
+os.sched_setaffinity(0, {cpu})
+os.nice(nice)
+from amrd.build.config import load_build
+from amrd.control.selection import Prediction, select_mode
+from amrd.control.trajectory import paper_trajectory
+from amrd.model.modes import mode_table
+b = load_build("paper-n8")
+tab = mode_table(b, "full")
+pred = Prediction(t_k=5.0, w=np.array([0.5, 0.0, 0.0]), phi=0.2 * np.sin(np.arange(b.n)), trajectory=paper_trajectory(),
+                  obstacles=np.array([[0.9, 0.25]]), obstacle_vel=np.array([[0.0, -0.1]]))
+select_mode(b, tab, pred)
+rng = np.random.default_rng(seed)
+order = []
+while len(order) * block_s < seconds:
+    order += [True, False] if rng.random() < 0.5 else [False, True]
+blocks, n = [], 0
+while time.monotonic() < t_start:
+    time.sleep(0.0005)
+end = t_start
+for on in order:
+    a, e = end, end + block_s
+    if a >= t_start + seconds:
+        break
+    if on:
+        while time.monotonic() < e:
+            select_mode(b, tab, pred)
+            n += 1
+    else:
+        time.sleep(max(0.0, e - time.monotonic()))
+    end = time.monotonic()
+    blocks.append((a, end, on))
+print(json.dumps({"blocks": blocks, "selections": n}))
+"""
+
+
+class SelectionLoad:
+    """The selection worker's load without the daemon: a process on `cpu` at `nice` (the worker's
+    placement) that runs full-table selections back to back in blocks of `block_s` seconds and sleeps in
+    others, in a seeded random order balanced per pair, from `t_start` (time.monotonic, shared by the
+    processes) for `seconds`. `result()` -> {"blocks": [(start, end, on)], "selections": n}."""
+
+    def __init__(self, cpu: int, nice: int, t_start: float, seconds: float, block_s: float = 0.3, seed: int = 0):
+        self.proc = subprocess.Popen([sys.executable, "-c", _LOAD, str(cpu), str(nice), repr(t_start), repr(seconds),
+                                      repr(block_s), str(seed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.timeout = max(0.0, t_start - time.monotonic()) + seconds + 60.0
+
+    def result(self) -> dict:
+        import json
+
+        try:
+            out, err = self.proc.communicate(timeout=self.timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate(timeout=5)
+            raise RuntimeError("selection load did not finish in time")
+        if self.proc.returncode != 0:
+            raise RuntimeError(f"selection load failed: {err.strip().splitlines()[-1:]}")
+        return json.loads(out)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5)

@@ -1,0 +1,1 @@
+"""The `amrd` command: run, check-config, sim, bench, install-service."""

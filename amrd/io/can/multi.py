@@ -1,0 +1,144 @@
+"""A robot on several CAN buses as one python-can bus: MultiBus.
+
+Owns: send() by the wiring (firmware_protocol.routing: a node's frames on its node's bus; Sync, the FD
+SyncCommand, EStop, Reset_All on every bus; the FD CommandHigh only on the buses with nodes 9..16), recv()
+merging the buses (round-robin, so a flooded bus does not starve the others; bounded: select() on the
+buses' file descriptors where every bus has one, else a poll every POLL_S), `msg.channel` = the bus a
+frame came on, and the own echoes of a bus that returns its own frames (dropped here, per bus: one frame
+sent on two buses comes back twice, which the link's single echo record could not match). Send errors
+name the channel. Nothing above changes:
+CanLink takes a MultiBus as it takes any python-can bus (amrd/io/can/setup.open_bus returns one when the
+build has `can.buses`); its guards (foreign master, bus-off, tx failures, rx overload, the trace) see every
+bus's frames with their channel.
+"""
+from __future__ import annotations
+
+import collections
+import select
+import time
+
+import can
+
+from amrd.io.can.bus import bus_may_echo, one_line
+
+#: the wait between two polls of buses without a file descriptor (python-can's virtual bus)
+POLL_S = 0.001
+#: own frames remembered per echoing bus (a tick's frames several times over)
+ECHO_MEMORY = 256
+
+
+class MultiBus(can.BusABC):
+    """`buses`: (channel name, open python-can bus) per bus, in the order of `router.groups`
+    (firmware_protocol.routing.Router). shutdown() shuts every bus down."""
+
+    def __init__(self, buses, router, fd: bool = False, **kwargs):
+        self.names = tuple(str(name) for name, _ in buses)
+        self.buses = tuple(bus for _, bus in buses)
+        if len(self.buses) != len(router.groups) or not self.buses:
+            raise ValueError(f"{len(self.buses)} buses for {len(router.groups)} node groups")
+        self.router = router
+        self.channel_info = "buses " + ", ".join(self.names)
+        self.receive_own_messages = False  # echoes are dropped here, per bus
+        self._echo = [collections.deque(maxlen=ECHO_MEMORY) if bus_may_echo(b) else None for b in self.buses]
+        self._next = 0  # the bus recv() looks at first (round-robin)
+        self.own_echo_frames = 0
+        self.tx_errors = dict.fromkeys(self.names, 0)
+        if fd:
+            self._can_protocol = can.CanProtocol.CAN_FD
+        super().__init__(channel=",".join(self.names), **kwargs)
+
+    # ------------------------------------------------------------ send
+    def channels_of(self, arbitration_id: int) -> tuple[str, ...]:
+        """The channels a frame with this id goes on."""
+        return tuple(self.names[i] for i in self.router.route(arbitration_id))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """On every bus of the frame's route; every bus is tried, then CanOperationError naming the
+        channels that failed (or that no bus carries the frame's node)."""
+        route = self.router.route(msg.arbitration_id)
+        if not route:
+            raise can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node frame "
+                                        f"0x{msg.arbitration_id:03X} is for")
+        failed = None
+        for i in route:
+            try:
+                self.buses[i].send(msg, timeout)
+            except Exception as e:
+                name = self.names[i]
+                self.tx_errors[name] += 1
+                failed = (failed + "; " if failed else "") + f"{name}: {type(e).__name__}: {one_line(e, 120)}"
+                continue
+            echo = self._echo[i]
+            if echo is not None:
+                echo.append((msg.arbitration_id, bytes(msg.data)))
+        if failed:
+            raise can.CanOperationError(f"send failed on {failed}")
+
+    # ------------------------------------------------------------ receive
+    def _poll_once(self):
+        """One frame waiting on any bus (round-robin from the bus after the last one read), or None."""
+        n = len(self.buses)
+        start = self._next
+        for step in range(n):
+            i = (start + step) % n
+            bus = self.buses[i]
+            echo = self._echo[i]
+            while True:
+                m = bus.recv(timeout=0.0)
+                if m is None:
+                    break
+                if echo is not None and not m.is_error_frame:
+                    key = (m.arbitration_id, bytes(m.data))
+                    try:
+                        echo.remove(key)
+                    except ValueError:
+                        pass
+                    else:
+                        self.own_echo_frames += 1
+                        continue
+                m.channel = self.names[i]
+                self._next = (i + 1) % n
+                return m
+        return None
+
+    def _recv_internal(self, timeout: float | None):
+        m = self._poll_once()
+        if m is not None or timeout == 0.0:
+            return m, False
+        end = None if timeout is None else time.monotonic() + timeout
+        fds = self._fds()
+        while True:
+            left = None if end is None else end - time.monotonic()
+            if left is not None and left <= 0:
+                return None, False
+            if fds is not None:
+                try:
+                    select.select(fds, [], [], left)
+                except (OSError, ValueError):
+                    fds = None  # a descriptor went away: poll the buses instead
+            else:
+                time.sleep(POLL_S if left is None else min(POLL_S, left))
+            m = self._poll_once()
+            if m is not None:
+                return m, False
+
+    def _fds(self):
+        """Every bus's file descriptor, or None when one has none (then recv polls)."""
+        out = []
+        for b in self.buses:
+            try:
+                fd = b.fileno()
+            except (NotImplementedError, AttributeError, OSError, ValueError):
+                return None
+            if not isinstance(fd, int) or fd < 0:
+                return None
+            out.append(fd)
+        return out
+
+    def shutdown(self) -> None:
+        for b in self.buses:
+            try:
+                b.shutdown()
+            except Exception:
+                pass
+        super().shutdown()

@@ -1,0 +1,1 @@
+"""The daemon's zenoh link: the session's config, the link, the router watch."""

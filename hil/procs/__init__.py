@@ -1,0 +1,1 @@
+"""HIL parts in processes of their own: child processes, the cross-process bus, the zenoh router."""

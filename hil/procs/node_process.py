@@ -1,0 +1,163 @@
+"""The virtual nodes and the plant in a process of their own (`amr-hil run --clock realtime --nodes process`).
+
+As on a rig, where the firmware runs on other processors: this process has its own clock
+(time.monotonic()), its own scheduling (it blocks on the bus and acts on every Sync it receives) and no
+share in the daemon's GIL. Its bus is the other end of the daemon's (`hil.procs.xbus` on the host, the same vcan
+channel in the guest). At every Sync the plant is advanced by the elapsed time (bounded: a stalled process
+does not make the plant jump), the nodes apply their commands and answer with their feedback; then the
+ground truth goes into the shared block the mocap process samples (`hil.procs.truth_shm`) and, once the motion
+has begun, the recorder takes the daemon's telemetry (received over zenoh, loopback) beside the truth.
+
+Requests (one JSON line each, answered between Syncs):
+  {"op": "begin", "t_start": T}  the motion begins: obstacles move, the recording and the servo timing
+                                 restart; reply {"w_start": [...]} (the plant's head pose now)
+  {"op": "status"}               {"syncs", "tau", "node_states"}
+  {"op": "finish"}               everything the metrics need (series or summary, counters, node stats,
+                                 timing, memory); the process then ends
+  {"op": "quit"}                 end now
+"""
+from __future__ import annotations
+
+import base64
+import json
+import os
+import pickle
+import socket
+import sys
+import threading
+import time
+
+SYNC_WAIT_S = 0.05
+
+
+def _open_bus(setup: dict, build):
+    """The nodes' end: the socket pair's (one per bus) or the socketcan channel(s); several buses
+    (can.buses) as one MultiBus routed like the daemon's."""
+    import can
+
+    from hil.run.options import parse_bus
+    from hil.procs.xbus import SocketBus, multi
+
+    buses = build.can.buses
+    if setup["bus"] == "socket":
+        ends = [SocketBus(socket.socket(fileno=int(fd))) for fd in setup["bus_fds"]]
+    elif buses:
+        kw = {"fd": True} if build.can.fd else {}
+        ends = [can.Bus(interface="socketcan", channel=b["channel"], **kw) for b in buses]
+    else:
+        iface, chan = parse_bus(setup["bus"])
+        return can.Bus(interface=iface, channel=chan)
+    return multi(ends, build) if buses else ends[0]
+
+
+def main() -> int:
+    from amrd import payloads
+    from amrd.build.config import parse_build
+    from amrd.io.zenoh.config import loopback
+
+    from hil.procs.child import Requests, apply_priority, reply, rss_kb
+    from hil.world.plant import Plant
+    from hil.run.recording import Recorder
+    from hil.run.scenario import parse_scenario
+    from hil.world.servo_timing import TimedNodes
+    from hil.procs.truth_shm import Truth
+
+    setup = json.loads(sys.stdin.readline())
+    build = parse_build(setup["build"], "nodes process setup")
+    sc = parse_scenario(setup["scenario"], setup["source"], build=build)
+    for s in sc.obstacles:
+        s.repeat_s = (sc.soak_repeat_s or sc.duration_s) if setup["soak"] else None
+    plant = Plant(build, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
+    obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
+    for ob in plant.obstacles:
+        ob.velocity = (0.0, 0.0)  # frozen until the motion begins
+    bus = _open_bus(setup, build)
+    nodes = TimedNodes(build, plant, bus, seed=int(setup["seed"]), sync_timeout=0.5)
+    nodes.max_record = 0 if setup["soak"] else int(setup["max_record"])
+    nodes.record_applied = not setup["soak"]
+    nodes.step_plant_on_sync(max_dt=5.0 / build.rate_hz)
+    truth = Truth(int(setup["truth_fd"]), int(setup["max_obstacles"]))
+    truth.write(plant.w(), plant.obstacle_positions())
+    recorder = Recorder(build, plant, keep_series=bool(setup["keep_series"]), max_record=int(setup["max_record"]))
+
+    import zenoh
+
+    latest = [None]
+
+    def on_state(sample):
+        try:
+            latest[0] = payloads.loads(sample.payload.to_bytes(), "state")
+        except Exception:
+            pass  # a document that does not parse is skipped; the next one comes within a period
+
+    session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
+    sub = session.declare_subscriber(payloads.keys(build.zenoh.robot)["state"], on_state)
+    requests = Requests()
+    sched = apply_priority(int(setup.get("priority", 0)))
+    reply({"ok": True, "ready": True, "pid": os.getpid(), "sched": sched})
+    rss0 = rss_kb()
+    t_start = None
+    tau = 0.0
+    end = time.monotonic() + float(setup["seconds"])
+    finished = False
+    try:
+        while time.monotonic() < end and not requests.eof.is_set():
+            if nodes.wait_sync(time.monotonic, timeout=SYNC_WAIT_S):
+                now = time.monotonic()
+                truth.write(plant.w(), plant.obstacle_positions())
+                if t_start is not None:
+                    tau = now - t_start
+                    recorder.record(tau, latest[0])
+                nodes.pump(now, now_fn=time.monotonic)
+            for req in requests.take():
+                op = req.get("op")
+                if op == "begin":
+                    t_start = float(req["t_start"])
+                    for ob, v in zip(plant.obstacles, obst_vel):
+                        ob.velocity = v
+                    recorder.clear()
+                    nodes.clear_timing()
+                    reply({"ok": True, "w_start": [float(x) for x in plant.w()]})
+                elif op == "status":
+                    reply({"ok": True, "syncs": nodes.counters.syncs, "tau": tau,
+                           "node_states": [s.name for s in nodes.states()]})
+                elif op == "finish":
+                    reply({"ok": True, "result": _result(recorder, nodes, plant, truth, rss0, rss_kb())})
+                    finished = True
+                elif op == "quit":
+                    finished = True
+                else:
+                    reply({"ok": False, "error": f"unknown op {op!r}"})
+            if finished:
+                break
+    finally:
+        for part in (sub, session):
+            try:
+                (part.undeclare if part is sub else part.close)()
+            except Exception:
+                pass
+        bus.shutdown()
+    return 0
+
+
+def _result(recorder, nodes, plant, truth, rss0: int, rss1: int) -> str:
+    """The metrics' inputs, pickled (parent and child are the same program: a trusted pipe)."""
+    c = nodes.counters
+    doc = {
+        "series": recorder.arrays(), "summary": recorder.summary,
+        "counters": dict(vars(c)),
+        "node_stats": [{"gaps": nd.stats.gaps, "timeouts": nd.stats.timeouts} for nd in nodes.nodes],
+        "node_states": [s.name for s in nodes.states()],
+        "contacts": int(plant.contacts), "slip_summary": plant.slip_summary(),
+        "pitch_transition_s": plant.pitch_transition_s, "support_summary": plant.support_summary(),
+        "timing": nodes.timing(), "rss_kb": {"start": rss0, "end": rss1},
+    }
+    return base64.b64encode(pickle.dumps(doc)).decode()
+
+
+def decode_result(s: str) -> dict:
+    return pickle.loads(base64.b64decode(s))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

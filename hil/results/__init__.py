@@ -1,0 +1,1 @@
+"""What a run gives: metrics, attribution, the report and its MCAP recording."""

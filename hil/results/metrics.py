@@ -1,0 +1,186 @@
+"""The metrics of a HIL run (`amr-hil run --json`): from the recorded series (the plant's truth beside the
+daemon's telemetry), the daemon's own stats, the nodes, the plant and the mocap."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from amrd.sim import metrics as shared
+from amrd.control.trajectory import from_spec
+
+from hil.results.attribution import by_cause, run_trips
+from hil.results.slip import split_slip, transition_mask
+from hil.results.soak import growth_after_warmup, thin
+
+# metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
+DETERMINISTIC_KEYS = (
+    "collisions", "collision_episodes", "contacts_physical", "d_min_m", "avoidance_clearance_min_m",
+    "clearance_min_m", "head_error_rms_m", "head_error_max_m", "stability_violations", "stability_margin_min_m",
+    "jump_at_switch_phi_dot", "jump_at_switch_rho_dot", "max_jump_phi_dot", "max_jump_rho_dot", "mode_switches",
+    "ticks", "running_ticks", "final_state", "slip", "slip_transition", "slip_steady", "frames",
+    "tip_events", "stability_margin_plant_min_m",
+)
+
+
+def padded_obstacles(obstacles: list) -> np.ndarray:
+    """The per-tick obstacle positions (a list of (k_t, 2)) as (T, k, 2), NaN where an obstacle is absent."""
+    k = max((o.shape[0] for o in obstacles), default=0)
+    ob = np.full((len(obstacles), k, 2), np.nan)
+    for i, o in enumerate(obstacles):
+        ob[i, : o.shape[0]] = o
+    return ob
+
+
+def true_clearance(run) -> tuple[np.ndarray, np.ndarray]:
+    """(t (T,), clearance (T,)): the footprint clearance of the plant's true state (amrd.sim.metrics.clearance)."""
+    r = run.series
+    if not len(r.get("t", ())):
+        return np.zeros(0), np.zeros(0)
+    return np.asarray(r["t"]), shared.clearance(run.build, r["w_true"], r["phi_true"], padded_obstacles(r["obstacles"]),
+                                                run.rig.plant.obstacle_radii())
+
+
+def plant_stability(plant) -> dict:
+    """What the plant reports of its own support: `tip_events` [{t, grounded, margin_m}] (the CoG left the
+    support polygon) and `stability_margin_plant_min_m`, the least CoG margin its physics found; [] and
+    None for a plant without a support model of its own."""
+    events = getattr(plant, "tip_events", None)
+    margin = getattr(plant, "stability_margin_plant_min_m", None)
+    return {"tip_events": [dict(e) for e in events] if events else [],
+            "stability_margin_plant_min_m": None if margin is None else float(margin)}
+
+
+def compare_verdict(doc: dict) -> dict:
+    """The verdict of a --compare run: both controllers collision-free, each clearer of the obstacle than the
+    grounded baseline after t_2 (avoidance_gain_m > 0), and the smooth controller's joint-rate jump at the
+    switching ticks below the previous controller's. {pass, why}."""
+    sm, pr = doc["smooth"], doc["previous"]
+    why = []
+    for c, mm in (("smooth", sm), ("previous", pr)):
+        if mm.get("collisions"):
+            why.append(f"{c} collides ({mm['collisions']} ticks)")
+        g = mm.get("avoidance_gain_m")
+        if g is not None and not g > 0:
+            why.append(f"{c} no clearer than grounded (avoidance_gain_m {g:.3f} m)")
+    r = doc["jump_ratio"].get("jump_at_switch_phi_dot")
+    if r is not None and not r > 1:
+        why.append(f"smooth's phi_dot jump at the switches not below previous's (ratio {r:.2f})")
+    if why:
+        return {"pass": False, "why": "; ".join(why)}
+    gains = ", ".join(f"{c} {1e3 * mm['avoidance_gain_m']:+.0f} mm" for c, mm in (("smooth", sm), ("previous", pr))
+                      if mm.get("avoidance_gain_m") is not None)
+    jump = f"{r:.0f}x smaller jumps in phi_dot at the switches" if r is not None else "no switch in the smooth run"
+    return {"pass": True, "why": f"no collision, clearance over grounded after t_2: {gains}; smooth: {jump}"}
+
+
+def run_metrics(run, wall: float) -> dict:
+    """`run`: a finished `hil.run.runner.HilRun` (its rig, recorder, drive and soak); `wall`: its wall seconds."""
+    rig, drive, soak = run.rig, run.drive, run.soak
+    d = rig.daemon
+    st = d.stats
+    b = run.build
+    n = b.n
+    r = run.series
+    running = np.array([s == "RUNNING" for s in r["state"]], dtype=bool)
+    m: dict = {"scenario": run.sc.name, "build": b.name, "controller": b.controller, "clock": run.o.clock,
+               "bus": run.o.bus, "can_protocol": 2 if b.can.fd else 1, "seed": run.seed,
+               "duration_s": run.duration}
+    T = len(r["t"])
+    summary = run.recorder.summary
+    if T:
+        t = r["t"]
+        ref = from_spec(run.sc.reference, drive.w_start)  # the HIL's own w_d, from the plant's start pose
+        wd = np.array([ref(float(x))[0] for x in t])
+        err = np.hypot(*(r["w_true"][:, :2] - wd[:, :2]).T)
+        e_run = err[running] if running.any() else err
+        # the shared figures (amrd.sim.metrics) from the plant's true state; the jumps from the commanded u
+        figs = shared.run_metrics(b, t, r["w_true"], r["phi_true"], r["u"], r["mode"],
+                                  padded_obstacles(r["obstacles"]), rig.plant.obstacle_radii(), valid=running)
+        m.update(figs)
+        m["head_error_rms_m"] = float(np.sqrt(np.mean(e_run ** 2)))
+        m["head_error_max_m"] = float(e_run.max())
+        marg = r["margin"][running] if running.any() else r["margin"]
+        m["stability_violations"] = int(np.count_nonzero(marg <= 0.0))
+        m["stability_margin_min_m"] = float(marg.min()) if marg.size else math.inf
+        u = r["u"]
+        m["max_abs_phi_dot"] = float(np.abs(u[running, :n]).max()) if running.any() else 0.0
+        modes = np.asarray(r["mode"])
+        m["mode_switches_seen"] = int(np.count_nonzero(np.diff(modes) != 0)) if T > 1 else 0
+        m["running_ticks"] = int(running.sum())
+        m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
+        win = transition_mask(t, r["lifted"], r["in_transition"], rig.plant.pitch_transition_s)
+        sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, run.dt)
+        m["slip_transition"], m["slip_steady"] = sp["transition"], sp["steady"]
+    elif summary:
+        s = summary
+        m.update(collisions=s["collision_ticks"], collision_episodes=s["collisions"],
+                 collisions_not_running=s.get("collisions_not_running", 0),
+                 recoveries=list(soak.recoveries) if soak is not None else [],
+                 clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
+                 stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
+    m.update(plant_stability(rig.plant))
+    m["contacts_physical"] = int(rig.plant.contacts)
+    m.update(rig.plant.support_summary())  # tip_events, stability_margin_plant_min_m (`hil.world.plant`)
+    m["mode_switches"] = int(st.get("counters", {}).get("mode_switches", m.get("mode_switches_seen", 0)))
+    m["ticks"] = int(st["ticks"])
+    m["overruns"] = int(st["overruns"])
+    m["skipped"] = int(st.get("skipped", 0))
+    m["lateness_us"] = {k: float(st["lateness_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
+    m["tick_us"] = {k: float(st["tick_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
+    m["pose_to_can_us"] = {k: float(st["pose_to_can_us"].get(k, 0.0)) for k in ("p50", "p99")}
+    if run.o.clock == "realtime":
+        m["nodes"] = run.o.nodes
+        m["tick_split_us"] = st["tick_split_us"]  # read / supervise / write / publish: wall and cpu [us]
+        m.update(getattr(drive, "servo_timing", None) or {})
+        pl = d.loop.stats().get("phase_lock")
+        if pl is not None:
+            m["phase_lock"] = pl
+        ct, res = drive.cyclictest, drive.cyclictest_result
+        if res:
+            m["cyclictest_us"] = {k: res[k] for k in ("p50", "p99", "max")}
+            m["cyclictest"] = res
+        elif ct is not None and ct.error:
+            m["cyclictest_error"] = ct.error
+    # every trip out of RUNNING with its cause: host_stall when a witness saw the host stall in its window
+    m["trips"], m["stall_witnesses"] = run_trips(drive, b)
+    m["trips_by_cause"] = by_cause(m["trips"])
+    m["loop_stall_max_ms"] = float(st.get("loop_stall_max_ms", 0.0))
+    m["final_state"] = d.state
+    m["daemon_faults"] = list(d.faults)
+    m["stop_reason"] = d.stop_reason
+    m["fault_reason"] = d.fault_reason
+    m["daemon_counters"] = {k: v for k, v in sorted(st.get("counters", {}).items())}
+    m["can_counters"] = dict(d.reading.counters) if d.reading is not None else {}
+    c = rig.nodes.counters
+    m["frames"] = {"nodes_rx": c.rx, "nodes_tx": c.tx, "rx_dropped": c.rx_dropped, "tx_dropped": c.tx_dropped,
+                   "syncs": c.syncs, "error_frames_sent": c.error_frames_sent,
+                   "command_gaps": int(sum(nd.stats.gaps for nd in rig.nodes.nodes)),
+                   "node_timeouts": int(sum(nd.stats.timeouts for nd in rig.nodes.nodes))}
+    m["node_states"] = [s.name for s in rig.nodes.states()]
+    m["slip"] = {k: float(v) for k, v in rig.plant.slip_summary().items()}
+    m["faults_injected"] = [list(x) for x in rig.faults.log]
+    m["events"] = event_counts(d)
+    m["mocap"] = {"sampled": rig.mocap.sampled, "published": rig.mocap.published, "dropped": rig.mocap.dropped}
+    m["ack_timeouts"] = drive.ack_timeouts
+    m["wall_s"] = wall
+    m["realtime_factor"] = (run.duration / wall) if wall > 0 else 0.0
+    m["replies"] = dict(drive.replies)
+    if soak is not None and soak.rss:
+        rss = soak.rss
+        m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss),
+                       "after_warmup": growth_after_warmup(rss), "series": thin(rss)}
+    if soak is not None and soak.telemetry is not None:
+        soak.telemetry.close()
+        m["telemetry"] = {**soak.telemetry.summary((d.last_telemetry or {}).get("seq")),
+                          "publish_errors": int(st.get("counters", {}).get("telemetry_errors", 0))}
+    return m
+
+
+def event_counts(d) -> dict:
+    """How many events of each kind the daemon has published."""
+    out: dict = {}
+    for e in list(getattr(d, "events", [])):
+        k = e.get("kind", "?")
+        out[k] = out.get(k, 0) + 1
+    return out

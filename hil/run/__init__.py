@@ -1,0 +1,1 @@
+"""Running a scenario: the rig, lock-step and real-time drivers, serving, the recording."""

@@ -1,0 +1,101 @@
+"""What a HIL run records each control period after the start: the daemon's telemetry beside the plant's
+ground truth (`series`), or, when series are not kept (soak) or past `max_record` ticks, running extrema
+only (`summary`: bounded memory; `collisions` counts episodes there, `collision_ticks` ticks, both of the
+footprint clearance of amrd.sim.metrics)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from amrd.sim.metrics import clearance
+
+SERIES = ("t", "state", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "obstacles", "w_true",
+          "phi_true", "margin", "clearance", "lifted_true", "wire_u", "phi_dot_true", "v_head",
+          "slip_lat", "slip_travel", "slip_vmax", "in_transition")
+
+
+class Recorder:
+    def __init__(self, build, plant, keep_series: bool = True, max_record: int = 200_000, on_sample=None):
+        """on_sample(doc): called with every telemetry document recorded (the MCAP tap of --report)."""
+        self.build, self.plant = build, plant
+        self.on_sample = on_sample
+        self.keep_series, self.max_record = keep_series, max_record
+        self.series: dict[str, list] = {k: [] for k in SERIES}
+        self.summary: dict | None = None
+
+    def clear(self) -> None:
+        for v in self.series.values():
+            v.clear()
+
+    def arrays(self) -> dict:
+        """The series as numpy arrays ('state' and 'obstacles' stay lists)."""
+        return {k: (np.asarray(v) if k not in ("state", "obstacles") else v) for k, v in self.series.items()}
+
+    def record(self, tau: float, doc: dict | None) -> None:
+        """One sample at motion time tau: `doc` the daemon's latest telemetry document (None: none yet)."""
+        if self.on_sample is not None:
+            self.on_sample(doc)
+        if len(self.series["t"]) >= self.max_record or not self.keep_series:
+            self._record_summary(doc)
+            return
+        tr = self.plant.truth()
+        r = self.series
+        n, nw = self.build.n, self.build.n_w
+        r["t"].append(tau)
+        st = doc.get("state") if doc else None
+        r["state"].append(st or "?")
+
+        def arr(key, size, default=np.nan):
+            v = doc.get(key) if doc else None
+            if v is None:
+                return np.full(size, default)
+            return np.array([default if x is None else x for x in v], dtype=float)
+
+        r["w"].append(arr("w", 3))
+        r["w_d"].append(arr("w_d", 3))
+        r["phi"].append(arr("phi", n))
+        r["u"].append(arr("u", n + nw, 0.0))
+        r["lifted"].append(np.array(doc.get("lifted") if doc and doc.get("lifted") else [False] * n, dtype=bool))
+        r["mode"].append(int(doc.get("mode", 0)) if doc else 0)
+        for k in ("s", "V", "d_min"):
+            v = doc.get(k) if doc else None
+            r[k].append(np.nan if v is None else float(v))
+        r["obstacles"].append(tr.obstacles.copy())
+        r["w_true"].append(tr.w)
+        r["phi_true"].append(tr.phi)
+        r["margin"].append(tr.margin)
+        r["clearance"].append(tr.clearance)
+        r["lifted_true"].append(tr.lifted.copy())
+        r["wire_u"].append(np.concatenate((self.plant.yaw_cmd, self.plant.wheel_cmd)))
+        r["phi_dot_true"].append(self.plant.phi_dot())
+        v = self.plant.head.velocity
+        r["v_head"].append(math.hypot(v.x, v.y))
+        sl = self.plant.take_slip_sample()
+        r["slip_lat"].append(sl["lateral_m"])
+        r["slip_travel"].append(sl["travel_m"])
+        r["slip_vmax"].append(sl["lat_speed_max"])
+        r["in_transition"].append(sl["transition"])
+
+    def _record_summary(self, doc: dict | None) -> None:
+        tr = self.plant.truth()
+        if self.summary is None:
+            self.summary = {"clearance_min": math.inf, "collisions": 0, "collision_ticks": 0, "in_coll": False,
+                            "margin_min": math.inf, "violations": 0, "err_max": 0.0}
+        s = self.summary
+        # the footprint clearance of amrd.sim.metrics (what the series' metrics count), one tick at a time
+        cl = float(clearance(self.build, tr.w, tr.phi, tr.obstacles[None], self.plant.obstacle_radii())[0])
+        s["clearance_min"] = min(s["clearance_min"], cl)
+        c = cl < 0
+        s["collision_ticks"] += c
+        running = bool(doc and doc.get("state") == "RUNNING")
+        if c and not s["in_coll"]:
+            s["collisions"] += 1
+            if not running:
+                s["collisions_not_running"] = s.get("collisions_not_running", 0) + 1
+        s["in_coll"] = c
+        if running:
+            s["margin_min"] = min(s["margin_min"], tr.margin)
+            s["violations"] += tr.margin <= 0
+            if doc.get("w_d"):
+                s["err_max"] = max(s["err_max"], math.hypot(tr.w[0] - doc["w_d"][0], tr.w[1] - doc["w_d"][1]))

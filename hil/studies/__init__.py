@@ -1,0 +1,1 @@
+"""Studies made of many runs: the fleet, commissioning, the performance matrix, experiments."""

@@ -1,0 +1,127 @@
+"""The plant's actuators between the node's set-point and the mechanism (`hil.world.plant_params` gives the figures).
+
+VelocityLoops  n rate servos (yaw joints, or wheel motors): the motor rate r follows the command c as a
+               first-order loop, dr = clamp(2 pi f_b (c - r) h, +-a_max h), |r| <= rate_max; between the
+               motor and the output a play of width b. Wheel motors: the motor-side gap g moves by r h within
+               [-b/2, b/2] and the wheel is driven only while the gap is closed (at +-b/2); while the motor
+               crosses the play the wheel rolls freely. Yaw servos (`drive`): inside the play (|out - m| < b/2,
+               m the motor angle) the joint is free (it moves as the chain on its wheels moves it); at its
+               edge the motor drives it at r, and holds it there against outside torques.
+Encoders       the output angle and rate as the node reads them: quantised to 2 pi / counts, `latency_s` old
+               (to first order: angle - latency rate).
+PitchServos    per axis the grip g in [0, 1] (1 grounded): moves towards its request at 1/T, slowed along the
+               servo's torque-speed line by the torque N arm its axis' load N needs, stalled at the torque
+               limit; the time spent stalled (its node reports PITCH_STALL after stall_fault_s).
+"""
+from __future__ import annotations
+
+import math
+import numpy as np
+
+from hil.world.plant_params import LoopParams, PitchParams
+
+
+class VelocityLoops:
+    """n velocity-loop actuators sharing one LoopParams. `step(cmd, h)` -> (rate of the motor (n,), engaged
+    (n,) bool: the play is closed and the motor drives its output)."""
+
+    def __init__(self, n: int, p: LoopParams):
+        self.p = p
+        self.rate = np.zeros(n)  # motor rate [rad/s]
+        self.gap = np.zeros(n)  # position of the motor in its play [rad], in [-b/2, b/2]
+        self.ideal = math.isinf(p.bandwidth_hz) and math.isinf(p.accel_max) and p.backlash_rad == 0.0
+        self.engaged = np.ones(n, dtype=bool)
+        self.motor_angle: np.ndarray | None = None  # `drive`: the motor's angle, from the output's at the start
+
+    def step(self, cmd: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        p = self.p
+        c = cmd if math.isinf(p.rate_max) else np.minimum(np.maximum(cmd, -p.rate_max), p.rate_max)
+        if self.ideal:
+            self.rate = np.array(c, dtype=float)
+            return self.rate, self.engaged
+        if self.rate.size == 0:
+            return self.rate, self.engaged
+        dr = self.k(h) * (c - self.rate)
+        if not math.isinf(p.accel_max):
+            a = p.accel_max * h
+            dr = np.minimum(np.maximum(dr, -a), a)
+        self.rate = self.rate + dr
+        half = 0.5 * p.backlash_rad
+        if half == 0.0:
+            return self.rate, self.engaged
+        self.gap = np.minimum(np.maximum(self.gap + self.rate * h, -half), half)
+        return self.rate, np.abs(self.gap) >= half * (1.0 - 1e-9)  # crossing the play: the output is free
+
+    def drive(self, output: np.ndarray, stalled: np.ndarray, h: float,
+              tau: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+        """A servo whose encoder reads its output (yaw), after `step`: (rate to drive the output at (n,),
+        engaged (n,) bool: the gear faces touch). The motor angle m integrates the motor rate; a motor at its
+        torque limit (`stalled` (n,) bool) cannot run ahead of its output by more than b/2 (m = out -+ b/2).
+        Inside the play (|out - m| < b/2) the output is free; an output pushed beyond it is driven back to the
+        play's edge within tau (the motor holds it, up to its torque limit)."""
+        half = 0.5 * self.p.backlash_rad
+        if self.motor_angle is None:
+            self.motor_angle = np.array(output, dtype=float)
+        r = self.rate
+        m = self.motor_angle + r * h
+        m = np.where(stalled, np.minimum(np.maximum(m, output - half), output + half), m)
+        self.motor_angle = m
+        e = output - m
+        excess = e - np.minimum(np.maximum(e, -half), half)
+        return r - excess / tau, np.abs(e) >= half * (1.0 - 1e-6)
+
+    def k(self, h: float) -> float:
+        """The loop's gain over one step h (1: the rate reaches its command at once)."""
+        bw = self.p.bandwidth_hz
+        return 1.0 if math.isinf(bw) else min(1.0, 2.0 * math.pi * bw * h)
+
+
+class Encoders:
+    """The readings of n encoders: quantised to 2 pi / counts_per_rev and `latency_s` old, to first order in
+    the latency (angle - latency rate; the rate as it is)."""
+
+    def __init__(self, p: LoopParams):
+        self.q = 2.0 * math.pi / p.counts_per_rev if p.counts_per_rev else 0.0
+        self.latency = float(p.latency_s)
+
+    def read(self, angle, rate) -> tuple[float, float]:
+        a = angle - self.latency * rate if self.latency else angle
+        return (round(a / self.q) * self.q if self.q else a), rate
+
+
+class PitchServos:
+    """The pitch of n axes. `grip` (n,) in [0, 1]; `step(req, load, h)` with req (n,) bool (True: lift) and
+    the axes' loads [N] (n,) moves it; `stalled_s` (n,): how long each transitioning axis made no progress."""
+
+    def __init__(self, T: np.ndarray, p: PitchParams):
+        self.T = np.maximum(np.asarray(T, dtype=float), 1e-9)
+        self.p = p
+        self.grip = np.ones(self.T.size)
+        self.stalled_s = np.zeros(self.T.size)
+
+    def settled(self, req: np.ndarray) -> np.ndarray:
+        return np.where(req, self.grip <= 0.0, self.grip >= 1.0)
+
+    def speed(self, load: np.ndarray) -> np.ndarray:
+        """Fraction (n,) of the unloaded speed: 1 - tau / tau_max along the torque-speed line, >= 0."""
+        if math.isinf(self.p.torque_nm):
+            return np.ones(self.T.size)
+        if self.p.torque_nm <= 0.0:
+            return np.zeros(self.T.size)
+        return np.clip(1.0 - load * self.p.arm_m / self.p.torque_nm, 0.0, 1.0)
+
+    def step(self, req: np.ndarray, load: np.ndarray, h: float) -> bool:
+        """Advance h seconds; True when some axis is in transition."""
+        moving = ~self.settled(req)
+        if not moving.any():
+            self.stalled_s[:] = 0.0
+            return False
+        d = h / self.T * self.speed(load)
+        self.grip = np.where(req, np.maximum(self.grip - d, 0.0), np.minimum(self.grip + d, 1.0))
+        stuck = moving & (d <= 0.0)
+        self.stalled_s = np.where(stuck, self.stalled_s + h, 0.0)
+        return True
+
+    def stall_faults(self) -> np.ndarray:
+        """Axes (n,) bool whose servo has been stalled for stall_fault_s."""
+        return self.stalled_s >= max(self.p.stall_fault_s, 1e-9)

@@ -1,0 +1,409 @@
+"""The HIL plant: a top-down 2-D pymunk model of the articulated mobile robot, with a 3-D static support.
+
+Bodies (docs/design.md §Model geometry, 0-based indices):
+  head   from p_h to joint_1 (length l), body frame origin at p_h, local +x along e(theta_h);
+  link i from joint_i to joint_{i+1} (length 2 l), body frame origin at axis_i, local +x along e(theta_i).
+The body angle of every pymunk body is its attitude theta (so theta_h = head.angle, phi_i = link_i.angle -
+link_{i-1}.angle). Yaw joints are PivotJoints at joint_i, driven by a SimpleMotor (the yaw servo's output:
+rate from its velocity loop; max_force = its torque limit, 0 while the joint is inside its play) and bounded
+by a RotaryLimitJoint at the build's joint_angle.
+
+The rooms: `hil.world.support` (geometry from the build's parameters, the contact loads and the support margin),
+`hil.world.actuators` (velocity loops, encoders, pitch servos), `hil.world.plant_wheels` (the wheel constraints, their
+friction mu N_c from the contact loads), `hil.world.plant_obstacles` (the obstacle bodies), `hil.world.plant_params`
+(the figures and the presets `xm430` and `ideal`).
+
+Support: every substep in which a pitch moves, else once per `step`, the chain's weight is put on its contacts
+(`support = compliant`: the unilateral contact-spring equilibrium of `hil.world.support`; `lever`: the lever rule
+along the chain, the `ideal` preset). When the centre of mass leaves the support polygon of the contacts that
+carry load (margin < 0) the robot tips (`tipping`): a tip event {t, grounded (1-based axes), margin_m} is
+recorded and the robot is fallen from then on — no wheel has traction, no servo moves it, its body stays
+where it fell; its nodes see their servos stall (`tipped`, read by `hil.world.nodes`).
+
+Obstacles are kinematic circle bodies; the links carry Segment shapes so that a colliding obstacle really
+pushes the robot. Ground truth (`truth()`) is independent of the daemon. Deterministic: no randomness.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from amrd.build.config import Build
+
+from hil.world.actuators import Encoders, PitchServos, VelocityLoops
+from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
+from hil.world.plant_params import PlantParams
+from hil.world.plant_wheels import WheelContacts
+from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
+
+__all__ = ["G", "GROUNDED", "LIFTED", "LIFTING", "LOWERING", "ObstacleSpec", "Plant", "PlantParams", "Truth"]
+
+GROUNDED, LIFTING, LIFTED, LOWERING = "grounded", "lifting", "lifted", "lowering"
+
+
+@dataclass
+class Truth:
+    """One ground-truth sample of the plant."""
+
+    t: float
+    w: np.ndarray  # (3,)
+    phi: np.ndarray  # (n,)
+    lifted: np.ndarray  # (n,) bool: axes not fully supporting (grip < 0.5)
+    margin: float  # support margin [m] of the true state over the axes with grip >= 0.5 (`hil.world.support`)
+    clearance: float  # min distance obstacle centre -> link centre line, minus obstacle radius [m]
+    obstacles: np.ndarray  # (k, 2)
+
+
+class Plant:
+    """pymunk model of the robot and its obstacles. Commands: `set_yaw_rate`, `set_wheel_rate`, `set_lift`;
+    `step(dt)` advances dt in substeps; readback: `encoders()`, `wheel_encoder()`, `pitch_state(i)`; ground
+    truth: `truth()`; the support: `tip_events`, `margin_min`, `tipped`."""
+
+    def __init__(self, build: Build, params: PlantParams | None = None, w0=(0.0, 0.0, math.pi), phi0=None,
+                 obstacles: list[ObstacleSpec] | tuple = ()):
+        self.build = b = build
+        self.p = p = params or PlantParams()
+        self.n = n = b.n
+        self.t = 0.0
+        self._dt = 1.0 / float(p.substep_hz)
+        self.space = sp = pymunk.Space()
+        sp.gravity = (0.0, 0.0)
+        sp.iterations = int(p.iterations)
+        sp.damping = 1.0
+        self.w0 = np.asarray(w0, dtype=float).copy()
+        phi0 = np.zeros(n) if phi0 is None else np.asarray(phi0, dtype=float)
+        self._build_chain(self.w0, phi0)
+        self.wheel_room = WheelContacts(b, sp, self.links)
+        self.wheels, self.active_wheels = self.wheel_room.wheels, self.wheel_room.active
+        self.obst = Obstacles(sp, obstacles, p.physical_obstacles, self._on_contact)
+        self.contacts = 0  # physical contact begin events
+
+        # actuators and pitch
+        self.pitch_transition_s = float(b.pitch_transition_s if p.pitch_transition_s is None else p.pitch_transition_s)
+        T = np.full(n, self.pitch_transition_s)  # per axis (a slow servo: pitch_transition_axis)
+        for i, Ti in p.pitch_transition_axis.items():
+            T[int(i)] = float(Ti)
+        self.pitch = PitchServos(T, p.pitch)
+        self.yaw_loop, self.wheel_loop = VelocityLoops(n, p.yaw), VelocityLoops(b.n_w, p.wheel)
+        self.yaw_enc, self.wheel_enc = Encoders(p.yaw), Encoders(p.wheel)
+        self.yaw_cmd = np.zeros(n)
+        self.wheel_cmd = np.zeros(b.n_w)
+        self.wheel_angle = np.zeros(b.n_w)  # motor-side angle, integral of the motor rate
+        self.wheel_rate = np.zeros(b.n_w)  # motor rate
+        self.wheel_engaged = np.ones(b.n_w, dtype=bool)
+        self._motor_set = (None, None)  # (rates, torques) last given to the pymunk motors
+        self.lift_req = np.zeros(n, dtype=bool)
+        self.wheel_free = np.zeros(b.n_w, dtype=bool)  # a wheel whose servo is off rolls freely
+        self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
+
+        # support and tipping
+        self.tipped = False
+        self.tip_events: list[dict] = []
+        self.margin_min = math.inf
+        self.axis_load = np.zeros(n)
+        self._lever: dict = {}  # support set -> its lever-rule loads
+
+        # slip accumulators (grounded wheels, grip >= 0.5): the whole run, and since the last `take_slip_sample`
+        self.slip = {"lateral_m": 0.0, "rolling_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0}
+        self._sample = self._empty_sample()
+        self._poses = self.wheel_room.poses()
+        self._support()
+        self._reanchor()
+
+    def _build_chain(self, w0: np.ndarray, phi0: np.ndarray) -> None:
+        """The head and link bodies at (w0, phi0), with their yaw joints."""
+        b, p, sp = self.build, self.p, self.space
+        l = b.l
+        _, ax, th = chain_poses(l, w0, phi0)
+        robot_filter = pymunk.ShapeFilter(group=1, categories=ROBOT_CAT, mask=OBST_CAT)
+        mh = max(b.head_mass, p.min_body_mass_kg)
+        self.head = pymunk.Body(mh, mh * l * l / 12.0)  # head: origin p_h, CoG at l/2 along e(theta_h)
+        self.head.center_of_gravity = (0.5 * l, 0.0)
+        self.head.angle = float(w0[2])  # angle first: chipmunk rotates about the CoG
+        self.head.position = (float(w0[0]), float(w0[1]))
+        hs = pymunk.Segment(self.head, (0.0, 0.0), (l, 0.0), p.link_radius_m)
+        hs.filter = robot_filter
+        sp.add(self.head, hs)
+        self.links: list[pymunk.Body] = []
+        self.motors: list[pymunk.SimpleMotor] = []
+        prev = self.head
+        for i in range(self.n):
+            m = max(float(b.seg_mass[i]), p.min_body_mass_kg)
+            body = pymunk.Body(m, m * (2.0 * l) ** 2 / 12.0 + m * b.cog_offset ** 2)
+            body.center_of_gravity = (-b.cog_offset, 0.0)
+            body.angle = float(th[i])
+            body.position = (float(ax[i, 0]), float(ax[i, 1]))
+            seg = pymunk.Segment(body, (-l, 0.0), (l, 0.0), p.link_radius_m)
+            seg.filter = robot_filter
+            pj = pymunk.PivotJoint(prev, body, (l, 0.0), (-l, 0.0))
+            pj.collide_bodies = False
+            mot = pymunk.SimpleMotor(prev, body, 0.0)
+            mot.max_force = float(p.yaw_torque_nm)
+            lim = pymunk.RotaryLimitJoint(prev, body, -b.joint_angle_max, b.joint_angle_max)
+            sp.add(body, seg, pj, mot, lim)
+            self.links.append(body)
+            self.motors.append(mot)
+            prev = body
+
+    # ------------------------------------------------------------------ commands
+    def set_yaw_rate(self, i: int, rate: float) -> None:
+        self.yaw_cmd[i] = float(rate)
+
+    def set_wheel_rate(self, k: int, rate: float) -> None:
+        lim = self.build.wheel_rate_max
+        self.wheel_cmd[k] = min(max(float(rate), -lim), lim)
+
+    def set_wheel_free(self, k: int, free: bool) -> None:
+        """Wheel k's servo off (its node disabled by command): it rolls like a passive wheel."""
+        self.wheel_free[k] = bool(free)
+
+    def set_lift(self, i: int, lifted: bool) -> None:
+        self.lift_req[i] = bool(lifted)
+
+    def stop(self) -> None:
+        self.yaw_cmd[:] = 0.0
+        self.wheel_cmd[:] = 0.0
+
+    # ------------------------------------------------------------------ readback
+    @property
+    def grip(self) -> np.ndarray:
+        """(n,) in [0, 1]: how far each axis is down (1 grounded, 0 lifted)."""
+        return self.pitch.grip
+
+    @property
+    def obstacles(self) -> list:
+        return self.obst.bodies
+
+    @property
+    def obstacle_specs(self) -> list:
+        return self.obst.specs
+
+    @property
+    def track_origin(self) -> float | None:
+        return self.obst.track_origin
+
+    @track_origin.setter
+    def track_origin(self, t: float | None) -> None:
+        self.obst.track_origin = t
+
+    def phi(self) -> np.ndarray:
+        return np.diff(np.array([self.head.angle] + [b.angle for b in self.links]))
+
+    def phi_dot(self) -> np.ndarray:
+        return np.diff(np.array([self.head.angular_velocity] + [b.angular_velocity for b in self.links]))
+
+    def w(self) -> np.ndarray:
+        return np.array([self.head.position.x, self.head.position.y, self.head.angle])
+
+    def encoders(self, i: int):
+        """(yaw, yaw_rate) of yaw joint i as its servo reports them (quantised, `yaw.latency_s` old)."""
+        a, b = (self.head if i == 0 else self.links[i - 1]), self.links[i]
+        return self.yaw_enc.read(b.angle - a.angle, b.angular_velocity - a.angular_velocity)
+
+    def wheel_encoder(self, k: int):
+        """(angle, rate) of wheel motor k as its encoder reports them (quantised, `wheel.latency_s` old)."""
+        return self.wheel_enc.read(float(self.wheel_angle[k]), float(self.wheel_rate[k]))
+
+    def pitch_state(self, i: int) -> str:
+        g, req = self.grip[i], self.lift_req[i]
+        if req:
+            return LIFTED if g <= 0.0 else LIFTING
+        return GROUNDED if g >= 1.0 else LOWERING
+
+    def pitch_stalled(self) -> np.ndarray:
+        """(n,) bool: axes whose pitch servo has stalled against its load for `pitch.stall_fault_s`."""
+        return self.pitch.stall_faults()
+
+    def obstacle_positions(self) -> np.ndarray:
+        return self.obst.positions()
+
+    def obstacle_velocities(self) -> np.ndarray:
+        return self.obst.velocities()
+
+    def obstacle_radii(self) -> np.ndarray:
+        return np.array([o.radius for o in self.obst.specs])
+
+    # ------------------------------------------------------------------ faults
+    def jump_obstacle(self, idx: int, dp) -> None:
+        self.obst.jump(idx, dp)
+
+    # ------------------------------------------------------------------ support
+    def _on_contact(self, arbiter, space, data):
+        self.contacts += 1
+
+    def mass_points(self) -> np.ndarray:
+        """(n+1, 2): the head's mass at p_h + l/2 e(theta_h), segment i's at axis_i - cog_offset e(theta_i)."""
+        hx, hy = self.head.position
+        a = self.head.angle
+        pts = [(hx + 0.5 * self.build.l * math.cos(a), hy + 0.5 * self.build.l * math.sin(a))]
+        co = self.build.cog_offset
+        pts += [(x - co * c, y - co * s) for x, y, c, s in self._poses]
+        return np.array(pts)
+
+    def centre_of_mass(self) -> np.ndarray:
+        m = self._masses
+        return (self.mass_points() * m[:, None]).sum(0) / max(m.sum(), 1e-12)
+
+    def contact_points(self) -> np.ndarray:
+        """World points (K, 2) of every wheel contact (`wheels` order)."""
+        return self.wheel_room.points(self._poses)
+
+    def _support(self) -> None:
+        """Loads on the contacts from the current shape and pitch; a fall when the support is lost."""
+        axis = self.wheel_room.axis
+        k = self.grip[axis]
+        weight = float(self._masses.sum()) * G
+        if self.p.support == "lever":
+            key = tuple(bool(x) for x in self.grip > 0.0)
+            if key not in self._lever:
+                self._lever[key] = lever_loads(self.build.l, self.n, self.build.head_mass, self.build.seg_mass,
+                                               self.build.cog_offset, self.grip > 0.0)
+            per_axis = self._lever[key]
+            counts = np.bincount(axis, minlength=self.n)
+            self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
+        else:
+            self.contact_load = contact_loads(self.contact_points(), k, self.centre_of_mass(), weight)
+        self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
+        if self.tipped:
+            return
+        margin = support_margin(self.contact_points()[k > 0.0], self.centre_of_mass())
+        self.margin_min = min(self.margin_min, margin)
+        if margin < 0.0 and self.p.tipping:
+            self.tipped = True
+            grounded = [int(i) + 1 for i in np.flatnonzero(self.grip > 0.0)]
+            self.tip_events.append({"t": float(self.t), "grounded": grounded, "margin_m": float(margin)})
+
+    def support_summary(self) -> dict:
+        """The plant-side figures of a run: its tip events and the least support margin it met [m]."""
+        return {"tipped": bool(self.tip_events), "tip_events": [dict(e) for e in self.tip_events],
+                "stability_margin_plant_min_m": float(self.margin_min)}
+
+    def support_margin(self, min_grip: float = 0.5) -> float:
+        """Signed distance [m] of the centre of mass inside the hull of the contacts of axes with grip >= min_grip."""
+        k = self.grip[self.wheel_room.axis]
+        return support_margin(self.contact_points()[k >= min_grip], self.centre_of_mass())
+
+    # ------------------------------------------------------------------ physics
+    def _reanchor(self) -> None:
+        """Move every wheel constraint to its wheel: friction mu N_c; none once the robot has fallen."""
+        force = np.zeros(len(self.wheels)) if self.tipped else self.p.mu * self.contact_load
+        self.wheel_room.reanchor(self._poses, force, self.wheel_rate, self.wheel_free | ~self.wheel_engaged)
+
+    def _actuate(self, h: float) -> None:
+        """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
+        rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
+        torque = np.full(self.n, 0.0 if self.tipped else float(self.p.yaw_torque_nm))
+        if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
+            stalled = np.array([abs(m.impulse) >= 0.999 * m.max_force * h > 0.0 for m in self.motors])
+            rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
+            torque[~touching] = 0.0
+        last_rate, last_torque = self._motor_set
+        for i, m in enumerate(self.motors):
+            if last_rate is None or rate[i] != last_rate[i]:
+                m.rate = -float(rate[i])  # chipmunk: b.w - a.w = -rate
+            if last_torque is None or torque[i] != last_torque[i]:
+                m.max_force = float(torque[i])
+        self._motor_set = (rate.copy(), torque)
+        self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h)
+        self.wheel_angle = self.wheel_angle + h * self.wheel_rate
+
+    def _accumulate_slip(self, dt: float) -> None:
+        """Sample the grounded wheels' ground velocities (once per `step`) and integrate the slip."""
+        r_w = self.build.r_w
+        sl, sa = self.slip, self._sample
+        for wh in self.wheels:
+            if self.grip[wh.axis] < 0.5 or self.tipped:
+                continue
+            body = self.links[wh.axis]
+            v = body.velocity_at_local_point(wh.local)
+            a = body.angle
+            c, s = math.cos(a), math.sin(a)
+            v_roll = v.x * c + v.y * s
+            v_lat = -v.x * s + v.y * c
+            for acc in (sl, sa):
+                acc["lateral_m"] += abs(v_lat) * dt
+                acc["travel_m"] += math.hypot(v.x, v.y) * dt
+                acc["lat_speed_max"] = max(acc["lat_speed_max"], abs(v_lat))
+            if wh.active is not None:
+                sl["rolling_m"] += abs(v_roll + r_w * float(self.wheel_rate[wh.active])) * dt
+
+    def _shift(self) -> np.ndarray:
+        """The robot's displacement from its start [m] (2,)."""
+        return self.w()[:2] - self.w0[:2]
+
+    def _freeze(self) -> None:
+        """A fallen robot lies where it fell."""
+        for body in [self.head] + self.links:
+            body.velocity = (0.0, 0.0)
+            body.angular_velocity = 0.0
+
+    def step(self, dt: float) -> None:
+        """Advance dt seconds in substeps of 1/substep_hz (at least one)."""
+        k = max(1, int(round(dt * self.p.substep_hz)))
+        h = dt / k
+        for j in range(k):
+            moving = self.pitch.step(self.lift_req, self.axis_load, h)
+            if moving:
+                self._sample["transition"] = True
+            self.obst.update(self.t, h, self._shift)
+            self._actuate(h)
+            self._poses = self.wheel_room.poses()
+            if moving or j == 0:
+                self._support()
+            self._reanchor()
+            if self.tipped:
+                self._freeze()
+            self.space.step(h)
+            self.t += h
+        if self.tipped:
+            self._freeze()
+        self._accumulate_slip(dt)
+
+    # ------------------------------------------------------------------ ground truth
+    def segments(self) -> np.ndarray:
+        """Centre-line segments of head and links, (n+1, 2, 2) from the true state."""
+        w = self.w()
+        jp = joint_chain(self.build.l, w, self.phi())
+        starts = np.vstack((w[None, :2], jp[:-1]))
+        return np.stack((starts, jp), axis=1)
+
+    def clearance(self) -> float:
+        """min over obstacles and links of (distance centre -> centre line) - obstacle radius [m]."""
+        if not self.obst.bodies:
+            return math.inf
+        seg = self.segments()
+        a, b = seg[:, 0], seg[:, 1]
+        ab = b - a
+        best = math.inf
+        for p, spec in zip(self.obst.positions(), self.obst.specs):
+            tt = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+            d = np.hypot(*(a + tt[:, None] * ab - p).T).min() - spec.radius - self.p.link_radius_m
+            best = min(best, float(d))
+        return best
+
+    def truth(self) -> Truth:
+        lifted = self.grip < 0.5
+        return Truth(self.t, self.w(), self.phi(), lifted, self.support_margin(0.5), self.clearance(),
+                     self.obstacle_positions())
+
+    @staticmethod
+    def _empty_sample() -> dict:
+        return {"lateral_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0, "transition": False}
+
+    def take_slip_sample(self) -> dict:
+        """The slip of the grounded wheels since the previous call (lateral_m, travel_m, lat_speed_max) and
+        whether any axis was lifting or lowering in that time (`transition`); starts the next sample."""
+        s, self._sample = self._sample, self._empty_sample()
+        return s
+
+    def slip_summary(self) -> dict:
+        sl = self.slip
+        travel = max(sl["travel_m"], 1e-12)
+        return {
+            "lateral_slip_ratio": sl["lateral_m"] / travel,
+            "rolling_slip_ratio": sl["rolling_m"] / travel,
+            "lateral_slip_speed_max": sl["lat_speed_max"],
+            "wheel_travel_m": sl["travel_m"],
+        }

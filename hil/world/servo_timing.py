@@ -1,0 +1,53 @@
+"""Timing where the servos feel it: the virtual nodes with two clocks of their own.
+
+  sync_interval_us  the interval between two Syncs as the nodes receive them (the servo's control period)
+  command_age_us    at each Sync, per node, the age of the command it applies: Sync receipt - receipt of
+                    that command (a command that missed its Sync is applied one Sync later, an age of a
+                    period or more; a node that kept its previous command counts that one's age)
+
+Both on the nodes' own `now` (time.monotonic() in real time), the time at which `handle` is given the frame.
+`TimedNodes` is `VirtualNodes` plus these rings; nothing changes in what the nodes do.
+"""
+from __future__ import annotations
+
+import firmware_protocol as fp
+
+from amrd.runtime.loop import Ring
+
+from hil.world.nodes import VirtualNodes
+
+RING = 65536
+
+
+class TimedNodes(VirtualNodes):
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.sync_interval = Ring(RING)
+        self.command_age = Ring(RING)
+        self._cmd_index = {fp.COMMAND_BASE | (nid & fp.NODE_ID_MASK): i for i, nid in enumerate(self.ids)}
+        self._pending_rx = [None] * len(self.ids)  # receipt of the command waiting for the next Sync
+        self._applied_rx = [None] * len(self.ids)  # receipt of the command being applied
+        self._last_sync = None
+
+    def handle(self, msg, now: float) -> bool:
+        i = self._cmd_index.get(msg.arbitration_id)
+        if i is not None and not msg.is_error_frame:
+            self._pending_rx[i] = now
+        is_sync = super().handle(msg, now)
+        if is_sync:
+            if self._last_sync is not None:
+                self.sync_interval.add(now - self._last_sync)
+            self._last_sync = now
+            for k in range(len(self.ids)):
+                if self._pending_rx[k] is not None:
+                    self._applied_rx[k], self._pending_rx[k] = self._pending_rx[k], None
+                if self._applied_rx[k] is not None:
+                    self.command_age.add(now - self._applied_rx[k])
+        return is_sync
+
+    def timing(self) -> dict:
+        return {"sync_interval_us": self.sync_interval.stats(1e6), "command_age_us": self.command_age.stats(1e6)}
+
+    def clear_timing(self) -> None:
+        self.sync_interval.clear()
+        self.command_age.clear()

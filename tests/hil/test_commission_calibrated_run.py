@@ -1,0 +1,53 @@
+"""The proof that commissioning's calibration works: a miswired robot (swapped node ids, a reversed
+yaw encoder, a yaw zero offset, a backwards wheel) runs the paper scenario through the unchanged daemon, in
+lock-step, like the correctly wired robot once the calibration that commissioning wrote for it is in its build;
+without that calibration the same run stops or collides."""
+import pytest
+
+pytest.importorskip("pymunk")
+
+from hil.world import miswire
+from hil.studies.commission import commission
+from hil.run.runner import HilRun, RunOptions
+from hil.run.scenario import load_scenario
+
+pytestmark = [pytest.mark.hil, pytest.mark.slow]
+
+SPEC = "swap:2/3,invert:4,offset:5/0.05,wheel:6"
+SC = load_scenario("paper")
+MIS = miswire.parse(SPEC, SC.build.n)
+_RUNS: dict = {}
+
+
+def paper(name: str) -> dict:
+    """The paper scenario's metrics for the correct robot, the miswired one with / without its calibration."""
+    if name not in _RUNS:
+        if name == "correct":
+            opts = RunOptions(progress=False)
+        elif name == "calibrated":
+            cal = commission(SC.build, MIS)["calibration"]
+            assert cal["verified"], cal["unverified"]
+            opts = RunOptions(progress=False, miswire=MIS, build_changes={"calibration": cal})
+        else:
+            opts = RunOptions(progress=False, miswire=MIS)
+        _RUNS[name] = HilRun(SC, opts).run()
+    return _RUNS[name]
+
+
+def test_miswired_robot_with_commissioned_calibration_runs_like_the_correct_robot():
+    ok, cal = paper("correct"), paper("calibrated")
+    assert ok["final_state"] == "RUNNING" and cal["final_state"] == "RUNNING", (cal["fault_reason"], cal["stop_reason"])
+    assert cal["running_ticks"] == ok["running_ticks"]
+    assert cal["collisions"] == ok["collisions"] == 0 and cal["contacts_physical"] == 0
+    assert abs(cal["head_error_max_m"] - ok["head_error_max_m"]) < 0.002
+    assert abs(cal["head_error_rms_m"] - ok["head_error_rms_m"]) < 0.0005
+    assert abs(cal["avoidance_clearance_min_m"] - ok["avoidance_clearance_min_m"]) < 0.005
+    assert abs(cal["clearance_min_m"] - ok["clearance_min_m"]) < 0.005
+
+
+def test_miswired_robot_without_calibration_stops_or_collides():
+    ok, bad = paper("correct"), paper("uncalibrated")
+    failed = (bad["final_state"] != "RUNNING" or bad["collisions"] > 0
+              or bad["head_error_max_m"] > 10 * ok["head_error_max_m"])
+    assert failed, {k: bad[k] for k in ("final_state", "collisions", "head_error_max_m", "avoidance_clearance_min_m")}
+    assert bad["running_ticks"] < ok["running_ticks"] or bad["collisions"] > 0

@@ -1,0 +1,35 @@
+"""The build a HIL run gives the daemon, and the --bus spec."""
+import pytest
+
+from hil.run.options import HilError, RunOptions, parse_bus, prepared_build
+from hil.run.scenario import load_scenario
+
+pytestmark = pytest.mark.hil
+
+
+def test_prepared_build_lockstep_selects_inline_and_realtime_keeps_the_worker():
+    sc = load_scenario("paper")
+    lock = prepared_build(sc, RunOptions(clock="lockstep", controller="previous"))
+    real = prepared_build(sc, RunOptions(clock="realtime", bus="socketcan:vcan0"))
+    assert lock.realtime.selection_worker == "inline"  # lock-step determinism
+    assert real.realtime.selection_worker == sc.build.realtime.selection_worker
+    for b in (lock, real):  # telemetry every tick on both clocks
+        assert b.zenoh.telemetry_hz == b.rate_hz
+    assert lock.controller == "previous" and real.controller == sc.controller
+    assert (lock.can.interface, real.can.interface) == ("virtual", "socketcan")
+    assert real.can.channel == "vcan0"
+
+
+def test_build_changes_merge_into_the_prepared_sections():
+    sc = load_scenario("paper")
+    b = prepared_build(sc, RunOptions(build_changes={"zenoh": {"robot": "amr7"}, "safety": {"pose_timeout_s": 0.4}}))
+    assert b.zenoh.robot == "amr7" and b.zenoh.telemetry_hz == b.rate_hz
+    assert b.safety.pose_timeout_s == 0.4
+
+
+def test_bus_spec():
+    assert parse_bus("virtual") == ("virtual", None)
+    assert parse_bus("socketcan:vcan0") == ("socketcan", "vcan0")
+    for bad in ("socketcan:", "can0", ""):
+        with pytest.raises(HilError, match="expected 'virtual' or 'socketcan:CHANNEL'"):
+            parse_bus(bad)

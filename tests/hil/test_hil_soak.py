@@ -1,0 +1,44 @@
+"""The soak loop in miniature (lock-step, seconds instead of minutes): the obstacle pass repeats, memory is
+sampled, the series are not kept."""
+import pytest
+
+from hil.cli import _soak_summary
+from hil.run.runner import HilRun, RunOptions
+from hil.run.scenario import load_scenario
+
+pytestmark = pytest.mark.hil
+
+
+def test_soak_repeats_the_obstacle_pass_with_bounded_recording():
+    sc = load_scenario("paper")
+    sc.soak_repeat_s = 1.5
+    run = HilRun(sc, RunOptions(duration=4.0, soak=True, keep_series=False, cyclictest=False, progress=False,
+                                rss_every_s=0.5))
+    m = _soak_summary(run.run())
+    assert max(run.plant.obst.pass_start) >= 3.0  # restarted at least twice
+    assert run.series["t"].size == 0  # nothing kept per tick
+    assert m["rss_kb"]["samples"] >= 2 and m["rss_kb"]["start"] > 0
+    assert m["collisions"] == 0 and m["final_state"] == "RUNNING"
+    assert set(m["lost_frames"]) >= {"command_gaps", "rx_overflow", "tx_errors"}
+    assert m["faults"]["node_timeouts"] == 0
+    assert m["trips"] == [] and m["verdict"]["pass"]
+
+
+def test_soak_records_a_trip_and_recovers_from_it():
+    from hil.run.scenario import Fault
+
+    sc = load_scenario("paper")
+    sc.soak_repeat_s = 2.0
+    sc.faults = [Fault("pose_dropout", 1.0, duration_s=0.5)]
+    run = HilRun(sc, RunOptions(duration=4.0, soak=True, keep_series=False, cyclictest=False, progress=False))
+    m = _soak_summary(run.run())
+    rec = m["recoveries"]
+    assert len(rec) >= 1
+    assert rec[0]["state"] == "STOPPED" and "pose stale" in rec[0]["reason"]
+    assert 1.0 <= rec[0]["t_s"] <= 1.5
+    assert any(r["recovered"] for r in rec)
+    assert m["final_state"] == "RUNNING"
+    # lock-step: virtual time has no host stall, so the trip is the daemon's own and the verdict judges it
+    assert m["trips"][0]["cause"] == "pose_stale" and m["trips"][0]["state"] == "STOPPED"
+    assert m["trips_by_cause"].get("pose_stale", 0) >= 1 and "host_stall" not in m["trips_by_cause"]
+    assert not m["verdict"]["pass"] and m["verdict"]["judged_trips"] == len(m["trips"])

@@ -1,0 +1,28 @@
+"""amrd bench's robot rows: every configuration is a valid build with the placement the bench asks for, and a
+HIL run's metrics become the row's figures (missed periods, the tick's share of the period, the verdicts)."""
+from amrd.bench.robot import ROWS, row_build, summarize
+from amrd.build.config import parse_build
+
+
+def test_every_row_is_a_valid_build_with_its_rate_protocol_and_buses():
+    for name, n, hz, fd, buses in ROWS:
+        b = parse_build(row_build(n, hz, fd, buses), name)
+        assert (b.n, b.rate_hz, bool(b.can.fd)) == (n, hz, fd)
+        assert (len(b.can.buses) if b.can.buses else 1) == (2 if buses else 1)
+        if buses:  # every node on exactly one bus
+            ids = sorted(k for x in b.can.buses for k in x["nodes"])
+            assert ids == list(range(1, n + 1))
+        rt = b.section("realtime")
+        assert rt["sched_fifo_priority"] > 0 and rt["selection_nice"] == 10
+
+
+def test_summary_counts_overruns_and_skipped_against_every_period():
+    m = {"ticks": 9990, "overruns": 4, "skipped": 10, "final_state": "RUNNING", "trips": [],
+         "tick_us": {"p50": 300.0, "p99": 450.0, "max": 900.0}, "lateness_us": {"p50": 50.0, "p99": 90.0, "max": 200.0},
+         "tick_split_us": {"n": 4096}, "cyclictest_us": {"p50": 60.0, "p99": 80.0, "max": 150.0}}
+    r = summarize(m, 500.0)
+    assert r["missed_fraction"] == 14 / 10000
+    assert r["tick_p99_share"] == 450.0 / 2000.0
+    assert r["targets"]["tick_p99_ok"] and not r["targets"]["missed_ok"]  # 22.5 % <= 25 %; 0.14 % > 0.1 %
+    r100 = summarize({**m, "overruns": 0, "skipped": 0}, 100.0)
+    assert r100["targets"]["tick_p99_ok"] and r100["targets"]["missed_ok"]  # 4.5 % <= 5 %

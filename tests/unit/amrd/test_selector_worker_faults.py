@@ -1,0 +1,198 @@
+"""The selection worker may die mid-run: killed (SIGKILL), stopped (SIGSTOP) or answering garbage. The
+selector answers what is pending with the grounded result (mode 0, fallback), restarts the worker after a
+back-off and counts it; the daemon keeps RUNNING on the current mode, grounds at the next switching time
+through the smooth switch and writes one journal line. Every wait is bounded in time."""
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import socket
+import struct
+import time
+from multiprocessing.connection import Connection
+
+import numpy as np
+import pytest
+
+from amrd.model.modes import mode_table
+from amrd.runtime import selector as selmod
+from amrd.runtime.selector import SelResult, Selector
+from amrd.testing.lockstep import LockStep, standin_build as make_build
+from test_runtime_selector import pred
+
+RESTART_WITHIN_S = 90.0  # back-off 1 s + a fresh interpreter's imports on a loaded 2-core host
+
+
+def started(b):
+    s = Selector(b, mode_table(b), b.controller, "process")
+    s.start()
+    assert s.worker == "process" and s.worker_pid is not None
+    return s
+
+
+def wait_restarted(s, b, seq0: int) -> int:
+    """Submit/take (as the daemon does each period) until the worker is back; -> the next free seq."""
+    seq, end = seq0, time.monotonic() + RESTART_WITHIN_S
+    while s.restarts == 0 and time.monotonic() < end:
+        s.submit(seq, pred(b), np.zeros(b.n, dtype=bool))
+        s.take(seq)
+        seq += 1
+        time.sleep(0.1)
+    assert s.restarts == 1 and s.worker_state == "up", s.take_events()
+    return seq
+
+
+def assert_grounded(r, why: str):
+    assert r is not None and r.index == 0 and r.fallback and not r.lifted.any() and why in r.reason, r
+
+
+def assert_serves(s, b, seq: int):
+    ref = Selector(b, mode_table(b), b.controller, "inline")
+    ref.submit(seq, pred(b), np.zeros(b.n, dtype=bool))
+    s.submit(seq, pred(b), np.zeros(b.n, dtype=bool))
+    r, e = s.take(seq, wait=30.0), ref.take(seq)
+    assert r is not None and (r.index, r.fallback) == (e.index, e.fallback) and "lost" not in r.reason
+
+
+def test_worker_sigkilled_pending_request_grounded_then_restarted():
+    b = make_build()
+    s = started(b)
+    try:
+        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
+        assert s.take(1, wait=30.0) is not None
+        pid = s.worker_pid
+        s.submit(2, pred(b), np.zeros(b.n, dtype=bool))
+        os.kill(pid, signal.SIGKILL)
+        r = s.take(2, wait=5.0)
+        assert_grounded(r, "lost")
+        assert s.lost == 1 and s.worker_state == "down" and s.worker == "process"  # not degraded to inline
+        (msg, detail), = s.take_events()
+        assert "lost" in msg and "signal 9" in msg and "grounded" in msg and detail["pending"] == [2]
+        s.submit(3, pred(b), np.zeros(b.n, dtype=bool))  # while down: answered at once, grounded
+        assert_grounded(s.take(3), "not running")
+        seq = wait_restarted(s, b, 4)
+        assert s.worker_pid not in (None, pid)
+        assert_serves(s, b, seq)
+    finally:
+        s.close()
+
+
+def test_worker_sigstopped_is_declared_lost_after_two_periods_and_killed():
+    b = make_build()
+    s = started(b)
+    pid = s.worker_pid
+    try:
+        os.kill(pid, signal.SIGSTOP)
+        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
+        assert s.take(1) is None  # late at t_1: the daemon keeps the current mode
+        s.submit(2, pred(b), np.zeros(b.n, dtype=bool))
+        end = time.monotonic() + selmod.STALL_PERIODS * b.dT + 5.0
+        while s.lost == 0 and time.monotonic() < end:
+            time.sleep(0.05)
+            s.peek(2)
+        assert s.lost == 1
+        assert_grounded(s.take(2), "no answer")
+        (msg, _), = s.take_events()
+        assert "stopped or hung" in msg
+        with pytest.raises(ProcessLookupError):  # killed (a stopped process too) and reaped
+            for _ in range(50):
+                os.kill(pid, 0)
+                time.sleep(0.1)
+        seq = wait_restarted(s, b, 3)
+        assert_serves(s, b, seq)
+    finally:
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+        s.close()
+
+
+def fake_worker(s):
+    """Replace the selector's worker by a socket this test writes to; -> our end."""
+    s._kill_proc()
+    a, b_ = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+    s._conn = Connection(a.detach())
+    return Connection(b_.detach())
+
+
+@pytest.mark.parametrize("garbage", ["mode outside the table", "not a result", "bytes that do not unpickle"])
+def test_worker_answering_garbage_is_lost_and_its_request_grounded(garbage):
+    b = make_build()
+    s = started(b)
+    try:
+        peer = fake_worker(s)
+        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
+        assert peer.poll(5) and peer.recv()[0] == 1
+        if garbage == "mode outside the table":
+            peer.send(SelResult(1, 999, np.zeros(b.n, dtype=bool), False, "", 1.0, {}))
+        elif garbage == "not a result":
+            peer.send({"seq": 1, "index": 3})
+        else:
+            peer.send_bytes(b"\x80\x05junk that is no pickle")
+        r = s.take(1, wait=5.0)
+        assert_grounded(r, "garbage")
+        assert s.lost == 1
+        (msg, _), = s.take_events()
+        assert "garbage" in msg
+        peer.close()
+        seq = wait_restarted(s, b, 2)
+        assert_serves(s, b, seq)
+    finally:
+        s.close()
+
+
+# ---------------------------------------------------------------------------------- the daemon
+def lifted_run(h):
+    """Paper trajectory past an obstacle: the selection lifts axes."""
+    h.step(3)
+    h.cmd("trajectory", {"type": "paper"})
+    assert h.apply("start")["ok"]
+
+
+def obstacle(h, i):
+    h.net.put_obstacles({"seq": i, "stamp": 0.0, "obstacles": [
+        {"id": "o", "p": [-0.3, 0.01 * (h.clock.now() - h.d.t_start) - 0.1], "vel": None}]})
+
+
+@pytest.mark.parametrize("fault", ["SIGKILL", "SIGSTOP"])
+def test_daemon_keeps_running_grounds_at_the_next_switch_and_restarts_the_worker(fault):
+    b = make_build(worker="process", realtime={"selection_wait": False})
+    h = LockStep(b)
+    pid = None
+    try:
+        lifted_run(h)
+        dT, i = b.dT, 0
+        while h.d.mode == 0 and h.clock.now() - h.d.t_start < 20.0:  # until a lifted mode runs
+            obstacle(h, i := i + 1)
+            h.step()
+        assert h.d.mode != 0, "no lifted mode selected: the scenario does not exercise the switch"
+        mode_before, pid = h.d.mode, h.d.selector.worker_pid
+        os.kill(pid, getattr(signal, fault))
+        t_kill = h.clock.now() - h.d.t_start
+        modes, states, end = [], [], time.monotonic() + RESTART_WITHIN_S
+        while h.d.selector.restarts == 0 and time.monotonic() < end:
+            obstacle(h, i := i + 1)
+            h.step()
+            modes.append((h.clock.now() - h.d.t_start, h.d.mode))
+            states.append(h.d.state)
+            if fault == "SIGSTOP" and h.d.selector.lost == 0:
+                time.sleep(0.002)  # lock-step runs faster than the wall clock the stall is judged on
+        assert set(states) == {"RUNNING"}  # never stopped for it
+        assert h.d.selector.restarts == 1 and h.d.counters["selection_worker_lost"] == 1
+        first_switch = int(np.floor(t_kill / dT) + 1) * dT
+        before = [m for t, m in modes if t < first_switch - 1e-9]
+        assert all(m == mode_before for m in before)  # the current mode runs to the next switching time
+        assert any(m == 0 for _, m in modes)  # then grounded
+        lines = [e for e in h.d.events if e["kind"] == "selection_worker"]
+        assert len(lines) == 1 and "lost" in lines[0]["msg"] and "grounded" in lines[0]["msg"]
+        assert h.d.counters.get("guard_stability", 0) == 0 and h.d.margin > 0.0  # never tipped
+        assert h.d.status()["selection"]["worker_restarts"] == 1
+    finally:
+        if pid is not None:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        h.close()

@@ -1,0 +1,113 @@
+"""The tick's split (read / supervise / write / publish, wall and thread CPU): it exists, its phases add up to
+the whole tick, CPU never exceeds wall, and it reaches the telemetry built off the loop thread. The figures
+themselves are the benchmark's (amrd bench, the real-time HIL JSON)."""
+import threading
+
+import can
+import numpy as np
+
+from amrd.io.links import make_daemon
+from amrd.runtime.clock import MonotonicClock
+from amrd.runtime.ports import NullNet
+from amrd.runtime.ticksplit import PHASES, TickSplit
+from amrd.testing.lockstep import LockStep, standin_build as make_build
+
+# what the daemon's own bracket of the tick holds beyond the four phases: two clock reads and the ring's add
+OUTSIDE_US_MEAN = 30.0
+
+
+def _running(h, ticks):
+    h.step(3)
+    assert h.cmd("trajectory", {"type": "line", "speed": 0.02})["ok"]
+    h.step()
+    assert h.cmd("start")["ok"]
+    h.step()
+    assert h.d.state == "RUNNING"
+    h.d.split.clear()
+    h.step(ticks)
+    assert h.d.state == "RUNNING"
+
+
+def test_split_adds_up_to_the_whole_tick_and_cpu_never_exceeds_wall():
+    h = LockStep(make_build())
+    try:
+        _running(h, 150)
+        d = h.d.split.durations()
+        assert d["wall"].shape == (150, len(PHASES)) and d["cpu"].shape == (150, len(PHASES))
+        # the phases cover the tick between its first and last mark, each tick exactly
+        assert np.allclose(d["wall"].sum(axis=1), d["tick_wall"])
+        assert (d["wall"] >= 0).all() and (d["cpu"] >= 0).all()
+        # ... and that is the daemon's own measure of the tick, but for its bracket's bookkeeping
+        assert (d["tick_wall"] <= d["tick_us_own"] + 1.0).all()
+        assert d["tick_us_own"].mean() - d["tick_wall"].mean() <= OUTSIDE_US_MEAN
+        # thread CPU time does not exceed wall time: on the mean of every phase (a single interval can, by
+        # some ten microseconds on a VM: the scheduler's clock that the CPU time is charged on is not the
+        # monotonic clock), and within 50 us on every whole tick
+        assert (d["cpu"].mean(axis=0) <= d["wall"].mean(axis=0) + 1.0).all()
+        assert (d["tick_cpu"] <= d["tick_wall"] + 50.0).all()
+        # every phase did work: the supervisor ran the control step, the link wrote commands
+        assert (d["cpu"].mean(axis=0) > 0).all()
+        st = h.d.stats["tick_split_us"]
+        assert st["n"] == 150 and set(PHASES) <= set(st)
+        for name in (*PHASES, "tick"):
+            for kind in ("wall", "cpu"):
+                q = st[name][kind]
+                assert 0 <= q["p50"] <= q["p99"] <= q["max"]
+        doc = h.d.last_telemetry
+        ts = doc["timing"]["tick_split"]
+        assert ts is not None and set(PHASES) <= set(ts) and ts["tick"]["wall"]["p50"] > 0
+    finally:
+        h.close()
+
+
+def test_a_tick_that_raises_is_left_out():
+    sp = TickSplit(8)
+    sp.begin()
+    sp.mark()
+    sp.abandon()
+    for _ in PHASES:
+        sp.mark()
+    sp.commit(1e-4)
+    assert sp.n == 0
+    sp.begin()
+    for _ in PHASES:
+        sp.mark()
+    sp.commit(1e-4)
+    assert sp.n == 1 and sp.durations()["tick_us_own"][0] == 100.0
+
+
+def test_ring_wraps_and_keeps_the_newest():
+    sp = TickSplit(4)
+    for i in range(10):
+        sp.begin()
+        for _ in PHASES:
+            sp.mark()
+        sp.commit(i * 1e-6)
+    assert sp.n == 4 and sp.ticks == 10
+    assert sorted(sp.durations()["tick_us_own"]) == [6.0, 7.0, 8.0, 9.0]
+
+
+def test_real_time_run_builds_telemetry_on_its_own_thread():
+    b = make_build()
+    bus = can.Bus(interface="virtual", channel=b.can.channel)
+    net = NullNet()
+    d = make_daemon(b, clock=MonotonicClock(), can_bus=bus, net_port=net)
+    builders = []  # the thread each document was built on, while the loop ran
+    orig = d.publisher._publish
+
+    def spy(*a):
+        builders.append(threading.current_thread().name)
+        orig(*a)
+
+    d.publisher._publish = spy
+    try:
+        d.open()
+        assert d.run(max_ticks=30) == "max_ticks"  # the loop on this thread
+        during = list(builders)
+    finally:
+        d.close()
+        bus.shutdown()
+    # 30 ticks at 100 Hz, telemetry at 20 Hz: every fifth tick hands a snapshot over
+    assert during and set(during) == {"amrd-telemetry"}, during
+    assert d.last_telemetry["timing"]["tick_split"]["n"] > 0
+    assert d.split.n == 30
