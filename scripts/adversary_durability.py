@@ -85,7 +85,7 @@ class Publisher:
         self.session.close()
 
 
-CTL = "import sys; from amrd.ctl import main; sys.exit(main(sys.argv[1:]))"
+CTL = "import sys; from amrd.ctl.main import main; sys.exit(main(sys.argv[1:]))"
 
 
 def kill_recorder(tmp: Path, fmt: str, record_s: float = 3.0) -> tuple[Path, float]:
@@ -134,7 +134,8 @@ def probe_recorders(tmp: Path, cuts: int = 200) -> None:
         "every whole line read, the torn one skipped", f"{cuts} cuts, lines lost beyond the torn one: {worst}", worst == 0)
 
     path, _ = kill_recorder(tmp, "mcap")
-    msgs, why = read_mcap(str(path))
+    rec = read_mcap(str(path))
+    msgs, why = rec.messages, rec.why
     s = seqs_mcap(msgs)
     span = (max(s) - min(s) + 1) / 50.0 if s else 0.0
     row("amrctl record --format mcap SIGKILLed", "`amrctl record F --format mcap`, `kill -9` after 3 s",
@@ -146,7 +147,7 @@ def probe_recorders(tmp: Path, cuts: int = 200) -> None:
         cut = tmp / "cut.mcap"
         cut.write_bytes(data[:k])
         try:
-            got, _ = read_mcap(str(cut))
+            got = read_mcap(str(cut)).messages
         except Exception:
             raised += 1
             continue

@@ -212,7 +212,7 @@ def cli(args, env=None, timeout=60):
 
 
 def cli_probes(tmp: Path):
-    amrctl = ["-c", "import sys; from amrd.ctl import main; sys.exit(main())", "--no-multicast-scouting", "--timeout", "0.5"]
+    amrctl = ["-c", "import sys; from amrd.ctl.main import main; sys.exit(main())", "--no-multicast-scouting", "--timeout", "0.5"]
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
     busy.listen()

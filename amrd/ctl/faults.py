@@ -3,23 +3,9 @@ same faults grouped into one entry, e.g. 16 names of 8 silent nodes -> "node1-8:
 Pure; the raw list stays in `status --json` and the telemetry."""
 from __future__ import annotations
 
-import re
+from amrd.build.node_names import node_ranges, split_node_fault
 
-_NODE = re.compile(r"^node(\d+)_(.+)$")
-
-
-def node_ranges(ids) -> str:
-    """Sorted node ids as ranges: [1, 2, 3, 5, 7, 8] -> "1-3,5,7-8"."""
-    ids = sorted(set(ids))
-    out: list[str] = []
-    i = 0
-    while i < len(ids):
-        j = i
-        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
-            j += 1
-        out.append(str(ids[i]) if i == j else f"{ids[i]}-{ids[j]}")
-        i = j + 1
-    return ",".join(out)
+__all__ = ["group_faults", "node_ranges"]
 
 
 def group_faults(names) -> list[str]:
@@ -28,16 +14,16 @@ def group_faults(names) -> list[str]:
     per_node: dict[int, list[str]] = {}
     order: list = []  # a non-node name, or ("node", K) at the first name of node K
     for name in map(str, names):
-        m = _NODE.match(name)
-        if not m:
+        node = split_node_fault(name)
+        if not node:
             order.append(name)
             continue
-        k = int(m.group(1))
+        k, what = node
         if k not in per_node:
             per_node[k] = []
             order.append(("node", k))
-        if m.group(2) not in per_node[k]:
-            per_node[k].append(m.group(2))
+        if what not in per_node[k]:
+            per_node[k].append(what)
     groups: dict[tuple, list[int]] = {}
     for k, what in per_node.items():
         groups.setdefault(tuple(what), []).append(k)

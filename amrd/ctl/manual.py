@@ -9,49 +9,21 @@ and returns to IDLE when done (`stop` ends them early). Rates above the daemon's
 """
 from __future__ import annotations
 
-import argparse
-import math
+from amrd.ctl.argtypes import finite, joint, positive
 
 MANUAL_VERBS = ("home", "jog")
-
-
-def _number(s: str) -> float:
-    try:
-        x = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
-    if not math.isfinite(x):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {s!r}")
-    return x
-
-
-def _positive(s: str) -> float:
-    x = _number(s)
-    if x <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}")
-    return x
-
-
-def _joint(s: str) -> int:
-    try:
-        k = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a joint number 1..n, got {s!r}") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"expected a joint number 1..n (1-based), got {s!r}")
-    return k
 
 
 def add_parsers(sub) -> None:
     h = sub.add_parser("home", help="drive every joint back to 0 at a reduced rate (IDLE or STOPPED; then IDLE)",
                        epilog="example: amrctl reset && amrctl home   (after a joint-limit stop)")
-    h.add_argument("--rate", type=_positive, metavar="R",
+    h.add_argument("--rate", type=positive, metavar="R",
                    help="joint rate [rad/s] (default and maximum: the daemon's reduced rate)")
     j = sub.add_parser("jog", help="turn one joint at a small rate for a bounded time (IDLE or STOPPED; then IDLE)",
                        epilog="example: amrctl jog 3 -0.05 --duration 2   (joint 3 toward negative phi for 2 s)")
-    j.add_argument("joint", type=_joint, metavar="JOINT", help="joint number, 1-based (phi_1 is the head's joint)")
-    j.add_argument("rate", type=_number, metavar="RATE", help="signed joint rate [rad/s]")
-    j.add_argument("--duration", type=_positive, default=1.0, metavar="S", help="seconds (default 1, at most 5)")
+    j.add_argument("joint", type=joint, metavar="JOINT", help="joint number, 1-based (phi_1 is the head's joint)")
+    j.add_argument("rate", type=finite, metavar="RATE", help="signed joint rate [rad/s]")
+    j.add_argument("--duration", type=positive, default=1.0, metavar="S", help="seconds (default 1, at most 5)")
 
 
 def request(a) -> tuple[str, dict]:

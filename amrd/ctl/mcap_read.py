@@ -1,18 +1,20 @@
-"""An MCAP recording (`amrctl record --format mcap`, the HIL's --report MCAP) read back as recording lines,
-for `amrctl plot`: the telemetry documents of the `/amr/telemetry` channel (JSON, as received from
-amr/R/state) and the build document of the attachment `build.json`.
+"""An MCAP recording (`amrctl record --format mcap`, the HIL's --report MCAP) as recording lines, for
+`amrctl plot`: the telemetry documents of the `/amr/telemetry` channel (JSON, as received from
+amr/R/state) and the build document of the attachment `build.json`, from the one MCAP reader
+(amrd.ctl.recfile.read_mcap, which also reads a file cut short).
 
-    read_mcap(path) -> [{"key": "amr/R/config", "rx": 0.0, "payload": build}, {"key": "amr/R/state", "rx": s,
-                         "payload": telemetry}, ...]
+    mcap_lines(path) -> [{"key": "amr/R/config", "rx": 0.0, "payload": build}, {"key": "amr/R/state", "rx": s,
+                          "payload": telemetry}, ...]
 
-`rx` is the message's log time in seconds. A file cut short (a recorder killed with SIGKILL) yields the
-messages of its complete chunks.
+`rx` is the message's log time in seconds; the robot R is the file's `amrd` metadata (amr1 without it).
+A file cut short (a recorder killed with SIGKILL) yields the messages of its complete records.
 """
 from __future__ import annotations
 
 import json
 
 from amrd.ctl.link import EXIT_ERR, CtlError
+from amrd.ctl.recfile import read_mcap
 from amrd.extras import require
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -27,48 +29,28 @@ def is_mcap(path: str) -> bool:
         return False
 
 
-def _telemetry(messages, robot: str, out: list) -> list:
-    """Append the JSON telemetry documents of (schema, channel, message) triples to `out` as state lines."""
-    for _schema, channel, msg in messages:
-        if channel.message_encoding != "json":
-            continue
-        try:
-            doc = json.loads(msg.data)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            continue
-        if isinstance(doc, dict):
-            out.append({"key": f"amr/{robot}/state", "rx": msg.log_time / 1e9, "payload": doc})
-    return out
-
-
-def _build_line(reader, robot: str) -> list:
-    for att in reader.iter_attachments():
-        if att.name == "build.json":
-            return [{"key": f"amr/{robot}/config", "rx": 0.0, "payload": json.loads(att.data)}]
-    return []
-
-
-def read_mcap(path: str) -> list[dict]:
-    """The recording lines of an MCAP file (see the module docstring); CtlError (exit 1) naming the file."""
-
-    require("mcap", "plots", "amrctl plot of an MCAP file")
-    from mcap.reader import NonSeekingReader, make_reader
-
+def _document(data: bytes):
     try:
-        with open(path, "rb") as f:
-            try:  # with its summary: metadata (the robot), the build attachment, the indexed messages
-                reader = make_reader(f)
-                meta = {m.name: m.metadata for m in reader.iter_metadata()}
-                robot = meta.get("amrd", {}).get("robot") or "amr1"
-                return _telemetry(reader.iter_messages(topics=[TOPIC_TELEMETRY]), robot, _build_line(reader, robot))
-            except Exception:  # no summary (file cut short): front to back, what comes before the torn end
-                f.seek(0)
-                out: list = []
-                try:
-                    messages = NonSeekingReader(f).iter_messages(topics=[TOPIC_TELEMETRY], log_time_order=False)
-                    _telemetry(messages, "amr1", out)
-                except Exception:
-                    pass
-                return out
+        doc = json.loads(data)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def mcap_lines(path: str) -> list[dict]:
+    """The recording lines of an MCAP file (see the module docstring); CtlError (exit 1) naming the file."""
+    require("mcap", "plots", "amrctl plot of an MCAP file")
+    try:
+        got = read_mcap(path)
     except OSError as e:
         raise CtlError(f"plot: cannot read {path}: {e.strerror}", EXIT_ERR) from None
+    robot = got.metadata.get("amrd", {}).get("robot") or "amr1"
+    out: list[dict] = []
+    build = _document(got.attachments["build.json"]) if "build.json" in got.attachments else None
+    if build is not None:
+        out.append({"key": f"amr/{robot}/config", "rx": 0.0, "payload": build})
+    states = [(t, doc) for topic, t, data in got.messages
+              if topic == TOPIC_TELEMETRY and (doc := _document(data)) is not None]
+    states.sort(key=lambda x: x[0])  # log time order (stable: the file's order within one time)
+    out += [{"key": f"amr/{robot}/state", "rx": t / 1e9, "payload": doc} for t, doc in states]
+    return out

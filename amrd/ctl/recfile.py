@@ -14,6 +14,7 @@ import json
 import os
 import threading
 import time
+from dataclasses import dataclass, field
 
 SYNC_EVERY_S = 1.0  # the recordings' promise: a cut file holds everything but at most its last second
 
@@ -138,22 +139,38 @@ def read_jsonl(text: str) -> tuple[list[dict], int]:
     return out, bad
 
 
-def read_mcap(path: str) -> tuple[list[tuple[str, int, bytes]], str | None]:
-    """([(topic, log_time_ns, data), ...] in file order, None or why the file ended early) for an MCAP file,
-    complete or cut: the `mcap` stream reader, stopping at the first record that is not whole."""
-    from mcap.records import Channel, Chunk, Message
+@dataclass
+class McapRead:
+    """What an MCAP file holds, read front to back: messages [(topic, log_time_ns, data), ...] in file order,
+    metadata {name: {key: value}}, attachments {name: data}; `why` is None for a whole file, else why it
+    ended early (the first record that is not whole)."""
+
+    messages: list[tuple[str, int, bytes]] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    why: str | None = None
+
+
+def read_mcap(path: str) -> McapRead:
+    """The records of an MCAP file, complete or cut (a recorder killed, a power cut): the `mcap` library's
+    stream reader, which needs no summary section, stopping at the first record that is not whole.
+    OSError when the file cannot be opened; a torn file is never an error (`why` says where it ended)."""
+    from mcap.records import Attachment, Channel, Chunk, Message, Metadata
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     topics: dict[int, str] = {}
-    out: list[tuple[str, int, bytes]] = []
+    got = McapRead()
 
     def take(rec) -> None:
         if isinstance(rec, Channel):
             topics[rec.id] = rec.topic
         elif isinstance(rec, Message):
-            out.append((topics.get(rec.channel_id, "?"), rec.log_time, rec.data))
+            got.messages.append((topics.get(rec.channel_id, "?"), rec.log_time, rec.data))
+        elif isinstance(rec, Metadata):
+            got.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Attachment):
+            got.attachments[rec.name] = rec.data
 
-    why = None
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, emit_chunks=True).records:
@@ -163,5 +180,5 @@ def read_mcap(path: str) -> tuple[list[tuple[str, int, bytes]], str | None]:
                 else:
                     take(rec)
         except Exception as e:  # the mcap library's errors for a cut record (EndOfFile, bad length, ...)
-            why = f"{type(e).__name__}: {e}"[:200]
-    return out, why
+            got.why = f"{type(e).__name__}: {e}"[:200]
+    return got

@@ -26,7 +26,7 @@ import numpy as np
 
 from amrd.ctl.link import EXIT_ERR, CtlError, Link
 from amrd.ctl.recfile import RecordFile, describe_oserror, read_jsonl
-from amrd.ctl.mcap_read import is_mcap, read_mcap
+from amrd.ctl.mcap_read import is_mcap, mcap_lines
 from amrd.ctl.stream import sample_line
 from amrd.ctl.telemetry import normalize
 from amrd.build.config import ConfigError, load_build, parse_build
@@ -112,9 +112,9 @@ def run_record(link: Link, path: str, duration: float | None, err) -> int:
 
 
 def read_recording(path: str) -> list[dict]:
-    """The parseable lines of a recording, JSON lines (a torn last line is skipped) or MCAP (mcap_read)."""
+    """The parseable lines of a recording, JSON lines (a torn last line is skipped) or MCAP (mcap_read.mcap_lines)."""
     if is_mcap(path):
-        return read_mcap(path)
+        return mcap_lines(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:

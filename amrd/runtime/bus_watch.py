@@ -12,14 +12,13 @@ told at once, at most once per MIN_GAP_S.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 
+from amrd.build.node_names import node_ranges, split_node_fault
 from amrd.runtime.machine import IDLE
 
 REPEAT_S = 10.0  # the same fault set is repeated this often [s]
 MIN_GAP_S = 1.0  # a changed fault set is told at most this often [s]
-_NODE_FAULT = re.compile(r"^node(\d+)_(.+)$")
 
 
 @dataclass(frozen=True)
@@ -33,25 +32,12 @@ def group(faults) -> tuple[dict, list]:
     nodes: dict[int, list] = {}
     bus = []
     for f in faults:
-        m = _NODE_FAULT.match(str(f))
-        if m:
-            nodes.setdefault(int(m.group(1)), []).append(m.group(2))
+        node = split_node_fault(f)
+        if node:
+            nodes.setdefault(node[0], []).append(node[1])
         else:
             bus.append(str(f))
     return nodes, bus
-
-
-def _ranges(ids: list[int]) -> str:
-    """[1, 2, 3, 5] -> '1-3, 5'."""
-    out, ids = [], sorted(ids)
-    i = 0
-    while i < len(ids):
-        j = i
-        while j + 1 < len(ids) and ids[j + 1] == ids[j] + 1:
-            j += 1
-        out.append(str(ids[i]) if i == j else f"{ids[i]}-{ids[j]}")
-        i = j + 1
-    return ", ".join(out)
 
 
 def describe(faults) -> str:
@@ -60,7 +46,7 @@ def describe(faults) -> str:
     by_what: dict[tuple, list] = {}
     for nid, what in nodes.items():
         by_what.setdefault(tuple(what), []).append(nid)
-    parts = [f"node{'s' if len(ids) > 1 else ''} {_ranges(ids)}: {', '.join(what)}" for what, ids in by_what.items()]
+    parts = [f"node{'s' if len(ids) > 1 else ''} {node_ranges(ids, ', ')}: {', '.join(what)}" for what, ids in by_what.items()]
     return "; ".join(parts + [_bus_text(b) for b in bus])
 
 

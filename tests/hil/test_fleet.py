@@ -19,7 +19,7 @@ zenoh = pytest.importorskip("zenoh")
 can = pytest.importorskip("can")
 
 from amrd.build.config import ConfigError, load_build  # noqa: E402
-from amrd.ctl import main as amrctl  # noqa: E402
+from amrd.ctl.main import main as amrctl  # noqa: E402
 from amrd.io.zenoh.router_watch import RouterWatch  # noqa: E402
 from amrd.io.zenoh.config import free_port, make_config  # noqa: E402
 from amrd.io.zenoh.link import ZenohLink  # noqa: E402

@@ -16,7 +16,7 @@ import yaml
 zenoh = pytest.importorskip("zenoh")
 
 from amrd.build.config import as_dict, load_build  # noqa: E402
-from amrd.ctl import main  # noqa: E402
+from amrd.ctl.main import main  # noqa: E402
 from amrd.ctl.telemetry import normalize  # noqa: E402
 from amrd import payloads  # noqa: E402
 from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
@@ -323,7 +323,7 @@ def test_killed_recorder_keeps_lines(fake, tmp_path, sig):
 
     path = tmp_path / "rec.jsonl"
     th = fake.publish(duration=4.0)
-    p = subprocess.Popen([sys.executable, "-c", "import sys; from amrd.ctl import main; sys.exit(main())",
+    p = subprocess.Popen([sys.executable, "-c", "import sys; from amrd.ctl.main import main; sys.exit(main())",
                           *fake.args, "record", str(path), "--duration", "20"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:

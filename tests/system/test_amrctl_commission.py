@@ -16,7 +16,7 @@ pytest.importorskip("pymunk")
 
 import firmware_protocol as fp
 from amrd.build.config import load_build
-from amrd.ctl import main
+from amrd.ctl.main import main
 from amrd.ctl.commission import RealtimeWait
 from amrd.io.zenoh.config import free_port
 from hil.world import miswire
@@ -232,7 +232,8 @@ def test_realtime_wait_is_bounded_and_aborts_once():
 
 
 def test_amrctl_start_force_sends_force_true_and_plain_start_sends_nothing():
-    from amrd.ctl import _request, build_parser
+    from amrd.ctl.parser import build_parser
+    from amrd.ctl.request import command_request
 
-    assert _request(build_parser().parse_args(["start", "--force"])) == ("start", {"force": True})
-    assert _request(build_parser().parse_args(["start"])) == ("start", None)
+    assert command_request(build_parser().parse_args(["start", "--force"])) == ("start", {"force": True})
+    assert command_request(build_parser().parse_args(["start"])) == ("start", None)

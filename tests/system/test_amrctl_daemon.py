@@ -18,7 +18,7 @@ daemon_mod = pytest.importorskip("amrd.runtime.daemon")
 from amrd.io.links import make_daemon  # noqa: E402
 
 from amrd.build.config import load_build  # noqa: E402
-from amrd.ctl import main  # noqa: E402
+from amrd.ctl.main import main  # noqa: E402
 from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
 
 RUN_S = 10.0

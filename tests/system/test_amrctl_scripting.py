@@ -15,7 +15,7 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from amrd import payloads  # noqa: E402
-from amrd.ctl import build_parser, main  # noqa: E402
+from amrd.ctl.main import build_parser, main  # noqa: E402
 from amrd.ctl.examples import EXAMPLES  # noqa: E402
 from amrd.ctl.stream import field_of, rate_stats  # noqa: E402
 from test_amrctl import FakeDaemon  # noqa: E402

@@ -28,7 +28,7 @@ mcap_protobuf = pytest.importorskip("mcap_protobuf.decoder")
 from amrd import payloads  # noqa: E402
 from amrd.build.config import as_dict, load_build  # noqa: E402
 from amrd.ctl import foxglove_scene as fs  # noqa: E402
-from amrd.ctl import main  # noqa: E402
+from amrd.ctl.main import main  # noqa: E402
 from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
 
 BUILD = load_build("paper-n8")

@@ -260,7 +260,7 @@ def cli(args, env_extra=None, timeout=CLI_TIMEOUT_S, cwd=None):
     return subprocess.run([PY, *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=cwd or ROOT)
 
 
-AMRCTL = ["-c", "import sys; from amrd.ctl import main; sys.exit(main())"]
+AMRCTL = ["-c", "import sys; from amrd.ctl.main import main; sys.exit(main())"]
 AMRD = ["-m", "amrd.cli.main"]
 PASSWORD_ENV = "AMRCTL_PASSWORD"
 

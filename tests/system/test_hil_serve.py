@@ -16,7 +16,7 @@ from hil.cli import main as hil_main
 pytestmark = pytest.mark.hil
 
 HIL = [sys.executable, "-c", "import sys; from hil.cli import main; sys.exit(main())"]
-AMRCTL = [sys.executable, "-c", "import sys; from amrd.ctl import main; sys.exit(main())"]
+AMRCTL = [sys.executable, "-c", "import sys; from amrd.ctl.main import main; sys.exit(main())"]
 UP_TIMEOUT_S = 90.0
 
 

@@ -10,19 +10,19 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from amrd.ctl import _status_summary
+from amrd.ctl.status import status_summary
 from amrd.ctl.faults import group_faults, node_ranges
 from amrd.io.zenoh.config import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
-AMRCTL = [sys.executable, "-c", "import sys; from amrd.ctl import main; sys.exit(main())"]
+AMRCTL = [sys.executable, "-c", "import sys; from amrd.ctl.main import main; sys.exit(main())"]
 AMRD = [sys.executable, "-c", "import sys; from amrd.cli.main import main; sys.exit(main())"]
 
 
 def test_status_groups_the_16_fault_names_of_8_silent_nodes():
     names = [f"node{k}_{w}" for k in range(1, 9) for w in ("heartbeat", "feedback")]
     assert group_faults(names) == ["node1-8: heartbeat, feedback"]
-    rows = "\n".join(_status_summary({"state": "IDLE", "faults": names}))
+    rows = "\n".join(status_summary({"state": "IDLE", "faults": names}))
     assert "node1-8: heartbeat, feedback" in rows and "node2_heartbeat" not in rows
 
 
@@ -37,7 +37,7 @@ def test_status_summary_prints_figures_without_exponents():
     r = {"state": "RUNNING", "faults": [], "uptime_s": 103700.25,
          "timing": {"lateness_us": {"p50": 113.1, "p99": 21420.0, "max": 110100.0}},
          "selection": {"count": 3, "last_ms": 7.703508999838959}}
-    out = "\n".join(_status_summary(r))
+    out = "\n".join(status_summary(r))
     assert "e+0" not in out
     assert "113/21420/110100" in out and "uptime_s   103700" in out and "last_ms 7.704" in out
 

@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("foxglove")
 pytest.importorskip("mcap")
 
-from amrd.ctl import main  # noqa: E402
+from amrd.ctl.main import main  # noqa: E402
 from amrd.ctl import foxglove_scene as fs  # noqa: E402
-from amrd.ctl.mcap_read import TOPIC_TELEMETRY, read_mcap  # noqa: E402
+from amrd.ctl.mcap_read import TOPIC_TELEMETRY, mcap_lines  # noqa: E402
 from test_amrctl import FakeDaemon  # noqa: E402
 
 FIGURES = ["indicators.png", "motion.png", "phi.png", "phi_dot.png", "rho_dot.png", "w.png"]
@@ -43,7 +43,7 @@ def test_record_mcap_then_plot(fake, tmp_path):
     th.join(timeout=5)
     fake.stopping.clear()
     assert rc == 0, err
-    lines = read_mcap(str(path))
+    lines = mcap_lines(str(path))
     assert lines[0]["key"] == "amr/amr1/config" and lines[0]["payload"]["geometry"]["n"] == 8
     states = [x for x in lines if x["key"] == "amr/amr1/state"]
     assert len(states) >= 20, err
@@ -64,7 +64,7 @@ def test_record_mcap_then_plot(fake, tmp_path):
         chunks = make_reader(f).get_summary().chunk_indexes
     end = max(c.chunk_start_offset + c.chunk_length for c in chunks)
     cut.write_bytes(path.read_bytes()[:end + 5])
-    assert len([x for x in read_mcap(str(cut)) if x["key"].endswith("/state")]) == len(states)
+    assert len([x for x in mcap_lines(str(cut)) if x["key"].endswith("/state")]) == len(states)
     rc, _, err = run(["plot", str(cut), "--out", str(tmp_path / "cut"), "--build", "paper-n8"])
     assert rc == 0, err
     assert (tmp_path / "cut" / "w.png").stat().st_size > 1000

@@ -44,7 +44,7 @@ def record_then_kill(fake, path: Path, fmt: str) -> float:
     """`amrctl record` in a process of its own, SIGKILLed after RECORD_S of telemetry; -> the kill's
     publication index (how many telemetry documents had been published)."""
     fake.publish(duration=RECORD_S + 20.0, hz=HZ)
-    code = "import sys; from amrd.ctl import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from amrd.ctl.main import main; sys.exit(main(sys.argv[1:]))"
     p = subprocess.Popen([sys.executable, "-c", code, *fake.args, "record", str(path), "--format", fmt],
                          cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     t0 = time.monotonic()
@@ -91,7 +91,8 @@ def mcap_states(msgs):
 def test_record_mcap_sigkill_keeps_all_but_the_last_second_and_cuts_read_with_the_stream_reader(fake, tmp_path):
     path = tmp_path / "run.mcap"
     record_then_kill(fake, path, "mcap")
-    msgs, why = read_mcap(str(path))
+    rec = read_mcap(str(path))
+    msgs, why = rec.messages, rec.why
     seqs = mcap_states(msgs)
     assert why is not None  # no summary: the file of a killed recorder ends in an unfinished chunk
     assert seqs and seqs == sorted(seqs)
@@ -105,7 +106,7 @@ def test_record_mcap_sigkill_keeps_all_but_the_last_second_and_cuts_read_with_th
     prev = 0
     for k in sizes:
         cut.write_bytes(data[:k])
-        got, _ = read_mcap(str(cut))  # never raises: it reads up to the first record that is not whole
+        got = read_mcap(str(cut)).messages  # never raises: it reads up to the first record that is not whole
         s = mcap_states(got)
         assert s == seqs[:len(s)] and len(s) >= prev  # a longer cut never reads less
         prev = len(s)
@@ -133,7 +134,7 @@ def test_record_on_a_disk_full_from_the_start_is_one_line(fake, tiny_fs, fmt):
     except OSError:
         pass  # full
     fake.publish(duration=30.0, hz=200.0)
-    code = "import sys; from amrd.ctl import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from amrd.ctl.main import main; sys.exit(main(sys.argv[1:]))"
     p = subprocess.run([sys.executable, "-c", code, *fake.args, "record", str(tiny_fs / f"r.{fmt}"), "--format", fmt,
                         "--duration", "10"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     lines = p.stderr.strip().splitlines()
@@ -146,7 +147,7 @@ def test_record_on_a_full_disk_ends_with_one_line_and_a_readable_file(fake, tiny
     path = tiny_fs / f"run.{fmt}"
     fake.publish(duration=30.0, hz=200.0)
     t0 = time.monotonic()
-    code = "import sys; from amrd.ctl import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from amrd.ctl.main import main; sys.exit(main(sys.argv[1:]))"
     p = subprocess.run([sys.executable, "-c", code, *fake.args, "record", str(path), "--format", fmt,
                         "--duration", "25"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     rc, err = p.returncode, p.stderr
@@ -159,7 +160,7 @@ def test_record_on_a_full_disk_ends_with_one_line_and_a_readable_file(fake, tiny
         if docs[-1]["key"] == END_KEY:  # the end record, when it still fitted
             assert docs[-1]["payload"]["kind"] == "recording_ended"
     else:
-        msgs, _ = read_mcap(str(path))
+        msgs = read_mcap(str(path)).messages
         assert mcap_states(msgs)
 
 
@@ -203,7 +204,8 @@ def test_hil_report_mcap_sigkilled_mid_run_reads_up_to_the_last_second(tmp_path)
         p.wait(timeout=10)
     assert p.returncode == -signal.SIGKILL, "the run ended before the kill: give it a longer scenario"
     size = path.stat().st_size
-    msgs, why = read_mcap(str(path))
+    rec = read_mcap(str(path))
+    msgs, why = rec.messages, rec.why
     seqs = mcap_states(msgs)
     assert why is not None and len(seqs) > 100 and seqs == sorted(seqs)
     assert not (out / "paper_smooth_metrics.json").exists()  # the metrics come at the end, atomically

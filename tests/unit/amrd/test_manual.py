@@ -6,7 +6,7 @@ import pytest
 
 from amrd import payloads as pl
 from amrd.control import manual
-from amrd.ctl import build_parser
+from amrd.ctl.parser import build_parser
 from amrd.ctl.manual import request
 from amrd.runtime import machine as mc
 from amrd.testing.lockstep import LockStep, standin_build as make_build
