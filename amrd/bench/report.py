@@ -62,109 +62,135 @@ def robot_checks(doc: dict) -> dict:
 
 
 def print_report(doc: dict) -> None:
-    only_loop = "tick_us" not in doc
-    tk, s, bm, lp = doc.get("tick_us"), doc.get("select_ms"), doc.get("beam"), doc["loop"]
     print(f"amrd bench ({'quick, ' if doc['quick'] else ''}1 thread, pinned to cpu {doc['cpu']}; medians over repeated runs)")
-    if not only_loop:
-        for n in (4, 8, 12, 16):
-            print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
-        print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
-        print(f"  tick_us n8 p99 target <= 150; control step: {tk['kernel']}")
-        rn = tk["ratio_numpy_kernel_n8"]
-        print(f"  tick_us n8 numpy path p50 {tk['n8_numpy']['p50']:8.1f}   p99 {tk['n8_numpy']['p99']:8.1f}   "
-              f"(numpy / {tk['kernel']}: p50 {rn['p50']:.1f}x, p99 {rn['p99']:.1f}x)")
-        kc = doc["kernel_cost"]
-        if "error" in kc:
-            print(f"  kernel cost: {kc['error']}")
-        else:
-            print(f"  kernel cost (fresh process, import amrd.control.step, cache warm): numba {kc['numba']['import_s']:.2f} s, "
-                  f"RSS {kc['numba']['rss_mb']:.0f} MB; numpy {kc['numpy']['import_s']:.2f} s, RSS {kc['numpy']['rss_mb']:.0f} MB")
-        dt = doc["daemon_tick_us"]
-        print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
-              f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
-        print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
-        print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
-              f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
-        a = s["agreement"]
-        for c in ("smooth", "previous"):
-            if c in a:
-                r = a[c]
-                print(f"  select_agreement {c:8s} {r['fraction']:.3f} on {r['states']} states vs the dt = 10 ms reference"
-                      f"{' (judged, target >= 0.95)' if c == a['judged'] else ' (reported)'}; near-tie <= 0.1 %: "
-                      f"{r['near_tie_fraction']:.3f}; vs stability checked every 10 ms: {r['dense_check_fraction']}; "
-                      f"regret max {r['regret_max']:.2e}")
-        print(f"                        reference {a['reference']} {a['reference_ms_median']:.0f} ms median")
-        for k, r in bm.items():
-            g = f"gap max {100 * r['gap_max']:.3f} %, optimum found {r['optimum_found']:.2f}, exhaustive {r['exhaustive_ms_median']:.0f} ms" if "gap_max" in r else "exhaustive not run"
-            print(f"  beam {k:4s} {r['n_modes']:6d} modes  median {r['beam_ms_median']:6.1f} ms (max {r['beam_ms_max']:.0f}), "
-                  f"{r['evaluated_median']:.0f} evaluated; {g}")
+    if "tick_us" in doc:
+        _print_tick(doc)
+        _print_selection(doc["select_ms"], doc["beam"])
+    _print_loop(doc["loop"])
+    _print_pose_to_can(doc["pose_to_can_us"])
+    if "robot" in doc:
+        print_robot(doc["robot"])
+    for k, v in doc["checks"].items():
+        print(f"  [{v}] {k}")
+    print(f"  ({doc['elapsed_s']:.0f} s)")
+
+
+def _print_tick(doc: dict) -> None:
+    """The control step's and the daemon tick's figures, and what a fresh process pays for the kernel."""
+    tk = doc["tick_us"]
+    for n in (4, 8, 12, 16):
+        print(f"  tick_us n{n:<2d}          p50 {tk[f'n{n}']['p50']:8.1f}   p99 {tk[f'n{n}']['p99']:8.1f}")
+    print(f"  tick ratio n16/n8     p50 {tk['ratio_n16_n8']['p50']:8.2f}   p99 {tk['ratio_n16_n8']['p99']:8.2f}   (target p99 <= 2.5)")
+    print(f"  tick_us n8 p99 target <= 150; control step: {tk['kernel']}")
+    rn = tk["ratio_numpy_kernel_n8"]
+    print(f"  tick_us n8 numpy path p50 {tk['n8_numpy']['p50']:8.1f}   p99 {tk['n8_numpy']['p99']:8.1f}   "
+          f"(numpy / {tk['kernel']}: p50 {rn['p50']:.1f}x, p99 {rn['p99']:.1f}x)")
+    kc = doc["kernel_cost"]
+    if "error" in kc:
+        print(f"  kernel cost: {kc['error']}")
+    else:
+        print(f"  kernel cost (fresh process, import amrd.control.step, cache warm): numba {kc['numba']['import_s']:.2f} s, "
+              f"RSS {kc['numba']['rss_mb']:.0f} MB; numpy {kc['numpy']['import_s']:.2f} s, RSS {kc['numpy']['rss_mb']:.0f} MB")
+    dt = doc["daemon_tick_us"]
+    print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
+          f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
+
+
+def _print_selection(s: dict, bm: dict) -> None:
+    """Mode selection: its time on both tables, agreement with the fine reference, the beam search."""
+    print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
+    print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
+          f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")
+    a = s["agreement"]
+    for c in ("smooth", "previous"):
+        if c in a:
+            r = a[c]
+            print(f"  select_agreement {c:8s} {r['fraction']:.3f} on {r['states']} states vs the dt = 10 ms reference"
+                  f"{' (judged, target >= 0.95)' if c == a['judged'] else ' (reported)'}; near-tie <= 0.1 %: "
+                  f"{r['near_tie_fraction']:.3f}; vs stability checked every 10 ms: {r['dense_check_fraction']}; "
+                  f"regret max {r['regret_max']:.2e}")
+    print(f"                        reference {a['reference']} {a['reference_ms_median']:.0f} ms median")
+    for k, r in bm.items():
+        g = f"gap max {100 * r['gap_max']:.3f} %, optimum found {r['optimum_found']:.2f}, exhaustive {r['exhaustive_ms_median']:.0f} ms" if "gap_max" in r else "exhaustive not run"
+        print(f"  beam {k:4s} {r['n_modes']:6d} modes  median {r['beam_ms_median']:6.1f} ms (max {r['beam_ms_max']:.0f}), "
+              f"{r['evaluated_median']:.0f} evaluated; {g}")
+
+
+def _f0(v, d=0) -> str:
+    return "-" if v is None else f"{v:.{d}f}"
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{100 * v:+.0f} %"
+
+
+def _print_loop(lp: dict) -> None:
+    """The fixed-rate loop against cyclictest, per rate, then where its threads ran."""
     if "skipped" in lp:
         print(f"  loop: skipped ({lp['skipped']})")
-    else:
-        m = lp["method"]
-        print(f"  loop: {m['pairs']} inactive/active pairs per rate (added until both checks' bootstrap intervals are "
-              f"on one side of their thresholds), ABBA order, {m['seconds_per_run']} s per run after a "
-              f"left-out start-up second; per run the loop's p99 lateness and cyclictest's p99 (SCHED_FIFO "
-              f"{m['priority']}, same period) over the same window")
-        f0 = lambda v, d=0: "-" if v is None else f"{v:.{d}f}"
-        for hz in (100, 500):
-            s_ = lp[f"{hz}hz"]
-            for cond in ("inactive", "active"):
-                c = s_[cond]
-                lo, cy, ra = c["loop_p99_us"], c["cyclictest_p99_us"], c["ratio"]
-                print(f"  loop {hz}hz_{cond:8s} {'/'.join(c['states'])}: loop p99 median {f0(lo['median'])} us "
-                      f"[{f0(lo['min'])}..{f0(lo['max'])}], cyclictest p99 median {f0(cy['median'])} us "
-                      f"[{f0(cy['min'])}..{f0(cy['max'])}], ratio median {f0(ra['median'], 2)} "
-                      f"[{f0(ra['min'], 2)}..{f0(ra['max'], 2)}] over {c['runs']} runs; overruns {c['overruns']}/{c['ticks']}, "
-                      f"selections {c['selections']}, t_k without a result {c['selection_late']}")
-            r, ch, raw, pc = s_["vs_cyclictest"], s_["selection_change"], s_["raw_p99_change"], s_["paired_change"]
-            pct = lambda v: "-" if v is None else f"{100 * v:+.0f} %"
-            sq = s_["sequential"]["checks"]
-            proto = lp.get("method", {}).get("can_protocol", {}).get(f"{hz}hz")
-            print(f"  loop {hz}hz {s_['pairs_run']} pairs run"
-                  + (f" (CAN {'FD, protocol 2' if proto == 2 else 'classic, protocol 1'})" if proto else "") + "; "
-                  + _seq_line("active p99 / cyclictest p99 (median per-run ratio)", sq["vs_cyclictest"], False))
-            ir = s_.get("in_run")
-            if ir:
-                icg = ir["change"]
-                print(f"  loop {hz}hz in-run: {ir['ticks_in_selection']} ticks woke while the worker computed or around "
-                      f"the hand-over (median {ir['worker_ms_median']:.1f} ms per selection, {ir['runs']} active runs); "
-                      f"{ir['exceed']} of them ({100 * ir['exceed_fraction']:.1f} %) later than the other ticks' p99 "
-                      f"(about 1 % if selection does not disturb the loop); p50 in/out median "
-                      f"{ir['p50_in_over_out']['median']:.2f}; without those ticks the run's p99 changes by "
-                      f"{pct(icg['median'])} [{pct(icg['min'])}..{pct(icg['max'])}] (reported)")
-            ld = s_.get("load")
-            if ld:
-                lo_, cy_ = ld["loop"], ld["cyclictest"]
-                print(f"  loop {hz}hz load run: {ld['selections']} back-to-back selections in random {ld['blocks_s']} s blocks "
-                      f"(worker placement) vs idle blocks, one run: loop p99 loaded {f0(lo_['on']['p99'])} / idle "
-                      f"{f0(lo_['off']['p99'])} us ({pct(lo_['p99_change'])}); cyclictest p99 loaded {f0(cy_['on']['p99'])} / "
-                      f"idle {f0(cy_['off']['p99'])} us ({pct(cy_['p99_change'])}) (reported)")
-            print(f"  loop {hz}hz " + _seq_line("selection moves p99/cyclictest (median ratio active vs inactive runs)",
-                                                 sq["selection_change"], True)
-                  + f"; over all {s_['pairs_run']} pairs {pct(ch)}; raw median loop p99 "
-                  f"{pct(raw)} (reported); paired changes median {pct(pc['median'])} [{pct(pc['min'])}..{pct(pc['max'])}], "
-                  f"active worse in {s_['pairs_active_worse']} pairs")
-        pl = lp["500hz"]["runs"][-1]["placement"]
-        ct_ = pl["control_thread"][0] if pl["control_thread"] else {}
-        wk = pl["worker"]
-        print(f"  loop placement (/proc, while RUNNING): control thread {ct_.get('policy')} {ct_.get('rt_priority')} "
-              f"cpus {ct_.get('cpus_allowed')}; worker {len(wk)} thread(s) "
-              f"{sorted({(t['policy'], t['nice'], t['cpus_allowed']) for t in wk})}; "
-              f"all runs as built: {lp['100hz']['placement_ok'] and lp['500hz']['placement_ok']}; "
-              f"cyclictest on cpu {lp['500hz']['runs'][-1]['cyclictest_cpu']}")
-        print(f"  loop realtime knobs: {lp['500hz']['runs'][-1]['realtime']}")
-        for fr in lp.get("failed_runs", []):
-            print(f"  loop run repeated: {fr['hz']} Hz {'active' if fr['active'] else 'inactive'}: {fr['error']}")
-    pc = doc["pose_to_can_us"]
+        return
+    m = lp["method"]
+    print(f"  loop: {m['pairs']} inactive/active pairs per rate (added until both checks' bootstrap intervals are "
+          f"on one side of their thresholds), ABBA order, {m['seconds_per_run']} s per run after a "
+          f"left-out start-up second; per run the loop's p99 lateness and cyclictest's p99 (SCHED_FIFO "
+          f"{m['priority']}, same period) over the same window")
+    for hz in (100, 500):
+        _print_loop_rate(hz, lp[f"{hz}hz"], lp.get("method", {}).get("can_protocol", {}).get(f"{hz}hz"))
+    pl = lp["500hz"]["runs"][-1]["placement"]
+    ct_ = pl["control_thread"][0] if pl["control_thread"] else {}
+    wk = pl["worker"]
+    print(f"  loop placement (/proc, while RUNNING): control thread {ct_.get('policy')} {ct_.get('rt_priority')} "
+          f"cpus {ct_.get('cpus_allowed')}; worker {len(wk)} thread(s) "
+          f"{sorted({(t['policy'], t['nice'], t['cpus_allowed']) for t in wk})}; "
+          f"all runs as built: {lp['100hz']['placement_ok'] and lp['500hz']['placement_ok']}; "
+          f"cyclictest on cpu {lp['500hz']['runs'][-1]['cyclictest_cpu']}")
+    print(f"  loop realtime knobs: {lp['500hz']['runs'][-1]['realtime']}")
+    for fr in lp.get("failed_runs", []):
+        print(f"  loop run repeated: {fr['hz']} Hz {'active' if fr['active'] else 'inactive'}: {fr['error']}")
+
+
+def _print_loop_rate(hz: int, s_: dict, proto) -> None:
+    """One rate's runs: per condition, the sequential checks, the in-run and load figures."""
+    for cond in ("inactive", "active"):
+        c = s_[cond]
+        lo, cy, ra = c["loop_p99_us"], c["cyclictest_p99_us"], c["ratio"]
+        print(f"  loop {hz}hz_{cond:8s} {'/'.join(c['states'])}: loop p99 median {_f0(lo['median'])} us "
+              f"[{_f0(lo['min'])}..{_f0(lo['max'])}], cyclictest p99 median {_f0(cy['median'])} us "
+              f"[{_f0(cy['min'])}..{_f0(cy['max'])}], ratio median {_f0(ra['median'], 2)} "
+              f"[{_f0(ra['min'], 2)}..{_f0(ra['max'], 2)}] over {c['runs']} runs; overruns {c['overruns']}/{c['ticks']}, "
+              f"selections {c['selections']}, t_k without a result {c['selection_late']}")
+    ch, raw, pc = s_["selection_change"], s_["raw_p99_change"], s_["paired_change"]
+    sq = s_["sequential"]["checks"]
+    print(f"  loop {hz}hz {s_['pairs_run']} pairs run"
+          + (f" (CAN {'FD, protocol 2' if proto == 2 else 'classic, protocol 1'})" if proto else "") + "; "
+          + _seq_line("active p99 / cyclictest p99 (median per-run ratio)", sq["vs_cyclictest"], False))
+    ir = s_.get("in_run")
+    if ir:
+        icg = ir["change"]
+        print(f"  loop {hz}hz in-run: {ir['ticks_in_selection']} ticks woke while the worker computed or around "
+              f"the hand-over (median {ir['worker_ms_median']:.1f} ms per selection, {ir['runs']} active runs); "
+              f"{ir['exceed']} of them ({100 * ir['exceed_fraction']:.1f} %) later than the other ticks' p99 "
+              f"(about 1 % if selection does not disturb the loop); p50 in/out median "
+              f"{ir['p50_in_over_out']['median']:.2f}; without those ticks the run's p99 changes by "
+              f"{_pct(icg['median'])} [{_pct(icg['min'])}..{_pct(icg['max'])}] (reported)")
+    ld = s_.get("load")
+    if ld:
+        lo_, cy_ = ld["loop"], ld["cyclictest"]
+        print(f"  loop {hz}hz load run: {ld['selections']} back-to-back selections in random {ld['blocks_s']} s blocks "
+              f"(worker placement) vs idle blocks, one run: loop p99 loaded {_f0(lo_['on']['p99'])} / idle "
+              f"{_f0(lo_['off']['p99'])} us ({_pct(lo_['p99_change'])}); cyclictest p99 loaded {_f0(cy_['on']['p99'])} / "
+              f"idle {_f0(cy_['off']['p99'])} us ({_pct(cy_['p99_change'])}) (reported)")
+    print(f"  loop {hz}hz " + _seq_line("selection moves p99/cyclictest (median ratio active vs inactive runs)",
+                                         sq["selection_change"], True)
+          + f"; over all {s_['pairs_run']} pairs {_pct(ch)}; raw median loop p99 "
+          f"{_pct(raw)} (reported); paired changes median {_pct(pc['median'])} [{_pct(pc['min'])}..{_pct(pc['max'])}], "
+          f"active worse in {s_['pairs_active_worse']} pairs")
+
+
+def _print_pose_to_can(pc: dict) -> None:
     if "skipped" in pc:
         print(f"  pose_to_can_us: skipped ({pc['skipped']})")
     else:
         for k, r in pc.items():
             print(f"  pose_to_can_us {k:16s} p50 {r['p50']:8.0f}   p99 {r['p99']:8.0f}   (n {r['n']}; zenoh loopback pose at "
                   f"100 Hz -> virtual CAN; includes the wait for the next tick)")
-    if "robot" in doc:
-        print_robot(doc["robot"])
-    for k, v in doc["checks"].items():
-        print(f"  [{v}] {k}")
-    print(f"  ({doc['elapsed_s']:.0f} s)")

@@ -303,6 +303,108 @@ def hull_margin(cx, cy, valid, p_x, p_y, hx, hy, order):
         best = min(best, d)
     return best
 
+@jit
+def main_task(w, w_d, wd_dot, prm, v):
+    """v = wd_dot - K (w - w_d), the angle error wrapped (eqs 18, 22)."""
+    for i in range(3):
+        err = w[i] - w_d[i]
+        if i == 2:
+            err = math.pi - ((math.pi - err) % (2.0 * math.pi))
+        v[i] = wd_dot[i] - prm[5 + i] * err
+
+
+@jit
+def grounded_gram(A, rows, G3):
+    """G3 = A_sigma^T A_sigma over the grounded rows; returns s = sigma_min / sigma_max of A_sigma."""
+    m = A.shape[0]
+    for r in range(m):
+        if rows[r]:
+            for i in range(3):
+                for j in range(3):
+                    G3[i, j] += A[r, i] * A[r, j]
+    lo, hi = eig3_minmax(G3)
+    return math.sqrt(max(lo, 0.0) / max(hi, 1e-300))
+
+
+@jit
+def particular_input(n, l, r_w, ctrl, A, B, rows, v, u):
+    """u = B^{-1} A v: u_tilde of eq (22) (smooth, the same in every mode), or (previous) a particular
+    solution of B_sigma u = A_sigma v, B^{-1} of (A v) with the lifted rows 0."""
+    m = rows.shape[0]
+    Av = np.empty(m)
+    for r in range(m):
+        Av[r] = A[r, 0] * v[0] + A[r, 1] * v[1] + A[r, 2] * v[2]
+    if ctrl == 0:
+        solve_B(n, l, r_w, B, Av, u)
+    else:
+        y = np.empty(m)
+        for r in range(m):
+            y[r] = Av[r] if rows[r] else 0.0
+        solve_B(n, l, r_w, B, y, u)
+
+
+@jit
+def null_space_terms(n, l, r_w, ctrl, kap, B, rows, p, eta, u):
+    """The null space of B_sigma, N = B^{-1} E_lifted (B is invertible), for the p lifted rows, so that
+    (I - B_sigma^+ B_sigma) x = N (N^T N)^{-1} N^T x: p x p systems instead of m x m (eq 19). Previous
+    (ctrl 1): u_hat = B_sigma^+ A_sigma v (eq 18), u minus its null-space part; then + kappa (I -
+    B_sigma^+ B_sigma) eta (eqs 17, 21)."""
+    m = rows.shape[0]
+    N = np.empty((p, m))  # rows: the basis vectors
+    e = np.zeros(m)
+    k = 0
+    for r in range(m):
+        if not rows[r]:
+            e[r] = 1.0
+            solve_B(n, l, r_w, B, e, N[k])
+            e[r] = 0.0
+            k += 1
+    M = np.empty((p, p))
+    for i in range(p):
+        for j in range(i + 1):
+            acc = 0.0
+            for c in range(m):
+                acc += N[i, c] * N[j, c]
+            M[i, j] = acc
+            M[j, i] = acc
+    L = np.empty((p, p))
+    b = np.empty(p)
+    y = np.empty(p)
+    if ctrl == 1:
+        null_part(N, M, L, b, y, u, -1.0, u)
+    if kap != 0.0:
+        null_part(N, M, L, b, y, eta, kap, u)
+
+
+@jit
+def head_rate(G3, v, w_dot):
+    """(G3 + eps I) w_dot = G3 v (control_law_w: A_sigma w_dot = A_sigma v in least squares)."""
+    eps = 1e-12 * (G3[0, 0] + G3[1, 1] + G3[2, 2] + 1e-12)
+    Ge = np.empty((3, 3))
+    b3 = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            Ge[i, j] = G3[i, j]
+        Ge[i, i] += eps
+        b3[i] = G3[i, 0] * v[0] + G3[i, 1] * v[1] + G3[i, 2] * v[2]
+    L3 = np.empty((3, 3))
+    cholesky_solve(Ge, L3, b3, w_dot)
+
+
+@jit
+def support_margin(n, rows, cx, cy, gx, gy):
+    """The static stability margin: the centre of gravity (gx, gy) in the hull of the grounded axes'
+    wheel contacts (cx, cy), two per axis."""
+    valid = np.empty(2 * n, dtype=np.bool_)
+    for i in range(n):
+        valid[2 * i] = rows[i]
+        valid[2 * i + 1] = rows[i]
+    hx = np.empty(4 * n + 2)
+    hy = np.empty(4 * n + 2)
+    order = np.empty(2 * n, dtype=np.int64)
+    return hull_margin(cx, cy, valid, gx, gy, hx, hy, order)
+
+
 @numba.guvectorize(
     ["void(float64[:], float64[:], boolean[:], float64[:], float64[:], float64[:, :], float64, int64, int64,"
      " float64[:], int64[:], float64[:], float64[:],"
@@ -328,89 +430,26 @@ def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, 
     A = np.empty((m, 3))
     B = np.empty((m, m))
     constraints(n, wax, lw, prm, zr, zi, px, py, A, B)
-    v = np.empty(3)  # v = wd_dot - K (w - w_d), the angle error wrapped (eqs 18, 22)
-    for i in range(3):
-        err = w[i] - w_d[i]
-        if i == 2:
-            err = math.pi - ((math.pi - err) % (2.0 * math.pi))
-        v[i] = wd_dot[i] - prm[5 + i] * err
+    v = np.empty(3)
+    main_task(w, w_d, wd_dot, prm, v)
     eta = np.empty(m)
     V, d_min = obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta, (flags & 4) != 0)
     V_out[0] = V
     dmin_out[0] = d_min
-    G3 = np.zeros((3, 3))  # A_sigma^T A_sigma
-    for r in range(m):
-        if rows[r]:
-            for i in range(3):
-                for j in range(3):
-                    G3[i, j] += A[r, i] * A[r, j]
-    lo, hi = eig3_minmax(G3)
-    s_out[0] = math.sqrt(max(lo, 0.0) / max(hi, 1e-300))  # s = sigma_min / sigma_max of A_sigma
-    Av = np.empty(m)
-    for r in range(m):
-        Av[r] = A[r, 0] * v[0] + A[r, 1] * v[1] + A[r, 2] * v[2]
-    if ctrl == 0:
-        solve_B(n, l, r_w, B, Av, u)  # u_tilde = B^{-1} A v (eq 22), the same in every mode
-    else:
-        y = np.empty(m)  # a particular solution of B_sigma x = A_sigma v: B^{-1} of (A v) with the lifted rows 0
-        for r in range(m):
-            y[r] = Av[r] if rows[r] else 0.0
-        solve_B(n, l, r_w, B, y, u)
+    G3 = np.zeros((3, 3))
+    s_out[0] = grounded_gram(A, rows, G3)
+    particular_input(n, l, r_w, ctrl, A, B, rows, v, u)
     p = 0
     for r in range(m):
         p += 0 if rows[r] else 1
     if p > 0 and (ctrl == 1 or kap != 0.0):
-        # null space of B_sigma: N = B^{-1} E_lifted (B is invertible), so
-        # (I - B_sigma^+ B_sigma) x = N (N^T N)^{-1} N^T x: p x p systems instead of m x m (eq 19)
-        N = np.empty((p, m))  # rows: the basis vectors
-        e = np.zeros(m)
-        k = 0
-        for r in range(m):
-            if not rows[r]:
-                e[r] = 1.0
-                solve_B(n, l, r_w, B, e, N[k])
-                e[r] = 0.0
-                k += 1
-        M = np.empty((p, p))
-        for i in range(p):
-            for j in range(i + 1):
-                acc = 0.0
-                for c in range(m):
-                    acc += N[i, c] * N[j, c]
-                M[i, j] = acc
-                M[j, i] = acc
-        L = np.empty((p, p))
-        b = np.empty(p)
-        y = np.empty(p)
-        if ctrl == 1:  # u_hat = B_sigma^+ A_sigma v (eq 18): the minimum-norm solution, u - its null-space part
-            null_part(N, M, L, b, y, u, -1.0, u)
-        if kap != 0.0:  # + kappa (I - B_sigma^+ B_sigma) eta (eqs 17, 21)
-            null_part(N, M, L, b, y, eta, kap, u)
-    if flags & 2:  # (G3 + eps I) w_dot = G3 v (control_law_w: A_sigma w_dot = A_sigma v in least squares)
-        eps = 1e-12 * (G3[0, 0] + G3[1, 1] + G3[2, 2] + 1e-12)
-        Ge = np.empty((3, 3))
-        b3 = np.empty(3)
-        for i in range(3):
-            for j in range(3):
-                Ge[i, j] = G3[i, j]
-            Ge[i, i] += eps
-            b3[i] = G3[i, 0] * v[0] + G3[i, 1] * v[1] + G3[i, 2] * v[2]
-        L3 = np.empty((3, 3))
-        cholesky_solve(Ge, L3, b3, w_dot)
+        null_space_terms(n, l, r_w, ctrl, kap, B, rows, p, eta, u)
+    if flags & 2:
+        head_rate(G3, v, w_dot)
     else:
         for i in range(3):
             w_dot[i] = np.nan
-    if flags & 1:
-        valid = np.empty(2 * n, dtype=np.bool_)
-        for i in range(n):
-            valid[2 * i] = rows[i]
-            valid[2 * i + 1] = rows[i]
-        hx = np.empty(4 * n + 2)
-        hy = np.empty(4 * n + 2)
-        order = np.empty(2 * n, dtype=np.int64)
-        margin_out[0] = hull_margin(cx, cy, valid, gx, gy, hx, hy, order)
-    else:
-        margin_out[0] = np.nan
+    margin_out[0] = support_margin(n, rows, cx, cy, gx, gy) if flags & 1 else np.nan
 
 
 class KernelConsts:

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import copy
 import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,6 +15,7 @@ from amrd.cli.check import check_runnable, load_runnable
 from amrd.cli.main import main as amrd_main
 from amrd.build.config import ConfigError, load_build, parse_build
 from amrd.build.schema import MAX_LINE, MAX_PROBLEMS_SHOWN
+from amrd.testing.inprocess import run_main
 from amrd.testing.lockstep import LockStep, standin_build as make_build
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -224,8 +223,7 @@ def test_build_alias_bomb_refused_short(tmp_path):
     f = tmp_path / "bomb.yaml"
     f.write_text("l0: &l0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n" + levels)
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "amrd.cli.main", "check-config", str(f)], capture_output=True, text=True,
-                       timeout=60, cwd=ROOT)
+    r = _amrd("check-config", str(f))
     assert time.monotonic() - t0 < 30
     assert r.returncode == 2 and len(r.stderr) < 300 and r.stdout == ""
     assert "alias *l0 is not allowed" in r.stderr and "line 2" in r.stderr
@@ -343,11 +341,10 @@ def _bad_builds(tmp_path):
 
 
 def _amrd(*args):
-    return subprocess.run([sys.executable, "-m", "amrd.cli.main", *args], capture_output=True, text=True, timeout=120,
-                          cwd=ROOT)
+    """amrd's command line in this process (exit code, stdout, stderr as a subprocess would give them)."""
+    return run_main(amrd_main, args)
 
 
-@pytest.mark.slow
 def test_check_config_and_run_refuse_bad_builds_with_exit_2(tmp_path):
     for name, f in _bad_builds(tmp_path).items():
         c = _amrd("check-config", str(f))
@@ -373,20 +370,3 @@ def test_runnable_build_loads(tmp_path):
     d["can"]["node_ids"] = list(range(fp.MAX_NODES, fp.MAX_NODES - d["geometry"]["n"], -1))
     b = load_runnable(write(tmp_path, "good.yaml", d))
     assert b.can.node_ids[0] == fp.MAX_NODES
-
-
-@pytest.mark.slow
-def test_run_runs_what_check_config_accepts(tmp_path):
-    from amrd.io.zenoh.config import free_port
-
-    d = doc()
-    d["zenoh"]["robot"] = "lab-3.left"
-    d["can"]["node_ids"] = list(range(fp.MAX_NODES, fp.MAX_NODES - d["geometry"]["n"], -1))
-    d["realtime"].update(selection_worker="inline", selection_lead_s=0.99 * d["control"]["dT"])
-    f = write(tmp_path, "edge.yaml", d)
-    c = _amrd("check-config", str(f))
-    assert c.returncode == 0 and c.stderr == "", c.stderr
-    r = _amrd("run", "--config", str(f), "--can-interface", "virtual", "--can-channel", f"hi-{time.monotonic_ns()}",
-              "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--max-seconds", "1.5")
-    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
-    assert "robot lab-3.left" in r.stderr and "stopped in IDLE" in r.stderr

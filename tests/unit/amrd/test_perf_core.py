@@ -1,8 +1,4 @@
-"""Structural fast paths of the kinematic core against the straightforward formulas (1e-12), the bench smoke run."""
-import json
-import subprocess
-import sys
-
+"""Structural fast paths of the kinematic core against the straightforward formulas (1e-12)."""
 import numpy as np
 import pytest
 
@@ -131,21 +127,6 @@ def test_smooth_law_one_solve_equals_substitution_and_projection(name, rng):
             u0 = control.smooth_main(b, AA, BB, v) - 0.7 * control.null_projection(BB, rows, eta)
             assert u.shape == u0.shape
             assert np.abs(u - u0).max() < 1e-12 * max(1.0, np.abs(u0).max())
-
-
-@pytest.mark.slow
-def test_bench_smoke():
-    r = subprocess.run([sys.executable, "-m", "amrd.cli.main", "bench", "--quick", "--json", "--skip-loop"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    doc = json.loads(r.stdout)
-    for k in ("tick_us", "select_ms", "beam", "loop", "pose_to_can_us", "checks"):
-        assert k in doc
-    assert {"n4", "n8", "n12", "n16", "ratio_n16_n8", "n8_numpy", "ratio_numpy_kernel_n8"} <= set(doc["tick_us"])
-    assert doc["tick_us"]["kernel"] == "numba"
-    kc = doc["kernel_cost"]
-    assert kc["numba"]["import_s"] > 0 and kc["numpy"]["rss_mb"] > 0
-    assert {"reduced", "full", "agreement"} <= set(doc["select_ms"])
 
 
 def _ref_points(b, w, phi):

@@ -1,15 +1,15 @@
 """The paper's section 4 simulation: tracking, avoidance and smoothness, asserted with margin; the robot's
 guards and rate limits (the supervisor) hold in it."""
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from amrd.build.config import load_build
+from amrd.cli.main import main as amrd_main
 from amrd.control.trajectory import Arc
 from amrd.sim.simulate import simulate
+from amrd.testing.inprocess import run_main
 
 REQUIRED = {"controller", "modes", "n_modes", "duration_s", "dt_s", "max_jump_phi_dot", "max_jump_rho_dot", "d_min_m",
             "head_error_max_m", "head_error_final_m", "min_singularity", "selections", "selection_ms_median",
@@ -176,8 +176,7 @@ def test_full_table_selection_never_trips_the_stability_guard(name, controller):
 
 
 def test_cli_json_and_plots(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "amrd.cli.main", "sim", "--duration", "4", "--json", "--plot", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
+    r = _amrd("sim", "--duration", "4", "--json", "--plot", tmp_path)
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert REQUIRED <= set(doc)
@@ -191,16 +190,19 @@ def test_cli_json_and_plots(tmp_path):
 
 
 def test_cli_grounded_table():
-    r = subprocess.run([sys.executable, "-m", "amrd.cli.main", "sim", "--duration", "2", "--modes", "grounded", "--json"],
-                       capture_output=True, text=True, timeout=300)
+    r = _amrd("sim", "--duration", "2", "--modes", "grounded", "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert REQUIRED <= set(doc) and doc["modes"] == "grounded" and doc["n_modes"] == 1 and doc["mode_switches"] == 0
 
 
+def _amrd(*argv):
+    """amrd's command line in this process (exit code, stdout, stderr as a subprocess would give them)."""
+    return run_main(amrd_main, argv)
+
+
 def _sim_cli(*argv):
-    return subprocess.run([sys.executable, "-m", "amrd.cli.main", "sim", "--json", *argv], capture_output=True, text=True,
-                          timeout=600)
+    return _amrd("sim", "--json", *argv)
 
 
 def test_sim_flags_reach_the_build_and_the_start(tmp_path):

@@ -15,11 +15,20 @@ from multiprocessing.connection import Connection
 import numpy as np
 import pytest
 
+from amrd.control.selection import Prediction
+from amrd.control.trajectory import paper_trajectory
 from amrd.model.modes import mode_table
 from amrd.runtime import selector as selmod
 from amrd.runtime.selector import SelResult, Selector
 from amrd.testing.lockstep import LockStep, standin_build as make_build
-from test_runtime_selector import pred
+
+
+
+def pred(b):
+    """The prediction of tests/unit/amrd/test_runtime_selector.py: the paper's start, one obstacle."""
+    return Prediction(1.0, np.array([0.01, 0.0, np.pi]), np.zeros(b.n), paper_trajectory(),
+                      np.array([[-0.3, -0.09]]), np.array([[0.0, 0.01]]))
+
 
 RESTART_WITHIN_S = 90.0  # back-off 1 s + a fresh interpreter's imports on a loaded 2-core host
 

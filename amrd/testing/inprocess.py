@@ -1,0 +1,22 @@
+"""A console script's main(argv) run in this process as a test runs it in a subprocess: its exit code and
+what it wrote to stdout and stderr, as a subprocess.CompletedProcess, without a fresh interpreter's start-up
+(imports, the compiled kernel's cache load). An argparse usage error (SystemExit) is its exit code."""
+from __future__ import annotations
+
+import contextlib
+import io
+import subprocess
+
+
+def run_main(main, argv) -> subprocess.CompletedProcess:
+    out, err = io.StringIO(), io.StringIO()
+    argv = [str(a) for a in argv]
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(argv)
+        except SystemExit as e:
+            rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    return subprocess.CompletedProcess(argv, int(rc or 0), out.getvalue(), err.getvalue())
+
+
+__all__ = ["run_main"]
