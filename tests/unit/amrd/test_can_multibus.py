@@ -3,8 +3,6 @@ routing every frame id of both protocols by firmware_protocol.routing and mergin
 link's guards on each bus (a node that stops answering, a foreign master, bus-off, failed sends, the
 trace), and busload's per-bus figures counted from the same routing."""
 import json
-import subprocess
-import sys
 import time
 
 import can
@@ -17,6 +15,7 @@ from amrd.io.can.multi import MultiBus
 from firmware_protocol import busload, codec_fd as fd
 from firmware_protocol.routing import Router
 from amrd.testing.buses import command, drain
+from amrd.testing.inprocess import run_main
 from amrd.testing.lockstep import standin_build as make_build
 from amrd.testing.buses import virtual_channel
 
@@ -300,12 +299,10 @@ def test_busload_targets_met_on_two_fd_buses_not_on_one():
         two = busload.summary(busload.bus_loads(n, rate, fd=True, buses=2))
         assert one["load"] > 0.5 and two["load"] < 0.5 and len(two["buses"]) == 2
         assert two["load"] == max(x["load"] for x in two["buses"]) and two["max_rate_hz_at_50pct"] > rate
-    out = subprocess.run([sys.executable, "-m", "firmware_protocol.busload", "--fd", "--buses", "2", "16", "500", "--json"],
-                         capture_output=True, text=True, timeout=60)
+    out = run_main(busload.main, ["--fd", "--buses", "2", "16", "500", "--json"])
     d = json.loads(out.stdout)
     assert d["n_buses"] == 2 and round(100 * d["load"], 1) == 46.5 and d["buses"][0]["nodes"] == list(range(1, 9))
-    bad = subprocess.run([sys.executable, "-m", "firmware_protocol.busload", "--buses", "9", "8"],
-                         capture_output=True, text=True, timeout=60)
+    bad = run_main(busload.main, ["--buses", "9", "8"])
     assert bad.returncode == 2 and "buses must be 1..n_nodes (8), got 9" in bad.stderr and "Traceback" not in bad.stderr
 
 

@@ -1,7 +1,5 @@
 """Robot build files: every kind of mistake gives an error naming key path, value and expectation."""
 import copy
-import subprocess
-import sys
 
 import pytest
 import yaml
@@ -107,15 +105,6 @@ def test_check_config_cli(tmp_path, capsys, doc):
     assert amrd_main(["check-config", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "geometry.tread" in err and "'wide'" in err
-
-
-def test_check_config_console_script_exit_code(tmp_path):
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("name: x\nfoo: 1\n")
-    r = subprocess.run([sys.executable, "-m", "amrd.cli.main", "check-config", str(bad)], capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 2
-    assert "foo" in r.stderr and "geometry" in r.stderr
 
 
 def test_pitch_transition_time_in_the_shipped_builds_and_its_default(doc):

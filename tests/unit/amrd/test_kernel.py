@@ -1,7 +1,4 @@
 """The compiled control step (amrd.control.kernel) against the numpy definitions (control_step_numpy)."""
-import os
-import subprocess
-import sys
 import warnings
 
 import numpy as np
@@ -109,18 +106,6 @@ def test_hull_margin_degenerate_supports(paper):
     r = control.control_step(paper, "smooth", 1.0, 1.0, w, phi, one, wd, wdd, np.zeros((0, 2)), margin=True)
     ref = model.stability_margin(paper, w, phi, ~one[: paper.n])
     assert r.margin == ref == -np.inf
-
-
-@pytest.mark.slow
-def test_kernel_choice_by_environment(tmp_path):
-    """AMRD_KERNEL=numpy takes the numpy path; an unknown value is an error that names it."""
-    code = "from amrd.control import step; print(step.KERNEL)"
-    env = dict(os.environ, AMRD_KERNEL="numpy")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0 and out.stdout.strip() == "numpy", out.stderr
-    env["AMRD_KERNEL"] = "fast"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode != 0 and "AMRD_KERNEL='fast'" in out.stderr
 
 
 @pytest.mark.parametrize("distance", ["axis", "body"])

@@ -1,7 +1,7 @@
 """Clocks that disagree: the pose source's clock offset estimated from the stamps (amrd.runtime.poseclock),
 freshness judged by it; the daemon's wall clock stepping mid-run changes nothing. Lock-step daemon with
 injected clocks (tests/standin.py): the mocap stamps on `wall` + stamp_offset, the daemon reads its own
-wall clock."""
+wall clock. The same in the lock-step HIL: tests/hil/test_hil_mocap_clock.py."""
 from __future__ import annotations
 
 import math
@@ -159,26 +159,3 @@ def test_wall_clock_step_of_an_hour_while_running_changes_nothing(step_s):
     (a, ca, pa), (b, cb, pb) = runs
     assert a == b and all(r[0] == "RUNNING" for r in b)
     assert ca == cb and pa == pytest.approx(pb)
-
-
-# ------------------------------------------------------------------------------------ lock-step HIL
-@pytest.mark.parametrize("offset", [2.0, -2.0])
-def test_hil_mocap_clock_offset_runs_like_a_synchronised_one(offset):
-    """The paper scenario in the lock-step HIL with the mocap host's clock 2 s ahead / behind the robot's:
-    the same motion as with synchronised clocks, no pose refused, the offset in the telemetry."""
-    from hil.run.runner import HilRun, RunOptions
-    from hil.run.scenario import load_scenario
-
-    out = {}
-    for off in (0.0, offset):
-        sc = load_scenario("paper")
-        sc.mocap.clock_offset_s = off
-        run = HilRun(sc, RunOptions(duration=3.0, progress=False))
-        m = run.run()
-        out[off] = (m, run.daemon.last_telemetry["pose_clock"], dict(run.daemon.counters))
-    (m0, _, _), (m1, pc1, c1) = out[0.0], out[offset]
-    assert m1["final_state"] == "RUNNING" and not m1["trips"]
-    assert m1["events"].get("pose_not_fresh", 0) == 0 and c1.get("pose_stale_stamp", 0) == 0
-    assert c1.get("pose_future_stamp", 0) == 0
-    assert m1["head_error_max_m"] == pytest.approx(m0["head_error_max_m"], rel=0.05, abs=1e-3)
-    assert pc1["offset_s"] == pytest.approx(-offset, abs=0.02)

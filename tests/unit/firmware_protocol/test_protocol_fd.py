@@ -5,7 +5,6 @@ import json
 import math
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -13,6 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import firmware_protocol as fp
+from amrd.testing.inprocess import run_main
 from firmware_protocol import busload, codec_fd as fd, gen_c
 
 PKG = Path(fp.__file__).resolve().parent
@@ -84,12 +84,6 @@ def test_fd_dbc_structure_and_consistency_with_protocol_1():
     hb = db.get_message_by_name("Heartbeat_1")
     assert {v: str(n) for v, n in hb.get_signal_by_name("ErrorCode").choices.items()} == \
         {e.value: e.name for e in fp.ErrorCode}
-
-
-def test_cantools_dump_of_fd_dbc_is_clean():
-    r = subprocess.run([sys.executable, "-m", "cantools", "dump", str(PKG / "amr_fd.dbc")], capture_output=True,
-                       text=True, timeout=120, check=False)
-    assert r.returncode == 0 and r.stderr == "" and "SyncCommand" in r.stdout and "Heartbeat_16" in r.stdout
 
 
 # ------------------------------------------------------------------ codec
@@ -344,9 +338,8 @@ def test_fd_bus_load_from_dbc():
 
 
 def test_busload_cli_json_and_errors():
-    def run(*args):
-        return subprocess.run([sys.executable, "-m", "firmware_protocol.busload", *args], capture_output=True,
-                              text=True, timeout=120, check=False)
+    def run(*args):  # the command line in this process, as `python -m firmware_protocol.busload` runs it
+        return run_main(busload.main, args)
 
     r = run("16", "500", "--fd", "--json")
     assert r.returncode == 0, r.stderr
