@@ -70,106 +70,154 @@ def predict_costs(build: Build, table: ModeTable, cand: np.ndarray, pred: Predic
     the reasons found up to then are flagged.
     """
     sel = build.selection
-    dt = dt or sel.prediction_dt
-    steps = max(1, int(round(build.dT / dt)))
-    h = build.dT / steps
-    check_dt = check_dt or sel.check_dt or h
-    # step i ends at (i+1) h; it is a check instant when it reaches the next multiple of check_dt
-    slot = np.floor((np.arange(steps + 1) * h) / check_dt + 1e-9)
-    check_at = np.diff(slot) > 0  # (steps,) the pose after step i is checked
-    check_at[-1] = True
-    n = build.n
+    steps, h, check_at = _step_grid(build, dt or sel.prediction_dt, check_dt)
     C = cand.shape[0]
-    J_out = np.full(C, np.inf)
-    stable_out = np.ones(C, dtype=bool)
-    rank_out = np.ones(C, dtype=bool)
-    limits_out = np.ones(C, dtype=bool)
-    alive = np.arange(C)
-    rows = table.rows[cand]
-    t_k = pred.t_k
-    w0 = np.asarray(pred.w, dtype=float)  # (3,) at t_k, shared by every candidate
-    phi = np.asarray(pred.phi, dtype=float)
-    J = np.zeros(C)
-    check_stab = build.stability.enabled
-    # the margin required at the check instants: the guard's margin_m plus a cushion for the prediction's
-    # error and for the dips between check instants (the tick's guard trips at margin_m itself)
-    margin = build.stability.margin_m + build.stability.selection_cushion_m
-    use_gamma = sel.gamma == "V"
-    rank_tol = sel.rank_tol
-    qmax = build.joint_angle_max
-    heun = (integrator or sel.integrator) == "heun"
-    traj = pred.trajectory
-    K = np.asarray(build.K, dtype=float)
-    wd0, _ = traj(t_k)
-    e0 = w0 - wd0
-    e0[2] = wrap(e0[2])
-
-    def pose_w(t):  # exact head pose of every full-rank mode at t, and the reference at t
-        w_d, wd_dot = traj(t)
-        return w_d + np.exp(-K * (t - t_k)) * e0, w_d, wd_dot
-
-    w = w0
-    w_d, wd_dot = traj(t_k)
+    out = _Outcome(C)
+    run = _Batch(alive=np.arange(C), rows=table.rows[cand], phi=np.asarray(pred.phi, dtype=float),
+                 w=np.asarray(pred.w, dtype=float), J=np.zeros(C))  # w (3,) at t_k, shared by every candidate
+    p = _Problem(build, controller, pred, h, exact_w, heun=(integrator or sel.integrator) == "heun")
+    w_d, wd_dot = pred.trajectory(pred.t_k)
     check_next = True  # the start pose t_k is checked too
     for i in range(steps):
-        t = t_k + i * h
-        t1 = t + h
-        with_margin = check_stab and check_next
-        obs = pred.obstacles + pred.obstacle_vel * (t - t_k)
-        r = control_step(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obs, margin=with_margin, head=not exact_w,
-                         radii=pred.obstacle_radius)
-        ok = r.s > rank_tol
-        rank_out[alive[~ok]] = False
-        if use_gamma:
-            J = J + ((0.5 if i == 0 else 1.0) * h) * r.V  # trapezoid: V_0/2 + V_1 + ... + V_{N-1} + V_N/2
-        if with_margin:
-            ok_stab = r.margin > margin  # the pose after step i-1
-            stable_out[alive[~ok_stab]] = False
-            ok = ok & ok_stab
-        if exact_w:
-            w1, w_d1, wd_dot1 = pose_w(t1)
-        else:
-            w_d1, wd_dot1 = traj(t1)
-        if heun:
-            obs1 = pred.obstacles + pred.obstacle_vel * (t1 - t_k)
-            wp = w1 if exact_w else w + h * r.w_dot
-            rp = control_step(build, controller, t1, t_k, wp, phi + h * r.u[..., :n], rows, w_d1, wd_dot1, obs1,
-                              head=not exact_w, radii=pred.obstacle_radius)
-            ok_p = rp.s > rank_tol
-            rank_out[alive[~ok_p]] = False
-            ok = ok & ok_p
-            phi = phi + (0.5 * h) * (r.u[..., :n] + rp.u[..., :n])
-            w = w1 if exact_w else w + (0.5 * h) * (r.w_dot + rp.w_dot)
-        else:
-            phi = phi + h * r.u[..., :n]
-            w = w1 if exact_w else w + h * r.w_dot
-        w_d, wd_dot = w_d1, wd_dot1
-        ok_lim = np.abs(phi).max(axis=-1) <= qmax
-        limits_out[alive[~ok_lim]] = False
-        ok = ok & ok_lim
+        ok, w_d, wd_dot = _advance(p, run, out, i, w_d, wd_dot, p.check_stab and check_next)
         check_next = bool(check_at[i])
         if not ok.all():
-            alive, rows, phi, J = alive[ok], rows[ok], phi[ok], J[ok]
-            if w.ndim > 1:
-                w = w[ok]
-            if alive.size == 0:
-                return J_out, stable_out, rank_out, limits_out
-    # the end pose t_k + dT: stability, V (trapezoid end point), terminal cost — from the same control_step
-    obs = pred.obstacles + pred.obstacle_vel * build.dT
-    r = control_step(build, controller, t_k + build.dT, t_k, w, phi, rows, w_d, wd_dot, obs, margin=check_stab, head=False,
-                     radii=pred.obstacle_radius)
-    V_end = r.V
-    if check_stab:
-        ok_stab = r.margin > margin
-        stable_out[alive[~ok_stab]] = False
+            run.keep(ok)
+            if run.alive.size == 0:
+                return out.result()
+    _end_cost(p, run, out, w_d, wd_dot)
+    return out.result()
+
+
+def _step_grid(build: Build, dt: float, check_dt: float | None):
+    """(steps, h, check_at): `steps` prediction steps of h over dT; check_at[i]: the pose after step i is a
+    check instant (it reaches the next multiple of check_dt; the last one always)."""
+    steps = max(1, int(round(build.dT / dt)))
+    h = build.dT / steps
+    check_dt = check_dt or build.selection.check_dt or h
+    slot = np.floor((np.arange(steps + 1) * h) / check_dt + 1e-9)
+    check_at = np.diff(slot) > 0
+    check_at[-1] = True
+    return steps, h, check_at
+
+
+class _Outcome:
+    """What predict_costs returns, for all C candidates: J (inf until a candidate's end), and the checks
+    each one failed (a flag is cleared at the first failure of its reason)."""
+
+    def __init__(self, C: int):
+        self.J = np.full(C, np.inf)
+        self.stable = np.ones(C, dtype=bool)
+        self.full_rank = np.ones(C, dtype=bool)
+        self.in_limits = np.ones(C, dtype=bool)
+
+    def result(self):
+        return self.J, self.stable, self.full_rank, self.in_limits
+
+
+@dataclass
+class _Batch:
+    """The candidates still in the prediction: their indices into the outcome, mode rows, joint angles,
+    head pose ((3,) while shared, (C, 3) when integrated per candidate) and J so far."""
+
+    alive: np.ndarray
+    rows: np.ndarray
+    phi: np.ndarray
+    w: np.ndarray
+    J: np.ndarray
+
+    def keep(self, ok: np.ndarray) -> None:
+        self.alive, self.rows, self.phi, self.J = self.alive[ok], self.rows[ok], self.phi[ok], self.J[ok]
+        if self.w.ndim > 1:
+            self.w = self.w[ok]
+
+
+class _Problem:
+    """The constants of one prediction: the build's thresholds, the trajectory and the head's closed form."""
+
+    def __init__(self, build: Build, controller: str, pred: Prediction, h: float, exact_w: bool, heun: bool):
+        sel = build.selection
+        self.build, self.controller, self.pred, self.h, self.exact_w, self.heun = build, controller, pred, h, exact_w, heun
+        self.n = build.n
+        self.check_stab = build.stability.enabled
+        # the margin required at the check instants: the guard's margin_m plus a cushion for the prediction's
+        # error and for the dips between check instants (the tick's guard trips at margin_m itself)
+        self.margin = build.stability.margin_m + build.stability.selection_cushion_m
+        self.use_gamma = sel.gamma == "V"
+        self.phi_V = sel.phi == "V"
+        self.rank_tol = sel.rank_tol
+        self.qmax = build.joint_angle_max
+        self.K = np.asarray(build.K, dtype=float)
+        wd0, _ = pred.trajectory(pred.t_k)
+        self.e0 = np.asarray(pred.w, dtype=float) - wd0
+        self.e0[2] = wrap(self.e0[2])
+
+    def obstacles(self, t: float) -> np.ndarray:
+        """The obstacles at t, moving at constant velocity from t_k."""
+        return self.pred.obstacles + self.pred.obstacle_vel * (t - self.pred.t_k)
+
+    def pose_w(self, t: float):
+        """The exact head pose of every full-rank mode at t (eq 23), and the reference at t."""
+        w_d, wd_dot = self.pred.trajectory(t)
+        return w_d + np.exp(-self.K * (t - self.pred.t_k)) * self.e0, w_d, wd_dot
+
+    def step(self, t: float, w, phi, rows, w_d, wd_dot, obs, margin: bool, head: bool):
+        return control_step(self.build, self.controller, t, self.pred.t_k, w, phi, rows, w_d, wd_dot, obs,
+                            margin=margin, head=head, radii=self.pred.obstacle_radius)
+
+
+def _advance(p: _Problem, run: _Batch, out: _Outcome, i: int, w_d, wd_dot, with_margin: bool):
+    """Prediction step i, [t, t + h]: V into J (trapezoid), the rank and (at a check instant) the margin
+    of the pose at t, phi (and w when not exact) integrated by Euler or Heun, the joint limits after the
+    step. Returns (ok per alive candidate, w_d and wd_dot at t + h)."""
+    h, n = p.h, p.n
+    t = p.pred.t_k + i * h
+    t1 = t + h
+    r = p.step(t, run.w, run.phi, run.rows, w_d, wd_dot, p.obstacles(t), with_margin, not p.exact_w)
+    ok = r.s > p.rank_tol
+    out.full_rank[run.alive[~ok]] = False
+    if p.use_gamma:
+        run.J = run.J + ((0.5 if i == 0 else 1.0) * h) * r.V  # trapezoid: V_0/2 + V_1 + ... + V_{N-1} + V_N/2
+    if with_margin:
+        ok_stab = r.margin > p.margin  # the pose after step i-1
+        out.stable[run.alive[~ok_stab]] = False
+        ok = ok & ok_stab
+    if p.exact_w:
+        w1, w_d1, wd_dot1 = p.pose_w(t1)
+    else:
+        w_d1, wd_dot1 = p.pred.trajectory(t1)
+    if p.heun:
+        wp = w1 if p.exact_w else run.w + h * r.w_dot
+        rp = p.step(t1, wp, run.phi + h * r.u[..., :n], run.rows, w_d1, wd_dot1, p.obstacles(t1), False,
+                    not p.exact_w)
+        ok_p = rp.s > p.rank_tol
+        out.full_rank[run.alive[~ok_p]] = False
+        ok = ok & ok_p
+        run.phi = run.phi + (0.5 * h) * (r.u[..., :n] + rp.u[..., :n])
+        run.w = w1 if p.exact_w else run.w + (0.5 * h) * (r.w_dot + rp.w_dot)
+    else:
+        run.phi = run.phi + h * r.u[..., :n]
+        run.w = w1 if p.exact_w else run.w + h * r.w_dot
+    ok_lim = np.abs(run.phi).max(axis=-1) <= p.qmax
+    out.in_limits[run.alive[~ok_lim]] = False
+    return ok & ok_lim, w_d1, wd_dot1
+
+
+def _end_cost(p: _Problem, run: _Batch, out: _Outcome, w_d, wd_dot) -> None:
+    """The end pose t_k + dT: stability, V (trapezoid end point), terminal cost — from one control_step."""
+    obs = p.pred.obstacles + p.pred.obstacle_vel * p.build.dT
+    r = p.step(p.pred.t_k + p.build.dT, run.w, run.phi, run.rows, w_d, wd_dot, obs, p.check_stab, False)
+    alive, J, V_end = run.alive, run.J, r.V
+    if p.check_stab:
+        ok_stab = r.margin > p.margin
+        out.stable[alive[~ok_stab]] = False
         alive, J, V_end = alive[ok_stab], J[ok_stab], V_end[ok_stab]
     if alive.size:
-        if use_gamma:
-            J = J + (0.5 * h) * V_end
-        if sel.phi == "V":
+        if p.use_gamma:
+            J = J + (0.5 * p.h) * V_end
+        if p.phi_V:
             J = J + V_end
-    J_out[alive] = J
-    return J_out, stable_out, rank_out, limits_out
+    out.J[alive] = J
 
 
 def select_mode(build: Build, table: ModeTable, pred: Prediction, current: np.ndarray | None = None,
