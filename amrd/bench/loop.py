@@ -183,15 +183,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
                               daemon=True)
         th.start()
-        t_end = time.monotonic() + 15.0
-        while d.pose_seq is None or d.reading is None or d.reading.faults:
-            if time.monotonic() > t_end:
-                raise RuntimeError(f"no pose/feedback from the plant (faults {d.reading.faults if d.reading else None})")
-            time.sleep(0.05)
-        d.handle_command("trajectory", b'{"type":"paper"}', timeout=2.0)
-        rep = json.loads(d.handle_command("start", b"{}", timeout=2.0))
-        if d.state != "RUNNING":
-            raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
+        _start_paper(d)
         time.sleep(0.2)
         if load_block_s:
             from amrd.bench.support import SelectionLoad
@@ -204,7 +196,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         d.loop.observers.append(ticks)
         d.tick_ring.clear()
         d.pose_to_can.clear()
-        ov0, sk0, sel0, late0, tk0 = d.loop.overruns, d.loop.skipped, d.sel_count, d.sel_late, d.loop.ticks
+        c0 = _counters(d)
         time.sleep(skip_s)
         n_skip = ticks.n  # the loop's ticks in the left-out start-up part
         time.sleep(2.0)
@@ -212,24 +204,12 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         time.sleep(max(0.0, total - skip_s - 2.0))
         t_all, lat_all = ticks.values()
         lat_all = lat_all * 1e6
-        st = d.stats
-        state = d.state
-        out = {"active": active, "state": state, "ticks": d.loop.ticks - tk0, "overruns": d.loop.overruns - ov0,
-               "skipped": d.loop.skipped - sk0, "selections": d.sel_count - sel0,
-               "selection_late": d.sel_late - late0, "selection_last_ms": d.sel_last_ms,
-               "lateness_us": lat_stats(lat_all[n_skip:]),
-               "lateness_us_with_startup": lat_stats(lat_all),
-               "tick_us": {k: st["tick_us"][k] for k in ("p50", "p99", "max")},
-               "pose_to_can_us": {k: st["pose_to_can_us"][k] for k in ("p50", "p99", "max", "n")},
-               "realtime": {r["knob"]: r["detail"] if r["applied"] else f"NOT applied: {r['detail']}"
-                            for r in d.realtime_report if r["requested"]},
-               "placement": placement, "control_cpu": ctl, "selection_cpu": other, "cyclictest_cpu": ct_cpu,
-               "in_selection": in_selection(lat_all[n_skip:], t_all[n_skip:], 1.0 / hz, sel.submitted_at, sel.took,
-                                            sel.taken_at)}
+        out = _window_figures(d, hz, active, c0, lat_all, t_all, n_skip, sel, placement,
+                              {"control_cpu": ctl, "selection_cpu": other, "cyclictest_cpu": ct_cpu})
         if load is not None:
             out["load"] = {"blocks_s": load_block_s, **load.result()}
             out["load"]["loop"] = on_off(lat_all[n_skip:], t_all[n_skip:], out["load"]["blocks"])
-        if state != "RUNNING":
+        if out["state"] != "RUNNING":
             out["stop_reason"] = d.stop_reason or d.fault_reason
     finally:
         if load is not None:
@@ -242,18 +222,61 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
             plant.close()
         bus.shutdown()
     so = cyclictest.communicate(ct, total + 10) if ct is not None else ""
-    cyc = cyclictest.parse_verbose(so, period_us, skip_s)
-    out["cyclictest_us"] = lat_stats(cyc)
-    if "load" in out:  # cyclictest's wake-up times, the deadlines it skipped after a stall accounted for
+    _cyclictest_figures(out, so, period_us, skip_s, t_ct0)
+    lat, cy = out["lateness_us"], out["cyclictest_us"]
+    out["ratio_p99_vs_cyclictest"] = lat["p99"] / cy["p99"] if lat["p99"] is not None and cy["p99"] else None
+    return out
+
+
+def _start_paper(d, timeout_s: float = 15.0) -> None:
+    """Wait (at most timeout_s) for the plant's first pose and fault-free feedback, then start the paper
+    trajectory; RuntimeError naming why when the daemon is not RUNNING."""
+    t_end = time.monotonic() + timeout_s
+    while d.pose_seq is None or d.reading is None or d.reading.faults:
+        if time.monotonic() > t_end:
+            raise RuntimeError(f"no pose/feedback from the plant (faults {d.reading.faults if d.reading else None})")
+        time.sleep(0.05)
+    d.handle_command("trajectory", b'{"type":"paper"}', timeout=2.0)
+    rep = json.loads(d.handle_command("start", b"{}", timeout=2.0))
+    if d.state != "RUNNING":
+        raise RuntimeError(f"daemon not RUNNING after start: {d.state} ({rep}; {d.stop_reason or d.fault_reason})")
+
+
+def _counters(d) -> dict:
+    """The daemon's counters a run reports as their change over the window (in the report's order)."""
+    return {"ticks": d.loop.ticks, "overruns": d.loop.overruns, "skipped": d.loop.skipped,
+            "selections": d.sel_count, "selection_late": d.sel_late}
+
+
+def _window_figures(d, hz: float, active: bool, c0: dict, lat_all, t_all, n_skip: int, sel: SelectionLog,
+                    placement: dict, cpus: dict) -> dict:
+    """The run's figures: the counters' change since c0, the loop's lateness lat_all [us] at its wake-up
+    times t_all after the n_skip start-up ticks (and with them), the daemon's own tick statistics, the
+    realtime knobs, the thread placement and CPUs, the ticks woken around a selection."""
+    st = d.stats
+    lat, t = lat_all[n_skip:], t_all[n_skip:]
+    return {"active": active, "state": d.state, **{k: v - c0[k] for k, v in _counters(d).items()},
+            "selection_last_ms": d.sel_last_ms, "lateness_us": lat_stats(lat),
+            "lateness_us_with_startup": lat_stats(lat_all),
+            "tick_us": {k: st["tick_us"][k] for k in ("p50", "p99", "max")},
+            "pose_to_can_us": {k: st["pose_to_can_us"][k] for k in ("p50", "p99", "max", "n")},
+            "realtime": {r["knob"]: r["detail"] if r["applied"] else f"NOT applied: {r['detail']}"
+                         for r in d.realtime_report if r["requested"]},
+            "placement": placement, **cpus,
+            "in_selection": in_selection(lat, t, 1.0 / hz, sel.submitted_at, sel.took, sel.taken_at)}
+
+
+def _cyclictest_figures(out: dict, so: str, period_us: int, skip_s: float, t_ct0) -> None:
+    """cyclictest's latencies over the same window as the loop's (and, in a load run, in the loaded and the
+    idle blocks: its wake-up times, the deadlines it skipped after a stall accounted for), into `out`."""
+    out["cyclictest_us"] = lat_stats(cyclictest.parse_verbose(so, period_us, skip_s))
+    if "load" in out:
         idx, lat_c = cyclictest.parse_verbose(so, period_us, 0.0, with_index=True)
         keep = idx >= int(round(skip_s * 1e6 / period_us))
         t_c = cyclictest.wake_times(lat_c, t_ct0, period_us)
         out["load"]["cyclictest"] = on_off(lat_c[keep], t_c[keep], out["load"]["blocks"])
         del out["load"]["blocks"]
     out["cyclictest_us_with_startup"] = lat_stats(cyclictest.parse_verbose(so, period_us, 0.0))
-    lat, cy = out["lateness_us"], out["cyclictest_us"]
-    out["ratio_p99_vs_cyclictest"] = lat["p99"] / cy["p99"] if lat["p99"] is not None and cy["p99"] else None
-    return out
 
 
 def _bench_loop(quick: bool, pairs_override: int | None = None, run=None, fd: bool | None = False) -> dict:

@@ -80,97 +80,133 @@ def run_metrics(run, wall: float) -> dict:
     d = rig.daemon
     st = d.stats
     b = run.build
-    n = b.n
-    r = run.series
-    running = np.array([s == "RUNNING" for s in r["state"]], dtype=bool)
     m: dict = {"scenario": run.sc.name, "build": b.name, "controller": b.controller, "clock": run.o.clock,
                "bus": run.o.bus, "can_protocol": 2 if b.can.fd else 1, "seed": run.seed,
                "duration_s": run.duration}
-    T = len(r["t"])
     summary = run.recorder.summary
-    if T:
-        t = r["t"]
-        ref = from_spec(run.sc.reference, drive.w_start)  # the HIL's own w_d, from the plant's start pose
-        wd = np.array([ref(float(x))[0] for x in t])
-        err = np.hypot(*(r["w_true"][:, :2] - wd[:, :2]).T)
-        e_run = err[running] if running.any() else err
-        # the shared figures (amrd.sim.metrics) from the plant's true state; the jumps from the commanded u
-        figs = shared.run_metrics(b, t, r["w_true"], r["phi_true"], r["u"], r["mode"],
-                                  padded_obstacles(r["obstacles"]), rig.plant.obstacle_radii(), valid=running)
-        m.update(figs)
-        m["head_error_rms_m"] = float(np.sqrt(np.mean(e_run ** 2)))
-        m["head_error_max_m"] = float(e_run.max())
-        marg = r["margin"][running] if running.any() else r["margin"]
-        m["stability_violations"] = int(np.count_nonzero(marg <= 0.0))
-        m["stability_margin_min_m"] = float(marg.min()) if marg.size else math.inf
-        u = r["u"]
-        m["max_abs_phi_dot"] = float(np.abs(u[running, :n]).max()) if running.any() else 0.0
-        modes = np.asarray(r["mode"])
-        m["mode_switches_seen"] = int(np.count_nonzero(np.diff(modes) != 0)) if T > 1 else 0
-        m["running_ticks"] = int(running.sum())
-        m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
-        win = transition_mask(t, r["lifted"], r["in_transition"], rig.plant.pitch_transition_s)
-        sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, run.dt)
-        m["slip_transition"], m["slip_steady"] = sp["transition"], sp["steady"]
+    if len(run.series["t"]):
+        m.update(_series_figures(run))
     elif summary:
-        s = summary
-        m.update(collisions=s["collision_ticks"], collision_episodes=s["collisions"],
-                 collisions_not_running=s.get("collisions_not_running", 0),
-                 recoveries=list(soak.recoveries) if soak is not None else [],
-                 clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
-                 stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
+        m.update(_summary_figures(summary, soak))
     m.update(plant_stability(rig.plant))
     m["contacts_physical"] = int(rig.plant.contacts)
     m.update(rig.plant.support_summary())  # tip_events, stability_margin_plant_min_m (`hil.world.plant`)
     m["mode_switches"] = int(st.get("counters", {}).get("mode_switches", m.get("mode_switches_seen", 0)))
-    m["ticks"] = int(st["ticks"])
-    m["overruns"] = int(st["overruns"])
-    m["skipped"] = int(st.get("skipped", 0))
-    m["lateness_us"] = {k: float(st["lateness_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
-    m["tick_us"] = {k: float(st["tick_us"].get(k, 0.0)) for k in ("p50", "p99", "max")}
-    m["pose_to_can_us"] = {k: float(st["pose_to_can_us"].get(k, 0.0)) for k in ("p50", "p99")}
+    m.update(_loop_figures(st))
     if run.o.clock == "realtime":
-        m["nodes"] = run.o.nodes
-        m["tick_split_us"] = st["tick_split_us"]  # read / supervise / write / publish: wall and cpu [us]
-        m.update(getattr(drive, "servo_timing", None) or {})
-        pl = d.loop.stats().get("phase_lock")
-        if pl is not None:
-            m["phase_lock"] = pl
-        ct, res = drive.cyclictest, drive.cyclictest_result
-        if res:
-            m["cyclictest_us"] = {k: res[k] for k in ("p50", "p99", "max")}
-            m["cyclictest"] = res
-        elif ct is not None and ct.error:
-            m["cyclictest_error"] = ct.error
+        m.update(_realtime_figures(run, st))
     # every trip out of RUNNING with its cause: host_stall when a witness saw the host stall in its window
     m["trips"], m["stall_witnesses"] = run_trips(drive, b)
     m["trips_by_cause"] = by_cause(m["trips"])
     m["loop_stall_max_ms"] = float(st.get("loop_stall_max_ms", 0.0))
-    m["final_state"] = d.state
-    m["daemon_faults"] = list(d.faults)
-    m["stop_reason"] = d.stop_reason
-    m["fault_reason"] = d.fault_reason
-    m["daemon_counters"] = {k: v for k, v in sorted(st.get("counters", {}).items())}
-    m["can_counters"] = dict(d.reading.counters) if d.reading is not None else {}
-    c = rig.nodes.counters
-    m["frames"] = {"nodes_rx": c.rx, "nodes_tx": c.tx, "rx_dropped": c.rx_dropped, "tx_dropped": c.tx_dropped,
-                   "syncs": c.syncs, "error_frames_sent": c.error_frames_sent,
-                   "command_gaps": int(sum(nd.stats.gaps for nd in rig.nodes.nodes)),
-                   "node_timeouts": int(sum(nd.stats.timeouts for nd in rig.nodes.nodes))}
-    m["node_states"] = [s.name for s in rig.nodes.states()]
-    m["slip"] = {k: float(v) for k, v in rig.plant.slip_summary().items()}
-    m["faults_injected"] = [list(x) for x in rig.faults.log]
+    m.update(_daemon_outcome(d, st))
+    m.update(_rig_figures(rig))
     m["events"] = event_counts(d)
     m["mocap"] = {"sampled": rig.mocap.sampled, "published": rig.mocap.published, "dropped": rig.mocap.dropped}
     m["ack_timeouts"] = drive.ack_timeouts
     m["wall_s"] = wall
     m["realtime_factor"] = (run.duration / wall) if wall > 0 else 0.0
     m["replies"] = dict(drive.replies)
-    if soak is not None and soak.rss:
+    if soak is not None:
+        m.update(_soak_figures(soak, d, st))
+    return m
+
+
+def _series_figures(run) -> dict:
+    """The figures of the recorded series (the plant's true state, the commanded u), over the RUNNING ticks:
+    the shared ones (amrd.sim.metrics), head error, stability, rates, modes, slip by transition windows."""
+    rig, b, r = run.rig, run.build, run.series
+    n = b.n
+    running = np.array([s == "RUNNING" for s in r["state"]], dtype=bool)
+    T = len(r["t"])
+    t = r["t"]
+    ref = from_spec(run.sc.reference, run.drive.w_start)  # the HIL's own w_d, from the plant's start pose
+    wd = np.array([ref(float(x))[0] for x in t])
+    err = np.hypot(*(r["w_true"][:, :2] - wd[:, :2]).T)
+    e_run = err[running] if running.any() else err
+    # the shared figures (amrd.sim.metrics) from the plant's true state; the jumps from the commanded u
+    m = dict(shared.run_metrics(b, t, r["w_true"], r["phi_true"], r["u"], r["mode"],
+                                padded_obstacles(r["obstacles"]), rig.plant.obstacle_radii(), valid=running))
+    m["head_error_rms_m"] = float(np.sqrt(np.mean(e_run ** 2)))
+    m["head_error_max_m"] = float(e_run.max())
+    marg = r["margin"][running] if running.any() else r["margin"]
+    m["stability_violations"] = int(np.count_nonzero(marg <= 0.0))
+    m["stability_margin_min_m"] = float(marg.min()) if marg.size else math.inf
+    u = r["u"]
+    m["max_abs_phi_dot"] = float(np.abs(u[running, :n]).max()) if running.any() else 0.0
+    modes = np.asarray(r["mode"])
+    m["mode_switches_seen"] = int(np.count_nonzero(np.diff(modes) != 0)) if T > 1 else 0
+    m["running_ticks"] = int(running.sum())
+    m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
+    win = transition_mask(t, r["lifted"], r["in_transition"], rig.plant.pitch_transition_s)
+    sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, run.dt)
+    m["slip_transition"], m["slip_steady"] = sp["transition"], sp["steady"]
+    return m
+
+
+def _summary_figures(s: dict, soak) -> dict:
+    """The recorder's running summary, for a run that kept no series (a soak)."""
+    return dict(collisions=s["collision_ticks"], collision_episodes=s["collisions"],
+                collisions_not_running=s.get("collisions_not_running", 0),
+                recoveries=list(soak.recoveries) if soak is not None else [],
+                clearance_min_m=s["clearance_min"], stability_violations=s["violations"],
+                stability_margin_min_m=s["margin_min"], head_error_max_m=s["err_max"])
+
+
+def _loop_figures(st: dict) -> dict:
+    """The daemon's loop: ticks, overruns, lateness, the tick's time, pose to CAN."""
+    return {"ticks": int(st["ticks"]), "overruns": int(st["overruns"]), "skipped": int(st.get("skipped", 0)),
+            "lateness_us": {k: float(st["lateness_us"].get(k, 0.0)) for k in ("p50", "p99", "max")},
+            "tick_us": {k: float(st["tick_us"].get(k, 0.0)) for k in ("p50", "p99", "max")},
+            "pose_to_can_us": {k: float(st["pose_to_can_us"].get(k, 0.0)) for k in ("p50", "p99")}}
+
+
+def _realtime_figures(run, st: dict) -> dict:
+    """A real-time run's own figures: the nodes' placement, the tick split, the servo timing, the phase
+    lock and cyclictest beside the loop."""
+    drive = run.drive
+    m = {"nodes": run.o.nodes, "tick_split_us": st["tick_split_us"]}  # read / supervise / write / publish
+    m.update(getattr(drive, "servo_timing", None) or {})
+    pl = run.rig.daemon.loop.stats().get("phase_lock")
+    if pl is not None:
+        m["phase_lock"] = pl
+    ct, res = drive.cyclictest, drive.cyclictest_result
+    if res:
+        m["cyclictest_us"] = {k: res[k] for k in ("p50", "p99", "max")}
+        m["cyclictest"] = res
+    elif ct is not None and ct.error:
+        m["cyclictest_error"] = ct.error
+    return m
+
+
+def _daemon_outcome(d, st: dict) -> dict:
+    """Where the daemon ended: its state, faults and reasons, its and the CAN link's counters."""
+    return {"final_state": d.state, "daemon_faults": list(d.faults), "stop_reason": d.stop_reason,
+            "fault_reason": d.fault_reason,
+            "daemon_counters": {k: v for k, v in sorted(st.get("counters", {}).items())},
+            "can_counters": dict(d.reading.counters) if d.reading is not None else {}}
+
+
+def _rig_figures(rig) -> dict:
+    """The virtual nodes' frames and states, the plant's slip, the faults injected."""
+    c = rig.nodes.counters
+    return {"frames": {"nodes_rx": c.rx, "nodes_tx": c.tx, "rx_dropped": c.rx_dropped, "tx_dropped": c.tx_dropped,
+                       "syncs": c.syncs, "error_frames_sent": c.error_frames_sent,
+                       "command_gaps": int(sum(nd.stats.gaps for nd in rig.nodes.nodes)),
+                       "node_timeouts": int(sum(nd.stats.timeouts for nd in rig.nodes.nodes))},
+            "node_states": [s.name for s in rig.nodes.states()],
+            "slip": {k: float(v) for k, v in rig.plant.slip_summary().items()},
+            "faults_injected": [list(x) for x in rig.faults.log]}
+
+
+def _soak_figures(soak, d, st: dict) -> dict:
+    """A soak's memory series and its telemetry subscriber's count (closed here)."""
+    m = {}
+    if soak.rss:
         rss = soak.rss
         m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss),
                        "after_warmup": growth_after_warmup(rss), "series": thin(rss)}
-    if soak is not None and soak.telemetry is not None:
+    if soak.telemetry is not None:
         soak.telemetry.close()
         m["telemetry"] = {**soak.telemetry.summary((d.last_telemetry or {}).get("seq")),
                           "publish_errors": int(st.get("counters", {}).get("telemetry_errors", 0))}
