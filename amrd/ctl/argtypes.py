@@ -30,6 +30,17 @@ def nonnegative(s: str) -> float:
     return x
 
 
+def count(s: str) -> int:
+    """A whole number >= 1 (samples, a window)."""
+    try:
+        n = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {s!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {s!r}")
+    return n
+
+
 def port(s: str) -> int:
     try:
         x = int(s)
@@ -57,4 +68,4 @@ def joint(s: str) -> int:
     return k
 
 
-__all__ = ["finite", "positive", "nonnegative", "port", "robot", "joint"]
+__all__ = ["finite", "positive", "nonnegative", "count", "port", "robot", "joint"]

@@ -6,7 +6,6 @@ the command there (amrd.pipes). Every loop is bounded by --duration / --count or
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import queue
@@ -14,6 +13,7 @@ import time
 
 from amrd import payloads
 
+from amrd.ctl import argtypes
 from amrd.ctl.faults import group_faults
 from amrd.ctl.link import EXIT_ERR, EXIT_OK, EXIT_USAGE, CtlError, Link
 from amrd.ctl.telemetry import head_error, normalize
@@ -230,41 +230,21 @@ def run_hz(link: Link, name: str, window: int, duration: float | None, out, as_j
     return EXIT_OK
 
 
-def _count(s: str) -> int:
-    try:
-        n = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {s!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {s!r}")
-    return n
-
-
-def _seconds(s: str) -> float:
-    try:
-        x = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}")
-    return x
-
-
 def add_parsers(sub) -> None:
     """The `hz` and `echo` verbs."""
     streams = ", ".join(STREAMS)
     h = sub.add_parser("hz", help="receive rate of a stream (as ros2 topic hz), one line a second")
     h.add_argument("key", metavar="KEY", help=f"a stream of the robot ({streams}) or a key expression")
-    h.add_argument("--window", type=_count, default=100, metavar="N", help="samples the rate is taken over "
+    h.add_argument("--window", type=argtypes.count, default=100, metavar="N", help="samples the rate is taken over "
                                                                            "(default 100)")
-    h.add_argument("--duration", type=_seconds, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    h.add_argument("--duration", type=argtypes.positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
     h.add_argument("--json", action="store_true", help="one JSON object a second: rate_hz, min_s, max_s, std_s, "
                                                        "window")
     e = sub.add_parser("echo", help="print a stream's samples, one JSON line each (as ros2 topic echo)")
     e.add_argument("key", metavar="KEY", help=f"a stream of the robot ({streams}) or a key expression")
     e.add_argument("--field", metavar="F", help="only this field, a dotted path: state, w.0, timing.lateness_us.p99")
-    e.add_argument("--count", type=_count, metavar="N", help="stop after N samples")
-    e.add_argument("--duration", type=_seconds, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    e.add_argument("--count", type=argtypes.count, metavar="N", help="stop after N samples")
+    e.add_argument("--duration", type=argtypes.positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
 
 
 def run_stream_verb(a, link: Link, out, err) -> int:
