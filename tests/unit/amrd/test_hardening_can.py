@@ -432,8 +432,12 @@ def test_occasional_send_failure_is_ridden_through():
 # ------------------------------------------------------------------ the trace file
 
 def run_cli(argv):
+    from amrd.io.zenoh.config import free_port
+
+    # a port of its own: the default one (7447) may be another daemon's on this host
     return cli_run.main(["run", "--config", "paper-n8", "--can-interface", "virtual", "--can-channel",
-                         "hardening-can-cli", "--max-seconds", "0.05", *argv])
+                         "hardening-can-cli", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--max-seconds",
+                         "0.05", *argv])
 
 
 @pytest.mark.parametrize("name", ["trace.xyz", "trace"])

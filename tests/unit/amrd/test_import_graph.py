@@ -4,13 +4,16 @@ from another module, and imports one-directional: model <- control <- runtime <-
 imports hil, firmware_protocol imports neither."""
 from __future__ import annotations
 
+import functools
 import importlib.util
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[3]
 
 
+@functools.lru_cache(maxsize=1)
 def _graph():
+    """The tree read once for the three tests (they only read it)."""
     spec = importlib.util.spec_from_file_location("importgraph", ROOT / "scripts" / "importgraph.py")
     ig = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ig)

@@ -38,8 +38,12 @@ def _ref_constraint_matrices(b, w, phi):
     return A, B
 
 
-def _ref_hull_margin(points, valid, p):
-    """Support function along the normal of every pair of points (O(K^3)): exact inside."""
+def _ref_hull_margin(points, valid, p, block=200):
+    """Support function along the normal of every pair of points (O(K^3)): exact inside. A leading axis
+    longer than `block` is taken in blocks of it (the same figures; K^3 temporaries stay in the cache)."""
+    if points.ndim == 3 and points.shape[0] > block:
+        return np.concatenate([_ref_hull_margin(points[i:i + block], valid[i:i + block], p[i:i + block], block)
+                               for i in range(0, points.shape[0], block)])
     a, bb = np.triu_indices(points.shape[-2], 1)
     q = points - p[..., None, :]
     edge = q[..., bb, :] - q[..., a, :]

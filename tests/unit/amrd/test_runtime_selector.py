@@ -15,11 +15,11 @@ def pred(b):
                       np.array([[-0.3, -0.09]]), np.array([[0.0, 0.01]]))
 
 
-def test_every_worker_gives_the_same_selection():
-    b = make_build()
+def selections(b, workers) -> dict:
+    """{worker: (index, fallback, lifted)} of one submission to a selector of each kind."""
     t = mode_table(b)
     results = {}
-    for worker in ("inline", "thread", "process"):
+    for worker in workers:
         s = Selector(b, t, b.controller, worker)
         s.start()
         try:
@@ -31,7 +31,13 @@ def test_every_worker_gives_the_same_selection():
             assert s.take(1) is None  # taken once
         finally:
             s.close()
-    assert results["inline"] == results["thread"] == results["process"]
+    return results
+
+
+def test_every_worker_in_process_gives_the_same_selection():
+    """inline and thread here; the process worker: tests/system/test_selector_process.py."""
+    results = selections(make_build(), ("inline", "thread"))
+    assert results["inline"] == results["thread"]
 
 
 def run_scenario(worker, ticks=450, wait=True):
@@ -54,16 +60,22 @@ def run_scenario(worker, ticks=450, wait=True):
         h.close()
 
 
-def test_lockstep_deterministic_and_submitted_before_tk():
-    m_inline, sub_inline, d1 = run_scenario("inline")
-    m_proc, sub_proc, d2 = run_scenario("process")
-    assert m_inline == m_proc  # same decisions wherever the selection runs
+def check_lockstep_against_inline(worker):
+    """The same decisions as inline, submitted at t_k - lead, no late result, some switches."""
+    m_inline, _, _ = run_scenario("inline")
+    m_w, sub_w, d2 = run_scenario(worker)
+    assert m_inline == m_w  # same decisions wherever the selection runs
     assert d2.sel_late == 0 and d2.sel_count >= 3
     lead, period = d2.lead, d2.period
-    for seq, t_sub, t_k in sub_proc:
+    for seq, t_sub, t_k in sub_w:
         assert t_k == pytest.approx(seq * d2.build.dT)
         assert t_k - lead - 1e-9 <= t_sub < t_k - lead + period + 1e-9  # submitted at t_k - lead
-    assert len(set(m_proc)) > 1  # the obstacle makes it switch
+    assert len(set(m_w)) > 1  # the obstacle makes it switch
+
+
+def test_lockstep_deterministic_and_submitted_before_tk():
+    """The thread worker here; the process worker: tests/system/test_selector_process.py."""
+    check_lockstep_against_inline("thread")
 
 
 def test_late_result_keeps_mode_and_is_counted():
