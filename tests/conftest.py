@@ -1,3 +1,5 @@
+import logging
+
 import numpy as np
 import pytest
 
@@ -19,3 +21,16 @@ def paper():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def journal_logger_restored():
+    """The daemon's journal logger (amrd.runtime.journal) as it was: no handlers, level and propagation reset."""
+    from amrd.runtime import journal
+
+    yield
+    log = logging.getLogger(journal.LOGGER)
+    for h in list(log.handlers):
+        log.removeHandler(h)
+    log.setLevel(logging.NOTSET)
+    log.propagate = True

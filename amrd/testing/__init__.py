@@ -5,5 +5,7 @@ imports this package.
 * `lockstep`: `LockStep`, the real daemon + the stand-in plant + an in-process pose input on a stepped
   clock (deterministic), and `standin_build`, a shipped build on a fresh virtual CAN channel.
 * `buses`: bus doubles and helpers: `drain`, `FlakyBus` (send fails every k-th call), `virtual_channel`,
-  and `command` (an actuator command with every axis alike).
+  `opened_link` (a CanLink and a peer bus on one virtual channel) and `command` (an actuator command with
+  every axis alike).
+* `inprocess`: `run_main`, a console script's main(argv) run in this process (exit code, stdout, stderr).
 """

@@ -2,6 +2,7 @@
 nothing on the network)."""
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 
@@ -16,6 +17,23 @@ _channel_no = itertools.count(1)
 def virtual_channel(prefix: str = "amrd-test") -> str:
     """A fresh python-can virtual channel name (buses on different channels never see each other)."""
     return f"{prefix}-{os.getpid()}-{next(_channel_no)}"
+
+
+@contextlib.contextmanager
+def opened_link(build, channel: str):
+    """A CanLink of `build` opened on the virtual `channel` and a peer bus there (the nodes' side):
+    yields (link, peer); the link closed and both buses shut down at the end."""
+    from amrd.io.can.link import CanLink
+
+    mine, peer = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    link = CanLink(build, bus=mine)
+    link.open(0.0)
+    try:
+        yield link, peer
+    finally:
+        link.close()
+        mine.shutdown()
+        peer.shutdown()
 
 
 def drain(bus, limit: int = 100_000) -> list:

@@ -16,6 +16,8 @@ import os
 import threading
 import time
 
+from hil.procs.child import rss_kb
+
 RIG_THREADS = ("MainThread", "hil-canary")
 
 
@@ -47,17 +49,6 @@ def _threads() -> dict[int, tuple[str, int]]:
     for tid in tids:
         out[tid] = (names.get(tid) or _comm(tid), _ticks(f"/proc/self/task/{tid}/stat"))
     return out
-
-
-def rss_kb(pid: int | str = "self") -> int:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
 
 
 class Sampler:

@@ -97,9 +97,7 @@ class Realtime(Drive):
     def _start(self) -> None:
         """Wait (bounded) for the daemon to be ready, preroll, trajectory + start; the motion begins."""
         rig = self.rig
-        end = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < end and not rig.daemon_ready():
-            time.sleep(0.02)
+        rig.wait_daemon_ready(READY_TIMEOUT_S)
         if self.opts.start_gate is not None:  # started together with other runs (hil.studies.fleet)
             self.opts.start_gate.wait()
         time.sleep(self.opts.preroll_s)

@@ -182,6 +182,13 @@ class Rig:
         r = d.reading
         return d.w is not None and r is not None and bool(np.isfinite(r.phi).all()) and not d.faults
 
+    def wait_daemon_ready(self, timeout_s: float) -> bool:
+        """Wait (at most timeout_s, polling every 20 ms) until daemon_ready(); whether it is."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not self.daemon_ready():
+            time.sleep(0.02)
+        return self.daemon_ready()
+
     def close(self) -> None:
         for part, stop in ((self.daemon, "close"), (self.mocap, "close"), (self.session, "close"),
                            (self.bus_nodes, "shutdown"), (self.bus_daemon, "shutdown")):

@@ -56,10 +56,7 @@ class Serve(Realtime):
 
     def _start(self) -> None:
         rig = self.rig
-        end = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < end and not rig.daemon_ready():
-            time.sleep(0.02)
-        if not rig.daemon_ready():
+        if not rig.wait_daemon_ready(READY_TIMEOUT_S):
             d = rig.daemon
             raise HilError(f"daemon not ready after {READY_TIMEOUT_S:g} s: state {d.state}, faults {d.faults}, "
                            f"pose {'yes' if d.w is not None else 'no'}")

@@ -224,10 +224,7 @@ class CrossProcess(Drive):
     def _start(self) -> None:
         """Wait (bounded) for the daemon to be ready, preroll, trajectory + start, then the nodes' "begin"."""
         rig = self.rig
-        end = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < end and not rig.daemon_ready():
-            time.sleep(0.02)
-        if not rig.daemon_ready():
+        if not rig.wait_daemon_ready(READY_TIMEOUT_S):
             d = rig.daemon
             raise HilError(f"daemon not ready within {READY_TIMEOUT_S:g} s: pose {'yes' if d.w is not None else 'no'}, "
                            f"faults {d.faults}; nodes: {rig.nodes_proc.stderr_tail(300)}")

@@ -1,7 +1,6 @@
 """The bus visible in IDLE: a throttled journal warning naming the silent or faulted nodes (the pure
 decision of amrd.runtime.bus_watch, and the daemon on a bus nobody answers)."""
 import io
-import logging
 
 import can
 import pytest
@@ -15,14 +14,7 @@ from amrd.testing.lockstep import standin_build as make_build
 ALL_SILENT = tuple(f"node{k}_{w}" for k in range(1, 9) for w in ("heartbeat", "feedback"))
 
 
-@pytest.fixture(autouse=True)
-def _restore_logger():
-    yield
-    log = logging.getLogger(journal.LOGGER)
-    for h in list(log.handlers):
-        log.removeHandler(h)
-    log.setLevel(logging.NOTSET)
-    log.propagate = True
+pytestmark = pytest.mark.usefixtures("journal_logger_restored")  # tests/conftest.py
 
 
 def test_describe_groups_nodes_with_the_same_faults():

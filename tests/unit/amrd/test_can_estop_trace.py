@@ -5,7 +5,7 @@ import pytest
 
 import firmware_protocol as fp
 from amrd.io.can.link import CanLink
-from amrd.testing.buses import command as cmd, drain
+from amrd.testing.buses import command as cmd, drain, opened_link
 from amrd.testing.lockstep import standin_build as make_build
 
 
@@ -16,14 +16,8 @@ def estops(frames):
 @pytest.fixture
 def pair():
     b = make_build()
-    ch = "amr-test-estop"
-    mine, peer = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    link = CanLink(b, bus=mine)
-    link.open(0.0)
-    yield b, link, peer
-    link.close()
-    mine.shutdown()
-    peer.shutdown()
+    with opened_link(b, "amr-test-estop") as (link, peer):
+        yield b, link, peer
 
 
 def test_estop_repeats_every_100ms_not_every_tick(pair):

@@ -8,22 +8,15 @@ import pytest
 import firmware_protocol as fp
 from amrd.io.can.link import CanLink, open_bus
 from amrd.runtime.ports import ActuatorCommand
-from amrd.testing.buses import command as cmd, drain
+from amrd.testing.buses import command as cmd, drain, opened_link
 from amrd.testing.lockstep import standin_build as make_build
 
 
 @pytest.fixture
 def link_pair():
     b = make_build("dual-n8")
-    ch = b.can.channel
-    mine = can.Bus(interface="virtual", channel=ch)
-    peer = can.Bus(interface="virtual", channel=ch)
-    link = CanLink(b, bus=mine)
-    link.open(0.0)
-    yield b, link, peer
-    link.close()
-    mine.shutdown()
-    peer.shutdown()
+    with opened_link(b, b.can.channel) as (link, peer):
+        yield b, link, peer
 
 
 def test_one_command_per_node_then_sync(link_pair):

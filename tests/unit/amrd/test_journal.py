@@ -11,14 +11,7 @@ from amrd.runtime import journal
 from amrd.testing.lockstep import LockStep, standin_build as make_build
 
 
-@pytest.fixture(autouse=True)
-def _restore_logger():
-    yield
-    log = logging.getLogger(journal.LOGGER)
-    for h in list(log.handlers):
-        log.removeHandler(h)
-    log.setLevel(logging.NOTSET)
-    log.propagate = True
+pytestmark = pytest.mark.usefixtures("journal_logger_restored")  # tests/conftest.py
 
 
 def test_event_levels():
