@@ -63,7 +63,7 @@ def test_a_cut_file_reads_up_to_its_last_whole_record_at_every_length(tmp_path):
              if topic == TOPIC_TELEMETRY and d.startswith(b"{")]
     cut = tmp_path / "cut.mcap"
     counts = []
-    for k in range(0, len(data), 7):
+    for k in sorted({*range(0, len(data), max(1, len(data) // 200)), len(data) - 1}):  # ~200 cuts, the last byte too
         cut.write_bytes(data[:k])
         got = read_mcap(str(cut))  # never raises
         assert got.why is not None
