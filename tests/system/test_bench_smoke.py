@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 @pytest.mark.slow
 def test_bench_smoke():
