@@ -32,6 +32,7 @@ import numpy as np
 
 from amrd.build.config import Build
 
+from hil.world import chipmunk as cm
 from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
@@ -68,6 +69,9 @@ class Plant:
         self.n = n = b.n
         self.t = 0.0
         self._dt = 1.0 / float(p.substep_hz)
+        self._carry = 0.0  # time asked for but not yet stepped (< one substep) [s]
+        self._support_dt = 1.0 / float(p.support_hz)
+        self._support_due = 0.0  # plant time of the next support solve [s]
         self.space = sp = pymunk.Space()
         sp.gravity = (0.0, 0.0)
         sp.iterations = int(p.iterations)
@@ -146,6 +150,7 @@ class Plant:
             self.links.append(body)
             self.motors.append(mot)
             prev = body
+        self._bodies = [self.head] + self.links
 
     # ------------------------------------------------------------------ commands
     def set_yaw_rate(self, i: int, rate: float) -> None:
@@ -189,10 +194,10 @@ class Plant:
         self.obst.track_origin = t
 
     def phi(self) -> np.ndarray:
-        return np.diff(np.array([self.head.angle] + [b.angle for b in self.links]))
+        return np.diff(np.array(cm.angles(self._bodies)))
 
     def phi_dot(self) -> np.ndarray:
-        return np.diff(np.array([self.head.angular_velocity] + [b.angular_velocity for b in self.links]))
+        return np.diff(np.array(cm.angular_velocities(self._bodies)))
 
     def w(self) -> np.ndarray:
         return np.array([self.head.position.x, self.head.position.y, self.head.angle])
@@ -294,18 +299,21 @@ class Plant:
     def _actuate(self, h: float) -> None:
         """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
         rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
-        torque = np.full(self.n, 0.0 if self.tipped else float(self.p.yaw_torque_nm))
-        if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
-            stalled = np.array([abs(m.impulse) >= 0.999 * m.max_force * h > 0.0 for m in self.motors])
-            rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
-            torque[~touching] = 0.0
+        full = 0.0 if self.tipped else float(self.p.yaw_torque_nm)
+        torque = [full] * self.n
         last_rate, last_torque = self._motor_set
+        if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
+            held = last_torque if last_torque is not None else [float(self.p.yaw_torque_nm)] * self.n
+            stalled = np.array([abs(j) >= 0.999 * f * h > 0.0 for j, f in zip(cm.impulses(self.motors), held)])
+            rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
+            torque = [0.0 if not t else full for t in touching.tolist()]
+        rate = rate.tolist()
         for i, m in enumerate(self.motors):
             if last_rate is None or rate[i] != last_rate[i]:
-                m.rate = -float(rate[i])  # chipmunk: b.w - a.w = -rate
+                cm.set_motor_rate(m, -rate[i])  # chipmunk: b.w - a.w = -rate
             if last_torque is None or torque[i] != last_torque[i]:
-                m.max_force = float(torque[i])
-        self._motor_set = (rate.copy(), torque)
+                cm.set_max_force(m, torque[i])
+        self._motor_set = (rate, torque)
         self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h)
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 
@@ -340,18 +348,27 @@ class Plant:
             body.angular_velocity = 0.0
 
     def step(self, dt: float) -> None:
-        """Advance dt seconds in substeps of 1/substep_hz (at least one)."""
-        k = max(1, int(round(dt * self.p.substep_hz)))
-        h = dt / k
-        for j in range(k):
+        """Advance dt seconds in fixed substeps of h = 1/substep_hz. A remainder shorter than h is carried to
+        the next call: the plant's time `t` stays within one substep of its caller's, and a burst of calls a
+        few microseconds apart (a real-time caller working off a backlog) costs no substeps at all. The
+        contact loads and the support margin are recomputed every 1/support_hz of plant time (the body bends
+        and a grip fades slowly against it)."""
+        self._carry += dt
+        k = int(self._carry * self.p.substep_hz + 1e-6)
+        if k <= 0:
+            return
+        h = self._dt
+        self._carry = max(0.0, self._carry - k * h)
+        for _ in range(k):
             moving = self.pitch.step(self.lift_req, self.axis_load, h)
             if moving:
                 self._sample["transition"] = True
             self.obst.update(self.t, h, self._shift)
             self._actuate(h)
             self._poses = self.wheel_room.poses()
-            if moving or j == 0:
+            if self.t >= self._support_due:
                 self._support()
+                self._support_due = self.t + self._support_dt - 1e-9
             self._reanchor()
             if self.tipped:
                 self._freeze()
@@ -359,7 +376,7 @@ class Plant:
             self.t += h
         if self.tipped:
             self._freeze()
-        self._accumulate_slip(dt)
+        self._accumulate_slip(k * h)
 
     # ------------------------------------------------------------------ ground truth
     def segments(self) -> np.ndarray:

@@ -21,12 +21,7 @@ from amrd.extras import require
 
 pymunk = require("pymunk", "hil", "the HIL plant")
 
-try:  # fast path: chipmunk's C API through pymunk's cffi handle (the public properties cost ~2 us each)
-    from pymunk._chipmunk import lib as _lib
-
-    _lib.cpBodyGetAngle, _lib.cpGrooveJointSetGrooveA, _lib.cpBodySetVelocity  # noqa: B018
-except Exception:  # pragma: no cover - other pymunk versions
-    _lib = None
+from hil.world.chipmunk import lib as _lib  # the C API (None: the public properties)
 
 
 @dataclass

@@ -1,0 +1,52 @@
+"""Chipmunk's C API through pymunk's cffi handle, for the plant's per-substep reads and writes.
+
+pymunk's public properties cost ~2-8 us each (a Python setter that checks and converts); the plant reads and
+writes a few dozen of them every 1 ms substep, which made the plant's bookkeeping cost ~10x its physics. These
+helpers call the C functions directly, and fall back to the public properties on a pymunk without the handle.
+"""
+from __future__ import annotations
+
+try:
+    from pymunk._chipmunk import lib
+
+    lib.cpBodyGetAngle, lib.cpSimpleMotorSetRate, lib.cpConstraintGetImpulse  # noqa: B018
+    lib.cpGrooveJointSetGrooveA, lib.cpBodySetVelocity, lib.cpConstraintSetMaxForce  # noqa: B018
+except Exception:  # pragma: no cover - other pymunk versions
+    lib = None
+
+
+def angles(bodies: list) -> list[float]:
+    """The angle [rad] of each body."""
+    if lib is not None:
+        get = lib.cpBodyGetAngle
+        return [get(b._body) for b in bodies]
+    return [b.angle for b in bodies]
+
+
+def angular_velocities(bodies: list) -> list[float]:
+    if lib is not None:
+        get = lib.cpBodyGetAngularVelocity
+        return [get(b._body) for b in bodies]
+    return [b.angular_velocity for b in bodies]
+
+
+def set_motor_rate(motor, rate: float) -> None:
+    if lib is not None:
+        lib.cpSimpleMotorSetRate(motor._constraint, rate)
+    else:
+        motor.rate = rate
+
+
+def set_max_force(constraint, force: float) -> None:
+    if lib is not None:
+        lib.cpConstraintSetMaxForce(constraint._constraint, force)
+    else:
+        constraint.max_force = force
+
+
+def impulses(constraints: list) -> list[float]:
+    """The impulse each constraint applied in the last substep."""
+    if lib is not None:
+        get = lib.cpConstraintGetImpulse
+        return [get(c._constraint) for c in constraints]
+    return [c.impulse for c in constraints]
