@@ -28,6 +28,7 @@ import threading
 import time
 
 SYNC_WAIT_S = 0.05
+PUMP_BUDGET_S = 0.02  # a drain longer than this (the process fell behind) returns to the requests
 
 
 def _open_bus(setup: dict, build):
@@ -82,13 +83,20 @@ def main() -> int:
 
     import zenoh
 
-    latest = [None]
+    latest = [None]  # the daemon's last telemetry document, decoded when the recorder takes it
+    raw = [None]  # its bytes as they came (the zenoh callback does no decoding: the Syncs must not wait)
 
     def on_state(sample):
-        try:
-            latest[0] = payloads.loads(sample.payload.to_bytes(), "state")
-        except Exception:
-            pass  # a document that does not parse is skipped; the next one comes within a period
+        raw[0] = sample.payload.to_bytes()
+
+    def take_state():
+        b, raw[0] = raw[0], None
+        if b is not None:
+            try:
+                latest[0] = payloads.loads(b, "state")
+            except Exception:
+                pass  # a document that does not parse is skipped; the next one comes within a period
+        return latest[0]
 
     session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
     sub = session.declare_subscriber(payloads.keys(build.zenoh.robot)["state"], on_state)
@@ -107,8 +115,8 @@ def main() -> int:
                 truth.write(plant.w(), plant.obstacle_positions())
                 if t_start is not None:
                     tau = now - t_start
-                    recorder.record(tau, latest[0])
-                nodes.pump(now, now_fn=time.monotonic)
+                    recorder.record(tau, take_state())
+                nodes.pump(now, now_fn=time.monotonic, budget_s=PUMP_BUDGET_S)
             for req in requests.take():
                 op = req.get("op")
                 if op == "begin":

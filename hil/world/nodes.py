@@ -226,20 +226,28 @@ class VirtualNodes:
             self.apply()  # e-stop acts at once, not at the next SYNC
         return False
 
-    def pump(self, now: float, max_frames: int = 10_000, now_fn=None) -> int:
+    def pump(self, now: float, max_frames: int = 10_000, now_fn=None, budget_s: float | None = None) -> int:
         """Handle every frame already waiting on the bus. Returns the number of SYNCs seen.
 
         `now_fn` (real time): each frame is handled at its own `now_fn()`, not at the `now` of the call. A drain
         that meets Syncs still arriving may last several periods; handled at a stale time they would neither
-        advance the plant nor count for the nodes' SYNC timeout, which then fires at the next fresh time."""
+        advance the plant nor count for the nodes' SYNC timeout, which then fires at the next fresh time. The
+        heartbeats due are sent after each SYNC (a firmware's timer does not wait for its receive queue), and
+        `budget_s` (real time) bounds the drain's wall time so that a caller falling behind still gets back
+        to its other work (its requests) in time."""
         syncs = 0
+        end = None if budget_s is None or now_fn is None else now_fn() + budget_s
         for _ in range(max_frames):
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
                 break
             if now_fn is not None:
                 now = now_fn()
-            syncs += self.handle(msg, now)
+            if self.handle(msg, now):
+                syncs += 1
+                self.heartbeats(now)
+                if end is not None and now > end:
+                    break
         if now_fn is not None:
             now = now_fn()
         self.poll(now)
