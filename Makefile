@@ -4,7 +4,9 @@
 #   make test       (fresh machine: venv + host packages first) host suite, then the SocketCAN (vcan) suite
 #   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
 #                   developer's fast loop (after make venv; PYTEST_ARGS too)
-#   make test-host  .venv/bin/python -m pytest -q   (vcan tests are deselected by pyproject's addopts)
+#   make test-host  the host suite: the tests that keep no wall-clock deadline on two workers (pytest-xdist),
+#                   then the `realtime` ones (daemon / HIL on the wall clock, tests/conftest.py) alone;
+#                   vcan tests are deselected (pyproject's addopts)
 #   make test-vcan  pytest -m vcan: here if this host has vcan0, else inside a virtme-ng guest
 #                   booted from Debian's stock kernel (scripts/vcan/run-in-guest.sh)
 #   make vcan-setup Debian packages + virtme-ng for test-vcan (scripts/vcan/setup-host.sh)
@@ -29,14 +31,17 @@ demo: venv
 	$(VENV)/bin/amr-hil run --compare --report $(DEMO_DIR)
 
 check:
-	$(PYTHON) -m pytest -q -p no:cacheprovider $(CHECK_PATHS) $(PYTEST_ARGS)
+	$(PYTHON) -m pytest -q -p no:cacheprovider -n $(HOST_WORKERS) $(CHECK_PATHS) $(PYTEST_ARGS)
 
 test: venv vcan-setup
 	$(MAKE) --no-print-directory test-host
 	$(MAKE) --no-print-directory test-vcan
 
+HOST_WORKERS ?= 2
+
 test-host:
-	$(PYTHON) -m pytest -q $(PYTEST_ARGS)
+	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) -m "not vcan and not realtime" $(PYTEST_ARGS)
+	$(PYTHON) -m pytest -q -m "realtime and not vcan" $(PYTEST_ARGS)
 
 test-vcan:
 	AMRD_VENV="$(abspath $(VENV))" scripts/vcan/test-vcan.sh -q -rs $(PYTEST_ARGS)

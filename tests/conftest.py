@@ -19,3 +19,29 @@ def paper():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# Tests that run the daemon or the HIL on the wall clock (deadlines, heartbeats, pose freshness) are marked
+# `realtime`: `make test-host` runs the others on two workers, then these alone, so that no test's timing
+# competes with another test for the CPU.
+_REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"process\"", "\"--nodes\", \"process\"",
+                   "Fleet", "fleet", "soak", "cyclictest", "subprocess", "Popen", "run_amrd", "amrd_proc")
+
+
+def _runs_in_real_time(item) -> bool:
+    if "system" in item.path.parts:
+        return True
+    fn = getattr(item, "function", None)
+    try:
+        import inspect
+
+        src = inspect.getsource(fn) if fn is not None else ""
+    except (OSError, TypeError):
+        src = ""
+    return any(w in src for w in _REALTIME_WORDS)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _runs_in_real_time(item):
+            item.add_marker(pytest.mark.realtime)
