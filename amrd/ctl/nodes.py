@@ -1,9 +1,11 @@
 """`amrctl nodes`: one row per CAN node, from the daemon's status (`nodes`, what its CAN link knows): node id,
-segment, bus, state, protocol version, heartbeat and feedback age, error code, fault bits; like
-`ros2 control list_hardware_components`. `--json`: the rows as a JSON list.
+segment, bus, state, protocol version, heartbeat and feedback age, error code, the node's counters since the
+daemon started (Feedback frames received, Syncs missed, bad frames on its ids, heartbeat gaps, fault and error
+reports: where a bad connector or node shows), fault bits; like `ros2 control list_hardware_components`.
+`--json`: the rows as a JSON list. A counter an older daemon does not send is shown as `-`.
 
 Exit codes: 0 every node answers (heartbeat and feedback) in a state that is not FAULT / ESTOP; 1 otherwise
-(the row says which), 3 no daemon.
+(the row says which), 3 no daemon. The counters do not change the exit code: they are for finding the cause.
 """
 from __future__ import annotations
 
@@ -13,7 +15,11 @@ from amrd.ctl.link import EXIT_ERR, EXIT_OK
 
 COLUMNS = (("node", "node"), ("segment", "seg"), ("bus", "bus"), ("state", "state"), ("protocol_version", "proto"),
            ("heartbeat_age_s", "heartbeat"), ("feedback_age_s", "feedback"), ("error_code", "error"),
+           ("feedback_frames", "fb_rx"), ("missed_syncs", "missed"), ("bad_frames", "bad"),
+           ("heartbeat_gaps", "hb_gaps"), ("fault_reports", "fault_rpt"), ("error_reports", "err_rpt"),
            ("faults", "faults"))
+#: the per-node counters of the row (since the daemon started; docs/amrctl.md, nodes)
+COUNTERS = ("feedback_frames", "missed_syncs", "bad_frames", "heartbeat_gaps", "fault_reports", "error_reports")
 
 
 def _cell(key: str, v) -> str:
@@ -53,9 +59,9 @@ def run_nodes(link, as_json: bool, out) -> int:
 
 
 def add_parser(sub) -> None:
-    n = sub.add_parser("nodes", help="one row per CAN node: state, protocol, heartbeat and feedback age, errors",
+    n = sub.add_parser("nodes", help="one row per CAN node: state, protocol, heartbeat and feedback age, error counters",
                        epilog="example: amrctl nodes   (exit 1 when a node is silent or faulted)")
     n.add_argument("--json", action="store_true", help="print the rows as JSON")
 
 
-__all__ = ["run_nodes", "rows_text", "healthy", "add_parser"]
+__all__ = ["run_nodes", "rows_text", "healthy", "add_parser", "COLUMNS", "COUNTERS"]

@@ -54,3 +54,23 @@ class FlakyBus(can.BusABC):
     def shutdown(self):
         self.inner.shutdown()
         super().shutdown()
+
+
+class ScriptedBus(can.BusABC):
+    """A bus in the test's hands: `send` keeps every frame in `sent`; `recv` returns the frames `queue`d, in
+    order and unchanged (timestamps as given: a heartbeat gap or a late Feedback without waiting for one)."""
+
+    def __init__(self, channel: str = "scripted"):
+        self.sent: list = []
+        self.waiting: list = []
+        super().__init__(channel=channel)
+
+    def queue(self, arbitration_id: int, data: bytes, timestamp: float, is_fd: bool = False) -> None:
+        self.waiting.append(can.Message(arbitration_id=arbitration_id, data=data, timestamp=timestamp,
+                                        is_extended_id=False, is_fd=is_fd, bitrate_switch=is_fd))
+
+    def send(self, m, timeout=None):
+        self.sent.append(m)
+
+    def _recv_internal(self, timeout):
+        return (self.waiting.pop(0) if self.waiting else None), False

@@ -228,7 +228,8 @@ class CanLink:
     def node_table(self, now: float) -> list[dict]:
         """What the link knows of each segment's node (read-only; the status document's `nodes`, amrctl nodes):
         id, segment (1-based), bus channel, state, protocol version and heartbeat age (None before the first
-        heartbeat), feedback age (None before the first Feedback), error code and latched fault names."""
+        heartbeat), feedback age (None before the first Feedback), error code and latched fault names, then the
+        node's counters since the daemon started (amrd.io.can.shared.NODE_COUNTER_NAMES)."""
         sec = self.build.can
         where = {k: b["channel"] for b in (sec.buses or []) for k in b["nodes"]}
         rx = self.rx
@@ -241,7 +242,10 @@ class CanLink:
                          "heartbeat_age_s": round(float(now - rx.last_hb[i]), 4) if heard else None,
                          "feedback_age_s": round(fb, 4) if math.isfinite(fb) else None,
                          "error_code": int(rx.node_error[i]),
-                         "faults": fault_names(rx.node_faults[i]) if rx.node_faults[i] else ""})
+                         "faults": fault_names(rx.node_faults[i]) if rx.node_faults[i] else "",
+                         "feedback_frames": rx.feedback_frames[i], "missed_syncs": self.ledger.missed_syncs[i],
+                         "bad_frames": rx.bad_frames[i], "heartbeat_gaps": rx.heartbeat_gaps[i],
+                         "fault_reports": rx.fault_reports[i], "error_reports": rx.error_reports[i]})
         return rows
 
     def _poll_state(self, bus, now: float) -> None:

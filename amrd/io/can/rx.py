@@ -8,7 +8,8 @@ other frame (error frames / bus-off, unknown, short, foreign, host frames), and 
 bookkeeping that makes feedback freshness a count of Syncs (see amrd/io/can/link.py).
 
 CanReceiver holds what the nodes last reported (raw joint and wheel values, pitch, state, faults, version,
-the time of their last Feedback / Heartbeat) and the state of the drain. What it shares with the transmit
+the time of their last Feedback / Heartbeat), the per-node counters (amrd.io.can.shared.NODE_COUNTER_NAMES:
+list items incremented in place, no other work per frame) and the state of the drain. What it shares with the transmit
 half is passed in: the Sync ledger (which Syncs each Feedback answers), the event sink, the own-echo record
 (amrd.io.can.guard.ForeignWatch) and the trace.
 """
@@ -23,7 +24,7 @@ import firmware_protocol as fp
 
 from amrd.io.can.guard import ForeignWatch
 from amrd.io.can.bus import one_line
-from amrd.io.can.shared import EventSink, SyncLedger
+from amrd.io.can.shared import HEARTBEAT_GAP, EventSink, SyncLedger
 from amrd.io.can.tables import FastTables
 from amrd.io.can.trace import CanTrace
 
@@ -96,6 +97,14 @@ class CanReceiver:
         self.node_bad = [False] * n  # node state FAULT/ESTOP, protocol version or latched faults
         self.last_fb = np.full(n, -math.inf)
         self.last_hb = np.full(n, -math.inf)
+        # per-node counters (amrd.io.can.shared.NODE_COUNTER_NAMES; missed_syncs is the ledger's)
+        self.feedback_frames = [0] * n
+        self.bad_frames = [0] * n
+        self.heartbeat_gaps = [0] * n
+        self.fault_reports = [0] * n
+        self.error_reports = [0] * n
+        self.hb_frame_t = [math.inf] * n  # wall time of the node's last Heartbeat frame (inf: none yet)
+        self.hb_gap_s = HEARTBEAT_GAP * proto.HEARTBEAT_PERIOD_S
         self.bus_off = False  # a controller reported bus-off (until the link's reset())
         # the channels (None: the one bus) whose controller is bus-off / error-passive, by error frames or the
         # backend's bus state (until it reports error-active again, or the link's reset())
@@ -216,8 +225,8 @@ class CanReceiver:
             for ix, bit in bits:
                 faults |= v[ix] << bit
             if faults != self.node_faults[i]:
-                self.node_faults[i] = fp.Fault(faults)
-                self._update_bad(i)
+                self._new_faults(i, faults)
+            self.feedback_frames[i] += 1
             self.last_fb[i] = now
             self.ledger.answer(i, tf)
         elif kind == "WheelFeedback":
@@ -237,13 +246,27 @@ class CanReceiver:
                 self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
                             {"node": self.node_ids[i], "state": st, "error_code": int(v[ierr])}, force=True)
                 self.node_state[i] = st
-            self.node_error[i] = int(v[ierr])
+            err = int(v[ierr])
+            if err != self.node_error[i]:
+                if err:
+                    self.error_reports[i] += 1
+                self.node_error[i] = err
             ver = int(v[iver])
             if ver != self.node_version[i]:
                 self.node_version[i] = ver
             self._update_bad(i)
+            if tf - self.hb_frame_t[i] > self.hb_gap_s:
+                self.heartbeat_gaps[i] += 1
+            self.hb_frame_t[i] = tf
             self.last_hb[i] = now
         return True
+
+    def _new_faults(self, i: int, faults: int) -> None:
+        """Node i's Feedback reports fault bits `faults` (other than its last): a raised bit is a fault report."""
+        if faults & ~int(self.node_faults[i]):
+            self.fault_reports[i] += 1
+        self.node_faults[i] = fp.Fault(faults)
+        self._update_bad(i)
 
     def _on_feedback_fd(self, i: int, v: list, extra: tuple, now: float, tf: float) -> None:
         """Protocol 2 Feedback (decoded values `v`): joint, faults and wheels of node i."""
@@ -255,11 +278,11 @@ class CanReceiver:
         for ix, bit in bits:
             faults |= v[ix] << bit
         if faults != self.node_faults[i]:
-            self.node_faults[i] = fp.Fault(faults)
-            self._update_bad(i)
+            self._new_faults(i, faults)
         for k, slot in wheels:
             self.rho[k] = v[ia1] if slot else v[ia0]
             self.rho_dot[k] = v[ir1] if slot else v[ir0]
+        self.feedback_frames[i] += 1
         self.last_fb[i] = now
         self.ledger.answer(i, tf)
 
@@ -268,8 +291,8 @@ class CanReceiver:
         self.phi[i] = msg.yaw
         self.phi_dot[i] = msg.yaw_rate
         self.pitch[i] = _PITCH.get(msg.pitch, "unknown")
-        self.node_faults[i] = fp.Fault(msg.faults)
-        self._update_bad(i)
+        self._new_faults(i, int(msg.faults))
+        self.feedback_frames[i] += 1
         self.last_fb[i] = now
         self.ledger.answer(i, self._wall if tf is None else tf)
 
@@ -310,6 +333,9 @@ class CanReceiver:
             msg = p.from_can_message(m)
         except fp.ProtocolError as e:
             self.counters["decode_errors"] += 1
+            mine = None if m.is_extended_id else self._rx.get(arb)
+            if mine is not None:  # one of this build's node ids: the node's (or its connector's) bad frame
+                self.bad_frames[mine[1]] += 1
             kind = getattr(e, "kind", "")
             if kind == "unknown_id":
                 self.counters["unknown_frames"] += 1
@@ -337,9 +363,16 @@ class CanReceiver:
                 self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
                             {"node": self.node_ids[i], "state": st, "error_code": int(msg.error_code)}, force=True)
             self.node_state[i] = st
-            self.node_error[i] = int(msg.error_code)
+            err = int(msg.error_code)
+            if err and err != self.node_error[i]:
+                self.error_reports[i] += 1
+            self.node_error[i] = err
             self.node_version[i] = int(msg.protocol_version)
             self._update_bad(i)
+            t = self._wall if tf is None else tf
+            if t - self.hb_frame_t[i] > self.hb_gap_s:
+                self.heartbeat_gaps[i] += 1
+            self.hb_frame_t[i] = t
             self.last_hb[i] = now
         else:
             # a node id not in this build

@@ -6,6 +6,10 @@ half marks the Syncs a Feedback answers; the link counts a node missing when it 
 safety.feedback_missed_syncs of the last Syncs unanswered. Freshness is counted in Syncs, not seconds: a
 Feedback answers every Sync sent (on the same wall clock) before it was stamped.
 
+Per-node counters (NODE_COUNTER_NAMES, what a field engineer reads to find a bad connector or node; `amrctl
+nodes`): plain lists of ints indexed by node, incremented in place on the receive path and at each Sync,
+never reset while the daemon runs. SyncLedger keeps `missed_syncs`; the receive half the others.
+
 EventSink: the link's counters (one dict, read by BusReading) and its events (kind, message, detail),
 rate-limited per kind; both halves report into it, read() takes the events of the tick.
 """
@@ -17,19 +21,41 @@ COUNTER_NAMES = (
     "rx_stale_frames", "rx_behind_budget",
 )
 
+#: per node, in the order of the status document's node rows (docs/amrctl.md, nodes):
+#:   feedback_frames  Feedback frames of the node decoded (protocol 2: the one Feedback with the wheels)
+#:   missed_syncs     Syncs the node's Feedback had not answered when the next Sync went out
+#:   bad_frames       frames on the node's ids that could not be decoded: wrong length (short / long), a
+#:                    value out of the DBC's range, a remote or CAN FD frame where a classic one belongs
+#:   heartbeat_gaps   Heartbeats that came more than HEARTBEAT_GAP x the heartbeat period after the last one
+#:   fault_reports    Feedback frames that raised a fault bit the node's previous Feedback did not have
+#:   error_reports    Heartbeats whose error code changed to a non-zero value
+NODE_COUNTER_NAMES = ("feedback_frames", "missed_syncs", "bad_frames", "heartbeat_gaps", "fault_reports",
+                      "error_reports")
+#: a Heartbeat later than this many heartbeat periods (firmware_protocol.HEARTBEAT_PERIOD_S) is a gap
+HEARTBEAT_GAP = 2.5
+
 
 class SyncLedger:
     """`count`: Syncs sent; `ring`: send wall time (time.time()) of Sync j at ring[j % len(ring)], the last
-    missed + 2 of them; `answered[i]`: index of the newest Sync node i's Feedback answered (-1: none)."""
+    missed + 2 of them; `answered[i]`: index of the newest Sync node i's Feedback answered (-1: none);
+    `missed_syncs[i]`: Syncs node i had not answered when the next one went out."""
 
     def __init__(self, n: int, missed: int):
         self.missed = int(missed)
         self.count = 0
         self.ring = [0.0] * (self.missed + 2)
         self.answered = [-1] * n
+        self.missed_syncs = [0] * n
 
     def sent(self, wall: float) -> None:
-        """A Sync went out at wall time `wall` (taken before the send: every answer is stamped later)."""
+        """A Sync went out at wall time `wall` (taken before the send: every answer is stamped later); a
+        node that had not answered the one before it has missed that one."""
+        last = self.count - 1
+        if last >= 0:
+            missed = self.missed_syncs
+            for i, a in enumerate(self.answered):
+                if a < last:
+                    missed[i] += 1
         self.ring[self.count % len(self.ring)] = wall
         self.count += 1
 

@@ -89,7 +89,9 @@ def test_nodes_rows_from_the_can_link_and_amrctl_table():
         assert 0 <= r["feedback_age_s"] < 0.05 and r["heartbeat_age_s"] is not None and r["error_code"] == 0
         assert all(healthy(x) for x in rows)
         text = rows_text(rows)
-        assert text[0].split() == ["node", "seg", "bus", "state", "proto", "heartbeat", "feedback", "error", "faults"]
+        assert text[0].split() == ["node", "seg", "bus", "state", "proto", "heartbeat", "feedback", "error", "fb_rx",
+                                   "missed", "bad", "hb_gaps", "fault_rpt", "err_rpt", "faults"]
+        assert r["feedback_frames"] > 0 and r["bad_frames"] == 0 and r["heartbeat_gaps"] == 0
         assert len(text) == 9 and "PRE_OPERATIONAL" in text[3]
     finally:
         h.close()
