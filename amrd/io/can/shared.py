@@ -51,7 +51,7 @@ class SyncLedger:
         """A Sync went out at wall time `wall` (taken before the send: every answer is stamped later); a
         node that had not answered the one before it has missed that one."""
         last = self.count - 1
-        if last >= 0:
+        if last >= 0 and min(self.answered) < last:  # the usual case: every node answered, nothing to count
             missed = self.missed_syncs
             for i, a in enumerate(self.answered):
                 if a < last:
