@@ -213,7 +213,7 @@ def _flag_problem(args) -> str | None:
         return None
     if getattr(args, "commissioned", False) and not args.miswire:
         return "--commissioned commissions a miswired robot: add --miswire SPEC (e.g. swap:2/3,invert:4)"
-    if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime":
+    if getattr(args, "nodes", "thread") == "process" and args.clock != "realtime" and not getattr(args, "serve", False):
         return "--nodes process runs in real time: add --clock realtime"
     if not 0 <= getattr(args, "child_priority", 0) <= 99:
         return f"--child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99"
@@ -358,6 +358,9 @@ def _serve_problem(args) -> str | None:
             return f"--{flag} is not available with --serve: drop it (record the session with amrctl record)"
     if args.clock == "lockstep":
         return "--serve runs in real time: drop --clock lockstep"
+    if args.nodes == "process" or args.child_priority:
+        return ("--nodes process / --child-priority are not available with --serve: the served robot's nodes "
+                "run in a thread of this process (drop them)")
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         return f"--duration: got {args.duration:g}, expected a positive number of seconds"
     try:
@@ -365,6 +368,19 @@ def _serve_problem(args) -> str | None:
     except HilError as e:
         return str(e)
     return None
+
+
+def serve_options(args):
+    """The RunOptions of `run --serve` (the flags were checked by `_serve_problem`): --can-trace too, so the
+    served session's frames can be decoded afterwards (docs/hil.md)."""
+    from hil.run.runner import RunOptions
+
+    opts = RunOptions(bus=args.bus, clock="realtime", duration=args.duration, seed=args.seed,
+                      controller=args.controller, serve=True, listen=args.listen or DEFAULT_LISTEN,
+                      keep_series=False, cyclictest=False, can_trace=args.can_trace)
+    if args.can_fd:
+        opts.build_changes = {"can": {"fd": True}}
+    return opts
 
 
 def _serve(sc, args) -> int:
@@ -375,13 +391,9 @@ def _serve(sc, args) -> int:
     from amrd.build.schema import ConfigError
 
     from hil.world.miswire import MiswireError
-    from hil.run.runner import HilError, HilRun, RunOptions
+    from hil.run.runner import HilError, HilRun
 
-    opts = RunOptions(bus=args.bus, clock="realtime", duration=args.duration, seed=args.seed,
-                      controller=args.controller, serve=True, listen=args.listen or DEFAULT_LISTEN,
-                      keep_series=False, cyclictest=False)
-    if args.can_fd:
-        opts.build_changes = {"can": {"fd": True}}
+    opts = serve_options(args)
 
     def on_term(signum, frame):
         raise KeyboardInterrupt

@@ -174,6 +174,7 @@ def test_served_robot_in_foxglove(session):
     (["--serve", "--report", "out"], "--report is not available with --serve"),
     (["--serve", "--duration", "-1"], "--duration"),
     (["--listen", "tcp/127.0.0.1:7447"], "--listen needs --serve"),
+    (["--serve", "--nodes", "process"], "--nodes process / --child-priority are not available with --serve"),
 ])
 def test_serve_usage_errors_are_one_line(capsys, argv, says):
     assert hil_main(["run", *argv]) == 2
@@ -194,3 +195,15 @@ def test_serve_port_in_use_is_one_line_exit_3():
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and f"tcp/127.0.0.1:{port}" in err[0] and "in use" in err[0] and "--listen" in err[0]
     assert "is up on" not in r.stdout
+
+
+def test_serve_keeps_the_can_trace():
+    """--can-trace with --serve reaches the daemon's CAN link (it was dropped: no file, nothing said)."""
+    from argparse import Namespace
+
+    from hil.cli import serve_options
+
+    args = Namespace(bus=None, duration=None, seed=0, controller="smooth", listen=None, can_fd=False,
+                     can_trace="session.log")
+    opts = serve_options(args)
+    assert opts.can_trace == "session.log" and opts.serve and opts.clock == "realtime"
