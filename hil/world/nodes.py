@@ -231,7 +231,8 @@ class VirtualNodes:
 
         `now_fn` (real time): each frame is handled at its own `now_fn()`, not at the `now` of the call. A drain
         that meets Syncs still arriving may last several periods; handled at a stale time they would neither
-        advance the plant nor count for the nodes' SYNC timeout, which then fires at the next fresh time."""
+        advance the plant nor count for the nodes' SYNC timeout, which then fires at the next fresh time.
+        Heartbeats due are sent after each SYNC of the drain, not only at its end."""
         syncs = 0
         for _ in range(max_frames):
             msg = self.bus.recv(timeout=0.0)
@@ -239,7 +240,11 @@ class VirtualNodes:
                 break
             if now_fn is not None:
                 now = now_fn()
-            syncs += self.handle(msg, now)
+            if self.handle(msg, now):
+                syncs += 1
+                # the heartbeat is the firmware's own timer: it goes out when due, also while a drain that
+                # never finds the queue empty (a loaded host, each frame barely kept up with) goes on
+                self.heartbeats(now)
         if now_fn is not None:
             now = now_fn()
         self.poll(now)

@@ -182,3 +182,37 @@ def test_wheel_slots_follow_the_build_order():
     assert b.wheels_on_axis[0] == (0, 1) and b.wheels_on_axis[7] == (14, 15)
     assert b.wheel_slots[:3] == ((0, 0), (0, 1), (1, 0))
     assert load_build("snake-n8").wheels_on_axis == ((),) * 8
+
+
+def test_heartbeats_keep_their_period_while_a_drain_never_finds_the_queue_empty(paper):
+    """A loaded host: each frame is handled just as the next arrives, so pump() never sees an empty queue. The
+    heartbeats (the firmware's own timer) still go out every period: the daemon does not see the nodes silent
+    (nodeK_heartbeat) while their Feedback flows."""
+
+    class EndlessSyncs(can.BusABC):
+        def __init__(self):
+            self.tick, self.sent = 0, []
+            super().__init__(channel="endless")
+
+        def send(self, m, timeout=None):
+            self.sent.append((self.t[0], m))
+
+        def _recv_internal(self, timeout):
+            self.tick += 1
+            return fp.to_can_message(fp.Sync(self.tick & 0xFFFF)), False
+
+    bus = EndlessSyncs()
+    t = [0.0]
+    bus.t = t
+
+    def now_fn():
+        t[0] += 0.01  # one frame per period, always one more waiting
+        return t[0]
+
+    nodes = VirtualNodes(paper, Plant(paper), bus, sync_timeout=None)
+    nodes.pump(0.0, max_frames=300, now_fn=now_fn)  # 3 s of frames in one drain
+    hb = [ts for ts, m in bus.sent if fp.frame_kind(m.arbitration_id)[0] == "Heartbeat" and
+          fp.frame_kind(m.arbitration_id)[1] == paper.node_ids[0]]
+    assert len(hb) >= 25, hb  # 10 Hz over 3 s (before: one, at the end of the drain)
+    assert max(b - a for a, b in zip(hb, hb[1:])) <= 0.15
+    bus.shutdown()
