@@ -236,10 +236,12 @@ class CanLink:
         rows = []
         for i, nid in enumerate(self.node_ids):
             heard = rx.node_version[i] is not None
-            fb = float(now - rx.last_fb[i]) if math.isfinite(rx.phi[i]) else math.inf  # NaN: never a Feedback
+            # NaN: never a Feedback. An age is never negative: a status query that took its `now` before the
+            # tick that read the frame (the loop thread ran in between) would say -50 ms
+            fb = max(0.0, float(now - rx.last_fb[i])) if math.isfinite(rx.phi[i]) else math.inf
             rows.append({"node": int(nid), "segment": i + 1, "bus": where.get(nid, self._chan or sec.channel),
                          "state": rx.node_state[i], "protocol_version": rx.node_version[i],
-                         "heartbeat_age_s": round(float(now - rx.last_hb[i]), 4) if heard else None,
+                         "heartbeat_age_s": round(max(0.0, float(now - rx.last_hb[i])), 4) if heard else None,
                          "feedback_age_s": round(fb, 4) if math.isfinite(fb) else None,
                          "error_code": int(rx.node_error[i]),
                          "faults": fault_names(rx.node_faults[i]) if rx.node_faults[i] else "",

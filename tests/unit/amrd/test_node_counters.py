@@ -138,3 +138,22 @@ def test_amrctl_nodes_of_an_older_daemon_without_counters_shows_dashes():
     old = {k: v for k, v in ROW.items() if k not in COUNTERS}
     line = cells(rows_text([old])[1])
     assert line[8:] == ["-"] * 7
+
+
+def test_node_ages_are_never_negative():
+    """A status query whose `now` was taken before the tick that read the frames (the loop ran in between):
+    the ages say 0, not -50 ms."""
+    b = make_build("dual-n8")
+    bus = ScriptedBus()
+    link = CanLink(b, bus=bus)
+    link.open(0.0)
+    nodes = [fp.NodeStateMachine(i + 1, sum(1 for j in b.wheel_axis if j == i)) for i in range(b.n)]
+    try:
+        link.write(cmd(b), 0, 1.0)
+        deliver(bus, nodes, 1.0)
+        answer(bus, nodes, time.time())
+        link.read(1.05)
+        rows = link.node_table(1.0)
+    finally:
+        link.close()
+    assert all(r["feedback_age_s"] == 0.0 and r["heartbeat_age_s"] == 0.0 for r in rows), rows[0]
