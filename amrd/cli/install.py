@@ -253,7 +253,8 @@ def install_command(args) -> int:
         if prefix == Path("/"):
             ensure_user(args.dry_run)
         else:
-            print("user   (not created under --prefix)")
+            print("user   amrd not created under --prefix (the install on the robot, as root and without "
+                  "--prefix, creates it)")
         apply(items, prefix, args.dry_run)
         print(next_steps(prefix, name))
     except BrokenPipeError:  # stdout closed by its reader: quiet_pipe ends the process

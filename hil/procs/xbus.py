@@ -130,6 +130,7 @@ class AgeTap:
 
     def __init__(self, bus, ids, ring_size: int = 65536):
         self._bus = bus
+        self.wrapped = bus  # what a CAN trace names the frames by (amrd.io.can.trace.CanTrace.attach)
         self._ids = frozenset(int(i) for i in ids)
         self.ages = Ring(ring_size)
 

@@ -25,6 +25,8 @@ def test_dry_run_writes_nothing(tmp_path):
 def test_prefix_install_files_and_unit_verifies(tmp_path):
     r = amrd("install-service", "--prefix", str(tmp_path), "--build", "snake-n8")
     assert r.returncode == 0, r.stderr
+    # the system user line says which user and who creates it (it read "user   (not created under --prefix)")
+    assert "user   amrd not created under --prefix" in r.stdout and "creates it" in r.stdout
     unit = tmp_path / "etc/systemd/system/amrd.service"
     text = unit.read_text()
     exe = Path(sys.executable).parent / "amrd"
