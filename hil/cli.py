@@ -312,6 +312,18 @@ def _scenario_cmd(args) -> int:
     return _judge(args, sc, m)
 
 
+def report_line(r: dict) -> str:
+    """What one run wrote into --report: `--compare` runs write into the same folder, so the line says whose
+    files they are (it said "(8 files)" then "(9 files)" of one folder that holds 17)."""
+    rep = r["report"]
+    who = f" of the {r['controller']} run" if r.get("controller") else ""
+    base = r.get("baseline")
+    if base:
+        who = f" of the {base} baseline"
+    n = len(rep["files"])
+    return f"report: {rep['dir']} ({n} file{'' if n == 1 else 's'}{who})"
+
+
 def _print_result(args, m: dict) -> None:
 
     if args.json:
@@ -321,7 +333,7 @@ def _print_result(args, m: dict) -> None:
     for r in results + ([m["grounded"]] if "grounded" in m else []):
         print(_summary_line(r))
         if "report" in r:
-            print(f"report: {r['report']['dir']} ({len(r['report']['files'])} files)")
+            print(report_line(r))
     if "jump_ratio" in m:
         print("previous / smooth joint-rate jump: "
               + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))

@@ -207,3 +207,11 @@ def test_serve_keeps_the_can_trace():
                      can_trace="session.log")
     opts = serve_options(args)
     assert opts.can_trace == "session.log" and opts.serve and opts.clock == "realtime"
+
+
+def test_compare_report_lines_say_whose_files():
+    from hil.cli import report_line
+
+    smooth = {"controller": "smooth", "report": {"dir": "out/demo", "files": ["a"] * 8}}
+    assert report_line(smooth) == "report: out/demo (8 files of the smooth run)"
+    assert report_line({"report": {"dir": "out/x", "files": ["a"]}}) == "report: out/x (1 file)"
