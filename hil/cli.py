@@ -6,7 +6,7 @@
   amr-hil run --serve [--listen tcp/127.0.0.1:PORT] [--duration S] [--scenario ...]
                                     the simulated robot waits for an operator (amrctl), real time
   amr-hil soak  [--minutes N] [--scenario ...] [--bus ...] [--nodes thread|process] [--json]
-  amr-hil commission [--build NAME|FILE] [--miswire SPEC] [--no-pose] [--json]
+  amr-hil commission [--build NAME|FILE] [--miswire SPEC] [--no-pose] [--plant xm430|ideal] [--json]
                                     amrctl's commissioning against a (mis)wired simulated robot
   amr-hil fleet [--robots N] [--scenario ...] [--duration S] [--rate HZ] [--one-process] [--router ENDPOINT]
                 [--router-outage T:D] [--json]
@@ -93,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="bring-up faults, e.g. swap:2/3,invert:4,offset:5/0.05,wheel:6,slow_pitch:7/0.3,missing:8,"
                          "version:8/2 (segments 1..n; hil/world/miswire.py)")
     cm.add_argument("--no-pose", action="store_true", help="commission without the pose stream")
+    cm.add_argument("--plant", default="xm430", choices=("xm430", "ideal"),
+                    help="the plant's preset (hil/world/plant_params.py): xm430 catalogue actuators with their gear "
+                         "play (default), ideal the ideal servos")
     cm.add_argument("--json", action="store_true", help="print the report as one JSON object")
     return p
 
@@ -489,7 +492,7 @@ def _commission(args) -> int:
     except (ConfigError, MiswireError) as e:
         print(f"amr-hil commission: {e}", file=sys.stderr)
         return 2
-    out = commission(b, mis, pose=not args.no_pose)
+    out = commission(b, mis, pose=not args.no_pose, preset=args.plant)
     if args.json:
         print(json.dumps(out, default=float))
     else:

@@ -4,8 +4,11 @@ Which node drives which joint: Feedback cannot tell (a node reads the encoder of
 pose can. With the other joints held and the wheels grounded, turning joint p by dphi turns the head by
 -c_p dphi, c_p in [0, 1] falling with p (the part ahead of the joint grows, the part behind shrinks: the head
 follows less), and it turns about a point a distance d_p behind the head tip (d_0 = l: the head alone). Nodes
-are ordered by c (ties within C_TIE by d); nodes whose joint does not reach the head (c < C_MIN) cannot be
-placed and keep the build's order, reported as unverified when they are not where the build puts them.
+are ordered by c (ties within C_TIE by d; a tie that d cannot break either is reported ambiguous); nodes whose
+joint does not reach the head cannot be placed and keep the build's order, reported as unverified when they are
+not where the build puts them. A joint reaches the head (`reaches_head`) when c >= C_MIN and the head turned by
+more than PLAY_FACTOR x the largest motion of the held joints: those turn within their gear play as the chain
+is pushed, and the head turns with that play; a response not well above it is play, not the joint.
 
 The head's sense of rotation also gives the true joint direction (yaw_motor_sign); the Feedback's sense the
 product of motor and encoder signs (so yaw_sign = sign(Feedback) x yaw_motor_sign). Without a pose a
@@ -21,7 +24,9 @@ import math
 import firmware_protocol as fp
 
 C_MIN = 0.05  # head rotation / joint excursion below which a joint does not reach the head
+PLAY_FACTOR = 2.0  # a head rotation counts only above this many times the held joints' motion (their play)
 C_TIE = 0.05  # head responses closer than this are ordered by their pivot distance
+D_TIE = 0.25  # ... and pivots closer than this fraction of a link (2 l) cannot order them (ambiguous)
 INFO_KINDS = ("not_tested",)  # findings that are not faults of the robot
 OFFSET_REPORT_RAD = 0.005  # a zero offset above this is a finding (it is calibrated in any case)
 
@@ -30,18 +35,31 @@ def _sign(x: float) -> int:
     return 1 if x >= 0 else -1
 
 
-def node_order(build, segments: dict) -> tuple[list[int] | None, list[int]]:
-    """(measured node id per leading segment, nodes that could not be placed) from the head responses.
-    None when there is no pose."""
+def reaches_head(sm) -> bool:
+    """Whether joint sm's head response places it: the head turned by at least C_MIN x the joint's excursion
+    AND by more than PLAY_FACTOR x the largest motion of the joints that were held (`others_moved`). A held
+    joint turns within its gear play as the chain is pushed (and a rolled wheel through its play): the head
+    turns with that play too, so a response not well above it says nothing about the joint under test."""
+    if sm.head_dtheta is None or not math.isfinite(sm.yaw_cmd) or sm.yaw_cmd == 0:
+        return False
+    dtheta = abs(sm.head_dtheta)
+    return dtheta >= C_MIN * abs(sm.yaw_cmd) and dtheta > PLAY_FACTOR * abs(sm.others_moved)
+
+
+def node_order(build, segments: dict) -> tuple[list[int] | None, list[int], list[tuple[int, int]]]:
+    """(measured node id per leading segment, nodes that could not be placed (`reaches_head` false), pairs of
+    adjacent placed nodes whose order is ambiguous) from the head responses. None when there is no pose.
+    Ordered by c = head rotation / joint excursion (falling towards the tail); within C_TIE in c the nearer
+    pivot is the joint nearer the head; pivots within D_TIE x 2 l cannot tell: that pair is ambiguous."""
     scored = []
     unplaced = []
     for nid, sm in segments.items():
         if sm.head_dtheta is None or not math.isfinite(sm.yaw_cmd) or sm.yaw_cmd == 0:
-            return None, list(segments)
-        c = abs(sm.head_dtheta) / abs(sm.yaw_cmd)
-        if c < C_MIN:
+            return None, list(segments), []
+        if not reaches_head(sm):
             unplaced.append(nid)
             continue
+        c = abs(sm.head_dtheta) / abs(sm.yaw_cmd)
         d = abs(sm.head_dlat / sm.head_dtheta)
         scored.append((c, d, nid))
     scored.sort(key=lambda s: -s[0])
@@ -51,7 +69,9 @@ def node_order(build, segments: dict) -> tuple[list[int] | None, list[int]]:
             a, b = scored[j], scored[j + 1]
             if a[0] - b[0] < C_TIE and b[1] < a[1]:
                 scored[j], scored[j + 1] = b, a
-    return [s[2] for s in scored], unplaced
+    d_tie = D_TIE * 2.0 * build.l
+    ambiguous = [(a[2], b[2]) for a, b in zip(scored, scored[1:]) if a[0] - b[0] < C_TIE and b[1] - a[1] < d_tie]
+    return [s[2] for s in scored], unplaced, ambiguous
 
 
 class _Findings:
@@ -86,18 +106,27 @@ def _check_discovery(b, result, find: _Findings) -> None:
                                      f"{speaks} (update its firmware or can.fd)", None, nid, d["version"], False)
 
 
-def _node_mapping(b, segs: dict, find: _Findings) -> list[int]:
-    """The node id driving each segment: measured from the head responses where they reach the head,
-    the build's order otherwise."""
+def _node_mapping(b, segs: dict, find: _Findings) -> tuple[list[int], list[int]]:
+    """(the node id driving each segment, the nodes not placed by the pose): measured from the head responses
+    where they reach the head, the build's order otherwise."""
     n = b.n
     exp_ids = list(b.node_ids)
     mapping = list(exp_ids)
-    order, _unplaced = node_order(b, segs) if segs else (None, [])
+    order, unplaced, ambiguous = node_order(b, segs) if segs else (None, [], [])
+    d_tie = D_TIE * 2.0 * b.l
     if order is None:
         if segs:
             find("mapping_unchecked", "node mapping not checked: no pose stream (Feedback cannot tell which joint "
                                       "a node moves)", resolved=False)
-        return mapping
+        return mapping, list(segs)
+    for a, c in ambiguous:  # a pair the pose cannot order: reported; the build's order if it holds the build's slots
+        pa, pc = order.index(a), order.index(c)
+        if {a, c} == {exp_ids[pa], exp_ids[pc]}:
+            order[pa], order[pc] = exp_ids[pa], exp_ids[pc]
+        find("mapping_ambiguous", f"segments {pa + 1}/{pc + 1}: nodes {order[pa]} and {order[pc]} turn the head alike "
+                                  f"(head responses within {C_TIE:g} and pivots within {d_tie:.3f} m): their order "
+                                  f"is not measured, taken as {order[pa]}, {order[pc]} (check by hand)",
+             pa + 1, order[pa], [order[pa], order[pc]], resolved=False)
     for pos, nid in enumerate(order):
         mapping[pos] = nid
     rest = [nid for nid in exp_ids if nid not in order]
@@ -113,7 +142,7 @@ def _node_mapping(b, segs: dict, find: _Findings) -> list[int]:
     for i, (e, f) in enumerate(zip(exp_ids, mapping)):
         if e != f:
             find("swapped_ids", f"segment {i + 1}: driven by node {f}, the build says node {e}", i + 1, f, f)
-    return mapping
+    return mapping, unplaced
 
 
 def _yaw(i: int, nid: int, sm, find: _Findings) -> tuple[int, int, float, float | None]:
@@ -125,10 +154,12 @@ def _yaw(i: int, nid: int, sm, find: _Findings) -> tuple[int, int, float, float 
     if not 0.5 < abs(k_fb) < 1.5:
         find("yaw_gain", f"segment {i + 1}: node {nid}'s encoder moved {sm.yaw_fb:+.4f} rad for a commanded "
                          f"{sm.yaw_cmd:.4f} rad (blocked joint or wrong encoder scale)", i + 1, nid, k_fb, False)
-    mot = _sign(-sm.head_dtheta) if c is not None and c >= C_MIN else None
+    mot = _sign(-sm.head_dtheta) if reaches_head(sm) else None
     if mot is None and k_fb < 0:
+        why = ("needs the pose stream" if c is None else
+               "its head response is below the held joints' play, so the pose cannot tell")
         find("yaw_sign_ambiguous", f"segment {i + 1}: node {nid}'s encoder reads against its command: a reversed "
-                                   f"encoder or a reversed motor (needs the pose stream, or check by hand)",
+                                   f"encoder or a reversed motor ({why}; check by hand)",
              i + 1, nid, k_fb, False)
     mot = mot or 1
     enc = _sign(k_fb) * mot
@@ -198,7 +229,7 @@ def analyse(build, result) -> dict:
     find = _Findings()
     _check_discovery(b, result, find)
     disc, segs = result.discovered, result.segments
-    mapping = _node_mapping(b, segs, find)
+    mapping, unplaced = _node_mapping(b, segs, find)
 
     seg_of = {nid: i for i, nid in enumerate(mapping)}
     for nid, d in disc.items():
@@ -234,7 +265,8 @@ def analyse(build, result) -> dict:
         for note in sm.notes:
             find("not_tested", f"segment {i + 1}: {note}", i + 1, nid)
         row.update({"yaw_offset_rad": round(sm.rest_yaw, 4), "yaw_feedback_gain": round(k_fb, 3),
-                    "head_response": None if c is None else round(float(c), 3), "yaw_sign": enc, "yaw_motor_sign": mot,
+                    "head_response": None if c is None else round(float(c), 3),
+                    "placed_by_pose": nid not in unplaced, "yaw_sign": enc, "yaw_motor_sign": mot,
                     "wheels": wl, "lift_s": sm.lift_s, "ground_s": sm.ground_s, "pitch_expected_s": T})
         table.append(row)
 

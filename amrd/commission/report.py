@@ -28,6 +28,11 @@ def text(out: dict) -> str:
                      f"{r['wheels_found']!s:<9}  {r['version']!s:>3}  {r['yaw_offset_rad']:+13.4f}  "
                      f"{r['yaw_feedback_gain']:7.3f}  {head:>4}  {r['yaw_sign']:+d}/{r['yaw_motor_sign']:+d}         "
                      f"{ws:<11}  {lift}/{gnd} ({r['pitch_expected_s']:g})")
+    kept = [str(r["segment"]) for r in out["table"] if r.get("placed_by_pose") is False and r.get("head_response")
+            is not None]
+    if kept:  # with a pose: joints whose head response is below C_MIN or within the held joints' play
+        lines.append(f"segments {', '.join(kept)}: head response too small to place them (below the minimum or "
+                     f"within the held joints' play): their nodes are taken where the build puts them")
     lines.append("findings:" if out["findings"] else "findings: none")
     for f in out["findings"]:
         lines.append(f"  - [{f['kind']}] {f['text']}")

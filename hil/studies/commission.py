@@ -19,13 +19,21 @@ from amrd.commission.procedure import MotionLimits, Procedure
 from hil.world.miswire import Miswire
 from hil.world.nodes import VirtualNodes
 from hil.world.plant import Plant, PlantParams
+from hil.world.plant_params import PRESETS
 from hil.run.rig import open_buses
 from amrd import payloads
 
 
-def commission(build, miswire: Miswire, pose: bool = True, limits: MotionLimits | None = None) -> dict:
-    """Run the procedure; -> the analysis (findings, table, calibration) plus the raw `result`."""
-    plant = Plant(build, PlantParams(**miswire.plant_changes()), w0=(0.0, 0.0, math.pi))
+def plant_for(miswire: Miswire, preset: str = "xm430") -> PlantParams:
+    """The plant of preset `preset` (hil.world.plant_params.PRESETS) with this miswiring's changes."""
+    return PRESETS[preset](**miswire.plant_changes())
+
+
+def commission(build, miswire: Miswire, pose: bool = True, limits: MotionLimits | None = None,
+               preset: str = "xm430") -> dict:
+    """Run the procedure on the plant `preset`; -> the analysis (findings, table, calibration) plus the raw
+    `result`."""
+    plant = Plant(build, plant_for(miswire, preset), w0=(0.0, 0.0, math.pi))
     bus_m, bus_n = open_buses("virtual", fd=bool(build.can.fd), buses=build.can.buses)  # FD, several buses
     try:
         nodes = VirtualNodes(build, plant, bus_n, miswire=miswire, sync_timeout=None)
@@ -42,6 +50,7 @@ def commission(build, miswire: Miswire, pose: bool = True, limits: MotionLimits 
         out = analysis.analyse(build, res)
         out["result"] = res.to_dict()
         out["miswire"] = miswire.spec
+        out["plant"] = preset
         out["final"] = {"node_states": [s.name for s in nodes.states()],
                         "lifted": [bool(x) for x in plant.lift_req], "phi": [float(x) for x in plant.phi()]}
         return out
@@ -58,14 +67,14 @@ class RealtimeRobot:
     manager (the threads stop and the bus and session close on exit)."""
 
     def __init__(self, build, miswire: Miswire, channel: str, pose_endpoint: str | None = None,
-                 robot: str = "amr1", pose_hz: float = 100.0, max_s: float = 120.0):
+                 robot: str = "amr1", pose_hz: float = 100.0, max_s: float = 120.0, preset: str = "xm430"):
         import threading
 
         self.build, self.mis, self.channel = build, miswire, channel
         self.pose_endpoint, self.robot, self.pose_hz, self.max_s = pose_endpoint, robot, pose_hz, max_s
         self.lock = threading.Lock()
         self.stop = threading.Event()
-        self.plant = Plant(build, PlantParams(**miswire.plant_changes()), w0=(0.0, 0.0, math.pi))
+        self.plant = Plant(build, plant_for(miswire, preset), w0=(0.0, 0.0, math.pi))
         self.bus = self.session = None
         self.threads: list = []
         self.syncs = 0

@@ -3,8 +3,10 @@
 VelocityLoops  n rate servos (yaw joints, or wheel motors): the motor rate r follows the command c as a
                first-order loop, dr = clamp(2 pi f_b (c - r) h, +-a_max h), |r| <= rate_max; between the
                motor and the output a play of width b. Wheel motors: the motor-side gap g moves by r h within
-               [-b/2, b/2] and the wheel is driven only while the gap is closed (at +-b/2); while the motor
-               crosses the play the wheel rolls freely. Yaw servos (`drive`): inside the play (|out - m| < b/2,
+               [-b/2, b/2] and the wheel is driven only while the gap is closed (at +-b/2); inside the play
+               the wheel rolls freely, and its rolling moves the gap too (by -rolling rate x h): a wheel
+               whose motor holds still, rolled by the chain, turns through its play (at most b) and is then
+               held by its motor's loop. Yaw servos (`drive`): inside the play (|out - m| < b/2,
                m the motor angle) the joint is free (it moves as the chain on its wheels moves it); at its
                edge the motor drives it at r, and holds it there against outside torques.
 Encoders       the output angle and rate as the node reads them: quantised to 2 pi / counts, `latency_s` old
@@ -33,7 +35,10 @@ class VelocityLoops:
         self.engaged = np.ones(n, dtype=bool)
         self.motor_angle: np.ndarray | None = None  # `drive`: the motor's angle, from the output's at the start
 
-    def step(self, cmd: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, cmd: np.ndarray, h: float, out_rate: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """`out_rate` (n,): the rate the outputs turn at (a wheel rolled by the chain); None: at rest. The gap
+        is the motor's angle less its output's: it moves by (r - out_rate) h, so an output turned from
+        outside crosses its play and is then held by its motor's loop."""
         p = self.p
         c = cmd if math.isinf(p.rate_max) else np.minimum(np.maximum(cmd, -p.rate_max), p.rate_max)
         if self.ideal:
@@ -49,7 +54,8 @@ class VelocityLoops:
         half = 0.5 * p.backlash_rad
         if half == 0.0:
             return self.rate, self.engaged
-        self.gap = np.minimum(np.maximum(self.gap + self.rate * h, -half), half)
+        moved = self.rate if out_rate is None else self.rate - out_rate
+        self.gap = np.minimum(np.maximum(self.gap + moved * h, -half), half)
         return self.rate, np.abs(self.gap) >= half * (1.0 - 1e-9)  # crossing the play: the output is free
 
     def drive(self, output: np.ndarray, stalled: np.ndarray, h: float,

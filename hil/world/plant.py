@@ -306,7 +306,11 @@ class Plant:
             if last_torque is None or torque[i] != last_torque[i]:
                 m.max_force = float(torque[i])
         self._motor_set = (rate.copy(), torque)
-        self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h)
+        # a wheel inside its play (its servo on) is rolled by the chain: that closes the play, then the loop holds
+        # it; an engaged wheel, or one whose servo is off, moves its gap by the motor's rate alone
+        inside = ~(self.wheel_free | self.wheel_engaged)
+        out_rate = self.wheel_room.rolling_rates(inside) if inside.any() else None
+        self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h, out_rate)
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 
     def _accumulate_slip(self, dt: float) -> None:

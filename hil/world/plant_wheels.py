@@ -107,6 +107,18 @@ class WheelContacts:
         P = np.array(poses)[self.axis]
         return np.column_stack((P[:, 0] - P[:, 3] * self.lateral, P[:, 1] + P[:, 2] * self.lateral))
 
+    def rolling_rates(self, which: np.ndarray) -> np.ndarray:
+        """(n_w,): the rate each active wheel in `which` (n_w,) bool rolls at, from its link's motion at the
+        wheel (-v . e(theta) / r_w: the sign of the motor rate that would move it so); 0 for the others."""
+        out = np.zeros(len(self.active))
+        for k in np.flatnonzero(which):
+            wh = self.active[k]
+            body = self.links[wh.axis]
+            v = body.velocity_at_local_point(wh.local)
+            a = body.angle
+            out[k] = -(v.x * math.cos(a) + v.y * math.sin(a)) / self.r_w
+        return out
+
     def reanchor(self, poses, force: np.ndarray, ground_rate: np.ndarray, free: np.ndarray) -> None:
         """Move every constraint to its wheel; force (K,) the friction limit mu N_c of each contact,
         ground_rate (n_w,) the rate at which each driven wheel turns the ground, free (n_w,) its servo off."""

@@ -49,7 +49,6 @@ def test_yaw_offset_measured_within_10_mrad():
     assert [x["segment"] for x in f] == [5] and abs(f[0]["value"] - 0.05) < 0.01
 
 
-@pytest.mark.xfail(reason="commissioning on the xm430 plant: false findings (a stopped wheel free in its play, joints 6-8 placed by head responses below the held joints' play); fixed on a branch not merged yet", strict=False)
 def test_reversed_wheel_found():
     out = run("wheel:6")
     assert kinds(out) == {("wheel_direction", 6)}
@@ -101,7 +100,6 @@ def test_start_refused_on_unverified_calibration_unless_forced():
         validate_command("start", {"force": 1}, None)
 
 
-@pytest.mark.xfail(reason="commissioning on the xm430 plant: false findings (a stopped wheel free in its play, joints 6-8 placed by head responses below the held joints' play); fixed on a branch not merged yet", strict=False)
 def test_missing_node_skips_the_wheel_tests_it_invalidates():
     """A node that does not answer holds the robot: the wheels that then did not move it are not tested
     (with that reason), not six wheel_no_motion findings."""
