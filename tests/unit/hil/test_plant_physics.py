@@ -139,6 +139,37 @@ def test_velocity_loop_bandwidth_acceleration_and_play():
     assert engaged[99] and not any(engaged[101:109]) and engaged[112]  # 10 ms to cross 0.01 rad at 1 rad/s
 
 
+def test_an_output_turned_from_outside_crosses_its_play_then_is_held():
+    """A motor holding still whose output is turned (a wheel rolled by the chain) is free only within its play:
+    after b / out_rate the gap closes and the loop holds the output."""
+    h = 1e-3
+    play = VelocityLoops(1, LoopParams(backlash_rad=0.01))
+    engaged = [bool(play.step(np.array([0.0]), h, np.array([1.0]))[1][0]) for _ in range(8)]
+    assert not any(engaged[:4]) and engaged[-1]  # from the middle of the play: b/2 = 5 ms at 1 rad/s
+    assert play.gap[0] == pytest.approx(-0.005)
+    still = VelocityLoops(1, LoopParams(backlash_rad=0.01))
+    assert not any(bool(still.step(np.array([0.0]), h)[1][0]) for _ in range(50))  # nothing turns it: it stays
+
+
+@pytest.mark.parametrize("preset", ["xm430", "ideal"])
+def test_held_wheels_stop_the_robot_after_their_play_free_ones_let_it_roll(paper, preset):
+    """One wheel driven at 3 rad/s for 0.3 s: with the other wheels' servos on and commanded 0 the robot moves at
+    most about their play (r_w b / 2, plus slip), with their servos off it rolls about w t r_w."""
+    params = PlantParams() if preset == "xm430" else PlantParams.ideal()
+    moved = {}
+    for free in (False, True):
+        p = Plant(paper, params)
+        w0 = p.w().copy()
+        for k in range(1, paper.n_w):
+            p.set_wheel_free(k, free)
+        p.set_wheel_rate(0, 3.0)
+        for _ in range(30):
+            p.step(0.01)
+        moved[free] = float(np.hypot(*(p.w()[:2] - w0[:2])))
+    assert moved[False] < paper.r_w * params.wheel.backlash_rad + 1e-4
+    assert moved[True] > 0.5 * 3.0 * 0.3 * paper.r_w
+
+
 def test_encoders_quantise_and_lag():
     e = Encoders(LoopParams(counts_per_rev=4096, latency_s=0.002))
     a, r = e.read(0.1, 2.0)
