@@ -55,6 +55,30 @@ def test_reversed_wheel_found():
     assert out["calibration"]["wheel_sign"][5] == -1
 
 
+def test_reversed_yaw_servos_found_not_ambiguous():
+    """Joint 1 and joint 6 reversed: both are placed by the head (joint 6 reversed turns the head well above
+    the held joints' play) and found as reversed servos, their encoders right, no node order in doubt."""
+    out = run("motor:1,motor:6")
+    assert kinds(out) == {("yaw_motor_sign", 1), ("yaw_motor_sign", 6)}, out["findings"]
+    cal = out["calibration"]
+    assert cal["verified"] and cal["node_ids"] == list(B.node_ids)
+    assert cal["yaw_motor_sign"] == [-1, 1, 1, 1, 1, -1, 1, 1] and cal["yaw_sign"] == [1] * 8
+
+
+@pytest.mark.parametrize("preset", ["xm430", "ideal"])
+def test_each_miswiring_found_exactly_on_either_plant(preset):
+    """The documented miswiring: exactly its five findings, and its calibration, on the realistic plant (gear
+    play in every servo and wheel) and on the ideal one."""
+    out = commission(B, miswire.parse("swap:2/3,invert:4,offset:5/0.05,wheel:6", B.n), preset=preset)
+    assert out["plant"] == preset
+    assert kinds(out) == {("swapped_ids", 2), ("swapped_ids", 3), ("yaw_encoder_sign", 4), ("yaw_offset", 5),
+                          ("wheel_direction", 6)}, out["findings"]
+    cal = out["calibration"]
+    assert cal["verified"] and cal["node_ids"] == [1, 3, 2, 4, 5, 6, 7, 8]
+    assert cal["yaw_sign"] == [1, 1, 1, -1, 1, 1, 1, 1] and cal["yaw_motor_sign"] == [1] * 8
+    assert cal["wheel_sign"] == [1, 1, 1, 1, 1, -1, 1, 1] and abs(cal["yaw_offset_rad"][4] - 0.05) < 0.01
+
+
 def test_slow_pitch_measured_within_20_ms():
     out = run("slow_pitch:7/0.3")
     f = [f for f in out["findings"] if f["kind"] == "pitch_time"]
