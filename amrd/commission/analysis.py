@@ -157,7 +157,8 @@ def _yaw(i: int, nid: int, sm, find: _Findings) -> tuple[int, int, float, float 
     mot = _sign(-sm.head_dtheta) if reaches_head(sm) else None
     if mot is None and k_fb < 0:
         why = ("needs the pose stream" if c is None else
-               "its head response is below the held joints' play, so the pose cannot tell")
+               "the head barely turns with it (below the minimum or within the held joints' play), so the pose "
+               "cannot tell")
         find("yaw_sign_ambiguous", f"segment {i + 1}: node {nid}'s encoder reads against its command: a reversed "
                                    f"encoder or a reversed motor ({why}; check by hand)",
              i + 1, nid, k_fb, False)
