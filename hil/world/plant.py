@@ -70,8 +70,6 @@ class Plant:
         self.t = 0.0
         self._dt = 1.0 / float(p.substep_hz)
         self._carry = 0.0  # time asked for but not yet stepped (< one substep) [s]
-        self._support_dt = 1.0 / float(p.support_hz)
-        self._support_due = 0.0  # plant time of the next support solve [s]
         self.space = sp = pymunk.Space()
         sp.gravity = (0.0, 0.0)
         sp.iterations = int(p.iterations)
@@ -355,24 +353,23 @@ class Plant:
         """Advance dt seconds in fixed substeps of h = 1/substep_hz. A remainder shorter than h is carried to
         the next call: the plant's time `t` stays within one substep of its caller's, and a burst of calls a
         few microseconds apart (a real-time caller working off a backlog) costs no substeps at all. The
-        contact loads and the support margin are recomputed every 1/support_hz of plant time (the body bends
-        and a grip fades slowly against it)."""
+        contact loads and the support margin are recomputed at the first substep of a call and at every substep
+        in which a pitch moves (a grip fading under its axis' load; the body bends slowly)."""
         self._carry += dt
         k = int(self._carry * self.p.substep_hz + 1e-6)
         if k <= 0:
             return
         h = self._dt
         self._carry = max(0.0, self._carry - k * h)
-        for _ in range(k):
+        for j in range(k):
             moving = self.pitch.step(self.lift_req, self.axis_load, h)
             if moving:
                 self._sample["transition"] = True
             self.obst.update(self.t, h, self._shift)
             self._actuate(h)
             self._poses = self.wheel_room.poses()
-            if self.t >= self._support_due:
+            if moving or j == 0:
                 self._support()
-                self._support_due = self.t + self._support_dt - 1e-9
             self._reanchor()
             if self.tipped:
                 self._freeze()

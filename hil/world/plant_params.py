@@ -62,7 +62,6 @@ GEARMOTOR_WHEEL = LoopParams(bandwidth_hz=10.0, accel_max=200.0, rate_max=450.0 
 class PlantParams:
     mu: float = 0.8
     substep_hz: float = 1000.0
-    support_hz: float = 200.0  # contact loads and support margin recomputed at this rate of plant time
     iterations: int = 20
     yaw_torque_nm: float = XM430_STALL_NM
     pitch_transition_s: float | None = None  # None: the build's limits.pitch_transition_s
@@ -104,8 +103,6 @@ SCHEMA = M({
     "mu": F("float", None, nullable=True, min=0.0, max=5.0, doc="wheel-ground friction coefficient"),
     "substep_hz": F("float", None, nullable=True, min=50.0, max=20000.0,
                     doc="physics substeps per second of plant time (fixed steps; a remainder carries over)"),
-    "support_hz": F("float", None, nullable=True, min=10.0, max=20000.0,
-                    doc="contact loads and support margin recomputed per second of plant time"),
     "iterations": F("int", None, nullable=True, min=1, max=200),
     "yaw_torque_nm": F("float", None, nullable=True, min=0.0, max=1000.0, doc="yaw servo torque limit [N·m]"),
     "pitch_transition_s": F("float", None, nullable=True, min=0.0, max=10.0,
