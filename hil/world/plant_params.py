@@ -101,7 +101,8 @@ SCHEMA = M({
     "preset": F("str", "xm430", choices=tuple(PRESETS), doc="xm430: catalogue actuators; ideal: ideal servos, "
                 "lever-rule loads, no tipping (every other key overrides the preset's value)"),
     "mu": F("float", None, nullable=True, min=0.0, max=5.0, doc="wheel-ground friction coefficient"),
-    "substep_hz": F("float", None, nullable=True, min=50.0, max=20000.0),
+    "substep_hz": F("float", None, nullable=True, min=50.0, max=20000.0,
+                    doc="physics substeps per second of plant time (fixed steps; a remainder carries over)"),
     "iterations": F("int", None, nullable=True, min=1, max=200),
     "yaw_torque_nm": F("float", None, nullable=True, min=0.0, max=1000.0, doc="yaw servo torque limit [N·m]"),
     "pitch_transition_s": F("float", None, nullable=True, min=0.0, max=10.0,
