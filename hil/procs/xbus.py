@@ -11,8 +11,12 @@ A record: the sender's `time.time()` when it sent the frame (the receiver's `msg
 measured on the receiving side include the hop between the processes), the arbitration id, flags (error /
 extended / remote / FD / bit-rate switch), the data length and up to 64 data bytes.
 
+`SocketBus.recv_nowait()` is the daemon's fast receive path (amrd.io.can.fastrx): one non-blocking read,
+no poll, and a light amrd.io.can.fastrx.RxFrame for a plain standard-id data frame (classic or FD; a
+can.Message, as recv gives, for the rest).
+
 `AgeTap` wraps any bus and keeps the age of selected frames when they are taken by the reader (the
-feedback age as the daemon's CAN link uses it).
+feedback age as the daemon's CAN link uses it), through recv() and recv_nowait() alike.
 """
 from __future__ import annotations
 
@@ -25,12 +29,14 @@ import can
 
 import firmware_protocol as fp
 from amrd.runtime.loop import Ring
+from amrd.io.can.fastrx import RxFrame, reader
 from amrd.io.can.multi import MultiBus
 from firmware_protocol.routing import Router
 import firmware_protocol
 
 _HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data length
 _ERR, _EXT, _RTR, _FD, _BRS = 1, 2, 4, 8, 16
+_HDR_SIZE = _HDR.size
 MAX_RECORD = _HDR.size + 64
 
 
@@ -94,6 +100,26 @@ class SocketBus(can.BusABC):
         self.received += 1
         return unpack(rec), False
 
+    def recv_nowait(self):
+        """The next frame waiting or None, without waiting (the CAN link's fast path, amrd.io.can.fastrx):
+        an RxFrame for a standard-id data frame (classic, or FD with or without bit-rate switch), the
+        can.Message recv() would give for the rest; the same errors as recv()."""
+        try:
+            rec = self.sock.recv(MAX_RECORD, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return None
+        except OSError as e:
+            raise can.CanOperationError(f"cross-process bus: receive failed: {e}") from None
+        if not rec:  # the other end closed
+            raise can.CanOperationError("cross-process bus: the other process closed its end")
+        self.received += 1
+        stamp, arb, flags, n = _HDR.unpack_from(rec)
+        if not flags:
+            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:_HDR_SIZE + n], "xproc")
+        if flags & _FD and not flags & (_ERR | _EXT | _RTR):
+            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:_HDR_SIZE + n], "xproc", True, bool(flags & _BRS))
+        return unpack(rec)
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         rec = pack(msg, time.time())
         try:
@@ -132,9 +158,17 @@ class AgeTap:
         self._bus = bus
         self._ids = frozenset(int(i) for i in ids)
         self.ages = Ring(ring_size)
+        self._take = reader(bus)  # the wrapped bus's fast path (its recv_nowait, or its recv(timeout=0.0))
 
     def recv(self, timeout=None):
         m = self._bus.recv(timeout)
+        if m is not None and m.arbitration_id in self._ids and m.timestamp:
+            self.ages.add(max(0.0, time.time() - m.timestamp))
+        return m
+
+    def recv_nowait(self):
+        """The wrapped bus's next frame or None (amrd.io.can.fastrx), timed as recv() times it."""
+        m = self._take()
         if m is not None and m.arbitration_id in self._ids and m.timestamp:
             self.ages.add(max(0.0, time.time() - m.timestamp))
         return m

@@ -69,6 +69,62 @@ def test_age_tap_times_only_the_selected_ids():
         y.shutdown()
 
 
+_FIELDS = ("arbitration_id", "dlc", "is_fd", "is_error_frame", "is_remote_frame", "is_extended_id", "timestamp",
+           "channel", "bitrate_switch", "error_state_indicator", "is_rx")
+
+
+def test_socket_bus_recv_nowait_gives_what_recv_gives():
+    """The CAN link's fast path (amrd.io.can.fastrx) on this bus: the same fields as recv() for plain,
+    FD (with and without BRS), error, extended and remote frames; a light RxFrame for the plain ones."""
+    from amrd.io.can.fastrx import RxFrame, reader
+
+    sent = [can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False),
+            can.Message(arbitration_id=0x701, data=b"", is_extended_id=False),
+            can.Message(arbitration_id=0x281, data=bytes(range(16)), is_fd=True, bitrate_switch=True, is_extended_id=False),
+            can.Message(arbitration_id=0x281, data=bytes(12), is_fd=True, is_extended_id=False),
+            can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8), is_extended_id=False),
+            can.Message(arbitration_id=0x18FF1234, data=b"\x01", is_extended_id=True),
+            can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=0, is_extended_id=False)]
+    x, y = _pair()
+    try:
+        assert reader(y) == y.recv_nowait
+        assert y.recv_nowait() is None  # nothing waiting: no wait either
+        t0 = time.time()
+        for m in sent:
+            x.send(m)
+            x.send(m)
+        for m in sent:
+            fast, slow = y.recv_nowait(), y.recv(timeout=1.0)
+            assert t0 <= fast.timestamp <= slow.timestamp <= time.time()  # the sender's time of each copy
+            fast.timestamp = slow.timestamp
+            for f in _FIELDS:
+                assert getattr(fast, f) == getattr(slow, f), (m, f)
+            assert bytes(fast.data) == bytes(slow.data)
+            assert isinstance(fast, RxFrame) == (not (m.is_error_frame or m.is_extended_id or m.is_remote_frame))
+        assert y.recv_nowait() is None and y.received == 2 * len(sent)
+    finally:
+        x.shutdown()
+    with pytest.raises(can.CanOperationError, match="closed its end"):
+        y.recv_nowait()
+    y.shutdown()
+
+
+def test_age_tap_times_the_fast_path_too():
+    x, y = _pair()
+    tap = AgeTap(y, [0x200])
+    try:
+        x.send(can.Message(arbitration_id=0x200, data=b"\x00", is_extended_id=False))
+        x.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
+        time.sleep(0.02)
+        assert tap.recv_nowait().arbitration_id == 0x200
+        assert tap.recv_nowait().arbitration_id == 0x300
+        assert tap.recv_nowait() is None
+        assert len(tap.ages) == 1 and tap.ages.values()[0] >= 0.015
+    finally:
+        x.shutdown()
+        y.shutdown()
+
+
 def test_truth_block_round_trip_and_a_torn_copy_is_never_returned():
     fd = create(3)
     try:

@@ -64,6 +64,7 @@ import firmware_protocol as fp
 
 from amrd.build import calibration
 from amrd.runtime.ports import BusReading
+from amrd.io.can.fastrx import reader
 from amrd.io.can.guard import BusWatch, ForeignWatch, TxAccount, fault_names
 from amrd.io.can.rx import CanReceiver
 from amrd.io.can.setpoints import SetPointPipeline
@@ -137,6 +138,7 @@ class CanLink:
         self.buses = BusWatch([(c, [i for i, nid in enumerate(self.node_ids) if where.get(nid) == c])
                                for c in chans], channel or sec.channel)
         self._bus_state: dict = {}  # channel -> the backend's last reported can.BusState
+        self._take = self._take_of = None  # how read() takes the next frame (amrd.io.can.fastrx), of which bus
         self.rx.by_channel = self.buses.multi
 
     # ------------------------------------------------------------ lifecycle
@@ -214,7 +216,9 @@ class CanLink:
         bus = self._bus
         rx = self.rx
         if bus is not None:
-            rx.drain(bus, now)
+            if self._take_of is not bus:  # chosen once per bus (a trace logs python-can's Messages: its recv)
+                self._take, self._take_of = reader(bus, self._trace.logger is not None), bus
+            rx.drain(bus, now, self._take)
             self._poll_state(bus, now)
         faults = self._faults(now)
         events = self.sink.take()

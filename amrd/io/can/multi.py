@@ -6,7 +6,8 @@ merging the buses (round-robin, so a flooded bus does not starve the others; bou
 buses' file descriptors where every bus has one, else a poll every POLL_S), `msg.channel` = the bus a
 frame came on, and the own echoes of a bus that returns its own frames (dropped here, per bus: one frame
 sent on two buses comes back twice, which the link's single echo record could not match). Send errors
-name the channel. Nothing above changes:
+name the channel. recv_nowait() is the same round-robin through each bus's fast reader (amrd.io.can.fastrx,
+chosen once per bus), the CAN link's receive path. Nothing above changes:
 CanLink takes a MultiBus as it takes any python-can bus (amrd/io/can/setup.open_bus returns one when the
 build has `can.buses`); its guards (foreign master, bus-off, tx failures, rx overload, the trace) see every
 bus's frames with their channel.
@@ -14,12 +15,14 @@ bus's frames with their channel.
 from __future__ import annotations
 
 import collections
+import functools
 import select
 import time
 
 import can
 
 from amrd.io.can.bus import bus_may_echo, one_line
+from amrd.io.can.fastrx import reader
 
 #: the wait between two polls of buses without a file descriptor (python-can's virtual bus)
 POLL_S = 0.001
@@ -41,6 +44,7 @@ class MultiBus(can.BusABC):
         self.receive_own_messages = False  # echoes are dropped here, per bus
         self._echo = [collections.deque(maxlen=ECHO_MEMORY) if bus_may_echo(b) else None for b in self.buses]
         self._next = 0  # the bus recv() looks at first (round-robin)
+        self._takes = None  # per bus, its fast reader (amrd.io.can.fastrx; chosen at the first recv_nowait)
         self.own_echo_frames = 0
         self.tx_errors = dict.fromkeys(self.names, 0)
         if fd:
@@ -75,16 +79,25 @@ class MultiBus(can.BusABC):
             raise can.CanOperationError(f"send failed on {failed}")
 
     # ------------------------------------------------------------ receive
-    def _poll_once(self):
-        """One frame waiting on any bus (round-robin from the bus after the last one read), or None."""
+    def recv_nowait(self):
+        """The next frame waiting on any bus, or None, without waiting (the CAN link's fast path): recv()'s
+        round-robin, echo filter and channel names through each bus's fast reader (amrd.io.can.fastrx)."""
+        takes = self._takes
+        if takes is None:
+            takes = self._takes = tuple(reader(b) for b in self.buses)
+        return self._poll_once(takes)
+
+    def _poll_once(self, takes=None):
+        """One frame waiting on any bus (round-robin from the bus after the last one read), or None.
+        `takes`: per bus, how to take its next frame (None: python-can's recv(timeout=0.0))."""
         n = len(self.buses)
         start = self._next
         for step in range(n):
             i = (start + step) % n
-            bus = self.buses[i]
+            take = takes[i] if takes is not None else functools.partial(self.buses[i].recv, timeout=0.0)
             echo = self._echo[i]
             while True:
-                m = bus.recv(timeout=0.0)
+                m = take()
                 if m is None:
                     break
                 if echo is not None and not m.is_error_frame:

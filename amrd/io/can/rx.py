@@ -14,6 +14,7 @@ half is passed in: the Sync ledger (which Syncs each Feedback answers), the even
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -119,12 +120,14 @@ class CanReceiver:
         self.node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != self.proto.PROTOCOL_VERSION)
                                 or self.node_faults[i] & fp.LATCHED_FAULTS)
 
-    def drain(self, bus, now: float) -> None:
+    def drain(self, bus, now: float, take=None) -> None:
         """Every frame waiting, until the queue is empty or (after min_rx_per_read frames) the
-        wall-time budget is spent. A tick
+        wall-time budget is spent; `take()`: the next frame or None (amrd.io.can.fastrx.reader; None:
+        bus.recv(timeout=0.0)). A tick
         is behind when the budget ran out first or the newest frame read was already older than
         the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload."""
-        recv = bus.recv
+        if take is None:
+            take = functools.partial(bus.recv, timeout=0.0)
         rx = self._rx
         clock = time.perf_counter
         deadline = clock() + self.rx_budget_s
@@ -136,7 +139,7 @@ class CanReceiver:
         traced = self._trace.logger is not None
         for count in range(self.max_rx_per_read):
             try:
-                m = recv(timeout=0.0)
+                m = take()
             except Exception as e:  # whatever a backend raises: counted, the rest waits for the next tick
                 self.counters["decode_errors"] += 1
                 self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {one_line(e)}")

@@ -1,0 +1,163 @@
+"""The CAN link's receive fast path: "the next frame waiting, or None", without blocking, chosen once per bus.
+
+python-can's `BusABC.recv(timeout=0.0)` costs several microseconds per frame before the link sees it (a
+select / poll of the socket, the software filter check, a log call, a full can.Message); the drain reads
+every frame of every tick through it. `reader(bus)` picks, once (when the link first reads the bus), a
+cheaper way to take one frame from it:
+
+- a bus that offers `recv_nowait()` (duck typing: the method is the contract): that method. The hil's
+  cross-process bus and its age tap, and amrd.io.can.multi.MultiBus (per-bus readers, its echo filter and
+  channel names), offer it.
+- python-can's SocketcanBus (the robot): `recvmsg(MSG_DONTWAIT)` on its raw socket, the struct can_frame /
+  canfd_frame and the kernel's SO_TIMESTAMPNS stamp parsed as python-can's socketcan `capture_message`
+  parses them (`socketcan_frame`), into an `RxFrame`.
+- anything else (python-can's virtual bus, other interfaces), a bus with software filters set
+  (`bus.filters`: python-can applies them in recv), and every bus while the link writes a trace (the
+  trace logs python-can Messages): `bus.recv(timeout=0.0)` as before.
+
+`RxFrame` is what the fast readers return for the common frame, a standard-id data frame: a __slots__
+object with the attributes of a can.Message the link reads (arbitration_id, data as bytes, dlc, is_fd,
+bitrate_switch, error_state_indicator, timestamp, channel; is_error_frame, is_remote_frame, is_extended_id
+False and is_rx True by class). Everything else (error frames, remote frames, extended ids, a classic frame
+with a raw DLC above 8, an FD length that is not a DLC length) is a real can.Message, built by python-can's
+own dissect_can_frame from the bytes read: the same fields python-can's recv would have given.
+
+Cost per frame (docs/performance.md): about 1.5 us instead of 4.5 us on the hil's cross-process bus.
+"""
+from __future__ import annotations
+
+import functools
+import socket
+import struct
+
+import can
+
+__all__ = ["RxFrame", "reader", "socketcan_frame", "socketcan_reader"]
+
+# linux/can.h
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_SFF_MASK = 0x000007FF
+CAN_EFF_MASK = 0x1FFFFFFF
+CANFD_BRS = 0x01
+CANFD_ESI = 0x02
+CAN_MTU = 16
+CANFD_MTU = 72
+_SO_TIMESTAMPNS = 35  # asm-generic/socket.h (python-can's socketcan sets it on its socket)
+_HEADER = struct.Struct("=IBB1xB")  # can_id, len, flags (FD), len8_dlc (classic)
+_TIMESPEC = struct.Struct("@ll")
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+#: the data lengths a frame can have (python-can's can.util.CAN_FD_DLC)
+_FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+
+
+class RxFrame:
+    """A received standard-id data frame with the attributes of a can.Message the CAN link reads."""
+
+    __slots__ = ("timestamp", "arbitration_id", "dlc", "data", "channel", "is_fd", "bitrate_switch",
+                 "error_state_indicator")
+    is_error_frame = False
+    is_remote_frame = False
+    is_extended_id = False
+    is_rx = True
+
+    def __init__(self, timestamp: float, arbitration_id: int, dlc: int, data: bytes, channel=None,
+                 is_fd: bool = False, bitrate_switch: bool = False, error_state_indicator: bool = False):
+        self.timestamp = timestamp
+        self.arbitration_id = arbitration_id
+        self.dlc = dlc
+        self.data = data
+        self.channel = channel
+        self.is_fd = is_fd
+        self.bitrate_switch = bitrate_switch
+        self.error_state_indicator = error_state_indicator
+
+    def __repr__(self) -> str:
+        return (f"RxFrame(timestamp={self.timestamp!r}, arbitration_id=0x{self.arbitration_id:X}, dlc={self.dlc}, "
+                f"data={self.data.hex()}, channel={self.channel!r}, is_fd={self.is_fd})")
+
+
+def reader(bus, traced: bool = False):
+    """The bus's way to take the next frame waiting without blocking (a callable returning a frame or None),
+    chosen once: `recv_nowait` where the bus offers it, SocketCAN's raw socket, else python-can's recv."""
+    slow = functools.partial(bus.recv, timeout=0.0)
+    if traced or getattr(bus, "filters", None):
+        return slow
+    nowait = getattr(bus, "recv_nowait", None)
+    if callable(nowait):
+        return nowait
+    sock = socketcan_socket(bus)
+    if sock is not None:
+        return socketcan_reader(sock, bus.channel)
+    return slow
+
+
+def socketcan_socket(bus):
+    """The raw CAN socket of python-can's SocketcanBus (None: another bus)."""
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+    except ImportError:  # pragma: no cover - python-can always ships it; a platform may refuse to import it
+        return None
+    sock = getattr(bus, "socket", None) if isinstance(bus, SocketcanBus) else None
+    if isinstance(sock, socket.socket) and getattr(socket, "AF_CAN", None) == sock.family:
+        return sock
+    return None
+
+
+def socketcan_reader(sock, channel):
+    """`take()` on a SocketCAN raw socket (python-can's SocketcanBus's; or any object with its recvmsg):
+    the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it."""
+    recvmsg = sock.recvmsg
+    flags = socket.MSG_DONTWAIT
+    own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
+
+    def take():
+        try:
+            cf, anc, msg_flags, addr = recvmsg(CANFD_MTU, _ANCILLARY, flags)
+        except BlockingIOError:
+            return None
+        except OSError as e:
+            raise can.CanOperationError(f"Error receiving: {e.strerror}", e.errno) from e
+        return socketcan_frame(cf, anc, msg_flags, own if own is not None else (addr[0] if isinstance(addr, tuple) else addr))
+
+    return take
+
+
+def socketcan_frame(cf: bytes, anc, msg_flags: int, channel):
+    """One struct can_frame / canfd_frame (`cf`) and its ancillary data (`anc`: the kernel's SO_TIMESTAMPNS
+    timespec) as python-can's capture_message makes them into a message: an RxFrame for a standard-id data
+    frame of a plain length received from another socket, a can.Message for the rest. Raises
+    can.CanOperationError for a stamp out of range (as python-can does) and a read shorter than the header."""
+    ts = 0.0
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            if nsec >= 1e9:
+                raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {nsec} not less than 1e9")
+            ts = sec + nsec * 1e-9
+    size = len(cf)
+    if size < 8:
+        raise can.CanOperationError(f"Error receiving: a short CAN frame of {size} bytes")
+    can_id, n, fd_flags, len8 = _HEADER.unpack_from(cf)
+    if not can_id & 0xE0000000 and n in _FD_LENGTHS and size >= 8 + n and not msg_flags & socket.MSG_DONTROUTE:
+        if size == CANFD_MTU:
+            return RxFrame(ts, can_id, n, cf[8:8 + n], channel, True, bool(fd_flags & CANFD_BRS),
+                           bool(fd_flags & CANFD_ESI))
+        if n < 8 or not 8 < len8 <= 15:
+            return RxFrame(ts, can_id & CAN_SFF_MASK, n, cf[8:8 + n], channel)
+    return _python_can_message(cf, ts, msg_flags, channel)
+
+
+def _python_can_message(cf: bytes, ts: float, msg_flags: int, channel) -> can.Message:
+    """The frame as python-can's capture_message builds it (its own dissect_can_frame)."""
+    from can.interfaces.socketcan.socketcan import dissect_can_frame
+
+    can_id, dlc, fd_flags, data = dissect_can_frame(cf)
+    ext = bool(can_id & CAN_EFF_FLAG)
+    return can.Message(timestamp=ts, channel=channel, arbitration_id=can_id & (CAN_EFF_MASK if ext else CAN_SFF_MASK),
+                       is_extended_id=ext, is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+                       is_error_frame=bool(can_id & CAN_ERR_FLAG), is_fd=len(cf) == CANFD_MTU,
+                       is_rx=not bool(msg_flags & socket.MSG_DONTROUTE),
+                       bitrate_switch=bool(fd_flags & CANFD_BRS), error_state_indicator=bool(fd_flags & CANFD_ESI),
+                       dlc=dlc, data=data)
