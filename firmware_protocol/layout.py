@@ -5,7 +5,8 @@ At import a codec loads its DBC once with cantools and :func:`compile_dbc` turns
 :class:`Layout`: a flat table of (shift, length, signedness, scale, offset, minimum, maximum) per signal.
 :func:`gen_codec` generates, once per layout, ``enc(**physical_by_signal_name) -> bytes`` and
 ``dec(data, check) -> [physical values in start-bit order]`` with the constants inlined: one little-endian
-integer per frame, no cantools call. Scaled -> raw is cantools' ``LinearConversion.numeric_scaled_to_raw``
+integer per frame, no cantools call; a signal whose every raw value is in range (a fault flag, a full-width
+counter) has no range check to make. Scaled -> raw is cantools' ``LinearConversion.numeric_scaled_to_raw``
 (divmod, then round) and the range tolerance is cantools' ``|scale| * 1e-6``, so the bytes are the same as
 cantools + the DBC (the codecs' tests prove it for every message of both DBCs).
 
@@ -94,6 +95,18 @@ def range_error(lay: Layout, name: str, value, where: str) -> ProtocolError:
                          signal=s.name, value=value)
 
 
+def range_always_holds(s: Sig) -> bool:
+    """Whether every raw value of the signal decodes inside its range (a 1-bit fault flag, an 8-bit counter
+    of 0..255): the decoder's range check could never fail and is left out. Decoding is monotonic in the
+    raw value (one multiplication and one addition, each rounded monotonically), so the two extreme raw
+    values, decoded as the decoder decodes them, decide it."""
+    r_lo, r_hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (0, s.mask)
+    lo, hi = s.minimum - s.tol, s.maximum + s.tol
+    if s.identity:
+        return lo <= r_lo and r_hi <= hi
+    return all(lo <= r * s.scale + s.offset <= hi for r in (r_lo, r_hi))
+
+
 def gen_codec(lay: Layout):
     enc = [f"def enc({', '.join(s.name for s in lay.sigs)}):"]
     terms = []
@@ -115,8 +128,9 @@ def gen_codec(lay: Layout):
             sb = 1 << (s.length - 1)
             raw = f"(({raw} ^ {sb}) - {sb})"
         dec.append(f"    v{i} = {raw}" + ("" if s.identity else f" * {s.scale!r} + {s.offset!r}"))
-        dec.append(f"    if check and not ({lo} <= v{i} <= {hi}): "
-                   f"raise range_error(LAY, {n!r}, v{i}, 'decode')")
+        if not range_always_holds(s):
+            dec.append(f"    if check and not ({lo} <= v{i} <= {hi}): "
+                       f"raise range_error(LAY, {n!r}, v{i}, 'decode')")
         outs.append(f"v{i}")
     enc.append(f"    return ({' | '.join(terms)}).to_bytes({lay.length}, 'little')")
     dec.append(f"    return [{', '.join(outs)}]")

@@ -137,6 +137,7 @@ class CanReceiver:
         floor = self.min_rx_per_read
         fd = self.fd
         traced = self._trace.logger is not None
+        same_clock = self._ts_offset == 0.0  # the backend stamps on the host's wall clock (known after a frame)
         for count in range(self.max_rx_per_read):
             try:
                 m = take()
@@ -147,7 +148,11 @@ class CanReceiver:
             if m is None:
                 break
             ts = m.timestamp
-            t_last = tf = ts if (ts and ts < wall and self._ts_offset == 0.0) else self._frame_wall(m, wall)
+            if ts and ts < wall and same_clock:
+                t_last = tf = ts
+            else:
+                t_last = tf = self._frame_wall(m, wall)
+                same_clock = self._ts_offset == 0.0
             fast = rx.get(m.arbitration_id)
             if (fast is None or traced or m.is_error_frame or m.is_remote_frame
                     or (m.is_fd and not fd) or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
@@ -206,18 +211,19 @@ class CanReceiver:
         if m.dlc != length or len(data) != length:
             return False
         try:
-            v = dec(bytes(data), True)
+            v = dec(data, True)  # bytes or python-can's bytearray: the decoder reads either
         except fp.ProtocolError:
             return False
         self.counters["rx_frames"] += 1
         if kind == "Feedback":
-            iy, iyr, ip, bits = extra
+            iy, iyr, ip, bits, flags = extra
             self.phi[i] = v[iy]
             self.phi_dot[i] = v[iyr]
             self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
             faults = 0
-            for ix, bit in bits:
-                faults |= v[ix] << bit
+            if any(v[flags]):  # the usual Feedback: no fault flag set (`flags` spans them all)
+                for ix, bit in bits:
+                    faults |= v[ix] << bit
             if faults != self.node_faults[i]:
                 self.node_faults[i] = fp.Fault(faults)
                 self._update_bad(i)
@@ -236,7 +242,8 @@ class CanReceiver:
             st = self._state_names.get(code)
             if st is None:
                 st = self._state_names[code] = fp.NodeState(code).name
-            if st != self.node_state[i]:
+            changed = st != self.node_state[i]
+            if changed:
                 self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
                             {"node": self.node_ids[i], "state": st, "error_code": int(v[ierr])}, force=True)
                 self.node_state[i] = st
@@ -244,19 +251,22 @@ class CanReceiver:
             ver = int(v[iver])
             if ver != self.node_version[i]:
                 self.node_version[i] = ver
-            self._update_bad(i)
+                changed = True
+            if changed:  # node_bad follows state, version and faults (a fault change updates it where it happens)
+                self._update_bad(i)
             self.last_hb[i] = now
         return True
 
     def _on_feedback_fd(self, i: int, v: list, extra: tuple, now: float, tf: float) -> None:
         """Protocol 2 Feedback (decoded values `v`): joint, faults and wheels of node i."""
-        iy, iyr, ip, bits, ia0, ia1, ir0, ir1, wheels = extra
+        iy, iyr, ip, bits, ia0, ia1, ir0, ir1, wheels, flags = extra
         self.phi[i] = v[iy]
         self.phi_dot[i] = v[iyr]
         self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
         faults = 0
-        for ix, bit in bits:
-            faults |= v[ix] << bit
+        if any(v[flags]):
+            for ix, bit in bits:
+                faults |= v[ix] << bit
         if faults != self.node_faults[i]:
             self.node_faults[i] = fp.Fault(faults)
             self._update_bad(i)

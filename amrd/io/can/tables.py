@@ -12,6 +12,13 @@ import firmware_protocol as fp
 from firmware_protocol.layout import FAULT_BITS
 
 
+def _flags(bits) -> slice:
+    """The decoded values from the first fault flag to the last (all zero: no fault flag set; otherwise the
+    faults are assembled bit by bit)."""
+    ix = [i for i, _ in bits]
+    return slice(min(ix), max(ix) + 1)
+
+
 class FastTables:
     """Encode / decode tables of one build. `tx_cmd`: per node (id, encoder) or None (general path;
     None as a whole on protocol 2); `tx_sync`, `tx_high`: (id, encoder) (tx_high None when no node id
@@ -64,7 +71,7 @@ class FastTables:
                 if kind == "Feedback":
                     bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
                     extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, ix["WheelAngle0"], ix["WheelAngle1"],
-                             ix["WheelRate0"], ix["WheelRate1"], tuple(wheels_of[i]))
+                             ix["WheelRate0"], ix["WheelRate1"], tuple(wheels_of[i]), _flags(bits))
                     kind = "FeedbackFD"
                 else:
                     extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
@@ -104,7 +111,7 @@ class FastTables:
                 k2, node, length, ix, dec = fp.fast_decoder(fid)
                 if kind == "Feedback":
                     bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
-                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits)
+                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, _flags(bits))
                 elif kind == "WheelFeedback":
                     extra = (ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"],
                              tuple(wheels_of[i]))

@@ -299,3 +299,28 @@ def test_link_chooses_the_reader_once_per_bus():
     link._bus = two  # another bus (a test's swap, a reopen): its own reader
     link.read(0.03)
     assert link._take == two.recv_nowait
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_fast_path_reads_every_fault_flag_and_their_clearing(fd):
+    """The hot path skips assembling the faults when no flag is set: each flag alone, all of them, and none
+    again come out as the node reported them."""
+    b = standin_build(can={"fd": fd, "data_bitrate": 8_000_000} if fd else {})
+    p = fp.protocol(2 if fd else 1)
+    nid = b.node_ids[0]
+    bus = Offers()
+    link = CanLink(b, bus=bus)
+    link.open(0.0)
+    every = fp.Fault(0)
+    for f in fp.Fault:
+        every |= f
+    for k, f in enumerate([*fp.Fault, every, fp.Fault.NONE]):
+        if fd:
+            msg = fp.FeedbackFD(nid, 0.1, 0.0, fp.PitchState.GROUNDED, f, k & 0xFF)
+        else:
+            msg = fp.Feedback(nid, 0.1, 0.0, fp.PitchState.GROUNDED, f, k & 0xFF)
+        m = p.to_can_message(msg)
+        bus.frames = [RxFrame(0.0, m.arbitration_id, m.dlc, bytes(m.data), None, fd)]
+        link.read(0.01 * (k + 1))
+        assert link.rx.node_faults[0] == f, f
+        assert link.counters["rx_frames"] == k + 1 and link.counters["decode_errors"] == 0

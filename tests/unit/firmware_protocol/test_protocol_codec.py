@@ -239,3 +239,30 @@ def test_fast_path_is_faster_than_cantools():
         {"YawRate": 1.0, "WheelRate0": 2.0, "WheelRate1": 3.0, "Enable": 1, "Lift": 1, "Counter": 1}),
         number=300, repeat=5))
     assert fast < slow
+
+
+def test_decoders_leave_out_only_range_checks_that_cannot_fail():
+    """A signal's decode range check is left out (firmware_protocol.layout.range_always_holds) only when
+    every raw value decodes inside the range: checked value by value for every signal layout of both DBCs
+    (up to 16 bits; wider ones at their extremes and around zero), and the checks that stay can fail."""
+    from firmware_protocol import codec_fd
+    from firmware_protocol.layout import range_always_holds
+
+    seen = {}
+    for mod in (codec, codec_fd):
+        for lay in mod._BY_ID.values():
+            for s in lay.sigs:
+                seen[(s.length, s.signed, s.scale, s.offset, s.minimum, s.maximum, s.identity)] = s
+    dropped = kept = 0
+    for s in seen.values():
+        r_lo, r_hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (0, s.mask)
+        raws = range(r_lo, r_hi + 1) if s.length <= 16 else [r_lo, r_lo + 1, -1, 0, 1, r_hi - 1, r_hi]
+        lo, hi = s.minimum - s.tol, s.maximum + s.tol
+        inside = all(lo <= (r if s.identity else r * s.scale + s.offset) <= hi for r in raws)
+        if range_always_holds(s):
+            dropped += 1
+            assert inside, s
+        else:
+            kept += 1
+            assert not inside or s.length > 16, s  # a check that stays has a raw value outside the range
+    assert dropped and kept
