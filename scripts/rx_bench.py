@@ -1,21 +1,26 @@
-"""CPU cost per received frame of the CAN link's drain: python-can's recv(timeout=0.0) (before) vs the fast
-reader of amrd.io.can.fastrx (after), alternated in the same run (the machine may be loaded).
+"""CPU cost per received frame of the CAN link's read (the daemon tick's `read` phase): a tick's node
+traffic of paper-n8 sent by the peer end (untimed), then taken by `CanLink.read` (timed with
+time.process_time, many repetitions; the machine may be loaded, so medians).
 
-A tick's traffic of paper-n8 is sent by the peer end (untimed), then the link's CanReceiver.drain takes it
-(timed with time.process_time). Buses: the hil's cross-process SocketBus pair (the reader is its
-recv_nowait), the same pair behind the hil's AgeTap and as a two-bus MultiBus, and python-can's virtual
-bus (no fast reader: recv as before; the figure shows the drain's own cost). `take` is the reader alone,
-no decode.
+Buses: the hil's cross-process SocketBus pair (what `amr-hil run --nodes process` uses), the same pair
+behind the hil's AgeTap (the feedback age tap of a real-time run), two pairs as a MultiBus (can.buses), and
+python-can's virtual bus (no fast reader there: python-can's recv, so the figure is the drain's own cost).
+Classic: Feedback + WheelFeedback + Heartbeat per node (24 frames); FD: FeedbackFD + Heartbeat (16).
+
+`read_us`: CanLink.read per frame as this tree does it. `take_us`: taking the frames alone, python-can's
+recv(timeout=0.0) (`recv`) vs the fast reader (`fast`, amrd.io.can.fastrx), alternated in the same run.
 
     python scripts/rx_bench.py [--reps 300] [--json]
+    python scripts/rx_bench.py --compare OTHER_TREE [--rounds 5]   # read_us of another checkout (its amrd,
+        hil and firmware_protocol on PYTHONPATH) and of this one, alternated in turns of subprocesses
 """
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import statistics
+import subprocess
 import sys
 import time
 
@@ -23,9 +28,15 @@ import can
 
 import firmware_protocol as fp
 from amrd.build.config import load_build
-from amrd.io.can.fastrx import reader
 from amrd.io.can.link import CanLink
 from hil.procs.xbus import AgeTap, SocketBus, feedback_ids, multi, socket_pair
+
+try:
+    from amrd.io.can.fastrx import reader
+except ImportError:  # a tree without the fast path (--compare)
+    reader = None
+
+KINDS = ("socketbus", "agetap", "multibus", "virtual")
 
 
 def tick_frames(b, fd: bool) -> list:
@@ -67,65 +78,103 @@ def rig(kind: str, fd: bool):
     return bus, peer.send, b, lambda: (mine.shutdown(), peer.shutdown())
 
 
-def measure(kind: str, fd: bool, reps: int) -> dict:
+def measure(kind: str, fd: bool, reps: int, take: bool = True) -> dict:
     bus, send, b, close = rig(kind, fd)
     try:
         link = CanLink(b, bus=bus)
-        link.open(time.time())
+        t = time.time()
+        link.open(t)
         frames = tick_frames(b, fd)
         n = len(frames)
-        ways = {"before": functools.partial(bus.recv, timeout=0.0), "after": reader(bus)}
-        drain = {k: [] for k in ways}
-        take = {k: [] for k in ways}
         pt = time.process_time
+        ways = {"recv": lambda: bus.recv(timeout=0.0)}
+        if take and reader is not None:
+            ways["fast"] = reader(bus)
+        reads, takes = [], {k: [] for k in ways}
         for r in range(reps):
-            for k, t in (ways.items() if r % 2 else reversed(list(ways.items()))):
-                for m in frames:
-                    send(m)
-                now = time.time()
-                t0 = pt()
-                link.rx.drain(bus, now, t)
-                t1 = pt()
-                drain[k].append((t1 - t0) / n * 1e6)
+            for m in frames:
+                send(m)
+            t += 0.01
+            t0 = pt()
+            link.read(t)
+            reads.append((pt() - t0) / n * 1e6)
+            for k, tk in (ways.items() if r % 2 else reversed(list(ways.items()))):
                 for m in frames:
                     send(m)
                 got = 0
                 t0 = pt()
-                while t() is not None:
+                while tk() is not None:
                     got += 1
-                t1 = pt()
+                takes[k].append((pt() - t0) / n * 1e6)
                 if got != n:
                     raise SystemExit(f"{kind}: {got} of {n} frames taken")
-                take[k].append((t1 - t0) / n * 1e6)
-        if link.counters["decode_errors"] or link.counters["foreign_frames"]:
-            raise SystemExit(f"{kind}: frames not decoded: {link.counters}")
-        out = {"frames": n}
-        for what, d in (("drain", drain), ("take", take)):
-            b4, af = statistics.median(d["before"]), statistics.median(d["after"])
-            out[what] = {"before_us": round(b4, 3), "after_us": round(af, 3), "ratio": round(af / b4, 3)}
+        c = link.counters
+        if c["rx_frames"] != reps * n or c["decode_errors"] or c["foreign_frames"]:
+            raise SystemExit(f"{kind}: not every frame decoded: {c}")
+        out = {"frames": n, "read_us": round(statistics.median(reads), 3)}
+        out.update({f"take_{k}_us": round(statistics.median(v), 3) for k, v in takes.items()})
         return out
     finally:
         close()
 
 
+def run(reps: int, take: bool = True) -> dict:
+    return {f"{kind}_{'fd' if fd else 'classic'}": measure(kind, fd, reps, take) for kind in KINDS for fd in (False, True)}
+
+
+def compare(other: str, rounds: int, reps: int) -> dict:
+    """read_us of `other` (a checkout's directory) and of this tree, in alternating subprocesses."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    got = {"other": [], "this": []}
+    for r in range(rounds):
+        for which in (("other", "this") if r % 2 == 0 else ("this", "other")):
+            env = dict(os.environ, PYTHONPATH=other if which == "other" else here)
+            p = subprocess.run([sys.executable, os.path.abspath(__file__), "--json", "--reps", str(reps), "--no-take"],
+                               env=env, capture_output=True, text=True, timeout=600, cwd="/")
+            if p.returncode:
+                raise SystemExit(f"rx_bench ({which}) failed: {p.stderr.strip()[-400:]}")
+            got[which].append(json.loads(p.stdout))
+    out = {}
+    for k in got["this"][0]:
+        a = statistics.median(x[k]["read_us"] for x in got["other"])
+        b = statistics.median(x[k]["read_us"] for x in got["this"])
+        out[k] = {"frames": got["this"][0][k]["frames"], "other_read_us": round(a, 3), "this_read_us": round(b, 3),
+                  "ratio": round(b / a, 3)}
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--compare", metavar="OTHER_TREE")
+    ap.add_argument("--no-take", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    if not 1 <= a.reps <= 100_000:
-        print("rx_bench: --reps must be 1..100000", file=sys.stderr)
+    if not 1 <= a.reps <= 100_000 or not 1 <= a.rounds <= 100:
+        print("rx_bench: --reps must be 1..100000 and --rounds 1..100", file=sys.stderr)
         return 2
-    res = {f"{kind}_{'fd' if fd else 'classic'}": measure(kind, fd, a.reps)
-           for kind in ("socketbus", "agetap", "multibus", "virtual") for fd in (False, True)}
+    if a.compare:
+        if not os.path.isdir(os.path.join(a.compare, "amrd")):
+            print(f"rx_bench: --compare {a.compare}: no amrd package there; give a checkout's directory", file=sys.stderr)
+            return 2
+        res = compare(os.path.abspath(a.compare), a.rounds, a.reps)
+        if a.json:
+            print(json.dumps(res))
+        else:
+            print(f"{'bus':18s} {'frames':>6s}  read us/frame: other -> this (ratio)")
+            for k, v in res.items():
+                print(f"{k:18s} {v['frames']:6d}  {v['other_read_us']:6.2f} -> {v['this_read_us']:6.2f} ({v['ratio']:.2f})")
+        return 0
+    res = run(a.reps, take=not a.no_take)
     if a.json:
         print(json.dumps(res))
-    else:
-        print(f"{'bus':22s} {'frames':>6s}  {'drain us/frame before -> after (ratio)':40s}  take us/frame before -> after")
-        for k, v in res.items():
-            d, t = v["drain"], v["take"]
-            print(f"{k:22s} {v['frames']:6d}  {d['before_us']:7.2f} -> {d['after_us']:6.2f} ({d['ratio']:.2f})"
-                  f"{'':18s}  {t['before_us']:6.2f} -> {t['after_us']:6.2f} ({t['ratio']:.2f})")
+        return 0
+    print(f"{'bus':18s} {'frames':>6s}  {'read us/frame':>13s}  take us/frame: recv -> fast (ratio)")
+    for k, v in res.items():
+        fast = v.get("take_fast_us")
+        tail = f"{v['take_recv_us']:6.2f} -> {fast:6.2f} ({fast / v['take_recv_us']:.2f})" if fast else f"{v['take_recv_us']:6.2f}"
+        print(f"{k:18s} {v['frames']:6d}  {v['read_us']:13.2f}  {tail}")
     return 0
 
 

@@ -82,6 +82,13 @@ def print_report(doc: dict) -> None:
         dt = doc["daemon_tick_us"]
         print(f"  daemon_tick_us n8     p50 {dt['p50']:8.1f}   p99 {dt['p99']:8.1f}   (whole tick with CAN I/O on the virtual bus "
               f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
+        rx = doc.get("rx_us_per_frame")
+        if rx:
+            for k, r in rx.items():
+                t, d = r["take"], r["drain"]
+                print(f"  rx_us_per_frame {k:7s} take {t['recv']:5.2f} -> {t['fast']:5.2f} ({t['ratio']:.2f})   drain "
+                      f"{d['recv']:5.2f} -> {d['fast']:5.2f} ({d['ratio']:.2f})   (SocketCAN: python-can recv -> fast "
+                      f"reader, {r['frames']} frames a tick)")
         print(f"  select_ms reduced     median {s['reduced']['median']:7.2f}  ({s['reduced']['n_modes']} modes)")
         print(f"  select_ms full        median {s['full']['median']:7.2f}  ({s['full']['n_modes']} modes, prediction dt "
               f"{s['prediction_dt_s']} s {s['integrator']}; target <= 50)   full/reduced {s['ratio_full_reduced']:.1f}x")

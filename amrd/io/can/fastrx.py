@@ -50,6 +50,12 @@ _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 #: the data lengths a frame can have (python-can's can.util.CAN_FD_DLC)
 _FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+# plain ints (socket's MSG_* are enum flags: `&` with one is a Python-level call per frame)
+_DONTROUTE = int(socket.MSG_DONTROUTE)
+_DONTWAIT = int(socket.MSG_DONTWAIT)
+_SOL_SOCKET = int(socket.SOL_SOCKET)
+_unpack_header = _HEADER.unpack_from
+_unpack_timespec = _TIMESPEC.unpack_from
 
 
 class RxFrame:
@@ -109,7 +115,7 @@ def socketcan_reader(sock, channel):
     """`take()` on a SocketCAN raw socket (python-can's SocketcanBus's; or any object with its recvmsg):
     the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it."""
     recvmsg = sock.recvmsg
-    flags = socket.MSG_DONTWAIT
+    flags = _DONTWAIT
     own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
 
     def take():
@@ -131,16 +137,16 @@ def socketcan_frame(cf: bytes, anc, msg_flags: int, channel):
     can.CanOperationError for a stamp out of range (as python-can does) and a read shorter than the header."""
     ts = 0.0
     for level, kind, payload in anc:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
-            sec, nsec = _TIMESPEC.unpack_from(payload)
+        if kind == _SO_TIMESTAMPNS and level == _SOL_SOCKET:
+            sec, nsec = _unpack_timespec(payload)
             if nsec >= 1e9:
                 raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {nsec} not less than 1e9")
             ts = sec + nsec * 1e-9
     size = len(cf)
     if size < 8:
         raise can.CanOperationError(f"Error receiving: a short CAN frame of {size} bytes")
-    can_id, n, fd_flags, len8 = _HEADER.unpack_from(cf)
-    if not can_id & 0xE0000000 and n in _FD_LENGTHS and size >= 8 + n and not msg_flags & socket.MSG_DONTROUTE:
+    can_id, n, fd_flags, len8 = _unpack_header(cf)
+    if not can_id & 0xE0000000 and n in _FD_LENGTHS and size >= 8 + n and not msg_flags & _DONTROUTE:
         if size == CANFD_MTU:
             return RxFrame(ts, can_id, n, cf[8:8 + n], channel, True, bool(fd_flags & CANFD_BRS),
                            bool(fd_flags & CANFD_ESI))
@@ -158,6 +164,6 @@ def _python_can_message(cf: bytes, ts: float, msg_flags: int, channel) -> can.Me
     return can.Message(timestamp=ts, channel=channel, arbitration_id=can_id & (CAN_EFF_MASK if ext else CAN_SFF_MASK),
                        is_extended_id=ext, is_remote_frame=bool(can_id & CAN_RTR_FLAG),
                        is_error_frame=bool(can_id & CAN_ERR_FLAG), is_fd=len(cf) == CANFD_MTU,
-                       is_rx=not bool(msg_flags & socket.MSG_DONTROUTE),
+                       is_rx=not msg_flags & _DONTROUTE,
                        bitrate_switch=bool(fd_flags & CANFD_BRS), error_state_indicator=bool(fd_flags & CANFD_ESI),
                        dlc=dlc, data=data)
