@@ -87,7 +87,7 @@ class RxFrame:
 def reader(bus, traced: bool = False):
     """The bus's way to take the next frame waiting without blocking (a callable returning a frame or None),
     chosen once: `recv_nowait` where the bus offers it, SocketCAN's raw socket, else python-can's recv."""
-    slow = functools.partial(bus.recv, timeout=0.0)
+    slow = functools.partial(bus.recv, 0.0)
     if traced or getattr(bus, "filters", None):
         return slow
     nowait = getattr(bus, "recv_nowait", None)

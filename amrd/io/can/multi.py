@@ -94,7 +94,7 @@ class MultiBus(can.BusABC):
         start = self._next
         for step in range(n):
             i = (start + step) % n
-            take = takes[i] if takes is not None else functools.partial(self.buses[i].recv, timeout=0.0)
+            take = takes[i] if takes is not None else functools.partial(self.buses[i].recv, 0.0)
             echo = self._echo[i]
             while True:
                 m = take()

@@ -127,7 +127,7 @@ class CanReceiver:
         is behind when the budget ran out first or the newest frame read was already older than
         the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload."""
         if take is None:
-            take = functools.partial(bus.recv, timeout=0.0)
+            take = functools.partial(bus.recv, 0.0)
         rx = self._rx
         clock = time.perf_counter
         deadline = clock() + self.rx_budget_s

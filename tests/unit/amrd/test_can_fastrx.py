@@ -166,7 +166,7 @@ def test_reader_of_a_python_can_virtual_bus_is_its_recv():
     x, y = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     try:
         take = reader(x)
-        assert isinstance(take, functools.partial) and take.func == x.recv and take.keywords == {"timeout": 0.0}
+        assert isinstance(take, functools.partial) and take.func == x.recv and take.args == (0.0,)
         y.send(can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False))
         m = take()
         assert isinstance(m, can.Message) and m.arbitration_id == 0x181
