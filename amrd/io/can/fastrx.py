@@ -19,10 +19,14 @@ cheaper way to take one frame from it:
 object with the attributes of a can.Message the link reads (arbitration_id, data as bytes, dlc, is_fd,
 bitrate_switch, error_state_indicator, timestamp, channel; is_error_frame, is_remote_frame, is_extended_id
 False and is_rx True by class). Everything else (error frames, remote frames, extended ids, a classic frame
-with a raw DLC above 8, an FD length that is not a DLC length) is a real can.Message, built by python-can's
-own dissect_can_frame from the bytes read: the same fields python-can's recv would have given.
+with a raw DLC above 8, an FD length that is not a DLC length, a local frame: MSG_DONTROUTE) is a real
+can.Message, built by python-can's own dissect_can_frame from the bytes read: the same fields python-can's
+recv would have given. A read shorter than the frame header is a CanOperationError.
 
-Cost per frame (docs/performance.md): about 1.5 us instead of 4.5 us on the hil's cross-process bus.
+Cost per frame of taking it (CPU, loaded host; docs/performance.md §The CAN receive path): SocketCAN
+7.1 -> 3.3 us (python-can's SocketcanBus recv -> this parser, `amrd bench` rx_us_per_frame); the hil's
+SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), behind its AgeTap 5.4 -> 2.8, two of them as
+a MultiBus 7.0 -> 2.9.
 """
 from __future__ import annotations
 
