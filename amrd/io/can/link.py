@@ -154,6 +154,7 @@ class CanLink:
                 self._trace.close()
                 raise
         self.foreign.echo = bus_may_echo(self._bus)
+        self._take_of = None  # the reader is chosen at the first read, with the trace as open() left it
         self._trace.attach(self._bus, self._chan or self.build.can.channel)
         self._txa.opened(now)
         self.rx.started(now)

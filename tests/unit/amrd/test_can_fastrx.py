@@ -185,8 +185,11 @@ class Offers:
     def recv_nowait(self):
         return self.frames.pop() if self.frames else None
 
-    def recv(self, timeout=None):
-        raise AssertionError("the fast path was not taken")
+    recv_calls = 0
+
+    def recv(self, timeout=None):  # python-can's path: counted, nothing waiting
+        self.recv_calls += 1
+        return None
 
 
 def test_reader_takes_recv_nowait_where_the_bus_offers_it_unless_filtered_or_traced():
@@ -299,6 +302,7 @@ def test_link_chooses_the_reader_once_per_bus():
     link._bus = two  # another bus (a test's swap, a reopen): its own reader
     link.read(0.03)
     assert link._take == two.recv_nowait
+    assert one.recv_calls == two.recv_calls == 0 and link.counters["rx_frames"] == 2
 
 
 @pytest.mark.parametrize("fd", [False, True])
@@ -337,3 +341,15 @@ def test_bench_rx_measures_both_ways_on_python_cans_socketcan_bus():
         for what in ("take", "drain"):
             assert r[what]["recv"] > 0 and r[what]["fast"] > 0
             assert r[what]["ratio"] == pytest.approx(r[what]["fast"] / r[what]["recv"], rel=0.01)
+
+
+def test_link_with_a_trace_reads_python_can_messages(tmp_path):
+    """A trace logs python-can Messages: a traced link takes python-can's recv even where a fast path is offered."""
+    b = standin_build()
+    bus = Offers()
+    link = CanLink(b, bus=bus, trace=str(tmp_path / "t.log"))
+    link.read(0.0)  # read before open: the reader is chosen again at open
+    link.open(0.0)
+    link.read(0.01)
+    assert isinstance(link._take, functools.partial) and link._take.func == bus.recv and bus.recv_calls == 1
+    link.close()
