@@ -49,7 +49,8 @@ suffix (amrd.build.config.TRACE_SUFFIXES: .asc, .blf, .csv, .log = candump, .trc
 received frame is logged. A trace that cannot be created refuses open() (CanSetupError).
 
 The rooms: amrd/io/can/setup.py (opening the bus, CanSetupError), can_trace.py (the trace writer),
-can_tables.py (compiled encoders / decoders), can_setpoints.py (the one path of values between the
+can_tables.py (compiled encoders / decoders), fastrx.py (how read() takes a frame from a bus: the fast
+reader chosen once per bus), can_setpoints.py (the one path of values between the
 controller and the nodes: clamp, calibration, node slots out; calibration back), can_rx.py (the drain, frame times, decoding, answered
 Syncs), can_tx.py (write(), sends), can_guard.py (foreign master, own echoes, send accounting, fault
 names), can_shared.py (the Sync ledger and the event sink both halves use). This module composes them:
@@ -64,6 +65,7 @@ import firmware_protocol as fp
 
 from amrd.build import calibration
 from amrd.runtime.ports import BusReading
+from amrd.io.can.fastrx import reader
 from amrd.io.can.guard import BusWatch, ForeignWatch, TxAccount, fault_names
 from amrd.io.can.rx import CanReceiver
 from amrd.io.can.setpoints import SetPointPipeline
@@ -137,6 +139,7 @@ class CanLink:
         self.buses = BusWatch([(c, [i for i, nid in enumerate(self.node_ids) if where.get(nid) == c])
                                for c in chans], channel or sec.channel)
         self._bus_state: dict = {}  # channel -> the backend's last reported can.BusState
+        self._take = self._take_of = None  # how read() takes the next frame (amrd.io.can.fastrx), of which bus
         self.rx.by_channel = self.buses.multi
 
     # ------------------------------------------------------------ lifecycle
@@ -152,6 +155,7 @@ class CanLink:
                 self._trace.close()
                 raise
         self.foreign.echo = bus_may_echo(self._bus)
+        self._take_of = None  # the reader is chosen at the first read, with the trace as open() left it
         self._trace.attach(self._bus, self._chan or self.build.can.channel)
         self._txa.opened(now)
         self.rx.started(now)
@@ -214,7 +218,9 @@ class CanLink:
         bus = self._bus
         rx = self.rx
         if bus is not None:
-            rx.drain(bus, now)
+            if self._take_of is not bus:  # chosen once per bus (a trace logs python-can's Messages: its recv)
+                self._take, self._take_of = reader(bus, self._trace.logger is not None), bus
+            rx.drain(bus, now, self._take)
             self._poll_state(bus, now)
         faults = self._faults(now)
         events = self.sink.take()

@@ -1,8 +1,8 @@
 """The receive half of CanLink: draining the bus each tick and decoding what it holds.
 
-Owns: the drain (every frame waiting, bounded by the wall-time budget `can.rx_budget` x the period
-after min_rx_per_read frames; a backlog after a host stall that the drain works off vs a flood it
-cannot keep up with: can_rx_overload), frame timestamps -> the host's wall clock, the hot path for
+Owns: the drain (every frame waiting, taken through the bus's reader, amrd/io/can/fastrx.py; bounded
+by the wall-time budget `can.rx_budget` x the period after min_rx_per_read frames; a backlog after a
+host stall that the drain works off vs a flood it cannot keep up with: can_rx_overload), frame timestamps -> the host's wall clock, the hot path for
 this build's node frames (compiled decoders, state updated in place), the general path for every
 other frame (error frames / bus-off, unknown, short, foreign, host frames), and the answered-Sync
 bookkeeping that makes feedback freshness a count of Syncs (see amrd/io/can/link.py).
@@ -15,6 +15,7 @@ half is passed in: the Sync ledger (which Syncs each Feedback answers), the even
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -128,12 +129,14 @@ class CanReceiver:
         self.node_bad[i] = bool(self.node_state[i] in ("FAULT", "ESTOP") or (v is not None and v != self.proto.PROTOCOL_VERSION)
                                 or self.node_faults[i] & fp.LATCHED_FAULTS)
 
-    def drain(self, bus, now: float) -> None:
+    def drain(self, bus, now: float, take=None) -> None:
         """Every frame waiting, until the queue is empty or (after min_rx_per_read frames) the
-        wall-time budget is spent. A tick
+        wall-time budget is spent; `take()`: the next frame or None (amrd.io.can.fastrx.reader; None:
+        bus.recv(timeout=0.0)). A tick
         is behind when the budget ran out first or the newest frame read was already older than
         the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload."""
-        recv = bus.recv
+        if take is None:
+            take = functools.partial(bus.recv, 0.0)
         rx = self._rx
         clock = time.perf_counter
         deadline = clock() + self.rx_budget_s
@@ -143,9 +146,10 @@ class CanReceiver:
         floor = self.min_rx_per_read
         fd = self.fd
         traced = self._trace.logger is not None
+        same_clock = self._ts_offset == 0.0  # the backend stamps on the host's wall clock (known after a frame)
         for count in range(self.max_rx_per_read):
             try:
-                m = recv(timeout=0.0)
+                m = take()
             except Exception as e:  # whatever a backend raises: counted, the rest waits for the next tick
                 self.counters["decode_errors"] += 1
                 self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {one_line(e)}")
@@ -153,7 +157,11 @@ class CanReceiver:
             if m is None:
                 break
             ts = m.timestamp
-            t_last = tf = ts if (ts and ts < wall and self._ts_offset == 0.0) else self._frame_wall(m, wall)
+            if ts and ts < wall and same_clock:
+                t_last = tf = ts
+            else:
+                t_last = tf = self._frame_wall(m, wall)
+                same_clock = self._ts_offset == 0.0
             fast = rx.get(m.arbitration_id)
             if (fast is None or traced or m.is_error_frame or m.is_remote_frame
                     or (m.is_fd and not fd) or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
@@ -212,18 +220,19 @@ class CanReceiver:
         if m.dlc != length or len(data) != length:
             return False
         try:
-            v = dec(bytes(data), True)
+            v = dec(data, True)  # bytes or python-can's bytearray: the decoder reads either
         except fp.ProtocolError:
             return False
         self.counters["rx_frames"] += 1
         if kind == "Feedback":
-            iy, iyr, ip, bits = extra
+            iy, iyr, ip, bits, flags = extra
             self.phi[i] = v[iy]
             self.phi_dot[i] = v[iyr]
             self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
             faults = 0
-            for ix, bit in bits:
-                faults |= v[ix] << bit
+            if any(v[flags]):  # the usual Feedback: no fault flag set (`flags` spans them all)
+                for ix, bit in bits:
+                    faults |= v[ix] << bit
             if faults != self.node_faults[i]:
                 self._new_faults(i, faults)
             self.feedback_frames[i] += 1
@@ -242,7 +251,8 @@ class CanReceiver:
             st = self._state_names.get(code)
             if st is None:
                 st = self._state_names[code] = fp.NodeState(code).name
-            if st != self.node_state[i]:
+            changed = st != self.node_state[i]
+            if changed:
                 self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
                             {"node": self.node_ids[i], "state": st, "error_code": int(v[ierr])}, force=True)
                 self.node_state[i] = st
@@ -254,7 +264,9 @@ class CanReceiver:
             ver = int(v[iver])
             if ver != self.node_version[i]:
                 self.node_version[i] = ver
-            self._update_bad(i)
+                changed = True
+            if changed:  # node_bad follows state, version and faults (a fault change updates it where it happens)
+                self._update_bad(i)
             if tf - self.hb_frame_t[i] > self.hb_gap_s:
                 self.heartbeat_gaps[i] += 1
             self.hb_frame_t[i] = tf
@@ -270,13 +282,14 @@ class CanReceiver:
 
     def _on_feedback_fd(self, i: int, v: list, extra: tuple, now: float, tf: float) -> None:
         """Protocol 2 Feedback (decoded values `v`): joint, faults and wheels of node i."""
-        iy, iyr, ip, bits, ia0, ia1, ir0, ir1, wheels = extra
+        iy, iyr, ip, bits, ia0, ia1, ir0, ir1, wheels, flags = extra
         self.phi[i] = v[iy]
         self.phi_dot[i] = v[iyr]
         self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
         faults = 0
-        for ix, bit in bits:
-            faults |= v[ix] << bit
+        if any(v[flags]):
+            for ix, bit in bits:
+                faults |= v[ix] << bit
         if faults != self.node_faults[i]:
             self._new_faults(i, faults)
         for k, slot in wheels:
