@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 
 MAX_PROBLEMS_SHOWN = 10  # str(ConfigError) lists this many problems, then "and N more"
-MAX_LINE = 240  # characters of one problem line
+MAX_LINE = 400  # characters of one problem line (a long file path named in full)
 MAX_VALUE = 60  # characters of a value quoted in a message
 MAX_FILE_BYTES = 1 << 20  # a build or scenario file is a few kB
 
@@ -27,7 +27,7 @@ class ConfigError(ValueError):
     def __init__(self, problems: list[tuple[str, str]], source: str = "<config>"):
         self.problems = problems
         self.source = source
-        src = _cut(str(source), 100)
+        src = _cut(str(source), 240)
         lines = [_cut(f"{src}: {p}: {m}" if p else f"{src}: {m}", MAX_LINE) for p, m in problems[:MAX_PROBLEMS_SHOWN]]
         if len(problems) > MAX_PROBLEMS_SHOWN:
             lines.append(f"{src}: and {len(problems) - MAX_PROBLEMS_SHOWN} more problems (fix these first)")

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from amrd import payloads as pl
 from amrd.cli.check import check_runnable
 from amrd.build.config import Build, ConfigError, load_build, parse_build, shipped_builds
-from amrd.build.schema import MAX_PROBLEMS_SHOWN, decode_utf8, load_yaml_text
+from amrd.build.schema import MAX_LINE as CONFIG_LINE, MAX_PROBLEMS_SHOWN, decode_utf8, load_yaml_text
 
 BOUNDED = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 MAX_LINE = 300
@@ -46,7 +46,7 @@ def one_line_payload_error(e: pl.PayloadError) -> None:
 def short_config_error(e: ConfigError) -> None:
     lines = str(e).split("\n")
     assert 1 <= len(lines) <= MAX_PROBLEMS_SHOWN + 1, len(lines)
-    assert all(0 < len(x) < MAX_LINE for x in lines), max(lines, key=len)
+    assert all(0 < len(x) <= CONFIG_LINE for x in lines), max(lines, key=len)
 
 
 def encode(doc) -> bytes:
