@@ -16,8 +16,9 @@
   amr-hil stepper ...               (internal) the daemon in its own process, stepped over stdin/stdout
                                     (cross-process lock-step, used by the vcan tests)
 
-Exit status: 0 ok; 1 the run's `expect` criteria failed, or the soak's verdict (trips not caused by the
-host) failed; 2 usage / configuration error; 3 run error.
+Exit status: 0 ok; 1 the run's `expect` criteria failed, or the soak's verdict failed (memory growth after
+the warm-up, trips not caused by the host, lost telemetry: hil/results/soak_verdict.py); 2 usage /
+configuration error; 3 run error.
 """
 from __future__ import annotations
 
@@ -81,6 +82,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--minutes", type=float, default=10.0)
     s.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime")
     nodes_arg(s)
+    s.add_argument("--warmup", type=float, default=120.0, metavar="S",
+                   help="the memory growth of every process is judged from its first sample this many seconds "
+                        "after the motion began (default 120; docs/reliability.md, Soak)")
+    s.add_argument("--rss-every", type=float, default=5.0, metavar="S",
+                   help="seconds between two memory samples of every process (default 5)")
+    s.add_argument("--trace-memory", action="store_true",
+                   help="debug: tracemalloc in the daemon's process; the JSON's `memtrace` lists the allocation "
+                        "sites that grew after the warm-up (slows the daemon: not for judging trips)")
     from hil.studies.fleet_cli import add_parser as add_fleet
 
     add_fleet(sub)
@@ -217,6 +226,11 @@ def _flag_problem(args) -> str | None:
         return "--nodes process runs in real time: add --clock realtime"
     if not 0 <= getattr(args, "child_priority", 0) <= 99:
         return f"--child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99"
+    if args.cmd == "soak":
+        for flag, v, lo in (("--minutes", args.minutes, 0.0), ("--warmup", args.warmup, -1.0),
+                            ("--rss-every", args.rss_every, 0.0)):
+            if not (math.isfinite(v) and v > lo):
+                return f"{flag}: got {v:g}, expected a {'non-negative' if lo < 0 else 'positive'} number"
     return None
 
 
@@ -232,7 +246,8 @@ def _run_options(args):
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
                           controller=args.controller, soak=True, keep_series=False, nodes=args.nodes,
-                          child_priority=args.child_priority)
+                          child_priority=args.child_priority, warmup_s=args.warmup, rss_every_s=args.rss_every,
+                          trace_memory=args.trace_memory)
     if args.can_fd:
         opts.build_changes = {"can": {"fd": True}}
     return opts
@@ -327,9 +342,12 @@ def _print_result(args, m: dict) -> None:
               + ", ".join(f"{k} {v:.1f}x" for k, v in m["jump_ratio"].items() if v is not None))
         print(f"verdict: {'PASS' if m['verdict']['pass'] else 'FAIL'}: {m['verdict']['why']}")
     if args.cmd == "soak":
-        print(json.dumps(json_safe({k: m[k] for k in ("rss_kb", "child_rss_kb", "overruns", "faults", "lost_frames",
-                                                       "recoveries", "collisions_not_running", "trips_by_cause",
-                                                       "stall_witnesses", "verdict") if k in m})))
+        from hil.results.soak_verdict import verdict_lines
+
+        print(json.dumps(json_safe({k: m[k] for k in ("overruns", "faults", "lost_frames", "collisions_not_running",
+                                                       "trips_by_cause", "stall_witnesses") if k in m},
+                                   recoveries=len(m.get("recoveries", [])))))
+        print("\n".join(verdict_lines(m["verdict"])))
 
 
 def _judge(args, sc, m: dict) -> int:
@@ -472,6 +490,13 @@ def _soak_summary(m: dict) -> dict:
     return m
 
 
+def soak_verdict(m: dict) -> dict:
+    """hil.results.soak_verdict.soak_verdict: memory after the warm-up, trips not the host's, telemetry lost."""
+    from hil.results.soak_verdict import soak_verdict as verdict
+
+    return verdict(m)
+
+
 
 
 def _commission(args) -> int:
@@ -495,18 +520,6 @@ def _commission(args) -> int:
     else:
         print(report.text(out))
     return 0 if out["clean"] else 1
-
-
-def soak_verdict(m: dict) -> dict:
-    """The soak passes when no trip out of RUNNING was the daemon's own (host_stall trips are reported,
-    not judged: the host stopped the whole machine) and the daemon ended RUNNING or recovering."""
-    from hil.results.attribution import HOST_STALL
-
-    trips = m.get("trips", [])
-    own = [t for t in trips if t["cause"] != HOST_STALL]
-    why = "; ".join(f"{t['cause']} at {t['t_s']:.1f} s ({t['reason']})" for t in own[:5])
-    return {"pass": not own, "judged_trips": len(own), "host_trips": len(trips) - len(own),
-            "why": f"{len(own)} trip(s) not caused by the host: {why}" if own else "no trip of the daemon's own"}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -132,7 +132,6 @@ class Daemon(DaemonViews, DaemonCalls):
         self.events: collections.deque = collections.deque(maxlen=500)
         self.split = TickSplit()  # read / supervise / write / publish, wall and cpu
         self.publisher = TelemetryPublisher(self.net, self.counters, self.split)
-        self._telemetry_seq = 0
         self._wd_next = 0.0
         self._plan_next = math.inf  # clock time the path ahead is published next (event 'plan', while RUNNING)
         self.realtime_report: list = []
@@ -217,8 +216,7 @@ class Daemon(DaemonViews, DaemonCalls):
     # ================================================================ documents
     def _publish_telemetry(self, now, force=False) -> None:
         if force or self.ticks % self.telemetry_every == 0:
-            self._telemetry_seq += 1
-            self.publisher.hand(tm.snapshot(self, now), now, self._telemetry_seq)
+            self.publisher.hand(tm.snapshot(self, now), now)
 
     @property
     def last_telemetry(self) -> dict | None:

@@ -4,7 +4,10 @@ The tick hands over a snapshot (`telemetry.snapshot`: references to the values o
 what the tick replaces anyway, no statistics); a thread of its own builds the document from it
 (`telemetry.telemetry_doc`, with the rings' percentiles) and gives it to the NetPort, whose publisher
 thread encodes and sends it. A snapshot the thread has not taken yet when the next one comes is replaced
-(the latest counts; `dropped` counts the replaced ones). The statistics — the rings' percentiles
+(the latest counts; `dropped` and the daemon's counter `telemetry_coalesced` count the replaced ones). A
+document's `seq` numbers the documents built here, one after the other: a replaced snapshot takes no
+number, so a gap in `seq` on a subscriber is a document built and given to the NetPort that did not arrive
+(the NetPort's queue full, zenoh's congestion drop, the link), never one coalesced here. The statistics — the rings' percentiles
 (`timing.lateness_us`, `timing.tick_us`) and the tick's split (`timing.tick_split`,
 amrd.runtime.ticksplit) — are computed here at most once every `split_every_s` (1 s) and carried in every
 document until the next computation; the counters (ticks, overruns, skipped) are every document's own.
@@ -31,7 +34,7 @@ class TelemetryPublisher:
         self.split_doc: dict | None = None
         self._split_t = -float("inf")
         self._rings = None  # the timing block's percentiles, refreshed with the split
-        self._slot = None  # (snapshot, now, seq) not taken yet
+        self._slot = None  # (snapshot, now) not taken yet
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._stop = False
@@ -59,14 +62,15 @@ class TelemetryPublisher:
         self._thread = None
         self._flush()
 
-    def hand(self, snap, now: float, seq: int) -> None:
+    def hand(self, snap, now: float) -> None:
         """The loop thread: one attribute store and an event set when threaded."""
         if self._thread is None:
-            self._publish(snap, now, seq)
+            self._publish(snap, now)
             return
         if self._slot is not None:
             self.dropped += 1
-        self._slot = (snap, now, seq)
+            self.counters["telemetry_coalesced"] += 1
+        self._slot = (snap, now)
         self._wake.set()
 
     def _main(self) -> None:
@@ -80,14 +84,14 @@ class TelemetryPublisher:
         if item is not None:
             self._publish(*item)
 
-    def _publish(self, snap, now: float, seq: int) -> None:
+    def _publish(self, snap, now: float) -> None:
         t = time.monotonic()
         if self._rings is None or t - self._split_t >= self.split_every_s:
             self._split_t = t
             self._rings = tm.ring_stats(snap)
             if self.split is not None:
                 self.split_doc = compact(self.split.stats())
-        doc = tm.telemetry_doc(snap, now, seq, self._rings)
+        doc = tm.telemetry_doc(snap, now, self.built + 1, self._rings)
         doc["timing"]["tick_split"] = self.split_doc
         self.last = doc
         self.built += 1

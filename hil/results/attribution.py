@@ -23,6 +23,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 HOST_STALL = "host_stall"
 PROCESS_STALL = "process_stall"
 SLACK_S = 0.05  # after the trip: the witnesses' wake-up times are known to a few ms (cyclictest's start-up)
@@ -70,15 +72,23 @@ def lookback_s(build) -> float:
 class Canary:
     """A thread that sleeps to absolute deadlines `period_s` apart (time.monotonic) and keeps the wake-ups
     later than `threshold_s` as stalls; after one, it resumes from the next deadline in the future.
-    `start()`, `stop()` (bounded join); `stalls`, `max_lateness_s`, `wakes`."""
+    `start()`, `stop()` (bounded join); `stalls`, `max_lateness_s`, `wakes`. The stalls are kept in an
+    array of `capacity` (t0, t1) rows allocated (and written) at the start: a loaded host's thousands of
+    stalls over a soak do not grow this process, whose memory the soak judges as the daemon's."""
 
-    def __init__(self, period_s: float, threshold_s: float):
+    def __init__(self, period_s: float, threshold_s: float, capacity: int = MAX_STALLS):
         self.period, self.threshold = float(period_s), float(threshold_s)
-        self.stalls: list[Stall] = []
+        self._stalls = np.zeros((max(1, int(capacity)), 2))
+        self._stalls.fill(0.0)  # resident now, not page by page as stalls come
+        self._n = 0
         self.max_lateness_s = 0.0
         self.wakes = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    @property
+    def stalls(self) -> list[Stall]:
+        return [Stall(float(a), float(b), "canary") for a, b in self._stalls[: self._n]]
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._main, name="hil-canary", daemon=True)
@@ -101,8 +111,9 @@ class Canary:
             self.wakes += 1
             if late > self.max_lateness_s:
                 self.max_lateness_s = late
-            if late > self.threshold and len(self.stalls) < MAX_STALLS:
-                self.stalls.append(Stall(nxt, now, "canary"))
+            if late > self.threshold and self._n < self._stalls.shape[0]:
+                self._stalls[self._n] = (nxt, now)
+                self._n += 1
             nxt += p
             if nxt <= now:
                 nxt = now + p - ((now - nxt) % p)
@@ -204,9 +215,10 @@ def run_trips(drive, build) -> tuple[list[dict], dict]:
 
     can = getattr(drive, "canary", None)
     if can is not None:
-        stalls += can.stalls
-        seen["canary"] = {"stalls": len(can.stalls), "max_ms": round(can.max_lateness_s * 1e3, 1),
-                          "wakes": can.wakes, "at": listed(can.stalls)}
+        cs = can.stalls
+        stalls += cs
+        seen["canary"] = {"stalls": len(cs), "max_ms": round(can.max_lateness_s * 1e3, 1),
+                          "wakes": can.wakes, "at": listed(cs)}
     ct = getattr(drive, "cyclictest", None)
     ct_ran = ct is not None and ct.wakes is not None
     if ct_ran:

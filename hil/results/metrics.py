@@ -11,7 +11,6 @@ from amrd.control.trajectory import from_spec
 
 from hil.results.attribution import by_cause, run_trips
 from hil.results.slip import split_slip, transition_mask
-from hil.results.soak import growth_after_warmup, thin
 
 # metrics that must be identical between two lock-step runs with the same seed (wall-clock figures excluded)
 DETERMINISTIC_KEYS = (
@@ -166,14 +165,20 @@ def run_metrics(run, wall: float) -> dict:
     m["wall_s"] = wall
     m["realtime_factor"] = (run.duration / wall) if wall > 0 else 0.0
     m["replies"] = dict(drive.replies)
-    if soak is not None and soak.rss:
-        rss = soak.rss
-        m["rss_kb"] = {"start": rss[0][1], "end": rss[-1][1], "growth": rss[-1][1] - rss[0][1], "samples": len(rss),
-                       "after_warmup": growth_after_warmup(rss), "series": thin(rss)}
+    if soak is not None:
+        m["rss"] = {"every_s": float(soak.rss_every_s), "warmup_s": soak.warmup_s, "processes": soak.rss_figures()}
+        if "daemon" in m["rss"]["processes"]:
+            m["rss_kb"] = m["rss"]["processes"]["daemon"]  # this process's (the daemon's), as before
+        if soak.memtrace is not None:
+            m["memtrace"] = soak.memtrace.report()
     if soak is not None and soak.telemetry is not None:
+        soak.telemetry.drain()
         soak.telemetry.close()
+        c, nc = st.get("counters", {}), d.net.counters()
         m["telemetry"] = {**soak.telemetry.summary((d.last_telemetry or {}).get("seq")),
-                          "publish_errors": int(st.get("counters", {}).get("telemetry_errors", 0))}
+                          "coalesced": int(c.get("telemetry_coalesced", 0)),
+                          "publish_errors": int(c.get("telemetry_errors", 0)) + int(nc.get("publish_errors", 0)),
+                          "queue_dropped": int(nc.get("publish_dropped", 0))}
     return m
 
 

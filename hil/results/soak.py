@@ -1,14 +1,22 @@
-"""The soak's own bookkeeping: the process's resident memory every `rss_every_s`, and the operator's
-recovery replayed after a trip, so that one guard or fault does not end the soak.
+"""The soak's own bookkeeping: the resident memory of every process of the run every `rss_every_s`, the
+operator's count of the telemetry stream, and the operator's recovery replayed after a trip, so that one
+guard or fault does not end the soak.
 
 A trip (the daemon out of RUNNING) is recorded (time, state, reason, faults), then reset, trajectory and
 start are sent. Lock-step: commands apply at the next tick, so they are sent once and judged at the next
 sample; real time: bounded waits until RUNNING. At most MAX_RECOVERIES are recorded; the daemon itself
-is unchanged."""
+is unchanged.
+
+The memory samples live in this process, the daemon's: they are kept in arrays allocated (and written, so
+resident) before the motion begins (`RssSeries`), so that the soak's own keeping does not show as the
+daemon's growth. The processes: `daemon` (this one: the daemon, its zenoh session, the operator's), the
+daemon's `selector` worker, and with `--nodes process` the `nodes` and `mocap` children."""
 from __future__ import annotations
 
 import threading
 import time
+
+import numpy as np
 
 from amrd import payloads
 
@@ -17,15 +25,83 @@ from hil.procs.child import rss_kb
 MAX_RECOVERIES = 1000
 SERIES_POINTS = 30  # the RSS samples kept in the JSON: a step at a trip or a steady slope tell apart
 WARMUP_S = 120.0  # the growth judged after the warm-up: imports, caches and zenoh's buffers settle in it
+SERIES_CAPACITY = 2048  # samples kept per process; past it every other one is dropped (bounded, in place)
+DRAIN_S = 1.0  # at the end, how long the telemetry watch waits for documents still on their way
 
 
 def growth_after_warmup(samples: list, warmup_s: float = WARMUP_S) -> dict:
-    """{from_s, kb}: growth of the (t, kB) samples from the first one at t >= warmup_s to the last
-    (the whole series when the run is shorter than the warm-up)."""
+    """{from_s, to_s, kb, slope_kb_per_min, warm}: growth of the (t, kB) samples from the first one at
+    t >= warmup_s to the last, and the least-squares slope over those samples (a leak is a steady slope, an
+    arena or a cache one step). `warm` False: the run ended before the warm-up, the whole series is given
+    and nothing should be judged on it."""
     if not samples:
-        return {"from_s": None, "kb": 0}
-    after = [s for s in samples if s[0] >= warmup_s] or samples
-    return {"from_s": round(float(after[0][0]), 1), "kb": int(after[-1][1] - after[0][1])}
+        return {"from_s": None, "to_s": None, "kb": 0, "slope_kb_per_min": 0.0, "warm": False}
+    after = [s for s in samples if s[0] >= warmup_s]
+    warm = len(after) >= 2
+    after = after if warm else samples
+    t = np.array([float(x[0]) for x in after])
+    v = np.array([float(x[1]) for x in after])
+    slope = float(np.polyfit(t, v, 1)[0]) * 60.0 if len(after) >= 2 and np.ptp(t) > 0 else 0.0
+    return {"from_s": round(float(t[0]), 1), "to_s": round(float(t[-1]), 1), "kb": int(v[-1] - v[0]),
+            "slope_kb_per_min": round(slope, 1), "warm": warm}
+
+
+def rss_summary(series: "RssSeries", warmup_s: float = WARMUP_S) -> dict:
+    """One process's figures: start, end, growth, samples, after_warmup (growth_after_warmup over the samples
+    of its last pid: a process restarted, the selection worker, is judged from its restart), restarts and
+    the thinned series [[t_s, kB], ...]."""
+    rows = series.samples()
+    pids = series.pids()
+    if not rows:
+        return {"samples": 0}
+    last = pids[-1]
+    mine = [r for r, p in zip(rows, pids) if p == last]
+    restarts = sum(1 for a, b in zip(pids, pids[1:]) if a != b)
+    return {"start": rows[0][1], "end": rows[-1][1], "growth": rows[-1][1] - rows[0][1], "samples": len(rows),
+            "after_warmup": growth_after_warmup(mine, warmup_s), "restarts": restarts, "series": thin(rows)}
+
+
+class RssSeries:
+    """(t [s], kB, pid) samples of one process in a preallocated array of `capacity` rows. When full, every
+    other row is dropped in place and from then on one sample in two is kept (the spacing doubles); the
+    latest sample is always kept aside, so the series ends at the last one. A 60-minute soak at 5 s (720
+    samples) is kept whole; nothing is allocated after the start."""
+
+    def __init__(self, capacity: int = SERIES_CAPACITY):
+        self._a = np.full((max(4, int(capacity)), 3), -1.0)  # written: resident from the start
+        self._last = np.full(3, -1.0)
+        self._n = 0
+        self._seen = 0
+        self._stride = 1
+
+    def add(self, t: float, kb: int, pid: int = 0) -> None:
+        self._last[:] = (t, kb, pid)
+        self._seen += 1
+        if (self._seen - 1) % self._stride:
+            return
+        a = self._a
+        if self._n == a.shape[0]:
+            half = (self._n + 1) // 2
+            a[:half] = a[: self._n : 2]  # rows 0, 2, 4, ...: in place, front to back
+            self._n = half
+            self._stride *= 2
+        a[self._n] = self._last
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n + (1 if self._seen and self._a[self._n - 1, 0] != self._last[0] else 0)
+
+    def rows(self) -> np.ndarray:
+        r = self._a[: self._n]
+        if self._seen and r[-1, 0] != self._last[0]:
+            r = np.vstack([r, self._last])
+        return r
+
+    def samples(self) -> list[tuple[float, int]]:
+        return [(float(t), int(v)) for t, v, _ in self.rows()]
+
+    def pids(self) -> list[int]:
+        return [int(p) for p in self.rows()[:, 2]]
 
 
 class TelemetryWatch:
@@ -56,6 +132,17 @@ class TelemetryWatch:
             else:
                 self.reordered += 1
 
+    def drain(self, timeout_s: float = DRAIN_S) -> None:
+        """Wait (bounded) until no document has arrived for 0.2 s: the last ones published are counted."""
+        end = time.monotonic() + timeout_s
+        n = -1
+        while time.monotonic() < end:
+            with self._lock:
+                if self.received == n:
+                    return
+                n = self.received
+            time.sleep(0.2)
+
     def close(self) -> None:
         try:
             self._sub.undeclare()
@@ -63,12 +150,18 @@ class TelemetryWatch:
             pass
 
     def summary(self, published: int | None = None) -> dict:
-        """The counts; `published` (the daemon's own telemetry seq at the end) for the tail never seen."""
+        """The counts; `published`: the seq of the daemon's last document (its publisher numbers every
+        document it builds and hands to the link, `amrd.runtime.publisher`). `lost` then also counts the
+        tail never received: published - last_seq; the documents before the first one received (`before_first`:
+        published before the subscription reached the daemon) are reported, not counted."""
         with self._lock:
             out = {"received": self.received, "lost": self.lost, "reordered": self.reordered,
                    "unparsed": self.bad, "first_seq": self.first, "last_seq": self.last}
         if published is not None:
             out["published"] = int(published)
+            last = out["last_seq"] or 0
+            out["lost"] += max(0, int(published) - last)
+            out["before_first"] = max(0, (out["first_seq"] or (int(published) + 1)) - 1)
         return out
 
 
@@ -84,20 +177,48 @@ def thin(samples: list, points: int = SERIES_POINTS) -> list:
 
 
 class Soak:
-    def __init__(self, rig, trajectory: dict, lockstep: bool, rss_every_s: float):
+    def __init__(self, rig, trajectory: dict, lockstep: bool, rss_every_s: float, warmup_s: float = WARMUP_S,
+                 memtrace=None):
         self.rig, self.trajectory, self.lockstep, self.rss_every_s = rig, trajectory, lockstep, rss_every_s
-        self.rss: list[tuple[float, int]] = []  # (wall s since the start, kB)
+        self.warmup_s = float(warmup_s)
+        self.rss = {k: RssSeries() for k in self._pids()}  # process -> its samples (wall s since the start, kB)
+        self._rss_t = None
         self.recoveries: list[dict] = []
         self.telemetry = None if lockstep else TelemetryWatch(rig.session, rig.build.zenoh.robot)
+        self.memtrace = memtrace  # hil.results.memtrace.MemoryTrace or None: its baseline at the warm-up's end
+
+    def _pids(self) -> dict:
+        """The run's processes: this one (the daemon's), the daemon's selection worker, the HIL children."""
+        import os
+
+        out = {"daemon": os.getpid()}
+        sel = getattr(self.rig.daemon, "selector", None)
+        wp = getattr(sel, "worker_pid", None)
+        if wp:
+            out["selector"] = int(wp)
+        for k in ("nodes", "mocap"):
+            ch = getattr(self.rig, f"{k}_proc", None)
+            if ch is not None:
+                out[k] = int(ch.pid)
+        return out
 
     def sample(self, t_wall: float, tau: float) -> None:
         """After a tick (lock-step) or a poll (real time): t_wall wall seconds and tau motion seconds in."""
-        if not self.rss or t_wall - self.rss[-1][0] >= self.rss_every_s:
-            self.rss.append((t_wall, rss_kb()))
+        if self._rss_t is None or t_wall - self._rss_t >= self.rss_every_s:
+            self._rss_t = t_wall
+            for k, pid in self._pids().items():
+                if k in self.rss:
+                    self.rss[k].add(t_wall, rss_kb(pid), pid)
+            if self.memtrace is not None and t_wall >= self.warmup_s:
+                self.memtrace.mark()
         if self.lockstep:
             self._recover_lockstep(tau)
         else:
             self._recover_realtime(t_wall)
+
+    def rss_figures(self) -> dict:
+        """{process: rss_summary} of every process sampled."""
+        return {k: rss_summary(v, self.warmup_s) for k, v in self.rss.items() if len(v)}
 
     def _trip(self, t: float) -> dict:
         d = self.rig.daemon
@@ -128,5 +249,19 @@ class Soak:
                 replies.append(cmd("start"))
         entry["recovered"] = d.state == "RUNNING"
         if not entry["recovered"]:
-            entry["replies"] = replies
+            entry["replies"] = distinct(replies)
         self.recoveries.append(entry)
+
+
+def distinct(replies: list) -> list[dict]:
+    """The replies of one recovery, each distinct one once with how many times it came, in the order they
+    first came: a start refused forty times in the bounded wait is one entry, not forty (the recoveries are
+    kept in the daemon's process for the whole soak)."""
+    out: dict = {}
+    for r in replies:
+        k = repr(r)
+        if k in out:
+            out[k]["times"] += 1
+        else:
+            out[k] = {"reply": r, "times": 1}
+    return list(out.values())

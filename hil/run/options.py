@@ -26,6 +26,8 @@ class RunOptions:
     keep_series: bool = True
     max_record: int = 200_000
     rss_every_s: float = 5.0
+    warmup_s: float = 120.0  # soak: the memory growth is judged from the first sample this long after the start
+    trace_memory: bool = False  # soak: tracemalloc in the daemon's process (hil.results.memtrace), slow
     build_changes: dict = field(default_factory=dict)
     serve: bool = False  # --serve: wait for an operator (hil/run/serve.py); real time only
     listen: str | None = None  # the daemon's zenoh endpoint (tcp/127.0.0.1:PORT); None: a free port

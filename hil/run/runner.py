@@ -79,6 +79,11 @@ class HilRun:
         wall0 = time.monotonic()
         o = self.o
         xproc = o.nodes == "process"
+        memtrace = None
+        if o.soak and o.trace_memory:
+            from hil.results.memtrace import MemoryTrace
+
+            memtrace = MemoryTrace()  # before the rig: its allocations are traced too
         self.rig = (XprocRig if xproc else Rig)(self.sc, self.build, o, self.seed)
         try:
             from hil.results import mcap as foxglove_mcap
@@ -89,7 +94,8 @@ class HilRun:
                 self.recorder = Recorder(self.build, self.rig.plant, keep_series=o.keep_series, max_record=o.max_record,
                                          on_sample=lambda doc: foxglove_mcap.tap(self, doc))
             lockstep = o.clock == "lockstep"
-            self.soak = Soak(self.rig, self.sc.trajectory, lockstep, o.rss_every_s) if o.soak else None
+            self.soak = Soak(self.rig, self.sc.trajectory, lockstep, o.rss_every_s, warmup_s=o.warmup_s,
+                             memtrace=memtrace) if o.soak else None
             kw = {"announce": self.announce} if o.serve else {}
             drive = Serve if o.serve else CrossProcess if xproc else Lockstep if lockstep else Realtime
             self.drive = drive(self.rig, self.recorder, o, self.sc.trajectory, self.duration, soak=self.soak,

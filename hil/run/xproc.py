@@ -37,7 +37,7 @@ from amrd.runtime.realtime import describe_threads
 from hil.procs import truth_shm
 from hil.procs.node_process import decode_result
 from hil.procs.xbus import AgeTap, SocketBus, feedback_ids, multi, socket_pair
-from hil.results.soak import growth_after_warmup, thin
+from hil.results.soak import RssSeries, rss_summary
 
 READY_TIMEOUT_S = 60.0  # the first pose and feedback (minutes of imports in an emulated guest are before this)
 JOIN_TIMEOUT_S = 5.0
@@ -164,7 +164,7 @@ class CrossProcess(Drive):
         self.cyclictest = None
         self.cyclictest_result = None
         self.servo_timing: dict = {}
-        self.child_rss: dict = {"nodes": [], "mocap": []}
+        self.child_rss: dict = {"nodes": RssSeries(), "mocap": RssSeries()}  # a soak samples them itself
 
     def run(self) -> None:
         rig = self.rig
@@ -191,10 +191,10 @@ class CrossProcess(Drive):
                 self.trips.poll()  # the daemon's events are a bounded deque: every transition is read in time
                 if self.soak is not None:
                     self.soak.sample(now - wall0, self.tau)
-                if now >= next_rss:
+                if self.soak is None and now >= next_rss:
                     next_rss = now + self.opts.rss_every_s
                     for k, ch in (("nodes", rig.nodes_proc), ("mocap", rig.mocap_proc)):
-                        self.child_rss[k].append((now - wall0, rss_kb(ch.pid)))
+                        self.child_rss[k].add(now - wall0, rss_kb(ch.pid), ch.pid)
                 if rig.nodes_proc.proc.poll() is not None or rig.mocap_proc.proc.poll() is not None:
                     raise HilError("a HIL child process ended during the run: "
                                    + (rig.nodes_proc.stderr_tail() or rig.mocap_proc.stderr_tail()))
@@ -215,7 +215,7 @@ class CrossProcess(Drive):
             raise HilError(str(e)) from None
         self.recorder.load(res)
         self.servo_timing = {**res["timing"], "feedback_age_us": fb, "nodes": "process",
-                             "child_rss_kb": {k: _growth(v) for k, v in self.child_rss.items() if v}}
+                             "child_rss_kb": {k: rss_summary(v) for k, v in self.child_rss.items() if len(v)}}
         self.servo_timing["child_rss_kb"]["nodes_self"] = res["rss_kb"]
         self.servo_timing["cpu"] = cpu_use  # this process's threads (daemon / rig) and the selection worker
         self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched,
@@ -259,9 +259,3 @@ def daemon_sched(report: list) -> str:
         extra = f" ({describe_threads(r)})" if "threads" in r and r["applied"] else ""
         parts.append(f"{r['knob']}: {r['detail']}{extra}")
     return "; ".join(parts) or "SCHED_OTHER (nothing requested)"
-
-
-def _growth(samples: list) -> dict:
-
-    return {"start": samples[0][1], "end": samples[-1][1], "growth": samples[-1][1] - samples[0][1],
-            "samples": len(samples), "after_warmup": growth_after_warmup(samples), "series": thin(samples)}

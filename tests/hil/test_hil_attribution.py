@@ -116,10 +116,11 @@ def test_canary_sees_a_stall_of_its_process():
 def test_soak_verdict_judges_only_trips_not_caused_by_the_host():
     from hil.cli import soak_verdict
 
-    host = {"cause": HOST_STALL, "t_s": 3.0, "reason": "loop stalled 140 ms"}
+    host = {"cause": HOST_STALL, "t_s": 3.0, "reason": "loop stalled 140 ms", "witness": ["cyclictest"]}
     own = {"cause": "pose_stale", "t_s": 7.0, "reason": "pose stale: 0.21 s"}
-    assert soak_verdict({"trips": [host, host]}) == {"pass": True, "judged_trips": 0, "host_trips": 2,
-                                                     "why": "no trip of the daemon's own"}
+    v = soak_verdict({"trips": [host, host]})
+    assert (v["pass"], v["judged_trips"], v["host_trips"]) == (True, 0, 2)
+    assert v["criteria"]["trips"]["why"].startswith("no trip of the daemon's own; 2 host_stall trip(s) not counted")
     v = soak_verdict({"trips": [host, own]})
     assert not v["pass"] and v["judged_trips"] == 1 and "pose_stale at 7.0 s" in v["why"]
 

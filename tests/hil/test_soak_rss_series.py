@@ -1,4 +1,6 @@
-"""The soak's RSS samples in the JSON (hil.results.soak.thin): a step at a trip and a steady slope tell apart."""
+"""The soak's memory samples (hil.results.soak): kept in preallocated arrays, thinned in the JSON so that a
+step at a trip and a steady slope tell apart, the growth judged after the warm-up; the operator's count of
+the telemetry stream."""
 from __future__ import annotations
 
 
@@ -16,8 +18,11 @@ def test_soak_growth_after_warmup_starts_at_the_first_sample_past_the_warmup():
     from hil.results.soak import growth_after_warmup
 
     samples = [(0.0, 1000), (60.0, 3000), (120.0, 3100), (600.0, 3400)]
-    assert growth_after_warmup(samples, warmup_s=120.0) == {"from_s": 120.0, "kb": 300}
-    assert growth_after_warmup(samples[:2], warmup_s=120.0) == {"from_s": 0.0, "kb": 2000}  # shorter run: all
+    g = growth_after_warmup(samples, warmup_s=120.0)
+    assert (g["from_s"], g["to_s"], g["kb"], g["warm"]) == (120.0, 600.0, 300, True)
+    assert abs(g["slope_kb_per_min"] - 300 / 8.0) < 1e-6  # two samples: the slope is theirs
+    short = growth_after_warmup(samples[:2], warmup_s=120.0)  # shorter run: the whole series, not warm
+    assert (short["from_s"], short["kb"], short["warm"]) == (0.0, 2000, False)
 
 
 def test_soak_telemetry_watch_counts_missing_and_reordered_seq():
@@ -41,5 +46,31 @@ def test_soak_telemetry_watch_counts_missing_and_reordered_seq():
     for q in (1, 2, 3, 6, 5, 7, None):
         s.cb(sample(q))
     out = w.summary(published=9)
-    assert out["received"] == 6 and out["lost"] == 2 and out["reordered"] == 1 and out["unparsed"] == 1
-    assert (out["first_seq"], out["last_seq"], out["published"]) == (1, 7, 9)
+    # 4 and the tail 8, 9 never came (5 came late: reordered, its gap already counted)
+    assert out["received"] == 6 and out["lost"] == 2 + 2 and out["reordered"] == 1 and out["unparsed"] == 1
+    assert (out["first_seq"], out["last_seq"], out["published"], out["before_first"]) == (1, 7, 9, 0)
+    assert w.summary()["lost"] == 2  # without the daemon's count: the gaps only
+
+
+def test_rss_series_is_preallocated_and_bounded_keeping_the_ends():
+    from hil.results.soak import RssSeries
+
+    s = RssSeries(capacity=16)
+    buf = s._a
+    for i in range(100):
+        s.add(5.0 * i, 1000 + i, pid=7)
+    rows = s.samples()
+    assert s._a is buf and buf.shape == (16, 3)  # the array allocated at the start, never replaced
+    assert len(rows) <= 17 and rows[0] == (0.0, 1000) and rows[-1] == (495.0, 1099)
+    assert all(a[0] < b[0] for a, b in zip(rows, rows[1:]))
+    assert set(s.pids()) == {7}
+
+
+def test_rss_summary_judges_a_restarted_process_from_its_restart():
+    from hil.results.soak import RssSeries, rss_summary
+
+    s = RssSeries()
+    for i in range(10):  # pid 1 until 45 s, then the worker restarted as pid 2 with its own baseline
+        s.add(10.0 * i, (5000 + 100 * i) if i < 5 else (9000 + i), pid=1 if i < 5 else 2)
+    r = rss_summary(s, warmup_s=20.0)
+    assert r["restarts"] == 1 and r["after_warmup"]["from_s"] == 50.0 and r["after_warmup"]["kb"] == 4
