@@ -63,6 +63,12 @@ def main() -> int:
     from hil.procs.truth_shm import Truth
 
     setup = json.loads(sys.stdin.readline())
+    memtrace = None
+    if setup.get("trace_memory"):  # --trace-memory: this process's Python heap after the warm-up too
+        from hil.results.memtrace import MemoryTrace
+
+        memtrace = MemoryTrace()
+    warmup_s = float(setup.get("warmup_s", 120.0))
     build = parse_build(setup["build"], "nodes process setup")
     sc = parse_scenario(setup["scenario"], setup["source"], build=build)
     for s in sc.obstacles:
@@ -108,6 +114,8 @@ def main() -> int:
                 if t_start is not None:
                     tau = now - t_start
                     recorder.record(tau, latest[0])
+                    if memtrace is not None and tau >= warmup_s:
+                        memtrace.mark()
                 nodes.pump(now, now_fn=time.monotonic)
             for req in requests.take():
                 op = req.get("op")
@@ -122,7 +130,9 @@ def main() -> int:
                     reply({"ok": True, "syncs": nodes.counters.syncs, "tau": tau,
                            "node_states": [s.name for s in nodes.states()]})
                 elif op == "finish":
-                    reply({"ok": True, "result": _result(recorder, nodes, plant, truth, rss0, rss_kb())})
+                    res = _result(recorder, nodes, plant, truth, rss0, rss_kb(),
+                                  memtrace.report() if memtrace is not None else None)
+                    reply({"ok": True, "result": res})
                     finished = True
                 elif op == "quit":
                     finished = True
@@ -140,7 +150,7 @@ def main() -> int:
     return 0
 
 
-def _result(recorder, nodes, plant, truth, rss0: int, rss1: int) -> str:
+def _result(recorder, nodes, plant, truth, rss0: int, rss1: int, memtrace: dict | None = None) -> str:
     """The metrics' inputs, pickled (parent and child are the same program: a trusted pipe)."""
     c = nodes.counters
     doc = {
@@ -150,7 +160,7 @@ def _result(recorder, nodes, plant, truth, rss0: int, rss1: int) -> str:
         "node_states": [s.name for s in nodes.states()],
         "contacts": int(plant.contacts), "slip_summary": plant.slip_summary(),
         "pitch_transition_s": plant.pitch_transition_s, "support_summary": plant.support_summary(),
-        "timing": nodes.timing(), "rss_kb": {"start": rss0, "end": rss1},
+        "timing": nodes.timing(), "rss_kb": {"start": rss0, "end": rss1}, "memtrace": memtrace,
     }
     return base64.b64encode(pickle.dumps(doc)).decode()
 

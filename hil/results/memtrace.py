@@ -49,6 +49,6 @@ class MemoryTrace:
                 if st.size_diff <= 0:
                     break
                 out["top"].append({"kb": round(st.size_diff / 1024, 1), "count": st.count_diff,
-                                   "where": [f"{f.filename}:{f.lineno}" for f in st.traceback][:self.frames]})
+                                   "where": [f"{f.filename}:{f.lineno}" for f in reversed(st.traceback)]})
         tracemalloc.stop()
         return out

@@ -170,7 +170,9 @@ def run_metrics(run, wall: float) -> dict:
         if "daemon" in m["rss"]["processes"]:
             m["rss_kb"] = m["rss"]["processes"]["daemon"]  # this process's (the daemon's), as before
         if soak.memtrace is not None:
-            m["memtrace"] = soak.memtrace.report()
+            m["memtrace"] = {"daemon": soak.memtrace.report()}
+            if getattr(drive, "memtrace_nodes", None) is not None:
+                m["memtrace"]["nodes"] = drive.memtrace_nodes
     if soak is not None and soak.telemetry is not None:
         soak.telemetry.drain()
         soak.telemetry.close()

@@ -97,7 +97,9 @@ class XprocRig(Rig):
         try:
             fds = [truth_fd] + [c.fileno() for c in child_ends]
             self.nodes_proc = Child("hil.procs.node_process", {**common, **bus_setup, "soak": o.soak,
-                                                         "keep_series": o.keep_series, "max_record": o.max_record},
+                                                         "keep_series": o.keep_series, "max_record": o.max_record,
+                                                         "trace_memory": o.soak and o.trace_memory,
+                                                         "warmup_s": o.warmup_s},
                                     pass_fds=fds, startup_timeout=STARTUP_TIMEOUT_S)
             self.mocap_proc = Child("hil.procs.mocap_process", common, pass_fds=[truth_fd], startup_timeout=STARTUP_TIMEOUT_S)
         except ChildError as e:
@@ -217,6 +219,8 @@ class CrossProcess(Drive):
         self.servo_timing = {**res["timing"], "feedback_age_us": fb, "nodes": "process",
                              "child_rss_kb": {k: rss_summary(v) for k, v in self.child_rss.items() if len(v)}}
         self.servo_timing["child_rss_kb"]["nodes_self"] = res["rss_kb"]
+        if res.get("memtrace") is not None:
+            self.memtrace_nodes = res["memtrace"]  # --trace-memory: the nodes' process's own
         self.servo_timing["cpu"] = cpu_use  # this process's threads (daemon / rig) and the selection worker
         self.servo_timing["child_sched"] = {"nodes": rig.nodes_proc.sched, "mocap": rig.mocap_proc.sched,
                                             "daemon": daemon_sched(rig.daemon.realtime_report)}
