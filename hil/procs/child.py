@@ -138,6 +138,24 @@ def rss_kb(pid: int | str = "self") -> int:
     return 0
 
 
+def memory_kb(pid: int | str = "self") -> dict:
+    """{rss, anon, file, shmem} of process `pid` [kB] from /proc/PID/status (VmRSS = RssAnon + RssFile +
+    RssShmem; zeros where /proc is not readable or the process is gone). `anon` is the process's own memory
+    (heap, allocator arenas, stacks, Python's objects); `file` the pages of its mapped files, its libraries'
+    code among them, which the kernel pages in as code first runs and may evict and page in again."""
+    keys = {"VmRSS:": "rss", "RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
+    out = dict.fromkeys(keys.values(), 0)
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                k = line.split(":", 1)[0] + ":"
+                if k in keys:
+                    out[keys[k]] = int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
+
+
 class Requests:
     """Child side: the parent's requests, read by a thread from stdin into a list the main loop takes
     from between Syncs (so the plant and the recorder are only ever touched by the main loop)."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from amrd import payloads
 
-from hil.procs.child import rss_kb
+from hil.procs.child import memory_kb
 
 MAX_RECOVERIES = 1000
 SERIES_POINTS = 30  # the RSS samples kept in the JSON: a step at a trip or a steady slope tell apart
@@ -47,35 +47,48 @@ def growth_after_warmup(samples: list, warmup_s: float = WARMUP_S) -> dict:
 
 
 def rss_summary(series: "RssSeries", warmup_s: float = WARMUP_S) -> dict:
-    """One process's figures: start, end, growth, samples, after_warmup (growth_after_warmup over the samples
-    of its last pid: a process restarted, the selection worker, is judged from its restart), restarts and
-    the thinned series [[t_s, kB], ...]."""
-    rows = series.samples()
-    pids = series.pids()
-    if not rows:
+    """One process's figures over the samples of its last pid (a restarted process, the selection worker,
+    is judged from its restart): VmRSS start, end, growth, samples, `after_warmup` (growth_after_warmup of
+    VmRSS), `anon_after_warmup` and `file_after_warmup` (its anonymous and file-backed parts), restarts and
+    the thinned series [[t_s, VmRSS kB], ...] and `anon_series`."""
+    rows = series.rows()
+    if not len(rows):
         return {"samples": 0}
+    pids = [int(p) for p in rows[:, 4]]
     last = pids[-1]
-    mine = [r for r, p in zip(rows, pids) if p == last]
+    mine = rows[rows[:, 4] == last]
     restarts = sum(1 for a, b in zip(pids, pids[1:]) if a != b)
-    return {"start": rows[0][1], "end": rows[-1][1], "growth": rows[-1][1] - rows[0][1], "samples": len(rows),
-            "after_warmup": growth_after_warmup(mine, warmup_s), "restarts": restarts, "series": thin(rows)}
+
+    def col(r, i):
+        return [(float(x[0]), int(x[i])) for x in r]
+
+    return {"start": int(rows[0, 1]), "end": int(rows[-1, 1]), "growth": int(rows[-1, 1] - rows[0, 1]),
+            "samples": len(rows), "after_warmup": growth_after_warmup(col(mine, 1), warmup_s),
+            "anon_after_warmup": growth_after_warmup(col(mine, 2), warmup_s),
+            "file_after_warmup": growth_after_warmup(col(mine, 3), warmup_s), "restarts": restarts,
+            "series": thin(col(rows, 1)), "anon_series": thin(col(rows, 2))}
 
 
 class RssSeries:
-    """(t [s], kB, pid) samples of one process in a preallocated array of `capacity` rows. When full, every
-    other row is dropped in place and from then on one sample in two is kept (the spacing doubles); the
-    latest sample is always kept aside, so the series ends at the last one. A 60-minute soak at 5 s (720
-    samples) is kept whole; nothing is allocated after the start."""
+    """(t [s], VmRSS, RssAnon, RssFile [kB], pid) samples of one process in a preallocated array of
+    `capacity` rows. When full, every other row is dropped in place and from then on one sample in two is
+    kept (the spacing doubles); the latest sample is always kept aside, so the series ends at the last one.
+    A 60-minute soak at 5 s (720 samples) is kept whole; nothing is allocated after the start."""
+
+    COLS = 5
 
     def __init__(self, capacity: int = SERIES_CAPACITY):
-        self._a = np.full((max(4, int(capacity)), 3), -1.0)  # written: resident from the start
-        self._last = np.full(3, -1.0)
+        self._a = np.full((max(4, int(capacity)), self.COLS), -1.0)  # written: resident from the start
+        self._last = np.full(self.COLS, -1.0)
         self._n = 0
         self._seen = 0
         self._stride = 1
 
-    def add(self, t: float, kb: int, pid: int = 0) -> None:
-        self._last[:] = (t, kb, pid)
+    def add(self, t: float, mem: dict | int, pid: int = 0) -> None:
+        """`mem`: hil.procs.child.memory_kb's {rss, anon, file} (an int: VmRSS alone, anon = rss, file 0)."""
+        if not isinstance(mem, dict):
+            mem = {"rss": int(mem), "anon": int(mem), "file": 0}
+        self._last[:] = (t, mem["rss"], mem["anon"], mem["file"], pid)
         self._seen += 1
         if (self._seen - 1) % self._stride:
             return
@@ -88,20 +101,22 @@ class RssSeries:
         a[self._n] = self._last
         self._n += 1
 
+    def _tail(self) -> bool:
+        return bool(self._seen) and self._a[self._n - 1, 0] != self._last[0]
+
     def __len__(self) -> int:
-        return self._n + (1 if self._seen and self._a[self._n - 1, 0] != self._last[0] else 0)
+        return self._n + (1 if self._tail() else 0)
 
     def rows(self) -> np.ndarray:
         r = self._a[: self._n]
-        if self._seen and r[-1, 0] != self._last[0]:
-            r = np.vstack([r, self._last])
-        return r
+        return np.vstack([r, self._last]) if self._tail() else r
 
     def samples(self) -> list[tuple[float, int]]:
-        return [(float(t), int(v)) for t, v, _ in self.rows()]
+        """(t, VmRSS kB) rows."""
+        return [(float(x[0]), int(x[1])) for x in self.rows()]
 
     def pids(self) -> list[int]:
-        return [int(p) for p in self.rows()[:, 2]]
+        return [int(x[4]) for x in self.rows()]
 
 
 class TelemetryWatch:
@@ -208,7 +223,7 @@ class Soak:
             self._rss_t = t_wall
             for k, pid in self._pids().items():
                 if k in self.rss:
-                    self.rss[k].add(t_wall, rss_kb(pid), pid)
+                    self.rss[k].add(t_wall, memory_kb(pid), pid)
             if self.memtrace is not None and t_wall >= self.warmup_s:
                 self.memtrace.mark()
         if self.lockstep:

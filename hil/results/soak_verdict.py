@@ -1,8 +1,11 @@
 """The soak's verdict: three criteria, each stated with its figures (pure: the run's metrics in, a verdict out).
 
-  rss        every process's resident memory grew at most RSS_LIMIT_KB from its first sample at or after
-             the warm-up (`warmup_s` wall seconds after the motion began) to its last; a run that ends
-             before the warm-up is not judged on memory (`pass` None, said in `why`)
+  rss        every process's anonymous resident memory (RssAnon: heap, allocator arenas, stacks, Python's
+             objects: where a leak shows) grew at most RSS_LIMIT_KB from its first sample at or after the
+             warm-up (`warmup_s` wall seconds after the motion began) to its last; the VmRSS growth and its
+             file-backed part (the libraries' pages, paged in as code first runs and again after the
+             kernel evicted them) are given beside it, not judged; a run that ends before the warm-up is not
+             judged on memory (`pass` None, said in `why`)
   trips      no trip out of RUNNING other than the host's (`host_stall`: a witness saw the host stall in
              the trip's window, hil.results.attribution); the host's trips are named, not counted
   telemetry  every telemetry document the daemon published from the first one received to its last was
@@ -25,30 +28,37 @@ def rss_criterion(rss: dict | None, limit_kb: int = RSS_LIMIT_KB) -> dict:
         return {"pass": None, "limit_kb": limit_kb, "processes": {}, "why": "memory not sampled"}
     procs, grew, cold = {}, [], []
     for name, p in rss["processes"].items():
-        aw = p.get("after_warmup") or {}
+        aw = p.get("anon_after_warmup") or p.get("after_warmup") or {}
+        vm, fb = p.get("after_warmup") or {}, p.get("file_after_warmup") or {}
         warm = bool(aw.get("warm"))
         row = {"growth_kb": aw.get("kb"), "from_s": aw.get("from_s"), "to_s": aw.get("to_s"),
-               "slope_kb_per_min": aw.get("slope_kb_per_min"), "restarts": p.get("restarts", 0),
+               "slope_kb_per_min": aw.get("slope_kb_per_min"), "rss_growth_kb": vm.get("kb"),
+               "file_growth_kb": fb.get("kb"), "restarts": p.get("restarts", 0),
                "pass": (aw.get("kb", 0) <= limit_kb) if warm else None}
         procs[name] = row
         if not warm:
             cold.append(name)
         elif not row["pass"]:
             grew.append(f"{name} +{row['growth_kb']} kB from {row['from_s']:g} s to {row['to_s']:g} s "
-                        f"({row['slope_kb_per_min']:+.0f} kB/min)")
+                        f"({row['slope_kb_per_min']:+.0f} kB/min; VmRSS {_kb(row['rss_growth_kb'])})")
     judged = [r["pass"] for r in procs.values() if r["pass"] is not None]
     ok = None if not judged else all(judged)
     warm_txt = f"after the warm-up ({rss.get('warmup_s', 0):g} s)"
     if grew:
-        why = f"resident memory grew more than {limit_kb} kB {warm_txt}: " + "; ".join(grew)
+        why = f"anonymous resident memory grew more than {limit_kb} kB {warm_txt}: " + "; ".join(grew)
     elif ok is None:
         why = f"memory not judged: the run ended before the warm-up ({rss.get('warmup_s', 0):g} s) was over"
     else:
-        why = (f"resident memory {warm_txt} within {limit_kb} kB: "
-               + ", ".join(f"{k} {r['growth_kb']:+d} kB" for k, r in procs.items() if r["pass"] is not None))
+        why = (f"anonymous resident memory {warm_txt} within {limit_kb} kB: "
+               + ", ".join(f"{k} {r['growth_kb']:+d} kB (VmRSS {_kb(r['rss_growth_kb'])})"
+                           for k, r in procs.items() if r["pass"] is not None))
     if cold and ok is not None:
         why += f" ({', '.join(cold)} not judged: sampled for less than the warm-up)"
     return {"pass": ok, "limit_kb": limit_kb, "warmup_s": rss.get("warmup_s"), "processes": procs, "why": why}
+
+
+def _kb(v) -> str:
+    return "?" if v is None else f"{int(v):+d} kB"
 
 
 def trips_criterion(trips: list[dict]) -> dict:

@@ -23,7 +23,7 @@ import numpy as np
 from amrd.bench.cyclictest import Cyclictest
 
 from hil.results.attribution import Canary, witness_threshold
-from hil.procs.child import Child, ChildError, rss_kb
+from hil.procs.child import Child, ChildError, memory_kb
 from hil.results.cpu_usage import Sampler
 from hil.run.drive import Drive
 from hil.run.options import HilError, parse_bus
@@ -196,7 +196,7 @@ class CrossProcess(Drive):
                 if self.soak is None and now >= next_rss:
                     next_rss = now + self.opts.rss_every_s
                     for k, ch in (("nodes", rig.nodes_proc), ("mocap", rig.mocap_proc)):
-                        self.child_rss[k].add(now - wall0, rss_kb(ch.pid), ch.pid)
+                        self.child_rss[k].add(now - wall0, memory_kb(ch.pid), ch.pid)
                 if rig.nodes_proc.proc.poll() is not None or rig.mocap_proc.proc.poll() is not None:
                     raise HilError("a HIL child process ended during the run: "
                                    + (rig.nodes_proc.stderr_tail() or rig.mocap_proc.stderr_tail()))

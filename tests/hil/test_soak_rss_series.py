@@ -60,7 +60,7 @@ def test_rss_series_is_preallocated_and_bounded_keeping_the_ends():
     for i in range(100):
         s.add(5.0 * i, 1000 + i, pid=7)
     rows = s.samples()
-    assert s._a is buf and buf.shape == (16, 3)  # the array allocated at the start, never replaced
+    assert s._a is buf and buf.shape == (16, RssSeries.COLS)  # the array allocated at the start, never replaced
     assert len(rows) <= 17 and rows[0] == (0.0, 1000) and rows[-1] == (495.0, 1099)
     assert all(a[0] < b[0] for a, b in zip(rows, rows[1:]))
     assert set(s.pids()) == {7}

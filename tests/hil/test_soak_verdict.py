@@ -10,14 +10,16 @@ OWN = {"cause": "pose_stale", "t_s": 7.0, "reason": "pose stale: 0.21 s", "witne
 TEL_OK = {"received": 1000, "lost": 0, "published": 1000, "first_seq": 1, "before_first": 0, "coalesced": 3}
 
 
-def rss(kb_at, minutes=10.0, every_s=5.0, warmup_s=120.0) -> dict:
-    """{processes: {name: rss_summary}} from kB as a function of t for each process."""
+def rss(kb_at, minutes=10.0, every_s=5.0, warmup_s=120.0, file_at=None) -> dict:
+    """{processes: {name: rss_summary}} from anonymous kB as a function of t for each process (and the
+    file-backed kB, `file_at`, 20 MB flat unless given)."""
     procs = {}
     for name, f in kb_at.items():
         s = RssSeries()
         t = 0.0
         while t <= minutes * 60.0:
-            s.add(t, int(f(t)), 1)
+            anon, fb = int(f(t)), int((file_at or (lambda t: 20_000))(t))
+            s.add(t, {"rss": anon + fb, "anon": anon, "file": fb}, 1)
             t += every_s
         procs[name] = rss_summary(s, warmup_s)
     return {"every_s": every_s, "warmup_s": warmup_s, "processes": procs}
@@ -75,3 +77,13 @@ def test_lost_telemetry_fails_the_telemetry_criterion():
 def test_a_run_shorter_than_the_warmup_is_not_judged_on_memory():
     v = soak_verdict({"rss": rss({"daemon": leak}, minutes=1.5), "trips": [], "telemetry": TEL_OK})
     assert v["pass"] and v["criteria"]["rss"]["pass"] is None and "not judged" in v["criteria"]["rss"]["why"]
+
+
+def test_library_pages_paged_in_again_show_in_vmrss_beside_the_judged_anonymous_memory():
+    def paged_in(t):  # the kernel evicted 4 MB of a library's code under pressure; it came back at 400 s
+        return 20_000 + (4_000 if t >= 400 else 0)
+
+    v = soak_verdict({"rss": rss({"daemon": flat}, file_at=paged_in), "trips": [], "telemetry": TEL_OK})
+    d = v["criteria"]["rss"]["processes"]["daemon"]
+    assert v["pass"] and d["growth_kb"] == 0 and d["rss_growth_kb"] == 4000 and d["file_growth_kb"] == 4000
+    assert "daemon +0 kB (VmRSS +4000 kB)" in v["criteria"]["rss"]["why"]
