@@ -344,9 +344,9 @@ def _print_result(args, m: dict) -> None:
     if args.cmd == "soak":
         from hil.results.soak_verdict import verdict_lines
 
-        print(json.dumps(json_safe({k: m[k] for k in ("overruns", "faults", "lost_frames", "collisions_not_running",
-                                                       "trips_by_cause", "stall_witnesses") if k in m},
-                                   recoveries=len(m.get("recoveries", [])))))
+        brief = {k: m[k] for k in ("overruns", "faults", "lost_frames", "collisions_not_running", "trips_by_cause",
+                                   "stall_witnesses") if k in m}
+        print(json.dumps(json_safe({**brief, "recoveries": len(m.get("recoveries", []))})))
         print("\n".join(verdict_lines(m["verdict"])))
 
 

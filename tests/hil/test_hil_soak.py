@@ -22,6 +22,23 @@ def test_soak_repeats_the_obstacle_pass_with_bounded_recording():
     assert set(m["lost_frames"]) >= {"command_gaps", "rx_overflow", "tx_errors"}
     assert m["faults"]["node_timeouts"] == 0
     assert m["trips"] == [] and m["verdict"]["pass"]
+    crit = m["verdict"]["criteria"]  # 4 s: shorter than the warm-up, and lock-step has no telemetry subscriber
+    assert crit["rss"]["pass"] is None and crit["trips"]["pass"] and crit["telemetry"]["pass"] is None
+    assert set(m["rss"]["processes"]) >= {"daemon"} and m["rss"]["warmup_s"] == 120.0
+
+
+def test_soak_text_output_states_each_criterion(capsys):
+    import re
+
+    from hil.cli import main
+
+    rc = main(["soak", "--clock", "lockstep", "--minutes", "0.05", "--warmup", "1", "--rss-every", "0.5"])
+    out = capsys.readouterr().out
+    rss = re.search(r"^  rss       (PASS|FAIL): anonymous resident memory (grew more than 1024 kB )?after the "
+                    r"warm-up \(1 s\)(.*)daemon [+-]\d+ kB", out, re.M)
+    assert rss, out  # the memory of a 3-second run judged from 1 s: it may have grown while the process warms up
+    assert "  trips     PASS: no trip of the daemon's own" in out and "  telemetry not judged" in out
+    assert (rc, "soak verdict: PASS" in out) == ((0, True) if rss.group(1) == "PASS" else (1, False))
 
 
 def test_soak_records_a_trip_and_recovers_from_it():
