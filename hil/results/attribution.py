@@ -19,6 +19,7 @@ saw what; `daemon_cause` keeps the daemon's reason).
 """
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -154,8 +155,9 @@ class TripLog:
             if g.get("kind") == "guard" and (g.get("detail") or {}).get("guard") and str(g.get("msg", "")).endswith(why):
                 guard = g["detail"]["guard"]
             t_s = float(e.get("t") or 0.0)
+            # the reason interned: a storm of trips of one kind (every node's heartbeat lost) keeps one string
             self.trips.append({"t": t_open + t_s, "t_s": round(t_s, 3), "state": det.get("to"),
-                               "reason": det.get("reason", ""), "guard": guard})
+                               "reason": sys.intern(str(det.get("reason", ""))), "guard": guard})
         if evs:
             self._last = evs[-1]
 

@@ -13,6 +13,7 @@ daemon's growth. The processes: `daemon` (this one: the daemon, its zenoh sessio
 daemon's `selector` worker, and with `--nodes process` the `nodes` and `mocap` children."""
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -237,8 +238,8 @@ class Soak:
 
     def _trip(self, t: float) -> dict:
         d = self.rig.daemon
-        return {"t_s": round(t, 3), "state": d.state, "reason": d.fault_reason or d.stop_reason,
-                "faults": list(d.faults)}
+        return {"t_s": round(t, 3), "state": d.state, "reason": sys.intern(str(d.fault_reason or d.stop_reason or "")),
+                "faults": tuple(sys.intern(str(f)) for f in d.faults)}
 
     def _recover_lockstep(self, tau: float) -> None:
         d, rec = self.rig.daemon, self.recoveries
@@ -269,14 +270,20 @@ class Soak:
 
 
 def distinct(replies: list) -> list[dict]:
-    """The replies of one recovery, each distinct one once with how many times it came, in the order they
-    first came: a start refused forty times in the bounded wait is one entry, not forty (the recoveries are
-    kept in the daemon's process for the whole soak)."""
+    """The replies of one recovery as one line each ('ok: IDLE', 'error: start refused: faults: ...'), each
+    distinct one once with how many times it came, in the order they first came: a start refused forty times
+    in the bounded wait is one entry, not forty, and the same line of many recoveries one string (interned):
+    the recoveries are kept in the daemon's process for the whole soak."""
     out: dict = {}
     for r in replies:
-        k = repr(r)
+        if isinstance(r, dict) and r.get("ok"):
+            res = r.get("result")
+            k = "ok: " + str(res.get("state", "")) if isinstance(res, dict) else "ok"
+        else:
+            k = "error: " + str(r.get("error", r) if isinstance(r, dict) else r)
+        k = sys.intern(k)
         if k in out:
             out[k]["times"] += 1
         else:
-            out[k] = {"reply": r, "times": 1}
+            out[k] = {"reply": k, "times": 1}
     return list(out.values())

@@ -74,3 +74,14 @@ def test_rss_summary_judges_a_restarted_process_from_its_restart():
         s.add(10.0 * i, (5000 + 100 * i) if i < 5 else (9000 + i), pid=1 if i < 5 else 2)
     r = rss_summary(s, warmup_s=20.0)
     assert r["restarts"] == 1 and r["after_warmup"]["from_s"] == 50.0 and r["after_warmup"]["kb"] == 4
+
+
+def test_a_recoverys_replies_are_kept_once_each_with_a_count():
+    from hil.results.soak import distinct
+
+    refused = {"v": 1, "ok": False, "error": "start refused: faults: can_tx_rate"}
+    got = distinct([{"v": 1, "ok": True, "result": {"state": "IDLE"}}] + [dict(refused) for _ in range(40)])
+    assert got == [{"reply": "ok: IDLE", "times": 1},
+                   {"reply": "error: start refused: faults: can_tx_rate", "times": 40}]
+    again = distinct([dict(refused)])
+    assert again[0]["reply"] is got[1]["reply"]  # one string for every recovery that met it
