@@ -32,11 +32,12 @@ def test_soak_text_output_states_each_criterion(capsys):
 
     from hil.cli import main
 
-    rc = main(["soak", "--clock", "lockstep", "--minutes", "0.05", "--warmup", "1", "--rss-every", "0.5"])
+    # lock-step runs faster than the wall clock: a warm-up of 0 and samples every 0.1 s of wall time judge it
+    rc = main(["soak", "--clock", "lockstep", "--minutes", "0.1", "--warmup", "0", "--rss-every", "0.1"])
     out = capsys.readouterr().out
     rss = re.search(r"^  rss       (PASS|FAIL): anonymous resident memory (grew more than 1024 kB )?after the "
-                    r"warm-up \(1 s\)(.*)daemon [+-]\d+ kB", out, re.M)
-    assert rss, out  # the memory of a 3-second run judged from 1 s: it may have grown while the process warms up
+                    r"warm-up \(0 s\)(.*)daemon [+-]\d+ kB", out, re.M)
+    assert rss, out  # a 6-second run judged from its start: it may have grown while it warms up
     assert "  trips     PASS: no trip of the daemon's own" in out and "  telemetry not judged" in out
     assert (rc, "soak verdict: PASS" in out) == ((0, True) if rss.group(1) == "PASS" else (1, False))
 
