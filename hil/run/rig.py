@@ -28,11 +28,19 @@ from firmware_protocol.routing import Router
 import firmware_protocol
 
 
+NODES_RX_QUEUE = 2048  # frames: ~2 s of a paper-n8 robot's traffic at 100 Hz, ~1 MB of python-can messages
+
+
 def open_buses(spec: str, fd: bool = False, buses=None):
     """(daemon bus, nodes bus): two python-can bus objects on the same channel; `fd`: CAN FD frames
     (python-can's virtual bus carries them as they are; socketcan opens the socket with CAN_RAW_FD_FRAMES).
     `buses`: the build's can.buses (several buses): each side an amrd.io.can.multi.MultiBus over one pair per
-    bus, each bus on its own channel (virtual: a fresh one per bus; socketcan: the bus's channel)."""
+    bus, each bus on its own channel (virtual: a fresh one per bus; socketcan: the bus's channel).
+
+    Virtual: the nodes' receive queue holds at most NODES_RX_QUEUE frames, as a socket's or a controller's
+    buffer does: a nodes' thread that falls behind (a starved host) makes the daemon's sends fail (its
+    `tx_errors`, the can_tx guard) instead of growing the daemon's process without bound (python-can's
+    virtual queue is unbounded by default; a soak on a loaded host kept 87 000 frames, 20 MB, in 150 s)."""
     import can
 
     iface, chan = parse_bus(spec)
@@ -41,7 +49,8 @@ def open_buses(spec: str, fd: bool = False, buses=None):
     if iface == "virtual":
         ch = f"amr-hil-{uuid.uuid4().hex[:12]}"
         kw = {"protocol": can.CanProtocol.CAN_FD} if fd else {}
-        return can.Bus(interface="virtual", channel=ch, **kw), can.Bus(interface="virtual", channel=ch, **kw)
+        return (can.Bus(interface="virtual", channel=ch, **kw),
+                can.Bus(interface="virtual", channel=ch, rx_queue_size=NODES_RX_QUEUE, **kw))
     kw = {"fd": True} if fd else {}
     a = can.Bus(interface="socketcan", channel=chan, **kw)
     try:
