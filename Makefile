@@ -40,8 +40,10 @@ test: venv vcan-setup
 HOST_WORKERS ?= 2
 
 test-host:
-	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) -m "not vcan and not realtime" $(PYTEST_ARGS)
-	$(PYTHON) -m pytest -q -m "realtime and not vcan" $(PYTEST_ARGS)
+	rc=0; \
+	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) -m "not vcan and not realtime" $(PYTEST_ARGS) || rc=$$?; \
+	$(PYTHON) -m pytest -q -m "realtime and not vcan" $(PYTEST_ARGS) || rc=$$?; \
+	exit $$rc
 
 test-vcan:
 	AMRD_VENV="$(abspath $(VENV))" scripts/vcan/test-vcan.sh -q -rs $(PYTEST_ARGS)

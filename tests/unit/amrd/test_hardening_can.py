@@ -193,6 +193,7 @@ def flood(bus, count, arb=0x7F0):
         bus.send(can.Message(arbitration_id=arb, data=bytes(8), is_extended_id=False))
 
 
+@pytest.mark.realtime  # the drain's wall-time budget under a flood: alone, not beside another test
 def test_spoofed_out_of_limit_feedback_under_flood_is_acted_on_within_a_few_ticks(ls):
     running(ls)
     ls.step(5)

@@ -5,6 +5,7 @@ import threading
 
 import can
 import numpy as np
+import pytest
 
 from amrd.io.links import make_daemon
 from amrd.runtime.clock import MonotonicClock
@@ -28,6 +29,7 @@ def _running(h, ticks):
     assert h.d.state == "RUNNING"
 
 
+@pytest.mark.realtime  # wall-clock intervals between the marks: alone, not beside another test
 def test_split_adds_up_to_the_whole_tick_and_cpu_never_exceeds_wall():
     h = LockStep(make_build())
     try:
