@@ -88,7 +88,6 @@ def test_build_client_mode_with_listen_is_one_line_error():
 
 
 # ---------------------------------------------------------------- the HIL fleet
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_fleet_of_three_robots_through_one_router():
     # 50 Hz: three robots' plants, 24 virtual nodes and three daemons share one HIL process on two cores; the
     # router, not the control rate, is what this test is about
@@ -107,7 +106,6 @@ def test_fleet_of_three_robots_through_one_router():
     assert len({(r["robot"], r["telemetry_received"]) for r in m["robots"]}) == 3
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_router_killed_mid_run_robots_keep_control_and_reconnect():
     m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, 1.5),
                            build_changes={"control": {"rate_hz": 50.0}})).run()
@@ -127,7 +125,6 @@ def test_router_killed_mid_run_robots_keep_control_and_reconnect():
         assert r["room_last_rx_s"] > out["router_ready_at_s"]  # telemetry reached the room again
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_client_daemon_with_poses_through_the_router_stops_on_pose_stale_when_it_is_lost():
     m = Fleet(FleetOptions(robots=1, duration=6.0, seed=7, outage=(1.5, 1.5), daemon_mode="client")).run()
     r = m["robots"][0]

@@ -9,7 +9,6 @@ from hil.run.runner import HilRun, RunOptions
 pytestmark = pytest.mark.hil
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_realtime_run_reports_timing():
     run = HilRun("paper", RunOptions(clock="realtime", duration=4.0, progress=False))
     m = run.run()
@@ -49,7 +48,6 @@ def assert_trips_are_the_hosts(m):
 
 
 @pytest.mark.parametrize("with_cyclictest", [False, True])
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_realtime_stall_of_the_process_is_a_loop_stall_attributed_by_its_witnesses(with_cyclictest):
     """The daemon's interpreter held for 250 ms mid-run: the loop wakes 250 ms late -> 'loop stalled' stop,
     never a node fault. Without cyclictest the canary (same process) is the witness: host_stall. With

@@ -362,8 +362,14 @@ def test_nodes_table_and_exit_code(fake):
               "heartbeat_age_s": None, "feedback_age_s": None}
     fake.replies["status"] = payloads.reply_ok({"state": "IDLE", "faults": [], "nodes": [row]})
     rc, out, _ = run(fake.args + ["nodes"])
+    # a daemon that reports no error counters: the six counter columns (before the faults) are dashes
     assert rc == 0 and out.splitlines()[1].split() == ["1", "1", "can0", "OPERATIONAL", "1", "200", "ms", "4", "ms",
-                                                       "0", "-"]
+                                                       "0", "-"] + ["-"] * 6
+    counted = {**row, "feedback_frames": 1200, "missed_syncs": 3, "bad_frames": 1, "heartbeat_gaps": 0,
+               "fault_reports": 0, "error_reports": 2}
+    fake.replies["status"] = payloads.reply_ok({"state": "IDLE", "faults": [], "nodes": [counted]})
+    rc, out, _ = run(fake.args + ["nodes"])
+    assert rc == 0 and out.splitlines()[1].split()[-7:] == ["1200", "3", "1", "0", "0", "2", "-"]
     fake.replies["status"] = payloads.reply_ok({"state": "IDLE", "faults": ["node2_heartbeat"], "nodes": [row, silent]})
     rc, out, _ = run(fake.args + ["nodes"])
     assert rc == 1 and "never" in out.splitlines()[2]

@@ -71,7 +71,6 @@ class Listener:
         return got
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_commission_realtime_names_each_miswiring_and_writes_a_new_calibrated_file(build_file, tmp_path):
     ch, ep = channel(), f"tcp/127.0.0.1:{free_port()}"
     before = build_file.read_bytes()
@@ -100,7 +99,6 @@ def test_commission_realtime_names_each_miswiring_and_writes_a_new_calibrated_fi
     assert set(final["node_states"]) == {"PRE_OPERATIONAL"} and not any(final["lifted"])
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_commission_without_pose_marks_the_unchecked_mapping_unverified(tmp_path):
     ch = channel()
     out_file = tmp_path / "cal.yaml"
@@ -144,7 +142,6 @@ def test_commission_refuses_to_run_with_another_master_on_the_bus(tmp_path):
     assert set(final["node_states"]) == {"PRE_OPERATIONAL"}
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_commission_ctrl_c_stops_and_leaves_every_node_disabled_and_grounded(tmp_path):
     ch = channel()
     with RealtimeRobot(B, miswire.parse("", B.n), ch, max_s=30) as robot:

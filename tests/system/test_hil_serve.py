@@ -85,7 +85,6 @@ def session():
     s.terminate()
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     up = session.wait_up()
     assert session.endpoint in up and "daemon IDLE" in up
@@ -127,7 +126,6 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out
 
 
-@pytest.mark.xfail(reason="real-time HIL regression after this round's merge (tick off-thread telemetry, phase lock on, switch interval, plant physics, pose clock): the nodes or the pose fall behind; to be fixed", strict=False)
 def test_served_robot_in_foxglove(session):
     pytest.importorskip("foxglove")
     from websockets.sync.client import connect
