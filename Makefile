@@ -42,7 +42,7 @@ HOST_WORKERS ?= 2
 test-host:
 	rc=0; \
 	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) -m "not vcan and not realtime" $(PYTEST_ARGS) || rc=$$?; \
-	$(PYTHON) -m pytest -q -m "realtime and not vcan" $(PYTEST_ARGS) || rc=$$?; \
+	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not vcan" $(PYTEST_ARGS) || rc=$$?; \
 	exit $$rc
 
 test-vcan:
