@@ -60,6 +60,15 @@ def record_then_kill(fake, path: Path, fmt: str) -> float:
     return time.monotonic() - t0
 
 
+def _complete_tail(data: bytes) -> int:
+    """1 when the bytes after the last newline are a whole JSON object (a cut just before its newline), else 0."""
+    tail = data[data.rfind(b"\n") + 1:]
+    try:
+        return int(bool(tail.strip()) and isinstance(json.loads(tail), dict))
+    except ValueError:
+        return 0
+
+
 def states(docs):
     return [d["payload"]["seq"] for d in docs if d.get("key") == "amr/amr1/state" and "payload" in d]
 
@@ -79,7 +88,7 @@ def test_record_jsonl_sigkill_keeps_every_whole_line_and_cuts_read_as_whole_line
         k = rng.randrange(len(data) + 1)
         cut.write_bytes(data[:k])
         got = read_recording(str(cut))
-        whole = data[:k].count(b"\n")
+        whole = data[:k].count(b"\n") + _complete_tail(data[:k])
         assert len(got) == whole  # every whole line, the torn one skipped
         assert states(got) == seqs[:len(states(got))]
 
