@@ -88,17 +88,19 @@ def test_amrctl_against_real_daemon(real_daemon, tmp_path):
 def test_amrctl_drives_real_daemon_and_plots(tmp_path):
     """The daemon on a virtual CAN bus with the stand-in plant's reference nodes, a pose publisher on
     zenoh; amrctl sets a line, starts, records, stops, and plots the recording."""
-    standin = pytest.importorskip("standin")
     import zenoh
+
+    from amrd.testing.lockstep import standin_build
+    from amrd.testing.standin import StandInPlant
 
     from amrd import payloads
 
-    build = standin.test_build("paper-n8", worker="thread")
+    build = standin_build("paper-n8", worker="thread")
     ch = build.can.channel
     port = free_port()
     plant_bus = can.Bus(interface="virtual", channel=ch)
     daemon_bus = can.Bus(interface="virtual", channel=ch)
-    plant = standin.StandInPlant(build, plant_bus)
+    plant = StandInPlant(build, plant_bus)
     plant.start_thread()
     d = make_daemon(build, can_bus=daemon_bus, zenoh_config=loopback(port, listen=True))
     d.open()
