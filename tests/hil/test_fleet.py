@@ -88,7 +88,7 @@ def test_build_client_mode_with_listen_is_one_line_error():
 
 
 # ---------------------------------------------------------------- the HIL fleet
-@pytest.mark.xfail(reason="real time on a slow host: failed in 1 of 4 rehearsals of .ci/run (a robot FAULT / the served session cut short) in a run where the whole suite ran ~1.5x slower; passed in the other 3", strict=False)
+@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
 def test_fleet_of_three_robots_through_one_router():
     # 50 Hz: three robots' plants, 24 virtual nodes and three daemons share one HIL process on two cores; the
     # router, not the control rate, is what this test is about
@@ -107,7 +107,7 @@ def test_fleet_of_three_robots_through_one_router():
     assert len({(r["robot"], r["telemetry_received"]) for r in m["robots"]}) == 3
 
 
-@pytest.mark.xfail(reason="real time on a slow host: failed in 1 of 4 rehearsals of .ci/run (a robot FAULT / the served session cut short) in a run where the whole suite ran ~1.5x slower; passed in the other 3", strict=False)
+@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
 def test_router_killed_mid_run_robots_keep_control_and_reconnect():
     m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, 1.5),
                            build_changes={"control": {"rate_hz": 50.0}})).run()

@@ -85,7 +85,7 @@ def session():
     s.terminate()
 
 
-@pytest.mark.xfail(reason="real time on a slow host: failed in 1 of 4 rehearsals of .ci/run (a robot FAULT / the served session cut short) in a run where the whole suite ran ~1.5x slower; passed in the other 3", strict=False)
+@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
 def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     up = session.wait_up()
     assert session.endpoint in up and "daemon IDLE" in up
@@ -127,7 +127,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out
 
 
-@pytest.mark.xfail(reason="real time on a slow host: failed in 1 of 4 rehearsals of .ci/run (a robot FAULT / the served session cut short) in a run where the whole suite ran ~1.5x slower; passed in the other 3", strict=False)
+@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
 def test_served_robot_in_foxglove(session):
     pytest.importorskip("foxglove")
     from websockets.sync.client import connect
