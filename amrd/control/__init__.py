@@ -1,12 +1,32 @@
-"""Controllers (eqs 17-22), the sub-task cost and eta, trajectories, and mode selection (27)-(28)."""
-from amrd.control.cost import cost_V, obstacle_terms
-from amrd.control.inputs import control_law, head_velocity, kappa, main_task_v, null_projection, previous_main, smooth_main, wrap
-from amrd.control.selection import Prediction, Selection, predict_costs, select_mode
-from amrd.control.step import StepResult, control_step
-from amrd.control.trajectory import Arc, Hold, Line, paper_trajectory
+"""Controllers (eqs 17-22), the sub-task cost and eta, trajectories, and mode selection (27)-(28).
 
-__all__ = [
-    "cost_V", "obstacle_terms", "control_law", "head_velocity", "kappa", "main_task_v", "null_projection",
-    "previous_main", "smooth_main", "wrap", "Prediction", "Selection", "predict_costs", "select_mode",
-    "StepResult", "control_step", "Arc", "Hold", "Line", "paper_trajectory",
-]
+The names below are loaded on first use (PEP 562): a program that needs only a trajectory (amrctl, the
+payloads' checks) does not pay for the compiled control kernel (numba) it never calls.
+"""
+from __future__ import annotations
+
+import importlib
+
+_WHERE = {
+    "cost_V": "cost", "obstacle_terms": "cost",
+    "control_law": "inputs", "head_velocity": "inputs", "kappa": "inputs", "main_task_v": "inputs",
+    "null_projection": "inputs", "previous_main": "inputs", "smooth_main": "inputs", "wrap": "inputs",
+    "Prediction": "selection", "Selection": "selection", "predict_costs": "selection", "select_mode": "selection",
+    "StepResult": "step", "control_step": "step",
+    "Arc": "trajectory", "Hold": "trajectory", "Line": "trajectory", "paper_trajectory": "trajectory",
+}
+
+__all__ = list(_WHERE)
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'amrd.control' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"amrd.control.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))

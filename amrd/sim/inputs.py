@@ -14,7 +14,7 @@ from amrd.build.config import Build
 from amrd.build.schema import ConfigError, F, L, M, load_named_document, validate
 from amrd.control.trajectory import from_spec, paper_trajectory
 from amrd.sim.obstacle_paths import OBSTACLE, make_track, obstacle_problems, sampler
-from amrd.sim.simulate import PAPER_PRESET
+from amrd.sim.preset import PAPER_PRESET
 
 
 def _floats(n: int, what: str):
@@ -51,7 +51,7 @@ def add_sim_arguments(s: argparse.ArgumentParser) -> None:
     s.add_argument("--paper", action="store_true",
                    help="the paper's section 4 as written (Figs 7/8): selection at every t_k from the state at t_k "
                         "(t_0 included), the full mode table, no rate limits, a 10 ms prediction step "
-                        "(amrd.sim.simulate.PAPER_PRESET; docs/metrics.md)")
+                        "(amrd.sim.preset.PAPER_PRESET; docs/metrics.md)")
 
 
 _OBSTACLES_DOC = M({"obstacles": L(F("any"))})
