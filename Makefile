@@ -1,7 +1,8 @@
 # Entry points used by the README and by .ci/run.
 #   make demo       the main job: HIL run of the paper's scenario on embedded defaults -> out/demo/
 #   make venv       create .venv (if absent) and install the project with its test extras
-#   make test       (fresh machine: venv + host packages first) host suite, then the SocketCAN (vcan) suite
+#   make test       the host suite, then the SocketCAN (vcan) suite (scripts/make-test.sh: on a fresh machine
+#                   the guest's Debian packages install in the background while the host suite runs)
 #   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
 #                   developer's fast loop (after make venv; PYTEST_ARGS too)
 #   make test-host  the host suite: the tests that keep no wall-clock deadline on two workers (pytest-xdist),
@@ -33,9 +34,8 @@ demo: venv
 check:
 	$(PYTHON) -m pytest -q -p no:cacheprovider -n $(HOST_WORKERS) $(CHECK_PATHS) $(PYTEST_ARGS)
 
-test: venv vcan-setup
-	$(MAKE) --no-print-directory test-host
-	$(MAKE) --no-print-directory test-vcan
+test: venv
+	AMRD_VENV="$(abspath $(VENV))" MAKE="$(MAKE)" scripts/make-test.sh
 
 HOST_WORKERS ?= 2
 

@@ -1,27 +1,29 @@
 #!/usr/bin/env bash
-# Idempotent host setup for the vcan suite (and the timing tools CI uses).
+# Idempotent host setup for the test suite: the host's tools, and the SocketCAN guest's packages.
 #
-#   scripts/vcan/setup-host.sh
+#   scripts/vcan/setup-host.sh [all|host|guest]      (default: all)
 #
-# 1. Debian packages (--no-install-recommends), installed only if missing:
-#      qemu-system-x86    software-emulated VM (KVM is not used: it hangs here)
-#      linux-image-amd64  Debian's stock kernel + modules: has SocketCAN and vcan
-#      busybox-static     virtme-ng needs it to build the guest's initramfs
-#                         (the stock kernel has 9p/virtio as modules)
-#      kmod iproute2      modprobe / ip inside the guest (the guest runs the host's binaries)
-#      can-utils          candump/cansend for debugging
-#      rt-tests systemd   cyclictest, systemd-analyze
-#      make               the README's entry point (make test)
-#    plus python3-venv if `python3 -m venv` is unavailable.
-# 2. The project virtualenv (<repo>/.venv, created if absent) gets virtme-ng
-#    (vng).  It lives there rather than system-wide because the guest boots
-#    virtme-ng's own init from its install directory, which the guest sees over
-#    the shared filesystem; run-in-guest.sh puts <venv>/bin on PATH for vng's
-#    helper commands.
+# host   Debian packages the host suite uses (--no-install-recommends), installed only if missing:
+#          rt-tests systemd   cyclictest, systemd-analyze
+#          make               the README's entry point (make test)
+#        plus python3-venv if `python3 -m venv` is unavailable.
+# guest  what the vcan suite's virtme-ng guest needs:
+#          qemu-system-x86    software-emulated VM (KVM is not used: it hangs here)
+#          linux-image-amd64  Debian's stock kernel + modules: has SocketCAN and vcan
+#          busybox-static     virtme-ng needs it to build the guest's initramfs
+#                             (the stock kernel has 9p/virtio as modules)
+#          kmod iproute2      modprobe / ip inside the guest (the guest runs the host's binaries)
+#          can-utils          candump/cansend for debugging
+#        and virtme-ng (vng) in the project virtualenv (<repo>/.venv, created if absent). It lives
+#        there rather than system-wide because the guest boots virtme-ng's own init from its install
+#        directory, which the guest sees over the shared filesystem; run-in-guest.sh puts <venv>/bin
+#        on PATH for vng's helper commands.
+# `make test` runs `host` first and `guest` in the background while the host suite runs (the guest's
+# packages are the slow install of a fresh machine, and only the guest uses them).
 #
 # Environment: AMRD_VENV (default <repo>/.venv), AMRD_VIRTME_NG (pip
 # requirement, default the version this was verified with), AMRD_SKIP_APT=1 to
-# skip step 1.  apt waits up to 15 min for a concurrent apt/dpkg holding the lock.
+# skip the Debian packages.  apt waits up to 15 min for a concurrent apt/dpkg holding the lock.
 set -euo pipefail
 
 script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
@@ -31,7 +33,13 @@ virtme_req=${AMRD_VIRTME_NG:-virtme-ng==1.42}
 
 log() { printf '[setup-host] %s\n' "$*" >&2; }
 
-packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 can-utils rt-tests systemd make)
+part=${1:-all}
+case $part in
+    all) packages=(rt-tests systemd make qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 can-utils) ;;
+    host) packages=(rt-tests systemd make) ;;
+    guest) packages=(qemu-system-x86 linux-image-amd64 busybox-static kmod iproute2 can-utils) ;;
+    *) log "ERROR: unknown part '$part' (expected all, host or guest)"; exit 2 ;;
+esac
 
 installed() { [[ $(dpkg-query -W -f='${db:Status-Status}' "$1" 2>/dev/null) == installed ]]; }
 
@@ -55,8 +63,11 @@ if [[ ${AMRD_SKIP_APT:-0} != 1 ]]; then
     else
         log "Debian packages already installed"
     fi
-    ls /boot/vmlinuz-*-amd64 >/dev/null 2>&1 || { log "ERROR: no /boot/vmlinuz-*-amd64 after install"; exit 1; }
+    if [[ $part != host ]]; then
+        ls /boot/vmlinuz-*-amd64 >/dev/null 2>&1 || { log "ERROR: no /boot/vmlinuz-*-amd64 after install"; exit 1; }
+    fi
 fi
+[[ $part == host ]] && exit 0
 
 if [[ ! -x $venv/bin/python ]]; then
     log "creating virtualenv $venv"
