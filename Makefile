@@ -32,7 +32,7 @@ demo: venv
 	$(VENV)/bin/amr-hil run --compare --report $(DEMO_DIR)
 
 check:
-	$(PYTHON) -m pytest -q -p no:cacheprovider -n $(HOST_WORKERS) $(CHECK_PATHS) $(PYTEST_ARGS)
+	$(PYTHON) -m pytest -q -p no:cacheprovider -n $(HOST_WORKERS) --dist loadgroup $(CHECK_PATHS) $(PYTEST_ARGS)
 
 test: venv
 	AMRD_VENV="$(abspath $(VENV))" MAKE="$(MAKE)" scripts/make-test.sh
@@ -41,7 +41,7 @@ HOST_WORKERS ?= 2
 
 test-host:
 	rc=0; \
-	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) -m "not vcan and not realtime" $(PYTEST_ARGS) || rc=$$?; \
+	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS) || rc=$$?; \
 	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not vcan" $(PYTEST_ARGS) || rc=$$?; \
 	exit $$rc
 

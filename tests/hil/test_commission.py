@@ -31,30 +31,6 @@ def test_correct_robot_is_clean_and_left_disabled_grounded():
     assert set(out["final"]["node_states"]) == {"PRE_OPERATIONAL"} and not any(out["final"]["lifted"])
 
 
-def test_swapped_ids_found():
-    out = run("swap:2/3")
-    assert {("swapped_ids", 2), ("swapped_ids", 3)} <= kinds(out)
-    assert out["calibration"]["node_ids"][:3] == [1, 3, 2]
-
-
-def test_inverted_encoder_found():
-    out = run("invert:4")
-    assert ("yaw_encoder_sign", 4) in kinds(out)
-    assert out["calibration"]["yaw_sign"][3] == -1 and out["calibration"]["yaw_motor_sign"][3] == 1
-
-
-def test_yaw_offset_measured_within_10_mrad():
-    out = run("offset:5/0.05")
-    f = [f for f in out["findings"] if f["kind"] == "yaw_offset"]
-    assert [x["segment"] for x in f] == [5] and abs(f[0]["value"] - 0.05) < 0.01
-
-
-def test_reversed_wheel_found():
-    out = run("wheel:6")
-    assert kinds(out) == {("wheel_direction", 6)}
-    assert out["calibration"]["wheel_sign"][5] == -1
-
-
 def test_reversed_yaw_servos_found_not_ambiguous():
     """Joint 1 and joint 6 reversed: both are placed by the head (joint 6 reversed turns the head well above
     the held joints' play) and found as reversed servos, their encoders right, no node order in doubt."""
@@ -68,7 +44,9 @@ def test_reversed_yaw_servos_found_not_ambiguous():
 @pytest.mark.parametrize("preset", ["xm430", "ideal"])
 def test_each_miswiring_found_exactly_on_either_plant(preset):
     """The documented miswiring: exactly its five findings, and its calibration, on the realistic plant (gear
-    play in every servo and wheel) and on the ideal one."""
+    play in every servo and wheel) and on the ideal one. Each kind is held to its own value here (the ids
+    swapped, the encoder inverted with its servo right, the offset within 10 mrad, the wheel reversed), and
+    "exactly" holds them free of false findings: one commissioning per plant instead of one per kind."""
     out = commission(B, miswire.parse("swap:2/3,invert:4,offset:5/0.05,wheel:6", B.n), preset=preset)
     assert out["plant"] == preset
     assert kinds(out) == {("swapped_ids", 2), ("swapped_ids", 3), ("yaw_encoder_sign", 4), ("yaw_offset", 5),

@@ -7,7 +7,7 @@ import pytest
 from hil.run.runner import GROUNDED_BASELINE, HilRun, RunOptions
 from hil.run.scenario import load_scenario
 
-pytestmark = pytest.mark.hil
+pytestmark = [pytest.mark.hil, pytest.mark.xdist_group("test_hil_experiment")]  # HIL runs shared by its tests: one pytest-xdist worker runs all of them
 
 DURATION = 30.0  # the whole scenario: the person reaches the body line only near its end
 _RUNS = {}

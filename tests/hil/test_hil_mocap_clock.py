@@ -3,7 +3,7 @@ or behind the robot's runs like the synchronised one (the offset estimate itself
 tests/unit/amrd/test_pose_clock.py)."""
 import pytest
 
-pytestmark = pytest.mark.hil
+pytestmark = [pytest.mark.hil, pytest.mark.xdist_group("test_hil_mocap_clock")]  # a module-scoped HIL run: one pytest-xdist worker runs all of them
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from hil.world.plant import PlantParams
 from hil.run.runner import DETERMINISTIC_KEYS, GROUNDED_BASELINE, HilRun, RunOptions
 from hil.run.scenario import load_scenario
 
-pytestmark = pytest.mark.hil
+pytestmark = [pytest.mark.hil, pytest.mark.xdist_group("test_hil_paper")]  # HIL runs shared by its tests: one pytest-xdist worker runs all of them
 
 _RUNS = {}
 

@@ -8,6 +8,10 @@ import functools
 import importlib.util
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.xdist_group("test_import_graph")  # the import graph, scanned once: one pytest-xdist worker runs all of them
+
 ROOT = Path(__file__).resolve().parents[3]
 
 

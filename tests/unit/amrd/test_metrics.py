@@ -8,6 +8,8 @@ from amrd.sim import metrics as mt
 from amrd.build.config import load_build
 from amrd.model.kinematics import axis_points
 
+pytestmark = pytest.mark.xdist_group("test_metrics")  # a module-scoped simulation: one pytest-xdist worker runs all of them
+
 
 @pytest.fixture(scope="module")
 def b():

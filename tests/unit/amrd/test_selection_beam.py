@@ -6,6 +6,8 @@ from amrd.bench import recorded_states, scaled_build
 from amrd.control import select_mode
 from amrd.model import mode_table
 
+pytestmark = pytest.mark.xdist_group("test_selection_beam")  # a module-scoped selection: one pytest-xdist worker runs all of them
+
 
 @pytest.fixture(scope="module")
 def n10():

@@ -11,6 +11,8 @@ from amrd.control.trajectory import Arc
 from amrd.sim.simulate import simulate
 from amrd.testing.inprocess import run_main
 
+pytestmark = pytest.mark.xdist_group("test_sim")  # module-scoped simulations: one pytest-xdist worker runs all of them
+
 REQUIRED = {"controller", "modes", "n_modes", "duration_s", "dt_s", "max_jump_phi_dot", "max_jump_rho_dot", "d_min_m",
             "head_error_max_m", "head_error_final_m", "min_singularity", "selections", "selection_ms_median",
             "stability_violations", "avoidance_clearance_min_m", "rate_limited_steps", "max_abs_phi_dot",
