@@ -11,7 +11,7 @@ from hil.studies.commission import commission
 from hil.run.runner import HilRun, RunOptions
 from hil.run.scenario import load_scenario
 
-pytestmark = [pytest.mark.hil, pytest.mark.slow]
+pytestmark = [pytest.mark.hil, pytest.mark.slow, pytest.mark.xdist_group("test_commission_calibrated_run")]  # runs shared by its tests: one pytest-xdist worker
 
 SPEC = "swap:2/3,invert:4,offset:5/0.05,wheel:6"
 SC = load_scenario("paper")

@@ -34,8 +34,11 @@ def test_miswire_flag_errors_are_one_line_exit_2(capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fd", [[], ["--can-fd"]], ids=["classic", "fd"])
+@pytest.mark.parametrize("fd", [["--can-fd"]], ids=["fd"])
 def test_miswired_robot_runs_like_the_correct_one_when_commissioned_and_stops_without(capsys, fd):
+    """On CAN FD through the command line (`--commissioned` commissions the build's classic twin, so this is also
+    the command line's commissioning). Classic CAN is the same proof over the whole paper scenario:
+    test_commission_calibrated_run.py."""
     ok, _ = run(capsys, *fd)
     cal, _ = run(capsys, "--miswire", SPEC, "--commissioned", *fd)
     bad, _ = run(capsys, "--miswire", SPEC, *fd)
