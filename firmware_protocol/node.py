@@ -29,6 +29,7 @@ wheels grounded.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from . import codec, codec_fd
@@ -66,9 +67,14 @@ class Actuators:
 SAFE = Actuators()
 
 
+TRANSITIONS_KEPT = 64  # the last state changes a node keeps (a soak's trips and restarts must not grow it)
+
+
 @dataclass
 class NodeStats:
-    """Unbounded counters (the heartbeat carries them modulo 256)."""
+    """Unbounded counters (the heartbeat carries them modulo 256); `transitions` is the last
+    TRANSITIONS_KEPT state changes only (a node of a long run changes state at every trip and restart),
+    `state_changes` counts them all."""
 
     frames: int = 0          # frames passed to handle()
     ignored: int = 0         # frames for other nodes / other ids
@@ -78,7 +84,8 @@ class NodeStats:
     accepted: int = 0        # valid commands
     sync_gaps: int = 0       # SYNC ticks lost
     timeouts: int = 0
-    transitions: list = field(default_factory=list)  # (from, to) history, for tests/HIL
+    state_changes: int = 0
+    transitions: deque = field(default_factory=lambda: deque(maxlen=TRANSITIONS_KEPT))  # the last (from, to)
 
 
 class NodeStateMachine:
@@ -188,6 +195,7 @@ class NodeStateMachine:
     def _set_state(self, new: NodeState) -> None:
         if new is not self._state:
             self.stats.transitions.append((self._state, new))
+            self.stats.state_changes += 1
             self._state = new
         if new is not NodeState.OPERATIONAL:
             self._active = None

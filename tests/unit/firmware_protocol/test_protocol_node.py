@@ -319,3 +319,22 @@ def test_random_host_sequences_keep_invariants(ops):
             assert b.node.faults & fp.Fault.ESTOP
         if st_ is S.FAULT:
             assert b.node.faults & fp.LATCHED_FAULTS
+
+
+def test_state_history_is_bounded_over_many_enable_cycles():
+    """A node of a long run (a soak: a trip and a restart after another) keeps its last state changes only,
+    and counts them all."""
+    b = operational()
+    cycles = 3 * fp.node.TRANSITIONS_KEPT
+    for _ in range(cycles):
+        b.cmd(enable=False)
+        b.sync()
+        assert b.node.state is S.PRE_OPERATIONAL
+        b.cmd()
+        b.sync()
+        assert b.node.state is S.OPERATIONAL
+    st = b.node.stats
+    assert st.state_changes == 2 + 2 * cycles  # BOOT -> PRE_OPERATIONAL -> OPERATIONAL, then two a cycle
+    assert len(st.transitions) == fp.node.TRANSITIONS_KEPT
+    assert st.transitions[-1] == (S.PRE_OPERATIONAL, S.OPERATIONAL)
+    assert st.transitions[-2] == (S.OPERATIONAL, S.PRE_OPERATIONAL)
