@@ -87,9 +87,10 @@ def _parser() -> argparse.ArgumentParser:
                         "after the motion began (default 120; docs/reliability.md, Soak)")
     s.add_argument("--rss-every", type=float, default=5.0, metavar="S",
                    help="seconds between two memory samples of every process (default 5)")
-    s.add_argument("--trace-memory", action="store_true",
-                   help="debug: tracemalloc in the daemon's process; the JSON's `memtrace` lists the allocation "
-                        "sites that grew after the warm-up (slows the daemon: not for judging trips)")
+    s.add_argument("--trace-memory", nargs="?", const="all", default="", choices=("all", "daemon", "nodes"),
+                   help="debug: tracemalloc in the daemon's and the nodes' processes (or only the one named: "
+                        "`nodes` leaves the daemon's timing alone); the JSON's `memtrace` lists the allocation "
+                        "sites that grew after the warm-up (slows the traced process: not for judging trips)")
     from hil.studies.fleet_cli import add_parser as add_fleet
 
     add_fleet(sub)

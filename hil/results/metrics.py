@@ -204,10 +204,13 @@ def _soak_figures(soak, d, st: dict, drive) -> dict:
     m = {"rss": {"every_s": float(soak.rss_every_s), "warmup_s": soak.warmup_s, "processes": soak.rss_figures()}}
     if "daemon" in m["rss"]["processes"]:
         m["rss_kb"] = m["rss"]["processes"]["daemon"]  # this process's (the daemon's), as before
+    traces = {}
     if soak.memtrace is not None:
-        m["memtrace"] = {"daemon": soak.memtrace.report()}
-        if getattr(drive, "memtrace_nodes", None) is not None:
-            m["memtrace"]["nodes"] = drive.memtrace_nodes
+        traces["daemon"] = soak.memtrace.report()
+    if getattr(drive, "memtrace_nodes", None) is not None:
+        traces["nodes"] = drive.memtrace_nodes  # the nodes' process's own
+    if traces:
+        m["memtrace"] = traces
     if soak.telemetry is not None:
         soak.telemetry.drain()
         soak.telemetry.close()

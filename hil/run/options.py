@@ -27,7 +27,7 @@ class RunOptions:
     max_record: int = 200_000
     rss_every_s: float = 5.0
     warmup_s: float = 120.0  # soak: the memory growth is judged from the first sample this long after the start
-    trace_memory: bool = False  # soak: tracemalloc in the daemon's process (hil.results.memtrace), slow
+    trace_memory: str = ""  # soak: tracemalloc (hil.results.memtrace) in "all" / "daemon" / "nodes" processes, slow
     build_changes: dict = field(default_factory=dict)
     serve: bool = False  # --serve: wait for an operator (hil/run/serve.py); real time only
     listen: str | None = None  # the daemon's zenoh endpoint (tcp/127.0.0.1:PORT); None: a free port
@@ -47,6 +47,13 @@ class RunOptions:
     can_trace: str | None = None
     # real time: a StartGate held by whoever starts several runs together (hil.studies.fleet); None: start when ready
     start_gate: object = None
+
+
+def traced(trace_memory, process: str) -> bool:
+    """Whether --trace-memory (`trace_memory`: "", "all", "daemon" or "nodes"; True: all) traces `process`."""
+    if trace_memory is True:
+        return True
+    return bool(trace_memory) and trace_memory in ("all", process)
 
 
 class HilError(RuntimeError):

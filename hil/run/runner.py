@@ -18,6 +18,7 @@ import sys
 import time
 
 from hil.results.metrics import DETERMINISTIC_KEYS, run_metrics
+from hil.run.options import traced
 from hil.run.options import HilError, RunOptions, parse_bus, prepared_build
 from hil.run.recording import Recorder
 from hil.run.rig import Rig, open_buses
@@ -80,7 +81,7 @@ class HilRun:
         o = self.o
         xproc = o.nodes == "process"
         memtrace = None
-        if o.soak and o.trace_memory:
+        if o.soak and traced(o.trace_memory, "daemon"):
             from hil.results.memtrace import MemoryTrace
 
             memtrace = MemoryTrace()  # before the rig: its allocations are traced too

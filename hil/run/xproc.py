@@ -26,7 +26,7 @@ from hil.results.attribution import Canary, witness_threshold
 from hil.procs.child import Child, ChildError, memory_kb
 from hil.results.cpu_usage import Sampler
 from hil.run.drive import Drive
-from hil.run.options import HilError, parse_bus
+from hil.run.options import HilError, parse_bus, traced
 from hil.run.rig import Rig
 from amrd.io.links import make_daemon
 from amrd.io.zenoh.config import free_port, loopback
@@ -98,7 +98,7 @@ class XprocRig(Rig):
             fds = [truth_fd] + [c.fileno() for c in child_ends]
             self.nodes_proc = Child("hil.procs.node_process", {**common, **bus_setup, "soak": o.soak,
                                                          "keep_series": o.keep_series, "max_record": o.max_record,
-                                                         "trace_memory": o.soak and o.trace_memory,
+                                                         "trace_memory": o.soak and traced(o.trace_memory, "nodes"),
                                                          "warmup_s": o.warmup_s},
                                     pass_fds=fds, startup_timeout=STARTUP_TIMEOUT_S)
             self.mocap_proc = Child("hil.procs.mocap_process", common, pass_fds=[truth_fd], startup_timeout=STARTUP_TIMEOUT_S)

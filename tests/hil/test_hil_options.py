@@ -33,3 +33,11 @@ def test_bus_spec():
     for bad in ("socketcan:", "can0", ""):
         with pytest.raises(HilError, match="expected 'virtual' or 'socketcan:CHANNEL'"):
             parse_bus(bad)
+
+
+
+def test_trace_memory_names_the_processes_it_traces():
+    from hil.run.options import traced
+
+    assert [traced(t, "daemon") for t in ("", "all", "daemon", "nodes", True)] == [False, True, True, False, True]
+    assert [traced(t, "nodes") for t in ("", "all", "daemon", "nodes", True)] == [False, True, False, True, True]
