@@ -28,10 +28,10 @@ import time
 import can
 
 import firmware_protocol as fp
-from amrd.runtime.loop import Ring
 from amrd.io.can.fastrx import RxFrame, reader
 from amrd.io.can.multi import MultiBus
 from firmware_protocol.routing import Router
+from hil.world.rings import resident_ring
 import firmware_protocol
 
 _HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data length
@@ -158,7 +158,7 @@ class AgeTap:
         self._bus = bus
         self.wrapped = bus  # what a CAN trace names the frames by (amrd.io.can.trace.CanTrace.attach)
         self._ids = frozenset(int(i) for i in ids)
-        self.ages = Ring(ring_size)
+        self.ages = resident_ring(ring_size)  # resident now: its filling is not the daemon's growth
         self._take = reader(bus)  # the wrapped bus's fast path (its recv_nowait, or its recv(timeout=0.0))
 
     def recv(self, timeout=None):

@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import firmware_protocol as fp
 
-from amrd.runtime.loop import Ring
-
 from hil.world.nodes import VirtualNodes
+from hil.world.rings import resident_ring
 
 RING = 65536
 
@@ -22,8 +21,8 @@ RING = 65536
 class TimedNodes(VirtualNodes):
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
-        self.sync_interval = Ring(RING)
-        self.command_age = Ring(RING)
+        self.sync_interval = resident_ring(RING)  # resident now, not page by page over a soak's first minutes
+        self.command_age = resident_ring(RING)
         self._cmd_index = {fp.COMMAND_BASE | (nid & fp.NODE_ID_MASK): i for i, nid in enumerate(self.ids)}
         self._pending_rx = [None] * len(self.ids)  # receipt of the command waiting for the next Sync
         self._applied_rx = [None] * len(self.ids)  # receipt of the command being applied
