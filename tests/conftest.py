@@ -37,9 +37,9 @@ def journal_logger_restored():
 
 
 # Tests that run the daemon or the HIL on the wall clock (deadlines, heartbeats, pose freshness) are marked
-# `realtime` (every test of tests/system, and any other whose source names a real-time run; a subprocess alone,
-# e.g. a compiler or cantools' command line, keeps no deadline): `make test-host` runs the others on two workers, then these alone, so that no test's timing
-# competes with another test for the CPU.
+# `realtime`: every test of tests/system, and any other whose source names a real-time run (a subprocess alone,
+# e.g. a compiler or cantools' command line, keeps no deadline). `make test-host` runs the others on two
+# workers, then these alone, so that no test's timing competes with another test for the CPU.
 _REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"process\"", "\"--nodes\", \"process\"",
                    "Fleet", "fleet", "soak", "cyclictest", "run_amrd", "amrd_proc")
 
