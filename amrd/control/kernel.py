@@ -1,9 +1,10 @@
-"""The control step compiled: one pose in one mode, as a numba gufunc broadcast over any leading axes.
+"""The control step compiled: one pose in one mode (`step_into`), called directly for the tick's single pose
+(`step_one`) and as a numba gufunc broadcast over any leading axes (`step`).
 
-`step` computes what `control_step` returns — eq (11) A, B (eq 10 corrected, docs/design.md §Model), the main
+`step_into` computes what `control_step` returns — eq (11) A, B (eq 10 corrected, docs/design.md §Model), the main
 task v (eqs 18, 22), the obstacle cost V (29) and its gradient eta (20), the input u of eq (21) (smooth)
 or (17) (previous), w_dot (eq 16 with the Tikhonov floor), the singularity measure s and the static
-stability margin (docs/design.md §Modes) — for one (pose, mode) pair; numpy's gufunc machinery broadcasts it
+stability margin (docs/design.md §Modes) — for one (pose, mode) pair; numpy's gufunc machinery (`step`) broadcasts it
 over the leading axes exactly as the numpy functions do (w (3,) with rows (N, m): one pose in N modes).
 It is the one implementation behind `control_step` for the tick, the simulator and the selector's
 prediction (docs/performance.md, fifth pass). The numpy functions of amrd.model and amrd.control
@@ -405,16 +406,13 @@ def support_margin(n, rows, cx, cy, gx, gy):
     return hull_margin(cx, cy, valid, gx, gy, hx, hy, order)
 
 
-@numba.guvectorize(
-    ["void(float64[:], float64[:], boolean[:], float64[:], float64[:], float64[:, :], float64, int64, int64,"
-     " float64[:], int64[:], float64[:], float64[:],"
-     " float64[:], float64[:], float64[:], float64[:], float64[:], float64[:])"],
-    "(d),(n),(m),(d),(d),(k,c),(),(),(),(p),(nw),(nw),(n)->(m),(d),(),(),(),()",
-    nopython=True, cache=CACHE)
-def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, s_out, V_out, dmin_out, margin_out):
-    """One control update (control_step): ctrl 0 smooth (eq 21), 1 previous (eq 17); flags bit 0: the
-    stability margin, bit 1: w_dot, bit 2: d_ik from the segments' centre lines (control.obstacle_distance
-    body) instead of the axis points. prm = [l, tread, r_w, head_mass, cog_offset, K_x, K_y, K_theta]."""
+@jit
+def step_into(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, out):
+    """One control update (control_step) for one pose in one mode, into u (m), w_dot (3) and out (4) =
+    [s, V, d_min, margin]: ctrl 0 smooth (eq 21), 1 previous (eq 17); flags bit 0: the stability margin, bit
+    1: w_dot, bit 2: d_ik from the segments' centre lines (control.obstacle_distance body) instead of the
+    axis points. prm = [l, tread, r_w, head_mass, cog_offset, K_x, K_y, K_theta]. The gufunc `step` broadcasts
+    it over leading axes; `step_one` calls it for the tick's single pose."""
     n = phi.shape[0]
     m = rows.shape[0]
     l, r_w = prm[0], prm[2]
@@ -434,10 +432,10 @@ def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, 
     main_task(w, w_d, wd_dot, prm, v)
     eta = np.empty(m)
     V, d_min = obstacle_terms(n, m, l, obs, zr, zi, ax, ay, eta, (flags & 4) != 0)
-    V_out[0] = V
-    dmin_out[0] = d_min
+    out[1] = V
+    out[2] = d_min
     G3 = np.zeros((3, 3))
-    s_out[0] = grounded_gram(A, rows, G3)
+    out[0] = grounded_gram(A, rows, G3)
     particular_input(n, l, r_w, ctrl, A, B, rows, v, u)
     p = 0
     for r in range(m):
@@ -449,7 +447,35 @@ def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, 
     else:
         for i in range(3):
             w_dot[i] = np.nan
-    margin_out[0] = support_margin(n, rows, cx, cy, gx, gy) if flags & 1 else np.nan
+    out[3] = support_margin(n, rows, cx, cy, gx, gy) if flags & 1 else np.nan
+
+
+@jit
+def step_one(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms):
+    """`step_into` for one pose in one mode (1-D arrays, obs (k, 2 or 3)) -> u (m,), w_dot (3,), out (4,) =
+    [s, V, d_min, margin]: one compiled call from Python, without the gufunc's broadcasting machinery (which
+    costs more than the step itself at batch size 1)."""
+    u = np.empty(rows.shape[0])
+    w_dot = np.empty(3)
+    out = np.empty(4)
+    step_into(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, out)
+    return u, w_dot, out
+
+
+@numba.guvectorize(
+    ["void(float64[:], float64[:], boolean[:], float64[:], float64[:], float64[:, :], float64, int64, int64,"
+     " float64[:], int64[:], float64[:], float64[:],"
+     " float64[:], float64[:], float64[:], float64[:], float64[:], float64[:])"],
+    "(d),(n),(m),(d),(d),(k,c),(),(),(),(p),(nw),(nw),(n)->(m),(d),(),(),(),()",
+    nopython=True, cache=CACHE)
+def step(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, s_out, V_out, dmin_out, margin_out):
+    """`step_into` broadcast over any leading axes (numpy's gufunc machinery): one pose in N modes, N poses."""
+    out = np.empty(4)
+    step_into(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, out)
+    s_out[0] = out[0]
+    V_out[0] = out[1]
+    dmin_out[0] = out[2]
+    margin_out[0] = out[3]
 
 
 class KernelConsts:

@@ -75,7 +75,10 @@ def with_radii(obstacles, radii) -> np.ndarray:
     r = np.asarray(radii, dtype=float).reshape(-1)
     if r.shape[0] != obstacles.shape[-2] or not r.any():
         return obstacles
-    return np.concatenate([obstacles, np.broadcast_to(r[:, None], obstacles.shape[:-1] + (1,))], axis=-1)
+    out = np.empty(obstacles.shape[:-1] + (3,))  # (a concatenate of a broadcast costs ~10 us at k = 2)
+    out[..., :2] = obstacles
+    out[..., 2] = r
+    return out
 
 
 def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
@@ -88,6 +91,9 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     margin=True also returns the stability margin (model.stability_margin) of the pose with the
     mode's grounded axes (the guard of the tick and of the prediction), from the same kinematics.
     head=False skips w_dot (None): the prediction knows w in closed form (selection.predict_costs).
+    The tick's case, one pose in one mode (every argument 1-D, obstacles (k, 2)), is one call of the
+    compiled step (kernel.step_one) and returns 0-d arrays for s, V, d_min, kappa and margin, as the
+    broadcast does; any other shape goes through the gufunc (kernel.step). Same equations, same results.
     """
     obstacles = with_radii(obstacles, radii)
     if _kernel is None:
@@ -99,11 +105,29 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     if kc is None:
         kc = _KC[build] = _kernel.KernelConsts(build)
     k = kappa(build, t, t_k, controller)
-    u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c,
-                                             (2 if head else 0) | (1 if margin else 0) | kc.dist_flag,
+    flags = (2 if head else 0) | (1 if margin else 0) | kc.dist_flag
+    if _single(w, phi, rows, w_d, wd_dot, obstacles):
+        u, w_dot, out = _kernel.step_one(w, phi, rows, w_d, wd_dot, obstacles, float(k), c, flags, kc.prm, kc.wax,
+                                         kc.lw, kc.ms)
+        s, V, d_min, mg = out  # numpy float64 scalars, as the gufunc's 0-d outputs read
+        return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.float64(k),
+                          margin=mg if margin else None)
+    u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c, flags,
                                              kc.prm, kc.wax, kc.lw, kc.ms)
     return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.full(V.shape, k),
                       margin=mg if margin else None)
+
+
+_F64 = np.dtype(float)
+
+
+def _single(w, phi, rows, w_d, wd_dot, obstacles) -> bool:
+    """One pose in one mode, in the dtypes the compiled step takes as they are (no conversion)."""
+    for a in (w, phi, w_d, wd_dot):
+        if type(a) is not np.ndarray or a.ndim != 1 or a.dtype != _F64:
+            return False
+    return (type(rows) is np.ndarray and rows.ndim == 1 and rows.dtype == np.bool_ and type(obstacles) is np.ndarray
+            and obstacles.ndim == 2 and obstacles.dtype == _F64)
 
 
 def control_step_numpy(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,

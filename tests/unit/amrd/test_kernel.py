@@ -212,3 +212,34 @@ def test_body_eta_equals_finite_differences_clamped_and_interior(rng):
         assert np.abs(etak[: b.n] - fdk).max() <= 1e-5 * scale, (a, t_i)
         assert np.all(eta[b.n:] == 0)
     assert seen == {-1.0, 1.0, 0.0, 0.5}
+
+
+@pytest.mark.parametrize("name", ["paper-n8", "dual-n8"])
+@pytest.mark.parametrize("controller", ["smooth", "previous"])
+@pytest.mark.parametrize("distance", ["axis", "body"])
+def test_single_pose_call_equals_the_broadcast(name, controller, distance, rng):
+    """The tick's single pose in one mode takes kernel.step_one (one compiled call); the same pose as a batch of
+    one takes the gufunc. Same equations: the same outputs to 1e-12, every mode, random poses, obstacles
+    with and without radii, margin and w_dot on and off."""
+    b = load_build(name).with_changes(control={"obstacle_distance": distance})
+    tab = model.mode_table(b, "full")
+    wd, wdd = control.paper_trajectory()(5.3)
+    checked = 0
+    for j in range(len(tab)):
+        w, phi = (x[0] for x in _poses(b, rng, 1))
+        obs = rng.uniform(-1.0, 1.0, (int(rng.integers(0, 4)), 2))
+        radii = rng.uniform(0.0, 0.2, obs.shape[0]) if j % 2 else None
+        margin, head = bool(j % 3), bool(j % 4)
+        one = control.control_step(b, controller, 5.3, 5.0, w, phi, tab.rows[j], wd, wdd, obs, margin=margin,
+                                   head=head, radii=radii)
+        batch = control.control_step(b, controller, 5.3, 5.0, w[None], phi[None], tab.rows[j][None], wd[None],
+                                     wdd[None], obs[None], margin=margin, head=head, radii=radii)
+        for f in ("u", "w_dot", "s", "V", "d_min", "kappa", "margin"):
+            a, ref = getattr(one, f), getattr(batch, f)
+            if ref is None:
+                assert a is None, f
+                continue
+            assert np.shape(a) == np.shape(ref)[1:], f
+            _close(a, np.asarray(ref)[0], 1e-12)
+        checked += 1
+    assert checked == len(tab)
