@@ -128,6 +128,10 @@ def nodes_arg(q) -> None:
     q.add_argument("--child-priority", type=int, default=0, metavar="N",
                    help="--nodes process: SCHED_FIFO priority 1-99 of the nodes' and the mocap's processes, as "
                         "firmware on processors of its own (0: default scheduling; reported when not permitted)")
+    q.add_argument("--child-cpus", default="", metavar="LIST",
+                   help="--nodes process: the CPUs (comma-separated, e.g. 1) the nodes' and the mocap's processes run "
+                        "on, away from the core the daemon's loop is pinned to (realtime.cpu_affinity), as the robot's "
+                        "nodes run on processors of their own (default: anywhere)")
 
 
 def _summary_line(m: dict) -> str:
@@ -229,12 +233,26 @@ def _flag_problem(args) -> str | None:
         return "--nodes process runs in real time: add --clock realtime"
     if not 0 <= getattr(args, "child_priority", 0) <= 99:
         return f"--child-priority: got {args.child_priority}, expected 0 (default scheduling) to 99"
+    if getattr(args, "child_cpus", ""):
+        import os
+
+        try:
+            cpus = child_cpus(args)
+        except ValueError:
+            return f"--child-cpus: got {args.child_cpus!r}, expected CPU numbers separated by commas (e.g. 1)"
+        if not cpus <= os.sched_getaffinity(0):
+            return f"--child-cpus: got {sorted(cpus)}, expected CPUs of this host ({sorted(os.sched_getaffinity(0))})"
     if args.cmd == "soak":
         for flag, v, lo in (("--minutes", args.minutes, 0.0), ("--warmup", args.warmup, -1.0),
                             ("--rss-every", args.rss_every, 0.0)):
             if not (math.isfinite(v) and v > lo):
                 return f"{flag}: got {v:g}, expected a {'non-negative' if lo < 0 else 'positive'} number"
     return None
+
+
+def child_cpus(args) -> set:
+    """--child-cpus as a set of CPU numbers (empty: not given); ValueError for anything else."""
+    return {int(x) for x in str(getattr(args, "child_cpus", "") or "").split(",") if x.strip()}
 
 
 def _run_options(args):
@@ -245,12 +263,13 @@ def _run_options(args):
         args.clock = args.clock or "lockstep"
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.duration, seed=args.seed,
                           controller=args.controller, report_dir=args.report, nodes=args.nodes,
-                          child_priority=args.child_priority, can_trace=args.can_trace)
+                          child_priority=args.child_priority, can_trace=args.can_trace,
+                          child_cpus=tuple(sorted(child_cpus(args))))
     else:
         opts = RunOptions(bus=args.bus, clock=args.clock, duration=args.minutes * 60.0, seed=args.seed,
                           controller=args.controller, soak=True, keep_series=False, nodes=args.nodes,
                           child_priority=args.child_priority, warmup_s=args.warmup, rss_every_s=args.rss_every,
-                          trace_memory=args.trace_memory)
+                          trace_memory=args.trace_memory, child_cpus=tuple(sorted(child_cpus(args))))
     if args.can_fd:
         opts.build_changes = {"can": {"fd": True}}
     return opts

@@ -44,6 +44,7 @@ def _reexec_single_thread(args) -> int | None:
     argv += ["--can-classic"] if getattr(args, "can_classic", False) else []
     argv += ["--skip-robot"] if getattr(args, "skip_robot", False) else []
     argv += ["--robot-seconds", str(args.robot_seconds)] if getattr(args, "robot_seconds", None) else []
+    argv += ["--robot-nodes-anywhere"] if getattr(args, "robot_nodes_anywhere", False) else []
     return subprocess.call(argv, env=env)
 
 
@@ -87,7 +88,8 @@ def main(args) -> int:
     else:
         from amrd.bench.robot import ROBOT_SECONDS, bench_robot
 
-        doc["robot"] = bench_robot(getattr(args, "robot_seconds", None) or (3.0 if args.quick else ROBOT_SECONDS))
+        doc["robot"] = bench_robot(getattr(args, "robot_seconds", None) or (3.0 if args.quick else ROBOT_SECONDS),
+                                   nodes_apart=not getattr(args, "robot_nodes_anywhere", False))
     lp0 = doc["loop"]
     if "skipped" in lp0:
         doc["pose_to_can_us"] = {"skipped": "needs the loop runs"}

@@ -9,7 +9,10 @@ as a program: the bench does not import the HIL), per configuration:
 
 Each is one run of `seconds` of motion (the paper scenario; reduced mode table, the build's default: the
 selection worker's effect is the loop part's sequential check) with the control thread SCHED_FIFO
-LOOP_PRIORITY on the first CPU and the selection worker on the other at nice +10. Reported per row: the whole
+LOOP_PRIORITY on the first CPU and the selection worker on the other at nice +10. The nodes' and the mocap's
+processes run on the last CPU (`amr-hil run --child-cpus`, `nodes_apart=True`, the default): on the robot the
+nodes are microcontrollers of their own, and a plant stepping on the loop's core evicts its caches between two
+ticks; `nodes_apart=False` lets the scheduler put them anywhere (the row then says "nodes anywhere"). Reported per row: the whole
 tick (`tick_us`: the daemon's tick from its first to its last line, read / supervise / write / publish, wall
 and the loop thread's CPU time) as p50 / p99 / max and p99 as a share of the period; the periods missed
 (overruns + skipped deadlines) as a fraction of the periods of the run; the wake-up lateness; cyclictest in the
@@ -66,7 +69,13 @@ def row_build(n: int, hz: float, fd: bool, buses) -> dict:
     return d
 
 
-def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float) -> dict:
+def nodes_cpus(nodes_apart: bool) -> list[int]:
+    """The CPUs of the HIL's node and mocap processes: the last CPU when apart (and the host has two), else []."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return [cpus[-1]] if nodes_apart and len(cpus) > 1 else []
+
+
+def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float, nodes_apart: bool = True) -> dict:
     import yaml
 
     with tempfile.TemporaryDirectory(prefix="amrd-bench-robot-") as tmp:
@@ -75,6 +84,9 @@ def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float) -> di
             yaml.safe_dump(row_build(n, hz, fd, buses), f)
         argv = [sys.executable, "-m", "hil.cli", "run", "--clock", "realtime", "--nodes", "process", "--build", path,
                 "--duration", f"{seconds:g}", "--json"] + (["--can-fd"] if fd else [])
+        placed = nodes_cpus(nodes_apart)
+        if placed:
+            argv += ["--child-cpus", ",".join(map(str, placed))]
         env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                                                                  "MKL_NUM_THREADS")}
         env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
@@ -85,7 +97,9 @@ def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float) -> di
     if r.returncode not in (0, 1) or not r.stdout.strip():
         tail = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
         return {"error": f"amr-hil exited {r.returncode}: {tail}"}
-    return summarize(json.loads(r.stdout.strip().splitlines()[-1]), hz)
+    out = summarize(json.loads(r.stdout.strip().splitlines()[-1]), hz)
+    out["nodes_cpus"] = placed
+    return out
 
 
 def summarize(m: dict, hz: float) -> dict:
@@ -113,12 +127,13 @@ def summarize(m: dict, hz: float) -> dict:
     return out
 
 
-def bench_robot(seconds: float = ROBOT_SECONDS, rows=None) -> dict:
+def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = True) -> dict:
     if importlib.util.find_spec("hil") is None:  # the nodes' side is the HIL's; run as a program, not imported
         return {"skipped": "the HIL package is not installed"}
-    out = {"seconds": seconds, "rows": {}}
+    out = {"seconds": seconds, "rows": {}, "loop_cpu": sorted(os.sched_getaffinity(0))[0],
+           "nodes_cpus": nodes_cpus(nodes_apart)}
     for name, n, hz, fd, buses in rows or ROWS:
-        out["rows"][name] = run_row(name, n, hz, fd, buses, seconds)
+        out["rows"][name] = run_row(name, n, hz, fd, buses, seconds, nodes_apart)
     return out
 
 
@@ -126,8 +141,11 @@ def print_robot(rb: dict) -> None:
     if "skipped" in rb:
         print(f"  robot tick: skipped ({rb['skipped']})")
         return
-    print(f"  robot tick (the WHOLE tick in real time vs the HIL's nodes in their own process, {rb['seconds']:g} s of "
-          f"motion per row; the compute-only tick is tick_us / daemon_tick_us above)")
+    placed = rb.get("nodes_cpus")
+    where = (f"nodes and mocap on CPU {','.join(map(str, placed))}, loop on CPU {rb.get('loop_cpu')}" if placed
+             else "nodes and mocap anywhere")
+    print(f"  robot tick (the WHOLE tick in real time vs the HIL's nodes in their own process ({where}), "
+          f"{rb['seconds']:g} s of motion per row; the compute-only tick is tick_us / daemon_tick_us above)")
     for name, r in rb["rows"].items():
         if "error" in r:
             print(f"    {name:20s} error: {r['error']}")

@@ -169,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "process at 100 Hz classic, 500 Hz FD, 1 kHz FD on two buses, n = 16 at 500 Hz FD on two)")
     b.add_argument("--robot-seconds", type=float, default=None, metavar="S",
                    help="seconds of motion per robot-tick row (default 10; 3 with --quick; 60 for the long rows)")
+    b.add_argument("--robot-nodes-anywhere", action="store_true",
+                   help="the robot-tick rows with the HIL's node and mocap processes wherever the scheduler puts "
+                        "them (default: on the last CPU, away from the loop's, as the robot's nodes are processors of "
+                        "their own)")
     b.set_defaults(func=cmd_bench)
 
     from amrd.cli.install import add_install_parser

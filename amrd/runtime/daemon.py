@@ -162,16 +162,20 @@ class Daemon(DaemonViews, DaemonCalls):
         if not self._opened:
             self.open()
         self._run_thread = threading.get_ident()
-        self.realtime_report = (realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
-                                + list(getattr(self.net, "realtime_report", [])))  # zenoh_fifo_priority
-        for r in self.realtime_report:
-            if r["requested"] and not r["applied"]:
-                self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)
-        self.notify.ready(f"{self.state}; {self.build.name} at {self.build.rate_hz:g} Hz")
-        self._wd_next = 0.0
         if not getattr(self.clock, "virtual", False):
-            self.publisher.start()  # the telemetry document off the loop thread (amrd.runtime.publisher)
+            # the telemetry document off the loop thread (amrd.runtime.publisher), started BEFORE the loop's
+            # real-time knobs: a thread inherits its starter's SCHED_FIFO priority and CPU affinity, and a
+            # publisher at the loop's priority on the loop's core would hold that core (and the interpreter
+            # lock) while the loop's next period is due
+            self.publisher.start()
         try:
+            self.realtime_report = (realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
+                                    + list(getattr(self.net, "realtime_report", [])))  # zenoh_fifo_priority
+            for r in self.realtime_report:
+                if r["requested"] and not r["applied"]:
+                    self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)
+            self.notify.ready(f"{self.state}; {self.build.name} at {self.build.rate_hz:g} Hz")
+            self._wd_next = 0.0
             reason = self.loop.run(max_ticks=max_ticks, until=until, should_stop=self._shutdown.is_set)
         finally:
             self._run_thread = None

@@ -8,6 +8,7 @@ quoted when the child fails); `close()` asks the child to quit, then stops it by
 from __future__ import annotations
 
 import json
+import os
 import selectors
 import subprocess
 import sys
@@ -20,13 +21,24 @@ class ChildError(RuntimeError):
 
 
 class Child:
-    def __init__(self, module: str, setup: dict, pass_fds=(), timeout: float = 30.0, startup_timeout: float = 120.0):
+    def __init__(self, module: str, setup: dict, pass_fds=(), timeout: float = 30.0, startup_timeout: float = 120.0,
+                 cpus=()):
+        """`cpus`: the CPUs the child runs on (its main thread placed before it reads its setup, so every thread
+        it starts inherits them; empty: wherever the scheduler puts it)."""
         self.name = module.rsplit(".", 1)[-1]
         self.timeout = timeout
         self.proc = subprocess.Popen([sys.executable, "-m", module], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True, bufsize=1, pass_fds=tuple(pass_fds),
                                      close_fds=True)
         self.pid = self.proc.pid
+        if cpus:
+            try:
+                os.sched_setaffinity(self.pid, set(cpus))
+            except (OSError, AttributeError) as e:
+                self.proc.kill()
+                self.proc.wait(timeout)
+                raise ChildError(f"{self.name}: cannot place it on CPUs {sorted(cpus)} ({e}): pick CPUs of this "
+                                 f"host ({sorted(os.sched_getaffinity(0))}) for --child-cpus") from None
         self._err: list[str] = []
         self._err_thread = threading.Thread(target=self._drain_err, name=f"{self.name}-stderr", daemon=True)
         self._err_thread.start()

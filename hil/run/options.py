@@ -14,6 +14,9 @@ class RunOptions:
     clock: str = "lockstep"  # "lockstep" | "realtime"
     nodes: str = "thread"  # real time: "thread" (nodes + plant in this process) | "process" (their own)
     child_priority: int = 0  # --nodes process: SCHED_FIFO priority of the nodes' and mocap's processes (0: default)
+    # --nodes process: the CPUs the nodes' and mocap's processes run on (empty: anywhere), e.g. the core the daemon's
+    # loop is not pinned to, as the robot's nodes run on processors of their own
+    child_cpus: tuple = ()
     duration: float | None = None
     seed: int | None = None
     controller: str | None = None

@@ -100,8 +100,9 @@ class XprocRig(Rig):
                                                          "keep_series": o.keep_series, "max_record": o.max_record,
                                                          "trace_memory": o.soak and o.trace_memory,
                                                          "warmup_s": o.warmup_s},
-                                    pass_fds=fds, startup_timeout=STARTUP_TIMEOUT_S)
-            self.mocap_proc = Child("hil.procs.mocap_process", common, pass_fds=[truth_fd], startup_timeout=STARTUP_TIMEOUT_S)
+                                    pass_fds=fds, startup_timeout=STARTUP_TIMEOUT_S, cpus=o.child_cpus)
+            self.mocap_proc = Child("hil.procs.mocap_process", common, pass_fds=[truth_fd], startup_timeout=STARTUP_TIMEOUT_S,
+                                    cpus=o.child_cpus)
         except ChildError as e:
             raise HilError(str(e)) from None
         finally:

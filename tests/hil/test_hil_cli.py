@@ -40,6 +40,11 @@ def test_usage_errors(capsys, tmp_path):
     assert "mocap.rate_hz" in capsys.readouterr().err
     assert main(["run", "--bus", "udp_multicast", "--duration", "0.1"]) == 2
     assert main(["list"]) == 0
+    capsys.readouterr()
+    for cpus, says in (("x", "CPU numbers separated by commas"), ("4096", "CPUs of this host")):
+        assert main(["run", "--clock", "realtime", "--nodes", "process", "--child-cpus", cpus, "--duration", "0.1"]) == 2
+        err = capsys.readouterr().err
+        assert "--child-cpus" in err and says in err and "Traceback" not in err
 
 
 def test_compare_runs_both_controllers_and_overlays(capsys, tmp_path):

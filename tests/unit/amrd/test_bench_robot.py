@@ -26,3 +26,18 @@ def test_summary_counts_overruns_and_skipped_against_every_period():
     assert r["targets"]["tick_p99_ok"] and not r["targets"]["missed_ok"]  # 22.5 % <= 25 %; 0.14 % > 0.1 %
     r100 = summarize({**m, "overruns": 0, "skipped": 0}, 100.0)
     assert r100["targets"]["tick_p99_ok"] and r100["targets"]["missed_ok"]  # 4.5 % <= 5 %
+
+
+def test_the_nodes_run_apart_from_the_loops_cpu_unless_asked_otherwise():
+    import os
+
+    from amrd.bench.robot import nodes_cpus
+
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu = parse_build(row_build(*ROWS[0][1:]), "row").section("realtime")["cpu_affinity"]
+    apart = nodes_cpus(True)
+    if len(cpus) > 1:
+        assert apart == [cpus[-1]] and not set(apart) & set(loop_cpu)
+    else:
+        assert apart == []  # one CPU: nowhere else to put them
+    assert nodes_cpus(False) == []

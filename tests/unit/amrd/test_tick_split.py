@@ -113,3 +113,37 @@ def test_real_time_run_builds_telemetry_on_its_own_thread():
     assert during and set(during) == {"amrd-telemetry"}, during
     assert d.last_telemetry["timing"]["tick_split"]["n"] > 0
     assert d.split.n == 30
+
+
+def test_the_publisher_does_not_inherit_the_loops_real_time_knobs():
+    """The loop thread runs SCHED_FIFO on its own core (realtime.sched_fifo_priority, cpu_affinity); the
+    telemetry thread it hands snapshots to must not run at that priority on that core (a thread inherits its
+    starter's policy and affinity), where it would hold the loop's core and the interpreter lock."""
+    import os
+
+    cpus = sorted(os.sched_getaffinity(0))
+    b = make_build().with_changes(realtime={"sched_fifo_priority": 10, "cpu_affinity": [cpus[0]]})
+    bus = can.Bus(interface="virtual", channel=b.can.channel)
+    d = make_daemon(b, clock=MonotonicClock(), can_bus=bus, net_port=NullNet())
+    seen = []  # (policy, affinity) of the thread building each document
+    orig = d.publisher._publish
+
+    def spy(*a):
+        seen.append((os.sched_getscheduler(0), frozenset(os.sched_getaffinity(0))))
+        orig(*a)
+
+    d.publisher._publish = spy
+    loop = threading.Thread(target=d.run, kwargs={"max_ticks": 30}, name="test-loop")  # its knobs stay on it
+    try:
+        d.open()
+        loop.start()
+        loop.join(10.0)
+    finally:
+        d.close()
+        bus.shutdown()
+    assert not loop.is_alive()
+    fifo = next(r for r in d.realtime_report if r["knob"] == "sched_fifo_priority")
+    if not fifo["applied"]:
+        pytest.skip(f"SCHED_FIFO not permitted here ({fifo['detail']}): nothing for the publisher to inherit")
+    assert seen and all(pol == os.SCHED_OTHER for pol, _ in seen), seen
+    assert all(aff == frozenset(cpus) for _, aff in seen), seen
