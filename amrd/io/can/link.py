@@ -23,7 +23,8 @@ missing heartbeats/feedback become counters, events and fault names (`BusReading
   can_foreign_estop   an EStop assertion this link did not send (an e-stop button or another master)
   can_bus_silent      every node of a bus left the last k Syncs unanswered at once (one cause: the bus, its
                       cable, its power or the host), instead of their nodeK_feedback / nodeK_heartbeat
-  can_bus_passive     the controller is error-passive (error frame CAN_ERR_CRTL_*_PASSIVE or bus.state)
+  can_bus_passive     the controller is error-passive (error frame CAN_ERR_CRTL_*_PASSIVE, or bus.state: polled
+                      every STATE_POLL_S, 50 ms)
                       (on several buses both name the channel: can_bus_silent:can1; amrd.io.can.guard.BusWatch)
   nodeK_feedback      node K has not answered the last k Syncs this link sent (k =
                       safety.feedback_missed_syncs, default feedback_timeout_s x rate_hz)
@@ -77,6 +78,11 @@ from amrd.io.can.trace import CanTrace
 from amrd.io.can.tx import CanSender
 
 __all__ = ["CanLink", "CanSetupError", "open_bus"]
+
+#: how often read() asks the backends for their bus state [s, daemon clock]: at most 20 times a second (a few
+#: attribute look-ups and a property per bus, ~5 % of a 100 Hz tick if asked every tick); bus-off and
+#: error-passive on SocketCAN also arrive as error frames, which the drain acts on at once
+STATE_POLL_S = 0.05
 
 
 class CanLink:
@@ -139,6 +145,7 @@ class CanLink:
         self.buses = BusWatch([(c, [i for i, nid in enumerate(self.node_ids) if where.get(nid) == c])
                                for c in chans], channel or sec.channel)
         self._bus_state: dict = {}  # channel -> the backend's last reported can.BusState
+        self._state_due = -math.inf  # daemon clock of the next bus-state poll (STATE_POLL_S)
         self._take = self._take_of = None  # how read() takes the next frame (amrd.io.can.fastrx), of which bus
         self.rx.by_channel = self.buses.multi
 
@@ -156,6 +163,7 @@ class CanLink:
                 raise
         self.foreign.echo = bus_may_echo(self._bus)
         self._take_of = None  # the reader is chosen at the first read, with the trace as open() left it
+        self._state_due = -math.inf
         self._trace.attach(self._bus, self._chan or self.build.can.channel)
         self._txa.opened(now)
         self.rx.started(now)
@@ -213,6 +221,7 @@ class CanLink:
         self.rx.off.clear()
         self.rx.passive.clear()
         self._bus_state.clear()
+        self._state_due = -math.inf  # what the backends say now, at the next read
 
     def read(self, now: float) -> BusReading:
         bus = self._bus
@@ -221,7 +230,9 @@ class CanLink:
             if self._take_of is not bus:  # chosen once per bus (a trace logs python-can's Messages: its recv)
                 self._take, self._take_of = reader(bus, self._trace.logger is not None), bus
             rx.drain(bus, now, self._take)
-            self._poll_state(bus, now)
+            if now >= self._state_due:
+                self._state_due = now + STATE_POLL_S
+                self._poll_state(bus, now)
         faults = self._faults(now)
         events = self.sink.take()
         phi, phi_dot, rho, rho_dot = self.setpoints.reading(rx.phi, rx.phi_dot, rx.rho, rx.rho_dot)

@@ -263,6 +263,16 @@ def test_error_passive_bus_is_one_bus_fault_and_error_active_clears_it(link_pair
         assert "can_bus_passive" in link.read(0.51).faults  # the backend still says passive: reported again
 
 
+def test_backend_bus_state_is_polled_every_state_poll_s_not_every_tick(link_pair):
+    from amrd.io.can.link import STATE_POLL_S
+
+    b, link, peer = link_pair
+    assert link.read(0.01).faults == []  # polled: ACTIVE
+    link._bus.__class__ = type("PassiveBus", (type(link._bus),), {"state": property(lambda s: can.BusState.PASSIVE)})
+    assert link.read(0.01 + 0.5 * STATE_POLL_S).faults == []  # not asked again yet
+    assert link.read(0.01 + STATE_POLL_S).faults == ["can_bus_passive"]
+
+
 def test_bus_off_takes_the_silence_of_its_nodes_on_itself(link_pair):
     b, link, peer = link_pair
     peer.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
