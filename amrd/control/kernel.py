@@ -450,7 +450,16 @@ def step_into(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms
     out[3] = support_margin(n, rows, cx, cy, gx, gy) if flags & 1 else np.nan
 
 
-@jit
+_F1 = numba.types.Array(numba.float64, 1, "A", readonly=True)  # any 1-D float64 array (writable ones convert)
+_F2 = numba.types.Array(numba.float64, 2, "A", readonly=True)
+_B1 = numba.types.Array(numba.boolean, 1, "A", readonly=True)
+_I1 = numba.types.Array(numba.int64, 1, "A", readonly=True)
+_OUT = numba.types.Array(numba.float64, 1, "C")
+
+
+# compiled at import for the one signature the tick uses (as the gufunc is): never lazily inside a tick
+@numba.njit(numba.types.Tuple((_OUT, _OUT, _OUT))(_F1, _F1, _B1, _F1, _F1, _F2, numba.float64, numba.int64,
+                                                  numba.int64, _F1, _I1, _F1, _F1), cache=CACHE, error_model="numpy")
 def step_one(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms):
     """`step_into` for one pose in one mode (1-D arrays, obs (k, 2 or 3)) -> u (m,), w_dot (3,), out (4,) =
     [s, V, d_min, margin]: one compiled call from Python, without the gufunc's broadcasting machinery (which
