@@ -42,14 +42,23 @@ class CanSender:
         self.trace = trace
         self.bus = None
         self._counter = [0] * self.n
+        self._msgs: dict = {}  # arbitration id -> the can.Message sent on it (send())
         t = tables
         self._tx_cmd, self._tx_sync, self._tx_high = t.tx_cmd, t.tx_sync, t.tx_high
         self._slot, self._idle_sync, self._idle_high = t.slot, t.idle_sync, t.idle_high
 
     def send(self, arb: int, data: bytes, now: float) -> bool:
-        m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=self.fd,
-                        bitrate_switch=self.fd)
+        traced = self.trace.logger is not None
+        m = None if traced else self._msgs.get(arb)
+        if m is None:  # one can.Message per id, reused: a bus's send() has encoded the frame when it returns
+            # (python-can's contract; its virtual bus deep-copies it), and building one costs more than the send's
+            # own bookkeeping. A trace keeps the Messages it logs: a fresh one each send while tracing.
+            m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=self.fd,
+                            bitrate_switch=self.fd)
+            if not traced:
+                self._msgs[arb] = m
         m.data = data  # the immutable payload as is (no bytearray copy; a receiver's deepcopy shares it)
+        m.dlc = len(data)
         try:
             self.bus.send(m, timeout=0.0)
         except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
