@@ -471,6 +471,23 @@ def step_one(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms)
     return u, w_dot, out
 
 
+@numba.njit(numba.float64(_F1, _F1, _B1, _F1, _F1), cache=CACHE, error_model="numpy")
+def margin_one(w, phi, grounded, prm, ms):
+    """The static stability margin alone (`step_into`'s, flags bit 0) of one pose with the axes `grounded`
+    (n,) bool: the CoG in the hull of their wheel contacts (model.stability.stability_margin)."""
+    n = phi.shape[0]
+    zr = np.empty(n + 1)
+    zi = np.empty(n + 1)
+    px = np.empty(n)
+    py = np.empty(n)
+    ax = np.empty(n)
+    ay = np.empty(n)
+    cx = np.empty(2 * n)
+    cy = np.empty(2 * n)
+    gx, gy = frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy)
+    return support_margin(n, grounded, cx, cy, gx, gy)
+
+
 @numba.guvectorize(
     ["void(float64[:], float64[:], boolean[:], float64[:], float64[:], float64[:, :], float64, int64, int64,"
      " float64[:], int64[:], float64[:], float64[:],"

@@ -18,7 +18,7 @@ import numpy as np
 from amrd.build.config import Build
 from amrd.model.kinematics import constraint_matrices_f, frame
 from amrd.model.modes import gram, singularity_from_gram
-from amrd.model.stability import stability_margin_f
+from amrd.model.stability import stability_margin, stability_margin_f
 from amrd.control.cost import obstacle_terms_f
 from amrd.control.inputs import control_law_w, kappa, main_task_v
 
@@ -119,6 +119,20 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
 
 
 _F64 = np.dtype(float)
+
+
+def support_margin(build: Build, w, phi, lifted) -> float:
+    """The static stability margin [m] of one pose w (3,), phi (n,) with the axes `lifted` (n,) bool up:
+    model.stability.stability_margin, through the compiled kernel (one call, ~100x cheaper than the numpy
+    hull at batch size 1) when it is loaded."""
+    grounded = ~np.asarray(lifted, dtype=bool)
+    w, phi = np.asarray(w, dtype=float), np.asarray(phi, dtype=float)
+    if _kernel is None or w.ndim != 1 or phi.ndim != 1:
+        return float(stability_margin(build, w, phi, ~grounded))
+    kc = _KC.get(build)
+    if kc is None:
+        kc = _KC[build] = _kernel.KernelConsts(build)
+    return float(_kernel.margin_one(w, phi, grounded, kc.prm, kc.ms))
 
 
 def _single(w, phi, rows, w_d, wd_dot, obstacles) -> bool:

@@ -53,10 +53,9 @@ import numpy as np
 from amrd.build import calibration
 from amrd.build.config import Build
 from amrd.model.modes import ModeTable, mode_table
-from amrd.model.stability import stability_margin
 from amrd.control.lift_sequence import lead_time, pitch_commands
 from amrd.control.selection import Prediction
-from amrd.control.step import control_step
+from amrd.control.step import control_step, support_margin
 
 _EPS_T = 1e-9  # [s] tolerance of the switching and submit instants against the tick's time (float rounding)
 
@@ -236,10 +235,10 @@ class Event:
 
 def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float) -> float:
     """The one factor in (0, 1] that brings |phi_dot| = |u[:n]| <= joint_rate and |rho_dot| = |u[n:]| <=
-    wheel_rate. u (m,)."""
-    a = np.abs(u)
-    jp = float(a[:n].max()) if n else 0.0
-    wp = float(a[n:].max()) if a.shape[0] > n else 0.0
+    wheel_rate. u (m,) finite (the supervisor's step 7 stops on a non-finite u first)."""
+    a = [abs(x) for x in u.tolist()]  # Python floats: two maxima of ~12 values, no numpy reductions
+    jp = max(a[:n]) if n else 0.0
+    wp = max(a[n:]) if len(a) > n else 0.0
     if jp <= joint_rate and wp <= wheel_rate:
         return 1.0
     s = min(1.0, joint_rate / jp if jp > joint_rate else 1.0, wheel_rate / wp if wp > wheel_rate else 1.0)
@@ -275,7 +274,7 @@ def _pitch(ctx: Context, st: State, t: float, w, phi, nxt_sel, guarded: bool, ev
     pitch = pitch_commands(st.lifted, nxt_lifted, t, (st.k + 1) * ctx.dT, ctx.pitch_transition_s, ctx.lift_sequence)
     early = pitch & ~st.lifted
     if early.any() and ctx.stability_on:
-        m = float(stability_margin(ctx.build, w, phi, st.lifted | pitch))
+        m = support_margin(ctx.build, w, phi, st.lifted | pitch)
         if not m > ctx.stability_margin_m:
             if not any(e.kind == "lift_sequence" for e in events):
                 events.append(Event("lift_sequence", f"early lift of axes {[int(i) + 1 for i in np.flatnonzero(early)]} "
@@ -357,8 +356,9 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
         return _stop(ctx, state, "joint feedback missing or non-finite", "feedback", events)
     if w.shape != (3,) or not np.isfinite(w).all():
         return _stop(ctx, state, "head pose missing or non-finite", "nonfinite", events)
-    i = int(np.argmax(np.abs(phi)))
-    if abs(phi[i]) > ctx.joint_angle_max:
+    a = [abs(x) for x in phi.tolist()]
+    i = a.index(max(a))  # the first largest |phi_i|, as np.argmax
+    if a[i] > ctx.joint_angle_max:
         return _joint_limit_stop(ctx, state, phi, i, events)
     # 3: switching time t_k
     t = float(inputs.t)
@@ -406,7 +406,7 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     w_dot = np.asarray(res.w_dot, dtype=float) * scale
     u.setflags(write=False)  # fresh arrays: the state and the command share them read-only
     w_dot.setflags(write=False)
-    st = replace(st, u=u, w_dot=w_dot, u_scale=scale)
+    st = State(mode=st.mode, lifted=st.lifted, k=st.k, submitted=st.submitted, u_scale=scale, u=u, w_dot=w_dot)
     # 9: the selection for the next switching time
     request = None
     nxt = st.k + 1

@@ -243,3 +243,18 @@ def test_single_pose_call_equals_the_broadcast(name, controller, distance, rng):
             _close(a, np.asarray(ref)[0], 1e-12)
         checked += 1
     assert checked == len(tab)
+
+
+@pytest.mark.parametrize("name", ["paper-n8", "dual-n8"])
+def test_support_margin_equals_the_numpy_hull(name, rng):
+    """The lift sequence's early-lift check takes control.step.support_margin (kernel.margin_one, one compiled
+    call); model.stability.stability_margin is the numpy definition: equal to 1e-12, -inf where the grounded
+    axes span no polygon, on random poses and random lifted sets."""
+    b = load_build(name)
+    w, phi = _poses(b, rng, 60)
+    for j in range(60):
+        lifted = rng.random(b.n) < (0.2 if j % 3 else 0.9)
+        got = S.support_margin(b, w[j], phi[j], lifted)
+        ref = float(model.stability_margin(b, w[j], phi[j], lifted))
+        assert isinstance(got, float)
+        _close(got, ref, 1e-12)

@@ -209,6 +209,31 @@ def test_rate_limit_scale_is_a_hard_bound(rng):
     assert sv.rate_limit_scale(np.array([0.1, -0.2, 0.3]), 2, 1.0, 1.0) == 1.0
 
 
+def _rate_limit_scale_numpy(u, n, joint_rate, wheel_rate):
+    """The factor as first written, with numpy reductions: the reference of the Python-float version."""
+    import math
+
+    a = np.abs(u)
+    jp = float(a[:n].max()) if n else 0.0
+    wp = float(a[n:].max()) if a.shape[0] > n else 0.0
+    if jp <= joint_rate and wp <= wheel_rate:
+        return 1.0
+    s = min(1.0, joint_rate / jp if jp > joint_rate else 1.0, wheel_rate / wp if wp > wheel_rate else 1.0)
+    for _ in range(4):
+        if jp * s > joint_rate or wp * s > wheel_rate:
+            s = math.nextafter(s, 0.0)
+    return s
+
+
+def test_rate_limit_scale_equals_the_numpy_reductions_exactly(rng):
+    for j in range(3000):
+        m, n = (16, 8) if j % 3 else (int(rng.integers(1, 20)), int(rng.integers(0, 20)))
+        n = min(n, m)
+        u = rng.normal(size=m) * rng.uniform(0.1, 50.0)
+        jr, wr = rng.uniform(0.1, 3.0), rng.uniform(1.0, 30.0)
+        assert sv.rate_limit_scale(u, n, jr, wr) == _rate_limit_scale_numpy(u, n, jr, wr)
+
+
 def test_supervise_is_pure():
     ctx = sv.Context.from_build(paper())
     st = replace(sv.initial_state(ctx), mode=3, lifted=ctx.table.lifted[3], submitted=1)
