@@ -92,8 +92,9 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     mode's grounded axes (the guard of the tick and of the prediction), from the same kinematics.
     head=False skips w_dot (None): the prediction knows w in closed form (selection.predict_costs).
     The tick's case, one pose in one mode (every argument 1-D, obstacles (k, 2)), is one call of the
-    compiled step (kernel.step_one) and returns 0-d arrays for s, V, d_min, kappa and margin, as the
-    broadcast does; any other shape goes through the gufunc (kernel.step). Same equations, same results.
+    compiled step (kernel.step_one), s, V, d_min, kappa and margin as numpy float64 scalars (the broadcast
+    of one pose gives the same); any other shape goes through the gufunc (kernel.step). Same equations,
+    same results (tests/unit/amrd/test_kernel.py).
     """
     obstacles = with_radii(obstacles, radii)
     if _kernel is None:
