@@ -226,6 +226,7 @@ def task_placement(pid: int, tid: int | None = None) -> list[dict]:
 
 _LOAD = r"""
 import json, os, sys, time
+import numpy as np
 cpu, nice, t_start, seconds, block_s, seed = (int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
                                               float(sys.argv[5]), int(sys.argv[6]))
 os.sched_setaffinity(0, {cpu})
