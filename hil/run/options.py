@@ -14,6 +14,9 @@ class RunOptions:
     clock: str = "lockstep"  # "lockstep" | "realtime"
     nodes: str = "thread"  # real time: "thread" (nodes + plant in this process) | "process" (their own)
     child_priority: int = 0  # --nodes process: SCHED_FIFO priority of the nodes' and mocap's processes (0: default)
+    # --nodes process: the CPUs the nodes' and mocap's processes run on (empty: anywhere), e.g. the core the daemon's
+    # loop is not pinned to, as the robot's nodes run on processors of their own
+    child_cpus: tuple = ()
     duration: float | None = None
     seed: int | None = None
     controller: str | None = None
@@ -89,11 +92,14 @@ def parse_bus(spec: str) -> tuple[str, str | None]:
 
 
 def prepared_build(sc: Scenario, opts: RunOptions) -> Build:
-    """The scenario's build with the HIL's configuration: controller, telemetry every tick, inline selection
-    in lock-step (determinism), CAN interface/channel from --bus, then opts.build_changes."""
+    """The scenario's build with the HIL's configuration: controller, telemetry every tick where the recording
+    is made from it (lock-step, --nodes thread; with --nodes process the nodes' process records the plant and
+    the daemon keeps the build's zenoh.telemetry_hz, as on the robot), inline selection in lock-step
+    (determinism), CAN interface/channel from --bus, then opts.build_changes."""
     b = sc.build
-    changes: dict = {"control": {"controller": opts.controller or sc.controller},
-                     "zenoh": {"telemetry_hz": b.rate_hz}}
+    changes: dict = {"control": {"controller": opts.controller or sc.controller}}
+    if not (opts.nodes == "process" and opts.clock == "realtime"):
+        changes["zenoh"] = {"telemetry_hz": b.rate_hz}
     if opts.clock == "lockstep":
         changes["realtime"] = {"selection_worker": "inline"}
     iface, chan = parse_bus(opts.bus)
