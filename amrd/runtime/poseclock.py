@@ -25,6 +25,10 @@ band); a sample outside it (a replay with older stamps, a burst of future ones, 
 is not learnt, so it is judged stale or future by the current estimate and cannot drag it. Only when
 nothing consistent has come for a whole window while the robot is not RUNNING is the new level taken
 (`reacquired`): a mocap whose clock was stepped is followed within window_s once the robot stands still.
+A level that rests on one sample is not confirmed yet: while not RUNNING, a faster delivery below its band
+replaces it at once (`first_replaced`). r = θ + delay with delay >= 0, so the lower r is the tighter bound;
+a first sample that waited (a source's first put after its session opened, a start-up stall: seen as
+2.2 s) would otherwise make every fresh pose a "future" one for a whole window, refusing the start.
 At least the newest sample stays in the window: silence keeps the last estimate. Pure: times passed in.
 """
 from __future__ import annotations
@@ -46,6 +50,8 @@ class PoseClock:
         self._lo: collections.deque = collections.deque()  # ascending r: the window's minimum first
         self._hi: collections.deque = collections.deque()  # descending r: the window's maximum first
         self.learnt = 0  # samples observed
+        self._level_n = 0  # samples learnt at the current level (1: not confirmed by a second one yet)
+        self.first_replaced = 0  # unconfirmed levels replaced by a faster delivery
 
     def daemon_time(self, now: float, wall: float) -> float:
         """U(now): the daemon's UNIX time, from its monotonic clock (u0 taken once, from `wall`)."""
@@ -60,12 +66,18 @@ class PoseClock:
             return False
         th = self.offset
         if th is not None and not th - self.timeout_s <= r <= th + self.timeout_s + self.skew_s:
-            if running or now - self.t_learnt < self.window_s:
+            unconfirmed = self._level_n < 2 and r < th and not running
+            if not unconfirmed and (running or now - self.t_learnt < self.window_s):
                 return False
             self._all.clear()
             self._lo.clear()
             self._hi.clear()
-            self.reacquired += 1
+            self._level_n = 0
+            if unconfirmed:
+                self.first_replaced += 1
+            else:
+                self.reacquired += 1
+        self._level_n += 1
         self.observe(r, now)
         self.t_learnt = now
         return True
@@ -121,7 +133,8 @@ class PoseClock:
                                   f"synchronisation (chrony/PTP)", kind, th)
 
     def report(self) -> dict:
-        """For telemetry and status: {offset_s, spread_s, applied_s, samples, window_s}."""
+        """For telemetry and status: {offset_s, spread_s, applied_s, samples, window_s, reacquired, first_replaced}."""
         f = (lambda x: None if x is None or not math.isfinite(x) else round(float(x), 6))
         return {"offset_s": f(self.offset), "spread_s": f(self.spread), "applied_s": f(self.applied),
-                "samples": len(self._all), "window_s": self.window_s, "reacquired": self.reacquired}
+                "samples": len(self._all), "window_s": self.window_s, "reacquired": self.reacquired,
+                "first_replaced": self.first_replaced}

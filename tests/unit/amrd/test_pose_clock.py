@@ -94,6 +94,27 @@ def test_inconsistent_samples_are_not_learnt_until_a_still_window_has_none_consi
     assert pc.reacquired == 1 and pc.offset == pytest.approx(-1.0, abs=1e-6)
 
 
+def test_a_first_sample_that_waited_is_replaced_by_the_next_faster_delivery_before_running():
+    """The first sample arrives 2.2 s after its capture (a start-up stall, a source's first put): its level is
+    not confirmed, so the next fresh sample replaces it at once instead of being refused as a future stamp for a
+    whole window (which refused the start: 'pose stale'). Once a level is confirmed, or while RUNNING, a faster
+    sample below the band is refused as before."""
+    pc = PoseClock(window_s=5.0, skew_s=0.05, max_offset_s=5.0, timeout_s=0.2)
+    w0 = 1000.0
+    assert pc.offer(w0 - 2.2, 0.0, w0, running=False)  # captured 2.2 s ago
+    assert pc.offset == pytest.approx(2.2)
+    assert pc.offer(w0 + 0.02 - 0.005, 0.02, w0, running=False)  # fresh: replaces the unconfirmed level
+    assert pc.offset == pytest.approx(0.005, abs=1e-9) and pc.first_replaced == 1 and pc.reacquired == 0
+    assert pc.applied == 0.0  # synchronised clocks again: ages are the true ones
+    assert pc.offer(w0 + 0.04 - 0.004, 0.04, w0, running=False)  # confirmed now (two samples at this level)
+    assert not pc.offer(w0 + 0.06 + 1.05, 0.06, w0, running=False)  # a future stamp: refused as before
+    assert pc.offset == pytest.approx(0.004, abs=1e-9) and pc.first_replaced == 1
+    running = PoseClock(window_s=5.0, skew_s=0.05, max_offset_s=5.0, timeout_s=0.2)
+    running.offer(w0 - 2.2, 0.0, w0, running=True)
+    assert not running.offer(w0 + 0.02, 0.02, w0, running=True)  # RUNNING: never replaced
+    assert running.offset == pytest.approx(2.2) and running.report()["first_replaced"] == 0
+
+
 # ------------------------------------------------------------------------------------------ daemon
 @pytest.mark.parametrize("offset", [2.0, -2.0])
 def test_mocap_clock_two_seconds_off_neither_blocks_the_robot(ls, offset):
