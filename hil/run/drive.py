@@ -32,8 +32,10 @@ class Drive:
     def _check_started(self) -> None:
         d = self.rig.daemon
         if d.state != "RUNNING":
+            refused = getattr(self, "start_refusals", None)
+            before = f" (refused before: {refused})" if refused else ""
             raise HilError(f"daemon did not start: trajectory reply {self.replies['trajectory']}, start reply "
-                           f"{self.replies['start']}, state {d.state}, faults {d.faults}")
+                           f"{self.replies['start']}{before}, state {d.state}, faults {d.faults}")
 
     def _begin_motion(self) -> None:
         """The obstacles move from now on; what was recorded before the start is dropped."""

@@ -432,6 +432,9 @@ class Fleet:
                 "head_error_rms_m": m.get("head_error_rms_m"), "head_error_max_m": m.get("head_error_max_m"),
                 "lateness_us": m.get("lateness_us"), "overruns": m.get("overruns"), "ticks": m.get("ticks"),
                 "stop_reason": m.get("stop_reason"), "fault_reason": m.get("fault_reason"),
+                # every trip out of RUNNING with its cause (host_stall: a witness saw the host stall in its window)
+                "trips": [{k: t.get(k) for k in ("t", "reason", "cause", "witness", "stall_ms")}
+                          for t in (m.get("trips") or [])],
                 "telemetry_sent": sent, "telemetry_received": got,
                 "telemetry_loss": (1.0 - got / sent) if sent > 0 else None,
                 "rtt_status_ms": {"p50": _ms(_pct(st, 50)), "p99": _ms(_pct(st, 99)), "n": len(st)},
