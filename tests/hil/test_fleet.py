@@ -103,11 +103,12 @@ def _why(r: dict) -> tuple:
 
 @pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
 def test_fleet_of_three_robots_through_one_router():
-    # 50 Hz with the plant's substeps and the mocap scaled alike (FleetOptions.rate_hz): three robot processes
-    # (plant, 8 virtual nodes, mocap and daemon each), the router and the room share two cores; the router, not
-    # the control rate, is what this test is about. (The daemons' rate alone at 50 Hz left each plant stepping
-    # at 1 kHz and each mocap at 100 Hz: on a loaded host the nodes' threads fell behind and a robot faulted.)
-    m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3, rate_hz=50.0, build_changes=HOST_TOLERANT)).run()
+    # the daemons at 50 Hz: three robot processes (plant, 8 virtual nodes, mocap and daemon each), the router and
+    # the room share two cores; the router, not the control rate, is what this test is about. (The plant and the
+    # mocap scaled to 50 Hz too, FleetOptions.rate_hz, is cheaper but changes the motion: there joint 2 reached
+    # its limit within the 5 s and the robots stopped on the joint-limit guard.)
+    m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3, build_changes={**HOST_TOLERANT,
+                                                                          "control": {"rate_hz": 50.0}})).run()
     names = [r["robot"] for r in m["robots"]]
     assert names == ["amr1", "amr2", "amr3"]
     # 3 robots x 20 Hz telemetry through the router on a quiet host; on a starved one the loops tick less and
@@ -117,7 +118,7 @@ def test_fleet_of_three_robots_through_one_router():
     for r in m["robots"]:
         assert r["error"] is None, _why(r)
         assert r["final_state"] == "RUNNING", _why(r)
-        assert r["collisions"] == 0
+        assert r["collisions"] == 0, _why(r)
         # 20 Hz over a window of ~4 s less the last second's (~60 on a quiet host); the router lost < 20 %
         assert r["telemetry_sent"] > 10 and r["telemetry_loss"] < 0.2, (r["telemetry_sent"], r["telemetry_loss"],
                                                                         m["load_avg"])
@@ -130,11 +131,11 @@ def test_fleet_of_three_robots_through_one_router():
 @pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
 def test_router_killed_mid_run_robots_keep_control_and_reconnect():
     down_s = 1.5
-    m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, down_s), rate_hz=50.0,
-                           build_changes=HOST_TOLERANT)).run()
+    m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, down_s),
+                           build_changes={**HOST_TOLERANT, "control": {"rate_hz": 50.0}})).run()
     out = m["outage"]
     assert out["router_pid_killed"] is not None
-    rate = m["rate_hz"]  # the daemons' control rate [Hz] (50: it was taken as paper-n8's 100 here)
+    rate = m["rate_hz"]  # the daemons' control rate [Hz] (50 here: it was taken as paper-n8's 100)
     for r in m["robots"]:
         name = r["robot"]
         assert r["error"] is None, _why(r)

@@ -23,9 +23,10 @@ UP_TIMEOUT_S = 90.0
 class Session:
     """The served robot (one subprocess, stopped by its pid) and amrctl against it."""
 
-    def __init__(self, port: int, duration: float):
+    def __init__(self, port: int, duration: float, scenario: str = "paper"):
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.proc = subprocess.Popen(HIL + ["run", "--serve", "--listen", self.endpoint, "--duration", str(duration)],
+        self.proc = subprocess.Popen(HIL + ["run", "--serve", "--listen", self.endpoint, "--duration", str(duration),
+                                            "--scenario", scenario],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
         self.err_lines: list[str] = []  # drained as it comes: a full stderr pipe would stall the served robot
@@ -78,9 +79,36 @@ class Session:
         return self.proc.returncode, "\n".join(self.lines), "\n".join(self.err_lines)
 
 
+SERVED_HZ = 50.0
+
+
+def served_scenario(tmp_path) -> str:
+    """The paper scenario served at SERVED_HZ, its plant's substeps and mocap scaled alike (the same steps and poses
+    per period), with the guards' timeouts widened: what these tests judge is amrctl driving a served robot, not
+    its timing. At 100 Hz the whole robot (plant at 1 kHz, 8 nodes, mocap, daemon, zenoh) is one process under
+    one interpreter lock; on a shared two-core host (load average 10-15) it got 15 % of a core, its nodes' thread
+    fell behind the daemon's frames, the nodes' receive queue filled and the daemon's sends failed (IDLE with
+    can_tx_rate, start refused), or heartbeats came late (RUNNING -> FAULT nodeK_heartbeat / can_bus_silent)."""
+    import yaml
+
+    from hil.run.scenario import load_scenario
+
+    sc = load_scenario("paper")
+    f = SERVED_HZ / sc.build.rate_hz
+    doc = dict(sc.raw)
+    doc["plant"] = {**doc.get("plant", {}), "substep_hz": sc.plant.substep_hz * f}
+    doc["mocap"] = {**doc.get("mocap", {}), "rate_hz": sc.mocap.rate_hz * f}
+    doc["build_overrides"] = {**(doc.get("build_overrides") or {}), "control": {"rate_hz": SERVED_HZ},
+                              "safety": {"pose_timeout_s": 1.0, "heartbeat_timeout_s": 1.5,
+                                         "feedback_timeout_s": 0.5, "loop_stall_s": 0.5}}
+    path = tmp_path / "paper-served.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
 @pytest.fixture
-def session():
-    s = Session(free_port(), duration=240.0)
+def session(tmp_path):
+    s = Session(free_port(), duration=240.0, scenario=served_scenario(tmp_path))
     yield s
     s.terminate()
 
@@ -103,7 +131,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert r.returncode == 0, r.stderr
     lines = [json.loads(ln) for ln in rec.read_text().splitlines() if ln.strip()]
     states = [ln["payload"].get("state") for ln in lines if ln["key"].endswith("/state")]
-    assert states.count("RUNNING") >= 10  # telemetry while the robot moves
+    assert states.count("RUNNING") >= 10, (states[-3:], session.ctl("status").stdout)  # telemetry while moving
 
     pytest.importorskip("rich")
     r = session.ctl("monitor", "--duration", "1.5")
@@ -124,7 +152,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
 
     rc, out, err = session.terminate()
     assert rc == 0, err
-    assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out
+    assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out, out.splitlines()[-2:]
 
 
 @pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
@@ -157,7 +185,7 @@ def test_served_robot_in_foxglove(session):
                 m = ws.recv(timeout=10)
                 if isinstance(m, bytes) and m[0] == 0x01:
                     sig = json.loads(m[13:])
-        assert sig is not None and sig["state"] == "RUNNING"
+        assert sig is not None and sig["state"] == "RUNNING", (sig, session.ctl("status").stdout)
         out, err = fox.communicate(timeout=60)
         assert fox.returncode == 0, err
         assert f"amrd at {session.endpoint}" in out
