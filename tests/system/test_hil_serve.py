@@ -85,7 +85,10 @@ SERVED_HZ = 50.0
 def served_scenario(tmp_path) -> str:
     """The paper scenario served at SERVED_HZ, its plant's substeps and mocap scaled alike (the same steps and poses
     per period), with the guards' timeouts widened: what these tests judge is amrctl driving a served robot, not
-    its timing. At 100 Hz the whole robot (plant at 1 kHz, 8 nodes, mocap, daemon, zenoh) is one process under
+    its timing. The obstacle moves away from the body instead of across it: it moves from the first RUNNING to
+    the session's end, and a session of amrctl subprocesses on a loaded host lasts over a minute, long enough for
+    the paper's obstacle to walk into the robot the test has stopped (collisions=1121, a joint pushed past its
+    limit), which said nothing about amrctl. At 100 Hz the whole robot (plant at 1 kHz, 8 nodes, mocap, daemon, zenoh) is one process under
     one interpreter lock; on a shared two-core host (load average 10-15) it got 15 % of a core, its nodes' thread
     fell behind the daemon's frames, the nodes' receive queue filled and the daemon's sends failed (IDLE with
     can_tx_rate, start refused), or heartbeats came late (RUNNING -> FAULT nodeK_heartbeat / can_bus_silent)."""
@@ -98,6 +101,7 @@ def served_scenario(tmp_path) -> str:
     doc = dict(sc.raw)
     doc["plant"] = {**doc.get("plant", {}), "substep_hz": sc.plant.substep_hz * f}
     doc["mocap"] = {**doc.get("mocap", {}), "rate_hz": sc.mocap.rate_hz * f}
+    doc["obstacles"] = [{**ob, "vel": [0.0, -abs(ob["vel"][1])]} for ob in doc["obstacles"]]  # away (-y)
     doc["build_overrides"] = {**(doc.get("build_overrides") or {}), "control": {"rate_hz": SERVED_HZ},
                               "safety": {"pose_timeout_s": 1.0, "heartbeat_timeout_s": 1.5,
                                          "feedback_timeout_s": 0.5, "loop_stall_s": 0.5}}
