@@ -58,6 +58,15 @@ class Session:
         assert r.returncode in (0, 4, 5), r.stderr  # status exits by state: 4 FAULT, 5 ESTOP (docs/amrctl.md)
         return json.loads(r.stdout)["state"]
 
+    def why(self) -> tuple:
+        """What an assertion says about the served robot: its state and why it left RUNNING."""
+        r = self.ctl("status", "--json")
+        try:
+            st = json.loads(r.stdout)
+        except ValueError:
+            return r.returncode, r.stderr[-300:]
+        return st.get("state"), st.get("stop_reason"), st.get("fault_reason"), st.get("faults")
+
     def wait_state(self, want: str, timeout: float = 10.0) -> str:
         end = time.monotonic() + timeout
         st = self.state()
@@ -135,7 +144,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert r.returncode == 0, r.stderr
     lines = [json.loads(ln) for ln in rec.read_text().splitlines() if ln.strip()]
     states = [ln["payload"].get("state") for ln in lines if ln["key"].endswith("/state")]
-    assert states.count("RUNNING") >= 10, (states[-3:], session.ctl("status").stdout)  # telemetry while moving
+    assert states.count("RUNNING") >= 10, (states[-3:], session.why())  # telemetry while the robot moves
 
     pytest.importorskip("rich")
     r = session.ctl("monitor", "--duration", "1.5")
@@ -189,7 +198,7 @@ def test_served_robot_in_foxglove(session):
                 m = ws.recv(timeout=10)
                 if isinstance(m, bytes) and m[0] == 0x01:
                     sig = json.loads(m[13:])
-        assert sig is not None and sig["state"] == "RUNNING", (sig, session.ctl("status").stdout)
+        assert sig is not None and sig["state"] == "RUNNING", (sig and sig["state"], session.why())
         out, err = fox.communicate(timeout=60)
         assert fox.returncode == 0, err
         assert f"amrd at {session.endpoint}" in out
