@@ -126,7 +126,7 @@ def session(tmp_path):
     s.terminate()
 
 
-@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
+@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
 def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     up = session.wait_up()
     assert session.endpoint in up and "daemon IDLE" in up
@@ -168,7 +168,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out, out.splitlines()[-2:]
 
 
-@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
+@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
 def test_served_robot_in_foxglove(session):
     pytest.importorskip("foxglove")
     from websockets.sync.client import connect
