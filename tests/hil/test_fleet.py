@@ -105,8 +105,8 @@ def _why(r: dict) -> tuple:
 def test_fleet_of_three_robots_through_one_router():
     # the daemons at 50 Hz: three robot processes (plant, 8 virtual nodes, mocap and daemon each), the router and
     # the room share two cores; the router, not the control rate, is what this test is about. (The plant and the
-    # mocap scaled to 50 Hz too, FleetOptions.rate_hz, is cheaper but changes the motion: there joint 2 reached
-    # its limit within the 5 s and the robots stopped on the joint-limit guard.)
+    # mocap scaled to 50 Hz too, FleetOptions.rate_hz, is cheaper and its lock-step run as clean, but it was not
+    # better in real time on a starved host: there the robots stopped on joint 2's limit.)
     m = Fleet(FleetOptions(robots=3, duration=5.0, seed=3, build_changes={**HOST_TOLERANT,
                                                                           "control": {"rate_hz": 50.0}})).run()
     names = [r["robot"] for r in m["robots"]]
