@@ -106,7 +106,7 @@ def run_metrics(run, wall: float) -> dict:
     m["wall_s"] = wall
     m["realtime_factor"] = (run.duration / wall) if wall > 0 else 0.0
     m["replies"] = dict(drive.replies)
-    m["start_refusals"] = list(getattr(drive, "start_refusals", []))  # real time: starts refused before one held
+    m["start_refusals"] = list(drive.start_refusals)  # real time: starts refused before one held
     if soak is not None:
         m.update(_soak_figures(soak, d, st, drive))
     return m

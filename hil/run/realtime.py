@@ -17,8 +17,6 @@ from hil.results.attribution import Canary, witness_threshold
 from hil.run.drive import Drive
 
 READY_TIMEOUT_S = 10.0
-START_RETRY_S = 5.0  # a refused start is sent again for this long (Realtime._start_command)
-START_RETRY_PAUSE_S = 0.2
 JOIN_TIMEOUT_S = 5.0
 
 
@@ -27,7 +25,6 @@ class Realtime(Drive):
         super().__init__(*a, **kw)
         self._doc: dict | None = None  # the latest telemetry document
         self.servo_timing: dict = {}  # sync_interval_us, command_age_us, feedback_age_us (hil.world.servo_timing)
-        self.start_refusals: list = []  # the daemon's refusals of `start` before it started (_start_command)
 
     def _on_state(self, sample) -> None:
         try:
@@ -105,7 +102,7 @@ class Realtime(Drive):
             self.opts.start_gate.wait()
         time.sleep(self.opts.preroll_s)
         self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
-        self.replies["start"] = self._start_command()
+        self.replies["start"] = self.start_command()
         self._check_started()
         t0 = rig.daemon.t_start
         self.t_start = t0 if t0 is not None else rig.clock.now()
@@ -118,20 +115,6 @@ class Realtime(Drive):
         rig.daemon.split.clear()
         rig.nodes.clear_timing()
         rig.feedback_tap.ages.clear()
-
-    def _start_command(self) -> dict:
-        """`start`, sent again while the daemon refuses it, for at most START_RETRY_S: as an operator does when
-        a start is refused for what clears by itself (a pose gap or a node's late heartbeat while the host is
-        starved). Each refusal is kept in `start_refusals`; a cause that persists still ends in HilError."""
-        rig = self.rig
-        end = time.monotonic() + START_RETRY_S
-        rep = rig.command("start", b"")
-        while not rep.get("ok") and time.monotonic() < end:
-            self.start_refusals.append(rep.get("error"))
-            time.sleep(START_RETRY_PAUSE_S)
-            rig.wait_daemon_ready(max(0.0, end - time.monotonic()))
-            rep = rig.command("start", b"")
-        return rep
 
     def _nodes_main(self, stop: threading.Event) -> None:
         rig = self.rig

@@ -234,7 +234,7 @@ class CrossProcess(Drive):
                            f"faults {d.faults}; nodes: {rig.nodes_proc.stderr_tail(300)}")
         time.sleep(self.opts.preroll_s)
         self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
-        self.replies["start"] = rig.command("start", b"")
+        self.replies["start"] = self.start_command()
         self._check_started()
         t0 = rig.daemon.t_start
         self.t_start = t0 if t0 is not None else rig.clock.now()
