@@ -206,7 +206,7 @@ def _rt_scenario(tmp_path):
     return str(path)
 
 
-@pytest.mark.xfail(reason="fails inside the virtme-ng guest (first seen as start refused: pose stale 3.8 s at start); that refusal matches the pose clock fault fixed in amrd.runtime.poseclock (a first pose delivered seconds late made every later one a future stamp for a whole window) and real-time starts are now retried for 5 s, but the guest run has not been seen to the end since (on a host at load average 10 it did not finish in 25-45 min)", strict=False)
+@pytest.mark.xfail(reason="fails inside the software-emulated guest: in the last guest run (host load average 10) the daemon had no pose within 60 s (the mocap and selection worker processes did not start within 60 s); the earlier start refusal (pose stale 3.8 s) matched the pose clock fault fixed in amrd.runtime.poseclock", strict=False)
 def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest(tmp_path):
     """Real time, not lock-step: the daemon's own loop here, the nodes + plant in a process of their own on
     their own vcan0 socket, the mocap in a third process. The servos' figures are judged as ratios against
@@ -254,7 +254,7 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
     assert m["frames"]["node_timeouts"] == 0
 
 
-@pytest.mark.xfail(reason="fails inside the virtme-ng guest (first seen as start refused: pose stale 3.8 s at start); that refusal matches the pose clock fault fixed in amrd.runtime.poseclock (a first pose delivered seconds late made every later one a future stamp for a whole window) and real-time starts are now retried for 5 s, but the guest run has not been seen to the end since (on a host at load average 10 it did not finish in 25-45 min)", strict=False)
+@pytest.mark.xfail(reason="fails inside the software-emulated guest: in the last guest run (host load average 10) it started (the earlier pose-stale start refusal matched the pose clock fault fixed in amrd.runtime.poseclock) and ran 51 s, then stopped on pose stale 2.09 s > 2.0 s with no stall witnessed (cyclictest max 10 ms): the in-process mocap thread starved by the HIL process itself at 10 Hz", strict=False)
 def test_realtime_run_on_vcan_attributes_every_trip(tmp_path):
     """The daemon's own fixed-rate loop on vcan0 in real time beside cyclictest and the canary: a trip out of
     RUNNING is allowed only when a witness saw the host stall in its window (the trip attribution)."""
