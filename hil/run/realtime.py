@@ -102,7 +102,7 @@ class Realtime(Drive):
             self.opts.start_gate.wait()
         time.sleep(self.opts.preroll_s)
         self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
-        self.replies["start"] = rig.command("start", b"")
+        self.replies["start"] = self.start_command()
         self._check_started()
         t0 = rig.daemon.t_start
         self.t_start = t0 if t0 is not None else rig.clock.now()

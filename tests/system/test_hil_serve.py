@@ -23,9 +23,10 @@ UP_TIMEOUT_S = 90.0
 class Session:
     """The served robot (one subprocess, stopped by its pid) and amrctl against it."""
 
-    def __init__(self, port: int, duration: float):
+    def __init__(self, port: int, duration: float, scenario: str = "paper"):
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.proc = subprocess.Popen(HIL + ["run", "--serve", "--listen", self.endpoint, "--duration", str(duration)],
+        self.proc = subprocess.Popen(HIL + ["run", "--serve", "--listen", self.endpoint, "--duration", str(duration),
+                                            "--scenario", scenario],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
         self.err_lines: list[str] = []  # drained as it comes: a full stderr pipe would stall the served robot
@@ -57,6 +58,15 @@ class Session:
         assert r.returncode in (0, 4, 5), r.stderr  # status exits by state: 4 FAULT, 5 ESTOP (docs/amrctl.md)
         return json.loads(r.stdout)["state"]
 
+    def why(self) -> tuple:
+        """What an assertion says about the served robot: its state and why it left RUNNING."""
+        r = self.ctl("status", "--json")
+        try:
+            st = json.loads(r.stdout)
+        except ValueError:
+            return r.returncode, r.stderr[-300:]
+        return st.get("state"), st.get("stop_reason"), st.get("fault_reason"), st.get("faults")
+
     def wait_state(self, want: str, timeout: float = 10.0) -> str:
         end = time.monotonic() + timeout
         st = self.state()
@@ -78,14 +88,45 @@ class Session:
         return self.proc.returncode, "\n".join(self.lines), "\n".join(self.err_lines)
 
 
+SERVED_HZ = 50.0
+
+
+def served_scenario(tmp_path) -> str:
+    """The paper scenario served at SERVED_HZ, its plant's substeps and mocap scaled alike (the same steps and poses
+    per period), with the guards' timeouts widened: what these tests judge is amrctl driving a served robot, not
+    its timing. The obstacle moves away from the body instead of across it: it moves from the first RUNNING to
+    the session's end, and a session of amrctl subprocesses on a loaded host lasts over a minute, long enough for
+    the paper's obstacle to walk into the robot the test has stopped (collisions=1121, a joint pushed past its
+    limit), which said nothing about amrctl. At 100 Hz the whole robot (plant at 1 kHz, 8 nodes, mocap, daemon, zenoh) is one process under
+    one interpreter lock; on a shared two-core host (load average 10-15) it got 15 % of a core, its nodes' thread
+    fell behind the daemon's frames, the nodes' receive queue filled and the daemon's sends failed (IDLE with
+    can_tx_rate, start refused), or heartbeats came late (RUNNING -> FAULT nodeK_heartbeat / can_bus_silent)."""
+    import yaml
+
+    from hil.run.scenario import load_scenario
+
+    sc = load_scenario("paper")
+    f = SERVED_HZ / sc.build.rate_hz
+    doc = dict(sc.raw)
+    doc["plant"] = {**doc.get("plant", {}), "substep_hz": sc.plant.substep_hz * f}
+    doc["mocap"] = {**doc.get("mocap", {}), "rate_hz": sc.mocap.rate_hz * f}
+    doc["obstacles"] = [{**ob, "vel": [0.0, -abs(ob["vel"][1])]} for ob in doc["obstacles"]]  # away (-y)
+    doc["build_overrides"] = {**(doc.get("build_overrides") or {}), "control": {"rate_hz": SERVED_HZ},
+                              "safety": {"pose_timeout_s": 1.0, "heartbeat_timeout_s": 1.5,
+                                         "feedback_timeout_s": 0.5, "loop_stall_s": 0.5}}
+    path = tmp_path / "paper-served.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
 @pytest.fixture
-def session():
-    s = Session(free_port(), duration=240.0)
+def session(tmp_path):
+    s = Session(free_port(), duration=240.0, scenario=served_scenario(tmp_path))
     yield s
     s.terminate()
 
 
-@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
+@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
 def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     up = session.wait_up()
     assert session.endpoint in up and "daemon IDLE" in up
@@ -103,7 +144,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert r.returncode == 0, r.stderr
     lines = [json.loads(ln) for ln in rec.read_text().splitlines() if ln.strip()]
     states = [ln["payload"].get("state") for ln in lines if ln["key"].endswith("/state")]
-    assert states.count("RUNNING") >= 10  # telemetry while the robot moves
+    assert states.count("RUNNING") >= 10, (states[-3:], session.why())  # telemetry while the robot moves
 
     pytest.importorskip("rich")
     r = session.ctl("monitor", "--duration", "1.5")
@@ -124,10 +165,10 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
 
     rc, out, err = session.terminate()
     assert rc == 0, err
-    assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out
+    assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out, out.splitlines()[-2:]
 
 
-@pytest.mark.xfail(reason="flaky in real time: a robot FAULT / the served session cut short in 1 of 4 .ci/run rehearsals and again in a quiet run after them; passed in the other rehearsals; not yet diagnosed", strict=False)
+@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
 def test_served_robot_in_foxglove(session):
     pytest.importorskip("foxglove")
     from websockets.sync.client import connect
@@ -157,7 +198,7 @@ def test_served_robot_in_foxglove(session):
                 m = ws.recv(timeout=10)
                 if isinstance(m, bytes) and m[0] == 0x01:
                     sig = json.loads(m[13:])
-        assert sig is not None and sig["state"] == "RUNNING"
+        assert sig is not None and sig["state"] == "RUNNING", (sig and sig["state"], session.why())
         out, err = fox.communicate(timeout=60)
         assert fox.returncode == 0, err
         assert f"amrd at {session.endpoint}" in out
