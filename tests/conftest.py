@@ -39,12 +39,15 @@ def journal_logger_restored():
 # Tests that run the daemon or the HIL on the wall clock (deadlines, heartbeats, pose freshness) are marked
 # `realtime`: every test of tests/system, and any other whose source names a real-time run (a subprocess alone,
 # e.g. a compiler or cantools' command line, keeps no deadline). `make test-host` runs the others on two
-# workers, then these alone, so that no test's timing competes with another test for the CPU.
+# workers, then these alone, so that no test's timing competes with another test for the CPU. A system module
+# whose processes compute and exit (an installer, cantools, an import check) says so with `no_deadline`.
 _REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"process\"", "\"--nodes\", \"process\"",
                    "Fleet", "fleet", "soak", "cyclictest", "run_amrd", "amrd_proc")
 
 
 def _runs_in_real_time(item) -> bool:
+    if item.get_closest_marker("no_deadline") is not None:
+        return False
     if "system" in item.path.parts:
         return True
     fn = getattr(item, "function", None)

@@ -18,6 +18,8 @@ import yaml
 from amrd.atomicfile import write_atomic
 from amrd.commission.report import write_new
 
+pytestmark = pytest.mark.no_deadline  # kills its writer at random instants: no deadline
+
 ROOT = Path(__file__).resolve().parents[2]
 KILLS = 40
 

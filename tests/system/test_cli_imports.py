@@ -5,6 +5,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.no_deadline  # fresh interpreters import and exit
+
 
 @pytest.mark.parametrize("module", ["amrd.ctl.main", "amrd.cli.main", "amrd.payloads", "amrd.control.trajectory"])
 def test_tool_imports_leave_numba_out(module):

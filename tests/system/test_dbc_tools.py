@@ -6,7 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import firmware_protocol as fp
+
+pytestmark = pytest.mark.no_deadline  # cantools' command line computes and exits
 
 PKG = Path(fp.__file__).resolve().parent
 DBC = PKG / "amr.dbc"

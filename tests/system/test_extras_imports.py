@@ -4,6 +4,10 @@ of them, the runtime neither zenoh nor python-can, and a missing matplotlib is o
 import subprocess
 import sys
 
+import pytest
+
+pytestmark = pytest.mark.no_deadline  # fresh interpreters import and exit
+
 
 def test_daemon_imports_no_optional_dependency():
     code = ("import sys; import amrd.cli.run, amrd.runtime.daemon, amrd.io.links, amrd.io.can.link, amrd.io.zenoh.link; "

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.no_deadline  # install-service writes files and exits
+
 
 def amrd(*args, timeout=60):
     exe = Path(sys.executable).parent / "amrd"
