@@ -29,7 +29,8 @@ import can
 import firmware_protocol as fp
 from amrd.build.config import load_build
 from amrd.io.can.link import CanLink
-from hil.procs.xbus import AgeTap, SocketBus, feedback_ids, multi, socket_pair
+from amrd.testing.socketbus import SocketBus, socket_pair
+from hil.procs.xbus import AgeTap, feedback_ids, multi
 
 try:
     from amrd.io.can.fastrx import reader

@@ -4,16 +4,15 @@ Nothing in the daemon imports this module.
 
 * `StandInPlant` (amrd.testing.standin): the minimal kinematic stand-in robot.
 * `PlantProcess`: the stand-in in a process of its own (so that its Python never holds the GIL of the
-  daemon's process), bridged to a python-can virtual bus of the daemon's process by a socketpair
-  (two small forwarding threads: the daemon's CAN link is the real one, on the real virtual bus). The
-  plant publishes its pose (and the paper's obstacle) over zenoh, loopback only, as mocap would.
+  daemon's process), bridged to a python-can virtual bus of the daemon's process by the cross-process
+  stand-in bus (amrd.testing.socketbus) and two small forwarding threads: the daemon's CAN link is the
+  real one, on the real virtual bus. The plant publishes its pose (and the paper's obstacle) over zenoh,
+  loopback only, as mocap would.
 """
 from __future__ import annotations
 
 import os
-import select
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -22,53 +21,21 @@ import time
 import can
 
 
+from amrd.testing.socketbus import SocketBus, socket_pair
 from amrd.testing.standin import StandInPlant
 from amrd import payloads as pl
 from amrd.build.config import parse_build
 from amrd.io.zenoh.config import loopback
 
 
-# ------------------------------------------------------------------ frames over a socket
-_REC = struct.Struct("<IB64s")  # arbitration id, length, data (up to a CAN FD frame's 64 bytes): one frame
-
-
-def pack_frames(frames) -> bytes:
-    return b"".join(_REC.pack(a, len(d), bytes(d)) for a, d in frames)
-
-
-def unpack_frames(buf: bytearray):
-    """Complete records of buf -> [(arb, data)], the rest is left in buf."""
-    k = len(buf) // _REC.size
-    out = [(a, d[:n]) for a, n, d in _REC.iter_unpack(bytes(buf[: k * _REC.size]))]
-    del buf[: k * _REC.size]
-    return out
-
-
-class _SocketBus:
-    """The plant side: send() buffers, flush() writes the batch; recv() is not used (frames are pushed)."""
-
-    def __init__(self, sock):
-        self.sock = sock
-        self.out: list = []
-
-    def send(self, m, timeout=None):
-        self.out.append((m.arbitration_id, bytes(m.data)))
-
-    def flush(self):
-        if self.out:
-            data, self.out = pack_frames(self.out), []
-            self.sock.sendall(data)
-
-
 def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: float) -> None:  # pragma: no cover
-    """Entry point of the plant process: frames in, frames out, pose over zenoh (loopback)."""
+    """Entry point of the plant process: frames in, frames out (its end of the socket pair), pose over zenoh
+    (loopback)."""
 
     build = parse_build(doc)
-    sock = socket.socket(fileno=fd)
-    bus = _SocketBus(sock)
+    bus = SocketBus(socket.socket(fileno=fd))
     plant = StandInPlant(build, bus)
     plant.heartbeats()
-    bus.flush()
     sess = pub = None
     if zenoh_port:
         import zenoh
@@ -78,44 +45,39 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
         pub = sess.declare_publisher(f"amr/{robot}/pose")
         opub = sess.declare_publisher(f"amr/{robot}/obstacles")
     every = max(1, int(round(build.rate_hz / pose_hz)))
-    buf = bytearray()
     seq = 0
     t0 = time.monotonic()
     end = t0 + seconds
-    while time.monotonic() < end:
-        r, _, _ = select.select([sock], [], [], 0.05)
-        if not r:
-            continue
-        chunk = sock.recv(65536)
-        if not chunk:
-            break
-        buf += chunk
-        for arb, data in unpack_frames(buf):
-            syncs = plant.on_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=plant.fd))
-            if syncs:
-                bus.flush()
-                if pub is not None and plant.syncs % every == 0:
-                    seq += 1
-                    pub.put(pl.pose_payload(plant.w, seq, time.time()))
-                    if seq % 5 == 1:
-                        t = time.monotonic() - t0
-                        opub.put(pl.obstacles_payload([[-0.3, 0.01 * (t % 20.0) - 0.1]], seq, time.time()))
-        bus.flush()
-    if sess is not None:
-        sess.close()
+    try:
+        while time.monotonic() < end:
+            m = bus.recv(timeout=0.05)
+            if m is None:
+                continue
+            if plant.on_frame(m) and pub is not None and plant.syncs % every == 0:
+                seq += 1
+                pub.put(pl.pose_payload(plant.w, seq, time.time()))
+                if seq % 5 == 1:
+                    t = time.monotonic() - t0
+                    opub.put(pl.obstacles_payload([[-0.3, 0.01 * (t % 20.0) - 0.1]], seq, time.time()))
+    except can.CanOperationError:  # the bench closed its end
+        pass
+    finally:
+        bus.shutdown()
+        if sess is not None:
+            sess.close()
 
 
 class PlantProcess:
     """The stand-in plant in its own process, bridged to a python-can virtual `channel` of this process.
 
-    Two forwarding threads here (they block in I/O, so they hold the GIL only to copy frames). Bounded
-    by `seconds`; close() stops everything (the process by its pid)."""
+    The two processes hold the two ends of an amrd.testing.socketbus pair; two forwarding threads here copy
+    frames between the virtual bus and this process's end (they block in I/O, so they hold the GIL only to
+    copy frames). Bounded by `seconds`; close() stops everything (the process by its pid)."""
 
     def __init__(self, build, channel: str, zenoh_port: int = 0, pose_hz: float = 100.0, seconds: float = 120.0,
                  cpu: int | None = None):
         self.bus = can.Bus(interface="virtual", channel=channel)
-        self.fd = bool(build.can.fd)
-        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        a, b = socket_pair()
         code = ("import sys, json; from amrd.bench.support import _plant_main; "
                 "_plant_main(int(sys.argv[1]), json.loads(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), "
                 "float(sys.argv[5]))")
@@ -130,7 +92,7 @@ class PlantProcess:
                 os.sched_setaffinity(self.proc.pid, {cpu})
             except OSError:
                 pass
-        self.sock = a
+        self.end = SocketBus(a)
         self._stop = threading.Event()
         self.frames_out = self.frames_in = 0
         self._t = [threading.Thread(target=self._to_plant, name="bench-to-plant", daemon=True),
@@ -139,50 +101,33 @@ class PlantProcess:
             t.start()
 
     def _to_plant(self):
-        bus, sock = self.bus, self.sock
+        bus, end = self.bus, self.end
         while not self._stop.is_set():
             m = bus.recv(timeout=0.05)
             if m is None:
                 continue
-            batch = [(m.arbitration_id, m.data)]
-            for _ in range(256):
-                m = bus.recv(timeout=0.0)
-                if m is None:
-                    break
-                batch.append((m.arbitration_id, m.data))
-            self.frames_out += len(batch)
             try:
-                sock.sendall(pack_frames(batch))
-            except OSError:
+                end.send(m, timeout=0.05)
+            except can.CanOperationError:
                 return
+            self.frames_out += 1
 
     def _from_plant(self):
-        buf = bytearray()
-        sock, bus = self.sock, self.bus
+        end, bus = self.end, self.bus
         while not self._stop.is_set():
-            r, _, _ = select.select([sock], [], [], 0.05)
-            if not r:
-                continue
             try:
-                chunk = sock.recv(65536)
-            except OSError:
+                m = end.recv(timeout=0.05)
+            except can.CanOperationError:
                 return
-            if not chunk:
-                return
-            buf += chunk
-            for arb, data in unpack_frames(buf):
+            if m is not None:
                 self.frames_in += 1
-                bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
-                                     bitrate_switch=self.fd))
+                bus.send(m)
 
     def close(self):
         self._stop.set()
         for t in self._t:
             t.join(timeout=2.0)
-        try:
-            self.sock.close()
-        except OSError:
-            pass
+        self.end.shutdown()
         if self.proc.poll() is None:
             self.proc.terminate()
         try:

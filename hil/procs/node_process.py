@@ -37,7 +37,8 @@ def _open_bus(setup: dict, build):
     import can
 
     from hil.run.options import parse_bus
-    from hil.procs.xbus import SocketBus, multi
+    from amrd.testing.socketbus import SocketBus
+    from hil.procs.xbus import multi
 
     buses = build.can.buses
     if setup["bus"] == "socket":

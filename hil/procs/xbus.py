@@ -1,147 +1,21 @@
-"""A cross-process CAN bus on the host: two python-can bus objects joined by an unnamed AF_UNIX socket pair.
-
-Where there is no vcan (an unprivileged host), the virtual nodes still run in their own process: the
-daemon's process holds one end (`SocketBus`), the nodes' process the other, and every frame one end sends
-is received by the other, once (no echo of a bus's own frames, as a SocketCAN socket without
-CAN_RAW_RECV_OWN_MSGS). The socket has no name and no address: nothing outside the two processes can reach
-it (loopback-only by construction; never python-can's udp_multicast). SOCK_SEQPACKET keeps one frame per
-datagram, so a reader never sees half a frame.
-
-A record: the sender's `time.time()` when it sent the frame (the receiver's `msg.timestamp`, so ages
-measured on the receiving side include the hop between the processes), the arbitration id, flags (error /
-extended / remote / FD / bit-rate switch), the data length and up to 64 data bytes.
-
-`SocketBus.recv_nowait()` is the daemon's fast receive path (amrd.io.can.fastrx): one non-blocking read,
-no poll, and a light amrd.io.can.fastrx.RxFrame for a plain standard-id data frame (classic or FD; a
-can.Message, as recv gives, for the rest).
+"""The HIL's side of the cross-process CAN bus (`amrd.testing.socketbus`: `SocketBus`, one python-can bus on
+each end of an unnamed AF_UNIX socket pair): what the HIL measures on it and how it routes a robot on
+several buses over it.
 
 `AgeTap` wraps any bus and keeps the age of selected frames when they are taken by the reader (the
-feedback age as the daemon's CAN link uses it), through recv() and recv_nowait() alike.
+feedback age as the daemon's CAN link uses it), through recv() and recv_nowait() alike; `feedback_ids`
+are the frames it times; `multi` is one side of a robot on several buses as one MultiBus.
 """
 from __future__ import annotations
 
-import select
-import socket
-import struct
 import time
-
-import can
 
 import firmware_protocol as fp
 from amrd.runtime.loop import Ring
-from amrd.io.can.fastrx import RxFrame, reader
+from amrd.io.can.fastrx import reader
 from amrd.io.can.multi import MultiBus
 from firmware_protocol.routing import Router
 import firmware_protocol
-
-_HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data length
-_ERR, _EXT, _RTR, _FD, _BRS = 1, 2, 4, 8, 16
-_HDR_SIZE = _HDR.size
-MAX_RECORD = _HDR.size + 64
-
-
-BUFFER_BYTES = 1 << 20  # asked for each end (the kernel caps it at net.core.wmem_max / rmem_max)
-
-
-def socket_pair() -> tuple[socket.socket, socket.socket]:
-    """Two connected ends; give one to each process (the child's by `pass_fds`). The buffers hold a stall
-    of the reader of a few hundred ms without losing frames (the kernel's default holds ~200 records)."""
-    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    for s in (a, b):
-        for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
-            try:
-                s.setsockopt(socket.SOL_SOCKET, opt, BUFFER_BYTES)
-            except OSError:
-                pass
-    return a, b
-
-
-def pack(m: can.Message, stamp: float) -> bytes:
-    flags = ((_ERR if m.is_error_frame else 0) | (_EXT if m.is_extended_id else 0) | (_RTR if m.is_remote_frame else 0)
-             | (_FD if m.is_fd else 0) | (_BRS if m.bitrate_switch else 0))
-    data = bytes(m.data or b"")
-    return _HDR.pack(stamp, m.arbitration_id, flags, len(data)) + data
-
-
-def unpack(rec: bytes) -> can.Message:
-    stamp, arb, flags, n = _HDR.unpack_from(rec)
-    return can.Message(timestamp=stamp, arbitration_id=arb, data=rec[_HDR.size:_HDR.size + n],
-                       is_extended_id=bool(flags & _EXT), is_error_frame=bool(flags & _ERR),
-                       is_remote_frame=bool(flags & _RTR), is_fd=bool(flags & _FD),
-                       bitrate_switch=bool(flags & _BRS), is_rx=True, channel="xproc")
-
-
-class SocketBus(can.BusABC):
-    """One end of the pair as a python-can bus. `recv(timeout)` blocks in poll(2) (no GIL held while waiting);
-    `send` writes one datagram (a full socket buffer waits at most `timeout`, then raises CanOperationError)."""
-
-    receive_own_messages = False  # the other end's frames only (the CAN link needs no echo filter)
-
-    def __init__(self, sock: socket.socket, channel: str = "xproc", **kwargs):
-        self.sock = sock
-        self.channel_info = f"socket pair end fd {sock.fileno()}"
-        self._poll = select.poll()
-        self._poll.register(sock.fileno(), select.POLLIN)
-        self.sent = self.received = 0
-        super().__init__(channel=channel, **kwargs)
-
-    def _recv_internal(self, timeout):
-        ms = -1 if timeout is None else max(0, int(timeout * 1000.0 + 0.999))
-        if not self._poll.poll(ms):
-            return None, False
-        try:
-            rec = self.sock.recv(MAX_RECORD, socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            return None, False
-        except OSError as e:
-            raise can.CanOperationError(f"cross-process bus: receive failed: {e}") from None
-        if not rec:  # the other end closed
-            raise can.CanOperationError("cross-process bus: the other process closed its end")
-        self.received += 1
-        return unpack(rec), False
-
-    def recv_nowait(self):
-        """The next frame waiting or None, without waiting (the CAN link's fast path, amrd.io.can.fastrx):
-        an RxFrame for a standard-id data frame (classic, or FD with or without bit-rate switch), the
-        can.Message recv() would give for the rest; the same errors as recv()."""
-        try:
-            rec = self.sock.recv(MAX_RECORD, socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            return None
-        except OSError as e:
-            raise can.CanOperationError(f"cross-process bus: receive failed: {e}") from None
-        if not rec:  # the other end closed
-            raise can.CanOperationError("cross-process bus: the other process closed its end")
-        self.received += 1
-        stamp, arb, flags, n = _HDR.unpack_from(rec)
-        if not flags:
-            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:_HDR_SIZE + n], "xproc")
-        if flags & _FD and not flags & (_ERR | _EXT | _RTR):
-            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:_HDR_SIZE + n], "xproc", True, bool(flags & _BRS))
-        return unpack(rec)
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        rec = pack(msg, time.time())
-        try:
-            self.sock.send(rec, socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            _, w, _ = select.select([], [self.sock], [], 0.0 if timeout is None else timeout)
-            if not w:
-                raise can.CanOperationError("cross-process bus: the other process is not reading (buffer full)") from None
-            self.sock.send(rec)
-        except OSError as e:
-            raise can.CanOperationError(f"cross-process bus: send failed: {e}") from None
-        self.sent += 1
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def shutdown(self) -> None:
-        super().shutdown()
-        try:
-            self.sock.close()
-        except OSError:
-            pass
 
 
 def feedback_ids(build) -> list[int]:

@@ -2,7 +2,7 @@
 
 Three processes, three clocks and schedulers:
   this one     the unchanged daemon on the monotonic clock (its own fixed-rate loop, in a thread), its CAN
-               bus one end of a cross-process bus (`hil.procs.xbus`; on socketcan: the vcan channel itself)
+               bus one end of a cross-process bus (`amrd.testing.socketbus`; on socketcan: the vcan channel itself)
   nodes        the virtual nodes and the plant (`hil.procs.node_process`): Sync-driven, records the run
   mocap        samples the plant's truth from shared memory at its rate, publishes over zenoh
                (`hil.procs.mocap_process`)
@@ -36,7 +36,8 @@ from amrd.runtime.daemon import Daemon
 from amrd.runtime.realtime import describe_threads
 from hil.procs import truth_shm
 from hil.procs.node_process import decode_result
-from hil.procs.xbus import AgeTap, SocketBus, feedback_ids, multi, socket_pair
+from amrd.testing.socketbus import SocketBus, socket_pair
+from hil.procs.xbus import AgeTap, feedback_ids, multi
 from hil.results.soak import RssSeries, rss_summary
 
 READY_TIMEOUT_S = 60.0  # the first pose and feedback (minutes of imports in an emulated guest are before this)

@@ -1,4 +1,4 @@
-"""The firmware in its own process: the cross-process bus, the shared truth, the servo timing,
+"""The firmware in its own process: the cross-process bus's age tap, the shared truth, the servo timing,
 and a short real-time run with the nodes + plant and the mocap in child processes."""
 import os
 import time
@@ -12,7 +12,8 @@ from hil.run.options import HilError
 from hil.run.runner import HilRun, RunOptions
 from hil.world.servo_timing import TimedNodes
 from hil.procs.truth_shm import Truth, create
-from hil.procs.xbus import AgeTap, SocketBus, socket_pair
+from amrd.testing.socketbus import SocketBus, socket_pair
+from hil.procs.xbus import AgeTap
 
 pytestmark = pytest.mark.hil
 
@@ -22,104 +23,21 @@ def _pair():
     return SocketBus(a), SocketBus(b)
 
 
-def test_socket_bus_carries_frames_both_ways_with_the_senders_time_and_no_echo():
-    x, y = _pair()
-    try:
-        t0 = time.time()
-        x.send(can.Message(arbitration_id=0x123, data=b"\x01\x02\x03", is_extended_id=False))
-        y.send(can.Message(arbitration_id=0x80, is_error_frame=True, data=bytes(8), is_extended_id=False))
-        m = y.recv(timeout=1.0)
-        assert m.arbitration_id == 0x123 and bytes(m.data) == b"\x01\x02\x03" and not m.is_extended_id
-        assert t0 <= m.timestamp <= time.time()
-        e = x.recv(timeout=1.0)
-        assert e.is_error_frame and e.arbitration_id == 0x80
-        assert x.recv(timeout=0.0) is None and y.recv(timeout=0.0) is None  # nobody hears its own frames
-        assert x.receive_own_messages is False
-    finally:
-        x.shutdown()
-    with pytest.raises(can.CanOperationError, match="closed its end"):
-        y.recv(timeout=1.0)
-    y.shutdown()
-
-
-def test_socket_bus_recv_waits_at_most_its_timeout():
-    x, y = _pair()
-    try:
-        t0 = time.monotonic()
-        assert y.recv(timeout=0.05) is None
-        assert 0.04 <= time.monotonic() - t0 < 1.0
-    finally:
-        x.shutdown()
-        y.shutdown()
-
-
-def test_age_tap_times_only_the_selected_ids():
+@pytest.mark.parametrize("take", ["recv", "recv_nowait"])
+def test_age_tap_times_only_the_selected_ids(take):
+    """Through recv() and through the CAN link's fast path alike."""
     x, y = _pair()
     tap = AgeTap(y, [0x200])
+    get = (lambda: tap.recv(1.0)) if take == "recv" else tap.recv_nowait
     try:
         x.send(can.Message(arbitration_id=0x200, data=b"\x00", is_extended_id=False))
         x.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
         time.sleep(0.02)
-        assert tap.recv(1.0).arbitration_id == 0x200
-        assert tap.recv(1.0).arbitration_id == 0x300
-        assert len(tap.ages) == 1 and tap.ages.values()[0] >= 0.015
-        assert tap.fileno() == y.fileno()  # everything else is the wrapped bus's
-    finally:
-        x.shutdown()
-        y.shutdown()
-
-
-_FIELDS = ("arbitration_id", "dlc", "is_fd", "is_error_frame", "is_remote_frame", "is_extended_id", "timestamp",
-           "channel", "bitrate_switch", "error_state_indicator", "is_rx")
-
-
-def test_socket_bus_recv_nowait_gives_what_recv_gives():
-    """The CAN link's fast path (amrd.io.can.fastrx) on this bus: the same fields as recv() for plain,
-    FD (with and without BRS), error, extended and remote frames; a light RxFrame for the plain ones."""
-    from amrd.io.can.fastrx import RxFrame, reader
-
-    sent = [can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False),
-            can.Message(arbitration_id=0x701, data=b"", is_extended_id=False),
-            can.Message(arbitration_id=0x281, data=bytes(range(16)), is_fd=True, bitrate_switch=True, is_extended_id=False),
-            can.Message(arbitration_id=0x281, data=bytes(12), is_fd=True, is_extended_id=False),
-            can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8), is_extended_id=False),
-            can.Message(arbitration_id=0x18FF1234, data=b"\x01", is_extended_id=True),
-            can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=0, is_extended_id=False)]
-    x, y = _pair()
-    try:
-        assert reader(y) == y.recv_nowait
-        assert y.recv_nowait() is None  # nothing waiting: no wait either
-        t0 = time.time()
-        for m in sent:
-            x.send(m)
-            x.send(m)
-        for m in sent:
-            fast, slow = y.recv_nowait(), y.recv(timeout=1.0)
-            assert t0 <= fast.timestamp <= slow.timestamp <= time.time()  # the sender's time of each copy
-            fast.timestamp = slow.timestamp
-            for f in _FIELDS:
-                assert getattr(fast, f) == getattr(slow, f), (m, f)
-            assert bytes(fast.data) == bytes(slow.data)
-            assert isinstance(fast, RxFrame) == (not (m.is_error_frame or m.is_extended_id or m.is_remote_frame))
-        assert y.recv_nowait() is None and y.received == 2 * len(sent)
-    finally:
-        x.shutdown()
-    with pytest.raises(can.CanOperationError, match="closed its end"):
-        y.recv_nowait()
-    y.shutdown()
-
-
-def test_age_tap_times_the_fast_path_too():
-    x, y = _pair()
-    tap = AgeTap(y, [0x200])
-    try:
-        x.send(can.Message(arbitration_id=0x200, data=b"\x00", is_extended_id=False))
-        x.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
-        time.sleep(0.02)
-        assert tap.recv_nowait().arbitration_id == 0x200
-        assert tap.recv_nowait().arbitration_id == 0x300
+        assert get().arbitration_id == 0x200
+        assert get().arbitration_id == 0x300
         assert tap.recv_nowait() is None
         assert len(tap.ages) == 1 and tap.ages.values()[0] >= 0.015
+        assert tap.fileno() == y.fileno()  # everything else is the wrapped bus's
     finally:
         x.shutdown()
         y.shutdown()

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from amrd.bench.support import pack_frames, unpack_frames
 from amrd.testing.lockstep import LockStep, standin_build
 
 
@@ -23,14 +22,6 @@ def test_standin_plant_on_can_fd_drives_the_daemon_running_with_one_frame_per_ti
         assert np.linalg.norm(rig.plant.w[:2] - w0[:2]) > 1e-3  # the commands moved the head
     finally:
         rig.close()
-
-
-def test_socket_records_carry_a_64_byte_fd_frame_and_a_classic_one():
-    frames = [(0x101, bytes(range(64))), (0x80, b"\x01\x02")]
-    buf = bytearray(pack_frames(frames))
-    buf += b"\x00" * 3  # an incomplete record stays in the buffer
-    assert unpack_frames(buf) == frames
-    assert len(buf) == 3
 
 
 def test_bench_rig_build_and_cli_select_can_fd():
