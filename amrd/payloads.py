@@ -22,13 +22,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from amrd.build.keyspace import ROBOT_NAME_RE, robot_name_problem  # noqa: F401  (part of the payloads' vocabulary)
+from amrd.build.schema import is_integer, is_number, short
 from amrd.control.trajectory import path_samples, validate_path_samples
 
 PAYLOAD_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 MAX_OBSTACLES = 32
 MAX_COORD_M = 1e4
-MAX_MESSAGE_VALUE = 60  # characters of an offending value quoted in an error message
 COMMAND_VERBS = ("start", "stop", "estop", "reset", "trajectory", "home", "jog", "status", "config")
 JOG_MAX_S = 5.0  # the longest jog [s]
 TRAJECTORY_TYPES = ("line", "arc", "hold", "paper", "path", "waypoints")
@@ -38,25 +38,6 @@ MAX_OBSTACLE_RADIUS_M = 10.0
 
 class PayloadError(ValueError):
     """A malformed payload; the message (one line) says which field and why."""
-
-
-def short(x: Any, limit: int = MAX_MESSAGE_VALUE) -> str:
-    """repr(x) cut to `limit` characters, for quoting a value in a one-line error message."""
-    try:
-        r = repr(x)
-    except (ValueError, RecursionError):  # a huge int or a deeply nested value
-        r = f"<{type(x).__name__}>"
-    return r if len(r) <= limit else r[: limit - 3] + "..."
-
-
-def is_integer(x: Any) -> bool:
-    """An integer and not a bool (True == 1 in Python) nor a float (1.0 included)."""
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
-def is_number(x: Any) -> bool:
-    """An int or float and not a bool."""
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
 def keys(robot: str) -> dict[str, str]:
