@@ -10,8 +10,6 @@ tolerance); the tests prove it byte-identical to ``cantools`` + ``amr.dbc`` (:fu
 
 from __future__ import annotations
 
-import math
-import operator
 import re
 from functools import lru_cache
 from importlib import resources
@@ -19,10 +17,10 @@ from importlib import resources
 import can
 import cantools
 
-from .layout import FAULT_BITS, Layout, check_frame, compile_dbc, gen_codec, layout_for, pack, pair, range_error
+from .layout import (Layout, check_frame, compile_dbc, decoded_faults, fault_signals, gen_codec, layout_for, pack,
+                     pair, range_error, shared_message, shared_signals, wheel_angle, wrap_angle)
 from .messages import (
-    ALL_FAULTS, Command, EStop, Fault, Feedback, Heartbeat, Message, NodeState,
-    PitchState, ProtocolError, Reset, ResetAction, Sync, WheelFeedback,
+    Command, Feedback, Message, PitchState, ProtocolError, Sync, WheelFeedback,
 )
 
 DBC_NAME = "amr.dbc"
@@ -120,23 +118,13 @@ def _layout_for(kind: str, node, msg) -> Layout:
     return layout_for(_BY_KIND, MAX_NODES, kind, node, msg)
 
 
-_TWO_PI = 2.0 * math.pi
 _WA_SCALE = _BY_KIND[("WheelFeedback", 1)].sigs[0].scale
-_ALL_FAULTS = int(ALL_FAULTS)
 
 
 def wrap_wheel_angle(a: float) -> float:
     """Wrap a finite angle to [0, 2*pi) and quantise it to the WheelFeedback LSB (2*pi/65536),
     the way WheelFeedback encodes it (a value that rounds to 2*pi is sent as 0)."""
-    return (round(math.fmod(a, _TWO_PI) / _WA_SCALE) % 65536) * _WA_SCALE
-
-
-def _wrap(msg, a) -> float:
-    try:
-        return wrap_wheel_angle(a)
-    except (TypeError, ValueError, OverflowError):
-        raise ProtocolError(f"encode {type(msg).__name__}: wheel_angle {a!r} is not a finite "
-                            f"number", kind="range", signal="wheel_angle", value=a) from None
+    return wrap_angle(a, _WA_SCALE)
 
 
 def signal_values(msg: Message) -> tuple[Layout, dict]:
@@ -152,40 +140,19 @@ def signal_values(msg: Message) -> tuple[Layout, dict]:
         named = {"Tick": msg.tick}
     elif t is Feedback:
         lay = _layout_for("Feedback", msg.node, msg)
-        try:
-            faults = operator.index(msg.faults)
-        except TypeError:
-            raise ProtocolError(f"encode Feedback: faults must be an int, got {msg.faults!r}",
-                                kind="type", signal="faults", value=msg.faults) from None
-        if faults & ~_ALL_FAULTS or faults < 0:
-            raise ProtocolError(f"encode Feedback: faults 0x{faults:X} has undefined bits "
-                                f"(defined: 0x{_ALL_FAULTS:X})", kind="range",
-                                arbitration_id=lay.frame_id, message=lay.name, signal="faults",
-                                value=faults)
         named = {"Yaw": msg.yaw, "YawRate": msg.yaw_rate, "Pitch": msg.pitch,
-                 "Counter": msg.counter}
-        for name, bit in FAULT_BITS:
-            named[name] = (faults >> bit) & 1
+                 "Counter": msg.counter, **fault_signals(msg, lay)}
     elif t is WheelFeedback:
         lay = _layout_for("WheelFeedback", msg.node, msg)
         a0, a1 = pair(msg, "wheel_angle", msg.wheel_angle)
         r0, r1 = pair(msg, "wheel_rate", msg.wheel_rate)
-        named = {"WheelAngle0": _wrap(msg, a0), "WheelAngle1": _wrap(msg, a1),
+        named = {"WheelAngle0": wheel_angle(msg, a0, _WA_SCALE), "WheelAngle1": wheel_angle(msg, a1, _WA_SCALE),
                  "WheelRate0": r0, "WheelRate1": r1}
-    elif t is Heartbeat:
-        lay = _layout_for("Heartbeat", msg.node, msg)
-        named = {"State": msg.state, "ErrorCode": msg.error_code,
-                 "ProtocolVersion": msg.protocol_version, "NWheels": msg.n_wheels,
-                 "TimeoutTicks": msg.timeout_ticks, "GapCount": msg.gap_count,
-                 "RejectCount": msg.reject_count, "BadFrameCount": msg.bad_frame_count}
-    elif t is EStop:
-        lay = _BY_KIND[("EStop", 0)]
-        named = {"Active": msg.active}
-    elif t is Reset:
-        lay = _layout_for("Reset", msg.node, msg)
-        named = {"Action": msg.action}
     else:
-        raise ProtocolError(f"encode: not a protocol message: {msg!r}", kind="type", value=msg)
+        shared = shared_signals(msg, _BY_KIND, MAX_NODES)
+        if shared is None:
+            raise ProtocolError(f"encode: not a protocol message: {msg!r}", kind="type", value=msg)
+        lay, named = shared
     return lay, named
 
 
@@ -205,23 +172,15 @@ def _build(lay: Layout, v: list) -> Message:
     if k == "Sync":
         return Sync(v[0])
     if k == "Feedback":
-        faults = 0
-        for name, bit in FAULT_BITS:
-            faults |= v[ix[name]] << bit
         return Feedback(lay.node, v[ix["Yaw"]], v[ix["YawRate"]], PitchState(v[ix["Pitch"]]),
-                        Fault(faults), v[ix["Counter"]])
+                        decoded_faults(lay, v), v[ix["Counter"]])
     if k == "WheelFeedback":
         return WheelFeedback(lay.node, (v[ix["WheelAngle0"]], v[ix["WheelAngle1"]]),
                              (v[ix["WheelRate0"]], v[ix["WheelRate1"]]))
-    if k == "Heartbeat":
-        return Heartbeat(lay.node, NodeState(v[ix["State"]]), v[ix["ErrorCode"]],
-                         v[ix["ProtocolVersion"]], v[ix["NWheels"]], v[ix["TimeoutTicks"]],
-                         v[ix["GapCount"]], v[ix["RejectCount"]], v[ix["BadFrameCount"]])
-    if k == "EStop":
-        return EStop(bool(v[0]))
-    if k == "Reset":
-        return Reset(lay.node, ResetAction(v[0]))
-    raise AssertionError(k)  # pragma: no cover
+    m = shared_message(lay, v)
+    if m is None:  # pragma: no cover
+        raise AssertionError(k)
+    return m
 
 
 def decode(arbitration_id: int, data: bytes) -> Message:

@@ -20,8 +20,6 @@ node ids take 5 bits (1..16).
 
 from __future__ import annotations
 
-import math
-import operator
 import re
 from functools import lru_cache
 from importlib import resources
@@ -29,10 +27,10 @@ from importlib import resources
 import can
 import cantools
 
-from .layout import FAULT_BITS, Layout, Sig, check_frame, compile_dbc, gen_codec, layout_for, pack, pair, range_error
+from .layout import (Layout, Sig, check_frame, compile_dbc, decoded_faults, fault_signals, gen_codec, layout_for,
+                     pack, pair, range_error, shared_message, shared_signals, wheel_angle, wrap_angle)
 from .messages import (
-    ALL_FAULTS, CommandHigh, EStop, Fault, FeedbackFD, Heartbeat, MessageFD, NodeState,
-    PitchState, ProtocolError, Reset, ResetAction, Setpoint, SyncCommand,
+    CommandHigh, FeedbackFD, MessageFD, PitchState, ProtocolError, Setpoint, SyncCommand,
 )
 
 DBC_NAME = "amr_fd.dbc"
@@ -146,21 +144,11 @@ for _lay in _BY_ID.values():
 del _lay
 
 _WA_SCALE = _BY_KIND[("Feedback", 1)].sigs[_BY_KIND[("Feedback", 1)].index["WheelAngle0"]].scale
-_TWO_PI = 2.0 * math.pi
-_ALL_FAULTS = int(ALL_FAULTS)
 
 
 def wrap_wheel_angle(a: float) -> float:
     """Wrap a finite angle to [0, 2*pi), quantised to the Feedback WheelAngle LSB (as protocol 1)."""
-    return (round(math.fmod(a, _TWO_PI) / _WA_SCALE) % 65536) * _WA_SCALE
-
-
-def _wrap(msg, a) -> float:
-    try:
-        return wrap_wheel_angle(a)
-    except (TypeError, ValueError, OverflowError):
-        raise ProtocolError(f"encode {type(msg).__name__}: wheel_angle {a!r} is not a finite number",
-                            kind="range", signal="wheel_angle", value=a) from None
+    return wrap_angle(a, _WA_SCALE)
 
 
 def _slot_values(msg, nodes: tuple[int, ...], named: dict) -> None:
@@ -203,37 +191,17 @@ def signal_values(msg: MessageFD) -> tuple[Layout, dict]:
         _slot_values(msg, HIGH_NODES, named)
     elif t is FeedbackFD:
         lay = _layout_for("Feedback", msg.node, msg)
-        try:
-            faults = operator.index(msg.faults)
-        except TypeError:
-            raise ProtocolError(f"encode FeedbackFD: faults must be an int, got {msg.faults!r}",
-                                kind="type", signal="faults", value=msg.faults) from None
-        if faults & ~_ALL_FAULTS or faults < 0:
-            raise ProtocolError(f"encode FeedbackFD: faults 0x{faults:X} has undefined bits "
-                                f"(defined: 0x{_ALL_FAULTS:X})", kind="range",
-                                arbitration_id=lay.frame_id, message=lay.name, signal="faults",
-                                value=faults)
+        faults = fault_signals(msg, lay)  # checked before the pairs, as protocol 1 checks it first
         a0, a1 = pair(msg, "wheel_angle", msg.wheel_angle)
         r0, r1 = pair(msg, "wheel_rate", msg.wheel_rate)
         named = {"Yaw": msg.yaw, "YawRate": msg.yaw_rate, "Pitch": msg.pitch, "Counter": msg.counter,
-                 "WheelAngle0": _wrap(msg, a0), "WheelAngle1": _wrap(msg, a1),
-                 "WheelRate0": r0, "WheelRate1": r1}
-        for name, bit in FAULT_BITS:
-            named[name] = (faults >> bit) & 1
-    elif t is Heartbeat:
-        lay = _layout_for("Heartbeat", msg.node, msg)
-        named = {"State": msg.state, "ErrorCode": msg.error_code,
-                 "ProtocolVersion": msg.protocol_version, "NWheels": msg.n_wheels,
-                 "TimeoutTicks": msg.timeout_ticks, "GapCount": msg.gap_count,
-                 "RejectCount": msg.reject_count, "BadFrameCount": msg.bad_frame_count}
-    elif t is EStop:
-        lay = _BY_KIND[("EStop", 0)]
-        named = {"Active": msg.active}
-    elif t is Reset:
-        lay = _layout_for("Reset", msg.node, msg)
-        named = {"Action": msg.action}
+                 "WheelAngle0": wheel_angle(msg, a0, _WA_SCALE), "WheelAngle1": wheel_angle(msg, a1, _WA_SCALE),
+                 "WheelRate0": r0, "WheelRate1": r1, **faults}
     else:
-        raise ProtocolError(f"encode: not a protocol-2 message: {msg!r}", kind="type", value=msg)
+        shared = shared_signals(msg, _BY_KIND, MAX_NODES)
+        if shared is None:
+            raise ProtocolError(f"encode: not a protocol-2 message: {msg!r}", kind="type", value=msg)
+        lay, named = shared
     return lay, named
 
 
@@ -277,21 +245,13 @@ def _build(lay: Layout, v: list) -> MessageFD:
     if k == "CommandHigh":
         return CommandHigh(v[ix["Counter"]], _setpoints(lay, v, HIGH_NODES))
     if k == "Feedback":
-        faults = 0
-        for name, bit in FAULT_BITS:
-            faults |= v[ix[name]] << bit
         return FeedbackFD(lay.node, v[ix["Yaw"]], v[ix["YawRate"]], PitchState(v[ix["Pitch"]]),
-                          Fault(faults), v[ix["Counter"]], (v[ix["WheelAngle0"]], v[ix["WheelAngle1"]]),
+                          decoded_faults(lay, v), v[ix["Counter"]], (v[ix["WheelAngle0"]], v[ix["WheelAngle1"]]),
                           (v[ix["WheelRate0"]], v[ix["WheelRate1"]]))
-    if k == "Heartbeat":
-        return Heartbeat(lay.node, NodeState(v[ix["State"]]), v[ix["ErrorCode"]],
-                         v[ix["ProtocolVersion"]], v[ix["NWheels"]], v[ix["TimeoutTicks"]],
-                         v[ix["GapCount"]], v[ix["RejectCount"]], v[ix["BadFrameCount"]])
-    if k == "EStop":
-        return EStop(bool(v[0]))
-    if k == "Reset":
-        return Reset(lay.node, ResetAction(v[0]))
-    raise AssertionError(k)  # pragma: no cover
+    m = shared_message(lay, v)
+    if m is None:  # pragma: no cover
+        raise AssertionError(k)
+    return m
 
 
 def decode(arbitration_id: int, data: bytes) -> MessageFD:

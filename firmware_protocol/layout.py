@@ -11,7 +11,8 @@ counter) has no range check to make. Scaled -> raw is cantools' ``LinearConversi
 cantools + the DBC (the codecs' tests prove it for every message of both DBCs).
 
 Also here: the checks every codec makes the same way (a frame's id and length, a message's node, a pair
-field) and the fault bits of Feedback (messages.FAULT_SIGNALS).
+field, a wheel angle), the fault bits of Feedback (messages.FAULT_SIGNALS) and the signals of the messages
+both protocols share (Heartbeat, EStop, Reset).
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ from dataclasses import dataclass
 
 import cantools
 
-from .messages import FAULT_SIGNALS, ProtocolError
+from .messages import ALL_FAULTS, FAULT_SIGNALS, EStop, Fault, Heartbeat, NodeState, ProtocolError, Reset, ResetAction
 
 #: (Feedback signal name, bit of messages.Fault) of every fault flag
 FAULT_BITS = tuple((name, int(f).bit_length() - 1) for f, name in FAULT_SIGNALS.items())
+_ALL_FAULTS = int(ALL_FAULTS)
+_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,6 +176,75 @@ def pair(msg, field: str, v) -> tuple:
         raise ProtocolError(f"encode {type(msg).__name__}: {field} must be a pair, got {v!r}",
                             kind="type", signal=field, value=v) from None
     return a, b
+
+
+def wrap_angle(a: float, lsb: float) -> float:
+    """A finite angle wrapped to [0, 2*pi) and quantised to a 16-bit wheel angle's LSB `lsb` (2*pi/65536),
+    the way Feedback / WheelFeedback encode it (a value that rounds to 2*pi is sent as 0)."""
+    return (round(math.fmod(a, _TWO_PI) / lsb) % 65536) * lsb
+
+
+def wheel_angle(msg, a, lsb: float) -> float:
+    """`wrap_angle` of a message's wheel angle; ProtocolError naming ``msg`` for a value that is no finite number."""
+    try:
+        return wrap_angle(a, lsb)
+    except (TypeError, ValueError, OverflowError):
+        raise ProtocolError(f"encode {type(msg).__name__}: wheel_angle {a!r} is not a finite number",
+                            kind="range", signal="wheel_angle", value=a) from None
+
+
+def fault_signals(msg, lay: Layout) -> dict:
+    """``msg.faults`` (a Feedback's fault bit field) as {fault signal name: 0 or 1}; ProtocolError for a value
+    that is no int or has an undefined bit."""
+    try:
+        faults = operator.index(msg.faults)
+    except TypeError:
+        raise ProtocolError(f"encode {type(msg).__name__}: faults must be an int, got {msg.faults!r}",
+                            kind="type", signal="faults", value=msg.faults) from None
+    if faults & ~_ALL_FAULTS or faults < 0:
+        raise ProtocolError(f"encode {type(msg).__name__}: faults 0x{faults:X} has undefined bits "
+                            f"(defined: 0x{_ALL_FAULTS:X})", kind="range",
+                            arbitration_id=lay.frame_id, message=lay.name, signal="faults", value=faults)
+    return {name: (faults >> bit) & 1 for name, bit in FAULT_BITS}
+
+
+def shared_signals(msg, by_kind: dict, max_nodes: int) -> tuple[Layout, dict] | None:
+    """(layout, {signal name: physical value}) of a message both protocols have alike (Heartbeat, EStop,
+    Reset); None for any other."""
+    t = type(msg)
+    if t is Heartbeat:
+        return layout_for(by_kind, max_nodes, "Heartbeat", msg.node, msg), {
+            "State": msg.state, "ErrorCode": msg.error_code, "ProtocolVersion": msg.protocol_version,
+            "NWheels": msg.n_wheels, "TimeoutTicks": msg.timeout_ticks, "GapCount": msg.gap_count,
+            "RejectCount": msg.reject_count, "BadFrameCount": msg.bad_frame_count}
+    if t is EStop:
+        return by_kind[("EStop", 0)], {"Active": msg.active}
+    if t is Reset:
+        return layout_for(by_kind, max_nodes, "Reset", msg.node, msg), {"Action": msg.action}
+    return None
+
+
+def decoded_faults(lay: Layout, v: list) -> Fault:
+    """The fault bit field of a decoded Feedback (``v`` its values in ``lay``'s order)."""
+    faults = 0
+    for name, bit in FAULT_BITS:
+        faults |= v[lay.index[name]] << bit
+    return Fault(faults)
+
+
+def shared_message(lay: Layout, v: list):
+    """The message both protocols have alike (Heartbeat, EStop, Reset) decoded from its values ``v`` in
+    ``lay``'s order; None for another kind."""
+    k, ix = lay.kind, lay.index
+    if k == "Heartbeat":
+        return Heartbeat(lay.node, NodeState(v[ix["State"]]), v[ix["ErrorCode"]],
+                         v[ix["ProtocolVersion"]], v[ix["NWheels"]], v[ix["TimeoutTicks"]],
+                         v[ix["GapCount"]], v[ix["RejectCount"]], v[ix["BadFrameCount"]])
+    if k == "EStop":
+        return EStop(bool(v[0]))
+    if k == "Reset":
+        return Reset(lay.node, ResetAction(v[0]))
+    return None
 
 
 def check_frame(by_id: dict, arbitration_id, data, unknown_note: str = "") -> tuple[Layout, bytes]:
