@@ -7,5 +7,7 @@ imports this package.
 * `buses`: bus doubles and helpers: `drain`, `FlakyBus` (send fails every k-th call), `virtual_channel`,
   `opened_link` (a CanLink and a peer bus on one virtual channel) and `command` (an actuator command with
   every axis alike).
+* `socketbus`: `SocketBus`, the cross-process stand-in CAN bus (an unnamed AF_UNIX socket pair) between the
+  daemon's process and the bench's plant process or the HIL's nodes' process.
 * `inprocess`: `run_main`, a console script's main(argv) run in this process (exit code, stdout, stderr).
 """
