@@ -66,15 +66,20 @@ def footprint(build: Build, w: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray,
     return a, b, half
 
 
+def _states_and_obstacles(build: Build, w, phi, obstacles, radii):
+    """w (T, 3), phi (T, n) as float arrays and the obstacles (T, k, 2) with their radii (k,)."""
+    w = np.asarray(w, dtype=float).reshape(-1, 3)
+    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], build.n)
+    ob, r = _obstacles(obstacles, w.shape[0], radii)
+    return w, phi, ob, r
+
+
 def clearance(build: Build, w, phi, obstacles, radii=None) -> np.ndarray:
     """(T,) min over obstacles and footprint segments of |o - segment| - half width - radius [m]; inf at a
     tick without obstacles. < 0: the obstacle's disc overlaps the footprint (a collision)."""
-    w = np.asarray(w, dtype=float).reshape(-1, 3)
-    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], build.n)
-    T = w.shape[0]
-    ob, r = _obstacles(obstacles, T, radii)
-    if not ob.shape[1] or not T:
-        return np.full(T, np.inf)
+    w, phi, ob, r = _states_and_obstacles(build, w, phi, obstacles, radii)
+    if not ob.shape[1] or not len(w):
+        return np.full(len(w), np.inf)
     a, b, half = footprint(build, w, phi)
     d = _seg_dist(ob[:, :, None, :], a[:, None], b[:, None]) - half - r[None, :, None]  # (T, k, S)
     d = np.where(np.isnan(d), np.inf, d)
@@ -84,12 +89,9 @@ def clearance(build: Build, w, phi, obstacles, radii=None) -> np.ndarray:
 def axis_distance(build: Build, w, phi, obstacles, radii=None) -> np.ndarray:
     """(T,) min over obstacles j and wheel axes i of |p_i - o_j| - r_j [m]: the distance of eq (29) (axis
     points to the obstacle's edge) from the state given; inf at a tick without obstacles."""
-    w = np.asarray(w, dtype=float).reshape(-1, 3)
-    phi = np.asarray(phi, dtype=float).reshape(w.shape[0], build.n)
-    T = w.shape[0]
-    ob, r = _obstacles(obstacles, T, radii)
-    if not ob.shape[1] or not T:
-        return np.full(T, np.inf)
+    w, phi, ob, r = _states_and_obstacles(build, w, phi, obstacles, radii)
+    if not ob.shape[1] or not len(w):
+        return np.full(len(w), np.inf)
     ax = axis_points(build, w, phi)  # (T, n, 2)
     d = np.linalg.norm(ax[:, None] - ob[:, :, None], axis=-1) - r[None, :, None]
     return np.where(np.isnan(d), np.inf, d).min(axis=(1, 2))

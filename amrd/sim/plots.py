@@ -20,6 +20,14 @@ from amrd.model.kinematics import axis_points, joint_points
 from amrd.extras import require
 
 
+def _save(plt, fig, path):
+    """The figure laid out, written to `path` (120 dpi) and closed; the path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def pyplot():
 
     matplotlib = require("matplotlib", "plots", "plotting")
@@ -122,10 +130,7 @@ def motion_snapshots(build: Build, series: dict, path: Path, n_snap: int = 6, ti
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.set_title(title or "Motion (lifted axes in pink, obstacle as disc)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def unwrapped(w, w_d):
@@ -153,10 +158,7 @@ def head_tracking(series: dict, path: Path, title: str = "") -> Path:
         axs[k].legend(fontsize=7)
     axs[-1].set_xlabel("t [s]")
     fig.suptitle(title or "Head pose w and desired w_d")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def indicators(series: dict, path: Path, title: str = "") -> Path:
@@ -194,10 +196,7 @@ def indicators(series: dict, path: Path, title: str = "") -> Path:
         shade_states(a, series)
     axs[-1].set_xlabel("t [s]")
     fig.suptitle(title or "Singularity s, d_min, V and mode σ")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def rates(series: dict, n: int, path: Path, which: str = "phi", title: str = "") -> Path:
@@ -216,10 +215,7 @@ def rates(series: dict, n: int, path: Path, which: str = "phi", title: str = "")
     shade_states(ax, series)
     _axis_colourbar(plt, fig, ax, cols.shape[1], "joint" if which == "phi" else "wheel")
     ax.set_title(title or ("Joint rates φ̇" if which == "phi" else "Wheel rates ρ̇"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def overlay_phi_dot(runs: dict[str, dict], n: int, path: Path, joint: int | None = None) -> Path:
@@ -237,10 +233,7 @@ def overlay_phi_dot(runs: dict[str, dict], n: int, path: Path, joint: int | None
         a.legend(fontsize=6, ncol=min(8, cols.shape[1]), loc="upper right")
     axs[-1, 0].set_xlabel("t [s]")
     fig.suptitle("Joint rates φ̇: controllers compared")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def joint_angles(build: Build, series: dict, path: Path, title: str = "") -> Path:
@@ -262,10 +255,7 @@ def joint_angles(build: Build, series: dict, path: Path, title: str = "") -> Pat
     ax.legend(fontsize=7, loc="upper right")
     _axis_colourbar(plt, fig, ax, phi.shape[1], "joint")
     ax.set_title(title or f"Joint angles φ (limit ±{lim:g} rad)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def paper_figures(build: Build, series: dict, outdir: str | Path, prefix: str = "", title: str = "") -> list[Path]:

@@ -199,11 +199,17 @@ class Rig:
         return self.daemon_ready()
 
     def close(self) -> None:
-        for part, stop in ((self.daemon, "close"), (self.mocap, "close"), (self.session, "close"),
-                           (self.bus_nodes, "shutdown"), (self.bus_daemon, "shutdown")):
-            if part is None:
-                continue
-            try:
-                getattr(part, stop)()
-            except Exception:
-                pass
+        close_parts((self.daemon, "close"), (self.mocap, "close"), (self.session, "close"),
+                    (self.bus_nodes, "shutdown"), (self.bus_daemon, "shutdown"))
+
+
+def close_parts(*parts) -> None:
+    """Each (part, method name) in order: the method called on every part that is not None; what one of
+    them raises does not keep the others open."""
+    for part, stop in parts:
+        if part is None:
+            continue
+        try:
+            getattr(part, stop)()
+        except Exception:
+            pass

@@ -27,7 +27,7 @@ from hil.procs.child import Child, ChildError, memory_kb
 from hil.results.cpu_usage import Sampler
 from hil.run.drive import Drive
 from hil.run.options import HilError, parse_bus
-from hil.run.rig import Rig
+from hil.run.rig import Rig, close_parts
 from amrd.io.links import make_daemon
 from amrd.io.zenoh.config import free_port, loopback
 from amrd.runtime import phaselock
@@ -133,15 +133,9 @@ class XprocRig(Rig):
         return res
 
     def close(self) -> None:
-        for part, stop in ((self.daemon, "close"), (getattr(self, "session", None), "close"),
-                           (getattr(self, "mocap_proc", None), "close"),
-                           (getattr(self, "nodes_proc", None), "close"), (getattr(self, "bus_raw", None), "shutdown")):
-            if part is None:
-                continue
-            try:
-                getattr(part, stop)()
-            except Exception:
-                pass
+        close_parts((self.daemon, "close"), (getattr(self, "session", None), "close"),
+                    (getattr(self, "mocap_proc", None), "close"),
+                    (getattr(self, "nodes_proc", None), "close"), (getattr(self, "bus_raw", None), "shutdown"))
 
 
 class RemoteRecorder:
@@ -233,21 +227,13 @@ class CrossProcess(Drive):
             d = rig.daemon
             raise HilError(f"daemon not ready within {READY_TIMEOUT_S:g} s: pose {'yes' if d.w is not None else 'no'}, "
                            f"faults {d.faults}; nodes: {rig.nodes_proc.stderr_tail(300)}")
-        time.sleep(self.opts.preroll_s)
-        self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
-        self.replies["start"] = rig.command("start", b"")
-        self._check_started()
-        t0 = rig.daemon.t_start
-        self.t_start = t0 if t0 is not None else rig.clock.now()
+        self._command_start()
         try:
             rep = rig.nodes_proc.request(op="begin", t_start=self.t_start)
         except ChildError as e:
             raise HilError(str(e)) from None
         self.w_start = np.asarray(rep["w_start"], dtype=float)
-        rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
-        rig.daemon.pose_to_can.clear()
-        rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
-        rig.daemon.split.clear()
+        self._clear_daemon_figures()
         rig.bus_daemon.ages.clear()
 
 
