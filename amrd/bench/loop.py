@@ -143,13 +143,13 @@ class SelectionLog:
 def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None,
                load_block_s: float | None = None, fd: bool = False) -> dict:
     """One run: the daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own
-    process (virtual CAN bridged by a socketpair; pose and obstacle over zenoh loopback at 100 Hz), its own
+    process (virtual CAN bridged by the cross-process stand-in bus; pose and obstacle over zenoh loopback at 100 Hz), its own
     selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
     (same SCHED_FIFO priority and period, on the selection CPU unless `cyclictest_cpu`) for
     `skip_s + seconds`. The loop's lateness and cyclictest's latencies are both taken over the same
     window: the `seconds` after the first `skip_s` of cyclictest's run.
 
-    load_block_s: the daemon's selection disabled, and a `benchsupport.SelectionLoad` at the worker's
+    load_block_s: the daemon's selection disabled, and an `amrd.bench.support.SelectionLoad` at the worker's
     placement runs back-to-back full-table selections in random blocks of that length, idle in the
     others, over the window: out["load"] compares the loop's (and cyclictest's) lateness in the loaded
     blocks with the idle ones of the same run."""
@@ -174,11 +174,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     t_ct0 = None
     try:
         d.open()
-        if active:
-            d.selector.on_submit.append(sel.submitted)
-            d.selector.on_take.append(sel.taken)
-        else:
-            d.selector.paused = True  # selection disabled; the worker process stays
+        _watch_selection(d, sel, active)
         plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
         th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
                               daemon=True)
@@ -212,20 +208,36 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         if out["state"] != "RUNNING":
             out["stop_reason"] = d.stop_reason or d.fault_reason
     finally:
-        if load is not None:
-            load.close()
-        d.request_shutdown()
-        if th is not None:
-            th.join(timeout=10.0)
-        d.close()
-        if plant is not None:
-            plant.close()
-        bus.shutdown()
+        _stop_rig(d, th, plant, load, bus)
     so = cyclictest.communicate(ct, total + 10) if ct is not None else ""
     _cyclictest_figures(out, so, period_us, skip_s, t_ct0)
     lat, cy = out["lateness_us"], out["cyclictest_us"]
     out["ratio_p99_vs_cyclictest"] = lat["p99"] / cy["p99"] if lat["p99"] is not None and cy["p99"] else None
     return out
+
+
+def _watch_selection(d, sel: SelectionLog, active: bool) -> None:
+    """Active: `sel` logs each selection's submission and take; inactive: the selection disabled (the worker
+    process stays)."""
+    if active:
+        d.selector.on_submit.append(sel.submitted)
+        d.selector.on_take.append(sel.taken)
+    else:
+        d.selector.paused = True
+
+
+def _stop_rig(d, th, plant, load, bus) -> None:
+    """The run's parts stopped in order: the selection load, the daemon's loop (joined, bounded), the daemon,
+    the plant's process, the bus (a part not started yet is None)."""
+    if load is not None:
+        load.close()
+    d.request_shutdown()
+    if th is not None:
+        th.join(timeout=10.0)
+    d.close()
+    if plant is not None:
+        plant.close()
+    bus.shutdown()
 
 
 def _start_paper(d, timeout_s: float = 15.0) -> None:

@@ -94,7 +94,7 @@ def bench_kernel_cost() -> dict:
 
 def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = None):
     """The daemon's whole tick (CAN read + decode, guards, control_step, CAN write, telemetry) in lock-step
-    against the protocol's reference nodes (`benchsupport.StandInPlant`) on a python-can virtual bus:
+    against the protocol's reference nodes (`amrd.testing.standin.StandInPlant`) on a python-can virtual bus:
     paper-n8, full table, paper trajectory with the paper's obstacle, RUNNING, inline selector (the ticks that ran a selection
     inline are left out; the daemon runs it in a worker). In-process pose (NullNet), SteppedClock.
     Returns the per-tick wall times [s] (np.ndarray) and the daemon."""

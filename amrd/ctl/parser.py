@@ -25,11 +25,8 @@ SIMPLE_VERBS = {
 
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="amrctl", description="Command-line client of the amrd controller daemon (zenoh)")
-    from amrd.version import VersionAction
-
-    p.add_argument("--version", action=VersionAction, prog="amrctl")
+def _add_connection(p) -> None:
+    """The zenoh connection options (as in zenoh's z_get / z_sub)."""
     g = p.add_argument_group("zenoh connection (as in zenoh's z_get / z_sub)")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT})")
@@ -43,18 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--password-file", metavar="FILE", help="read the usrpwd password from the first line of FILE")
     g.add_argument("--password", help=f"usrpwd password on the command line (visible to other users: prefer "
                                       f"--password-file or ${PASSWORD_ENV})")
-    p.add_argument("-r", "--robot", type=robot, default="amr1", help="robot name R in amr/R/... (default amr1)")
-    p.add_argument("--timeout", type=positive, default=2.0, metavar="S", help="reply timeout in seconds (default 2)")
-    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
 
-    s = sub.add_parser("status", help="query the daemon's status")
-    s.add_argument("--json", action="store_true", help="print the raw result as JSON")
-    for verb, h in SIMPLE_VERBS.items():
-        v = sub.add_parser(verb, help=h)
-        if verb == "start":
-            v.add_argument("--force", action="store_true",
-                           help='start {"force": true}: also on a build whose calibration is marked unverified '
-                                "(never without a pose, feedback, or with a fault)")
+
+def _add_trajectory(sub) -> None:
+    """`trajectory`: a KIND from the current pose, or a CSV file."""
     t = sub.add_parser("trajectory", help="set the head's desired trajectory, from the current pose (a KIND) or "
                                           "from a CSV file (--file)")
     t.add_argument("--file", metavar="PATH",
@@ -75,15 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     ta.add_argument("--radius", type=finite, required=True, metavar="R", help="signed radius [m]")
     tk.add_parser("hold", help="hold the current pose")
     tk.add_parser("paper", help="the paper's section 4 trajectory")
-    c = sub.add_parser("config", help="print the daemon's build document (YAML)")
-    c.add_argument("--json", action="store_true", help="print JSON instead of YAML")
-    ls = sub.add_parser("list", help="every robot alive on the zenoh network (behind a router) and its state")
-    ls.add_argument("--json", action="store_true", help="print {robot: {alive, status}} as JSON")
-    m = sub.add_parser("monitor", help="live view of telemetry and events")
-    m.add_argument("--duration", type=positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
-    m.add_argument("--all", action="store_true", help="every robot (amr/*), one line each, instead of --robot's")
-    m.add_argument("--json", action="store_true", help="every sample as a JSON line {key, rx, payload} (as record)")
-    add_stream(sub)
+
+
+def _add_recordings(sub) -> None:
+    """`record`, `foxglove` and `plot`: telemetry kept, served live, drawn."""
     r = sub.add_parser("record", help="record telemetry and events to JSON lines (or MCAP)")
     r.add_argument("file", metavar="FILE")
     r.add_argument("--duration", type=positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
@@ -101,6 +85,37 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("file", metavar="FILE")
     pl.add_argument("--out", required=True, metavar="DIR", help="output folder")
     pl.add_argument("--build", metavar="NAME|FILE", help="build geometry (default: the recording's config record)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="amrctl", description="Command-line client of the amrd controller daemon (zenoh)")
+    from amrd.version import VersionAction
+
+    p.add_argument("--version", action=VersionAction, prog="amrctl")
+    _add_connection(p)
+    p.add_argument("-r", "--robot", type=robot, default="amr1", help="robot name R in amr/R/... (default amr1)")
+    p.add_argument("--timeout", type=positive, default=2.0, metavar="S", help="reply timeout in seconds (default 2)")
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    s = sub.add_parser("status", help="query the daemon's status")
+    s.add_argument("--json", action="store_true", help="print the raw result as JSON")
+    for verb, h in SIMPLE_VERBS.items():
+        v = sub.add_parser(verb, help=h)
+        if verb == "start":
+            v.add_argument("--force", action="store_true",
+                           help='start {"force": true}: also on a build whose calibration is marked unverified '
+                                "(never without a pose, feedback, or with a fault)")
+    _add_trajectory(sub)
+    c = sub.add_parser("config", help="print the daemon's build document (YAML)")
+    c.add_argument("--json", action="store_true", help="print JSON instead of YAML")
+    ls = sub.add_parser("list", help="every robot alive on the zenoh network (behind a router) and its state")
+    ls.add_argument("--json", action="store_true", help="print {robot: {alive, status}} as JSON")
+    m = sub.add_parser("monitor", help="live view of telemetry and events")
+    m.add_argument("--duration", type=positive, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    m.add_argument("--all", action="store_true", help="every robot (amr/*), one line each, instead of --robot's")
+    m.add_argument("--json", action="store_true", help="every sample as a JSON line {key, rx, payload} (as record)")
+    add_stream(sub)
+    _add_recordings(sub)
     from amrd.ctl.commission import add_parser as add_commission
 
     add_commission(sub)

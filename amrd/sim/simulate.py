@@ -128,6 +128,28 @@ def _select(build: Build, table, prediction, current, controller: str, count: di
     return r
 
 
+def _record(rec: dict, build: Build, servos, t: float, w, phi, cmd, mode: int, obs) -> None:
+    """One step's row of the series (copies of the state arrays)."""
+    # the margin of the mode in force, for the record (the guard computes it only when something is lifted)
+    margin = cmd.margin if np.isfinite(cmd.margin) or not servos.stab_on else float(stability_margin(build, w, phi, cmd.lifted))
+    for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
+                 ("lifted", cmd.lifted.copy()), ("pitch", cmd.pitch.copy()), ("mode", mode), ("s", cmd.s),
+                 ("V", cmd.V), ("d_min", cmd.d_min), ("kappa", cmd.kappa), ("margin", margin),
+                 ("u_scale", cmd.u_scale), ("obstacles", obs)):
+        rec[k].append(v)
+
+
+def _series(build: Build, table, rec: dict, radii) -> dict:
+    """The recorded rows as arrays, with the footprint's clearance and the mode labels."""
+    series = {k: np.asarray(v) for k, v in rec.items()}
+    if not len(series["t"]):  # a stop at the first step: empty series of the right shapes
+        series.update(w=np.zeros((0, 3)), phi=np.zeros((0, build.n)), u=np.zeros((0, build.m)),
+                      obstacles=np.zeros((0, 0, 2)))
+    series["clearance"] = clearance(build, series["w"], series["phi"], series["obstacles"], radii)
+    series["mode_labels"] = [table.label(i) for i in range(len(table))]
+    return series
+
+
 def simulate(build: Build, controller: str | None = None, modes: str | None = None, duration: float = 25.0,
              dt: float | None = None, trajectory=None, obstacle=paper_obstacle, progress=None,
              phi0=None, record: list | None = None, w0=None, obstacle_radius=None, select_at: str = "lead") -> SimRun:
@@ -199,23 +221,12 @@ def simulate(build: Build, controller: str | None = None, modes: str | None = No
             pending[req.k] = _select(build, table, req.prediction, req.current, controller, count, record)
         count["limited"] += cmd.u_scale < 1.0
         servos.step(cmd, w, phi)
-        # the margin of the mode in force, for the record (the guard computes it only when something is lifted)
-        margin = cmd.margin if np.isfinite(cmd.margin) or not servos.stab_on else float(stability_margin(build, w, phi, cmd.lifted))
-        for k, v in (("t", t), ("w", w.copy()), ("w_d", cmd.w_d), ("phi", phi.copy()), ("u", cmd.u.copy()),
-                     ("lifted", cmd.lifted.copy()), ("pitch", cmd.pitch.copy()), ("mode", st.mode), ("s", cmd.s),
-                     ("V", cmd.V), ("d_min", cmd.d_min), ("kappa", cmd.kappa), ("margin", margin),
-                     ("u_scale", cmd.u_scale), ("obstacles", obs)):
-            rec[k].append(v)
+        _record(rec, build, servos, t, w, phi, cmd, st.mode, obs)
         w = w + dt * cmd.w_dot
         phi = phi + dt * cmd.u[:n]
         if progress is not None and (time.monotonic() - last_progress > 0.2 or i == steps - 1):
             progress(i + 1, steps)
             last_progress = time.monotonic()
-    series = {k: np.asarray(v) for k, v in rec.items()}
-    T = len(series["t"])
-    if not T:  # a stop at the first step: empty series of the right shapes
-        series.update(w=np.zeros((0, 3)), phi=np.zeros((0, n)), u=np.zeros((0, build.m)), obstacles=np.zeros((0, 0, 2)))
-    series["clearance"] = clearance(build, series["w"], series["phi"], series["obstacles"], radii)
-    series["mode_labels"] = [table.label(i) for i in range(len(table))]
+    series = _series(build, table, rec, radii)
     summary = _summary(build, controller, table, series, steps, dt, count, servos, radii)
     return SimRun(series=series, summary=summary, labels=series["mode_labels"])
