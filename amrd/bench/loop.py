@@ -13,7 +13,7 @@ from amrd.bench import cyclictest
 from amrd.bench.common import lat_stats
 from amrd.bench.loop_stats import in_selection, on_off, summarize_loop
 from amrd.bench.sequential import MAX_PAIRS, MIN_PAIRS, Sequential, run_sequential
-from amrd.bench.support import PlantProcess
+from amrd.bench.support import PlantProcess, plant_bus
 from amrd.bench.support import task_placement
 from amrd.build.config import load_build
 from amrd.io.links import make_daemon
@@ -143,7 +143,7 @@ class SelectionLog:
 def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_S, cyclictest_cpu: int | None = None,
                load_block_s: float | None = None, fd: bool = False) -> dict:
     """One run: the daemon RUNNING (paper trajectory, full table) against the stand-in plant in its own
-    process (virtual CAN bridged by the cross-process stand-in bus; pose and obstacle over zenoh loopback at 100 Hz), its own
+    process (on the cross-process stand-in bus, amrd.testing.socketbus; pose and obstacle over zenoh loopback at 100 Hz), its own
     selector worker on the full table (active) or with submissions disabled (inactive), and cyclictest
     (same SCHED_FIFO priority and period, on the selection CPU unless `cyclictest_cpu`) for
     `skip_s + seconds`. The loop's lateness and cyclictest's latencies are both taken over the same
@@ -155,15 +155,13 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     blocks with the idle ones of the same run."""
     import threading
 
-    import can
-
     period_us = int(round(1e6 / hz))
     total = int(seconds + math.ceil(skip_s))
     port = free_port()
     ch = f"bench-{os.getpid()}-{hz}-{int(active)}-{time.monotonic_ns()}"
     b, ctl, other = _rig_build(hz, ch, port, fd)
     ct_cpu = other if cyclictest_cpu is None else cyclictest_cpu
-    bus = can.Bus(interface="virtual", channel=ch)
+    bus, plant_end = plant_bus(ch)
     d = make_daemon(b, can_bus=bus, zenoh_config=loopback(port, listen=True))
     ticks = TickLog(int((total + 2) * hz))  # attached at the start of the window
     sel = SelectionLog()
@@ -175,7 +173,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
     try:
         d.open()
         _watch_selection(d, sel, active)
-        plant = PlantProcess(b, ch, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
+        plant = PlantProcess(b, plant_end, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
         th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
                               daemon=True)
         th.start()
@@ -209,6 +207,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
             out["stop_reason"] = d.stop_reason or d.fault_reason
     finally:
         _stop_rig(d, th, plant, load, bus)
+        plant_end.close()  # the plant's process has its copy (closed here already once it started)
     so = cyclictest.communicate(ct, total + 10) if ct is not None else ""
     _cyclictest_figures(out, so, period_us, skip_s, t_ct0)
     lat, cy = out["lateness_us"], out["cyclictest_us"]

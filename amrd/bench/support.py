@@ -4,10 +4,9 @@ Nothing in the daemon imports this module.
 
 * `StandInPlant` (amrd.testing.standin): the minimal kinematic stand-in robot.
 * `PlantProcess`: the stand-in in a process of its own (so that its Python never holds the GIL of the
-  daemon's process), bridged to a python-can virtual bus of the daemon's process by the cross-process
-  stand-in bus (amrd.testing.socketbus) and two small forwarding threads: the daemon's CAN link is the
-  real one, on the real virtual bus. The plant publishes its pose (and the paper's obstacle) over zenoh,
-  loopback only, as mocap would.
+  daemon's process), on the cross-process stand-in bus (amrd.testing.socketbus, `plant_bus`): the
+  daemon's CAN link is the real one, its bus the other end of the pair (as the HIL's `--nodes process`).
+  The plant publishes its pose (and the paper's obstacle) over zenoh, loopback only, as mocap would.
 """
 from __future__ import annotations
 
@@ -15,7 +14,6 @@ import os
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import can
@@ -68,66 +66,28 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
 
 
 class PlantProcess:
-    """The stand-in plant in its own process, bridged to a python-can virtual `channel` of this process.
+    """The stand-in plant in its own process, on `end`: the plant's end of an amrd.testing.socketbus pair
+    whose other end (a SocketBus) is the daemon's CAN bus. Bounded by `seconds`; close() stops it (by its
+    pid)."""
 
-    The two processes hold the two ends of an amrd.testing.socketbus pair; two forwarding threads here copy
-    frames between the virtual bus and this process's end (they block in I/O, so they hold the GIL only to
-    copy frames). Bounded by `seconds`; close() stops everything (the process by its pid)."""
-
-    def __init__(self, build, channel: str, zenoh_port: int = 0, pose_hz: float = 100.0, seconds: float = 120.0,
-                 cpu: int | None = None):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        a, b = socket_pair()
+    def __init__(self, build, end: socket.socket, zenoh_port: int = 0, pose_hz: float = 100.0,
+                 seconds: float = 120.0, cpu: int | None = None):
         code = ("import sys, json; from amrd.bench.support import _plant_main; "
                 "_plant_main(int(sys.argv[1]), json.loads(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), "
                 "float(sys.argv[5]))")
         import json
 
-        self.proc = subprocess.Popen([sys.executable, "-c", code, str(b.fileno()), json.dumps(build.raw),
+        self.proc = subprocess.Popen([sys.executable, "-c", code, str(end.fileno()), json.dumps(build.raw),
                                       str(zenoh_port), str(pose_hz), str(seconds)],
-                                     pass_fds=(b.fileno(),), stdin=subprocess.DEVNULL, close_fds=True)
-        b.close()
+                                     pass_fds=(end.fileno(),), stdin=subprocess.DEVNULL, close_fds=True)
+        end.close()
         if cpu is not None and hasattr(os, "sched_setaffinity"):
             try:
                 os.sched_setaffinity(self.proc.pid, {cpu})
             except OSError:
                 pass
-        self.end = SocketBus(a)
-        self._stop = threading.Event()
-        self.frames_out = self.frames_in = 0
-        self._t = [threading.Thread(target=self._to_plant, name="bench-to-plant", daemon=True),
-                   threading.Thread(target=self._from_plant, name="bench-from-plant", daemon=True)]
-        for t in self._t:
-            t.start()
-
-    def _to_plant(self):
-        bus, end = self.bus, self.end
-        while not self._stop.is_set():
-            m = bus.recv(timeout=0.05)
-            if m is None:
-                continue
-            try:
-                end.send(m, timeout=0.05)
-            except can.CanOperationError:
-                return
-            self.frames_out += 1
-
-    def _from_plant(self):
-        end, bus = self.end, self.bus
-        while not self._stop.is_set():
-            try:
-                m = end.recv(timeout=0.05)
-            except can.CanOperationError:
-                return
-            if m is not None:
-                self.frames_in += 1
-                bus.send(m)
 
     def close(self):
-        self._stop.set()
-        for t in self._t:
-            t.join(timeout=2.0)
-        self.end.shutdown()
         if self.proc.poll() is None:
             self.proc.terminate()
         try:
@@ -135,7 +95,13 @@ class PlantProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(timeout=5.0)
-        self.bus.shutdown()
+
+
+def plant_bus(channel: str) -> tuple[SocketBus, socket.socket]:
+    """(the daemon's CAN bus named `channel`, the plant's end to give to `PlantProcess`): a fresh
+    amrd.testing.socketbus pair."""
+    mine, theirs = socket_pair()
+    return SocketBus(mine, channel=channel), theirs
 
 
 # ------------------------------------------------------------------ where the tasks actually run
@@ -171,6 +137,7 @@ def task_placement(pid: int, tid: int | None = None) -> list[dict]:
 
 _LOAD = r"""
 import json, os, sys, time
+import numpy as np
 cpu, nice, t_start, seconds, block_s, seed = (int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
                                               float(sys.argv[5]), int(sys.argv[6]))
 os.sched_setaffinity(0, {cpu})

@@ -1,11 +1,21 @@
 """A console script's main(argv) run in this process as a test runs it in a subprocess: its exit code and
 what it wrote to stdout and stderr, as a subprocess.CompletedProcess, without a fresh interpreter's start-up
-(imports, the compiled kernel's cache load). An argparse usage error (SystemExit) is its exit code."""
+(imports, the compiled kernel's cache load). An argparse usage error (SystemExit) is its exit code.
+`run_amrctl`: amrctl's main with its out / err streams passed in (the way amrctl's tests drive it)."""
 from __future__ import annotations
 
 import contextlib
 import io
 import subprocess
+
+
+def run_amrctl(argv, console=None) -> tuple[int, str, str]:
+    """amrctl's main(argv) with its output streams given to it: (exit code, stdout, stderr)."""
+    from amrd.ctl.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    rc = main(argv, out=out, err=err, console=console)
+    return rc, out.getvalue(), err.getvalue()
 
 
 def run_main(main, argv) -> subprocess.CompletedProcess:
@@ -19,4 +29,4 @@ def run_main(main, argv) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(argv, int(rc or 0), out.getvalue(), err.getvalue())
 
 
-__all__ = ["run_main"]
+__all__ = ["run_amrctl", "run_main"]

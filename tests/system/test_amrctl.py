@@ -16,7 +16,7 @@ import yaml
 zenoh = pytest.importorskip("zenoh")
 
 from amrd.build.config import as_dict, load_build  # noqa: E402
-from amrd.ctl.main import main  # noqa: E402
+from amrd.testing.inprocess import run_amrctl as run  # noqa: E402
 from amrd.ctl.telemetry import normalize  # noqa: E402
 from amrd import payloads  # noqa: E402
 from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
@@ -115,10 +115,6 @@ def fake(daemon):
     return daemon
 
 
-def run(argv, console=None):
-    out, err = io.StringIO(), io.StringIO()
-    rc = main(argv, out=out, err=err, console=console)
-    return rc, out.getvalue(), err.getvalue()
 
 
 @pytest.mark.parametrize("argv, verb, body", [

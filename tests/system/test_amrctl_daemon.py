@@ -18,16 +18,12 @@ daemon_mod = pytest.importorskip("amrd.runtime.daemon")
 from amrd.io.links import make_daemon  # noqa: E402
 
 from amrd.build.config import load_build  # noqa: E402
-from amrd.ctl.main import main  # noqa: E402
+from amrd.testing.inprocess import run_amrctl as run  # noqa: E402
 from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
 
 RUN_S = 10.0
 
 
-def run(argv, console=None):
-    out, err = io.StringIO(), io.StringIO()
-    rc = main(argv, out=out, err=err, console=console)
-    return rc, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture

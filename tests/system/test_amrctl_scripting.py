@@ -2,7 +2,6 @@
 shell completion, examples in every verb's --help. Against the fake daemon of test_amrctl (loopback only)."""
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -15,7 +14,8 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from amrd import payloads  # noqa: E402
-from amrd.ctl.main import build_parser, main  # noqa: E402
+from amrd.ctl.main import build_parser  # noqa: E402
+from amrd.testing.inprocess import run_amrctl as run  # noqa: E402
 from amrd.ctl.examples import EXAMPLES  # noqa: E402
 from amrd.ctl.stream import field_of, rate_stats  # noqa: E402
 from test_amrctl import FakeDaemon  # noqa: E402
@@ -38,10 +38,6 @@ def fake(daemon):
     return daemon
 
 
-def run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    rc = main(argv, out=out, err=err)
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _closed_stdout(argv: list[str]) -> subprocess.CompletedProcess:

@@ -36,25 +36,24 @@ def test_bench_rig_build_and_cli_select_can_fd():
 
 
 def test_standin_plant_process_answers_a_sync_command_over_the_cross_process_bus():
-    """amrd bench's plant in its own process, bridged to a virtual channel of this one (amrd.testing.socketbus):
-    its nodes' heartbeats arrive, and a SyncCommand gets every node's 16-byte FD Feedback back."""
+    """amrd bench's plant in its own process on the cross-process stand-in bus (amrd.testing.socketbus): its
+    nodes' heartbeats arrive, and a SyncCommand gets every node's 16-byte FD Feedback back."""
     import time
 
     import can
 
     import firmware_protocol as fp
     from amrd.bench.loop import _rig_build
-    from amrd.bench.support import PlantProcess
+    from amrd.bench.support import PlantProcess, plant_bus
 
-    ch = f"bench-plant-test-{time.monotonic_ns()}"
-    b, _, _ = _rig_build(100, ch, 7447, fd=True)
-    plant = PlantProcess(b, ch, zenoh_port=0, seconds=30.0)
-    peer = can.Bus(interface="virtual", channel=ch)
+    b, _, _ = _rig_build(100, "bench-plant-test", 7447, fd=True)
+    bus, end = plant_bus("bench-plant-test")
+    plant = PlantProcess(b, end, zenoh_port=0, seconds=30.0)
 
     def frames(base, n, timeout_s):
         got, end = [], time.monotonic() + timeout_s
         while len(got) < n and time.monotonic() < end:
-            m = peer.recv(timeout=0.2)
+            m = bus.recv(timeout=0.2)
             if m is not None and m.arbitration_id & ~fp.NODE_ID_MASK == base:
                 got.append(m)
         return got
@@ -62,10 +61,9 @@ def test_standin_plant_process_answers_a_sync_command_over_the_cross_process_bus
     try:
         assert len(frames(fp.HEARTBEAT_BASE, b.n, 20.0)) == b.n
         arb, data = fp.codec_fd.encode(fp.SyncCommand(1, ()))
-        peer.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=True, bitrate_switch=True))
+        bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=True, bitrate_switch=True))
         fb = frames(fp.FEEDBACK_BASE, b.n, 5.0)
-        assert len(fb) == b.n and all(m.is_fd and len(m.data) == 16 for m in fb)
-        assert plant.frames_out >= 1 and plant.frames_in >= 2 * b.n
+        assert len(fb) == b.n and all(m.is_fd and m.bitrate_switch and len(m.data) == 16 for m in fb)
     finally:
-        peer.shutdown()
         plant.close()
+        bus.shutdown()

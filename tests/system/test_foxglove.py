@@ -8,7 +8,6 @@ the WebSocket server listens on 127.0.0.1. Every wait is bounded in time.
 from __future__ import annotations
 
 import base64
-import io
 import json
 import math
 import struct
@@ -28,7 +27,7 @@ mcap_protobuf = pytest.importorskip("mcap_protobuf.decoder")
 from amrd import payloads  # noqa: E402
 from amrd.build.config import as_dict, load_build  # noqa: E402
 from amrd.ctl import foxglove_scene as fs  # noqa: E402
-from amrd.ctl.main import main  # noqa: E402
+from amrd.testing.inprocess import run_amrctl as run  # noqa: E402
 from amrd.io.zenoh.config import free_port, loopback  # noqa: E402
 
 BUILD = load_build("paper-n8")
@@ -310,10 +309,6 @@ def fake():
     d.close()
 
 
-def run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    rc = main(argv, out=out, err=err)
-    return rc, out.getvalue(), err.getvalue()
 
 
 def test_record_mcap_from_the_daemon_keeps_time_increasing_over_a_restart(fake, tmp_path):

@@ -2,7 +2,6 @@
 figures from the same telemetry, the build from the file's attachment; a file cut short still plots."""
 from __future__ import annotations
 
-import io
 import json
 
 import pytest
@@ -10,7 +9,7 @@ import pytest
 pytest.importorskip("foxglove")
 pytest.importorskip("mcap")
 
-from amrd.ctl.main import main  # noqa: E402
+from amrd.testing.inprocess import run_amrctl as run  # noqa: E402
 from amrd.ctl import foxglove_scene as fs  # noqa: E402
 from amrd.ctl.mcap_read import TOPIC_TELEMETRY, mcap_lines  # noqa: E402
 from test_amrctl import FakeDaemon  # noqa: E402
@@ -25,10 +24,6 @@ def fake():
     d.close()
 
 
-def run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    rc = main(argv, out=out, err=err)
-    return rc, out.getvalue(), err.getvalue()
 
 
 def test_topic_is_the_live_views():
