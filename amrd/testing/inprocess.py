@@ -8,13 +8,13 @@ import contextlib
 import io
 import subprocess
 
+from amrd.ctl.main import main as amrctl_main
+
 
 def run_amrctl(argv, console=None) -> tuple[int, str, str]:
     """amrctl's main(argv) with its output streams given to it: (exit code, stdout, stderr)."""
-    from amrd.ctl.main import main
-
     out, err = io.StringIO(), io.StringIO()
-    rc = main(argv, out=out, err=err, console=console)
+    rc = amrctl_main(argv, out=out, err=err, console=console)
     return rc, out.getvalue(), err.getvalue()
 
 

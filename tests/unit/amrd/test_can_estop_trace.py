@@ -53,7 +53,7 @@ def test_estop_is_asserted_on_the_first_call(pair):
     assert len(frames) == 1 and fp.from_can_message(frames[0]).active is True
 
 
-@pytest.mark.parametrize("suffix", [".log", ".asc"])
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
 def test_trace_marks_transmitted_frames_and_names_the_channel(tmp_path, suffix):
     b = make_build()
     ch = "amr-trace-can3"
@@ -74,6 +74,9 @@ def test_trace_marks_transmitted_frames_and_names_the_channel(tmp_path, suffix):
     rx = [m for m in msgs if m.arbitration_id == arb]
     assert len(tx) == b.n + 1 and all(not m.is_rx for m in tx)
     assert len(rx) == 1 and rx[0].is_rx
+    assert fp.SYNC_ID in {m.arbitration_id for m in tx}
+    if suffix == ".blf":  # binary: no text to read
+        return
     text = path.read_text()
     assert "vcan0" not in text
     if suffix == ".log":  # candump names the interface as is

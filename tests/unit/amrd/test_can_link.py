@@ -138,28 +138,6 @@ def test_enobufs_send_failures_counted_then_fault(exc):
     link.close()
 
 
-@pytest.mark.parametrize("suffix", [".asc", ".log", ".blf"])
-def test_trace_logging(tmp_path, suffix):
-    b = make_build()
-    ch = b.can.channel
-    mine = can.Bus(interface="virtual", channel=ch)
-    peer = can.Bus(interface="virtual", channel=ch)
-    path = tmp_path / f"trace{suffix}"
-    link = CanLink(b, bus=mine, trace=str(path))
-    link.open(0.0)
-    link.write(cmd(b), 0, 0.0)
-    arb, data = fp.encode(fp.Heartbeat(1, fp.NodeState.OPERATIONAL, 0, fp.PROTOCOL_VERSION))
-    peer.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-    link.read(0.0)
-    link.close()
-    msgs = list(can.LogReader(str(path)))
-    assert len(msgs) == b.n + 2
-    ids = {m.arbitration_id for m in msgs}
-    assert fp.SYNC_ID in ids and arb in ids
-    mine.shutdown()
-    peer.shutdown()
-
-
 def test_bus_from_configuration_only():
     b = make_build()
     bus = open_bus(b.section("can"))
