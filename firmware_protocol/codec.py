@@ -17,8 +17,8 @@ from importlib import resources
 import can
 import cantools
 
-from .layout import (Layout, check_frame, compile_dbc, decoded_faults, fault_signals, gen_codec, layout_for, pack,
-                     pair, range_error, shared_message, shared_signals, wheel_angle, wrap_angle)
+from .layout import (Layout, check_frame, compile_dbc, dbc_decode, dbc_encode, decoded_faults, fault_signals,
+                     gen_codec, layout_for, pack, pair, shared_message, shared_signals, wheel_angle, wrap_angle)
 from .messages import (
     Command, Feedback, Message, PitchState, ProtocolError, Sync, WheelFeedback,
 )
@@ -225,25 +225,13 @@ def fast_decoder(arbitration_id: int):
 def encode_dbc(msg: Message) -> tuple[int, bytes]:
     """Reference encoder: the same message through cantools + amr.dbc (slow; for tests)."""
     lay, named = signal_values(msg)
-    m = database().get_message_by_frame_id(lay.frame_id)
-    try:
-        data = m.encode(named, scaling=True, strict=True)
-    except (cantools.database.EncodeError, ValueError, OverflowError, TypeError) as e:
-        raise ProtocolError(f"encode {lay.name}: {e}", kind="range", arbitration_id=lay.frame_id,
-                            message=lay.name) from None
-    return lay.frame_id, bytes(data)
+    return lay.frame_id, dbc_encode(database(), lay, named)
 
 
 def decode_dbc(arbitration_id: int, data: bytes) -> Message:
     """Reference decoder: cantools + amr.dbc, then the same range check and dataclass."""
     lay, data = check_frame(_BY_ID, arbitration_id, data)
-    m = database().get_message_by_frame_id(arbitration_id)
-    signals = m.decode(data, decode_choices=False, scaling=True)
-    values = [signals[s.name] for s in lay.sigs]
-    for s, v in zip(lay.sigs, values):
-        if not s.minimum - s.tol <= v <= s.maximum + s.tol:
-            raise range_error(lay, s.name, v, "decode")
-    return _build(lay, values)
+    return _build(lay, dbc_decode(database(), lay, data))
 
 
 # --------------------------------------------------------------------------- python-can

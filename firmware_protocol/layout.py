@@ -247,6 +247,26 @@ def shared_message(lay: Layout, v: list):
     return None
 
 
+def dbc_encode(db: cantools.database.can.Database, lay: Layout, named: dict) -> bytes:
+    """The reference encoder: ``named`` (signal -> physical value) through cantools and the DBC ``db``."""
+    try:
+        return bytes(db.get_message_by_frame_id(lay.frame_id).encode(named, scaling=True, strict=True))
+    except (cantools.database.EncodeError, ValueError, OverflowError, TypeError) as e:
+        raise ProtocolError(f"encode {lay.name}: {e}", kind="range", arbitration_id=lay.frame_id,
+                            message=lay.name) from None
+
+
+def dbc_decode(db: cantools.database.can.Database, lay: Layout, data: bytes) -> list:
+    """The reference decoder: ``data`` through cantools and the DBC ``db``, the values in ``lay``'s order,
+    range-checked as the compiled decoder checks them."""
+    signals = db.get_message_by_frame_id(lay.frame_id).decode(data, decode_choices=False, scaling=True)
+    values = [signals[s.name] for s in lay.sigs]
+    for s, v in zip(lay.sigs, values):
+        if not s.minimum - s.tol <= v <= s.maximum + s.tol:
+            raise range_error(lay, s.name, v, "decode")
+    return values
+
+
 def check_frame(by_id: dict, arbitration_id, data, unknown_note: str = "") -> tuple[Layout, bytes]:
     """(layout, payload bytes) of a received frame; ProtocolError for a wrong type, an id of no message
     (``unknown_note`` appended to the text) or a wrong length."""
