@@ -174,6 +174,7 @@ def run_daemon(hz: float, active: bool, seconds: int, skip_s: float = LOOP_SKIP_
         d.open()
         _watch_selection(d, sel, active)
         plant = PlantProcess(b, plant_end, zenoh_port=port, pose_hz=100.0, seconds=total + 30.0, cpu=other)
+        plant.wait_ready(bus)
         th = threading.Thread(target=d.run, kwargs={"until": time.monotonic() + total + 20.0}, name="amrd-loop",
                               daemon=True)
         th.start()

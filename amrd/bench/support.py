@@ -11,6 +11,7 @@ Nothing in the daemon imports this module.
 from __future__ import annotations
 
 import os
+import select
 import socket
 import subprocess
 import sys
@@ -33,7 +34,6 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
     build = parse_build(doc)
     bus = SocketBus(socket.socket(fileno=fd))
     plant = StandInPlant(build, bus)
-    plant.heartbeats()
     sess = pub = None
     if zenoh_port:
         import zenoh
@@ -42,6 +42,7 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
         robot = build.zenoh.robot
         pub = sess.declare_publisher(f"amr/{robot}/pose")
         opub = sess.declare_publisher(f"amr/{robot}/obstacles")
+    plant.heartbeats()  # the first frames: from now on this process reads what the daemon sends (`wait_ready`)
     every = max(1, int(round(build.rate_hz / pose_hz)))
     seq = 0
     t0 = time.monotonic()
@@ -86,6 +87,18 @@ class PlantProcess:
                 os.sched_setaffinity(self.proc.pid, {cpu})
             except OSError:
                 pass
+
+    def wait_ready(self, bus: SocketBus, timeout_s: float = 60.0) -> None:
+        """Wait (at most timeout_s) until the plant's first frames (its nodes' heartbeats) wait on `bus`, the
+        daemon's end, without taking them: from then on the plant reads what the daemon sends (before, the
+        socket's buffer would fill and the daemon's sends fail). RuntimeError when it does not come up."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if select.select([bus.fileno()], [], [], 0.1)[0]:
+                return
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the stand-in plant's process exited with {self.proc.returncode}")
+        raise RuntimeError(f"the stand-in plant's process sent nothing within {timeout_s:g} s")
 
     def close(self):
         if self.proc.poll() is None:

@@ -59,7 +59,8 @@ def test_standin_plant_process_answers_a_sync_command_over_the_cross_process_bus
         return got
 
     try:
-        assert len(frames(fp.HEARTBEAT_BASE, b.n, 20.0)) == b.n
+        plant.wait_ready(bus, timeout_s=20.0)
+        assert len(frames(fp.HEARTBEAT_BASE, b.n, 5.0)) == b.n
         arb, data = fp.codec_fd.encode(fp.SyncCommand(1, ()))
         bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=True, bitrate_switch=True))
         fb = frames(fp.FEEDBACK_BASE, b.n, 5.0)
