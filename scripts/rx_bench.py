@@ -2,7 +2,8 @@
 traffic of paper-n8 sent by the peer end (untimed), then taken by `CanLink.read` (timed with
 time.process_time, many repetitions; the machine may be loaded, so medians).
 
-Buses: the hil's cross-process SocketBus pair (what `amr-hil run --nodes process` uses), the same pair
+Buses: the cross-process stand-in SocketBus pair (amrd.testing.socketbus: what `amr-hil run --nodes process`
+and `amrd bench` use), the same pair
 behind the hil's AgeTap (the feedback age tap of a real-time run), two pairs as a MultiBus (can.buses), and
 python-can's virtual bus (no fast reader there: python-can's recv, so the figure is the drain's own cost).
 Classic: Feedback + WheelFeedback + Heartbeat per node (24 frames); FD: FeedbackFD + Heartbeat (16).
