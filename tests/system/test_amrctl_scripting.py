@@ -18,16 +18,9 @@ from amrd.ctl.main import build_parser  # noqa: E402
 from amrd.testing.inprocess import run_amrctl as run  # noqa: E402
 from amrd.ctl.examples import EXAMPLES  # noqa: E402
 from amrd.ctl.stream import field_of, rate_stats  # noqa: E402
-from test_amrctl import FakeDaemon  # noqa: E402
+from test_amrctl import daemon  # noqa: E402,F401  (the fake daemon, one per module)
 
 BIN = Path(sys.executable).parent
-
-
-@pytest.fixture(scope="module")
-def daemon():
-    d = FakeDaemon()
-    yield d
-    d.close()
 
 
 @pytest.fixture

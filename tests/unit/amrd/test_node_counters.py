@@ -45,14 +45,20 @@ def answer(bus, nodes, wall, short=(), silent=(), hb_t=None, fd=False):
             bus.queue(arb, data, (hb_t or {}).get(nid, wall), fd)
 
 
-@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
-def test_short_frame_missed_sync_gap_and_reports_count_on_their_node(fd):
+def robot(fd: bool = False):
+    """dual-n8's link on a scripted bus and its reference nodes: (build, bus, link, nodes)."""
     b = make_build("dual-n8", can={"fd": fd})
     bus = ScriptedBus()
     link = CanLink(b, bus=bus)
     link.open(0.0)
-    proto = 2 if fd else 1
-    nodes = [fp.NodeStateMachine(i + 1, sum(1 for j in b.wheel_axis if j == i), protocol=proto) for i in range(b.n)]
+    nodes = [fp.NodeStateMachine(i + 1, sum(1 for j in b.wheel_axis if j == i), protocol=2 if fd else 1)
+             for i in range(b.n)]
+    return b, bus, link, nodes
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_short_frame_missed_sync_gap_and_reports_count_on_their_node(fd):
+    b, bus, link, nodes = robot(fd)
     try:
         link.write(cmd(b), 0, 0.00)  # Sync 0: every node answers
         deliver(bus, nodes, 0.0)
@@ -87,11 +93,7 @@ def test_short_frame_missed_sync_gap_and_reports_count_on_their_node(fd):
 
 
 def test_a_silent_node_misses_every_sync_and_counters_survive_reset():
-    b = make_build("dual-n8")
-    bus = ScriptedBus()
-    link = CanLink(b, bus=bus)
-    link.open(0.0)
-    nodes = [fp.NodeStateMachine(i + 1, sum(1 for j in b.wheel_axis if j == i)) for i in range(b.n)]
+    b, bus, link, nodes = robot()
     try:
         for t in range(5):
             link.write(cmd(b), t, 0.01 * t)
@@ -143,11 +145,7 @@ def test_amrctl_nodes_of_an_older_daemon_without_counters_shows_dashes():
 def test_node_ages_are_never_negative():
     """A status query whose `now` was taken before the tick that read the frames (the loop ran in between):
     the ages say 0, not -50 ms."""
-    b = make_build("dual-n8")
-    bus = ScriptedBus()
-    link = CanLink(b, bus=bus)
-    link.open(0.0)
-    nodes = [fp.NodeStateMachine(i + 1, sum(1 for j in b.wheel_axis if j == i)) for i in range(b.n)]
+    b, bus, link, nodes = robot()
     try:
         link.write(cmd(b), 0, 1.0)
         deliver(bus, nodes, 1.0)
