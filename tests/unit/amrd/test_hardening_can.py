@@ -246,6 +246,15 @@ class StampedBus(can.BusABC):
         return (self.q.pop(0), False) if self.q else (None, False)
 
 
+def stamped_link():
+    """A build's CanLink open on a StampedBus and an all-idle command: (build, bus, link, command)."""
+    b = make_build()
+    bus = StampedBus()
+    link = CanLink(b, bus=bus)
+    link.open(0.0)
+    return b, bus, link, ActuatorCommand(np.zeros(b.n), np.zeros(b.n_w), np.zeros(b.n, dtype=bool), False)
+
+
 def feedback(node, ts):
     m = msg(fp.Feedback(node, 0.1, 0.0, fp.PitchState.GROUNDED, fp.Fault.NONE, 0))
     m.timestamp = ts
@@ -255,11 +264,7 @@ def feedback(node, ts):
 def test_feedback_that_waited_in_the_queue_is_stale_by_its_own_timestamp():
     import time
 
-    b = make_build()
-    bus = StampedBus()
-    link = CanLink(b, bus=bus)
-    link.open(0.0)
-    cmd = ActuatorCommand(np.zeros(b.n), np.zeros(b.n_w), np.zeros(b.n, dtype=bool), False)
+    b, bus, link, cmd = stamped_link()
     t_before = time.time()
     k = link.fb_syncs
     for t in range(k + 2):
@@ -276,11 +281,7 @@ def test_feedback_that_waited_in_the_queue_is_stale_by_its_own_timestamp():
 
 
 def test_feedback_without_a_timestamp_counts_at_its_read_time():
-    b = make_build()
-    bus = StampedBus()
-    link = CanLink(b, bus=bus)
-    link.open(0.0)
-    cmd = ActuatorCommand(np.zeros(b.n), np.zeros(b.n_w), np.zeros(b.n, dtype=bool), False)
+    b, bus, link, cmd = stamped_link()
     for t in range(link.fb_syncs + 2):
         link.write(cmd, t, 0.01 * t)
     bus.q += [feedback(nid, 0.0) for nid in link.node_ids]
@@ -293,11 +294,7 @@ def test_backend_clock_offset_is_mapped_to_the_host_clock():
     offset: a fresh frame answers the last Sync, one 0.5 s older on the same clock does not."""
     import time
 
-    b = make_build()
-    bus = StampedBus()
-    link = CanLink(b, bus=bus)
-    link.open(0.0)
-    cmd = ActuatorCommand(np.zeros(b.n), np.zeros(b.n_w), np.zeros(b.n, dtype=bool), False)
+    b, bus, link, cmd = stamped_link()
     hw0 = 1000.0 - time.time()  # the device clock = wall - hw0... in device seconds: wall + (1000 - t0)
     link.write(cmd, 0, 0.0)
     bus.q += [feedback(nid, time.time() + hw0) for nid in link.node_ids]
