@@ -8,8 +8,6 @@
 """
 from __future__ import annotations
 
-import time
-
 from hil.results.attribution import TripLog
 from hil.run.options import HilError
 
@@ -36,25 +34,6 @@ class Drive:
         if d.state != "RUNNING":
             raise HilError(f"daemon did not start: trajectory reply {self.replies['trajectory']}, start reply "
                            f"{self.replies['start']}, state {d.state}, faults {d.faults}")
-
-    def _command_start(self) -> None:
-        """After the preroll, the operator's trajectory and start (real time); `t_start` is the daemon's start
-        on its clock. HilError when the daemon did not start."""
-        rig = self.rig
-        time.sleep(self.opts.preroll_s)
-        self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
-        self.replies["start"] = rig.command("start", b"")
-        self._check_started()
-        t0 = rig.daemon.t_start
-        self.t_start = t0 if t0 is not None else rig.clock.now()
-
-    def _clear_daemon_figures(self) -> None:
-        """The daemon's lateness, pose->CAN, tick duration and split from now on (the motion only)."""
-        d = self.rig.daemon
-        d.loop.lateness.clear()
-        d.pose_to_can.clear()
-        d.tick_ring.clear()
-        d.split.clear()
 
     def _begin_motion(self) -> None:
         """The obstacles move from now on; what was recorded before the start is dropped."""

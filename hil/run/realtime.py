@@ -100,11 +100,19 @@ class Realtime(Drive):
         rig.wait_daemon_ready(READY_TIMEOUT_S)
         if self.opts.start_gate is not None:  # started together with other runs (hil.studies.fleet)
             self.opts.start_gate.wait()
-        self._command_start()
+        time.sleep(self.opts.preroll_s)
+        self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
+        self.replies["start"] = rig.command("start", b"")
+        self._check_started()
+        t0 = rig.daemon.t_start
+        self.t_start = t0 if t0 is not None else rig.clock.now()
         with rig.lock:
             self._begin_motion()
             self._doc = None
-        self._clear_daemon_figures()
+        rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
+        rig.daemon.pose_to_can.clear()
+        rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
+        rig.daemon.split.clear()
         rig.nodes.clear_timing()
         rig.feedback_tap.ages.clear()
 

@@ -227,13 +227,21 @@ class CrossProcess(Drive):
             d = rig.daemon
             raise HilError(f"daemon not ready within {READY_TIMEOUT_S:g} s: pose {'yes' if d.w is not None else 'no'}, "
                            f"faults {d.faults}; nodes: {rig.nodes_proc.stderr_tail(300)}")
-        self._command_start()
+        time.sleep(self.opts.preroll_s)
+        self.replies["trajectory"] = rig.command("trajectory", self.trajectory)
+        self.replies["start"] = rig.command("start", b"")
+        self._check_started()
+        t0 = rig.daemon.t_start
+        self.t_start = t0 if t0 is not None else rig.clock.now()
         try:
             rep = rig.nodes_proc.request(op="begin", t_start=self.t_start)
         except ChildError as e:
             raise HilError(str(e)) from None
         self.w_start = np.asarray(rep["w_start"], dtype=float)
-        self._clear_daemon_figures()
+        rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
+        rig.daemon.pose_to_can.clear()
+        rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
+        rig.daemon.split.clear()
         rig.bus_daemon.ages.clear()
 
 
