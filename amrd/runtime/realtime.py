@@ -38,10 +38,14 @@ MCL_CURRENT = 1
 MCL_FUTURE = 2
 
 
+def _report(knob: str, requested, wanted: bool = True) -> dict:
+    """A knob's report (`apply`'s record) before it is applied: "not requested" when not `wanted`."""
+    return {"knob": knob, "requested": requested, "applied": False, "detail": "" if wanted else "not requested"}
+
+
 def _sched_fifo(prio: int) -> dict:
-    r = {"knob": "sched_fifo_priority", "requested": prio, "applied": False, "detail": ""}
-    if prio <= 0:
-        r["detail"] = "not requested"
+    r = _report("sched_fifo_priority", prio, wanted=prio > 0)
+    if r["detail"]:
         return r
     if not hasattr(os, "sched_setscheduler"):
         r["detail"] = "os.sched_setscheduler unavailable on this platform"
@@ -59,9 +63,8 @@ def _sched_fifo(prio: int) -> dict:
 
 
 def _mlockall(enabled: bool) -> dict:
-    r = {"knob": "lock_memory", "requested": enabled, "applied": False, "detail": ""}
-    if not enabled:
-        r["detail"] = "not requested"
+    r = _report("lock_memory", enabled, wanted=bool(enabled))
+    if r["detail"]:
         return r
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
@@ -76,9 +79,8 @@ def _mlockall(enabled: bool) -> dict:
 
 
 def _affinity(cpus) -> dict:
-    r = {"knob": "cpu_affinity", "requested": cpus, "applied": False, "detail": ""}
-    if not cpus:
-        r["detail"] = "not requested"
+    r = _report("cpu_affinity", cpus, wanted=bool(cpus))
+    if r["detail"]:
         return r
     if not hasattr(os, "sched_setaffinity"):
         r["detail"] = "os.sched_setaffinity unavailable on this platform"
@@ -97,9 +99,8 @@ def _affinity(cpus) -> dict:
 
 
 def freeze_gc(enabled: bool) -> dict:
-    r = {"knob": "freeze_gc", "requested": enabled, "applied": False, "detail": ""}
-    if not enabled:
-        r["detail"] = "not requested"
+    r = _report("freeze_gc", enabled, wanted=bool(enabled))
+    if r["detail"]:
         return r
     gc.collect()
     if hasattr(gc, "freeze"):
@@ -111,7 +112,7 @@ def freeze_gc(enabled: bool) -> dict:
 
 
 def switch_interval(seconds) -> dict:
-    r = {"knob": "switch_interval_s", "requested": seconds, "applied": False, "detail": ""}
+    r = _report("switch_interval_s", seconds)
     if seconds is None:
         r["detail"] = f"not requested (Python's {sys.getswitchinterval() * 1e3:g} ms)"
         return r
@@ -135,7 +136,7 @@ def worker(pid: int, section: dict) -> list[dict]:
     """The selection worker process `pid`: SCHED_OTHER (it must never inherit the control thread's
     SCHED_FIFO), nice `selection_nice`, CPUs `selection_cpu`. Reports like `apply` (never raises)."""
     out = []
-    r = {"knob": "selection_sched_other", "requested": True, "applied": False, "detail": ""}
+    r = _report("selection_sched_other", True)
     try:
         if hasattr(os, "sched_setscheduler"):
             os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
@@ -146,7 +147,7 @@ def worker(pid: int, section: dict) -> list[dict]:
         r["detail"] = f"sched_setscheduler failed: {e.strerror or e}"
     out.append(r)
     nice = section.get("selection_nice")
-    r = {"knob": "selection_nice", "requested": nice, "applied": False, "detail": ""}
+    r = _report("selection_nice", nice)
     if nice is None:
         r["detail"] = "not requested"
     else:
@@ -159,7 +160,7 @@ def worker(pid: int, section: dict) -> list[dict]:
             r["detail"] = f"setpriority failed: {e.strerror or e}"
     out.append(r)
     cpus = section.get("selection_cpu")
-    r = {"knob": "selection_cpu", "requested": cpus, "applied": False, "detail": ""}
+    r = _report("selection_cpu", cpus)
     if not cpus:
         r["detail"] = "not requested"
     elif not hasattr(os, "sched_setaffinity"):
