@@ -2,8 +2,8 @@
 
 As on a rig, where the firmware runs on other processors: this process has its own clock
 (time.monotonic()), its own scheduling (it blocks on the bus and acts on every Sync it receives) and no
-share in the daemon's GIL. Its bus is the other end of the daemon's (`hil.procs.xbus` on the host, the same vcan
-channel in the guest). At every Sync the plant is advanced by the elapsed time (bounded: a stalled process
+share in the daemon's GIL. Its bus is the other end of the daemon's (`amrd.testing.socketbus` on the host, the
+same vcan channel in the guest). At every Sync the plant is advanced by the elapsed time (bounded: a stalled process
 does not make the plant jump), the nodes apply their commands and answer with their feedback; then the
 ground truth goes into the shared block the mocap process samples (`hil.procs.truth_shm`) and, once the motion
 has begun, the recorder takes the daemon's telemetry (received over zenoh, loopback) beside the truth.
@@ -52,16 +52,62 @@ def _open_bus(setup: dict, build):
     return multi(ends, build) if buses else ends[0]
 
 
+class _StateTap:
+    """The daemon's telemetry as the nodes' process takes it: the zenoh callback keeps the bytes only (the
+    Syncs must not wait), `take()` decodes the last document when the recorder asks for it."""
+
+    def __init__(self, loads):
+        self.loads = loads  # amrd.payloads.loads
+        self.latest = None  # the last document decoded
+        self.raw = None  # its bytes as they came
+
+    def on_state(self, sample) -> None:
+        self.raw = sample.payload.to_bytes()
+
+    def take(self):
+        b, self.raw = self.raw, None
+        if b is not None:
+            try:
+                self.latest = self.loads(b, "state")
+            except Exception:
+                pass  # a document that does not parse is skipped; the next one comes within a period
+        return self.latest
+
+
+def _world(setup: dict, build):
+    """The scenario's plant with its obstacles frozen until the motion begins: (plant, the obstacles'
+    velocities to give them at "begin")."""
+    from hil.run.scenario import parse_scenario
+    from hil.world.plant import Plant
+
+    sc = parse_scenario(setup["scenario"], setup["source"], build=build)
+    for s in sc.obstacles:
+        s.repeat_s = (sc.soak_repeat_s or sc.duration_s) if setup["soak"] else None
+    plant = Plant(build, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
+    obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
+    for ob in plant.obstacles:
+        ob.velocity = (0.0, 0.0)  # frozen until the motion begins
+    return plant, obst_vel
+
+
+def _nodes(setup: dict, build, plant, bus):
+    """The virtual nodes on `bus`, Sync-driven, stepping the plant (bounded) at each Sync."""
+    from hil.world.servo_timing import TimedNodes
+
+    nodes = TimedNodes(build, plant, bus, seed=int(setup["seed"]), sync_timeout=0.5)
+    nodes.max_record = 0 if setup["soak"] else int(setup["max_record"])
+    nodes.record_applied = not setup["soak"]
+    nodes.step_plant_on_sync(max_dt=5.0 / build.rate_hz)
+    return nodes
+
+
 def main() -> int:
     from amrd import payloads
     from amrd.build.config import parse_build
     from amrd.io.zenoh.config import loopback
 
     from hil.procs.child import Requests, apply_priority, reply, rss_kb
-    from hil.world.plant import Plant
     from hil.run.recording import Recorder
-    from hil.run.scenario import parse_scenario
-    from hil.world.servo_timing import TimedNodes
     from hil.procs.truth_shm import Truth
 
     setup = json.loads(sys.stdin.readline())
@@ -72,41 +118,18 @@ def main() -> int:
         memtrace = MemoryTrace()
     warmup_s = float(setup.get("warmup_s", 120.0))
     build = parse_build(setup["build"], "nodes process setup")
-    sc = parse_scenario(setup["scenario"], setup["source"], build=build)
-    for s in sc.obstacles:
-        s.repeat_s = (sc.soak_repeat_s or sc.duration_s) if setup["soak"] else None
-    plant = Plant(build, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
-    obst_vel = [tuple(ob.vel) for ob in sc.obstacles]
-    for ob in plant.obstacles:
-        ob.velocity = (0.0, 0.0)  # frozen until the motion begins
+    plant, obst_vel = _world(setup, build)
     bus = _open_bus(setup, build)
-    nodes = TimedNodes(build, plant, bus, seed=int(setup["seed"]), sync_timeout=0.5)
-    nodes.max_record = 0 if setup["soak"] else int(setup["max_record"])
-    nodes.record_applied = not setup["soak"]
-    nodes.step_plant_on_sync(max_dt=5.0 / build.rate_hz)
+    nodes = _nodes(setup, build, plant, bus)
     truth = Truth(int(setup["truth_fd"]), int(setup["max_obstacles"]))
     truth.write(plant.w(), plant.obstacle_positions())
     recorder = Recorder(build, plant, keep_series=bool(setup["keep_series"]), max_record=int(setup["max_record"]))
 
     import zenoh
 
-    latest = [None]  # the daemon's last telemetry document, decoded when the recorder takes it
-    raw = [None]  # its bytes as they came (the zenoh callback does no decoding: the Syncs must not wait)
-
-    def on_state(sample):
-        raw[0] = sample.payload.to_bytes()
-
-    def take_state():
-        b, raw[0] = raw[0], None
-        if b is not None:
-            try:
-                latest[0] = payloads.loads(b, "state")
-            except Exception:
-                pass  # a document that does not parse is skipped; the next one comes within a period
-        return latest[0]
-
+    state = _StateTap(payloads.loads)
     session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
-    sub = session.declare_subscriber(payloads.keys(build.zenoh.robot)["state"], on_state)
+    sub = session.declare_subscriber(payloads.keys(build.zenoh.robot)["state"], state.on_state)
     requests = Requests()
     sched = apply_priority(int(setup.get("priority", 0)))
     reply({"ok": True, "ready": True, "pid": os.getpid(), "sched": sched})
@@ -122,7 +145,7 @@ def main() -> int:
                 truth.write(plant.w(), plant.obstacle_positions())
                 if t_start is not None:
                     tau = now - t_start
-                    recorder.record(tau, take_state())
+                    recorder.record(tau, state.take())
                     if memtrace is not None and tau >= warmup_s:
                         memtrace.mark()
                 nodes.pump(now, now_fn=time.monotonic, budget_s=PUMP_BUDGET_S)
