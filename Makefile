@@ -19,7 +19,7 @@ PYTEST_ARGS ?=
 # the unit tests: one module at a time, in process
 CHECK_PATHS ?= tests/unit
 
-.PHONY: demo venv check test test-host test-vcan vcan-setup
+.PHONY: demo venv check test test-host test-host-workers test-host-realtime test-vcan vcan-setup
 
 venv:
 	test -x $(PYTHON) || python3 -m venv $(VENV)
@@ -41,9 +41,16 @@ HOST_WORKERS ?= 2
 
 test-host:
 	rc=0; \
-	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS) || rc=$$?; \
-	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not vcan" $(PYTEST_ARGS) || rc=$$?; \
+	$(MAKE) --no-print-directory test-host-workers || rc=$$?; \
+	$(MAKE) --no-print-directory test-host-realtime || rc=$$?; \
 	exit $$rc
+
+# the host suite's two phases (make test runs the SocketCAN guest beside the second, at the lowest priority)
+test-host-workers:
+	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
+
+test-host-realtime:
+	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not vcan" $(PYTEST_ARGS)
 
 test-vcan:
 	AMRD_VENV="$(abspath $(VENV))" scripts/vcan/test-vcan.sh -q -rs $(PYTEST_ARGS)

@@ -1,18 +1,23 @@
 #!/usr/bin/env bash
-# `make test` on any machine, fresh or not: the host suite, then the SocketCAN (vcan) suite.
+# `make test` on any machine, fresh or not: the host suite and the SocketCAN (vcan) suite.
 #
 #   scripts/make-test.sh          (run by `make test`, after `make venv`)
 #
 # 1. the host's tools (scripts/vcan/setup-host.sh host: cyclictest, systemd-analyze; seconds);
 # 2. the guest's packages (setup-host.sh guest: qemu, Debian's kernel, virtme-ng) are installed in the
 #    background, logged to $AMRD_TEST_LOGS/guest-setup.log: on a fresh machine they are the slowest install,
-#    and only the guest uses them, so they cost no time while the host suite runs;
-# 3. the host suite (make test-host: its two phases);
-# 4. when the guest's set-up has finished, the vcan suite (make test-vcan).
+#    and only the guest uses them;
+# 3. the host's tests that keep no deadline, on two workers (make test-host-workers);
+# 4. the host's real-time tests (make test-host-realtime) and, beside them, the vcan suite in its guest
+#    (make test-vcan, logged to $AMRD_TEST_LOGS/vcan.log and printed when it ends) at the lowest CPU
+#    priority (nice 19): the real-time tests leave most of a core idle while they wait on the wall clock,
+#    and the guest (software-emulated, ~0.9 of a core) takes only what they leave. Its own real-time runs
+#    already run at a scaled rate (scripts/vcan/run-in-guest.sh).
 # Exit status: 0 only if both suites passed (and the guest could be set up). Every child is waited for.
 #
-# Environment: AMRD_VENV (default <repo>/.venv), AMRD_TEST_LOGS (default <repo>/out/test), MAKE, and
-# what setup-host.sh and the make targets read (PYTEST_ARGS, AMRD_SKIP_APT, ...).
+# Environment: AMRD_VENV (default <repo>/.venv), AMRD_TEST_LOGS (default <repo>/out/test), MAKE,
+# AMRD_VCAN_BESIDE=0 to run the vcan suite after the host suite instead, and what setup-host.sh and the
+# make targets read (PYTEST_ARGS, AMRD_SKIP_APT, ...).
 set -uo pipefail
 
 script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
@@ -20,27 +25,52 @@ repo=$(cd -- "$script_dir/.." && pwd -P)
 venv=${AMRD_VENV:-$repo/.venv}
 logs=${AMRD_TEST_LOGS:-$repo/out/test}
 make=${MAKE:-make}
+beside=${AMRD_VCAN_BESIDE:-1}
 cd "$repo"
 mkdir -p "$logs"
 log() { printf '[make-test] %s (+%ds)\n' "$*" "$SECONDS" >&2; }
+children=()
+trap 'for p in "${children[@]}"; do kill "$p" 2>/dev/null; done' INT TERM
 
 AMRD_VENV=$venv scripts/vcan/setup-host.sh host || { log "ERROR: the host's tools could not be installed"; exit 1; }
 
 log "setting up the SocketCAN guest in the background (log: ${logs#"$repo"/}/guest-setup.log)"
 AMRD_VENV=$venv nice -n 5 scripts/vcan/setup-host.sh guest >"$logs/guest-setup.log" 2>&1 </dev/null &
 guest_setup=$!
-trap 'kill "$guest_setup" 2>/dev/null' INT TERM
+children+=("$guest_setup")
 
 rc=0
-"$make" --no-print-directory test-host || rc=$?
-log "host suite exit status $rc"
+note() { [[ $rc -ne 0 ]] || rc=$1; }   # the first failure's status is the exit status
 
-if wait "$guest_setup"; then
-    log "guest set-up done"
-    "$make" --no-print-directory test-vcan || { r=$?; log "vcan suite exit status $r"; [[ $rc -ne 0 ]] || rc=$r; }
-else
+"$make" --no-print-directory test-host-workers || note $?
+log "host tests without deadlines: exit status $rc"
+
+guest_ok=1
+if ! wait "$guest_setup"; then
+    guest_ok=0
     log "ERROR: the SocketCAN guest could not be set up; its log's end:"
     tail -n 15 "$logs/guest-setup.log" >&2
-    rc=1
+    note 1
 fi
+
+vcan_rc=
+if [[ $guest_ok == 1 && $beside == 1 ]]; then
+    log "vcan suite started beside the real-time tests (nice 19; log: ${logs#"$repo"/}/vcan.log)"
+    nice -n 19 "$make" --no-print-directory test-vcan >"$logs/vcan.log" 2>&1 </dev/null &
+    vcan=$!
+    children+=("$vcan")
+fi
+
+"$make" --no-print-directory test-host-realtime || note $?
+log "host real-time tests done: exit status so far $rc"
+
+if [[ $guest_ok == 1 && $beside == 1 ]]; then
+    wait "$vcan"; vcan_rc=$?
+    log "vcan suite (beside the real-time tests) ended, exit status $vcan_rc; its log:"
+    cat "$logs/vcan.log"
+elif [[ $guest_ok == 1 ]]; then
+    "$make" --no-print-directory test-vcan; vcan_rc=$?
+fi
+[[ -z $vcan_rc ]] || { [[ $vcan_rc -eq 0 ]] || note "$vcan_rc"; log "vcan suite exit status $vcan_rc"; }
+log "make test exit status $rc"
 exit "$rc"
