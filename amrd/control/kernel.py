@@ -31,6 +31,10 @@ import numba
 import numpy as np
 
 from amrd.control.cost import D_FLOOR
+from amrd.control.kernel_lock import CacheLock
+
+# held from here to the end of this module: the decorations below compile or load the cache (kernel_lock.py)
+_cache_lock = CacheLock(__file__).acquire()
 
 
 def _probe():  # pragma: no cover - never called, only decorated
@@ -516,3 +520,6 @@ class KernelConsts:
         self.lw = np.asarray(build.l_w, dtype=float).reshape(-1)
         self.ms = np.asarray(build.seg_mass, dtype=float).reshape(-1)
         self.dist_flag = 4 if build.control.obstacle_distance == "body" else 0  # step's flags bit 2
+
+
+_cache_lock.release()  # every compiled function of this module is decorated: the cache is whole
