@@ -93,6 +93,23 @@ def frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy):
     return gx / mt, gy / mt
 
 @jit
+def posed_frame(w, phi, prm, ms):
+    """`frame` into fresh arrays: zeta (zr, zi), prefix sums (px, py), axis points (ax, ay), contacts (cx, cy)
+    and the CoG (gx, gy) of one pose: what `step_into` and `margin_one` both start from."""
+    n = phi.shape[0]
+    zr = np.empty(n + 1)
+    zi = np.empty(n + 1)
+    px = np.empty(n)
+    py = np.empty(n)
+    ax = np.empty(n)
+    ay = np.empty(n)
+    cx = np.empty(2 * n)
+    cy = np.empty(2 * n)
+    gx, gy = frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy)
+    return zr, zi, px, py, ax, ay, cx, cy, gx, gy
+
+
+@jit
 def constraints(n, wax, lw, prm, zr, zi, px, py, A, B):
     """A (m, 3), B (m, m) of eq (11) (docs/design.md §Model): row r < n no side slip of axis r, row n+k rolling
     of wheel k on axis wax[k]. With U_r = c_r conj(zeta_ridx) (c = 2l, or -2l i on wheel rows):
@@ -420,15 +437,7 @@ def step_into(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms
     n = phi.shape[0]
     m = rows.shape[0]
     l, r_w = prm[0], prm[2]
-    zr = np.empty(n + 1)
-    zi = np.empty(n + 1)
-    px = np.empty(n)
-    py = np.empty(n)
-    ax = np.empty(n)
-    ay = np.empty(n)
-    cx = np.empty(2 * n)
-    cy = np.empty(2 * n)
-    gx, gy = frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy)
+    zr, zi, px, py, ax, ay, cx, cy, gx, gy = posed_frame(w, phi, prm, ms)
     A = np.empty((m, 3))
     B = np.empty((m, m))
     constraints(n, wax, lw, prm, zr, zi, px, py, A, B)
@@ -480,15 +489,7 @@ def margin_one(w, phi, grounded, prm, ms):
     """The static stability margin alone (`step_into`'s, flags bit 0) of one pose with the axes `grounded`
     (n,) bool: the CoG in the hull of their wheel contacts (model.stability.stability_margin)."""
     n = phi.shape[0]
-    zr = np.empty(n + 1)
-    zi = np.empty(n + 1)
-    px = np.empty(n)
-    py = np.empty(n)
-    ax = np.empty(n)
-    ay = np.empty(n)
-    cx = np.empty(2 * n)
-    cy = np.empty(2 * n)
-    gx, gy = frame(w, phi, prm, ms, zr, zi, px, py, ax, ay, cx, cy)
+    zr, zi, px, py, ax, ay, cx, cy, gx, gy = posed_frame(w, phi, prm, ms)
     return support_margin(n, grounded, cx, cy, gx, gy)
 
 
