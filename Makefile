@@ -45,7 +45,7 @@ test-host:
 	$(MAKE) --no-print-directory test-host-realtime || rc=$$?; \
 	exit $$rc
 
-# the host suite's two phases (make test runs the SocketCAN guest beside the second, at the lowest priority)
+# the host suite's two phases (make test runs the SocketCAN guest after them; AMRD_VCAN_BESIDE=1: beside the second)
 test-host-workers:
 	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
 

@@ -8,15 +8,15 @@
 #    background, logged to $AMRD_TEST_LOGS/guest-setup.log: on a fresh machine they are the slowest install,
 #    and only the guest uses them;
 # 3. the host's tests that keep no deadline, on two workers (make test-host-workers);
-# 4. the host's real-time tests (make test-host-realtime) and, beside them, the vcan suite in its guest
-#    (make test-vcan, logged to $AMRD_TEST_LOGS/vcan.log and printed when it ends) at the lowest CPU
-#    priority (nice 19): the real-time tests leave most of a core idle while they wait on the wall clock,
-#    and the guest (software-emulated, ~0.9 of a core) takes only what they leave. Its own real-time runs
-#    already run at a scaled rate (scripts/vcan/run-in-guest.sh).
+# 4. the host's real-time tests (make test-host-realtime), then the vcan suite in its guest (make test-vcan).
+#    AMRD_VCAN_BESIDE=1 runs the guest beside the real-time tests instead, at the lowest CPU priority
+#    (nice 19; logged to $AMRD_TEST_LOGS/vcan.log and printed when it ends): ~2 min shorter, but in one of
+#    three runs the real-time commissioning test then measured pitch times 25-37 ms long (false findings),
+#    so it is not the default.
 # Exit status: 0 only if both suites passed (and the guest could be set up). Every child is waited for.
 #
 # Environment: AMRD_VENV (default <repo>/.venv), AMRD_TEST_LOGS (default <repo>/out/test), MAKE,
-# AMRD_VCAN_BESIDE=0 to run the vcan suite after the host suite instead, and what setup-host.sh and the
+# AMRD_VCAN_BESIDE (default 0, see 4.), and what setup-host.sh and the
 # make targets read (PYTEST_ARGS, AMRD_SKIP_APT, ...).
 set -uo pipefail
 
@@ -25,7 +25,7 @@ repo=$(cd -- "$script_dir/.." && pwd -P)
 venv=${AMRD_VENV:-$repo/.venv}
 logs=${AMRD_TEST_LOGS:-$repo/out/test}
 make=${MAKE:-make}
-beside=${AMRD_VCAN_BESIDE:-1}
+beside=${AMRD_VCAN_BESIDE:-0}
 cd "$repo"
 mkdir -p "$logs"
 log() { printf '[make-test] %s (+%ds)\n' "$*" "$SECONDS" >&2; }
