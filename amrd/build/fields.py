@@ -301,6 +301,10 @@ SCHEMA = M(
                                        doc="the interpreter's thread switch interval (sys.setswitchinterval): "
                                            "the longest the control thread waits for the interpreter lock "
                                            "another thread holds; null = Python's (5 ms)"),
+                "cpu_dma_latency_us": F("int", None, min=0, max=1_000_000, nullable=True,
+                                        doc="PM QoS CPU latency request held while the loop runs (/dev/cpu_dma_latency): "
+                                            "keeps every CPU out of idle states with a longer exit latency [us]; "
+                                            "0 = never idle-halt; null = not requested"),
                 "selection_worker": F("str", "process", choices=("process", "thread", "inline"),
                                       doc="where the selection runs: a process of its own, a thread, or inline in the tick"),
                 "selection_cpu": L(F("int", min=0, max=1023), None, nullable=True,

@@ -58,6 +58,7 @@ from amrd.control.trajectory import from_spec
 from amrd.model.modes import mode_table
 from amrd.runtime import bus_watch, journal, machine as mc, phaselock, realtime, stall, telemetry as tm
 from amrd.runtime.clock import MonotonicClock, SystemWallClock
+from amrd.runtime.cpu_latency import CpuLatencyRequest
 from amrd.runtime.daemon_calls import DaemonCalls
 from amrd.runtime.daemon_views import DaemonViews
 from amrd.runtime.inbox import CommandInbox
@@ -135,6 +136,7 @@ class Daemon(DaemonViews, DaemonCalls):
         self._wd_next = 0.0
         self._plan_next = math.inf  # clock time the path ahead is published next (event 'plan', while RUNNING)
         self.realtime_report: list = []
+        self.cpu_latency = CpuLatencyRequest(rt.cpu_dma_latency_us)  # realtime.cpu_dma_latency_us, during run()
         self._healthy = True
 
     # ================================================================ lifecycle
@@ -170,7 +172,8 @@ class Daemon(DaemonViews, DaemonCalls):
             self.publisher.start()
         try:
             self.realtime_report = (realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
-                                    + list(getattr(self.net, "realtime_report", [])))  # zenoh_fifo_priority
+                                    + list(getattr(self.net, "realtime_report", []))  # zenoh_fifo_priority
+                                    + [self.cpu_latency.acquire()])  # held while the loop runs
             for r in self.realtime_report:
                 if r["requested"] and not r["applied"]:
                     self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)
@@ -179,6 +182,7 @@ class Daemon(DaemonViews, DaemonCalls):
             reason = self.loop.run(max_ticks=max_ticks, until=until, should_stop=self._shutdown.is_set)
         finally:
             self._run_thread = None
+            self.cpu_latency.release()
             self.publisher.stop()
         return reason
 
