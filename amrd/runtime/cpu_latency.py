@@ -25,10 +25,14 @@ KNOB = "cpu_dma_latency_us"
 
 
 class CpuLatencyRequest:
-    def __init__(self, us: int | None, path: str = DEVICE):
+    def __init__(self, us: int | None, path: str | None = None):
         self.us = None if us is None else int(us)
-        self.path = path
+        self._path = path  # None: DEVICE
         self.fd: int | None = None
+
+    @property
+    def path(self) -> str:
+        return self._path or DEVICE
 
     @property
     def held(self) -> bool:

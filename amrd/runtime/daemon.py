@@ -232,15 +232,17 @@ class Daemon(DaemonViews, DaemonCalls):
 
     def _publish_plan(self, now) -> None:
         """While RUNNING, the desired head path ahead (event 'plan') at start, at a new trajectory and every
-        telemetry.PLAN_EVERY_S."""
+        telemetry.PLAN_EVERY_S; sampled by the publisher's thread when it runs (amrd.runtime.publisher)."""
         if self.state != RUNNING or now < self._plan_next or self.trajectory is None:
             return
         self._plan_next = now + tm.PLAN_EVERY_S
-        try:
-            self._event("plan", "desired head path ahead", tm.plan_detail(self.trajectory, now - self.t_start))
-        except Exception as e:  # a drawing aid: never the loop's concern
-            self.counters["plan_errors"] += 1
-            self._event("internal_error", f"plan: {type(e).__name__}: {e}")
+        self.publisher.hand_plan(self.trajectory, now - self.t_start, self._plan_event)  # sampled off the loop
+
+    def _plan_event(self, detail: dict | None, error: str | None) -> None:
+        if error is None:
+            self._event("plan", "desired head path ahead", detail)
+        else:
+            self._event("internal_error", error)
 
     # ================================================================ events and the machine's decisions
     def _event(self, kind: str, msg: str, detail: dict | None = None) -> None:

@@ -12,8 +12,13 @@ number, so a gap in `seq` on a subscriber is a document built and given to the N
 amrd.runtime.ticksplit) — are computed here at most once every `split_every_s` (1 s) and carried in every
 document until the next computation; the counters (ticks, overruns, skipped) are every document's own.
 
-Without the thread (`start()` not called: lock-step and direct `tick()` calls), `hand()` builds and
-publishes at once, on the caller's thread, so a caller that ticks gets the document of that tick.
+The path ahead (event 'plan', every telemetry.PLAN_EVERY_S while RUNNING) is sampled here too: the tick
+hands over the trajectory and the controller time (`hand_plan`), this thread samples it (`telemetry.plan_detail`:
+150 evaluations of w_d, about 0.5 ms, once every 5 s: a tick of its own at 500 Hz) and gives the detail to
+the daemon's `emit` (its `_event`). A plan not taken yet when the next comes is replaced.
+
+Without the thread (`start()` not called: lock-step and direct `tick()` calls), `hand()` and `hand_plan()`
+build and publish at once, on the caller's thread, so a caller that ticks gets the documents of that tick.
 """
 from __future__ import annotations
 
@@ -35,6 +40,7 @@ class TelemetryPublisher:
         self._split_t = -float("inf")
         self._rings = None  # the timing block's percentiles, refreshed with the split
         self._slot = None  # (snapshot, now) not taken yet
+        self._plan = None  # (trajectory, t_ctrl, emit) not taken yet
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._stop = False
@@ -61,6 +67,7 @@ class TelemetryPublisher:
         t.join(timeout)
         self._thread = None
         self._flush()
+        self._flush_plan()
 
     def hand(self, snap, now: float) -> None:
         """The loop thread: one attribute store and an event set when threaded."""
@@ -73,11 +80,34 @@ class TelemetryPublisher:
         self._slot = (snap, now)
         self._wake.set()
 
+    def hand_plan(self, trajectory, t_ctrl: float, emit) -> None:
+        """The loop thread: the path ahead of `trajectory` from controller time `t_ctrl`, sampled off the loop
+        and given to `emit(detail)`; at once when not threaded."""
+        self._plan = (trajectory, t_ctrl, emit)
+        if self._thread is None:
+            self._flush_plan()
+        else:
+            self._wake.set()
+
+    def _flush_plan(self) -> None:
+        item, self._plan = self._plan, None
+        if item is None:
+            return
+        trajectory, t_ctrl, emit = item
+        try:
+            detail = tm.plan_detail(trajectory, t_ctrl)
+        except Exception as e:  # a drawing aid: never the loop's concern
+            self.counters["plan_errors"] += 1
+            emit(None, f"plan: {type(e).__name__}: {e}")
+            return
+        emit(detail, None)
+
     def _main(self) -> None:
         while not self._stop:
             self._wake.wait(0.5)
             self._wake.clear()
             self._flush()
+            self._flush_plan()
 
     def _flush(self) -> None:
         item, self._slot = self._slot, None

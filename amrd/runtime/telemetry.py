@@ -63,16 +63,21 @@ class _Age:
 def snapshot(d, now: float) -> SimpleNamespace:
     """What telemetry_doc reads of the daemon `d` at `now`, taken on the loop thread: references to values
     the tick replaces rather than mutates (the reading, w, w_d, u, lifted, the obstacle lists), the
-    scalars, and the rings themselves (their statistics are computed by the reader)."""
+    scalars, and the rings themselves (their statistics are computed by the reader); the pose clock and the
+    selector by reference too (their reports are read by the reader: a few floats, at worst of a later tick)."""
     return SimpleNamespace(
         reading=d.reading, n=d.n, n_w=d.n_w, loop=d.loop, t_open=d.t_open, t_start=d.t_start, state=d.state,
         w=d.w, w_d=d.w_d, u=d.u, u_scale=d.u_scale, mode=d.mode, table=d.table, lifted=d.lifted,
         s=d.s, V=d.V, d_min=d.d_min, kappa=d.kappa, margin=d.margin, obstacles=d.obstacles,
         obstacle_vel=d.obstacle_vel, faults=list(d.faults), stop_reason=d.stop_reason,
         pose_guard=_Age(d.pose_guard.age(now)), pose_seq=d.pose_seq, ticks=d.ticks, tick_ring=d.tick_ring,
-        pose_clock=d.intake.clock.report(), t_wall=d.wall.now(),
-        sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late,
-        selector=SimpleNamespace(worker=d.selector.worker))
+        pose_clock=d.intake.clock, t_wall=d.wall.now(),
+        sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late, selector=d.selector)
+
+
+def _report(pose_clock):
+    """The pose clock's report (a PoseClock, or its report already taken)."""
+    return pose_clock.report() if hasattr(pose_clock, "report") else pose_clock
 
 
 def ring_stats(d) -> dict:
@@ -106,7 +111,7 @@ def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:
         "obstacles": [[f(x), f(y)] for x, y in d.obstacles],
         "obstacle_vel": [[f(x), f(y)] for x, y in d.obstacle_vel],
         "faults": list(d.faults), "stop_reason": d.stop_reason,
-        "pose_age_s": f(d.pose_guard.age(now)), "pose_seq": d.pose_seq, "pose_clock": d.pose_clock,
+        "pose_age_s": f(d.pose_guard.age(now)), "pose_seq": d.pose_seq, "pose_clock": _report(d.pose_clock),
         "timing": {"ticks": d.ticks, "overruns": loop.overruns, "skipped": loop.skipped, **rings},
         "selection": {"last_ms": f(d.sel_last_ms), "fallback": bool(d.sel_fallback), "late": d.sel_late,
                       "worker": d.selector.worker},
