@@ -305,6 +305,9 @@ SCHEMA = M(
                                         doc="PM QoS CPU latency request held while the loop runs (/dev/cpu_dma_latency): "
                                             "keeps every CPU out of idle states with a longer exit latency [us]; "
                                             "0 = never idle-halt; null = not requested"),
+                "wake_early_s": F("float", 5e-05, min=0.0, max=0.001,
+                                  doc="the loop's sleep ends this long before each deadline and the rest is waited "
+                                      "by yielding the CPU (the timer's own wake-up lateness taken back); 0 = off"),
                 "selection_worker": F("str", "process", choices=("process", "thread", "inline"),
                                       doc="where the selection runs: a process of its own, a thread, or inline in the tick"),
                 "selection_cpu": L(F("int", min=0, max=1023), None, nullable=True,

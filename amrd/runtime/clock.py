@@ -13,26 +13,35 @@ import time
 
 class MonotonicClock:
     """time.monotonic(); sleep_until sleeps on the remaining time, in slices so a shutdown request
-    (`wake()`) interrupts it within one slice."""
+    (`wake()`) interrupts it within one slice.
+
+    `early_s` (realtime.wake_early_s; 0 = off): the sleep ends that long before the deadline and the rest is
+    waited by yielding (time.sleep(0): the interpreter lock is released at every turn, so the threads that
+    carry a pose are not held up) until the deadline. A timer's wake-up on a virtual machine or a busy host
+    comes tens of µs late; the yielding wait takes those µs back for at most `early_s` of CPU a period."""
 
     virtual = False
 
-    def __init__(self, max_slice_s: float = 0.05):
+    def __init__(self, max_slice_s: float = 0.05, early_s: float = 0.0):
         self._wake = threading.Event()
         self._slice = max_slice_s
+        self.early_s = float(early_s)
 
     def now(self) -> float:
         return time.monotonic()
 
     def sleep_until(self, t: float) -> None:
+        early = self.early_s
         while True:
             dt = t - time.monotonic()
             if dt <= 0 or self._wake.is_set():
                 return
             if dt > self._slice:
                 self._wake.wait(self._slice)
+            elif dt > early:
+                time.sleep(dt - early)
             else:
-                time.sleep(dt)
+                time.sleep(0)  # the last early_s: yield until the deadline
 
     def wake(self) -> None:
         """Make a pending sleep_until return early (thread/signal safe)."""

@@ -137,6 +137,8 @@ class Daemon(DaemonViews, DaemonCalls):
         self._plan_next = math.inf  # clock time the path ahead is published next (event 'plan', while RUNNING)
         self.realtime_report: list = []
         self.cpu_latency = CpuLatencyRequest(rt.cpu_dma_latency_us)  # realtime.cpu_dma_latency_us, during run()
+        if hasattr(self.clock, "early_s"):  # realtime.wake_early_s: the real-time clock's yielding wait
+            self.clock.early_s = float(rt.wake_early_s)
         self._healthy = True
 
     # ================================================================ lifecycle

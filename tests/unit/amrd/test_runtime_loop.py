@@ -108,3 +108,39 @@ def test_observers_get_every_tick_and_a_raising_one_is_counted():
 def test_period_validation():
     with pytest.raises(ValueError):
         FixedRateLoop(SteppedClock(), 0.0, lambda: None)
+
+
+
+class _FakeTime:
+    """time.monotonic / time.sleep on a virtual clock: a sleep lasts what was asked plus `late` (the timer's
+    wake-up lateness), a yield (sleep(0)) lasts `turn`."""
+
+    def __init__(self, late: float, turn: float = 1e-5):
+        self.t, self.late, self.turn, self.calls = 100.0, late, turn, []
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.calls.append(s)
+        self.t += s + self.late if s > 0 else self.turn
+
+
+def test_wake_early_sleeps_to_early_s_before_the_deadline_then_yields_until_it(monkeypatch):
+    """realtime.wake_early_s: one sleep ending early_s before the deadline, then yields (time.sleep(0), the
+    interpreter lock released each turn) up to the deadline, never returning before it; 0: one sleep, late."""
+    from amrd.runtime import clock as clock_mod
+
+    for early, late in ((50e-6, 20e-6), (50e-6, 80e-6), (0.0, 20e-6)):
+        ft = _FakeTime(late)
+        monkeypatch.setattr(clock_mod, "time", ft)
+        c = MonotonicClock(early_s=early)
+        t = ft.t + 0.006
+        c.sleep_until(t)
+        assert ft.t >= t
+        assert ft.calls[0] == pytest.approx(0.006 - early)  # the one real sleep ends early_s before the deadline
+        assert all(s == 0 for s in ft.calls[1:])
+        if early > late:  # woken before the deadline: yields up to it, no later than one turn
+            assert len(ft.calls) > 1 and ft.t - t <= ft.turn + 1e-12
+        else:  # woken at or past it (or no early wake): nothing more
+            assert len(ft.calls) == 1 and ft.t - t == pytest.approx(late - early)
