@@ -22,18 +22,24 @@ import numpy as np
 
 
 class Ring:
-    """Fixed-size ring of floats with percentile statistics (no allocation per sample)."""
+    """Fixed-size ring of floats with percentile statistics (no allocation per sample). A sample is stored
+    through a memoryview of the array (half the cost of numpy's item store, and none of numpy's code on the
+    loop thread); the array's pages are mapped lazily, as they are written."""
 
     def __init__(self, size: int = 4096):
         self._a = np.zeros(int(size))
+        self._m = memoryview(self._a)
+        self._size = int(size)
         self._n = 0
         self._i = 0
         self.max_all = 0.0  # max over the whole run, not only the ring
 
     def add(self, x: float) -> None:
-        self._a[self._i] = x
-        self._i = (self._i + 1) % self._a.shape[0]
-        if self._n < self._a.shape[0]:
+        i = self._i
+        self._m[i] = x if type(x) is float else float(x)
+        i += 1
+        self._i = 0 if i == self._size else i
+        if self._n < self._size:
             self._n += 1
         if x > self.max_all:
             self.max_all = x
