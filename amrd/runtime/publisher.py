@@ -2,8 +2,10 @@
 
 The tick hands over a snapshot (`telemetry.snapshot`: references to the values of this tick, no copies of
 what the tick replaces anyway, no statistics); a thread of its own builds the document from it
-(`telemetry.telemetry_doc`, with the rings' percentiles) and gives it to the NetPort, whose publisher
-thread encodes and sends it. A snapshot the thread has not taken yet when the next one comes is replaced
+(`telemetry.telemetry_doc`, with the rings' percentiles) and gives it to the NetPort: to its
+`publish_state_now` where it has one (the zenoh link: encoded and sent on this thread), else to
+`publish_state` (the link's publisher thread encodes and sends it). A snapshot the thread has not taken yet
+when the next one comes is replaced
 (the latest counts; `dropped` and the daemon's counter `telemetry_coalesced` count the replaced ones). A
 document's `seq` numbers the documents built here, one after the other: a replaced snapshot takes no
 number, so a gap in `seq` on a subscriber is a document built and given to the NetPort that did not arrive
@@ -125,7 +127,9 @@ class TelemetryPublisher:
         doc["timing"]["tick_split"] = self.split_doc
         self.last = doc
         self.built += 1
+        # off the loop (threaded), a NetPort that can encode and send on this thread does (no second hop)
+        put = getattr(self.net, "publish_state_now", None) if self._thread is not None else None
         try:
-            self.net.publish_state(doc)
+            (put or self.net.publish_state)(doc)
         except Exception:
             self.counters["telemetry_errors"] += 1

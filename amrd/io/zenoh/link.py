@@ -8,7 +8,9 @@ the GIL; the control thread never takes a lock to read it). Malformed samples ar
 
 Outputs: telemetry (amr/R/state), events (amr/R/event) and the build (amr/R/config) are handed to
 a publisher thread through a queue; the control thread only enqueues (serialisation and the zenoh
-put happen off the control thread; congestion control DROP for telemetry, BLOCK for events).
+put happen off the control thread; congestion control DROP for telemetry, BLOCK for events). The
+daemon's telemetry thread, off the control thread already, encodes and puts its documents itself
+(`publish_state_now`: no queue, no second thread woken per document).
 Liveliness token amr/R/alive while open. One daemon per robot name: before declaring anything,
 `open` asks (liveliness get, bounded by `alive_check_s`) whether another session already holds
 amr/R/alive, and refuses to start (`StartRefused`) if so.
@@ -294,6 +296,20 @@ class ZenohLink:
     def publish_state(self, doc: dict) -> None:
         self._last_state = (doc.get("state", ""), doc.get("t"))
         self._enqueue("state", doc)
+
+    def publish_state_now(self, doc: dict) -> None:
+        """Telemetry encoded and put on the calling thread, not queued: for a caller that is off the control
+        thread already (the daemon's telemetry thread, amrd.runtime.publisher), which saves the publisher
+        thread's wake-up per document. Congestion control DROP: the put never waits for the network."""
+        self._last_state = (doc.get("state", ""), doc.get("t"))
+        if self._closed:
+            return
+        try:
+            self._pub_state.put(pl.dumps(doc))
+            self._c["published"] += 1
+        except Exception as e:
+            self._c["publish_errors"] += 1
+            self._c["last_error"] = f"publish state: {e}"
 
     def publish_event(self, doc: dict) -> None:
         self._enqueue("event", doc)

@@ -89,6 +89,21 @@ def test_publishers_and_flush_on_close(pair):
         x.undeclare()
 
 
+def test_state_put_on_the_calling_thread_arrives_and_counts(pair):
+    """publish_state_now (the daemon's telemetry thread): encoded and put at once, no publisher thread."""
+    link, s = pair
+    got = []
+    sub = s.declare_subscriber("amr/r1/state", lambda smp: got.append(json.loads(smp.payload.to_bytes())))
+    time.sleep(0.3)
+    before = link.counters()["published"]
+    for i in range(5):
+        link.publish_state_now({"v": 1, "seq": i, "state": "IDLE", "t": 0.1 * i})
+    assert link.counters()["published"] == before + 5  # counted on return: nothing was queued
+    assert wait_for(lambda: len(got) == 5)
+    assert [d["seq"] for d in got] == list(range(5)) and link._last_state == ("IDLE", 0.4)
+    sub.undeclare()
+
+
 def test_queries_always_reply(pair):
     link, s = pair
     assert get(s, "amr/r1/cmd/now", b"hi") == [{"v": 1, "ok": True, "result": {"body": "hi"}}]
