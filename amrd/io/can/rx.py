@@ -26,7 +26,8 @@ import firmware_protocol as fp
 from amrd.io.can.guard import ForeignWatch
 from amrd.io.can.bus import one_line
 from amrd.io.can.shared import HEARTBEAT_GAP, EventSink, SyncLedger
-from amrd.io.can.tables import FastTables
+from amrd.io.can.fastrx import RxFrame
+from amrd.io.can.tables import FEEDBACK, HEARTBEAT, WHEELS, FastTables
 from amrd.io.can.trace import CanTrace
 
 # SocketCAN error-class bits (linux/can/error.h), in the arbitration id of an error frame
@@ -134,43 +135,101 @@ class CanReceiver:
         wall-time budget is spent; `take()`: the next frame or None (amrd.io.can.fastrx.reader; None:
         bus.recv(timeout=0.0)). A tick
         is behind when the budget ran out first or the newest frame read was already older than
-        the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload."""
+        the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload.
+
+        This build's Feedback / WheelFeedback / Heartbeat (standard data frames of the table's length that
+        decode in range) take the hot path inline: one dict look-up (id -> kind, node slot, length, compiled
+        decoder, signal positions), the compiled decoder, the node's state updated in place, the answered Sync
+        marked; the frames of the read are counted once at its end. Everything else takes `_on_frame`."""
         if take is None:
             take = functools.partial(bus.recv, 0.0)
-        rx = self._rx
+        rx_get = self._rx.get
         clock = time.perf_counter
         deadline = clock() + self.rx_budget_s
         self._wall = wall = time.time()
         behind = False
         t_last = None
         floor = self.min_rx_per_read
-        fd = self.fd
-        traced = self._trace.logger is not None
+        classic = not self.fd
+        hot = self._trace.logger is None  # a trace logs every frame: the general path
         same_clock = self._ts_offset == 0.0  # the backend stamps on the host's wall clock (known after a frame)
-        for count in range(self.max_rx_per_read):
-            try:
-                m = take()
-            except Exception as e:  # whatever a backend raises: counted, the rest waits for the next tick
-                self.counters["decode_errors"] += 1
-                self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {one_line(e)}")
-                break
-            if m is None:
-                break
-            ts = m.timestamp
-            if ts and ts < wall and same_clock:
-                t_last = tf = ts
+        plain = RxFrame  # the fast readers' standard-id data frame (no error / remote / extended flag by class)
+        phi, phi_dot, rho, rho_dot = self.phi, self.phi_dot, self.rho, self.rho_dot
+        pitch, node_faults, feedback_frames, last_fb = self.pitch, self.node_faults, self.feedback_frames, self.last_fb
+        pitch_name = _PITCH_NAME
+        protocol_error = fp.ProtocolError
+        # the answered-Sync mark (SyncLedger.answer's usual case, inline): a Feedback stamped after the last
+        # Sync answers it; anything else asks the ledger
+        led = self.ledger
+        answered = led.answered
+        s1 = led.count - 1
+        t_s1 = led.ring[s1 % len(led.ring)] if s1 >= 0 else math.inf
+        answer = led.answer
+        decoded = 0  # frames of the hot path (rx_frames, added at the end of the read)
+        try:
+            for count in range(self.max_rx_per_read):
+                try:
+                    m = take()
+                except Exception as e:  # whatever a backend raises: counted, the rest waits for the next tick
+                    self.counters["decode_errors"] += 1
+                    self._event(now, "can_rx_error", f"CAN receive failed: {type(e).__name__}: {one_line(e)}")
+                    break
+                if m is None:
+                    break
+                ts = m.timestamp
+                if ts and ts < wall and same_clock:
+                    t_last = tf = ts
+                else:
+                    t_last = tf = self._frame_wall(m, wall)
+                    same_clock = self._ts_offset == 0.0
+                fast = rx_get(m.arbitration_id)
+                v = None
+                if (fast is not None and hot and (type(m) is plain or not (
+                        m.is_error_frame or m.is_remote_frame or m.is_extended_id)) and not (m.is_fd and classic)):
+                    kind, i, length, dec, extra = fast
+                    data = m.data
+                    if m.dlc == length and len(data) == length:
+                        try:
+                            v = dec(data, True)  # bytes or python-can's bytearray: the decoder reads either
+                        except protocol_error:
+                            pass  # a range error: counted and reported by the general path
+                if v is None:
+                    self._on_frame(m, now, tf)
+                else:
+                    decoded += 1
+                    if kind != HEARTBEAT:  # Feedback (either protocol) / WheelFeedback
+                        if kind != WHEELS:
+                            iy, iyr, ip, bits, flags = extra[0]
+                            phi[i] = v[iy]
+                            phi_dot[i] = v[iyr]
+                            pitch[i] = pitch_name.get(v[ip], "unknown")
+                            faults = 0
+                            if any(v[flags]):  # the usual Feedback: no fault flag set (`flags` spans them all)
+                                for ix, bit in bits:
+                                    faults |= v[ix] << bit
+                            if faults != node_faults[i]:
+                                self._new_faults(i, faults)
+                            feedback_frames[i] += 1
+                            last_fb[i] = now
+                            if answered[i] < s1:
+                                if t_s1 <= tf:
+                                    answered[i] = s1
+                                else:
+                                    answer(i, tf)
+                        if kind != FEEDBACK:  # the wheels: WheelFeedback, or protocol 2's Feedback
+                            ia0, ia1, ir0, ir1, wheels = extra[1]
+                            for k, slot in wheels:
+                                rho[k] = v[ia1] if slot else v[ia0]
+                                rho_dot[k] = v[ir1] if slot else v[ir0]
+                    else:
+                        self._on_heartbeat(i, v, extra, now, tf)
+                if count >= floor and clock() > deadline:
+                    behind = self._falling_behind(wall, t_last)
+                    break
             else:
-                t_last = tf = self._frame_wall(m, wall)
-                same_clock = self._ts_offset == 0.0
-            fast = rx.get(m.arbitration_id)
-            if (fast is None or traced or m.is_error_frame or m.is_remote_frame
-                    or (m.is_fd and not fd) or m.is_extended_id or not self._on_node_frame(m, fast, now, tf)):
-                self._on_frame(m, now, tf)
-            if count >= floor and clock() > deadline:
                 behind = self._falling_behind(wall, t_last)
-                break
-        else:
-            behind = self._falling_behind(wall, t_last)
+        finally:
+            self.counters["rx_frames"] += decoded
         if not behind:
             self._budget_lag = None
         if t_last is not None and wall - t_last > self.fb_timeout:
@@ -210,68 +269,34 @@ class CanReceiver:
         tf = ts + off
         return tf if tf < wall else wall
 
-    def _on_node_frame(self, m, fast, now, tf) -> bool:
-        """The hot path for this build's Feedback / WheelFeedback / Heartbeat frames (standard data
-        frames): the compiled decoder, no dataclass; the node's state updated in place. Returns False
-        (nothing done) when the frame must take the general path (a length mismatch or a range error
-        is counted and reported there, by the same rules as any other frame)."""
-        kind, i, length, dec, extra = fast
-        data = m.data
-        if m.dlc != length or len(data) != length:
-            return False
-        try:
-            v = dec(data, True)  # bytes or python-can's bytearray: the decoder reads either
-        except fp.ProtocolError:
-            return False
-        self.counters["rx_frames"] += 1
-        if kind == "Feedback":
-            iy, iyr, ip, bits, flags = extra
-            self.phi[i] = v[iy]
-            self.phi_dot[i] = v[iyr]
-            self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
-            faults = 0
-            if any(v[flags]):  # the usual Feedback: no fault flag set (`flags` spans them all)
-                for ix, bit in bits:
-                    faults |= v[ix] << bit
-            if faults != self.node_faults[i]:
-                self._new_faults(i, faults)
-            self.feedback_frames[i] += 1
-            self.last_fb[i] = now
-            self.ledger.answer(i, tf)
-        elif kind == "WheelFeedback":
-            ia0, ia1, ir0, ir1, wheels = extra
-            for k, slot in wheels:
-                self.rho[k] = v[ia1] if slot else v[ia0]
-                self.rho_dot[k] = v[ir1] if slot else v[ir0]
-        elif kind == "FeedbackFD":
-            self._on_feedback_fd(i, v, extra, now, tf)
-        else:
-            ist, ierr, iver = extra
-            code = v[ist]
-            st = self._state_names.get(code)
-            if st is None:
-                st = self._state_names[code] = fp.NodeState(code).name
-            changed = st != self.node_state[i]
-            if changed:
-                self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
-                            {"node": self.node_ids[i], "state": st, "error_code": int(v[ierr])}, force=True)
-                self.node_state[i] = st
-            err = int(v[ierr])
-            if err != self.node_error[i]:
-                if err:
-                    self.error_reports[i] += 1
-                self.node_error[i] = err
-            ver = int(v[iver])
-            if ver != self.node_version[i]:
-                self.node_version[i] = ver
-                changed = True
-            if changed:  # node_bad follows state, version and faults (a fault change updates it where it happens)
-                self._update_bad(i)
-            if tf - self.hb_frame_t[i] > self.hb_gap_s:
-                self.heartbeat_gaps[i] += 1
-            self.hb_frame_t[i] = tf
-            self.last_hb[i] = now
-        return True
+    def _on_heartbeat(self, i: int, v: list, extra: tuple, now: float, tf: float) -> None:
+        """Node i's Heartbeat (decoded values `v`, positions `extra`): state, error code, protocol version and
+        the heartbeat gap."""
+        ist, ierr, iver = extra
+        code = v[ist]
+        st = self._state_names.get(code)
+        if st is None:
+            st = self._state_names[code] = fp.NodeState(code).name
+        changed = st != self.node_state[i]
+        if changed:
+            self._event(now, f"node{self.node_ids[i]}_state", f"node {self.node_ids[i]}: {self.node_state[i]} -> {st}",
+                        {"node": self.node_ids[i], "state": st, "error_code": int(v[ierr])}, force=True)
+            self.node_state[i] = st
+        err = int(v[ierr])
+        if err != self.node_error[i]:
+            if err:
+                self.error_reports[i] += 1
+            self.node_error[i] = err
+        ver = int(v[iver])
+        if ver != self.node_version[i]:
+            self.node_version[i] = ver
+            changed = True
+        if changed:  # node_bad follows state, version and faults (a fault change updates it where it happens)
+            self._update_bad(i)
+        if tf - self.hb_frame_t[i] > self.hb_gap_s:
+            self.heartbeat_gaps[i] += 1
+        self.hb_frame_t[i] = tf
+        self.last_hb[i] = now
 
     def _new_faults(self, i: int, faults: int) -> None:
         """Node i's Feedback reports fault bits `faults` (other than its last): a raised bit is a fault report."""
@@ -279,25 +304,6 @@ class CanReceiver:
             self.fault_reports[i] += 1
         self.node_faults[i] = fp.Fault(faults)
         self._update_bad(i)
-
-    def _on_feedback_fd(self, i: int, v: list, extra: tuple, now: float, tf: float) -> None:
-        """Protocol 2 Feedback (decoded values `v`): joint, faults and wheels of node i."""
-        iy, iyr, ip, bits, ia0, ia1, ir0, ir1, wheels, flags = extra
-        self.phi[i] = v[iy]
-        self.phi_dot[i] = v[iyr]
-        self.pitch[i] = _PITCH_NAME.get(v[ip], "unknown")
-        faults = 0
-        if any(v[flags]):
-            for ix, bit in bits:
-                faults |= v[ix] << bit
-        if faults != self.node_faults[i]:
-            self._new_faults(i, faults)
-        for k, slot in wheels:
-            self.rho[k] = v[ia1] if slot else v[ia0]
-            self.rho_dot[k] = v[ir1] if slot else v[ir0]
-        self.feedback_frames[i] += 1
-        self.last_fb[i] = now
-        self.ledger.answer(i, tf)
 
     def _take_feedback(self, i: int, msg, now: float, tf) -> None:
         """Node i's yaw, pitch and faults from a decoded Feedback (either protocol)."""

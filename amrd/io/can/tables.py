@@ -12,6 +12,11 @@ import firmware_protocol as fp
 from firmware_protocol.layout import FAULT_BITS
 
 
+#: the receive table's message kinds (rx: id -> (kind, ...)): classic Feedback, classic WheelFeedback,
+#: protocol 2's Feedback (joint and wheels in one frame), Heartbeat
+FEEDBACK, WHEELS, FEEDBACK_WHEELS, HEARTBEAT = 0, 1, 2, 3
+
+
 def _flags(bits) -> slice:
     """The decoded values from the first fault flag to the last (all zero: no fault flag set; otherwise the
     faults are assembled bit by bit)."""
@@ -19,11 +24,32 @@ def _flags(bits) -> slice:
     return slice(min(ix), max(ix) + 1)
 
 
+def _joint(ix: dict) -> tuple:
+    """A Feedback's joint positions: (Yaw, YawRate, Pitch, ((fault flag, bit), ...), the flags' slice)."""
+    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
+    return ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, _flags(bits)
+
+
+def _wheels(ix: dict, wheels: list) -> tuple:
+    """A wheel frame's positions and the build's wheels on it: (WheelAngle0, WheelAngle1, WheelRate0,
+    WheelRate1, ((wheel k, slot), ...))."""
+    return ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"], tuple(wheels)
+
+
+def _heartbeat(ix: dict) -> tuple:
+    return ix["State"], ix["ErrorCode"], ix["ProtocolVersion"]
+
+
 class FastTables:
     """Encode / decode tables of one build. `tx_cmd`: per node (id, encoder) or None (general path;
     None as a whole on protocol 2); `tx_sync`, `tx_high`: (id, encoder) (tx_high None when no node id
     is above 8 or on protocol 1); `slot`: per node (0 SyncCommand / 1 CommandHigh, its signal names)
-    or None; `rx`: id -> (kind, i, length, decoder, extra); `other_nodes`: id -> (kind, length)."""
+    or None; `rx`: id -> (kind, i, length, decoder, extra); `other_nodes`: id -> (kind, length).
+
+    `rx`'s kind is FEEDBACK / WHEELS / FEEDBACK_WHEELS / HEARTBEAT; its `extra` holds the decoded values'
+    positions: for the Feedback kinds (joint, wheels) with joint = (Yaw, YawRate, Pitch, ((fault flag, bit),
+    ...), the slice of the fault flags) or None and wheels = (WheelAngle0, WheelAngle1, WheelRate0, WheelRate1,
+    ((wheel k, slot), ...)) or None; for HEARTBEAT (State, ErrorCode, ProtocolVersion)."""
 
     def __init__(self, proto, fd: bool, node_ids: list, wheel_slots: list, n: int):
         node_index = {nid: i for i, nid in enumerate(node_ids)}
@@ -69,13 +95,9 @@ class FastTables:
                     continue
                 _, _, length, ix, dec = p.fast_decoder(fid)
                 if kind == "Feedback":
-                    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
-                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, ix["WheelAngle0"], ix["WheelAngle1"],
-                             ix["WheelRate0"], ix["WheelRate1"], tuple(wheels_of[i]), _flags(bits))
-                    kind = "FeedbackFD"
+                    self.rx[fid] = (FEEDBACK_WHEELS, i, length, dec, (_joint(ix), _wheels(ix, wheels_of[i])))
                 else:
-                    extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
-                self.rx[fid] = (kind, i, length, dec, extra)
+                    self.rx[fid] = (HEARTBEAT, i, length, dec, _heartbeat(ix))
         self.other_nodes = {}
         for nid in range(1, p.MAX_NODES + 1):
             if nid in node_index:
@@ -110,14 +132,11 @@ class FastTables:
                     continue
                 k2, node, length, ix, dec = fp.fast_decoder(fid)
                 if kind == "Feedback":
-                    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
-                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, _flags(bits))
+                    self.rx[fid] = (FEEDBACK, i, length, dec, (_joint(ix), None))
                 elif kind == "WheelFeedback":
-                    extra = (ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"],
-                             tuple(wheels_of[i]))
+                    self.rx[fid] = (WHEELS, i, length, dec, (None, _wheels(ix, wheels_of[i])))
                 else:
-                    extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
-                self.rx[fid] = (kind, i, length, dec, extra)
+                    self.rx[fid] = (HEARTBEAT, i, length, dec, _heartbeat(ix))
         # node frames of node ids not in this build (another robot's nodes, a flood): id -> (kind, length),
         # counted as foreign without decoding
         self.other_nodes = {}
