@@ -157,7 +157,6 @@ class CanReceiver:
         phi, phi_dot, rho, rho_dot = self.phi, self.phi_dot, self.rho, self.rho_dot
         pitch, node_faults, feedback_frames, last_fb = self.pitch, self.node_faults, self.feedback_frames, self.last_fb
         pitch_name = _PITCH_NAME
-        protocol_error = fp.ProtocolError
         # the answered-Sync mark (SyncLedger.answer's usual case, inline): a Feedback stamped after the last
         # Sync answers it; anything else asks the ledger
         led = self.ledger
@@ -189,24 +188,21 @@ class CanReceiver:
                     kind, i, length, dec, extra = fast
                     data = m.data
                     if m.dlc == length and len(data) == length:
-                        try:
-                            v = dec(data, True)  # bytes or python-can's bytearray: the decoder reads either
-                        except protocol_error:
-                            pass  # a range error: counted and reported by the general path
+                        v = dec(data)  # bytes or python-can's bytearray; None: out of range (the general path reports it)
                 if v is None:
                     self._on_frame(m, now, tf)
                 else:
                     decoded += 1
                     if kind != HEARTBEAT:  # Feedback (either protocol) / WheelFeedback
-                        if kind != WHEELS:
-                            iy, iyr, ip, bits, flags = extra[0]
-                            phi[i] = v[iy]
-                            phi_dot[i] = v[iyr]
-                            pitch[i] = pitch_name.get(v[ip], "unknown")
+                        if kind != WHEELS:  # the joint: (Yaw, YawRate, Pitch, fault-flag word)
+                            phi[i] = v[0]
+                            phi_dot[i] = v[1]
+                            pitch[i] = pitch_name.get(v[2], "unknown")
                             faults = 0
-                            if any(v[flags]):  # the usual Feedback: no fault flag set (`flags` spans them all)
-                                for ix, bit in bits:
-                                    faults |= v[ix] << bit
+                            w = v[3]
+                            if w:  # the usual Feedback: no fault flag set
+                                for k, bit in extra[0]:
+                                    faults |= ((w >> k) & 1) << bit
                             if faults != node_faults[i]:
                                 self._new_faults(i, faults)
                             feedback_frames[i] += 1
@@ -217,10 +213,10 @@ class CanReceiver:
                                 else:
                                     answer(i, tf)
                         if kind != FEEDBACK:  # the wheels: WheelFeedback, or protocol 2's Feedback
-                            ia0, ia1, ir0, ir1, wheels = extra[1]
-                            for k, slot in wheels:
-                                rho[k] = v[ia1] if slot else v[ia0]
-                                rho_dot[k] = v[ir1] if slot else v[ir0]
+                            o = extra[1]
+                            for k, slot in extra[2]:
+                                rho[k] = v[o + 1] if slot else v[o]
+                                rho_dot[k] = v[o + 3] if slot else v[o + 2]
                     else:
                         self._on_heartbeat(i, v, extra, now, tf)
                 if count >= floor and clock() > deadline:

@@ -9,7 +9,8 @@ other node ids (counted as foreign without decoding). Built once; nothing here c
 from __future__ import annotations
 
 import firmware_protocol as fp
-from firmware_protocol.layout import FAULT_BITS
+
+from amrd.io.can.rxcodec import JOINT, fault_bits, lean_decoder
 
 
 #: the receive table's message kinds (rx: id -> (kind, ...)): classic Feedback, classic WheelFeedback,
@@ -17,27 +18,9 @@ from firmware_protocol.layout import FAULT_BITS
 FEEDBACK, WHEELS, FEEDBACK_WHEELS, HEARTBEAT = 0, 1, 2, 3
 
 
-def _flags(bits) -> slice:
-    """The decoded values from the first fault flag to the last (all zero: no fault flag set; otherwise the
-    faults are assembled bit by bit)."""
-    ix = [i for i, _ in bits]
-    return slice(min(ix), max(ix) + 1)
-
-
-def _joint(ix: dict) -> tuple:
-    """A Feedback's joint positions: (Yaw, YawRate, Pitch, ((fault flag, bit), ...), the flags' slice)."""
-    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
-    return ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, _flags(bits)
-
-
-def _wheels(ix: dict, wheels: list) -> tuple:
-    """A wheel frame's positions and the build's wheels on it: (WheelAngle0, WheelAngle1, WheelRate0,
-    WheelRate1, ((wheel k, slot), ...))."""
-    return ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"], tuple(wheels)
-
-
-def _heartbeat(ix: dict) -> tuple:
-    return ix["State"], ix["ErrorCode"], ix["ProtocolVersion"]
+#: a Heartbeat's values in its lean decoder's output (amrd.io.can.rxcodec.HEARTBEAT): State, ErrorCode, ProtocolVersion
+_HB = (0, 1, 2)
+_P1 = fp.protocol(1)
 
 
 class FastTables:
@@ -46,10 +29,10 @@ class FastTables:
     is above 8 or on protocol 1); `slot`: per node (0 SyncCommand / 1 CommandHigh, its signal names)
     or None; `rx`: id -> (kind, i, length, decoder, extra); `other_nodes`: id -> (kind, length).
 
-    `rx`'s kind is FEEDBACK / WHEELS / FEEDBACK_WHEELS / HEARTBEAT; its `extra` holds the decoded values'
-    positions: for the Feedback kinds (joint, wheels) with joint = (Yaw, YawRate, Pitch, ((fault flag, bit),
-    ...), the slice of the fault flags) or None and wheels = (WheelAngle0, WheelAngle1, WheelRate0, WheelRate1,
-    ((wheel k, slot), ...)) or None; for HEARTBEAT (State, ErrorCode, ProtocolVersion)."""
+    `rx`'s kind is FEEDBACK / WHEELS / FEEDBACK_WHEELS / HEARTBEAT, its decoder the frame's lean decoder
+    (amrd.io.can.rxcodec: payload -> the values the link keeps, None out of range), its `extra` for the Feedback
+    kinds ((bit in the fault-flag word, Fault bit), ...), the position of the wheel values in the decoder's
+    output (None: no wheels), ((wheel k, slot), ...); for HEARTBEAT the positions of (State, ErrorCode, ProtocolVersion)."""
 
     def __init__(self, proto, fd: bool, node_ids: list, wheel_slots: list, n: int):
         node_index = {nid: i for i, nid in enumerate(node_ids)}
@@ -93,11 +76,12 @@ class FastTables:
                     fid = p.frame_id(kind, nid)
                 except fp.ProtocolError:
                     continue
-                _, _, length, ix, dec = p.fast_decoder(fid)
+                length = p.fast_decoder(fid)[2]
                 if kind == "Feedback":
-                    self.rx[fid] = (FEEDBACK_WHEELS, i, length, dec, (_joint(ix), _wheels(ix, wheels_of[i])))
+                    self.rx[fid] = (FEEDBACK_WHEELS, i, length, lean_decoder(p, fid, "FeedbackWheels"),
+                                    (fault_bits(p, fid), len(JOINT) + 1, tuple(wheels_of[i])))
                 else:
-                    self.rx[fid] = (HEARTBEAT, i, length, dec, _heartbeat(ix))
+                    self.rx[fid] = (HEARTBEAT, i, length, lean_decoder(p, fid, "Heartbeat"), _HB)
         self.other_nodes = {}
         for nid in range(1, p.MAX_NODES + 1):
             if nid in node_index:
@@ -130,13 +114,13 @@ class FastTables:
                     fid = fp.frame_id(kind, nid)
                 except fp.ProtocolError:
                     continue
-                k2, node, length, ix, dec = fp.fast_decoder(fid)
+                length = fp.fast_decoder(fid)[2]
                 if kind == "Feedback":
-                    self.rx[fid] = (FEEDBACK, i, length, dec, (_joint(ix), None))
+                    self.rx[fid] = (FEEDBACK, i, length, lean_decoder(_P1, fid, kind), (fault_bits(_P1, fid), None, ()))
                 elif kind == "WheelFeedback":
-                    self.rx[fid] = (WHEELS, i, length, dec, (None, _wheels(ix, wheels_of[i])))
+                    self.rx[fid] = (WHEELS, i, length, lean_decoder(_P1, fid, kind), ((), 0, tuple(wheels_of[i])))
                 else:
-                    self.rx[fid] = (HEARTBEAT, i, length, dec, _heartbeat(ix))
+                    self.rx[fid] = (HEARTBEAT, i, length, lean_decoder(_P1, fid, kind), _HB)
         # node frames of node ids not in this build (another robot's nodes, a flood): id -> (kind, length),
         # counted as foreign without decoding
         self.other_nodes = {}
