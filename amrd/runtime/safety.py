@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amrd.control.inputs import wrap
 
 
 @dataclass
@@ -28,6 +27,11 @@ class PoseVerdict:
     kind: str = ""  # why not fresh: "no_stamp" | "stale_stamp" | "future_stamp" | "seq_repeat"
     age_s: float = 0.0  # wall - stamp at the check (the capture's age; negative within the skew allowance)
     seq_reset: bool = False  # accepted although seq went backwards (a mocap restart)
+
+
+def _wrap(a: float) -> float:
+    """amrd.control.inputs.wrap of one float, without numpy (the same operations: the same value)."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
 class PoseGuard:
@@ -41,6 +45,7 @@ class PoseGuard:
         self.timeout_s = timeout_s
         self.clock_skew_s = clock_skew_s
         self.last_w: np.ndarray | None = None
+        self._last_xyz: list | None = None  # last_w as floats (the jump check's reference)
         self.last_seq: int | None = None
         self.last_t: float | None = None  # clock time of the last accepted sample's capture
 
@@ -68,12 +73,19 @@ class PoseGuard:
         return PoseVerdict(True, age_s=age, seq_reset=reset)
 
     def check(self, w) -> PoseVerdict:
-        w = np.asarray(w, dtype=float)
-        if w.shape != (3,) or not np.isfinite(w).all():
-            return PoseVerdict(False, f"non-finite pose {w.tolist()}")
-        if self.last_w is not None:
-            d = math.hypot(w[0] - self.last_w[0], w[1] - self.last_w[1])
-            a = abs(float(wrap(w[2] - self.last_w[2])))
+        if type(w) in (list, tuple) and len(w) == 3 and all(type(x) is float or type(x) is int for x in w):
+            xyz = [float(x) for x in w]  # a pose of three plain numbers (the mocap's JSON): no numpy per sample
+            if not all(map(math.isfinite, xyz)):
+                return PoseVerdict(False, f"non-finite pose {xyz}")
+        else:
+            w = np.asarray(w, dtype=float)
+            if w.shape != (3,) or not np.isfinite(w).all():
+                return PoseVerdict(False, f"non-finite pose {w.tolist()}")
+            xyz = w.tolist()
+        last = self._last_xyz
+        if last is not None:
+            d = math.hypot(xyz[0] - last[0], xyz[1] - last[1])
+            a = abs(_wrap(xyz[2] - last[2]))
             if d > self.max_jump_m:
                 return PoseVerdict(False, f"pose jump {d:.3f} m > {self.max_jump_m} m")
             if a > self.max_jump_rad:
@@ -83,6 +95,7 @@ class PoseGuard:
     def accept(self, w, now: float, seq: int | None = None, age_s: float = 0.0) -> None:
         """Take the sample: its capture happened age_s (>= 0) before clock time `now`."""
         self.last_w = np.asarray(w, dtype=float).copy()
+        self._last_xyz = self.last_w.tolist()
         self.last_t = now - max(0.0, age_s)
         if seq is not None:
             self.last_seq = seq
@@ -90,10 +103,12 @@ class PoseGuard:
     def anchor(self, w) -> None:
         """The reference of the jump check, without touching freshness (at start)."""
         self.last_w = np.asarray(w, dtype=float).copy()
+        self._last_xyz = self.last_w.tolist()
 
     def rebase(self) -> None:
         """Forget the last sample (after reset/start, a new first sample is accepted as is)."""
         self.last_w = None
+        self._last_xyz = None
 
     def age(self, now: float) -> float:
         return math.inf if self.last_t is None else max(0.0, now - self.last_t)
