@@ -50,7 +50,7 @@ suffix (amrd.build.config.TRACE_SUFFIXES: .asc, .blf, .csv, .log = candump, .trc
 received frame is logged. A trace that cannot be created refuses open() (CanSetupError).
 
 The rooms: amrd/io/can/setup.py (opening the bus, CanSetupError), can_trace.py (the trace writer),
-can_tables.py (compiled encoders / decoders), fastrx.py (how read() takes a frame from a bus: the fast
+can_tables.py (compiled encoders / decoders; rxcodec.py: the receive path's lean decoders), fastrx.py (how read() takes a frame from a bus: the fast
 reader chosen once per bus), can_setpoints.py (the one path of values between the
 controller and the nodes: clamp, calibration, node slots out; calibration back), can_rx.py (the drain, frame times, decoding, answered
 Syncs), can_tx.py (write(), sends), can_guard.py (foreign master, own echoes, send accounting, fault

@@ -3,8 +3,9 @@
 Owns: the drain (every frame waiting, taken through the bus's reader, amrd/io/can/fastrx.py; bounded
 by the wall-time budget `can.rx_budget` x the period after min_rx_per_read frames; a backlog after a
 host stall that the drain works off vs a flood it cannot keep up with: can_rx_overload), frame timestamps -> the host's wall clock, the hot path for
-this build's node frames (compiled decoders, state updated in place), the general path for every
-other frame (error frames / bus-off, unknown, short, foreign, host frames), and the answered-Sync
+this build's node frames (inline in the drain: the table's lean decoder, amrd/io/can/rxcodec.py, state
+updated in place; the same meaning as the general path, tests/unit/amrd/test_can_rx_equivalence.py), the
+general path for every other frame (error frames / bus-off, unknown, short, foreign, host frames), and the answered-Sync
 bookkeeping that makes feedback freshness a count of Syncs (see amrd/io/can/link.py).
 
 CanReceiver holds what the nodes last reported (raw joint and wheel values, pitch, state, faults, version,

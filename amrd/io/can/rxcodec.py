@@ -194,6 +194,15 @@ def _reference(proto, frame_id: int, kind: str):
 
 
 @functools.lru_cache(maxsize=None)
+def _compiled(src: str, fmt: str):
+    """The function of a lean decoder's source: one for every frame of the same layout (every node's Feedback
+    shares one: one code object for the drain to run, whatever the node)."""
+    env = {"_unpack": struct.Struct(fmt).unpack_from}
+    exec(src, env)  # noqa: S102 - generated from the protocol's DBC, as firmware_protocol's own decoders
+    return env["dec"]
+
+
+@functools.lru_cache(maxsize=None)
 def lean_decoder(proto, frame_id: int, kind: str):
     """(One per protocol, id and kind, built at the first call.) dec(data) -> the values of `kind` ("Feedback", "WheelFeedback", "FeedbackWheels": protocol 2's Feedback,
     "Heartbeat") of a payload of the frame's length, or None when a signal is out of the protocol's range."""
@@ -202,10 +211,7 @@ def lean_decoder(proto, frame_id: int, kind: str):
     got = _source(lay, kind)
     if got is None:
         return ref
-    src, st = got
-    env = {"_unpack": st.unpack_from}
-    exec(src, env)  # noqa: S102 - generated from the protocol's DBC, as firmware_protocol's own decoders
-    dec = env["dec"]
+    dec = _compiled(got[0], got[1].format)
     rng = random.Random(frame_id)
     probes = [bytes(lay.length), b"\xff" * lay.length] + [rng.randbytes(lay.length) for _ in range(_PROBES)]
     for data in probes:
