@@ -139,9 +139,10 @@ class CanReceiver:
         the feedback timeout; rx_overload_ticks of them in a row are can_rx_overload.
 
         This build's Feedback / WheelFeedback / Heartbeat (standard data frames of the table's length that
-        decode in range) take the hot path inline: one dict look-up (id -> kind, node slot, length, compiled
-        decoder, signal positions), the compiled decoder, the node's state updated in place, the answered Sync
-        marked; the frames of the read are counted once at its end. Everything else takes `_on_frame`."""
+        decode in range) take the hot path inline: one dict look-up (id -> kind, node slot, length, lean
+        decoder, value positions: amrd.io.can.tables), the lean decoder (amrd.io.can.rxcodec), the node's state
+        updated in place, the answered Sync marked; the frames of the read are counted once at its end.
+        Everything else takes `_on_frame`."""
         if take is None:
             take = functools.partial(bus.recv, 0.0)
         rx_get = self._rx.get
