@@ -9,21 +9,30 @@ other node ids (counted as foreign without decoding). Built once; nothing here c
 from __future__ import annotations
 
 import firmware_protocol as fp
-from firmware_protocol.layout import FAULT_BITS
+
+from amrd.io.can.rxcodec import JOINT, fault_bits, lean_decoder
 
 
-def _flags(bits) -> slice:
-    """The decoded values from the first fault flag to the last (all zero: no fault flag set; otherwise the
-    faults are assembled bit by bit)."""
-    ix = [i for i, _ in bits]
-    return slice(min(ix), max(ix) + 1)
+#: the receive table's message kinds (rx: id -> (kind, ...)): classic Feedback, classic WheelFeedback,
+#: protocol 2's Feedback (joint and wheels in one frame), Heartbeat
+FEEDBACK, WHEELS, FEEDBACK_WHEELS, HEARTBEAT = 0, 1, 2, 3
+
+
+#: a Heartbeat's values in its lean decoder's output (amrd.io.can.rxcodec.HEARTBEAT): State, ErrorCode, ProtocolVersion
+_HB = (0, 1, 2)
+_P1 = fp.protocol(1)
 
 
 class FastTables:
     """Encode / decode tables of one build. `tx_cmd`: per node (id, encoder) or None (general path;
     None as a whole on protocol 2); `tx_sync`, `tx_high`: (id, encoder) (tx_high None when no node id
     is above 8 or on protocol 1); `slot`: per node (0 SyncCommand / 1 CommandHigh, its signal names)
-    or None; `rx`: id -> (kind, i, length, decoder, extra); `other_nodes`: id -> (kind, length)."""
+    or None; `rx`: id -> (kind, i, length, decoder, extra); `other_nodes`: id -> (kind, length).
+
+    `rx`'s kind is FEEDBACK / WHEELS / FEEDBACK_WHEELS / HEARTBEAT, its decoder the frame's lean decoder
+    (amrd.io.can.rxcodec: payload -> the values the link keeps, None out of range), its `extra` for the Feedback
+    kinds ((bit in the fault-flag word, Fault bit), ...), the position of the wheel values in the decoder's
+    output (None: no wheels), ((wheel k, slot), ...); for HEARTBEAT the positions of (State, ErrorCode, ProtocolVersion)."""
 
     def __init__(self, proto, fd: bool, node_ids: list, wheel_slots: list, n: int):
         node_index = {nid: i for i, nid in enumerate(node_ids)}
@@ -67,15 +76,12 @@ class FastTables:
                     fid = p.frame_id(kind, nid)
                 except fp.ProtocolError:
                     continue
-                _, _, length, ix, dec = p.fast_decoder(fid)
+                length = p.fast_decoder(fid)[2]
                 if kind == "Feedback":
-                    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
-                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, ix["WheelAngle0"], ix["WheelAngle1"],
-                             ix["WheelRate0"], ix["WheelRate1"], tuple(wheels_of[i]), _flags(bits))
-                    kind = "FeedbackFD"
+                    self.rx[fid] = (FEEDBACK_WHEELS, i, length, lean_decoder(p, fid, "FeedbackWheels"),
+                                    (fault_bits(p, fid), len(JOINT) + 1, tuple(wheels_of[i])))
                 else:
-                    extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
-                self.rx[fid] = (kind, i, length, dec, extra)
+                    self.rx[fid] = (HEARTBEAT, i, length, lean_decoder(p, fid, "Heartbeat"), _HB)
         self.other_nodes = {}
         for nid in range(1, p.MAX_NODES + 1):
             if nid in node_index:
@@ -108,16 +114,13 @@ class FastTables:
                     fid = fp.frame_id(kind, nid)
                 except fp.ProtocolError:
                     continue
-                k2, node, length, ix, dec = fp.fast_decoder(fid)
+                length = fp.fast_decoder(fid)[2]
                 if kind == "Feedback":
-                    bits = tuple((ix[name], bit) for name, bit in FAULT_BITS)
-                    extra = (ix["Yaw"], ix["YawRate"], ix["Pitch"], bits, _flags(bits))
+                    self.rx[fid] = (FEEDBACK, i, length, lean_decoder(_P1, fid, kind), (fault_bits(_P1, fid), None, ()))
                 elif kind == "WheelFeedback":
-                    extra = (ix["WheelAngle0"], ix["WheelAngle1"], ix["WheelRate0"], ix["WheelRate1"],
-                             tuple(wheels_of[i]))
+                    self.rx[fid] = (WHEELS, i, length, lean_decoder(_P1, fid, kind), ((), 0, tuple(wheels_of[i])))
                 else:
-                    extra = (ix["State"], ix["ErrorCode"], ix["ProtocolVersion"])
-                self.rx[fid] = (kind, i, length, dec, extra)
+                    self.rx[fid] = (HEARTBEAT, i, length, lean_decoder(_P1, fid, kind), _HB)
         # node frames of node ids not in this build (another robot's nodes, a flood): id -> (kind, length),
         # counted as foreign without decoding
         self.other_nodes = {}
