@@ -12,7 +12,8 @@ A record: the sender's `time.time()` when it sent the frame (the receiver's `msg
 measured on the receiving side include the hop between the processes), the arbitration id, flags (error /
 extended / remote / FD / bit-rate switch), the data length and up to 64 data bytes.
 
-`SocketBus.recv_nowait()` is the CAN link's fast receive path (amrd.io.can.fastrx): one non-blocking read,
+`SocketBus.send_raw()` is the CAN link's fast send path (amrd.io.can.fasttx: the record of a standard-id data
+frame without a can.Message) and `SocketBus.recv_nowait()` its fast receive path (amrd.io.can.fastrx): one non-blocking read,
 no poll, and a light amrd.io.can.fastrx.RxFrame for a plain standard-id data frame (classic or FD; a
 can.Message, as recv gives, for the rest).
 """
@@ -113,7 +114,15 @@ class SocketBus(can.BusABC):
         return unpack(rec)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        rec = pack(msg, time.time())
+        self._send_record(pack(msg, time.time()), timeout)
+
+    def send_raw(self, arbitration_id: int, data: bytes, is_fd: bool = False, bitrate_switch: bool = False) -> None:
+        """A standard-id data frame without a can.Message (the CAN link's fast send path, amrd.io.can.fasttx): the
+        record send(Message(...), timeout=0.0) writes, with its errors."""
+        flags = (_FD if is_fd else 0) | (_BRS if bitrate_switch else 0)
+        self._send_record(_HDR.pack(time.time(), arbitration_id, flags, len(data)) + data, 0.0)
+
+    def _send_record(self, rec: bytes, timeout: float | None) -> None:
         try:
             self.sock.send(rec, socket.MSG_DONTWAIT)
         except BlockingIOError:

@@ -6,7 +6,8 @@ merging the buses (round-robin, so a flooded bus does not starve the others; bou
 buses' file descriptors where every bus has one, else a poll every POLL_S), `msg.channel` = the bus a
 frame came on, and the own echoes of a bus that returns its own frames (dropped here, per bus: one frame
 sent on two buses comes back twice, which the link's single echo record could not match). Send errors
-name the channel. recv_nowait() is the same round-robin through each bus's fast reader (amrd.io.can.fastrx,
+name the channel. send_raw() is send() through each bus's transmitter (amrd.io.can.fasttx: no can.Message
+where the bus has a faster way), the CAN link's send path. recv_nowait() is the same round-robin through each bus's fast reader (amrd.io.can.fastrx,
 chosen once per bus), the CAN link's receive path. Nothing above changes:
 CanLink takes a MultiBus as it takes any python-can bus (amrd/io/can/setup.open_bus returns one when the
 build has `can.buses`); its guards (foreign master, bus-off, tx failures, rx overload, the trace) see every
@@ -23,6 +24,7 @@ import can
 
 from amrd.io.can.bus import bus_may_echo, one_line
 from amrd.io.can.fastrx import reader
+from amrd.io.can.fasttx import transmitter
 
 #: the wait between two polls of buses without a file descriptor (python-can's virtual bus)
 POLL_S = 0.001
@@ -45,6 +47,7 @@ class MultiBus(can.BusABC):
         self._echo = [collections.deque(maxlen=ECHO_MEMORY) if bus_may_echo(b) else None for b in self.buses]
         self._next = 0  # the bus recv() looks at first (round-robin)
         self._takes = None  # per bus, its fast reader (amrd.io.can.fastrx; chosen at the first recv_nowait)
+        self._sends = None  # per bus, its transmitter (amrd.io.can.fasttx; chosen at the first send_raw)
         self.own_echo_frames = 0
         self.tx_errors = dict.fromkeys(self.names, 0)
         if fd:
@@ -59,14 +62,27 @@ class MultiBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """On every bus of the frame's route; every bus is tried, then CanOperationError naming the
         channels that failed (or that no bus carries the frame's node)."""
-        route = self.router.route(msg.arbitration_id)
+        buses = self.buses
+        self._on_route(msg.arbitration_id, msg.data, lambda i: buses[i].send(msg, timeout))
+
+    def send_raw(self, arbitration_id: int, data: bytes, is_fd: bool = False, bitrate_switch: bool = False) -> None:
+        """send() of a standard-id data frame without a can.Message (the CAN link's fast send path): each bus's
+        own transmitter (amrd.io.can.fasttx, chosen once per bus), the same routing, echo record and errors."""
+        sends = self._sends
+        if sends is None:
+            sends = self._sends = tuple(transmitter(b) for b in self.buses)
+        self._on_route(arbitration_id, data, lambda i: sends[i](arbitration_id, data, is_fd, bitrate_switch))
+
+    def _on_route(self, arb: int, data, send_on) -> None:
+        """`send_on(i)` for every bus i of the route of id `arb`, the echo of each bus that may return it noted."""
+        route = self.router.route(arb)
         if not route:
             raise can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node frame "
-                                        f"0x{msg.arbitration_id:03X} is for")
+                                        f"0x{arb:03X} is for")
         failed = None
         for i in route:
             try:
-                self.buses[i].send(msg, timeout)
+                send_on(i)
             except Exception as e:
                 name = self.names[i]
                 self.tx_errors[name] += 1
@@ -74,7 +90,7 @@ class MultiBus(can.BusABC):
                 continue
             echo = self._echo[i]
             if echo is not None:
-                echo.append((msg.arbitration_id, bytes(msg.data)))
+                echo.append((arb, bytes(data)))
         if failed:
             raise can.CanOperationError(f"send failed on {failed}")
 

@@ -15,7 +15,6 @@ pipeline is segment i, whatever its id.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,18 +22,21 @@ import numpy as np
 
 @dataclass(frozen=True)
 class NodeSetpoints:
-    """One tick's raw set-points, per node in axis order: yaw (n,), wheels (n,) pairs (slot 0, slot 1),
-    lift (n,), and the common enable."""
+    """One tick's raw set-points, per node in axis order (numpy arrays, read-only by convention): yaw (n,),
+    wheels (n, 2) (slot 0, slot 1; a slot without a wheel 0), lift (n,) bool, and the common enable."""
 
-    yaw: list
-    wheels: list
-    lift: list
+    yaw: np.ndarray
+    wheels: np.ndarray
+    lift: np.ndarray
     enable: bool
 
 
 class SetPointPipeline:
     """`cal`: amrd.build.calibration.Calibration; `wheel_slots`: wheel k -> (axis, slot); `yaw_range` /
-    `wheel_range`: the protocol's DBC ranges of a node's yaw-rate and wheel-rate set-point."""
+    `wheel_range`: the protocol's DBC ranges of a node's yaw-rate and wheel-rate set-point.
+
+    command() is a handful of array operations for all nodes at once (no per-node Python): the frame packer
+    (amrd.io.can.txframes) takes the arrays as they are."""
 
     def __init__(self, cal, wheel_slots, n: int, yaw_range: tuple, wheel_range: tuple):
         self.cal = cal
@@ -43,6 +45,8 @@ class SetPointPipeline:
         self.n = n
         self.yaw_range = (float(yaw_range[0]), float(yaw_range[1]))
         self.wheel_range = (float(wheel_range[0]), float(wheel_range[1]))
+        # wheel k -> its flat index in the (n, 2) slot array
+        self._flat = np.array([2 * j + slot for j, slot in self.wheel_slots], dtype=np.intp)
 
     @classmethod
     def for_protocol(cls, proto, cal, wheel_slots, n: int) -> SetPointPipeline:
@@ -51,21 +55,21 @@ class SetPointPipeline:
         return cls(cal, wheel_slots, n, proto.signal_range(kind, "YawRate"), proto.signal_range(kind, "WheelRate0"))
 
     def command(self, cmd) -> NodeSetpoints:
-        """The calibrated command -> the raw, clamped set-points of every node."""
+        """The calibrated command -> the raw, clamped set-points of every node (a non-finite value -> 0)."""
         yaw_rate = np.asarray(cmd.yaw_rate, dtype=float)
         wheel_rate = np.asarray(cmd.wheel_rate, dtype=float)
         if self.active:
             yaw_rate = self.cal.yaw_rate_cmd(yaw_rate)
             wheel_rate = self.cal.wheel_cmd(wheel_rate)
-        wlo, whi = self.wheel_range
-        wheels = [[0.0, 0.0] for _ in range(self.n)]
-        slots = self.wheel_slots
-        for k, r in enumerate(wheel_rate.tolist()):
-            j, slot = slots[k]
-            wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
         ylo, yhi = self.yaw_range
-        yaw = [(ylo if y < ylo else yhi if y > yhi else y) if math.isfinite(y) else 0.0 for y in yaw_rate.tolist()]
-        return NodeSetpoints(yaw, wheels, np.asarray(cmd.lift, dtype=bool).tolist(), bool(cmd.enable))
+        wlo, whi = self.wheel_range
+        yaw = np.clip(yaw_rate, ylo, yhi)  # NaN stays NaN, +-inf clamps: both zeroed unless finite
+        yaw[~np.isfinite(yaw_rate)] = 0.0
+        wheels = np.zeros(2 * self.n)
+        w = np.clip(wheel_rate, wlo, whi)
+        w[~np.isfinite(wheel_rate)] = 0.0
+        wheels[self._flat] = w
+        return NodeSetpoints(yaw, wheels.reshape(self.n, 2), np.asarray(cmd.lift, dtype=bool), bool(cmd.enable))
 
     def reading(self, phi, phi_dot, rho, rho_dot) -> tuple:
         """Raw (n,) joint and (n_w,) wheel values -> calibrated copies (phi, phi_dot, rho, rho_dot)."""

@@ -2,10 +2,13 @@
 
 Owns: write() (protocol 1: one Command per node in axis order, then one Sync; protocol 2, CAN FD:
 CommandHigh when a node id is above 8, then one SyncCommand carrying the Sync and the set-points; both
-encode the set-points of amrd.io.can.setpoints.SetPointPipeline: clamped, calibrated, in node slots),
-the per-node Command counters, and send() (a failed send is counted, never raised:
-amrd.io.can.guard.TxAccount). What it shares with the receive half is passed in: the Sync ledger (each
-Sync's send time), the event sink, the own-echo record (amrd.io.can.guard.ForeignWatch) and the trace.
+encode the set-points of amrd.io.can.setpoints.SetPointPipeline: clamped, calibrated, in node slots, packed
+for every frame of the tick at once by amrd.io.can.txframes.TickFrames), the per-node Command counters, and
+send() (a failed send is counted, never raised: amrd.io.can.guard.TxAccount). How a frame goes on the bus is
+chosen once per bus (amrd.io.can.fasttx.transmitter: the bus's send_raw, SocketCAN's raw socket, else
+python-can's send); while a trace is written every frame is a python-can Message sent by bus.send and logged.
+What it shares with the receive half is passed in: the Sync ledger (each Sync's send time), the event sink,
+the own-echo record (amrd.io.can.guard.ForeignWatch) and the trace.
 """
 from __future__ import annotations
 
@@ -13,14 +16,17 @@ import time
 
 import can
 import firmware_protocol as fp
+import numpy as np
 
 from amrd.runtime.ports import ActuatorCommand
+from amrd.io.can.fasttx import transmitter
 from amrd.io.can.guard import ForeignWatch, TxAccount
-from amrd.io.can.setpoints import NodeSetpoints, SetPointPipeline
+from amrd.io.can.setpoints import SetPointPipeline
 from amrd.io.can.bus import one_line
 from amrd.io.can.shared import EventSink, SyncLedger
 from amrd.io.can.tables import FastTables
 from amrd.io.can.trace import CanTrace
+from amrd.io.can.txframes import TickFrames
 
 
 class CanSender:
@@ -41,26 +47,24 @@ class CanSender:
         self.foreign = foreign
         self.trace = trace
         self.bus = None
-        self._counter = [0] * self.n
-        self._msgs: dict = {}  # arbitration id -> the can.Message sent on it (send())
-        t = tables
-        self._tx_cmd, self._tx_sync, self._tx_high = t.tx_cmd, t.tx_sync, t.tx_high
-        self._slot, self._idle_sync, self._idle_high = t.slot, t.idle_sync, t.idle_high
+        self._counter = np.zeros(self.n, dtype=np.int64)  # per node, the last Command counter sent (protocol 1)
+        self._tx = self._tx_of = None  # how send() puts a frame on the bus (amrd.io.can.fasttx), of which bus
+        able = [c is not None for c in tables.tx_cmd] if not self.fd else [s is not None for s in tables.slot]
+        self.frames = TickFrames(proto, self.fd, self.node_ids, able)
 
     def send(self, arb: int, data: bytes, now: float) -> bool:
-        traced = self.trace.logger is not None
-        m = None if traced else self._msgs.get(arb)
-        if m is None:  # one can.Message per id, reused: a bus's send() has encoded the frame when it returns
-            # (python-can's contract; its virtual bus deep-copies it), and building one costs more than the send's
-            # own bookkeeping. A trace keeps the Messages it logs: a fresh one each send while tracing.
-            m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=self.fd,
-                            bitrate_switch=self.fd)
-            if not traced:
-                self._msgs[arb] = m
-        m.data = data  # the immutable payload as is (no bytearray copy; a receiver's deepcopy shares it)
-        m.dlc = len(data)
+        bus = self.bus
+        fd = self.fd
+        m = None
         try:
-            self.bus.send(m, timeout=0.0)
+            if self.trace.logger is not None:  # the trace keeps the Messages it logs: a fresh one per send
+                m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=fd, bitrate_switch=fd)
+                m.data = data  # the immutable payload as is (no bytearray copy)
+                bus.send(m, timeout=0.0)
+            else:
+                if self._tx_of is not bus:  # chosen once per bus
+                    self._tx, self._tx_of = transmitter(bus), bus
+                self._tx(arb, data, fd, fd)
         except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
             self.counters["tx_errors"] += 1
             self.txa.consecutive += 1
@@ -75,9 +79,8 @@ class CanSender:
         foreign = self.foreign
         if foreign.echo:
             foreign.sent.append((arb, bytes(data)))
-        trace = self.trace
-        if trace.logger is not None:
-            trace.sent(m)
+        if m is not None:
+            self.trace.sent(m)
         return True
 
     def send_msg(self, msg, now) -> bool:
@@ -90,71 +93,26 @@ class CanSender:
         return self.send(arb, data, now)
 
     def write(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
+        """The tick's frames (TickFrames.order) in wire order; the last one is the Sync / SyncCommand."""
         if self.bus is None:
             return
         sp = self.setpoints.command(cmd)  # clamp + calibration + node slots, the same for both protocols
-        if self.fd:
-            self._write_fd(sp, tick, now)
-        else:
-            self._write_classic(sp, tick, now)
+        c = self._counter
+        c += 1
+        c &= 0xFF
+        payload = self.frames.pack(sp, c, tick)
+        order = self.frames.order
+        last = len(order) - 1
+        send = self.send
+        for k, (arb, a, b) in enumerate(order):
+            if arb is None:  # a node only the general path can try (it counts the encode error)
+                i = a
+                self.send_msg(fp.Command(self.node_ids[i], float(sp.yaw[i]), tuple(sp.wheels[i].tolist()),
+                                         bool(sp.lift[i]), sp.enable, int(c[i])), now)
+            elif k < last:
+                send(arb, payload[a:b], now)
+            else:
+                wall = time.time()  # before the send: every answer to this Sync is stamped later
+                if send(arb, payload[a:b], now):
+                    self.ledger.sent(wall)
         self.txa.mark(now)
-
-    def _write_classic(self, sp: NodeSetpoints, tick: int, now: float) -> None:
-        """Protocol 1: one Command per node in axis order, then the Sync."""
-        yaw, wheels, lift, enable = sp.yaw, sp.wheels, sp.lift, sp.enable
-        counter = self._counter
-        for i in range(self.n):
-            y, (w0, w1) = yaw[i], wheels[i]
-            c = counter[i] = (counter[i] + 1) & 0xFF
-            fast = self._tx_cmd[i]
-            if fast is None:
-                self.send_msg(fp.Command(self.node_ids[i], y, (w0, w1), lift[i], enable, c), now)
-                continue
-            try:
-                data = fast[1](YawRate=y, WheelRate0=w0, WheelRate1=w1, Enable=enable, Lift=lift[i], Counter=c)
-            except fp.ProtocolError as e:
-                self.counters["encode_errors"] += 1
-                self.sink.event(now, "can_encode_error", f"cannot encode Command: {e}")
-                continue
-            self.send(fast[0], data, now)
-        fid, enc = self._tx_sync
-        self._send_sync(fid, enc(Tick=tick & 0xFFFF), now)
-
-    def _write_fd(self, sp: NodeSetpoints, tick: int, now: float) -> None:
-        """Protocol 2: CommandHigh (nodes 9..16, if the build has any), then the SyncCommand (the Sync
-        with nodes 1..8), the set-points in each node's slot."""
-        yaw, wheels, lift, enable = sp.yaw, sp.wheels, sp.lift, sp.enable
-        frames = (dict(self._idle_sync), dict(self._idle_high))
-        for i in range(self.n):
-            s = self._slot[i]
-            if s is None:
-                continue
-            named = frames[s[0]]
-            names = s[1]
-            named[names["YawRate"]] = yaw[i]
-            named[names["WheelRate0"]] = wheels[i][0]
-            named[names["WheelRate1"]] = wheels[i][1]
-            named[names["Enable"]] = enable
-            named[names["Lift"]] = lift[i]
-        t16 = tick & 0xFFFF
-        if self._tx_high is not None:
-            fid, enc = self._tx_high
-            try:
-                self.send(fid, enc(Counter=t16 & 0xFF, **frames[1]), now)
-            except fp.ProtocolError as e:
-                self.counters["encode_errors"] += 1
-                self.sink.event(now, "can_encode_error", f"cannot encode CommandHigh: {e}")
-        fid, enc = self._tx_sync
-        try:
-            data = enc(Tick=t16, **frames[0])
-        except fp.ProtocolError as e:
-            self.counters["encode_errors"] += 1
-            self.sink.event(now, "can_encode_error", f"cannot encode SyncCommand: {e}")
-            return
-        self._send_sync(fid, data, now)
-
-    def _send_sync(self, fid: int, data: bytes, now: float) -> None:
-        """The tick's Sync frame; its send wall time goes into the Sync ring the receive half reads."""
-        wall = time.time()  # before the send: every answer to this Sync is stamped later
-        if self.send(fid, data, now):
-            self.ledger.sent(wall)

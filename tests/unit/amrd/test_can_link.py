@@ -7,6 +7,7 @@ import pytest
 
 import firmware_protocol as fp
 from amrd.io.can.link import CanLink, open_bus
+from amrd.io.can.txframes import TickFrames
 from amrd.runtime.ports import ActuatorCommand
 from amrd.testing.buses import command as cmd, drain, opened_link
 from amrd.testing.lockstep import standin_build as make_build
@@ -155,7 +156,8 @@ def test_fast_paths_match_the_general_codec_path():
     ch = b.can.channel
     buses = [can.Bus(interface="virtual", channel=ch) for _ in range(3)]
     fast, slow = CanLink(b, bus=buses[0]), CanLink(b, bus=buses[1])
-    slow.rx._rx, slow.tx._tx_cmd = {}, [None] * b.n  # every frame through the general path
+    slow.rx._rx = {}  # every frame received through the general path, every Command sent through fp.encode
+    slow.tx.frames = TickFrames(slow.proto, False, slow.node_ids, [False] * b.n)
     peer = buses[2]
     try:
         for lk in (fast, slow):
