@@ -23,20 +23,23 @@ import numpy as np
 @dataclass(frozen=True)
 class NodeSetpoints:
     """One tick's raw set-points, per node in axis order (numpy arrays, read-only by convention): yaw (n,),
-    wheels (n, 2) (slot 0, slot 1; a slot without a wheel 0), lift (n,) bool, and the common enable."""
+    wheels (n, 2) (slot 0, slot 1; a slot without a wheel 0), lift (n,) bool, the common enable, and `flat`:
+    yaw and wheels as one (3n,) vector (yaw of every node, then the wheel slots node by node; yaw and wheels
+    are views of it), what the frame packer reads."""
 
     yaw: np.ndarray
     wheels: np.ndarray
     lift: np.ndarray
     enable: bool
+    flat: np.ndarray
 
 
 class SetPointPipeline:
     """`cal`: amrd.build.calibration.Calibration; `wheel_slots`: wheel k -> (axis, slot); `yaw_range` /
     `wheel_range`: the protocol's DBC ranges of a node's yaw-rate and wheel-rate set-point.
 
-    command() is a handful of array operations for all nodes at once (no per-node Python): the frame packer
-    (amrd.io.can.txframes) takes the arrays as they are."""
+    command() is a few array operations for all nodes at once (no per-node Python), yaw rates and wheel
+    rates clamped together; the frame packer (amrd.io.can.txframes) takes its arrays as they are."""
 
     def __init__(self, cal, wheel_slots, n: int, yaw_range: tuple, wheel_range: tuple):
         self.cal = cal
@@ -45,8 +48,11 @@ class SetPointPipeline:
         self.n = n
         self.yaw_range = (float(yaw_range[0]), float(yaw_range[1]))
         self.wheel_range = (float(wheel_range[0]), float(wheel_range[1]))
-        # wheel k -> its flat index in the (n, 2) slot array
-        self._flat = np.array([2 * j + slot for j, slot in self.wheel_slots], dtype=np.intp)
+        nw = len(self.wheel_slots)
+        # (yaw rates | wheel rates) -> their ranges and their places in NodeSetpoints.flat
+        self._lo = np.array([self.yaw_range[0]] * n + [self.wheel_range[0]] * nw)
+        self._hi = np.array([self.yaw_range[1]] * n + [self.wheel_range[1]] * nw)
+        self._dest = np.array(list(range(n)) + [n + 2 * j + slot for j, slot in self.wheel_slots], dtype=np.intp)
 
     @classmethod
     def for_protocol(cls, proto, cal, wheel_slots, n: int) -> SetPointPipeline:
@@ -61,15 +67,13 @@ class SetPointPipeline:
         if self.active:
             yaw_rate = self.cal.yaw_rate_cmd(yaw_rate)
             wheel_rate = self.cal.wheel_cmd(wheel_rate)
-        ylo, yhi = self.yaw_range
-        wlo, whi = self.wheel_range
-        yaw = np.clip(yaw_rate, ylo, yhi)  # NaN stays NaN, +-inf clamps: both zeroed unless finite
-        yaw[~np.isfinite(yaw_rate)] = 0.0
-        wheels = np.zeros(2 * self.n)
-        w = np.clip(wheel_rate, wlo, whi)
-        w[~np.isfinite(wheel_rate)] = 0.0
-        wheels[self._flat] = w
-        return NodeSetpoints(yaw, wheels.reshape(self.n, 2), np.asarray(cmd.lift, dtype=bool), bool(cmd.enable))
+        x = np.concatenate((yaw_rate, wheel_rate))
+        v = np.minimum(np.maximum(x, self._lo), self._hi)  # NaN stays NaN, +-inf clamps: both zeroed below
+        v[~np.isfinite(x)] = 0.0
+        n = self.n
+        flat = np.zeros(3 * n)
+        flat[self._dest] = v
+        return NodeSetpoints(flat[:n], flat[n:].reshape(n, 2), np.asarray(cmd.lift, dtype=bool), bool(cmd.enable), flat)
 
     def reading(self, phi, phi_dot, rho, rho_dot) -> tuple:
         """Raw (n,) joint and (n_w,) wheel values -> calibrated copies (phi, phi_dot, rho, rho_dot)."""

@@ -8,7 +8,7 @@ set-points in its slot and every other slot idle (0, disabled). Their layouts co
 own: per tick it gathers every signal's physical value from one source vector (yaw, wheel slots, lift, enable,
 the per-node Command counters, the tick), scales them (raw = round((value - offset) / scale), the generated
 encoders' and cantools' arithmetic for a value in range: the pipeline has clamped every set-point into its DBC
-range), masks them to their width and spreads their bits into the frames' payload bits, ~15 numpy operations
+range), spreads their bits (two's complement, cut to their width) into the frames' payload bits, ~15 numpy operations
 whatever the number of nodes. Payloads are the bytes firmware_protocol's encoders give (tests: the packer
 against `proto.encode` of the same messages, and the bytes on every kind of bus against python-can's send).
 
@@ -65,7 +65,7 @@ class TickFrames:
                 frames.append((fid, db.get_message_by_frame_id(fid), src))
             fid = fp.frame_id("Sync")
             frames.append((fid, db.get_message_by_frame_id(fid), {"Tick": self._tick}))
-        gather, scale, offset, mask = [], [], [], []
+        gather, scale, offset = [], [], []
         p_sig, p_rs, p_mask, p_ls, p_byte = [], [], [], [], []  # per (signal, payload byte it touches)
         at = 0  # payload bytes so far
         for fid, m, src in frames:
@@ -79,7 +79,6 @@ class TickFrames:
                 gather.append(src[s.name])
                 scale.append(float(s.scale))
                 offset.append(float(s.offset))
-                mask.append((1 << s.length) - 1)
                 b = s.start
                 while b < s.start + s.length:  # the signal's bits b.. in payload byte b // 8
                     k = min(s.start + s.length, (b // 8 + 1) * 8) - b
@@ -94,7 +93,6 @@ class TickFrames:
         self._gather = np.asarray(gather, dtype=np.intp)
         self._scale = np.asarray(scale)
         self._offset = np.asarray(offset) if any(offset) else None
-        self._mask = np.asarray(mask, dtype=np.int64)
         self._p_sig = np.asarray(p_sig, dtype=np.intp)
         self._p_rs = np.asarray(p_rs, dtype=np.int64)
         self._p_mask = np.asarray(p_mask, dtype=np.int64)
@@ -121,8 +119,7 @@ class TickFrames:
         NodeSetpoints (values in their DBC ranges); `counters`: the per-node Command counters (n,) (protocol 1)."""
         src = self._src
         n = self.n
-        src[:n] = sp.yaw
-        src[n:3 * n] = sp.wheels.ravel()
+        src[:3 * n] = sp.flat
         src[3 * n:4 * n] = sp.lift
         src[4 * n] = sp.enable
         if not self._fd:
@@ -134,8 +131,8 @@ class TickFrames:
         if self._offset is not None:
             v -= self._offset
         raw = np.rint(v / self._scale).astype(np.int64)
-        raw &= self._mask
-        # each signal's bits as pieces of the payload bytes they fall in; pieces of one byte never overlap, so
-        # their sum is the byte (bincount: exact, its float sums stay below 256)
+        # each signal's bits as pieces of the payload bytes they fall in (a negative raw value's two's complement:
+        # the shift is arithmetic and a piece never reaches past the signal's width); pieces of one byte never
+        # overlap, so their sum is the byte (bincount: exact, its float sums stay below 256)
         piece = ((raw[self._p_sig] >> self._p_rs) & self._p_mask) << self._p_ls
         return np.bincount(self._p_byte, weights=piece, minlength=self.size).astype(np.uint8).tobytes()
