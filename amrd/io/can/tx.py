@@ -3,7 +3,7 @@
 Owns: write() (protocol 1: one Command per node in axis order, then one Sync; protocol 2, CAN FD:
 CommandHigh when a node id is above 8, then one SyncCommand carrying the Sync and the set-points; both
 encode the set-points of amrd.io.can.setpoints.SetPointPipeline: clamped, calibrated, in node slots, packed
-for every frame of the tick at once by amrd.io.can.txframes.TickFrames), the per-node Command counters, and
+for every frame of the tick at once by amrd.io.can.txframes.TickFrames), the Command counter (every node's: each write sends them all), and
 send() (a failed send is counted, never raised: amrd.io.can.guard.TxAccount). How a frame goes on the bus is
 chosen once per bus (amrd.io.can.fasttx.transmitter: the bus's send_raw, SocketCAN's raw socket, else
 python-can's send); while a trace is written every frame is a python-can Message sent by bus.send and logged.
@@ -16,7 +16,6 @@ import time
 
 import can
 import firmware_protocol as fp
-import numpy as np
 
 from amrd.runtime.ports import ActuatorCommand
 from amrd.io.can.fasttx import transmitter
@@ -47,7 +46,7 @@ class CanSender:
         self.foreign = foreign
         self.trace = trace
         self.bus = None
-        self._counter = np.zeros(self.n, dtype=np.int64)  # per node, the last Command counter sent (protocol 1)
+        self._counter = 0  # the last Command counter sent (protocol 1): every node's, each write sends them all
         self._tx = self._tx_of = None  # how send() puts a frame on the bus (amrd.io.can.fasttx), of which bus
         able = [c is not None for c in tables.tx_cmd] if not self.fd else [s is not None for s in tables.slot]
         self.frames = TickFrames(proto, self.fd, self.node_ids, able)
@@ -97,9 +96,7 @@ class CanSender:
         if self.bus is None:
             return
         sp = self.setpoints.command(cmd)  # clamp + calibration + node slots, the same for both protocols
-        c = self._counter
-        c += 1
-        c &= 0xFF
+        c = self._counter = (self._counter + 1) & 0xFF
         payload = self.frames.pack(sp, c, tick)
         order = self.frames.order
         last = len(order) - 1
@@ -108,7 +105,7 @@ class CanSender:
             if arb is None:  # a node only the general path can try (it counts the encode error)
                 i = a
                 self.send_msg(fp.Command(self.node_ids[i], float(sp.yaw[i]), tuple(sp.wheels[i].tolist()),
-                                         bool(sp.lift[i]), sp.enable, int(c[i])), now)
+                                         bool(sp.lift[i]), sp.enable, c), now)
             elif k < last:
                 send(arb, payload[a:b], now)
             else:

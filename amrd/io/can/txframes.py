@@ -6,7 +6,7 @@ The frames of a tick, in wire order: protocol 1, one Command per node in axis or
 set-points in its slot and every other slot idle (0, disabled). Their layouts come from the protocol's DBC
 (`proto.database()`: every signal's start bit, length, scale and offset), so the packer holds no layout of its
 own: per tick it gathers every signal's physical value from one source vector (yaw, wheel slots, lift, enable,
-the per-node Command counters, the tick), scales them (raw = round((value - offset) / scale), the generated
+the Command counter, the tick), scales them (raw = round((value - offset) / scale), the generated
 encoders' and cantools' arithmetic for a value in range: the pipeline has clamped every set-point into its DBC
 range), spreads their bits (two's complement, cut to their width) into the frames' payload bits, ~15 numpy operations
 whatever the number of nodes. Payloads are the bytes firmware_protocol's encoders give (tests: the packer
@@ -30,12 +30,12 @@ class TickFrames:
         """`commandable[i]`: protocol 1, node i has a Command frame; protocol 2, node i has a slot."""
         n = len(node_ids)
         self.n = n
-        # the source vector of a tick: yaw (n) | wheel slots (2n) | lift (n) | enable | counters (n) | tick16 |
-        # tick16 & 0xFF | 0 (idle slots, padding)
+        # the source vector of a tick: yaw (n) | wheel slots (2n) | lift (n) | enable | Command counter | tick16 |
+        # tick16 & 0xFF | 0 (idle slots)
         self._yaw, self._wheel, self._lift, self._en = 0, n, 3 * n, 4 * n
-        self._cnt, self._tick = 4 * n + 1, 5 * n + 1
-        self._zero = 5 * n + 3
-        self._src = np.zeros(5 * n + 4)
+        self._cnt, self._tick = 4 * n + 1, 4 * n + 2
+        self._zero = 4 * n + 4
+        self._src = np.zeros(4 * n + 5)
         db = proto.database()
         frames = []  # (arbitration id, DBC message, {signal name: source index})
         order = []
@@ -61,7 +61,7 @@ class TickFrames:
                     continue
                 fid = fp.frame_id("Command", nid)
                 src = {f: self._field(f, i) for f in ("YawRate", "WheelRate0", "WheelRate1", "Enable", "Lift")}
-                src["Counter"] = self._cnt + i
+                src["Counter"] = self._cnt
                 frames.append((fid, db.get_message_by_frame_id(fid), src))
             fid = fp.frame_id("Sync")
             frames.append((fid, db.get_message_by_frame_id(fid), {"Tick": self._tick}))
@@ -90,10 +90,10 @@ class TickFrames:
                     b += k
             order.append((fid, at, at + m.length))
             at += m.length
-        self._gather = np.asarray(gather, dtype=np.intp)
-        self._scale = np.asarray(scale)
-        self._offset = np.asarray(offset) if any(offset) else None
-        self._p_sig = np.asarray(p_sig, dtype=np.intp)
+        # per piece: its signal's source, scale and offset (the scaling is done piece by piece: one gather less)
+        self._p_src = np.asarray([gather[j] for j in p_sig], dtype=np.intp)
+        self._p_scale = np.asarray([scale[j] for j in p_sig])
+        self._p_offset = np.asarray([offset[j] for j in p_sig]) if any(offset) else None
         self._p_rs = np.asarray(p_rs, dtype=np.int64)
         self._p_mask = np.asarray(p_mask, dtype=np.int64)
         self._p_ls = np.asarray(p_ls, dtype=np.int64)
@@ -114,25 +114,28 @@ class TickFrames:
             return self._en
         raise ValueError(f"no set-point field {field!r}")  # pragma: no cover
 
-    def pack(self, sp, counters, tick: int) -> bytes:
+    def pack(self, sp, counter: int, tick: int) -> bytes:
         """The payloads of every frame of the tick, back to back (slice them by `order`). `sp`: the pipeline's
-        NodeSetpoints (values in their DBC ranges); `counters`: the per-node Command counters (n,) (protocol 1)."""
+        NodeSetpoints (values in their DBC ranges); `counter`: the Command counter of every node (protocol 1)."""
         src = self._src
         n = self.n
         src[:3 * n] = sp.flat
         src[3 * n:4 * n] = sp.lift
-        src[4 * n] = sp.enable
-        if not self._fd:
-            src[4 * n + 1:5 * n + 1] = counters
         t16 = tick & 0xFFFF
-        src[5 * n + 1] = t16
-        src[5 * n + 2] = t16 & 0xFF
-        v = src[self._gather]
-        if self._offset is not None:
-            v -= self._offset
-        raw = np.rint(v / self._scale).astype(np.int64)
+        src[4 * n] = sp.enable
+        src[4 * n + 1] = counter
+        src[4 * n + 2] = t16
+        src[4 * n + 3] = t16 & 0xFF
+        v = src[self._p_src]
+        if self._p_offset is not None:
+            v -= self._p_offset
+        v /= self._p_scale
+        np.rint(v, out=v)
+        r = v.astype(np.int64)
         # each signal's bits as pieces of the payload bytes they fall in (a negative raw value's two's complement:
         # the shift is arithmetic and a piece never reaches past the signal's width); pieces of one byte never
         # overlap, so their sum is the byte (bincount: exact, its float sums stay below 256)
-        piece = ((raw[self._p_sig] >> self._p_rs) & self._p_mask) << self._p_ls
-        return np.bincount(self._p_byte, weights=piece, minlength=self.size).astype(np.uint8).tobytes()
+        r >>= self._p_rs
+        r &= self._p_mask
+        r <<= self._p_ls
+        return np.bincount(self._p_byte, weights=r, minlength=self.size).astype(np.uint8).tobytes()
