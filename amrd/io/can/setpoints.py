@@ -19,27 +19,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
+_INF = float("inf")
+_NINF = -_INF
+_ZEROS = [0.0] * 64
+
 
 @dataclass(frozen=True)
 class NodeSetpoints:
-    """One tick's raw set-points, per node in axis order (numpy arrays, read-only by convention): yaw (n,),
-    wheels (n, 2) (slot 0, slot 1; a slot without a wheel 0), lift (n,) bool, the common enable, and `flat`:
-    yaw and wheels as one (3n,) vector (yaw of every node, then the wheel slots node by node; yaw and wheels
-    are views of it), what the frame packer reads."""
+    """One tick's raw set-points (plain lists of Python floats / bools: what the frame packer reads): `flat` the
+    yaw rate of every node in axis order, then the wheel slots node by node (slot 0, slot 1; a slot without a
+    wheel 0.0), `lift` per node, and the common `enable`. `yaw` / `wheels` are the same values per node."""
 
-    yaw: np.ndarray
-    wheels: np.ndarray
-    lift: np.ndarray
+    flat: list
+    lift: list
     enable: bool
-    flat: np.ndarray
+
+    @property
+    def yaw(self) -> list:
+        return self.flat[:len(self.lift)]
+
+    @property
+    def wheels(self) -> list:
+        """Per node (slot 0, slot 1)."""
+        n, f = len(self.lift), self.flat
+        return [(f[n + 2 * i], f[n + 2 * i + 1]) for i in range(n)]
 
 
 class SetPointPipeline:
     """`cal`: amrd.build.calibration.Calibration; `wheel_slots`: wheel k -> (axis, slot); `yaw_range` /
     `wheel_range`: the protocol's DBC ranges of a node's yaw-rate and wheel-rate set-point.
 
-    command() is a few array operations for all nodes at once (no per-node Python), yaw rates and wheel
-    rates clamped together; the frame packer (amrd.io.can.txframes) takes its arrays as they are."""
+    command() is plain Python over the values of one tick (two list comprehensions; the calibration's own
+    array operations when the build has one): cheaper than numpy calls for a few dozen values, and lighter on
+    cold caches."""
 
     def __init__(self, cal, wheel_slots, n: int, yaw_range: tuple, wheel_range: tuple):
         self.cal = cal
@@ -48,11 +60,8 @@ class SetPointPipeline:
         self.n = n
         self.yaw_range = (float(yaw_range[0]), float(yaw_range[1]))
         self.wheel_range = (float(wheel_range[0]), float(wheel_range[1]))
-        nw = len(self.wheel_slots)
-        # (yaw rates | wheel rates) -> their ranges and their places in NodeSetpoints.flat
-        self._lo = np.array([self.yaw_range[0]] * n + [self.wheel_range[0]] * nw)
-        self._hi = np.array([self.yaw_range[1]] * n + [self.wheel_range[1]] * nw)
-        self._dest = np.array(list(range(n)) + [n + 2 * j + slot for j, slot in self.wheel_slots], dtype=np.intp)
+        # wheel k -> its place in NodeSetpoints.flat
+        self._dest = [n + 2 * j + slot for j, slot in self.wheel_slots]
 
     @classmethod
     def for_protocol(cls, proto, cal, wheel_slots, n: int) -> SetPointPipeline:
@@ -67,13 +76,15 @@ class SetPointPipeline:
         if self.active:
             yaw_rate = self.cal.yaw_rate_cmd(yaw_rate)
             wheel_rate = self.cal.wheel_cmd(wheel_rate)
-        x = np.concatenate((yaw_rate, wheel_rate))
-        v = np.minimum(np.maximum(x, self._lo), self._hi)  # NaN stays NaN, +-inf clamps: both zeroed below
-        v[~np.isfinite(x)] = 0.0
-        n = self.n
-        flat = np.zeros(3 * n)
-        flat[self._dest] = v
-        return NodeSetpoints(flat[:n], flat[n:].reshape(n, 2), np.asarray(cmd.lift, dtype=bool), bool(cmd.enable), flat)
+        lo, hi = self.yaw_range
+        # in range as is; below / above (finite) clamped; NaN and +-inf 0.0
+        flat = [v if lo <= v <= hi else lo if _NINF < v < lo else hi if hi < v < _INF else 0.0
+                for v in yaw_rate.tolist()]
+        flat += _ZEROS[:2 * self.n] if 2 * self.n <= len(_ZEROS) else [0.0] * (2 * self.n)
+        lo, hi = self.wheel_range
+        for d, v in zip(self._dest, wheel_rate.tolist()):
+            flat[d] = v if lo <= v <= hi else lo if _NINF < v < lo else hi if hi < v < _INF else 0.0
+        return NodeSetpoints(flat, np.asarray(cmd.lift, dtype=bool).tolist(), bool(cmd.enable))
 
     def reading(self, phi, phi_dot, rho, rho_dot) -> tuple:
         """Raw (n,) joint and (n_w,) wheel values -> calibrated copies (phi, phi_dot, rho, rho_dot)."""

@@ -101,15 +101,13 @@ class CanSender:
         order = self.frames.order
         last = len(order) - 1
         send = self.send
-        for k, (arb, a, b) in enumerate(order):
+        for k, (arb, j) in enumerate(order):
             if arb is None:  # a node only the general path can try (it counts the encode error)
-                i = a
-                self.send_msg(fp.Command(self.node_ids[i], float(sp.yaw[i]), tuple(sp.wheels[i].tolist()),
-                                         bool(sp.lift[i]), sp.enable, c), now)
+                self.send_msg(fp.Command(self.node_ids[j], sp.flat[j], sp.wheels[j], sp.lift[j], sp.enable, c), now)
             elif k < last:
-                send(arb, payload[a:b], now)
+                send(arb, payload[j], now)
             else:
                 wall = time.time()  # before the send: every answer to this Sync is stamped later
-                if send(arb, payload[a:b], now):
+                if send(arb, payload[j], now):
                     self.ledger.sent(wall)
         self.txa.mark(now)

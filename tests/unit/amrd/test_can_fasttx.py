@@ -105,7 +105,7 @@ def python_can_frames(link, cmd, tick, counters):
     """The tick's frames as the protocol's own encoder makes them (fp.encode of Command / Sync; codec_fd.encode_tick
     of the SyncCommand / CommandHigh) from the set-point pipeline's values: (arbitration id, data) in wire order."""
     sp = link.setpoints.command(cmd)
-    yaw, wheels, lift = sp.yaw.tolist(), sp.wheels.tolist(), sp.lift.tolist()
+    yaw, wheels, lift = sp.yaw, sp.wheels, sp.lift
     if link.fd:
         p = link.proto
         slots = {nid: p.Setpoint(yaw[i], tuple(wheels[i]), lift[i], sp.enable) for i, nid in enumerate(link.node_ids)}
