@@ -53,7 +53,8 @@ The rooms: amrd/io/can/setup.py (opening the bus, CanSetupError), can_trace.py (
 can_tables.py (compiled encoders / decoders), fastrx.py (how read() takes a frame from a bus: the fast
 reader chosen once per bus), can_setpoints.py (the one path of values between the
 controller and the nodes: clamp, calibration, node slots out; calibration back), can_rx.py (the drain, frame times, decoding, answered
-Syncs), can_tx.py (write(), sends), can_guard.py (foreign master, own echoes, send accounting, fault
+Syncs), can_tx.py (write(), sends), txframes.py (the tick's frames packed by one function generated from the
+DBC), fasttx.py (how a frame goes on a bus: the transmitter chosen once per bus), can_guard.py (foreign master, own echoes, send accounting, fault
 names), can_shared.py (the Sync ledger and the event sink both halves use). This module composes them:
 CanLink, its lifecycle, the e-stop repeat and the fault list.
 """
