@@ -52,35 +52,60 @@ class CanSender:
         self.frames = TickFrames(proto, self.fd, self.node_ids, able)
 
     def send(self, arb: int, data: bytes, now: float) -> bool:
+        """One frame (estop(), reset(), the general path); whether it went out."""
+        return self._send_all(((arb, data),), now, False)
+
+    def _send_all(self, frames, now: float, sync: bool) -> bool:
+        """`frames` ((arbitration id, payload), ...) in order, each counted as sent or failed (a failure never
+        raised); `sync`: the last one is the tick's Sync, its send wall time goes into the Sync ledger when it
+        went out. Returns whether the last frame went out."""
         bus = self.bus
         fd = self.fd
-        m = None
-        try:
-            if self.trace.logger is not None:  # the trace keeps the Messages it logs: a fresh one per send
-                m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=fd, bitrate_switch=fd)
-                m.data = data  # the immutable payload as is (no bytearray copy)
-                bus.send(m, timeout=0.0)
-            else:
-                if self._tx_of is not bus:  # chosen once per bus
-                    self._tx, self._tx_of = transmitter(bus), bus
-                self._tx(arb, data, fd, fd)
-        except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
-            self.counters["tx_errors"] += 1
-            self.txa.consecutive += 1
-            if self.sink.due(now, "can_tx_error"):
-                sends, fails = self.txa.window()
-                self.sink.event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {one_line(e)} "
-                                f"({fails} of {sends} sends failed in the last {self.txa.window_s:g} s)",
-                                {"tx_errors": self.counters["tx_errors"], "window_sends": sends, "window_failures": fails})
-            return False
-        self.txa.consecutive = 0
-        self.counters["tx_frames"] += 1
+        trace = self.trace
+        traced = trace.logger is not None  # the trace keeps the Messages it logs: a fresh one per send
+        if not traced and self._tx_of is not bus:  # chosen once per bus
+            self._tx, self._tx_of = transmitter(bus), bus
+        tx = self._tx
+        counters = self.counters
+        txa = self.txa
         foreign = self.foreign
-        if foreign.echo:
-            foreign.sent.append((arb, bytes(data)))
-        if m is not None:
-            self.trace.sent(m)
-        return True
+        last = len(frames) - 1
+        ok = False
+        wall = 0.0
+        for k, (arb, data) in enumerate(frames):
+            if sync and k == last:
+                wall = time.time()  # before the send: every answer to this Sync is stamped later
+            m = None
+            try:
+                if traced:
+                    m = can.Message(arbitration_id=arb, is_extended_id=False, dlc=len(data), is_fd=fd, bitrate_switch=fd)
+                    m.data = data  # the immutable payload as is (no bytearray copy)
+                    bus.send(m, timeout=0.0)
+                else:
+                    tx(arb, data, fd, fd)
+            except Exception as e:  # whatever a backend raises is a failed send, never the loop's problem
+                self._failed(e, now)
+                ok = False
+                continue
+            txa.consecutive = 0
+            counters["tx_frames"] += 1
+            if foreign.echo:
+                foreign.sent.append((arb, bytes(data)))
+            if m is not None:
+                trace.sent(m)
+            ok = True
+        if sync and ok:
+            self.ledger.sent(wall)
+        return ok
+
+    def _failed(self, e: Exception, now: float) -> None:
+        self.counters["tx_errors"] += 1
+        self.txa.consecutive += 1
+        if self.sink.due(now, "can_tx_error"):
+            sends, fails = self.txa.window()
+            self.sink.event(now, "can_tx_error", f"CAN send failed: {type(e).__name__}: {one_line(e)} "
+                            f"({fails} of {sends} sends failed in the last {self.txa.window_s:g} s)",
+                            {"tx_errors": self.counters["tx_errors"], "window_sends": sends, "window_failures": fails})
 
     def send_msg(self, msg, now) -> bool:
         try:
@@ -97,17 +122,15 @@ class CanSender:
             return
         sp = self.setpoints.command(cmd)  # clamp + calibration + node slots, the same for both protocols
         c = self._counter = (self._counter + 1) & 0xFF
-        payload = self.frames.pack(sp, c, tick)
-        order = self.frames.order
-        last = len(order) - 1
-        send = self.send
-        for k, (arb, j) in enumerate(order):
-            if arb is None:  # a node only the general path can try (it counts the encode error)
-                self.send_msg(fp.Command(self.node_ids[j], sp.flat[j], sp.wheels[j], sp.lift[j], sp.enable, c), now)
-            elif k < last:
-                send(arb, payload[j], now)
-            else:
-                wall = time.time()  # before the send: every answer to this Sync is stamped later
-                if send(arb, payload[j], now):
-                    self.ledger.sent(wall)
+        frames = self.frames
+        packed = frames.pack(sp, c, tick)
+        if frames.plain:  # the common case: the whole tick in one pass
+            self._send_all(packed, now, True)
+        else:  # a node only the general path can try (it counts the encode error), at its place
+            last = len(frames.order) - 1
+            for k, (arb, j) in enumerate(frames.order):
+                if arb is None:
+                    self.send_msg(fp.Command(self.node_ids[j], sp.flat[j], sp.wheels[j], sp.lift[j], sp.enable, c), now)
+                else:
+                    self._send_all((packed[j],), now, k == last)
         self.txa.mark(now)

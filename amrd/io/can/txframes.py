@@ -25,7 +25,7 @@ import firmware_protocol as fp
 class TickFrames:
     """The packer of one build. `order`: the tick's frames in wire order, each (arbitration id, index in what
     pack() returns), or (None, node index) for a node only the general path can try; the last one is the Sync
-    (protocol 1) / SyncCommand (protocol 2)."""
+    (protocol 1) / SyncCommand (protocol 2). `plain`: no node takes the general path (pack() is the whole tick)."""
 
     def __init__(self, proto, fd: bool, node_ids: list, commandable: list):
         """`commandable[i]`: protocol 1, node i has a Command frame; protocol 2, node i has a slot."""
@@ -91,7 +91,7 @@ class TickFrames:
                 terms.append(f"({raw} << {s.start})" if s.start else raw)
             k = len(outs)
             body.append(f"    b{k} = ({' | '.join(terms) or '0'}).to_bytes({m.length}, 'little')")
-            outs.append(f"b{k}")
+            outs.append(f"({fid}, b{k})")
             order.append((fid, k))
         code = "def pack(f, lift, en, cnt, t16):\n" + "\n".join(body) + f"\n    return ({', '.join(outs)},)\n"
         env: dict = {}
@@ -99,6 +99,7 @@ class TickFrames:
         self._pack = env["pack"]
         self.code = code
         self.order = tuple(order)
+        self.plain = all(fid is not None for fid, _ in order)  # every frame packed (no general path)
 
     def _field(self, field: str, i: int) -> int:
         """The source index of node i's set-point `field`."""
@@ -113,6 +114,7 @@ class TickFrames:
         raise ValueError(f"no set-point field {field!r}")  # pragma: no cover
 
     def pack(self, sp, counter: int, tick: int) -> tuple:
-        """The payload of every frame of the tick, by frame index (`order`). `sp`: the pipeline's NodeSetpoints
-        (values in their DBC ranges); `counter`: the Command counter of every node (protocol 1)."""
+        """The packed frames of the tick, (arbitration id, payload) in wire order (`order` indexes them). `sp`: the
+        pipeline's NodeSetpoints (values in their DBC ranges); `counter`: the Command counter of every node
+        (protocol 1)."""
         return self._pack(sp.flat, sp.lift, sp.enable, counter, tick & 0xFFFF)
