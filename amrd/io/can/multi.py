@@ -6,9 +6,10 @@ merging the buses (round-robin, so a flooded bus does not starve the others; bou
 buses' file descriptors where every bus has one, else a poll every POLL_S), `msg.channel` = the bus a
 frame came on, and the own echoes of a bus that returns its own frames (dropped here, per bus: one frame
 sent on two buses comes back twice, which the link's single echo record could not match). Send errors
-name the channel. send_raw() is send() through each bus's transmitter (amrd.io.can.fasttx: no can.Message
-where the bus has a faster way), the CAN link's send path. recv_nowait() is the same round-robin through each bus's fast reader (amrd.io.can.fastrx,
-chosen once per bus), the CAN link's receive path. Nothing above changes:
+name the channel. send_raw() is send() through each bus's transmitter (amrd.io.can.fasttx: no
+can.Message where the bus has a faster way), the CAN link's send path. recv_nowait() is the same
+round-robin through each bus's fast reader (amrd.io.can.fastrx, chosen once per bus), the CAN link's
+receive path. Nothing above changes:
 CanLink takes a MultiBus as it takes any python-can bus (amrd/io/can/setup.open_bus returns one when the
 build has `can.buses`); its guards (foreign master, bus-off, tx failures, rx overload, the trace) see every
 bus's frames with their channel.

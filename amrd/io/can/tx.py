@@ -47,7 +47,7 @@ class CanSender:
         self.trace = trace
         self.bus = None
         self._counter = 0  # the last Command counter sent (protocol 1): every node's, each write sends them all
-        self._tx = self._tx_of = None  # how send() puts a frame on the bus (amrd.io.can.fasttx), of which bus
+        self._tx = self._tx_of = None  # how a frame goes on the bus (amrd.io.can.fasttx), of which bus
         able = [c is not None for c in tables.tx_cmd] if not self.fd else [s is not None for s in tables.slot]
         self.frames = TickFrames(proto, self.fd, self.node_ids, able)
 
