@@ -15,26 +15,43 @@ pipeline is segment i, whatever its id.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+_INF = float("inf")
+_NINF = -_INF
+_ZEROS = [0.0] * 64
+
 
 @dataclass(frozen=True)
 class NodeSetpoints:
-    """One tick's raw set-points, per node in axis order: yaw (n,), wheels (n,) pairs (slot 0, slot 1),
-    lift (n,), and the common enable."""
+    """One tick's raw set-points (plain lists of Python floats / bools: what the frame packer reads): `flat` the
+    yaw rate of every node in axis order, then the wheel slots node by node (slot 0, slot 1; a slot without a
+    wheel 0.0), `lift` per node, and the common `enable`. `yaw` / `wheels` are the same values per node."""
 
-    yaw: list
-    wheels: list
+    flat: list
     lift: list
     enable: bool
+
+    @property
+    def yaw(self) -> list:
+        return self.flat[:len(self.lift)]
+
+    @property
+    def wheels(self) -> list:
+        """Per node (slot 0, slot 1)."""
+        n, f = len(self.lift), self.flat
+        return [(f[n + 2 * i], f[n + 2 * i + 1]) for i in range(n)]
 
 
 class SetPointPipeline:
     """`cal`: amrd.build.calibration.Calibration; `wheel_slots`: wheel k -> (axis, slot); `yaw_range` /
-    `wheel_range`: the protocol's DBC ranges of a node's yaw-rate and wheel-rate set-point."""
+    `wheel_range`: the protocol's DBC ranges of a node's yaw-rate and wheel-rate set-point.
+
+    command() is plain Python over the values of one tick (two list comprehensions; the calibration's own
+    array operations when the build has one): cheaper than numpy calls for a few dozen values, and lighter on
+    cold caches."""
 
     def __init__(self, cal, wheel_slots, n: int, yaw_range: tuple, wheel_range: tuple):
         self.cal = cal
@@ -43,6 +60,8 @@ class SetPointPipeline:
         self.n = n
         self.yaw_range = (float(yaw_range[0]), float(yaw_range[1]))
         self.wheel_range = (float(wheel_range[0]), float(wheel_range[1]))
+        # wheel k -> its place in NodeSetpoints.flat
+        self._dest = [n + 2 * j + slot for j, slot in self.wheel_slots]
 
     @classmethod
     def for_protocol(cls, proto, cal, wheel_slots, n: int) -> SetPointPipeline:
@@ -51,21 +70,21 @@ class SetPointPipeline:
         return cls(cal, wheel_slots, n, proto.signal_range(kind, "YawRate"), proto.signal_range(kind, "WheelRate0"))
 
     def command(self, cmd) -> NodeSetpoints:
-        """The calibrated command -> the raw, clamped set-points of every node."""
+        """The calibrated command -> the raw, clamped set-points of every node (a non-finite value -> 0)."""
         yaw_rate = np.asarray(cmd.yaw_rate, dtype=float)
         wheel_rate = np.asarray(cmd.wheel_rate, dtype=float)
         if self.active:
             yaw_rate = self.cal.yaw_rate_cmd(yaw_rate)
             wheel_rate = self.cal.wheel_cmd(wheel_rate)
-        wlo, whi = self.wheel_range
-        wheels = [[0.0, 0.0] for _ in range(self.n)]
-        slots = self.wheel_slots
-        for k, r in enumerate(wheel_rate.tolist()):
-            j, slot = slots[k]
-            wheels[j][slot] = (wlo if r < wlo else whi if r > whi else r) if math.isfinite(r) else 0.0
-        ylo, yhi = self.yaw_range
-        yaw = [(ylo if y < ylo else yhi if y > yhi else y) if math.isfinite(y) else 0.0 for y in yaw_rate.tolist()]
-        return NodeSetpoints(yaw, wheels, np.asarray(cmd.lift, dtype=bool).tolist(), bool(cmd.enable))
+        lo, hi = self.yaw_range
+        # in range as is; below / above (finite) clamped; NaN and +-inf 0.0
+        flat = [v if lo <= v <= hi else lo if _NINF < v < lo else hi if hi < v < _INF else 0.0
+                for v in yaw_rate.tolist()]
+        flat += _ZEROS[:2 * self.n] if 2 * self.n <= len(_ZEROS) else [0.0] * (2 * self.n)
+        lo, hi = self.wheel_range
+        for d, v in zip(self._dest, wheel_rate.tolist()):
+            flat[d] = v if lo <= v <= hi else lo if _NINF < v < lo else hi if hi < v < _INF else 0.0
+        return NodeSetpoints(flat, np.asarray(cmd.lift, dtype=bool).tolist(), bool(cmd.enable))
 
     def reading(self, phi, phi_dot, rho, rho_dot) -> tuple:
         """Raw (n,) joint and (n_w,) wheel values -> calibrated copies (phi, phi_dot, rho, rho_dot)."""
