@@ -16,7 +16,7 @@ from amrd.control.step import KERNEL, control_step, control_step_numpy
 from amrd.control.trajectory import paper_trajectory
 from amrd.io.links import make_daemon
 from amrd.model.modes import mode_table
-from amrd.runtime.clock import SteppedClock
+from amrd.runtime.clock import SteppedClock, TiedWallClock
 from amrd.runtime.daemon import Daemon
 from amrd.runtime.ports import NullNet
 
@@ -110,8 +110,9 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
     pbus = can.Bus(interface="virtual", channel=ch)
     plant = StandInPlant(b, pbus)
     clock = SteppedClock(100.0)
+    wall = TiedWallClock(clock)  # the stamps' age in virtual time: a host faster or slower than real time is no stale pose
     net = NullNet()
-    d = make_daemon(b, clock=clock, can_bus=dbus, net_port=net)
+    d = make_daemon(b, clock=clock, can_bus=dbus, net_port=net, wall_clock=wall)
     submitted = [0]  # selections submitted so far (the ticks that ran one inline are left out)
     d.selector.on_submit.append(lambda seq, pred: submitted.__setitem__(0, submitted[0] + 1))
     times = []
@@ -122,9 +123,9 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
 
         def step():
             seq[0] += 1
-            net.put_pose({"seq": seq[0], "stamp": time.time(), "w": [float(x) for x in plant.w]})
+            net.put_pose({"seq": seq[0], "stamp": wall.now(), "w": [float(x) for x in plant.w]})
             if seq[0] % 5 == 0:  # the paper's obstacle at 100 Hz (as the loop bench's plant publishes it)
-                net.put_obstacles({"seq": seq[0], "stamp": time.time(),
+                net.put_obstacles({"seq": seq[0], "stamp": wall.now(),
                                    "obstacles": [{"p": [-0.3, 0.01 * (plant.t % 20.0) - 0.1]}]})
             sub = submitted[0]
             t0 = time.perf_counter()

@@ -73,7 +73,7 @@ def with_radii(obstacles, radii) -> np.ndarray:
     if radii is None:
         return obstacles
     r = np.asarray(radii, dtype=float).reshape(-1)
-    if r.shape[0] != obstacles.shape[-2] or not r.any():
+    if r.shape[0] != obstacles.shape[-2] or not any(r.tolist()):  # (a Python any of k floats: ~10x np.any's cost less)
         return obstacles
     out = np.empty(obstacles.shape[:-1] + (3,))  # (a concatenate of a broadcast costs ~10 us at k = 2)
     out[..., :2] = obstacles
@@ -111,8 +111,10 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
         u, w_dot, out = _kernel.step_one(w, phi, rows, w_d, wd_dot, obstacles, float(k), c, flags, kc.prm, kc.wax,
                                          kc.lw, kc.ms)
         s, V, d_min, mg = out  # numpy float64 scalars, as the gufunc's 0-d outputs read
-        return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.float64(k),
+        r = _NEW(StepResult)  # StepResult(...) without the dataclass __init__'s call (the tick's case)
+        r.__dict__.update(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.float64(k),
                           margin=mg if margin else None)
+        return r
     u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c, flags,
                                              kc.prm, kc.wax, kc.lw, kc.ms)
     return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.full(V.shape, k),
@@ -120,6 +122,7 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
 
 
 _F64 = np.dtype(float)
+_NEW = object.__new__
 
 
 def support_margin(build: Build, w, phi, lifted) -> float:
@@ -138,11 +141,11 @@ def support_margin(build: Build, w, phi, lifted) -> float:
 
 def _single(w, phi, rows, w_d, wd_dot, obstacles) -> bool:
     """One pose in one mode, in the dtypes the compiled step takes as they are (no conversion)."""
-    for a in (w, phi, w_d, wd_dot):
-        if type(a) is not np.ndarray or a.ndim != 1 or a.dtype != _F64:
-            return False
-    return (type(rows) is np.ndarray and rows.ndim == 1 and rows.dtype == np.bool_ and type(obstacles) is np.ndarray
-            and obstacles.ndim == 2 and obstacles.dtype == _F64)
+    nd = np.ndarray
+    return (type(w) is nd and type(phi) is nd and type(w_d) is nd and type(wd_dot) is nd and type(rows) is nd
+            and type(obstacles) is nd and w.ndim == 1 and phi.ndim == 1 and w_d.ndim == 1 and wd_dot.ndim == 1
+            and rows.ndim == 1 and obstacles.ndim == 2 and w.dtype == _F64 and phi.dtype == _F64
+            and w_d.dtype == _F64 and wd_dot.dtype == _F64 and obstacles.dtype == _F64 and rows.dtype == np.bool_)
 
 
 def control_step_numpy(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,

@@ -175,6 +175,17 @@ class TickInputs:
     obstacle_radius: np.ndarray | None = None  # (k,) [m]; None: point obstacles (d_i to the centre)
 
 
+def tick_inputs(t: float, w, phi, obstacles, obstacle_vel, trajectory, obstacle_age: float = 0.0, selection=None,
+                next_selection=None, obstacle_radius=None) -> TickInputs:
+    """`TickInputs(...)` in the field order, without the frozen dataclass's per-field object.__setattr__ (the
+    daemon builds one every tick)."""
+    x = object.__new__(TickInputs)
+    x.__dict__.update(t=t, w=w, phi=phi, obstacles=obstacles, obstacle_vel=obstacle_vel, trajectory=trajectory,
+                      obstacle_age=obstacle_age, selection=selection, next_selection=next_selection,
+                      obstacle_radius=obstacle_radius)
+    return x
+
+
 @dataclass(frozen=True)
 class SelectionRequest:
     """Start the selection for t_k now: the Prediction of the state at t_k and the lifted axes (n,) bool
@@ -236,9 +247,13 @@ class Event:
 def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float) -> float:
     """The one factor in (0, 1] that brings |phi_dot| = |u[:n]| <= joint_rate and |rho_dot| = |u[n:]| <=
     wheel_rate. u (m,) finite (the supervisor's step 7 stops on a non-finite u first)."""
-    a = [abs(x) for x in u.tolist()]  # Python floats: two maxima of ~12 values, no numpy reductions
-    jp = max(a[:n]) if n else 0.0
-    wp = max(a[n:]) if len(a) > n else 0.0
+    return _scale_of(u.tolist(), n, joint_rate, wheel_rate)
+
+
+def _scale_of(a: list, n: int, joint_rate: float, wheel_rate: float) -> float:
+    """`rate_limit_scale` of u as a list of Python floats (two maxima of ~12 values, no numpy reductions)."""
+    jp = max(map(abs, a[:n])) if n else 0.0
+    wp = max(map(abs, a[n:])) if len(a) > n else 0.0
     if jp <= joint_rate and wp <= wheel_rate:
         return 1.0
     s = min(1.0, joint_rate / jp if jp > joint_rate else 1.0, wheel_rate / wp if wp > wheel_rate else 1.0)
@@ -247,6 +262,12 @@ def rate_limit_scale(u: np.ndarray, n: int, joint_rate: float, wheel_rate: float
         if jp * s > joint_rate or wp * s > wheel_rate:
             s = math.nextafter(s, 0.0)
     return s
+
+
+def _finite(a: list) -> bool:
+    """Every value of the list finite: one sum (a NaN or an infinity makes it non-finite); only a sum that
+    overflowed from finite values is looked at value by value."""
+    return math.isfinite(sum(a)) or all(map(math.isfinite, a))
 
 
 def switch_due(ctx: Context, state: State, t: float) -> int | None:
@@ -344,19 +365,40 @@ def _apply_selection(ctx: Context, state: State, k: int, sel, events: list) -> S
     return replace(state, k=k, mode=idx, lifted=lifted)
 
 
+def _new_state(mode: int, lifted, k: int, submitted: int, u_scale: float, u, w_dot) -> State:
+    """A State from arrays that are read-only already (the tick's own): `State(...)` without its copies."""
+    st = _NEW(State)
+    st.__dict__.update(mode=mode, lifted=lifted, k=k, submitted=submitted, u_scale=u_scale, u=u, w_dot=w_dot)
+    return st
+
+
+def _new_command(u, lifted, pitch, s, V, d_min, kappa, margin, w_dot, w_d, u_scale, k, t_k, switched, request) -> Command:
+    """The tick's Command (enable, no stop), fields as `Command(...)` sets them, without the frozen
+    dataclass's per-field object.__setattr__."""
+    c = _NEW(Command)
+    c.__dict__.update(u=u, lifted=lifted, pitch=pitch, enable=True, stop="", guard="", s=s, V=V, d_min=d_min,
+                      kappa=kappa, margin=margin, w_dot=w_dot, w_d=w_d, u_scale=u_scale, k=k, t_k=t_k,
+                      switched=switched, request=request)
+    return c
+
+
+_NEW = object.__new__
+
+
 def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, State, tuple]:
-    """One guarded control tick (steps 1-9 of the module docstring) -> (Command, next State, events tuple)."""
+    """One guarded control tick (steps 1-10 of the module docstring) -> (Command, next State, events tuple)."""
     b, tab = ctx.build, ctx.table
     n = b.n
     events: list = []
     phi = np.asarray(inputs.phi, dtype=float)
     w = np.asarray(inputs.w, dtype=float)
-    # 1-2: the measured state
-    if phi.shape != (n,) or not np.isfinite(phi).all():
+    # 1-2: the measured state (Python floats: one sum tells finite, one max the joint limit)
+    phl = phi.tolist() if phi.shape == (n,) else None
+    if phl is None or not _finite(phl):
         return _stop(ctx, state, "joint feedback missing or non-finite", "feedback", events)
-    if w.shape != (3,) or not np.isfinite(w).all():
+    if w.shape != (3,) or not _finite(w.tolist()):
         return _stop(ctx, state, "head pose missing or non-finite", "nonfinite", events)
-    a = [abs(x) for x in phi.tolist()]
+    a = list(map(abs, phl))
     i = a.index(max(a))  # the first largest |phi_i|, as np.argmax
     if a[i] > ctx.joint_angle_max:
         return _joint_limit_stop(ctx, state, phi, i, events)
@@ -369,13 +411,9 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     # the same kinematics (control_step(..., margin=True)); computed only when something is lifted
     w_d, wd_dot = inputs.trajectory(t)
     obs = np.asarray(inputs.obstacles, dtype=float).reshape(-1, 2)
-
-    def law(mode: int, margin: bool = False):
-        return control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[mode], w_d, wd_dot, obs, margin=margin,
-                            radii=inputs.obstacle_radius)
-
-    check = ctx.stability_on and bool(st.lifted.any())
-    res = law(st.mode, margin=check)
+    radii = inputs.obstacle_radius
+    check = ctx.stability_on and True in st.lifted.tolist()
+    res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[st.mode], w_d, wd_dot, obs, margin=check, radii=radii)
     margin = math.inf
     if check:
         margin = float(res.margin)
@@ -383,45 +421,49 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
             events.append(Event("guard", f"stability: CoG margin {margin:.4f} m in {tab.label(st.mode)}: all axes grounded",
                                 {"guard": "stability", "margin": _num(margin), "mode": int(st.mode)}))
             st = grounded(ctx, st)
-            res = law(0)
+            res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[0], w_d, wd_dot, obs, radii=radii)
     # 6: singularity
     if float(res.s) < ctx.singularity_min:
         if st.mode != 0:
             events.append(Event("guard", f"singularity: s = {float(res.s):.2e} in {tab.label(st.mode)}: all axes grounded",
                                 {"guard": "singularity", "s": _num(res.s)}))
             st = grounded(ctx, st)
-            res = law(0)
+            res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[0], w_d, wd_dot, obs, radii=radii)
         if float(res.s) < ctx.singularity_min:
             return _stop(ctx, st, f"singular configuration: s = {float(res.s):.2e} < {ctx.singularity_min}",
                          "singularity", events, k=st.k, switched=k_due is not None)
     # 7: non-finite input
     u = np.asarray(res.u, dtype=float)
-    if not np.isfinite(u).all():
+    ul = u.tolist()
+    if not _finite(ul):
         return _stop(ctx, st, "non-finite control input", "nonfinite", events, k=st.k, switched=k_due is not None)
     # 8: rate limits, one factor for the whole u
-    scale = rate_limit_scale(u, n, ctx.joint_rate_max, ctx.wheel_rate_max)
+    scale = _scale_of(ul, n, ctx.joint_rate_max, ctx.wheel_rate_max)
     if scale < 1.0 and state.u_scale >= 1.0:
         events.append(Event("rate_limit", f"rate limits: whole input scaled by {scale:.3f}", {"u_scale": scale}))
     u = u * scale
     w_dot = np.asarray(res.w_dot, dtype=float) * scale
     u.setflags(write=False)  # fresh arrays: the state and the command share them read-only
     w_dot.setflags(write=False)
-    st = State(mode=st.mode, lifted=st.lifted, k=st.k, submitted=st.submitted, u_scale=scale, u=u, w_dot=w_dot)
     # 9: the selection for the next switching time
     request = None
+    submitted = st.submitted
     nxt = st.k + 1
-    if st.submitted < nxt and t >= nxt * ctx.dT - ctx.lead - _EPS_T:
+    if submitted < nxt and t >= nxt * ctx.dT - ctx.lead - _EPS_T:
         pred = predict_state(ctx, nxt, t, w, phi, w_dot, u, inputs.trajectory, obs, inputs.obstacle_vel,
-                             inputs.obstacle_age, inputs.obstacle_radius)
+                             inputs.obstacle_age, radii)
         request = SelectionRequest(nxt, pred, st.lifted.copy())
-        st = replace(st, submitted=nxt)
-    guarded = any(e.kind == "guard" for e in events)
+        submitted = nxt
+    st = _new_state(st.mode, st.lifted, st.k, submitted, scale, u, w_dot)
+    guarded = False
+    for e in events:
+        if e.kind == "guard":
+            guarded = True
     pitch = _pitch(ctx, st, t, w, phi, inputs.next_selection, guarded, events)
-    cmd = Command(u=st.u, lifted=st.lifted, pitch=pitch, enable=True, s=float(res.s), V=float(res.V), d_min=float(res.d_min),
-                  kappa=float(res.kappa), margin=margin, w_dot=st.w_dot, w_d=np.asarray(w_d, dtype=float),
-                  u_scale=scale, k=st.k, t_k=t_k, switched=k_due is not None, request=request)
+    cmd = _new_command(st.u, st.lifted, pitch, float(res.s), float(res.V), float(res.d_min), float(res.kappa), margin,
+                       st.w_dot, np.asarray(w_d, dtype=float), scale, st.k, t_k, k_due is not None, request)
     return cmd, st, tuple(events)
 
 
-__all__ = ["Context", "State", "TickInputs", "SelectionRequest", "Command", "Event", "initial_state", "grounded",
+__all__ = ["Context", "State", "TickInputs", "tick_inputs", "SelectionRequest", "Command", "Event", "initial_state", "grounded",
            "at_rest", "rate_limit_scale", "switch_due", "pitch_window", "predict_state", "supervise"]

@@ -366,45 +366,52 @@ class Daemon(DaemonViews, DaemonCalls):
     def _update(self, now) -> ActuatorCommand:
         r = self.reading
         self.faults = list(r.faults)
-        self.bus_watch, warn = bus_watch.idle_warning(self.bus_watch, self.state, self.faults, now)
-        if warn is not None:
-            self._event("can_nodes", *warn)
-        if self.selector.degraded_reason and not self.counters["selector_degraded_reported"]:
+        state = self.ms.state
+        if self.faults or self.bus_watch.told:  # bus_watch.idle_warning has nothing to say otherwise
+            self.bus_watch, warn = bus_watch.idle_warning(self.bus_watch, state, self.faults, now)
+            if warn is not None:
+                self._event("can_nodes", *warn)
+        sel = self.selector
+        if sel.degraded_reason and not self.counters["selector_degraded_reported"]:
             self.counters["selector_degraded_reported"] = 1
-            self._event("selection_worker", f"selection worker degraded to inline: {self.selector.degraded_reason}")
-        for msg, detail in self.selector.take_events():  # a worker lost mid-run: one journal line each
-            self.counters["selection_worker_lost"] = self.selector.lost
-            self._event("selection_worker", msg, detail)
+            self._event("selection_worker", f"selection worker degraded to inline: {sel.degraded_reason}")
+        if sel.has_events():
+            for msg, detail in sel.take_events():  # a worker lost mid-run: one journal line each
+                self.counters["selection_worker_lost"] = sel.lost
+                self._event("selection_worker", msg, detail)
         if self.faults and mc.servos_enabled(self.state):
             self._fault("CAN fault: " + ", ".join(self.faults))
-        if self.state == ESTOP:
+        state = self.ms.state
+        if state == ESTOP:
             self.bus.estop(now)  # keep asserting the e-stop (the port repeats it every 100 ms, the contract)
-        if self.state == mc.MANUAL:
+        if state == mc.MANUAL:
             return self._manual(now)
-        if self.state != RUNNING:
+        if state != RUNNING:
             self.sup = sv.at_rest(self.sup_ctx, self.sup)
-            return self._safe_cmd(enable=self.state == STOPPED)
+            return self._safe_cmd(enable=state == STOPPED)
         # ---- RUNNING: the pose guard (input checking), then the supervisor
-        if self.pose_guard.stale(now):
-            self._controlled_stop(f"pose stale: no new pose for {self.pose_guard.age(now):.3f} s "
-                                  f"(> {self.pose_guard.timeout_s} s)", "pose_stale")
+        intake = self.intake
+        guard = intake.guard
+        if guard.stale(now):
+            self._controlled_stop(f"pose stale: no new pose for {guard.age(now):.3f} s "
+                                  f"(> {guard.timeout_s} s)", "pose_stale")
             return self._safe_cmd(enable=True)
+        ctx, st = self.sup_ctx, self.sup
         tc = now - self.t_start
-        k = sv.switch_due(self.sup_ctx, self.sup, tc)
+        k = sv.switch_due(ctx, st, tc)
         sel = self._switch(k) if k is not None else None
-        k_pitch = sv.pitch_window(self.sup_ctx, self.sup, tc)
+        k_pitch = sv.pitch_window(ctx, st, tc)
         nxt = self._peek(k_pitch) if k_pitch is not None else None
-        inputs = sv.TickInputs(t=tc, w=self.w, phi=r.phi, obstacles=self.obstacles, obstacle_vel=self.obstacle_vel,
-                               trajectory=self.trajectory, obstacle_age=self.intake.obstacle_age(now), selection=sel,
-                               next_selection=nxt, obstacle_radius=self.intake.obstacle_radius)
-        cmd, self.sup, events = sv.supervise(self.sup_ctx, self.sup, inputs)
+        inputs = sv.tick_inputs(tc, intake.w, r.phi, intake.obstacles, intake.obstacle_vel, self.trajectory,
+                                intake.obstacle_age(now), sel, nxt, intake.obstacle_radius)
+        cmd, self.sup, events = sv.supervise(ctx, st, inputs)
         if cmd.switched and sel is not None:
             self.sel_count += 1
             self.sel_last_ms = sel.elapsed_ms
             self.sel_fallback = sel.fallback
         for ev in events:
             self._supervisor_event(ev)
-        if cmd.stopped:
+        if cmd.stop:
             return self._safe_cmd(enable=True)
         if cmd.u_scale < 1.0:
             self.counters["rate_limited_ticks"] += 1
@@ -412,7 +419,8 @@ class Daemon(DaemonViews, DaemonCalls):
         self.s, self.V, self.d_min, self.kappa, self.margin = cmd.s, cmd.V, cmd.d_min, cmd.kappa, cmd.margin
         if cmd.request is not None:
             self._submit(cmd.request)
-        return ActuatorCommand(cmd.u[: self.n].copy(), cmd.u[self.n:].copy(), cmd.pitch.copy(), True)
+        n, u = self.n, cmd.u  # read-only arrays of the supervisor's state: the slices are copied for the port
+        return ActuatorCommand(u[:n].copy(), u[n:].copy(), cmd.pitch.copy(), True)
 
     def _manual(self, now) -> ActuatorCommand:
         """MANUAL: one tick of the home / jog (amrd.control.manual), wheels grounded at zero rate."""

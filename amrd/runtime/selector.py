@@ -307,6 +307,10 @@ class Selector:
             return f"the pipe failed ({type(e).__name__}: {e})"
         return "the process ended " + (f"(signal {-code})" if code < 0 else f"(exit {code})")
 
+    def has_events(self) -> bool:
+        """Something for `take_events` (the daemon asks every tick: no list built when there is nothing)."""
+        return bool(self._events)
+
     def take_events(self) -> list:
         """[(msg, detail)] since the last call: one per worker lost or restart failed."""
         out, self._events = self._events, []
