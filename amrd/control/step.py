@@ -66,6 +66,20 @@ KERNEL = "numpy" if _kernel is None else "numba"
 _KC: "weakref.WeakKeyDictionary[Build, object]" = weakref.WeakKeyDictionary()
 
 
+_last = [None, None]  # (build, KernelConsts) of the last call: the tick's build, without a weak-key lookup
+
+
+def _consts(build: Build):
+    """The kernel's constants of `build` (kernel.KernelConsts), made once per Build."""
+    if _last[0] is build:
+        return _last[1]
+    kc = _KC.get(build)
+    if kc is None:
+        kc = _KC[build] = _kernel.KernelConsts(build)
+    _last[0], _last[1] = build, kc
+    return kc
+
+
 def with_radii(obstacles, radii) -> np.ndarray:
     """Obstacle centres (..., k, 2) with their radii (k,) as a third column (..., k, 3), the form the cost
     takes (control.cost: d = centre distance - radius); the centres alone when radii is None or all 0."""
@@ -102,9 +116,7 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     c = _CTRL.get(controller)
     if c is None:
         raise ValueError(f"unknown controller {controller!r}, expected 'smooth' or 'previous'")
-    kc = _KC.get(build)
-    if kc is None:
-        kc = _KC[build] = _kernel.KernelConsts(build)
+    kc = _consts(build)
     k = kappa(build, t, t_k, controller)
     flags = (2 if head else 0) | (1 if margin else 0) | kc.dist_flag
     if _single(w, phi, rows, w_d, wd_dot, obstacles):
@@ -133,9 +145,7 @@ def support_margin(build: Build, w, phi, lifted) -> float:
     w, phi = np.asarray(w, dtype=float), np.asarray(phi, dtype=float)
     if _kernel is None or w.ndim != 1 or phi.ndim != 1:
         return float(stability_margin(build, w, phi, ~grounded))
-    kc = _KC.get(build)
-    if kc is None:
-        kc = _KC[build] = _kernel.KernelConsts(build)
+    kc = _consts(build)
     return float(_kernel.margin_one(w, phi, grounded, kc.prm, kc.ms))
 
 

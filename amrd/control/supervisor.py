@@ -294,7 +294,7 @@ def _pitch(ctx: Context, st: State, t: float, w, phi, nxt_sel, guarded: bool, ev
     nxt_lifted = ctx.table.lifted[int(nxt_sel.index)]
     pitch = pitch_commands(st.lifted, nxt_lifted, t, (st.k + 1) * ctx.dT, ctx.pitch_transition_s, ctx.lift_sequence)
     early = pitch & ~st.lifted
-    if early.any() and ctx.stability_on:
+    if ctx.stability_on and True in early.tolist():
         m = support_margin(ctx.build, w, phi, st.lifted | pitch)
         if not m > ctx.stability_margin_m:
             if not any(e.kind == "lift_sequence" for e in events):

@@ -419,8 +419,8 @@ class Daemon(DaemonViews, DaemonCalls):
         self.s, self.V, self.d_min, self.kappa, self.margin = cmd.s, cmd.V, cmd.d_min, cmd.kappa, cmd.margin
         if cmd.request is not None:
             self._submit(cmd.request)
-        n, u = self.n, cmd.u  # read-only arrays of the supervisor's state: the slices are copied for the port
-        return ActuatorCommand(u[:n].copy(), u[n:].copy(), cmd.pitch.copy(), True)
+        n, u = self.n, cmd.u  # read-only arrays (the supervisor's state): the port gets read-only views
+        return ActuatorCommand(u[:n], u[n:], cmd.pitch, True)
 
     def _manual(self, now) -> ActuatorCommand:
         """MANUAL: one tick of the home / jog (amrd.control.manual), wheels grounded at zero rate."""

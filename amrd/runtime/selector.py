@@ -34,6 +34,7 @@ that cannot be started at open degrades to inline (reported once, `degraded_reas
 from __future__ import annotations
 
 import queue
+import select
 import socket
 import subprocess
 import sys
@@ -185,6 +186,8 @@ class Selector:
         self._t_up = time.monotonic()
         self._starting: threading.Thread | None = None
         self._started = None  # (proc, conn, report) or an error string, from the restart thread
+        self._poller = None  # select.poll on the fd of self._poller_of (the worker's connection)
+        self._poller_of = None
 
     @property
     def worker_pid(self) -> int | None:
@@ -361,13 +364,24 @@ class Selector:
             return
         self._results[seq] = _compute(self.build, self.table, self.controller, pred, current, seq)
 
+    def _ready(self, timeout: float) -> bool:
+        """Something to read on the worker's pipe (a result, or its end) within `timeout` seconds: one poll(2)
+        on a poller kept for the connection (Connection.poll builds and tears down a selector every call,
+        and the daemon asks on every tick of the pitch window)."""
+        conn = self._conn
+        if self._poller_of is not conn:
+            self._poller = select.poll()
+            self._poller.register(conn.fileno(), select.POLLIN)
+            self._poller_of = conn
+        return bool(self._poller.poll(max(0.0, timeout) * 1e3))  # [ms]
+
     def _drain(self, timeout: float = 0.0) -> None:
         if self.worker == "process":
             self._service()
         if self.worker == "process" and self._conn is not None:
             try:
                 deadline = time.monotonic() + timeout
-                while self._conn.poll(max(0.0, deadline - time.monotonic())):
+                while self._ready(deadline - time.monotonic()):
                     r = self._conn.recv()
                     bad = valid_result(r, len(self.table), self.build.n)
                     if bad is not None:
