@@ -484,6 +484,21 @@ def step_one(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms)
     return u, w_dot, out
 
 
+@numba.njit(numba.types.Tuple((_OUT, _OUT, _OUT))(_F1, _F1, _B1, _F1, _F1, _F2, numba.float64, numba.int64,
+                                                  numba.int64, _F1, _I1, _F1, _F1, _B1), cache=CACHE, error_model="numpy")
+def step_one_early(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, grounded2):
+    """`step_one` and, of the same pose, the margin with the axes `grounded2` (n,) bool on the ground
+    (`margin_one`'s): the lift sequence's early-lift check in the law's compiled call -> u, w_dot, out (5,) =
+    [s, V, d_min, margin, margin of grounded2]."""
+    u = np.empty(rows.shape[0])
+    w_dot = np.empty(3)
+    out = np.empty(5)
+    step_into(w, phi, rows, w_d, wd_dot, obs, kap, ctrl, flags, prm, wax, lw, ms, u, w_dot, out)
+    zr, zi, px, py, ax, ay, cx, cy, gx, gy = posed_frame(w, phi, prm, ms)
+    out[4] = support_margin(phi.shape[0], grounded2, cx, cy, gx, gy)
+    return u, w_dot, out
+
+
 @numba.njit(numba.float64(_F1, _F1, _B1, _F1, _F1), cache=CACHE, error_model="numpy")
 def margin_one(w, phi, grounded, prm, ms):
     """The static stability margin alone (`step_into`'s, flags bit 0) of one pose with the axes `grounded`

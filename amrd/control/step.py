@@ -39,6 +39,7 @@ class StepResult:
     d_min: np.ndarray
     kappa: np.ndarray
     margin: np.ndarray | None = None
+    margin_lifted: float | None = None  # `control_step(..., margin_lifted=...)`: that support's margin [m]
 
 
 _CTRL = {"smooth": 0, "previous": 1}
@@ -96,7 +97,7 @@ def with_radii(obstacles, radii) -> np.ndarray:
 
 
 def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, *,
-                 margin: bool = False, head: bool = True, radii=None) -> StepResult:
+                 margin: bool = False, head: bool = True, radii=None, margin_lifted=None) -> StepResult:
     """Eq (21) (smooth) or (17) (previous) at time t in the mode whose row mask is `rows`.
 
     w (...,3), phi (...,n), rows (...,m) bool, w_d / wd_dot (...,3), obstacles (...,k,2); radii (k,) the
@@ -109,10 +110,16 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     compiled step (kernel.step_one), s, V, d_min, kappa and margin as numpy float64 scalars (the broadcast
     of one pose gives the same); any other shape goes through the gufunc (kernel.step). Same equations,
     same results (tests/unit/amrd/test_kernel.py).
+    margin_lifted (n,) bool, one pose only: also `support_margin(build, w, phi, margin_lifted)` (float, in
+    `margin_lifted` of the result), in the same compiled call (kernel.step_one_early) when the tick's case
+    takes the kernel: the lift sequence's early-lift check without a second call.
     """
     obstacles = with_radii(obstacles, radii)
     if _kernel is None:
-        return control_step_numpy(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, margin=margin, head=head)
+        r = control_step_numpy(build, controller, t, t_k, w, phi, rows, w_d, wd_dot, obstacles, margin=margin, head=head)
+        if margin_lifted is not None:
+            r.margin_lifted = support_margin(build, w, phi, margin_lifted)
+        return r
     c = _CTRL.get(controller)
     if c is None:
         raise ValueError(f"unknown controller {controller!r}, expected 'smooth' or 'previous'")
@@ -120,13 +127,22 @@ def control_step(build: Build, controller: str, t, t_k, w, phi, rows, w_d, wd_do
     k = kappa(build, t, t_k, controller)
     flags = (2 if head else 0) | (1 if margin else 0) | kc.dist_flag
     if _single(w, phi, rows, w_d, wd_dot, obstacles):
-        u, w_dot, out = _kernel.step_one(w, phi, rows, w_d, wd_dot, obstacles, float(k), c, flags, kc.prm, kc.wax,
-                                         kc.lw, kc.ms)
-        s, V, d_min, mg = out  # numpy float64 scalars, as the gufunc's 0-d outputs read
+        ml = None
+        if margin_lifted is None:
+            u, w_dot, out = _kernel.step_one(w, phi, rows, w_d, wd_dot, obstacles, float(k), c, flags, kc.prm, kc.wax,
+                                             kc.lw, kc.ms)
+            s, V, d_min, mg = out  # numpy float64 scalars, as the gufunc's 0-d outputs read
+        else:
+            u, w_dot, out = _kernel.step_one_early(w, phi, rows, w_d, wd_dot, obstacles, float(k), c, flags, kc.prm,
+                                                   kc.wax, kc.lw, kc.ms, ~np.asarray(margin_lifted, dtype=bool))
+            s, V, d_min, mg, ml = out
+            ml = float(ml)
         r = _NEW(StepResult)  # StepResult(...) without the dataclass __init__'s call (the tick's case)
         r.__dict__.update(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.float64(k),
-                          margin=mg if margin else None)
+                          margin=mg if margin else None, margin_lifted=ml)
         return r
+    if margin_lifted is not None:
+        raise ValueError("control_step: margin_lifted is for one pose in one mode (1-D arguments)")
     u, w_dot, s, V, d_min, mg = _kernel.step(w, phi, rows, w_d, wd_dot, obstacles, k, c, flags,
                                              kc.prm, kc.wax, kc.lw, kc.ms)
     return StepResult(u=u, w_dot=w_dot if head else None, s=s, V=V, d_min=d_min, kappa=np.full(V.shape, k),

@@ -287,15 +287,27 @@ def pitch_window(ctx: Context, state: State, t: float) -> int | None:
     return nxt if t_next - ctx.lift_lead - _EPS_T <= t < t_next else None
 
 
-def _pitch(ctx: Context, st: State, t: float, w, phi, nxt_sel, guarded: bool, events: list) -> np.ndarray:
-    """Step 10: the lift requests of this tick."""
-    if nxt_sel is None or guarded or pitch_window(ctx, st, t) is None:
-        return st.lifted
+def _pitch_plan(ctx: Context, st: State, t: float, nxt_sel):
+    """Step 10's lift requests before the guards: (pitch (n,) bool, the union of both modes' lifted axes when
+    an axis goes up early and stability is on, else None), or None outside the window / without the next result.
+    Known before the law, so that the early-lift check's margin comes from the law's own compiled call."""
+    if nxt_sel is None or pitch_window(ctx, st, t) is None:
+        return None
     nxt_lifted = ctx.table.lifted[int(nxt_sel.index)]
     pitch = pitch_commands(st.lifted, nxt_lifted, t, (st.k + 1) * ctx.dT, ctx.pitch_transition_s, ctx.lift_sequence)
     early = pitch & ~st.lifted
-    if ctx.stability_on and True in early.tolist():
-        m = support_margin(ctx.build, w, phi, st.lifted | pitch)
+    both = st.lifted | pitch if ctx.stability_on and True in early.tolist() else None
+    return pitch, early, both
+
+
+def _pitch(ctx: Context, st: State, w, phi, plan, margin_both, guarded: bool, events: list) -> np.ndarray:
+    """Step 10: the lift requests of this tick (`plan` from `_pitch_plan`; margin_both: the CoG margin with
+    both modes' lifted axes up, None to compute it here)."""
+    if plan is None or guarded:
+        return st.lifted
+    pitch, early, both = plan
+    if both is not None:
+        m = margin_both if margin_both is not None else support_margin(ctx.build, w, phi, both)
         if not m > ctx.stability_margin_m:
             if not any(e.kind == "lift_sequence" for e in events):
                 events.append(Event("lift_sequence", f"early lift of axes {[int(i) + 1 for i in np.flatnonzero(early)]} "
@@ -413,7 +425,11 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     obs = np.asarray(inputs.obstacles, dtype=float).reshape(-1, 2)
     radii = inputs.obstacle_radius
     check = ctx.stability_on and True in st.lifted.tolist()
-    res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[st.mode], w_d, wd_dot, obs, margin=check, radii=radii)
+    plan = _pitch_plan(ctx, st, t, inputs.next_selection)
+    both = None if plan is None else plan[2]
+    res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[st.mode], w_d, wd_dot, obs, margin=check, radii=radii,
+                       margin_lifted=both)
+    margin_both = None if both is None else getattr(res, "margin_lifted", None)
     margin = math.inf
     if check:
         margin = float(res.margin)
@@ -441,8 +457,10 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     scale = _scale_of(ul, n, ctx.joint_rate_max, ctx.wheel_rate_max)
     if scale < 1.0 and state.u_scale >= 1.0:
         events.append(Event("rate_limit", f"rate limits: whole input scaled by {scale:.3f}", {"u_scale": scale}))
-    u = u * scale
-    w_dot = np.asarray(res.w_dot, dtype=float) * scale
+    w_dot = np.asarray(res.w_dot, dtype=float)
+    if scale != 1.0:  # (u * 1.0 is u bit for bit: the law's own fresh arrays are kept on an unlimited tick)
+        u = u * scale
+        w_dot = w_dot * scale
     u.setflags(write=False)  # fresh arrays: the state and the command share them read-only
     w_dot.setflags(write=False)
     # 9: the selection for the next switching time
@@ -459,7 +477,7 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     for e in events:
         if e.kind == "guard":
             guarded = True
-    pitch = _pitch(ctx, st, t, w, phi, inputs.next_selection, guarded, events)
+    pitch = _pitch(ctx, st, w, phi, plan, margin_both, guarded, events)
     cmd = _new_command(st.u, st.lifted, pitch, float(res.s), float(res.V), float(res.d_min), float(res.kappa), margin,
                        st.w_dot, np.asarray(w_d, dtype=float), scale, st.k, t_k, k_due is not None, request)
     return cmd, st, tuple(events)

@@ -76,3 +76,28 @@ def test_selector_poll_of_the_workers_pipe():
     finally:
         sel._conn = None
         ours.close()
+
+
+def test_the_early_lift_margin_in_the_laws_call_equals_support_margin(rng):
+    """control_step(..., margin_lifted=) (kernel.step_one_early: the law and the early-lift check's margin in
+    one compiled call) gives the law of control_step and the margin of support_margin, exactly."""
+    from amrd.control.step import control_step, support_margin
+
+    b = load_build("paper-n8")
+    tab = sv.Context.from_build(b).table
+    traj = paper_trajectory()
+    for j in range(200):
+        w = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), np.pi + rng.normal(0, 0.3)])
+        phi = rng.normal(0, 0.4, size=b.n)
+        mode = int(rng.integers(0, len(tab)))
+        both = tab.lifted[mode] | (rng.random(b.n) < 0.3)
+        w_d, wd_dot = traj(0.5 + j * 0.01)
+        obs = np.array([[-0.3, rng.normal(0, 0.05)]])
+        kw = dict(margin=bool(j % 2), radii=np.array([0.02 * (j % 3)]))
+        ref = control_step(b, "smooth", 0.5, 0.0, w, phi, tab.rows[mode], w_d, wd_dot, obs, **kw)
+        got = control_step(b, "smooth", 0.5, 0.0, w, phi, tab.rows[mode], w_d, wd_dot, obs, margin_lifted=both, **kw)
+        for f in ("u", "w_dot", "s", "V", "d_min", "kappa", "margin"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+        m = support_margin(b, w, phi, both)
+        assert got.margin_lifted == m or (math.isnan(m) and math.isnan(got.margin_lifted))
+        assert ref.margin_lifted is None
