@@ -6,8 +6,9 @@
 #   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
 #                   developer's fast loop (after make venv; PYTEST_ARGS too)
 #   make test-host  the host suite: the tests that keep no wall-clock deadline on two workers (pytest-xdist),
-#                   then the `realtime` ones (daemon / HIL on the wall clock, tests/conftest.py) alone;
-#                   vcan tests are deselected (pyproject's addopts)
+#                   then the `realtime` ones (daemon / HIL on the wall clock, tests/conftest.py) that measure
+#                   timing alone, then the `realtime_shared` ones (on the wall clock, no timing figure) on two
+#                   workers; vcan tests are deselected (pyproject's addopts)
 #   make test-vcan  pytest -m vcan: here if this host has vcan0, else inside a virtme-ng guest
 #                   booted from Debian's stock kernel (scripts/vcan/run-in-guest.sh)
 #   make vcan-setup Debian packages + virtme-ng for test-vcan (scripts/vcan/setup-host.sh)
@@ -19,7 +20,7 @@ PYTEST_ARGS ?=
 # the unit tests: one module at a time, in process
 CHECK_PATHS ?= tests/unit
 
-.PHONY: demo venv check test test-host test-host-workers test-host-realtime test-vcan vcan-setup
+.PHONY: demo venv check test test-host test-host-workers test-host-realtime test-host-shared test-vcan vcan-setup
 
 venv:
 	test -x $(PYTHON) || python3 -m venv $(VENV)
@@ -43,14 +44,19 @@ test-host:
 	rc=0; \
 	$(MAKE) --no-print-directory test-host-workers || rc=$$?; \
 	$(MAKE) --no-print-directory test-host-realtime || rc=$$?; \
+	$(MAKE) --no-print-directory test-host-shared || rc=$$?; \
 	exit $$rc
 
-# the host suite's two phases (make test runs the SocketCAN guest after them; AMRD_VCAN_BESIDE=1: beside the second)
+# the host suite's three phases (make test runs the SocketCAN guest beside the third, at nice 19)
 test-host-workers:
 	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
 
 test-host-realtime:
-	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not vcan" $(PYTEST_ARGS)
+	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not realtime_shared and not vcan" $(PYTEST_ARGS)
+
+test-host-shared:
+	$(PYTHON) -m pytest -q --durations=15 -n $(HOST_WORKERS) --dist loadgroup \
+	    -m "realtime and realtime_shared and not vcan" $(PYTEST_ARGS)
 
 test-vcan:
 	AMRD_VENV="$(abspath $(VENV))" scripts/vcan/test-vcan.sh -q -rs $(PYTEST_ARGS)

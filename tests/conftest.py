@@ -41,8 +41,24 @@ def journal_logger_restored():
 # e.g. a compiler or cantools' command line, keeps no deadline). `make test-host` runs the others on two
 # workers, then these alone, so that no test's timing competes with another test for the CPU. A system module
 # whose processes compute and exit (an installer, cantools, an import check) says so with `no_deadline`.
+# A real-time test that measures no timing figure (amrctl round trips against a daemon, a served HIL, a fleet's
+# states) is also marked `realtime_shared`: it runs on the wall clock, with the daemon's own guards, but what it
+# asserts holds with one other such test beside it, so `make test` runs those on two workers.
 _REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"process\"", "\"--nodes\", \"process\"",
                    "Fleet", "fleet", "soak", "cyclictest", "run_amrd", "amrd_proc")
+
+
+# The real-time modules whose tests assert states, replies, files and counts, never a timing figure (a rate, a
+# latency, jitter, a pitch time); the others (perf, bench smoke, HIL real-time and attribution runs, xproc servo
+# timing, commissioning, soak, the served HIL and the fleet, whose robots drive on the wall clock) run alone.
+_SHARED_MODULES = frozenset({
+    "test_amrctl.py", "test_amrctl_daemon.py", "test_amrctl_scripting.py", "test_bench_fd.py",
+    "test_daemon_service.py", "test_e2e_daemon.py", "test_foxglove.py", "test_fresh_process.py",
+    "test_hardening_zenoh.py", "test_journal_service.py", "test_operator_consistency.py", "test_plot_mcap.py",
+    "test_recording_durable.py", "test_run_checked_build.py", "test_selector_process.py",
+    "test_selector_worker_faults.py", "test_soak_rss_series.py", "test_zenoh_acl_matrix.py", "test_zenoh_fifo.py",
+    "test_zenoh_security.py",
+})
 
 
 def _runs_in_real_time(item) -> bool:
@@ -60,7 +76,17 @@ def _runs_in_real_time(item) -> bool:
     return any(w in src for w in _REALTIME_WORDS)
 
 
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "realtime_shared: a `realtime` test whose asserts hold beside another such test (states, replies, files, "
+        "counts: no rate, latency, jitter or pitch-time figure); make test runs these on two workers beside the "
+        "SocketCAN guest, and the other real-time tests alone")
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if _runs_in_real_time(item):
             item.add_marker(pytest.mark.realtime)
+            if item.path.name in _SHARED_MODULES:
+                item.add_marker(pytest.mark.realtime_shared)

@@ -28,9 +28,16 @@
 #   AMRD_VENV          virtualenv used on the host (vng) and in the guest (pytest)
 #                      (default <repo>/.venv)
 #   VNG                vng executable (default <venv>/bin/vng, else vng on PATH)
+#   AMRD_VCAN_KVM      auto (default): KVM if the boot probe below answers, else software emulation;
+#                      0: software emulation without probing; 1: KVM without probing
+#   AMRD_VCAN_KVM_PROBE_S  the probe's bound in seconds (default 10)
 #
-# KVM is never used (--disable-kvm): it hangs on this kind of build machine.
-# Software emulation makes boot take ~20-30 s and Python ~100x slower.
+# KVM: on some build machines (nested virtualisation) a KVM guest hangs in the kernel's first instructions
+# (no console line, ever) although /dev/kvm answers.  So before booting the guest, the stock kernel is booted
+# once under KVM with no root file system: if it reaches its "VFS: Unable to mount root" panic (the whole
+# kernel initialised: ~1-2 s under KVM) within AMRD_VCAN_KVM_PROBE_S, the guest runs under KVM and the
+# real-time tests run the paper scenario at its own rate; otherwise (logged) it runs under software
+# emulation (--disable-kvm: boot ~20-30 s, Python ~100x slower) and they run it scaled (AMRD_VCAN_EMULATED=1).
 set -euo pipefail
 
 script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
@@ -72,9 +79,41 @@ export PATH="$(dirname -- "$vng"):$PATH"
 # --- shared work dir -----------------------------------------------------------
 work=$(mktemp -d "${TMPDIR:-/tmp}/amrd-vcan.XXXXXXXX")
 chmod 755 "$work"
-cleanup() { rm -rf -- "$work"; }
+probe_pid=
+cleanup() { [[ -z $probe_pid ]] || kill -9 "$probe_pid" 2>/dev/null; rm -rf -- "$work"; }
 trap cleanup EXIT
 mkdir -p "$work/home" "$work/numba"
+
+# --- KVM or software emulation ---------------------------------------------------
+# kvm_boots: the kernel, booted under KVM without a root file system, reaches its mount-root panic within
+# the bound (polled every 0.2 s; qemu killed at the bound).
+kvm_boots() {
+    local bound=${AMRD_VCAN_KVM_PROBE_S:-10} out=$work/kvm-probe.log i
+    [[ -r /dev/kvm && -w /dev/kvm ]] || { log "no usable /dev/kvm"; return 1; }
+    qemu-system-x86_64 -accel kvm -cpu host -m 256 -smp 1 -display none -nodefaults -no-reboot \
+        -serial "file:$out" -kernel "$kernel" -append "console=ttyS0 panic=-1 loglevel=4" </dev/null >/dev/null 2>&1 &
+    probe_pid=$!
+    for ((i = 0; i < bound * 5; i++)); do
+        if grep -qa 'Unable to mount root' "$out" 2>/dev/null; then
+            kill -9 "$probe_pid" 2>/dev/null; wait "$probe_pid" 2>/dev/null; probe_pid=
+            return 0
+        fi
+        kill -0 "$probe_pid" 2>/dev/null || break
+        sleep 0.2
+    done
+    kill -9 "$probe_pid" 2>/dev/null; wait "$probe_pid" 2>/dev/null; probe_pid=
+    log "KVM boot probe: the kernel did not reach its mount-root panic within ${bound} s (console: $(tr -dc '[:print:]\n' <"$out" 2>/dev/null | tail -n1 | cut -c1-120))"
+    return 1
+}
+case ${AMRD_VCAN_KVM:-auto} in
+    0) kvm=0; log "software emulation (AMRD_VCAN_KVM=0)" ;;
+    1) kvm=1; log "KVM (AMRD_VCAN_KVM=1, not probed)" ;;
+    *)
+        probe_t0=$SECONDS
+        if kvm_boots; then kvm=1; log "KVM boot probe answered in $((SECONDS - probe_t0)) s: the guest runs under KVM"
+        else kvm=0; log "falling back to software emulation (--disable-kvm)"; fi
+        ;;
+esac
 
 # The compiled control step (amrd/control/kernel.py, numba): compiling it under software emulation
 # would take minutes per process, and numba's cache is keyed by the CPU model, which differs in the
@@ -92,8 +131,8 @@ NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "impo
     # opt-in knobs of the suite, passed through to the guest
     printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q AMRD_VCAN_RT_HZ=%q\n' "${AMRD_VCAN_RT:-1}" \
         "${AMRD_VCAN_RT_SECONDS:-20}" "${AMRD_VCAN_RT_HZ:-10}"
-    # the guest is always software-emulated (--disable-kvm below): the real-time tests scale their rate
-    printf 'export AMRD_VCAN_EMULATED=1\n'
+    # software-emulated (--disable-kvm below): the real-time tests scale their rate; under KVM they run at it
+    printf 'export AMRD_VCAN_EMULATED=%q\n' "$((1 - kvm))"
     printf 'pytest_args=('
     for a in "$@"; do printf ' %q' "$a"; done
     printf ' )\n'
@@ -124,7 +163,9 @@ GUEST
 } >"$work/guest.sh"
 chmod 755 "$work/guest.sh"
 
-log "kernel $kernel, vng $vng ($("$vng" --version 2>/dev/null | head -n1)), timeout ${timeout_s}s"
+accel=(--disable-kvm)
+[[ $kvm == 0 ]] || accel=()
+log "kernel $kernel, vng $vng ($("$vng" --version 2>/dev/null | head -n1)), $([[ $kvm == 1 ]] && echo KVM || echo "software emulation"), timeout ${timeout_s}s"
 start=$(date +%s.%N)
 set +e
 # HOME is pointed at the work dir so vng neither reads a user's
@@ -134,7 +175,7 @@ set +e
 # with O_TRUNC, which would truncate (and overwrite) a CI log file that stdout
 # or stderr is redirected to.  Guest stdout and stderr are merged.
 HOME="$work/home" timeout --kill-after=30 "$timeout_s" \
-    "$vng" --disable-kvm \
+    "$vng" "${accel[@]}" \
     --run "$kernel" \
     --user root \
     --name amrd-vcan \
