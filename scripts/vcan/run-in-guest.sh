@@ -23,8 +23,10 @@
 #   AMRD_VCAN_TIMEOUT  overall bound in seconds for boot + tests (default 900)
 #   AMRD_VCAN_MEMORY   guest memory (default 1G)
 #   AMRD_VCAN_CPUS     guest vCPUs (default: host CPU count, max 4)
-#   AMRD_VCAN_RT       0: leave out the two real-time tests (default 1; in this emulated guest they run the
-#                      paper scenario at AMRD_VCAN_RT_HZ, default 10 Hz, everything scaled alike)
+#   AMRD_VCAN_RT       the two real-time tests: auto (default) runs them under KVM only (under software
+#                      emulation they fail every time after a minute or more each: they are skipped, with
+#                      the reason); 1 runs them either way (emulated: the paper scenario at AMRD_VCAN_RT_HZ,
+#                      default 10 Hz, everything scaled alike); 0 leaves them out
 #   AMRD_VENV          virtualenv used on the host (vng) and in the guest (pytest)
 #                      (default <repo>/.venv)
 #   VNG                vng executable (default <venv>/bin/vng, else vng on PATH)
@@ -85,34 +87,40 @@ trap cleanup EXIT
 mkdir -p "$work/home" "$work/numba"
 
 # --- KVM or software emulation ---------------------------------------------------
-# kvm_boots: the kernel, booted under KVM without a root file system, reaches its mount-root panic within
-# the bound (polled every 0.2 s; qemu killed at the bound).
-kvm_boots() {
-    local bound=${AMRD_VCAN_KVM_PROBE_S:-10} out=$work/kvm-probe.log i
+# The probe: the kernel, booted under KVM without a root file system, reaches its mount-root panic within
+# the bound (polled every 0.2 s; qemu killed at the bound).  It runs while the control kernel compiles below.
+probe_log=$work/kvm-probe.log
+probe_bound=${AMRD_VCAN_KVM_PROBE_S:-10}
+kvm_probe_start() {
     [[ -r /dev/kvm && -w /dev/kvm ]] || { log "no usable /dev/kvm"; return 1; }
     qemu-system-x86_64 -accel kvm -cpu host -m 256 -smp 1 -display none -nodefaults -no-reboot \
-        -serial "file:$out" -kernel "$kernel" -append "console=ttyS0 panic=-1 loglevel=4" </dev/null >/dev/null 2>&1 &
+        -serial "file:$probe_log" -kernel "$kernel" -append "console=ttyS0 panic=-1 loglevel=4" \
+        </dev/null >/dev/null 2>&1 &
     probe_pid=$!
-    for ((i = 0; i < bound * 5; i++)); do
-        if grep -qa 'Unable to mount root' "$out" 2>/dev/null; then
-            kill -9 "$probe_pid" 2>/dev/null; wait "$probe_pid" 2>/dev/null; probe_pid=
-            return 0
-        fi
+    probe_t0=$SECONDS
+}
+kvm_probe_answered() {
+    [[ -n $probe_pid ]] || return 1
+    local ok=1
+    while ((SECONDS - probe_t0 < probe_bound)); do
+        if grep -qa 'Unable to mount root' "$probe_log" 2>/dev/null; then ok=0; break; fi
         kill -0 "$probe_pid" 2>/dev/null || break
         sleep 0.2
     done
+    grep -qa 'Unable to mount root' "$probe_log" 2>/dev/null && ok=0
     kill -9 "$probe_pid" 2>/dev/null; wait "$probe_pid" 2>/dev/null; probe_pid=
-    log "KVM boot probe: the kernel did not reach its mount-root panic within ${bound} s (console: $(tr -dc '[:print:]\n' <"$out" 2>/dev/null | tail -n1 | cut -c1-120))"
-    return 1
+    if [[ $ok == 0 ]]; then
+        log "KVM boot probe answered within $((SECONDS - probe_t0)) s: the guest runs under KVM"
+    else
+        log "KVM boot probe: the kernel did not reach its mount-root panic within ${probe_bound} s (console's last line: $(tr -dc '[:print:]\n' <"$probe_log" 2>/dev/null | tail -n1 | cut -c1-100)); falling back to software emulation (--disable-kvm)"
+    fi
+    return "$ok"
 }
-case ${AMRD_VCAN_KVM:-auto} in
-    0) kvm=0; log "software emulation (AMRD_VCAN_KVM=0)" ;;
-    1) kvm=1; log "KVM (AMRD_VCAN_KVM=1, not probed)" ;;
-    *)
-        probe_t0=$SECONDS
-        if kvm_boots; then kvm=1; log "KVM boot probe answered in $((SECONDS - probe_t0)) s: the guest runs under KVM"
-        else kvm=0; log "falling back to software emulation (--disable-kvm)"; fi
-        ;;
+kvm_mode=${AMRD_VCAN_KVM:-auto}
+case $kvm_mode in
+    0) log "software emulation (AMRD_VCAN_KVM=0)" ;;
+    1) log "KVM (AMRD_VCAN_KVM=1, not probed)" ;;
+    *) kvm_probe_start || true ;;
 esac
 
 # The compiled control step (amrd/control/kernel.py, numba): compiling it under software emulation
@@ -122,6 +130,11 @@ esac
 log "compiling the control kernel for the guest (generic x86-64, numba cache in the shared dir)"
 NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "import amrd.control.kernel" ||
     die 126 "could not compile amrd.control.kernel on the host"
+case $kvm_mode in
+    0) kvm=0 ;;
+    1) kvm=1 ;;
+    *) if kvm_probe_answered; then kvm=1; else kvm=0; fi ;;
+esac
 
 # The guest script.  Arguments are embedded with printf %q (bash on both sides:
 # the guest runs this machine's own /bin/bash).
@@ -129,7 +142,7 @@ NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "impo
     printf '#!/bin/bash\n'
     printf 'work=%q\nrepo=%q\nvenv=%q\n' "$work" "$repo" "$venv"
     # opt-in knobs of the suite, passed through to the guest
-    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q AMRD_VCAN_RT_HZ=%q\n' "${AMRD_VCAN_RT:-1}" \
+    printf 'export AMRD_VCAN_RT=%q AMRD_VCAN_RT_SECONDS=%q AMRD_VCAN_RT_HZ=%q\n' "${AMRD_VCAN_RT:-auto}" \
         "${AMRD_VCAN_RT_SECONDS:-20}" "${AMRD_VCAN_RT_HZ:-10}"
     # software-emulated (--disable-kvm below): the real-time tests scale their rate; under KVM they run at it
     printf 'export AMRD_VCAN_EMULATED=%q\n' "$((1 - kvm))"

@@ -184,6 +184,20 @@ RT_RATIO = 5.0  # each timing figure's excess over its ideal, at most this many 
 RT_EMULATED_HZ = float(os.environ.get("AMRD_VCAN_RT_HZ", "10"))
 
 
+def _rt_skip_reason():
+    """Why the two real-time vcan tests do not run here, or None. AMRD_VCAN_RT: 1 runs them, 0 does not, unset
+    (auto) runs them unless the guest is software-emulated: there they fail every time (their xfail reasons:
+    the worker processes do not start within 60 s, the in-process mocap starves) after a minute or more each,
+    which only lengthens CI; under KVM or on a host with vcan0 they run."""
+    rt = os.environ.get("AMRD_VCAN_RT", "auto")
+    if rt == "0":
+        return "AMRD_VCAN_RT=0: the real-time vcan tests are switched off"
+    if rt != "1" and os.environ.get("AMRD_VCAN_EMULATED") == "1":
+        return ("software-emulated guest (no KVM): the real-time vcan runs cannot keep up there (see the xfail "
+                "reason); they run under KVM or on a host with vcan0 (AMRD_VCAN_RT=1 runs them here anyway)")
+    return None
+
+
 def _rt_scenario(tmp_path):
     """'paper', or under emulation its document at RT_EMULATED_HZ (a scenario file in tmp_path)."""
     if os.environ.get("AMRD_VCAN_EMULATED") != "1":
@@ -227,8 +241,9 @@ def test_realtime_with_the_nodes_in_their_own_process_on_vcan_against_cyclictest
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)
-    if os.environ.get("AMRD_VCAN_RT", "1") == "0":
-        pytest.skip("AMRD_VCAN_RT=0: the real-time vcan tests are switched off")
+    reason = _rt_skip_reason()
+    if reason:
+        pytest.skip(reason)
     if not shutil.which("cyclictest"):
         pytest.skip("cyclictest is not on PATH in this guest (rt-tests): the figures cannot be judged")
     from hil.run.runner import HilRun, RunOptions
@@ -261,8 +276,9 @@ def test_realtime_run_on_vcan_attributes_every_trip(tmp_path):
     reason = _skip_reason()
     if reason:
         pytest.skip(reason)
-    if os.environ.get("AMRD_VCAN_RT", "1") == "0":
-        pytest.skip("AMRD_VCAN_RT=0: the real-time vcan tests are switched off")
+    reason = _rt_skip_reason()
+    if reason:
+        pytest.skip(reason)
     from hil.run.runner import HilRun, RunOptions
 
     from test_hil_realtime import assert_trips_are_the_hosts
