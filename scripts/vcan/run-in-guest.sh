@@ -36,10 +36,12 @@
 #
 # KVM: on some build machines (nested virtualisation) a KVM guest hangs in the kernel's first instructions
 # (no console line, ever) although /dev/kvm answers.  So before booting the guest, the stock kernel is booted
-# once under KVM with no root file system: if it reaches its "VFS: Unable to mount root" panic (the whole
-# kernel initialised: ~1-2 s under KVM) within AMRD_VCAN_KVM_PROBE_S, the guest runs under KVM and the
-# real-time tests run the paper scenario at its own rate; otherwise (logged) it runs under software
-# emulation (--disable-kvm: boot ~20-30 s, Python ~100x slower) and they run it scaled (AMRD_VCAN_EMULATED=1).
+# once under KVM with no root file system, while the control kernel compiles: if it reaches its "VFS: Unable
+# to mount root" panic (the whole kernel initialised; ~11 s under software emulation on a loaded 2-core
+# host) within AMRD_VCAN_KVM_PROBE_S, the guest runs under KVM (AMRD_VCAN_EMULATED=0: the real-time tests
+# run the paper scenario at its own rate); otherwise (logged) it runs under software emulation
+# (--disable-kvm: boot ~20-30 s, Python ~100x slower; AMRD_VCAN_EMULATED=1, see AMRD_VCAN_RT).
+# On the 2-core build VM this was written on (nested KVM), the probe's kernel printed nothing in 60 s.
 set -euo pipefail
 
 script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
