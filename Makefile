@@ -1,8 +1,9 @@
 # Entry points used by the README and by .ci/run.
 #   make demo       the main job: HIL run of the paper's scenario on embedded defaults -> out/demo/
 #   make venv       create .venv (if absent) and install the project with its test extras
-#   make test       the host suite, then the SocketCAN (vcan) suite (scripts/make-test.sh: on a fresh machine
-#                   the guest's Debian packages install in the background while the host suite runs)
+#   make test       the host suite and the SocketCAN (vcan) suite (scripts/make-test.sh: on a fresh machine
+#                   the guest's Debian packages install in the background while the host suite runs; the
+#                   guest runs beside the host's real-time tests that measure no timing figure)
 #   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
 #                   developer's fast loop (after make venv; PYTEST_ARGS too)
 #   make test-host  the host suite: the tests that keep no wall-clock deadline on two workers (pytest-xdist),

@@ -8,7 +8,7 @@
 #          make               the README's entry point (make test)
 #        plus python3-venv if `python3 -m venv` is unavailable.
 # guest  what the vcan suite's virtme-ng guest needs:
-#          qemu-system-x86    software-emulated VM (KVM is not used: it hangs here)
+#          qemu-system-x86    the VM (KVM if run-in-guest.sh's boot probe answers, else software emulation)
 #          linux-image-amd64  Debian's stock kernel + modules: has SocketCAN and vcan
 #          busybox-static     virtme-ng needs it to build the guest's initramfs
 #                             (the stock kernel has 9p/virtio as modules)
