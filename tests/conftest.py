@@ -59,6 +59,8 @@ _SHARED_MODULES = frozenset({
     "test_selector_worker_faults.py", "test_soak_rss_series.py", "test_zenoh_acl_matrix.py", "test_zenoh_fifo.py",
     "test_zenoh_security.py",
 })
+# ... of which these share one daemon (or one set of them) per module: one worker runs all of the module's tests
+_SHARED_ONE_WORKER = frozenset({"test_amrctl.py", "test_plot_mcap.py", "test_zenoh_acl_matrix.py"})
 
 
 def _runs_in_real_time(item) -> bool:
@@ -90,3 +92,5 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.realtime)
             if item.path.name in _SHARED_MODULES:
                 item.add_marker(pytest.mark.realtime_shared)
+                if item.path.name in _SHARED_ONE_WORKER:
+                    item.add_marker(pytest.mark.xdist_group(item.path.stem))
