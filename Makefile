@@ -3,13 +3,13 @@
 #   make venv       create .venv (if absent) and install the project with its test extras
 #   make test       the host suite and the SocketCAN (vcan) suite (scripts/make-test.sh: on a fresh machine
 #                   the guest's Debian packages install in the background while the host suite runs; the
-#                   guest runs beside the host's real-time tests that measure no timing figure)
+#                   guest runs at nice 19 beside the host's tests that measure no timing figure)
 #   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
 #                   developer's fast loop (after make venv; PYTEST_ARGS too)
 #   make test-host  the host suite: the tests that keep no wall-clock deadline on two workers (pytest-xdist),
-#                   then the `realtime` ones (daemon / HIL on the wall clock, tests/conftest.py) that measure
-#                   timing alone, then the `realtime_shared` ones (on the wall clock, no timing figure) on two
-#                   workers; vcan tests are deselected (pyproject's addopts)
+#                   then the `realtime_shared` ones (daemon / HIL on the wall clock, no timing figure:
+#                   tests/conftest.py) on two workers, then the other `realtime` ones (they measure timing)
+#                   alone; vcan tests are deselected (pyproject's addopts)
 #   make test-vcan  pytest -m vcan: here if this host has vcan0, else inside a virtme-ng guest
 #                   booted from Debian's stock kernel (scripts/vcan/run-in-guest.sh)
 #   make vcan-setup Debian packages + virtme-ng for test-vcan (scripts/vcan/setup-host.sh)
@@ -44,11 +44,11 @@ HOST_WORKERS ?= 2
 test-host:
 	rc=0; \
 	$(MAKE) --no-print-directory test-host-workers || rc=$$?; \
-	$(MAKE) --no-print-directory test-host-realtime || rc=$$?; \
 	$(MAKE) --no-print-directory test-host-shared || rc=$$?; \
+	$(MAKE) --no-print-directory test-host-realtime || rc=$$?; \
 	exit $$rc
 
-# the host suite's three phases (make test runs the SocketCAN guest beside the third, at nice 19)
+# the host suite's three phases (make test runs the SocketCAN guest beside the first two at nice 19, then the third alone)
 test-host-workers:
 	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
 
