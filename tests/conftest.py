@@ -39,11 +39,12 @@ def journal_logger_restored():
 # Tests that run the daemon or the HIL on the wall clock (deadlines, heartbeats, pose freshness) are marked
 # `realtime`: every test of tests/system, and any other whose source names a real-time run (a subprocess alone,
 # e.g. a compiler or cantools' command line, keeps no deadline). `make test-host` runs the others on two
-# workers, then these alone, so that no test's timing competes with another test for the CPU. A system module
+# workers, then these (the shared ones, then the rest alone), so that no test's timing competes with another test for the CPU. A system module
 # whose processes compute and exit (an installer, cantools, an import check) says so with `no_deadline`.
-# A real-time test that measures no timing figure (amrctl round trips against a daemon, a served HIL, a fleet's
-# states) is also marked `realtime_shared`: it runs on the wall clock, with the daemon's own guards, but what it
-# asserts holds with one other such test beside it, so `make test` runs those on two workers.
+# A real-time test that measures no timing figure (amrctl round trips against a daemon, services, recordings,
+# zenoh hardening) is also marked `realtime_shared`: it runs on the wall clock, with the daemon's own guards, but
+# what it asserts holds with one other such test beside it, so `make test-host` runs those on two workers before
+# the other real-time ones, alone (make test: with the SocketCAN guest beside them at nice 19).
 _REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"process\"", "\"--nodes\", \"process\"",
                    "Fleet", "fleet", "soak", "cyclictest", "run_amrd", "amrd_proc")
 
