@@ -7,9 +7,10 @@
 # 2. the guest's packages (setup-host.sh guest: qemu, Debian's kernel, virtme-ng) are installed in the
 #    background, logged to $AMRD_TEST_LOGS/guest-setup.log: on a fresh machine they are the slowest install,
 #    and only the guest uses them; as soon as they are in, the vcan suite starts in its guest (make
-#    test-vcan) at the lowest CPU priority (nice 19; logged to $AMRD_TEST_LOGS/vcan.log, printed when it
-#    ends), so that it takes the CPU the host's phases 3 and 4 leave idle (the guest is software-emulated
-#    here: CPU-bound);
+#    test-vcan) at a lower CPU priority (nice 5; logged to $AMRD_TEST_LOGS/vcan.log, printed when it
+#    ends), beside the host's phases 3 and 4 (the guest is software-emulated here: CPU-bound). At nice 19 it
+#    got almost nothing while the workers ran and then ran ~200 s alone, one core idle; at nice 5 it takes
+#    about a quarter of a core beside them, and less is left for it alone;
 # 3. the host's tests that keep no deadline, on two workers (make test-host-workers);
 # 4. the host's real-time tests that measure no timing figure (`realtime_shared`, tests/conftest.py), on two
 #    workers (make test-host-shared): they mostly wait on the wall clock;
@@ -38,9 +39,19 @@ trap 'for p in "${children[@]}"; do kill "$p" 2>/dev/null; done' INT TERM
 
 AMRD_VENV=$venv scripts/vcan/setup-host.sh host || { log "ERROR: the host's tools could not be installed"; exit 1; }
 
+# Bytecode: the suite starts hundreds of Python processes (the workers, daemons, HIL children, amrctl round
+# trips, and the guest's, under emulation), and each compiles every project module it imports when no bytecode
+# is cached: ~0.7 s of CPU per process that imports the daemon and the HIL on this machine, 10-50x that in the
+# emulated guest. An environment that sets PYTHONDONTWRITEBYTECODE (CI images often do) never caches it, so the
+# project's modules are compiled once here (the guest, which never writes bytecode into the shared tree, reads
+# these) and the suite's own processes may cache theirs (pytest's rewritten test modules).
+unset PYTHONDONTWRITEBYTECODE
+"$venv/bin/python" -m compileall -q -j 2 amrd hil firmware_protocol >/dev/null ||
+    log "WARNING: the project's modules could not be byte-compiled (every process compiles them)"
+
 SETUP_FAILED=200   # the background job's status when the guest could not be set up
 if [[ $beside == 1 ]]; then
-    log "setting up the SocketCAN guest in the background, then its vcan suite at nice 19 (logs: ${logs#"$repo"/}/guest-setup.log, ${logs#"$repo"/}/vcan.log)"
+    log "setting up the SocketCAN guest in the background, then its vcan suite at nice 5 (logs: ${logs#"$repo"/}/guest-setup.log, ${logs#"$repo"/}/vcan.log)"
 else
     log "setting up the SocketCAN guest in the background (log: ${logs#"$repo"/}/guest-setup.log)"
 fi
@@ -49,7 +60,7 @@ fi
         exit "$SETUP_FAILED"
     [[ $beside == 1 ]] || exit 0
     echo "[make-test] vcan suite started (+${SECONDS}s of make test)" >"$logs/vcan.log"
-    nice -n 19 "$make" --no-print-directory test-vcan >>"$logs/vcan.log" 2>&1 </dev/null
+    nice -n 5 "$make" --no-print-directory test-vcan >>"$logs/vcan.log" 2>&1 </dev/null
 ) &
 guest=$!
 children+=("$guest")
