@@ -137,6 +137,16 @@ def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = T
     return out
 
 
+def trips_text(trips) -> str:
+    """' after trips at 12.3 s (host_stall), ...': what stopped a row that did not end RUNNING, as the run's
+    attribution names it (a stall that cyclictest saw too is the host's, not the loop's)."""
+    if not trips:
+        return ""
+    return " after trips at " + ", ".join(
+        f"{t:.1f} s ({cause or 'unattributed'})" if isinstance(t, (int, float)) else f"? ({cause or 'unattributed'})"
+        for t, cause in trips)
+
+
 def print_robot(rb: dict) -> None:
     if "skipped" in rb:
         print(f"  robot tick: skipped ({rb['skipped']})")
@@ -156,7 +166,7 @@ def print_robot(rb: dict) -> None:
               f"{100 * r['tick_p99_share']:5.1f} % of the period (<= {100 * t.get('tick_p99_share_max', 0):.0f} %: "
               f"{'PASS' if t.get('tick_p99_ok') else 'FAIL'}); missed {100 * r['missed_fraction']:.2f} % "
               f"({r['overruns']} overruns + {r['skipped']} skipped; <= 0.1 %: {'PASS' if t.get('missed_ok') else 'FAIL'});"
-              f" {cts}; {r['final_state']}")
+              f" {cts}; {r['final_state']}{trips_text(r.get('trips'))}")
         sp = r.get("tick_split_us")
         if sp:
             print("      split wall p50/p99 (cpu p50/p99) us: " + ", ".join(

@@ -41,3 +41,11 @@ def test_the_nodes_run_apart_from_the_loops_cpu_unless_asked_otherwise():
     else:
         assert apart == []  # one CPU: nowhere else to put them
     assert nodes_cpus(False) == []
+
+
+def test_a_row_that_stopped_names_its_trips_as_the_run_attributed_them():
+    from amrd.bench.robot import trips_text
+
+    assert trips_text([]) == "" and trips_text(None) == ""
+    text = trips_text([(12.34, "host_stall"), (40.0, None)])
+    assert text == " after trips at 12.3 s (host_stall), 40.0 s (unattributed)"
