@@ -7,10 +7,10 @@
 # 2. the guest's packages (setup-host.sh guest: qemu, Debian's kernel, virtme-ng) are installed in the
 #    background, logged to $AMRD_TEST_LOGS/guest-setup.log: on a fresh machine they are the slowest install,
 #    and only the guest uses them; as soon as they are in, the vcan suite starts in its guest (make
-#    test-vcan) at a lower CPU priority (nice 5; logged to $AMRD_TEST_LOGS/vcan.log, printed when it
-#    ends), beside the host's phases 3 and 4 (the guest is software-emulated here: CPU-bound). At nice 19 it
-#    got almost nothing while the workers ran and then ran ~200 s alone, one core idle; at nice 5 it takes
-#    about a quarter of a core beside them, and less is left for it alone;
+#    test-vcan) at the lowest CPU priority (nice 19; logged to $AMRD_TEST_LOGS/vcan.log, printed when it
+#    ends), beside the host's phases 3 and 4 (the guest is software-emulated here: CPU-bound). Measured: at
+#    nice 19 the guest ended at +670 s, ~200 s after phase 4; at nice 5 it ended at +675 s and phase 3 took
+#    95 s longer (441 against 345 s), so the lowest priority stays;
 # 3. the host's tests that keep no deadline, on two workers (make test-host-workers);
 # 4. the host's real-time tests that measure no timing figure (`realtime_shared`, tests/conftest.py), on two
 #    workers (make test-host-shared): they mostly wait on the wall clock;
@@ -51,7 +51,7 @@ unset PYTHONDONTWRITEBYTECODE
 
 SETUP_FAILED=200   # the background job's status when the guest could not be set up
 if [[ $beside == 1 ]]; then
-    log "setting up the SocketCAN guest in the background, then its vcan suite at nice 5 (logs: ${logs#"$repo"/}/guest-setup.log, ${logs#"$repo"/}/vcan.log)"
+    log "setting up the SocketCAN guest in the background, then its vcan suite at nice 19 (logs: ${logs#"$repo"/}/guest-setup.log, ${logs#"$repo"/}/vcan.log)"
 else
     log "setting up the SocketCAN guest in the background (log: ${logs#"$repo"/}/guest-setup.log)"
 fi
@@ -60,7 +60,7 @@ fi
         exit "$SETUP_FAILED"
     [[ $beside == 1 ]] || exit 0
     echo "[make-test] vcan suite started (+${SECONDS}s of make test)" >"$logs/vcan.log"
-    nice -n 5 "$make" --no-print-directory test-vcan >>"$logs/vcan.log" 2>&1 </dev/null
+    nice -n 19 "$make" --no-print-directory test-vcan >>"$logs/vcan.log" 2>&1 </dev/null
 ) &
 guest=$!
 children+=("$guest")
