@@ -18,13 +18,64 @@ several ways, the variants interleaved in blocks of 40 ticks; printed: the loop 
 from __future__ import annotations
 
 import argparse
-import gc
 import os
 import struct
 import sys
 import time
 
 import numpy as np
+
+
+def gap_variants(hz: float) -> dict:
+    """name -> the callable that fills the gap before a tick (the module docstring's list)."""
+    big, mid = np.zeros(96 << 20, dtype=np.uint8), np.zeros(4 << 20, dtype=np.uint8)
+
+    def spin(s):
+        end = time.perf_counter() + s
+        while time.perf_counter() < end:
+            pass
+
+    period = 1.0 / hz
+    return {
+        "none": lambda: None,
+        f"spin {0.17 * period * 1e3:.1f} ms": lambda: spin(0.17 * period),
+        f"spin {0.9 * period * 1e3:.1f} ms": lambda: spin(0.9 * period),
+        f"sleep {0.9 * period * 1e3:.1f} ms": lambda: time.sleep(0.9 * period),
+        f"sleep+qos0 {0.9 * period * 1e3:.1f} ms": lambda: time.sleep(0.9 * period),
+        "touch 4 MB": lambda: np.add(mid, 1, out=mid),
+        "touch 96 MB": lambda: np.add(big, 1, out=big),
+    }
+
+
+def pm_qos_zero():
+    """The file descriptor of a held PM QoS request of 0 us, or None (printed why)."""
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_RDWR)
+        os.write(fd, struct.pack("i", 0))
+        return fd
+    except OSError as e:
+        print(f"PM QoS request not made: {e}", file=sys.stderr)
+        return None
+
+
+def measure(d, step, variants: dict, rounds: int) -> dict:
+    """name -> list of (40, phases + 1) arrays of the loop thread's CPU per phase and per tick [us]."""
+    rows = {k: [] for k in variants}
+    for _ in range(rounds):
+        for name, gap in variants.items():
+            qos = pm_qos_zero() if name.startswith("sleep+qos0") else None
+            d.split.clear()
+            for _ in range(40):
+                gap()
+                step()
+            if qos is not None:
+                os.close(qos)
+            dd = d.split.durations()
+            rows[name].append(np.column_stack([dd["cpu"], dd["tick_cpu"]]))
+        if d.state != "RUNNING":
+            print(f"rig left RUNNING: {d.state} {d.stop_reason or d.fault_reason}", file=sys.stderr)
+            break
+    return rows
 
 
 def main(argv=None) -> int:
@@ -35,92 +86,20 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=8)
     a = ap.parse_args(argv)
 
-    import can
-    from amrd.bench.support import StandInPlant
-    from amrd.build.config import load_build
-    from amrd.io.links import make_daemon
-    from amrd.runtime.clock import SteppedClock, TiedWallClock
-    from amrd.runtime.ports import NullNet
+    from amrd.bench.tick import lockstep_rig
     from amrd.runtime.ticksplit import PHASES
 
     cpu0 = sorted(os.sched_getaffinity(0))[0]
     os.sched_setaffinity(0, {cpu0})
     if a.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
-    ch = f"cold-tick-{os.getpid()}"
-    b = load_build("paper-n8").with_changes(control={"rate_hz": a.hz}, can={"interface": "virtual", "channel": ch,
-                                                                           "fd": a.fd},
-                                            realtime={"selection_worker": "inline", "freeze_gc": False})
-    dbus, pbus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
-    plant, clock, net = StandInPlant(b, pbus), SteppedClock(100.0), NullNet()
-    wall = TiedWallClock(clock)
-    d = make_daemon(b, clock=clock, can_bus=dbus, net_port=net, wall_clock=wall)
-    seq = [0]
-
-    def step():
-        seq[0] += 1
-        net.put_pose({"seq": seq[0], "stamp": wall.now(), "w": [float(x) for x in plant.w]})
-        if seq[0] % 5 == 0:
-            net.put_obstacles({"seq": seq[0], "stamp": wall.now(),
-                               "obstacles": [{"p": [-0.3, 0.01 * (plant.t % 20.0) - 0.1]}]})
-        d.tick()
-        plant.pump()
-        clock.advance(d.period)
-
-    big, mid = np.zeros(96 << 20, dtype=np.uint8), np.zeros(4 << 20, dtype=np.uint8)
-
-    def spin(s):
-        end = time.perf_counter() + s
-        while time.perf_counter() < end:
-            pass
-
-    period = 1.0 / a.hz
-    variants = {
-        "none": lambda: None,
-        f"spin {0.17 * period * 1e3:.1f} ms": lambda: spin(0.17 * period),
-        f"spin {0.9 * period * 1e3:.1f} ms": lambda: spin(0.9 * period),
-        f"sleep {0.9 * period * 1e3:.1f} ms": lambda: time.sleep(0.9 * period),
-        f"sleep+qos0 {0.9 * period * 1e3:.1f} ms": lambda: time.sleep(0.9 * period),
-        "touch 4 MB": lambda: np.add(mid, 1, out=mid),
-        "touch 96 MB": lambda: np.add(big, 1, out=big),
-    }
-    rows = {k: [] for k in variants}
+    variants = gap_variants(a.hz)
     try:
-        d.open()
-        plant.heartbeats()
-        for _ in range(20):
-            step()
-        d.handle_command("trajectory", b'{"type":"paper"}')
-        d.handle_command("start", b"{}")
-        step()
-        if d.state != "RUNNING":
-            print(f"rig daemon not RUNNING: {d.state}", file=sys.stderr)
-            return 1
-        gc.collect()
-        for _ in range(a.rounds):
-            for name, gap in variants.items():
-                qos = None
-                if name.startswith("sleep+qos0"):
-                    try:
-                        qos = os.open("/dev/cpu_dma_latency", os.O_RDWR)
-                        os.write(qos, struct.pack("i", 0))
-                    except OSError as e:
-                        print(f"PM QoS request not made: {e}", file=sys.stderr)
-                d.split.clear()
-                for _ in range(40):
-                    gap()
-                    step()
-                if qos is not None:
-                    os.close(qos)
-                dd = d.split.durations()
-                rows[name].append(np.column_stack([dd["cpu"], dd["tick_cpu"]]))
-            if d.state != "RUNNING":
-                print(f"rig left RUNNING: {d.state} {d.stop_reason or d.fault_reason}", file=sys.stderr)
-                break
-    finally:
-        d.close()
-        pbus.shutdown()
-        dbus.shutdown()
+        with lockstep_rig(a.hz, f"cold-tick-{os.getpid()}", fd=a.fd, table=None) as (d, step):
+            rows = measure(d, step, variants, a.rounds)
+    except RuntimeError as e:
+        print(e, file=sys.stderr)
+        return 1
     print(f"paper-n8 {a.hz:g} Hz {'FD' if a.fd else 'classic'}, lock-step, {'SCHED_FIFO 80' if a.fifo else 'SCHED_OTHER'} "
           f"on CPU {cpu0}: the loop thread's CPU per phase, p50 [us]")
     print(f"  {'gap before each tick':22s} " + " ".join(f"{p:>9s}" for p in (*PHASES, "tick")) + "   ticks")

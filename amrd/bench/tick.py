@@ -2,6 +2,7 @@
 `kernel_cost` (what the compiled kernel costs a process), `daemon_tick_us` (the tick with its CAN I/O)."""
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import os
@@ -92,20 +93,21 @@ def bench_kernel_cost() -> dict:
     return out
 
 
-def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = None):
-    """The daemon's whole tick (CAN read + decode, guards, control_step, CAN write, telemetry) in lock-step
-    against the protocol's reference nodes (`amrd.testing.standin.StandInPlant`) on a python-can virtual bus:
-    paper-n8, full table, paper trajectory with the paper's obstacle, RUNNING, inline selector (the ticks that ran a selection
-    inline are left out; the daemon runs it in a worker). In-process pose (NullNet), SteppedClock.
-    Returns the per-tick wall times [s] (np.ndarray) and the daemon."""
-    import numpy as np
+@contextlib.contextmanager
+def lockstep_rig(hz: float = 500.0, channel: str | None = None, fd: bool = False, table: str | None = "full"):
+    """The daemon RUNNING in lock-step against the protocol's reference nodes (`amrd.testing.standin.StandInPlant`)
+    on a python-can virtual bus: paper-n8 at `hz` (classic or FD CAN; mode table `table`, None: the build's),
+    paper trajectory with the paper's obstacle, inline selector, in-process pose (NullNet), SteppedClock with
+    pose stamps on it (TiedWallClock). Yields (daemon, step): step() runs one tick and returns (its wall time [s],
+    whether it submitted a selection); the buses are shut when the block ends."""
     import can
 
-
     ch = channel or f"bench-tick-{os.getpid()}"
-    b = load_build("paper-n8").with_changes(
-        control={"rate_hz": float(hz)}, modes={"table": "full"}, can={"interface": "virtual", "channel": ch},
-        realtime={"selection_worker": "inline", "freeze_gc": False})
+    changes = {"control": {"rate_hz": float(hz)}, "can": {"interface": "virtual", "channel": ch, "fd": bool(fd)},
+               "realtime": {"selection_worker": "inline", "freeze_gc": False}}
+    if table is not None:
+        changes["modes"] = {"table": table}
+    b = load_build("paper-n8").with_changes(**changes)
     dbus = can.Bus(interface="virtual", channel=ch)
     pbus = can.Bus(interface="virtual", channel=ch)
     plant = StandInPlant(b, pbus)
@@ -113,28 +115,27 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
     wall = TiedWallClock(clock)  # the stamps' age in virtual time: a host faster or slower than real time is no stale pose
     net = NullNet()
     d = make_daemon(b, clock=clock, can_bus=dbus, net_port=net, wall_clock=wall)
-    submitted = [0]  # selections submitted so far (the ticks that ran one inline are left out)
+    submitted = [0]  # selections submitted so far
     d.selector.on_submit.append(lambda seq, pred: submitted.__setitem__(0, submitted[0] + 1))
-    times = []
+    seq = [0]
+
+    def step():
+        seq[0] += 1
+        net.put_pose({"seq": seq[0], "stamp": wall.now(), "w": [float(x) for x in plant.w]})
+        if seq[0] % 5 == 0:  # the paper's obstacle at 100 Hz (as the loop bench's plant publishes it)
+            net.put_obstacles({"seq": seq[0], "stamp": wall.now(),
+                               "obstacles": [{"p": [-0.3, 0.01 * (plant.t % 20.0) - 0.1]}]})
+        sub = submitted[0]
+        t0 = time.perf_counter()
+        d.tick()
+        dt = time.perf_counter() - t0
+        plant.pump()
+        clock.advance(d.period)
+        return dt, sub != submitted[0]
+
     try:
         d.open()
         plant.heartbeats()
-        seq = [0]
-
-        def step():
-            seq[0] += 1
-            net.put_pose({"seq": seq[0], "stamp": wall.now(), "w": [float(x) for x in plant.w]})
-            if seq[0] % 5 == 0:  # the paper's obstacle at 100 Hz (as the loop bench's plant publishes it)
-                net.put_obstacles({"seq": seq[0], "stamp": wall.now(),
-                                   "obstacles": [{"p": [-0.3, 0.01 * (plant.t % 20.0) - 0.1]}]})
-            sub = submitted[0]
-            t0 = time.perf_counter()
-            d.tick()
-            dt = time.perf_counter() - t0
-            plant.pump()
-            clock.advance(d.period)
-            return dt, sub != submitted[0]
-
         for _ in range(20):
             step()
         d.handle_command("trajectory", b'{"type":"paper"}')
@@ -143,16 +144,28 @@ def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = 
         if d.state != "RUNNING":
             raise RuntimeError(f"rig daemon not RUNNING: {d.state} {d.stop_reason or d.fault_reason}")
         gc.collect()
+        yield d, step
+    finally:
+        d.close()
+        pbus.shutdown()
+        dbus.shutdown()
+
+
+def daemon_tick_rig(hz: float = 500.0, ticks: int = 3000, channel: str | None = None):
+    """The daemon's whole tick (CAN read + decode, guards, control_step, CAN write, telemetry) in lock-step
+    (`lockstep_rig`, full mode table) for `ticks` ticks or until it leaves RUNNING; the ticks that ran a
+    selection inline are left out (the daemon runs it in a worker). Returns the per-tick wall times [s]
+    (np.ndarray) and the daemon."""
+    import numpy as np
+
+    times = []
+    with lockstep_rig(hz, channel) as (d, step):
         for _ in range(int(ticks)):
             dt, selected = step()
             if d.state != "RUNNING":
                 break
             if not selected:
                 times.append(dt)
-    finally:
-        d.close()
-        pbus.shutdown()
-        dbus.shutdown()
     return np.asarray(times), d
 
 
