@@ -228,6 +228,12 @@ class CanReceiver:
                 behind = self._falling_behind(wall, t_last)
         finally:
             self.counters["rx_frames"] += decoded
+        self._read_done(now, wall, t_last, behind)
+
+    def _read_done(self, now: float, wall: float, t_last, behind: bool) -> None:
+        """After a read: a tick is behind when the drain's budget ran out first (`behind`) or the newest frame
+        read (`t_last`, wall clock) was already older than the feedback timeout; rx_overload_ticks of them in a
+        row are can_rx_overload (one event)."""
         if not behind:
             self._budget_lag = None
         if t_last is not None and wall - t_last > self.fb_timeout:
