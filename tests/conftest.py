@@ -51,10 +51,11 @@ _REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"proc
 
 # The real-time modules whose tests assert states, replies, files and counts, never a timing figure (a rate, a
 # latency, jitter, a pitch time); the others (perf, bench smoke, HIL real-time and attribution runs, xproc servo
-# timing, commissioning, soak, the served HIL and the fleet, whose robots drive on the wall clock) run alone.
+# timing, commissioning, soak, the served HIL and the fleet, whose robots drive on the wall clock, and the e2e
+# daemon, whose head must cover a distance in wall time: a 339 ms host stall beside the guest stopped it) run alone.
 _SHARED_MODULES = frozenset({
     "test_amrctl.py", "test_amrctl_daemon.py", "test_amrctl_scripting.py", "test_bench_fd.py",
-    "test_daemon_service.py", "test_e2e_daemon.py", "test_foxglove.py", "test_fresh_process.py",
+    "test_daemon_service.py", "test_foxglove.py", "test_fresh_process.py",
     "test_hardening_zenoh.py", "test_journal_service.py", "test_operator_consistency.py", "test_plot_mcap.py",
     "test_recording_durable.py", "test_run_checked_build.py", "test_selector_process.py",
     "test_selector_worker_faults.py", "test_soak_rss_series.py", "test_zenoh_acl_matrix.py", "test_zenoh_fifo.py",
