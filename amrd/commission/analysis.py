@@ -209,16 +209,31 @@ def _wheels(b, i: int, nid: int, sm, wheel_sign: list[int], find: _Findings, ski
     return wl
 
 
+def pitch_tolerance_s(rate_hz: float) -> float:
+    """How far a measured pitch transition may be from limits.pitch_transition_s before it is a finding: the
+    measurement's resolution (it ends at the first Sync whose Feedback shows the new state) and a margin."""
+    return max(0.02, 1.5 / rate_hz)
+
+
+def pitch_time_off(T: float, v: float | None, rate_hz: float) -> bool:
+    """A measured transition v [s] that disagrees with the build's T [s]."""
+    return v is not None and abs(v - T) > pitch_tolerance_s(rate_hz)
+
+
+def _tries(samples: list) -> str:
+    return "" if len(samples) < 2 else f" (the shortest of {len(samples)} tries: " + \
+        ", ".join(f"{x:.3f}" for x in samples) + " s)"
+
+
 def _pitch(b, i: int, nid: int, sm, find: _Findings) -> None:
     """Segment i's pitch transitions against limits.pitch_transition_s."""
-    tol = max(0.02, 1.5 / b.rate_hz)
     T = b.pitch_transition_s
-    for what, v in (("lift", sm.lift_s), ("ground", sm.ground_s)):
+    for what, v, tries in (("lift", sm.lift_s, sm.lift_tries), ("ground", sm.ground_s, sm.ground_tries)):
         if v is None and not sm.notes:
             find("pitch_timeout", f"segment {i + 1}: pitch did not {what} within the time limit", i + 1, nid,
                  None, False)
-        elif v is not None and abs(v - T) > tol:
-            find("pitch_time", f"segment {i + 1}: pitch {what} takes {v:.3f} s, the build says "
+        elif pitch_time_off(T, v, b.rate_hz):
+            find("pitch_time", f"segment {i + 1}: pitch {what} takes {v:.3f} s{_tries(tries)}, the build says "
                                f"limits.pitch_transition_s = {T:g} s", i + 1, nid, v)
 
 

@@ -11,7 +11,9 @@ Per segment i, with every other node disabled (enable=0: zero rates, grounded):
   wheel   per wheel slot: +w for T, held, then -w for T (back to the start), w = wheel_rate_fraction x
           limits.wheel_rate; read back: WheelFeedback and the head pose (the robot's true direction)
   pitch   lift, then ground, each bounded by pitch_timeout_s: ticks from the command to LIFTED / GROUNDED;
-          skipped when lifting that axis alone is not statically stable (amrd.model.stability)
+          a time off the build's limits.pitch_transition_s is measured again (pitch_retries) and the shortest
+          try kept, since a late tick or frame only lengthens a measurement; skipped when lifting that axis
+          alone is not statically stable (amrd.model.stability)
 Every motion is bounded in amplitude, rate and time; the procedure stops at the first fault, e-stop, foreign
 master, missing Feedback or a joint that moves more than twice the amplitude, and always ends with every node
 disabled and grounded.
@@ -27,6 +29,7 @@ import numpy as np
 import firmware_protocol as fp
 
 from amrd.model.stability import stability_margin
+from amrd.commission.analysis import pitch_time_off
 from amrd.commission.master import Master
 
 
@@ -40,6 +43,7 @@ class MotionLimits:
     rest_s: float = 0.2
     feedback_missing_ticks: int = 10
     pitch_timeout_factor: float = 5.0  # x limits.pitch_transition_s (at least 1 s)
+    pitch_retries: int = 2  # further lift / ground pairs when a time is off the build's (the shortest is kept)
     pose_wait_s: float = 0.5  # longest gap in the pose stream waited out (at rest) before stopping
 
 
@@ -65,8 +69,10 @@ class SegmentMeasure:
     head_dtheta: float | None = None  # head rotation at the peak [rad]
     head_dlat: float | None = None  # head displacement across its heading at the peak [m]
     wheels: list = field(default_factory=list)
-    lift_s: float | None = None
+    lift_s: float | None = None  # the shortest of lift_tries
     ground_s: float | None = None
+    lift_tries: list = field(default_factory=list)  # every measured lift [s], in order
+    ground_tries: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 
 
@@ -162,7 +168,8 @@ class Procedure:
         ticks = lambda s: max(1, int(round(s * b.rate_hz))) / b.rate_hz  # noqa: E731
         pitch = int(math.ceil(self.pitch_timeout * b.rate_hz)) / b.rate_hz
         seg = (2 * ticks(self.A / self.r) + 2 * ticks(lim.settle_s)
-               + 2 * (2 * ticks(lim.wheel_time_s) + 2 * ticks(lim.settle_s)) + 2 * pitch + ticks(lim.settle_s))
+               + 2 * (2 * ticks(lim.wheel_time_s) + 2 * ticks(lim.settle_s))
+               + 2 * pitch * (1 + max(0, lim.pitch_retries)) + ticks(lim.settle_s))
         if self.pose_fn is not None:  # each pose read may wait out a gap: p0, p1, the pitch check, q0 / q1 per slot
             seg += (3 + 2 * 2) * lim.pose_wait_s
         return 1.5 * fp.HEARTBEAT_PERIOD_S + ticks(lim.rest_s) + b.n * seg + pitch + 2.0 / b.rate_hz
@@ -242,11 +249,28 @@ class Procedure:
         if float(stability_margin(self.b, w if w is not None else np.zeros(3), np.zeros(self.b.n), lifted)) <= self.margin:
             sm.notes.append("pitch not tested: lifting this axis alone is not statically stable")
         else:
-            sm.lift_s = self._pitch(nid, True, "LIFTED")
-            sm.ground_s = self._pitch(nid, False, "GROUNDED")
+            self._pitch_pairs(nid, sm)
         self._ticks(lim.settle_s)
         self._test = None
         return sm
+
+    def _pitch_pairs(self, nid: int, sm: SegmentMeasure) -> None:
+        """Lift then ground; again (at most pitch_retries times) while a measured time is off the build's. A
+        late tick, frame or plant step only ever lengthens a try, so the shortest try is the servo's time."""
+        T, rate = self.b.pitch_transition_s, self.m.rate_hz
+        for _ in range(1 + max(0, self.lim.pitch_retries)):
+            up = self._pitch(nid, True, "LIFTED")
+            down = self._pitch(nid, False, "GROUNDED")
+            if up is None or down is None:  # a timeout is its own finding: not retried
+                sm.lift_tries.append(up)
+                sm.ground_tries.append(down)
+                sm.lift_s, sm.ground_s = up, down
+                return
+            sm.lift_tries.append(up)
+            sm.ground_tries.append(down)
+            sm.lift_s, sm.ground_s = min(sm.lift_tries), min(sm.ground_tries)
+            if not (pitch_time_off(T, sm.lift_s, rate) or pitch_time_off(T, sm.ground_s, rate)):
+                return
 
     def _pitch(self, nid: int, lift: bool, target: str) -> float | None:
         m = self.m
