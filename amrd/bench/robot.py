@@ -34,6 +34,7 @@ import tempfile
 from amrd.bench.loop import LOOP_PRIORITY
 from amrd.bench.common import scaled_build
 from amrd.build.config import load_build
+from amrd.runtime import tail
 
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
@@ -118,6 +119,8 @@ def summarize(m: dict, hz: float) -> dict:
         "lateness_us": m["lateness_us"], "pose_to_can_us": m.get("pose_to_can_us"),
         "cyclictest_us": m.get("cyclictest_us") or {"error": m.get("cyclictest_error", "not run")},
         "cpu": m.get("cpu"),
+        "missed": m.get("missed"),  # every missed period: late wake-up (host or process) or long tick (phase)
+        "periods": periods,
     }
     share = TICK_P99_SHARE.get(int(hz))
     if share is not None:
@@ -172,6 +175,11 @@ def print_robot(rb: dict) -> None:
             print("      split wall p50/p99 (cpu p50/p99) us: " + ", ".join(
                 f"{k} {sp[k]['wall']['p50']:.0f}/{sp[k]['wall']['p99']:.0f} ({sp[k]['cpu']['p50']:.0f}/"
                 f"{sp[k]['cpu']['p99']:.0f})" for k in ("read", "supervise", "write", "publish", "tick")))
+        ms = r.get("missed")
+        if ms:
+            print("      " + tail.summary(ms, r.get("periods", 0)))
+            for e in sorted(ms["entries"], key=lambda e: -e["missed"])[:3]:
+                print("        " + tail.entry_text(e))
         c = r.get("cpu")
         if c:
             print(f"      CPU of one core: daemon threads {c['daemon_pct']:.1f} %, rig threads {c['rig_pct']:.1f} %, "

@@ -67,6 +67,7 @@ from amrd.runtime.loop import FixedRateLoop, Ring
 from amrd.runtime.ports import ActuatorCommand, NullNotifier
 from amrd.runtime.publisher import TelemetryPublisher
 from amrd.runtime.selector import Selector
+from amrd.runtime.tail import MissTail
 from amrd.runtime.ticksplit import TickSplit
 
 IDLE, RUNNING, STOPPED, ESTOP, FAULT = mc.IDLE, mc.RUNNING, mc.STOPPED, mc.ESTOP, mc.FAULT
@@ -132,6 +133,10 @@ class Daemon(DaemonViews, DaemonCalls):
         self.sel_count = 0
         self.events: collections.deque = collections.deque(maxlen=500)
         self.split = TickSplit()  # read / supervise / write / publish, wall and cpu
+        self.tick_tags: list[str] = []  # what this tick did (the missed periods' record reads it)
+        self.tail = MissTail(self.period, self.split, self.tick_tags, virtual=getattr(self.clock, "virtual", False),
+                             state=lambda: self.ms.state)
+        self.loop.tail = self.tail  # every missed period with its wake-up, split, tags, the threads' CPU
         self.publisher = TelemetryPublisher(self.net, self.counters, self.split)
         self._wd_next = 0.0
         self._plan_next = math.inf  # clock time the path ahead is published next (event 'plan', while RUNNING)
@@ -181,9 +186,11 @@ class Daemon(DaemonViews, DaemonCalls):
                     self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)
             self.notify.ready(f"{self.state}; {self.build.name} at {self.build.rate_hz:g} Hz")
             self._wd_next = 0.0
+            self.tail.start()  # on this (the loop's) thread, after its real-time knobs
             reason = self.loop.run(max_ticks=max_ticks, until=until, should_stop=self._shutdown.is_set)
         finally:
             self._run_thread = None
+            self.tail.stop()
             self.cpu_latency.release()
             self.publisher.stop()
         return reason
@@ -226,6 +233,7 @@ class Daemon(DaemonViews, DaemonCalls):
     # ================================================================ documents
     def _publish_telemetry(self, now, force=False) -> None:
         if force or self.ticks % self.telemetry_every == 0:
+            self.tick_tags.append("telemetry")
             self.publisher.hand(tm.snapshot(self, now), now)
 
     @property
@@ -238,6 +246,7 @@ class Daemon(DaemonViews, DaemonCalls):
         if self.state != RUNNING or now < self._plan_next or self.trajectory is None:
             return
         self._plan_next = now + tm.PLAN_EVERY_S
+        self.tick_tags.append("plan")
         self.publisher.hand_plan(self.trajectory, now - self.t_start, self._plan_event)  # sampled off the loop
 
     def _plan_event(self, detail: dict | None, error: str | None) -> None:
@@ -252,6 +261,7 @@ class Daemon(DaemonViews, DaemonCalls):
         doc = {"v": pl.PAYLOAD_VERSION, "t": tm.f(now - (self.t_open if self.t_open is not None else now)),
                "t_wall": tm.f(self.wall.now()), "kind": kind, "msg": msg, "state": self.state, "detail": detail or {}}
         self.events.append(doc)
+        self.tick_tags.append(kind)
         journal.log_event(kind, msg, self.state, detail)
         try:
             self.net.publish_event(doc)
@@ -300,6 +310,7 @@ class Daemon(DaemonViews, DaemonCalls):
             self.open()
         t_wall0 = time.perf_counter()
         sp = self.split
+        self.tick_tags.clear()
         sp.begin()
         now = self.clock.now()
         cmd = None
@@ -410,6 +421,10 @@ class Daemon(DaemonViews, DaemonCalls):
         sel = self._switch(k) if k is not None else None
         k_pitch = sv.pitch_window(ctx, st, tc)
         nxt = self._peek(k_pitch) if k_pitch is not None else None
+        if k is not None:
+            self.tick_tags.append("switch_due" if sel is None else "selection_taken")
+        if nxt is not None:
+            self.tick_tags.append("selection_peeked")
         inputs = sv.tick_inputs(tc, intake.w, r.phi, intake.obstacles, intake.obstacle_vel, self.trajectory,
                                 intake.obstacle_age(now), sel, nxt, intake.obstacle_radius)
         cmd, self.sup, events = sv.supervise(ctx, st, inputs)
@@ -426,6 +441,7 @@ class Daemon(DaemonViews, DaemonCalls):
         self.w_d = cmd.w_d
         self.s, self.V, self.d_min, self.kappa, self.margin = cmd.s, cmd.V, cmd.d_min, cmd.kappa, cmd.margin
         if cmd.request is not None:
+            self.tick_tags.append("selection_submitted")
             self._submit(cmd.request)
         n, u = self.n, cmd.u  # read-only arrays (the supervisor's state): the port gets read-only views
         return ActuatorCommand(u[:n], u[n:], cmd.pitch, True)

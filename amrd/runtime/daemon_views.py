@@ -103,6 +103,7 @@ class DaemonViews:
             "tick_us": self.tick_ring.stats(1e6),
             "pose_to_can_us": self.pose_to_can.stats(1e6),
             "tick_split_us": self.split.stats(),
+            "missed": self.tail.report(),  # every missed period: wake-up or tick, phase, tags (amrd.runtime.tail)
             "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
                           "worker": self.selector.worker, "worker_state": self.selector.worker_state,
                           "worker_lost": self.selector.lost, "worker_restarts": self.selector.restarts},

@@ -8,6 +8,8 @@ phase of the grid without giving up absolute deadlines. After each tick:
     the first deadline still in the future — periods are never bunched to catch up;
   * the wake-up lateness (wake time − deadline) and the tick duration go into fixed-size rings,
     from which p50/p99/max are computed on demand;
+  * `tail` (amrd.runtime.tail.MissTail or None) gets every tick's deadline, wake-up and end and the
+    deadlines skipped after it (-1: no overrun): the record of what each missed period was;
   * each of `observers` is called with (wake time, lateness, tick duration) [s, the loop's clock]:
     measurements that need every tick (the bench's wake times) without replacing the rings. An
     observer that raises is counted in `observer_errors` and the loop goes on.
@@ -83,6 +85,7 @@ class FixedRateLoop:
         self.observers: list[Callable[[float, float, float], None]] = []
         self.observer_errors = 0
         self.phase_lock = None  # amrd.runtime.phaselock.PhaseLock or None
+        self.tail = None  # amrd.runtime.tail.MissTail or None: the missed periods' record
         self.phase = 0.0  # phi [s]: the grid's shift
         self._stop = False
         self.last_tick_end = None  # clock time of the end of the last tick
@@ -139,10 +142,17 @@ class FixedRateLoop:
                 self.overruns += 1
                 # resume at the first deadline still in the future; the ones in between are skipped
                 k_new = int(math.floor((end - t0 - self.phase) / self.period)) + 1
-                self.skipped += k_new - (k + 1)
+                dropped = k_new - (k + 1)
+                self.skipped += dropped
                 k = k_new
             else:
+                dropped = -1
                 k += 1
+            if self.tail is not None:
+                try:
+                    self.tail.after(deadline, start, end, dropped)
+                except Exception:  # like an observer: the record must never take the loop down
+                    self.observer_errors += 1
 
     def stats(self) -> dict:
         return {

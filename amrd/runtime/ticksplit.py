@@ -70,6 +70,15 @@ class TickSplit:
     def clear(self) -> None:
         self.n = self._i = self.ticks = 0
 
+    def last(self) -> dict | None:
+        """The tick just committed: {phase: [wall, cpu]} [us]; None if it was abandoned or not ended. For the
+        loop's thread at a tick's end (amrd.runtime.tail: a missed period or a worst tick), never per tick."""
+        if self._k != _NP:
+            return None
+        r = self._row
+        return {name: [round((r[j + 1] - r[j]) * 1e-3, 1), round((r[_NP + j + 1] - r[_NP + j]) * 1e-3, 1)]
+                for j, name in enumerate(PHASES)}
+
     # ---------------------------------------------------------------- any other thread
     def rows(self) -> np.ndarray:
         """(n, _STRIDE) int64 copy of the filled rows."""

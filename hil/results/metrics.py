@@ -8,6 +8,7 @@ import numpy as np
 
 from amrd.sim import metrics as shared
 from amrd.control.trajectory import from_spec
+from amrd.runtime import tail
 
 from hil.results.attribution import by_cause, run_trips
 from hil.results.slip import split_slip, transition_mask
@@ -166,6 +167,7 @@ def _realtime_figures(run, st: dict) -> dict:
     lock and cyclictest beside the loop."""
     drive = run.drive
     m = {"nodes": run.o.nodes, "tick_split_us": st["tick_split_us"]}  # read / supervise / write / publish
+    m["missed"] = st["missed"]  # every missed period: late wake-up or long tick (amrd.runtime.tail)
     m.update(getattr(drive, "servo_timing", None) or {})
     pl = run.rig.daemon.loop.stats().get("phase_lock")
     if pl is not None:
@@ -174,6 +176,8 @@ def _realtime_figures(run, st: dict) -> dict:
     if res:
         m["cyclictest_us"] = {k: res[k] for k in ("p50", "p99", "max")}
         m["cyclictest"] = res
+    if ct is not None and ct.wakes is not None:  # each late wake-up: did cyclictest wake late then too?
+        m["missed"] = tail.with_host(st["missed"], *ct.wakes, run.rig.daemon.period)
     elif ct is not None and ct.error:
         m["cyclictest_error"] = ct.error
     return m
