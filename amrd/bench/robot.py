@@ -53,8 +53,9 @@ ROWS = (("n8_100hz_classic", 8, 100, False, None), ("n8_500hz_fd", 8, 500, True,
         ("n8_1khz_fd_2bus", 8, 1000, True, two_buses(8)), ("n16_500hz_fd_2bus", 16, 500, True, two_buses(16)))
 
 
-def row_build(n: int, hz: float, fd: bool, buses) -> dict:
-    """paper-n8 (or its n-axis scaling) at `hz` on classic / FD CAN, one or two buses, with the loop's placement."""
+def row_build(n: int, hz: float, fd: bool, buses, realtime: dict | None = None) -> dict:
+    """paper-n8 (or its n-axis scaling) at `hz` on classic / FD CAN, one or two buses, with the loop's placement
+    (and `realtime`'s knobs over it: an A/B of one knob)."""
 
     b = load_build("paper-n8") if n == 8 else scaled_build(n)
     d = copy.deepcopy(b.raw)
@@ -66,7 +67,7 @@ def row_build(n: int, hz: float, fd: bool, buses) -> dict:
         d.setdefault("selection", {})["strategy"] = "beam"
     cpus = sorted(os.sched_getaffinity(0))
     d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [cpus[0]],
-                     "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True}
+                     "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True, **(realtime or {})}
     return d
 
 
@@ -76,13 +77,14 @@ def nodes_cpus(nodes_apart: bool) -> list[int]:
     return [cpus[-1]] if nodes_apart and len(cpus) > 1 else []
 
 
-def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float, nodes_apart: bool = True) -> dict:
+def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float, nodes_apart: bool = True,
+            realtime: dict | None = None) -> dict:
     import yaml
 
     with tempfile.TemporaryDirectory(prefix="amrd-bench-robot-") as tmp:
         path = os.path.join(tmp, f"{name}.yaml")
         with open(path, "w") as f:
-            yaml.safe_dump(row_build(n, hz, fd, buses), f)
+            yaml.safe_dump(row_build(n, hz, fd, buses, realtime), f)
         argv = [sys.executable, "-m", "hil.cli", "run", "--clock", "realtime", "--nodes", "process", "--build", path,
                 "--duration", f"{seconds:g}", "--json"] + (["--can-fd"] if fd else [])
         placed = nodes_cpus(nodes_apart)

@@ -181,6 +181,11 @@ class Daemon(DaemonViews, DaemonCalls):
             self.realtime_report = (realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
                                     + list(getattr(self.net, "realtime_report", []))  # zenoh_fifo_priority
                                     + [self.cpu_latency.acquire()])  # held while the loop runs
+            # the daemon's helper threads that take the interpreter lock (the telemetry publisher, the network
+            # link's own): SCHED_FIFO below the loop, so ordinary load never preempts one holding the lock
+            helpers = [("amrd-telemetry", self.publisher.native_id)] + list(getattr(self.net, "helper_threads", list)())
+            self.realtime_report += [realtime.helper(tid, self.build.section("realtime"), name)
+                                     for name, tid in helpers if tid is not None]
             for r in self.realtime_report:
                 if r["requested"] and not r["applied"]:
                     self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)

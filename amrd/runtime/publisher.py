@@ -50,6 +50,12 @@ class TelemetryPublisher:
         self.dropped = 0
 
     @property
+    def native_id(self) -> int | None:
+        """The thread's id for the scheduler (its policy and CPUs: amrd.runtime.realtime.helper), None unstarted."""
+        t = self._thread
+        return t.native_id if t is not None else None
+
+    @property
     def threaded(self) -> bool:
         return self._thread is not None
 

@@ -8,6 +8,12 @@ not — never fatal:
   switch_interval_s    sys.setswitchinterval: a thread that wants the interpreter lock asks its holder to
                        drop it after this long (Python's 5 ms is 2.5 periods at 500 Hz); process-wide
 
+  helper_fifo_priority SCHED_FIFO (below the control thread's) and the CPUs other than its own for the daemon's
+                       helper threads that take the interpreter lock (the telemetry publisher): `helper(tid,
+                       section)`, applied by the daemon once the control thread is SCHED_FIFO. A SCHED_OTHER
+                       thread the OS preempts while it holds the lock holds up the loop until it runs again
+                       (milliseconds on a loaded host: the loop's late wake-ups and waits within a phase)
+
   selection_cpu        the selection worker process's CPUs  } `worker(pid, section)`, applied by the
   selection_nice       its nice, SCHED_OTHER                } selector when it starts the worker
 
@@ -130,6 +136,48 @@ def apply(section: dict, gc_too: bool = True) -> list[dict]:
     if gc_too:
         out.append(freeze_gc(bool(section.get("freeze_gc"))))
     return out
+
+
+def helper(tid: int, section: dict, name: str) -> dict:
+    """SCHED_FIFO helper_fifo_priority (below sched_fifo_priority) for the thread `tid`, on the CPUs other than
+    cpu_affinity's when there are any; only while the calling (control) thread is SCHED_FIFO. Never raises."""
+    want = int(section.get("helper_fifo_priority") or 0)
+    r = _report("helper_fifo_priority", want, wanted=want > 0)
+    r["thread"] = name
+    if want <= 0:
+        return r
+    try:
+        loop_fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+        loop_prio = os.sched_getparam(0).sched_priority
+    except (AttributeError, OSError) as e:
+        r["detail"] = f"the control thread's policy unknown: {e}"
+        return r
+    if not loop_fifo:  # nothing to stay below: not asked for (no 'not applied' event)
+        r.update(requested=0, detail="not requested: the control thread is not SCHED_FIFO")
+        return r
+    p = _fifo_priority(min(want, loop_prio - 1))
+    if p >= loop_prio:
+        r["detail"] = f"no SCHED_FIFO priority below the control thread's {loop_prio}"
+        return r
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(p))
+    except PermissionError:
+        r["detail"] = "not permitted"
+        return r
+    except OSError as e:
+        r["detail"] = f"sched_setscheduler failed: {e.strerror or e}"
+        return r
+    detail = f"{name}: SCHED_FIFO priority {p}"
+    mine = set(section.get("cpu_affinity") or [])
+    try:
+        rest = sorted(set(os.sched_getaffinity(tid)) - mine) if mine else []
+        if rest:
+            os.sched_setaffinity(tid, rest)
+            detail += f" on CPUs {rest}"
+    except OSError as e:
+        detail += f" (CPUs not set: {e.strerror or e})"
+    r.update(applied=True, detail=detail)
+    return r
 
 
 def worker(pid: int, section: dict) -> list[dict]:

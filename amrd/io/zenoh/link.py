@@ -34,8 +34,9 @@ zenoh's runtime threads inherit it (the receive threads that carry a pose, and t
 zenoh runtime threads that already existed are set by thread id (`ZENOH_RUNTIME_THREADS`). The pose and
 obstacle subscribers are declared the same way: zenoh-python runs a Python callback on a thread of its
 own ("pyo3-closure") started by the declaring thread, so `_on_pose` runs at that priority too. The
-queryable and the link's publisher and reply threads keep the caller's own policy. `realtime_report`
-says what was applied and lists the threads started.
+queryable and the link's publisher and reply threads keep the caller's own policy (`helper_threads`: the
+daemon sets those two with realtime.helper_fifo_priority). `realtime_report` says what was applied and lists
+the threads started.
 """
 from __future__ import annotations
 
@@ -337,6 +338,11 @@ class ZenohLink:
 
     def latest_obstacles(self):
         return self._obs
+
+    def helper_threads(self) -> list[tuple[str, int]]:
+        """The link's own threads that take the interpreter lock (publisher, reply): (name, native id), for the
+        daemon's realtime.helper_fifo_priority."""
+        return [(t.name, t.native_id) for t in self._threads if t.is_alive() and t.native_id is not None]
 
     def counters(self) -> dict:
         return dict(self._c)

@@ -115,21 +115,27 @@ def test_real_time_run_builds_telemetry_on_its_own_thread():
     assert d.split.n == 30
 
 
-def test_the_publisher_does_not_inherit_the_loops_real_time_knobs():
+@pytest.mark.parametrize("helper", [0, 1])
+def test_the_publisher_does_not_inherit_the_loops_real_time_knobs(helper):
     """The loop thread runs SCHED_FIFO on its own core (realtime.sched_fifo_priority, cpu_affinity); the
     telemetry thread it hands snapshots to must not run at that priority on that core (a thread inherits its
-    starter's policy and affinity), where it would hold the loop's core and the interpreter lock."""
+    starter's policy and affinity), where it would hold the loop's core and the interpreter lock. With
+    realtime.helper_fifo_priority it runs SCHED_FIFO below the loop, off the loop's core (ordinary load does
+    not preempt it while it holds the lock); with 0, SCHED_OTHER on every CPU."""
     import os
 
     cpus = sorted(os.sched_getaffinity(0))
-    b = make_build().with_changes(realtime={"sched_fifo_priority": 10, "cpu_affinity": [cpus[0]]})
+    b = make_build().with_changes(realtime={"sched_fifo_priority": 10, "cpu_affinity": [cpus[0]],
+                                            "helper_fifo_priority": helper})
     bus = can.Bus(interface="virtual", channel=b.can.channel)
     d = make_daemon(b, clock=MonotonicClock(), can_bus=bus, net_port=NullNet())
-    seen = []  # (policy, affinity) of the thread building each document
+    seen = []  # (policy, priority, affinity) of the publisher's thread at each document it builds
     orig = d.publisher._publish
 
     def spy(*a):
-        seen.append((os.sched_getscheduler(0), frozenset(os.sched_getaffinity(0))))
+        if threading.current_thread().name == "amrd-telemetry":
+            seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority,
+                         frozenset(os.sched_getaffinity(0))))
         orig(*a)
 
     d.publisher._publish = spy
@@ -145,5 +151,11 @@ def test_the_publisher_does_not_inherit_the_loops_real_time_knobs():
     fifo = next(r for r in d.realtime_report if r["knob"] == "sched_fifo_priority")
     if not fifo["applied"]:
         pytest.skip(f"SCHED_FIFO not permitted here ({fifo['detail']}): nothing for the publisher to inherit")
-    assert seen and all(pol == os.SCHED_OTHER for pol, _ in seen), seen
-    assert all(aff == frozenset(cpus) for _, aff in seen), seen
+    assert seen, "no document built on the publisher's thread"
+    if helper == 0:
+        assert all(pol == os.SCHED_OTHER for pol, _, _ in seen), seen
+        assert all(aff == frozenset(cpus) for _, _, aff in seen), seen
+    else:
+        assert all(pol == os.SCHED_FIFO and 0 < prio < 10 for pol, prio, _ in seen), seen
+        rest = frozenset(cpus[1:]) or frozenset(cpus)
+        assert all(aff == rest for _, _, aff in seen), seen
