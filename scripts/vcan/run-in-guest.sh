@@ -29,6 +29,10 @@
 #                      default 10 Hz, everything scaled alike); 0 leaves them out
 #   AMRD_VENV          virtualenv used on the host (vng) and in the guest (pytest)
 #                      (default <repo>/.venv)
+#   AMRD_VCAN_GUEST_KERNEL  AMRD_KERNEL in the guest (default: auto under KVM, numpy under software
+#                      emulation, see the guest script below)
+#   AMRD_VCAN_NUMBA_CACHE  the control kernel's numba cache compiled beforehand for the guest
+#                      (run-in-guest.sh --compile-kernel DIR compiles it, without booting anything)
 #   VNG                vng executable (default <venv>/bin/vng, else vng on PATH)
 #   AMRD_VCAN_KVM      auto (default): KVM if the boot probe below answers, else software emulation;
 #                      0: software emulation without probing; 1: KVM without probing
@@ -44,9 +48,19 @@
 # On the 2-core build VM this was written on (nested KVM), the probe's kernel printed nothing in 60 s.
 set -euo pipefail
 
+
 script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
 repo=$(cd -- "$script_dir/../.." && pwd -P)
 venv=${AMRD_VENV:-$repo/.venv}
+
+# The control step (amrd/control/kernel.py, numba) compiled for a generic x86-64 CPU into numba cache DIR.
+compile_kernel() {
+    NUMBA_CACHE_DIR="$1" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "import amrd.control.kernel"
+}
+if [[ ${1:-} == --compile-kernel ]]; then
+    [[ -n ${2:-} ]] || { echo "usage: run-in-guest.sh --compile-kernel DIR" >&2; exit 2; }
+    mkdir -p -- "$2" && compile_kernel "$2"; exit
+fi
 timeout_s=${AMRD_VCAN_TIMEOUT:-900}
 memory=${AMRD_VCAN_MEMORY:-1G}
 cpus=${AMRD_VCAN_CPUS:-$(n=$(nproc 2>/dev/null || echo 2); echo $((n > 4 ? 4 : n)))}
@@ -129,9 +143,15 @@ esac
 # would take minutes per process, and numba's cache is keyed by the CPU model, which differs in the
 # guest.  So compile it here once for a generic x86-64 CPU into the shared directory; the guest, with
 # the same NUMBA_CPU_NAME, only loads it.
-log "compiling the control kernel for the guest (generic x86-64, numba cache in the shared dir)"
-NUMBA_CACHE_DIR="$work/numba" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "import amrd.control.kernel" ||
-    die 126 "could not compile amrd.control.kernel on the host"
+# AMRD_VCAN_NUMBA_CACHE: a cache compiled beforehand (`--compile-kernel DIR`, which make test runs while the
+# guest's packages install): copied in, and the import below only loads it.
+if [[ -n ${AMRD_VCAN_NUMBA_CACHE:-} && -d $AMRD_VCAN_NUMBA_CACHE ]]; then
+    cp -a -- "$AMRD_VCAN_NUMBA_CACHE/." "$work/numba/"
+    log "the control kernel for the guest: compiled beforehand ($AMRD_VCAN_NUMBA_CACHE), loaded to check it"
+else
+    log "compiling the control kernel for the guest (generic x86-64, numba cache in the shared dir)"
+fi
+compile_kernel "$work/numba" || die 126 "could not compile amrd.control.kernel on the host"
 case $kvm_mode in
     0) kvm=0 ;;
     1) kvm=1 ;;
@@ -148,13 +168,20 @@ esac
         "${AMRD_VCAN_RT_SECONDS:-20}" "${AMRD_VCAN_RT_HZ:-10}"
     # software-emulated (--disable-kvm below): the real-time tests scale their rate; under KVM they run at it
     printf 'export AMRD_VCAN_EMULATED=%q\n' "$((1 - kvm))"
+    # The control step's implementation in the guest's processes (AMRD_KERNEL, amrd/control/step.py). Under
+    # software emulation loading numba and the compiled kernel is ~1.1 s of CPU per process on the host,
+    # ~100x that in the guest (the daemon process took 70-130 s to start); the vcan suite tests the CAN path
+    # through the kernel's SocketCAN, not the step, so there it runs the numpy reference of the same equations
+    # (the compiled kernel is tested against it on the host: tests/unit/amrd/test_kernel.py). Under KVM: the
+    # compiled kernel, as on the robot.
+    printf 'export AMRD_KERNEL=%q\n' "${AMRD_VCAN_GUEST_KERNEL:-$([[ $kvm == 1 ]] && echo auto || echo numpy)}"
     printf 'pytest_args=('
     for a in "$@"; do printf ' %q' "$a"; done
     printf ' )\n'
     cat <<'GUEST'
 set -u
 up() { cut -d' ' -f1 /proc/uptime; }
-echo "[guest] kernel $(uname -r), userspace up at $(up) s (guest clock)"
+echo "[guest] kernel $(uname -r), userspace up at $(up) s (guest clock), control step AMRD_KERNEL=$AMRD_KERNEL"
 report() { echo "$1" > "$work/rc"; sync; exit "$1"; }
 ip link set lo up 2>/dev/null || true
 # vcan0, and vcan1 for the robot on two buses (can.buses)

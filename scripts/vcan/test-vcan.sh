@@ -10,6 +10,9 @@
 # Before booting, the vcan tests are collected on the host: if none exist yet
 # (pytest exit 5) this exits 0 without booting.  Once tests exist, every
 # failure -- including "no tests ran" (5) inside the guest -- fails.
+#   scripts/vcan/test-vcan.sh --prepare DIR [PYTEST_ARGS...]
+# does the host-side work beforehand (the listing, the guest's control kernel) into DIR, boots nothing;
+# AMRD_VCAN_PREPARED=DIR then uses it.
 set -euo pipefail
 
 script_dir=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")" && pwd -P)
@@ -20,12 +23,36 @@ cd "$repo"
 
 log() { printf '[test-vcan] %s\n' "$*" >&2; }
 
+collect() {  # the vcan tests' listing into file $1, pytest's exit status into $1.rc
+    local rc=0
+    "$py" -m pytest -p no:cacheprovider -m vcan --collect-only "${@:2}" --verbosity=-1 >"$1" 2>&1 || rc=$?
+    echo "$rc" >"$1.rc"
+}
+
+# --prepare DIR: the host-side work that needs neither the guest's packages nor a guest, done beforehand
+# (make test runs it while those packages install): the listing, and the control kernel compiled for the guest.
+if [[ ${1:-} == --prepare ]]; then
+    dir=${2:?usage: test-vcan.sh --prepare DIR [PYTEST_ARGS...]}
+    shift 2
+    mkdir -p -- "$dir"
+    collect "$dir/collected.txt" "$@"
+    "$script_dir/run-in-guest.sh" --compile-kernel "$dir/numba" && touch "$dir/numba.ok"
+    log "prepared in $dir: the listing (pytest exit $(cat "$dir/collected.txt.rc")) and the guest's control kernel"
+    exit 0
+fi
+
 collected=$(mktemp)
-trap 'rm -f -- "$collected"' EXIT
-set +e
-"$py" -m pytest -p no:cacheprovider -m vcan --collect-only "$@" --verbosity=-1 >"$collected" 2>&1
-collect_rc=$?
-set -e
+trap 'rm -f -- "$collected" "$collected.rc"' EXIT
+prepared=${AMRD_VCAN_PREPARED:-}
+if [[ -n $prepared && -s $prepared/collected.txt.rc ]]; then
+    cp -- "$prepared/collected.txt" "$collected"
+    cp -- "$prepared/collected.txt.rc" "$collected.rc"
+    log "the vcan tests' listing: collected beforehand ($prepared)"
+else
+    collect "$collected" "$@"
+fi
+collect_rc=$(cat "$collected.rc")
+[[ -n $prepared && -e $prepared/numba.ok ]] && export AMRD_VCAN_NUMBA_CACHE=$prepared/numba
 case $collect_rc in
     0) ;;
     5)
