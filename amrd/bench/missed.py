@@ -11,7 +11,7 @@ from __future__ import annotations
 from amrd.bench.robot import ROWS, run_row
 from amrd.runtime import tail
 
-DEFAULT_KNOB = ("helper_fifo_priority", 0, 1)  # the telemetry publisher SCHED_OTHER (A) / SCHED_FIFO 1 (B)
+DEFAULT_KNOB = ("helper_fifo_priority", 0, 1)  # the helpers SCHED_OTHER (A, the default) / SCHED_FIFO 1 (B)
 
 
 def bench_missed_ab(seconds: float = 20.0, pairs: int = 3, row: str = "n8_500hz_fd", knob=DEFAULT_KNOB) -> dict:

@@ -293,11 +293,12 @@ SCHEMA = M(
                 "zenoh_fifo_priority": F("int", 0, min=0, max=99,
                                          doc="SCHED_FIFO for zenoh's threads (the pose's receive and callback "
                                              "threads); 0 = off; below sched_fifo_priority"),
-                "helper_fifo_priority": F("int", 1, min=0, max=99,
+                "helper_fifo_priority": F("int", 0, min=0, max=99,
                                           doc="SCHED_FIFO for the daemon's own threads that take the interpreter lock "
                                               "(the telemetry publisher), on the CPUs other than the control thread's, "
                                               "while the control thread is SCHED_FIFO (kept below it): a thread preempted "
-                                              "by ordinary load while it holds the lock holds the loop up; 0 = off"),
+                                              "by ordinary load while it holds the lock holds the loop up; 0 = off "
+                                              "(on a quiet host it missed no fewer periods: amrd.bench.missed)"),
                 "lock_memory": F("bool", False, doc="mlockall(MCL_CURRENT | MCL_FUTURE) at start-up"),
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True,
                                   doc="CPUs of the control thread (os.sched_setaffinity; null = any)"),
