@@ -5,8 +5,10 @@ one disabled: enable=0, zero rates, grounded), one Sync, lets one control period
 a real bus, the HIL's lock-step step in tests) and drains what the nodes answered. Raw values only: nothing
 here knows a calibration. Another master on the bus (a Sync, Command or Reset this master did not send) and
 an e-stop from anywhere are recorded (`foreign`, `estop_seen`) for the procedure to stop on. Each Feedback is
-placed on the Sync it answers by its receive stamp (`fb_sync`), so a drain that runs late on a loaded host does
-not shift a measured time by a period; `sync_time` gives when a Sync was sent.
+placed on the Sync it answers (`fb_sync`) by the counter it carries (protocol 1: the counter of the Command in
+effect, which this master sent just before that Sync; protocol 2: the Sync's tick mod 256), so neither a drain
+that runs late nor a node that answers late shifts a measured time; a counter this master did not send falls
+back to the frame's receive stamp. `sync_time` gives when a Sync was sent.
 
 `fd=True` speaks protocol 2 (CAN FD, the build's can.fd): the set-points travel in the tick's SyncCommand
 (CommandHigh first for nodes 9..16) and each node answers one FeedbackFD; the bus may be a MultiBus over
@@ -58,7 +60,8 @@ class Master:
     t: float = 0.0  # seconds of commissioning so far (tick count / rate on the master's own timeline)
     clock: object = None  # clock() -> s for `sync_time` (real time: time.monotonic); None: the timeline `t`
     fd: bool = False  # protocol 2 (CAN FD) instead of protocol 1
-    _counter: dict = field(default_factory=dict)
+    _counter: dict = field(default_factory=dict)  # node -> the counter of its last Command
+    _counter_tick: dict = field(default_factory=dict)  # node -> the Sync its last Command preceded
     _syncs: deque = field(default_factory=lambda: deque(maxlen=SYNC_HISTORY))  # (wall stamp, clock time, Sync no.)
 
     @property
@@ -95,6 +98,7 @@ class Master:
             for nid in sorted(self.nodes):
                 yaw, wheels, lift, enable = cmds.get(nid, (0.0, (0.0, 0.0), False, False))
                 c = self._counter[nid] = (self._counter.get(nid, 0) + 1) & 0xFF
+                self._counter_tick[nid] = self.tick_no
                 self._send(fp.Command(nid, float(yaw), (float(wheels[0]), float(wheels[1])), bool(lift), bool(enable),
                                       c))
             self._syncs.append((time.time(), self.clock() if self.clock is not None else self.t, self.tick_no))
@@ -122,6 +126,21 @@ class Master:
             if k == number:
                 return t
         return None
+
+    def _sync_of_counter(self, node: int, counter: int, stamp: float) -> int:
+        """The Sync a Feedback with `counter` answers: protocol 1, the one after the Command `node` got with that
+        counter; protocol 2, the last Sync whose tick mod 256 is `counter`. Either lies at most 255 Syncs before
+        the one the receive stamp names (a node answers after the Sync, never before); outside that, or for a
+        counter this master never sent, the stamp's Sync."""
+        by_stamp = self._answered_sync(stamp)
+        if self.fd:
+            k = by_stamp - ((by_stamp - counter) & 0xFF)
+        else:
+            last = self._counter.get(node)
+            if last is None:
+                return by_stamp
+            k = self._counter_tick[node] - ((last - counter) & 0xFF)
+        return k if 0 <= by_stamp - k <= 0xFF and k >= 0 else by_stamp
 
     def _answered_sync(self, stamp: float) -> int:
         """The Sync a node frame received with wall stamp `stamp` answers: the last one sent before it (the
@@ -167,13 +186,13 @@ class Master:
                 v.pitch = fp.PitchState(msg.pitch).name
                 v.faults = int(msg.faults)
                 v.fb_tick = self.tick_no
-                v.fb_sync = self._answered_sync(m.timestamp)
+                v.fb_sync = self._sync_of_counter(msg.node, int(msg.counter), m.timestamp)
             elif isinstance(msg, fp.FeedbackFD):
                 v.yaw, v.yaw_rate = msg.yaw, msg.yaw_rate
                 v.pitch = fp.PitchState(msg.pitch).name
                 v.faults = int(msg.faults)
                 v.wheel_angle, v.wheel_rate = tuple(msg.wheel_angle), tuple(msg.wheel_rate)
                 v.fb_tick = self.tick_no
-                v.fb_sync = self._answered_sync(m.timestamp)
+                v.fb_sync = self._sync_of_counter(msg.node, int(msg.counter), m.timestamp)
             elif isinstance(msg, fp.WheelFeedback):
                 v.wheel_angle, v.wheel_rate = tuple(msg.wheel_angle), tuple(msg.wheel_rate)
