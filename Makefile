@@ -1,9 +1,9 @@
 # Entry points used by the README and by .ci/run.
 #   make demo       the main job: HIL run of the paper's scenario on embedded defaults -> out/demo/
 #   make venv       create .venv (if absent) and install the project with its test extras
-#   make test       the host suite and the SocketCAN (vcan) suite (scripts/make-test.sh: on a fresh machine
-#                   the guest's Debian packages install in the background while the host suite runs; the
-#                   guest runs at nice 19 beside the host's tests that measure no timing figure)
+#   make test       the host suite and the SocketCAN (vcan) suite (scripts/make-test.sh: the guest's packages
+#                   and its suite in the background, at nice 19 beside the tests that measure timing, then at
+#                   nice 0 beside the host's other phases)
 #   make check      the unit tests (CHECK_PATHS: no HIL run, no daemon service, no CLI round trip), the
 #                   developer's fast loop (after make venv; PYTEST_ARGS too)
 #   make test-host  the host suite: the tests that keep no wall-clock deadline on two workers (pytest-xdist),
@@ -48,7 +48,7 @@ test-host:
 	$(MAKE) --no-print-directory test-host-realtime || rc=$$?; \
 	exit $$rc
 
-# the host suite's three phases (make test runs the SocketCAN guest beside the first two at nice 19, then the third alone)
+# the host suite's three phases (make test runs test-host-realtime first, then the other two; the SocketCAN guest beside them)
 test-host-workers:
 	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
 
