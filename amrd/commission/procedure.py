@@ -149,8 +149,10 @@ class Procedure:
         return np.asarray(p, dtype=float)
 
     def _safe_end(self) -> None:
-        """Every node disabled and grounded: disabled Commands until all report GROUNDED (bounded)."""
+        """Every node disabled and grounded: disabled Commands until every node that reports its joints has
+        answered a Sync of them (it has left OPERATIONAL) and reports GROUNDED (bounded)."""
         m = self.m
+        s_end = m.tick_no  # the first Sync after a disabled Command
         for _ in range(int(math.ceil(self.pitch_timeout * m.rate_hz)) + 1):
             try:
                 m.tick()
@@ -158,7 +160,7 @@ class Procedure:
                 continue  # the operator's interrupt or the time bound, raised once: keep grounding
             except Exception:
                 return
-            if all(v.pitch in ("GROUNDED", "unknown") for v in m.nodes.values()):
+            if all(v.pitch == "unknown" or (v.pitch == "GROUNDED" and v.fb_sync >= s_end) for v in m.nodes.values()):
                 return
 
     def max_duration_s(self) -> float:
