@@ -38,13 +38,14 @@ def journal_logger_restored():
 
 # Tests that run the daemon or the HIL on the wall clock (deadlines, heartbeats, pose freshness) are marked
 # `realtime`: every test of tests/system, and any other whose source names a real-time run (a subprocess alone,
-# e.g. a compiler or cantools' command line, keeps no deadline). `make test-host` runs the others on two
-# workers, then these (the shared ones below on two workers, then the rest alone), so that no test's timing
-# competes with another test for the CPU. A system module whose processes compute and exit (an installer, cantools, an import check) says so with `no_deadline`.
+# e.g. a compiler or cantools' command line, keeps no deadline). `make test` runs the real-time ones that are
+# not shared (below) first, one at a time (the SocketCAN guest's set-up beside them at nice 19), then the
+# others on two workers and the shared ones on two workers, so that no test's timing competes with another
+# test for the CPU. A system module whose processes compute and exit (an installer, cantools, an import check) says so with `no_deadline`.
 # A real-time test that measures no timing figure (amrctl round trips against a daemon, services, recordings,
 # zenoh hardening) is also marked `realtime_shared`: it runs on the wall clock, with the daemon's own guards, but
-# what it asserts holds with one other such test beside it, so `make test-host` runs those on two workers before
-# the other real-time ones, alone (make test: with the SocketCAN guest beside them at nice 19).
+# what it asserts holds with one other such test beside it, so those run on two workers (make test: with the
+# SocketCAN guest beside them).
 _REALTIME_WORDS = ("realtime", "--serve", "serve_robot", "served", "nodes=\"process\"", "\"--nodes\", \"process\"",
                    "Fleet", "fleet", "soak", "cyclictest", "run_amrd", "amrd_proc")
 
