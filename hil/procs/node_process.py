@@ -6,7 +6,10 @@ share in the daemon's GIL. Its bus is the other end of the daemon's (`amrd.testi
 same vcan channel in the guest). At every Sync the plant is advanced by the elapsed time (bounded: a stalled process
 does not make the plant jump), the nodes apply their commands and answer with their feedback; then the
 ground truth goes into the shared block the mocap process samples (`hil.procs.truth_shm`) and, once the motion
-has begun, the recorder takes the daemon's telemetry (received over zenoh, loopback) beside the truth.
+has begun, the recorder takes the daemon's telemetry (received over zenoh, loopback) beside the truth (every
+`hil.run.recording.REALTIME_EVERY_S` of motion, not at every Sync: a 1 kHz robot's Syncs leave no time for it). The
+result carries the process's CPU share over the motion (`nodes_cpu_pct`) and how old each Sync was when its nodes
+acted on it (`sync_age_us`, `hil.world.servo_timing`): a process that falls behind shows in both.
 
 Requests (one JSON line each, answered between Syncs):
   {"op": "begin", "t_start": T}  the motion begins: obstacles move, the recording and the servo timing
@@ -107,7 +110,7 @@ def main() -> int:
     from amrd.io.zenoh.config import loopback
 
     from hil.procs.child import Requests, apply_priority, reply, rss_kb
-    from hil.run.recording import Recorder
+    from hil.run.recording import REALTIME_EVERY_S, Recorder
     from hil.procs.truth_shm import Truth
 
     setup = json.loads(sys.stdin.readline())
@@ -123,7 +126,8 @@ def main() -> int:
     nodes = _nodes(setup, build, plant, bus)
     truth = Truth(int(setup["truth_fd"]), int(setup["max_obstacles"]))
     truth.write(plant.w(), plant.obstacle_positions())
-    recorder = Recorder(build, plant, keep_series=bool(setup["keep_series"]), max_record=int(setup["max_record"]))
+    recorder = Recorder(build, plant, keep_series=bool(setup["keep_series"]), max_record=int(setup["max_record"]),
+                        every_s=REALTIME_EVERY_S)
 
     import zenoh
 
@@ -136,6 +140,7 @@ def main() -> int:
     rss0 = rss_kb()
     t_start = None
     tau = 0.0
+    cpu0 = None  # (process CPU time, monotonic) at "begin": the process's share of a core over the motion
     end = time.monotonic() + float(setup["seconds"])
     finished = False
     try:
@@ -157,13 +162,14 @@ def main() -> int:
                         ob.velocity = v
                     recorder.clear()
                     nodes.clear_timing()
+                    cpu0 = (time.process_time(), time.monotonic())
                     reply({"ok": True, "w_start": [float(x) for x in plant.w()]})
                 elif op == "status":
                     reply({"ok": True, "syncs": nodes.counters.syncs, "tau": tau,
                            "node_states": [s.name for s in nodes.states()]})
                 elif op == "finish":
                     res = _result(recorder, nodes, plant, truth, rss0, rss_kb(),
-                                  memtrace.report() if memtrace is not None else None)
+                                  memtrace.report() if memtrace is not None else None, cpu_share(cpu0))
                     reply({"ok": True, "result": res})
                     finished = True
                 elif op == "quit":
@@ -182,7 +188,16 @@ def main() -> int:
     return 0
 
 
-def _result(recorder, nodes, plant, truth, rss0: int, rss1: int, memtrace: dict | None = None) -> str:
+def cpu_share(since) -> float | None:
+    """This process's CPU time (every thread) since `since` = (process_time, monotonic) as a % of one core."""
+    if since is None:
+        return None
+    wall = time.monotonic() - since[1]
+    return 100.0 * (time.process_time() - since[0]) / wall if wall > 0 else None
+
+
+def _result(recorder, nodes, plant, truth, rss0: int, rss1: int, memtrace: dict | None = None,
+            cpu_pct: float | None = None) -> str:
     """The metrics' inputs, pickled (parent and child are the same program: a trusted pipe)."""
     c = nodes.counters
     doc = {
@@ -192,7 +207,7 @@ def _result(recorder, nodes, plant, truth, rss0: int, rss1: int, memtrace: dict 
         "node_states": [s.name for s in nodes.states()],
         "contacts": int(plant.contacts), "slip_summary": plant.slip_summary(),
         "pitch_transition_s": plant.pitch_transition_s, "support_summary": plant.support_summary(),
-        "timing": nodes.timing(), "rss_kb": {"start": rss0, "end": rss1}, "memtrace": memtrace,
+        "timing": {**nodes.timing(), "nodes_cpu_pct": cpu_pct}, "rss_kb": {"start": rss0, "end": rss1}, "memtrace": memtrace,
     }
     return base64.b64encode(pickle.dumps(doc)).decode()
 

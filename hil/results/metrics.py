@@ -140,7 +140,8 @@ def _series_figures(run) -> dict:
     m["running_ticks"] = int(running.sum())
     m["lifted_axes_max"] = int(r["lifted_true"].sum(axis=1).max())
     win = transition_mask(t, r["lifted"], r["in_transition"], rig.plant.pitch_transition_s)
-    sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, run.dt)
+    every = max(run.dt, float(getattr(run.recorder, "every_s", 0.0)))  # the time a sample stands for [s]
+    sp = split_slip(r["slip_lat"], r["slip_travel"], r["slip_vmax"], win, every)
     m["slip_transition"], m["slip_steady"] = sp["transition"], sp["steady"]
     return m
 

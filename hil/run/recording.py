@@ -1,7 +1,12 @@
 """What a HIL run records each control period after the start: the daemon's telemetry beside the plant's
 ground truth (`series`), or, when series are not kept (soak) or past `max_record` ticks, running extrema
 only (`summary`: bounded memory; `collisions` counts episodes there, `collision_ticks` ticks, both of the
-footprint clearance of amrd.sim.metrics)."""
+footprint clearance of amrd.sim.metrics).
+
+`every_s`: a sample at most every that many seconds of motion time, on a grid (0: every period, as in lock-step).
+The real-time runs record at REALTIME_EVERY_S: the truth's sample (support margin, clearance) costs a nodes' process
+about 0.4 ms, which every Sync of a 1 kHz robot could not afford; the robot moves well under a millimetre in that
+time, and the daemon's telemetry it records beside the truth comes at telemetry_hz (20 Hz) anyway."""
 from __future__ import annotations
 
 import math
@@ -10,15 +15,20 @@ import numpy as np
 
 from amrd.sim.metrics import clearance
 
+REALTIME_EVERY_S = 0.005  # [s]: 200 Hz, every period of the builds up to 200 Hz
+
 SERIES = ("t", "state", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "obstacles", "w_true",
           "phi_true", "margin", "clearance", "lifted_true", "wire_u", "phi_dot_true", "v_head",
           "slip_lat", "slip_travel", "slip_vmax", "in_transition")
 
 
 class Recorder:
-    def __init__(self, build, plant, keep_series: bool = True, max_record: int = 200_000, on_sample=None):
+    def __init__(self, build, plant, keep_series: bool = True, max_record: int = 200_000, on_sample=None,
+                 every_s: float = 0.0):
         """on_sample(doc): called with every telemetry document recorded (the MCAP tap of --report)."""
         self.build, self.plant = build, plant
+        self.every_s = float(every_s)
+        self._next = -math.inf  # motion time of the next sample on the grid of every_s
         self.on_sample = on_sample
         self.keep_series, self.max_record = keep_series, max_record
         self.series: dict[str, list] = {k: [] for k in SERIES}
@@ -27,13 +37,19 @@ class Recorder:
     def clear(self) -> None:
         for v in self.series.values():
             v.clear()
+        self._next = -math.inf
 
     def arrays(self) -> dict:
         """The series as numpy arrays ('state' and 'obstacles' stay lists)."""
         return {k: (np.asarray(v) if k not in ("state", "obstacles") else v) for k, v in self.series.items()}
 
     def record(self, tau: float, doc: dict | None) -> None:
-        """One sample at motion time tau: `doc` the daemon's latest telemetry document (None: none yet)."""
+        """One sample at motion time tau: `doc` the daemon's latest telemetry document (None: none yet); none when
+        tau is short of the next point of the every_s grid."""
+        if self.every_s > 0.0:
+            if tau < self._next - 1e-9:
+                return
+            self._next = (math.floor(tau / self.every_s + 1e-9) + 1) * self.every_s
         if self.on_sample is not None:
             self.on_sample(doc)
         if len(self.series["t"]) >= self.max_record or not self.keep_series:

@@ -20,7 +20,7 @@ import time
 from hil.results.metrics import DETERMINISTIC_KEYS, run_metrics
 from hil.run.options import traced
 from hil.run.options import HilError, RunOptions, parse_bus, prepared_build
-from hil.run.recording import Recorder
+from hil.run.recording import REALTIME_EVERY_S, Recorder
 from hil.run.rig import Rig, open_buses
 from hil.run.lockstep import Lockstep
 from hil.run.realtime import Realtime
@@ -93,7 +93,8 @@ class HilRun:
                 self.recorder = RemoteRecorder()
             else:
                 self.recorder = Recorder(self.build, self.rig.plant, keep_series=o.keep_series, max_record=o.max_record,
-                                         on_sample=lambda doc: foxglove_mcap.tap(self, doc))
+                                         on_sample=lambda doc: foxglove_mcap.tap(self, doc),
+                                         every_s=REALTIME_EVERY_S if o.clock == "realtime" else 0.0)
             lockstep = o.clock == "lockstep"
             self.soak = Soak(self.rig, self.sc.trajectory, lockstep, o.rss_every_s, warmup_s=o.warmup_s,
                              memtrace=memtrace) if o.soak else None

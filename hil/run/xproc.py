@@ -39,6 +39,7 @@ from hil.procs.node_process import decode_result
 from amrd.testing.socketbus import SocketBus, socket_pair
 from hil.procs.xbus import AgeTap, feedback_ids, multi
 from hil.results.soak import RssSeries, rss_summary
+from hil.run.recording import REALTIME_EVERY_S
 
 READY_TIMEOUT_S = 60.0  # the first pose and feedback (minutes of imports in an emulated guest are before this)
 JOIN_TIMEOUT_S = 5.0
@@ -140,11 +141,12 @@ class XprocRig(Rig):
 
 
 class RemoteRecorder:
-    """The recording, made in the nodes' process; `arrays()` / `summary` once `load()`ed."""
+    """The recording, made in the nodes' process (every REALTIME_EVERY_S); `arrays()` / `summary` once `load()`ed."""
 
     def __init__(self):
         self.series: dict = {}
         self.summary = None
+        self.every_s = REALTIME_EVERY_S
 
     def clear(self) -> None:
         pass

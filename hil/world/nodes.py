@@ -31,6 +31,8 @@ import can
 import firmware_protocol as fp
 
 from amrd.build.config import Build
+from amrd.io.can.fastrx import reader
+from amrd.io.can.fasttx import transmitter
 
 from hil.world.plant import GROUNDED, LIFTED, LIFTING, LOWERING, Plant
 
@@ -105,6 +107,8 @@ class VirtualNodes:
             self._channels = frozenset(bus["channel"] for bus in build.can.buses)
             self._synced: set = set()
         self.counters = BusCounters()
+        self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
+        self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
         self._next_hb = None
         self._hb_period = fp.HEARTBEAT_PERIOD_S
         self._sync_cb = None
@@ -155,13 +159,15 @@ class VirtualNodes:
     def _send(self, frames, seg: int | None) -> None:
         if seg is not None and seg in self.silent:
             return
+        tx = self._tx
+        if tx is None:
+            tx = self._tx = transmitter(self.bus)
         for arb, data in frames:
             if self.tx_loss and self.rng.random() < self.tx_loss:
                 self.counters.tx_dropped += 1
                 continue
             try:
-                self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=self.fd,
-                                          bitrate_switch=self.fd))
+                tx(arb, data, self.fd, self.fd)
                 self.counters.tx += 1
             except can.CanError:
                 self.counters.send_errors += 1
@@ -237,8 +243,11 @@ class VirtualNodes:
         to its other work (its requests) in time."""
         syncs = 0
         end = None if budget_s is None or now_fn is None else now_fn() + budget_s
+        take = self._take
+        if take is None:
+            take = self._take = reader(self.bus)
         for _ in range(max_frames):
-            msg = self.bus.recv(timeout=0.0)
+            msg = take()
             if msg is None:
                 break
             if now_fn is not None:
@@ -268,14 +277,19 @@ class VirtualNodes:
             if msg is not None and self.handle(msg, now):
                 self.heartbeats(now)
                 return True
-            self.poll(now)
+            if msg is None or msg.arbitration_id != self.proto.SYNC_ID:  # the SYNC of one of several buses:
+                self.poll(now)  # no node's SYNC timeout is due at it (its own nodes were just synced)
             self.heartbeats(now)
 
     # ------------------------------------------------------------------ plant coupling
-    def apply(self) -> None:
-        """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop)."""
+    def apply(self, channel=None) -> None:
+        """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop); `channel`: only
+        the nodes on that bus (its SYNC changed theirs alone)."""
         p = self.plant
+        chan_of = self._chan_of if channel is not None else None
         for i, node in enumerate(self.nodes):
+            if chan_of is not None and chan_of[i] != channel:
+                continue
             a = node.actuators if i not in self.silent else fp.Actuators()
             p.set_yaw_rate(i, self.yaw_dir[i] * a.yaw_rate)
             p.set_lift(i, a.lift)
@@ -284,13 +298,15 @@ class VirtualNodes:
                 p.set_wheel_free(k, free)
                 p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
 
-    def plant_faults(self) -> None:
+    def plant_faults(self, channel=None) -> None:
         """What the servos of the plant make their nodes report: a fallen robot's servos stall against the
-        ground (OVERCURRENT on every node); a pitch servo stalled against its axis' load (PITCH_STALL)."""
+        ground (OVERCURRENT on every node); a pitch servo stalled against its axis' load (PITCH_STALL).
+        `channel`: only the nodes on that bus (at its SYNC)."""
         p = self.plant
         stalled = p.pitch_stalled()
+        chan_of = self._chan_of if channel is not None else None
         for i, node in enumerate(self.nodes):
-            if i in self.silent:
+            if i in self.silent or (chan_of is not None and chan_of[i] != channel):
                 continue
             if p.tipped and not node.faults & fp.Fault.OVERCURRENT:
                 self._send(node.report_fault(fp.Fault.OVERCURRENT), i)
@@ -302,8 +318,8 @@ class VirtualNodes:
         the last of the buses' SYNCs."""
         if self._sync_cb is not None:
             self._sync_cb(now)  # the runner advances the plant to `now` under the previous command
-        self.plant_faults()
-        self.apply()
+        self.plant_faults(channel)
+        self.apply(channel)
         if self._chan_of is not None:
             self.feedback(channel)
             self._synced.add(channel)

@@ -13,7 +13,9 @@ The rooms: `hil.world.support` (geometry from the build's parameters, the contac
 friction mu N_c from the contact loads), `hil.world.plant_obstacles` (the obstacle bodies), `hil.world.plant_params`
 (the figures and the presets `xm430` and `ideal`).
 
-Support: every substep in which a pitch moves, else once per `step`, the chain's weight is put on its contacts
+Support: every substep in which a pitch moves, else once per `step` (at most every SAMPLE_MIN_S of plant time: a
+caller stepping at 1 kHz gets the support of one at 200 Hz, the shipped 100 Hz builds one per step as before), the
+chain's weight is put on its contacts
 (`support = compliant`: the unilateral contact-spring equilibrium of `hil.world.support`; `lever`: the lever rule
 along the chain, the `ideal` preset). When the centre of mass leaves the support polygon of the contacts that
 carry load (margin < 0) the robot tips (`tipping`): a tip event {t, grounded (1-based axes), margin_m} is
@@ -38,6 +40,12 @@ from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSp
 from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
 from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
+
+#: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
+#: pitch that moves is solved at every substep regardless) and the wheels' slip sample (integrated over the time since
+#: the last). The body bends slowly: the shipped 100 Hz builds do both every 10 ms, once per call; once per 1 ms call at
+#: 1 kHz they cost the nodes' process about 0.5 ms a tick, more than the rest of the plant's substep.
+SAMPLE_MIN_S = 0.005
 
 __all__ = ["G", "GROUNDED", "LIFTED", "LIFTING", "LOWERING", "ObstacleSpec", "Plant", "PlantParams", "Truth"]
 
@@ -70,6 +78,8 @@ class Plant:
         self.t = 0.0
         self._dt = 1.0 / float(p.substep_hz)
         self._carry = 0.0  # time asked for but not yet stepped (< one substep) [s]
+        self._support_t = -math.inf  # plant time of the last support solve of `step` [s]
+        self._slip_dt = 0.0  # plant time stepped since the last slip sample [s]
         self.space = sp = pymunk.Space()
         sp.gravity = (0.0, 0.0)
         sp.iterations = int(p.iterations)
@@ -320,7 +330,7 @@ class Plant:
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 
     def _accumulate_slip(self, dt: float) -> None:
-        """Sample the grounded wheels' ground velocities (once per `step`) and integrate the slip."""
+        """Sample the grounded wheels' ground velocities and integrate the slip over the `dt` since the last sample."""
         r_w = self.build.r_w
         sl, sa = self.slip, self._sample
         for wh in self.wheels:
@@ -353,8 +363,10 @@ class Plant:
         """Advance dt seconds in fixed substeps of h = 1/substep_hz. A remainder shorter than h is carried to
         the next call: the plant's time `t` stays within one substep of its caller's, and a burst of calls a
         few microseconds apart (a real-time caller working off a backlog) costs no substeps at all. The
-        contact loads and the support margin are recomputed at the first substep of a call and at every substep
-        in which a pitch moves (a grip fading under its axis' load; the body bends slowly)."""
+        contact loads and the support margin are recomputed at the first substep of a call (once SAMPLE_MIN_S of
+        plant time has passed since the last solve) and at every substep in which a pitch moves (a grip fading
+        under its axis' load; the body bends slowly); the slip is sampled at the end of a call once SAMPLE_MIN_S
+        of plant time has passed since the last sample, over that time."""
         self._carry += dt
         k = int(self._carry * self.p.substep_hz + 1e-6)
         if k <= 0:
@@ -368,8 +380,9 @@ class Plant:
             self.obst.update(self.t, h, self._shift)
             self._actuate(h)
             self._poses = self.wheel_room.poses()
-            if moving or j == 0:
+            if moving or (j == 0 and self.t - self._support_t >= SAMPLE_MIN_S - 0.5 * h):
                 self._support()
+                self._support_t = self.t
             self._reanchor()
             if self.tipped:
                 self._freeze()
@@ -377,7 +390,10 @@ class Plant:
             self.t += h
         if self.tipped:
             self._freeze()
-        self._accumulate_slip(k * h)
+        self._slip_dt += k * h
+        if self._slip_dt >= SAMPLE_MIN_S - 0.5 * h:
+            self._accumulate_slip(self._slip_dt)
+            self._slip_dt = 0.0
 
     # ------------------------------------------------------------------ ground truth
     def segments(self) -> np.ndarray:

@@ -4,11 +4,16 @@
   command_age_us    at each Sync, per node, the age of the command it applies: Sync receipt - receipt of
                     that command (a command that missed its Sync is applied one Sync later, an age of a
                     period or more; a node that kept its previous command counts that one's age)
+  sync_age_us       at each Sync that completes a tick, how long it waited before the nodes acted on it:
+                    time.time() then - the frame's stamp (the sender's wall time on the cross-process bus, the
+                    kernel's receipt on SocketCAN); a nodes' process that falls behind its Syncs shows here
 
-Both on the nodes' own `now` (time.monotonic() in real time), the time at which `handle` is given the frame.
+The first two on the nodes' own `now` (time.monotonic() in real time), the time at which `handle` is given the frame.
 `TimedNodes` is `VirtualNodes` plus these rings; nothing changes in what the nodes do.
 """
 from __future__ import annotations
+
+import time
 
 import firmware_protocol as fp
 
@@ -23,20 +28,25 @@ class TimedNodes(VirtualNodes):
         super().__init__(*a, **kw)
         self.sync_interval = resident_ring(RING)  # resident now, not page by page over a soak's first minutes
         self.command_age = resident_ring(RING)
+        self.sync_age = resident_ring(RING)
         self._cmd_index = {fp.COMMAND_BASE | (nid & fp.NODE_ID_MASK): i for i, nid in enumerate(self.ids)}
         self._pending_rx = [None] * len(self.ids)  # receipt of the command waiting for the next Sync
         self._applied_rx = [None] * len(self.ids)  # receipt of the command being applied
         self._last_sync = None
+        self._sync_id = self.proto.SYNC_ID
 
     def handle(self, msg, now: float) -> bool:
         i = self._cmd_index.get(msg.arbitration_id)
         if i is not None and not msg.is_error_frame:
             self._pending_rx[i] = now
+        wall = time.time() if msg.arbitration_id == self._sync_id else 0.0
         is_sync = super().handle(msg, now)
         if is_sync:
             if self._last_sync is not None:
                 self.sync_interval.add(now - self._last_sync)
             self._last_sync = now
+            if msg.timestamp:
+                self.sync_age.add(max(0.0, wall - msg.timestamp))
             for k in range(len(self.ids)):
                 if self._pending_rx[k] is not None:
                     self._applied_rx[k], self._pending_rx[k] = self._pending_rx[k], None
@@ -45,8 +55,10 @@ class TimedNodes(VirtualNodes):
         return is_sync
 
     def timing(self) -> dict:
-        return {"sync_interval_us": self.sync_interval.stats(1e6), "command_age_us": self.command_age.stats(1e6)}
+        return {"sync_interval_us": self.sync_interval.stats(1e6), "command_age_us": self.command_age.stats(1e6),
+                "sync_age_us": self.sync_age.stats(1e6)}
 
     def clear_timing(self) -> None:
         self.sync_interval.clear()
         self.command_age.clear()
+        self.sync_age.clear()
