@@ -393,6 +393,9 @@ def _judge(args, sc, m: dict) -> int:
         fails = [m["verdict"]["why"]]
     for f in fails:
         print(f"amr-hil: {'soak failed' if args.cmd == 'soak' else 'expectation failed'}: {f}", file=sys.stderr)
+    for r in results:
+        if r.get("nodes_behind"):
+            print(f"amr-hil: {r['nodes_behind']}", file=sys.stderr)
     return 1 if fails else 0
 
 

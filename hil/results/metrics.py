@@ -95,6 +95,7 @@ def run_metrics(run, wall: float) -> dict:
     m.update(_loop_figures(st))
     if run.o.clock == "realtime":
         m.update(_realtime_figures(run, st))
+        m["nodes_behind"] = nodes_behind(m, run.dt)
     # every trip out of RUNNING with its cause: host_stall when a witness saw the host stall in its window
     m["trips"], m["stall_witnesses"] = run_trips(drive, b)
     m["trips_by_cause"] = by_cause(m["trips"])
@@ -182,6 +183,25 @@ def _realtime_figures(run, st: dict) -> dict:
     elif ct is not None and ct.error:
         m["cyclictest_error"] = ct.error
     return m
+
+
+#: a Sync older than this many periods when the nodes acted on it (p99): the nodes' process fell behind
+NODES_BEHIND_PERIODS = 10
+
+
+def nodes_behind(m: dict, period_s: float) -> str | None:
+    """What a real-time run's `sync_age_us` says of its nodes' process, when it fell behind its Syncs (their p99 age
+    above NODES_BEHIND_PERIODS periods): one line; None when it kept up or the run has no such figure. The daemon's
+    Sync ledger takes a late Feedback as the answer of every Sync before it, so no fault names this."""
+    age = m.get("sync_age_us") or {}
+    p99 = float(age.get("p99", 0.0)) * 1e-6
+    if not age.get("n") or p99 <= NODES_BEHIND_PERIODS * period_s:
+        return None
+    cpu = m.get("nodes_cpu_pct")
+    at = f" at {cpu:.0f} % of a core" if isinstance(cpu, (int, float)) else ""
+    return (f"the nodes' process fell behind its Syncs{at}: a Sync waited {1e3 * p99:.0f} ms (p99; max "
+            f"{1e-3 * float(age.get('max', 0.0)):.0f} ms) before its nodes acted on it, period {1e3 * period_s:g} ms: "
+            f"the robot ran on commands that old")
 
 
 def _daemon_outcome(d, st: dict) -> dict:

@@ -102,3 +102,14 @@ def test_the_real_time_recording_samples_every_5_ms_of_motion_whatever_the_rate(
     for k in range(10):
         every.record(k / 1000.0, None)
     assert len(every.arrays()["t"]) == 10
+
+
+def test_a_run_whose_nodes_acted_on_old_syncs_says_so():
+    from hil.results.metrics import nodes_behind
+
+    late = {"sync_age_us": {"p50": 1.2e6, "p99": 3.1e6, "max": 3.2e6, "n": 19731}, "nodes_cpu_pct": 93.2}
+    msg = nodes_behind(late, 0.001)
+    assert msg.startswith("the nodes' process fell behind its Syncs at 93 % of a core: a Sync waited 3100 ms (p99")
+    assert "period 1 ms" in msg
+    assert nodes_behind({"sync_age_us": {"p50": 400.0, "p99": 900.0, "max": 2e3, "n": 9000}}, 0.001) is None
+    assert nodes_behind({}, 0.001) is None  # lock-step: no such figure
