@@ -23,7 +23,10 @@ def f(x):
 
 
 def fl(a):
-    return [f(x) for x in np.asarray(a, dtype=float).ravel()]
+    """The values of `a` as a JSON-safe list of floats (inf/nan -> None), through one tolist() (no numpy scalar
+    per value)."""
+    isfinite = math.isfinite
+    return [x if isfinite(x) else None for x in np.asarray(a, dtype=float).ravel().tolist()]
 
 
 def config_doc(build) -> dict:

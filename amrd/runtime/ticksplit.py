@@ -95,20 +95,27 @@ class TickSplit:
                 "tick_us_own": a[:, 2 * _NP] * 1e-3}
 
     def stats(self) -> dict:
-        """{phase: {'wall': {p50, p99, max, mean}, 'cpu': {...}}, ..., 'tick': {...}, 'n': ticks} [us]."""
+        """{phase: {'wall': {p50, p99, max, mean}, 'cpu': {...}}, ..., 'tick': {...}, 'n': ticks} [us]. Every
+        series at once (one percentile call over the series as rows: a few hundred us for a full ring, where
+        one call per series took milliseconds, holding the interpreter lock the loop wants meanwhile); each
+        row's figures are those of the series alone (the same interpolation, the same pairwise sums)."""
         d = self.durations()
-        out: dict = {"n": int(d["wall"].shape[0])}
-        for j, name in enumerate(PHASES):
-            out[name] = {"wall": _q(d["wall"][:, j]), "cpu": _q(d["cpu"][:, j])}
-        out["tick"] = {"wall": _q(d["tick_wall"]), "cpu": _q(d["tick_cpu"]), "own": _q(d["tick_us_own"])}
+        n = int(d["wall"].shape[0])
+        out: dict = {"n": n}
+        names = [(name, kind) for kind in ("wall", "cpu") for name in PHASES] + [
+            ("tick", "wall"), ("tick", "cpu"), ("tick", "own")]
+        if n == 0:
+            q = [{"p50": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}] * len(names)
+        else:
+            rows = np.ascontiguousarray(np.vstack([d["wall"].T, d["cpu"].T, d["tick_wall"], d["tick_cpu"],
+                                                   d["tick_us_own"]]))
+            p50, p99 = np.percentile(rows, (50, 99), axis=1)
+            mx, mean = rows.max(axis=1), rows.mean(axis=1)
+            q = [{"p50": float(a), "p99": float(b), "max": float(c), "mean": float(e)}
+                 for a, b, c, e in zip(p50.tolist(), p99.tolist(), mx.tolist(), mean.tolist())]
+        for (name, kind), v in zip(names, q):
+            out.setdefault(name, {})[kind] = dict(v)
         return out
-
-
-def _q(x: np.ndarray) -> dict:
-    if x.size == 0:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}
-    p50, p99 = np.percentile(x, (50, 99))
-    return {"p50": float(p50), "p99": float(p99), "max": float(x.max()), "mean": float(x.mean())}
 
 
 def compact(st: dict) -> dict:

@@ -159,3 +159,32 @@ def test_the_publisher_does_not_inherit_the_loops_real_time_knobs(helper):
         assert all(pol == os.SCHED_FIFO and 0 < prio < 10 for pol, prio, _ in seen), seen
         rest = frozenset(cpus[1:]) or frozenset(cpus)
         assert all(aff == rest for _, _, aff in seen), seen
+
+
+def test_stats_are_each_series_own_figures():
+    """stats() computes every series at once: each phase's, and the whole tick's, p50 / p99 / max / mean are
+    those of its own column of durations() (the telemetry thread's split, the status reply)."""
+    sp = TickSplit(size=64)
+    rng = np.random.default_rng(3)
+    for k in range(100):  # wraps: the newest 64 rows
+        sp.begin()
+        r = sp._row
+        base = int(rng.integers(1, 10**6))
+        for j in range(len(PHASES) + 1):  # marks as the loop's clocks would take them, rising
+            r[j] = base + j * int(rng.integers(1, 5000))
+            r[len(PHASES) + 1 + j] = base + j * int(rng.integers(1, 4000))
+        sp._k = len(PHASES) + 1
+        sp.commit(float(rng.random()) * 1e-3)
+    d = sp.durations()
+    st = sp.stats()
+    assert st["n"] == 64
+
+    def own(x):
+        return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(x.max()),
+                "mean": float(x.mean())}
+
+    for j, name in enumerate(PHASES):
+        assert st[name] == {"wall": own(d["wall"][:, j]), "cpu": own(d["cpu"][:, j])}, name
+    assert st["tick"] == {"wall": own(d["tick_wall"]), "cpu": own(d["tick_cpu"]), "own": own(d["tick_us_own"])}
+    empty = TickSplit().stats()
+    assert empty["n"] == 0 and empty["read"]["wall"] == {"p50": 0.0, "p99": 0.0, "max": 0.0, "mean": 0.0}
