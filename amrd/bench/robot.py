@@ -187,3 +187,7 @@ def print_robot(rb: dict) -> None:
             print(f"      CPU of one core: daemon threads {c['daemon_pct']:.1f} %, rig threads {c['rig_pct']:.1f} %, "
                   f"selection worker {c.get('selection_worker_pct', 0.0):.1f} % (apart); RSS {c['rss_kb'] / 1024:.0f} MB "
                   f"(the HIL's process: daemon + rig)")
+            th = c.get("threads_pct") or {}
+            if th:  # where the daemon's share goes: its busiest threads (zenoh's runtime threads by their OS names)
+                top = sorted(th.items(), key=lambda kv: -kv[1])[:8]
+                print("        busiest threads (% of one core): " + ", ".join(f"{k} {v:.1f}" for k, v in top))
