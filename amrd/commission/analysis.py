@@ -216,8 +216,13 @@ def pitch_tolerance_s(rate_hz: float) -> float:
 
 
 def pitch_time_off(T: float, v: float | None, rate_hz: float) -> bool:
-    """A measured transition v [s] that disagrees with the build's T [s]."""
-    return v is not None and abs(v - T) > pitch_tolerance_s(rate_hz)
+    """A measured transition v [s] that disagrees with the build's T [s]. The measurement ends at the first Sync
+    whose Feedback shows the new state, so it reads up to one period long by construction (never short): the
+    window is one period wider on the long side."""
+    if v is None:
+        return False
+    tol = pitch_tolerance_s(rate_hz)
+    return not (T - tol <= v <= T + 1.0 / rate_hz + tol)
 
 
 def _tries(samples: list) -> str:

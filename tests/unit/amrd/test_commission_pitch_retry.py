@@ -35,12 +35,21 @@ def test_on_time_is_measured_once():
 
 
 def test_one_late_try_is_measured_again_and_makes_no_finding():
-    """The CI's false finding: one ground try two periods late (0.171 s for 0.15 s) on a loaded host."""
-    sm = measure([0.16, 0.16], [0.171, 0.16])
-    assert sm.ground_tries == [0.171, 0.16] and sm.ground_s == 0.16 and sm.lift_s == 0.16
+    """One ground try four periods late (0.19 s for 0.15 s) on a loaded host."""
+    sm = measure([0.16, 0.16], [0.19, 0.16])
+    assert sm.ground_tries == [0.19, 0.16] and sm.ground_s == 0.16 and sm.lift_s == 0.16
     assert pitch_findings(sm) == []
-    without = measure([0.16], [0.171], retries=0)  # the same try, not measured again: a false finding
+    without = measure([0.16], [0.19], retries=0)  # the same try, not measured again: a false finding
     assert [f["kind"] for f in pitch_findings(without)] == ["pitch_time"]
+
+
+def test_the_window_is_one_period_wider_on_the_long_side():
+    """The measurement ends at the first Sync whose Feedback shows the new state: up to one period long by
+    construction (a CI run measured 0.170 s in all three tries of a 0.15 s servo at 100 Hz), never short."""
+    T, rate = B.pitch_transition_s, B.rate_hz  # 0.15 s, 100 Hz: tolerance 0.02 s
+    assert not analysis.pitch_time_off(T, 0.170, rate) and not analysis.pitch_time_off(T, 0.179, rate)
+    assert analysis.pitch_time_off(T, 0.182, rate) and analysis.pitch_time_off(T, 0.128, rate)
+    assert not analysis.pitch_time_off(T, 0.131, rate) and not analysis.pitch_time_off(T, None, rate)
 
 
 def test_a_slow_servo_is_found_after_every_try_with_each_named():
