@@ -50,7 +50,7 @@ test-host:
 
 # the host suite's three phases (make test runs test-host-realtime first, then the other two; the SocketCAN guest beside them)
 test-host-workers:
-	$(PYTHON) -m pytest -q -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
+	$(PYTHON) -m pytest -q --durations=15 -n $(HOST_WORKERS) --dist loadgroup -m "not vcan and not realtime" $(PYTEST_ARGS)
 
 test-host-realtime:
 	$(PYTHON) -m pytest -q --durations=15 -m "realtime and not realtime_shared and not vcan" $(PYTEST_ARGS)
