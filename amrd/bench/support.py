@@ -43,21 +43,29 @@ def _plant_main(fd: int, doc: dict, zenoh_port: int, pose_hz: float, seconds: fl
         pub = sess.declare_publisher(f"amr/{robot}/pose")
         opub = sess.declare_publisher(f"amr/{robot}/obstacles")
     plant.heartbeats()  # the first frames: from now on this process reads what the daemon sends (`wait_ready`)
-    every = max(1, int(round(build.rate_hz / pose_hz)))
+    # the pose at pose_hz on this process's own clock, as a motion-capture system runs (not on the daemon's
+    # Syncs: a pose sent right after each Sync always lands just after a tick, and the tick's phase lock,
+    # which moves the tick to just after the pose, could then never catch it)
+    period = 1.0 / pose_hz
     seq = 0
     t0 = time.monotonic()
     end = t0 + seconds
+    next_pose = t0 + period
     try:
-        while time.monotonic() < end:
-            m = bus.recv(timeout=0.05)
-            if m is None:
-                continue
-            if plant.on_frame(m) and pub is not None and plant.syncs % every == 0:
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                break
+            if pub is not None and now >= next_pose:
+                next_pose += period * max(1, int((now - next_pose) / period) + 1)  # a late pose is not bunched
                 seq += 1
                 pub.put(pl.pose_payload(plant.w, seq, time.time()))
                 if seq % 5 == 1:
-                    t = time.monotonic() - t0
+                    t = now - t0
                     opub.put(pl.obstacles_payload([[-0.3, 0.01 * (t % 20.0) - 0.1]], seq, time.time()))
+            m = bus.recv(timeout=max(0.0, min(0.05, next_pose - time.monotonic())) if pub is not None else 0.05)
+            if m is not None:
+                plant.on_frame(m)
     except can.CanOperationError:  # the bench closed its end
         pass
     finally:
