@@ -1,12 +1,14 @@
 """A console script's main(argv) run in this process as a test runs it in a subprocess: its exit code and
 what it wrote to stdout and stderr, as a subprocess.CompletedProcess, without a fresh interpreter's start-up
 (imports, the compiled kernel's cache load). An argparse usage error (SystemExit) is its exit code.
-`run_amrctl`: amrctl's main with its out / err streams passed in (the way amrctl's tests drive it)."""
+`run_amrctl`: amrctl's main with its out / err streams passed in (the way amrctl's tests drive it).
+`run_daemon_ticks`: a made daemon's loop on a thread of its own for a few ticks on the real clock."""
 from __future__ import annotations
 
 import contextlib
 import io
 import subprocess
+import threading
 
 from amrd.ctl.main import main as amrctl_main
 
@@ -29,4 +31,18 @@ def run_main(main, argv) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(argv, int(rc or 0), out.getvalue(), err.getvalue())
 
 
-__all__ = ["run_amrctl", "run_main"]
+def run_daemon_ticks(d, bus, max_ticks: int, timeout_s: float = 10.0) -> bool:
+    """Open daemon `d`, run `max_ticks` of its loop on a thread named test-loop (the real-time knobs it applies
+    stay on that thread), close it and shut `bus` down; True when the loop ended within `timeout_s`."""
+    loop = threading.Thread(target=d.run, kwargs={"max_ticks": max_ticks}, name="test-loop")
+    try:
+        d.open()
+        loop.start()
+        loop.join(timeout_s)
+    finally:
+        d.close()
+        bus.shutdown()
+    return not loop.is_alive()
+
+
+__all__ = ["run_amrctl", "run_daemon_ticks", "run_main"]

@@ -1,7 +1,6 @@
 """The missed periods' record (amrd.runtime.tail): one entry per overrun naming what was long (the wake-up or
 the tick, and the tick's phase), counts that add up to the loop's own counters, cyclictest's verdict on each
 late wake-up, and the daemon's stats carrying it."""
-import threading
 import time
 
 import can
@@ -12,6 +11,7 @@ from amrd.runtime import tail
 from amrd.runtime.clock import MonotonicClock, SteppedClock
 from amrd.runtime.loop import FixedRateLoop
 from amrd.runtime.ports import NullNet
+from amrd.testing.inprocess import run_daemon_ticks
 from amrd.testing.lockstep import standin_build
 
 
@@ -97,15 +97,7 @@ def test_the_daemons_stats_carry_the_record_of_a_real_time_run():
         return orig(*a)
 
     d.bus.write = write
-    loop = threading.Thread(target=d.run, kwargs={"max_ticks": 25}, name="test-loop")
-    try:
-        d.open()
-        loop.start()
-        loop.join(10.0)
-    finally:
-        d.close()
-        bus.shutdown()
-    assert not loop.is_alive()
+    assert run_daemon_ticks(d, bus, 25)
     rep = d.stats["missed"]
     assert rep["overruns"] == d.loop.overruns >= 1 and rep["skipped"] == d.loop.skipped
     assert sum(c["periods"] for c in rep["by_cause"].values()) == d.loop.overruns + d.loop.skipped

@@ -11,6 +11,7 @@ from amrd.io.links import make_daemon
 from amrd.runtime.clock import MonotonicClock
 from amrd.runtime.ports import NullNet
 from amrd.runtime.ticksplit import PHASES, TickSplit
+from amrd.testing.inprocess import run_daemon_ticks
 from amrd.testing.lockstep import LockStep, standin_build as make_build
 
 # what the daemon's own bracket of the tick holds beyond the four phases: two clock reads and the ring's add
@@ -139,15 +140,7 @@ def test_the_publisher_does_not_inherit_the_loops_real_time_knobs(helper):
         orig(*a)
 
     d.publisher._publish = spy
-    loop = threading.Thread(target=d.run, kwargs={"max_ticks": 30}, name="test-loop")  # its knobs stay on it
-    try:
-        d.open()
-        loop.start()
-        loop.join(10.0)
-    finally:
-        d.close()
-        bus.shutdown()
-    assert not loop.is_alive()
+    assert run_daemon_ticks(d, bus, 30)
     fifo = next(r for r in d.realtime_report if r["knob"] == "sched_fifo_priority")
     if not fifo["applied"]:
         pytest.skip(f"SCHED_FIFO not permitted here ({fifo['detail']}): nothing for the publisher to inherit")
