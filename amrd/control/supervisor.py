@@ -397,14 +397,11 @@ def _new_command(u, lifted, pitch, s, V, d_min, kappa, margin, w_dot, w_d, u_sca
 _NEW = object.__new__
 
 
-def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, State, tuple]:
-    """One guarded control tick (steps 1-10 of the module docstring) -> (Command, next State, events tuple)."""
-    b, tab = ctx.build, ctx.table
-    n = b.n
-    events: list = []
-    phi = np.asarray(inputs.phi, dtype=float)
-    w = np.asarray(inputs.w, dtype=float)
-    # 1-2: the measured state (Python floats: one sum tells finite, one max the joint limit)
+def _measured_stop(ctx: Context, state: State, phi: np.ndarray, w: np.ndarray, events: list):
+    """Steps 1-2, the measured state (Python floats: one sum tells finite, one max the joint limit): the stop
+    (Command, State, events) when phi (n,) or w (3,) is missing or non-finite or a joint is past its limit,
+    else None."""
+    n = ctx.build.n
     phl = phi.tolist() if phi.shape == (n,) else None
     if phl is None or not _finite(phl):
         return _stop(ctx, state, "joint feedback missing or non-finite", "feedback", events)
@@ -414,19 +411,17 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
     i = a.index(max(a))  # the first largest |phi_i|, as np.argmax
     if a[i] > ctx.joint_angle_max:
         return _joint_limit_stop(ctx, state, phi, i, events)
-    # 3: switching time t_k
-    t = float(inputs.t)
-    k_due = switch_due(ctx, state, t)
-    st = state if k_due is None else _apply_selection(ctx, state, k_due, inputs.selection, events)
-    t_k = st.k * ctx.dT
-    # 4-5: the law in the current mode, with the static stability of the measured state in that mode from
-    # the same kinematics (control_step(..., margin=True)); computed only when something is lifted
-    w_d, wd_dot = inputs.trajectory(t)
-    obs = np.asarray(inputs.obstacles, dtype=float).reshape(-1, 2)
-    radii = inputs.obstacle_radius
+    return None
+
+
+def _guarded_law(ctx: Context, st: State, t: float, t_k: float, w, phi, w_d, wd_dot, obs, radii, both, events: list):
+    """Steps 4-6: the law in the current mode, with the static stability of the measured state in that mode
+    from the same kinematics (control_step(..., margin=True); computed only when something is lifted); a
+    margin at or below stability_margin_m, or s below singularity_min, grounds every axis and takes the law
+    again in mode 0. `both`: the lifted set of a pitch plan whose margin is also wanted (or None).
+    -> (State, the law's result, margin [m] (inf when not computed), margin of `both` or None)."""
+    b, tab = ctx.build, ctx.table
     check = ctx.stability_on and True in st.lifted.tolist()
-    plan = _pitch_plan(ctx, st, t, inputs.next_selection)
-    both = None if plan is None else plan[2]
     res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[st.mode], w_d, wd_dot, obs, margin=check, radii=radii,
                        margin_lifted=both)
     margin_both = None if both is None else getattr(res, "margin_lifted", None)
@@ -438,48 +433,74 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
                                 {"guard": "stability", "margin": _num(margin), "mode": int(st.mode)}))
             st = grounded(ctx, st)
             res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[0], w_d, wd_dot, obs, radii=radii)
-    # 6: singularity
-    if float(res.s) < ctx.singularity_min:
-        if st.mode != 0:
-            events.append(Event("guard", f"singularity: s = {float(res.s):.2e} in {tab.label(st.mode)}: all axes grounded",
-                                {"guard": "singularity", "s": _num(res.s)}))
-            st = grounded(ctx, st)
-            res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[0], w_d, wd_dot, obs, radii=radii)
-        if float(res.s) < ctx.singularity_min:
-            return _stop(ctx, st, f"singular configuration: s = {float(res.s):.2e} < {ctx.singularity_min}",
-                         "singularity", events, k=st.k, switched=k_due is not None)
-    # 7: non-finite input
-    u = np.asarray(res.u, dtype=float)
-    ul = u.tolist()
-    if not _finite(ul):
-        return _stop(ctx, st, "non-finite control input", "nonfinite", events, k=st.k, switched=k_due is not None)
-    # 8: rate limits, one factor for the whole u
-    scale = _scale_of(ul, n, ctx.joint_rate_max, ctx.wheel_rate_max)
+    if float(res.s) < ctx.singularity_min and st.mode != 0:  # 6: singularity
+        events.append(Event("guard", f"singularity: s = {float(res.s):.2e} in {tab.label(st.mode)}: all axes grounded",
+                            {"guard": "singularity", "s": _num(res.s)}))
+        st = grounded(ctx, st)
+        res = control_step(b, ctx.controller, t, t_k, w, phi, tab.rows[0], w_d, wd_dot, obs, radii=radii)
+    return st, res, margin, margin_both
+
+
+def _rate_limited(ctx: Context, state: State, ul: list, u: np.ndarray, w_dot: np.ndarray, events: list):
+    """Step 8: one factor for the whole u (n + m,) and w_dot (3,) -> (u, w_dot, scale), read-only arrays."""
+    scale = _scale_of(ul, ctx.build.n, ctx.joint_rate_max, ctx.wheel_rate_max)
     if scale < 1.0 and state.u_scale >= 1.0:
         events.append(Event("rate_limit", f"rate limits: whole input scaled by {scale:.3f}", {"u_scale": scale}))
-    w_dot = np.asarray(res.w_dot, dtype=float)
     if scale != 1.0:  # (u * 1.0 is u bit for bit: the law's own fresh arrays are kept on an unlimited tick)
         u = u * scale
         w_dot = w_dot * scale
     u.setflags(write=False)  # fresh arrays: the state and the command share them read-only
     w_dot.setflags(write=False)
-    # 9: the selection for the next switching time
-    request = None
-    submitted = st.submitted
+    return u, w_dot, scale
+
+
+def _selection_request(ctx: Context, st: State, t: float, w, phi, w_dot, u, inputs: TickInputs, obs, radii):
+    """Step 9: the selection for the next switching time, asked for once, `lead` s before it
+    -> (SelectionRequest or None, index of the last switching time asked for)."""
     nxt = st.k + 1
-    if submitted < nxt and t >= nxt * ctx.dT - ctx.lead - _EPS_T:
+    if st.submitted < nxt and t >= nxt * ctx.dT - ctx.lead - _EPS_T:
         pred = predict_state(ctx, nxt, t, w, phi, w_dot, u, inputs.trajectory, obs, inputs.obstacle_vel,
                              inputs.obstacle_age, radii)
-        request = SelectionRequest(nxt, pred, st.lifted.copy())
-        submitted = nxt
+        return SelectionRequest(nxt, pred, st.lifted.copy()), nxt
+    return None, st.submitted
+
+
+def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, State, tuple]:
+    """One guarded control tick (steps 1-10 of the module docstring) -> (Command, next State, events tuple)."""
+    events: list = []
+    phi = np.asarray(inputs.phi, dtype=float)
+    w = np.asarray(inputs.w, dtype=float)
+    stop = _measured_stop(ctx, state, phi, w, events)  # 1-2
+    if stop is not None:
+        return stop
+    # 3: switching time t_k
+    t = float(inputs.t)
+    k_due = switch_due(ctx, state, t)
+    switched = k_due is not None
+    st = state if k_due is None else _apply_selection(ctx, state, k_due, inputs.selection, events)
+    t_k = st.k * ctx.dT
+    # 4-6: the guarded law
+    w_d, wd_dot = inputs.trajectory(t)
+    obs = np.asarray(inputs.obstacles, dtype=float).reshape(-1, 2)
+    radii = inputs.obstacle_radius
+    plan = _pitch_plan(ctx, st, t, inputs.next_selection)
+    st, res, margin, margin_both = _guarded_law(ctx, st, t, t_k, w, phi, w_d, wd_dot, obs, radii,
+                                                None if plan is None else plan[2], events)
+    if float(res.s) < ctx.singularity_min:
+        return _stop(ctx, st, f"singular configuration: s = {float(res.s):.2e} < {ctx.singularity_min}",
+                     "singularity", events, k=st.k, switched=switched)
+    # 7: non-finite input
+    u = np.asarray(res.u, dtype=float)
+    ul = u.tolist()
+    if not _finite(ul):
+        return _stop(ctx, st, "non-finite control input", "nonfinite", events, k=st.k, switched=switched)
+    u, w_dot, scale = _rate_limited(ctx, state, ul, u, np.asarray(res.w_dot, dtype=float), events)  # 8
+    request, submitted = _selection_request(ctx, st, t, w, phi, w_dot, u, inputs, obs, radii)  # 9
     st = _new_state(st.mode, st.lifted, st.k, submitted, scale, u, w_dot)
-    guarded = False
-    for e in events:
-        if e.kind == "guard":
-            guarded = True
-    pitch = _pitch(ctx, st, w, phi, plan, margin_both, guarded, events)
+    guarded = any(e.kind == "guard" for e in events)
+    pitch = _pitch(ctx, st, w, phi, plan, margin_both, guarded, events)  # 10
     cmd = _new_command(st.u, st.lifted, pitch, float(res.s), float(res.V), float(res.d_min), float(res.kappa), margin,
-                       st.w_dot, np.asarray(w_d, dtype=float), scale, st.k, t_k, k_due is not None, request)
+                       st.w_dot, np.asarray(w_d, dtype=float), scale, st.k, t_k, switched, request)
     return cmd, st, tuple(events)
 
 
