@@ -42,8 +42,9 @@ def checks(doc: dict) -> dict:
             sq = s_["sequential"]["checks"]
             out[f"loop {hz} Hz active p99 <= 1.5x cyclictest (median per-run ratio, 90 % bootstrap CI)"] = (
                 sq["vs_cyclictest"]["verdict"])
-            out[f"loop {hz} Hz selection moves p99/cyclictest < +10 % (median ratio active vs inactive, 90 % "
-                f"bootstrap CI)"] = sq["selection_change"]["verdict"]
+            out[f"loop {hz} Hz selection moves the loop's p99 < +10 % (in-run: each active run's p99 against its "
+                f"ticks away from the selection's work, median over runs, 90 % bootstrap CI)"] = (
+                sq["selection_in_run"]["verdict"])
             out[f"loop {hz} Hz placement (control SCHED_FIFO {LOOP_PRIORITY} cpu 0, worker SCHED_OTHER nice 10 cpu 1)"] = (
                 _pf(s_["placement_ok"]))
     return out
@@ -178,8 +179,10 @@ def _print_loop_rate(hz: int, s_: dict, proto) -> None:
               f"the hand-over (median {ir['worker_ms_median']:.1f} ms per selection, {ir['runs']} active runs); "
               f"{ir['exceed']} of them ({100 * ir['exceed_fraction']:.1f} %) later than the other ticks' p99 "
               f"(about 1 % if selection does not disturb the loop); p50 in/out median "
-              f"{ir['p50_in_over_out']['median']:.2f}; without those ticks the run's p99 changes by "
-              f"{_pct(icg['median'])} [{_pct(icg['min'])}..{_pct(icg['max'])}] (reported)")
+              f"{ir['p50_in_over_out']['median']:.2f}; with those ticks the run's p99 changes by "
+              f"{_pct(icg['median'])} [{_pct(icg['min'])}..{_pct(icg['max'])}] (median [min..max] over runs)")
+        print(f"  loop {hz}hz " + _seq_line("selection moves the loop's p99 (in-run, median over active runs)",
+                                             sq["selection_in_run"], True))
     ld = s_.get("load")
     if ld:
         lo_, cy_ = ld["loop"], ld["cyclictest"]
@@ -187,11 +190,13 @@ def _print_loop_rate(hz: int, s_: dict, proto) -> None:
               f"(worker placement) vs idle blocks, one run: loop p99 loaded {_f0(lo_['on']['p99'])} / idle "
               f"{_f0(lo_['off']['p99'])} us ({_pct(lo_['p99_change'])}); cyclictest p99 loaded {_f0(cy_['on']['p99'])} / "
               f"idle {_f0(cy_['off']['p99'])} us ({_pct(cy_['p99_change'])}) (reported)")
-    print(f"  loop {hz}hz " + _seq_line("selection moves p99/cyclictest (median ratio active vs inactive runs)",
-                                         sq["selection_change"], True)
-          + f"; over all {s_['pairs_run']} pairs {_pct(ch)}; raw median loop p99 "
-          f"{_pct(raw)} (reported); paired changes median {_pct(pc['median'])} [{_pct(pc['min'])}..{_pct(pc['max'])}], "
-          f"active worse in {s_['pairs_active_worse']} pairs")
+    rep = s_["sequential"].get("reported", {}).get("selection_change")
+    if rep:
+        print(f"  loop {hz}hz " + _seq_line("between runs, selection moves p99/cyclictest (median ratio active vs "
+                                             "inactive runs; reported, not judged: the runs' spread)", rep, True)
+              + f"; over all {s_['pairs_run']} pairs {_pct(ch)}; raw median loop p99 {_pct(raw)}; paired changes "
+              f"median {_pct(pc['median'])} [{_pct(pc['min'])}..{_pct(pc['max'])}], active worse in "
+              f"{s_['pairs_active_worse']} pairs")
 
 
 def _print_pose_to_can(pc: dict) -> None:

@@ -119,7 +119,7 @@ def bench_rows(doc: dict) -> dict:
         s = lp.get(f"{hz}hz") or {}
         a, i = s.get("active") or {}, s.get("inactive") or {}
         sq = (s.get("sequential") or {}).get("checks") or {}
-        vc, sc = sq.get("vs_cyclictest") or {}, sq.get("selection_change") or {}
+        vc, sc = sq.get("vs_cyclictest") or {}, sq.get("selection_in_run") or {}
         pc = (doc.get("pose_to_can_us") or {}).get(f"{hz}hz_active") or {}
         med = (lambda c, k: (c.get(k) or {}).get("median"))
         out[f"{hz} Hz loop p99, active / inactive (median of runs) [µs]"] = (
@@ -127,7 +127,7 @@ def bench_rows(doc: dict) -> dict:
         out[f"{hz} Hz cyclictest p99, active runs [µs]"] = _f(med(a, "cyclictest_p99_us"))
         out[f"{hz} Hz active p99 / cyclictest: estimate [90 % CI], verdict"] = (
             f"{_f(vc.get('estimate'), 2)} [{_f(vc.get('lo'), 2)}, {_f(vc.get('hi'), 2)}] {vc.get('verdict', '-')}")
-        out[f"{hz} Hz selection effect: estimate [90 % CI], verdict"] = (
+        out[f"{hz} Hz selection effect (in-run): estimate [90 % CI], verdict"] = (
             f"{_pct(sc.get('estimate'))} [{_pct(sc.get('lo'))}, {_pct(sc.get('hi'))}] {sc.get('verdict', '-')}")
         out[f"{hz} Hz pairs run"] = str(s.get("pairs_run", "-"))
         out[f"{hz} Hz pose→CAN p50 / p99, first active run [µs]"] = _pq(pc, "p50", "p99")

@@ -35,14 +35,14 @@ def test_hil_table_puts_a_failed_run_in_its_column():
 
 def test_bench_rows_verdicts_intervals_and_pairs():
     chk = {"vs_cyclictest": {"estimate": 1.21, "lo": 1.05, "hi": 1.4, "verdict": "PASS"},
-           "selection_change": {"estimate": 0.03, "lo": -0.02, "hi": 0.12, "verdict": "UNDECIDED"}}
+           "selection_in_run": {"estimate": 0.03, "lo": -0.02, "hi": 0.12, "verdict": "UNDECIDED"}}
     rate = {"active": {"loop_p99_us": {"median": 812.0}, "cyclictest_p99_us": {"median": 700.0}, "states": ["RUNNING"]},
             "inactive": {"loop_p99_us": {"median": 790.0}, "states": ["RUNNING"]},
             "sequential": {"checks": chk}, "pairs_run": 6}
     doc = {"loop": {"100hz": rate, "500hz": rate}, "pose_to_can_us": {"100hz_active": {"p50": 5100.0, "p99": 9900.0}}}
     r = pm.bench_rows(doc)
     assert r["100 Hz active p99 / cyclictest: estimate [90 % CI], verdict"] == "1.21 [1.05, 1.40] PASS"
-    assert r["100 Hz selection effect: estimate [90 % CI], verdict"] == "+3 % [-2 %, +12 %] UNDECIDED"
+    assert r["100 Hz selection effect (in-run): estimate [90 % CI], verdict"] == "+3 % [-2 %, +12 %] UNDECIDED"
     assert r["500 Hz pairs run"] == "6" and r["100 Hz pose→CAN p50 / p99, first active run [µs]"] == "5100 / 9900"
     assert "error" in pm.bench_rows({"loop": {"skipped": "--skip-loop"}})
 
