@@ -2,8 +2,9 @@
 load drifts alike for both): the same tick of paper-n8's node frames (classic: Feedback + WheelFeedback per
 node; FD: the one Feedback; the Heartbeats every HB_EVERY-th read), handed to `CanLink.read` by a bus whose
 `recv_nowait` pops prebuilt RxFrames (no I/O: the drain, the decode and the read's own work). The other
-checkout's amrd/io/can/rx.py and tables.py are loaded under other names into this process and its
-CanReceiver replaces the link's; everything else is this tree's.
+checkout's amrd/io/can/rx.py, tables.py and rxcodec.py (its lean decoders) are loaded under other names into
+this process and its CanReceiver replaces the link's; everything else is this tree's (the Sync ledger too: a
+receive half that passes no counter has the ledger place its Feedback by the stamp, as before).
 
     python scripts/rx_drain_ab.py OTHER_CHECKOUT [--reps 3000]
 
@@ -36,15 +37,19 @@ def _load(name: str, path: str):
 
 
 def other_receiver(tree: str):
-    """(FastTables, CanReceiver) of another checkout (its rx.py importing its own tables.py)."""
+    """(FastTables, CanReceiver) of another checkout (its rx.py importing its own tables.py, that its own
+    rxcodec.py)."""
     base = os.path.join(os.path.abspath(tree), "amrd", "io", "can")
-    saved = sys.modules["amrd.io.can.tables"]
+    names = ("amrd.io.can.rxcodec", "amrd.io.can.tables")
+    saved = {k: sys.modules[k] for k in names}
     try:
+        if os.path.isfile(os.path.join(base, "rxcodec.py")):
+            sys.modules[names[0]] = _load("other_can_rxcodec", os.path.join(base, "rxcodec.py"))
         tables = _load("other_can_tables", os.path.join(base, "tables.py"))
-        sys.modules["amrd.io.can.tables"] = tables
+        sys.modules[names[1]] = tables
         rx = _load("other_can_rx", os.path.join(base, "rx.py"))
     finally:
-        sys.modules["amrd.io.can.tables"] = saved
+        sys.modules.update(saved)
     return tables.FastTables, rx.CanReceiver
 
 
@@ -100,7 +105,7 @@ def run(fd: bool, reps: int, other, drain_only: bool) -> str:
             for m in tick:
                 m.timestamp = now - 1e-4
             bus.q.extend(tick)
-            link.ledger.sent(now - 2e-4)
+            link.ledger.sent(now - 2e-4, 256 * r + 3)  # the Commands in effect: counter 3, as the frames echo
             t0 = clock()
             if drain_only:
                 link.rx.drain(bus, t, bus.recv_nowait)

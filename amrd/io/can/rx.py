@@ -6,7 +6,8 @@ host stall that the drain works off vs a flood it cannot keep up with: can_rx_ov
 this build's node frames (inline in the drain: the table's lean decoder, amrd/io/can/rxcodec.py, state
 updated in place; the same meaning as the general path, tests/unit/amrd/test_can_rx_equivalence.py), the
 general path for every other frame (error frames / bus-off, unknown, short, foreign, host frames), and the answered-Sync
-bookkeeping that makes feedback freshness a count of Syncs (see amrd/io/can/link.py).
+bookkeeping that makes feedback freshness a count of Syncs: each Feedback placed on the Sync its Counter names
+(amrd/io/can/shared.py, SyncLedger; amrd/io/can/link.py).
 
 CanReceiver holds what the nodes last reported (raw joint and wheel values, pitch, state, faults, version,
 the time of their last Feedback / Heartbeat), the per-node counters (amrd.io.can.shared.NODE_COUNTER_NAMES:
@@ -141,7 +142,8 @@ class CanReceiver:
         This build's Feedback / WheelFeedback / Heartbeat (standard data frames of the table's length that
         decode in range) take the hot path inline: one dict look-up (id -> kind, node slot, length, lean
         decoder, value positions: amrd.io.can.tables), the lean decoder (amrd.io.can.rxcodec), the node's state
-        updated in place, the answered Sync marked; the frames of the read are counted once at its end.
+        updated in place, the answered Sync marked (the usual case inline: a Feedback stamped after the last Sync
+        with that Sync's counter); the frames of the read are counted once at its end.
         Everything else takes `_on_frame`."""
         if take is None:
             take = functools.partial(bus.recv, 0.0)
@@ -160,12 +162,15 @@ class CanReceiver:
         pitch, node_faults, feedback_frames, last_fb = self.pitch, self.node_faults, self.feedback_frames, self.last_fb
         pitch_name = _PITCH_NAME
         # the answered-Sync mark (SyncLedger.answer's usual case, inline): a Feedback stamped after the last
-        # Sync answers it; anything else asks the ledger
+        # Sync with its counter answers it; anything else asks the ledger (a node reporting FAULT / ESTOP holds
+        # its last Command, so its counter names no Sync: placed by its stamp)
         led = self.ledger
         answered = led.answered
         s1 = led.count - 1
         t_s1 = led.ring[s1 % len(led.ring)] if s1 >= 0 else math.inf
+        c_s1 = led.counter()
         answer = led.answer
+        node_bad = self.node_bad
         decoded = 0  # frames of the hot path (rx_frames, added at the end of the read)
         try:
             for count in range(self.max_rx_per_read):
@@ -209,11 +214,11 @@ class CanReceiver:
                                 self._new_faults(i, faults)
                             feedback_frames[i] += 1
                             last_fb[i] = now
-                            if answered[i] < s1:
-                                if t_s1 <= tf:
+                            if answered[i] < s1:  # v[4]: the Counter (amrd.io.can.rxcodec.COUNTER)
+                                if v[4] == c_s1 and t_s1 <= tf:
                                     answered[i] = s1
                                 else:
-                                    answer(i, tf)
+                                    answer(i, tf, None if node_bad[i] else v[4])
                         if kind != FEEDBACK:  # the wheels: WheelFeedback, or protocol 2's Feedback
                             o = extra[1]
                             for k, slot in extra[2]:
@@ -317,7 +322,7 @@ class CanReceiver:
         self._new_faults(i, int(msg.faults))
         self.feedback_frames[i] += 1
         self.last_fb[i] = now
-        self.ledger.answer(i, self._wall if tf is None else tf)
+        self.ledger.answer(i, self._wall if tf is None else tf, None if self.node_bad[i] else int(msg.counter))
 
     def _take_wheels(self, i: int, msg) -> None:
         """The wheels on node i's axis from a decoded WheelFeedback / FeedbackFD."""

@@ -3,8 +3,8 @@ struct unpack, with the protocol's own range checks; built once per frame id fro
 
 firmware_protocol's compiled decoder (`fast_decoder`) decodes every signal of a frame into a list, a shift
 and a mask per signal of one big integer (a protocol-2 Feedback: 19 signals, ~1.5 us). The link reads a few
-of them: Feedback's Yaw, YawRate, Pitch and its fault flags (as one word), the wheel angles and rates, a
-Heartbeat's State, ErrorCode and ProtocolVersion. `lean_decoder(proto, frame_id, kind)` makes a function
+of them: Feedback's Yaw, YawRate, Pitch, its fault flags (as one word) and its Counter (which Sync it answers:
+amrd.io.can.shared.SyncLedger), the wheel angles and rates, a Heartbeat's State, ErrorCode and ProtocolVersion. `lean_decoder(proto, frame_id, kind)` makes a function
 `dec(data) -> tuple | None` that reads exactly those, each from the byte-aligned unit of the payload that
 holds it (one precompiled struct.Struct for the frame), with the same arithmetic as the protocol's decoder
 (`raw * scale + offset`: the same floats), and range-checks every signal of the frame whose range the
@@ -16,9 +16,9 @@ bytes, overlapping units) or whose lean decoder disagrees with the protocol's on
 gets the protocol's decoder wrapped to the same interface: slower, never different.
 
 Output (positions the drain reads):
-  JOINT  (Yaw, YawRate, Pitch raw, fault-flag word)        FEEDBACK
+  JOINT  (Yaw, YawRate, Pitch raw, fault-flag word, Counter)   FEEDBACK (the Counter at COUNTER, 4)
   WHEELS (WheelAngle0, WheelAngle1, WheelRate0, WheelRate1)
-  a Feedback with wheels (protocol 2): JOINT + WHEELS (8 values)
+  a Feedback with wheels (protocol 2): JOINT + WHEELS (9 values, the wheels from 5)
   HEARTBEAT (State, ErrorCode, ProtocolVersion)
 The fault-flag word has the flags' bits packed from the lowest flag's bit; `fault_bits` gives (bit in the
 word, firmware_protocol.Fault bit) to assemble the Fault value when the word is not zero.
@@ -33,11 +33,13 @@ import struct
 import firmware_protocol as fp
 from firmware_protocol.layout import FAULT_BITS, compile_dbc, range_always_holds
 
-__all__ = ["JOINT", "WHEELS", "HEARTBEAT", "fault_bits", "lean_decoder"]
+__all__ = ["JOINT", "WHEELS", "HEARTBEAT", "COUNTER", "fault_bits", "lean_decoder"]
 
 JOINT = ("Yaw", "YawRate", "Pitch")
 WHEELS = ("WheelAngle0", "WheelAngle1", "WheelRate0", "WheelRate1")
 HEARTBEAT = ("State", "ErrorCode", "ProtocolVersion")
+#: a Feedback's Counter in its lean decoder's output (after JOINT and the fault-flag word); its wheels follow
+COUNTER = len(JOINT) + 1
 _FLAGS = tuple(name for name, _ in FAULT_BITS)
 _NAME = re.compile(r"^([A-Za-z]+)(?:_(All|\d+))?$")  # every message name of both DBCs: Kind or Kind_node
 _UNIT = {1: "B", 2: "H", 4: "I", 8: "Q"}
@@ -61,11 +63,11 @@ def fault_bits(proto, frame_id: int) -> tuple:
 def _fields(kind: str) -> tuple:
     """The values of a frame kind, in output order (the fault flags as one entry, `None`)."""
     if kind == "Feedback":
-        return JOINT + (None,)
+        return JOINT + (None, "Counter")
     if kind == "WheelFeedback":
         return WHEELS
     if kind == "FeedbackWheels":
-        return JOINT + (None,) + WHEELS
+        return JOINT + (None, "Counter") + WHEELS
     if kind == "Heartbeat":
         return HEARTBEAT
     raise ValueError(f"lean_decoder: no lean decoder for {kind!r}")

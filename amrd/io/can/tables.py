@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import firmware_protocol as fp
 
-from amrd.io.can.rxcodec import JOINT, fault_bits, lean_decoder
+from amrd.io.can.rxcodec import COUNTER, fault_bits, lean_decoder
 
 
 #: the receive table's message kinds (rx: id -> (kind, ...)): classic Feedback, classic WheelFeedback,
@@ -79,7 +79,7 @@ class FastTables:
                 length = p.fast_decoder(fid)[2]
                 if kind == "Feedback":
                     self.rx[fid] = (FEEDBACK_WHEELS, i, length, lean_decoder(p, fid, "FeedbackWheels"),
-                                    (fault_bits(p, fid), len(JOINT) + 1, tuple(wheels_of[i])))
+                                    (fault_bits(p, fid), COUNTER + 1, tuple(wheels_of[i])))
                 else:
                     self.rx[fid] = (HEARTBEAT, i, length, lean_decoder(p, fid, "Heartbeat"), _HB)
         self.other_nodes = {}

@@ -47,18 +47,20 @@ class CanSender:
         self.trace = trace
         self.bus = None
         self._counter = 0  # the last Command counter sent (protocol 1): every node's, each write sends them all
+        self._number = 0  # the last Command number (protocol 1): the counter unwrapped, the Sync ledger's key
         self._tx = self._tx_of = None  # how a frame goes on the bus (amrd.io.can.fasttx), of which bus
         able = [c is not None for c in tables.tx_cmd] if not self.fd else [s is not None for s in tables.slot]
         self.frames = TickFrames(proto, self.fd, self.node_ids, able)
 
     def send(self, arb: int, data: bytes, now: float) -> bool:
         """One frame (estop(), reset(), the general path); whether it went out."""
-        return self._send_all(((arb, data),), now, False)
+        return self._send_all(((arb, data),), now, None)
 
-    def _send_all(self, frames, now: float, sync: bool) -> bool:
+    def _send_all(self, frames, now: float, sync: int | None) -> bool:
         """`frames` ((arbitration id, payload), ...) in order, each counted as sent or failed (a failure never
-        raised); `sync`: the last one is the tick's Sync, its send wall time goes into the Sync ledger when it
-        went out. Returns whether the last frame went out."""
+        raised); `sync` not None: the last one is the tick's Sync and `sync` the number of the Commands in
+        effect at it (protocol 1: the Command counter unwrapped; protocol 2: the tick), both go into the Sync
+        ledger when it went out. Returns whether the last frame went out."""
         bus = self.bus
         fd = self.fd
         trace = self.trace
@@ -73,7 +75,7 @@ class CanSender:
         ok = False
         wall = 0.0
         for k, (arb, data) in enumerate(frames):
-            if sync and k == last:
+            if sync is not None and k == last:
                 wall = time.time()  # before the send: every answer to this Sync is stamped later
             m = None
             try:
@@ -94,8 +96,8 @@ class CanSender:
             if m is not None:
                 trace.sent(m)
             ok = True
-        if sync and ok:
-            self.ledger.sent(wall)
+        if sync is not None and ok:
+            self.ledger.sent(wall, sync)
         return ok
 
     def _failed(self, e: Exception, now: float) -> None:
@@ -117,20 +119,25 @@ class CanSender:
         return self.send(arb, data, now)
 
     def write(self, cmd: ActuatorCommand, tick: int, now: float) -> None:
-        """The tick's frames (TickFrames.order) in wire order; the last one is the Sync / SyncCommand."""
+        """The tick's frames (TickFrames.order) in wire order; the last one is the Sync / SyncCommand. The Sync
+        goes into the ledger with the number of the Commands in effect at it, whose low 8 bits a node answering
+        it echoes in its Feedback's Counter: protocol 1, every node's Command counter of this write, unwrapped;
+        protocol 2, the tick (the SyncCommand's Counter and every slot's is the tick mod 256)."""
         if self.bus is None:
             return
         sp = self.setpoints.command(cmd)  # clamp + calibration + node slots, the same for both protocols
-        c = self._counter = (self._counter + 1) & 0xFF
+        self._number += 1
+        c = self._counter = self._number & 0xFF
+        number = tick if self.fd else self._number
         frames = self.frames
         packed = frames.pack(sp, c, tick)
         if frames.plain:  # the common case: the whole tick in one pass
-            self._send_all(packed, now, True)
+            self._send_all(packed, now, number)
         else:  # a node only the general path can try (it counts the encode error), at its place
             last = len(frames.order) - 1
             for k, (arb, j) in enumerate(frames.order):
                 if arb is None:
                     self.send_msg(fp.Command(self.node_ids[j], sp.flat[j], sp.wheels[j], sp.lift[j], sp.enable, c), now)
                 else:
-                    self._send_all((packed[j],), now, k == last)
+                    self._send_all((packed[j],), now, number if k == last else None)
         self.txa.mark(now)

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import firmware_protocol as fp
 from amrd.io.can.fastrx import RxFrame
 from amrd.io.can.link import CanLink
+from amrd.io.can.rxcodec import COUNTER
 from amrd.io.can.tables import FEEDBACK, FEEDBACK_WHEELS, HEARTBEAT, WHEELS, FastTables
 from amrd.testing.lockstep import standin_build as make_build
 
@@ -69,12 +70,13 @@ def _frames(fd: bool):
 
     others = [k for k in range(1, p.MAX_NODES + 1) if k not in nodes][:1]  # another robot's node
     node = st.sampled_from(nodes + others)
+    counter = st.one_of(st.integers(0, 5), st.integers(0, 255))  # mostly the Syncs of the run (numbers 0..3)
     if fd:
         fb = st.builds(lambda n, y, r, pt, f, c, wa, wr: encoded(fp.FeedbackFD(n, y, r, pt, f, c, wa, wr)),
-                       node, yaw, rate, pitch, faults, st.integers(0, 255), wheel, wheel)
+                       node, yaw, rate, pitch, faults, counter, wheel, wheel)
     else:
         fb = st.builds(lambda n, y, r, pt, f, c: encoded(fp.Feedback(n, y, r, pt, f, c)),
-                       node, yaw, rate, pitch, faults, st.integers(0, 255))
+                       node, yaw, rate, pitch, faults, counter)
     hb = st.builds(lambda n, s, e, v: encoded(fp.Heartbeat(n, s, e, v)), node, st.sampled_from(list(fp.NodeState)),
                    st.integers(0, 255), st.sampled_from([p.PROTOCOL_VERSION, p.PROTOCOL_VERSION, 1, 2, 7]))
     valid = [fb, hb]
@@ -162,7 +164,7 @@ def test_hot_path_and_general_path_agree_on_random_frame_sequences(fd):
                     now += 0.01
                     wall = time.time()
                     for link in (hot, ref):
-                        link.ledger.sent(wall - 0.004)
+                        link.ledger.sent(wall - 0.004, k)  # the Commands of number k: counter k
                     for j, (arb, data, flags) in enumerate(frames):
                         # most frames after the Sync; `early`: the first before it (answers an older Sync)
                         ts = wall - (0.006 if early and j == 0 else 0.001) + 1e-6 * j
@@ -208,6 +210,7 @@ def test_lean_decoders_decode_every_payload_as_the_protocol(fd):
                 for k, bit in extra[0]:
                     faults |= ((v[3] >> k) & 1) << bit
                 assert (v[0], v[1], v[2], faults) == (msg.yaw, msg.yaw_rate, int(msg.pitch), int(msg.faults))
+                assert v[COUNTER] == msg.counter and type(v[COUNTER]) is int
             if kind in (WHEELS, FEEDBACK_WHEELS):
                 o = extra[1]
                 assert (v[o], v[o + 1]) == tuple(msg.wheel_angle) and (v[o + 2], v[o + 3]) == tuple(msg.wheel_rate)
