@@ -127,7 +127,10 @@ class BusWatch:
     can.buses; the node indices on it). A bus whose every node left its last Syncs unanswered is silent (the
     bus, its cable, its power or the host: one cause), one fault `can_bus_silent` instead of a feedback and
     a heartbeat fault per node; a bus-off or error-passive controller likewise takes its nodes' silence on
-    itself. On several buses the fault names the channel (`can_bus_silent:can1`)."""
+    itself. On several buses the fault names the channel (`can_bus_silent:can1`). Nodes whose Feedback still
+    arrives but answers old Syncs (by its Counter: amrd.io.can.shared.SyncLedger) are the same fault, one
+    cause again (the bus's Syncs reaching the nodes late, or whatever runs them: the HIL's nodes' process);
+    its event says they lag instead of naming a silence."""
 
     def __init__(self, groups: list, channel: str = "the CAN bus"):
         self.groups = [(ch, list(idx)) for ch, idx in groups]
@@ -138,10 +141,13 @@ class BusWatch:
     def name(self, fault: str, ch) -> str:
         return f"{fault}:{ch}" if self.multi else fault
 
-    def judge(self, now: float, missing: list, last_fb, off: set, passive: set, event) -> tuple[list, set]:
+    def judge(self, now: float, missing: list, last_fb, off: set, passive: set, event,
+              late=None) -> tuple[list, set]:
         """-> (bus fault names, indices of the nodes whose own feedback / heartbeat faults their bus
         explains). `missing[i]`: node i left too many Syncs unanswered; `last_fb[i]`: daemon time of its last
-        Feedback; `off` / `passive`: channels bus-off / error-passive; `event`: the link's event report."""
+        Feedback; `off` / `passive`: channels bus-off / error-passive; `event`: the link's event report;
+        `late[i]` (None: no node lags): Syncs since the one node i's newest Feedback answered when that
+        Feedback arrived within the last Syncs (the node lags), else None (silent or on time)."""
         faults, quiet = [], set()
         for ch, idx in self.groups:
             silent = bool(idx) and all(missing[i] for i in idx)
@@ -150,9 +156,17 @@ class BusWatch:
                 if ch not in self.silent:
                     ms = 1e3 * (now - max(float(last_fb[i]) for i in idx))
                     where = ch if ch is not None else self.channel
-                    event(now, "can_bus_silent", f"no feedback from any node on {where} for {ms:.0f} ms: bus, cable, "
-                          f"power or the host", {"channel": ch, "silent_ms": round(ms, 1), "nodes": len(idx)},
-                          force=True)
+                    lags = [late[i] for i in idx if late[i] is not None] if late is not None else []
+                    if lags:
+                        event(now, "can_bus_silent", f"no node on {where} answers the recent Syncs: {len(lags)} of "
+                              f"{len(idx)} still send Feedback, answering Syncs {min(lags)} or more old (by its "
+                              f"counter): the nodes lag (what runs them, their bus or its load)",
+                              {"channel": ch, "lag_syncs": min(lags), "silent_ms": round(ms, 1), "nodes": len(idx)},
+                              force=True)
+                    else:
+                        event(now, "can_bus_silent", f"no feedback from any node on {where} for {ms:.0f} ms: bus, "
+                              f"cable, power or the host", {"channel": ch, "silent_ms": round(ms, 1),
+                                                             "nodes": len(idx)}, force=True)
                     self.silent.add(ch)
             else:
                 self.silent.discard(ch)

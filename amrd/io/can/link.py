@@ -319,7 +319,9 @@ class CanLink:
         if foreign.estop_active(now):
             out.append("can_foreign_estop")
         missing = [led.missing(i) for i in range(self.n)]
-        bus_faults, quiet = self.buses.judge(now, missing, rx.last_fb, rx.off, rx.passive, self.sink.event)
+        late = [led.count - 1 - led.answered[i] if led.late(i) else None for i in range(self.n)]
+        bus_faults, quiet = self.buses.judge(now, missing, rx.last_fb, rx.off, rx.passive, self.sink.event,
+                                             late if any(x is not None for x in late) else None)
         out += bus_faults
         for i, nid in enumerate(self.node_ids):
             if i not in quiet and now - rx.last_hb[i] > self.hb_timeout:

@@ -55,12 +55,15 @@ def cmd(b):
 
 
 def answer(w, groups, now_wall=None, skip=()):
-    """Every node answers the SyncCommand on its own bus with one Feedback (skip: nodes that stay silent)."""
+    """Every node answers the SyncCommand on its own bus with one Feedback carrying the Sync's counter (its tick
+    mod 256, as a node echoes it; skip: nodes that stay silent)."""
     for peer, nodes in zip(w.peers, groups):
-        if any(m.arbitration_id == fd.SYNC_ID for m in drain(peer)):
+        syncs = [m for m in drain(peer) if m.arbitration_id == fd.SYNC_ID]
+        if syncs:
+            c = fd.decode(fd.SYNC_ID, bytes(syncs[-1].data)).tick & 0xFF
             for k in nodes:
                 if k not in skip:
-                    peer.send(fd.to_can_message(fp.FeedbackFD(k, 0.0, 0.0, fp.PitchState.GROUNDED, fp.Fault.NONE, 0)))
+                    peer.send(fd.to_can_message(fp.FeedbackFD(k, 0.0, 0.0, fp.PitchState.GROUNDED, fp.Fault.NONE, c)))
 
 
 # ------------------------------------------------------------------ build file
