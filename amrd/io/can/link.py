@@ -22,21 +22,30 @@ missing heartbeats/feedback become counters, events and fault names (`BusReading
                       can.foreign_master_hold_s: another master on the bus
   can_foreign_estop   an EStop assertion this link did not send (an e-stop button or another master)
   can_bus_silent      every node of a bus left the last k Syncs unanswered at once (one cause: the bus, its
-                      cable, its power or the host), instead of their nodeK_feedback / nodeK_heartbeat
+                      cable, its power or the host; or, their Feedback still arriving with old counters, what
+                      runs the nodes), instead of their nodeK_feedback / nodeK_heartbeat
   can_bus_passive     the controller is error-passive (error frame CAN_ERR_CRTL_*_PASSIVE, or bus.state: polled
                       every STATE_POLL_S, 50 ms)
                       (on several buses both name the channel: can_bus_silent:can1; amrd.io.can.guard.BusWatch)
   nodeK_feedback      node K has not answered the last k Syncs this link sent (k =
-                      safety.feedback_missed_syncs, default feedback_timeout_s x rate_hz)
+                      safety.feedback_missed_syncs, default feedback_timeout_s x rate_hz): no Feedback, or
+                      Feedback whose Counter names a Sync more than k old
   nodeK_heartbeat     no Heartbeat from node K for safety.heartbeat_timeout_s
   nodeK_fault / _estop / _protocol_version / _faults:...   what node K reports
 
 Time of a received frame: its own timestamp (`msg.timestamp`; python-can's virtual and socketcan
 buses stamp frames on the host's wall clock, time.time()). A backend whose stamps are on another
 clock is mapped through the smallest offset seen; a frame without a stamp counts at its read
-time. Feedback freshness is counted in Syncs, not seconds: a Feedback answers every Sync sent
-(on the same wall clock) before it was stamped, so a Feedback that waited in a flooded queue
-answers only the Syncs before it, and a stalled host that sent no Syncs makes no node missing.
+time. Feedback freshness is counted in Syncs, not seconds: a Feedback answers the Sync its Counter
+names (the Command in effect at the node: protocol 1 the Command counter of the write before that Sync,
+protocol 2 the Sync's tick mod 256; the transmit half gives the ledger each Sync's Command number), the
+newest such Sync at most 255 before the stamp's Sync (the newest Sync sent, on the same wall clock,
+before the frame was stamped: a node answers after the Sync, never before); the stamp's Sync when the
+counter cannot be placed (a counter this link never sent; a node reporting FAULT / ESTOP, which holds
+its last Command). So a node that answers old Syncs with fresh stamps (a node, or the HIL's nodes'
+process, that fell behind) is missing, a Feedback that waited in a flooded queue answers only the
+Sync it names (never one after its stamp), and a stalled host that sent no Syncs makes no node
+missing. amrd/io/can/shared.py (SyncLedger) has the rule.
 
 Own frames: python-can buses normally do not return a socket's own frames; when a bus may
 (`receive_own_messages`, CAN_RAW_RECV_OWN_MSGS, or unknown), the last frames sent are kept and

@@ -7,7 +7,8 @@ for every frame of the tick at once by amrd.io.can.txframes.TickFrames), the Com
 send() (a failed send is counted, never raised: amrd.io.can.guard.TxAccount). How a frame goes on the bus is
 chosen once per bus (amrd.io.can.fasttx.transmitter: the bus's send_raw, SocketCAN's raw socket, else
 python-can's send); while a trace is written every frame is a python-can Message sent by bus.send and logged.
-What it shares with the receive half is passed in: the Sync ledger (each Sync's send time), the event sink,
+What it shares with the receive half is passed in: the Sync ledger (each Sync's send time and the number of
+the Commands in effect at it, whose low 8 bits the nodes echo in their Feedback's Counter), the event sink,
 the own-echo record (amrd.io.can.guard.ForeignWatch) and the trace.
 """
 from __future__ import annotations
