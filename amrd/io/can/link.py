@@ -36,16 +36,16 @@ missing heartbeats/feedback become counters, events and fault names (`BusReading
 Time of a received frame: its own timestamp (`msg.timestamp`; python-can's virtual and socketcan
 buses stamp frames on the host's wall clock, time.time()). A backend whose stamps are on another
 clock is mapped through the smallest offset seen; a frame without a stamp counts at its read
-time. Feedback freshness is counted in Syncs, not seconds: a Feedback answers the Sync its Counter
-names (the Command in effect at the node: protocol 1 the Command counter of the write before that Sync,
+time. Feedback freshness is counted in Syncs, not seconds: a Feedback answers the Sync its Counter names
+(the Command in effect at the node: protocol 1 the counter of the Commands sent just before that Sync,
 protocol 2 the Sync's tick mod 256; the transmit half gives the ledger each Sync's Command number), the
 newest such Sync at most 255 before the stamp's Sync (the newest Sync sent, on the same wall clock,
 before the frame was stamped: a node answers after the Sync, never before); the stamp's Sync when the
 counter cannot be placed (a counter this link never sent; a node reporting FAULT / ESTOP, which holds
 its last Command). So a node that answers old Syncs with fresh stamps (a node, or the HIL's nodes'
-process, that fell behind) is missing, a Feedback that waited in a flooded queue answers only the
-Sync it names (never one after its stamp), and a stalled host that sent no Syncs makes no node
-missing. amrd/io/can/shared.py (SyncLedger) has the rule.
+process, that fell behind) is missing, a Feedback that waited in a flooded queue answers only the Sync
+it names (never one after its stamp), and a stalled host that sent no Syncs makes no node missing.
+amrd/io/can/shared.py (SyncLedger) has the rule.
 
 Own frames: python-can buses normally do not return a socket's own frames; when a bus may
 (`receive_own_messages`, CAN_RAW_RECV_OWN_MSGS, or unknown), the last frames sent are kept and

@@ -6,8 +6,9 @@ and a mask per signal of one big integer (a protocol-2 Feedback: 19 signals, ~1.
 of them: Feedback's Yaw, YawRate, Pitch, its fault flags (as one word) and its Counter (which Sync it answers:
 amrd.io.can.shared.SyncLedger), the wheel angles and rates, a Heartbeat's State, ErrorCode and
 ProtocolVersion. `lean_decoder(proto, frame_id, kind)` makes a function `dec(data) -> tuple | None` that
-reads exactly those, each from the byte-aligned unit of the payload that holds it (one precompiled struct.Struct for the frame), with the same arithmetic as the protocol's decoder
-(`raw * scale + offset`: the same floats), and range-checks every signal of the frame whose range the
+reads exactly those, each from the byte-aligned unit of the payload that holds it (one precompiled
+struct.Struct for the frame), with the same arithmetic as the protocol's decoder (`raw * scale + offset`: the
+same floats), and range-checks every signal of the frame whose range the
 protocol checks (firmware_protocol.layout.range_always_holds: the same signals, the same bounds); a value
 out of range returns None, and the caller hands the frame to the general path, which reports it as
 before. The signal layout comes from the protocol's DBC (`proto.database()`, compiled by

@@ -13,6 +13,7 @@ import pytest
 import firmware_protocol as fp
 from amrd.io.can.link import CanLink
 from amrd.io.can.multi import MultiBus
+from amrd.io.can.shared import SyncLedger
 from amrd.testing.buses import command, drain, virtual_channel
 from amrd.testing.lockstep import standin_build as make_build
 from firmware_protocol.routing import Router
@@ -208,3 +209,35 @@ def test_a_node_in_estop_holding_its_counter_is_its_estop_fault_not_feedback(rig
         faults = r.step(on_time, faults=lambda nid: fp.Fault.ESTOP if nid == 3 else fp.Fault.NONE).faults
     assert "node3_feedback" not in faults and not any(f.startswith("can_bus_silent") for f in faults)
     assert "node3_estop" in faults, faults
+
+
+def test_the_ledger_places_counters_across_a_sync_that_did_not_go_out_and_bounds_them_by_the_stamp():
+    """SyncLedger alone: the write of Command number 4 lost its Sync (a failed send), so numbers 1, 2, 3, 5, 6, 7
+    are Syncs 0..5. A counter is placed on the Sync of its number (of the newest before it, for the lost one);
+    a counter never sent, or one that would name a Sync after the stamp's, is the stamp's Sync."""
+    led = SyncLedger(1, 10)
+    for j, number in enumerate((1, 2, 3, 5, 6, 7)):
+        led.sent(100.0 + 0.01 * j, number)
+    after = 100.0 + 0.05 + 0.001  # stamped after the last Sync
+    placed = []
+    for c in (3, 4, 6, 7):
+        led.answered[0] = -1
+        led.answer(0, after, c)
+        placed.append(led.answered[0])
+    assert placed == [2, 2, 4, 5]
+    led.answered[0] = -1
+    led.answer(0, after, 0)  # a node that applied no Command yet: counter 0, never sent
+    assert led.answered[0] == 5
+    led.answered[0] = -1
+    led.answer(0, 100.025, 7)  # stamped between Syncs 2 and 3: it cannot answer Sync 5 (numbers 7 - 256k: never sent)
+    assert led.answered[0] == 2
+
+
+def test_a_lag_of_256_syncs_or_more_reads_as_its_remainder():
+    """The 8-bit counter names a Sync modulo 256 (the limit the stamp's bound makes explicit): a Feedback with
+    the counter of Sync 300 read after Sync 599 is placed 44 Syncs back, not 299."""
+    led = SyncLedger(1, 10)
+    for j in range(600):
+        led.sent(100.0 + 0.01 * j, j + 1)
+    led.answer(0, 100.0 + 6.0, (300 + 1) & 0xFF)
+    assert led.count - 1 - led.answered[0] == 299 - 256
