@@ -6,6 +6,9 @@
   the previous commands, the new commands are applied and the feedback sent —, (5) record the daemon's
   telemetry beside the plant's ground truth, (6) advance the clock by one period.
 
+With `RunOptions.end_on_stop` the run ends after the first tick that leaves the daemon out of RUNNING (its
+`duration` is then the motion time run).
+
 Selection runs inline (`prepared_build`), so a run is a deterministic function of the scenario and the
 seed, and faster than real time."""
 from __future__ import annotations
@@ -24,12 +27,16 @@ class Lockstep(Drive):
         self._connect_mocap()
         self._preroll_and_start()
         wall0 = time.monotonic()
-        for _ in range(int(round(self.duration / self.dt))):
+        n = int(round(self.duration / self.dt))
+        for i in range(n):
             self.tick()
             self.progress(self.tau)
             self.trips.poll()
             if self.soak is not None:
                 self.soak.sample(time.monotonic() - wall0, self.rig.clock.now() - self.t_start)
+            if self.opts.end_on_stop and self.rig.daemon.state != "RUNNING" and i + 1 < n:
+                self.duration = (i + 1) * self.dt  # the motion time run
+                break
         self.progress(self.tau, final=True)
         self.trips.poll()
 

@@ -27,6 +27,9 @@ class RunOptions:
     ack_timeout_s: float = 2.0
     cyclictest: bool = True
     keep_series: bool = True
+    # lock-step: the run ends after the first tick that leaves the daemon out of RUNNING (a guard's stop or a
+    # fault: nothing restarts it in lock-step, so the rest would be the stopped robot); False: the whole duration
+    end_on_stop: bool = False
     max_record: int = 200_000
     rss_every_s: float = 5.0
     warmup_s: float = 120.0  # soak: the memory growth is judged from the first sample this long after the start

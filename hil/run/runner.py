@@ -105,6 +105,8 @@ class HilRun:
             self.drive.run()
             if o.serve:
                 self.duration = self.drive.t_served
+            elif lockstep:  # shorter than asked when the run ended on a stop (RunOptions.end_on_stop)
+                self.duration = self.drive.duration
             self.series = self.recorder.arrays()
             self.metrics = self._metrics(time.monotonic() - wall0)
         finally:

@@ -57,6 +57,22 @@ def test_pose_dropout_longer_than_the_timeout_is_a_controlled_stop():
     assert m["collisions"] == 0
 
 
+def test_end_on_stop_ends_the_lockstep_run_after_the_tick_that_stopped():
+    """RunOptions.end_on_stop: the run's last tick is the one the daemon stopped in (the pose-stale guard, 0.3 s
+    after the dropout's start), its duration the motion time run (without it a stopped run goes on to its end, as
+    in the test above)."""
+    sc = load_scenario("paper")
+    sc.faults = [Fault("pose_dropout", 0.3, duration_s=5.0)]
+    run = HilRun(sc, RunOptions(duration=3.0, progress=False, end_on_stop=True))
+    m = run.run()
+    states, t = list(run.series["state"]), np.asarray(run.series["t"])
+    st, when = first_not_running(states, t)
+    assert st == "STOPPED" and m["final_state"] == "STOPPED" and "pose stale" in m["stop_reason"]
+    assert states[:-1] == ["RUNNING"] * (len(states) - 1) and t[-1] == when  # ended at the stop's tick
+    assert when < 1.0 and run.duration == pytest.approx(when) and m["duration_s"] == run.duration
+    assert m["running_ticks"] == len(states) - 1
+
+
 def test_short_pose_dropout_is_ridden_through():
     run, m, s, states, t = run_with(Fault("pose_dropout", AT, duration_s=0.1))
     assert set(states) == {"RUNNING"} and m["final_state"] == "RUNNING"

@@ -4,29 +4,20 @@ shipped scenarios."""
 import numpy as np
 import pytest
 
-from hil.world.plant import PlantParams
 from hil.run.runner import DETERMINISTIC_KEYS, GROUNDED_BASELINE, HilRun, RunOptions
 from hil.run.scenario import load_scenario
 
-pytestmark = [pytest.mark.hil, pytest.mark.xdist_group("test_hil_paper")]  # HIL runs shared by its tests: one pytest-xdist worker runs all of them
-
-_RUNS = {}
-
-
-def paper_run(controller, preset="xm430"):
-    """The paper scenario on the default plant, or (`preset="ideal"`) on ideal servos and the lever rule."""
-    if (controller, preset) not in _RUNS:
-        sc = load_scenario("paper")
-        if preset == "ideal":
-            sc.plant = PlantParams.ideal()
-        run = HilRun(sc, RunOptions(controller=controller, progress=False))
-        _RUNS[controller, preset] = (run, run.run())
-    return _RUNS[controller, preset]
+pytestmark = pytest.mark.hil
+# the tests that take one of the shared runs of tests/hil/conftest.py's paper_runs carry its group: one
+# pytest-xdist worker runs them (and the other modules' tests of that run), each run once; the others go anywhere
+ON_DEFAULT_PLANT = pytest.mark.xdist_group("paper_runs")
+ON_IDEAL_PLANT = pytest.mark.xdist_group("paper_ideal_runs")
 
 
+@ON_DEFAULT_PLANT
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
-def test_paper_scenario_without_collision(controller):
-    run, m = paper_run(controller)
+def test_paper_scenario_without_collision(paper_runs, controller):
+    run, m = paper_runs(controller)
     assert m["final_state"] == "RUNNING", (m["fault_reason"], m["stop_reason"])
     assert m["running_ticks"] == int(run.duration * run.build.rate_hz)
     assert m["collisions"] == 0 and m["contacts_physical"] == 0
@@ -41,9 +32,10 @@ def test_paper_scenario_without_collision(controller):
     assert m["frames"]["command_gaps"] == 0 and m["frames"]["node_timeouts"] == 0
 
 
-def test_smooth_controller_jumps_much_smaller_at_the_switches():
-    _, ms = paper_run("smooth")
-    _, mp = paper_run("previous")
+@ON_DEFAULT_PLANT
+def test_smooth_controller_jumps_much_smaller_at_the_switches(paper_runs):
+    _, ms = paper_runs("smooth")
+    _, mp = paper_runs("previous")
     assert ms["switch_ticks"] >= 10 and mp["switch_ticks"] >= 10
     assert ms["jump_at_switch_phi_dot"] < 0.03 * mp["jump_at_switch_phi_dot"]
     assert ms["jump_at_switch_rho_dot"] < 0.03 * mp["jump_at_switch_rho_dot"]
@@ -73,10 +65,11 @@ def test_other_shipped_scenarios(name):
     assert m["stability_violations"] == 0
 
 
+@ON_IDEAL_PLANT
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
-def test_slip_split_into_lift_transitions_and_the_rest(controller):
+def test_slip_split_into_lift_transitions_and_the_rest(paper_runs, controller):
     # ideal servos: the test is about the split (the actuators' lag adds a steady slip of its own)
-    run, m = paper_run(controller, "ideal")
+    run, m = paper_runs(controller, "ideal")
     tr, st, whole = m["slip_transition"], m["slip_steady"], m["slip"]
     assert tr["time_s"] + st["time_s"] == pytest.approx(run.duration)
     assert 0.5 < tr["time_s"] < 0.5 * run.duration  # windows of 0.15 s around the mode switches
@@ -91,11 +84,12 @@ def test_slip_split_into_lift_transitions_and_the_rest(controller):
     assert tr["lateral_slip_speed_max"] > 2 * st["lateral_slip_speed_max"]
 
 
+@ON_DEFAULT_PLANT
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
-def test_centred_lift_sequence_reduces_the_slip_of_the_transitions(controller):
+def test_centred_lift_sequence_reduces_the_slip_of_the_transitions(paper_runs, controller):
     """control.lift_sequence centred (the default: changing axes commanded T_p/2 before t_k) against at_switch
     (pitch and rows together): less lateral slip in the transition windows, the same avoidance."""
-    _, m = paper_run(controller)
+    _, m = paper_runs(controller)
     at = HilRun("paper", RunOptions(controller=controller, progress=False,
                                     build_changes={"control": {"lift_sequence": "at_switch"}})).run()
     assert m["slip_transition"]["lateral_slip_ratio"] < 0.8 * at["slip_transition"]["lateral_slip_ratio"]
@@ -104,13 +98,14 @@ def test_centred_lift_sequence_reduces_the_slip_of_the_transitions(controller):
     assert abs(m["avoidance_clearance_min_m"] - at["avoidance_clearance_min_m"]) < 0.005
 
 
-def test_hil_metrics_are_the_shared_ones_of_the_true_state():
+@ON_DEFAULT_PLANT
+def test_hil_metrics_are_the_shared_ones_of_the_true_state(paper_runs):
     """The HIL's d_min_m and clearance are amrd.sim.metrics' (the sim's) applied to the plant's true state; the
     avoidance window starts at t_2 and leaves out the approach of the grounded first interval."""
     from amrd.sim.metrics import axis_distance
     from hil.results.metrics import padded_obstacles, true_clearance
 
-    run, m = paper_run("smooth")
+    run, m = paper_runs("smooth")
     r = run.series
     t, c = true_clearance(run)
     d = axis_distance(run.build, r["w_true"], r["phi_true"], padded_obstacles(r["obstacles"]),
@@ -120,7 +115,8 @@ def test_hil_metrics_are_the_shared_ones_of_the_true_state():
     assert (~late).any() and m["avoidance_clearance_min_m"] == c[late].min() > m["clearance_min_m"]
 
 
-def test_grounded_baseline_collides_where_the_modes_avoid():
+@ON_DEFAULT_PLANT
+def test_grounded_baseline_collides_where_the_modes_avoid(paper_runs):
     """Every axis grounded (a mode table of the all-grounded mode alone): nothing lifts, the obstacle hits the
     body; the avoidance of the mode selection is the difference in avoidance_clearance_min_m."""
     run = HilRun("paper", RunOptions(progress=False, build_changes=GROUNDED_BASELINE))
@@ -129,7 +125,7 @@ def test_grounded_baseline_collides_where_the_modes_avoid():
     assert g["final_state"] == "RUNNING" and g["mode_switches"] == 0 and g["lifted_axes_max"] == 0
     assert g["collisions"] >= 1 and g["contacts_physical"] >= 1 and g["avoidance_clearance_min_m"] < 0
     for c in ("smooth", "previous"):
-        _, m = paper_run(c)
+        _, m = paper_runs(c)
         assert m["collisions"] == 0 and m["avoidance_clearance_min_m"] > g["avoidance_clearance_min_m"] + 0.05
 
 
