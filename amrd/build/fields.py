@@ -299,6 +299,11 @@ SCHEMA = M(
                                               "while the control thread is SCHED_FIFO (kept below it): a thread preempted "
                                               "by ordinary load while it holds the lock holds the loop up; 0 = off "
                                               "(on a quiet host it missed no fewer periods: amrd.bench.missed)"),
+                "helper_cpus": F("str", "any", choices=("any", "loop", "others"),
+                                 doc="CPUs of the daemon's own threads that take the interpreter lock (telemetry "
+                                     "publisher, zenoh publisher / reply): any (as started), loop (cpu_affinity's: "
+                                     "they run while the control thread sleeps or waits for the lock, never beside "
+                                     "other load) or others (the CPUs other than cpu_affinity's)"),
                 "lock_memory": F("bool", False, doc="mlockall(MCL_CURRENT | MCL_FUTURE) at start-up"),
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True,
                                   doc="CPUs of the control thread (os.sched_setaffinity; null = any)"),

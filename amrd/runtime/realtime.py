@@ -14,6 +14,11 @@ not — never fatal:
                        thread the OS preempts while it holds the lock holds up the loop until it runs again
                        (milliseconds on a loaded host: the loop's late wake-ups and waits within a phase)
 
+  helper_cpus          the CPUs of those helper threads (any SCHED_FIFO aside): "any" (as started: every CPU),
+                       "loop" (cpu_affinity's: a helper then runs only while the control thread sleeps or
+                       waits for the lock, so one that holds the lock is never preempted by other load on
+                       another CPU) or "others": `helper_placement(tid, section, name)`
+
   selection_cpu        the selection worker process's CPUs  } `worker(pid, section)`, applied by the
   selection_nice       its nice, SCHED_OTHER                } selector when it starts the worker
 
@@ -177,6 +182,28 @@ def helper(tid: int, section: dict, name: str) -> dict:
     except OSError as e:
         detail += f" (CPUs not set: {e.strerror or e})"
     r.update(applied=True, detail=detail)
+    return r
+
+
+def helper_placement(tid: int, section: dict, name: str) -> dict:
+    """The CPUs of the helper thread `tid` by helper_cpus: "loop" cpu_affinity's, "others" every CPU of the
+    process but cpu_affinity's, "any" untouched; nothing without cpu_affinity. Never raises."""
+    want = str(section.get("helper_cpus") or "any")
+    mine = sorted(set(section.get("cpu_affinity") or []))
+    r = _report("helper_cpus", want, wanted=want != "any" and bool(mine))
+    r["thread"] = name
+    if r["detail"]:
+        return r
+    try:
+        cpus = mine if want == "loop" else sorted(set(os.sched_getaffinity(tid)) - set(mine))
+        if not cpus:
+            r["detail"] = f"{name}: no CPU other than {mine}"
+            return r
+        os.sched_setaffinity(tid, cpus)
+    except (AttributeError, OSError) as e:
+        r["detail"] = f"{name}: sched_setaffinity failed: {getattr(e, 'strerror', None) or e}"
+        return r
+    r.update(applied=True, detail=f"{name} on CPUs {cpus}")
     return r
 
 

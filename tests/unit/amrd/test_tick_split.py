@@ -154,6 +154,38 @@ def test_the_publisher_does_not_inherit_the_loops_real_time_knobs(helper):
         assert all(aff == rest for _, _, aff in seen), seen
 
 
+@pytest.mark.parametrize("where", ["any", "loop", "others"])
+def test_the_helpers_cpus_by_helper_cpus(where):
+    """realtime.helper_cpus places the daemon's helper threads that take the interpreter lock: "loop" on the
+    control thread's CPUs (cpu_affinity), "others" on the rest, "any" as started (every CPU); the report says
+    which thread went where."""
+    import os
+
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("one CPU: nothing to place")
+    b = make_build().with_changes(realtime={"cpu_affinity": [cpus[0]], "helper_cpus": where})
+    bus = can.Bus(interface="virtual", channel=b.can.channel)
+    d = make_daemon(b, clock=MonotonicClock(), can_bus=bus, net_port=NullNet())
+    seen = []
+    orig = d.publisher._publish
+
+    def spy(*a):
+        if threading.current_thread().name == "amrd-telemetry":
+            seen.append(frozenset(os.sched_getaffinity(0)))
+        orig(*a)
+
+    d.publisher._publish = spy
+    assert run_daemon_ticks(d, bus, 30)
+    assert seen, "no document built on the publisher's thread"
+    want = {"any": frozenset(cpus), "loop": frozenset(cpus[:1]), "others": frozenset(cpus[1:])}[where]
+    assert set(seen) == {want}, seen
+    r = next(r for r in d.realtime_report if r["knob"] == "helper_cpus" and r["thread"] == "amrd-telemetry")
+    assert r["applied"] == (where != "any"), r
+    if where != "any":
+        assert str(sorted(want)) in r["detail"], r
+
+
 def test_stats_are_each_series_own_figures():
     """stats() computes every series at once: each phase's, and the whole tick's, p50 / p99 / max / mean are
     those of its own column of durations() (the telemetry thread's split, the status reply)."""
