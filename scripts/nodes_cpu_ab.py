@@ -1,0 +1,170 @@
+"""The HIL nodes' process's CPU per Sync, this checkout against another, in lock-step and alternated run by run.
+
+Each run is a fresh process whose imports come from one checkout (PYTHONPATH): the nodes' side of
+`hil.procs.node_process` (TimedNodes on the two ends of cross-process socket pairs routed as the build's buses,
+the plant stepped at each Sync, the truth block written, the real-time recorder's samples every
+REALTIME_EVERY_S) driven by a host side in the same thread that sends each tick's SyncCommand (and CommandHigh)
+and reads the Feedback back. Only the nodes' side is timed: the thread's CPU time (time.thread_time) from the
+Sync's send to the last Feedback read, per tick. The set-points: every node enabled, yaw rates turning slowly,
+the wheels driven, and one axis after the other lifted for LIFT_S in every LIFT_EVERY_S (pitch transitions, at
+which the support is solved every substep).
+
+    python scripts/nodes_cpu_ab.py OTHER_CHECKOUT [--rows n8_1khz,n16_500hz] [--seconds 3] [--reps 3]
+
+Prints per row and checkout: CPU per tick [us] mean / p50 / p99, the mean over ticks in a pitch transition and
+out of one, and the nodes' final states (all OPERATIONAL, no tip, or the run says so).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+
+ROWS = {"n8_1khz": (8, 1000.0), "n16_500hz": (16, 500.0), "n8_500hz": (8, 500.0)}
+LIFT_EVERY_S = 1.0  # a lift of one axis every this many seconds of plant time
+LIFT_S = 0.4  # held lifted this long (a transition of pitch_transition_s at either end)
+
+
+def _build(n: int, hz: float):
+    import copy
+
+    from amrd.bench.common import scaled_build
+    from amrd.build.config import load_build, parse_build
+
+    b = load_build("paper-n8") if n == 8 else scaled_build(n)
+    d = copy.deepcopy(b.raw)
+    d["control"]["rate_hz"] = float(hz)
+    d["can"]["fd"] = True
+    h = n // 2
+    d["can"]["buses"] = [{"channel": "can0", "nodes": list(range(1, h + 1))},
+                         {"channel": "can1", "nodes": list(range(h + 1, n + 1))}]
+    if n > 10:
+        d.setdefault("selection", {})["strategy"] = "beam"
+    return parse_build(d)
+
+
+def worker(n: int, hz: float, seconds: float) -> dict:
+    """One run in this process's checkout -> its figures."""
+    import socket
+    import time
+
+    import firmware_protocol as fp
+
+    from amrd.testing.socketbus import SocketBus, socket_pair
+    from hil.procs.truth_shm import Truth, create
+    from hil.procs.xbus import multi
+    from hil.run.recording import REALTIME_EVERY_S, Recorder
+    from hil.run.scenario import load_scenario
+    from hil.world.plant import Plant
+    from hil.world.servo_timing import TimedNodes
+
+    build = _build(n, hz)
+    sc = load_scenario("paper")
+    plant = Plant(build, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
+    pairs = [socket_pair() for _ in build.can.buses]
+    host = multi([SocketBus(a) for a, _ in pairs], build)
+    bus = multi([SocketBus(socket.socket(fileno=b.detach())) for _, b in pairs], build)
+    nodes = TimedNodes(build, plant, bus, seed=0, sync_timeout=0.5)
+    nodes.max_record = 0
+    nodes.record_applied = True
+    nodes.step_plant_on_sync(max_dt=5.0 / hz)
+    truth = Truth(create(8), 8)
+    recorder = Recorder(build, plant, keep_series=True, max_record=200_000, every_s=REALTIME_EVERY_S)
+    proto = fp.protocol(2)
+    fb = proto.FEEDBACK_BASE
+    mask = proto.NODE_ID_MASK
+    wheeled = {nid: len(build.wheels_on_axis[i]) for i, nid in enumerate(build.node_ids)}
+    ticks = int(round(seconds * hz))
+    cpu, lifting = [], []
+    fed = 0
+    try:
+        for k in range(ticks):
+            t = k / hz
+            on = k >= 2
+            phase = t % LIFT_EVERY_S
+            lifted = int(t // LIFT_EVERY_S) % n if 0.1 <= phase < 0.1 + LIFT_S else -1
+            sp = {}
+            for i, nid in enumerate(build.node_ids):
+                w = 2.0 if on else 0.0
+                sp[nid] = fp.Setpoint(yaw_rate=0.1 * math.sin(2.0 * math.pi * 0.5 * t + i) if on else 0.0,
+                                      wheel_rate=(w if wheeled[nid] > 0 else 0.0, w if wheeled[nid] > 1 else 0.0),
+                                      lift=on and i == lifted, enable=on)
+            frames = proto.encode_tick(k, sp)
+            c0 = time.thread_time()
+            for arb, data in frames:
+                host.send_raw(arb, data, True, True)
+            # the nodes' side as node_process.main runs it
+            assert nodes.wait_sync(lambda: t, timeout=1.0)  # plant time: the same substeps in every run
+            truth.write(plant.w(), plant.obstacle_positions())
+            recorder.record(t, None)
+            nodes.pump(t)
+            c1 = time.thread_time()
+            while (m := host.recv_nowait()) is not None:
+                if m.arbitration_id & ~mask == fb:
+                    fed += 1
+            cpu.append(c1 - c0)
+            lifting.append(bool(plant.pitch.settled(plant.lift_req).all()) is False)
+    finally:
+        host.shutdown()
+        bus.shutdown()
+    warm = int(0.2 * hz)  # the first 0.2 s: imports' first calls, caches
+    cpu, lifting = cpu[warm:], lifting[warm:]
+    us = sorted(1e6 * c for c in cpu)
+    tr = [1e6 * c for c, m in zip(cpu, lifting) if m]
+    st = [1e6 * c for c, m in zip(cpu, lifting) if not m]
+    return {"ticks": len(us), "mean_us": statistics.fmean(us), "p50_us": us[len(us) // 2],
+            "p99_us": us[int(0.99 * (len(us) - 1))],
+            "transition_mean_us": statistics.fmean(tr) if tr else None, "transition_share": len(tr) / len(us),
+            "steady_mean_us": statistics.fmean(st) if st else None,
+            "fed_per_tick": fed / ticks, "states": sorted({s.name for s in nodes.states()}),
+            "tipped": bool(plant.tipped), "w_end": [float(x) for x in plant.w()],
+            "tree": os.path.dirname(os.path.dirname(os.path.abspath(fp.__file__)))}
+
+
+def run_in(tree: str, row: str, seconds: float) -> dict:
+    n, hz = ROWS[row]
+    env = {**os.environ, "PYTHONPATH": os.path.abspath(tree), "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", row, "--seconds", str(seconds)],
+                       capture_output=True, text=True, env=env, timeout=120 + 20 * seconds)
+    if r.returncode != 0:
+        raise SystemExit(f"the run in {tree} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("other", nargs="?", help="the other checkout (its root); omitted: this one only")
+    ap.add_argument("--rows", default="n8_1khz,n16_500hz", help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--seconds", type=float, default=3.0, help="plant seconds per run")
+    ap.add_argument("--reps", type=int, default=3, help="runs per row and checkout, alternated")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        print(json.dumps(worker(*ROWS[a.worker], a.seconds)))
+        return 0
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    trees = [("this", here)] + ([("other", a.other)] if a.other else [])
+    for row in a.rows.split(","):
+        if row not in ROWS:
+            raise SystemExit(f"--rows: unknown row {row!r}; choose from {', '.join(ROWS)}")
+        res = {name: [] for name, _ in trees}
+        for _ in range(max(1, min(a.reps, 20))):
+            for name, tree in trees:
+                res[name].append(run_in(tree, row, a.seconds))
+        for name, tree in trees:
+            rs = res[name]
+            f = lambda k: statistics.median(r[k] for r in rs if r[k] is not None)  # noqa: E731
+            print(f"{row:10s} {name:5s} CPU/tick mean {f('mean_us'):7.0f} p50 {f('p50_us'):7.0f} p99 {f('p99_us'):7.0f} us"
+                  f"  transition {f('transition_mean_us'):7.0f} ({100 * f('transition_share'):.0f} % of ticks)"
+                  f"  steady {f('steady_mean_us'):7.0f}  fed/tick {f('fed_per_tick'):.1f}"
+                  f"  states {rs[-1]['states']} tipped {rs[-1]['tipped']}  w_end {[round(x, 4) for x in rs[-1]['w_end']]}"
+                  f"  [{rs[-1]['tree']}]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
