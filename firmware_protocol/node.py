@@ -29,14 +29,15 @@ wheels grounded.
 from __future__ import annotations
 
 import math
+import sys
 from collections import deque
 from dataclasses import dataclass, field
 
 from . import codec, codec_fd
+from .feedback_pack import feedback_packer
 from .node_frames import NodeFrames
 from .messages import (
-    LATCHED_FAULTS, WARNING_FAULTS, Command, ErrorCode, Fault, Feedback, FeedbackFD, Heartbeat,
-    NodeState, PitchState, ResetAction, WheelFeedback,
+    LATCHED_FAULTS, WARNING_FAULTS, Command, ErrorCode, Fault, Heartbeat, NodeState, PitchState, ResetAction,
 )
 
 Frame = tuple[int, bytes]
@@ -66,6 +67,8 @@ class Actuators:
 
 SAFE = Actuators()
 
+
+_ANY = (-sys.float_info.max, sys.float_info.max)  # a wheel angle: any finite value (it wraps)
 
 TRANSITIONS_KEPT = 64  # the last state changes a node keeps (a soak's trips and restarts must not grow it)
 
@@ -135,6 +138,7 @@ class NodeStateMachine:
         self._fd = protocol == 2
         cmd_kind = "SyncCommand" if self._fd else "Command"
         self._frames = NodeFrames(node_id, protocol)
+        self._pack_feedback = feedback_packer(p, node_id, n_wheels)  # Feedback (+ WheelFeedback) of valid readings
         self._yaw_range = p.signal_range("Feedback", "Yaw")
         self._yaw_rate_range = p.signal_range("Feedback", "YawRate")
         self._wheel_rate_range = p.signal_range("Feedback" if self._fd else "WheelFeedback", "WheelRate0")
@@ -374,6 +378,8 @@ class NodeStateMachine:
     def _sensor(self, v, rng, clamp: bool) -> tuple[float, bool]:
         """(value to send, ok). Non-finite -> 0 and not ok; out of range -> saturated, ok
         only if ``clamp`` (a rate may saturate; an angle out of range is an encoder fault)."""
+        if type(v) is float and rng[0] <= v <= rng[1]:  # a finite reading in range, the usual one
+            return v, True
         try:
             v = float(v)
         except (TypeError, ValueError):
@@ -395,20 +401,25 @@ class NodeStateMachine:
         if self._state is NodeState.BOOT:
             return []
         before = self._state
-        ok = True
-        y, g = self._sensor(yaw, self._yaw_range, False); ok &= g
-        yr, g = self._sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
-        wa = [0.0, 0.0]
-        wr = [0.0, 0.0]
-        for i in range(self.n_wheels):
-            a, g = self._sensor(wheel_angle[i], (-math.inf, math.inf), True); ok &= g
-            wa[i] = a
-            r, g = self._sensor(wheel_rate[i], self._wheel_rate_range, True); ok &= g
-            wr[i] = r
-        try:
-            p = PitchState(pitch)
-        except ValueError:
-            p, ok = PitchState.GROUNDED, False
+        sensor = self._sensor
+        y, ok = sensor(yaw, self._yaw_range, False)
+        yr, g = sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
+        wa0 = wa1 = wr0 = wr1 = 0.0
+        nw = self.n_wheels
+        if nw:
+            wrr = self._wheel_rate_range
+            wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
+            wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
+            if nw > 1:
+                wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
+                wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
+        if type(pitch) is PitchState:
+            p = pitch
+        else:
+            try:
+                p = PitchState(pitch)
+            except ValueError:
+                p, ok = PitchState.GROUNDED, False
         if not ok:
             self._latch(Fault.ENCODER, ErrorCode.ENCODER)
         if self.pitch_timeout_ticks is not None:
@@ -416,13 +427,7 @@ class NodeStateMachine:
             self._pitch_mismatch = 0 if p is target else self._pitch_mismatch + 1
             if self._pitch_mismatch > self.pitch_timeout_ticks:
                 self._latch(Fault.PITCH_STALL, ErrorCode.PITCH_STALL)
-        if self._fd:
-            out = [codec_fd.encode(FeedbackFD(self.node_id, y, yr, p, self._faults, self._applied_counter,
-                                              (wa[0], wa[1]), (wr[0], wr[1])))]
-        else:
-            out = [codec.encode(Feedback(self.node_id, y, yr, p, self._faults, self._applied_counter))]
-            if self.n_wheels:
-                out.append(codec.encode(WheelFeedback(self.node_id, (wa[0], wa[1]), (wr[0], wr[1]))))
+        out = self._pack_feedback(y, yr, p, self._faults, self._applied_counter, wa0, wa1, wr0, wr1)
         if self._state is not before:
             out.append(self.heartbeat_frame())
         return out

@@ -49,6 +49,7 @@ def _build(n: int, hz: float):
 
 def worker(n: int, hz: float, seconds: float) -> dict:
     """One run in this process's checkout -> its figures."""
+    import hashlib
     import socket
     import time
 
@@ -81,6 +82,7 @@ def worker(n: int, hz: float, seconds: float) -> dict:
     ticks = int(round(seconds * hz))
     cpu, lifting = [], []
     fed = 0
+    wire = hashlib.blake2b(digest_size=8)  # every frame the nodes sent, in order: the same run gives the same digest
     try:
         for k in range(ticks):
             t = k / hz
@@ -104,6 +106,7 @@ def worker(n: int, hz: float, seconds: float) -> dict:
             nodes.pump(t)
             c1 = time.thread_time()
             while (m := host.recv_nowait()) is not None:
+                wire.update(m.arbitration_id.to_bytes(2, "little") + bytes(m.data))
                 if m.arbitration_id & ~mask == fb:
                     fed += 1
             cpu.append(c1 - c0)
@@ -121,7 +124,7 @@ def worker(n: int, hz: float, seconds: float) -> dict:
             "transition_mean_us": statistics.fmean(tr) if tr else None, "transition_share": len(tr) / len(us),
             "steady_mean_us": statistics.fmean(st) if st else None,
             "fed_per_tick": fed / ticks, "states": sorted({s.name for s in nodes.states()}),
-            "tipped": bool(plant.tipped), "w_end": [float(x) for x in plant.w()],
+            "tipped": bool(plant.tipped), "w_end": [float(x) for x in plant.w()], "wire": wire.hexdigest(),
             "tree": os.path.dirname(os.path.dirname(os.path.abspath(fp.__file__)))}
 
 
@@ -161,7 +164,7 @@ def main() -> int:
             print(f"{row:10s} {name:5s} CPU/tick mean {f('mean_us'):7.0f} p50 {f('p50_us'):7.0f} p99 {f('p99_us'):7.0f} us"
                   f"  transition {f('transition_mean_us'):7.0f} ({100 * f('transition_share'):.0f} % of ticks)"
                   f"  steady {f('steady_mean_us'):7.0f}  fed/tick {f('fed_per_tick'):.1f}"
-                  f"  states {rs[-1]['states']} tipped {rs[-1]['tipped']}  w_end {[round(x, 4) for x in rs[-1]['w_end']]}"
+                  f"  states {rs[-1]['states']} tipped {rs[-1]['tipped']}  w_end {rs[-1]['w_end']} wire {rs[-1]['wire']}"
                   f"  [{rs[-1]['tree']}]")
     return 0
 

@@ -1,0 +1,83 @@
+"""A node's Feedback frames packed by one generated function: the send side of the reference node at every SYNC.
+
+:func:`feedback_packer` generates, for one node of one protocol, ``pack(yaw, yaw_rate, pitch, faults, counter,
+wa0, wa1, wr0, wr1) -> [(id, bytes), ...]``: protocol 1 the Feedback, then the WheelFeedback of a node with
+wheels; protocol 2 the one Feedback carrying the wheel state. Each frame is one little-endian integer of its
+signals' raw values, with the layout (start bit, length, scale, offset, signedness) read from the protocol's DBC
+(``proto.database()``) and inlined: no message dataclass, no dictionary of signal names, no keyword call.
+The arithmetic is the codecs' (:mod:`.layout`): raw = round(q) when ``divmod(value - offset, scale)`` leaves no
+remainder, else round((value - offset) / scale), cut to the signal's width; a wheel angle wrapped and quantised by
+:func:`.layout.wrap_angle` first. So the bytes are those of ``encode(Feedback(...))`` (tests: the packer against
+the codecs over random values, both protocols).
+
+What it leaves to its caller (:meth:`.node.NodeStateMachine.feedback_frames`): the values are already valid, as
+the node makes its readings before it sends them: yaw and the rates inside their DBC ranges, finite wheel angles,
+pitch a PitchState, faults defined bits only, counter 0..255. It checks nothing.
+"""
+from __future__ import annotations
+
+import operator
+
+from .layout import FAULT_BITS, wrap_angle
+
+#: the packer's arguments, in order, and the signal each one fills (the fault bits come from `faults`)
+ARGS = ("yaw", "yaw_rate", "pitch", "faults", "counter", "wa0", "wa1", "wr0", "wr1")
+_SIGNAL_ARG = {"Yaw": "yaw", "YawRate": "yaw_rate", "Pitch": "pitch", "Counter": "counter",
+               "WheelAngle0": "wa0", "WheelAngle1": "wa1", "WheelRate0": "wr0", "WheelRate1": "wr1"}
+_FAULT_BIT = dict(FAULT_BITS)
+
+
+def _frame_code(msg, lines: list, tag: str) -> str:
+    """Append the lines computing the payload integer of DBC message `msg` to `lines` -> the expression of its
+    bytes."""
+    terms = []
+    faults = []  # (bit of Fault, start bit) of the fault flags
+    for j, s in enumerate(sorted(msg.signals, key=lambda s: s.start)):
+        if s.byte_order != "little_endian" or s.conversion.is_float:
+            raise RuntimeError(f"{msg.name}.{s.name}: unsupported signal layout")
+        mask = (1 << s.length) - 1
+        if s.name in _FAULT_BIT:
+            faults.append((_FAULT_BIT[s.name], s.start))
+            continue
+        arg = _SIGNAL_ARG.get(s.name)
+        if arg is None:
+            raise RuntimeError(f"{msg.name}.{s.name}: a signal the Feedback packer does not know")
+        v = f"{tag}{j}"
+        identity = type(s.conversion).__name__ == "IdentityConversion"
+        if identity:
+            lines.append(f"    {v} = _index({arg})")
+        else:
+            src = f"_wrap({arg}, {s.scale!r})" if s.name.startswith("WheelAngle") else arg
+            lines.append(f"    x = {src} - {s.offset!r}")
+            lines.append(f"    q, r = divmod(x, {s.scale!r})")
+            lines.append(f"    {v} = round(q) if r == 0 else round(x / {s.scale!r})")
+        terms.append(f"(({v} & {mask}) << {s.start})" if s.start else f"({v} & {mask})")
+    if faults:
+        shifts = {start - bit for bit, start in faults}
+        bits = sorted(bit for bit, _ in faults)
+        if len(shifts) == 1 and bits == list(range(bits[0], bits[0] + len(bits))):  # one contiguous field
+            d = shifts.pop()
+            field = ((1 << len(bits)) - 1) << bits[0]
+            terms.append(f"((_index(faults) & {field}) << {d})" if d >= 0 else f"((_index(faults) & {field}) >> {-d})")
+        else:
+            lines.append("    f = _index(faults)")
+            terms += [f"(((f >> {bit}) & 1) << {start})" for bit, start in faults]
+    return f"({' | '.join(terms)}).to_bytes({msg.length}, 'little')"
+
+
+def feedback_packer(proto, node_id: int, n_wheels: int):
+    """The generated ``pack(yaw, yaw_rate, pitch, faults, counter, wa0, wa1, wr0, wr1)`` of node `node_id`
+    (`n_wheels` 0..2) on `proto` (a codec module, :func:`firmware_protocol.protocol`) -> its frames after a SYNC."""
+    db = proto.database()
+    fd = proto.PROTOCOL_VERSION == 2
+    msgs = [db.get_message_by_frame_id(proto.frame_id("Feedback", node_id))]
+    if not fd and n_wheels:
+        msgs.append(db.get_message_by_frame_id(proto.frame_id("WheelFeedback", node_id)))
+    lines = [f"def pack({', '.join(ARGS)}):"]
+    frames = []
+    for i, m in enumerate(msgs):
+        frames.append(f"({m.frame_id}, {_frame_code(m, lines, f'r{i}_')})")
+    lines.append(f"    return [{', '.join(frames)}]")
+    env = {"_index": operator.index, "_wrap": wrap_angle}
+    exec("\n".join(lines) + "\n", env)  # noqa: S102 - DBC-derived
+    return env["pack"]
