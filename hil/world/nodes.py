@@ -268,11 +268,16 @@ class VirtualNodes:
         import time
 
         end = time.monotonic() + timeout
+        take = self._take
+        if take is None:
+            take = self._take = reader(self.bus)
         while True:
             left = end - time.monotonic()
             if left <= 0:
                 return False
-            msg = self.bus.recv(timeout=min(left, 0.05))
+            msg = take()  # a frame already waiting: the fast path; else block in the bus's recv
+            if msg is None:
+                msg = self.bus.recv(timeout=min(left, 0.05))
             now = now_fn()
             if msg is not None and self.handle(msg, now):
                 self.heartbeats(now)
@@ -338,18 +343,19 @@ class VirtualNodes:
     def feedback(self, channel=None) -> None:
         """Every node's Feedback (`channel`: only the nodes on that bus)."""
         p = self.plant
+        joints, wheels, pitch = p.joint_encoders(), p.wheel_encoders(), p.pitch_states()
+        chan_of, silent = self._chan_of, self.silent
         for i, node in enumerate(self.nodes):
-            if i in self.silent or (channel is not None and self._chan_of[i] != channel):
+            if i in silent or (channel is not None and chan_of[i] != channel):
                 continue
-            yaw, yaw_rate = p.encoders(i)
+            yaw, yaw_rate = joints[i]
             sg = self.enc_sign[i]
             yaw, yaw_rate = sg * yaw + self.enc_offset[i], sg * yaw_rate
-            ks = self.slots[i]
             wa = [0.0, 0.0]
             wr = [0.0, 0.0]
             d = self.wheel_dir[i]  # the node's encoder turns with its motor: its own frame
-            for slot, k in enumerate(ks):
-                a, r = p.wheel_encoder(k)
+            for slot, k in enumerate(self.slots[i]):
+                a, r = wheels[k]
                 wa[slot], wr[slot] = float(d * a), float(d * r)
-            frames = node.feedback_frames(_wrap(yaw), yaw_rate, tuple(wa), tuple(wr), _PITCH[p.pitch_state(i)])
+            frames = node.feedback_frames(_wrap(yaw), yaw_rate, wa, wr, _PITCH[pitch[i]])
             self._send(frames, i)

@@ -215,6 +215,22 @@ class Plant:
         a, b = (self.head if i == 0 else self.links[i - 1]), self.links[i]
         return self.yaw_enc.read(b.angle - a.angle, b.angular_velocity - a.angular_velocity)
 
+    def joint_encoders(self) -> list[tuple[float, float]]:
+        """`encoders(i)` of every yaw joint i, read at once."""
+        ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
+        read = self.yaw_enc.read
+        return [read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in range(self.n)]
+
+    def wheel_encoders(self) -> list[tuple[float, float]]:
+        """`wheel_encoder(k)` of every wheel motor k, read at once."""
+        read = self.wheel_enc.read
+        return [read(a, r) for a, r in zip(self.wheel_angle.tolist(), self.wheel_rate.tolist())]
+
+    def pitch_states(self) -> list[str]:
+        """`pitch_state(i)` of every axis."""
+        return [(LIFTED if g <= 0.0 else LIFTING) if req else (GROUNDED if g >= 1.0 else LOWERING)
+                for g, req in zip(self.grip.tolist(), self.lift_req.tolist())]
+
     def wheel_encoder(self, k: int):
         """(angle, rate) of wheel motor k as its encoder reports them (quantised, `wheel.latency_s` old)."""
         return self.wheel_enc.read(float(self.wheel_angle[k]), float(self.wheel_rate[k]))
@@ -268,6 +284,7 @@ class Plant:
         axis = self.wheel_room.axis
         k = self.grip[axis]
         weight = float(self._masses.sum()) * G
+        pts, com = self.contact_points(), self.centre_of_mass()  # the shape of this substep, for loads and margin
         if self.p.support == "lever":
             key = tuple(bool(x) for x in self.grip > 0.0)
             if key not in self._lever:
@@ -277,11 +294,11 @@ class Plant:
             counts = np.bincount(axis, minlength=self.n)
             self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
         else:
-            self.contact_load = contact_loads(self.contact_points(), k, self.centre_of_mass(), weight)
+            self.contact_load = contact_loads(pts, k, com, weight)
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
         if self.tipped:
             return
-        margin = support_margin(self.contact_points()[k > 0.0], self.centre_of_mass())
+        margin = support_margin(pts[k > 0.0], com)
         self.margin_min = min(self.margin_min, margin)
         if margin < 0.0 and self.p.tipping:
             self.tipped = True

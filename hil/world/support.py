@@ -46,7 +46,7 @@ def joint_chain(l: float, w, phi) -> np.ndarray:
 
 def hull(points: np.ndarray) -> np.ndarray:
     """Convex hull (monotone chain), counter-clockwise, of (K, 2) points -> (H, 2); collinear points dropped."""
-    pts = sorted(set(map(tuple, np.round(points, 12))))
+    pts = sorted(set(map(tuple, np.round(points, 12).tolist())))  # Python floats: the same values, cheaper to compare
     if len(pts) < 3:
         return np.array(pts, dtype=float).reshape(-1, 2)
 
