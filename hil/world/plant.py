@@ -107,6 +107,7 @@ class Plant:
         self.wheel_engaged = np.ones(b.n_w, dtype=bool)
         self._motor_set = (None, None)  # (rates, torques) last given to the pymunk motors
         self.lift_req = np.zeros(n, dtype=bool)
+        self._pitch_idle = False  # every pitch settled at its request at the last substep, no request changed since
         self.wheel_free = np.zeros(b.n_w, dtype=bool)  # a wheel whose servo is off rolls freely
         self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
 
@@ -173,6 +174,8 @@ class Plant:
         self.wheel_free[k] = bool(free)
 
     def set_lift(self, i: int, lifted: bool) -> None:
+        if bool(lifted) != self.lift_req[i]:
+            self._pitch_idle = False  # a new request: the pitch servos have work again
         self.lift_req[i] = bool(lifted)
 
     def stop(self) -> None:
@@ -391,7 +394,8 @@ class Plant:
         h = self._dt
         self._carry = max(0.0, self._carry - k * h)
         for j in range(k):
-            moving = self.pitch.step(self.lift_req, self.axis_load, h)
+            moving = False if self._pitch_idle else self.pitch.step(self.lift_req, self.axis_load, h)
+            self._pitch_idle = not moving
             if moving:
                 self._sample["transition"] = True
             self.obst.update(self.t, h, self._shift)

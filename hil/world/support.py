@@ -28,13 +28,15 @@ def chain_poses(l: float, w, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(head origin and angle, axis points (n, 2), link angles (n,)) of the chain w (3,), phi (n,)."""
     w = np.asarray(w, dtype=float)
     th = w[2] + np.cumsum(np.asarray(phi, dtype=float))
-    e = np.stack((np.cos(th), np.sin(th)), axis=1)
-    joint = w[:2] + l * np.array([math.cos(w[2]), math.sin(w[2])])
-    axes = np.empty((th.size, 2))
-    for i in range(th.size):
-        axes[i] = joint + l * e[i]
-        joint = axes[i] + l * e[i]
-    return w, axes, th
+    x0, y0, a0 = w.tolist()
+    jx, jy = x0 + l * math.cos(a0), y0 + l * math.sin(a0)
+    axes = []
+    for c, s in zip(np.cos(th).tolist(), np.sin(th).tolist()):  # per link, in Python floats: the same arithmetic
+        dx, dy = l * c, l * s
+        ax, ay = jx + dx, jy + dy
+        axes.append((ax, ay))
+        jx, jy = ax + dx, ay + dy
+    return w, np.array(axes, dtype=float).reshape(-1, 2), th
 
 
 def joint_chain(l: float, w, phi) -> np.ndarray:
