@@ -105,7 +105,10 @@ class VirtualNodes:
             where = {k: bus["channel"] for bus in build.can.buses for k in bus["nodes"]}
             self._chan_of = [where.get(nid, where.get(build.node_ids[i])) for i, nid in enumerate(self.ids)]
             self._channels = frozenset(bus["channel"] for bus in build.can.buses)
+            self._on_channel = {c: [(i, nd) for i, nd in enumerate(self.nodes) if self._chan_of[i] == c]
+                                for c in set(self._chan_of)}  # the (segment, node) pairs each bus reaches
             self._synced: set = set()
+        self._enumerated = list(enumerate(self.nodes))
         self.counters = BusCounters()
         self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
@@ -222,10 +225,13 @@ class VirtualNodes:
             c.estop_frames += 1
         chan_of = self._chan_of
         ch = msg.channel if chan_of is not None else None
-        for i, node in enumerate(self.nodes):
-            if i in self.silent or (chan_of is not None and chan_of[i] != ch):
+        silent = self.silent
+        for i, node in (self._enumerated if chan_of is None else self._on_channel.get(ch, ())):
+            if i in silent:
                 continue
-            self._send(node.handle(arb, data, now), i)
+            out = node.handle(arb, data, now)
+            if out:
+                self._send(out, i)
         if arb == self.proto.SYNC_ID:
             return self._after_sync(now, ch)
         if arb == self.proto.ESTOP_ID:

@@ -118,13 +118,14 @@ class WheelContacts:
         """Move every constraint to its wheel; force (K,) the friction limit mu N_c of each contact,
         ground_rate (n_w,) the rate at which each driven wheel turns the ground, free (n_w,) its servo off."""
         lib = _lib
+        force, ground_rate, free = force.tolist(), ground_rate.tolist(), free.tolist()  # Python floats / bools
         for c_i, wh in enumerate(self.wheels):
             x0, y0, c, s = poses[wh.axis]
             ly = wh.local[1]
             x, y = x0 - s * ly, y0 + c * ly
-            f = float(force[c_i])
+            f = force[c_i]
             if wh.free is not None:  # a driven wheel: its free-rolling groove carries the grip when its servo is off
-                fr = bool(free[wh.active])
+                fr = free[wh.active]
                 fg, f = (f, 0.0) if fr else (0.0, f)
                 if fg != wh.free.max_force:
                     wh.free.max_force = fg
@@ -142,7 +143,7 @@ class WheelContacts:
                     wh.joint.groove_a = (x - c, y - s)
                     wh.joint.groove_b = (x + c, y + s)
             else:
-                v = -self.r_w * float(ground_rate[wh.active])
+                v = -self.r_w * ground_rate[wh.active]
                 if lib is not None:
                     h = wh.ground._body
                     lib.cpBodySetPosition(h, (x, y))
