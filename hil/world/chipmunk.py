@@ -50,3 +50,12 @@ def impulses(constraints: list) -> list[float]:
         get = lib.cpConstraintGetImpulse
         return [get(c._constraint) for c in constraints]
     return [c.impulse for c in constraints]
+
+
+def pose(body) -> tuple[float, float, float]:
+    """(x, y, angle) of a body."""
+    if lib is not None:
+        p = lib.cpBodyGetPosition(body._body)
+        return p.x, p.y, lib.cpBodyGetAngle(body._body)
+    p = body.position
+    return p.x, p.y, body.angle

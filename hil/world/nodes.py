@@ -349,11 +349,12 @@ class VirtualNodes:
     def feedback(self, channel=None) -> None:
         """Every node's Feedback (`channel`: only the nodes on that bus)."""
         p = self.plant
-        joints, wheels, pitch = p.joint_encoders(), p.wheel_encoders(), p.pitch_states()
-        chan_of, silent = self._chan_of, self.silent
-        for i, node in enumerate(self.nodes):
-            if i in silent or (channel is not None and chan_of[i] != channel):
-                continue
+        silent = self.silent
+        on = [(i, nd) for i, nd in (self._enumerated if channel is None else self._on_channel.get(channel, ()))
+              if i not in silent]
+        joints = p.joint_encoders([i for i, _ in on])
+        wheels, pitch = p.wheel_encoders(), p.pitch_states()
+        for i, node in on:
             yaw, yaw_rate = joints[i]
             sg = self.enc_sign[i]
             yaw, yaw_rate = sg * yaw + self.enc_offset[i], sg * yaw_rate

@@ -211,18 +211,18 @@ class Plant:
         return np.diff(np.array(cm.angular_velocities(self._bodies)))
 
     def w(self) -> np.ndarray:
-        return np.array([self.head.position.x, self.head.position.y, self.head.angle])
+        return np.array(cm.pose(self.head))
 
     def encoders(self, i: int):
         """(yaw, yaw_rate) of yaw joint i as its servo reports them (quantised, `yaw.latency_s` old)."""
         a, b = (self.head if i == 0 else self.links[i - 1]), self.links[i]
         return self.yaw_enc.read(b.angle - a.angle, b.angular_velocity - a.angular_velocity)
 
-    def joint_encoders(self) -> list[tuple[float, float]]:
-        """`encoders(i)` of every yaw joint i, read at once."""
+    def joint_encoders(self, which=None) -> dict[int, tuple[float, float]]:
+        """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
         ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
         read = self.yaw_enc.read
-        return [read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in range(self.n)]
+        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in (range(self.n) if which is None else which)}
 
     def wheel_encoders(self) -> list[tuple[float, float]]:
         """`wheel_encoder(k)` of every wheel motor k, read at once."""

@@ -22,6 +22,7 @@ from amrd.extras import require
 pymunk = require("pymunk", "hil", "the HIL plant")
 
 from hil.world.chipmunk import lib as _lib  # the C API (None: the public properties)
+from hil.world.chipmunk import set_max_force
 
 
 @dataclass
@@ -33,6 +34,7 @@ class Wheel:
     ground: pymunk.Body | None = None  # kinematic ground body of a driven wheel
     force: float = -1.0  # max_force last set
     free: pymunk.Constraint | None = None  # driven wheel: the groove used while its servo is off
+    free_force: float = 0.0  # max_force last set on `free`
 
 
 def wheel_layout(build) -> tuple[list[Wheel], list[Wheel]]:
@@ -127,13 +129,19 @@ class WheelContacts:
             if wh.free is not None:  # a driven wheel: its free-rolling groove carries the grip when its servo is off
                 fr = free[wh.active]
                 fg, f = (f, 0.0) if fr else (0.0, f)
-                if fg != wh.free.max_force:
-                    wh.free.max_force = fg
+                if fg != wh.free_force:
+                    wh.free_force = fg
+                    set_max_force(wh.free, fg)
                 if fr:
-                    wh.free.groove_a, wh.free.groove_b = (x - c, y - s), (x + c, y + s)
+                    if lib is not None:
+                        h = wh.free._constraint
+                        lib.cpGrooveJointSetGrooveA(h, (x - c, y - s))
+                        lib.cpGrooveJointSetGrooveB(h, (x + c, y + s))
+                    else:
+                        wh.free.groove_a, wh.free.groove_b = (x - c, y - s), (x + c, y + s)
             if f != wh.force:
                 wh.force = f
-                wh.joint.max_force = f
+                set_max_force(wh.joint, f)
             if wh.active is None:
                 if lib is not None:
                     h = wh.joint._constraint
