@@ -7,7 +7,7 @@ signals' raw values, with the layout (start bit, length, scale, offset, signedne
 (``proto.database()``) and inlined: no message dataclass, no dictionary of signal names, no keyword call.
 The arithmetic is the codecs' (:mod:`.layout`): raw = round(q) when ``divmod(value - offset, scale)`` leaves no
 remainder, else round((value - offset) / scale), cut to the signal's width; a wheel angle wrapped and quantised by
-:func:`.layout.wrap_angle` first. So the bytes are those of ``encode(Feedback(...))`` (tests: the packer against
+:func:`.layout.wrap_angle` first, whose quantum k is its raw value (`wrap_is_raw` checks it for every k once). So the bytes are those of ``encode(Feedback(...))`` (tests: the packer against
 the codecs over random values, both protocols).
 
 What it leaves to its caller (:meth:`.node.NodeStateMachine.feedback_frames`): the values are already valid, as
@@ -16,15 +16,31 @@ pitch a PitchState, faults defined bits only, counter 0..255. It checks nothing.
 """
 from __future__ import annotations
 
+import math
 import operator
+from functools import lru_cache
 
 from .layout import FAULT_BITS, wrap_angle
+
+_TWO_PI = 2.0 * math.pi
 
 #: the packer's arguments, in order, and the signal each one fills (the fault bits come from `faults`)
 ARGS = ("yaw", "yaw_rate", "pitch", "faults", "counter", "wa0", "wa1", "wr0", "wr1")
 _SIGNAL_ARG = {"Yaw": "yaw", "YawRate": "yaw_rate", "Pitch": "pitch", "Counter": "counter",
                "WheelAngle0": "wa0", "WheelAngle1": "wa1", "WheelRate0": "wr0", "WheelRate1": "wr1"}
 _FAULT_BIT = dict(FAULT_BITS)
+
+
+@lru_cache(maxsize=None)
+def wrap_is_raw(lsb: float, length: int) -> bool:
+    """Whether every wrapped wheel angle k lsb (k = 0 .. 2**length - 1, what `wrap_angle` gives) encodes to raw k, so
+    that the raw value is `wrap_angle`'s k itself (checked over every k: the packer then skips the round trip)."""
+    for k in range(1 << length):
+        x = k * lsb
+        q, r = divmod(x, lsb)
+        if (round(q) if r == 0 else round(x / lsb)) != k:
+            return False
+    return True
 
 
 def _frame_code(msg, lines: list, tag: str) -> str:
@@ -46,9 +62,11 @@ def _frame_code(msg, lines: list, tag: str) -> str:
         identity = type(s.conversion).__name__ == "IdentityConversion"
         if identity:
             lines.append(f"    {v} = _index({arg})")
+        elif s.name.startswith("WheelAngle") and s.offset == 0.0 and s.length == 16 and wrap_is_raw(s.scale, 16):
+            lines.append(f"    {v} = round(_fmod({arg}, {_TWO_PI!r}) / {s.scale!r}) % {1 << s.length}")
         else:
             src = f"_wrap({arg}, {s.scale!r})" if s.name.startswith("WheelAngle") else arg
-            lines.append(f"    x = {src} - {s.offset!r}")
+            lines.append(f"    x = {src} - {s.offset!r}" if s.offset != 0.0 else f"    x = {src}")  # x - 0.0 is x
             lines.append(f"    q, r = divmod(x, {s.scale!r})")
             lines.append(f"    {v} = round(q) if r == 0 else round(x / {s.scale!r})")
         terms.append(f"(({v} & {mask}) << {s.start})" if s.start else f"({v} & {mask})")
@@ -78,6 +96,6 @@ def feedback_packer(proto, node_id: int, n_wheels: int):
     for i, m in enumerate(msgs):
         frames.append(f"({m.frame_id}, {_frame_code(m, lines, f'r{i}_')})")
     lines.append(f"    return [{', '.join(frames)}]")
-    env = {"_index": operator.index, "_wrap": wrap_angle}
+    env = {"_index": operator.index, "_wrap": wrap_angle, "_fmod": math.fmod}
     exec("\n".join(lines) + "\n", env)  # noqa: S102 - DBC-derived
     return env["pack"]

@@ -37,7 +37,7 @@ from . import codec, codec_fd
 from .feedback_pack import feedback_packer
 from .node_frames import NodeFrames
 from .messages import (
-    LATCHED_FAULTS, WARNING_FAULTS, Command, ErrorCode, Fault, Heartbeat, NodeState, PitchState, ResetAction,
+    LATCHED_FAULTS, WARNING_FAULTS, ErrorCode, Fault, Heartbeat, NodeState, PitchState, ResetAction,
 )
 
 Frame = tuple[int, bytes]
@@ -69,6 +69,19 @@ SAFE = Actuators()
 
 
 _ANY = (-sys.float_info.max, sys.float_info.max)  # a wheel angle: any finite value (it wraps)
+
+class PendingSetpoint:
+    """A validated set-point as the node keeps it for the next SYNC (a Command's fields without its node)."""
+
+    __slots__ = ("yaw_rate", "wheel_rate", "lift", "enable", "counter")
+
+    def __init__(self, yaw_rate: float, wheel_rate: tuple[float, float], lift: bool, enable: bool, counter: int):
+        self.yaw_rate = yaw_rate
+        self.wheel_rate = wheel_rate
+        self.lift = lift
+        self.enable = enable
+        self.counter = counter
+
 
 TRANSITIONS_KEPT = 64  # the last state changes a node keeps (a soak's trips and restarts must not grow it)
 
@@ -154,8 +167,8 @@ class NodeStateMachine:
         self._state = NodeState.BOOT
         self._faults = Fault.NONE
         self._error_code = int(ErrorCode.NONE)
-        self._pending: Command | None = None
-        self._active: Command | None = None
+        self._pending: PendingSetpoint | None = None
+        self._active: PendingSetpoint | None = None
         self._last_counter: int | None = None
         self._applied_counter = 0
         self._ticks_since_command = 0
@@ -311,7 +324,7 @@ class NodeStateMachine:
             return
         self.stats.accepted += 1
         if self._state in (NodeState.PRE_OPERATIONAL, NodeState.OPERATIONAL):
-            self._pending = Command(self.node_id, yaw, (w0, w1), bool(lift), bool(enable), counter)
+            self._pending = PendingSetpoint(yaw, (w0, w1), bool(lift), bool(enable), counter)
 
     def _on_sync(self, tick: int, now: float | None) -> None:
         if self._last_tick is not None and tick != (self._last_tick + 1) & 0xFFFF:
