@@ -7,7 +7,8 @@ signals' raw values, with the layout (start bit, length, scale, offset, signedne
 (``proto.database()``) and inlined: no message dataclass, no dictionary of signal names, no keyword call.
 The arithmetic is the codecs' (:mod:`.layout`): raw = round(q) when ``divmod(value - offset, scale)`` leaves no
 remainder, else round((value - offset) / scale), cut to the signal's width; a wheel angle wrapped and quantised by
-:func:`.layout.wrap_angle` first, whose quantum k is its raw value (`wrap_is_raw` checks it for every k once). So the bytes are those of ``encode(Feedback(...))`` (tests: the packer against
+:func:`.layout.wrap_angle` first, whose quantum k is its raw value (`wrap_is_raw` checks it for every k once). So
+the bytes are those of ``encode(Feedback(...))`` (tests: the packer against
 the codecs over random values, both protocols).
 
 What it leaves to its caller (:meth:`.node.NodeStateMachine.feedback_frames`): the values are already valid, as

@@ -1,4 +1,4 @@
-"""The HIL nodes' process's CPU per Sync, this checkout against another, in lock-step and alternated run by run.
+"""The HIL nodes' process's CPU per Sync, this checkout against another, in lock-step, run side by side.
 
 Each run is a fresh process whose imports come from one checkout (PYTHONPATH): the nodes' side of
 `hil.procs.node_process` (TimedNodes on the two ends of cross-process socket pairs routed as the build's buses,
@@ -11,8 +11,11 @@ which the support is solved every substep).
 
     python scripts/nodes_cpu_ab.py OTHER_CHECKOUT [--rows n8_1khz,n16_500hz] [--seconds 3] [--reps 3]
 
-Prints per row and checkout: CPU per tick [us] mean / p50 / p99, the mean over ticks in a pitch transition and
-out of one, and the nodes' final states (all OPERATIONAL, no tip, or the run says so).
+A repetition runs one process of each checkout at the same time (a loaded host slows both alike; which one starts
+first alternates). Prints per row and checkout: CPU per tick [us] mean / p50 / p99, the mean over ticks in a pitch
+transition and out of one, the nodes' final states (all OPERATIONAL, no tip, or the run says so), the head's final
+pose and a digest of every frame the nodes sent (equal digests: the same run, frame for frame); then the median over
+the pairs of this checkout's CPU per tick over the other's.
 """
 from __future__ import annotations
 
@@ -128,14 +131,28 @@ def worker(n: int, hz: float, seconds: float) -> dict:
             "tree": os.path.dirname(os.path.dirname(os.path.abspath(fp.__file__)))}
 
 
-def run_in(tree: str, row: str, seconds: float) -> dict:
-    n, hz = ROWS[row]
+def start_in(tree: str, row: str, seconds: float) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": os.path.abspath(tree), "OMP_NUM_THREADS": "1"}
-    r = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", row, "--seconds", str(seconds)],
-                       capture_output=True, text=True, env=env, timeout=120 + 20 * seconds)
-    if r.returncode != 0:
-        raise SystemExit(f"the run in {tree} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", row, "--seconds", str(seconds)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def result_of(p: subprocess.Popen, tree: str, seconds: float) -> dict:
+    try:
+        out, err = p.communicate(timeout=120 + 20 * seconds)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.communicate()
+        raise SystemExit(f"the run in {tree} gave no result within {120 + 20 * seconds:g} s") from None
+    if p.returncode != 0:
+        raise SystemExit(f"the run in {tree} failed: {(err.strip().splitlines() or ['?'])[-1]}")
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def run_pair(trees, row: str, seconds: float) -> list[dict]:
+    """One run in each checkout at the same time (the host's load falls on both alike)."""
+    procs = [start_in(tree, row, seconds) for _, tree in trees]
+    return [result_of(p, tree, seconds) for p, (_, tree) in zip(procs, trees)]
 
 
 def main() -> int:
@@ -143,7 +160,7 @@ def main() -> int:
     ap.add_argument("other", nargs="?", help="the other checkout (its root); omitted: this one only")
     ap.add_argument("--rows", default="n8_1khz,n16_500hz", help=f"comma-separated, of {', '.join(ROWS)}")
     ap.add_argument("--seconds", type=float, default=3.0, help="plant seconds per run")
-    ap.add_argument("--reps", type=int, default=3, help="runs per row and checkout, alternated")
+    ap.add_argument("--reps", type=int, default=3, help="runs per row and checkout, side by side")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
@@ -155,17 +172,24 @@ def main() -> int:
         if row not in ROWS:
             raise SystemExit(f"--rows: unknown row {row!r}; choose from {', '.join(ROWS)}")
         res = {name: [] for name, _ in trees}
-        for _ in range(max(1, min(a.reps, 20))):
-            for name, tree in trees:
-                res[name].append(run_in(tree, row, a.seconds))
+        for rep in range(max(1, min(a.reps, 20))):
+            pair = trees if rep % 2 == 0 else trees[::-1]  # which one starts first alternates
+            for (name, _), r in zip(pair, run_pair(pair, row, a.seconds)):
+                res[name].append(r)
         for name, tree in trees:
             rs = res[name]
             f = lambda k: statistics.median(r[k] for r in rs if r[k] is not None)  # noqa: E731
-            print(f"{row:10s} {name:5s} CPU/tick mean {f('mean_us'):7.0f} p50 {f('p50_us'):7.0f} p99 {f('p99_us'):7.0f} us"
+            print(f"{row:10s} {name:5s} CPU/tick mean {f('mean_us'):7.0f} p50 {f('p50_us'):7.0f}"
+                  f" p99 {f('p99_us'):7.0f} us"
                   f"  transition {f('transition_mean_us'):7.0f} ({100 * f('transition_share'):.0f} % of ticks)"
                   f"  steady {f('steady_mean_us'):7.0f}  fed/tick {f('fed_per_tick'):.1f}"
-                  f"  states {rs[-1]['states']} tipped {rs[-1]['tipped']}  w_end {rs[-1]['w_end']} wire {rs[-1]['wire']}"
+                  f"  states {rs[-1]['states']} tipped {rs[-1]['tipped']}  w_end {rs[-1]['w_end']}"
+                  f" wire {rs[-1]['wire']}"
                   f"  [{rs[-1]['tree']}]")
+        if len(trees) == 2:
+            ratio = statistics.median(x["mean_us"] / y["mean_us"] for x, y in zip(res["this"], res["other"]))
+            print(f"{row:10s} this / other CPU per tick, median over {len(res['this'])} simultaneous pairs: "
+                  f"{ratio:.2f}")
     return 0
 
 

@@ -110,6 +110,8 @@ class Plant:
         self._pitch_idle = False  # every pitch settled at its request at the last substep, no request changed since
         self.wheel_free = np.zeros(b.n_w, dtype=bool)  # a wheel whose servo is off rolls freely
         self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
+        self._mass_column = self._masses[:, None]  # the centre of mass's weights, as a column
+        self._mass_total = max(self._masses.sum(), 1e-12)
 
         # support and tipping
         self.tipped = False
@@ -275,8 +277,7 @@ class Plant:
         return np.array(pts)
 
     def centre_of_mass(self) -> np.ndarray:
-        m = self._masses
-        return (self.mass_points() * m[:, None]).sum(0) / max(m.sum(), 1e-12)
+        return (self.mass_points() * self._mass_column).sum(0) / self._mass_total
 
     def contact_points(self) -> np.ndarray:
         """World points (K, 2) of every wheel contact (`wheels` order)."""

@@ -101,8 +101,16 @@ class WheelContacts:
 
     def points(self, poses) -> np.ndarray:
         """World contact points (K, 2) from `poses`."""
-        P = np.array(poses)[self.axis]
-        return np.column_stack((P[:, 0] - P[:, 3] * self.lateral, P[:, 1] + P[:, 2] * self.lateral))
+        return np.array(self.point_list(poses), dtype=float).reshape(-1, 2)
+
+    def point_list(self, poses) -> list[tuple[float, float]]:
+        """`points` as Python floats: (x - sin theta l_y, y + cos theta l_y) of each contact at lateral offset l_y."""
+        out = []
+        for wh in self.wheels:
+            x0, y0, c, s = poses[wh.axis]
+            ly = wh.local[1]
+            out.append((x0 - s * ly, y0 + c * ly))
+        return out
 
     def rolling_rates(self, which: np.ndarray) -> np.ndarray:
         """(n_w,): the rate each active wheel in `which` (n_w,) bool rolls at, from its link's motion at the

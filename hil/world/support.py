@@ -48,9 +48,14 @@ def joint_chain(l: float, w, phi) -> np.ndarray:
 
 def hull(points: np.ndarray) -> np.ndarray:
     """Convex hull (monotone chain), counter-clockwise, of (K, 2) points -> (H, 2); collinear points dropped."""
+    return np.array(hull_list(points), dtype=float).reshape(-1, 2)
+
+
+def hull_list(points: np.ndarray) -> list[tuple[float, float]]:
+    """`hull` as a list of (x, y) in Python floats."""
     pts = sorted(set(map(tuple, np.round(points, 12).tolist())))  # Python floats: the same values, cheaper to compare
     if len(pts) < 3:
-        return np.array(pts, dtype=float).reshape(-1, 2)
+        return pts
 
     def cross(o, a, b):
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
@@ -65,7 +70,7 @@ def hull(points: np.ndarray) -> np.ndarray:
         while len(hi) >= 2 and cross(hi[-2], hi[-1], p) <= 1e-15:
             hi.pop()
         hi.append(p)
-    return np.array(lo[:-1] + hi[:-1], dtype=float)
+    return lo[:-1] + hi[:-1]
 
 
 def support_margin(points: np.ndarray, g) -> float:
@@ -73,7 +78,16 @@ def support_margin(points: np.ndarray, g) -> float:
     fewer than three non-collinear points the distance to the segment they span, negated (-inf: none)."""
     if len(points) == 0:
         return -math.inf
-    h = hull(points)
+    hl = hull_list(points)
+    if len(hl) >= 3:  # G against every counter-clockwise edge, in Python floats (numpy's arithmetic, elementwise)
+        gx, gy = (float(v) for v in g)
+        ex = [b[0] - a[0] for a, b in zip(hl, hl[1:] + hl[:1])]
+        ey = [b[1] - a[1] for a, b in zip(hl, hl[1:] + hl[:1])]
+        nrm = np.hypot(ex, ey).tolist()
+        inside = min((exi * (gy - a[1]) - eyi * (gx - a[0])) / ni for exi, eyi, a, ni in zip(ex, ey, hl, nrm))
+        if inside >= 0.0:
+            return inside
+    h = np.array(hl, dtype=float).reshape(-1, 2)
     g = np.asarray(g, dtype=float)
     if len(h) < 3:
         a, b = h[0], h[-1]
@@ -104,8 +118,8 @@ def contact_loads(points: np.ndarray, k: np.ndarray, g, weight: float) -> np.nda
     rhs = np.array([weight, 0.0, 0.0])
     on = cand.copy()
     for _ in range(4 * K):
-        Ak = A[on] * k[on, None]
-        q = np.linalg.lstsq(A[on].T @ Ak, rhs, rcond=1e-12)[0]
+        Ao = A[on]
+        q = np.linalg.lstsq(Ao.T @ (Ao * k[on, None]), rhs, rcond=1e-12)[0]
         d = A @ q  # compression of every contact under this solution
         f = np.where(on, k * d, 0.0)
         if f.min() < -1e-9 * weight:
