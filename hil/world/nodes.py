@@ -40,6 +40,9 @@ _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFT
           LOWERING: fp.PitchState.GROUNDING}
 
 
+_STOPPED = fp.Actuators()  # a dead node's motors
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -297,14 +300,15 @@ class VirtualNodes:
         """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop); `channel`: only
         the nodes on that bus (its SYNC changed theirs alone)."""
         p = self.plant
-        chan_of = self._chan_of if channel is not None else None
-        for i, node in enumerate(self.nodes):
-            if chan_of is not None and chan_of[i] != channel:
-                continue
-            a = node.actuators if i not in self.silent else fp.Actuators()
+        silent = self.silent
+        pre = fp.NodeState.PRE_OPERATIONAL
+        for i, node in (self._enumerated if channel is None or self._chan_of is None
+                        else self._on_channel.get(channel, ())):
+            dead = i in silent
+            a = _STOPPED if dead else node.actuators
             p.set_yaw_rate(i, self.yaw_dir[i] * a.yaw_rate)
             p.set_lift(i, a.lift)
-            free = i not in self.silent and node.state == fp.NodeState.PRE_OPERATIONAL  # disabled by command
+            free = not dead and node.state is pre  # disabled by command
             for slot, k in enumerate(self.slots[i]):
                 p.set_wheel_free(k, free)
                 p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
