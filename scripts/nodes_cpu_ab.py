@@ -5,7 +5,7 @@ Each run is a fresh process whose imports come from one checkout (PYTHONPATH): t
 the plant stepped at each Sync, the truth block written, the real-time recorder's samples every
 REALTIME_EVERY_S) driven by a host side in the same thread that sends each tick's SyncCommand (and CommandHigh)
 and reads the Feedback back. Only the nodes' side is timed: the thread's CPU time (time.thread_time) from the
-Sync's send to the last Feedback read, per tick. The set-points: every node enabled, yaw rates turning slowly,
+tick's frames sent to the nodes' last frame sent, per tick. The set-points: every node enabled, yaw rates turning slowly,
 the wheels driven, and one axis after the other lifted for LIFT_S in every LIFT_EVERY_S (pitch transitions, at
 which the support is solved every substep).
 
@@ -99,10 +99,9 @@ def worker(n: int, hz: float, seconds: float) -> dict:
                                       wheel_rate=(w if wheeled[nid] > 0 else 0.0, w if wheeled[nid] > 1 else 0.0),
                                       lift=on and i == lifted, enable=on)
             frames = proto.encode_tick(k, sp)
-            c0 = time.thread_time()
             for arb, data in frames:
                 host.send_raw(arb, data, True, True)
-            # the nodes' side as node_process.main runs it
+            c0 = time.thread_time()  # the nodes' side as node_process.main runs it
             assert nodes.wait_sync(lambda: t, timeout=1.0)  # plant time: the same substeps in every run
             truth.write(plant.w(), plant.obstacle_positions())
             recorder.record(t, None)
