@@ -41,10 +41,10 @@ from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
 from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
 
-#: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep
-#: (while a pitch moves it is solved every SUPPORT_MOVING_S regardless) and the wheels' slip sample (integrated over the
-#: time since the last). The body bends slowly: the shipped 100 Hz builds do both every 10 ms, once per call; once per
-#: 1 ms call at 1 kHz they cost the nodes' process about 0.5 ms a tick, more than the rest of the plant's substep.
+#: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
+#: pitch that moves is solved every SUPPORT_MOVING_S regardless) and the wheels' slip sample (integrated over the time since
+#: the last). The body bends slowly: the shipped 100 Hz builds do both every 10 ms, once per call; once per 1 ms call at
+#: 1 kHz they cost the nodes' process about 0.5 ms a tick, more than the rest of the plant's substep.
 SAMPLE_MIN_S = 0.005
 
 #: the least plant time between two support solves while a pitch moves [s]: a grip fades over pitch_transition_s
@@ -231,8 +231,7 @@ class Plant:
         """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
         ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
         read = self.yaw_enc.read
-        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i])
-                for i in (range(self.n) if which is None else which)}
+        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in (range(self.n) if which is None else which)}
 
     def wheel_encoders(self) -> list[tuple[float, float]]:
         """`wheel_encoder(k)` of every wheel motor k, read at once."""
@@ -393,10 +392,9 @@ class Plant:
         the next call: the plant's time `t` stays within one substep of its caller's, and a burst of calls a
         few microseconds apart (a real-time caller working off a backlog) costs no substeps at all. The
         contact loads and the support margin are recomputed at the first substep of a call (once SAMPLE_MIN_S of
-        plant time has passed since the last solve) and, while a pitch moves, every SUPPORT_MOVING_S and at the
-        substep after its last move (a grip fading under its axis' load; the body bends slowly); the slip is
-        sampled at the end of a call once SAMPLE_MIN_S of plant time has passed since the last sample, over that
-        time."""
+        plant time has passed since the last solve) and at every substep in which a pitch moves (a grip fading
+        under its axis' load; the body bends slowly); the slip is sampled at the end of a call once SAMPLE_MIN_S
+        of plant time has passed since the last sample, over that time."""
         self._carry += dt
         k = int(self._carry * self.p.substep_hz + 1e-6)
         if k <= 0:
