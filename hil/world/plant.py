@@ -13,9 +13,9 @@ The rooms: `hil.world.support` (geometry from the build's parameters, the contac
 friction mu N_c from the contact loads), `hil.world.plant_obstacles` (the obstacle bodies), `hil.world.plant_params`
 (the figures and the presets `xm430` and `ideal`).
 
-Support: while a pitch moves every SUPPORT_MOVING_S of plant time (and at the substep after the last move), else once
-per `step` (at most every SAMPLE_MIN_S of plant time: a caller stepping at 1 kHz gets the support of one at 200 Hz, the
-shipped 100 Hz builds one per step as before), the chain's weight is put on its contacts
+Support: every substep in which a pitch moves, else once per `step` (at most every SAMPLE_MIN_S of plant time: a
+caller stepping at 1 kHz gets the support of one at 200 Hz, the shipped 100 Hz builds one per step as before), the
+chain's weight is put on its contacts
 (`support = compliant`: the unilateral contact-spring equilibrium of `hil.world.support`; `lever`: the lever rule
 along the chain, the `ideal` preset). When the centre of mass leaves the support polygon of the contacts that
 carry load (margin < 0) the robot tips (`tipping`): a tip event {t, grounded (1-based axes), margin_m} is
@@ -42,15 +42,10 @@ from hil.world.plant_wheels import WheelContacts
 from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
-#: pitch that moves is solved every SUPPORT_MOVING_S regardless) and the wheels' slip sample (integrated over the time since
+#: pitch that moves is solved at every substep regardless) and the wheels' slip sample (integrated over the time since
 #: the last). The body bends slowly: the shipped 100 Hz builds do both every 10 ms, once per call; once per 1 ms call at
 #: 1 kHz they cost the nodes' process about 0.5 ms a tick, more than the rest of the plant's substep.
 SAMPLE_MIN_S = 0.005
-
-#: the least plant time between two support solves while a pitch moves [s]: a grip fades over pitch_transition_s
-#: (0.15 s: 1.3 % of it in 2 ms), and the solve is most of a substep's cost; every substep (1 ms) cost a 1 kHz robot's
-#: nodes more than its period during each lift. `Plant.support_moving_s` (0: every substep, as before).
-SUPPORT_MOVING_S = 0.002
 
 __all__ = ["G", "GROUNDED", "LIFTED", "LIFTING", "LOWERING", "ObstacleSpec", "Plant", "PlantParams", "Truth"]
 
@@ -84,8 +79,6 @@ class Plant:
         self._dt = 1.0 / float(p.substep_hz)
         self._carry = 0.0  # time asked for but not yet stepped (< one substep) [s]
         self._support_t = -math.inf  # plant time of the last support solve of `step` [s]
-        self.support_moving_s = SUPPORT_MOVING_S
-        self._support_stale = False  # a pitch moved since the last solve
         self._slip_dt = 0.0  # plant time stepped since the last slip sample [s]
         self.space = sp = pymunk.Space()
         sp.gravity = (0.0, 0.0)
@@ -409,14 +402,9 @@ class Plant:
             self.obst.update(self.t, h, self._shift)
             self._actuate(h)
             self._poses = self.wheel_room.poses()
-            since = self.t - self._support_t
-            if ((moving or self._support_stale) and since >= self.support_moving_s - 0.5 * h) \
-                    or (j == 0 and since >= SAMPLE_MIN_S - 0.5 * h):
+            if moving or (j == 0 and self.t - self._support_t >= SAMPLE_MIN_S - 0.5 * h):
                 self._support()
                 self._support_t = self.t
-                self._support_stale = False
-            elif moving:
-                self._support_stale = True
             self._reanchor()
             if self.tipped:
                 self._freeze()
