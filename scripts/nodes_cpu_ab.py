@@ -5,8 +5,8 @@ Each run is a fresh process whose imports come from one checkout (PYTHONPATH): t
 the plant stepped at each Sync, the truth block written, the real-time recorder's samples every
 REALTIME_EVERY_S) driven by a host side in the same thread that sends each tick's SyncCommand (and CommandHigh)
 and reads the Feedback back. Only the nodes' side is timed: the thread's CPU time (time.thread_time) from the
-tick's frames sent to the nodes' last frame sent, per tick. The set-points: every node enabled, yaw rates turning slowly,
-the wheels driven, and one axis after the other lifted for LIFT_S in every LIFT_EVERY_S (pitch transitions, at
+tick's frames sent to the nodes' last frame sent, per tick. The set-points: every node enabled, yaw rates turning
+slowly, the wheels driven, and one axis after the other lifted for LIFT_S in every LIFT_EVERY_S (pitch transitions, at
 which the support is solved every substep).
 
     python scripts/nodes_cpu_ab.py OTHER_CHECKOUT [--rows n8_1khz,n16_500hz] [--seconds 3] [--reps 3]
