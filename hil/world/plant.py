@@ -176,9 +176,10 @@ class Plant:
         self.wheel_free[k] = bool(free)
 
     def set_lift(self, i: int, lifted: bool) -> None:
-        if bool(lifted) != self.lift_req[i]:
+        lifted = bool(lifted)
+        if lifted is not self.lift_req.item(i):
             self._pitch_idle = False  # a new request: the pitch servos have work again
-        self.lift_req[i] = bool(lifted)
+            self.lift_req[i] = lifted
 
     def stop(self) -> None:
         self.yaw_cmd[:] = 0.0
