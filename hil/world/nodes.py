@@ -40,6 +40,9 @@ _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFT
           LOWERING: fp.PitchState.GROUNDING}
 
 
+_STOPPED = fp.Actuators()  # a dead node's motors
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -105,7 +108,10 @@ class VirtualNodes:
             where = {k: bus["channel"] for bus in build.can.buses for k in bus["nodes"]}
             self._chan_of = [where.get(nid, where.get(build.node_ids[i])) for i, nid in enumerate(self.ids)]
             self._channels = frozenset(bus["channel"] for bus in build.can.buses)
+            self._on_channel = {c: [(i, nd) for i, nd in enumerate(self.nodes) if self._chan_of[i] == c]
+                                for c in set(self._chan_of)}  # the (segment, node) pairs each bus reaches
             self._synced: set = set()
+        self._enumerated = list(enumerate(self.nodes))
         self.counters = BusCounters()
         self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
@@ -222,10 +228,13 @@ class VirtualNodes:
             c.estop_frames += 1
         chan_of = self._chan_of
         ch = msg.channel if chan_of is not None else None
-        for i, node in enumerate(self.nodes):
-            if i in self.silent or (chan_of is not None and chan_of[i] != ch):
+        silent = self.silent
+        for i, node in (self._enumerated if chan_of is None else self._on_channel.get(ch, ())):
+            if i in silent:
                 continue
-            self._send(node.handle(arb, data, now), i)
+            out = node.handle(arb, data, now)
+            if out:
+                self._send(out, i)
         if arb == self.proto.SYNC_ID:
             return self._after_sync(now, ch)
         if arb == self.proto.ESTOP_ID:
@@ -268,11 +277,16 @@ class VirtualNodes:
         import time
 
         end = time.monotonic() + timeout
+        take = self._take
+        if take is None:
+            take = self._take = reader(self.bus)
         while True:
             left = end - time.monotonic()
             if left <= 0:
                 return False
-            msg = self.bus.recv(timeout=min(left, 0.05))
+            msg = take()  # a frame already waiting: the fast path; else block in the bus's recv
+            if msg is None:
+                msg = self.bus.recv(timeout=min(left, 0.05))
             now = now_fn()
             if msg is not None and self.handle(msg, now):
                 self.heartbeats(now)
@@ -286,14 +300,15 @@ class VirtualNodes:
         """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop); `channel`: only
         the nodes on that bus (its SYNC changed theirs alone)."""
         p = self.plant
-        chan_of = self._chan_of if channel is not None else None
-        for i, node in enumerate(self.nodes):
-            if chan_of is not None and chan_of[i] != channel:
-                continue
-            a = node.actuators if i not in self.silent else fp.Actuators()
+        silent = self.silent
+        pre = fp.NodeState.PRE_OPERATIONAL
+        for i, node in (self._enumerated if channel is None or self._chan_of is None
+                        else self._on_channel.get(channel, ())):
+            dead = i in silent
+            a = _STOPPED if dead else node.actuators
             p.set_yaw_rate(i, self.yaw_dir[i] * a.yaw_rate)
             p.set_lift(i, a.lift)
-            free = i not in self.silent and node.state == fp.NodeState.PRE_OPERATIONAL  # disabled by command
+            free = not dead and node.state is pre  # disabled by command
             for slot, k in enumerate(self.slots[i]):
                 p.set_wheel_free(k, free)
                 p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
@@ -338,18 +353,20 @@ class VirtualNodes:
     def feedback(self, channel=None) -> None:
         """Every node's Feedback (`channel`: only the nodes on that bus)."""
         p = self.plant
-        for i, node in enumerate(self.nodes):
-            if i in self.silent or (channel is not None and self._chan_of[i] != channel):
-                continue
-            yaw, yaw_rate = p.encoders(i)
+        silent = self.silent
+        on = [(i, nd) for i, nd in (self._enumerated if channel is None else self._on_channel.get(channel, ()))
+              if i not in silent]
+        joints = p.joint_encoders([i for i, _ in on])
+        wheels, pitch = p.wheel_encoders(), p.pitch_states()
+        for i, node in on:
+            yaw, yaw_rate = joints[i]
             sg = self.enc_sign[i]
             yaw, yaw_rate = sg * yaw + self.enc_offset[i], sg * yaw_rate
-            ks = self.slots[i]
             wa = [0.0, 0.0]
             wr = [0.0, 0.0]
             d = self.wheel_dir[i]  # the node's encoder turns with its motor: its own frame
-            for slot, k in enumerate(ks):
-                a, r = p.wheel_encoder(k)
+            for slot, k in enumerate(self.slots[i]):
+                a, r = wheels[k]
                 wa[slot], wr[slot] = float(d * a), float(d * r)
-            frames = node.feedback_frames(_wrap(yaw), yaw_rate, tuple(wa), tuple(wr), _PITCH[p.pitch_state(i)])
+            frames = node.feedback_frames(_wrap(yaw), yaw_rate, wa, wr, _PITCH[pitch[i]])
             self._send(frames, i)

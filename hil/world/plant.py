@@ -107,8 +107,11 @@ class Plant:
         self.wheel_engaged = np.ones(b.n_w, dtype=bool)
         self._motor_set = (None, None)  # (rates, torques) last given to the pymunk motors
         self.lift_req = np.zeros(n, dtype=bool)
+        self._pitch_idle = False  # every pitch settled at its request at the last substep, no request changed since
         self.wheel_free = np.zeros(b.n_w, dtype=bool)  # a wheel whose servo is off rolls freely
         self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
+        self._mass_column = self._masses[:, None]  # the centre of mass's weights, as a column
+        self._mass_total = max(self._masses.sum(), 1e-12)
 
         # support and tipping
         self.tipped = False
@@ -173,7 +176,10 @@ class Plant:
         self.wheel_free[k] = bool(free)
 
     def set_lift(self, i: int, lifted: bool) -> None:
-        self.lift_req[i] = bool(lifted)
+        lifted = bool(lifted)
+        if lifted is not self.lift_req.item(i):
+            self._pitch_idle = False  # a new request: the pitch servos have work again
+            self.lift_req[i] = lifted
 
     def stop(self) -> None:
         self.yaw_cmd[:] = 0.0
@@ -208,12 +214,28 @@ class Plant:
         return np.diff(np.array(cm.angular_velocities(self._bodies)))
 
     def w(self) -> np.ndarray:
-        return np.array([self.head.position.x, self.head.position.y, self.head.angle])
+        return np.array(cm.pose(self.head))
 
     def encoders(self, i: int):
         """(yaw, yaw_rate) of yaw joint i as its servo reports them (quantised, `yaw.latency_s` old)."""
         a, b = (self.head if i == 0 else self.links[i - 1]), self.links[i]
         return self.yaw_enc.read(b.angle - a.angle, b.angular_velocity - a.angular_velocity)
+
+    def joint_encoders(self, which=None) -> dict[int, tuple[float, float]]:
+        """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
+        ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
+        read = self.yaw_enc.read
+        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in (range(self.n) if which is None else which)}
+
+    def wheel_encoders(self) -> list[tuple[float, float]]:
+        """`wheel_encoder(k)` of every wheel motor k, read at once."""
+        read = self.wheel_enc.read
+        return [read(a, r) for a, r in zip(self.wheel_angle.tolist(), self.wheel_rate.tolist())]
+
+    def pitch_states(self) -> list[str]:
+        """`pitch_state(i)` of every axis."""
+        return [(LIFTED if g <= 0.0 else LIFTING) if req else (GROUNDED if g >= 1.0 else LOWERING)
+                for g, req in zip(self.grip.tolist(), self.lift_req.tolist())]
 
     def wheel_encoder(self, k: int):
         """(angle, rate) of wheel motor k as its encoder reports them (quantised, `wheel.latency_s` old)."""
@@ -256,8 +278,7 @@ class Plant:
         return np.array(pts)
 
     def centre_of_mass(self) -> np.ndarray:
-        m = self._masses
-        return (self.mass_points() * m[:, None]).sum(0) / max(m.sum(), 1e-12)
+        return (self.mass_points() * self._mass_column).sum(0) / self._mass_total
 
     def contact_points(self) -> np.ndarray:
         """World points (K, 2) of every wheel contact (`wheels` order)."""
@@ -268,6 +289,7 @@ class Plant:
         axis = self.wheel_room.axis
         k = self.grip[axis]
         weight = float(self._masses.sum()) * G
+        pts, com = self.contact_points(), self.centre_of_mass()  # the shape of this substep, for loads and margin
         if self.p.support == "lever":
             key = tuple(bool(x) for x in self.grip > 0.0)
             if key not in self._lever:
@@ -277,11 +299,11 @@ class Plant:
             counts = np.bincount(axis, minlength=self.n)
             self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
         else:
-            self.contact_load = contact_loads(self.contact_points(), k, self.centre_of_mass(), weight)
+            self.contact_load = contact_loads(pts, k, com, weight)
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
         if self.tipped:
             return
-        margin = support_margin(self.contact_points()[k > 0.0], self.centre_of_mass())
+        margin = support_margin(pts[k > 0.0], com)
         self.margin_min = min(self.margin_min, margin)
         if margin < 0.0 and self.p.tipping:
             self.tipped = True
@@ -374,7 +396,8 @@ class Plant:
         h = self._dt
         self._carry = max(0.0, self._carry - k * h)
         for j in range(k):
-            moving = self.pitch.step(self.lift_req, self.axis_load, h)
+            moving = False if self._pitch_idle else self.pitch.step(self.lift_req, self.axis_load, h)
+            self._pitch_idle = not moving
             if moving:
                 self._sample["transition"] = True
             self.obst.update(self.t, h, self._shift)

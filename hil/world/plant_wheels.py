@@ -22,6 +22,7 @@ from amrd.extras import require
 pymunk = require("pymunk", "hil", "the HIL plant")
 
 from hil.world.chipmunk import lib as _lib  # the C API (None: the public properties)
+from hil.world.chipmunk import set_max_force
 
 
 @dataclass
@@ -33,6 +34,7 @@ class Wheel:
     ground: pymunk.Body | None = None  # kinematic ground body of a driven wheel
     force: float = -1.0  # max_force last set
     free: pymunk.Constraint | None = None  # driven wheel: the groove used while its servo is off
+    free_force: float = 0.0  # max_force last set on `free`
 
 
 def wheel_layout(build) -> tuple[list[Wheel], list[Wheel]]:
@@ -99,8 +101,16 @@ class WheelContacts:
 
     def points(self, poses) -> np.ndarray:
         """World contact points (K, 2) from `poses`."""
-        P = np.array(poses)[self.axis]
-        return np.column_stack((P[:, 0] - P[:, 3] * self.lateral, P[:, 1] + P[:, 2] * self.lateral))
+        return np.array(self.point_list(poses), dtype=float).reshape(-1, 2)
+
+    def point_list(self, poses) -> list[tuple[float, float]]:
+        """`points` as Python floats: (x - sin theta l_y, y + cos theta l_y) of each contact at lateral offset l_y."""
+        out = []
+        for wh in self.wheels:
+            x0, y0, c, s = poses[wh.axis]
+            ly = wh.local[1]
+            out.append((x0 - s * ly, y0 + c * ly))
+        return out
 
     def rolling_rates(self, which: np.ndarray) -> np.ndarray:
         """(n_w,): the rate each active wheel in `which` (n_w,) bool rolls at, from its link's motion at the
@@ -118,21 +128,28 @@ class WheelContacts:
         """Move every constraint to its wheel; force (K,) the friction limit mu N_c of each contact,
         ground_rate (n_w,) the rate at which each driven wheel turns the ground, free (n_w,) its servo off."""
         lib = _lib
+        force, ground_rate, free = force.tolist(), ground_rate.tolist(), free.tolist()  # Python floats / bools
         for c_i, wh in enumerate(self.wheels):
             x0, y0, c, s = poses[wh.axis]
             ly = wh.local[1]
             x, y = x0 - s * ly, y0 + c * ly
-            f = float(force[c_i])
+            f = force[c_i]
             if wh.free is not None:  # a driven wheel: its free-rolling groove carries the grip when its servo is off
-                fr = bool(free[wh.active])
+                fr = free[wh.active]
                 fg, f = (f, 0.0) if fr else (0.0, f)
-                if fg != wh.free.max_force:
-                    wh.free.max_force = fg
+                if fg != wh.free_force:
+                    wh.free_force = fg
+                    set_max_force(wh.free, fg)
                 if fr:
-                    wh.free.groove_a, wh.free.groove_b = (x - c, y - s), (x + c, y + s)
+                    if lib is not None:
+                        h = wh.free._constraint
+                        lib.cpGrooveJointSetGrooveA(h, (x - c, y - s))
+                        lib.cpGrooveJointSetGrooveB(h, (x + c, y + s))
+                    else:
+                        wh.free.groove_a, wh.free.groove_b = (x - c, y - s), (x + c, y + s)
             if f != wh.force:
                 wh.force = f
-                wh.joint.max_force = f
+                set_max_force(wh.joint, f)
             if wh.active is None:
                 if lib is not None:
                     h = wh.joint._constraint
@@ -142,7 +159,7 @@ class WheelContacts:
                     wh.joint.groove_a = (x - c, y - s)
                     wh.joint.groove_b = (x + c, y + s)
             else:
-                v = -self.r_w * float(ground_rate[wh.active])
+                v = -self.r_w * ground_rate[wh.active]
                 if lib is not None:
                     h = wh.ground._body
                     lib.cpBodySetPosition(h, (x, y))
