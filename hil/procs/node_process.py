@@ -104,6 +104,58 @@ def _nodes(setup: dict, build, plant, bus):
     return nodes
 
 
+class _Child:
+    """The process's motion: the plant, its nodes and the recorder, and what a request changes (the motion's
+    start, its CPU share). `on_sync()` after each Sync the nodes took; `handle(req)` -> True when the process
+    is to end."""
+
+    def __init__(self, setup: dict, build, plant, obst_vel, nodes, truth, recorder, state, memtrace, reply, rss_kb):
+        self.plant, self.obst_vel, self.nodes, self.truth = plant, obst_vel, nodes, truth
+        self.recorder, self.state, self.memtrace, self.reply, self.rss_kb = recorder, state, memtrace, reply, rss_kb
+        self.warmup_s = float(setup.get("warmup_s", 120.0))
+        self.rss0 = rss_kb()
+        self.t_start = None
+        self.tau = 0.0
+        self.cpu0 = None  # (process CPU time, monotonic) at "begin": the process's share of a core over the motion
+
+    def on_sync(self) -> None:
+        """The truth for the mocap, the recording once the motion has begun, then the nodes' answers."""
+        now = time.monotonic()
+        plant = self.plant
+        self.truth.write(plant.w(), plant.obstacle_positions())
+        if self.t_start is not None:
+            self.tau = now - self.t_start
+            self.recorder.record(self.tau, self.state.take())
+            if self.memtrace is not None and self.tau >= self.warmup_s:
+                self.memtrace.mark()
+        self.nodes.pump(now, now_fn=time.monotonic, budget_s=PUMP_BUDGET_S)
+
+    def handle(self, req: dict) -> bool:
+        op = req.get("op")
+        nodes, plant = self.nodes, self.plant
+        if op == "begin":
+            self.t_start = float(req["t_start"])
+            for ob, v in zip(plant.obstacles, self.obst_vel):
+                ob.velocity = v
+            self.recorder.clear()
+            nodes.clear_timing()
+            self.cpu0 = (time.process_time(), time.monotonic())
+            self.reply({"ok": True, "w_start": [float(x) for x in plant.w()]})
+        elif op == "status":
+            self.reply({"ok": True, "syncs": nodes.counters.syncs, "tau": self.tau,
+                        "node_states": [s.name for s in nodes.states()]})
+        elif op == "finish":
+            res = _result(self.recorder, nodes, plant, self.truth, self.rss0, self.rss_kb(),
+                          self.memtrace.report() if self.memtrace is not None else None, cpu_share(self.cpu0))
+            self.reply({"ok": True, "result": res})
+            return True
+        elif op == "quit":
+            return True
+        else:
+            self.reply({"ok": False, "error": f"unknown op {op!r}"})
+        return False
+
+
 def main() -> int:
     from amrd import payloads
     from amrd.build.config import parse_build
@@ -119,7 +171,6 @@ def main() -> int:
         from hil.results.memtrace import MemoryTrace
 
         memtrace = MemoryTrace()
-    warmup_s = float(setup.get("warmup_s", 120.0))
     build = parse_build(setup["build"], "nodes process setup")
     plant, obst_vel = _world(setup, build)
     bus = _open_bus(setup, build)
@@ -137,47 +188,15 @@ def main() -> int:
     requests = Requests()
     sched = apply_priority(int(setup.get("priority", 0)))
     reply({"ok": True, "ready": True, "pid": os.getpid(), "sched": sched})
-    rss0 = rss_kb()
-    t_start = None
-    tau = 0.0
-    cpu0 = None  # (process CPU time, monotonic) at "begin": the process's share of a core over the motion
+    child = _Child(setup, build, plant, obst_vel, nodes, truth, recorder, state, memtrace, reply, rss_kb)
     end = time.monotonic() + float(setup["seconds"])
-    finished = False
     try:
-        while time.monotonic() < end and not requests.eof.is_set():
+        finished = False
+        while not finished and time.monotonic() < end and not requests.eof.is_set():
             if nodes.wait_sync(time.monotonic, timeout=SYNC_WAIT_S):
-                now = time.monotonic()
-                truth.write(plant.w(), plant.obstacle_positions())
-                if t_start is not None:
-                    tau = now - t_start
-                    recorder.record(tau, state.take())
-                    if memtrace is not None and tau >= warmup_s:
-                        memtrace.mark()
-                nodes.pump(now, now_fn=time.monotonic, budget_s=PUMP_BUDGET_S)
+                child.on_sync()
             for req in requests.take():
-                op = req.get("op")
-                if op == "begin":
-                    t_start = float(req["t_start"])
-                    for ob, v in zip(plant.obstacles, obst_vel):
-                        ob.velocity = v
-                    recorder.clear()
-                    nodes.clear_timing()
-                    cpu0 = (time.process_time(), time.monotonic())
-                    reply({"ok": True, "w_start": [float(x) for x in plant.w()]})
-                elif op == "status":
-                    reply({"ok": True, "syncs": nodes.counters.syncs, "tau": tau,
-                           "node_states": [s.name for s in nodes.states()]})
-                elif op == "finish":
-                    res = _result(recorder, nodes, plant, truth, rss0, rss_kb(),
-                                  memtrace.report() if memtrace is not None else None, cpu_share(cpu0))
-                    reply({"ok": True, "result": res})
-                    finished = True
-                elif op == "quit":
-                    finished = True
-                else:
-                    reply({"ok": False, "error": f"unknown op {op!r}"})
-            if finished:
-                break
+                finished = child.handle(req) or finished
     finally:
         for part in (sub, session):
             try:

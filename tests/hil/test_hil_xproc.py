@@ -90,6 +90,15 @@ class _Plant:
     def pitch_state(self, i):
         return "grounded"
 
+    def joint_encoders(self, which=None):
+        return {i: self.encoders(i) for i in (range(self._n) if which is None else which)}
+
+    def wheel_encoders(self):
+        return [self.wheel_encoder(k) for k in range(len(self.wheel_angle))]
+
+    def pitch_states(self):
+        return [self.pitch_state(i) for i in range(self._n)]
+
 
 def _msg(frame):
     arb, data = fp.encode(frame)
