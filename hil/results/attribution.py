@@ -16,6 +16,12 @@ the daemon's interpreter lock, so it also sees a stall of this process's own mak
 collection that holds the lock); when cyclictest ran and saw nothing, a stall only the canary saw is
 `process_stall`: the process's, not the host's, and judged like the daemon's own (`witness` says which
 saw what; `daemon_cause` keeps the daemon's reason).
+
+The rig's own nodes are a witness too (`nodes`: the spans in which they acted on a Sync more than two periods
+after it was sent, `hil.world.servo_timing` lag_intervals): a feedback fault of the daemon (`can_bus_silent`,
+`nodeK_feedback`: the nodes answer old Syncs) in such a span, with no host stall, is `rig_behind`: the rig's
+simulated nodes could not keep up, and the daemon named it as it must on a robot. It is the rig's, not the
+daemon's; a report names it instead of passing it.
 """
 from __future__ import annotations
 
@@ -28,6 +34,8 @@ import numpy as np
 
 HOST_STALL = "host_stall"
 PROCESS_STALL = "process_stall"
+RIG_BEHIND = "rig_behind"
+FEEDBACK_FAULTS = ("can_bus_silent", "_feedback")  # what the daemon names when its nodes answer old Syncs
 SLACK_S = 0.05  # after the trip: the witnesses' wake-up times are known to a few ms (cyclictest's start-up)
 MAX_STALLS = 100_000  # bound on what a witness keeps
 LISTED = 50  # stalls listed per witness in the metrics
@@ -171,9 +179,13 @@ def attribute(trips: list[dict], stalls: list[Stall], lookback: float, slack: fl
     for tr in trips:
         a, b = tr["t"] - lookback, tr["t"] + slack
         seen = [s for s in stalls if s.t1 >= a and s.t0 <= b]
+        behind = [s for s in seen if s.witness == "nodes"]
+        seen = [s for s in seen if s.witness != "nodes"]
         host = [s for s in seen if s.witness == "cyclictest"] if cyclictest_ran else seen
         own = tr.get("guard") or tr.get("reason") or "?"
-        cause = HOST_STALL if host else PROCESS_STALL if seen else own
+        feedback = any(f in str(tr.get("reason", "")) for f in FEEDBACK_FAULTS)
+        cause = (HOST_STALL if host else PROCESS_STALL if seen else RIG_BEHIND if behind and feedback else own)
+        seen += behind
         res = {**tr, "cause": cause, "daemon_cause": own,
                "witness": sorted({s.witness for s in seen}),
                "stall_ms": round(max(s.ms for s in seen), 1) if seen else 0.0}
@@ -193,7 +205,7 @@ def host_only(trips: list[dict]) -> bool:
     return all(tr["cause"] == HOST_STALL for tr in trips)
 
 
-__all__ = ["HOST_STALL", "PROCESS_STALL", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "lookback_s",
+__all__ = ["HOST_STALL", "PROCESS_STALL", "RIG_BEHIND", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "lookback_s",
            "attribute", "by_cause", "host_only"]
 
 
@@ -229,6 +241,11 @@ def run_trips(drive, build) -> tuple[list[dict], dict]:
         stalls += cs
         seen["cyclictest"] = {"stalls": len(cs), "max_ms": round(float(late.max()) * 1e3, 1) if len(late) else 0.0,
                               "wakes": int(len(late)), "at": listed(cs)}
+    lags = (getattr(drive, "servo_timing", None) or {}).get("lag_intervals")
+    if lags:
+        cs = [Stall(float(t0), float(t1), "nodes") for t0, t1 in lags]
+        stalls += cs
+        seen["nodes"] = {"lags": len(cs), "max_ms": round(max(s.ms for s in cs), 1), "at": listed(cs)}
     seen["threshold_ms"] = round(thr * 1e3, 1)
     drive.trips.poll()
     during, after = split_at_end(drive.trips.trips, getattr(drive, "t_end", None))

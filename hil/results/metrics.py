@@ -170,7 +170,8 @@ def _realtime_figures(run, st: dict) -> dict:
     drive = run.drive
     m = {"nodes": run.o.nodes, "tick_split_us": st["tick_split_us"]}  # read / supervise / write / publish
     m["missed"] = st["missed"]  # every missed period: late wake-up or long tick (amrd.runtime.tail)
-    m.update(getattr(drive, "servo_timing", None) or {})
+    # the nodes' lag spans go to the trips' witnesses (stall_witnesses.nodes), not in the figures
+    m.update({k: v for k, v in (getattr(drive, "servo_timing", None) or {}).items() if k != "lag_intervals"})
     pl = run.rig.daemon.loop.stats().get("phase_lock")
     if pl is not None:
         m["phase_lock"] = pl

@@ -8,6 +8,11 @@
                     time.time() then - the frame's stamp (the sender's wall time on the cross-process bus, the
                     kernel's receipt on SocketCAN); a nodes' process that falls behind its Syncs shows here
 
+  lag_intervals     [[t0, t1], ...] (time.monotonic(), merged, at most MAX_LAGS): the spans in which a Sync waited
+                    more than two periods before the nodes acted on it, t0 its send, t1 when they acted: the rig's
+                    own witness of its nodes falling behind (hil.results.attribution: a feedback fault of the
+                    daemon inside one is the rig's, `rig_behind`)
+
 The first two on the nodes' own `now` (time.monotonic() in real time), the time at which `handle` is given the frame.
 `TimedNodes` is `VirtualNodes` plus these rings; nothing changes in what the nodes do.
 """
@@ -21,6 +26,7 @@ from hil.world.nodes import VirtualNodes
 from hil.world.rings import resident_ring
 
 RING = 65536
+MAX_LAGS = 1000  # lag intervals kept (merged: a nodes' process behind for a while is one)
 
 
 class TimedNodes(VirtualNodes):
@@ -34,6 +40,8 @@ class TimedNodes(VirtualNodes):
         self._applied_rx = [None] * len(self.ids)  # receipt of the command being applied
         self._last_sync = None
         self._sync_id = self.proto.SYNC_ID
+        self.lag_s = 2.0 / float(self.build.rate_hz)  # a Sync this old when acted on: the nodes are behind
+        self.lags: list = []  # [t0, t1] (time.monotonic())
 
     def handle(self, msg, now: float) -> bool:
         i = self._cmd_index.get(msg.arbitration_id)
@@ -46,7 +54,10 @@ class TimedNodes(VirtualNodes):
                 self.sync_interval.add(now - self._last_sync)
             self._last_sync = now
             if msg.timestamp:
-                self.sync_age.add(max(0.0, wall - msg.timestamp))
+                age = max(0.0, wall - msg.timestamp)
+                self.sync_age.add(age)
+                if age > self.lag_s:
+                    self._lagged(age)
             for k in range(len(self.ids)):
                 if self._pending_rx[k] is not None:
                     self._applied_rx[k], self._pending_rx[k] = self._pending_rx[k], None
@@ -54,11 +65,21 @@ class TimedNodes(VirtualNodes):
                     self.command_age.add(now - self._applied_rx[k])
         return is_sync
 
+    def _lagged(self, age: float) -> None:
+        t1 = time.monotonic()
+        t0 = t1 - age
+        lags = self.lags
+        if lags and t0 <= lags[-1][1] + self.lag_s:
+            lags[-1][1] = t1
+        elif len(lags) < MAX_LAGS:
+            lags.append([t0, t1])
+
     def timing(self) -> dict:
         return {"sync_interval_us": self.sync_interval.stats(1e6), "command_age_us": self.command_age.stats(1e6),
-                "sync_age_us": self.sync_age.stats(1e6)}
+                "sync_age_us": self.sync_age.stats(1e6), "lag_intervals": [list(x) for x in self.lags]}
 
     def clear_timing(self) -> None:
         self.sync_interval.clear()
         self.command_age.clear()
         self.sync_age.clear()
+        self.lags.clear()

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from hil.results.attribution import (HOST_STALL, Canary, Stall, TripLog, attribute, by_cause, host_only, lookback_s,
-                             stalls_from_wakes, witness_threshold)
+from hil.results.attribution import (HOST_STALL, RIG_BEHIND, Canary, Stall, TripLog, attribute, by_cause, host_only,
+                                     lookback_s, stalls_from_wakes, witness_threshold)
 
 
 def trip(t, guard="loop_stall", reason="loop stalled 150 ms"):
@@ -33,6 +33,35 @@ def test_trip_without_a_stall_in_its_window_keeps_the_daemons_reason():
                     cyclictest_ran=True)
     assert out[0]["cause"] == "CAN fault: node3_feedback" and out[0]["witness"] == []
     assert by_cause(out) == {"CAN fault: node3_feedback": 1} and not host_only(out)
+
+
+@pytest.mark.parametrize("reason", ["CAN fault: can_bus_silent", "CAN fault: node3_feedback"])
+def test_a_feedback_fault_while_the_rigs_nodes_were_behind_is_the_rigs(reason):
+    """The daemon named its nodes answering old Syncs; the rig's nodes were acting on Syncs 300 ms old then."""
+    lag = [Stall(9.7, 10.0, "nodes")]
+    out = attribute([trip(10.0, guard=None, reason=reason)], lag, lookback=0.22, cyclictest_ran=True)
+    assert out[0]["cause"] == RIG_BEHIND and out[0]["daemon_cause"] == reason and out[0]["witness"] == ["nodes"]
+    # not when the nodes were on time in the trip's window, nor for another reason, nor over a host stall
+    assert attribute([trip(10.0, guard=None, reason=reason)], [Stall(5.0, 5.3, "nodes")], lookback=0.22,
+                     cyclictest_ran=True)[0]["cause"] == reason
+    assert attribute([trip(10.0, guard="joint_limit", reason="joint 3 at 1.6 rad")], lag, lookback=0.22,
+                     cyclictest_ran=True)[0]["cause"] == "joint_limit"
+    both = attribute([trip(10.0, guard=None, reason=reason)], lag + [Stall(9.8, 9.95, "cyclictest")], lookback=0.22,
+                     cyclictest_ran=True)[0]
+    assert both["cause"] == HOST_STALL and both["witness"] == ["cyclictest", "nodes"]
+
+
+def test_the_nodes_lag_spans_merge_and_clear():
+    from hil.world.servo_timing import TimedNodes
+
+    nodes = TimedNodes.__new__(TimedNodes)  # the lag record alone, without a bus
+    nodes.lag_s, nodes.lags = 0.02, []
+    nodes._lagged(0.05)
+    nodes._lagged(0.06)  # sent while the first span was open: the same span
+    assert len(nodes.lags) == 1 and nodes.lags[0][1] - nodes.lags[0][0] >= 0.05
+    nodes.lags[0] = [nodes.lags[0][0] - 10.0, nodes.lags[0][1] - 10.0]  # long ago
+    nodes._lagged(0.03)
+    assert len(nodes.lags) == 2
 
 
 def test_a_stall_only_the_canary_saw_is_the_process_own_when_cyclictest_ran():

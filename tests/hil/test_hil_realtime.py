@@ -34,15 +34,19 @@ def test_realtime_run_reports_timing():
 
 def assert_trips_are_the_hosts(m):
     """On this VM the host steals the CPU for up to ~160 ms, which may trip the daemon: a trip out of
-    RUNNING is allowed only when a witness saw the host stall in its window (the trip attribution); any other trip is
-    the daemon's own and fails."""
+    RUNNING is allowed only when a witness saw the host stall in its window (the trip attribution), or when the
+    rig's own nodes were behind (acting on Syncs more than two periods old) and the daemon named it as the
+    feedback fault it is (`rig_behind`); any other trip is the daemon's own and fails."""
     assert m["final_state"] in ("RUNNING", "STOPPED", "FAULT")
     assert sum(m["trips_by_cause"].values()) == len(m["trips"])
     if m["final_state"] != "RUNNING":
         assert m["trips"] and (m["stop_reason"] or m["fault_reason"])
-    own = [t for t in m["trips"] if t["cause"] != "host_stall"]
+    own = [t for t in m["trips"] if t["cause"] not in ("host_stall", "rig_behind")]
     assert not own, (own, m["stall_witnesses"])
     for t in m["trips"]:
+        if t["cause"] == "rig_behind":
+            assert "nodes" in t["witness"] and ("can_bus_silent" in t["reason"] or "_feedback" in t["reason"]), t
+            continue
         assert t["witness"] and t["stall_ms"] >= m["stall_witnesses"]["threshold_ms"]
         assert "_feedback" not in t["reason"], t  # a stalled host never makes a node missing
 
