@@ -190,9 +190,12 @@ def helper_placement(tid: int, section: dict, name: str) -> dict:
     process but cpu_affinity's, "any" untouched; nothing without cpu_affinity. Never raises."""
     want = str(section.get("helper_cpus") or "any")
     mine = sorted(set(section.get("cpu_affinity") or []))
-    r = _report("helper_cpus", want, wanted=want != "any" and bool(mine))
+    r = _report("helper_cpus", 0 if want == "any" else want, wanted=want != "any")
     r["thread"] = name
     if r["detail"]:
+        return r
+    if not mine:
+        r["detail"] = f"{name}: helper_cpus {want!r} needs realtime.cpu_affinity (the control thread's CPUs)"
         return r
     try:
         cpus = mine if want == "loop" else sorted(set(os.sched_getaffinity(tid)) - set(mine))

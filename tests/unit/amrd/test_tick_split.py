@@ -182,6 +182,7 @@ def test_the_helpers_cpus_by_helper_cpus(where):
     assert set(seen) == {want}, seen
     r = next(r for r in d.realtime_report if r["knob"] == "helper_cpus" and r["thread"] == "amrd-telemetry")
     assert r["applied"] == (where != "any"), r
+    assert bool(r["requested"]) == (where != "any"), r  # the default is not a request: no 'not applied' event
     if where != "any":
         assert str(sorted(want)) in r["detail"], r
 
