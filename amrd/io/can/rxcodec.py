@@ -74,13 +74,10 @@ def _fields(kind: str) -> tuple:
     raise ValueError(f"lean_decoder: no lean decoder for {kind!r}")
 
 
-def _source(lay, kind: str) -> tuple[str, struct.Struct] | None:
-    """The lean decoder's source and its Struct, or None (a layout it cannot read in whole units)."""
-    sig = {s.name: s for s in lay.sigs}
-    fields = _fields(kind)
-    checked = [s for s in lay.sigs if not range_always_holds(s)]
-    # bit spans to read: the named values, the fault flags as one span, every range-checked signal
-    spans = {}  # name -> (first bit, bits)
+def _spans(lay, fields, sig: dict, checked: list) -> dict:
+    """name -> (first bit, bits) of each span to read: the named values, the fault flags as one span
+    ("flags"), every range-checked signal."""
+    spans = {}
     for name in fields:
         if name is None:
             fl = [sig[n] for n in _FLAGS]
@@ -91,9 +88,13 @@ def _source(lay, kind: str) -> tuple[str, struct.Struct] | None:
             spans[name] = (s.shift, s.length)
     for s in checked:
         spans.setdefault(s.name, (s.shift, s.length))
-    # the byte-aligned unit (1, 2, 4 or 8 bytes) holding each span; units may not overlap
-    units = {}  # first byte -> size
-    where = {}  # span name -> first byte of its unit
+    return spans
+
+
+def _units(spans: dict):
+    """The byte-aligned unit (1, 2, 4 or 8 bytes) holding each span -> ({first byte: size}, {span: its unit's
+    first byte}), or None for a span no unit holds."""
+    units, where = {}, {}
     for name, (first, bits) in spans.items():
         b0, b1 = first // 8, (first + bits - 1) // 8
         size = b1 - b0 + 1
@@ -105,21 +106,42 @@ def _source(lay, kind: str) -> tuple[str, struct.Struct] | None:
             size = max(size, units[b0])
         units[b0] = size
         where[name] = b0
-    # a unit that is exactly one signed signal is read signed
-    signed_units = {where[n] for n, (first, bits) in spans.items()
-                    if n in sig and sig[n].signed and first == 8 * where[n] and bits == 8 * units[where[n]]}
+    return units, where
+
+
+def _unpacker(units: dict, signed_units: set, length: int):
+    """The Struct that reads every unit (signed where a unit is exactly one signed signal) and each unit's
+    variable name -> (Struct, {first byte: name}), or None when units overlap or pass the frame's end."""
     fmt, pos, names = "<", 0, {}
     for b0 in sorted(units):
         if b0 < pos:
             return None  # overlapping units
         size = units[b0]
-        if b0 + size > lay.length:
+        if b0 + size > length:
             return None
         code = _UNIT[size]
         fmt += ("x" * (b0 - pos)) + (code.lower() if b0 in signed_units else code)
         names[b0] = f"u{b0}"
         pos = b0 + size
-    st = struct.Struct(fmt)
+    return struct.Struct(fmt), names
+
+
+def _source(lay, kind: str) -> tuple[str, struct.Struct] | None:
+    """The lean decoder's source and its Struct, or None (a layout it cannot read in whole units)."""
+    sig = {s.name: s for s in lay.sigs}
+    fields = _fields(kind)
+    checked = [s for s in lay.sigs if not range_always_holds(s)]
+    spans = _spans(lay, fields, sig, checked)
+    got = _units(spans)
+    if got is None:
+        return None
+    units, where = got
+    signed_units = {where[n] for n, (first, bits) in spans.items()
+                    if n in sig and sig[n].signed and first == 8 * where[n] and bits == 8 * units[where[n]]}
+    got = _unpacker(units, signed_units, lay.length)
+    if got is None:
+        return None
+    st, names = got
 
     def raw(name: str) -> str:
         first, bits = spans[name]
@@ -150,22 +172,21 @@ def _source(lay, kind: str) -> tuple[str, struct.Struct] | None:
         held[s.name] = f"c{k}"
         lines.append(f"    c{k} = {value(s.name)}")
         lines.append(f"    if not ({lo} <= c{k} <= {hi}): return None")
-    flags_mask = 0
-    if None in fields:
-        lo = spans["flags"][0]
-        for n in _FLAGS:
-            flags_mask |= 1 << (sig[n].shift - lo)
-    outs = []
-    for name in fields:
-        if name is None:
-            b0 = where["flags"]
-            shift = spans["flags"][0] - 8 * b0
-            u = names[b0]
-            outs.append(f"(({u} >> {shift}) & {flags_mask})" if shift else f"({u} & {flags_mask})")
-        else:
-            outs.append(held.get(name) or value(name))
+    outs = [_flags_expr(sig, spans, where, names) if name is None else (held.get(name) or value(name)) for name in fields]
     lines.append(f"    return ({', '.join(outs)},)")
     return "\n".join(lines) + "\n", st
+
+
+def _flags_expr(sig: dict, spans: dict, where: dict, names: dict) -> str:
+    """The fault-flag word's expression: its unit shifted to the flags' first bit, masked to the flags."""
+    lo = spans["flags"][0]
+    mask = 0
+    for n in _FLAGS:
+        mask |= 1 << (sig[n].shift - lo)
+    b0 = where["flags"]
+    shift = lo - 8 * b0
+    u = names[b0]
+    return f"(({u} >> {shift}) & {mask})" if shift else f"({u} & {mask})"
 
 
 def _reference(proto, frame_id: int, kind: str):
