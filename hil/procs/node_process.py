@@ -55,28 +55,6 @@ def _open_bus(setup: dict, build):
     return multi(ends, build) if buses else ends[0]
 
 
-class _StateTap:
-    """The daemon's telemetry as the nodes' process takes it: the zenoh callback keeps the bytes only (the
-    Syncs must not wait), `take()` decodes the last document when the recorder asks for it."""
-
-    def __init__(self, loads):
-        self.loads = loads  # amrd.payloads.loads
-        self.latest = None  # the last document decoded
-        self.raw = None  # its bytes as they came
-
-    def on_state(self, sample) -> None:
-        self.raw = sample.payload.to_bytes()
-
-    def take(self):
-        b, self.raw = self.raw, None
-        if b is not None:
-            try:
-                self.latest = self.loads(b, "state")
-            except Exception:
-                pass  # a document that does not parse is skipped; the next one comes within a period
-        return self.latest
-
-
 def _world(setup: dict, build):
     """The scenario's plant with its obstacles frozen until the motion begins: (plant, the obstacles'
     velocities to give them at "begin")."""
@@ -162,7 +140,7 @@ def main() -> int:
     from amrd.io.zenoh.config import loopback
 
     from hil.procs.child import Requests, apply_priority, reply, rss_kb
-    from hil.run.recording import REALTIME_EVERY_S, Recorder
+    from hil.run.recording import REALTIME_EVERY_S, Recorder, StateTap
     from hil.procs.truth_shm import Truth
 
     setup = json.loads(sys.stdin.readline())
@@ -182,7 +160,7 @@ def main() -> int:
 
     import zenoh
 
-    state = _StateTap(payloads.loads)
+    state = StateTap(payloads.loads)
     session = zenoh.open(loopback(int(setup["zenoh_port"]), listen=False))
     sub = session.declare_subscriber(payloads.keys(build.zenoh.robot)["state"], state.on_state)
     requests = Requests()

@@ -95,15 +95,15 @@ def parse_bus(spec: str) -> tuple[str, str | None]:
 
 
 def prepared_build(sc: Scenario, opts: RunOptions) -> Build:
-    """The scenario's build with the HIL's configuration: controller, telemetry every tick where the recording
-    is made from it (lock-step, --nodes thread; with --nodes process the nodes' process records the plant and
-    the daemon keeps the build's zenoh.telemetry_hz, as on the robot), inline selection in lock-step
-    (determinism), CAN interface/channel from --bus, then opts.build_changes."""
+    """The scenario's build with the HIL's configuration: controller, telemetry every tick in lock-step (the
+    recording is made from it, tick by tick; in real time the daemon keeps the build's zenoh.telemetry_hz, as on
+    the robot: the recorder takes the latest document, and with --nodes thread the daemon's documents at every
+    tick shared the interpreter lock with the nodes thread), inline selection in lock-step (determinism), CAN
+    interface/channel from --bus, then opts.build_changes."""
     b = sc.build
     changes: dict = {"control": {"controller": opts.controller or sc.controller}}
-    if not (opts.nodes == "process" and opts.clock == "realtime"):
-        changes["zenoh"] = {"telemetry_hz": b.rate_hz}
     if opts.clock == "lockstep":
+        changes["zenoh"] = {"telemetry_hz": b.rate_hz}
         changes["realtime"] = {"selection_worker": "inline"}
     iface, chan = parse_bus(opts.bus)
     changes["can"] = {"interface": iface, "channel": chan or b.can.channel}

@@ -1,6 +1,9 @@
 """Real time: `daemon.run()` on the monotonic clock in its own thread (the daemon's own fixed-rate loop);
 the nodes thread blocks on the bus and advances the plant at every SYNC by the elapsed monotonic time (and
-records); a mocap thread publishes at its rate. The daemon's telemetry is received over zenoh.
+records); a mocap thread publishes at its rate. The daemon's telemetry is received over zenoh, at the build's
+zenoh.telemetry_hz as on the robot (hil.run.options.prepared_build), its bytes kept by the subscriber and decoded
+when the recorder takes them (hil.run.recording.StateTap): everything in this process shares one interpreter
+lock, and at every tick the daemon's document and its decoding took the nodes thread's time in a lift.
 `cyclictest` (if on PATH; verbose, one line per wake-up) runs alongside for the same duration, so that the
 daemon's wake-up lateness can be judged against the OS's own, and a canary thread samples its own
 wake-up lateness: both are the witnesses of the host's stalls that `hil.results.attribution` holds every trip
@@ -15,6 +18,7 @@ from amrd.bench.cyclictest import Cyclictest
 
 from hil.results.attribution import Canary, witness_threshold
 from hil.run.drive import Drive
+from hil.run.recording import StateTap
 
 READY_TIMEOUT_S = 10.0
 JOIN_TIMEOUT_S = 5.0
@@ -23,21 +27,15 @@ JOIN_TIMEOUT_S = 5.0
 class Realtime(Drive):
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
-        self._doc: dict | None = None  # the latest telemetry document
+        self.telemetry = StateTap(payloads.loads)  # the latest telemetry document, decoded when recorded
         self.servo_timing: dict = {}  # sync_interval_us, command_age_us, feedback_age_us (hil.world.servo_timing)
-
-    def _on_state(self, sample) -> None:
-        try:
-            self._doc = payloads.loads(sample.payload.to_bytes(), "state")
-        except Exception:
-            pass  # a document that does not parse is skipped; the next one comes within a period
 
     def run(self) -> None:
         rig = self.rig
         stop = threading.Event()
         errors: list = []
         sub = rig.session.declare_subscriber(payloads.keys(rig.build.zenoh.robot)["state"],
-                                             self._on_state)
+                                             self.telemetry.on_state)
 
         def guarded(fn):
             def main():
@@ -108,7 +106,7 @@ class Realtime(Drive):
         self.t_start = t0 if t0 is not None else rig.clock.now()
         with rig.lock:
             self._begin_motion()
-            self._doc = None
+            self.telemetry.clear()
         rig.daemon.loop.lateness.clear()  # the lateness figures cover the motion only
         rig.daemon.pose_to_can.clear()
         rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
@@ -125,7 +123,7 @@ class Realtime(Drive):
                     self.tau = now - self.t_start
                     rig.faults.update(self.tau, now)
                     with rig.lock:
-                        self.recorder.record(self.tau, self._doc)
+                        self.recorder.record(self.tau, self.telemetry.take())
                 # drain what is left (commands of the next tick arrive after the next SYNC anyway)
                 rig.nodes.pump(now, now_fn=rig.clock.now)
 

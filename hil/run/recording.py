@@ -6,7 +6,12 @@ footprint clearance of amrd.sim.metrics).
 `every_s`: a sample at most every that many seconds of motion time, on a grid (0: every period, as in lock-step).
 The real-time runs record at REALTIME_EVERY_S: the truth's sample (support margin, clearance) costs a nodes' process
 about 0.4 ms, which every Sync of a 1 kHz robot could not afford; the robot moves well under a millimetre in that
-time, and the daemon's telemetry it records beside the truth comes at telemetry_hz (20 Hz) anyway."""
+time, and the daemon's telemetry it records beside the truth comes at telemetry_hz (20 Hz) anyway.
+
+`StateTap`: the daemon's telemetry as a real-time recorder takes it (the nodes' process, the in-process nodes
+thread): the zenoh callback keeps the bytes only, the document is decoded when the recorder asks for it, at most
+once per document that came (the Syncs do not wait on a decode the recorder never uses, and the callback
+holds the interpreter lock for no decode in the nodes thread's process)."""
 from __future__ import annotations
 
 import math
@@ -20,6 +25,33 @@ REALTIME_EVERY_S = 0.005  # [s]: 200 Hz, every period of the builds up to 200 Hz
 SERIES = ("t", "state", "w", "w_d", "phi", "u", "lifted", "mode", "s", "V", "d_min", "obstacles", "w_true",
           "phi_true", "margin", "clearance", "lifted_true", "wire_u", "phi_dot_true", "v_head",
           "slip_lat", "slip_travel", "slip_vmax", "in_transition")
+
+
+class StateTap:
+    """The latest telemetry document: `on_state(sample)` (the zenoh subscriber's callback) keeps its bytes,
+    `take()` decodes the bytes that came since the last call (a document that does not parse is skipped: the
+    next one comes within a telemetry period) and returns the last document decoded (None: none yet);
+    `clear()` forgets both (the motion begins)."""
+
+    def __init__(self, loads):
+        self.loads = loads  # amrd.payloads.loads
+        self.latest = None  # the last document decoded
+        self.raw = None  # the bytes of the newest document, not decoded yet
+
+    def on_state(self, sample) -> None:
+        self.raw = sample.payload.to_bytes()
+
+    def take(self):
+        b, self.raw = self.raw, None
+        if b is not None:
+            try:
+                self.latest = self.loads(b, "state")
+            except Exception:
+                pass
+        return self.latest
+
+    def clear(self) -> None:
+        self.raw = self.latest = None
 
 
 class Recorder:

@@ -73,4 +73,4 @@ class Serve(Realtime):
             with rig.lock:
                 self.t_start = t0 if t0 is not None else rig.clock.now()
                 self._begin_motion()
-                self._doc = None
+                self.telemetry.clear()

@@ -13,10 +13,10 @@ def test_prepared_build_lockstep_selects_inline_and_realtime_keeps_the_worker():
     real = prepared_build(sc, RunOptions(clock="realtime", bus="socketcan:vcan0"))
     assert lock.realtime.selection_worker == "inline"  # lock-step determinism
     assert real.realtime.selection_worker == sc.build.realtime.selection_worker
-    for b in (lock, real):  # telemetry every tick on both clocks: the recording is made from it
-        assert b.zenoh.telemetry_hz == b.rate_hz
+    assert lock.zenoh.telemetry_hz == lock.rate_hz  # lock-step: every tick, the recording is made from it
     xproc = prepared_build(sc, RunOptions(clock="realtime", nodes="process"))  # recorded in the nodes' process
-    assert xproc.zenoh.telemetry_hz == sc.build.zenoh.telemetry_hz < xproc.rate_hz  # the robot's rate
+    for b in (real, xproc):  # real time: the robot's rate, whichever runs the nodes
+        assert b.zenoh.telemetry_hz == sc.build.zenoh.telemetry_hz < b.rate_hz
     assert lock.controller == "previous" and real.controller == sc.controller
     assert (lock.can.interface, real.can.interface) == ("virtual", "socketcan")
     assert real.can.channel == "vcan0"
