@@ -133,8 +133,9 @@ class Realtime(Drive):
         nxt = time.monotonic()
         while not stop.is_set():
             now = rig.clock.now()
-            with rig.lock:
-                rig.mocap.update(now)
+            with rig.lock:  # the plant's lock for the sample alone: the nodes thread's Sync does not wait
+                rig.mocap.sample_due(now)  # on the encoding and the send (nor on the interpreter lock they let go)
+            rig.mocap.publish_due(now)
             nxt += period
             dt = nxt - time.monotonic()
             if dt > 0:

@@ -113,6 +113,12 @@ class Mocap:
 
     def update(self, now: float) -> int:
         """Sample if due, publish what is due at `now`. Returns the last pose seq published."""
+        self.sample_due(now)
+        return self.publish_due(now)
+
+    def sample_due(self, now: float) -> None:
+        """The samples due at `now` (the part of `update` that reads the plant: a real-time caller holds the
+        plant's lock for this alone)."""
         if self._next is None:
             self._next = now
         period = 1.0 / self.p.rate_hz
@@ -121,6 +127,10 @@ class Mocap:
             self.sample(now)
             self._next += period
             k += 1
+
+    def publish_due(self, now: float) -> int:
+        """Publish the queued samples released by `now` (encoded and sent without the plant's lock). Returns
+        the last pose seq published."""
         while self._queue and self._queue[0][0] <= now + 1e-9:
             _, w, obs, stamp = self._queue.popleft()
             self.publish(w, obs, stamp)
