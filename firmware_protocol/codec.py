@@ -78,6 +78,12 @@ def frame_kind(arbitration_id: int) -> tuple[str, int | None] | None:
     return (lay.kind, lay.node) if lay else None
 
 
+
+def layout_of(arbitration_id: int) -> Layout | None:
+    """The compiled DBC layout of an id (firmware_protocol.layout.Layout: each signal's bits, scale, offset), or
+    None if the id is not part of the protocol: what a generated encoder or decoder reads."""
+    return _BY_ID.get(arbitration_id)
+
 def frame_id(kind: str, node: int | None = None) -> int:
     """CAN id of message ``kind`` (one of EStop, Sync, Command, Feedback, WheelFeedback, Reset,
     Heartbeat) for ``node``. Raises ProtocolError for an unknown kind / node."""

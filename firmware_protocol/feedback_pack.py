@@ -3,8 +3,8 @@
 :func:`feedback_packer` generates, for one node of one protocol, ``pack(yaw, yaw_rate, pitch, faults, counter,
 wa0, wa1, wr0, wr1) -> [(id, bytes), ...]``: protocol 1 the Feedback, then the WheelFeedback of a node with
 wheels; protocol 2 the one Feedback carrying the wheel state. Each frame is one little-endian integer of its
-signals' raw values, with the layout (start bit, length, scale, offset, signedness) read from the protocol's DBC
-(``proto.database()``) and inlined: no message dataclass, no dictionary of signal names, no keyword call.
+signals' raw values, with the layout (start bit, length, scale, offset) of the codecs' own compiled DBC
+(``proto.layout_of``, :mod:`.layout`) inlined: no message dataclass, no dictionary of signal names, no keyword call.
 The arithmetic is the codecs' (:mod:`.layout`): raw = round(q) when ``divmod(value - offset, scale)`` leaves no
 remainder, else round((value - offset) / scale), cut to the signal's width; a wheel angle wrapped and quantised by
 :func:`.layout.wrap_angle` first, whose quantum k is its raw value (`wrap_is_raw` checks it for every k once). So
@@ -44,24 +44,21 @@ def wrap_is_raw(lsb: float, length: int) -> bool:
     return True
 
 
-def _frame_code(msg, lines: list, tag: str) -> str:
-    """Append the lines computing the payload integer of DBC message `msg` to `lines` -> the expression of its
-    bytes."""
+def _frame_code(lay, lines: list, tag: str) -> str:
+    """Append the lines computing the payload integer of the frame with layout `lay` (firmware_protocol.layout.Layout,
+    the codecs' own) to `lines` -> the expression of its bytes."""
     terms = []
     faults = []  # (bit of Fault, start bit) of the fault flags
-    for j, s in enumerate(sorted(msg.signals, key=lambda s: s.start)):
-        if s.byte_order != "little_endian" or s.conversion.is_float:
-            raise RuntimeError(f"{msg.name}.{s.name}: unsupported signal layout")
-        mask = (1 << s.length) - 1
+    for j, s in enumerate(sorted(lay.sigs, key=lambda s: s.shift)):
+        mask = s.mask
         if s.name in _FAULT_BIT:
-            faults.append((_FAULT_BIT[s.name], s.start))
+            faults.append((_FAULT_BIT[s.name], s.shift))
             continue
         arg = _SIGNAL_ARG.get(s.name)
         if arg is None:
-            raise RuntimeError(f"{msg.name}.{s.name}: a signal the Feedback packer does not know")
+            raise RuntimeError(f"{lay.name}.{s.name}: a signal the Feedback packer does not know")
         v = f"{tag}{j}"
-        identity = type(s.conversion).__name__ == "IdentityConversion"
-        if identity:
+        if s.identity:
             lines.append(f"    {v} = _index({arg})")
         elif s.name.startswith("WheelAngle") and s.offset == 0.0 and s.length == 16 and wrap_is_raw(s.scale, 16):
             lines.append(f"    {v} = round(_fmod({arg}, {_TWO_PI!r}) / {s.scale!r}) % {1 << s.length}")
@@ -70,7 +67,7 @@ def _frame_code(msg, lines: list, tag: str) -> str:
             lines.append(f"    x = {src} - {s.offset!r}" if s.offset != 0.0 else f"    x = {src}")  # x - 0.0 is x
             lines.append(f"    q, r = divmod(x, {s.scale!r})")
             lines.append(f"    {v} = round(q) if r == 0 else round(x / {s.scale!r})")
-        terms.append(f"(({v} & {mask}) << {s.start})" if s.start else f"({v} & {mask})")
+        terms.append(f"(({v} & {mask}) << {s.shift})" if s.shift else f"({v} & {mask})")
     if faults:
         shifts = {start - bit for bit, start in faults}
         bits = sorted(bit for bit, _ in faults)
@@ -81,21 +78,20 @@ def _frame_code(msg, lines: list, tag: str) -> str:
         else:
             lines.append("    f = _index(faults)")
             terms += [f"(((f >> {bit}) & 1) << {start})" for bit, start in faults]
-    return f"({' | '.join(terms)}).to_bytes({msg.length}, 'little')"
+    return f"({' | '.join(terms)}).to_bytes({lay.length}, 'little')"
 
 
 def feedback_packer(proto, node_id: int, n_wheels: int):
     """The generated ``pack(yaw, yaw_rate, pitch, faults, counter, wa0, wa1, wr0, wr1)`` of node `node_id`
     (`n_wheels` 0..2) on `proto` (a codec module, :func:`firmware_protocol.protocol`) -> its frames after a SYNC."""
-    db = proto.database()
     fd = proto.PROTOCOL_VERSION == 2
-    msgs = [db.get_message_by_frame_id(proto.frame_id("Feedback", node_id))]
+    lays = [proto.layout_of(proto.frame_id("Feedback", node_id))]
     if not fd and n_wheels:
-        msgs.append(db.get_message_by_frame_id(proto.frame_id("WheelFeedback", node_id)))
+        lays.append(proto.layout_of(proto.frame_id("WheelFeedback", node_id)))
     lines = [f"def pack({', '.join(ARGS)}):"]
     frames = []
-    for i, m in enumerate(msgs):
-        frames.append(f"({m.frame_id}, {_frame_code(m, lines, f'r{i}_')})")
+    for i, lay in enumerate(lays):
+        frames.append(f"({lay.frame_id}, {_frame_code(lay, lines, f'r{i}_')})")
     lines.append(f"    return [{', '.join(frames)}]")
     env = {"_index": operator.index, "_wrap": wrap_angle, "_fmod": math.fmod}
     exec("\n".join(lines) + "\n", env)  # noqa: S102 - DBC-derived
