@@ -1,4 +1,8 @@
+import json
 import logging
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -84,6 +88,11 @@ def _runs_in_real_time(item) -> bool:
 def pytest_configure(config):
     config.addinivalue_line(
         "markers",
+        "starvation_excused: a real-time test whose robots drive on the wall clock: it must pass, unless the host "
+        "starved it while it ran (a canary process's 10 ms sleeps late by > 20 ms at p99 or > 250 ms once): "
+        "then its failure is reported as xfail with the canary's figures")
+    config.addinivalue_line(
+        "markers",
         "realtime_shared: a `realtime` test whose asserts hold beside another such test (states, replies, files, "
         "counts: no rate, latency, jitter or pitch-time figure); make test runs these on two workers beside the "
         "SocketCAN guest, and the other real-time tests alone")
@@ -97,3 +106,57 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(pytest.mark.realtime_shared)
                 if item.path.name in _SHARED_ONE_WORKER:
                     item.add_marker(pytest.mark.xdist_group(item.path.stem))
+
+
+# The starvation witness of `starvation_excused` tests: a process of its own (the test's own threads cannot delay
+# it through this process's interpreter lock) sleeping 10 ms at a time until its stdin closes, printing how late
+# its wake-ups were. A robot on a starved host (seen: a load average of 10-15 on two cores, the HIL's processes
+# at ~15 % of a core, the mocap's poses 0.2-0.9 s apart) stops or drives badly, which says nothing of the code.
+STARVED_P99_MS = 20.0
+STARVED_MAX_MS = 250.0
+STARVED_ENV = "AMRD_TEST_STARVED_MS"  # "P99,MAX": other thresholds (tests/unit/test_starvation_excused.py)
+_CANARY = r"""
+import json, select, sys, time
+period, t_end, late = float(sys.argv[1]), time.monotonic() + float(sys.argv[2]), []
+while time.monotonic() < t_end:
+    t0 = time.monotonic()
+    if select.select([sys.stdin], [], [], period)[0]:
+        break
+    late.append(time.monotonic() - t0 - period)
+late.sort()
+n = len(late)
+print(json.dumps({"wakes": n, "p99_ms": 1e3 * late[int(0.99 * (n - 1))] if n else 0.0,
+                  "max_ms": 1e3 * late[-1] if n else 0.0}))
+"""
+_STARVED = pytest.StashKey()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    if item.get_closest_marker("starvation_excused") is None:
+        yield
+        return
+    canary = subprocess.Popen([sys.executable, "-c", _CANARY, "0.01", "900"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        yield
+    finally:
+        try:
+            out, _ = canary.communicate(timeout=30)  # closes its stdin: the canary ends and reports
+            item.stash[_STARVED] = json.loads(out)
+        except (subprocess.TimeoutExpired, ValueError):
+            canary.kill()
+            canary.wait()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    seen = item.stash.get(_STARVED, None)
+    p99_ms, max_ms = (STARVED_P99_MS, STARVED_MAX_MS) if STARVED_ENV not in os.environ else map(
+        float, os.environ[STARVED_ENV].split(","))
+    if rep.when == "call" and rep.failed and seen is not None and (seen["p99_ms"] > p99_ms or seen["max_ms"] > max_ms):
+        rep.outcome = "skipped"
+        rep.wasxfail = (f"host starved while it ran: a 10 ms sleeper woke late by {seen['p99_ms']:.0f} ms at p99, "
+                        f"{seen['max_ms']:.0f} ms at most ({seen['wakes']} wake-ups)")

@@ -126,7 +126,7 @@ def session(tmp_path):
     s.terminate()
 
 
-@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
+@pytest.mark.starvation_excused
 def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     up = session.wait_up()
     assert session.endpoint in up and "daemon IDLE" in up
@@ -168,7 +168,7 @@ def test_served_robot_is_driven_by_amrctl(session, tmp_path):
     assert "session ended after" in out and "final_state=IDLE" in out and "collisions=0" in out, out.splitlines()[-2:]
 
 
-@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
+@pytest.mark.starvation_excused
 def test_served_robot_in_foxglove(session):
     pytest.importorskip("foxglove")
     from websockets.sync.client import connect
@@ -181,7 +181,7 @@ def test_served_robot_in_foxglove(session):
     assert session.ctl("start").returncode == 0
     ws_port = free_port()
     fox = subprocess.Popen(AMRCTL + ["--no-multicast-scouting", "-e", session.endpoint, "foxglove", "--port",
-                                     str(ws_port), "--duration", "10"],
+                                     str(ws_port), "--duration", "60"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_listening(ws_port, 30.0), "amrctl foxglove did not listen"
@@ -199,6 +199,7 @@ def test_served_robot_in_foxglove(session):
                 if isinstance(m, bytes) and m[0] == 0x01:
                     sig = json.loads(m[13:])
         assert sig is not None and sig["state"] == "RUNNING", (sig and sig["state"], session.why())
+        os.kill(fox.pid, signal.SIGTERM)  # the operator's stop (systemd's, Ctrl-C's alike): a clean close, exit 0
         out, err = fox.communicate(timeout=60)
         assert fox.returncode == 0, err
         assert f"amrd at {session.endpoint}" in out
