@@ -23,7 +23,7 @@ from .messages import (
 from .codec import (
     COMMAND_BASE, DEFAULT_BITRATE, DEFAULT_CONTROL_RATE_HZ, ESTOP_ID, ESTOP_REPEAT_S,
     FEEDBACK_BASE, HEARTBEAT_BASE, HEARTBEAT_PERIOD_S, MAX_NODES, NODE_ID_MASK, PROTOCOL_VERSION,
-    RESET_BASE, SYNC_ID, WHEEL_FEEDBACK_BASE, database, dbc_path, decode, decode_dbc, decode_raw,
+    RESET_BASE, SYNC_ID, WHEEL_FEEDBACK_BASE, database, dbc_path, records, decode, decode_dbc, decode_raw,
     encode, encode_dbc, fast_decoder, fast_encoder, frame_id, frame_kind, from_can_message, message_name, signal_range,
     signal_scale, to_can_message, wrap_wheel_angle,
 )
@@ -51,7 +51,7 @@ __all__ = [
     "CommandHigh", "FeedbackFD", "MessageFD", "Setpoint", "SyncCommand", "PROTOCOLS", "codec_fd", "protocol",
     "COMMAND_BASE", "DEFAULT_BITRATE", "DEFAULT_CONTROL_RATE_HZ", "ESTOP_ID", "ESTOP_REPEAT_S",
     "FEEDBACK_BASE", "HEARTBEAT_BASE", "HEARTBEAT_PERIOD_S", "MAX_NODES", "NODE_ID_MASK",
-    "PROTOCOL_VERSION", "RESET_BASE", "SYNC_ID", "WHEEL_FEEDBACK_BASE", "database", "dbc_path",
+    "PROTOCOL_VERSION", "RESET_BASE", "SYNC_ID", "WHEEL_FEEDBACK_BASE", "database", "dbc_path", "records",
     "decode", "decode_dbc", "decode_raw", "encode", "encode_dbc", "fast_decoder", "fast_encoder", "frame_id", "frame_kind",
     "from_can_message", "message_name", "signal_range", "signal_scale", "to_can_message",
     "wrap_wheel_angle",

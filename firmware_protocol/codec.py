@@ -1,7 +1,8 @@
 """Codec: message dataclasses <-> (arbitration id, payload bytes).
 
-The DBC file ``amr.dbc`` is the source of truth. At import the DBC is loaded once with
-cantools and compiled by :mod:`.layout` into one flat table per message: the *fast path* used by
+The DBC file ``amr.dbc`` is the source of truth. At import its records (:mod:`.dbc_records`: the
+packaged table made from this very DBC by cantools, or the DBC parsed when it differs) are compiled by
+:mod:`.layout` into one flat table per message: the *fast path* used by
 :func:`encode` / :func:`decode` packs those into one little-endian integer with no cantools call
 per frame. It reproduces cantools' arithmetic exactly (the scaled -> raw rounding and the range
 tolerance); the tests prove it byte-identical to ``cantools`` + ``amr.dbc`` (:func:`encode_dbc` /
@@ -15,9 +16,8 @@ from functools import lru_cache
 from importlib import resources
 
 import can
-import cantools
-
-from .layout import (Layout, check_frame, compile_dbc, dbc_decode, dbc_encode, decoded_faults, fault_signals,
+from . import dbc_records
+from .layout import (Layout, check_frame, compile_records, dbc_decode, dbc_encode, decoded_faults, fault_signals,
                      gen_codec, layout_for, pack, pair, shared_message, shared_signals, wheel_angle, wrap_angle)
 from .messages import (
     Command, Feedback, Message, PitchState, ProtocolError, Sync, WheelFeedback,
@@ -35,17 +35,26 @@ def dbc_path():
 
 
 @lru_cache(maxsize=1)
+def records() -> dbc_records.DbcRecords:
+    """The DBC's records (attributes, messages): what the layouts are compiled from (no DBC parse at import when
+    the packaged table was made from this DBC)."""
+    return dbc_records.records(DBC_NAME, dbc_path().read_text(encoding="ascii"))
+
+
+@lru_cache(maxsize=1)
 def database() -> cantools.database.can.Database:
     """The cantools database of ``amr.dbc`` (loaded once, strict)."""
+    import cantools
+
     return cantools.database.load_string(dbc_path().read_text(encoding="ascii"),
                                          database_format="dbc", strict=True)
 
 
-_BY_ID, _BY_KIND = compile_dbc(database(), DBC_NAME, _NAME_RE)
+_BY_ID, _BY_KIND = compile_records(records(), DBC_NAME, _NAME_RE)
 
 
 def _dbc_attr(name: str):
-    return database().dbc.attributes[name].value
+    return records().attributes[name]
 
 
 PROTOCOL_VERSION: int = int(_dbc_attr("ProtocolVersion"))
@@ -61,9 +70,9 @@ WHEEL_FEEDBACK_BASE: int = _BY_KIND[("WheelFeedback", 1)].frame_id & ~NODE_ID_MA
 RESET_BASE: int = _BY_KIND[("Reset", 0)].frame_id & ~NODE_ID_MASK
 HEARTBEAT_BASE: int = _BY_KIND[("Heartbeat", 1)].frame_id & ~NODE_ID_MASK
 #: Heartbeat period (s), from the DBC cycle time of Heartbeat_1.
-HEARTBEAT_PERIOD_S: float = database().get_message_by_name("Heartbeat_1").cycle_time / 1000.0
+HEARTBEAT_PERIOD_S: float = records().message("Heartbeat_1").cycle_time / 1000.0
 #: EStop repeat period (s) while asserted.
-ESTOP_REPEAT_S: float = database().get_message_by_name("EStop").cycle_time / 1000.0
+ESTOP_REPEAT_S: float = records().message("EStop").cycle_time / 1000.0
 
 
 def message_name(arbitration_id: int) -> str | None:

@@ -25,9 +25,8 @@ from functools import lru_cache
 from importlib import resources
 
 import can
-import cantools
-
-from .layout import (Layout, Sig, check_frame, compile_dbc, dbc_decode, dbc_encode, decoded_faults, fault_signals,
+from . import dbc_records
+from .layout import (Layout, Sig, check_frame, compile_records, dbc_decode, dbc_encode, decoded_faults, fault_signals,
                      gen_codec, layout_for, pack, pair, shared_message, shared_signals, wheel_angle, wrap_angle)
 from .messages import (
     CommandHigh, FeedbackFD, MessageFD, PitchState, ProtocolError, Setpoint, SyncCommand,
@@ -49,17 +48,26 @@ def dbc_path():
 
 
 @lru_cache(maxsize=1)
+def records() -> dbc_records.DbcRecords:
+    """The DBC's records (attributes, messages): what the layouts are compiled from (no DBC parse at import when
+    the packaged table was made from this DBC)."""
+    return dbc_records.records(DBC_NAME, dbc_path().read_text(encoding="ascii"))
+
+
+@lru_cache(maxsize=1)
 def database() -> cantools.database.can.Database:
     """The cantools database of ``amr_fd.dbc`` (loaded once, strict)."""
+    import cantools
+
     return cantools.database.load_string(dbc_path().read_text(encoding="ascii"),
                                          database_format="dbc", strict=True)
 
 
-_BY_ID, _BY_KIND = compile_dbc(database(), DBC_NAME, _NAME_RE, fd=True)
+_BY_ID, _BY_KIND = compile_records(records(), DBC_NAME, _NAME_RE, fd=True)
 
 
 def _dbc_attr(name: str):
-    return database().dbc.attributes[name].value
+    return records().attributes[name]
 
 
 PROTOCOL_VERSION: int = int(_dbc_attr("ProtocolVersion"))
@@ -75,8 +83,8 @@ COMMAND_HIGH_ID: int = _BY_KIND[("CommandHigh", 0)].frame_id
 FEEDBACK_BASE: int = _BY_KIND[("Feedback", 1)].frame_id & ~NODE_ID_MASK
 RESET_BASE: int = _BY_KIND[("Reset", 0)].frame_id & ~NODE_ID_MASK
 HEARTBEAT_BASE: int = _BY_KIND[("Heartbeat", 1)].frame_id & ~NODE_ID_MASK
-HEARTBEAT_PERIOD_S: float = database().get_message_by_name("Heartbeat_1").cycle_time / 1000.0
-ESTOP_REPEAT_S: float = database().get_message_by_name("EStop").cycle_time / 1000.0
+HEARTBEAT_PERIOD_S: float = records().message("Heartbeat_1").cycle_time / 1000.0
+ESTOP_REPEAT_S: float = records().message("EStop").cycle_time / 1000.0
 
 
 def _slots() -> dict[int, tuple[int, dict[str, str]]]:

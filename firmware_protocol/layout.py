@@ -1,8 +1,8 @@
 """The layout engine both protocol codecs are built on: a DBC compiled into flat message layouts and
 straight-line encoders / decoders.
 
-At import a codec loads its DBC once with cantools and :func:`compile_dbc` turns every message into a
-:class:`Layout`: a flat table of (shift, length, signedness, scale, offset, minimum, maximum) per signal.
+At import a codec takes its DBC's records (:mod:`.dbc_records`: a table made from the DBC by cantools)
+and :func:`compile_records` turns every message into a :class:`Layout`: a flat table of (shift, length, signedness, scale, offset, minimum, maximum) per signal.
 :func:`gen_codec` generates, once per layout, ``enc(**physical_by_signal_name) -> bytes`` and
 ``dec(data, check) -> [physical values in start-bit order]`` with the constants inlined: one little-endian
 integer per frame, no cantools call; a signal whose every raw value is in range (a fault flag, a full-width
@@ -22,8 +22,7 @@ import operator
 import re
 from dataclasses import dataclass
 
-import cantools
-
+from .dbc_records import DbcRecords, from_database
 from .messages import ALL_FAULTS, FAULT_SIGNALS, EStop, Fault, Heartbeat, NodeState, ProtocolError, Reset, ResetAction
 
 #: (Feedback signal name, bit of messages.Fault) of every fault flag
@@ -60,25 +59,29 @@ class Layout:
 
 def compile_dbc(db: cantools.database.can.Database, dbc_name: str, name_re: re.Pattern, fd: bool = False
                 ) -> tuple[dict[int, Layout], dict[tuple[str, int], Layout]]:
-    """Flat layouts of every message of ``db``, by id and by (kind, node).
+    """:func:`compile_records` of a cantools database."""
+    return compile_records(from_database(db), dbc_name, name_re, fd)
+
+
+def compile_records(recs: DbcRecords, dbc_name: str, name_re: re.Pattern, fd: bool = False
+                    ) -> tuple[dict[int, Layout], dict[tuple[str, int], Layout]]:
+    """Flat layouts of every message of a DBC's records (dbc_records), by id and by (kind, node).
     Every message must be named ``name_re``, use standard ids, be an FD frame exactly when ``fd``
     (one protocol version per DBC) and have only little-endian integer signals."""
     by_id: dict[int, Layout] = {}
     by_kind: dict[tuple[str, int], Layout] = {}
-    for m in db.messages:
+    for m in recs.messages:
         match = name_re.match(m.name)
-        if not match or m.is_extended_frame or m.is_fd != fd or m.is_multiplexed():
+        if not match or m.is_extended or m.is_fd != fd or m.multiplexed:
             raise RuntimeError(f"{dbc_name}: unexpected message {m.name!r} (0x{m.frame_id:03X})")
         kind, suffix = match.group(1), match.group(2)
         node = 0 if suffix == "All" else (int(suffix) if suffix else None)
         sigs = []
         for s in sorted(m.signals, key=lambda s: s.start):
-            if s.byte_order != "little_endian" or s.conversion.is_float or s.minimum is None \
-                    or s.maximum is None:
+            if s.byte_order != "little_endian" or s.is_float or s.minimum is None or s.maximum is None:
                 raise RuntimeError(f"{dbc_name}: {m.name}.{s.name}: unsupported signal layout")
-            identity = type(s.conversion).__name__ == "IdentityConversion"
             sigs.append(Sig(s.name, s.start, s.length, s.is_signed, s.scale, s.offset,
-                             s.minimum, s.maximum, identity, (1 << s.length) - 1,
+                             s.minimum, s.maximum, s.identity, (1 << s.length) - 1,
                              abs(s.scale) * 1e-6))
         lay = Layout(m.frame_id, m.name, kind, node, m.length, tuple(sigs),
                       {s.name: i for i, s in enumerate(sigs)})
@@ -249,6 +252,8 @@ def shared_message(lay: Layout, v: list):
 
 def dbc_encode(db: cantools.database.can.Database, lay: Layout, named: dict) -> bytes:
     """The reference encoder: ``named`` (signal -> physical value) through cantools and the DBC ``db``."""
+    import cantools
+
     try:
         return bytes(db.get_message_by_frame_id(lay.frame_id).encode(named, scaling=True, strict=True))
     except (cantools.database.EncodeError, ValueError, OverflowError, TypeError) as e:

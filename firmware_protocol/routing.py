@@ -43,7 +43,7 @@ class Router:
         self.groups = tuple(frozenset(int(k) for k in g) for g in groups)
         self.every = tuple(range(len(self.groups)))
         self._table: dict[int, tuple[int, ...]] = {}
-        for m in proto.database().messages:
+        for m in proto.records().messages:
             kind, node = proto.frame_kind(m.frame_id)
             self._table[m.frame_id] = buses_for(kind, node, self.groups)
 

@@ -11,8 +11,8 @@ struct.Struct for the frame), with the same arithmetic as the protocol's decoder
 same floats), and range-checks every signal of the frame whose range the
 protocol checks (firmware_protocol.layout.range_always_holds: the same signals, the same bounds); a value
 out of range returns None, and the caller hands the frame to the general path, which reports it as
-before. The signal layout comes from the protocol's DBC (`proto.database()`, compiled by
-firmware_protocol.layout.compile_dbc); a frame whose signals cannot be read this way (a unit of 3, 5, 6 or 7
+before. The signal layout comes from the protocol's DBC (`proto.records()`, compiled by
+firmware_protocol.layout.compile_records); a frame whose signals cannot be read this way (a unit of 3, 5, 6 or 7
 bytes, overlapping units) or whose lean decoder disagrees with the protocol's on a set of probe payloads
 gets the protocol's decoder wrapped to the same interface: slower, never different.
 
@@ -32,7 +32,7 @@ import re
 import struct
 
 import firmware_protocol as fp
-from firmware_protocol.layout import FAULT_BITS, compile_dbc, range_always_holds
+from firmware_protocol.layout import FAULT_BITS, compile_records, range_always_holds
 
 __all__ = ["JOINT", "WHEELS", "HEARTBEAT", "COUNTER", "fault_bits", "lean_decoder"]
 
@@ -50,7 +50,7 @@ _PROBES = 64  # random payloads a lean decoder must decode as the protocol's dec
 @functools.lru_cache(maxsize=None)
 def _layouts(proto) -> dict:
     """frame id -> firmware_protocol.layout.Layout of the protocol's DBC."""
-    by_id, _ = compile_dbc(proto.database(), proto.DBC_NAME, _NAME, bool(getattr(proto, "FD", False)))
+    by_id, _ = compile_records(proto.records(), proto.DBC_NAME, _NAME, bool(getattr(proto, "FD", False)))
     return by_id
 
 
