@@ -1,4 +1,7 @@
+import functools
+import inspect
 import logging
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,16 +69,31 @@ _SHARED_MODULES = frozenset({
 _SHARED_ONE_WORKER = frozenset({"test_amrctl.py", "test_plot_mcap.py", "test_zenoh_acl_matrix.py"})
 
 
+@functools.lru_cache(maxsize=None)
+def _file_names_real_time(path: str) -> bool:
+    """Whether the source file `path` holds any of the real-time words anywhere (a test function's source is a
+    block of its file's lines: without the words in the file, no test of it has them); True if unreadable."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return True
+    return any(w in text for w in _REALTIME_WORDS)
+
+
 def _runs_in_real_time(item) -> bool:
     if item.get_closest_marker("no_deadline") is not None:
         return False
     if "system" in item.path.parts:
         return True
     fn = getattr(item, "function", None)
+    if fn is None:
+        return False
+    fn = inspect.unwrap(fn)  # a hypothesis test: the function it wraps
+    code = getattr(fn, "__code__", None)
+    if code is not None and not _file_names_real_time(code.co_filename):
+        return False  # the function's file names no real-time run: its source is not read
     try:
-        import inspect
-
-        src = inspect.getsource(fn) if fn is not None else ""
+        src = inspect.getsource(fn)
     except (OSError, TypeError):
         src = ""
     return any(w in src for w in _REALTIME_WORDS)
