@@ -157,26 +157,35 @@ def test_replay_of_the_same_seq_with_the_clock_off_is_refused(ls):
     assert ls.d.state == "STOPPED" and ls.d.counters["pose_seq_repeat"] > 0 and ls.d.pose_seq == seq
 
 
+def clock_run(step_s: float | None):
+    """A lock-step run of RUN_S, the daemon's wall clock stepped by `step_s` half-way (None: never) -> (per tick:
+    state, pose seq, pose age, telemetry t / t_ctrl / ticks / clock offset; the counters; the max pose-to-CAN)."""
+    h = LockStep(make_build(), daemon_wall=SteppingWall)
+    try:
+        start(h)
+        rows = []
+        for k in range(steps(h, RUN_S)):
+            if step_s is not None and k == steps(h, RUN_S) // 2:
+                h.daemon_wall.step = step_s
+            h.step()
+            t = h.d.last_telemetry
+            rows.append((h.d.state, h.d.pose_seq, round(h.d.status()["pose_age_s"], 9), t["t"], t["t_ctrl"],
+                         t["timing"]["ticks"], t["pose_clock"]["offset_s"]))
+        return rows, dict(h.d.counters), h.d.stats["pose_to_can_us"]["max"]
+    finally:
+        h.close()
+
+
+@pytest.fixture(scope="module")
+def unstepped_run():
+    """The run without a step: the reference of both steps (a lock-step run is the same every time)."""
+    return clock_run(None)
+
+
 @pytest.mark.parametrize("step_s", [3600.0, -3600.0])
-def test_wall_clock_step_of_an_hour_while_running_changes_nothing(step_s):
+def test_wall_clock_step_of_an_hour_while_running_changes_nothing(unstepped_run, step_s):
     """Two identical runs, one with the daemon's wall clock stepped by an hour mid-run: the same states,
     pose ages, accepted poses, loop timing and telemetry clock fields, tick by tick."""
-    runs = []
-    for stepped in (False, True):
-        h = LockStep(make_build(), daemon_wall=SteppingWall)
-        try:
-            start(h)
-            rows = []
-            for k in range(steps(h, RUN_S)):
-                if stepped and k == steps(h, RUN_S) // 2:
-                    h.daemon_wall.step = step_s
-                h.step()
-                t = h.d.last_telemetry
-                rows.append((h.d.state, h.d.pose_seq, round(h.d.status()["pose_age_s"], 9), t["t"], t["t_ctrl"],
-                             t["timing"]["ticks"], t["pose_clock"]["offset_s"]))
-            runs.append((rows, dict(h.d.counters), h.d.stats["pose_to_can_us"]["max"]))
-        finally:
-            h.close()
-    (a, ca, pa), (b, cb, pb) = runs
+    (a, ca, pa), (b, cb, pb) = unstepped_run, clock_run(step_s)
     assert a == b and all(r[0] == "RUNNING" for r in b)
     assert ca == cb and pa == pytest.approx(pb)
