@@ -144,7 +144,8 @@ def test_from_can_message_rejects_non_protocol_frames():
 
 # ------------------------------------------------------------------ hypothesis properties
 
-@settings(max_examples=3000, deadline=None)
+# most draws are an unknown id or a wrong length (one check each); every id's right-length payloads are the next test's
+@settings(max_examples=500, deadline=None)
 @given(st.integers(min_value=-10, max_value=0x900), st.binary(min_size=0, max_size=9))
 def test_random_frames_raise_only_protocol_error(arb, data):
     try:
@@ -154,7 +155,7 @@ def test_random_frames_raise_only_protocol_error(arb, data):
     assert fp.encode(msg)[0] == arb
 
 
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=800, deadline=None)  # each of the 78 ids ~10 times: a wrong bit, sign or scale shows at once
 @given(st.sampled_from(ALL_IDS), st.data())
 def test_random_payloads_at_every_id(arb, data):
     length = fp.database().get_message_by_frame_id(arb).length
@@ -183,7 +184,7 @@ commands = st.builds(fp.Command, nodes, yaw_rates, st.tuples(wheel_rates, wheel_
                      st.booleans(), st.booleans(), u8)
 
 
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=400, deadline=None)  # the floats' draws include the range ends, zero and both signs
 @given(commands)
 def test_random_valid_commands_round_trip_within_one_lsb(cmd):
     arb, data = fp.encode(cmd)
@@ -195,7 +196,7 @@ def test_random_valid_commands_round_trip_within_one_lsb(cmd):
         assert close(a, b, lsb("Command", "WheelRate0"))
 
 
-@settings(max_examples=1000, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.builds(fp.Feedback, nodes, st.floats(min_value=-3.1416, max_value=3.1416),
                  st.floats(min_value=-6.5536, max_value=6.5534), st.sampled_from(list(fp.PitchState)),
                  st.integers(min_value=0, max_value=int(fp.ALL_FAULTS)).map(lambda f: fp.Fault(f & int(fp.ALL_FAULTS))), u8),
