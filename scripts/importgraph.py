@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import sys
+from collections import deque
 from pathlib import Path
 
 PKGS = ("amrd", "firmware_protocol", "hil")
@@ -58,11 +59,14 @@ def analyse(root: Path):
     for mod, path in mods.items():
         tree = ast.parse(path.read_text(), str(path))
         is_pkg = path.name == "__init__.py"
-        parents = {}
-        for n in ast.walk(tree):
+        parents, nodes, todo = {}, [], deque([tree])
+        while todo:  # every node in ast.walk's order, each one's parent noted on the way
+            n = todo.popleft()
             for c in ast.iter_child_nodes(n):
                 parents[c] = n
-        for n in ast.walk(tree):
+                todo.append(c)
+            nodes.append(n)
+        for n in nodes:
             if isinstance(n, ast.ClassDef):
                 classes.append((n.end_lineno - n.lineno + 1, f"{mod}.{n.name}"))
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
