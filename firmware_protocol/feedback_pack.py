@@ -5,11 +5,11 @@ wa0, wa1, wr0, wr1) -> [(id, bytes), ...]``: protocol 1 the Feedback, then the W
 wheels; protocol 2 the one Feedback carrying the wheel state. Each frame is one little-endian integer of its
 signals' raw values, with the layout (start bit, length, scale, offset) of the codecs' own compiled DBC
 (``proto.layout_of``, :mod:`.layout`) inlined: no message dataclass, no dictionary of signal names, no keyword call.
-The arithmetic is the codecs' (:mod:`.layout`): raw = round(q) when ``divmod(value - offset, scale)`` leaves no
-remainder, else round((value - offset) / scale), cut to the signal's width; a wheel angle wrapped and quantised by
-:func:`.layout.wrap_angle` first, whose quantum k is its raw value (`wrap_is_raw` checks it for every k once). So
-the bytes are those of ``encode(Feedback(...))`` (tests: the packer against
-the codecs over random values, both protocols).
+The expressions are :mod:`.packing`'s (the daemon's tick frames are built from the same): raw =
+round((value - offset) / scale), the codecs' integer for every value, cut to the signal's width; a wheel angle
+wrapped and quantised by :func:`.layout.wrap_angle` first, whose quantum k is its raw value (`wrap_is_raw` checks it
+for every k once). So the bytes are those of ``encode(Feedback(...))`` (tests: the packer against the codecs over
+random values, both protocols).
 
 What it leaves to its caller (:meth:`.node.NodeStateMachine.feedback_frames`): the values are already valid, as
 the node makes its readings before it sends them: yaw and the rates inside their DBC ranges, finite wheel angles,
@@ -22,6 +22,7 @@ import operator
 from functools import lru_cache
 
 from .layout import FAULT_BITS, wrap_angle
+from .packing import frame_bytes, placed, raw_value
 
 _TWO_PI = 2.0 * math.pi
 
@@ -44,30 +45,25 @@ def wrap_is_raw(lsb: float, length: int) -> bool:
     return True
 
 
-def _frame_code(lay, lines: list, tag: str) -> str:
+def _frame_code(lay, lines: list) -> str:
     """Append the lines computing the payload integer of the frame with layout `lay` (firmware_protocol.layout.Layout,
     the codecs' own) to `lines` -> the expression of its bytes."""
     terms = []
     faults = []  # (bit of Fault, start bit) of the fault flags
-    for j, s in enumerate(sorted(lay.sigs, key=lambda s: s.shift)):
-        mask = s.mask
+    for s in sorted(lay.sigs, key=lambda s: s.shift):
         if s.name in _FAULT_BIT:
             faults.append((_FAULT_BIT[s.name], s.shift))
             continue
         arg = _SIGNAL_ARG.get(s.name)
         if arg is None:
             raise RuntimeError(f"{lay.name}.{s.name}: a signal the Feedback packer does not know")
-        v = f"{tag}{j}"
         if s.identity:
-            lines.append(f"    {v} = _index({arg})")
+            raw = raw_value(s, f"_index({arg})")
         elif s.name.startswith("WheelAngle") and s.offset == 0.0 and s.length == 16 and wrap_is_raw(s.scale, 16):
-            lines.append(f"    {v} = round(_fmod({arg}, {_TWO_PI!r}) / {s.scale!r}) % {1 << s.length}")
+            raw = f"(round(_fmod({arg}, {_TWO_PI!r}) / {s.scale!r}) % {1 << s.length})"  # wrap_angle's k
         else:
-            src = f"_wrap({arg}, {s.scale!r})" if s.name.startswith("WheelAngle") else arg
-            lines.append(f"    x = {src} - {s.offset!r}" if s.offset != 0.0 else f"    x = {src}")  # x - 0.0 is x
-            lines.append(f"    q, r = divmod(x, {s.scale!r})")
-            lines.append(f"    {v} = round(q) if r == 0 else round(x / {s.scale!r})")
-        terms.append(f"(({v} & {mask}) << {s.shift})" if s.shift else f"({v} & {mask})")
+            raw = raw_value(s, f"_wrap({arg}, {s.scale!r})" if s.name.startswith("WheelAngle") else arg)
+        terms.append(placed(s, raw))
     if faults:
         shifts = {start - bit for bit, start in faults}
         bits = sorted(bit for bit, _ in faults)
@@ -78,7 +74,7 @@ def _frame_code(lay, lines: list, tag: str) -> str:
         else:
             lines.append("    f = _index(faults)")
             terms += [f"(((f >> {bit}) & 1) << {start})" for bit, start in faults]
-    return f"({' | '.join(terms)}).to_bytes({lay.length}, 'little')"
+    return frame_bytes(terms, lay.length)
 
 
 def feedback_packer(proto, node_id: int, n_wheels: int):
@@ -91,7 +87,7 @@ def feedback_packer(proto, node_id: int, n_wheels: int):
     lines = [f"def pack({', '.join(ARGS)}):"]
     frames = []
     for i, lay in enumerate(lays):
-        frames.append(f"({lay.frame_id}, {_frame_code(lay, lines, f'r{i}_')})")
+        frames.append(f"({lay.frame_id}, {_frame_code(lay, lines)})")
     lines.append(f"    return [{', '.join(frames)}]")
     env = {"_index": operator.index, "_wrap": wrap_angle, "_fmod": math.fmod}
     exec("\n".join(lines) + "\n", env)  # noqa: S102 - DBC-derived

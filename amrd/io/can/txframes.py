@@ -3,13 +3,13 @@ set-point pipeline's values (amrd.io.can.setpoints.NodeSetpoints), for both prot
 
 The frames of a tick, in wire order: protocol 1, one Command per node in axis order, then the Sync; protocol 2
 (CAN FD), CommandHigh when a node id is above 8, then the SyncCommand (the Sync with nodes 1..8), each node's
-set-points in its slot and every other slot idle (0, disabled). Their layouts come from the protocol's DBC
-(`proto.database()`: every signal's start bit, length, scale and offset), so the packer holds no layout of its
-own: at construction it generates straight-line code for the build's frames (as firmware_protocol's encoders
-are generated), each frame one little-endian integer of its signals' raw values, raw = round((value - offset)
-/ scale) in two's complement cut to the signal's width: the generated encoders' and cantools' arithmetic for a
-value in range (the pipeline has clamped every set-point into its DBC range, so no range check is left to
-make). No loop, no dictionary of signal names, no numpy call per tick: the write phase runs after 10 ms of
+set-points in its slot and every other slot idle (0, disabled). Their layouts are the codecs' compiled DBC
+(`proto.layout_of`: every signal's start bit, length, scale and offset), so the packer holds no layout of its
+own: at construction it generates straight-line code for the build's frames from firmware_protocol.packing's
+expressions (the nodes' Feedback packer is built from the same), each frame one little-endian integer of its
+signals' raw values, raw = round((value - offset) / scale) in two's complement cut to the signal's width:
+cantools' and the codecs' integer for every value (the pipeline has clamped every set-point into its DBC range,
+so no range check is left to make). No loop, no dictionary of signal names, no numpy call per tick: the write phase runs after 10 ms of
 other work at 100 Hz, with cold caches, where every extra call costs. Payloads are the bytes
 firmware_protocol's encoders give (tests: the packer against `proto.encode` of the same messages, and the bytes
 on every kind of bus against python-can's send).
@@ -20,6 +20,7 @@ and the sender takes the general path for it (fp.Command -> ProtocolError, count
 from __future__ import annotations
 
 import firmware_protocol as fp
+from firmware_protocol.packing import frame_bytes, placed, raw_value
 
 
 class TickFrames:
@@ -36,8 +37,7 @@ class TickFrames:
         self._yaw, self._wheel, self._lift, self._en = 0, n, 3 * n, 4 * n
         self._cnt, self._tick = 4 * n + 1, 4 * n + 2
         self._zero = 4 * n + 4
-        db = proto.database()
-        frames = []  # (arbitration id, DBC message, {signal name: source index})
+        frames = []  # (arbitration id, its layout (firmware_protocol.layout.Layout), {signal name: source index})
         order = []
         if fd:
             p = proto
@@ -53,7 +53,7 @@ class TickFrames:
                     i = slot_of.get(k)
                     for field, name in p.slot_signals(k)[1].items():
                         src[name] = self._zero if i is None else self._field(field, i)
-                frames.append((fid, db.get_message_by_frame_id(fid), src))
+                frames.append((fid, p.layout_of(fid), src))
         else:
             for i, nid in enumerate(node_ids):
                 if not commandable[i]:
@@ -62,35 +62,30 @@ class TickFrames:
                 fid = fp.frame_id("Command", nid)
                 src = {f: self._field(f, i) for f in ("YawRate", "WheelRate0", "WheelRate1", "Enable", "Lift")}
                 src["Counter"] = self._cnt
-                frames.append((fid, db.get_message_by_frame_id(fid), src))
+                frames.append((fid, proto.layout_of(fid), src))
             fid = fp.frame_id("Sync")
-            frames.append((fid, db.get_message_by_frame_id(fid), {"Tick": self._tick}))
+            frames.append((fid, proto.layout_of(fid), {"Tick": self._tick}))
         # the tick's frames as one generated function (as firmware_protocol's own encoders are generated from the
         # DBC): straight-line code, each frame one little-endian integer of its signals' raw values
         names = {self._tick: "t16", self._tick + 1: "(t16 & 255)", self._cnt: "cnt", self._en: "en"}
         body, outs = [], []
-        for fid, m, src in frames:
+        for fid, lay, src in frames:
             if fid is None:
-                order.append((None, m))
+                order.append((None, lay))
                 continue
             terms = []
-            for s in m.signals:
-                if s.byte_order != "little_endian":  # pragma: no cover - the DBCs have only little-endian signals
-                    raise ValueError(f"{m.name}.{s.name}: only little-endian signals can be packed")
+            for s in lay.sigs:
                 j = src[s.name]
                 if j == self._zero:
                     continue  # an idle slot: raw 0
-                mask = (1 << s.length) - 1
-                if j < self._lift:  # a set-point: raw = round((value - offset) / scale), two's complement
-                    x = f"f[{j}]" if not s.offset else f"(f[{j}] - {float(s.offset)!r})"
-                    raw = f"(round({x} / {float(s.scale)!r}) & {mask})"
+                if j < self._lift:  # a set-point: its raw value, two's complement
+                    terms.append(placed(s, raw_value(s, f"f[{j}]")))
                 elif j < self._en:
-                    raw = f"(lift[{j - self._lift}] & {mask})"
+                    terms.append(placed(s, f"lift[{j - self._lift}]"))
                 else:
-                    raw = f"({names[j]} & {mask})"
-                terms.append(f"({raw} << {s.start})" if s.start else raw)
+                    terms.append(placed(s, names[j]))
             k = len(outs)
-            body.append(f"    b{k} = ({' | '.join(terms) or '0'}).to_bytes({m.length}, 'little')")
+            body.append(f"    b{k} = {frame_bytes(terms, lay.length)}")
             outs.append(f"({fid}, b{k})")
             order.append((fid, k))
         code = "def pack(f, lift, en, cnt, t16):\n" + "\n".join(body) + f"\n    return ({', '.join(outs)},)\n"
