@@ -14,8 +14,8 @@ blocks let the lock follow the poses. Both move the phase by the same bounded st
 `settle_s` (the phase moving) are left out of its figures.
 
 Per condition: pose->CAN p50/p99 (the daemon's ring, wall time from the capture stamp to the CAN write),
-loop lateness p50/p99/max; and the decision of the issue: keep the lock on by default only if it halves
-pose->CAN p50 without raising lateness p99.
+loop lateness p50/p99/max; and the decision: keep the lock on by default only if it halves pose->CAN p50
+without raising lateness p99.
 """
 from __future__ import annotations
 

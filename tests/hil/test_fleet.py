@@ -152,7 +152,7 @@ def test_router_killed_mid_run_robots_keep_control_and_reconnect(tmp_path):
                            build_changes=HOST_TOLERANT, scenario=_calm_scenario(tmp_path))).run()
     out = m["outage"]
     assert out["router_pid_killed"] is not None
-    rate = m["rate_hz"]  # the daemons' control rate [Hz] (50 here: it was taken as paper-n8's 100)
+    rate = m["rate_hz"]  # the daemons' control rate [Hz] (50 here, not paper-n8's 100)
     for r in m["robots"]:
         name = r["robot"]
         assert r["error"] is None, _why(r)

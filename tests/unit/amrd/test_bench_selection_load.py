@@ -13,6 +13,6 @@ def test_selection_load_script_runs_and_reports_its_blocks():
     cpu = sorted(os.sched_getaffinity(0))[-1]
     # at the test's own priority: at nice 10 more, beside two busy test workers, it would wait ~12 s for the CPU
     load = SelectionLoad(cpu, 0, time.monotonic(), 0.6, block_s=0.3, seed=1)
-    r = load.result()  # raises when the script fails (as it did on a missing import), naming its last line
+    r = load.result()  # raises when the script fails (a missing import, say), naming its last line
     assert r["blocks"] and all(a <= b for a, b, _ in r["blocks"])
     assert isinstance(r["selections"], int) and r["selections"] >= 0  # it warmed up with one selection first

@@ -209,8 +209,8 @@ def test_spoofed_out_of_limit_feedback_under_flood_is_acted_on_within_a_few_tick
         each(i)
         ls.step()
     assert ls.d.state == "RUNNING"  # the flood alone, drained every tick, stops nothing
-    # nothing piles up (a preempted tick may leave part of one tick's flood to the next; 128 frames a tick,
-    # the old count bound, would have left 29 x 72 behind)
+    # nothing piles up (a preempted tick may leave part of one tick's flood to the next; a bound of 128 frames
+    # a tick would leave 29 x 72 behind)
     assert ls.d.reading.counters["unknown_frames"] >= 28 * FLOOD_PER_TICK
     n = ticks_until(ls, lambda: ls.d.state != "RUNNING", 10, each=lambda j: each(29 + j))
     assert n is not None and n <= 2, n
