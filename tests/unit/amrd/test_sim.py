@@ -11,7 +11,9 @@ from amrd.control.trajectory import Arc
 from amrd.sim.simulate import simulate
 from amrd.testing.inprocess import run_main
 
-pytestmark = pytest.mark.xdist_group("test_sim")  # module-scoped simulations: one pytest-xdist worker runs all of them
+# the tests that read the module-scoped paper runs: one pytest-xdist worker runs all of them (the others, each with
+# runs of its own, go to either worker)
+ON_PAPER_RUNS = pytest.mark.xdist_group("test_sim")
 
 REQUIRED = {"controller", "modes", "n_modes", "duration_s", "dt_s", "max_jump_phi_dot", "max_jump_rho_dot", "d_min_m",
             "head_error_max_m", "head_error_final_m", "min_singularity", "selections", "selection_ms_median",
@@ -36,6 +38,7 @@ def paper_runs():
     return {c: simulate(b, controller=c, modes="reduced", duration=25.0) for c in ("smooth", "previous")}
 
 
+@ON_PAPER_RUNS
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
 def test_tracks_and_avoids(paper_runs, controller):
     s = paper_runs[controller].summary
@@ -48,6 +51,7 @@ def test_tracks_and_avoids(paper_runs, controller):
     assert np.abs(ser["phi"]).max() > 0.1
 
 
+@ON_PAPER_RUNS
 def test_smooth_jumps_at_the_switches_100x_smaller(paper_runs):
     sm, pr = paper_runs["smooth"].summary, paper_runs["previous"].summary
     assert pr["jump_at_switch_phi_dot"] >= 100 * sm["jump_at_switch_phi_dot"]
@@ -57,6 +61,7 @@ def test_smooth_jumps_at_the_switches_100x_smaller(paper_runs):
     assert pr["max_jump_phi_dot"] == pr["jump_at_switch_phi_dot"]
 
 
+@ON_PAPER_RUNS
 def test_modes_actually_switch(paper_runs):
     ser = paper_runs["smooth"].series
     assert ser["lifted"].any(axis=1).mean() > 0.5
@@ -97,6 +102,7 @@ def test_other_builds(name):
     assert e_all < 5e-3 and e_free < 1e-3 and s["d_min_m"] > 0.05 and s["selection_fallbacks"] == 0
 
 
+@ON_PAPER_RUNS
 @pytest.mark.parametrize("controller", ["smooth", "previous"])
 def test_rate_limits_honoured_like_the_robot(paper_runs, controller):
     b = load_build("paper-n8")
@@ -107,6 +113,7 @@ def test_rate_limits_honoured_like_the_robot(paper_runs, controller):
     assert s["max_abs_phi_dot"] == b.joint_rate_max  # and are reached, not undershot
 
 
+@ON_PAPER_RUNS
 def test_first_interval_all_grounded_and_the_avoidance_window(paper_runs):
     b = load_build("paper-n8")
     run = paper_runs["smooth"]
@@ -119,6 +126,7 @@ def test_first_interval_all_grounded_and_the_avoidance_window(paper_runs):
     assert s["clearance_min_m"] == ser["clearance"].min() < s["avoidance_clearance_min_m"]  # the start is closer
 
 
+@ON_PAPER_RUNS
 def test_grounded_table_is_the_avoidance_reference(paper_runs):
     b = load_build("paper-n8")
     g = simulate(b, "smooth", "grounded", duration=25.0)
