@@ -36,7 +36,8 @@ demo: venv
 # the fast loop caches bytecode (__pycache__, ignored by git) even where the environment sets PYTHONDONTWRITEBYTECODE,
 # as make test does (scripts/make-test.sh): compiling every project and test module again costs each worker ~5 s of CPU
 check:
-	PYTHONDONTWRITEBYTECODE= $(PYTHON) -m pytest -q -p no:cacheprovider -n $(HOST_WORKERS) --dist loadgroup $(CHECK_PATHS) $(PYTEST_ARGS)
+	PYTHONDONTWRITEBYTECODE= $(PYTHON) -m pytest -q -p no:cacheprovider -n $(HOST_WORKERS) --dist loadgroup \
+	    $(CHECK_PATHS) $(PYTEST_ARGS)
 
 test: venv
 	AMRD_VENV="$(abspath $(VENV))" MAKE="$(MAKE)" scripts/make-test.sh

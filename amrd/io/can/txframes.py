@@ -9,9 +9,9 @@ own: at construction it generates straight-line code for the build's frames from
 expressions (the nodes' Feedback packer is built from the same), each frame one little-endian integer of its
 signals' raw values, raw = round((value - offset) / scale) in two's complement cut to the signal's width:
 cantools' and the codecs' integer for every value (the pipeline has clamped every set-point into its DBC range,
-so no range check is left to make). No loop, no dictionary of signal names, no numpy call per tick: the write phase runs after 10 ms of
-other work at 100 Hz, with cold caches, where every extra call costs. Payloads are the bytes
-firmware_protocol's encoders give (tests: the packer against `proto.encode` of the same messages, and the bytes
+so no range check is left to make). No loop, no dictionary of signal names, no numpy call per tick: the write
+phase runs after 10 ms of other work at 100 Hz, with cold caches, where every extra call costs. Payloads are the
+bytes firmware_protocol's encoders give (tests: the packer against `proto.encode` of the same messages, and the bytes
 on every kind of bus against python-can's send).
 
 A node the protocol has no frame for (a classic node id without a Command) is not packed: `order` names it,
