@@ -429,27 +429,43 @@ def test_occasional_send_failure_is_ridden_through():
 
 # ------------------------------------------------------------------ the trace file
 
-def run_cli(argv):
+@pytest.fixture(scope="module")
+def thread_build(tmp_path_factory):
+    """paper-n8 with its selection on a thread (realtime.selection_worker): `amrd run` in the test's process starts
+    no selection worker process (~1 s of a fresh interpreter importing the kernel), which these tests do not look at."""
+    import copy
+
+    import yaml
+    from amrd.build.config import load_build
+
+    doc = copy.deepcopy(load_build("paper-n8").raw)
+    doc["realtime"]["selection_worker"] = "thread"
+    f = tmp_path_factory.mktemp("build") / "paper-n8-thread.yaml"
+    f.write_text(yaml.safe_dump(doc))
+    return str(f)
+
+
+def run_cli(build, argv):
     from amrd.io.zenoh.config import free_port
 
     # a port of its own: the default one (7447) may be another daemon's on this host
-    return cli_run.main(["run", "--config", "paper-n8", "--can-interface", "virtual", "--can-channel",
+    return cli_run.main(["run", "--config", build, "--can-interface", "virtual", "--can-channel",
                          "hardening-can-cli", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--max-seconds",
                          "0.05", *argv])
 
 
 @pytest.mark.parametrize("name", ["trace.xyz", "trace"])
-def test_can_trace_unknown_extension_refused_at_start_exit_2(tmp_path, capsys, name):
+def test_can_trace_unknown_extension_refused_at_start_exit_2(tmp_path, capsys, name, thread_build):
     path = tmp_path / name
-    assert run_cli(["--can-trace", str(path)]) == 2
+    assert run_cli(thread_build, ["--can-trace", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err and ".blf" in err and ".asc" in err
     assert not path.exists()
 
 
-def test_can_trace_unwritable_path_refused_at_start_exit_2(tmp_path, capsys):
+def test_can_trace_unwritable_path_refused_at_start_exit_2(tmp_path, capsys, thread_build):
     path = tmp_path / "missing-dir" / "trace.blf"
-    assert run_cli(["--can-trace", str(path)]) == 2
+    assert run_cli(thread_build, ["--can-trace", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err and "No such file" in err and ".log" in err
     assert not path.exists()
@@ -469,9 +485,9 @@ def test_can_trace_unknown_extension_refused_by_check_config(tmp_path, capsys):
     assert "can.trace" in capsys.readouterr().err
 
 
-def test_can_trace_written_when_usable(tmp_path):
+def test_can_trace_written_when_usable(tmp_path, thread_build):
     path = tmp_path / "trace.log"
-    assert run_cli(["--can-trace", str(path)]) == 0
+    assert run_cli(thread_build, ["--can-trace", str(path)]) == 0
     assert len(list(can.LogReader(str(path)))) > 0
 
 
@@ -495,12 +511,12 @@ def test_socketcan_open_errors_are_one_line_naming_the_fix(monkeypatch, code, wo
         assert w in text
 
 
-def test_socketcan_missing_exits_2_with_one_line(monkeypatch, capsys):
+def test_socketcan_missing_exits_2_with_one_line(monkeypatch, capsys, thread_build):
     def fail(**kw):
         raise OSError(errno.EAFNOSUPPORT, "Address family not supported by protocol")
 
     monkeypatch.setattr(can, "Bus", fail)
-    assert cli_run.main(["run", "--config", "paper-n8", "--max-seconds", "0.05"]) == 2
+    assert cli_run.main(["run", "--config", thread_build, "--max-seconds", "0.05"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "SocketCAN" in err and "can0" in err and "modprobe" in err
     assert "Traceback" not in err and "OSError" not in err
