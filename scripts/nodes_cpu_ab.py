@@ -9,7 +9,10 @@ tick's frames sent to the nodes' last frame sent, per tick. The set-points: ever
 slowly, the wheels driven, and one axis after the other lifted for LIFT_S in every LIFT_EVERY_S (pitch transitions, at
 which the support is solved every substep).
 
-    python scripts/nodes_cpu_ab.py OTHER_CHECKOUT [--rows n8_1khz,n16_500hz] [--seconds 3] [--reps 3]
+    python scripts/nodes_cpu_ab.py OTHER_CHECKOUT [--rows n8_100hz,n8_1khz,n16_500hz] [--seconds 3] [--reps 3]
+
+Rows: n8_100hz is paper-n8 at 100 Hz on classic CAN, one bus (Command per node, then Sync); the others CAN FD,
+two buses (nodes 1..n/2, n/2+1..n).
 
 A repetition runs one process of each checkout at the same time (a loaded host slows both alike; which one starts
 first alternates). Prints per row and checkout: CPU per tick [us] mean / p50 / p99, the mean over ticks in a pitch
@@ -27,12 +30,14 @@ import statistics
 import subprocess
 import sys
 
-ROWS = {"n8_1khz": (8, 1000.0), "n16_500hz": (16, 500.0), "n8_500hz": (8, 500.0)}
+#: row -> (axes, rate [Hz], CAN FD on two buses; else classic CAN on the build's one bus)
+ROWS = {"n8_1khz": (8, 1000.0, True), "n16_500hz": (16, 500.0, True), "n8_500hz": (8, 500.0, True),
+        "n8_100hz": (8, 100.0, False)}
 LIFT_EVERY_S = 1.0  # a lift of one axis every this many seconds of plant time
 LIFT_S = 0.4  # held lifted this long (a transition of pitch_transition_s at either end)
 
 
-def _build(n: int, hz: float):
+def _build(n: int, hz: float, fd: bool):
     import copy
 
     from amrd.bench.common import scaled_build
@@ -41,16 +46,28 @@ def _build(n: int, hz: float):
     b = load_build("paper-n8") if n == 8 else scaled_build(n)
     d = copy.deepcopy(b.raw)
     d["control"]["rate_hz"] = float(hz)
-    d["can"]["fd"] = True
+    d["can"]["fd"] = fd
     h = n // 2
-    d["can"]["buses"] = [{"channel": "can0", "nodes": list(range(1, h + 1))},
-                         {"channel": "can1", "nodes": list(range(h + 1, n + 1))}]
+    if fd:
+        d["can"]["buses"] = [{"channel": "can0", "nodes": list(range(1, h + 1))},
+                             {"channel": "can1", "nodes": list(range(h + 1, n + 1))}]
     if n > 10:
         d.setdefault("selection", {})["strategy"] = "beam"
     return parse_build(d)
 
 
-def worker(n: int, hz: float, seconds: float) -> dict:
+def tick_frames(proto, fd: bool, k: int, sp: dict) -> list[tuple[int, bytes]]:
+    """One tick's frames, in sending order: FD the (CommandHigh and) SyncCommand; classic a Command per node, then
+    the Sync."""
+    import firmware_protocol as fp
+
+    if fd:
+        return proto.encode_tick(k, sp)
+    cmds = [proto.encode(fp.Command(nid, s.yaw_rate, s.wheel_rate, s.lift, s.enable, k & 0xFF)) for nid, s in sp.items()]
+    return cmds + [proto.encode(fp.Sync(k & 0xFFFF))]
+
+
+def worker(n: int, hz: float, fd: bool, seconds: float) -> dict:
     """One run in this process's checkout -> its figures."""
     import hashlib
     import socket
@@ -66,19 +83,20 @@ def worker(n: int, hz: float, seconds: float) -> dict:
     from hil.world.plant import Plant
     from hil.world.servo_timing import TimedNodes
 
-    build = _build(n, hz)
+    build = _build(n, hz, fd)
     sc = load_scenario("paper")
     plant = Plant(build, sc.plant, w0=sc.w0, phi0=sc.phi0, obstacles=sc.obstacles)
-    pairs = [socket_pair() for _ in build.can.buses]
-    host = multi([SocketBus(a) for a, _ in pairs], build)
-    bus = multi([SocketBus(socket.socket(fileno=b.detach())) for _, b in pairs], build)
+    pairs = [socket_pair() for _ in build.can.buses or [None]]
+    hosts = [SocketBus(a) for a, _ in pairs]
+    ends = [SocketBus(socket.socket(fileno=b.detach())) for _, b in pairs]
+    host, bus = (multi(hosts, build), multi(ends, build)) if build.can.buses else (hosts[0], ends[0])
     nodes = TimedNodes(build, plant, bus, seed=0, sync_timeout=0.5)
     nodes.max_record = 0
     nodes.record_applied = True
     nodes.step_plant_on_sync(max_dt=5.0 / hz)
     truth = Truth(create(8), 8)
     recorder = Recorder(build, plant, keep_series=True, max_record=200_000, every_s=REALTIME_EVERY_S)
-    proto = fp.protocol(2)
+    proto = fp.protocol(2 if fd else 1)
     fb = proto.FEEDBACK_BASE
     mask = proto.NODE_ID_MASK
     wheeled = {nid: len(build.wheels_on_axis[i]) for i, nid in enumerate(build.node_ids)}
@@ -98,9 +116,8 @@ def worker(n: int, hz: float, seconds: float) -> dict:
                 sp[nid] = fp.Setpoint(yaw_rate=0.1 * math.sin(2.0 * math.pi * 0.5 * t + i) if on else 0.0,
                                       wheel_rate=(w if wheeled[nid] > 0 else 0.0, w if wheeled[nid] > 1 else 0.0),
                                       lift=on and i == lifted, enable=on)
-            frames = proto.encode_tick(k, sp)
-            for arb, data in frames:
-                host.send_raw(arb, data, True, True)
+            for arb, data in tick_frames(proto, fd, k, sp):
+                host.send_raw(arb, data, fd, fd)
             c0 = time.thread_time()  # the nodes' side as node_process.main runs it
             assert nodes.wait_sync(lambda: t, timeout=1.0)  # plant time: the same substeps in every run
             truth.write(plant.w(), plant.obstacle_positions())
@@ -157,7 +174,7 @@ def run_pair(trees, row: str, seconds: float) -> list[dict]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("other", nargs="?", help="the other checkout (its root); omitted: this one only")
-    ap.add_argument("--rows", default="n8_1khz,n16_500hz", help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--rows", default="n8_100hz,n8_1khz,n16_500hz", help=f"comma-separated, of {', '.join(ROWS)}")
     ap.add_argument("--seconds", type=float, default=3.0, help="plant seconds per run")
     ap.add_argument("--reps", type=int, default=3, help="runs per row and checkout, side by side")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
