@@ -39,7 +39,8 @@ from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
-from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
+from hil.world.support import G, chain_poses, joint_chain, lever_loads, support_margin
+from hil.world.support_kernel import contact_loads_rows, margin_inside, shape_into
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
 #: pitch that moves is solved at every substep regardless) and the wheels' slip sample (integrated over the time since
@@ -112,6 +113,9 @@ class Plant:
         self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
         self._mass_column = self._masses[:, None]  # the centre of mass's weights, as a column
         self._mass_total = max(self._masses.sum(), 1e-12)
+        self._weight = float(self._masses.sum()) * G
+        K = len(self.wheel_room.wheels)
+        self._pts, self._com, self._rows = np.empty((K, 2)), np.empty(2), np.empty((K, 3))  # `_shape`'s
 
         # support and tipping
         self.tipped = False
@@ -284,12 +288,27 @@ class Plant:
         """World points (K, 2) of every wheel contact (`wheels` order)."""
         return self.wheel_room.points(self._poses)
 
+    def _shape(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(contact points (K, 2), centre of mass (2,), the equilibrium's rows (K, 3)) of the current shape, the
+        values of `contact_points` and `centre_of_mass` (compiled: `hil.world.support_kernel.shape_into`); the
+        arrays are the plant's own, overwritten by the next call."""
+        hx, hy, a = cm.pose(self.head)
+        b = self.build
+        shape_into(np.array(self._poses), hx, hy, math.cos(a), math.sin(a), self.wheel_room.axis,
+                   self.wheel_room.lateral, b.l, b.cog_offset, self._masses, self._mass_total,
+                   self._pts, self._com, self._rows)
+        return self._pts, self._com, self._rows
+
+    def _margin(self, pts: np.ndarray, use: np.ndarray, com: np.ndarray) -> float:
+        """`support_margin(pts[use], com)`: compiled while G is inside the hull, the reference's otherwise."""
+        m = margin_inside(pts, use, com.item(0), com.item(1))
+        return support_margin(pts[use], com) if math.isnan(m) else m
+
     def _support(self) -> None:
         """Loads on the contacts from the current shape and pitch; a fall when the support is lost."""
         axis = self.wheel_room.axis
         k = self.grip[axis]
-        weight = float(self._masses.sum()) * G
-        pts, com = self.contact_points(), self.centre_of_mass()  # the shape of this substep, for loads and margin
+        pts, com, rows = self._shape()  # the shape of this substep, for loads and margin
         if self.p.support == "lever":
             key = tuple(bool(x) for x in self.grip > 0.0)
             if key not in self._lever:
@@ -299,11 +318,11 @@ class Plant:
             counts = np.bincount(axis, minlength=self.n)
             self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
         else:
-            self.contact_load = contact_loads(pts, k, com, weight)
+            self.contact_load = contact_loads_rows(rows, k, self._weight)  # hil.world.support.contact_loads
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
         if self.tipped:
             return
-        margin = support_margin(pts[k > 0.0], com)
+        margin = self._margin(pts, k > 0.0, com)
         self.margin_min = min(self.margin_min, margin)
         if margin < 0.0 and self.p.tipping:
             self.tipped = True
@@ -318,7 +337,8 @@ class Plant:
     def support_margin(self, min_grip: float = 0.5) -> float:
         """Signed distance [m] of the centre of mass inside the hull of the contacts of axes with grip >= min_grip."""
         k = self.grip[self.wheel_room.axis]
-        return support_margin(self.contact_points()[k >= min_grip], self.centre_of_mass())
+        pts, com, _ = self._shape()
+        return self._margin(pts, k >= min_grip, com)
 
     # ------------------------------------------------------------------ physics
     def _reanchor(self) -> None:

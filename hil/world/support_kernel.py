@@ -1,0 +1,218 @@
+"""The support's per-substep arithmetic compiled (numba): the contact points and the centre of mass of the
+chain's shape, the rows A_c = (1, x_c, y_c) of the contact-spring equilibrium, the release / put-back decision
+of its unilateral iteration, and the support margin of G inside the hull of the contacts.
+
+Every function computes what its reference in `hil.world.support` / `hil.world.plant` computes, in the same
+order, with the same IEEE operations (+ - * /, rint, hypot of the C library; no fused multiply-add, no
+reassociation), so the results are equal bit for bit (tests/hil/test_support_kernel.py compares them over random
+shapes). What stays in numpy: the 3 x 3 normal matrix, its least-squares solve and the compressions A q (BLAS
+and LAPACK, whose summation order is the library's), called by `hil.world.support.contact_loads_rows`.
+
+The functions carry their signatures: numba compiles them (or loads its cache, beside this file) when this
+module is imported, once per process; scripts/make-test.sh imports it before the tests.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import types as nt
+
+from amrd.control.kernel_lock import CacheLock
+
+# held from here to the end of this module: the decorations below compile or load the cache
+_cache_lock = CacheLock(__file__).acquire()
+
+
+def _probe():  # pragma: no cover - never called, only decorated
+    return 0
+
+
+def cache_ok() -> bool:
+    """numba writes its cache next to this file, or under NUMBA_CACHE_DIR; where neither is writable cache=True
+    is refused at decoration: then compile in memory at every start."""
+    try:
+        numba.njit(cache=True)(_probe)
+        return True
+    except RuntimeError:
+        return False
+
+
+CACHE = cache_ok()
+
+F1 = nt.float64[::1]
+F2 = nt.float64[:, ::1]
+I1 = nt.int64[::1]
+B1 = nt.boolean[::1]
+
+
+@numba.njit(nt.void(F2, nt.float64, nt.float64, nt.float64, nt.float64, I1, F1, nt.float64, nt.float64, F1,
+                    nt.float64, F2, F1, F2), cache=CACHE, error_model="numpy")
+def shape_into(poses, hx, hy, hc, hs, axis, lateral, l, cog_offset, masses, mass_total, pts, com, rows):
+    """From the axes' poses (n, 4) = (x, y, cos theta, sin theta) and the head's (x, y, cos theta_h, sin theta_h):
+    the contact points pts (K, 2) (`WheelContacts.point_list`: (x - sin theta l_y, y + cos theta l_y)), the centre
+    of mass com (2,) (`Plant.centre_of_mass`: the head's mass at p_h + l/2 e(theta_h), segment i's at
+    axis_i - cog_offset e(theta_i), weighted, summed in chain order, over the total mass) and the equilibrium's
+    rows (K, 3) = (1, pts - com) (`contact_loads`)."""
+    n = poses.shape[0]
+    gx = (hx + 0.5 * l * hc) * masses[0]
+    gy = (hy + 0.5 * l * hs) * masses[0]
+    for i in range(n):
+        gx += (poses[i, 0] - cog_offset * poses[i, 2]) * masses[i + 1]
+        gy += (poses[i, 1] - cog_offset * poses[i, 3]) * masses[i + 1]
+    gx = gx / mass_total
+    gy = gy / mass_total
+    com[0] = gx
+    com[1] = gy
+    for c in range(axis.shape[0]):
+        j = axis[c]
+        ly = lateral[c]
+        x = poses[j, 0] - poses[j, 3] * ly
+        y = poses[j, 1] + poses[j, 2] * ly
+        pts[c, 0] = x
+        pts[c, 1] = y
+        rows[c, 0] = 1.0
+        rows[c, 1] = x - gx
+        rows[c, 2] = y - gy
+
+
+@numba.njit(nt.int64(B1, B1, F1, F1, nt.float64, F1), cache=CACHE, error_model="numpy")
+def settle(on, cand, k, d, weight, f):
+    """One decision of the unilateral iteration (`contact_loads`), after the compressions d (K,) of the set `on`:
+    f = k d on the set, 0 off it; the most tensile contact released (returns 1; 2 when that empties the set), else
+    the most compressed released candidate put back (1), else done (0). `on` is updated in place."""
+    K = k.shape[0]
+    fmin = 0.0
+    imin = 0
+    for c in range(K):  # f, its least value and the first contact that has it (np.min, np.argmin)
+        v = k[c] * d[c] if on[c] else 0.0
+        f[c] = v
+        if c == 0 or v < fmin:
+            fmin = v
+            imin = c
+    if fmin < -1e-9 * weight:
+        on[imin] = False
+        for c in range(K):
+            if on[c]:
+                return 1
+        return 2
+    best = -math.inf
+    ib = -1
+    for c in range(K):
+        if cand[c] and not on[c] and d[c] > 1e-12:
+            if ib < 0 or d[c] > best:
+                best = d[c]
+                ib = c
+    if ib >= 0:
+        on[ib] = True
+        return 1
+    return 0
+
+
+@numba.njit(nt.float64(F2, B1, nt.float64, nt.float64), cache=CACHE, error_model="numpy")
+def margin_inside(pts, use, gx, gy):
+    """`support_margin` of g = (gx, gy) over the points pts[use] when g is inside their hull (>= 0); NaN otherwise
+    (g outside, or fewer than three hull points: the caller takes the reference's distance to the boundary).
+    The hull as `hull_list`: the points rounded to 1e-12, sorted (x, then y), duplicates dropped, monotone chain with
+    the cross product <= 1e-15 dropped."""
+    m = 0
+    for c in range(use.shape[0]):
+        if use[c]:
+            m += 1
+    if m < 3:
+        return np.nan
+    px = np.empty(m)
+    py = np.empty(m)
+    j = 0
+    for c in range(use.shape[0]):
+        if use[c]:
+            x = np.rint(pts[c, 0] * 1e12) / 1e12  # np.round(., 12): rint(x 10^12) / 10^12
+            y = np.rint(pts[c, 1] * 1e12) / 1e12
+            # insertion in (x, y) order; an equal point is dropped
+            i = j
+            dup = False
+            while i > 0:
+                ux = px[i - 1]
+                uy = py[i - 1]
+                if ux == x and uy == y:
+                    dup = True
+                    break
+                if ux < x or (ux == x and uy < y):
+                    break
+                i -= 1
+            if dup:
+                continue
+            for t in range(j, i, -1):
+                px[t] = px[t - 1]
+                py[t] = py[t - 1]
+            px[i] = x
+            py[i] = y
+            j += 1
+    m = j
+    if m < 3:
+        return np.nan
+    hx = np.empty(2 * m)
+    hy = np.empty(2 * m)
+    # lower hull
+    nl = 0
+    for i in range(m):
+        while nl >= 2 and ((hx[nl - 1] - hx[nl - 2]) * (py[i] - hy[nl - 2])
+                           - (hy[nl - 1] - hy[nl - 2]) * (px[i] - hx[nl - 2])) <= 1e-15:
+            nl -= 1
+        hx[nl] = px[i]
+        hy[nl] = py[i]
+        nl += 1
+    lo = nl - 1  # the lower hull without its last point
+    # upper hull, after the lower one's points (without its last)
+    ux = np.empty(m)
+    uy = np.empty(m)
+    nu = 0
+    for i in range(m - 1, -1, -1):
+        while nu >= 2 and ((ux[nu - 1] - ux[nu - 2]) * (py[i] - uy[nu - 2])
+                           - (uy[nu - 1] - uy[nu - 2]) * (px[i] - ux[nu - 2])) <= 1e-15:
+            nu -= 1
+        ux[nu] = px[i]
+        uy[nu] = py[i]
+        nu += 1
+    h = lo
+    for i in range(nu - 1):
+        hx[h] = ux[i]
+        hy[h] = uy[i]
+        h += 1
+    if h < 3:
+        return np.nan
+    inside = math.inf
+    for i in range(h):
+        ax = hx[i]
+        ay = hy[i]
+        b = i + 1 if i + 1 < h else 0
+        ex = hx[b] - ax
+        ey = hy[b] - ay
+        v = (ex * (gy - ay) - ey * (gx - ax)) / np.hypot(ex, ey)
+        if i == 0 or v < inside:
+            inside = v
+    if inside >= 0.0:
+        return inside
+    return np.nan
+
+
+def contact_loads_rows(rows: np.ndarray, k: np.ndarray, weight: float) -> np.ndarray:
+    """`hil.world.support.contact_loads` from its rows (K, 3) = (1, points - g) (`shape_into`): the same normal
+    matrices, solves and compressions (numpy), each iteration's decision by `settle`."""
+    K = len(k)
+    f = np.zeros(K)
+    cand = k > 0.0
+    if not cand.any() or weight <= 0.0:
+        return f
+    rhs = np.array([weight, 0.0, 0.0])
+    on = cand.copy()
+    for _ in range(4 * K):
+        Ao = rows[on]
+        q = np.linalg.lstsq(Ao.T @ (Ao * k[on, None]), rhs, rcond=1e-12)[0]
+        if settle(on, cand, k, rows @ q, weight, f) != 1:
+            break
+    return np.maximum(f, 0.0)
+
+
+_cache_lock.release()  # every compiled function of this module is decorated: the cache is whole
