@@ -197,9 +197,31 @@ def margin_inside(pts, use, gx, gy):
     return np.nan
 
 
+try:  # the gufunc behind np.linalg.lstsq (LAPACK's dgelsd), called without its wrapper's checks and copies
+    from numpy.linalg import _umath_linalg
+
+    GELSD = _umath_linalg.lstsq
+except (ImportError, AttributeError):  # pragma: no cover - another numpy: its public lstsq
+    GELSD = None
+
+
+def _svd_failed(err, flag):
+    raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+
+
+def lstsq3(M: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """`np.linalg.lstsq(M, rhs, rcond=1e-12)[0]` of a 3 x 3 M and rhs (3,): the same LAPACK call under the same
+    floating-point error handling, the same solution."""
+    if GELSD is None:
+        return np.linalg.lstsq(M, rhs, rcond=1e-12)[0]
+    with np.errstate(call=_svd_failed, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        x = GELSD(M, rhs[:, None], 1e-12, signature="ddd->ddid")[0]
+    return x[:, 0]
+
+
 def contact_loads_rows(rows: np.ndarray, k: np.ndarray, weight: float) -> np.ndarray:
     """`hil.world.support.contact_loads` from its rows (K, 3) = (1, points - g) (`shape_into`): the same normal
-    matrices, solves and compressions (numpy), each iteration's decision by `settle`."""
+    matrices, solves (`lstsq3`) and compressions (numpy), each iteration's decision by `settle`."""
     K = len(k)
     f = np.zeros(K)
     cand = k > 0.0
@@ -209,7 +231,7 @@ def contact_loads_rows(rows: np.ndarray, k: np.ndarray, weight: float) -> np.nda
     on = cand.copy()
     for _ in range(4 * K):
         Ao = rows[on]
-        q = np.linalg.lstsq(Ao.T @ (Ao * k[on, None]), rhs, rcond=1e-12)[0]
+        q = lstsq3(Ao.T @ (Ao * k[on, None]), rhs)
         if settle(on, cand, k, rows @ q, weight, f) != 1:
             break
     return np.maximum(f, 0.0)

@@ -88,3 +88,13 @@ def test_shape_equals_the_plants_contact_points_and_centre_of_mass(plant, seed):
     assert bits(com) == bits(plant.centre_of_mass())
     assert bits(rows[:, 1:]) == bits(plant.contact_points() - plant.centre_of_mass())
     assert (rows[:, 0] == 1.0).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(SEEDS, st.sampled_from([3, 2, 1, 0]))
+def test_lstsq3_is_numpys_lstsq_also_of_a_singular_matrix(seed, rank):
+    rng = np.random.default_rng(seed)
+    U = rng.normal(size=(3, rank))
+    M = U @ U.T + (rng.normal(size=(3, 3)) if rank == 3 and rng.random() < 0.5 else 0.0)
+    rhs = rng.normal(size=3)
+    assert bits(SK.lstsq3(M, rhs)) == bits(np.linalg.lstsq(M, rhs, rcond=1e-12)[0])
