@@ -14,12 +14,16 @@ Encoders       the output angle and rate as the node reads them: quantised to 2 
 PitchServos    per axis the grip g in [0, 1] (1 grounded): moves towards its request at 1/T, slowed along the
                servo's torque-speed line by the torque N arm its axis' load N needs, stalled at the torque
                limit; the time spent stalled (its node reports PITCH_STALL after stall_fault_s).
+
+Each steps its servos through `hil.world.actuator_kernel` (compiled, one call per step); `compiled=False` takes the
+numpy code below, the reference the kernel equals bit for bit.
 """
 from __future__ import annotations
 
 import math
 import numpy as np
 
+from hil.world import actuator_kernel as K
 from hil.world.plant_params import LoopParams, PitchParams
 
 
@@ -27,8 +31,9 @@ class VelocityLoops:
     """n velocity-loop actuators sharing one LoopParams. `step(cmd, h)` -> (rate of the motor (n,), engaged
     (n,) bool: the play is closed and the motor drives its output)."""
 
-    def __init__(self, n: int, p: LoopParams):
+    def __init__(self, n: int, p: LoopParams, compiled: bool = True):
         self.p = p
+        self.compiled = compiled
         self.rate = np.zeros(n)  # motor rate [rad/s]
         self.gap = np.zeros(n)  # position of the motor in its play [rad], in [-b/2, b/2]
         self.ideal = math.isinf(p.bandwidth_hz) and math.isinf(p.accel_max) and p.backlash_rad == 0.0
@@ -40,6 +45,16 @@ class VelocityLoops:
         is the motor's angle less its output's: it moves by (r - out_rate) h, so an output turned from
         outside crosses its play and is then held by its motor's loop."""
         p = self.p
+        if self.compiled and not self.ideal:
+            if self.rate.size == 0:
+                return self.rate, self.engaged
+            self.rate = K.loop_rate(cmd, self.rate, self.k(h), float(p.rate_max), float(p.accel_max), h)
+            half = 0.5 * p.backlash_rad
+            if half == 0.0:
+                return self.rate, self.engaged
+            self.gap, engaged = K.loop_gap(self.rate, self.rate if out_rate is None else out_rate, out_rate is not None,
+                                           self.gap, h, half)
+            return self.rate, engaged
         c = cmd if math.isinf(p.rate_max) else np.minimum(np.maximum(cmd, -p.rate_max), p.rate_max)
         if self.ideal:
             self.rate = np.array(c, dtype=float)
@@ -68,6 +83,9 @@ class VelocityLoops:
         half = 0.5 * self.p.backlash_rad
         if self.motor_angle is None:
             self.motor_angle = np.array(output, dtype=float)
+        if self.compiled:
+            self.motor_angle, rate, engaged = K.drive(self.motor_angle, self.rate, output, stalled, h, half, tau)
+            return rate, engaged
         r = self.rate
         m = self.motor_angle + r * h
         m = np.where(stalled, np.minimum(np.maximum(m, output - half), output + half), m)
@@ -99,9 +117,10 @@ class PitchServos:
     """The pitch of n axes. `grip` (n,) in [0, 1]; `step(req, load, h)` with req (n,) bool (True: lift) and
     the axes' loads [N] (n,) moves it; `stalled_s` (n,): how long each transitioning axis made no progress."""
 
-    def __init__(self, T: np.ndarray, p: PitchParams):
+    def __init__(self, T: np.ndarray, p: PitchParams, compiled: bool = True):
         self.T = np.maximum(np.asarray(T, dtype=float), 1e-9)
         self.p = p
+        self.compiled = compiled
         self.grip = np.ones(self.T.size)
         self.stalled_s = np.zeros(self.T.size)
 
@@ -118,6 +137,12 @@ class PitchServos:
 
     def step(self, req: np.ndarray, load: np.ndarray, h: float) -> bool:
         """Advance h seconds; True when some axis is in transition."""
+        if self.compiled:
+            moving, self.grip, self.stalled_s = K.pitch_step(self.grip, self.stalled_s, self.T, req, load, h,
+                                                             float(self.p.arm_m), float(self.p.torque_nm))
+            if not moving:
+                self.stalled_s[:] = 0.0
+            return moving
         moving = ~self.settled(req)
         if not moving.any():
             self.stalled_s[:] = 0.0

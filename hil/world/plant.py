@@ -354,7 +354,8 @@ class Plant:
         last_rate, last_torque = self._motor_set
         if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
             held = last_torque if last_torque is not None else [float(self.p.yaw_torque_nm)] * self.n
-            stalled = np.array([abs(j) >= 0.999 * f * h > 0.0 for j, f in zip(cm.impulses(self.motors), held)])
+            stalled = np.array([abs(j) >= 0.999 * f * h > 0.0 for j, f in zip(cm.impulses(self.motors), held)],
+                               dtype=bool)
             rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
             torque = [0.0 if not t else full for t in touching.tolist()]
         rate = rate.tolist()
