@@ -44,6 +44,29 @@ def set_max_force(constraint, force: float) -> None:
         constraint.max_force = force
 
 
+def set_motors(motors: list, rates: list, forces: list, last_rates: list | None, last_forces: list | None) -> None:
+    """Each SimpleMotor's rate -rates[i] (chipmunk: b.w - a.w = -rate) and max force forces[i], where it differs from
+    last_rates / last_forces (None: every one)."""
+    if lib is None:
+        for i, m in enumerate(motors):
+            if last_rates is None or rates[i] != last_rates[i]:
+                m.rate = -rates[i]
+            if last_forces is None or forces[i] != last_forces[i]:
+                m.max_force = forces[i]
+        return
+    set_rate, set_force = lib.cpSimpleMotorSetRate, lib.cpConstraintSetMaxForce
+    if last_rates is None or last_forces is None:
+        for m, r, f in zip(motors, rates, forces):
+            set_rate(m._constraint, -r)
+            set_force(m._constraint, f)
+        return
+    for m, r, f, r0, f0 in zip(motors, rates, forces, last_rates, last_forces):
+        if r != r0:
+            set_rate(m._constraint, -r)
+        if f != f0:
+            set_force(m._constraint, f)
+
+
 def impulses(constraints: list) -> list[float]:
     """The impulse each constraint applied in the last substep."""
     if lib is not None:

@@ -123,6 +123,7 @@ class Plant:
         self.margin_min = math.inf
         self.axis_load = np.zeros(n)
         self._lever: dict = {}  # support set -> its lever-rule loads
+        self._force_of, self._force = None, []  # the contact loads `_reanchor`'s friction limits are of, and those
 
         # slip accumulators (grounded wheels, grip >= 0.5): the whole run, and since the last `take_slip_sample`
         self.slip = {"lateral_m": 0.0, "rolling_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0}
@@ -212,7 +213,8 @@ class Plant:
         self.obst.track_origin = t
 
     def phi(self) -> np.ndarray:
-        return np.diff(np.array(cm.angles(self._bodies)))
+        a = np.array(cm.angles(self._bodies))
+        return a[1:] - a[:-1]  # np.diff
 
     def phi_dot(self) -> np.ndarray:
         return np.diff(np.array(cm.angular_velocities(self._bodies)))
@@ -343,7 +345,10 @@ class Plant:
     # ------------------------------------------------------------------ physics
     def _reanchor(self) -> None:
         """Move every wheel constraint to its wheel: friction mu N_c; none once the robot has fallen."""
-        force = np.zeros(len(self.wheels)) if self.tipped else self.p.mu * self.contact_load
+        if self._force_of is not self.contact_load or self.tipped:  # mu N_c, as Python floats, once per support solve
+            self._force_of = self.contact_load
+            self._force = [0.0] * len(self.wheels) if self.tipped else (self.p.mu * self.contact_load).tolist()
+        force = self._force
         self.wheel_room.reanchor(self._poses, force, self.wheel_rate, self.wheel_free | ~self.wheel_engaged)
 
     def _actuate(self, h: float) -> None:
@@ -359,16 +364,12 @@ class Plant:
             rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
             torque = [0.0 if not t else full for t in touching.tolist()]
         rate = rate.tolist()
-        for i, m in enumerate(self.motors):
-            if last_rate is None or rate[i] != last_rate[i]:
-                cm.set_motor_rate(m, -rate[i])  # chipmunk: b.w - a.w = -rate
-            if last_torque is None or torque[i] != last_torque[i]:
-                cm.set_max_force(m, torque[i])
+        cm.set_motors(self.motors, rate, torque, last_rate, last_torque)
         self._motor_set = (rate, torque)
         # a wheel inside its play (its servo on) is rolled by the chain: that closes the play, then the loop holds
         # it; an engaged wheel, or one whose servo is off, moves its gap by the motor's rate alone
         inside = ~(self.wheel_free | self.wheel_engaged)
-        out_rate = self.wheel_room.rolling_rates(inside) if inside.any() else None
+        out_rate = self.wheel_room.rolling_rates(inside) if np.count_nonzero(inside) else None
         self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h, out_rate)
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 

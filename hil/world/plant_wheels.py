@@ -66,6 +66,7 @@ class WheelContacts:
         self.wheels, self.active = wheel_layout(build)
         self.axis = np.array([wh.axis for wh in self.wheels])
         self.lateral = np.array([wh.local[1] for wh in self.wheels])
+        self._handles: list | None = None  # `_reanchor_c`'s per wheel: its fields and C handles
         for wh in self.wheels:
             body = links[wh.axis]
             pw = body.local_to_world(wh.local)
@@ -128,7 +129,11 @@ class WheelContacts:
         """Move every constraint to its wheel; force (K,) the friction limit mu N_c of each contact,
         ground_rate (n_w,) the rate at which each driven wheel turns the ground, free (n_w,) its servo off."""
         lib = _lib
-        force, ground_rate, free = force.tolist(), ground_rate.tolist(), free.tolist()  # Python floats / bools
+        force = force.tolist() if isinstance(force, np.ndarray) else force  # Python floats / bools
+        ground_rate, free = ground_rate.tolist(), free.tolist()
+        if lib is not None:
+            self._reanchor_c(poses, force, ground_rate, free)
+            return
         for c_i, wh in enumerate(self.wheels):
             x0, y0, c, s = poses[wh.axis]
             ly = wh.local[1]
@@ -167,3 +172,39 @@ class WheelContacts:
                 else:
                     wh.ground.position = (x, y)
                     wh.ground.velocity = (v * c, v * s)
+
+    def _reanchor_c(self, poses, force: list, ground_rate: list, free: list) -> None:
+        """`reanchor` through the C API, the wheels' handles looked up once."""
+        lib = _lib
+        if self._handles is None:
+            self._handles = [(wh, wh.axis, wh.local[1], wh.active, wh.joint._constraint,
+                              None if wh.free is None else wh.free._constraint,
+                              None if wh.ground is None else wh.ground._body) for wh in self.wheels]
+        groove_a, groove_b, max_force = lib.cpGrooveJointSetGrooveA, lib.cpGrooveJointSetGrooveB, lib.cpConstraintSetMaxForce
+        set_pos, set_vel = lib.cpBodySetPosition, lib.cpBodySetVelocity
+        r_w = self.r_w
+        for (wh, axis, ly, active, joint, free_joint, ground), f in zip(self._handles, force):
+            x0, y0, c, s = poses[axis]
+            x, y = x0 - s * ly, y0 + c * ly
+            if active is None:  # a passive wheel: its groove along the rolling direction
+                if f != wh.force:
+                    wh.force = f
+                    max_force(joint, f)
+                groove_a(joint, (x - c, y - s))
+                groove_b(joint, (x + c, y + s))
+                continue
+            # a driven wheel: its free-rolling groove carries the grip when its servo is off
+            fr = free[active]
+            fg, f = (f, 0.0) if fr else (0.0, f)
+            if fg != wh.free_force:
+                wh.free_force = fg
+                max_force(free_joint, fg)
+            if fr:
+                groove_a(free_joint, (x - c, y - s))
+                groove_b(free_joint, (x + c, y + s))
+            if f != wh.force:
+                wh.force = f
+                max_force(joint, f)
+            v = -r_w * ground_rate[active]
+            set_pos(ground, (x, y))
+            set_vel(ground, (v * c, v * s))
