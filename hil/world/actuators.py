@@ -15,15 +15,15 @@ PitchServos    per axis the grip g in [0, 1] (1 grounded): moves towards its req
                servo's torque-speed line by the torque N arm its axis' load N needs, stalled at the torque
                limit; the time spent stalled (its node reports PITCH_STALL after stall_fault_s).
 
-Each steps its servos through `hil.world.actuator_kernel` (compiled, one call per step); `compiled=False` takes the
-numpy code below, the reference the kernel equals bit for bit.
+Each steps its servos through `hil.world.actuator_kernel` (compiled, one call per step) where `hil.world.kernels`
+loaded it; `compiled=False` takes the numpy code below, the reference the kernel equals bit for bit.
 """
 from __future__ import annotations
 
 import math
 import numpy as np
 
-from hil.world import actuator_kernel as K
+from hil.world.kernels import ACTUATORS as K
 from hil.world.plant_params import LoopParams, PitchParams
 
 
@@ -33,7 +33,7 @@ class VelocityLoops:
 
     def __init__(self, n: int, p: LoopParams, compiled: bool = True):
         self.p = p
-        self.compiled = compiled
+        self.compiled = compiled and K is not None
         self.rate = np.zeros(n)  # motor rate [rad/s]
         self.gap = np.zeros(n)  # position of the motor in its play [rad], in [-b/2, b/2]
         self.ideal = math.isinf(p.bandwidth_hz) and math.isinf(p.accel_max) and p.backlash_rad == 0.0
@@ -120,7 +120,7 @@ class PitchServos:
     def __init__(self, T: np.ndarray, p: PitchParams, compiled: bool = True):
         self.T = np.maximum(np.asarray(T, dtype=float), 1e-9)
         self.p = p
-        self.compiled = compiled
+        self.compiled = compiled and K is not None
         self.grip = np.ones(self.T.size)
         self.stalled_s = np.zeros(self.T.size)
 

@@ -11,7 +11,8 @@ by a RotaryLimitJoint at the build's joint_angle.
 The rooms: `hil.world.support` (geometry from the build's parameters, the contact loads and the support margin),
 `hil.world.actuators` (velocity loops, encoders, pitch servos), `hil.world.plant_wheels` (the wheel constraints, their
 friction mu N_c from the contact loads), `hil.world.plant_obstacles` (the obstacle bodies), `hil.world.plant_params`
-(the figures and the presets `xm430` and `ideal`).
+(the figures and the presets `xm430` and `ideal`), `hil.world.kernels` (the support's and the actuators' arithmetic
+compiled, bit-equal to their numpy code; AMRD_KERNEL=numpy keeps the numpy code).
 
 Support: every substep in which a pitch moves, else once per `step` (at most every SAMPLE_MIN_S of plant time: a
 caller stepping at 1 kHz gets the support of one at 200 Hz, the shipped 100 Hz builds one per step as before), the
@@ -39,8 +40,8 @@ from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
-from hil.world.support import G, chain_poses, joint_chain, lever_loads, support_margin
-from hil.world.support_kernel import contact_loads_rows, margin_inside, shape_into
+from hil.world.kernels import SUPPORT
+from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
 #: pitch that moves is solved at every substep regardless) and the wheels' slip sample (integrated over the time since
@@ -294,16 +295,19 @@ class Plant:
         """(contact points (K, 2), centre of mass (2,), the equilibrium's rows (K, 3)) of the current shape, the
         values of `contact_points` and `centre_of_mass` (compiled: `hil.world.support_kernel.shape_into`); the
         arrays are the plant's own, overwritten by the next call."""
+        if SUPPORT is None:  # the numpy path
+            pts, com = self.contact_points(), self.centre_of_mass()
+            return pts, com, np.column_stack((np.ones(len(pts)), pts - com))
         hx, hy, a = cm.pose(self.head)
         b = self.build
-        shape_into(np.array(self._poses), hx, hy, math.cos(a), math.sin(a), self.wheel_room.axis,
-                   self.wheel_room.lateral, b.l, b.cog_offset, self._masses, self._mass_total,
-                   self._pts, self._com, self._rows)
+        SUPPORT.shape_into(np.array(self._poses), hx, hy, math.cos(a), math.sin(a), self.wheel_room.axis,
+                           self.wheel_room.lateral, b.l, b.cog_offset, self._masses, self._mass_total,
+                           self._pts, self._com, self._rows)
         return self._pts, self._com, self._rows
 
     def _margin(self, pts: np.ndarray, use: np.ndarray, com: np.ndarray) -> float:
         """`support_margin(pts[use], com)`: compiled while G is inside the hull, the reference's otherwise."""
-        m = margin_inside(pts, use, com.item(0), com.item(1))
+        m = math.nan if SUPPORT is None else SUPPORT.margin_inside(pts, use, com.item(0), com.item(1))
         return support_margin(pts[use], com) if math.isnan(m) else m
 
     def _support(self) -> None:
@@ -319,8 +323,10 @@ class Plant:
             per_axis = self._lever[key]
             counts = np.bincount(axis, minlength=self.n)
             self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
+        elif SUPPORT is None:
+            self.contact_load = contact_loads(pts, k, com, self._weight)
         else:
-            self.contact_load = contact_loads_rows(rows, k, self._weight)  # hil.world.support.contact_loads
+            self.contact_load = SUPPORT.contact_loads_rows(rows, k, self._weight)  # equal to contact_loads
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
         if self.tipped:
             return
