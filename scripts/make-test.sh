@@ -59,8 +59,8 @@ unset PYTHONDONTWRITEBYTECODE
 # and none of them should pay the compile (~20 s) inside a daemon's start-up.
 "$venv/bin/python" -c "import amrd.control.kernel" ||
     log "WARNING: the control kernel could not be compiled beforehand (the first process compiles it)"
-# The HIL plant's kernels (hil/world/support_kernel.py, actuator_kernel.py: compiled at import, ~5 s) likewise.
-"$venv/bin/python" -c "import hil.world.actuator_kernel" ||
+# The HIL plant's kernels (hil/world/*_kernel.py: compiled at import, ~6 s) likewise.
+"$venv/bin/python" -c "import hil.world.kernels" ||
     log "WARNING: the HIL plant's kernels could not be compiled beforehand (the first process compiles them)"
 
 SETUP_FAILED=200   # the background job's status when the guest could not be set up

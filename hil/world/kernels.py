@@ -1,5 +1,5 @@
 """Which path the plant's per-substep arithmetic takes: the compiled kernels (`hil.world.support_kernel`,
-`hil.world.actuator_kernel`, numba) by default, or the numpy code they equal bit for bit. AMRD_KERNEL chooses as it
+`hil.world.actuator_kernel`, `hil.world.geometry_kernel`, numba) by default, or the numpy code they equal bit for bit. AMRD_KERNEL chooses as it
 does for the control step (amrd.control.step): `numpy` the numpy code and no numba import (the vcan guest under
 software emulation, where compiling takes minutes a process), `numba` a missing numba an error, `auto` (default)
 the kernels, or the numpy code with a warning where numba cannot be imported."""
@@ -10,21 +10,21 @@ import warnings
 
 
 def load():
-    """(support_kernel, actuator_kernel) modules, or (None, None): the numpy path."""
+    """(support_kernel, actuator_kernel, geometry_kernel) modules, or (None, None, None): the numpy path."""
     choice = os.environ.get("AMRD_KERNEL", "auto")
     if choice not in ("auto", "numba", "numpy"):
         raise ValueError(f"AMRD_KERNEL={choice!r}: expected 'auto', 'numba' or 'numpy'")
     if choice == "numpy":
-        return None, None
+        return None, None, None
     try:
-        from hil.world import actuator_kernel, support_kernel
+        from hil.world import actuator_kernel, geometry_kernel, support_kernel
     except ImportError as e:
         if choice == "numba":
             raise ImportError(f"AMRD_KERNEL=numba but the plant's compiled kernels cannot be loaded: {e}") from e
         warnings.warn(f"the HIL plant takes the numpy path (numba unavailable: {e}); same results, slower substeps",
                       RuntimeWarning, stacklevel=2)
-        return None, None
-    return support_kernel, actuator_kernel
+        return None, None, None
+    return support_kernel, actuator_kernel, geometry_kernel
 
 
-SUPPORT, ACTUATORS = load()
+SUPPORT, ACTUATORS, GEOMETRY = load()

@@ -40,7 +40,7 @@ from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
-from hil.world.kernels import SUPPORT
+from hil.world.kernels import GEOMETRY, SUPPORT
 from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
@@ -456,6 +456,18 @@ class Plant:
 
     def clearance(self) -> float:
         """min over obstacles and links of (distance centre -> centre line) - obstacle radius [m]."""
+        if not self.obst.bodies:
+            return math.inf
+        if GEOMETRY is not None:  # compiled, the same arithmetic (the attitudes' cosines and sines numpy's)
+            x0, y0, a0 = cm.pose(self.head)
+            th = a0 + np.cumsum(self.phi())
+            return GEOMETRY.clearance(x0, y0, math.cos(a0), math.sin(a0), np.cos(th), np.sin(th), self.build.l,
+                                      self.obst.positions(), np.array([o.radius for o in self.obst.specs], dtype=float),
+                                      float(self.p.link_radius_m))
+        return self.clearance_numpy()
+
+    def clearance_numpy(self) -> float:
+        """`clearance` in numpy over `segments` (the compiled one's reference)."""
         if not self.obst.bodies:
             return math.inf
         seg = self.segments()

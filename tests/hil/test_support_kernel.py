@@ -98,3 +98,18 @@ def test_lstsq3_is_numpys_lstsq_also_of_a_singular_matrix(seed, rank):
     M = U @ U.T + (rng.normal(size=(3, 3)) if rank == 3 and rng.random() < 0.5 else 0.0)
     rhs = rng.normal(size=3)
     assert bits(SK.lstsq3(M, rhs)) == bits(np.linalg.lstsq(M, rhs, rcond=1e-12)[0])
+
+
+@settings(max_examples=40, deadline=None)
+@given(SEEDS)
+def test_clearance_equals_the_numpy_one_over_the_segments(seed):
+    from hil.world.plant import ObstacleSpec, PlantParams
+
+    rng = np.random.default_rng(seed)
+    b = load_build("paper-n8")
+    w = np.array([rng.normal(0.0, 1.0), rng.normal(0.0, 1.0), rng.uniform(-math.pi, math.pi)])
+    obstacles = [ObstacleSpec(f"o{i}", tuple(rng.normal(0.0, 1.0, 2).tolist()), radius=float(rng.uniform(0.01, 0.3)))
+                 for i in range(int(rng.integers(1, 4)))]
+    p = Plant(b, PlantParams(link_radius_m=float(rng.choice([0.0, 0.02]))), w0=w,
+              phi0=rng.uniform(-1.0, 1.0, b.n), obstacles=obstacles)
+    assert bits(p.clearance()) == bits(p.clearance_numpy())
