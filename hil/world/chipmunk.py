@@ -75,6 +75,19 @@ def impulses(constraints: list) -> list[float]:
     return [c.impulse for c in constraints]
 
 
+def velocity_at(body, local: tuple[float, float]) -> tuple[float, float]:
+    """The velocity (vx, vy) of `body` at its body-frame point `local` (pymunk's velocity_at_local_point)."""
+    if lib is not None:
+        v = lib.cpBodyGetVelocityAtLocalPoint(body._body, local)
+        return v.x, v.y
+    v = body.velocity_at_local_point(local)
+    return v.x, v.y
+
+
+def angle(body) -> float:
+    return lib.cpBodyGetAngle(body._body) if lib is not None else body.angle
+
+
 def pose(body) -> tuple[float, float, float]:
     """(x, y, angle) of a body."""
     if lib is not None:

@@ -381,23 +381,26 @@ class Plant:
 
     def _accumulate_slip(self, dt: float) -> None:
         """Sample the grounded wheels' ground velocities and integrate the slip over the `dt` since the last sample."""
+        if self.tipped:
+            return
         r_w = self.build.r_w
         sl, sa = self.slip, self._sample
+        grip, wheel_rate = self.grip.tolist(), self.wheel_rate.tolist()
         for wh in self.wheels:
-            if self.grip[wh.axis] < 0.5 or self.tipped:
+            if grip[wh.axis] < 0.5:
                 continue
             body = self.links[wh.axis]
-            v = body.velocity_at_local_point(wh.local)
-            a = body.angle
+            vx, vy = cm.velocity_at(body, wh.local)
+            a = cm.angle(body)
             c, s = math.cos(a), math.sin(a)
-            v_roll = v.x * c + v.y * s
-            v_lat = -v.x * s + v.y * c
+            v_roll = vx * c + vy * s
+            v_lat = -vx * s + vy * c
             for acc in (sl, sa):
                 acc["lateral_m"] += abs(v_lat) * dt
-                acc["travel_m"] += math.hypot(v.x, v.y) * dt
+                acc["travel_m"] += math.hypot(vx, vy) * dt
                 acc["lat_speed_max"] = max(acc["lat_speed_max"], abs(v_lat))
             if wh.active is not None:
-                sl["rolling_m"] += abs(v_roll + r_w * float(self.wheel_rate[wh.active])) * dt
+                sl["rolling_m"] += abs(v_roll + r_w * wheel_rate[wh.active]) * dt
 
     def _shift(self) -> np.ndarray:
         """The robot's displacement from its start [m] (2,)."""

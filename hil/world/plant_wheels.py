@@ -22,7 +22,7 @@ from amrd.extras import require
 pymunk = require("pymunk", "hil", "the HIL plant")
 
 from hil.world.chipmunk import lib as _lib  # the C API (None: the public properties)
-from hil.world.chipmunk import set_max_force
+from hil.world.chipmunk import angle, set_max_force, velocity_at
 
 
 @dataclass
@@ -117,12 +117,12 @@ class WheelContacts:
         """(n_w,): the rate each active wheel in `which` (n_w,) bool rolls at, from its link's motion at the
         wheel (-v . e(theta) / r_w: the sign of the motor rate that would move it so); 0 for the others."""
         out = np.zeros(len(self.active))
-        for k in np.flatnonzero(which):
+        for k in np.flatnonzero(which).tolist():
             wh = self.active[k]
             body = self.links[wh.axis]
-            v = body.velocity_at_local_point(wh.local)
-            a = body.angle
-            out[k] = -(v.x * math.cos(a) + v.y * math.sin(a)) / self.r_w
+            vx, vy = velocity_at(body, wh.local)
+            a = angle(body)
+            out[k] = -(vx * math.cos(a) + vy * math.sin(a)) / self.r_w
         return out
 
     def reanchor(self, poses, force: np.ndarray, ground_rate: np.ndarray, free: np.ndarray) -> None:
