@@ -110,6 +110,28 @@ def settle(on, cand, k, d, weight, f):
     return 0
 
 
+@numba.njit(nt.Tuple((F2, F2))(F2, F1, B1), cache=CACHE, error_model="numpy")
+def active_rows(rows, k, on):
+    """(rows[on], rows[on] * k[on, None]): the rows of the contacts in the set and the same weighted by their
+    stiffness, both (K_on, 3) C-ordered as numpy's indexing and product make them."""
+    m = 0
+    for c in range(on.shape[0]):
+        if on[c]:
+            m += 1
+    Ao = np.empty((m, 3))
+    B = np.empty((m, 3))
+    j = 0
+    for c in range(on.shape[0]):
+        if on[c]:
+            kc = k[c]
+            for i in range(3):
+                v = rows[c, i]
+                Ao[j, i] = v
+                B[j, i] = v * kc
+            j += 1
+    return Ao, B
+
+
 @numba.njit(nt.float64(F2, B1, nt.float64, nt.float64), cache=CACHE, error_model="numpy")
 def margin_inside(pts, use, gx, gy):
     """`support_margin` of g = (gx, gy) over the points pts[use] when g is inside their hull (>= 0); NaN otherwise
@@ -221,17 +243,18 @@ def lstsq3(M: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 def contact_loads_rows(rows: np.ndarray, k: np.ndarray, weight: float) -> np.ndarray:
     """`hil.world.support.contact_loads` from its rows (K, 3) = (1, points - g) (`shape_into`): the same normal
-    matrices, solves (`lstsq3`) and compressions (numpy), each iteration's decision by `settle`."""
+    matrices (numpy's product of `active_rows`), solves (`lstsq3`) and compressions (numpy), each iteration's
+    decision by `settle`."""
     K = len(k)
     f = np.zeros(K)
     cand = k > 0.0
-    if not cand.any() or weight <= 0.0:
+    if not np.count_nonzero(cand) or weight <= 0.0:
         return f
     rhs = np.array([weight, 0.0, 0.0])
     on = cand.copy()
     for _ in range(4 * K):
-        Ao = rows[on]
-        q = lstsq3(Ao.T @ (Ao * k[on, None]), rhs)
+        Ao, B = active_rows(rows, k, on)
+        q = lstsq3(Ao.T @ B, rhs)
         if settle(on, cand, k, rows @ q, weight, f) != 1:
             break
     return np.maximum(f, 0.0)

@@ -51,6 +51,9 @@ def test_loads_and_margin_equal_the_reference(seed):
     rows[:, 1:] = pts - g
     assert bits(SK.contact_loads_rows(rows, k, weight)) == bits(S.contact_loads(pts, k, g, weight))
     use = k > 0.0
+    Ao, B = SK.active_rows(rows, k, use)
+    assert Ao.flags.c_contiguous and B.flags.c_contiguous
+    assert bits(Ao) == bits(rows[use]) and bits(B) == bits(rows[use] * k[use, None])
     m = SK.margin_inside(pts, use, float(g[0]), float(g[1]))
     ref = S.support_margin(pts[use], g)
     if math.isnan(m):
