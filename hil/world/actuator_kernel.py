@@ -97,6 +97,35 @@ def drive(motor_angle, rate, output, stalled, h, half, tau):
     return m_out, r_out, engaged
 
 
+@numba.njit(nt.Tuple((F1, F1, B1))(F1, F1, F1, F1, nt.boolean, nt.float64, nt.float64, nt.float64, nt.float64,
+                                    nt.float64), cache=CACHE, error_model="numpy")
+def loop_step(cmd, rate, gap, out_rate, has_out, k, rate_max, accel_max, h, half):
+    """`loop_rate` then `loop_gap` in one call: (rate, gap, engaged)."""
+    r = loop_rate(cmd, rate, k, rate_max, accel_max, h)
+    g, engaged = loop_gap(r, out_rate, has_out, gap, h, half)
+    return r, g, engaged
+
+
+@numba.njit(nt.Tuple((F1, F1, F1, F1, F1))(F1, F1, F1, F1, F1, F1, F1, nt.float64, nt.float64, nt.float64, nt.float64,
+                                           nt.float64, nt.float64, nt.float64), cache=CACHE, error_model="numpy")
+def servo(cmd, rate, gap, motor_angle, output, impulse, held, k, rate_max, accel_max, h, half, tau, full):
+    """`VelocityLoops.servo`: the loop's step (nothing turns the outputs), each motor stalled when its last impulse
+    reached its torque limit (|j| >= 0.999 f h > 0, f its last max force), then `drive`; the torque full where the
+    gear faces touch, else 0. -> (rate, gap, motor angle, rate to drive the output at, torque)."""
+    r = loop_rate(cmd, rate, k, rate_max, accel_max, h)
+    g, _ = loop_gap(r, r, False, gap, h, half)
+    n = r.shape[0]
+    stalled = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        lim = 0.999 * held[i] * h
+        stalled[i] = abs(impulse[i]) >= lim and lim > 0.0
+    m, r_out, touching = drive(motor_angle, r, output, stalled, h, half, tau)
+    torque = np.empty(n)
+    for i in range(n):
+        torque[i] = full if touching[i] else 0.0
+    return r, g, m, r_out, torque
+
+
 @numba.njit(nt.Tuple((nt.boolean, F1, F1))(F1, F1, F1, B1, F1, nt.float64, nt.float64, nt.float64), cache=CACHE,
             error_model="numpy")
 def pitch_step(grip, stalled_s, T, req, load, h, arm, torque):

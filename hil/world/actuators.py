@@ -48,12 +48,13 @@ class VelocityLoops:
         if self.compiled and not self.ideal:
             if self.rate.size == 0:
                 return self.rate, self.engaged
-            self.rate = K.loop_rate(cmd, self.rate, self.k(h), float(p.rate_max), float(p.accel_max), h)
             half = 0.5 * p.backlash_rad
             if half == 0.0:
+                self.rate = K.loop_rate(cmd, self.rate, self.k(h), float(p.rate_max), float(p.accel_max), h)
                 return self.rate, self.engaged
-            self.gap, engaged = K.loop_gap(self.rate, self.rate if out_rate is None else out_rate, out_rate is not None,
-                                           self.gap, h, half)
+            self.rate, self.gap, engaged = K.loop_step(cmd, self.rate, self.gap, self.rate if out_rate is None else out_rate,
+                                                       out_rate is not None, self.k(h), float(p.rate_max),
+                                                       float(p.accel_max), h, half)
             return self.rate, engaged
         c = cmd if math.isinf(p.rate_max) else np.minimum(np.maximum(cmd, -p.rate_max), p.rate_max)
         if self.ideal:
@@ -93,6 +94,26 @@ class VelocityLoops:
         e = output - m
         excess = e - np.minimum(np.maximum(e, -half), half)
         return r - excess / tau, np.abs(e) >= half * (1.0 - 1e-6)
+
+    def servo(self, cmd: np.ndarray, h: float, output: np.ndarray, impulse: list, held: list, full: float,
+              tau: float = 0.005) -> tuple[np.ndarray, list]:
+        """Servos whose encoders read their outputs (yaw), over one step h: `step` (nothing turns the outputs), each
+        motor stalled when its last impulse reached its torque limit (|impulse| >= 0.999 held h > 0: `held` the
+        max forces it had), then `drive`. -> (rate to drive the outputs at (n,), the max force for each: `full`
+        where the gear faces touch, 0 inside the play)."""
+        half = 0.5 * self.p.backlash_rad
+        if self.compiled and not self.ideal and half > 0.0 and self.rate.size:
+            if self.motor_angle is None:
+                self.motor_angle = np.array(output, dtype=float)
+            p = self.p
+            self.rate, self.gap, self.motor_angle, rate, torque = K.servo(
+                cmd, self.rate, self.gap, self.motor_angle, output, np.array(impulse, dtype=float),
+                np.array(held, dtype=float), self.k(h), float(p.rate_max), float(p.accel_max), h, half, tau, full)
+            return rate, torque.tolist()
+        self.step(cmd, h)
+        stalled = np.array([abs(j) >= 0.999 * f * h > 0.0 for j, f in zip(impulse, held)], dtype=bool)
+        rate, touching = self.drive(output, stalled, h, tau)
+        return rate, [0.0 if not t else full for t in touching.tolist()]
 
     def k(self, h: float) -> float:
         """The loop's gain over one step h (1: the rate reaches its command at once)."""

@@ -359,16 +359,14 @@ class Plant:
 
     def _actuate(self, h: float) -> None:
         """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
-        rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
         full = 0.0 if self.tipped else float(self.p.yaw_torque_nm)
-        torque = [full] * self.n
         last_rate, last_torque = self._motor_set
         if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
             held = last_torque if last_torque is not None else [float(self.p.yaw_torque_nm)] * self.n
-            stalled = np.array([abs(j) >= 0.999 * f * h > 0.0 for j, f in zip(cm.impulses(self.motors), held)],
-                               dtype=bool)
-            rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
-            torque = [0.0 if not t else full for t in touching.tolist()]
+            rate, torque = self.yaw_loop.servo(self.yaw_cmd, h, self.phi(), cm.impulses(self.motors), held, full)
+        else:
+            rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
+            torque = [full] * self.n
         rate = rate.tolist()
         cm.set_motors(self.motors, rate, torque, last_rate, last_torque)
         self._motor_set = (rate, torque)

@@ -67,3 +67,25 @@ def test_pitch_servos_step_equals_the_reference(seed):
         assert fast.step(req, load, 5e-3) == ref.step(req, load, 5e-3)
         assert same(fast.grip, ref.grip) and same(fast.stalled_s, ref.stalled_s)
         assert same(fast.stall_faults(), ref.stall_faults())
+
+
+@settings(max_examples=60, deadline=None)
+@given(SEEDS)
+def test_yaw_servo_step_equals_the_reference(seed):
+    """`servo` (step, the stall test on the motors' last impulses, drive, the torques) as one compiled call."""
+    rng = np.random.default_rng(seed)
+    n, h = int(rng.integers(1, 17)), 1e-3
+    p = LoopParams(bandwidth_hz=float(rng.uniform(5.0, 500.0)), accel_max=float(rng.choice([math.inf, 50.0])),
+                   rate_max=float(rng.choice([math.inf, 4.0])), backlash_rad=float(rng.uniform(1e-3, 0.05)))
+    fast, ref = VelocityLoops(n, p), VelocityLoops(n, p, compiled=False)
+    out = rng.normal(0.0, 0.3, n)
+    held = [1.5] * n
+    for _ in range(40):
+        cmd = rng.normal(0.0, 3.0, n)
+        out = out + h * rng.normal(0.0, 1.0, n)
+        impulse = (rng.normal(0.0, 1.0, n) * 2e-3).tolist()  # around the limit 0.999 * 1.5 N·m * 1 ms
+        full = float(rng.choice([0.0, 1.5]))
+        (ra, ta), (rb, tb) = fast.servo(cmd, h, out, impulse, held, full), ref.servo(cmd, h, out, impulse, held, full)
+        assert same(ra, rb) and ta == tb and all(type(x) is float for x in ta)
+        assert same(fast.rate, ref.rate) and same(fast.gap, ref.gap) and same(fast.motor_angle, ref.motor_angle)
+        held = ta if any(ta) else [1.5] * n
