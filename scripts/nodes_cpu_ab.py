@@ -63,7 +63,8 @@ def tick_frames(proto, fd: bool, k: int, sp: dict) -> list[tuple[int, bytes]]:
 
     if fd:
         return proto.encode_tick(k, sp)
-    cmds = [proto.encode(fp.Command(nid, s.yaw_rate, s.wheel_rate, s.lift, s.enable, k & 0xFF)) for nid, s in sp.items()]
+    cmds = [proto.encode(fp.Command(nid, s.yaw_rate, s.wheel_rate, s.lift, s.enable, k & 0xFF))
+            for nid, s in sp.items()]
     return cmds + [proto.encode(fp.Sync(k & 0xFFFF))]
 
 

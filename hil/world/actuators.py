@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import numpy as np
 
-from hil.world.kernels import ACTUATORS as K
+from hil.world import kernels
 from hil.world.plant_params import LoopParams, PitchParams
 
 
@@ -33,7 +33,8 @@ class VelocityLoops:
 
     def __init__(self, n: int, p: LoopParams, compiled: bool = True):
         self.p = p
-        self.compiled = compiled and K is not None
+        self.K = kernels.get()[1] if compiled else None  # hil.world.actuator_kernel, or None: the numpy code
+        self.compiled = self.K is not None
         self.rate = np.zeros(n)  # motor rate [rad/s]
         self.gap = np.zeros(n)  # position of the motor in its play [rad], in [-b/2, b/2]
         self.ideal = math.isinf(p.bandwidth_hz) and math.isinf(p.accel_max) and p.backlash_rad == 0.0
@@ -50,11 +51,11 @@ class VelocityLoops:
                 return self.rate, self.engaged
             half = 0.5 * p.backlash_rad
             if half == 0.0:
-                self.rate = K.loop_rate(cmd, self.rate, self.k(h), float(p.rate_max), float(p.accel_max), h)
+                self.rate = self.K.loop_rate(cmd, self.rate, self.k(h), float(p.rate_max), float(p.accel_max), h)
                 return self.rate, self.engaged
-            self.rate, self.gap, engaged = K.loop_step(cmd, self.rate, self.gap, self.rate if out_rate is None else out_rate,
-                                                       out_rate is not None, self.k(h), float(p.rate_max),
-                                                       float(p.accel_max), h, half)
+            outside = self.rate if out_rate is None else out_rate
+            self.rate, self.gap, engaged = self.K.loop_step(cmd, self.rate, self.gap, outside, out_rate is not None,
+                                                            self.k(h), float(p.rate_max), float(p.accel_max), h, half)
             return self.rate, engaged
         c = cmd if math.isinf(p.rate_max) else np.minimum(np.maximum(cmd, -p.rate_max), p.rate_max)
         if self.ideal:
@@ -85,7 +86,7 @@ class VelocityLoops:
         if self.motor_angle is None:
             self.motor_angle = np.array(output, dtype=float)
         if self.compiled:
-            self.motor_angle, rate, engaged = K.drive(self.motor_angle, self.rate, output, stalled, h, half, tau)
+            self.motor_angle, rate, engaged = self.K.drive(self.motor_angle, self.rate, output, stalled, h, half, tau)
             return rate, engaged
         r = self.rate
         m = self.motor_angle + r * h
@@ -106,7 +107,7 @@ class VelocityLoops:
             if self.motor_angle is None:
                 self.motor_angle = np.array(output, dtype=float)
             p = self.p
-            self.rate, self.gap, self.motor_angle, rate, torque = K.servo(
+            self.rate, self.gap, self.motor_angle, rate, torque = self.K.servo(
                 cmd, self.rate, self.gap, self.motor_angle, output, np.array(impulse, dtype=float),
                 np.array(held, dtype=float), self.k(h), float(p.rate_max), float(p.accel_max), h, half, tau, full)
             return rate, torque.tolist()
@@ -141,7 +142,8 @@ class PitchServos:
     def __init__(self, T: np.ndarray, p: PitchParams, compiled: bool = True):
         self.T = np.maximum(np.asarray(T, dtype=float), 1e-9)
         self.p = p
-        self.compiled = compiled and K is not None
+        self.K = kernels.get()[1] if compiled else None  # hil.world.actuator_kernel, or None: the numpy code
+        self.compiled = self.K is not None
         self.grip = np.ones(self.T.size)
         self.stalled_s = np.zeros(self.T.size)
 
@@ -159,7 +161,7 @@ class PitchServos:
     def step(self, req: np.ndarray, load: np.ndarray, h: float) -> bool:
         """Advance h seconds; True when some axis is in transition."""
         if self.compiled:
-            moving, self.grip, self.stalled_s = K.pitch_step(self.grip, self.stalled_s, self.T, req, load, h,
+            moving, self.grip, self.stalled_s = self.K.pitch_step(self.grip, self.stalled_s, self.T, req, load, h,
                                                              float(self.p.arm_m), float(self.p.torque_nm))
             if not moving:
                 self.stalled_s[:] = 0.0

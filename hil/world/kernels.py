@@ -1,8 +1,10 @@
 """Which path the plant's per-substep arithmetic takes: the compiled kernels (`hil.world.support_kernel`,
-`hil.world.actuator_kernel`, `hil.world.geometry_kernel`, numba) by default, or the numpy code they equal bit for bit. AMRD_KERNEL chooses as it
-does for the control step (amrd.control.step): `numpy` the numpy code and no numba import (the vcan guest under
-software emulation, where compiling takes minutes a process), `numba` a missing numba an error, `auto` (default)
-the kernels, or the numpy code with a warning where numba cannot be imported."""
+`hil.world.actuator_kernel`, `hil.world.geometry_kernel`, numba) by default, or the numpy code they equal bit for
+bit. AMRD_KERNEL chooses as it does for the control step (amrd.control.step): `numpy` the numpy code and no numba
+import (the vcan guest under software emulation, where compiling takes minutes a process), `numba` a missing numba
+an error, `auto` (default) the kernels, or the numpy code with a warning where numba cannot be imported. Loaded at
+the first `get()` (the first Plant made), not at import: a process that only reads the plant's types (the mocap's)
+imports no numba."""
 from __future__ import annotations
 
 import os
@@ -27,4 +29,11 @@ def load():
     return support_kernel, actuator_kernel, geometry_kernel
 
 
-SUPPORT, ACTUATORS, GEOMETRY = load()
+_loaded: list = []  # the one `load()` of this process
+
+
+def get():
+    """`load()`, once per process."""
+    if not _loaded:
+        _loaded.append(load())
+    return _loaded[0]

@@ -40,7 +40,7 @@ from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
-from hil.world.kernels import GEOMETRY, SUPPORT
+from hil.world import kernels
 from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
@@ -86,6 +86,7 @@ class Plant:
         sp.gravity = (0.0, 0.0)
         sp.iterations = int(p.iterations)
         sp.damping = 1.0
+        self._sk, _, self._gk = kernels.get()  # support_kernel, geometry_kernel (None: the numpy code)
         self.w0 = np.asarray(w0, dtype=float).copy()
         phi0 = np.zeros(n) if phi0 is None else np.asarray(phi0, dtype=float)
         self._build_chain(self.w0, phi0)
@@ -295,19 +296,19 @@ class Plant:
         """(contact points (K, 2), centre of mass (2,), the equilibrium's rows (K, 3)) of the current shape, the
         values of `contact_points` and `centre_of_mass` (compiled: `hil.world.support_kernel.shape_into`); the
         arrays are the plant's own, overwritten by the next call."""
-        if SUPPORT is None:  # the numpy path
+        if self._sk is None:  # the numpy path
             pts, com = self.contact_points(), self.centre_of_mass()
             return pts, com, np.column_stack((np.ones(len(pts)), pts - com))
         hx, hy, a = cm.pose(self.head)
         b = self.build
-        SUPPORT.shape_into(np.array(self._poses), hx, hy, math.cos(a), math.sin(a), self.wheel_room.axis,
-                           self.wheel_room.lateral, b.l, b.cog_offset, self._masses, self._mass_total,
-                           self._pts, self._com, self._rows)
+        self._sk.shape_into(np.array(self._poses), hx, hy, math.cos(a), math.sin(a), self.wheel_room.axis,
+                            self.wheel_room.lateral, b.l, b.cog_offset, self._masses, self._mass_total,
+                            self._pts, self._com, self._rows)
         return self._pts, self._com, self._rows
 
     def _margin(self, pts: np.ndarray, use: np.ndarray, com: np.ndarray) -> float:
         """`support_margin(pts[use], com)`: compiled while G is inside the hull, the reference's otherwise."""
-        m = math.nan if SUPPORT is None else SUPPORT.margin_inside(pts, use, com.item(0), com.item(1))
+        m = math.nan if self._sk is None else self._sk.margin_inside(pts, use, com.item(0), com.item(1))
         return support_margin(pts[use], com) if math.isnan(m) else m
 
     def _support(self) -> None:
@@ -323,10 +324,10 @@ class Plant:
             per_axis = self._lever[key]
             counts = np.bincount(axis, minlength=self.n)
             self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
-        elif SUPPORT is None:
+        elif self._sk is None:
             self.contact_load = contact_loads(pts, k, com, self._weight)
         else:
-            self.contact_load = SUPPORT.contact_loads_rows(rows, k, self._weight)  # equal to contact_loads
+            self.contact_load = self._sk.contact_loads_rows(rows, k, self._weight)  # equal to contact_loads
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
         if self.tipped:
             return
@@ -459,10 +460,10 @@ class Plant:
         """min over obstacles and links of (distance centre -> centre line) - obstacle radius [m]."""
         if not self.obst.bodies:
             return math.inf
-        if GEOMETRY is not None:  # compiled, the same arithmetic (the attitudes' cosines and sines numpy's)
+        if self._gk is not None:  # compiled, the same arithmetic (the attitudes' cosines and sines numpy's)
             x0, y0, a0 = cm.pose(self.head)
             th = a0 + np.cumsum(self.phi())
-            return GEOMETRY.clearance(x0, y0, math.cos(a0), math.sin(a0), np.cos(th), np.sin(th), self.build.l,
+            return self._gk.clearance(x0, y0, math.cos(a0), math.sin(a0), np.cos(th), np.sin(th), self.build.l,
                                       self.obst.positions(), np.array([o.radius for o in self.obst.specs], dtype=float),
                                       float(self.p.link_radius_m))
         return self.clearance_numpy()

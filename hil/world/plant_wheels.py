@@ -180,7 +180,8 @@ class WheelContacts:
             self._handles = [(wh, wh.axis, wh.local[1], wh.active, wh.joint._constraint,
                               None if wh.free is None else wh.free._constraint,
                               None if wh.ground is None else wh.ground._body) for wh in self.wheels]
-        groove_a, groove_b, max_force = lib.cpGrooveJointSetGrooveA, lib.cpGrooveJointSetGrooveB, lib.cpConstraintSetMaxForce
+        groove_a, groove_b = lib.cpGrooveJointSetGrooveA, lib.cpGrooveJointSetGrooveB
+        max_force = lib.cpConstraintSetMaxForce
         set_pos, set_vel = lib.cpBodySetPosition, lib.cpBodySetVelocity
         r_w = self.r_w
         for (wh, axis, ly, active, joint, free_joint, ground), f in zip(self._handles, force):

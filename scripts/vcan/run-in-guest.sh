@@ -56,7 +56,8 @@ venv=${AMRD_VENV:-$repo/.venv}
 # The control step (amrd/control/kernel.py, numba) and the HIL plant's kernels (hil/world/*_kernel.py) compiled for
 # a generic x86-64 CPU into numba cache DIR.
 compile_kernel() {
-    NUMBA_CACHE_DIR="$1" NUMBA_CPU_NAME=generic "$venv/bin/python" -c "import amrd.control.kernel, hil.world.geometry_kernel"
+    NUMBA_CACHE_DIR="$1" NUMBA_CPU_NAME=generic "$venv/bin/python" -c \
+        "import amrd.control.kernel, hil.world.geometry_kernel"
 }
 if [[ ${1:-} == --compile-kernel ]]; then
     [[ -n ${2:-} ]] || { echo "usage: run-in-guest.sh --compile-kernel DIR" >&2; exit 2; }

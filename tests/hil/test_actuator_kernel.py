@@ -11,7 +11,7 @@ from hil.world import kernels
 from hil.world.actuators import PitchServos, VelocityLoops
 from hil.world.plant_params import LoopParams, PitchParams
 
-pytestmark = [pytest.mark.hil, pytest.mark.skipif(kernels.ACTUATORS is None, reason="AMRD_KERNEL=numpy: no kernels")]
+pytestmark = [pytest.mark.hil, pytest.mark.skipif(kernels.get()[1] is None, reason="AMRD_KERNEL=numpy: no kernels")]
 
 SEEDS = st.integers(0, 2**32 - 1)
 
