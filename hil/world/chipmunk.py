@@ -44,12 +44,48 @@ def set_max_force(constraint, force: float) -> None:
         constraint.max_force = force
 
 
+def set_motors(motors: list, rates: list, forces: list, last_rates: list | None, last_forces: list | None) -> None:
+    """Each SimpleMotor's rate -rates[i] (chipmunk: b.w - a.w = -rate) and max force forces[i], where it differs from
+    last_rates / last_forces (None: every one)."""
+    if lib is None:
+        for i, m in enumerate(motors):
+            if last_rates is None or rates[i] != last_rates[i]:
+                m.rate = -rates[i]
+            if last_forces is None or forces[i] != last_forces[i]:
+                m.max_force = forces[i]
+        return
+    set_rate, set_force = lib.cpSimpleMotorSetRate, lib.cpConstraintSetMaxForce
+    if last_rates is None or last_forces is None:
+        for m, r, f in zip(motors, rates, forces):
+            set_rate(m._constraint, -r)
+            set_force(m._constraint, f)
+        return
+    for m, r, f, r0, f0 in zip(motors, rates, forces, last_rates, last_forces):
+        if r != r0:
+            set_rate(m._constraint, -r)
+        if f != f0:
+            set_force(m._constraint, f)
+
+
 def impulses(constraints: list) -> list[float]:
     """The impulse each constraint applied in the last substep."""
     if lib is not None:
         get = lib.cpConstraintGetImpulse
         return [get(c._constraint) for c in constraints]
     return [c.impulse for c in constraints]
+
+
+def velocity_at(body, local: tuple[float, float]) -> tuple[float, float]:
+    """The velocity (vx, vy) of `body` at its body-frame point `local` (pymunk's velocity_at_local_point)."""
+    if lib is not None:
+        v = lib.cpBodyGetVelocityAtLocalPoint(body._body, local)
+        return v.x, v.y
+    v = body.velocity_at_local_point(local)
+    return v.x, v.y
+
+
+def angle(body) -> float:
+    return lib.cpBodyGetAngle(body._body) if lib is not None else body.angle
 
 
 def pose(body) -> tuple[float, float, float]:

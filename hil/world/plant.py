@@ -11,7 +11,8 @@ by a RotaryLimitJoint at the build's joint_angle.
 The rooms: `hil.world.support` (geometry from the build's parameters, the contact loads and the support margin),
 `hil.world.actuators` (velocity loops, encoders, pitch servos), `hil.world.plant_wheels` (the wheel constraints, their
 friction mu N_c from the contact loads), `hil.world.plant_obstacles` (the obstacle bodies), `hil.world.plant_params`
-(the figures and the presets `xm430` and `ideal`).
+(the figures and the presets `xm430` and `ideal`), `hil.world.kernels` (the support's and the actuators' arithmetic
+compiled, bit-equal to their numpy code; AMRD_KERNEL=numpy keeps the numpy code).
 
 Support: every substep in which a pitch moves, else once per `step` (at most every SAMPLE_MIN_S of plant time: a
 caller stepping at 1 kHz gets the support of one at 200 Hz, the shipped 100 Hz builds one per step as before), the
@@ -39,6 +40,7 @@ from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_wheels import WheelContacts
+from hil.world import kernels
 from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
@@ -84,6 +86,7 @@ class Plant:
         sp.gravity = (0.0, 0.0)
         sp.iterations = int(p.iterations)
         sp.damping = 1.0
+        self._sk, _, self._gk = kernels.get()  # support_kernel, geometry_kernel (None: the numpy code)
         self.w0 = np.asarray(w0, dtype=float).copy()
         phi0 = np.zeros(n) if phi0 is None else np.asarray(phi0, dtype=float)
         self._build_chain(self.w0, phi0)
@@ -112,6 +115,9 @@ class Plant:
         self._masses = np.concatenate(([b.head_mass], np.asarray(b.seg_mass, dtype=float)))
         self._mass_column = self._masses[:, None]  # the centre of mass's weights, as a column
         self._mass_total = max(self._masses.sum(), 1e-12)
+        self._weight = float(self._masses.sum()) * G
+        K = len(self.wheel_room.wheels)
+        self._pts, self._com, self._rows = np.empty((K, 2)), np.empty(2), np.empty((K, 3))  # `_shape`'s
 
         # support and tipping
         self.tipped = False
@@ -119,6 +125,7 @@ class Plant:
         self.margin_min = math.inf
         self.axis_load = np.zeros(n)
         self._lever: dict = {}  # support set -> its lever-rule loads
+        self._force_of, self._force = None, []  # the contact loads `_reanchor`'s friction limits are of, and those
 
         # slip accumulators (grounded wheels, grip >= 0.5): the whole run, and since the last `take_slip_sample`
         self.slip = {"lateral_m": 0.0, "rolling_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0}
@@ -208,7 +215,8 @@ class Plant:
         self.obst.track_origin = t
 
     def phi(self) -> np.ndarray:
-        return np.diff(np.array(cm.angles(self._bodies)))
+        a = np.array(cm.angles(self._bodies))
+        return a[1:] - a[:-1]  # np.diff
 
     def phi_dot(self) -> np.ndarray:
         return np.diff(np.array(cm.angular_velocities(self._bodies)))
@@ -284,12 +292,30 @@ class Plant:
         """World points (K, 2) of every wheel contact (`wheels` order)."""
         return self.wheel_room.points(self._poses)
 
+    def _shape(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(contact points (K, 2), centre of mass (2,), the equilibrium's rows (K, 3)) of the current shape, the
+        values of `contact_points` and `centre_of_mass` (compiled: `hil.world.support_kernel.shape_into`); the
+        arrays are the plant's own, overwritten by the next call."""
+        if self._sk is None:  # the numpy path
+            pts, com = self.contact_points(), self.centre_of_mass()
+            return pts, com, np.column_stack((np.ones(len(pts)), pts - com))
+        hx, hy, a = cm.pose(self.head)
+        b = self.build
+        self._sk.shape_into(np.array(self._poses), hx, hy, math.cos(a), math.sin(a), self.wheel_room.axis,
+                            self.wheel_room.lateral, b.l, b.cog_offset, self._masses, self._mass_total,
+                            self._pts, self._com, self._rows)
+        return self._pts, self._com, self._rows
+
+    def _margin(self, pts: np.ndarray, use: np.ndarray, com: np.ndarray) -> float:
+        """`support_margin(pts[use], com)`: compiled while G is inside the hull, the reference's otherwise."""
+        m = math.nan if self._sk is None else self._sk.margin_inside(pts, use, com.item(0), com.item(1))
+        return support_margin(pts[use], com) if math.isnan(m) else m
+
     def _support(self) -> None:
         """Loads on the contacts from the current shape and pitch; a fall when the support is lost."""
         axis = self.wheel_room.axis
         k = self.grip[axis]
-        weight = float(self._masses.sum()) * G
-        pts, com = self.contact_points(), self.centre_of_mass()  # the shape of this substep, for loads and margin
+        pts, com, rows = self._shape()  # the shape of this substep, for loads and margin
         if self.p.support == "lever":
             key = tuple(bool(x) for x in self.grip > 0.0)
             if key not in self._lever:
@@ -298,12 +324,14 @@ class Plant:
             per_axis = self._lever[key]
             counts = np.bincount(axis, minlength=self.n)
             self.contact_load = per_axis[axis] / np.maximum(counts[axis], 1) * k
+        elif self._sk is None:
+            self.contact_load = contact_loads(pts, k, com, self._weight)
         else:
-            self.contact_load = contact_loads(pts, k, com, weight)
+            self.contact_load = self._sk.contact_loads_rows(rows, k, self._weight)  # equal to contact_loads
         self.axis_load = np.bincount(axis, weights=self.contact_load, minlength=self.n)
         if self.tipped:
             return
-        margin = support_margin(pts[k > 0.0], com)
+        margin = self._margin(pts, k > 0.0, com)
         self.margin_min = min(self.margin_min, margin)
         if margin < 0.0 and self.p.tipping:
             self.tipped = True
@@ -318,58 +346,60 @@ class Plant:
     def support_margin(self, min_grip: float = 0.5) -> float:
         """Signed distance [m] of the centre of mass inside the hull of the contacts of axes with grip >= min_grip."""
         k = self.grip[self.wheel_room.axis]
-        return support_margin(self.contact_points()[k >= min_grip], self.centre_of_mass())
+        pts, com, _ = self._shape()
+        return self._margin(pts, k >= min_grip, com)
 
     # ------------------------------------------------------------------ physics
     def _reanchor(self) -> None:
         """Move every wheel constraint to its wheel: friction mu N_c; none once the robot has fallen."""
-        force = np.zeros(len(self.wheels)) if self.tipped else self.p.mu * self.contact_load
+        if self._force_of is not self.contact_load or self.tipped:  # mu N_c, as Python floats, once per support solve
+            self._force_of = self.contact_load
+            self._force = [0.0] * len(self.wheels) if self.tipped else (self.p.mu * self.contact_load).tolist()
+        force = self._force
         self.wheel_room.reanchor(self._poses, force, self.wheel_rate, self.wheel_free | ~self.wheel_engaged)
 
     def _actuate(self, h: float) -> None:
         """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
-        rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
         full = 0.0 if self.tipped else float(self.p.yaw_torque_nm)
-        torque = [full] * self.n
         last_rate, last_torque = self._motor_set
         if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
             held = last_torque if last_torque is not None else [float(self.p.yaw_torque_nm)] * self.n
-            stalled = np.array([abs(j) >= 0.999 * f * h > 0.0 for j, f in zip(cm.impulses(self.motors), held)])
-            rate, touching = self.yaw_loop.drive(self.phi(), stalled, h)
-            torque = [0.0 if not t else full for t in touching.tolist()]
+            rate, torque = self.yaw_loop.servo(self.yaw_cmd, h, self.phi(), cm.impulses(self.motors), held, full)
+        else:
+            rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
+            torque = [full] * self.n
         rate = rate.tolist()
-        for i, m in enumerate(self.motors):
-            if last_rate is None or rate[i] != last_rate[i]:
-                cm.set_motor_rate(m, -rate[i])  # chipmunk: b.w - a.w = -rate
-            if last_torque is None or torque[i] != last_torque[i]:
-                cm.set_max_force(m, torque[i])
+        cm.set_motors(self.motors, rate, torque, last_rate, last_torque)
         self._motor_set = (rate, torque)
         # a wheel inside its play (its servo on) is rolled by the chain: that closes the play, then the loop holds
         # it; an engaged wheel, or one whose servo is off, moves its gap by the motor's rate alone
         inside = ~(self.wheel_free | self.wheel_engaged)
-        out_rate = self.wheel_room.rolling_rates(inside) if inside.any() else None
+        out_rate = self.wheel_room.rolling_rates(inside) if np.count_nonzero(inside) else None
         self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h, out_rate)
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 
     def _accumulate_slip(self, dt: float) -> None:
         """Sample the grounded wheels' ground velocities and integrate the slip over the `dt` since the last sample."""
+        if self.tipped:
+            return
         r_w = self.build.r_w
         sl, sa = self.slip, self._sample
+        grip, wheel_rate = self.grip.tolist(), self.wheel_rate.tolist()
         for wh in self.wheels:
-            if self.grip[wh.axis] < 0.5 or self.tipped:
+            if grip[wh.axis] < 0.5:
                 continue
             body = self.links[wh.axis]
-            v = body.velocity_at_local_point(wh.local)
-            a = body.angle
+            vx, vy = cm.velocity_at(body, wh.local)
+            a = cm.angle(body)
             c, s = math.cos(a), math.sin(a)
-            v_roll = v.x * c + v.y * s
-            v_lat = -v.x * s + v.y * c
+            v_roll = vx * c + vy * s
+            v_lat = -vx * s + vy * c
             for acc in (sl, sa):
                 acc["lateral_m"] += abs(v_lat) * dt
-                acc["travel_m"] += math.hypot(v.x, v.y) * dt
+                acc["travel_m"] += math.hypot(vx, vy) * dt
                 acc["lat_speed_max"] = max(acc["lat_speed_max"], abs(v_lat))
             if wh.active is not None:
-                sl["rolling_m"] += abs(v_roll + r_w * float(self.wheel_rate[wh.active])) * dt
+                sl["rolling_m"] += abs(v_roll + r_w * wheel_rate[wh.active]) * dt
 
     def _shift(self) -> np.ndarray:
         """The robot's displacement from its start [m] (2,)."""
@@ -428,6 +458,18 @@ class Plant:
 
     def clearance(self) -> float:
         """min over obstacles and links of (distance centre -> centre line) - obstacle radius [m]."""
+        if not self.obst.bodies:
+            return math.inf
+        if self._gk is not None:  # compiled, the same arithmetic (the attitudes' cosines and sines numpy's)
+            x0, y0, a0 = cm.pose(self.head)
+            th = a0 + np.cumsum(self.phi())
+            return self._gk.clearance(x0, y0, math.cos(a0), math.sin(a0), np.cos(th), np.sin(th), self.build.l,
+                                      self.obst.positions(), np.array([o.radius for o in self.obst.specs], dtype=float),
+                                      float(self.p.link_radius_m))
+        return self.clearance_numpy()
+
+    def clearance_numpy(self) -> float:
+        """`clearance` in numpy over `segments` (the compiled one's reference)."""
         if not self.obst.bodies:
             return math.inf
         seg = self.segments()
