@@ -39,9 +39,11 @@ from hil.world import chipmunk as cm
 from hil.world.actuators import Encoders, PitchServos, VelocityLoops
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
+from hil.world.plant_slip import SlipMeter
 from hil.world.plant_wheels import WheelContacts
 from hil.world import kernels
-from hil.world.support import G, chain_poses, contact_loads, joint_chain, lever_loads, support_margin
+from hil.world.support import (G, centre_lines, chain_poses, clearance_of, contact_loads, lever_loads,
+                               support_margin)
 
 #: the least plant time between two of a step's once-per-call computations [s]: the support solve at its first substep (a
 #: pitch that moves is solved at every substep regardless) and the wheels' slip sample (integrated over the time since
@@ -127,9 +129,7 @@ class Plant:
         self._lever: dict = {}  # support set -> its lever-rule loads
         self._force_of, self._force = None, []  # the contact loads `_reanchor`'s friction limits are of, and those
 
-        # slip accumulators (grounded wheels, grip >= 0.5): the whole run, and since the last `take_slip_sample`
-        self.slip = {"lateral_m": 0.0, "rolling_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0}
-        self._sample = self._empty_sample()
+        self.slip_meter = SlipMeter(b.r_w, self.links, self.wheels)
         self._poses = self.wheel_room.poses()
         self._support()
         self._reanchor()
@@ -250,10 +250,7 @@ class Plant:
         return self.wheel_enc.read(float(self.wheel_angle[k]), float(self.wheel_rate[k]))
 
     def pitch_state(self, i: int) -> str:
-        g, req = self.grip[i], self.lift_req[i]
-        if req:
-            return LIFTED if g <= 0.0 else LIFTING
-        return GROUNDED if g >= 1.0 else LOWERING
+        return self.pitch_states()[i]
 
     def pitch_stalled(self) -> np.ndarray:
         """(n,) bool: axes whose pitch servo has stalled against its load for `pitch.stall_fault_s`."""
@@ -268,8 +265,7 @@ class Plant:
     def obstacle_radii(self) -> np.ndarray:
         return np.array([o.radius for o in self.obst.specs])
 
-    # ------------------------------------------------------------------ faults
-    def jump_obstacle(self, idx: int, dp) -> None:
+    def jump_obstacle(self, idx: int, dp) -> None:  # a fault: the tracker's obstacle jumps
         self.obst.jump(idx, dp)
 
     # ------------------------------------------------------------------ support
@@ -379,27 +375,9 @@ class Plant:
         self.wheel_angle = self.wheel_angle + h * self.wheel_rate
 
     def _accumulate_slip(self, dt: float) -> None:
-        """Sample the grounded wheels' ground velocities and integrate the slip over the `dt` since the last sample."""
-        if self.tipped:
-            return
-        r_w = self.build.r_w
-        sl, sa = self.slip, self._sample
-        grip, wheel_rate = self.grip.tolist(), self.wheel_rate.tolist()
-        for wh in self.wheels:
-            if grip[wh.axis] < 0.5:
-                continue
-            body = self.links[wh.axis]
-            vx, vy = cm.velocity_at(body, wh.local)
-            a = cm.angle(body)
-            c, s = math.cos(a), math.sin(a)
-            v_roll = vx * c + vy * s
-            v_lat = -vx * s + vy * c
-            for acc in (sl, sa):
-                acc["lateral_m"] += abs(v_lat) * dt
-                acc["travel_m"] += math.hypot(vx, vy) * dt
-                acc["lat_speed_max"] = max(acc["lat_speed_max"], abs(v_lat))
-            if wh.active is not None:
-                sl["rolling_m"] += abs(v_roll + r_w * wheel_rate[wh.active]) * dt
+        """The slip over the `dt` since the last sample (none once the robot has fallen)."""
+        if not self.tipped:
+            self.slip_meter.accumulate(dt, self.grip.tolist(), self.wheel_rate.tolist())
 
     def _shift(self) -> np.ndarray:
         """The robot's displacement from its start [m] (2,)."""
@@ -429,7 +407,7 @@ class Plant:
             moving = False if self._pitch_idle else self.pitch.step(self.lift_req, self.axis_load, h)
             self._pitch_idle = not moving
             if moving:
-                self._sample["transition"] = True
+                self.slip_meter.sample["transition"] = True
             self.obst.update(self.t, h, self._shift)
             self._actuate(h)
             self._poses = self.wheel_room.poses()
@@ -451,10 +429,7 @@ class Plant:
     # ------------------------------------------------------------------ ground truth
     def segments(self) -> np.ndarray:
         """Centre-line segments of head and links, (n+1, 2, 2) from the true state."""
-        w = self.w()
-        jp = joint_chain(self.build.l, w, self.phi())
-        starts = np.vstack((w[None, :2], jp[:-1]))
-        return np.stack((starts, jp), axis=1)
+        return centre_lines(self.build.l, self.w(), self.phi())
 
     def clearance(self) -> float:
         """min over obstacles and links of (distance centre -> centre line) - obstacle radius [m]."""
@@ -472,37 +447,23 @@ class Plant:
         """`clearance` in numpy over `segments` (the compiled one's reference)."""
         if not self.obst.bodies:
             return math.inf
-        seg = self.segments()
-        a, b = seg[:, 0], seg[:, 1]
-        ab = b - a
-        best = math.inf
-        for p, spec in zip(self.obst.positions(), self.obst.specs):
-            tt = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
-            d = np.hypot(*(a + tt[:, None] * ab - p).T).min() - spec.radius - self.p.link_radius_m
-            best = min(best, float(d))
-        return best
+        return clearance_of(self.segments(), self.obst.positions(), [o.radius for o in self.obst.specs],
+                            self.p.link_radius_m)
 
     def truth(self) -> Truth:
         lifted = self.grip < 0.5
         return Truth(self.t, self.w(), self.phi(), lifted, self.support_margin(0.5), self.clearance(),
                      self.obstacle_positions())
 
-    @staticmethod
-    def _empty_sample() -> dict:
-        return {"lateral_m": 0.0, "travel_m": 0.0, "lat_speed_max": 0.0, "transition": False}
+    @property
+    def slip(self) -> dict:
+        """The slip accumulated over the whole run (lateral_m, rolling_m, travel_m, lat_speed_max)."""
+        return self.slip_meter.slip
 
     def take_slip_sample(self) -> dict:
         """The slip of the grounded wheels since the previous call (lateral_m, travel_m, lat_speed_max) and
         whether any axis was lifting or lowering in that time (`transition`); starts the next sample."""
-        s, self._sample = self._sample, self._empty_sample()
-        return s
+        return self.slip_meter.take_sample()
 
     def slip_summary(self) -> dict:
-        sl = self.slip
-        travel = max(sl["travel_m"], 1e-12)
-        return {
-            "lateral_slip_ratio": sl["lateral_m"] / travel,
-            "rolling_slip_ratio": sl["rolling_m"] / travel,
-            "lateral_slip_speed_max": sl["lat_speed_max"],
-            "wheel_travel_m": sl["travel_m"],
-        }
+        return self.slip_meter.summary()

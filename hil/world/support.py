@@ -46,6 +46,27 @@ def joint_chain(l: float, w, phi) -> np.ndarray:
     return np.vstack((axes[:1] - l * e[:1], axes + l * e))
 
 
+def centre_lines(l: float, w, phi) -> np.ndarray:
+    """Centre-line segments (start, end) of the head and of every link, (n+1, 2, 2)."""
+    w = np.asarray(w, dtype=float)
+    jp = joint_chain(l, w, phi)
+    starts = np.vstack((w[None, :2], jp[:-1]))
+    return np.stack((starts, jp), axis=1)
+
+
+def clearance_of(seg: np.ndarray, positions, radii, link_radius: float) -> float:
+    """min over obstacles (centres (k, 2), radii (k,)) and segments `seg` (m, 2, 2) of the distance from the
+    centre to the centre line less the obstacle's radius and `link_radius` [m]."""
+    a, b = seg[:, 0], seg[:, 1]
+    ab = b - a
+    best = math.inf
+    for p, radius in zip(positions, radii):
+        tt = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+        d = np.hypot(*(a + tt[:, None] * ab - p).T).min() - radius - link_radius
+        best = min(best, float(d))
+    return best
+
+
 def hull(points: np.ndarray) -> np.ndarray:
     """Convex hull (monotone chain), counter-clockwise, of (K, 2) points -> (H, 2); collinear points dropped."""
     return np.array(hull_list(points), dtype=float).reshape(-1, 2)
