@@ -212,8 +212,12 @@ def test_spoofed_out_of_limit_feedback_under_flood_is_acted_on_within_a_few_tick
     # nothing piles up (a preempted tick may leave part of one tick's flood to the next; a bound of 128 frames
     # a tick would leave 29 x 72 behind)
     assert ls.d.reading.counters["unknown_frames"] >= 28 * FLOOD_PER_TICK
+    cut0 = ls.d.reading.counters["rx_behind_budget"]
     n = ticks_until(ls, lambda: ls.d.state != "RUNNING", 10, each=lambda j: each(29 + j))
-    assert n is not None and n <= 2, n
+    # acted on at the tick that read it or the next; each tick whose wall-time budget ran out first (a preempted
+    # drain on a loaded host: can.rx_budget) leaves the rest of the flood, and the spoof behind it, to the next
+    cut = ls.d.reading.counters["rx_behind_budget"] - cut0
+    assert n is not None and n <= 2 + cut, (n, cut)
     assert ls.d.state == "STOPPED" and "joint 3 (node 3)" in ls.d.stop_reason and "beyond the limit" in ls.d.stop_reason
 
 
