@@ -151,6 +151,16 @@ class NodeStateMachine:
         self._fd = protocol == 2
         cmd_kind = "SyncCommand" if self._fd else "Command"
         self._frames = NodeFrames(node_id, protocol)
+        # protocol 2's frames of every tick, decoded without NodeFrames' general dispatch (`handle`'s fast path):
+        # the SyncCommand (this node's slot and the Tick, or the Tick alone) and the CommandHigh slot
+        self._sync_id = self._high_id = None
+        if self._fd:
+            slot_id, self._slot_len, self._slot_dec = codec_fd.slot_decoder(node_id)
+            self._tick_len, self._tick_dec = codec_fd.tick_decoder()
+            self._sync_id = codec_fd.SYNC_ID
+            self._sync_slot = slot_id == codec_fd.SYNC_ID  # nodes 1..8: the SyncCommand carries the slot
+            self._sync_len = self._slot_len if self._sync_slot else self._tick_len
+            self._high_id = None if self._sync_slot else slot_id
         self._pack_feedback = feedback_packer(p, node_id, n_wheels)  # Feedback (+ WheelFeedback) of valid readings
         self._yaw_range = p.signal_range("Feedback", "Yaw")
         self._yaw_rate_range = p.signal_range("Feedback", "YawRate")
@@ -209,6 +219,12 @@ class NodeStateMachine:
             return SAFE
         return Actuators(a.yaw_rate, a.wheel_rate, a.lift, True)
 
+    @property
+    def setpoint(self) -> PendingSetpoint | None:
+        """The set-point the motors follow (None: stopped): `actuators` without building one, for a caller that
+        reads it at every SYNC."""
+        return self._active if self._state is NodeState.OPERATIONAL else None
+
     def _set_state(self, new: NodeState) -> None:
         if new is not self._state:
             self.stats.transitions.append((self._state, new))
@@ -248,6 +264,18 @@ class NodeStateMachine:
         (Heartbeat.BadFrameCount) and flagged (Fault.BAD_FRAME); other ids are ignored."""
         before = self._state
         self.stats.frames += 1
+        if type(data) is bytes and type(arbitration_id) is int:  # protocol 2's tick frames: decoded here
+            if arbitration_id == self._sync_id and len(data) == self._sync_len:
+                if self._sync_slot:  # the slot (counter = Tick mod 256), then the SYNC
+                    tick, yaw, w0, w1, enable, lift = self._slot_dec(data, False)
+                    self._accept(tick & 0xFF, yaw, w0, w1, enable, lift)
+                else:
+                    tick = self._tick_dec(data, False)[0]
+                self._on_sync(tick, now)
+                return [self.heartbeat_frame()] if self._state is not before else []
+            if arbitration_id == self._high_id and len(data) == self._slot_len:
+                self._accept(*self._slot_dec(data, False))
+                return [self.heartbeat_frame()] if self._state is not before else []
         self._dispatch(arbitration_id, data, now)
         return [self.heartbeat_frame()] if self._state is not before else []
 

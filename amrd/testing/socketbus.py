@@ -32,6 +32,7 @@ _HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data
 _ERR, _EXT, _RTR, _FD, _BRS = 1, 2, 4, 8, 16
 _HDR_SIZE = _HDR.size
 MAX_RECORD = _HDR.size + 64
+_DONTWAIT = int(socket.MSG_DONTWAIT)  # a plain int: the flag enum costs a Python-level conversion per send
 
 BUFFER_BYTES = 1 << 20  # asked for each end (the kernel caps it at net.core.wmem_max / rmem_max)
 
@@ -98,7 +99,7 @@ class SocketBus(can.BusABC):
         an RxFrame for a standard-id data frame (classic, or FD with or without bit-rate switch), the
         can.Message recv() would give for the rest; the same errors as recv()."""
         try:
-            rec = self.sock.recv(MAX_RECORD, socket.MSG_DONTWAIT)
+            rec = self.sock.recv(MAX_RECORD, _DONTWAIT)
         except BlockingIOError:
             return None
         except OSError as e:
@@ -119,8 +120,14 @@ class SocketBus(can.BusABC):
     def send_raw(self, arbitration_id: int, data: bytes, is_fd: bool = False, bitrate_switch: bool = False) -> None:
         """A standard-id data frame without a can.Message (the CAN link's fast send path, amrd.io.can.fasttx): the
         record send(Message(...), timeout=0.0) writes, with its errors."""
-        flags = (_FD if is_fd else 0) | (_BRS if bitrate_switch else 0)
-        self._send_record(_HDR.pack(time.time(), arbitration_id, flags, len(data)) + data, 0.0)
+        rec = _HDR.pack(time.time(), arbitration_id, (_FD if is_fd else 0) | (_BRS if bitrate_switch else 0),
+                        len(data)) + data
+        try:
+            self.sock.send(rec, _DONTWAIT)
+        except OSError:  # a full buffer or a failed send: as send() handles them
+            self._send_record(rec, 0.0)
+            return
+        self.sent += 1
 
     def _send_record(self, rec: bytes, timeout: float | None) -> None:
         try:

@@ -114,6 +114,7 @@ class VirtualNodes:
         self._enumerated = list(enumerate(self.nodes))
         self.counters = BusCounters()
         self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
+        self._tx_of: dict = {}  # per frame id, how it goes on the bus (a MultiBus's bus of that id: `sender_of`)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
         self._next_hb = None
         self._hb_period = fp.HEARTBEAT_PERIOD_S
@@ -165,18 +166,34 @@ class VirtualNodes:
     def _send(self, frames, seg: int | None) -> None:
         if seg is not None and seg in self.silent:
             return
-        tx = self._tx
-        if tx is None:
-            tx = self._tx = transmitter(self.bus)
+        tx_of = self._tx_of
+        fd = self.fd
+        c = self.counters
         for arb, data in frames:
             if self.tx_loss and self.rng.random() < self.tx_loss:
-                self.counters.tx_dropped += 1
+                c.tx_dropped += 1
                 continue
+            tx = tx_of.get(arb)
+            if tx is None:
+                tx = self._sender(arb)
             try:
-                tx(arb, data, self.fd, self.fd)
-                self.counters.tx += 1
+                tx(arb, data, fd, fd)
+                c.tx += 1
             except can.CanError:
-                self.counters.send_errors += 1
+                c.send_errors += 1
+
+    def _sender(self, arb: int):
+        """How a frame with id `arb` goes on the bus: the bus's sender of that id where it has one (a MultiBus:
+        the one bus of a node's frame, `amrd.io.can.multi.MultiBus.sender_of`), else its transmitter."""
+        of = getattr(self.bus, "sender_of", None)
+        if callable(of):
+            tx = of(arb)
+        else:
+            tx = self._tx
+            if tx is None:
+                tx = self._tx = transmitter(self.bus)
+        self._tx_of[arb] = tx
+        return tx
 
     def inject_error_frames(self, k: int = 1, error_class: int = 0x088) -> None:
         """Put k CAN error frames on the bus (what a controller reports on a bus error). `error_class`: the
@@ -203,11 +220,15 @@ class VirtualNodes:
     def poll(self, now: float) -> None:
         """The nodes' own timers (heartbeats, the SYNC timeout). A node that faults on its own timer stops its
         motors at once, as the firmware does, not at the next SYNC (which may never come)."""
-        before = [node.state for node in self.nodes]
-        for i, node in enumerate(self.nodes):
-            if i not in self.silent:
-                self._send(node.poll(now), i)
-        if any(node.state != s for node, s in zip(self.nodes, before)):
+        changed = False  # a node's poll answers with a Heartbeat exactly when its state changed
+        silent = self.silent
+        for i, node in self._enumerated:
+            if i not in silent:
+                out = node.poll(now)
+                if out:
+                    changed = True
+                    self._send(out, i)
+        if changed:
             self.apply()
 
     def handle(self, msg: can.Message, now: float) -> bool:
@@ -302,16 +323,23 @@ class VirtualNodes:
         p = self.plant
         silent = self.silent
         pre = fp.NodeState.PRE_OPERATIONAL
+        set_yaw, set_lift, set_free, set_wheel = p.set_yaw_rate, p.set_lift, p.set_wheel_free, p.set_wheel_rate
+        slots, yaw_dir, wheel_dir = self.slots, self.yaw_dir, self.wheel_dir
         for i, node in (self._enumerated if channel is None or self._chan_of is None
                         else self._on_channel.get(channel, ())):
             dead = i in silent
-            a = _STOPPED if dead else node.actuators
-            p.set_yaw_rate(i, self.yaw_dir[i] * a.yaw_rate)
-            p.set_lift(i, a.lift)
+            a = None if dead else node.setpoint  # the node's actuators: None stopped (zero rates, grounded)
+            if a is None:
+                yaw, lift, wr = 0.0, False, _STOPPED.wheel_rate
+            else:
+                yaw, lift, wr = a.yaw_rate, a.lift, a.wheel_rate
+            set_yaw(i, yaw_dir[i] * yaw)
+            set_lift(i, lift)
             free = not dead and node.state is pre  # disabled by command
-            for slot, k in enumerate(self.slots[i]):
-                p.set_wheel_free(k, free)
-                p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
+            d = wheel_dir[i]
+            for slot, k in enumerate(slots[i]):
+                set_free(k, free)
+                set_wheel(k, d * wr[slot])
 
     def plant_faults(self, channel=None) -> None:
         """What the servos of the plant make their nodes report: a fallen robot's servos stall against the
@@ -319,6 +347,8 @@ class VirtualNodes:
         `channel`: only the nodes on that bus (at its SYNC)."""
         p = self.plant
         stalled = p.pitch_stalled()
+        if not p.tipped and not stalled.any():  # no servo to report (the usual SYNC)
+            return
         chan_of = self._chan_of if channel is not None else None
         for i, node in enumerate(self.nodes):
             if i in self.silent or (chan_of is not None and chan_of[i] != channel):
@@ -354,19 +384,22 @@ class VirtualNodes:
         """Every node's Feedback (`channel`: only the nodes on that bus)."""
         p = self.plant
         silent = self.silent
-        on = [(i, nd) for i, nd in (self._enumerated if channel is None else self._on_channel.get(channel, ()))
-              if i not in silent]
+        on = self._enumerated if channel is None else self._on_channel.get(channel, ())
+        if silent:
+            on = [(i, nd) for i, nd in on if i not in silent]
         joints = p.joint_encoders([i for i, _ in on])
         wheels, pitch = p.wheel_encoders(), p.pitch_states()
+        slots, enc_sign, enc_offset, wheel_dir = self.slots, self.enc_sign, self.enc_offset, self.wheel_dir
+        frames = []  # every node's, in the nodes' order: sent at once (each node's frames as it built them)
         for i, node in on:
             yaw, yaw_rate = joints[i]
-            sg = self.enc_sign[i]
-            yaw, yaw_rate = sg * yaw + self.enc_offset[i], sg * yaw_rate
+            sg = enc_sign[i]
+            yaw, yaw_rate = sg * yaw + enc_offset[i], sg * yaw_rate
             wa = [0.0, 0.0]
             wr = [0.0, 0.0]
-            d = self.wheel_dir[i]  # the node's encoder turns with its motor: its own frame
-            for slot, k in enumerate(self.slots[i]):
+            d = wheel_dir[i]  # the node's encoder turns with its motor: its own frame
+            for slot, k in enumerate(slots[i]):
                 a, r = wheels[k]
                 wa[slot], wr[slot] = float(d * a), float(d * r)
-            frames = node.feedback_frames(_wrap(yaw), yaw_rate, wa, wr, _PITCH[pitch[i]])
-            self._send(frames, i)
+            frames += node.feedback_frames(_wrap(yaw), yaw_rate, wa, wr, _PITCH[pitch[i]])
+        self._send(frames, None)

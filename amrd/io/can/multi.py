@@ -74,6 +74,30 @@ class MultiBus(can.BusABC):
             sends = self._sends = tuple(transmitter(b) for b in self.buses)
         self._on_route(arbitration_id, data, lambda i: sends[i](arbitration_id, data, is_fd, bitrate_switch))
 
+    def sender_of(self, arbitration_id: int):
+        """`tx(arbitration_id, data, is_fd, bitrate_switch)` doing what send_raw() does for frames with this id, chosen
+        once per id: a frame of one bus that returns no echo (a node's own frame) through that bus's transmitter
+        alone, its failure counted and named as send_raw() names it; any other frame send_raw() itself."""
+        route = self.router.route(arbitration_id)
+        if len(route) != 1 or self._echo[route[0]] is not None:
+            return self.send_raw
+        i = route[0]
+        name = self.names[i]
+        sends = self._sends
+        if sends is None:
+            sends = self._sends = tuple(transmitter(b) for b in self.buses)
+        send = sends[i]
+        errors = self.tx_errors
+
+        def tx(arb: int, data: bytes, is_fd: bool = False, bitrate_switch: bool = False) -> None:
+            try:
+                send(arb, data, is_fd, bitrate_switch)
+            except Exception as e:
+                errors[name] += 1
+                raise can.CanOperationError(f"send failed on {name}: {type(e).__name__}: {one_line(e, 120)}") from None
+
+        return tx
+
     def _on_route(self, arb: int, data, send_on) -> None:
         """`send_on(i)` for every bus i of the route of id `arb`, the echo of each bus that may return it noted."""
         route = self.router.route(arb)
