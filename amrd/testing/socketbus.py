@@ -32,6 +32,8 @@ _HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data
 _ERR, _EXT, _RTR, _FD, _BRS = 1, 2, 4, 8, 16
 _HDR_SIZE = _HDR.size
 MAX_RECORD = _HDR.size + 64
+MAX_BATCH = 32  # records in one datagram at most (`send_raw_many`)
+MAX_DATAGRAM = MAX_BATCH * MAX_RECORD
 _DONTWAIT = int(socket.MSG_DONTWAIT)  # a plain int: the flag enum costs a Python-level conversion per send
 
 BUFFER_BYTES = 1 << 20  # asked for each end (the kernel caps it at net.core.wmem_max / rmem_max)
@@ -57,9 +59,11 @@ def pack(m: can.Message, stamp: float) -> bytes:
     return _HDR.pack(stamp, m.arbitration_id, flags, len(data)) + data
 
 
-def unpack(rec: bytes) -> can.Message:
-    stamp, arb, flags, n = _HDR.unpack_from(rec)
-    return can.Message(timestamp=stamp, arbitration_id=arb, data=rec[_HDR.size:_HDR.size + n],
+def unpack(rec: bytes, off: int = 0) -> can.Message:
+    """The record at `off` of a datagram as a can.Message."""
+    stamp, arb, flags, n = _HDR.unpack_from(rec, off)
+    off += _HDR_SIZE
+    return can.Message(timestamp=stamp, arbitration_id=arb, data=rec[off:off + n],
                        is_extended_id=bool(flags & _EXT), is_error_frame=bool(flags & _ERR),
                        is_remote_frame=bool(flags & _RTR), is_fd=bool(flags & _FD),
                        bitrate_switch=bool(flags & _BRS), is_rx=True, channel="xproc")
@@ -77,14 +81,18 @@ class SocketBus(can.BusABC):
         self._poll = select.poll()
         self._poll.register(sock.fileno(), select.POLLIN)
         self.sent = self.received = 0
+        self._rest = None  # a datagram of several records (`send_raw_many`) not yet read to its end
+        self._off = 0  # where its next record starts
         super().__init__(channel=channel, **kwargs)
 
     def _recv_internal(self, timeout):
+        if self._rest is not None:  # the records of a datagram already read come first
+            return self._next_record(), False
         ms = -1 if timeout is None else max(0, int(timeout * 1000.0 + 0.999))
         if not self._poll.poll(ms):
             return None, False
         try:
-            rec = self.sock.recv(MAX_RECORD, socket.MSG_DONTWAIT)
+            rec = self.sock.recv(MAX_DATAGRAM, _DONTWAIT)
         except BlockingIOError:
             return None, False
         except OSError as e:
@@ -92,14 +100,36 @@ class SocketBus(can.BusABC):
         if not rec:  # the other end closed
             raise can.CanOperationError("cross-process bus: the other process closed its end")
         self.received += 1
+        end = _HDR_SIZE + rec[_HDR_SIZE - 1]
+        if len(rec) > end:  # more records follow in this datagram
+            self._rest, self._off = rec, end
         return unpack(rec), False
+
+    def _next_record(self):
+        """The next record of the datagram being read, as recv_nowait() gives it (RxFrame or can.Message)."""
+        rec, off = self._rest, self._off
+        stamp, arb, flags, n = _HDR.unpack_from(rec, off)
+        start = off + _HDR_SIZE
+        end = start + n
+        if len(rec) > end:
+            self._off = end
+        else:
+            self._rest = None
+        self.received += 1
+        if not flags:
+            return RxFrame(stamp, arb, n, rec[start:end], "xproc")
+        if flags & _FD and not flags & (_ERR | _EXT | _RTR):
+            return RxFrame(stamp, arb, n, rec[start:end], "xproc", True, bool(flags & _BRS))
+        return unpack(rec, off)
 
     def recv_nowait(self):
         """The next frame waiting or None, without waiting (the CAN link's fast path, amrd.io.can.fastrx):
         an RxFrame for a standard-id data frame (classic, or FD with or without bit-rate switch), the
         can.Message recv() would give for the rest; the same errors as recv()."""
+        if self._rest is not None:  # the records of a datagram already read come first
+            return self._next_record()
         try:
-            rec = self.sock.recv(MAX_RECORD, _DONTWAIT)
+            rec = self.sock.recv(MAX_DATAGRAM, _DONTWAIT)
         except BlockingIOError:
             return None
         except OSError as e:
@@ -108,10 +138,13 @@ class SocketBus(can.BusABC):
             raise can.CanOperationError("cross-process bus: the other process closed its end")
         self.received += 1
         stamp, arb, flags, n = _HDR.unpack_from(rec)
+        end = _HDR_SIZE + n
+        if len(rec) > end:  # more records follow in this datagram
+            self._rest, self._off = rec, end
         if not flags:
-            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:_HDR_SIZE + n], "xproc")
+            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:end], "xproc")
         if flags & _FD and not flags & (_ERR | _EXT | _RTR):
-            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:_HDR_SIZE + n], "xproc", True, bool(flags & _BRS))
+            return RxFrame(stamp, arb, n, rec[_HDR_SIZE:end], "xproc", True, bool(flags & _BRS))
         return unpack(rec)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -128,6 +161,24 @@ class SocketBus(can.BusABC):
             self._send_record(rec, 0.0)
             return
         self.sent += 1
+
+    def send_raw_many(self, frames, is_fd: bool = False, bitrate_switch: bool = False) -> None:
+        """Standard-id data frames [(arbitration id, data), ...] in this order, as many send_raw() would send them,
+        in one datagram per MAX_BATCH (one socket call; the receiver reads them one by one, in order, each
+        stamped with the time of the call); the errors of send_raw()."""
+        flags = (_FD if is_fd else 0) | (_BRS if bitrate_switch else 0)
+        stamp = time.time()
+        pack_hdr = _HDR.pack
+        for k in range(0, len(frames), MAX_BATCH):
+            part = frames[k:k + MAX_BATCH] if len(frames) > MAX_BATCH else frames
+            rec = b"".join([pack_hdr(stamp, arb, flags, len(data)) + data for arb, data in part])
+            try:
+                self.sock.send(rec, _DONTWAIT)
+            except OSError:  # a full buffer or a failed send: as send() handles them
+                self._send_record(rec, 0.0)
+                self.sent += len(part) - 1
+                continue
+            self.sent += len(part)
 
     def _send_record(self, rec: bytes, timeout: float | None) -> None:
         try:
