@@ -111,6 +111,7 @@ class VirtualNodes:
             self._on_channel = {c: [(i, nd) for i, nd in enumerate(self.nodes) if self._chan_of[i] == c]
                                 for c in set(self._chan_of)}  # the (segment, node) pairs each bus reaches
             self._synced: set = set()
+        self._read = None  # the plant's readings at the last SYNC (`_readings`)
         self._enumerated = list(enumerate(self.nodes))
         self.counters = BusCounters()
         self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
@@ -381,13 +382,13 @@ class VirtualNodes:
                 set_free(k, free)
                 set_wheel(k, d * wr[slot])
 
-    def plant_faults(self, channel=None) -> None:
+    def plant_faults(self, channel=None, readings=None) -> None:
         """What the servos of the plant make their nodes report: a fallen robot's servos stall against the
         ground (OVERCURRENT on every node); a pitch servo stalled against its axis' load (PITCH_STALL).
-        `channel`: only the nodes on that bus (at its SYNC)."""
+        `channel`: only the nodes on that bus (at its SYNC); `readings`: the plant's (`_readings`), else read now."""
         p = self.plant
-        stalled = p.pitch_stalled()
-        if not p.tipped and not stalled.any():  # no servo to report (the usual SYNC)
+        stalled = (readings or self._readings())[3]
+        if not p.tipped and True not in stalled:  # no servo to report (the usual SYNC)
             return
         chan_of = self._chan_of if channel is not None else None
         for i, node in enumerate(self.nodes):
@@ -403,10 +404,13 @@ class VirtualNodes:
         the last of the buses' SYNCs."""
         if self._sync_cb is not None:
             self._sync_cb(now)  # the runner advances the plant to `now` under the previous command
-        self.plant_faults(channel)
+        # the encoders and the pitch servos once per tick: each bus's SYNC of a tick at the same plant time reads the
+        # same (the first of a tick reads them afresh)
+        read = self._read = self._readings(self._read if self._chan_of is not None and self._synced else None)
+        self.plant_faults(channel, read)
         self.apply(channel)
         if self._chan_of is not None:
-            self.feedback(channel)
+            self.feedback(channel, read)
             self._synced.add(channel)
             if not self._synced >= self._channels:
                 return False
@@ -417,18 +421,28 @@ class VirtualNodes:
             self.applied.append((now, p.yaw_cmd.copy(), p.wheel_cmd.copy(), p.lift_req.copy()))
         self.last_sync_now = now
         if self._chan_of is None:
-            self.feedback()
+            self.feedback(None, read)
         return True
 
-    def feedback(self, channel=None) -> None:
-        """Every node's Feedback (`channel`: only the nodes on that bus)."""
+    def _readings(self, tick_read=None):
+        """(plant time, yaw joint encoders {i: (angle, rate)} of every joint, wheel encoders, pitch servos stalled
+        [bool]) of the plant now. `tick_read`: those read at an earlier SYNC of this tick (several buses), kept while the
+        plant has not moved since (its time the same: the same readings)."""
+        p = self.plant
+        if tick_read is not None and tick_read[0] == p.t:
+            return tick_read
+        return (p.t, p.joint_encoders(), p.wheel_encoders(), p.pitch_stalled().tolist())
+
+    def feedback(self, channel=None, readings=None) -> None:
+        """Every node's Feedback (`channel`: only the nodes on that bus; `readings`: the plant's, `_readings`, else read
+        now)."""
         p = self.plant
         silent = self.silent
         on = self._enumerated if channel is None else self._on_channel.get(channel, ())
         if silent:
             on = [(i, nd) for i, nd in on if i not in silent]
-        joints = p.joint_encoders([i for i, _ in on])
-        wheels, pitch = p.wheel_encoders(), p.pitch_states()
+        _, joints, wheels, _ = readings or self._readings()
+        pitch = p.pitch_states()  # after this bus's set_lift: read now
         slots, enc_sign, enc_offset, wheel_dir = self.slots, self.enc_sign, self.enc_offset, self.wheel_dir
         frames = []  # every node's, in the nodes' order: sent at once (each node's frames as it built them)
         for i, node in on:
