@@ -69,6 +69,7 @@ SAFE = Actuators()
 
 
 _ANY = (-sys.float_info.max, sys.float_info.max)  # a wheel angle: any finite value (it wraps)
+_FMIN, _FMAX = _ANY
 
 class PendingSetpoint:
     """A validated set-point as the node keeps it for the next SYNC (a Command's fields without its node)."""
@@ -168,6 +169,9 @@ class NodeStateMachine:
         self._cmd_yaw = p.signal_range(cmd_kind, "YawRate")
         self._cmd_wheel = p.signal_range(cmd_kind, "WheelRate0")
         self._cmd_tol = p.signal_scale(cmd_kind, "WheelRate0") * 1e-6
+        # the accepted set-points' bounds: the command ranges widened by the tolerance, once
+        self._yaw_ok = (self._cmd_yaw[0] - self._cmd_tol, self._cmd_yaw[1] + self._cmd_tol)
+        self._wheel_ok = (self._cmd_wheel[0] - self._cmd_tol, self._cmd_wheel[1] + self._cmd_tol)
         self.stats = NodeStats()
         self._estop_asserted = False
         self._boot()
@@ -338,13 +342,12 @@ class NodeStateMachine:
                 self._gap_count = (self._gap_count + d - 1) & 0xFF
                 self._warn(Fault.COUNTER_GAP, ErrorCode.COUNTER_GAP)
         self._last_counter = counter
-        lo, hi = self._cmd_yaw
-        if not lo - self._cmd_tol <= yaw <= hi + self._cmd_tol:
+        lo, hi = self._yaw_ok
+        if not lo <= yaw <= hi:
             self._reject(ErrorCode.YAW_RATE_RANGE)
             return
-        lo, hi = self._cmd_wheel
-        if not (lo - self._cmd_tol <= w0 <= hi + self._cmd_tol
-                and lo - self._cmd_tol <= w1 <= hi + self._cmd_tol):
+        lo, hi = self._wheel_ok
+        if not (lo <= w0 <= hi and lo <= w1 <= hi):
             self._reject(ErrorCode.WHEEL_RATE_RANGE)
             return
         if (self.n_wheels < 1 and w0 != 0) or (self.n_wheels < 2 and w1 != 0):
@@ -442,18 +445,24 @@ class NodeStateMachine:
         if self._state is NodeState.BOOT:
             return []
         before = self._state
-        sensor = self._sensor
-        y, ok = sensor(yaw, self._yaw_range, False)
-        yr, g = sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
-        wa0 = wa1 = wr0 = wr1 = 0.0
         nw = self.n_wheels
-        if nw:
-            wrr = self._wheel_rate_range
-            wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
-            wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
-            if nw > 1:
-                wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
-                wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
+        ylo, yhi = self._yaw_range
+        rlo, rhi = self._yaw_rate_range
+        wlo, whi = self._wheel_rate_range
+        if (type(yaw) is float and ylo <= yaw <= yhi and type(yaw_rate) is float and rlo <= yaw_rate <= rhi
+                and (nw == 0 or (type(wheel_angle[0]) is float and _FMIN <= wheel_angle[0] <= _FMAX
+                                 and type(wheel_rate[0]) is float and wlo <= wheel_rate[0] <= whi))
+                and (nw < 2 or (type(wheel_angle[1]) is float and _FMIN <= wheel_angle[1] <= _FMAX
+                                and type(wheel_rate[1]) is float and wlo <= wheel_rate[1] <= whi))):
+            # the usual readings, every one a finite float in range: what `_sensor` passes as it is
+            y, yr, ok = yaw, yaw_rate, True
+            wa0 = wa1 = wr0 = wr1 = 0.0
+            if nw:
+                wa0, wr0 = wheel_angle[0], wheel_rate[0]
+                if nw > 1:
+                    wa1, wr1 = wheel_angle[1], wheel_rate[1]
+        else:
+            y, yr, ok, wa0, wa1, wr0, wr1 = self._readings(yaw, yaw_rate, wheel_angle, wheel_rate)
         if type(pitch) is PitchState:
             p = pitch
         else:
@@ -472,6 +481,22 @@ class NodeStateMachine:
         if self._state is not before:
             out.append(self.heartbeat_frame())
         return out
+
+    def _readings(self, yaw, yaw_rate, wheel_angle, wheel_rate) -> tuple:
+        """(yaw, yaw rate, ok, wa0, wa1, wr0, wr1) to send, each reading through `_sensor`."""
+        sensor = self._sensor
+        y, ok = sensor(yaw, self._yaw_range, False)
+        yr, g = sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
+        wa0 = wa1 = wr0 = wr1 = 0.0
+        nw = self.n_wheels
+        if nw:
+            wrr = self._wheel_rate_range
+            wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
+            wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
+            if nw > 1:
+                wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
+                wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
+        return y, yr, ok, wa0, wa1, wr0, wr1
 
     def heartbeat(self) -> Heartbeat:
         return Heartbeat(self.node_id, self._state, self._error_code, self._p.PROTOCOL_VERSION,

@@ -43,8 +43,12 @@ _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFT
 _STOPPED = fp.Actuators()  # a dead node's motors
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
 def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return (a + _PI) % _TWO_PI - _PI
 
 
 @dataclass
@@ -455,5 +459,5 @@ class VirtualNodes:
             for slot, k in enumerate(slots[i]):
                 a, r = wheels[k]
                 wa[slot], wr[slot] = float(d * a), float(d * r)
-            frames += node.feedback_frames(_wrap(yaw), yaw_rate, wa, wr, _PITCH[pitch[i]])
+            frames += node.feedback_frames((yaw + _PI) % _TWO_PI - _PI, yaw_rate, wa, wr, _PITCH[pitch[i]])  # _wrap
         self._send(frames, None)

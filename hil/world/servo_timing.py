@@ -38,6 +38,7 @@ class TimedNodes(VirtualNodes):
         self._cmd_index = {fp.COMMAND_BASE | (nid & fp.NODE_ID_MASK): i for i, nid in enumerate(self.ids)}
         self._pending_rx = [None] * len(self.ids)  # receipt of the command waiting for the next Sync
         self._applied_rx = [None] * len(self.ids)  # receipt of the command being applied
+        self._commanded = False  # a command has been received (before it, no node has an age to count)
         self._last_sync = None
         self._sync_id = self.proto.SYNC_ID
         self.lag_s = 2.0 / float(self.build.rate_hz)  # a Sync this old when acted on: the nodes are behind
@@ -47,6 +48,7 @@ class TimedNodes(VirtualNodes):
         i = self._cmd_index.get(msg.arbitration_id)
         if i is not None and not msg.is_error_frame:
             self._pending_rx[i] = now
+            self._commanded = True
         wall = time.time() if msg.arbitration_id == self._sync_id else 0.0
         is_sync = super().handle(msg, now)
         if is_sync:
@@ -58,7 +60,7 @@ class TimedNodes(VirtualNodes):
                 self.sync_age.add(age)
                 if age > self.lag_s:
                     self._lagged(age)
-            for k in range(len(self.ids)):
+            for k in range(len(self.ids) if self._commanded else 0):
                 if self._pending_rx[k] is not None:
                     self._applied_rx[k], self._pending_rx[k] = self._pending_rx[k], None
                 if self._applied_rx[k] is not None:
