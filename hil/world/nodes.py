@@ -210,11 +210,13 @@ class VirtualNodes:
             m = many_of.get(arb, False)
             if m is False:
                 m = many_of[arb] = of(arb)
+            if m is None:  # this frame and the rest one by one
+                if run is not None:
+                    self._send_many(run, frames[start:k], fd)
+                return frames[k:]
             if m is not run:
                 if run is not None:
                     self._send_many(run, frames[start:k], fd)
-                if m is None:
-                    return frames[k:]
                 run, start = m, k
         if run is not None:
             self._send_many(run, frames[start:], fd)
