@@ -64,6 +64,7 @@ class _Plant:
         self.yaw_cmd, self.wheel_cmd, self.lift_req = np.zeros(n), np.zeros(n_w), np.zeros(n, dtype=bool)
         self.wheel_angle = np.zeros(n_w)
         self.tipped = False  # the support: a plant that never falls
+        self.t = 0.0  # its time (the nodes keep a tick's encoder readings while it stays)
         self._n = n
 
     def pitch_stalled(self):

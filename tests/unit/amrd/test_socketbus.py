@@ -96,3 +96,70 @@ def test_socket_bus_recv_nowait_gives_what_recv_gives():
     with pytest.raises(can.CanOperationError, match="closed its end"):
         y.recv_nowait()
     y.shutdown()
+
+
+def _seen(m) -> tuple:
+    return (m.arbitration_id, bytes(m.data), bool(m.is_fd), bool(m.bitrate_switch), m.is_error_frame)
+
+
+def test_frames_sent_at_once_are_read_one_by_one_as_if_sent_one_by_one():
+    """send_raw_many (one datagram per MAX_BATCH) against send_raw frame by frame: the same frames in the same order,
+    through recv_nowait and recv alike, a batch longer than MAX_BATCH and single frames between batches too."""
+    import random
+
+    from amrd.testing.socketbus import MAX_BATCH
+
+    rng = random.Random(5)
+    batches = [[(rng.randrange(0x800), bytes(rng.randrange(256) for _ in range(rng.choice((0, 3, 8, 24, 64)))))
+                for _ in range(n)] for n in (1, 4, MAX_BATCH, MAX_BATCH + 3)]
+    got = {}
+    for way in ("one by one", "at once"):
+        x, y = _pair()
+        try:
+            for k, frames in enumerate(batches):
+                fd = k % 2 == 0
+                if way == "at once":
+                    x.send_raw_many(frames, fd, fd)
+                else:
+                    for arb, data in frames:
+                        x.send_raw(arb, data, fd, fd)
+                x.send(can.Message(arbitration_id=0x80, is_error_frame=True, data=bytes(8), is_extended_id=False))
+            out = []
+            while True:  # recv_nowait and recv in turn (a datagram's records read by both)
+                m = y.recv_nowait() if len(out) % 2 else y.recv(timeout=0.05)
+                if m is None:
+                    break
+                out.append(_seen(m))
+            got[way] = out
+            assert y.received == len(out) == sum(len(f) + 1 for f in batches)
+        finally:
+            x.shutdown()
+            y.shutdown()
+    assert got["at once"] == got["one by one"]
+
+
+def test_multibus_senders_of_a_nodes_frame_send_what_send_raw_sends():
+    """MultiBus.sender_of / many_sender_of on the cross-process bus: a node's frames on its own bus, as send_raw
+    routes them; a broadcast frame (the SyncCommand) has no many-sender and sender_of gives send_raw itself."""
+    import firmware_protocol as fp
+    from amrd.io.can.multi import MultiBus
+    from firmware_protocol.routing import Router
+
+    proto = fp.protocol(2)
+    pairs = [_pair(), _pair()]
+    bus = MultiBus([("can0", pairs[0][0]), ("can1", pairs[1][0])], Router(proto, [[1, 2], [3, 4]]), fd=True)
+    try:
+        fb = [proto.frame_id("Feedback", k) for k in (1, 2, 3, 4)]
+        assert bus.many_sender_of(proto.SYNC_ID) is None and bus.sender_of(proto.SYNC_ID) == bus.send_raw
+        assert bus.many_sender_of(fb[0]) is bus.many_sender_of(fb[1]) is not bus.many_sender_of(fb[2])
+        bus.many_sender_of(fb[0])([(fb[0], b"\x01" * 16), (fb[1], b"\x02" * 16)], True, True)
+        bus.sender_of(fb[2])(fb[2], b"\x03" * 16, True, True)
+        bus.send_raw(fb[3], b"\x04" * 16, True, True)
+        ends = [p[1] for p in pairs]
+        seen = [[_seen(m) for m in iter(e.recv_nowait, None)] for e in ends]
+        assert seen == [[(fb[0], b"\x01" * 16, True, True, False), (fb[1], b"\x02" * 16, True, True, False)],
+                        [(fb[2], b"\x03" * 16, True, True, False), (fb[3], b"\x04" * 16, True, True, False)]]
+    finally:
+        bus.shutdown()
+        for _, e in pairs:
+            e.shutdown()
