@@ -32,8 +32,8 @@ import firmware_protocol as fp
 
 from amrd.build.config import Build
 from amrd.io.can.fastrx import reader
-from amrd.io.can.fasttx import transmitter
 
+from hil.world.node_tx import NodeSender
 from hil.world.plant import GROUNDED, LIFTED, LIFTING, LOWERING, Plant
 
 _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFTED: fp.PitchState.LIFTED,
@@ -118,9 +118,7 @@ class VirtualNodes:
         self._read = None  # the plant's readings at the last SYNC (`_readings`)
         self._enumerated = list(enumerate(self.nodes))
         self.counters = BusCounters()
-        self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
-        self._tx_of: dict = {}  # per frame id, how it goes on the bus (a MultiBus's bus of that id: `sender_of`)
-        self._many_of: dict = {}  # per frame id, how several go at once, or None (`MultiBus.many_sender_of`)
+        self._sender = NodeSender(bus, self.fd)  # how the nodes' frames go on the bus (hil.world.node_tx)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
         self._next_hb = None
         self._hb_period = fp.HEARTBEAT_PERIOD_S
@@ -172,75 +170,15 @@ class VirtualNodes:
     def _send(self, frames, seg: int | None) -> None:
         if seg is not None and seg in self.silent:
             return
-        c = self.counters
         if self.tx_loss:
             kept = []
             for f in frames:
                 if self.rng.random() < self.tx_loss:
-                    c.tx_dropped += 1
+                    self.counters.tx_dropped += 1
                 else:
                     kept.append(f)
             frames = kept
-        if len(frames) > 1:
-            frames = self._send_runs(frames)
-        tx_of = self._tx_of
-        fd = self.fd
-        for arb, data in frames:
-            tx = tx_of.get(arb)
-            if tx is None:
-                tx = self._sender(arb)
-            try:
-                tx(arb, data, fd, fd)
-                c.tx += 1
-            except can.CanError:
-                c.send_errors += 1
-
-    def _send_runs(self, frames) -> list:
-        """Send the runs of consecutive frames that go on one bus together at once (the cross-process bus: one
-        datagram per run, `MultiBus.many_sender_of`), in their order -> the frames left to send one by one
-        (none, or every frame from the first that has no such way on)."""
-        many_of = self._many_of
-        of = getattr(self.bus, "many_sender_of", None)
-        if not callable(of):
-            return frames
-        c = self.counters
-        fd = self.fd
-        run, start = None, 0
-        for k, (arb, _) in enumerate(frames):
-            m = many_of.get(arb, False)
-            if m is False:
-                m = many_of[arb] = of(arb)
-            if m is None:  # this frame and the rest one by one
-                if run is not None:
-                    self._send_many(run, frames[start:k], fd)
-                return frames[k:]
-            if m is not run:
-                if run is not None:
-                    self._send_many(run, frames[start:k], fd)
-                run, start = m, k
-        if run is not None:
-            self._send_many(run, frames[start:], fd)
-        return ()
-
-    def _send_many(self, send_many, frames, fd: bool) -> None:
-        try:
-            send_many(frames, fd, fd)
-            self.counters.tx += len(frames)
-        except can.CanError:
-            self.counters.send_errors += len(frames)
-
-    def _sender(self, arb: int):
-        """How a frame with id `arb` goes on the bus: the bus's sender of that id where it has one (a MultiBus:
-        the one bus of a node's frame, `amrd.io.can.multi.MultiBus.sender_of`), else its transmitter."""
-        of = getattr(self.bus, "sender_of", None)
-        if callable(of):
-            tx = of(arb)
-        else:
-            tx = self._tx
-            if tx is None:
-                tx = self._tx = transmitter(self.bus)
-        self._tx_of[arb] = tx
-        return tx
+        self._sender.send(frames, self.counters)
 
     def inject_error_frames(self, k: int = 1, error_class: int = 0x088) -> None:
         """Put k CAN error frames on the bus (what a controller reports on a bus error). `error_class`: the
