@@ -69,6 +69,7 @@ SAFE = Actuators()
 
 
 _ANY = (-sys.float_info.max, sys.float_info.max)  # a wheel angle: any finite value (it wraps)
+_FMIN, _FMAX = _ANY
 
 class PendingSetpoint:
     """A validated set-point as the node keeps it for the next SYNC (a Command's fields without its node)."""
@@ -151,6 +152,16 @@ class NodeStateMachine:
         self._fd = protocol == 2
         cmd_kind = "SyncCommand" if self._fd else "Command"
         self._frames = NodeFrames(node_id, protocol)
+        # protocol 2's frames of every tick, decoded without NodeFrames' general dispatch (`handle`'s fast path):
+        # the SyncCommand (this node's slot and the Tick, or the Tick alone) and the CommandHigh slot
+        self._sync_id = self._high_id = None
+        if self._fd:
+            slot_id, self._slot_len, self._slot_dec = codec_fd.slot_decoder(node_id)
+            self._tick_len, self._tick_dec = codec_fd.tick_decoder()
+            self._sync_id = codec_fd.SYNC_ID
+            self._sync_slot = slot_id == codec_fd.SYNC_ID  # nodes 1..8: the SyncCommand carries the slot
+            self._sync_len = self._slot_len if self._sync_slot else self._tick_len
+            self._high_id = None if self._sync_slot else slot_id
         self._pack_feedback = feedback_packer(p, node_id, n_wheels)  # Feedback (+ WheelFeedback) of valid readings
         self._yaw_range = p.signal_range("Feedback", "Yaw")
         self._yaw_rate_range = p.signal_range("Feedback", "YawRate")
@@ -158,6 +169,9 @@ class NodeStateMachine:
         self._cmd_yaw = p.signal_range(cmd_kind, "YawRate")
         self._cmd_wheel = p.signal_range(cmd_kind, "WheelRate0")
         self._cmd_tol = p.signal_scale(cmd_kind, "WheelRate0") * 1e-6
+        # the accepted set-points' bounds: the command ranges widened by the tolerance, once
+        self._yaw_ok = (self._cmd_yaw[0] - self._cmd_tol, self._cmd_yaw[1] + self._cmd_tol)
+        self._wheel_ok = (self._cmd_wheel[0] - self._cmd_tol, self._cmd_wheel[1] + self._cmd_tol)
         self.stats = NodeStats()
         self._estop_asserted = False
         self._boot()
@@ -209,6 +223,12 @@ class NodeStateMachine:
             return SAFE
         return Actuators(a.yaw_rate, a.wheel_rate, a.lift, True)
 
+    @property
+    def setpoint(self) -> PendingSetpoint | None:
+        """The set-point the motors follow (None: stopped): `actuators` without building one, for a caller that
+        reads it at every SYNC."""
+        return self._active if self._state is NodeState.OPERATIONAL else None
+
     def _set_state(self, new: NodeState) -> None:
         if new is not self._state:
             self.stats.transitions.append((self._state, new))
@@ -248,6 +268,18 @@ class NodeStateMachine:
         (Heartbeat.BadFrameCount) and flagged (Fault.BAD_FRAME); other ids are ignored."""
         before = self._state
         self.stats.frames += 1
+        if type(data) is bytes and type(arbitration_id) is int:  # protocol 2's tick frames: decoded here
+            if arbitration_id == self._sync_id and len(data) == self._sync_len:
+                if self._sync_slot:  # the slot (counter = Tick mod 256), then the SYNC
+                    tick, yaw, w0, w1, enable, lift = self._slot_dec(data, False)
+                    self._accept(tick & 0xFF, yaw, w0, w1, enable, lift)
+                else:
+                    tick = self._tick_dec(data, False)[0]
+                self._on_sync(tick, now)
+                return [self.heartbeat_frame()] if self._state is not before else []
+            if arbitration_id == self._high_id and len(data) == self._slot_len:
+                self._accept(*self._slot_dec(data, False))
+                return [self.heartbeat_frame()] if self._state is not before else []
         self._dispatch(arbitration_id, data, now)
         return [self.heartbeat_frame()] if self._state is not before else []
 
@@ -310,13 +342,12 @@ class NodeStateMachine:
                 self._gap_count = (self._gap_count + d - 1) & 0xFF
                 self._warn(Fault.COUNTER_GAP, ErrorCode.COUNTER_GAP)
         self._last_counter = counter
-        lo, hi = self._cmd_yaw
-        if not lo - self._cmd_tol <= yaw <= hi + self._cmd_tol:
+        lo, hi = self._yaw_ok
+        if not lo <= yaw <= hi:
             self._reject(ErrorCode.YAW_RATE_RANGE)
             return
-        lo, hi = self._cmd_wheel
-        if not (lo - self._cmd_tol <= w0 <= hi + self._cmd_tol
-                and lo - self._cmd_tol <= w1 <= hi + self._cmd_tol):
+        lo, hi = self._wheel_ok
+        if not (lo <= w0 <= hi and lo <= w1 <= hi):
             self._reject(ErrorCode.WHEEL_RATE_RANGE)
             return
         if (self.n_wheels < 1 and w0 != 0) or (self.n_wheels < 2 and w1 != 0):
@@ -414,18 +445,24 @@ class NodeStateMachine:
         if self._state is NodeState.BOOT:
             return []
         before = self._state
-        sensor = self._sensor
-        y, ok = sensor(yaw, self._yaw_range, False)
-        yr, g = sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
-        wa0 = wa1 = wr0 = wr1 = 0.0
         nw = self.n_wheels
-        if nw:
-            wrr = self._wheel_rate_range
-            wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
-            wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
-            if nw > 1:
-                wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
-                wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
+        ylo, yhi = self._yaw_range
+        rlo, rhi = self._yaw_rate_range
+        wlo, whi = self._wheel_rate_range
+        if (type(yaw) is float and ylo <= yaw <= yhi and type(yaw_rate) is float and rlo <= yaw_rate <= rhi
+                and (nw == 0 or (type(wheel_angle[0]) is float and _FMIN <= wheel_angle[0] <= _FMAX
+                                 and type(wheel_rate[0]) is float and wlo <= wheel_rate[0] <= whi))
+                and (nw < 2 or (type(wheel_angle[1]) is float and _FMIN <= wheel_angle[1] <= _FMAX
+                                and type(wheel_rate[1]) is float and wlo <= wheel_rate[1] <= whi))):
+            # the usual readings, every one a finite float in range: what `_sensor` passes as it is
+            y, yr, ok = yaw, yaw_rate, True
+            wa0 = wa1 = wr0 = wr1 = 0.0
+            if nw:
+                wa0, wr0 = wheel_angle[0], wheel_rate[0]
+                if nw > 1:
+                    wa1, wr1 = wheel_angle[1], wheel_rate[1]
+        else:
+            y, yr, ok, wa0, wa1, wr0, wr1 = self._readings(yaw, yaw_rate, wheel_angle, wheel_rate)
         if type(pitch) is PitchState:
             p = pitch
         else:
@@ -444,6 +481,22 @@ class NodeStateMachine:
         if self._state is not before:
             out.append(self.heartbeat_frame())
         return out
+
+    def _readings(self, yaw, yaw_rate, wheel_angle, wheel_rate) -> tuple:
+        """(yaw, yaw rate, ok, wa0, wa1, wr0, wr1) to send, each reading through `_sensor`."""
+        sensor = self._sensor
+        y, ok = sensor(yaw, self._yaw_range, False)
+        yr, g = sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
+        wa0 = wa1 = wr0 = wr1 = 0.0
+        nw = self.n_wheels
+        if nw:
+            wrr = self._wheel_rate_range
+            wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
+            wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
+            if nw > 1:
+                wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
+                wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
+        return y, yr, ok, wa0, wa1, wr0, wr1
 
     def heartbeat(self) -> Heartbeat:
         return Heartbeat(self.node_id, self._state, self._error_code, self._p.PROTOCOL_VERSION,

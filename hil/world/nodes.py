@@ -32,8 +32,8 @@ import firmware_protocol as fp
 
 from amrd.build.config import Build
 from amrd.io.can.fastrx import reader
-from amrd.io.can.fasttx import transmitter
 
+from hil.world.node_tx import NodeSender
 from hil.world.plant import GROUNDED, LIFTED, LIFTING, LOWERING, Plant
 
 _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFTED: fp.PitchState.LIFTED,
@@ -43,8 +43,12 @@ _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFT
 _STOPPED = fp.Actuators()  # a dead node's motors
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
 def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return (a + _PI) % _TWO_PI - _PI
 
 
 @dataclass
@@ -111,9 +115,10 @@ class VirtualNodes:
             self._on_channel = {c: [(i, nd) for i, nd in enumerate(self.nodes) if self._chan_of[i] == c]
                                 for c in set(self._chan_of)}  # the (segment, node) pairs each bus reaches
             self._synced: set = set()
+        self._read = None  # the plant's readings at the last SYNC (`_readings`)
         self._enumerated = list(enumerate(self.nodes))
         self.counters = BusCounters()
-        self._tx = None  # how a node frame goes on the bus (amrd.io.can.fasttx, chosen at the first send)
+        self._sender = NodeSender(bus, self.fd)  # how the nodes' frames go on the bus (hil.world.node_tx)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
         self._next_hb = None
         self._hb_period = fp.HEARTBEAT_PERIOD_S
@@ -165,18 +170,15 @@ class VirtualNodes:
     def _send(self, frames, seg: int | None) -> None:
         if seg is not None and seg in self.silent:
             return
-        tx = self._tx
-        if tx is None:
-            tx = self._tx = transmitter(self.bus)
-        for arb, data in frames:
-            if self.tx_loss and self.rng.random() < self.tx_loss:
-                self.counters.tx_dropped += 1
-                continue
-            try:
-                tx(arb, data, self.fd, self.fd)
-                self.counters.tx += 1
-            except can.CanError:
-                self.counters.send_errors += 1
+        if self.tx_loss:
+            kept = []
+            for f in frames:
+                if self.rng.random() < self.tx_loss:
+                    self.counters.tx_dropped += 1
+                else:
+                    kept.append(f)
+            frames = kept
+        self._sender.send(frames, self.counters)
 
     def inject_error_frames(self, k: int = 1, error_class: int = 0x088) -> None:
         """Put k CAN error frames on the bus (what a controller reports on a bus error). `error_class`: the
@@ -203,11 +205,15 @@ class VirtualNodes:
     def poll(self, now: float) -> None:
         """The nodes' own timers (heartbeats, the SYNC timeout). A node that faults on its own timer stops its
         motors at once, as the firmware does, not at the next SYNC (which may never come)."""
-        before = [node.state for node in self.nodes]
-        for i, node in enumerate(self.nodes):
-            if i not in self.silent:
-                self._send(node.poll(now), i)
-        if any(node.state != s for node, s in zip(self.nodes, before)):
+        changed = False  # a node's poll answers with a Heartbeat exactly when its state changed
+        silent = self.silent
+        for i, node in self._enumerated:
+            if i not in silent:
+                out = node.poll(now)
+                if out:
+                    changed = True
+                    self._send(out, i)
+        if changed:
             self.apply()
 
     def handle(self, msg: can.Message, now: float) -> bool:
@@ -302,23 +308,32 @@ class VirtualNodes:
         p = self.plant
         silent = self.silent
         pre = fp.NodeState.PRE_OPERATIONAL
+        set_yaw, set_lift, set_free, set_wheel = p.set_yaw_rate, p.set_lift, p.set_wheel_free, p.set_wheel_rate
+        slots, yaw_dir, wheel_dir = self.slots, self.yaw_dir, self.wheel_dir
         for i, node in (self._enumerated if channel is None or self._chan_of is None
                         else self._on_channel.get(channel, ())):
             dead = i in silent
-            a = _STOPPED if dead else node.actuators
-            p.set_yaw_rate(i, self.yaw_dir[i] * a.yaw_rate)
-            p.set_lift(i, a.lift)
+            a = None if dead else node.setpoint  # the node's actuators: None stopped (zero rates, grounded)
+            if a is None:
+                yaw, lift, wr = 0.0, False, _STOPPED.wheel_rate
+            else:
+                yaw, lift, wr = a.yaw_rate, a.lift, a.wheel_rate
+            set_yaw(i, yaw_dir[i] * yaw)
+            set_lift(i, lift)
             free = not dead and node.state is pre  # disabled by command
-            for slot, k in enumerate(self.slots[i]):
-                p.set_wheel_free(k, free)
-                p.set_wheel_rate(k, self.wheel_dir[i] * a.wheel_rate[slot])
+            d = wheel_dir[i]
+            for slot, k in enumerate(slots[i]):
+                set_free(k, free)
+                set_wheel(k, d * wr[slot])
 
-    def plant_faults(self, channel=None) -> None:
+    def plant_faults(self, channel=None, readings=None) -> None:
         """What the servos of the plant make their nodes report: a fallen robot's servos stall against the
         ground (OVERCURRENT on every node); a pitch servo stalled against its axis' load (PITCH_STALL).
-        `channel`: only the nodes on that bus (at its SYNC)."""
+        `channel`: only the nodes on that bus (at its SYNC); `readings`: the plant's (`_readings`), else read now."""
         p = self.plant
-        stalled = p.pitch_stalled()
+        stalled = (readings or self._readings())[3]
+        if not p.tipped and True not in stalled:  # no servo to report (the usual SYNC)
+            return
         chan_of = self._chan_of if channel is not None else None
         for i, node in enumerate(self.nodes):
             if i in self.silent or (chan_of is not None and chan_of[i] != channel):
@@ -333,10 +348,13 @@ class VirtualNodes:
         the last of the buses' SYNCs."""
         if self._sync_cb is not None:
             self._sync_cb(now)  # the runner advances the plant to `now` under the previous command
-        self.plant_faults(channel)
+        # the encoders and the pitch servos once per tick: each bus's SYNC of a tick at the same plant time reads the
+        # same (the first of a tick reads them afresh)
+        read = self._read = self._readings(self._read if self._chan_of is not None and self._synced else None)
+        self.plant_faults(channel, read)
         self.apply(channel)
         if self._chan_of is not None:
-            self.feedback(channel)
+            self.feedback(channel, read)
             self._synced.add(channel)
             if not self._synced >= self._channels:
                 return False
@@ -347,26 +365,39 @@ class VirtualNodes:
             self.applied.append((now, p.yaw_cmd.copy(), p.wheel_cmd.copy(), p.lift_req.copy()))
         self.last_sync_now = now
         if self._chan_of is None:
-            self.feedback()
+            self.feedback(None, read)
         return True
 
-    def feedback(self, channel=None) -> None:
-        """Every node's Feedback (`channel`: only the nodes on that bus)."""
+    def _readings(self, tick_read=None):
+        """(plant time, yaw joint encoders {i: (angle, rate)} of every joint, wheel encoders, pitch servos stalled
+        [bool]) of the plant now. `tick_read`: those read at an earlier SYNC of this tick (several buses), kept while the
+        plant has not moved since (its time the same: the same readings)."""
+        p = self.plant
+        if tick_read is not None and tick_read[0] == p.t:
+            return tick_read
+        return (p.t, p.joint_encoders(), p.wheel_encoders(), p.pitch_stalled().tolist())
+
+    def feedback(self, channel=None, readings=None) -> None:
+        """Every node's Feedback (`channel`: only the nodes on that bus; `readings`: the plant's, `_readings`, else read
+        now)."""
         p = self.plant
         silent = self.silent
-        on = [(i, nd) for i, nd in (self._enumerated if channel is None else self._on_channel.get(channel, ()))
-              if i not in silent]
-        joints = p.joint_encoders([i for i, _ in on])
-        wheels, pitch = p.wheel_encoders(), p.pitch_states()
+        on = self._enumerated if channel is None else self._on_channel.get(channel, ())
+        if silent:
+            on = [(i, nd) for i, nd in on if i not in silent]
+        _, joints, wheels, _ = readings or self._readings()
+        pitch = p.pitch_states()  # after this bus's set_lift: read now
+        slots, enc_sign, enc_offset, wheel_dir = self.slots, self.enc_sign, self.enc_offset, self.wheel_dir
+        frames = []  # every node's, in the nodes' order: sent at once (each node's frames as it built them)
         for i, node in on:
             yaw, yaw_rate = joints[i]
-            sg = self.enc_sign[i]
-            yaw, yaw_rate = sg * yaw + self.enc_offset[i], sg * yaw_rate
+            sg = enc_sign[i]
+            yaw, yaw_rate = sg * yaw + enc_offset[i], sg * yaw_rate
             wa = [0.0, 0.0]
             wr = [0.0, 0.0]
-            d = self.wheel_dir[i]  # the node's encoder turns with its motor: its own frame
-            for slot, k in enumerate(self.slots[i]):
+            d = wheel_dir[i]  # the node's encoder turns with its motor: its own frame
+            for slot, k in enumerate(slots[i]):
                 a, r = wheels[k]
                 wa[slot], wr[slot] = float(d * a), float(d * r)
-            frames = node.feedback_frames(_wrap(yaw), yaw_rate, wa, wr, _PITCH[pitch[i]])
-            self._send(frames, i)
+            frames += node.feedback_frames((yaw + _PI) % _TWO_PI - _PI, yaw_rate, wa, wr, _PITCH[pitch[i]])  # _wrap
+        self._send(frames, None)
