@@ -462,7 +462,7 @@ class NodeStateMachine:
                 if nw > 1:
                     wa1, wr1 = wheel_angle[1], wheel_rate[1]
         else:
-            y, yr, ok, wa0, wa1, wr0, wr1 = self._readings(yaw, yaw_rate, wheel_angle, wheel_rate)
+            y, yr, ok, wa0, wa1, wr0, wr1 = _sensed_readings(self, yaw, yaw_rate, wheel_angle, wheel_rate)
         if type(pitch) is PitchState:
             p = pitch
         else:
@@ -482,22 +482,6 @@ class NodeStateMachine:
             out.append(self.heartbeat_frame())
         return out
 
-    def _readings(self, yaw, yaw_rate, wheel_angle, wheel_rate) -> tuple:
-        """(yaw, yaw rate, ok, wa0, wa1, wr0, wr1) to send, each reading through `_sensor`."""
-        sensor = self._sensor
-        y, ok = sensor(yaw, self._yaw_range, False)
-        yr, g = sensor(yaw_rate, self._yaw_rate_range, True); ok &= g
-        wa0 = wa1 = wr0 = wr1 = 0.0
-        nw = self.n_wheels
-        if nw:
-            wrr = self._wheel_rate_range
-            wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
-            wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
-            if nw > 1:
-                wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
-                wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
-        return y, yr, ok, wa0, wa1, wr0, wr1
-
     def heartbeat(self) -> Heartbeat:
         return Heartbeat(self.node_id, self._state, self._error_code, self._p.PROTOCOL_VERSION,
                          self.n_wheels, self.timeout_ticks, self._gap_count, self._reject_count,
@@ -510,3 +494,21 @@ class NodeStateMachine:
     def __repr__(self) -> str:
         return (f"NodeStateMachine(node_id={self.node_id}, state={self._state.name}, "
                 f"faults={self._faults!r})")
+
+
+def _sensed_readings(node: NodeStateMachine, yaw, yaw_rate, wheel_angle, wheel_rate) -> tuple:
+    """(yaw, yaw rate, ok, wa0, wa1, wr0, wr1) a node sends, each reading through its `_sensor` (the path of
+    readings that are not all finite floats in range)."""
+    sensor = node._sensor
+    y, ok = sensor(yaw, node._yaw_range, False)
+    yr, g = sensor(yaw_rate, node._yaw_rate_range, True); ok &= g
+    wa0 = wa1 = wr0 = wr1 = 0.0
+    nw = node.n_wheels
+    if nw:
+        wrr = node._wheel_rate_range
+        wa0, g = sensor(wheel_angle[0], _ANY, True); ok &= g
+        wr0, g = sensor(wheel_rate[0], wrr, True); ok &= g
+        if nw > 1:
+            wa1, g = sensor(wheel_angle[1], _ANY, True); ok &= g
+            wr1, g = sensor(wheel_rate[1], wrr, True); ok &= g
+    return y, yr, ok, wa0, wa1, wr0, wr1
