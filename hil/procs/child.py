@@ -22,14 +22,17 @@ class ChildError(RuntimeError):
 
 class Child:
     def __init__(self, module: str, setup: dict, pass_fds=(), timeout: float = 30.0, startup_timeout: float = 120.0,
-                 cpus=()):
+                 cpus=(), own_session: bool = False):
         """`cpus`: the CPUs the child runs on (its main thread placed before it reads its setup, so every thread
-        it starts inherits them; empty: wherever the scheduler puts it)."""
+        it starts inherits them; empty: wherever the scheduler puts it). `own_session`: the child leads a session
+        of its own (setsid): where the kernel groups processes by session before it shares the CPUs between them
+        (sched_autogroup_enabled), the child and its children get a session's share of the host instead of
+        a part of this one's; it is still stopped by its pid, and it ends when its stdin closes."""
         self.name = module.rsplit(".", 1)[-1]
         self.timeout = timeout
         self.proc = subprocess.Popen([sys.executable, "-m", module], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True, bufsize=1, pass_fds=tuple(pass_fds),
-                                     close_fds=True)
+                                     close_fds=True, start_new_session=own_session)
         self.pid = self.proc.pid
         if cpus:
             try:

@@ -67,17 +67,27 @@ class HilError(RuntimeError):
 
 
 class StartGate:
-    """Several real-time runs start their motion at one moment: each sets `ready` once its daemon has poses and
-    feedback, then waits (bounded) for `go`. The fleet opens it when every robot is ready, so that no robot
-    runs while the others still open their rigs."""
+    """Several real-time runs start together, in two steps. `opened`: the run's rig is open (plant and its
+    compiled kernels, virtual nodes, daemon with its selection worker, zenoh sessions), nothing of it runs yet;
+    it waits (bounded) for `loops`: the fleet opens it when every robot's rig is open, so that no daemon sends
+    Syncs to its nodes while another robot of the host still loads its code and opens its rig. `ready`: the
+    daemon has poses and feedback; it waits (bounded) for `go`: the fleet opens it when every robot is ready,
+    so that the motions begin at one moment."""
 
     WAIT_S = 60.0
 
     def __init__(self):
         import threading
 
+        self.opened = threading.Event()
+        self.loops = threading.Event()
         self.ready = threading.Event()
         self.go = threading.Event()
+
+    def wait_loops(self) -> None:
+        self.opened.set()
+        if not self.loops.wait(self.WAIT_S):
+            raise HilError(f"the fleet did not start this robot's loops within {self.WAIT_S:g} s of its rig being open")
 
     def wait(self) -> None:
         self.ready.set()

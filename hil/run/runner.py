@@ -102,6 +102,8 @@ class HilRun:
             drive = Serve if o.serve else CrossProcess if xproc else Lockstep if lockstep else Realtime
             self.drive = drive(self.rig, self.recorder, o, self.sc.trajectory, self.duration, soak=self.soak,
                                progress=self._progress, **kw)
+            if o.start_gate is not None:  # one of several runs (hil.studies.fleet): loops when every rig is open
+                o.start_gate.wait_loops()
             self.drive.run()
             if o.serve:
                 self.duration = self.drive.t_served

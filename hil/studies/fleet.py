@@ -261,20 +261,27 @@ class Fleet:
         failed = [i for i, r in enumerate(self.robots) if self.errors[i] is not None]
         if len(failed) == len(self.robots):
             raise HilError(f"no robot of the fleet started: {self.errors[failed[0]]}")
-        for i, r in enumerate(self.robots):  # every robot is made: the runs begin together
+        for i, r in enumerate(self.robots):  # every robot is made: the runs begin together (their rigs open)
             if self.errors[i] is None:
                 try:
                     r.begin()
                 except HilError as e:
                     self.errors[i] = str(e)
-        end = time.monotonic() + START_TIMEOUT_S  # every rig open, every daemon with poses and feedback
-        while time.monotonic() < end:
-            snaps = self._snaps()
-            if all(s.get("ready") or e is not None for s, e in zip(snaps.values(), self.errors)):
-                break
-            time.sleep(0.1)
+        self._wait_every("opened")  # every rig open: no daemon runs while another robot still opens its rig
+        for r in self.robots:
+            r.loops()
+        self._wait_every("ready")  # every daemon with poses and feedback
         for r in self.robots:  # the motions start at one moment (those not ready yet start when they are)
             r.go()
+
+    def _wait_every(self, key: str) -> None:
+        """Until every robot's snapshot says `key` (or the robot failed), at most START_TIMEOUT_S."""
+        end = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < end:
+            snaps = self._snaps()
+            if all(s.get(key) or e is not None for s, e in zip(snaps.values(), self.errors)):
+                return
+            time.sleep(0.1)
 
     def _snaps(self, cpu: bool = False) -> dict[str, dict]:
         """Every robot's snapshot, asked of all at once (each robot process answers between its own ticks)."""
@@ -290,7 +297,7 @@ class Fleet:
             t.join(timeout=SNAPSHOTS_TIMEOUT_S)
         out = {}
         for i, (n, s) in enumerate(zip(self.names, got)):
-            s = s or {"state": "no answer", "ready": False, "ticks": 0, "t_start": None, "seq": 0, "loop_cpu_s": None,
+            s = s or {"state": "no answer", "opened": False, "ready": False, "ticks": 0, "t_start": None, "seq": 0, "loop_cpu_s": None,
                       "cpu_s": None, "counters": {}, "link_events": [], "error": None}
             if s.get("error") and self.errors[i] is None:
                 self.errors[i] = s["error"]

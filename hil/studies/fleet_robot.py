@@ -1,21 +1,28 @@
 """One robot of `amr-hil fleet` as the fleet sees it: a real-time HIL run (`hil.run.runner.HilRun`: daemon, plant,
 virtual nodes, mocap) in a process of its own (`ProcessRobot`, the default: a robot has its own computer) or in
-a thread of the fleet's process (`ThreadRobot`). Both answer the same three calls:
+a thread of the fleet's process (`ThreadRobot`). Both answer the same calls:
 
     r.start()            the robot is made (a process: its imports done); nothing runs yet
-    r.begin()            the run begins: its rig opens, the daemon gets poses and feedback, then it waits
-    r.go()               the motion starts (trajectory, start) once every robot is ready (`ready` in the snapshot)
-    r.snapshot(cpu) -> {} state, ready, ticks, t_start, seq (of the last telemetry), loop_cpu_s (the daemon's loop
+    r.begin()            the run begins: its rig opens (`opened` in the snapshot), then it waits
+    r.loops()            its loops start (nodes, mocap, daemon) once every rig is open; the daemon gets poses and
+                         feedback (`ready` in the snapshot), then it waits
+    r.go()               the motion starts (trajectory, start) once every robot is ready
+    r.snapshot(cpu) -> {} state, opened, ready, ticks, t_start, seq (of the last telemetry), loop_cpu_s (the daemon's loop
                          thread), cpu_s (with cpu: the robot's process and its selection worker; None in a thread),
                          counters (the zenoh link's), link_events
     r.finish(timeout)    (metrics, error): waits for the run's end, bounded
 
 The child (`python -m hil.studies.fleet_robot`, driven by `hil.procs.child.Child`: one JSON document per line) gets the
 scenario and the run's options as its setup line (credentials over the pipe, never on the command line), imports
-what the run needs, answers ready, starts the run in a thread at {"op": "begin"}, its motion at {"op": "go"}, and answers
-{"op": "snapshot"} and {"op": "finish"} from its main thread. The fleet begins every robot once all of them are ready: N processes
-importing at once load the host for seconds, and a robot already running then would miss its nodes' deadlines. Every time is
-`time.monotonic()`, one clock for every process of the host, so the fleet compares them directly.
+what the run needs, answers ready, starts the run in a thread at {"op": "begin"}, its loops at {"op": "loops"}, its motion at
+{"op": "go"}, and answers {"op": "snapshot"} and {"op": "finish"} from its main thread. The fleet begins every robot once all of
+them are made, and starts their loops once every rig is open: N processes importing their code, loading their compiled kernels
+(the plant's, the control step's) and spawning their selection workers load the host for seconds, and a robot whose daemon ran
+meanwhile fell behind with its nodes (its sends refused by their full receive queue: can_tx at the start). Each robot's process
+leads a session of its own (`Child(own_session=True)`): where the kernel shares the CPUs between sessions first
+(sched_autogroup_enabled), every robot gets a share of the host as a computer of its own would, instead of the robots and the
+control room splitting one session's share against whatever else runs on the host. Every time is `time.monotonic()`, one clock
+for every process of the host, so the fleet compares them directly.
 """
 from __future__ import annotations
 
@@ -114,6 +121,9 @@ class ThreadRobot:
     def begin(self) -> None:
         self._thread.start()
 
+    def loops(self) -> None:
+        self.gate.loops.set()
+
     def go(self) -> None:
         self.gate.go.set()
 
@@ -126,6 +136,7 @@ class ThreadRobot:
     def snapshot(self, cpu: bool = False) -> dict:
         d = self.run.rig.daemon if self.run.rig is not None else None
         out = daemon_snapshot(d, self)
+        out["opened"] = self.gate.opened.is_set()
         out["ready"] = self.gate.ready.is_set()
         out["error"] = self.error
         out["cpu_s"] = None
@@ -177,7 +188,7 @@ class ProcessRobot:
 
         try:
             self.child = Child("hil.studies.fleet_robot", {"scenario": self.scenario, "options": self.opts},
-                               timeout=SNAPSHOT_TIMEOUT_S, startup_timeout=STARTUP_TIMEOUT_S)
+                               timeout=SNAPSHOT_TIMEOUT_S, startup_timeout=STARTUP_TIMEOUT_S, own_session=True)
         except ChildError as e:
             raise HilError(f"robot {self.opts.get('name', '?')}: {e}") from None
         return self
@@ -193,12 +204,18 @@ class ProcessRobot:
         except (ChildError, ValueError) as e:
             raise HilError(f"robot {self.opts.get('name', '?')}: {e}") from None
 
+    def loops(self) -> None:
+        self._ask("loops")
+
     def go(self) -> None:
+        self._ask("go")
+
+    def _ask(self, op: str) -> None:
         from hil.procs.child import ChildError
 
         if self.child is not None:
             try:
-                self.child.request(op="go")
+                self.child.request(op=op)
             except (ChildError, ValueError):
                 pass  # a robot that is gone is reported by its next snapshot
 
@@ -212,7 +229,7 @@ class ProcessRobot:
         from hil.procs.child import ChildError
 
         if self.child is None:
-            return {**daemon_snapshot(None, None), "state": "not started", "ready": False, "cpu_s": None}
+            return {**daemon_snapshot(None, None), "state": "not started", "opened": False, "ready": False, "cpu_s": None}
         try:
             snap = self.child.request(op="snapshot")["snapshot"]
         except (ChildError, ValueError):
@@ -270,6 +287,9 @@ def _child() -> int:
             if op == "begin":
                 if robot._thread.ident is None:
                     robot.begin()
+                reply({"ok": True})
+            elif op == "loops":
+                robot.loops()
                 reply({"ok": True})
             elif op == "go":
                 robot.go()

@@ -117,7 +117,7 @@ def _why(r: dict) -> tuple:
     return r["robot"], r["error"], r["final_state"], r["fault_reason"], r["stop_reason"], r["trips"]
 
 
-@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
+@pytest.mark.starvation_excused
 def test_fleet_of_three_robots_through_one_router(tmp_path):
     # 50 Hz with the plant's substeps and the mocap scaled alike (FleetOptions.rate_hz: the same steps and poses
     # per period, half the CPU): three robot processes (plant, 8 virtual nodes, mocap and daemon each), the router
@@ -145,7 +145,7 @@ def test_fleet_of_three_robots_through_one_router(tmp_path):
     assert len({(r["robot"], r["telemetry_received"]) for r in m["robots"]}) == 3
 
 
-@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
+@pytest.mark.starvation_excused
 def test_router_killed_mid_run_robots_keep_control_and_reconnect(tmp_path):
     down_s = 1.5
     m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, down_s), rate_hz=50.0,
