@@ -92,6 +92,9 @@ def test_build_client_mode_with_listen_is_one_line_error():
 # tests/hil/test_hil_realtime judge those): the guards' timeouts are widened so that a shared two-core host
 # starving a robot's process for up to ~0.5 s (measured: 0.24 s pose gaps, 120 ms bus silences under a load
 # average of 10-15) does not trip it; a longer stall still does, and the assertion names the robot's reason.
+# Both are `starvation_excused` (tests/conftest.py): they must pass unless the canary saw the host starved. A busy
+# process of another session (even at nice 10) took one of the two cores from the fleet's session; each robot's
+# process leads a session of its own (docs/fleet.md), and no robot's loops run while another opens its rig.
 HOST_TOLERANT = {"safety": {"pose_timeout_s": 1.0, "heartbeat_timeout_s": 1.5, "feedback_timeout_s": 0.5,
                             "loop_stall_s": 0.5}}
 
