@@ -92,6 +92,9 @@ def test_build_client_mode_with_listen_is_one_line_error():
 # tests/hil/test_hil_realtime judge those): the guards' timeouts are widened so that a shared two-core host
 # starving a robot's process for up to ~0.5 s (measured: 0.24 s pose gaps, 120 ms bus silences under a load
 # average of 10-15) does not trip it; a longer stall still does, and the assertion names the robot's reason.
+# Both are `starvation_excused` (tests/conftest.py): they must pass unless the canary saw the host starved. A busy
+# process of another session (even at nice 10) took one of the two cores from the fleet's session; each robot's
+# process leads a session of its own (docs/fleet.md), and no robot's loops run while another opens its rig.
 HOST_TOLERANT = {"safety": {"pose_timeout_s": 1.0, "heartbeat_timeout_s": 1.5, "feedback_timeout_s": 0.5,
                             "loop_stall_s": 0.5}}
 
@@ -117,7 +120,7 @@ def _why(r: dict) -> tuple:
     return r["robot"], r["error"], r["final_state"], r["fault_reason"], r["stop_reason"], r["trips"]
 
 
-@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
+@pytest.mark.starvation_excused
 def test_fleet_of_three_robots_through_one_router(tmp_path):
     # 50 Hz with the plant's substeps and the mocap scaled alike (FleetOptions.rate_hz: the same steps and poses
     # per period, half the CPU): three robot processes (plant, 8 virtual nodes, mocap and daemon each), the router
@@ -145,7 +148,7 @@ def test_fleet_of_three_robots_through_one_router(tmp_path):
     assert len({(r["robot"], r["telemetry_received"]) for r in m["robots"]}) == 3
 
 
-@pytest.mark.xfail(reason="real time on a starved host: under a load average of 10-15 on two cores (nice 10) the HIL's processes got ~15 % of a core, so the mocap left 0.2-0.9 s pose gaps and the nodes' threads fell behind (can_tx_rate, can_bus_silent, nodeK_heartbeat) and a starved robot drove badly (collisions, a joint at its limit, overcurrent); lock-step runs of the same scenes are clean; not yet shown 5/5 on a quiet host", strict=False)
+@pytest.mark.starvation_excused
 def test_router_killed_mid_run_robots_keep_control_and_reconnect(tmp_path):
     down_s = 1.5
     m = Fleet(FleetOptions(robots=2, duration=7.0, seed=5, outage=(2.0, down_s), rate_hz=50.0,
