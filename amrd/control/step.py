@@ -8,8 +8,6 @@ missing numba an error. `KERNEL` names the path in use.
 """
 from __future__ import annotations
 
-import os
-import warnings
 import weakref
 from dataclasses import dataclass
 
@@ -20,6 +18,7 @@ from amrd.model.kinematics import constraint_matrices_f, frame
 from amrd.model.modes import gram, singularity_from_gram
 from amrd.model.stability import stability_margin, stability_margin_f
 from amrd.control.cost import obstacle_terms_f
+from amrd.control.kernel_choice import load_kernels
 from amrd.control.inputs import control_law_w, kappa, main_task_v
 
 
@@ -46,20 +45,8 @@ _CTRL = {"smooth": 0, "previous": 1}
 
 
 def _load_kernel():
-    choice = os.environ.get("AMRD_KERNEL", "auto")
-    if choice not in ("auto", "numba", "numpy"):
-        raise ValueError(f"AMRD_KERNEL={choice!r}: expected 'auto', 'numba' or 'numpy'")
-    if choice == "numpy":
-        return None
-    try:
-        from amrd.control import kernel
-    except ImportError as e:
-        if choice == "numba":
-            raise ImportError(f"AMRD_KERNEL=numba but the compiled kernel cannot be loaded: {e}") from e
-        warnings.warn(f"control_step takes the numpy path (numba unavailable: {e}); same results, slower tick",
-                      RuntimeWarning, stacklevel=2)
-        return None
-    return kernel
+    loaded = load_kernels(("amrd.control.kernel",), "control_step", "slower tick")
+    return None if loaded is None else loaded[0]
 
 
 _kernel = _load_kernel()

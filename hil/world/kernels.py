@@ -7,26 +7,14 @@ the first `get()` (the first Plant made), not at import: a process that only rea
 imports no numba."""
 from __future__ import annotations
 
-import os
-import warnings
+from amrd.control.kernel_choice import load_kernels
 
 
 def load():
     """(support_kernel, actuator_kernel, geometry_kernel) modules, or (None, None, None): the numpy path."""
-    choice = os.environ.get("AMRD_KERNEL", "auto")
-    if choice not in ("auto", "numba", "numpy"):
-        raise ValueError(f"AMRD_KERNEL={choice!r}: expected 'auto', 'numba' or 'numpy'")
-    if choice == "numpy":
-        return None, None, None
-    try:
-        from hil.world import actuator_kernel, geometry_kernel, support_kernel
-    except ImportError as e:
-        if choice == "numba":
-            raise ImportError(f"AMRD_KERNEL=numba but the plant's compiled kernels cannot be loaded: {e}") from e
-        warnings.warn(f"the HIL plant takes the numpy path (numba unavailable: {e}); same results, slower substeps",
-                      RuntimeWarning, stacklevel=2)
-        return None, None, None
-    return support_kernel, actuator_kernel, geometry_kernel
+    loaded = load_kernels(("hil.world.support_kernel", "hil.world.actuator_kernel", "hil.world.geometry_kernel"),
+                          "the HIL plant", "slower substeps")
+    return (None, None, None) if loaded is None else loaded
 
 
 _loaded: list = []  # the one `load()` of this process
