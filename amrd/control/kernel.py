@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from amrd.control.cost import D_FLOOR
-from amrd.control.kernel_lock import CacheLock
+from amrd.control.kernel_lock import CacheLock, cache_writable
 
 # held from here to the end of this module: the decorations below compile or load the cache (kernel_lock.py)
 _cache_lock = CacheLock(__file__).acquire()
@@ -41,17 +41,7 @@ def _probe():  # pragma: no cover - never called, only decorated
     return 0
 
 
-def _cache_ok() -> bool:
-    """numba writes its cache next to this file, or under NUMBA_CACHE_DIR (the service sets one); where
-    neither is writable cache=True is refused at decoration: then compile in memory at every start."""
-    try:
-        numba.njit(cache=True)(_probe)
-        return True
-    except RuntimeError:
-        return False
-
-
-CACHE = _cache_ok()
+CACHE = cache_writable(_probe)  # numba's cache beside this file (or NUMBA_CACHE_DIR) writable
 jit = numba.njit(cache=CACHE, error_model="numpy")
 
 

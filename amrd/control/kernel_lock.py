@@ -57,3 +57,16 @@ class CacheLock:
             finally:
                 os.close(self._fd)
                 self._fd = None
+
+
+def cache_writable(probe) -> bool:
+    """Whether numba can cache a kernel of `probe`'s module: it writes the cache next to that module's file, or
+    under NUMBA_CACHE_DIR; where neither is writable cache=True is refused at decoration (then compile in memory
+    at every start). `probe`: a function of that module, never called, only decorated."""
+    import numba
+
+    try:
+        numba.njit(cache=True)(probe)
+        return True
+    except RuntimeError:
+        return False

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numba import types as nt
 
-from amrd.control.kernel_lock import CacheLock
+from amrd.control.kernel_lock import CacheLock, cache_writable
 
 # held from here to the end of this module: the decorations below compile or load the cache
 _cache_lock = CacheLock(__file__).acquire()
@@ -29,17 +29,7 @@ def _probe():  # pragma: no cover - never called, only decorated
     return 0
 
 
-def cache_ok() -> bool:
-    """numba writes its cache next to this file, or under NUMBA_CACHE_DIR; where neither is writable cache=True
-    is refused at decoration: then compile in memory at every start."""
-    try:
-        numba.njit(cache=True)(_probe)
-        return True
-    except RuntimeError:
-        return False
-
-
-CACHE = cache_ok()
+CACHE = cache_writable(_probe)  # numba's cache beside this file (or NUMBA_CACHE_DIR) writable
 
 F1 = nt.float64[::1]
 F2 = nt.float64[:, ::1]
