@@ -122,24 +122,20 @@ def active_rows(rows, k, on):
     return Ao, B
 
 
-@numba.njit(nt.float64(F2, B1, nt.float64, nt.float64), cache=CACHE, error_model="numpy")
-def margin_inside(pts, use, gx, gy):
-    """`support_margin` of g = (gx, gy) over the points pts[use] when g is inside their hull (>= 0); NaN otherwise
-    (g outside, or fewer than three hull points: the caller takes the reference's distance to the boundary).
-    The hull as `hull_list`: the points rounded to 1e-12, sorted (x, then y), duplicates dropped, monotone chain with
-    the cross product <= 1e-15 dropped."""
+@numba.njit(nt.Tuple((F1, F1))(F2, B1), cache=CACHE, error_model="numpy")
+def sorted_points(pts, use):
+    """The points pts[use] as `hull_list` takes them: rounded to 1e-12 (np.round(., 12): rint(x 10^12) / 10^12),
+    sorted (x, then y), duplicates dropped: (xs, ys)."""
     m = 0
     for c in range(use.shape[0]):
         if use[c]:
             m += 1
-    if m < 3:
-        return np.nan
     px = np.empty(m)
     py = np.empty(m)
     j = 0
     for c in range(use.shape[0]):
         if use[c]:
-            x = np.rint(pts[c, 0] * 1e12) / 1e12  # np.round(., 12): rint(x 10^12) / 10^12
+            x = np.rint(pts[c, 0] * 1e12) / 1e12
             y = np.rint(pts[c, 1] * 1e12) / 1e12
             # insertion in (x, y) order; an equal point is dropped
             i = j
@@ -161,13 +157,17 @@ def margin_inside(pts, use, gx, gy):
             px[i] = x
             py[i] = y
             j += 1
-    m = j
-    if m < 3:
-        return np.nan
+    return px[:j].copy(), py[:j].copy()
+
+
+@numba.njit(nt.Tuple((F1, F1))(F1, F1), cache=CACHE, error_model="numpy")
+def hull_of(px, py):
+    """The monotone chain of the sorted points (px, py), counter-clockwise, the cross product <= 1e-15 dropped, as
+    `hull_list` makes it: (hx, hy)."""
+    m = px.shape[0]
     hx = np.empty(2 * m)
     hy = np.empty(2 * m)
-    # lower hull
-    nl = 0
+    nl = 0  # lower hull
     for i in range(m):
         while nl >= 2 and ((hx[nl - 1] - hx[nl - 2]) * (py[i] - hy[nl - 2])
                            - (hy[nl - 1] - hy[nl - 2]) * (px[i] - hx[nl - 2])) <= 1e-15:
@@ -176,8 +176,7 @@ def margin_inside(pts, use, gx, gy):
         hy[nl] = py[i]
         nl += 1
     lo = nl - 1  # the lower hull without its last point
-    # upper hull, after the lower one's points (without its last)
-    ux = np.empty(m)
+    ux = np.empty(m)  # upper hull, after the lower one's points (without its last)
     uy = np.empty(m)
     nu = 0
     for i in range(m - 1, -1, -1):
@@ -192,6 +191,18 @@ def margin_inside(pts, use, gx, gy):
         hx[h] = ux[i]
         hy[h] = uy[i]
         h += 1
+    return hx[:h].copy(), hy[:h].copy()
+
+
+@numba.njit(nt.float64(F2, B1, nt.float64, nt.float64), cache=CACHE, error_model="numpy")
+def margin_inside(pts, use, gx, gy):
+    """`support_margin` of g = (gx, gy) over the points pts[use] when g is inside their hull (>= 0); NaN otherwise
+    (g outside, or fewer than three hull points: the caller takes the reference's distance to the boundary)."""
+    px, py = sorted_points(pts, use)
+    if px.shape[0] < 3:
+        return np.nan
+    hx, hy = hull_of(px, py)
+    h = hx.shape[0]
     if h < 3:
         return np.nan
     inside = math.inf
