@@ -26,6 +26,7 @@ import time
 
 import can
 
+from amrd.io.can import heldio
 from amrd.io.can.fastrx import RxFrame
 
 _HDR = struct.Struct("<dIBB")  # send time [UNIX s], arbitration id, flags, data length
@@ -83,6 +84,8 @@ class SocketBus(can.BusABC):
         self.sent = self.received = 0
         self._rest = None  # a datagram of several records (`send_raw_many`) not yet read to its end
         self._off = 0  # where its next record starts
+        # non-blocking reads and writes that keep the interpreter lock (amrd.io.can.heldio)
+        self._take, self._put = heldio.nonblocking(sock, MAX_DATAGRAM)
         super().__init__(channel=channel, **kwargs)
 
     def _recv_internal(self, timeout):
@@ -129,11 +132,11 @@ class SocketBus(can.BusABC):
         if self._rest is not None:  # the records of a datagram already read come first
             return self._next_record()
         try:
-            rec = self.sock.recv(MAX_DATAGRAM, _DONTWAIT)
-        except BlockingIOError:
-            return None
+            rec = self._take()
         except OSError as e:
             raise can.CanOperationError(f"cross-process bus: receive failed: {e}") from None
+        if rec is None:
+            return None
         if not rec:  # the other end closed
             raise can.CanOperationError("cross-process bus: the other process closed its end")
         self.received += 1
@@ -156,7 +159,7 @@ class SocketBus(can.BusABC):
         rec = _HDR.pack(time.time(), arbitration_id, (_FD if is_fd else 0) | (_BRS if bitrate_switch else 0),
                         len(data)) + data
         try:
-            self.sock.send(rec, _DONTWAIT)
+            self._put(rec)
         except OSError:  # a full buffer or a failed send: as send() handles them
             self._send_record(rec, 0.0)
             return
@@ -173,7 +176,7 @@ class SocketBus(can.BusABC):
             part = frames[k:k + MAX_BATCH] if len(frames) > MAX_BATCH else frames
             rec = b"".join([pack_hdr(stamp, arb, flags, len(data)) + data for arb, data in part])
             try:
-                self.sock.send(rec, _DONTWAIT)
+                self._put(rec)
             except OSError:  # a full buffer or a failed send: as send() handles them
                 self._send_record(rec, 0.0)
                 self.sent += len(part) - 1

@@ -36,6 +36,8 @@ import struct
 
 import can
 
+from amrd.io.can import heldio
+
 __all__ = ["RxFrame", "reader", "socketcan_frame", "socketcan_reader"]
 
 # linux/can.h
@@ -117,10 +119,13 @@ def socketcan_socket(bus):
 
 def socketcan_reader(sock, channel):
     """`take()` on a SocketCAN raw socket (python-can's SocketcanBus's; or any object with its recvmsg):
-    the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it."""
+    the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it. A real
+    socket of a bus bound to one interface is read with the interpreter lock held (amrd.io.can.heldio)."""
+    own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
+    if own is not None and type(sock) is socket.socket and heldio.available():  # not a subclass with its own recvmsg
+        return _held_reader(heldio.HeldSocket(sock, CANFD_MTU, _ANCILLARY), own)
     recvmsg = sock.recvmsg
     flags = _DONTWAIT
-    own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
 
     def take():
         try:
@@ -130,6 +135,22 @@ def socketcan_reader(sock, channel):
         except OSError as e:
             raise can.CanOperationError(f"Error receiving: {e.strerror}", e.errno) from e
         return socketcan_frame(cf, anc, msg_flags, own if own is not None else (addr[0] if isinstance(addr, tuple) else addr))
+
+    return take
+
+
+def _held_reader(held, channel):
+    """`take()` through held recvmsg calls: the frames and errors of socketcan_reader's."""
+    recvmsg = held.recvmsg
+
+    def take():
+        try:
+            got = recvmsg()
+        except OSError as e:
+            raise can.CanOperationError(f"Error receiving: {e.strerror}", e.errno) from e
+        if got is None:
+            return None
+        return socketcan_frame(got[0], got[1], got[2], channel)
 
     return take
 

@@ -29,6 +29,7 @@ import struct
 
 import can
 
+from amrd.io.can import heldio
 from amrd.io.can.fastrx import socketcan_socket
 
 __all__ = ["message_sender", "socketcan_frame", "socketcan_sender", "transmitter"]
@@ -36,6 +37,7 @@ __all__ = ["message_sender", "socketcan_frame", "socketcan_sender", "transmitter
 CANFD_BRS = 0x01
 CANFD_FDF = 0x04  # python-can sets it on every FD frame it builds
 CAN_MAX_DLEN = 8
+CANFD_MTU = 72  # struct canfd_frame
 CANFD_MAX_DLEN = 64
 _HEADER = struct.Struct("=IBB1xB")  # can_id, len, flags, len8_dlc (python-can's CAN_FRAME_HEADER_STRUCT)
 _pack_header = _HEADER.pack
@@ -91,15 +93,21 @@ def socketcan_frame(arb: int, data: bytes, is_fd: bool, brs: bool) -> bytes:
 
 
 def socketcan_sender(sock):
-    """`tx` on a SocketCAN raw socket (python-can's SocketcanBus's, or any object with its send)."""
-    send = sock.send
+    """`tx` on a SocketCAN raw socket (python-can's SocketcanBus's, or any object with its send); a real socket
+    is written with the interpreter lock held (amrd.io.can.heldio)."""
+    if type(sock) is socket.socket and heldio.available():  # not a subclass with its own send
+        send = heldio.HeldSocket(sock, CANFD_MTU).send
+    else:
+        py_send = sock.send
+
+        def send(cf):
+            return py_send(cf, _DONTWAIT)
     frame = socketcan_frame
-    flags = _DONTWAIT
 
     def tx(arb: int, data: bytes, is_fd: bool, brs: bool) -> None:
         cf = frame(arb, data, is_fd, brs)
         try:
-            sent = send(cf, flags)
+            sent = send(cf)
         except BlockingIOError:
             raise can.CanOperationError("Transmit buffer full") from None
         except OSError as e:

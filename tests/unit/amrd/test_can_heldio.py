@@ -1,0 +1,152 @@
+"""The CAN link's non-blocking socket calls that keep the interpreter lock (amrd.io.can.heldio): the same bytes,
+ancillary data and errors as Python's socket calls, and no hand-over of the lock to a waiting thread."""
+from __future__ import annotations
+
+import os
+import random
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from amrd.io.can import heldio
+
+pytestmark = pytest.mark.skipif(not heldio.available(), reason="no C library with recv/send/recvmsg here")
+
+
+def test_datagrams_go_and_come_as_pythons_socket_calls_carry_them():
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        ha, hb = heldio.HeldSocket(a, 256), heldio.HeldSocket(b, 256)
+        assert hb.recv() is None  # nothing waits: None, never blocking
+        rng = random.Random(7)
+        for k in range(300):
+            data = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 200)))
+            if k % 2:
+                assert ha.send(data) == len(data)
+                assert b.recv(256) == data  # Python's read of a held send
+            else:
+                a.send(data)
+                assert hb.recv() == data  # a held read of Python's send
+        ha.send(b"x" * 300)
+        assert hb.recv() == b"x" * 256  # a longer datagram is cut at the buffer's size, as recv(size) cuts it
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_full_buffer_and_a_closed_peer_raise_as_socket_send_does():
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    a.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    ha = heldio.HeldSocket(a, 64)
+    try:
+        with pytest.raises(BlockingIOError):
+            for _ in range(100_000):  # bounded: the buffer fills after a few hundred datagrams
+                ha.send(b"y" * 64)
+        b.close()
+        with pytest.raises(OSError) as e:
+            for _ in range(100_000):
+                ha.send(b"z")
+        assert not isinstance(e.value, BlockingIOError) and e.value.errno
+    finally:
+        a.close()
+        b.close()
+
+
+def test_recvmsg_gives_the_ancillary_data_socket_recvmsg_gives():
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        rx.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS: the kernel's receive stamp, as on a CAN socket
+        space = socket.CMSG_SPACE(16)
+        h = heldio.HeldSocket(rx, 72, space)
+        assert h.recvmsg() is None
+        for data in (b"first", b"second frame"):
+            tx.sendto(data, rx.getsockname())
+        end = time.monotonic() + 2.0
+        got = None
+        while got is None and time.monotonic() < end:
+            got = h.recvmsg()
+        assert got is not None
+        rx.settimeout(2.0)
+        ref = rx.recvmsg(72, space)
+        assert got[0] == b"first" and ref[0] == b"second frame"
+        assert [(lv, ty, len(p)) for lv, ty, p in got[1]] == [(lv, ty, len(p)) for lv, ty, p in ref[1]]
+        assert got[1][0][:2] == (socket.SOL_SOCKET, 35)
+        sec = int.from_bytes(got[1][0][2][:8], sys.byteorder)
+        assert abs(sec - time.time()) < 5.0  # a real stamp of now, read from the right place
+        assert got[2] == ref[2]
+    finally:
+        rx.close()
+        tx.close()
+
+
+def _hand_overs(call, seconds: float) -> int:
+    """How often a sleeping thread got the interpreter lock while this thread made `call()` back to back for
+    `seconds`, with a switch interval (10 s) that never forces a hand-over: only a call that releases it does."""
+    woken = [0]
+    stop = threading.Event()
+
+    def sleeper():
+        while not stop.is_set():
+            time.sleep(0.001)
+            woken[0] += 1
+
+    old = sys.getswitchinterval()
+    t = threading.Thread(target=sleeper, daemon=True)
+    t.start()
+    time.sleep(0.05)  # the sleeper runs
+    sys.setswitchinterval(10.0)
+    try:
+        w0 = woken[0]
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            call()
+        return woken[0] - w0
+    finally:
+        sys.setswitchinterval(old)
+        stop.set()
+        t.join(timeout=2.0)
+
+
+def test_a_held_call_never_hands_the_lock_to_a_waiting_thread_and_pythons_does():
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        held = heldio.HeldSocket(b, 64)
+        assert _hand_overs(held.recv, 0.05) <= 1  # at most the one turn already under way
+        assert _hand_overs(lambda: _py_recv(b), 0.3) >= 5  # Python's recv releases the lock each call
+    finally:
+        a.close()
+        b.close()
+
+
+def _py_recv(sock):
+    try:
+        return sock.recv(64, socket.MSG_DONTWAIT)
+    except BlockingIOError:
+        return None
+
+
+def test_without_the_held_calls_the_same_contract_through_pythons_socket(monkeypatch):
+    monkeypatch.setattr(heldio, "_CALLS", None)
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        recv, send = heldio.nonblocking(b, 64)
+        assert recv() is None
+        a.send(b"abc")
+        assert recv() == b"abc"
+        assert send(b"def") == 3 and a.recv(64) == b"def"
+    finally:
+        a.close()
+        b.close()
+
+
+def test_amrd_held_io_0_turns_them_off():
+    env = {**os.environ, "AMRD_HELD_IO": "0"}
+    out = subprocess.run([sys.executable, "-c", "from amrd.io.can import heldio; print(heldio.available())"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.stdout.strip() == "False", out.stderr
