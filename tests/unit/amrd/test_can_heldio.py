@@ -150,3 +150,53 @@ def test_amrd_held_io_0_turns_them_off():
     out = subprocess.run([sys.executable, "-c", "from amrd.io.can import heldio; print(heldio.available())"],
                          capture_output=True, text=True, env=env, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+@pytest.mark.parametrize("kind", ["socketbus", "socketcan"])
+@pytest.mark.parametrize("two", [False, True], ids=["one_bus", "two_buses"])
+def test_the_links_ticks_hand_the_lock_over_only_without_the_held_calls(kind, two, monkeypatch):
+    """Ticks' writes and reads through the CAN link (the robot's SocketCAN send / recvmsg on a stand-in socket, the
+    HIL's cross-process bus; one bus and two): with the held calls no waiting thread gets the lock during the
+    ticks, without them (Python's socket calls) it gets it at the frames. The other ends are drained with held
+    calls in both arms, so only the link's own calls are counted."""
+    import numpy as np
+    from can.interfaces.socketcan import SocketcanBus
+
+    import test_can_fasttx as tx  # the stand-in wires of the send path's tests
+    from amrd.io.can import fastrx
+
+    def raw(bus):
+        return bus.socket if isinstance(bus, SocketcanBus) else None
+    monkeypatch.setattr(tx.fasttx, "socketcan_socket", raw)
+    monkeypatch.setattr(fastrx, "socketcan_socket", raw)
+    real = heldio._CALLS
+    counts = {}
+    for held in (True, False):
+        monkeypatch.setattr(heldio, "_CALLS", real if held else None)
+        b = tx.robot(True, two)
+        wire = tx.Wire(b, kind)
+        monkeypatch.setattr(heldio, "_CALLS", real)
+        peers = [heldio.HeldSocket(p, 256) for p in wire.peers]
+        monkeypatch.setattr(heldio, "_CALLS", real if held else None)
+        link = tx.CanLink(b, bus=wire.bus)
+        link.open(0.0)
+        cmd = tx.ActuatorCommand(np.zeros(b.n), np.zeros(b.n_w), np.zeros(b.n, bool), True)
+        k = [0]
+
+        def tick():
+            k[0] += 1
+            link.write(cmd, k[0], 0.001 * k[0])
+            link.read(0.001 * k[0])
+            for p in peers:
+                for _ in range(100):
+                    if p.recv() is None:
+                        break
+        try:
+            tick()
+            counts[held] = _hand_overs(tick, 0.1 if held else 0.3)
+            assert link.read(0.001 * k[0]).counters["tx_frames"] > 100  # the ticks did send
+        finally:
+            link.close()
+            for p in wire.peers:
+                p.close()
+    assert counts[True] <= 1 and counts[False] >= 5, counts
