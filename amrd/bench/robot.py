@@ -166,7 +166,8 @@ def print_robot(rb: dict) -> None:
             print(f"    {name:20s} error: {r['error']}")
             continue
         tk, ct, t = r["tick_us"], r["cyclictest_us"], r.get("targets", {})
-        cts = f"cyclictest p99 {ct['p99']:.0f} max {ct['max']:.0f} us" if "p99" in ct else f"cyclictest: {ct['error']}"
+        cts = (f"cyclictest p99 {ct['p99']:.0f} max {ct['max']:.0f} us (p99 {100 * ct['p99'] / r['period_us']:.0f} % of "
+               f"the period: the host's own wake-up)" if "p99" in ct else f"cyclictest: {ct['error']}")
         print(f"    {name:20s} tick p50 {tk['p50']:7.0f} p99 {tk['p99']:7.0f} max {tk['max']:8.0f} us = p99 "
               f"{100 * r['tick_p99_share']:5.1f} % of the period (<= {100 * t.get('tick_p99_share_max', 0):.0f} %: "
               f"{'PASS' if t.get('tick_p99_ok') else 'FAIL'}); missed {100 * r['missed_fraction']:.2f} % "
