@@ -3,9 +3,7 @@ traffic of paper-n8 sent by the peer end (untimed), then taken by `CanLink.read`
 time.process_time, many repetitions; the machine may be loaded, so medians).
 
 Buses: the cross-process stand-in SocketBus pair (amrd.testing.socketbus: what `amr-hil run --nodes process`
-and `amrd bench` use), the same pair
-behind the hil's AgeTap (the feedback age tap of a real-time run), two pairs as a MultiBus (can.buses), and
-python-can's virtual bus (no fast reader there: python-can's recv, so the figure is the drain's own cost).
+and `amrd bench` use), two pairs as a MultiBus (can.buses), and python-can's virtual bus (no fast reader there: python-can's recv, so the figure is the drain's own cost).
 Classic: Feedback + WheelFeedback + Heartbeat per node (24 frames); FD: FeedbackFD + Heartbeat (16).
 
 `read_us`: CanLink.read per frame as this tree does it. `take_us`: taking the frames alone, python-can's
@@ -31,14 +29,14 @@ import firmware_protocol as fp
 from amrd.build.config import load_build
 from amrd.io.can.link import CanLink
 from amrd.testing.socketbus import SocketBus, socket_pair
-from hil.procs.xbus import AgeTap, feedback_ids, multi
+from hil.procs.xbus import multi
 
 try:
     from amrd.io.can.fastrx import reader
 except ImportError:  # a tree without the fast path (--compare)
     reader = None
 
-KINDS = ("socketbus", "agetap", "multibus", "virtual")
+KINDS = ("socketbus", "multibus", "virtual")
 
 
 def tick_frames(b, fd: bool) -> list:
@@ -76,8 +74,7 @@ def rig(kind: str, fd: bool):
         return mine, peer.send, b, lambda: (mine.shutdown(), peer.shutdown())
     x, y = socket_pair()
     mine, peer = SocketBus(x), SocketBus(y)
-    bus = AgeTap(mine, feedback_ids(b)) if kind == "agetap" else mine
-    return bus, peer.send, b, lambda: (mine.shutdown(), peer.shutdown())
+    return mine, peer.send, b, lambda: (mine.shutdown(), peer.shutdown())
 
 
 def measure(kind: str, fd: bool, reps: int, take: bool = True) -> dict:

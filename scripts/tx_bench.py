@@ -3,7 +3,7 @@ with perf_counter (wall) and thread_time (CPU), the frames drained from the peer
 
 Rows: paper-n8 at 100 Hz on classic CAN, paper-n8 at 500 Hz on CAN FD, the n16 scaling at 500 Hz on CAN FD over
 two buses (nodes 1-8 / 9-16), as `amrd bench`'s robot rows build them. Buses: the HIL's cross-process SocketBus
-pair behind its AgeTap (what `amr-hil run --nodes process` and the robot rows use; two pairs as a MultiBus), and
+pair (what `amr-hil run --nodes process` and the robot rows use; two pairs as a MultiBus), and
 python-can's own SocketcanBus over an AF_UNIX datagram socket standing in for its raw CAN socket (the robot's
 send path; no vcan needed). `--thrash MB` touches that much memory between two ticks (as 10 ms of other work
 would: the write runs with cold caches at 100 Hz).
@@ -46,7 +46,7 @@ def socketcan_standin(sock):
 
 def rig(b, kind):
     from amrd.testing.socketbus import SocketBus, socket_pair
-    from hil.procs.xbus import AgeTap, feedback_ids, multi
+    from hil.procs.xbus import multi
 
     ends, peers = [], []
     for _ in (b.can.buses or [None]):
@@ -61,7 +61,7 @@ def rig(b, kind):
             ends.append(socketcan_standin(m))
         peers.append(c)
     raw = multi(ends, b) if b.can.buses else ends[0]
-    return (AgeTap(raw, feedback_ids(b)) if kind == "socketbus" else raw), ends, peers
+    return raw, ends, peers
 
 
 def drain(peers):

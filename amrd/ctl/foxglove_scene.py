@@ -113,7 +113,8 @@ SIGNALS_SCHEMA = {
         "head_error": {**_NUM, "description": "|w[:2] - w_d[:2]| [m]"},
         "pose_age_s": _NUM,
         "timing": {"type": "object", "description": "the daemon's loop timing (ticks, overruns, skipped, "
-                                                    "lateness_us and tick_us {p50, p99, max}, selection_ms)"},
+                                                    "lateness_us, tick_us and feedback_age_us {p50, p99, "
+                                                    "max}, selection_ms)"},
     },
 }
 TELEMETRY_SCHEMA = {"title": "amrd.Telemetry", "description": "amr/R/state as received (docs/zenoh-api.md)",

@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from amrd.runtime import telemetry as tm
+from amrd.runtime.loop import Ring
 
 
 class DaemonViews:
@@ -90,6 +91,13 @@ class DaemonViews:
     def w_dot(self) -> np.ndarray:
         return self.sup.w_dot
 
+    @property
+    def feedback_age(self) -> Ring:
+        """The bus port's feedback age [s] (amrd.runtime.ports: its Ring, filled on the loop thread once per read
+        that took a frame); an empty Ring for a port without one."""
+        fa = getattr(self.bus, "feedback_age", None)
+        return fa if isinstance(fa, Ring) else Ring(1)
+
     # ================================================================ documents
     @property
     def stats(self) -> dict:
@@ -102,6 +110,7 @@ class DaemonViews:
             "loop_stall_max_ms": self.loop_stall_max * 1e3,
             "tick_us": self.tick_ring.stats(1e6),
             "pose_to_can_us": self.pose_to_can.stats(1e6),
+            "feedback_age_us": self.feedback_age.stats(1e6),
             "tick_split_us": self.split.stats(),
             "missed": self.tail.report(),  # every missed period: wake-up or tick, phase, tags (amrd.runtime.tail)
             "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,

@@ -51,6 +51,8 @@ class BusPort(Protocol):
     def estop(self, now: float) -> None: ...
     def reset(self, now: float) -> None: ...  # clear the nodes' latched faults (the reset command)
     def close(self) -> None: ...
+    # optional: `feedback_age`, an amrd.runtime.loop.Ring the port fills once per read that took a frame with
+    # the newest frame's age at the read [s] (the daemon's timing feedback_age_us; a port without one: none)
 
 
 @dataclass

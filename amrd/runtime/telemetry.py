@@ -45,7 +45,8 @@ def status_doc(d, now: float) -> dict:
         "counters": {**dict(d.counters), **{f"can_{k}": v for k, v in (r.counters if r else {}).items()},
                      **{f"net_{k}": v for k, v in d.net.counters().items() if k != "last_error"}},
         "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
-                   "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"]},
+                   "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"],
+                   "feedback_age_us": st["feedback_age_us"]},
         "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
         "rate_hz": d.build.rate_hz, "nodes": d.node_table(now),
     }
@@ -74,6 +75,7 @@ def snapshot(d, now: float) -> SimpleNamespace:
         s=d.s, V=d.V, d_min=d.d_min, kappa=d.kappa, margin=d.margin, obstacles=d.obstacles,
         obstacle_vel=d.obstacle_vel, faults=list(d.faults), stop_reason=d.stop_reason,
         pose_guard=_Age(d.pose_guard.age(now)), pose_seq=d.pose_seq, ticks=d.ticks, tick_ring=d.tick_ring,
+        feedback_age=d.feedback_age,
         pose_clock=d.intake.clock, t_wall=d.wall.now(),
         sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late, selector=d.selector)
 
@@ -84,11 +86,12 @@ def _report(pose_clock):
 
 
 def ring_stats(d) -> dict:
-    """The timing block's percentiles (lateness and tick duration over the rings): the costly part of a
-    document, which the publisher computes at most once a second and carries in between."""
+    """The timing block's percentiles (lateness, tick duration and feedback age over the rings): the costly
+    part of a document, which the publisher computes at most once a second and carries in between."""
     ls = d.loop.stats()
     return {"lateness_us": {k: ls["lateness_us"][k] for k in ("p50", "p99", "max")},
-            "tick_us": {k: v for k, v in d.tick_ring.stats(1e6).items() if k in ("p50", "p99", "max")}}
+            "tick_us": {k: v for k, v in d.tick_ring.stats(1e6).items() if k in ("p50", "p99", "max")},
+            "feedback_age_us": {k: v for k, v in d.feedback_age.stats(1e6).items() if k in ("p50", "p99", "max")}}
 
 
 def telemetry_doc(d, now: float, seq: int, rings: dict | None = None) -> dict:

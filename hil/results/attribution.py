@@ -2,6 +2,7 @@
 
   Canary(period_s, threshold_s)       an in-process thread sampling its own wake-up lateness; the wake-ups
                                       later than threshold_s are stalls
+  canary_period(build)                its period: a tenth of the witness threshold, never under the control period
   stalls_from_wakes(t, late, thr, w)  wake-ups (time, lateness [s]) of a witness -> its stalls
   TripLog(daemon).poll()              every transition out of RUNNING, from the daemon's own events
   attribute(trips, stalls, ...)       each trip's cause (pure)
@@ -38,6 +39,7 @@ RIG_BEHIND = "rig_behind"
 FEEDBACK_FAULTS = ("can_bus_silent", "_feedback")  # what the daemon names when its nodes answer old Syncs
 SLACK_S = 0.05  # after the trip: the witnesses' wake-up times are known to a few ms (cyclictest's start-up)
 MAX_STALLS = 100_000  # bound on what a witness keeps
+CANARY_RESOLUTION = 0.1  # the canary's period as a share of the witness threshold
 LISTED = 50  # stalls listed per witness in the metrics
 
 
@@ -70,6 +72,16 @@ def witness_threshold(build) -> float:
     return 0.5 * (lim if lim is not None else 0.1)
 
 
+def canary_period(build) -> float:
+    """How often the canary wakes [s]: CANARY_RESOLUTION (a tenth) of the witness threshold, never shorter than
+    the control period. Its purpose is to see stalls longer than the threshold (50 ms at the default
+    loop_stall_s of 0.1 s), not the loop's period: each wake-up takes the interpreter lock the daemon's loop
+    shares, so at the control period (1 kHz: 1000 a second) it collided with the ticks it witnesses. A stall
+    of the threshold plus one period is always seen; its start is known to one period (5 ms by default), a
+    tenth of the slack the attribution already allows (SLACK_S)."""
+    return max(1.0 / float(build.rate_hz), CANARY_RESOLUTION * witness_threshold(build))
+
+
 def lookback_s(build) -> float:
     """How long before a trip a stall can have caused it: the longest silence a daemon guard waits for."""
     saf = build.section("safety")
@@ -79,8 +91,9 @@ def lookback_s(build) -> float:
 
 
 class Canary:
-    """A thread that sleeps to absolute deadlines `period_s` apart (time.monotonic) and keeps the wake-ups
-    later than `threshold_s` as stalls; after one, it resumes from the next deadline in the future.
+    """A thread that sleeps to absolute deadlines `period_s` apart (time.monotonic; the runs use
+    `canary_period(build)`) and keeps the wake-ups later than `threshold_s` as stalls; after one, it resumes from
+    the next deadline in the future.
     `start()`, `stop()` (bounded join); `stalls`, `max_lateness_s`, `wakes`. The stalls are kept in an
     array of `capacity` (t0, t1) rows allocated (and written) at the start: a loaded host's thousands of
     stalls over a soak do not grow this process, whose memory the soak judges as the daemon's."""
@@ -205,7 +218,7 @@ def host_only(trips: list[dict]) -> bool:
     return all(tr["cause"] == HOST_STALL for tr in trips)
 
 
-__all__ = ["HOST_STALL", "PROCESS_STALL", "RIG_BEHIND", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "lookback_s",
+__all__ = ["HOST_STALL", "PROCESS_STALL", "RIG_BEHIND", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "canary_period", "lookback_s",
            "attribute", "by_cause", "host_only"]
 
 
@@ -232,7 +245,7 @@ def run_trips(drive, build) -> tuple[list[dict], dict]:
         cs = can.stalls
         stalls += cs
         seen["canary"] = {"stalls": len(cs), "max_ms": round(can.max_lateness_s * 1e3, 1),
-                          "wakes": can.wakes, "at": listed(cs)}
+                          "wakes": can.wakes, "period_ms": round(can.period * 1e3, 3), "at": listed(cs)}
     ct = getattr(drive, "cyclictest", None)
     ct_ran = ct is not None and ct.wakes is not None
     if ct_ran:

@@ -16,7 +16,7 @@ import time
 from amrd import payloads
 from amrd.bench.cyclictest import Cyclictest
 
-from hil.results.attribution import Canary, witness_threshold
+from hil.results.attribution import Canary, canary_period, witness_threshold
 from hil.run.drive import Drive
 from hil.run.recording import StateTap
 
@@ -28,7 +28,8 @@ class Realtime(Drive):
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
         self.telemetry = StateTap(payloads.loads)  # the latest telemetry document, decoded when recorded
-        self.servo_timing: dict = {}  # sync_interval_us, command_age_us, feedback_age_us (hil.world.servo_timing)
+        self.servo_timing: dict = {}  # sync_interval_us, command_age_us (hil.world.servo_timing), feedback_age_us
+        # (the daemon's CAN link's: amrd.io.can.rx)
 
     def run(self) -> None:
         rig = self.rig
@@ -52,7 +53,7 @@ class Realtime(Drive):
             t.start()
         dthread.start()
         try:
-            self.canary = Canary(self.dt, witness_threshold(rig.build))
+            self.canary = Canary(canary_period(rig.build), witness_threshold(rig.build))
             self.canary.start()
             self._start()
             ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None
@@ -72,7 +73,7 @@ class Realtime(Drive):
             self.trips.poll()
             self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
             self.cyclictest_result = ct.stop() if ct else None
-            self.servo_timing = {**rig.nodes.timing(), "feedback_age_us": rig.feedback_tap.ages.stats(1e6),
+            self.servo_timing = {**rig.nodes.timing(), "feedback_age_us": rig.daemon.feedback_age.stats(1e6),
                                  "nodes": "thread"}
         finally:
             if self.canary is not None:
@@ -112,7 +113,7 @@ class Realtime(Drive):
         rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
         rig.daemon.split.clear()
         rig.nodes.clear_timing()
-        rig.feedback_tap.ages.clear()
+        rig.daemon.feedback_age.clear()
 
     def _nodes_main(self, stop: threading.Event) -> None:
         rig = self.rig

@@ -126,12 +126,7 @@ class Rig:
         self.clock = SteppedClock(0.0) if lockstep else MonotonicClock()
         # pose stamps: virtual UNIX time in lock-step (ages are virtual, deterministic), the host's otherwise
         self.wall = TiedWallClock(self.clock) if lockstep else SystemWallClock()
-        daemon_bus = self.bus_daemon
-        if not lockstep:  # the feedback age as the daemon's CAN link takes it (hil.procs.xbus.AgeTap)
-            from hil.procs.xbus import AgeTap, feedback_ids
-
-            daemon_bus = self.feedback_tap = AgeTap(self.bus_daemon, feedback_ids(b))
-        self.daemon = make_daemon(b, clock=self.clock, can_bus=daemon_bus, can_trace=o.can_trace,
+        self.daemon = make_daemon(b, clock=self.clock, can_bus=self.bus_daemon, can_trace=o.can_trace,
                                   zenoh_config=self._daemon_zenoh(), wall_clock=self.wall)
 
         self.phase_lock = phaselock.attach(self.daemon, b)

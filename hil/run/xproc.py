@@ -8,7 +8,9 @@ Three processes, three clocks and schedulers:
                (`hil.procs.mocap_process`)
 This process only starts them, sends the operator's commands to the daemon, and collects the figures:
 the daemon's lateness and pose->CAN, the servos' Sync interval and command age (from the nodes), the
-feedback age as the daemon's CAN link takes it (`xbus.AgeTap`), cyclictest over the same window.
+feedback age (the daemon's own: its CAN link's, `timing.feedback_age_us`), cyclictest over the same window.
+Nothing of the rig runs per tick or per frame in this process: its main thread polls every 0.1 s, the stall
+canary wakes every `canary_period` (hil.results.attribution).
 
 Scenarios that inject faults need the plant, nodes and mocap in one process (`hil.world.faults`) and are
 refused here."""
@@ -22,7 +24,7 @@ import numpy as np
 
 from amrd.bench.cyclictest import Cyclictest
 
-from hil.results.attribution import Canary, witness_threshold
+from hil.results.attribution import Canary, canary_period, witness_threshold
 from hil.procs.child import Child, ChildError, memory_kb
 from hil.results.cpu_usage import Sampler
 from hil.run.drive import Drive
@@ -37,7 +39,7 @@ from amrd.runtime.realtime import describe_threads
 from hil.procs import truth_shm
 from hil.procs.node_process import decode_result
 from amrd.testing.socketbus import SocketBus, socket_pair
-from hil.procs.xbus import AgeTap, feedback_ids, multi
+from hil.procs.xbus import multi
 from hil.results.soak import RssSeries, rss_summary
 from hil.run.recording import REALTIME_EVERY_S
 
@@ -79,9 +81,7 @@ class XprocRig(Rig):
             mine = [can.Bus(interface="socketcan", channel=x["channel"], **({"fd": True} if b.can.fd else {}))
                     for x in buses] if b.can.buses else [can.Bus(interface="socketcan", channel=chan)]
             bus_setup = {"bus": o.bus, "bus_fds": None}
-        raw = multi(mine, b) if b.can.buses else mine[0]
-        self.bus_raw = raw
-        self.bus_daemon = AgeTap(raw, feedback_ids(b))
+        self.bus_daemon = multi(mine, b) if b.can.buses else mine[0]
         self.bus_nodes = None
         self.port = free_port()
         self.clock = MonotonicClock()
@@ -137,7 +137,7 @@ class XprocRig(Rig):
     def close(self) -> None:
         close_parts((self.daemon, "close"), (getattr(self, "session", None), "close"),
                     (getattr(self, "mocap_proc", None), "close"),
-                    (getattr(self, "nodes_proc", None), "close"), (getattr(self, "bus_raw", None), "shutdown"))
+                    (getattr(self, "nodes_proc", None), "close"), (getattr(self, "bus_daemon", None), "shutdown"))
 
 
 class RemoteRecorder:
@@ -171,8 +171,9 @@ class CrossProcess(Drive):
         dthread = threading.Thread(target=rig.daemon.run, name="amrd-loop", daemon=True)
         dthread.start()
         try:
-            self.canary = Canary(self.dt, witness_threshold(rig.build))  # the trips' stall witnesses, as in
-            self.canary.start()                                          # the in-process mode (hil.results.attribution)
+            thr = witness_threshold(rig.build)  # the trips' stall witnesses, as in the in-process mode
+            self.canary = Canary(canary_period(rig.build), thr)  # (hil.results.attribution)
+            self.canary.start()
             self._start()
             ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None
             if ct:
@@ -202,7 +203,7 @@ class CrossProcess(Drive):
             self.trips.poll()
             self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
             self.cyclictest_result = ct.stop() if ct else None
-            fb = rig.bus_daemon.ages.stats(1e6)
+            fb = rig.daemon.feedback_age.stats(1e6)  # the daemon's CAN link's, one sample per read
             cpu_use = cpu.stop()
         finally:
             if self.canary is not None:
@@ -245,7 +246,7 @@ class CrossProcess(Drive):
         rig.daemon.pose_to_can.clear()
         rig.daemon.tick_ring.clear()  # so do the tick's duration and its split
         rig.daemon.split.clear()
-        rig.bus_daemon.ages.clear()
+        rig.daemon.feedback_age.clear()
 
 
 def daemon_sched(report: list) -> str:

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from hil.results.attribution import (HOST_STALL, RIG_BEHIND, Canary, Stall, TripLog, attribute, by_cause, host_only,
-                                     lookback_s, stalls_from_wakes, witness_threshold)
+from hil.results.attribution import (HOST_STALL, RIG_BEHIND, Canary, Stall, TripLog, attribute, by_cause, canary_period,
+                                     host_only, lookback_s, stalls_from_wakes, witness_threshold)
 
 
 def trip(t, guard="loop_stall", reason="loop stalled 150 ms"):
@@ -81,6 +81,31 @@ def test_window_follows_the_builds_guards():
     assert witness_threshold(b) == pytest.approx(0.05)
     b2 = b.with_changes(safety={"loop_stall_s": 0.5})
     assert lookback_s(b2) == pytest.approx(0.5 + 2 / b.rate_hz) and witness_threshold(b2) == pytest.approx(0.25)
+
+
+def test_canary_period_is_a_tenth_of_the_witness_threshold_never_under_the_control_period():
+    """The canary witnesses stalls of the threshold (half loop_stall_s), not the loop's period: at 1 kHz it wakes
+    every 5 ms, not every 1 ms; at 100 Hz (10 ms > 5 ms) and with a threshold of 5 ms the control period is the floor."""
+    from amrd.build.config import load_build
+
+    b = load_build("paper-n8")
+    fast = b.with_changes(control={"rate_hz": 1000.0})
+    assert canary_period(fast) == pytest.approx(0.1 * witness_threshold(fast)) == pytest.approx(0.005)
+    assert canary_period(fast.with_changes(safety={"loop_stall_s": 0.5})) == pytest.approx(0.025)
+    assert canary_period(fast.with_changes(safety={"loop_stall_s": None})) == pytest.approx(0.005)  # 50 ms threshold
+    assert canary_period(fast.with_changes(safety={"loop_stall_s": 0.01})) == pytest.approx(0.001)
+    assert canary_period(b) == pytest.approx(0.01)
+
+
+def test_canary_wakes_at_its_own_period():
+    """Absolute deadlines `period_s` apart: never more wake-ups than the deadlines that passed."""
+    c = Canary(0.02, 0.05)
+    c.start()
+    try:
+        time.sleep(0.3)
+    finally:
+        c.stop()
+    assert 3 <= c.wakes <= 0.3 / 0.02 + 2, c.wakes
 
 
 class FakeDaemon:

@@ -38,7 +38,7 @@ def test_realtime_run_with_the_nodes_in_their_own_process_on_two_fd_buses():
     run = HilRun("paper", RunOptions(clock="realtime", nodes="process", duration=3.0, progress=False,
                                      cyclictest=False, build_changes={"can": TWO_BUSES}))
     m = run.run()
-    assert run.rig.bus_raw.names == ("can0", "can1")  # the daemon's side: one MultiBus over two socket pairs
+    assert run.rig.bus_daemon.names == ("can0", "can1")  # the daemon's side: one MultiBus over two socket pairs
     assert m["nodes"] == "process" and m["can_protocol"] == 2
     assert m["ticks"] >= 0.5 * 3.0 * run.build.rate_hz
     f = m["frames"]

@@ -1,7 +1,6 @@
-"""The firmware in its own process: the cross-process bus's age tap, the shared truth, the servo timing,
-and a short real-time run with the nodes + plant and the mocap in child processes."""
+"""The firmware in its own process: the shared truth, the servo timing, and a short real-time run with the
+nodes + plant and the mocap in child processes."""
 import os
-import time
 
 import can
 import numpy as np
@@ -12,35 +11,9 @@ from hil.run.options import HilError
 from hil.run.runner import HilRun, RunOptions
 from hil.world.servo_timing import TimedNodes
 from hil.procs.truth_shm import Truth, create
-from amrd.testing.socketbus import SocketBus, socket_pair
-from hil.procs.xbus import AgeTap
+from hil.results.attribution import canary_period
 
 pytestmark = pytest.mark.hil
-
-
-def _pair():
-    a, b = socket_pair()
-    return SocketBus(a), SocketBus(b)
-
-
-@pytest.mark.parametrize("take", ["recv", "recv_nowait"])
-def test_age_tap_times_only_the_selected_ids(take):
-    """Through recv() and through the CAN link's fast path alike."""
-    x, y = _pair()
-    tap = AgeTap(y, [0x200])
-    get = (lambda: tap.recv(1.0)) if take == "recv" else tap.recv_nowait
-    try:
-        x.send(can.Message(arbitration_id=0x200, data=b"\x00", is_extended_id=False))
-        x.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
-        time.sleep(0.02)
-        assert get().arbitration_id == 0x200
-        assert get().arbitration_id == 0x300
-        assert tap.recv_nowait() is None
-        assert len(tap.ages) == 1 and tap.ages.values()[0] >= 0.015
-        assert tap.fileno() == y.fileno()  # everything else is the wrapped bus's
-    finally:
-        x.shutdown()
-        y.shutdown()
 
 
 def test_truth_block_round_trip_and_a_torn_copy_is_never_returned():
@@ -167,6 +140,13 @@ def test_realtime_run_with_the_nodes_in_their_own_process_reports_servo_timing()
     assert ca["n"] > 100 and 0.0 < ca["p50"] < period_us  # commands sent before their Sync, applied at it
     # the daemon reads the feedback of Sync k at tick k + 1: most of a period old, never older than the timeout
     assert fb["n"] > 100 and 0.2 * period_us < fb["p50"] < 1.5 * period_us
+    # the daemon's own figure (its CAN link's, one sample per read that took a frame), not a tap's per frame
+    assert fb["n"] <= m["ticks"] + m["skipped"], (fb, m["ticks"])
+    assert set(run.rig.daemon.stats["feedback_age_us"]) == {"p50", "p99", "max", "n"}
+    # the stall canary wakes at its own period (a tenth of the witness threshold, at least the control period)
+    cn = m["stall_witnesses"]["canary"]
+    assert cn["period_ms"] == pytest.approx(canary_period(run.build) * 1e3)
+    assert cn["wakes"] > 0, cn
     assert m["frames"]["syncs"] > 100 and m["frames"]["nodes_tx"] > 0 and m["mocap"]["published"] > 100
     assert len(run.series["t"]) > 100  # the nodes' process recorded the run
     assert m["final_state"] in ("RUNNING", "STOPPED", "FAULT")

@@ -9,8 +9,7 @@ raises on a failed send as the bus's send(timeout=0.0) raises (the link counts i
 - a bus that offers `send_raw(arbitration_id, data, is_fd, bitrate_switch)` (duck typing: the method is the
   contract: a standard-id data frame, never waiting, errors as send(timeout=0.0) raises them): that method.
   The hil's cross-process bus (amrd.testing.socketbus.SocketBus) and amrd.io.can.multi.MultiBus (each of its
-  buses through its own transmitter, its routing, echo record and error naming as its send) offer it; a tap
-  that forwards attributes to its bus (the hil's AgeTap) passes it through.
+  buses through its own transmitter, its routing, echo record and error naming as its send) offer it.
 - python-can's SocketcanBus (the robot) bound to one interface: the struct can_frame / canfd_frame python-can's
   build_can_frame would build (`socketcan_frame`), written with one non-blocking `send` on its raw socket; a
   full socket buffer (EAGAIN) is python-can's CanOperationError "Transmit buffer full", any other OSError

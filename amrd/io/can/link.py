@@ -252,6 +252,12 @@ class CanLink:
             faults=faults, events=events, counters=dict(self.counters),
         )
 
+    @property
+    def feedback_age(self):
+        """Per read that took a frame, the age of the newest frame when the read began [s] (an
+        amrd.runtime.loop.Ring; amrd.io.can.rx): the daemon's timing `feedback_age_us`."""
+        return self.rx.feedback_age
+
     def node_table(self, now: float) -> list[dict]:
         """What the link knows of each segment's node (read-only; the status document's `nodes`, amrctl nodes):
         id, segment (1-based), bus channel, state, protocol version and heartbeat age (None before the first

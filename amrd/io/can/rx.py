@@ -9,6 +9,13 @@ general path for every other frame (error frames / bus-off, unknown, short, fore
 bookkeeping that makes feedback freshness a count of Syncs: each Feedback placed on the Sync its Counter names
 (amrd/io/can/shared.py, SyncLedger; amrd/io/can/link.py).
 
+The feedback age (`feedback_age`, a Ring; the daemon's timing `feedback_age_us`): per read that took a frame,
+how old the last frame it took was when the read began (time.time() at the read's start minus the frame's
+wall-clock stamp). The nodes answer a Sync with their Feedback at once, so on one bus the last frame of a
+read is the newest Feedback (or a Heartbeat a node's timer sent after it: younger), the age of the nodes'
+state the tick acts on. On several buses (amrd.io.can.multi, round-robin) it is the newest of the bus read
+last. One store per read, after the drain: nothing per frame.
+
 CanReceiver holds what the nodes last reported (raw joint and wheel values, pitch, state, faults, version,
 the time of their last Feedback / Heartbeat), the per-node counters (amrd.io.can.shared.NODE_COUNTER_NAMES:
 list items incremented in place, no other work per frame) and the state of the drain. What it shares with the transmit
@@ -31,6 +38,7 @@ from amrd.io.can.shared import HEARTBEAT_GAP, EventSink, SyncLedger
 from amrd.io.can.fastrx import RxFrame
 from amrd.io.can.tables import FEEDBACK, HEARTBEAT, WHEELS, FastTables
 from amrd.io.can.trace import CanTrace
+from amrd.runtime.loop import Ring
 
 # SocketCAN error-class bits (linux/can/error.h), in the arbitration id of an error frame
 CAN_ERR_TX_TIMEOUT = 0x001
@@ -119,6 +127,9 @@ class CanReceiver:
         self._wall = 0.0  # time.time() at the start of the current read
         self._ts_offset = None  # backend timestamp -> wall clock (None: not seen yet)
         self._budget_lag = None  # age of the newest frame read at the last tick whose budget ran out [s]
+        # per read that took a frame: the age of the last frame it took when the read began [s] (one store per
+        # read, in _read_done; the daemon's timing `feedback_age_us`)
+        self.feedback_age = Ring()
         self._state_names: dict = {}
         self._event, self._due = sink.event, sink.due
 
@@ -238,12 +249,17 @@ class CanReceiver:
     def _read_done(self, now: float, wall: float, t_last, behind: bool) -> None:
         """After a read: a tick is behind when the drain's budget ran out first (`behind`) or the newest frame
         read (`t_last`, wall clock) was already older than the feedback timeout; rx_overload_ticks of them in a
-        row are can_rx_overload (one event)."""
+        row are can_rx_overload (one event). The newest frame's age at the read's start (`wall - t_last`, never
+        negative: a stamp is never later than the read) goes into `feedback_age`: one sample per read that
+        took a frame, none for an empty read."""
         if not behind:
             self._budget_lag = None
-        if t_last is not None and wall - t_last > self.fb_timeout:
-            self.counters["rx_stale_frames"] += 1
-            behind = True
+        if t_last is not None:
+            age = wall - t_last
+            self.feedback_age.add(age)
+            if age > self.fb_timeout:
+                self.counters["rx_stale_frames"] += 1
+                behind = True
         if behind:
             self.counters["rx_overflow"] += 1
             self.rx_behind += 1

@@ -39,9 +39,6 @@ class CanTrace:
         """Name the channel of the bus now open; a bus over several channels (amrd.io.can.multi) says
         which ones a frame goes on (`channels_of`): a sent frame is logged once per channel."""
         self.channels_of = getattr(bus, "channels_of", None)
-        # a tap on a bus (an object whose `wrapped` is the bus, e.g. the HIL's feedback-age tap) is named as that bus
-        wrapped = getattr(bus, "wrapped", None)
-        bus = wrapped if isinstance(wrapped, can.BusABC) else bus
         self.channel = channel_name(bus, configured)
         # python-can's virtual bus stamps received frames with its in-process channel id: the trace names them
         # by the link's channel instead
