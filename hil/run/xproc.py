@@ -10,7 +10,8 @@ This process only starts them, sends the operator's commands to the daemon, and 
 the daemon's lateness and pose->CAN, the servos' Sync interval and command age (from the nodes), the
 feedback age (the daemon's own: its CAN link's, `timing.feedback_age_us`), cyclictest over the same window.
 Nothing of the rig runs per tick or per frame in this process: its main thread polls every 0.1 s, the stall
-canary wakes every `canary_period` (hil.results.attribution).
+canary wakes every `canary_period` (hil.results.attribution), a soak's telemetry subscriber takes the daemon's
+documents at zenoh.telemetry_hz.
 
 Scenarios that inject faults need the plant, nodes and mocap in one process (`hil.world.faults`) and are
 refused here."""

@@ -21,6 +21,9 @@ def test_realtime_run_reports_timing():
     assert lat["p50"] > 0.0  # wall-clock lateness, not the stepped clock's zero
     assert m["pose_to_can_us"]["p50"] > 0.0
     assert m["tick_us"]["p50"] > 0.0
+    # the feedback age is the daemon's CAN link's own, one sample per read: the feedback of Sync k read at tick k + 1
+    fb, period_us = m["feedback_age_us"], 1e6 / rate
+    assert 100 < fb["n"] <= m["ticks"] + m["skipped"] and 0.2 * period_us < fb["p50"] < 1.5 * period_us, fb
     if shutil.which("cyclictest"):
         c = m["cyclictest_us"]
         assert 0.0 < c["p50"] <= c["p99"] <= c["max"]

@@ -25,8 +25,7 @@ recv would have given. A read shorter than the frame header is a CanOperationErr
 
 Cost per frame of taking it (CPU, loaded host; docs/performance.md §The CAN receive path): SocketCAN
 7.1 -> 3.3 us (python-can's SocketcanBus recv -> this parser, `amrd bench` rx_us_per_frame); the hil's
-SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), behind its AgeTap 5.4 -> 2.8, two of them as
-a MultiBus 7.0 -> 2.9.
+SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), two of them as a MultiBus 7.0 -> 2.9.
 """
 from __future__ import annotations
 
