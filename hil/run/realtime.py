@@ -72,6 +72,9 @@ class Realtime(Drive):
             self.progress(self.tau, final=True)
             self.trips.poll()
             self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
+            # the loop's figures end with the window: cyclictest's output parsed after it is not the daemon's
+            rig.daemon.request_shutdown()
+            dthread.join(timeout=JOIN_TIMEOUT_S)
             self.cyclictest_result = ct.stop() if ct else None
             self.servo_timing = {**rig.nodes.timing(), "feedback_age_us": rig.daemon.feedback_age.stats(1e6),
                                  "nodes": "thread"}

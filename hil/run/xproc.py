@@ -203,9 +203,13 @@ class CrossProcess(Drive):
             self.progress(self.tau, final=True)
             self.trips.poll()
             self.t_end = time.monotonic()  # the witnesses' coverage ends here: later trips are the teardown's
+            cpu_use = cpu.stop()
+            # the loop's figures end with the window: the rig's own work that follows (cyclictest's output
+            # parsed, the children's results) is never measured as the daemon's missed periods
+            rig.daemon.request_shutdown()
+            dthread.join(timeout=JOIN_TIMEOUT_S)
             self.cyclictest_result = ct.stop() if ct else None
             fb = rig.daemon.feedback_age.stats(1e6)  # the daemon's CAN link's, one sample per read
-            cpu_use = cpu.stop()
         finally:
             if self.canary is not None:
                 self.canary.stop()

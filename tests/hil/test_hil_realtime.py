@@ -1,5 +1,6 @@
 """A real-time run: the daemon's own fixed-rate loop on the monotonic clock, timing reported next to cyclictest."""
 import shutil
+import threading
 import time
 
 import pytest
@@ -9,9 +10,20 @@ from hil.run.runner import HilRun, RunOptions
 pytestmark = pytest.mark.hil
 
 
-def test_realtime_run_reports_timing():
+def test_realtime_run_reports_timing(monkeypatch):
+    from amrd.bench.cyclictest import Cyclictest
+
+    loop_alive_at_parse = []
+    orig_stop = Cyclictest.stop
+
+    def stop(self, *a, **k):  # the rig parses cyclictest's output after the window: the loop must be gone by then
+        loop_alive_at_parse.append(any(t.name == "amrd-loop" and t.is_alive() for t in threading.enumerate()))
+        return orig_stop(self, *a, **k)
+    monkeypatch.setattr(Cyclictest, "stop", stop)
     run = HilRun("paper", RunOptions(clock="realtime", duration=4.0, progress=False))
     m = run.run()
+    # the loop's figures end with the window: none of the rig's teardown work lands in its missed periods
+    assert loop_alive_at_parse in ([False], []), loop_alive_at_parse
     rate = run.build.rate_hz
     # the loop ran at its rate (missed periods are skipped, never bunched)
     assert m["ticks"] >= 0.6 * 4.0 * rate
