@@ -184,9 +184,8 @@ class Daemon(DaemonViews, DaemonCalls):
             # the daemon's helper threads that take the interpreter lock (the telemetry publisher, the network
             # link's own): SCHED_FIFO below the loop, so ordinary load never preempts one holding the lock
             helpers = [("amrd-telemetry", self.publisher.native_id)] + list(getattr(self.net, "helper_threads", list)())
-            rt = self.build.section("realtime")
-            self.realtime_report += [f(tid, rt, name) for name, tid in helpers if tid is not None
-                                     for f in (realtime.helper, realtime.helper_placement)]
+            self.realtime_report += realtime.helpers(self.build.section("realtime"), helpers,
+                                                     getattr(self.net, "callback_threads", list)())
             for r in self.realtime_report:
                 if r["requested"] and not r["applied"]:
                     self._event("realtime", f"{r['knob']} not applied: {r['detail']}", r)

@@ -17,7 +17,8 @@ not — never fatal:
   helper_cpus          the CPUs of those helper threads (any SCHED_FIFO aside): "any" (as started: every CPU),
                        "loop" (cpu_affinity's: a helper then runs only while the control thread sleeps or
                        waits for the lock, so one that holds the lock is never preempted by other load on
-                       another CPU) or "others": `helper_placement(tid, section, name)`
+                       another CPU) or "others": `helper_placement(tid, section, name)`; the zenoh input
+                       callbacks' threads are placed the same way (`helpers`)
 
   selection_cpu        the selection worker process's CPUs  } `worker(pid, section)`, applied by the
   selection_nice       its nice, SCHED_OTHER                } selector when it starts the worker
@@ -183,6 +184,14 @@ def helper(tid: int, section: dict, name: str) -> dict:
         detail += f" (CPUs not set: {e.strerror or e})"
     r.update(applied=True, detail=detail)
     return r
+
+
+def helpers(section: dict, threads, callbacks=()) -> list[dict]:
+    """The daemon's helper threads [(name, tid)]: `helper` and `helper_placement` for each; the network
+    library's input callback threads `callbacks` (they take the lock per sample, at the library's own
+    priority, zenoh_fifo_priority): `helper_placement` only. One report per knob and thread."""
+    out = [f(tid, section, name) for name, tid in threads if tid is not None for f in (helper, helper_placement)]
+    return out + [helper_placement(tid, section, name) for name, tid in callbacks if tid is not None]
 
 
 def helper_placement(tid: int, section: dict, name: str) -> dict:

@@ -81,6 +81,7 @@ class ZenohLink:
         self._out: queue.SimpleQueue = queue.SimpleQueue()
         self._replies: queue.SimpleQueue = queue.SimpleQueue()
         self._threads: list[threading.Thread] = []
+        self._callbacks: list[tuple[str, threading.Thread]] = []  # zenoh-python's thread per input subscriber
         self._entities = []
         self._token = None
         self._on_command = None
@@ -114,8 +115,10 @@ class ZenohLink:
         self._pub_config = s.declare_publisher(self.keys["config"], congestion_control=zenoh.CongestionControl.BLOCK)
         self._entities += [self._pub_state, self._pub_event, self._pub_config]
         with realtime.threads_started_fifo(self.fifo_priority) as rt_in:  # the inputs' callback threads
-            self._entities.append(s.declare_subscriber(self.keys["pose"], self._on_pose))
-            self._entities.append(s.declare_subscriber(self.keys["obstacles"], self._on_obstacles))
+            for kind, cb in (("pose", self._on_pose), ("obstacles", self._on_obstacles)):
+                before = set(threading.enumerate())
+                self._entities.append(s.declare_subscriber(self.keys[kind], cb))
+                self._callbacks += [(f"amrd-zenoh-{kind}", t) for t in set(threading.enumerate()) - before]
         rt["threads"] = rt["threads"] + rt_in["threads"]
         self._entities.append(s.declare_queryable(self.keys["cmd"] + "/**", self._on_query))
         self._token = s.liveliness().declare_token(self.keys["alive"])
@@ -343,6 +346,12 @@ class ZenohLink:
         """The link's own threads that take the interpreter lock (publisher, reply): (name, native id), for the
         daemon's realtime.helper_fifo_priority."""
         return [(t.name, t.native_id) for t in self._threads if t.is_alive() and t.native_id is not None]
+
+    def callback_threads(self) -> list[tuple[str, int]]:
+        """The threads zenoh-python runs the pose and obstacle callbacks on (one per subscriber, started when it
+        is declared; each takes the interpreter lock per sample): (name, native id), for the daemon's
+        realtime.helper_cpus. Their policy is zenoh_fifo_priority's, not helper_fifo_priority's."""
+        return [(name, t.native_id) for name, t in self._callbacks if t.is_alive() and t.native_id is not None]
 
     def counters(self) -> dict:
         return dict(self._c)

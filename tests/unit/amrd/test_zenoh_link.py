@@ -116,3 +116,31 @@ def test_queries_always_reply(pair):
     r = get(s, "amr/r1/cmd/a/b")
     assert r[0]["ok"] is False
     assert link.counters()["replies"] == link.counters()["queries"] == 6
+
+
+def test_the_input_callbacks_threads_are_named_and_placed_with_the_helpers(pair, monkeypatch):
+    """The pose and obstacle callbacks run on threads of zenoh-python's own, one per subscriber: the link names
+    them, and realtime.helper_cpus "loop" puts them on the control thread's CPUs (a callback holding the
+    interpreter lock is then never preempted by other load while the loop waits for it)."""
+    import os
+
+    from amrd.runtime import realtime
+
+    link, s = pair
+    names = dict(link.callback_threads())
+    assert set(names) == {"amrd-zenoh-pose", "amrd-zenoh-obstacles"} and all(names.values()), names
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("one CPU: nothing to place")
+    reports = realtime.helpers({"cpu_affinity": [cpus[0]], "helper_cpus": "loop"}, [], link.callback_threads())
+    assert [r["applied"] for r in reports] == [True, True], reports
+    seen = []
+    real_parse = pl.parse_pose
+
+    def spy(payload):  # where the pose callback runs: its thread and that thread's CPUs
+        seen.append((threading.get_native_id(), frozenset(os.sched_getaffinity(0))))
+        return real_parse(payload)
+    monkeypatch.setattr(pl, "parse_pose", spy)
+    s.put("amr/r1/pose", pl.pose_payload([0.0, 0.0, 0.0], 1, time.time()))
+    assert wait_for(lambda: seen)
+    assert seen[0] == (names["amrd-zenoh-pose"], frozenset(cpus[:1])), (seen, names)
