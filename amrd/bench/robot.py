@@ -67,7 +67,8 @@ def row_build(n: int, hz: float, fd: bool, buses, realtime: dict | None = None) 
         d.setdefault("selection", {})["strategy"] = "beam"
     cpus = sorted(os.sched_getaffinity(0))
     d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [cpus[0]],
-                     "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True, **(realtime or {})}
+                     "helper_cpus": "loop", "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True,
+                     **(realtime or {})}
     return d
 
 

@@ -301,7 +301,8 @@ SCHEMA = M(
                                               "(on a quiet host it missed no fewer periods: amrd.bench.missed)"),
                 "helper_cpus": F("str", "any", choices=("any", "loop", "others"),
                                  doc="CPUs of the daemon's own threads that take the interpreter lock (telemetry "
-                                     "publisher, zenoh publisher / reply): any (as started), loop (cpu_affinity's: "
+                                     "publisher, zenoh publisher / reply, the pose and obstacle callbacks): any "
+                                     "(as started), loop (cpu_affinity's; recommended with cpu_affinity: "
                                      "they run while the control thread sleeps or waits for the lock, never beside "
                                      "other load) or others (the CPUs other than cpu_affinity's)"),
                 "lock_memory": F("bool", False, doc="mlockall(MCL_CURRENT | MCL_FUTURE) at start-up"),
