@@ -134,6 +134,14 @@ class Encoders:
         a = angle - self.latency * rate if self.latency else angle
         return (round(a / self.q) * self.q if self.q else a), rate
 
+    def read_pairs(self, angles: list, rates: list) -> list[tuple[float, float]]:
+        """`read` of every (angle, rate) pair at once (Python floats): the same arithmetic, without a call each."""
+        lat, q = self.latency, self.q
+        if lat and q:
+            return [(round((a - lat * r) / q) * q, r) for a, r in zip(angles, rates)]
+        read = self.read
+        return [read(a, r) for a, r in zip(angles, rates)]
+
 
 class PitchServos:
     """The pitch of n axes. `grip` (n,) in [0, 1]; `step(req, load, h)` with req (n,) bool (True: lift) and

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import can
 import firmware_protocol as fp
+import numpy as np
 
 from amrd.build.config import Build
 from amrd.io.can.fastrx import reader
@@ -41,6 +42,7 @@ _PITCH = {GROUNDED: fp.PitchState.GROUNDED, LIFTING: fp.PitchState.LIFTING, LIFT
 
 
 _STOPPED = fp.Actuators()  # a dead node's motors
+_NO_WHEELS = (0.0, 0.0)  # the wheel readings of a node without wheels
 
 
 _PI = math.pi
@@ -117,6 +119,9 @@ class VirtualNodes:
             self._synced: set = set()
         self._read = None  # the plant's readings at the last SYNC (`_readings`)
         self._enumerated = list(enumerate(self.nodes))
+        self._members = self._groups()  # `apply`'s nodes per bus
+        self._fb_members = {ch: [(i, nd, self.enc_sign[i], self.enc_offset[i], self.wheel_dir[i], tuple(self.slots[i]))
+                                 for i, nd, *_ in g[0]] for ch, g in self._members.items()}  # `feedback`'s
         self.counters = BusCounters()
         self._sender = NodeSender(bus, self.fd)  # how the nodes' frames go on the bus (hil.world.node_tx)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
@@ -304,27 +309,50 @@ class VirtualNodes:
     # ------------------------------------------------------------------ plant coupling
     def apply(self, channel=None) -> None:
         """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop); `channel`: only
-        the nodes on that bus (its SYNC changed theirs alone)."""
+        the nodes on that bus (its SYNC changed theirs alone). The values of `Plant.set_yaw_rate`, `set_lift`,
+        `set_wheel_free` and `set_wheel_rate` node by node, written at once per array."""
         p = self.plant
         silent = self.silent
         pre = fp.NodeState.PRE_OPERATIONAL
-        set_yaw, set_lift, set_free, set_wheel = p.set_yaw_rate, p.set_lift, p.set_wheel_free, p.set_wheel_rate
-        slots, yaw_dir, wheel_dir = self.slots, self.yaw_dir, self.wheel_dir
-        for i, node in (self._enumerated if channel is None or self._chan_of is None
-                        else self._on_channel.get(channel, ())):
+        lim = p.build.wheel_rate_max
+        group = self._members.get(channel if self._chan_of is not None else None)
+        if group is None:  # a bus without nodes
+            return
+        members, axes, wheel_idx, lift_now = group
+        yaws, lifts, frees, rates = [], [], [], []
+        for i, node, yd, wheels, d in members:
             dead = i in silent
             a = None if dead else node.setpoint  # the node's actuators: None stopped (zero rates, grounded)
             if a is None:
                 yaw, lift, wr = 0.0, False, _STOPPED.wheel_rate
             else:
                 yaw, lift, wr = a.yaw_rate, a.lift, a.wheel_rate
-            set_yaw(i, yaw_dir[i] * yaw)
-            set_lift(i, lift)
+            yaws.append(float(yd * yaw))
+            lifts.append(bool(lift))
             free = not dead and node.state is pre  # disabled by command
-            d = wheel_dir[i]
-            for slot, k in enumerate(slots[i]):
-                set_free(k, free)
-                set_wheel(k, d * wr[slot])
+            for slot in wheels:
+                frees.append(free)
+                rates.append(min(max(float(d * wr[slot]), -lim), lim))
+        p.yaw_cmd[axes] = yaws
+        if lifts != lift_now(p):  # a request changed: through the plant's own setter (its pitch servos wake)
+            for i, lift in zip(axes.tolist(), lifts):
+                p.set_lift(i, lift)
+        p.wheel_free[wheel_idx] = frees
+        p.wheel_cmd[wheel_idx] = rates
+
+    def _groups(self) -> dict:
+        """channel (None: every node) -> (members [(segment, node, yaw direction, its wheels' slots, wheel
+        direction)], the segments (array), their wheels k (array, in the members' order), the plant's lift
+        requests of those segments now)."""
+        chans = [None] + (sorted(self._on_channel) if self._chan_of is not None else [])
+        out = {}
+        for ch in chans:
+            on = self._enumerated if ch is None else self._on_channel[ch]
+            members = [(i, nd, self.yaw_dir[i], tuple(range(len(self.slots[i]))), self.wheel_dir[i]) for i, nd in on]
+            axes = np.array([i for i, _ in on], dtype=np.intp)
+            wheels = np.array([k for i, _ in on for k in self.slots[i]], dtype=np.intp)
+            out[ch] = (members, axes, wheels, lambda p, axes=axes: p.lift_req[axes].tolist())
+        return out
 
     def plant_faults(self, channel=None, readings=None) -> None:
         """What the servos of the plant make their nodes report: a fallen robot's servos stall against the
@@ -382,22 +410,22 @@ class VirtualNodes:
         now)."""
         p = self.plant
         silent = self.silent
-        on = self._enumerated if channel is None else self._on_channel.get(channel, ())
-        if silent:
-            on = [(i, nd) for i, nd in on if i not in silent]
+        members = self._fb_members.get(channel if self._chan_of is not None else None, ())
         _, joints, wheels, _ = readings or self._readings()
         pitch = p.pitch_states()  # after this bus's set_lift: read now
-        slots, enc_sign, enc_offset, wheel_dir = self.slots, self.enc_sign, self.enc_offset, self.wheel_dir
         frames = []  # every node's, in the nodes' order: sent at once (each node's frames as it built them)
-        for i, node in on:
+        for i, node, sg, off, d, ks in members:
+            if i in silent:
+                continue
             yaw, yaw_rate = joints[i]
-            sg = enc_sign[i]
-            yaw, yaw_rate = sg * yaw + enc_offset[i], sg * yaw_rate
-            wa = [0.0, 0.0]
-            wr = [0.0, 0.0]
-            d = wheel_dir[i]  # the node's encoder turns with its motor: its own frame
-            for slot, k in enumerate(slots[i]):
-                a, r = wheels[k]
-                wa[slot], wr[slot] = float(d * a), float(d * r)
+            yaw, yaw_rate = sg * yaw + off, sg * yaw_rate
+            wa = wr = _NO_WHEELS  # the node's encoder turns with its motor: its own frame
+            if ks:
+                a0, r0 = wheels[ks[0]]
+                if len(ks) > 1:
+                    a1, r1 = wheels[ks[1]]
+                    wa, wr = (float(d * a0), float(d * a1)), (float(d * r0), float(d * r1))
+                else:
+                    wa, wr = (float(d * a0), 0.0), (float(d * r0), 0.0)
             frames += node.feedback_frames((yaw + _PI) % _TWO_PI - _PI, yaw_rate, wa, wr, _PITCH[pitch[i]])  # _wrap
         self._send(frames, None)

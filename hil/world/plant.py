@@ -232,13 +232,15 @@ class Plant:
     def joint_encoders(self, which=None) -> dict[int, tuple[float, float]]:
         """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
         ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
+        if which is None:  # every joint: phi_i and its rate as differences of the bodies' attitudes, read at once
+            return dict(enumerate(self.yaw_enc.read_pairs([b - a for a, b in zip(ang, ang[1:])],
+                                                          [b - a for a, b in zip(vel, vel[1:])])))
         read = self.yaw_enc.read
-        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in (range(self.n) if which is None else which)}
+        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in which}
 
     def wheel_encoders(self) -> list[tuple[float, float]]:
         """`wheel_encoder(k)` of every wheel motor k, read at once."""
-        read = self.wheel_enc.read
-        return [read(a, r) for a, r in zip(self.wheel_angle.tolist(), self.wheel_rate.tolist())]
+        return self.wheel_enc.read_pairs(self.wheel_angle.tolist(), self.wheel_rate.tolist())
 
     def pitch_states(self) -> list[str]:
         """`pitch_state(i)` of every axis."""

@@ -20,24 +20,38 @@ class SlipMeter:
 
     def accumulate(self, dt: float, grip: list, wheel_rate: list) -> None:
         """Sample the grounded wheels' ground velocities and integrate the slip over the `dt` since the last
-        sample; grip per axis, the motor rate per driven wheel (Python floats)."""
+        sample; grip per axis, the motor rate per driven wheel (Python floats). The sums in Python floats, wheel by
+        wheel in the wheels' order (the same additions as one at a time into the dictionaries); a link's attitude
+        read once for its wheels."""
         r_w = self.r_w
         sl, sa = self.slip, self.sample
+        lat, trav, vmax, roll = sl["lateral_m"], sl["travel_m"], sl["lat_speed_max"], sl["rolling_m"]
+        s_lat, s_trav, s_vmax = sa["lateral_m"], sa["travel_m"], sa["lat_speed_max"]
+        links, velocity_at, angle = self.links, cm.velocity_at, cm.angle
+        trig = {}  # axis -> (cos, sin) of its link's attitude
         for wh in self.wheels:
-            if grip[wh.axis] < 0.5:
+            ax = wh.axis
+            if grip[ax] < 0.5:
                 continue
-            body = self.links[wh.axis]
-            vx, vy = cm.velocity_at(body, wh.local)
-            a = cm.angle(body)
-            c, s = math.cos(a), math.sin(a)
-            v_roll = vx * c + vy * s
+            body = links[ax]
+            vx, vy = velocity_at(body, wh.local)
+            cs = trig.get(ax)
+            if cs is None:
+                a = angle(body)
+                cs = trig[ax] = (math.cos(a), math.sin(a))
+            c, s = cs
             v_lat = -vx * s + vy * c
-            for acc in (sl, sa):
-                acc["lateral_m"] += abs(v_lat) * dt
-                acc["travel_m"] += math.hypot(vx, vy) * dt
-                acc["lat_speed_max"] = max(acc["lat_speed_max"], abs(v_lat))
+            d_lat, d_trav, v_abs = abs(v_lat) * dt, math.hypot(vx, vy) * dt, abs(v_lat)
+            lat += d_lat
+            trav += d_trav
+            vmax = max(vmax, v_abs)
+            s_lat += d_lat
+            s_trav += d_trav
+            s_vmax = max(s_vmax, v_abs)
             if wh.active is not None:
-                sl["rolling_m"] += abs(v_roll + r_w * wheel_rate[wh.active]) * dt
+                roll += abs(vx * c + vy * s + r_w * wheel_rate[wh.active]) * dt
+        sl["lateral_m"], sl["travel_m"], sl["lat_speed_max"], sl["rolling_m"] = lat, trav, vmax, roll
+        sa["lateral_m"], sa["travel_m"], sa["lat_speed_max"] = s_lat, s_trav, s_vmax
 
     def take_sample(self) -> dict:
         """The slip since the previous call (lateral_m, travel_m, lat_speed_max, transition); starts the next."""
