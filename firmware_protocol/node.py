@@ -42,6 +42,11 @@ from .messages import (
 
 Frame = tuple[int, bytes]
 
+# the states as module constants (an enum member read as a class attribute goes through the enum's metaclass, ~10x a
+# global's cost, on every frame and SYNC of every node)
+_S_BOOT, _S_PRE_OPERATIONAL, _S_OPERATIONAL = NodeState.BOOT, NodeState.PRE_OPERATIONAL, NodeState.OPERATIONAL
+_S_FAULT, _S_ESTOP = NodeState.FAULT, NodeState.ESTOP
+
 DEFAULT_TIMEOUT_TICKS = 5
 DEFAULT_SYNC_TIMEOUT_S = 0.1
 
@@ -178,7 +183,7 @@ class NodeStateMachine:
 
     # ------------------------------------------------------------------ state
     def _boot(self) -> None:
-        self._state = NodeState.BOOT
+        self._state = _S_BOOT
         self._faults = Fault.NONE
         self._error_code = int(ErrorCode.NONE)
         self._pending: PendingSetpoint | None = None
@@ -219,7 +224,7 @@ class NodeStateMachine:
     @property
     def actuators(self) -> Actuators:
         a = self._active
-        if self._state is not NodeState.OPERATIONAL or a is None:
+        if self._state is not _S_OPERATIONAL or a is None:
             return SAFE
         return Actuators(a.yaw_rate, a.wheel_rate, a.lift, True)
 
@@ -227,14 +232,14 @@ class NodeStateMachine:
     def setpoint(self) -> PendingSetpoint | None:
         """The set-point the motors follow (None: stopped): `actuators` without building one, for a caller that
         reads it at every SYNC."""
-        return self._active if self._state is NodeState.OPERATIONAL else None
+        return self._active if self._state is _S_OPERATIONAL else None
 
     def _set_state(self, new: NodeState) -> None:
         if new is not self._state:
             self.stats.transitions.append((self._state, new))
             self.stats.state_changes += 1
             self._state = new
-        if new is not NodeState.OPERATIONAL:
+        if new is not _S_OPERATIONAL:
             self._active = None
 
     def _latch(self, fault: Fault, code: int) -> None:
@@ -242,9 +247,9 @@ class NodeStateMachine:
         self._faults |= fault
         self._error_code = int(code)
         if fault & Fault.ESTOP:
-            self._set_state(NodeState.ESTOP)
-        elif self._state is not NodeState.ESTOP:
-            self._set_state(NodeState.FAULT)
+            self._set_state(_S_ESTOP)
+        elif self._state is not _S_ESTOP:
+            self._set_state(_S_FAULT)
         self._pending = None
 
     def _warn(self, fault: Fault, code: int) -> None:
@@ -305,7 +310,7 @@ class NodeStateMachine:
 
     def _on_estop(self, active: bool) -> None:
         self._estop_asserted = active
-        if active and self._state is not NodeState.ESTOP:
+        if active and self._state is not _S_ESTOP:
             self._latch(Fault.ESTOP, ErrorCode.ESTOP)
 
     def _on_reset(self, action: ResetAction) -> None:
@@ -314,22 +319,22 @@ class NodeStateMachine:
             return
         if action is ResetAction.REBOOT:
             self._boot()
-            self._set_state(NodeState.BOOT)
+            self._set_state(_S_BOOT)
             return
         was = self._state
         self._faults = Fault.NONE
         self._error_code = int(ErrorCode.NONE)
         self._pitch_mismatch = 0
-        if was in (NodeState.FAULT, NodeState.ESTOP):
+        if was in (_S_FAULT, _S_ESTOP):
             self._pending = None
             self._last_counter = None  # the host may restart its counter
             self._ticks_since_command = 0
             self._rearm_required = self.require_enable_edge
-            self._set_state(NodeState.PRE_OPERATIONAL)
+            self._set_state(_S_PRE_OPERATIONAL)
 
     def _accept(self, counter: int, yaw: float, w0: float, w1: float, enable, lift) -> None:
         """Validate one set-point (a Command, or a protocol-2 slot) and keep it for the next SYNC."""
-        if self._state is NodeState.BOOT:
+        if self._state is _S_BOOT:
             self.stats.ignored += 1
             return
         if self._last_counter is not None:
@@ -354,7 +359,7 @@ class NodeStateMachine:
             self._reject(ErrorCode.WHEEL_NOT_FITTED)
             return
         self.stats.accepted += 1
-        if self._state in (NodeState.PRE_OPERATIONAL, NodeState.OPERATIONAL):
+        if self._state in (_S_PRE_OPERATIONAL, _S_OPERATIONAL):
             self._pending = PendingSetpoint(yaw, (w0, w1), bool(lift), bool(enable), counter)
 
     def _on_sync(self, tick: int, now: float | None) -> None:
@@ -365,26 +370,27 @@ class NodeStateMachine:
         if now is not None:
             self._last_sync_time = now
         st = self._state
-        if st is NodeState.BOOT:
-            self._set_state(NodeState.FAULT if self._faults & LATCHED_FAULTS
-                            else NodeState.PRE_OPERATIONAL)
+        if st is _S_BOOT:
+            self._set_state(_S_FAULT if self._faults & LATCHED_FAULTS
+                            else _S_PRE_OPERATIONAL)
             return
         pending, self._pending = self._pending, None
-        if st not in (NodeState.PRE_OPERATIONAL, NodeState.OPERATIONAL):
+        if st not in (_S_PRE_OPERATIONAL, _S_OPERATIONAL):
             return
         if pending is not None:
             self._ticks_since_command = 0
             self._applied_counter = pending.counter
             if not pending.enable:
                 self._rearm_required = False
-                self._set_state(NodeState.PRE_OPERATIONAL)
+                self._set_state(_S_PRE_OPERATIONAL)
             elif self._rearm_required:
                 self._error_code = int(ErrorCode.ENABLE_EDGE_REQUIRED)
-                self._set_state(NodeState.PRE_OPERATIONAL)
+                self._set_state(_S_PRE_OPERATIONAL)
             else:
-                self._set_state(NodeState.OPERATIONAL)
+                if st is not _S_OPERATIONAL:
+                    self._set_state(_S_OPERATIONAL)
                 self._active = pending
-        elif st is NodeState.OPERATIONAL:
+        elif st is _S_OPERATIONAL:
             self._ticks_since_command += 1
             if self._ticks_since_command >= self.timeout_ticks:
                 self.stats.timeouts += 1
@@ -395,7 +401,7 @@ class NodeStateMachine:
         SYNC arrived for ``sync_timeout`` s while OPERATIONAL. Needs SYNCs handled with
         ``now`` on the same clock."""
         before = self._state
-        if (self.sync_timeout is not None and self._state is NodeState.OPERATIONAL
+        if (self.sync_timeout is not None and self._state is _S_OPERATIONAL
                 and self._last_sync_time is not None
                 and now - self._last_sync_time > self.sync_timeout):
             self.stats.timeouts += 1
@@ -442,7 +448,7 @@ class NodeStateMachine:
         (nodes with wheels), then a Heartbeat if the readings caused a state change. Readings
         that are not finite, a yaw outside the DBC range or an invalid pitch latch
         Fault.ENCODER; rates saturate at the DBC range. Nothing in BOOT."""
-        if self._state is NodeState.BOOT:
+        if self._state is _S_BOOT:
             return []
         before = self._state
         nw = self.n_wheels

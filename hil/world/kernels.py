@@ -25,3 +25,18 @@ def get():
     if not _loaded:
         _loaded.append(load())
     return _loaded[0]
+
+
+def bodies():
+    """(hil.world.body_kernel, its table of chipmunk's C functions) where the kernels are loaded and its compiled calls
+    read and write what cffi's do (`body_kernel.table`); None: the plant calls chipmunk through cffi."""
+    if get()[0] is None:
+        return None
+    from hil.world import chipmunk
+
+    if chipmunk.lib is None:
+        return None
+    from hil.world import body_kernel
+
+    fn = body_kernel.table()
+    return None if fn is None else (body_kernel, fn)

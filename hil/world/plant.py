@@ -37,6 +37,7 @@ from amrd.build.config import Build
 
 from hil.world import chipmunk as cm
 from hil.world.actuators import Encoders, PitchServos, VelocityLoops
+from hil.world.body_io import BodyIO, yaw_motors
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_slip import SlipMeter
@@ -93,6 +94,7 @@ class Plant:
         phi0 = np.zeros(n) if phi0 is None else np.asarray(phi0, dtype=float)
         self._build_chain(self.w0, phi0)
         self.wheel_room = WheelContacts(b, sp, self.links)
+        self.wheel_room.io = BodyIO.make(self._bodies, self.motors, self.wheel_room.wheels, b.r_w)  # None: cffi
         self.wheels, self.active_wheels = self.wheel_room.wheels, self.wheel_room.active
         self.obst = Obstacles(sp, obstacles, p.physical_obstacles, self._on_contact)
         self.contacts = 0  # physical contact begin events
@@ -359,16 +361,12 @@ class Plant:
     def _actuate(self, h: float) -> None:
         """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
         full = 0.0 if self.tipped else float(self.p.yaw_torque_nm)
-        last_rate, last_torque = self._motor_set
-        if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
-            held = last_torque if last_torque is not None else [float(self.p.yaw_torque_nm)] * self.n
-            rate, torque = self.yaw_loop.servo(self.yaw_cmd, h, self.phi(), cm.impulses(self.motors), held, full)
-        else:
-            rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
-            torque = [full] * self.n
-        rate = rate.tolist()
-        cm.set_motors(self.motors, rate, torque, last_rate, last_torque)
-        self._motor_set = (rate, torque)
+        io = self.wheel_room.io
+        if io is not None and io.serves(self.yaw_loop, self._motor_set[1]):  # compiled: the motors set in the call
+            self._motor_set = io.yaw_servo(self.yaw_loop, self.yaw_cmd, h, *self._motor_set, full)
+        else:  # (rates, torques) last given to the motors
+            self._motor_set = yaw_motors(self.yaw_loop, self.yaw_cmd, h, self.phi, self.motors, *self._motor_set,
+                                         float(self.p.yaw_torque_nm), full)
         # a wheel inside its play (its servo on) is rolled by the chain: that closes the play, then the loop holds
         # it; an engaged wheel, or one whose servo is off, moves its gap by the motor's rate alone
         inside = ~(self.wheel_free | self.wheel_engaged)

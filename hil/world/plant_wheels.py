@@ -67,6 +67,7 @@ class WheelContacts:
         self.axis = np.array([wh.axis for wh in self.wheels])
         self.lateral = np.array([wh.local[1] for wh in self.wheels])
         self._handles: list | None = None  # `_reanchor_c`'s per wheel: its fields and C handles
+        self.io = None  # the plant's compiled passes (hil.world.body_io.BodyIO), set once the contacts are made
         for wh in self.wheels:
             body = links[wh.axis]
             pw = body.local_to_world(wh.local)
@@ -87,8 +88,10 @@ class WheelContacts:
             wh.joint = j
             space.add(j)
 
-    def poses(self) -> list[tuple[float, float, float, float]]:
-        """(x, y, cos theta, sin theta) of every link's axis."""
+    def poses(self) -> list[tuple[float, float, float, float]] | np.ndarray:
+        """(x, y, cos theta, sin theta) of every link's axis (`io` set: the same values as an (n, 4) array)."""
+        if self.io is not None:
+            return self.io.poses()
         out = []
         for body in self.links:
             if _lib is not None:
@@ -128,6 +131,9 @@ class WheelContacts:
     def reanchor(self, poses, force: np.ndarray, ground_rate: np.ndarray, free: np.ndarray) -> None:
         """Move every constraint to its wheel; force (K,) the friction limit mu N_c of each contact,
         ground_rate (n_w,) the rate at which each driven wheel turns the ground, free (n_w,) its servo off."""
+        if self.io is not None:  # compiled (hil.world.body_io): the same calls with the same values
+            self.io.reanchor(np.asarray(poses, dtype=float), np.asarray(force, dtype=float), ground_rate, free)
+            return
         lib = _lib
         force = force.tolist() if isinstance(force, np.ndarray) else force  # Python floats / bools
         ground_rate, free = ground_rate.tolist(), free.tolist()

@@ -1,0 +1,82 @@
+"""The plant's compiled passes over chipmunk's bodies and constraints (`hil.world.body_kernel`), where loaded.
+
+`BodyIO.make` gives them for one plant (its bodies, yaw motors and wheel contacts), or None: the numpy path
+(AMRD_KERNEL=numpy), a pymunk without its C API, or an ABI on which `body_kernel`'s check failed; the plant then makes
+the same calls through cffi (`hil.world.chipmunk`, `hil.world.plant_wheels`). What each pass reads and writes is the
+cffi code's, in its order, with the same values.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hil.world import chipmunk as cm
+from hil.world import kernels
+
+
+def yaw_motors(loop, cmd: np.ndarray, h: float, phi, motors: list, last_rate, last_torque, torque_nm: float,
+               full: float) -> tuple[list, list]:
+    """The yaw servos' substep through cffi: with a play (`loop.p.backlash_rad` > 0) `VelocityLoops.servo` over the
+    joints `phi()` and the motors' impulses, the held forces the last torques (at first `torque_nm` each), else the
+    loops' step at the torque `full`; each motor's rate and max force set where changed -> (rates, torques) set."""
+    if loop.p.backlash_rad > 0.0:  # inside its play the joint is free
+        held = last_torque if last_torque is not None else [torque_nm] * len(motors)
+        rate, torque = loop.servo(cmd, h, phi(), cm.impulses(motors), held, full)
+    else:
+        rate, _ = loop.step(cmd, h)
+        torque = [full] * len(motors)
+    rate = rate.tolist()
+    cm.set_motors(motors, rate, torque, last_rate, last_torque)
+    return rate, torque
+
+
+class BodyIO:
+    """`poses()`, `reanchor(...)` and `yaw_servo(...)` of one plant, each one compiled call."""
+
+    def __init__(self, bk, fn, bodies, motors, wheels, r_w: float):
+        self.K, self.fn, self.r_w = bk, fn, float(r_w)
+        h = bk.handle
+        self.bodies = np.array([h(b._body) for b in bodies], dtype=np.uint64)  # head, link 1, ..., link n
+        self.links = self.bodies[1:].copy()
+        self.motors = np.array([h(m._constraint) for m in motors], dtype=np.uint64)
+        self.axis = np.array([wh.axis for wh in wheels], dtype=np.int64)
+        self.ly = np.array([wh.local[1] for wh in wheels], dtype=float)
+        self.active = np.array([-1 if wh.active is None else wh.active for wh in wheels], dtype=np.int64)
+        self.joint = np.array([h(wh.joint._constraint) for wh in wheels], dtype=np.uint64)
+        self.free_joint = np.array([0 if wh.free is None else h(wh.free._constraint) for wh in wheels], dtype=np.uint64)
+        self.ground = np.array([0 if wh.ground is None else h(wh.ground._body) for wh in wheels], dtype=np.uint64)
+        self.force_set = np.array([wh.force for wh in wheels], dtype=float)  # the max forces last set
+        self.free_set = np.array([wh.free_force for wh in wheels], dtype=float)
+
+    @classmethod
+    def make(cls, bodies, motors, wheels, r_w: float) -> BodyIO | None:
+        """bodies: head, link 1, ..., link n; motors: the yaw motors; wheels: `WheelContacts.wheels`."""
+        loaded = kernels.bodies()
+        return None if loaded is None else cls(*loaded, bodies, motors, wheels, r_w)
+
+    def poses(self) -> np.ndarray:
+        """(n, 4): (x, y, cos theta, sin theta) of every link's axis (`WheelContacts.poses`)."""
+        out = np.empty((self.links.shape[0], 4))
+        self.K.poses_into(self.fn, self.links, out)
+        return out
+
+    def reanchor(self, poses: np.ndarray, force: np.ndarray, ground_rate: np.ndarray, free: np.ndarray) -> None:
+        """`WheelContacts.reanchor`: force (K,) mu N_c per contact, ground_rate (n_w,), free (n_w,) bool."""
+        self.K.reanchor(self.fn, self.axis, self.ly, self.active, self.joint, self.free_joint, self.ground, poses,
+                        force, ground_rate, free, self.force_set, self.free_set, self.r_w)
+
+    @staticmethod
+    def serves(loop, last_torque) -> bool:
+        """Whether `yaw_servo` takes the step of `loop` (its compiled servo, with a play, once its motors were set)."""
+        return (loop.compiled and not loop.ideal and loop.p.backlash_rad > 0.0 and loop.rate.size > 0
+                and loop.motor_angle is not None and last_torque is not None)
+
+    def yaw_servo(self, loop, cmd: np.ndarray, h: float, last_rate: np.ndarray, last_torque: np.ndarray,
+                  full: float) -> tuple[np.ndarray, np.ndarray]:
+        """`VelocityLoops.servo` of the yaw loops `loop` over the joints read now, the motors set where their rate or
+        max force changed -> (the rates, the max forces) given to the motors."""
+        p = loop.p
+        last_rate, last_torque = np.asarray(last_rate, dtype=float), np.asarray(last_torque, dtype=float)
+        loop.rate, loop.gap, loop.motor_angle, rate, torque = self.K.yaw_servo(
+            self.fn, self.bodies, self.motors, cmd, loop.rate, loop.gap, loop.motor_angle, last_rate, last_torque,
+            loop.k(h), float(p.rate_max), float(p.accel_max), h, 0.5 * p.backlash_rad, 0.005, full)
+        return rate, torque
