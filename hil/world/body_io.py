@@ -46,6 +46,7 @@ class BodyIO:
         self.ground = np.array([0 if wh.ground is None else h(wh.ground._body) for wh in wheels], dtype=np.uint64)
         self.force_set = np.array([wh.force for wh in wheels], dtype=float)  # the max forces last set
         self.free_set = np.array([wh.free_force for wh in wheels], dtype=float)
+        self._force_of, self._force = None, None  # `reanchor`'s limits: the list given, and as an array
 
     @classmethod
     def make(cls, bodies, motors, wheels, r_w: float) -> BodyIO | None:
@@ -59,10 +60,20 @@ class BodyIO:
         self.K.poses_into(self.fn, self.links, out)
         return out
 
+    def joint_differences(self) -> tuple[np.ndarray, np.ndarray]:
+        """(phi (n,), phi_dot (n,)): the bodies' attitudes' and angular velocities' differences, read now."""
+        n = self.motors.shape[0]
+        phi, phi_dot = np.empty(n), np.empty(n)
+        self.K.joint_differences(self.fn, self.bodies, phi, phi_dot)
+        return phi, phi_dot
+
     def reanchor(self, poses: np.ndarray, force: np.ndarray, ground_rate: np.ndarray, free: np.ndarray) -> None:
         """`WheelContacts.reanchor`: force (K,) mu N_c per contact, ground_rate (n_w,), free (n_w,) bool."""
-        self.K.reanchor(self.fn, self.axis, self.ly, self.active, self.joint, self.free_joint, self.ground, poses,
-                        force, ground_rate, free, self.force_set, self.free_set, self.r_w)
+        if force is not self._force_of:  # the plant's list of limits, as an array once per support solve
+            self._force_of, self._force = force, np.asarray(force, dtype=float)
+        self.K.reanchor(self.fn, self.axis, self.ly, self.active, self.joint, self.free_joint, self.ground,
+                        np.asarray(poses, dtype=float), self._force, ground_rate, free, self.force_set, self.free_set,
+                        self.r_w)
 
     @staticmethod
     def serves(loop, last_torque) -> bool:

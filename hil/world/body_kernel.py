@@ -33,8 +33,9 @@ _cache_lock = CacheLock(__file__).acquire()
 #: the C functions of the table `fn`, by index
 NAMES = ("cpBodyGetAngle", "cpBodyGetPosition", "cpConstraintGetImpulse", "cpSimpleMotorSetRate",
          "cpConstraintSetMaxForce", "cpGrooveJointSetGrooveA", "cpGrooveJointSetGrooveB", "cpBodySetPosition",
-         "cpBodySetVelocity")
+         "cpBodySetVelocity", "cpBodyGetAngularVelocity")
 GET_ANGLE, GET_POSITION, GET_IMPULSE, SET_RATE, SET_MAX_FORCE, GROOVE_A, GROOVE_B, SET_POSITION, SET_VELOCITY = range(9)
+GET_ANGULAR_VELOCITY = 9
 
 F1 = nt.float64[::1]
 F2 = nt.float64[:, ::1]
@@ -96,6 +97,21 @@ def poses_into(fn, links, out):
         out[i, 1] = y
         out[i, 2] = math.cos(a)
         out[i, 3] = math.sin(a)
+
+
+@numba.njit(nt.void(U1, U1, F1, F1), cache=CACHE)
+def joint_differences(fn, bodies, phi, phi_dot):
+    """Each yaw joint's angle and rate as the differences of its two bodies' attitudes and angular velocities (`Plant.
+    joint_encoders`' inputs, `Plant.phi`) into phi, phi_dot (n,)."""
+    a0 = c_get(fn[GET_ANGLE], bodies[0])
+    w0 = c_get(fn[GET_ANGULAR_VELOCITY], bodies[0])
+    for i in range(phi.shape[0]):
+        a = c_get(fn[GET_ANGLE], bodies[i + 1])
+        w = c_get(fn[GET_ANGULAR_VELOCITY], bodies[i + 1])
+        phi[i] = a - a0
+        phi_dot[i] = w - w0
+        a0 = a
+        w0 = w
 
 
 @numba.njit(nt.void(U1, I1, F1, I1, U1, U1, U1, F2, F1, F1, B1, F1, F1, _F), cache=CACHE)

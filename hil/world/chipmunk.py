@@ -30,6 +30,13 @@ def angular_velocities(bodies: list) -> list[float]:
     return [b.angular_velocity for b in bodies]
 
 
+def joint_differences(bodies: list) -> tuple[list[float], list[float]]:
+    """(angles, rates) of the joints between consecutive bodies: each body's attitude and angular velocity less its
+    predecessor's."""
+    ang, vel = angles(bodies), angular_velocities(bodies)
+    return [b - a for a, b in zip(ang, ang[1:])], [b - a for a, b in zip(vel, vel[1:])]
+
+
 def set_motor_rate(motor, rate: float) -> None:
     if lib is not None:
         lib.cpSimpleMotorSetRate(motor._constraint, rate)

@@ -217,6 +217,8 @@ class Plant:
         self.obst.track_origin = t
 
     def phi(self) -> np.ndarray:
+        if self.wheel_room.io is not None:  # compiled: the same differences
+            return self.wheel_room.io.joint_differences()[0]
         a = np.array(cm.angles(self._bodies))
         return a[1:] - a[:-1]  # np.diff
 
@@ -233,10 +235,11 @@ class Plant:
 
     def joint_encoders(self, which=None) -> dict[int, tuple[float, float]]:
         """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
-        ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
         if which is None:  # every joint: phi_i and its rate as differences of the bodies' attitudes, read at once
-            return dict(enumerate(self.yaw_enc.read_pairs([b - a for a, b in zip(ang, ang[1:])],
-                                                          [b - a for a, b in zip(vel, vel[1:])])))
+            io = self.wheel_room.io
+            d = [x.tolist() for x in io.joint_differences()] if io is not None else cm.joint_differences(self._bodies)
+            return dict(enumerate(self.yaw_enc.read_pairs(*d)))
+        ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
         read = self.yaw_enc.read
         return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in which}
 

@@ -132,7 +132,7 @@ class WheelContacts:
         """Move every constraint to its wheel; force (K,) the friction limit mu N_c of each contact,
         ground_rate (n_w,) the rate at which each driven wheel turns the ground, free (n_w,) its servo off."""
         if self.io is not None:  # compiled (hil.world.body_io): the same calls with the same values
-            self.io.reanchor(np.asarray(poses, dtype=float), np.asarray(force, dtype=float), ground_rate, free)
+            self.io.reanchor(poses, force, ground_rate, free)
             return
         lib = _lib
         force = force.tolist() if isinstance(force, np.ndarray) else force  # Python floats / bools
