@@ -31,6 +31,7 @@ from .layout import (Layout, Sig, check_frame, compile_records, dbc_decode, dbc_
 from .messages import (
     CommandHigh, FeedbackFD, MessageFD, PitchState, ProtocolError, Setpoint, SyncCommand,
 )
+from .word_decode import gen_word_decoder
 
 DBC_NAME = "amr_fd.dbc"
 FD = True
@@ -305,11 +306,12 @@ def slot_signals(node: int) -> tuple[int, dict[str, str]]:
     return got[0], dict(got[1])
 
 
-def slot_decoder(node: int):
+def slot_decoder(node: int, words: bool = True):
     """(frame id, length, dec) decoding only ``node``'s slot of its set-point frame:
     ``dec(data, check)`` -> [sequence, YawRate, WheelRate0, WheelRate1, Enable, Lift] where the
     sequence is the SyncCommand's Tick or the CommandHigh's Counter. For a node's receive path:
-    the other nodes' slots are neither decoded nor range-checked."""
+    the other nodes' slots are neither decoded nor range-checked. `words`: read from the frame's words
+    (:mod:`.word_decode`; ``data`` of the frame's length), else from its one integer (the same values)."""
     fid, names = slot_signals(node)
     lay = _BY_ID[fid]
     seq = "Tick" if fid == SYNC_ID else "Counter"
@@ -317,16 +319,16 @@ def slot_decoder(node: int):
     sigs = tuple(lay.sigs[lay.index[n]] for n in want)
     sub = Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs,
                      {s.name: i for i, s in enumerate(sigs)})
-    return fid, lay.length, gen_codec(sub)[1]
+    return fid, lay.length, (gen_word_decoder(sub) if words else None) or gen_codec(sub)[1]
 
 
-def tick_decoder():
+def tick_decoder(words: bool = True):
     """(length, dec) decoding only the Tick of a SyncCommand: ``dec(data, check)`` -> [Tick]
-    (the receive path of a node whose slot is in CommandHigh)."""
+    (the receive path of a node whose slot is in CommandHigh); `words` as for `slot_decoder`."""
     lay = _BY_ID[SYNC_ID]
     sigs = (lay.sigs[lay.index["Tick"]],)
     sub = Layout(lay.frame_id, lay.name, lay.kind, None, lay.length, sigs, {"Tick": 0})
-    return lay.length, gen_codec(sub)[1]
+    return lay.length, (gen_word_decoder(sub) if words else None) or gen_codec(sub)[1]
 
 
 # --------------------------------------------------------------------------- cantools path

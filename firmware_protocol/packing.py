@@ -43,3 +43,34 @@ def frame_bytes(terms: list[str], length: int) -> str:
     """The expression of a frame's `length` payload bytes from its signals' terms (``placed``): their bitwise or,
     little-endian (no term: all zero)."""
     return f"({' | '.join(terms) or '0'}).to_bytes({length}, 'little')"
+
+
+#: struct's code of a little-endian unsigned word of this many bytes
+WORD_CODES = {1: "B", 2: "H", 4: "I", 8: "Q"}
+
+
+def word_runs(spans, length: int) -> list[tuple[int, int, list]] | None:
+    """A frame's bytes as words for struct: `spans` [(start bit, width, item), ...] of its fields -> [(first byte,
+    bytes, [items]), ...] in byte order, each word the bytes of a run of fields sharing bytes, of 1, 2, 4 or 8 bytes
+    (the bytes between words hold no field); None where a run has another size or passes the frame's `length`."""
+    runs: list = []
+    for start, width, item in sorted(spans, key=lambda q: q[0]):
+        lo, hi = start // 8, (start + width - 1) // 8
+        if runs and lo <= runs[-1][1]:
+            runs[-1][1] = max(runs[-1][1], hi)
+            runs[-1][2].append(item)
+        else:
+            runs.append([lo, hi, [item]])
+    words = [(lo, hi - lo + 1, items) for lo, hi, items in runs]
+    if any(n not in WORD_CODES for _, n, _ in words) or (words and words[-1][0] + words[-1][1] > length):
+        return None
+    return words
+
+
+def word_format(words: list, length: int) -> str:
+    """struct's format of `word_runs`' words in a frame of `length` bytes (pad bytes between and after them)."""
+    fmt, at = "<", 0
+    for lo, n, _ in words:
+        fmt += "x" * (lo - at) + WORD_CODES[n]
+        at = lo + n
+    return fmt + "x" * (length - at)

@@ -87,3 +87,21 @@ def test_a_nodes_feedback_is_the_codecs_frames_of_its_checked_readings(version, 
     assert out[:len(ref)] == ref
     assert (node.state is fp.NodeState.FAULT) == (not ok)
     assert len(out) == len(ref) + (0 if ok else 1)  # the Heartbeat of the state change
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from([1, 2]), st.data())
+def test_the_packers_words_are_the_frames_integer(version, data):
+    """The fast path (the frame's fields packed as little-endian words by struct) against the general one (the
+    frame's one integer): the same bytes, random readings, every node and wheel count, both protocols."""
+    proto = fp.protocol(version)
+    nid = data.draw(st.integers(1, proto.MAX_NODES), "node")
+    nw = data.draw(st.integers(0, 2), "wheels")
+    wkind = "Feedback" if version == 2 else "WheelFeedback"
+    args = (data.draw(in_range(proto, "Feedback", "Yaw")), data.draw(in_range(proto, "Feedback", "YawRate")),
+            data.draw(pitches), data.draw(faults), data.draw(st.integers(0, 255)), data.draw(angles),
+            data.draw(angles), data.draw(in_range(proto, wkind, "WheelRate0")),
+            data.draw(in_range(proto, wkind, "WheelRate1")))
+    fast, general = feedback_packer(proto, nid, nw), feedback_packer(proto, nid, nw, words=False)
+    assert fast(*args) == general(*args)
+    assert fast.__code__.co_names != general.__code__.co_names  # the fast one packs words (struct), the other not
