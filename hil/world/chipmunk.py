@@ -95,6 +95,15 @@ def angle(body) -> float:
     return lib.cpBodyGetAngle(body._body) if lib is not None else body.angle
 
 
+def position(body) -> tuple[float, float]:
+    """(x, y) of a body."""
+    if lib is not None:
+        p = lib.cpBodyGetPosition(body._body)
+        return p.x, p.y
+    p = body.position
+    return p.x, p.y
+
+
 def pose(body) -> tuple[float, float, float]:
     """(x, y, angle) of a body."""
     if lib is not None:

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import can
 import firmware_protocol as fp
-import numpy as np
 
 from amrd.build.config import Build
 from amrd.io.can.fastrx import reader
@@ -121,7 +120,7 @@ class VirtualNodes:
         self._enumerated = list(enumerate(self.nodes))
         self._members = self._groups()  # `apply`'s nodes per bus
         self._fb_members = {ch: [(i, nd, self.enc_sign[i], self.enc_offset[i], self.wheel_dir[i], tuple(self.slots[i]))
-                                 for i, nd, *_ in g[0]] for ch, g in self._members.items()}  # `feedback`'s
+                                 for i, nd, *_ in g] for ch, g in self._members.items()}  # `feedback`'s
         self.counters = BusCounters()
         self._sender = NodeSender(bus, self.fd)  # how the nodes' frames go on the bus (hil.world.node_tx)
         self._take = None  # the next frame waiting or None (amrd.io.can.fastrx, chosen at the first pump)
@@ -309,50 +308,35 @@ class VirtualNodes:
     # ------------------------------------------------------------------ plant coupling
     def apply(self, channel=None) -> None:
         """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop); `channel`: only
-        the nodes on that bus (its SYNC changed theirs alone). The values of `Plant.set_yaw_rate`, `set_lift`,
-        `set_wheel_free` and `set_wheel_rate` node by node, written at once per array."""
+        the nodes on that bus (its SYNC changed theirs alone). The values `Plant.set_yaw_rate`, `set_wheel_free` and
+        `set_wheel_rate` write, written into the plant's command arrays here; a lift request through `set_lift` where
+        it changed (its pitch servos wake)."""
         p = self.plant
         silent = self.silent
         pre = fp.NodeState.PRE_OPERATIONAL
         lim = p.build.wheel_rate_max
-        group = self._members.get(channel if self._chan_of is not None else None)
-        if group is None:  # a bus without nodes
-            return
-        members, axes, wheel_idx, lift_now = group
-        yaws, lifts, frees, rates = [], [], [], []
-        for i, node, yd, wheels, d in members:
+        yaw_cmd, wheel_cmd, wheel_free, lift_req = p.yaw_cmd, p.wheel_cmd, p.wheel_free, p.lift_req
+        for i, node, yd, wheels, d in self._members.get(channel if self._chan_of is not None else None, ()):
             dead = i in silent
             a = None if dead else node.setpoint  # the node's actuators: None stopped (zero rates, grounded)
             if a is None:
                 yaw, lift, wr = 0.0, False, _STOPPED.wheel_rate
             else:
-                yaw, lift, wr = a.yaw_rate, a.lift, a.wheel_rate
-            yaws.append(float(yd * yaw))
-            lifts.append(bool(lift))
-            free = not dead and node.state is pre  # disabled by command
-            for slot in wheels:
-                frees.append(free)
-                rates.append(min(max(float(d * wr[slot]), -lim), lim))
-        p.yaw_cmd[axes] = yaws
-        if lifts != lift_now(p):  # a request changed: through the plant's own setter (its pitch servos wake)
-            for i, lift in zip(axes.tolist(), lifts):
+                yaw, lift, wr = a.yaw_rate, bool(a.lift), a.wheel_rate
+            yaw_cmd[i] = float(yd * yaw)
+            if lift is not lift_req.item(i):
                 p.set_lift(i, lift)
-        p.wheel_free[wheel_idx] = frees
-        p.wheel_cmd[wheel_idx] = rates
+            free = not dead and node.state is pre  # disabled by command
+            for slot, k in wheels:
+                wheel_free[k] = free
+                wheel_cmd[k] = min(max(float(d * wr[slot]), -lim), lim)
 
     def _groups(self) -> dict:
-        """channel (None: every node) -> (members [(segment, node, yaw direction, its wheels' slots, wheel
-        direction)], the segments (array), their wheels k (array, in the members' order), the plant's lift
-        requests of those segments now)."""
+        """channel (None: every node) -> `apply`'s members [(segment, node, yaw direction, its wheels (slot, k),
+        wheel direction)]."""
         chans = [None] + (sorted(self._on_channel) if self._chan_of is not None else [])
-        out = {}
-        for ch in chans:
-            on = self._enumerated if ch is None else self._on_channel[ch]
-            members = [(i, nd, self.yaw_dir[i], tuple(range(len(self.slots[i]))), self.wheel_dir[i]) for i, nd in on]
-            axes = np.array([i for i, _ in on], dtype=np.intp)
-            wheels = np.array([k for i, _ in on for k in self.slots[i]], dtype=np.intp)
-            out[ch] = (members, axes, wheels, lambda p, axes=axes: p.lift_req[axes].tolist())
-        return out
+        return {ch: [(i, nd, self.yaw_dir[i], tuple(enumerate(self.slots[i])), self.wheel_dir[i])
+                     for i, nd in (self._enumerated if ch is None else self._on_channel[ch])] for ch in chans}
 
     def plant_faults(self, channel=None, readings=None) -> None:
         """What the servos of the plant make their nodes report: a fallen robot's servos stall against the

@@ -8,6 +8,8 @@ import numpy as np
 
 from amrd.extras import require
 
+from hil.world import chipmunk as cm
+
 pymunk = require("pymunk", "hil", "the HIL plant")
 
 ROBOT_CAT = 0b01
@@ -60,7 +62,7 @@ class Obstacles:
     def positions(self) -> np.ndarray:
         if not self.bodies:
             return np.zeros((0, 2))
-        return np.array([[o.position.x, o.position.y] for o in self.bodies])
+        return np.array([cm.position(o) for o in self.bodies])
 
     def velocities(self) -> np.ndarray:
         if not self.bodies:
