@@ -60,7 +60,7 @@ unset PYTHONDONTWRITEBYTECODE
 "$venv/bin/python" -c "import amrd.control.kernel" ||
     log "WARNING: the control kernel could not be compiled beforehand (the first process compiles it)"
 # The HIL plant's kernels (hil/world/*_kernel.py: compiled at import, ~6 s) likewise.
-"$venv/bin/python" -c "import hil.world.geometry_kernel" ||
+"$venv/bin/python" -c "import hil.world.geometry_kernel, hil.world.body_kernel" ||
     log "WARNING: the HIL plant's kernels could not be compiled beforehand (the first process compiles them)"
 
 SETUP_FAILED=200   # the background job's status when the guest could not be set up

@@ -217,13 +217,12 @@ class Plant:
         self.obst.track_origin = t
 
     def phi(self) -> np.ndarray:
-        if self.wheel_room.io is not None:  # compiled: the same differences
-            return self.wheel_room.io.joint_differences()[0]
-        a = np.array(cm.angles(self._bodies))
-        return a[1:] - a[:-1]  # np.diff
+        io = self.wheel_room.io  # compiled: the same differences
+        return io.joint_differences()[0] if io is not None else np.diff(np.array(cm.angles(self._bodies)))
 
     def phi_dot(self) -> np.ndarray:
-        return np.diff(np.array(cm.angular_velocities(self._bodies)))
+        io = self.wheel_room.io
+        return io.joint_differences()[1] if io is not None else np.diff(np.array(cm.angular_velocities(self._bodies)))
 
     def w(self) -> np.ndarray:
         return np.array(cm.pose(self.head))

@@ -57,7 +57,7 @@ venv=${AMRD_VENV:-$repo/.venv}
 # a generic x86-64 CPU into numba cache DIR.
 compile_kernel() {
     NUMBA_CACHE_DIR="$1" NUMBA_CPU_NAME=generic "$venv/bin/python" -c \
-        "import amrd.control.kernel, hil.world.geometry_kernel"
+        "import amrd.control.kernel, hil.world.geometry_kernel, hil.world.body_kernel"
 }
 if [[ ${1:-} == --compile-kernel ]]; then
     [[ -n ${2:-} ]] || { echo "usage: run-in-guest.sh --compile-kernel DIR" >&2; exit 2; }

@@ -47,7 +47,10 @@ def drive(build, ticks: int, monkeypatch):
     nodes.step_plant_on_sync()
     solves = Counting(monkeypatch, Plant, "_support")
     slips = Counting(monkeypatch, Plant, "_accumulate_slip")
-    sets = Counting(monkeypatch, Plant, "set_yaw_rate")
+    applied = []  # the bus of each setting of the motors (None: every node's)
+    apply = VirtualNodes.apply
+    monkeypatch.setattr(VirtualNodes, "apply", lambda self, channel=None: (applied.append(channel),
+                                                                          apply(self, channel))[1])
     fed = {nid: 0 for nid in build.node_ids}
     try:
         for k in range(ticks):
@@ -65,7 +68,7 @@ def drive(build, ticks: int, monkeypatch):
     finally:
         host.shutdown()
         bus.shutdown()
-    return nodes, plant, {"solves": solves.n, "slips": slips.n, "sets": sets.n, "fed": fed}
+    return nodes, plant, {"solves": solves.n, "slips": slips.n, "sets": applied, "fed": fed}
 
 
 def test_a_1khz_robot_on_two_buses_costs_the_plant_what_a_200hz_one_does(monkeypatch):
@@ -77,7 +80,11 @@ def test_a_1khz_robot_on_two_buses_costs_the_plant_what_a_200hz_one_does(monkeyp
     assert c["solves"] <= bound, c  # no pitch moves: no per-substep solve either
     assert c["slips"] <= bound, c
     assert c["solves"] >= bound - 2 and c["slips"] >= bound - 2, c  # still sampled on that grid
-    assert c["sets"] == 8 * ticks, c  # each bus's SYNC set its own four nodes' motors, once a tick
+    assert sorted(c["sets"]) == ["can0"] * ticks + ["can1"] * ticks, c  # each bus's SYNC set its nodes', once a tick
+    assert plant.yaw_cmd.tolist() == [0.05] * 8
+    plant.yaw_cmd[:] = 9.0
+    nodes.apply("can1")  # a bus's nodes only: segments 5..8
+    assert plant.yaw_cmd.tolist() == [9.0] * 4 + [0.05] * 4
 
 
 def test_a_100hz_robot_still_solves_its_support_and_samples_its_slip_every_step(monkeypatch):
