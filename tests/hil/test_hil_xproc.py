@@ -1,6 +1,8 @@
 """The firmware in its own process: the cross-process bus's age tap, the shared truth, the servo timing,
 and a short real-time run with the nodes + plant and the mocap in child processes."""
+import math
 import os
+import types
 import time
 
 import can
@@ -58,10 +60,12 @@ def test_truth_block_round_trip_and_a_torn_copy_is_never_returned():
 
 
 class _Plant:
-    """What the nodes touch of a plant."""
+    """What the nodes touch of a plant: its command arrays (written by item), lift setter, readings."""
 
     def __init__(self, n, n_w):
         self.yaw_cmd, self.wheel_cmd, self.lift_req = np.zeros(n), np.zeros(n_w), np.zeros(n, dtype=bool)
+        self.wheel_free = np.zeros(n_w, dtype=bool)
+        self.build = types.SimpleNamespace(wheel_rate_max=math.inf)  # no clamp of the wheel rates
         self.wheel_angle = np.zeros(n_w)
         self.tipped = False  # the support: a plant that never falls
         self.t = 0.0  # its time (the nodes keep a tick's encoder readings while it stays)
