@@ -29,6 +29,16 @@ def yaw_motors(loop, cmd: np.ndarray, h: float, phi, motors: list, last_rate, la
     return rate, torque
 
 
+def wheel_motors(loop, room, cmd: np.ndarray, h: float, free: np.ndarray, engaged: np.ndarray,
+                 angle: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The wheel motors' substep: a wheel inside its play (its servo on) is rolled by the chain (`room.rolling_rates`),
+    which closes the play, then the loop holds it; an engaged wheel, or one whose servo is off, moves its gap by the
+    motor's rate alone; the motors' angles advance by h rate -> (rates, engaged, angles)."""
+    inside = ~(free | engaged)
+    rate, engaged = loop.step(cmd, h, room.rolling_rates(inside) if np.count_nonzero(inside) else None)
+    return rate, engaged, angle + h * rate
+
+
 class BodyIO:
     """`poses()`, `reanchor(...)` and `yaw_servo(...)` of one plant, each one compiled call."""
 
@@ -47,6 +57,22 @@ class BodyIO:
         self.force_set = np.array([wh.force for wh in wheels], dtype=float)  # the max forces last set
         self.free_set = np.array([wh.free_force for wh in wheels], dtype=float)
         self._force_of, self._force = None, None  # `reanchor`'s limits: the list given, and as an array
+        driven = sorted((wh for wh in wheels if wh.active is not None), key=lambda wh: wh.active)  # k = 0 .. n_w - 1
+        self.wheel_body = np.array([self.links[wh.axis] for wh in driven], dtype=np.uint64)  # each driven wheel's link
+        self.wheel_local = np.array([wh.local for wh in driven], dtype=float).reshape(-1, 2)
+
+    def drives(self, loop) -> bool:
+        """Whether `wheel_step` takes the step of the wheel loops `loop` (its compiled loop, with a play)."""
+        return loop.compiled and not loop.ideal and loop.p.backlash_rad > 0.0 and loop.rate.size > 0
+
+    def wheel_step(self, loop, cmd: np.ndarray, h: float, free: np.ndarray, engaged: np.ndarray,
+                   angle: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`wheel_motors` compiled -> (the motors' rates, engaged, angles)."""
+        p = loop.p
+        loop.rate, loop.gap, engaged, angle = self.K.wheel_step(
+            self.fn, self.wheel_body, self.wheel_local, cmd, loop.rate, loop.gap, free, engaged, angle, loop.k(h),
+            float(p.rate_max), float(p.accel_max), h, 0.5 * p.backlash_rad, self.r_w)
+        return loop.rate, engaged, angle
 
     @classmethod
     def make(cls, bodies, motors, wheels, r_w: float) -> BodyIO | None:

@@ -33,9 +33,9 @@ _cache_lock = CacheLock(__file__).acquire()
 #: the C functions of the table `fn`, by index
 NAMES = ("cpBodyGetAngle", "cpBodyGetPosition", "cpConstraintGetImpulse", "cpSimpleMotorSetRate",
          "cpConstraintSetMaxForce", "cpGrooveJointSetGrooveA", "cpGrooveJointSetGrooveB", "cpBodySetPosition",
-         "cpBodySetVelocity", "cpBodyGetAngularVelocity")
+         "cpBodySetVelocity", "cpBodyGetAngularVelocity", "cpBodyGetVelocityAtLocalPoint")
 GET_ANGLE, GET_POSITION, GET_IMPULSE, SET_RATE, SET_MAX_FORCE, GROOVE_A, GROOVE_B, SET_POSITION, SET_VELOCITY = range(9)
-GET_ANGULAR_VELOCITY = 9
+GET_ANGULAR_VELOCITY, VELOCITY_AT = 9, 10
 
 F1 = nt.float64[::1]
 F2 = nt.float64[:, ::1]
@@ -87,6 +87,16 @@ def c_set_vect(typingctx, fn, h, x, y):
     return nt.void(nt.uint64, nt.uint64, _F, _F), codegen
 
 
+@intrinsic
+def c_vect_at(typingctx, fn, h, x, y):
+    """cpVect fn(void *h, cpVect (x, y)) -> (x, y)."""
+    def codegen(context, builder, sig, args):
+        f = _fn(builder, args[0], ir.LiteralStructType([_D, _D]), [_P, _D, _D])
+        r = builder.call(f, [builder.inttoptr(args[1], _P), args[2], args[3]])
+        return context.make_tuple(builder, sig.return_type, [builder.extract_value(r, 0), builder.extract_value(r, 1)])
+    return nt.UniTuple(_F, 2)(nt.uint64, nt.uint64, _F, _F), codegen
+
+
 @numba.njit(nt.void(U1, U1, F2), cache=CACHE)
 def poses_into(fn, links, out):
     """`WheelContacts.poses` into out (n, 4): (x, y, cos theta, sin theta) of each link's axis."""
@@ -115,7 +125,8 @@ def joint_differences(fn, bodies, phi, phi_dot):
 
 
 @numba.njit(nt.void(U1, I1, F1, I1, U1, U1, U1, F2, F1, F1, B1, F1, F1, _F), cache=CACHE)
-def reanchor(fn, axis, ly, active, joint, free_joint, ground, poses, force, ground_rate, free, force_set, free_set, r_w):
+def reanchor(fn, axis, ly, active, joint, free_joint, ground, poses, force, ground_rate, free, force_set, free_set,
+             r_w):
     """`WheelContacts._reanchor_c` over the contacts: axis, lateral offset, active wheel (-1 passive), the handles of
     its joint, free-rolling groove and ground body (0: none); force_set / free_set the max forces last set (updated)."""
     for w in range(axis.shape[0]):
@@ -180,6 +191,29 @@ def yaw_servo(fn, bodies, motors, cmd, rate, gap, motor_angle, last_rate, last_t
         if torque[i] != last_torque[i]:
             c_set(fn[SET_MAX_FORCE], motors[i], torque[i])
     return r, g, m, r_out, torque
+
+
+@numba.njit(nt.Tuple((F1, F1, B1, F1))(U1, U1, F2, F1, F1, F1, B1, B1, F1, _F, _F, _F, _F, _F, _F), cache=CACHE,
+            error_model="numpy")
+def wheel_step(fn, body_of, local, cmd, rate, gap, free, engaged, angle, k, rate_max, accel_max, h, half, r_w):
+    """The wheel motors' substep of `Plant._actuate` (play > 0): a wheel inside its play with its servo on (neither
+    free nor engaged) rolled at its link's rate at the wheel (`WheelContacts.rolling_rates`: -v . e(theta) / r_w, v
+    read at the wheel's point `local` of its link `body_of`), `actuator_kernel.loop_step` with those rates (none inside:
+    the loop's own), the motor angles advanced by h rate -> (rate, gap, engaged, angle)."""
+    n = rate.shape[0]
+    out = np.zeros(n)
+    has_out = False
+    for j in range(n):
+        if not (free[j] or engaged[j]):
+            has_out = True
+            vx, vy = c_vect_at(fn[VELOCITY_AT], body_of[j], local[j, 0], local[j, 1])
+            a = c_get(fn[GET_ANGLE], body_of[j])
+            out[j] = -(vx * math.cos(a) + vy * math.sin(a)) / r_w
+    r, g, e = AK.loop_step(cmd, rate, gap, out if has_out else rate, has_out, k, rate_max, accel_max, h, half)
+    moved = np.empty(n)
+    for j in range(n):
+        moved[j] = angle[j] + h * r[j]
+    return r, g, e, moved
 
 
 @numba.njit(nt.UniTuple(_F, 3)(U1, nt.uint64, nt.uint64, _F, _F), cache=CACHE)

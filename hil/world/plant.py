@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -37,7 +38,7 @@ from amrd.build.config import Build
 
 from hil.world import chipmunk as cm
 from hil.world.actuators import Encoders, PitchServos, VelocityLoops
-from hil.world.body_io import BodyIO, yaw_motors
+from hil.world.body_io import BodyIO, wheel_motors, yaw_motors
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_slip import SlipMeter
@@ -369,12 +370,11 @@ class Plant:
         else:  # (rates, torques) last given to the motors
             self._motor_set = yaw_motors(self.yaw_loop, self.yaw_cmd, h, self.phi, self.motors, *self._motor_set,
                                          float(self.p.yaw_torque_nm), full)
-        # a wheel inside its play (its servo on) is rolled by the chain: that closes the play, then the loop holds
-        # it; an engaged wheel, or one whose servo is off, moves its gap by the motor's rate alone
-        inside = ~(self.wheel_free | self.wheel_engaged)
-        out_rate = self.wheel_room.rolling_rates(inside) if np.count_nonzero(inside) else None
-        self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h, out_rate)
-        self.wheel_angle = self.wheel_angle + h * self.wheel_rate
+        step = (io.wheel_step if io is not None and io.drives(self.wheel_loop)
+                else partial(wheel_motors, room=self.wheel_room))  # the wheels' motors (compiled, or numpy + cffi)
+        self.wheel_rate, self.wheel_engaged, self.wheel_angle = step(self.wheel_loop, cmd=self.wheel_cmd, h=h,
+                                                                     free=self.wheel_free, engaged=self.wheel_engaged,
+                                                                     angle=self.wheel_angle)
 
     def _accumulate_slip(self, dt: float) -> None:
         """The slip over the `dt` since the last sample (none once the robot has fallen)."""

@@ -1,5 +1,5 @@
 """The plant's compiled passes over chipmunk (hil.world.body_kernel through hil.world.body_io: the links' poses, the
-wheel constraints' re-anchoring, the yaw servos' substep, the joints' angles and rates) against the cffi calls they
+wheel constraints' re-anchoring, the yaw servos' and the wheel motors' substeps, the joints' angles and rates) against the cffi calls they
 replace: two plants driven alike, one with and one without them, in the same state bit for bit after every step."""
 import numpy as np
 import pytest
@@ -23,7 +23,8 @@ def state(p: Plant) -> bytes:
     m = [(mo.rate, mo.max_force, mo.impulse) for mo in p.motors]
     g = [tuple(wh.joint.groove_a) + tuple(wh.joint.groove_b) + (wh.joint.max_force,)
          for wh in p.wheels if wh.active is None]
-    return np.array([x for row in v + m + g for x in row], dtype=float).tobytes()
+    w = [p.wheel_rate, p.wheel_angle, p.wheel_engaged.astype(float), p.wheel_loop.gap]
+    return np.array([x for row in v + m + g + w for x in row], dtype=float).tobytes()
 
 
 def test_the_compiled_passes_move_the_plant_as_the_cffi_calls_do():
@@ -34,7 +35,7 @@ def test_the_compiled_passes_move_the_plant_as_the_cffi_calls_do():
     twins[1].wheel_room.io = None  # the cffi calls
     io = twins[0].wheel_room.io
     assert io is not None
-    calls = {"poses": 0, "reanchor": 0, "yaw_servo": 0, "joint_differences": 0}
+    calls = {"poses": 0, "reanchor": 0, "yaw_servo": 0, "joint_differences": 0, "wheel_step": 0}
     for name in calls:  # count the compiled passes the plant takes
         def counted(*a, _f=getattr(io, name), _n=name, **kw):
             calls[_n] += 1
@@ -58,3 +59,4 @@ def test_the_compiled_passes_move_the_plant_as_the_cffi_calls_do():
                                                                                                 twins[1].w())]
         assert twins[0].joint_encoders() == twins[1].joint_encoders()
     assert min(calls.values()) >= 150, calls  # every pass compiled at (nearly) every step
+    assert not twins[0].wheel_engaged.all()  # some wheel inside its play: rolled by the chain (its rolling rate read)
