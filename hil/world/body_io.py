@@ -93,6 +93,15 @@ class BodyIO:
         self.K.joint_differences(self.fn, self.bodies, phi, phi_dot)
         return phi, phi_dot
 
+    def joint_encoders(self, enc) -> list[tuple[float, float]] | None:
+        """`enc.read` (hil.world.actuators.Encoders) of every yaw joint, read now, as (angle, rate) pairs; None where
+        an angle is not finite (the caller's Python path then reads, and refuses, it)."""
+        n = self.motors.shape[0]
+        angle, rate = np.empty(n), np.empty(n)
+        if not self.K.joint_encoders(self.fn, self.bodies, angle, rate, float(enc.latency), float(enc.q)):
+            return None
+        return list(zip(angle.tolist(), rate.tolist()))
+
     def reanchor(self, poses: np.ndarray, force: np.ndarray, ground_rate: np.ndarray, free: np.ndarray) -> None:
         """`WheelContacts.reanchor`: force (K,) mu N_c per contact, ground_rate (n_w,), free (n_w,) bool."""
         if force is not self._force_of:  # the plant's list of limits, as an array once per support solve

@@ -124,6 +124,24 @@ def joint_differences(fn, bodies, phi, phi_dot):
         w0 = w
 
 
+@numba.njit(nt.boolean(U1, U1, F1, F1, _F, _F), cache=CACHE, error_model="numpy")
+def joint_encoders(fn, bodies, angle, rate, latency, q):
+    """`Encoders.read` of every yaw joint (`joint_differences`) into angle, rate (n,): the angle latency x rate
+    earlier (latency != 0), quantised to q (q != 0: rint's half-even integer as Python's round gives it, times q)
+    -> whether every angle is finite (else the caller reads them through Python, whose round refuses a NaN or an
+    infinity)."""
+    joint_differences(fn, bodies, angle, rate)
+    finite = True
+    for i in range(angle.shape[0]):
+        a = angle[i] - latency * rate[i] if latency != 0.0 else angle[i]
+        if q != 0.0:
+            if not math.isfinite(a / q):
+                finite = False
+            a = (np.rint(a / q) + 0.0) * q  # + 0.0: Python's round gives the integer 0, never a -0.0
+        angle[i] = a
+    return finite
+
+
 @numba.njit(nt.void(U1, I1, F1, I1, U1, U1, U1, F2, F1, F1, B1, F1, F1, _F), cache=CACHE)
 def reanchor(fn, axis, ly, active, joint, free_joint, ground, poses, force, ground_rate, free, force_set, free_set,
              r_w):

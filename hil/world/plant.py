@@ -237,8 +237,9 @@ class Plant:
         """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
         if which is None:  # every joint: phi_i and its rate as differences of the bodies' attitudes, read at once
             io = self.wheel_room.io
-            d = [x.tolist() for x in io.joint_differences()] if io is not None else cm.joint_differences(self._bodies)
-            return dict(enumerate(self.yaw_enc.read_pairs(*d)))
+            pairs = io.joint_encoders(self.yaw_enc) if io is not None else None  # compiled
+            return dict(enumerate(pairs if pairs is not None else self.yaw_enc.read_pairs(*cm.joint_differences(
+                self._bodies))))
         ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
         read = self.yaw_enc.read
         return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in which}

@@ -57,6 +57,28 @@ def test_the_compiled_passes_move_the_plant_as_the_cffi_calls_do():
         assert state(twins[0]) == state(twins[1]), f"step {k}"
         assert [x.tobytes() for x in (twins[0].phi(), twins[0].w())] == [x.tobytes() for x in (twins[1].phi(),
                                                                                                 twins[1].w())]
-        assert twins[0].joint_encoders() == twins[1].joint_encoders()
+        assert repr(twins[0].joint_encoders()) == repr(twins[1].joint_encoders())  # bit for bit
     assert min(calls.values()) >= 150, calls  # every pass compiled at (nearly) every step
     assert not twins[0].wheel_engaged.all()  # some wheel inside its play: rolled by the chain (its rolling rate read)
+
+
+def test_the_compiled_encoders_round_half_to_even_as_pythons_round_does():
+    if kernels.bodies() is None:
+        pytest.skip("the compiled passes are not loaded here (numpy path, or another ABI)")
+    import math
+    import types
+
+    from hil.world.actuators import Encoders
+
+    p = Plant(load_build("paper-n8"), PlantParams())
+    io = p.wheel_room.io
+    halves = [0.0, 1.25, 2.0, 3.25, -0.25, -1.5, 0.75, 0.65, 1.65]  # joints 1.25, 0.75, ...: k + 1/2 q; -0.1: 0, not -0
+    for b, a in zip(p._bodies, halves):
+        b.angle, b.angular_velocity = a, 0.25 * a
+    for lat in (0.0, 0.5):
+        enc = types.SimpleNamespace(latency=lat, q=0.5)
+        ref = [Encoders.read(enc, b - a, w - v) for (a, v), (b, w) in zip(
+            [(x, 0.25 * x) for x in halves], [(x, 0.25 * x) for x in halves[1:]])]
+        assert repr(io.joint_encoders(enc)) == repr(ref)
+    p._bodies[3].angular_velocity = math.nan  # not finite: the compiled pass declines, Python's round refuses it
+    assert io.joint_encoders(types.SimpleNamespace(latency=0.5, q=0.5)) is None
