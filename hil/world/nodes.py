@@ -309,27 +309,38 @@ class VirtualNodes:
     def apply(self, channel=None) -> None:
         """Set the plant's motors from the nodes' actuators (a silent node is dead: its motors stop); `channel`: only
         the nodes on that bus (its SYNC changed theirs alone). The values `Plant.set_yaw_rate`, `set_wheel_free` and
-        `set_wheel_rate` write, written into the plant's command arrays here; a lift request through `set_lift` where
-        it changed (its pitch servos wake)."""
+        `set_wheel_rate` write, written into the plant's command arrays here where they differ from what the array
+        holds (a zero always: the sign of a zero is the node's); a lift request through `set_lift` where it changed
+        (its pitch servos wake)."""
+        members = self._members.get(channel if self._chan_of is not None else None, ())
+        if not members:
+            return
         p = self.plant
         silent = self.silent
         pre = fp.NodeState.PRE_OPERATIONAL
         lim = p.build.wheel_rate_max
         yaw_cmd, wheel_cmd, wheel_free, lift_req = p.yaw_cmd, p.wheel_cmd, p.wheel_free, p.lift_req
-        for i, node, yd, wheels, d in self._members.get(channel if self._chan_of is not None else None, ()):
+        yaw_now, wheel_now, free_now, lift_now = yaw_cmd.tolist(), wheel_cmd.tolist(), wheel_free.tolist(), \
+            lift_req.tolist()
+        for i, node, yd, wheels, d in members:
             dead = i in silent
             a = None if dead else node.setpoint  # the node's actuators: None stopped (zero rates, grounded)
             if a is None:
                 yaw, lift, wr = 0.0, False, _STOPPED.wheel_rate
             else:
                 yaw, lift, wr = a.yaw_rate, bool(a.lift), a.wheel_rate
-            yaw_cmd[i] = float(yd * yaw)
-            if lift is not lift_req.item(i):
+            y = float(yd * yaw)
+            if y != yaw_now[i] or y == 0.0:  # equal and not zero: the same bits
+                yaw_cmd[i] = y
+            if lift is not lift_now[i]:
                 p.set_lift(i, lift)
             free = not dead and node.state is pre  # disabled by command
             for slot, k in wheels:
-                wheel_free[k] = free
-                wheel_cmd[k] = min(max(float(d * wr[slot]), -lim), lim)
+                if free is not free_now[k]:
+                    wheel_free[k] = free
+                w = min(max(float(d * wr[slot]), -lim), lim)
+                if w != wheel_now[k] or w == 0.0:
+                    wheel_cmd[k] = w
 
     def _groups(self) -> dict:
         """channel (None: every node) -> `apply`'s members [(segment, node, yaw direction, its wheels (slot, k),
