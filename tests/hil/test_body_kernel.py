@@ -1,6 +1,7 @@
 """The plant's compiled passes over chipmunk (hil.world.body_kernel through hil.world.body_io: the links' poses, the
-wheel constraints' re-anchoring, the yaw servos' and the wheel motors' substeps, the joints' angles and rates) against the cffi calls they
-replace: two plants driven alike, one with and one without them, in the same state bit for bit after every step."""
+wheel constraints' re-anchoring, the yaw servos' and the wheel motors' substeps, the joints' angles and rates)
+against the cffi calls they replace: two plants driven alike, one with and one without them, in the same state bit
+for bit after every step."""
 import numpy as np
 import pytest
 
