@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from amrd.build.config import Build
 
 from hil.world import chipmunk as cm
 from hil.world.actuators import Encoders, PitchServos, VelocityLoops
+from hil.world.body_io import BodyIO, wheel_motors, yaw_motors
 from hil.world.plant_obstacles import OBST_CAT, ROBOT_CAT, Obstacles, ObstacleSpec, pymunk
 from hil.world.plant_params import PlantParams
 from hil.world.plant_slip import SlipMeter
@@ -93,6 +95,7 @@ class Plant:
         phi0 = np.zeros(n) if phi0 is None else np.asarray(phi0, dtype=float)
         self._build_chain(self.w0, phi0)
         self.wheel_room = WheelContacts(b, sp, self.links)
+        self.wheel_room.io = BodyIO.make(self._bodies, self.motors, self.wheel_room.wheels, b.r_w)  # None: cffi
         self.wheels, self.active_wheels = self.wheel_room.wheels, self.wheel_room.active
         self.obst = Obstacles(sp, obstacles, p.physical_obstacles, self._on_contact)
         self.contacts = 0  # physical contact begin events
@@ -215,11 +218,12 @@ class Plant:
         self.obst.track_origin = t
 
     def phi(self) -> np.ndarray:
-        a = np.array(cm.angles(self._bodies))
-        return a[1:] - a[:-1]  # np.diff
+        io = self.wheel_room.io  # compiled: the same differences
+        return io.joint_differences()[0] if io is not None else np.diff(np.array(cm.angles(self._bodies)))
 
     def phi_dot(self) -> np.ndarray:
-        return np.diff(np.array(cm.angular_velocities(self._bodies)))
+        io = self.wheel_room.io
+        return io.joint_differences()[1] if io is not None else np.diff(np.array(cm.angular_velocities(self._bodies)))
 
     def w(self) -> np.ndarray:
         return np.array(cm.pose(self.head))
@@ -231,14 +235,18 @@ class Plant:
 
     def joint_encoders(self, which=None) -> dict[int, tuple[float, float]]:
         """{i: `encoders(i)`} of the yaw joints i in `which` (None: every one), read at once."""
+        if which is None:  # every joint: phi_i and its rate as differences of the bodies' attitudes, read at once
+            io = self.wheel_room.io
+            pairs = io.joint_encoders(self.yaw_enc) if io is not None else None  # compiled
+            return dict(enumerate(pairs if pairs is not None else self.yaw_enc.read_pairs(*cm.joint_differences(
+                self._bodies))))
         ang, vel = cm.angles(self._bodies), cm.angular_velocities(self._bodies)
         read = self.yaw_enc.read
-        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in (range(self.n) if which is None else which)}
+        return {i: read(ang[i + 1] - ang[i], vel[i + 1] - vel[i]) for i in which}
 
     def wheel_encoders(self) -> list[tuple[float, float]]:
         """`wheel_encoder(k)` of every wheel motor k, read at once."""
-        read = self.wheel_enc.read
-        return [read(a, r) for a, r in zip(self.wheel_angle.tolist(), self.wheel_rate.tolist())]
+        return self.wheel_enc.read_pairs(self.wheel_angle.tolist(), self.wheel_rate.tolist())
 
     def pitch_states(self) -> list[str]:
         """`pitch_state(i)` of every axis."""
@@ -357,22 +365,17 @@ class Plant:
     def _actuate(self, h: float) -> None:
         """The velocity loops over one substep; the yaw servos' outputs on the pymunk motors."""
         full = 0.0 if self.tipped else float(self.p.yaw_torque_nm)
-        last_rate, last_torque = self._motor_set
-        if self.p.yaw.backlash_rad > 0.0:  # inside its play the joint is free
-            held = last_torque if last_torque is not None else [float(self.p.yaw_torque_nm)] * self.n
-            rate, torque = self.yaw_loop.servo(self.yaw_cmd, h, self.phi(), cm.impulses(self.motors), held, full)
-        else:
-            rate, _ = self.yaw_loop.step(self.yaw_cmd, h)
-            torque = [full] * self.n
-        rate = rate.tolist()
-        cm.set_motors(self.motors, rate, torque, last_rate, last_torque)
-        self._motor_set = (rate, torque)
-        # a wheel inside its play (its servo on) is rolled by the chain: that closes the play, then the loop holds
-        # it; an engaged wheel, or one whose servo is off, moves its gap by the motor's rate alone
-        inside = ~(self.wheel_free | self.wheel_engaged)
-        out_rate = self.wheel_room.rolling_rates(inside) if np.count_nonzero(inside) else None
-        self.wheel_rate, self.wheel_engaged = self.wheel_loop.step(self.wheel_cmd, h, out_rate)
-        self.wheel_angle = self.wheel_angle + h * self.wheel_rate
+        io = self.wheel_room.io
+        if io is not None and io.serves(self.yaw_loop, self._motor_set[1]):  # compiled: the motors set in the call
+            self._motor_set = io.yaw_servo(self.yaw_loop, self.yaw_cmd, h, *self._motor_set, full)
+        else:  # (rates, torques) last given to the motors
+            self._motor_set = yaw_motors(self.yaw_loop, self.yaw_cmd, h, self.phi, self.motors, *self._motor_set,
+                                         float(self.p.yaw_torque_nm), full)
+        step = (io.wheel_step if io is not None and io.drives(self.wheel_loop)
+                else partial(wheel_motors, room=self.wheel_room))  # the wheels' motors (compiled, or numpy + cffi)
+        self.wheel_rate, self.wheel_engaged, self.wheel_angle = step(self.wheel_loop, cmd=self.wheel_cmd, h=h,
+                                                                     free=self.wheel_free, engaged=self.wheel_engaged,
+                                                                     angle=self.wheel_angle)
 
     def _accumulate_slip(self, dt: float) -> None:
         """The slip over the `dt` since the last sample (none once the robot has fallen)."""
