@@ -33,7 +33,7 @@ with the calling thread at SCHED_FIFO that priority (amrd.runtime.realtime.threa
 zenoh's runtime threads inherit it (the receive threads that carry a pose, and the threads they start);
 zenoh runtime threads that already existed are set by thread id (`ZENOH_RUNTIME_THREADS`). The pose and
 obstacle subscribers are declared the same way: zenoh-python runs a Python callback on a thread of its
-own ("pyo3-closure") started by the declaring thread, so `_on_pose` runs at that priority too. The
+own ("pyo3-closure"; renamed amrd-zenoh-pose / -obstacles) started by the declaring thread, so `_on_pose` runs at that priority too. The
 queryable and the link's publisher and reply threads keep the caller's own policy (`helper_threads`: the
 daemon sets those two with realtime.helper_fifo_priority). `realtime_report` says what was applied and lists
 the threads started.
@@ -118,7 +118,9 @@ class ZenohLink:
             for kind, cb in (("pose", self._on_pose), ("obstacles", self._on_obstacles)):
                 before = set(threading.enumerate())
                 self._entities.append(s.declare_subscriber(self.keys[kind], cb))
-                self._callbacks += [(f"amrd-zenoh-{kind}", t) for t in set(threading.enumerate()) - before]
+                for t in set(threading.enumerate()) - before:  # named for the thread tables (e.g. amrd-zenoh-pose)
+                    t.name = f"amrd-zenoh-{kind}"
+                    self._callbacks.append((t.name, t))
         rt["threads"] = rt["threads"] + rt_in["threads"]
         self._entities.append(s.declare_queryable(self.keys["cmd"] + "/**", self._on_query))
         self._token = s.liveliness().declare_token(self.keys["alive"])
