@@ -26,6 +26,7 @@ daemon's; a report names it instead of passing it.
 """
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -82,6 +83,20 @@ def canary_period(build) -> float:
     return max(1.0 / float(build.rate_hz), CANARY_RESOLUTION * witness_threshold(build))
 
 
+def canary_cpus(build):
+    """The canary's CPUs: the loop's (realtime.cpu_affinity) where the build puts the daemon's own lock-taking
+    threads there (realtime.helper_cpus: loop), else None (as started). The canary takes the interpreter lock
+    the loop shares at every wake-up; on another CPU, preempted there while it holds it (the HIL's nodes run
+    there), it held the loop up mid-tick; on the loop's CPU it runs only while the loop sleeps.
+    AMRD_HIL_CANARY_ANY=1 leaves it where it was started (the A/B of docs/performance.md)."""
+    rt = build.section("realtime")
+    if os.environ.get("AMRD_HIL_CANARY_ANY") == "1":
+        return None
+    if rt.get("helper_cpus") != "loop":
+        return None
+    return list(rt.get("cpu_affinity") or []) or None
+
+
 def lookback_s(build) -> float:
     """How long before a trip a stall can have caused it: the longest silence a daemon guard waits for."""
     saf = build.section("safety")
@@ -98,8 +113,9 @@ class Canary:
     array of `capacity` (t0, t1) rows allocated (and written) at the start: a loaded host's thousands of
     stalls over a soak do not grow this process, whose memory the soak judges as the daemon's."""
 
-    def __init__(self, period_s: float, threshold_s: float, capacity: int = MAX_STALLS):
+    def __init__(self, period_s: float, threshold_s: float, capacity: int = MAX_STALLS, cpus=None):
         self.period, self.threshold = float(period_s), float(threshold_s)
+        self.cpus = sorted(cpus) if cpus else None  # where the thread runs (None: as started)
         self._stalls = np.zeros((max(1, int(capacity)), 2))
         self._stalls.fill(0.0)  # resident now, not page by page as stalls come
         self._n = 0
@@ -122,6 +138,11 @@ class Canary:
             self._thread.join(timeout=timeout)
 
     def _main(self) -> None:
+        if self.cpus:
+            try:
+                os.sched_setaffinity(0, self.cpus)  # this thread only
+            except (AttributeError, OSError):
+                self.cpus = None
         clock, p = time.monotonic, self.period
         nxt = clock() + p
         while not self._stop.is_set():
@@ -218,7 +239,7 @@ def host_only(trips: list[dict]) -> bool:
     return all(tr["cause"] == HOST_STALL for tr in trips)
 
 
-__all__ = ["HOST_STALL", "PROCESS_STALL", "RIG_BEHIND", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "canary_period", "lookback_s",
+__all__ = ["HOST_STALL", "PROCESS_STALL", "RIG_BEHIND", "Stall", "Canary", "TripLog", "stalls_from_wakes", "witness_threshold", "canary_period", "canary_cpus", "lookback_s",
            "attribute", "by_cause", "host_only"]
 
 

@@ -16,7 +16,7 @@ import time
 from amrd import payloads
 from amrd.bench.cyclictest import Cyclictest
 
-from hil.results.attribution import Canary, canary_period, witness_threshold
+from hil.results.attribution import Canary, canary_cpus, canary_period, witness_threshold
 from hil.run.drive import Drive
 from hil.run.recording import StateTap
 
@@ -53,7 +53,7 @@ class Realtime(Drive):
             t.start()
         dthread.start()
         try:
-            self.canary = Canary(canary_period(rig.build), witness_threshold(rig.build))
+            self.canary = Canary(canary_period(rig.build), witness_threshold(rig.build), cpus=canary_cpus(rig.build))
             self.canary.start()
             self._start()
             ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None

@@ -25,7 +25,7 @@ import numpy as np
 
 from amrd.bench.cyclictest import Cyclictest
 
-from hil.results.attribution import Canary, canary_period, witness_threshold
+from hil.results.attribution import Canary, canary_cpus, canary_period, witness_threshold
 from hil.procs.child import Child, ChildError, memory_kb
 from hil.results.cpu_usage import Sampler
 from hil.run.drive import Drive
@@ -173,7 +173,7 @@ class CrossProcess(Drive):
         dthread.start()
         try:
             thr = witness_threshold(rig.build)  # the trips' stall witnesses, as in the in-process mode
-            self.canary = Canary(canary_period(rig.build), thr)  # (hil.results.attribution)
+            self.canary = Canary(canary_period(rig.build), thr, cpus=canary_cpus(rig.build))  # (hil.results.attribution)
             self.canary.start()
             self._start()
             ct = Cyclictest(self.duration, int(round(self.dt * 1e6)), verbose=True) if self.opts.cyclictest else None

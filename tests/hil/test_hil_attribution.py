@@ -6,7 +6,8 @@ import time
 
 import pytest
 
-from hil.results.attribution import (HOST_STALL, RIG_BEHIND, Canary, Stall, TripLog, attribute, by_cause, canary_period,
+from hil.results.attribution import (HOST_STALL, RIG_BEHIND, Canary, Stall, TripLog, attribute, by_cause, canary_cpus,
+                                     canary_period,
                                      host_only, lookback_s, stalls_from_wakes, witness_threshold)
 
 
@@ -106,6 +107,31 @@ def test_canary_wakes_at_its_own_period():
     finally:
         c.stop()
     assert 3 <= c.wakes <= 0.3 / 0.02 + 2, c.wakes
+
+
+def test_canary_runs_where_the_daemon_puts_its_own_lock_taking_threads():
+    """helper_cpus: loop puts the canary on the loop's CPUs (it takes the interpreter lock at every wake-up, like
+    the daemon's helpers); otherwise it stays where it was started."""
+    import os
+
+    from amrd.build.config import load_build
+
+    cpus = sorted(os.sched_getaffinity(0))
+    b = load_build("paper-n8")
+    assert canary_cpus(b.with_changes(realtime={"cpu_affinity": [cpus[0]], "helper_cpus": "any"})) is None
+    assert canary_cpus(b.with_changes(realtime={"helper_cpus": "loop"})) is None  # no loop CPU named
+    placed = canary_cpus(b.with_changes(realtime={"cpu_affinity": [cpus[0]], "helper_cpus": "loop"}))
+    assert placed == [cpus[0]]
+    c = Canary(0.01, 0.05, cpus=placed)
+    c.start()
+    try:
+        deadline = time.monotonic() + 2.0
+        while c.wakes < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert os.sched_getaffinity(c._thread.native_id) == {cpus[0]}
+        assert os.sched_getaffinity(0) == set(cpus)  # the calling thread untouched
+    finally:
+        c.stop()
 
 
 class FakeDaemon:
