@@ -17,6 +17,8 @@
 
 VENV        ?= .venv
 PYTHON      ?= $(VENV)/bin/python
+# the interpreter the venv is made from: the distribution's python3 where it has one (scripts/base-python)
+BASE_PYTHON ?= $(shell scripts/base-python)
 PYTEST_ARGS ?=
 # the unit tests: one module at a time, in process
 CHECK_PATHS ?= tests/unit
@@ -24,7 +26,7 @@ CHECK_PATHS ?= tests/unit
 .PHONY: demo venv check test test-host test-host-workers test-host-realtime test-host-shared test-vcan vcan-setup
 
 venv:
-	test -x $(PYTHON) || python3 -m venv $(VENV)
+	test -x $(PYTHON) || $(BASE_PYTHON) -m venv $(VENV)
 	$(PYTHON) -m pip install -q -e '.[test]'
 
 DEMO_DIR ?= out/demo

@@ -34,7 +34,7 @@ import tempfile
 from amrd.bench.loop import LOOP_PRIORITY
 from amrd.bench.common import scaled_build
 from amrd.build.config import load_build
-from amrd.runtime import tail
+from amrd.runtime import interpreter, tail
 
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
@@ -137,7 +137,9 @@ def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = T
     if importlib.util.find_spec("hil") is None:  # the nodes' side is the HIL's; run as a program, not imported
         return {"skipped": "the HIL package is not installed"}
     out = {"seconds": seconds, "rows": {}, "loop_cpu": sorted(os.sched_getaffinity(0))[0],
-           "nodes_cpus": nodes_cpus(nodes_apart)}
+           "nodes_cpus": nodes_cpus(nodes_apart),
+           # the rows run on this interpreter (sys.executable): its build moves every phase of the tick
+           "interpreter": {**interpreter.report(), "speed_us": round(interpreter.speed_us(), 0)}}
     for name, n, hz, fd, buses in rows or ROWS:
         out["rows"][name] = run_row(name, n, hz, fd, buses, seconds, nodes_apart)
     return out
@@ -162,6 +164,10 @@ def print_robot(rb: dict) -> None:
              else "nodes and mocap anywhere")
     print(f"  robot tick (the WHOLE tick in real time vs the HIL's nodes in their own process ({where}), "
           f"{rb['seconds']:g} s of motion per row; the compute-only tick is tick_us / daemon_tick_us above)")
+    ip = rb.get("interpreter")
+    if ip:
+        print(f"    on {ip['executable']} {ip['version']} ({ip['build']}; a fixed Python workload "
+              f"{ip['speed_us']:.0f} us, interpreter.speed_us){': ' + ip['note'] if ip['note'] else ''}")
     for name, r in rb["rows"].items():
         if "error" in r:
             print(f"    {name:20s} error: {r['error']}")

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from amrd.atomicfile import write_atomic
-from amrd.cli.install_plan import (DAEMON_USER, NAME_RE, bind_unit, build_name, bus_channels, credentials, interpreter_of,
-                           is_path, network_file, sandbox_problem)
+from amrd.cli.install_plan import (DAEMON_USER, NAME_RE, bind_unit, build_name, bus_channels, credentials,
+                                   interpreter_note, interpreter_of, is_path, network_file, sandbox_problem)
 from amrd.build.config import load_build
 from amrd.build.config import parse_build
 
@@ -250,6 +250,9 @@ def install_command(args) -> int:
         items = plan(src, exe, args.build)
         print(f"amrd install-service: {'plan (nothing written)' if args.dry_run else 'installing'} under {prefix}"
               f", ExecStart={exe}")
+        note = interpreter_note(paths.get("its interpreter"))
+        if note:
+            print(f"note   {note}")
         if prefix == Path("/"):
             ensure_user(args.dry_run)
         else:

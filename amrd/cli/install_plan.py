@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import os
 import re
 import secrets
 from pathlib import Path, PurePosixPath
@@ -116,6 +117,22 @@ def interpreter_of(exe: str) -> str | None:
         return None
     parts = first[2:].decode("utf-8", "replace").split()
     return parts[0] if parts else None
+
+
+def interpreter_note(interp: str | None, own: dict | None = None) -> str:
+    """What the install should tell of the unit's interpreter: the note of amrd.runtime.interpreter (a shared
+    libpython runs the tick slower) when that interpreter is this process's (`own`: its report; None: read
+    it), else "" (another interpreter is not inspected)."""
+    if not interp:
+        return ""
+    from amrd.runtime import interpreter
+
+    own = own if own is not None else interpreter.report()
+    try:
+        same = os.path.realpath(interp) == os.path.realpath(own["executable"])
+    except (OSError, ValueError):
+        return ""
+    return own["note"] if same else ""
 
 
 def credentials(template: str, password: str | None = None) -> tuple[str, str]:

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from amrd import payloads as pl
+from amrd.runtime import interpreter
 from amrd.runtime.machine import RUNNING
 
 
@@ -48,7 +49,7 @@ def status_doc(d, now: float) -> dict:
                    "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"],
                    "feedback_age_us": st["feedback_age_us"]},
         "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
-        "rate_hz": d.build.rate_hz, "nodes": d.node_table(now),
+        "rate_hz": d.build.rate_hz, "nodes": d.node_table(now), "interpreter": interpreter.report(),
     }
 
 

@@ -6,7 +6,7 @@
 # host   Debian packages the host suite uses (--no-install-recommends), installed only if missing:
 #          rt-tests systemd   cyclictest, systemd-analyze
 #          make               the README's entry point (make test)
-#        plus python3-venv if `python3 -m venv` is unavailable.
+#        plus python3-venv if the distribution's python3 (scripts/base-python) has no venv / ensurepip.
 # guest  what the vcan suite's virtme-ng guest needs:
 #          qemu-system-x86    the VM (KVM if run-in-guest.sh's boot probe answers, else software emulation)
 #          linux-image-amd64  Debian's stock kernel + modules: has SocketCAN and vcan
@@ -50,7 +50,9 @@ installed() { [[ $(dpkg-query -W -f='${db:Status-Status}' "$1" 2>/dev/null) == i
 if [[ ${AMRD_SKIP_APT:-0} != 1 ]]; then
     missing=()
     for p in "${packages[@]}"; do installed "$p" || missing+=("$p"); done
-    if ! python3 -c 'import venv, ensurepip' >/dev/null 2>&1; then
+    # the distribution's python3 (the one scripts/base-python prefers) needs python3-venv for its ensurepip
+    base=python3; [[ -x /usr/bin/python3 ]] && base=/usr/bin/python3
+    if ! "$base" -c 'import venv, ensurepip' >/dev/null 2>&1; then
         installed python3-venv || missing+=(python3-venv)
     fi
     if ((${#missing[@]})); then
