@@ -68,6 +68,7 @@ def row_build(n: int, hz: float, fd: bool, buses, realtime: dict | None = None) 
     cpus = sorted(os.sched_getaffinity(0))
     d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [cpus[0]],
                      "helper_cpus": "loop", "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True,
+                     "lock_memory": True,  # as the service's build (systemd/amrd.yaml) runs it
                      **(realtime or {})}
     return d
 

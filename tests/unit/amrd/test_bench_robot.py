@@ -1,7 +1,14 @@
 """amrd bench's robot rows: every configuration is a valid build with the placement the bench asks for, and a
 HIL run's metrics become the row's figures (missed periods, the tick's share of the period, the verdicts)."""
+from pathlib import Path
+
+import yaml
+
 from amrd.bench.robot import ROWS, row_build, summarize
 from amrd.build.config import parse_build
+
+SERVICE_REALTIME = parse_build(yaml.safe_load((Path(__file__).resolve().parents[3] / "systemd" / "amrd.yaml").read_text()),
+                               "service").section("realtime")
 
 
 def test_every_row_is_a_valid_build_with_its_rate_protocol_and_buses():
@@ -14,6 +21,8 @@ def test_every_row_is_a_valid_build_with_its_rate_protocol_and_buses():
             assert ids == list(range(1, n + 1))
         rt = b.section("realtime")
         assert rt["sched_fifo_priority"] > 0 and rt["selection_nice"] == 10
+        # the service's own build locks its memory: the rows measure the tick the robot gets
+        assert rt["lock_memory"] is True and rt["lock_memory"] == SERVICE_REALTIME["lock_memory"]
 
 
 def test_summary_counts_overruns_and_skipped_against_every_period():
