@@ -72,6 +72,10 @@ def status_summary(r: dict) -> list[str]:
         missed = [f"{x.get('knob')}: {x.get('detail')}" for x in rt
                   if isinstance(x, dict) and x.get("requested") and not x.get("applied")]
         rows.append(("realtime", "; ".join(missed) + " (not applied)" if missed else "as requested"))
+    ip = r.pop("interpreter", None)
+    if isinstance(ip, dict):  # "python  3.11.2 static (/usr/bin/python3.11)", and the note of a shared build
+        rows.append(("python", f"{ip.get('version')} {ip.get('build')} ({ip.get('executable')})"
+                               + (f": {ip['note']}" if ip.get("note") else "")))
     rows += [(k, status_value(v)) for k, v in r.items()]
     w = max(len(k) for k, _ in rows)
     return [f"  {k:<{w}}  {v}" for k, v in rows]

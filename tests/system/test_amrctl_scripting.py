@@ -56,7 +56,9 @@ def test_closed_pipe_other_commands(fake, tmp_path):
                  ["amr-hil", "--help"], ["amr-hil", "list"], ["amrctl", "--help"], ["amrctl", "completion", "bash"]):
         r = _closed_stdout([str(BIN / argv[0]), *argv[1:]])
         assert r.stderr == "", (argv, r.stderr)
-        assert r.returncode == (0 if argv[-1] == "--help" else 141), argv  # argparse's help exits 0 on its own
+        # argparse's help: CPython 3.11.7's argparse ignores the failed write and exits 0; 3.11.2's (Debian 12's)
+        # raises it, and quiet_pipe makes it 141. Either way, not a word on stderr.
+        assert r.returncode in ((0, 141) if argv[-1] == "--help" else (141,)), argv
     th = fake.publish(duration=8.0)  # the child's start-up (imports, session) takes seconds under load
     r = _closed_stdout([str(BIN / "amrctl"), *fake.args, "monitor", "--json", "--duration", "6"])
     fake.stopping.set()

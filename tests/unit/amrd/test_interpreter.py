@@ -75,3 +75,14 @@ def test_status_carries_the_interpreter():
         h.close()
     assert st["interpreter"] == interpreter.report()
     assert st["interpreter"]["build"] in ("static", "shared", "unknown")
+
+
+def test_amrctl_status_names_the_interpreter_in_one_row():
+    from amrd.ctl.status import status_summary
+
+    static = status_summary({"state": "IDLE", "faults": [], "interpreter": interpreter.report(STATIC_MAPS)})
+    assert static[-1].split() == ["python", interpreter.report(STATIC_MAPS)["version"], "static",
+                                  f"({os.path.realpath(sys.executable)})"]
+    assert static[1] == "  faults  none"  # the row's label widens nothing
+    shared = status_summary({"state": "IDLE", "interpreter": interpreter.report(SHARED_MAPS)})
+    assert "shared" in shared[-1] and "libpython3.11.so.1.0" in shared[-1] and "docs/service.md" in shared[-1]
