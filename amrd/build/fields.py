@@ -305,7 +305,13 @@ SCHEMA = M(
                                      "(as started), loop (cpu_affinity's; recommended with cpu_affinity: "
                                      "they run while the control thread sleeps or waits for the lock, never beside "
                                      "other load) or others (the CPUs other than cpu_affinity's)"),
-                "lock_memory": F("bool", False, doc="mlockall(MCL_CURRENT | MCL_FUTURE) at start-up"),
+                "lock_memory": F("bool", False, doc="mlockall(MCL_CURRENT | MCL_FUTURE) at start-up: the daemon's "
+                                                    "pages are never paged out (lock_memory_pages says which)"),
+                "lock_memory_pages": F("str", "touched", choices=("touched", "all"),
+                                       doc="with lock_memory: touched (MCL_ONFAULT: each page locked once the process "
+                                           "uses it; what it never touches, e.g. most of numba's LLVM library, is not "
+                                           "made resident) or all (every mapping faulted in and locked at start-up: "
+                                           "the RSS ~2.5x, 450 against 180 MB in the HIL's process)"),
                 "cpu_affinity": L(F("int", min=0, max=1023), None, nullable=True,
                                   doc="CPUs of the control thread (os.sched_setaffinity; null = any)"),
                 "freeze_gc": F("bool", True, doc="gc.collect() then gc.freeze() after start-up"),

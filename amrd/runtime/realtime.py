@@ -2,7 +2,7 @@
 not — never fatal:
 
   sched_fifo_priority  SCHED_FIFO at that priority for the calling (control) thread; 0 = not requested
-  lock_memory          mlockall(MCL_CURRENT | MCL_FUTURE)
+  lock_memory          mlockall(MCL_CURRENT | MCL_FUTURE), with MCL_ONFAULT unless lock_memory_pages: all
   cpu_affinity         os.sched_setaffinity of the calling thread to those CPUs
   freeze_gc            gc.collect() then gc.freeze() after start-up (start-up objects never scanned again)
   switch_interval_s    sys.setswitchinterval: a thread that wants the interpreter lock asks its holder to
@@ -40,6 +40,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import errno
 import gc
 import os
 import re
@@ -48,6 +49,7 @@ import threading
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+MCL_ONFAULT = 4  # Linux 4.4: lock pages as they are faulted in, not all at once
 
 
 def _report(knob: str, requested, wanted: bool = True) -> dict:
@@ -74,17 +76,29 @@ def _sched_fifo(prio: int) -> dict:
     return r
 
 
-def _mlockall(enabled: bool) -> dict:
+def mlockall_flags(pages: str) -> int:
+    """The mlockall flags of lock_memory_pages: "touched" adds MCL_ONFAULT (each page locked when first used),
+    "all" faults in and locks every mapping now and at its creation."""
+    if pages not in ("touched", "all"):
+        raise ValueError(f"lock_memory_pages: {pages!r}, expected 'touched' or 'all'")
+    return MCL_CURRENT | MCL_FUTURE | (MCL_ONFAULT if pages == "touched" else 0)
+
+
+def _mlockall(enabled: bool, pages: str = "touched") -> dict:
     r = _report("lock_memory", enabled, wanted=bool(enabled))
     if r["detail"]:
         return r
+    flags = mlockall_flags(pages)
+    names = "MCL_CURRENT|MCL_FUTURE" + ("|MCL_ONFAULT" if flags & MCL_ONFAULT else "")
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        if libc.mlockall(flags) != 0:
             err = ctypes.get_errno()
-            r["detail"] = f"mlockall failed: {os.strerror(err)} (needs CAP_IPC_LOCK or LimitMEMLOCK=infinity)"
+            r["detail"] = f"mlockall({names}) failed: {os.strerror(err)}" + (
+                " (MCL_ONFAULT needs Linux 4.4: lock_memory_pages: all)" if err == errno.EINVAL and flags & MCL_ONFAULT
+                else " (needs CAP_IPC_LOCK or LimitMEMLOCK=infinity)")
         else:
-            r.update(applied=True, detail="mlockall(MCL_CURRENT|MCL_FUTURE)")
+            r.update(applied=True, detail=f"mlockall({names})")
     except (OSError, AttributeError) as e:
         r["detail"] = f"mlockall unavailable: {e}"
     return r
@@ -136,7 +150,7 @@ def switch_interval(seconds) -> dict:
 def apply(section: dict, gc_too: bool = True) -> list[dict]:
     """Apply the knobs to the calling thread/process; returns the reports (never raises)."""
     out = [_sched_fifo(int(section.get("sched_fifo_priority") or 0)),
-           _mlockall(bool(section.get("lock_memory"))),
+           _mlockall(bool(section.get("lock_memory")), section.get("lock_memory_pages") or "touched"),
            _affinity(section.get("cpu_affinity")),
            switch_interval(section.get("switch_interval_s"))]
     if gc_too:
