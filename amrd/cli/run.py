@@ -50,7 +50,7 @@ def run_command(args) -> int:
     from amrd.build.config import ConfigError, load_build
     from amrd.io.sdnotify import SdNotifier
     from amrd.version import package_version
-    from amrd.runtime import journal
+    from amrd.runtime import interpreter, journal
     from amrd.io.zenoh.config import ZenohConfigError, ZenohOpenError
     from amrd.runtime.daemon import Daemon
     from amrd.io.links import make_daemon
@@ -112,10 +112,10 @@ def run_command(args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         until = d.clock.now() + args.max_seconds if args.max_seconds else None
-        log.log(journal.NOTICE, "amrd %s: %s at %g Hz, robot %s, CAN %s:%s, selection %s", package_version(),
+        log.log(journal.NOTICE, "amrd %s: %s at %g Hz, robot %s, CAN %s:%s, selection %s, %s", package_version(),
                 build.name, build.rate_hz, build.section('zenoh')['robot'], build.section('can')['interface'],
                 ",".join(b["channel"] for b in build.can.buses) if build.can.buses else build.can.channel,
-                d.selector_worker)
+                d.selector_worker, interpreter.summary())
         d.run(until=until)
     finally:
         d.close()

@@ -1,6 +1,7 @@
 """The Python interpreter the daemon runs on, and what its build costs the tick.
 
     interpreter.report()          -> {"executable", "version", "libpython", "build", "note"}
+    interpreter.summary()         -> "python 3.11.2 static (/usr/bin/python3.11)" (+ the note of a shared build)
     interpreter.libpython(maps)   -> the path of a libpython*.so mapped in /proc/<pid>/maps text, or None
     interpreter.speed_us()        -> a fixed pure-Python workload's best-of time [us] (benchmarks only)
 
@@ -57,6 +58,12 @@ def report(maps: str | None = None) -> dict:
     return {"executable": os.path.realpath(sys.executable), "version": platform.python_version(),
             "implementation": platform.python_implementation(), "libpython": lib, "build": build,
             "note": _SHARED_NOTE.format(lib=lib) if lib else ""}
+
+
+def summary(r: dict | None = None) -> str:
+    """One phrase for a log line: "python 3.11.2 static (/usr/bin/python3.11)", and the note of a shared build."""
+    r = r if r is not None else report()
+    return f"python {r['version']} {r['build']} ({r['executable']})" + (f": {r['note']}" if r["note"] else "")
 
 
 class _P:

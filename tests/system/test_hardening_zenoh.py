@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -409,6 +410,8 @@ def test_second_daemon_same_robot_refused_exit_2(tmp_path):
         while "Hz, robot amr1" not in (tmp_path / "a.err").read_text():
             assert a.poll() is None and time.monotonic() < end, (tmp_path / "a.err").read_text()
             time.sleep(0.1)
+        start = next(ln for ln in (tmp_path / "a.err").read_text().splitlines() if "Hz, robot amr1" in ln)
+        assert re.search(r", python 3\.\d+\.\d+ (static|shared) \(/", start), start  # the interpreter it runs on
         p = amrd_run(cfg, "-l", f"tcp/127.0.0.1:{port_b}", "-e", f"tcp/127.0.0.1:{port_a}", "--max-seconds", "5")
         one_line_error(p, 2, "another amrd", "amr1", "zenoh.robot")
         assert a.poll() is None  # the first daemon is untouched

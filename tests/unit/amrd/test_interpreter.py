@@ -86,3 +86,10 @@ def test_amrctl_status_names_the_interpreter_in_one_row():
     assert static[1] == "  faults  none"  # the row's label widens nothing
     shared = status_summary({"state": "IDLE", "interpreter": interpreter.report(SHARED_MAPS)})
     assert "shared" in shared[-1] and "libpython3.11.so.1.0" in shared[-1] and "docs/service.md" in shared[-1]
+
+
+def test_summary_for_the_start_line():
+    assert interpreter.summary(interpreter.report(STATIC_MAPS)) == (
+        f"python {interpreter.report(STATIC_MAPS)['version']} static ({os.path.realpath(sys.executable)})")
+    shared = interpreter.summary(interpreter.report(SHARED_MAPS))
+    assert " shared (" in shared and shared.endswith("(docs/service.md)")
