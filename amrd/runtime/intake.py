@@ -3,6 +3,7 @@
     intake = Intake(build, wall_clock)
     out = intake.read(net, now, running)   # -> IntakeResult(events, stop)
     intake.w, intake.pose_seq, intake.obstacles, intake.obstacle_vel, intake.obstacle_age(now)
+    obstacle_arrays(doc)                   # what the obstacles' receiving thread prepares (Sample.prepared)
 
 A pose is taken only when it is new and recent by its own data (seq advances, stamp within
 safety.pose_timeout_s + pose_clock_skew_s of the daemon's time on the source's clock: `PoseGuard.check_fresh`
@@ -27,6 +28,14 @@ from amrd.runtime.safety import PoseGuard, RateLimit
 def _f(x):
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def obstacle_arrays(doc: dict) -> tuple[np.ndarray, np.ndarray]:
+    """A parsed obstacles document (amrd.payloads.parse_obstacles) -> (centres (k, 2), radii (k,)) [m], 0 for a
+    point. Pure: the link's receiving thread makes them (Sample.prepared), off the tick."""
+    obs = doc["obstacles"]
+    return (np.array([ob["p"] for ob in obs], dtype=float).reshape(-1, 2),
+            np.array([ob.get("radius") or 0.0 for ob in obs], dtype=float))
 
 
 @dataclass
@@ -74,8 +83,7 @@ class Intake:
         o = net.latest_obstacles()
         if o is not None and o.arrival != self._obs_arrival:
             self._obs_arrival = o.arrival
-            pos = np.array([ob["p"] for ob in o.doc["obstacles"]], dtype=float).reshape(-1, 2)
-            self.obstacle_radius = np.array([ob.get("radius") or 0.0 for ob in o.doc["obstacles"]], dtype=float)
+            pos, self.obstacle_radius = o.prepared if o.prepared is not None else obstacle_arrays(o.doc)
             self.obstacle_vel = self.vel_est.update(now, pos)
             self.obstacles = pos
             self.obs_seen = now

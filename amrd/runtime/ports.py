@@ -58,11 +58,14 @@ class BusPort(Protocol):
 @dataclass
 class Sample:
     """A parsed input sample, its arrival number (increments on every accepted sample) and its receipt
-    time on time.monotonic() (0.0: not known; the phase lock of amrd.runtime.phaselock reads it)."""
+    time on time.monotonic() (0.0: not known; the phase lock of amrd.runtime.phaselock reads it).
+    `prepared`: what the receiving thread already made of `doc` for the loop (an obstacles sample's arrays,
+    amrd.runtime.intake.obstacle_arrays), so the tick does not; None: the tick makes it."""
 
     arrival: int
     doc: dict
     received: float = 0.0
+    prepared: object = None
 
 
 class NetPort(Protocol):

@@ -51,6 +51,7 @@ from concurrent.futures import Future, TimeoutError as FutureTimeout
 import zenoh
 
 from amrd.runtime import journal, realtime
+from amrd.runtime.intake import obstacle_arrays
 from amrd.runtime.ports import Sample, StartRefused
 from amrd import payloads as pl
 from amrd.io.zenoh.router_watch import RouterWatch
@@ -240,13 +241,14 @@ class ZenohLink:
     def _on_obstacles(self, sample) -> None:
         try:
             doc = pl.parse_obstacles(sample.payload.to_bytes())
+            arrays = obstacle_arrays(doc)  # here, not in the tick
         except Exception as e:
             self._c["obstacles_bad"] += 1
             self._c["last_error"] = str(e)
             return
         self._n_obs += 1
         self._c["obstacles_ok"] += 1
-        self._obs = Sample(self._n_obs, doc)
+        self._obs = Sample(self._n_obs, doc, prepared=arrays)
 
     def _on_query(self, query) -> None:
         self._c["queries"] += 1
