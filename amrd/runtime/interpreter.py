@@ -8,8 +8,7 @@
 The tick is Python: how fast the interpreter itself runs moves every phase of it. A CPython whose
 interpreter runs from a shared libpython (`--enable-shared`: pyenv's and python-build's usual build, -O3,
 no PGO or LTO, every internal call through the PLT) ran the robot rows' tick 15-30 % slower on the same host
-than a distribution's python3 executable linked statically and built with PGO and LTO (Debian's
-/usr/bin/python3): docs/performance.md §"The interpreter's build". The build is read from the running
+than a distribution's statically linked, optimised python3 executable (Debian's /usr/bin/python3): docs/performance.md §"The interpreter's build". The build is read from the running
 process (a libpython*.so mapped in /proc/self/maps), not from sysconfig: Debian's sysconfig describes the
 shared library it ships for embedding, not the executable that runs.
 """

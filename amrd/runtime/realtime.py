@@ -88,7 +88,11 @@ def _mlockall(enabled: bool, pages: str = "touched") -> dict:
     r = _report("lock_memory", enabled, wanted=bool(enabled))
     if r["detail"]:
         return r
-    flags = mlockall_flags(pages)
+    try:
+        flags = mlockall_flags(pages)
+    except ValueError as e:  # apply() never raises: a section that bypassed the schema is reported
+        r["detail"] = str(e)
+        return r
     names = "MCL_CURRENT|MCL_FUTURE" + ("|MCL_ONFAULT" if flags & MCL_ONFAULT else "")
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)

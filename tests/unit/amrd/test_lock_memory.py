@@ -47,9 +47,11 @@ def test_build_default_and_a_bad_value():
         parse_build(bad, "x")
 
 
-def test_not_requested_is_not_applied():
+def test_not_requested_is_not_applied_and_a_bad_choice_is_reported():
     r = realtime._mlockall(False, "all")
     assert r == {"knob": "lock_memory", "requested": False, "applied": False, "detail": "not requested"}
+    bad = realtime._mlockall(True, "some")  # never raises: apply() reports every knob
+    assert not bad["applied"] and "lock_memory_pages" in bad["detail"]
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mlockall and /proc are Linux's")
