@@ -32,6 +32,7 @@ import sys
 import tempfile
 
 from amrd.bench.loop import LOOP_PRIORITY
+from amrd.bench.coldcache import cold_cache, cold_cache_text
 from amrd.bench.common import scaled_build
 from amrd.build.config import load_build
 from amrd.runtime import interpreter, tail
@@ -141,8 +142,11 @@ def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = T
            "nodes_cpus": nodes_cpus(nodes_apart),
            # the rows run on this interpreter (sys.executable): its build moves every phase of the tick
            "interpreter": {**interpreter.report(), "speed_us": round(interpreter.speed_us(), 0)}}
+    # what the host's caches do to a fixed piece of the tick between two ticks, before and after the rows
+    out["cold_cache"] = {"before": cold_cache(out["loop_cpu"])}
     for name, n, hz, fd, buses in rows or ROWS:
         out["rows"][name] = run_row(name, n, hz, fd, buses, seconds, nodes_apart)
+    out["cold_cache"]["after"] = cold_cache(out["loop_cpu"])
     return out
 
 
@@ -169,6 +173,13 @@ def print_robot(rb: dict) -> None:
     if ip:
         print(f"    on {ip['executable']} {ip['version']} ({ip['build']}; a fixed Python workload "
               f"{ip['speed_us']:.0f} us, interpreter.speed_us){': ' + ip['note'] if ip['note'] else ''}")
+    cc = rb.get("cold_cache") or {}
+    for when in ("before", "after"):
+        if when in cc:
+            print(f"    host caches {when} the rows (amrd.bench.coldcache: a fixed call back to back, and after the "
+                  f"loop's idle time on CPU {cc[when]['cpu']}; cyclictest does not see this):")
+            for line in cold_cache_text(cc[when]):
+                print("      " + line)
     for name, r in rb["rows"].items():
         if "error" in r:
             print(f"    {name:20s} error: {r['error']}")

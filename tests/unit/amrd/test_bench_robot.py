@@ -58,3 +58,17 @@ def test_a_row_that_stopped_names_its_trips_as_the_run_attributed_them():
     assert trips_text([]) == "" and trips_text(None) == ""
     text = trips_text([(12.34, "host_stall"), (40.0, None)])
     assert text == " after trips at 12.3 s (host_stall), 40.0 s (unattributed)"
+
+
+def test_the_header_says_what_the_hosts_caches_did_before_and_after_the_rows(capsys):
+    from amrd.bench.robot import print_robot
+
+    def cc(cold):
+        return {"cpu": 0, "samples": 5, "step": {"warm": {"p50": 10.0, "p99": 20.0},
+                                                 "sleep_10ms": {"p50": cold, "p99": cold, "cold_over_warm": cold / 10.0}}}
+
+    print_robot({"seconds": 1.0, "rows": {}, "loop_cpu": 0, "nodes_cpus": [1],
+                 "cold_cache": {"before": cc(230.0), "after": cc(120.0)}})
+    out = capsys.readouterr().out
+    assert "host caches before the rows" in out and "host caches after the rows" in out
+    assert "sleep 10ms 230 (x23)" in out and "sleep 10ms 120 (x12)" in out
