@@ -99,9 +99,13 @@ def _print_tick(doc: dict) -> None:
     if rx:
         for k, r in rx.items():
             t, d = r["take"], r["drain"]
-            print(f"  rx_us_per_frame {k:7s} take {t['recv']:5.2f} -> {t['fast']:5.2f} ({t['ratio']:.2f})   drain "
-                  f"{d['recv']:5.2f} -> {d['fast']:5.2f} ({d['ratio']:.2f})   (SocketCAN: python-can recv -> fast "
-                  f"reader, {r['frames']} frames a tick)")
+            line = (f"  rx_us_per_frame {k:7s} take {t['recv']:5.2f} -> {t['fast']:5.2f} ({t['ratio']:.2f})   drain "
+                    f"{d['recv']:5.2f} -> {d['fast']:5.2f} ({d['ratio']:.2f})")
+            if "batched" in t:  # one recvmmsg for the frames waiting, against one recvmsg a frame
+                line += (f"   batched take {t['batched']:5.2f} ({t['batch_ratio']:.2f}) drain {d['batched']:5.2f} "
+                         f"({d['batch_ratio']:.2f})")
+            print(line + f"   (SocketCAN: python-can recv -> fast reader [-> batched: x of fast], "
+                         f"{r['frames']} frames a tick)")
 
 
 def _print_selection(s: dict, bm: dict) -> None:

@@ -1,6 +1,8 @@
 """`rx_us_per_frame`: the CPU cost per received frame of the CAN link's SocketCAN receive path, python-can's
 `SocketcanBus.recv(timeout=0.0)` (what the drain called before) vs the fast reader
-(amrd.io.can.fastrx.socketcan_reader), alternated in the same run (time.process_time; medians).
+(amrd.io.can.fastrx.socketcan_reader) one recvmsg a frame (`fast`) and one recvmmsg for the frames waiting
+(`batched`), the three alternated in the same run (time.process_time; medians). `ratio`: fast / recv;
+`batch_ratio`: batched / fast.
 
 No vcan is needed: python-can's own SocketcanBus object reads an AF_UNIX datagram socket that stands in
 for its raw CAN socket (the kernel stamps each datagram, SO_TIMESTAMPNS, as it stamps CAN frames), fed
@@ -69,12 +71,14 @@ def bench_rx(quick: bool) -> dict:
             b.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             link = CanLink(load_build("paper-n8").with_changes(can={"fd": fd}), bus=bus)
             link.open(time.time())
-            ways = {"recv": lambda: bus.recv(timeout=0.0), "fast": socketcan_reader(b, "can0")}
+            ways = {"recv": lambda: bus.recv(timeout=0.0), "fast": socketcan_reader(b, "can0", batched=False),
+                    "batched": socketcan_reader(b, "can0", batched=True)}
+            names = list(ways)
             take = {k: [] for k in ways}
             drain = {k: [] for k in ways}
             pt = time.process_time
             for r in range(reps):
-                for k in (("recv", "fast") if r % 2 else ("fast", "recv")):
+                for k in names[r % 3:] + names[:r % 3]:
                     t = ways[k]
                     for rec in recs:
                         a.send(rec)
@@ -91,12 +95,13 @@ def bench_rx(quick: bool) -> dict:
                     if got != n:
                         raise RuntimeError(f"rx bench: {got} of {n} frames taken")
             c = link.counters
-            if c["rx_frames"] != 2 * reps * n or c["decode_errors"]:
-                raise RuntimeError(f"rx bench: not every frame decoded ({c['rx_frames']} of {2 * reps * n})")
+            if c["rx_frames"] != len(ways) * reps * n or c["decode_errors"]:
+                raise RuntimeError(f"rx bench: not every frame decoded ({c['rx_frames']} of {len(ways) * reps * n})")
             row = {"frames": n}
             for what, d in (("take", take), ("drain", drain)):
-                before, after = statistics.median(d["recv"]), statistics.median(d["fast"])
-                row[what] = {"recv": round(before, 3), "fast": round(after, 3), "ratio": round(after / before, 3)}
+                before, after, batched = (statistics.median(d[k]) for k in ("recv", "fast", "batched"))
+                row[what] = {"recv": round(before, 3), "fast": round(after, 3), "ratio": round(after / before, 3),
+                             "batched": round(batched, 3), "batch_ratio": round(batched / after, 3)}
             out["fd" if fd else "classic"] = row
         finally:
             bus.shutdown()

@@ -29,6 +29,7 @@ SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), two of them as a Mu
 """
 from __future__ import annotations
 
+import collections
 import functools
 import socket
 import struct
@@ -116,12 +117,16 @@ def socketcan_socket(bus):
     return None
 
 
-def socketcan_reader(sock, channel):
+def socketcan_reader(sock, channel, batched: bool = True):
     """`take()` on a SocketCAN raw socket (python-can's SocketcanBus's; or any object with its recvmsg):
     the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it. A real
-    socket of a bus bound to one interface is read with the interpreter lock held (amrd.io.can.heldio)."""
+    socket of a bus bound to one interface is read with the interpreter lock held (amrd.io.can.heldio):
+    `batched` (and recvmmsg there), the frames waiting in one system call, handed out one by one
+    (`_batched_reader`); else one recvmsg a frame."""
     own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
     if own is not None and type(sock) is socket.socket and heldio.available():  # not a subclass with its own recvmsg
+        if batched and heldio.batch_available():
+            return _batched_reader(heldio.HeldBatch(sock, CANFD_MTU, _ANCILLARY, heldio.BATCH), own)
         return _held_reader(heldio.HeldSocket(sock, CANFD_MTU, _ANCILLARY), own)
     recvmsg = sock.recvmsg
     flags = _DONTWAIT
@@ -151,6 +156,32 @@ def _held_reader(held, channel):
             return None
         return socketcan_frame(got[0], got[1], got[2], channel)
 
+    return take
+
+
+def _batched_reader(batch, channel):
+    """`take()` through held recvmmsg calls: the frames and errors of socketcan_reader's, in its order. The
+    records of one call wait here and are parsed one per take() (a parse error is that frame's, the next
+    take() goes on with the record after it); a drain that stops with records left finds them first at its
+    next take(); an empty store is refilled by one call, which finding nothing is None."""
+    recvmmsg = batch.recvmmsg
+    waiting = collections.deque()
+    popleft, extend = waiting.popleft, waiting.extend
+    frame = socketcan_frame
+
+    def take():
+        if not waiting:
+            try:
+                got = recvmmsg()
+            except OSError as e:
+                raise can.CanOperationError(f"Error receiving: {e.strerror}", e.errno) from e
+            if not got:
+                return None
+            extend(got)
+        cf, anc, msg_flags = popleft()
+        return frame(cf, anc, msg_flags, channel)
+
+    take.waiting = waiting  # the records taken from the socket and not yet handed out (tests, the bench)
     return take
 
 

@@ -18,17 +18,27 @@ call's own microseconds and the tick hands the lock over only where it means to 
   HeldSocket(sock, size).send(data) -> int                 raises BlockingIOError / OSError as socket.send
   HeldSocket(sock, size).recvmsg(n)  -> (data, ancillary, msg_flags) | None: socket.recvmsg's first three
                                         (the ancillary data as [(level, type, bytes)]), None when none waits
+  HeldBatch(sock, size, control).recvmmsg() -> [(data, ancillary, msg_flags), ...]: every datagram waiting,
+                                        at most BATCH, in one recvmmsg(2); [] when none waits
+
+HeldBatch's buffers (BATCH struct mmsghdr, their iovecs, data and control areas) are made once; a call copies
+the headers' pristine image back (one buffer copy: the kernel writes each msg_controllen it used), makes the one
+system call, and reads the lengths, flags and control-message headers of all the datagrams received with one
+struct unpack each (no ctypes object per datagram).
 
 `available()` says whether the process's C library offers them (Linux's does); where it does not, callers
-keep Python's socket calls. AMRD_HELD_IO=0 in the environment turns them off (the A/B of the bench)."""
+keep Python's socket calls. AMRD_HELD_IO=0 in the environment turns them off (the A/B of the bench);
+`batch_available()` says whether HeldBatch is there too (AMRD_HELD_BATCH=0 turns it alone off: the callers
+take one datagram a call)."""
 from __future__ import annotations
 
 import ctypes
 import errno
 import os
 import socket
+import struct
 
-__all__ = ["HeldSocket", "available"]
+__all__ = ["BATCH", "HeldBatch", "HeldSocket", "available", "batch_available"]
 
 _DONTWAIT = int(socket.MSG_DONTWAIT)
 _AGAIN = frozenset((errno.EAGAIN, errno.EWOULDBLOCK))
@@ -49,8 +59,14 @@ class _Cmsghdr(ctypes.Structure):  # struct cmsghdr's header; its data follows, 
     _fields_ = [("cmsg_len", ctypes.c_size_t), ("cmsg_level", ctypes.c_int), ("cmsg_type", ctypes.c_int)]
 
 
+class _Mmsghdr(ctypes.Structure):  # struct mmsghdr: a msghdr and the length recvmmsg received into it
+    _fields_ = [("msg_hdr", _Msghdr), ("msg_len", ctypes.c_uint)]
+
+
 _CMSG_ALIGN = ctypes.sizeof(ctypes.c_size_t)
 _CMSG_HDR = ctypes.sizeof(_Cmsghdr)
+#: the most datagrams one HeldBatch.recvmmsg takes (a tick of paper-n8 is 16-24 frames a bus)
+BATCH = 32
 
 
 def _load():
@@ -65,7 +81,12 @@ def _load():
     # would double the call's cost); only the result's type is declared
     for f in (recv, send, recvmsg):
         f.restype = ctypes.c_ssize_t
-    return recv, send, recvmsg
+    recvmmsg = getattr(libc, "recvmmsg", None)  # Linux's (glibc, musl); None: HeldBatch is not available
+    if os.environ.get("AMRD_HELD_BATCH", "1") == "0":
+        recvmmsg = None
+    if recvmmsg is not None:
+        recvmmsg.restype = ctypes.c_int
+    return recv, send, recvmsg, recvmmsg
 
 
 _CALLS = _load()
@@ -76,6 +97,11 @@ def available() -> bool:
     return _CALLS is not None
 
 
+def batch_available() -> bool:
+    """Whether HeldBatch is there: the held calls and the C library's recvmmsg."""
+    return _CALLS is not None and _CALLS[3] is not None
+
+
 class HeldSocket:
     """`sock`'s non-blocking receive and send with the interpreter lock held. `size`: the largest datagram or
     frame read (a longer one is cut, as socket.recv(size) cuts it); `control`: the ancillary buffer's size
@@ -84,7 +110,7 @@ class HeldSocket:
     def __init__(self, sock: socket.socket, size: int, control: int = 0):
         if _CALLS is None:
             raise RuntimeError("held socket calls are not available here")
-        self._recv, self._send, self._recvmsg = _CALLS
+        self._recv, self._send, self._recvmsg = _CALLS[:3]
         self.fd = sock.fileno()
         self._fd = ctypes.c_int(self.fd)
         self._flags = ctypes.c_int(_DONTWAIT)
@@ -135,6 +161,120 @@ class HeldSocket:
             out.append((h.cmsg_level, h.cmsg_type, raw[off + _CMSG_HDR:off + min(h.cmsg_len, length - off)]))
             off += (h.cmsg_len + _CMSG_ALIGN - 1) & ~(_CMSG_ALIGN - 1)
         return out
+
+
+def _layout(fields, size: int) -> str:
+    """A struct format (native byte order, standard sizes) that reads `fields` ([(offset, ctypes type)]) of a
+    record of `size` bytes and skips the rest."""
+    codes = {ctypes.sizeof(ctypes.c_uint32): "I", ctypes.sizeof(ctypes.c_uint64): "Q"}
+    out, at = [], 0
+    for off, kind in sorted(fields, key=lambda f: f[0]):
+        n = ctypes.sizeof(kind)
+        code = codes[n]
+        if kind in (ctypes.c_int, ctypes.c_int32):
+            code = "i"
+        out.append(f"{off - at}x{code}" if off > at else code)
+        at = off + n
+    if size > at:
+        out.append(f"{size - at}x")
+    return "".join(out)
+
+
+class HeldBatch:
+    """`sock`'s waiting datagrams, up to `count`, in one non-blocking recvmmsg(2) with the interpreter lock held.
+    `size`: the largest datagram read (a longer one is cut, as HeldSocket.recvmsg cuts it); `control`: each
+    datagram's ancillary buffer. The socket stays its owner's; this keeps only its descriptor."""
+
+    def __init__(self, sock: socket.socket, size: int, control: int = 0, count: int = BATCH):
+        if not batch_available():
+            raise RuntimeError("held recvmmsg is not available here")
+        if count < 1:
+            raise ValueError(f"HeldBatch count must be at least 1, not {count}")
+        self._call = _CALLS[3]
+        self.fd = sock.fileno()
+        self._fd = ctypes.c_int(self.fd)
+        self._flags = ctypes.c_int(_DONTWAIT)
+        self.size, self.control, self.count = int(size), int(control), int(count)
+        self._vlen = ctypes.c_uint(self.count)
+        k, hs = self.count, ctypes.sizeof(_Mmsghdr)
+        # the storage: bytearrays (one buffer copy or unpack reads or writes them) seen by ctypes for the pointers
+        self._hdr = bytearray(k * hs)
+        self._data = bytearray(k * self.size)
+        self._ctl = bytearray(max(1, k * self.control))
+        self._msgs = (_Mmsghdr * k).from_buffer(self._hdr)
+        self._iov = (_Iovec * k)()
+        self._buf = (ctypes.c_char * len(self._data)).from_buffer(self._data)  # slices are bytes
+        ctl = (ctypes.c_char * len(self._ctl)).from_buffer(self._ctl)
+        self._ctl_view = ctl
+        base, cbase = ctypes.addressof(self._buf), ctypes.addressof(ctl)
+        for i in range(k):
+            self._iov[i].iov_base, self._iov[i].iov_len = base + i * self.size, self.size
+            h = self._msgs[i].msg_hdr
+            h.msg_iov, h.msg_iovlen = ctypes.pointer(self._iov[i]), 1
+            h.msg_control = cbase + i * self.control if self.control else None
+            h.msg_controllen = self.control
+        self._pristine = bytes(self._hdr)
+        # per number of datagrams received: one unpack of (msg_controllen, msg_flags, msg_len) of each header,
+        # one of (cmsg_len, cmsg_level, cmsg_type) of each control area's first message
+        hdr = _layout([(_Msghdr.msg_controllen.offset, ctypes.c_size_t), (_Msghdr.msg_flags.offset, ctypes.c_int),
+                       (_Mmsghdr.msg_len.offset, ctypes.c_uint)], hs)
+        self._unpack_hdr = [None] + [struct.Struct("=" + hdr * n).unpack_from for n in range(1, k + 1)]
+        if self.control >= _CMSG_HDR:
+            cm = _layout([(_Cmsghdr.cmsg_len.offset, ctypes.c_size_t), (_Cmsghdr.cmsg_level.offset, ctypes.c_int),
+                          (_Cmsghdr.cmsg_type.offset, ctypes.c_int)], self.control)
+            self._unpack_ctl = [None] + [struct.Struct("=" + cm * n).unpack_from for n in range(1, k + 1)]
+        else:
+            self._unpack_ctl = None
+
+    def recvmmsg(self) -> list:
+        """The datagrams waiting (at most `count`) as [(data, ancillary, msg_flags)], HeldSocket.recvmsg's triple
+        each; [] when none waits; an error raises OSError as recvmsg raises it (one after some datagrams were
+        received is the next call's: the kernel keeps it)."""
+        self._hdr[:] = self._pristine
+        n = self._call(self._fd, self._msgs, self._vlen, self._flags, None)
+        if n <= 0:
+            if n < 0:
+                _again_or_raise()  # EAGAIN: nothing waits; anything else raises
+            return []
+        h = self._unpack_hdr[n](self._hdr)
+        buf, size, out = self._buf, self.size, []
+        add = out.append
+        if self._unpack_ctl is None:  # no control buffer: no ancillary data
+            for i in range(n):
+                d = i * size
+                add((buf[d:d + h[3 * i + 2]], [], h[3 * i + 1]))
+            return out
+        c = self._unpack_ctl[n](self._ctl)
+        ctl, step, hdr = self._ctl_view, self.control, _CMSG_HDR
+        for i in range(n):
+            j, d, o = 3 * i, i * size, i * step
+            length, cl = h[j], c[j]
+            if length < hdr or cl < hdr:
+                anc = []
+            elif ((cl + _CMSG_ALIGN - 1) & -_CMSG_ALIGN) + hdr > length:  # one control message: the usual case
+                anc = [(c[j + 1], c[j + 2], ctl[o + hdr:o + min(cl, length)])]
+            else:
+                anc = _cmsgs(ctl[o:o + length], length)
+            add((buf[d:d + h[j + 2]], anc, h[j + 1]))
+        return out
+
+
+_CMSG = struct.Struct("=" + _layout([(_Cmsghdr.cmsg_len.offset, ctypes.c_size_t),
+                                      (_Cmsghdr.cmsg_level.offset, ctypes.c_int),
+                                      (_Cmsghdr.cmsg_type.offset, ctypes.c_int)], _CMSG_HDR))
+
+
+def _cmsgs(raw: bytes, length: int) -> list:
+    """The control messages in `raw` (`length` bytes used), as HeldSocket.recvmsg lists them."""
+    out = []
+    off = 0
+    while off + _CMSG_HDR <= length:
+        cl, level, kind = _CMSG.unpack_from(raw, off)
+        if cl < _CMSG_HDR:
+            break
+        out.append((level, kind, raw[off + _CMSG_HDR:off + min(cl, length - off)]))
+        off += (cl + _CMSG_ALIGN - 1) & ~(_CMSG_ALIGN - 1)
+    return out
 
 
 def _again_or_raise():

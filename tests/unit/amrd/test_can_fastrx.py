@@ -330,17 +330,18 @@ def test_fast_path_reads_every_fault_flag_and_their_clearing(fd):
         assert link.counters["rx_frames"] == k + 1 and link.counters["decode_errors"] == 0
 
 
-def test_bench_rx_measures_both_ways_on_python_cans_socketcan_bus():
-    """`amrd bench`'s rx_us_per_frame: python-can's SocketcanBus recv and the fast reader take and drain the
-    same tick of frames (every one decoded, or it raises)."""
+def test_bench_rx_measures_every_way_on_python_cans_socketcan_bus():
+    """`amrd bench`'s rx_us_per_frame: python-can's SocketcanBus recv and the fast reader (one recvmsg a frame,
+    and batched) take and drain the same tick of frames (every one decoded, or it raises)."""
     from amrd.bench.rx import bench_rx
 
     res = bench_rx(quick=True)
     assert set(res) == {"classic", "fd"} and res["classic"]["frames"] == 24 and res["fd"]["frames"] == 16
     for r in res.values():
         for what in ("take", "drain"):
-            assert r[what]["recv"] > 0 and r[what]["fast"] > 0
+            assert r[what]["recv"] > 0 and r[what]["fast"] > 0 and r[what]["batched"] > 0
             assert r[what]["ratio"] == pytest.approx(r[what]["fast"] / r[what]["recv"], rel=0.01)
+            assert r[what]["batch_ratio"] == pytest.approx(r[what]["batched"] / r[what]["fast"], rel=0.01)
 
 
 def test_link_with_a_trace_reads_python_can_messages(tmp_path):
