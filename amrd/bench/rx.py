@@ -21,7 +21,7 @@ _SO_TIMESTAMPNS = 35
 _HEADER = struct.Struct("=IBB1xB")
 
 
-def _records(fd: bool) -> list[bytes]:
+def tick_records(fd: bool) -> list[bytes]:
     import firmware_protocol as fp
     from amrd.build.config import load_build
 
@@ -43,7 +43,7 @@ def _records(fd: bool) -> list[bytes]:
     return out
 
 
-def _socketcan_bus(sock):
+def standin_socketcan_bus(sock):
     """python-can's SocketcanBus over `sock` (its recv path as on the robot; its raw socket stood in)."""
     import can
     from can.interfaces.socketcan import SocketcanBus
@@ -63,10 +63,10 @@ def bench_rx(quick: bool) -> dict:
     reps = 60 if quick else 400
     out = {}
     for fd in (False, True):
-        recs = _records(fd)
+        recs = tick_records(fd)
         n = len(recs)
         a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
-        bus = _socketcan_bus(b)
+        bus = standin_socketcan_bus(b)
         try:
             b.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             link = CanLink(load_build("paper-n8").with_changes(can={"fd": fd}), bus=bus)

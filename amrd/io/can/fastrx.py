@@ -38,7 +38,7 @@ import can
 
 from amrd.io.can import heldio
 
-__all__ = ["RxFrame", "reader", "socketcan_frame", "socketcan_reader"]
+__all__ = ["RxFrame", "batched_reader", "reader", "socketcan_frame", "socketcan_reader"]
 
 # linux/can.h
 CAN_EFF_FLAG = 0x80000000
@@ -122,11 +122,11 @@ def socketcan_reader(sock, channel, batched: bool = True):
     the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it. A real
     socket of a bus bound to one interface is read with the interpreter lock held (amrd.io.can.heldio):
     `batched` (and recvmmsg there), the frames waiting in one system call, handed out one by one
-    (`_batched_reader`); else one recvmsg a frame."""
+    (`batched_reader`); else one recvmsg a frame."""
     own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
     if own is not None and type(sock) is socket.socket and heldio.available():  # not a subclass with its own recvmsg
         if batched and heldio.batch_available():
-            return _batched_reader(heldio.HeldBatch(sock, CANFD_MTU, _ANCILLARY, heldio.BATCH), own)
+            return batched_reader(heldio.HeldBatch(sock, CANFD_MTU, _ANCILLARY, heldio.BATCH), own)
         return _held_reader(heldio.HeldSocket(sock, CANFD_MTU, _ANCILLARY), own)
     recvmsg = sock.recvmsg
     flags = _DONTWAIT
@@ -159,8 +159,9 @@ def _held_reader(held, channel):
     return take
 
 
-def _batched_reader(batch, channel):
-    """`take()` through held recvmmsg calls: the frames and errors of socketcan_reader's, in its order. The
+def batched_reader(batch, channel):
+    """`take()` through `batch.recvmmsg()` (amrd.io.can.heldio.HeldBatch: the records waiting, [(frame bytes,
+    ancillary, msg_flags)], [] when none): the frames and errors of socketcan_reader's, in its order. The
     records of one call wait here and are parsed one per take() (a parse error is that frame's, the next
     take() goes on with the record after it); a drain that stops with records left finds them first at its
     next take(); an empty store is refilled by one call, which finding nothing is None."""

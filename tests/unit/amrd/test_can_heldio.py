@@ -1,5 +1,6 @@
 """The CAN link's non-blocking socket calls that keep the interpreter lock (amrd.io.can.heldio): the same bytes,
-ancillary data and errors as Python's socket calls, and no hand-over of the lock to a waiting thread."""
+ancillary data and errors as Python's socket calls (one datagram a call, and a batch of them in one recvmmsg),
+and no hand-over of the lock to a waiting thread."""
 from __future__ import annotations
 
 import os
@@ -85,6 +86,104 @@ def test_recvmsg_gives_the_ancillary_data_socket_recvmsg_gives():
         tx.close()
 
 
+def _kernel_stamped_pairs(n: int, kind=socket.SOCK_DGRAM):
+    """n AF_UNIX pairs (sender, receiver) whose receivers get the kernel's SO_TIMESTAMPNS stamp on each datagram."""
+    pairs = [socket.socketpair(socket.AF_UNIX, kind) for _ in range(n)]
+    for _, rx in pairs:
+        rx.setsockopt(socket.SOL_SOCKET, 35, 1)
+    return pairs
+
+
+def _stamp(anc) -> float:
+    (level, kind, payload), = [c for c in anc if c[1] == 35]
+    assert level == socket.SOL_SOCKET and len(payload) == 16
+    sec, nsec = int.from_bytes(payload[:8], sys.byteorder), int.from_bytes(payload[8:], sys.byteorder)
+    assert 0 <= nsec < 1_000_000_000
+    return sec + nsec * 1e-9
+
+
+@pytest.mark.skipif(not heldio.batch_available(), reason="no recvmmsg here")
+def test_recvmmsg_gives_the_datagrams_ancillary_data_and_flags_recvmsg_gives():
+    """The same datagrams sent to two kernel-stamped sockets: one call of HeldBatch.recvmmsg takes at most BATCH
+    of them, the rest the next, then []; each as Python's recvmsg gives it (bytes, cut length, MSG_TRUNC, the
+    stamp's control message), its stamp the kernel's of its own sending."""
+    (a, b), (c, d) = _kernel_stamped_pairs(2)
+    space = socket.CMSG_SPACE(16)
+    try:
+        batch = heldio.HeldBatch(b, 72, space)
+        assert batch.recvmmsg() == []  # nothing waits: [], never blocking
+        rng = random.Random(3)
+        sent = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 72))) for _ in range(heldio.BATCH + 9)]
+        sent[5] = b"L" * 100  # longer than the buffer: cut, MSG_TRUNC
+        t0 = time.time()
+        for data in sent:
+            a.send(data)
+            c.send(data)
+        t1 = time.time()
+        first, second = batch.recvmmsg(), batch.recvmmsg()
+        assert (len(first), len(second), batch.recvmmsg()) == (heldio.BATCH, 9, [])
+        refs = []
+        for got, data in zip(first + second, sent):
+            ref = d.recvmsg(72, space, socket.MSG_DONTWAIT)
+            assert got[0] == ref[0] == data[:72]
+            assert got[2] == ref[2] and bool(got[2] & socket.MSG_TRUNC) == (len(data) > 72)
+            assert [(lv, ty, len(p)) for lv, ty, p in got[1]] == [(lv, ty, len(p)) for lv, ty, p in ref[1]]
+            refs.append(_stamp(ref[1]))
+        # each datagram's own stamp, read from its own control area: the kernel stamps at the send, and each
+        # datagram went to this socket just before the reference socket, so the two sets of stamps interleave
+        stamps = [_stamp(g[1]) for g in first + second]
+        assert t0 - 1e-6 <= stamps[0] and refs[-1] <= t1 + 1e-6
+        assert all(s < r < s_next for s, r, s_next in zip(stamps, refs, stamps[1:] + [t1 + 1.0]))
+    finally:
+        for s in (a, b, c, d):
+            s.close()
+
+
+@pytest.mark.skipif(not heldio.batch_available(), reason="no recvmmsg here")
+@pytest.mark.parametrize("space, messages, cut", [(socket.CMSG_SPACE(16) + socket.CMSG_SPACE(12), 2, False),
+                                                  (socket.CMSG_SPACE(16), 1, True), (0, 0, True)],
+                         ids=["two_messages", "cut", "none"])
+def test_recvmmsg_with_several_or_cut_control_messages_lists_them_as_recvmsg(space, messages, cut):
+    """A socket that also passes the sender's credentials (two control messages a datagram), one whose control
+    buffer holds only one of them (MSG_CTRUNC) and one without a control buffer: the control messages and flags
+    of Python's recvmsg."""
+    (a, b), (c, d) = _kernel_stamped_pairs(2)
+    try:
+        for s in (b, d):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)
+        batch = heldio.HeldBatch(b, 64, space, count=4)
+        for k in range(6):
+            a.send(bytes([k]) * 3)
+            c.send(bytes([k]) * 3)
+        got = batch.recvmmsg() + batch.recvmmsg()
+        assert len(got) == 6 and batch.recvmmsg() == []
+        for k, g in enumerate(got):
+            ref = d.recvmsg(64, space, socket.MSG_DONTWAIT)
+            assert g[0] == ref[0] == bytes([k]) * 3 and g[2] == ref[2]
+            assert [(lv, ty, len(p)) for lv, ty, p in g[1]] == [(lv, ty, len(p)) for lv, ty, p in ref[1]]
+            creds = [p for lv, ty, p in g[1] if ty == socket.SCM_CREDENTIALS]
+            assert creds == [p for lv, ty, p in ref[1] if ty == socket.SCM_CREDENTIALS]  # pid, uid, gid: exact
+        assert all((len(g[1]), bool(g[2] & socket.MSG_CTRUNC)) == (messages, cut) for g in got)
+    finally:
+        for s in (a, b, c, d):
+            s.close()
+
+
+@pytest.mark.skipif(not heldio.batch_available(), reason="no recvmmsg here")
+def test_recvmmsg_errors_are_recvmsgs_and_a_bad_count_is_named():
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)  # never connected: the receive fails
+    try:
+        with pytest.raises(OSError) as ref:
+            s.recvmsg(16, 0, socket.MSG_DONTWAIT)
+        with pytest.raises(OSError) as got:
+            heldio.HeldBatch(s, 16).recvmmsg()
+        assert not isinstance(got.value, BlockingIOError) and got.value.errno == ref.value.errno
+        with pytest.raises(ValueError, match="HeldBatch count must be at least 1, not 0"):
+            heldio.HeldBatch(s, 16, count=0)
+    finally:
+        s.close()
+
+
 def _hand_overs(call, seconds: float) -> int:
     """How often a sleeping thread got the interpreter lock while this thread made `call()` back to back for
     `seconds`, with a switch interval (10 s) that never forces a hand-over: only a call that releases it does."""
@@ -145,11 +244,13 @@ def test_without_the_held_calls_the_same_contract_through_pythons_socket(monkeyp
         b.close()
 
 
-def test_amrd_held_io_0_turns_them_off():
-    env = {**os.environ, "AMRD_HELD_IO": "0"}
-    out = subprocess.run([sys.executable, "-c", "from amrd.io.can import heldio; print(heldio.available())"],
+@pytest.mark.parametrize("var, want", [("AMRD_HELD_IO", "False False"), ("AMRD_HELD_BATCH", "True False")])
+def test_amrd_held_io_0_turns_them_off_and_amrd_held_batch_0_the_batch_alone(var, want):
+    env = {**os.environ, var: "0"}
+    out = subprocess.run([sys.executable, "-c",
+                          "from amrd.io.can import heldio; print(heldio.available(), heldio.batch_available())"],
                          capture_output=True, text=True, env=env, timeout=60)
-    assert out.stdout.strip() == "False", out.stderr
+    assert out.stdout.strip() == want, out.stderr
 
 
 @pytest.mark.parametrize("kind", ["socketbus", "socketcan"])
