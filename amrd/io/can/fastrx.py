@@ -50,7 +50,7 @@ CANFD_BRS = 0x01
 CANFD_ESI = 0x02
 CAN_MTU = 16
 CANFD_MTU = 72
-_SO_TIMESTAMPNS = 35  # asm-generic/socket.h (python-can's socketcan sets it on its socket)
+_SO_TIMESTAMPNS = heldio.SO_TIMESTAMPNS  # asm-generic/socket.h (python-can's socketcan sets it on its socket)
 _HEADER = struct.Struct("=IBB1xB")  # can_id, len, flags (FD), len8_dlc (classic)
 _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
@@ -160,12 +160,13 @@ def _held_reader(held, channel):
 
 
 def batched_reader(batch, channel):
-    """`take()` through `batch.recvmmsg()` (amrd.io.can.heldio.HeldBatch: the records waiting, [(frame bytes,
-    ancillary, msg_flags)], [] when none): the frames and errors of socketcan_reader's, in its order. The
+    """`take()` through `batch.recvmmsg_stamped()` (amrd.io.can.heldio.HeldBatch: the records waiting, [(frame
+    bytes, the stamp or the ancillary data, msg_flags)], [] when none): the frames and errors of
+    socketcan_reader's, in its order. The
     records of one call wait here and are parsed one per take() (a parse error is that frame's, the next
     take() goes on with the record after it); a drain that stops with records left finds them first at its
     next take(); an empty store is refilled by one call, which finding nothing is None."""
-    recvmmsg = batch.recvmmsg
+    recvmmsg = batch.recvmmsg_stamped
     waiting = collections.deque()
     popleft, extend = waiting.popleft, waiting.extend
     frame = socketcan_frame
@@ -188,16 +189,20 @@ def batched_reader(batch, channel):
 
 def socketcan_frame(cf: bytes, anc, msg_flags: int, channel):
     """One struct can_frame / canfd_frame (`cf`) and its ancillary data (`anc`: the kernel's SO_TIMESTAMPNS
-    timespec) as python-can's capture_message makes them into a message: an RxFrame for a standard-id data
-    frame of a plain length received from another socket, a can.Message for the rest. Raises
+    timespec; or that stamp read already, float seconds) as python-can's capture_message makes them into a
+    message: an RxFrame for a standard-id data frame of a plain length received from another socket, a
+    can.Message for the rest. Raises
     can.CanOperationError for a stamp out of range (as python-can does) and a read shorter than the header."""
-    ts = 0.0
-    for level, kind, payload in anc:
-        if kind == _SO_TIMESTAMPNS and level == _SOL_SOCKET:
-            sec, nsec = _unpack_timespec(payload)
-            if nsec >= 1e9:
-                raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {nsec} not less than 1e9")
-            ts = sec + nsec * 1e-9
+    if anc.__class__ is float:  # the stamp, read already (heldio.HeldBatch.recvmmsg_stamped)
+        ts = anc
+    else:
+        ts = 0.0
+        for level, kind, payload in anc:
+            if kind == _SO_TIMESTAMPNS and level == _SOL_SOCKET:
+                sec, nsec = _unpack_timespec(payload)
+                if nsec >= 1e9:
+                    raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {nsec} not less than 1e9")
+                ts = sec + nsec * 1e-9
     size = len(cf)
     if size < 8:
         raise can.CanOperationError(f"Error receiving: a short CAN frame of {size} bytes")

@@ -20,6 +20,8 @@ call's own microseconds and the tick hands the lock over only where it means to 
                                         (the ancillary data as [(level, type, bytes)]), None when none waits
   HeldBatch(sock, size, control).recvmmsg() -> [(data, ancillary, msg_flags), ...]: every datagram waiting,
                                         at most BATCH, in one recvmmsg(2); [] when none waits
+  HeldBatch(...).recvmmsg_stamped()  -> the same, but a datagram whose control data is the kernel's
+                                        SO_TIMESTAMPNS stamp alone has the stamp (float seconds) for its ancillary
 
 HeldBatch's buffers (BATCH struct mmsghdr, their iovecs, data and control areas) are made once; a call copies
 the headers' pristine image back (one buffer copy: the kernel writes each msg_controllen it used), makes the one
@@ -41,6 +43,7 @@ import struct
 __all__ = ["BATCH", "HeldBatch", "HeldSocket", "available", "batch_available"]
 
 _DONTWAIT = int(socket.MSG_DONTWAIT)
+_SOL_SOCKET = int(socket.SOL_SOCKET)
 _AGAIN = frozenset((errno.EAGAIN, errno.EWOULDBLOCK))
 
 
@@ -67,6 +70,10 @@ _CMSG_ALIGN = ctypes.sizeof(ctypes.c_size_t)
 _CMSG_HDR = ctypes.sizeof(_Cmsghdr)
 #: the most datagrams one HeldBatch.recvmmsg takes (a tick of paper-n8 is 16-24 frames a bus)
 BATCH = 32
+#: asm-generic/socket.h: the kernel's receive stamp as a struct timespec (python-can's socketcan sets it)
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.calcsize("@ll")
+_STAMP_LEN = _CMSG_HDR + _TIMESPEC  # CMSG_LEN(sizeof(struct timespec))
 
 
 def _load():
@@ -171,8 +178,8 @@ def _layout(fields, size: int) -> str:
     for off, kind in sorted(fields, key=lambda f: f[0]):
         n = ctypes.sizeof(kind)
         code = codes[n]
-        if kind in (ctypes.c_int, ctypes.c_int32):
-            code = "i"
+        if kind in (ctypes.c_int, ctypes.c_int32, ctypes.c_long, ctypes.c_int64):  # signed
+            code = code.lower()
         out.append(f"{off - at}x{code}" if off > at else code)
         at = off + n
     if size > at:
@@ -214,6 +221,8 @@ class HeldBatch:
             h.msg_control = cbase + i * self.control if self.control else None
             h.msg_controllen = self.control
         self._pristine = bytes(self._hdr)
+        self._data_at = tuple(range(0, k * self.size, self.size))  # each datagram's place in the data area
+        self._ctl_at = tuple(range(0, k * self.control, self.control)) if self.control else ()
         # per number of datagrams received: one unpack of (msg_controllen, msg_flags, msg_len) of each header,
         # one of (cmsg_len, cmsg_level, cmsg_type) of each control area's first message
         hdr = _layout([(_Msghdr.msg_controllen.offset, ctypes.c_size_t), (_Msghdr.msg_flags.offset, ctypes.c_int),
@@ -225,6 +234,13 @@ class HeldBatch:
             self._unpack_ctl = [None] + [struct.Struct("=" + cm * n).unpack_from for n in range(1, k + 1)]
         else:
             self._unpack_ctl = None
+        if self.control >= _STAMP_LEN:  # the first control message's header and a timespec after it
+            cm = _layout([(_Cmsghdr.cmsg_len.offset, ctypes.c_size_t), (_Cmsghdr.cmsg_level.offset, ctypes.c_int),
+                          (_Cmsghdr.cmsg_type.offset, ctypes.c_int), (_CMSG_HDR, ctypes.c_long),
+                          (_CMSG_HDR + ctypes.sizeof(ctypes.c_long), ctypes.c_long)], self.control)
+            self._unpack_stamp = [None] + [struct.Struct("=" + cm * n).unpack_from for n in range(1, k + 1)]
+        else:
+            self._unpack_stamp = None
 
     def recvmmsg(self) -> list:
         """The datagrams waiting (at most `count`) as [(data, ancillary, msg_flags)], HeldSocket.recvmsg's triple
@@ -237,25 +253,49 @@ class HeldBatch:
                 _again_or_raise()  # EAGAIN: nothing waits; anything else raises
             return []
         h = self._unpack_hdr[n](self._hdr)
-        buf, size, out = self._buf, self.size, []
+        buf, out = self._buf, []
         add = out.append
+        data_at = self._data_at[:n]
         if self._unpack_ctl is None:  # no control buffer: no ancillary data
-            for i in range(n):
-                d = i * size
-                add((buf[d:d + h[3 * i + 2]], [], h[3 * i + 1]))
+            for fl, mlen, d in zip(h[1::3], h[2::3], data_at):
+                add((buf[d:d + mlen], [], fl))
             return out
         c = self._unpack_ctl[n](self._ctl)
-        ctl, step, hdr = self._ctl_view, self.control, _CMSG_HDR
-        for i in range(n):
-            j, d, o = 3 * i, i * size, i * step
-            length, cl = h[j], c[j]
-            if length < hdr or cl < hdr:
-                anc = []
-            elif ((cl + _CMSG_ALIGN - 1) & -_CMSG_ALIGN) + hdr > length:  # one control message: the usual case
-                anc = [(c[j + 1], c[j + 2], ctl[o + hdr:o + min(cl, length)])]
+        ctl, hdr, a1, am = self._ctl_view, _CMSG_HDR, _CMSG_ALIGN - 1, -_CMSG_ALIGN
+        for length, fl, mlen, cl, lv, ty, d, o in zip(h[0::3], h[1::3], h[2::3], c[0::3], c[1::3], c[2::3], data_at,
+                                                      self._ctl_at):
+            if hdr <= cl <= length < ((cl + a1) & am) + hdr:  # one whole control message: the usual case
+                add((buf[d:d + mlen], [(lv, ty, ctl[o + hdr:o + cl])], fl))
             else:
-                anc = _cmsgs(ctl[o:o + length], length)
-            add((buf[d:d + h[j + 2]], anc, h[j + 1]))
+                add((buf[d:d + mlen], _cmsgs(ctl[o:o + length], length), fl))
+        return out
+
+
+    def recvmmsg_stamped(self) -> list:
+        """recvmmsg's records, but one whose control data is one SO_TIMESTAMPNS message alone with its
+        nanoseconds below 1e9 has the stamp (sec + nsec * 1e-9, float seconds) in place of its ancillary list:
+        the same float a parse of the list gives. Any other keeps its list (the caller parses it as recvmsg's).
+        Needs a control buffer of at least CMSG_LEN(sizeof(struct timespec))."""
+        if self._unpack_stamp is None:
+            raise ValueError(f"HeldBatch control {self.control} is too small for a stamp: at least {_STAMP_LEN}")
+        self._hdr[:] = self._pristine
+        n = self._call(self._fd, self._msgs, self._vlen, self._flags, None)
+        if n <= 0:
+            if n < 0:
+                _again_or_raise()
+            return []
+        h = self._unpack_hdr[n](self._hdr)
+        c = self._unpack_stamp[n](self._ctl)
+        buf, out = self._buf, []
+        add = out.append
+        ctl, hdr, lim, want = self._ctl_view, _CMSG_HDR, ((_STAMP_LEN + _CMSG_ALIGN - 1) & -_CMSG_ALIGN) + _CMSG_HDR, _STAMP_LEN
+        sol, kind = _SOL_SOCKET, SO_TIMESTAMPNS
+        for length, fl, mlen, cl, lv, ty, sec, nsec, d, o in zip(h[0::3], h[1::3], h[2::3], c[0::5], c[1::5], c[2::5],
+                                                                 c[3::5], c[4::5], self._data_at, self._ctl_at):
+            if cl == want <= length < lim and ty == kind and lv == sol and nsec < 1_000_000_000:
+                add((buf[d:d + mlen], sec + nsec * 1e-9, fl))
+            else:
+                add((buf[d:d + mlen], _cmsgs(ctl[o:o + length], length), fl))
         return out
 
 

@@ -170,6 +170,41 @@ def test_recvmmsg_with_several_or_cut_control_messages_lists_them_as_recvmsg(spa
 
 
 @pytest.mark.skipif(not heldio.batch_available(), reason="no recvmmsg here")
+def test_recvmmsg_stamped_gives_the_stamp_a_parse_of_the_ancillary_data_gives():
+    """recvmmsg_stamped on a kernel-stamped socket: each record's stamp as float seconds, the one its own control
+    message holds (the stamps of two sockets fed in turn interleave); with a second control message (the
+    sender's credentials), the ancillary list as recvmmsg gives it; with that one cut, the stamp and MSG_CTRUNC."""
+    space = socket.CMSG_SPACE(16)
+    (a, b), (c, d) = _kernel_stamped_pairs(2)
+    try:
+        stamped, plain = heldio.HeldBatch(b, 72, space, count=8), heldio.HeldBatch(d, 72, space, count=8)
+        assert stamped.recvmmsg_stamped() == []
+        t0 = time.time()
+        for k in range(12):
+            c.send(bytes([k]))
+            a.send(bytes([k]))
+        got, ref = stamped.recvmmsg_stamped() + stamped.recvmmsg_stamped(), plain.recvmmsg() + plain.recvmmsg()
+        assert [g[0] for g in got] == [r[0] for r in ref] == [bytes([k]) for k in range(12)]
+        assert [g[2] for g in got] == [r[2] for r in ref]
+        assert all(type(g[1]) is float for g in got)
+        refs = [_stamp(r[1]) for r in ref]
+        assert t0 - 1e-6 <= refs[0] and all(r < g[1] < r_next for r, g, r_next in zip(refs, got, refs[1:] + [t0 + 60]))
+        b.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)  # the sender's credentials too: two control messages
+        both = heldio.HeldBatch(b, 72, space + socket.CMSG_SPACE(12), count=8)
+        a.send(b"x")
+        (data, anc, flags), = both.recvmmsg_stamped()
+        assert data == b"x" and sorted(ty for _, ty, _ in anc) == [socket.SCM_CREDENTIALS, 35] and not flags
+        a.send(b"y")  # in a buffer for the stamp alone: the stamp whole, the credentials cut (MSG_CTRUNC)
+        (data, ts, flags), = stamped.recvmmsg_stamped()
+        assert data == b"y" and type(ts) is float and abs(ts - time.time()) < 5.0 and flags & socket.MSG_CTRUNC
+        with pytest.raises(ValueError, match="HeldBatch control 16 is too small for a stamp: at least 32"):
+            heldio.HeldBatch(b, 72, 16).recvmmsg_stamped()
+    finally:
+        for s in (a, b, c, d):
+            s.close()
+
+
+@pytest.mark.skipif(not heldio.batch_available(), reason="no recvmmsg here")
 def test_recvmmsg_errors_are_recvmsgs_and_a_bad_count_is_named():
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)  # never connected: the receive fails
     try:

@@ -113,12 +113,12 @@ def test_a_bad_record_mid_batch_raises_at_its_turn_and_the_next_take_goes_on():
     records.insert(5, (good[0], stamp(10, 1_000_000_000), 0))  # nanoseconds out of range
 
     class Batch:
-        """recvmmsg giving the records in two calls, then nothing."""
+        """HeldBatch's recvmmsg_stamped giving the records in two calls, then nothing."""
 
         def __init__(self):
             self.calls = [records[:4], records[4:]]
 
-        def recvmmsg(self):
+        def recvmmsg_stamped(self):
             return self.calls.pop(0) if self.calls else []
 
     readers = [socketcan_reader(FakeSocket([(*r, ("can0", 0)) for r in records]), "can0"),
@@ -144,7 +144,7 @@ def test_a_receive_error_is_python_cans_and_the_reader_goes_on():
         def __init__(self):
             self.calls = [OSError(100, "Network is down"), [(classic(0x181, b"\x07"), stamp(3, 0), 0)]]
 
-        def recvmmsg(self):
+        def recvmmsg_stamped(self):
             r = self.calls.pop(0) if self.calls else []
             if isinstance(r, BaseException):
                 raise r
