@@ -97,15 +97,20 @@ def _print_tick(doc: dict) -> None:
           f"vs the reference nodes, lock-step, {dt['ticks']} ticks, {dt['mode_switches']} mode switches; target p50 < 500)")
     rx = doc.get("rx_us_per_frame")
     if rx:
-        for k, r in rx.items():
-            t, d = r["take"], r["drain"]
-            line = (f"  rx_us_per_frame {k:7s} take {t['recv']:5.2f} -> {t['fast']:5.2f} ({t['ratio']:.2f})   drain "
-                    f"{d['recv']:5.2f} -> {d['fast']:5.2f} ({d['ratio']:.2f})")
-            if "batched" in t:  # one recvmmsg for the frames waiting, against one recvmsg a frame
-                line += (f"   batched take {t['batched']:5.2f} ({t['batch_ratio']:.2f}) drain {d['batched']:5.2f} "
-                         f"({d['batch_ratio']:.2f})")
-            print(line + f"   (SocketCAN: python-can recv -> fast reader [-> batched: x of fast], "
-                         f"{r['frames']} frames a tick)")
+        print_rx(rx)
+
+
+def print_rx(rx: dict) -> None:
+    """`rx_us_per_frame` (amrd.bench.rx.bench_rx): per frame, python-can's recv -> the fast reader one recvmsg a
+    frame, and the batched reader (one recvmmsg for the frames waiting) as a share of the latter."""
+    for k, r in rx.items():
+        t, d = r["take"], r["drain"]
+        line = (f"  rx_us_per_frame {k:7s} take {t['recv']:5.2f} -> {t['fast']:5.2f} ({t['ratio']:.2f})   drain "
+                f"{d['recv']:5.2f} -> {d['fast']:5.2f} ({d['ratio']:.2f})")
+        if "batched" in t:
+            line += (f"   batched take {t['batched']:5.2f} ({t['batch_ratio']:.2f}) drain {d['batched']:5.2f} "
+                     f"({d['batch_ratio']:.2f})")
+        print(line + f"   (SocketCAN: python-can recv -> fast reader [batched: x of fast], {r['frames']} frames a tick)")
 
 
 def _print_selection(s: dict, bm: dict) -> None:
