@@ -158,16 +158,7 @@ class HeldSocket:
 
     def _ancillary(self, length: int) -> list:
         """The control messages received, as socket.recvmsg lists them: [(level, type, data), ...]."""
-        out = []
-        raw = self._ctl.raw
-        off = 0
-        while off + _CMSG_HDR <= length:
-            h = _Cmsghdr.from_buffer_copy(raw, off)
-            if h.cmsg_len < _CMSG_HDR:
-                break
-            out.append((h.cmsg_level, h.cmsg_type, raw[off + _CMSG_HDR:off + min(h.cmsg_len, length - off)]))
-            off += (h.cmsg_len + _CMSG_ALIGN - 1) & ~(_CMSG_ALIGN - 1)
-        return out
+        return _cmsgs(self._ctl.raw, length)
 
 
 def _layout(fields, size: int) -> str:

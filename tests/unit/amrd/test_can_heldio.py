@@ -252,6 +252,8 @@ def test_a_held_call_never_hands_the_lock_to_a_waiting_thread_and_pythons_does()
     try:
         held = heldio.HeldSocket(b, 64)
         assert _hand_overs(held.recv, 0.05) <= 1  # at most the one turn already under way
+        if heldio.batch_available():
+            assert _hand_overs(heldio.HeldBatch(b, 64, socket.CMSG_SPACE(16)).recvmmsg_stamped, 0.05) <= 1
         assert _hand_overs(lambda: _py_recv(b), 0.3) >= 5  # Python's recv releases the lock each call
     finally:
         a.close()
