@@ -8,9 +8,17 @@ cheaper way to take one frame from it:
 - a bus that offers `recv_nowait()` (duck typing: the method is the contract): that method. The hil's
   cross-process bus and its age tap, and amrd.io.can.multi.MultiBus (per-bus readers, its echo filter and
   channel names), offer it.
-- python-can's SocketcanBus (the robot): `recvmsg(MSG_DONTWAIT)` on its raw socket, the struct can_frame /
+- python-can's SocketcanBus (the robot): its raw socket read without blocking, the struct can_frame /
   canfd_frame and the kernel's SO_TIMESTAMPNS stamp parsed as python-can's socketcan `capture_message`
-  parses them (`socketcan_frame`), into an `RxFrame`.
+  parses them (`socketcan_frame`), into an `RxFrame`. With the held calls (amrd.io.can.heldio) and the C
+  library's recvmmsg, the frames waiting are taken in one system call (up to heldio.BATCH, with their
+  stamps: `batched_reader`) and handed out one a take(): a tick of paper-n8's 24 frames is two calls (the
+  frames, then the one that finds none) instead of 25 recvmsg. What a drain leaves in the batch (its
+  wall-time budget ran out) comes first at its next take(), in order; a record that does not parse raises at
+  its turn and the next take() goes on with the record after it. The stamps are the kernel's, so the feedback
+  age (amrd.io.can.rx) is the same. Without recvmmsg, or AMRD_HELD_BATCH=0: one held recvmsg a frame;
+  without the held calls (AMRD_HELD_IO=0), a subclass of socket.socket or a bus on every interface: Python's
+  `recvmsg(MSG_DONTWAIT)`.
 - anything else (python-can's virtual bus, other interfaces), a bus with software filters set
   (`bus.filters`: python-can applies them in recv), and every bus while the link writes a trace (the
   trace logs python-can Messages): `bus.recv(timeout=0.0)` as before.
@@ -25,7 +33,10 @@ recv would have given. A read shorter than the frame header is a CanOperationErr
 
 Cost per frame of taking it (CPU, loaded host; docs/performance.md §The CAN receive path): SocketCAN
 7.1 -> 3.3 us (python-can's SocketcanBus recv -> this parser, `amrd bench` rx_us_per_frame); the hil's
-SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), two of them as a MultiBus 7.0 -> 2.9.
+SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), two of them as a MultiBus 7.0 -> 2.9. Later, in
+one run (`amrd.bench.rx.bench_rx`, classic, 24 frames): python-can's recv 9.1-9.9 us, one held recvmsg a frame
+5.1-5.8, batched 2.8-3.1 (0.52-0.55 of one a frame); the drain of them 11.1-12.0 -> 6.8-7.6 -> 4.2-4.8 (FD:
+take 0.58-0.59, drain 0.66-0.68 of one a frame).
 """
 from __future__ import annotations
 
