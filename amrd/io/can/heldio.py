@@ -233,15 +233,21 @@ class HeldBatch:
         else:
             self._unpack_stamp = None
 
+    def _receive(self) -> int:
+        """One recvmmsg into the buffers: the datagrams received (0: none waits); another error raises OSError."""
+        self._hdr[:] = self._pristine  # each msg_controllen as made (the kernel wrote the ones it used)
+        n = self._call(self._fd, self._msgs, self._vlen, self._flags, None)
+        if n < 0:
+            _again_or_raise()  # EAGAIN: nothing waits; anything else raises
+            return 0
+        return n
+
     def recvmmsg(self) -> list:
         """The datagrams waiting (at most `count`) as [(data, ancillary, msg_flags)], HeldSocket.recvmsg's triple
         each; [] when none waits; an error raises OSError as recvmsg raises it (one after some datagrams were
         received is the next call's: the kernel keeps it)."""
-        self._hdr[:] = self._pristine
-        n = self._call(self._fd, self._msgs, self._vlen, self._flags, None)
-        if n <= 0:
-            if n < 0:
-                _again_or_raise()  # EAGAIN: nothing waits; anything else raises
+        n = self._receive()
+        if not n:
             return []
         h = self._unpack_hdr[n](self._hdr)
         buf, out = self._buf, []
@@ -261,7 +267,6 @@ class HeldBatch:
                 add((buf[d:d + mlen], _cmsgs(ctl[o:o + length], length), fl))
         return out
 
-
     def recvmmsg_stamped(self) -> list:
         """recvmmsg's records, but one whose control data is one SO_TIMESTAMPNS message alone with its
         nanoseconds below 1e9 has the stamp (sec + nsec * 1e-9, float seconds) in place of its ancillary list:
@@ -269,18 +274,15 @@ class HeldBatch:
         Needs a control buffer of at least CMSG_LEN(sizeof(struct timespec))."""
         if self._unpack_stamp is None:
             raise ValueError(f"HeldBatch control {self.control} is too small for a stamp: at least {_STAMP_LEN}")
-        self._hdr[:] = self._pristine
-        n = self._call(self._fd, self._msgs, self._vlen, self._flags, None)
-        if n <= 0:
-            if n < 0:
-                _again_or_raise()
+        n = self._receive()
+        if not n:
             return []
         h = self._unpack_hdr[n](self._hdr)
         c = self._unpack_stamp[n](self._ctl)
         buf, out = self._buf, []
         add = out.append
-        ctl, hdr, lim, want = self._ctl_view, _CMSG_HDR, ((_STAMP_LEN + _CMSG_ALIGN - 1) & -_CMSG_ALIGN) + _CMSG_HDR, _STAMP_LEN
-        sol, kind = _SOL_SOCKET, SO_TIMESTAMPNS
+        ctl, want, sol, kind = self._ctl_view, _STAMP_LEN, _SOL_SOCKET, SO_TIMESTAMPNS
+        lim = ((want + _CMSG_ALIGN - 1) & -_CMSG_ALIGN) + _CMSG_HDR  # no second control message fits
         for length, fl, mlen, cl, lv, ty, sec, nsec, d, o in zip(h[0::3], h[1::3], h[2::3], c[0::5], c[1::5], c[2::5],
                                                                  c[3::5], c[4::5], self._data_at, self._ctl_at):
             if cl == want <= length < lim and ty == kind and lv == sol and nsec < 1_000_000_000:
