@@ -188,7 +188,7 @@ def _node_state(link) -> dict:
 @pytest.mark.parametrize("budget", [False, True], ids=["whole", "budget_cut"])
 def test_the_drain_ends_in_the_same_node_state_either_way(fd, budget):
     """CanLink drains over python-can's SocketcanBus stand-in, one reading one recvmsg a frame, one batched: ticks
-    of paper-n8's node frames with foreign, unknown, error and extended frames among them give the same node
+    of paper-n8's node frames with an unknown id, an extended and an error frame among them give the same node
     state after every drain; `budget_cut`: every drain stops after a few frames (min_rx_per_read 3, no budget),
     leaving frames in the socket and in the batch, and the two ways still take the same frames each drain."""
     base = tick_records(fd)
