@@ -8,9 +8,17 @@ cheaper way to take one frame from it:
 - a bus that offers `recv_nowait()` (duck typing: the method is the contract): that method. The hil's
   cross-process bus and its age tap, and amrd.io.can.multi.MultiBus (per-bus readers, its echo filter and
   channel names), offer it.
-- python-can's SocketcanBus (the robot): `recvmsg(MSG_DONTWAIT)` on its raw socket, the struct can_frame /
+- python-can's SocketcanBus (the robot): its raw socket read without blocking, the struct can_frame /
   canfd_frame and the kernel's SO_TIMESTAMPNS stamp parsed as python-can's socketcan `capture_message`
-  parses them (`socketcan_frame`), into an `RxFrame`.
+  parses them (`socketcan_frame`), into an `RxFrame`. With the held calls (amrd.io.can.heldio) and the C
+  library's recvmmsg, the frames waiting are taken in one system call (up to heldio.BATCH, with their
+  stamps: `batched_reader`) and handed out one a take(): a tick of paper-n8's 24 frames is two calls (the
+  frames, then the one that finds none) instead of 25 recvmsg. What a drain leaves in the batch (its
+  wall-time budget ran out) comes first at its next take(), in order; a record that does not parse raises at
+  its turn and the next take() goes on with the record after it. The stamps are the kernel's, so the feedback
+  age (amrd.io.can.rx) is the same. Without recvmmsg, or AMRD_HELD_BATCH=0: one held recvmsg a frame;
+  without the held calls (AMRD_HELD_IO=0), a subclass of socket.socket or a bus on every interface: Python's
+  `recvmsg(MSG_DONTWAIT)`.
 - anything else (python-can's virtual bus, other interfaces), a bus with software filters set
   (`bus.filters`: python-can applies them in recv), and every bus while the link writes a trace (the
   trace logs python-can Messages): `bus.recv(timeout=0.0)` as before.
@@ -25,10 +33,14 @@ recv would have given. A read shorter than the frame header is a CanOperationErr
 
 Cost per frame of taking it (CPU, loaded host; docs/performance.md §The CAN receive path): SocketCAN
 7.1 -> 3.3 us (python-can's SocketcanBus recv -> this parser, `amrd bench` rx_us_per_frame); the hil's
-SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), two of them as a MultiBus 7.0 -> 2.9.
+SocketBus 4.4 -> 2.1 us (its raw non-blocking read is ~1.4), two of them as a MultiBus 7.0 -> 2.9. Later, in
+one run (`amrd.bench.rx.bench_rx`, classic, 24 frames): python-can's recv 9.1-9.9 us, one held recvmsg a frame
+5.1-5.8, batched 2.8-3.1 (0.52-0.55 of one a frame); the drain of them 11.1-12.0 -> 6.8-7.6 -> 4.2-4.8 (FD:
+take 0.58-0.59, drain 0.66-0.68 of one a frame).
 """
 from __future__ import annotations
 
+import collections
 import functools
 import socket
 import struct
@@ -37,7 +49,7 @@ import can
 
 from amrd.io.can import heldio
 
-__all__ = ["RxFrame", "reader", "socketcan_frame", "socketcan_reader"]
+__all__ = ["RxFrame", "batched_reader", "reader", "socketcan_frame", "socketcan_reader"]
 
 # linux/can.h
 CAN_EFF_FLAG = 0x80000000
@@ -49,7 +61,7 @@ CANFD_BRS = 0x01
 CANFD_ESI = 0x02
 CAN_MTU = 16
 CANFD_MTU = 72
-_SO_TIMESTAMPNS = 35  # asm-generic/socket.h (python-can's socketcan sets it on its socket)
+_SO_TIMESTAMPNS = heldio.SO_TIMESTAMPNS  # asm-generic/socket.h (python-can's socketcan sets it on its socket)
 _HEADER = struct.Struct("=IBB1xB")  # can_id, len, flags (FD), len8_dlc (classic)
 _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
@@ -116,12 +128,16 @@ def socketcan_socket(bus):
     return None
 
 
-def socketcan_reader(sock, channel):
+def socketcan_reader(sock, channel, batched: bool = True):
     """`take()` on a SocketCAN raw socket (python-can's SocketcanBus's; or any object with its recvmsg):
     the next frame or None; an OSError is python-can's CanOperationError, as its recv raises it. A real
-    socket of a bus bound to one interface is read with the interpreter lock held (amrd.io.can.heldio)."""
+    socket of a bus bound to one interface is read with the interpreter lock held (amrd.io.can.heldio):
+    `batched` (and recvmmsg there), the frames waiting in one system call, handed out one by one
+    (`batched_reader`); else one recvmsg a frame."""
     own = channel or None  # python-can names the frames of a bus on every interface ("") by their interface
     if own is not None and type(sock) is socket.socket and heldio.available():  # not a subclass with its own recvmsg
+        if batched and heldio.batch_available():
+            return batched_reader(heldio.HeldBatch(sock, CANFD_MTU, _ANCILLARY, heldio.BATCH), own)
         return _held_reader(heldio.HeldSocket(sock, CANFD_MTU, _ANCILLARY), own)
     recvmsg = sock.recvmsg
     flags = _DONTWAIT
@@ -154,18 +170,50 @@ def _held_reader(held, channel):
     return take
 
 
+def batched_reader(batch, channel):
+    """`take()` through `batch.recvmmsg_stamped()` (amrd.io.can.heldio.HeldBatch: the records waiting, [(frame
+    bytes, the stamp or the ancillary data, msg_flags)], [] when none): the frames and errors of
+    socketcan_reader's, in its order. The
+    records of one call wait here and are parsed one per take() (a parse error is that frame's, the next
+    take() goes on with the record after it); a drain that stops with records left finds them first at its
+    next take(); an empty store is refilled by one call, which finding nothing is None."""
+    recvmmsg = batch.recvmmsg_stamped
+    waiting = collections.deque()
+    popleft, extend = waiting.popleft, waiting.extend
+    frame = socketcan_frame
+
+    def take():
+        if not waiting:
+            try:
+                got = recvmmsg()
+            except OSError as e:
+                raise can.CanOperationError(f"Error receiving: {e.strerror}", e.errno) from e
+            if not got:
+                return None
+            extend(got)
+        cf, anc, msg_flags = popleft()
+        return frame(cf, anc, msg_flags, channel)
+
+    take.waiting = waiting  # the records taken from the socket and not yet handed out (tests, the bench)
+    return take
+
+
 def socketcan_frame(cf: bytes, anc, msg_flags: int, channel):
     """One struct can_frame / canfd_frame (`cf`) and its ancillary data (`anc`: the kernel's SO_TIMESTAMPNS
-    timespec) as python-can's capture_message makes them into a message: an RxFrame for a standard-id data
-    frame of a plain length received from another socket, a can.Message for the rest. Raises
+    timespec; or that stamp read already, float seconds) as python-can's capture_message makes them into a
+    message: an RxFrame for a standard-id data frame of a plain length received from another socket, a
+    can.Message for the rest. Raises
     can.CanOperationError for a stamp out of range (as python-can does) and a read shorter than the header."""
-    ts = 0.0
-    for level, kind, payload in anc:
-        if kind == _SO_TIMESTAMPNS and level == _SOL_SOCKET:
-            sec, nsec = _unpack_timespec(payload)
-            if nsec >= 1e9:
-                raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {nsec} not less than 1e9")
-            ts = sec + nsec * 1e-9
+    if anc.__class__ is float:  # the stamp, read already (heldio.HeldBatch.recvmmsg_stamped)
+        ts = anc
+    else:
+        ts = 0.0
+        for level, kind, payload in anc:
+            if kind == _SO_TIMESTAMPNS and level == _SOL_SOCKET:
+                sec, nsec = _unpack_timespec(payload)
+                if nsec >= 1e9:
+                    raise can.CanOperationError(f"Timestamp nanoseconds field was out of range: {nsec} not less than 1e9")
+                ts = sec + nsec * 1e-9
     size = len(cf)
     if size < 8:
         raise can.CanOperationError(f"Error receiving: a short CAN frame of {size} bytes")
