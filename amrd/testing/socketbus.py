@@ -75,6 +75,7 @@ class SocketBus(can.BusABC):
     `send` writes one datagram (a full socket buffer waits at most `timeout`, then raises CanOperationError)."""
 
     receive_own_messages = False  # the other end's frames only (the CAN link needs no echo filter)
+    raw_many_batch = MAX_BATCH  # send_raw_many of at most this many frames: one datagram, whole or not at all
 
     def __init__(self, sock: socket.socket, channel: str = "xproc", **kwargs):
         self.sock = sock

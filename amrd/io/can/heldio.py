@@ -22,6 +22,11 @@ call's own microseconds and the tick hands the lock over only where it means to 
                                         at most BATCH, in one recvmmsg(2); [] when none waits
   HeldBatch(...).recvmmsg_stamped()  -> the same, but a datagram whose control data is the kernel's
                                         SO_TIMESTAMPNS stamp alone has the stamp (float seconds) for its ancillary
+  HeldSocket(sock, size, batch=n).sendmany(data, size, count, start) -> int: sendmmsg(2) of the datagrams
+                                        start..count-1 of `data` (count records of `size` bytes end to end):
+                                        how many went out (at least 1), or BlockingIOError / OSError for the
+                                        first as send raises them (`sendmany_available()`: the C library's
+                                        sendmmsg is there; where it is not, `batch` is 0)
 
 HeldBatch's buffers (BATCH struct mmsghdr, their iovecs, data and control areas) are made once; a call copies
 the headers' pristine image back (one buffer copy: the kernel writes each msg_controllen it used), makes the one
@@ -62,7 +67,7 @@ class _Cmsghdr(ctypes.Structure):  # struct cmsghdr's header; its data follows, 
     _fields_ = [("cmsg_len", ctypes.c_size_t), ("cmsg_level", ctypes.c_int), ("cmsg_type", ctypes.c_int)]
 
 
-class _Mmsghdr(ctypes.Structure):  # struct mmsghdr: a msghdr and the length recvmmsg received into it
+class _Mmsghdr(ctypes.Structure):  # struct mmsghdr: a msghdr and the length recvmmsg received / sendmmsg sent
     _fields_ = [("msg_hdr", _Msghdr), ("msg_len", ctypes.c_uint)]
 
 
@@ -93,7 +98,10 @@ def _load():
         recvmmsg = None
     if recvmmsg is not None:
         recvmmsg.restype = ctypes.c_int
-    return recv, send, recvmsg, recvmmsg
+    sendmmsg = getattr(libc, "sendmmsg", None)  # glibc >= 2.14, musl; None: no HeldSocket.sendmany
+    if sendmmsg is not None:
+        sendmmsg.restype = ctypes.c_int
+    return recv, send, recvmsg, recvmmsg, sendmmsg
 
 
 _CALLS = _load()
@@ -109,15 +117,22 @@ def batch_available() -> bool:
     return _CALLS is not None and _CALLS[3] is not None
 
 
+def sendmany_available() -> bool:
+    """Whether HeldSocket.sendmany is there too (the C library has sendmmsg)."""
+    return _CALLS is not None and _CALLS[4] is not None
+
+
 class HeldSocket:
     """`sock`'s non-blocking receive and send with the interpreter lock held. `size`: the largest datagram or
     frame read (a longer one is cut, as socket.recv(size) cuts it); `control`: the ancillary buffer's size
-    for recvmsg. The socket object stays its owner's (closed by it); this keeps only its descriptor."""
+    for recvmsg; `batch`: the most datagrams one sendmany() sends (0: no sendmany). The socket object stays
+    its owner's (closed by it); this keeps only its descriptor."""
 
-    def __init__(self, sock: socket.socket, size: int, control: int = 0):
+    def __init__(self, sock: socket.socket, size: int, control: int = 0, batch: int = 0):
         if _CALLS is None:
             raise RuntimeError("held socket calls are not available here")
         self._recv, self._send, self._recvmsg = _CALLS[:3]
+        self._sendmmsg = _CALLS[4]
         self.fd = sock.fileno()
         self._fd = ctypes.c_int(self.fd)
         self._flags = ctypes.c_int(_DONTWAIT)
@@ -130,6 +145,18 @@ class HeldSocket:
         self._msg = _Msghdr(None, 0, ctypes.pointer(self._iov), 1,
                             ctypes.cast(self._ctl, ctypes.c_void_p) if control else None, self._control, 0)
         self._msg_ref = ctypes.byref(self._msg)
+        self.batch = int(batch) if self._sendmmsg is not None else 0
+        if self.batch:
+            self._out = ctypes.create_string_buffer(self.batch * self.size)  # the records, end to end
+            self._out_iov = (_Iovec * self.batch)()
+            self._mmsg = (_Mmsghdr * self.batch)()
+            for k in range(self.batch):
+                self._mmsg[k].msg_hdr.msg_iov = ctypes.pointer(self._out_iov[k])
+                self._mmsg[k].msg_hdr.msg_iovlen = 1
+            self._stride = 0  # the record size the iovecs are laid out for
+            self._mm_size = ctypes.sizeof(_Mmsghdr)
+            self._out_view = memoryview(self._out).cast("B")  # a copy into it keeps the lock (ctypes.memmove drops it)
+            self._mmsg_ref = ctypes.byref(self._mmsg)
 
     def recv(self) -> bytes | None:
         n = self._recv(self._fd, self._buf, self._size, self._flags)
@@ -140,6 +167,28 @@ class HeldSocket:
     def send(self, data: bytes) -> int:
         """The bytes sent (a datagram or CAN frame goes whole or not at all)."""
         n = self._send(self._fd, data, ctypes.c_size_t(len(data)), self._flags)
+        if n < 0:
+            e = ctypes.get_errno()
+            if e in _AGAIN:
+                raise BlockingIOError(e, os.strerror(e))
+            raise OSError(e, os.strerror(e))
+        return n
+
+    def sendmany(self, data: bytes, size: int, count: int, start: int = 0) -> int:
+        """sendmmsg(2) of records start..count-1 of `data` (`count` records of `size` bytes end to end, count at
+        most `batch`, size at most the socket's `size`), copied once into the preallocated buffer when start is 0:
+        how many of them went out (the first ones; a datagram or CAN frame goes whole or not at all). None went
+        out: BlockingIOError (a full buffer) or OSError, as send() raises them."""
+        if start == 0:
+            if size != self._stride:  # the iovecs point at the records (once per record size)
+                base = ctypes.addressof(self._out)
+                for k in range(self.batch):
+                    self._out_iov[k].iov_base = base + k * size
+                    self._out_iov[k].iov_len = size
+                self._stride = size
+            self._out_view[:size * count] = data
+        ref = self._mmsg_ref if start == 0 else ctypes.byref(self._mmsg, start * self._mm_size)
+        n = self._sendmmsg(self._fd, ref, count - start, self._flags)
         if n < 0:
             e = ctypes.get_errno()
             if e in _AGAIN:

@@ -7,7 +7,8 @@ buses' file descriptors where every bus has one, else a poll every POLL_S), `msg
 frame came on, and the own echoes of a bus that returns its own frames (dropped here, per bus: one frame
 sent on two buses comes back twice, which the link's single echo record could not match). Send errors
 name the channel. send_raw() is send() through each bus's transmitter (amrd.io.can.fasttx: no
-can.Message where the bus has a faster way), the CAN link's send path. recv_nowait() is the same
+can.Message where the bus has a faster way), the CAN link's send path for one frame; send_many() the same
+for the tick's frames, each bus's frames in one call (fasttx.many_transmitter) in their order. recv_nowait() is the same
 round-robin through each bus's fast reader (amrd.io.can.fastrx, chosen once per bus), the CAN link's
 receive path. Nothing above changes:
 CanLink takes a MultiBus as it takes any python-can bus (amrd/io/can/setup.open_bus returns one when the
@@ -25,7 +26,7 @@ import can
 
 from amrd.io.can.bus import bus_may_echo, one_line
 from amrd.io.can.fastrx import reader
-from amrd.io.can.fasttx import transmitter
+from amrd.io.can.fasttx import SendManyError, looped_sender, many_transmitter, transmitter
 
 #: the wait between two polls of buses without a file descriptor (python-can's virtual bus)
 POLL_S = 0.001
@@ -50,6 +51,8 @@ class MultiBus(can.BusABC):
         self._takes = None  # per bus, its fast reader (amrd.io.can.fastrx; chosen at the first recv_nowait)
         self._sends = None  # per bus, its transmitter (amrd.io.can.fasttx; chosen at the first send_raw)
         self._many: dict = {}  # per bus index, its sender of several frames at once or None (many_sender_of)
+        self._manys = None  # per bus, its send_many (amrd.io.can.fasttx; chosen at the first send_many)
+        self._plans: dict = {}  # per tuple of frame ids, per bus the indices of the frames it carries
         self.own_echo_frames = 0
         self.tx_errors = dict.fromkeys(self.names, 0)
         if fd:
@@ -74,6 +77,67 @@ class MultiBus(can.BusABC):
         if sends is None:
             sends = self._sends = tuple(transmitter(b) for b in self.buses)
         self._on_route(arbitration_id, data, lambda i: sends[i](arbitration_id, data, is_fd, bitrate_switch))
+
+    def send_many(self, frames, is_fd: bool = False, bitrate_switch: bool = False) -> None:
+        """send_raw() of every frame [(id, data), ...] with fasttx's send_many contract: each bus's frames in one
+        call of its send_many (amrd.io.can.fasttx.many_transmitter, else its transmitter frame by frame), in
+        their order (a frame of several buses on each); the echo record and tx_errors per bus as send_raw()
+        keeps them; a frame that failed on any bus is a failure whose error names the channels as send_raw()'s."""
+        manys = self._manys
+        if manys is None:
+            manys = self._manys = tuple(many_transmitter(b) or looped_sender(transmitter(b)) for b in self.buses)
+        ids = tuple([arb for arb, _ in frames])
+        plan = self._plans.get(ids)
+        if plan is None:
+            plan = self._plan(ids)
+        failed = None  # frame index -> {bus index: error text}
+        for i, ks in plan:
+            if i is None:  # frames no bus carries
+                for k in ks:
+                    failed = failed or {}
+                    failed[k] = {-1: f"no bus of can.buses ({', '.join(self.names)}) has a node frame 0x{ids[k]:03X} is for"}
+                continue
+            part = [frames[k] for k in ks] if len(ks) != len(frames) else frames
+            try:
+                manys[i](part, is_fd, bitrate_switch)
+                bad = ()
+            except SendManyError as e:
+                bad = e.failures
+            except Exception as e:  # not the contract: none of them taken as sent
+                bad = [(j, e) for j in range(len(part))]
+            name = self.names[i]
+            for j, e in bad:
+                self.tx_errors[name] += 1
+                failed = failed or {}
+                failed.setdefault(ks[j], {})[i] = f"{name}: {type(e).__name__}: {one_line(e, 120)}"
+            echo = self._echo[i]
+            if echo is not None:
+                skip = {j for j, _ in bad}
+                echo.extend([(arb, bytes(data)) for j, (arb, data) in enumerate(part) if j not in skip])
+        if failed:
+            raise SendManyError([(k, self._route_error(ids[k], failed[k])) for k in sorted(failed)])
+
+    def _plan(self, ids: tuple) -> tuple:
+        """((bus index, indices of the frames with `ids` it carries, in order), ...) for the buses with frames,
+        then (None, the frames no bus carries) if any; kept per tuple of ids (a build's ticks have one or two)."""
+        per = [[] for _ in self.buses]
+        lost = []
+        for k, arb in enumerate(ids):
+            route = self.router.route(arb)
+            if not route:
+                lost.append(k)
+            for i in route:
+                per[i].append(k)
+        plan = tuple((i, tuple(ks)) for i, ks in enumerate(per) if ks) + (((None, tuple(lost)),) if lost else ())
+        if len(self._plans) < 64:
+            self._plans[ids] = plan
+        return plan
+
+    def _route_error(self, arb: int, texts: dict) -> can.CanOperationError:
+        """The error send_raw() raises for a frame with id `arb` that failed on the buses of `texts`."""
+        if -1 in texts:
+            return can.CanOperationError(texts[-1])
+        return can.CanOperationError("send failed on " + "; ".join(texts[i] for i in self.router.route(arb) if i in texts))
 
     def sender_of(self, arbitration_id: int):
         """`tx(arbitration_id, data, is_fd, bitrate_switch)` doing what send_raw() does for frames with this id, chosen

@@ -6,7 +6,10 @@ encode the set-points of amrd.io.can.setpoints.SetPointPipeline: clamped, calibr
 for every frame of the tick at once by amrd.io.can.txframes.TickFrames), the Command counter (every node's: each write sends them all), and
 send() (a failed send is counted, never raised: amrd.io.can.guard.TxAccount). How a frame goes on the bus is
 chosen once per bus (amrd.io.can.fasttx.transmitter: the bus's send_raw, SocketCAN's raw socket, else
-python-can's send); while a trace is written every frame is a python-can Message sent by bus.send and logged.
+python-can's send), and how the tick's frames go in one call where the bus has a way
+(fasttx.many_transmitter: one sendmmsg on SocketCAN, one datagram on the hil's bus, one call per bus of a
+MultiBus), each frame counted as sent or failed as if sent alone; while a trace is written every frame is a
+python-can Message sent by bus.send and logged.
 What it shares with the receive half is passed in: the Sync ledger (each Sync's send time and the number of
 the Commands in effect at it, whose low 8 bits the nodes echo in their Feedback's Counter), the event sink,
 the own-echo record (amrd.io.can.guard.ForeignWatch) and the trace.
@@ -19,7 +22,7 @@ import can
 import firmware_protocol as fp
 
 from amrd.runtime.ports import ActuatorCommand
-from amrd.io.can.fasttx import transmitter
+from amrd.io.can.fasttx import SendManyError, many_transmitter, transmitter
 from amrd.io.can.guard import ForeignWatch, TxAccount
 from amrd.io.can.setpoints import SetPointPipeline
 from amrd.io.can.bus import one_line
@@ -50,6 +53,7 @@ class CanSender:
         self._counter = 0  # the last Command counter sent (protocol 1): every node's, each write sends them all
         self._number = 0  # the last Command number (protocol 1): the counter unwrapped, the Sync ledger's key
         self._tx = self._tx_of = None  # how a frame goes on the bus (amrd.io.can.fasttx), of which bus
+        self._many = None  # how several go in one call (fasttx.many_transmitter), of the same bus, or None
         able = [c is not None for c in tables.tx_cmd] if not self.fd else [s is not None for s in tables.slot]
         self.frames = TickFrames(proto, self.fd, self.node_ids, able)
 
@@ -67,7 +71,9 @@ class CanSender:
         trace = self.trace
         traced = trace.logger is not None  # the trace keeps the Messages it logs: a fresh one per send
         if not traced and self._tx_of is not bus:  # chosen once per bus
-            self._tx, self._tx_of = transmitter(bus), bus
+            self._tx, self._many, self._tx_of = transmitter(bus), many_transmitter(bus), bus
+        if not traced and self._many is not None and len(frames) > 1:
+            return self._send_many(frames, now, sync)
         tx = self._tx
         counters = self.counters
         txa = self.txa
@@ -97,6 +103,39 @@ class CanSender:
             if m is not None:
                 trace.sent(m)
             ok = True
+        if sync is not None and ok:
+            self.ledger.sent(wall, sync)
+        return ok
+
+    def _send_many(self, frames, now: float, sync: int | None) -> bool:
+        """_send_all's frames in one call of the bus's send_many (fasttx's contract: every frame tried, the ones
+        that did not go out named), each then counted in order as _send_all counts a frame sent alone."""
+        wall = time.time() if sync is not None else 0.0  # before the call: every answer to the Sync is stamped later
+        try:
+            self._many(frames, self.fd, self.fd)
+            failures = None
+        except SendManyError as e:
+            failures = dict(e.failures)
+        except Exception as e:  # not the contract: none of them taken as sent
+            failures = dict.fromkeys(range(len(frames)), e)
+        foreign = self.foreign
+        if failures is None:
+            self.txa.consecutive = 0
+            self.counters["tx_frames"] += len(frames)
+            if foreign.echo:
+                foreign.sent.extend([(arb, bytes(data)) for arb, data in frames])
+            ok = True
+        else:
+            for k, (arb, data) in enumerate(frames):
+                e = failures.get(k)
+                if e is not None:
+                    self._failed(e, now)
+                    continue
+                self.txa.consecutive = 0
+                self.counters["tx_frames"] += 1
+                if foreign.echo:
+                    foreign.sent.append((arb, bytes(data)))
+            ok = len(frames) - 1 not in failures
         if sync is not None and ok:
             self.ledger.sent(wall, sync)
         return ok

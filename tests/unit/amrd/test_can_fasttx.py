@@ -40,7 +40,8 @@ def raw_socketcan(monkeypatch):
 
 class Wire:
     """`kind` buses of a build (one, or one per can.buses entry as a MultiBus routed as the build): the link's
-    side (`bus`) and what each bus carried (`frames()`: per bus the datagrams, the SocketBus's send stamp cut)."""
+    side (`bus`) and what each bus carried (`frames()`: per bus the frames' records, the SocketBus's send stamp cut,
+    one per frame whether a datagram carried one or several)."""
 
     def __init__(self, b, kind: str):
         groups = b.can.buses or [{"channel": "can0", "nodes": list(b.node_ids)}]
@@ -68,7 +69,14 @@ class Wire:
                     rec = p.recv(256, socket.MSG_DONTWAIT)
                 except BlockingIOError:
                     break
-                got.append(rec[8:] if self.kind == "socketbus" else rec)
+                if self.kind != "socketbus":
+                    got.append(rec)
+                    continue
+                off = 0
+                while off < len(rec):  # stamp (8 bytes), id (4), flags (1), length (1), data
+                    end = off + 14 + rec[off + 13]
+                    got.append(rec[off + 8:end])
+                    off = end
             out.append(got)
         return out
 
