@@ -60,6 +60,7 @@ def main(args) -> int:
     from amrd.bench.report import checks, print_report
     from amrd.bench.selection import bench_beam, bench_select
     from amrd.bench.rx import bench_rx
+    from amrd.bench.tx import bench_tx
     from amrd.bench.tick import bench_daemon_tick, bench_kernel_cost, bench_tick
 
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -75,6 +76,7 @@ def main(args) -> int:
         doc["kernel_cost"] = bench_kernel_cost()
         doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
         doc["rx_us_per_frame"] = bench_rx(args.quick)
+        doc["tx_us_per_tick"] = bench_tx(args.quick)
         doc["select_ms"] = bench_select(args.quick)
         doc["beam"] = bench_beam(args.quick)
     if cpus:

@@ -98,6 +98,9 @@ def _print_tick(doc: dict) -> None:
     rx = doc.get("rx_us_per_frame")
     if rx:
         print_rx(rx)
+    tx = doc.get("tx_us_per_tick")
+    if tx:
+        print_tx(tx)
 
 
 def print_rx(rx: dict) -> None:
@@ -111,6 +114,13 @@ def print_rx(rx: dict) -> None:
             line += (f"   batched take {t['batched']:5.2f} ({t['batch_ratio']:.2f}) drain {d['batched']:5.2f} "
                      f"({d['batch_ratio']:.2f})")
         print(line + f"   (SocketCAN: python-can recv -> fast reader [batched: x of fast], {r['frames']} frames a tick)")
+
+
+def print_tx(tx: dict) -> None:
+    """`tx_us_per_tick` (amrd.bench.tx.bench_tx): CanSender.write's CPU a tick, frame by frame -> batched."""
+    for k, r in tx.items():
+        print(f"  tx_us_per_tick  {k:9s} {r['per_frame']:6.2f} -> {r['batched']:6.2f} ({r['ratio']:.2f})   (CanSender.write "
+              f"CPU, {r['frames']} classic frames: one send each -> one call)")
 
 
 def _print_selection(s: dict, bm: dict) -> None:

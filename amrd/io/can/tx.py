@@ -57,6 +57,11 @@ class CanSender:
         able = [c is not None for c in tables.tx_cmd] if not self.fd else [s is not None for s in tables.slot]
         self.frames = TickFrames(proto, self.fd, self.node_ids, able)
 
+    def use_transmitters(self, bus, tx, many) -> None:
+        """Send on `bus` through `tx` (one frame) and `many` (the tick's frames in one call; None: frame by frame)
+        instead of amrd.io.can.fasttx's choice: the bench's stand-in SocketCAN socket and its A/B of the two."""
+        self._tx, self._many, self._tx_of = tx, many, bus
+
     def send(self, arb: int, data: bytes, now: float) -> bool:
         """One frame (estop(), reset(), the general path); whether it went out."""
         return self._send_all(((arb, data),), now, None)

@@ -229,3 +229,15 @@ def test_send_many_of_a_bus_without_one_is_none_and_the_link_sends_frame_by_fram
         assert fasttx.many_transmitter(v) is None
     finally:
         v.shutdown()
+
+
+def test_bench_tx_measures_both_ways_on_socketcan_and_the_hils_bus():
+    """`amrd bench`'s tx_us_per_tick: CanSender.write of paper-n8's classic tick, frame by frame and batched, on
+    the SocketCAN stand-in and the HIL's bus (every frame sent, or it raises)."""
+    from amrd.bench.tx import bench_tx
+
+    res = bench_tx(quick=True)
+    assert set(res) == {"socketcan", "socketbus"}
+    for r in res.values():
+        assert r["frames"] == 9 and r["ticks"] == 2000 and r["per_frame"] > 0 and r["batched"] > 0
+        assert r["ratio"] == pytest.approx(r["batched"] / r["per_frame"], rel=0.01)
