@@ -102,7 +102,7 @@ def many_transmitter(bus):
     raw_many = getattr(bus, "send_raw_many", None)
     batch = getattr(bus, "raw_many_batch", 0)
     if callable(raw_many) and isinstance(batch, int) and batch > 0:
-        return datagram_many_sender(raw_many, batch)
+        return datagram_many_sender(raw_many, batch, getattr(bus, "send_raw", None))
     sock = socketcan_socket(bus)
     if sock is not None and getattr(bus, "channel", "") and _plain_send(bus):
         return socketcan_many_sender(sock)
@@ -127,11 +127,17 @@ def looped_sender(tx):
     return send_many
 
 
-def datagram_many_sender(raw_many, batch: int):
-    """`send_many` through a bus's `send_raw_many` that sends up to `batch` frames whole or not at all."""
+def datagram_many_sender(raw_many, batch: int, single=None):
+    """`send_many` through a bus's `send_raw_many` that sends up to `batch` frames whole or not at all (one frame
+    through `single`, the bus's send_raw, where it has one)."""
 
     def send_many(frames, is_fd: bool, brs: bool) -> None:
         n = len(frames)
+        if n == 1 and single is not None:
+            try:
+                return single(frames[0][0], frames[0][1], is_fd, brs)
+            except Exception as e:
+                raise SendManyError([(0, e)]) from None
         if n <= batch:
             try:
                 raw_many(frames, is_fd, brs)
@@ -227,10 +233,16 @@ def socketcan_many_sender(sock):
     held = heldio.HeldSocket(sock, CANFD_MTU, batch=MANY_BATCH)
     sendmany = held.sendmany
     frame = socketcan_frame
-    one = looped_sender(socketcan_sender(sock))  # more frames than one sendmmsg takes: frame by frame
+    single = socketcan_sender(sock)
+    one = looped_sender(single)  # one frame, or more than one sendmmsg takes: frame by frame
 
     def send_many(frames, is_fd: bool, brs: bool) -> None:
         n = len(frames)
+        if n == 1:  # a send costs less than a sendmmsg of one
+            try:
+                return single(frames[0][0], frames[0][1], is_fd, brs)
+            except Exception as e:
+                raise SendManyError([(0, e)]) from None
         if n > MANY_BATCH:
             return one(frames, is_fd, brs)
         data = b"".join([frame(arb, d, is_fd, brs) for arb, d in frames])

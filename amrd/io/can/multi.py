@@ -83,43 +83,49 @@ class MultiBus(can.BusABC):
         call of its send_many (amrd.io.can.fasttx.many_transmitter, else its transmitter frame by frame), in
         their order (a frame of several buses on each); the echo record and tx_errors per bus as send_raw()
         keeps them; a frame that failed on any bus is a failure whose error names the channels as send_raw()'s."""
-        manys = self._manys
-        if manys is None:
-            manys = self._manys = tuple(many_transmitter(b) or looped_sender(transmitter(b)) for b in self.buses)
         ids = tuple([arb for arb, _ in frames])
         plan = self._plans.get(ids)
         if plan is None:
             plan = self._plan(ids)
         failed = None  # frame index -> {bus index: error text}
-        for i, ks in plan:
-            if i is None:  # frames no bus carries
-                for k in ks:
-                    failed = failed or {}
-                    failed[k] = {-1: f"no bus of can.buses ({', '.join(self.names)}) has a node frame 0x{ids[k]:03X} is for"}
-                continue
-            part = [frames[k] for k in ks] if len(ks) != len(frames) else frames
+        for i, ks, many, echo in plan:
+            part = frames if ks is None else [frames[k] for k in ks]
             try:
-                manys[i](part, is_fd, bitrate_switch)
-                bad = ()
-            except SendManyError as e:
-                bad = e.failures
-            except Exception as e:  # not the contract: none of them taken as sent
-                bad = [(j, e) for j in range(len(part))]
-            name = self.names[i]
-            for j, e in bad:
-                self.tx_errors[name] += 1
-                failed = failed or {}
-                failed.setdefault(ks[j], {})[i] = f"{name}: {type(e).__name__}: {one_line(e, 120)}"
-            echo = self._echo[i]
+                many(part, is_fd, bitrate_switch)
+            except Exception as e:
+                failed = self._bus_failed(i, ks, part, e, failed)
+                continue
             if echo is not None:
-                skip = {j for j, _ in bad}
-                echo.extend([(arb, bytes(data)) for j, (arb, data) in enumerate(part) if j not in skip])
+                echo.extend([(arb, bytes(data)) for arb, data in part])
         if failed:
             raise SendManyError([(k, self._route_error(ids[k], failed[k])) for k in sorted(failed)])
 
+    def _bus_failed(self, i, ks, part, e: Exception, failed):
+        """Bus i's send_many of `part` (the frames `ks` of the call; None: all) raised `e`: its failures counted
+        and named, the echoes of its frames that went out noted -> `failed` with them."""
+        bad = e.failures if isinstance(e, SendManyError) else [(j, e) for j in range(len(part))]
+        failed = failed if failed is not None else {}
+        if i is None:  # frames no bus carries: send_raw()'s error as is, no bus's count
+            for j, err in bad:
+                failed.setdefault(ks[j], {})[None] = str(err)
+            return failed
+        name = self.names[i]
+        for j, err in bad:
+            self.tx_errors[name] += 1
+            failed.setdefault(ks[j] if ks is not None else j, {})[i] = f"{name}: {type(err).__name__}: {one_line(err, 120)}"
+        echo = self._echo[i]
+        if echo is not None:
+            skip = {j for j, _ in bad}
+            echo.extend([(arb, bytes(data)) for j, (arb, data) in enumerate(part) if j not in skip])
+        return failed
+
     def _plan(self, ids: tuple) -> tuple:
-        """((bus index, indices of the frames with `ids` it carries, in order), ...) for the buses with frames,
-        then (None, the frames no bus carries) if any; kept per tuple of ids (a build's ticks have one or two)."""
+        """((bus index, indices of the frames with `ids` it carries in order or None for all, its send_many, its
+        echo record or None), ...) for the buses with frames; kept per tuple of ids (a build's ticks have one or
+        two). A frame no bus carries is a failure of every call with it, as send_raw() fails it."""
+        manys = self._manys
+        if manys is None:
+            manys = self._manys = tuple(many_transmitter(b) or looped_sender(transmitter(b)) for b in self.buses)
         per = [[] for _ in self.buses]
         lost = []
         for k, arb in enumerate(ids):
@@ -128,15 +134,24 @@ class MultiBus(can.BusABC):
                 lost.append(k)
             for i in route:
                 per[i].append(k)
-        plan = tuple((i, tuple(ks)) for i, ks in enumerate(per) if ks) + (((None, tuple(lost)),) if lost else ())
+        plan = tuple((i, None if len(ks) == len(ids) else tuple(ks), manys[i], self._echo[i])
+                     for i, ks in enumerate(per) if ks)
+        if lost:
+            plan += ((None, tuple(lost), self._no_bus, None),)
         if len(self._plans) < 64:
             self._plans[ids] = plan
         return plan
 
+    def _no_bus(self, frames, is_fd: bool = False, bitrate_switch: bool = False) -> None:
+        """The send_many of the frames no bus carries: each fails as send_raw() fails it."""
+        raise SendManyError([(j, can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node "
+                                                       f"frame 0x{arb:03X} is for")) for j, (arb, _) in enumerate(frames)])
+
     def _route_error(self, arb: int, texts: dict) -> can.CanOperationError:
-        """The error send_raw() raises for a frame with id `arb` that failed on the buses of `texts`."""
-        if -1 in texts:
-            return can.CanOperationError(texts[-1])
+        """The error send_raw() raises for a frame with id `arb` that failed on the buses of `texts` (None: no bus
+        carries it)."""
+        if None in texts:
+            return can.CanOperationError(texts[None])
         return can.CanOperationError("send failed on " + "; ".join(texts[i] for i in self.router.route(arb) if i in texts))
 
     def sender_of(self, arbitration_id: int):

@@ -241,3 +241,66 @@ def test_bench_tx_measures_both_ways_on_socketcan_and_the_hils_bus():
     for r in res.values():
         assert r["frames"] == 9 and r["ticks"] == 2000 and r["per_frame"] > 0 and r["batched"] > 0
         assert r["ratio"] == pytest.approx(r["batched"] / r["per_frame"], rel=0.01)
+
+
+class Refusing:
+    """A member bus whose every send fails (a full queue), with an echo (its own frames may come back)."""
+
+    receive_own_messages = True
+    channel_info = "refusing"
+
+    def send_raw(self, arb, data, is_fd=False, bitrate_switch=False):
+        import can
+
+        raise can.CanOperationError("Transmit buffer full")
+
+
+def test_multibus_send_many_keeps_send_raws_counts_echoes_and_errors_frame_for_frame():
+    """MultiBus.send_many against send_raw() frame by frame on twin MultiBus: a bus that echoes (python-can's
+    virtual bus with its own frames returned), a bus that refuses every frame, a node no bus carries: the same
+    frames on each bus in the same order, the same echo records, tx_errors, failed frames and their errors."""
+    import can
+    import firmware_protocol as fp
+    from firmware_protocol.routing import Router
+
+    from amrd.io.can.multi import MultiBus
+
+    proto = fp.protocol(1)
+    groups = [[1, 2], [3, 4]]  # node 5 on no bus
+    frames = [fp.encode(fp.Command(n, 0.1 * n, (1.0, -1.0), 0.0, True, 7)) for n in (1, 3, 5, 2, 4)]
+    frames.append(fp.encode(fp.Sync(7)))
+    seen, results = [], []
+    for batched in (True, False):
+        tag = f"amrd-batched-multi-{batched}"
+        echoing = can.Bus(interface="virtual", channel=tag, receive_own_messages=True)
+        peer = can.Bus(interface="virtual", channel=tag)
+        mb = MultiBus([("can0", echoing), ("can1", Refusing())], Router(proto, groups))
+        failed = {}
+        try:
+            if batched:
+                try:
+                    mb.send_many(frames)
+                except fasttx.SendManyError as e:
+                    failed = {k: str(err) for k, err in e.failures}
+            else:
+                for k, (arb, data) in enumerate(frames):
+                    try:
+                        mb.send_raw(arb, data)
+                    except can.CanOperationError as e:
+                        failed[k] = str(e)
+            got = []
+            for _ in range(len(frames) + 1):
+                m = peer.recv(0.0)
+                if m is None:
+                    break
+                got.append((m.arbitration_id, bytes(m.data)))
+            seen.append(got)
+            results.append((failed, dict(mb.tx_errors), [list(e) if e is not None else None for e in mb._echo]))
+        finally:
+            mb.shutdown()
+            peer.shutdown()
+    assert seen[0] == seen[1] == [frames[0], frames[3], frames[5]]  # can0: nodes 1, 2 and the Sync, in order
+    assert results[0] == results[1], results
+    failed, errors, echoes = results[0]
+    assert sorted(failed) == [1, 2, 4, 5] and "no bus of can.buses" in failed[2] and "can1" in failed[5]
+    assert errors == {"can0": 0, "can1": 3} and echoes[0] == seen[0]
