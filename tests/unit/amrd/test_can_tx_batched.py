@@ -152,8 +152,12 @@ def account(link):
     return c["tx_frames"], c["tx_errors"], link.tx.txa.consecutive, link.ledger.count, ev
 
 
+@pytest.mark.parametrize("held", [True, False], ids=["sendmmsg", "no_held_calls"])
 @pytest.mark.parametrize("room", [0, 4, 8, 9])
-def test_a_full_buffer_after_k_frames_is_counted_as_the_per_frame_path_counts_it(room, per_frame):
+def test_a_full_buffer_after_k_frames_is_counted_as_the_per_frame_path_counts_it(room, held, per_frame, monkeypatch):
+    """Without the held calls (AMRD_HELD_IO=0, no C library) the batched path is a loop of the one-frame send."""
+    if not held:
+        monkeypatch.setattr(heldio, "_CALLS", None)
     b = tx.robot(False, False)
     wb, lb, wp, lp = pair(False, "socketcan", per_frame, b)
     try:
@@ -162,6 +166,8 @@ def test_a_full_buffer_after_k_frames_is_counted_as_the_per_frame_path_counts_it
             squeeze(w, room)
         for lk in (lb, lp):
             lk.write(cmd, 7, 0.0)
+        assert [m.__qualname__.split(".")[0] for m in per_frame.chosen] == [
+            "socketcan_many_sender" if held and heldio.sendmany_available() else "looped_sender"]
         got, want = wb.frames(), wp.frames()
         assert got == want
         assert sum(f != b"\0" * 16 for f in got[0]) == room  # the filler, then the tick's frames that fit
