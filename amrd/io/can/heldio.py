@@ -5,10 +5,10 @@ system call, even with MSG_DONTWAIT, where the call cannot block. A thread waiti
 callback with a pose, the telemetry thread, any thread of a HIL or a monitor in the process) takes it at
 that moment, and the control thread, back from a call of a few microseconds, waits for it: at least until
 the switch interval (realtime.switch_interval_s) makes the other thread drop it, and for as long as the
-other thread is descheduled while it holds it (another CPU's load: milliseconds). A tick makes one call per
-frame received and per frame sent (30-40 a tick on two buses), so the read and write phases, not the
-supervise phase that makes none, carried most of the long ticks (docs/performance.md §The tick's system
-calls and the interpreter lock).
+other thread is descheduled while it holds it (another CPU's load: milliseconds). A tick made one call per
+frame received and per frame sent (30-40 a tick on two buses; the tick's sends are now one call per bus,
+amrd.io.can.fasttx.many_transmitter), so the read and write phases, not the supervise phase that makes none,
+carried most of the long ticks (docs/performance.md §The tick's system calls and the interpreter lock).
 
 How: the same libc calls through `ctypes.PyDLL`, whose foreign calls keep the lock held. That is right only
 for a call that cannot block: every call here passes MSG_DONTWAIT, so the lock is held for the system
