@@ -162,7 +162,7 @@ def test_without_recvmmsg_or_the_held_calls_the_reader_is_todays(monkeypatch):
     (a, b), = _pairs(1)
     try:
         calls = heldio._CALLS
-        monkeypatch.setattr(heldio, "_CALLS", calls[:3] + (None,))  # a C library without recvmmsg
+        monkeypatch.setattr(heldio, "_CALLS", calls[:3] + (None,) + calls[4:])  # a C library without recvmmsg
         one = socketcan_reader(b, "can0")
         monkeypatch.setattr(heldio, "_CALLS", None)  # no held calls (AMRD_HELD_IO=0)
         py = socketcan_reader(b, "can0")
