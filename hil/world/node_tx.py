@@ -1,17 +1,18 @@
-"""How the virtual nodes' frames go on their bus: `NodeSender`, chosen once per frame id.
+"""How the virtual nodes' frames go on their bus: `NodeSender`, the daemon's send path (amrd.io.can.fasttx).
 
-A frame goes through the bus's own sender of its id where the bus has one (amrd.io.can.multi.MultiBus.sender_of:
-a node's frame on its node's one bus, through that bus's transmitter alone), else through the bus's transmitter
-(amrd.io.can.fasttx). Several frames of one call (a bus's Feedback after its SYNC) go as runs: consecutive frames on
-one bus that sends several at once (MultiBus.many_sender_of, the cross-process bus: one datagram per run) in one
-call, in their order; from the first frame with no such way on, one by one. The frames, their order on each bus and
-the counts (sent, failed) are those of sending each frame by itself.
+Several frames of one call (a bus's Feedback after its SYNC) go through the bus's `send_many`, chosen once
+(fasttx.many_transmitter: a MultiBus's, each bus's frames in one call in their order; the cross-process bus's
+datagrams; one sendmmsg on SocketCAN), with its contract: every frame tried, the ones that did not go out named.
+One frame, or every frame on a bus with no such way, goes through the bus's sender of its id where the bus has
+one (amrd.io.can.multi.MultiBus.sender_of: a node's frame on its node's one bus, through that bus's transmitter
+alone), else through the bus's transmitter. The frames, their order on each bus and the counts (sent, failed)
+are those of sending each frame by itself.
 """
 from __future__ import annotations
 
 import can
 
-from amrd.io.can.fasttx import transmitter
+from amrd.io.can.fasttx import SendManyError, many_transmitter, transmitter
 
 
 class NodeSender:
@@ -23,13 +24,16 @@ class NodeSender:
         self.fd = bool(fd)
         self._tx = None  # the bus's transmitter (amrd.io.can.fasttx, chosen at the first send)
         self._tx_of: dict = {}  # per frame id, how it goes on the bus
-        self._many_of: dict = {}  # per frame id, how several go at once, or None
-        of = getattr(bus, "many_sender_of", None)
-        self._many_sender_of = of if callable(of) else None
+        self._many = False  # the bus's send_many (fasttx.many_transmitter, chosen at the first send), None: none
 
     def send(self, frames, counters) -> None:
-        if len(frames) > 1 and self._many_sender_of is not None:
-            frames = self._send_runs(frames, counters)
+        if len(frames) > 1:
+            many = self._many
+            if many is False:
+                many = self._many = many_transmitter(self.bus)
+            if many is not None:
+                self._send_many(many, frames, counters)
+                return
         tx_of = self._tx_of
         fd = self.fd
         for arb, data in frames:
@@ -42,32 +46,13 @@ class NodeSender:
             except can.CanError:
                 counters.send_errors += 1
 
-    def _send_runs(self, frames, counters):
-        """Send the runs of consecutive frames that go on one bus together at once, in their order -> the frames
-        left to send one by one (none, or every frame from the first that has no such way on)."""
-        many_of = self._many_of
-        of = self._many_sender_of
-        run, start = None, 0
-        for k, (arb, _) in enumerate(frames):
-            m = many_of.get(arb, False)
-            if m is False:
-                m = many_of[arb] = of(arb)
-            if m is None:  # this frame and the rest one by one
-                if run is not None:
-                    self._send_many(run, frames[start:k], counters)
-                return frames[k:]
-            if m is not run:
-                if run is not None:
-                    self._send_many(run, frames[start:k], counters)
-                run, start = m, k
-        if run is not None:
-            self._send_many(run, frames[start:], counters)
-        return ()
-
-    def _send_many(self, send_many, frames, counters) -> None:
+    def _send_many(self, many, frames, counters) -> None:
         try:
-            send_many(frames, self.fd, self.fd)
+            many(frames, self.fd, self.fd)
             counters.tx += len(frames)
+        except SendManyError as e:  # the frames named did not go out, every other one did
+            counters.tx += len(frames) - len(e.failures)
+            counters.send_errors += len(e.failures)
         except can.CanError:
             counters.send_errors += len(frames)
 

@@ -50,7 +50,6 @@ class MultiBus(can.BusABC):
         self._next = 0  # the bus recv() looks at first (round-robin)
         self._takes = None  # per bus, its fast reader (amrd.io.can.fastrx; chosen at the first recv_nowait)
         self._sends = None  # per bus, its transmitter (amrd.io.can.fasttx; chosen at the first send_raw)
-        self._many: dict = {}  # per bus index, its sender of several frames at once or None (many_sender_of)
         self._manys = None  # per bus, its send_many (amrd.io.can.fasttx; chosen at the first send_many)
         self._plans: dict = {}  # per tuple of frame ids, per bus the indices of the frames it carries
         self.own_echo_frames = 0
@@ -177,35 +176,6 @@ class MultiBus(can.BusABC):
                 raise can.CanOperationError(f"send failed on {name}: {type(e).__name__}: {one_line(e, 120)}") from None
 
         return tx
-
-    def many_sender_of(self, arbitration_id: int):
-        """`send_many(frames, is_fd, bitrate_switch)` for frames [(id, data), ...] all of whose ids go on the one
-        bus this id goes on, where that bus returns no echo and sends several frames at once (`send_raw_many`,
-        the cross-process bus: one datagram); its failure counted per frame and named as send_raw() names it.
-        None where the frames of this id go another way."""
-        route = self.router.route(arbitration_id)
-        if len(route) != 1 or self._echo[route[0]] is not None:
-            return None
-        i = route[0]
-        known = self._many.get(i, False)  # one per bus: frames of two ids on one bus form one run
-        if known is not False:
-            return known
-        many = getattr(self.buses[i], "send_raw_many", None)
-        if not callable(many):
-            self._many[i] = None
-            return None
-        name = self.names[i]
-        errors = self.tx_errors
-
-        def send_many(frames, is_fd: bool = False, bitrate_switch: bool = False) -> None:
-            try:
-                many(frames, is_fd, bitrate_switch)
-            except Exception as e:
-                errors[name] += len(frames)
-                raise can.CanOperationError(f"send failed on {name}: {type(e).__name__}: {one_line(e, 120)}") from None
-
-        self._many[i] = send_many
-        return send_many
 
     def _on_route(self, arb: int, data, send_on) -> None:
         """`send_on(i)` for every bus i of the route of id `arb`, the echo of each bus that may return it noted."""

@@ -138,9 +138,9 @@ def test_frames_sent_at_once_are_read_one_by_one_as_if_sent_one_by_one():
     assert got["at once"] == got["one by one"]
 
 
-def test_multibus_senders_of_a_nodes_frame_send_what_send_raw_sends():
-    """MultiBus.sender_of / many_sender_of on the cross-process bus: a node's frames on its own bus, as send_raw
-    routes them; a broadcast frame (the SyncCommand) has no many-sender and sender_of gives send_raw itself."""
+def test_multibus_sender_of_a_nodes_frame_sends_what_send_raw_sends():
+    """MultiBus.sender_of on the cross-process bus: a node's frame on its own bus, as send_raw routes it; a
+    broadcast frame (the SyncCommand) gets send_raw itself."""
     import firmware_protocol as fp
     from amrd.io.can.multi import MultiBus
     from firmware_protocol.routing import Router
@@ -150,16 +150,77 @@ def test_multibus_senders_of_a_nodes_frame_send_what_send_raw_sends():
     bus = MultiBus([("can0", pairs[0][0]), ("can1", pairs[1][0])], Router(proto, [[1, 2], [3, 4]]), fd=True)
     try:
         fb = [proto.frame_id("Feedback", k) for k in (1, 2, 3, 4)]
-        assert bus.many_sender_of(proto.SYNC_ID) is None and bus.sender_of(proto.SYNC_ID) == bus.send_raw
-        assert bus.many_sender_of(fb[0]) is bus.many_sender_of(fb[1]) is not bus.many_sender_of(fb[2])
-        bus.many_sender_of(fb[0])([(fb[0], b"\x01" * 16), (fb[1], b"\x02" * 16)], True, True)
+        assert bus.sender_of(proto.SYNC_ID) == bus.send_raw
         bus.sender_of(fb[2])(fb[2], b"\x03" * 16, True, True)
         bus.send_raw(fb[3], b"\x04" * 16, True, True)
         ends = [p[1] for p in pairs]
         seen = [[_seen(m) for m in iter(e.recv_nowait, None)] for e in ends]
-        assert seen == [[(fb[0], b"\x01" * 16, True, True, False), (fb[1], b"\x02" * 16, True, True, False)],
-                        [(fb[2], b"\x03" * 16, True, True, False), (fb[3], b"\x04" * 16, True, True, False)]]
+        assert seen == [[], [(fb[2], b"\x03" * 16, True, True, False), (fb[3], b"\x04" * 16, True, True, False)]]
     finally:
         bus.shutdown()
         for _, e in pairs:
             e.shutdown()
+
+
+def _count_puts(bus) -> list:
+    """[datagrams the bus has written], counted from now on."""
+    n, put = [0], bus._put
+
+    def counted(rec):
+        n[0] += 1
+        return put(rec)
+
+    bus._put = counted
+    return n
+
+
+class _Counts:
+    tx = 0
+    send_errors = 0
+
+
+def test_the_nodes_sender_sends_a_calls_frames_at_once_per_bus_counted_as_one_by_one():
+    """hil.world.node_tx.NodeSender: the Feedback of several nodes in one call go as one datagram per bus (the
+    daemon's send_many, amrd.io.can.fasttx), each bus's frames in their order, every frame counted; one bus alike;
+    a bus whose buffer is full counts its frames as failed."""
+    import firmware_protocol as fp
+    from amrd.io.can.multi import MultiBus
+    from firmware_protocol.routing import Router
+    from hil.world.node_tx import NodeSender
+
+    proto = fp.protocol(2)
+    fb = [proto.frame_id("Feedback", k) for k in (1, 2, 3, 4)]
+    frames = [(fb[k], bytes([k + 1]) * 16) for k in (0, 2, 1, 3)]  # the buses' frames interleaved
+    pairs = [_pair(), _pair()]
+    puts = [_count_puts(p[0]) for p in pairs]
+    bus = MultiBus([("can0", pairs[0][0]), ("can1", pairs[1][0])], Router(proto, [[1, 2], [3, 4]]), fd=True)
+    try:
+        c = _Counts()
+        NodeSender(bus, True).send(frames, c)
+        assert (c.tx, c.send_errors) == (4, 0)
+        ends = [p[1] for p in pairs]
+        seen = [[_seen(m) for m in iter(e.recv_nowait, None)] for e in ends]
+        assert seen == [[(fb[0], b"\x01" * 16, True, True, False), (fb[1], b"\x02" * 16, True, True, False)],
+                        [(fb[2], b"\x03" * 16, True, True, False), (fb[3], b"\x04" * 16, True, True, False)]]
+        assert [p[0] for p in puts] == [1, 1]  # one datagram per bus
+    finally:
+        bus.shutdown()
+        for _, e in pairs:
+            e.shutdown()
+    x, y = _pair()
+    put = _count_puts(x)
+    try:
+        c = _Counts()
+        NodeSender(x, True).send(frames, c)
+        assert (c.tx, c.send_errors) == (4, 0)
+        assert [m.arbitration_id for m in iter(y.recv_nowait, None)] == [a for a, _ in frames] and put == [1]
+        sent = 0
+        for _ in range(100_000):  # nobody reads y: the buffer fills, then every call's frames fail
+            NodeSender(x, True).send(frames, c)
+            if c.send_errors:
+                break
+            sent += 4
+        assert c.send_errors == 4 and c.tx == 4 + sent
+    finally:
+        x.shutdown()
+        y.shutdown()
