@@ -160,3 +160,54 @@ def test_fd_frames_with_bit_rate_switching_roundtrip(vcan_channel):
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_the_links_batched_send_and_receive_carry_what_python_can_carries(vcan_channel, fd):
+    """On the real kernel: the tick's frames sent by one sendmmsg (amrd.io.can.fasttx.many_transmitter) and taken
+    by the batched reader (amrd.io.can.fastrx.reader: recvmmsg) are the frames python-can's own recv sees on a
+    third socket, in the same order, with kernel stamps in the send's time window; 40 frames (more than one
+    receive batch) classic or FD."""
+    if fd:
+        with open(f"/sys/class/net/{vcan_channel}/mtu") as f:
+            if int(f.read().strip()) < 72:
+                pytest.skip(f"{vcan_channel} has no CAN FD MTU (72)")
+    from amrd.io.can import heldio
+    from amrd.io.can.fastrx import reader
+    from amrd.io.can.fasttx import many_transmitter
+
+    if not heldio.batch_available() or not heldio.sendmany_available():
+        pytest.skip("this C library has no recvmmsg / sendmmsg")
+    tx, rx, ref = (_open(vcan_channel, fd=fd) for _ in range(3))
+    try:
+        n = 40
+        frames = [(0x100 + k, bytes((k + j) & 0xFF for j in range(16 if fd else 8))) for k in range(n)]
+        send_many = many_transmitter(tx)
+        assert send_many is not None
+        t0 = time.time()
+        for part in (frames[:17], frames[17:]):  # two ticks' worth, one call each
+            send_many(part, fd, fd)
+        t1 = time.time()
+        take = reader(rx)
+        deadline = time.monotonic() + RECV_TIMEOUT_S
+        got = []
+        while len(got) < n and time.monotonic() < deadline:
+            m = take()
+            if m is None:
+                time.sleep(0.001)
+                continue
+            got.append(m)
+        want = []
+        while len(want) < n:
+            m = _recv_until(ref, deadline)
+            assert m is not None, f"python-can saw {len(want)} of {n} frames within {RECV_TIMEOUT_S}s"
+            want.append(m)
+        assert [(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch) for m in got] == \
+            [(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch) for m in want] == \
+            [(a, d, fd, fd) for a, d in frames]
+        assert all(t0 - 1.0 <= m.timestamp <= t1 + 1.0 for m in got)
+        assert [m.timestamp for m in got] == sorted(m.timestamp for m in got)
+        assert take() is None
+    finally:
+        for b in (tx, rx, ref):
+            b.shutdown()
