@@ -168,10 +168,7 @@ class HeldSocket:
         """The bytes sent (a datagram or CAN frame goes whole or not at all)."""
         n = self._send(self._fd, data, ctypes.c_size_t(len(data)), self._flags)
         if n < 0:
-            e = ctypes.get_errno()
-            if e in _AGAIN:
-                raise BlockingIOError(e, os.strerror(e))
-            raise OSError(e, os.strerror(e))
+            _send_failed()
         return n
 
     def sendmany(self, data: bytes, size: int, count: int, start: int = 0) -> int:
@@ -190,10 +187,7 @@ class HeldSocket:
         ref = self._mmsg_ref if start == 0 else ctypes.byref(self._mmsg, start * self._mm_size)
         n = self._sendmmsg(self._fd, ref, count - start, self._flags)
         if n < 0:
-            e = ctypes.get_errno()
-            if e in _AGAIN:
-                raise BlockingIOError(e, os.strerror(e))
-            raise OSError(e, os.strerror(e))
+            _send_failed()
         return n
 
     def recvmsg(self):
@@ -357,6 +351,14 @@ def _cmsgs(raw: bytes, length: int) -> list:
         out.append((level, kind, raw[off + _CMSG_HDR:off + min(cl, length - off)]))
         off += (cl + _CMSG_ALIGN - 1) & ~(_CMSG_ALIGN - 1)
     return out
+
+
+def _send_failed():
+    """A failed send's errno raised as socket.send raises it: BlockingIOError for a full buffer, else OSError."""
+    e = ctypes.get_errno()
+    if e in _AGAIN:
+        raise BlockingIOError(e, os.strerror(e))
+    raise OSError(e, os.strerror(e))
 
 
 def _again_or_raise():
