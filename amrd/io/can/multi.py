@@ -143,8 +143,11 @@ class MultiBus(can.BusABC):
 
     def _no_bus(self, frames, is_fd: bool = False, bitrate_switch: bool = False) -> None:
         """The send_many of the frames no bus carries: each fails as send_raw() fails it."""
-        raise SendManyError([(j, can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node "
-                                                       f"frame 0x{arb:03X} is for")) for j, (arb, _) in enumerate(frames)])
+        raise SendManyError([(j, self._no_bus_error(arb)) for j, (arb, _) in enumerate(frames)])
+
+    def _no_bus_error(self, arb: int) -> can.CanOperationError:
+        """The error of a frame with id `arb` that no bus of the wiring carries."""
+        return can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node frame 0x{arb:03X} is for")
 
     def _route_error(self, arb: int, texts: dict) -> can.CanOperationError:
         """The error send_raw() raises for a frame with id `arb` that failed on the buses of `texts` (None: no bus
@@ -181,8 +184,7 @@ class MultiBus(can.BusABC):
         """`send_on(i)` for every bus i of the route of id `arb`, the echo of each bus that may return it noted."""
         route = self.router.route(arb)
         if not route:
-            raise can.CanOperationError(f"no bus of can.buses ({', '.join(self.names)}) has a node frame "
-                                        f"0x{arb:03X} is for")
+            raise self._no_bus_error(arb)
         failed = None
         for i in route:
             try:
