@@ -38,8 +38,9 @@ One tick at control time t (seconds since start), in this order:
                   (`pitch_window`) and once the shell has the selection result for t_{k+1}
                   (TickInputs.next_selection), each axis that changes is commanded T_p/2 early, so that its
                   support changes when the rows do (T_p = limits.pitch_transition_s). An early lift is
-                  skipped (event 'lift_sequence') when the measured state would not be stable with both
-                  modes' lifted axes up, and nothing moves early on a tick a guard grounded the robot.
+                  skipped when the measured state would not be stable with both modes' lifted axes up
+                  (decided every tick; event 'lift_sequence' once per window), and nothing moves early on a
+                  tick a guard grounded the robot.
                   `cmd.lifted` stays the mode whose rows the law uses.
 A stop returns zero rates, every axis grounded, and the next state grounded; the daemon latches STOPPED.
 """
@@ -121,8 +122,9 @@ class State:
     mode: index into the table; lifted (n,) bool: the lifted axes (the table's row of `mode`, unless a
     caller set them apart); k: the current switching interval [t_k, t_{k+1}); submitted: the highest k whose
     selection was requested (0: the first interval needs none); u_scale: the last rate-limit factor;
-    u (m,) = [phi_dot, rho_dot] and w_dot (3,): the last command and the head velocity it gives (scaled).
-    Arrays are read-only copies.
+    u (m,) = [phi_dot, rho_dot] and w_dot (3,): the last command and the head velocity it gives (scaled);
+    lift_skip_reported: the highest k whose skipped early lift was reported (one 'lift_sequence' event per
+    window, however many of its ticks skip). Arrays are read-only copies.
     """
 
     mode: int
@@ -132,6 +134,7 @@ class State:
     u_scale: float = 1.0
     u: np.ndarray = None
     w_dot: np.ndarray = None
+    lift_skip_reported: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "lifted", _ro(self.lifted, bool))
@@ -300,22 +303,27 @@ def _pitch_plan(ctx: Context, st: State, t: float, nxt_sel):
     return pitch, early, both
 
 
-def _pitch(ctx: Context, st: State, w, phi, plan, margin_both, guarded: bool, events: list) -> np.ndarray:
+def _pitch(ctx: Context, st: State, w, phi, plan, margin_both, guarded: bool, events: list):
     """Step 10: the lift requests of this tick (`plan` from `_pitch_plan`; margin_both: the CoG margin with
-    both modes' lifted axes up, None to compute it here)."""
+    both modes' lifted axes up, None to compute it here) -> (pitch (n,) bool read-only, the highest k whose
+    skipped early lift is reported: the event 'lift_sequence' goes out on the window's first skipping tick
+    only, the skip itself is decided on every tick)."""
+    reported = st.lift_skip_reported
     if plan is None or guarded:
-        return st.lifted
+        return st.lifted, reported
     pitch, early, both = plan
     if both is not None:
         m = margin_both if margin_both is not None else support_margin(ctx.build, w, phi, both)
         if not m > ctx.stability_margin_m:
-            if not any(e.kind == "lift_sequence" for e in events):
+            k_next = st.k + 1
+            if reported < k_next:
                 events.append(Event("lift_sequence", f"early lift of axes {[int(i) + 1 for i in np.flatnonzero(early)]} "
-                                                     f"skipped: CoG margin {m:.4f} m with both modes lifted",
-                                    {"margin": _num(m), "k": st.k + 1}))
+                                                     f"before t_{k_next} skipped: CoG margin {m:.4f} m with both "
+                                                     f"modes lifted", {"margin": _num(m), "k": k_next}))
+                reported = k_next
             pitch = st.lifted & pitch
     pitch.setflags(write=False)
-    return pitch
+    return pitch, reported
 
 
 def predict_state(ctx: Context, k_next: int, t: float, w, phi, w_dot, u, trajectory, obstacles, obstacle_vel,
@@ -377,10 +385,11 @@ def _apply_selection(ctx: Context, state: State, k: int, sel, events: list) -> S
     return replace(state, k=k, mode=idx, lifted=lifted)
 
 
-def _new_state(mode: int, lifted, k: int, submitted: int, u_scale: float, u, w_dot) -> State:
+def _new_state(mode: int, lifted, k: int, submitted: int, u_scale: float, u, w_dot, lift_skip_reported: int) -> State:
     """A State from arrays that are read-only already (the tick's own): `State(...)` without its copies."""
     st = _NEW(State)
-    st.__dict__.update(mode=mode, lifted=lifted, k=k, submitted=submitted, u_scale=u_scale, u=u, w_dot=w_dot)
+    st.__dict__.update(mode=mode, lifted=lifted, k=k, submitted=submitted, u_scale=u_scale, u=u, w_dot=w_dot,
+                       lift_skip_reported=lift_skip_reported)
     return st
 
 
@@ -496,9 +505,9 @@ def supervise(ctx: Context, state: State, inputs: TickInputs) -> tuple[Command, 
         return _stop(ctx, st, "non-finite control input", "nonfinite", events, k=st.k, switched=switched)
     u, w_dot, scale = _rate_limited(ctx, state, ul, u, np.asarray(res.w_dot, dtype=float), events)  # 8
     request, submitted = _selection_request(ctx, st, t, w, phi, w_dot, u, inputs, obs, radii)  # 9
-    st = _new_state(st.mode, st.lifted, st.k, submitted, scale, u, w_dot)
     guarded = any(e.kind == "guard" for e in events)
-    pitch = _pitch(ctx, st, w, phi, plan, margin_both, guarded, events)  # 10
+    pitch, reported = _pitch(ctx, st, w, phi, plan, margin_both, guarded, events)  # 10
+    st = _new_state(st.mode, st.lifted, st.k, submitted, scale, u, w_dot, reported)
     cmd = _new_command(st.u, st.lifted, pitch, float(res.s), float(res.V), float(res.d_min), float(res.kappa), margin,
                        st.w_dot, np.asarray(w_d, dtype=float), scale, st.k, t_k, switched, request)
     return cmd, st, tuple(events)

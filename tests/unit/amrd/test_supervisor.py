@@ -417,6 +417,28 @@ def test_early_lift_skipped_when_both_modes_lifted_would_be_unstable():
     assert "lift_sequence" not in kinds(ev)
 
 
+def test_skipped_early_lift_is_decided_every_tick_and_reported_once_per_window():
+    from amrd.model.stability import stability_margin
+
+    ctx = sv.Context.from_build(paper())
+    tab = ctx.table
+    m = float(stability_margin(ctx.build, W0, np.zeros(ctx.build.n), tab.lifted[3]))
+    strict = replace(ctx, stability_margin_m=m + 0.001)
+    st = _at_mode(strict, 1, 0)
+    t0 = 2.0 - strict.lift_lead + 0.002
+    reports = []
+    for i in range(5):  # five ticks of the window before t_2, each skipping the early lift
+        cmd, st, ev = sv.supervise(strict, st, replace(inputs(strict, t0 + 0.004 * i), next_selection=result(3)))
+        assert not (cmd.pitch & ~tab.lifted[0]).any()  # skipped on every tick, not only the reported one
+        reports += [e for e in ev if e.kind == "lift_sequence"]
+    assert len(reports) == 1 and reports[0].detail["k"] == 2 and "before t_2" in reports[0].msg
+    assert st.lift_skip_reported == 2
+    # the next window (t_3) reports its own skip again
+    st = replace(st, k=2, submitted=3)
+    cmd, st, ev = sv.supervise(strict, st, replace(inputs(strict, t0 + 1.0), next_selection=result(3)))
+    assert [e.detail["k"] for e in ev if e.kind == "lift_sequence"] == [3]
+
+
 def test_sim_models_the_pitch_transition_and_centred_halves_the_support_mismatch():
     on = simulate(paper(), duration=6.0).summary
     off = simulate(paper(control={"lift_sequence": "at_switch"}), duration=6.0).summary
