@@ -35,7 +35,7 @@ from amrd.bench.loop import LOOP_PRIORITY
 from amrd.bench.coldcache import cold_cache, cold_cache_text
 from amrd.bench.common import scaled_build
 from amrd.build.config import load_build
-from amrd.runtime import interpreter, tail
+from amrd.runtime import interpreter, tail, ticksplit
 
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
@@ -197,6 +197,8 @@ def print_robot(rb: dict) -> None:
             print("      split wall p50/p99 (cpu p50/p99) us: " + ", ".join(
                 f"{k} {sp[k]['wall']['p50']:.0f}/{sp[k]['wall']['p99']:.0f} ({sp[k]['cpu']['p50']:.0f}/"
                 f"{sp[k]['cpu']['p99']:.0f})" for k in ("read", "supervise", "write", "publish", "tick")))
+            if sp.get("kinds"):
+                print("      " + ticksplit.kinds_text(sp["kinds"]))
         ms = r.get("missed")
         if ms:
             print("      " + tail.summary(ms, r.get("periods", 0)))

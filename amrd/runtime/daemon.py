@@ -346,7 +346,7 @@ class Daemon(DaemonViews, DaemonCalls):
         sp.mark()  # publish
         self._last_tick_s = time.perf_counter() - t_wall0
         self.tick_ring.add(self._last_tick_s)
-        sp.commit(self._last_tick_s)
+        sp.commit(self._last_tick_s, self.tick_tags)
 
     def _stall_guard(self, now: float) -> None:
         """Before anything is read: the robot ran on the previous command for the whole stall, so the

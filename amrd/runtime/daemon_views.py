@@ -111,7 +111,7 @@ class DaemonViews:
             "tick_us": self.tick_ring.stats(1e6),
             "pose_to_can_us": self.pose_to_can.stats(1e6),
             "feedback_age_us": self.feedback_age.stats(1e6),
-            "tick_split_us": self.split.stats(),
+            "tick_split_us": self.split.stats(kinds=True),
             "missed": self.tail.report(),  # every missed period: wake-up or tick, phase, tags (amrd.runtime.tail)
             "selection": {"count": self.sel_count, "late": self.sel_late, "last_ms": self.sel_last_ms,
                           "worker": self.selector.worker, "worker_state": self.selector.worker_state,

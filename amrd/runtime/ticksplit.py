@@ -7,9 +7,16 @@ one row of a preallocated ring (array('q'), no allocation, no numpy). The whole 
 first and last marks, so the phases add up to it exactly; the tick's own duration as the daemon measures
 it (`tick_us`) is stored beside them and must agree.
 
+Each row also keeps what the tick did beyond the plain read -> update -> write: the daemon's tick tags
+(`Daemon.tick_tags`: a selection submitted, peeked or taken, telemetry built, an event published, ...) as a bit
+mask of KINDS, so that `kinds()` can say what the tick's tail is made of: per kind, how many ticks and their
+p50 / p99, and of the ticks above the whole tick's p99, how many carried each kind (ros2_control's overrun
+reports name the controller that overran; a tick's p99 is often made by the few ticks that do more).
+
 `stats()` reads the ring (a copy, from any thread: a row written meanwhile is at worst one tick mixed) and
 computes p50 / p99 / max / mean per phase and for the whole tick, in microseconds, with numpy: it is meant
-for the telemetry thread, the status reply and the benchmarks, never for the tick.
+for the telemetry thread, the status reply and the benchmarks, never for the tick. `stats(kinds=True)` adds
+`kinds()` (the status reply, the real-time HIL JSON and the bench; not the telemetry's once-a-second split).
 """
 from __future__ import annotations
 
@@ -20,7 +27,13 @@ import numpy as np
 
 PHASES = ("read", "supervise", "write", "publish")
 _NP = len(PHASES) + 1  # marks per tick: begin + one after each phase
-_STRIDE = 2 * _NP + 1  # wall marks, cpu marks, the tick's own duration [ns]
+_STRIDE = 2 * _NP + 2  # wall marks, cpu marks, the tick's own duration [ns], its kinds (bit mask)
+# What a tick did beyond the plain tick, from the daemon's tick tags; "event": any other event it published
+# (state, guard, rate_limit, a node's state, ...). "plain" in kinds(): a tick with none of them.
+KINDS = ("telemetry", "plan", "command", "selection_submitted", "selection_peeked", "selection_taken",
+         "switch_due", "mode_switch", "lift_sequence", "event")
+_BIT = {k: 1 << i for i, k in enumerate(KINDS)}
+_EVENT = _BIT["event"]
 
 
 class TickSplit:
@@ -53,13 +66,17 @@ class TickSplit:
         """This tick is not recorded (it raised between two marks)."""
         self._k = _NP + 1
 
-    def commit(self, tick_s: float) -> None:
-        """The tick ended; `tick_s` its duration as the daemon measured it. A tick without every mark, or
-        abandoned, is not recorded."""
+    def commit(self, tick_s: float, tags=()) -> None:
+        """The tick ended; `tick_s` its duration as the daemon measured it, `tags` what it did (the daemon's
+        tick tags; usually none). A tick without every mark, or abandoned, is not recorded."""
         if self._k != _NP:
             return
         r = self._row
         r[2 * _NP] = int(tick_s * 1e9)
+        m = 0
+        for t in tags:
+            m |= _BIT.get(t, _EVENT)
+        r[2 * _NP + 1] = m
         o = self._i * _STRIDE
         self._ring[o:o + _STRIDE] = r
         self._i = (self._i + 1) % self.size
@@ -87,18 +104,44 @@ class TickSplit:
         return a[:n].copy()
 
     def durations(self) -> dict:
-        """{'wall': (n, P), 'cpu': (n, P), 'tick_wall', 'tick_cpu', 'tick_us_own'} in microseconds."""
-        a = self.rows().astype(float)
+        """{'wall': (n, P), 'cpu': (n, P), 'tick_wall', 'tick_cpu', 'tick_us_own'} in microseconds, 'kinds' (n,)
+        int64 bit masks of KINDS."""
+        rows = self.rows()
+        a = rows.astype(float)
         wall = np.diff(a[:, :_NP], axis=1) * 1e-3
         cpu = np.diff(a[:, _NP:2 * _NP], axis=1) * 1e-3
         return {"wall": wall, "cpu": cpu, "tick_wall": wall.sum(axis=1), "tick_cpu": cpu.sum(axis=1),
-                "tick_us_own": a[:, 2 * _NP] * 1e-3}
+                "tick_us_own": a[:, 2 * _NP] * 1e-3, "kinds": rows[:, 2 * _NP + 1]}
 
-    def stats(self) -> dict:
+    def kinds(self, d: dict | None = None) -> dict:
+        """What the tick's tail is made of, from the whole tick's wall time [us]:
+        {'plain' and each kind seen: {n, p50, p99}, 'tail': {'over_us' (the p99 of all ticks), 'n' (ticks above it),
+        'plain' and each kind: how many of those ticks carried it}}. A tick may carry several kinds."""
+        d = self.durations() if d is None else d
+        t, masks = d["tick_wall"], d["kinds"]
+        if len(t) == 0:
+            return {"tail": {"over_us": 0.0, "n": 0}}
+        over = float(np.percentile(t, 99))
+        tail = t > over
+        groups = [("plain", masks == 0)] + [(k, (masks & b) != 0) for k, b in _BIT.items()]
+        out: dict = {}
+        counts = {"over_us": over, "n": int(tail.sum())}
+        for name, sel in groups:
+            n = int(sel.sum())
+            if n == 0:
+                continue
+            p50, p99 = np.percentile(t[sel], (50, 99)).tolist()
+            out[name] = {"n": n, "p50": p50, "p99": p99}
+            counts[name] = int((sel & tail).sum())
+        out["tail"] = counts
+        return out
+
+    def stats(self, kinds: bool = False) -> dict:
         """{phase: {'wall': {p50, p99, max, mean}, 'cpu': {...}}, ..., 'tick': {...}, 'n': ticks} [us]. Every
         series at once (one percentile call over the series as rows: a few hundred us for a full ring, where
         one call per series took milliseconds, holding the interpreter lock the loop wants meanwhile); each
-        row's figures are those of the series alone (the same interpolation, the same pairwise sums)."""
+        row's figures are those of the series alone (the same interpolation, the same pairwise sums).
+        kinds=True adds 'kinds' (`kinds()`)."""
         d = self.durations()
         n = int(d["wall"].shape[0])
         out: dict = {"n": n}
@@ -115,6 +158,8 @@ class TickSplit:
                  for a, b, c, e in zip(p50.tolist(), p99.tolist(), mx.tolist(), mean.tolist())]
         for (name, kind), v in zip(names, q):
             out.setdefault(name, {})[kind] = dict(v)
+        if kinds:
+            out["kinds"] = self.kinds(d)
         return out
 
 
@@ -124,3 +169,15 @@ def compact(st: dict) -> dict:
     for name in (*PHASES, "tick"):
         out[name] = {kind: {k: round(st[name][kind][k], 1) for k in ("p50", "p99", "max")} for kind in ("wall", "cpu")}
     return out
+
+
+def kinds_text(kd: dict) -> str:
+    """`kinds()` as two clauses: each kind's tick p50 / p99 and count, most frequent first, then what the ticks
+    above the p99 carried."""
+    tail = kd.get("tail", {})
+    rows = sorted(((k, v) for k, v in kd.items() if k != "tail"), key=lambda kv: -kv[1]["n"])
+    by = ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f} ({v['n']})" for k, v in rows)
+    carried = sorted(((k, c) for k, c in tail.items() if k not in ("over_us", "n") and c), key=lambda kc: -kc[1])
+    over = ", ".join(f"{k} {c}" for k, c in carried) or "none"
+    return (f"tick by kind, wall p50/p99 us (ticks): {by}; the {tail.get('n', 0)} ticks over p99 "
+            f"{tail.get('over_us', 0.0):.0f} us carried: {over}")

@@ -10,7 +10,7 @@ import pytest
 from amrd.io.links import make_daemon
 from amrd.runtime.clock import MonotonicClock
 from amrd.runtime.ports import NullNet
-from amrd.runtime.ticksplit import PHASES, TickSplit
+from amrd.runtime.ticksplit import KINDS, PHASES, TickSplit, kinds_text
 from amrd.testing.inprocess import run_daemon_ticks
 from amrd.testing.lockstep import LockStep, standin_build as make_build
 
@@ -88,6 +88,47 @@ def test_ring_wraps_and_keeps_the_newest():
         sp.commit(i * 1e-6)
     assert sp.n == 4 and sp.ticks == 10
     assert sorted(sp.durations()["tick_us_own"]) == [6.0, 7.0, 8.0, 9.0]
+
+
+def _tick(sp, tags=(), us=0.0):
+    sp.begin()
+    for _ in PHASES:
+        sp.mark()
+    if us:  # the last phase made long: the row's marks are the clock's, so shift the publish mark
+        sp._row[len(PHASES)] += int(us * 1e3)
+    sp.commit(1e-4, tags)
+
+
+def test_kinds_say_what_the_tail_is_made_of():
+    sp = TickSplit(512)
+    for i in range(300):
+        _tick(sp)
+    for i in range(5):  # a few long ticks that submitted a selection, one that also published an event
+        _tick(sp, ("selection_submitted",) + (("state",) if i == 0 else ()), us=500.0)
+    _tick(sp, ("telemetry",))
+    kd = sp.kinds()
+    assert kd["plain"]["n"] == 300 and kd["selection_submitted"]["n"] == 5 and kd["telemetry"]["n"] == 1
+    assert kd["event"]["n"] == 1  # a tag outside KINDS counts as an event
+    assert kd["selection_submitted"]["p50"] > 400.0 > kd["plain"]["p99"]
+    tail = kd["tail"]
+    assert tail["n"] == 4 and tail["selection_submitted"] == 4 and tail["plain"] == 0  # 306 ticks: the top 1 % + 1
+    assert "lift_sequence" not in kd  # a kind no tick carried is left out
+    text = kinds_text(kd)
+    assert "plain" in text and "selection_submitted 4" in text and text.index("plain") < text.index("telemetry")
+    assert sp.stats(kinds=True)["kinds"]["plain"]["n"] == 300 and "kinds" not in sp.stats()
+
+
+def test_daemon_tags_reach_the_split():
+    h = LockStep(make_build())
+    try:
+        _running(h, 60)
+        kd = h.d.stats["tick_split_us"]["kinds"]
+        # the stand-in build publishes telemetry every few ticks: those ticks carry it, the others are plain
+        assert kd["telemetry"]["n"] > 0 and kd["plain"]["n"] > 0
+        assert kd["telemetry"]["n"] + kd["plain"]["n"] <= 60 + kd.get("event", {"n": 0})["n"]
+        assert set(kd) - {"tail", "plain"} <= set(KINDS)
+    finally:
+        h.close()
 
 
 def test_real_time_run_builds_telemetry_on_its_own_thread():
