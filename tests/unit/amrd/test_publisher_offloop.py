@@ -95,3 +95,24 @@ def test_a_plan_that_raises_is_one_error_never_the_callers(monkeypatch):
     p = TelemetryPublisher(Net(False), c, split=None)
     p.hand_plan(broken, 0.0, lambda detail, error: got.append((detail, error)))
     assert got == [(None, "plan: ValueError: bad path")] and c["plan_errors"] == 1
+
+
+def test_wake_is_a_binary_semaphore_across_threads():
+    import threading
+    import time
+
+    from amrd.runtime.publisher import Wake
+
+    w = Wake()
+    assert w.wait(0.01) is False  # nothing set: the wait times out
+    w.set()
+    w.set()  # two before a wait count as one
+    assert w.wait(0.01) is True and w.wait(0.01) is False
+    got = []
+    t = threading.Thread(target=lambda: got.append(w.wait(2.0)))
+    t.start()
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    w.set()  # from this thread: wakes the waiter at once
+    t.join(2.0)
+    assert got == [True] and time.monotonic() - t0 < 1.0
