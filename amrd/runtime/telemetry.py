@@ -8,7 +8,6 @@ values (references, no statistics), off the loop thread (amrd.runtime.publisher)
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -65,20 +64,37 @@ class _Age:
         return self.age_s
 
 
-def snapshot(d, now: float) -> SimpleNamespace:
+class Snapshot:
+    """What `telemetry_doc` reads of the daemon, taken at one tick (`snapshot`): the names of the daemon's own
+    views, in slots (no per-snapshot dict)."""
+
+    __slots__ = ("reading", "n", "n_w", "loop", "t_open", "t_start", "state", "w", "w_d", "u", "u_scale", "mode",
+                 "table", "lifted", "s", "V", "d_min", "kappa", "margin", "obstacles", "obstacle_vel", "faults",
+                 "stop_reason", "pose_guard", "pose_seq", "ticks", "tick_ring", "feedback_age", "pose_clock",
+                 "t_wall", "sel_last_ms", "sel_fallback", "sel_late", "selector")
+
+
+_NEW = object.__new__
+
+
+def snapshot(d, now: float) -> Snapshot:
     """What telemetry_doc reads of the daemon `d` at `now`, taken on the loop thread: references to values
     the tick replaces rather than mutates (the reading, w, w_d, u, lifted, the obstacle lists), the
     scalars, and the rings themselves (their statistics are computed by the reader); the pose clock and the
-    selector by reference too (their reports are read by the reader: a few floats, at worst of a later tick)."""
-    return SimpleNamespace(
-        reading=d.reading, n=d.n, n_w=d.n_w, loop=d.loop, t_open=d.t_open, t_start=d.t_start, state=d.state,
-        w=d.w, w_d=d.w_d, u=d.u, u_scale=d.u_scale, mode=d.mode, table=d.table, lifted=d.lifted,
-        s=d.s, V=d.V, d_min=d.d_min, kappa=d.kappa, margin=d.margin, obstacles=d.obstacles,
-        obstacle_vel=d.obstacle_vel, faults=list(d.faults), stop_reason=d.stop_reason,
-        pose_guard=_Age(d.pose_guard.age(now)), pose_seq=d.pose_seq, ticks=d.ticks, tick_ring=d.tick_ring,
-        feedback_age=d.feedback_age,
-        pose_clock=d.intake.clock, t_wall=d.wall.now(),
-        sel_last_ms=d.sel_last_ms, sel_fallback=d.sel_fallback, sel_late=d.sel_late, selector=d.selector)
+    selector by reference too (their reports are read by the reader: a few floats, at worst of a later tick).
+    Read from the daemon's rooms (its supervisor state, intake, machine state) rather than through its views,
+    into slots: about half the cost of a namespace of keywords when the tick's caches are cold."""
+    sup, it, ms = d.sup, d.intake, d.ms
+    x = _NEW(Snapshot)
+    x.reading, x.n, x.n_w, x.loop, x.t_open, x.t_start = d.reading, d.n, d.n_w, d.loop, d.t_open, d.t_start
+    x.state, x.stop_reason, x.faults = ms.state, ms.stop_reason, list(d.faults)
+    x.w, x.pose_seq, x.obstacles, x.obstacle_vel = it.w, it.pose_seq, it.obstacles, it.obstacle_vel
+    x.pose_guard, x.pose_clock = _Age(it.guard.age(now)), it.clock
+    x.u, x.u_scale, x.mode, x.lifted, x.table, x.w_d = sup.u, sup.u_scale, sup.mode, sup.lifted, d.table, d.w_d
+    x.s, x.V, x.d_min, x.kappa, x.margin = d.s, d.V, d.d_min, d.kappa, d.margin
+    x.ticks, x.tick_ring, x.feedback_age, x.t_wall = d.ticks, d.tick_ring, d.feedback_age, d.wall.now()
+    x.sel_last_ms, x.sel_fallback, x.sel_late, x.selector = d.sel_last_ms, d.sel_fallback, d.sel_late, d.selector
+    return x
 
 
 def _report(pose_clock):
