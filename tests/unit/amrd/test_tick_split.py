@@ -91,11 +91,14 @@ def test_ring_wraps_and_keeps_the_newest():
 
 
 def _tick(sp, tags=(), us=0.0):
+    """One committed tick whose wall marks are set, not read from the clock (a loaded host must not move them):
+    10 us a phase, the last one `us` longer."""
     sp.begin()
     for _ in PHASES:
         sp.mark()
-    if us:  # the last phase made long: the row's marks are the clock's, so shift the publish mark
-        sp._row[len(PHASES)] += int(us * 1e3)
+    for j in range(len(PHASES) + 1):
+        sp._row[j] = 10_000 * j
+    sp._row[len(PHASES)] += int(us * 1e3)
     sp.commit(1e-4, tags)
 
 
@@ -104,14 +107,15 @@ def test_kinds_say_what_the_tail_is_made_of():
     for i in range(300):
         _tick(sp)
     for i in range(5):  # a few long ticks that submitted a selection, one that also published an event
-        _tick(sp, ("selection_submitted",) + (("state",) if i == 0 else ()), us=500.0)
+        _tick(sp, ("selection_submitted",) + (("state",) if i == 0 else ()), us=500.0 + i)
     _tick(sp, ("telemetry",))
     kd = sp.kinds()
     assert kd["plain"]["n"] == 300 and kd["selection_submitted"]["n"] == 5 and kd["telemetry"]["n"] == 1
     assert kd["event"]["n"] == 1  # a tag outside KINDS counts as an event
-    assert kd["selection_submitted"]["p50"] > 400.0 > kd["plain"]["p99"]
+    assert kd["selection_submitted"]["p50"] == 542.0 and kd["plain"]["p99"] == 40.0
     tail = kd["tail"]
-    assert tail["n"] == 4 and tail["selection_submitted"] == 4 and tail["plain"] == 0  # 306 ticks: the top 1 % + 1
+    # 306 ticks, 5 of 540-544 us: the p99 falls between the 301st and 302nd of the sorted ticks: 4 are over it
+    assert tail["n"] == 4 and tail["selection_submitted"] == 4 and tail["plain"] == 0
     assert "lift_sequence" not in kd  # a kind no tick carried is left out
     text = kinds_text(kd)
     assert "plain" in text and "selection_submitted 4" in text and text.index("plain") < text.index("telemetry")
