@@ -6,8 +6,13 @@ daemon submits at t_k − lead (realtime.selection_lead_s) the state predicted t
 w and φ extrapolated with the current w_dot and φ̇, the obstacles extrapolated with their measured
 velocity) and the selector computes it:
 
-  process  a worker process (a fresh interpreter, spawn semantics, connected by a socketpair with
-           multiprocessing's pickling Connection); the control thread only pickles a small Prediction and polls the pipe (default);
+  process  a worker process (a fresh interpreter, spawn semantics, connected by a socketpair wrapped in
+           multiprocessing's Connection); the control thread packs the Prediction into a bytes record and
+           polls the pipe (default). The records (amrd.runtime.selwire) are a struct header and the arrays'
+           bytes, the result's the same: no pickle on the control thread. The trajectory goes as its own
+           record (pickled) only when it is not the object the worker already has, before the request that
+           uses it, and again on every new worker's connection; the start-up handshake (the build, then
+           "ready") is pickled, once;
   thread   a worker thread (shares the GIL: disturbs the loop, kept for comparison);
   inline   computed synchronously inside submit() (deterministic; for lock-step HIL and tests).
 
@@ -21,15 +26,18 @@ daemon wait at t_k, which makes a lock-step run with a worker process determinis
 there at t_k is a "late" fallback: the current mode is kept for one more period.
 
 The worker process may die mid-run: killed (EOF on the pipe, the process gone), stopped (SIGSTOP, a
-hang: a submission unanswered for STALL_PERIODS switching periods) or answering garbage (a message
-that does not unpickle, is not a SelResult, or names a mode outside the table). Then the worker is
+hang: a submission unanswered for STALL_PERIODS switching periods) or answering garbage (a record
+that does not decode, or names a mode outside the table). Then the worker is
 killed, every request still pending, and every one submitted until a new worker is ready, is answered
 at once by the grounded result (mode 0, `fallback`): the current mode runs to the next switching
 time and the robot grounds there through the ordinary smooth switch, never an abrupt stop. A new
 worker is started in a thread after a back-off (RESTART_BACKOFF_S, doubling to RESTART_BACKOFF_MAX_S,
 back to the first after RESTART_RESET_S of service). `lost` counts the losses, `restarts` the
 workers started again; `take_events()` hands the daemon one line per loss for its journal. A worker
-that cannot be started at open degrades to inline (reported once, `degraded_reason`).
+that cannot be started at open degrades to inline (reported once, `degraded_reason`). A request that
+cannot be packed (a malformed Prediction, a trajectory that does not pickle) is answered grounded at once,
+as a selection error in the worker would be; a request the worker cannot decode ends the worker (exit 1,
+one line on its stderr), which is then lost as above.
 """
 from __future__ import annotations
 
@@ -41,29 +49,18 @@ import sys
 import threading
 import time
 from multiprocessing.connection import Connection
-from dataclasses import dataclass
 
 import numpy as np
 
 from amrd.control.selection import select_mode
 from amrd.model.modes import mode_table
-from amrd.runtime import realtime
+from amrd.runtime import realtime, selwire
+from amrd.runtime.selwire import SelResult, WireError
 
 STALL_PERIODS = 2.0  # a submission unanswered this many switching periods: the worker is stopped or hung
 RESTART_BACKOFF_S = 1.0
 RESTART_BACKOFF_MAX_S = 60.0
 RESTART_RESET_S = 60.0  # a worker that served this long resets the back-off
-
-
-@dataclass
-class SelResult:
-    seq: int
-    index: int
-    lifted: np.ndarray
-    fallback: bool
-    reason: str
-    elapsed_ms: float
-    rejected: dict
 
 
 def _compute(build, table, controller, pred, current, seq) -> SelResult:
@@ -77,19 +74,31 @@ def _compute(build, table, controller, pred, current, seq) -> SelResult:
 
 
 def _worker_main(conn):
-    """Entry point of the worker process."""
+    """Entry point of the worker process: the pickled handshake, then records (amrd.runtime.selwire) until
+    an empty one (the selector's close) or the pipe's end. A record that does not decode ends the worker."""
     build, kind, controller = conn.recv()
     table = mode_table(build, kind)
     conn.send(("ready", len(table)))
+    trajectory = None
     while True:
         try:
-            msg = conn.recv()
+            buf = conn.recv_bytes()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if not buf:
             return
-        seq, pred, current = msg
-        conn.send(_compute(build, table, controller, pred, current, seq))
+        try:
+            if selwire.record_kind(buf) == "trajectory":
+                trajectory = selwire.unpack_trajectory(buf)
+                continue
+            seq, pred, current = selwire.unpack_request(buf, trajectory)
+        except WireError as e:
+            raise SystemExit(f"amrd selection worker: {e}") from None
+        if trajectory is None:
+            r = grounded(build.n, seq, "selection worker: a request before any trajectory: all grounded")
+        else:
+            r = _compute(build, table, controller, pred, current, seq)
+        conn.send_bytes(selwire.pack_result(r))
 
 
 def grounded(n: int, seq: int, reason: str) -> SelResult:
@@ -113,8 +122,9 @@ def valid_result(r, table_size: int, n: int) -> str | None:
 
 def spawn_worker(build, kind: str, controller: str, timeout: float):
     """Start `python -m amrd.runtime.selector --fd N` on a socketpair wrapped in multiprocessing's
-    Connection (pickled messages: spawn semantics without re-importing the caller's __main__), send the
-    build, wait (up to `timeout`) for its "ready". -> (Popen, Connection, realtime report); raises
+    Connection (spawn semantics without re-importing the caller's __main__), send the build (pickled, the
+    only pickled message besides the "ready"; the requests and results are selwire's records), wait (up to
+    `timeout`) for its "ready". -> (Popen, Connection, realtime report); raises
     OSError / EOFError / TimeoutError."""
 
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -188,6 +198,8 @@ class Selector:
         self._started = None  # (proc, conn, report) or an error string, from the restart thread
         self._poller = None  # select.poll on the fd of self._poller_of (the worker's connection)
         self._poller_of = None
+        self._sent_traj = None  # the trajectory object last sent on the connection self._sent_on
+        self._sent_on = None
 
     @property
     def worker_pid(self) -> int | None:
@@ -327,7 +339,7 @@ class Selector:
                 self._proc, self._conn, _ = got
         if self.worker == "process" and self._conn is not None:
             try:
-                self._conn.send(None)
+                self._conn.send_bytes(b"")  # the empty record: the worker returns
             except (OSError, BrokenPipeError):
                 pass
             if self._proc is not None:
@@ -352,7 +364,14 @@ class Selector:
             self._service()
             if self._conn is not None:
                 try:
-                    self._conn.send((seq, pred, current))
+                    records = self._records(seq, pred, current)
+                except WireError as e:  # nothing the worker could select on: grounded, as a selection error
+                    self._results[seq] = grounded(self.build.n, seq, f"selection request not sent: {e}: all grounded")
+                    return
+                try:
+                    for rec in records:
+                        self._conn.send_bytes(rec)
+                    self._sent_traj, self._sent_on = pred.trajectory, self._conn
                     self._pending[seq] = time.monotonic()
                     return
                 except (OSError, BrokenPipeError, EOFError, ValueError) as e:
@@ -363,6 +382,14 @@ class Selector:
             self._q.put((seq, pred, current))
             return
         self._results[seq] = _compute(self.build, self.table, self.controller, pred, current, seq)
+
+    def _records(self, seq: int, pred, current) -> tuple:
+        """The records for the worker: the request, preceded by the trajectory's when the worker on this
+        connection does not have that object yet (WireError when one cannot be packed)."""
+        req = selwire.pack_request(seq, pred, current)
+        if pred.trajectory is self._sent_traj and self._sent_on is self._conn:
+            return (req,)
+        return selwire.pack_trajectory(pred.trajectory), req
 
     def _ready(self, timeout: float) -> bool:
         """Something to read on the worker's pipe (a result, or its end) within `timeout` seconds: one poll(2)
@@ -382,7 +409,7 @@ class Selector:
             try:
                 deadline = time.monotonic() + timeout
                 while self._ready(deadline - time.monotonic()):
-                    r = self._conn.recv()
+                    r = selwire.unpack_result(self._conn.recv_bytes(), self.build.n)
                     bad = valid_result(r, len(self.table), self.build.n)
                     if bad is not None:
                         self._lose(f"garbage from the worker: {bad}")
@@ -392,7 +419,9 @@ class Selector:
                     deadline = 0.0
             except (EOFError, OSError) as e:  # the other end closed or reset: the process is gone
                 self._lose(self._ended(e))
-            except Exception as e:  # unpickling: the worker is unusable
+            except WireError as e:  # a record that does not decode: the worker is unusable
+                self._lose(f"garbage from the worker: {e}")
+            except Exception as e:  # anything else the worker's bytes caused: unusable too
                 self._lose(f"garbage from the worker: {type(e).__name__}: {str(e)[:80]}")
         elif self.worker == "thread":
             try:
@@ -433,6 +462,6 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description="amrd mode-selection worker (started by the daemon)")
     ap.add_argument("--fd", type=int, required=True)
     _a = ap.parse_args()
-    from amrd.runtime import selector as _mod  # the real module, so results unpickle as amrd.runtime.selector.*
+    from amrd.runtime import selector as _mod  # the real module (not __main__), as every importer sees it
 
     _mod._worker_main(Connection(_a.fd))
