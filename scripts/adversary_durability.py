@@ -289,6 +289,7 @@ def probe_clocks() -> None:
 def probe_selector() -> None:
     from amrd.model.modes import mode_table
     from amrd.runtime.selector import SelResult, Selector
+    from amrd.runtime.selwire import pack_result, record_kind
     from test_runtime_selector import pred
 
     b = load_build("paper-n8").with_changes(realtime={"selection_worker": "process"})
@@ -303,8 +304,10 @@ def probe_selector() -> None:
                 a, c = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
                 s._conn, peer = Connection(a.detach()), Connection(c.detach())
                 s.submit(2, pred(b), np.zeros(b.n, dtype=bool))
-                peer.recv()
-                peer.send(SelResult(2, 999, np.zeros(b.n, dtype=bool), False, "", 1.0, {}))
+                for _ in range(2):  # the trajectory (a new connection), then the request
+                    if peer.poll(5.0) and record_kind(peer.recv_bytes()) == "request":
+                        break
+                peer.send_bytes(pack_result(SelResult(2, 999, np.zeros(b.n, dtype=bool), False, "", 1.0, {})))
             else:
                 s.take(1, wait=30.0)
                 os.kill(pid, getattr(signal, fault))

@@ -19,6 +19,7 @@ from amrd.control.selection import Prediction
 from amrd.control.trajectory import paper_trajectory
 from amrd.model.modes import mode_table
 from amrd.runtime import selector as selmod
+from amrd.runtime import selwire
 from amrd.runtime.selector import SelResult, Selector
 from amrd.testing.lockstep import LockStep, standin_build as make_build
 
@@ -62,6 +63,7 @@ def assert_serves(s, b, seq: int):
     s.submit(seq, pred(b), np.zeros(b.n, dtype=bool))
     r, e = s.take(seq, wait=30.0), ref.take(seq)
     assert r is not None and (r.index, r.fallback) == (e.index, e.fallback) and "lost" not in r.reason
+    assert "before any trajectory" not in r.reason  # the new worker was sent the trajectory first
 
 
 def test_worker_sigkilled_pending_request_grounded_then_restarted():
@@ -126,27 +128,53 @@ def fake_worker(s):
     return Connection(b_.detach())
 
 
-@pytest.mark.parametrize("garbage", ["mode outside the table", "not a result", "bytes that do not unpickle"])
-def test_worker_answering_garbage_is_lost_and_its_request_grounded(garbage):
+def garbage_record(garbage: str, b) -> bytes:
+    """What the fake worker answers request 1 with."""
+    out_of_table = selwire.pack_result(SelResult(1, 999, np.zeros(b.n, dtype=bool), False, "", 1.0, {}))
+    return {"mode outside the table": out_of_table,
+            "not a result": pickle.dumps({"seq": 1, "index": 3}),
+            "a short record": out_of_table[:-1],
+            "bytes of no record": b"\x80\x05junk that is no record"}[garbage]
+
+
+@pytest.mark.parametrize("garbage, line", [("mode outside the table", "mode 999 outside the table"),
+                                           ("not a result", "bad magic"),
+                                           ("a short record", "short of the"),
+                                           ("bytes of no record", "bad magic")])
+def test_worker_answering_garbage_is_lost_and_its_request_grounded(garbage, line):
     b = make_build()
     s = started(b)
     try:
         peer = fake_worker(s)
         s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
-        assert peer.poll(5) and peer.recv()[0] == 1
-        if garbage == "mode outside the table":
-            peer.send(SelResult(1, 999, np.zeros(b.n, dtype=bool), False, "", 1.0, {}))
-        elif garbage == "not a result":
-            peer.send({"seq": 1, "index": 3})
-        else:
-            peer.send_bytes(b"\x80\x05junk that is no pickle")
+        assert peer.poll(5) and selwire.record_kind(peer.recv_bytes()) == "trajectory"  # a new connection
+        assert peer.poll(5) and selwire.unpack_request(peer.recv_bytes(), None)[0] == 1
+        peer.send_bytes(garbage_record(garbage, b))
         r = s.take(1, wait=5.0)
         assert_grounded(r, "garbage")
         assert s.lost == 1
         (msg, _), = s.take_events()
-        assert "garbage" in msg
+        assert "garbage from the worker" in msg and line in msg and "\n" not in msg
         peer.close()
         seq = wait_restarted(s, b, 2)
+        assert_serves(s, b, seq)
+    finally:
+        s.close()
+
+
+def test_a_request_the_worker_cannot_decode_ends_it_and_it_is_lost_then_restarted():
+    b = make_build()
+    s = started(b)
+    try:
+        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
+        assert s.take(1, wait=30.0) is not None
+        s._conn.send_bytes(selwire.pack_request(2, pred(b), np.zeros(b.n, dtype=bool))[:-1])  # one byte short
+        s._pending[2] = time.monotonic()
+        r = s.take(2, wait=10.0)
+        assert_grounded(r, "lost")
+        (msg, _), = s.take_events()
+        assert "the process ended (exit 1)" in msg
+        seq = wait_restarted(s, b, 3)
         assert_serves(s, b, seq)
     finally:
         s.close()
