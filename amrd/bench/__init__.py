@@ -12,6 +12,7 @@ VM, so judge the ratios measured in one run. Every loop is bounded.
   selection.py   mode selection: time, agreement with a fine-step reference, beam search
   loop.py        the daemon's loop running, beside cyclictest (through the loop's and selector's observers)
   robot.py       the whole tick in real time against the HIL's nodes in their own process, per configuration
+  rx.py / tx.py  a tick's CAN receive / send CPU; selwire.py: the selection worker's messages' CPU on the loop
   loop_stats.py  the loop runs' statistics (pure)
   sequential.py  the loop checks' verdicts: pairs added until the bootstrap interval decides (pure)
   report.py      the checks against TARGETS and the text report
@@ -60,6 +61,7 @@ def main(args) -> int:
     from amrd.bench.report import checks, print_report
     from amrd.bench.selection import bench_beam, bench_select
     from amrd.bench.rx import bench_rx
+    from amrd.bench.selwire import bench_selwire
     from amrd.bench.tx import bench_tx
     from amrd.bench.tick import bench_daemon_tick, bench_kernel_cost, bench_tick
 
@@ -77,6 +79,7 @@ def main(args) -> int:
         doc["daemon_tick_us"] = bench_daemon_tick(args.quick)
         doc["rx_us_per_frame"] = bench_rx(args.quick)
         doc["tx_us_per_tick"] = bench_tx(args.quick)
+        doc["selection_wire_us"] = bench_selwire(args.quick)
         doc["select_ms"] = bench_select(args.quick)
         doc["beam"] = bench_beam(args.quick)
     if cpus:

@@ -101,6 +101,9 @@ def _print_tick(doc: dict) -> None:
     tx = doc.get("tx_us_per_tick")
     if tx:
         print_tx(tx)
+    sw = doc.get("selection_wire_us")
+    if sw:
+        print_selwire(sw)
 
 
 def print_rx(rx: dict) -> None:
@@ -121,6 +124,18 @@ def print_tx(tx: dict) -> None:
     for k, r in tx.items():
         print(f"  tx_us_per_tick  {k:9s} {r['per_frame']:6.2f} -> {r['batched']:6.2f} ({r['ratio']:.2f})   (CanSender.write "
               f"CPU, {r['frames']} classic frames: one send each -> one call)")
+
+
+def print_selwire(sw: dict) -> None:
+    """`selection_wire_us` (amrd.bench.selwire.bench_selwire): the loop thread's CPU for the selection worker's
+    request (send) and result (recv), pickled Connection -> selwire records, warm and after 10 ms of sleep."""
+    by = sw["bytes"]
+    for msg, what in (("send", f"request {by['request_pickled']} -> {by['request_record']} B"),
+                      ("recv", f"result {by['result_pickled']} -> {by['result_record']} B")):
+        w, c = sw[msg]["warm"], sw[msg]["cold"]
+        print(f"  selection_wire_us {msg} warm {w['before']:6.1f} -> {w['after']:6.1f} ({w['ratio']:.2f})   cold "
+              f"{c['before']:6.1f} -> {c['after']:6.1f} ({c['ratio']:.2f})   (pickled Connection -> selwire record, "
+              f"{what}, {sw['samples']} samples a way)")
 
 
 def _print_selection(s: dict, bm: dict) -> None:

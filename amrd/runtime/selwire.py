@@ -39,6 +39,7 @@ RESULT_HEAD = struct.Struct("<4sBqiBdHIH")  # magic, version, seq, index, fallba
 REJECTED_KEY = struct.Struct("<B")  # the length of one rejected key (utf-8)
 REJECTED_COUNT = struct.Struct("<q")
 MAX_AXES = 0xFFFF
+F64 = np.dtype("<f8")  # the arrays' values on the wire (the host's own float64 on a little-endian host)
 
 
 class WireError(ValueError):
@@ -82,8 +83,8 @@ def _check_head(buf: bytes, magic: bytes, size: int) -> None:
 
 def _float_bytes(a, size: int, what: str) -> bytes:
     """`a` as `size` little-endian float64 values (no conversion when it is one already)."""
-    if type(a) is not np.ndarray or a.dtype.str != "<f8":
-        a = np.asarray(a, dtype="<f8")
+    if type(a) is not np.ndarray or a.dtype is not F64:
+        a = np.asarray(a, dtype=F64)
     if a.size != size:
         raise WireError(f"selection request: {what} has {a.size} values, expected {size}")
     return a.tobytes()
@@ -176,34 +177,40 @@ def pack_result(r: SelResult) -> bytes:
 def unpack_result(buf: bytes, n: int) -> SelResult:
     """The SelResult of a result record for a robot of n axes (the control thread's side: struct and
     slicing, no pickle)."""
-    _check_head(buf, RESULT_MAGIC, RESULT_HEAD.size)
+    if type(buf) is not bytes:
+        buf = bytes(buf)
+    size = len(buf)
+    if size < RESULT_HEAD.size or buf[:4] != RESULT_MAGIC or buf[4] != VERSION:
+        _check_head(buf, RESULT_MAGIC, RESULT_HEAD.size)  # raises, naming what is wrong
     _, _, seq, index, fallback, elapsed_ms, m, n_reason, n_rejected = RESULT_HEAD.unpack_from(buf)
     if m != n:
         raise WireError(f"selection result record: lifted of {m} axes, expected {n}")
     if fallback > 1:
         raise WireError(f"selection result record: fallback byte {fallback}, expected 0 or 1")
     at = RESULT_HEAD.size + m + n_reason
-    if len(buf) < at:
-        raise WireError(f"selection result record: {len(buf)} bytes, short of the {at} its lifted axes and "
-                        f"reason need")
+    if size < at:
+        raise WireError(f"selection result record: {size} bytes, short of the {at} its lifted axes and reason need")
     lifted = buf[RESULT_HEAD.size:RESULT_HEAD.size + m]
     if lifted.translate(None, b"\x00\x01"):
         raise WireError("selection result record: lifted holds bytes other than 0 and 1")
     reason = _text(buf[at - n_reason:at], "reason")
-    rejected = {}
-    for _ in range(n_rejected):
-        if len(buf) < at + 1:
-            raise WireError(f"selection result record: {len(buf)} bytes, short of its {n_rejected} rejected counts")
-        end = at + 1 + buf[at] + REJECTED_COUNT.size
-        if len(buf) < end:
-            raise WireError(f"selection result record: {len(buf)} bytes, short of its {n_rejected} rejected counts")
-        rejected[_text(buf[at + 1:end - REJECTED_COUNT.size], "rejected key")] = \
-            REJECTED_COUNT.unpack_from(buf, end - REJECTED_COUNT.size)[0]
-        at = end
-    if len(buf) != at:
-        raise WireError(f"selection result record: {len(buf)} bytes, {len(buf) - at} more than its fields")
+    rejected, at = _rejected(buf, at, n_rejected)
+    if size != at:
+        raise WireError(f"selection result record: {size} bytes, {size - at} more than its fields")
     return SelResult(seq, index, np.frombuffer(bytearray(lifted), dtype=bool), bool(fallback), reason,
                      elapsed_ms, rejected)
+
+
+def _rejected(buf: bytes, at: int, count: int) -> tuple[dict, int]:
+    """The `count` (key, count) pairs of a result record from byte `at`: ({key: count}, the byte after)."""
+    size, rejected, unpack = len(buf), {}, REJECTED_COUNT.unpack_from
+    for _ in range(count):
+        end = at + 1 + (buf[at] if at < size else 0) + 8
+        if end > size:
+            raise WireError(f"selection result record: {size} bytes, short of its {count} rejected counts")
+        rejected[_text(buf[at + 1:end - 8], "rejected key")] = unpack(buf, end - 8)[0]
+        at = end
+    return rejected, at
 
 
 def _text(b: bytes, what: str) -> str:

@@ -172,3 +172,24 @@ def test_garbage_bytes_from_the_worker_lose_it_with_the_wire_errors_line():
     finally:
         peer.close()
         s._kill_proc()
+
+
+def test_bench_selwire_measures_both_ways_of_both_messages(capsys):
+    """`amrd bench`'s selection_wire_us: the request's send and the result's read, pickled Connection and selwire
+    record, warm and cold, on a socketpair (every request reaches the reader, or it raises); its report line."""
+    from amrd.bench.report import print_selwire
+    from amrd.bench.selwire import bench_selwire
+
+    res = bench_selwire(quick=True)
+    assert set(res) == {"send", "recv", "bytes", "samples"} and res["samples"] == 16
+    for msg in ("send", "recv"):
+        assert set(res[msg]) == {"warm", "cold"}
+        for r in res[msg].values():
+            assert r["before"] > 0 and r["after"] > 0
+            assert r["ratio"] == pytest.approx(r["after"] / r["before"], rel=0.01)
+    by = res["bytes"]
+    assert by["request_record"] == 26 + 8 * (3 + 8 + 4) + 8 < by["request_pickled"]  # paper-n8, one obstacle
+    assert by["result_record"] < by["result_pickled"]
+    print_selwire(res)
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and out[0].startswith("  selection_wire_us send warm") and "recv" in out[1]
