@@ -133,9 +133,9 @@ def print_selwire(sw: dict) -> None:
     for msg, what in (("send", f"request {by['request_pickled']} -> {by['request_record']} B"),
                       ("recv", f"result {by['result_pickled']} -> {by['result_record']} B")):
         w, c = sw[msg]["warm"], sw[msg]["cold"]
-        print(f"  selection_wire_us {msg} warm {w['before']:6.1f} -> {w['after']:6.1f} ({w['ratio']:.2f})   cold "
-              f"{c['before']:6.1f} -> {c['after']:6.1f} ({c['ratio']:.2f})   (pickled Connection -> selwire record, "
-              f"{what}, {sw['samples']} samples a way)")
+        print(f"  selection_wire_us {msg} warm {w['before']:6.1f} -> {w['after']:6.1f} ({w['ratio']:.2f}; bytes alone "
+              f"{w['bytes_only']:.1f})   cold {c['before']:6.1f} -> {c['after']:6.1f} ({c['ratio']:.2f}; bytes alone "
+              f"{c['bytes_only']:.1f})   (pickled Connection -> selwire record, {what}, {sw['samples']} samples a way)")
 
 
 def _print_selection(s: dict, bm: dict) -> None:

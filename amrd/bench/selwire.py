@@ -6,7 +6,8 @@ the way the selector spoke before (multiprocessing's pickling Connection.send / 
         object inside) -> `send_bytes(pack_request(seq, pred, current))` (the trajectory goes on its own, once)
   recv  the result found on the pipe: `Connection.recv()` of a pickled SelResult -> `unpack_result(recv_bytes())`
 
-each `warm` (back to back, after one untimed call) and `cold` (one call after time.sleep(0.01): what a 100 Hz
+and, for scale, `bytes_only`: the record's send_bytes / recv_bytes alone (the pipe's floor: no packing, no
+decoding); each `warm` (back to back, after one untimed call) and `cold` (one call after time.sleep(0.01): what a 100 Hz
 tick finds after the host evicted its caches). The pipe is a real socketpair wrapped in Connection; a reader
 thread drains the request's other end (it stops on an empty record, joined with a timeout); the result is
 written to the pipe before the sleep, untimed, as the worker writes it while the loop sleeps. The ways
@@ -14,7 +15,7 @@ alternate in blocks (ABBA), so each sees the same minutes of the host; medians, 
 
 What it covers: the calls alone, on paper-n8's prediction (one obstacle, the paper's Line trajectory), in this
 process on the current CPU: not the tick around them, not the worker's side. Bounded: about
-2 x 2 x reps x 10 ms of sleep.
+2 x 3 x samples x 10 ms of sleep (12 s; quick 0.7 s).
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from multiprocessing.reduction import ForkingPickler
 import numpy as np
 
 COLD_SLEEP_S = 0.01
+WAYS = ("before", "after", "bytes_only")
 
 
 def _fixtures():
@@ -68,13 +70,15 @@ def _ways(fx, req: Connection, res_ours: Connection, res_peer: Connection) -> di
     from amrd.runtime.selwire import pack_request, pack_result, unpack_result
 
     n, seq, pred, current, res = fx
-    msg = (seq, pred, current)
+    msg, req_record = (seq, pred, current), pack_request(seq, pred, current)
     res_pickled, res_record = bytes(ForkingPickler.dumps(res)), pack_result(res)
     return {
         ("send", "before"): (None, lambda: req.send(msg)),
         ("send", "after"): (None, lambda: req.send_bytes(pack_request(seq, pred, current))),
         ("recv", "before"): (lambda: res_peer.send_bytes(res_pickled), res_ours.recv),
         ("recv", "after"): (lambda: res_peer.send_bytes(res_record), lambda: unpack_result(res_ours.recv_bytes(), n)),
+        ("send", "bytes_only"): (None, lambda: req.send_bytes(req_record)),
+        ("recv", "bytes_only"): (lambda: res_peer.send_bytes(res_record), res_ours.recv_bytes),
     }
 
 
@@ -91,10 +95,10 @@ def _sample(prep, call, cold: bool) -> float:
 
 
 def _run(ways: dict, blocks: int, block: int) -> dict:
-    """{(message, way, warm|cold): [µs]}: the ways alternated in blocks, before / after in ABBA order."""
+    """{(message, way, warm|cold): [µs]}: the ways alternated in blocks, in ABBA order."""
     out = {(m, w, c): [] for (m, w) in ways for c in ("warm", "cold")}
     for r in range(blocks):
-        order = ("before", "after") if r % 2 == 0 else ("after", "before")
+        order = WAYS if r % 2 == 0 else WAYS[::-1]
         for msg in ("send", "recv"):
             for way in order:
                 prep, call = ways[(msg, way)]
@@ -107,10 +111,11 @@ def _run(ways: dict, blocks: int, block: int) -> dict:
 
 
 def bench_selwire(quick: bool) -> dict:
-    """{"send" | "recv": {"warm" | "cold": {"before", "after" [µs, medians], "ratio"}}, "bytes", "samples"}."""
+    """{"send" | "recv": {"warm" | "cold": {"before", "after", "bytes_only" [µs, medians], "ratio" (after /
+    before)}}, "bytes" (the messages' sizes), "samples" (per way and condition)}."""
     from amrd.runtime.selwire import pack_request, pack_result, pack_trajectory
 
-    blocks, block = (2, 8) if quick else (10, 20)
+    blocks, block = (2, 6) if quick else (10, 20)
     fx = _fixtures()
     n, seq, pred, current, res = fx
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -127,7 +132,7 @@ def bench_selwire(quick: bool) -> dict:
         reader.join(timeout=5.0)
         for conn in (req, worker_end, res_ours, res_peer):
             conn.close()
-    sent = 2 * blocks * (2 * block + 1)
+    sent = len(WAYS) * blocks * (2 * block + 1)
     if reader.is_alive() or got[0] != sent:
         raise RuntimeError(f"selwire bench: the reader got {got[0]} of {sent} requests (alive: {reader.is_alive()})")
     out = {"bytes": {"request_pickled": len(ForkingPickler.dumps((seq, pred, current))),
@@ -138,7 +143,7 @@ def bench_selwire(quick: bool) -> dict:
     for msg in ("send", "recv"):
         out[msg] = {}
         for cond in ("warm", "cold"):
-            before = statistics.median(samples[(msg, "before", cond)])
-            after = statistics.median(samples[(msg, "after", cond)])
-            out[msg][cond] = {"before": round(before, 2), "after": round(after, 2), "ratio": round(after / before, 3)}
+            before, after, floor = (statistics.median(samples[(msg, w, cond)]) for w in WAYS)
+            out[msg][cond] = {"before": round(before, 2), "after": round(after, 2), "ratio": round(after / before, 3),
+                              "bytes_only": round(floor, 2)}
     return out

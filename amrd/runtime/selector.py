@@ -114,8 +114,8 @@ def valid_result(r, table_size: int, n: int) -> str | None:
         return f"seq {r.seq!r} is not an integer"
     if not isinstance(r.index, (int, np.integer)) or isinstance(r.index, bool) or not 0 <= r.index < table_size:
         return f"mode {r.index!r} outside the table (0..{table_size - 1})"
-    lifted = np.asarray(r.lifted)
-    if lifted.shape != (n,) or lifted.dtype != bool:
+    lifted = r.lifted if type(r.lifted) is np.ndarray else np.asarray(r.lifted)
+    if lifted.shape != (n,) or lifted.dtype.kind != "b":
         return f"lifted of shape {lifted.shape} / {lifted.dtype}, expected ({n},) bool"
     return None
 

@@ -40,6 +40,7 @@ REJECTED_KEY = struct.Struct("<B")  # the length of one rejected key (utf-8)
 REJECTED_COUNT = struct.Struct("<q")
 MAX_AXES = 0xFFFF
 F64 = np.dtype("<f8")  # the arrays' values on the wire (the host's own float64 on a little-endian host)
+BOOL = np.dtype(bool)  # built once: a dtype given as an object skips numpy's conversion of `bool`
 
 
 class WireError(ValueError):
@@ -176,7 +177,7 @@ def pack_result(r: SelResult) -> bytes:
 
 def unpack_result(buf: bytes, n: int) -> SelResult:
     """The SelResult of a result record for a robot of n axes (the control thread's side: struct and
-    slicing, no pickle)."""
+    slicing, no pickle; `lifted` is a read-only view of the record's bytes)."""
     if type(buf) is not bytes:
         buf = bytes(buf)
     size = len(buf)
@@ -197,8 +198,7 @@ def unpack_result(buf: bytes, n: int) -> SelResult:
     rejected, at = _rejected(buf, at, n_rejected)
     if size != at:
         raise WireError(f"selection result record: {size} bytes, {size - at} more than its fields")
-    return SelResult(seq, index, np.frombuffer(bytearray(lifted), dtype=bool), bool(fallback), reason,
-                     elapsed_ms, rejected)
+    return SelResult(seq, index, np.frombuffer(lifted, dtype=BOOL), bool(fallback), reason, elapsed_ms, rejected)
 
 
 def _rejected(buf: bytes, at: int, count: int) -> tuple[dict, int]:

@@ -181,11 +181,11 @@ def test_bench_selwire_measures_both_ways_of_both_messages(capsys):
     from amrd.bench.selwire import bench_selwire
 
     res = bench_selwire(quick=True)
-    assert set(res) == {"send", "recv", "bytes", "samples"} and res["samples"] == 16
+    assert set(res) == {"send", "recv", "bytes", "samples"} and res["samples"] == 12
     for msg in ("send", "recv"):
         assert set(res[msg]) == {"warm", "cold"}
         for r in res[msg].values():
-            assert r["before"] > 0 and r["after"] > 0
+            assert r["before"] > 0 and r["after"] > 0 and r["bytes_only"] > 0
             assert r["ratio"] == pytest.approx(r["after"] / r["before"], rel=0.01)
     by = res["bytes"]
     assert by["request_record"] == 26 + 8 * (3 + 8 + 4) + 8 < by["request_pickled"]  # paper-n8, one obstacle
