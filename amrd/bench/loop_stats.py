@@ -25,7 +25,7 @@ def on_off(lat_us, t, blocks) -> dict:
     return res
 
 
-SELECTION_MARGIN_S = 0.002  # the worker's unpickling and pickling around its elapsed_ms
+SELECTION_MARGIN_S = 0.002  # the worker's decoding and encoding of its records around its elapsed_ms
 
 
 def in_selection(lat_us, t, period: float, submitted: dict, took: dict, taken: dict) -> dict | None:
