@@ -85,6 +85,13 @@ def test_bad_magic_version_lengths_and_text_name_themselves():
         with pytest.raises(WireError, match=what) as e:
             selwire.unpack_result(buf, n)
         assert "\n" not in str(e.value)
+    with pytest.raises(WireError, match="selection request record: version 2, this side speaks 1"):
+        selwire.unpack_request(req[:4] + b"\x02" + req[5:], None)
+    traj = selwire.pack_trajectory(Line((0, 0, 0), 0.0, 0.1))
+    assert selwire.unpack_trajectory(traj) == Line((0, 0, 0), 0.0, 0.1)
+    for cut in range(len(traj)):
+        with pytest.raises(WireError):
+            selwire.unpack_trajectory(traj[:cut])
     bad_text = selwire.pack_result(result(8, "ab", {}, rng)).replace(b"ab", b"\xff\xfe")
     with pytest.raises(WireError, match="reason is not utf-8"):
         selwire.unpack_result(bad_text, 8)
