@@ -45,6 +45,13 @@ def pitch_commands(lifted_now, lifted_next, t: float, t_k: float, transition_s: 
     now = np.asarray(lifted_now, dtype=bool)
     if lifted_next is None or lead <= 0.0 or t < t_k - lead - 1e-9 or t >= t_k:
         return now.copy()
+    return window_commands(now, lifted_next, policy)
+
+
+def window_commands(lifted_now, lifted_next, policy: str = "centred") -> np.ndarray:
+    """The lift requests (n,) bool on every tick of the window [t_k - lead_time, t_k) once the next mode is known:
+    a function of the two modes and the policy only (pitch_commands inside its window)."""
+    now = np.asarray(lifted_now, dtype=bool)
     nxt = np.asarray(lifted_next, dtype=bool)
     if now.shape != nxt.shape:
         raise ValueError(f"lift sequence: lifted_now has {now.shape[0]} axes, lifted_next {nxt.shape[0]}")

@@ -54,7 +54,7 @@ import numpy as np
 from amrd.build import calibration
 from amrd.build.config import Build
 from amrd.model.modes import ModeTable, mode_table
-from amrd.control.lift_sequence import lead_time, pitch_commands
+from amrd.control.lift_sequence import lead_time, window_commands
 from amrd.control.selection import Prediction
 from amrd.control.step import control_step, support_margin
 
@@ -290,17 +290,31 @@ def pitch_window(ctx: Context, state: State, t: float) -> int | None:
     return nxt if t_next - ctx.lift_lead - _EPS_T <= t < t_next else None
 
 
+_PLAN_MEMO: list = [None]  # (ctx, lifted, next index, plan): the window's plan, the same on each of its ticks
+
+
 def _pitch_plan(ctx: Context, st: State, t: float, nxt_sel):
-    """Step 10's lift requests before the guards: (pitch (n,) bool, the union of both modes' lifted axes when
-    an axis goes up early and stability is on, else None), or None outside the window / without the next result.
-    Known before the law, so that the early-lift check's margin comes from the law's own compiled call."""
+    """Step 10's lift requests before the guards: (pitch (n,) bool, the axes that go up early, the union of both
+    modes' lifted axes when an axis goes up early and stability is on, else None), read-only, or None outside the
+    window / without the next result. Known before the law, so that the early-lift check's margin comes from the
+    law's own compiled call. Inside the window the plan depends on the two modes only (lift_sequence.
+    window_commands): it is made on the window's first tick and kept for the next ones (one memo, replaced whole:
+    the same result, without a dozen small numpy calls a tick)."""
     if nxt_sel is None or pitch_window(ctx, st, t) is None:
         return None
-    nxt_lifted = ctx.table.lifted[int(nxt_sel.index)]
-    pitch = pitch_commands(st.lifted, nxt_lifted, t, (st.k + 1) * ctx.dT, ctx.pitch_transition_s, ctx.lift_sequence)
+    idx = int(nxt_sel.index)
+    memo = _PLAN_MEMO[0]
+    if memo is not None and memo[0] is ctx and memo[1] is st.lifted and memo[2] == idx:
+        return memo[3]
+    pitch = window_commands(st.lifted, ctx.table.lifted[idx], ctx.lift_sequence)
     early = pitch & ~st.lifted
     both = st.lifted | pitch if ctx.stability_on and True in early.tolist() else None
-    return pitch, early, both
+    for a in (pitch, early, both):
+        if a is not None:
+            a.setflags(write=False)
+    plan = (pitch, early, both)
+    _PLAN_MEMO[0] = (ctx, st.lifted, idx, plan)
+    return plan
 
 
 def _pitch(ctx: Context, st: State, w, phi, plan, margin_both, guarded: bool, events: list):
@@ -322,7 +336,7 @@ def _pitch(ctx: Context, st: State, w, phi, plan, margin_both, guarded: bool, ev
                                                      f"modes lifted", {"margin": _num(m), "k": k_next}))
                 reported = k_next
             pitch = st.lifted & pitch
-    pitch.setflags(write=False)
+            pitch.setflags(write=False)
     return pitch, reported
 
 

@@ -439,6 +439,32 @@ def test_skipped_early_lift_is_decided_every_tick_and_reported_once_per_window()
     assert [e.detail["k"] for e in ev if e.kind == "lift_sequence"] == [3]
 
 
+def test_the_windows_plan_is_made_once_and_equals_the_lift_sequence_on_every_tick():
+    from amrd.control.lift_sequence import pitch_commands
+
+    ctx = sv.Context.from_build(paper())
+    tab = ctx.table
+    st = _at_mode(ctx, 1, 0)
+    t_k = 2.0
+    ticks = [t_k - ctx.lift_lead + 0.001 + 0.004 * i for i in range(5)]
+    plans = [sv._pitch_plan(ctx, st, t, result(3)) for t in ticks]
+    for t, (pitch, early, both) in zip(ticks, plans):
+        ref = pitch_commands(st.lifted, tab.lifted[3], t, t_k, ctx.pitch_transition_s, ctx.lift_sequence)
+        np.testing.assert_array_equal(pitch, ref)
+        np.testing.assert_array_equal(early, ref & ~st.lifted)
+        np.testing.assert_array_equal(both, st.lifted | ref)
+        assert not pitch.flags.writeable and not early.flags.writeable and not both.flags.writeable
+    assert all(p is plans[0] for p in plans)  # made on the first tick, kept
+    # another next mode, another current lifted set, another context: each makes its own plan
+    other = sv._pitch_plan(ctx, st, ticks[1], result(5))
+    np.testing.assert_array_equal(other[0], tab.lifted[5])
+    st2 = _at_mode(ctx, 1, 3)
+    np.testing.assert_array_equal(sv._pitch_plan(ctx, st2, ticks[1], result(5))[1], tab.lifted[5] & ~tab.lifted[3])
+    loose = replace(ctx, stability_on=False)
+    assert sv._pitch_plan(loose, st, ticks[1], result(3))[2] is None  # no margin wanted without the guard
+    assert sv._pitch_plan(ctx, st, t_k - ctx.lift_lead - 0.01, result(3)) is None  # before the window
+
+
 def test_sim_models_the_pitch_transition_and_centred_halves_the_support_mismatch():
     on = simulate(paper(), duration=6.0).summary
     off = simulate(paper(control={"lift_sequence": "at_switch"}), duration=6.0).summary
