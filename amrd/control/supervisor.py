@@ -386,17 +386,24 @@ def _apply_selection(ctx: Context, state: State, k: int, sel, events: list) -> S
     if sel is None:
         events.append(Event("selection_late", f"no selection result at t_{k}: keeping {tab.label(state.mode)}",
                             {"k": k}))
-        return replace(state, k=k)
+        return _in_interval(state, k, state.mode, state.lifted)
     if sel.fallback:
         events.append(Event("selection_fallback", str(sel.reason), {"k": k}))
     idx = int(sel.index)
     if idx == state.mode:
-        return replace(state, k=k)
-    lifted = tab.lifted[idx]
-    events.append(Event("mode_switch", f"t_{k}: {tab.label(state.mode)} -> {tab.label(idx)}",
-                        {"k": k, "from": int(state.mode), "to": idx, "label": tab.label(idx),
-                         "lifted": [bool(x) for x in lifted], "ms": _num(sel.elapsed_ms)}))
-    return replace(state, k=k, mode=idx, lifted=lifted)
+        return _in_interval(state, k, state.mode, state.lifted)
+    lifted = tab.lifted[idx]  # a read-only row of the table
+    label = tab.label(idx)
+    events.append(Event("mode_switch", f"t_{k}: {tab.label(state.mode)} -> {label}",
+                        {"k": k, "from": int(state.mode), "to": idx, "label": label, "lifted": lifted.tolist(),
+                         "ms": _num(sel.elapsed_ms)}))
+    return _in_interval(state, k, idx, lifted)
+
+
+def _in_interval(st: State, k: int, mode: int, lifted) -> State:
+    """`replace(st, k=k, mode=mode, lifted=lifted)` for a read-only `lifted`, without dataclasses.replace's
+    field walk and State's copies."""
+    return _new_state(mode, lifted, k, st.submitted, st.u_scale, st.u, st.w_dot, st.lift_skip_reported)
 
 
 def _new_state(mode: int, lifted, k: int, submitted: int, u_scale: float, u, w_dot, lift_skip_reported: int) -> State:

@@ -50,11 +50,16 @@ def modes_from_sets(build: Build, sets) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class ModeTable:
-    """The candidate modes of a build: `lifted` (N, n) bool, `rows` (N, n+n_w) bool; mode 0 is all grounded."""
+    """The candidate modes of a build: `lifted` (N, n) bool, `rows` (N, n+n_w) bool, both read-only; mode 0 is all
+    grounded."""
 
     lifted: np.ndarray
     rows: np.ndarray
     kind: str
+
+    def __post_init__(self):
+        for a in (self.lifted, self.rows):  # shared by every state and command that names a mode: never written
+            a.setflags(write=False)
 
     def __len__(self) -> int:
         return int(self.lifted.shape[0])
@@ -82,9 +87,17 @@ class ModeTable:
         return np.where(sc[pos] == codes, order[pos], -1)
 
     def label(self, i: int) -> str:
-        """Human-readable name: lifted axes 1-based, e.g. 'lift{3,4}' or 'grounded'."""
-        ax = np.flatnonzero(self.lifted[i]) + 1
-        return "grounded" if ax.size == 0 else "lift{" + ",".join(map(str, ax)) + "}"
+        """Human-readable name: lifted axes 1-based, e.g. 'lift{3,4}' or 'grounded'; made once per mode (the
+        tick names its modes in the events of a switch)."""
+        s = self._labels.get(i)
+        if s is None:
+            ax = np.flatnonzero(self.lifted[i]) + 1
+            s = self._labels[i] = "grounded" if ax.size == 0 else "lift{" + ",".join(map(str, ax.tolist())) + "}"
+        return s
+
+    @cached_property
+    def _labels(self) -> dict:
+        return {}
 
 
 def mode_table(build: Build, kind: str | None = None) -> ModeTable:

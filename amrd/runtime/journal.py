@@ -304,9 +304,12 @@ def unconfigure() -> logging.Logger:
     return log
 
 
+_LOG = logging.getLogger(LOGGER)  # the same object configure() sets up (getLogger takes logging's module lock)
+
+
 def log_event(kind: str, msg: str, state: str = "", detail: dict | None = None) -> None:
     """One daemon event as one log line (`kind: msg`), at `event_level(kind, detail)`, with its journal fields."""
-    log = logging.getLogger(LOGGER)
+    log = _LOG
     lvl = event_level(kind, detail)
     if log.isEnabledFor(lvl):
         log.log(lvl, "%s", f"{kind}: {msg}" + (f" [{state}]" if state and kind != "state" else ""),

@@ -155,3 +155,18 @@ def test_cog_of_straight_body(paper):
     ax = model.axis_points(paper, w, np.zeros(8))
     expected = (paper.head_mass * 0.5 * paper.l + paper.seg_mass @ ax[:, 0]) / (paper.head_mass + paper.seg_mass.sum())
     assert c == pytest.approx([expected, 0.0])
+
+
+def test_mode_table_is_read_only_and_names_each_mode_once():
+    from amrd.model.modes import mode_table
+
+    b = load_build("paper-n8")
+    tab = mode_table(b, "reduced")
+    for a in (tab.lifted, tab.rows, tab.lifted[3]):
+        assert not a.flags.writeable
+    with pytest.raises(ValueError):
+        tab.lifted[0, 0] = True
+    for i in range(len(tab)):
+        ax = [j + 1 for j in range(b.n) if tab.lifted[i, j]]
+        assert tab.label(i) == ("grounded" if not ax else "lift{" + ",".join(map(str, ax)) + "}")
+        assert tab.label(np.int64(i)) is tab.label(i)  # made once, the same for a numpy index
