@@ -456,7 +456,8 @@ def _serve(sc, args) -> int:
 
     from amrd.runtime import journal
 
-    journal.configure("notice")  # the daemon's state changes, warnings and errors on stderr, with time and level
+    journal.configure("notice", threaded=True)  # the daemon's state changes, warnings and errors on stderr, with
+    # time and level, written off the control thread as amrd run writes them
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         _miswired(sc, args, opts)

@@ -36,6 +36,7 @@ def journal_logger_restored():
     from amrd.runtime import journal
 
     yield
+    journal.unconfigure()  # a LineWriter's thread ended, what it held written
     log = logging.getLogger(journal.LOGGER)
     for h in list(log.handlers):
         log.removeHandler(h)

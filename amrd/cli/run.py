@@ -56,7 +56,7 @@ def run_command(args) -> int:
     from amrd.io.links import make_daemon
     from amrd.runtime.ports import StartRefused
 
-    log = journal.configure(args.log_level)
+    log = journal.configure(args.log_level, threaded=True)  # event lines written off the control thread
 
     try:
         build = load_build(args.config)
@@ -122,6 +122,7 @@ def run_command(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
         st = d.stats
+        journal.drain()  # the daemon's last event lines before the stop line
         log.log(journal.NOTICE, "amrd: stopped in %s after %d ticks, %d overruns, lateness p99 %.0f µs",
                 d.state, st['ticks'], st['overruns'], st['lateness_us']['p99'])
     return 0

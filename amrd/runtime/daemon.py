@@ -181,9 +181,11 @@ class Daemon(DaemonViews, DaemonCalls):
             self.realtime_report = (realtime.apply(self.build.section("realtime")) + list(self.selector.worker_report)
                                     + list(getattr(self.net, "realtime_report", []))  # zenoh_fifo_priority
                                     + [self.cpu_latency.acquire()])  # held while the loop runs
-            # the daemon's helper threads that take the interpreter lock (the telemetry publisher, the network
-            # link's own): SCHED_FIFO below the loop, so ordinary load never preempts one holding the lock
-            helpers = [("amrd-telemetry", self.publisher.native_id)] + list(getattr(self.net, "helper_threads", list)())
+            # the daemon's helper threads that take the interpreter lock (the telemetry publisher, the journal's
+            # line writer, the network link's own): SCHED_FIFO below the loop, so ordinary load never preempts
+            # one holding the lock
+            helpers = ([("amrd-telemetry", self.publisher.native_id)] + journal.helper_threads()
+                       + list(getattr(self.net, "helper_threads", list)()))
             self.realtime_report += realtime.helpers(self.build.section("realtime"), helpers,
                                                      getattr(self.net, "callback_threads", list)())
             for r in self.realtime_report:
