@@ -16,7 +16,7 @@ reports name the controller that overran; a tick's p99 is often made by the few 
 `stats()` reads the ring (a copy, from any thread: a row written meanwhile is at worst one tick mixed) and
 computes p50 / p99 / max / mean per phase and for the whole tick, in microseconds, with numpy: it is meant
 for the telemetry thread, the status reply and the benchmarks, never for the tick. `stats(kinds=True)` adds
-`kinds()` (the status reply, the real-time HIL JSON and the bench; not the telemetry's once-a-second split).
+`kinds()` (the daemon's stats: the real-time HIL JSON and the bench; not the telemetry's once-a-second split).
 """
 from __future__ import annotations
 
