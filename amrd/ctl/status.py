@@ -63,6 +63,14 @@ def status_summary(r: dict) -> list[str]:
             rows.append((k, ", ".join(f"{kk} {status_value(vv)}" for kk, vv in r.pop(k).items())))
     if isinstance(r.get("timing"), dict):
         rows.append(("timing", timing_line(r.pop("timing"))))
+    kinds = r.pop("tick_kinds", None)
+    if isinstance(kinds, dict) and isinstance(kinds.get("tail"), dict):
+        from amrd.runtime.ticksplit import kinds_text  # what the tick's p99 is made of
+
+        try:
+            rows.append(("tick kinds", kinds_text(kinds)))
+        except (KeyError, TypeError, ValueError):  # a reply of another version: shown as it is
+            rows.append(("tick kinds", status_value(kinds)))
     counters = r.pop("counters", None)
     if isinstance(counters, dict):
         nz = [f"{k} {v}" for k, v in counters.items() if v]

@@ -29,6 +29,13 @@ def fl(a):
     return [x if isfinite(x) else None for x in np.asarray(a, dtype=float).ravel().tolist()]
 
 
+def kinds_compact(kd: dict | None) -> dict | None:
+    """The split's kinds (amrd.runtime.ticksplit.kinds) for the status reply: figures to 0.1 µs."""
+    if not kd:
+        return None
+    return {k: {kk: round(vv, 1) if isinstance(vv, float) else vv for kk, vv in v.items()} for k, v in kd.items()}
+
+
 def config_doc(build) -> dict:
     return {"v": pl.PAYLOAD_VERSION, "build": build.raw}
 
@@ -47,6 +54,7 @@ def status_doc(d, now: float) -> dict:
         "timing": {"ticks": st["ticks"], "overruns": st["overruns"], "skipped": st["skipped"],
                    "lateness_us": st["lateness_us"], "tick_us": st["tick_us"], "pose_to_can_us": st["pose_to_can_us"],
                    "feedback_age_us": st["feedback_age_us"]},
+        "tick_kinds": kinds_compact(st["tick_split_us"].get("kinds")),
         "selection": st["selection"], "realtime": d.realtime_report, "build": d.build.name,
         "rate_hz": d.build.rate_hz, "nodes": d.node_table(now), "interpreter": interpreter.report(),
     }

@@ -131,6 +131,13 @@ def test_daemon_tags_reach_the_split():
         assert kd["telemetry"]["n"] > 0 and kd["plain"]["n"] > 0
         assert kd["telemetry"]["n"] + kd["plain"]["n"] <= 60 + kd.get("event", {"n": 0})["n"]
         assert set(kd) - {"tail", "plain"} <= set(KINDS)
+        # the status reply carries them, and amrctl status says what the tail is made of
+        from amrd.ctl.status import status_summary
+
+        rep = h.cmd("status")["result"]
+        assert rep["tick_kinds"]["plain"]["n"] >= kd["plain"]["n"] and "over_us" in rep["tick_kinds"]["tail"]
+        row = [line for line in status_summary(rep) if line.strip().startswith("tick kinds")]
+        assert len(row) == 1 and "plain" in row[0] and "ticks over p99" in row[0]
     finally:
         h.close()
 
