@@ -30,8 +30,9 @@ def fl(a):
 
 
 def kinds_compact(kd: dict | None) -> dict | None:
-    """The split's kinds (amrd.runtime.ticksplit.kinds) for the status reply: figures to 0.1 µs."""
-    if not kd:
+    """The split's kinds (amrd.runtime.ticksplit.kinds) for the status reply: figures to 0.1 µs; None before the
+    first tick."""
+    if not kd or len(kd) < 2:  # the tail alone: no tick recorded yet
         return None
     return {k: {kk: round(vv, 1) if isinstance(vv, float) else vv for kk, vv in v.items()} for k, v in kd.items()}
 
