@@ -121,8 +121,7 @@ def run_command(args) -> int:
         d.close()
         for s, h in old.items():
             signal.signal(s, h)
-        st = d.stats
-        journal.drain()  # the daemon's last event lines before the stop line
+        st, _ = d.stats, journal.drain()  # the daemon's last event lines before the stop line
         log.log(journal.NOTICE, "amrd: stopped in %s after %d ticks, %d overruns, lateness p99 %.0f µs",
                 d.state, st['ticks'], st['overruns'], st['lateness_us']['p99'])
     return 0
