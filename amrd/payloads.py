@@ -68,7 +68,7 @@ def loads(data: bytes | str | None, what: str) -> dict:
     if not data.strip():
         return {}
     try:
-        doc = json.loads(data, parse_constant=lambda c: float("nan"), object_pairs_hook=_unique_object)
+        doc = _DECODER.decode(data)
     except json.JSONDecodeError as e:
         raise PayloadError(f"{what}: malformed JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
     except RecursionError:
@@ -95,6 +95,15 @@ def _unique_object(pairs: list) -> dict:
                 raise _DuplicateKey(k)
             seen.add(k)
     return doc
+
+
+def _nan(_constant: str) -> float:
+    return float("nan")
+
+
+# json.loads with these hooks would build a decoder and its scanner on every call: one, made once (the same
+# parse: NaN / Infinity as NaN, a key twice refused)
+_DECODER = json.JSONDecoder(parse_constant=_nan, object_pairs_hook=_unique_object)
 
 
 def dumps(doc: dict) -> bytes:

@@ -370,3 +370,31 @@ def test_runnable_build_loads(tmp_path):
     d["can"]["node_ids"] = list(range(fp.MAX_NODES, fp.MAX_NODES - d["geometry"]["n"], -1))
     b = load_runnable(write(tmp_path, "good.yaml", d))
     assert b.can.node_ids[0] == fp.MAX_NODES
+
+
+def test_payload_decoder_made_once_keeps_the_parse_across_threads():
+    """The module's one JSON decoder (no decoder built per sample): NaN / Infinity read as NaN and refused by the
+    field checks, a duplicate key refused, nested objects checked too, and the pose and obstacle threads parsing at
+    once get each their own document."""
+    import threading
+
+    with pytest.raises(pl.PayloadError, match=r"pose\.w"):
+        pl.parse_pose(b'{"v":1,"w":[NaN,0,0]}')
+    with pytest.raises(pl.PayloadError, match=r"pose\.w"):
+        pl.parse_pose(b'{"v":1,"w":[Infinity,0,0]}')
+    with pytest.raises(pl.PayloadError, match="field 'p' appears twice"):
+        pl.parse_obstacles(b'{"v":1,"obstacles":[{"p":[1,2],"p":[3,4]}]}')
+    bad = []
+
+    def parse(i):
+        for k in range(300):
+            doc = pl.parse_pose(f'{{"v":1,"seq":{i * 1000 + k},"w":[{i},{k},0.5]}}'.encode())
+            if doc["seq"] != i * 1000 + k or doc["w"] != [float(i), float(k), 0.5]:
+                bad.append((i, k, doc))
+
+    ts = [threading.Thread(target=parse, args=(i,)) for i in range(4)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join(10.0)
+    assert not bad and not any(t.is_alive() for t in ts)
