@@ -48,6 +48,15 @@ HOST = "host stall (cyclictest)"  # a late wake-up cyclictest saw too
 OWN = "in the process"  # a late wake-up cyclictest did not see
 
 
+def _counts(raw: bytes | None) -> tuple[int, int] | None:
+    """A schedstat line's first two fields (ns on a CPU, ns waiting for one), or None."""
+    try:
+        f = raw.split()
+        return int(f[0]), int(f[1])
+    except (AttributeError, ValueError, IndexError):
+        return None
+
+
 class ThreadSched:
     """Every thread of this process, as the scheduler counts it (/proc/self/task/TID/schedstat: ns on a CPU,
     ns runnable but waiting for one, read through a descriptor kept open: one read a thread). A thread that
@@ -85,24 +94,31 @@ class ThreadSched:
                 except OSError:
                     self._names[tid] = str(tid)
 
-    def sample(self, t: float) -> dict[int, tuple[int, int]] | None:
-        """Read every thread's (on-CPU ns, waiting-for-a-CPU ns); returns the increase since the previous
-        sample (None the first time)."""
+    def sample(self, t: float, delta: bool = True) -> dict[int, tuple[int, int]] | None:
+        """Read every thread's counters (one pread a thread, kept as read); with `delta`, return each thread's
+        (on-CPU ns, waiting-for-a-CPU ns) increase since the previous sample (None the first time). The
+        periodic baseline takes delta=False: the text is parsed only at a miss, where the increase is wanted
+        (the loop's sample every 50 ms, 26 threads: 114 -> 58 us warm, ~205-230 -> 160-175 us cold; the reads
+        themselves are most of it cold)."""
         if t - self._t_list >= self.refresh_s:
             self._refresh(t)
+        pread = os.pread
         now = {}
         for tid, fd in self._fds.items():
             try:
-                f = os.pread(fd, 96, 0).split()
-                now[tid] = (int(f[0]), int(f[1]))
-            except (OSError, ValueError, IndexError):  # the thread has ended
+                now[tid] = pread(fd, 96, 0)
+            except OSError:  # the thread has ended
                 pass
         prev, self.last = self.last, now
         t_prev, self.t_last = self.t_last, t
-        if t_prev is None or not prev:
+        if not delta or t_prev is None or not prev:
             return None
-        z = (0, 0)
-        return {tid: (v[0] - prev.get(tid, z)[0], v[1] - prev.get(tid, z)[1]) for tid, v in now.items()}
+        out = {}
+        for tid, raw in now.items():
+            a, b = _counts(raw), _counts(prev.get(tid)) or (0, 0)
+            if a is not None:
+                out[tid] = (a[0] - b[0], a[1] - b[1])
+        return out
 
     def name(self, tid: int) -> str:
         return self._names.get(tid, str(tid))
@@ -200,7 +216,7 @@ class MissTail:
         self.loop_tid = threading.get_native_id()
         if not self.virtual:
             self.gc.start()
-            self.clocks.sample(time.monotonic())
+            self.clocks.sample(time.monotonic(), delta=False)
 
     def stop(self) -> None:
         self.gc.stop()
@@ -223,7 +239,7 @@ class MissTail:
         self._n += 1
         if self._n >= self.cpu_every and not self.virtual:
             self._n = 0
-            self.clocks.sample(time.monotonic())
+            self.clocks.sample(time.monotonic(), delta=False)
 
     # ---------------------------------------------------------------- entries (rare)
     def _miss(self, deadline, start, end, skipped) -> None:

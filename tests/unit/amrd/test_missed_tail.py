@@ -110,3 +110,22 @@ def test_the_daemons_stats_carry_the_record_of_a_real_time_run():
     assert w >= 30000.0 and c < w / 2  # the write waited (slept): wall far above the loop thread's CPU
     assert "threads" in e and "loop_sched_ms" in e and e["state"] == "IDLE"
     assert rep["worst"][0]["tick_us"] >= e["tick_us"]  # (the host may add a longer one)
+
+
+def test_thread_clocks_baseline_unparsed_and_the_increase_at_a_miss():
+    """The periodic baseline only reads (delta=False: None); the sample at a miss gives each thread's increase
+    since it: a 30 ms busy spin of this thread shows as at least ~30 ms on a CPU."""
+    import threading
+
+    s = tail.ThreadSched()
+    assert s.sample(time.monotonic(), delta=False) is None
+    assert s.sample(time.monotonic(), delta=False) is None  # a baseline again, never parsed
+    me = threading.get_native_id()
+    end = time.thread_time() + 0.03
+    while time.thread_time() < end:
+        pass
+    d = s.sample(time.monotonic())
+    assert d is not None and me in d
+    run, wait = d[me]
+    assert run >= 25e6 and wait >= 0
+    assert all(r >= 0 and w >= 0 for r, w in d.values())
