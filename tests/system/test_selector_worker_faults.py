@@ -168,8 +168,10 @@ def test_a_request_the_worker_cannot_decode_ends_it_and_it_is_lost_then_restarte
     try:
         s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
         assert s.take(1, wait=30.0) is not None
+        proc = s._proc
         s._conn.send_bytes(selwire.pack_request(2, pred(b), np.zeros(b.n, dtype=bool))[:-1])  # one byte short
         s._pending[2] = time.monotonic()
+        assert proc.wait(timeout=30.0) == 1  # the worker ends by itself (nothing else touched it yet)
         r = s.take(2, wait=10.0)
         assert_grounded(r, "lost")
         (msg, _), = s.take_events()
