@@ -311,10 +311,13 @@ class Selector:
             self._lose(f"no answer for {now - min(self._pending.values()):.1f} s (stopped or hung)")
 
     def _ended(self, e: BaseException) -> str:
-        """'the process ended (signal 9)' and the like when the process has ended, else what the pipe said. Never
-        waits: this runs on the control thread (a worker still exiting would hold the tick), and the lost worker
-        is killed and reaped by `_lose` anyway."""
-        code = self._proc.poll() if self._proc is not None else None
+        """'the process ended (signal 9)' and the like, once the process is reaped (bounded wait)."""
+        code = None
+        if self._proc is not None:
+            try:
+                code = self._proc.wait(timeout=0.5)
+            except subprocess.TimeoutExpired:
+                pass
         if code is None:
             return f"the pipe failed ({type(e).__name__}: {e})"
         return "the process ended " + (f"(signal {-code})" if code < 0 else f"(exit {code})")
