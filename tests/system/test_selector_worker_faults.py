@@ -66,12 +66,17 @@ def assert_serves(s, b, seq: int):
     assert "before any trajectory" not in r.reason  # the new worker was sent the trajectory first
 
 
+def served_once(s, b):
+    """The worker answers a first request (it is up and has the trajectory)."""
+    s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
+    assert s.take(1, wait=30.0) is not None
+
+
 def test_worker_sigkilled_pending_request_grounded_then_restarted():
     b = make_build()
     s = started(b)
     try:
-        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
-        assert s.take(1, wait=30.0) is not None
+        served_once(s, b)
         pid = s.worker_pid
         s.submit(2, pred(b), np.zeros(b.n, dtype=bool))
         os.kill(pid, signal.SIGKILL)
@@ -166,8 +171,7 @@ def test_a_request_the_worker_cannot_decode_ends_it_and_it_is_lost_then_restarte
     b = make_build()
     s = started(b)
     try:
-        s.submit(1, pred(b), np.zeros(b.n, dtype=bool))
-        assert s.take(1, wait=30.0) is not None
+        served_once(s, b)
         proc = s._proc
         s._conn.send_bytes(selwire.pack_request(2, pred(b), np.zeros(b.n, dtype=bool))[:-1])  # one byte short
         s._pending[2] = time.monotonic()
