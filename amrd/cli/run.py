@@ -121,10 +121,18 @@ def run_command(args) -> int:
         d.close()
         for s, h in old.items():
             signal.signal(s, h)
-        st, _ = d.stats, journal.drain()  # the daemon's last event lines before the stop line
-        log.log(journal.NOTICE, "amrd: stopped in %s after %d ticks, %d overruns, lateness p99 %.0f µs",
-                d.state, st['ticks'], st['overruns'], st['lateness_us']['p99'])
+        _log_stopped(log, d)
     return 0
+
+
+def _log_stopped(log, d) -> None:
+    """The run's last line, after the daemon's own event lines (the journal's writer drained first)."""
+    from amrd.runtime import journal
+
+    journal.drain()
+    st = d.stats
+    log.log(journal.NOTICE, "amrd: stopped in %s after %d ticks, %d overruns, lateness p99 %.0f µs",
+            d.state, st['ticks'], st['overruns'], st['lateness_us']['p99'])
 
 
 def _close_quietly(d) -> None:

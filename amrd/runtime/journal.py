@@ -26,7 +26,8 @@ the next line of the same kind.
 `configure(..., threaded=True)` (amrd run, the HIL's runs) writes the event lines on a thread of their own
 (`LineWriter`, "amrd-journal"): the thread that reports an event, the control loop's among them, only checks
 the level and queues the line with its time (one queue store: a line's record, rate limit, formatting and
-datagram cost the loop's tick 70 µs after 2 ms of sleep and 150 µs after 10 ms on this VM, 30 µs warm). The
+datagram cost the loop's tick 70-110 µs after 2 ms of sleep and 150-265 µs after 10 ms on this VM, 30-50 µs
+warm, in two measurements; queued, 4 / 15 / 47 µs). The
 lines keep their order and their time (the record's `created` is the report's); at most
 LineWriter.MAX_PENDING lines wait, one more is dropped and counted, and the next line written says how many
 (a warning). `unconfigure()` writes what is queued before it ends the thread; `drain()` waits until the queue
