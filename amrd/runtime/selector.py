@@ -27,13 +27,22 @@ there at t_k is a "late" fallback: the current mode is kept for one more period.
 
 The worker process may die mid-run: killed (EOF on the pipe, the process gone), stopped (SIGSTOP, a
 hang: a submission unanswered for STALL_PERIODS switching periods) or answering garbage (a record
-that does not decode, or names a mode outside the table). Then the worker is
-killed, every request still pending, and every one submitted until a new worker is ready, is answered
-at once by the grounded result (mode 0, `fallback`): the current mode runs to the next switching
-time and the robot grounds there through the ordinary smooth switch, never an abrupt stop. A new
-worker is started in a thread after a back-off (RESTART_BACKOFF_S, doubling to RESTART_BACKOFF_MAX_S,
-back to the first after RESTART_RESET_S of service). `lost` counts the losses, `restarts` the
-workers started again; `take_events()` hands the daemon one line per loss for its journal. A worker
+that does not decode, or names a mode outside the table). Then, on the control thread and without waiting
+for anything (no syscall there blocks), the worker's connection is closed, SIGKILL is sent (it ends a
+stopped process too), and every request still pending, and every one submitted until a new worker is ready,
+is answered at once by the grounded result (mode 0, `fallback`): the current mode runs to the next switching
+time and the robot grounds there through the ordinary smooth switch, never an abrupt stop. The process is
+handed to a reaper thread ("amrd-selector-reaper", one per loss) that waits for its exit (up to REAP_WAIT_S)
+and only then appends the loss's journal line. When the pipe's end revealed the loss (EOF or a socket error:
+the process is ending), the reaper first gives it ENDED_WAIT_S to end by itself and words the line from its
+exit status, "the process ended (signal 9)" / "(exit 1)", or "the pipe failed (...)" if it had not ended;
+then it sends the SIGKILL. So the line arrives a few ms after the loss (`has_events()` turns true then; up
+to ENDED_WAIT_S + REAP_WAIT_S for a process that will not end); the grounded answers, `lost`, `worker_state`
+and the restart's schedule do not wait for it. A new worker is started in a thread after a back-off
+(RESTART_BACKOFF_S, doubling to RESTART_BACKOFF_MAX_S, back to the first after RESTART_RESET_S of service);
+the process being reaped is the reaper's alone, never taken for the new worker. `lost` counts the losses,
+`restarts` the workers started again; `take_events()` hands the daemon one line per loss for its journal.
+`close()` joins the reapers still waiting (bounded), so no reaper is left behind, nor an unreaped process. A worker
 that cannot be started at open degrades to inline (reported once, `degraded_reason`). A request that
 cannot be packed (a malformed Prediction, a trajectory that does not pickle) is answered grounded at once,
 as a selection error in the worker would be; a request the worker cannot decode ends the worker (exit 1,
@@ -41,6 +50,7 @@ one line on its stderr), which is then lost as above.
 """
 from __future__ import annotations
 
+import collections
 import queue
 import select
 import socket
@@ -61,6 +71,8 @@ STALL_PERIODS = 2.0  # a submission unanswered this many switching periods: the 
 RESTART_BACKOFF_S = 1.0
 RESTART_BACKOFF_MAX_S = 60.0
 RESTART_RESET_S = 60.0  # a worker that served this long resets the back-off
+ENDED_WAIT_S = 0.5  # a worker whose pipe ended is given this long to end by itself (its status in the line)
+REAP_WAIT_S = 2.0  # a lost worker's exit awaited this long after SIGKILL, on the reaper thread (a few ms)
 
 
 def _compute(build, table, controller, pred, current, seq) -> SelResult:
@@ -150,6 +162,50 @@ def spawn_worker(build, kind: str, controller: str, timeout: float):
     return proc, conn, report
 
 
+def ended(code: int | None, e: BaseException) -> str:
+    """What ended the pipe, from the process's exit status `code` (None: not ended): 'the process ended
+    (signal 9)' / '(exit 1)', or 'the pipe failed (Type: msg)'."""
+    if code is None:
+        return f"the pipe failed ({type(e).__name__}: {e})"
+    return "the process ended " + (f"(signal {-code})" if code < 0 else f"(exit {code})")
+
+
+def lost_event(pid, why: str, pending: list, lost: int, restart_in_s: float) -> tuple:
+    """The journal line of a worker lost: (msg, detail)."""
+    k = f"t_{pending[0]}" if pending else "the next switching time"
+    return (f"selection worker (pid {pid}) lost: {why}; keeping the current mode, all grounded at {k}; "
+            f"restart {lost} in {restart_in_s:g} s",
+            {"why": why, "pid": pid, "lost": lost, "restart_in_s": restart_in_s, "pending": pending})
+
+
+def exit_within(proc, timeout: float) -> int | None:
+    """The process's exit status once it has ended and is reaped, None if not within `timeout` seconds."""
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None
+
+
+def reap(proc, events, event: tuple, pipe_error: BaseException | None) -> None:
+    """The reaper thread's work for a lost worker: its exit awaited (bounded), then its journal line appended
+    to `events`. `event`: lost_event's arguments. When the pipe's end revealed the loss (`pipe_error`), the
+    process is given ENDED_WAIT_S to end by itself, the line's why is `ended` of that status, and only then is
+    SIGKILL sent; otherwise SIGKILL was sent at the loss."""
+    pid, why, *rest = event
+    code = None
+    if pipe_error is not None:
+        code = exit_within(proc, ENDED_WAIT_S)
+        why = ended(code, pipe_error)
+        if code is None:
+            try:
+                proc.kill()
+            except OSError:
+                pass
+    if code is None:
+        exit_within(proc, REAP_WAIT_S)
+    events.append(lost_event(pid, why, *rest))
+
+
 def stop_process(proc) -> None:
     """SIGKILL (works on a stopped process too) and reap, bounded."""
     if proc is None:
@@ -190,7 +246,8 @@ class Selector:
         self.restarts = 0  # worker processes started again
         self.worker_state = "up" if worker == "process" else worker  # process: up | down | starting
         self._pending: dict[int, float] = {}  # seq -> monotonic time submitted, unanswered
-        self._events: list = []  # (msg, detail) for the daemon's journal
+        self._events: collections.deque = collections.deque()  # (msg, detail) for the journal; reapers append
+        self._reapers: list[threading.Thread] = []  # reaper threads of lost workers, maybe still waiting
         self._backoff = RESTART_BACKOFF_S
         self._restart_at: float | None = None
         self._t_up = time.monotonic()
@@ -254,10 +311,25 @@ class Selector:
         self._proc = None
 
     # ---- a worker lost mid-run: grounded answers, restart with back-off
-    def _lose(self, why: str) -> None:
-        """The worker is unusable: kill it, answer what is pending grounded, schedule a restart."""
-        pid = self.worker_pid
-        self._kill_proc()
+    def _lose(self, why: str, pipe_error: BaseException | None = None) -> None:
+        """The worker is unusable: close its connection, send SIGKILL, answer what is pending grounded, schedule
+        a restart, and hand the process to a reaper thread that appends the journal line once it has exited
+        (nothing here waits). `pipe_error`: the pipe's end revealed the loss (the process ending): the reaper
+        words the line from its exit status (`reap`) and sends the SIGKILL if it does not end by itself; `why`
+        is then what the grounded answers say, the status known at the loss."""
+        pid, proc = self.worker_pid, self._proc
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except OSError:
+                pass
+            self._conn = None
+        self._proc = None
+        if proc is not None and pipe_error is None and proc.poll() is None:  # poll: waitpid without waiting
+            try:
+                proc.kill()
+            except OSError:
+                pass
         self.lost += 1
         self.worker_state = "down"
         pending = sorted(self._pending)
@@ -268,12 +340,16 @@ class Selector:
         if now - self._t_up >= RESTART_RESET_S:
             self._backoff = RESTART_BACKOFF_S
         self._restart_at = now + self._backoff
-        k = f"t_{pending[0]}" if pending else "the next switching time"
-        self._events.append((f"selection worker (pid {pid}) lost: {why}; keeping the current mode, all grounded "
-                             f"at {k}; restart {self.lost} in {self._backoff:g} s",
-                             {"why": why, "pid": pid, "lost": self.lost, "restart_in_s": self._backoff,
-                              "pending": pending}))
+        event = (pid, why, pending, self.lost, self._backoff)
         self._backoff = min(RESTART_BACKOFF_MAX_S, 2.0 * self._backoff)
+        if proc is None:  # nothing to reap (a connection without a process)
+            self._events.append(lost_event(*event))
+            return
+        self._reapers = [t for t in self._reapers if t.is_alive()]
+        t = threading.Thread(target=reap, args=(proc, self._events, event, pipe_error),
+                             name="amrd-selector-reaper", daemon=True)
+        t.start()
+        self._reapers.append(t)
 
     def _restart_main(self) -> None:
         try:
@@ -310,25 +386,16 @@ class Selector:
         if self._pending and now - min(self._pending.values()) > STALL_PERIODS * self.build.dT:
             self._lose(f"no answer for {now - min(self._pending.values()):.1f} s (stopped or hung)")
 
-    def _ended(self, e: BaseException) -> str:
-        """'the process ended (signal 9)' and the like, once the process is reaped (bounded wait)."""
-        code = None
-        if self._proc is not None:
-            try:
-                code = self._proc.wait(timeout=0.5)
-            except subprocess.TimeoutExpired:
-                pass
-        if code is None:
-            return f"the pipe failed ({type(e).__name__}: {e})"
-        return "the process ended " + (f"(signal {-code})" if code < 0 else f"(exit {code})")
-
     def has_events(self) -> bool:
         """Something for `take_events` (the daemon asks every tick: no list built when there is nothing)."""
         return bool(self._events)
 
     def take_events(self) -> list:
-        """[(msg, detail)] since the last call: one per worker lost or restart failed."""
-        out, self._events = self._events, []
+        """[(msg, detail)] since the last call: one per worker lost (appended by its reaper once the process
+        has exited) or restart failed."""
+        out = []
+        for _ in range(len(self._events)):  # those there now (a reaper appending meanwhile: the next call)
+            out.append(self._events.popleft())
         return out
 
     def close(self) -> None:
@@ -348,6 +415,10 @@ class Selector:
                 except subprocess.TimeoutExpired:
                     pass
         self._kill_proc()
+        end = time.monotonic() + ENDED_WAIT_S + REAP_WAIT_S + 1.0
+        for t in self._reapers:  # the lost workers still being reaped: their lines are appended, none left
+            t.join(timeout=max(0.0, end - time.monotonic()))
+        self._reapers = [t for t in self._reapers if t.is_alive()]
         if self._thread is not None:
             self._q.put(None)
             self._thread.join(timeout=5.0)
@@ -418,7 +489,7 @@ class Selector:
                     self._results[int(r.seq)] = r
                     deadline = 0.0
             except (EOFError, OSError) as e:  # the other end closed or reset: the process is gone
-                self._lose(self._ended(e))
+                self._lose(ended(self._proc.poll() if self._proc is not None else None, e), pipe_error=e)
             except WireError as e:  # a record that does not decode: the worker is unusable
                 self._lose(f"garbage from the worker: {e}")
             except Exception as e:  # anything else the worker's bytes caused: unusable too

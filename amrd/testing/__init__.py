@@ -3,7 +3,8 @@ imports this package.
 
 * `standin`: `StandInPlant`, the minimal kinematic stand-in robot (reference nodes on a python-can bus).
 * `lockstep`: `LockStep`, the real daemon + the stand-in plant + an in-process pose input on a stepped
-  clock (deterministic), and `standin_build`, a shipped build on a fresh virtual CAN channel.
+  clock (deterministic), `standin_build`, a shipped build on a fresh virtual CAN channel, and `events_within`,
+  a selector's journal lines once a lost worker's reaper has appended them.
 * `buses`: bus doubles and helpers: `drain`, `FlakyBus` (send fails every k-th call), `virtual_channel`,
   `opened_link` (a CanLink and a peer bus on one virtual channel) and `command` (an actuator command with
   every axis alike).

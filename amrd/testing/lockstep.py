@@ -1,6 +1,7 @@
 """The real daemon against the stand-in robot, in lock-step (deterministic): what the daemon's tests and the
 adversary scripts drive. `standin_build` gives a shipped build on a fresh virtual CAN channel with the
-selection inline (no worker thread) and the garbage collector left alone."""
+selection inline (no worker thread) and the garbage collector left alone; `events_within`, a selector's
+journal lines once its reaper has appended them."""
 from __future__ import annotations
 
 import json
@@ -31,6 +32,17 @@ def standin_build(name="paper-n8", worker="inline", **sections):
     rt = {"selection_worker": worker, "freeze_gc": False}
     rt.update(sections.pop("realtime", {}))
     return b.with_changes(can=can_sec, realtime=rt, **sections)
+
+
+def events_within(selector, timeout: float = 5.0) -> list:
+    """The selector's journal lines (`take_events`) once there is one, waiting up to `timeout` seconds: a lost
+    worker's line is appended by its reaper thread, a few ms after the loss. [] if none came."""
+    end = time.monotonic() + timeout
+    for _ in range(int(timeout / 0.01) + 1):
+        if selector.has_events() or time.monotonic() >= end:
+            break
+        time.sleep(0.01)
+    return selector.take_events()
 
 
 class LockStep:

@@ -9,6 +9,8 @@ import pickle
 import signal
 import socket
 import struct
+import subprocess
+import threading
 import time
 from multiprocessing.connection import Connection
 
@@ -21,7 +23,7 @@ from amrd.model.modes import mode_table
 from amrd.runtime import selector as selmod
 from amrd.runtime import selwire
 from amrd.runtime.selector import SelResult, Selector
-from amrd.testing.lockstep import LockStep, standin_build as make_build
+from amrd.testing.lockstep import LockStep, events_within, standin_build as make_build
 
 
 
@@ -83,7 +85,7 @@ def test_worker_sigkilled_pending_request_grounded_then_restarted():
         r = s.take(2, wait=5.0)
         assert_grounded(r, "lost")
         assert s.lost == 1 and s.worker_state == "down" and s.worker == "process"  # not degraded to inline
-        (msg, detail), = s.take_events()
+        (msg, detail), = events_within(s)
         assert "lost" in msg and "signal 9" in msg and "grounded" in msg and detail["pending"] == [2]
         s.submit(3, pred(b), np.zeros(b.n, dtype=bool))  # while down: answered at once, grounded
         assert_grounded(s.take(3), "not running")
@@ -109,7 +111,7 @@ def test_worker_sigstopped_is_declared_lost_after_two_periods_and_killed():
             s.peek(2)
         assert s.lost == 1
         assert_grounded(s.take(2), "no answer")
-        (msg, _), = s.take_events()
+        (msg, _), = events_within(s)
         assert "stopped or hung" in msg
         with pytest.raises(ProcessLookupError):  # killed (a stopped process too) and reaped
             for _ in range(50):
@@ -158,7 +160,7 @@ def test_worker_answering_garbage_is_lost_and_its_request_grounded(garbage, line
         r = s.take(1, wait=5.0)
         assert_grounded(r, "garbage")
         assert s.lost == 1
-        (msg, _), = s.take_events()
+        (msg, _), = events_within(s)
         assert "garbage from the worker" in msg and line in msg and "\n" not in msg
         peer.close()
         seq = wait_restarted(s, b, 2)
@@ -178,12 +180,107 @@ def test_a_request_the_worker_cannot_decode_ends_it_and_it_is_lost_then_restarte
         assert proc.wait(timeout=30.0) == 1  # the worker ends by itself (nothing else touched it yet)
         r = s.take(2, wait=10.0)
         assert_grounded(r, "lost")
-        (msg, _), = s.take_events()
+        (msg, _), = events_within(s)
         assert "the process ended (exit 1)" in msg
         seq = wait_restarted(s, b, 3)
         assert_serves(s, b, seq)
     finally:
         s.close()
+
+
+# ------------------------------------------------------------------- the loss off the control thread
+SLOW_WAIT_S = 1.0  # every wait on the stand-in worker first sleeps this long (a process slow to reap)
+
+
+def sleeping_worker(s, slow_wait_s: float = 0.0):
+    """In the selector's worker's place: a `sleep` process holding the other end of the pipe (its end closes
+    the pipe, as the worker's does), answering nothing; each wait on its Popen first sleeps `slow_wait_s`.
+    -> the Popen."""
+    s._kill_proc()
+    a, c = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+    proc = subprocess.Popen(["sleep", "30"], pass_fds=(c.fileno(),), stdin=subprocess.DEVNULL)
+    c.close()
+    s._proc, s._conn = proc, Connection(a.detach())
+    real_wait = proc.wait
+
+    def slow_wait(timeout=None):
+        time.sleep(slow_wait_s)
+        return real_wait(timeout=timeout)
+
+    proc.wait = slow_wait
+    return proc
+
+
+def ended_unreaped(pid: int, timeout: float = 10.0) -> bool:
+    """The process has ended (a zombie, left to be reaped by its Popen) within `timeout` seconds."""
+    end = time.monotonic() + timeout
+    for _ in range(int(timeout / 0.005) + 1):
+        if os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None:
+            return True
+        if time.monotonic() >= end:
+            break
+        time.sleep(0.005)
+    return False
+
+
+def reapers_ended(s, timeout: float = 5.0) -> bool:
+    """Every reaper thread of `s` (named amrd-selector-reaper) has ended within `timeout` seconds."""
+    assert s._reapers and {t.name for t in s._reapers} == {"amrd-selector-reaper"}
+    end = time.monotonic() + timeout
+    for t in s._reapers:
+        t.join(timeout=max(0.0, end - time.monotonic()))
+    return not any(t.is_alive() for t in s._reapers)
+
+
+@pytest.mark.parametrize("fault, why", [("pipe end", "the process ended (signal 9)"),
+                                        ("no answer", "(stopped or hung)")])
+def test_a_loss_does_not_wait_for_the_process_and_its_reaper_words_the_line(fault, why):
+    b = make_build()
+    s = Selector(b, mode_table(b), b.controller, "process")  # not started: the stand-in worker is set by hand
+    try:
+        proc = sleeping_worker(s, SLOW_WAIT_S)
+        if fault == "pipe end":
+            s._pending[2] = time.monotonic()
+            os.kill(proc.pid, signal.SIGKILL)
+            assert ended_unreaped(proc.pid)  # its end of the pipe is closed: the next peek reads the EOF
+        else:
+            s._pending[2] = time.monotonic() - selmod.STALL_PERIODS * b.dT - 1.0  # unanswered too long
+        t0 = time.monotonic()
+        r = s.peek(2)  # finds the loss, on this (the control) thread
+        line_at_once = s.has_events()
+        took = time.monotonic() - t0
+        assert took < 0.5 * SLOW_WAIT_S, f"the loss waited {took:.2f} s for the process"
+        assert_grounded(r, "lost")
+        assert s.lost == 1 and s.worker_state == "down" and s.worker_pid is None and not s._pending
+        assert not line_at_once  # the reaper is still waiting for the process
+        (msg, detail), = events_within(s)
+        assert f"selection worker (pid {proc.pid}) lost: " in msg and why in msg and "all grounded at t_2" in msg
+        assert detail == {"why": detail["why"], "pid": proc.pid, "lost": 1, "restart_in_s": selmod.RESTART_BACKOFF_S,
+                          "pending": [2]}
+        assert why in detail["why"]
+        assert reapers_ended(s)  # and the process reaped: no zombie left
+        assert proc.returncode == -signal.SIGKILL
+        with pytest.raises(ProcessLookupError):
+            os.kill(proc.pid, 0)
+    finally:
+        s.close()
+
+
+def test_close_right_after_a_loss_joins_its_reaper_and_leaves_no_zombie():
+    b = make_build()
+    s = Selector(b, mode_table(b), b.controller, "process")
+    try:
+        proc = sleeping_worker(s, SLOW_WAIT_S)
+        s._pending[1] = time.monotonic() - selmod.STALL_PERIODS * b.dT - 1.0
+        s.peek(1)
+        assert s.lost == 1 and not s.has_events()  # lost; the reaper is still waiting for the process
+    finally:
+        s.close()
+    assert not any(t.is_alive() for t in s._reapers) and s._reapers == []
+    assert "amrd-selector-reaper" not in {t.name for t in threading.enumerate()}
+    assert proc.returncode == -signal.SIGKILL  # reaped: no zombie
+    (msg, _), = s.take_events()  # the reaper's line, appended before close() returned
+    assert f"(pid {proc.pid}) lost: no answer" in msg
 
 
 # ---------------------------------------------------------------------------------- the daemon
@@ -222,6 +319,11 @@ def test_daemon_keeps_running_grounds_at_the_next_switch_and_restarts_the_worker
             states.append(h.d.state)
             if fault == "SIGSTOP" and h.d.selector.lost == 0:
                 time.sleep(0.002)  # lock-step runs faster than the wall clock the stall is judged on
+        for _ in range(500):  # the loss's line comes from the reaper thread: a few more ticks at most
+            if h.kinds("selection_worker"):
+                break
+            h.step()
+            time.sleep(0.01)
         assert set(states) == {"RUNNING"}  # never stopped for it
         assert h.d.selector.restarts == 1 and h.d.counters["selection_worker_lost"] == 1
         first_switch = int(np.floor(t_kill / dT) + 1) * dT

@@ -13,7 +13,7 @@ from amrd.control.trajectory import Line, paper_trajectory
 from amrd.runtime import selwire
 from amrd.runtime.selector import Selector
 from amrd.runtime.selwire import SelResult, WireError
-from amrd.testing.lockstep import standin_build
+from amrd.testing.lockstep import events_within, standin_build
 
 
 def prediction(n: int, k: int, radius: bool, rng) -> Prediction:
@@ -174,7 +174,7 @@ def test_garbage_bytes_from_the_worker_lose_it_with_the_wire_errors_line():
         assert s.peek(1) is not None
         r = s.take(1)
         assert r.index == 0 and r.fallback and "lost (garbage from the worker" in r.reason
-        (msg, _), = s.take_events()
+        (msg, _), = events_within(s)
         assert "garbage from the worker: selection result record: bad magic" in msg and s.lost == 1
     finally:
         peer.close()
