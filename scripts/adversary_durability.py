@@ -290,6 +290,7 @@ def probe_selector() -> None:
     from amrd.model.modes import mode_table
     from amrd.runtime.selector import SelResult, Selector
     from amrd.runtime.selwire import pack_result, record_kind
+    from amrd.testing.lockstep import events_within
     from test_runtime_selector import pred
 
     b = load_build("paper-n8").with_changes(realtime={"selection_worker": "process"})
@@ -322,7 +323,7 @@ def probe_selector() -> None:
                 s.submit(seq, pred(b), np.zeros(b.n, dtype=bool))
                 s.take(seq)
                 seq, _ = seq + 1, time.sleep(0.1)
-            ev = s.take_events()
+            ev = events_within(s)  # the loss's line, from its reaper thread
             grounded = r is not None and r.index == 0 and r.fallback
             row(f"selection worker {fault}", {"SIGKILL": "`kill -9 <worker pid>` with a request pending",
                                               "SIGSTOP": "`kill -STOP <worker pid>` with a request pending",

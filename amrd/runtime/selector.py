@@ -25,28 +25,29 @@ late result does): the loop measured without selection work, the worker process 
 daemon wait at t_k, which makes a lock-step run with a worker process deterministic too). A result that is not
 there at t_k is a "late" fallback: the current mode is kept for one more period.
 
-The worker process may die mid-run: killed (EOF on the pipe, the process gone), stopped (SIGSTOP, a
-hang: a submission unanswered for STALL_PERIODS switching periods) or answering garbage (a record
-that does not decode, or names a mode outside the table). Then, on the control thread and without waiting
-for anything (no syscall there blocks), the worker's connection is closed, SIGKILL is sent (it ends a
-stopped process too), and every request still pending, and every one submitted until a new worker is ready,
-is answered at once by the grounded result (mode 0, `fallback`): the current mode runs to the next switching
-time and the robot grounds there through the ordinary smooth switch, never an abrupt stop. The process is
-handed to a reaper thread ("amrd-selector-reaper", one per loss) that waits for its exit (up to REAP_WAIT_S)
-and only then appends the loss's journal line. When the pipe's end revealed the loss (EOF or a socket error:
-the process is ending), the reaper first gives it ENDED_WAIT_S to end by itself and words the line from its
-exit status, "the process ended (signal 9)" / "(exit 1)", or "the pipe failed (...)" if it had not ended;
-then it sends the SIGKILL. So the line arrives a few ms after the loss (`has_events()` turns true then; up
-to ENDED_WAIT_S + REAP_WAIT_S for a process that will not end); the grounded answers, `lost`, `worker_state`
-and the restart's schedule do not wait for it. A new worker is started in a thread after a back-off
-(RESTART_BACKOFF_S, doubling to RESTART_BACKOFF_MAX_S, back to the first after RESTART_RESET_S of service);
-the process being reaped is the reaper's alone, never taken for the new worker. `lost` counts the losses,
-`restarts` the workers started again; `take_events()` hands the daemon one line per loss for its journal.
-`close()` joins the reapers still waiting (bounded), so no reaper is left behind, nor an unreaped process. A worker
-that cannot be started at open degrades to inline (reported once, `degraded_reason`). A request that
-cannot be packed (a malformed Prediction, a trajectory that does not pickle) is answered grounded at once,
-as a selection error in the worker would be; a request the worker cannot decode ends the worker (exit 1,
-one line on its stderr), which is then lost as above.
+The worker process may die mid-run: killed (EOF on the pipe, the process gone), stopped (SIGSTOP, a hang: a
+submission unanswered for STALL_PERIODS switching periods) or answering garbage (a record that does not
+decode, or names a mode outside the table). Then, on the control thread and without waiting for anything (no
+syscall there blocks), the worker's connection is closed, SIGKILL is sent (it ends a stopped process too; but
+see the pipe's end below), and every request still pending, and every one submitted until a new worker is
+ready, is answered at once by the grounded result (mode 0, `fallback`): the current mode runs to the next
+switching time and the robot grounds there through the ordinary smooth switch, never an abrupt stop. The
+process is handed (queued) to the reaper thread ("amrd-selector-reaper", one per selector, started with the
+process worker) that waits for its exit (up to REAP_WAIT_S) and only then appends the loss's journal line.
+When the pipe's end revealed the loss (EOF or a socket error: the process is ending), the reaper first gives
+it ENDED_WAIT_S to end by itself and words the line from its exit status, "the process ended (signal 9)" /
+"(exit 1)", or "the pipe failed (...)" if it had not ended; only then does it send the SIGKILL. So the line
+arrives a few ms after the loss (`has_events()` turns true then; up to ENDED_WAIT_S + REAP_WAIT_S for a
+process that will not end); the grounded answers, `lost`, `worker_state` and the restart's schedule do not
+wait for it. A new worker is started in a thread after a back-off (RESTART_BACKOFF_S, doubling to
+RESTART_BACKOFF_MAX_S, back to the first after RESTART_RESET_S of service); the process being reaped is the
+reaper's alone, never taken for the new worker. `lost` counts the losses, `restarts` the workers started
+again; `take_events()` hands the daemon one line per loss for its journal. `close()` ends the reaper once the
+processes still queued are reaped (bounded): no thread is left behind, nor an unreaped process. A worker that
+cannot be started at open degrades to inline (reported once, `degraded_reason`). A request that cannot be
+packed (a malformed Prediction, a trajectory that does not pickle) is answered grounded at once, as a
+selection error in the worker would be; a request the worker cannot decode ends the worker (exit 1, one line
+on its stderr), which is then lost as above.
 """
 from __future__ import annotations
 
@@ -206,6 +207,19 @@ def reap(proc, events, event: tuple, pipe_error: BaseException | None) -> None:
     events.append(lost_event(pid, why, *rest))
 
 
+def reaper_main(q: queue.SimpleQueue, events) -> None:
+    """The reaper thread: `reap` each (proc, event, pipe_error) of `q` in turn, until None."""
+    while True:
+        item = q.get()
+        if item is None:
+            return
+        proc, event, pipe_error = item
+        try:
+            reap(proc, events, event, pipe_error)
+        except Exception:  # the line must come all the same, as worded at the loss
+            events.append(lost_event(*event))
+
+
 def stop_process(proc) -> None:
     """SIGKILL (works on a stopped process too) and reap, bounded."""
     if proc is None:
@@ -246,8 +260,9 @@ class Selector:
         self.restarts = 0  # worker processes started again
         self.worker_state = "up" if worker == "process" else worker  # process: up | down | starting
         self._pending: dict[int, float] = {}  # seq -> monotonic time submitted, unanswered
-        self._events: collections.deque = collections.deque()  # (msg, detail) for the journal; reapers append
-        self._reapers: list[threading.Thread] = []  # reaper threads of lost workers, maybe still waiting
+        self._events: collections.deque = collections.deque()  # (msg, detail) for the journal; the reaper appends
+        self._reap_q: queue.SimpleQueue = queue.SimpleQueue()  # (proc, event, pipe_error) of lost workers
+        self._reaper: threading.Thread | None = None  # reaper_main on _reap_q, while the process worker is used
         self._backoff = RESTART_BACKOFF_S
         self._restart_at: float | None = None
         self._t_up = time.monotonic()
@@ -273,6 +288,7 @@ class Selector:
     # ---- lifecycle
     def start(self, timeout: float = 60.0) -> None:
         if self.worker == "process":
+            self._reaper_running()
             try:
                 self._proc, self._conn, self.worker_report = spawn_worker(self.build, self.table.kind,
                                                                           self.controller, timeout)
@@ -300,6 +316,15 @@ class Selector:
         self.worker = "inline"
         self._kill_proc()
 
+    def _reaper_running(self) -> threading.Thread:
+        """The reaper thread, started if it is not running: at start (the daemon's open, before the loop thread
+        takes its real-time policy, which a thread inherits), so that a loss only queues its process."""
+        if self._reaper is None or not self._reaper.is_alive():
+            self._reaper = threading.Thread(target=reaper_main, args=(self._reap_q, self._events),
+                                            name="amrd-selector-reaper", daemon=True)
+            self._reaper.start()
+        return self._reaper
+
     def _kill_proc(self):
         if self._conn is not None:
             try:
@@ -313,10 +338,10 @@ class Selector:
     # ---- a worker lost mid-run: grounded answers, restart with back-off
     def _lose(self, why: str, pipe_error: BaseException | None = None) -> None:
         """The worker is unusable: close its connection, send SIGKILL, answer what is pending grounded, schedule
-        a restart, and hand the process to a reaper thread that appends the journal line once it has exited
-        (nothing here waits). `pipe_error`: the pipe's end revealed the loss (the process ending): the reaper
-        words the line from its exit status (`reap`) and sends the SIGKILL if it does not end by itself; `why`
-        is then what the grounded answers say, the status known at the loss."""
+        a restart, and queue the process for the reaper thread, which appends the journal line once it has
+        exited (nothing here waits). `pipe_error`: the pipe's end revealed the loss (the process ending): the
+        reaper words the line from its exit status (`reap`) and sends the SIGKILL if it does not end by
+        itself; `why` is then what the grounded answers say, the status known at the loss."""
         pid, proc = self.worker_pid, self._proc
         if self._conn is not None:
             try:
@@ -345,11 +370,8 @@ class Selector:
         if proc is None:  # nothing to reap (a connection without a process)
             self._events.append(lost_event(*event))
             return
-        self._reapers = [t for t in self._reapers if t.is_alive()]
-        t = threading.Thread(target=reap, args=(proc, self._events, event, pipe_error),
-                             name="amrd-selector-reaper", daemon=True)
-        t.start()
-        self._reapers.append(t)
+        self._reap_q.put((proc, event, pipe_error))
+        self._reaper_running()
 
     def _restart_main(self) -> None:
         try:
@@ -391,10 +413,10 @@ class Selector:
         return bool(self._events)
 
     def take_events(self) -> list:
-        """[(msg, detail)] since the last call: one per worker lost (appended by its reaper once the process
+        """[(msg, detail)] since the last call: one per worker lost (appended by the reaper once the process
         has exited) or restart failed."""
         out = []
-        for _ in range(len(self._events)):  # those there now (a reaper appending meanwhile: the next call)
+        for _ in range(len(self._events)):  # those there now (the reaper appending meanwhile: the next call)
             out.append(self._events.popleft())
         return out
 
@@ -415,10 +437,11 @@ class Selector:
                 except subprocess.TimeoutExpired:
                     pass
         self._kill_proc()
-        end = time.monotonic() + ENDED_WAIT_S + REAP_WAIT_S + 1.0
-        for t in self._reapers:  # the lost workers still being reaped: their lines are appended, none left
-            t.join(timeout=max(0.0, end - time.monotonic()))
-        self._reapers = [t for t in self._reapers if t.is_alive()]
+        if self._reaper is not None:  # the lost workers still queued are reaped and their lines appended first
+            waits = 1 + self._reap_q.qsize()
+            self._reap_q.put(None)
+            self._reaper.join(timeout=waits * (ENDED_WAIT_S + REAP_WAIT_S) + 1.0)
+            self._reaper = None
         if self._thread is not None:
             self._q.put(None)
             self._thread.join(timeout=5.0)

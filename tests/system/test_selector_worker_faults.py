@@ -10,7 +10,6 @@ import signal
 import socket
 import struct
 import subprocess
-import threading
 import time
 from multiprocessing.connection import Connection
 
@@ -80,8 +79,9 @@ def test_worker_sigkilled_pending_request_grounded_then_restarted():
     try:
         served_once(s, b)
         pid = s.worker_pid
+        os.kill(pid, signal.SIGSTOP)  # it cannot answer request 2 before the kill (this test preempted between)
         s.submit(2, pred(b), np.zeros(b.n, dtype=bool))
-        os.kill(pid, signal.SIGKILL)
+        os.kill(pid, signal.SIGKILL)  # a stopped process too
         r = s.take(2, wait=5.0)
         assert_grounded(r, "lost")
         assert s.lost == 1 and s.worker_state == "down" and s.worker == "process"  # not degraded to inline
@@ -223,15 +223,6 @@ def ended_unreaped(pid: int, timeout: float = 10.0) -> bool:
     return False
 
 
-def reapers_ended(s, timeout: float = 5.0) -> bool:
-    """Every reaper thread of `s` (named amrd-selector-reaper) has ended within `timeout` seconds."""
-    assert s._reapers and {t.name for t in s._reapers} == {"amrd-selector-reaper"}
-    end = time.monotonic() + timeout
-    for t in s._reapers:
-        t.join(timeout=max(0.0, end - time.monotonic()))
-    return not any(t.is_alive() for t in s._reapers)
-
-
 @pytest.mark.parametrize("fault, why", [("pipe end", "the process ended (signal 9)"),
                                         ("no answer", "(stopped or hung)")])
 def test_a_loss_does_not_wait_for_the_process_and_its_reaper_words_the_line(fault, why):
@@ -255,15 +246,17 @@ def test_a_loss_does_not_wait_for_the_process_and_its_reaper_words_the_line(faul
         assert not line_at_once  # the reaper is still waiting for the process
         (msg, detail), = events_within(s)
         assert f"selection worker (pid {proc.pid}) lost: " in msg and why in msg and "all grounded at t_2" in msg
-        assert detail == {"why": detail["why"], "pid": proc.pid, "lost": 1, "restart_in_s": selmod.RESTART_BACKOFF_S,
-                          "pending": [2]}
+        assert detail == {"why": detail["why"], "pid": proc.pid, "lost": 1,
+                          "restart_in_s": selmod.RESTART_BACKOFF_S, "pending": [2]}
         assert why in detail["why"]
-        assert reapers_ended(s)  # and the process reaped: no zombie left
-        assert proc.returncode == -signal.SIGKILL
+        assert proc.returncode == -signal.SIGKILL  # reaped: no zombie left
         with pytest.raises(ProcessLookupError):
             os.kill(proc.pid, 0)
+        reaper = s._reaper
+        assert reaper.name == "amrd-selector-reaper" and reaper.is_alive() and s._reap_q.empty()  # idle
     finally:
         s.close()
+    assert not reaper.is_alive()  # ended by close()
 
 
 def test_close_right_after_a_loss_joins_its_reaper_and_leaves_no_zombie():
@@ -274,10 +267,10 @@ def test_close_right_after_a_loss_joins_its_reaper_and_leaves_no_zombie():
         s._pending[1] = time.monotonic() - selmod.STALL_PERIODS * b.dT - 1.0
         s.peek(1)
         assert s.lost == 1 and not s.has_events()  # lost; the reaper is still waiting for the process
+        reaper = s._reaper
     finally:
         s.close()
-    assert not any(t.is_alive() for t in s._reapers) and s._reapers == []
-    assert "amrd-selector-reaper" not in {t.name for t in threading.enumerate()}
+    assert reaper.name == "amrd-selector-reaper" and not reaper.is_alive()  # joined, after its process
     assert proc.returncode == -signal.SIGKILL  # reaped: no zombie
     (msg, _), = s.take_events()  # the reaper's line, appended before close() returned
     assert f"(pid {proc.pid}) lost: no answer" in msg
