@@ -182,10 +182,10 @@ class Daemon(DaemonViews, DaemonCalls):
                                     + list(getattr(self.net, "realtime_report", []))  # zenoh_fifo_priority
                                     + [self.cpu_latency.acquire()])  # held while the loop runs
             # the daemon's helper threads that take the interpreter lock (the telemetry publisher, the journal's
-            # line writer, the network link's own): SCHED_FIFO below the loop, so ordinary load never preempts
-            # one holding the lock
+            # line writer, the selection worker's reaper, the network link's own): SCHED_FIFO below the loop, so
+            # ordinary load never preempts one holding the lock
             helpers = ([("amrd-telemetry", self.publisher.native_id)] + journal.helper_threads()
-                       + list(getattr(self.net, "helper_threads", list)()))
+                       + self.selector.helper_threads() + list(getattr(self.net, "helper_threads", list)()))
             self.realtime_report += realtime.helpers(self.build.section("realtime"), helpers,
                                                      getattr(self.net, "callback_threads", list)())
             for r in self.realtime_report:

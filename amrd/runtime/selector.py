@@ -325,6 +325,12 @@ class Selector:
             self._reaper.start()
         return self._reaper
 
+    def helper_threads(self) -> list[tuple[str, int]]:
+        """The reaper thread as (name, native id), for the daemon's realtime.helper_* placement (it takes the
+        interpreter lock when it reports a loss); [] without one."""
+        t = self._reaper
+        return [(t.name, t.native_id)] if t is not None and t.is_alive() and t.native_id is not None else []
+
     def _kill_proc(self):
         if self._conn is not None:
             try:

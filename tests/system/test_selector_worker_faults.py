@@ -268,15 +268,36 @@ def test_close_right_after_a_loss_joins_its_reaper_and_leaves_no_zombie():
         s.peek(1)
         assert s.lost == 1 and not s.has_events()  # lost; the reaper is still waiting for the process
         reaper = s._reaper
+        assert s.helper_threads() == [("amrd-selector-reaper", reaper.native_id)]  # for the daemon's placement
     finally:
         s.close()
     assert reaper.name == "amrd-selector-reaper" and not reaper.is_alive()  # joined, after its process
+    assert s.helper_threads() == []
     assert proc.returncode == -signal.SIGKILL  # reaped: no zombie
     (msg, _), = s.take_events()  # the reaper's line, appended before close() returned
     assert f"(pid {proc.pid}) lost: no answer" in msg
 
 
 # ---------------------------------------------------------------------------------- the daemon
+def test_daemon_places_the_reaper_among_its_helpers():
+    """The reaper takes the interpreter lock when it reports a loss: the daemon gives it the helpers' CPUs
+    (realtime.helper_cpus 'loop': the loop's CPU, where it runs only while the loop sleeps)."""
+    import can
+
+    from amrd.io.links import make_daemon
+    from amrd.runtime.clock import MonotonicClock
+    from amrd.runtime.ports import NullNet
+    from amrd.testing.inprocess import run_daemon_ticks
+
+    cpus = sorted(os.sched_getaffinity(0))
+    b = make_build(worker="process", realtime={"cpu_affinity": [cpus[0]], "helper_cpus": "loop"})
+    bus = can.Bus(interface="virtual", channel=b.can.channel)
+    d = make_daemon(b, clock=MonotonicClock(), can_bus=bus, net_port=NullNet())
+    assert run_daemon_ticks(d, bus, 10, timeout_s=60.0)
+    rep = [r for r in d.realtime_report if r["knob"] == "helper_cpus" and r.get("thread") == "amrd-selector-reaper"]
+    assert len(rep) == 1 and rep[0]["applied"], rep
+
+
 def lifted_run(h):
     """Paper trajectory past an obstacle: the selection lifts axes."""
     h.step(3)
