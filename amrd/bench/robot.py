@@ -35,7 +35,7 @@ from amrd.bench.loop import LOOP_PRIORITY
 from amrd.bench.coldcache import cold_cache, cold_cache_text
 from amrd.bench.common import scaled_build
 from amrd.build.config import load_build
-from amrd.runtime import interpreter, tail, ticksplit
+from amrd.runtime import cpucore, interpreter, tail, ticksplit
 
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
@@ -135,6 +135,15 @@ def summarize(m: dict, hz: float) -> dict:
     return out
 
 
+def control_core(cpu: int, root: str = "/", dma_latency_us: int | None = None) -> dict:
+    """What the robot computer gives the loop's CPU (amrd.runtime.cpucore): {"cpu", "facts", "lacks", "text"},
+    text "CPU 0: shares its core (not isolated; ...)" or, when it lacks nothing, cpucore.describe's line."""
+    facts = cpucore.read_facts([cpu], root)
+    short = [what for what, _ in cpucore.shortfalls(facts, [cpu], dma_latency_us)]
+    text = f"CPU {cpu}: shares its core ({'; '.join(short)})" if short else cpucore.describe(facts, [cpu])
+    return {"cpu": cpu, "facts": facts, "lacks": cpucore.lacks(facts, [cpu], dma_latency_us), "text": text}
+
+
 def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = True) -> dict:
     if importlib.util.find_spec("hil") is None:  # the nodes' side is the HIL's; run as a program, not imported
         return {"skipped": "the HIL package is not installed"}
@@ -142,6 +151,8 @@ def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = T
            "nodes_cpus": nodes_cpus(nodes_apart),
            # the rows run on this interpreter (sys.executable): its build moves every phase of the tick
            "interpreter": {**interpreter.report(), "speed_us": round(interpreter.speed_us(), 0)}}
+    # the core the rows' loop is pinned to: its own (isolated) or shared with the rest of the host
+    out["control_core"] = control_core(out["loop_cpu"])
     # what the host's caches do to a fixed piece of the tick between two ticks, before and after the rows
     out["cold_cache"] = {"before": cold_cache(out["loop_cpu"])}
     for name, n, hz, fd, buses in rows or ROWS:
@@ -173,6 +184,9 @@ def print_robot(rb: dict) -> None:
     if ip:
         print(f"    on {ip['executable']} {ip['version']} ({ip['build']}; a fixed Python workload "
               f"{ip['speed_us']:.0f} us, interpreter.speed_us){': ' + ip['note'] if ip['note'] else ''}")
+    core = rb.get("control_core")
+    if core:
+        print(f"    loop {core['text']}" + (": the targets assume an isolated core" if core["lacks"] else ""))
     cc = rb.get("cold_cache") or {}
     for when in ("before", "after"):
         if when in cc:

@@ -27,7 +27,13 @@ not — never fatal:
                        path's receive threads and the callback thread they start): `threads_started_fifo`
                        around the session's open, applied by the zenoh link (amrd.io.zenoh.link)
 
-`apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"}.
+  control_core         not a knob but what the robot computer gives cpu_affinity's CPUs (isolated, nohz_full, a
+                       PREEMPT_RT kernel, shallow idle states, the performance governor, no IRQs that may move
+                       elsewhere): `amrd.runtime.cpucore.report`, read, never changed; "applied" when nothing
+                       lacks, else the detail names each lack and its fix (docs/service.md, The control core)
+
+`apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"} (control_core's
+with its "facts" and "lacks" too).
 
 Why the open is wrapped: on Linux a new thread inherits the scheduling policy and priority of the thread
 that creates it, so the threads a library's runtime starts while the calling thread is SCHED_FIFO are
@@ -46,6 +52,8 @@ import os
 import re
 import sys
 import threading
+
+from amrd.runtime import cpucore
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -159,6 +167,7 @@ def apply(section: dict, gc_too: bool = True) -> list[dict]:
            switch_interval(section.get("switch_interval_s"))]
     if gc_too:
         out.append(freeze_gc(bool(section.get("freeze_gc"))))
+    out.append(cpucore.report(section))  # what the loop's CPUs are given: read after the knobs, never changed
     return out
 
 
