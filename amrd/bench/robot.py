@@ -9,8 +9,9 @@ as a program: the bench does not import the HIL), per configuration:
 
 Each is one run of `seconds` of motion (the paper scenario; reduced mode table, the build's default: the
 selection worker's effect is the loop part's sequential check) with the control thread SCHED_FIFO
-LOOP_PRIORITY on the first CPU and the selection worker on the other at nice +10. The nodes' and the mocap's
-processes run on the last CPU (`amr-hil run --child-cpus`, `nodes_apart=True`, the default): on the robot the
+LOOP_PRIORITY on the first CPU (the first isolated one where the kernel isolates CPUs: the robot computer's
+control core, `loop_cpu`) and the selection worker on the last other CPU at nice +10. The nodes' and the mocap's
+processes run on that last CPU too (`amr-hil run --child-cpus`, `nodes_apart=True`, the default): on the robot the
 nodes are microcontrollers of their own, and a plant stepping on the loop's core evicts its caches between two
 ticks; `nodes_apart=False` lets the scheduler put them anywhere (the row then says "nodes anywhere"). Reported per row: the whole
 tick (`tick_us`: the daemon's tick from its first to its last line, read / supervise / write / publish, wall
@@ -66,18 +67,33 @@ def row_build(n: int, hz: float, fd: bool, buses, realtime: dict | None = None) 
     d["can"]["buses"] = buses
     if n > 10:
         d.setdefault("selection", {})["strategy"] = "beam"
-    cpus = sorted(os.sched_getaffinity(0))
-    d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [cpus[0]],
-                     "helper_cpus": "loop", "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True,
+    loop = loop_cpu()
+    d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [loop],
+                     "helper_cpus": "loop", "selection_cpu": [other_cpus(loop)[-1]], "selection_nice": 10,
+                     "freeze_gc": True,
                      "lock_memory": True,  # as the service's build (systemd/amrd.yaml) runs it
                      **(realtime or {})}
     return d
 
 
+def loop_cpu(root: str = "/") -> int:
+    """The rows' control thread's CPU: the first CPU the kernel isolates (the robot computer's control core, which
+    a process does not inherit but may take: realtime.cpu_affinity), else the first this process may use."""
+    iso = cpucore.isolated_cpus(root)
+    return iso[0] if iso else sorted(os.sched_getaffinity(0))[0]
+
+
+def other_cpus(loop: int) -> list[int]:
+    """This process's CPUs other than the loop's (the selection worker's and the nodes'); [loop] on one CPU."""
+    return sorted(set(os.sched_getaffinity(0)) - {loop}) or [loop]
+
+
 def nodes_cpus(nodes_apart: bool) -> list[int]:
-    """The CPUs of the HIL's node and mocap processes: the last CPU when apart (and the host has two), else []."""
-    cpus = sorted(os.sched_getaffinity(0))
-    return [cpus[-1]] if nodes_apart and len(cpus) > 1 else []
+    """The CPUs of the HIL's node and mocap processes: the last CPU but the loop's when apart (and the host has
+    one), else []."""
+    loop = loop_cpu()
+    rest = other_cpus(loop)
+    return [rest[-1]] if nodes_apart and rest != [loop] else []
 
 
 def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float, nodes_apart: bool = True,
@@ -147,7 +163,7 @@ def control_core(cpu: int, root: str = "/", dma_latency_us: int | None = None) -
 def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = True) -> dict:
     if importlib.util.find_spec("hil") is None:  # the nodes' side is the HIL's; run as a program, not imported
         return {"skipped": "the HIL package is not installed"}
-    out = {"seconds": seconds, "rows": {}, "loop_cpu": sorted(os.sched_getaffinity(0))[0],
+    out = {"seconds": seconds, "rows": {}, "loop_cpu": loop_cpu(),
            "nodes_cpus": nodes_cpus(nodes_apart),
            # the rows run on this interpreter (sys.executable): its build moves every phase of the tick
            "interpreter": {**interpreter.report(), "speed_us": round(interpreter.speed_us(), 0)}}

@@ -73,6 +73,11 @@ def _cpulist_file(root: str, rel: str) -> list[int] | None:
         return None
 
 
+def isolated_cpus(root: str = "/") -> list[int]:
+    """The CPUs the kernel isolates (/sys/devices/system/cpu/isolated); [] when none or unknown."""
+    return _cpulist_file(root, "sys/devices/system/cpu/isolated") or []
+
+
 def preempt_model(root: str = "/", uname_version: str | None = None) -> str:
     """PREEMPT_RT, PREEMPT_DYNAMIC, PREEMPT or none/voluntary: /sys/kernel/realtime, else the uname version."""
     if (_read(root, "sys/kernel/realtime") or "").strip() == "1":

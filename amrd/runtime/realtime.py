@@ -123,16 +123,16 @@ def _affinity(cpus) -> dict:
     if not hasattr(os, "sched_setaffinity"):
         r["detail"] = "os.sched_setaffinity unavailable on this platform"
         return r
+    # the CPUs asked for, not those of the inherited affinity: a process systemd starts on a kernel with isolcpus=
+    # inherits the housekeeping CPUs only, and the isolated control core is for the control thread to take; the
+    # kernel keeps what is online and in the process's cpuset, and refuses a set with none of those (EINVAL)
     try:
-        avail = os.sched_getaffinity(0)
-        want = set(cpus) & avail
-        if not want:
-            r["detail"] = f"none of CPUs {sorted(cpus)} is available (allowed: {sorted(avail)})"
-            return r
-        os.sched_setaffinity(0, want)
-        r.update(applied=True, detail=f"CPUs {sorted(want)}" + ("" if want == set(cpus) else f" (of {sorted(cpus)})"))
+        os.sched_setaffinity(0, set(cpus))
+        got = os.sched_getaffinity(0)
+        r.update(applied=True, detail=f"CPUs {sorted(got)}" + ("" if got == set(cpus) else f" (of {sorted(cpus)})"))
     except OSError as e:
-        r["detail"] = f"sched_setaffinity failed: {e.strerror or e}"
+        r["detail"] = (f"none of CPUs {sorted(cpus)} is online and in the process's cpuset"
+                       if e.errno == errno.EINVAL else f"sched_setaffinity failed: {e.strerror or e}")
     return r
 
 

@@ -142,3 +142,39 @@ def test_amrctl_status_names_a_shared_core_on_its_realtime_row(tmp_path):
                                      "isolcpus=, or a cgroup cpuset partition); 1 IRQ may run there (irqaffinity=, "
                                      "or /proc/irq/N/smp_affinity_list) (docs/service.md, The control core) "
                                      "(not applied)")
+
+
+def test_the_bench_puts_its_loop_on_the_isolated_cpu_and_the_rest_elsewhere(tmp_path):
+    import os
+
+    from amrd.bench.robot import loop_cpu, other_cpus
+
+    cpus = sorted(os.sched_getaffinity(0))
+    assert loop_cpu(make_tree(tmp_path / "own", isolated="7\n")) == 7  # isolated: not inherited, taken
+    assert loop_cpu(make_tree(tmp_path / "shared", isolated="\n")) == cpus[0]
+    assert other_cpus(7) == cpus and other_cpus(cpus[0]) == (cpus[1:] or cpus)
+
+
+@pytest.mark.skipif(len(__import__("os").sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_control_thread_takes_a_cpu_its_inherited_affinity_leaves_out():
+    """A process systemd starts on a kernel with isolcpus= inherits the housekeeping CPUs only: cpu_affinity still
+    takes the isolated one (in a thread of its own here, so the test's process keeps its CPUs)."""
+    import os
+    import threading
+
+    first, last = sorted(os.sched_getaffinity(0))[0], sorted(os.sched_getaffinity(0))[-1]
+    got = {}
+
+    def body():
+        os.sched_setaffinity(0, {last})  # the inherited mask without the control core
+        got["r"] = realtime.apply({"cpu_affinity": [first]}, gc_too=False)
+        got["cpus"] = os.sched_getaffinity(0)
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(5.0)
+    r = next(x for x in got["r"] if x["knob"] == "cpu_affinity")
+    assert r["applied"] and r["detail"] == f"CPUs [{first}]" and got["cpus"] == {first}
+    bad = realtime.apply({"cpu_affinity": [1023]}, gc_too=False)  # no such CPU: reported, never raised
+    r = next(x for x in bad if x["knob"] == "cpu_affinity")
+    assert not r["applied"] and "is online and in the process's cpuset" in r["detail"]
