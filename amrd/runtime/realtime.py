@@ -130,9 +130,10 @@ def _affinity(cpus) -> dict:
         os.sched_setaffinity(0, set(cpus))
         got = os.sched_getaffinity(0)
         r.update(applied=True, detail=f"CPUs {sorted(got)}" + ("" if got == set(cpus) else f" (of {sorted(cpus)})"))
-    except OSError as e:
+    except (OSError, ValueError, OverflowError) as e:  # a CPU number no mask holds: a section past the schema
         r["detail"] = (f"none of CPUs {sorted(cpus)} is online and in the process's cpuset"
-                       if e.errno == errno.EINVAL else f"sched_setaffinity failed: {e.strerror or e}")
+                       if getattr(e, "errno", None) == errno.EINVAL
+                       else f"sched_setaffinity failed: {getattr(e, 'strerror', None) or e}")
     return r
 
 
