@@ -9,8 +9,9 @@ as a program: the bench does not import the HIL), per configuration:
 
 Each is one run of `seconds` of motion (the paper scenario; reduced mode table, the build's default: the
 selection worker's effect is the loop part's sequential check) with the control thread SCHED_FIFO
-LOOP_PRIORITY on the first CPU and the selection worker on the other at nice +10. The nodes' and the mocap's
-processes run on the last CPU (`amr-hil run --child-cpus`, `nodes_apart=True`, the default): on the robot the
+LOOP_PRIORITY on the first CPU (the first isolated one where the kernel isolates CPUs: the robot computer's
+control core, `loop_cpu`) and the selection worker on the last other CPU at nice +10. The nodes' and the mocap's
+processes run on that last CPU too (`amr-hil run --child-cpus`, `nodes_apart=True`, the default): on the robot the
 nodes are microcontrollers of their own, and a plant stepping on the loop's core evicts its caches between two
 ticks; `nodes_apart=False` lets the scheduler put them anywhere (the row then says "nodes anywhere"). Reported per row: the whole
 tick (`tick_us`: the daemon's tick from its first to its last line, read / supervise / write / publish, wall
@@ -35,7 +36,7 @@ from amrd.bench.loop import LOOP_PRIORITY
 from amrd.bench.coldcache import cold_cache, cold_cache_text
 from amrd.bench.common import scaled_build
 from amrd.build.config import load_build
-from amrd.runtime import interpreter, tail, ticksplit
+from amrd.runtime import cpucore, interpreter, tail, ticksplit
 
 ROBOT_SECONDS = 10.0  # seconds of motion per row (--robot-seconds: e.g. 60 for the long rows)
 TIMEOUT_PAD_S = 240.0  # start-up and teardown of a run (imports, zenoh, the children) on a loaded VM
@@ -66,18 +67,33 @@ def row_build(n: int, hz: float, fd: bool, buses, realtime: dict | None = None) 
     d["can"]["buses"] = buses
     if n > 10:
         d.setdefault("selection", {})["strategy"] = "beam"
-    cpus = sorted(os.sched_getaffinity(0))
-    d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [cpus[0]],
-                     "helper_cpus": "loop", "selection_cpu": [cpus[-1]], "selection_nice": 10, "freeze_gc": True,
+    loop = loop_cpu()
+    d["realtime"] = {**d.get("realtime", {}), "sched_fifo_priority": LOOP_PRIORITY, "cpu_affinity": [loop],
+                     "helper_cpus": "loop", "selection_cpu": [other_cpus(loop)[-1]], "selection_nice": 10,
+                     "freeze_gc": True,
                      "lock_memory": True,  # as the service's build (systemd/amrd.yaml) runs it
                      **(realtime or {})}
     return d
 
 
+def loop_cpu(root: str = "/") -> int:
+    """The rows' control thread's CPU: the first CPU the kernel isolates (the robot computer's control core, which
+    a process does not inherit but may take: realtime.cpu_affinity), else the first this process may use."""
+    iso = cpucore.isolated_cpus(root)
+    return iso[0] if iso else sorted(os.sched_getaffinity(0))[0]
+
+
+def other_cpus(loop: int) -> list[int]:
+    """This process's CPUs other than the loop's (the selection worker's and the nodes'); [loop] on one CPU."""
+    return sorted(set(os.sched_getaffinity(0)) - {loop}) or [loop]
+
+
 def nodes_cpus(nodes_apart: bool) -> list[int]:
-    """The CPUs of the HIL's node and mocap processes: the last CPU when apart (and the host has two), else []."""
-    cpus = sorted(os.sched_getaffinity(0))
-    return [cpus[-1]] if nodes_apart and len(cpus) > 1 else []
+    """The CPUs of the HIL's node and mocap processes: the last CPU but the loop's when apart (and the host has
+    one), else []."""
+    loop = loop_cpu()
+    rest = other_cpus(loop)
+    return [rest[-1]] if nodes_apart and rest != [loop] else []
 
 
 def run_row(name: str, n: int, hz: float, fd: bool, buses, seconds: float, nodes_apart: bool = True,
@@ -135,13 +151,24 @@ def summarize(m: dict, hz: float) -> dict:
     return out
 
 
+def control_core(cpu: int, root: str = "/", dma_latency_us: int | None = None) -> dict:
+    """What the robot computer gives the loop's CPU (amrd.runtime.cpucore): {"cpu", "facts", "lacks", "text"},
+    text "CPU 0: shares its core (not isolated; ...)" or, when it lacks nothing, cpucore.describe's line."""
+    facts = cpucore.read_facts([cpu], root)
+    short = [what for what, _ in cpucore.shortfalls(facts, [cpu], dma_latency_us)]
+    text = f"CPU {cpu}: shares its core ({'; '.join(short)})" if short else cpucore.describe(facts, [cpu])
+    return {"cpu": cpu, "facts": facts, "lacks": cpucore.lacks(facts, [cpu], dma_latency_us), "text": text}
+
+
 def bench_robot(seconds: float = ROBOT_SECONDS, rows=None, nodes_apart: bool = True) -> dict:
     if importlib.util.find_spec("hil") is None:  # the nodes' side is the HIL's; run as a program, not imported
         return {"skipped": "the HIL package is not installed"}
-    out = {"seconds": seconds, "rows": {}, "loop_cpu": sorted(os.sched_getaffinity(0))[0],
+    out = {"seconds": seconds, "rows": {}, "loop_cpu": loop_cpu(),
            "nodes_cpus": nodes_cpus(nodes_apart),
            # the rows run on this interpreter (sys.executable): its build moves every phase of the tick
            "interpreter": {**interpreter.report(), "speed_us": round(interpreter.speed_us(), 0)}}
+    # the core the rows' loop is pinned to: its own (isolated) or shared with the rest of the host
+    out["control_core"] = control_core(out["loop_cpu"])
     # what the host's caches do to a fixed piece of the tick between two ticks, before and after the rows
     out["cold_cache"] = {"before": cold_cache(out["loop_cpu"])}
     for name, n, hz, fd, buses in rows or ROWS:
@@ -173,6 +200,9 @@ def print_robot(rb: dict) -> None:
     if ip:
         print(f"    on {ip['executable']} {ip['version']} ({ip['build']}; a fixed Python workload "
               f"{ip['speed_us']:.0f} us, interpreter.speed_us){': ' + ip['note'] if ip['note'] else ''}")
+    core = rb.get("control_core")
+    if core:
+        print(f"    loop {core['text']}" + (": the targets assume an isolated core" if core["lacks"] else ""))
     cc = rb.get("cold_cache") or {}
     for when in ("before", "after"):
         if when in cc:

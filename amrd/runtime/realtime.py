@@ -27,7 +27,13 @@ not — never fatal:
                        path's receive threads and the callback thread they start): `threads_started_fifo`
                        around the session's open, applied by the zenoh link (amrd.io.zenoh.link)
 
-`apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"}.
+  control_core         not a knob but what the robot computer gives cpu_affinity's CPUs (isolated, nohz_full, a
+                       PREEMPT_RT kernel, shallow idle states, the performance governor, no IRQs that may move
+                       elsewhere): `amrd.runtime.cpucore.report`, read, never changed; "applied" when nothing
+                       lacks, else the detail names each lack and its fix (docs/service.md, The control core)
+
+`apply(section)` returns one report per knob: {"knob", "requested", "applied": bool, "detail"} (control_core's
+with its "facts" and "lacks" too).
 
 Why the open is wrapped: on Linux a new thread inherits the scheduling policy and priority of the thread
 that creates it, so the threads a library's runtime starts while the calling thread is SCHED_FIFO are
@@ -46,6 +52,8 @@ import os
 import re
 import sys
 import threading
+
+from amrd.runtime import cpucore
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -115,16 +123,17 @@ def _affinity(cpus) -> dict:
     if not hasattr(os, "sched_setaffinity"):
         r["detail"] = "os.sched_setaffinity unavailable on this platform"
         return r
+    # the CPUs asked for, not those of the inherited affinity: a process systemd starts on a kernel with isolcpus=
+    # inherits the housekeeping CPUs only, and the isolated control core is for the control thread to take; the
+    # kernel keeps what is online and in the process's cpuset, and refuses a set with none of those (EINVAL)
     try:
-        avail = os.sched_getaffinity(0)
-        want = set(cpus) & avail
-        if not want:
-            r["detail"] = f"none of CPUs {sorted(cpus)} is available (allowed: {sorted(avail)})"
-            return r
-        os.sched_setaffinity(0, want)
-        r.update(applied=True, detail=f"CPUs {sorted(want)}" + ("" if want == set(cpus) else f" (of {sorted(cpus)})"))
-    except OSError as e:
-        r["detail"] = f"sched_setaffinity failed: {e.strerror or e}"
+        os.sched_setaffinity(0, set(cpus))
+        got = os.sched_getaffinity(0)
+        r.update(applied=True, detail=f"CPUs {sorted(got)}" + ("" if got == set(cpus) else f" (of {sorted(cpus)})"))
+    except (OSError, ValueError, OverflowError) as e:  # a CPU number no mask holds: a section past the schema
+        r["detail"] = (f"none of CPUs {sorted(cpus)} is online and in the process's cpuset"
+                       if getattr(e, "errno", None) == errno.EINVAL
+                       else f"sched_setaffinity failed: {getattr(e, 'strerror', None) or e}")
     return r
 
 
@@ -159,6 +168,7 @@ def apply(section: dict, gc_too: bool = True) -> list[dict]:
            switch_interval(section.get("switch_interval_s"))]
     if gc_too:
         out.append(freeze_gc(bool(section.get("freeze_gc"))))
+    out.append(cpucore.report(section))  # what the loop's CPUs are given: read after the knobs, never changed
     return out
 
 
