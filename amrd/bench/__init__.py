@@ -57,7 +57,9 @@ def main(args) -> int:
     if only_loop and args.skip_loop:
         print("amrd bench: --only-loop and --skip-loop exclude each other", file=sys.stderr)
         return 2
+    from amrd.bench.common import loop_cpu
     from amrd.bench.loop import bench_loop
+    from amrd.runtime.cpucore import isolated_cpus
     from amrd.bench.report import checks, print_report
     from amrd.bench.selection import bench_beam, bench_select
     from amrd.bench.rx import bench_rx
@@ -66,11 +68,13 @@ def main(args) -> int:
     from amrd.bench.tick import bench_daemon_tick, bench_kernel_cost, bench_tick
 
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    if cpus:
-        os.sched_setaffinity(0, {cpus[-1]})
+    # the compute figures on the control core where the kernel isolates one (the loop's), else on the last CPU
+    cpu = (loop_cpu() if isolated_cpus() else cpus[-1]) if cpus else None
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     t0 = time.monotonic()
     fd = True if getattr(args, "can_fd", False) else False if getattr(args, "can_classic", False) else None
-    doc = {"threads": 1, "cpu": cpus[-1] if cpus else None, "quick": bool(args.quick),
+    doc = {"threads": 1, "cpu": cpu, "quick": bool(args.quick),
            "can_protocol": {True: 2, False: 1, None: "per rate"}[fd]}
     gc.collect()
     if not only_loop:

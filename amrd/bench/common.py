@@ -2,8 +2,23 @@
 from __future__ import annotations
 
 import copy
+import os
+
 from amrd.build.config import load_build, parse_build
+from amrd.runtime import cpucore
 from amrd.sim.simulate import simulate
+
+def loop_cpu(root: str = "/") -> int:
+    """The benches' control thread's CPU: the first CPU the kernel isolates (the robot computer's control core, which
+    a process does not inherit but may take: realtime.cpu_affinity), else the first this process may use."""
+    iso = cpucore.isolated_cpus(root)
+    return iso[0] if iso else sorted(os.sched_getaffinity(0))[0]
+
+
+def other_cpus(loop: int) -> list[int]:
+    """This process's CPUs other than the loop's (the selection worker's and the nodes'); [loop] on one CPU."""
+    return sorted(set(os.sched_getaffinity(0)) - {loop}) or [loop]
+
 
 TARGETS = {
     "select_full_ms": 50.0,

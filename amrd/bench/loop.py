@@ -10,7 +10,7 @@ import os
 import time
 
 from amrd.bench import cyclictest
-from amrd.bench.common import lat_stats
+from amrd.bench.common import lat_stats, loop_cpu, other_cpus
 from amrd.bench.loop_stats import in_selection, on_off, summarize_loop
 from amrd.bench.sequential import MAX_PAIRS, MIN_PAIRS, Sequential, run_sequential
 from amrd.bench.support import PlantProcess, plant_bus
@@ -63,12 +63,13 @@ def protocol_for(hz: float, n_nodes: int = 8) -> bool:
 
 def _rig_build(hz: float, channel: str, port: int, fd: bool = False):
     """paper-n8 on the full table at `hz`, virtual CAN (protocol 2, CAN FD, when `fd`), zenoh loopback;
-    control thread SCHED_FIFO on the first CPU, the selection worker on the other one at nice +10;
-    timeouts widened for this VM's steal."""
+    control thread SCHED_FIFO on the first CPU (the first isolated one where the kernel isolates CPUs:
+    common.loop_cpu), the selection worker on the last other one at nice +10; timeouts widened for this VM's
+    steal."""
 
     b = load_build("paper-n8")
-    cpus = sorted(os.sched_getaffinity(0))
-    ctl, other = cpus[0], cpus[-1]
+    ctl = loop_cpu()
+    other = other_cpus(ctl)[-1]
     return b.with_changes(
         control={"rate_hz": float(hz)}, modes={"table": "full"},
         can={"interface": "virtual", "channel": channel, "fd": bool(fd)},

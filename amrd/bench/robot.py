@@ -34,7 +34,7 @@ import tempfile
 
 from amrd.bench.loop import LOOP_PRIORITY
 from amrd.bench.coldcache import cold_cache, cold_cache_text
-from amrd.bench.common import scaled_build
+from amrd.bench.common import loop_cpu, other_cpus, scaled_build
 from amrd.build.config import load_build
 from amrd.runtime import cpucore, interpreter, tail, ticksplit
 
@@ -74,18 +74,6 @@ def row_build(n: int, hz: float, fd: bool, buses, realtime: dict | None = None) 
                      "lock_memory": True,  # as the service's build (systemd/amrd.yaml) runs it
                      **(realtime or {})}
     return d
-
-
-def loop_cpu(root: str = "/") -> int:
-    """The rows' control thread's CPU: the first CPU the kernel isolates (the robot computer's control core, which
-    a process does not inherit but may take: realtime.cpu_affinity), else the first this process may use."""
-    iso = cpucore.isolated_cpus(root)
-    return iso[0] if iso else sorted(os.sched_getaffinity(0))[0]
-
-
-def other_cpus(loop: int) -> list[int]:
-    """This process's CPUs other than the loop's (the selection worker's and the nodes'); [loop] on one CPU."""
-    return sorted(set(os.sched_getaffinity(0)) - {loop}) or [loop]
 
 
 def nodes_cpus(nodes_apart: bool) -> list[int]:

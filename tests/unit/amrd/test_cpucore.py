@@ -147,7 +147,7 @@ def test_amrctl_status_names_a_shared_core_on_its_realtime_row(tmp_path):
 def test_the_bench_puts_its_loop_on_the_isolated_cpu_and_the_rest_elsewhere(tmp_path):
     import os
 
-    from amrd.bench.robot import loop_cpu, other_cpus
+    from amrd.bench.common import loop_cpu, other_cpus
 
     cpus = sorted(os.sched_getaffinity(0))
     assert loop_cpu(make_tree(tmp_path / "own", isolated="7\n")) == 7  # isolated: not inherited, taken
@@ -178,3 +178,21 @@ def test_the_control_thread_takes_a_cpu_its_inherited_affinity_leaves_out():
     bad = realtime.apply({"cpu_affinity": [1023]}, gc_too=False)  # no such CPU: reported, never raised
     r = next(x for x in bad if x["knob"] == "cpu_affinity")
     assert not r["applied"] and "is online and in the process's cpuset" in r["detail"]
+
+
+def test_the_loop_bench_puts_its_control_thread_on_the_isolated_cpu(monkeypatch):
+    """The loop part's rig, as the robot rows: the control thread on the first isolated CPU, the selection worker
+    on the last other CPU (and on a host without isolation, the first and the last CPU, as before)."""
+    import os
+
+    from amrd.bench import loop as loopbench
+    from amrd.runtime import cpucore
+
+    cpus = sorted(os.sched_getaffinity(0))
+    monkeypatch.setattr(cpucore, "isolated_cpus", lambda root="/": [7])
+    b, ctl, other = loopbench._rig_build(100.0, "cpucore-test", 1)
+    rt = b.section("realtime")
+    assert (ctl, other) == (7, cpus[-1]) and rt["cpu_affinity"] == [7] and rt["selection_cpu"] == [cpus[-1]]
+    monkeypatch.setattr(cpucore, "isolated_cpus", lambda root="/": [])
+    b, ctl, other = loopbench._rig_build(100.0, "cpucore-test", 1)
+    assert (ctl, other) == (cpus[0], cpus[-1] if len(cpus) > 1 else cpus[0])
