@@ -331,13 +331,17 @@ class Selector:
         t = self._reaper
         return [(t.name, t.native_id)] if t is not None and t.is_alive() and t.native_id is not None else []
 
-    def _kill_proc(self):
+    def _close_conn(self) -> None:
+        """The worker's connection closed (its end of the pipe; never raises) and forgotten."""
         if self._conn is not None:
             try:
                 self._conn.close()
             except OSError:
                 pass
             self._conn = None
+
+    def _kill_proc(self):
+        self._close_conn()
         stop_process(self._proc)
         self._proc = None
 
@@ -349,12 +353,7 @@ class Selector:
         reaper words the line from its exit status (`reap`) and sends the SIGKILL if it does not end by
         itself; `why` is then what the grounded answers say, the status known at the loss."""
         pid, proc = self.worker_pid, self._proc
-        if self._conn is not None:
-            try:
-                self._conn.close()
-            except OSError:
-                pass
-            self._conn = None
+        self._close_conn()
         self._proc = None
         if proc is not None and pipe_error is None and proc.poll() is None:  # poll: waitpid without waiting
             try:

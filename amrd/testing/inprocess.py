@@ -2,11 +2,14 @@
 what it wrote to stdout and stderr, as a subprocess.CompletedProcess, without a fresh interpreter's start-up
 (imports, the compiled kernel's cache load). An argparse usage error (SystemExit) is its exit code.
 `run_amrctl`: amrctl's main with its out / err streams passed in (the way amrctl's tests drive it).
-`run_daemon_ticks`: a made daemon's loop on a thread of its own for a few ticks on the real clock."""
+`run_daemon_ticks`: a made daemon's loop on a thread of its own for a few ticks on the real clock.
+`script_module`: a probe of the checkout's scripts/ directory imported as a module (the tests of its pure parts)."""
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
+import pathlib
 import subprocess
 import threading
 
@@ -18,6 +21,18 @@ def run_amrctl(argv, console=None) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     rc = amrctl_main(argv, out=out, err=err, console=console)
     return rc, out.getvalue(), err.getvalue()
+
+
+def script_module(name: str):
+    """scripts/NAME.py of the checkout this package is in, imported as a module named NAME (its main not run);
+    FileNotFoundError naming the path where there is none (an installed wheel has no scripts)."""
+    path = pathlib.Path(__file__).resolve().parents[2] / "scripts" / f"{name}.py"
+    if not path.is_file():
+        raise FileNotFoundError(f"no script {path}: the probes are in a checkout, not in the installed package")
+    spec = importlib.util.spec_from_file_location(name, path)
+    m = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(m)
+    return m
 
 
 def run_main(main, argv) -> subprocess.CompletedProcess:
@@ -45,4 +60,4 @@ def run_daemon_ticks(d, bus, max_ticks: int, timeout_s: float = 10.0) -> bool:
     return not loop.is_alive()
 
 
-__all__ = ["run_amrctl", "run_daemon_ticks", "run_main"]
+__all__ = ["run_amrctl", "run_daemon_ticks", "run_main", "script_module"]

@@ -1,7 +1,6 @@
 """scripts/cold_tick.py's probes (docs/performance.md §"What else was tried against the cold tick"): the warm-up
 pass runs the supervisor on the inputs the daemon last built and drops the result; its variant sleeps, runs the
 pass and spins to the same gap; --huge collapses anonymous memory into 2 MB pages."""
-import importlib.util
 import pathlib
 import time
 import types
@@ -9,14 +8,11 @@ import types
 import numpy as np
 import pytest
 
-SCRIPT = pathlib.Path(__file__).resolve().parents[3] / "scripts" / "cold_tick.py"
+from amrd.testing.inprocess import script_module
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("cold_tick", SCRIPT)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return script_module("cold_tick")
 
 
 def test_warm_pass_replays_the_last_inputs_and_keeps_the_state(monkeypatch):

@@ -5,10 +5,11 @@ imports hil, firmware_protocol imports neither."""
 from __future__ import annotations
 
 import functools
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from amrd.testing.inprocess import script_module
 
 pytestmark = pytest.mark.xdist_group("test_import_graph")  # the import graph, scanned once: one pytest-xdist worker runs all of them
 
@@ -18,9 +19,7 @@ ROOT = Path(__file__).resolve().parents[3]
 @functools.lru_cache(maxsize=1)
 def _graph():
     """The tree read once for the three tests (they only read it)."""
-    spec = importlib.util.spec_from_file_location("importgraph", ROOT / "scripts" / "importgraph.py")
-    ig = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ig)
+    ig = script_module("importgraph")
     mods, graph, infunc, private, _classes, _funcs = ig.analyse(ROOT)
     return ig, mods, graph, infunc, private
 

@@ -1,16 +1,10 @@
 """scripts/tick_profile.py's table (the probe behind docs/performance.md §"The tick's tail"): per function, the
 median CPU over the plain ticks and over each kind's, the start-up's tenth left out, a kind no tick had left out."""
-import importlib.util
-import pathlib
-
-SCRIPT = pathlib.Path(__file__).resolve().parents[3] / "scripts" / "tick_profile.py"
+from amrd.testing.inprocess import script_module
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("tick_profile", SCRIPT)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return script_module("tick_profile")
 
 
 def test_table_groups_ticks_by_kind():
